@@ -1,0 +1,43 @@
+"""flexarm-gym: a Gymnasium simulator of the Flexarm, a two-link arm with a flexible forearm.
+
+Importing the package registers ``Flexarm-v0`` (Gymnasium 1.x has no plugin entry points).
+"""
+
+from gymnasium.envs.registration import register, registry
+
+from flexarm_gym.beam import BeamModes, solve_beam_modes
+from flexarm_gym.env import FlexarmEnv, StepSamples
+from flexarm_gym.model import FlexarmModel
+from flexarm_gym.reference import ConstantReference, SinusoidReference, paper_reference
+from flexarm_gym.scenario import (
+    PAPER_CASES,
+    ActuatorFault,
+    Contact,
+    FaultRuntime,
+    Scenario,
+    ScenarioDistribution,
+    paper_case,
+)
+
+__all__ = [
+    "PAPER_CASES",
+    "ActuatorFault",
+    "BeamModes",
+    "ConstantReference",
+    "Contact",
+    "FaultRuntime",
+    "FlexarmEnv",
+    "FlexarmModel",
+    "Scenario",
+    "ScenarioDistribution",
+    "SinusoidReference",
+    "StepSamples",
+    "paper_case",
+    "paper_reference",
+    "solve_beam_modes",
+]
+
+__version__ = "0.1.0"
+
+if "Flexarm-v0" not in registry:
+    register(id="Flexarm-v0", entry_point="flexarm_gym.env:FlexarmEnv")

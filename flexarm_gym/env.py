@@ -1,0 +1,487 @@
+"""The Flexarm-v0 Gymnasium environment: tracking with a flexible forearm under faults."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from flexarm_gym.integrators import contact_generalized_force, rk4_step
+from flexarm_gym.model import FlexarmModel
+from flexarm_gym.reference import make_reference
+from flexarm_gym.scenario import (
+    FaultRuntime,
+    Scenario,
+    ScenarioDistribution,
+    paper_case,
+)
+
+#: Torque limits of the motors (N m). Above what the paper's PD asks in the paper's four
+#: scenarios (about 11 N m on joint 1 after the 90 % fault of case 1, see the README).
+DEFAULT_TORQUE_LIMIT = (15.0, 10.0)
+
+#: Bounds whose crossing ends an episode as terminated (the state has diverged).
+MAX_JOINT_RATE = 50.0  # rad/s, |theta_dot_i|
+MAX_TIP_DEFLECTION = 1.0  # |y_tip| (rad): far outside the small-deflection model's validity
+
+OBSERVATION_MODES = ("full_state", "outputs")
+
+
+@dataclass(frozen=True)
+class StepSamples:
+    """Sensor samples of the last step, one per physics substep boundary.
+
+    ``time`` has k + 1 entries for a step of k substeps: the first sample is the state at the
+    start of the step (the last sample of the previous step), the last the state at its end.
+
+    Attributes:
+        time: Sample times (s), (k+1,).
+        q: Measured generalized coordinates, (k+1, 2+n).
+        qd: Measured generalized velocities, (k+1, 2+n).
+        u_commanded: Commanded motor torque held over each substep (N m), (k, 2).
+    """
+
+    time: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    u_commanded: np.ndarray
+
+
+def _resolve_scenario(spec: Any, where: str) -> Scenario | ScenarioDistribution:
+    if spec is None:
+        return Scenario()
+    if isinstance(spec, Scenario | ScenarioDistribution):
+        return spec
+    if isinstance(spec, dict):
+        return Scenario.from_dict(spec)
+    if isinstance(spec, str):
+        if spec in ("none", "fault_free"):
+            return Scenario(name="fault_free")
+        if spec == "random":
+            return ScenarioDistribution()
+        if spec.startswith("paper_case_") and spec[len("paper_case_") :].isdigit():
+            return paper_case(int(spec[len("paper_case_") :]))
+        if spec.lstrip().startswith("{"):
+            return Scenario.from_json(spec)
+    raise ValueError(
+        f"{where}: scenario must be a Scenario, a ScenarioDistribution, a dict, a JSON string, "
+        f"'none', 'random' or 'paper_case_N', got {spec!r}"
+    )
+
+
+class FlexarmEnv(gym.Env):
+    """Track a clamped-angle reference with the Flexarm under actuator faults and contacts.
+
+    A planar two-link arm, rigid upper link and flexible forearm (n assumed modes), driven by
+    two direct-drive motors (Gaz, Cristofaro, De Luca). The physics is
+    :class:`flexarm_gym.FlexarmModel` integrated with fixed-step RK4; the disturbances are a
+    :class:`flexarm_gym.Scenario` of actuator faults and contact forces.
+
+    ## Timing
+
+    The physics runs with substeps of ``sim_dt`` (default 1 ms, which is also the sensor
+    period: measurements are taken at every substep). An action is held for
+    ``action_repeat`` substeps, so the control period is ``action_repeat * sim_dt``
+    (default 2 ms). The paper's PD tracks as in continuous time when held for 1-5 ms and
+    chatters into saturation when held for 10 ms (the second mode is at 90 rad/s); slower
+    policy rates (e.g. ``action_repeat=20``, 20 ms) suit a learned policy on top of a fast
+    inner loop.
+
+    ## Action space
+
+    ``Box(-1, 1, (2,), float32)``: motor torques normalized by ``torque_limit`` (default
+    (15, 10) N m). Actions outside [-1, 1] are clipped; non-finite actions raise ValueError.
+    The torque delivered to the arm is the scenario's fault model applied to the commanded
+    torque, clipped to the same limits.
+
+    ## Observation space
+
+    ``Box(-inf, inf, float32)``. With ``observation_mode="full_state"`` (default, the
+    paper's assumption), size 8 + 2n:
+
+    ====  =====================================================  =====
+    idx   quantity                                               unit
+    ====  =====================================================  =====
+    0-1   clamped-angle error  theta_c,ref - theta_c             rad
+    2-3   its rate             theta_c,ref_dot - theta_c_dot     rad/s
+    4-5   reference            theta_c,ref                       rad
+    6-7   reference rate       theta_c,ref_dot                   rad/s
+    8..   modal coordinates    delta_1..n                        kg^1/2 m
+    ..    modal rates          delta_dot_1..n                    kg^1/2 m/s
+    ====  =====================================================  =====
+
+    With ``observation_mode="outputs"`` (only what the Flexarm's sensors measure: motor
+    encoders and the tip-deflection sensor), size 9: entries 0-7 as above computed from the
+    measured theta_c and its rate, and entry 8 the measured y_tip (rad). ``sensor_noise``
+    adds white Gaussian noise to those measurements.
+
+    A PD on the clamped angles acts from entries 0-3 alone: ``u = Kp e + Kd e_dot``.
+
+    ## Reward
+
+    ``-(tracking_weight * |e|^2 + effort_weight * |a|^2)`` per step, with e the clamped-angle
+    error (rad) and a the normalized action; ``-termination_penalty`` more on a terminating
+    step. The terms are in info as ``reward_tracking`` and ``reward_effort``.
+
+    ## Episode end
+
+    Terminated when the state is not finite, a joint rate exceeds 50 rad/s, or |y_tip|
+    exceeds 1 rad. Truncated when the simulated time reaches ``duration`` (default 30 s, the
+    length of the paper's scenarios).
+
+    ## Info
+
+    Fresh arrays at reset and every step: ``time`` (s), ``q``, ``qd``, ``theta_c``,
+    ``theta_c_ref``, ``y_tip``, ``u_commanded`` and ``u_delivered`` (N m, during the last
+    substep), ``tau_ext`` (generalized force of the contacts, J^T F, during the last substep),
+    ``fault_active`` (per joint) and ``contact_active`` (per link) as ground truth, the reward
+    terms, and ``scenario`` (its name). The sensor samples of the last step are in
+    :attr:`last_samples` (for monitors that run at the sensor rate).
+
+    ## Arguments
+
+    * ``scenario``: a Scenario, dict or JSON string; ``"paper_case_1"`` .. ``"paper_case_4"``;
+      ``"none"``; ``"random"`` or a ScenarioDistribution (a new draw at every reset).
+      ``reset(options={"scenario": ...})`` sets the scenario of that episode only.
+    * ``model``: a FlexarmModel (default: the published Flexarm, 2 modes).
+    * ``reference``: a reference object, a dict ``{"kind": "sinusoid", ...}``, or None for the
+      paper's trajectory (21).
+    * ``sim_dt``, ``action_repeat``, ``duration``: timing, see above.
+    * ``torque_limit``: (2,) N m.
+    * ``observation_mode``, ``sensor_noise``: ``sensor_noise`` is None or a dict with keys
+      ``theta_c`` (rad), ``theta_c_rate`` (rad/s), ``y_tip`` (rad): noise standard deviations.
+    * ``tracking_weight``, ``effort_weight``, ``termination_penalty``: reward.
+    * ``initial_state_noise``: std of a random initial offset of the joint angles (rad).
+    * ``render_mode``: ``"rgb_array"`` draws the arm with its deflected forearm, active
+      contacts and faulty joints; ``render_deflection_gain`` magnifies the deflection drawn.
+
+    ## Version history
+
+    * v0: initial version.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
+
+    def __init__(
+        self,
+        scenario: Any = None,
+        model: FlexarmModel | None = None,
+        reference: Any = None,
+        sim_dt: float = 0.001,
+        action_repeat: int = 2,
+        duration: float = 30.0,
+        torque_limit: tuple[float, float] = DEFAULT_TORQUE_LIMIT,
+        observation_mode: str = "full_state",
+        sensor_noise: dict[str, float] | None = None,
+        tracking_weight: float = 1.0,
+        effort_weight: float = 0.01,
+        termination_penalty: float = 100.0,
+        initial_state_noise: float = 0.0,
+        render_mode: str | None = None,
+        render_deflection_gain: float = 3.0,
+    ) -> None:
+        self.model = FlexarmModel() if model is None else model
+        if not isinstance(self.model, FlexarmModel):
+            raise ValueError(f"model must be a FlexarmModel, got {type(self.model).__name__}")
+        self.reference = make_reference(reference)
+        self._scenario_source = _resolve_scenario(scenario, "FlexarmEnv")
+        if isinstance(self._scenario_source, Scenario):
+            self._scenario_source.validate_for_arm((self.model.l1, self.model.l2))
+        self.sim_dt = _positive("sim_dt", sim_dt)
+        if isinstance(action_repeat, bool) or not isinstance(action_repeat, int | np.integer):
+            raise ValueError(f"action_repeat must be a positive integer, got {action_repeat!r}")
+        if action_repeat < 1:
+            raise ValueError(f"action_repeat must be a positive integer, got {action_repeat!r}")
+        self.action_repeat = int(action_repeat)
+        self.duration = _positive("duration", duration)
+        # Episode length in substeps, rounded so that 30 s / 1 ms is exactly 30000.
+        self._max_substeps = int(round(self.duration / self.sim_dt))
+        limit = np.asarray(torque_limit, dtype=float)
+        if limit.shape != (2,) or not np.all(np.isfinite(limit)) or np.any(limit <= 0):
+            raise ValueError(f"torque_limit must be two positive numbers, got {torque_limit!r}")
+        self.torque_limit = limit
+        if observation_mode not in OBSERVATION_MODES:
+            raise ValueError(
+                f"observation_mode must be one of {OBSERVATION_MODES}, got {observation_mode!r}"
+            )
+        self.observation_mode = observation_mode
+        self.sensor_noise = _noise_spec(sensor_noise)
+        self.tracking_weight = _nonnegative("tracking_weight", tracking_weight)
+        self.effort_weight = _nonnegative("effort_weight", effort_weight)
+        self.termination_penalty = _nonnegative("termination_penalty", termination_penalty)
+        self.initial_state_noise = _nonnegative("initial_state_noise", initial_state_noise)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.render_mode = render_mode
+        self.render_deflection_gain = _positive("render_deflection_gain", render_deflection_gain)
+
+        n = self.model.n_modes
+        obs_size = 8 + 2 * n if observation_mode == "full_state" else 9
+        self.observation_space = spaces.Box(-np.inf, np.inf, (obs_size,), np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+
+        # Episode state, set by reset().
+        self.scenario: Scenario = Scenario()
+        self._faults = FaultRuntime(self.scenario)
+        self._substep = 0
+        self._q = np.zeros(self.model.nq)
+        self._qd = np.zeros(self.model.nq)
+        self._u_commanded = np.zeros(2)
+        self._u_delivered = np.zeros(2)
+        self._tau_ext = np.zeros(self.model.nq)
+        self._fault_active = np.zeros(2, dtype=bool)
+        self._contact_active = np.zeros(2, dtype=bool)
+        self._measurement = np.zeros(5)
+        self.last_samples: StepSamples | None = None
+
+    # ------------------------------------------------------------------ properties
+
+    @property
+    def control_period(self) -> float:
+        """Time an action is held, ``action_repeat * sim_dt`` (s)."""
+        return self.action_repeat * self.sim_dt
+
+    @property
+    def time(self) -> float:
+        """Simulated time (s)."""
+        return self._substep * self.sim_dt
+
+    @property
+    def q(self) -> np.ndarray:
+        """True generalized coordinates (a copy)."""
+        return self._q.copy()
+
+    @property
+    def qd(self) -> np.ndarray:
+        """True generalized velocities (a copy)."""
+        return self._qd.copy()
+
+    # ------------------------------------------------------------------ gymnasium API
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Start an episode at rest on the reference (see the class docstring)."""
+        options = {} if options is None else dict(options)
+        unknown = set(options) - {"scenario", "state"}
+        if unknown:
+            raise ValueError(f"unknown reset options {sorted(unknown)}; known: scenario, state")
+        # Validate everything before changing any state, so a bad option changes nothing.
+        source = (
+            _resolve_scenario(options["scenario"], "reset")
+            if "scenario" in options
+            else self._scenario_source
+        )
+        initial = None
+        if "state" in options:
+            initial = np.asarray(options["state"], dtype=float)
+            if initial.shape != (2 * self.model.nq,) or not np.all(np.isfinite(initial)):
+                raise ValueError(
+                    f"reset option 'state' must be {2 * self.model.nq} finite numbers "
+                    f"(q then qd), got {options['state']!r}"
+                )
+        super().reset(seed=seed)
+        if isinstance(source, ScenarioDistribution):
+            scenario = source.sample(self.np_random)
+        else:
+            scenario = source
+        scenario.validate_for_arm((self.model.l1, self.model.l2))
+
+        self.scenario = scenario
+        self._faults = FaultRuntime(scenario)
+        self._substep = 0
+        if initial is not None:
+            self._q, self._qd = initial[: self.model.nq].copy(), initial[self.model.nq :].copy()
+        else:
+            ref, ref_rate = self.reference(0.0)
+            self._q = np.zeros(self.model.nq)
+            self._qd = np.zeros(self.model.nq)
+            # At rest and undeflected on the reference: theta = theta_c when delta = 0.
+            self._q[:2] = ref
+            if self.initial_state_noise > 0:
+                self._q[:2] += self.np_random.normal(0.0, self.initial_state_noise, 2)
+        self._u_commanded = np.zeros(2)
+        self._u_delivered = np.zeros(2)
+        self._tau_ext = np.zeros(self.model.nq)
+        self._update_ground_truth(0.0)
+        self.last_samples = StepSamples(
+            time=np.zeros(1),
+            q=self._q[None].copy(),
+            qd=self._qd[None].copy(),
+            u_commanded=np.zeros((0, 2)),
+        )
+        self._measure()
+        obs = self._observation()
+        info = self._info(0.0, 0.0)
+        return obs, info
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """Hold the action for ``action_repeat`` substeps and advance the simulation."""
+        a = np.asarray(action, dtype=float)
+        if a.shape != (2,):
+            raise ValueError(f"action must have shape (2,), got shape {a.shape}: {action!r}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be finite, got {action!r}")
+        if self.last_samples is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        a = np.clip(a, -1.0, 1.0)
+        u_commanded = a * self.torque_limit
+        steps = min(self.action_repeat, self._max_substeps - self._substep)
+        steps = max(steps, 1)
+        times = np.empty(steps + 1)
+        q_samples = np.empty((steps + 1, self.model.nq))
+        qd_samples = np.empty((steps + 1, self.model.nq))
+        times[0] = self.time
+        q_samples[0], qd_samples[0] = self._q, self._qd
+        terminated = False
+        for j in range(steps):
+            t = self.time
+            u_delivered = np.clip(
+                self._faults.delivered_torque(t, u_commanded), -self.torque_limit, self.torque_limit
+            )
+            loads = self.scenario.contact_loads(t)
+            self._q, self._qd = rk4_step(
+                self.model, self._q, self._qd, u_delivered, self.sim_dt, loads
+            )
+            self._substep += 1
+            times[j + 1] = self.time
+            q_samples[j + 1], qd_samples[j + 1] = self._q, self._qd
+            self._u_delivered = u_delivered
+            self._tau_ext = contact_generalized_force(self.model, self._q, loads)
+            self._update_ground_truth(t)
+            if not self._state_within_bounds():
+                terminated = True
+                times = times[: j + 2]
+                q_samples, qd_samples = q_samples[: j + 2], qd_samples[: j + 2]
+                break
+        self._u_commanded = u_commanded
+        self.last_samples = StepSamples(
+            times, q_samples, qd_samples, np.repeat(u_commanded[None], len(times) - 1, axis=0)
+        )
+        self._measure()
+        obs = self._observation()
+        error = obs[:2].astype(float)
+        tracking = self.tracking_weight * float(error @ error)
+        effort = self.effort_weight * float(a @ a)
+        reward = -(tracking + effort)
+        if terminated:
+            reward -= self.termination_penalty
+            obs = np.nan_to_num(obs, nan=0.0, posinf=1e6, neginf=-1e6).astype(np.float32)
+        truncated = (not terminated) and self._substep >= self._max_substeps
+        info = self._info(-tracking, -effort)
+        return obs, float(reward), bool(terminated), bool(truncated), info
+
+    def render(self) -> np.ndarray | None:
+        """An RGB frame of the arm (``render_mode="rgb_array"``), else None."""
+        if self.render_mode != "rgb_array":
+            return None
+        from flexarm_gym.render import render_arm
+
+        ref, _ = self.reference(self.time)
+        return render_arm(
+            self.model,
+            self._q,
+            reference_angles=ref,
+            contacts=self.scenario.contact_loads(max(self.time - self.sim_dt, 0.0)),
+            faulty_joints=self._fault_active,
+            deflection_gain=self.render_deflection_gain,
+            time=self.time,
+            duration=self.duration,
+        )
+
+    # ------------------------------------------------------------------ internals
+
+    def _update_ground_truth(self, t: float) -> None:
+        self._fault_active = np.asarray(self.scenario.fault_active(t), dtype=bool)
+        self._contact_active = np.asarray(self.scenario.contact_active(t), dtype=bool)
+
+    def _state_within_bounds(self) -> bool:
+        if not (np.all(np.isfinite(self._q)) and np.all(np.isfinite(self._qd))):
+            return False
+        if np.any(np.abs(self._qd[:2]) > MAX_JOINT_RATE):
+            return False
+        return abs(float(self.model.tip_deflection(self._q))) <= MAX_TIP_DEFLECTION
+
+    def _measure(self) -> None:
+        """Sensor readings (theta_c (2), theta_c_rate (2), y_tip) at the current time."""
+        with np.errstate(all="ignore"):
+            m = np.concatenate(
+                [
+                    self.model.clamped_angles(self._q),
+                    self.model.clamped_rates(self._qd),
+                    [self.model.tip_deflection(self._q)],
+                ]
+            )
+        if self.observation_mode == "outputs" and self.sensor_noise is not None:
+            m = m + self.np_random.normal(0.0, 1.0, 5) * self.sensor_noise
+        self._measurement = m
+
+    def _observation(self) -> np.ndarray:
+        ref, ref_rate = self.reference(self.time)
+        m = self._measurement
+        head = [ref - m[:2], ref_rate - m[2:4], ref, ref_rate]
+        if self.observation_mode == "full_state":
+            tail = [self._q[2:], self._qd[2:]]
+        else:
+            tail = [m[4:5]]
+        return np.concatenate(head + tail).astype(np.float32)
+
+    def _info(self, reward_tracking: float, reward_effort: float) -> dict[str, Any]:
+        ref, _ = self.reference(self.time)
+        return {
+            "time": self.time,
+            "q": self._q.copy(),
+            "qd": self._qd.copy(),
+            "theta_c": self.model.clamped_angles(self._q),
+            "theta_c_ref": np.asarray(ref, dtype=float).copy(),
+            "y_tip": float(self.model.tip_deflection(self._q)),
+            "u_commanded": self._u_commanded.copy(),
+            "u_delivered": self._u_delivered.copy(),
+            "tau_ext": self._tau_ext.copy(),
+            "fault_active": self._fault_active.copy(),
+            "contact_active": self._contact_active.copy(),
+            "reward_tracking": reward_tracking,
+            "reward_effort": reward_effort,
+            "scenario": self.scenario.name,
+        }
+
+
+def _positive(name: str, value: Any) -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a positive number, got {value!r}") from None
+    if not (np.isfinite(x) and x > 0):
+        raise ValueError(f"{name} must be a positive number, got {value!r}")
+    return x
+
+
+def _nonnegative(name: str, value: Any) -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number >= 0, got {value!r}") from None
+    if not (np.isfinite(x) and x >= 0):
+        raise ValueError(f"{name} must be a number >= 0, got {value!r}")
+    return x
+
+
+def _noise_spec(spec: dict[str, float] | None) -> np.ndarray | None:
+    """Per-measurement noise std in the order (theta_c1, theta_c2, rate1, rate2, y_tip)."""
+    if spec is None:
+        return None
+    if not isinstance(spec, dict):
+        raise ValueError(f"sensor_noise must be None or a dict, got {spec!r}")
+    unknown = set(spec) - {"theta_c", "theta_c_rate", "y_tip"}
+    if unknown:
+        raise ValueError(
+            f"unknown sensor_noise keys {sorted(unknown)}; known: theta_c, theta_c_rate, y_tip"
+        )
+    std = np.zeros(5)
+    for key, sl in (("theta_c", slice(0, 2)), ("theta_c_rate", slice(2, 4)), ("y_tip", 4)):
+        if key in spec:
+            std[sl] = _nonnegative(f"sensor_noise[{key!r}]", spec[key])
+    return std

@@ -1,0 +1,580 @@
+"""Compiled (numba) kernels of the Flexarm dynamics, for the single and the vector env.
+
+Same physics as :class:`flexarm_gym.model.FlexarmModel` and
+:func:`flexarm_gym.integrators.rk4_step`, which stay the reference (``tests/test_kernels.py``
+cross-checks the two to 1e-12). The kernels exploit the structure of the mass matrix (11),
+
+    M = [[A(q), B(q)], [B(q)^T, I]],   B = [[h^T cos th2], [0]],
+
+so the forward dynamics is a closed-form 2x2 Schur-complement solve, and the Coriolis vector
+c(q, qd) and the momentum term S^T qd are written out in closed form from the only nonzero
+partial derivatives dM/dtheta2 and dM/ddelta_k. Nothing is allocated per derivative
+evaluation; an RK4 call allocates one small scratch array (once per call, shared by all envs
+of a batch).
+
+Every kernel takes the model's constants as plain arrays, in the order of
+:attr:`KernelModel.args` (numba cannot take the dataclass itself), followed by the state::
+
+    km = pack_model(model)
+    rk4_step(*km.args, q, qd, u, link, s, phi, force, dt)
+
+Contacts are padded slots (C of them, C may be 0): ``link`` (C,) int64, 1 for the upper link
+and 2 for the forearm (any other value, e.g. 0, marks an unused slot); ``s`` (C,) arc length
+(m) on that link; ``phi`` (C, n) the forearm mode shapes phi_i(s) (``model.mode_shapes(s)``,
+precomputed by the caller since s does not move; ignored for link 1); ``force`` (C, 2) the
+world-frame force (N), held over the step. A zero force is an inactive slot and costs
+nothing. The batched kernels take the same arrays with a leading env axis N.
+
+Arrays must be float64 (int64 for ``link``) and C-contiguous: other dtypes or layouts make
+numba compile another specialization (slow, once per process without cache) rather than fail.
+Shapes are not checked inside the kernels (there is no bounds checking in compiled code);
+:func:`pack_loads` builds consistent contact arrays.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+
+from flexarm_gym.model import FlexarmModel
+
+__all__ = [
+    "KernelModel",
+    "accelerations",
+    "generalized_momentum",
+    "generalized_momentum_batch",
+    "momentum_coriolis_term",
+    "momentum_coriolis_term_batch",
+    "pack_loads",
+    "pack_model",
+    "rk4_step",
+    "rk4_step_batch",
+]
+
+# Indices into KernelModel.scalars.
+_L1, _L2, _J1T, _J2T, _H3, _JD1, _JD2 = range(7)
+
+
+@dataclass(frozen=True)
+class KernelModel:
+    """The constants of a :class:`FlexarmModel` as plain arrays, for the compiled kernels.
+
+    The arrays are read-only: they are shared by every call and must not drift from the
+    model they were packed from.
+
+    Attributes:
+        scalars: ``[l1, l2, J1t, J2t, h3, joint_damping1, joint_damping2]``, float64 (7,).
+        h: Couplings h_i of theta1 with the modes, (n,).
+        stiffness: Modal stiffnesses omega_i^2, (n,).
+        damping: Modal damping 2 zeta_i omega_i, (n,).
+        phi0p: Mode slopes at the hub phi_i'(0), (n,) (input matrix G of the motor 2 torque).
+        N: Deflection mass matrix of the exact-kinematics term, (n, n); zeros unless the model
+            has ``exact_kinetic_energy``.
+    """
+
+    scalars: np.ndarray
+    h: np.ndarray
+    stiffness: np.ndarray
+    damping: np.ndarray
+    phi0p: np.ndarray
+    N: np.ndarray
+
+    @property
+    def n_modes(self) -> int:
+        """Number of assumed modes n."""
+        return self.h.shape[0]
+
+    @property
+    def nq(self) -> int:
+        """Number of generalized coordinates, 2 + n."""
+        return 2 + self.h.shape[0]
+
+    @property
+    def args(self) -> tuple[np.ndarray, ...]:
+        """The leading arguments of every kernel: (scalars, h, stiffness, damping, phi0p, N)."""
+        return (self.scalars, self.h, self.stiffness, self.damping, self.phi0p, self.N)
+
+
+def pack_model(model: FlexarmModel) -> KernelModel:
+    """Copy the constants of ``model`` into the arrays the kernels take.
+
+    Args:
+        model: The model; its K, D, G and deflection_mass define the kernel physics.
+
+    Returns:
+        The packed constants (read-only, C-contiguous float64 arrays).
+    """
+    n = model.n_modes
+
+    def frozen(values: object, shape: tuple[int, ...]) -> np.ndarray:
+        arr = np.array(values, dtype=np.float64).reshape(shape)
+        arr = np.ascontiguousarray(arr)
+        arr.setflags(write=False)
+        return arr
+
+    scalars = [model.l1, model.l2, model.J1t, model.J2t, model.h3, *model.joint_damping]
+    return KernelModel(
+        scalars=frozen(scalars, (7,)),
+        h=frozen(model.h, (n,)),
+        # Taken from the model's matrices, not recomputed, so the two cannot disagree.
+        stiffness=frozen(np.diag(model.K)[2:], (n,)),
+        damping=frozen(np.diag(model.D)[2:], (n,)),
+        phi0p=frozen(model.G[2:, 1], (n,)),
+        N=frozen(model.deflection_mass, (n, n)),
+    )
+
+
+def pack_loads(
+    model: FlexarmModel,
+    loads: Sequence[tuple[int, float, np.ndarray]],
+    slots: int | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Build the padded contact arrays (link, s, phi, force) of ``loads`` for the kernels.
+
+    Args:
+        model: The model (for its mode shapes).
+        loads: ``(link, s, force)`` triples, as :data:`flexarm_gym.integrators.Load`.
+        slots: Number of slots C (default ``len(loads)``); unused slots get link 0 and a zero
+            force.
+
+    Returns:
+        ``link`` (C,) int64, ``s`` (C,), ``phi`` (C, n) and ``force`` (C, 2) float64.
+
+    Raises:
+        ValueError: If there are more loads than slots, or a link or arc length is invalid.
+    """
+    slots = len(loads) if slots is None else slots
+    if len(loads) > slots:
+        raise ValueError(f"pack_loads: {len(loads)} loads do not fit in {slots} slots")
+    link = np.zeros(slots, dtype=np.int64)
+    s = np.zeros(slots)
+    phi = np.zeros((slots, model.n_modes))
+    force = np.zeros((slots, 2))
+    for i, (link_i, s_i, force_i) in enumerate(loads):
+        model.jacobian(np.zeros(model.nq), link_i, s_i)  # validates link and arc length
+        link[i] = link_i
+        s[i] = s_i
+        if link_i == 2:
+            phi[i] = model.mode_shapes(s_i)
+        force[i] = np.asarray(force_i, dtype=float).reshape(2)
+    return link, s, phi, force
+
+
+# ---------------------------------------------------------------------------- compiled core
+
+
+@nb.njit(cache=True)
+def _generalized_contact_force(scalars, q, link, s, phi, force, out):
+    """Add sum_c J_c(q)^T F_c to ``out`` (nq,) (out[2:] for the modes) and return tau0, tau1."""
+    n = q.shape[0] - 2
+    tau0 = 0.0
+    tau1 = 0.0
+    have_trig = False
+    s1 = c1 = sa = ca = 0.0
+    for c in range(link.shape[0]):
+        fx = force[c, 0]
+        fy = force[c, 1]
+        if (fx == 0.0 and fy == 0.0) or (link[c] != 1 and link[c] != 2):
+            continue
+        if not have_trig:
+            # Only when a contact is active: most steps of most envs have none.
+            th1 = q[0]
+            a = th1 + q[1]
+            s1 = np.sin(th1)
+            c1 = np.cos(th1)
+            sa = np.sin(a)
+            ca = np.cos(a)
+            have_trig = True
+        if link[c] == 1:
+            tau0 += s[c] * (-s1 * fx + c1 * fy)
+            continue
+        w = 0.0
+        for i in range(n):
+            w += phi[c, i] * q[2 + i]
+        sc = s[c]
+        g1 = (-sc * sa - w * ca) * fx + (sc * ca - w * sa) * fy
+        tau1 += g1
+        tau0 += g1 + scalars[_L1] * (-s1 * fx + c1 * fy)
+        normal = -sa * fx + ca * fy  # force across the deflected forearm
+        for i in range(n):
+            out[2 + i] += phi[c, i] * normal
+    return tau0, tau1
+
+
+@nb.njit(cache=True)
+def accelerations(
+    scalars: np.ndarray,
+    h: np.ndarray,
+    stiffness: np.ndarray,
+    damping: np.ndarray,
+    phi0p: np.ndarray,
+    N: np.ndarray,
+    q: np.ndarray,
+    qd: np.ndarray,
+    u: np.ndarray,
+    link: np.ndarray,
+    s: np.ndarray,
+    phi: np.ndarray,
+    force: np.ndarray,
+    out_qdd: np.ndarray,
+) -> None:
+    """Write qdd = M^-1 (G u + sum J^T F - c - K q - D qd) into ``out_qdd`` (nq,).
+
+    Args:
+        scalars: ``KernelModel.scalars``, (7,).
+        h: ``KernelModel.h``, (n,).
+        stiffness: ``KernelModel.stiffness``, (n,).
+        damping: ``KernelModel.damping``, (n,).
+        phi0p: ``KernelModel.phi0p``, (n,).
+        N: ``KernelModel.N``, (n, n).
+        q: Configuration, (nq,).
+        qd: Velocity, (nq,).
+        u: Motor torques (2,) (N m).
+        link: Contact links, (C,) int64: 1, 2, or anything else for an unused slot.
+        s: Contact arc lengths on their links (m), (C,).
+        phi: Forearm mode shapes at the contacts, phi_i(s), (C, n).
+        force: World-frame contact forces (N), (C, 2), held over the step; zero = inactive.
+        out_qdd: Output (nq,); must not alias q or qd.
+    """
+    n = q.shape[0] - 2
+    c2 = np.cos(q[1])
+    s2 = np.sin(q[1])
+    w1 = qd[0]
+    w2 = qd[1]
+    W = w1 + w2  # absolute rotation rate of the forearm root
+
+    # out_qdd[2:] first holds the modal generalized force (G u + J^T F)_delta.
+    for i in range(n):
+        out_qdd[2 + i] = phi0p[i] * u[1]
+    tau0, tau1 = _generalized_contact_force(scalars, q, link, s, phi, force, out_qdd)
+    tau0 += u[0]
+    tau1 += u[1]
+
+    # One pass over the modes: H = h.delta, Hd = h.deltad, E = delta^T N delta,
+    # Ed = 2 deltad^T N delta, hh = h.h, and the modal right-hand side, which (thanks to
+    # M_deltadelta = I) needs nothing from the other modes except (N delta)_k:
+    #   c_k = h_k s2 th1d^2 - (N delta)_k (th1d + th2d)^2.
+    H = Hd = E = Ed = hh = h_rhs = 0.0
+    for k in range(n):
+        dk = q[2 + k]
+        ddk = qd[2 + k]
+        Nd_k = 0.0
+        for j in range(n):
+            Nd_k += N[k, j] * q[2 + j]
+        H += h[k] * dk
+        Hd += h[k] * ddk
+        E += dk * Nd_k
+        Ed += 2.0 * ddk * Nd_k
+        hh += h[k] * h[k]
+        c_k = h[k] * s2 * w1 * w1 - Nd_k * W * W
+        rhs_k = out_qdd[2 + k] - c_k - stiffness[k] * dk - damping[k] * ddk
+        out_qdd[2 + k] = rhs_k
+        h_rhs += h[k] * rhs_k
+
+    # Joint Coriolis terms, from Mdot qd - (1/2)[qd^T dM/dq_k qd]_k with P = h3 s2 + H c2:
+    #   c0 = -P th2d (2 th1d + th2d) + W (Ed - 2 s2 Hd),   c1 = P th1d^2 + Ed W.
+    P = scalars[_H3] * s2 + H * c2
+    cor0 = -P * w2 * (2.0 * w1 + w2) + W * (Ed - 2.0 * s2 * Hd)
+    cor1 = P * w1 * w1 + Ed * W
+    rhs0 = tau0 - cor0 - scalars[_JD1] * w1
+    rhs1 = tau1 - cor1 - scalars[_JD2] * w2
+
+    J2t = scalars[_J2T]
+    m01 = J2t + scalars[_H3] * c2 - H * s2 + E
+    m11 = J2t + E
+    m00 = scalars[_J1T] + J2t + 2.0 * scalars[_H3] * c2 - 2.0 * H * s2 + E
+    # Schur complement A - B B^T: only its (0, 0) entry differs from A.
+    s00 = m00 - c2 * c2 * hh
+    r0 = rhs0 - c2 * h_rhs
+    r1 = rhs1
+    det = s00 * m11 - m01 * m01
+    a0 = (m11 * r0 - m01 * r1) / det
+    a1 = (s00 * r1 - m01 * r0) / det
+    out_qdd[0] = a0
+    out_qdd[1] = a1
+    for k in range(n):
+        out_qdd[2 + k] -= h[k] * c2 * a0
+
+
+@nb.njit(cache=True)
+def _rk4_inplace(scalars, h, stiffness, damping, phi0p, N, q, qd, u, link, s, phi, force, dt, work):
+    """One RK4 step of q, qd in place; ``work`` (5, nq) is scratch."""
+    nq = q.shape[0]
+    qs = work[0]  # stage configuration
+    vs = work[1]  # stage velocity (= the stage's dq/dt)
+    acc_q = work[2]  # k1 + 2 k2 + 2 k3 + k4, same summation order as the reference
+    acc_v = work[3]
+    a = work[4]  # stage acceleration
+    half = 0.5 * dt
+
+    accelerations(scalars, h, stiffness, damping, phi0p, N, q, qd, u, link, s, phi, force, a)
+    for i in range(nq):
+        acc_q[i] = qd[i]
+        acc_v[i] = a[i]
+        qs[i] = q[i] + half * qd[i]
+        vs[i] = qd[i] + half * a[i]
+    for stage in range(2):  # stages 2 and 3 have weight 2; stage 3 feeds a full step
+        accelerations(scalars, h, stiffness, damping, phi0p, N, qs, vs, u, link, s, phi, force, a)
+        step = half if stage == 0 else dt
+        for i in range(nq):
+            acc_q[i] += 2.0 * vs[i]
+            acc_v[i] += 2.0 * a[i]
+            qs[i] = q[i] + step * vs[i]  # uses vs of this stage before it is overwritten
+            vs[i] = qd[i] + step * a[i]
+    accelerations(scalars, h, stiffness, damping, phi0p, N, qs, vs, u, link, s, phi, force, a)
+    sixth = dt / 6.0
+    for i in range(nq):
+        q[i] += sixth * (acc_q[i] + vs[i])
+        qd[i] += sixth * (acc_v[i] + a[i])
+
+
+@nb.njit(cache=True)
+def rk4_step(
+    scalars: np.ndarray,
+    h: np.ndarray,
+    stiffness: np.ndarray,
+    damping: np.ndarray,
+    phi0p: np.ndarray,
+    N: np.ndarray,
+    q: np.ndarray,
+    qd: np.ndarray,
+    u: np.ndarray,
+    link: np.ndarray,
+    s: np.ndarray,
+    phi: np.ndarray,
+    force: np.ndarray,
+    dt: float,
+) -> None:
+    """Advance one classical RK4 step of length ``dt``, **in place** on ``q`` and ``qd``.
+
+    Same scheme as :func:`flexarm_gym.integrators.rk4_step`: ``u`` and the contact forces are
+    held over the step; their generalized force J(q)^T F is re-evaluated at every stage.
+
+    Args:
+        scalars: ``KernelModel.scalars``, (7,).
+        h: ``KernelModel.h``, (n,).
+        stiffness: ``KernelModel.stiffness``, (n,).
+        damping: ``KernelModel.damping``, (n,).
+        phi0p: ``KernelModel.phi0p``, (n,).
+        N: ``KernelModel.N``, (n, n).
+        q: Configuration (nq,), overwritten with the one at t + dt.
+        qd: Velocity (nq,), overwritten with the one at t + dt.
+        u: Motor torques (2,) (N m).
+        link: Contact links, (C,) int64: 1, 2, or anything else for an unused slot.
+        s: Contact arc lengths on their links (m), (C,).
+        phi: Forearm mode shapes at the contacts, phi_i(s), (C, n).
+        force: World-frame contact forces (N), (C, 2), held over the step; zero = inactive.
+        dt: Step length (s).
+    """
+    work = np.empty((5, q.shape[0]))
+    _rk4_inplace(scalars, h, stiffness, damping, phi0p, N, q, qd, u, link, s, phi, force, dt, work)
+
+
+@nb.njit(cache=True)
+def rk4_step_batch(
+    scalars: np.ndarray,
+    h: np.ndarray,
+    stiffness: np.ndarray,
+    damping: np.ndarray,
+    phi0p: np.ndarray,
+    N: np.ndarray,
+    q: np.ndarray,
+    qd: np.ndarray,
+    u: np.ndarray,
+    link: np.ndarray,
+    s: np.ndarray,
+    phi: np.ndarray,
+    force: np.ndarray,
+    dt: float,
+) -> None:
+    """Advance N envs by one RK4 step of length ``dt``, **in place** on ``q`` and ``qd``.
+
+    A serial loop over the envs (one core); each env is exactly :func:`rk4_step`.
+
+    Args:
+        scalars: ``KernelModel.scalars``, (7,).
+        h: ``KernelModel.h``, (n,).
+        stiffness: ``KernelModel.stiffness``, (n,).
+        damping: ``KernelModel.damping``, (n,).
+        phi0p: ``KernelModel.phi0p``, (n,).
+        N: ``KernelModel.N``, (n, n).
+        q: Configurations (N, nq), overwritten with those at t + dt.
+        qd: Velocities (N, nq), overwritten with those at t + dt.
+        u: Motor torques (N, 2) (N m).
+        link: Contact links, (N, C) int64: 1, 2, or anything else for an unused slot.
+        s: Contact arc lengths on their links (m), (N, C).
+        phi: Forearm mode shapes at the contacts, phi_i(s), (N, C, n).
+        force: World-frame contact forces (N), (N, C, 2), held over the step; zero = inactive.
+        dt: Step length (s), the same for all envs.
+    """
+    work = np.empty((5, q.shape[1]))
+    for e in range(q.shape[0]):
+        _rk4_inplace(
+            scalars,
+            h,
+            stiffness,
+            damping,
+            phi0p,
+            N,
+            q[e],
+            qd[e],
+            u[e],
+            link[e],
+            s[e],
+            phi[e],
+            force[e],
+            dt,
+            work,
+        )
+
+
+@nb.njit(cache=True)
+def _momentum_terms(scalars, h, N, q, qd, beta, p):
+    """Write S^T qd into ``beta`` and M qd into ``p`` (either may be an empty array)."""
+    n = q.shape[0] - 2
+    c2 = np.cos(q[1])
+    s2 = np.sin(q[1])
+    w1 = qd[0]
+    w2 = qd[1]
+    W = w1 + w2
+    want_beta = beta.shape[0] > 0
+    want_p = p.shape[0] > 0
+    H = Hd = E = 0.0
+    for k in range(n):
+        Nd_k = 0.0
+        for j in range(n):
+            Nd_k += N[k, j] * q[2 + j]
+        H += h[k] * q[2 + k]
+        Hd += h[k] * qd[2 + k]
+        E += q[2 + k] * Nd_k
+        if want_beta:
+            # (1/2) qd^T dM/ddelta_k qd
+            beta[2 + k] = -h[k] * s2 * w1 * W + Nd_k * W * W
+        if want_p:
+            p[2 + k] = h[k] * c2 * w1 + qd[2 + k]
+    if want_beta:
+        beta[0] = 0.0  # M does not depend on theta1
+        beta[1] = -w1 * ((scalars[_H3] * s2 + H * c2) * W + s2 * Hd)
+    if want_p:
+        J2t = scalars[_J2T]
+        m01 = J2t + scalars[_H3] * c2 - H * s2 + E
+        m00 = scalars[_J1T] + J2t + 2.0 * scalars[_H3] * c2 - 2.0 * H * s2 + E
+        p[0] = m00 * w1 + m01 * w2 + c2 * Hd
+        p[1] = m01 * w1 + (J2t + E) * w2
+
+
+@nb.njit(cache=True)
+def momentum_coriolis_term(
+    scalars: np.ndarray,
+    h: np.ndarray,
+    stiffness: np.ndarray,
+    damping: np.ndarray,
+    phi0p: np.ndarray,
+    N: np.ndarray,
+    q: np.ndarray,
+    qd: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """Write beta = S^T qd = (1/2) [qd^T dM/dq_k qd]_k (the term of the residual (16)).
+
+    Args:
+        scalars: ``KernelModel.scalars``, (7,).
+        h: ``KernelModel.h``, (n,).
+        stiffness: ``KernelModel.stiffness``, (n,).
+        damping: ``KernelModel.damping``, (n,).
+        phi0p: ``KernelModel.phi0p``, (n,).
+        N: ``KernelModel.N``, (n, n).
+        q: Configuration, (nq,).
+        qd: Velocity, (nq,).
+        out: Output (nq,).
+    """
+    _momentum_terms(scalars, h, N, q, qd, out, out[:0])
+
+
+@nb.njit(cache=True)
+def generalized_momentum(
+    scalars: np.ndarray,
+    h: np.ndarray,
+    stiffness: np.ndarray,
+    damping: np.ndarray,
+    phi0p: np.ndarray,
+    N: np.ndarray,
+    q: np.ndarray,
+    qd: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """Write the generalized momentum p = M(q) qd, eq. (13).
+
+    Args:
+        scalars: ``KernelModel.scalars``, (7,).
+        h: ``KernelModel.h``, (n,).
+        stiffness: ``KernelModel.stiffness``, (n,).
+        damping: ``KernelModel.damping``, (n,).
+        phi0p: ``KernelModel.phi0p``, (n,).
+        N: ``KernelModel.N``, (n, n).
+        q: Configuration, (nq,).
+        qd: Velocity, (nq,).
+        out: Output (nq,).
+    """
+    _momentum_terms(scalars, h, N, q, qd, out[:0], out)
+
+
+@nb.njit(cache=True)
+def momentum_coriolis_term_batch(
+    scalars: np.ndarray,
+    h: np.ndarray,
+    stiffness: np.ndarray,
+    damping: np.ndarray,
+    phi0p: np.ndarray,
+    N: np.ndarray,
+    q: np.ndarray,
+    qd: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """Batched :func:`momentum_coriolis_term`: q, qd and out are (N, nq).
+
+    Args:
+        scalars: ``KernelModel.scalars``, (7,).
+        h: ``KernelModel.h``, (n,).
+        stiffness: ``KernelModel.stiffness``, (n,).
+        damping: ``KernelModel.damping``, (n,).
+        phi0p: ``KernelModel.phi0p``, (n,).
+        N: ``KernelModel.N``, (n, n).
+        q: Configurations, (N, nq).
+        qd: Velocities, (N, nq).
+        out: Output (N, nq).
+    """
+    for e in range(q.shape[0]):
+        _momentum_terms(scalars, h, N, q[e], qd[e], out[e], out[e, :0])
+
+
+@nb.njit(cache=True)
+def generalized_momentum_batch(
+    scalars: np.ndarray,
+    h: np.ndarray,
+    stiffness: np.ndarray,
+    damping: np.ndarray,
+    phi0p: np.ndarray,
+    N: np.ndarray,
+    q: np.ndarray,
+    qd: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """Batched :func:`generalized_momentum`: q, qd and out are (N, nq).
+
+    Args:
+        scalars: ``KernelModel.scalars``, (7,).
+        h: ``KernelModel.h``, (n,).
+        stiffness: ``KernelModel.stiffness``, (n,).
+        damping: ``KernelModel.damping``, (n,).
+        phi0p: ``KernelModel.phi0p``, (n,).
+        N: ``KernelModel.N``, (n, n).
+        q: Configurations, (N, nq).
+        qd: Velocities, (N, nq).
+        out: Output (N, nq).
+    """
+    for e in range(q.shape[0]):
+        _momentum_terms(scalars, h, N, q[e], qd[e], out[e, :0], out[e])

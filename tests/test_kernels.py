@@ -1,0 +1,177 @@
+"""The compiled kernels against the reference numpy model and integrator.
+
+Every kernel is called with one argument signature only (read-only packed model, 1-D or
+batched C-contiguous arrays; C and n vary without recompiling), so with numba's cache the
+suite compiles once per kernel on a fresh checkout and not at all afterwards.
+"""
+
+import numpy as np
+import pytest
+
+from flexarm_gym import FlexarmModel
+from flexarm_gym import kernels as K
+from flexarm_gym.integrators import generalized_force, rk4_step
+
+MODELS = {
+    "published": FlexarmModel(),
+    "physical": FlexarmModel.from_beam(n_modes=4, payload_mass=0.1, payload_inertia=2e-4),
+    "exact": FlexarmModel.from_beam(n_modes=3, exact_kinetic_energy=True),
+}
+PACKED = {name: K.pack_model(model) for name, model in MODELS.items()}
+DT = 1e-3
+
+
+@pytest.fixture(params=list(MODELS))
+def name(request):
+    return request.param
+
+
+def random_state(model, rng):
+    q = rng.uniform(-np.pi, np.pi, model.nq)
+    q[2:] = rng.normal(0.0, 0.02, model.n_modes)
+    qd = rng.normal(0.0, 2.0, model.nq)
+    return q, qd
+
+
+def contact_sets(model, rng):
+    """0, 1 and 2 contacts: upper link, interior forearm point, tip, and pairs of them."""
+
+    def force():
+        return rng.normal(0.0, 5.0, 2)
+
+    upper = (1, 0.6 * model.l1, force())
+    interior = (2, 0.37 * model.l2, force())
+    tip = (2, model.l2, force())
+    return [[], [upper], [interior], [tip], [upper, tip], [interior, tip], [upper, interior]]
+
+
+def assert_close(actual, expected, rtol=1e-12):
+    """Relative to the largest entry: components can cancel to near zero."""
+    np.testing.assert_allclose(actual, expected, rtol=rtol, atol=rtol * np.abs(expected).max())
+
+
+def test_pack_model(name):
+    model, km = MODELS[name], PACKED[name]
+    assert km.nq == model.nq and km.n_modes == model.n_modes
+    s = km.scalars
+    assert list(s) == [model.l1, model.l2, model.J1t, model.J2t, model.h3, *model.joint_damping]
+    np.testing.assert_array_equal(km.h, model.h)
+    np.testing.assert_array_equal(km.stiffness, np.square(model.omega))
+    np.testing.assert_allclose(km.damping, 2 * np.array(model.zeta) * model.omega, rtol=1e-15)
+    np.testing.assert_array_equal(km.phi0p, model.phi0p)
+    np.testing.assert_array_equal(km.N, model.deflection_mass)
+    assert np.any(km.N != 0) == model.exact_kinetic_energy
+    for arr in km.args:
+        assert arr.dtype == np.float64 and arr.flags.c_contiguous and not arr.flags.writeable
+
+
+def test_accelerations_match_forward_dynamics(name):
+    model, km = MODELS[name], PACKED[name]
+    rng = np.random.default_rng(10)
+    out = np.empty(model.nq)
+    for loads in contact_sets(model, rng):
+        contacts = K.pack_loads(model, loads)
+        for _ in range(10):
+            q, qd = random_state(model, rng)
+            u = rng.normal(0.0, 2.0, 2)
+            K.accelerations(*km.args, q, qd, u, *contacts, out)
+            tau = generalized_force(model, q, u, loads)
+            assert_close(out, model.forward_dynamics(q, qd, tau))
+
+
+def test_padding_and_zero_forces_are_ignored():
+    model, km = MODELS["physical"], PACKED["physical"]
+    rng = np.random.default_rng(11)
+    q, qd = random_state(model, rng)
+    u = np.array([0.3, -0.2])
+    loads = [(2, 0.5, np.array([2.0, -1.0]))]
+    expected = np.empty(model.nq)
+    K.accelerations(*km.args, q, qd, u, *K.pack_loads(model, loads), expected)
+    link, s, phi, force = K.pack_loads(model, loads + [(1, 0.1, np.zeros(2))], slots=4)
+    force[3] = [7.0, 7.0]  # a force in an unused slot (link 0) does nothing
+    out = np.empty(model.nq)
+    K.accelerations(*km.args, q, qd, u, link, s, phi, force, out)
+    np.testing.assert_array_equal(out, expected)
+
+
+def test_rk4_step_matches_reference_integrator(name):
+    model, km = MODELS[name], PACKED[name]
+    rng = np.random.default_rng(12)
+    for loads in contact_sets(model, rng):
+        contacts = K.pack_loads(model, loads)
+        q, qd = random_state(model, rng)
+        u = rng.normal(0.0, 2.0, 2)
+        q_ref, qd_ref = q.copy(), qd.copy()
+        for _ in range(5):
+            q_ref, qd_ref = rk4_step(model, q_ref, qd_ref, u, DT, loads)
+            K.rk4_step(*km.args, q, qd, u, *contacts, DT)  # in place
+            assert_close(q, q_ref)
+            assert_close(qd, qd_ref)
+
+
+def batch_inputs(model, rng, n_envs=17, slots=2):
+    q = np.empty((n_envs, model.nq))
+    qd = np.empty((n_envs, model.nq))
+    u = rng.normal(0.0, 2.0, (n_envs, 2))
+    link = np.empty((n_envs, slots), np.int64)
+    s = np.empty((n_envs, slots))
+    phi = np.empty((n_envs, slots, model.n_modes))
+    force = np.empty((n_envs, slots, 2))
+    sets = contact_sets(model, rng)
+    loads = []
+    for e in range(n_envs):
+        q[e], qd[e] = random_state(model, rng)
+        loads.append(sets[e % len(sets)])
+        link[e], s[e], phi[e], force[e] = K.pack_loads(model, loads[-1], slots)
+    return q, qd, u, (link, s, phi, force), loads
+
+
+def test_batch_matches_single_and_reference(name):
+    model, km = MODELS[name], PACKED[name]
+    rng = np.random.default_rng(13)
+    q, qd, u, contacts, loads = batch_inputs(model, rng)
+    q_single, qd_single = q.copy(), qd.copy()
+    q_ref, qd_ref = q.copy(), qd.copy()
+    for _ in range(3):
+        K.rk4_step_batch(*km.args, q, qd, u, *contacts, DT)
+        for e in range(q.shape[0]):
+            K.rk4_step(*km.args, q_single[e], qd_single[e], u[e], *(c[e] for c in contacts), DT)
+            q_ref[e], qd_ref[e] = rk4_step(model, q_ref[e], qd_ref[e], u[e], DT, loads[e])
+    np.testing.assert_allclose(q, q_single, rtol=1e-15, atol=0)
+    np.testing.assert_allclose(qd, qd_single, rtol=1e-15, atol=0)
+    for e in range(q.shape[0]):
+        assert_close(q[e], q_ref[e])
+        assert_close(qd[e], qd_ref[e])
+
+
+def test_momentum_terms_match_model(name):
+    model, km = MODELS[name], PACKED[name]
+    rng = np.random.default_rng(14)
+    q, qd, *_ = batch_inputs(model, rng)
+    beta = np.empty_like(q)
+    p = np.empty_like(q)
+    K.momentum_coriolis_term_batch(*km.args, q, qd, beta)
+    K.generalized_momentum_batch(*km.args, q, qd, p)
+    assert_close(beta, model.momentum_coriolis_term(q, qd))
+    assert_close(p, model.generalized_momentum(q, qd))
+    out = np.empty(model.nq)
+    for e in range(q.shape[0]):
+        K.momentum_coriolis_term(*km.args, q[e], qd[e], out)
+        np.testing.assert_allclose(out, beta[e], rtol=1e-15, atol=0)
+        K.generalized_momentum(*km.args, q[e], qd[e], out)
+        np.testing.assert_allclose(out, p[e], rtol=1e-15, atol=0)
+
+
+def test_pack_loads_validates():
+    model = MODELS["published"]
+    link, s, phi, force = K.pack_loads(model, [(2, model.l2, [1.0, 2.0])], slots=3)
+    np.testing.assert_array_equal(link, [2, 0, 0])
+    np.testing.assert_allclose(phi[0], model.phil, rtol=1e-12)
+    np.testing.assert_array_equal(force, [[1.0, 2.0], [0.0, 0.0], [0.0, 0.0]])
+    assert link.dtype == np.int64 and phi.shape == (3, 2)
+    with pytest.raises(ValueError, match="slots"):
+        K.pack_loads(model, [(1, 0.1, [0.0, 1.0])] * 2, slots=1)
+    with pytest.raises(ValueError, match="link"):
+        K.pack_loads(model, [(3, 0.1, [0.0, 1.0])])
+    with pytest.raises(ValueError, match="arc length"):
+        K.pack_loads(model, [(1, 0.5, [0.0, 1.0])])
