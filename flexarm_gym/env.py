@@ -26,6 +26,11 @@ DEFAULT_TORQUE_LIMIT = (15.0, 10.0)
 #: Bounds whose crossing ends an episode as terminated (the state has diverged).
 MAX_JOINT_RATE = 50.0  # rad/s, |theta_dot_i|
 MAX_TIP_DEFLECTION = 1.0  # |y_tip| (rad): far outside the small-deflection model's validity
+MAX_JOINT_ANGLE = 100.0  # rad, |theta_i|: the arm has spun away
+
+#: Observations are clipped to [-OBSERVATION_BOUND, OBSERVATION_BOUND] (finite bounds, as the
+#: checkers ask); inside the state bounds above no entry comes near it.
+OBSERVATION_BOUND = 1.0e3
 
 OBSERVATION_MODES = ("full_state", "outputs")
 
@@ -99,8 +104,8 @@ class FlexarmEnv(gym.Env):
 
     ## Observation space
 
-    ``Box(-inf, inf, float32)``. With ``observation_mode="full_state"`` (default, the
-    paper's assumption), size 8 + 2n:
+    ``Box(-1000, 1000, float32)`` (entries are clipped there). With
+    ``observation_mode="full_state"`` (default, the paper's assumption), size 8 + 2n:
 
     ====  =====================================================  =====
     idx   quantity                                               unit
@@ -128,9 +133,9 @@ class FlexarmEnv(gym.Env):
 
     ## Episode end
 
-    Terminated when the state is not finite, a joint rate exceeds 50 rad/s, or |y_tip|
-    exceeds 1 rad. Truncated when the simulated time reaches ``duration`` (default 30 s, the
-    length of the paper's scenarios).
+    Terminated when the state is not finite, a joint rate exceeds 50 rad/s, a joint angle
+    exceeds 100 rad, or |y_tip| exceeds 1 rad. Truncated when the simulated time reaches
+    ``duration`` (default 30 s, the length of the paper's scenarios).
 
     ## Info
 
@@ -220,7 +225,9 @@ class FlexarmEnv(gym.Env):
 
         n = self.model.n_modes
         obs_size = 8 + 2 * n if observation_mode == "full_state" else 9
-        self.observation_space = spaces.Box(-np.inf, np.inf, (obs_size,), np.float32)
+        self.observation_space = spaces.Box(
+            -OBSERVATION_BOUND, OBSERVATION_BOUND, (obs_size,), np.float32
+        )
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
 
         # Episode state, set by reset().
@@ -369,7 +376,6 @@ class FlexarmEnv(gym.Env):
         reward = -(tracking + effort)
         if terminated:
             reward -= self.termination_penalty
-            obs = np.nan_to_num(obs, nan=0.0, posinf=1e6, neginf=-1e6).astype(np.float32)
         truncated = (not terminated) and self._substep >= self._max_substeps
         info = self._info(-tracking, -effort)
         return obs, float(reward), bool(terminated), bool(truncated), info
@@ -403,6 +409,8 @@ class FlexarmEnv(gym.Env):
             return False
         if np.any(np.abs(self._qd[:2]) > MAX_JOINT_RATE):
             return False
+        if np.any(np.abs(self._q[:2]) > MAX_JOINT_ANGLE):
+            return False
         return abs(float(self.model.tip_deflection(self._q))) <= MAX_TIP_DEFLECTION
 
     def _measure(self) -> None:
@@ -427,7 +435,10 @@ class FlexarmEnv(gym.Env):
             tail = [self._q[2:], self._qd[2:]]
         else:
             tail = [m[4:5]]
-        return np.concatenate(head + tail).astype(np.float32)
+        obs = np.concatenate(head + tail)
+        with np.errstate(invalid="ignore"):
+            obs = np.clip(np.nan_to_num(obs, nan=0.0), -OBSERVATION_BOUND, OBSERVATION_BOUND)
+        return obs.astype(np.float32)
 
     def _info(self, reward_tracking: float, reward_effort: float) -> dict[str, Any]:
         ref, _ = self.reference(self.time)
