@@ -164,44 +164,183 @@ def pack_loads(
 
 
 # ---------------------------------------------------------------------------- compiled core
+#
+# Why rows of 2-D arrays: numba reference-counts every array view it creates (q[e], work[0])
+# and every array passed to a function it does not inline, with an atomic increment and
+# decrement each. With ~15 arrays per derivative evaluation that was a third of the run
+# time, so the private kernels below take whole arrays plus a row index, and the public
+# single-env kernels view their 1-D arguments as batches of one (once per call).
 
 
-@nb.njit(cache=True)
-def _generalized_contact_force(scalars, q, link, s, phi, force, out):
-    """Add sum_c J_c(q)^T F_c to ``out`` (nq,) (out[2:] for the modes) and return tau0, tau1."""
-    n = q.shape[0] - 2
-    tau0 = 0.0
-    tau1 = 0.0
+@nb.njit(cache=True, inline="always")
+def _accel_row(
+    scalars, h, stiffness, damping, phi0p, N, Q, iq, V, iv, u0, u1, link, s, phi, force, e,
+    out, io,
+):  # fmt: skip
+    """Write the qdd of Q[iq], V[iv] and env e's contacts into out[io]."""
+    n = Q.shape[1] - 2
+    th1 = Q[iq, 0]
+    th2 = Q[iq, 1]
+    c2 = np.cos(th2)
+    s2 = np.sin(th2)
+    w1 = V[iv, 0]
+    w2 = V[iv, 1]
+    W = w1 + w2  # absolute rotation rate of the forearm root
+
+    # Generalized force G u + sum J^T F; its modal part is accumulated in out[io, 2:].
+    tau0 = u0
+    tau1 = u1
+    for i in range(n):
+        out[io, 2 + i] = phi0p[i] * u1
     have_trig = False
     s1 = c1 = sa = ca = 0.0
-    for c in range(link.shape[0]):
-        fx = force[c, 0]
-        fy = force[c, 1]
-        if (fx == 0.0 and fy == 0.0) or (link[c] != 1 and link[c] != 2):
+    for c in range(link.shape[1]):
+        fx = force[e, c, 0]
+        fy = force[e, c, 1]
+        lk = link[e, c]
+        if (fx == 0.0 and fy == 0.0) or (lk != 1 and lk != 2):
             continue
         if not have_trig:
-            # Only when a contact is active: most steps of most envs have none.
-            th1 = q[0]
-            a = th1 + q[1]
+            # Only with an active contact: most steps of most envs have none.
             s1 = np.sin(th1)
             c1 = np.cos(th1)
-            sa = np.sin(a)
-            ca = np.cos(a)
+            sa = np.sin(th1 + th2)
+            ca = np.cos(th1 + th2)
             have_trig = True
-        if link[c] == 1:
-            tau0 += s[c] * (-s1 * fx + c1 * fy)
+        if lk == 1:
+            tau0 += s[e, c] * (-s1 * fx + c1 * fy)
             continue
-        w = 0.0
+        w = 0.0  # forearm deflection at the contact
         for i in range(n):
-            w += phi[c, i] * q[2 + i]
-        sc = s[c]
+            w += phi[e, c, i] * Q[iq, 2 + i]
+        sc = s[e, c]
         g1 = (-sc * sa - w * ca) * fx + (sc * ca - w * sa) * fy
         tau1 += g1
         tau0 += g1 + scalars[_L1] * (-s1 * fx + c1 * fy)
-        normal = -sa * fx + ca * fy  # force across the deflected forearm
+        normal = -sa * fx + ca * fy  # force across the forearm
         for i in range(n):
-            out[2 + i] += phi[c, i] * normal
-    return tau0, tau1
+            out[io, 2 + i] += phi[e, c, i] * normal
+
+    # One pass over the modes: H = h.delta, Hd = h.deltad, E = delta^T N delta,
+    # Ed = 2 deltad^T N delta, hh = h.h, and the modal right-hand side, which (thanks to
+    # M_deltadelta = I) needs nothing from the other modes except (N delta)_k:
+    #   c_k = h_k s2 th1d^2 - (N delta)_k (th1d + th2d)^2.
+    H = Hd = E = Ed = hh = h_rhs = 0.0
+    for k in range(n):
+        dk = Q[iq, 2 + k]
+        ddk = V[iv, 2 + k]
+        Nd_k = 0.0
+        for j in range(n):
+            Nd_k += N[k, j] * Q[iq, 2 + j]
+        H += h[k] * dk
+        Hd += h[k] * ddk
+        E += dk * Nd_k
+        Ed += 2.0 * ddk * Nd_k
+        hh += h[k] * h[k]
+        c_k = h[k] * s2 * w1 * w1 - Nd_k * W * W
+        rhs_k = out[io, 2 + k] - c_k - stiffness[k] * dk - damping[k] * ddk
+        out[io, 2 + k] = rhs_k
+        h_rhs += h[k] * rhs_k
+
+    # Joint Coriolis terms, from Mdot qd - (1/2)[qd^T dM/dq_k qd]_k with P = h3 s2 + H c2:
+    #   c0 = -P th2d (2 th1d + th2d) + W (Ed - 2 s2 Hd),   c1 = P th1d^2 + Ed W.
+    P = scalars[_H3] * s2 + H * c2
+    cor0 = -P * w2 * (2.0 * w1 + w2) + W * (Ed - 2.0 * s2 * Hd)
+    cor1 = P * w1 * w1 + Ed * W
+    rhs0 = tau0 - cor0 - scalars[_JD1] * w1
+    rhs1 = tau1 - cor1 - scalars[_JD2] * w2
+
+    J2t = scalars[_J2T]
+    m01 = J2t + scalars[_H3] * c2 - H * s2 + E
+    m11 = J2t + E
+    m00 = scalars[_J1T] + J2t + 2.0 * scalars[_H3] * c2 - 2.0 * H * s2 + E
+    # Schur complement A - B B^T: only its (0, 0) entry differs from A.
+    s00 = m00 - c2 * c2 * hh
+    r0 = rhs0 - c2 * h_rhs
+    det = s00 * m11 - m01 * m01
+    a0 = (m11 * r0 - m01 * rhs1) / det
+    a1 = (s00 * rhs1 - m01 * r0) / det
+    out[io, 0] = a0
+    out[io, 1] = a1
+    for k in range(n):
+        out[io, 2 + k] -= h[k] * c2 * a0
+
+
+@nb.njit(cache=True, inline="always")
+def _rk4_row(scalars, h, stiffness, damping, phi0p, N, Q, V, U, link, s, phi, force, e, dt, work):
+    """One RK4 step of Q[e], V[e] in place; ``work`` (5, nq) is scratch."""
+    nq = Q.shape[1]
+    # Rows of work: 0 stage configuration, 1 stage velocity (= the stage's dq/dt),
+    # 2 and 3 the sums k1 + 2 k2 + 2 k3 (+ k4) in the reference's order, 4 stage acceleration.
+    u0 = U[e, 0]
+    u1 = U[e, 1]
+    half = 0.5 * dt
+    _accel_row(
+        scalars, h, stiffness, damping, phi0p, N, Q, e, V, e, u0, u1, link, s, phi, force, e,
+        work, 4,
+    )  # fmt: skip
+    for i in range(nq):
+        work[2, i] = V[e, i]
+        work[3, i] = work[4, i]
+        work[0, i] = Q[e, i] + half * V[e, i]
+        work[1, i] = V[e, i] + half * work[4, i]
+    for stage in range(2):  # stages 2 and 3 have weight 2; stage 3 feeds a full step
+        _accel_row(
+            scalars, h, stiffness, damping, phi0p, N, work, 0, work, 1, u0, u1, link, s, phi,
+            force, e, work, 4,
+        )  # fmt: skip
+        step = half if stage == 0 else dt
+        for i in range(nq):
+            work[2, i] += 2.0 * work[1, i]
+            work[3, i] += 2.0 * work[4, i]
+            work[0, i] = Q[e, i] + step * work[1, i]  # this stage's velocity, then overwrite it
+            work[1, i] = V[e, i] + step * work[4, i]
+    _accel_row(
+        scalars, h, stiffness, damping, phi0p, N, work, 0, work, 1, u0, u1, link, s, phi, force,
+        e, work, 4,
+    )  # fmt: skip
+    sixth = dt / 6.0
+    for i in range(nq):
+        Q[e, i] += sixth * (work[2, i] + work[1, i])
+        V[e, i] += sixth * (work[3, i] + work[4, i])
+
+
+@nb.njit(cache=True, inline="always")
+def _momentum_row(scalars, h, N, Q, V, e, beta, p):
+    """S^T qd into beta[e] and M qd into p[e]; either may have no rows (then skipped)."""
+    n = Q.shape[1] - 2
+    c2 = np.cos(Q[e, 1])
+    s2 = np.sin(Q[e, 1])
+    w1 = V[e, 0]
+    w2 = V[e, 1]
+    W = w1 + w2
+    want_beta = beta.shape[0] > 0
+    want_p = p.shape[0] > 0
+    H = Hd = E = 0.0
+    for k in range(n):
+        Nd_k = 0.0
+        for j in range(n):
+            Nd_k += N[k, j] * Q[e, 2 + j]
+        H += h[k] * Q[e, 2 + k]
+        Hd += h[k] * V[e, 2 + k]
+        E += Q[e, 2 + k] * Nd_k
+        if want_beta:
+            # (1/2) qd^T dM/ddelta_k qd
+            beta[e, 2 + k] = -h[k] * s2 * w1 * W + Nd_k * W * W
+        if want_p:
+            p[e, 2 + k] = h[k] * c2 * w1 + V[e, 2 + k]
+    if want_beta:
+        beta[e, 0] = 0.0  # M does not depend on theta1
+        beta[e, 1] = -w1 * ((scalars[_H3] * s2 + H * c2) * W + s2 * Hd)
+    if want_p:
+        J2t = scalars[_J2T]
+        m01 = J2t + scalars[_H3] * c2 - H * s2 + E
+        m00 = scalars[_J1T] + J2t + 2.0 * scalars[_H3] * c2 - 2.0 * H * s2 + E
+        p[e, 0] = m00 * w1 + m01 * w2 + c2 * Hd
+        p[e, 1] = m01 * w1 + (J2t + E) * w2
+
+
+# ---------------------------------------------------------------------------- public kernels
 
 
 @nb.njit(cache=True)
@@ -221,7 +360,7 @@ def accelerations(
     force: np.ndarray,
     out_qdd: np.ndarray,
 ) -> None:
-    """Write qdd = M^-1 (G u + sum J^T F - c - K q - D qd) into ``out_qdd`` (nq,).
+    """Write qdd = M^-1 (G u + sum J^T F - c - K q - D qd) into ``out_qdd``.
 
     Args:
         scalars: ``KernelModel.scalars``, (7,).
@@ -239,96 +378,13 @@ def accelerations(
         force: World-frame contact forces (N), (C, 2), held over the step; zero = inactive.
         out_qdd: Output (nq,); must not alias q or qd.
     """
-    n = q.shape[0] - 2
-    c2 = np.cos(q[1])
-    s2 = np.sin(q[1])
-    w1 = qd[0]
-    w2 = qd[1]
-    W = w1 + w2  # absolute rotation rate of the forearm root
-
-    # out_qdd[2:] first holds the modal generalized force (G u + J^T F)_delta.
-    for i in range(n):
-        out_qdd[2 + i] = phi0p[i] * u[1]
-    tau0, tau1 = _generalized_contact_force(scalars, q, link, s, phi, force, out_qdd)
-    tau0 += u[0]
-    tau1 += u[1]
-
-    # One pass over the modes: H = h.delta, Hd = h.deltad, E = delta^T N delta,
-    # Ed = 2 deltad^T N delta, hh = h.h, and the modal right-hand side, which (thanks to
-    # M_deltadelta = I) needs nothing from the other modes except (N delta)_k:
-    #   c_k = h_k s2 th1d^2 - (N delta)_k (th1d + th2d)^2.
-    H = Hd = E = Ed = hh = h_rhs = 0.0
-    for k in range(n):
-        dk = q[2 + k]
-        ddk = qd[2 + k]
-        Nd_k = 0.0
-        for j in range(n):
-            Nd_k += N[k, j] * q[2 + j]
-        H += h[k] * dk
-        Hd += h[k] * ddk
-        E += dk * Nd_k
-        Ed += 2.0 * ddk * Nd_k
-        hh += h[k] * h[k]
-        c_k = h[k] * s2 * w1 * w1 - Nd_k * W * W
-        rhs_k = out_qdd[2 + k] - c_k - stiffness[k] * dk - damping[k] * ddk
-        out_qdd[2 + k] = rhs_k
-        h_rhs += h[k] * rhs_k
-
-    # Joint Coriolis terms, from Mdot qd - (1/2)[qd^T dM/dq_k qd]_k with P = h3 s2 + H c2:
-    #   c0 = -P th2d (2 th1d + th2d) + W (Ed - 2 s2 Hd),   c1 = P th1d^2 + Ed W.
-    P = scalars[_H3] * s2 + H * c2
-    cor0 = -P * w2 * (2.0 * w1 + w2) + W * (Ed - 2.0 * s2 * Hd)
-    cor1 = P * w1 * w1 + Ed * W
-    rhs0 = tau0 - cor0 - scalars[_JD1] * w1
-    rhs1 = tau1 - cor1 - scalars[_JD2] * w2
-
-    J2t = scalars[_J2T]
-    m01 = J2t + scalars[_H3] * c2 - H * s2 + E
-    m11 = J2t + E
-    m00 = scalars[_J1T] + J2t + 2.0 * scalars[_H3] * c2 - 2.0 * H * s2 + E
-    # Schur complement A - B B^T: only its (0, 0) entry differs from A.
-    s00 = m00 - c2 * c2 * hh
-    r0 = rhs0 - c2 * h_rhs
-    r1 = rhs1
-    det = s00 * m11 - m01 * m01
-    a0 = (m11 * r0 - m01 * r1) / det
-    a1 = (s00 * r1 - m01 * r0) / det
-    out_qdd[0] = a0
-    out_qdd[1] = a1
-    for k in range(n):
-        out_qdd[2 + k] -= h[k] * c2 * a0
-
-
-@nb.njit(cache=True)
-def _rk4_inplace(scalars, h, stiffness, damping, phi0p, N, q, qd, u, link, s, phi, force, dt, work):
-    """One RK4 step of q, qd in place; ``work`` (5, nq) is scratch."""
     nq = q.shape[0]
-    qs = work[0]  # stage configuration
-    vs = work[1]  # stage velocity (= the stage's dq/dt)
-    acc_q = work[2]  # k1 + 2 k2 + 2 k3 + k4, same summation order as the reference
-    acc_v = work[3]
-    a = work[4]  # stage acceleration
-    half = 0.5 * dt
-
-    accelerations(scalars, h, stiffness, damping, phi0p, N, q, qd, u, link, s, phi, force, a)
-    for i in range(nq):
-        acc_q[i] = qd[i]
-        acc_v[i] = a[i]
-        qs[i] = q[i] + half * qd[i]
-        vs[i] = qd[i] + half * a[i]
-    for stage in range(2):  # stages 2 and 3 have weight 2; stage 3 feeds a full step
-        accelerations(scalars, h, stiffness, damping, phi0p, N, qs, vs, u, link, s, phi, force, a)
-        step = half if stage == 0 else dt
-        for i in range(nq):
-            acc_q[i] += 2.0 * vs[i]
-            acc_v[i] += 2.0 * a[i]
-            qs[i] = q[i] + step * vs[i]  # uses vs of this stage before it is overwritten
-            vs[i] = qd[i] + step * a[i]
-    accelerations(scalars, h, stiffness, damping, phi0p, N, qs, vs, u, link, s, phi, force, a)
-    sixth = dt / 6.0
-    for i in range(nq):
-        q[i] += sixth * (acc_q[i] + vs[i])
-        qd[i] += sixth * (acc_v[i] + a[i])
+    c = link.shape[0]
+    _accel_row(
+        scalars, h, stiffness, damping, phi0p, N, q.reshape((1, nq)), 0, qd.reshape((1, nq)), 0,
+        u[0], u[1], link.reshape((1, c)), s.reshape((1, c)), phi.reshape((1, c, nq - 2)),
+        force.reshape((1, c, 2)), 0, out_qdd.reshape((1, nq)), 0,
+    )  # fmt: skip
 
 
 @nb.njit(cache=True)
@@ -369,8 +425,13 @@ def rk4_step(
         force: World-frame contact forces (N), (C, 2), held over the step; zero = inactive.
         dt: Step length (s).
     """
-    work = np.empty((5, q.shape[0]))
-    _rk4_inplace(scalars, h, stiffness, damping, phi0p, N, q, qd, u, link, s, phi, force, dt, work)
+    nq = q.shape[0]
+    c = link.shape[0]
+    _rk4_row(
+        scalars, h, stiffness, damping, phi0p, N, q.reshape((1, nq)), qd.reshape((1, nq)),
+        u.reshape((1, 2)), link.reshape((1, c)), s.reshape((1, c)), phi.reshape((1, c, nq - 2)),
+        force.reshape((1, c, 2)), 0, dt, np.empty((5, nq)),
+    )  # fmt: skip
 
 
 @nb.njit(cache=True)
@@ -392,7 +453,7 @@ def rk4_step_batch(
 ) -> None:
     """Advance N envs by one RK4 step of length ``dt``, **in place** on ``q`` and ``qd``.
 
-    A serial loop over the envs (one core); each env is exactly :func:`rk4_step`.
+    A serial loop over the envs (one core); each env gets exactly :func:`rk4_step`.
 
     Args:
         scalars: ``KernelModel.scalars``, (7,).
@@ -412,58 +473,9 @@ def rk4_step_batch(
     """
     work = np.empty((5, q.shape[1]))
     for e in range(q.shape[0]):
-        _rk4_inplace(
-            scalars,
-            h,
-            stiffness,
-            damping,
-            phi0p,
-            N,
-            q[e],
-            qd[e],
-            u[e],
-            link[e],
-            s[e],
-            phi[e],
-            force[e],
-            dt,
-            work,
-        )
-
-
-@nb.njit(cache=True)
-def _momentum_terms(scalars, h, N, q, qd, beta, p):
-    """Write S^T qd into ``beta`` and M qd into ``p`` (either may be an empty array)."""
-    n = q.shape[0] - 2
-    c2 = np.cos(q[1])
-    s2 = np.sin(q[1])
-    w1 = qd[0]
-    w2 = qd[1]
-    W = w1 + w2
-    want_beta = beta.shape[0] > 0
-    want_p = p.shape[0] > 0
-    H = Hd = E = 0.0
-    for k in range(n):
-        Nd_k = 0.0
-        for j in range(n):
-            Nd_k += N[k, j] * q[2 + j]
-        H += h[k] * q[2 + k]
-        Hd += h[k] * qd[2 + k]
-        E += q[2 + k] * Nd_k
-        if want_beta:
-            # (1/2) qd^T dM/ddelta_k qd
-            beta[2 + k] = -h[k] * s2 * w1 * W + Nd_k * W * W
-        if want_p:
-            p[2 + k] = h[k] * c2 * w1 + qd[2 + k]
-    if want_beta:
-        beta[0] = 0.0  # M does not depend on theta1
-        beta[1] = -w1 * ((scalars[_H3] * s2 + H * c2) * W + s2 * Hd)
-    if want_p:
-        J2t = scalars[_J2T]
-        m01 = J2t + scalars[_H3] * c2 - H * s2 + E
-        m00 = scalars[_J1T] + J2t + 2.0 * scalars[_H3] * c2 - 2.0 * H * s2 + E
-        p[0] = m00 * w1 + m01 * w2 + c2 * Hd
-        p[1] = m01 * w1 + (J2t + E) * w2
+        _rk4_row(
+            scalars, h, stiffness, damping, phi0p, N, q, qd, u, link, s, phi, force, e, dt, work
+        )  # fmt: skip
 
 
 @nb.njit(cache=True)
@@ -478,7 +490,7 @@ def momentum_coriolis_term(
     qd: np.ndarray,
     out: np.ndarray,
 ) -> None:
-    """Write beta = S^T qd = (1/2) [qd^T dM/dq_k qd]_k (the term of the residual (16)).
+    """Write beta = S^T qd = (1/2) [qd^T dM/dq_k qd]_k, the term of the residual (16).
 
     Args:
         scalars: ``KernelModel.scalars``, (7,).
@@ -491,7 +503,9 @@ def momentum_coriolis_term(
         qd: Velocity, (nq,).
         out: Output (nq,).
     """
-    _momentum_terms(scalars, h, N, q, qd, out, out[:0])
+    nq = q.shape[0]
+    out2 = out.reshape((1, nq))
+    _momentum_row(scalars, h, N, q.reshape((1, nq)), qd.reshape((1, nq)), 0, out2, out2[:0])
 
 
 @nb.njit(cache=True)
@@ -519,7 +533,9 @@ def generalized_momentum(
         qd: Velocity, (nq,).
         out: Output (nq,).
     """
-    _momentum_terms(scalars, h, N, q, qd, out[:0], out)
+    nq = q.shape[0]
+    out2 = out.reshape((1, nq))
+    _momentum_row(scalars, h, N, q.reshape((1, nq)), qd.reshape((1, nq)), 0, out2[:0], out2)
 
 
 @nb.njit(cache=True)
@@ -534,7 +550,7 @@ def momentum_coriolis_term_batch(
     qd: np.ndarray,
     out: np.ndarray,
 ) -> None:
-    """Batched :func:`momentum_coriolis_term`: q, qd and out are (N, nq).
+    """Batched :func:`momentum_coriolis_term`.
 
     Args:
         scalars: ``KernelModel.scalars``, (7,).
@@ -548,7 +564,7 @@ def momentum_coriolis_term_batch(
         out: Output (N, nq).
     """
     for e in range(q.shape[0]):
-        _momentum_terms(scalars, h, N, q[e], qd[e], out[e], out[e, :0])
+        _momentum_row(scalars, h, N, q, qd, e, out, out[:0])
 
 
 @nb.njit(cache=True)
@@ -563,7 +579,7 @@ def generalized_momentum_batch(
     qd: np.ndarray,
     out: np.ndarray,
 ) -> None:
-    """Batched :func:`generalized_momentum`: q, qd and out are (N, nq).
+    """Batched :func:`generalized_momentum`.
 
     Args:
         scalars: ``KernelModel.scalars``, (7,).
@@ -577,4 +593,4 @@ def generalized_momentum_batch(
         out: Output (N, nq).
     """
     for e in range(q.shape[0]):
-        _momentum_terms(scalars, h, N, q[e], qd[e], out[e, :0], out[e])
+        _momentum_row(scalars, h, N, q, qd, e, out[:0], out)

@@ -1,0 +1,319 @@
+"""Momentum-based residual monitor: detection and isolation of actuator faults and collisions.
+
+The residual of Gaz, Cristofaro, De Luca, eq. (16),
+
+    r(t) = Kr ( p(t) - p(0) - int_0^t (G u + beta + r) dtau ),   beta = S^T qd - K q - D qd,
+
+obeys rdot = Kr (tau_F - r): a first-order filter of the extra generalized force tau_F that
+the model does not explain. For an actuator fault its joint rows converge to the delivered
+minus the commanded torque; for a contact, to the joint rows of J^T F. The monitor knows only
+its nominal model, the measured state and the commanded torque, never the simulator's truth.
+
+It runs at the sensor rate (every physics substep of the env, 1 ms by default) whatever the
+policy's rate, with the sampled form that is exact for a torque held over each sample
+interval of length dt: the momentum mismatch ``m = (p_k+1 - p_k) - G u_k dt - int beta`` and
+``r_k+1 = a r_k + (1 - a) m / dt`` with ``a = exp(-Kr dt)``. In ``int beta`` the Coriolis part
+S^T qd goes by the trapezoid, the damping part exactly (D (q_k+1 - q_k)), the stiffness part
+by Hermite's cubic rule on the measured q and qd.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from flexarm_gym.model import FlexarmModel
+
+#: Labels of the paper's isolation rule, from which joint residuals exceed the threshold.
+ISOLATION_LABELS = {
+    "none": "no residual above threshold",
+    "joint_1": "actuator fault at joint 1, or a collision on link 1",
+    "joint_2": "actuator fault at joint 2 (a collision on link 2 normally raises r1 too)",
+    "joints_1_2": "actuator faults at both joints, or a collision on link 2",
+}
+
+#: Labels of the diagnosis from the complete residual over all 2 + n coordinates.
+DIAGNOSIS_LABELS = {
+    "none": "no residual above threshold",
+    "joint_1": "only the theta1 row: actuator fault at joint 1 or collision on link 1 "
+    "(these two look alike in every row)",
+    "motor_2": "actuator fault at joint 2 (modal rows = phi'(0) times r2)",
+    "joint_1+motor_2": "actuator faults at both joints (or motor 2 and a link-1 collision)",
+    "forearm_contact": "contact on the forearm (modal rows follow phi_i(s)); see contact_estimate",
+}
+
+OBSERVATION_OPTIONS = (None, "residual", "residual_full")
+
+
+class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Attach the momentum residual, detection and isolation to a Flexarm env.
+
+    Info keys added at reset and every step:
+
+    * ``residual`` (2,): the joint residual r_theta of eq. (16) (N m).
+    * ``residual_full`` (2+n,): the complete residual over all coordinates.
+    * ``detected``: some |r_i| >= threshold now (eq. (22)); ``residual_exceeds`` per joint.
+    * ``isolation``: the paper's rule, one of :data:`ISOLATION_LABELS`.
+    * ``first_detection_time``: time (s) of the first sample above threshold, or None;
+      ``joint_detection_times`` (2,): the same per joint (NaN until detected).
+    * ``diagnosis``: from the complete residual, one of :data:`DIAGNOSIS_LABELS`; tells a
+      motor-2 fault from a contact on the forearm, which the joint residual cannot.
+    * ``contact_estimate``: for ``diagnosis == "forearm_contact"``, a dict with ``link`` (2),
+      ``position`` (estimated arc length, m) and ``force`` (least-squares world force, N);
+      None otherwise.
+
+    Detection times have the sensor resolution (``sim_dt``), not the policy's.
+
+    Args:
+        env: A Flexarm env (possibly wrapped) whose ``unwrapped`` exposes ``last_samples``.
+        gain: Kr (1/s), the same for all rows; the residual's time constant is 1/Kr.
+        threshold: r_th of eq. (22) (N m; the paper: 0.01).
+        model: The monitor's nominal model (default: the env's); another model makes a
+            model-mismatch study. It must have the env's number of modes.
+        observation: None, ``"residual"`` (append r_theta to the observation, for fault-aware
+            policies) or ``"residual_full"`` (append the complete residual).
+        contact_grid_step: Arc-length step of the forearm contact search (m).
+        min_contact_position: Contacts closer than this to joint 2 (m) are not told from a
+            motor-2 fault: there the contact's signature tends to the fault's.
+        contact_misfit_ratio: A forearm contact is diagnosed when its fit's relative misfit is
+            below this fraction of the motor-2 fault's.
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        gain: float = 100.0,
+        threshold: float = 0.01,
+        model: FlexarmModel | None = None,
+        observation: str | None = None,
+        contact_grid_step: float = 0.002,
+        min_contact_position: float = 0.05,
+        contact_misfit_ratio: float = 0.5,
+    ) -> None:
+        gym.utils.RecordConstructorArgs.__init__(
+            self,
+            gain=gain,
+            threshold=threshold,
+            model=model,
+            observation=observation,
+            contact_grid_step=contact_grid_step,
+            min_contact_position=min_contact_position,
+            contact_misfit_ratio=contact_misfit_ratio,
+        )
+        gym.Wrapper.__init__(self, env)
+        base = env.unwrapped
+        if not hasattr(base, "last_samples") or not hasattr(base, "sim_dt"):
+            raise ValueError(
+                "ResidualMonitor needs a Flexarm env exposing last_samples and sim_dt, "
+                f"got {type(base).__name__}"
+            )
+        self.model = base.model if model is None else model
+        if not isinstance(self.model, FlexarmModel):
+            raise ValueError(f"model must be a FlexarmModel, got {type(self.model).__name__}")
+        if self.model.nq != base.model.nq:
+            raise ValueError(
+                f"the monitor's model has {self.model.n_modes} modes, the env's "
+                f"{base.model.n_modes}"
+            )
+        self.gain = _positive("gain", gain)
+        self.threshold = _positive("threshold", threshold)
+        if observation not in OBSERVATION_OPTIONS:
+            raise ValueError(
+                f"observation must be one of {OBSERVATION_OPTIONS}, got {observation!r}"
+            )
+        self.observation = observation
+        step = _positive("contact_grid_step", contact_grid_step)
+        s_min = float(min_contact_position)
+        if not (0.0 <= s_min < self.model.l2):
+            raise ValueError(
+                f"min_contact_position must lie in [0, {self.model.l2}) m, "
+                f"got {min_contact_position!r}"
+            )
+        ratio = float(contact_misfit_ratio)
+        if not (0.0 < ratio <= 1.0):
+            raise ValueError(
+                f"contact_misfit_ratio must lie in (0, 1], got {contact_misfit_ratio!r}"
+            )
+        self.contact_misfit_ratio = ratio
+        # Candidate forearm contact points and the signature (s, phi(s)) of a force normal to
+        # the forearm on the rows (theta2, delta): a contact's J^T F up to the small w F_parallel.
+        self._s_grid = np.linspace(
+            s_min, self.model.l2, max(2, int(round((self.model.l2 - s_min) / step)) + 1)
+        )
+        signatures = np.concatenate(
+            [self._s_grid[:, None], self.model.mode_shapes(self._s_grid)], axis=1
+        )
+        self._contact_dirs = signatures / np.linalg.norm(signatures, axis=1, keepdims=True)
+        g2 = self.model.G[1:, 1]
+        self._motor2_dir = g2 / np.linalg.norm(g2)
+
+        if observation is not None:
+            extra = 2 if observation == "residual" else self.model.nq
+            low = np.concatenate([env.observation_space.low, np.full(extra, -1e3, np.float32)])
+            high = np.concatenate([env.observation_space.high, np.full(extra, 1e3, np.float32)])
+            self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self._reset_state()
+
+    # ------------------------------------------------------------------ state
+
+    def _reset_state(self) -> None:
+        self._r = np.zeros(self.model.nq)
+        self._p_last: np.ndarray | None = None
+        self._beta_last: np.ndarray | None = None
+        self._first_detection: float | None = None
+        self._joint_detection = np.full(2, np.nan)
+
+    @property
+    def residual_full(self) -> np.ndarray:
+        """The complete residual now (a copy), (2+n,)."""
+        return self._r.copy()
+
+    # ------------------------------------------------------------------ gymnasium API
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset the env and the residual; p(0) is taken from the first measurement."""
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._reset_state()
+        samples = self.env.unwrapped.last_samples
+        self._p_last = self.model.generalized_momentum(samples.q[-1], samples.qd[-1])
+        self._beta_last = self.model.momentum_coriolis_term(samples.q[-1], samples.qd[-1])
+        return self._observe(obs), self._annotate(info, samples.q[-1])
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """Step the env and update the residual at every sensor sample of the step."""
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        samples = self.env.unwrapped.last_samples
+        self._update(samples)
+        return (
+            self._observe(obs),
+            reward,
+            terminated,
+            truncated,
+            self._annotate(info, samples.q[-1]),
+        )
+
+    # ------------------------------------------------------------------ residual
+
+    def _update(self, samples: Any) -> None:
+        if self._p_last is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        q, qd = samples.q[1:], samples.qd[1:]
+        if len(q) == 0:
+            return
+        dt = np.diff(samples.time)
+        p = self.model.generalized_momentum(q, qd)
+        beta = self.model.momentum_coriolis_term(q, qd)
+        decay = np.exp(-self.gain * dt)
+        generalized_u = samples.u_commanded @ self.model.G.T
+        K, D = self.model.K, self.model.D
+        p_prev, beta_prev = self._p_last, self._beta_last
+        q_prev, qd_prev = samples.q[0], samples.qd[0]
+        for j in range(len(q)):
+            h = dt[j]
+            # int (S^T qd) by the trapezoid; the linear terms more exactly, since q and qd are
+            # both measured: int D qd = D (q1 - q0), and int K q by Hermite's cubic rule
+            # (fourth order), which the 90 rad/s mode needs at 1 ms.
+            q_integral = 0.5 * h * (q_prev + q[j]) + h * h / 12.0 * (qd_prev - qd[j])
+            linear = q_integral @ K.T + (q[j] - q_prev) @ D.T
+            mismatch = (
+                (p[j] - p_prev) - generalized_u[j] * h - 0.5 * (beta[j] + beta_prev) * h + linear
+            )
+            self._r = decay[j] * self._r + (1.0 - decay[j]) * mismatch / h
+            p_prev, beta_prev = p[j], beta[j]
+            q_prev, qd_prev = q[j], qd[j]
+            exceeds = np.abs(self._r[:2]) >= self.threshold
+            if exceeds.any():
+                t = float(samples.time[j + 1])
+                newly = exceeds & np.isnan(self._joint_detection)
+                self._joint_detection[newly] = t
+                if self._first_detection is None:
+                    self._first_detection = t
+        self._p_last, self._beta_last = p_prev, beta_prev
+
+    # ------------------------------------------------------------------ outputs
+
+    def _observe(self, obs: np.ndarray) -> np.ndarray:
+        if self.observation is None:
+            return obs
+        extra = self._r[:2] if self.observation == "residual" else self._r
+        return np.concatenate([obs, np.clip(extra, -1e3, 1e3)]).astype(np.float32)
+
+    def isolate(self, exceeds: np.ndarray) -> str:
+        """The paper's isolation rule for per-joint threshold exceedances (2,) bool."""
+        if exceeds[0] and exceeds[1]:
+            return "joints_1_2"
+        if exceeds[0]:
+            return "joint_1"
+        if exceeds[1]:
+            return "joint_2"
+        return "none"
+
+    def diagnose(
+        self, residual_full: np.ndarray, q: np.ndarray
+    ) -> tuple[str, dict[str, Any] | None]:
+        """Diagnosis from the complete residual at configuration ``q`` (measured).
+
+        The rows (theta2, delta) of a motor-2 fault are proportional to (1, phi'(0)); those of
+        a forearm contact at s, to (s, phi(s)) times the force normal to the forearm. The best
+        fit over s (least misfit) locates the contact; the force then comes from all rows.
+
+        Returns:
+            The label (one of :data:`DIAGNOSIS_LABELS`) and the contact estimate or None.
+        """
+        r = np.asarray(residual_full, dtype=float)
+        if np.max(np.abs(r[:2])) < self.threshold:
+            return "none", None
+        v = r[1:]
+        if np.max(np.abs(v)) < self.threshold:
+            return "joint_1", None
+        norm = np.linalg.norm(v)
+        fault_misfit = _misfit(v, self._motor2_dir, norm)
+        contact_misfits = np.sqrt(np.maximum(0.0, 1.0 - (self._contact_dirs @ v / norm) ** 2))
+        best = int(np.argmin(contact_misfits))
+        if contact_misfits[best] < self.contact_misfit_ratio * fault_misfit:
+            s_hat = float(self._s_grid[best])
+            J = self.model.jacobian(q, 2, s_hat)
+            force, *_ = np.linalg.lstsq(J.T, r, rcond=None)
+            estimate = {"link": 2, "position": s_hat, "force": force}
+            return "forearm_contact", estimate
+        if abs(r[0]) >= self.threshold:
+            return "joint_1+motor_2", None
+        return "motor_2", None
+
+    def _annotate(self, info: dict[str, Any], q_measured: np.ndarray) -> dict[str, Any]:
+        exceeds = np.abs(self._r[:2]) >= self.threshold
+        diagnosis, estimate = self.diagnose(self._r, q_measured)
+        info = dict(info)
+        info.update(
+            residual=self._r[:2].copy(),
+            residual_full=self._r.copy(),
+            detected=bool(exceeds.any()),
+            residual_exceeds=exceeds,
+            isolation=self.isolate(exceeds),
+            first_detection_time=self._first_detection,
+            joint_detection_times=self._joint_detection.copy(),
+            diagnosis=diagnosis,
+            contact_estimate=estimate,
+        )
+        return info
+
+
+def _misfit(v: np.ndarray, direction: np.ndarray, norm: float) -> float:
+    """Relative distance of v from the line spanned by a unit ``direction``."""
+    cos = float(direction @ v) / norm
+    return float(np.sqrt(max(0.0, 1.0 - cos * cos)))
+
+
+def _positive(name: str, value: Any) -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a positive number, got {value!r}") from None
+    if not (np.isfinite(x) and x > 0):
+        raise ValueError(f"{name} must be a positive number, got {value!r}")
+    return x
