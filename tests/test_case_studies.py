@@ -1,0 +1,120 @@
+"""Tests of scripts/case_studies.py (the reproduction of the paper's case studies)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+_SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "case_studies.py"
+
+
+def _load():
+    spec = importlib.util.spec_from_file_location("case_studies", _SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("case_studies", module)
+    spec.loader.exec_module(module)
+    return module
+
+
+cs = _load()
+
+
+@pytest.fixture(scope="module")
+def case1_short():
+    return cs.run_case(1, duration=6.0)
+
+
+def test_run_case_series_shapes(case1_short):
+    s = case1_short
+    T = s["time"].shape[0]
+    assert T == 3001  # reset + 3000 steps of 2 ms
+    assert s["time"][0] == 0.0 and s["time"][-1] == pytest.approx(6.0)
+    for key in ("theta_c", "theta_c_ref", "u_commanded", "u_delivered", "residual"):
+        assert s[key].shape == (T, 2), key
+    assert s["residual_full"].shape[0] == T and s["residual_full"].shape[1] >= 3
+    assert s["tau_ext"].shape == s["residual_full"].shape
+    assert s["y_tip"].shape == (T,)
+    assert s["fault_active"].dtype == bool and s["contact_active"].dtype == bool
+    assert s["isolation"].shape == (T,) and s["diagnosis"].shape == (T,)
+    assert s["contact_position"].dtype == float and np.all(np.isnan(s["contact_position"]))
+    # Fault ground truth: motor 1 from 5 s; delivered 10 % of commanded.
+    after = s["time"] > 5.01
+    assert s["fault_active"][after, 0].all() and not s["fault_active"][:, 1].any()
+    np.testing.assert_allclose(
+        s["u_delivered"][after, 0], 0.1 * s["u_commanded"][after, 0], atol=1e-12
+    )
+
+
+def test_summarize_case_1(case1_short):
+    summary = cs.summarize_case(1, case1_short, 0.01)
+    j1, j2 = summary["detection"]["joint_1"], summary["detection"]["joint_2"]
+    assert 5.0 < j1["time"] <= 5.02
+    assert 0.0 < j1["delay"] <= 0.02
+    assert not j1["false_alarm"]
+    assert j2["time"] is None and j2["delay"] is None and not j2["false_alarm"]
+    assert [d["label"] for d in summary["isolation"]] == ["joint_1"]
+    assert summary["isolation"][0]["first_time"] == pytest.approx(j1["time"])
+    (row,) = summary["tracking"]
+    assert row["joint"] == 1 and row["max_true"] > 0.5
+    assert row["relative_error_percent"] < 10.0
+    assert summary["contacts"] == []
+    json.dumps(summary, allow_nan=False)
+
+
+def test_true_extra_torque_before_fault_is_zero(case1_short):
+    u_f = cs.true_extra_torque(case1_short)
+    before = case1_short["time"] < 5.0
+    assert np.all(u_f[before] == 0.0)
+    # The residual stays far below the threshold before the onset.
+    assert np.max(np.abs(case1_short["residual"][before])) < 1e-3
+
+
+def test_label_sequence():
+    t = np.arange(6) * 0.5
+    labels = np.array(["none", "joint_1", "joint_1", "joints_1_2", "joint_1", "none"])
+    seq = cs._label_sequence(t, labels)
+    assert [d["label"] for d in seq] == ["joint_1", "joints_1_2"]
+    assert seq[0]["first_time"] == 0.5 and seq[0]["total_time"] == pytest.approx(1.5)
+    assert seq[1]["first_time"] == 1.5
+
+
+def test_main_writes_outputs(tmp_path, capsys):
+    out = tmp_path / "cs"
+    assert cs.main(["--cases", "1", "--duration", "6", "--out", str(out), "--jobs", "1"]) == 0
+    for name in ("case1_outputs.png", "case1_torques.png", "case1_residuals.png"):
+        path = out / name
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+        assert path.stat().st_size < 300_000, name
+    table = (out / "case_studies.md").read_text()
+    assert "| 1 |" in table and "joint_1" in table
+    report = json.loads((out / "case_studies.json").read_text())
+    assert report["parameters"]["duration"] == 6.0
+    (case,) = report["cases"]
+    assert case["case"] == 1
+    assert 5.0 < case["detection"]["joint_1"]["time"] <= 5.02
+    assert case["detection"]["joint_2"]["time"] is None
+    assert "Case studies" in capsys.readouterr().out
+
+
+def test_cli_rejects_bad_arguments(tmp_path):
+    with pytest.raises(SystemExit):
+        cs.main(["--cases", "5", "--out", str(tmp_path)])
+    with pytest.raises(SystemExit):
+        cs.main(["--duration", "0", "--out", str(tmp_path)])
+
+
+def test_case_4_first_contact():
+    series = cs.run_case(4, duration=12.5)
+    summary = cs.summarize_case(4, series, 0.01)
+    assert 10.0 < summary["detection"]["joint_1"]["time"] <= 10.02
+    assert summary["detection"]["joint_2"]["time"] is None
+    assert [d["label"] for d in summary["isolation"]] == ["joint_1"]
+    (contact,) = summary["contacts"]
+    assert contact["link"] == 1
+    assert math.isclose(contact["peak_residual"][0], contact["peak_true"][0], rel_tol=0.05)
