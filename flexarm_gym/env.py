@@ -9,15 +9,11 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from flexarm_gym.integrators import contact_generalized_force, rk4_step
+from flexarm_gym.engine import ScenarioSlots, advance
+from flexarm_gym.kernels import pack_model
 from flexarm_gym.model import FlexarmModel
 from flexarm_gym.reference import make_reference
-from flexarm_gym.scenario import (
-    FaultRuntime,
-    Scenario,
-    ScenarioDistribution,
-    paper_case,
-)
+from flexarm_gym.scenario import Scenario, ScenarioDistribution, paper_case
 
 #: Torque limits of the motors (N m). Above what the paper's PD asks in the paper's four
 #: scenarios (about 11 N m on joint 1 after the 90 % fault of case 1, see the README).
@@ -43,12 +39,15 @@ class StepSamples:
     start of the step (the last sample of the previous step), the last the state at its end.
 
     Attributes:
+        first_substep: Index of the physics substep at sample 0 (its time is
+            ``first_substep * sim_dt``).
         time: Sample times (s), (k+1,).
         q: Measured generalized coordinates, (k+1, 2+n).
         qd: Measured generalized velocities, (k+1, 2+n).
         u_commanded: Commanded motor torque held over each substep (N m), (k, 2).
     """
 
+    first_substep: int
     time: np.ndarray
     q: np.ndarray
     qd: np.ndarray
@@ -230,17 +229,31 @@ class FlexarmEnv(gym.Env):
         )
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
 
+        # The compiled engine, run as a batch of one env: the same code as the vector env.
+        self._kernel_model = pack_model(self.model)
+        self._tip_output = np.ascontiguousarray(
+            np.array(self.model.phil) / self.model.l2 - np.array(self.model.phi0p)
+        )
+        self._bounds = np.array([MAX_JOINT_RATE, MAX_JOINT_ANGLE, MAX_TIP_DEFLECTION])
+        nq = self.model.nq
+        self._slots = ScenarioSlots.empty(1, self.model.n_modes, 0, 0)
+        self._active = np.ones(1, dtype=np.bool_)
+        self._substeps = np.zeros(1, dtype=np.int64)
+        self._Q = np.zeros((1, nq))
+        self._V = np.zeros((1, nq))
+        self._n_done = np.zeros(1, dtype=np.int64)
+        self._u_del = np.zeros((1, 2))
+        self._fault_flags = np.zeros((1, 2), dtype=np.bool_)
+        self._contact_flags = np.zeros((1, 2), dtype=np.bool_)
+        self._tau = np.zeros((1, nq))
+        self._terminated = np.zeros(1, dtype=np.bool_)
+        self._U = np.zeros((1, 2))
+        self._saved = np.zeros((1, 2, nq))
+        self._force = np.zeros((1, 0, 2))
+
         # Episode state, set by reset().
         self.scenario: Scenario = Scenario()
-        self._faults = FaultRuntime(self.scenario)
-        self._substep = 0
-        self._q = np.zeros(self.model.nq)
-        self._qd = np.zeros(self.model.nq)
         self._u_commanded = np.zeros(2)
-        self._u_delivered = np.zeros(2)
-        self._tau_ext = np.zeros(self.model.nq)
-        self._fault_active = np.zeros(2, dtype=bool)
-        self._contact_active = np.zeros(2, dtype=bool)
         self._measurement = np.zeros(5)
         self.last_samples: StepSamples | None = None
 
@@ -254,17 +267,17 @@ class FlexarmEnv(gym.Env):
     @property
     def time(self) -> float:
         """Simulated time (s)."""
-        return self._substep * self.sim_dt
+        return int(self._substeps[0]) * self.sim_dt
 
     @property
     def q(self) -> np.ndarray:
         """True generalized coordinates (a copy)."""
-        return self._q.copy()
+        return self._Q[0].copy()
 
     @property
     def qd(self) -> np.ndarray:
         """True generalized velocities (a copy)."""
-        return self._qd.copy()
+        return self._V[0].copy()
 
     # ------------------------------------------------------------------ gymnasium API
 
@@ -298,26 +311,30 @@ class FlexarmEnv(gym.Env):
         scenario.validate_for_arm((self.model.l1, self.model.l2))
 
         self.scenario = scenario
-        self._faults = FaultRuntime(scenario)
-        self._substep = 0
+        self._slots.write(0, scenario, self.model)
+        self._force = np.zeros((1, self._slots.contact_int.shape[1], 2))
+        self._substeps[0] = 0
+        nq = self.model.nq
         if initial is not None:
-            self._q, self._qd = initial[: self.model.nq].copy(), initial[self.model.nq :].copy()
+            self._Q[0], self._V[0] = initial[:nq], initial[nq:]
         else:
-            ref, ref_rate = self.reference(0.0)
-            self._q = np.zeros(self.model.nq)
-            self._qd = np.zeros(self.model.nq)
+            ref, _ = self.reference(0.0)
+            self._Q[0] = 0.0
+            self._V[0] = 0.0
             # At rest and undeflected on the reference: theta = theta_c when delta = 0.
-            self._q[:2] = ref
+            self._Q[0, :2] = ref
             if self.initial_state_noise > 0:
-                self._q[:2] += self.np_random.normal(0.0, self.initial_state_noise, 2)
+                self._Q[0, :2] += self.np_random.normal(0.0, self.initial_state_noise, 2)
         self._u_commanded = np.zeros(2)
-        self._u_delivered = np.zeros(2)
-        self._tau_ext = np.zeros(self.model.nq)
-        self._update_ground_truth(0.0)
+        self._u_del[:] = 0.0
+        self._tau[:] = 0.0
+        self._fault_flags[0] = self.scenario.fault_active(0.0)
+        self._contact_flags[0] = self.scenario.contact_active(0.0)
         self.last_samples = StepSamples(
+            first_substep=0,
             time=np.zeros(1),
-            q=self._q[None].copy(),
-            qd=self._qd[None].copy(),
+            q=self._Q.copy(),
+            qd=self._V.copy(),
             u_commanded=np.zeros((0, 2)),
         )
         self._measure()
@@ -336,37 +353,28 @@ class FlexarmEnv(gym.Env):
             raise gym.error.ResetNeeded("call reset() before step()")
         a = np.clip(a, -1.0, 1.0)
         u_commanded = a * self.torque_limit
-        steps = min(self.action_repeat, self._max_substeps - self._substep)
-        steps = max(steps, 1)
-        times = np.empty(steps + 1)
-        q_samples = np.empty((steps + 1, self.model.nq))
-        qd_samples = np.empty((steps + 1, self.model.nq))
-        times[0] = self.time
-        q_samples[0], qd_samples[0] = self._q, self._qd
-        terminated = False
-        for j in range(steps):
-            t = self.time
-            u_delivered = np.clip(
-                self._faults.delivered_torque(t, u_commanded), -self.torque_limit, self.torque_limit
-            )
-            loads = self.scenario.contact_loads(t)
-            self._q, self._qd = rk4_step(
-                self.model, self._q, self._qd, u_delivered, self.sim_dt, loads
-            )
-            self._substep += 1
-            times[j + 1] = self.time
-            q_samples[j + 1], qd_samples[j + 1] = self._q, self._qd
-            self._u_delivered = u_delivered
-            self._tau_ext = contact_generalized_force(self.model, self._q, loads)
-            self._update_ground_truth(t)
-            if not self._state_within_bounds():
-                terminated = True
-                times = times[: j + 2]
-                q_samples, qd_samples = q_samples[: j + 2], qd_samples[: j + 2]
-                break
+        first = int(self._substeps[0])
+        steps = max(1, min(self.action_repeat, self._max_substeps - first))
+        nq = self.model.nq
+        # Fresh sample arrays every step: last_samples must not change under its reader.
+        samples_q = np.empty((1, steps + 1, nq))
+        samples_qd = np.empty((1, steps + 1, nq))
+        advance(
+            *self._kernel_model.args, self._tip_output, self.torque_limit, self._bounds,
+            self.sim_dt, steps, self._active, self._substeps, self._Q, self._V,
+            u_commanded[None], *self._slots.arrays(), samples_q, samples_qd, self._n_done,
+            self._u_del, self._fault_flags, self._contact_flags, self._tau, self._terminated,
+            self._U, self._force, self._saved,
+        )  # fmt: skip
+        terminated = bool(self._terminated[0])
+        done = int(self._n_done[0])
         self._u_commanded = u_commanded
         self.last_samples = StepSamples(
-            times, q_samples, qd_samples, np.repeat(u_commanded[None], len(times) - 1, axis=0)
+            first_substep=first,
+            time=(first + np.arange(done + 1)) * self.sim_dt,
+            q=samples_q[0, : done + 1],
+            qd=samples_qd[0, : done + 1],
+            u_commanded=np.repeat(u_commanded[None], done, axis=0),
         )
         self._measure()
         obs = self._observation()
@@ -376,7 +384,7 @@ class FlexarmEnv(gym.Env):
         reward = -(tracking + effort)
         if terminated:
             reward -= self.termination_penalty
-        truncated = (not terminated) and self._substep >= self._max_substeps
+        truncated = (not terminated) and int(self._substeps[0]) >= self._max_substeps
         info = self._info(-tracking, -effort)
         return obs, float(reward), bool(terminated), bool(truncated), info
 
@@ -389,10 +397,10 @@ class FlexarmEnv(gym.Env):
         ref, _ = self.reference(self.time)
         return render_arm(
             self.model,
-            self._q,
+            self._Q[0],
             reference_angles=ref,
             contacts=self.scenario.contact_loads(max(self.time - self.sim_dt, 0.0)),
-            faulty_joints=self._fault_active,
+            faulty_joints=self._fault_flags[0],
             deflection_gain=self.render_deflection_gain,
             time=self.time,
             duration=self.duration,
@@ -400,27 +408,15 @@ class FlexarmEnv(gym.Env):
 
     # ------------------------------------------------------------------ internals
 
-    def _update_ground_truth(self, t: float) -> None:
-        self._fault_active = np.asarray(self.scenario.fault_active(t), dtype=bool)
-        self._contact_active = np.asarray(self.scenario.contact_active(t), dtype=bool)
-
-    def _state_within_bounds(self) -> bool:
-        if not (np.all(np.isfinite(self._q)) and np.all(np.isfinite(self._qd))):
-            return False
-        if np.any(np.abs(self._qd[:2]) > MAX_JOINT_RATE):
-            return False
-        if np.any(np.abs(self._q[:2]) > MAX_JOINT_ANGLE):
-            return False
-        return abs(float(self.model.tip_deflection(self._q))) <= MAX_TIP_DEFLECTION
-
     def _measure(self) -> None:
         """Sensor readings (theta_c (2), theta_c_rate (2), y_tip) at the current time."""
+        q, qd = self._Q[0], self._V[0]
         with np.errstate(all="ignore"):
             m = np.concatenate(
                 [
-                    self.model.clamped_angles(self._q),
-                    self.model.clamped_rates(self._qd),
-                    [self.model.tip_deflection(self._q)],
+                    self.model.clamped_angles(q),
+                    self.model.clamped_rates(qd),
+                    [self.model.tip_deflection(q)],
                 ]
             )
         if self.observation_mode == "outputs" and self.sensor_noise is not None:
@@ -432,7 +428,7 @@ class FlexarmEnv(gym.Env):
         m = self._measurement
         head = [ref - m[:2], ref_rate - m[2:4], ref, ref_rate]
         if self.observation_mode == "full_state":
-            tail = [self._q[2:], self._qd[2:]]
+            tail = [self._Q[0, 2:], self._V[0, 2:]]
         else:
             tail = [m[4:5]]
         obs = np.concatenate(head + tail)
@@ -442,18 +438,19 @@ class FlexarmEnv(gym.Env):
 
     def _info(self, reward_tracking: float, reward_effort: float) -> dict[str, Any]:
         ref, _ = self.reference(self.time)
+        q = self._Q[0]
         return {
             "time": self.time,
-            "q": self._q.copy(),
-            "qd": self._qd.copy(),
-            "theta_c": self.model.clamped_angles(self._q),
+            "q": q.copy(),
+            "qd": self._V[0].copy(),
+            "theta_c": self.model.clamped_angles(q),
             "theta_c_ref": np.asarray(ref, dtype=float).copy(),
-            "y_tip": float(self.model.tip_deflection(self._q)),
+            "y_tip": float(self.model.tip_deflection(q)),
             "u_commanded": self._u_commanded.copy(),
-            "u_delivered": self._u_delivered.copy(),
-            "tau_ext": self._tau_ext.copy(),
-            "fault_active": self._fault_active.copy(),
-            "contact_active": self._contact_active.copy(),
+            "u_delivered": self._u_del[0].copy(),
+            "tau_ext": self._tau[0].copy(),
+            "fault_active": self._fault_flags[0].copy(),
+            "contact_active": self._contact_flags[0].copy(),
             "reward_tracking": reward_tracking,
             "reward_effort": reward_effort,
             "scenario": self.scenario.name,

@@ -29,6 +29,12 @@ Arrays must be float64 (int64 for ``link``) and C-contiguous: other dtypes or la
 numba compile another specialization (slow, once per process without cache) rather than fail.
 Shapes are not checked inside the kernels (there is no bounds checking in compiled code);
 :func:`pack_loads` builds consistent contact arrays.
+
+Speed (published model, one core of the 2-core dev machine): ``rk4_step_batch`` about 4M
+env-steps/s from N = 64 up (one libm sincos per stage is a third of it); a single
+``rk4_step`` call from Python about 1.3 us, of which about 1 us is numba's dispatch of the 14
+arguments, so the single env should call it with preallocated arrays and nothing else in
+the way.
 """
 
 from __future__ import annotations
@@ -165,179 +171,191 @@ def pack_loads(
 
 # ---------------------------------------------------------------------------- compiled core
 #
-# Why rows of 2-D arrays: numba reference-counts every array view it creates (q[e], work[0])
-# and every array passed to a function it does not inline, with an atomic increment and
-# decrement each. With ~15 arrays per derivative evaluation that was a third of the run
-# time, so the private kernels below take whole arrays plus a row index, and the public
-# single-env kernels view their 1-D arguments as batches of one (once per call).
+# Why one flat loop per kernel rather than small composable functions: numba reference-counts
+# every array view it creates (q[e], work[0]) and every array handed to another function,
+# even an inlined one, with an atomic increment and decrement each. At ~15 arrays per
+# derivative evaluation that cost a third of the run time, so the private kernels below
+# loop over all rows of whole arrays with no calls and no views inside; they are inlined
+# into the public kernels, and the single-env ones view their 1-D arguments as a batch of
+# one (``q[None]``, cheaper than reshape), so the reference counting happens once per call.
 
 
 @nb.njit(cache=True, inline="always")
-def _accel_row(
-    scalars, h, stiffness, damping, phi0p, N, Q, iq, V, iv, u0, u1, link, s, phi, force, e,
-    out, io,
-):  # fmt: skip
-    """Write the qdd of Q[iq], V[iv] and env e's contacts into out[io]."""
-    n = Q.shape[1] - 2
-    th1 = Q[iq, 0]
-    th2 = Q[iq, 1]
-    c2 = np.cos(th2)
-    s2 = np.sin(th2)
-    w1 = V[iv, 0]
-    w2 = V[iv, 1]
-    W = w1 + w2  # absolute rotation rate of the forearm root
+def _integrate(
+    scalars, h, stiffness, damping, phi0p, N, Q, V, U, link, s, phi, force, dt, work, rk4
+):
+    """One RK4 step of every row of Q, V in place; with ``rk4`` False, qdd into work[4].
 
-    # Generalized force G u + sum J^T F; its modal part is accumulated in out[io, 2:].
-    tau0 = u0
-    tau1 = u1
-    for i in range(n):
-        out[io, 2 + i] = phi0p[i] * u1
-    have_trig = False
-    s1 = c1 = sa = ca = 0.0
-    for c in range(link.shape[1]):
-        fx = force[e, c, 0]
-        fy = force[e, c, 1]
-        lk = link[e, c]
-        if (fx == 0.0 and fy == 0.0) or (lk != 1 and lk != 2):
-            continue
-        if not have_trig:
-            # Only with an active contact: most steps of most envs have none.
-            s1 = np.sin(th1)
-            c1 = np.cos(th1)
-            sa = np.sin(th1 + th2)
-            ca = np.cos(th1 + th2)
-            have_trig = True
-        if lk == 1:
-            tau0 += s[e, c] * (-s1 * fx + c1 * fy)
-            continue
-        w = 0.0  # forearm deflection at the contact
-        for i in range(n):
-            w += phi[e, c, i] * Q[iq, 2 + i]
-        sc = s[e, c]
-        g1 = (-sc * sa - w * ca) * fx + (sc * ca - w * sa) * fy
-        tau1 += g1
-        tau0 += g1 + scalars[_L1] * (-s1 * fx + c1 * fy)
-        normal = -sa * fx + ca * fy  # force across the forearm
-        for i in range(n):
-            out[io, 2 + i] += phi[e, c, i] * normal
-
-    # One pass over the modes: H = h.delta, Hd = h.deltad, E = delta^T N delta,
-    # Ed = 2 deltad^T N delta, hh = h.h, and the modal right-hand side, which (thanks to
-    # M_deltadelta = I) needs nothing from the other modes except (N delta)_k:
-    #   c_k = h_k s2 th1d^2 - (N delta)_k (th1d + th2d)^2.
-    H = Hd = E = Ed = hh = h_rhs = 0.0
-    for k in range(n):
-        dk = Q[iq, 2 + k]
-        ddk = V[iv, 2 + k]
-        Nd_k = 0.0
-        for j in range(n):
-            Nd_k += N[k, j] * Q[iq, 2 + j]
-        H += h[k] * dk
-        Hd += h[k] * ddk
-        E += dk * Nd_k
-        Ed += 2.0 * ddk * Nd_k
-        hh += h[k] * h[k]
-        c_k = h[k] * s2 * w1 * w1 - Nd_k * W * W
-        rhs_k = out[io, 2 + k] - c_k - stiffness[k] * dk - damping[k] * ddk
-        out[io, 2 + k] = rhs_k
-        h_rhs += h[k] * rhs_k
-
-    # Joint Coriolis terms, from Mdot qd - (1/2)[qd^T dM/dq_k qd]_k with P = h3 s2 + H c2:
-    #   c0 = -P th2d (2 th1d + th2d) + W (Ed - 2 s2 Hd),   c1 = P th1d^2 + Ed W.
-    P = scalars[_H3] * s2 + H * c2
-    cor0 = -P * w2 * (2.0 * w1 + w2) + W * (Ed - 2.0 * s2 * Hd)
-    cor1 = P * w1 * w1 + Ed * W
-    rhs0 = tau0 - cor0 - scalars[_JD1] * w1
-    rhs1 = tau1 - cor1 - scalars[_JD2] * w2
-
-    J2t = scalars[_J2T]
-    m01 = J2t + scalars[_H3] * c2 - H * s2 + E
-    m11 = J2t + E
-    m00 = scalars[_J1T] + J2t + 2.0 * scalars[_H3] * c2 - 2.0 * H * s2 + E
-    # Schur complement A - B B^T: only its (0, 0) entry differs from A.
-    s00 = m00 - c2 * c2 * hh
-    r0 = rhs0 - c2 * h_rhs
-    det = s00 * m11 - m01 * m01
-    a0 = (m11 * r0 - m01 * rhs1) / det
-    a1 = (s00 * rhs1 - m01 * r0) / det
-    out[io, 0] = a0
-    out[io, 1] = a1
-    for k in range(n):
-        out[io, 2 + k] -= h[k] * c2 * a0
-
-
-@nb.njit(cache=True, inline="always")
-def _rk4_row(scalars, h, stiffness, damping, phi0p, N, Q, V, U, link, s, phi, force, e, dt, work):
-    """One RK4 step of Q[e], V[e] in place; ``work`` (5, nq) is scratch."""
+    ``work`` (5, nq) is scratch, by row: 0 the stage configuration, 1 the stage velocity (the
+    stage's dq/dt), 2 and 3 the sums k1 + 2 k2 + 2 k3 (+ k4) of dq/dt and qdd, accumulated in
+    the reference's order, and 4 the stage acceleration. Without ``rk4`` Q must have one row.
+    """
+    n_env = Q.shape[0]
     nq = Q.shape[1]
-    # Rows of work: 0 stage configuration, 1 stage velocity (= the stage's dq/dt),
-    # 2 and 3 the sums k1 + 2 k2 + 2 k3 (+ k4) in the reference's order, 4 stage acceleration.
-    u0 = U[e, 0]
-    u1 = U[e, 1]
+    n = nq - 2
     half = 0.5 * dt
-    _accel_row(
-        scalars, h, stiffness, damping, phi0p, N, Q, e, V, e, u0, u1, link, s, phi, force, e,
-        work, 4,
-    )  # fmt: skip
-    for i in range(nq):
-        work[2, i] = V[e, i]
-        work[3, i] = work[4, i]
-        work[0, i] = Q[e, i] + half * V[e, i]
-        work[1, i] = V[e, i] + half * work[4, i]
-    for stage in range(2):  # stages 2 and 3 have weight 2; stage 3 feeds a full step
-        _accel_row(
-            scalars, h, stiffness, damping, phi0p, N, work, 0, work, 1, u0, u1, link, s, phi,
-            force, e, work, 4,
-        )  # fmt: skip
-        step = half if stage == 0 else dt
-        for i in range(nq):
-            work[2, i] += 2.0 * work[1, i]
-            work[3, i] += 2.0 * work[4, i]
-            work[0, i] = Q[e, i] + step * work[1, i]  # this stage's velocity, then overwrite it
-            work[1, i] = V[e, i] + step * work[4, i]
-    _accel_row(
-        scalars, h, stiffness, damping, phi0p, N, work, 0, work, 1, u0, u1, link, s, phi, force,
-        e, work, 4,
-    )  # fmt: skip
     sixth = dt / 6.0
-    for i in range(nq):
-        Q[e, i] += sixth * (work[2, i] + work[1, i])
-        V[e, i] += sixth * (work[3, i] + work[4, i])
+    l1 = scalars[_L1]
+    J1t = scalars[_J1T]
+    J2t = scalars[_J2T]
+    h3 = scalars[_H3]
+    jd1 = scalars[_JD1]
+    jd2 = scalars[_JD2]
+    hh = 0.0
+    for k in range(n):
+        hh += h[k] * h[k]
+    n_stages = 4 if rk4 else 1
+    for e in range(n_env):
+        u0 = U[e, 0]
+        u1 = U[e, 1]
+        for i in range(nq):
+            work[0, i] = Q[e, i]
+            work[1, i] = V[e, i]
+        for stage in range(n_stages):
+            # ---- qdd of (work[0], work[1]) into work[4]
+            th1 = work[0, 0]
+            th2 = work[0, 1]
+            c2 = np.cos(th2)
+            s2 = np.sin(th2)
+            w1 = work[1, 0]
+            w2 = work[1, 1]
+            W = w1 + w2  # absolute rotation rate of the forearm root
+
+            # Generalized force G u + sum J^T F; its modal part accumulates in work[4, 2:].
+            tau0 = u0
+            tau1 = u1
+            for i in range(n):
+                work[4, 2 + i] = phi0p[i] * u1
+            have_trig = False
+            s1 = c1 = sa = ca = 0.0
+            for c in range(link.shape[1]):
+                fx = force[e, c, 0]
+                fy = force[e, c, 1]
+                lk = link[e, c]
+                if (fx == 0.0 and fy == 0.0) or (lk != 1 and lk != 2):
+                    continue
+                if not have_trig:
+                    # Only with an active contact: most steps of most envs have none.
+                    s1 = np.sin(th1)
+                    c1 = np.cos(th1)
+                    sa = np.sin(th1 + th2)
+                    ca = np.cos(th1 + th2)
+                    have_trig = True
+                if lk == 1:
+                    tau0 += s[e, c] * (-s1 * fx + c1 * fy)
+                    continue
+                w = 0.0  # forearm deflection at the contact
+                for i in range(n):
+                    w += phi[e, c, i] * work[0, 2 + i]
+                sc = s[e, c]
+                g1 = (-sc * sa - w * ca) * fx + (sc * ca - w * sa) * fy
+                tau1 += g1
+                tau0 += g1 + l1 * (-s1 * fx + c1 * fy)
+                normal = -sa * fx + ca * fy  # force across the forearm
+                for i in range(n):
+                    work[4, 2 + i] += phi[e, c, i] * normal
+
+            # One pass over the modes: H = h.delta, Hd = h.deltad, E = delta^T N delta,
+            # Ed = 2 deltad^T N delta, and the modal right-hand side, which (M_deltadelta = I)
+            # needs nothing from the other modes but (N delta)_k:
+            #   c_k = h_k s2 th1d^2 - (N delta)_k (th1d + th2d)^2.
+            H = Hd = E = Ed = h_rhs = 0.0
+            for k in range(n):
+                dk = work[0, 2 + k]
+                ddk = work[1, 2 + k]
+                Nd_k = 0.0
+                for j in range(n):
+                    Nd_k += N[k, j] * work[0, 2 + j]
+                H += h[k] * dk
+                Hd += h[k] * ddk
+                E += dk * Nd_k
+                Ed += 2.0 * ddk * Nd_k
+                c_k = h[k] * s2 * w1 * w1 - Nd_k * W * W
+                rhs_k = work[4, 2 + k] - c_k - stiffness[k] * dk - damping[k] * ddk
+                work[4, 2 + k] = rhs_k
+                h_rhs += h[k] * rhs_k
+
+            # Joint Coriolis terms, from Mdot qd - (1/2)[qd^T dM/dq_k qd]_k with
+            # P = h3 s2 + H c2:  c0 = -P th2d (2 th1d + th2d) + W (Ed - 2 s2 Hd),
+            # c1 = P th1d^2 + Ed W.
+            P = h3 * s2 + H * c2
+            cor0 = -P * w2 * (2.0 * w1 + w2) + W * (Ed - 2.0 * s2 * Hd)
+            cor1 = P * w1 * w1 + Ed * W
+            rhs0 = tau0 - cor0 - jd1 * w1
+            rhs1 = tau1 - cor1 - jd2 * w2
+            m01 = J2t + h3 * c2 - H * s2 + E
+            m11 = J2t + E
+            m00 = J1t + J2t + 2.0 * h3 * c2 - 2.0 * H * s2 + E
+            # Schur complement A - B B^T of M_deltadelta = I: only its (0, 0) entry differs
+            # from A, then a 2x2 solve and back-substitution for the modes.
+            s00 = m00 - c2 * c2 * hh
+            r0 = rhs0 - c2 * h_rhs
+            det = s00 * m11 - m01 * m01
+            a0 = (m11 * r0 - m01 * rhs1) / det
+            a1 = (s00 * rhs1 - m01 * r0) / det
+            work[4, 0] = a0
+            work[4, 1] = a1
+            for k in range(n):
+                work[4, 2 + k] -= h[k] * c2 * a0
+            if not rk4:
+                break
+
+            # ---- RK4 bookkeeping: stages 2 and 3 have weight 2, stage 3 feeds a full step
+            if stage == 0:
+                for i in range(nq):
+                    work[2, i] = V[e, i]
+                    work[3, i] = work[4, i]
+                    work[0, i] = Q[e, i] + half * V[e, i]
+                    work[1, i] = V[e, i] + half * work[4, i]
+            elif stage < 3:
+                step = half if stage == 1 else dt
+                for i in range(nq):
+                    work[2, i] += 2.0 * work[1, i]
+                    work[3, i] += 2.0 * work[4, i]
+                    work[0, i] = Q[e, i] + step * work[1, i]  # this stage's velocity...
+                    work[1, i] = V[e, i] + step * work[4, i]  # ...before it is overwritten
+            else:
+                for i in range(nq):
+                    Q[e, i] += sixth * (work[2, i] + work[1, i])
+                    V[e, i] += sixth * (work[3, i] + work[4, i])
 
 
 @nb.njit(cache=True, inline="always")
-def _momentum_row(scalars, h, N, Q, V, e, beta, p):
-    """S^T qd into beta[e] and M qd into p[e]; either may have no rows (then skipped)."""
+def _momentum_rows(scalars, h, N, Q, V, beta, p):
+    """S^T qd into beta and M qd into p, row by row; either may have no rows (then skipped)."""
     n = Q.shape[1] - 2
-    c2 = np.cos(Q[e, 1])
-    s2 = np.sin(Q[e, 1])
-    w1 = V[e, 0]
-    w2 = V[e, 1]
-    W = w1 + w2
+    J1t = scalars[_J1T]
+    J2t = scalars[_J2T]
+    h3 = scalars[_H3]
     want_beta = beta.shape[0] > 0
     want_p = p.shape[0] > 0
-    H = Hd = E = 0.0
-    for k in range(n):
-        Nd_k = 0.0
-        for j in range(n):
-            Nd_k += N[k, j] * Q[e, 2 + j]
-        H += h[k] * Q[e, 2 + k]
-        Hd += h[k] * V[e, 2 + k]
-        E += Q[e, 2 + k] * Nd_k
+    for e in range(Q.shape[0]):
+        c2 = np.cos(Q[e, 1])
+        s2 = np.sin(Q[e, 1])
+        w1 = V[e, 0]
+        w2 = V[e, 1]
+        W = w1 + w2
+        H = Hd = E = 0.0
+        for k in range(n):
+            Nd_k = 0.0
+            for j in range(n):
+                Nd_k += N[k, j] * Q[e, 2 + j]
+            H += h[k] * Q[e, 2 + k]
+            Hd += h[k] * V[e, 2 + k]
+            E += Q[e, 2 + k] * Nd_k
+            if want_beta:
+                # (1/2) qd^T dM/ddelta_k qd
+                beta[e, 2 + k] = -h[k] * s2 * w1 * W + Nd_k * W * W
+            if want_p:
+                p[e, 2 + k] = h[k] * c2 * w1 + V[e, 2 + k]
         if want_beta:
-            # (1/2) qd^T dM/ddelta_k qd
-            beta[e, 2 + k] = -h[k] * s2 * w1 * W + Nd_k * W * W
+            beta[e, 0] = 0.0  # M does not depend on theta1
+            beta[e, 1] = -w1 * ((h3 * s2 + H * c2) * W + s2 * Hd)
         if want_p:
-            p[e, 2 + k] = h[k] * c2 * w1 + V[e, 2 + k]
-    if want_beta:
-        beta[e, 0] = 0.0  # M does not depend on theta1
-        beta[e, 1] = -w1 * ((scalars[_H3] * s2 + H * c2) * W + s2 * Hd)
-    if want_p:
-        J2t = scalars[_J2T]
-        m01 = J2t + scalars[_H3] * c2 - H * s2 + E
-        m00 = scalars[_J1T] + J2t + 2.0 * scalars[_H3] * c2 - 2.0 * H * s2 + E
-        p[e, 0] = m00 * w1 + m01 * w2 + c2 * Hd
-        p[e, 1] = m01 * w1 + (J2t + E) * w2
+            m01 = J2t + h3 * c2 - H * s2 + E
+            m00 = J1t + J2t + 2.0 * h3 * c2 - 2.0 * H * s2 + E
+            p[e, 0] = m00 * w1 + m01 * w2 + c2 * Hd
+            p[e, 1] = m01 * w1 + (J2t + E) * w2
 
 
 # ---------------------------------------------------------------------------- public kernels
@@ -376,15 +394,14 @@ def accelerations(
         s: Contact arc lengths on their links (m), (C,).
         phi: Forearm mode shapes at the contacts, phi_i(s), (C, n).
         force: World-frame contact forces (N), (C, 2), held over the step; zero = inactive.
-        out_qdd: Output (nq,); must not alias q or qd.
+        out_qdd: Output (nq,).
     """
-    nq = q.shape[0]
-    c = link.shape[0]
-    _accel_row(
-        scalars, h, stiffness, damping, phi0p, N, q.reshape((1, nq)), 0, qd.reshape((1, nq)), 0,
-        u[0], u[1], link.reshape((1, c)), s.reshape((1, c)), phi.reshape((1, c, nq - 2)),
-        force.reshape((1, c, 2)), 0, out_qdd.reshape((1, nq)), 0,
+    work = np.empty((5, q.shape[0]))
+    _integrate(
+        scalars, h, stiffness, damping, phi0p, N, q[None], qd[None], u[None], link[None],
+        s[None], phi[None], force[None], 0.0, work, False,
     )  # fmt: skip
+    out_qdd[:] = work[4]
 
 
 @nb.njit(cache=True)
@@ -425,12 +442,9 @@ def rk4_step(
         force: World-frame contact forces (N), (C, 2), held over the step; zero = inactive.
         dt: Step length (s).
     """
-    nq = q.shape[0]
-    c = link.shape[0]
-    _rk4_row(
-        scalars, h, stiffness, damping, phi0p, N, q.reshape((1, nq)), qd.reshape((1, nq)),
-        u.reshape((1, 2)), link.reshape((1, c)), s.reshape((1, c)), phi.reshape((1, c, nq - 2)),
-        force.reshape((1, c, 2)), 0, dt, np.empty((5, nq)),
+    _integrate(
+        scalars, h, stiffness, damping, phi0p, N, q[None], qd[None], u[None], link[None],
+        s[None], phi[None], force[None], dt, np.empty((5, q.shape[0])), True,
     )  # fmt: skip
 
 
@@ -471,11 +485,10 @@ def rk4_step_batch(
         force: World-frame contact forces (N), (N, C, 2), held over the step; zero = inactive.
         dt: Step length (s), the same for all envs.
     """
-    work = np.empty((5, q.shape[1]))
-    for e in range(q.shape[0]):
-        _rk4_row(
-            scalars, h, stiffness, damping, phi0p, N, q, qd, u, link, s, phi, force, e, dt, work
-        )  # fmt: skip
+    _integrate(
+        scalars, h, stiffness, damping, phi0p, N, q, qd, u, link, s, phi, force, dt,
+        np.empty((5, q.shape[1])), True,
+    )  # fmt: skip
 
 
 @nb.njit(cache=True)
@@ -503,9 +516,8 @@ def momentum_coriolis_term(
         qd: Velocity, (nq,).
         out: Output (nq,).
     """
-    nq = q.shape[0]
-    out2 = out.reshape((1, nq))
-    _momentum_row(scalars, h, N, q.reshape((1, nq)), qd.reshape((1, nq)), 0, out2, out2[:0])
+    out2 = out[None]
+    _momentum_rows(scalars, h, N, q[None], qd[None], out2, out2[:0])
 
 
 @nb.njit(cache=True)
@@ -533,9 +545,8 @@ def generalized_momentum(
         qd: Velocity, (nq,).
         out: Output (nq,).
     """
-    nq = q.shape[0]
-    out2 = out.reshape((1, nq))
-    _momentum_row(scalars, h, N, q.reshape((1, nq)), qd.reshape((1, nq)), 0, out2[:0], out2)
+    out2 = out[None]
+    _momentum_rows(scalars, h, N, q[None], qd[None], out2[:0], out2)
 
 
 @nb.njit(cache=True)
@@ -563,8 +574,7 @@ def momentum_coriolis_term_batch(
         qd: Velocities, (N, nq).
         out: Output (N, nq).
     """
-    for e in range(q.shape[0]):
-        _momentum_row(scalars, h, N, q, qd, e, out, out[:0])
+    _momentum_rows(scalars, h, N, q, qd, out, out[:0])
 
 
 @nb.njit(cache=True)
@@ -592,5 +602,4 @@ def generalized_momentum_batch(
         qd: Velocities, (N, nq).
         out: Output (N, nq).
     """
-    for e in range(q.shape[0]):
-        _momentum_row(scalars, h, N, q, qd, e, out[:0], out)
+    _momentum_rows(scalars, h, N, q, qd, out[:0], out)

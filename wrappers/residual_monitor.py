@@ -10,11 +10,9 @@ minus the commanded torque; for a contact, to the joint rows of J^T F. The monit
 its nominal model, the measured state and the commanded torque, never the simulator's truth.
 
 It runs at the sensor rate (every physics substep of the env, 1 ms by default) whatever the
-policy's rate, with the sampled form that is exact for a torque held over each sample
-interval of length dt: the momentum mismatch ``m = (p_k+1 - p_k) - G u_k dt - int beta`` and
-``r_k+1 = a r_k + (1 - a) m / dt`` with ``a = exp(-Kr dt)``. In ``int beta`` the Coriolis part
-S^T qd goes by the trapezoid, the damping part exactly (D (q_k+1 - q_k)), the stiffness part
-by Hermite's cubic rule on the measured q and qd.
+policy's rate, in the sampled form of :mod:`flexarm_gym.residual` (exact for a torque held
+over each sample interval), computed by the compiled :func:`flexarm_gym.engine.residual_update`
+that the vector env uses too.
 """
 
 from __future__ import annotations
@@ -25,6 +23,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from flexarm_gym.engine import residual_update
+from flexarm_gym.kernels import pack_model
 from flexarm_gym.model import FlexarmModel
 
 #: Labels of the paper's isolation rule, from which joint residuals exceed the threshold.
@@ -155,16 +155,23 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             low = np.concatenate([env.observation_space.low, np.full(extra, -1e3, np.float32)])
             high = np.concatenate([env.observation_space.high, np.full(extra, 1e3, np.float32)])
             self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self._kernel_model = pack_model(self.model)
+        self._dt = float(base.sim_dt)
+        self._work_shape: tuple[int, ...] = ()
         self._reset_state()
 
     # ------------------------------------------------------------------ state
 
     def _reset_state(self) -> None:
-        self._r = np.zeros(self.model.nq)
-        self._p_last: np.ndarray | None = None
-        self._beta_last: np.ndarray | None = None
-        self._first_detection: float | None = None
-        self._joint_detection = np.full(2, np.nan)
+        # Batches of one env, in the layout of the compiled residual_update.
+        self._R = np.zeros((1, self.model.nq))
+        self._joint_detection = np.full((1, 2), np.nan)
+        self._first_detection = np.full(1, np.nan)
+        self._started = False
+
+    @property
+    def _r(self) -> np.ndarray:
+        return self._R[0]
 
     @property
     def residual_full(self) -> np.ndarray:
@@ -179,9 +186,10 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
         """Reset the env and the residual; p(0) is taken from the first measurement."""
         obs, info = self.env.reset(seed=seed, options=options)
         self._reset_state()
+        # p(0) is implicit: every step's first sample is the previous step's last, and the
+        # first step's is the state at reset.
+        self._started = True
         samples = self.env.unwrapped.last_samples
-        self._p_last = self.model.generalized_momentum(samples.q[-1], samples.qd[-1])
-        self._beta_last = self.model.momentum_coriolis_term(samples.q[-1], samples.qd[-1])
         return self._observe(obs), self._annotate(info, samples.q[-1])
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
@@ -200,40 +208,22 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
     # ------------------------------------------------------------------ residual
 
     def _update(self, samples: Any) -> None:
-        if self._p_last is None:
+        if not self._started:
             raise gym.error.ResetNeeded("call reset() before step()")
-        q, qd = samples.q[1:], samples.qd[1:]
-        if len(q) == 0:
+        k = len(samples.time) - 1
+        if k == 0:
             return
-        dt = np.diff(samples.time)
-        p = self.model.generalized_momentum(q, qd)
-        beta = self.model.momentum_coriolis_term(q, qd)
-        decay = np.exp(-self.gain * dt)
-        generalized_u = samples.u_commanded @ self.model.G.T
-        K, D = self.model.K, self.model.D
-        p_prev, beta_prev = self._p_last, self._beta_last
-        q_prev, qd_prev = samples.q[0], samples.qd[0]
-        for j in range(len(q)):
-            h = dt[j]
-            # int (S^T qd) by the trapezoid; the linear terms more exactly, since q and qd are
-            # both measured: int D qd = D (q1 - q0), and int K q by Hermite's cubic rule
-            # (fourth order), which the 90 rad/s mode needs at 1 ms.
-            q_integral = 0.5 * h * (q_prev + q[j]) + h * h / 12.0 * (qd_prev - qd[j])
-            linear = q_integral @ K.T + (q[j] - q_prev) @ D.T
-            mismatch = (
-                (p[j] - p_prev) - generalized_u[j] * h - 0.5 * (beta[j] + beta_prev) * h + linear
-            )
-            self._r = decay[j] * self._r + (1.0 - decay[j]) * mismatch / h
-            p_prev, beta_prev = p[j], beta[j]
-            q_prev, qd_prev = q[j], qd[j]
-            exceeds = np.abs(self._r[:2]) >= self.threshold
-            if exceeds.any():
-                t = float(samples.time[j + 1])
-                newly = exceeds & np.isnan(self._joint_detection)
-                self._joint_detection[newly] = t
-                if self._first_detection is None:
-                    self._first_detection = t
-        self._p_last, self._beta_last = p_prev, beta_prev
+        n_samples = (k + 1,)
+        if self._work_shape != n_samples:
+            self._p_work = np.empty((k + 1, self.model.nq))
+            self._beta_work = np.empty((k + 1, self.model.nq))
+            self._work_shape = n_samples
+        residual_update(
+            *self._kernel_model.args, samples.q[None], samples.qd[None],
+            np.array([k], dtype=np.int64), np.array([samples.first_substep], dtype=np.int64),
+            self._dt, samples.u_commanded[:1], self.gain, self.threshold, self._R,
+            self._joint_detection, self._first_detection, self._p_work, self._beta_work,
+        )  # fmt: skip
 
     # ------------------------------------------------------------------ outputs
 
@@ -295,8 +285,10 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             detected=bool(exceeds.any()),
             residual_exceeds=exceeds,
             isolation=self.isolate(exceeds),
-            first_detection_time=self._first_detection,
-            joint_detection_times=self._joint_detection.copy(),
+            first_detection_time=(
+                None if np.isnan(self._first_detection[0]) else float(self._first_detection[0])
+            ),
+            joint_detection_times=self._joint_detection[0].copy(),
             diagnosis=diagnosis,
             contact_estimate=estimate,
         )

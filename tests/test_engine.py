@@ -1,0 +1,252 @@
+"""The compiled engine against the pure-Python references it replaces on the hot path."""
+
+import numpy as np
+import pytest
+
+from flexarm_gym import (
+    ActuatorFault,
+    Contact,
+    FaultRuntime,
+    FlexarmModel,
+    Scenario,
+    ScenarioDistribution,
+)
+from flexarm_gym.engine import ScenarioSlots, advance, residual_update
+from flexarm_gym.integrators import contact_generalized_force, rk4_step
+from flexarm_gym.kernels import pack_model
+from flexarm_gym.residual import residual_update_reference
+
+MODEL = FlexarmModel()
+LIMIT = np.array([15.0, 10.0])
+BOUNDS = np.array([50.0, 100.0, 1.0])
+DT = 1e-3
+
+
+def every_kind_scenario():
+    return Scenario(
+        faults=[
+            ActuatorFault(joint=1, start=0.01, kind="effectiveness", effectiveness=0.3, end=0.05),
+            ActuatorFault(joint=1, start=0.03, kind="bias", bias=0.4),
+            ActuatorFault(joint=2, start=0.02, kind="stuck"),
+            ActuatorFault(joint=2, start=0.06, kind="drift", rate=20.0, bias=0.5),
+            ActuatorFault(
+                joint=1, start=0.07, kind="intermittent", effectiveness=0.2, period=0.01, duty=0.3
+            ),
+            ActuatorFault(joint=2, start=0.09, kind="total_loss", end=0.1),
+            ActuatorFault(joint=1, start=0.1, kind="stuck", value=-0.7, end=0.11),
+        ],
+        contacts=[
+            Contact(link=1, position=0.2, start=0.0, end=0.04, force=(1.0, -2.0)),
+            Contact(link=2, position=0.45, start=0.02, end=0.08, force=(-1.5, 0.5), profile="ramp"),
+            Contact(
+                link=2, position=0.7, start=0.05, end=0.12, force=(0.5, 2.0), profile="half_sine"
+            ),
+        ],
+    )
+
+
+def reference_episode(model, scenario, torques, repeat):
+    """The env's step as the pure-Python references compute it."""
+    faults = FaultRuntime(scenario)
+    q, qd = np.zeros(model.nq), np.zeros(model.nq)
+    substep = 0
+    rows = []
+    for u_cmd in torques:
+        for _ in range(repeat):
+            t = substep * DT
+            u = np.clip(faults.delivered_torque(t, u_cmd), -LIMIT, LIMIT)
+            loads = scenario.contact_loads(t)
+            q, qd = rk4_step(model, q, qd, u, DT, loads)
+            substep += 1
+            flags = (scenario.fault_active(t), scenario.contact_active(t))
+        tau = contact_generalized_force(model, q, loads)
+        rows.append((q.copy(), qd.copy(), u, flags[0], flags[1], tau))
+    return rows
+
+
+@pytest.mark.parametrize(
+    "model", [MODEL, FlexarmModel.from_beam(n_modes=3, exact_kinetic_energy=True)]
+)
+def test_advance_matches_the_reference_step_for_many_scenarios(model):
+    scenarios = [every_kind_scenario(), Scenario()] + ScenarioDistribution(
+        duration=0.15, earliest_onset=0.0
+    ).sample_many(6, seed=3)
+    n_env, repeat, steps = len(scenarios), 3, 40
+    rng = np.random.default_rng(0)
+    torques = rng.uniform(-4, 4, (steps, n_env, 2))
+    slots = ScenarioSlots.empty(n_env, model.n_modes, 0, 0)
+    for i, sc in enumerate(scenarios):
+        slots.write(i, sc, model)
+    km = pack_model(model)
+    tip = np.array(model.phil) / model.l2 - np.array(model.phi0p)
+    nq = model.nq
+    Q, V = np.zeros((n_env, nq)), np.zeros((n_env, nq))
+    substep = np.zeros(n_env, dtype=np.int64)
+    out = dict(
+        sq=np.empty((n_env, repeat + 1, nq)),
+        sqd=np.empty((n_env, repeat + 1, nq)),
+        n=np.zeros(n_env, dtype=np.int64),
+        u=np.zeros((n_env, 2)),
+        fa=np.zeros((n_env, 2), bool),
+        ca=np.zeros((n_env, 2), bool),
+        tau=np.zeros((n_env, nq)),
+        term=np.zeros(n_env, bool),
+    )
+    U, F, saved = (
+        np.zeros((n_env, 2)),
+        np.zeros((n_env, slots.contact_int.shape[1], 2)),
+        np.zeros((n_env, 2, nq)),
+    )
+    refs = [reference_episode(model, sc, torques[:, i], repeat) for i, sc in enumerate(scenarios)]
+    active = np.ones(n_env, dtype=bool)
+    for k in range(steps):
+        advance(
+            *km.args,
+            tip,
+            LIMIT,
+            BOUNDS,
+            DT,
+            repeat,
+            active,
+            substep,
+            Q,
+            V,
+            torques[k],
+            *slots.arrays(),
+            out["sq"],
+            out["sqd"],
+            out["n"],
+            out["u"],
+            out["fa"],
+            out["ca"],
+            out["tau"],
+            out["term"],
+            U,
+            F,
+            saved,
+        )
+        assert not out["term"].any() and (out["n"] == repeat).all()
+        for i in range(n_env):
+            q, qd, u, fa, ca, tau = refs[i][k]
+            np.testing.assert_allclose(Q[i], q, rtol=1e-12, atol=1e-14)
+            np.testing.assert_allclose(V[i], qd, rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(out["u"][i], u, rtol=1e-14, atol=1e-14)
+            np.testing.assert_array_equal(out["fa"][i], fa)
+            np.testing.assert_array_equal(out["ca"][i], ca)
+            np.testing.assert_allclose(out["tau"][i], tau, rtol=1e-12, atol=1e-14)
+    assert (substep == steps * repeat).all()
+
+
+def test_inactive_envs_do_not_move_and_bounds_terminate():
+    km = pack_model(MODEL)
+    tip = np.array(MODEL.phil) / MODEL.l2 - np.array(MODEL.phi0p)
+    slots = ScenarioSlots.empty(3, 2, 0, 0)
+    Q = np.zeros((3, 4))
+    V = np.zeros((3, 4))
+    V[2, 0] = 60.0  # beyond the 50 rad/s bound: the env stops after one substep
+    substep = np.zeros(3, dtype=np.int64)
+    active = np.array([True, False, True])
+    sq, sqd = np.empty((3, 6, 4)), np.empty((3, 6, 4))
+    n, term = np.zeros(3, dtype=np.int64), np.zeros(3, bool)
+    advance(
+        *km.args,
+        tip,
+        LIMIT,
+        BOUNDS,
+        DT,
+        5,
+        active,
+        substep,
+        Q,
+        V,
+        np.full((3, 2), 10.0),
+        *slots.arrays(),
+        sq,
+        sqd,
+        n,
+        np.zeros((3, 2)),
+        np.zeros((3, 2), bool),
+        np.zeros((3, 2), bool),
+        np.zeros((3, 4)),
+        term,
+        np.zeros((3, 2)),
+        np.zeros((3, 0, 2)),
+        np.zeros((3, 2, 4)),
+    )
+    np.testing.assert_array_equal(Q[1], 0.0)
+    assert list(n) == [5, 0, 1] and list(term) == [False, False, True]
+    assert list(substep) == [5, 0, 1]
+
+
+def test_residual_kernel_matches_the_numpy_reference():
+    rng = np.random.default_rng(4)
+    for model in (
+        MODEL,
+        FlexarmModel.from_beam(n_modes=3, exact_kinetic_energy=True, joint_damping=(0.01, 0.02)),
+    ):
+        km = pack_model(model)
+        n_env, k = 4, 5
+        q = rng.normal(0, 0.5, (n_env, k + 1, model.nq))
+        qd = rng.normal(0, 1.0, (n_env, k + 1, model.nq))
+        u = rng.normal(0, 1.0, (n_env, 2))
+        R0 = rng.normal(0, 0.1, (n_env, model.nq))
+        R = R0.copy()
+        det = np.full((n_env, 2), np.nan)
+        first = np.full(n_env, np.nan)
+        n_sub = np.array([5, 3, 0, 5], dtype=np.int64)
+        residual_update(
+            *km.args,
+            q,
+            qd,
+            n_sub,
+            np.array([0, 10, 20, 30], dtype=np.int64),
+            DT,
+            u,
+            50.0,
+            1e9,
+            R,
+            det,
+            first,
+            np.empty((n_env * (k + 1), model.nq)),
+            np.empty((n_env * (k + 1), model.nq)),
+        )
+        for e in range(n_env):
+            m = n_sub[e]
+            if m == 0:
+                np.testing.assert_array_equal(R[e], R0[e])
+                continue
+            ref = residual_update_reference(
+                model, q[e, : m + 1], qd[e, : m + 1], np.repeat(u[e][None], m, 0), DT, 50.0, R0[e]
+            )
+            np.testing.assert_allclose(R[e], ref[-1], rtol=1e-10, atol=1e-10)
+        assert np.isnan(det).all() and np.isnan(first).all()
+
+
+def test_residual_kernel_detection_times():
+    km = pack_model(MODEL)
+    q = np.zeros((1, 4, 4))
+    qd = np.zeros((1, 4, 4))
+    # A constant unexplained torque of 1 N m on joint 1: the commanded torque is 1 N m but the
+    # momentum does not change (as if the motor were dead).
+    R = np.zeros((1, 4))
+    det = np.full((1, 2), np.nan)
+    first = np.full(1, np.nan)
+    residual_update(
+        *km.args,
+        q,
+        qd,
+        np.array([3]),
+        np.array([7]),
+        DT,
+        np.array([[1.0, 0.0]]),
+        100.0,
+        0.15,
+        R,
+        det,
+        first,
+        np.empty((4, 4)),
+        np.empty((4, 4)),
+    )
+    # r1 = -(1 - e^{-0.1 j}): below 0.15 at j = 1 (0.095), above at j = 2 (0.181).
+    assert R[0, 0] == pytest.approx(-(1 - np.exp(-0.3)))
+    assert det[0, 0] == pytest.approx(9 * DT) and np.isnan(det[0, 1]) and first[0] == det[0, 0]
