@@ -14,9 +14,40 @@ implementation the monitors use; the tests hold it to this one.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from flexarm_gym.model import FlexarmModel
+
+#: Labels of the paper's isolation rule, from which joint residuals exceed the threshold.
+ISOLATION_LABELS = {
+    "none": "no residual above threshold",
+    "joint_1": "actuator fault at joint 1, or a collision on link 1",
+    "joint_2": "actuator fault at joint 2 (a collision on link 2 normally raises r1 too)",
+    "joints_1_2": "actuator faults at both joints, or a collision on link 2",
+}
+
+#: Labels of the diagnosis from the complete residual over all 2 + n coordinates.
+DIAGNOSIS_LABELS = {
+    "none": "no residual above threshold",
+    "joint_1": "only the theta1 row: actuator fault at joint 1 or collision on link 1 "
+    "(these two look alike in every row)",
+    "motor_2": "actuator fault at joint 2 (modal rows = phi'(0) times r2)",
+    "joint_1+motor_2": "actuator faults at both joints (or motor 2 and a link-1 collision)",
+    "forearm_contact": "contact on the forearm (modal rows follow phi_i(s)); see contact_estimate",
+}
+
+
+def positive_number(name: str, value: Any) -> float:
+    """``value`` as a positive finite float, else ValueError naming ``name`` and the value."""
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a positive number, got {value!r}") from None
+    if not (np.isfinite(x) and x > 0):
+        raise ValueError(f"{name} must be a positive number, got {value!r}")
+    return x
 
 
 def residual_update_reference(
@@ -55,3 +86,102 @@ def residual_update_reference(
         r = a * r + (1.0 - a) * (mismatch + linear) / dt
         out[j] = r
     return out
+
+
+class FaultIsolator:
+    """Isolation (the paper's rule) and diagnosis (complete residual) from a residual.
+
+    Shared by :class:`wrappers.ResidualMonitor` and the vector env's batched monitor.
+
+    Args:
+        model: The monitor's nominal model (for phi'(0), the mode shapes and the Jacobian).
+        threshold: r_th (N m).
+        contact_grid_step: Arc-length step of the forearm contact search (m).
+        min_contact_position: Contacts closer than this to joint 2 (m) are not told from a
+            motor-2 fault: there the contact's signature tends to the fault's.
+        contact_misfit_ratio: A forearm contact is diagnosed when its fit's relative misfit is
+            below this fraction of the motor-2 fault's.
+    """
+
+    def __init__(
+        self,
+        model: FlexarmModel,
+        threshold: float,
+        contact_grid_step: float = 0.002,
+        min_contact_position: float = 0.05,
+        contact_misfit_ratio: float = 0.5,
+    ) -> None:
+        self.model = model
+        self.threshold = positive_number("threshold", threshold)
+        step = positive_number("contact_grid_step", contact_grid_step)
+        s_min = float(min_contact_position)
+        if not (0.0 <= s_min < model.l2):
+            raise ValueError(
+                f"min_contact_position must lie in [0, {model.l2}) m, got {min_contact_position!r}"
+            )
+        ratio = float(contact_misfit_ratio)
+        if not (0.0 < ratio <= 1.0):
+            raise ValueError(
+                f"contact_misfit_ratio must lie in (0, 1], got {contact_misfit_ratio!r}"
+            )
+        self.contact_misfit_ratio = ratio
+        # Candidate forearm contact points and the signature (s, phi(s)) of a force normal to
+        # the forearm on the rows (theta2, delta): a contact's J^T F up to the small w F_parallel.
+        self._s_grid = np.linspace(
+            s_min, model.l2, max(2, int(round((model.l2 - s_min) / step)) + 1)
+        )
+        signatures = np.concatenate(
+            [self._s_grid[:, None], model.mode_shapes(self._s_grid)], axis=1
+        )
+        self._contact_dirs = signatures / np.linalg.norm(signatures, axis=1, keepdims=True)
+        g2 = model.G[1:, 1]
+        self._motor2_dir = g2 / np.linalg.norm(g2)
+
+    @staticmethod
+    def isolate(exceeds: np.ndarray) -> str:
+        """The paper's isolation rule for per-joint threshold exceedances (2,) bool."""
+        if exceeds[0] and exceeds[1]:
+            return "joints_1_2"
+        if exceeds[0]:
+            return "joint_1"
+        if exceeds[1]:
+            return "joint_2"
+        return "none"
+
+    def diagnose(
+        self, residual_full: np.ndarray, q: np.ndarray
+    ) -> tuple[str, dict[str, Any] | None]:
+        """Diagnosis from the complete residual at configuration ``q`` (measured).
+
+        The rows (theta2, delta) of a motor-2 fault are proportional to (1, phi'(0)); those of
+        a forearm contact at s, to (s, phi(s)) times the force normal to the forearm. The best
+        fit over s (least misfit) locates the contact; the force then comes from all rows.
+
+        Returns:
+            The label (one of :data:`DIAGNOSIS_LABELS`) and the contact estimate or None.
+        """
+        r = np.asarray(residual_full, dtype=float)
+        if np.max(np.abs(r[:2])) < self.threshold:
+            return "none", None
+        v = r[1:]
+        if np.max(np.abs(v)) < self.threshold:
+            return "joint_1", None
+        norm = np.linalg.norm(v)
+        fault_misfit = _misfit(v, self._motor2_dir, norm)
+        contact_misfits = np.sqrt(np.maximum(0.0, 1.0 - (self._contact_dirs @ v / norm) ** 2))
+        best = int(np.argmin(contact_misfits))
+        if contact_misfits[best] < self.contact_misfit_ratio * fault_misfit:
+            s_hat = float(self._s_grid[best])
+            J = self.model.jacobian(q, 2, s_hat)
+            force, *_ = np.linalg.lstsq(J.T, r, rcond=None)
+            estimate = {"link": 2, "position": s_hat, "force": force}
+            return "forearm_contact", estimate
+        if abs(r[0]) >= self.threshold:
+            return "joint_1+motor_2", None
+        return "motor_2", None
+
+
+def _misfit(v: np.ndarray, direction: np.ndarray, norm: float) -> float:
+    """Relative distance of v from the line spanned by a unit ``direction``."""
+    cos = float(direction @ v) / norm
+    return float(np.sqrt(max(0.0, 1.0 - cos * cos)))

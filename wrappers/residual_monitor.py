@@ -26,24 +26,14 @@ from gymnasium import spaces
 from flexarm_gym.engine import residual_update
 from flexarm_gym.kernels import pack_model
 from flexarm_gym.model import FlexarmModel
+from flexarm_gym.residual import (
+    DIAGNOSIS_LABELS,
+    ISOLATION_LABELS,
+    FaultIsolator,
+    positive_number,
+)
 
-#: Labels of the paper's isolation rule, from which joint residuals exceed the threshold.
-ISOLATION_LABELS = {
-    "none": "no residual above threshold",
-    "joint_1": "actuator fault at joint 1, or a collision on link 1",
-    "joint_2": "actuator fault at joint 2 (a collision on link 2 normally raises r1 too)",
-    "joints_1_2": "actuator faults at both joints, or a collision on link 2",
-}
-
-#: Labels of the diagnosis from the complete residual over all 2 + n coordinates.
-DIAGNOSIS_LABELS = {
-    "none": "no residual above threshold",
-    "joint_1": "only the theta1 row: actuator fault at joint 1 or collision on link 1 "
-    "(these two look alike in every row)",
-    "motor_2": "actuator fault at joint 2 (modal rows = phi'(0) times r2)",
-    "joint_1+motor_2": "actuator faults at both joints (or motor 2 and a link-1 collision)",
-    "forearm_contact": "contact on the forearm (modal rows follow phi_i(s)); see contact_estimate",
-}
+__all__ = ["DIAGNOSIS_LABELS", "ISOLATION_LABELS", "ResidualMonitor"]
 
 OBSERVATION_OPTIONS = (None, "residual", "residual_full")
 
@@ -56,11 +46,12 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
     * ``residual`` (2,): the joint residual r_theta of eq. (16) (N m).
     * ``residual_full`` (2+n,): the complete residual over all coordinates.
     * ``detected``: some |r_i| >= threshold now (eq. (22)); ``residual_exceeds`` per joint.
-    * ``isolation``: the paper's rule, one of :data:`ISOLATION_LABELS`.
+    * ``isolation``: the paper's rule, one of :data:`flexarm_gym.residual.ISOLATION_LABELS`.
     * ``first_detection_time``: time (s) of the first sample above threshold, or None;
       ``joint_detection_times`` (2,): the same per joint (NaN until detected).
-    * ``diagnosis``: from the complete residual, one of :data:`DIAGNOSIS_LABELS`; tells a
-      motor-2 fault from a contact on the forearm, which the joint residual cannot.
+    * ``diagnosis``: from the complete residual, one of
+      :data:`flexarm_gym.residual.DIAGNOSIS_LABELS`; tells a motor-2 fault from a contact on
+      the forearm, which the joint residual cannot.
     * ``contact_estimate``: for ``diagnosis == "forearm_contact"``, a dict with ``link`` (2),
       ``position`` (estimated arc length, m) and ``force`` (least-squares world force, N);
       None otherwise.
@@ -118,37 +109,20 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 f"the monitor's model has {self.model.n_modes} modes, the env's "
                 f"{base.model.n_modes}"
             )
-        self.gain = _positive("gain", gain)
-        self.threshold = _positive("threshold", threshold)
+        self.gain = positive_number("gain", gain)
+        self.threshold = positive_number("threshold", threshold)
         if observation not in OBSERVATION_OPTIONS:
             raise ValueError(
                 f"observation must be one of {OBSERVATION_OPTIONS}, got {observation!r}"
             )
         self.observation = observation
-        step = _positive("contact_grid_step", contact_grid_step)
-        s_min = float(min_contact_position)
-        if not (0.0 <= s_min < self.model.l2):
-            raise ValueError(
-                f"min_contact_position must lie in [0, {self.model.l2}) m, "
-                f"got {min_contact_position!r}"
-            )
-        ratio = float(contact_misfit_ratio)
-        if not (0.0 < ratio <= 1.0):
-            raise ValueError(
-                f"contact_misfit_ratio must lie in (0, 1], got {contact_misfit_ratio!r}"
-            )
-        self.contact_misfit_ratio = ratio
-        # Candidate forearm contact points and the signature (s, phi(s)) of a force normal to
-        # the forearm on the rows (theta2, delta): a contact's J^T F up to the small w F_parallel.
-        self._s_grid = np.linspace(
-            s_min, self.model.l2, max(2, int(round((self.model.l2 - s_min) / step)) + 1)
+        self.isolator = FaultIsolator(
+            self.model,
+            self.threshold,
+            contact_grid_step=contact_grid_step,
+            min_contact_position=min_contact_position,
+            contact_misfit_ratio=contact_misfit_ratio,
         )
-        signatures = np.concatenate(
-            [self._s_grid[:, None], self.model.mode_shapes(self._s_grid)], axis=1
-        )
-        self._contact_dirs = signatures / np.linalg.norm(signatures, axis=1, keepdims=True)
-        g2 = self.model.G[1:, 1]
-        self._motor2_dir = g2 / np.linalg.norm(g2)
 
         if observation is not None:
             extra = 2 if observation == "residual" else self.model.nq
@@ -233,58 +207,16 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
         extra = self._r[:2] if self.observation == "residual" else self._r
         return np.concatenate([obs, np.clip(extra, -1e3, 1e3)]).astype(np.float32)
 
-    def isolate(self, exceeds: np.ndarray) -> str:
-        """The paper's isolation rule for per-joint threshold exceedances (2,) bool."""
-        if exceeds[0] and exceeds[1]:
-            return "joints_1_2"
-        if exceeds[0]:
-            return "joint_1"
-        if exceeds[1]:
-            return "joint_2"
-        return "none"
-
-    def diagnose(
-        self, residual_full: np.ndarray, q: np.ndarray
-    ) -> tuple[str, dict[str, Any] | None]:
-        """Diagnosis from the complete residual at configuration ``q`` (measured).
-
-        The rows (theta2, delta) of a motor-2 fault are proportional to (1, phi'(0)); those of
-        a forearm contact at s, to (s, phi(s)) times the force normal to the forearm. The best
-        fit over s (least misfit) locates the contact; the force then comes from all rows.
-
-        Returns:
-            The label (one of :data:`DIAGNOSIS_LABELS`) and the contact estimate or None.
-        """
-        r = np.asarray(residual_full, dtype=float)
-        if np.max(np.abs(r[:2])) < self.threshold:
-            return "none", None
-        v = r[1:]
-        if np.max(np.abs(v)) < self.threshold:
-            return "joint_1", None
-        norm = np.linalg.norm(v)
-        fault_misfit = _misfit(v, self._motor2_dir, norm)
-        contact_misfits = np.sqrt(np.maximum(0.0, 1.0 - (self._contact_dirs @ v / norm) ** 2))
-        best = int(np.argmin(contact_misfits))
-        if contact_misfits[best] < self.contact_misfit_ratio * fault_misfit:
-            s_hat = float(self._s_grid[best])
-            J = self.model.jacobian(q, 2, s_hat)
-            force, *_ = np.linalg.lstsq(J.T, r, rcond=None)
-            estimate = {"link": 2, "position": s_hat, "force": force}
-            return "forearm_contact", estimate
-        if abs(r[0]) >= self.threshold:
-            return "joint_1+motor_2", None
-        return "motor_2", None
-
     def _annotate(self, info: dict[str, Any], q_measured: np.ndarray) -> dict[str, Any]:
         exceeds = np.abs(self._r[:2]) >= self.threshold
-        diagnosis, estimate = self.diagnose(self._r, q_measured)
+        diagnosis, estimate = self.isolator.diagnose(self._r, q_measured)
         info = dict(info)
         info.update(
             residual=self._r[:2].copy(),
             residual_full=self._r.copy(),
             detected=bool(exceeds.any()),
             residual_exceeds=exceeds,
-            isolation=self.isolate(exceeds),
+            isolation=self.isolator.isolate(exceeds),
             first_detection_time=(
                 None if np.isnan(self._first_detection[0]) else float(self._first_detection[0])
             ),
@@ -293,19 +225,3 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             contact_estimate=estimate,
         )
         return info
-
-
-def _misfit(v: np.ndarray, direction: np.ndarray, norm: float) -> float:
-    """Relative distance of v from the line spanned by a unit ``direction``."""
-    cos = float(direction @ v) / norm
-    return float(np.sqrt(max(0.0, 1.0 - cos * cos)))
-
-
-def _positive(name: str, value: Any) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a positive number, got {value!r}") from None
-    if not (np.isfinite(x) and x > 0):
-        raise ValueError(f"{name} must be a positive number, got {value!r}")
-    return x
