@@ -14,6 +14,15 @@ from flexarm_gym.kernels import pack_model
 from flexarm_gym.model import FlexarmModel
 from flexarm_gym.reference import make_reference
 from flexarm_gym.scenario import Scenario, ScenarioDistribution, paper_case
+from flexarm_gym.task import (
+    OBSERVATION_BOUND,
+    OBSERVATION_MODES,
+    measure,
+    observe,
+    output_matrix,
+    reference_batch,
+    reward_terms,
+)
 
 #: Torque limits of the motors (N m). Above what the paper's PD asks in the paper's four
 #: scenarios (about 11 N m on joint 1 after the 90 % fault of case 1, see the README).
@@ -24,11 +33,6 @@ MAX_JOINT_RATE = 50.0  # rad/s, |theta_dot_i|
 MAX_TIP_DEFLECTION = 1.0  # |y_tip| (rad): far outside the small-deflection model's validity
 MAX_JOINT_ANGLE = 100.0  # rad, |theta_i|: the arm has spun away
 
-#: Observations are clipped to [-OBSERVATION_BOUND, OBSERVATION_BOUND] (finite bounds, as the
-#: checkers ask); inside the state bounds above no entry comes near it.
-OBSERVATION_BOUND = 1.0e3
-
-OBSERVATION_MODES = ("full_state", "outputs")
 
 
 @dataclass(frozen=True)
@@ -231,6 +235,7 @@ class FlexarmEnv(gym.Env):
 
         # The compiled engine, run as a batch of one env: the same code as the vector env.
         self._kernel_model = pack_model(self.model)
+        self._C = output_matrix(self.model)
         self._tip_output = np.ascontiguousarray(
             np.array(self.model.phil) / self.model.l2 - np.array(self.model.phi0p)
         )
@@ -254,7 +259,8 @@ class FlexarmEnv(gym.Env):
         # Episode state, set by reset().
         self.scenario: Scenario = Scenario()
         self._u_commanded = np.zeros(2)
-        self._measurement = np.zeros(5)
+        self._outputs = np.zeros((1, 5))
+        self._ref = np.zeros((1, 2))
         self.last_samples: StepSamples | None = None
 
     # ------------------------------------------------------------------ properties
@@ -337,8 +343,7 @@ class FlexarmEnv(gym.Env):
             qd=self._V.copy(),
             u_commanded=np.zeros((0, 2)),
         )
-        self._measure()
-        obs = self._observation()
+        obs = self._observe()
         info = self._info(0.0, 0.0)
         return obs, info
 
@@ -376,17 +381,16 @@ class FlexarmEnv(gym.Env):
             qd=samples_qd[0, : done + 1],
             u_commanded=np.repeat(u_commanded[None], done, axis=0),
         )
-        self._measure()
-        obs = self._observation()
-        error = obs[:2].astype(float)
-        tracking = self.tracking_weight * float(error @ error)
-        effort = self.effort_weight * float(a @ a)
-        reward = -(tracking + effort)
+        obs = self._observe()
+        tracking, effort = reward_terms(
+            obs[None], a[None], self.tracking_weight, self.effort_weight
+        )
+        reward = float(tracking[0] + effort[0])
         if terminated:
             reward -= self.termination_penalty
         truncated = (not terminated) and int(self._substeps[0]) >= self._max_substeps
-        info = self._info(-tracking, -effort)
-        return obs, float(reward), bool(terminated), bool(truncated), info
+        info = self._info(float(tracking[0]), float(effort[0]))
+        return obs, reward, terminated, bool(truncated), info
 
     def render(self) -> np.ndarray | None:
         """An RGB frame of the arm (``render_mode="rgb_array"``), else None."""
@@ -408,44 +412,27 @@ class FlexarmEnv(gym.Env):
 
     # ------------------------------------------------------------------ internals
 
-    def _measure(self) -> None:
-        """Sensor readings (theta_c (2), theta_c_rate (2), y_tip) at the current time."""
-        q, qd = self._Q[0], self._V[0]
-        with np.errstate(all="ignore"):
-            m = np.concatenate(
-                [
-                    self.model.clamped_angles(q),
-                    self.model.clamped_rates(qd),
-                    [self.model.tip_deflection(q)],
-                ]
-            )
-        if self.observation_mode == "outputs" and self.sensor_noise is not None:
-            m = m + self.np_random.normal(0.0, 1.0, 5) * self.sensor_noise
-        self._measurement = m
-
-    def _observation(self) -> np.ndarray:
-        ref, ref_rate = self.reference(self.time)
-        m = self._measurement
-        head = [ref - m[:2], ref_rate - m[2:4], ref, ref_rate]
-        if self.observation_mode == "full_state":
-            tail = [self._Q[0, 2:], self._V[0, 2:]]
-        else:
-            tail = [m[4:5]]
-        obs = np.concatenate(head + tail)
-        with np.errstate(invalid="ignore"):
-            obs = np.clip(np.nan_to_num(obs, nan=0.0), -OBSERVATION_BOUND, OBSERVATION_BOUND)
-        return obs.astype(np.float32)
+    def _observe(self) -> np.ndarray:
+        """Measure, and build the observation at the current time (shared task code)."""
+        ref, ref_rate = reference_batch(self.reference, np.array([self.time]))
+        self._ref = ref
+        self._outputs = measure(self._C, self._Q, self._V, None, [])
+        noisy = self.observation_mode == "outputs" and self.sensor_noise is not None
+        measurement = (
+            measure(self._C, self._Q, self._V, self.sensor_noise, [self.np_random])
+            if noisy
+            else self._outputs
+        )
+        return observe(self.observation_mode, measurement, ref, ref_rate, self._Q, self._V)[0]
 
     def _info(self, reward_tracking: float, reward_effort: float) -> dict[str, Any]:
-        ref, _ = self.reference(self.time)
-        q = self._Q[0]
         return {
             "time": self.time,
-            "q": q.copy(),
+            "q": self._Q[0].copy(),
             "qd": self._V[0].copy(),
-            "theta_c": self.model.clamped_angles(q),
-            "theta_c_ref": np.asarray(ref, dtype=float).copy(),
-            "y_tip": float(self.model.tip_deflection(q)),
+            "theta_c": self._outputs[0, 0:2].copy(),
+            "theta_c_ref": self._ref[0].copy(),
+            "y_tip": float(self._outputs[0, 4]),
             "u_commanded": self._u_commanded.copy(),
             "u_delivered": self._u_del[0].copy(),
             "tau_ext": self._tau[0].copy(),
