@@ -9,6 +9,7 @@ from flexarm_gym.beam import BeamModes, solve_beam_modes
 from flexarm_gym.env import FlexarmEnv, StepSamples
 from flexarm_gym.model import FlexarmModel
 from flexarm_gym.reference import ConstantReference, SinusoidReference, paper_reference
+from flexarm_gym.sb3_adapter import SB3VecEnvAdapter
 from flexarm_gym.scenario import (
     PAPER_CASES,
     ActuatorFault,
@@ -29,15 +30,23 @@ __all__ = [
     "FlexarmEnv",
     "FlexarmModel",
     "Scenario",
+    "SB3VecEnvAdapter",
     "ScenarioDistribution",
     "SinusoidReference",
     "StepSamples",
+    "FlexarmVectorEnv",
     "paper_case",
     "paper_reference",
     "solve_beam_modes",
 ]
 
+from flexarm_gym.vector_env import FlexarmVectorEnv  # noqa: E402  (imports env)
+
 __version__ = "0.1.0"
 
 if "Flexarm-v0" not in registry:
-    register(id="Flexarm-v0", entry_point="flexarm_gym.env:FlexarmEnv")
+    register(
+        id="Flexarm-v0",
+        entry_point="flexarm_gym.env:FlexarmEnv",
+        vector_entry_point="flexarm_gym.vector_env:FlexarmVectorEnv",
+    )

@@ -169,15 +169,18 @@ def advance(
     for e in range(n_env):
         n_substeps[e] = 0
         terminated[e] = False
+        if not active[e]:
+            continue  # its samples may hold another call's: leave them
         for i in range(nq):
             samples_q[e, 0, i] = Q[e, i]
             samples_qd[e, 0, i] = V[e, i]
     for j in range(repeat):
         for e in range(n_env):
-            for i in range(nq):
-                saved[e, 0, i] = Q[e, i]
-                saved[e, 1, i] = V[e, i]
             if not active[e] or terminated[e]:
+                # Integrated with the others, then put back: the batch kernel has no mask.
+                for i in range(nq):
+                    saved[e, 0, i] = Q[e, i]
+                    saved[e, 1, i] = V[e, i]
                 U[e, 0] = 0.0
                 U[e, 1] = 0.0
                 for c in range(n_contact):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -14,15 +15,7 @@ from flexarm_gym.kernels import pack_model
 from flexarm_gym.model import FlexarmModel
 from flexarm_gym.reference import make_reference
 from flexarm_gym.scenario import Scenario, ScenarioDistribution, paper_case
-from flexarm_gym.task import (
-    OBSERVATION_BOUND,
-    OBSERVATION_MODES,
-    measure,
-    observe,
-    output_matrix,
-    reference_batch,
-    reward_terms,
-)
+from flexarm_gym.task import OBSERVATION_BOUND, OBSERVATION_MODES, Task
 
 #: Torque limits of the motors (N m). Above what the paper's PD asks in the paper's four
 #: scenarios (about 11 N m on joint 1 after the 90 % fault of case 1, see the README).
@@ -32,7 +25,6 @@ DEFAULT_TORQUE_LIMIT = (15.0, 10.0)
 MAX_JOINT_RATE = 50.0  # rad/s, |theta_dot_i|
 MAX_TIP_DEFLECTION = 1.0  # |y_tip| (rad): far outside the small-deflection model's validity
 MAX_JOINT_ANGLE = 100.0  # rad, |theta_i|: the arm has spun away
-
 
 
 @dataclass(frozen=True)
@@ -235,7 +227,14 @@ class FlexarmEnv(gym.Env):
 
         # The compiled engine, run as a batch of one env: the same code as the vector env.
         self._kernel_model = pack_model(self.model)
-        self._C = output_matrix(self.model)
+        self.task = Task(
+            self.model,
+            self.reference,
+            observation_mode,
+            self.sensor_noise,
+            self.tracking_weight,
+            self.effort_weight,
+        )
         self._tip_output = np.ascontiguousarray(
             np.array(self.model.phil) / self.model.l2 - np.array(self.model.phi0p)
         )
@@ -255,6 +254,7 @@ class FlexarmEnv(gym.Env):
         self._U = np.zeros((1, 2))
         self._saved = np.zeros((1, 2, nq))
         self._force = np.zeros((1, 0, 2))
+        self._sample_offsets = np.arange(self.action_repeat + 1)
 
         # Episode state, set by reset().
         self.scenario: Scenario = Scenario()
@@ -343,7 +343,7 @@ class FlexarmEnv(gym.Env):
             qd=self._V.copy(),
             u_commanded=np.zeros((0, 2)),
         )
-        obs = self._observe()
+        obs, _ = self._observe(np.zeros((1, 2)))
         info = self._info(0.0, 0.0)
         return obs, info
 
@@ -352,11 +352,13 @@ class FlexarmEnv(gym.Env):
         a = np.asarray(action, dtype=float)
         if a.shape != (2,):
             raise ValueError(f"action must have shape (2,), got shape {a.shape}: {action!r}")
-        if not np.all(np.isfinite(a)):
+        a0, a1 = float(a[0]), float(a[1])
+        if not (math.isfinite(a0) and math.isfinite(a1)):
             raise ValueError(f"action must be finite, got {action!r}")
         if self.last_samples is None:
             raise gym.error.ResetNeeded("call reset() before step()")
-        a = np.clip(a, -1.0, 1.0)
+        # Scalar clipping: numpy's clip costs microseconds on a 2-vector (this is the hot path).
+        a = np.array([min(max(a0, -1.0), 1.0), min(max(a1, -1.0), 1.0)])
         u_commanded = a * self.torque_limit
         first = int(self._substeps[0])
         steps = max(1, min(self.action_repeat, self._max_substeps - first))
@@ -374,22 +376,24 @@ class FlexarmEnv(gym.Env):
         terminated = bool(self._terminated[0])
         done = int(self._n_done[0])
         self._u_commanded = u_commanded
+        if done != steps:
+            samples_q, samples_qd = samples_q[:, : done + 1], samples_qd[:, : done + 1]
+        u_held = np.empty((done, 2))
+        u_held[:] = u_commanded
         self.last_samples = StepSamples(
             first_substep=first,
-            time=(first + np.arange(done + 1)) * self.sim_dt,
-            q=samples_q[0, : done + 1],
-            qd=samples_qd[0, : done + 1],
-            u_commanded=np.repeat(u_commanded[None], done, axis=0),
+            time=(first + self._sample_offsets[: done + 1]) * self.sim_dt,
+            q=samples_q[0],
+            qd=samples_qd[0],
+            u_commanded=u_held,
         )
-        obs = self._observe()
-        tracking, effort = reward_terms(
-            obs[None], a[None], self.tracking_weight, self.effort_weight
-        )
-        reward = float(tracking[0] + effort[0])
+        obs, terms = self._observe(a[None])
+        tracking, effort = float(terms[0]), float(terms[1])
+        reward = tracking + effort
         if terminated:
             reward -= self.termination_penalty
         truncated = (not terminated) and int(self._substeps[0]) >= self._max_substeps
-        info = self._info(float(tracking[0]), float(effort[0]))
+        info = self._info(tracking, effort)
         return obs, reward, terminated, bool(truncated), info
 
     def render(self) -> np.ndarray | None:
@@ -412,18 +416,12 @@ class FlexarmEnv(gym.Env):
 
     # ------------------------------------------------------------------ internals
 
-    def _observe(self) -> np.ndarray:
-        """Measure, and build the observation at the current time (shared task code)."""
-        ref, ref_rate = reference_batch(self.reference, np.array([self.time]))
-        self._ref = ref
-        self._outputs = measure(self._C, self._Q, self._V, None, [])
-        noisy = self.observation_mode == "outputs" and self.sensor_noise is not None
-        measurement = (
-            measure(self._C, self._Q, self._V, self.sensor_noise, [self.np_random])
-            if noisy
-            else self._outputs
+    def _observe(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Observation and reward terms now (the shared, compiled task code)."""
+        obs, self._outputs, self._ref, rewards = self.task.evaluate(
+            self._Q, self._V, self._substeps * self.sim_dt, action, [self.np_random]
         )
-        return observe(self.observation_mode, measurement, ref, ref_rate, self._Q, self._V)[0]
+        return obs[0], rewards[0]
 
     def _info(self, reward_tracking: float, reward_effort: float) -> dict[str, Any]:
         return {

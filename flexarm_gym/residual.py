@@ -28,6 +28,9 @@ ISOLATION_LABELS = {
     "joints_1_2": "actuator faults at both joints, or a collision on link 2",
 }
 
+#: The isolation labels indexed by ``exceeds_1 + 2 exceeds_2`` (batched use: fancy indexing).
+ISOLATION_BY_CODE = np.array(["none", "joint_1", "joint_2", "joints_1_2"], dtype=object)
+
 #: Labels of the diagnosis from the complete residual over all 2 + n coordinates.
 DIAGNOSIS_LABELS = {
     "none": "no residual above threshold",
@@ -140,13 +143,7 @@ class FaultIsolator:
     @staticmethod
     def isolate(exceeds: np.ndarray) -> str:
         """The paper's isolation rule for per-joint threshold exceedances (2,) bool."""
-        if exceeds[0] and exceeds[1]:
-            return "joints_1_2"
-        if exceeds[0]:
-            return "joint_1"
-        if exceeds[1]:
-            return "joint_2"
-        return "none"
+        return ISOLATION_BY_CODE[int(exceeds[0]) + 2 * int(exceeds[1])]
 
     def diagnose(
         self, residual_full: np.ndarray, q: np.ndarray

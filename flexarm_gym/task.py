@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numba as nb
 import numpy as np
 
 from flexarm_gym.model import FlexarmModel
@@ -92,3 +93,146 @@ def reward_terms(
         -tracking_weight * np.einsum("ij,ij->i", error, error),
         -effort_weight * np.einsum("ij,ij->i", action, action),
     )
+
+
+def reference_parameters(reference: Any) -> np.ndarray | None:
+    """(4, 2) rows offset, amplitude, angular frequency, phase of a built-in reference.
+
+    None for any other callable: its values are then computed in Python and passed in.
+    """
+    from flexarm_gym.reference import ConstantReference, SinusoidReference
+
+    if isinstance(reference, SinusoidReference):
+        return np.array(
+            [reference.offset, reference.amplitude, 2 * np.pi * np.array(reference.frequency),
+             reference.phase],
+            dtype=float,
+        )  # fmt: skip
+    if isinstance(reference, ConstantReference):
+        return np.array([reference.angles, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0)], dtype=float)
+    return None
+
+
+@nb.njit(cache=True)
+def task_step(
+    C, Q, V, t, has_reference, reference, ref, ref_rate, noise, full_state, action,
+    tracking_weight, effort_weight, obs, outputs,
+    rewards,
+):  # fmt: skip
+    """Measurements, observation and reward terms of N envs in one compiled pass.
+
+    The compiled twin of :func:`measure`, :func:`reference_batch`, :func:`observe` and
+    :func:`reward_terms` (the tests hold it to them). With ``has_reference`` the reference
+    (N, 2 each, written into ``ref`` and ``ref_rate``) comes from the parameters
+    ``reference`` (:func:`reference_parameters`); otherwise ``ref`` and ``ref_rate`` are
+    inputs. ``noise`` (N, 5) is added to the measurement (zeros for none); ``outputs`` (N, 5)
+    gets the noise-free outputs (theta_c, rate, y_tip). ``rewards`` (N, 2): tracking, effort.
+    """
+    n_env, nq = Q.shape
+    n_obs = obs.shape[1]
+    m = np.empty(5)
+    values = np.empty(n_obs)
+    for e in range(n_env):
+        if has_reference:
+            for j in range(2):
+                arg = reference[2, j] * t[e] + reference[3, j]
+                ref[e, j] = reference[0, j] + reference[1, j] * np.sin(arg)
+                ref_rate[e, j] = reference[1, j] * reference[2, j] * np.cos(arg)
+        for k in range(5):
+            acc = 0.0
+            for i in range(nq):
+                acc += C[k, i] * Q[e, i] + C[k, nq + i] * V[e, i]
+            outputs[e, k] = acc
+            m[k] = acc + noise[e, k]
+        values[0] = ref[e, 0] - m[0]
+        values[1] = ref[e, 1] - m[1]
+        values[2] = ref_rate[e, 0] - m[2]
+        values[3] = ref_rate[e, 1] - m[3]
+        values[4] = ref[e, 0]
+        values[5] = ref[e, 1]
+        values[6] = ref_rate[e, 0]
+        values[7] = ref_rate[e, 1]
+        if full_state:
+            for i in range(nq - 2):
+                values[8 + i] = Q[e, 2 + i]
+                values[8 + nq - 2 + i] = V[e, 2 + i]
+        else:
+            values[8] = m[4]
+        for k in range(n_obs):
+            x = values[k]
+            if np.isnan(x):
+                x = 0.0
+            x = min(max(x, -OBSERVATION_BOUND), OBSERVATION_BOUND)
+            obs[e, k] = np.float32(x)
+        e0 = np.float64(obs[e, 0])
+        e1 = np.float64(obs[e, 1])
+        rewards[e, 0] = -tracking_weight * (e0 * e0 + e1 * e1)
+        rewards[e, 1] = -effort_weight * (action[e, 0] * action[e, 0] + action[e, 1] * action[e, 1])
+
+
+class Task:
+    """The tracking task of both envs: what :func:`task_step` needs, and the call to it.
+
+    Args:
+        model: The plant model (its output map (7)-(8)).
+        reference: The reference trajectory (built-in ones are evaluated compiled).
+        observation_mode: ``"full_state"`` or ``"outputs"``.
+        sensor_noise: Noise std (5,) of (theta_c, rate, y_tip) in ``outputs`` mode, or None.
+        tracking_weight: Weight of |e|^2 in the reward.
+        effort_weight: Weight of |a|^2 in the reward.
+    """
+
+    def __init__(
+        self,
+        model: FlexarmModel,
+        reference: Any,
+        observation_mode: str,
+        sensor_noise: np.ndarray | None,
+        tracking_weight: float,
+        effort_weight: float,
+    ) -> None:
+        self.C = output_matrix(model)
+        self.reference = reference
+        self.reference_params = reference_parameters(reference)
+        self.full_state = observation_mode == "full_state"
+        self.obs_size = 8 + 2 * model.n_modes if self.full_state else 9
+        self.noise_std = sensor_noise if observation_mode == "outputs" else None
+        self.tracking_weight = float(tracking_weight)
+        self.effort_weight = float(effort_weight)
+        self._zeros: dict[int, np.ndarray] = {}
+
+    def evaluate(
+        self,
+        Q: np.ndarray,
+        V: np.ndarray,
+        t: np.ndarray,
+        action: np.ndarray,
+        rngs: list[np.random.Generator],
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Observation (N, d) float32, noise-free outputs (N, 5), reference (N, 2), rewards.
+
+        ``rngs`` are the envs' generators, for the sensor noise (one draw of 5 per env, as N
+        single envs would draw). ``rewards`` (N, 2) holds the tracking and effort terms.
+        """
+        n = Q.shape[0]
+        if self.noise_std is None:
+            noise = self._zeros.get(n)
+            if noise is None:
+                noise = self._zeros[n] = np.zeros((n, 5))
+        else:
+            noise = np.stack([rng.normal(0.0, 1.0, 5) for rng in rngs]) * self.noise_std
+        has_reference = self.reference_params is not None
+        if has_reference:
+            ref, ref_rate = np.empty((n, 2)), np.empty((n, 2))
+            params = self.reference_params
+        else:
+            ref, ref_rate = (np.ascontiguousarray(x) for x in reference_batch(self.reference, t))
+            params = np.zeros((4, 2))
+        obs = np.empty((n, self.obs_size), dtype=np.float32)
+        outputs = np.empty((n, 5))
+        rewards = np.empty((n, 2))
+        task_step(
+            self.C, Q, V, t, has_reference, params, ref, ref_rate, noise, self.full_state,
+            action, self.tracking_weight, self.effort_weight, obs, outputs, rewards,
+        )  # fmt: skip
+        return obs, outputs, ref, rewards

@@ -17,6 +17,7 @@ that the vector env uses too.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import gymnasium as gym
@@ -132,6 +133,8 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._kernel_model = pack_model(self.model)
         self._dt = float(base.sim_dt)
         self._work_shape: tuple[int, ...] = ()
+        self._n_substeps = np.zeros(1, dtype=np.int64)
+        self._first_substep = np.zeros(1, dtype=np.int64)
         self._reset_state()
 
     # ------------------------------------------------------------------ state
@@ -192,10 +195,12 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             self._p_work = np.empty((k + 1, self.model.nq))
             self._beta_work = np.empty((k + 1, self.model.nq))
             self._work_shape = n_samples
+        self._n_substeps[0] = k
+        self._first_substep[0] = samples.first_substep
         residual_update(
-            *self._kernel_model.args, samples.q[None], samples.qd[None],
-            np.array([k], dtype=np.int64), np.array([samples.first_substep], dtype=np.int64),
-            self._dt, samples.u_commanded[:1], self.gain, self.threshold, self._R,
+            *self._kernel_model.args, samples.q[None], samples.qd[None], self._n_substeps,
+            self._first_substep, self._dt, np.ascontiguousarray(samples.u_commanded[:1]),
+            self.gain, self.threshold, self._R,
             self._joint_detection, self._first_detection, self._p_work, self._beta_work,
         )  # fmt: skip
 
@@ -208,18 +213,22 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return np.concatenate([obs, np.clip(extra, -1e3, 1e3)]).astype(np.float32)
 
     def _annotate(self, info: dict[str, Any], q_measured: np.ndarray) -> dict[str, Any]:
-        exceeds = np.abs(self._r[:2]) >= self.threshold
-        diagnosis, estimate = self.isolator.diagnose(self._r, q_measured)
-        info = dict(info)
+        r = self._R[0]
+        # Python scalars: this runs every step, and numpy costs microseconds on 2-vectors.
+        e0, e1 = abs(float(r[0])) >= self.threshold, abs(float(r[1])) >= self.threshold
+        exceeds = np.array([e0, e1])
+        if e0 or e1:
+            diagnosis, estimate = self.isolator.diagnose(r, q_measured)
+        else:
+            diagnosis, estimate = "none", None
+        first = float(self._first_detection[0])
         info.update(
-            residual=self._r[:2].copy(),
-            residual_full=self._r.copy(),
-            detected=bool(exceeds.any()),
+            residual=r[:2].copy(),
+            residual_full=r.copy(),
+            detected=e0 or e1,
             residual_exceeds=exceeds,
             isolation=self.isolator.isolate(exceeds),
-            first_detection_time=(
-                None if np.isnan(self._first_detection[0]) else float(self._first_detection[0])
-            ),
+            first_detection_time=None if math.isnan(first) else first,
             joint_detection_times=self._joint_detection[0].copy(),
             diagnosis=diagnosis,
             contact_estimate=estimate,

@@ -1,0 +1,413 @@
+"""A natively batched Flexarm vector env: N arms stepped by one compiled call.
+
+Registered as the ``vector_entry_point`` of Flexarm-v0::
+
+    envs = gym.make_vec("Flexarm-v0", num_envs=1024, scenario="random", monitor=True)
+
+It computes exactly what N :class:`~flexarm_gym.env.FlexarmEnv` (each wrapped in a
+:class:`wrappers.ResidualMonitor` when ``monitor`` is on) would, with the same compiled
+engine (:mod:`flexarm_gym.engine`) and the same task code (:mod:`flexarm_gym.task`); the
+tests compare the two side by side to 1e-9.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from flexarm_gym.engine import ScenarioSlots, advance, residual_update
+from flexarm_gym.env import FlexarmEnv, _resolve_scenario
+from flexarm_gym.kernels import pack_model
+from flexarm_gym.residual import ISOLATION_BY_CODE, FaultIsolator, positive_number
+from flexarm_gym.scenario import Scenario, ScenarioDistribution
+from flexarm_gym.task import reference_batch
+
+_MONITOR_KEYS = {"gain", "threshold", "model", "observation"}
+
+
+class FlexarmVectorEnv(VectorEnv):
+    """N Flexarm-v0 envs in one batch, with per-env scenarios and an optional batched monitor.
+
+    Arguments are those of :class:`~flexarm_gym.env.FlexarmEnv` (validated by it), plus:
+
+    * ``num_envs``: N.
+    * ``scenario``: one scenario spec for every env (a ScenarioDistribution or ``"random"``
+      draws one per env and episode, from that env's generator), or a list of N specs.
+    * ``monitor``: False, True, or a dict of :class:`wrappers.ResidualMonitor` arguments
+      (``gain``, ``threshold``, ``model``, ``observation``). When on, infos carry the monitor's
+      keys batched: ``residual`` (N, 2), ``residual_full``, ``detected``, ``residual_exceeds``,
+      ``isolation`` and ``diagnosis`` (string arrays), ``first_detection_time`` (N,; NaN
+      before a detection, where the single wrapper says None), ``joint_detection_times``.
+      ``contact_estimate`` is an object array (None or the single wrapper's dict).
+    * ``autoreset_mode``: NEXT_STEP (default, as gymnasium's vector envs) or SAME_STEP (what
+      SB3 needs; see :class:`flexarm_gym.sb3_adapter.SB3VecEnvAdapter`).
+    * ``max_episode_steps``: optional step limit per episode (``make_vec`` passes the spec's);
+      the env also truncates at ``duration`` by itself.
+
+    Seeding: ``reset(seed=s)`` seeds env i with ``s + i`` (a list seeds each env), exactly as
+    N single envs reset with those seeds; autoresets continue each env's generator.
+    Infos are dicts of arrays with ``_key`` masks (all True), as gymnasium's vector envs give.
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        scenario: Any = None,
+        monitor: bool | dict[str, Any] = False,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        max_episode_steps: int | None = None,
+        **env_kwargs: Any,
+    ) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        if env_kwargs.get("render_mode") is not None:
+            raise ValueError(
+                f"FlexarmVectorEnv does not render, got render_mode={env_kwargs['render_mode']!r}"
+            )
+        self.num_envs = int(num_envs)
+        specs = list(scenario) if isinstance(scenario, list | tuple) else [scenario] * self.num_envs
+        if len(specs) != self.num_envs:
+            raise ValueError(f"scenario list has {len(specs)} entries for {self.num_envs} envs")
+        self._sources = [_resolve_scenario(s, "FlexarmVectorEnv") for s in specs]
+        # A single env validates every other argument and holds the settings.
+        self.proto = FlexarmEnv(scenario=None, **env_kwargs)
+        for src in self._sources:
+            if isinstance(src, Scenario):
+                src.validate_for_arm((self.proto.model.l1, self.proto.model.l2))
+        try:
+            self.autoreset_mode = AutoresetMode(autoreset_mode)
+        except ValueError:
+            raise ValueError(
+                f"autoreset_mode must be NEXT_STEP or SAME_STEP, got {autoreset_mode!r}"
+            ) from None
+        if self.autoreset_mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
+            raise ValueError(
+                f"autoreset_mode must be NEXT_STEP or SAME_STEP, got {autoreset_mode!r}"
+            )
+        self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode}
+        if max_episode_steps is not None and (
+            isinstance(max_episode_steps, bool)
+            or not isinstance(max_episode_steps, int | np.integer)
+            or max_episode_steps < 1
+        ):
+            raise ValueError(
+                f"max_episode_steps must be None or a positive integer, got {max_episode_steps!r}"
+            )
+        self.max_episode_steps = max_episode_steps
+        self.model = self.proto.model
+        self._setup_monitor(monitor)
+
+        self.single_action_space = self.proto.action_space
+        obs_space = self.proto.observation_space
+        if self._monitor_observation is not None:
+            extra = 2 if self._monitor_observation == "residual" else self.model.nq
+            low = np.concatenate([obs_space.low, np.full(extra, -1e3, np.float32)])
+            high = np.concatenate([obs_space.high, np.full(extra, 1e3, np.float32)])
+            obs_space = spaces.Box(low, high, dtype=np.float32)
+        self.single_observation_space = obs_space
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+
+        n, nq = self.num_envs, self.model.nq
+        p = self.proto
+        self._km = p._kernel_model
+        self._slots = ScenarioSlots.empty(n, self.model.n_modes, 0, 0)
+        self._Q = np.zeros((n, nq))
+        self._V = np.zeros((n, nq))
+        self._substeps = np.zeros(n, dtype=np.int64)
+        self._steps = np.zeros(n, dtype=np.int64)
+        self._n_done = np.zeros(n, dtype=np.int64)
+        self._u_cmd = np.zeros((n, 2))
+        self._u_del = np.zeros((n, 2))
+        self._fault_flags = np.zeros((n, 2), dtype=np.bool_)
+        self._contact_flags = np.zeros((n, 2), dtype=np.bool_)
+        self._tau = np.zeros((n, nq))
+        self._terminated = np.zeros(n, dtype=np.bool_)
+        self._U = np.zeros((n, 2))
+        self._saved = np.zeros((n, 2, nq))
+        self._force = np.zeros((n, 0, 2))
+        self._samples_q = np.zeros((n, p.action_repeat + 1, nq))
+        self._samples_qd = np.zeros((n, p.action_repeat + 1, nq))
+        self._p_work = np.zeros((n * (p.action_repeat + 1), nq))
+        self._beta_work = np.zeros((n * (p.action_repeat + 1), nq))
+        self._needs_reset = np.zeros(n, dtype=np.bool_)
+        self._rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(n)]
+        self.scenarios: list[Scenario] = [Scenario() for _ in range(n)]
+        self._scenario_names = np.array([""] * n, dtype=object)
+        self._outputs = np.zeros((n, 5))
+        self._ref = np.zeros((n, 2))
+        self._R = np.zeros((n, nq))
+        self._joint_detection = np.full((n, 2), np.nan)
+        self._first_detection = np.full(n, np.nan)
+
+    # ------------------------------------------------------------------ monitor
+
+    def _setup_monitor(self, monitor: bool | dict[str, Any]) -> None:
+        if monitor is False or monitor is None:
+            self._monitor = False
+            self._monitor_observation = None
+            return
+        options = {} if monitor is True else dict(monitor)
+        if not isinstance(monitor, bool | dict):
+            raise ValueError(f"monitor must be a bool or a dict, got {monitor!r}")
+        unknown = set(options) - _MONITOR_KEYS
+        if unknown:
+            raise ValueError(
+                f"unknown monitor options {sorted(unknown)}; known: {sorted(_MONITOR_KEYS)}"
+            )
+        self._monitor = True
+        self.monitor_model = options.get("model") or self.model
+        if self.monitor_model.nq != self.model.nq:
+            raise ValueError(
+                f"the monitor's model has {self.monitor_model.n_modes} modes, the env's "
+                f"{self.model.n_modes}"
+            )
+        self.gain = positive_number("gain", options.get("gain", 100.0))
+        self.threshold = positive_number("threshold", options.get("threshold", 0.01))
+        observation = options.get("observation")
+        if observation not in (None, "residual", "residual_full"):
+            raise ValueError(
+                "monitor observation must be None, 'residual' or 'residual_full', "
+                f"got {observation!r}"
+            )
+        self._monitor_observation = observation
+        self._monitor_km = pack_model(self.monitor_model)
+        self.isolator = FaultIsolator(self.monitor_model, self.threshold)
+
+    def _reset_monitor(self, mask: np.ndarray) -> None:
+        self._R[mask] = 0.0
+        self._joint_detection[mask] = np.nan
+        self._first_detection[mask] = np.nan
+
+    # ------------------------------------------------------------------ API
+
+    def reset(
+        self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset every env; ``options`` as :meth:`FlexarmEnv.reset` (applied to all envs)."""
+        n = self.num_envs
+        if seed is None:
+            seeds: list[int | None] = [None] * n
+        elif isinstance(seed, int | np.integer) and not isinstance(seed, bool):
+            seeds = [int(seed) + i for i in range(n)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != n:
+                raise ValueError(f"reset seed list has {len(seeds)} entries for {n} envs")
+        options = {} if options is None else dict(options)
+        unknown = set(options) - {"scenario", "state"}
+        if unknown:
+            raise ValueError(f"unknown reset options {sorted(unknown)}; known: scenario, state")
+        sources = self._sources
+        if "scenario" in options:
+            sources = [_resolve_scenario(options["scenario"], "reset")] * n
+        initial = None
+        if "state" in options:
+            initial = np.asarray(options["state"], dtype=float)
+            if initial.shape != (2 * self.model.nq,) or not np.all(np.isfinite(initial)):
+                raise ValueError(
+                    f"reset option 'state' must be {2 * self.model.nq} finite numbers "
+                    f"(q then qd), got {options['state']!r}"
+                )
+        for i, s in enumerate(seeds):
+            if s is not None:
+                self._rngs[i], _ = seeding.np_random(s)
+        self._reset_envs(np.ones(n, dtype=bool), sources, initial)
+        self._needs_reset[:] = False
+        obs, _ = self._observe(np.zeros((n, 2)))
+        info = self._infos(np.zeros(n), np.zeros(n))
+        return obs, info
+
+    def _reset_envs(
+        self, mask: np.ndarray, sources: list[Any] | None = None, initial: np.ndarray | None = None
+    ) -> None:
+        """Start a new episode in the envs of ``mask``, drawing from each env's generator."""
+        sources = self._sources if sources is None else sources
+        nq = self.model.nq
+        indices = np.flatnonzero(mask)
+        for i in indices:
+            src = sources[i]
+            scenario = src.sample(self._rngs[i]) if isinstance(src, ScenarioDistribution) else src
+            scenario.validate_for_arm((self.model.l1, self.model.l2))
+            self.scenarios[i] = scenario
+            self._scenario_names[i] = scenario.name
+            self._slots.write(i, scenario, self.model)
+        if self._force.shape[1] != self._slots.contact_int.shape[1]:
+            self._force = np.zeros((self.num_envs, self._slots.contact_int.shape[1], 2))
+        self._substeps[mask] = 0
+        self._steps[mask] = 0
+        ref0, _ = reference_batch(self.proto.reference, np.zeros(1))
+        for i in indices:
+            if initial is not None:
+                self._Q[i], self._V[i] = initial[:nq], initial[nq:]
+            else:
+                self._Q[i] = 0.0
+                self._V[i] = 0.0
+                self._Q[i, :2] = ref0[0]
+                if self.proto.initial_state_noise > 0:
+                    self._Q[i, :2] += self._rngs[i].normal(0.0, self.proto.initial_state_noise, 2)
+            self._fault_flags[i] = self.scenarios[i].fault_active(0.0)
+            self._contact_flags[i] = self.scenarios[i].contact_active(0.0)
+        self._u_cmd[mask] = 0.0
+        self._u_del[mask] = 0.0
+        self._tau[mask] = 0.0
+        if self._monitor:
+            self._reset_monitor(mask)
+
+    def step(
+        self, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Step every env; see the class docstring for autoreset."""
+        a = np.asarray(actions, dtype=float)
+        if a.shape != (self.num_envs, 2):
+            raise ValueError(f"actions must have shape ({self.num_envs}, 2), got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            bad = np.flatnonzero(~np.all(np.isfinite(a), axis=1))
+            raise ValueError(f"actions must be finite; env(s) {bad.tolist()} got {a[bad].tolist()}")
+        a = np.clip(a, -1.0, 1.0)
+        p = self.proto
+        n = self.num_envs
+        resetting = self._needs_reset.copy()  # NEXT_STEP: these envs reset instead of stepping
+        if resetting.any():
+            self._reset_envs(resetting)
+        stepping = ~resetting
+        u_cmd = a * p.torque_limit
+        self._u_cmd[stepping] = u_cmd[stepping]
+        first = self._substeps.copy()
+        # Every env steps action_repeat substeps unless its episode ends sooner (only when
+        # duration is not a multiple of the control period): one engine call per length.
+        lengths = np.maximum(1, np.minimum(p.action_repeat, p._max_substeps - self._substeps))
+        n_done = np.zeros(n, dtype=np.int64)
+        terminated = np.zeros(n, dtype=bool)
+        for length in np.unique(lengths[stepping]):
+            group = stepping & (lengths == length)
+            self._advance(group, int(length))
+            n_done[group] = self._n_done[group]
+            terminated[group] = self._terminated[group]
+        self._n_done = n_done
+        self._steps[stepping] += 1
+
+        if self._monitor:
+            residual_update(
+                *self._monitor_km.args, self._samples_q, self._samples_qd, self._n_done, first,
+                p.sim_dt, self._u_cmd, self.gain, self.threshold, self._R,
+                self._joint_detection, self._first_detection, self._p_work, self._beta_work,
+            )  # fmt: skip
+
+        obs, terms = self._observe(a)
+        tracking, effort = terms[:, 0].copy(), terms[:, 1].copy()
+        rewards = tracking + effort - p.termination_penalty * terminated
+        truncated = ~terminated & (self._substeps >= p._max_substeps)
+        if self.max_episode_steps is not None:
+            truncated |= ~terminated & (self._steps >= self.max_episode_steps)
+        for arr in (rewards, tracking, effort):
+            arr[resetting] = 0.0
+        infos = self._infos(tracking, effort)
+        done = terminated | truncated
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+            self._needs_reset = done
+        elif done.any():
+            # SAME_STEP: the finished envs start over now; what they ended with goes into
+            # final_obs and final_info, and obs and infos carry their first step.
+            final_obs = np.empty(n, dtype=object)
+            for i in np.flatnonzero(done):
+                final_obs[i] = obs[i]
+            final_info = infos
+            self._reset_envs(done)
+            rows = np.flatnonzero(done)
+            obs = obs.copy()
+            obs[rows] = self._observe(np.zeros((len(rows), 2)), rows)[0]
+            fresh = self._infos(np.zeros(n), np.zeros(n))
+            infos = {}
+            for key, value in final_info.items():
+                if key.startswith("_"):
+                    infos[key] = value
+                    continue
+                merged = np.array(value, copy=True)
+                merged[rows] = fresh[key][rows]
+                infos[key] = merged
+            infos.update(
+                final_obs=final_obs, _final_obs=done, final_info=final_info, _final_info=done
+            )
+        return obs, rewards, terminated, truncated, infos
+
+    def _advance(self, active: np.ndarray, repeat: int) -> None:
+        p = self.proto
+        advance(
+            *self._km.args, p._tip_output, p.torque_limit, p._bounds, p.sim_dt, repeat, active,
+            self._substeps, self._Q, self._V, self._u_cmd, *self._slots.arrays(), self._samples_q,
+            self._samples_qd, self._n_done, self._u_del, self._fault_flags, self._contact_flags,
+            self._tau, self._terminated, self._U, self._force, self._saved,
+        )  # fmt: skip
+
+    # ------------------------------------------------------------------ outputs
+
+    def _observe(
+        self, action: np.ndarray, rows: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Observations and reward terms of all envs, or of the envs ``rows`` only."""
+        p = self.proto
+        if rows is None:
+            Q, V, t, rngs = self._Q, self._V, self._substeps * p.sim_dt, self._rngs
+        else:
+            Q, V, t = self._Q[rows], self._V[rows], self._substeps[rows] * p.sim_dt
+            rngs = [self._rngs[i] for i in rows]
+        obs, outputs, ref, rewards = p.task.evaluate(Q, V, t, action, rngs)
+        if rows is None:
+            self._outputs, self._ref = outputs, ref
+        else:
+            self._outputs[rows], self._ref[rows] = outputs, ref
+        if self._monitor_observation is not None:
+            R = self._R if rows is None else self._R[rows]
+            extra = R[:, :2] if self._monitor_observation == "residual" else R
+            obs = np.concatenate([obs, np.clip(extra, -1e3, 1e3)], axis=1).astype(np.float32)
+        return obs, rewards
+
+    def _infos(self, tracking: np.ndarray, effort: np.ndarray) -> dict[str, Any]:
+        n = self.num_envs
+        info: dict[str, Any] = {
+            "time": self._substeps * self.proto.sim_dt,
+            "q": self._Q.copy(),
+            "qd": self._V.copy(),
+            "theta_c": self._outputs[:, 0:2].copy(),
+            "theta_c_ref": np.array(self._ref, copy=True),
+            "y_tip": self._outputs[:, 4].copy(),
+            "u_commanded": self._u_cmd.copy(),
+            "u_delivered": self._u_del.copy(),
+            "tau_ext": self._tau.copy(),
+            "fault_active": self._fault_flags.copy(),
+            "contact_active": self._contact_flags.copy(),
+            "reward_tracking": np.array(tracking, dtype=float),
+            "reward_effort": np.array(effort, dtype=float),
+            "scenario": self._scenario_names.copy(),
+        }
+        if self._monitor:
+            exceeds = np.abs(self._R[:, :2]) >= self.threshold
+            detected = exceeds[:, 0] | exceeds[:, 1]
+            isolation = ISOLATION_BY_CODE[exceeds[:, 0] + 2 * exceeds[:, 1]]
+            diagnosis = ISOLATION_BY_CODE[np.zeros(n, dtype=np.intp)]  # all "none"
+            estimates = np.empty(n, dtype=object)  # None
+            for i in np.flatnonzero(detected):
+                diagnosis[i], estimates[i] = self.isolator.diagnose(self._R[i], self._Q[i])
+            info.update(
+                residual=self._R[:, :2].copy(),
+                residual_full=self._R.copy(),
+                detected=detected,
+                residual_exceeds=exceeds,
+                isolation=isolation,
+                first_detection_time=self._first_detection.copy(),
+                joint_detection_times=self._joint_detection.copy(),
+                diagnosis=diagnosis,
+                contact_estimate=estimates,
+            )
+        mask = np.ones(n, dtype=bool)
+        for key in list(info):
+            info["_" + key] = mask
+        return info

@@ -1,0 +1,183 @@
+"""Speed of Flexarm-v0: single env, vector env, case studies, against gymnasium's Acrobot-v1.
+
+Prints a table and writes JSON (``--out``, default results/benchmark.json). Every figure is
+a median over ``--repeats`` timed runs on one thread (numba compiles before timing):
+
+* steps/s of Acrobot-v1 and of Flexarm-v0 without and with the ResidualMonitor (both made
+  by ``gym.make``, default periods: 1 ms physics, 2 ms control), timed in turn, and the
+  median of the per-repeat ratio;
+* env-steps/s of the vector env (``gym.make_vec``) with the monitor at N = 1, 64, 1024, 8192;
+* wall time of the paper's four 30 s case studies (PD + monitor) and the real-time factor;
+* the fault-free residual floor at these settings (the paper's scenario, 30 s, PD).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+
+import flexarm_gym  # noqa: E402,F401  (registers Flexarm-v0)
+from agents import PDController  # noqa: E402
+from wrappers import ResidualMonitor  # noqa: E402
+
+
+def _median_rate(run, repeats: int) -> float:
+    rates = []
+    for _ in range(repeats):
+        count, seconds = run()
+        rates.append(count / seconds)
+    return statistics.median(rates)
+
+
+def single_env_runner(env: gym.Env, steps: int, discrete: bool = False):
+    """A timed run of ``steps`` steps of ``env`` under fixed random actions, warmed up."""
+    rng = np.random.default_rng(0)
+    if discrete:
+        actions = list(rng.integers(0, env.action_space.n, steps))
+    else:
+        actions = list(rng.uniform(-0.1, 0.1, (steps, 2)).astype(np.float32))
+
+    def run():
+        env.reset(seed=0)
+        start = time.perf_counter()
+        for a in actions:
+            _, _, terminated, truncated, _ = env.step(a)
+            if terminated or truncated:
+                env.reset()
+        return steps, time.perf_counter() - start
+
+    run()  # warm-up (numba compiles or loads its cache here)
+    return run
+
+
+def single_env_rates(steps: int, repeats: int) -> dict[str, float]:
+    """Acrobot-v1, Flexarm-v0 and Flexarm-v0 + monitor, timed in turn within each repeat.
+
+    Interleaving the three, and taking the median of the per-repeat ratio, keeps a load
+    change on a shared machine from landing on one of them only.
+    """
+    runners = {
+        "acrobot_v1_steps_per_s": single_env_runner(gym.make("Acrobot-v1"), steps, True),
+        "flexarm_v0_steps_per_s": single_env_runner(gym.make("Flexarm-v0"), steps),
+        "flexarm_v0_monitor_steps_per_s": single_env_runner(
+            ResidualMonitor(gym.make("Flexarm-v0")), steps
+        ),
+    }
+    rates: dict[str, list[float]] = {key: [] for key in runners}
+    ratios = []
+    for _ in range(repeats):
+        for key, run in runners.items():
+            count, seconds = run()
+            rates[key].append(count / seconds)
+        ratios.append(
+            rates["flexarm_v0_monitor_steps_per_s"][-1] / rates["acrobot_v1_steps_per_s"][-1]
+        )
+    result = {key: statistics.median(values) for key, values in rates.items()}
+    result["ratio_monitor_to_acrobot"] = statistics.median(ratios)
+    return result
+
+
+def vector_env_rate(num_envs: int, steps: int, repeats: int) -> float:
+    """Env-steps/s of the vector env with the monitor on, random scenarios."""
+    envs = gym.make_vec("Flexarm-v0", num_envs=num_envs, scenario="random", monitor=True)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-0.1, 0.1, (8, num_envs, 2)).astype(np.float32)
+
+    def run():
+        envs.reset(seed=0)
+        start = time.perf_counter()
+        for k in range(steps):
+            envs.step(actions[k % 8])
+        return steps * num_envs, time.perf_counter() - start
+
+    run()
+    return _median_rate(run, repeats)
+
+
+def run_case(scenario: str) -> tuple[float, float]:
+    """Run one 30 s case with the PD and the monitor; return (max |r|, simulated seconds)."""
+    env = ResidualMonitor(gym.make("Flexarm-v0", scenario=scenario))
+    pd = PDController(env)
+    obs, info = env.reset(seed=0)
+    peak = 0.0
+    while True:
+        obs, _, terminated, truncated, info = env.step(pd.predict(obs)[0])
+        peak = max(peak, float(np.abs(info["residual"]).max()))
+        if terminated or truncated:
+            return peak, info["time"]
+
+
+def main(argv: list[str] | None = None) -> dict:
+    """Run the benchmarks, print the table, write the JSON."""
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--out", default="results/benchmark.json")
+    parser.add_argument("--steps", type=int, default=20000, help="steps per single-env run")
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--sizes", type=int, nargs="+", default=[1, 64, 1024, 8192])
+    args = parser.parse_args(argv)
+
+    results: dict = {
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.python_version()}",
+        "threads": 1,
+    }
+    results["single"] = single_env_rates(args.steps, args.repeats)
+    results["vector"] = {}
+    for n in args.sizes:
+        steps = max(20, min(2000, 400_000 // n))
+        results["vector"][str(n)] = vector_env_rate(n, steps, args.repeats)
+
+    start = time.perf_counter()
+    simulated = 0.0
+    for case in range(1, 5):
+        _, seconds = run_case(f"paper_case_{case}")
+        simulated += seconds
+    wall = time.perf_counter() - start
+    floor, _ = run_case("none")
+    results["case_studies"] = {
+        "wall_time_s": wall,
+        "simulated_s": simulated,
+        "real_time_factor": simulated / wall,
+    }
+    results["fault_free_residual_floor_Nm"] = floor
+
+    single = results["single"]
+    lines = [
+        f"machine: {results['machine']}, one thread",
+        "",
+        "| what | figure |",
+        "|---|---|",
+        f"| Acrobot-v1 | {single['acrobot_v1_steps_per_s']:,.0f} steps/s |",
+        f"| Flexarm-v0 | {single['flexarm_v0_steps_per_s']:,.0f} steps/s |",
+        f"| Flexarm-v0 + ResidualMonitor | "
+        f"{single['flexarm_v0_monitor_steps_per_s']:,.0f} steps/s |",
+        f"| ratio (monitored Flexarm / Acrobot) | {single['ratio_monitor_to_acrobot']:.2f} |",
+    ]
+    for n, rate in results["vector"].items():
+        lines.append(f"| vector env + monitor, N = {n} | {rate:,.0f} env-steps/s |")
+    cs = results["case_studies"]
+    lines += [
+        f"| paper's four 30 s case studies | {cs['wall_time_s']:.2f} s wall, "
+        f"real-time factor {cs['real_time_factor']:.0f} |",
+        f"| fault-free residual floor (30 s, PD) | {floor:.1e} N m |",
+    ]
+    print("\n".join(lines))
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(results, indent=2))
+    print(f"\nwrote {out}")
+    return results
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,214 @@
+"""FlexarmVectorEnv against N single envs (with the monitor), autoreset, SB3 adapter."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from gymnasium.vector import AutoresetMode
+from stable_baselines3 import PPO, SAC
+
+import flexarm_gym
+from flexarm_gym import (
+    FlexarmEnv,
+    FlexarmVectorEnv,
+    SB3VecEnvAdapter,
+    ScenarioDistribution,
+    paper_case,
+)
+from wrappers import ResidualMonitor
+
+SHORT = ScenarioDistribution(duration=0.12, earliest_onset=0.0, contact_duration_range=(0.02, 0.08))
+KEYS = [
+    "time",
+    "q",
+    "qd",
+    "theta_c",
+    "theta_c_ref",
+    "y_tip",
+    "u_commanded",
+    "u_delivered",
+    "tau_ext",
+    "fault_active",
+    "contact_active",
+    "reward_tracking",
+    "reward_effort",
+    "residual",
+    "residual_full",
+    "detected",
+    "residual_exceeds",
+    "joint_detection_times",
+    "isolation",
+    "diagnosis",
+]
+
+
+def scenarios(n):
+    base = [
+        paper_case(4),
+        SHORT,
+        "none",
+        SHORT,
+        {
+            "contacts": [
+                {"link": 2, "position": 0.5, "start": 0.01, "end": 0.05, "force": [2.0, -3.0]}
+            ]
+        },
+    ]
+    return (base * n)[:n]
+
+
+def single_envs(n, **kwargs):
+    return [
+        ResidualMonitor(FlexarmEnv(scenario=s, **kwargs), threshold=0.01, observation="residual")
+        for s in scenarios(n)
+    ]
+
+
+def compare_info(vec_info, single_info, i):
+    for key in KEYS:
+        v, s = vec_info[key][i], single_info[key]
+        if isinstance(s, str):
+            assert v == s, key
+        else:
+            np.testing.assert_allclose(
+                np.asarray(v, float), np.asarray(s, float), rtol=1e-9, atol=1e-12, err_msg=key
+            )
+    s_first = single_info["first_detection_time"]
+    v_first = vec_info["first_detection_time"][i]
+    assert (s_first is None and np.isnan(v_first)) or v_first == pytest.approx(s_first, abs=1e-12)
+    s_est, v_est = single_info["contact_estimate"], vec_info["contact_estimate"][i]
+    assert (s_est is None) == (v_est is None)
+    if s_est is not None:
+        assert v_est["position"] == s_est["position"]
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"duration": 0.1},
+        {
+            "duration": 0.105,
+            "action_repeat": 3,
+            "observation_mode": "outputs",
+            "sensor_noise": {"theta_c": 1e-3, "theta_c_rate": 1e-2, "y_tip": 1e-3},
+            "initial_state_noise": 0.01,
+        },
+    ],
+)
+def test_vector_env_matches_single_envs_step_by_step(mode, kwargs):
+    n = 5
+    vec = FlexarmVectorEnv(
+        num_envs=n,
+        scenario=scenarios(n),
+        monitor={"observation": "residual"},
+        autoreset_mode=mode,
+        **kwargs,
+    )
+    singles = single_envs(n, **kwargs)
+    obs, info = vec.reset(seed=11)
+    pending = [False] * n
+    for i, env in enumerate(singles):
+        o, inf = env.reset(seed=11 + i)
+        np.testing.assert_allclose(obs[i], o, rtol=1e-9, atol=1e-9)
+        compare_info(info, inf, i)
+    rng = np.random.default_rng(0)
+    episodes_done = 0
+    for _ in range(80):
+        actions = rng.uniform(-0.5, 0.5, (n, 2)).astype(np.float32)
+        obs, rew, term, trunc, info = vec.step(actions)
+        for i, env in enumerate(singles):
+            if mode == AutoresetMode.NEXT_STEP and pending[i]:
+                o, inf = env.reset()
+                r, te, tr = 0.0, False, False
+                pending[i] = False
+            else:
+                o, r, te, tr, inf = env.step(actions[i])
+                if te or tr:
+                    episodes_done += 1
+                    if mode == AutoresetMode.NEXT_STEP:
+                        pending[i] = True
+                    else:
+                        np.testing.assert_allclose(info["final_obs"][i], o, rtol=1e-9, atol=1e-9)
+                        compare_info(info["final_info"], inf, i)
+                        o, inf = env.reset()
+            assert (bool(term[i]), bool(trunc[i])) == (te, tr)
+            assert rew[i] == pytest.approx(r, rel=1e-9, abs=1e-12)
+            np.testing.assert_allclose(obs[i], o, rtol=1e-9, atol=1e-9)
+            compare_info(info, inf, i)
+    assert episodes_done >= n  # the comparison crossed episode boundaries
+
+
+def test_make_vec_registration_truncation_and_seeding():
+    vec = gym.make_vec("Flexarm-v0", num_envs=3, max_episode_steps=4, scenario="random")
+    assert isinstance(vec, FlexarmVectorEnv)
+    assert vec.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+    vec.reset(seed=1)
+    truncs = [vec.step(np.zeros((3, 2)))[3].copy() for _ in range(4)]
+    assert not truncs[2].any() and truncs[3].all()
+    a = FlexarmVectorEnv(num_envs=3, scenario="random")
+    b = FlexarmVectorEnv(num_envs=3, scenario="random")
+    a.reset(seed=5)
+    b.reset(seed=5)
+    assert a.scenarios == b.scenarios
+    assert flexarm_gym.FlexarmVectorEnv is FlexarmVectorEnv
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"num_envs": 0}, "num_envs"),
+        ({"num_envs": 2, "scenario": ["none"] * 3}, "3 entries"),
+        ({"num_envs": 2, "monitor": {"gane": 1.0}}, "gane"),
+        ({"num_envs": 2, "autoreset_mode": "Disabled"}, "autoreset_mode"),
+        ({"num_envs": 2, "sim_dt": -1.0}, "sim_dt"),
+        ({"num_envs": 2, "max_episode_steps": 0}, "max_episode_steps"),
+        ({"num_envs": 2, "render_mode": "rgb_array"}, "render"),
+    ],
+)
+def test_bad_arguments_raise(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        FlexarmVectorEnv(**kwargs)
+
+
+def test_bad_actions_raise_and_change_nothing():
+    vec = FlexarmVectorEnv(num_envs=3)
+    vec.reset(seed=0)
+    vec.step(np.full((3, 2), 0.2))
+    q = vec._Q.copy()
+    bad = np.zeros((3, 2))
+    bad[1, 0] = np.nan
+    with pytest.raises(ValueError, match=r"env\(s\) \[1\]"):
+        vec.step(bad)
+    with pytest.raises(ValueError, match="shape"):
+        vec.step(np.zeros((2, 2)))
+    np.testing.assert_array_equal(vec._Q, q)
+
+
+def test_sb3_trains_on_the_vector_env_through_the_adapter():
+    torch.set_num_threads(1)
+    vec = FlexarmVectorEnv(
+        num_envs=4,
+        scenario=SHORT,
+        duration=0.1,
+        action_repeat=10,
+        autoreset_mode=AutoresetMode.SAME_STEP,
+        monitor={"observation": "residual"},
+    )
+    adapter = SB3VecEnvAdapter(vec, info_keys=())
+    obs = adapter.reset()
+    assert obs.shape == (4, 14)
+    seen_terminal = False
+    for _ in range(25):
+        adapter.step_async(np.zeros((4, 2), np.float32))
+        obs, rewards, dones, infos = adapter.step_wait()
+        for done, info in zip(dones, infos, strict=True):
+            if done:
+                seen_terminal = True
+                assert info["terminal_observation"].shape == (14,)
+                assert info["TimeLimit.truncated"]
+    assert seen_terminal
+    PPO("MlpPolicy", adapter, n_steps=32, batch_size=64, n_epochs=1, seed=0, device="cpu").learn(
+        128
+    )
+    SAC("MlpPolicy", adapter, learning_starts=20, batch_size=32, seed=0, device="cpu").learn(60)
