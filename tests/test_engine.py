@@ -250,3 +250,40 @@ def test_residual_kernel_detection_times():
     # r1 = -(1 - e^{-0.1 j}): below 0.15 at j = 1 (0.095), above at j = 2 (0.181).
     assert R[0, 0] == pytest.approx(-(1 - np.exp(-0.3)))
     assert det[0, 0] == pytest.approx(9 * DT) and np.isnan(det[0, 1]) and first[0] == det[0, 0]
+
+
+@pytest.mark.parametrize("mode", ["full_state", "outputs"])
+def test_task_kernel_matches_the_numpy_task_functions(mode):
+    from flexarm_gym.reference import ConstantReference, SinusoidReference
+    from flexarm_gym.task import Task, measure, observe, reference_batch, reward_terms
+
+    rng = np.random.default_rng(5)
+    n = 6
+    Q = rng.normal(0, 0.3, (n, 4))
+    V = rng.normal(0, 1.0, (n, 4))
+    Q[0, 0] = np.nan  # a diverged env: its entries become 0 (NaN) or are clipped (inf)
+    V[1, 2] = np.inf
+    t = rng.uniform(0, 30, n)
+    action = rng.uniform(-1, 1, (n, 2))
+    noise = np.array([1e-3, 1e-3, 1e-2, 1e-2, 1e-3]) if mode == "outputs" else None
+
+    def scalar_only(time):  # a user reference: scalar times only, so the Python fallback
+        return np.array([np.cos(time), 0.5]), np.array([-np.sin(time), 0.0])
+
+    for reference in (SinusoidReference(amplitude=(1.0, 0.5), frequency=(0.2, 0.3), phase=(0.1, 0.0)),
+                      ConstantReference((0.3, -0.2)), scalar_only):
+        task = Task(MODEL, reference, mode, noise, 1.5, 0.02)
+        rngs_a = [np.random.default_rng(i) for i in range(n)]
+        rngs_b = [np.random.default_rng(i) for i in range(n)]
+        obs, outputs, ref, rewards = task.evaluate(Q, V, t, action, rngs_a)
+        m_true = measure(task.C, Q, V, None, [])
+        m = measure(task.C, Q, V, task.noise_std, rngs_b)
+        r_ref, r_rate = reference_batch(reference, t)
+        expected = observe(mode, m, r_ref, r_rate, Q, V)
+        np.testing.assert_allclose(outputs[2:], m_true[2:], rtol=1e-12)
+        np.testing.assert_allclose(ref, r_ref, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(obs, expected, rtol=1e-6, atol=1e-6)
+        tracking, effort = reward_terms(obs, action, 1.5, 0.02)
+        np.testing.assert_allclose(rewards[:, 0], tracking, rtol=1e-12)
+        np.testing.assert_allclose(rewards[:, 1], effort, rtol=1e-12)
+        assert np.all(np.abs(obs) <= 1e3)
