@@ -377,7 +377,12 @@ def test_attributes_and_methods_act_on_the_vector_env():
 
 
 def test_images_need_a_batched_render():
-    adapter, _ = make_pair([lambda: make_pendulum("rgb_array")] * N_ENVS)
+    # Flexarm-v0 renders with numpy alone (Pendulum's renderer would need pygame).
+    import flexarm_gym  # noqa: F401
+
+    adapter, _ = make_pair(
+        [lambda: gym.make("Flexarm-v0", render_mode="rgb_array", duration=0.1)] * N_ENVS
+    )
     adapter.reset()
     images = adapter.get_images()
     assert len(images) == N_ENVS and images[0].ndim == 3
