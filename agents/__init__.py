@@ -1,5 +1,10 @@
-"""Controllers for Flexarm-v0: the paper's PD baseline (learned policies follow)."""
+"""Controllers for Flexarm-v0.
 
-from agents.pd import PDController
+The paper's PD baseline, its residual-compensating variant, and the two-rate wrapper that
+puts a learned correction on top of the PD.
+"""
 
-__all__ = ["PDController"]
+from agents.pd import PDController, ResidualCompensatingPD
+from agents.residual_policy import PDResidualAction
+
+__all__ = ["PDController", "PDResidualAction", "ResidualCompensatingPD"]

@@ -53,3 +53,46 @@ def _gains(name: str, value: Any) -> np.ndarray:
     if arr.shape != (2,) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
         raise ValueError(f"{name} must be two finite gains >= 0, got {value!r}")
     return arr
+
+
+class ResidualCompensatingPD(PDController):
+    """The PD plus the monitor's torque estimate fed back: u = u_PD - r.
+
+    The cheapest fault accommodation: the residual estimates the extra joint torque (delivered
+    minus commanded, or the joint rows of J^T F), so subtracting it makes the delivered torque
+    approach the PD's. A loss of effectiveness e then needs u = u_PD / e, reached through the
+    filter of the residual (gain 1 - e < 1 per round, so it converges). It needs the residual in
+    the observation: wrap the env in ``ResidualMonitor(env, observation="residual")``; r is
+    then the last two entries.
+
+    Args:
+        env: The monitored env (its observation ends with r_theta).
+        kp: Proportional gains (N m/rad).
+        kd: Derivative gains (N m s/rad).
+        compensation: Fraction of the residual fed back, in [0, 1].
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        kp: tuple[float, float] = (3.0, 1.0),
+        kd: tuple[float, float] = (1.5, 1.0),
+        compensation: float = 1.0,
+    ) -> None:
+        super().__init__(env, kp, kd)
+        base_size = env.unwrapped.observation_space.shape[0]
+        if env.observation_space.shape[0] != base_size + 2:
+            raise ValueError(
+                "ResidualCompensatingPD needs the residual in the observation: wrap the env in "
+                f"ResidualMonitor(env, observation='residual'); got an observation of size "
+                f"{env.observation_space.shape[0]} for an env of {base_size}"
+            )
+        c = float(compensation)
+        if not (0.0 <= c <= 1.0):
+            raise ValueError(f"compensation must lie in [0, 1], got {compensation!r}")
+        self.compensation = c
+
+    def torque(self, obs: np.ndarray) -> np.ndarray:
+        """Commanded torque (N m): the PD's minus the residual."""
+        obs = np.asarray(obs, dtype=float)
+        return super().torque(obs) - self.compensation * obs[..., -2:]

@@ -1,0 +1,21 @@
+# PPO hyperparameters, keyed by env variant in the manner of the RL Zoo. A policy step is
+# 20 ms (10 control periods of the PD inner loop), so gamma = 0.98 looks about 1 s ahead.
+Flexarm-v0-blind: &ppo_defaults
+  n_timesteps: 300000
+  n_envs: 8
+  episode_duration: 30.0
+  policy: MlpPolicy
+  learning_rate: 0.0003
+  n_steps: 500
+  batch_size: 250
+  n_epochs: 10
+  gamma: 0.98
+  gae_lambda: 0.95
+  clip_range: 0.2
+  ent_coef: 0.0
+  policy_kwargs: {net_arch: [64, 64], log_std_init: -1.0}
+  eval_freq: 50000
+  checkpoint_freq: 50000
+
+Flexarm-v0-fault_aware:
+  <<: *ppo_defaults

@@ -1,0 +1,22 @@
+# SAC hyperparameters, keyed by env variant in the manner of the RL Zoo. A policy step is
+# 20 ms (10 control periods of the PD inner loop), so gamma = 0.98 looks about 1 s ahead.
+Flexarm-v0-blind: &sac_defaults
+  n_timesteps: 60000
+  n_envs: 1
+  episode_duration: 30.0
+  policy: MlpPolicy
+  learning_rate: 0.0003
+  buffer_size: 200000
+  batch_size: 256
+  gamma: 0.98
+  tau: 0.02
+  train_freq: 1
+  gradient_steps: 1
+  learning_starts: 3000
+  ent_coef: auto
+  policy_kwargs: {net_arch: [64, 64]}
+  eval_freq: 15000
+  checkpoint_freq: 15000
+
+Flexarm-v0-fault_aware:
+  <<: *sac_defaults

@@ -1,0 +1,103 @@
+"""Learned policies: the env stack they train and run in, and the shipped-policy format.
+
+A learned policy acts every ``inner_steps`` control periods (20 ms by default) and adds a
+correction torque to the paper's PD, which runs at the env's 2 ms control period
+(:class:`agents.PDResidualAction`). Two flavours:
+
+* ``blind``: the observation is Flexarm-v0's (tracking error, reference, modal state);
+* ``fault_aware``: the observation is extended by the monitor's joint residual r_theta.
+
+Both run with the :class:`wrappers.ResidualMonitor` attached (at the sensor rate), so the
+comparison reads detections from every closed loop alike.
+
+A shipped policy is a folder with ``model.zip`` (the SB3 model) and ``config.json``::
+
+    {"name": ..., "algo": "sac" | "ppo", "flavour": "blind" | "fault_aware",
+     "inner_steps": 10, "correction_limit": [15.0, 10.0], "training": {...}}
+
+where ``training`` records how it was trained (command, timesteps, seed, wall time).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+
+import flexarm_gym  # noqa: F401  (registers Flexarm-v0)
+from agents.residual_policy import PDResidualAction
+from wrappers import ResidualMonitor
+
+FLAVOURS = ("blind", "fault_aware")
+ALGOS = ("sac", "ppo")
+#: Folder of the shipped policies.
+POLICY_DIR = Path(__file__).resolve().parent / "policies"
+
+DEFAULT_INNER_STEPS = 10
+#: Corrections up to the torque limits: a 90 % loss of effectiveness needs 10x the PD torque.
+DEFAULT_CORRECTION_LIMIT = (15.0, 10.0)
+
+
+def make_policy_env(
+    flavour: str,
+    scenario: Any = None,
+    inner_steps: int = DEFAULT_INNER_STEPS,
+    correction_limit: tuple[float, float] = DEFAULT_CORRECTION_LIMIT,
+    **env_kwargs: Any,
+) -> gym.Env:
+    """Flexarm-v0 -> ResidualMonitor -> PDResidualAction, for one flavour.
+
+    Args:
+        flavour: ``"blind"`` or ``"fault_aware"`` (residual appended to the observation).
+        scenario: Any scenario spec Flexarm-v0 takes (``"random"`` for training).
+        inner_steps: Control periods per policy step.
+        correction_limit: Largest correction per joint (N m).
+        **env_kwargs: Further Flexarm-v0 arguments (duration, ...).
+
+    Returns:
+        The wrapped env.
+    """
+    if flavour not in FLAVOURS:
+        raise ValueError(f"flavour must be one of {FLAVOURS}, got {flavour!r}")
+    env = gym.make("Flexarm-v0", scenario=scenario, **env_kwargs)
+    env = ResidualMonitor(env, observation="residual" if flavour == "fault_aware" else None)
+    return PDResidualAction(env, inner_steps=inner_steps, correction_limit=correction_limit)
+
+
+def load_config(policy_dir: str | Path) -> dict[str, Any]:
+    """The validated ``config.json`` of a shipped policy folder."""
+    path = Path(policy_dir) / "config.json"
+    if not path.is_file():
+        raise ValueError(f"no config.json in policy folder {str(policy_dir)!r}")
+    config = json.loads(path.read_text())
+    for key in ("name", "algo", "flavour"):
+        if key not in config:
+            raise ValueError(f"{path}: missing {key!r}")
+    if config["algo"] not in ALGOS:
+        raise ValueError(f"{path}: algo must be one of {ALGOS}, got {config['algo']!r}")
+    if config["flavour"] not in FLAVOURS:
+        raise ValueError(f"{path}: flavour must be one of {FLAVOURS}, got {config['flavour']!r}")
+    config.setdefault("inner_steps", DEFAULT_INNER_STEPS)
+    config.setdefault("correction_limit", list(DEFAULT_CORRECTION_LIMIT))
+    return config
+
+
+def load_policy(policy_dir: str | Path) -> tuple[Any, dict[str, Any]]:
+    """Load a shipped policy: the SB3 model (on the CPU) and its config."""
+    from stable_baselines3 import PPO, SAC
+
+    config = load_config(policy_dir)
+    model_path = Path(policy_dir) / "model.zip"
+    if not model_path.is_file():
+        raise ValueError(f"no model.zip in policy folder {str(policy_dir)!r}")
+    cls = {"sac": SAC, "ppo": PPO}[config["algo"]]
+    return cls.load(model_path, device="cpu"), config
+
+
+def shipped_policies() -> list[Path]:
+    """Folders of the policies shipped in the repo, sorted by name."""
+    if not POLICY_DIR.is_dir():
+        return []
+    return sorted(p for p in POLICY_DIR.iterdir() if (p / "config.json").is_file())

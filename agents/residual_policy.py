@@ -1,0 +1,100 @@
+"""A learned correction on top of the paper's PD: a two-rate closed loop.
+
+The PD runs at the env's control period (2 ms by default), which the flexible forearm needs
+(held for 10 ms it chatters into saturation); the policy acts every ``inner_steps`` control
+periods (20 ms by default) and adds a correction torque held in between. A policy acting at
+the PD's rate would make 15000-step episodes for SB3; at 20 ms they are 1500.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from agents.pd import PDController
+
+
+class PDResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Policy action = a correction added to the PD torque; the PD runs every inner step.
+
+    Action: ``Box(-1, 1, (2,))``, the correction normalized by ``correction_limit`` (N m).
+    Observation: the wrapped env's, at the end of the policy step. Reward: the mean of the
+    inner rewards (the env's scale). Info: the last inner step's, plus ``u_correction``
+    (N m) and ``inner_steps`` (how many ran: fewer when the episode ended inside).
+
+    Args:
+        env: A Flexarm env, possibly wrapped (e.g. by ResidualMonitor), whose observation
+            starts with the clamped-angle error and its rate.
+        inner_steps: Control periods per policy step (policy period = inner_steps x control
+            period).
+        correction_limit: Largest correction per joint (N m).
+        kp: PD proportional gains (N m/rad).
+        kd: PD derivative gains (N m s/rad).
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        inner_steps: int = 10,
+        correction_limit: tuple[float, float] = (5.0, 3.0),
+        kp: tuple[float, float] = (3.0, 1.0),
+        kd: tuple[float, float] = (1.5, 1.0),
+    ) -> None:
+        gym.utils.RecordConstructorArgs.__init__(
+            self, inner_steps=inner_steps, correction_limit=correction_limit, kp=kp, kd=kd
+        )
+        gym.Wrapper.__init__(self, env)
+        if isinstance(inner_steps, bool) or not isinstance(inner_steps, int | np.integer):
+            raise ValueError(f"inner_steps must be a positive integer, got {inner_steps!r}")
+        if inner_steps < 1:
+            raise ValueError(f"inner_steps must be a positive integer, got {inner_steps!r}")
+        limit = np.asarray(correction_limit, dtype=float)
+        if limit.shape != (2,) or not np.all(np.isfinite(limit)) or np.any(limit <= 0):
+            raise ValueError(
+                f"correction_limit must be two positive numbers, got {correction_limit!r}"
+            )
+        self.inner_steps = int(inner_steps)
+        self.correction_limit = limit
+        self.pd = PDController(env, kp, kd)
+        self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self._obs: np.ndarray | None = None
+
+    @property
+    def policy_period(self) -> float:
+        """Time between policy actions (s)."""
+        return self.inner_steps * self.env.unwrapped.control_period
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset the env; the PD needs no state of its own."""
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._obs = obs
+        return obs, info
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """Run ``inner_steps`` PD steps with the correction held."""
+        if self._obs is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        a = np.asarray(action, dtype=float)
+        if a.shape != (2,) or not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be two finite numbers, got {action!r}")
+        correction = np.clip(a, -1.0, 1.0) * self.correction_limit
+        limit = self.pd.torque_limit
+        total = 0.0
+        obs, terminated, truncated, info = self._obs, False, False, {}
+        done = 0
+        for _ in range(self.inner_steps):
+            u = self.pd.torque(obs) + correction
+            obs, reward, terminated, truncated, info = self.env.step(np.clip(u / limit, -1, 1))
+            total += float(reward)
+            done += 1
+            if terminated or truncated:
+                break
+        self._obs = obs
+        info["u_correction"] = correction
+        info["inner_steps"] = done
+        return obs, total / done, terminated, truncated, info
