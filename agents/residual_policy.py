@@ -39,7 +39,7 @@ class PDResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self,
         env: gym.Env,
         inner_steps: int = 10,
-        correction_limit: tuple[float, float] = (5.0, 3.0),
+        correction_limit: tuple[float, float] = (15.0, 10.0),
         kp: tuple[float, float] = (3.0, 1.0),
         kd: tuple[float, float] = (1.5, 1.0),
     ) -> None:

@@ -65,7 +65,7 @@ def make_vec_env(flavour: str, n_envs: int, duration: float, seed: int, monitor_
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    distribution = ScenarioDistribution(duration=duration)
+    distribution = ScenarioDistribution(duration=duration, earliest_onset=min(1.0, 0.1 * duration))
 
     def factory(rank: int):
         def make():

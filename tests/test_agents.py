@@ -1,0 +1,140 @@
+"""Agents: the paper's PD closed loop, the compensating PD, the two-rate wrapper, training."""
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import yaml
+
+import flexarm_gym  # noqa: F401
+from agents import PDController, PDResidualAction, ResidualCompensatingPD
+from agents.learned import load_config, load_policy, make_policy_env
+from agents.train import latest_checkpoint, train
+from wrappers import ResidualMonitor
+
+
+def run(env, policy):
+    obs, info = env.reset(seed=0)
+    rows = []
+    while True:
+        obs, _, term, trunc, info = env.step(policy.predict(obs)[0])
+        rows.append((info["time"], *(info["theta_c_ref"] - info["theta_c"]), *info["u_commanded"]))
+        if term or trunc:
+            return np.array(rows)
+
+
+def test_pd_reproduces_the_papers_closed_loop():
+    """Fault-free on trajectory (21): the figures of an independent prototype (DESIGN.md 6)."""
+    env = gym.make("Flexarm-v0", duration=30.0)
+    rows = run(env, PDController(env))
+    max_error = np.abs(rows[:, 1:3]).max(axis=0)
+    max_torque = np.abs(rows[:, 3:5]).max(axis=0)
+    np.testing.assert_allclose(max_error, [0.35, 0.43], rtol=0.03)
+    np.testing.assert_allclose(max_torque, [1.6, 1.3], rtol=0.05)
+
+
+def test_pd_action_is_eq_19_from_the_observation():
+    env = gym.make("Flexarm-v0")
+    pd = PDController(env, kp=(3.0, 1.0), kd=(1.5, 1.0))
+    obs, _ = env.reset(seed=0)
+    for _ in range(30):
+        obs, *_ = env.step(pd.predict(obs)[0])
+    action, state = pd.predict(obs)
+    expected = (np.array([3.0, 1.0]) * obs[:2] + np.array([1.5, 1.0]) * obs[2:4]) / np.array([15.0, 10.0])
+    np.testing.assert_allclose(action, expected, rtol=1e-6)
+    assert action.dtype == np.float32 and state is None
+    with pytest.raises(ValueError, match="kp"):
+        PDController(env, kp=(1.0, np.nan))
+
+
+def test_residual_compensating_pd_recovers_tracking_after_a_90_percent_loss():
+    env = ResidualMonitor(gym.make("Flexarm-v0", scenario="paper_case_1", duration=12.0), observation="residual")
+    pd = run(env, PDController(env))
+    comp = run(env, ResidualCompensatingPD(env))
+    post = pd[:, 0] > 5.0
+    rmse_pd = np.sqrt(np.mean(pd[post, 1] ** 2))
+    rmse_comp = np.sqrt(np.mean(comp[post, 1] ** 2))
+    assert rmse_comp < 0.3 * rmse_pd
+    # Fault-free, it is the PD (the residual is ~1e-7).
+    env0 = ResidualMonitor(gym.make("Flexarm-v0", duration=3.0), observation="residual")
+    np.testing.assert_allclose(run(env0, ResidualCompensatingPD(env0)), run(env0, PDController(env0)), atol=1e-5)
+    with pytest.raises(ValueError, match="observation='residual'"):
+        ResidualCompensatingPD(ResidualMonitor(gym.make("Flexarm-v0")))
+
+
+def test_two_rate_wrapper_with_zero_correction_is_the_pd():
+    base = ResidualMonitor(gym.make("Flexarm-v0", scenario="paper_case_2", duration=6.0))
+    pd_rows = run(base, PDController(base))
+    wrapped = PDResidualAction(ResidualMonitor(gym.make("Flexarm-v0", scenario="paper_case_2", duration=6.0)))
+    assert wrapped.policy_period == pytest.approx(0.02)
+    obs, _ = wrapped.reset(seed=0)
+    steps = 0
+    while True:
+        obs, _, term, trunc, info = wrapped.step(np.zeros(2))
+        steps += 1
+        if term or trunc:
+            break
+    assert steps == 300 and info["inner_steps"] == 10
+    np.testing.assert_allclose(info["theta_c_ref"] - info["theta_c"], pd_rows[-1, 1:3], atol=1e-12)
+    # A correction is added to the PD's torque.
+    wrapped.reset(seed=0)
+    _, _, _, _, info = wrapped.step(np.array([0.2, -0.1]))
+    np.testing.assert_allclose(info["u_correction"], [3.0, -1.0])
+    with pytest.raises(ValueError, match="inner_steps"):
+        PDResidualAction(base, inner_steps=0)
+    with pytest.raises(ValueError, match="finite"):
+        wrapped.step(np.array([np.nan, 0.0]))
+
+
+def test_policy_env_flavours():
+    blind = make_policy_env("blind", duration=1.0)
+    aware = make_policy_env("fault_aware", duration=1.0)
+    assert blind.observation_space.shape == (12,) and aware.observation_space.shape == (14,)
+    with pytest.raises(ValueError, match="flavour"):
+        make_policy_env("clairvoyant")
+
+
+def tiny_hyperparams(tmp_path, algo):
+    common = {"n_timesteps": 64, "episode_duration": 0.4, "policy": "MlpPolicy", "eval_freq": 40,
+              "checkpoint_freq": 20, "policy_kwargs": {"net_arch": [16, 16]}}
+    if algo == "sac":
+        entry = {**common, "n_envs": 1, "learning_starts": 10, "batch_size": 16, "buffer_size": 1000}
+    else:
+        entry = {**common, "n_envs": 2, "n_steps": 16, "batch_size": 16, "n_epochs": 1}
+    path = tmp_path / f"{algo}.yml"
+    path.write_text(yaml.safe_dump({"Flexarm-v0-blind": entry, "Flexarm-v0-fault_aware": entry}))
+    return path
+
+
+@pytest.mark.parametrize("algo", ["sac", "ppo"])
+def test_smoke_training_checkpoints_resume_and_ship(algo, tmp_path, monkeypatch):
+    import agents.learned
+    import agents.train
+
+    monkeypatch.setattr(agents.train, "POLICY_DIR", tmp_path / "policies")
+    params = tiny_hyperparams(tmp_path, algo)
+    run_dir = tmp_path / "run"
+    record = train(algo, "fault_aware", seed=1, out=run_dir, hyperparams=params, progress_bar=False)
+    assert record["timesteps"] >= 64 and (run_dir / "final_model.zip").is_file()
+    assert (run_dir / "monitor" / "env_0.monitor.csv").is_file()
+    checkpoint = latest_checkpoint(run_dir)
+    assert checkpoint is not None
+    resumed = train(algo, "fault_aware", seed=1, timesteps=96, out=run_dir, hyperparams=params,
+                    resume=True, progress_bar=False, ship="tiny")
+    assert resumed["resumed_from"] == checkpoint[1] and resumed["timesteps"] >= 96
+    config = json.loads((tmp_path / "policies" / "tiny" / "config.json").read_text())
+    assert config["algo"] == algo and config["training"]["seed"] == 1
+    model, cfg = load_policy(tmp_path / "policies" / "tiny")
+    env = make_policy_env(cfg["flavour"], duration=0.1)
+    obs, _ = env.reset(seed=0)
+    action, _ = model.predict(obs, deterministic=True)
+    assert env.action_space.contains(action.astype(np.float32))
+
+
+def test_policy_config_validation(tmp_path):
+    with pytest.raises(ValueError, match="config.json"):
+        load_config(tmp_path)
+    (tmp_path / "config.json").write_text(json.dumps({"name": "x", "algo": "dqn", "flavour": "blind"}))
+    with pytest.raises(ValueError, match="dqn"):
+        load_config(tmp_path)
