@@ -41,7 +41,15 @@ from flexarm_gym import ScenarioDistribution
 
 HYPERPARAM_DIR = Path(__file__).resolve().parent / "hyperparams"
 #: Keys of a hyperparameter entry that configure the run rather than the algorithm.
-RUN_KEYS = ("n_timesteps", "n_envs", "episode_duration", "policy", "eval_freq", "checkpoint_freq")
+RUN_KEYS = (
+    "n_timesteps",
+    "n_envs",
+    "episode_duration",
+    "env_kwargs",
+    "policy",
+    "eval_freq",
+    "checkpoint_freq",
+)
 #: Final-info keys the SB3 Monitor writes per episode.
 MONITOR_INFO_KEYS = ("scenario", "first_detection_time")
 
@@ -60,7 +68,14 @@ def load_hyperparams(algo: str, flavour: str, path: str | Path | None = None) ->
     return dict(table[key])
 
 
-def make_vec_env(flavour: str, n_envs: int, duration: float, seed: int, monitor_dir: Path | None):
+def make_vec_env(
+    flavour: str,
+    n_envs: int,
+    duration: float,
+    seed: int,
+    monitor_dir: Path | None,
+    env_kwargs: dict[str, Any] | None = None,
+):
     """DummyVecEnv of Monitor-wrapped policy envs drawing random scenarios."""
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv
@@ -69,7 +84,9 @@ def make_vec_env(flavour: str, n_envs: int, duration: float, seed: int, monitor_
 
     def factory(rank: int):
         def make():
-            env = make_policy_env(flavour, scenario=distribution, duration=duration)
+            env = make_policy_env(
+                flavour, scenario=distribution, duration=duration, **(env_kwargs or {})
+            )
             filename = None if monitor_dir is None else str(monitor_dir / f"env_{rank}")
             env = Monitor(env, filename=filename, info_keywords=MONITOR_INFO_KEYS)
             env.reset(seed=seed + rank)
@@ -136,8 +153,9 @@ def train(
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "monitor").mkdir(exist_ok=True)
 
-    env = make_vec_env(flavour, n_envs, duration, seed, run_dir / "monitor")
-    eval_env = make_vec_env(flavour, 1, duration, seed + 10_000, None)
+    env_kwargs = dict(run.get("env_kwargs") or {})
+    env = make_vec_env(flavour, n_envs, duration, seed, run_dir / "monitor", env_kwargs)
+    eval_env = make_vec_env(flavour, 1, duration, seed + 10_000, None, env_kwargs)
     cls = {"sac": SAC, "ppo": PPO}[algo]
     start_steps = 0
     checkpoint = latest_checkpoint(run_dir) if resume else None

@@ -129,8 +129,10 @@ class FlexarmEnv(gym.Env):
     ## Episode end
 
     Terminated when the state is not finite, a joint rate exceeds 50 rad/s, a joint angle
-    exceeds 100 rad, or |y_tip| exceeds 1 rad. Truncated when the simulated time reaches
-    ``duration`` (default 30 s, the length of the paper's scenarios).
+    exceeds 100 rad, or |y_tip| exceeds 1 rad; also, with ``max_tracking_error`` set (rad),
+    when a clamped-angle error exceeds it (for training: it bounds what a diverging episode
+    costs). Truncated when the simulated time reaches ``duration`` (default 30 s, the length
+    of the paper's scenarios).
 
     ## Info
 
@@ -155,6 +157,7 @@ class FlexarmEnv(gym.Env):
       ``theta_c`` (rad), ``theta_c_rate`` (rad/s), ``y_tip`` (rad): noise standard deviations.
     * ``tracking_weight``, ``effort_weight``, ``termination_penalty``: reward.
     * ``initial_state_noise``: std of a random initial offset of the joint angles (rad).
+    * ``max_tracking_error``: None, or a clamped-angle error (rad) that ends the episode.
     * ``render_mode``: ``"rgb_array"`` draws the arm with its deflected forearm, active
       contacts and faulty joints; ``render_deflection_gain`` magnifies the deflection drawn.
 
@@ -180,6 +183,7 @@ class FlexarmEnv(gym.Env):
         effort_weight: float = 0.01,
         termination_penalty: float = 100.0,
         initial_state_noise: float = 0.0,
+        max_tracking_error: float | None = None,
         render_mode: str | None = None,
         render_deflection_gain: float = 3.0,
     ) -> None:
@@ -213,6 +217,11 @@ class FlexarmEnv(gym.Env):
         self.effort_weight = _nonnegative("effort_weight", effort_weight)
         self.termination_penalty = _nonnegative("termination_penalty", termination_penalty)
         self.initial_state_noise = _nonnegative("initial_state_noise", initial_state_noise)
+        self.max_tracking_error = (
+            None
+            if max_tracking_error is None
+            else _positive("max_tracking_error", max_tracking_error)
+        )
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
@@ -388,6 +397,8 @@ class FlexarmEnv(gym.Env):
             u_commanded=u_held,
         )
         obs, terms = self._observe(a[None])
+        if self.max_tracking_error is not None and not terminated:
+            terminated = max(abs(float(obs[0])), abs(float(obs[1]))) > self.max_tracking_error
         tracking, effort = float(terms[0]), float(terms[1])
         reward = tracking + effort
         if terminated:

@@ -302,6 +302,9 @@ class FlexarmVectorEnv(VectorEnv):
             )  # fmt: skip
 
         obs, terms = self._observe(a)
+        if p.max_tracking_error is not None:
+            lost = np.abs(obs[:, :2]).max(axis=1) > p.max_tracking_error
+            terminated |= stepping & lost
         tracking, effort = terms[:, 0].copy(), terms[:, 1].copy()
         rewards = tracking + effort - p.termination_penalty * terminated
         truncated = ~terminated & (self._substeps >= p._max_substeps)

@@ -277,3 +277,18 @@ def test_paper_case_1_fault_on_motor_1_and_tracking_lost():
     assert max(err_before) < 0.3
     assert max(err_after) > 3 * max(err_before)  # tracking of theta_c1 is visibly lost
     assert np.mean(err_after) > 2 * np.mean(err_before)
+
+
+def test_max_tracking_error_terminates():
+    env = FlexarmEnv(max_tracking_error=0.05)
+    env.reset(seed=0)
+    steps = 0
+    while steps < 200:
+        _, reward, term, trunc, _ = env.step(np.array([-1.0, 0.0]))  # drives joint 1 off the reference
+        steps += 1
+        if term:
+            break
+    assert term and not trunc and steps < 200
+    assert reward <= -env.termination_penalty
+    with pytest.raises(ValueError, match="max_tracking_error"):
+        FlexarmEnv(max_tracking_error=-1.0)

@@ -86,7 +86,7 @@ def compare_info(vec_info, single_info, i):
 @pytest.mark.parametrize(
     "kwargs",
     [
-        {"duration": 0.1},
+        {"duration": 0.1, "max_tracking_error": 0.02},
         {
             "duration": 0.105,
             "action_repeat": 3,

@@ -4,6 +4,9 @@ Flexarm-v0-blind: &ppo_defaults
   n_timesteps: 300000
   n_envs: 8
   episode_duration: 30.0
+  # Training only: an episode whose clamped-angle error exceeds 2 rad ends (with the
+  # termination penalty), so a diverging exploration episode cannot dominate the returns.
+  env_kwargs: {max_tracking_error: 2.0}
   policy: MlpPolicy
   learning_rate: 0.0003
   n_steps: 500
@@ -13,7 +16,7 @@ Flexarm-v0-blind: &ppo_defaults
   gae_lambda: 0.95
   clip_range: 0.2
   ent_coef: 0.0
-  policy_kwargs: {net_arch: [64, 64], log_std_init: -1.0}
+  policy_kwargs: {net_arch: [64, 64], log_std_init: -2.0}
   eval_freq: 50000
   checkpoint_freq: 50000
 

@@ -4,6 +4,9 @@ Flexarm-v0-blind: &sac_defaults
   n_timesteps: 60000
   n_envs: 1
   episode_duration: 30.0
+  # Training only: an episode whose clamped-angle error exceeds 2 rad ends (with the
+  # termination penalty), so a diverging exploration episode cannot dominate the returns.
+  env_kwargs: {max_tracking_error: 2.0}
   policy: MlpPolicy
   learning_rate: 0.0003
   buffer_size: 200000
@@ -12,7 +15,7 @@ Flexarm-v0-blind: &sac_defaults
   tau: 0.02
   train_freq: 1
   gradient_steps: 1
-  learning_starts: 3000
+  learning_starts: 1000
   ent_coef: auto
   policy_kwargs: {net_arch: [64, 64]}
   eval_freq: 15000
