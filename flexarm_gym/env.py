@@ -16,6 +16,7 @@ from flexarm_gym.model import FlexarmModel
 from flexarm_gym.reference import make_reference
 from flexarm_gym.scenario import Scenario, ScenarioDistribution, paper_case
 from flexarm_gym.task import OBSERVATION_BOUND, OBSERVATION_MODES, Task
+from flexarm_gym.validation import nonnegative_number, positive_number
 
 #: Torque limits of the motors (N m). Above what the paper's PD asks in the paper's four
 #: scenarios (about 11 N m on joint 1 after the 90 % fault of case 1, see the README).
@@ -48,6 +49,28 @@ class StepSamples:
     q: np.ndarray
     qd: np.ndarray
     u_commanded: np.ndarray
+
+
+def parse_reset_options(
+    options: dict[str, Any], nq: int
+) -> tuple[Scenario | ScenarioDistribution | None, np.ndarray | None]:
+    """The validated reset options: a scenario source (or None) and an initial state (or None).
+
+    Known options: ``scenario`` (any scenario spec) and ``state`` (q then qd, 2 nq numbers).
+    """
+    unknown = set(options) - {"scenario", "state"}
+    if unknown:
+        raise ValueError(f"unknown reset options {sorted(unknown)}; known: scenario, state")
+    source = _resolve_scenario(options["scenario"], "reset") if "scenario" in options else None
+    initial = None
+    if "state" in options:
+        initial = np.asarray(options["state"], dtype=float)
+        if initial.shape != (2 * nq,) or not np.all(np.isfinite(initial)):
+            raise ValueError(
+                f"reset option 'state' must be {2 * nq} finite numbers (q then qd), "
+                f"got {options['state']!r}"
+            )
+    return source, initial
 
 
 def _resolve_scenario(spec: Any, where: str) -> Scenario | ScenarioDistribution:
@@ -194,13 +217,13 @@ class FlexarmEnv(gym.Env):
         self._scenario_source = _resolve_scenario(scenario, "FlexarmEnv")
         if isinstance(self._scenario_source, Scenario):
             self._scenario_source.validate_for_arm((self.model.l1, self.model.l2))
-        self.sim_dt = _positive("sim_dt", sim_dt)
+        self.sim_dt = positive_number("sim_dt", sim_dt)
         if isinstance(action_repeat, bool) or not isinstance(action_repeat, int | np.integer):
             raise ValueError(f"action_repeat must be a positive integer, got {action_repeat!r}")
         if action_repeat < 1:
             raise ValueError(f"action_repeat must be a positive integer, got {action_repeat!r}")
         self.action_repeat = int(action_repeat)
-        self.duration = _positive("duration", duration)
+        self.duration = positive_number("duration", duration)
         # Episode length in substeps, rounded so that 30 s / 1 ms is exactly 30000.
         self._max_substeps = int(round(self.duration / self.sim_dt))
         limit = np.asarray(torque_limit, dtype=float)
@@ -213,19 +236,21 @@ class FlexarmEnv(gym.Env):
             )
         self.observation_mode = observation_mode
         self.sensor_noise = _noise_spec(sensor_noise)
-        self.tracking_weight = _nonnegative("tracking_weight", tracking_weight)
-        self.effort_weight = _nonnegative("effort_weight", effort_weight)
-        self.termination_penalty = _nonnegative("termination_penalty", termination_penalty)
-        self.initial_state_noise = _nonnegative("initial_state_noise", initial_state_noise)
+        self.tracking_weight = nonnegative_number("tracking_weight", tracking_weight)
+        self.effort_weight = nonnegative_number("effort_weight", effort_weight)
+        self.termination_penalty = nonnegative_number("termination_penalty", termination_penalty)
+        self.initial_state_noise = nonnegative_number("initial_state_noise", initial_state_noise)
         self.max_tracking_error = (
             None
             if max_tracking_error is None
-            else _positive("max_tracking_error", max_tracking_error)
+            else positive_number("max_tracking_error", max_tracking_error)
         )
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
-        self.render_deflection_gain = _positive("render_deflection_gain", render_deflection_gain)
+        self.render_deflection_gain = positive_number(
+            "render_deflection_gain", render_deflection_gain
+        )
 
         n = self.model.n_modes
         obs_size = 8 + 2 * n if observation_mode == "full_state" else 9
@@ -301,23 +326,9 @@ class FlexarmEnv(gym.Env):
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Start an episode at rest on the reference (see the class docstring)."""
         options = {} if options is None else dict(options)
-        unknown = set(options) - {"scenario", "state"}
-        if unknown:
-            raise ValueError(f"unknown reset options {sorted(unknown)}; known: scenario, state")
         # Validate everything before changing any state, so a bad option changes nothing.
-        source = (
-            _resolve_scenario(options["scenario"], "reset")
-            if "scenario" in options
-            else self._scenario_source
-        )
-        initial = None
-        if "state" in options:
-            initial = np.asarray(options["state"], dtype=float)
-            if initial.shape != (2 * self.model.nq,) or not np.all(np.isfinite(initial)):
-                raise ValueError(
-                    f"reset option 'state' must be {2 * self.model.nq} finite numbers "
-                    f"(q then qd), got {options['state']!r}"
-                )
+        source, initial = parse_reset_options(options, self.model.nq)
+        source = self._scenario_source if source is None else source
         super().reset(seed=seed)
         if isinstance(source, ScenarioDistribution):
             scenario = source.sample(self.np_random)
@@ -453,26 +464,6 @@ class FlexarmEnv(gym.Env):
         }
 
 
-def _positive(name: str, value: Any) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a positive number, got {value!r}") from None
-    if not (np.isfinite(x) and x > 0):
-        raise ValueError(f"{name} must be a positive number, got {value!r}")
-    return x
-
-
-def _nonnegative(name: str, value: Any) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number >= 0, got {value!r}") from None
-    if not (np.isfinite(x) and x >= 0):
-        raise ValueError(f"{name} must be a number >= 0, got {value!r}")
-    return x
-
-
 def _noise_spec(spec: dict[str, float] | None) -> np.ndarray | None:
     """Per-measurement noise std in the order (theta_c1, theta_c2, rate1, rate2, y_tip)."""
     if spec is None:
@@ -487,5 +478,5 @@ def _noise_spec(spec: dict[str, float] | None) -> np.ndarray | None:
     std = np.zeros(5)
     for key, sl in (("theta_c", slice(0, 2)), ("theta_c_rate", slice(2, 4)), ("y_tip", 4)):
         if key in spec:
-            std[sl] = _nonnegative(f"sensor_noise[{key!r}]", spec[key])
+            std[sl] = nonnegative_number(f"sensor_noise[{key!r}]", spec[key])
     return std

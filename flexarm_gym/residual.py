@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from flexarm_gym.model import FlexarmModel
+from flexarm_gym.validation import positive_number
 
 #: Labels of the paper's isolation rule, from which joint residuals exceed the threshold.
 ISOLATION_LABELS = {
@@ -40,17 +41,6 @@ DIAGNOSIS_LABELS = {
     "joint_1+motor_2": "actuator faults at both joints (or motor 2 and a link-1 collision)",
     "forearm_contact": "contact on the forearm (modal rows follow phi_i(s)); see contact_estimate",
 }
-
-
-def positive_number(name: str, value: Any) -> float:
-    """``value`` as a positive finite float, else ValueError naming ``name`` and the value."""
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a positive number, got {value!r}") from None
-    if not (np.isfinite(x) and x > 0):
-        raise ValueError(f"{name} must be a positive number, got {value!r}")
-    return x
 
 
 def residual_update_reference(

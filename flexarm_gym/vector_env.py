@@ -21,11 +21,12 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from flexarm_gym.engine import ScenarioSlots, advance, residual_update
-from flexarm_gym.env import FlexarmEnv, _resolve_scenario
+from flexarm_gym.env import FlexarmEnv, _resolve_scenario, parse_reset_options
 from flexarm_gym.kernels import pack_model
-from flexarm_gym.residual import ISOLATION_BY_CODE, FaultIsolator, positive_number
+from flexarm_gym.residual import ISOLATION_BY_CODE, FaultIsolator
 from flexarm_gym.scenario import Scenario, ScenarioDistribution
 from flexarm_gym.task import reference_batch
+from flexarm_gym.validation import positive_number
 
 _MONITOR_KEYS = {"gain", "threshold", "model", "observation"}
 
@@ -202,20 +203,8 @@ class FlexarmVectorEnv(VectorEnv):
             if len(seeds) != n:
                 raise ValueError(f"reset seed list has {len(seeds)} entries for {n} envs")
         options = {} if options is None else dict(options)
-        unknown = set(options) - {"scenario", "state"}
-        if unknown:
-            raise ValueError(f"unknown reset options {sorted(unknown)}; known: scenario, state")
-        sources = self._sources
-        if "scenario" in options:
-            sources = [_resolve_scenario(options["scenario"], "reset")] * n
-        initial = None
-        if "state" in options:
-            initial = np.asarray(options["state"], dtype=float)
-            if initial.shape != (2 * self.model.nq,) or not np.all(np.isfinite(initial)):
-                raise ValueError(
-                    f"reset option 'state' must be {2 * self.model.nq} finite numbers "
-                    f"(q then qd), got {options['state']!r}"
-                )
+        source, initial = parse_reset_options(options, self.model.nq)
+        sources = self._sources if source is None else [source] * n
         for i, s in enumerate(seeds):
             if s is not None:
                 self._rngs[i], _ = seeding.np_random(s)

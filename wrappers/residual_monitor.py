@@ -27,12 +27,8 @@ from gymnasium import spaces
 from flexarm_gym.engine import residual_update
 from flexarm_gym.kernels import pack_model
 from flexarm_gym.model import FlexarmModel
-from flexarm_gym.residual import (
-    DIAGNOSIS_LABELS,
-    ISOLATION_LABELS,
-    FaultIsolator,
-    positive_number,
-)
+from flexarm_gym.residual import DIAGNOSIS_LABELS, ISOLATION_LABELS, FaultIsolator
+from flexarm_gym.validation import positive_number
 
 __all__ = ["DIAGNOSIS_LABELS", "ISOLATION_LABELS", "ResidualMonitor"]
 
