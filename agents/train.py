@@ -213,21 +213,38 @@ def train(
     }
     (run_dir / "training.json").write_text(json.dumps(record, indent=2))
     if ship is not None:
-        target = POLICY_DIR / ship
-        target.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(
-            best if best.is_file() else run_dir / "final_model.zip", target / "model.zip"
-        )
-        config = {
-            "name": ship,
-            "algo": algo,
-            "flavour": flavour,
-            "inner_steps": DEFAULT_INNER_STEPS,
-            "correction_limit": list(DEFAULT_CORRECTION_LIMIT),
-            "training": record,
-        }
-        (target / "config.json").write_text(json.dumps(config, indent=2))
+        ship_policy(run_dir, ship)
     return record
+
+
+def ship_policy(run_dir: str | Path, name: str) -> Path:
+    """Copy a finished run's best model (else final) to ``agents/policies/<name>``.
+
+    The ``config.json`` written beside it carries the run's ``training.json`` record.
+
+    Returns:
+        The policy folder.
+    """
+    run_dir = Path(run_dir)
+    record_path = run_dir / "training.json"
+    if not record_path.is_file():
+        raise ValueError(f"{run_dir} has no training.json: the run has not finished")
+    record = json.loads(record_path.read_text())
+    best = run_dir / "best_model.zip"
+    target = POLICY_DIR / name
+    target.mkdir(parents=True, exist_ok=True)
+    source = best if best.is_file() else run_dir / "final_model.zip"
+    shutil.copyfile(source, target / "model.zip")
+    config = {
+        "name": name,
+        "algo": record["algo"],
+        "flavour": record["flavour"],
+        "inner_steps": DEFAULT_INNER_STEPS,
+        "correction_limit": list(DEFAULT_CORRECTION_LIMIT),
+        "training": record,
+    }
+    (target / "config.json").write_text(json.dumps(config, indent=2))
+    return target
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
