@@ -46,6 +46,7 @@ RUN_KEYS = (
     "n_envs",
     "episode_duration",
     "env_kwargs",
+    "vector_env",
     "policy",
     "eval_freq",
     "checkpoint_freq",
@@ -98,6 +99,43 @@ def make_vec_env(
     return DummyVecEnv([factory(i) for i in range(n_envs)])
 
 
+def make_vector_training_env(
+    flavour: str,
+    n_envs: int,
+    duration: float,
+    seed: int,
+    monitor_dir: Path | None,
+    env_kwargs: dict[str, Any] | None = None,
+):
+    """The envs of :func:`make_vec_env`, natively batched, behind the SB3 adapter.
+
+    A FlexarmVectorEnv with the two-rate loop inside (``inner_pd``), SAME_STEP autoreset,
+    seen by SB3 through :class:`flexarm_gym.SB3VecEnvAdapter` and a VecMonitor.
+    """
+    from gymnasium.vector import AutoresetMode
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from flexarm_gym import FlexarmVectorEnv, SB3VecEnvAdapter
+
+    distribution = ScenarioDistribution(duration=duration, earliest_onset=min(1.0, 0.1 * duration))
+    vec = FlexarmVectorEnv(
+        num_envs=n_envs,
+        scenario=distribution,
+        monitor={"observation": "residual" if flavour == "fault_aware" else None},
+        autoreset_mode=AutoresetMode.SAME_STEP,
+        inner_pd={
+            "inner_steps": DEFAULT_INNER_STEPS,
+            "correction_limit": DEFAULT_CORRECTION_LIMIT,
+        },
+        duration=duration,
+        **(env_kwargs or {}),
+    )
+    adapter = SB3VecEnvAdapter(vec, info_keys=MONITOR_INFO_KEYS)
+    adapter.seed(seed)
+    filename = None if monitor_dir is None else str(monitor_dir / "vector")
+    return VecMonitor(adapter, filename=filename, info_keywords=MONITOR_INFO_KEYS)
+
+
 def latest_checkpoint(run_dir: Path) -> tuple[Path, int] | None:
     """The newest ``checkpoints/model_<steps>_steps.zip`` of a run, with its step count."""
     best = None
@@ -119,6 +157,7 @@ def train(
     hyperparams: str | Path | None = None,
     progress_bar: bool = True,
     command: str | None = None,
+    vector: bool | None = None,
 ) -> dict[str, Any]:
     """Train one policy; return its training record.
 
@@ -133,6 +172,8 @@ def train(
         hyperparams: Another YAML file.
         progress_bar: Show SB3's progress bar.
         command: The command line to record (default: this process's).
+        vector: Train on the natively batched vector env through the SB3 adapter (default:
+            the YAML's ``vector_env``, set where it is the faster path).
 
     Returns:
         The training record (also written to ``<out>/training.json``).
@@ -154,8 +195,10 @@ def train(
     (run_dir / "monitor").mkdir(exist_ok=True)
 
     env_kwargs = dict(run.get("env_kwargs") or {})
-    env = make_vec_env(flavour, n_envs, duration, seed, run_dir / "monitor", env_kwargs)
-    eval_env = make_vec_env(flavour, 1, duration, seed + 10_000, None, env_kwargs)
+    vector = bool(run.get("vector_env", False)) if vector is None else vector
+    make = make_vector_training_env if vector else make_vec_env
+    env = make(flavour, n_envs, duration, seed, run_dir / "monitor", env_kwargs)
+    eval_env = make(flavour, 1, duration, seed + 10_000, None, env_kwargs)
     cls = {"sac": SAC, "ppo": PPO}[algo]
     start_steps = 0
     checkpoint = latest_checkpoint(run_dir) if resume else None
@@ -203,6 +246,7 @@ def train(
         "timesteps": int(model.num_timesteps),
         "resumed_from": start_steps,
         "wall_time_s": round(wall, 1),
+        "vector_env": vector,
         "command": command
         or " ".join([Path(sys.executable).name, "-m", "agents.train", *sys.argv[1:]]),
         "hyperparameters": {**run, **params, "n_timesteps": total},
@@ -261,6 +305,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--ship", default=None, help="copy the best model to agents/policies/NAME")
     parser.add_argument("--hyperparams", default=None)
     parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument(
+        "--vector",
+        choices=("yes", "no"),
+        default=None,
+        help="train on the batched vector env (default: the YAML's vector_env)",
+    )
     args = parser.parse_args(argv)
     record = train(
         args.algo,
@@ -272,6 +322,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         ship=args.ship,
         hyperparams=args.hyperparams,
         progress_bar=not args.no_progress,
+        vector=None if args.vector is None else args.vector == "yes",
     )
     print(json.dumps(record, indent=2))
     return record

@@ -49,6 +49,10 @@ class FlexarmVectorEnv(VectorEnv):
       SB3 needs; see :class:`flexarm_gym.sb3_adapter.SB3VecEnvAdapter`).
     * ``max_episode_steps``: optional step limit per episode (``make_vec`` passes the spec's);
       the env also truncates at ``duration`` by itself.
+    * ``inner_pd``: None, or a dict (``inner_steps`` = 10, ``correction_limit`` = (15, 10) N m,
+      ``kp``, ``kd`` = the paper's gains) for the two-rate loop of
+      :class:`agents.PDResidualAction`, batched: each step runs the PD every control period
+      for ``inner_steps`` periods, and the action is the normalized correction added to it.
 
     Seeding: ``reset(seed=s)`` seeds env i with ``s + i`` (a list seeds each env), exactly as
     N single envs reset with those seeds; autoresets continue each env's generator.
@@ -64,6 +68,7 @@ class FlexarmVectorEnv(VectorEnv):
         monitor: bool | dict[str, Any] = False,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         max_episode_steps: int | None = None,
+        inner_pd: dict[str, Any] | None = None,
         **env_kwargs: Any,
     ) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or num_envs < 1:
@@ -104,6 +109,7 @@ class FlexarmVectorEnv(VectorEnv):
         self.max_episode_steps = max_episode_steps
         self.model = self.proto.model
         self._setup_monitor(monitor)
+        self._inner = _inner_pd_settings(inner_pd)
 
         self.single_action_space = self.proto.action_space
         obs_space = self.proto.observation_space
@@ -144,6 +150,8 @@ class FlexarmVectorEnv(VectorEnv):
         self._scenario_names = np.array([""] * n, dtype=object)
         self._outputs = np.zeros((n, 5))
         self._ref = np.zeros((n, 2))
+        self._obs = np.zeros((n, self.single_observation_space.shape[0]), dtype=np.float32)
+        self._inner_done = np.zeros(n, dtype=np.int64)
         self._R = np.zeros((n, nq))
         self._joint_detection = np.full((n, 2), np.nan)
         self._first_detection = np.full(n, np.nan)
@@ -211,7 +219,13 @@ class FlexarmVectorEnv(VectorEnv):
         self._reset_envs(np.ones(n, dtype=bool), sources, initial)
         self._needs_reset[:] = False
         obs, _ = self._observe(np.zeros((n, 2)))
+        self._obs = obs
+        self._inner_done = np.zeros(n, dtype=np.int64)
         info = self._infos(np.zeros(n), np.zeros(n))
+        if self._inner is not None:
+            info["u_correction"] = np.zeros((n, 2))
+            info["inner_steps"] = np.zeros(n, dtype=np.int64)
+            info["_u_correction"] = info["_inner_steps"] = np.ones(n, dtype=bool)
         return obs, info
 
     def _reset_envs(
@@ -267,41 +281,24 @@ class FlexarmVectorEnv(VectorEnv):
         if resetting.any():
             self._reset_envs(resetting)
         stepping = ~resetting
-        u_cmd = a * p.torque_limit
-        self._u_cmd[stepping] = u_cmd[stepping]
-        first = self._substeps.copy()
-        # Every env steps action_repeat substeps unless its episode ends sooner (only when
-        # duration is not a multiple of the control period): one engine call per length.
-        lengths = np.maximum(1, np.minimum(p.action_repeat, p._max_substeps - self._substeps))
-        n_done = np.zeros(n, dtype=np.int64)
-        terminated = np.zeros(n, dtype=bool)
-        for length in np.unique(lengths[stepping]):
-            group = stepping & (lengths == length)
-            self._advance(group, int(length))
-            n_done[group] = self._n_done[group]
-            terminated[group] = self._terminated[group]
-        self._n_done = n_done
+        if self._inner is None:
+            obs, tracking, effort, terminated, truncated = self._control_step(a, stepping, None)
+            rewards = tracking + effort - p.termination_penalty * terminated
+        else:
+            if resetting.any():
+                rows = np.flatnonzero(resetting)
+                self._obs[rows] = self._observe(np.zeros((len(rows), 2)), rows)[0]
+            obs, rewards, tracking, effort, terminated, truncated = self._inner_loop(a, stepping)
         self._steps[stepping] += 1
-
-        if self._monitor:
-            residual_update(
-                *self._monitor_km.args, self._samples_q, self._samples_qd, self._n_done, first,
-                p.sim_dt, self._u_cmd, self.gain, self.threshold, self._R,
-                self._joint_detection, self._first_detection, self._p_work, self._beta_work,
-            )  # fmt: skip
-
-        obs, terms = self._observe(a)
-        if p.max_tracking_error is not None:
-            lost = np.abs(obs[:, :2]).max(axis=1) > p.max_tracking_error
-            terminated |= stepping & lost
-        tracking, effort = terms[:, 0].copy(), terms[:, 1].copy()
-        rewards = tracking + effort - p.termination_penalty * terminated
-        truncated = ~terminated & (self._substeps >= p._max_substeps)
         if self.max_episode_steps is not None:
-            truncated |= ~terminated & (self._steps >= self.max_episode_steps)
+            truncated |= stepping & ~terminated & (self._steps >= self.max_episode_steps)
         for arr in (rewards, tracking, effort):
             arr[resetting] = 0.0
         infos = self._infos(tracking, effort)
+        if self._inner is not None:
+            infos["u_correction"] = a * self._inner["correction_limit"]
+            infos["inner_steps"] = self._inner_done.copy()
+            infos["_u_correction"] = infos["_inner_steps"] = np.ones(n, dtype=bool)
         done = terminated | truncated
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:
             self._needs_reset = done
@@ -316,6 +313,7 @@ class FlexarmVectorEnv(VectorEnv):
             rows = np.flatnonzero(done)
             obs = obs.copy()
             obs[rows] = self._observe(np.zeros((len(rows), 2)), rows)[0]
+            self._obs = obs.copy()
             fresh = self._infos(np.zeros(n), np.zeros(n))
             infos = {}
             for key, value in final_info.items():
@@ -323,12 +321,96 @@ class FlexarmVectorEnv(VectorEnv):
                     infos[key] = value
                     continue
                 merged = np.array(value, copy=True)
-                merged[rows] = fresh[key][rows]
+                # Keys of the two-rate loop have no reset value: a new episode starts at 0.
+                merged[rows] = fresh[key][rows] if key in fresh else 0
                 infos[key] = merged
             infos.update(
                 final_obs=final_obs, _final_obs=done, final_info=final_info, _final_info=done
             )
         return obs, rewards, terminated, truncated, infos
+
+    def _control_step(
+        self, a: np.ndarray, stepping: np.ndarray, rows: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """One control period of the envs ``stepping`` under normalized actions ``a``.
+
+        Observes all envs (``rows`` None) or only ``rows``; returns the full observation and
+        the reward terms, terminated and time-truncated flags (meaningful where stepping).
+        """
+        p = self.proto
+        n = self.num_envs
+        self._u_cmd[stepping] = (a * p.torque_limit)[stepping]
+        first = self._substeps.copy()
+        # Every env steps action_repeat substeps unless its episode ends sooner (only when
+        # duration is not a multiple of the control period): one engine call per length.
+        lengths = np.maximum(1, np.minimum(p.action_repeat, p._max_substeps - self._substeps))
+        n_done = np.zeros(n, dtype=np.int64)
+        terminated = np.zeros(n, dtype=bool)
+        for length in np.unique(lengths[stepping]):
+            group = stepping & (lengths == length)
+            self._advance(group, int(length))
+            n_done[group] = self._n_done[group]
+            terminated[group] = self._terminated[group]
+        self._n_done = n_done
+        if self._monitor:
+            residual_update(
+                *self._monitor_km.args, self._samples_q, self._samples_qd, self._n_done, first,
+                p.sim_dt, self._u_cmd, self.gain, self.threshold, self._R,
+                self._joint_detection, self._first_detection, self._p_work, self._beta_work,
+            )  # fmt: skip
+        if rows is None:
+            obs, terms = self._observe(a)
+            self._obs = obs
+        else:
+            obs_rows, terms_rows = self._observe(a[rows], rows)
+            self._obs = obs = self._obs.copy()
+            obs[rows] = obs_rows
+            terms = np.zeros((n, 2))
+            terms[rows] = terms_rows
+        if p.max_tracking_error is not None:
+            lost = np.abs(obs[:, :2]).max(axis=1) > p.max_tracking_error
+            terminated |= stepping & lost
+        truncated = stepping & ~terminated & (self._substeps >= p._max_substeps)
+        return obs, terms[:, 0].copy(), terms[:, 1].copy(), terminated, truncated
+
+    def _inner_loop(self, a: np.ndarray, stepping: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The two-rate loop: the PD every control period plus the held correction ``a``.
+
+        The same arithmetic as :class:`agents.PDResidualAction` on a single env: reward is the
+        mean of the inner rewards; an env whose episode ends inside stops there.
+        """
+        p = self.proto
+        n = self.num_envs
+        inner = self._inner
+        correction = a * inner["correction_limit"]
+        limit = p.torque_limit
+        running = stepping.copy()
+        total = np.zeros(n)
+        count = np.zeros(n, dtype=np.int64)
+        terminated = np.zeros(n, dtype=bool)
+        truncated = np.zeros(n, dtype=bool)
+        tracking = np.zeros(n)
+        effort = np.zeros(n)
+        obs = self._obs
+        for _ in range(inner["inner_steps"]):
+            state = obs.astype(float)
+            u = inner["kp"] * state[:, 0:2] + inner["kd"] * state[:, 2:4] + correction
+            a_env = np.clip(u / limit, -1.0, 1.0)
+            rows = None if running.all() else np.flatnonzero(running)
+            obs, tr, ef, te, tc = self._control_step(a_env, running, rows)
+            reward = tr + ef - p.termination_penalty * te
+            total[running] += reward[running]
+            count[running] += 1
+            tracking[running] = tr[running]
+            effort[running] = ef[running]
+            terminated |= te & running
+            truncated |= tc & running
+            running &= ~(te | tc)
+            if not running.any():
+                break
+        self._inner_done = count
+        rewards = np.where(count > 0, total / np.maximum(count, 1), 0.0)
+        return obs, rewards, tracking, effort, terminated, truncated
 
     def _advance(self, active: np.ndarray, repeat: int) -> None:
         p = self.proto
@@ -403,3 +485,31 @@ class FlexarmVectorEnv(VectorEnv):
         for key in list(info):
             info["_" + key] = mask
         return info
+
+
+def _inner_pd_settings(spec: dict[str, Any] | None) -> dict[str, Any] | None:
+    """Validated settings of the batched two-rate loop (see the class docstring)."""
+    if spec is None:
+        return None
+    if not isinstance(spec, dict):
+        raise ValueError(f"inner_pd must be None or a dict, got {spec!r}")
+    unknown = set(spec) - {"inner_steps", "correction_limit", "kp", "kd"}
+    if unknown:
+        raise ValueError(
+            f"unknown inner_pd keys {sorted(unknown)}; known: correction_limit, inner_steps, kd, kp"
+        )
+    steps = spec.get("inner_steps", 10)
+    if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps < 1:
+        raise ValueError(f"inner_pd inner_steps must be a positive integer, got {steps!r}")
+    out: dict[str, Any] = {"inner_steps": int(steps)}
+    for key, default, positive in (
+        ("correction_limit", (15.0, 10.0), True),
+        ("kp", (3.0, 1.0), False),
+        ("kd", (1.5, 1.0), False),
+    ):
+        value = np.asarray(spec.get(key, default), dtype=float)
+        bad = value.shape != (2,) or not np.all(np.isfinite(value))
+        if bad or np.any(value <= 0 if positive else value < 0):
+            raise ValueError(f"inner_pd {key} must be two finite numbers, got {spec.get(key)!r}")
+        out[key] = value
+    return out

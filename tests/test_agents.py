@@ -107,21 +107,23 @@ def tiny_hyperparams(tmp_path, algo):
     return path
 
 
-@pytest.mark.parametrize("algo", ["sac", "ppo"])
-def test_smoke_training_checkpoints_resume_and_ship(algo, tmp_path, monkeypatch):
+@pytest.mark.parametrize(("algo", "vector"), [("sac", False), ("ppo", False), ("ppo", True)])
+def test_smoke_training_checkpoints_resume_and_ship(algo, vector, tmp_path, monkeypatch):
     import agents.learned
     import agents.train
 
     monkeypatch.setattr(agents.train, "POLICY_DIR", tmp_path / "policies")
     params = tiny_hyperparams(tmp_path, algo)
     run_dir = tmp_path / "run"
-    record = train(algo, "fault_aware", seed=1, out=run_dir, hyperparams=params, progress_bar=False)
+    record = train(algo, "fault_aware", seed=1, out=run_dir, hyperparams=params, progress_bar=False,
+                   vector=vector)
     assert record["timesteps"] >= 64 and (run_dir / "final_model.zip").is_file()
-    assert (run_dir / "monitor" / "env_0.monitor.csv").is_file()
+    monitor_file = "vector.monitor.csv" if vector else "env_0.monitor.csv"
+    assert (run_dir / "monitor" / monitor_file).is_file()
     checkpoint = latest_checkpoint(run_dir)
     assert checkpoint is not None
     resumed = train(algo, "fault_aware", seed=1, timesteps=96, out=run_dir, hyperparams=params,
-                    resume=True, progress_bar=False, ship="tiny")
+                    resume=True, progress_bar=False, ship="tiny", vector=vector)
     assert resumed["resumed_from"] == checkpoint[1] and resumed["timesteps"] >= 96
     config = json.loads((tmp_path / "policies" / "tiny" / "config.json").read_text())
     assert config["algo"] == algo and config["training"]["seed"] == 1
@@ -138,3 +140,17 @@ def test_policy_config_validation(tmp_path):
     (tmp_path / "config.json").write_text(json.dumps({"name": "x", "algo": "dqn", "flavour": "blind"}))
     with pytest.raises(ValueError, match="dqn"):
         load_config(tmp_path)
+
+
+def test_shipped_policies_load_and_act():
+    from agents.learned import shipped_policies
+
+    folders = shipped_policies()
+    assert folders, "no shipped policies in agents/policies"
+    for folder in folders:
+        model, config = load_policy(folder)
+        assert {"command", "timesteps", "seed", "wall_time_s"} <= set(config["training"])
+        env = make_policy_env(config["flavour"], scenario="paper_case_1", duration=0.2)
+        obs, _ = env.reset(seed=0)
+        action, _ = model.predict(obs, deterministic=True)
+        assert env.action_space.contains(action.astype(np.float32))

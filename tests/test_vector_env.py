@@ -212,3 +212,45 @@ def test_sb3_trains_on_the_vector_env_through_the_adapter():
         128
     )
     SAC("MlpPolicy", adapter, learning_starts=20, batch_size=32, seed=0, device="cpu").learn(60)
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_batched_two_rate_loop_matches_the_single_wrapper(mode):
+    from agents import PDResidualAction
+
+    n, kwargs = 4, {"duration": 0.2, "max_tracking_error": 0.3}
+    vec = FlexarmVectorEnv(num_envs=n, scenario=scenarios(n), monitor={"observation": "residual"},
+                           autoreset_mode=mode, inner_pd={"inner_steps": 5}, **kwargs)
+    singles = [PDResidualAction(env, inner_steps=5) for env in single_envs(n, **kwargs)]
+    obs, info = vec.reset(seed=3)
+    for i, env in enumerate(singles):
+        o, _ = env.reset(seed=3 + i)
+        np.testing.assert_allclose(obs[i], o, rtol=1e-9, atol=1e-9)
+    pending = [False] * n
+    rng = np.random.default_rng(1)
+    ends = 0
+    for _ in range(60):
+        actions = rng.uniform(-0.3, 0.3, (n, 2))
+        obs, rew, term, trunc, info = vec.step(actions)
+        for i, env in enumerate(singles):
+            if mode == AutoresetMode.NEXT_STEP and pending[i]:
+                o, inf = env.reset()
+                r, te, tr = 0.0, False, False
+                pending[i] = False
+            else:
+                o, r, te, tr, inf = env.step(actions[i])
+                if te or tr:
+                    ends += 1
+                    if mode == AutoresetMode.NEXT_STEP:
+                        pending[i] = True
+                    else:
+                        np.testing.assert_allclose(info["final_obs"][i], o, rtol=1e-9, atol=1e-9)
+                        assert info["final_info"]["inner_steps"][i] == inf["inner_steps"]
+                        o, inf = env.reset()
+            assert (bool(term[i]), bool(trunc[i])) == (te, tr)
+            assert rew[i] == pytest.approx(r, rel=1e-9, abs=1e-12)
+            np.testing.assert_allclose(obs[i], o, rtol=1e-9, atol=1e-9)
+            compare_info(info, inf, i)
+    assert ends >= n
+    with pytest.raises(ValueError, match="inner_steps"):
+        FlexarmVectorEnv(num_envs=2, inner_pd={"inner_steps": 0})

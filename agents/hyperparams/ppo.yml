@@ -7,6 +7,8 @@ Flexarm-v0-blind: &ppo_defaults
   # Training only: an episode whose clamped-angle error exceeds 2 rad ends (with the
   # termination penalty), so a diverging exploration episode cannot dominate the returns.
   env_kwargs: {max_tracking_error: 2.0}
+  # Natively batched vector env through the SB3 adapter: PPO runs 3.3x faster on it than on 8 DummyVecEnv envs (measured).
+  vector_env: true
   policy: MlpPolicy
   learning_rate: 0.0003
   n_steps: 500

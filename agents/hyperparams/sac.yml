@@ -7,6 +7,8 @@ Flexarm-v0-blind: &sac_defaults
   # Training only: an episode whose clamped-angle error exceeds 2 rad ends (with the
   # termination penalty), so a diverging exploration episode cannot dominate the returns.
   env_kwargs: {max_tracking_error: 2.0}
+  # Natively batched vector env through the SB3 adapter: SAC (1 env) is bound by its gradient steps: the batched env gains nothing (measured).
+  vector_env: false
   policy: MlpPolicy
   learning_rate: 0.0003
   buffer_size: 200000
