@@ -42,6 +42,8 @@ class StepSamples:
         q: Measured generalized coordinates, (k+1, 2+n).
         qd: Measured generalized velocities, (k+1, 2+n).
         u_commanded: Commanded motor torque held over each substep (N m), (k, 2).
+        outputs: What the Flexarm's sensors read at each sample: theta_c1, theta_c2 (motor
+            encoders, rad) and y_tip (tip sensor, rad), (k+1, 3), for observers.
     """
 
     first_substep: int
@@ -49,6 +51,7 @@ class StepSamples:
     q: np.ndarray
     qd: np.ndarray
     u_commanded: np.ndarray
+    outputs: np.ndarray
 
 
 def parse_reset_options(
@@ -289,6 +292,8 @@ class FlexarmEnv(gym.Env):
         self._saved = np.zeros((1, 2, nq))
         self._force = np.zeros((1, 0, 2))
         self._sample_offsets = np.arange(self.action_repeat + 1)
+        # Rows theta_c1, theta_c2, y_tip of the output map, on q only (eqs. (7), (8)).
+        self._sensor_map = np.ascontiguousarray(self.task.C[[0, 1, 4], : self.model.nq])
 
         # Episode state, set by reset().
         self.scenario: Scenario = Scenario()
@@ -362,6 +367,7 @@ class FlexarmEnv(gym.Env):
             q=self._Q.copy(),
             qd=self._V.copy(),
             u_commanded=np.zeros((0, 2)),
+            outputs=self._sensor_outputs(self._Q),
         )
         obs, _ = self._observe(np.zeros((1, 2)))
         info = self._info(0.0, 0.0)
@@ -406,6 +412,7 @@ class FlexarmEnv(gym.Env):
             q=samples_q[0],
             qd=samples_qd[0],
             u_commanded=u_held,
+            outputs=self._sensor_outputs(samples_q[0]),
         )
         obs, terms = self._observe(a[None])
         if self.max_tracking_error is not None and not terminated:
@@ -437,6 +444,10 @@ class FlexarmEnv(gym.Env):
         )
 
     # ------------------------------------------------------------------ internals
+
+    def _sensor_outputs(self, q: np.ndarray) -> np.ndarray:
+        """Encoder and tip-sensor readings (theta_c1, theta_c2, y_tip) of samples q (k, nq)."""
+        return q @ self._sensor_map.T
 
     def _observe(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Observation and reward terms now (the shared, compiled task code)."""

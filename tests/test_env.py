@@ -292,3 +292,14 @@ def test_max_tracking_error_terminates():
     assert reward <= -env.termination_penalty
     with pytest.raises(ValueError, match="max_tracking_error"):
         FlexarmEnv(max_tracking_error=-1.0)
+
+
+def test_step_samples_carry_the_sensor_outputs():
+    env = FlexarmEnv(scenario="paper_case_4", action_repeat=3)
+    env.reset(seed=0)
+    for _ in range(5):
+        env.step(np.array([0.3, -0.2]))
+    s = env.last_samples
+    assert s.outputs.shape == (4, 3)
+    np.testing.assert_allclose(s.outputs[:, :2], env.model.clamped_angles(s.q), atol=1e-15)
+    np.testing.assert_allclose(s.outputs[:, 2], env.model.tip_deflection(s.q), atol=1e-15)
