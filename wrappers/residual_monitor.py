@@ -17,6 +17,7 @@ that the vector env uses too.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -25,12 +26,18 @@ import numpy as np
 from gymnasium import spaces
 
 from flexarm_gym.engine import residual_update
+from flexarm_gym.env import StepSamples
 from flexarm_gym.kernels import pack_model
 from flexarm_gym.model import FlexarmModel
+from flexarm_gym.observer import FlexarmEKF
 from flexarm_gym.residual import DIAGNOSIS_LABELS, ISOLATION_LABELS, FaultIsolator
 from flexarm_gym.validation import positive_number
 
-__all__ = ["DIAGNOSIS_LABELS", "ISOLATION_LABELS", "ResidualMonitor"]
+__all__ = ["DIAGNOSIS_LABELS", "ISOLATION_LABELS", "STATE_SOURCES", "ResidualMonitor"]
+
+#: Where the monitor takes (q, qd) from: the measured full state (the paper's assumption),
+#: or a FlexarmEKF fed with the encoder and tip-sensor readings of every sample.
+STATE_SOURCES = ("measured", "observer")
 
 OBSERVATION_OPTIONS = (None, "residual", "residual_full")
 
@@ -68,6 +75,20 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             motor-2 fault: there the contact's signature tends to the fault's.
         contact_misfit_ratio: A forearm contact is diagnosed when its fit's relative misfit is
             below this fraction of the motor-2 fault's.
+        state_source: ``"measured"`` (default): the full state the env measures, the paper's
+            assumption. ``"observer"``: an extended Kalman filter
+            (:class:`flexarm_gym.observer.FlexarmEKF`, on the monitor's model) estimates
+            (q, qd) at every sample from the encoders and the tip sensor (theta_c, y_tip,
+            ``StepSamples.outputs``) and the commanded torque, and the residual runs on the
+            estimates. The filter starts from the encoder readings with the forearm straight
+            and at rest, where the env starts. Status (noise-free, paper's cases): the
+            fault-free floor stays at 2e-7 N m and faults are detected 5-25 ms after the
+            full-state monitor, but the filter spreads a fault's transient over both joints,
+            so the other joint's residual crosses the threshold too and the paper's isolation
+            does not hold yet (an estimate of the disturbance in the filter's state is the
+            likely fix).
+        observer: Arguments of FlexarmEKF (process_noise, measurement_noise, ...), with
+            ``state_source="observer"``.
     """
 
     def __init__(
@@ -80,6 +101,8 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
         contact_grid_step: float = 0.002,
         min_contact_position: float = 0.05,
         contact_misfit_ratio: float = 0.5,
+        state_source: str = "measured",
+        observer: dict[str, Any] | None = None,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
             self,
@@ -90,6 +113,8 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             contact_grid_step=contact_grid_step,
             min_contact_position=min_contact_position,
             contact_misfit_ratio=contact_misfit_ratio,
+            state_source=state_source,
+            observer=observer,
         )
         gym.Wrapper.__init__(self, env)
         base = env.unwrapped
@@ -128,6 +153,20 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self._kernel_model = pack_model(self.model)
         self._dt = float(base.sim_dt)
+        if state_source not in STATE_SOURCES:
+            raise ValueError(f"state_source must be one of {STATE_SOURCES}, got {state_source!r}")
+        self.state_source = state_source
+        if state_source == "observer":
+            if not isinstance(observer, dict | None):
+                raise ValueError(
+                    f"observer must be None or a dict of FlexarmEKF arguments, got {observer!r}"
+                )
+            # The observer knows what the monitor knows: its nominal model.
+            self.observer = FlexarmEKF(self.model, dt=self._dt, **(observer or {}))
+        elif observer is not None:
+            raise ValueError("observer settings need state_source='observer'")
+        else:
+            self.observer = None
         self._work_shape: tuple[int, ...] = ()
         self._n_substeps = np.zeros(1, dtype=np.int64)
         self._first_substep = np.zeros(1, dtype=np.int64)
@@ -163,12 +202,22 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
         # first step's is the state at reset.
         self._started = True
         samples = self.env.unwrapped.last_samples
-        return self._observe(obs), self._annotate(info, samples.q[-1])
+        q_now = samples.q[-1]
+        if self.observer is not None:
+            # Start from the encoders at rest with the forearm straight (the env's start).
+            y = samples.outputs[-1]
+            q0 = np.zeros(self.model.nq)
+            q0[:2] = y[:2]
+            self.observer.reset(q0)
+            q_now = self.observer.q
+        return self._observe(obs), self._annotate(info, q_now)
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Step the env and update the residual at every sensor sample of the step."""
         obs, reward, terminated, truncated, info = self.env.step(action)
         samples = self.env.unwrapped.last_samples
+        if self.observer is not None:
+            samples = self._estimate(samples)
         self._update(samples)
         return (
             self._observe(obs),
@@ -179,6 +228,21 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
         )
 
     # ------------------------------------------------------------------ residual
+
+    def _estimate(self, samples: StepSamples) -> StepSamples:
+        """The step's samples with (q, qd) replaced by the observer's estimates.
+
+        Sample 0 is the estimate at the end of the previous step; each later one is the
+        filter's update with that sample's sensor readings and the commanded torque.
+        """
+        k = len(samples.time) - 1
+        q = np.empty((k + 1, self.model.nq))
+        qd = np.empty((k + 1, self.model.nq))
+        q[0], qd[0] = self.observer.q, self.observer.qd
+        for j in range(k):
+            x = self.observer.step(samples.u_commanded[j], samples.outputs[j + 1])
+            q[j + 1], qd[j + 1] = x[: self.model.nq], x[self.model.nq :]
+        return dataclasses.replace(samples, q=q, qd=qd)
 
     def _update(self, samples: Any) -> None:
         if not self._started:
