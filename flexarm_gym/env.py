@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -15,7 +16,13 @@ from flexarm_gym.kernels import pack_model
 from flexarm_gym.model import FlexarmModel
 from flexarm_gym.reference import make_reference
 from flexarm_gym.scenario import Scenario, ScenarioDistribution, paper_case
-from flexarm_gym.task import OBSERVATION_BOUND, OBSERVATION_MODES, Task
+from flexarm_gym.task import (
+    OBSERVATION_BOUND,
+    OBSERVATION_MODES,
+    Task,
+    reference_batch,
+    task_step,
+)
 from flexarm_gym.validation import nonnegative_number, positive_number
 
 #: Torque limits of the motors (N m). Above what the paper's PD asks in the paper's four
@@ -26,6 +33,14 @@ DEFAULT_TORQUE_LIMIT = (15.0, 10.0)
 MAX_JOINT_RATE = 50.0  # rad/s, |theta_dot_i|
 MAX_TIP_DEFLECTION = 1.0  # |y_tip| (rad): far outside the small-deflection model's validity
 MAX_JOINT_ANGLE = 100.0  # rad, |theta_i|: the arm has spun away
+
+#: The lumped constants of :class:`FlexarmModel` that ``model_error`` perturbs (the lengths
+#: l1, l2 are geometry the contacts and the drawing rely on, and stay nominal).
+MODEL_ERROR_PARAMETERS = ("J1t", "J2t", "h3", "h", "omega", "zeta", "phi0p", "phil")
+
+#: Largest relative std of ``model_error``: with the draws clipped to +-3 std, every factor
+#: 1 + eps stays positive, so no constant changes sign (omega, J1t, J2t must stay > 0).
+MAX_MODEL_ERROR = 1.0 / 3.0
 
 
 @dataclass(frozen=True)
@@ -43,7 +58,10 @@ class StepSamples:
         qd: Measured generalized velocities, (k+1, 2+n).
         u_commanded: Commanded motor torque held over each substep (N m), (k, 2).
         outputs: What the Flexarm's sensors read at each sample: theta_c1, theta_c2 (motor
-            encoders, rad) and y_tip (tip sensor, rad), (k+1, 3), for observers.
+            encoders, rad) and y_tip (tip sensor, rad), (k+1, 3), for observers. With the
+            env's ``sensor_noise`` and ``quantization`` these are the noisy, quantized
+            readings (one reading per sample time: sample 0 repeats the previous step's last
+            reading); ``q`` and ``qd`` stay the true state of the plant.
     """
 
     first_substep: int
@@ -141,8 +159,12 @@ class FlexarmEnv(gym.Env):
 
     With ``observation_mode="outputs"`` (only what the Flexarm's sensors measure: motor
     encoders and the tip-deflection sensor), size 9: entries 0-7 as above computed from the
-    measured theta_c and its rate, and entry 8 the measured y_tip (rad). ``sensor_noise``
-    adds white Gaussian noise to those measurements.
+    measured theta_c and its rate, and entry 8 the measured y_tip (rad). The measured
+    theta_c and y_tip are exactly the last sensor reading of the step
+    (``last_samples.outputs[-1]``, noisy and quantized as set by ``sensor_noise`` and
+    ``quantization``); the rate gets its own white noise of std ``sensor_noise["theta_c_rate"]``
+    (no quantization: it stands for a separately filtered rate). In ``"full_state"`` mode the
+    observation is the true state, free of noise and quantization, whatever those options say.
 
     A PD on the clamped angles acts from entries 0-3 alone: ``u = Kp e + Kd e_dot``.
 
@@ -166,24 +188,58 @@ class FlexarmEnv(gym.Env):
     ``theta_c_ref``, ``y_tip``, ``u_commanded`` and ``u_delivered`` (N m, during the last
     substep), ``tau_ext`` (generalized force of the contacts, J^T F, during the last substep),
     ``fault_active`` (per joint) and ``contact_active`` (per link) as ground truth, the reward
-    terms, and ``scenario`` (its name). The sensor samples of the last step are in
-    :attr:`last_samples` (for monitors that run at the sensor rate).
+    terms, and ``scenario`` (its name). ``theta_c`` and ``y_tip`` are the true (noise-free)
+    outputs of the plant. The sensor samples of the last step are in :attr:`last_samples`
+    (for monitors and observers that run at the sensor rate), with the readings of the
+    measurement model in ``last_samples.outputs``.
+
+    With ``model_error`` set, the reset info also has ``plant_model_error``: the relative
+    errors drawn for this episode, ``{name: eps}`` for every name in
+    :data:`MODEL_ERROR_PARAMETERS` (floats for the scalars J1t, J2t, h3, lists of n floats for
+    the per-mode h, omega, zeta, phi0p, phil; 0 where not perturbed), so that
+    ``plant = nominal * (1 + eps)``.
 
     ## Arguments
 
     * ``scenario``: a Scenario, dict or JSON string; ``"paper_case_1"`` .. ``"paper_case_4"``;
       ``"none"``; ``"random"`` or a ScenarioDistribution (a new draw at every reset).
       ``reset(options={"scenario": ...})`` sets the scenario of that episode only.
-    * ``model``: a FlexarmModel (default: the published Flexarm, 2 modes).
+    * ``model``: a FlexarmModel (default: the published Flexarm, 2 modes): the nominal
+      model, :attr:`model`, which a :class:`wrappers.ResidualMonitor` uses by default.
+    * ``model_error``: None (the plant is ``model``), a float (the relative std of every
+      lumped constant of :data:`MODEL_ERROR_PARAMETERS`) or a dict ``{name: relative std}``
+      over those names, each std in [0, 1/3). At every reset each perturbed constant (each
+      entry of a per-mode vector independently) is multiplied by 1 + eps, eps ~ N(0, std)
+      clipped to +-3 std, drawn from the env's generator after the scenario and the initial
+      state (so a seed gives the same scenario and start with or without model error). The
+      result, :attr:`plant_model`, is the true plant: the physics, the contact mode shapes
+      and the sensor readings follow it, while :attr:`model` stays nominal, so the residual
+      of a nominal-model monitor sees the model error. Large errors on ``h`` can make the
+      plant's mass matrix indefinite (the episode then diverges and terminates).
     * ``reference``: a reference object, a dict ``{"kind": "sinusoid", ...}``, or None for the
       paper's trajectory (21).
     * ``sim_dt``, ``action_repeat``, ``duration``: timing, see above.
     * ``torque_limit``: (2,) N m.
     * ``observation_mode``, ``sensor_noise``: ``sensor_noise`` is None or a dict with keys
-      ``theta_c`` (rad), ``theta_c_rate`` (rad/s), ``y_tip`` (rad): noise standard deviations.
+      ``theta_c`` (rad), ``theta_c_rate`` (rad/s), ``y_tip`` (rad): standard deviations of
+      white Gaussian noise. The ``theta_c`` and ``y_tip`` noise is on every sensor reading of
+      ``last_samples.outputs`` (in both observation modes), one independent draw per sample
+      time; ``theta_c_rate`` noise is on the observation's rate entries (``"outputs"`` mode).
+      All noise comes from the env's generator, so ``reset(seed=...)`` reproduces it: in
+      ``"outputs"`` mode the observation's draw of 5 normals per step is unchanged, and the
+      last reading of the step takes its theta_c and y_tip noise from it; the other readings
+      (all of them in ``"full_state"`` mode) come from a child generator spawned from the
+      env's at every reset, which draws nothing from it (the env's own sequence of draws,
+      hence its scenarios and initial states, is the same as without the option).
+    * ``quantization``: None or a dict with keys ``theta_c`` (encoder resolution, rad, e.g.
+      ``2 * pi / 2**16``) and ``y_tip`` (tip sensor resolution, rad): every reading is rounded
+      to the nearest multiple of its resolution, after the noise (0: no rounding).
     * ``tracking_weight``, ``effort_weight``, ``termination_penalty``: reward.
     * ``initial_state_noise``: std of a random initial offset of the joint angles (rad).
     * ``max_tracking_error``: None, or a clamped-angle error (rad) that ends the episode.
+
+    Bad arguments raise ValueError naming the value (unknown keys, negative or non-finite
+    numbers) before the env is built.
     * ``render_mode``: ``"rgb_array"`` draws the arm with its deflected forearm, active
       contacts and faulty joints; ``render_deflection_gain`` magnifies the deflection drawn.
 
@@ -205,6 +261,8 @@ class FlexarmEnv(gym.Env):
         torque_limit: tuple[float, float] = DEFAULT_TORQUE_LIMIT,
         observation_mode: str = "full_state",
         sensor_noise: dict[str, float] | None = None,
+        quantization: dict[str, float] | None = None,
+        model_error: float | dict[str, float] | None = None,
         tracking_weight: float = 1.0,
         effort_weight: float = 0.01,
         termination_penalty: float = 100.0,
@@ -239,6 +297,8 @@ class FlexarmEnv(gym.Env):
             )
         self.observation_mode = observation_mode
         self.sensor_noise = _noise_spec(sensor_noise)
+        self.quantization = _quantization_spec(quantization)
+        self.model_error = _model_error_spec(model_error)
         self.tracking_weight = nonnegative_number("tracking_weight", tracking_weight)
         self.effort_weight = nonnegative_number("effort_weight", effort_weight)
         self.termination_penalty = nonnegative_number("termination_penalty", termination_penalty)
@@ -262,19 +322,20 @@ class FlexarmEnv(gym.Env):
         )
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
 
-        # The compiled engine, run as a batch of one env: the same code as the vector env.
-        self._kernel_model = pack_model(self.model)
-        self.task = Task(
-            self.model,
-            self.reference,
-            observation_mode,
-            self.sensor_noise,
-            self.tracking_weight,
-            self.effort_weight,
+        # The true plant: the nominal model until a reset draws a model error.
+        self.plant_model = self.model
+        self._use_plant(self.model)
+        # Per-sample measurement model (noise, quantization of the readings): off by default,
+        # and then step() takes the path it always took, at no cost.
+        self._measuring = self.sensor_noise is not None or self.quantization is not None
+        self._sample_std = (
+            np.zeros(3) if self.sensor_noise is None else self.sensor_noise[[0, 1, 4]].copy()
         )
-        self._tip_output = np.ascontiguousarray(
-            np.array(self.model.phil) / self.model.l2 - np.array(self.model.phi0p)
+        self._resolution = (
+            None if self.quantization is None else self.quantization[[0, 0, 1]].copy()
         )
+        self._sample_rng: np.random.Generator | None = None
+        self._last_reading = np.zeros(3)
         self._bounds = np.array([MAX_JOINT_RATE, MAX_JOINT_ANGLE, MAX_TIP_DEFLECTION])
         nq = self.model.nq
         self._slots = ScenarioSlots.empty(1, self.model.n_modes, 0, 0)
@@ -292,8 +353,6 @@ class FlexarmEnv(gym.Env):
         self._saved = np.zeros((1, 2, nq))
         self._force = np.zeros((1, 0, 2))
         self._sample_offsets = np.arange(self.action_repeat + 1)
-        # Rows theta_c1, theta_c2, y_tip of the output map, on q only (eqs. (7), (8)).
-        self._sensor_map = np.ascontiguousarray(self.task.C[[0, 1, 4], : self.model.nq])
 
         # Episode state, set by reset().
         self.scenario: Scenario = Scenario()
@@ -340,9 +399,31 @@ class FlexarmEnv(gym.Env):
         else:
             scenario = source
         scenario.validate_for_arm((self.model.l1, self.model.l2))
+        # Draws in the order the env always made them (scenario, initial offset), and the
+        # model error last, so that a seed gives the same episode start with and without it.
+        start_noise = None
+        if self.initial_state_noise > 0 and initial is None:
+            start_noise = self.np_random.normal(0.0, self.initial_state_noise, 2)
+        plant_error = None
+        if self.model_error is not None:
+            plant_error = self._draw_model_error()
+            self.plant_model = dataclasses.replace(
+                self.model,
+                **{
+                    name: _scaled(getattr(self.model, name), eps)
+                    for name, eps in plant_error.items()
+                },
+            )
+            self._use_plant(self.plant_model)
+        if self._measuring:
+            # Readings inside a step come from a child generator: spawning draws nothing from
+            # the env's generator, so its sequence (observation noise, scenarios, initial
+            # states) is that of an env without per-sample noise, as the vector env's.
+            self._sample_rng = _spawn(self.np_random)
 
         self.scenario = scenario
-        self._slots.write(0, scenario, self.model)
+        # The contacts act on the true plant's mode shapes.
+        self._slots.write(0, scenario, self.plant_model)
         self._force = np.zeros((1, self._slots.contact_int.shape[1], 2))
         self._substeps[0] = 0
         nq = self.model.nq
@@ -354,23 +435,30 @@ class FlexarmEnv(gym.Env):
             self._V[0] = 0.0
             # At rest and undeflected on the reference: theta = theta_c when delta = 0.
             self._Q[0, :2] = ref
-            if self.initial_state_noise > 0:
-                self._Q[0, :2] += self.np_random.normal(0.0, self.initial_state_noise, 2)
+            if start_noise is not None:
+                self._Q[0, :2] += start_noise
         self._u_commanded = np.zeros(2)
         self._u_del[:] = 0.0
         self._tau[:] = 0.0
         self._fault_flags[0] = self.scenario.fault_active(0.0)
         self._contact_flags[0] = self.scenario.contact_active(0.0)
+        outputs = self._sensor_outputs(self._Q)
+        noise = None
+        if self._measuring:
+            outputs, noise = self._read_sensors(outputs, first_is_previous=False)
         self.last_samples = StepSamples(
             first_substep=0,
             time=np.zeros(1),
             q=self._Q.copy(),
             qd=self._V.copy(),
             u_commanded=np.zeros((0, 2)),
-            outputs=self._sensor_outputs(self._Q),
+            outputs=outputs,
         )
-        obs, _ = self._observe(np.zeros((1, 2)))
+        obs, _ = self._observe(np.zeros((1, 2)), noise)
         info = self._info(0.0, 0.0)
+        if plant_error is not None:
+            # Plain floats and lists: the info may be logged or serialized.
+            info["plant_model_error"] = {name: eps.tolist() for name, eps in plant_error.items()}
         return obs, info
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
@@ -406,15 +494,19 @@ class FlexarmEnv(gym.Env):
             samples_q, samples_qd = samples_q[:, : done + 1], samples_qd[:, : done + 1]
         u_held = np.empty((done, 2))
         u_held[:] = u_commanded
+        outputs = self._sensor_outputs(samples_q[0])
+        noise = None
+        if self._measuring:
+            outputs, noise = self._read_sensors(outputs, first_is_previous=True)
         self.last_samples = StepSamples(
             first_substep=first,
             time=(first + self._sample_offsets[: done + 1]) * self.sim_dt,
             q=samples_q[0],
             qd=samples_qd[0],
             u_commanded=u_held,
-            outputs=self._sensor_outputs(samples_q[0]),
+            outputs=outputs,
         )
-        obs, terms = self._observe(a[None])
+        obs, terms = self._observe(a[None], noise)
         if self.max_tracking_error is not None and not terminated:
             terminated = max(abs(float(obs[0])), abs(float(obs[1]))) > self.max_tracking_error
         tracking, effort = float(terms[0]), float(terms[1])
@@ -433,7 +525,7 @@ class FlexarmEnv(gym.Env):
 
         ref, _ = self.reference(self.time)
         return render_arm(
-            self.model,
+            self.plant_model,
             self._Q[0],
             reference_angles=ref,
             contacts=self.scenario.contact_loads(max(self.time - self.sim_dt, 0.0)),
@@ -445,15 +537,113 @@ class FlexarmEnv(gym.Env):
 
     # ------------------------------------------------------------------ internals
 
+    def _use_plant(self, plant: FlexarmModel) -> None:
+        """Pack the engine, the task's output map and the sensor map from the true plant."""
+        # The compiled engine, run as a batch of one env: the same code as the vector env.
+        self._kernel_model = pack_model(plant)
+        self.task = Task(
+            plant,
+            self.reference,
+            self.observation_mode,
+            self.sensor_noise,
+            self.tracking_weight,
+            self.effort_weight,
+        )
+        self._tip_output = np.ascontiguousarray(
+            np.array(plant.phil) / plant.l2 - np.array(plant.phi0p)
+        )
+        # Rows theta_c1, theta_c2, y_tip of the output map, on q only (eqs. (7), (8)).
+        self._sensor_map = np.ascontiguousarray(self.task.C[[0, 1, 4], : plant.nq])
+
+    def _draw_model_error(self) -> dict[str, np.ndarray]:
+        """Relative errors eps of every lumped constant (0-d or (n,) arrays; 0: nominal)."""
+        errors = {}
+        for name in MODEL_ERROR_PARAMETERS:
+            shape = np.shape(getattr(self.model, name))
+            std = self.model_error.get(name, 0.0)
+            if std > 0:
+                # In the fixed order of MODEL_ERROR_PARAMETERS: a seed gives the same plant.
+                eps = np.clip(self.np_random.normal(0.0, std, shape), -3 * std, 3 * std)
+            else:
+                eps = np.zeros(shape)  # no draw: adding a zero std changes no other draw
+            errors[name] = eps
+        return errors
+
     def _sensor_outputs(self, q: np.ndarray) -> np.ndarray:
-        """Encoder and tip-sensor readings (theta_c1, theta_c2, y_tip) of samples q (k, nq)."""
+        """Noise-free sensor outputs (theta_c1, theta_c2, y_tip) of samples q (k, nq)."""
         return q @ self._sensor_map.T
 
-    def _observe(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Observation and reward terms now (the shared, compiled task code)."""
-        obs, self._outputs, self._ref, rewards = self.task.evaluate(
-            self._Q, self._V, self._substeps * self.sim_dt, action, [self.np_random]
-        )
+    def _read_sensors(
+        self, outputs: np.ndarray, first_is_previous: bool
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """The readings of noise-free outputs (k+1, 3), and the observation's noise (1, 5).
+
+        Sample 0 of a step is the previous step's last sample: it keeps that reading
+        (``first_is_previous``), so an observer sees one reading per sample time. In
+        ``"outputs"`` mode the last reading takes its noise from the observation's draw of 5
+        normals (the draw :class:`Task` makes without per-sample noise), and the observation's
+        theta_c and y_tip noise is made what turns the true outputs into that reading; the
+        noise is None in ``"full_state"`` mode (the observation stays noise-free).
+        """
+        readings = outputs.copy()
+        start = 1 if first_is_previous else 0
+        if first_is_previous:
+            readings[0] = self._last_reading
+        draw = None
+        if self.observation_mode == "outputs":
+            draw = np.zeros((1, 5))
+            if self.sensor_noise is not None:
+                draw[0] = self.np_random.normal(0.0, 1.0, 5) * self.sensor_noise
+        fresh = len(readings) - start
+        if fresh > 0:
+            # The last reading takes the observation's draw; the others the child generator's.
+            from_child = fresh - 1 if draw is not None else fresh
+            if self.sensor_noise is not None and from_child > 0:
+                readings[start : start + from_child] += (
+                    self._sample_rng.normal(0.0, 1.0, (from_child, 3)) * self._sample_std
+                )
+            if draw is not None:
+                readings[-1] += draw[0, [0, 1, 4]]
+            if self._resolution is not None:
+                readings[start:] = _quantize(readings[start:], self._resolution)
+        self._last_reading = readings[-1].copy()
+        if draw is not None and (self._resolution is not None or fresh == 0):
+            # The observation reads exactly the last reading: with rounding (or no new sample
+            # in the step) that is not the drawn noise, so use what turns truth into reading.
+            draw[0, [0, 1, 4]] = readings[-1] - outputs[-1]
+        return readings, draw
+
+    def _observe(
+        self, action: np.ndarray, noise: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Observation and reward terms now (the shared, compiled task code).
+
+        ``noise`` (1, 5), from :meth:`_read_sensors`, replaces the task's own noise draw.
+        """
+        t = self._substeps * self.sim_dt
+        if noise is None:
+            obs, self._outputs, self._ref, rewards = self.task.evaluate(
+                self._Q, self._V, t, action, [self.np_random]
+            )
+            return obs[0], rewards[0]
+        # Task.evaluate with the measurement's noise in place of its own draw.
+        task = self.task
+        has_reference = task.reference_params is not None
+        if has_reference:
+            ref, ref_rate = np.empty((1, 2)), np.empty((1, 2))
+            params = task.reference_params
+        else:
+            ref, ref_rate = (np.ascontiguousarray(x) for x in reference_batch(self.reference, t))
+            params = np.zeros((4, 2))
+        obs = np.empty((1, task.obs_size), dtype=np.float32)
+        outputs = np.empty((1, 5))
+        rewards = np.empty((1, 2))
+        task_step(
+            task.C, self._Q, self._V, t, has_reference, params, ref, ref_rate, noise,
+            task.full_state, np.ascontiguousarray(action, dtype=float), task.tracking_weight,
+            task.effort_weight, obs, outputs, rewards,
+        )  # fmt: skip
+        self._outputs, self._ref = outputs, ref
         return obs[0], rewards[0]
 
     def _info(self, reward_tracking: float, reward_effort: float) -> dict[str, Any]:
@@ -473,6 +663,74 @@ class FlexarmEnv(gym.Env):
             "reward_effort": reward_effort,
             "scenario": self.scenario.name,
         }
+
+
+def _scaled(nominal: float | tuple[float, ...], eps: np.ndarray) -> float | tuple[float, ...]:
+    """A lumped constant times 1 + eps, in the form FlexarmModel stores it."""
+    value = np.asarray(nominal, dtype=float) * (1.0 + eps)
+    return float(value) if value.ndim == 0 else tuple(float(x) for x in value)
+
+
+def _spawn(rng: np.random.Generator) -> np.random.Generator:
+    """An independent child generator of ``rng`` that draws nothing from it."""
+    try:
+        return rng.spawn(1)[0]
+    except TypeError:
+        # A generator made without a SeedSequence cannot spawn; a jumped copy of its bit
+        # generator is as independent, and jumped() leaves rng's state alone too.
+        return np.random.Generator(rng.bit_generator.jumped())
+
+
+def _quantize(readings: np.ndarray, resolution: np.ndarray) -> np.ndarray:
+    """Readings rounded to the nearest multiple of their resolution (0: not rounded)."""
+    step = np.where(resolution > 0, resolution, 1.0)
+    return np.where(resolution > 0, np.round(readings / step) * step, readings)
+
+
+def _quantization_spec(spec: dict[str, float] | None) -> np.ndarray | None:
+    """Resolutions (theta_c, y_tip) of the sensors, or None."""
+    if spec is None:
+        return None
+    if not isinstance(spec, dict):
+        raise ValueError(f"quantization must be None or a dict, got {spec!r}")
+    unknown = set(spec) - {"theta_c", "y_tip"}
+    if unknown:
+        raise ValueError(f"unknown quantization keys {sorted(unknown)}; known: theta_c, y_tip")
+    return np.array(
+        [nonnegative_number(f"quantization[{key!r}]", spec.get(key, 0.0)) for key in
+         ("theta_c", "y_tip")]
+    )  # fmt: skip
+
+
+def _model_error_spec(spec: float | dict[str, float] | None) -> dict[str, float] | None:
+    """Relative std per lumped constant (every name of MODEL_ERROR_PARAMETERS), or None."""
+    if spec is None:
+        return None
+    if isinstance(spec, dict):
+        unknown = set(spec) - set(MODEL_ERROR_PARAMETERS)
+        if unknown:
+            raise ValueError(
+                f"unknown model_error keys {sorted(unknown)}; known: "
+                f"{', '.join(MODEL_ERROR_PARAMETERS)}"
+            )
+        items = {name: spec.get(name, 0.0) for name in MODEL_ERROR_PARAMETERS}
+        label = "model_error[{!r}]"
+    elif isinstance(spec, bool) or not isinstance(spec, int | float | np.integer | np.floating):
+        raise ValueError(f"model_error must be None, a number or a dict, got {spec!r}")
+    else:
+        items = {name: spec for name in MODEL_ERROR_PARAMETERS}
+        label = "model_error"
+    out = {}
+    for name, value in items.items():
+        where = label.format(name)
+        std = nonnegative_number(where, value)
+        if std >= MAX_MODEL_ERROR:
+            raise ValueError(
+                f"{where} must be below 1/3 (a relative std; +-3 std must keep every factor "
+                f"1 + eps positive), got {value!r}"
+            )
+        out[name] = std
+    return out
 
 
 def _noise_spec(spec: dict[str, float] | None) -> np.ndarray | None:

@@ -30,6 +30,9 @@ from flexarm_gym.validation import positive_number
 
 _MONITOR_KEYS = {"gain", "threshold", "model", "observation"}
 
+#: FlexarmEnv options the vector env does not implement (see the class docstring).
+_SINGLE_ENV_ONLY = ("model_error", "quantization")
+
 
 class FlexarmVectorEnv(VectorEnv):
     """N Flexarm-v0 envs in one batch, with per-env scenarios and an optional batched monitor.
@@ -54,6 +57,11 @@ class FlexarmVectorEnv(VectorEnv):
       :class:`agents.PDResidualAction`, batched: each step runs the PD every control period
       for ``inner_steps`` periods, and the action is the normalized correction added to it.
 
+    Measurement model: ``sensor_noise`` acts on the observation exactly as in the single env
+    (its per-sample readings are not exposed here: the vector env has no ``last_samples``).
+    ``model_error`` and ``quantization`` are supported by the single env only for now and
+    raise ValueError here.
+
     Seeding: ``reset(seed=s)`` seeds env i with ``s + i`` (a list seeds each env), exactly as
     N single envs reset with those seeds; autoresets continue each env's generator.
     Infos are dicts of arrays with ``_key`` masks (all True), as gymnasium's vector envs give.
@@ -77,6 +85,13 @@ class FlexarmVectorEnv(VectorEnv):
             raise ValueError(
                 f"FlexarmVectorEnv does not render, got render_mode={env_kwargs['render_mode']!r}"
             )
+        for key in _SINGLE_ENV_ONLY:
+            if env_kwargs.get(key) is not None:
+                raise ValueError(
+                    f"FlexarmVectorEnv does not support {key}={env_kwargs[key]!r} yet: it is "
+                    "supported by the single FlexarmEnv only for now (the vector env does not "
+                    "expose per-sample sensor outputs, nor a plant per env)"
+                )
         self.num_envs = int(num_envs)
         specs = list(scenario) if isinstance(scenario, list | tuple) else [scenario] * self.num_envs
         if len(specs) != self.num_envs:
