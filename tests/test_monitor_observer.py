@@ -1,4 +1,6 @@
-"""ResidualMonitor on observer estimates (state_source="observer"): what works so far."""
+"""ResidualMonitor on observer estimates (state_source="observer", disturbance-augmented EKF)."""
+
+import functools
 
 import gymnasium as gym
 import numpy as np
@@ -8,36 +10,59 @@ import flexarm_gym  # noqa: F401
 from agents import PDController
 from wrappers import ResidualMonitor
 
+THRESHOLD = 0.01
 
-def run(case, source, duration):
+
+@functools.cache
+def run(case, source, duration, observer=None):
+    """Final info, sample times and joint residuals (one per step) of a PD episode."""
     scenario = "none" if case is None else f"paper_case_{case}"
-    env = ResidualMonitor(gym.make("Flexarm-v0", scenario=scenario, duration=duration), state_source=source)
+    env = ResidualMonitor(
+        gym.make("Flexarm-v0", scenario=scenario, duration=duration),
+        state_source=source,
+        observer=None if observer is None else dict(observer),
+    )
     pd = PDController(env)
     obs, info = env.reset(seed=0)
-    peak = 0.0
+    times, residuals = [], []
     while True:
         obs, _, term, trunc, info = env.step(pd.predict(obs)[0])
-        peak = max(peak, float(np.abs(info["residual"]).max()))
+        times.append(env.unwrapped.time)
+        residuals.append(info["residual"].copy())
         if term or trunc:
-            return info, peak
+            return info, np.array(times), np.array(residuals)
 
 
 def test_fault_free_floor_from_the_outputs_only():
-    _, peak = run(None, "observer", 5.0)
-    assert peak < 1e-4
+    _, _, r = run(None, "observer", 5.0)
+    assert np.abs(r).max() < 1e-4
 
 
 @pytest.mark.parametrize("case", [1, 2])
-def test_detection_within_50_ms_of_the_full_state_monitor(case):
-    full, _ = run(case, "measured", 5.5)
-    observed, _ = run(case, "observer", 5.5)
-    joint = case - 1
+def test_isolation_and_detection_match_the_full_state_monitor(case):
+    full, _, _ = run(case, "measured", 6.0)
+    observed, t, r = run(case, "observer", 6.0)
+    joint, other = case - 1, 2 - case
     t_full = full["joint_detection_times"][joint]
-    t_obs = observed["first_detection_time"]
-    print(f"case {case}: full state {t_full:.3f} s, observer {t_obs:.3f} s")
+    t_obs = observed["joint_detection_times"][joint]
+    print(f"case {case}: full state {t_full:.3f} s, observer {t_obs:.3f} s, "
+          f"other joint max {np.abs(r[:, other]).max():.2e} N m")  # fmt: skip
     assert 5.0 < t_obs <= t_full + 0.05
-    # Known limit, see ResidualMonitor's docstring: the other joint's residual also crosses
-    # the threshold in the transient, so the paper's isolation is not yet reproduced.
+    # The paper's isolation: only the faulty joint's residual crosses the threshold.
+    assert np.abs(r[t < 5.0]).max() < 1e-4
+    assert np.abs(r[:, other]).max() < 0.7 * THRESHOLD
+    assert np.isnan(observed["joint_detection_times"][other])
+    assert observed["isolation"] == f"joint_{case}"
+    # After the transient the residual follows the full-state one.
+    assert abs(observed["residual"][joint] - full["residual"][joint]) < 0.01 * abs(
+        full["residual"][joint]
+    )
+
+
+def test_the_plain_filter_is_still_available_and_does_not_isolate():
+    # Without the disturbance state the filter spreads a motor-2 fault over both joints.
+    _, t, r = run(2, "observer", 5.3, observer=(("disturbance", False),))
+    assert np.abs(r[:, 0]).max() > THRESHOLD
 
 
 def test_observer_arguments_are_checked():
@@ -47,3 +72,5 @@ def test_observer_arguments_are_checked():
         ResidualMonitor(gym.make("Flexarm-v0"), observer={"process_noise": 1.0})
     with pytest.raises(ValueError, match="process_noise"):
         ResidualMonitor(gym.make("Flexarm-v0"), state_source="observer", observer={"process_noise": -1.0})
+    with pytest.raises(ValueError, match="disturbance_std"):
+        ResidualMonitor(gym.make("Flexarm-v0"), state_source="observer", observer={"disturbance_std": 0.0})

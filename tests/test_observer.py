@@ -218,3 +218,116 @@ def test_properties_are_copies(model):
     x = ekf.step(np.zeros(2), model.clamped_angles(np.ones(4)).tolist() + [0.0])
     x[:] = 0.0
     assert np.abs(ekf.x).max() > 0
+
+
+# ---------------------------------------------------------------- disturbance-augmented filter
+
+
+@pytest.fixture(scope="module")
+def constant_bias_run(model):
+    """A constant 0.5 N m unknown torque on joint 1 from t = 0."""
+    steps = int(round(T_END / DT))
+    q, qd = Q0_TRUE.copy(), QD0_TRUE.copy()
+    Q, V, U = [q], [qd], []
+    for k in range(steps):
+        u = torque(k * DT)
+        q, qd = rk4_step(model, q, qd, u + np.array([FAULT_TORQUE, 0.0]), DT)
+        Q.append(q)
+        V.append(qd)
+        U.append(u)
+    Q, V = np.array(Q), np.array(V)
+    Y = np.concatenate([Q, V], axis=1) @ output_matrix(model)[[0, 1, 4]].T
+    return {"q": Q, "qd": V, "u": np.array(U), "y": Y, "t": np.arange(steps + 1) * DT}
+
+
+def run_disturbance_ekf(ekf: FlexarmEKF, run: dict[str, np.ndarray]):
+    ekf.reset(Q0_GUESS)
+    X, D, P = [ekf.x], [ekf.d], []
+    for k in range(len(run["u"])):
+        X.append(ekf.step(run["u"][k], run["y"][k + 1]))
+        D.append(ekf.d)
+        if k % 100 == 0:
+            P.append(ekf.covariance)
+    return np.array(X), np.array(D), np.array(P)
+
+
+def test_disturbance_filter_shapes_and_prediction(model):
+    ekf = FlexarmEKF(model, disturbance=True)
+    assert (ekf.nx, ekf.nz) == (8, 10)
+    assert ekf.covariance.shape == (10, 10)
+    np.testing.assert_allclose(np.diag(ekf.Q)[8:], 300.0**2 * DT)
+    # d enters like the motor torque: f(q, qd, d; u) = (f(q, qd; u + d), d).
+    z = np.array([0.3, 1.1, 3e-3, -1e-3, 0.5, -0.7, 0.05, -0.08, 0.2, -0.1])
+    u = np.array([0.4, -0.2])
+    z_next, F = ekf.predict_with_jacobian(z, u)
+    plain = FlexarmEKF(model).predict_reference(z[:8], u + z[8:])
+    np.testing.assert_allclose(z_next[:8], plain, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(z_next[8:], z[8:])
+    np.testing.assert_allclose(z_next, ekf.predict_reference(z, u), rtol=0, atol=1e-12)
+    # df/dd is df/du, and d's rows are the random walk's identity.
+    _, Fu = FlexarmEKF(model).predict_with_jacobian(z[:8], u + z[8:])
+    e = 1e-6
+    Fd = np.stack(
+        [
+            (ekf.predict_reference(z + e * np.eye(10)[8 + j], u)
+             - ekf.predict_reference(z - e * np.eye(10)[8 + j], u))[:8] / (2 * e)
+            for j in range(2)
+        ],
+        axis=1,
+    )  # fmt: skip
+    np.testing.assert_allclose(F[:8, 8:], Fd, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(F[:8, :8], Fu, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(F[8:], np.hstack([np.zeros((2, 8)), np.eye(2)]))
+
+
+def test_disturbance_filter_converges_and_estimates_a_constant_joint_torque(
+    model, constant_bias_run
+):
+    X, D, P = run_disturbance_ekf(FlexarmEKF(model, disturbance=True), constant_bias_run)
+    run = constant_bias_run
+    err = X - np.concatenate([run["q"], run["qd"]], axis=1)
+    after = run["t"] >= 1.0
+    amp_delta = np.abs(run["q"][:, 2:]).max(axis=0)
+    assert np.abs(err[after, :2]).max() < 1e-3
+    assert np.all(np.abs(err[after, 2:4]).max(axis=0) < 0.02 * amp_delta)
+    # The unknown torque is explained as d, within 5 % after 1 s, on the right joint.
+    assert np.abs(D[after, 0] - FAULT_TORQUE).max() < 0.05 * FAULT_TORQUE
+    assert np.abs(D[after, 1]).max() < 0.05 * FAULT_TORQUE
+    for Pk in P:
+        assert_spd(Pk)
+
+
+def test_residual_from_disturbance_estimate_follows_the_step_on_its_joint(model, fault_run):
+    ekf = FlexarmEKF(model, disturbance=True)
+    X, D, _ = run_disturbance_ekf(ekf, fault_run)
+    r = residual_update_reference(
+        model, X[:, :4], X[:, 4:], fault_run["u"], DT, RESIDUAL_GAIN, np.zeros(4)
+    )
+    t = fault_run["t"][1:]
+    before = (t > 0.3) & (t < FAULT_TIME)
+    after = t > FAULT_TIME + 0.1  # five residual time constants
+    assert np.abs(r[before]).max() < 0.01
+    assert np.abs(r[after, 0] - FAULT_TORQUE).max() < 0.02 * FAULT_TORQUE
+    assert np.abs(r[t > FAULT_TIME, 1]).max() < 0.02 * FAULT_TORQUE
+    # The momentum residual on the estimate and the filter's own d agree once settled.
+    assert np.abs(r[after, :2] - D[1:][after]).max() < 0.02 * FAULT_TORQUE
+
+
+def test_disturbance_arguments_are_checked(model):
+    with pytest.raises(ValueError, match="disturbance_std"):
+        FlexarmEKF(model, disturbance_std=10.0)
+    with pytest.raises(ValueError, match="disturbance_std"):
+        FlexarmEKF(model, disturbance=True, disturbance_std=[1.0, -1.0])
+    with pytest.raises(ValueError, match="disturbance must be a bool"):
+        FlexarmEKF(model, disturbance="yes")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="initial_covariance"):
+        FlexarmEKF(model, disturbance=True, initial_covariance=np.eye(8))
+    with pytest.raises(ValueError, match="d0"):
+        FlexarmEKF(model).reset(np.zeros(4), d0=np.zeros(2))
+    ekf = FlexarmEKF(model, disturbance=True)
+    with pytest.raises(ValueError, match="d0"):
+        ekf.reset(np.zeros(4), d0=np.zeros(3))
+    ekf.reset(np.zeros(4), d0=[0.1, -0.2])
+    np.testing.assert_array_equal(ekf.d, [0.1, -0.2])
+    np.testing.assert_array_equal(ekf.state[8:], [0.1, -0.2])
+    np.testing.assert_array_equal(FlexarmEKF(model).d, np.zeros(2))

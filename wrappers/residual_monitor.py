@@ -81,14 +81,21 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             (q, qd) at every sample from the encoders and the tip sensor (theta_c, y_tip,
             ``StepSamples.outputs``) and the commanded torque, and the residual runs on the
             estimates. The filter starts from the encoder readings with the forearm straight
-            and at rest, where the env starts. Status (noise-free, paper's cases): the
-            fault-free floor stays at 2e-7 N m and faults are detected 5-25 ms after the
-            full-state monitor, but the filter spreads a fault's transient over both joints,
-            so the other joint's residual crosses the threshold too and the paper's isolation
-            does not hold yet (an estimate of the disturbance in the filter's state is the
-            likely fix).
-        observer: Arguments of FlexarmEKF (process_noise, measurement_noise, ...), with
-            ``state_source="observer"``.
+            and at rest, where the env starts. By default it is the disturbance-augmented
+            filter (``disturbance=True``: an unknown joint-torque state d entering as
+            G (u + d), random walk 300 N m/s^0.5), so a fault's torque is explained as d, not
+            as spurious motion of the other joint; the residual is still the momentum
+            residual of the estimated (q, qd). Noise-free on the paper's cases it reproduces
+            the full-state isolation (the other joint's residual stays below 0.006 N m) with
+            detection at most 6 ms after the full-state monitor and a fault-free floor of
+            2e-7 N m; after the tip contact of case 4 ends (27 s), which d cannot represent,
+            the residual takes about 0.6 s to fall back under the threshold. The bandwidth
+            that buys this amplifies sensor noise: with 1e-3 rad encoder/tip noise the
+            fault-free residual has a std of several N m (lower ``disturbance_std`` and
+            raise the threshold for noisy sensors).
+        observer: Arguments of FlexarmEKF (disturbance, disturbance_std, process_noise,
+            measurement_noise, ...), with ``state_source="observer"``; default
+            ``{"disturbance": True}``.
     """
 
     def __init__(
@@ -162,7 +169,8 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
                     f"observer must be None or a dict of FlexarmEKF arguments, got {observer!r}"
                 )
             # The observer knows what the monitor knows: its nominal model.
-            self.observer = FlexarmEKF(self.model, dt=self._dt, **(observer or {}))
+            settings = {"disturbance": True, **(observer or {})}
+            self.observer = FlexarmEKF(self.model, dt=self._dt, **settings)
         elif observer is not None:
             raise ValueError("observer settings need state_source='observer'")
         else:
