@@ -9,7 +9,6 @@ from flexarm_gym.beam import BeamModes, solve_beam_modes
 from flexarm_gym.env import FlexarmEnv, StepSamples
 from flexarm_gym.model import FlexarmModel
 from flexarm_gym.reference import ConstantReference, SinusoidReference, paper_reference
-from flexarm_gym.sb3_adapter import SB3VecEnvAdapter
 from flexarm_gym.scenario import (
     PAPER_CASES,
     ActuatorFault,
@@ -43,6 +42,15 @@ __all__ = [
 from flexarm_gym.vector_env import FlexarmVectorEnv  # noqa: E402  (imports env)
 
 __version__ = "0.1.0"
+
+
+def __getattr__(name: str):
+    # The SB3 adapter imports stable-baselines3 and torch (about 1 s): only when asked for.
+    if name == "SB3VecEnvAdapter":
+        from flexarm_gym.sb3_adapter import SB3VecEnvAdapter
+
+        return SB3VecEnvAdapter
+    raise AttributeError(f"module 'flexarm_gym' has no attribute {name!r}")
 
 if "Flexarm-v0" not in registry:
     register(
