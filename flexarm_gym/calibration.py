@@ -1,0 +1,524 @@
+"""Calibration of the residual monitor's thresholds under model error, and its evaluation.
+
+With a perfect model the momentum residual of a fault-free episode stays at the integration
+floor (about 1e-7 N m), so the paper's threshold of 0.01 N m never fires falsely. With
+``model_error`` the plant differs from the monitor's nominal model, the residual picks up the
+unexplained torque of the mismatch, and a constant threshold has to be chosen from data:
+
+1. :func:`residual_traces` runs the PD + :class:`wrappers.residual_monitor.ResidualMonitor`
+   closed loop on fault-free (or given) scenarios and records |r_theta| at every control step;
+2. :func:`calibrate_thresholds` picks per-joint thresholds from the per-episode maxima of
+   fault-free traces so that at most a target fraction of episodes raise a false alarm;
+3. :func:`evaluate` (or :func:`evaluate_traces` on recorded traces) scores detection, false
+   alarms, delay and the paper's isolation rule on faulty scenarios;
+4. :func:`roc_curve` traces false-alarm rate against detection rate as the thresholds scale.
+
+Residuals are sampled once per control step (``info["residual"]``, every ``action_repeat``
+substeps, 2 ms by default), not at every sensor sample: a crossing shorter than a step can be
+missed, and detection times have the control period's resolution.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from flexarm_gym.scenario import Scenario
+
+__all__ = [
+    "ResidualTraces",
+    "calibrate_thresholds",
+    "episode_maxima",
+    "evaluate",
+    "evaluate_traces",
+    "expected_isolation",
+    "residual_traces",
+    "roc_curve",
+]
+
+
+class ResidualTraces(NamedTuple):
+    """Recorded residuals of a batch of closed-loop episodes.
+
+    Attributes:
+        residual: |r_theta| per control step, (n_episodes, T, 2) (N m); NaN after an episode
+            that terminated early.
+        time: Time of each step (s), (T,); step k ends at ``time[k]``.
+        fault_torque: Delivered minus commanded torque during each step's last substep,
+            (n_episodes, T, 2) (N m), the true u_F; NaN after termination.
+        scenarios: The scenario of each episode.
+    """
+
+    residual: np.ndarray
+    time: np.ndarray
+    fault_torque: np.ndarray
+    scenarios: list[Scenario]
+
+
+# ---------------------------------------------------------------------------------- checks
+
+
+def _positive_int(name: str, value: Any) -> int:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral) or value < 1:
+        raise ValueError(f"{name} must be a positive int, got {value!r}")
+    return int(value)
+
+
+def _nonnegative_int(name: str, value: Any) -> int:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral) or value < 0:
+        raise ValueError(f"{name} must be an int >= 0, got {value!r}")
+    return int(value)
+
+
+def _positive_float(name: str, value: Any) -> float:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{name} must be a positive number, got {value!r}")
+    out = float(value)
+    if not math.isfinite(out) or out <= 0.0:
+        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+    return out
+
+
+def _model_error(value: Any) -> float | None:
+    if value is None:
+        return None
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise ValueError(f"model_error must be None or a number in [0, 1/3), got {value!r}")
+    out = float(value)
+    if not math.isfinite(out) or out < 0.0 or out >= 1.0 / 3.0:
+        raise ValueError(f"model_error must be None or a number in [0, 1/3), got {value!r}")
+    return None if out == 0.0 else out
+
+
+def _thresholds(value: Any) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape == ():
+        arr = np.full(2, float(arr))
+    if arr.shape != (2,) or not np.all(np.isfinite(arr)) or np.any(arr <= 0.0):
+        raise ValueError(f"thresholds must be two positive finite numbers, got {value!r}")
+    return arr
+
+
+def _scenario_list(scenario: Any, n_episodes: int | None) -> list[Scenario]:
+    if scenario is None or (isinstance(scenario, str) and scenario in ("none", "fault_free")):
+        if n_episodes is None:
+            raise ValueError("n_episodes is needed with a fault-free scenario")
+        return [Scenario(name="fault_free")] * n_episodes
+    if isinstance(scenario, Scenario):
+        if n_episodes is None:
+            raise ValueError("n_episodes is needed with a single scenario")
+        return [scenario] * n_episodes
+    if isinstance(scenario, Sequence) and not isinstance(scenario, str):
+        out = list(scenario)
+        if not all(isinstance(s, Scenario) for s in out):
+            raise ValueError(f"scenario must hold Scenario objects, got {scenario!r}")
+        if n_episodes is not None and len(out) != n_episodes:
+            raise ValueError(
+                f"got {len(out)} scenarios for n_episodes={n_episodes}; they must match"
+            )
+        return out
+    raise ValueError(
+        f"scenario must be None, 'none', a Scenario or a sequence of Scenarios, got {scenario!r}"
+    )
+
+
+def _episode_seed(seed: int, i: int) -> int:
+    """An independent reset seed for episode ``i`` of the batch seeded ``seed``."""
+    return int(np.random.SeedSequence([seed, i]).generate_state(1)[0])
+
+
+# ---------------------------------------------------------------------------------- traces
+
+
+def _run_chunk(
+    jobs: list[tuple[int, Scenario]],
+    seed: int,
+    duration: float,
+    model_error: float | None,
+    gain: float,
+    env_kwargs: dict[str, Any],
+) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
+    """Run the episodes ``jobs`` ((index, scenario) pairs) in one env; worker entry point."""
+    from agents.pd import PDController
+    from flexarm_gym.env import FlexarmEnv
+    from wrappers.residual_monitor import ResidualMonitor
+
+    # An unreachable threshold: the monitor only records; no isolation search runs.
+    env = ResidualMonitor(
+        FlexarmEnv(duration=duration, model_error=model_error, **env_kwargs),
+        gain=gain,
+        threshold=1e12,
+    )
+    pd = PDController(env)
+    n_steps = int(round(duration / (env.unwrapped.sim_dt * env.unwrapped.action_repeat)))
+    out = []
+    for index, scenario in jobs:
+        r = np.full((n_steps, 2), np.nan)
+        uf = np.full((n_steps, 2), np.nan)
+        t = np.full(n_steps, np.nan)
+        obs, _ = env.reset(seed=_episode_seed(seed, index), options={"scenario": scenario})
+        for k in range(n_steps):
+            action, _ = pd.predict(obs)
+            obs, _, terminated, truncated, info = env.step(action)
+            r[k] = np.abs(info["residual"])
+            uf[k] = info["u_delivered"] - info["u_commanded"]
+            t[k] = info["time"]
+            if terminated or truncated:
+                break
+        out.append((index, r, uf, t))
+    env.close()
+    return out
+
+
+def residual_traces(
+    n_episodes: int | None,
+    seed: int,
+    duration: float,
+    model_error: float | None,
+    scenario: Any = None,
+    gain: float = 100.0,
+    workers: int = 1,
+    env_kwargs: dict[str, Any] | None = None,
+) -> ResidualTraces:
+    """Record |r_theta| of the PD + ResidualMonitor closed loop over a batch of episodes.
+
+    Each episode resets with its own seed derived from ``(seed, i)``, so with ``model_error``
+    each draws its own perturbed plant (the monitor keeps the nominal model).
+
+    Args:
+        n_episodes: Number of episodes (None: one per scenario of a sequence ``scenario``).
+        seed: Non-negative base seed.
+        duration: Episode length (s).
+        model_error: Relative std of the plant's lumped constants (None or 0: exact model).
+        scenario: None or ``"none"`` (fault-free), a Scenario for every episode, or a sequence
+            of Scenarios (one per episode).
+        gain: The monitor's Kr (1/s).
+        workers: Processes to run the episodes in (1: in this process).
+        env_kwargs: More FlexarmEnv arguments (not ``duration`` or ``model_error``).
+
+    Returns:
+        The traces; ``residual[i, k]`` is |r| at ``time[k]`` of episode i.
+
+    Raises:
+        ValueError: If an argument is invalid; the message names it and its value.
+    """
+    if n_episodes is not None:
+        n_episodes = _positive_int("n_episodes", n_episodes)
+    seed = _nonnegative_int("seed", seed)
+    duration = _positive_float("duration", duration)
+    model_error = _model_error(model_error)
+    gain = _positive_float("gain", gain)
+    workers = _positive_int("workers", workers)
+    env_kwargs = dict(env_kwargs or {})
+    clash = {"duration", "model_error"} & set(env_kwargs)
+    if clash:
+        raise ValueError(f"env_kwargs must not set {sorted(clash)}; use the arguments")
+    scenarios = _scenario_list(scenario, n_episodes)
+    if not scenarios:
+        raise ValueError("residual_traces needs at least one scenario")
+    jobs = list(enumerate(scenarios))
+    args = (seed, duration, model_error, gain, env_kwargs)
+    if workers == 1 or len(jobs) == 1:
+        results = _run_chunk(jobs, *args)
+    else:
+        chunks = [jobs[w::workers] for w in range(workers) if jobs[w::workers]]
+        with ProcessPoolExecutor(max_workers=len(chunks)) as pool:
+            parts = list(pool.map(_run_chunk, chunks, *([a] * len(chunks) for a in args)))
+        results = [item for part in parts for item in part]
+    results.sort(key=lambda item: item[0])
+    residual = np.stack([item[1] for item in results])
+    fault_torque = np.stack([item[2] for item in results])
+    times = np.stack([item[3] for item in results])
+    time = np.nanmax(times, axis=0) if np.all(np.any(np.isfinite(times), axis=0)) else times[0]
+    return ResidualTraces(residual, time, fault_torque, scenarios)
+
+
+# ---------------------------------------------------------------------------------- calibration
+
+
+def episode_maxima(residual: np.ndarray) -> np.ndarray:
+    """Per-episode, per-joint maxima of |r| (NaN samples after termination ignored).
+
+    Args:
+        residual: (n_episodes, T, 2) |r| traces.
+
+    Returns:
+        (n_episodes, 2) maxima.
+
+    Raises:
+        ValueError: If ``residual`` does not have shape (n, T, 2) with n, T >= 1.
+    """
+    arr = np.asarray(residual, dtype=float)
+    if arr.ndim != 3 or arr.shape[2] != 2 or arr.shape[0] < 1 or arr.shape[1] < 1:
+        raise ValueError(f"residual traces must have shape (n, T, 2), got {arr.shape}")
+    finite = np.where(np.isnan(arr), -np.inf, np.abs(arr))
+    return finite.max(axis=1)
+
+
+def calibrate_thresholds(
+    fault_free_traces: np.ndarray | ResidualTraces,
+    false_alarm_rate: float = 0.01,
+    margin: float = 1.0,
+) -> np.ndarray:
+    """Per-joint constant thresholds with an episode false-alarm rate of at most the target.
+
+    An episode raises a false alarm when |r_1| or |r_2| reaches its threshold at some step.
+    The rate ``alpha`` is split evenly between the joints (Bonferroni): each joint's threshold
+    is set just above the empirical (1 - alpha/2) quantile of its per-episode maxima, i.e. at
+    most ``floor(alpha/2 * n)`` of the n calibration episodes reach it, so by the union bound
+    at most ``alpha * n`` episodes alarm on either joint (usually fewer: the joints' maxima
+    are correlated). With fewer than ``2 / alpha`` episodes no exceedance is allowed and the
+    threshold is just above the largest maximum. The guarantee holds on the calibration set;
+    on fresh episodes the rate is only estimated (with n = 100 the maximum is roughly the
+    99th percentile), hence the optional ``margin`` factor (> 1 to be safer).
+
+    Args:
+        fault_free_traces: (n, T, 2) |r| traces of fault-free episodes, or ResidualTraces.
+        false_alarm_rate: Target episode-level false-alarm rate, in (0, 1).
+        margin: Factor applied to the thresholds, > 0.
+
+    Returns:
+        (2,) thresholds (N m).
+
+    Raises:
+        ValueError: If an argument is invalid; the message names it and its value.
+    """
+    if isinstance(fault_free_traces, ResidualTraces):
+        fault_free_traces = fault_free_traces.residual
+    alpha = float(false_alarm_rate) if isinstance(false_alarm_rate, numbers.Real) else math.nan
+    if isinstance(false_alarm_rate, (bool, np.bool_)) or not 0.0 < alpha < 1.0:
+        raise ValueError(f"false_alarm_rate must be in (0, 1), got {false_alarm_rate!r}")
+    margin = _positive_float("margin", margin)
+    maxima = episode_maxima(fault_free_traces)
+    if not np.all(np.isfinite(maxima)):
+        raise ValueError("fault-free traces must be finite (a diverged episode?)")
+    n = maxima.shape[0]
+    allowed = int(math.floor(alpha / 2.0 * n + 1e-9))
+    ordered = np.sort(maxima, axis=0)[::-1]  # descending
+    level = ordered[min(allowed, n - 1)]
+    # Just above the (allowed+1)-th largest maximum: exactly `allowed` episodes (or fewer with
+    # ties) reach it; the floor keeps a zero residual from giving a zero threshold.
+    base = np.maximum(np.nextafter(level * (1.0 + 1e-12), np.inf), np.finfo(float).tiny)
+    return base * margin
+
+
+# ---------------------------------------------------------------------------------- evaluation
+
+
+def _events(scenario: Scenario) -> list[tuple[float, str, int]]:
+    """(start, kind, joint-or-link) of every event, sorted by start."""
+    ev = [(f.start, "fault", f.joint) for f in scenario.faults]
+    ev += [(c.start, "contact", c.link) for c in scenario.contacts]
+    return sorted(ev)
+
+
+def expected_isolation(scenario: Scenario) -> tuple[bool, bool] | None:
+    """The joints whose residuals the paper's rule expects to fire on the first event.
+
+    Motor-1 fault or link-1 contact: joint 1 only; motor-2 fault: joint 2 only; link-2
+    contact: both. None for an empty scenario, or when several events share the first onset
+    (the rule does not apply to simultaneous events).
+
+    Args:
+        scenario: The scenario.
+
+    Returns:
+        (joint 1 fires, joint 2 fires), or None.
+    """
+    ev = _events(scenario)
+    if not ev or (len(ev) > 1 and ev[1][0] == ev[0][0]):
+        return None
+    _, kind, index = ev[0]
+    if kind == "fault":
+        return (index == 1, index == 2)
+    return (True, index == 2)
+
+
+def evaluate_traces(
+    thresholds: Any, traces: ResidualTraces
+) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """Score constant thresholds on recorded traces.
+
+    Per episode, with t0 the first onset (None for a fault-free scenario):
+
+    * ``false_alarm``: some |r_i| >= threshold_i at a step ending before t0 (any step for a
+      fault-free scenario);
+    * ``detected``: some |r_i| >= threshold_i at a step ending at or after t0; ``missed`` its
+      negation (faulty scenarios only);
+    * ``delay``: time of the first such step minus t0 (s), None if not detected;
+    * ``isolation``: the joints crossing between t0 and the next distinct onset (or the end),
+      compared with :func:`expected_isolation`; ``isolation_correct`` None when not
+      applicable (not detected, or simultaneous first events).
+
+    Args:
+        thresholds: (2,) thresholds (N m), or one number for both joints.
+        traces: From :func:`residual_traces`.
+
+    Returns:
+        (per-episode dicts, summary dict with counts, rates, median/mean/max delay and
+        isolation accuracy).
+
+    Raises:
+        ValueError: If the thresholds are invalid.
+    """
+    th = _thresholds(thresholds)
+    time = np.asarray(traces.time, dtype=float)
+    rows: list[dict[str, Any]] = []
+    for i, scenario in enumerate(traces.scenarios):
+        r = traces.residual[i]
+        cross = np.nan_to_num(r, nan=0.0) >= th  # (T, 2)
+        ev = _events(scenario)
+        row: dict[str, Any] = {"name": scenario.name, "faulty": bool(ev)}
+        if not ev:
+            row.update(false_alarm=bool(cross.any()), detected=None, missed=None, delay=None,
+                       onset=None, isolation=None, isolation_expected=None,
+                       isolation_correct=None)  # fmt: skip
+            rows.append(row)
+            continue
+        t0 = ev[0][0]
+        before = time < t0 - 1e-9
+        after = ~before
+        later = [s for s, _, _ in ev if s > t0]
+        window = after & (time < later[0] - 1e-9) if later else after
+        hits = np.flatnonzero(cross[after].any(axis=1))
+        detected = hits.size > 0
+        delay = float(time[after][hits[0]] - t0) if detected else None
+        fired = tuple(bool(x) for x in cross[window].any(axis=0))
+        expected = expected_isolation(scenario)
+        correct = None if (expected is None or not detected) else fired == expected
+        row.update(
+            false_alarm=bool(cross[before].any()),
+            detected=detected,
+            missed=not detected,
+            delay=delay,
+            onset=t0,
+            isolation=list(fired),
+            isolation_expected=None if expected is None else list(expected),
+            isolation_correct=correct,
+        )
+        rows.append(row)
+    return rows, _summary(rows, th)
+
+
+def _summary(rows: list[dict[str, Any]], th: np.ndarray) -> dict[str, Any]:
+    faulty = [r for r in rows if r["faulty"]]
+    delays = [r["delay"] for r in faulty if r["delay"] is not None]
+    iso = [r["isolation_correct"] for r in faulty if r["isolation_correct"] is not None]
+    n_ff = len(rows) - len(faulty)
+    return {
+        "thresholds": th.tolist(),
+        "n_episodes": len(rows),
+        "n_faulty": len(faulty),
+        "n_fault_free": n_ff,
+        "false_alarms": sum(r["false_alarm"] for r in rows),
+        "false_alarm_rate": float(np.mean([r["false_alarm"] for r in rows])) if rows else None,
+        "fault_free_false_alarm_rate": (
+            float(np.mean([r["false_alarm"] for r in rows if not r["faulty"]])) if n_ff else None
+        ),
+        "missed": sum(r["missed"] for r in faulty),
+        "missed_names": [r["name"] for r in faulty if r["missed"]],
+        "detection_rate": float(np.mean([r["detected"] for r in faulty])) if faulty else None,
+        "median_delay": float(np.median(delays)) if delays else None,
+        "mean_delay": float(np.mean(delays)) if delays else None,
+        "max_delay": float(np.max(delays)) if delays else None,
+        "isolation_evaluated": len(iso),
+        "isolation_accuracy": float(np.mean(iso)) if iso else None,
+    }
+
+
+def evaluate(
+    thresholds: Any,
+    scenarios: Sequence[Scenario],
+    model_error: float | None,
+    seed: int,
+    duration: float,
+    gain: float = 100.0,
+    workers: int = 1,
+) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """Run the scenarios in closed loop and score the thresholds (see :func:`evaluate_traces`).
+
+    Args:
+        thresholds: (2,) thresholds (N m).
+        scenarios: The scenarios, one episode each.
+        model_error: Relative std of the plant's lumped constants (None or 0: exact).
+        seed: Base seed of the episodes.
+        duration: Episode length (s).
+        gain: The monitor's Kr (1/s).
+        workers: Processes to use.
+
+    Returns:
+        (per-scenario dicts, summary dict).
+
+    Raises:
+        ValueError: If an argument is invalid; the message names it and its value.
+    """
+    th = _thresholds(thresholds)
+    if isinstance(scenarios, Scenario):
+        scenarios = [scenarios]
+    traces = residual_traces(
+        None, seed, duration, model_error, scenario=list(scenarios), gain=gain, workers=workers
+    )
+    return evaluate_traces(th, traces)
+
+
+def faulty_maxima_after_onset(traces: ResidualTraces) -> np.ndarray:
+    """Per-episode, per-joint max |r| from the first onset on, for the faulty episodes.
+
+    Args:
+        traces: From :func:`residual_traces`; fault-free episodes are skipped.
+
+    Returns:
+        (n_faulty, 2) maxima.
+    """
+    out = []
+    for i, scenario in enumerate(traces.scenarios):
+        t0 = scenario.onset_time()
+        if t0 is None:
+            continue
+        r = np.nan_to_num(traces.residual[i], nan=0.0)[traces.time >= t0 - 1e-9]
+        out.append(r.max(axis=0) if r.size else np.zeros(2))
+    return np.array(out).reshape(-1, 2)
+
+
+def roc_curve(
+    fault_free_maxima: np.ndarray,
+    faulty_maxima_after_onset: np.ndarray,
+    thresholds_grid: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Episode false-alarm rate and detection rate over a grid of thresholds.
+
+    An episode alarms at thresholds (th_1, th_2) when its max |r_1| >= th_1 or its max
+    |r_2| >= th_2. Both rates are non-increasing along a grid of growing thresholds, e.g.
+    ``scales[:, None] * calibrated`` (joint-combined scale).
+
+    Args:
+        fault_free_maxima: (n_ff, 2) per-episode maxima of fault-free episodes.
+        faulty_maxima_after_onset: (n_f, 2) per-episode maxima after the first onset.
+        thresholds_grid: (K,) thresholds for both joints, or (K, 2) per-joint thresholds.
+
+    Returns:
+        (false_alarm_rate (K,), detection_rate (K,)).
+
+    Raises:
+        ValueError: If a shape is wrong or a threshold is not positive.
+    """
+    ff = np.asarray(fault_free_maxima, dtype=float)
+    fa = np.asarray(faulty_maxima_after_onset, dtype=float)
+    for name, arr in (("fault_free_maxima", ff), ("faulty_maxima_after_onset", fa)):
+        if arr.ndim != 2 or arr.shape[1] != 2 or arr.shape[0] < 1:
+            raise ValueError(f"{name} must have shape (n, 2) with n >= 1, got {arr.shape}")
+    grid = np.asarray(thresholds_grid, dtype=float)
+    if grid.ndim == 1:
+        grid = np.repeat(grid[:, None], 2, axis=1)
+    if grid.ndim != 2 or grid.shape[1] != 2 or grid.shape[0] < 1:
+        raise ValueError(f"thresholds_grid must have shape (K,) or (K, 2), got {grid.shape}")
+    if not np.all(np.isfinite(grid)) or np.any(grid <= 0.0):
+        raise ValueError("thresholds_grid must hold positive finite thresholds")
+    fa_rate = (ff[None, :, :] >= grid[:, None, :]).any(axis=2).mean(axis=1)
+    det_rate = (fa[None, :, :] >= grid[:, None, :]).any(axis=2).mean(axis=1)
+    return fa_rate, det_rate
