@@ -69,6 +69,11 @@ def load_hyperparams(algo: str, flavour: str, path: str | Path | None = None) ->
     return dict(table[key])
 
 
+def training_distribution(duration: float) -> ScenarioDistribution:
+    """Random fault/contact scenarios for episodes of ``duration`` s (onsets from 1 s on)."""
+    return ScenarioDistribution(duration=duration, earliest_onset=min(1.0, 0.1 * duration))
+
+
 def make_vec_env(
     flavour: str,
     n_envs: int,
@@ -81,7 +86,7 @@ def make_vec_env(
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    distribution = ScenarioDistribution(duration=duration, earliest_onset=min(1.0, 0.1 * duration))
+    distribution = training_distribution(duration)
 
     def factory(rank: int):
         def make():
@@ -117,7 +122,7 @@ def make_vector_training_env(
 
     from flexarm_gym import FlexarmVectorEnv, SB3VecEnvAdapter
 
-    distribution = ScenarioDistribution(duration=duration, earliest_onset=min(1.0, 0.1 * duration))
+    distribution = training_distribution(duration)
     vec = FlexarmVectorEnv(
         num_envs=n_envs,
         scenario=distribution,

@@ -20,8 +20,6 @@ from flexarm_gym.task import (
     OBSERVATION_BOUND,
     OBSERVATION_MODES,
     Task,
-    reference_batch,
-    task_step,
 )
 from flexarm_gym.validation import nonnegative_number, positive_number
 
@@ -620,30 +618,9 @@ class FlexarmEnv(gym.Env):
 
         ``noise`` (1, 5), from :meth:`_read_sensors`, replaces the task's own noise draw.
         """
-        t = self._substeps * self.sim_dt
-        if noise is None:
-            obs, self._outputs, self._ref, rewards = self.task.evaluate(
-                self._Q, self._V, t, action, [self.np_random]
-            )
-            return obs[0], rewards[0]
-        # Task.evaluate with the measurement's noise in place of its own draw.
-        task = self.task
-        has_reference = task.reference_params is not None
-        if has_reference:
-            ref, ref_rate = np.empty((1, 2)), np.empty((1, 2))
-            params = task.reference_params
-        else:
-            ref, ref_rate = (np.ascontiguousarray(x) for x in reference_batch(self.reference, t))
-            params = np.zeros((4, 2))
-        obs = np.empty((1, task.obs_size), dtype=np.float32)
-        outputs = np.empty((1, 5))
-        rewards = np.empty((1, 2))
-        task_step(
-            task.C, self._Q, self._V, t, has_reference, params, ref, ref_rate, noise,
-            task.full_state, np.ascontiguousarray(action, dtype=float), task.tracking_weight,
-            task.effort_weight, obs, outputs, rewards,
-        )  # fmt: skip
-        self._outputs, self._ref = outputs, ref
+        obs, self._outputs, self._ref, rewards = self.task.evaluate(
+            self._Q, self._V, self._substeps * self.sim_dt, action, [self.np_random], noise
+        )
         return obs[0], rewards[0]
 
     def _info(self, reward_tracking: float, reward_effort: float) -> dict[str, Any]:

@@ -21,10 +21,7 @@ def generalized_force(
     model: FlexarmModel, q: np.ndarray, u: np.ndarray, loads: Sequence[Load] = ()
 ) -> np.ndarray:
     """Total generalized force G u + sum J^T F at configuration ``q``, (..., 2+n)."""
-    tau = np.asarray(u, dtype=float) @ model.G.T
-    for link, s, force in loads:
-        tau = tau + model.contact_generalized_force(q, link, s, force)
-    return tau
+    return np.asarray(u, dtype=float) @ model.G.T + contact_generalized_force(model, q, loads)
 
 
 def contact_generalized_force(

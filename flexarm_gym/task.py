@@ -208,14 +208,18 @@ class Task:
         t: np.ndarray,
         action: np.ndarray,
         rngs: list[np.random.Generator],
+        noise: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Observation (N, d) float32, noise-free outputs (N, 5), reference (N, 2), rewards.
 
         ``rngs`` are the envs' generators, for the sensor noise (one draw of 5 per env, as N
-        single envs would draw). ``rewards`` (N, 2) holds the tracking and effort terms.
+        single envs would draw); ``noise`` (N, 5), when given, is the measurement noise
+        instead (no draw). ``rewards`` (N, 2) holds the tracking and effort terms.
         """
         n = Q.shape[0]
-        if self.noise_std is None:
+        if noise is not None:
+            noise = np.ascontiguousarray(noise, dtype=float)
+        elif self.noise_std is None:
             noise = self._zeros.get(n)
             if noise is None:
                 noise = self._zeros[n] = np.zeros((n, 5))

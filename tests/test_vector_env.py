@@ -82,6 +82,47 @@ def compare_info(vec_info, single_info, i):
         assert v_est["position"] == s_est["position"]
 
 
+def step_side_by_side(vec, singles, mode, seed, steps, action_scale, rng_seed, check_final,
+                      compare_reset_info=True):
+    """Step the vector env and N single envs (emulating its autoreset) and compare each step.
+
+    Returns the number of episodes the single envs finished.
+    """
+    n = len(singles)
+    obs, info = vec.reset(seed=seed)
+    for i, env in enumerate(singles):
+        o, inf = env.reset(seed=seed + i)
+        np.testing.assert_allclose(obs[i], o, rtol=1e-9, atol=1e-9)
+        if compare_reset_info:
+            compare_info(info, inf, i)
+    pending = [False] * n
+    rng = np.random.default_rng(rng_seed)
+    ends = 0
+    for _ in range(steps):
+        actions = rng.uniform(-action_scale, action_scale, (n, 2)).astype(np.float32)
+        obs, rew, term, trunc, info = vec.step(actions)
+        for i, env in enumerate(singles):
+            if mode == AutoresetMode.NEXT_STEP and pending[i]:
+                o, inf = env.reset()
+                r, te, tr = 0.0, False, False
+                pending[i] = False
+            else:
+                o, r, te, tr, inf = env.step(actions[i])
+                if te or tr:
+                    ends += 1
+                    if mode == AutoresetMode.NEXT_STEP:
+                        pending[i] = True
+                    else:
+                        np.testing.assert_allclose(info["final_obs"][i], o, rtol=1e-9, atol=1e-9)
+                        check_final(info["final_info"], inf, i)
+                        o, inf = env.reset()
+            assert (bool(term[i]), bool(trunc[i])) == (te, tr)
+            assert rew[i] == pytest.approx(r, rel=1e-9, abs=1e-12)
+            np.testing.assert_allclose(obs[i], o, rtol=1e-9, atol=1e-9)
+            compare_info(info, inf, i)
+    return ends
+
+
 @pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
 @pytest.mark.parametrize(
     "kwargs",
@@ -106,36 +147,8 @@ def test_vector_env_matches_single_envs_step_by_step(mode, kwargs):
         **kwargs,
     )
     singles = single_envs(n, **kwargs)
-    obs, info = vec.reset(seed=11)
-    pending = [False] * n
-    for i, env in enumerate(singles):
-        o, inf = env.reset(seed=11 + i)
-        np.testing.assert_allclose(obs[i], o, rtol=1e-9, atol=1e-9)
-        compare_info(info, inf, i)
-    rng = np.random.default_rng(0)
-    episodes_done = 0
-    for _ in range(80):
-        actions = rng.uniform(-0.5, 0.5, (n, 2)).astype(np.float32)
-        obs, rew, term, trunc, info = vec.step(actions)
-        for i, env in enumerate(singles):
-            if mode == AutoresetMode.NEXT_STEP and pending[i]:
-                o, inf = env.reset()
-                r, te, tr = 0.0, False, False
-                pending[i] = False
-            else:
-                o, r, te, tr, inf = env.step(actions[i])
-                if te or tr:
-                    episodes_done += 1
-                    if mode == AutoresetMode.NEXT_STEP:
-                        pending[i] = True
-                    else:
-                        np.testing.assert_allclose(info["final_obs"][i], o, rtol=1e-9, atol=1e-9)
-                        compare_info(info["final_info"], inf, i)
-                        o, inf = env.reset()
-            assert (bool(term[i]), bool(trunc[i])) == (te, tr)
-            assert rew[i] == pytest.approx(r, rel=1e-9, abs=1e-12)
-            np.testing.assert_allclose(obs[i], o, rtol=1e-9, atol=1e-9)
-            compare_info(info, inf, i)
+    episodes_done = step_side_by_side(vec, singles, mode, seed=11, steps=80, action_scale=0.5,
+                                      rng_seed=0, check_final=compare_info)
     assert episodes_done >= n  # the comparison crossed episode boundaries
 
 
@@ -222,35 +235,12 @@ def test_batched_two_rate_loop_matches_the_single_wrapper(mode):
     vec = FlexarmVectorEnv(num_envs=n, scenario=scenarios(n), monitor={"observation": "residual"},
                            autoreset_mode=mode, inner_pd={"inner_steps": 5}, **kwargs)
     singles = [PDResidualAction(env, inner_steps=5) for env in single_envs(n, **kwargs)]
-    obs, info = vec.reset(seed=3)
-    for i, env in enumerate(singles):
-        o, _ = env.reset(seed=3 + i)
-        np.testing.assert_allclose(obs[i], o, rtol=1e-9, atol=1e-9)
-    pending = [False] * n
-    rng = np.random.default_rng(1)
-    ends = 0
-    for _ in range(60):
-        actions = rng.uniform(-0.3, 0.3, (n, 2))
-        obs, rew, term, trunc, info = vec.step(actions)
-        for i, env in enumerate(singles):
-            if mode == AutoresetMode.NEXT_STEP and pending[i]:
-                o, inf = env.reset()
-                r, te, tr = 0.0, False, False
-                pending[i] = False
-            else:
-                o, r, te, tr, inf = env.step(actions[i])
-                if te or tr:
-                    ends += 1
-                    if mode == AutoresetMode.NEXT_STEP:
-                        pending[i] = True
-                    else:
-                        np.testing.assert_allclose(info["final_obs"][i], o, rtol=1e-9, atol=1e-9)
-                        assert info["final_info"]["inner_steps"][i] == inf["inner_steps"]
-                        o, inf = env.reset()
-            assert (bool(term[i]), bool(trunc[i])) == (te, tr)
-            assert rew[i] == pytest.approx(r, rel=1e-9, abs=1e-12)
-            np.testing.assert_allclose(obs[i], o, rtol=1e-9, atol=1e-9)
-            compare_info(info, inf, i)
+
+    def check_final(final_info, inf, i):
+        assert final_info["inner_steps"][i] == inf["inner_steps"]
+
+    ends = step_side_by_side(vec, singles, mode, seed=3, steps=60, action_scale=0.3, rng_seed=1,
+                             check_final=check_final, compare_reset_info=False)
     assert ends >= n
     with pytest.raises(ValueError, match="inner_steps"):
         FlexarmVectorEnv(num_envs=2, inner_pd={"inner_steps": 0})
