@@ -52,6 +52,7 @@ def __getattr__(name: str):
         return SB3VecEnvAdapter
     raise AttributeError(f"module 'flexarm_gym' has no attribute {name!r}")
 
+
 if "Flexarm-v0" not in registry:
     register(
         id="Flexarm-v0",

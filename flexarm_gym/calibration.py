@@ -3,19 +3,25 @@
 With a perfect model the momentum residual of a fault-free episode stays at the integration
 floor (about 1e-7 N m), so the paper's threshold of 0.01 N m never fires falsely. With
 ``model_error`` the plant differs from the monitor's nominal model, the residual picks up the
-unexplained torque of the mismatch, and a constant threshold has to be chosen from data:
+unexplained torque of the mismatch; with sensor noise (and the monitor on an observer's
+estimates) it carries the noise too. The thresholds have to be chosen from data:
 
 1. :func:`residual_traces` runs the PD + :class:`wrappers.residual_monitor.ResidualMonitor`
-   closed loop on fault-free (or given) scenarios and records |r_theta| at every control step;
+   closed loop on fault-free (or given) scenarios and records, per control step, the peak
+   |r_theta| over the step's sensor samples (``info["residual_peak"]``, so no 1 ms sample is
+   missed) and sigma, the residual the monitor's parameter uncertainty explains
+   (``info["residual_uncertainty"]``, with ``monitor_kwargs={"uncertainty": ...}``);
 2. :func:`calibrate_thresholds` picks per-joint thresholds from the per-episode maxima of
-   fault-free traces so that at most a target fraction of episodes raise a false alarm;
+   fault-free traces so that at most a target fraction of episodes raise a false alarm: the
+   constant threshold ``base_i``, or with ``scale`` the base of the state-dependent threshold
+   ``base_i + scale * sigma_i(t)``;
 3. :func:`evaluate` (or :func:`evaluate_traces` on recorded traces) scores detection, false
    alarms, delay and the paper's isolation rule on faulty scenarios;
 4. :func:`roc_curve` traces false-alarm rate against detection rate as the thresholds scale.
 
-Residuals are sampled once per control step (``info["residual"]``, every ``action_repeat``
-substeps, 2 ms by default), not at every sensor sample: a crossing shorter than a step can be
-missed, and detection times have the control period's resolution.
+Steps inside the monitor's ``blanking`` window are recorded as NaN and ignored. Detection
+times have the control period's resolution (the first step whose peak reaches the threshold;
+the monitor itself reports the sample).
 """
 
 from __future__ import annotations
@@ -35,8 +41,10 @@ __all__ = [
     "calibrate_thresholds",
     "episode_maxima",
     "evaluate",
+    "event_detections",
     "evaluate_traces",
     "expected_isolation",
+    "faulty_maxima_after_onset",
     "residual_traces",
     "roc_curve",
 ]
@@ -46,18 +54,28 @@ class ResidualTraces(NamedTuple):
     """Recorded residuals of a batch of closed-loop episodes.
 
     Attributes:
-        residual: |r_theta| per control step, (n_episodes, T, 2) (N m); NaN after an episode
-            that terminated early.
+        residual: Peak |r_theta| over each control step's sensor samples, (n_episodes, T, 2)
+            (N m); NaN during the monitor's blanking window and after an episode that
+            terminated early.
         time: Time of each step (s), (T,); step k ends at ``time[k]``.
         fault_torque: Delivered minus commanded torque during each step's last substep,
             (n_episodes, T, 2) (N m), the true u_F; NaN after termination.
         scenarios: The scenario of each episode.
+        uncertainty: sigma per step (n_episodes, T, 2) (N m), the residual the monitor's
+            parameter uncertainty explains, applied to the step; zeros without it.
     """
 
     residual: np.ndarray
     time: np.ndarray
     fault_torque: np.ndarray
     scenarios: list[Scenario]
+    uncertainty: np.ndarray | None = None
+
+    def excess(self, scale: float = 0.0) -> np.ndarray:
+        """``residual - scale * uncertainty``: what the constant part of the threshold meets."""
+        if scale == 0.0 or self.uncertainty is None:
+            return self.residual
+        return self.residual - scale * self.uncertainty
 
 
 # ---------------------------------------------------------------------------------- checks
@@ -73,6 +91,15 @@ def _nonnegative_int(name: str, value: Any) -> int:
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral) or value < 0:
         raise ValueError(f"{name} must be an int >= 0, got {value!r}")
     return int(value)
+
+
+def _nonnegative_float(name: str, value: Any) -> float:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{name} must be a number >= 0, got {value!r}")
+    out = float(value)
+    if not math.isfinite(out) or out < 0.0:
+        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+    return out
 
 
 def _positive_float(name: str, value: Any) -> float:
@@ -142,7 +169,8 @@ def _run_chunk(
     model_error: float | None,
     gain: float,
     env_kwargs: dict[str, Any],
-) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
+    monitor_kwargs: dict[str, Any],
+) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
     """Run the episodes ``jobs`` ((index, scenario) pairs) in one env; worker entry point."""
     from agents.pd import PDController
     from flexarm_gym.env import FlexarmEnv
@@ -153,24 +181,28 @@ def _run_chunk(
         FlexarmEnv(duration=duration, model_error=model_error, **env_kwargs),
         gain=gain,
         threshold=1e12,
+        **monitor_kwargs,
     )
     pd = PDController(env)
     n_steps = int(round(duration / (env.unwrapped.sim_dt * env.unwrapped.action_repeat)))
     out = []
     for index, scenario in jobs:
         r = np.full((n_steps, 2), np.nan)
+        sigma = np.full((n_steps, 2), np.nan)
         uf = np.full((n_steps, 2), np.nan)
         t = np.full(n_steps, np.nan)
         obs, _ = env.reset(seed=_episode_seed(seed, index), options={"scenario": scenario})
         for k in range(n_steps):
             action, _ = pd.predict(obs)
             obs, _, terminated, truncated, info = env.step(action)
-            r[k] = np.abs(info["residual"])
+            if np.all(np.isfinite(info["threshold"])):  # inf: inside the blanking window
+                r[k] = info["residual_peak"]
+                sigma[k] = info["residual_uncertainty"]
             uf[k] = info["u_delivered"] - info["u_commanded"]
             t[k] = info["time"]
             if terminated or truncated:
                 break
-        out.append((index, r, uf, t))
+        out.append((index, r, uf, t, sigma))
     env.close()
     return out
 
@@ -184,6 +216,7 @@ def residual_traces(
     gain: float = 100.0,
     workers: int = 1,
     env_kwargs: dict[str, Any] | None = None,
+    monitor_kwargs: dict[str, Any] | None = None,
 ) -> ResidualTraces:
     """Record |r_theta| of the PD + ResidualMonitor closed loop over a batch of episodes.
 
@@ -199,7 +232,11 @@ def residual_traces(
             of Scenarios (one per episode).
         gain: The monitor's Kr (1/s).
         workers: Processes to run the episodes in (1: in this process).
-        env_kwargs: More FlexarmEnv arguments (not ``duration`` or ``model_error``).
+        env_kwargs: More FlexarmEnv arguments (not ``duration`` or ``model_error``), e.g.
+            ``sensor_noise`` and ``observation_mode="outputs"`` (the PD then acts on the
+            noisy readings).
+        monitor_kwargs: More ResidualMonitor arguments (not ``gain`` or ``threshold``), e.g.
+            ``state_source="observer"``, ``observer``, ``blanking``, ``uncertainty``.
 
     Returns:
         The traces; ``residual[i, k]`` is |r| at ``time[k]`` of episode i.
@@ -218,11 +255,15 @@ def residual_traces(
     clash = {"duration", "model_error"} & set(env_kwargs)
     if clash:
         raise ValueError(f"env_kwargs must not set {sorted(clash)}; use the arguments")
+    monitor_kwargs = dict(monitor_kwargs or {})
+    clash = {"gain", "threshold", "env"} & set(monitor_kwargs)
+    if clash:
+        raise ValueError(f"monitor_kwargs must not set {sorted(clash)}; use the arguments")
     scenarios = _scenario_list(scenario, n_episodes)
     if not scenarios:
         raise ValueError("residual_traces needs at least one scenario")
     jobs = list(enumerate(scenarios))
-    args = (seed, duration, model_error, gain, env_kwargs)
+    args = (seed, duration, model_error, gain, env_kwargs, monitor_kwargs)
     if workers == 1 or len(jobs) == 1:
         results = _run_chunk(jobs, *args)
     else:
@@ -234,21 +275,23 @@ def residual_traces(
     residual = np.stack([item[1] for item in results])
     fault_torque = np.stack([item[2] for item in results])
     times = np.stack([item[3] for item in results])
+    uncertainty = np.stack([item[4] for item in results])
     time = np.nanmax(times, axis=0) if np.all(np.any(np.isfinite(times), axis=0)) else times[0]
-    return ResidualTraces(residual, time, fault_torque, scenarios)
+    return ResidualTraces(residual, time, fault_torque, scenarios, uncertainty)
 
 
 # ---------------------------------------------------------------------------------- calibration
 
 
 def episode_maxima(residual: np.ndarray) -> np.ndarray:
-    """Per-episode, per-joint maxima of |r| (NaN samples after termination ignored).
+    """Per-episode, per-joint maxima of traces (NaN samples, blanked or after termination, ignored).
 
     Args:
-        residual: (n_episodes, T, 2) |r| traces.
+        residual: (n_episodes, T, 2) traces: |r| (``ResidualTraces.residual``) or the excess
+            ``|r| - scale * sigma`` (``ResidualTraces.excess``), which can be negative.
 
     Returns:
-        (n_episodes, 2) maxima.
+        (n_episodes, 2) maxima (-inf for an episode with no sample).
 
     Raises:
         ValueError: If ``residual`` does not have shape (n, T, 2) with n, T >= 1.
@@ -256,7 +299,7 @@ def episode_maxima(residual: np.ndarray) -> np.ndarray:
     arr = np.asarray(residual, dtype=float)
     if arr.ndim != 3 or arr.shape[2] != 2 or arr.shape[0] < 1 or arr.shape[1] < 1:
         raise ValueError(f"residual traces must have shape (n, T, 2), got {arr.shape}")
-    finite = np.where(np.isnan(arr), -np.inf, np.abs(arr))
+    finite = np.where(np.isnan(arr), -np.inf, arr)
     return finite.max(axis=1)
 
 
@@ -264,8 +307,13 @@ def calibrate_thresholds(
     fault_free_traces: np.ndarray | ResidualTraces,
     false_alarm_rate: float = 0.01,
     margin: float = 1.0,
+    scale: float = 0.0,
 ) -> np.ndarray:
-    """Per-joint constant thresholds with an episode false-alarm rate of at most the target.
+    """Per-joint thresholds with an episode false-alarm rate of at most the target.
+
+    With ``scale`` > 0 (and traces with ``uncertainty``) they are the constant part ``base_i``
+    of the state-dependent thresholds ``base_i + scale * sigma_i(t)``: everything below is the
+    same with |r| replaced by the excess ``|r| - scale * sigma``.
 
     An episode raises a false alarm when |r_1| or |r_2| reaches its threshold at some step.
     The rate ``alpha`` is split evenly between the joints (Bonferroni): each joint's threshold
@@ -281,6 +329,7 @@ def calibrate_thresholds(
         fault_free_traces: (n, T, 2) |r| traces of fault-free episodes, or ResidualTraces.
         false_alarm_rate: Target episode-level false-alarm rate, in (0, 1).
         margin: Factor applied to the thresholds, > 0.
+        scale: The factor on sigma of the state-dependent threshold (0: constant thresholds).
 
     Returns:
         (2,) thresholds (N m).
@@ -288,8 +337,11 @@ def calibrate_thresholds(
     Raises:
         ValueError: If an argument is invalid; the message names it and its value.
     """
+    scale = _nonnegative_float("scale", scale)
     if isinstance(fault_free_traces, ResidualTraces):
-        fault_free_traces = fault_free_traces.residual
+        fault_free_traces = fault_free_traces.excess(scale)
+    elif scale != 0.0:
+        raise ValueError("scale needs ResidualTraces (with their uncertainty), not an array")
     alpha = float(false_alarm_rate) if isinstance(false_alarm_rate, numbers.Real) else math.nan
     if isinstance(false_alarm_rate, (bool, np.bool_)) or not 0.0 < alpha < 1.0:
         raise ValueError(f"false_alarm_rate must be in (0, 1), got {false_alarm_rate!r}")
@@ -340,9 +392,9 @@ def expected_isolation(scenario: Scenario) -> tuple[bool, bool] | None:
 
 
 def evaluate_traces(
-    thresholds: Any, traces: ResidualTraces
+    thresholds: Any, traces: ResidualTraces, scale: float = 0.0
 ) -> tuple[list[dict[str, Any]], dict[str, Any]]:
-    """Score constant thresholds on recorded traces.
+    """Score thresholds on recorded traces: constant, or ``thresholds + scale * sigma(t)``.
 
     Per episode, with t0 the first onset (None for a fault-free scenario):
 
@@ -358,6 +410,7 @@ def evaluate_traces(
     Args:
         thresholds: (2,) thresholds (N m), or one number for both joints.
         traces: From :func:`residual_traces`.
+        scale: The factor on sigma (0: constant thresholds).
 
     Returns:
         (per-episode dicts, summary dict with counts, rates, median/mean/max delay and
@@ -367,10 +420,12 @@ def evaluate_traces(
         ValueError: If the thresholds are invalid.
     """
     th = _thresholds(thresholds)
+    scale = _nonnegative_float("scale", scale)
+    excess = traces.excess(scale)
     time = np.asarray(traces.time, dtype=float)
     rows: list[dict[str, Any]] = []
     for i, scenario in enumerate(traces.scenarios):
-        r = traces.residual[i]
+        r = excess[i]
         cross = np.nan_to_num(r, nan=0.0) >= th  # (T, 2)
         ev = _events(scenario)
         row: dict[str, Any] = {"name": scenario.name, "faulty": bool(ev)}
@@ -402,7 +457,45 @@ def evaluate_traces(
             isolation_correct=correct,
         )
         rows.append(row)
-    return rows, _summary(rows, th)
+    summary = _summary(rows, th)
+    summary["scale"] = scale
+    return rows, summary
+
+
+def event_detections(
+    thresholds: Any, traces: ResidualTraces, scale: float = 0.0
+) -> list[list[dict[str, Any]]]:
+    """Detection of every event of every episode, not just the first.
+
+    An event is detected at the first step at or after its onset where a joint it acts on
+    crosses: joint j for a motor-j fault, joint 1 for a link-1 contact, either joint for a
+    link-2 contact (the paper's isolation rule). So the second fault of paper case 3 (motor 2
+    at 10 s) counts only when r_2 crosses, whatever r_1 does for the first one.
+
+    Args:
+        thresholds: (2,) thresholds (N m), or one number for both joints.
+        traces: From :func:`residual_traces`.
+        scale: The factor on sigma (0: constant thresholds).
+
+    Returns:
+        Per episode, per event in onset order: ``{"kind", "index", "onset", "detected",
+        "delay"}`` (``index`` the joint or link; ``delay`` in s, None if not detected).
+    """
+    th = _thresholds(thresholds)
+    excess = traces.excess(_nonnegative_float("scale", scale))
+    time = np.asarray(traces.time, dtype=float)
+    out = []
+    for i, scenario in enumerate(traces.scenarios):
+        cross = np.nan_to_num(excess[i], nan=-np.inf) >= th
+        rows = []
+        for onset, kind, index in _events(scenario):
+            joints = [index - 1] if (kind == "fault" or index == 1) else [0, 1]
+            hits = np.flatnonzero((time >= onset - 1e-9) & cross[:, joints].any(axis=1))
+            delay = float(time[hits[0]] - onset) if hits.size else None
+            rows.append({"kind": kind, "index": index, "onset": onset,
+                         "detected": hits.size > 0, "delay": delay})  # fmt: skip
+        out.append(rows)
+    return out
 
 
 def _summary(rows: list[dict[str, Any]], th: np.ndarray) -> dict[str, Any]:
@@ -439,6 +532,9 @@ def evaluate(
     duration: float,
     gain: float = 100.0,
     workers: int = 1,
+    env_kwargs: dict[str, Any] | None = None,
+    monitor_kwargs: dict[str, Any] | None = None,
+    scale: float = 0.0,
 ) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     """Run the scenarios in closed loop and score the thresholds (see :func:`evaluate_traces`).
 
@@ -450,6 +546,9 @@ def evaluate(
         duration: Episode length (s).
         gain: The monitor's Kr (1/s).
         workers: Processes to use.
+        env_kwargs: As for :func:`residual_traces`.
+        monitor_kwargs: As for :func:`residual_traces`.
+        scale: The factor on sigma (needs ``monitor_kwargs["uncertainty"]``).
 
     Returns:
         (per-scenario dicts, summary dict).
@@ -461,27 +560,30 @@ def evaluate(
     if isinstance(scenarios, Scenario):
         scenarios = [scenarios]
     traces = residual_traces(
-        None, seed, duration, model_error, scenario=list(scenarios), gain=gain, workers=workers
-    )
-    return evaluate_traces(th, traces)
+        None, seed, duration, model_error, scenario=list(scenarios), gain=gain,
+        workers=workers, env_kwargs=env_kwargs, monitor_kwargs=monitor_kwargs,
+    )  # fmt: skip
+    return evaluate_traces(th, traces, scale)
 
 
-def faulty_maxima_after_onset(traces: ResidualTraces) -> np.ndarray:
-    """Per-episode, per-joint max |r| from the first onset on, for the faulty episodes.
+def faulty_maxima_after_onset(traces: ResidualTraces, scale: float = 0.0) -> np.ndarray:
+    """Per-episode, per-joint max excess ``|r| - scale * sigma`` from the first onset on.
 
     Args:
         traces: From :func:`residual_traces`; fault-free episodes are skipped.
+        scale: The factor on sigma (0: max |r|).
 
     Returns:
         (n_faulty, 2) maxima.
     """
+    excess = traces.excess(_nonnegative_float("scale", scale))
     out = []
     for i, scenario in enumerate(traces.scenarios):
         t0 = scenario.onset_time()
         if t0 is None:
             continue
-        r = np.nan_to_num(traces.residual[i], nan=0.0)[traces.time >= t0 - 1e-9]
-        out.append(r.max(axis=0) if r.size else np.zeros(2))
+        r = np.nan_to_num(excess[i], nan=-np.inf)[traces.time >= t0 - 1e-9]
+        out.append(r.max(axis=0) if r.size else np.full(2, -np.inf))
     return np.array(out).reshape(-1, 2)
 
 

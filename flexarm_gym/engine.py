@@ -325,6 +325,7 @@ def advance(
 def residual_update(
     scalars, h, stiffness, damping, phi0p, N, samples_q, samples_qd, n_substeps, substep0,
     dt, u_commanded, gain, threshold, R, joint_detection, first_detection, p_work, beta_work,
+    step_peak,
 ):  # fmt: skip
     """Advance the momentum residual of N envs over the samples of one step, in place on R.
 
@@ -334,8 +335,10 @@ def residual_update(
     the momentum mismatch ``(p1 - p0) - G u dt - int beta``, with S^T qd by the trapezoid, the
     damping term exactly and the stiffness term by Hermite's cubic rule, then
     ``r = a r + (1 - a) m / dt``, ``a = exp(-gain dt)``. Detection times (first sample with
-    |r_i| >= threshold on a joint row) go into ``joint_detection`` (N, 2) and
-    ``first_detection`` (N,), which hold NaN until then.
+    |r_i| >= ``threshold[e, i]`` on a joint row; ``threshold`` is (N, 2), held over the step)
+    go into ``joint_detection`` (N, 2) and ``first_detection`` (N,), which hold NaN until then.
+    ``step_peak`` (N, 2) receives the largest |r_i| over the step's new samples (0 for an env
+    with no new sample), so a recorder at the control rate still sees every sensor sample.
     """
     n_env, n_samples, nq = samples_q.shape
     n = nq - 2
@@ -349,6 +352,8 @@ def residual_update(
     for e in range(n_env):
         u0 = u_commanded[e, 0]
         u1 = u_commanded[e, 1]
+        step_peak[e, 0] = 0.0
+        step_peak[e, 1] = 0.0
         for j in range(n_substeps[e]):
             r0 = e * n_samples + j
             r1 = r0 + 1
@@ -370,7 +375,10 @@ def residual_update(
                 R[e, i] = a * R[e, i] + b * m
             t = (substep0[e] + j + 1) * dt
             for i in range(2):
-                if abs(R[e, i]) >= threshold and math.isnan(joint_detection[e, i]):
+                magnitude = abs(R[e, i])
+                if magnitude > step_peak[e, i]:
+                    step_peak[e, i] = magnitude
+                if magnitude >= threshold[e, i] and math.isnan(joint_detection[e, i]):
                     joint_detection[e, i] = t
                     if math.isnan(first_detection[e]):
                         first_detection[e] = t

@@ -81,6 +81,24 @@ def residual_update_reference(
     return out
 
 
+def joint_thresholds(value: Any) -> np.ndarray:
+    """Per-joint thresholds (2,) from one number for both joints or two (N m), all > 0.
+
+    Raises:
+        ValueError: If ``value`` is not one or two positive finite numbers; the message names it.
+    """
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"threshold must be one or two positive numbers, got {value!r}") from None
+    if isinstance(value, (bool, np.bool_)) or arr.shape not in ((), (2,)):
+        raise ValueError(f"threshold must be one or two positive numbers, got {value!r}")
+    arr = np.broadcast_to(arr, (2,)).copy()
+    if not (np.all(np.isfinite(arr)) and np.all(arr > 0.0)):
+        raise ValueError(f"threshold must be positive and finite, got {value!r}")
+    return arr
+
+
 class FaultIsolator:
     """Isolation (the paper's rule) and diagnosis (complete residual) from a residual.
 
@@ -88,7 +106,7 @@ class FaultIsolator:
 
     Args:
         model: The monitor's nominal model (for phi'(0), the mode shapes and the Jacobian).
-        threshold: r_th (N m).
+        threshold: r_th (N m), one for both joints or one per joint (2,).
         contact_grid_step: Arc-length step of the forearm contact search (m).
         min_contact_position: Contacts closer than this to joint 2 (m) are not told from a
             motor-2 fault: there the contact's signature tends to the fault's.
@@ -99,13 +117,13 @@ class FaultIsolator:
     def __init__(
         self,
         model: FlexarmModel,
-        threshold: float,
+        threshold: float | np.ndarray,
         contact_grid_step: float = 0.002,
         min_contact_position: float = 0.05,
         contact_misfit_ratio: float = 0.5,
     ) -> None:
         self.model = model
-        self.threshold = positive_number("threshold", threshold)
+        self.thresholds = joint_thresholds(threshold)
         step = positive_number("contact_grid_step", contact_grid_step)
         s_min = float(min_contact_position)
         if not (0.0 <= s_min < model.l2):
@@ -136,7 +154,10 @@ class FaultIsolator:
         return ISOLATION_BY_CODE[int(exceeds[0]) + 2 * int(exceeds[1])]
 
     def diagnose(
-        self, residual_full: np.ndarray, q: np.ndarray
+        self,
+        residual_full: np.ndarray,
+        q: np.ndarray,
+        thresholds: np.ndarray | None = None,
     ) -> tuple[str, dict[str, Any] | None]:
         """Diagnosis from the complete residual at configuration ``q`` (measured).
 
@@ -144,14 +165,21 @@ class FaultIsolator:
         a forearm contact at s, to (s, phi(s)) times the force normal to the forearm. The best
         fit over s (least misfit) locates the contact; the force then comes from all rows.
 
+        Args:
+            residual_full: The complete residual (2+n,) (N m).
+            q: The configuration (2+n,).
+            thresholds: The joint thresholds now (2,), for a time-varying threshold; default
+                the isolator's. The modal rows are held to the forearm's (joint 2's).
+
         Returns:
             The label (one of :data:`DIAGNOSIS_LABELS`) and the contact estimate or None.
         """
         r = np.asarray(residual_full, dtype=float)
-        if np.max(np.abs(r[:2])) < self.threshold:
+        th1, th2 = self.thresholds if thresholds is None else thresholds
+        if abs(r[0]) < th1 and abs(r[1]) < th2:
             return "none", None
         v = r[1:]
-        if np.max(np.abs(v)) < self.threshold:
+        if np.max(np.abs(v)) < th2:
             return "joint_1", None
         norm = np.linalg.norm(v)
         fault_misfit = _misfit(v, self._motor2_dir, norm)
@@ -163,7 +191,7 @@ class FaultIsolator:
             force, *_ = np.linalg.lstsq(J.T, r, rcond=None)
             estimate = {"link": 2, "position": s_hat, "force": force}
             return "forearm_contact", estimate
-        if abs(r[0]) >= self.threshold:
+        if abs(r[0]) >= th1:
             return "joint_1+motor_2", None
         return "motor_2", None
 

@@ -23,7 +23,7 @@ from gymnasium.vector.utils import batch_space
 from flexarm_gym.engine import ScenarioSlots, advance, residual_update
 from flexarm_gym.env import FlexarmEnv, _resolve_scenario, parse_reset_options
 from flexarm_gym.kernels import pack_model
-from flexarm_gym.residual import ISOLATION_BY_CODE, FaultIsolator
+from flexarm_gym.residual import ISOLATION_BY_CODE, FaultIsolator, joint_thresholds
 from flexarm_gym.scenario import Scenario, ScenarioDistribution
 from flexarm_gym.task import reference_batch
 from flexarm_gym.validation import positive_number
@@ -43,10 +43,11 @@ class FlexarmVectorEnv(VectorEnv):
     * ``scenario``: one scenario spec for every env (a ScenarioDistribution or ``"random"``
       draws one per env and episode, from that env's generator), or a list of N specs.
     * ``monitor``: False, True, or a dict of :class:`wrappers.ResidualMonitor` arguments
-      (``gain``, ``threshold``, ``model``, ``observation``). When on, infos carry the monitor's
-      keys batched: ``residual`` (N, 2), ``residual_full``, ``detected``, ``residual_exceeds``,
-      ``isolation`` and ``diagnosis`` (string arrays), ``first_detection_time`` (N,; NaN
-      before a detection, where the single wrapper says None), ``joint_detection_times``.
+      (``gain``, ``threshold`` (one or one per joint), ``model``, ``observation``). When
+      on, infos carry the monitor's keys batched: ``residual`` (N, 2), ``residual_full``,
+      ``detected``, ``residual_exceeds``, ``isolation`` and ``diagnosis`` (string arrays),
+      ``first_detection_time`` (N,; NaN before a detection, where the single wrapper says
+      None), ``joint_detection_times``.
       ``contact_estimate`` is an object array (None or the single wrapper's dict).
     * ``autoreset_mode``: NEXT_STEP (default, as gymnasium's vector envs) or SAME_STEP (what
       SB3 needs; see :class:`flexarm_gym.sb3_adapter.SB3VecEnvAdapter`).
@@ -159,6 +160,7 @@ class FlexarmVectorEnv(VectorEnv):
         self._samples_qd = np.zeros((n, p.action_repeat + 1, nq))
         self._p_work = np.zeros((n * (p.action_repeat + 1), nq))
         self._beta_work = np.zeros((n * (p.action_repeat + 1), nq))
+        self._step_peak = np.zeros((n, 2))
         self._needs_reset = np.zeros(n, dtype=np.bool_)
         self._rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(n)]
         self.scenarios: list[Scenario] = [Scenario() for _ in range(n)]
@@ -194,7 +196,9 @@ class FlexarmVectorEnv(VectorEnv):
                 f"{self.model.n_modes}"
             )
         self.gain = positive_number("gain", options.get("gain", 100.0))
-        self.threshold = positive_number("threshold", options.get("threshold", 0.01))
+        self.threshold = options.get("threshold", 0.01)
+        # Per joint, and per env in the kernel's (N, 2) layout.
+        self._thresholds = np.tile(joint_thresholds(self.threshold), (self.num_envs, 1))
         observation = options.get("observation")
         if observation not in (None, "residual", "residual_full"):
             raise ValueError(
@@ -370,8 +374,9 @@ class FlexarmVectorEnv(VectorEnv):
         if self._monitor:
             residual_update(
                 *self._monitor_km.args, self._samples_q, self._samples_qd, self._n_done, first,
-                p.sim_dt, self._u_cmd, self.gain, self.threshold, self._R,
+                p.sim_dt, self._u_cmd, self.gain, self._thresholds, self._R,
                 self._joint_detection, self._first_detection, self._p_work, self._beta_work,
+                self._step_peak,
             )  # fmt: skip
         if rows is None:
             obs, terms = self._observe(a)
@@ -478,7 +483,7 @@ class FlexarmVectorEnv(VectorEnv):
             "scenario": self._scenario_names.copy(),
         }
         if self._monitor:
-            exceeds = np.abs(self._R[:, :2]) >= self.threshold
+            exceeds = np.abs(self._R[:, :2]) >= self._thresholds
             detected = exceeds[:, 0] | exceeds[:, 1]
             isolation = ISOLATION_BY_CODE[exceeds[:, 0] + 2 * exceeds[:, 1]]
             diagnosis = ISOLATION_BY_CODE[np.zeros(n, dtype=np.intp)]  # all "none"

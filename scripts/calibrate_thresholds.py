@@ -1,14 +1,21 @@
-"""Calibrate the residual monitor's thresholds under model error and evaluate them.
+"""Calibrate the residual monitor's thresholds under noise and model error, and evaluate them.
 
-Runs fault-free PD + ResidualMonitor episodes with a perturbed plant, picks per-joint
-thresholds for a target episode false-alarm rate (:func:`flexarm_gym.calibration.
-calibrate_thresholds`), then measures the false-alarm rate on a fresh fault-free set, and
-detection, delay and isolation on the paper's four cases (30 s) and a seeded random suite.
-Writes ``calibration.json``, ``roc.png`` and ``residual_vs_fault.png`` to ``--out``.
+Runs fault-free PD + ResidualMonitor episodes with a perturbed plant (and, with ``--noise``,
+noisy encoders and tip sensor read by the monitor's observer), picks per-joint thresholds for a
+target episode false-alarm rate (:func:`flexarm_gym.calibration.calibrate_thresholds`):
+constant ones, or with ``--uncertainty`` the base of the state-dependent thresholds
+``base + scale * sigma(t)``. Then it measures the false-alarm rate on a fresh fault-free set,
+and detection, delay and isolation on the paper's four cases (every event of each) and a
+seeded random suite. Writes ``calibration.json``, ``roc.png`` and ``residual_vs_fault.png`` to
+``--out``.
 
-Example::
+Examples::
 
+    # constant thresholds, full state, 5 % model error
     .venv/bin/python scripts/calibrate_thresholds.py --episodes 100 --model-error 0.05
+    # the measured-output study: 1e-3 rad sensor noise, observer, 5 % model error,
+    # state-dependent thresholds (about 15 minutes on 2 cores)
+    .venv/bin/python scripts/calibrate_thresholds.py --preset noisy-observer
 """
 
 from __future__ import annotations
@@ -28,6 +35,7 @@ from flexarm_gym.calibration import (  # noqa: E402
     calibrate_thresholds,
     episode_maxima,
     evaluate_traces,
+    event_detections,
     faulty_maxima_after_onset,
     residual_traces,
     roc_curve,
@@ -35,27 +43,87 @@ from flexarm_gym.calibration import (  # noqa: E402
 from flexarm_gym.scenario import ScenarioDistribution, paper_case  # noqa: E402
 
 PAPER_DURATION = 30.0
-ROC_MODEL_ERRORS = (0.0, 0.01, 0.05)
 ROC_SCALES = np.logspace(-2.0, 2.0, 121)
+
+#: The measured-output study of the README: what each preset sets (other flags still apply).
+PRESETS: dict[str, dict[str, Any]] = {
+    "noisy-observer": {
+        "noise": 1e-3,
+        "rate_noise": 1e-2,
+        "state_source": "observer",
+        "disturbance_std": 0.3,
+        "gain": 5.0,
+        "blanking": 1.0,
+        "uncertainty": 0.05,
+        "scale": 3.0,
+        "duration": 30.0,
+        "margin": 1.25,
+    },
+}
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    """Command-line arguments."""
+    """Command-line arguments (a ``--preset`` fills the flags not given explicitly)."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--preset", choices=sorted(PRESETS), default=None)
     p.add_argument("--episodes", type=int, default=100, help="fault-free calibration episodes")
     p.add_argument("--model-error", type=float, default=0.05, help="relative std of the plant")
-    p.add_argument("--duration", type=float, default=10.0, help="episode length (s)")
+    p.add_argument("--duration", type=float, default=None, help="episode length (s), default 10")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--false-alarm-rate", type=float, default=0.01)
-    p.add_argument("--margin", type=float, default=1.0, help="factor on the thresholds")
+    p.add_argument("--margin", type=float, default=None, help="factor on the thresholds (1)")
     p.add_argument("--random", type=int, default=40, help="random faulty scenarios")
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--noise", type=float, default=None, help="theta_c and y_tip noise std (rad)")
+    p.add_argument("--rate-noise", type=float, default=None, help="theta_c rate noise (rad/s)")
+    p.add_argument("--state-source", choices=("measured", "observer"), default=None)
+    p.add_argument("--disturbance-std", type=float, default=None, help="observer d (N m/s^0.5)")
+    p.add_argument("--gain", type=float, default=None, help="monitor Kr (1/s), default 100")
+    p.add_argument("--blanking", type=float, default=None, help="start-up window (s), 0")
+    p.add_argument("--uncertainty", type=float, default=None, help="model std for sigma(t)")
+    p.add_argument("--scale", type=float, default=None, help="factor on sigma (3)")
+    p.add_argument(
+        "--roc-model-errors", type=str, default="", help="ROC at more model errors: 0,0.01"
+    )
     p.add_argument("--out", type=Path, default=Path("results/calibration"))
-    return p.parse_args(argv)
+    a = p.parse_args(argv)
+    defaults = {
+        "duration": 10.0, "margin": 1.0, "noise": 0.0, "rate_noise": 0.0,
+        "state_source": "measured", "disturbance_std": None, "gain": 100.0, "blanking": 0.0,
+        "uncertainty": None, "scale": 3.0,
+    }  # fmt: skip
+    preset = PRESETS.get(a.preset, {})
+    for key, value in defaults.items():
+        if getattr(a, key) is None:
+            setattr(a, key, preset.get(key, value))
+    return a
 
 
 def _fmt(x: Any, spec: str = ".3f") -> str:
     return "-" if x is None else format(x, spec)
+
+
+def study_kwargs(a: argparse.Namespace) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The env and monitor arguments of the study the flags describe."""
+    env_kwargs: dict[str, Any] = {}
+    if a.noise > 0 or a.rate_noise > 0:
+        # The PD then acts on the noisy readings, as on the real arm.
+        env_kwargs["sensor_noise"] = {
+            "theta_c": a.noise, "y_tip": a.noise, "theta_c_rate": a.rate_noise,
+        }  # fmt: skip
+        env_kwargs["observation_mode"] = "outputs"
+    monitor_kwargs: dict[str, Any] = {"blanking": a.blanking}
+    if a.uncertainty is not None:
+        monitor_kwargs["uncertainty"] = a.uncertainty
+        monitor_kwargs["uncertainty_scale"] = a.scale
+    if a.state_source == "observer":
+        observer: dict[str, Any] = {"disturbance": True}
+        if a.disturbance_std is not None:
+            observer["disturbance_std"] = a.disturbance_std
+        if a.noise > 0:
+            observer["measurement_noise"] = (a.noise, a.noise)
+        monitor_kwargs.update(state_source="observer", observer=observer)
+    return env_kwargs, monitor_kwargs
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -63,20 +131,29 @@ def main(argv: list[str] | None = None) -> int:
     a = parse_args(argv)
     if a.episodes < 1 or a.random < 0 or a.workers < 1:
         raise SystemExit("--episodes and --workers must be >= 1, --random >= 0")
+    scale = a.scale if a.uncertainty is not None else 0.0
     a.out.mkdir(parents=True, exist_ok=True)
     t_start = time.time()
     me, dur, w = a.model_error, a.duration, a.workers
+    env_kwargs, monitor_kwargs = study_kwargs(a)
     dist = ScenarioDistribution(duration=dur)
     randoms = [s for s in dist.sample_many(a.random, a.seed) if s.onset_time() is not None]
     papers = [paper_case(k) for k in (1, 2, 3, 4)]
 
+    def traces(n: int | None, seed: int, duration: float, err: float, scenario: Any = None):
+        return residual_traces(
+            n, seed, duration, err, scenario=scenario, gain=a.gain, workers=w,
+            env_kwargs=env_kwargs, monitor_kwargs=monitor_kwargs,
+        )  # fmt: skip
+
     # Seeds: calibration a.seed, fresh fault-free a.seed + 1, random suite a.seed + 2,
     # paper cases a.seed + 3 (each derived per episode, see residual_traces).
-    calib = residual_traces(a.episodes, a.seed, dur, me, workers=w)
-    thresholds = calibrate_thresholds(calib, a.false_alarm_rate, margin=a.margin)
-    fresh = residual_traces(a.episodes, a.seed + 1, dur, me, workers=w)
-    rand_tr = residual_traces(None, a.seed + 2, dur, me, scenario=randoms, workers=w)
-    paper_tr = residual_traces(None, a.seed + 3, PAPER_DURATION, me, scenario=papers, workers=w)
+    calib = traces(a.episodes, a.seed, dur, me)
+    thresholds = calibrate_thresholds(calib, a.false_alarm_rate, margin=a.margin, scale=scale)
+    constant = calibrate_thresholds(calib, a.false_alarm_rate, margin=a.margin)
+    fresh = traces(a.episodes, a.seed + 1, dur, me)
+    rand_tr = traces(None, a.seed + 2, dur, me, randoms)
+    paper_tr = traces(None, a.seed + 3, PAPER_DURATION, me, papers)
 
     results: dict[str, Any] = {}
     for name, tr in (
@@ -85,83 +162,98 @@ def main(argv: list[str] | None = None) -> int:
         ("random", rand_tr),
         ("paper", paper_tr),
     ):
-        rows, summary = evaluate_traces(thresholds, tr)
+        rows, summary = evaluate_traces(thresholds, tr, scale)
         results[name] = {"summary": summary, "episodes": rows}
+    paper_events = event_detections(thresholds, paper_tr, scale)
+    results["paper_events"] = paper_events
+    # The same study with constant thresholds, for comparison.
+    results["constant_thresholds"] = {
+        "thresholds": constant.tolist(),
+        "fresh_fault_free": evaluate_traces(constant, fresh)[1],
+        "paper_events": event_detections(constant, paper_tr),
+    }
 
+    kind = f"base + {scale:g} sigma(t)" if scale else "constant"
     print(
-        f"model error {me:.0%}, {a.episodes} calibration episodes of {dur:g} s, "
-        f"target false-alarm rate {a.false_alarm_rate:g}, margin {a.margin:g}"
+        f"model error {me:.0%}, noise {a.noise:g} rad, state from {a.state_source}, "
+        f"Kr {a.gain:g} 1/s, blanking {a.blanking:g} s, {a.episodes} calibration episodes of "
+        f"{dur:g} s, target false-alarm rate {a.false_alarm_rate:g}, margin {a.margin:g}"
     )
-    print(f"thresholds: r1 {thresholds[0]:.4f} N m, r2 {thresholds[1]:.4f} N m")
+    print(f"thresholds ({kind}): r1 {thresholds[0]:.4f} N m, r2 {thresholds[1]:.4f} N m")
     print(f"{'set':<18}{'n':>5}{'FA rate':>9}{'missed':>8}{'med delay':>11}{'isol acc':>10}")
-    for name, res in results.items():
-        s = res["summary"]
+    for name in ("calibration", "fresh_fault_free", "random", "paper"):
+        s = results[name]["summary"]
         missed = "-" if s["n_faulty"] == 0 else f"{s['missed']}/{s['n_faulty']}"
         print(
             f"{name:<18}{s['n_episodes']:>5}{s['false_alarm_rate']:>9.3f}{missed:>8}"
             f"{_fmt(s['median_delay']):>11}{_fmt(s['isolation_accuracy'], '.2f'):>10}"
         )
-    print("paper cases:")
-    for row in results["paper"]["episodes"]:
-        print(
-            f"  {row['name']}: detected={row['detected']} delay={_fmt(row['delay'])} s "
-            f"false_alarm={row['false_alarm']} fired={row['isolation']} "
-            f"expected={row['isolation_expected']}"
+    print("paper cases, every event (delay after its onset, on the joints it acts on):")
+    for row, events in zip(results["paper"]["episodes"], paper_events, strict=True):
+        ev = ", ".join(
+            f"{e['kind']} {e['index']} at {e['onset']:g} s: "
+            + (f"{e['delay'] * 1e3:.0f} ms" if e["detected"] else "missed")
+            for e in events
         )
-
-    # Second fault of case 3 (motor 2 at 10 s): is it seen on r2 after its onset?
-    case3 = paper_tr.residual[2]
-    after10 = paper_tr.time >= 10.0
-    case3_r2 = float(np.nanmax(case3[after10, 1]))
-    case3_r1 = float(np.nanmax(case3[(paper_tr.time >= 5.0) & ~after10, 0]))
-    results["paper_case_3"] = {
-        "max_r1_5_to_10s": case3_r1,
-        "max_r2_after_10s": case3_r2,
-        "motor1_fault_detected_on_r1": bool(case3_r1 >= thresholds[0]),
-        "motor2_fault_detected_on_r2": bool(case3_r2 >= thresholds[1]),
-    }
+        print(
+            f"  {row['name']}: {ev}; false_alarm={row['false_alarm']} "
+            f"fired={row['isolation']} expected={row['isolation_expected']}"
+        )
+    cfa = results["constant_thresholds"]["fresh_fault_free"]["false_alarm_rate"]
+    cmiss = [
+        f"{papers[i].name} {e['kind']} {e['index']}"
+        for i, events in enumerate(results["constant_thresholds"]["paper_events"])
+        for e in events
+        if not e["detected"]
+    ]
     print(
-        f"  case 3: max|r1| on [5,10) s {case3_r1:.4f} vs th1 {thresholds[0]:.4f}; "
-        f"max|r2| after 10 s {case3_r2:.4f} vs th2 {thresholds[1]:.4f}"
+        f"constant thresholds {constant.round(4).tolist()}: fresh FA {cfa:.3f}, paper events "
+        f"missed: {cmiss or 'none'}"
     )
 
-    # ROC at several model errors: thresholds = scale * that error's calibrated ones.
+    # ROC: the thresholds (constant, and state-dependent if calibrated) scaled together.
     roc: dict[str, Any] = {}
-    for err in ROC_MODEL_ERRORS:
-        if err == me:
-            ff_tr, f_tr = fresh, rand_tr
-            base = thresholds
-        else:
-            ff_tr = residual_traces(a.episodes, a.seed + 1, dur, err, workers=w)
-            f_tr = residual_traces(None, a.seed + 2, dur, err, scenario=randoms, workers=w)
-            base = calibrate_thresholds(
-                residual_traces(a.episodes, a.seed, dur, err, workers=w), a.false_alarm_rate
-            )
-        grid = ROC_SCALES[:, None] * base
-        fa_rate, det_rate = roc_curve(
-            episode_maxima(ff_tr.residual), faulty_maxima_after_onset(f_tr), grid
+    curves = [("constant", 0.0, constant, fresh, rand_tr)]
+    if scale:
+        curves.append((f"base + {scale:g} sigma", scale, thresholds, fresh, rand_tr))
+    for err in [float(x) for x in a.roc_model_errors.split(",") if x.strip()]:
+        ff_err = traces(a.episodes, a.seed + 1, dur, err)
+        f_err = traces(None, a.seed + 2, dur, err, randoms)
+        base = calibrate_thresholds(
+            traces(a.episodes, a.seed, dur, err), a.false_alarm_rate, scale=scale
         )
-        roc[f"{err:g}"] = {
+        curves.append((f"model error {err:.0%}", scale, base, ff_err, f_err))
+    for label, sc, base, ff_tr, f_tr in curves:
+        fa_rate, det_rate = roc_curve(
+            episode_maxima(ff_tr.excess(sc)),
+            faulty_maxima_after_onset(f_tr, sc),
+            ROC_SCALES[:, None] * base,
+        )
+        roc[label] = {
             "base_thresholds": base.tolist(),
-            "scales": ROC_SCALES.tolist(),
+            "scale": sc,
+            "threshold_factors": ROC_SCALES.tolist(),
             "false_alarm_rate": fa_rate.tolist(),
             "detection_rate": det_rate.tolist(),
         }
         at1 = int(np.argmin(np.abs(ROC_SCALES - 1.0)))
         print(
-            f"ROC model error {err:.0%}: calibrated {base.round(5).tolist()}, at scale 1 "
+            f"ROC {label}: thresholds {base.round(5).tolist()}, at factor 1 "
             f"FA {fa_rate[at1]:.3f} detection {det_rate[at1]:.3f}"
         )
 
     out = {
         "args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(a).items()},
+        "env_kwargs": env_kwargs,
+        "monitor_kwargs": monitor_kwargs,
         "thresholds": thresholds.tolist(),
+        "scale": scale,
         "results": results,
         "roc": roc,
         "runtime_s": time.time() - t_start,
     }
     (a.out / "calibration.json").write_text(json.dumps(out, indent=1))
-    _plots(a.out, roc, paper_tr, thresholds, me)
+    _plots(a.out, roc, paper_tr, thresholds, constant, scale, me, a)
     print(
         f"wrote {a.out}/calibration.json, roc.png, residual_vs_fault.png "
         f"in {time.time() - t_start:.0f} s"
@@ -169,43 +261,55 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _plots(out: Path, roc: dict[str, Any], paper_tr: Any, th: np.ndarray, me: float) -> None:
+def _plots(
+    out: Path,
+    roc: dict[str, Any],
+    paper_tr: Any,
+    th: np.ndarray,
+    constant: np.ndarray,
+    scale: float,
+    me: float,
+    a: argparse.Namespace,
+) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(5, 4))
-    for err, d in roc.items():
-        ax.step(
-            d["false_alarm_rate"],
-            d["detection_rate"],
-            where="post",
-            label=f"model error {float(err):.0%}",
-        )
+    for label, d in roc.items():
+        ax.step(d["false_alarm_rate"], d["detection_rate"], where="post", label=label)
     ax.set_xlabel("episode false-alarm rate (fault-free)")
     ax.set_ylabel("detection rate (random faulty suite)")
     ax.set_xlim(-0.02, 1.02)
     ax.set_ylim(-0.02, 1.02)
     ax.grid(alpha=0.3)
-    ax.legend()
-    ax.set_title("ROC: threshold scale varied")
+    ax.legend(fontsize=8)
+    ax.set_title("ROC: thresholds scaled by a common factor", fontsize=10)
     fig.tight_layout()
     fig.savefig(out / "roc.png", dpi=120)
     plt.close(fig)
 
     t = paper_tr.time
-    fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
+    sigma = paper_tr.uncertainty[2]
     for j, ax in enumerate(axes):
-        ax.plot(t, paper_tr.residual[2][:, j], label=f"|r{j + 1}|")
-        ax.plot(t, np.abs(paper_tr.fault_torque[2][:, j]), alpha=0.7, label=f"|u_F,{j + 1}| (true)")
-        ax.axhline(th[j], color="k", ls="--", label=f"threshold {th[j]:.3f}")
+        ax.plot(t, paper_tr.residual[2][:, j], lw=0.8, label=f"|r{j + 1}| (step peak)")
+        ax.plot(t, np.abs(paper_tr.fault_torque[2][:, j]), alpha=0.8, label=f"|u_F,{j + 1}| (true)")
+        if scale:
+            ax.plot(t, th[j] + scale * sigma[:, j], "k", lw=0.8,
+                    label=f"threshold {th[j]:.3f} + {scale:g} sigma")  # fmt: skip
+        ax.axhline(constant[j], color="r", ls="--", lw=0.8,
+                   label=f"constant threshold {constant[j]:.3f}")  # fmt: skip
         ax.set_yscale("log")
         ax.set_ylim(1e-4, None)
         ax.set_ylabel("N m")
-        ax.legend(loc="lower right", fontsize=8)
+        ax.legend(loc="lower right", fontsize=7)
         ax.grid(alpha=0.3)
-    axes[0].set_title(f"paper case 3 (80 % faults at 5 s and 10 s), model error {me:.0%}")
+    noise = f", sensor noise {a.noise:g} rad, {a.state_source}" if a.noise else ""
+    axes[0].set_title(
+        f"paper case 3 (80 % faults at 5 s and 10 s), model error {me:.0%}{noise}", fontsize=10
+    )
     axes[1].set_xlabel("time (s)")
     fig.tight_layout()
     fig.savefig(out / "residual_vs_fault.png", dpi=120)

@@ -41,7 +41,9 @@ def test_pd_action_is_eq_19_from_the_observation():
     for _ in range(30):
         obs, *_ = env.step(pd.predict(obs)[0])
     action, state = pd.predict(obs)
-    expected = (np.array([3.0, 1.0]) * obs[:2] + np.array([1.5, 1.0]) * obs[2:4]) / np.array([15.0, 10.0])
+    expected = (np.array([3.0, 1.0]) * obs[:2] + np.array([1.5, 1.0]) * obs[2:4]) / np.array(
+        [15.0, 10.0]
+    )
     np.testing.assert_allclose(action, expected, rtol=1e-6)
     assert action.dtype == np.float32 and state is None
     with pytest.raises(ValueError, match="kp"):
@@ -49,7 +51,9 @@ def test_pd_action_is_eq_19_from_the_observation():
 
 
 def test_residual_compensating_pd_recovers_tracking_after_a_90_percent_loss():
-    env = ResidualMonitor(gym.make("Flexarm-v0", scenario="paper_case_1", duration=12.0), observation="residual")
+    env = ResidualMonitor(
+        gym.make("Flexarm-v0", scenario="paper_case_1", duration=12.0), observation="residual"
+    )
     pd = run(env, PDController(env))
     comp = run(env, ResidualCompensatingPD(env))
     post = pd[:, 0] > 5.0
@@ -58,7 +62,9 @@ def test_residual_compensating_pd_recovers_tracking_after_a_90_percent_loss():
     assert rmse_comp < 0.3 * rmse_pd
     # Fault-free, it is the PD (the residual is ~1e-7).
     env0 = ResidualMonitor(gym.make("Flexarm-v0", duration=3.0), observation="residual")
-    np.testing.assert_allclose(run(env0, ResidualCompensatingPD(env0)), run(env0, PDController(env0)), atol=1e-5)
+    np.testing.assert_allclose(
+        run(env0, ResidualCompensatingPD(env0)), run(env0, PDController(env0)), atol=1e-5
+    )
     with pytest.raises(ValueError, match="observation='residual'"):
         ResidualCompensatingPD(ResidualMonitor(gym.make("Flexarm-v0")))
 
@@ -66,7 +72,9 @@ def test_residual_compensating_pd_recovers_tracking_after_a_90_percent_loss():
 def test_two_rate_wrapper_with_zero_correction_is_the_pd():
     base = ResidualMonitor(gym.make("Flexarm-v0", scenario="paper_case_2", duration=6.0))
     pd_rows = run(base, PDController(base))
-    wrapped = PDResidualAction(ResidualMonitor(gym.make("Flexarm-v0", scenario="paper_case_2", duration=6.0)))
+    wrapped = PDResidualAction(
+        ResidualMonitor(gym.make("Flexarm-v0", scenario="paper_case_2", duration=6.0))
+    )
     assert wrapped.policy_period == pytest.approx(0.02)
     obs, _ = wrapped.reset(seed=0)
     steps = 0
@@ -96,10 +104,22 @@ def test_policy_env_flavours():
 
 
 def tiny_hyperparams(tmp_path, algo):
-    common = {"n_timesteps": 64, "episode_duration": 0.4, "policy": "MlpPolicy", "eval_freq": 40,
-              "checkpoint_freq": 20, "policy_kwargs": {"net_arch": [16, 16]}}
+    common = {
+        "n_timesteps": 64,
+        "episode_duration": 0.4,
+        "policy": "MlpPolicy",
+        "eval_freq": 40,
+        "checkpoint_freq": 20,
+        "policy_kwargs": {"net_arch": [16, 16]},
+    }
     if algo == "sac":
-        entry = {**common, "n_envs": 1, "learning_starts": 10, "batch_size": 16, "buffer_size": 1000}
+        entry = {
+            **common,
+            "n_envs": 1,
+            "learning_starts": 10,
+            "batch_size": 16,
+            "buffer_size": 1000,
+        }
     else:
         entry = {**common, "n_envs": 2, "n_steps": 16, "batch_size": 16, "n_epochs": 1}
     path = tmp_path / f"{algo}.yml"
@@ -115,15 +135,32 @@ def test_smoke_training_checkpoints_resume_and_ship(algo, vector, tmp_path, monk
     monkeypatch.setattr(agents.train, "POLICY_DIR", tmp_path / "policies")
     params = tiny_hyperparams(tmp_path, algo)
     run_dir = tmp_path / "run"
-    record = train(algo, "fault_aware", seed=1, out=run_dir, hyperparams=params, progress_bar=False,
-                   vector=vector)
+    record = train(
+        algo,
+        "fault_aware",
+        seed=1,
+        out=run_dir,
+        hyperparams=params,
+        progress_bar=False,
+        vector=vector,
+    )
     assert record["timesteps"] >= 64 and (run_dir / "final_model.zip").is_file()
     monitor_file = "vector.monitor.csv" if vector else "env_0.monitor.csv"
     assert (run_dir / "monitor" / monitor_file).is_file()
     checkpoint = latest_checkpoint(run_dir)
     assert checkpoint is not None
-    resumed = train(algo, "fault_aware", seed=1, timesteps=96, out=run_dir, hyperparams=params,
-                    resume=True, progress_bar=False, ship="tiny", vector=vector)
+    resumed = train(
+        algo,
+        "fault_aware",
+        seed=1,
+        timesteps=96,
+        out=run_dir,
+        hyperparams=params,
+        resume=True,
+        progress_bar=False,
+        ship="tiny",
+        vector=vector,
+    )
     assert resumed["resumed_from"] == checkpoint[1] and resumed["timesteps"] >= 96
     config = json.loads((tmp_path / "policies" / "tiny" / "config.json").read_text())
     assert config["algo"] == algo and config["training"]["seed"] == 1
@@ -137,7 +174,9 @@ def test_smoke_training_checkpoints_resume_and_ship(algo, vector, tmp_path, monk
 def test_policy_config_validation(tmp_path):
     with pytest.raises(ValueError, match="config.json"):
         load_config(tmp_path)
-    (tmp_path / "config.json").write_text(json.dumps({"name": "x", "algo": "dqn", "flavour": "blind"}))
+    (tmp_path / "config.json").write_text(
+        json.dumps({"name": "x", "algo": "dqn", "flavour": "blind"})
+    )
     with pytest.raises(ValueError, match="dqn"):
         load_config(tmp_path)
 

@@ -6,9 +6,12 @@ import numpy as np
 import pytest
 
 from flexarm_gym.calibration import (
+    ResidualTraces,
     calibrate_thresholds,
     episode_maxima,
     evaluate,
+    evaluate_traces,
+    event_detections,
     expected_isolation,
     residual_traces,
     roc_curve,
@@ -100,3 +103,71 @@ def test_bad_inputs():
         roc_curve(np.ones((2, 2)), np.ones((2, 2)), [0.1, 0.0])
     with pytest.raises(ValueError, match="fault_free_maxima"):
         roc_curve(np.ones(2), np.ones((2, 2)), [0.1])
+
+
+def _synthetic(residual, sigma, scenarios, dt=0.5):
+    residual = np.asarray(residual, dtype=float)
+    time = dt * np.arange(1, residual.shape[1] + 1)
+    return ResidualTraces(residual, time, np.zeros_like(residual), scenarios, np.asarray(sigma))
+
+
+def test_state_dependent_calibration_uses_the_excess_over_scaled_sigma():
+    # Two fault-free episodes: |r| follows sigma (a big motion-driven mismatch) plus a small
+    # floor. Constant thresholds must sit above the peaks; base + 3 sigma only above the floor.
+    sigma = np.array([[[0.0, 0.0], [0.1, 0.05], [0.02, 0.01]]] * 2)
+    r = 2.5 * sigma + np.array([[[0.01, 0.004]], [[0.012, 0.003]]])
+    tr = _synthetic(r, sigma, [Scenario()] * 2)
+    constant = calibrate_thresholds(tr, false_alarm_rate=0.5)
+    np.testing.assert_allclose(constant, [0.262, 0.129], rtol=1e-9)
+    base = calibrate_thresholds(tr, false_alarm_rate=0.5, scale=3.0)
+    # The largest excess is the floor at t = 0.5 s (sigma = 0): 0.012 and 0.004.
+    np.testing.assert_allclose(base, [0.012, 0.004], rtol=1e-9)
+    _, summary = evaluate_traces(base, tr, 3.0)
+    assert summary["false_alarms"] == 0
+    with pytest.raises(ValueError, match="scale"):
+        calibrate_thresholds(tr.residual, scale=3.0)
+    with pytest.raises(ValueError, match="scale"):
+        calibrate_thresholds(tr, scale=-1.0)
+
+
+def test_blanked_samples_are_ignored():
+    r = np.array([[[np.nan, np.nan], [0.01, 0.01], [0.02, 0.01]]])
+    tr = _synthetic(r, np.zeros_like(r), [Scenario()])
+    np.testing.assert_allclose(episode_maxima(tr.residual), [[0.02, 0.01]])
+    np.testing.assert_allclose(calibrate_thresholds(tr, 0.5), [0.02, 0.01], rtol=1e-9)
+
+
+def test_every_event_of_case_3_is_scored_on_its_own_joint():
+    # Case 3 (motor 1 at 5 s, motor 2 at 10 s): r1 crosses from 5.5 s on; r2 only at 12 s.
+    time = 0.5 * np.arange(1, 41)
+    r = np.zeros((1, 40, 2))
+    r[0, time >= 5.5, 0] = 1.0
+    r[0, time >= 12.0, 1] = 1.0
+    tr = _synthetic(r, np.zeros_like(r), [paper_case(3)])
+    (events,) = event_detections(0.5, tr)
+    assert [(e["kind"], e["index"], e["onset"]) for e in events] == [
+        ("fault", 1, 5.0),
+        ("fault", 2, 10.0),
+    ]
+    assert events[0]["detected"] and events[0]["delay"] == pytest.approx(0.5)
+    assert events[1]["detected"] and events[1]["delay"] == pytest.approx(2.0)
+    # Without the r2 crossing the motor-2 fault is missed, though r1 stays above after 10 s.
+    r[0, :, 1] = 0.0
+    (events,) = event_detections(0.5, _synthetic(r, np.zeros_like(r), [paper_case(3)]))
+    assert events[0]["detected"] and not events[1]["detected"] and events[1]["delay"] is None
+
+
+def test_traces_with_the_observer_monitor_and_noise():
+    noise = {"theta_c": 1e-3, "y_tip": 1e-3}
+    tr = residual_traces(
+        2, 0, 1.5, 0.05, gain=5.0,
+        env_kwargs={"sensor_noise": noise},
+        monitor_kwargs={"state_source": "observer", "blanking": 1.0, "uncertainty": 0.05},
+    )  # fmt: skip
+    blanked = tr.time <= 1.0 + 1e-9
+    assert np.all(np.isnan(tr.residual[:, blanked])) and np.all(
+        np.isnan(tr.uncertainty[:, blanked])
+    )
+    assert np.all(np.isfinite(tr.residual[:, ~blanked])) and np.all(tr.uncertainty[:, ~blanked] > 0)
+    with pytest.raises(ValueError, match="threshold"):
+        residual_traces(1, 0, 1.0, 0.05, monitor_kwargs={"threshold": 0.1})

@@ -203,12 +203,13 @@ def test_residual_kernel_matches_the_numpy_reference():
             DT,
             u,
             50.0,
-            1e9,
+            np.full((n_env, 2), 1e9),
             R,
             det,
             first,
             np.empty((n_env * (k + 1), model.nq)),
             np.empty((n_env * (k + 1), model.nq)),
+            np.empty((n_env, 2)),
         )
         for e in range(n_env):
             m = n_sub[e]
@@ -231,6 +232,7 @@ def test_residual_kernel_detection_times():
     R = np.zeros((1, 4))
     det = np.full((1, 2), np.nan)
     first = np.full(1, np.nan)
+    peak = np.full((1, 2), np.nan)
     residual_update(
         *km.args,
         q,
@@ -240,16 +242,19 @@ def test_residual_kernel_detection_times():
         DT,
         np.array([[1.0, 0.0]]),
         100.0,
-        0.15,
+        np.array([[0.15, 0.15]]),
         R,
         det,
         first,
         np.empty((4, 4)),
         np.empty((4, 4)),
+        peak,
     )
     # r1 = -(1 - e^{-0.1 j}): below 0.15 at j = 1 (0.095), above at j = 2 (0.181).
     assert R[0, 0] == pytest.approx(-(1 - np.exp(-0.3)))
     assert det[0, 0] == pytest.approx(9 * DT) and np.isnan(det[0, 1]) and first[0] == det[0, 0]
+    # The step's peak |r| is its last sample's (|r1| grows monotonically), and 0 on joint 2.
+    np.testing.assert_allclose(peak[0], [1 - np.exp(-0.3), 0.0], rtol=1e-12, atol=1e-15)
 
 
 @pytest.mark.parametrize("mode", ["full_state", "outputs"])
@@ -270,8 +275,11 @@ def test_task_kernel_matches_the_numpy_task_functions(mode):
     def scalar_only(time):  # a user reference: scalar times only, so the Python fallback
         return np.array([np.cos(time), 0.5]), np.array([-np.sin(time), 0.0])
 
-    for reference in (SinusoidReference(amplitude=(1.0, 0.5), frequency=(0.2, 0.3), phase=(0.1, 0.0)),
-                      ConstantReference((0.3, -0.2)), scalar_only):
+    for reference in (
+        SinusoidReference(amplitude=(1.0, 0.5), frequency=(0.2, 0.3), phase=(0.1, 0.0)),
+        ConstantReference((0.3, -0.2)),
+        scalar_only,
+    ):
         task = Task(MODEL, reference, mode, noise, 1.5, 0.02)
         rngs_a = [np.random.default_rng(i) for i in range(n)]
         rngs_b = [np.random.default_rng(i) for i in range(n)]

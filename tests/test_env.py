@@ -284,7 +284,9 @@ def test_max_tracking_error_terminates():
     env.reset(seed=0)
     steps = 0
     while steps < 200:
-        _, reward, term, trunc, _ = env.step(np.array([-1.0, 0.0]))  # drives joint 1 off the reference
+        _, reward, term, trunc, _ = env.step(
+            np.array([-1.0, 0.0])
+        )  # drives joint 1 off the reference
         steps += 1
         if term:
             break

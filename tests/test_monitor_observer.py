@@ -71,6 +71,10 @@ def test_observer_arguments_are_checked():
     with pytest.raises(ValueError, match="state_source='observer'"):
         ResidualMonitor(gym.make("Flexarm-v0"), observer={"process_noise": 1.0})
     with pytest.raises(ValueError, match="process_noise"):
-        ResidualMonitor(gym.make("Flexarm-v0"), state_source="observer", observer={"process_noise": -1.0})
+        ResidualMonitor(
+            gym.make("Flexarm-v0"), state_source="observer", observer={"process_noise": -1.0}
+        )
     with pytest.raises(ValueError, match="disturbance_std"):
-        ResidualMonitor(gym.make("Flexarm-v0"), state_source="observer", observer={"disturbance_std": 0.0})
+        ResidualMonitor(
+            gym.make("Flexarm-v0"), state_source="observer", observer={"disturbance_std": 0.0}
+        )

@@ -57,9 +57,11 @@ def scenarios(n):
     return (base * n)[:n]
 
 
-def single_envs(n, **kwargs):
+def single_envs(n, threshold=0.01, **kwargs):
     return [
-        ResidualMonitor(FlexarmEnv(scenario=s, **kwargs), threshold=0.01, observation="residual")
+        ResidualMonitor(
+            FlexarmEnv(scenario=s, **kwargs), threshold=threshold, observation="residual"
+        )
         for s in scenarios(n)
     ]
 
@@ -82,8 +84,9 @@ def compare_info(vec_info, single_info, i):
         assert v_est["position"] == s_est["position"]
 
 
-def step_side_by_side(vec, singles, mode, seed, steps, action_scale, rng_seed, check_final,
-                      compare_reset_info=True):
+def step_side_by_side(
+    vec, singles, mode, seed, steps, action_scale, rng_seed, check_final, compare_reset_info=True
+):
     """Step the vector env and N single envs (emulating its autoreset) and compare each step.
 
     Returns the number of episodes the single envs finished.
@@ -147,9 +150,35 @@ def test_vector_env_matches_single_envs_step_by_step(mode, kwargs):
         **kwargs,
     )
     singles = single_envs(n, **kwargs)
-    episodes_done = step_side_by_side(vec, singles, mode, seed=11, steps=80, action_scale=0.5,
-                                      rng_seed=0, check_final=compare_info)
+    episodes_done = step_side_by_side(
+        vec,
+        singles,
+        mode,
+        seed=11,
+        steps=80,
+        action_scale=0.5,
+        rng_seed=0,
+        check_final=compare_info,
+    )
     assert episodes_done >= n  # the comparison crossed episode boundaries
+
+
+def test_vector_env_per_joint_thresholds_match_single_envs():
+    # Joint 1's threshold out of reach, joint 2's low: detections and labels still agree.
+    n, threshold = 5, (1e3, 0.005)
+    vec = FlexarmVectorEnv(
+        num_envs=n,
+        scenario=scenarios(n),
+        monitor={"observation": "residual", "threshold": threshold},
+        duration=0.1,
+    )
+    singles = single_envs(n, threshold=threshold, duration=0.1)
+    step_side_by_side(
+        vec, singles, AutoresetMode.NEXT_STEP, seed=3, steps=60, action_scale=0.5, rng_seed=1,
+        check_final=compare_info,
+    )  # fmt: skip
+    with pytest.raises(ValueError, match="threshold"):
+        FlexarmVectorEnv(num_envs=2, monitor={"threshold": (0.01, -1.0)})
 
 
 def test_make_vec_registration_truncation_and_seeding():
@@ -232,15 +261,30 @@ def test_batched_two_rate_loop_matches_the_single_wrapper(mode):
     from agents import PDResidualAction
 
     n, kwargs = 4, {"duration": 0.2, "max_tracking_error": 0.3}
-    vec = FlexarmVectorEnv(num_envs=n, scenario=scenarios(n), monitor={"observation": "residual"},
-                           autoreset_mode=mode, inner_pd={"inner_steps": 5}, **kwargs)
+    vec = FlexarmVectorEnv(
+        num_envs=n,
+        scenario=scenarios(n),
+        monitor={"observation": "residual"},
+        autoreset_mode=mode,
+        inner_pd={"inner_steps": 5},
+        **kwargs,
+    )
     singles = [PDResidualAction(env, inner_steps=5) for env in single_envs(n, **kwargs)]
 
     def check_final(final_info, inf, i):
         assert final_info["inner_steps"][i] == inf["inner_steps"]
 
-    ends = step_side_by_side(vec, singles, mode, seed=3, steps=60, action_scale=0.3, rng_seed=1,
-                             check_final=check_final, compare_reset_info=False)
+    ends = step_side_by_side(
+        vec,
+        singles,
+        mode,
+        seed=3,
+        steps=60,
+        action_scale=0.3,
+        rng_seed=1,
+        check_final=check_final,
+        compare_reset_info=False,
+    )
     assert ends >= n
     with pytest.raises(ValueError, match="inner_steps"):
         FlexarmVectorEnv(num_envs=2, inner_pd={"inner_steps": 0})

@@ -30,8 +30,14 @@ from flexarm_gym.env import StepSamples
 from flexarm_gym.kernels import pack_model
 from flexarm_gym.model import FlexarmModel
 from flexarm_gym.observer import FlexarmEKF
-from flexarm_gym.residual import DIAGNOSIS_LABELS, ISOLATION_LABELS, FaultIsolator
-from flexarm_gym.validation import positive_number
+from flexarm_gym.residual import (
+    DIAGNOSIS_LABELS,
+    ISOLATION_LABELS,
+    FaultIsolator,
+    joint_thresholds,
+)
+from flexarm_gym.uncertainty import ResidualUncertainty, uncertainty_spec
+from flexarm_gym.validation import nonnegative_number, positive_number
 
 __all__ = ["DIAGNOSIS_LABELS", "ISOLATION_LABELS", "STATE_SOURCES", "ResidualMonitor"]
 
@@ -49,7 +55,16 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     * ``residual`` (2,): the joint residual r_theta of eq. (16) (N m).
     * ``residual_full`` (2+n,): the complete residual over all coordinates.
-    * ``detected``: some |r_i| >= threshold now (eq. (22)); ``residual_exceeds`` per joint.
+    * ``detected``: some |r_i| >= threshold_i now (eq. (22)); ``residual_exceeds`` per joint.
+    * ``threshold`` (2,): the thresholds applied to the step's samples (N m): ``threshold``
+      plus, with ``uncertainty``, ``uncertainty_scale * residual_uncertainty``; inf during
+      the ``blanking`` window.
+    * ``residual_uncertainty`` (2,): sigma_i, the residual's standard deviation that the
+      model's parameter uncertainty explains (:mod:`flexarm_gym.uncertainty`), at the end of
+      the step, from its samples, and applied to all of them (zeros without ``uncertainty``
+      and during the ``blanking`` window).
+    * ``residual_peak`` (2,): the largest |r_i| over the step's sensor samples (N m), what a
+      recorder at the control rate needs to see every sample's residual.
     * ``isolation``: the paper's rule, one of :data:`flexarm_gym.residual.ISOLATION_LABELS`.
     * ``first_detection_time``: time (s) of the first sample above threshold, or None;
       ``joint_detection_times`` (2,): the same per joint (NaN until detected).
@@ -65,7 +80,9 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
     Args:
         env: A Flexarm env (possibly wrapped) whose ``unwrapped`` exposes ``last_samples``.
         gain: Kr (1/s), the same for all rows; the residual's time constant is 1/Kr.
-        threshold: r_th of eq. (22) (N m; the paper: 0.01).
+        threshold: r_th of eq. (22) (N m; the paper: 0.01), one for both joints or one per
+            joint (2,), e.g. calibrated by :mod:`flexarm_gym.calibration`. With
+            ``uncertainty`` it is the constant part of the threshold.
         model: The monitor's nominal model (default: the env's); another model makes a
             model-mismatch study. It must have the env's number of modes.
         observation: None, ``"residual"`` (append r_theta to the observation, for fault-aware
@@ -96,6 +113,16 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
         observer: Arguments of FlexarmEKF (disturbance, disturbance_std, process_noise,
             measurement_noise, ...), with ``state_source="observer"``; default
             ``{"disturbance": True}``.
+        blanking: Start-up window (s, default 0): no detection until the first step that
+            ends at or after it, and the residual (and sigma) restart from zero there. It
+            hides the start-up transient of the observer (tens of N m for the first 0.3 s
+            while its estimate converges) and of the controller.
+        uncertainty: None, or the relative std of the monitor's model constants (one number
+            for all of :data:`flexarm_gym.uncertainty.UNCERTAIN_PARAMETERS`, or a dict per
+            name): the threshold becomes state-dependent, ``threshold_i + uncertainty_scale *
+            sigma_i(t)``, with sigma the residual that errors of that size explain now. Costs
+            one more residual per uncertain constant (11 for the 2-mode model).
+        uncertainty_scale: The factor on sigma (default 3).
     """
 
     def __init__(
@@ -110,6 +137,9 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
         contact_misfit_ratio: float = 0.5,
         state_source: str = "measured",
         observer: dict[str, Any] | None = None,
+        blanking: float = 0.0,
+        uncertainty: float | dict[str, float] | None = None,
+        uncertainty_scale: float = 3.0,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
             self,
@@ -122,6 +152,9 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             contact_misfit_ratio=contact_misfit_ratio,
             state_source=state_source,
             observer=observer,
+            blanking=blanking,
+            uncertainty=uncertainty,
+            uncertainty_scale=uncertainty_scale,
         )
         gym.Wrapper.__init__(self, env)
         base = env.unwrapped
@@ -139,7 +172,13 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 f"{base.model.n_modes}"
             )
         self.gain = positive_number("gain", gain)
-        self.threshold = positive_number("threshold", threshold)
+        #: The threshold as given (one number or two); :attr:`thresholds` per joint.
+        self.threshold = threshold
+        self.thresholds = joint_thresholds(threshold)
+        self.blanking = nonnegative_number("blanking", blanking)
+        self.uncertainty_scale = nonnegative_number("uncertainty_scale", uncertainty_scale)
+        stds = uncertainty_spec(uncertainty)
+        self.uncertainty = stds
         if observation not in OBSERVATION_OPTIONS:
             raise ValueError(
                 f"observation must be one of {OBSERVATION_OPTIONS}, got {observation!r}"
@@ -147,7 +186,7 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.observation = observation
         self.isolator = FaultIsolator(
             self.model,
-            self.threshold,
+            self.thresholds,
             contact_grid_step=contact_grid_step,
             min_contact_position=min_contact_position,
             contact_misfit_ratio=contact_misfit_ratio,
@@ -175,6 +214,10 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise ValueError("observer settings need state_source='observer'")
         else:
             self.observer = None
+        #: The :class:`flexarm_gym.uncertainty.ResidualUncertainty` behind sigma(t), or None.
+        self.envelope = (
+            None if stds is None else ResidualUncertainty(self.model, stds, self.gain, self._dt)
+        )
         self._work_shape: tuple[int, ...] = ()
         self._n_substeps = np.zeros(1, dtype=np.int64)
         self._first_substep = np.zeros(1, dtype=np.int64)
@@ -187,7 +230,27 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._R = np.zeros((1, self.model.nq))
         self._joint_detection = np.full((1, 2), np.nan)
         self._first_detection = np.full(1, np.nan)
+        self._step_peak = np.zeros((1, 2))
+        self._sigma = np.zeros(2)
+        self._probe = np.zeros((1, self.model.nq))
+        self._probe_detection = np.full((1, 2), np.nan)
+        self._probe_first = np.full(1, np.nan)
+        self._never = np.full((1, 2), np.inf)
+        self._armed = self.blanking == 0.0
+        # The thresholds applied to the current step's samples, (1, 2) for the kernel.
+        self._applied = np.full((1, 2), np.inf)
+        self._set_thresholds()
+        self._reported = (float(self._applied[0, 0]), float(self._applied[0, 1]), self._sigma)
+        if self.envelope is not None:
+            self.envelope.reset()
         self._started = False
+
+    def _set_thresholds(self) -> None:
+        """The thresholds for the next step: inf until armed, base + scale * sigma after."""
+        if not self._armed:
+            self._applied[0] = np.inf
+        else:
+            self._applied[0] = self.thresholds + self.uncertainty_scale * self._sigma
 
     @property
     def _r(self) -> np.ndarray:
@@ -265,12 +328,39 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             self._work_shape = n_samples
         self._n_substeps[0] = k
         self._first_substep[0] = samples.first_substep
+        q, qd = samples.q[None], samples.qd[None]
+        u = np.ascontiguousarray(samples.u_commanded[:1])
+        end_time = (samples.first_substep + k) * self._dt
+        arming = not self._armed and end_time >= self.blanking - 1e-12
+        if self.envelope is not None and self._armed:
+            # sigma at the end of the step, from the same samples, sets the thresholds of all
+            # of them: the decision is taken at the step's end, when all are in. The nominal
+            # residual there comes from a dry run on a copy (one kernel call of 12).
+            self._probe[:] = self._R
+            residual_update(
+                *self._kernel_model.args, q, qd, self._n_substeps, self._first_substep,
+                self._dt, u, self.gain, self._never, self._probe, self._probe_detection,
+                self._probe_first, self._p_work, self._beta_work, self._step_peak,
+            )  # fmt: skip
+            self._sigma = self.envelope.update(
+                q, qd, self._n_substeps, self._first_substep, u, self._probe[0]
+            )
+            self._set_thresholds()
         residual_update(
-            *self._kernel_model.args, samples.q[None], samples.qd[None], self._n_substeps,
-            self._first_substep, self._dt, np.ascontiguousarray(samples.u_commanded[:1]),
-            self.gain, self.threshold, self._R,
-            self._joint_detection, self._first_detection, self._p_work, self._beta_work,
+            *self._kernel_model.args, q, qd, self._n_substeps, self._first_substep, self._dt,
+            u, self.gain, self._applied, self._R, self._joint_detection, self._first_detection,
+            self._p_work, self._beta_work, self._step_peak,
         )  # fmt: skip
+        # What this step's info reports: the thresholds just applied and their sigma.
+        self._reported = (float(self._applied[0, 0]), float(self._applied[0, 1]), self._sigma)
+        if arming:
+            # Restart the residual (p(0) is this sample) and sigma from zero, and arm.
+            self._armed = True
+            self._R[:] = 0.0
+            self._sigma = np.zeros(2)
+            if self.envelope is not None:
+                self.envelope.reset()
+            self._set_thresholds()
 
     # ------------------------------------------------------------------ outputs
 
@@ -282,11 +372,12 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def _annotate(self, info: dict[str, Any], q_measured: np.ndarray) -> dict[str, Any]:
         r = self._R[0]
+        th0, th1, sigma = self._reported
         # Python scalars: this runs every step, and numpy costs microseconds on 2-vectors.
-        e0, e1 = abs(float(r[0])) >= self.threshold, abs(float(r[1])) >= self.threshold
+        e0, e1 = abs(float(r[0])) >= th0, abs(float(r[1])) >= th1
         exceeds = np.array([e0, e1])
         if e0 or e1:
-            diagnosis, estimate = self.isolator.diagnose(r, q_measured)
+            diagnosis, estimate = self.isolator.diagnose(r, q_measured, np.array([th0, th1]))
         else:
             diagnosis, estimate = "none", None
         first = float(self._first_detection[0])
@@ -300,5 +391,8 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             joint_detection_times=self._joint_detection[0].copy(),
             diagnosis=diagnosis,
             contact_estimate=estimate,
+            threshold=np.array([th0, th1]),
+            residual_uncertainty=np.array(sigma, dtype=float),
+            residual_peak=self._step_peak[0].copy(),
         )
         return info
