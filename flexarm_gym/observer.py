@@ -87,6 +87,8 @@ convergence is only local (the tests start it 0.05 rad off with the modes and ra
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from flexarm_gym.integrators import rk4_step as rk4_step_reference
@@ -95,8 +97,13 @@ from flexarm_gym.model import FlexarmModel
 from flexarm_gym.task import output_matrix
 from flexarm_gym.validation import positive_number
 
+if TYPE_CHECKING:  # the env imports nothing from here; keep it that way at run time
+    from flexarm_gym.env import StepSamples
+
 __all__ = [
     "DEFAULT_ACCELERATION_STD",
+    "estimate_step",
+    "start_at_rest",
     "DEFAULT_DISTURBANCE_STD",
     "DEFAULT_INITIAL_STD",
     "DEFAULT_MEASUREMENT_STD",
@@ -448,3 +455,41 @@ class FlexarmEKF:
         self._P = P_new
         self.last_innovation = innovation
         return z_new[: self.nx].copy()
+
+
+def start_at_rest(observer: FlexarmEKF, outputs: np.ndarray) -> None:
+    """Restart ``observer`` where a Flexarm episode starts: at rest, the forearm straight.
+
+    Args:
+        observer: The filter.
+        outputs: The first sensor reading (theta_c1, theta_c2, y_tip) (rad); the joint angles
+            are taken from the encoders, the modes and all rates are zero.
+    """
+    q0 = np.zeros(observer.nq)
+    q0[:2] = outputs[:2]
+    observer.reset(q0)
+
+
+def estimate_step(observer: FlexarmEKF, samples: StepSamples) -> tuple[np.ndarray, np.ndarray]:
+    """Run ``observer`` over one env step's sensor samples; the estimates at every sample.
+
+    Sample 0 is the estimate at the end of the previous step (the filter's state now); each
+    later one is the filter's update with that sample's reading (``samples.outputs[j]``) and
+    the torque commanded over the interval before it.
+
+    Args:
+        observer: The filter, in the state it reached at the end of the previous step.
+        samples: The env's ``last_samples``.
+
+    Returns:
+        ``(q, qd)``, each (k+1, 2+n): the estimated configurations and velocities.
+    """
+    k = len(samples.time) - 1
+    nq = observer.nq
+    q = np.empty((k + 1, nq))
+    qd = np.empty((k + 1, nq))
+    q[0], qd[0] = observer.q, observer.qd
+    for j in range(k):
+        x = observer.step(samples.u_commanded[j], samples.outputs[j + 1])
+        q[j + 1], qd[j + 1] = x[:nq], x[nq:]
+    return q, qd

@@ -29,7 +29,7 @@ from flexarm_gym.engine import residual_update
 from flexarm_gym.env import StepSamples
 from flexarm_gym.kernels import pack_model
 from flexarm_gym.model import FlexarmModel
-from flexarm_gym.observer import FlexarmEKF
+from flexarm_gym.observer import FlexarmEKF, estimate_step, start_at_rest
 from flexarm_gym.residual import (
     DIAGNOSIS_LABELS,
     ISOLATION_LABELS,
@@ -275,11 +275,7 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
         samples = self.env.unwrapped.last_samples
         q_now = samples.q[-1]
         if self.observer is not None:
-            # Start from the encoders at rest with the forearm straight (the env's start).
-            y = samples.outputs[-1]
-            q0 = np.zeros(self.model.nq)
-            q0[:2] = y[:2]
-            self.observer.reset(q0)
+            start_at_rest(self.observer, samples.outputs[-1])
             q_now = self.observer.q
         return self._observe(obs), self._annotate(info, q_now)
 
@@ -301,18 +297,8 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
     # ------------------------------------------------------------------ residual
 
     def _estimate(self, samples: StepSamples) -> StepSamples:
-        """The step's samples with (q, qd) replaced by the observer's estimates.
-
-        Sample 0 is the estimate at the end of the previous step; each later one is the
-        filter's update with that sample's sensor readings and the commanded torque.
-        """
-        k = len(samples.time) - 1
-        q = np.empty((k + 1, self.model.nq))
-        qd = np.empty((k + 1, self.model.nq))
-        q[0], qd[0] = self.observer.q, self.observer.qd
-        for j in range(k):
-            x = self.observer.step(samples.u_commanded[j], samples.outputs[j + 1])
-            q[j + 1], qd[j + 1] = x[: self.model.nq], x[self.model.nq :]
+        """The step's samples with (q, qd) replaced by the observer's estimates."""
+        q, qd = estimate_step(self.observer, samples)
         return dataclasses.replace(samples, q=q, qd=qd)
 
     def _update(self, samples: Any) -> None:

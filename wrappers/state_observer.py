@@ -1,0 +1,124 @@
+"""State observer wrapper: the Flexarm's full state estimated from its measured outputs.
+
+A real Flexarm measures the two motor angles and the tip deflection (theta_c1, theta_c2,
+y_tip), not the modal coordinates or any rate. :class:`StateObserver` runs the extended Kalman
+filter :class:`flexarm_gym.observer.FlexarmEKF` (the module docstring there has the model, the
+tuning and why an EKF) at every sensor sample of every step, on those readings
+(``last_samples.outputs``, noisy and quantized as the env's measurement model says) and the
+commanded torque, and reports the estimate. It is what
+``ResidualMonitor(state_source="observer")`` runs internally; this wrapper is for everything
+else that needs the state: a policy acting on estimates, plots, a monitor of one's own.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from flexarm_gym.model import FlexarmModel
+from flexarm_gym.observer import FlexarmEKF, estimate_step, start_at_rest
+
+__all__ = ["StateObserver"]
+
+OBSERVATION_OPTIONS = (None, "estimate")
+
+
+class StateObserver(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Estimate (q, qd) (and the joint-torque disturbance d) from theta_c, y_tip and u.
+
+    Info keys added at reset and every step (estimates at the step's last sample):
+
+    * ``q_estimate`` (2+n,): (theta1, theta2, delta_1..n) (rad, kg^1/2 m).
+    * ``qd_estimate`` (2+n,): their rates.
+    * ``disturbance_estimate`` (2,): the filter's joint-torque disturbance d (N m), with
+      ``disturbance=True``; None otherwise. With a correct model it converges to the
+      delivered minus the commanded torque of a faulty actuator.
+    * ``innovation`` (3,): reading minus prediction at the last sample (rad).
+
+    The filter starts at every reset where the env starts: at rest, forearm straight, the
+    joint angles read from the encoders.
+
+    Args:
+        env: A Flexarm env (possibly wrapped) whose ``unwrapped`` exposes ``last_samples``.
+        model: The observer's model (default: the env's nominal one; with the env's
+            ``model_error`` the plant differs from it, as on a real arm).
+        observation: None (the env's observation unchanged) or ``"estimate"``: append
+            ``(q_estimate, qd_estimate)`` to it, so that a policy on ``observation_mode=
+            "outputs"`` sees the estimated deflection state.
+        **observer: Arguments of FlexarmEKF (``disturbance``, ``disturbance_std``,
+            ``process_noise``, ``measurement_noise``, ``initial_covariance``, ...).
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        model: FlexarmModel | None = None,
+        observation: str | None = None,
+        **observer: Any,
+    ) -> None:
+        gym.utils.RecordConstructorArgs.__init__(
+            self, model=model, observation=observation, **observer
+        )
+        gym.Wrapper.__init__(self, env)
+        base = env.unwrapped
+        if not hasattr(base, "last_samples") or not hasattr(base, "sim_dt"):
+            raise ValueError(
+                "StateObserver needs a Flexarm env exposing last_samples and sim_dt, "
+                f"got {type(base).__name__}"
+            )
+        self.model = base.model if model is None else model
+        if not isinstance(self.model, FlexarmModel):
+            raise ValueError(f"model must be a FlexarmModel, got {type(self.model).__name__}")
+        if self.model.nq != base.model.nq:
+            raise ValueError(
+                f"the observer's model has {self.model.n_modes} modes, the env's "
+                f"{base.model.n_modes}"
+            )
+        if observation not in OBSERVATION_OPTIONS:
+            raise ValueError(
+                f"observation must be one of {OBSERVATION_OPTIONS}, got {observation!r}"
+            )
+        self.observation = observation
+        #: The filter (its state is the estimate at the end of the last step).
+        self.observer = FlexarmEKF(self.model, dt=float(base.sim_dt), **observer)
+        if observation == "estimate":
+            extra = 2 * self.model.nq
+            low = np.concatenate([env.observation_space.low, np.full(extra, -1e3, np.float32)])
+            high = np.concatenate([env.observation_space.high, np.full(extra, 1e3, np.float32)])
+            self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self._started = False
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset the env and restart the filter from its first reading."""
+        obs, info = self.env.reset(seed=seed, options=options)
+        start_at_rest(self.observer, self.env.unwrapped.last_samples.outputs[-1])
+        self._started = True
+        return self._observe(obs), self._annotate(info)
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """Step the env and run the filter over every sensor sample of the step."""
+        if not self._started:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        estimate_step(self.observer, self.env.unwrapped.last_samples)
+        return self._observe(obs), reward, terminated, truncated, self._annotate(info)
+
+    def _observe(self, obs: np.ndarray) -> np.ndarray:
+        if self.observation is None:
+            return obs
+        x = np.clip(self.observer.x, -1e3, 1e3)
+        return np.concatenate([obs, x]).astype(np.float32)
+
+    def _annotate(self, info: dict[str, Any]) -> dict[str, Any]:
+        info.update(
+            q_estimate=self.observer.q.copy(),
+            qd_estimate=self.observer.qd.copy(),
+            disturbance_estimate=self.observer.d.copy() if self.observer.disturbance else None,
+            innovation=np.array(self.observer.last_innovation, dtype=float),
+        )
+        return info
