@@ -21,7 +21,7 @@ from flexarm_gym.task import (
     OBSERVATION_MODES,
     Task,
 )
-from flexarm_gym.validation import nonnegative_number, positive_number
+from flexarm_gym.validation import nonnegative_number, positive_number, relative_std_spec
 
 #: Torque limits of the motors (N m). Above what the paper's PD asks in the paper's four
 #: scenarios (about 11 N m on joint 1 after the 90 % fault of case 1, see the README).
@@ -681,33 +681,10 @@ def _quantization_spec(spec: dict[str, float] | None) -> np.ndarray | None:
 
 def _model_error_spec(spec: float | dict[str, float] | None) -> dict[str, float] | None:
     """Relative std per lumped constant (every name of MODEL_ERROR_PARAMETERS), or None."""
-    if spec is None:
-        return None
-    if isinstance(spec, dict):
-        unknown = set(spec) - set(MODEL_ERROR_PARAMETERS)
-        if unknown:
-            raise ValueError(
-                f"unknown model_error keys {sorted(unknown)}; known: "
-                f"{', '.join(MODEL_ERROR_PARAMETERS)}"
-            )
-        items = {name: spec.get(name, 0.0) for name in MODEL_ERROR_PARAMETERS}
-        label = "model_error[{!r}]"
-    elif isinstance(spec, bool) or not isinstance(spec, int | float | np.integer | np.floating):
-        raise ValueError(f"model_error must be None, a number or a dict, got {spec!r}")
-    else:
-        items = {name: spec for name in MODEL_ERROR_PARAMETERS}
-        label = "model_error"
-    out = {}
-    for name, value in items.items():
-        where = label.format(name)
-        std = nonnegative_number(where, value)
-        if std >= MAX_MODEL_ERROR:
-            raise ValueError(
-                f"{where} must be below 1/3 (a relative std; +-3 std must keep every factor "
-                f"1 + eps positive), got {value!r}"
-            )
-        out[name] = std
-    return out
+    return relative_std_spec(
+        "model_error", spec, MODEL_ERROR_PARAMETERS, MAX_MODEL_ERROR,
+        "a relative std; +-3 std must keep every factor 1 + eps positive",
+    )  # fmt: skip
 
 
 def _noise_spec(spec: dict[str, float] | None) -> np.ndarray | None:

@@ -74,6 +74,10 @@ forearm has modal components that ``G d`` cannot represent, so after the tip con
 the residual takes about 0.6 s to settle; (ii) the bandwidth amplifies sensor noise: with
 1e-3 rad white noise on the three outputs the fault-free joint-1 residual has a std of about
 6 N m (1 N m with ``disturbance_std=10``), against 0.04 N m for the plain filter's default.
+For noisy sensors the README's measured-output study uses ``disturbance_std=0.3`` with a
+residual gain Kr = 5: with 1e-3 rad noise and 5 % model error the fault-free joint-1 residual
+then peaks at about 0.05 N m, and the paper's cases still isolate (the plain filter is quieter
+but fires both joints on a single motor fault).
 
 **Why an EKF.** The CDC 2022 follow-up of the paper pairs the residual with a nonlinear state
 observer (the seed paper only announces it; its design is not reproduced here). We use an EKF

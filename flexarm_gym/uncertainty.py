@@ -27,8 +27,6 @@ friction, an observer's estimation error) are not in sigma: ``base`` covers them
 from __future__ import annotations
 
 import dataclasses
-import math
-import numbers
 from typing import Any
 
 import numpy as np
@@ -36,6 +34,7 @@ import numpy as np
 from flexarm_gym.engine import residual_update
 from flexarm_gym.kernels import pack_model
 from flexarm_gym.model import FlexarmModel
+from flexarm_gym.validation import relative_std_spec
 
 __all__ = ["UNCERTAIN_PARAMETERS", "ResidualUncertainty", "uncertainty_spec"]
 
@@ -58,26 +57,10 @@ def uncertainty_spec(value: Any) -> dict[str, float] | None:
     Raises:
         ValueError: For an unknown name, or a std that is not a number in [0, 1).
     """
-    if value is None:
-        return None
-    if isinstance(value, dict):
-        unknown = set(value) - set(UNCERTAIN_PARAMETERS)
-        if unknown:
-            raise ValueError(
-                f"unknown uncertainty keys {sorted(unknown)}; known: {list(UNCERTAIN_PARAMETERS)}"
-            )
-        items = [(name, value[name]) for name in UNCERTAIN_PARAMETERS if name in value]
-    else:
-        items = [(name, value) for name in UNCERTAIN_PARAMETERS]
-    out = {}
-    for name, std in items:
-        if isinstance(std, (bool, np.bool_)) or not isinstance(std, numbers.Real):
-            raise ValueError(f"uncertainty[{name!r}] must be a number in [0, 1), got {std!r}")
-        std = float(std)
-        if not math.isfinite(std) or not 0.0 <= std < 1.0:
-            raise ValueError(f"uncertainty[{name!r}] must be a number in [0, 1), got {std!r}")
-        if std > 0.0:
-            out[name] = std
+    stds = relative_std_spec(
+        "uncertainty", value, UNCERTAIN_PARAMETERS, 1.0, "a relative std of the model"
+    )
+    out = {name: std for name, std in (stds or {}).items() if std > 0.0}
     return out or None
 
 

@@ -6,6 +6,7 @@ a median over ``--repeats`` timed runs on one thread (numba compiles before timi
 * steps/s of Acrobot-v1 and of Flexarm-v0 without and with the ResidualMonitor (both made
   by ``gym.make``, default periods: 1 ms physics, 2 ms control), timed in turn, and the
   median of the per-repeat ratio;
+* steps/s of the monitor's costlier options: sigma(t), the observer, both with noise;
 * env-steps/s of the vector env (``gym.make_vec``) with the monitor at N = 1, 64, 1024, 8192;
 * wall time of the paper's four 30 s case studies (PD + monitor) and the real-time factor;
 * the fault-free residual floor at these settings (the paper's scenario, 30 s, PD).
@@ -88,6 +89,30 @@ def single_env_rates(steps: int, repeats: int) -> dict[str, float]:
     return result
 
 
+#: The monitor's costlier options, timed on their own (steps/s of the single env).
+MONITOR_VARIANTS = {
+    "uncertainty=0.05 (sigma(t), 11 more residuals)": {"uncertainty": 0.05},
+    'state_source="observer" (EKF at 1 kHz)': {"state_source": "observer"},
+    "the measured-output study (noise, observer, sigma(t))": {
+        "state_source": "observer",
+        "observer": {"disturbance_std": 0.3, "measurement_noise": (1e-3, 1e-3)},
+        "gain": 5.0,
+        "blanking": 1.0,
+        "uncertainty": 0.05,
+    },
+}
+
+
+def monitor_variant_rates(steps: int, repeats: int) -> dict[str, float]:
+    """Steps/s of Flexarm-v0 under each of :data:`MONITOR_VARIANTS` (fewer steps: slower)."""
+    noise = {"theta_c": 1e-3, "y_tip": 1e-3}
+    out = {}
+    for label, kwargs in MONITOR_VARIANTS.items():
+        env = ResidualMonitor(gym.make("Flexarm-v0", sensor_noise=noise), **kwargs)
+        out[label] = _median_rate(single_env_runner(env, steps), repeats)
+    return out
+
+
 def vector_env_rate(num_envs: int, steps: int, repeats: int) -> float:
     """Env-steps/s of the vector env with the monitor on, random scenarios."""
     envs = gym.make_vec("Flexarm-v0", num_envs=num_envs, scenario="random", monitor=True)
@@ -132,6 +157,9 @@ def main(argv: list[str] | None = None) -> dict:
         "threads": 1,
     }
     results["single"] = single_env_rates(args.steps, args.repeats)
+    results["monitor_variants"] = monitor_variant_rates(
+        max(200, args.steps // 10), max(1, args.repeats // 2)
+    )
     results["vector"] = {}
     for n in args.sizes:
         steps = max(20, min(2000, 400_000 // n))
@@ -163,6 +191,8 @@ def main(argv: list[str] | None = None) -> dict:
         f"{single['flexarm_v0_monitor_steps_per_s']:,.0f} steps/s |",
         f"| ratio (monitored Flexarm / Acrobot) | {single['ratio_monitor_to_acrobot']:.2f} |",
     ]
+    for label, rate in results["monitor_variants"].items():
+        lines.append(f"| Flexarm-v0 + ResidualMonitor({label}) | {rate:,.0f} steps/s |")
     for n, rate in results["vector"].items():
         lines.append(f"| vector env + monitor, N = {n} | {rate:,.0f} env-steps/s |")
     cs = results["case_studies"]

@@ -58,6 +58,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "scale": 3.0,
         "duration": 30.0,
         "margin": 1.25,
+        "paper_draws": 10,
     },
 }
 
@@ -73,6 +74,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--false-alarm-rate", type=float, default=0.01)
     p.add_argument("--margin", type=float, default=None, help="factor on the thresholds (1)")
     p.add_argument("--random", type=int, default=40, help="random faulty scenarios")
+    p.add_argument("--paper-draws", type=int, default=None, help="plants drawn per paper case (1)")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--noise", type=float, default=None, help="theta_c and y_tip noise std (rad)")
     p.add_argument("--rate-noise", type=float, default=None, help="theta_c rate noise (rad/s)")
@@ -90,7 +92,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     defaults = {
         "duration": 10.0, "margin": 1.0, "noise": 0.0, "rate_noise": 0.0,
         "state_source": "measured", "disturbance_std": None, "gain": 100.0, "blanking": 0.0,
-        "uncertainty": None, "scale": 3.0,
+        "uncertainty": None, "scale": 3.0, "paper_draws": 1,
     }  # fmt: skip
     preset = PRESETS.get(a.preset, {})
     for key, value in defaults.items():
@@ -129,8 +131,8 @@ def study_kwargs(a: argparse.Namespace) -> tuple[dict[str, Any], dict[str, Any]]
 def main(argv: list[str] | None = None) -> int:
     """Run the calibration and the evaluation; print a table, write the outputs."""
     a = parse_args(argv)
-    if a.episodes < 1 or a.random < 0 or a.workers < 1:
-        raise SystemExit("--episodes and --workers must be >= 1, --random >= 0")
+    if a.episodes < 1 or a.random < 0 or a.workers < 1 or a.paper_draws < 1:
+        raise SystemExit("--episodes, --workers and --paper-draws must be >= 1, --random >= 0")
     scale = a.scale if a.uncertainty is not None else 0.0
     a.out.mkdir(parents=True, exist_ok=True)
     t_start = time.time()
@@ -138,7 +140,9 @@ def main(argv: list[str] | None = None) -> int:
     env_kwargs, monitor_kwargs = study_kwargs(a)
     dist = ScenarioDistribution(duration=dur)
     randoms = [s for s in dist.sample_many(a.random, a.seed) if s.onset_time() is not None]
-    papers = [paper_case(k) for k in (1, 2, 3, 4)]
+    # Each paper case with a.paper_draws plants (episode i gets its own draw): cases 1-4, then
+    # again, so that episode 2 is case 3 on the first draw (the figure's).
+    papers = [paper_case(k) for _ in range(a.paper_draws) for k in (1, 2, 3, 4)]
 
     def traces(n: int | None, seed: int, duration: float, err: float, scenario: Any = None):
         return residual_traces(
@@ -170,6 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     results["constant_thresholds"] = {
         "thresholds": constant.tolist(),
         "fresh_fault_free": evaluate_traces(constant, fresh)[1],
+        "random": evaluate_traces(constant, rand_tr)[1],
         "paper_events": event_detections(constant, paper_tr),
     }
 
@@ -188,27 +193,28 @@ def main(argv: list[str] | None = None) -> int:
             f"{name:<18}{s['n_episodes']:>5}{s['false_alarm_rate']:>9.3f}{missed:>8}"
             f"{_fmt(s['median_delay']):>11}{_fmt(s['isolation_accuracy'], '.2f'):>10}"
         )
-    print("paper cases, every event (delay after its onset, on the joints it acts on):")
-    for row, events in zip(results["paper"]["episodes"], paper_events, strict=True):
-        ev = ", ".join(
-            f"{e['kind']} {e['index']} at {e['onset']:g} s: "
-            + (f"{e['delay'] * 1e3:.0f} ms" if e["detected"] else "missed")
-            for e in events
-        )
+    table = paper_event_table(papers, paper_events, results["paper"]["episodes"])
+    results["paper_event_table"] = table
+    print(
+        f"paper cases, {a.paper_draws} plant draw(s) each, every event (delay after its onset, "
+        "on the joints it acts on):"
+    )
+    for row in table:
         print(
-            f"  {row['name']}: {ev}; false_alarm={row['false_alarm']} "
-            f"fired={row['isolation']} expected={row['isolation_expected']}"
+            f"  {row['case']} {row['event']}: detected {row['detected']}/{row['n']}, delay "
+            f"median {_fmt(row['median_delay'])} s, max {_fmt(row['max_delay'])} s"
+            + (f"; first event isolated {row['isolated']}/{row['n']}" if "isolated" in row else "")
         )
     cfa = results["constant_thresholds"]["fresh_fault_free"]["false_alarm_rate"]
-    cmiss = [
-        f"{papers[i].name} {e['kind']} {e['index']}"
-        for i, events in enumerate(results["constant_thresholds"]["paper_events"])
-        for e in events
-        if not e["detected"]
-    ]
+    ctable = paper_event_table(papers, results["constant_thresholds"]["paper_events"])
+    results["constant_thresholds"]["paper_event_table"] = ctable
+    cmiss = [f"{r['case']} {r['event']} {r['n'] - r['detected']}/{r['n']}" for r in ctable
+             if r["detected"] < r["n"]]  # fmt: skip
+    crand = results["constant_thresholds"]["random"]
     print(
-        f"constant thresholds {constant.round(4).tolist()}: fresh FA {cfa:.3f}, paper events "
-        f"missed: {cmiss or 'none'}"
+        f"constant thresholds {constant.round(4).tolist()}: fresh FA {cfa:.3f}, random suite "
+        f"missed {crand['missed']}/{crand['n_faulty']}, paper events missed: "
+        f"{', '.join(cmiss) or 'none'}"
     )
 
     # ROC: the thresholds (constant, and state-dependent if calibrated) scaled together.
@@ -259,6 +265,34 @@ def main(argv: list[str] | None = None) -> int:
         f"in {time.time() - t_start:.0f} s"
     )
     return 0
+
+
+def paper_event_table(
+    papers: list[Any], events: list[list[dict[str, Any]]], rows: list[dict[str, Any]] | None = None
+) -> list[dict[str, Any]]:
+    """Per paper case and event: detections out of the draws, delays, first-event isolation."""
+    table: dict[tuple[str, int], dict[str, Any]] = {}
+    for i, (scenario, episode_events) in enumerate(zip(papers, events, strict=True)):
+        for j, e in enumerate(episode_events):
+            key = (scenario.name, j)
+            row = table.setdefault(
+                key,
+                {"case": scenario.name, "event": f"{e['kind']} {e['index']} at {e['onset']:g} s",
+                 "n": 0, "detected": 0, "delays": []},
+            )  # fmt: skip
+            row["n"] += 1
+            if e["detected"]:
+                row["detected"] += 1
+                row["delays"].append(e["delay"])
+            if j == 0 and rows is not None:
+                row["isolated"] = row.get("isolated", 0) + bool(rows[i]["isolation_correct"])
+    out = []
+    for row in table.values():
+        delays = row.pop("delays")
+        row["median_delay"] = float(np.median(delays)) if delays else None
+        row["max_delay"] = float(np.max(delays)) if delays else None
+        out.append(row)
+    return out
 
 
 def _plots(

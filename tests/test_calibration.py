@@ -171,3 +171,32 @@ def test_traces_with_the_observer_monitor_and_noise():
     assert np.all(np.isfinite(tr.residual[:, ~blanked])) and np.all(tr.uncertainty[:, ~blanked] > 0)
     with pytest.raises(ValueError, match="threshold"):
         residual_traces(1, 0, 1.0, 0.05, monitor_kwargs={"threshold": 0.1})
+
+
+def test_calibration_script_writes_its_outputs(tmp_path):
+    import json
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import calibrate_thresholds as script
+
+    args = ["--episodes", "3", "--random", "2", "--duration", "1.5", "--workers", "1",
+            "--uncertainty", "0.05", "--out", str(tmp_path)]  # fmt: skip
+    assert script.main(args) == 0
+    out = json.loads((tmp_path / "calibration.json").read_text())
+    assert out["scale"] == 3.0 and len(out["thresholds"]) == 2
+    events = out["results"]["paper_event_table"]
+    assert [row["case"] for row in events] == ["paper_case_1", "paper_case_2"] + [
+        "paper_case_3"
+    ] * 2 + ["paper_case_4"] * 2
+    # Full state at 5 % model error: cases 1 and 2 are found within 50 ms either way.
+    assert all(row["detected"] == 1 and row["max_delay"] < 0.05 for row in events[:2])
+    assert set(out["roc"]) == {"constant", "base + 3 sigma"}
+    assert (tmp_path / "roc.png").stat().st_size > 0
+    assert (tmp_path / "residual_vs_fault.png").stat().st_size > 0
+    # A preset fills only the flags not given.
+    a = script.parse_args(["--preset", "noisy-observer", "--gain", "7"])
+    assert a.gain == 7.0 and a.noise == 1e-3 and a.state_source == "observer"
+    with pytest.raises(SystemExit):
+        script.main(["--paper-draws", "0", "--out", str(tmp_path)])

@@ -38,6 +38,7 @@ from flexarm_gym.residual import (
 )
 from flexarm_gym.uncertainty import ResidualUncertainty, uncertainty_spec
 from flexarm_gym.validation import nonnegative_number, positive_number
+from wrappers._common import flexarm_base_and_model
 
 __all__ = ["DIAGNOSIS_LABELS", "ISOLATION_LABELS", "STATE_SOURCES", "ResidualMonitor"]
 
@@ -108,8 +109,11 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             2e-7 N m; after the tip contact of case 4 ends (27 s), which d cannot represent,
             the residual takes about 0.6 s to fall back under the threshold. The bandwidth
             that buys this amplifies sensor noise: with 1e-3 rad encoder/tip noise the
-            fault-free residual has a std of several N m (lower ``disturbance_std`` and
-            raise the threshold for noisy sensors).
+            fault-free residual has a std of several N m. For noisy sensors use a slow
+            disturbance state and a low gain, e.g. ``observer={"disturbance_std": 0.3,
+            "measurement_noise": (1e-3, 1e-3)}``, ``gain=5``, ``blanking=1``, with
+            calibrated thresholds (``scripts/calibrate_thresholds.py --preset
+            noisy-observer``, the README's measured-output study).
         observer: Arguments of FlexarmEKF (disturbance, disturbance_std, process_noise,
             measurement_noise, ...), with ``state_source="observer"``; default
             ``{"disturbance": True}``.
@@ -157,20 +161,7 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             uncertainty_scale=uncertainty_scale,
         )
         gym.Wrapper.__init__(self, env)
-        base = env.unwrapped
-        if not hasattr(base, "last_samples") or not hasattr(base, "sim_dt"):
-            raise ValueError(
-                "ResidualMonitor needs a Flexarm env exposing last_samples and sim_dt, "
-                f"got {type(base).__name__}"
-            )
-        self.model = base.model if model is None else model
-        if not isinstance(self.model, FlexarmModel):
-            raise ValueError(f"model must be a FlexarmModel, got {type(self.model).__name__}")
-        if self.model.nq != base.model.nq:
-            raise ValueError(
-                f"the monitor's model has {self.model.n_modes} modes, the env's "
-                f"{base.model.n_modes}"
-            )
+        base, self.model = flexarm_base_and_model(env, model, "ResidualMonitor", "monitor")
         self.gain = positive_number("gain", gain)
         #: The threshold as given (one number or two); :attr:`thresholds` per joint.
         self.threshold = threshold
@@ -240,10 +231,15 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
         # The thresholds applied to the current step's samples, (1, 2) for the kernel.
         self._applied = np.full((1, 2), np.inf)
         self._set_thresholds()
-        self._reported = (float(self._applied[0, 0]), float(self._applied[0, 1]), self._sigma)
+        self._reported = self._report()
         if self.envelope is not None:
             self.envelope.reset()
         self._started = False
+
+    def _report(self) -> tuple[float, float, float, float]:
+        """The thresholds applied to the last step's samples and their sigma, as floats."""
+        applied, sigma = self._applied[0], self._sigma
+        return float(applied[0]), float(applied[1]), float(sigma[0]), float(sigma[1])
 
     def _set_thresholds(self) -> None:
         """The thresholds for the next step: inf until armed, base + scale * sigma after."""
@@ -338,7 +334,7 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             self._p_work, self._beta_work, self._step_peak,
         )  # fmt: skip
         # What this step's info reports: the thresholds just applied and their sigma.
-        self._reported = (float(self._applied[0, 0]), float(self._applied[0, 1]), self._sigma)
+        self._reported = self._report()
         if arming:
             # Restart the residual (p(0) is this sample) and sigma from zero, and arm.
             self._armed = True
@@ -358,7 +354,7 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def _annotate(self, info: dict[str, Any], q_measured: np.ndarray) -> dict[str, Any]:
         r = self._R[0]
-        th0, th1, sigma = self._reported
+        th0, th1, sigma0, sigma1 = self._reported
         # Python scalars: this runs every step, and numpy costs microseconds on 2-vectors.
         e0, e1 = abs(float(r[0])) >= th0, abs(float(r[1])) >= th1
         exceeds = np.array([e0, e1])
@@ -367,6 +363,8 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
         else:
             diagnosis, estimate = "none", None
         first = float(self._first_detection[0])
+        peak = self._step_peak[0]
+        extra = np.array([th0, th1, sigma0, sigma1, peak[0], peak[1]])
         info.update(
             residual=r[:2].copy(),
             residual_full=r.copy(),
@@ -377,8 +375,9 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             joint_detection_times=self._joint_detection[0].copy(),
             diagnosis=diagnosis,
             contact_estimate=estimate,
-            threshold=np.array([th0, th1]),
-            residual_uncertainty=np.array(sigma, dtype=float),
-            residual_peak=self._step_peak[0].copy(),
+            # Three fresh 2-vectors from one allocation: this runs every step.
+            threshold=extra[0:2],
+            residual_uncertainty=extra[2:4],
+            residual_peak=extra[4:6],
         )
         return info

@@ -20,6 +20,7 @@ from gymnasium import spaces
 
 from flexarm_gym.model import FlexarmModel
 from flexarm_gym.observer import FlexarmEKF, estimate_step, start_at_rest
+from wrappers._common import flexarm_base_and_model
 
 __all__ = ["StateObserver"]
 
@@ -63,20 +64,7 @@ class StateObserver(gym.Wrapper, gym.utils.RecordConstructorArgs):
             self, model=model, observation=observation, **observer
         )
         gym.Wrapper.__init__(self, env)
-        base = env.unwrapped
-        if not hasattr(base, "last_samples") or not hasattr(base, "sim_dt"):
-            raise ValueError(
-                "StateObserver needs a Flexarm env exposing last_samples and sim_dt, "
-                f"got {type(base).__name__}"
-            )
-        self.model = base.model if model is None else model
-        if not isinstance(self.model, FlexarmModel):
-            raise ValueError(f"model must be a FlexarmModel, got {type(self.model).__name__}")
-        if self.model.nq != base.model.nq:
-            raise ValueError(
-                f"the observer's model has {self.model.n_modes} modes, the env's "
-                f"{base.model.n_modes}"
-            )
+        base, self.model = flexarm_base_and_model(env, model, "StateObserver", "observer")
         if observation not in OBSERVATION_OPTIONS:
             raise ValueError(
                 f"observation must be one of {OBSERVATION_OPTIONS}, got {observation!r}"
