@@ -184,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
         f"Kr {a.gain:g} 1/s, blanking {a.blanking:g} s, {a.episodes} calibration episodes of "
         f"{dur:g} s, target false-alarm rate {a.false_alarm_rate:g}, margin {a.margin:g}"
     )
-    print(f"thresholds ({kind}): r1 {thresholds[0]:.4f} N m, r2 {thresholds[1]:.4f} N m")
+    print(f"thresholds ({kind}): r1 {thresholds[0]:.4g} N m, r2 {thresholds[1]:.4g} N m")
     print(f"{'set':<18}{'n':>5}{'FA rate':>9}{'missed':>8}{'med delay':>11}{'isol acc':>10}")
     for name in ("calibration", "fresh_fault_free", "random", "paper"):
         s = results[name]["summary"]

@@ -231,15 +231,10 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
         # The thresholds applied to the current step's samples, (1, 2) for the kernel.
         self._applied = np.full((1, 2), np.inf)
         self._set_thresholds()
-        self._reported = self._report()
+        self._reported = self._pending
         if self.envelope is not None:
             self.envelope.reset()
         self._started = False
-
-    def _report(self) -> tuple[float, float, float, float]:
-        """The thresholds applied to the last step's samples and their sigma, as floats."""
-        applied, sigma = self._applied[0], self._sigma
-        return float(applied[0]), float(applied[1]), float(sigma[0]), float(sigma[1])
 
     def _set_thresholds(self) -> None:
         """The thresholds for the next step: inf until armed, base + scale * sigma after."""
@@ -247,6 +242,10 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             self._applied[0] = np.inf
         else:
             self._applied[0] = self.thresholds + self.uncertainty_scale * self._sigma
+        # What the info of the step they are applied to reports, as floats (computed here,
+        # when they change, not every step).
+        applied, sigma = self._applied[0], self._sigma
+        self._pending = (float(applied[0]), float(applied[1]), float(sigma[0]), float(sigma[1]))
 
     @property
     def _r(self) -> np.ndarray:
@@ -334,7 +333,7 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             self._p_work, self._beta_work, self._step_peak,
         )  # fmt: skip
         # What this step's info reports: the thresholds just applied and their sigma.
-        self._reported = self._report()
+        self._reported = self._pending
         if arming:
             # Restart the residual (p(0) is this sample) and sigma from zero, and arm.
             self._armed = True
