@@ -313,7 +313,10 @@ def calibrate_thresholds(
 
     With ``scale`` > 0 (and traces with ``uncertainty``) they are the constant part ``base_i``
     of the state-dependent thresholds ``base_i + scale * sigma_i(t)``: everything below is the
-    same with |r| replaced by the excess ``|r| - scale * sigma``.
+    same with |r| replaced by the excess ``|r| - scale * sigma``. If no calibration episode
+    reaches ``scale * sigma`` at all (the excess is negative throughout), sigma alone covers
+    the fault-free residual and the base comes out as the smallest positive float: then the
+    threshold is ``scale * sigma`` alone, which only a noise-free simulation can afford.
 
     An episode raises a false alarm when |r_1| or |r_2| reaches its threshold at some step.
     The rate ``alpha`` is split evenly between the joints (Bonferroni): each joint's threshold
@@ -354,7 +357,8 @@ def calibrate_thresholds(
     ordered = np.sort(maxima, axis=0)[::-1]  # descending
     level = ordered[min(allowed, n - 1)]
     # Just above the (allowed+1)-th largest maximum: exactly `allowed` episodes (or fewer with
-    # ties) reach it; the floor keeps a zero residual from giving a zero threshold.
+    # ties) reach it; the floor keeps a zero residual (or a negative excess) from giving a
+    # threshold of zero or below.
     base = np.maximum(np.nextafter(level * (1.0 + 1e-12), np.inf), np.finfo(float).tiny)
     return base * margin
 
