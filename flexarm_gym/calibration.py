@@ -34,6 +34,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from flexarm_gym.residual import joints_raised
 from flexarm_gym.scenario import Scenario
 
 __all__ = [
@@ -389,10 +390,8 @@ def expected_isolation(scenario: Scenario) -> tuple[bool, bool] | None:
     ev = _events(scenario)
     if not ev or (len(ev) > 1 and ev[1][0] == ev[0][0]):
         return None
-    _, kind, index = ev[0]
-    if kind == "fault":
-        return (index == 1, index == 2)
-    return (True, index == 2)
+    joints = joints_raised(*ev[0][1:])
+    return (1 in joints, 2 in joints)
 
 
 def evaluate_traces(
@@ -493,7 +492,7 @@ def event_detections(
         cross = np.nan_to_num(excess[i], nan=-np.inf) >= th
         rows = []
         for onset, kind, index in _events(scenario):
-            joints = [index - 1] if (kind == "fault" or index == 1) else [0, 1]
+            joints = [j - 1 for j in joints_raised(kind, index)]
             hits = np.flatnonzero((time >= onset - 1e-9) & cross[:, joints].any(axis=1))
             delay = float(time[hits[0]] - onset) if hits.size else None
             rows.append({"kind": kind, "index": index, "onset": onset,

@@ -81,6 +81,26 @@ def residual_update_reference(
     return out
 
 
+def joints_raised(kind: str, index: int) -> tuple[int, ...]:
+    """The joints (1-based) whose residuals the paper's rule says an event raises.
+
+    A motor-j fault raises r_j only; a contact on link 1 raises r_1; a contact on link 2
+    (the forearm) raises r_1 and r_2.
+
+    Args:
+        kind: ``"fault"`` or ``"contact"``.
+        index: The faulty joint, or the link in contact (1 or 2).
+
+    Raises:
+        ValueError: For another kind or index.
+    """
+    if index not in (1, 2) or kind not in ("fault", "contact"):
+        raise ValueError(f"no event {kind!r} on {index!r}: kind is fault or contact, index 1 or 2")
+    if kind == "fault" or index == 1:
+        return (index,)
+    return (1, 2)
+
+
 def joint_thresholds(value: Any) -> np.ndarray:
     """Per-joint thresholds (2,) from one number for both joints or two (N m), all > 0.
 

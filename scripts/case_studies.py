@@ -45,6 +45,7 @@ from matplotlib.figure import Figure
 
 import flexarm_gym  # noqa: F401  (registers Flexarm-v0)
 from agents.pd import PDController
+from flexarm_gym.residual import joints_raised
 from flexarm_gym.scenario import paper_case
 from wrappers.residual_monitor import ResidualMonitor
 
@@ -194,7 +195,7 @@ def case_events(number: int, end_time: float = math.inf) -> list[dict[str, Any]]
                     "joint": f.joint,
                     "start": f.start,
                     "end": f.end,
-                    "joints": [f.joint],
+                    "joints": list(joints_raised("fault", f.joint)),
                 }
             )
     for c in scenario.contacts:
@@ -207,7 +208,7 @@ def case_events(number: int, end_time: float = math.inf) -> list[dict[str, Any]]
                     "start": c.start,
                     "end": c.end,
                     "force": [float(x) for x in c.force],
-                    "joints": [1] if c.link == 1 else [1, 2],
+                    "joints": list(joints_raised("contact", c.link)),
                 }
             )
     events.sort(key=lambda e: e["start"])

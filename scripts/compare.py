@@ -81,6 +81,7 @@ import flexarm_gym  # noqa: F401  (registers Flexarm-v0)
 from agents.learned import load_config, load_policy, make_policy_env, shipped_policies
 from agents.pd import PDController, ResidualCompensatingPD
 from agents.residual_policy import PDResidualAction
+from flexarm_gym.residual import ISOLATION_BY_CODE, joints_raised
 from flexarm_gym.scenario import Scenario, ScenarioDistribution, paper_case
 from wrappers.residual_monitor import ResidualMonitor
 
@@ -98,9 +99,6 @@ PLOT_SCENARIO = "paper_case_1"
 
 #: Sampling period of the plotted series (s).
 PLOT_PERIOD = 0.01
-
-#: Expected isolation label indexed by ``raises_r1 + 2 raises_r2``.
-_LABEL_BY_CODE = ("none", "joint_1", "joint_2", "joints_1_2")
 
 #: Keys of every row of results.json, in order.
 ROW_KEYS = (
@@ -189,9 +187,13 @@ def expected_isolation(fault_active: Sequence[bool], contact_active: Sequence[bo
         ``"none"``, ``"joint_1"``, ``"joint_2"`` or ``"joints_1_2"``: a motor-j fault raises
         r_j, a link-1 contact r_1, a link-2 contact r_1 and r_2.
     """
-    r1 = bool(fault_active[0]) or bool(contact_active[0]) or bool(contact_active[1])
-    r2 = bool(fault_active[1]) or bool(contact_active[1])
-    return _LABEL_BY_CODE[int(r1) + 2 * int(r2)]
+    raised: set[int] = set()  # called every control step: plain Python, no arrays
+    for index in (1, 2):
+        if fault_active[index - 1]:
+            raised.update(joints_raised("fault", index))
+        if contact_active[index - 1]:
+            raised.update(joints_raised("contact", index))
+    return str(ISOLATION_BY_CODE[int(1 in raised) + 2 * int(2 in raised)])
 
 
 # --------------------------------------------------------------------------------------------

@@ -200,3 +200,13 @@ def test_calibration_script_writes_its_outputs(tmp_path):
     assert a.gain == 7.0 and a.noise == 1e-3 and a.state_source == "observer"
     with pytest.raises(SystemExit):
         script.main(["--paper-draws", "0", "--out", str(tmp_path)])
+
+
+def test_joints_raised_is_the_papers_rule():
+    from flexarm_gym.residual import joints_raised
+
+    assert joints_raised("fault", 1) == (1,) and joints_raised("fault", 2) == (2,)
+    assert joints_raised("contact", 1) == (1,) and joints_raised("contact", 2) == (1, 2)
+    for bad in (("fault", 3), ("collision", 1)):
+        with pytest.raises(ValueError, match="kind is fault or contact"):
+            joints_raised(*bad)
