@@ -175,11 +175,10 @@ def test_traces_with_the_observer_monitor_and_noise():
 
 def test_calibration_script_writes_its_outputs(tmp_path):
     import json
-    import sys
-    from pathlib import Path
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-    import calibrate_thresholds as script
+    from helpers import load_script
+
+    script = load_script("calibrate_thresholds")
 
     args = ["--episodes", "3", "--random", "2", "--duration", "1.5", "--workers", "1",
             "--uncertainty", "0.05", "--out", str(tmp_path)]  # fmt: skip

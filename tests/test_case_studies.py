@@ -2,27 +2,14 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import load_script
 
-_SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "case_studies.py"
-
-
-def _load():
-    spec = importlib.util.spec_from_file_location("case_studies", _SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault("case_studies", module)
-    spec.loader.exec_module(module)
-    return module
-
-
-cs = _load()
+cs = load_script("case_studies")
 
 
 @pytest.fixture(scope="module")

@@ -2,27 +2,14 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
-from pathlib import Path
 
 import pytest
+from helpers import load_script
 
 from flexarm_gym.scenario import Scenario
 
-_SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "compare.py"
-
-
-def _load():
-    spec = importlib.util.spec_from_file_location("compare", _SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault("compare", module)
-    spec.loader.exec_module(module)
-    return module
-
-
-cmp = _load()
+cmp = load_script("compare")
 
 _TYPES = {
     "policy": str,

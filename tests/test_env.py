@@ -7,6 +7,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
+from helpers import ENV_INFO_KEYS
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import flexarm_gym
@@ -105,21 +106,7 @@ def test_pickle_round_trip_mid_episode():
 def test_info_contents_and_fresh_arrays():
     env = FlexarmEnv(scenario="paper_case_1")
     obs, info0 = env.reset(seed=0)
-    keys = {
-        "time",
-        "q",
-        "qd",
-        "theta_c",
-        "theta_c_ref",
-        "y_tip",
-        "u_commanded",
-        "u_delivered",
-        "tau_ext",
-        "fault_active",
-        "contact_active",
-        "reward_tracking",
-        "reward_effort",
-    }
+    keys = set(ENV_INFO_KEYS)
     assert keys <= set(info0)
     obs, _, _, _, info1 = env.step(np.array([0.1, -0.1], np.float32))
     for key in keys:

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 import torch
 from gymnasium.vector import AutoresetMode
+from helpers import ENV_INFO_KEYS
 from stable_baselines3 import PPO, SAC
 
 import flexarm_gym
@@ -19,19 +20,7 @@ from wrappers import ResidualMonitor
 
 SHORT = ScenarioDistribution(duration=0.12, earliest_onset=0.0, contact_duration_range=(0.02, 0.08))
 KEYS = [
-    "time",
-    "q",
-    "qd",
-    "theta_c",
-    "theta_c_ref",
-    "y_tip",
-    "u_commanded",
-    "u_delivered",
-    "tau_ext",
-    "fault_active",
-    "contact_active",
-    "reward_tracking",
-    "reward_effort",
+    *ENV_INFO_KEYS,
     "residual",
     "residual_full",
     "detected",
