@@ -210,6 +210,11 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             None if stds is None else ResidualUncertainty(self.model, stds, self.gain, self._dt)
         )
         self._work_shape: tuple[int, ...] = ()
+        # Scratch of the dry run that gives sigma at a step's end (no detection there).
+        self._probe = np.zeros((1, self.model.nq))
+        self._probe_detection = np.full((1, 2), np.nan)
+        self._probe_first = np.full(1, np.nan)
+        self._never = np.full((1, 2), np.inf)
         self._n_substeps = np.zeros(1, dtype=np.int64)
         self._first_substep = np.zeros(1, dtype=np.int64)
         self._reset_state()
@@ -223,10 +228,6 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._first_detection = np.full(1, np.nan)
         self._step_peak = np.zeros((1, 2))
         self._sigma = np.zeros(2)
-        self._probe = np.zeros((1, self.model.nq))
-        self._probe_detection = np.full((1, 2), np.nan)
-        self._probe_first = np.full(1, np.nan)
-        self._never = np.full((1, 2), np.inf)
         self._armed = self.blanking == 0.0
         # The thresholds applied to the current step's samples, (1, 2) for the kernel.
         self._applied = np.full((1, 2), np.inf)
