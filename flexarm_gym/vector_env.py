@@ -65,7 +65,14 @@ class FlexarmVectorEnv(VectorEnv):
 
     Seeding: ``reset(seed=s)`` seeds env i with ``s + i`` (a list seeds each env), exactly as
     N single envs reset with those seeds; autoresets continue each env's generator.
-    Infos are dicts of arrays with ``_key`` masks (all True), as gymnasium's vector envs give.
+    :attr:`np_random_seed` and :attr:`np_random` are the per-env tuples SyncVectorEnv gives.
+
+    Infos are what gymnasium's ``SyncVectorEnv`` over N single envs gives (the tests compare
+    the two step for step): dicts of arrays with ``_key`` masks, all True for the keys every
+    env reports; in SAME_STEP mode ``final_obs`` and ``final_info`` hold the finished envs'
+    entries only (``final_info`` built by gymnasium's own ``_add_info``: zeros or None where
+    an env did not finish, masks True for the finished ones). No array is changed after it
+    was returned.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
@@ -162,7 +169,15 @@ class FlexarmVectorEnv(VectorEnv):
         self._beta_work = np.zeros((n * (p.action_repeat + 1), nq))
         self._step_peak = np.zeros((n, 2))
         self._needs_reset = np.zeros(n, dtype=np.bool_)
-        self._rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(n)]
+        # Each env's generator and the seed it came from, as a single env keeps them.
+        self._rngs: list[np.random.Generator] = []
+        self._seeds: list[int | None] = []
+        for _ in range(n):
+            rng, seed = seeding.np_random(None)
+            self._rngs.append(rng)
+            self._seeds.append(seed)
+        # Reset-only info entries of envs reset since the last returned info, (env, dict).
+        self._reset_extras: list[tuple[int, dict[str, Any]]] = []
         self.scenarios: list[Scenario] = [Scenario() for _ in range(n)]
         self._scenario_names = np.array([""] * n, dtype=object)
         self._outputs = np.zeros((n, 5))
@@ -234,7 +249,7 @@ class FlexarmVectorEnv(VectorEnv):
         sources = self._sources if source is None else [source] * n
         for i, s in enumerate(seeds):
             if s is not None:
-                self._rngs[i], _ = seeding.np_random(s)
+                self._rngs[i], self._seeds[i] = seeding.np_random(s)
         self._reset_envs(np.ones(n, dtype=bool), sources, initial)
         self._needs_reset[:] = False
         obs, _ = self._observe(np.zeros((n, 2)))
@@ -245,7 +260,24 @@ class FlexarmVectorEnv(VectorEnv):
             info["u_correction"] = np.zeros((n, 2))
             info["inner_steps"] = np.zeros(n, dtype=np.int64)
             info["_u_correction"] = info["_inner_steps"] = np.ones(n, dtype=bool)
+        self._add_reset_infos(info)
         return obs, info
+
+    @property
+    def np_random_seed(self) -> tuple[int | None, ...]:
+        """The seed of each env's generator, as gymnasium's SyncVectorEnv reports them."""
+        return tuple(self._seeds)
+
+    @property
+    def np_random(self) -> tuple[np.random.Generator, ...]:
+        """Each env's generator (scenario draws, initial states, noise), as SyncVectorEnv."""
+        return tuple(self._rngs)
+
+    def _add_reset_infos(self, info: dict[str, Any]) -> None:
+        """Add the reset-only entries of the envs reset since the last info, masked to them."""
+        for i, extra in self._reset_extras:
+            self._add_info(info, extra, i)
+        self._reset_extras = []
 
     def _reset_envs(
         self, mask: np.ndarray, sources: list[Any] | None = None, initial: np.ndarray | None = None
@@ -306,6 +338,8 @@ class FlexarmVectorEnv(VectorEnv):
         else:
             if resetting.any():
                 rows = np.flatnonzero(resetting)
+                # A fresh array: the previous step returned self._obs, which must not change.
+                self._obs = self._obs.copy()
                 self._obs[rows] = self._observe(np.zeros((len(rows), 2)), rows)[0]
             obs, rewards, tracking, effort, terminated, truncated = self._inner_loop(a, stepping)
         self._steps[stepping] += 1
@@ -323,29 +357,34 @@ class FlexarmVectorEnv(VectorEnv):
             self._needs_reset = done
         elif done.any():
             # SAME_STEP: the finished envs start over now; what they ended with goes into
-            # final_obs and final_info, and obs and infos carry their first step.
-            final_obs = np.empty(n, dtype=object)
-            for i in np.flatnonzero(done):
-                final_obs[i] = obs[i]
-            final_info = infos
-            self._reset_envs(done)
+            # final_obs and final_info, and obs and infos carry their first step. final_info
+            # is built as gymnasium's SyncVectorEnv builds it from the finished envs' own
+            # infos: their entries only, masks True for them alone.
             rows = np.flatnonzero(done)
+            final: dict[str, Any] = {}
+            for i in rows:
+                final = self._add_info(
+                    final, {"final_obs": obs[i].copy(), "final_info": _env_info(infos, i)}, i
+                )
+            for key, value in infos.items():
+                if isinstance(value, np.ndarray) and value.dtype == object:
+                    # Kept whole (a dict entry such as contact_estimate is not split into
+                    # a nested info), where _add_info would stumble on None-or-dict values.
+                    entries = np.full(n, None, dtype=object)
+                    entries[rows] = value[rows]
+                    final["final_info"][key] = entries
+                    final["final_info"]["_" + key] = done.copy()
+            self._reset_envs(done)
             obs = obs.copy()
             obs[rows] = self._observe(np.zeros((len(rows), 2)), rows)[0]
             self._obs = obs.copy()
             fresh = self._infos(np.zeros(n), np.zeros(n))
-            infos = {}
-            for key, value in final_info.items():
-                if key.startswith("_"):
-                    infos[key] = value
-                    continue
-                merged = np.array(value, copy=True)
-                # Keys of the two-rate loop have no reset value: a new episode starts at 0.
-                merged[rows] = fresh[key][rows] if key in fresh else 0
-                infos[key] = merged
-            infos.update(
-                final_obs=final_obs, _final_obs=done, final_info=final_info, _final_info=done
-            )
+            for key, value in list(infos.items()):
+                if not key.startswith("_"):
+                    # Keys of the two-rate loop have no reset value: a new episode starts at 0.
+                    value[rows] = fresh[key][rows] if key in fresh else 0
+            infos.update(final)
+        self._add_reset_infos(infos)
         return obs, rewards, terminated, truncated, infos
 
     def _control_step(
@@ -505,6 +544,25 @@ class FlexarmVectorEnv(VectorEnv):
         for key in list(info):
             info["_" + key] = mask
         return info
+
+
+def _env_info(infos: dict[str, Any], i: int) -> dict[str, Any]:
+    """Env ``i``'s entries of batched infos, with the Python types a single env gives.
+
+    Object-array entries (strings, None-or-dict) are left out: the caller keeps them whole.
+    """
+    out = {}
+    for key, value in infos.items():
+        if key.startswith("_") or not infos.get("_" + key, np.ones(1, bool))[i]:
+            continue
+        if isinstance(value, np.ndarray) and value.dtype == object:
+            continue  # added whole by the caller
+        if isinstance(value, dict):
+            out[key] = _env_info(value, i)
+            continue
+        entry = value[i]
+        out[key] = entry.item() if isinstance(entry, np.generic) else entry
+    return out
 
 
 def _inner_pd_settings(spec: dict[str, Any] | None) -> dict[str, Any] | None:

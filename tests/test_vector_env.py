@@ -277,3 +277,148 @@ def test_batched_two_rate_loop_matches_the_single_wrapper(mode):
     assert ends >= n
     with pytest.raises(ValueError, match="inner_steps"):
         FlexarmVectorEnv(num_envs=2, inner_pd={"inner_steps": 0})
+
+
+# ---------------------------------------------------------------- gymnasium's vector contracts
+#
+# Adapted from Gymnasium's own vector tests (tests/vector/test_vector_env.py and
+# test_autoreset.py): the native vector env must give what gymnasium's SyncVectorEnv over
+# single Flexarm envs gives, array for array, and never change what it has returned.
+
+
+def assert_same_tree(native, sync, where="info"):
+    """Two step results equal: same keys, masks, dtypes kinds and values (numbers to 1e-9)."""
+    if isinstance(sync, dict):
+        assert isinstance(native, dict), where
+        assert sorted(native) == sorted(sync), where
+        for key in sync:
+            assert_same_tree(native[key], sync[key], f"{where}[{key!r}]")
+        return
+    if isinstance(sync, np.ndarray) and sync.dtype == object:
+        assert isinstance(native, np.ndarray) and native.dtype == object, where
+        assert native.shape == sync.shape, where
+        for i, (a, b) in enumerate(zip(native, sync, strict=True)):
+            assert_same_tree(a, b, f"{where}[{i}]")
+        return
+    if sync is None or isinstance(sync, str):
+        assert native == sync, where
+        return
+    native, sync = np.asarray(native), np.asarray(sync)
+    assert native.shape == sync.shape, where
+    assert native.dtype == sync.dtype, (where, native.dtype, sync.dtype)
+    if sync.dtype.kind in "fc":
+        np.testing.assert_allclose(native, sync, rtol=1e-9, atol=1e-12, err_msg=where)
+    else:
+        np.testing.assert_array_equal(native, sync, err_msg=where)
+
+
+class ReturnedArrays:
+    """Every array a vector env returned, with a copy taken when it was returned."""
+
+    def __init__(self):
+        self.kept = []
+
+    def keep(self, result, where):
+        if isinstance(result, dict):
+            for key, value in result.items():
+                self.keep(value, f"{where}[{key!r}]")
+        elif isinstance(result, tuple | list):
+            for k, value in enumerate(result):
+                self.keep(value, f"{where}[{k}]")
+        elif isinstance(result, np.ndarray):
+            self.kept.append((result, result.copy(), where))
+            if result.dtype == object:
+                for k, value in enumerate(result):
+                    self.keep(value, f"{where}[{k}]")
+
+    def assert_unchanged(self):
+        for array, copy, where in self.kept:
+            if array.dtype == object:
+                assert all(a is b for a, b in zip(array, copy, strict=True)), where
+            else:
+                np.testing.assert_array_equal(array, copy, err_msg=f"{where} changed")
+
+
+def step_against_sync(native, sync, steps, seed, action_scale=0.5, rng_seed=0):
+    """Step the native and the sync vector env alike; compare and keep all they return."""
+    kept = ReturnedArrays()
+    result_native, result_sync = native.reset(seed=seed), sync.reset(seed=seed)
+    for a, b in zip(result_native, result_sync, strict=True):
+        assert_same_tree(a, b, "reset")
+    kept.keep(result_native, "reset")
+    rng = np.random.default_rng(rng_seed)
+    ends = 0
+    for k in range(steps):
+        actions = rng.uniform(-action_scale, action_scale, (native.num_envs, 2))
+        actions = actions.astype(np.float32)
+        result_native, result_sync = native.step(actions), sync.step(actions)
+        for a, b in zip(result_native, result_sync, strict=True):
+            assert_same_tree(a, b, f"step {k}")
+        kept.keep(result_native, f"step {k}")
+        ends += int(np.sum(result_native[2] | result_native[3]))
+    kept.assert_unchanged()
+    assert native.np_random_seed == sync.np_random_seed
+    return ends
+
+
+def native_and_sync(n, mode, **kwargs):
+    native = gym.make_vec("Flexarm-v0", num_envs=n, autoreset_mode=mode, **kwargs)
+    sync = gym.make_vec(
+        "Flexarm-v0", num_envs=n, vectorization_mode="sync",
+        vector_kwargs={"autoreset_mode": mode}, **kwargs,
+    )  # fmt: skip
+    assert isinstance(native, FlexarmVectorEnv)
+    return native, sync
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"scenario": SHORT, "duration": 0.1, "max_tracking_error": 0.02},
+        {
+            "scenario": SHORT,
+            "duration": 0.105,
+            "action_repeat": 3,
+            "observation_mode": "outputs",
+            "sensor_noise": {"theta_c": 1e-3, "theta_c_rate": 1e-2, "y_tip": 1e-3},
+            "initial_state_noise": 0.01,
+        },
+    ],
+)
+def test_native_vector_env_matches_gymnasium_sync_vector_env(mode, kwargs):
+    native, sync = native_and_sync(4, mode, **kwargs)
+    assert native.single_observation_space == sync.single_observation_space
+    assert native.single_action_space == sync.single_action_space
+    assert native.metadata["autoreset_mode"] == sync.metadata["autoreset_mode"] == mode
+    ends = step_against_sync(native, sync, steps=70, seed=7)
+    assert ends >= 4  # the comparison crossed episode boundaries (final_info, masks)
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_two_rate_loop_never_changes_a_returned_array(mode):
+    # The inner PD loop autoresets as the plain env: the arrays of a step stay as returned.
+    vec = FlexarmVectorEnv(
+        num_envs=3, scenario=SHORT, duration=0.06, max_tracking_error=0.1,
+        autoreset_mode=mode, inner_pd={"inner_steps": 4},
+    )  # fmt: skip
+    kept = ReturnedArrays()
+    kept.keep(vec.reset(seed=2), "reset")
+    rng = np.random.default_rng(3)
+    ends = 0
+    for k in range(40):
+        result = vec.step(rng.uniform(-0.5, 0.5, (3, 2)))
+        kept.keep(result, f"step {k}")
+        ends += int(np.sum(result[2] | result[3]))
+    assert ends >= 3
+    kept.assert_unchanged()
+
+
+def test_seeds_are_reported_as_gymnasium_vector_envs_report_them():
+    native, sync = native_and_sync(3, AutoresetMode.NEXT_STEP)
+    native.reset(seed=5)
+    sync.reset(seed=5)
+    assert native.np_random_seed == sync.np_random_seed == (5, 6, 7)
+    native.reset(seed=[1, None, 3])
+    assert native.np_random_seed == (1, 6, 3)  # an unseeded env keeps its generator
+    assert len(native.np_random) == 3
