@@ -16,11 +16,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numba as nb
 import numpy as np
 
-from flexarm_gym.kernels import _integrate, _momentum_rows
+from flexarm_gym.kernels import KernelModel, _integrate, _momentum_rows, pack_model
+from flexarm_gym.measurement import sensor_map
 from flexarm_gym.model import FlexarmModel
 from flexarm_gym.scenario import CONTACT_PROFILES, FAULT_KINDS, Scenario
 
@@ -136,6 +138,188 @@ class ScenarioSlots:
         )
 
 
+#: Bounds whose crossing ends an episode as terminated (the state has diverged).
+MAX_JOINT_RATE = 50.0  # rad/s, |theta_dot_i|
+MAX_TIP_DEFLECTION = 1.0  # |y_tip| (rad): far outside the small-deflection model's validity
+MAX_JOINT_ANGLE = 100.0  # rad, |theta_i|: the arm has spun away
+
+
+@dataclass(frozen=True)
+class EngineModel:
+    """The constants of the simulation of N envs: the model half of a model/data pair.
+
+    Everything :func:`advance` needs that is not per-env state: the plant constants (as
+    :func:`~flexarm_gym.kernels.pack_model` packs them, stacked along a leading plant axis
+    P), the tip and sensor maps of each plant, the torque limit, the state bounds and the
+    time step. P is 1 when every env simulates the same plant (the nominal model, or the
+    single env's plant of the episode) and N when each env has its own (the vector env with
+    ``model_error``); :meth:`set_plant` writes one plant's rows (at a reset), the arrays are
+    never replaced.
+
+    Attributes:
+        scalars, h, stiffness, damping, phi0p, N: The kernel constants, (P, ...) each.
+        tip_output: y_tip = tip_output . delta, (P, n).
+        sensor_maps: Rows theta_c1, theta_c2, y_tip of the output map on q, (P, 3, nq).
+        torque_limit: Motor torque limits (2,) (N m).
+        bounds: max |theta_dot|, max |theta|, max |y_tip| (3,): beyond, the env terminates.
+        sim_dt: The substep (s).
+        max_substeps: Substeps of an episode (duration / sim_dt).
+    """
+
+    scalars: np.ndarray
+    h: np.ndarray
+    stiffness: np.ndarray
+    damping: np.ndarray
+    phi0p: np.ndarray
+    N: np.ndarray
+    tip_output: np.ndarray
+    sensor_maps: np.ndarray
+    torque_limit: np.ndarray
+    bounds: np.ndarray
+    sim_dt: float
+    max_substeps: int
+
+    @classmethod
+    def build(
+        cls,
+        plant: FlexarmModel,
+        n_plants: int,
+        torque_limit: np.ndarray,
+        sim_dt: float,
+        max_substeps: int,
+    ) -> EngineModel:
+        """``n_plants`` copies of ``plant`` (1: shared by every env, or one per env)."""
+        km = pack_model(plant)
+        n, nq = plant.n_modes, plant.nq
+
+        def stacked(shape: tuple[int, ...]) -> np.ndarray:
+            return np.zeros((n_plants, *shape))
+
+        model = cls(
+            scalars=stacked((7,)),
+            h=stacked((n,)),
+            stiffness=stacked((n,)),
+            damping=stacked((n,)),
+            phi0p=stacked((n,)),
+            N=stacked((n, n)),
+            tip_output=stacked((n,)),
+            sensor_maps=stacked((3, nq)),
+            torque_limit=np.array(torque_limit, dtype=float),
+            bounds=np.array([MAX_JOINT_RATE, MAX_JOINT_ANGLE, MAX_TIP_DEFLECTION]),
+            sim_dt=float(sim_dt),
+            max_substeps=int(max_substeps),
+        )
+        for index in range(n_plants):
+            model._write(index, km, plant)
+        return model
+
+    @property
+    def n_plants(self) -> int:
+        """P: 1 (one plant for every env) or the number of envs."""
+        return self.scalars.shape[0]
+
+    def set_plant(self, index: int, plant: FlexarmModel) -> None:
+        """Make ``plant`` the plant of row ``index`` (an env, or 0 when shared)."""
+        self._write(index, pack_model(plant), plant)
+
+    def _write(self, index: int, km: KernelModel, plant: FlexarmModel) -> None:
+        for name, value in zip(
+            ("scalars", "h", "stiffness", "damping", "phi0p", "N"), km.args, strict=True
+        ):
+            getattr(self, name)[index] = value
+        self.tip_output[index] = np.array(plant.phil) / plant.l2 - np.array(plant.phi0p)
+        self.sensor_maps[index] = sensor_map(plant)
+
+    @property
+    def kernel_args(self) -> tuple[Any, ...]:
+        """The leading arguments of :func:`advance`, in its order."""
+        return (
+            self.scalars, self.h, self.stiffness, self.damping, self.phi0p, self.N,
+            self.tip_output, self.torque_limit, self.bounds, self.sim_dt,
+        )  # fmt: skip
+
+
+class EngineData:
+    """The per-env state of N simulated envs: the data half of a model/data pair.
+
+    Args:
+        n_envs: N.
+        n_modes: Assumed modes n of the plant.
+        max_repeat: Most substeps one call of :func:`step` advances (sizes the samples).
+
+    Attributes:
+        Q, V: Generalized coordinates and velocities (N, nq).
+        substeps: Substeps done in the episode (N,) int64 (the time is substeps * sim_dt).
+        u_commanded: Commanded torque held over the next step (N, 2) (N m).
+        slots: The envs' scenarios (:class:`ScenarioSlots`).
+        samples_q, samples_qd: Sensor samples of the last step (N, max_repeat + 1, nq),
+            sample 0 the state before the step (buffers, overwritten by the next step).
+        n_done: Substeps done by the last step (N,).
+        u_delivered, fault_active, contact_active, tau_ext: Ground truth of the last
+            substep: delivered torque (N, 2), active faults (N, 2) and contacts (N, 2) bool,
+            contact generalized force (N, nq).
+        terminated: Whether the last step crossed a state bound (N,) bool.
+    """
+
+    def __init__(self, n_envs: int, n_modes: int, max_repeat: int) -> None:
+        nq = 2 + n_modes
+        self.Q = np.zeros((n_envs, nq))
+        self.V = np.zeros((n_envs, nq))
+        self.substeps = np.zeros(n_envs, dtype=np.int64)
+        self.u_commanded = np.zeros((n_envs, 2))
+        self.slots = ScenarioSlots.empty(n_envs, n_modes, 0, 0)
+        self.samples_q = np.zeros((n_envs, max_repeat + 1, nq))
+        self.samples_qd = np.zeros((n_envs, max_repeat + 1, nq))
+        self.n_done = np.zeros(n_envs, dtype=np.int64)
+        self.u_delivered = np.zeros((n_envs, 2))
+        self.fault_active = np.zeros((n_envs, 2), dtype=np.bool_)
+        self.contact_active = np.zeros((n_envs, 2), dtype=np.bool_)
+        self.tau_ext = np.zeros((n_envs, nq))
+        self.terminated = np.zeros(n_envs, dtype=np.bool_)
+        # Scratch of advance: held torques, contact forces, the state of masked envs.
+        self._U = np.zeros((n_envs, 2))
+        self._force = np.zeros((n_envs, 0, 2))
+        self._saved = np.zeros((n_envs, 2, nq))
+        self._args = self._kernel_args()
+
+    @property
+    def n_envs(self) -> int:
+        """N."""
+        return self.Q.shape[0]
+
+    def write_scenario(self, index: int, scenario: Scenario, plant: FlexarmModel) -> None:
+        """Compile ``scenario`` into env ``index``'s slots (contacts on ``plant``'s modes)."""
+        self.slots.write(index, scenario, plant)
+        if self._force.shape[1] != self.slots.contact_int.shape[1]:
+            self._force = np.zeros((self.n_envs, self.slots.contact_int.shape[1], 2))
+        self._args = self._kernel_args()
+
+    def start(self, mask: np.ndarray) -> None:
+        """Zero the clock, the torques and the contact force of the envs of ``mask``."""
+        self.substeps[mask] = 0
+        self.u_commanded[mask] = 0.0
+        self.u_delivered[mask] = 0.0
+        self.tau_ext[mask] = 0.0
+
+    def _kernel_args(self) -> tuple[np.ndarray, ...]:
+        """The per-env arguments of :func:`advance`, in its order (the arrays, not copies)."""
+        return (
+            self.substeps, self.Q, self.V, self.u_commanded, *self.slots.arrays(),
+            self.samples_q, self.samples_qd, self.n_done, self.u_delivered, self.fault_active,
+            self.contact_active, self.tau_ext, self.terminated, self._U, self._force,
+            self._saved,
+        )  # fmt: skip
+
+
+def step(model: EngineModel, data: EngineData, active: np.ndarray, repeat: int) -> None:
+    """Advance the envs of ``active`` by up to ``repeat`` substeps under ``data.u_commanded``.
+
+    The one call of the compiled :func:`advance`, for both envs. Writes ``data``'s state,
+    samples (rows 0 .. n_done of each active env) and ground truth.
+    """
+    advance(*model.kernel_args, *data._args, repeat, active)
+
+
 @nb.njit(cache=True, inline="always")
 def _intermittent_on(t, start, period, duty):
     if duty >= 1.0:
@@ -147,13 +331,17 @@ def _intermittent_on(t, start, period, duty):
 
 @nb.njit(cache=True)
 def advance(
-    scalars, h, stiffness, damping, phi0p, N, tip_output, limit, bounds, dt, repeat,
-    active, substep, Q, V, u_commanded,
+    scalars, h, stiffness, damping, phi0p, N, tip_output, limit, bounds, dt,
+    substep, Q, V, u_commanded,
     fault_int, fault_float, latch, contact_int, contact_float, contact_phi,
     samples_q, samples_qd, n_substeps, u_delivered, fault_active, contact_active, tau_ext,
-    terminated, U, force, saved,
+    terminated, U, force, saved, repeat, active,
 ):  # fmt: skip
     """Advance every active env by up to ``repeat`` substeps of ``dt`` with its action held.
+
+    Called by :func:`step` only, with the arrays of an :class:`EngineModel` (the plant
+    constants stacked (P, ...): P = 1, one plant for every env, or P = N, one per env) and of
+    an :class:`EngineData`, in that order.
 
     Per substep and env: the time is ``substep * dt``; the delivered torque is the env's
     faults composed in slot order on the commanded torque, clipped to ``limit``; contact
@@ -166,6 +354,8 @@ def advance(
     n = nq - 2
     n_fault = fault_int.shape[1]
     n_contact = contact_int.shape[1]
+    n_plant = scalars.shape[0]
+    work = np.empty((5, nq))
     for e in range(n_env):
         n_substeps[e] = 0
         terminated[e] = False
@@ -258,10 +448,23 @@ def advance(
                 force[e, c, 0] = g * contact_float[e, c, _C_FX]
                 force[e, c, 1] = g * contact_float[e, c, _C_FY]
 
-        _integrate(
-            scalars, h, stiffness, damping, phi0p, N, Q, V, U, contact_int[:, :, 0],
-            contact_float[:, :, _C_S], contact_phi, force, dt, np.empty((5, nq)), True,
-        )  # fmt: skip
+        if n_plant == 1:
+            _integrate(
+                scalars[0], h[0], stiffness[0], damping[0], phi0p[0], N[0], Q, V, U,
+                contact_int[:, :, 0], contact_float[:, :, _C_S], contact_phi, force, dt,
+                work, True,
+            )  # fmt: skip
+        else:
+            # One plant per env: each env is a batch of one with its own constants.
+            for e in range(n_env):
+                if not active[e] or terminated[e]:
+                    continue
+                _integrate(
+                    scalars[e], h[e], stiffness[e], damping[e], phi0p[e], N[e], Q[e : e + 1],
+                    V[e : e + 1], U[e : e + 1], contact_int[e : e + 1, :, 0],
+                    contact_float[e : e + 1, :, _C_S], contact_phi[e : e + 1],
+                    force[e : e + 1], dt, work, True,
+                )  # fmt: skip
 
         for e in range(n_env):
             if not active[e] or terminated[e]:
@@ -283,20 +486,21 @@ def advance(
             if abs(Q[e, 0]) > bounds[1] or abs(Q[e, 1]) > bounds[1]:
                 ok = False
             y_tip = 0.0
+            plant = 0 if n_plant == 1 else e
             for i in range(n):
-                y_tip += tip_output[i] * Q[e, 2 + i]
+                y_tip += tip_output[plant, i] * Q[e, 2 + i]
             if not abs(y_tip) <= bounds[2]:
                 ok = False
             if not ok:
                 terminated[e] = True
 
     # Generalized force of the contacts held over the last substep, at the final configuration.
-    l1 = scalars[0]
     for e in range(n_env):
         for i in range(nq):
             tau_ext[e, i] = 0.0
         if not active[e]:
             continue
+        l1 = scalars[0 if n_plant == 1 else e, 0]
         th1 = Q[e, 0]
         a = Q[e, 0] + Q[e, 1]
         s1, c1, sa, ca = math.sin(th1), math.cos(th1), math.sin(a), math.cos(a)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -11,34 +10,156 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from flexarm_gym.engine import ScenarioSlots, advance
-from flexarm_gym.kernels import pack_model
+from flexarm_gym.engine import (
+    MAX_JOINT_ANGLE,
+    MAX_JOINT_RATE,
+    MAX_TIP_DEFLECTION,
+    EngineData,
+    EngineModel,
+)
+from flexarm_gym.engine import step as engine_step
+from flexarm_gym.measurement import (
+    MAX_MODEL_ERROR,
+    MODEL_ERROR_PARAMETERS,
+    MeasurementModel,
+    sensor_outputs,
+    spawn,
+)
 from flexarm_gym.model import FlexarmModel
 from flexarm_gym.reference import make_reference
 from flexarm_gym.scenario import Scenario, ScenarioDistribution, paper_case
-from flexarm_gym.task import (
-    OBSERVATION_BOUND,
-    OBSERVATION_MODES,
-    Task,
-)
-from flexarm_gym.validation import nonnegative_number, positive_number, relative_std_spec
+from flexarm_gym.task import OBSERVATION_BOUND, Task
+from flexarm_gym.validation import nonnegative_number, positive_number
+
+__all__ = [
+    "DEFAULT_TORQUE_LIMIT",
+    "MAX_JOINT_ANGLE",
+    "MAX_JOINT_RATE",
+    "MAX_MODEL_ERROR",
+    "MAX_TIP_DEFLECTION",
+    "MODEL_ERROR_PARAMETERS",
+    "FlexarmEnv",
+    "FlexarmSettings",
+    "StepSamples",
+    "parse_reset_options",
+]
 
 #: Torque limits of the motors (N m). Above what the paper's PD asks in the paper's four
 #: scenarios (about 11 N m on joint 1 after the 90 % fault of case 1, see the README).
 DEFAULT_TORQUE_LIMIT = (15.0, 10.0)
 
-#: Bounds whose crossing ends an episode as terminated (the state has diverged).
-MAX_JOINT_RATE = 50.0  # rad/s, |theta_dot_i|
-MAX_TIP_DEFLECTION = 1.0  # |y_tip| (rad): far outside the small-deflection model's validity
-MAX_JOINT_ANGLE = 100.0  # rad, |theta_i|: the arm has spun away
 
-#: The lumped constants of :class:`FlexarmModel` that ``model_error`` perturbs (the lengths
-#: l1, l2 are geometry the contacts and the drawing rely on, and stay nominal).
-MODEL_ERROR_PARAMETERS = ("J1t", "J2t", "h3", "h", "omega", "zeta", "phi0p", "phil")
+@dataclass(frozen=True)
+class FlexarmSettings:
+    """The validated arguments of a Flexarm env (all but the scenario), for both envs.
 
-#: Largest relative std of ``model_error``: with the draws clipped to +-3 std, every factor
-#: 1 + eps stays positive, so no constant changes sign (omega, J1t, J2t must stay > 0).
-MAX_MODEL_ERROR = 1.0 / 3.0
+    :meth:`from_args` is the one validation path of :class:`FlexarmEnv` and
+    :class:`~flexarm_gym.vector_env.FlexarmVectorEnv`: the same bad argument gets the same
+    ValueError from ``gym.make`` and ``gym.make_vec``. The arguments are documented in
+    :class:`FlexarmEnv`.
+    """
+
+    model: FlexarmModel
+    reference: Any
+    sim_dt: float
+    action_repeat: int
+    duration: float
+    max_substeps: int
+    torque_limit: np.ndarray
+    measurement: MeasurementModel
+    tracking_weight: float
+    effort_weight: float
+    termination_penalty: float
+    initial_state_noise: float
+    max_tracking_error: float | None
+    render_mode: str | None
+    render_deflection_gain: float
+
+    @classmethod
+    def from_args(
+        cls,
+        model: FlexarmModel | None = None,
+        reference: Any = None,
+        sim_dt: float = 0.001,
+        action_repeat: int = 2,
+        duration: float = 30.0,
+        torque_limit: tuple[float, float] = DEFAULT_TORQUE_LIMIT,
+        observation_mode: str = "full_state",
+        sensor_noise: dict[str, float] | None = None,
+        quantization: dict[str, float] | None = None,
+        model_error: float | dict[str, float] | None = None,
+        tracking_weight: float = 1.0,
+        effort_weight: float = 0.01,
+        termination_penalty: float = 100.0,
+        initial_state_noise: float = 0.0,
+        max_tracking_error: float | None = None,
+        render_mode: str | None = None,
+        render_deflection_gain: float = 3.0,
+    ) -> FlexarmSettings:
+        """Check every argument; ValueError naming the bad value, before anything is built."""
+        model = FlexarmModel() if model is None else model
+        if not isinstance(model, FlexarmModel):
+            raise ValueError(f"model must be a FlexarmModel, got {type(model).__name__}")
+        sim_dt = positive_number("sim_dt", sim_dt)
+        if isinstance(action_repeat, bool) or not isinstance(action_repeat, int | np.integer):
+            raise ValueError(f"action_repeat must be a positive integer, got {action_repeat!r}")
+        if action_repeat < 1:
+            raise ValueError(f"action_repeat must be a positive integer, got {action_repeat!r}")
+        duration = positive_number("duration", duration)
+        limit = np.asarray(torque_limit, dtype=float)
+        if limit.shape != (2,) or not np.all(np.isfinite(limit)) or np.any(limit <= 0):
+            raise ValueError(f"torque_limit must be two positive numbers, got {torque_limit!r}")
+        if render_mode is not None and render_mode not in FlexarmEnv.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        return cls(
+            model=model,
+            reference=make_reference(reference),
+            sim_dt=sim_dt,
+            action_repeat=int(action_repeat),
+            duration=duration,
+            # Episode length in substeps, rounded so that 30 s / 1 ms is exactly 30000.
+            max_substeps=int(round(duration / sim_dt)),
+            torque_limit=limit,
+            measurement=MeasurementModel.from_specs(
+                observation_mode, sensor_noise, quantization, model_error
+            ),
+            tracking_weight=nonnegative_number("tracking_weight", tracking_weight),
+            effort_weight=nonnegative_number("effort_weight", effort_weight),
+            termination_penalty=nonnegative_number("termination_penalty", termination_penalty),
+            initial_state_noise=nonnegative_number("initial_state_noise", initial_state_noise),
+            max_tracking_error=(
+                None
+                if max_tracking_error is None
+                else positive_number("max_tracking_error", max_tracking_error)
+            ),
+            render_mode=render_mode,
+            render_deflection_gain=positive_number(
+                "render_deflection_gain", render_deflection_gain
+            ),
+        )
+
+    @property
+    def observation_mode(self) -> str:
+        """``"full_state"`` or ``"outputs"``."""
+        return self.measurement.observation_mode
+
+    def observation_space(self) -> spaces.Box:
+        """The observation space of one env (see :class:`FlexarmEnv`)."""
+        size = 8 + 2 * self.model.n_modes if self.observation_mode == "full_state" else 9
+        return spaces.Box(-OBSERVATION_BOUND, OBSERVATION_BOUND, (size,), np.float32)
+
+    def task(self, plant: FlexarmModel, n_plants: int = 1) -> Task:
+        """The tracking task (observation, reward) on ``plant``'s output map."""
+        return Task(
+            plant, self.reference, self.observation_mode, self.measurement.sensor_noise,
+            self.tracking_weight, self.effort_weight, n_plants,
+        )  # fmt: skip
+
+    def engine_model(self, n_plants: int = 1) -> EngineModel:
+        """The engine's constants, ``n_plants`` copies of the nominal plant."""
+        return EngineModel.build(
+            self.model, n_plants, self.torque_limit, self.sim_dt, self.max_substeps
+        )
 
 
 @dataclass(frozen=True)
@@ -269,92 +390,54 @@ class FlexarmEnv(gym.Env):
         render_mode: str | None = None,
         render_deflection_gain: float = 3.0,
     ) -> None:
-        self.model = FlexarmModel() if model is None else model
-        if not isinstance(self.model, FlexarmModel):
-            raise ValueError(f"model must be a FlexarmModel, got {type(self.model).__name__}")
-        self.reference = make_reference(reference)
+        settings = FlexarmSettings.from_args(
+            model, reference, sim_dt, action_repeat, duration, torque_limit, observation_mode,
+            sensor_noise, quantization, model_error, tracking_weight, effort_weight,
+            termination_penalty, initial_state_noise, max_tracking_error, render_mode,
+            render_deflection_gain,
+        )  # fmt: skip
+        self.settings = settings
+        self.model = settings.model
         self._scenario_source = _resolve_scenario(scenario, "FlexarmEnv")
         if isinstance(self._scenario_source, Scenario):
             self._scenario_source.validate_for_arm((self.model.l1, self.model.l2))
-        self.sim_dt = positive_number("sim_dt", sim_dt)
-        if isinstance(action_repeat, bool) or not isinstance(action_repeat, int | np.integer):
-            raise ValueError(f"action_repeat must be a positive integer, got {action_repeat!r}")
-        if action_repeat < 1:
-            raise ValueError(f"action_repeat must be a positive integer, got {action_repeat!r}")
-        self.action_repeat = int(action_repeat)
-        self.duration = positive_number("duration", duration)
-        # Episode length in substeps, rounded so that 30 s / 1 ms is exactly 30000.
-        self._max_substeps = int(round(self.duration / self.sim_dt))
-        limit = np.asarray(torque_limit, dtype=float)
-        if limit.shape != (2,) or not np.all(np.isfinite(limit)) or np.any(limit <= 0):
-            raise ValueError(f"torque_limit must be two positive numbers, got {torque_limit!r}")
-        self.torque_limit = limit
-        if observation_mode not in OBSERVATION_MODES:
-            raise ValueError(
-                f"observation_mode must be one of {OBSERVATION_MODES}, got {observation_mode!r}"
-            )
-        self.observation_mode = observation_mode
-        self.sensor_noise = _noise_spec(sensor_noise)
-        self.quantization = _quantization_spec(quantization)
-        self.model_error = _model_error_spec(model_error)
-        self.tracking_weight = nonnegative_number("tracking_weight", tracking_weight)
-        self.effort_weight = nonnegative_number("effort_weight", effort_weight)
-        self.termination_penalty = nonnegative_number("termination_penalty", termination_penalty)
-        self.initial_state_noise = nonnegative_number("initial_state_noise", initial_state_noise)
-        self.max_tracking_error = (
-            None
-            if max_tracking_error is None
-            else positive_number("max_tracking_error", max_tracking_error)
-        )
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        self.render_mode = render_mode
-        self.render_deflection_gain = positive_number(
-            "render_deflection_gain", render_deflection_gain
-        )
+        self.reference = settings.reference
+        self.sim_dt = settings.sim_dt
+        self.action_repeat = settings.action_repeat
+        self.duration = settings.duration
+        self.torque_limit = settings.torque_limit
+        self.observation_mode = settings.observation_mode
+        self.measurement = settings.measurement
+        self.sensor_noise = settings.measurement.sensor_noise
+        self.quantization = settings.measurement.quantization
+        self.model_error = settings.measurement.model_error
+        self.tracking_weight = settings.tracking_weight
+        self.effort_weight = settings.effort_weight
+        self.termination_penalty = settings.termination_penalty
+        self.initial_state_noise = settings.initial_state_noise
+        self.max_tracking_error = settings.max_tracking_error
+        self.render_mode = settings.render_mode
+        self.render_deflection_gain = settings.render_deflection_gain
 
-        n = self.model.n_modes
-        obs_size = 8 + 2 * n if observation_mode == "full_state" else 9
-        self.observation_space = spaces.Box(
-            -OBSERVATION_BOUND, OBSERVATION_BOUND, (obs_size,), np.float32
-        )
+        self.observation_space = settings.observation_space()
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
 
-        # The true plant: the nominal model until a reset draws a model error.
+        # The compiled engine, run as a batch of one env: the same code as the vector env.
+        # The true plant is the nominal model until a reset draws a model error.
         self.plant_model = self.model
-        self._use_plant(self.model)
+        self._engine = settings.engine_model()
+        self._data = EngineData(1, self.model.n_modes, self.action_repeat)
+        self.task = settings.task(self.model)
         # Per-sample measurement model (noise, quantization of the readings): off by default,
         # and then step() takes the path it always took, at no cost.
-        self._measuring = self.sensor_noise is not None or self.quantization is not None
-        self._sample_std = (
-            np.zeros(3) if self.sensor_noise is None else self.sensor_noise[[0, 1, 4]].copy()
-        )
-        self._resolution = (
-            None if self.quantization is None else self.quantization[[0, 0, 1]].copy()
-        )
-        self._sample_rng: np.random.Generator | None = None
-        self._last_reading = np.zeros(3)
-        self._bounds = np.array([MAX_JOINT_RATE, MAX_JOINT_ANGLE, MAX_TIP_DEFLECTION])
-        nq = self.model.nq
-        self._slots = ScenarioSlots.empty(1, self.model.n_modes, 0, 0)
+        self._measuring = self.measurement.measuring
+        self._sample_rngs: list[np.random.Generator | None] = [None]
+        self._last_reading = np.zeros((1, 3))
         self._active = np.ones(1, dtype=np.bool_)
-        self._substeps = np.zeros(1, dtype=np.int64)
-        self._Q = np.zeros((1, nq))
-        self._V = np.zeros((1, nq))
-        self._n_done = np.zeros(1, dtype=np.int64)
-        self._u_del = np.zeros((1, 2))
-        self._fault_flags = np.zeros((1, 2), dtype=np.bool_)
-        self._contact_flags = np.zeros((1, 2), dtype=np.bool_)
-        self._tau = np.zeros((1, nq))
-        self._terminated = np.zeros(1, dtype=np.bool_)
-        self._U = np.zeros((1, 2))
-        self._saved = np.zeros((1, 2, nq))
-        self._force = np.zeros((1, 0, 2))
         self._sample_offsets = np.arange(self.action_repeat + 1)
 
         # Episode state, set by reset().
         self.scenario: Scenario = Scenario()
-        self._u_commanded = np.zeros(2)
         self._outputs = np.zeros((1, 5))
         self._ref = np.zeros((1, 2))
         self.last_samples: StepSamples | None = None
@@ -369,17 +452,17 @@ class FlexarmEnv(gym.Env):
     @property
     def time(self) -> float:
         """Simulated time (s)."""
-        return int(self._substeps[0]) * self.sim_dt
+        return int(self._data.substeps[0]) * self.sim_dt
 
     @property
     def q(self) -> np.ndarray:
         """True generalized coordinates (a copy)."""
-        return self._Q[0].copy()
+        return self._data.Q[0].copy()
 
     @property
     def qd(self) -> np.ndarray:
         """True generalized velocities (a copy)."""
-        return self._V[0].copy()
+        return self._data.V[0].copy()
 
     # ------------------------------------------------------------------ gymnasium API
 
@@ -392,71 +475,26 @@ class FlexarmEnv(gym.Env):
         source, initial = parse_reset_options(options, self.model.nq)
         source = self._scenario_source if source is None else source
         super().reset(seed=seed)
-        if isinstance(source, ScenarioDistribution):
-            scenario = source.sample(self.np_random)
-        else:
-            scenario = source
-        scenario.validate_for_arm((self.model.l1, self.model.l2))
-        # Draws in the order the env always made them (scenario, initial offset), and the
-        # model error last, so that a seed gives the same episode start with and without it.
-        start_noise = None
-        if self.initial_state_noise > 0 and initial is None:
-            start_noise = self.np_random.normal(0.0, self.initial_state_noise, 2)
-        plant_error = None
-        if self.model_error is not None:
-            plant_error = self._draw_model_error()
-            self.plant_model = dataclasses.replace(
-                self.model,
-                **{
-                    name: _scaled(getattr(self.model, name), eps)
-                    for name, eps in plant_error.items()
-                },
-            )
-            self._use_plant(self.plant_model)
-        if self._measuring:
-            # Readings inside a step come from a child generator: spawning draws nothing from
-            # the env's generator, so its sequence (observation noise, scenarios, initial
-            # states) is that of an env without per-sample noise, as the vector env's.
-            self._sample_rng = _spawn(self.np_random)
-
-        self.scenario = scenario
+        episode = start_episode(self.settings, source, initial, self.np_random)
+        self.scenario = episode.scenario
+        if episode.model_error is not None:
+            self.plant_model = episode.plant
+            self._engine.set_plant(0, episode.plant)
+            self.task = self.settings.task(episode.plant)
+        self._sample_rngs[0] = episode.sample_rng
+        data = self._data
         # The contacts act on the true plant's mode shapes.
-        self._slots.write(0, scenario, self.plant_model)
-        self._force = np.zeros((1, self._slots.contact_int.shape[1], 2))
-        self._substeps[0] = 0
-        nq = self.model.nq
-        if initial is not None:
-            self._Q[0], self._V[0] = initial[:nq], initial[nq:]
-        else:
-            ref, _ = self.reference(0.0)
-            self._Q[0] = 0.0
-            self._V[0] = 0.0
-            # At rest and undeflected on the reference: theta = theta_c when delta = 0.
-            self._Q[0, :2] = ref
-            if start_noise is not None:
-                self._Q[0, :2] += start_noise
-        self._u_commanded = np.zeros(2)
-        self._u_del[:] = 0.0
-        self._tau[:] = 0.0
-        self._fault_flags[0] = self.scenario.fault_active(0.0)
-        self._contact_flags[0] = self.scenario.contact_active(0.0)
-        outputs = self._sensor_outputs(self._Q)
-        noise = None
-        if self._measuring:
-            outputs, noise = self._read_sensors(outputs, first_is_previous=False)
-        self.last_samples = StepSamples(
-            first_substep=0,
-            time=np.zeros(1),
-            q=self._Q.copy(),
-            qd=self._V.copy(),
-            u_commanded=np.zeros((0, 2)),
-            outputs=outputs,
-        )
+        data.write_scenario(0, episode.scenario, self.plant_model)
+        data.start(self._active)
+        data.Q[0], data.V[0] = episode.q, episode.qd
+        data.fault_active[0] = self.scenario.fault_active(0.0)
+        data.contact_active[0] = self.scenario.contact_active(0.0)
+        data.samples_q[0, 0], data.samples_qd[0, 0] = data.Q[0], data.V[0]
+        noise = self._read(0, None)
         obs, _ = self._observe(np.zeros((1, 2)), noise)
         info = self._info(0.0, 0.0)
-        if plant_error is not None:
-            # Plain floats and lists: the info may be logged or serialized.
-            info["plant_model_error"] = {name: eps.tolist() for name, eps in plant_error.items()}
+        if episode.model_error is not None:
+            info["plant_model_error"] = episode.model_error_info()
         return obs, info
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
@@ -471,39 +509,14 @@ class FlexarmEnv(gym.Env):
             raise gym.error.ResetNeeded("call reset() before step()")
         # Scalar clipping: numpy's clip costs microseconds on a 2-vector (this is the hot path).
         a = np.array([min(max(a0, -1.0), 1.0), min(max(a1, -1.0), 1.0)])
-        u_commanded = a * self.torque_limit
-        first = int(self._substeps[0])
-        steps = max(1, min(self.action_repeat, self._max_substeps - first))
-        nq = self.model.nq
-        # Fresh sample arrays every step: last_samples must not change under its reader.
-        samples_q = np.empty((1, steps + 1, nq))
-        samples_qd = np.empty((1, steps + 1, nq))
-        advance(
-            *self._kernel_model.args, self._tip_output, self.torque_limit, self._bounds,
-            self.sim_dt, steps, self._active, self._substeps, self._Q, self._V,
-            u_commanded[None], *self._slots.arrays(), samples_q, samples_qd, self._n_done,
-            self._u_del, self._fault_flags, self._contact_flags, self._tau, self._terminated,
-            self._U, self._force, self._saved,
-        )  # fmt: skip
-        terminated = bool(self._terminated[0])
-        done = int(self._n_done[0])
-        self._u_commanded = u_commanded
-        if done != steps:
-            samples_q, samples_qd = samples_q[:, : done + 1], samples_qd[:, : done + 1]
-        u_held = np.empty((done, 2))
-        u_held[:] = u_commanded
-        outputs = self._sensor_outputs(samples_q[0])
-        noise = None
-        if self._measuring:
-            outputs, noise = self._read_sensors(outputs, first_is_previous=True)
-        self.last_samples = StepSamples(
-            first_substep=first,
-            time=(first + self._sample_offsets[: done + 1]) * self.sim_dt,
-            q=samples_q[0],
-            qd=samples_qd[0],
-            u_commanded=u_held,
-            outputs=outputs,
-        )
+        data = self._data
+        first = int(data.substeps[0])
+        steps = max(1, min(self.action_repeat, self._engine.max_substeps - first))
+        data.u_commanded[0] = a * self.torque_limit
+        engine_step(self._engine, data, self._active, steps)
+        terminated = bool(data.terminated[0])
+        done = int(data.n_done[0])
+        noise = self._read(first, data.u_commanded[0])
         obs, terms = self._observe(a[None], noise)
         if self.max_tracking_error is not None and not terminated:
             terminated = max(abs(float(obs[0])), abs(float(obs[1]))) > self.max_tracking_error
@@ -511,7 +524,7 @@ class FlexarmEnv(gym.Env):
         reward = tracking + effort
         if terminated:
             reward -= self.termination_penalty
-        truncated = (not terminated) and int(self._substeps[0]) >= self._max_substeps
+        truncated = (not terminated) and first + done >= self._engine.max_substeps
         info = self._info(tracking, effort)
         return obs, reward, terminated, bool(truncated), info
 
@@ -524,10 +537,10 @@ class FlexarmEnv(gym.Env):
         ref, _ = self.reference(self.time)
         return render_arm(
             self.plant_model,
-            self._Q[0],
+            self._data.Q[0],
             reference_angles=ref,
             contacts=self.scenario.contact_loads(max(self.time - self.sim_dt, 0.0)),
-            faulty_joints=self._fault_flags[0],
+            faulty_joints=self._data.fault_active[0],
             deflection_gain=self.render_deflection_gain,
             time=self.time,
             duration=self.duration,
@@ -535,171 +548,117 @@ class FlexarmEnv(gym.Env):
 
     # ------------------------------------------------------------------ internals
 
-    def _use_plant(self, plant: FlexarmModel) -> None:
-        """Pack the engine, the task's output map and the sensor map from the true plant."""
-        # The compiled engine, run as a batch of one env: the same code as the vector env.
-        self._kernel_model = pack_model(plant)
-        self.task = Task(
-            plant,
-            self.reference,
-            self.observation_mode,
-            self.sensor_noise,
-            self.tracking_weight,
-            self.effort_weight,
-        )
-        self._tip_output = np.ascontiguousarray(
-            np.array(plant.phil) / plant.l2 - np.array(plant.phi0p)
-        )
-        # Rows theta_c1, theta_c2, y_tip of the output map, on q only (eqs. (7), (8)).
-        self._sensor_map = np.ascontiguousarray(self.task.C[[0, 1, 4], : plant.nq])
+    def _read(self, first: int, u_commanded: np.ndarray | None) -> np.ndarray | None:
+        """Put the step's samples into :attr:`last_samples`; return the observation noise.
 
-    def _draw_model_error(self) -> dict[str, np.ndarray]:
-        """Relative errors eps of every lumped constant (0-d or (n,) arrays; 0: nominal)."""
-        errors = {}
-        for name in MODEL_ERROR_PARAMETERS:
-            shape = np.shape(getattr(self.model, name))
-            std = self.model_error.get(name, 0.0)
-            if std > 0:
-                # In the fixed order of MODEL_ERROR_PARAMETERS: a seed gives the same plant.
-                eps = np.clip(self.np_random.normal(0.0, std, shape), -3 * std, 3 * std)
-            else:
-                eps = np.zeros(shape)  # no draw: adding a zero std changes no other draw
-            errors[name] = eps
-        return errors
-
-    def _sensor_outputs(self, q: np.ndarray) -> np.ndarray:
-        """Noise-free sensor outputs (theta_c1, theta_c2, y_tip) of samples q (k, nq)."""
-        return q @ self._sensor_map.T
-
-    def _read_sensors(
-        self, outputs: np.ndarray, first_is_previous: bool
-    ) -> tuple[np.ndarray, np.ndarray | None]:
-        """The readings of noise-free outputs (k+1, 3), and the observation's noise (1, 5).
-
-        Sample 0 of a step is the previous step's last sample: it keeps that reading
-        (``first_is_previous``), so an observer sees one reading per sample time. In
-        ``"outputs"`` mode the last reading takes its noise from the observation's draw of 5
-        normals (the draw :class:`Task` makes without per-sample noise), and the observation's
-        theta_c and y_tip noise is made what turns the true outputs into that reading; the
-        noise is None in ``"full_state"`` mode (the observation stays noise-free).
+        The samples of the step just run (of the reset when ``u_commanded`` is None), with the
+        measurement model's readings in ``outputs``.
         """
-        readings = outputs.copy()
-        start = 1 if first_is_previous else 0
-        if first_is_previous:
-            readings[0] = self._last_reading
-        draw = None
-        if self.observation_mode == "outputs":
-            draw = np.zeros((1, 5))
-            if self.sensor_noise is not None:
-                draw[0] = self.np_random.normal(0.0, 1.0, 5) * self.sensor_noise
-        fresh = len(readings) - start
-        if fresh > 0:
-            # The last reading takes the observation's draw; the others the child generator's.
-            from_child = fresh - 1 if draw is not None else fresh
-            if self.sensor_noise is not None and from_child > 0:
-                readings[start : start + from_child] += (
-                    self._sample_rng.normal(0.0, 1.0, (from_child, 3)) * self._sample_std
-                )
-            if draw is not None:
-                readings[-1] += draw[0, [0, 1, 4]]
-            if self._resolution is not None:
-                readings[start:] = _quantize(readings[start:], self._resolution)
-        self._last_reading = readings[-1].copy()
-        if draw is not None and (self._resolution is not None or fresh == 0):
-            # The observation reads exactly the last reading: with rounding (or no new sample
-            # in the step) that is not the drawn noise, so use what turns truth into reading.
-            draw[0, [0, 1, 4]] = readings[-1] - outputs[-1]
-        return readings, draw
+        data = self._data
+        count = 1 if u_commanded is None else int(data.n_done[0]) + 1
+        # Fresh arrays every step: last_samples must not change under its reader.
+        q = data.samples_q[0, :count].copy()
+        qd = data.samples_qd[0, :count].copy()
+        outputs = sensor_outputs(self._engine.sensor_maps, q[None])
+        noise = None
+        if self._measuring:
+            readings, noise = self.measurement.read(
+                outputs, np.array([count]), [self.np_random], self._sample_rngs,
+                None if u_commanded is None else self._last_reading,
+            )  # fmt: skip
+            self._last_reading = readings[:, -1].copy()
+            outputs = readings
+        u_held = np.empty((count - 1, 2))
+        if u_commanded is not None:
+            u_held[:] = u_commanded
+        self.last_samples = StepSamples(
+            first_substep=first,
+            time=(first + self._sample_offsets[:count]) * self.sim_dt,
+            q=q,
+            qd=qd,
+            u_commanded=u_held,
+            outputs=outputs[0],
+        )
+        return noise
 
     def _observe(
         self, action: np.ndarray, noise: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
         """Observation and reward terms now (the shared, compiled task code).
 
-        ``noise`` (1, 5), from :meth:`_read_sensors`, replaces the task's own noise draw.
+        ``noise`` (1, 5), from the measurement model, replaces the task's own noise draw.
         """
+        data = self._data
         obs, self._outputs, self._ref, rewards = self.task.evaluate(
-            self._Q, self._V, self._substeps * self.sim_dt, action, [self.np_random], noise
+            data.Q, data.V, data.substeps * self.sim_dt, action, [self.np_random], noise
         )
         return obs[0], rewards[0]
 
     def _info(self, reward_tracking: float, reward_effort: float) -> dict[str, Any]:
+        data = self._data
         return {
             "time": self.time,
-            "q": self._Q[0].copy(),
-            "qd": self._V[0].copy(),
+            "q": data.Q[0].copy(),
+            "qd": data.V[0].copy(),
             "theta_c": self._outputs[0, 0:2].copy(),
             "theta_c_ref": self._ref[0].copy(),
             "y_tip": float(self._outputs[0, 4]),
-            "u_commanded": self._u_commanded.copy(),
-            "u_delivered": self._u_del[0].copy(),
-            "tau_ext": self._tau[0].copy(),
-            "fault_active": self._fault_flags[0].copy(),
-            "contact_active": self._contact_flags[0].copy(),
+            "u_commanded": data.u_commanded[0].copy(),
+            "u_delivered": data.u_delivered[0].copy(),
+            "tau_ext": data.tau_ext[0].copy(),
+            "fault_active": data.fault_active[0].copy(),
+            "contact_active": data.contact_active[0].copy(),
             "reward_tracking": reward_tracking,
             "reward_effort": reward_effort,
             "scenario": self.scenario.name,
         }
 
 
-def _scaled(nominal: float | tuple[float, ...], eps: np.ndarray) -> float | tuple[float, ...]:
-    """A lumped constant times 1 + eps, in the form FlexarmModel stores it."""
-    value = np.asarray(nominal, dtype=float) * (1.0 + eps)
-    return float(value) if value.ndim == 0 else tuple(float(x) for x in value)
+@dataclass(frozen=True)
+class EpisodeStart:
+    """What a reset draws for one env: scenario, initial state, plant, reading generator."""
+
+    scenario: Scenario
+    q: np.ndarray
+    qd: np.ndarray
+    model_error: dict[str, np.ndarray] | None
+    plant: FlexarmModel
+    sample_rng: np.random.Generator | None
+
+    def model_error_info(self) -> dict[str, Any]:
+        """The reset info's ``plant_model_error``: plain floats and lists (for logs)."""
+        return {name: eps.tolist() for name, eps in self.model_error.items()}
 
 
-def _spawn(rng: np.random.Generator) -> np.random.Generator:
-    """An independent child generator of ``rng`` that draws nothing from it."""
-    try:
-        return rng.spawn(1)[0]
-    except TypeError:
-        # A generator made without a SeedSequence cannot spawn; a jumped copy of its bit
-        # generator is as independent, and jumped() leaves rng's state alone too.
-        return np.random.Generator(rng.bit_generator.jumped())
+def start_episode(
+    settings: FlexarmSettings,
+    source: Scenario | ScenarioDistribution,
+    initial: np.ndarray | None,
+    rng: np.random.Generator,
+) -> EpisodeStart:
+    """Draw an env's episode start from its generator, as both envs do at a reset.
 
-
-def _quantize(readings: np.ndarray, resolution: np.ndarray) -> np.ndarray:
-    """Readings rounded to the nearest multiple of their resolution (0: not rounded)."""
-    step = np.where(resolution > 0, resolution, 1.0)
-    return np.where(resolution > 0, np.round(readings / step) * step, readings)
-
-
-def _quantization_spec(spec: dict[str, float] | None) -> np.ndarray | None:
-    """Resolutions (theta_c, y_tip) of the sensors, or None."""
-    if spec is None:
-        return None
-    if not isinstance(spec, dict):
-        raise ValueError(f"quantization must be None or a dict, got {spec!r}")
-    unknown = set(spec) - {"theta_c", "y_tip"}
-    if unknown:
-        raise ValueError(f"unknown quantization keys {sorted(unknown)}; known: theta_c, y_tip")
-    return np.array(
-        [nonnegative_number(f"quantization[{key!r}]", spec.get(key, 0.0)) for key in
-         ("theta_c", "y_tip")]
-    )  # fmt: skip
-
-
-def _model_error_spec(spec: float | dict[str, float] | None) -> dict[str, float] | None:
-    """Relative std per lumped constant (every name of MODEL_ERROR_PARAMETERS), or None."""
-    return relative_std_spec(
-        "model_error", spec, MODEL_ERROR_PARAMETERS, MAX_MODEL_ERROR,
-        "a relative std; +-3 std must keep every factor 1 + eps positive",
-    )  # fmt: skip
-
-
-def _noise_spec(spec: dict[str, float] | None) -> np.ndarray | None:
-    """Per-measurement noise std in the order (theta_c1, theta_c2, rate1, rate2, y_tip)."""
-    if spec is None:
-        return None
-    if not isinstance(spec, dict):
-        raise ValueError(f"sensor_noise must be None or a dict, got {spec!r}")
-    unknown = set(spec) - {"theta_c", "theta_c_rate", "y_tip"}
-    if unknown:
-        raise ValueError(
-            f"unknown sensor_noise keys {sorted(unknown)}; known: theta_c, theta_c_rate, y_tip"
-        )
-    std = np.zeros(5)
-    for key, sl in (("theta_c", slice(0, 2)), ("theta_c_rate", slice(2, 4)), ("y_tip", 4)):
-        if key in spec:
-            std[sl] = nonnegative_number(f"sensor_noise[{key!r}]", spec[key])
-    return std
+    The draws in the order the env always made them (scenario, initial offset), and the
+    model error last, so that a seed gives the same episode start with and without it; the
+    readings inside a step come from a child generator spawned last: spawning draws nothing
+    from ``rng``, so its sequence (observation noise, scenarios, initial states) is that of
+    an env without per-sample noise.
+    """
+    model = settings.model
+    scenario = source.sample(rng) if isinstance(source, ScenarioDistribution) else source
+    scenario.validate_for_arm((model.l1, model.l2))
+    nq = model.nq
+    if initial is not None:
+        q, qd = initial[:nq].copy(), initial[nq:].copy()
+    else:
+        # At rest and undeflected on the reference: theta = theta_c when delta = 0.
+        ref, _ = settings.reference(0.0)
+        q, qd = np.zeros(nq), np.zeros(nq)
+        q[:2] = ref
+        if settings.initial_state_noise > 0:
+            q[:2] += rng.normal(0.0, settings.initial_state_noise, 2)
+    measurement = settings.measurement
+    errors = measurement.draw_model_error(model, rng)
+    plant = model if errors is None else measurement.plant(model, errors)
+    sample_rng = spawn(rng) if measurement.measuring else None
+    return EpisodeStart(scenario, q, qd, errors, plant, sample_rng)

@@ -122,17 +122,20 @@ def task_step(
     """Measurements, observation and reward terms of N envs in one compiled pass.
 
     The compiled twin of :func:`measure`, :func:`reference_batch`, :func:`observe` and
-    :func:`reward_terms` (the tests hold it to them). With ``has_reference`` the reference
-    (N, 2 each, written into ``ref`` and ``ref_rate``) comes from the parameters
+    :func:`reward_terms` (the tests hold it to them). ``C`` (P, 5, 2 nq) holds the output
+    map of one plant for every env (P = 1) or of each env (P = N). With ``has_reference``
+    the reference (N, 2 each, written into ``ref`` and ``ref_rate``) comes from the parameters
     ``reference`` (:func:`reference_parameters`); otherwise ``ref`` and ``ref_rate`` are
     inputs. ``noise`` (N, 5) is added to the measurement (zeros for none); ``outputs`` (N, 5)
     gets the noise-free outputs (theta_c, rate, y_tip). ``rewards`` (N, 2): tracking, effort.
     """
     n_env, nq = Q.shape
     n_obs = obs.shape[1]
+    shared = C.shape[0] == 1
     m = np.empty(5)
     values = np.empty(n_obs)
     for e in range(n_env):
+        plant = 0 if shared else e
         if has_reference:
             for j in range(2):
                 arg = reference[2, j] * t[e] + reference[3, j]
@@ -141,7 +144,7 @@ def task_step(
         for k in range(5):
             acc = 0.0
             for i in range(nq):
-                acc += C[k, i] * Q[e, i] + C[k, nq + i] * V[e, i]
+                acc += C[plant, k, i] * Q[e, i] + C[plant, k, nq + i] * V[e, i]
             outputs[e, k] = acc
             m[k] = acc + noise[e, k]
         values[0] = ref[e, 0] - m[0]
@@ -180,6 +183,8 @@ class Task:
         sensor_noise: Noise std (5,) of (theta_c, rate, y_tip) in ``outputs`` mode, or None.
         tracking_weight: Weight of |e|^2 in the reward.
         effort_weight: Weight of |a|^2 in the reward.
+        n_plants: 1 (one output map for every env) or N (one per env, see
+            :meth:`set_plant`).
     """
 
     def __init__(
@@ -190,8 +195,9 @@ class Task:
         sensor_noise: np.ndarray | None,
         tracking_weight: float,
         effort_weight: float,
+        n_plants: int = 1,
     ) -> None:
-        self.C = output_matrix(model)
+        self.C = np.ascontiguousarray(np.repeat(output_matrix(model)[None], n_plants, axis=0))
         self.reference = reference
         self.reference_params = reference_parameters(reference)
         self.full_state = observation_mode == "full_state"
@@ -201,6 +207,10 @@ class Task:
         self.effort_weight = float(effort_weight)
         self._zeros: dict[int, np.ndarray] = {}
 
+    def set_plant(self, index: int, model: FlexarmModel) -> None:
+        """Make ``model``'s output map that of plant row ``index`` (an env, or 0 if shared)."""
+        self.C[index] = output_matrix(model)
+
     def evaluate(
         self,
         Q: np.ndarray,
@@ -209,14 +219,17 @@ class Task:
         action: np.ndarray,
         rngs: list[np.random.Generator],
         noise: np.ndarray | None = None,
+        rows: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Observation (N, d) float32, noise-free outputs (N, 5), reference (N, 2), rewards.
 
         ``rngs`` are the envs' generators, for the sensor noise (one draw of 5 per env, as N
         single envs would draw); ``noise`` (N, 5), when given, is the measurement noise
-        instead (no draw). ``rewards`` (N, 2) holds the tracking and effort terms.
+        instead (no draw). ``rewards`` (N, 2) holds the tracking and effort terms. With one
+        plant per env, ``rows`` says which envs Q, V are (None: all).
         """
         n = Q.shape[0]
+        C = self.C if rows is None or self.C.shape[0] == 1 else self.C[rows]
         if noise is not None:
             noise = np.ascontiguousarray(noise, dtype=float)
         elif self.noise_std is None:
@@ -236,7 +249,7 @@ class Task:
         outputs = np.empty((n, 5))
         rewards = np.empty((n, 2))
         task_step(
-            self.C, Q, V, t, has_reference, params, ref, ref_rate, noise, self.full_state,
+            C, Q, V, t, has_reference, params, ref, ref_rate, noise, self.full_state,
             action, self.tracking_weight, self.effort_weight, obs, outputs, rewards,
         )  # fmt: skip
         return obs, outputs, ref, rewards

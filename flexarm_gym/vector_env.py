@@ -20,24 +20,23 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from flexarm_gym.engine import ScenarioSlots, advance, residual_update
-from flexarm_gym.env import FlexarmEnv, _resolve_scenario, parse_reset_options
+from flexarm_gym.engine import EngineData, residual_update
+from flexarm_gym.engine import step as engine_step
+from flexarm_gym.env import FlexarmSettings, _resolve_scenario, parse_reset_options, start_episode
 from flexarm_gym.kernels import pack_model
+from flexarm_gym.measurement import sensor_outputs
 from flexarm_gym.residual import ISOLATION_BY_CODE, FaultIsolator, joint_thresholds
-from flexarm_gym.scenario import Scenario, ScenarioDistribution
-from flexarm_gym.task import reference_batch
+from flexarm_gym.scenario import Scenario
 from flexarm_gym.validation import positive_number
 
 _MONITOR_KEYS = {"gain", "threshold", "model", "observation"}
-
-#: FlexarmEnv options the vector env does not implement (see the class docstring).
-_SINGLE_ENV_ONLY = ("model_error", "quantization")
 
 
 class FlexarmVectorEnv(VectorEnv):
     """N Flexarm-v0 envs in one batch, with per-env scenarios and an optional batched monitor.
 
-    Arguments are those of :class:`~flexarm_gym.env.FlexarmEnv` (validated by it), plus:
+    Arguments are those of :class:`~flexarm_gym.env.FlexarmEnv` (validated as there, by
+    :meth:`~flexarm_gym.env.FlexarmSettings.from_args`), plus:
 
     * ``num_envs``: N.
     * ``scenario``: one scenario spec for every env (a ScenarioDistribution or ``"random"``
@@ -58,10 +57,22 @@ class FlexarmVectorEnv(VectorEnv):
       :class:`agents.PDResidualAction`, batched: each step runs the PD every control period
       for ``inner_steps`` periods, and the action is the normalized correction added to it.
 
-    Measurement model: ``sensor_noise`` acts on the observation exactly as in the single env
-    (its per-sample readings are not exposed here: the vector env has no ``last_samples``).
-    ``model_error`` and ``quantization`` are supported by the single env only for now and
-    raise ValueError here.
+    Measurement model: ``sensor_noise``, ``quantization`` and ``model_error`` take the single
+    env's specs and act as there (one implementation, :mod:`flexarm_gym.measurement`), with
+    each env's draws from its own generator: env i of the vector env reset with seed s + i
+    draws what a single env reset with that seed draws (its plant, its readings, its
+    observation noise). With ``model_error`` each env has its own plant,
+    :attr:`plant_models` [i], and the reset infos carry ``plant_model_error`` for the envs
+    that reset (masked to them, as gymnasium's vector envs batch a key that only some envs
+    give).
+
+    Per-sample readings, for observers and monitors: after every control period,
+    :attr:`last_readings` (N, action_repeat + 1, 3) holds what each env's sensors read at
+    each sample, theta_c1, theta_c2 (encoders, rad) and y_tip (tip sensor, rad), noisy and
+    quantized: row j of env i is the single env's ``last_samples.outputs[j]``, for the
+    ``last_reading_counts[i]`` valid rows (the substeps the env did + 1, row 0 repeating the
+    previous reading; 1 after a reset, its reading at t = 0; NaN padding after). A fresh
+    array every control period (never changed afterwards).
 
     Seeding: ``reset(seed=s)`` seeds env i with ``s + i`` (a list seeds each env), exactly as
     N single envs reset with those seeds; autoresets continue each env's generator.
@@ -93,23 +104,17 @@ class FlexarmVectorEnv(VectorEnv):
             raise ValueError(
                 f"FlexarmVectorEnv does not render, got render_mode={env_kwargs['render_mode']!r}"
             )
-        for key in _SINGLE_ENV_ONLY:
-            if env_kwargs.get(key) is not None:
-                raise ValueError(
-                    f"FlexarmVectorEnv does not support {key}={env_kwargs[key]!r} yet: it is "
-                    "supported by the single FlexarmEnv only for now (the vector env does not "
-                    "expose per-sample sensor outputs, nor a plant per env)"
-                )
         self.num_envs = int(num_envs)
+        # The single env's validation: the same bad argument, the same ValueError.
+        self.settings = settings = FlexarmSettings.from_args(**env_kwargs)
+        self.model = settings.model
         specs = list(scenario) if isinstance(scenario, list | tuple) else [scenario] * self.num_envs
         if len(specs) != self.num_envs:
             raise ValueError(f"scenario list has {len(specs)} entries for {self.num_envs} envs")
         self._sources = [_resolve_scenario(s, "FlexarmVectorEnv") for s in specs]
-        # A single env validates every other argument and holds the settings.
-        self.proto = FlexarmEnv(scenario=None, **env_kwargs)
         for src in self._sources:
             if isinstance(src, Scenario):
-                src.validate_for_arm((self.proto.model.l1, self.proto.model.l2))
+                src.validate_for_arm((self.model.l1, self.model.l2))
         try:
             self.autoreset_mode = AutoresetMode(autoreset_mode)
         except ValueError:
@@ -130,12 +135,11 @@ class FlexarmVectorEnv(VectorEnv):
                 f"max_episode_steps must be None or a positive integer, got {max_episode_steps!r}"
             )
         self.max_episode_steps = max_episode_steps
-        self.model = self.proto.model
         self._setup_monitor(monitor)
         self._inner = _inner_pd_settings(inner_pd)
 
-        self.single_action_space = self.proto.action_space
-        obs_space = self.proto.observation_space
+        self.single_action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+        obs_space = settings.observation_space()
         if self._monitor_observation is not None:
             extra = 2 if self._monitor_observation == "residual" else self.model.nq
             low = np.concatenate([obs_space.low, np.full(extra, -1e3, np.float32)])
@@ -146,28 +150,26 @@ class FlexarmVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
 
         n, nq = self.num_envs, self.model.nq
-        p = self.proto
-        self._km = p._kernel_model
-        self._slots = ScenarioSlots.empty(n, self.model.n_modes, 0, 0)
-        self._Q = np.zeros((n, nq))
-        self._V = np.zeros((n, nq))
-        self._substeps = np.zeros(n, dtype=np.int64)
-        self._steps = np.zeros(n, dtype=np.int64)
-        self._n_done = np.zeros(n, dtype=np.int64)
-        self._u_cmd = np.zeros((n, 2))
-        self._u_del = np.zeros((n, 2))
-        self._fault_flags = np.zeros((n, 2), dtype=np.bool_)
-        self._contact_flags = np.zeros((n, 2), dtype=np.bool_)
-        self._tau = np.zeros((n, nq))
-        self._terminated = np.zeros(n, dtype=np.bool_)
-        self._U = np.zeros((n, 2))
-        self._saved = np.zeros((n, 2, nq))
-        self._force = np.zeros((n, 0, 2))
-        self._samples_q = np.zeros((n, p.action_repeat + 1, nq))
-        self._samples_qd = np.zeros((n, p.action_repeat + 1, nq))
-        self._p_work = np.zeros((n * (p.action_repeat + 1), nq))
-        self._beta_work = np.zeros((n * (p.action_repeat + 1), nq))
+        # One plant for all envs, or one per env when each episode draws its own.
+        self.measurement = settings.measurement
+        n_plants = n if self.measurement.model_error is not None else 1
+        self._engine = settings.engine_model(n_plants)
+        self._data = EngineData(n, self.model.n_modes, settings.action_repeat)
+        self.task = settings.task(self.model, n_plants)
+        self.plant_models = [self.model] * n
+        self._measuring = self.measurement.measuring
+        self._sample_rngs: list[np.random.Generator | None] = [None] * n
+        self._last_reading = np.zeros((n, 3))
+        # The observation noise each env's last reading decided (outputs mode, measuring).
+        self._obs_noise = (
+            np.zeros((n, 5)) if self._measuring and settings.observation_mode == "outputs" else None
+        )
+        self.last_readings = np.full((n, settings.action_repeat + 1, 3), np.nan)
+        self.last_reading_counts = np.zeros(n, dtype=np.int64)
+        self._p_work = np.zeros((n * (settings.action_repeat + 1), nq))
+        self._beta_work = np.zeros((n * (settings.action_repeat + 1), nq))
         self._step_peak = np.zeros((n, 2))
+        self._steps = np.zeros(n, dtype=np.int64)
         self._needs_reset = np.zeros(n, dtype=np.bool_)
         # Each env's generator and the seed it came from, as a single env keeps them.
         self._rngs: list[np.random.Generator] = []
@@ -284,36 +286,72 @@ class FlexarmVectorEnv(VectorEnv):
     ) -> None:
         """Start a new episode in the envs of ``mask``, drawing from each env's generator."""
         sources = self._sources if sources is None else sources
-        nq = self.model.nq
+        data = self._data
         indices = np.flatnonzero(mask)
         for i in indices:
-            src = sources[i]
-            scenario = src.sample(self._rngs[i]) if isinstance(src, ScenarioDistribution) else src
-            scenario.validate_for_arm((self.model.l1, self.model.l2))
-            self.scenarios[i] = scenario
-            self._scenario_names[i] = scenario.name
-            self._slots.write(i, scenario, self.model)
-        if self._force.shape[1] != self._slots.contact_int.shape[1]:
-            self._force = np.zeros((self.num_envs, self._slots.contact_int.shape[1], 2))
-        self._substeps[mask] = 0
+            episode = start_episode(self.settings, sources[i], initial, self._rngs[i])
+            self.scenarios[i] = episode.scenario
+            self._scenario_names[i] = episode.scenario.name
+            if episode.model_error is not None:
+                self.plant_models[i] = episode.plant
+                self._engine.set_plant(i, episode.plant)
+                self.task.set_plant(i, episode.plant)
+                self._reset_extras.append(
+                    (int(i), {"plant_model_error": episode.model_error_info()})
+                )
+            self._sample_rngs[i] = episode.sample_rng
+            # The contacts act on the true plant's mode shapes.
+            data.write_scenario(i, episode.scenario, episode.plant)
+            data.Q[i], data.V[i] = episode.q, episode.qd
+            data.fault_active[i] = episode.scenario.fault_active(0.0)
+            data.contact_active[i] = episode.scenario.contact_active(0.0)
+        data.start(mask)
         self._steps[mask] = 0
-        ref0, _ = reference_batch(self.proto.reference, np.zeros(1))
-        for i in indices:
-            if initial is not None:
-                self._Q[i], self._V[i] = initial[:nq], initial[nq:]
-            else:
-                self._Q[i] = 0.0
-                self._V[i] = 0.0
-                self._Q[i, :2] = ref0[0]
-                if self.proto.initial_state_noise > 0:
-                    self._Q[i, :2] += self._rngs[i].normal(0.0, self.proto.initial_state_noise, 2)
-            self._fault_flags[i] = self.scenarios[i].fault_active(0.0)
-            self._contact_flags[i] = self.scenarios[i].contact_active(0.0)
-        self._u_cmd[mask] = 0.0
-        self._u_del[mask] = 0.0
-        self._tau[mask] = 0.0
+        data.samples_q[indices, 0] = data.Q[indices]
+        self._take_readings(indices, reset=True)
         if self._monitor:
             self._reset_monitor(mask)
+
+    def _take_readings(self, rows: np.ndarray | None, reset: bool) -> None:
+        """The sensor readings of the envs ``rows`` (None: all) after a step or a reset.
+
+        Writes a fresh :attr:`last_readings` (the other envs keep theirs) and, when
+        measuring in ``"outputs"`` mode, the observation noise of those envs.
+        """
+        if rows is not None and len(rows) == 0:
+            return
+        data, S = self._data, self.last_readings.shape[1]
+        counts = np.ones(self.num_envs if rows is None else len(rows), dtype=np.int64)
+        if not reset:
+            counts += data.n_done if rows is None else data.n_done[rows]
+        samples = data.samples_q[:, :1] if reset else data.samples_q
+        maps = self._engine.sensor_maps
+        if rows is not None:
+            samples = samples[rows]
+            if maps.shape[0] > 1:
+                maps = maps[rows]
+        outputs = sensor_outputs(maps, samples)
+        if self._measuring:
+            take = slice(None) if rows is None else rows
+            envs = range(self.num_envs) if rows is None else rows
+            outputs, noise = self.measurement.read(
+                outputs, counts, [self._rngs[i] for i in envs],
+                [self._sample_rngs[i] for i in envs], None if reset else self._last_reading[take],
+            )  # fmt: skip
+            self._last_reading[take] = outputs[np.arange(len(counts)), counts - 1]
+            if self._obs_noise is not None:
+                self._obs_noise[take] = noise
+        if outputs.shape[1] < S or (counts < S).any():
+            padded = np.full((len(counts), S, 3), np.nan)
+            valid = np.arange(S) < counts[:, None]
+            padded[valid] = outputs[valid[:, : outputs.shape[1]]]
+            outputs = padded
+        if rows is None:
+            self.last_readings, self.last_reading_counts = outputs, counts
+        else:
+            readings, all_counts = self.last_readings.copy(), self.last_reading_counts.copy()
+            readings[rows], all_counts[rows] = outputs, counts
+            self.last_readings, self.last_reading_counts = readings, all_counts
 
     def step(
         self, actions: np.ndarray
@@ -326,7 +364,7 @@ class FlexarmVectorEnv(VectorEnv):
             bad = np.flatnonzero(~np.all(np.isfinite(a), axis=1))
             raise ValueError(f"actions must be finite; env(s) {bad.tolist()} got {a[bad].tolist()}")
         a = np.clip(a, -1.0, 1.0)
-        p = self.proto
+        termination_penalty = self.settings.termination_penalty
         n = self.num_envs
         resetting = self._needs_reset.copy()  # NEXT_STEP: these envs reset instead of stepping
         if resetting.any():
@@ -334,7 +372,7 @@ class FlexarmVectorEnv(VectorEnv):
         stepping = ~resetting
         if self._inner is None:
             obs, tracking, effort, terminated, truncated = self._control_step(a, stepping, None)
-            rewards = tracking + effort - p.termination_penalty * terminated
+            rewards = tracking + effort - termination_penalty * terminated
         else:
             if resetting.any():
                 rows = np.flatnonzero(resetting)
@@ -395,25 +433,28 @@ class FlexarmVectorEnv(VectorEnv):
         Observes all envs (``rows`` None) or only ``rows``; returns the full observation and
         the reward terms, terminated and time-truncated flags (meaningful where stepping).
         """
-        p = self.proto
-        n = self.num_envs
-        self._u_cmd[stepping] = (a * p.torque_limit)[stepping]
-        first = self._substeps.copy()
+        settings, data, n = self.settings, self._data, self.num_envs
+        data.u_commanded[stepping] = (a * settings.torque_limit)[stepping]
+        first = data.substeps.copy()
         # Every env steps action_repeat substeps unless its episode ends sooner (only when
         # duration is not a multiple of the control period): one engine call per length.
-        lengths = np.maximum(1, np.minimum(p.action_repeat, p._max_substeps - self._substeps))
+        lengths = np.maximum(
+            1, np.minimum(settings.action_repeat, settings.max_substeps - data.substeps)
+        )
         n_done = np.zeros(n, dtype=np.int64)
         terminated = np.zeros(n, dtype=bool)
         for length in np.unique(lengths[stepping]):
             group = stepping & (lengths == length)
-            self._advance(group, int(length))
-            n_done[group] = self._n_done[group]
-            terminated[group] = self._terminated[group]
-        self._n_done = n_done
+            engine_step(self._engine, data, group, int(length))
+            n_done[group] = data.n_done[group]
+            terminated[group] = data.terminated[group]
+        data.n_done[:] = n_done
+        data.terminated[:] = terminated
+        self._take_readings(None if stepping.all() else np.flatnonzero(stepping), reset=False)
         if self._monitor:
             residual_update(
-                *self._monitor_km.args, self._samples_q, self._samples_qd, self._n_done, first,
-                p.sim_dt, self._u_cmd, self.gain, self._thresholds, self._R,
+                *self._monitor_km.args, data.samples_q, data.samples_qd, data.n_done, first,
+                settings.sim_dt, data.u_commanded, self.gain, self._thresholds, self._R,
                 self._joint_detection, self._first_detection, self._p_work, self._beta_work,
                 self._step_peak,
             )  # fmt: skip
@@ -426,10 +467,10 @@ class FlexarmVectorEnv(VectorEnv):
             obs[rows] = obs_rows
             terms = np.zeros((n, 2))
             terms[rows] = terms_rows
-        if p.max_tracking_error is not None:
-            lost = np.abs(obs[:, :2]).max(axis=1) > p.max_tracking_error
+        if settings.max_tracking_error is not None:
+            lost = np.abs(obs[:, :2]).max(axis=1) > settings.max_tracking_error
             terminated |= stepping & lost
-        truncated = stepping & ~terminated & (self._substeps >= p._max_substeps)
+        truncated = stepping & ~terminated & (data.substeps >= settings.max_substeps)
         return obs, terms[:, 0].copy(), terms[:, 1].copy(), terminated, truncated
 
     def _inner_loop(self, a: np.ndarray, stepping: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -438,11 +479,10 @@ class FlexarmVectorEnv(VectorEnv):
         The same arithmetic as :class:`agents.PDResidualAction` on a single env: reward is the
         mean of the inner rewards; an env whose episode ends inside stops there.
         """
-        p = self.proto
         n = self.num_envs
         inner = self._inner
         correction = a * inner["correction_limit"]
-        limit = p.torque_limit
+        limit = self.settings.torque_limit
         running = stepping.copy()
         total = np.zeros(n)
         count = np.zeros(n, dtype=np.int64)
@@ -457,7 +497,7 @@ class FlexarmVectorEnv(VectorEnv):
             a_env = np.clip(u / limit, -1.0, 1.0)
             rows = None if running.all() else np.flatnonzero(running)
             obs, tr, ef, te, tc = self._control_step(a_env, running, rows)
-            reward = tr + ef - p.termination_penalty * te
+            reward = tr + ef - self.settings.termination_penalty * te
             total[running] += reward[running]
             count[running] += 1
             tracking[running] = tr[running]
@@ -471,28 +511,21 @@ class FlexarmVectorEnv(VectorEnv):
         rewards = np.where(count > 0, total / np.maximum(count, 1), 0.0)
         return obs, rewards, tracking, effort, terminated, truncated
 
-    def _advance(self, active: np.ndarray, repeat: int) -> None:
-        p = self.proto
-        advance(
-            *self._km.args, p._tip_output, p.torque_limit, p._bounds, p.sim_dt, repeat, active,
-            self._substeps, self._Q, self._V, self._u_cmd, *self._slots.arrays(), self._samples_q,
-            self._samples_qd, self._n_done, self._u_del, self._fault_flags, self._contact_flags,
-            self._tau, self._terminated, self._U, self._force, self._saved,
-        )  # fmt: skip
-
     # ------------------------------------------------------------------ outputs
 
     def _observe(
         self, action: np.ndarray, rows: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
         """Observations and reward terms of all envs, or of the envs ``rows`` only."""
-        p = self.proto
+        data, dt = self._data, self.settings.sim_dt
+        noise = self._obs_noise
         if rows is None:
-            Q, V, t, rngs = self._Q, self._V, self._substeps * p.sim_dt, self._rngs
+            Q, V, t, rngs = data.Q, data.V, data.substeps * dt, self._rngs
         else:
-            Q, V, t = self._Q[rows], self._V[rows], self._substeps[rows] * p.sim_dt
+            Q, V, t = data.Q[rows], data.V[rows], data.substeps[rows] * dt
             rngs = [self._rngs[i] for i in rows]
-        obs, outputs, ref, rewards = p.task.evaluate(Q, V, t, action, rngs)
+            noise = None if noise is None else noise[rows]
+        obs, outputs, ref, rewards = self.task.evaluate(Q, V, t, action, rngs, noise, rows)
         if rows is None:
             self._outputs, self._ref = outputs, ref
         else:
@@ -504,19 +537,19 @@ class FlexarmVectorEnv(VectorEnv):
         return obs, rewards
 
     def _infos(self, tracking: np.ndarray, effort: np.ndarray) -> dict[str, Any]:
-        n = self.num_envs
+        n, data = self.num_envs, self._data
         info: dict[str, Any] = {
-            "time": self._substeps * self.proto.sim_dt,
-            "q": self._Q.copy(),
-            "qd": self._V.copy(),
+            "time": data.substeps * self.settings.sim_dt,
+            "q": data.Q.copy(),
+            "qd": data.V.copy(),
             "theta_c": self._outputs[:, 0:2].copy(),
             "theta_c_ref": np.array(self._ref, copy=True),
             "y_tip": self._outputs[:, 4].copy(),
-            "u_commanded": self._u_cmd.copy(),
-            "u_delivered": self._u_del.copy(),
-            "tau_ext": self._tau.copy(),
-            "fault_active": self._fault_flags.copy(),
-            "contact_active": self._contact_flags.copy(),
+            "u_commanded": data.u_commanded.copy(),
+            "u_delivered": data.u_delivered.copy(),
+            "tau_ext": data.tau_ext.copy(),
+            "fault_active": data.fault_active.copy(),
+            "contact_active": data.contact_active.copy(),
             "reward_tracking": np.array(tracking, dtype=float),
             "reward_effort": np.array(effort, dtype=float),
             "scenario": self._scenario_names.copy(),
@@ -528,7 +561,7 @@ class FlexarmVectorEnv(VectorEnv):
             diagnosis = ISOLATION_BY_CODE[np.zeros(n, dtype=np.intp)]  # all "none"
             estimates = np.empty(n, dtype=object)  # None
             for i in np.flatnonzero(detected):
-                diagnosis[i], estimates[i] = self.isolator.diagnose(self._R[i], self._Q[i])
+                diagnosis[i], estimates[i] = self.isolator.diagnose(self._R[i], data.Q[i])
             info.update(
                 residual=self._R[:, :2].copy(),
                 residual_full=self._R.copy(),

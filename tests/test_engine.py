@@ -11,7 +11,7 @@ from flexarm_gym import (
     Scenario,
     ScenarioDistribution,
 )
-from flexarm_gym.engine import ScenarioSlots, advance, residual_update
+from flexarm_gym.engine import EngineData, EngineModel, residual_update, step
 from flexarm_gym.integrators import contact_generalized_force, rk4_step
 from flexarm_gym.kernels import pack_model
 from flexarm_gym.residual import residual_update_reference
@@ -74,108 +74,65 @@ def test_advance_matches_the_reference_step_for_many_scenarios(model):
     n_env, repeat, steps = len(scenarios), 3, 40
     rng = np.random.default_rng(0)
     torques = rng.uniform(-4, 4, (steps, n_env, 2))
-    slots = ScenarioSlots.empty(n_env, model.n_modes, 0, 0)
+    engine = EngineModel.build(model, 1, LIMIT, DT, 10**6)
+    data = EngineData(n_env, model.n_modes, repeat)
     for i, sc in enumerate(scenarios):
-        slots.write(i, sc, model)
-    km = pack_model(model)
-    tip = np.array(model.phil) / model.l2 - np.array(model.phi0p)
-    nq = model.nq
-    Q, V = np.zeros((n_env, nq)), np.zeros((n_env, nq))
-    substep = np.zeros(n_env, dtype=np.int64)
-    out = dict(
-        sq=np.empty((n_env, repeat + 1, nq)),
-        sqd=np.empty((n_env, repeat + 1, nq)),
-        n=np.zeros(n_env, dtype=np.int64),
-        u=np.zeros((n_env, 2)),
-        fa=np.zeros((n_env, 2), bool),
-        ca=np.zeros((n_env, 2), bool),
-        tau=np.zeros((n_env, nq)),
-        term=np.zeros(n_env, bool),
-    )
-    U, F, saved = (
-        np.zeros((n_env, 2)),
-        np.zeros((n_env, slots.contact_int.shape[1], 2)),
-        np.zeros((n_env, 2, nq)),
-    )
+        data.write_scenario(i, sc, model)
     refs = [reference_episode(model, sc, torques[:, i], repeat) for i, sc in enumerate(scenarios)]
     active = np.ones(n_env, dtype=bool)
     for k in range(steps):
-        advance(
-            *km.args,
-            tip,
-            LIMIT,
-            BOUNDS,
-            DT,
-            repeat,
-            active,
-            substep,
-            Q,
-            V,
-            torques[k],
-            *slots.arrays(),
-            out["sq"],
-            out["sqd"],
-            out["n"],
-            out["u"],
-            out["fa"],
-            out["ca"],
-            out["tau"],
-            out["term"],
-            U,
-            F,
-            saved,
-        )
-        assert not out["term"].any() and (out["n"] == repeat).all()
+        data.u_commanded[:] = torques[k]
+        step(engine, data, active, repeat)
+        assert not data.terminated.any() and (data.n_done == repeat).all()
         for i in range(n_env):
             q, qd, u, fa, ca, tau = refs[i][k]
-            np.testing.assert_allclose(Q[i], q, rtol=1e-12, atol=1e-14)
-            np.testing.assert_allclose(V[i], qd, rtol=1e-12, atol=1e-12)
-            np.testing.assert_allclose(out["u"][i], u, rtol=1e-14, atol=1e-14)
-            np.testing.assert_array_equal(out["fa"][i], fa)
-            np.testing.assert_array_equal(out["ca"][i], ca)
-            np.testing.assert_allclose(out["tau"][i], tau, rtol=1e-12, atol=1e-14)
-    assert (substep == steps * repeat).all()
+            np.testing.assert_allclose(data.Q[i], q, rtol=1e-12, atol=1e-14)
+            np.testing.assert_allclose(data.V[i], qd, rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(data.u_delivered[i], u, rtol=1e-14, atol=1e-14)
+            np.testing.assert_array_equal(data.fault_active[i], fa)
+            np.testing.assert_array_equal(data.contact_active[i], ca)
+            np.testing.assert_allclose(data.tau_ext[i], tau, rtol=1e-12, atol=1e-14)
+    assert (data.substeps == steps * repeat).all()
+
+
+def test_one_plant_per_env_steps_each_env_as_its_own_plant():
+    # Envs with different plants in one batch: each as a batch of one with its plant, bitwise.
+    scenarios = [every_kind_scenario(), Scenario(), every_kind_scenario()]
+    plants = [MODEL, FlexarmModel(h=(2.0, 0.4)), FlexarmModel(J1t=1.1)]
+    n_env, repeat = 3, 3
+    rng = np.random.default_rng(1)
+    torques = rng.uniform(-4, 4, (30, n_env, 2))
+    engine = EngineModel.build(MODEL, n_env, LIMIT, DT, 10**6)
+    data = EngineData(n_env, MODEL.n_modes, repeat)
+    alone = []
+    for i, (sc, plant) in enumerate(zip(scenarios, plants, strict=True)):
+        engine.set_plant(i, plant)
+        data.write_scenario(i, sc, plant)
+        one = EngineData(1, MODEL.n_modes, repeat)
+        one.write_scenario(0, sc, plant)
+        alone.append((EngineModel.build(plant, 1, LIMIT, DT, 10**6), one))
+    for k in range(30):
+        data.u_commanded[:] = torques[k]
+        step(engine, data, np.ones(n_env, bool), repeat)
+        for i, (m, one) in enumerate(alone):
+            one.u_commanded[0] = torques[k, i]
+            step(m, one, np.ones(1, bool), repeat)
+            np.testing.assert_array_equal(data.Q[i], one.Q[0])
+            np.testing.assert_array_equal(data.tau_ext[i], one.tau_ext[0])
+            np.testing.assert_array_equal(data.samples_q[i], one.samples_q[0])
+    assert not np.allclose(data.Q[0], data.Q[2])  # the plants differ
 
 
 def test_inactive_envs_do_not_move_and_bounds_terminate():
-    km = pack_model(MODEL)
-    tip = np.array(MODEL.phil) / MODEL.l2 - np.array(MODEL.phi0p)
-    slots = ScenarioSlots.empty(3, 2, 0, 0)
-    Q = np.zeros((3, 4))
-    V = np.zeros((3, 4))
-    V[2, 0] = 60.0  # beyond the 50 rad/s bound: the env stops after one substep
-    substep = np.zeros(3, dtype=np.int64)
-    active = np.array([True, False, True])
-    sq, sqd = np.empty((3, 6, 4)), np.empty((3, 6, 4))
-    n, term = np.zeros(3, dtype=np.int64), np.zeros(3, bool)
-    advance(
-        *km.args,
-        tip,
-        LIMIT,
-        BOUNDS,
-        DT,
-        5,
-        active,
-        substep,
-        Q,
-        V,
-        np.full((3, 2), 10.0),
-        *slots.arrays(),
-        sq,
-        sqd,
-        n,
-        np.zeros((3, 2)),
-        np.zeros((3, 2), bool),
-        np.zeros((3, 2), bool),
-        np.zeros((3, 4)),
-        term,
-        np.zeros((3, 2)),
-        np.zeros((3, 0, 2)),
-        np.zeros((3, 2, 4)),
-    )
-    np.testing.assert_array_equal(Q[1], 0.0)
-    assert list(n) == [5, 0, 1] and list(term) == [False, False, True]
-    assert list(substep) == [5, 0, 1]
+    engine = EngineModel.build(MODEL, 1, LIMIT, DT, 10**6)
+    data = EngineData(3, MODEL.n_modes, 5)
+    data.V[2, 0] = 60.0  # beyond the 50 rad/s bound: the env stops after one substep
+    data.u_commanded[:] = 10.0
+    step(engine, data, np.array([True, False, True]), 5)
+    np.testing.assert_array_equal(data.Q[1], 0.0)
+    assert list(data.n_done) == [5, 0, 1] and list(data.terminated) == [False, False, True]
+    assert list(data.substeps) == [5, 0, 1]
+    np.testing.assert_array_equal(BOUNDS, engine.bounds)
 
 
 def test_residual_kernel_matches_the_numpy_reference():
@@ -284,8 +241,8 @@ def test_task_kernel_matches_the_numpy_task_functions(mode):
         rngs_a = [np.random.default_rng(i) for i in range(n)]
         rngs_b = [np.random.default_rng(i) for i in range(n)]
         obs, outputs, ref, rewards = task.evaluate(Q, V, t, action, rngs_a)
-        m_true = measure(task.C, Q, V, None, [])
-        m = measure(task.C, Q, V, task.noise_std, rngs_b)
+        m_true = measure(task.C[0], Q, V, None, [])
+        m = measure(task.C[0], Q, V, task.noise_std, rngs_b)
         r_ref, r_rate = reference_batch(reference, t)
         expected = observe(mode, m, r_ref, r_rate, Q, V)
         np.testing.assert_allclose(outputs[2:], m_true[2:], rtol=1e-12)

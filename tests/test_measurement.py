@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from agents import PDController
-from flexarm_gym import FlexarmEnv, FlexarmVectorEnv
-from flexarm_gym.env import MODEL_ERROR_PARAMETERS
+from flexarm_gym import FlexarmEnv
+from flexarm_gym.measurement import MODEL_ERROR_PARAMETERS
 from flexarm_gym.task import output_matrix
 from wrappers import ResidualMonitor
 
@@ -244,7 +244,7 @@ def test_model_error_keeps_the_episode_start_of_the_seed():
 def test_physics_and_sensors_follow_the_plant():
     env = FlexarmEnv(model_error={"omega": 0.2, "phil": 0.2, "phi0p": 0.2}, action_repeat=3)
     samples = run_samples(env, 20, seed=1)
-    np.testing.assert_allclose(env.task.C, output_matrix(env.plant_model))
+    np.testing.assert_allclose(env.task.C[0], output_matrix(env.plant_model))
     for s in samples:
         np.testing.assert_allclose(s.outputs, true_outputs(env, s.q), atol=1e-15)
     # The same motion on the nominal model differs: the engine runs the plant.
@@ -304,9 +304,3 @@ def test_nominal_monitor_sees_the_model_error():
 def test_bad_measurement_and_model_error_arguments_raise_clearly(kwargs, match):
     with pytest.raises(ValueError, match=match):
         FlexarmEnv(**kwargs)
-
-
-@pytest.mark.parametrize("kwargs", [{"model_error": 0.05}, {"quantization": {"theta_c": ENCODER}}])
-def test_vector_env_rejects_single_env_only_options(kwargs):
-    with pytest.raises(ValueError, match="single FlexarmEnv only"):
-        FlexarmVectorEnv(num_envs=2, **kwargs)

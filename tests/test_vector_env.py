@@ -73,12 +73,23 @@ def compare_info(vec_info, single_info, i):
         assert v_est["position"] == s_est["position"]
 
 
+def compare_readings(vec, env, i):
+    """Env i's per-sample readings in the vector env against the single env's."""
+    outputs = env.unwrapped.last_samples.outputs
+    count = vec.last_reading_counts[i]
+    assert count == len(outputs)
+    np.testing.assert_allclose(vec.last_readings[i, :count], outputs, rtol=1e-9, atol=1e-12)
+    assert np.isnan(vec.last_readings[i, count:]).all()
+
+
 def step_side_by_side(
-    vec, singles, mode, seed, steps, action_scale, rng_seed, check_final, compare_reset_info=True
-):
+    vec, singles, mode, seed, steps, action_scale, rng_seed, check_final, compare_reset_info=True,
+    compare=compare_info, readings=False,
+):  # fmt: skip
     """Step the vector env and N single envs (emulating its autoreset) and compare each step.
 
-    Returns the number of episodes the single envs finished.
+    ``compare(vec_info, single_info, i)`` compares the infos; with ``readings`` the per-sample
+    sensor readings are compared too. Returns the number of episodes the single envs finished.
     """
     n = len(singles)
     obs, info = vec.reset(seed=seed)
@@ -86,7 +97,9 @@ def step_side_by_side(
         o, inf = env.reset(seed=seed + i)
         np.testing.assert_allclose(obs[i], o, rtol=1e-9, atol=1e-9)
         if compare_reset_info:
-            compare_info(info, inf, i)
+            compare(info, inf, i)
+        if readings:
+            compare_readings(vec, env, i)
     pending = [False] * n
     rng = np.random.default_rng(rng_seed)
     ends = 0
@@ -111,7 +124,9 @@ def step_side_by_side(
             assert (bool(term[i]), bool(trunc[i])) == (te, tr)
             assert rew[i] == pytest.approx(r, rel=1e-9, abs=1e-12)
             np.testing.assert_allclose(obs[i], o, rtol=1e-9, atol=1e-9)
-            compare_info(info, inf, i)
+            compare(info, inf, i)
+            if readings:
+                compare_readings(vec, env, i)
     return ends
 
 
@@ -150,6 +165,104 @@ def test_vector_env_matches_single_envs_step_by_step(mode, kwargs):
         check_final=compare_info,
     )
     assert episodes_done >= n  # the comparison crossed episode boundaries
+
+
+#: Every form of the measurement options the single env takes.
+MEASUREMENT_CASES = [
+    {"sensor_noise": {"theta_c": 2e-3, "theta_c_rate": 1e-2, "y_tip": 1e-3}},
+    {"sensor_noise": {"theta_c": 2e-3}, "observation_mode": "outputs"},
+    {"sensor_noise": {"y_tip": 1e-3, "theta_c_rate": 0.0}, "observation_mode": "outputs"},
+    {"sensor_noise": {}, "quantization": {"theta_c": 2 * np.pi / 2**12}},
+    {
+        "sensor_noise": {"theta_c": 1e-3, "theta_c_rate": 1e-2, "y_tip": 1e-3},
+        "quantization": {"theta_c": 1e-3, "y_tip": 5e-4},
+        "observation_mode": "outputs",
+    },
+    {"quantization": {"y_tip": 1e-3}, "observation_mode": "outputs", "model_error": 0.1},
+    {
+        "model_error": {"omega": 0.2, "h": 0.1, "phil": 0.1, "J1t": 0.05},
+        "sensor_noise": {"theta_c": 1e-3, "y_tip": 1e-3},
+        "quantization": {"theta_c": 1e-3},
+    },
+]
+
+
+def compare_env_info(vec_info, single_info, i):
+    for key in ENV_INFO_KEYS:
+        np.testing.assert_allclose(
+            np.asarray(vec_info[key][i], float), np.asarray(single_info[key], float),
+            rtol=1e-9, atol=1e-12, err_msg=key,
+        )  # fmt: skip
+    assert vec_info["scenario"][i] == single_info["scenario"]
+    if "plant_model_error" in single_info:
+        assert vec_info["_plant_model_error"][i]
+        for name, eps in single_info["plant_model_error"].items():
+            np.testing.assert_array_equal(vec_info["plant_model_error"][name][i], eps)
+    else:
+        assert not vec_info.get("_plant_model_error", np.zeros(len(vec_info["time"])))[i]
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+@pytest.mark.parametrize("measurement", MEASUREMENT_CASES)
+def test_measurement_model_matches_single_envs_step_by_step(mode, measurement):
+    # Noise, quantization and a plant per env: readings, observations and plants agree.
+    n, kwargs = 4, {"duration": 0.06, "action_repeat": 3, "initial_state_noise": 0.01}
+    kwargs.update(measurement)
+    vec = FlexarmVectorEnv(num_envs=n, scenario=scenarios(n), autoreset_mode=mode, **kwargs)
+    singles = [FlexarmEnv(scenario=s, **kwargs) for s in scenarios(n)]
+    ends = step_side_by_side(
+        vec, singles, mode, seed=21, steps=45, action_scale=0.5, rng_seed=2,
+        check_final=compare_env_info, compare=compare_env_info, readings=True,
+    )  # fmt: skip
+    assert ends >= n
+    if "model_error" in measurement:
+        for i, env in enumerate(singles):
+            assert vec.plant_models[i] == env.plant_model
+        assert vec.plant_models[0] != vec.plant_models[1]
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_monitor_under_measurement_options_matches_single_envs(mode):
+    # The monitor's residual on a plant per env (model error) and noisy, quantized readings.
+    n = 5
+    kwargs = {
+        "duration": 0.1,
+        "observation_mode": "outputs",
+        "sensor_noise": {"theta_c": 1e-3, "theta_c_rate": 1e-2, "y_tip": 1e-3},
+        "quantization": {"theta_c": 1e-4},
+        "model_error": 0.05,
+    }
+    vec = FlexarmVectorEnv(
+        num_envs=n, scenario=scenarios(n), monitor={"observation": "residual"},
+        autoreset_mode=mode, **kwargs,
+    )  # fmt: skip
+    ends = step_side_by_side(
+        vec, single_envs(n, **kwargs), mode, seed=5, steps=60, action_scale=0.5, rng_seed=4,
+        check_final=compare_info, readings=True,
+    )  # fmt: skip
+    assert ends >= n
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"sensor_noise": 0.01}, "sensor_noise must be None or a dict"),
+        ({"sensor_noise": {"theta": 0.01}}, "unknown sensor_noise keys"),
+        ({"sensor_noise": {"y_tip": -1.0}}, r"sensor_noise\['y_tip'\]"),
+        ({"quantization": {"theta_c": float("nan")}}, r"quantization\['theta_c'\]"),
+        ({"quantization": [1e-3]}, "quantization must be None or a dict"),
+        ({"model_error": 0.5}, "model_error must be below"),
+        ({"model_error": {"mass": 0.1}}, "unknown model_error keys"),
+        ({"model_error": True}, "model_error must be None, a number or a dict"),
+        ({"observation_mode": "pixels"}, "observation_mode"),
+    ],
+)
+def test_bad_measurement_specs_raise_the_same_error_from_both_envs(kwargs, match):
+    with pytest.raises(ValueError, match=match) as single:
+        gym.make("Flexarm-v0", **kwargs)
+    with pytest.raises(ValueError, match=match) as vector:
+        gym.make_vec("Flexarm-v0", num_envs=2, **kwargs)
+    assert str(single.value) == str(vector.value)
 
 
 def test_vector_env_per_joint_thresholds_match_single_envs():
@@ -206,14 +319,14 @@ def test_bad_actions_raise_and_change_nothing():
     vec = FlexarmVectorEnv(num_envs=3)
     vec.reset(seed=0)
     vec.step(np.full((3, 2), 0.2))
-    q = vec._Q.copy()
+    q = vec._data.Q.copy()
     bad = np.zeros((3, 2))
     bad[1, 0] = np.nan
     with pytest.raises(ValueError, match=r"env\(s\) \[1\]"):
         vec.step(bad)
     with pytest.raises(ValueError, match="shape"):
         vec.step(np.zeros((2, 2)))
-    np.testing.assert_array_equal(vec._Q, q)
+    np.testing.assert_array_equal(vec._data.Q, q)
 
 
 def test_sb3_trains_on_the_vector_env_through_the_adapter():
@@ -383,6 +496,14 @@ def native_and_sync(n, mode, **kwargs):
             "observation_mode": "outputs",
             "sensor_noise": {"theta_c": 1e-3, "theta_c_rate": 1e-2, "y_tip": 1e-3},
             "initial_state_noise": 0.01,
+        },
+        {
+            "scenario": SHORT,
+            "duration": 0.08,
+            "observation_mode": "outputs",
+            "sensor_noise": {"theta_c": 1e-3, "y_tip": 1e-3},
+            "quantization": {"theta_c": 1e-3, "y_tip": 1e-3},
+            "model_error": {"omega": 0.2, "h": 0.1},
         },
     ],
 )

@@ -1,0 +1,286 @@
+"""The measurement model of both Flexarm envs: sensor noise, quantization, plant-model error.
+
+One implementation, batched over N envs, used by :class:`flexarm_gym.env.FlexarmEnv` (a batch
+of one) and :class:`flexarm_gym.vector_env.FlexarmVectorEnv`, so that N single envs and the
+vector env draw and read the same numbers:
+
+* :class:`MeasurementModel`: the validated options (``sensor_noise``, ``quantization``,
+  ``model_error``) and the observation mode they act in;
+* :meth:`MeasurementModel.read`: the readings (theta_c1, theta_c2, y_tip) of every sensor
+  sample of a step, noisy and quantized, and the observation's noise;
+* :meth:`MeasurementModel.draw_plant`: a plant drawn around the nominal model.
+
+Every draw comes from the env's own generator or from a child generator spawned from it at
+reset (see the env docstring), so env i of the vector env reset with seed s + i draws what a
+single env reset with that seed draws.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+import numba as nb
+import numpy as np
+
+from flexarm_gym.model import FlexarmModel
+from flexarm_gym.task import OBSERVATION_MODES, output_matrix
+from flexarm_gym.validation import nonnegative_number, relative_std_spec
+
+#: The lumped constants of :class:`FlexarmModel` that ``model_error`` perturbs (the lengths
+#: l1, l2 are geometry the contacts and the drawing rely on, and stay nominal).
+MODEL_ERROR_PARAMETERS = ("J1t", "J2t", "h3", "h", "omega", "zeta", "phi0p", "phil")
+
+#: Largest relative std of ``model_error``: with the draws clipped to +-3 std, every factor
+#: 1 + eps stays positive, so no constant changes sign (omega, J1t, J2t must stay > 0).
+MAX_MODEL_ERROR = 1.0 / 3.0
+
+#: Rows of the 5 measurements (theta_c1, theta_c2, rate1, rate2, y_tip) that the per-sample
+#: sensors read: theta_c1, theta_c2, y_tip.
+READING_ROWS = [0, 1, 4]
+
+
+def noise_spec(spec: dict[str, float] | None) -> np.ndarray | None:
+    """Per-measurement noise std in the order (theta_c1, theta_c2, rate1, rate2, y_tip)."""
+    if spec is None:
+        return None
+    if not isinstance(spec, dict):
+        raise ValueError(f"sensor_noise must be None or a dict, got {spec!r}")
+    unknown = set(spec) - {"theta_c", "theta_c_rate", "y_tip"}
+    if unknown:
+        raise ValueError(
+            f"unknown sensor_noise keys {sorted(unknown)}; known: theta_c, theta_c_rate, y_tip"
+        )
+    std = np.zeros(5)
+    for key, sl in (("theta_c", slice(0, 2)), ("theta_c_rate", slice(2, 4)), ("y_tip", 4)):
+        if key in spec:
+            std[sl] = nonnegative_number(f"sensor_noise[{key!r}]", spec[key])
+    return std
+
+
+def quantization_spec(spec: dict[str, float] | None) -> np.ndarray | None:
+    """Resolutions (theta_c, y_tip) of the sensors, or None."""
+    if spec is None:
+        return None
+    if not isinstance(spec, dict):
+        raise ValueError(f"quantization must be None or a dict, got {spec!r}")
+    unknown = set(spec) - {"theta_c", "y_tip"}
+    if unknown:
+        raise ValueError(f"unknown quantization keys {sorted(unknown)}; known: theta_c, y_tip")
+    return np.array(
+        [nonnegative_number(f"quantization[{key!r}]", spec.get(key, 0.0)) for key in
+         ("theta_c", "y_tip")]
+    )  # fmt: skip
+
+
+def model_error_spec(spec: float | dict[str, float] | None) -> dict[str, float] | None:
+    """Relative std per lumped constant (every name of MODEL_ERROR_PARAMETERS), or None."""
+    return relative_std_spec(
+        "model_error", spec, MODEL_ERROR_PARAMETERS, MAX_MODEL_ERROR,
+        "a relative std; +-3 std must keep every factor 1 + eps positive",
+    )  # fmt: skip
+
+
+def quantize(readings: np.ndarray, resolution: np.ndarray) -> np.ndarray:
+    """Readings rounded to the nearest multiple of their resolution (0: not rounded)."""
+    step = np.where(resolution > 0, resolution, 1.0)
+    return np.where(resolution > 0, np.round(readings / step) * step, readings)
+
+
+def spawn(rng: np.random.Generator) -> np.random.Generator:
+    """An independent child generator of ``rng`` that draws nothing from it."""
+    try:
+        return rng.spawn(1)[0]
+    except TypeError:
+        # A generator made without a SeedSequence cannot spawn; a jumped copy of its bit
+        # generator is as independent, and jumped() leaves rng's state alone too.
+        return np.random.Generator(rng.bit_generator.jumped())
+
+
+def scaled(nominal: float | tuple[float, ...], eps: np.ndarray) -> float | tuple[float, ...]:
+    """A lumped constant times 1 + eps, in the form FlexarmModel stores it."""
+    value = np.asarray(nominal, dtype=float) * (1.0 + eps)
+    return float(value) if value.ndim == 0 else tuple(float(x) for x in value)
+
+
+def sensor_map(plant: FlexarmModel) -> np.ndarray:
+    """Rows theta_c1, theta_c2, y_tip of the output map (7)-(8), on q only: (3, nq)."""
+    return np.ascontiguousarray(output_matrix(plant)[READING_ROWS, : plant.nq])
+
+
+def sensor_outputs(maps: np.ndarray, samples_q: np.ndarray) -> np.ndarray:
+    """Noise-free outputs (theta_c1, theta_c2, y_tip) of samples (N, S, nq): (N, S, 3).
+
+    ``maps`` (P, 3, nq) is one :func:`sensor_map` for every env (P = 1) or one per env
+    (P = N). Compiled, with a fixed summation order, so an env's outputs do not depend on
+    how many envs are in the batch (a matrix product may sum in another order).
+    """
+    out = np.empty((samples_q.shape[0], samples_q.shape[1], 3))
+    _sensor_outputs(maps, samples_q, out)
+    return out
+
+
+@nb.njit(cache=True)
+def _sensor_outputs(maps, samples_q, out):
+    n_env, n_samples, nq = samples_q.shape
+    shared = maps.shape[0] == 1
+    for e in range(n_env):
+        p = 0 if shared else e
+        for j in range(n_samples):
+            for k in range(3):
+                acc = 0.0
+                for i in range(nq):
+                    acc += maps[p, k, i] * samples_q[e, j, i]
+                out[e, j, k] = acc
+
+
+@dataclass(frozen=True)
+class MeasurementModel:
+    """The validated measurement options of a Flexarm env (see the env docstring).
+
+    Attributes:
+        observation_mode: ``"full_state"`` or ``"outputs"``.
+        sensor_noise: Noise std (5,) of (theta_c1, theta_c2, rate1, rate2, y_tip), or None.
+        quantization: Resolutions (theta_c, y_tip), or None.
+        model_error: ``{name: relative std}`` over :data:`MODEL_ERROR_PARAMETERS`, or None.
+    """
+
+    observation_mode: str
+    sensor_noise: np.ndarray | None
+    quantization: np.ndarray | None
+    model_error: dict[str, float] | None
+
+    @classmethod
+    def from_specs(
+        cls,
+        observation_mode: str = "full_state",
+        sensor_noise: Any = None,
+        quantization: Any = None,
+        model_error: Any = None,
+    ) -> MeasurementModel:
+        """Validate the env arguments; ValueError naming the bad value."""
+        if observation_mode not in OBSERVATION_MODES:
+            raise ValueError(
+                f"observation_mode must be one of {OBSERVATION_MODES}, got {observation_mode!r}"
+            )
+        return cls(
+            observation_mode,
+            noise_spec(sensor_noise),
+            quantization_spec(quantization),
+            model_error_spec(model_error),
+        )
+
+    @property
+    def measuring(self) -> bool:
+        """Whether readings differ from the true outputs (noise or quantization set)."""
+        return self.sensor_noise is not None or self.quantization is not None
+
+    @property
+    def sample_std(self) -> np.ndarray:
+        """Noise std (3,) of the per-sample readings theta_c1, theta_c2, y_tip."""
+        if self.sensor_noise is None:
+            return np.zeros(3)
+        return self.sensor_noise[READING_ROWS]
+
+    @property
+    def resolution(self) -> np.ndarray | None:
+        """Resolutions (3,) of the readings theta_c1, theta_c2, y_tip, or None."""
+        return None if self.quantization is None else self.quantization[[0, 0, 1]]
+
+    # ------------------------------------------------------------------ plant
+
+    def draw_model_error(
+        self, nominal: FlexarmModel, rng: np.random.Generator
+    ) -> dict[str, np.ndarray] | None:
+        """Relative errors eps of every lumped constant (0-d or (n,) arrays), or None.
+
+        Drawn from ``rng`` in the fixed order of :data:`MODEL_ERROR_PARAMETERS` (a seed gives
+        the same plant); a constant with std 0 draws nothing, so it changes no other draw.
+        """
+        if self.model_error is None:
+            return None
+        errors = {}
+        for name in MODEL_ERROR_PARAMETERS:
+            shape = np.shape(getattr(nominal, name))
+            std = self.model_error[name]
+            if std > 0:
+                eps = np.clip(rng.normal(0.0, std, shape), -3 * std, 3 * std)
+            else:
+                eps = np.zeros(shape)
+            errors[name] = eps
+        return errors
+
+    @staticmethod
+    def plant(nominal: FlexarmModel, errors: dict[str, np.ndarray]) -> FlexarmModel:
+        """The plant ``nominal * (1 + eps)`` of drawn errors."""
+        return dataclasses.replace(
+            nominal,
+            **{name: scaled(getattr(nominal, name), eps) for name, eps in errors.items()},
+        )
+
+    # ------------------------------------------------------------------ readings
+
+    def read(
+        self,
+        outputs: np.ndarray,
+        counts: np.ndarray,
+        rngs: list[np.random.Generator],
+        sample_rngs: list[np.random.Generator | None],
+        previous: np.ndarray | None,
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """The readings of M envs' noise-free outputs, and the observation's noise.
+
+        Args:
+            outputs: Noise-free outputs (M, S, 3) (:func:`sensor_outputs`); env e has
+                ``counts[e]`` valid samples, the others are padding.
+            counts: Valid samples per env (M,), at least 1.
+            rngs: The envs' generators: the observation's draw of 5 normals per env in
+                ``"outputs"`` mode (the draw the task makes without per-sample noise).
+            sample_rngs: The envs' child generators (spawned at reset): the other readings.
+            previous: The envs' last readings (M, 3) when sample 0 is the previous step's
+                last sample (it keeps that reading, so an observer sees one reading per
+                sample time); None at a reset (sample 0 is a fresh reading).
+
+        Returns:
+            ``readings`` (M, S, 3) (padding rows as given), and the observation noise (M, 5)
+            in ``"outputs"`` mode, None in ``"full_state"`` mode (the observation stays
+            noise-free). The last reading of each env takes its noise from the observation's
+            draw, and the observation's theta_c and y_tip noise is then what turns the true
+            outputs into the last reading (quantized, or the previous one without a new
+            sample).
+        """
+        m = outputs.shape[0]
+        readings = outputs.copy()
+        start = 0 if previous is None else 1
+        if previous is not None:
+            readings[:, 0] = previous
+        fresh = counts - start
+        draw = None
+        if self.observation_mode == "outputs":
+            draw = np.zeros((m, 5))
+            if self.sensor_noise is not None and m > 0:
+                draw[:] = np.stack([rng.normal(0.0, 1.0, 5) for rng in rngs]) * self.sensor_noise
+        if self.sensor_noise is not None:
+            std = self.sample_std
+            # The last reading takes the observation's draw; the others the child generator's.
+            from_child = fresh - 1 if draw is not None else fresh
+            for e in np.flatnonzero(from_child > 0):
+                k = int(from_child[e])
+                readings[e, start : start + k] += sample_rngs[e].normal(0.0, 1.0, (k, 3)) * std
+        last = counts - 1
+        rows = np.arange(m)
+        has_fresh = fresh > 0
+        if draw is not None:
+            take = rows[has_fresh]
+            readings[take, last[take]] += draw[take][:, READING_ROWS]
+        resolution = self.resolution
+        if resolution is not None:
+            readings[:, start:] = quantize(readings[:, start:], resolution)
+        if draw is not None:
+            # The observation reads exactly the last reading: with rounding (or no new sample
+            # in the step) that is not the drawn noise, so use what turns truth into reading.
+            fix = rows if resolution is not None else rows[~has_fresh]
+            if len(fix):
+                draw[np.ix_(fix, READING_ROWS)] = readings[fix, last[fix]] - outputs[fix, last[fix]]
+        return readings, draw
