@@ -14,7 +14,13 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from agents.pd import PDController
+from flexarm_gym.control import (
+    DEFAULT_CORRECTION_LIMIT,
+    DEFAULT_INNER_STEPS,
+    PAPER_KD,
+    PAPER_KP,
+    TwoRateLoop,
+)
 
 
 class PDResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
@@ -38,27 +44,20 @@ class PDResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def __init__(
         self,
         env: gym.Env,
-        inner_steps: int = 10,
-        correction_limit: tuple[float, float] = (15.0, 10.0),
-        kp: tuple[float, float] = (3.0, 1.0),
-        kd: tuple[float, float] = (1.5, 1.0),
+        inner_steps: int = DEFAULT_INNER_STEPS,
+        correction_limit: tuple[float, float] = DEFAULT_CORRECTION_LIMIT,
+        kp: tuple[float, float] = PAPER_KP,
+        kd: tuple[float, float] = PAPER_KD,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
             self, inner_steps=inner_steps, correction_limit=correction_limit, kp=kp, kd=kd
         )
         gym.Wrapper.__init__(self, env)
-        if isinstance(inner_steps, bool) or not isinstance(inner_steps, int | np.integer):
-            raise ValueError(f"inner_steps must be a positive integer, got {inner_steps!r}")
-        if inner_steps < 1:
-            raise ValueError(f"inner_steps must be a positive integer, got {inner_steps!r}")
-        limit = np.asarray(correction_limit, dtype=float)
-        if limit.shape != (2,) or not np.all(np.isfinite(limit)) or np.any(limit <= 0):
-            raise ValueError(
-                f"correction_limit must be two positive numbers, got {correction_limit!r}"
-            )
-        self.inner_steps = int(inner_steps)
-        self.correction_limit = limit
-        self.pd = PDController(env, kp, kd)
+        # The loop's law and checks are the core's, shared with the vector env's inner_pd.
+        self.loop = TwoRateLoop.from_args(inner_steps, correction_limit, kp, kd)
+        self.inner_steps = self.loop.inner_steps
+        self.correction_limit = self.loop.correction_limit
+        self.torque_limit = np.asarray(env.unwrapped.torque_limit, dtype=float)
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self._obs: np.ndarray | None = None
 
@@ -83,13 +82,12 @@ class PDResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if a.shape != (2,) or not np.all(np.isfinite(a)):
             raise ValueError(f"action must be two finite numbers, got {action!r}")
         correction = np.clip(a, -1.0, 1.0) * self.correction_limit
-        limit = self.pd.torque_limit
         total = 0.0
         obs, terminated, truncated, info = self._obs, False, False, {}
         done = 0
         for _ in range(self.inner_steps):
-            u = self.pd.torque(obs) + correction
-            obs, reward, terminated, truncated, info = self.env.step(np.clip(u / limit, -1, 1))
+            action = self.loop.action(obs, correction, self.torque_limit)
+            obs, reward, terminated, truncated, info = self.env.step(action)
             total += float(reward)
             done += 1
             if terminated or truncated:

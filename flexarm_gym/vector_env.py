@@ -20,6 +20,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from flexarm_gym.control import TwoRateLoop
 from flexarm_gym.engine import EngineData, residual_update
 from flexarm_gym.engine import step as engine_step
 from flexarm_gym.env import FlexarmSettings, _resolve_scenario, parse_reset_options, start_episode
@@ -387,7 +388,7 @@ class FlexarmVectorEnv(VectorEnv):
             arr[resetting] = 0.0
         infos = self._infos(tracking, effort)
         if self._inner is not None:
-            infos["u_correction"] = a * self._inner["correction_limit"]
+            infos["u_correction"] = a * self._inner.correction_limit
             infos["inner_steps"] = self._inner_done.copy()
             infos["_u_correction"] = infos["_inner_steps"] = np.ones(n, dtype=bool)
         done = terminated | truncated
@@ -481,7 +482,7 @@ class FlexarmVectorEnv(VectorEnv):
         """
         n = self.num_envs
         inner = self._inner
-        correction = a * inner["correction_limit"]
+        correction = a * inner.correction_limit
         limit = self.settings.torque_limit
         running = stepping.copy()
         total = np.zeros(n)
@@ -491,10 +492,8 @@ class FlexarmVectorEnv(VectorEnv):
         tracking = np.zeros(n)
         effort = np.zeros(n)
         obs = self._obs
-        for _ in range(inner["inner_steps"]):
-            state = obs.astype(float)
-            u = inner["kp"] * state[:, 0:2] + inner["kd"] * state[:, 2:4] + correction
-            a_env = np.clip(u / limit, -1.0, 1.0)
+        for _ in range(inner.inner_steps):
+            a_env = inner.action(obs, correction, limit)
             rows = None if running.all() else np.flatnonzero(running)
             obs, tr, ef, te, tc = self._control_step(a_env, running, rows)
             reward = tr + ef - self.settings.termination_penalty * te
@@ -598,7 +597,7 @@ def _env_info(infos: dict[str, Any], i: int) -> dict[str, Any]:
     return out
 
 
-def _inner_pd_settings(spec: dict[str, Any] | None) -> dict[str, Any] | None:
+def _inner_pd_settings(spec: dict[str, Any] | None) -> TwoRateLoop | None:
     """Validated settings of the batched two-rate loop (see the class docstring)."""
     if spec is None:
         return None
@@ -609,18 +608,4 @@ def _inner_pd_settings(spec: dict[str, Any] | None) -> dict[str, Any] | None:
         raise ValueError(
             f"unknown inner_pd keys {sorted(unknown)}; known: correction_limit, inner_steps, kd, kp"
         )
-    steps = spec.get("inner_steps", 10)
-    if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps < 1:
-        raise ValueError(f"inner_pd inner_steps must be a positive integer, got {steps!r}")
-    out: dict[str, Any] = {"inner_steps": int(steps)}
-    for key, default, positive in (
-        ("correction_limit", (15.0, 10.0), True),
-        ("kp", (3.0, 1.0), False),
-        ("kd", (1.5, 1.0), False),
-    ):
-        value = np.asarray(spec.get(key, default), dtype=float)
-        bad = value.shape != (2,) or not np.all(np.isfinite(value))
-        if bad or np.any(value <= 0 if positive else value < 0):
-            raise ValueError(f"inner_pd {key} must be two finite numbers, got {spec.get(key)!r}")
-        out[key] = value
-    return out
+    return TwoRateLoop.from_args(**spec, prefix="inner_pd ")

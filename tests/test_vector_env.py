@@ -388,8 +388,13 @@ def test_batched_two_rate_loop_matches_the_single_wrapper(mode):
         compare_reset_info=False,
     )
     assert ends >= n
-    with pytest.raises(ValueError, match="inner_steps"):
-        FlexarmVectorEnv(num_envs=2, inner_pd={"inner_steps": 0})
+    # One validation of the loop's settings (the core's TwoRateLoop) for both.
+    for bad in ({"inner_steps": 0}, {"kp": (1.0, -1.0)}, {"correction_limit": (0.0, 1.0)}):
+        with pytest.raises(ValueError) as single:
+            PDResidualAction(singles[0].env, **bad)
+        with pytest.raises(ValueError) as vector:
+            FlexarmVectorEnv(num_envs=2, inner_pd=bad)
+        assert str(vector.value) == "inner_pd " + str(single.value)
 
 
 # ---------------------------------------------------------------- gymnasium's vector contracts
@@ -519,9 +524,11 @@ def test_native_vector_env_matches_gymnasium_sync_vector_env(mode, kwargs):
 @pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
 def test_two_rate_loop_never_changes_a_returned_array(mode):
     # The inner PD loop autoresets as the plain env: the arrays of a step stay as returned.
+    # Its per-sample readings too: a fresh array each time (the monitor core keeps them).
     vec = FlexarmVectorEnv(
         num_envs=3, scenario=SHORT, duration=0.06, max_tracking_error=0.1,
-        autoreset_mode=mode, inner_pd={"inner_steps": 4},
+        autoreset_mode=mode, inner_pd={"inner_steps": 4}, sensor_noise={"theta_c": 1e-3},
+        quantization={"y_tip": 1e-4}, model_error=0.05,
     )  # fmt: skip
     kept = ReturnedArrays()
     kept.keep(vec.reset(seed=2), "reset")
@@ -530,6 +537,7 @@ def test_two_rate_loop_never_changes_a_returned_array(mode):
     for k in range(40):
         result = vec.step(rng.uniform(-0.5, 0.5, (3, 2)))
         kept.keep(result, f"step {k}")
+        kept.keep((vec.last_readings, vec.last_reading_counts), f"readings {k}")
         ends += int(np.sum(result[2] | result[3]))
     assert ends >= 3
     kept.assert_unchanged()

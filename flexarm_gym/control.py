@@ -1,0 +1,100 @@
+"""The paper's decentralized PD on the clamped joint angles, eqs. (19)-(20), and its two-rate loop.
+
+One home for the PD law and the paper's gains: :class:`agents.PDController`,
+:class:`agents.PDResidualAction` and the vector env's batched ``inner_pd`` loop all call
+:func:`pd_action`, so the three cannot drift apart. Core code (the vector env's inner loop
+cannot import the agents).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+#: The paper's PD gains on the clamped angles: Kp (N m/rad) and Kd (N m s/rad), eq. (19).
+PAPER_KP = (3.0, 1.0)
+PAPER_KD = (1.5, 1.0)
+
+#: Defaults of the two-rate loop: control periods per policy step, largest correction (N m).
+DEFAULT_INNER_STEPS = 10
+DEFAULT_CORRECTION_LIMIT = (15.0, 10.0)
+
+
+def pd_gains(name: str, value: Any) -> np.ndarray:
+    """Two finite gains >= 0 as a float array, else ValueError naming ``name``."""
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != (2,) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
+        raise ValueError(f"{name} must be two finite gains >= 0, got {value!r}")
+    return arr
+
+
+def pd_torque(obs: np.ndarray, kp: np.ndarray, kd: np.ndarray) -> np.ndarray:
+    """The PD torque (N m), (..., 2): Kp e + Kd e_dot, eq. (19).
+
+    With e = theta_c,ref - theta_c and e_dot its rate, read from the observation alone (its
+    entries 0-1 are the clamped-angle error, 2-3 its rate).
+    """
+    obs = np.asarray(obs, dtype=float)
+    return kp * obs[..., 0:2] + kd * obs[..., 2:4]
+
+
+def pd_action(
+    obs: np.ndarray,
+    kp: np.ndarray,
+    kd: np.ndarray,
+    torque_limit: np.ndarray,
+    correction: np.ndarray | None = None,
+) -> np.ndarray:
+    """The env's normalized action: (PD torque + ``correction``) / torque limit, in [-1, 1]."""
+    u = pd_torque(obs, kp, kd)
+    if correction is not None:
+        u = u + correction
+    return np.clip(u / torque_limit, -1.0, 1.0)
+
+
+@dataclass(frozen=True)
+class TwoRateLoop:
+    """Validated settings of the two-rate loop: a held correction on top of the PD.
+
+    Attributes:
+        inner_steps: Control periods per policy step (the PD runs at every one).
+        correction_limit: Largest correction per joint (N m): the policy's action times it.
+        kp: PD proportional gains (N m/rad).
+        kd: PD derivative gains (N m s/rad).
+    """
+
+    inner_steps: int
+    correction_limit: np.ndarray
+    kp: np.ndarray
+    kd: np.ndarray
+
+    @classmethod
+    def from_args(
+        cls,
+        inner_steps: Any = DEFAULT_INNER_STEPS,
+        correction_limit: Any = DEFAULT_CORRECTION_LIMIT,
+        kp: Any = PAPER_KP,
+        kd: Any = PAPER_KD,
+        prefix: str = "",
+    ) -> TwoRateLoop:
+        """Check the settings; ValueError naming the bad value (after ``prefix``)."""
+        if isinstance(inner_steps, bool) or not isinstance(inner_steps, int | np.integer):
+            raise ValueError(f"{prefix}inner_steps must be a positive integer, got {inner_steps!r}")
+        if inner_steps < 1:
+            raise ValueError(f"{prefix}inner_steps must be a positive integer, got {inner_steps!r}")
+        limit = np.asarray(correction_limit, dtype=float)
+        if limit.shape != (2,) or not np.all(np.isfinite(limit)) or np.any(limit <= 0):
+            raise ValueError(
+                f"{prefix}correction_limit must be two positive numbers, got {correction_limit!r}"
+            )
+        return cls(
+            int(inner_steps), limit, pd_gains(prefix + "kp", kp), pd_gains(prefix + "kd", kd)
+        )
+
+    def action(
+        self, obs: np.ndarray, correction: np.ndarray, torque_limit: np.ndarray
+    ) -> np.ndarray:
+        """The env action of one inner step: the PD on ``obs`` plus the held correction (N m)."""
+        return pd_action(obs, self.kp, self.kd, torque_limit, correction)
