@@ -4,7 +4,7 @@ The paper's PD baseline, its residual-compensating variant, and the two-rate wra
 puts a learned correction on top of the PD.
 """
 
-from agents.pd import PDController, ResidualCompensatingPD
-from agents.residual_policy import PDResidualAction
+from flexarm_gym.agents.pd import PDController, ResidualCompensatingPD
+from flexarm_gym.agents.residual_policy import PDResidualAction
 
 __all__ = ["PDController", "PDResidualAction", "ResidualCompensatingPD"]

@@ -2,13 +2,13 @@
 
 A learned policy acts every ``inner_steps`` control periods (20 ms by default) and adds a
 correction torque to the paper's PD, which runs at the env's 2 ms control period
-(:class:`agents.PDResidualAction`). Two flavours:
+(:class:`flexarm_gym.agents.PDResidualAction`). Two flavours:
 
 * ``blind``: the observation is Flexarm-v0's (tracking error, reference, modal state);
 * ``fault_aware``: the observation is extended by the monitor's joint residual r_theta.
 
-Both run with the :class:`wrappers.ResidualMonitor` attached (at the sensor rate), so the
-comparison reads detections from every closed loop alike.
+Both run with the :class:`flexarm_gym.wrappers.ResidualMonitor` attached (at the sensor rate),
+so the comparison reads detections from every closed loop alike.
 
 A shipped policy is a folder with ``model.zip`` (the SB3 model) and ``config.json``::
 
@@ -27,8 +27,8 @@ from typing import Any
 import gymnasium as gym
 
 import flexarm_gym  # noqa: F401  (registers Flexarm-v0)
-from agents.residual_policy import PDResidualAction
-from wrappers import ResidualMonitor
+from flexarm_gym.agents.residual_policy import PDResidualAction
+from flexarm_gym.wrappers import ResidualMonitor
 
 FLAVOURS = ("blind", "fault_aware")
 ALGOS = ("sac", "ppo")

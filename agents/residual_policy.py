@@ -14,7 +14,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from agents.pd import PDController
+from flexarm_gym.agents.pd import PDController
 
 
 class PDResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):

@@ -1,8 +1,9 @@
 """Train SAC or PPO on Flexarm-v0 with randomized fault and contact scenarios.
 
-    python -m agents.train --algo sac --flavour fault_aware --seed 0 --ship sac_fault_aware
+    python -m flexarm_gym.agents.train --algo sac --flavour fault_aware --seed 0 \
+        --ship sac_fault_aware
 
-The policy adds a correction to the paper's PD every 20 ms (:mod:`agents.learned`); the
+The policy adds a correction to the paper's PD every 20 ms (:mod:`flexarm_gym.agents.learned`); the
 ``fault_aware`` flavour also observes the monitor's residual. Hyperparameters come from
 ``agents/hyperparams/<algo>.yml``, keyed by ``Flexarm-v0-<flavour>`` (the RL Zoo's layout).
 Every episode draws a new scenario from :class:`flexarm_gym.ScenarioDistribution`. The run
@@ -29,7 +30,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from agents.learned import (
+from flexarm_gym import ScenarioDistribution
+from flexarm_gym.agents.learned import (
     ALGOS,
     DEFAULT_CORRECTION_LIMIT,
     DEFAULT_INNER_STEPS,
@@ -37,7 +39,6 @@ from agents.learned import (
     POLICY_DIR,
     make_policy_env,
 )
-from flexarm_gym import ScenarioDistribution
 
 HYPERPARAM_DIR = Path(__file__).resolve().parent / "hyperparams"
 #: Keys of a hyperparameter entry that configure the run rather than the algorithm.
@@ -253,7 +254,7 @@ def train(
         "wall_time_s": round(wall, 1),
         "vector_env": vector,
         "command": command
-        or " ".join([Path(sys.executable).name, "-m", "agents.train", *sys.argv[1:]]),
+        or " ".join([Path(sys.executable).name, "-m", "flexarm_gym.agents.train", *sys.argv[1:]]),
         "hyperparameters": {**run, **params, "n_timesteps": total},
         "best_mean_eval_reward": float(callbacks[0].best_mean_reward)
         if np.isfinite(callbacks[0].best_mean_reward)
@@ -333,5 +334,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     return record
 
 
-if __name__ == "__main__":
+def cli() -> int:
+    """Console-script entry point: run :func:`main` on the command line, exit status 0."""
     main()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(cli())

@@ -6,7 +6,8 @@ floor (about 1e-7 N m), so the paper's threshold of 0.01 N m never fires falsely
 unexplained torque of the mismatch; with sensor noise (and the monitor on an observer's
 estimates) it carries the noise too. The thresholds have to be chosen from data:
 
-1. :func:`residual_traces` runs the PD + :class:`wrappers.residual_monitor.ResidualMonitor`
+1. :func:`residual_traces` runs the PD +
+   :class:`flexarm_gym.wrappers.residual_monitor.ResidualMonitor`
    closed loop on fault-free (or given) scenarios and records, per control step, the peak
    |r_theta| over the step's sensor samples (``info["residual_peak"]``, so no 1 ms sample is
    missed) and sigma, the residual the monitor's parameter uncertainty explains
@@ -173,9 +174,9 @@ def _run_chunk(
     monitor_kwargs: dict[str, Any],
 ) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
     """Run the episodes ``jobs`` ((index, scenario) pairs) in one env; worker entry point."""
-    from agents.pd import PDController
+    from flexarm_gym.agents.pd import PDController
     from flexarm_gym.env import FlexarmEnv
-    from wrappers.residual_monitor import ResidualMonitor
+    from flexarm_gym.wrappers.residual_monitor import ResidualMonitor
 
     # An unreachable threshold: the monitor only records; no isolation search runs.
     env = ResidualMonitor(

@@ -203,7 +203,7 @@ class FlexarmEnv(gym.Env):
       ``"none"``; ``"random"`` or a ScenarioDistribution (a new draw at every reset).
       ``reset(options={"scenario": ...})`` sets the scenario of that episode only.
     * ``model``: a FlexarmModel (default: the published Flexarm, 2 modes): the nominal
-      model, :attr:`model`, which a :class:`wrappers.ResidualMonitor` uses by default.
+      model, :attr:`model`, which a :class:`flexarm_gym.wrappers.ResidualMonitor` uses by default.
     * ``model_error``: None (the plant is ``model``), a float (the relative std of every
       lumped constant of :data:`MODEL_ERROR_PARAMETERS`) or a dict ``{name: relative std}``
       over those names, each std in [0, 1/3). At every reset each perturbed constant (each

@@ -122,7 +122,7 @@ def joint_thresholds(value: Any) -> np.ndarray:
 class FaultIsolator:
     """Isolation (the paper's rule) and diagnosis (complete residual) from a residual.
 
-    Shared by :class:`wrappers.ResidualMonitor` and the vector env's batched monitor.
+    Shared by :class:`flexarm_gym.wrappers.ResidualMonitor` and the vector env's batched monitor.
 
     Args:
         model: The monitor's nominal model (for phi'(0), the mode shapes and the Jacobian).

@@ -18,7 +18,7 @@ k moved by its relative std minus the nominal residual, both computed from the s
 
 and :class:`ResidualUncertainty` runs the compiled residual kernel once per perturbed constant
 to track it alongside the monitor's own residual. ``threshold_i(t) = base_i + scale *
-sigma_i(t)`` is then the state-dependent threshold of :class:`wrappers.ResidualMonitor`
+sigma_i(t)`` is then the state-dependent threshold of :class:`flexarm_gym.wrappers.ResidualMonitor`
 (``uncertainty=...``). Sensor noise and what the model leaves out altogether (more modes, joint
 friction, an observer's estimation error) are not in sigma: ``base`` covers them, and
 :mod:`flexarm_gym.calibration` picks base and checks the scale on fault-free runs.

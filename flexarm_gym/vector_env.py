@@ -5,7 +5,7 @@ Registered as the ``vector_entry_point`` of Flexarm-v0::
     envs = gym.make_vec("Flexarm-v0", num_envs=1024, scenario="random", monitor=True)
 
 It computes exactly what N :class:`~flexarm_gym.env.FlexarmEnv` (each wrapped in a
-:class:`wrappers.ResidualMonitor` when ``monitor`` is on) would, with the same compiled
+:class:`flexarm_gym.wrappers.ResidualMonitor` when ``monitor`` is on) would, with the same compiled
 engine (:mod:`flexarm_gym.engine`) and the same task code (:mod:`flexarm_gym.task`); the
 tests compare the two side by side to 1e-9.
 """
@@ -42,7 +42,7 @@ class FlexarmVectorEnv(VectorEnv):
     * ``num_envs``: N.
     * ``scenario``: one scenario spec for every env (a ScenarioDistribution or ``"random"``
       draws one per env and episode, from that env's generator), or a list of N specs.
-    * ``monitor``: False, True, or a dict of :class:`wrappers.ResidualMonitor` arguments
+    * ``monitor``: False, True, or a dict of :class:`flexarm_gym.wrappers.ResidualMonitor` arguments
       (``gain``, ``threshold`` (one or one per joint), ``model``, ``observation``). When
       on, infos carry the monitor's keys batched: ``residual`` (N, 2), ``residual_full``,
       ``detected``, ``residual_exceeds``, ``isolation`` and ``diagnosis`` (string arrays),
@@ -55,8 +55,8 @@ class FlexarmVectorEnv(VectorEnv):
       the env also truncates at ``duration`` by itself.
     * ``inner_pd``: None, or a dict (``inner_steps`` = 10, ``correction_limit`` = (15, 10) N m,
       ``kp``, ``kd`` = the paper's gains) for the two-rate loop of
-      :class:`agents.PDResidualAction`, batched: each step runs the PD every control period
-      for ``inner_steps`` periods, and the action is the normalized correction added to it.
+      :class:`flexarm_gym.agents.PDResidualAction`, batched: each step runs the PD every control
+      period for ``inner_steps`` periods, and the action is the normalized correction added to it.
 
     Measurement model: ``sensor_noise`` acts on the observation exactly as in the single env
     (its per-sample readings are not exposed here: the vector env has no ``last_samples``).
@@ -396,8 +396,8 @@ class FlexarmVectorEnv(VectorEnv):
     def _inner_loop(self, a: np.ndarray, stepping: np.ndarray) -> tuple[np.ndarray, ...]:
         """The two-rate loop: the PD every control period plus the held correction ``a``.
 
-        The same arithmetic as :class:`agents.PDResidualAction` on a single env: reward is the
-        mean of the inner rewards; an env whose episode ends inside stops there.
+        The same arithmetic as :class:`flexarm_gym.agents.PDResidualAction` on a single env: reward
+        is the mean of the inner rewards; an env whose episode ends inside stops there.
         """
         p = self.proto
         n = self.num_envs

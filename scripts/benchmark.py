@@ -29,8 +29,8 @@ import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 
 import flexarm_gym  # noqa: E402,F401  (registers Flexarm-v0)
-from agents import PDController  # noqa: E402
-from wrappers import ResidualMonitor  # noqa: E402
+from flexarm_gym.agents import PDController  # noqa: E402
+from flexarm_gym.wrappers import ResidualMonitor  # noqa: E402
 
 
 def _median_rate(run, repeats: int) -> float:
@@ -209,5 +209,11 @@ def main(argv: list[str] | None = None) -> dict:
     return results
 
 
-if __name__ == "__main__":
+def cli() -> int:
+    """Console-script entry point: run :func:`main` on the command line, exit status 0."""
     main()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(cli())

@@ -22,16 +22,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from flexarm_gym.calibration import (  # noqa: E402
+from flexarm_gym.calibration import (
     calibrate_thresholds,
     episode_maxima,
     evaluate_traces,
@@ -40,7 +37,7 @@ from flexarm_gym.calibration import (  # noqa: E402
     residual_traces,
     roc_curve,
 )
-from flexarm_gym.scenario import ScenarioDistribution, paper_case  # noqa: E402
+from flexarm_gym.scenario import ScenarioDistribution, paper_case
 
 PAPER_DURATION = 30.0
 ROC_SCALES = np.logspace(-2.0, 2.0, 121)

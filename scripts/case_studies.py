@@ -2,8 +2,8 @@
 
 Each case runs the paper's PD baseline (Kp = diag(3, 1), Kd = diag(1.5, 1) on the clamped
 angles, eqs. (19)-(20)) on ``Flexarm-v0`` with the scenario ``paper_case_N``, wrapped in the
-momentum-residual monitor (:class:`wrappers.residual_monitor.ResidualMonitor`, gain Kr and
-threshold r_th), from seed 0 until the episode is truncated:
+momentum-residual monitor (:class:`flexarm_gym.wrappers.residual_monitor.ResidualMonitor`, gain
+Kr and threshold r_th), from seed 0 until the episode is truncated:
 
 1. motor 1 loses 90 % of its effectiveness at t = 5 s;
 2. motor 2 loses 90 % of its effectiveness at t = 5 s;
@@ -44,10 +44,10 @@ import numpy as np
 from matplotlib.figure import Figure
 
 import flexarm_gym  # noqa: F401  (registers Flexarm-v0)
-from agents.pd import PDController
+from flexarm_gym.agents.pd import PDController
 from flexarm_gym.residual import joints_raised
 from flexarm_gym.scenario import paper_case
-from wrappers.residual_monitor import ResidualMonitor
+from flexarm_gym.wrappers.residual_monitor import ResidualMonitor
 
 #: Short description of each case, used in the figure titles and the table.
 CASE_TITLES = {

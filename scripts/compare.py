@@ -2,14 +2,16 @@
 
 Policies:
 
-* ``pd``: the paper's PD (:class:`agents.pd.PDController`) acting every control period
+* ``pd``: the paper's PD (:class:`flexarm_gym.agents.pd.PDController`) acting every control period
   (2 ms) on ``ResidualMonitor(Flexarm-v0)``;
-* ``comp_pd``: the PD minus the monitor's residual (:class:`agents.pd.ResidualCompensatingPD`)
-  on ``ResidualMonitor(Flexarm-v0, observation="residual")``, every control period;
+* ``comp_pd``: the PD minus the monitor's residual
+  (:class:`flexarm_gym.agents.pd.ResidualCompensatingPD`) on
+  ``ResidualMonitor(Flexarm-v0, observation="residual")``, every control period;
 * every learned policy (the shipped ones of ``agents/policies`` and those of
   ``--policy-dirs``), named by its ``config.json`` ``name``: the SB3 model acts
   deterministically every policy step (``inner_steps`` control periods, 20 ms by default) on
-  :func:`agents.learned.make_policy_env` of its flavour, the PD below it every control period.
+  :func:`flexarm_gym.agents.learned.make_policy_env` of its flavour, the PD below it every control
+  period.
 
 Suite (:func:`build_suite`): ``paper_case_1`` .. ``paper_case_4``, ``fault_free`` (the paper's
 trajectory with no event) and ``--random`` scenarios of
@@ -19,8 +21,8 @@ terminated.
 
 Metrics (one row per policy x scenario in ``results.json``) are computed from the env's info at
 *every control period* for every policy (for a learned policy the recorder sits between its
-:class:`agents.residual_policy.PDResidualAction` and the monitor), so all rows are sampled
-alike. With e = theta_c,ref - theta_c (rad) and u the commanded torque (N m):
+:class:`flexarm_gym.agents.residual_policy.PDResidualAction` and the monitor), so all rows are
+sampled alike. With e = theta_c,ref - theta_c (rad) and u the commanded torque (N m):
 
 * ``rmse``: sqrt(mean_t(e1^2 + e2^2)) over the episode; ``rmse_post_onset``: the same over
   t >= the first fault or contact onset (None for a fault-free scenario);
@@ -78,12 +80,12 @@ from matplotlib.figure import Figure
 from tqdm import tqdm
 
 import flexarm_gym  # noqa: F401  (registers Flexarm-v0)
-from agents.learned import load_config, load_policy, make_policy_env, shipped_policies
-from agents.pd import PDController, ResidualCompensatingPD
-from agents.residual_policy import PDResidualAction
+from flexarm_gym.agents.learned import load_config, load_policy, make_policy_env, shipped_policies
+from flexarm_gym.agents.pd import PDController, ResidualCompensatingPD
+from flexarm_gym.agents.residual_policy import PDResidualAction
 from flexarm_gym.residual import ISOLATION_BY_CODE, joints_raised
 from flexarm_gym.scenario import Scenario, ScenarioDistribution, paper_case
-from wrappers.residual_monitor import ResidualMonitor
+from flexarm_gym.wrappers.residual_monitor import ResidualMonitor
 
 #: The two baselines, which need no policy folder.
 BASELINES = ("pd", "comp_pd")

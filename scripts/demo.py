@@ -13,8 +13,8 @@ import gymnasium as gym
 import numpy as np
 
 import flexarm_gym  # noqa: F401  (registers Flexarm-v0)
-from agents import PDController
-from wrappers import ResidualMonitor
+from flexarm_gym.agents import PDController
+from flexarm_gym.wrappers import ResidualMonitor
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -82,5 +82,11 @@ def main(argv: list[str] | None = None) -> dict:
     return summary
 
 
-if __name__ == "__main__":
+def cli() -> int:
+    """Console-script entry point: run :func:`main` on the command line, exit status 0."""
     main()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(cli())

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
+import importlib
 from types import ModuleType
 
 #: The info keys the env documents at reset and every step (its docstring's "Info").
@@ -24,15 +22,7 @@ ENV_INFO_KEYS = (
     "reward_effort",
 )
 
-SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
-
 
 def load_script(name: str) -> ModuleType:
-    """Import ``scripts/<name>.py`` as the module ``name`` (once per test session)."""
-    if name in sys.modules:
-        return sys.modules[name]
-    spec = importlib.util.spec_from_file_location(name, SCRIPTS / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
+    """The script ``scripts/<name>.py``, imported as installed: ``flexarm_gym.scripts.<name>``."""
+    return importlib.import_module(f"flexarm_gym.scripts.{name}")

@@ -8,10 +8,10 @@ import pytest
 import yaml
 
 import flexarm_gym  # noqa: F401
-from agents import PDController, PDResidualAction, ResidualCompensatingPD
-from agents.learned import load_config, load_policy, make_policy_env
-from agents.train import latest_checkpoint, train
-from wrappers import ResidualMonitor
+from flexarm_gym.agents import PDController, PDResidualAction, ResidualCompensatingPD
+from flexarm_gym.agents.learned import load_config, load_policy, make_policy_env
+from flexarm_gym.agents.train import latest_checkpoint, train
+from flexarm_gym.wrappers import ResidualMonitor
 
 
 def run(env, policy):
@@ -129,10 +129,10 @@ def tiny_hyperparams(tmp_path, algo):
 
 @pytest.mark.parametrize(("algo", "vector"), [("sac", False), ("ppo", False), ("ppo", True)])
 def test_smoke_training_checkpoints_resume_and_ship(algo, vector, tmp_path, monkeypatch):
-    import agents.learned
-    import agents.train
+    import flexarm_gym.agents.learned
+    import flexarm_gym.agents.train
 
-    monkeypatch.setattr(agents.train, "POLICY_DIR", tmp_path / "policies")
+    monkeypatch.setattr(flexarm_gym.agents.train, "POLICY_DIR", tmp_path / "policies")
     params = tiny_hyperparams(tmp_path, algo)
     run_dir = tmp_path / "run"
     record = train(
@@ -182,7 +182,7 @@ def test_policy_config_validation(tmp_path):
 
 
 def test_shipped_policies_load_and_act():
-    from agents.learned import shipped_policies
+    from flexarm_gym.agents.learned import shipped_policies
 
     folders = shipped_policies()
     assert folders, "no shipped policies in agents/policies"

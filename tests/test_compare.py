@@ -136,7 +136,7 @@ def test_learned_policy_path(tmp_path):
     """An untrained SAC policy folder, added with --policy-dirs, run in a 2-process pool."""
     from stable_baselines3 import SAC
 
-    from agents.learned import make_policy_env
+    from flexarm_gym.agents.learned import make_policy_env
 
     folder = tmp_path / "tiny_sac"
     folder.mkdir()

@@ -5,11 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from agents import PDController
 from flexarm_gym import FlexarmEnv, FlexarmVectorEnv
+from flexarm_gym.agents import PDController
 from flexarm_gym.env import MODEL_ERROR_PARAMETERS
 from flexarm_gym.task import output_matrix
-from wrappers import ResidualMonitor
+from flexarm_gym.wrappers import ResidualMonitor
 
 NOISE = {"theta_c": 1e-3, "theta_c_rate": 1e-2, "y_tip": 2e-3}
 ENCODER = 2 * math.pi / 2**16

@@ -10,9 +10,9 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import flexarm_gym  # noqa: F401  (registers Flexarm-v0)
-from agents import PDController
 from flexarm_gym import ActuatorFault, Contact, FlexarmModel, Scenario
-from wrappers import ResidualMonitor
+from flexarm_gym.agents import PDController
+from flexarm_gym.wrappers import ResidualMonitor
 
 GAIN = 100.0
 THRESHOLD = 0.01

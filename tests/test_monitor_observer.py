@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import flexarm_gym  # noqa: F401
-from agents import PDController
-from wrappers import ResidualMonitor
+from flexarm_gym.agents import PDController
+from flexarm_gym.wrappers import ResidualMonitor
 
 THRESHOLD = 0.01
 

@@ -7,10 +7,10 @@ import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-from agents import PDController
+from flexarm_gym.agents import PDController
 from flexarm_gym.env import FlexarmEnv
 from flexarm_gym.scenario import paper_case
-from wrappers import ResidualMonitor, StateObserver
+from flexarm_gym.wrappers import ResidualMonitor, StateObserver
 
 
 def test_estimates_follow_the_true_state_and_the_fault_torque():

@@ -5,13 +5,13 @@ import dataclasses
 import numpy as np
 import pytest
 
-from agents import PDController
 from flexarm_gym import FlexarmModel, Scenario
+from flexarm_gym.agents import PDController
 from flexarm_gym.env import FlexarmEnv
 from flexarm_gym.residual import residual_update_reference
 from flexarm_gym.scenario import paper_case
 from flexarm_gym.uncertainty import UNCERTAIN_PARAMETERS, uncertainty_spec
-from wrappers import ResidualMonitor
+from flexarm_gym.wrappers import ResidualMonitor
 
 NOMINAL = FlexarmModel()
 

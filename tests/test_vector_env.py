@@ -16,7 +16,7 @@ from flexarm_gym import (
     ScenarioDistribution,
     paper_case,
 )
-from wrappers import ResidualMonitor
+from flexarm_gym.wrappers import ResidualMonitor
 
 SHORT = ScenarioDistribution(duration=0.12, earliest_onset=0.0, contact_duration_range=(0.02, 0.08))
 KEYS = [
@@ -247,7 +247,7 @@ def test_sb3_trains_on_the_vector_env_through_the_adapter():
 
 @pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
 def test_batched_two_rate_loop_matches_the_single_wrapper(mode):
-    from agents import PDResidualAction
+    from flexarm_gym.agents import PDResidualAction
 
     n, kwargs = 4, {"duration": 0.2, "max_tracking_error": 0.3}
     vec = FlexarmVectorEnv(

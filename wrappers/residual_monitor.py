@@ -38,7 +38,7 @@ from flexarm_gym.residual import (
 )
 from flexarm_gym.uncertainty import ResidualUncertainty, uncertainty_spec
 from flexarm_gym.validation import nonnegative_number, positive_number
-from wrappers._common import flexarm_base_and_model
+from flexarm_gym.wrappers._common import flexarm_base_and_model
 
 __all__ = ["DIAGNOSIS_LABELS", "ISOLATION_LABELS", "STATE_SOURCES", "ResidualMonitor"]
 

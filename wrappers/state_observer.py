@@ -20,7 +20,7 @@ from gymnasium import spaces
 
 from flexarm_gym.model import FlexarmModel
 from flexarm_gym.observer import FlexarmEKF, estimate_step, start_at_rest
-from wrappers._common import flexarm_base_and_model
+from flexarm_gym.wrappers._common import flexarm_base_and_model
 
 __all__ = ["StateObserver"]
 
