@@ -21,6 +21,8 @@ class PDResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Policy action = a correction added to the PD torque; the PD runs every inner step.
 
     Action: ``Box(-1, 1, (2,))``, the correction normalized by ``correction_limit`` (N m).
+    ``metadata["render_fps"]`` is 1 / :attr:`policy_period` (50 by default), one frame per
+    policy step.
     Observation: the wrapped env's, at the end of the policy step. Reward: the mean of the
     inner rewards (the env's scale). Info: the last inner step's, plus ``u_correction``
     (N m) and ``inner_steps`` (how many ran: fewer when the episode ended inside).
@@ -60,6 +62,8 @@ class PDResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.correction_limit = limit
         self.pd = PDController(env, kp, kd)
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+        # One frame per policy step: RecordVideo over this wrapper plays in simulated time.
+        self.metadata = {**env.metadata, "render_fps": 1.0 / self.policy_period}
         self._obs: np.ndarray | None = None
 
     @property

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -10,6 +11,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.envs.registration import EnvSpec
 
 from flexarm_gym.engine import ScenarioSlots, advance
 from flexarm_gym.kernels import pack_model
@@ -98,7 +100,7 @@ def _resolve_scenario(spec: Any, where: str) -> Scenario | ScenarioDistribution:
     if isinstance(spec, Scenario | ScenarioDistribution):
         return spec
     if isinstance(spec, dict):
-        return Scenario.from_dict(spec)
+        return _scenario_from_dict(spec)
     if isinstance(spec, str):
         if spec in ("none", "fault_free"):
             return Scenario(name="fault_free")
@@ -107,11 +109,28 @@ def _resolve_scenario(spec: Any, where: str) -> Scenario | ScenarioDistribution:
         if spec.startswith("paper_case_") and spec[len("paper_case_") :].isdigit():
             return paper_case(int(spec[len("paper_case_") :]))
         if spec.lstrip().startswith("{"):
-            return Scenario.from_json(spec)
+            try:
+                d = json.loads(spec)
+            except json.JSONDecodeError as exc:
+                raise ValueError(f"{where}: scenario is not valid JSON ({exc}): {spec!r}") from exc
+            if isinstance(d, dict):
+                return _scenario_from_dict(d)
     raise ValueError(
         f"{where}: scenario must be a Scenario, a ScenarioDistribution, a dict, a JSON string, "
         f"'none', 'random' or 'paper_case_N', got {spec!r}"
     )
+
+
+def _scenario_from_dict(d: dict[str, Any]) -> Scenario | ScenarioDistribution:
+    """A Scenario from its dict form, or a ScenarioDistribution from the dict of its fields.
+
+    ``EnvSpec.to_json`` writes a ScenarioDistribution argument as the dict of its fields (and
+    a Scenario as ``{"faults", "contacts", "name"}``): both are read back here, so that a
+    spec round-trips through JSON.
+    """
+    if ScenarioDistribution.is_dict_form(d):
+        return ScenarioDistribution.from_dict(d)
+    return Scenario.from_dict(d)
 
 
 class FlexarmEnv(gym.Env):
@@ -178,7 +197,19 @@ class FlexarmEnv(gym.Env):
     exceeds 100 rad, or |y_tip| exceeds 1 rad; also, with ``max_tracking_error`` set (rad),
     when a clamped-angle error exceeds it (for training: it bounds what a diverging episode
     costs). Truncated when the simulated time reaches ``duration`` (default 30 s, the length
-    of the paper's scenarios).
+    of the paper's scenarios): after :attr:`max_episode_steps` = ceil(duration / control
+    period) steps (15,000 by default; the last step is shorter when ``duration`` is not a
+    whole number of control periods).
+
+    The env truncates by itself, so the episode length follows its ``duration``, ``sim_dt``
+    and ``action_repeat``: Flexarm-v0 registers no ``max_episode_steps`` (a registered
+    15,000-step TimeLimit would cut a 60 s episode at 30 s). Instead the env's spec carries
+    its own limit: ``gym.make("Flexarm-v0", duration=60).spec.max_episode_steps`` is 30,000,
+    which is what ``gymnasium.wrappers.TimeAwareObservation`` reads. A spec saved with
+    ``spec.to_json()`` and made again with ``gym.make(EnvSpec.from_json(...))`` therefore
+    gets a TimeLimit at that same step (the same episodes). ``gym.make(...,
+    max_episode_steps=k)`` adds a TimeLimit as for any env: with k below the env's limit it
+    truncates earlier; to lengthen episodes, pass ``duration``.
 
     ## Info
 
@@ -200,7 +231,9 @@ class FlexarmEnv(gym.Env):
     ## Arguments
 
     * ``scenario``: a Scenario, dict or JSON string; ``"paper_case_1"`` .. ``"paper_case_4"``;
-      ``"none"``; ``"random"`` or a ScenarioDistribution (a new draw at every reset).
+      ``"none"``; ``"random"`` or a ScenarioDistribution (a new draw at every reset). A dict
+      (or JSON object) is a Scenario's ``to_dict`` form, or a ScenarioDistribution's fields
+      (its ``to_dict`` form, which ``spec.to_json()`` writes).
       ``reset(options={"scenario": ...})`` sets the scenario of that episode only.
     * ``model``: a FlexarmModel (default: the published Flexarm, 2 modes): the nominal
       model, :attr:`model`, which a :class:`flexarm_gym.wrappers.ResidualMonitor` uses by default.
@@ -241,12 +274,24 @@ class FlexarmEnv(gym.Env):
     * ``render_mode``: ``"rgb_array"`` draws the arm with its deflected forearm, active
       contacts and faulty joints; ``render_deflection_gain`` magnifies the deflection drawn.
 
+    ## Rendering
+
+    ``metadata["render_fps"]`` of an instance is 1 / control period (500 by default): one
+    frame per step, so ``gymnasium.wrappers.RecordVideo`` plays an episode in simulated time
+    (a frame at reset and one per step). For shorter videos record a slower loop, e.g.
+    :class:`flexarm_gym.agents.PDResidualAction` (50 fps).
+
     ## Version history
 
-    * v0: initial version.
+    * v0: initial version. Within v0 (package 0.1.0): ``render_fps`` became 1 / control
+      period (it was a fixed 50 for a 2 ms step), the spec carries ``max_episode_steps``
+      (the env's own truncation step; it was None), and every scenario spec, including a
+      ScenarioDistribution, round-trips through ``spec.to_json()``. Episodes are unchanged.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
+    #: ``render_fps`` of the default timing; each instance sets its own, 1 / control period.
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 500.0}
+    _spec: EnvSpec | None = None
 
     def __init__(
         self,
@@ -285,6 +330,8 @@ class FlexarmEnv(gym.Env):
         self.duration = positive_number("duration", duration)
         # Episode length in substeps, rounded so that 30 s / 1 ms is exactly 30000.
         self._max_substeps = int(round(self.duration / self.sim_dt))
+        # One frame per step: RecordVideo plays an episode in simulated time.
+        self.metadata = {**type(self).metadata, "render_fps": 1.0 / self.control_period}
         limit = np.asarray(torque_limit, dtype=float)
         if limit.shape != (2,) or not np.all(np.isfinite(limit)) or np.any(limit <= 0):
             raise ValueError(f"torque_limit must be two positive numbers, got {torque_limit!r}")
@@ -365,6 +412,31 @@ class FlexarmEnv(gym.Env):
     def control_period(self) -> float:
         """Time an action is held, ``action_repeat * sim_dt`` (s)."""
         return self.action_repeat * self.sim_dt
+
+    @property
+    def max_episode_steps(self) -> int:
+        """Steps of an episode that ends by truncation: ``ceil(duration / control period)``.
+
+        The last step is shorter when ``duration`` is not a whole number of control periods.
+        """
+        return max(1, -(-self._max_substeps // self.action_repeat))
+
+    @property
+    def spec(self) -> EnvSpec | None:
+        """The env's :class:`~gymnasium.envs.registration.EnvSpec` (None unless by ``gym.make``).
+
+        ``gym.make`` sets it with ``max_episode_steps=None`` (Flexarm-v0 registers no step
+        limit, see "Episode end"); the env fills in its own :attr:`max_episode_steps`, so that
+        wrappers that read the limit from the spec (``TimeAwareObservation``) see the step at
+        which this env truncates, whatever its ``duration``, ``sim_dt`` and ``action_repeat``.
+        """
+        return self._spec
+
+    @spec.setter
+    def spec(self, value: EnvSpec | None) -> None:
+        if value is not None and value.max_episode_steps is None:
+            value = dataclasses.replace(value, max_episode_steps=self.max_episode_steps)
+        self._spec = value
 
     @property
     def time(self) -> float:

@@ -7,6 +7,7 @@ A reference is a small picklable object that maps time (s) to the desired clampe
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -78,8 +79,15 @@ def paper_reference() -> SinusoidReference:
 _KINDS = {"sinusoid": SinusoidReference, "constant": ConstantReference}
 
 
+def _field_names(cls: type) -> set[str]:
+    return {f.name for f in dataclasses.fields(cls)}
+
+
 def make_reference(spec: Any) -> SinusoidReference | ConstantReference:
     """Build a reference from itself, None (the paper's), or a dict ``{"kind": ..., **fields}``.
+
+    A dict without ``kind`` whose keys are fields of one kind (the form ``EnvSpec.to_json``
+    writes for a reference object) is that kind.
 
     Any object with ``__call__(t) -> (angles (2,), rates (2,))`` is accepted as it is.
     """
@@ -88,6 +96,10 @@ def make_reference(spec: Any) -> SinusoidReference | ConstantReference:
     if isinstance(spec, dict):
         fields = dict(spec)
         kind = fields.pop("kind", None)
+        if kind is None and fields:
+            # EnvSpec.to_json writes a reference object as the dict of its fields (no kind):
+            # the field names tell which kind it was.
+            kind = next((k for k, cls in _KINDS.items() if set(fields) <= _field_names(cls)), None)
         if kind not in _KINDS:
             raise ValueError(f"reference kind must be one of {sorted(_KINDS)}, got {kind!r}")
         try:

@@ -1016,6 +1016,47 @@ class ScenarioDistribution:
                 raise ValueError(f"{owner}.{name} high must be <= {hi_bound}, got {v!r}")
             set_(self, name, (lo, hi))
 
+    # -- serialization -----------------------------------------------------------------------
+
+    def to_dict(self) -> dict[str, Any]:
+        """Return the distribution as a JSON-compatible dict of all its fields.
+
+        Returns:
+            ``{field: value}`` (tuples as lists), the form ``dataclasses.asdict`` and hence
+            ``EnvSpec.to_json`` write, which :meth:`from_dict` turns back into an equal
+            distribution.
+        """
+        return {
+            f.name: list(v) if isinstance(v := getattr(self, f.name), tuple) else v
+            for f in fields(self)
+        }
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> ScenarioDistribution:
+        """Build a distribution from a dict such as :meth:`to_dict` returns.
+
+        Args:
+            d: Mapping of field names to values; missing fields take their defaults.
+
+        Returns:
+            The validated distribution.
+
+        Raises:
+            ValueError: If ``d`` is not a mapping, has unknown keys (named in the message), or
+                holds invalid values.
+        """
+        _check_keys("ScenarioDistribution", d, set(), {f.name for f in fields(cls)})
+        return cls(**d)
+
+    @classmethod
+    def is_dict_form(cls, d: Mapping[str, Any]) -> bool:
+        """Whether a non-empty mapping has only field names of a distribution.
+
+        The keys of a :meth:`Scenario.to_dict` form (``name``, ``faults``, ``contacts``) are
+        none of them, so a scenario spec given as a dict is read unambiguously.
+        """
+        return bool(d) and set(d) <= {f.name for f in fields(cls)}
+
     def sample(self, rng: np.random.Generator | int | None = None) -> Scenario:
         """Draw one scenario.
 
