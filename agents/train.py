@@ -13,7 +13,7 @@ checkpoints every ``checkpoint_freq`` steps (with SAC's replay buffer), and the 
 ``--resume`` continues from the newest checkpoint. ``--ship NAME`` copies the best model
 into ``agents/policies/NAME`` with a ``config.json`` recording how it was trained.
 
-Torch runs on one thread: small MLPs train fastest so on this 2-core machine (DESIGN.md).
+Torch runs on one thread: small MLPs train fastest so on this 2-core machine.
 """
 
 from __future__ import annotations

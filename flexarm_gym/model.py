@@ -35,7 +35,7 @@ import numpy as np
 
 from flexarm_gym.beam import BeamModes, solve_beam_modes
 
-#: Uniform beam that reproduces the published Flexarm constants (DESIGN.md, section 1).
+#: Uniform beam that reproduces the published Flexarm constants (docs/design.md, section 1).
 PUBLISHED_BEAM_FIT = {"rho": 2.637, "EI": 2.443, "length": 0.7, "hub_inertia": 1.28e-3}
 
 #: Inertia about joint 1 of link 1 and what it carries, forearm excluded (kg m^2). Chosen so

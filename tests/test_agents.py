@@ -25,7 +25,7 @@ def run(env, policy):
 
 
 def test_pd_reproduces_the_papers_closed_loop():
-    """Fault-free on trajectory (21): the figures of an independent prototype (DESIGN.md 6)."""
+    """Fault-free on trajectory (21): the figures of an independent prototype of this model."""
     env = gym.make("Flexarm-v0", duration=30.0)
     rows = run(env, PDController(env))
     max_error = np.abs(rows[:, 1:3]).max(axis=0)

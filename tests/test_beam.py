@@ -9,7 +9,7 @@ from scipy.integrate import quad_vec
 
 from flexarm_gym.beam import MAX_MODES, BeamModes, solve_beam_modes
 
-# The fit of the published Flexarm (DESIGN.md section 1).
+# The fit of the published Flexarm (docs/design.md, section 1).
 RHO, EI, L2, JH = 2.637, 2.443, 0.7, 1.28e-3
 L1 = 0.3
 

@@ -52,7 +52,7 @@ def test_from_beam_reproduces_published_constants_within_one_percent():
     assert fit.J2t == pytest.approx(pub.J2t, rel=0.01)
     assert fit.h3 == pytest.approx(pub.h3, rel=0.01)
     assert fit.J1t == pytest.approx(pub.J1t, rel=1e-9)
-    # The published h_i are l2/l1 times the beam's (DESIGN.md: unresolved in the source).
+    # The published h_i are l2/l1 times the beam's (unresolved in the source, docs/design.md).
     np.testing.assert_allclose(np.array(pub.h) * pub.l1 / pub.l2, fit.h, rtol=0.02)
 
 
