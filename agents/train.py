@@ -10,8 +10,23 @@ Every episode draws a new scenario from :class:`flexarm_gym.ScenarioDistribution
 folder (``--out``, default ``runs/<algo>_<flavour>_<seed>``) gets the SB3 Monitor logs (with
 the scenario name and detection time per episode), EvalCallback results and best model,
 checkpoints every ``checkpoint_freq`` steps (with SAC's replay buffer), and the final model.
-``--resume`` continues from the newest checkpoint. ``--ship NAME`` copies the best model
+``--resume`` continues from the newest valid checkpoint. ``--ship NAME`` copies the best model
 into ``agents/policies/NAME`` with a ``config.json`` recording how it was trained.
+
+Nothing is lost when a run is killed (:class:`ResumableCheckpoint`, :class:`ResumableEval`):
+
+* a checkpoint is taken *after* the update on the rollout it ends (at the start of the next
+  rollout, and at the end of training), so a resumed run does the updates an uninterrupted
+  one does;
+* every file is written to a temporary name and renamed into place (:func:`atomic_write`),
+  so a kill mid-write leaves the previous file, never a truncated one; a checkpoint is
+  complete when its model file exists (its state file and SAC's replay buffer are written
+  before it), and resume falls back past a corrupt one with a warning;
+* the evaluation history (``eval/evaluations.npz``, SB3's layout plus a ``segments`` array)
+  and the best model (``best_model.zip``, with its reward in ``best_model.json``) are carried
+  across resumes: appended to, never reset; each run segment writes its own Monitor files
+  (``monitor/seg<k>_...monitor.csv``, all read by SB3's ``load_results``), so no episode row
+  is overwritten; the wall time in ``training.json`` adds up every segment's.
 
 Torch runs on one thread: small MLPs train fastest so on this 2-core machine (DESIGN.md).
 """
@@ -19,16 +34,22 @@ Torch runs on one thread: small MLPs train fastest so on this 2-core machine (DE
 from __future__ import annotations
 
 import argparse
+import io
 import json
+import os
 import re
-import shutil
 import sys
 import time
+import warnings
+import zipfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 import yaml
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.evaluation import evaluate_policy
 
 from flexarm_gym import ScenarioDistribution
 from flexarm_gym.agents.learned import (
@@ -80,10 +101,14 @@ def make_vec_env(
     n_envs: int,
     duration: float,
     seed: int,
-    monitor_dir: Path | None,
+    monitor_prefix: str | None,
     env_kwargs: dict[str, Any] | None = None,
 ):
-    """DummyVecEnv of Monitor-wrapped policy envs drawing random scenarios."""
+    """DummyVecEnv of Monitor-wrapped policy envs drawing random scenarios.
+
+    ``monitor_prefix`` (a path prefix, or None for no files): env i logs its episodes to
+    ``<prefix>env_<i>.monitor.csv``.
+    """
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -94,7 +119,7 @@ def make_vec_env(
             env = make_policy_env(
                 flavour, scenario=distribution, duration=duration, **(env_kwargs or {})
             )
-            filename = None if monitor_dir is None else str(monitor_dir / f"env_{rank}")
+            filename = None if monitor_prefix is None else f"{monitor_prefix}env_{rank}"
             env = Monitor(env, filename=filename, info_keywords=MONITOR_INFO_KEYS)
             env.reset(seed=seed + rank)
             env.action_space.seed(seed + rank)
@@ -110,7 +135,7 @@ def make_vector_training_env(
     n_envs: int,
     duration: float,
     seed: int,
-    monitor_dir: Path | None,
+    monitor_prefix: str | None,
     env_kwargs: dict[str, Any] | None = None,
 ):
     """The envs of :func:`make_vec_env`, natively batched, behind the SB3 adapter.
@@ -138,18 +163,258 @@ def make_vector_training_env(
     )
     adapter = SB3VecEnvAdapter(vec, info_keys=MONITOR_INFO_KEYS)
     adapter.seed(seed)
-    filename = None if monitor_dir is None else str(monitor_dir / "vector")
+    filename = None if monitor_prefix is None else f"{monitor_prefix}vector"
     return VecMonitor(adapter, filename=filename, info_keywords=MONITOR_INFO_KEYS)
 
 
-def latest_checkpoint(run_dir: Path) -> tuple[Path, int] | None:
-    """The newest ``checkpoints/model_<steps>_steps.zip`` of a run, with its step count."""
-    best = None
-    for path in (run_dir / "checkpoints").glob("model_*_steps.zip"):
-        match = re.fullmatch(r"model_(\d+)_steps\.zip", path.name)
-        if match and (best is None or int(match.group(1)) > best[1]):
-            best = (path, int(match.group(1)))
-    return best
+# ---------------------------------------------------------------------------- durable files
+
+
+def atomic_write(path: Path, write: Callable[[BinaryIO], None]) -> None:
+    """Write a file so that a reader (or a resume) never sees it half-written.
+
+    ``write`` fills a temporary file beside ``path`` (``.<name>.tmp``, which no glob of this
+    module matches); it is flushed to disk and renamed onto ``path`` (atomic on POSIX), so a
+    kill at any moment leaves either the old file or the new one.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "wb") as f:
+        write(f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _write_json(path: Path, data: Any) -> None:
+    atomic_write(path, lambda f: f.write(json.dumps(data, indent=2).encode()))
+
+
+_CHECKPOINT = re.compile(r"model_(\d+)_steps\.zip")
+
+
+def _checkpoint_files(model_path: Path) -> tuple[Path, Path]:
+    """The state file and the replay-buffer file of the checkpoint ``model_<n>_steps.zip``."""
+    n = _CHECKPOINT.fullmatch(model_path.name).group(1)
+    return (
+        model_path.with_name(f"model_{n}_steps.json"),
+        model_path.with_name(f"model_replay_buffer_{n}_steps.pkl"),
+    )
+
+
+def _checkpoint_problem(model_path: Path, needs_buffer: bool) -> str | None:
+    """Why a checkpoint cannot be resumed from, or None if it can."""
+    state, buffer = _checkpoint_files(model_path)
+    try:
+        with zipfile.ZipFile(model_path) as z:
+            if "data" not in z.namelist() or z.testzip() is not None:
+                return "its model file is incomplete"
+    except (OSError, zipfile.BadZipFile) as err:
+        return f"its model file is not a valid zip ({err})"
+    try:
+        json.loads(state.read_text())
+    except (OSError, ValueError):
+        return f"its state file {state.name} is missing or corrupt"
+    if needs_buffer and not buffer.is_file():
+        return f"its replay buffer {buffer.name} is missing"
+    return None
+
+
+def latest_checkpoint(run_dir: Path, needs_buffer: bool = False) -> tuple[Path, int] | None:
+    """The newest valid ``checkpoints/model_<steps>_steps.zip`` of a run, with its step count.
+
+    Newer checkpoints that are corrupt (a damaged file, a missing state file or, with
+    ``needs_buffer``, a missing replay buffer) are skipped with a warning.
+    """
+    found = []
+    for path in (Path(run_dir) / "checkpoints").glob("model_*_steps.zip"):
+        match = _CHECKPOINT.fullmatch(path.name)
+        if match:
+            found.append((int(match.group(1)), path))
+    for steps, path in sorted(found, reverse=True):
+        problem = _checkpoint_problem(path, needs_buffer)
+        if problem is None:
+            return path, steps
+        warnings.warn(f"skipping checkpoint {path}: {problem}; trying an older one", stacklevel=2)
+    return None
+
+
+class ResumableCheckpoint(BaseCallback):
+    """Checkpoints taken after an update, written atomically, with the run's state.
+
+    SB3 calls ``on_rollout_start`` after the update on the previous rollout (PPO's train,
+    SAC's gradient steps), so a checkpoint taken there holds the model *after* that update
+    (SB3's CheckpointCallback saves in ``on_step``, before it, so a resume redoes nothing and
+    loses the update). One is taken there once ``save_freq`` timesteps have passed since
+    the last one, and one at the end of training. Files, in write order: the replay buffer
+    (SAC), the state (``model_<n>_steps.json``: timesteps, updates, cumulative wall time,
+    segment) and last the model (``model_<n>_steps.zip``), whose presence marks the
+    checkpoint complete.
+
+    Args:
+        save_path: The checkpoint folder.
+        save_freq: Timesteps between checkpoints.
+        save_replay_buffer: Save the replay buffer too (off-policy algorithms).
+        wall_offset: Wall time (s) of the earlier segments of the run.
+        segment: Index of this run segment (0 for a fresh run, +1 per resume).
+    """
+
+    def __init__(
+        self,
+        save_path: Path,
+        save_freq: int,
+        save_replay_buffer: bool,
+        wall_offset: float = 0.0,
+        segment: int = 0,
+    ) -> None:
+        super().__init__()
+        self.save_path = Path(save_path)
+        self.save_freq = int(save_freq)
+        self.save_replay_buffer = save_replay_buffer
+        self.wall_offset = float(wall_offset)
+        self.segment = int(segment)
+        self.last_saved = 0
+        self._start = time.perf_counter()
+
+    @property
+    def wall_time(self) -> float:
+        """Wall time of the run so far, every segment included (s)."""
+        return self.wall_offset + time.perf_counter() - self._start
+
+    def _on_training_start(self) -> None:
+        self.save_path.mkdir(parents=True, exist_ok=True)
+        self.last_saved = self.model.num_timesteps
+        self._start = time.perf_counter()
+
+    def _on_rollout_start(self) -> None:
+        if self.model.num_timesteps - self.last_saved >= self.save_freq:
+            self.save()
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_training_end(self) -> None:
+        if self.model.num_timesteps > self.last_saved:
+            self.save()
+
+    def save(self) -> Path:
+        """Write a checkpoint of the model now; returns its model file."""
+        n = self.model.num_timesteps
+        path = self.save_path / f"model_{n}_steps.zip"
+        state, buffer = _checkpoint_files(path)
+        if self.save_replay_buffer:
+            atomic_write(buffer, self.model.save_replay_buffer)
+        _write_json(
+            state,
+            {
+                "timesteps": int(n),
+                "n_updates": int(getattr(self.model, "_n_updates", 0)),
+                "wall_time_s": self.wall_time,
+                "segment": self.segment,
+            },
+        )
+        atomic_write(path, self.model.save)
+        self.last_saved = n
+        return path
+
+
+class ResumableEval(BaseCallback):
+    """Periodic deterministic evaluation whose history and best model survive resumes.
+
+    Every ``eval_freq`` timesteps (counted on the model's timesteps, so the schedule is the
+    same after a resume) it runs ``n_eval_episodes`` on ``eval_env``, appends the result to
+    ``log_path/evaluations.npz`` (SB3's arrays ``timesteps``, ``results``, ``ep_lengths``,
+    plus ``segments``: the run segment of each row) and, on a new best mean reward, saves
+    ``best_model.zip`` and ``best_model.json`` (reward, timesteps). Both are read back at
+    construction, so a resumed run appends to the history and keeps the best model unless
+    it beats it. Rows after the checkpoint a run resumed from stay in the history: they
+    are evaluations that happened (their timesteps then repeat in the next segment).
+
+    Args:
+        eval_env: The evaluation VecEnv.
+        eval_freq: Timesteps between evaluations.
+        n_eval_episodes: Episodes per evaluation.
+        log_path: Folder of ``evaluations.npz``.
+        best_model_save_path: Folder of ``best_model.zip``.
+        segment: Index of this run segment.
+    """
+
+    def __init__(
+        self,
+        eval_env: Any,
+        eval_freq: int,
+        n_eval_episodes: int,
+        log_path: Path,
+        best_model_save_path: Path,
+        segment: int = 0,
+    ) -> None:
+        super().__init__()
+        self.eval_env = eval_env
+        self.eval_freq = int(eval_freq)
+        self.n_eval_episodes = int(n_eval_episodes)
+        self.log_file = Path(log_path) / "evaluations.npz"
+        self.best_file = Path(best_model_save_path) / "best_model.zip"
+        self.segment = int(segment)
+        self.history: dict[str, list[Any]] = {
+            "timesteps": [], "results": [], "ep_lengths": [], "segments": []
+        }  # fmt: skip
+        if self.log_file.is_file():
+            with np.load(self.log_file) as old:
+                for key in self.history:
+                    if key in old:
+                        self.history[key] = list(old[key])
+            if not self.history["segments"]:
+                self.history["segments"] = [0] * len(self.history["timesteps"])
+        best_json = self.best_file.with_suffix(".json")
+        self.best_mean_reward = -np.inf
+        if self.best_file.is_file() and best_json.is_file():
+            self.best_mean_reward = float(json.loads(best_json.read_text())["mean_reward"])
+        self.last_eval = int(self.history["timesteps"][-1]) if self.history["timesteps"] else 0
+
+    def _on_step(self) -> bool:
+        if self.model.num_timesteps - self.last_eval >= self.eval_freq:
+            self.evaluate()
+        return True
+
+    def evaluate(self) -> float:
+        """Evaluate now, record it, save a new best model; returns the mean reward."""
+        rewards, lengths = evaluate_policy(
+            self.model, self.eval_env, n_eval_episodes=self.n_eval_episodes,
+            deterministic=True, return_episode_rewards=True, warn=False,
+        )  # fmt: skip
+        n = self.model.num_timesteps
+        self.last_eval = n
+        mean = float(np.mean(rewards))
+        self.history["timesteps"].append(n)
+        self.history["results"].append(np.asarray(rewards, dtype=float))
+        self.history["ep_lengths"].append(np.asarray(lengths, dtype=int))
+        self.history["segments"].append(self.segment)
+        arrays = {key: np.asarray(value) for key, value in self.history.items()}
+
+        def write_npz(f: BinaryIO) -> None:
+            buffer = io.BytesIO()  # np.savez on a file object seeks; write it whole
+            np.savez(buffer, **arrays)
+            f.write(buffer.getvalue())
+
+        atomic_write(self.log_file, write_npz)
+        if mean > self.best_mean_reward:
+            self.best_mean_reward = mean
+            atomic_write(self.best_file, self.model.save)
+            _write_json(
+                self.best_file.with_suffix(".json"), {"mean_reward": mean, "timesteps": int(n)}
+            )
+        self.logger.record("eval/mean_reward", mean)
+        return mean
+
+
+def _segment_index(monitor_dir: Path) -> int:
+    """The index of the next run segment: one more than the Monitor files already there."""
+    taken = [-1]
+    for path in monitor_dir.glob("*.monitor.csv"):
+        match = re.match(r"seg(\d+)_", path.name)
+        taken.append(int(match.group(1)) if match else 0)
+    return max(taken) + 1
 
 
 def train(
@@ -173,7 +438,8 @@ def train(
         seed: Seed of the algorithm and the scenario draws.
         timesteps: Total policy steps (default: the YAML's ``n_timesteps``).
         out: Run folder.
-        resume: Continue from the newest checkpoint in the run folder.
+        resume: Continue from the newest valid checkpoint in the run folder (ValueError if
+            there is none); see the module docstring for what carries over.
         ship: Copy the best model to ``agents/policies/<ship>`` with its config.
         hyperparams: Another YAML file.
         progress_bar: Show SB3's progress bar.
@@ -186,7 +452,6 @@ def train(
     """
     import torch
     from stable_baselines3 import PPO, SAC
-    from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
 
     torch.set_num_threads(1)
     params = load_hyperparams(algo, flavour, hyperparams)
@@ -197,71 +462,81 @@ def train(
     n_envs = int(run.get("n_envs", 1))
     duration = float(run.get("episode_duration", 30.0))
     run_dir = Path(out) if out is not None else Path("runs") / f"{algo}_{flavour}_{seed}"
+    checkpoint = None
+    if resume:
+        checkpoint = latest_checkpoint(run_dir, needs_buffer=algo == "sac")
+        if checkpoint is None:
+            raise ValueError(
+                f"--resume: {run_dir / 'checkpoints'} holds no valid checkpoint to resume from"
+            )
     run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "monitor").mkdir(exist_ok=True)
+    monitor_dir = run_dir / "monitor"
+    monitor_dir.mkdir(exist_ok=True)
+    # Each segment (the first run, every resume) logs to Monitor files of its own.
+    segment = _segment_index(monitor_dir)
 
     env_kwargs = dict(run.get("env_kwargs") or {})
     vector = bool(run.get("vector_env", False)) if vector is None else vector
     make = make_vector_training_env if vector else make_vec_env
-    env = make(flavour, n_envs, duration, seed, run_dir / "monitor", env_kwargs)
+    env = make(flavour, n_envs, duration, seed, str(monitor_dir / f"seg{segment}_"), env_kwargs)
     eval_env = make(flavour, 1, duration, seed + 10_000, None, env_kwargs)
     cls = {"sac": SAC, "ppo": PPO}[algo]
     start_steps = 0
-    checkpoint = latest_checkpoint(run_dir) if resume else None
+    wall_offset = 0.0
     if checkpoint is not None:
         model = cls.load(checkpoint[0], env=env, device="cpu")
-        start_steps = checkpoint[1]
-        buffer = checkpoint[0].with_name(f"model_replay_buffer_{start_steps}_steps.pkl")
-        if algo == "sac" and buffer.is_file():
+        start_steps = int(model.num_timesteps)
+        state, buffer = _checkpoint_files(checkpoint[0])
+        wall_offset = float(json.loads(state.read_text())["wall_time_s"])
+        if algo == "sac":
             model.load_replay_buffer(buffer)
     else:
         model = cls(
             run.get("policy", "MlpPolicy"), env, seed=seed, device="cpu", verbose=0, **params
         )
-    every = max(1, int(run.get("eval_freq", 10_000)) // n_envs)
-    callbacks = [
-        EvalCallback(
-            eval_env,
-            n_eval_episodes=3,
-            eval_freq=every,
-            best_model_save_path=str(run_dir),
-            log_path=str(run_dir / "eval"),
-            deterministic=True,
-        ),
-        CheckpointCallback(
-            save_freq=max(1, int(run.get("checkpoint_freq", 10_000)) // n_envs),
-            save_path=str(run_dir / "checkpoints"),
-            name_prefix="model",
-            save_replay_buffer=algo == "sac",
-        ),
-    ]
-    wall = time.perf_counter()
+    checkpoints = ResumableCheckpoint(
+        run_dir / "checkpoints",
+        save_freq=max(1, int(run.get("checkpoint_freq", 10_000))),
+        save_replay_buffer=algo == "sac",
+        wall_offset=wall_offset,
+        segment=segment,
+    )
+    evaluation = ResumableEval(
+        eval_env,
+        eval_freq=max(1, int(run.get("eval_freq", 10_000))),
+        n_eval_episodes=3,
+        log_path=run_dir / "eval",
+        best_model_save_path=run_dir,
+        segment=segment,
+    )
     model.learn(
         total_timesteps=max(0, total - start_steps),
-        callback=callbacks,
+        callback=[evaluation, checkpoints],
         progress_bar=progress_bar,
         reset_num_timesteps=checkpoint is None,
     )
-    wall = time.perf_counter() - wall
-    model.save(run_dir / "final_model.zip")
+    wall = checkpoints.wall_time
+    atomic_write(run_dir / "final_model.zip", model.save)
     best = run_dir / "best_model.zip"
     record = {
         "algo": algo,
         "flavour": flavour,
         "seed": seed,
         "timesteps": int(model.num_timesteps),
+        "n_updates": int(getattr(model, "_n_updates", 0)),
         "resumed_from": start_steps,
+        "segments": segment + 1,
         "wall_time_s": round(wall, 1),
         "vector_env": vector,
         "command": command
         or " ".join([Path(sys.executable).name, "-m", "flexarm_gym.agents.train", *sys.argv[1:]]),
         "hyperparameters": {**run, **params, "n_timesteps": total},
-        "best_mean_eval_reward": float(callbacks[0].best_mean_reward)
-        if np.isfinite(callbacks[0].best_mean_reward)
+        "best_mean_eval_reward": float(evaluation.best_mean_reward)
+        if np.isfinite(evaluation.best_mean_reward)
         else None,
-        "shipped_model": "best_model.zip (EvalCallback)" if best.is_file() else "final_model.zip",
+        "shipped_model": "best_model.zip (evaluation)" if best.is_file() else "final_model.zip",
     }
-    (run_dir / "training.json").write_text(json.dumps(record, indent=2))
+    _write_json(run_dir / "training.json", record)
     if ship is not None:
         ship_policy(run_dir, ship)
     return record
@@ -284,7 +559,7 @@ def ship_policy(run_dir: str | Path, name: str) -> Path:
     target = POLICY_DIR / name
     target.mkdir(parents=True, exist_ok=True)
     source = best if best.is_file() else run_dir / "final_model.zip"
-    shutil.copyfile(source, target / "model.zip")
+    atomic_write(target / "model.zip", lambda f: f.write(source.read_bytes()))
     config = {
         "name": name,
         "algo": record["algo"],
@@ -293,7 +568,7 @@ def ship_policy(run_dir: str | Path, name: str) -> Path:
         "correction_limit": list(DEFAULT_CORRECTION_LIMIT),
         "training": record,
     }
-    (target / "config.json").write_text(json.dumps(config, indent=2))
+    _write_json(target / "config.json", config)
     return target
 
 
@@ -335,8 +610,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
 
 def cli() -> int:
-    """Console-script entry point: run :func:`main` on the command line, exit status 0."""
-    main()
+    """Console-script entry point: exit status 0, or one error line and 2 for bad input."""
+    try:
+        main()
+    except ValueError as err:
+        print(f"flexarm-train: error: {err}", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 import importlib
 from types import ModuleType
 
+import yaml
+
 #: The info keys the env documents at reset and every step (its docstring's "Info").
 ENV_INFO_KEYS = (
     "time",
@@ -26,3 +28,28 @@ ENV_INFO_KEYS = (
 def load_script(name: str) -> ModuleType:
     """The script ``scripts/<name>.py``, imported as installed: ``flexarm_gym.scripts.<name>``."""
     return importlib.import_module(f"flexarm_gym.scripts.{name}")
+
+
+def tiny_hyperparams(tmp_path, algo):
+    """A hyperparameter file for a training run of seconds (both flavours), in tmp_path."""
+    common = {
+        "n_timesteps": 64,
+        "episode_duration": 0.4,
+        "policy": "MlpPolicy",
+        "eval_freq": 40,
+        "checkpoint_freq": 20,
+        "policy_kwargs": {"net_arch": [16, 16]},
+    }
+    if algo == "sac":
+        entry = {
+            **common,
+            "n_envs": 1,
+            "learning_starts": 10,
+            "batch_size": 16,
+            "buffer_size": 1000,
+        }
+    else:
+        entry = {**common, "n_envs": 2, "n_steps": 16, "batch_size": 16, "n_epochs": 1}
+    path = tmp_path / f"{algo}.yml"
+    path.write_text(yaml.safe_dump({"Flexarm-v0-blind": entry, "Flexarm-v0-fault_aware": entry}))
+    return path

@@ -5,7 +5,7 @@ import json
 import gymnasium as gym
 import numpy as np
 import pytest
-import yaml
+from helpers import tiny_hyperparams
 
 import flexarm_gym  # noqa: F401
 from flexarm_gym.agents import PDController, PDResidualAction, ResidualCompensatingPD
@@ -103,30 +103,6 @@ def test_policy_env_flavours():
         make_policy_env("clairvoyant")
 
 
-def tiny_hyperparams(tmp_path, algo):
-    common = {
-        "n_timesteps": 64,
-        "episode_duration": 0.4,
-        "policy": "MlpPolicy",
-        "eval_freq": 40,
-        "checkpoint_freq": 20,
-        "policy_kwargs": {"net_arch": [16, 16]},
-    }
-    if algo == "sac":
-        entry = {
-            **common,
-            "n_envs": 1,
-            "learning_starts": 10,
-            "batch_size": 16,
-            "buffer_size": 1000,
-        }
-    else:
-        entry = {**common, "n_envs": 2, "n_steps": 16, "batch_size": 16, "n_epochs": 1}
-    path = tmp_path / f"{algo}.yml"
-    path.write_text(yaml.safe_dump({"Flexarm-v0-blind": entry, "Flexarm-v0-fault_aware": entry}))
-    return path
-
-
 @pytest.mark.parametrize(("algo", "vector"), [("sac", False), ("ppo", False), ("ppo", True)])
 def test_smoke_training_checkpoints_resume_and_ship(algo, vector, tmp_path, monkeypatch):
     import flexarm_gym.agents.learned
@@ -145,7 +121,7 @@ def test_smoke_training_checkpoints_resume_and_ship(algo, vector, tmp_path, monk
         vector=vector,
     )
     assert record["timesteps"] >= 64 and (run_dir / "final_model.zip").is_file()
-    monitor_file = "vector.monitor.csv" if vector else "env_0.monitor.csv"
+    monitor_file = "seg0_vector.monitor.csv" if vector else "seg0_env_0.monitor.csv"
     assert (run_dir / "monitor" / monitor_file).is_file()
     checkpoint = latest_checkpoint(run_dir)
     assert checkpoint is not None
