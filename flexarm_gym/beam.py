@@ -55,6 +55,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.optimize import brentq
 
+from flexarm_gym.validation import is_real_number
+
 __all__ = ["MAX_MODES", "QUADRATURE_POINTS", "BeamModes", "solve_beam_modes"]
 
 MAX_MODES = 20
@@ -275,12 +277,9 @@ def _gauss_legendre(npts: int) -> tuple[np.ndarray, np.ndarray]:
 def _check_real(name: str, value: object, *, positive: bool) -> float:
     """Return ``value`` as a float, or raise ValueError naming it."""
     need = "finite and > 0" if positive else "finite and >= 0"
-    if isinstance(value, bool):
+    if not is_real_number(value):  # float() would take "2.6" and True
         raise ValueError(f"{name} must be a real number ({need}), got {value!r}")
-    try:
-        out = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a real number ({need}), got {value!r}") from None
+    out = float(value)  # type: ignore[arg-type]
     if not math.isfinite(out) or out < 0.0 or (positive and out == 0.0):
         raise ValueError(f"{name} must be {need}, got {value!r}")
     return out

@@ -34,6 +34,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flexarm_gym.beam import BeamModes, solve_beam_modes
+from flexarm_gym.validation import (
+    is_real_number,
+    nonnegative_number,
+    positive_number,
+    real_number,
+)
 
 #: Uniform beam that reproduces the published Flexarm constants (DESIGN.md, section 1).
 PUBLISHED_BEAM_FIT = {"rho": 2.637, "EI": 2.443, "length": 0.7, "hub_inertia": 1.28e-3}
@@ -53,7 +59,11 @@ def _published_beam() -> BeamModes:
 
 
 def _as_float_tuple(name: str, value: object, length: int | None = None) -> tuple[float, ...]:
-    arr = np.asarray(value, dtype=float).reshape(-1)
+    entries = np.asarray(value, dtype=object).reshape(-1)
+    # Numbers only: float() would take "0.07" or True (an easy slip in a config file).
+    if not all(is_real_number(x) for x in entries):
+        raise ValueError(f"FlexarmModel.{name} must be real numbers, got {value!r}")
+    arr = entries.astype(float)
     if length is not None and arr.size != length:
         raise ValueError(
             f"FlexarmModel.{name} must have {length} entries, got {arr.size}: {value!r}"
@@ -101,13 +111,9 @@ class FlexarmModel:
 
     def __post_init__(self) -> None:
         for name in ("l1", "l2", "J1t", "J2t"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"FlexarmModel.{name} must be positive and finite, got {value!r}")
-            object.__setattr__(self, name, float(value))
-        if not np.isfinite(self.h3):
-            raise ValueError(f"FlexarmModel.h3 must be finite, got {self.h3!r}")
-        object.__setattr__(self, "h3", float(self.h3))
+            value = positive_number(f"FlexarmModel.{name}", getattr(self, name))
+            object.__setattr__(self, name, value)
+        object.__setattr__(self, "h3", real_number("FlexarmModel.h3", self.h3))
         n = len(np.atleast_1d(self.omega))
         if n < 1:
             raise ValueError("FlexarmModel needs at least one mode")
@@ -125,6 +131,12 @@ class FlexarmModel:
             )
         if self.beam is not None and self.beam.n_modes < n:
             raise ValueError(f"FlexarmModel.beam has {self.beam.n_modes} modes, the model {n}")
+        if not isinstance(self.exact_kinetic_energy, bool | np.bool_):
+            # bool("no") is True: a string must not switch the term on.
+            raise ValueError(
+                "FlexarmModel.exact_kinetic_energy must be True or False, "
+                f"got {self.exact_kinetic_energy!r}"
+            )
         if self.exact_kinetic_energy and self.beam is None:
             raise ValueError("FlexarmModel.exact_kinetic_energy needs beam mode shapes")
         object.__setattr__(self, "exact_kinetic_energy", bool(self.exact_kinetic_energy))
@@ -207,6 +219,13 @@ class FlexarmModel:
         Returns:
             The model, with ``beam`` holding the mode shapes.
         """
+        if not isinstance(exact_kinetic_energy, bool | np.bool_):
+            raise ValueError(
+                "from_beam: exact_kinetic_energy must be True or False, "
+                f"got {exact_kinetic_energy!r}"
+            )
+        l1 = positive_number("from_beam: l1", l1)
+        link1_inertia = nonnegative_number("from_beam: link1_inertia", link1_inertia)
         beam = solve_beam_modes(
             rho=rho,
             EI=EI,
@@ -216,10 +235,6 @@ class FlexarmModel:
             payload_inertia=payload_inertia,
             n_modes=n_modes,
         )
-        if not (np.isfinite(l1) and l1 > 0):
-            raise ValueError(f"from_beam: l1 must be positive and finite, got {l1!r}")
-        if not (np.isfinite(link1_inertia) and link1_inertia >= 0):
-            raise ValueError(f"from_beam: link1_inertia must be >= 0, got {link1_inertia!r}")
         if zeta is None:
             zeta = (0.07,) + (0.03,) * (n_modes - 1)
         forearm_mass = rho * l2 + payload_mass

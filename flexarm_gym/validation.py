@@ -7,24 +7,42 @@ from typing import Any
 import numpy as np
 
 
+def is_real_number(value: Any) -> bool:
+    """Whether ``value`` is a real number: an int or float (numpy's too), not a bool or str.
+
+    ``float()`` accepts ``"0.01"`` and ``True``; an argument check built on it would run a
+    simulation with ``sim_dt="0.01"`` or ``sim_dt=True`` (1.0). Only numbers pass here.
+    """
+    if isinstance(value, bool | np.bool_):
+        return False
+    if isinstance(value, int | float | np.integer | np.floating):
+        return True
+    # A 0-d numeric array (what numpy reductions return) is a number too.
+    return isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind in "iuf"
+
+
+def real_number(name: str, value: Any, what: str = "a real number") -> float:
+    """``value`` as a finite float, else ValueError naming ``name``, ``what`` and the value."""
+    if not is_real_number(value):
+        raise ValueError(f"{name} must be {what}, got {value!r} ({type(value).__name__})")
+    x = float(value)
+    if not np.isfinite(x):
+        raise ValueError(f"{name} must be {what} (finite), got {value!r}")
+    return x
+
+
 def positive_number(name: str, value: Any) -> float:
     """``value`` as a positive finite float, else ValueError naming ``name`` and the value."""
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a positive number, got {value!r}") from None
-    if not (np.isfinite(x) and x > 0):
+    x = real_number(name, value, "a positive number")
+    if not x > 0:
         raise ValueError(f"{name} must be a positive number, got {value!r}")
     return x
 
 
 def nonnegative_number(name: str, value: Any) -> float:
     """``value`` as a finite float >= 0, else ValueError naming ``name`` and the value."""
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number >= 0, got {value!r}") from None
-    if not (np.isfinite(x) and x >= 0):
+    x = real_number(name, value, "a number >= 0")
+    if not x >= 0:
         raise ValueError(f"{name} must be a number >= 0, got {value!r}")
     return x
 
@@ -56,9 +74,7 @@ def relative_std_spec(
             raise ValueError(f"unknown {option} keys {sorted(unknown)}; known: {', '.join(names)}")
         items = {name: spec.get(name, 0.0) for name in names}
         label = option + "[{!r}]"
-    elif isinstance(spec, (bool, np.bool_)) or not isinstance(
-        spec, int | float | np.integer | np.floating
-    ):
+    elif not is_real_number(spec):
         raise ValueError(f"{option} must be None, a number or a dict, got {spec!r}")
     else:
         items = {name: spec for name in names}
@@ -66,8 +82,6 @@ def relative_std_spec(
     out = {}
     for name, value in items.items():
         where = label.format(name)
-        if isinstance(value, (bool, np.bool_)):
-            raise ValueError(f"{where} must be a number >= 0, got {value!r}")
         std = nonnegative_number(where, value)
         if std >= upper:
             raise ValueError(f"{where} must be below {upper:.4g} ({why}), got {value!r}")

@@ -1,0 +1,87 @@
+"""Number checks take numbers only: strings and bools are refused, naming the argument."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import flexarm_gym  # noqa: F401
+from flexarm_gym.validation import nonnegative_number, positive_number, real_number
+from flexarm_gym.wrappers import ResidualMonitor
+
+
+@pytest.mark.parametrize("bad", ["0.01", "1", True, False, np.bool_(True), None, [0.01], b"1"])
+def test_number_checks_refuse_what_float_would_accept(bad):
+    for check in (positive_number, nonnegative_number, real_number):
+        with pytest.raises(ValueError, match="my_arg"):
+            check("my_arg", bad)
+
+
+@pytest.mark.parametrize("good", [2, 0.5, np.float32(0.5), np.int64(3), np.array(0.25)])
+def test_number_checks_take_numbers(good):
+    assert positive_number("x", good) == pytest.approx(float(good))
+
+
+@pytest.mark.parametrize(
+    ("argument", "bad"),
+    [
+        ("sim_dt", "0.01"),
+        ("sim_dt", True),
+        ("duration", "30"),
+        ("tracking_weight", "1"),
+        ("effort_weight", True),
+        ("termination_penalty", "100"),
+        ("initial_state_noise", False),
+        ("max_tracking_error", "1.0"),
+        ("render_deflection_gain", "3"),
+    ],
+)
+def test_env_refuses_strings_and_bools(argument, bad):
+    with pytest.raises(ValueError, match=argument):
+        gym.make("Flexarm-v0", **{argument: bad})
+
+
+@pytest.mark.parametrize(
+    ("spec", "key"),
+    [
+        ({"sensor_noise": {"theta_c": "1e-3"}}, "sensor_noise"),
+        ({"quantization": {"y_tip": True}}, "quantization"),
+        ({"model_error": "0.05"}, "model_error"),
+        ({"model_error": {"J1t": True}}, "model_error"),
+    ],
+)
+def test_measurement_specs_refuse_strings_and_bools(spec, key):
+    with pytest.raises(ValueError, match=key):
+        gym.make("Flexarm-v0", **spec)
+
+
+@pytest.mark.parametrize(("argument", "bad"), [("gain", "100"), ("gain", True), ("blanking", "1")])
+def test_monitor_refuses_strings_and_bools(argument, bad):
+    with pytest.raises(ValueError, match=argument):
+        ResidualMonitor(gym.make("Flexarm-v0"), **{argument: bad})
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"rho": "2.6"}, "rho"),
+        ({"EI": True}, "EI"),
+        ({"exact_kinetic_energy": "no"}, "exact_kinetic_energy"),
+        ({"exact_kinetic_energy": 1}, "exact_kinetic_energy"),
+        ({"l1": "0.3"}, "l1"),
+        ({"zeta": ("0.07", "0.03")}, "zeta"),
+    ],
+)
+def test_model_from_beam_refuses_strings_and_bools(kwargs, name):
+    from flexarm_gym import FlexarmModel
+
+    with pytest.raises(ValueError, match=name):
+        FlexarmModel.from_beam(**kwargs)
+
+
+def test_model_refuses_string_constants():
+    from flexarm_gym import FlexarmModel
+
+    with pytest.raises(ValueError, match="J1t"):
+        FlexarmModel(J1t="0.447")
+    with pytest.raises(ValueError, match="omega"):
+        FlexarmModel(omega=(True, 2.0))
