@@ -16,8 +16,9 @@ k moved by its relative std minus the nominal residual, both computed from the s
 
     sigma_i(t) = sqrt(sum_k s_{k,i}(t)^2),   i = joint 1, joint 2,
 
-and :class:`ResidualUncertainty` runs the compiled residual kernel once per perturbed constant
-to track it alongside the monitor's own residual. ``threshold_i(t) = base_i + scale *
+and the monitor (:mod:`flexarm_gym.monitor`) tracks it alongside its own residual: the
+perturbed models of :func:`perturbed_models` are stacked after the nominal one and their
+residuals run in the monitor's compiled sample loop. ``threshold_i(t) = base_i + scale *
 sigma_i(t)`` is then the state-dependent threshold of :class:`wrappers.ResidualMonitor`
 (``uncertainty=...``). Sensor noise and what the model leaves out altogether (more modes, joint
 friction, an observer's estimation error) are not in sigma: ``base`` covers them, and
@@ -31,12 +32,10 @@ from typing import Any
 
 import numpy as np
 
-from flexarm_gym.engine import residual_update
-from flexarm_gym.kernels import pack_model
 from flexarm_gym.model import FlexarmModel
 from flexarm_gym.validation import relative_std_spec
 
-__all__ = ["UNCERTAIN_PARAMETERS", "ResidualUncertainty", "uncertainty_spec"]
+__all__ = ["UNCERTAIN_PARAMETERS", "perturbed_models", "uncertainty_spec"]
 
 #: The lumped constants the residual depends on, hence the ones whose uncertainty it can see
 #: (``phil`` and the lengths enter only the sensors and the contacts). A subset of
@@ -64,10 +63,17 @@ def uncertainty_spec(value: Any) -> dict[str, float] | None:
     return out or None
 
 
-def _perturbed_models(
-    model: FlexarmModel, stds: dict[str, float]
-) -> list[tuple[str, FlexarmModel]]:
-    """One model per uncertain scalar (each per-mode entry on its own), moved by its std."""
+def perturbed_models(model: FlexarmModel, stds: dict[str, float]) -> list[tuple[str, FlexarmModel]]:
+    """One model per uncertain scalar (each per-mode entry on its own), moved by its std.
+
+    Args:
+        model: The monitor's nominal model.
+        stds: Relative std per constant, as :func:`uncertainty_spec` returns it.
+
+    Returns:
+        ``(label, model)`` pairs, the labels e.g. ``"J1t"``, ``"h[0]"``, in the order of
+        ``stds`` and of the modes.
+    """
     out = []
     for name, std in stds.items():
         value = np.array(getattr(model, name), dtype=float)
@@ -80,77 +86,3 @@ def _perturbed_models(
             label = f"{name}[{i}]"
             out.append((label, dataclasses.replace(model, **{name: tuple(moved.tolist())})))
     return out
-
-
-class ResidualUncertainty:
-    """Track sigma(t), the residual's standard deviation due to parameter uncertainty.
-
-    Feed it, after every monitor update, the same samples and the nominal residual; it advances
-    one residual per perturbed constant (in the layout of
-    :func:`flexarm_gym.engine.residual_update`, one env) and returns sigma of the joint rows.
-
-    Args:
-        model: The monitor's nominal model.
-        stds: Relative std per constant, as :func:`uncertainty_spec` returns it.
-        gain: The monitor's Kr (1/s).
-        dt: Sample period (s).
-    """
-
-    def __init__(self, model: FlexarmModel, stds: dict[str, float], gain: float, dt: float):
-        self.model = model
-        self.stds = dict(stds)
-        self.gain = float(gain)
-        self.dt = float(dt)
-        perturbed = _perturbed_models(model, self.stds)
-        #: Labels of the perturbed constants, e.g. ``"J1t"``, ``"h[0]"``.
-        self.labels = [label for label, _ in perturbed]
-        self._packed = [pack_model(m).args for _, m in perturbed]
-        self._R = np.zeros((len(perturbed), 1, model.nq))
-        self._never = np.full((1, 2), np.inf)
-        self._detection = np.full((1, 2), np.nan)
-        self._first = np.full(1, np.nan)
-        self._peak = np.zeros((1, 2))
-        self._work_rows = 0
-        self.sigma = np.zeros(2)
-        #: Per constant, the joint rows of its sensitivity s_k (len(labels), 2) (N m).
-        self.sensitivity = np.zeros((len(perturbed), 2))
-
-    def reset(self) -> None:
-        """Zero the perturbed residuals (with the monitor's residual)."""
-        self._R[:] = 0.0
-        self.sigma = np.zeros(2)
-        self.sensitivity = np.zeros((len(self.labels), 2))
-
-    def update(
-        self,
-        q: np.ndarray,
-        qd: np.ndarray,
-        n_substeps: np.ndarray,
-        first_substep: np.ndarray,
-        u_commanded: np.ndarray,
-        nominal: np.ndarray,
-    ) -> np.ndarray:
-        """Advance over one step's samples and return sigma (2,) (N m) at its end.
-
-        Args:
-            q: The configuration samples (1, k+1, nq), as the monitor passed them.
-            qd: The velocity samples (1, k+1, nq).
-            n_substeps: (1,) int array: k.
-            first_substep: (1,) int array: the index of the step's first substep.
-            u_commanded: (1, 2) held torque (N m).
-            nominal: The monitor's complete residual after the same samples (nq,).
-        """
-        rows = q.shape[1]
-        if self._work_rows != rows:
-            self._p_work = np.empty((rows, self.model.nq))
-            self._beta_work = np.empty((rows, self.model.nq))
-            self._work_rows = rows
-        for k, args in enumerate(self._packed):
-            residual_update(
-                *args, q, qd, n_substeps, first_substep, self.dt, u_commanded, self.gain,
-                self._never, self._R[k], self._detection, self._first, self._p_work,
-                self._beta_work, self._peak,
-            )  # fmt: skip
-        self.sensitivity = self._R[:, 0, :2] - nominal[:2]
-        self.sigma = np.sqrt(np.sum(self.sensitivity**2, axis=0))
-        return self.sigma

@@ -496,8 +496,13 @@ class FlexarmVectorEnv(VectorEnv):
                 detected=detected,
                 residual_exceeds=exceeds,
                 isolation=isolation,
-                first_detection_time=self._first_detection.copy(),
-                joint_detection_times=self._joint_detection.copy(),
+                # +inf until a detection, as the single wrapper (the kernel marks NaN).
+                first_detection_time=np.where(
+                    np.isnan(self._first_detection), np.inf, self._first_detection
+                ),
+                joint_detection_times=np.where(
+                    np.isnan(self._joint_detection), np.inf, self._joint_detection
+                ),
                 diagnosis=diagnosis,
                 contact_estimate=estimates,
             )

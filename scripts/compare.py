@@ -355,8 +355,8 @@ def run_episode(
         env.close()
     info = recorder.last_info
     n = max(recorder.n, 1)
-    detection = info.get("first_detection_time")
-    detection = None if detection is None else float(detection)
+    detection = info.get("first_detection_time")  # +inf until a detection
+    detection = None if detection is None or not math.isfinite(detection) else float(detection)
     correct, detail = recorder.isolation()
     row: dict[str, Any] = {
         "policy": policy_name,

@@ -67,7 +67,7 @@ def test_fault_free_paper_scenario_residual_below_1e_4():
     print(f"fault-free paper scenario, 30 s: max |r| = {floor:.2e} N m")
     assert floor < 1e-4
     assert np.abs(s["residual_full"]).max() < 1e-3
-    assert s["last_info"]["first_detection_time"] is None
+    assert s["last_info"]["first_detection_time"] == np.inf
     assert set(s["isolation"]) == {"none"}
 
 
@@ -92,7 +92,7 @@ def test_case_1_detects_and_isolates_motor_1():
     info = s["last_info"]
     t1, t2 = info["joint_detection_times"]
     assert 5.0 < t1 <= 5.02
-    assert np.isnan(t2) and np.abs(s["residual"][:, 1]).max() < THRESHOLD
+    assert np.isinf(t2) and np.abs(s["residual"][:, 1]).max() < THRESHOLD
     assert not s["detected"][s["time"] <= 5.0].any()
     late = _after(s, 5.0 + 20 / GAIN)
     uf = s["true_extra"][late, 0]
@@ -109,7 +109,7 @@ def test_case_2_detects_and_isolates_motor_2_never_as_a_contact():
     s = paper_case(2, 10.0)
     t1, t2 = s["last_info"]["joint_detection_times"]
     assert 5.0 < t2 <= 5.02
-    assert np.isnan(t1) and np.abs(s["residual"][:, 0]).max() < THRESHOLD
+    assert np.isinf(t1) and np.abs(s["residual"][:, 0]).max() < THRESHOLD
     late = _after(s, 5.0 + 20 / GAIN)
     uf = s["true_extra"][late, 1]
     assert np.abs(s["residual"][late, 1] - uf).max() < 0.02 * np.abs(uf).max()
@@ -215,11 +215,11 @@ def test_reset_clears_the_residual():
     env.reset(seed=0)
     for _ in range(20):
         _, _, _, _, info = env.step(np.array([0.5, 0.0]))
-    assert info["detected"] and info["first_detection_time"] is not None
+    assert info["detected"] and info["first_detection_time"] < np.inf
     _, info = env.reset(seed=0)
-    assert not info["detected"] and info["first_detection_time"] is None
+    assert not info["detected"] and info["first_detection_time"] == np.inf
     np.testing.assert_array_equal(info["residual_full"], 0.0)
-    assert np.isnan(info["joint_detection_times"]).all()
+    assert np.isinf(info["joint_detection_times"]).all()
     # After reset the monitor behaves exactly like a fresh one.
     fresh = make()
     fresh.reset(seed=0)
@@ -270,3 +270,33 @@ def test_bad_arguments_raise(kwargs, match):
         ResidualMonitor(gym.make("Flexarm-v0"), **kwargs)
     with pytest.raises(ValueError, match="last_samples"):
         ResidualMonitor(gym.make("CartPole-v1"))
+
+
+@pytest.mark.parametrize("state_source", ["measured", "observer"])
+def test_gymnasium_and_sb3_checkers_pass_on_the_wrapped_env(state_source):
+    # gymnasium's determinism check compares infos with data_equivalence: NaN (never equal to
+    # itself) in joint_detection_times failed it; +inf passes.
+    for options in ({}, {"observation": "residual", "uncertainty": 0.05, "blanking": 0.01}):
+        env = ResidualMonitor(
+            gym.make("Flexarm-v0", scenario="paper_case_1"), state_source=state_source, **options
+        )
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            gym_check_env(env, skip_render_check=True)
+            sb3_check_env(env, warn=True)
+        # The only warning: check_env recommends env.unwrapped, since this is a wrapper.
+        assert all("unwrapped" in str(w.message) for w in caught), [str(w.message) for w in caught]
+
+
+def test_detection_keys_keep_one_dtype_before_and_after_a_detection():
+    fault = ActuatorFault(joint=1, start=0.01, kind="total_loss")
+    env = ResidualMonitor(gym.make("Flexarm-v0", scenario=Scenario(faults=[fault])))
+    _, info = env.reset(seed=0)
+    seen = [info]
+    for _ in range(30):
+        seen.append(env.step(np.array([0.5, 0.0]))[-1])
+    assert seen[0]["first_detection_time"] == np.inf and seen[-1]["first_detection_time"] < 1.0
+    for info in seen:
+        assert type(info["first_detection_time"]) is float
+        times = info["joint_detection_times"]
+        assert times.dtype == np.float64 and times.shape == (2,) and not np.isnan(times).any()

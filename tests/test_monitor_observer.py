@@ -51,7 +51,7 @@ def test_isolation_and_detection_match_the_full_state_monitor(case):
     # The paper's isolation: only the faulty joint's residual crosses the threshold.
     assert np.abs(r[t < 5.0]).max() < 1e-4
     assert np.abs(r[:, other]).max() < 0.7 * THRESHOLD
-    assert np.isnan(observed["joint_detection_times"][other])
+    assert np.isinf(observed["joint_detection_times"][other])
     assert observed["isolation"] == f"joint_{case}"
     # After the transient the residual follows the full-state one.
     assert abs(observed["residual"][joint] - full["residual"][joint]) < 0.01 * abs(

@@ -96,12 +96,12 @@ def test_state_dependent_threshold_removes_false_alarms_but_keeps_case_1():
     for seed in range(3):
         kwargs = dict(threshold=0.01)
         constant = run(ResidualMonitor(FlexarmEnv(duration=4.0, model_error=0.05), **kwargs), seed)
-        assert constant[-1]["first_detection_time"] is not None
+        assert constant[-1]["first_detection_time"] < np.inf
         adaptive = run(
             ResidualMonitor(FlexarmEnv(duration=4.0, model_error=0.05), uncertainty=0.05, **kwargs),
             seed,
         )
-        assert adaptive[-1]["first_detection_time"] is None
+        assert adaptive[-1]["first_detection_time"] == np.inf
         th = np.array([row["threshold"] for row in adaptive])
         sigma = np.array([row["residual_uncertainty"] for row in adaptive])
         np.testing.assert_allclose(th, 0.01 + 3.0 * sigma)
@@ -114,7 +114,7 @@ def test_state_dependent_threshold_removes_false_alarms_but_keeps_case_1():
         paper_case(1),
     )
     t1, t2 = rows[-1]["joint_detection_times"]
-    assert 5.0 < t1 < 5.01 and np.isnan(t2)
+    assert 5.0 < t1 < 5.01 and np.isinf(t2)
 
 
 def test_uncertainty_spec_checks_its_input():
@@ -143,9 +143,9 @@ def test_per_joint_thresholds():
     # Case 2 (motor 2 at 5 s): a huge threshold on joint 2 hides it, one on joint 1 does not.
     hidden = run(ResidualMonitor(FlexarmEnv(duration=5.3), threshold=(0.01, 1e3)), 0, paper_case(2))
     seen = run(ResidualMonitor(FlexarmEnv(duration=5.3), threshold=(1e3, 0.01)), 0, paper_case(2))
-    assert hidden[-1]["first_detection_time"] is None
+    assert hidden[-1]["first_detection_time"] == np.inf
     t1, t2 = seen[-1]["joint_detection_times"]
-    assert np.isnan(t1) and 5.0 < t2 < 5.01
+    assert np.isinf(t1) and 5.0 < t2 < 5.01
     assert seen[-1]["isolation"] == "joint_2" and seen[-1]["diagnosis"] == "motor_2"
     np.testing.assert_array_equal(seen[-1]["threshold"], [1e3, 0.01])
     for bad in ((0.01, -1.0), (0.01, 0.02, 0.03), "high", float("inf"), (0.01, float("nan"))):
@@ -206,7 +206,7 @@ def test_observer_with_noise_and_model_error_detects_and_isolates_case_2():
     )
     rows = run(env, seed=4, scenario=paper_case(2))
     t1, t2 = rows[-1]["joint_detection_times"]
-    assert np.isnan(t1) and 5.0 < t2 < 5.1
+    assert np.isinf(t1) and 5.0 < t2 < 5.1
     assert rows[-1]["isolation"] == "joint_2"
 
 

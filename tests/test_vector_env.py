@@ -66,7 +66,8 @@ def compare_info(vec_info, single_info, i):
             )
     s_first = single_info["first_detection_time"]
     v_first = vec_info["first_detection_time"][i]
-    assert (s_first is None and np.isnan(v_first)) or v_first == pytest.approx(s_first, abs=1e-12)
+    assert isinstance(s_first, float) and v_first.dtype == float
+    assert v_first == s_first or v_first == pytest.approx(s_first, abs=1e-12)
     s_est, v_est = single_info["contact_estimate"], vec_info["contact_estimate"][i]
     assert (s_est is None) == (v_est is None)
     if s_est is not None:

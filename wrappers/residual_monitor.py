@@ -11,42 +11,31 @@ its nominal model, the measured state and the commanded torque, never the simula
 
 It runs at the sensor rate (every physics substep of the env, 1 ms by default) whatever the
 policy's rate, in the sampled form of :mod:`flexarm_gym.residual` (exact for a torque held
-over each sample interval), computed by the compiled :func:`flexarm_gym.engine.residual_update`
-that the vector env uses too.
+over each sample interval). Everything is computed by the monitor core
+:class:`flexarm_gym.monitor.MonitorCore` (one env here), which the vector env's monitor is
+too; this wrapper only feeds it the env's samples and writes its info keys.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import math
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from flexarm_gym.engine import residual_update
-from flexarm_gym.env import StepSamples
-from flexarm_gym.kernels import pack_model
 from flexarm_gym.model import FlexarmModel
-from flexarm_gym.observer import FlexarmEKF, estimate_step, start_at_rest
-from flexarm_gym.residual import (
-    DIAGNOSIS_LABELS,
-    ISOLATION_LABELS,
-    FaultIsolator,
-    joint_thresholds,
+from flexarm_gym.monitor import (
+    STATE_SOURCES,
+    EstimateView,
+    MonitorCore,
+    MonitorSettings,
+    SensitivityView,
 )
-from flexarm_gym.uncertainty import ResidualUncertainty, uncertainty_spec
-from flexarm_gym.validation import nonnegative_number, positive_number
-from wrappers._common import flexarm_base_and_model
+from flexarm_gym.residual import DIAGNOSIS_LABELS, ISOLATION_LABELS
+from wrappers._common import flexarm_base
 
 __all__ = ["DIAGNOSIS_LABELS", "ISOLATION_LABELS", "STATE_SOURCES", "ResidualMonitor"]
-
-#: Where the monitor takes (q, qd) from: the measured full state (the paper's assumption),
-#: or a FlexarmEKF fed with the encoder and tip-sensor readings of every sample.
-STATE_SOURCES = ("measured", "observer")
-
-OBSERVATION_OPTIONS = (None, "residual", "residual_full")
 
 
 class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
@@ -67,8 +56,10 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
     * ``residual_peak`` (2,): the largest |r_i| over the step's sensor samples (N m), what a
       recorder at the control rate needs to see every sample's residual.
     * ``isolation``: the paper's rule, one of :data:`flexarm_gym.residual.ISOLATION_LABELS`.
-    * ``first_detection_time``: time (s) of the first sample above threshold, or None;
-      ``joint_detection_times`` (2,): the same per joint (NaN until detected).
+    * ``first_detection_time``: time (s) of the first sample above threshold, a float, +inf
+      until a detection; ``joint_detection_times`` (2,): the same per joint (+inf until
+      detected). One dtype per key, equal to itself (NaN is not), as dataset recorders and
+      gymnasium's determinism check need.
     * ``diagnosis``: from the complete residual, one of
       :data:`flexarm_gym.residual.DIAGNOSIS_LABELS`; tells a motor-2 fault from a contact on
       the forearm, which the joint residual cannot.
@@ -161,101 +152,55 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             uncertainty_scale=uncertainty_scale,
         )
         gym.Wrapper.__init__(self, env)
-        base, self.model = flexarm_base_and_model(env, model, "ResidualMonitor", "monitor")
-        self.gain = positive_number("gain", gain)
+        base = flexarm_base(env, "ResidualMonitor")
+        options = {
+            "gain": gain,
+            "threshold": threshold,
+            "model": model,
+            "observation": observation,
+            "contact_grid_step": contact_grid_step,
+            "min_contact_position": min_contact_position,
+            "contact_misfit_ratio": contact_misfit_ratio,
+            "state_source": state_source,
+            "observer": observer,
+            "blanking": blanking,
+            "uncertainty": uncertainty,
+            "uncertainty_scale": uncertainty_scale,
+        }
+        #: The validated options (:class:`flexarm_gym.monitor.MonitorSettings`).
+        self.settings = settings = MonitorSettings.create(base.model, base.sim_dt, options)
+        #: The monitor core, one env.
+        self.core = MonitorCore(settings, 1)
+        self.model = settings.model
+        self.gain = settings.gain
         #: The threshold as given (one number or two); :attr:`thresholds` per joint.
-        self.threshold = threshold
-        self.thresholds = joint_thresholds(threshold)
-        self.blanking = nonnegative_number("blanking", blanking)
-        self.uncertainty_scale = nonnegative_number("uncertainty_scale", uncertainty_scale)
-        stds = uncertainty_spec(uncertainty)
-        self.uncertainty = stds
-        if observation not in OBSERVATION_OPTIONS:
-            raise ValueError(
-                f"observation must be one of {OBSERVATION_OPTIONS}, got {observation!r}"
-            )
-        self.observation = observation
-        self.isolator = FaultIsolator(
-            self.model,
-            self.thresholds,
-            contact_grid_step=contact_grid_step,
-            min_contact_position=min_contact_position,
-            contact_misfit_ratio=contact_misfit_ratio,
-        )
-
-        if observation is not None:
-            extra = 2 if observation == "residual" else self.model.nq
+        self.threshold = settings.threshold
+        self.thresholds = settings.thresholds
+        self.blanking = settings.blanking
+        self.uncertainty_scale = settings.uncertainty_scale
+        self.uncertainty = settings.uncertainty
+        self.observation = settings.observation
+        self.state_source = settings.state_source
+        self.isolator = settings.isolator
+        #: sigma(t)'s parts, read live (labels, per-constant sensitivities, sigma), or None.
+        self.envelope = None if settings.uncertainty is None else SensitivityView(self.core, 0)
+        #: The filter's estimate (a read-only view, as FlexarmEKF reads), or None.
+        self.observer = EstimateView(self.core, 0) if settings.ekf is not None else None
+        if settings.observation is not None:
+            extra = settings.observation_size
             low = np.concatenate([env.observation_space.low, np.full(extra, -1e3, np.float32)])
             high = np.concatenate([env.observation_space.high, np.full(extra, 1e3, np.float32)])
             self.observation_space = spaces.Box(low, high, dtype=np.float32)
-        self._kernel_model = pack_model(self.model)
         self._dt = float(base.sim_dt)
-        if state_source not in STATE_SOURCES:
-            raise ValueError(f"state_source must be one of {STATE_SOURCES}, got {state_source!r}")
-        self.state_source = state_source
-        if state_source == "observer":
-            if not isinstance(observer, dict | None):
-                raise ValueError(
-                    f"observer must be None or a dict of FlexarmEKF arguments, got {observer!r}"
-                )
-            # The observer knows what the monitor knows: its nominal model.
-            settings = {"disturbance": True, **(observer or {})}
-            self.observer = FlexarmEKF(self.model, dt=self._dt, **settings)
-        elif observer is not None:
-            raise ValueError("observer settings need state_source='observer'")
-        else:
-            self.observer = None
-        #: The :class:`flexarm_gym.uncertainty.ResidualUncertainty` behind sigma(t), or None.
-        self.envelope = (
-            None if stds is None else ResidualUncertainty(self.model, stds, self.gain, self._dt)
-        )
-        self._work_shape: tuple[int, ...] = ()
-        # Scratch of the dry run that gives sigma at a step's end (no detection there).
-        self._probe = np.zeros((1, self.model.nq))
-        self._probe_detection = np.full((1, 2), np.nan)
-        self._probe_first = np.full(1, np.nan)
-        self._never = np.full((1, 2), np.inf)
         self._n_substeps = np.zeros(1, dtype=np.int64)
         self._first_substep = np.zeros(1, dtype=np.int64)
-        self._reset_state()
-
-    # ------------------------------------------------------------------ state
-
-    def _reset_state(self) -> None:
-        # Batches of one env, in the layout of the compiled residual_update.
-        self._R = np.zeros((1, self.model.nq))
-        self._joint_detection = np.full((1, 2), np.nan)
-        self._first_detection = np.full(1, np.nan)
-        self._step_peak = np.zeros((1, 2))
-        self._sigma = np.zeros(2)
-        self._armed = self.blanking == 0.0
-        # The thresholds applied to the current step's samples, (1, 2) for the kernel.
-        self._applied = np.full((1, 2), np.inf)
-        self._set_thresholds()
-        self._reported = self._pending
-        if self.envelope is not None:
-            self.envelope.reset()
+        self._all = np.ones(1, dtype=bool)
         self._started = False
-
-    def _set_thresholds(self) -> None:
-        """The thresholds for the next step: inf until armed, base + scale * sigma after."""
-        if not self._armed:
-            self._applied[0] = np.inf
-        else:
-            self._applied[0] = self.thresholds + self.uncertainty_scale * self._sigma
-        # What the info of the step they are applied to reports, as floats (computed here,
-        # when they change, not every step).
-        applied, sigma = self._applied[0], self._sigma
-        self._pending = (float(applied[0]), float(applied[1]), float(sigma[0]), float(sigma[1]))
-
-    @property
-    def _r(self) -> np.ndarray:
-        return self._R[0]
 
     @property
     def residual_full(self) -> np.ndarray:
         """The complete residual now (a copy), (2+n,)."""
-        return self._r.copy()
+        return self.core.R[0, 0].copy()
 
     # ------------------------------------------------------------------ gymnasium API
 
@@ -264,120 +209,37 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Reset the env and the residual; p(0) is taken from the first measurement."""
         obs, info = self.env.reset(seed=seed, options=options)
-        self._reset_state()
         # p(0) is implicit: every step's first sample is the previous step's last, and the
         # first step's is the state at reset.
-        self._started = True
         samples = self.env.unwrapped.last_samples
-        q_now = samples.q[-1]
-        if self.observer is not None:
-            start_at_rest(self.observer, samples.outputs[-1])
-            q_now = self.observer.q
-        return self._observe(obs), self._annotate(info, q_now)
+        self.core.reset(self._all, samples.q[-1:], samples.outputs[-1:])
+        self._started = True
+        return self._observe(obs), self._annotate(info)
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Step the env and update the residual at every sensor sample of the step."""
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        samples = self.env.unwrapped.last_samples
-        if self.observer is not None:
-            samples = self._estimate(samples)
-        self._update(samples)
-        return (
-            self._observe(obs),
-            reward,
-            terminated,
-            truncated,
-            self._annotate(info, samples.q[-1]),
-        )
-
-    # ------------------------------------------------------------------ residual
-
-    def _estimate(self, samples: StepSamples) -> StepSamples:
-        """The step's samples with (q, qd) replaced by the observer's estimates."""
-        q, qd = estimate_step(self.observer, samples)
-        return dataclasses.replace(samples, q=q, qd=qd)
-
-    def _update(self, samples: Any) -> None:
         if not self._started:
             raise gym.error.ResetNeeded("call reset() before step()")
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        samples = self.env.unwrapped.last_samples
         k = len(samples.time) - 1
-        if k == 0:
-            return
-        n_samples = (k + 1,)
-        if self._work_shape != n_samples:
-            self._p_work = np.empty((k + 1, self.model.nq))
-            self._beta_work = np.empty((k + 1, self.model.nq))
-            self._work_shape = n_samples
-        self._n_substeps[0] = k
-        self._first_substep[0] = samples.first_substep
-        q, qd = samples.q[None], samples.qd[None]
-        u = np.ascontiguousarray(samples.u_commanded[:1])
-        end_time = (samples.first_substep + k) * self._dt
-        arming = not self._armed and end_time >= self.blanking - 1e-12
-        if self.envelope is not None and self._armed:
-            # sigma at the end of the step, from the same samples, sets the thresholds of all
-            # of them: the decision is taken at the step's end, when all are in. The nominal
-            # residual there comes from a dry run on a copy (one kernel call of 12).
-            self._probe[:] = self._R
-            residual_update(
-                *self._kernel_model.args, q, qd, self._n_substeps, self._first_substep,
-                self._dt, u, self.gain, self._never, self._probe, self._probe_detection,
-                self._probe_first, self._p_work, self._beta_work, self._step_peak,
+        if k > 0:
+            self._n_substeps[0] = k
+            self._first_substep[0] = samples.first_substep
+            self.core.update(
+                samples.q[None], samples.qd[None], samples.outputs[None], self._n_substeps,
+                self._first_substep, np.ascontiguousarray(samples.u_commanded[:1]),
             )  # fmt: skip
-            self._sigma = self.envelope.update(
-                q, qd, self._n_substeps, self._first_substep, u, self._probe[0]
-            )
-            self._set_thresholds()
-        residual_update(
-            *self._kernel_model.args, q, qd, self._n_substeps, self._first_substep, self._dt,
-            u, self.gain, self._applied, self._R, self._joint_detection, self._first_detection,
-            self._p_work, self._beta_work, self._step_peak,
-        )  # fmt: skip
-        # What this step's info reports: the thresholds just applied and their sigma.
-        self._reported = self._pending
-        if arming:
-            # Restart the residual (p(0) is this sample) and sigma from zero, and arm.
-            self._armed = True
-            self._R[:] = 0.0
-            self._sigma = np.zeros(2)
-            if self.envelope is not None:
-                self.envelope.reset()
-            self._set_thresholds()
+        return self._observe(obs), reward, terminated, truncated, self._annotate(info)
 
     # ------------------------------------------------------------------ outputs
 
     def _observe(self, obs: np.ndarray) -> np.ndarray:
         if self.observation is None:
             return obs
-        extra = self._r[:2] if self.observation == "residual" else self._r
-        return np.concatenate([obs, np.clip(extra, -1e3, 1e3)]).astype(np.float32)
+        extra = self.core.observation()[0]
+        return np.concatenate([obs, extra]).astype(np.float32)
 
-    def _annotate(self, info: dict[str, Any], q_measured: np.ndarray) -> dict[str, Any]:
-        r = self._R[0]
-        th0, th1, sigma0, sigma1 = self._reported
-        # Python scalars: this runs every step, and numpy costs microseconds on 2-vectors.
-        e0, e1 = abs(float(r[0])) >= th0, abs(float(r[1])) >= th1
-        exceeds = np.array([e0, e1])
-        if e0 or e1:
-            diagnosis, estimate = self.isolator.diagnose(r, q_measured, np.array([th0, th1]))
-        else:
-            diagnosis, estimate = "none", None
-        first = float(self._first_detection[0])
-        peak = self._step_peak[0]
-        extra = np.array([th0, th1, sigma0, sigma1, peak[0], peak[1]])
-        info.update(
-            residual=r[:2].copy(),
-            residual_full=r.copy(),
-            detected=e0 or e1,
-            residual_exceeds=exceeds,
-            isolation=self.isolator.isolate(exceeds),
-            first_detection_time=None if math.isnan(first) else first,
-            joint_detection_times=self._joint_detection[0].copy(),
-            diagnosis=diagnosis,
-            contact_estimate=estimate,
-            # Three fresh 2-vectors from one allocation: this runs every step.
-            threshold=extra[0:2],
-            residual_uncertainty=extra[2:4],
-            residual_peak=extra[4:6],
-        )
+    def _annotate(self, info: dict[str, Any]) -> dict[str, Any]:
+        info.update(self.core.info(0))
         return info

@@ -7,7 +7,9 @@ tuning and why an EKF) at every sensor sample of every step, on those readings
 (``last_samples.outputs``, noisy and quantized as the env's measurement model says) and the
 commanded torque, and reports the estimate. It is what
 ``ResidualMonitor(state_source="observer")`` runs internally; this wrapper is for everything
-else that needs the state: a policy acting on estimates, plots, a monitor of one's own.
+else that needs the state: a policy acting on estimates, plots, a monitor of one's own. The
+filter runs in the compiled sample loop of the monitor core
+(:class:`flexarm_gym.monitor.MonitorCore`, one env), with FlexarmEKF's constants.
 """
 
 from __future__ import annotations
@@ -19,8 +21,8 @@ import numpy as np
 from gymnasium import spaces
 
 from flexarm_gym.model import FlexarmModel
-from flexarm_gym.observer import FlexarmEKF, estimate_step, start_at_rest
-from wrappers._common import flexarm_base_and_model
+from flexarm_gym.monitor import EstimateView, MonitorCore, MonitorSettings
+from wrappers._common import flexarm_base
 
 __all__ = ["StateObserver"]
 
@@ -64,19 +66,32 @@ class StateObserver(gym.Wrapper, gym.utils.RecordConstructorArgs):
             self, model=model, observation=observation, **observer
         )
         gym.Wrapper.__init__(self, env)
-        base, self.model = flexarm_base_and_model(env, model, "StateObserver", "observer")
+        base = flexarm_base(env, "StateObserver")
         if observation not in OBSERVATION_OPTIONS:
             raise ValueError(
                 f"observation must be one of {OBSERVATION_OPTIONS}, got {observation!r}"
             )
         self.observation = observation
-        #: The filter (its state is the estimate at the end of the last step).
-        self.observer = FlexarmEKF(self.model, dt=float(base.sim_dt), **observer)
+        # The monitor core runs the filter (its residual is not reported here); FlexarmEKF's
+        # own default is the plain filter, so disturbance=False unless asked for.
+        settings = MonitorSettings.create(
+            base.model,
+            base.sim_dt,
+            {"model": model, "state_source": "observer", "observer": dict(observer)},
+            observer_defaults={"disturbance": False},
+        )
+        self.model = settings.model
+        self.core = MonitorCore(settings, 1)
+        #: The filter's state at the end of the last step (a read-only view, as FlexarmEKF).
+        self.observer = EstimateView(self.core, 0)
         if observation == "estimate":
             extra = 2 * self.model.nq
             low = np.concatenate([env.observation_space.low, np.full(extra, -1e3, np.float32)])
             high = np.concatenate([env.observation_space.high, np.full(extra, 1e3, np.float32)])
             self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self._n_substeps = np.zeros(1, dtype=np.int64)
+        self._first_substep = np.zeros(1, dtype=np.int64)
+        self._all = np.ones(1, dtype=bool)
         self._started = False
 
     def reset(
@@ -84,7 +99,8 @@ class StateObserver(gym.Wrapper, gym.utils.RecordConstructorArgs):
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Reset the env and restart the filter from its first reading."""
         obs, info = self.env.reset(seed=seed, options=options)
-        start_at_rest(self.observer, self.env.unwrapped.last_samples.outputs[-1])
+        samples = self.env.unwrapped.last_samples
+        self.core.reset(self._all, samples.q[-1:], samples.outputs[-1:])
         self._started = True
         return self._observe(obs), self._annotate(info)
 
@@ -93,20 +109,29 @@ class StateObserver(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if not self._started:
             raise gym.error.ResetNeeded("call reset() before step()")
         obs, reward, terminated, truncated, info = self.env.step(action)
-        estimate_step(self.observer, self.env.unwrapped.last_samples)
+        samples = self.env.unwrapped.last_samples
+        k = len(samples.time) - 1
+        if k > 0:
+            self._n_substeps[0] = k
+            self._first_substep[0] = samples.first_substep
+            self.core.update(
+                samples.q[None], samples.qd[None], samples.outputs[None], self._n_substeps,
+                self._first_substep, np.ascontiguousarray(samples.u_commanded[:1]),
+            )  # fmt: skip
         return self._observe(obs), reward, terminated, truncated, self._annotate(info)
 
     def _observe(self, obs: np.ndarray) -> np.ndarray:
         if self.observation is None:
             return obs
-        x = np.clip(self.observer.x, -1e3, 1e3)
+        x = np.clip(self.core.Z[0, : 2 * self.model.nq], -1e3, 1e3)
         return np.concatenate([obs, x]).astype(np.float32)
 
     def _annotate(self, info: dict[str, Any]) -> dict[str, Any]:
+        z, nq = self.core.Z[0], self.model.nq
         info.update(
-            q_estimate=self.observer.q.copy(),
-            qd_estimate=self.observer.qd.copy(),
-            disturbance_estimate=self.observer.d.copy() if self.observer.disturbance else None,
-            innovation=np.array(self.observer.last_innovation, dtype=float),
+            q_estimate=z[:nq].copy(),
+            qd_estimate=z[nq : 2 * nq].copy(),
+            disturbance_estimate=z[2 * nq :].copy() if self.observer.disturbance else None,
+            innovation=self.core.innovation[0].copy(),
         )
         return info

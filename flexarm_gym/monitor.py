@@ -1,0 +1,1011 @@
+"""The fault monitor of N Flexarm envs: settings, per-env state and one compiled sample loop.
+
+One implementation of everything :class:`wrappers.ResidualMonitor` (N = 1) and the vector env
+(``FlexarmVectorEnv(monitor={...})``) report, so the two cannot disagree:
+
+* :class:`MonitorSettings`: every option, validated once (frozen).
+* :class:`MonitorCore`: the state of N envs (arrays with a leading env axis, reset per env by
+  mask) and :meth:`MonitorCore.update`, one call of the compiled :func:`monitor_step` per env
+  step, which runs for each 1 ms sensor sample of the step and each env:
+
+  1. with ``state_source="observer"``, the disturbance-augmented extended Kalman filter of
+     :class:`flexarm_gym.observer.FlexarmEKF` (prediction by the compiled RK4 of the
+     monitor's model with ``u + d`` held, the Jacobian by central differences of that map,
+     the covariance prediction, the 3x3 update in Joseph form, symmetrization and the
+     non-finite check), on the sensor readings (theta_c1, theta_c2, y_tip);
+  2. the momentum residual of :mod:`flexarm_gym.residual` (sampled form) from the measured
+     or estimated state;
+  3. with ``uncertainty``, the residuals of the perturbed models (their constants stacked
+     after the nominal ones) whose differences from the nominal one give sigma(t)
+     (:mod:`flexarm_gym.uncertainty`) and the step's thresholds;
+  4. blanking, the step's peak |r| and the detection times.
+
+  Isolation, diagnosis and contact localization (:class:`flexarm_gym.residual.FaultIsolator`)
+  are applied on top, in :meth:`MonitorCore.infos` (batched) and :meth:`MonitorCore.info`
+  (one env, what the single wrapper reports).
+
+:class:`flexarm_gym.observer.FlexarmEKF` stays the numpy reference of the compiled filter
+(``tests/test_monitor_core.py`` holds the two together to 1e-9), and
+:func:`flexarm_gym.residual.residual_update_reference` that of the residual.
+
+The envs are independent: over many envs the sample loop runs on numba's threads
+(``numba.prange``), with each env's arithmetic in a fixed order, so the results are the same
+bit for bit whatever ``numba.set_num_threads`` says.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numba as nb
+import numpy as np
+
+from flexarm_gym.kernels import _integrate, _momentum_rows, pack_model
+from flexarm_gym.model import FlexarmModel
+from flexarm_gym.observer import FlexarmEKF
+from flexarm_gym.residual import ISOLATION_BY_CODE, FaultIsolator, joint_thresholds
+from flexarm_gym.uncertainty import perturbed_models, uncertainty_spec
+from flexarm_gym.validation import nonnegative_number, positive_number
+
+__all__ = [
+    "MONITOR_OPTIONS",
+    "OBSERVATION_OPTIONS",
+    "STATE_SOURCES",
+    "EstimateView",
+    "MonitorCore",
+    "MonitorSettings",
+    "SensitivityView",
+    "monitor_step",
+]
+
+#: Where the monitor takes (q, qd) from: the measured full state (the paper's assumption),
+#: or a FlexarmEKF fed with the encoder and tip-sensor readings of every sample.
+STATE_SOURCES = ("measured", "observer")
+
+#: What the monitor may append to the env's observation.
+OBSERVATION_OPTIONS = (None, "residual", "residual_full")
+
+#: The monitor's options and their defaults (the arguments of ``wrappers.ResidualMonitor``).
+MONITOR_OPTIONS: dict[str, Any] = {
+    "gain": 100.0,
+    "threshold": 0.01,
+    "model": None,
+    "observation": None,
+    "contact_grid_step": 0.002,
+    "min_contact_position": 0.05,
+    "contact_misfit_ratio": 0.5,
+    "state_source": "measured",
+    "observer": None,
+    "blanking": 0.0,
+    "uncertainty": None,
+    "uncertainty_scale": 3.0,
+}
+
+# Codes of MonitorCore.status.
+_OK, _DIVERGED = 0, 1
+# Arming tolerance of the blanking window (a step ending at the window's end arms).
+_ARM_TOL = 1e-12
+
+
+@dataclass(frozen=True, eq=False)
+class MonitorSettings:
+    """The validated options of a monitor (see :class:`wrappers.ResidualMonitor`).
+
+    Build it with :meth:`create`, which checks every option and raises a ValueError naming
+    the bad one; the fields are then consistent and final.
+
+    Attributes:
+        gain: Kr (1/s).
+        threshold: The threshold as given (one number or two).
+        thresholds: Per joint (2,) (N m), the constant part of the threshold.
+        model: The monitor's nominal model.
+        observation: None, ``"residual"`` or ``"residual_full"``.
+        state_source: ``"measured"`` or ``"observer"``.
+        observer: The FlexarmEKF arguments with ``state_source="observer"`` (the defaults
+            merged in), else None.
+        blanking: Start-up window (s).
+        uncertainty: Relative std per uncertain constant, or None.
+        uncertainty_scale: The factor on sigma.
+        dt: The sensor sample period (s), the env's ``sim_dt``.
+        isolator: The isolation and diagnosis rules on the monitor's model.
+        ekf: The FlexarmEKF holding the filter's constants (never stepped), or None.
+        sensitivity_labels: The perturbed constants behind sigma, e.g. ``"J1t"``, ``"h[0]"``.
+    """
+
+    gain: float
+    threshold: Any
+    thresholds: np.ndarray
+    model: FlexarmModel
+    observation: str | None
+    state_source: str
+    observer: dict[str, Any] | None
+    blanking: float
+    uncertainty: dict[str, float] | None
+    uncertainty_scale: float
+    dt: float
+    isolator: FaultIsolator
+    ekf: FlexarmEKF | None
+    sensitivity_labels: tuple[str, ...]
+    _models: tuple[FlexarmModel, ...] = field(repr=False)
+
+    @classmethod
+    def create(
+        cls,
+        env_model: FlexarmModel,
+        dt: float,
+        options: Mapping[str, Any] | None = None,
+        observer_defaults: Mapping[str, Any] | None = None,
+    ) -> MonitorSettings:
+        """Validate the monitor ``options`` for an env with ``env_model`` sampled every ``dt``.
+
+        Args:
+            env_model: The env's (nominal) model: the default monitor model, and the number
+                of modes the monitor's model must have.
+            dt: The env's sensor sample period ``sim_dt`` (s).
+            options: Any of :data:`MONITOR_OPTIONS` (the others keep their defaults).
+            observer_defaults: FlexarmEKF arguments under the given ``observer`` ones
+                (default ``{"disturbance": True}``, the monitor's filter).
+
+        Raises:
+            ValueError: For an unknown option or a bad value; the message names it.
+        """
+        if options is not None and not isinstance(options, Mapping):
+            raise ValueError(f"monitor must be a bool or a dict, got {options!r}")
+        given = dict(options or {})
+        unknown = set(given) - set(MONITOR_OPTIONS)
+        if unknown:
+            raise ValueError(
+                f"unknown monitor options {sorted(unknown)}; known: {sorted(MONITOR_OPTIONS)}"
+            )
+        o = {**MONITOR_OPTIONS, **given}
+        model = env_model if o["model"] is None else o["model"]
+        if not isinstance(model, FlexarmModel):
+            raise ValueError(f"model must be a FlexarmModel, got {type(model).__name__}")
+        if model.nq != env_model.nq:
+            raise ValueError(
+                f"the monitor's model has {model.n_modes} modes, the env's {env_model.n_modes}"
+            )
+        gain = positive_number("gain", o["gain"])
+        thresholds = joint_thresholds(o["threshold"])
+        thresholds.setflags(write=False)
+        blanking = nonnegative_number("blanking", o["blanking"])
+        scale = nonnegative_number("uncertainty_scale", o["uncertainty_scale"])
+        stds = uncertainty_spec(o["uncertainty"])
+        observation = o["observation"]
+        if observation not in OBSERVATION_OPTIONS:
+            raise ValueError(
+                f"observation must be one of {OBSERVATION_OPTIONS}, got {observation!r}"
+            )
+        isolator = FaultIsolator(
+            model,
+            thresholds,
+            contact_grid_step=o["contact_grid_step"],
+            min_contact_position=o["min_contact_position"],
+            contact_misfit_ratio=o["contact_misfit_ratio"],
+        )
+        dt = positive_number("dt", dt)
+        source = o["state_source"]
+        if source not in STATE_SOURCES:
+            raise ValueError(f"state_source must be one of {STATE_SOURCES}, got {source!r}")
+        observer = o["observer"]
+        ekf = None
+        if source == "observer":
+            if not isinstance(observer, dict | None):
+                raise ValueError(
+                    f"observer must be None or a dict of FlexarmEKF arguments, got {observer!r}"
+                )
+            defaults = {"disturbance": True} if observer_defaults is None else observer_defaults
+            observer = {**defaults, **(observer or {})}
+            # The observer knows what the monitor knows: its nominal model.
+            ekf = FlexarmEKF(model, dt=dt, **observer)
+        elif observer is not None:
+            raise ValueError("observer settings need state_source='observer'")
+        moved = perturbed_models(model, stds) if stds is not None else []
+        return cls(
+            gain=gain,
+            threshold=o["threshold"],
+            thresholds=thresholds,
+            model=model,
+            observation=observation,
+            state_source=source,
+            observer=observer,
+            blanking=blanking,
+            uncertainty=stds,
+            uncertainty_scale=scale,
+            dt=dt,
+            isolator=isolator,
+            ekf=ekf,
+            sensitivity_labels=tuple(label for label, _ in moved),
+            _models=(model, *(m for _, m in moved)),
+        )
+
+    @property
+    def observation_size(self) -> int:
+        """How many entries the monitor appends to the env's observation."""
+        if self.observation is None:
+            return 0
+        return 2 if self.observation == "residual" else self.model.nq
+
+
+# ---------------------------------------------------------------------------- compiled loop
+#
+# Few arguments on purpose: numba's dispatch costs about 0.5 us per array argument, which is
+# most of a single env's monitor step. So the kernel takes the models as one stacked array,
+# the filter's constants as one, and the per-env state as one (N, S) array whose fields the
+# Python side views (MonitorCore.R, .Z, ...); _state_layout is the one definition of where
+# each field lives.
+
+
+@nb.njit(cache=True)
+def _state_layout(n_models, nq, nz):
+    """Offsets of the fields in a row of the per-env state array, and the row's size.
+
+    In order: R (M, nq), reported (4: thresholds, sigma), peak (2), detections (2), first
+    detection, armed, status, q_last (nq), innovation (3), Z (nz), P (nz, nz).
+    """
+    o_r = 0
+    o_reported = n_models * nq
+    o_peak = o_reported + 4
+    o_detection = o_peak + 2
+    o_first = o_detection + 2
+    o_armed = o_first + 1
+    o_status = o_armed + 1
+    o_q = o_status + 1
+    o_innovation = o_q + nq
+    o_z = o_innovation + 3
+    o_p = o_z + nz
+    size = o_p + nz * nz
+    return (o_r, o_reported, o_peak, o_detection, o_first, o_armed, o_status, o_q,
+            o_innovation, o_z, o_p, size)  # fmt: skip
+
+
+def _scratch_size(n_rows: int, nq: int, nz: int) -> int:
+    """Floats of per-env scratch of :func:`monitor_step` (the layout is the kernel's)."""
+    rows = 1 + 2 * nz
+    per_samples = 4 * n_rows * nq + 2 * n_rows
+    ekf = rows * (2 * nq + 2) + 5 * nq + 4 * nz * nz + 6 * nz + 9 + 2 * nz + 3
+    return per_samples + ekf
+
+
+def _pack_models(models: list[FlexarmModel]) -> np.ndarray:
+    """The kernel constants of ``models`` as rows (M, 7 + 4 n + n^2).
+
+    Each row: scalars, h, stiffness, damping, phi0p, N, in the order of
+    :attr:`flexarm_gym.kernels.KernelModel.args`.
+    """
+    rows = [np.concatenate([np.ravel(a) for a in pack_model(m).args]) for m in models]
+    return np.ascontiguousarray(np.stack(rows))
+
+
+@nb.njit(cache=True, inline="always")
+def _model_views(models, m, n):
+    row = models[m]
+    scalars = row[0:7]
+    h = row[7 : 7 + n]
+    stiffness = row[7 + n : 7 + 2 * n]
+    damping = row[7 + 2 * n : 7 + 3 * n]
+    phi0p = row[7 + 3 * n : 7 + 4 * n]
+    N = row[7 + 4 * n : 7 + 4 * n + n * n].reshape((n, n))
+    return scalars, h, stiffness, damping, phi0p, N
+
+
+@nb.njit(cache=True)
+def _ekf_sample(
+    scalars, h, stiffness, damping, phi0p, Nm, H, Rm, Qm, jac_step, dt, disturbance,
+    z, P, u0, u1, y, innovation, w, off, e_link, e_s, e_phi, e_force,
+):  # fmt: skip
+    """One step of FlexarmEKF.step on (z, P) in place; False (nothing changed) if non-finite."""
+    nz = z.shape[0]
+    nq = Nm.shape[1] + 2
+    nx = 2 * nq
+    rows = 1 + 2 * nz
+    Xq = w[off : off + rows * nq].reshape((rows, nq))
+    off += rows * nq
+    Xv = w[off : off + rows * nq].reshape((rows, nq))
+    off += rows * nq
+    Xu = w[off : off + rows * 2].reshape((rows, 2))
+    off += rows * 2
+    work = w[off : off + 5 * nq].reshape((5, nq))
+    off += 5 * nq
+    F = w[off : off + nz * nz].reshape((nz, nz))
+    off += nz * nz
+    T = w[off : off + nz * nz].reshape((nz, nz))
+    off += nz * nz
+    Pp = w[off : off + nz * nz].reshape((nz, nz))
+    off += nz * nz
+    A = w[off : off + nz * nz].reshape((nz, nz))
+    off += nz * nz
+    K = w[off : off + nz * 3].reshape((nz, 3))
+    off += nz * 3
+    HP = w[off : off + 3 * nz].reshape((3, nz))
+    off += 3 * nz
+    S = w[off : off + 9].reshape((3, 3))
+    off += 9
+    eps = w[off : off + nz]
+    off += nz
+    zn = w[off : off + nz]
+    off += nz
+    inn = w[off : off + 3]
+
+    # ---- prediction and its Jacobian (FlexarmEKF.predict_with_jacobian): the nominal state
+    # and the 2 nz perturbed ones through one batched RK4 of the monitor's model, u + d held.
+    for i in range(nz):
+        eps[i] = jac_step * (1.0 + abs(z[i]))
+    for r in range(rows):
+        for i in range(nq):
+            Xq[r, i] = z[i]
+            Xv[r, i] = z[nq + i]
+        if disturbance:
+            Xu[r, 0] = z[nx]
+            Xu[r, 1] = z[nx + 1]
+        else:
+            Xu[r, 0] = 0.0
+            Xu[r, 1] = 0.0
+    for i in range(nz):
+        up = z[i] + eps[i]
+        down = z[i] - eps[i]
+        if i < nq:
+            Xq[1 + i, i] = up
+            Xq[1 + nz + i, i] = down
+        elif i < nx:
+            Xv[1 + i, i - nq] = up
+            Xv[1 + nz + i, i - nq] = down
+        else:
+            Xu[1 + i, i - nx] = up
+            Xu[1 + nz + i, i - nx] = down
+    for r in range(rows):
+        if disturbance:
+            Xu[r, 0] = u0 + Xu[r, 0]
+            Xu[r, 1] = u1 + Xu[r, 1]
+        else:
+            Xu[r, 0] = u0
+            Xu[r, 1] = u1
+    _integrate(
+        scalars, h, stiffness, damping, phi0p, Nm, Xq, Xv, Xu, e_link, e_s, e_phi, e_force, dt,
+        work, True,
+    )  # fmt: skip
+    for i in range(nz):
+        two_eps = 2.0 * eps[i]
+        for a in range(nq):
+            F[a, i] = (Xq[1 + i, a] - Xq[1 + nz + i, a]) / two_eps
+            F[nq + a, i] = (Xv[1 + i, a] - Xv[1 + nz + i, a]) / two_eps
+    for a in range(nx, nz):
+        # d's rows: the random walk's identity, exactly (not rounded differences).
+        for i in range(nz):
+            F[a, i] = 0.0
+        F[a, a] = 1.0
+    # z_pred into zn (d is kept).
+    for i in range(nq):
+        zn[i] = Xq[0, i]
+        zn[nq + i] = Xv[0, i]
+    for i in range(nx, nz):
+        zn[i] = z[i]
+
+    # ---- covariance prediction P_pred = F P F^T + Q
+    for a in range(nz):
+        for b in range(nz):
+            acc = 0.0
+            for c in range(nz):
+                acc += F[a, c] * P[c, b]
+            T[a, b] = acc
+    for a in range(nz):
+        for b in range(nz):
+            acc = 0.0
+            for c in range(nz):
+                acc += T[a, c] * F[b, c]
+            Pp[a, b] = acc + Qm[a, b]
+
+    # ---- update: S = H P H^T + R, K = P H^T S^-1 (Cholesky solve of the SPD 3x3 S)
+    for r in range(3):
+        for b in range(nz):
+            acc = 0.0
+            for c in range(nz):
+                acc += H[r, c] * Pp[c, b]
+            HP[r, b] = acc
+    for r in range(3):
+        for s in range(3):
+            acc = 0.0
+            for b in range(nz):
+                acc += HP[r, b] * H[s, b]
+            S[r, s] = acc + Rm[r, s]
+    l00 = math.sqrt(S[0, 0])
+    l10 = S[1, 0] / l00
+    l20 = S[2, 0] / l00
+    l11 = math.sqrt(S[1, 1] - l10 * l10)
+    l21 = (S[2, 1] - l20 * l10) / l11
+    l22 = math.sqrt(S[2, 2] - l20 * l20 - l21 * l21)
+    for b in range(nz):
+        y0 = HP[0, b] / l00
+        y1 = (HP[1, b] - l10 * y0) / l11
+        y2 = (HP[2, b] - l20 * y0 - l21 * y1) / l22
+        x2 = y2 / l22
+        x1 = (y1 - l21 * x2) / l11
+        x0 = (y0 - l10 * x1 - l20 * x2) / l00
+        K[b, 0] = x0
+        K[b, 1] = x1
+        K[b, 2] = x2
+    for r in range(3):
+        acc = 0.0
+        for c in range(nz):
+            acc += H[r, c] * zn[c]
+        inn[r] = y[r] - acc
+    for b in range(nz):
+        zn[b] = zn[b] + (K[b, 0] * inn[0] + K[b, 1] * inn[1] + K[b, 2] * inn[2])
+    # Joseph form: P = (I - K H) P_pred (I - K H)^T + K R K^T, then symmetrized.
+    for a in range(nz):
+        for b in range(nz):
+            acc = 0.0
+            for r in range(3):
+                acc += K[a, r] * H[r, b]
+            A[a, b] = (1.0 if a == b else 0.0) - acc
+    for a in range(nz):
+        for b in range(nz):
+            acc = 0.0
+            for c in range(nz):
+                acc += A[a, c] * Pp[c, b]
+            T[a, b] = acc
+    for a in range(nz):
+        for b in range(nz):
+            acc = 0.0
+            for c in range(nz):
+                acc += T[a, c] * A[b, c]
+            kr = 0.0
+            for r in range(3):
+                kk = 0.0
+                for s in range(3):
+                    kk += K[a, s] * Rm[s, r]
+                kr += kk * K[b, r]
+            F[a, b] = acc + kr  # F is free now: the unsymmetrized P
+    finite = True
+    for a in range(nz):
+        if not math.isfinite(zn[a]):
+            finite = False
+        for b in range(nz):
+            if not math.isfinite(F[a, b]):
+                finite = False
+    if not finite:
+        return False
+    for a in range(nz):
+        z[a] = zn[a]
+        for b in range(nz):
+            P[a, b] = 0.5 * (F[a, b] + F[b, a])
+    for r in range(3):
+        innovation[r] = inn[r]
+    return True
+
+
+@nb.njit(cache=True, inline="always")
+def _monitor_env(
+    e, models, ekf_consts, params, flags, samples_q, samples_qd, outputs, n_substeps,
+    substep0, u_commanded, state, scratch, e_link, e_s, e_phi, e_force,
+):  # fmt: skip
+    """The monitor's step for env ``e`` (see :func:`monitor_step`)."""
+    dt = params[0]
+    gain = params[1]
+    scale = params[2]
+    blanking = params[3]
+    jac_step = params[4]
+    base0 = params[5]
+    base1 = params[6]
+    use_observer = flags[0] != 0
+    disturbance = flags[1] != 0
+    use_sigma = flags[2] != 0
+    nz = flags[3]
+    n_models = models.shape[0]
+    n_rows = samples_q.shape[1]
+    nq = samples_q.shape[2]
+    n = nq - 2
+    (o_r, o_reported, o_peak, o_detection, o_first, o_armed, o_status, o_q, o_innovation,
+     o_z, o_p, _) = _state_layout(n_models, nq, nz)  # fmt: skip
+    st = state[e]
+    k = n_substeps[e]
+    st[o_peak] = 0.0
+    st[o_peak + 1] = 0.0
+    if k == 0 or st[o_status] != _OK:
+        return
+    armed = st[o_armed] != 0.0
+    w = scratch[e]
+    Qe = w[0 : n_rows * nq].reshape((n_rows, nq))
+    Ve = w[n_rows * nq : 2 * n_rows * nq].reshape((n_rows, nq))
+    Pw = w[2 * n_rows * nq : 3 * n_rows * nq].reshape((n_rows, nq))
+    Bw = w[3 * n_rows * nq : 4 * n_rows * nq].reshape((n_rows, nq))
+    absr = w[4 * n_rows * nq : 4 * n_rows * nq + 2 * n_rows].reshape((n_rows, 2))
+    off = 4 * n_rows * nq + 2 * n_rows
+    u0 = u_commanded[e, 0]
+    u1 = u_commanded[e, 1]
+
+    # ---- the state the residual runs on: measured, or the filter's estimate at each sample
+    if use_observer:
+        z = st[o_z : o_z + nz]
+        P = st[o_p : o_p + nz * nz].reshape((nz, nz))
+        H = ekf_consts[0 : 3 * nz].reshape((3, nz))
+        Rm = ekf_consts[3 * nz : 3 * nz + 9].reshape((3, 3))
+        Qm = ekf_consts[3 * nz + 9 : 3 * nz + 9 + nz * nz].reshape((nz, nz))
+        sc, h, stiffness, damping, phi0p, Nm = _model_views(models, 0, n)
+        for i in range(nq):
+            Qe[0, i] = z[i]
+            Ve[0, i] = z[nq + i]
+        for j in range(k):
+            ok = _ekf_sample(
+                sc, h, stiffness, damping, phi0p, Nm, H, Rm, Qm, jac_step, dt, disturbance, z,
+                P, u0, u1, outputs[e, j + 1], st[o_innovation : o_innovation + 3], w, off,
+                e_link, e_s, e_phi, e_force,
+            )  # fmt: skip
+            if not ok:
+                st[o_status] = _DIVERGED
+                return
+            for i in range(nq):
+                Qe[j + 1, i] = z[i]
+                Ve[j + 1, i] = z[nq + i]
+        Qs = Qe
+        Vs = Ve
+    else:
+        Qs = samples_q[e]
+        Vs = samples_qd[e]
+    for i in range(nq):
+        st[o_q + i] = Qs[k, i]
+
+    # ---- residuals: the nominal model's (m = 0), and the perturbed ones' behind sigma
+    a = math.exp(-gain * dt)
+    b = (1.0 - a) / dt
+    models_run = n_models if (use_sigma and armed) else 1
+    for m in range(models_run):
+        sc, h, stiffness, damping, phi0p, Nm = _model_views(models, m, n)
+        _momentum_rows(sc, h, Nm, Qs[: k + 1], Vs[: k + 1], Bw, Pw)
+        jd1 = sc[5]
+        jd2 = sc[6]
+        o = o_r + m * nq
+        for j in range(k):
+            r0 = j
+            r1 = j + 1
+            m0 = (Pw[r1, 0] - Pw[r0, 0]) - u0 * dt
+            m0 -= 0.5 * dt * (Bw[r1, 0] + Bw[r0, 0])
+            m0 += jd1 * (Qs[r1, 0] - Qs[r0, 0])
+            st[o] = a * st[o] + b * m0
+            m1 = (Pw[r1, 1] - Pw[r0, 1]) - u1 * dt
+            m1 -= 0.5 * dt * (Bw[r1, 1] + Bw[r0, 1])
+            m1 += jd2 * (Qs[r1, 1] - Qs[r0, 1])
+            st[o + 1] = a * st[o + 1] + b * m1
+            for kk in range(n):
+                i = 2 + kk
+                q_integral = 0.5 * dt * (Qs[r0, i] + Qs[r1, i])
+                q_integral += dt * dt / 12.0 * (Vs[r0, i] - Vs[r1, i])
+                mi = (Pw[r1, i] - Pw[r0, i]) - phi0p[kk] * u1 * dt
+                mi -= 0.5 * dt * (Bw[r1, i] + Bw[r0, i])
+                mi += stiffness[kk] * q_integral + damping[kk] * (Qs[r1, i] - Qs[r0, i])
+                st[o + i] = a * st[o + i] + b * mi
+            if m == 0:
+                absr[j, 0] = abs(st[o])
+                absr[j, 1] = abs(st[o + 1])
+
+    # ---- the step's thresholds: inf while blanked, base + scale sigma after (sigma at the
+    # step's end, from its samples, applied to all of them: the decision is taken then)
+    sigma0 = 0.0
+    sigma1 = 0.0
+    if armed:
+        if models_run > 1:
+            s0 = 0.0
+            s1 = 0.0
+            for m in range(1, models_run):
+                d0 = st[o_r + m * nq] - st[o_r]
+                d1 = st[o_r + m * nq + 1] - st[o_r + 1]
+                s0 += d0 * d0
+                s1 += d1 * d1
+            sigma0 = math.sqrt(s0)
+            sigma1 = math.sqrt(s1)
+        th0 = base0 + scale * sigma0
+        th1 = base1 + scale * sigma1
+    else:
+        th0 = math.inf
+        th1 = math.inf
+    st[o_reported] = th0
+    st[o_reported + 1] = th1
+    st[o_reported + 2] = sigma0
+    st[o_reported + 3] = sigma1
+
+    # ---- the step's peak |r| and the detection times (sensor resolution)
+    for j in range(k):
+        t = (substep0[e] + j + 1) * dt
+        for i in range(2):
+            magnitude = absr[j, i]
+            if magnitude > st[o_peak + i]:
+                st[o_peak + i] = magnitude
+            if magnitude >= (th0 if i == 0 else th1) and st[o_detection + i] == math.inf:
+                st[o_detection + i] = t
+                if st[o_first] == math.inf:
+                    st[o_first] = t
+
+    # ---- arming at the end of the blanking window: the residuals restart from zero here
+    if not armed and (substep0[e] + k) * dt >= blanking - _ARM_TOL:
+        st[o_armed] = 1.0
+        for i in range(n_models * nq):
+            st[o_r + i] = 0.0
+
+
+@nb.njit(cache=True)
+def _empty_loads(rows, n):
+    """Contact slot arrays with no slot, for the filter's RK4 calls."""
+    return (np.zeros((rows, 0), dtype=np.int64), np.zeros((rows, 0)), np.zeros((rows, 0, n)),
+            np.zeros((rows, 0, 2)))  # fmt: skip
+
+
+@nb.njit(cache=True)
+def _monitor_serial(
+    models, ekf_consts, params, flags, samples_q, samples_qd, outputs, n_substeps, substep0,
+    u_commanded, state, scratch,
+):  # fmt: skip
+    e_link, e_s, e_phi, e_force = _empty_loads(1 + 2 * flags[3], samples_q.shape[2] - 2)
+    for e in range(samples_q.shape[0]):
+        _monitor_env(
+            e, models, ekf_consts, params, flags, samples_q, samples_qd, outputs, n_substeps,
+            substep0, u_commanded, state, scratch, e_link, e_s, e_phi, e_force,
+        )  # fmt: skip
+
+
+@nb.njit(cache=True, parallel=True)
+def _monitor_parallel(
+    models, ekf_consts, params, flags, samples_q, samples_qd, outputs, n_substeps, substep0,
+    u_commanded, state, scratch,
+):  # fmt: skip
+    e_link, e_s, e_phi, e_force = _empty_loads(1 + 2 * flags[3], samples_q.shape[2] - 2)
+    for e in nb.prange(samples_q.shape[0]):
+        _monitor_env(
+            e, models, ekf_consts, params, flags, samples_q, samples_qd, outputs, n_substeps,
+            substep0, u_commanded, state, scratch, e_link, e_s, e_phi, e_force,
+        )  # fmt: skip
+
+
+#: From this many envs on, :func:`monitor_step` runs the envs on numba's threads.
+PARALLEL_MIN_ENVS = 32
+
+
+def monitor_step(
+    models: np.ndarray,
+    ekf_consts: np.ndarray,
+    params: np.ndarray,
+    flags: np.ndarray,
+    samples_q: np.ndarray,
+    samples_qd: np.ndarray,
+    outputs: np.ndarray,
+    n_substeps: np.ndarray,
+    substep0: np.ndarray,
+    u_commanded: np.ndarray,
+    state: np.ndarray,
+    scratch: np.ndarray,
+    parallel: bool = False,
+) -> None:
+    """Advance the monitor of N envs over the sensor samples of one step, in place.
+
+    Per env (independent of the others; over numba's threads with ``parallel``) and sample:
+    the filter's update (with the observer), the residual of every model, then the step's
+    thresholds, peak, detections and the arming, in that fixed order. An env with no new
+    sample keeps its state and gets a zero peak; an env whose filter diverged (status 1) is
+    skipped from then on. Arrays are float64 (int64 where said) and C-contiguous.
+
+    Args:
+        models: (M, 7 + 4 n + n^2) the monitor's models stacked (:func:`_pack_models`), row
+            0 the nominal one, rows 1.. the perturbed ones of sigma(t).
+        ekf_consts: The filter's H (3, nz), R (3, 3) and Q (nz, nz), raveled and joined.
+        params: (dt, gain, uncertainty_scale, blanking, jacobian_step, base threshold 1,
+            base threshold 2).
+        flags: int64 (observer on, disturbance state on, sigma on, nz).
+        samples_q: (N, K+1, nq) configurations, row 0 the state before the step.
+        samples_qd: (N, K+1, nq) velocities.
+        outputs: (N, K+1, 3) the sensor readings (theta_c1, theta_c2, y_tip) at the samples.
+        n_substeps: int64 (N,): the new samples of each env.
+        substep0: int64 (N,): the substep index of each env's row 0.
+        u_commanded: (N, 2) the torque held over the step (N m).
+        state: (N, S) the per-env state, updated (layout: :func:`_state_layout`).
+        scratch: (N, :func:`_scratch_size`) work space.
+        parallel: Run the envs on numba's threads.
+    """
+    kernel = _monitor_parallel if parallel else _monitor_serial
+    kernel(models, ekf_consts, params, flags, samples_q, samples_qd, outputs, n_substeps,
+           substep0, u_commanded, state, scratch)  # fmt: skip
+
+
+# ---------------------------------------------------------------------------- state of N envs
+
+
+class SensitivityView:
+    """sigma(t)'s parts for one env of a :class:`MonitorCore`, read live (copies).
+
+    What :class:`wrappers.ResidualMonitor` calls its ``envelope``.
+
+    Args:
+        core: The monitor core (with ``uncertainty``).
+        index: The env.
+
+    Attributes:
+        labels: The perturbed constants, e.g. ``"J1t"``, ``"h[0]"``.
+    """
+
+    def __init__(self, core: MonitorCore, index: int) -> None:
+        self._core = core
+        self._index = index
+        self.labels = list(core.settings.sensitivity_labels)
+
+    @property
+    def sensitivity(self) -> np.ndarray:
+        """Per constant, the joint rows of its sensitivity s_k (len(labels), 2) (N m) now.
+
+        The perturbed model's residual minus the nominal one.
+        """
+        R = self._core.R[self._index]
+        return R[1:, :2] - R[0, :2]
+
+    @property
+    def sigma(self) -> np.ndarray:
+        """sqrt(sum_k s_k^2) (2,) (N m) now."""
+        return np.sqrt(np.sum(self.sensitivity**2, axis=0))
+
+
+class EstimateView:
+    """The filter of one env of a :class:`MonitorCore`, read as a FlexarmEKF is (copies).
+
+    Args:
+        core: The monitor core (with ``state_source="observer"``).
+        index: The env.
+    """
+
+    def __init__(self, core: MonitorCore, index: int) -> None:
+        self._core = core
+        self._index = index
+        ekf = core.settings.ekf
+        self.nq, self.nx, self.nz = ekf.nq, ekf.nx, ekf.nz
+        self.disturbance = ekf.disturbance
+
+    @property
+    def state(self) -> np.ndarray:
+        """The filter state (q, qd) or (q, qd, d) (nz,)."""
+        return self._core.Z[self._index].copy()
+
+    @property
+    def x(self) -> np.ndarray:
+        """The motion estimate (q, qd) (2(2+n),)."""
+        return self._core.Z[self._index, : self.nx].copy()
+
+    @property
+    def q(self) -> np.ndarray:
+        """The estimated configuration (2+n,)."""
+        return self._core.Z[self._index, : self.nq].copy()
+
+    @property
+    def qd(self) -> np.ndarray:
+        """The estimated velocity (2+n,)."""
+        return self._core.Z[self._index, self.nq : self.nx].copy()
+
+    @property
+    def d(self) -> np.ndarray:
+        """The joint-torque disturbance estimate (N m) (2,); zeros without ``disturbance``."""
+        return self._core.Z[self._index, self.nx :].copy() if self.disturbance else np.zeros(2)
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """The covariance of the estimation error (nz, nz)."""
+        return self._core.P[self._index].copy()
+
+    @property
+    def last_innovation(self) -> np.ndarray:
+        """Reading minus prediction at the last sample (3,) (rad)."""
+        return self._core.innovation[self._index].copy()
+
+
+class MonitorCore:
+    """The monitor of N envs: its state (leading env axis) and its per-step update.
+
+    Args:
+        settings: The validated options.
+        n_envs: N.
+
+    Attributes:
+        R: (N, M, nq): the complete residual of each env (row 0) and, with ``uncertainty``,
+            those of the perturbed models (rows 1..).
+        Z, P, innovation: The filter's state, covariance and last innovation per env (nz = 0
+            without the observer).
+        armed: (N,) bool: past the blanking window.
+        reported: (N, 4): the thresholds applied to the last step's samples and their sigma.
+        joint_detection, first_detection: (N, 2) and (N,): detection times, inf until then.
+        step_peak: (N, 2): the largest |r_i| over the last step's samples.
+        q_last: (N, nq): the (measured or estimated) configuration of the last sample.
+    """
+
+    def __init__(self, settings: MonitorSettings, n_envs: int) -> None:
+        self.settings = s = settings
+        self.n_envs = n = int(n_envs)
+        self._models = _pack_models(list(s._models))
+        nq = s.model.nq
+        self.nq = nq
+        ekf = s.ekf
+        self.nz = nz = 0 if ekf is None else ekf.nz
+        if ekf is not None:
+            consts = [ekf.H, ekf.R, ekf.Q]
+            jacobian_step, disturbance = ekf.jacobian_step, ekf.disturbance
+        else:
+            consts = [np.zeros(9)]
+            jacobian_step, disturbance = 1e-6, False
+        self._ekf_consts = np.ascontiguousarray(np.concatenate([np.ravel(c) for c in consts]))
+        self._params = np.array(
+            [s.dt, s.gain, s.uncertainty_scale, s.blanking, jacobian_step, *s.thresholds]
+        )
+        self._flags = np.array(
+            [ekf is not None, disturbance, s.uncertainty is not None, nz], dtype=np.int64
+        )
+        self._parallel = n >= PARALLEL_MIN_ENVS
+        m = self._models.shape[0]
+        (o_r, o_reported, o_peak, o_detection, o_first, o_armed, o_status, o_q, o_innovation,
+         o_z, o_p, size) = _state_layout(m, nq, nz)  # fmt: skip
+        #: The per-env state, (N, S), in the kernel's layout; the attributes below view it.
+        self.state = st = np.zeros((n, size))
+        self.R = st[:, o_r:o_reported].reshape(n, m, nq)
+        self.reported = st[:, o_reported:o_peak]
+        self.step_peak = st[:, o_peak:o_detection]
+        self.joint_detection = st[:, o_detection:o_first]
+        self.first_detection = st[:, o_first]
+        self._armed = st[:, o_armed]
+        self._status = st[:, o_status]
+        self.q_last = st[:, o_q:o_innovation]
+        self.innovation = st[:, o_innovation:o_z]
+        self.Z = st[:, o_z:o_p]
+        self.P = st[:, o_p:size].reshape(n, nz, nz)
+        # What info() copies in one go: thresholds, sigma, peak, detections, first detection.
+        self._report_slice = slice(o_reported, o_armed)
+        self._scratch = np.zeros((n, 0))
+        self._rows = -1
+        self._at_reset = np.array(
+            [math.inf, math.inf, 0.0, 0.0] if s.blanking > 0.0 else [*s.thresholds, 0.0, 0.0]
+        )
+        self.reset(np.ones(n, dtype=bool), np.zeros((n, nq)), np.zeros((n, 3)))
+
+    @property
+    def armed(self) -> np.ndarray:
+        """(N,) bool: past the blanking window (a copy)."""
+        return self._armed != 0.0
+
+    @property
+    def status(self) -> np.ndarray:
+        """(N,) int: 0, or 1 where the filter diverged (a copy)."""
+        return self._status.astype(np.int64)
+
+    # ------------------------------------------------------------------ state
+
+    def reset(self, mask: np.ndarray, q: np.ndarray, outputs: np.ndarray) -> None:
+        """Start a new episode in the envs of ``mask``.
+
+        Args:
+            mask: (N,) bool, the envs that start over.
+            q: (N, nq) their measured configuration now (the rows of ``mask`` are read).
+            outputs: (N, 3) their first sensor reading (theta_c1, theta_c2, y_tip): the
+                filter starts where a Flexarm episode starts, at rest with the forearm
+                straight, the joint angles read from the encoders
+                (:func:`flexarm_gym.observer.start_at_rest`).
+        """
+        self.R[mask] = 0.0
+        self.joint_detection[mask] = np.inf
+        self.first_detection[mask] = np.inf
+        self.step_peak[mask] = 0.0
+        self._armed[mask] = 1.0 if self.settings.blanking == 0.0 else 0.0
+        self.reported[mask] = self._at_reset
+        self._status[mask] = _OK
+        if self.nz:
+            self.Z[mask] = 0.0
+            self.Z[mask, :2] = outputs[mask, :2]
+            self.P[mask] = self.settings.ekf.initial_covariance
+            self.innovation[mask] = 0.0
+            self.q_last[mask] = self.Z[mask, : self.nq]
+        else:
+            self.q_last[mask] = q[mask]
+
+    def update(
+        self,
+        samples_q: np.ndarray,
+        samples_qd: np.ndarray,
+        outputs: np.ndarray,
+        n_substeps: np.ndarray,
+        first_substep: np.ndarray,
+        u_commanded: np.ndarray,
+    ) -> None:
+        """Run the monitor over one step's sensor samples (see :func:`monitor_step`).
+
+        Args:
+            samples_q: (N, K+1, nq) measured configurations, row 0 the step's start.
+            samples_qd: (N, K+1, nq) measured velocities.
+            outputs: (N, K+1, 3) the sensor readings at the same samples.
+            n_substeps: (N,) int64: the new samples of each env (0: not stepped).
+            first_substep: (N,) int64: the substep index of each env's row 0.
+            u_commanded: (N, 2): the torque commanded over the step (N m).
+
+        Raises:
+            ValueError: If the filter of some env diverged (non-finite estimate).
+        """
+        rows = samples_q.shape[1]
+        if rows != self._rows:
+            self._scratch = np.zeros((self.n_envs, _scratch_size(rows, self.nq, self.nz)))
+            self._rows = rows
+        kernel = _monitor_parallel if self._parallel else _monitor_serial
+        kernel(
+            self._models, self._ekf_consts, self._params, self._flags, samples_q, samples_qd,
+            outputs, n_substeps, first_substep, u_commanded, self.state, self._scratch,
+        )  # fmt: skip
+        if self.nz and self._status.any():
+            bad = np.flatnonzero(self._status).tolist()
+            raise ValueError(
+                f"FlexarmEKF diverged (non-finite estimate) in env(s) {bad}; "
+                "the state left the model's range"
+            )
+
+    # ------------------------------------------------------------------ outputs
+
+    def observation(self, rows: np.ndarray | slice | None = None) -> np.ndarray | None:
+        """What the monitor appends to the observation of the envs ``rows`` (clipped), or None.
+
+        Args:
+            rows: The envs (default: all).
+        """
+        kind = self.settings.observation
+        if kind is None:
+            return None
+        R = self.R[:, 0] if rows is None else self.R[rows, 0]
+        extra = R[..., :2] if kind == "residual" else R
+        return np.clip(extra, -1e3, 1e3)
+
+    def info(self, index: int = 0) -> dict[str, Any]:
+        """The monitor's info keys for env ``index`` (what :class:`ResidualMonitor` reports)."""
+        r = self.R[index, 0]
+        # One copy holds thresholds, sigma, peak and detection times; the keys view it.
+        report = self.state[index, self._report_slice].copy()
+        th0, th1 = float(report[0]), float(report[1])
+        # Python scalars: this runs every step, and numpy costs microseconds on 2-vectors.
+        r0, r1 = float(r[0]), float(r[1])
+        e0, e1 = abs(r0) >= th0, abs(r1) >= th1
+        if e0 or e1:
+            diagnosis, estimate = self.settings.isolator.diagnose(
+                r, self.q_last[index], report[0:2]
+            )
+        else:
+            diagnosis, estimate = "none", None
+        return {
+            "residual": np.array([r0, r1]),
+            "residual_full": r.copy(),
+            "detected": e0 or e1,
+            "residual_exceeds": np.array([e0, e1]),
+            "isolation": ISOLATION_BY_CODE[int(e0) + 2 * int(e1)],
+            "first_detection_time": float(report[8]),
+            "joint_detection_times": report[6:8],
+            "diagnosis": diagnosis,
+            "contact_estimate": estimate,
+            "threshold": report[0:2],
+            "residual_uncertainty": report[2:4],
+            "residual_peak": report[4:6],
+        }
+
+    def infos(self) -> dict[str, Any]:
+        """The monitor's info keys for all envs, batched (arrays with the env axis first)."""
+        n = self.n_envs
+        R = self.R[:, 0]
+        thresholds = self.reported[:, :2]
+        exceeds = np.abs(R[:, :2]) >= thresholds
+        detected = exceeds[:, 0] | exceeds[:, 1]
+        diagnosis = ISOLATION_BY_CODE[np.zeros(n, dtype=np.intp)]  # all "none"
+        estimates = np.empty(n, dtype=object)  # None
+        for i in np.flatnonzero(detected):
+            diagnosis[i], estimates[i] = self.settings.isolator.diagnose(
+                R[i], self.q_last[i], thresholds[i]
+            )
+        return {
+            "residual": R[:, :2].copy(),
+            "residual_full": R.copy(),
+            "detected": detected,
+            "residual_exceeds": exceeds,
+            "isolation": ISOLATION_BY_CODE[exceeds[:, 0] + 2 * exceeds[:, 1]],
+            "first_detection_time": self.first_detection.copy(),
+            "joint_detection_times": self.joint_detection.copy(),
+            "diagnosis": diagnosis,
+            "contact_estimate": estimates,
+            "threshold": thresholds.copy(),
+            "residual_uncertainty": self.reported[:, 2:].copy(),
+            "residual_peak": self.step_peak.copy(),
+        }
