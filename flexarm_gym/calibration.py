@@ -6,18 +6,17 @@ floor (about 1e-7 N m), so the paper's threshold of 0.01 N m never fires falsely
 unexplained torque of the mismatch; with sensor noise (and the monitor on an observer's
 estimates) it carries the noise too. The thresholds have to be chosen from data:
 
-1. :func:`residual_traces` runs the PD +
-   :class:`flexarm_gym.wrappers.residual_monitor.ResidualMonitor`
-   closed loop on fault-free (or given) scenarios and records, per control step, the peak
-   |r_theta| over the step's sensor samples (``info["residual_peak"]``, so no 1 ms sample is
-   missed) and sigma, the residual the monitor's parameter uncertainty explains
-   (``info["residual_uncertainty"]``, with ``monitor_kwargs={"uncertainty": ...}``);
+1. the calibration's episodes (PD + ResidualMonitor closed loops, run in the agents layer by
+   :func:`flexarm_gym.agents.calibration.residual_traces`) record per control step the peak
+   |r_theta| over the step's sensor samples and sigma, the residual the monitor's parameter
+   uncertainty explains, into :class:`ResidualTraces`; this module only takes them in;
 2. :func:`calibrate_thresholds` picks per-joint thresholds from the per-episode maxima of
    fault-free traces so that at most a target fraction of episodes raise a false alarm: the
    constant threshold ``base_i``, or with ``scale`` the base of the state-dependent threshold
    ``base_i + scale * sigma_i(t)``;
-3. :func:`evaluate` (or :func:`evaluate_traces` on recorded traces) scores detection, false
-   alarms, delay and the paper's isolation rule on faulty scenarios;
+3. :func:`evaluate_traces` scores detection, false alarms, delay and the paper's isolation
+   rule on faulty scenarios' traces; :func:`event_detections` scores every event, and
+   :func:`event_table` counts them per scenario and event over repeated draws;
 4. :func:`roc_curve` traces false-alarm rate against detection rate as the thresholds scale.
 
 Steps inside the monitor's ``blanking`` window are recorded as NaN and ignored. Detection
@@ -30,7 +29,6 @@ from __future__ import annotations
 import math
 import numbers
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -42,12 +40,11 @@ __all__ = [
     "ResidualTraces",
     "calibrate_thresholds",
     "episode_maxima",
-    "evaluate",
-    "event_detections",
     "evaluate_traces",
+    "event_detections",
+    "event_table",
     "expected_isolation",
     "faulty_maxima_after_onset",
-    "residual_traces",
     "roc_curve",
 ]
 
@@ -131,155 +128,6 @@ def _thresholds(value: Any) -> np.ndarray:
     if arr.shape != (2,) or not np.all(np.isfinite(arr)) or np.any(arr <= 0.0):
         raise ValueError(f"thresholds must be two positive finite numbers, got {value!r}")
     return arr
-
-
-def _scenario_list(scenario: Any, n_episodes: int | None) -> list[Scenario]:
-    if scenario is None or (isinstance(scenario, str) and scenario in ("none", "fault_free")):
-        if n_episodes is None:
-            raise ValueError("n_episodes is needed with a fault-free scenario")
-        return [Scenario(name="fault_free")] * n_episodes
-    if isinstance(scenario, Scenario):
-        if n_episodes is None:
-            raise ValueError("n_episodes is needed with a single scenario")
-        return [scenario] * n_episodes
-    if isinstance(scenario, Sequence) and not isinstance(scenario, str):
-        out = list(scenario)
-        if not all(isinstance(s, Scenario) for s in out):
-            raise ValueError(f"scenario must hold Scenario objects, got {scenario!r}")
-        if n_episodes is not None and len(out) != n_episodes:
-            raise ValueError(
-                f"got {len(out)} scenarios for n_episodes={n_episodes}; they must match"
-            )
-        return out
-    raise ValueError(
-        f"scenario must be None, 'none', a Scenario or a sequence of Scenarios, got {scenario!r}"
-    )
-
-
-def _episode_seed(seed: int, i: int) -> int:
-    """An independent reset seed for episode ``i`` of the batch seeded ``seed``."""
-    return int(np.random.SeedSequence([seed, i]).generate_state(1)[0])
-
-
-# ---------------------------------------------------------------------------------- traces
-
-
-def _run_chunk(
-    jobs: list[tuple[int, Scenario]],
-    seed: int,
-    duration: float,
-    model_error: float | None,
-    gain: float,
-    env_kwargs: dict[str, Any],
-    monitor_kwargs: dict[str, Any],
-) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
-    """Run the episodes ``jobs`` ((index, scenario) pairs) in one env; worker entry point."""
-    from flexarm_gym.agents.pd import PDController
-    from flexarm_gym.env import FlexarmEnv
-    from flexarm_gym.wrappers.residual_monitor import ResidualMonitor
-
-    # An unreachable threshold: the monitor only records; no isolation search runs.
-    env = ResidualMonitor(
-        FlexarmEnv(duration=duration, model_error=model_error, **env_kwargs),
-        gain=gain,
-        threshold=1e12,
-        **monitor_kwargs,
-    )
-    pd = PDController(env)
-    n_steps = int(round(duration / (env.unwrapped.sim_dt * env.unwrapped.action_repeat)))
-    out = []
-    for index, scenario in jobs:
-        r = np.full((n_steps, 2), np.nan)
-        sigma = np.full((n_steps, 2), np.nan)
-        uf = np.full((n_steps, 2), np.nan)
-        t = np.full(n_steps, np.nan)
-        obs, _ = env.reset(seed=_episode_seed(seed, index), options={"scenario": scenario})
-        for k in range(n_steps):
-            action, _ = pd.predict(obs)
-            obs, _, terminated, truncated, info = env.step(action)
-            if np.all(np.isfinite(info["threshold"])):  # inf: inside the blanking window
-                r[k] = info["residual_peak"]
-                sigma[k] = info["residual_uncertainty"]
-            uf[k] = info["u_delivered"] - info["u_commanded"]
-            t[k] = info["time"]
-            if terminated or truncated:
-                break
-        out.append((index, r, uf, t, sigma))
-    env.close()
-    return out
-
-
-def residual_traces(
-    n_episodes: int | None,
-    seed: int,
-    duration: float,
-    model_error: float | None,
-    scenario: Any = None,
-    gain: float = 100.0,
-    workers: int = 1,
-    env_kwargs: dict[str, Any] | None = None,
-    monitor_kwargs: dict[str, Any] | None = None,
-) -> ResidualTraces:
-    """Record |r_theta| of the PD + ResidualMonitor closed loop over a batch of episodes.
-
-    Each episode resets with its own seed derived from ``(seed, i)``, so with ``model_error``
-    each draws its own perturbed plant (the monitor keeps the nominal model).
-
-    Args:
-        n_episodes: Number of episodes (None: one per scenario of a sequence ``scenario``).
-        seed: Non-negative base seed.
-        duration: Episode length (s).
-        model_error: Relative std of the plant's lumped constants (None or 0: exact model).
-        scenario: None or ``"none"`` (fault-free), a Scenario for every episode, or a sequence
-            of Scenarios (one per episode).
-        gain: The monitor's Kr (1/s).
-        workers: Processes to run the episodes in (1: in this process).
-        env_kwargs: More FlexarmEnv arguments (not ``duration`` or ``model_error``), e.g.
-            ``sensor_noise`` and ``observation_mode="outputs"`` (the PD then acts on the
-            noisy readings).
-        monitor_kwargs: More ResidualMonitor arguments (not ``gain`` or ``threshold``), e.g.
-            ``state_source="observer"``, ``observer``, ``blanking``, ``uncertainty``.
-
-    Returns:
-        The traces; ``residual[i, k]`` is |r| at ``time[k]`` of episode i.
-
-    Raises:
-        ValueError: If an argument is invalid; the message names it and its value.
-    """
-    if n_episodes is not None:
-        n_episodes = _positive_int("n_episodes", n_episodes)
-    seed = _nonnegative_int("seed", seed)
-    duration = _positive_float("duration", duration)
-    model_error = _model_error(model_error)
-    gain = _positive_float("gain", gain)
-    workers = _positive_int("workers", workers)
-    env_kwargs = dict(env_kwargs or {})
-    clash = {"duration", "model_error"} & set(env_kwargs)
-    if clash:
-        raise ValueError(f"env_kwargs must not set {sorted(clash)}; use the arguments")
-    monitor_kwargs = dict(monitor_kwargs or {})
-    clash = {"gain", "threshold", "env"} & set(monitor_kwargs)
-    if clash:
-        raise ValueError(f"monitor_kwargs must not set {sorted(clash)}; use the arguments")
-    scenarios = _scenario_list(scenario, n_episodes)
-    if not scenarios:
-        raise ValueError("residual_traces needs at least one scenario")
-    jobs = list(enumerate(scenarios))
-    args = (seed, duration, model_error, gain, env_kwargs, monitor_kwargs)
-    if workers == 1 or len(jobs) == 1:
-        results = _run_chunk(jobs, *args)
-    else:
-        chunks = [jobs[w::workers] for w in range(workers) if jobs[w::workers]]
-        with ProcessPoolExecutor(max_workers=len(chunks)) as pool:
-            parts = list(pool.map(_run_chunk, chunks, *([a] * len(chunks) for a in args)))
-        results = [item for part in parts for item in part]
-    results.sort(key=lambda item: item[0])
-    residual = np.stack([item[1] for item in results])
-    fault_torque = np.stack([item[2] for item in results])
-    times = np.stack([item[3] for item in results])
-    uncertainty = np.stack([item[4] for item in results])
-    time = np.nanmax(times, axis=0) if np.all(np.any(np.isfinite(times), axis=0)) else times[0]
-    return ResidualTraces(residual, time, fault_torque, scenarios, uncertainty)
 
 
 # ---------------------------------------------------------------------------------- calibration
@@ -413,7 +261,7 @@ def evaluate_traces(
 
     Args:
         thresholds: (2,) thresholds (N m), or one number for both joints.
-        traces: From :func:`residual_traces`.
+        traces: From :func:`flexarm_gym.agents.calibration.residual_traces`.
         scale: The factor on sigma (0: constant thresholds).
 
     Returns:
@@ -478,7 +326,7 @@ def event_detections(
 
     Args:
         thresholds: (2,) thresholds (N m), or one number for both joints.
-        traces: From :func:`residual_traces`.
+        traces: From :func:`flexarm_gym.agents.calibration.residual_traces`.
         scale: The factor on sigma (0: constant thresholds).
 
     Returns:
@@ -528,53 +376,12 @@ def _summary(rows: list[dict[str, Any]], th: np.ndarray) -> dict[str, Any]:
     }
 
 
-def evaluate(
-    thresholds: Any,
-    scenarios: Sequence[Scenario],
-    model_error: float | None,
-    seed: int,
-    duration: float,
-    gain: float = 100.0,
-    workers: int = 1,
-    env_kwargs: dict[str, Any] | None = None,
-    monitor_kwargs: dict[str, Any] | None = None,
-    scale: float = 0.0,
-) -> tuple[list[dict[str, Any]], dict[str, Any]]:
-    """Run the scenarios in closed loop and score the thresholds (see :func:`evaluate_traces`).
-
-    Args:
-        thresholds: (2,) thresholds (N m).
-        scenarios: The scenarios, one episode each.
-        model_error: Relative std of the plant's lumped constants (None or 0: exact).
-        seed: Base seed of the episodes.
-        duration: Episode length (s).
-        gain: The monitor's Kr (1/s).
-        workers: Processes to use.
-        env_kwargs: As for :func:`residual_traces`.
-        monitor_kwargs: As for :func:`residual_traces`.
-        scale: The factor on sigma (needs ``monitor_kwargs["uncertainty"]``).
-
-    Returns:
-        (per-scenario dicts, summary dict).
-
-    Raises:
-        ValueError: If an argument is invalid; the message names it and its value.
-    """
-    th = _thresholds(thresholds)
-    if isinstance(scenarios, Scenario):
-        scenarios = [scenarios]
-    traces = residual_traces(
-        None, seed, duration, model_error, scenario=list(scenarios), gain=gain,
-        workers=workers, env_kwargs=env_kwargs, monitor_kwargs=monitor_kwargs,
-    )  # fmt: skip
-    return evaluate_traces(th, traces, scale)
-
-
 def faulty_maxima_after_onset(traces: ResidualTraces, scale: float = 0.0) -> np.ndarray:
     """Per-episode, per-joint max excess ``|r| - scale * sigma`` from the first onset on.
 
     Args:
-        traces: From :func:`residual_traces`; fault-free episodes are skipped.
+        traces: From :func:`flexarm_gym.agents.calibration.residual_traces`; fault-free
+            episodes are skipped.
         scale: The factor on sigma (0: max |r|).
 
     Returns:
@@ -628,3 +435,56 @@ def roc_curve(
     fa_rate = (ff[None, :, :] >= grid[:, None, :]).any(axis=2).mean(axis=1)
     det_rate = (fa[None, :, :] >= grid[:, None, :]).any(axis=2).mean(axis=1)
     return fa_rate, det_rate
+
+
+def event_table(
+    scenarios: Sequence[Scenario],
+    events: Sequence[Sequence[dict[str, Any]]],
+    rows: Sequence[dict[str, Any]] | None = None,
+) -> list[dict[str, Any]]:
+    """Per scenario name and event: detections out of the episodes, delays, isolation.
+
+    Episodes of the same scenario name (e.g. a paper case on several plant draws) are pooled.
+
+    Args:
+        scenarios: The scenario of each episode.
+        events: :func:`event_detections` of the same episodes.
+        rows: :func:`evaluate_traces` rows of the same episodes, to count the first events
+            correctly isolated (None: not counted).
+
+    Returns:
+        One dict per (scenario name, event index), in order of first appearance: ``case``
+        (the name), ``event`` (e.g. ``"fault 1 at 5 s"``), ``n`` (episodes), ``detected``
+        (how many), ``median_delay`` and ``max_delay`` (s, None if none detected), and with
+        ``rows`` for the first event ``isolated`` (how many correctly isolated).
+
+    Raises:
+        ValueError: If the lengths of ``scenarios``, ``events`` and ``rows`` differ.
+    """
+    if len(scenarios) != len(events) or (rows is not None and len(rows) != len(events)):
+        raise ValueError(
+            f"scenarios, events and rows must have one entry per episode, got {len(scenarios)}, "
+            f"{len(events)} and {None if rows is None else len(rows)}"
+        )
+    table: dict[tuple[str, int], dict[str, Any]] = {}
+    for i, (scenario, episode_events) in enumerate(zip(scenarios, events, strict=True)):
+        for j, e in enumerate(episode_events):
+            key = (scenario.name, j)
+            row = table.setdefault(
+                key,
+                {"case": scenario.name, "event": f"{e['kind']} {e['index']} at {e['onset']:g} s",
+                 "n": 0, "detected": 0, "delays": []},
+            )  # fmt: skip
+            row["n"] += 1
+            if e["detected"]:
+                row["detected"] += 1
+                row["delays"].append(e["delay"])
+            if j == 0 and rows is not None:
+                row["isolated"] = row.get("isolated", 0) + bool(rows[i]["isolation_correct"])
+    out = []
+    for row in table.values():
+        delays = row.pop("delays")
+        row["median_delay"] = float(np.median(delays)) if delays else None
+        row["max_delay"] = float(np.max(delays)) if delays else None
+        out.append(row)
+    return out

@@ -28,16 +28,18 @@ from typing import Any
 
 import numpy as np
 
+from flexarm_gym.agents.calibration import residual_traces
 from flexarm_gym.calibration import (
     calibrate_thresholds,
     episode_maxima,
     evaluate_traces,
     event_detections,
+    event_table,
     faulty_maxima_after_onset,
-    residual_traces,
     roc_curve,
 )
 from flexarm_gym.scenario import ScenarioDistribution, paper_case
+from flexarm_gym.scripts import _cli
 
 PAPER_DURATION = 30.0
 ROC_SCALES = np.logspace(-2.0, 2.0, 121)
@@ -62,17 +64,24 @@ PRESETS: dict[str, dict[str, Any]] = {
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     """Command-line arguments (a ``--preset`` fills the flags not given explicitly)."""
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = _cli.parser(__doc__)
     p.add_argument("--preset", choices=sorted(PRESETS), default=None)
-    p.add_argument("--episodes", type=int, default=100, help="fault-free calibration episodes")
+    p.add_argument(
+        "--episodes", type=_cli.positive_int, default=100, help="fault-free calibration episodes"
+    )
     p.add_argument("--model-error", type=float, default=0.05, help="relative std of the plant")
-    p.add_argument("--duration", type=float, default=None, help="episode length (s), default 10")
-    p.add_argument("--seed", type=int, default=0)
+    _cli.add_duration(p, default=None)  # 10 s, or the preset's
+    _cli.add_seed(p)
     p.add_argument("--false-alarm-rate", type=float, default=0.01)
     p.add_argument("--margin", type=float, default=None, help="factor on the thresholds (1)")
-    p.add_argument("--random", type=int, default=40, help="random faulty scenarios")
-    p.add_argument("--paper-draws", type=int, default=None, help="plants drawn per paper case (1)")
-    p.add_argument("--workers", type=int, default=2)
+    p.add_argument(
+        "--random", type=_cli.nonnegative_int, default=40, help="random faulty scenarios"
+    )
+    p.add_argument(
+        "--paper-draws", type=_cli.positive_int, default=None,
+        help="plants drawn per paper case (1)",
+    )  # fmt: skip
+    _cli.add_jobs(p, 2, "--workers")
     p.add_argument("--noise", type=float, default=None, help="theta_c and y_tip noise std (rad)")
     p.add_argument("--rate-noise", type=float, default=None, help="theta_c rate noise (rad/s)")
     p.add_argument("--state-source", choices=("measured", "observer"), default=None)
@@ -84,7 +93,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument(
         "--roc-model-errors", type=str, default="", help="ROC at more model errors: 0,0.01"
     )
-    p.add_argument("--out", type=Path, default=Path("results/calibration"))
+    _cli.add_out(p, "results/calibration")
     a = p.parse_args(argv)
     defaults = {
         "duration": 10.0, "margin": 1.0, "noise": 0.0, "rate_noise": 0.0,
@@ -128,12 +137,10 @@ def study_kwargs(a: argparse.Namespace) -> tuple[dict[str, Any], dict[str, Any]]
 def main(argv: list[str] | None = None) -> int:
     """Run the calibration and the evaluation; print a table, write the outputs."""
     a = parse_args(argv)
-    if a.episodes < 1 or a.random < 0 or a.workers < 1 or a.paper_draws < 1:
-        raise SystemExit("--episodes, --workers and --paper-draws must be >= 1, --random >= 0")
     scale = a.scale if a.uncertainty is not None else 0.0
-    a.out.mkdir(parents=True, exist_ok=True)
+    _cli.out_dir(a.out)
     t_start = time.time()
-    me, dur, w = a.model_error, a.duration, a.workers
+    me, dur, w = a.model_error, a.duration, a.jobs
     env_kwargs, monitor_kwargs = study_kwargs(a)
     dist = ScenarioDistribution(duration=dur)
     randoms = [s for s in dist.sample_many(a.random, a.seed) if s.onset_time() is not None]
@@ -190,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{name:<18}{s['n_episodes']:>5}{s['false_alarm_rate']:>9.3f}{missed:>8}"
             f"{_fmt(s['median_delay']):>11}{_fmt(s['isolation_accuracy'], '.2f'):>10}"
         )
-    table = paper_event_table(papers, paper_events, results["paper"]["episodes"])
+    table = event_table(papers, paper_events, results["paper"]["episodes"])
     results["paper_event_table"] = table
     print(
         f"paper cases, {a.paper_draws} plant draw(s) each, every event (delay after its onset, "
@@ -203,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
             + (f"; first event isolated {row['isolated']}/{row['n']}" if "isolated" in row else "")
         )
     cfa = results["constant_thresholds"]["fresh_fault_free"]["false_alarm_rate"]
-    ctable = paper_event_table(papers, results["constant_thresholds"]["paper_events"])
+    ctable = event_table(papers, results["constant_thresholds"]["paper_events"])
     results["constant_thresholds"]["paper_event_table"] = ctable
     cmiss = [f"{r['case']} {r['event']} {r['n'] - r['detected']}/{r['n']}" for r in ctable
              if r["detected"] < r["n"]]  # fmt: skip
@@ -262,34 +269,6 @@ def main(argv: list[str] | None = None) -> int:
         f"in {time.time() - t_start:.0f} s"
     )
     return 0
-
-
-def paper_event_table(
-    papers: list[Any], events: list[list[dict[str, Any]]], rows: list[dict[str, Any]] | None = None
-) -> list[dict[str, Any]]:
-    """Per paper case and event: detections out of the draws, delays, first-event isolation."""
-    table: dict[tuple[str, int], dict[str, Any]] = {}
-    for i, (scenario, episode_events) in enumerate(zip(papers, events, strict=True)):
-        for j, e in enumerate(episode_events):
-            key = (scenario.name, j)
-            row = table.setdefault(
-                key,
-                {"case": scenario.name, "event": f"{e['kind']} {e['index']} at {e['onset']:g} s",
-                 "n": 0, "detected": 0, "delays": []},
-            )  # fmt: skip
-            row["n"] += 1
-            if e["detected"]:
-                row["detected"] += 1
-                row["delays"].append(e["delay"])
-            if j == 0 and rows is not None:
-                row["isolated"] = row.get("isolated", 0) + bool(rows[i]["isolation_correct"])
-    out = []
-    for row in table.values():
-        delays = row.pop("delays")
-        row["median_delay"] = float(np.median(delays)) if delays else None
-        row["max_delay"] = float(np.max(delays)) if delays else None
-        out.append(row)
-    return out
 
 
 def _plots(

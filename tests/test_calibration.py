@@ -1,19 +1,20 @@
-"""Tests of the threshold calibration and its evaluation (flexarm_gym.calibration)."""
+"""Tests of the threshold calibration: its statistics (flexarm_gym.calibration) and its episodes
+(flexarm_gym.agents.calibration)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from flexarm_gym.agents.calibration import evaluate, residual_traces
 from flexarm_gym.calibration import (
     ResidualTraces,
     calibrate_thresholds,
     episode_maxima,
-    evaluate,
     evaluate_traces,
     event_detections,
+    event_table,
     expected_isolation,
-    residual_traces,
     roc_curve,
 )
 from flexarm_gym.scenario import ActuatorFault, Contact, Scenario, paper_case
@@ -209,3 +210,38 @@ def test_joints_raised_is_the_papers_rule():
     for bad in (("fault", 3), ("collision", 1)):
         with pytest.raises(ValueError, match="kind is fault or contact"):
             joints_raised(*bad)
+
+
+def test_event_table_pools_the_draws_of_a_scenario():
+    # Case 3 on two plant draws: the motor-1 fault found in both, the motor-2 fault in one.
+    time = 0.5 * np.arange(1, 41)
+    r = np.zeros((2, 40, 2))
+    r[:, time >= 5.5, 0] = 1.0
+    r[0, time >= 12.0, 1] = 1.0
+    tr = _synthetic(r, np.zeros_like(r), [paper_case(3)] * 2)
+    events = event_detections(0.5, tr)
+    rows, _ = evaluate_traces(0.5, tr)
+    table = event_table(tr.scenarios, events, rows)
+    assert [(t["case"], t["event"]) for t in table] == [
+        ("paper_case_3", "fault 1 at 5 s"),
+        ("paper_case_3", "fault 2 at 10 s"),
+    ]
+    first, second = table
+    assert (first["n"], first["detected"], first["isolated"]) == (2, 2, 2)
+    assert first["median_delay"] == pytest.approx(0.5) and first["max_delay"] == pytest.approx(0.5)
+    assert (second["n"], second["detected"]) == (2, 1) and "isolated" not in second
+    assert second["max_delay"] == pytest.approx(2.0)
+    assert "isolated" not in event_table(tr.scenarios, events)[0]
+    with pytest.raises(ValueError, match="one entry per episode"):
+        event_table(tr.scenarios[:1], events)
+
+
+def test_traces_do_not_depend_on_the_worker_count():
+    # Episode i resets with its own seed whichever worker (and env) runs it.
+    one = residual_traces(3, 4, 0.3, 0.05, workers=1)
+    two = residual_traces(3, 4, 0.3, 0.05, workers=2)
+    for a, b in ((one.residual, two.residual), (one.fault_torque, two.fault_torque)):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(one.time, two.time)
+    # ... and each episode's plant differs (its own draw)
+    assert not np.array_equal(one.residual[0], one.residual[1])

@@ -31,15 +31,7 @@ def imported_modules(path: Path) -> list[tuple[int, str]]:
     return found
 
 
-# Until the calibration's episode runner leaves the core (issue 11, in progress), the core
-# still imports the PD and the monitor lazily there: strict, so the mark goes when that does.
-_CORE_NOT_YET = pytest.mark.xfail(strict=True, reason="flexarm_gym.calibration runs episodes")
-
-
-@pytest.mark.parametrize(
-    "folder",
-    [pytest.param(f, marks=_CORE_NOT_YET) if f == "flexarm_gym" else f for f in sorted(LAYERS)],
-)
+@pytest.mark.parametrize("folder", sorted(LAYERS))
 def test_layers_point_one_way(folder):
     bad = []
     for path in sorted((ROOT / folder).rglob("*.py")):

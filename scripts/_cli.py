@@ -1,0 +1,112 @@
+"""The command-line set-up the scripts share: common arguments and the output folder.
+
+Each script builds its parser with :func:`parser` and adds the arguments it has in common
+with the others through :func:`add_out`, :func:`add_jobs`, :func:`add_seed`,
+:func:`add_duration` and :func:`add_no_progress`, so that a flag means the same everywhere
+and is checked the same way (at parse time, with argparse's usage message); :func:`out_dir`
+creates the output folder (:func:`out_file` the folder of an output file).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+__all__ = [
+    "add_duration",
+    "add_jobs",
+    "add_no_progress",
+    "add_out",
+    "add_seed",
+    "nonnegative_int",
+    "out_dir",
+    "out_file",
+    "parser",
+    "positive_float",
+    "positive_int",
+]
+
+
+def positive_int(text: str) -> int:
+    """An int >= 1 (an argparse ``type``)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an int >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be an int >= 1, got {text!r}")
+    return value
+
+
+def nonnegative_int(text: str) -> int:
+    """An int >= 0 (an argparse ``type``)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an int >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an int >= 0, got {text!r}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    """A finite number > 0 (an argparse ``type``)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return value
+
+
+def parser(doc: str | None, **kwargs: object) -> argparse.ArgumentParser:
+    """A parser described by the first line of a script's docstring."""
+    description = (doc or "").strip().splitlines()[0] if doc else None
+    return argparse.ArgumentParser(description=description, **kwargs)  # type: ignore[arg-type]
+
+
+def add_out(p: argparse.ArgumentParser, default: str, what: str = "output folder") -> None:
+    """``--out``: where the script writes (a Path)."""
+    p.add_argument("--out", type=Path, default=Path(default), help=f"{what} (default: {default})")
+
+
+def add_jobs(p: argparse.ArgumentParser, default: int = 2, *aliases: str) -> None:
+    """``--jobs``: worker processes, >= 1 (1: in this process); ``aliases`` name it too."""
+    p.add_argument(
+        "--jobs", *aliases, dest="jobs", type=positive_int, default=default,
+        help=f"worker processes, 1 runs in this process (default: {default})",
+    )  # fmt: skip
+
+
+def add_seed(p: argparse.ArgumentParser, default: int = 0, what: str = "base seed") -> None:
+    """``--seed``: an int >= 0."""
+    p.add_argument("--seed", type=nonnegative_int, default=default,
+                   help=f"{what} (default: {default})")  # fmt: skip
+
+
+def add_duration(p: argparse.ArgumentParser, default: float | None = 30.0) -> None:
+    """``--duration``: the episode length (s), > 0."""
+    shown = "" if default is None else f" (default: {default:g})"
+    p.add_argument("--duration", type=positive_float, default=default,
+                   help=f"episode length, s{shown}")  # fmt: skip
+
+
+def add_no_progress(p: argparse.ArgumentParser) -> None:
+    """``--no-progress``: hide the progress bar."""
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+
+def out_dir(path: Path | str) -> Path:
+    """Create the output folder (and its parents) if needed; return it as a Path."""
+    path = Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def out_file(path: Path | str) -> Path:
+    """Create the folder of an output file if needed; return the file's Path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return path

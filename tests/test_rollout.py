@@ -1,0 +1,111 @@
+"""Tests of the episode runner, the trace recorder and the job runner (flexarm_gym.agents.rollout)."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import flexarm_gym  # noqa: F401
+from flexarm_gym.agents import PDController
+from flexarm_gym.agents.rollout import TraceRecorder, run_episode, run_jobs
+from flexarm_gym.wrappers import ResidualMonitor
+
+
+def _loop(duration=1.0, scenario="paper_case_1", keys=("time", "residual", "isolation")):
+    monitor = ResidualMonitor(gym.make("Flexarm-v0", scenario=scenario, duration=duration))
+    env = TraceRecorder(monitor, keys)
+    return env, PDController(env)
+
+
+def test_run_episode_runs_until_truncated_and_records_every_step():
+    env, pd = _loop(1.0)
+    episode = run_episode(env, pd, [env], seed=0)
+    assert episode.steps == 500 and episode.truncated and not episode.terminated
+    assert episode.info["time"] == pytest.approx(1.0)
+    (trace,) = episode.records
+    assert trace["time"].shape == (501,) and trace["residual"].shape == (501, 2)
+    np.testing.assert_allclose(np.diff(trace["time"]), 0.002, rtol=1e-9)
+    assert trace["isolation"].dtype.kind == "U"
+    np.testing.assert_array_equal(trace["residual"][-1], episode.info["residual"])
+
+
+def test_the_recorder_starts_afresh_at_every_reset_and_the_runner_is_deterministic():
+    env, pd = _loop(0.5)
+    a = run_episode(env, pd, [env], seed=3).records[0]
+    b = run_episode(env, pd, [env], seed=3).records[0]
+    assert a["time"].shape == (251,)
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key])
+
+
+def test_the_pd_loop_by_hand_gives_the_same_episode():
+    """Cross-check: the runner is the plain reset/predict/step loop, nothing more."""
+    env, pd = _loop(0.4, scenario="paper_case_2")
+    trace = run_episode(env, pd, [env], seed=1).records[0]
+    ref = ResidualMonitor(gym.make("Flexarm-v0", scenario="paper_case_2", duration=0.4))
+    obs, info = ref.reset(seed=1)
+    residuals = [info["residual"]]
+    done = False
+    while not done:
+        obs, _, terminated, truncated, info = ref.step(pd.predict(obs)[0])
+        residuals.append(info["residual"])
+        done = terminated or truncated
+    np.testing.assert_array_equal(trace["residual"], np.array(residuals))
+
+
+def test_max_steps_and_bad_arguments():
+    env, pd = _loop(1.0)
+    episode = run_episode(env, pd, [env], seed=0, max_steps=7)
+    assert episode.steps == 7 and not (episode.terminated or episode.truncated)
+    assert episode.records[0]["time"].shape == (8,)
+    other, _ = _loop(1.0)
+    with pytest.raises(ValueError, match="not in the env's wrapper chain"):
+        run_episode(env, pd, [other])
+    with pytest.raises(TypeError, match="predict"):
+        run_episode(env, object())
+    for bad in (0, -1, 2.5, True):
+        with pytest.raises(ValueError, match="max_steps"):
+            run_episode(env, pd, max_steps=bad)
+    with pytest.raises(ValueError, match="keys"):
+        TraceRecorder(env, "time")
+    with pytest.raises(KeyError, match="no_such_key"):
+        run_episode(TraceRecorder(env, ["no_such_key"]), pd)
+
+
+def test_recorders_are_proper_wrappers():
+    env, _ = _loop(0.1)
+    assert isinstance(env, gym.utils.RecordConstructorArgs)
+    assert env.spec.additional_wrappers[-1].name == "TraceRecorder"
+    assert env.spec.additional_wrappers[-1].kwargs["keys"] == ("time", "residual", "isolation")
+
+
+_calls = []
+
+
+def _remember(tag):
+    _calls.append(tag)
+
+
+def test_run_jobs_keeps_the_job_order():
+    jobs = [7, 3, 10, 1, 5]
+    expected = [math.factorial(n) for n in jobs]
+    assert run_jobs(math.factorial, jobs) == expected
+    assert run_jobs(math.factorial, jobs, workers=2) == expected
+    assert run_jobs(math.factorial, [], workers=2) == []
+    # In this process the initializer runs here, once.
+    _calls.clear()
+    assert run_jobs(abs, [-1, 2], initializer=_remember, initargs=("init",)) == [1, 2]
+    assert _calls == ["init"]
+
+
+def test_run_jobs_rejects_bad_arguments():
+    for bad in (0, -2, 1.5, True):
+        with pytest.raises(ValueError, match="workers"):
+            run_jobs(abs, [1], workers=bad)
+    with pytest.raises(ValueError, match="backend"):
+        run_jobs(abs, [1], backend="ray")
+    with pytest.raises(TypeError, match="callable"):
+        run_jobs(3, [1])
