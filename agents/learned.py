@@ -21,6 +21,7 @@ where ``training`` records how it was trained (command, timesteps, seed, wall ti
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +46,7 @@ def make_policy_env(
     scenario: Any = None,
     inner_steps: int = DEFAULT_INNER_STEPS,
     correction_limit: tuple[float, float] = DEFAULT_CORRECTION_LIMIT,
+    wrap_monitor: Callable[[gym.Env], gym.Env] | None = None,
     **env_kwargs: Any,
 ) -> gym.Env:
     """Flexarm-v0 -> ResidualMonitor -> PDResidualAction, for one flavour.
@@ -54,6 +56,9 @@ def make_policy_env(
         scenario: Any scenario spec Flexarm-v0 takes (``"random"`` for training).
         inner_steps: Control periods per policy step.
         correction_limit: Largest correction per joint (N m).
+        wrap_monitor: Applied to the monitored env before PDResidualAction goes on top: a
+            wrapper placed there (e.g. a recorder) sees every control period, not only the
+            policy steps.
         **env_kwargs: Further Flexarm-v0 arguments (duration, ...).
 
     Returns:
@@ -63,6 +68,8 @@ def make_policy_env(
         raise ValueError(f"flavour must be one of {FLAVOURS}, got {flavour!r}")
     env = gym.make("Flexarm-v0", scenario=scenario, **env_kwargs)
     env = ResidualMonitor(env, observation="residual" if flavour == "fault_aware" else None)
+    if wrap_monitor is not None:
+        env = wrap_monitor(env)
     return PDResidualAction(env, inner_steps=inner_steps, correction_limit=correction_limit)
 
 

@@ -18,7 +18,6 @@ Torch runs on one thread: small MLPs train fastest so on this 2-core machine (DE
 
 from __future__ import annotations
 
-import argparse
 import json
 import re
 import shutil
@@ -31,6 +30,7 @@ import numpy as np
 import yaml
 
 from flexarm_gym import ScenarioDistribution
+from flexarm_gym.agents import cli as _cli
 from flexarm_gym.agents.learned import (
     ALGOS,
     DEFAULT_CORRECTION_LIMIT,
@@ -299,18 +299,16 @@ def ship_policy(run_dir: str | Path, name: str) -> Path:
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     """Command-line entry point."""
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    parser = _cli.parser(__doc__, full=True)
     parser.add_argument("--algo", choices=ALGOS, required=True)
     parser.add_argument("--flavour", choices=FLAVOURS, required=True)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--timesteps", type=int, default=None)
-    parser.add_argument("--out", default=None)
+    _cli.add_seed(parser)
+    parser.add_argument("--timesteps", type=_cli.positive_int, default=None)
+    _cli.add_out(parser, None, what="run folder (default: runs/<algo>_<flavour>_<seed>)")
     parser.add_argument("--resume", action="store_true")
     parser.add_argument("--ship", default=None, help="copy the best model to agents/policies/NAME")
     parser.add_argument("--hyperparams", default=None)
-    parser.add_argument("--no-progress", action="store_true")
+    _cli.add_no_progress(parser)
     parser.add_argument(
         "--vector",
         choices=("yes", "no"),

@@ -14,13 +14,11 @@ a median over ``--repeats`` timed runs on one thread (numba compiles before timi
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
 import statistics
 import time
-from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
@@ -30,6 +28,8 @@ import numpy as np  # noqa: E402
 
 import flexarm_gym  # noqa: E402,F401  (registers Flexarm-v0)
 from flexarm_gym.agents import PDController  # noqa: E402
+from flexarm_gym.agents import cli as _cli  # noqa: E402
+from flexarm_gym.agents.rollout import TraceRecorder, run_episode  # noqa: E402
 from flexarm_gym.wrappers import ResidualMonitor  # noqa: E402
 
 
@@ -130,26 +130,30 @@ def vector_env_rate(num_envs: int, steps: int, repeats: int) -> float:
     return _median_rate(run, repeats)
 
 
-def run_case(scenario: str) -> tuple[float, float]:
-    """Run one 30 s case with the PD and the monitor; return (max |r|, simulated seconds)."""
+def run_case(scenario: str, record: bool = False) -> tuple[float, float]:
+    """Run one 30 s case with the PD and the monitor (the project's episode runner).
+
+    Returns:
+        (max |r| over the steps, NaN unless ``record``; simulated seconds).
+    """
     env = ResidualMonitor(gym.make("Flexarm-v0", scenario=scenario))
-    pd = PDController(env)
-    obs, info = env.reset(seed=0)
-    peak = 0.0
-    while True:
-        obs, _, terminated, truncated, info = env.step(pd.predict(obs)[0])
-        peak = max(peak, float(np.abs(info["residual"]).max()))
-        if terminated or truncated:
-            return peak, info["time"]
+    recorders = [TraceRecorder(env, ["residual"], include_reset=False)] if record else []
+    env = recorders[0] if record else env
+    episode = run_episode(env, PDController(env), recorders, seed=0)
+    env.close()
+    peak = float(np.abs(episode.records[0]["residual"]).max()) if record else float("nan")
+    return peak, episode.info["time"]
 
 
 def main(argv: list[str] | None = None) -> dict:
     """Run the benchmarks, print the table, write the JSON."""
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--out", default="results/benchmark.json")
-    parser.add_argument("--steps", type=int, default=20000, help="steps per single-env run")
-    parser.add_argument("--repeats", type=int, default=7)
-    parser.add_argument("--sizes", type=int, nargs="+", default=[1, 64, 1024, 8192])
+    parser = _cli.parser(__doc__)
+    _cli.add_out(parser, "results/benchmark.json", what="JSON file written")
+    parser.add_argument(
+        "--steps", type=_cli.positive_int, default=20000, help="steps per single-env run"
+    )
+    parser.add_argument("--repeats", type=_cli.positive_int, default=7)
+    parser.add_argument("--sizes", type=_cli.positive_int, nargs="+", default=[1, 64, 1024, 8192])
     args = parser.parse_args(argv)
 
     results: dict = {
@@ -171,7 +175,7 @@ def main(argv: list[str] | None = None) -> dict:
         _, seconds = run_case(f"paper_case_{case}")
         simulated += seconds
     wall = time.perf_counter() - start
-    floor, _ = run_case("none")
+    floor, _ = run_case("none", record=True)
     results["case_studies"] = {
         "wall_time_s": wall,
         "simulated_s": simulated,
@@ -202,8 +206,7 @@ def main(argv: list[str] | None = None) -> dict:
         f"| fault-free residual floor (30 s, PD) | {floor:.1e} N m |",
     ]
     print("\n".join(lines))
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    out = _cli.out_file(args.out)
     out.write_text(json.dumps(results, indent=2))
     print(f"\nwrote {out}")
     return results

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from flexarm_gym.agents import cli as _cli
 from flexarm_gym.agents.calibration import residual_traces
 from flexarm_gym.calibration import (
     calibrate_thresholds,
@@ -39,7 +40,6 @@ from flexarm_gym.calibration import (
     roc_curve,
 )
 from flexarm_gym.scenario import ScenarioDistribution, paper_case
-from flexarm_gym.scripts import _cli
 
 PAPER_DURATION = 30.0
 ROC_SCALES = np.logspace(-2.0, 2.0, 121)

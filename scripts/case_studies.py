@@ -1,15 +1,10 @@
 """Reproduce the four case studies of Gaz, Cristofaro, De Luca (Figs. 3-14 and their numbers).
 
-Each case runs the paper's PD baseline (Kp = diag(3, 1), Kd = diag(1.5, 1) on the clamped
-angles, eqs. (19)-(20)) on ``Flexarm-v0`` with the scenario ``paper_case_N``, wrapped in the
-momentum-residual monitor (:class:`flexarm_gym.wrappers.residual_monitor.ResidualMonitor`, gain
-Kr and threshold r_th), from seed 0 until the episode is truncated:
-
-1. motor 1 loses 90 % of its effectiveness at t = 5 s;
-2. motor 2 loses 90 % of its effectiveness at t = 5 s;
-3. motor 1 delivers 80 % from t = 5 s, motor 2 delivers 80 % from t = 10 s;
-4. F = (1, 1) N at o1 (end of link 1) during [10, 12) s and at o2e (forearm tip) during
-   [25, 27) s.
+The runs and their numbers are :mod:`flexarm_gym.agents.case_studies`
+(:func:`~flexarm_gym.agents.case_studies.run_case_studies`,
+:func:`~flexarm_gym.agents.case_studies.run_case`,
+:func:`~flexarm_gym.agents.case_studies.summarize_case`); this script parses the arguments,
+draws the figures and writes the tables.
 
 For every case it writes, in ``--out``, ``caseN_outputs.png`` (theta_c and y_tip),
 ``caseN_torques.png`` (commanded vs delivered torque) and ``caseN_residuals.png`` (r against
@@ -17,13 +12,9 @@ the threshold and the true extra joint torque), and for all cases together
 ``case_studies.md`` and ``case_studies.json`` (detection times, isolation and diagnosis
 labels, how closely the residual tracks the true extra torque, contact estimates).
 
-The true extra joint torque is ``u_F = u_delivered - u_commanded`` plus the joint rows of the
-contacts' generalized force ``J^T F``: what the residual converges to, rdot = Kr (u_F - r).
-(The paper writes its u_F with the opposite sign, commanded minus actual.)
-
 Usage::
 
-    python scripts/case_studies.py [--out results/case_studies] [--cases 1 2 3 4]
+    flexarm-case-studies [--out results/case_studies] [--cases 1 2 3 4]
         [--duration 30] [--gain 100] [--threshold 0.01] [--jobs 2]
 """
 
@@ -31,340 +22,26 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from matplotlib.figure import Figure
 
-import flexarm_gym  # noqa: F401  (registers Flexarm-v0)
-from flexarm_gym.agents.pd import PDController
-from flexarm_gym.residual import joints_raised
-from flexarm_gym.scenario import paper_case
-from flexarm_gym.wrappers.residual_monitor import ResidualMonitor
-
-#: Short description of each case, used in the figure titles and the table.
-CASE_TITLES = {
-    1: "a fault on the first motor",
-    2: "a fault on the second motor",
-    3: "faults on both motors",
-    4: "collisions on both links",
-}
-
-#: Short description of the events of each case, for the table.
-CASE_EVENTS = {
-    1: "motor 1 at 10 % from 5 s",
-    2: "motor 2 at 10 % from 5 s",
-    3: "motor 1 at 80 % from 5 s, motor 2 at 80 % from 10 s",
-    4: "F = (1, 1) N at o1 10-12 s, at o2e 25-27 s",
-}
-
-#: Time after an onset excluded from the steady-state comparison of r with u_F (s).
-SETTLING_TIME = 0.2
+from flexarm_gym.agents import cli as _cli
+from flexarm_gym.agents.case_studies import (
+    CASE_TITLES,
+    SEED,
+    SETTLING_TIME,
+    run_case_studies,
+    true_extra_torque,
+)
 
 #: Sampling period of the series drawn in the figures (s).
 PLOT_PERIOD = 0.01
-
-SEED = 0
-
-
-# --------------------------------------------------------------------------------------------
-# Simulation
-# --------------------------------------------------------------------------------------------
-
-
-def run_case(
-    number: int, duration: float = 30.0, gain: float = 100.0, threshold: float = 0.01
-) -> dict[str, np.ndarray]:
-    """Run one case study with the paper's PD and the residual monitor, recording every step.
-
-    Args:
-        number: Case study, 1 to 4.
-        duration: Episode length (s).
-        gain: Residual gain Kr (1/s).
-        threshold: Detection threshold r_th (N m).
-
-    Returns:
-        Time series, one row per env step, the reset included (row 0, t = 0): ``time`` (T,),
-        ``theta_c`` and ``theta_c_ref`` (T, 2) rad, ``y_tip`` (T,) rad, ``u_commanded`` and
-        ``u_delivered`` (T, 2) N m, ``residual`` (T, 2) and ``residual_full`` (T, 2+n),
-        ``tau_ext`` (T, 2+n), ``fault_active`` and ``contact_active`` (T, 2) bool,
-        ``isolation`` and ``diagnosis`` (T,) str, ``contact_position`` (T,) m (NaN when the
-        monitor has no contact estimate) and ``joint_detection_times`` (T, 2) s (the
-        monitor's, at the sensor rate; NaN until detected).
-
-    Raises:
-        ValueError: If ``number`` is not 1..4 or a parameter is invalid.
-    """
-    paper_case(number)  # validates the number
-    env = ResidualMonitor(
-        gym.make("Flexarm-v0", scenario=f"paper_case_{number}", duration=duration),
-        gain=gain,
-        threshold=threshold,
-    )
-    policy = PDController(env)
-    keys = (
-        "time",
-        "theta_c",
-        "theta_c_ref",
-        "y_tip",
-        "u_commanded",
-        "u_delivered",
-        "residual",
-        "residual_full",
-        "tau_ext",
-        "fault_active",
-        "contact_active",
-        "isolation",
-        "diagnosis",
-        "joint_detection_times",
-    )
-    rows: dict[str, list[Any]] = {key: [] for key in keys}
-    rows["contact_position"] = []
-
-    def record(info: dict[str, Any]) -> None:
-        for key in keys:
-            rows[key].append(info[key])
-        estimate = info["contact_estimate"]
-        rows["contact_position"].append(math.nan if estimate is None else estimate["position"])
-
-    try:
-        obs, info = env.reset(seed=SEED)
-        record(info)
-        while True:
-            action, _ = policy.predict(obs)
-            obs, _, terminated, truncated, info = env.step(action)
-            record(info)
-            if terminated or truncated:
-                break
-    finally:
-        env.close()
-    series = {key: np.asarray(values) for key, values in rows.items()}
-    series["time"] = series["time"].astype(float)
-    series["contact_position"] = series["contact_position"].astype(float)
-    series["isolation"] = series["isolation"].astype(str)
-    series["diagnosis"] = series["diagnosis"].astype(str)
-    return series
-
-
-def true_extra_torque(series: dict[str, np.ndarray]) -> np.ndarray:
-    """The extra joint torque the residual should converge to, (T, 2) N m.
-
-    Args:
-        series: Output of :func:`run_case`.
-
-    Returns:
-        ``u_delivered - u_commanded + tau_ext[:, :2]``.
-    """
-    return series["u_delivered"] - series["u_commanded"] + series["tau_ext"][:, :2]
-
-
-# --------------------------------------------------------------------------------------------
-# Summary
-# --------------------------------------------------------------------------------------------
-
-
-def case_events(number: int, end_time: float = math.inf) -> list[dict[str, Any]]:
-    """The events of a case that start before ``end_time``, with the joints they should raise.
-
-    An actuator fault at joint j should raise r_j only; a contact on link 1, r_1 only; a
-    contact on link 2, r_1 and r_2 (the paper's isolation rule).
-
-    Args:
-        number: Case study, 1 to 4.
-        end_time: Events starting at or after this time (s) are left out.
-
-    Returns:
-        One dict per event: ``kind`` ("fault" or "contact"), ``joint`` or ``link``,
-        ``start``, ``end`` (None: permanent), ``joints`` (list of joint numbers), and for
-        contacts ``position`` (m) and ``force`` (N).
-    """
-    scenario = paper_case(number)
-    events: list[dict[str, Any]] = []
-    for f in scenario.faults:
-        if f.start < end_time:
-            events.append(
-                {
-                    "kind": "fault",
-                    "joint": f.joint,
-                    "start": f.start,
-                    "end": f.end,
-                    "joints": list(joints_raised("fault", f.joint)),
-                }
-            )
-    for c in scenario.contacts:
-        if c.start < end_time:
-            events.append(
-                {
-                    "kind": "contact",
-                    "link": c.link,
-                    "position": c.position,
-                    "start": c.start,
-                    "end": c.end,
-                    "force": [float(x) for x in c.force],
-                    "joints": list(joints_raised("contact", c.link)),
-                }
-            )
-    events.sort(key=lambda e: e["start"])
-    return events
-
-
-def _first_time(t: np.ndarray, mask: np.ndarray) -> float | None:
-    idx = np.flatnonzero(mask)
-    return float(t[idx[0]]) if idx.size else None
-
-
-def _label_sequence(t: np.ndarray, labels: np.ndarray) -> list[dict[str, Any]]:
-    """Distinct non-"none" labels in order of first appearance, with time first seen and total."""
-    dt = np.diff(t, prepend=t[0])  # time covered by each row (the step that ended there)
-    out: list[dict[str, Any]] = []
-    seen: set[str] = set()
-    for i, label in enumerate(labels):
-        label = str(label)
-        if label != "none" and label not in seen:
-            seen.add(label)
-            out.append(
-                {
-                    "label": label,
-                    "first_time": float(t[i]),
-                    "total_time": float(np.sum(dt[labels == label])),
-                }
-            )
-    return out
-
-
-def _round(x: float | None, digits: int = 6) -> float | None:
-    if x is None or not math.isfinite(x):
-        return None
-    return round(float(x), digits)
-
-
-def summarize_case(number: int, series: dict[str, np.ndarray], threshold: float) -> dict[str, Any]:
-    """Numbers of one case: detection, isolation, diagnosis, residual tracking, contacts.
-
-    Args:
-        number: Case study, 1 to 4.
-        series: Output of :func:`run_case` for that case.
-        threshold: Detection threshold r_th (N m).
-
-    Returns:
-        A JSON-serializable dict (None where a number does not exist):
-
-        * ``events``: see :func:`case_events` (only those that started).
-        * ``detection``: per joint (``"joint_1"``, ``"joint_2"``): ``time``, the first time
-          |r_i| >= threshold (s, step resolution); ``monitor_time``, the monitor's own
-          (sensor resolution); ``onset``, the first onset of an event that should raise r_i;
-          ``delay`` = time - onset; ``false_alarm``: detected before any such onset (or
-          never expected).
-        * ``first_detection``: ``time``, ``onset`` (first event of the case) and ``delay``.
-        * ``isolation`` and ``diagnosis``: the distinct non-"none" labels in order of
-          appearance, each with ``first_time`` and ``total_time`` (s).
-        * ``tracking``: per event and affected joint, over [start + 0.2 s, end): ``max_true``
-          = max |u_F,i|, ``max_error`` = max |r_i - u_F,i| (N m) and ``relative_error_percent``.
-        * ``contacts``: per contact: ``peak_residual`` and ``peak_true`` (max |r_i| and
-          |u_F,i| over the window, per joint, N m), ``position_true``, ``position_estimate``
-          (median of the monitor's estimates over the window, m) and ``estimate_coverage``
-          (fraction of the window with an estimate).
-    """
-    t = series["time"]
-    r = series["residual"]
-    u_f = true_extra_torque(series)
-    end_time = float(t[-1])
-    events = case_events(number, end_time)
-
-    exceeds = np.abs(r) >= threshold
-    detection: dict[str, Any] = {}
-    for i in range(2):
-        det = _first_time(t, exceeds[:, i])
-        onsets = [e["start"] for e in events if i + 1 in e["joints"]]
-        onset = min(onsets) if onsets else None
-        monitor = None
-        if "joint_detection_times" in series:
-            monitor = float(series["joint_detection_times"][-1, i])
-        detection[f"joint_{i + 1}"] = {
-            "time": _round(det),
-            "monitor_time": _round(monitor),
-            "onset": onset,
-            "delay": _round(det - onset) if det is not None and onset is not None else None,
-            "false_alarm": det is not None and (onset is None or det < onset),
-        }
-    first_det = _first_time(t, exceeds.any(axis=1))
-    first_onset = events[0]["start"] if events else None
-    first_detection = {
-        "time": _round(first_det),
-        "onset": first_onset,
-        "delay": _round(first_det - first_onset)
-        if first_det is not None and first_onset is not None
-        else None,
-    }
-
-    tracking: list[dict[str, Any]] = []
-    contacts: list[dict[str, Any]] = []
-    for k, event in enumerate(events):
-        end = end_time if event["end"] is None else min(event["end"], end_time)
-        steady = (t >= event["start"] + SETTLING_TIME) & (t < end)
-        for j in event["joints"]:
-            i = j - 1
-            if not steady.any():
-                continue
-            max_true = float(np.max(np.abs(u_f[steady, i])))
-            max_error = float(np.max(np.abs(r[steady, i] - u_f[steady, i])))
-            tracking.append(
-                {
-                    "event": k,
-                    "kind": event["kind"],
-                    "joint": j,
-                    "window": [event["start"] + SETTLING_TIME, end],
-                    "max_true": _round(max_true),
-                    "max_error": _round(max_error),
-                    "relative_error_percent": _round(100.0 * max_error / max_true, 3)
-                    if max_true > 0
-                    else None,
-                }
-            )
-        if event["kind"] == "contact":
-            # Rows whose step ended inside the window, plus the filter's tail up to one step.
-            window = (t > event["start"]) & (t <= end)
-            positions = series["contact_position"][window]
-            estimated = positions[np.isfinite(positions)]
-            contacts.append(
-                {
-                    "event": k,
-                    "link": event["link"],
-                    "window": [event["start"], end],
-                    "peak_residual": [
-                        _round(float(np.max(np.abs(r[window, i])))) for i in range(2)
-                    ],
-                    "peak_true": [_round(float(np.max(np.abs(u_f[window, i])))) for i in range(2)],
-                    "position_true": event["position"],
-                    "position_estimate": _round(float(np.median(estimated)), 4)
-                    if estimated.size
-                    else None,
-                    "estimate_coverage": _round(estimated.size / max(1, positions.size), 4),
-                    "diagnosis": _label_sequence(t[window], series["diagnosis"][window]),
-                }
-            )
-
-    return {
-        "case": number,
-        "title": CASE_TITLES[number],
-        "events_text": CASE_EVENTS[number],
-        "end_time": end_time,
-        "threshold": threshold,
-        "events": events,
-        "detection": detection,
-        "first_detection": first_detection,
-        "isolation": _label_sequence(t, series["isolation"]),
-        "diagnosis": _label_sequence(t, series["diagnosis"]),
-        "tracking": tracking,
-        "contacts": contacts,
-    }
 
 
 # --------------------------------------------------------------------------------------------
@@ -398,7 +75,7 @@ def plot_case(
 
     Args:
         number: Case study, 1 to 4.
-        series: Output of :func:`run_case`.
+        series: Output of :func:`flexarm_gym.agents.case_studies.run_case`.
         threshold: Detection threshold r_th (N m), drawn dotted on the residuals.
         out: Output directory (created if needed).
 
@@ -529,7 +206,8 @@ def markdown_table(summaries: Sequence[dict[str, Any]], gain: float, threshold: 
     """Render the summaries of the cases as markdown tables.
 
     Args:
-        summaries: Outputs of :func:`summarize_case`, one per case.
+        summaries: Outputs of :func:`flexarm_gym.agents.case_studies.summarize_case`,
+            one per case.
         gain: Residual gain Kr (1/s), for the caption.
         threshold: Detection threshold (N m), for the caption.
 
@@ -623,27 +301,9 @@ def markdown_table(summaries: Sequence[dict[str, Any]], gain: float, threshold: 
 # --------------------------------------------------------------------------------------------
 
 
-def _run_and_report(
-    number: int, duration: float, gain: float, threshold: float, out: str
-) -> tuple[dict[str, Any], float]:
-    """Worker: run a case, draw its figures, return its summary and the wall time (s)."""
-    start = time.perf_counter()
-    series = run_case(number, duration=duration, gain=gain, threshold=threshold)
-    plot_case(number, series, threshold, Path(out))
-    summary = summarize_case(number, series, threshold)
-    return summary, time.perf_counter() - start
-
-
 def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(
-        description="Reproduce the four case studies of the paper (figures and a table)."
-    )
-    parser.add_argument(
-        "--out",
-        type=Path,
-        default=Path("results/case_studies"),
-        help="output directory (default: results/case_studies)",
-    )
+    parser = _cli.parser("Reproduce the four case studies of the paper (figures and a table).")
+    _cli.add_out(parser, "results/case_studies")
     parser.add_argument(
         "--cases",
         type=int,
@@ -652,26 +312,17 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
         choices=[1, 2, 3, 4],
         help="case studies to run (default: all)",
     )
+    _cli.add_duration(parser)
     parser.add_argument(
-        "--duration", type=float, default=30.0, help="episode length, s (default: 30)"
-    )
+        "--gain", type=_cli.positive_float, default=100.0,
+        help="residual gain Kr, 1/s (default: 100)",
+    )  # fmt: skip
     parser.add_argument(
-        "--gain", type=float, default=100.0, help="residual gain Kr, 1/s (default: 100)"
-    )
-    parser.add_argument(
-        "--threshold", type=float, default=0.01, help="detection threshold, N m (default: 0.01)"
-    )
-    parser.add_argument(
-        "--jobs",
-        type=int,
-        default=2,
-        help="parallel worker processes, at most 2 (default: 2; 1 disables)",
-    )
+        "--threshold", type=_cli.positive_float, default=0.01,
+        help="detection threshold, N m (default: 0.01)",
+    )  # fmt: skip
+    _cli.add_jobs(parser)
     args = parser.parse_args(argv)
-    if args.duration <= 0 or args.gain <= 0 or args.threshold <= 0:
-        parser.error("--duration, --gain and --threshold must be positive")
-    if args.jobs < 1:
-        parser.error("--jobs must be >= 1")
     args.cases = list(dict.fromkeys(args.cases))  # unique, in the order given
     return args
 
@@ -686,20 +337,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         Exit status, 0.
     """
     args = _parse(argv)
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    out = _cli.out_dir(args.out)
     start = time.perf_counter()
-    jobs = min(args.jobs, 2, len(args.cases))
-    params = (args.duration, args.gain, args.threshold, str(out))
-    if jobs > 1:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = [pool.submit(_run_and_report, n, *params) for n in args.cases]
-            results = [f.result() for f in futures]
-    else:
-        results = [_run_and_report(n, *params) for n in args.cases]
+    jobs = min(args.jobs, len(args.cases))
+    cases = run_case_studies(args.cases, args.duration, args.gain, args.threshold, workers=jobs)
+    for case in cases:
+        plot_case(case.number, case.series, args.threshold, out)
     wall = time.perf_counter() - start
 
-    summaries = [summary for summary, _ in results]
+    summaries = [case.summary for case in cases]
     report = {
         "parameters": {
             "duration": args.duration,
@@ -713,7 +359,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "cases": summaries,
         "timing": {
             "wall_time": round(wall, 2),
-            "per_case": {str(s["case"]): round(dt, 2) for s, dt in results},
+            "per_case": {str(case.number): round(case.wall_time, 2) for case in cases},
             "jobs": jobs,
         },
     }
@@ -721,7 +367,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     table = markdown_table(summaries, args.gain, args.threshold)
     (out / "case_studies.md").write_text(table)
     print(table)
-    per_case = ", ".join(f"case {s['case']} {dt:.1f} s" for s, dt in results)
+    per_case = ", ".join(f"case {case.number} {case.wall_time:.1f} s" for case in cases)
     print(f"wall time {wall:.1f} s ({per_case}; {jobs} job(s)); files in {out}")
     return 0
 

@@ -6,7 +6,6 @@ isolation label) and a summary. ``python scripts/demo.py --case 2 --duration 12`
 
 from __future__ import annotations
 
-import argparse
 import time
 
 import gymnasium as gym
@@ -14,51 +13,56 @@ import numpy as np
 
 import flexarm_gym  # noqa: F401  (registers Flexarm-v0)
 from flexarm_gym.agents import PDController
+from flexarm_gym.agents import cli as _cli
+from flexarm_gym.agents.rollout import TraceRecorder, run_episode
 from flexarm_gym.wrappers import ResidualMonitor
+
+#: What the timeline shows, recorded at every control period.
+TIMELINE_KEYS = ("time", "theta_c", "theta_c_ref", "u_commanded", "u_delivered", "residual",
+                 "isolation", "diagnosis")  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> dict:
     """Run the demo and return its summary."""
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = _cli.parser(__doc__)
     parser.add_argument("--case", type=int, default=1, choices=(1, 2, 3, 4))
-    parser.add_argument("--duration", type=float, default=10.0, help="simulated seconds")
+    _cli.add_duration(parser, default=10.0)
+    _cli.add_seed(parser, what="seed of the reset")
     args = parser.parse_args(argv)
 
-    env = ResidualMonitor(
+    monitor = ResidualMonitor(
         gym.make("Flexarm-v0", scenario=f"paper_case_{args.case}", duration=args.duration)
     )
+    env = TraceRecorder(monitor, TIMELINE_KEYS, include_reset=False)
     pd = PDController(env)
-    obs, info = env.reset(seed=0)
+    env.reset(seed=args.seed)  # the first reset loads the compiled kernels: keep it off the clock
+    wall = time.perf_counter()
+    episode = run_episode(env, pd, [env], seed=args.seed)
+    wall = time.perf_counter() - wall
+    env.close()
+    trace, info = episode.records[0], episode.info
     print(f"Flexarm-v0, paper case {args.case}: {env.unwrapped.scenario.to_json()}")
     print(
         f"PD gains Kp {pd.kp}, Kd {pd.kd}; control period {env.unwrapped.control_period} s; "
-        f"monitor gain {env.gain} 1/s, threshold {env.threshold} N m\n"
+        f"monitor gain {monitor.gain} 1/s, threshold {monitor.threshold} N m\n"
     )
     header = (
         f"{'t (s)':>6} {'e1 (rad)':>9} {'e2 (rad)':>9} {'u1 cmd':>8} {'u1 del':>8} "
         f"{'u2 cmd':>8} {'u2 del':>8} {'r1':>9} {'r2':>9}  isolation / diagnosis"
     )
     print(header)
-    errors = []
-    wall = time.perf_counter()
-    while True:
-        obs, _, terminated, truncated, info = env.step(pd.predict(obs)[0])
-        errors.append((info["time"], *(info["theta_c_ref"] - info["theta_c"])))
-        if abs(info["time"] - round(info["time"])) < 1e-9:
-            e = info["theta_c_ref"] - info["theta_c"]
-            uc, ud, r = info["u_commanded"], info["u_delivered"], info["residual"]
-            print(
-                f"{info['time']:6.1f} {e[0]:9.4f} {e[1]:9.4f} {uc[0]:8.3f} {ud[0]:8.3f} "
-                f"{uc[1]:8.3f} {ud[1]:8.3f} {r[0]:9.2e} {r[1]:9.2e}  "
-                f"{info['isolation']} / {info['diagnosis']}"
-            )
-        if terminated or truncated:
-            break
-    wall = time.perf_counter() - wall
-    errors = np.array(errors)
+    t = trace["time"].astype(float)
+    e = trace["theta_c_ref"] - trace["theta_c"]
+    for k in np.flatnonzero(np.abs(t - np.round(t)) < 1e-9):  # every whole second
+        uc, ud, r = trace["u_commanded"][k], trace["u_delivered"][k], trace["residual"][k]
+        print(
+            f"{t[k]:6.1f} {e[k, 0]:9.4f} {e[k, 1]:9.4f} {uc[0]:8.3f} {ud[0]:8.3f} "
+            f"{uc[1]:8.3f} {ud[1]:8.3f} {r[0]:9.2e} {r[1]:9.2e}  "
+            f"{trace['isolation'][k]} / {trace['diagnosis'][k]}"
+        )
     onset = env.unwrapped.scenario.onset_time()
-    before = errors[errors[:, 0] <= onset, 1:] if onset is not None else errors[:, 1:]
-    after = errors[errors[:, 0] > onset, 1:] if onset is not None else errors[:0, 1:]
+    before = e[t <= onset] if onset is not None else e
+    after = e[t > onset] if onset is not None else e[:0]
     summary = {
         "first_detection_time": info["first_detection_time"],
         "joint_detection_times": info["joint_detection_times"].tolist(),

@@ -1,4 +1,5 @@
-"""Tests of scripts/case_studies.py (the reproduction of the paper's case studies)."""
+"""Tests of the paper's case studies: the library (flexarm_gym.agents.case_studies) and, end to
+end, the script (flexarm-case-studies)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import numpy as np
 import pytest
 from helpers import load_script
 
-cs = load_script("case_studies")
+from flexarm_gym.agents import case_studies as cs
 
 
 @pytest.fixture(scope="module")
@@ -65,15 +66,16 @@ def test_true_extra_torque_before_fault_is_zero(case1_short):
 def test_label_sequence():
     t = np.arange(6) * 0.5
     labels = np.array(["none", "joint_1", "joint_1", "joints_1_2", "joint_1", "none"])
-    seq = cs._label_sequence(t, labels)
+    seq = cs.label_sequence(t, labels)
     assert [d["label"] for d in seq] == ["joint_1", "joints_1_2"]
     assert seq[0]["first_time"] == 0.5 and seq[0]["total_time"] == pytest.approx(1.5)
     assert seq[1]["first_time"] == 1.5
 
 
 def test_main_writes_outputs(tmp_path, capsys):
+    script = load_script("case_studies")
     out = tmp_path / "cs"
-    assert cs.main(["--cases", "1", "--duration", "6", "--out", str(out), "--jobs", "1"]) == 0
+    assert script.main(["--cases", "1", "--duration", "6", "--out", str(out), "--jobs", "1"]) == 0
     for name in ("case1_outputs.png", "case1_torques.png", "case1_residuals.png"):
         path = out / name
         assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
@@ -90,10 +92,35 @@ def test_main_writes_outputs(tmp_path, capsys):
 
 
 def test_cli_rejects_bad_arguments(tmp_path):
-    with pytest.raises(SystemExit):
-        cs.main(["--cases", "5", "--out", str(tmp_path)])
-    with pytest.raises(SystemExit):
-        cs.main(["--duration", "0", "--out", str(tmp_path)])
+    script = load_script("case_studies")
+    for argv in (["--cases", "5"], ["--duration", "0"], ["--gain", "-1"], ["--jobs", "0"]):
+        with pytest.raises(SystemExit):
+            script.main([*argv, "--out", str(tmp_path)])
+
+
+def test_run_case_studies_in_workers_matches_one_by_one(case1_short):
+    cases = cs.run_case_studies([2, 1], duration=6.0, workers=2)
+    assert [c.number for c in cases] == [2, 1]
+    one = cases[1]
+    for key, values in case1_short.items():
+        np.testing.assert_array_equal(one.series[key], values, err_msg=key)
+    assert one.summary == cs.summarize_case(1, case1_short, 0.01)
+    assert cases[0].summary["detection"]["joint_2"]["delay"] <= 0.02
+    assert one.wall_time > 0
+    with pytest.raises(ValueError):
+        cs.run_case_studies([1, 5])
+
+
+def test_no_detection_reads_as_none_whatever_the_monitor_reports(case1_short):
+    """A joint never detected gives None, whether the monitor says NaN or +inf."""
+    for never in (np.nan, np.inf):
+        series = dict(case1_short)
+        times = np.array(series["joint_detection_times"], dtype=float)
+        times[:, 1] = never
+        series["joint_detection_times"] = times
+        summary = cs.summarize_case(1, series, 0.01)
+        assert summary["detection"]["joint_2"]["monitor_time"] is None
+        json.dumps(summary, allow_nan=False)
 
 
 def test_case_4_first_contact():

@@ -1,8 +1,10 @@
-"""The command-line set-up the scripts share: common arguments and the output folder.
+"""The command-line set-up the programs share: common arguments and the output folder.
 
-Each script builds its parser with :func:`parser` and adds the arguments it has in common
-with the others through :func:`add_out`, :func:`add_jobs`, :func:`add_seed`,
-:func:`add_duration` and :func:`add_no_progress`, so that a flag means the same everywhere
+The scripts (:mod:`flexarm_gym.scripts`) and the training program
+(:mod:`flexarm_gym.agents.train`, which lives in this layer, below the scripts) build their
+parsers with :func:`parser` and add the arguments they have in common through
+:func:`add_out`, :func:`add_jobs`, :func:`add_seed`, :func:`add_duration` and
+:func:`add_no_progress`, so that a flag means the same everywhere
 and is checked the same way (at parse time, with argparse's usage message); :func:`out_dir`
 creates the output folder (:func:`out_file` the folder of an output file).
 """
@@ -61,15 +63,30 @@ def positive_float(text: str) -> float:
     return value
 
 
-def parser(doc: str | None, **kwargs: object) -> argparse.ArgumentParser:
-    """A parser described by the first line of a script's docstring."""
-    description = (doc or "").strip().splitlines()[0] if doc else None
-    return argparse.ArgumentParser(description=description, **kwargs)  # type: ignore[arg-type]
+def parser(doc: str | None, full: bool = False) -> argparse.ArgumentParser:
+    """A parser described by a program's docstring: its first line, or all of it if ``full``.
+
+    Args:
+        doc: The docstring (or any description).
+        full: Show the whole text as written (e.g. a usage example), not only its first line.
+
+    Returns:
+        The parser.
+    """
+    if full:
+        return argparse.ArgumentParser(
+            description=doc, formatter_class=argparse.RawDescriptionHelpFormatter
+        )
+    description = doc.strip().splitlines()[0] if doc and doc.strip() else None
+    return argparse.ArgumentParser(description=description)
 
 
-def add_out(p: argparse.ArgumentParser, default: str, what: str = "output folder") -> None:
-    """``--out``: where the script writes (a Path)."""
-    p.add_argument("--out", type=Path, default=Path(default), help=f"{what} (default: {default})")
+def add_out(p: argparse.ArgumentParser, default: str | None, what: str = "output folder") -> None:
+    """``--out``: where the program writes (a Path; None if no default and not given)."""
+    p.add_argument(
+        "--out", type=Path, default=None if default is None else Path(default),
+        help=what if default is None else f"{what} (default: {default})",
+    )  # fmt: skip
 
 
 def add_jobs(p: argparse.ArgumentParser, default: int = 2, *aliases: str) -> None:

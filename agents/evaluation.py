@@ -1,0 +1,570 @@
+"""The fault-aware comparison of policies over a suite of fault and contact scenarios.
+
+Policies:
+
+* ``pd``: the paper's PD (:class:`flexarm_gym.agents.PDController`) acting every control period
+  (2 ms) on ``ResidualMonitor(Flexarm-v0)``;
+* ``comp_pd``: the PD minus the monitor's residual
+  (:class:`flexarm_gym.agents.ResidualCompensatingPD`) on
+  ``ResidualMonitor(Flexarm-v0, observation="residual")``, every control period;
+* every learned policy (the shipped ones and those of other folders, see
+  :func:`available_policies`), named by its ``config.json`` ``name``: the SB3 model acts
+  deterministically every policy step (``inner_steps`` control periods, 20 ms by default) on
+  :func:`flexarm_gym.agents.learned.make_policy_env` of its flavour, the PD below it every
+  control period.
+
+Suite (:func:`build_suite`): ``paper_case_1`` .. ``paper_case_4``, ``fault_free`` (the paper's
+trajectory with no event) and ``n_random`` scenarios of
+``ScenarioDistribution(duration=duration).sample_many(n_random, seed)``, renamed
+``random_000``, ... Every episode starts from ``reset(seed=0)`` and runs until truncated
+(the duration) or terminated, through :func:`flexarm_gym.agents.rollout.run_episode`.
+
+Metrics (one row per policy x scenario, :func:`compare_episode`) are computed by the
+:class:`ComparisonMetrics` wrapper from the monitor's info at *every control period* for
+every policy (for a learned policy it sits between its
+:class:`flexarm_gym.agents.PDResidualAction` and the monitor), so all rows are sampled alike.
+With e = theta_c,ref - theta_c (rad) and u the commanded torque (N m):
+
+* ``rmse``: sqrt(mean_t(e1^2 + e2^2)) over the episode; ``rmse_post_onset``: the same over
+  t >= the first fault or contact onset (None for a fault-free scenario);
+  ``max_error``: max_t max_i |e_i|;
+* ``rms_torque``: sqrt(mean_t(u1^2 + u2^2)); ``saturation_fraction``: fraction of control
+  periods with some |u_i| >= 0.999 torque_limit_i;
+* ``detection_time``: the monitor's ``first_detection_time`` (sensor resolution, s), None
+  without a detection (the monitor's None, NaN or +inf); ``detection_delay`` = detection_time
+  - onset (None if either is None); ``false_alarm``: detected before the first onset (any
+  detection, for a fault-free scenario);
+* ``isolation_correct`` (isolation rule, see below), ``isolation_detail``;
+* ``terminated``, ``n_steps`` (control periods run), ``end_time`` (s), ``wall_time`` (s).
+
+Isolation rule. At every control period the ground truth (the env's ``fault_active`` per joint
+and ``contact_active`` per link) gives the joints whose residual the paper's rule expects above
+threshold (:func:`expected_isolation_label`): a motor-j fault raises r_j, a contact on link 1
+raises r_1, a contact on link 2 raises r_1 and r_2; their union maps to the expected label
+({1} -> ``joint_1``, {2} -> ``joint_2``, {1, 2} -> ``joints_1_2``). The control periods are
+grouped by expected label (one group per combination of simultaneously active events); in
+each group the most frequent non-``"none"`` label of the monitor's ``isolation`` is the
+observed one (``isolation_detail[expected] = observed``, None if the group saw only
+``"none"``). The isolation is correct when every group with an observed label matches its
+expected one; it is None for a fault-free scenario and when the monitor never raised a label
+while an event was active (a missed detection, which the detection rate counts).
+
+:func:`comparison_jobs` describes the episodes of a run (picklable :class:`ComparisonJob`),
+:func:`run_comparison` runs them (in a process pool with ``workers`` > 1) and
+:func:`policy_summary` aggregates the rows of one policy.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import time
+from collections import Counter
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import flexarm_gym  # noqa: F401  (registers Flexarm-v0)
+from flexarm_gym.agents.learned import load_config, load_policy, make_policy_env, shipped_policies
+from flexarm_gym.agents.pd import PDController, ResidualCompensatingPD
+from flexarm_gym.agents.rollout import Policy, TraceRecorder, run_episode, run_jobs
+from flexarm_gym.residual import ISOLATION_BY_CODE, joints_raised
+from flexarm_gym.scenario import Scenario, ScenarioDistribution, paper_case
+from flexarm_gym.wrappers.residual_monitor import ResidualMonitor
+
+__all__ = [
+    "BASELINES",
+    "ROW_KEYS",
+    "SERIES_KEYS",
+    "ComparisonJob",
+    "ComparisonMetrics",
+    "available_policies",
+    "build_suite",
+    "closed_loop",
+    "compare_episode",
+    "comparison_jobs",
+    "expected_isolation_label",
+    "policy_summary",
+    "run_comparison",
+]
+
+#: The two baselines, which need no policy folder.
+BASELINES = ("pd", "comp_pd")
+
+#: A torque is saturated at this fraction of its limit or more.
+SATURATION_RATIO = 0.999
+
+#: Seed of every episode's reset.
+RESET_SEED = 0
+
+#: The info entries of the time series (one row per control period, the reset's first).
+SERIES_KEYS = ("time", "theta_c", "theta_c_ref", "u_commanded", "u_delivered", "residual")
+
+#: Keys of every row, in order.
+ROW_KEYS = (
+    "policy",
+    "scenario",
+    "onset_time",
+    "rmse",
+    "rmse_post_onset",
+    "max_error",
+    "rms_torque",
+    "saturation_fraction",
+    "detection_time",
+    "detection_delay",
+    "false_alarm",
+    "isolation_correct",
+    "isolation_detail",
+    "terminated",
+    "n_steps",
+    "end_time",
+    "wall_time",
+)
+
+
+# --------------------------------------------------------------------------------------------
+# Suite and policies
+# --------------------------------------------------------------------------------------------
+
+
+def build_suite(n_random: int, seed: int, duration: float) -> list[Scenario]:
+    """The comparison suite: the paper's cases, a fault-free run and seeded random scenarios.
+
+    Args:
+        n_random: Number of random scenarios, >= 0.
+        seed: Seed of ``ScenarioDistribution.sample_many``.
+        duration: Episode length (s); random onsets are drawn up to 0.8 of it.
+
+    Returns:
+        ``paper_case_1`` .. ``paper_case_4``, ``fault_free`` and ``random_000`` ..
+        (zero-padded to at least three digits), in that order.
+    """
+    suite = [paper_case(k) for k in (1, 2, 3, 4)]
+    suite.append(Scenario(name="fault_free"))
+    randoms = ScenarioDistribution(duration=duration).sample_many(n_random, seed)
+    width = max(3, len(str(max(n_random - 1, 0))))
+    suite += [dataclasses.replace(s, name=f"random_{i:0{width}d}") for i, s in enumerate(randoms)]
+    return suite
+
+
+def available_policies(policy_dirs: Sequence[str | Path] = ()) -> dict[str, str | None]:
+    """Every policy the comparison can run: name -> policy folder (None for the baselines).
+
+    Args:
+        policy_dirs: Learned-policy folders beyond the shipped ones.
+
+    Returns:
+        ``pd``, ``comp_pd``, then the shipped and the extra learned policies, each under its
+        ``config.json`` name.
+
+    Raises:
+        ValueError: If a folder is not a valid policy folder or two policies share a name.
+    """
+    out: dict[str, str | None] = {name: None for name in BASELINES}
+    for folder in [*shipped_policies(), *(Path(p) for p in policy_dirs)]:
+        name = str(load_config(folder)["name"])
+        folder = str(Path(folder).resolve())
+        if name in out and out[name] != folder:
+            raise ValueError(f"two policies are named {name!r}: {out[name]} and {folder}")
+        out[name] = folder
+    return out
+
+
+@functools.cache
+def _learned(policy_dir: str) -> tuple[Any, dict[str, Any]]:
+    """The SB3 model and config of a policy folder, loaded once per process."""
+    return load_policy(policy_dir)
+
+
+def expected_isolation_label(fault_active: Sequence[bool], contact_active: Sequence[bool]) -> str:
+    """The paper-rule isolation label for the events active now.
+
+    Args:
+        fault_active: (2,) whether motor 1 / motor 2 is faulty.
+        contact_active: (2,) whether link 1 / link 2 is in contact.
+
+    Returns:
+        ``"none"``, ``"joint_1"``, ``"joint_2"`` or ``"joints_1_2"``: a motor-j fault raises
+        r_j, a link-1 contact r_1, a link-2 contact r_1 and r_2.
+    """
+    raised: set[int] = set()  # called every control step: plain Python, no arrays
+    for index in (1, 2):
+        if fault_active[index - 1]:
+            raised.update(joints_raised("fault", index))
+        if contact_active[index - 1]:
+            raised.update(joints_raised("contact", index))
+    return str(ISOLATION_BY_CODE[int(1 in raised) + 2 * int(2 in raised)])
+
+
+def detection_time(value: Any) -> float | None:
+    """A detection time as a float, or None for "no detection" (None, NaN or +-inf)."""
+    if value is None:
+        return None
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+# --------------------------------------------------------------------------------------------
+# Episodes
+# --------------------------------------------------------------------------------------------
+
+
+class ComparisonMetrics(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Accumulate the comparison's metrics from the monitor's info at every step.
+
+    Wrap the :class:`flexarm_gym.wrappers.ResidualMonitor` directly (below any two-rate
+    wrapper), so that it sees every control period. The onset is the first event of the
+    scenario the env runs after each reset; the sums start afresh there.
+
+    Args:
+        env: The monitored env.
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self)
+        gym.Wrapper.__init__(self, env)
+        self.limit = [float(x) * SATURATION_RATIO for x in env.unwrapped.torque_limit]
+        self._clear(None, {})
+
+    def _clear(self, onset: float | None, info: dict[str, Any]) -> None:
+        self.onset = onset
+        self.n = 0
+        self.sum_e2 = 0.0
+        self.n_post = 0
+        self.sum_e2_post = 0.0
+        self.max_err = 0.0
+        self.sum_u2 = 0.0
+        self.n_sat = 0
+        self.labels: dict[str, Counter[str]] = {}
+        self.last_info = info
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Any, dict[str, Any]]:
+        """Reset the env and the sums; the onset is that of the env's new scenario."""
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._clear(self.env.unwrapped.scenario.onset_time(), info)
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        """Step the env and add the step to the sums."""
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.last_info = info
+        self._accumulate(info)
+        return obs, reward, terminated, truncated, info
+
+    def _accumulate(self, info: dict[str, Any]) -> None:
+        th, ref, u = info["theta_c"], info["theta_c_ref"], info["u_commanded"]
+        e0, e1 = float(ref[0]) - float(th[0]), float(ref[1]) - float(th[1])
+        u0, u1 = float(u[0]), float(u[1])
+        e2 = e0 * e0 + e1 * e1
+        if not (math.isfinite(e2) and math.isfinite(u0) and math.isfinite(u1)):
+            return  # a diverged last step (the episode terminates): leave it out
+        self.n += 1
+        self.sum_e2 += e2
+        self.max_err = max(self.max_err, abs(e0), abs(e1))
+        self.sum_u2 += u0 * u0 + u1 * u1
+        if abs(u0) >= self.limit[0] or abs(u1) >= self.limit[1]:
+            self.n_sat += 1
+        if self.onset is not None and float(info["time"]) >= self.onset:
+            self.n_post += 1
+            self.sum_e2_post += e2
+        expected = expected_isolation_label(info["fault_active"], info["contact_active"])
+        if expected != "none":
+            self.labels.setdefault(expected, Counter())[str(info["isolation"])] += 1
+
+    def isolation(self) -> tuple[bool | None, dict[str, str | None]]:
+        """Whether the isolation is correct (module rule), and the observed label per group."""
+        detail: dict[str, str | None] = {}
+        for expected, counts in sorted(self.labels.items()):
+            flagged = [(n, label) for label, n in counts.items() if label != "none"]
+            # most frequent; ties broken by label for reproducibility
+            detail[expected] = max(flagged)[1] if flagged else None
+        judged = [(exp, obs) for exp, obs in detail.items() if obs is not None]
+        if self.onset is None or not judged:
+            return None, detail
+        return all(exp == obs for exp, obs in judged), detail
+
+    def result(self) -> dict[str, Any]:
+        """The metrics since the last reset, JSON-serializable.
+
+        Returns:
+            The row entries of :data:`ROW_KEYS` from ``onset_time`` to ``end_time``, but
+            ``terminated`` (the episode runner's).
+        """
+        onset = self.onset
+        n = max(self.n, 1)
+        detection = detection_time(self.last_info.get("first_detection_time"))
+        correct, detail = self.isolation()
+        return {
+            "onset_time": onset,
+            "rmse": math.sqrt(self.sum_e2 / n),
+            "rmse_post_onset": math.sqrt(self.sum_e2_post / self.n_post)
+            if onset is not None and self.n_post
+            else None,
+            "max_error": self.max_err,
+            "rms_torque": math.sqrt(self.sum_u2 / n),
+            "saturation_fraction": self.n_sat / n,
+            "detection_time": detection,
+            "detection_delay": detection - onset
+            if detection is not None and onset is not None
+            else None,
+            "false_alarm": detection is not None and (onset is None or detection < onset),
+            "isolation_correct": correct,
+            "isolation_detail": detail,
+            "n_steps": self.n,
+            "end_time": float(self.last_info.get("time", 0.0)),
+        }
+
+
+def closed_loop(
+    policy_name: str,
+    scenario: Scenario,
+    duration: float,
+    policy_dir: str | Path | None = None,
+    wrap_monitor: Callable[[gym.Env], gym.Env] | None = None,
+) -> tuple[gym.Env, Policy]:
+    """The env chain and the policy of one comparison policy.
+
+    Args:
+        policy_name: ``"pd"``, ``"comp_pd"`` or a learned policy's name.
+        scenario: The scenario.
+        duration: Episode length (s).
+        policy_dir: Folder of the learned policy (default: the shipped one of that name).
+        wrap_monitor: Applied to the monitored env, below the policy's own wrappers: what it
+            adds sees every control period.
+
+    Returns:
+        (the outer env, the object whose ``predict`` acts on it).
+
+    Raises:
+        ValueError: If the policy is unknown or its folder invalid.
+    """
+    wrap = wrap_monitor if wrap_monitor is not None else (lambda env: env)
+    if policy_name in BASELINES:
+        observation = "residual" if policy_name == "comp_pd" else None
+        monitor = ResidualMonitor(
+            gym.make("Flexarm-v0", scenario=scenario, duration=duration), observation=observation
+        )
+        env = wrap(monitor)
+        cls = ResidualCompensatingPD if policy_name == "comp_pd" else PDController
+        return env, cls(env)
+    if policy_dir is None:
+        policies = available_policies()
+        if policy_name not in policies:
+            raise ValueError(
+                f"unknown policy {policy_name!r}; available: {sorted(policies)} "
+                "(pass policy_dir for a policy that is not shipped)"
+            )
+        policy_dir = policies[policy_name]
+    model, config = _learned(str(Path(policy_dir).resolve()))
+    env = make_policy_env(
+        config["flavour"],
+        scenario,
+        inner_steps=int(config["inner_steps"]),
+        correction_limit=tuple(config["correction_limit"]),
+        wrap_monitor=wrap,
+        duration=duration,
+    )
+    return env, model
+
+
+def compare_episode(
+    policy_name: str,
+    scenario: Scenario | dict[str, Any],
+    duration: float,
+    policy_dir: str | Path | None = None,
+    record_series: bool = False,
+) -> dict[str, Any]:
+    """Run one policy on one scenario and compute the comparison metrics.
+
+    Args:
+        policy_name: ``"pd"``, ``"comp_pd"`` or a learned policy's name.
+        scenario: The scenario (or its dict form).
+        duration: Episode length (s).
+        policy_dir: Folder of the learned policy (default: the shipped one of that name).
+        record_series: Also return the time series (one row per control period, the reset
+            included) under ``"series"``.
+
+    Returns:
+        The row (keys :data:`ROW_KEYS`, JSON-serializable), plus ``"series"`` (a dict of
+        arrays ``time`` (T,), ``theta_c``, ``theta_c_ref``, ``u_commanded``, ``u_delivered``,
+        ``residual`` (T, 2) and the float ``threshold``) when ``record_series``.
+
+    Raises:
+        ValueError: If the policy is unknown or its folder invalid.
+    """
+    if isinstance(scenario, dict):
+        scenario = Scenario.from_dict(scenario)
+    start = time.perf_counter()
+    recorders: list[Any] = []
+
+    def wrap(monitor: gym.Env) -> gym.Env:
+        recorders.append(ComparisonMetrics(monitor))
+        if record_series:
+            recorders.append(TraceRecorder(recorders[0], SERIES_KEYS))
+        return recorders[-1]
+
+    env, policy = closed_loop(policy_name, scenario, duration, policy_dir, wrap)
+    try:
+        episode = run_episode(env, policy, recorders, seed=RESET_SEED)
+    finally:
+        env.close()
+    metrics = episode.records[0]
+    row: dict[str, Any] = {"policy": policy_name, "scenario": scenario.name}
+    row.update(metrics)
+    row["terminated"] = episode.terminated
+    row["wall_time"] = time.perf_counter() - start
+    row = {key: row[key] for key in ROW_KEYS}
+    if record_series:
+        series: dict[str, Any] = {
+            k: np.asarray(v, dtype=float) for k, v in episode.records[1].items()
+        }
+        series["threshold"] = float(getattr(recorders[0].env, "threshold", math.nan))
+        row["series"] = series
+    return row
+
+
+# --------------------------------------------------------------------------------------------
+# Jobs
+# --------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class ComparisonJob:
+    """One episode of a comparison run, as a picklable description.
+
+    Attributes:
+        policy: The policy's name.
+        policy_dir: Its folder (None for the baselines).
+        scenario: The scenario.
+        duration: Episode length (s).
+        record_series: Keep the time series (:func:`compare_episode`).
+    """
+
+    policy: str
+    policy_dir: str | None
+    scenario: Scenario
+    duration: float
+    record_series: bool = False
+
+
+def comparison_jobs(
+    suite: Iterable[Scenario],
+    policies: Mapping[str, str | Path | None],
+    duration: float,
+    series_for: Iterable[str] = (),
+) -> list[ComparisonJob]:
+    """Every policy on every scenario of the suite, scenario by scenario.
+
+    Args:
+        suite: The scenarios (e.g. :func:`build_suite`).
+        policies: Policy name -> folder (None for the baselines), as from
+            :func:`available_policies`.
+        duration: Episode length (s).
+        series_for: Names of the scenarios whose time series are kept.
+
+    Returns:
+        The jobs, in (scenario, policy) order.
+    """
+    keep = set(series_for)
+    return [
+        ComparisonJob(
+            policy=name,
+            policy_dir=None if folder is None else str(folder),
+            scenario=scenario,
+            duration=float(duration),
+            record_series=scenario.name in keep,
+        )
+        for scenario in suite
+        for name, folder in policies.items()
+    ]
+
+
+def run_comparison_job(job: ComparisonJob) -> dict[str, Any]:
+    """Worker entry: :func:`compare_episode` of one job."""
+    return compare_episode(
+        job.policy, job.scenario, job.duration, job.policy_dir, record_series=job.record_series
+    )
+
+
+def _init_worker(use_torch: bool) -> None:
+    """Worker initializer: one thread per process (the machine has few cores)."""
+    if use_torch:
+        import torch
+
+        torch.set_num_threads(1)
+
+
+def run_comparison(
+    jobs: Sequence[ComparisonJob], workers: int = 1, progress: bool = False
+) -> list[dict[str, Any]]:
+    """Run the episodes of a comparison, in this process or in ``workers`` processes.
+
+    Args:
+        jobs: From :func:`comparison_jobs`.
+        workers: Worker processes (1: in this process); torch runs on one thread in each.
+        progress: Show a progress bar (tqdm).
+
+    Returns:
+        The rows of :func:`compare_episode`, in the order of ``jobs``.
+    """
+    use_torch = any(job.policy_dir is not None for job in jobs)
+    return run_jobs(
+        run_comparison_job, jobs, workers, initializer=_init_worker, initargs=(use_torch,),
+        progress=progress, desc="episodes",
+    )  # fmt: skip
+
+
+# --------------------------------------------------------------------------------------------
+# Summary
+# --------------------------------------------------------------------------------------------
+
+
+def _values(rows: list[dict[str, Any]], key: str) -> list[float]:
+    return [float(r[key]) for r in rows if r[key] is not None]
+
+
+def policy_summary(rows: list[dict[str, Any]], policy: str) -> dict[str, Any]:
+    """Aggregate numbers of one policy (random suite unless said otherwise).
+
+    Args:
+        rows: All result rows.
+        policy: The policy's name.
+
+    Returns:
+        ``post_rmse_median``, ``post_rmse_q25``, ``post_rmse_q75``, ``fault_free_rmse`` (the
+        ``fault_free`` scenario), ``rms_torque`` and ``saturation`` (means), ``detected`` and
+        ``with_events`` (counts of random scenarios with events detected without false alarm /
+        in all), ``delay_median`` (s, those detected), ``isolation_correct`` and
+        ``isolation_judged`` (counts), ``false_alarms`` and ``terminated`` (counts), ``n``.
+    """
+    mine = [r for r in rows if r["policy"] == policy]
+    rnd = [r for r in mine if r["scenario"].startswith("random_")]
+    post = _values(rnd, "rmse_post_onset")
+    q25, med, q75 = np.percentile(post, [25, 50, 75]).tolist() if post else [None] * 3
+    free = [r for r in mine if r["scenario"] == "fault_free"]
+    with_events = [r for r in rnd if r["onset_time"] is not None]
+    detected = [r for r in with_events if r["detection_time"] is not None and not r["false_alarm"]]
+    delays = [float(r["detection_delay"]) for r in detected]
+    judged = [r for r in rnd if r["isolation_correct"] is not None]
+    return {
+        "n": len(rnd),
+        "post_rmse_median": med,
+        "post_rmse_q25": q25,
+        "post_rmse_q75": q75,
+        "fault_free_rmse": free[0]["rmse"] if free else None,
+        "rms_torque": float(np.mean(_values(rnd, "rms_torque"))) if rnd else None,
+        "saturation": float(np.mean(_values(rnd, "saturation_fraction"))) if rnd else None,
+        "detected": len(detected),
+        "with_events": len(with_events),
+        "delay_median": float(np.median(delays)) if delays else None,
+        "isolation_correct": sum(bool(r["isolation_correct"]) for r in judged),
+        "isolation_judged": len(judged),
+        "false_alarms": sum(bool(r["false_alarm"]) for r in rnd),
+        "terminated": sum(bool(r["terminated"]) for r in rnd),
+    }

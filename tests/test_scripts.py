@@ -1,0 +1,63 @@
+"""End-to-end tests of the demo and the benchmark scripts, and of the CLI set-up they share.
+
+(The comparison, case-study and calibration scripts have theirs in test_compare.py,
+test_case_studies.py and test_calibration.py.)
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from helpers import load_script
+
+from flexarm_gym.agents import cli
+
+
+def test_demo_prints_the_timeline_and_detects_the_fault(capsys):
+    summary = load_script("demo").main(["--case", "2", "--duration", "6"])
+    out = capsys.readouterr().out
+    rows = [line for line in out.splitlines() if line[:6].strip() in {"1.0", "5.0", "6.0"}]
+    assert len(rows) == 3 and "joint_2" in rows[-1]  # one row per second
+    assert 5.0 <= summary["first_detection_time"] <= 5.002
+    assert summary["joint_detection_times"][1] == summary["first_detection_time"]
+    assert len(summary["rmse_before_onset"]) == 2 and len(summary["rmse_after_onset"]) == 2
+
+
+def test_benchmark_writes_its_figures(tmp_path, capsys):
+    out = tmp_path / "nested" / "bench.json"
+    results = load_script("benchmark").main(
+        ["--steps", "50", "--repeats", "1", "--sizes", "2", "--out", str(out)]
+    )
+    written = json.loads(out.read_text())
+    assert written["vector"].keys() == {"2"} and written["single"]["flexarm_v0_steps_per_s"] > 0
+    assert written["case_studies"]["simulated_s"] == pytest.approx(120.0)
+    # the paper's fault-free run: the residual stays at the integration floor
+    assert 0.0 < written["fault_free_residual_floor_Nm"] < 1e-5
+    assert results["case_studies"] == written["case_studies"]
+    assert "real-time factor" in capsys.readouterr().out
+
+
+def test_shared_cli_arguments(tmp_path):
+    p = cli.parser("Title line.\n\nMore text.")
+    assert p.description == "Title line."
+    cli.add_out(p, "results/x")
+    cli.add_jobs(p, 2, "--workers")
+    cli.add_seed(p)
+    cli.add_duration(p, 5.0)
+    cli.add_no_progress(p)
+    a = p.parse_args([])
+    assert (str(a.out), a.jobs, a.seed, a.duration, a.no_progress) == (
+        "results/x",
+        2,
+        0,
+        5.0,
+        False,
+    )
+    a = p.parse_args(["--workers", "3", "--out", str(tmp_path / "a" / "b"), "--no-progress"])
+    assert a.jobs == 3 and a.no_progress
+    assert cli.out_dir(a.out).is_dir()
+    assert cli.out_file(tmp_path / "c" / "f.json").parent.is_dir()
+    for bad in (["--jobs", "0"], ["--seed", "-1"], ["--duration", "nan"], ["--duration", "x"]):
+        with pytest.raises(SystemExit):
+            p.parse_args(bad)
