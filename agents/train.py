@@ -5,7 +5,9 @@
 
 The policy adds a correction to the paper's PD every 20 ms (:mod:`flexarm_gym.agents.learned`); the
 ``fault_aware`` flavour also observes the monitor's residual. Hyperparameters come from
-``agents/hyperparams/<algo>.yml``, keyed by ``Flexarm-v0-<flavour>`` (the RL Zoo's layout).
+``agents/hyperparams/<algo>.yml``, keyed by ``Flexarm-v0-<flavour>``, with run keys of this
+script (:data:`RUN_KEYS`): not loadable by the RL Zoo, whose file is
+``agents/hyperparams/zoo/ppo.yml`` (:mod:`flexarm_gym.agents.zoo`).
 Every episode draws a new scenario from :class:`flexarm_gym.ScenarioDistribution`. The run
 folder (``--out``, default ``runs/<algo>_<flavour>_<seed>``) gets the SB3 Monitor logs (with
 the scenario name and detection time per episode), EvalCallback results and best model,

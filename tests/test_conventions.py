@@ -92,6 +92,23 @@ def test_record_video_writes_one_frame_per_step_at_render_fps(tmp_path, two_rate
     assert frames in (steps, steps + 1)
 
 
+def test_video_script_writes_a_case_video(tmp_path, capsys):
+    pytest.importorskip("moviepy")
+    from helpers import load_script
+
+    out = tmp_path / "case_studies"
+    summary = load_script("record_video").main(
+        ["--case", "4", "--duration", "0.3", "--out", str(out)]
+    )
+    assert summary["path"] == str(out / "case4.mp4")
+    assert summary["fps"] == 50.0 and summary["steps"] == 15
+    frames, fps = _frames_and_fps(out / "case4.mp4")
+    assert fps == pytest.approx(50.0)
+    assert frames in (15, 16)  # 16 captured; moviepy may drop the last (see above)
+    assert not (out / "case4-episode-0.mp4").exists()
+    assert "case4.mp4" in capsys.readouterr().out
+
+
 # ------------------------------------------------------------------ spec round trip
 
 

@@ -1,4 +1,6 @@
-# PPO hyperparameters, keyed by env variant in the manner of the RL Zoo. A policy step is
+# PPO hyperparameters of flexarm_gym.agents.train, keyed by flavour (Flexarm-v0-<flavour>),
+# with run keys of that script (episode_duration, vector_env, ...): not a file the RL Zoo
+# loads; that one is zoo/ppo.yml. A policy step is
 # 20 ms (10 control periods of the PD inner loop), so gamma = 0.98 looks about 1 s ahead.
 Flexarm-v0-blind: &ppo_defaults
   n_timesteps: 300000

@@ -1,0 +1,98 @@
+"""Video of one of the paper's cases, written through ``gymnasium.wrappers.RecordVideo``.
+
+``flexarm-video --case 4`` runs the paper's PD on case 4 with the residual monitor and writes
+``results/case_studies/case4.mp4`` next to the case-study figures: the arm with its
+deflected forearm (magnified 3x), the reference as a grey ghost, faulty motors in red and
+contacts as green arrows, one frame per 20 ms in simulated time (50 fps). The PD runs every
+2 ms inside :class:`flexarm_gym.agents.PDResidualAction` with a zero correction, which is
+the PD alone; the video takes one frame per policy step, so ``render_fps`` is 50 and a 30 s
+case gives 1,500 frames plus the reset's. ``--every-step`` records the base env instead
+(500 fps, 10x the frames and the memory: RecordVideo keeps every frame until the episode
+ends, 0.5 MB each). Needs the ``video`` extra. Also
+``python -m flexarm_gym.scripts.record_video``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+import flexarm_gym  # noqa: F401  (registers Flexarm-v0)
+from flexarm_gym.agents import PDController, PDResidualAction
+from flexarm_gym.wrappers import ResidualMonitor
+
+
+def main(argv: list[str] | None = None) -> dict:
+    """Write the video and return a summary (path, frames, fps, detection time)."""
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--case", type=int, default=1, choices=(1, 2, 3, 4))
+    parser.add_argument("--duration", type=float, default=30.0, help="simulated seconds")
+    parser.add_argument("--out", default="results/case_studies", help="output folder")
+    parser.add_argument(
+        "--every-step", action="store_true", help="a frame every 2 ms env step (500 fps)"
+    )
+    args = parser.parse_args(argv)
+    from gymnasium.wrappers import RecordVideo
+
+    out = Path(args.out)
+    name = f"case{args.case}"
+    env = gym.make(
+        "Flexarm-v0",
+        scenario=f"paper_case_{args.case}",
+        duration=args.duration,
+        render_mode="rgb_array",
+    )
+    env = ResidualMonitor(env)
+    if not args.every_step:
+        env = PDResidualAction(env)
+    pd = PDController(env)
+    env = RecordVideo(
+        env,
+        str(out),
+        episode_trigger=lambda episode: episode == 0,
+        name_prefix=name,
+        disable_logger=True,
+    )
+    fps = env.metadata["render_fps"]
+    start = time.perf_counter()
+    obs, info = env.reset(seed=0)
+    steps = 0
+    while True:
+        # With PDResidualAction the action is the correction on top of the PD: zero.
+        action = pd.predict(obs)[0] if args.every_step else np.zeros(2)
+        obs, _, terminated, truncated, info = env.step(action)
+        steps += 1
+        if terminated or truncated:
+            break
+    env.close()  # writes the video
+    written = out / f"{name}-episode-0.mp4"
+    path = out / f"{name}.mp4"
+    written.replace(path)
+    summary = {
+        "path": str(path),
+        "fps": fps,
+        "steps": steps,
+        "frames_captured": steps + 1,
+        "first_detection_time": info["first_detection_time"],
+        "wall_time_s": round(time.perf_counter() - start, 1),
+    }
+    print(
+        f"paper case {args.case}: {path} ({steps + 1} frames at {fps:g} fps, "
+        f"{args.duration:g} s simulated; first detection at {info['first_detection_time']} s), "
+        f"{summary['wall_time_s']} s wall time"
+    )
+    return summary
+
+
+def cli() -> int:
+    """Console-script entry point: run :func:`main` on the command line, exit status 0."""
+    main()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(cli())
