@@ -2,13 +2,13 @@
 
 A learned policy acts every ``inner_steps`` control periods (20 ms by default) and adds a
 correction torque to the paper's PD, which runs at the env's 2 ms control period
-(:class:`agents.PDResidualAction`). Two flavours:
+(:class:`flexarm_gym.agents.PDResidualAction`). Two flavours:
 
 * ``blind``: the observation is Flexarm-v0's (tracking error, reference, modal state);
 * ``fault_aware``: the observation is extended by the monitor's joint residual r_theta.
 
-Both run with the :class:`wrappers.ResidualMonitor` attached (at the sensor rate), so the
-comparison reads detections from every closed loop alike.
+Both run with the :class:`flexarm_gym.wrappers.ResidualMonitor` attached (at the sensor rate),
+so the comparison reads detections from every closed loop alike.
 
 A shipped policy is a folder with ``model.zip`` (the SB3 model) and ``config.json``::
 
@@ -21,14 +21,15 @@ where ``training`` records how it was trained (command, timesteps, seed, wall ti
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 
 import flexarm_gym  # noqa: F401  (registers Flexarm-v0)
-from agents.residual_policy import PDResidualAction
-from wrappers import ResidualMonitor
+from flexarm_gym.agents.residual_policy import PDResidualAction
+from flexarm_gym.wrappers import ResidualMonitor
 
 FLAVOURS = ("blind", "fault_aware")
 ALGOS = ("sac", "ppo")
@@ -45,6 +46,7 @@ def make_policy_env(
     scenario: Any = None,
     inner_steps: int = DEFAULT_INNER_STEPS,
     correction_limit: tuple[float, float] = DEFAULT_CORRECTION_LIMIT,
+    wrap_monitor: Callable[[gym.Env], gym.Env] | None = None,
     **env_kwargs: Any,
 ) -> gym.Env:
     """Flexarm-v0 -> ResidualMonitor -> PDResidualAction, for one flavour.
@@ -54,6 +56,9 @@ def make_policy_env(
         scenario: Any scenario spec Flexarm-v0 takes (``"random"`` for training).
         inner_steps: Control periods per policy step.
         correction_limit: Largest correction per joint (N m).
+        wrap_monitor: Applied to the monitored env before PDResidualAction goes on top: a
+            wrapper placed there (e.g. a recorder) sees every control period, not only the
+            policy steps.
         **env_kwargs: Further Flexarm-v0 arguments (duration, ...).
 
     Returns:
@@ -63,6 +68,8 @@ def make_policy_env(
         raise ValueError(f"flavour must be one of {FLAVOURS}, got {flavour!r}")
     env = gym.make("Flexarm-v0", scenario=scenario, **env_kwargs)
     env = ResidualMonitor(env, observation="residual" if flavour == "fault_aware" else None)
+    if wrap_monitor is not None:
+        env = wrap_monitor(env)
     return PDResidualAction(env, inner_steps=inner_steps, correction_limit=correction_limit)
 
 

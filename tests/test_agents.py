@@ -5,13 +5,13 @@ import json
 import gymnasium as gym
 import numpy as np
 import pytest
-import yaml
+from helpers import tiny_hyperparams
 
 import flexarm_gym  # noqa: F401
-from agents import PDController, PDResidualAction, ResidualCompensatingPD
-from agents.learned import load_config, load_policy, make_policy_env
-from agents.train import latest_checkpoint, train
-from wrappers import ResidualMonitor
+from flexarm_gym.agents import PDController, PDResidualAction, ResidualCompensatingPD
+from flexarm_gym.agents.learned import load_config, load_policy, make_policy_env
+from flexarm_gym.agents.train import latest_checkpoint, train
+from flexarm_gym.wrappers import ResidualMonitor
 
 
 def run(env, policy):
@@ -25,7 +25,7 @@ def run(env, policy):
 
 
 def test_pd_reproduces_the_papers_closed_loop():
-    """Fault-free on trajectory (21): the figures of an independent prototype (DESIGN.md 6)."""
+    """Fault-free on trajectory (21): the figures of an independent prototype of this model."""
     env = gym.make("Flexarm-v0", duration=30.0)
     rows = run(env, PDController(env))
     max_error = np.abs(rows[:, 1:3]).max(axis=0)
@@ -103,36 +103,12 @@ def test_policy_env_flavours():
         make_policy_env("clairvoyant")
 
 
-def tiny_hyperparams(tmp_path, algo):
-    common = {
-        "n_timesteps": 64,
-        "episode_duration": 0.4,
-        "policy": "MlpPolicy",
-        "eval_freq": 40,
-        "checkpoint_freq": 20,
-        "policy_kwargs": {"net_arch": [16, 16]},
-    }
-    if algo == "sac":
-        entry = {
-            **common,
-            "n_envs": 1,
-            "learning_starts": 10,
-            "batch_size": 16,
-            "buffer_size": 1000,
-        }
-    else:
-        entry = {**common, "n_envs": 2, "n_steps": 16, "batch_size": 16, "n_epochs": 1}
-    path = tmp_path / f"{algo}.yml"
-    path.write_text(yaml.safe_dump({"Flexarm-v0-blind": entry, "Flexarm-v0-fault_aware": entry}))
-    return path
-
-
 @pytest.mark.parametrize(("algo", "vector"), [("sac", False), ("ppo", False), ("ppo", True)])
 def test_smoke_training_checkpoints_resume_and_ship(algo, vector, tmp_path, monkeypatch):
-    import agents.learned
-    import agents.train
+    import flexarm_gym.agents.learned
+    import flexarm_gym.agents.train
 
-    monkeypatch.setattr(agents.train, "POLICY_DIR", tmp_path / "policies")
+    monkeypatch.setattr(flexarm_gym.agents.train, "POLICY_DIR", tmp_path / "policies")
     params = tiny_hyperparams(tmp_path, algo)
     run_dir = tmp_path / "run"
     record = train(
@@ -145,7 +121,7 @@ def test_smoke_training_checkpoints_resume_and_ship(algo, vector, tmp_path, monk
         vector=vector,
     )
     assert record["timesteps"] >= 64 and (run_dir / "final_model.zip").is_file()
-    monitor_file = "vector.monitor.csv" if vector else "env_0.monitor.csv"
+    monitor_file = "seg0_vector.monitor.csv" if vector else "seg0_env_0.monitor.csv"
     assert (run_dir / "monitor" / monitor_file).is_file()
     checkpoint = latest_checkpoint(run_dir)
     assert checkpoint is not None
@@ -182,7 +158,7 @@ def test_policy_config_validation(tmp_path):
 
 
 def test_shipped_policies_load_and_act():
-    from agents.learned import shipped_policies
+    from flexarm_gym.agents.learned import shipped_policies
 
     folders = shipped_policies()
     assert folders, "no shipped policies in agents/policies"

@@ -16,7 +16,7 @@ from flexarm_gym import (
     ScenarioDistribution,
     paper_case,
 )
-from wrappers import ResidualMonitor
+from flexarm_gym.wrappers import ResidualMonitor
 
 SHORT = ScenarioDistribution(duration=0.12, earliest_onset=0.0, contact_duration_range=(0.02, 0.08))
 KEYS = [
@@ -66,7 +66,8 @@ def compare_info(vec_info, single_info, i):
             )
     s_first = single_info["first_detection_time"]
     v_first = vec_info["first_detection_time"][i]
-    assert (s_first is None and np.isnan(v_first)) or v_first == pytest.approx(s_first, abs=1e-12)
+    assert isinstance(s_first, float) and v_first.dtype == float
+    assert v_first == s_first or v_first == pytest.approx(s_first, abs=1e-12)
     s_est, v_est = single_info["contact_estimate"], vec_info["contact_estimate"][i]
     assert (s_est is None) == (v_est is None)
     if s_est is not None:
@@ -360,7 +361,7 @@ def test_sb3_trains_on_the_vector_env_through_the_adapter():
 
 @pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
 def test_batched_two_rate_loop_matches_the_single_wrapper(mode):
-    from agents import PDResidualAction
+    from flexarm_gym.agents import PDResidualAction
 
     n, kwargs = 4, {"duration": 0.2, "max_tracking_error": 0.3}
     vec = FlexarmVectorEnv(
