@@ -14,6 +14,7 @@ joint). Kind 0 marks an empty slot.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -230,9 +231,9 @@ class EngineModel:
         self.tip_output[index] = np.array(plant.phil) / plant.l2 - np.array(plant.phi0p)
         self.sensor_maps[index] = sensor_map(plant)
 
-    @property
+    @functools.cached_property
     def kernel_args(self) -> tuple[Any, ...]:
-        """The leading arguments of :func:`advance`, in its order."""
+        """The leading arguments of :func:`advance`, in its order (the arrays, not copies)."""
         return (
             self.scalars, self.h, self.stiffness, self.damping, self.phi0p, self.N,
             self.tip_output, self.torque_limit, self.bounds, self.sim_dt,

@@ -109,26 +109,36 @@ def sensor_map(plant: FlexarmModel) -> np.ndarray:
     return np.ascontiguousarray(output_matrix(plant)[READING_ROWS, : plant.nq])
 
 
-def sensor_outputs(maps: np.ndarray, samples_q: np.ndarray) -> np.ndarray:
+def sensor_outputs(
+    maps: np.ndarray, samples_q: np.ndarray, counts: np.ndarray | None = None
+) -> np.ndarray:
     """Noise-free outputs (theta_c1, theta_c2, y_tip) of samples (N, S, nq): (N, S, 3).
 
     ``maps`` (P, 3, nq) is one :func:`sensor_map` for every env (P = 1) or one per env
-    (P = N). Compiled, with a fixed summation order, so an env's outputs do not depend on
-    how many envs are in the batch (a matrix product may sum in another order).
+    (P = N). With ``counts`` (N,), only the first ``counts[e]`` samples of env e are read,
+    the rows after them are NaN. Compiled, with a fixed summation order, so an env's outputs
+    do not depend on how many envs are in the batch (a matrix product may sum in another
+    order).
     """
-    out = np.empty((samples_q.shape[0], samples_q.shape[1], 3))
-    _sensor_outputs(maps, samples_q, out)
+    n_env, n_samples = samples_q.shape[:2]
+    if counts is None:
+        counts = np.full(n_env, n_samples, dtype=np.int64)
+    out = np.empty((n_env, n_samples, 3))
+    _sensor_outputs(maps, samples_q, counts, out)
     return out
 
 
 @nb.njit(cache=True)
-def _sensor_outputs(maps, samples_q, out):
+def _sensor_outputs(maps, samples_q, counts, out):
     n_env, n_samples, nq = samples_q.shape
     shared = maps.shape[0] == 1
     for e in range(n_env):
         p = 0 if shared else e
         for j in range(n_samples):
             for k in range(3):
+                if j >= counts[e]:
+                    out[e, j, k] = np.nan
+                    continue
                 acc = 0.0
                 for i in range(nq):
                     acc += maps[p, k, i] * samples_q[e, j, i]

@@ -321,17 +321,15 @@ class FlexarmVectorEnv(VectorEnv):
         """
         if rows is not None and len(rows) == 0:
             return
-        data, S = self._data, self.last_readings.shape[1]
-        counts = np.ones(self.num_envs if rows is None else len(rows), dtype=np.int64)
-        if not reset:
-            counts += data.n_done if rows is None else data.n_done[rows]
-        samples = data.samples_q[:, :1] if reset else data.samples_q
+        data = self._data
+        n_done = data.n_done if rows is None else data.n_done[rows]
+        counts = np.ones_like(n_done) if reset else n_done + 1
+        samples = data.samples_q if rows is None else data.samples_q[rows]
         maps = self._engine.sensor_maps
-        if rows is not None:
-            samples = samples[rows]
-            if maps.shape[0] > 1:
-                maps = maps[rows]
-        outputs = sensor_outputs(maps, samples)
+        if rows is not None and maps.shape[0] > 1:
+            maps = maps[rows]
+        # NaN after each env's valid samples (sample 0 only, after a reset).
+        outputs = sensor_outputs(maps, samples, counts)
         if self._measuring:
             take = slice(None) if rows is None else rows
             envs = range(self.num_envs) if rows is None else rows
@@ -342,11 +340,6 @@ class FlexarmVectorEnv(VectorEnv):
             self._last_reading[take] = outputs[np.arange(len(counts)), counts - 1]
             if self._obs_noise is not None:
                 self._obs_noise[take] = noise
-        if outputs.shape[1] < S or (counts < S).any():
-            padded = np.full((len(counts), S, 3), np.nan)
-            valid = np.arange(S) < counts[:, None]
-            padded[valid] = outputs[valid[:, : outputs.shape[1]]]
-            outputs = padded
         if rows is None:
             self.last_readings, self.last_reading_counts = outputs, counts
         else:
@@ -451,7 +444,11 @@ class FlexarmVectorEnv(VectorEnv):
             terminated[group] = data.terminated[group]
         data.n_done[:] = n_done
         data.terminated[:] = terminated
-        self._take_readings(None if stepping.all() else np.flatnonzero(stepping), reset=False)
+        if rows is None and not stepping.all():
+            rows_stepped = np.flatnonzero(stepping)
+        else:
+            rows_stepped = rows  # the observed envs are the stepped ones
+        self._take_readings(rows_stepped, reset=False)
         if self._monitor:
             residual_update(
                 *self._monitor_km.args, data.samples_q, data.samples_qd, data.n_done, first,
