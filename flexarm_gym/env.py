@@ -106,13 +106,19 @@ def _resolve_scenario(spec: Any, where: str) -> Scenario | ScenarioDistribution:
             return Scenario(name="fault_free")
         if spec == "random":
             return ScenarioDistribution()
-        if spec.startswith("paper_case_") and spec[len("paper_case_") :].isdigit():
-            return paper_case(int(spec[len("paper_case_") :]))
+        number = spec[len("paper_case_") :] if spec.startswith("paper_case_") else ""
+        # Exactly "paper_case_N": not "paper_case_01" or other digits int() would also read.
+        if number.isascii() and number.isdigit() and str(int(number)) == number:
+            return paper_case(int(number))
         if spec.lstrip().startswith("{"):
             try:
                 d = json.loads(spec)
             except json.JSONDecodeError as exc:
                 raise ValueError(f"{where}: scenario is not valid JSON ({exc}): {spec!r}") from exc
+            except RecursionError:
+                raise ValueError(
+                    f"{where}: scenario is not valid JSON (nested too deeply)"
+                ) from None
             if isinstance(d, dict):
                 return _scenario_from_dict(d)
     raise ValueError(

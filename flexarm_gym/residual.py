@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from flexarm_gym.model import FlexarmModel
-from flexarm_gym.validation import positive_number
+from flexarm_gym.validation import positive_number, real_number
 
 #: Labels of the paper's isolation rule, from which joint residuals exceed the threshold.
 ISOLATION_LABELS = {
@@ -119,6 +119,11 @@ def joint_thresholds(value: Any) -> np.ndarray:
     return arr
 
 
+#: Largest forearm contact search grid: 1e5 points (a 7 um step on the 0.7 m forearm) is far
+#: finer than the location is observable, and keeps the grid's arrays at a few MB.
+MAX_CONTACT_GRID_POINTS = 100_000
+
+
 class FaultIsolator:
     """Isolation (the paper's rule) and diagnosis (complete residual) from a residual.
 
@@ -145,12 +150,20 @@ class FaultIsolator:
         self.model = model
         self.thresholds = joint_thresholds(threshold)
         step = positive_number("contact_grid_step", contact_grid_step)
-        s_min = float(min_contact_position)
-        if not (0.0 <= s_min < model.l2):
+        s_min = real_number("min_contact_position", min_contact_position)
+        # Not 0: at the joint a contact's signature (s, phi(s)) vanishes and fits nothing.
+        if not (0.0 < s_min < model.l2):
             raise ValueError(
-                f"min_contact_position must lie in [0, {model.l2}) m, got {min_contact_position!r}"
+                f"min_contact_position must lie in (0, {model.l2}) m, got {min_contact_position!r}"
             )
-        ratio = float(contact_misfit_ratio)
+        points = (model.l2 - s_min) / step + 1
+        if points > MAX_CONTACT_GRID_POINTS:
+            raise ValueError(
+                f"contact_grid_step={contact_grid_step!r} m makes a contact search grid of "
+                f"{points:.3g} points; at most {MAX_CONTACT_GRID_POINTS} "
+                f"(a step of at least {(model.l2 - s_min) / (MAX_CONTACT_GRID_POINTS - 1):.3g} m)"
+            )
+        ratio = real_number("contact_misfit_ratio", contact_misfit_ratio)
         if not (0.0 < ratio <= 1.0):
             raise ValueError(
                 f"contact_misfit_ratio must lie in (0, 1], got {contact_misfit_ratio!r}"

@@ -705,6 +705,8 @@ class Scenario:
             d = json.loads(s)
         except json.JSONDecodeError as exc:
             raise ValueError(f"Scenario.from_json: invalid JSON ({exc})") from exc
+        except RecursionError:
+            raise ValueError("Scenario.from_json: invalid JSON (nested too deeply)") from None
         return cls.from_dict(d)
 
 

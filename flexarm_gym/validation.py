@@ -31,6 +31,27 @@ def real_number(name: str, value: Any, what: str = "a real number") -> float:
     return x
 
 
+def real_array(name: str, value: Any, shape: tuple[int, ...] | None = None) -> np.ndarray:
+    """``value`` as a finite float array (of ``shape``), else ValueError naming ``name``.
+
+    Numbers only, as :func:`real_number`: ``np.asarray(["0.5", "1"], dtype=float)`` would turn
+    strings into numbers and ``[True, False]`` into 1 and 0.
+    """
+    try:
+        raw = np.asarray(value)
+    except (TypeError, ValueError):  # ragged sequences
+        raw = None
+    if raw is None or raw.dtype.kind not in "iuf":
+        expect = "real numbers" if shape is None else f"real numbers of shape {shape}"
+        raise ValueError(f"{name} must be {expect}, got {value!r}")
+    arr = raw.astype(float)
+    if shape is not None and arr.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got shape {arr.shape}: {value!r}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return arr
+
+
 def positive_number(name: str, value: Any) -> float:
     """``value`` as a positive finite float, else ValueError naming ``name`` and the value."""
     x = real_number(name, value, "a positive number")

@@ -85,3 +85,52 @@ def test_model_refuses_string_constants():
         FlexarmModel(J1t="0.447")
     with pytest.raises(ValueError, match="omega"):
         FlexarmModel(omega=(True, 2.0))
+
+
+@pytest.mark.parametrize(
+    "bad", [["0.5", "0.5"], [True, False], {}, [[1.0], [2.0, 3.0]], [np.nan, 0.0], "ab"]
+)
+def test_real_array_refuses_non_numbers(bad):
+    from flexarm_gym.validation import real_array
+
+    with pytest.raises(ValueError, match="thing"):
+        real_array("thing", bad, (2,))
+
+
+def test_real_array_takes_numbers():
+    from flexarm_gym.validation import real_array
+
+    assert real_array("x", [1, 2.5], (2,)).tolist() == [1.0, 2.5]
+    assert real_array("x", np.float32([0.5, -1])).dtype == np.float64
+
+
+@pytest.mark.parametrize(
+    ("argument", "bad"),
+    [
+        ("min_contact_position", 0.0),
+        ("min_contact_position", "0.1"),
+        ("contact_misfit_ratio", True),
+        ("contact_grid_step", 1e-10),
+    ],
+)
+def test_isolator_arguments(argument, bad):
+    with pytest.raises(ValueError, match=argument):
+        ResidualMonitor(gym.make("Flexarm-v0"), **{argument: bad})
+
+
+def test_deeply_nested_scenario_json_is_refused_clearly():
+    from flexarm_gym import Scenario
+
+    deep = '{"faults": ' + "[" * 100_000 + "]" * 100_000 + "}"
+    with pytest.raises(ValueError, match="nested too deeply"):
+        gym.make("Flexarm-v0", scenario=deep)
+    with pytest.raises(ValueError, match="nested too deeply"):
+        Scenario.from_json(deep)
+
+
+@pytest.mark.parametrize(
+    "name", ["paper_case_01", "paper_case_1.0", "paper_case_\u00b9", "paper_case_"]
+)
+def test_paper_case_names_are_exact(name):
+    with pytest.raises(ValueError, match="paper_case"):
+        gym.make("Flexarm-v0", scenario=name)
