@@ -55,6 +55,7 @@ except ImportError as exc:  # pragma: no cover - depends on the installed extras
 
 import flexarm_gym  # noqa: F401  (registers Flexarm-v0)
 from flexarm_gym.agents.pd import PDController
+from flexarm_gym.agents.rollout import run_episode
 from flexarm_gym.env import _resolve_scenario
 from flexarm_gym.residual import DIAGNOSIS_LABELS, ISOLATION_BY_CODE
 from flexarm_gym.scenario import PAPER_CASES, Scenario, ScenarioDistribution
@@ -187,11 +188,10 @@ def dataset_scenarios(
 
 
 def _policy_env(policy: str, env_kwargs: dict[str, Any], monitor: dict[str, Any]):
-    """The env stack and an ``act(obs)`` for ``"pd"`` or a shipped policy's name."""
+    """The env stack and the policy (with ``predict``) for ``"pd"`` or a shipped policy's name."""
     if policy == "pd":
         env = ResidualMonitor(gym.make("Flexarm-v0", **env_kwargs), **monitor)
-        pd = PDController(env)
-        return env, lambda obs: pd.predict(obs)[0]
+        return env, PDController(env)
     from flexarm_gym.agents.learned import POLICY_DIR, load_policy, make_policy_env
 
     names = sorted(p.name for p in POLICY_DIR.iterdir() if (p / "config.json").is_file())
@@ -208,7 +208,7 @@ def _policy_env(policy: str, env_kwargs: dict[str, Any], monitor: dict[str, Any]
         correction_limit=tuple(config["correction_limit"]),
         **env_kwargs,
     )
-    return env, lambda obs: model.predict(obs, deterministic=True)[0]
+    return env, model
 
 
 def record_fault_dataset(
@@ -254,15 +254,12 @@ def record_fault_dataset(
     episode_scenarios = dataset_scenarios(scenarios, episodes, seed)
     if dataset_id in minari.list_local_datasets():
         raise ValueError(f"Minari dataset {dataset_id!r} exists already (minari.delete_dataset)")
-    env, act = _policy_env(policy, env_kwargs, dict(monitor or {}))
+    env, agent = _policy_env(policy, env_kwargs, dict(monitor or {}))
     collector = minari.DataCollector(env, step_data_callback=FaultLabelStepData, record_infos=True)
     try:
         for i, scenario in enumerate(episode_scenarios):
-            obs, _ = collector.reset(seed=seed + i, options={"scenario": scenario.to_json()})
-            while True:
-                obs, _, terminated, truncated, _ = collector.step(act(obs))
-                if terminated or truncated:
-                    break
+            # deterministic: the PD is, and a shipped policy acts as in the comparison
+            run_episode(collector, agent, seed=seed + i, options={"scenario": scenario.to_json()})
         names = sorted({s.name for s in episode_scenarios})
         dataset = collector.create_dataset(
             dataset_id=dataset_id,

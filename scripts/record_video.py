@@ -14,31 +14,39 @@ ends, 0.5 MB each). Needs the ``video`` extra. Also
 
 from __future__ import annotations
 
-import argparse
 import time
-from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
 import flexarm_gym  # noqa: F401  (registers Flexarm-v0)
-from flexarm_gym.agents import PDController, PDResidualAction
+from flexarm_gym.agents import PDController, PDResidualAction, run_episode
+from flexarm_gym.agents import cli as _cli
 from flexarm_gym.wrappers import ResidualMonitor
+
+
+class ZeroCorrection:
+    """The policy of PDResidualAction that adds nothing to the PD: the PD alone."""
+
+    def predict(self, observation: np.ndarray, *args: Any, **kwargs: Any) -> tuple[Any, None]:
+        """A zero correction."""
+        return np.zeros(2, dtype=np.float32), None
 
 
 def main(argv: list[str] | None = None) -> dict:
     """Write the video and return a summary (path, frames, fps, detection time)."""
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = _cli.parser(__doc__)
     parser.add_argument("--case", type=int, default=1, choices=(1, 2, 3, 4))
-    parser.add_argument("--duration", type=float, default=30.0, help="simulated seconds")
-    parser.add_argument("--out", default="results/case_studies", help="output folder")
+    _cli.add_duration(parser)
+    _cli.add_out(parser, "results/case_studies")
     parser.add_argument(
         "--every-step", action="store_true", help="a frame every 2 ms env step (500 fps)"
     )
     args = parser.parse_args(argv)
     from gymnasium.wrappers import RecordVideo
 
-    out = Path(args.out)
+    out = args.out  # RecordVideo creates the folder (and warns when it exists already)
     name = f"case{args.case}"
     env = gym.make(
         "Flexarm-v0",
@@ -49,7 +57,8 @@ def main(argv: list[str] | None = None) -> dict:
     env = ResidualMonitor(env)
     if not args.every_step:
         env = PDResidualAction(env)
-    pd = PDController(env)
+    # With PDResidualAction the action is the correction on top of the PD: zero.
+    policy = PDController(env) if args.every_step else ZeroCorrection()
     env = RecordVideo(
         env,
         str(out),
@@ -59,16 +68,9 @@ def main(argv: list[str] | None = None) -> dict:
     )
     fps = env.metadata["render_fps"]
     start = time.perf_counter()
-    obs, info = env.reset(seed=0)
-    steps = 0
-    while True:
-        # With PDResidualAction the action is the correction on top of the PD: zero.
-        action = pd.predict(obs)[0] if args.every_step else np.zeros(2)
-        obs, _, terminated, truncated, info = env.step(action)
-        steps += 1
-        if terminated or truncated:
-            break
+    episode = run_episode(env, policy, seed=0)
     env.close()  # writes the video
+    steps, info = episode.steps, episode.info
     written = out / f"{name}-episode-0.mp4"
     path = out / f"{name}.mp4"
     written.replace(path)
