@@ -68,7 +68,7 @@ def test_record_video_writes_one_frame_per_step_at_render_fps(tmp_path, two_rate
             super().stop_recording()
 
     env = CountingRecordVideo(
-        env, str(tmp_path), episode_trigger=lambda _: True, name_prefix="case"
+        env, str(tmp_path / "videos"), episode_trigger=lambda _: True, name_prefix="case"
     )
     pd = PDController(env)
     obs, _ = env.reset(seed=0)
@@ -82,7 +82,7 @@ def test_record_video_writes_one_frame_per_step_at_render_fps(tmp_path, two_rate
     env.close()
     fps = 50.0 if two_rate else 500.0
     assert steps == round(duration * fps)  # 10 policy steps, or 25 env steps
-    (video,) = tmp_path.glob("case-episode-0.mp4")
+    (video,) = (tmp_path / "videos").glob("case-episode-0.mp4")
     frames, written_fps = _frames_and_fps(video)
     # RecordVideo takes a frame at reset and one per step: T * fps + 1 for a T s episode.
     assert captured == [steps + 1]
@@ -173,6 +173,22 @@ def test_spec_round_trips_through_json(name):
         assert remade.unwrapped._scenario_source == spec_arg
     if name in ("scenario", "dict", "json"):
         assert remade.unwrapped._scenario_source == _EARLY
+
+
+@pytest.mark.parametrize("name", ["random", "distribution", "paper_case_3", "scenario", "dict"])
+def test_vector_env_spec_round_trips_through_json(name):
+    vec = gym.make_vec("Flexarm-v0", num_envs=2, scenario=SCENARIO_SPECS[name], duration=0.1)
+    remade = gym.make_vec(EnvSpec.from_json(vec.spec.to_json()))
+    assert isinstance(remade, flexarm_gym.FlexarmVectorEnv) and remade.num_envs == 2
+    actions = np.array([[0.3, -0.2], [-0.1, 0.4]])
+    for first, second in zip(vec.reset(seed=5), remade.reset(seed=5), strict=True):
+        if isinstance(first, np.ndarray):
+            np.testing.assert_array_equal(first, second)
+    for _ in range(60):  # past the 50-step episode end: the autoreset draws again
+        a, b = vec.step(actions), remade.step(actions)
+        for x, y in zip(a[:4], b[:4], strict=True):
+            np.testing.assert_array_equal(x, y)
+        np.testing.assert_array_equal(a[4]["tau_ext"], b[4]["tau_ext"])
 
 
 def test_spec_round_trip_of_a_reference_object():

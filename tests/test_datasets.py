@@ -127,6 +127,12 @@ def test_native_info_maps_none_and_nan():
     for value in native.values():
         if isinstance(value, np.ndarray | np.generic):
             assert value.dtype != object
+    # Detection times as the monitor may give them: None or NaN (none yet), +inf, a time.
+    stepped = dict(info, first_detection_time=math.inf, joint_detection_times=[np.nan, 5.5])
+    native = native_info(stepped)
+    assert native["first_detection_time"] == math.inf
+    assert native["joint_detection_times"].tolist() == [math.inf, 5.5]
+    assert native_info(dict(info, first_detection_time=5.25))["first_detection_time"] == 5.25
     with pytest.raises(ValueError, match="ResidualMonitor"):
         native_info(gym.make("Flexarm-v0").reset(seed=0)[1])
 
