@@ -15,6 +15,7 @@ import numpy as np
 from gymnasium import spaces
 
 from flexarm_gym.agents.pd import PDController
+from flexarm_gym.validation import real_array
 
 
 class PDResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
@@ -83,9 +84,7 @@ class PDResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
         """Run ``inner_steps`` PD steps with the correction held."""
         if self._obs is None:
             raise gym.error.ResetNeeded("call reset() before step()")
-        a = np.asarray(action, dtype=float)
-        if a.shape != (2,) or not np.all(np.isfinite(a)):
-            raise ValueError(f"action must be two finite numbers, got {action!r}")
+        a = real_array("action", action, (2,))
         correction = np.clip(a, -1.0, 1.0) * self.correction_limit
         limit = self.pd.torque_limit
         total = 0.0

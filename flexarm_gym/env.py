@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -32,7 +33,7 @@ from flexarm_gym.model import FlexarmModel
 from flexarm_gym.reference import make_reference
 from flexarm_gym.scenario import Scenario, ScenarioDistribution, paper_case
 from flexarm_gym.task import OBSERVATION_BOUND, Task
-from flexarm_gym.validation import nonnegative_number, positive_number
+from flexarm_gym.validation import nonnegative_number, positive_number, real_array
 
 __all__ = [
     "DEFAULT_TORQUE_LIMIT",
@@ -50,6 +51,17 @@ __all__ = [
 #: Torque limits of the motors (N m). Above what the paper's PD asks in the paper's four
 #: scenarios (about 11 N m on joint 1 after the 90 % fault of case 1, see the README).
 DEFAULT_TORQUE_LIMIT = (15.0, 10.0)
+
+
+#: Largest sim_dt * omega of the arm's fastest mode: RK4 is stable up to 2.8 for an
+#: undamped mode, and 1 keeps its error per step small (the default 1 ms gives 0.09).
+MAX_STEP_TIMES_OMEGA = 1.0
+
+#: Largest action_repeat: a step keeps one sensor sample per substep (100 s at 1 ms).
+MAX_ACTION_REPEAT = 100_000
+
+#: Largest episode in substeps (31 years at 1 ms), so every step counter fits an int64.
+MAX_EPISODE_SUBSTEPS = 1e12
 
 
 @dataclass(frozen=True)
@@ -104,13 +116,33 @@ class FlexarmSettings:
         if not isinstance(model, FlexarmModel):
             raise ValueError(f"model must be a FlexarmModel, got {type(model).__name__}")
         sim_dt = positive_number("sim_dt", sim_dt)
+        fastest = float(max(model.omega))
+        if sim_dt * fastest > MAX_STEP_TIMES_OMEGA:
+            raise ValueError(
+                f"sim_dt={sim_dt!r} s is too long for the arm's fastest mode "
+                f"(omega = {fastest:.4g} rad/s): the RK4 physics needs sim_dt <= "
+                f"{MAX_STEP_TIMES_OMEGA} / omega = {MAX_STEP_TIMES_OMEGA / fastest:.4g} s"
+            )
         if isinstance(action_repeat, bool) or not isinstance(action_repeat, int | np.integer):
             raise ValueError(f"action_repeat must be a positive integer, got {action_repeat!r}")
-        if action_repeat < 1:
-            raise ValueError(f"action_repeat must be a positive integer, got {action_repeat!r}")
+        if not 1 <= action_repeat <= MAX_ACTION_REPEAT:
+            raise ValueError(
+                f"action_repeat must be an integer in [1, {MAX_ACTION_REPEAT}] (substeps per "
+                f"step: each step holds one sample per substep), got {action_repeat!r}"
+            )
         duration = positive_number("duration", duration)
-        limit = np.asarray(torque_limit, dtype=float)
-        if limit.shape != (2,) or not np.all(np.isfinite(limit)) or np.any(limit <= 0):
+        if duration < action_repeat * sim_dt * (1.0 - 1e-9):
+            raise ValueError(
+                f"duration={duration!r} s is shorter than one control period "
+                f"(action_repeat * sim_dt = {action_repeat * sim_dt!r} s)"
+            )
+        if duration / sim_dt > MAX_EPISODE_SUBSTEPS:
+            raise ValueError(
+                f"duration={duration!r} s is {duration / sim_dt:.3g} substeps of sim_dt; "
+                f"at most {MAX_EPISODE_SUBSTEPS:.0e} (the step counters are 64-bit integers)"
+            )
+        limit = real_array("torque_limit", torque_limit, (2,))
+        if np.any(limit <= 0):
             raise ValueError(f"torque_limit must be two positive numbers, got {torque_limit!r}")
         if render_mode is not None and render_mode not in FlexarmEnv.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
@@ -201,18 +233,21 @@ def parse_reset_options(
 
     Known options: ``scenario`` (any scenario spec) and ``state`` (q then qd, 2 nq numbers).
     """
+    if options is None:
+        return None, None
+    if not isinstance(options, Mapping):
+        raise ValueError(f"reset options must be None or a dict, got {options!r}")
     unknown = set(options) - {"scenario", "state"}
     if unknown:
-        raise ValueError(f"unknown reset options {sorted(unknown)}; known: scenario, state")
+        raise ValueError(
+            f"unknown reset options {sorted(map(repr, unknown))}; known: scenario, state"
+        )
     source = _resolve_scenario(options["scenario"], "reset") if "scenario" in options else None
     initial = None
     if "state" in options:
-        initial = np.asarray(options["state"], dtype=float)
-        if initial.shape != (2 * nq,) or not np.all(np.isfinite(initial)):
-            raise ValueError(
-                f"reset option 'state' must be {2 * nq} finite numbers (q then qd), "
-                f"got {options['state']!r}"
-            )
+        initial = real_array(
+            f"reset option 'state' ({2 * nq} numbers, q then qd)", options["state"], (2 * nq,)
+        )
     return source, initial
 
 
@@ -451,8 +486,7 @@ class FlexarmEnv(gym.Env):
         self.settings = settings
         self.model = settings.model
         self._scenario_source = _resolve_scenario(scenario, "FlexarmEnv")
-        if isinstance(self._scenario_source, Scenario):
-            self._scenario_source.validate_for_arm((self.model.l1, self.model.l2))
+        self._scenario_source.validate_for_arm((self.model.l1, self.model.l2))
         self.reference = settings.reference
         self.sim_dt = settings.sim_dt
         self.action_repeat = settings.action_repeat
@@ -549,10 +583,12 @@ class FlexarmEnv(gym.Env):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Start an episode at rest on the reference (see the class docstring)."""
-        options = {} if options is None else dict(options)
         # Validate everything before changing any state, so a bad option changes nothing.
         source, initial = parse_reset_options(options, self.model.nq)
-        source = self._scenario_source if source is None else source
+        if source is None:
+            source = self._scenario_source
+        else:
+            source.validate_for_arm((self.model.l1, self.model.l2))
         super().reset(seed=seed)
         episode = start_episode(self.settings, source, initial, self.np_random)
         self.scenario = episode.scenario
@@ -578,9 +614,11 @@ class FlexarmEnv(gym.Env):
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Hold the action for ``action_repeat`` substeps and advance the simulation."""
-        a = np.asarray(action, dtype=float)
-        if a.shape != (2,):
-            raise ValueError(f"action must have shape (2,), got shape {a.shape}: {action!r}")
+        # Numbers only: asarray(..., dtype=float) would take ["0.5", "0.5"] (7.5, 5 N m). An
+        # array (what agents pass) needs one dtype test; anything else the full check.
+        a = action if isinstance(action, np.ndarray) else real_array("action", action, (2,))
+        if a.dtype.kind not in "iuf" or a.shape != (2,):
+            raise ValueError(f"action must be two real numbers (shape (2,)), got {action!r}")
         a0, a1 = float(a[0]), float(a[1])
         if not (math.isfinite(a0) and math.isfinite(a1)):
             raise ValueError(f"action must be finite, got {action!r}")

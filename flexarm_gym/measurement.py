@@ -59,6 +59,11 @@ def noise_spec(spec: dict[str, float] | None) -> np.ndarray | None:
     return std
 
 
+#: Finest quantization step (rad) accepted: far below any encoder's, and readings up to the
+#: observation bound divided by it stay finite.
+MIN_QUANTIZATION = 1e-12
+
+
 def quantization_spec(spec: dict[str, float] | None) -> np.ndarray | None:
     """Resolutions (theta_c, y_tip) of the sensors, or None."""
     if spec is None:
@@ -68,10 +73,17 @@ def quantization_spec(spec: dict[str, float] | None) -> np.ndarray | None:
     unknown = set(spec) - {"theta_c", "y_tip"}
     if unknown:
         raise ValueError(f"unknown quantization keys {sorted(unknown)}; known: theta_c, y_tip")
-    return np.array(
-        [nonnegative_number(f"quantization[{key!r}]", spec.get(key, 0.0)) for key in
-         ("theta_c", "y_tip")]
-    )  # fmt: skip
+    out = []
+    for key in ("theta_c", "y_tip"):
+        step = nonnegative_number(f"quantization[{key!r}]", spec.get(key, 0.0))
+        # A finer step is no sensor's, and reading / step would overflow to inf.
+        if 0.0 < step < MIN_QUANTIZATION:
+            raise ValueError(
+                f"quantization[{key!r}] must be 0 (off) or at least {MIN_QUANTIZATION} rad, "
+                f"got {step!r}"
+            )
+        out.append(step)
+    return np.array(out)
 
 
 def model_error_spec(spec: float | dict[str, float] | None) -> dict[str, float] | None:

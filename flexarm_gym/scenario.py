@@ -1059,6 +1059,27 @@ class ScenarioDistribution:
         """
         return bool(d) and set(d) <= {f.name for f in fields(cls)}
 
+    def validate_for_arm(self, link_lengths: tuple[float, float]) -> None:
+        """Check that every contact this distribution can draw lies on the arm.
+
+        Contacts are drawn along links of :attr:`link_lengths`; an arm with a shorter link
+        would refuse some draws at a later reset, so refuse the distribution now.
+
+        Args:
+            link_lengths: The arm's (l1, l2), m, positive.
+
+        Raises:
+            ValueError: If a link of the distribution is longer than the arm's.
+        """
+        lengths = _link_lengths("validate_for_arm", link_lengths)
+        for i, (mine, arm) in enumerate(zip(self.link_lengths, lengths, strict=True)):
+            if mine > arm * (1.0 + 1e-12):
+                raise ValueError(
+                    f"ScenarioDistribution.link_lengths[{i}] = {mine!r} m exceeds the length "
+                    f"{arm!r} m of link {i + 1} of the arm: contacts drawn beyond it would "
+                    "be refused at a reset"
+                )
+
     def sample(self, rng: np.random.Generator | int | None = None) -> Scenario:
         """Draw one scenario.
 

@@ -41,6 +41,10 @@ def real_array(name: str, value: Any, shape: tuple[int, ...] | None = None) -> n
         raw = np.asarray(value)
     except (TypeError, ValueError):  # ragged sequences
         raw = None
+    if raw is not None and not isinstance(value, np.ndarray) and raw.dtype.kind == "f":
+        # A list mixing bools and floats converts to floats: check its entries.
+        if not all(is_real_number(x) for x in np.asarray(value, dtype=object).reshape(-1)):
+            raw = None
     if raw is None or raw.dtype.kind not in "iuf":
         expect = "real numbers" if shape is None else f"real numbers of shape {shape}"
         raise ValueError(f"{name} must be {expect}, got {value!r}")

@@ -134,3 +134,72 @@ def test_deeply_nested_scenario_json_is_refused_clearly():
 def test_paper_case_names_are_exact(name):
     with pytest.raises(ValueError, match="paper_case"):
         gym.make("Flexarm-v0", scenario=name)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "argument"),
+    [
+        ({"torque_limit": ("15", "10")}, "torque_limit"),
+        ({"torque_limit": ""}, "torque_limit"),
+        ({"torque_limit": (True, 1.0)}, "torque_limit"),
+        ({"sim_dt": 100.0}, "sim_dt"),
+        ({"sim_dt": 0.05}, "sim_dt"),
+        ({"duration": 1e-6}, "duration"),
+        ({"duration": 1e300}, "duration"),
+        ({"action_repeat": 10**9}, "action_repeat"),
+        ({"quantization": {"theta_c": 1e-320}}, "quantization"),
+    ],
+)
+def test_env_arguments_out_of_physical_range(kwargs, argument):
+    with pytest.raises(ValueError, match=argument):
+        gym.make("Flexarm-v0", **kwargs)
+    with pytest.raises(ValueError, match=argument):
+        gym.make_vec("Flexarm-v0", num_envs=2, **kwargs)
+
+
+@pytest.mark.parametrize(
+    "action", [["0.5", "0.5"], [True, False], {}, "ab", [[0.1], [0.2, 0.3]], None, [0.1, np.nan]]
+)
+def test_bad_actions_are_refused_and_change_nothing(action):
+    from flexarm_gym.agents import PDResidualAction
+
+    for env in (gym.make("Flexarm-v0"), PDResidualAction(gym.make("Flexarm-v0"))):
+        env.reset(seed=0)
+        base = env.unwrapped
+        before = (base.time, base.q, base.qd)
+        with pytest.raises(ValueError, match="action"):
+            env.step(action)
+        assert base.time == before[0]
+        assert np.array_equal(base.q, before[1]) and np.array_equal(base.qd, before[2])
+
+
+@pytest.mark.parametrize(
+    ("options", "needle"),
+    [
+        ({"state": {}}, "state"),
+        ({"state": ["0"] * 8}, "state"),
+        ("abc", "options"),
+        ([1], "options"),
+    ],
+)
+def test_bad_reset_options_are_refused_and_change_nothing(options, needle):
+    env = gym.make("Flexarm-v0", scenario="paper_case_1")
+    env.reset(seed=0)
+    env.step(np.array([0.2, 0.1]))
+    base = env.unwrapped
+    before = (base.time, base.q)
+    with pytest.raises(ValueError, match=needle):
+        env.reset(seed=1, options=options)
+    assert base.time == before[0] and np.array_equal(base.q, before[1])
+
+
+def test_scenario_distribution_longer_than_the_arm_is_refused_up_front():
+    from flexarm_gym import ScenarioDistribution
+
+    longer = ScenarioDistribution(link_lengths=(0.3, 5.0))
+    with pytest.raises(ValueError, match="link_lengths"):
+        gym.make("Flexarm-v0", scenario=longer)
+    env = gym.make("Flexarm-v0")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="link_lengths"):
+        env.reset(seed=1, options={"scenario": longer})
