@@ -21,6 +21,7 @@ from flexarm_gym.control import (
     PAPER_KP,
     TwoRateLoop,
 )
+from flexarm_gym.validation import real_array
 
 
 class PDResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
@@ -82,9 +83,7 @@ class PDResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
         """Run ``inner_steps`` PD steps with the correction held."""
         if self._obs is None:
             raise gym.error.ResetNeeded("call reset() before step()")
-        a = np.asarray(action, dtype=float)
-        if a.shape != (2,) or not np.all(np.isfinite(a)):
-            raise ValueError(f"action must be two finite numbers, got {action!r}")
+        a = real_array("action", action, (2,))
         correction = np.clip(a, -1.0, 1.0) * self.correction_limit
         total = 0.0
         obs, terminated, truncated, info = self._obs, False, False, {}
