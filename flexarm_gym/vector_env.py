@@ -165,7 +165,7 @@ class FlexarmVectorEnv(VectorEnv):
         self._obs_noise = (
             np.zeros((n, 5)) if self._measuring and settings.observation_mode == "outputs" else None
         )
-        self.last_readings = np.full((n, settings.action_repeat + 1, 3), np.nan)
+        self._readings: np.ndarray | None = np.full((n, settings.action_repeat + 1, 3), np.nan)
         self.last_reading_counts = np.zeros(n, dtype=np.int64)
         self._p_work = np.zeros((n * (settings.action_repeat + 1), nq))
         self._beta_work = np.zeros((n * (settings.action_repeat + 1), nq))
@@ -313,39 +313,58 @@ class FlexarmVectorEnv(VectorEnv):
         if self._monitor:
             self._reset_monitor(mask)
 
+    @property
+    def last_readings(self) -> np.ndarray:
+        """Per-sample sensor readings (N, action_repeat + 1, 3) (see the class docstring)."""
+        if self._readings is None:
+            # Without noise or quantization the readings are the true outputs: computed when
+            # asked for, from the samples the engine keeps (each env's last step or reset).
+            self._readings = sensor_outputs(
+                self._engine.sensor_maps, self._data.samples_q, self.last_reading_counts
+            )
+        return self._readings
+
     def _take_readings(self, rows: np.ndarray | None, reset: bool) -> None:
         """The sensor readings of the envs ``rows`` (None: all) after a step or a reset.
 
-        Writes a fresh :attr:`last_readings` (the other envs keep theirs) and, when
-        measuring in ``"outputs"`` mode, the observation noise of those envs.
+        Writes a fresh :attr:`last_reading_counts` and :attr:`last_readings` (the other envs
+        keep theirs) and, when measuring in ``"outputs"`` mode, the observation noise of
+        those envs. Without noise or quantization the readings are left to the property.
         """
         if rows is not None and len(rows) == 0:
             return
         data = self._data
         n_done = data.n_done if rows is None else data.n_done[rows]
         counts = np.ones_like(n_done) if reset else n_done + 1
+        if rows is None:
+            all_counts = counts
+        else:
+            all_counts = self.last_reading_counts.copy()
+            all_counts[rows] = counts
+        if not self._measuring:
+            self.last_reading_counts, self._readings = all_counts, None
+            return
         samples = data.samples_q if rows is None else data.samples_q[rows]
         maps = self._engine.sensor_maps
         if rows is not None and maps.shape[0] > 1:
             maps = maps[rows]
         # NaN after each env's valid samples (sample 0 only, after a reset).
         outputs = sensor_outputs(maps, samples, counts)
-        if self._measuring:
-            take = slice(None) if rows is None else rows
-            envs = range(self.num_envs) if rows is None else rows
-            outputs, noise = self.measurement.read(
-                outputs, counts, [self._rngs[i] for i in envs],
-                [self._sample_rngs[i] for i in envs], None if reset else self._last_reading[take],
-            )  # fmt: skip
-            self._last_reading[take] = outputs[np.arange(len(counts)), counts - 1]
-            if self._obs_noise is not None:
-                self._obs_noise[take] = noise
+        take = slice(None) if rows is None else rows
+        envs = range(self.num_envs) if rows is None else rows
+        outputs, noise = self.measurement.read(
+            outputs, counts, [self._rngs[i] for i in envs],
+            [self._sample_rngs[i] for i in envs], None if reset else self._last_reading[take],
+        )  # fmt: skip
+        self._last_reading[take] = outputs[np.arange(len(counts)), counts - 1]
+        if self._obs_noise is not None:
+            self._obs_noise[take] = noise
         if rows is None:
-            self.last_readings, self.last_reading_counts = outputs, counts
+            readings = outputs
         else:
-            readings, all_counts = self.last_readings.copy(), self.last_reading_counts.copy()
-            readings[rows], all_counts[rows] = outputs, counts
-            self.last_readings, self.last_reading_counts = readings, all_counts
+            readings = self.last_readings.copy()
+            readings[rows] = outputs
+        self.last_reading_counts, self._readings = all_counts, readings
 
     def step(
         self, actions: np.ndarray

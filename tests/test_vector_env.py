@@ -164,6 +164,7 @@ def test_vector_env_matches_single_envs_step_by_step(mode, kwargs):
         action_scale=0.5,
         rng_seed=0,
         check_final=compare_info,
+        readings=True,
     )
     assert episodes_done >= n  # the comparison crossed episode boundaries
 
