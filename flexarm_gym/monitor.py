@@ -1,7 +1,7 @@
 """The fault monitor of N Flexarm envs: settings, per-env state and one compiled sample loop.
 
-One implementation of everything :class:`wrappers.ResidualMonitor` (N = 1) and the vector env
-(``FlexarmVectorEnv(monitor={...})``) report, so the two cannot disagree:
+One implementation of everything :class:`flexarm_gym.wrappers.ResidualMonitor` (N = 1) and
+the vector env (``FlexarmVectorEnv(monitor={...})``) report, so the two cannot disagree:
 
 * :class:`MonitorSettings`: every option, validated once (frozen).
 * :class:`MonitorCore`: the state of N envs (arrays with a leading env axis, reset per env by
@@ -68,7 +68,8 @@ STATE_SOURCES = ("measured", "observer")
 #: What the monitor may append to the env's observation.
 OBSERVATION_OPTIONS = (None, "residual", "residual_full")
 
-#: The monitor's options and their defaults (the arguments of ``wrappers.ResidualMonitor``).
+#: The monitor's options and their defaults (the arguments of
+#: ``flexarm_gym.wrappers.ResidualMonitor``).
 MONITOR_OPTIONS: dict[str, Any] = {
     "gain": 100.0,
     "threshold": 0.01,
@@ -92,7 +93,7 @@ _ARM_TOL = 1e-12
 
 @dataclass(frozen=True, eq=False)
 class MonitorSettings:
-    """The validated options of a monitor (see :class:`wrappers.ResidualMonitor`).
+    """The validated options of a monitor (see :class:`flexarm_gym.wrappers.ResidualMonitor`).
 
     Build it with :meth:`create`, which checks every option and raises a ValueError naming
     the bad one; the fields are then consistent and final.
@@ -713,7 +714,7 @@ def monitor_step(
 class SensitivityView:
     """sigma(t)'s parts for one env of a :class:`MonitorCore`, read live (copies).
 
-    What :class:`wrappers.ResidualMonitor` calls its ``envelope``.
+    What :class:`flexarm_gym.wrappers.ResidualMonitor` calls its ``envelope``.
 
     Args:
         core: The monitor core (with ``uncertainty``).

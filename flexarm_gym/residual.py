@@ -8,7 +8,7 @@ the momentum mismatch ``m = (p1 - p0) - G u dt - int (S^T qd - K q - D qd)`` and
 integral, S^T qd goes by the trapezoid; since q and qd are both measured, the damping term
 is exact, ``int D qd = D (q1 - q0)``, and the stiffness term goes by Hermite's cubic rule
 ``int q = dt (q0 + q1)/2 + dt^2 (qd0 - qd1)/12`` (fourth order), which the 90 rad/s mode
-needs at a 1 ms sensor period. :func:`flexarm_gym.engine.residual_update` is the compiled
+needs at a 1 ms sensor period. :func:`flexarm_gym.monitor.monitor_step` is the compiled
 implementation the monitors use; the tests hold it to this one.
 """
 
@@ -122,7 +122,7 @@ def joint_thresholds(value: Any) -> np.ndarray:
 class FaultIsolator:
     """Isolation (the paper's rule) and diagnosis (complete residual) from a residual.
 
-    Shared by :class:`wrappers.ResidualMonitor` and the vector env's batched monitor.
+    Shared by :class:`flexarm_gym.wrappers.ResidualMonitor` and the vector env's batched monitor.
 
     Args:
         model: The monitor's nominal model (for phi'(0), the mode shapes and the Jacobian).

@@ -5,7 +5,7 @@ Registered as the ``vector_entry_point`` of Flexarm-v0::
     envs = gym.make_vec("Flexarm-v0", num_envs=1024, scenario="random", monitor=True)
 
 It computes exactly what N :class:`~flexarm_gym.env.FlexarmEnv` (each wrapped in a
-:class:`wrappers.ResidualMonitor` when ``monitor`` is on) would, with the same compiled
+:class:`flexarm_gym.wrappers.ResidualMonitor` when ``monitor`` is on) would, with the same compiled
 engine (:mod:`flexarm_gym.engine`) and the same task code (:mod:`flexarm_gym.task`); the
 tests compare the two side by side to 1e-9.
 """
@@ -20,15 +20,11 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from flexarm_gym.engine import ScenarioSlots, advance, residual_update
+from flexarm_gym.engine import ScenarioSlots, advance
 from flexarm_gym.env import FlexarmEnv, _resolve_scenario, parse_reset_options
-from flexarm_gym.kernels import pack_model
-from flexarm_gym.residual import ISOLATION_BY_CODE, FaultIsolator, joint_thresholds
+from flexarm_gym.monitor import MonitorCore, MonitorSettings
 from flexarm_gym.scenario import Scenario, ScenarioDistribution
-from flexarm_gym.task import reference_batch
-from flexarm_gym.validation import positive_number
-
-_MONITOR_KEYS = {"gain", "threshold", "model", "observation"}
+from flexarm_gym.task import output_matrix, reference_batch
 
 #: FlexarmEnv options the vector env does not implement (see the class docstring).
 _SINGLE_ENV_ONLY = ("model_error", "quantization")
@@ -42,21 +38,27 @@ class FlexarmVectorEnv(VectorEnv):
     * ``num_envs``: N.
     * ``scenario``: one scenario spec for every env (a ScenarioDistribution or ``"random"``
       draws one per env and episode, from that env's generator), or a list of N specs.
-    * ``monitor``: False, True, or a dict of :class:`wrappers.ResidualMonitor` arguments
-      (``gain``, ``threshold`` (one or one per joint), ``model``, ``observation``). When
-      on, infos carry the monitor's keys batched: ``residual`` (N, 2), ``residual_full``,
-      ``detected``, ``residual_exceeds``, ``isolation`` and ``diagnosis`` (string arrays),
-      ``first_detection_time`` (N,; NaN before a detection, where the single wrapper says
-      None), ``joint_detection_times``.
-      ``contact_estimate`` is an object array (None or the single wrapper's dict).
+    * ``monitor``: False, True, or a dict of :class:`flexarm_gym.wrappers.ResidualMonitor`
+      arguments, all of them (``gain``, ``threshold`` (one or one per joint), ``model``,
+      ``observation``, ``state_source``, ``observer``, ``blanking``, ``uncertainty``, ...),
+      validated by the same :class:`flexarm_gym.monitor.MonitorSettings` (the same
+      ValueErrors) and computed by the same :class:`flexarm_gym.monitor.MonitorCore`, for the N
+      envs at once. Infos then carry the wrapper's keys batched: ``residual`` (N, 2),
+      ``residual_full``, ``detected``, ``residual_exceeds``, ``isolation`` and ``diagnosis``
+      (string arrays), ``first_detection_time`` (N,) and ``joint_detection_times`` (N, 2)
+      (floats, +inf until a detection), ``threshold``, ``residual_uncertainty``,
+      ``residual_peak``; ``contact_estimate`` is an object array (None or the wrapper's
+      dict). The observer (``state_source="observer"``) reads the noise-free sensor outputs
+      of every sample; with ``sensor_noise`` it is refused for now (the single env's reads
+      noisy ones).
     * ``autoreset_mode``: NEXT_STEP (default, as gymnasium's vector envs) or SAME_STEP (what
       SB3 needs; see :class:`flexarm_gym.sb3_adapter.SB3VecEnvAdapter`).
     * ``max_episode_steps``: optional step limit per episode (``make_vec`` passes the spec's);
       the env also truncates at ``duration`` by itself.
     * ``inner_pd``: None, or a dict (``inner_steps`` = 10, ``correction_limit`` = (15, 10) N m,
       ``kp``, ``kd`` = the paper's gains) for the two-rate loop of
-      :class:`agents.PDResidualAction`, batched: each step runs the PD every control period
-      for ``inner_steps`` periods, and the action is the normalized correction added to it.
+      :class:`flexarm_gym.agents.PDResidualAction`, batched: each step runs the PD every control
+      period for ``inner_steps`` periods, and the action is the normalized correction added to it.
 
     Measurement model: ``sensor_noise`` acts on the observation exactly as in the single env
     (its per-sample readings are not exposed here: the vector env has no ``last_samples``).
@@ -65,7 +67,14 @@ class FlexarmVectorEnv(VectorEnv):
 
     Seeding: ``reset(seed=s)`` seeds env i with ``s + i`` (a list seeds each env), exactly as
     N single envs reset with those seeds; autoresets continue each env's generator.
-    Infos are dicts of arrays with ``_key`` masks (all True), as gymnasium's vector envs give.
+    :attr:`np_random_seed` and :attr:`np_random` are the per-env tuples SyncVectorEnv gives.
+
+    Infos are what gymnasium's ``SyncVectorEnv`` over N single envs gives (the tests compare
+    the two step for step): dicts of arrays with ``_key`` masks, all True for the keys every
+    env reports; in SAME_STEP mode ``final_obs`` and ``final_info`` hold the finished envs'
+    entries only (``final_info`` built by gymnasium's own ``_add_info``: zeros or None where
+    an env did not finish, masks True for the finished ones). No array is changed after it
+    was returned.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
@@ -124,7 +133,10 @@ class FlexarmVectorEnv(VectorEnv):
             )
         self.max_episode_steps = max_episode_steps
         self.model = self.proto.model
-        self._setup_monitor(monitor)
+        self._sensor_map = np.ascontiguousarray(
+            output_matrix(self.model)[[0, 1, 4], : self.model.nq]
+        )
+        self._setup_monitor(monitor, env_kwargs.get("sensor_noise"))
         self._inner = _inner_pd_settings(inner_pd)
 
         self.single_action_space = self.proto.action_space
@@ -158,61 +170,66 @@ class FlexarmVectorEnv(VectorEnv):
         self._force = np.zeros((n, 0, 2))
         self._samples_q = np.zeros((n, p.action_repeat + 1, nq))
         self._samples_qd = np.zeros((n, p.action_repeat + 1, nq))
-        self._p_work = np.zeros((n * (p.action_repeat + 1), nq))
-        self._beta_work = np.zeros((n * (p.action_repeat + 1), nq))
-        self._step_peak = np.zeros((n, 2))
+        # The sensor readings at every sample, for the monitor's observer (noise-free here).
+        self._readings = np.zeros((n, p.action_repeat + 1, 3))
         self._needs_reset = np.zeros(n, dtype=np.bool_)
-        self._rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(n)]
+        # Each env's generator and the seed it came from, as a single env keeps them.
+        self._rngs: list[np.random.Generator] = []
+        self._seeds: list[int | None] = []
+        for _ in range(n):
+            rng, seed = seeding.np_random(None)
+            self._rngs.append(rng)
+            self._seeds.append(seed)
+        # Reset-only info entries of envs reset since the last returned info, (env, dict).
+        self._reset_extras: list[tuple[int, dict[str, Any]]] = []
         self.scenarios: list[Scenario] = [Scenario() for _ in range(n)]
         self._scenario_names = np.array([""] * n, dtype=object)
         self._outputs = np.zeros((n, 5))
         self._ref = np.zeros((n, 2))
         self._obs = np.zeros((n, self.single_observation_space.shape[0]), dtype=np.float32)
         self._inner_done = np.zeros(n, dtype=np.int64)
-        self._R = np.zeros((n, nq))
-        self._joint_detection = np.full((n, 2), np.nan)
-        self._first_detection = np.full(n, np.nan)
+        if self._monitor:
+            #: The monitor core of the N envs (:class:`flexarm_gym.monitor.MonitorCore`).
+            self.monitor_core = MonitorCore(self.monitor_settings, n)
 
     # ------------------------------------------------------------------ monitor
 
-    def _setup_monitor(self, monitor: bool | dict[str, Any]) -> None:
+    def _setup_monitor(self, monitor: bool | dict[str, Any], sensor_noise: Any) -> None:
+        """Validate the monitor options: the same settings, checks and messages as the wrapper."""
         if monitor is False or monitor is None:
             self._monitor = False
             self._monitor_observation = None
             return
-        options = {} if monitor is True else dict(monitor)
         if not isinstance(monitor, bool | dict):
             raise ValueError(f"monitor must be a bool or a dict, got {monitor!r}")
-        unknown = set(options) - _MONITOR_KEYS
-        if unknown:
+        options = {} if monitor is True else monitor
+        p = self.proto
+        #: The monitor's validated options (:class:`flexarm_gym.monitor.MonitorSettings`).
+        self.monitor_settings = settings = MonitorSettings.create(p.model, p.sim_dt, options)
+        if settings.state_source == "observer" and p.sensor_noise is not None:
             raise ValueError(
-                f"unknown monitor options {sorted(unknown)}; known: {sorted(_MONITOR_KEYS)}"
+                "FlexarmVectorEnv does not support monitor state_source='observer' with "
+                f"sensor_noise={sensor_noise!r} yet: its observer would read noise-free "
+                "samples where the single env's reads noisy ones (the vector env has no "
+                "per-sample sensor readings yet)"
             )
         self._monitor = True
-        self.monitor_model = options.get("model") or self.model
-        if self.monitor_model.nq != self.model.nq:
-            raise ValueError(
-                f"the monitor's model has {self.monitor_model.n_modes} modes, the env's "
-                f"{self.model.n_modes}"
-            )
-        self.gain = positive_number("gain", options.get("gain", 100.0))
-        self.threshold = options.get("threshold", 0.01)
-        # Per joint, and per env in the kernel's (N, 2) layout.
-        self._thresholds = np.tile(joint_thresholds(self.threshold), (self.num_envs, 1))
-        observation = options.get("observation")
-        if observation not in (None, "residual", "residual_full"):
-            raise ValueError(
-                "monitor observation must be None, 'residual' or 'residual_full', "
-                f"got {observation!r}"
-            )
-        self._monitor_observation = observation
-        self._monitor_km = pack_model(self.monitor_model)
-        self.isolator = FaultIsolator(self.monitor_model, self.threshold)
+        self._monitor_observation = settings.observation
+        self.monitor_model = settings.model
+        self.gain = settings.gain
+        self.threshold = settings.threshold
+        self.isolator = settings.isolator
+
+    def _sample_readings(self, samples_q: np.ndarray) -> np.ndarray:
+        """Noise-free sensor readings (theta_c1, theta_c2, y_tip) of samples (..., nq).
+
+        The plant's output map, as the single env reads its samples without sensor noise
+        (``StepSamples.outputs``); the vector env has no per-sample noise or quantization yet.
+        """
+        return samples_q @ self._sensor_map.T
 
     def _reset_monitor(self, mask: np.ndarray) -> None:
-        self._R[mask] = 0.0
-        self._joint_detection[mask] = np.nan
-        self._first_detection[mask] = np.nan
+        self.monitor_core.reset(mask, self._Q, self._sample_readings(self._Q))
 
     # ------------------------------------------------------------------ API
 
@@ -234,7 +251,7 @@ class FlexarmVectorEnv(VectorEnv):
         sources = self._sources if source is None else [source] * n
         for i, s in enumerate(seeds):
             if s is not None:
-                self._rngs[i], _ = seeding.np_random(s)
+                self._rngs[i], self._seeds[i] = seeding.np_random(s)
         self._reset_envs(np.ones(n, dtype=bool), sources, initial)
         self._needs_reset[:] = False
         obs, _ = self._observe(np.zeros((n, 2)))
@@ -245,7 +262,24 @@ class FlexarmVectorEnv(VectorEnv):
             info["u_correction"] = np.zeros((n, 2))
             info["inner_steps"] = np.zeros(n, dtype=np.int64)
             info["_u_correction"] = info["_inner_steps"] = np.ones(n, dtype=bool)
+        self._add_reset_infos(info)
         return obs, info
+
+    @property
+    def np_random_seed(self) -> tuple[int | None, ...]:
+        """The seed of each env's generator, as gymnasium's SyncVectorEnv reports them."""
+        return tuple(self._seeds)
+
+    @property
+    def np_random(self) -> tuple[np.random.Generator, ...]:
+        """Each env's generator (scenario draws, initial states, noise), as SyncVectorEnv."""
+        return tuple(self._rngs)
+
+    def _add_reset_infos(self, info: dict[str, Any]) -> None:
+        """Add the reset-only entries of the envs reset since the last info, masked to them."""
+        for i, extra in self._reset_extras:
+            self._add_info(info, extra, i)
+        self._reset_extras = []
 
     def _reset_envs(
         self, mask: np.ndarray, sources: list[Any] | None = None, initial: np.ndarray | None = None
@@ -306,6 +340,8 @@ class FlexarmVectorEnv(VectorEnv):
         else:
             if resetting.any():
                 rows = np.flatnonzero(resetting)
+                # A fresh array: the previous step returned self._obs, which must not change.
+                self._obs = self._obs.copy()
                 self._obs[rows] = self._observe(np.zeros((len(rows), 2)), rows)[0]
             obs, rewards, tracking, effort, terminated, truncated = self._inner_loop(a, stepping)
         self._steps[stepping] += 1
@@ -323,29 +359,34 @@ class FlexarmVectorEnv(VectorEnv):
             self._needs_reset = done
         elif done.any():
             # SAME_STEP: the finished envs start over now; what they ended with goes into
-            # final_obs and final_info, and obs and infos carry their first step.
-            final_obs = np.empty(n, dtype=object)
-            for i in np.flatnonzero(done):
-                final_obs[i] = obs[i]
-            final_info = infos
-            self._reset_envs(done)
+            # final_obs and final_info, and obs and infos carry their first step. final_info
+            # is built as gymnasium's SyncVectorEnv builds it from the finished envs' own
+            # infos: their entries only, masks True for them alone.
             rows = np.flatnonzero(done)
+            final: dict[str, Any] = {}
+            for i in rows:
+                final = self._add_info(
+                    final, {"final_obs": obs[i].copy(), "final_info": _env_info(infos, i)}, i
+                )
+            for key, value in infos.items():
+                if isinstance(value, np.ndarray) and value.dtype == object:
+                    # Kept whole (a dict entry such as contact_estimate is not split into
+                    # a nested info), where _add_info would stumble on None-or-dict values.
+                    entries = np.full(n, None, dtype=object)
+                    entries[rows] = value[rows]
+                    final["final_info"][key] = entries
+                    final["final_info"]["_" + key] = done.copy()
+            self._reset_envs(done)
             obs = obs.copy()
             obs[rows] = self._observe(np.zeros((len(rows), 2)), rows)[0]
             self._obs = obs.copy()
             fresh = self._infos(np.zeros(n), np.zeros(n))
-            infos = {}
-            for key, value in final_info.items():
-                if key.startswith("_"):
-                    infos[key] = value
-                    continue
-                merged = np.array(value, copy=True)
-                # Keys of the two-rate loop have no reset value: a new episode starts at 0.
-                merged[rows] = fresh[key][rows] if key in fresh else 0
-                infos[key] = merged
-            infos.update(
-                final_obs=final_obs, _final_obs=done, final_info=final_info, _final_info=done
-            )
+            for key, value in list(infos.items()):
+                if not key.startswith("_"):
+                    # Keys of the two-rate loop have no reset value: a new episode starts at 0.
+                    value[rows] = fresh[key][rows] if key in fresh else 0
+            infos.update(final)
+        self._add_reset_infos(infos)
         return obs, rewards, terminated, truncated, infos
 
     def _control_step(
@@ -372,11 +413,11 @@ class FlexarmVectorEnv(VectorEnv):
             terminated[group] = self._terminated[group]
         self._n_done = n_done
         if self._monitor:
-            residual_update(
-                *self._monitor_km.args, self._samples_q, self._samples_qd, self._n_done, first,
-                p.sim_dt, self._u_cmd, self.gain, self._thresholds, self._R,
-                self._joint_detection, self._first_detection, self._p_work, self._beta_work,
-                self._step_peak,
+            if self.monitor_core.nz:
+                self._readings = self._sample_readings(self._samples_q)
+            self.monitor_core.update(
+                self._samples_q, self._samples_qd, self._readings, self._n_done, first,
+                self._u_cmd,
             )  # fmt: skip
         if rows is None:
             obs, terms = self._observe(a)
@@ -396,8 +437,8 @@ class FlexarmVectorEnv(VectorEnv):
     def _inner_loop(self, a: np.ndarray, stepping: np.ndarray) -> tuple[np.ndarray, ...]:
         """The two-rate loop: the PD every control period plus the held correction ``a``.
 
-        The same arithmetic as :class:`agents.PDResidualAction` on a single env: reward is the
-        mean of the inner rewards; an env whose episode ends inside stops there.
+        The same arithmetic as :class:`flexarm_gym.agents.PDResidualAction` on a single env: reward
+        is the mean of the inner rewards; an env whose episode ends inside stops there.
         """
         p = self.proto
         n = self.num_envs
@@ -459,9 +500,8 @@ class FlexarmVectorEnv(VectorEnv):
         else:
             self._outputs[rows], self._ref[rows] = outputs, ref
         if self._monitor_observation is not None:
-            R = self._R if rows is None else self._R[rows]
-            extra = R[:, :2] if self._monitor_observation == "residual" else R
-            obs = np.concatenate([obs, np.clip(extra, -1e3, 1e3)], axis=1).astype(np.float32)
+            extra = self.monitor_core.observation(rows)
+            obs = np.concatenate([obs, extra], axis=1).astype(np.float32)
         return obs, rewards
 
     def _infos(self, tracking: np.ndarray, effort: np.ndarray) -> dict[str, Any]:
@@ -483,33 +523,30 @@ class FlexarmVectorEnv(VectorEnv):
             "scenario": self._scenario_names.copy(),
         }
         if self._monitor:
-            exceeds = np.abs(self._R[:, :2]) >= self._thresholds
-            detected = exceeds[:, 0] | exceeds[:, 1]
-            isolation = ISOLATION_BY_CODE[exceeds[:, 0] + 2 * exceeds[:, 1]]
-            diagnosis = ISOLATION_BY_CODE[np.zeros(n, dtype=np.intp)]  # all "none"
-            estimates = np.empty(n, dtype=object)  # None
-            for i in np.flatnonzero(detected):
-                diagnosis[i], estimates[i] = self.isolator.diagnose(self._R[i], self._Q[i])
-            info.update(
-                residual=self._R[:, :2].copy(),
-                residual_full=self._R.copy(),
-                detected=detected,
-                residual_exceeds=exceeds,
-                isolation=isolation,
-                # +inf until a detection, as the single wrapper (the kernel marks NaN).
-                first_detection_time=np.where(
-                    np.isnan(self._first_detection), np.inf, self._first_detection
-                ),
-                joint_detection_times=np.where(
-                    np.isnan(self._joint_detection), np.inf, self._joint_detection
-                ),
-                diagnosis=diagnosis,
-                contact_estimate=estimates,
-            )
+            info.update(self.monitor_core.infos())
         mask = np.ones(n, dtype=bool)
         for key in list(info):
             info["_" + key] = mask
         return info
+
+
+def _env_info(infos: dict[str, Any], i: int) -> dict[str, Any]:
+    """Env ``i``'s entries of batched infos, with the Python types a single env gives.
+
+    Object-array entries (strings, None-or-dict) are left out: the caller keeps them whole.
+    """
+    out = {}
+    for key, value in infos.items():
+        if key.startswith("_") or not infos.get("_" + key, np.ones(1, bool))[i]:
+            continue
+        if isinstance(value, np.ndarray) and value.dtype == object:
+            continue  # added whole by the caller
+        if isinstance(value, dict):
+            out[key] = _env_info(value, i)
+            continue
+        entry = value[i]
+        out[key] = entry.item() if isinstance(entry, np.generic) else entry
+    return out
 
 
 def _inner_pd_settings(spec: dict[str, Any] | None) -> dict[str, Any] | None:

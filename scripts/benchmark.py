@@ -1,13 +1,16 @@
 """Speed of Flexarm-v0: single env, vector env, case studies, against gymnasium's Acrobot-v1.
 
 Prints a table and writes JSON (``--out``, default results/benchmark.json). Every figure is
-a median over ``--repeats`` timed runs on one thread (numba compiles before timing):
+a median over ``--repeats`` timed runs (numba compiles before timing), on ``--threads``
+numba threads (default 1; only the vector env's monitor uses more than one):
 
-* steps/s of Acrobot-v1 and of Flexarm-v0 without and with the ResidualMonitor (both made
-  by ``gym.make``, default periods: 1 ms physics, 2 ms control), timed in turn, and the
-  median of the per-repeat ratio;
-* steps/s of the monitor's costlier options: sigma(t), the observer, both with noise;
-* env-steps/s of the vector env (``gym.make_vec``) with the monitor at N = 1, 64, 1024, 8192;
+* steps/s of Acrobot-v1 and of Flexarm-v0 without and with the ResidualMonitor (plain,
+  sigma(t) and observer-fed; all made by ``gym.make``, default periods: 1 ms physics, 2 ms
+  control), timed in turn within each repeat, with the median (and, for the plain monitor,
+  the smallest) of the per-repeat ratios to Acrobot-v1;
+* steps/s of the measured-output study's monitor (noise, observer, sigma(t));
+* env-steps/s of the vector env (``gym.make_vec``) with the monitor at N = 1, 64, 1024, 8192,
+  and with the observer-fed monitor at N = 1024;
 * wall time of the paper's four 30 s case studies (PD + monitor) and the real-time factor;
 * the fault-free residual floor at these settings (the paper's scenario, 30 s, PD).
 """
@@ -23,14 +26,16 @@ import time
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
-os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+# numba's pool is sized at import: as large as the machine, narrowed by --threads.
+os.environ.setdefault("NUMBA_NUM_THREADS", str(os.cpu_count() or 1))
 
 import gymnasium as gym  # noqa: E402
+import numba  # noqa: E402
 import numpy as np  # noqa: E402
 
 import flexarm_gym  # noqa: E402,F401  (registers Flexarm-v0)
-from agents import PDController  # noqa: E402
-from wrappers import ResidualMonitor  # noqa: E402
+from flexarm_gym.agents import PDController  # noqa: E402
+from flexarm_gym.wrappers import ResidualMonitor  # noqa: E402
 
 
 def _median_rate(run, repeats: int) -> float:
@@ -62,37 +67,47 @@ def single_env_runner(env: gym.Env, steps: int, discrete: bool = False):
     return run
 
 
-def single_env_rates(steps: int, repeats: int) -> dict[str, float]:
-    """Acrobot-v1, Flexarm-v0 and Flexarm-v0 + monitor, timed in turn within each repeat.
+#: The single-env monitors timed in turn with Acrobot-v1 (their ResidualMonitor arguments).
+SINGLE_MONITORS = {
+    "monitor": {},
+    "monitor_sigma": {"uncertainty": 0.05},
+    "monitor_observer": {"state_source": "observer"},
+}
 
-    Interleaving the three, and taking the median of the per-repeat ratio, keeps a load
-    change on a shared machine from landing on one of them only.
+
+def single_env_rates(steps: int, repeats: int) -> dict[str, float]:
+    """Acrobot-v1, Flexarm-v0 and Flexarm-v0 + each of :data:`SINGLE_MONITORS`, in turn.
+
+    Interleaving them, and taking the median of the per-repeat ratios, keeps a load change
+    on a shared machine from landing on one of them only.
     """
     runners = {
         "acrobot_v1_steps_per_s": single_env_runner(gym.make("Acrobot-v1"), steps, True),
         "flexarm_v0_steps_per_s": single_env_runner(gym.make("Flexarm-v0"), steps),
-        "flexarm_v0_monitor_steps_per_s": single_env_runner(
-            ResidualMonitor(gym.make("Flexarm-v0")), steps
-        ),
     }
+    for name, kwargs in SINGLE_MONITORS.items():
+        env = ResidualMonitor(gym.make("Flexarm-v0"), **kwargs)
+        runners[f"flexarm_v0_{name}_steps_per_s"] = single_env_runner(env, steps)
     rates: dict[str, list[float]] = {key: [] for key in runners}
-    ratios = []
+    ratios: dict[str, list[float]] = {name: [] for name in SINGLE_MONITORS}
     for _ in range(repeats):
         for key, run in runners.items():
             count, seconds = run()
             rates[key].append(count / seconds)
-        ratios.append(
-            rates["flexarm_v0_monitor_steps_per_s"][-1] / rates["acrobot_v1_steps_per_s"][-1]
-        )
+        for name in SINGLE_MONITORS:
+            ratios[name].append(
+                rates[f"flexarm_v0_{name}_steps_per_s"][-1] / rates["acrobot_v1_steps_per_s"][-1]
+            )
     result = {key: statistics.median(values) for key, values in rates.items()}
-    result["ratio_monitor_to_acrobot"] = statistics.median(ratios)
+    for name, values in ratios.items():
+        result[f"ratio_{name}_to_acrobot"] = statistics.median(values)
+        result[f"ratio_{name}_to_acrobot_min"] = min(values)
+        result[f"ratio_{name}_to_acrobot_all"] = values
     return result
 
 
-#: The monitor's costlier options, timed on their own (steps/s of the single env).
+#: The measured-output study's monitor, timed on its own (steps/s of the single env).
 MONITOR_VARIANTS = {
-    "uncertainty=0.05 (sigma(t), 11 more residuals)": {"uncertainty": 0.05},
-    'state_source="observer" (EKF at 1 kHz)': {"state_source": "observer"},
     "the measured-output study (noise, observer, sigma(t))": {
         "state_source": "observer",
         "observer": {"disturbance_std": 0.3, "measurement_noise": (1e-3, 1e-3)},
@@ -113,9 +128,9 @@ def monitor_variant_rates(steps: int, repeats: int) -> dict[str, float]:
     return out
 
 
-def vector_env_rate(num_envs: int, steps: int, repeats: int) -> float:
-    """Env-steps/s of the vector env with the monitor on, random scenarios."""
-    envs = gym.make_vec("Flexarm-v0", num_envs=num_envs, scenario="random", monitor=True)
+def vector_env_rate(num_envs: int, steps: int, repeats: int, monitor: bool | dict = True) -> float:
+    """Env-steps/s of the vector env with the monitor ``monitor`` on, random scenarios."""
+    envs = gym.make_vec("Flexarm-v0", num_envs=num_envs, scenario="random", monitor=monitor)
     rng = np.random.default_rng(0)
     actions = rng.uniform(-0.1, 0.1, (8, num_envs, 2)).astype(np.float32)
 
@@ -150,11 +165,15 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--steps", type=int, default=20000, help="steps per single-env run")
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--sizes", type=int, nargs="+", default=[1, 64, 1024, 8192])
+    parser.add_argument(
+        "--threads", type=int, default=1, help="numba threads (the vector env's monitor)"
+    )
     args = parser.parse_args(argv)
+    numba.set_num_threads(max(1, min(args.threads, numba.config.NUMBA_NUM_THREADS)))
 
     results: dict = {
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.python_version()}",
-        "threads": 1,
+        "threads": numba.get_num_threads(),
     }
     results["single"] = single_env_rates(args.steps, args.repeats)
     results["monitor_variants"] = monitor_variant_rates(
@@ -164,6 +183,9 @@ def main(argv: list[str] | None = None) -> dict:
     for n in args.sizes:
         steps = max(20, min(2000, 400_000 // n))
         results["vector"][str(n)] = vector_env_rate(n, steps, args.repeats)
+    results["vector_observer_1024"] = vector_env_rate(
+        1024, 100, args.repeats, {"state_source": "observer"}
+    )
 
     start = time.perf_counter()
     simulated = 0.0
@@ -180,21 +202,33 @@ def main(argv: list[str] | None = None) -> dict:
     results["fault_free_residual_floor_Nm"] = floor
 
     single = results["single"]
+    labels = {
+        "monitor": "ResidualMonitor",
+        "monitor_sigma": "ResidualMonitor(uncertainty=0.05) (sigma(t))",
+        "monitor_observer": 'ResidualMonitor(state_source="observer") (EKF at 1 kHz)',
+    }
     lines = [
-        f"machine: {results['machine']}, one thread",
+        f"machine: {results['machine']}, {results['threads']} numba thread(s)",
         "",
         "| what | figure |",
         "|---|---|",
         f"| Acrobot-v1 | {single['acrobot_v1_steps_per_s']:,.0f} steps/s |",
         f"| Flexarm-v0 | {single['flexarm_v0_steps_per_s']:,.0f} steps/s |",
-        f"| Flexarm-v0 + ResidualMonitor | "
-        f"{single['flexarm_v0_monitor_steps_per_s']:,.0f} steps/s |",
-        f"| ratio (monitored Flexarm / Acrobot) | {single['ratio_monitor_to_acrobot']:.2f} |",
     ]
+    for name, label in labels.items():
+        lines.append(
+            f"| Flexarm-v0 + {label} | {single[f'flexarm_v0_{name}_steps_per_s']:,.0f} steps/s, "
+            f"ratio to Acrobot {single[f'ratio_{name}_to_acrobot']:.2f} (median), "
+            f"{single[f'ratio_{name}_to_acrobot_min']:.2f} (smallest) |"
+        )
     for label, rate in results["monitor_variants"].items():
         lines.append(f"| Flexarm-v0 + ResidualMonitor({label}) | {rate:,.0f} steps/s |")
     for n, rate in results["vector"].items():
         lines.append(f"| vector env + monitor, N = {n} | {rate:,.0f} env-steps/s |")
+    lines.append(
+        f"| vector env + observer-fed monitor, N = 1024 | "
+        f"{results['vector_observer_1024']:,.0f} env-steps/s |"
+    )
     cs = results["case_studies"]
     lines += [
         f"| paper's four 30 s case studies | {cs['wall_time_s']:.2f} s wall, "
@@ -209,5 +243,11 @@ def main(argv: list[str] | None = None) -> dict:
     return results
 
 
-if __name__ == "__main__":
+def cli() -> int:
+    """Console-script entry point: run :func:`main` on the command line, exit status 0."""
     main()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(cli())

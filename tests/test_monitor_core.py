@@ -7,8 +7,8 @@ import numba
 import numpy as np
 import pytest
 
-from agents import PDController
 from flexarm_gym import FlexarmEnv, paper_case
+from flexarm_gym.agents import PDController
 from flexarm_gym.monitor import MonitorCore, MonitorSettings
 from flexarm_gym.observer import FlexarmEKF, estimate_step, start_at_rest
 from flexarm_gym.residual import residual_update_reference

@@ -16,7 +16,7 @@ from flexarm_gym import (
     ScenarioDistribution,
     paper_case,
 )
-from wrappers import ResidualMonitor
+from flexarm_gym.wrappers import ResidualMonitor
 
 SHORT = ScenarioDistribution(duration=0.12, earliest_onset=0.0, contact_duration_range=(0.02, 0.08))
 KEYS = [
@@ -28,6 +28,9 @@ KEYS = [
     "joint_detection_times",
     "isolation",
     "diagnosis",
+    "threshold",
+    "residual_uncertainty",
+    "residual_peak",
 ]
 
 
@@ -46,13 +49,9 @@ def scenarios(n):
     return (base * n)[:n]
 
 
-def single_envs(n, threshold=0.01, **kwargs):
-    return [
-        ResidualMonitor(
-            FlexarmEnv(scenario=s, **kwargs), threshold=threshold, observation="residual"
-        )
-        for s in scenarios(n)
-    ]
+def single_envs(n, threshold=0.01, monitor=None, **kwargs):
+    options = {"threshold": threshold, "observation": "residual", **(monitor or {})}
+    return [ResidualMonitor(FlexarmEnv(scenario=s, **kwargs), **options) for s in scenarios(n)]
 
 
 def compare_info(vec_info, single_info, i):
@@ -64,6 +63,7 @@ def compare_info(vec_info, single_info, i):
             np.testing.assert_allclose(
                 np.asarray(v, float), np.asarray(s, float), rtol=1e-9, atol=1e-12, err_msg=key
             )
+            assert np.asarray(v).dtype == np.asarray(s).dtype, key
     s_first = single_info["first_detection_time"]
     v_first = vec_info["first_detection_time"][i]
     assert isinstance(s_first, float) and v_first.dtype == float
@@ -151,6 +151,74 @@ def test_vector_env_matches_single_envs_step_by_step(mode, kwargs):
         check_final=compare_info,
     )
     assert episodes_done >= n  # the comparison crossed episode boundaries
+
+
+#: Monitor options beyond the paper's, each run side by side with N wrapped single envs.
+MONITOR_OPTION_SETS = {
+    "observer": {"state_source": "observer", "observation": "residual_full"},
+    "sigma-blanking-per-joint": {
+        "uncertainty": 0.05,
+        "blanking": 0.02,
+        "threshold": (0.02, 0.005),
+    },
+    "observer-sigma-blanking": {
+        "state_source": "observer",
+        "observer": {"disturbance_std": 30.0, "measurement_noise": (1e-3, 1e-3)},
+        "gain": 20.0,
+        "blanking": 0.01,
+        "uncertainty": {"J1t": 0.05, "h": 0.1},
+        "uncertainty_scale": 2.0,
+    },
+}
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+@pytest.mark.parametrize("name", list(MONITOR_OPTION_SETS))
+def test_every_monitor_option_matches_single_envs_step_by_step(name, mode):
+    # The same monitor core behind both: every info key equal over faulted scenarios and
+    # episode boundaries (fast-starting events and 0.1 s episodes).
+    options = {"observation": "residual", **MONITOR_OPTION_SETS[name]}
+    n, kwargs = 5, {"duration": 0.1, "initial_state_noise": 0.01}
+    vec = FlexarmVectorEnv(
+        num_envs=n, scenario=scenarios(n), monitor=options, autoreset_mode=mode, **kwargs
+    )
+    singles = single_envs(n, monitor=options, **kwargs)
+    ends = step_side_by_side(
+        vec, singles, mode, seed=7, steps=70, action_scale=0.5, rng_seed=2,
+        check_final=compare_info,
+    )  # fmt: skip
+    assert ends >= n
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"gain": -1.0},
+        {"threshold": (0.01, -1.0)},
+        {"observation": "state"},
+        {"state_source": "telepathy"},
+        {"observer": {"process_noise": 1.0}},
+        {"state_source": "observer", "observer": {"disturbance_std": 0.0}},
+        {"blanking": float("nan")},
+        {"uncertainty": {"mass": 0.1}},
+        {"uncertainty_scale": -3.0},
+        {"min_contact_position": 0.9},
+        {"model": "published"},
+    ],
+)
+def test_bad_monitor_options_give_the_same_error_from_both_envs(options):
+    with pytest.raises(ValueError) as single:
+        ResidualMonitor(FlexarmEnv(), **options)
+    with pytest.raises(ValueError) as vector:
+        FlexarmVectorEnv(num_envs=2, monitor=options)
+    assert str(vector.value) == str(single.value)
+
+
+def test_the_vector_observer_refuses_sensor_noise_until_it_reads_noisy_samples():
+    noise = {"theta_c": 1e-3, "y_tip": 1e-3}
+    with pytest.raises(ValueError, match="per-sample sensor readings"):
+        FlexarmVectorEnv(num_envs=2, sensor_noise=noise, monitor={"state_source": "observer"})
+    FlexarmVectorEnv(num_envs=2, sensor_noise=noise, monitor={"uncertainty": 0.05})
 
 
 def test_vector_env_per_joint_thresholds_match_single_envs():
@@ -248,7 +316,7 @@ def test_sb3_trains_on_the_vector_env_through_the_adapter():
 
 @pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
 def test_batched_two_rate_loop_matches_the_single_wrapper(mode):
-    from agents import PDResidualAction
+    from flexarm_gym.agents import PDResidualAction
 
     n, kwargs = 4, {"duration": 0.2, "max_tracking_error": 0.3}
     vec = FlexarmVectorEnv(
@@ -278,3 +346,148 @@ def test_batched_two_rate_loop_matches_the_single_wrapper(mode):
     assert ends >= n
     with pytest.raises(ValueError, match="inner_steps"):
         FlexarmVectorEnv(num_envs=2, inner_pd={"inner_steps": 0})
+
+
+# ---------------------------------------------------------------- gymnasium's vector contracts
+#
+# Adapted from Gymnasium's own vector tests (tests/vector/test_vector_env.py and
+# test_autoreset.py): the native vector env must give what gymnasium's SyncVectorEnv over
+# single Flexarm envs gives, array for array, and never change what it has returned.
+
+
+def assert_same_tree(native, sync, where="info"):
+    """Two step results equal: same keys, masks, dtypes kinds and values (numbers to 1e-9)."""
+    if isinstance(sync, dict):
+        assert isinstance(native, dict), where
+        assert sorted(native) == sorted(sync), where
+        for key in sync:
+            assert_same_tree(native[key], sync[key], f"{where}[{key!r}]")
+        return
+    if isinstance(sync, np.ndarray) and sync.dtype == object:
+        assert isinstance(native, np.ndarray) and native.dtype == object, where
+        assert native.shape == sync.shape, where
+        for i, (a, b) in enumerate(zip(native, sync, strict=True)):
+            assert_same_tree(a, b, f"{where}[{i}]")
+        return
+    if sync is None or isinstance(sync, str):
+        assert native == sync, where
+        return
+    native, sync = np.asarray(native), np.asarray(sync)
+    assert native.shape == sync.shape, where
+    assert native.dtype == sync.dtype, (where, native.dtype, sync.dtype)
+    if sync.dtype.kind in "fc":
+        np.testing.assert_allclose(native, sync, rtol=1e-9, atol=1e-12, err_msg=where)
+    else:
+        np.testing.assert_array_equal(native, sync, err_msg=where)
+
+
+class ReturnedArrays:
+    """Every array a vector env returned, with a copy taken when it was returned."""
+
+    def __init__(self):
+        self.kept = []
+
+    def keep(self, result, where):
+        if isinstance(result, dict):
+            for key, value in result.items():
+                self.keep(value, f"{where}[{key!r}]")
+        elif isinstance(result, tuple | list):
+            for k, value in enumerate(result):
+                self.keep(value, f"{where}[{k}]")
+        elif isinstance(result, np.ndarray):
+            self.kept.append((result, result.copy(), where))
+            if result.dtype == object:
+                for k, value in enumerate(result):
+                    self.keep(value, f"{where}[{k}]")
+
+    def assert_unchanged(self):
+        for array, copy, where in self.kept:
+            if array.dtype == object:
+                assert all(a is b for a, b in zip(array, copy, strict=True)), where
+            else:
+                np.testing.assert_array_equal(array, copy, err_msg=f"{where} changed")
+
+
+def step_against_sync(native, sync, steps, seed, action_scale=0.5, rng_seed=0):
+    """Step the native and the sync vector env alike; compare and keep all they return."""
+    kept = ReturnedArrays()
+    result_native, result_sync = native.reset(seed=seed), sync.reset(seed=seed)
+    for a, b in zip(result_native, result_sync, strict=True):
+        assert_same_tree(a, b, "reset")
+    kept.keep(result_native, "reset")
+    rng = np.random.default_rng(rng_seed)
+    ends = 0
+    for k in range(steps):
+        actions = rng.uniform(-action_scale, action_scale, (native.num_envs, 2))
+        actions = actions.astype(np.float32)
+        result_native, result_sync = native.step(actions), sync.step(actions)
+        for a, b in zip(result_native, result_sync, strict=True):
+            assert_same_tree(a, b, f"step {k}")
+        kept.keep(result_native, f"step {k}")
+        ends += int(np.sum(result_native[2] | result_native[3]))
+    kept.assert_unchanged()
+    assert native.np_random_seed == sync.np_random_seed
+    return ends
+
+
+def native_and_sync(n, mode, **kwargs):
+    native = gym.make_vec("Flexarm-v0", num_envs=n, autoreset_mode=mode, **kwargs)
+    sync = gym.make_vec(
+        "Flexarm-v0", num_envs=n, vectorization_mode="sync",
+        vector_kwargs={"autoreset_mode": mode}, **kwargs,
+    )  # fmt: skip
+    assert isinstance(native, FlexarmVectorEnv)
+    return native, sync
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"scenario": SHORT, "duration": 0.1, "max_tracking_error": 0.02},
+        {
+            "scenario": SHORT,
+            "duration": 0.105,
+            "action_repeat": 3,
+            "observation_mode": "outputs",
+            "sensor_noise": {"theta_c": 1e-3, "theta_c_rate": 1e-2, "y_tip": 1e-3},
+            "initial_state_noise": 0.01,
+        },
+    ],
+)
+def test_native_vector_env_matches_gymnasium_sync_vector_env(mode, kwargs):
+    native, sync = native_and_sync(4, mode, **kwargs)
+    assert native.single_observation_space == sync.single_observation_space
+    assert native.single_action_space == sync.single_action_space
+    assert native.metadata["autoreset_mode"] == sync.metadata["autoreset_mode"] == mode
+    ends = step_against_sync(native, sync, steps=70, seed=7)
+    assert ends >= 4  # the comparison crossed episode boundaries (final_info, masks)
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_two_rate_loop_never_changes_a_returned_array(mode):
+    # The inner PD loop autoresets as the plain env: the arrays of a step stay as returned.
+    vec = FlexarmVectorEnv(
+        num_envs=3, scenario=SHORT, duration=0.06, max_tracking_error=0.1,
+        autoreset_mode=mode, inner_pd={"inner_steps": 4},
+    )  # fmt: skip
+    kept = ReturnedArrays()
+    kept.keep(vec.reset(seed=2), "reset")
+    rng = np.random.default_rng(3)
+    ends = 0
+    for k in range(40):
+        result = vec.step(rng.uniform(-0.5, 0.5, (3, 2)))
+        kept.keep(result, f"step {k}")
+        ends += int(np.sum(result[2] | result[3]))
+    assert ends >= 3
+    kept.assert_unchanged()
+
+
+def test_seeds_are_reported_as_gymnasium_vector_envs_report_them():
+    native, sync = native_and_sync(3, AutoresetMode.NEXT_STEP)
+    native.reset(seed=5)
+    sync.reset(seed=5)
+    assert native.np_random_seed == sync.np_random_seed == (5, 6, 7)
+    native.reset(seed=[1, None, 3])
+    assert native.np_random_seed == (1, 6, 3)  # an unseeded env keeps its generator
+    assert len(native.np_random) == 3

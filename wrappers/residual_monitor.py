@@ -33,7 +33,7 @@ from flexarm_gym.monitor import (
     SensitivityView,
 )
 from flexarm_gym.residual import DIAGNOSIS_LABELS, ISOLATION_LABELS
-from wrappers._common import flexarm_base
+from flexarm_gym.wrappers._common import flexarm_base
 
 __all__ = ["DIAGNOSIS_LABELS", "ISOLATION_LABELS", "STATE_SOURCES", "ResidualMonitor"]
 

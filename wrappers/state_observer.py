@@ -22,7 +22,7 @@ from gymnasium import spaces
 
 from flexarm_gym.model import FlexarmModel
 from flexarm_gym.monitor import EstimateView, MonitorCore, MonitorSettings
-from wrappers._common import flexarm_base
+from flexarm_gym.wrappers._common import flexarm_base
 
 __all__ = ["StateObserver"]
 
