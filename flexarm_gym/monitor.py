@@ -263,12 +263,10 @@ def _state_layout(n_models, nq, nz):
             o_innovation, o_z, o_p, size)  # fmt: skip
 
 
-def _scratch_size(n_rows: int, nq: int, nz: int) -> int:
-    """Floats of per-env scratch of :func:`monitor_step` (the layout is the kernel's)."""
+def _scratch_size(nq: int, nz: int) -> int:
+    """Floats of per-env scratch of the filter's update (the layout is _ekf_sample's)."""
     rows = 1 + 2 * nz
-    per_samples = 4 * n_rows * nq + 2 * n_rows
-    ekf = rows * (2 * nq + 2) + 5 * nq + 4 * nz * nz + 6 * nz + 9 + 2 * nz + 3
-    return per_samples + ekf
+    return rows * (2 * nq + 2) + 5 * nq + 4 * nz * nz + 6 * nz + 9 + 2 * nz + 3
 
 
 def _pack_models(models: list[FlexarmModel]) -> np.ndarray:
@@ -479,151 +477,52 @@ def _ekf_sample(
 
 
 @nb.njit(cache=True, inline="always")
-def _monitor_env(
-    e, models, ekf_consts, params, flags, samples_q, samples_qd, outputs, n_substeps,
-    substep0, u_commanded, state, scratch, e_link, e_s, e_phi, e_force,
+def _estimate_env(
+    e, models, ekf_consts, params, flags, outputs, n_substeps, u_commanded, state, scratch,
+    est_q, est_qd, e_link, e_s, e_phi, e_force,
 ):  # fmt: skip
-    """The monitor's step for env ``e`` (see :func:`monitor_step`)."""
+    """The filter over env ``e``'s samples: its estimates into est_q[e], est_qd[e]."""
     dt = params[0]
-    gain = params[1]
-    scale = params[2]
-    blanking = params[3]
     jac_step = params[4]
-    base0 = params[5]
-    base1 = params[6]
-    use_observer = flags[0] != 0
     disturbance = flags[1] != 0
-    use_sigma = flags[2] != 0
     nz = flags[3]
-    n_models = models.shape[0]
-    n_rows = samples_q.shape[1]
-    nq = samples_q.shape[2]
+    nq = est_q.shape[2]
     n = nq - 2
-    (o_r, o_reported, o_peak, o_detection, o_first, o_armed, o_status, o_q, o_innovation,
-     o_z, o_p, _) = _state_layout(n_models, nq, nz)  # fmt: skip
+    o_innovation, o_z, o_p, o_status = _EKF_OFFSETS(models.shape[0], nq, nz)
     st = state[e]
     k = n_substeps[e]
-    st[o_peak] = 0.0
-    st[o_peak + 1] = 0.0
     if k == 0 or st[o_status] != _OK:
         return
-    armed = st[o_armed] != 0.0
+    z = st[o_z : o_z + nz]
+    P = st[o_p : o_p + nz * nz].reshape((nz, nz))
+    H = ekf_consts[0 : 3 * nz].reshape((3, nz))
+    Rm = ekf_consts[3 * nz : 3 * nz + 9].reshape((3, 3))
+    Qm = ekf_consts[3 * nz + 9 : 3 * nz + 9 + nz * nz].reshape((nz, nz))
+    sc, h, stiffness, damping, phi0p, Nm = _model_views(models, 0, n)
     w = scratch[e]
-    Qe = w[0 : n_rows * nq].reshape((n_rows, nq))
-    Ve = w[n_rows * nq : 2 * n_rows * nq].reshape((n_rows, nq))
-    Pw = w[2 * n_rows * nq : 3 * n_rows * nq].reshape((n_rows, nq))
-    Bw = w[3 * n_rows * nq : 4 * n_rows * nq].reshape((n_rows, nq))
-    absr = w[4 * n_rows * nq : 4 * n_rows * nq + 2 * n_rows].reshape((n_rows, 2))
-    off = 4 * n_rows * nq + 2 * n_rows
     u0 = u_commanded[e, 0]
     u1 = u_commanded[e, 1]
-
-    # ---- the state the residual runs on: measured, or the filter's estimate at each sample
-    if use_observer:
-        z = st[o_z : o_z + nz]
-        P = st[o_p : o_p + nz * nz].reshape((nz, nz))
-        H = ekf_consts[0 : 3 * nz].reshape((3, nz))
-        Rm = ekf_consts[3 * nz : 3 * nz + 9].reshape((3, 3))
-        Qm = ekf_consts[3 * nz + 9 : 3 * nz + 9 + nz * nz].reshape((nz, nz))
-        sc, h, stiffness, damping, phi0p, Nm = _model_views(models, 0, n)
-        for i in range(nq):
-            Qe[0, i] = z[i]
-            Ve[0, i] = z[nq + i]
-        for j in range(k):
-            ok = _ekf_sample(
-                sc, h, stiffness, damping, phi0p, Nm, H, Rm, Qm, jac_step, dt, disturbance, z,
-                P, u0, u1, outputs[e, j + 1], st[o_innovation : o_innovation + 3], w, off,
-                e_link, e_s, e_phi, e_force,
-            )  # fmt: skip
-            if not ok:
-                st[o_status] = _DIVERGED
-                return
-            for i in range(nq):
-                Qe[j + 1, i] = z[i]
-                Ve[j + 1, i] = z[nq + i]
-        Qs = Qe
-        Vs = Ve
-    else:
-        Qs = samples_q[e]
-        Vs = samples_qd[e]
     for i in range(nq):
-        st[o_q + i] = Qs[k, i]
-
-    # ---- residuals: the nominal model's (m = 0), and the perturbed ones' behind sigma
-    a = math.exp(-gain * dt)
-    b = (1.0 - a) / dt
-    models_run = n_models if (use_sigma and armed) else 1
-    for m in range(models_run):
-        sc, h, stiffness, damping, phi0p, Nm = _model_views(models, m, n)
-        _momentum_rows(sc, h, Nm, Qs[: k + 1], Vs[: k + 1], Bw, Pw)
-        jd1 = sc[5]
-        jd2 = sc[6]
-        o = o_r + m * nq
-        for j in range(k):
-            r0 = j
-            r1 = j + 1
-            m0 = (Pw[r1, 0] - Pw[r0, 0]) - u0 * dt
-            m0 -= 0.5 * dt * (Bw[r1, 0] + Bw[r0, 0])
-            m0 += jd1 * (Qs[r1, 0] - Qs[r0, 0])
-            st[o] = a * st[o] + b * m0
-            m1 = (Pw[r1, 1] - Pw[r0, 1]) - u1 * dt
-            m1 -= 0.5 * dt * (Bw[r1, 1] + Bw[r0, 1])
-            m1 += jd2 * (Qs[r1, 1] - Qs[r0, 1])
-            st[o + 1] = a * st[o + 1] + b * m1
-            for kk in range(n):
-                i = 2 + kk
-                q_integral = 0.5 * dt * (Qs[r0, i] + Qs[r1, i])
-                q_integral += dt * dt / 12.0 * (Vs[r0, i] - Vs[r1, i])
-                mi = (Pw[r1, i] - Pw[r0, i]) - phi0p[kk] * u1 * dt
-                mi -= 0.5 * dt * (Bw[r1, i] + Bw[r0, i])
-                mi += stiffness[kk] * q_integral + damping[kk] * (Qs[r1, i] - Qs[r0, i])
-                st[o + i] = a * st[o + i] + b * mi
-            if m == 0:
-                absr[j, 0] = abs(st[o])
-                absr[j, 1] = abs(st[o + 1])
-
-    # ---- the step's thresholds: inf while blanked, base + scale sigma after (sigma at the
-    # step's end, from its samples, applied to all of them: the decision is taken then)
-    sigma0 = 0.0
-    sigma1 = 0.0
-    if armed:
-        if models_run > 1:
-            s0 = 0.0
-            s1 = 0.0
-            for m in range(1, models_run):
-                d0 = st[o_r + m * nq] - st[o_r]
-                d1 = st[o_r + m * nq + 1] - st[o_r + 1]
-                s0 += d0 * d0
-                s1 += d1 * d1
-            sigma0 = math.sqrt(s0)
-            sigma1 = math.sqrt(s1)
-        th0 = base0 + scale * sigma0
-        th1 = base1 + scale * sigma1
-    else:
-        th0 = math.inf
-        th1 = math.inf
-    st[o_reported] = th0
-    st[o_reported + 1] = th1
-    st[o_reported + 2] = sigma0
-    st[o_reported + 3] = sigma1
-
-    # ---- the step's peak |r| and the detection times (sensor resolution)
+        est_q[e, 0, i] = z[i]
+        est_qd[e, 0, i] = z[nq + i]
     for j in range(k):
-        t = (substep0[e] + j + 1) * dt
-        for i in range(2):
-            magnitude = absr[j, i]
-            if magnitude > st[o_peak + i]:
-                st[o_peak + i] = magnitude
-            if magnitude >= (th0 if i == 0 else th1) and st[o_detection + i] == math.inf:
-                st[o_detection + i] = t
-                if st[o_first] == math.inf:
-                    st[o_first] = t
+        ok = _ekf_sample(
+            sc, h, stiffness, damping, phi0p, Nm, H, Rm, Qm, jac_step, dt, disturbance, z, P,
+            u0, u1, outputs[e, j + 1], st[o_innovation : o_innovation + 3], w, 0, e_link, e_s,
+            e_phi, e_force,
+        )  # fmt: skip
+        if not ok:
+            st[o_status] = _DIVERGED
+            return
+        for i in range(nq):
+            est_q[e, j + 1, i] = z[i]
+            est_qd[e, j + 1, i] = z[nq + i]
 
-    # ---- arming at the end of the blanking window: the residuals restart from zero here
-    if not armed and (substep0[e] + k) * dt >= blanking - _ARM_TOL:
-        st[o_armed] = 1.0
-        for i in range(n_models * nq):
-            st[o_r + i] = 0.0
+
+@nb.njit(cache=True, inline="always")
+def _EKF_OFFSETS(n_models, nq, nz):
+    layout = _state_layout(n_models, nq, nz)
+    return layout[8], layout[9], layout[10], layout[6]
 
 
 @nb.njit(cache=True)
@@ -634,32 +533,155 @@ def _empty_loads(rows, n):
 
 
 @nb.njit(cache=True)
-def _monitor_serial(
-    models, ekf_consts, params, flags, samples_q, samples_qd, outputs, n_substeps, substep0,
-    u_commanded, state, scratch,
+def _estimate_serial(
+    models, ekf_consts, params, flags, outputs, n_substeps, u_commanded, state, scratch, est_q,
+    est_qd,
 ):  # fmt: skip
-    e_link, e_s, e_phi, e_force = _empty_loads(1 + 2 * flags[3], samples_q.shape[2] - 2)
-    for e in range(samples_q.shape[0]):
-        _monitor_env(
-            e, models, ekf_consts, params, flags, samples_q, samples_qd, outputs, n_substeps,
-            substep0, u_commanded, state, scratch, e_link, e_s, e_phi, e_force,
+    e_link, e_s, e_phi, e_force = _empty_loads(1 + 2 * flags[3], est_q.shape[2] - 2)
+    for e in range(est_q.shape[0]):
+        _estimate_env(
+            e, models, ekf_consts, params, flags, outputs, n_substeps, u_commanded, state,
+            scratch, est_q, est_qd, e_link, e_s, e_phi, e_force,
         )  # fmt: skip
 
 
 @nb.njit(cache=True, parallel=True)
-def _monitor_parallel(
-    models, ekf_consts, params, flags, samples_q, samples_qd, outputs, n_substeps, substep0,
-    u_commanded, state, scratch,
+def _estimate_parallel(
+    models, ekf_consts, params, flags, outputs, n_substeps, u_commanded, state, scratch, est_q,
+    est_qd,
 ):  # fmt: skip
-    e_link, e_s, e_phi, e_force = _empty_loads(1 + 2 * flags[3], samples_q.shape[2] - 2)
-    for e in nb.prange(samples_q.shape[0]):
-        _monitor_env(
-            e, models, ekf_consts, params, flags, samples_q, samples_qd, outputs, n_substeps,
-            substep0, u_commanded, state, scratch, e_link, e_s, e_phi, e_force,
+    e_link, e_s, e_phi, e_force = _empty_loads(1 + 2 * flags[3], est_q.shape[2] - 2)
+    for e in nb.prange(est_q.shape[0]):
+        _estimate_env(
+            e, models, ekf_consts, params, flags, outputs, n_substeps, u_commanded, state,
+            scratch, est_q, est_qd, e_link, e_s, e_phi, e_force,
         )  # fmt: skip
 
 
-#: From this many envs on, :func:`monitor_step` runs the envs on numba's threads.
+@nb.njit(cache=True)
+def _residual_step(
+    models, params, flags, Q, V, n_substeps, substep0, u_commanded, state, p_work, b_work,
+    absr,
+):  # fmt: skip
+    """The residuals, thresholds, peak, detections and arming of every env (serial).
+
+    The momenta of every model are computed first for all envs' samples in one pass each (one
+    set of array views per model, not per env), then each env's update indexes them.
+    """
+    dt = params[0]
+    gain = params[1]
+    scale = params[2]
+    blanking = params[3]
+    base0 = params[5]
+    base1 = params[6]
+    use_sigma = flags[2] != 0
+    nz = flags[3]
+    n_env, n_rows, nq = Q.shape
+    n = nq - 2
+    n_models = models.shape[0]
+    (o_r, o_reported, o_peak, o_detection, o_first, o_armed, o_status, o_q, _, _, _,
+     _) = _state_layout(n_models, nq, nz)  # fmt: skip
+    flat_q = Q.reshape(n_env * n_rows, nq)
+    flat_qd = V.reshape(n_env * n_rows, nq)
+    any_armed = False
+    for e in range(n_env):
+        if state[e, o_armed] != 0.0:
+            any_armed = True
+    models_needed = n_models if (use_sigma and any_armed) else 1
+    for m in range(models_needed):
+        sc, h, stiffness, damping, phi0p, Nm = _model_views(models, m, n)
+        _momentum_rows(sc, h, Nm, flat_q, flat_qd, b_work[m], p_work[m])
+    a = math.exp(-gain * dt)
+    b = (1.0 - a) / dt
+    for e in range(n_env):
+        k = n_substeps[e]
+        state[e, o_peak] = 0.0
+        state[e, o_peak + 1] = 0.0
+        if k == 0 or state[e, o_status] != _OK:
+            continue
+        armed = state[e, o_armed] != 0.0
+        u0 = u_commanded[e, 0]
+        u1 = u_commanded[e, 1]
+        for i in range(nq):
+            state[e, o_q + i] = Q[e, k, i]
+        models_run = n_models if (use_sigma and armed) else 1
+        for m in range(models_run):
+            jd1 = models[m, 5]
+            jd2 = models[m, 6]
+            o = o_r + m * nq
+            for j in range(k):
+                r0 = e * n_rows + j
+                r1 = r0 + 1
+                m0 = (p_work[m, r1, 0] - p_work[m, r0, 0]) - u0 * dt
+                m0 -= 0.5 * dt * (b_work[m, r1, 0] + b_work[m, r0, 0])
+                m0 += jd1 * (flat_q[r1, 0] - flat_q[r0, 0])
+                state[e, o] = a * state[e, o] + b * m0
+                m1 = (p_work[m, r1, 1] - p_work[m, r0, 1]) - u1 * dt
+                m1 -= 0.5 * dt * (b_work[m, r1, 1] + b_work[m, r0, 1])
+                m1 += jd2 * (flat_q[r1, 1] - flat_q[r0, 1])
+                state[e, o + 1] = a * state[e, o + 1] + b * m1
+                for kk in range(n):
+                    i = 2 + kk
+                    q_integral = 0.5 * dt * (flat_q[r0, i] + flat_q[r1, i])
+                    q_integral += dt * dt / 12.0 * (flat_qd[r0, i] - flat_qd[r1, i])
+                    mi = (p_work[m, r1, i] - p_work[m, r0, i]) - models[m, 7 + 3 * n + kk] * u1 * dt
+                    mi -= 0.5 * dt * (b_work[m, r1, i] + b_work[m, r0, i])
+                    mi += models[m, 7 + n + kk] * q_integral + models[m, 7 + 2 * n + kk] * (
+                        flat_q[r1, i] - flat_q[r0, i]
+                    )
+                    state[e, o + i] = a * state[e, o + i] + b * mi
+                if m == 0:
+                    absr[e, j, 0] = abs(state[e, o])
+                    absr[e, j, 1] = abs(state[e, o + 1])
+
+        # The step's thresholds: inf while blanked, base + scale sigma after (sigma at the
+        # step's end, from its samples, applied to all of them: the decision is taken then).
+        sigma0 = 0.0
+        sigma1 = 0.0
+        if armed:
+            if models_run > 1:
+                s0 = 0.0
+                s1 = 0.0
+                for m in range(1, models_run):
+                    d0 = state[e, o_r + m * nq] - state[e, o_r]
+                    d1 = state[e, o_r + m * nq + 1] - state[e, o_r + 1]
+                    s0 += d0 * d0
+                    s1 += d1 * d1
+                sigma0 = math.sqrt(s0)
+                sigma1 = math.sqrt(s1)
+            th0 = base0 + scale * sigma0
+            th1 = base1 + scale * sigma1
+        else:
+            th0 = math.inf
+            th1 = math.inf
+        state[e, o_reported] = th0
+        state[e, o_reported + 1] = th1
+        state[e, o_reported + 2] = sigma0
+        state[e, o_reported + 3] = sigma1
+
+        # The step's peak |r| and the detection times (sensor resolution).
+        for j in range(k):
+            t = (substep0[e] + j + 1) * dt
+            for i in range(2):
+                magnitude = absr[e, j, i]
+                if magnitude > state[e, o_peak + i]:
+                    state[e, o_peak + i] = magnitude
+                if magnitude >= (th0 if i == 0 else th1) and state[e, o_detection + i] == math.inf:
+                    state[e, o_detection + i] = t
+                    if state[e, o_first] == math.inf:
+                        state[e, o_first] = t
+
+        # Arming at the end of the blanking window: the residuals restart from zero here.
+        if not armed and (substep0[e] + k) * dt >= blanking - _ARM_TOL:
+            state[e, o_armed] = 1.0
+            for i in range(n_models * nq):
+                state[e, o_r + i] = 0.0
+
+
+#: From this many envs on, the filter runs the envs on numba's threads. The residual loop
+#: stays serial: its cost is mostly memory traffic and numba's reference counting, which do
+#: not share out (measured no faster on 2 threads), where the filter's update (~1000 times
+#: more arithmetic per sample) does.
 PARALLEL_MIN_ENVS = 32
 
 
@@ -675,16 +697,17 @@ def monitor_step(
     substep0: np.ndarray,
     u_commanded: np.ndarray,
     state: np.ndarray,
-    scratch: np.ndarray,
+    work: tuple[np.ndarray, ...],
     parallel: bool = False,
 ) -> None:
     """Advance the monitor of N envs over the sensor samples of one step, in place.
 
-    Per env (independent of the others; over numba's threads with ``parallel``) and sample:
-    the filter's update (with the observer), the residual of every model, then the step's
-    thresholds, peak, detections and the arming, in that fixed order. An env with no new
-    sample keeps its state and gets a zero peak; an env whose filter diverged (status 1) is
-    skipped from then on. Arrays are float64 (int64 where said) and C-contiguous.
+    Per env (independent of the others) and sample: the filter's update (with the observer;
+    over numba's threads with ``parallel``), then the residual of every model, the step's
+    thresholds, peak, detections and the arming, in that fixed order, so the numbers do not
+    depend on the number of threads. An env with no new sample keeps its state and gets a
+    zero peak; an env whose filter diverged (status 1) is skipped from then on. Arrays are
+    float64 (int64 where said) and C-contiguous.
 
     Args:
         models: (M, 7 + 4 n + n^2) the monitor's models stacked (:func:`_pack_models`), row
@@ -700,12 +723,19 @@ def monitor_step(
         substep0: int64 (N,): the substep index of each env's row 0.
         u_commanded: (N, 2) the torque held over the step (N m).
         state: (N, S) the per-env state, updated (layout: :func:`_state_layout`).
-        scratch: (N, :func:`_scratch_size`) work space.
-        parallel: Run the envs on numba's threads.
+        work: Work arrays: the estimates (N, K+1, nq) twice, the filter's scratch
+            (N, :func:`_scratch_size`), the momenta and momentum terms (M, N (K+1), nq) and
+            the |r| of each sample (N, K+1, 2).
+        parallel: Run the filter over the envs on numba's threads.
     """
-    kernel = _monitor_parallel if parallel else _monitor_serial
-    kernel(models, ekf_consts, params, flags, samples_q, samples_qd, outputs, n_substeps,
-           substep0, u_commanded, state, scratch)  # fmt: skip
+    est_q, est_qd, scratch, p_work, b_work, absr = work
+    if flags[0]:
+        estimate = _estimate_parallel if parallel else _estimate_serial
+        estimate(models, ekf_consts, params, flags, outputs, n_substeps, u_commanded, state,
+                 scratch, est_q, est_qd)  # fmt: skip
+        samples_q, samples_qd = est_q, est_qd
+    _residual_step(models, params, flags, samples_q, samples_qd, n_substeps, substep0,
+                   u_commanded, state, p_work, b_work, absr)  # fmt: skip
 
 
 # ---------------------------------------------------------------------------- state of N envs
@@ -835,7 +865,7 @@ class MonitorCore:
         self._flags = np.array(
             [ekf is not None, disturbance, s.uncertainty is not None, nz], dtype=np.int64
         )
-        self._parallel = n >= PARALLEL_MIN_ENVS
+        self._parallel = n >= PARALLEL_MIN_ENVS and nz > 0
         m = self._models.shape[0]
         (o_r, o_reported, o_peak, o_detection, o_first, o_armed, o_status, o_q, o_innovation,
          o_z, o_p, size) = _state_layout(m, nq, nz)  # fmt: skip
@@ -854,7 +884,7 @@ class MonitorCore:
         self.P = st[:, o_p:size].reshape(n, nz, nz)
         # What info() copies in one go: thresholds, sigma, peak, detections, first detection.
         self._report_slice = slice(o_reported, o_armed)
-        self._scratch = np.zeros((n, 0))
+        self._work: tuple[np.ndarray, ...] = ()
         self._rows = -1
         self._at_reset = np.array(
             [math.inf, math.inf, 0.0, 0.0] if s.blanking > 0.0 else [*s.thresholds, 0.0, 0.0]
@@ -924,12 +954,20 @@ class MonitorCore:
         """
         rows = samples_q.shape[1]
         if rows != self._rows:
-            self._scratch = np.zeros((self.n_envs, _scratch_size(rows, self.nq, self.nz)))
+            n, nq, m = self.n_envs, self.nq, self._models.shape[0]
+            self._work = (
+                np.zeros((n, rows, nq)),
+                np.zeros((n, rows, nq)),
+                np.zeros((n, _scratch_size(nq, self.nz))),
+                np.zeros((m, n * rows, nq)),
+                np.zeros((m, n * rows, nq)),
+                np.zeros((n, rows, 2)),
+            )
             self._rows = rows
-        kernel = _monitor_parallel if self._parallel else _monitor_serial
-        kernel(
+        monitor_step(
             self._models, self._ekf_consts, self._params, self._flags, samples_q, samples_qd,
-            outputs, n_substeps, first_substep, u_commanded, self.state, self._scratch,
+            outputs, n_substeps, first_substep, u_commanded, self.state, self._work,
+            self._parallel,
         )  # fmt: skip
         if self.nz and self._status.any():
             bad = np.flatnonzero(self._status).tolist()
