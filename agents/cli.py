@@ -1,0 +1,129 @@
+"""The command-line set-up the programs share: common arguments and the output folder.
+
+The scripts (:mod:`flexarm_gym.scripts`) and the training program
+(:mod:`flexarm_gym.agents.train`, which lives in this layer, below the scripts) build their
+parsers with :func:`parser` and add the arguments they have in common through
+:func:`add_out`, :func:`add_jobs`, :func:`add_seed`, :func:`add_duration` and
+:func:`add_no_progress`, so that a flag means the same everywhere
+and is checked the same way (at parse time, with argparse's usage message); :func:`out_dir`
+creates the output folder (:func:`out_file` the folder of an output file).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+__all__ = [
+    "add_duration",
+    "add_jobs",
+    "add_no_progress",
+    "add_out",
+    "add_seed",
+    "nonnegative_int",
+    "out_dir",
+    "out_file",
+    "parser",
+    "positive_float",
+    "positive_int",
+]
+
+
+def positive_int(text: str) -> int:
+    """An int >= 1 (an argparse ``type``)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an int >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be an int >= 1, got {text!r}")
+    return value
+
+
+def nonnegative_int(text: str) -> int:
+    """An int >= 0 (an argparse ``type``)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an int >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an int >= 0, got {text!r}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    """A finite number > 0 (an argparse ``type``)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return value
+
+
+def parser(doc: str | None, full: bool = False) -> argparse.ArgumentParser:
+    """A parser described by a program's docstring: its first line, or all of it if ``full``.
+
+    Args:
+        doc: The docstring (or any description).
+        full: Show the whole text as written (e.g. a usage example), not only its first line.
+
+    Returns:
+        The parser.
+    """
+    if full:
+        return argparse.ArgumentParser(
+            description=doc, formatter_class=argparse.RawDescriptionHelpFormatter
+        )
+    description = doc.strip().splitlines()[0] if doc and doc.strip() else None
+    return argparse.ArgumentParser(description=description)
+
+
+def add_out(p: argparse.ArgumentParser, default: str | None, what: str = "output folder") -> None:
+    """``--out``: where the program writes (a Path; None if no default and not given)."""
+    p.add_argument(
+        "--out", type=Path, default=None if default is None else Path(default),
+        help=what if default is None else f"{what} (default: {default})",
+    )  # fmt: skip
+
+
+def add_jobs(p: argparse.ArgumentParser, default: int = 2, *aliases: str) -> None:
+    """``--jobs``: worker processes, >= 1 (1: in this process); ``aliases`` name it too."""
+    p.add_argument(
+        "--jobs", *aliases, dest="jobs", type=positive_int, default=default,
+        help=f"worker processes, 1 runs in this process (default: {default})",
+    )  # fmt: skip
+
+
+def add_seed(p: argparse.ArgumentParser, default: int = 0, what: str = "base seed") -> None:
+    """``--seed``: an int >= 0."""
+    p.add_argument("--seed", type=nonnegative_int, default=default,
+                   help=f"{what} (default: {default})")  # fmt: skip
+
+
+def add_duration(p: argparse.ArgumentParser, default: float | None = 30.0) -> None:
+    """``--duration``: the episode length (s), > 0."""
+    shown = "" if default is None else f" (default: {default:g})"
+    p.add_argument("--duration", type=positive_float, default=default,
+                   help=f"episode length, s{shown}")  # fmt: skip
+
+
+def add_no_progress(p: argparse.ArgumentParser) -> None:
+    """``--no-progress``: hide the progress bar."""
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+
+def out_dir(path: Path | str) -> Path:
+    """Create the output folder (and its parents) if needed; return it as a Path."""
+    path = Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def out_file(path: Path | str) -> Path:
+    """Create the folder of an output file if needed; return the file's Path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return path
