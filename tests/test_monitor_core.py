@@ -76,7 +76,10 @@ def test_compiled_ekf_equals_the_numpy_filter_on_the_paper_cases(case, duration,
     print(f"case {case}: largest relative difference of one update {worst:.1e}")
 
 
-@pytest.mark.parametrize("case, duration", PAPER_RUNS)
+@pytest.mark.parametrize(
+    "case, duration",
+    [PAPER_RUNS[0], *(pytest.param(*run, marks=pytest.mark.slow) for run in PAPER_RUNS[1:])],
+)
 def test_compiled_and_numpy_filters_stay_together_over_the_paper_cases(case, duration):
     # Run freely, the two drift apart by round-off only, but that round-off is amplified: the
     # Jacobian by central differences (step 1e-6) turns a last-digit change of the state into
