@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -30,13 +30,33 @@ from flexarm_gym.calibration import (
     _positive_float,
     _positive_int,
     _thresholds,
+    calibrate_thresholds,
+    episode_maxima,
     evaluate_traces,
+    event_detections,
+    event_table,
+    faulty_maxima_after_onset,
+    roc_curve,
 )
 from flexarm_gym.env import FlexarmEnv
-from flexarm_gym.scenario import Scenario
+from flexarm_gym.scenario import Scenario, ScenarioDistribution, paper_case
 from flexarm_gym.wrappers.residual_monitor import ResidualMonitor
 
-__all__ = ["TraceChunk", "evaluate", "residual_traces"]
+__all__ = [
+    "PAPER_DURATION",
+    "ROC_FACTORS",
+    "CalibrationStudy",
+    "TraceChunk",
+    "calibration_study",
+    "evaluate",
+    "residual_traces",
+]
+
+#: Length of the paper-case episodes of :func:`calibration_study` (s): the paper's.
+PAPER_DURATION = 30.0
+
+#: The common factors on the thresholds along a ROC curve of :func:`calibration_study`.
+ROC_FACTORS = np.logspace(-2.0, 2.0, 121)
 
 #: The info entries a calibration episode records per control step.
 TRACE_KEYS = ("residual_peak", "residual_uncertainty", "threshold", "u_delivered", "u_commanded",
@@ -259,3 +279,157 @@ def evaluate(
         workers=workers, env_kwargs=env_kwargs, monitor_kwargs=monitor_kwargs,
     )  # fmt: skip
     return evaluate_traces(th, traces, scale)
+
+
+class CalibrationStudy(NamedTuple):
+    """What :func:`calibration_study` returns.
+
+    Attributes:
+        thresholds: The calibrated thresholds (N m): ``base`` of ``base + scale * sigma(t)``,
+            or constant ones when ``scale`` is 0.
+        constant: Constant thresholds calibrated on the same episodes, for comparison.
+        scale: The factor on sigma (0: constant thresholds).
+        results: JSON-serializable tables: per set (``calibration``, ``fresh_fault_free``,
+            ``random``, ``paper``) ``{"summary", "episodes"}`` of
+            :func:`flexarm_gym.calibration.evaluate_traces`; ``paper_events``
+            (:func:`flexarm_gym.calibration.event_detections`) and ``paper_event_table``
+            (:func:`flexarm_gym.calibration.event_table`); ``constant_thresholds`` (the same
+            with the constant thresholds: summaries of the fresh and random sets, paper events
+            and their table).
+        roc: Per curve label ``{"base_thresholds", "scale", "threshold_factors",
+            "false_alarm_rate", "detection_rate"}`` (fresh fault-free set against the random
+            suite, the thresholds scaled by each of :data:`ROC_FACTORS`).
+        paper_scenarios: The paper-case episodes' scenarios (cases 1-4, once per draw).
+        paper_traces: Their traces (e.g. to draw episode 2, case 3 on the first draw).
+    """
+
+    thresholds: np.ndarray
+    constant: np.ndarray
+    scale: float
+    results: dict[str, Any]
+    roc: dict[str, Any]
+    paper_scenarios: list[Scenario]
+    paper_traces: ResidualTraces
+
+
+def calibration_study(
+    episodes: int = 100,
+    model_error: float | None = 0.05,
+    duration: float = 10.0,
+    seed: int = 0,
+    false_alarm_rate: float = 0.01,
+    margin: float = 1.0,
+    n_random: int = 40,
+    paper_draws: int = 1,
+    gain: float = 100.0,
+    scale: float = 0.0,
+    env_kwargs: dict[str, Any] | None = None,
+    monitor_kwargs: dict[str, Any] | None = None,
+    roc_model_errors: Sequence[float] = (),
+    workers: int = 1,
+) -> CalibrationStudy:
+    """Calibrate thresholds on fault-free episodes and evaluate them (the script's study).
+
+    Seeds: calibration ``seed``, a fresh fault-free set ``seed + 1``, the random suite
+    ``seed + 2``, the paper cases ``seed + 3`` (each derived per episode, see
+    :func:`residual_traces`). The random suite is the scenarios with events among
+    ``ScenarioDistribution(duration=duration).sample_many(n_random, seed)``; the paper cases
+    run for :data:`PAPER_DURATION` on ``paper_draws`` plants each (cases 1-4, then again).
+
+    Args:
+        episodes: Fault-free calibration episodes (and as many fresh ones).
+        model_error: Relative std of the plant's lumped constants (None or 0: exact).
+        duration: Episode length (s) of the fault-free sets and the random suite.
+        seed: Base seed.
+        false_alarm_rate: Target episode false-alarm rate.
+        margin: Factor on the calibrated thresholds.
+        n_random: Random scenarios drawn (those without events are left out).
+        paper_draws: Plants drawn per paper case.
+        gain: The monitor's Kr (1/s).
+        scale: The factor on sigma of state-dependent thresholds (0: constant ones; > 0
+            needs ``monitor_kwargs["uncertainty"]``).
+        env_kwargs: As for :func:`residual_traces`.
+        monitor_kwargs: As for :func:`residual_traces`.
+        roc_model_errors: More model errors to draw ROC curves at (each recalibrated, no
+            margin).
+        workers: Processes to run the episodes in.
+
+    Returns:
+        The study.
+
+    Raises:
+        ValueError: If an argument is invalid; the message names it and its value.
+    """
+    paper_draws = _positive_int("paper_draws", paper_draws)
+    n_random = _nonnegative_int("n_random", n_random)
+    randoms = [
+        s
+        for s in ScenarioDistribution(duration=duration).sample_many(n_random, seed)
+        if s.onset_time() is not None
+    ]
+    # Episode 2 is case 3 on the first draw (the script's figure).
+    papers = [paper_case(k) for _ in range(paper_draws) for k in (1, 2, 3, 4)]
+
+    def traces(n: int | None, seed: int, duration: float, err: Any, scenario: Any = None):
+        return residual_traces(
+            n, seed, duration, err, scenario=scenario, gain=gain, workers=workers,
+            env_kwargs=env_kwargs, monitor_kwargs=monitor_kwargs,
+        )  # fmt: skip
+
+    calib = traces(episodes, seed, duration, model_error)
+    thresholds = calibrate_thresholds(calib, false_alarm_rate, margin=margin, scale=scale)
+    constant = calibrate_thresholds(calib, false_alarm_rate, margin=margin)
+    fresh = traces(episodes, seed + 1, duration, model_error)
+    rand_tr = traces(None, seed + 2, duration, model_error, randoms)
+    paper_tr = traces(None, seed + 3, PAPER_DURATION, model_error, papers)
+
+    results: dict[str, Any] = {}
+    for name, tr in (
+        ("calibration", calib),
+        ("fresh_fault_free", fresh),
+        ("random", rand_tr),
+        ("paper", paper_tr),
+    ):
+        rows, summary = evaluate_traces(thresholds, tr, scale)
+        results[name] = {"summary": summary, "episodes": rows}
+    results["paper_events"] = event_detections(thresholds, paper_tr, scale)
+    # The same study with constant thresholds, for comparison.
+    constant_events = event_detections(constant, paper_tr)
+    results["constant_thresholds"] = {
+        "thresholds": constant.tolist(),
+        "fresh_fault_free": evaluate_traces(constant, fresh)[1],
+        "random": evaluate_traces(constant, rand_tr)[1],
+        "paper_events": constant_events,
+    }
+    results["paper_event_table"] = event_table(
+        papers, results["paper_events"], results["paper"]["episodes"]
+    )
+    results["constant_thresholds"]["paper_event_table"] = event_table(papers, constant_events)
+
+    # ROC: the thresholds (constant, and state-dependent if calibrated) scaled together.
+    curves = [("constant", 0.0, constant, fresh, rand_tr)]
+    if scale:
+        curves.append((f"base + {scale:g} sigma", scale, thresholds, fresh, rand_tr))
+    for err in roc_model_errors:
+        err = float(err)
+        ff_err = traces(episodes, seed + 1, duration, err)
+        f_err = traces(None, seed + 2, duration, err, randoms)
+        base = calibrate_thresholds(
+            traces(episodes, seed, duration, err), false_alarm_rate, scale=scale
+        )
+        curves.append((f"model error {err:.0%}", scale, base, ff_err, f_err))
+    roc: dict[str, Any] = {}
+    for label, sc, base, ff_tr, f_tr in curves:
+        fa_rate, det_rate = roc_curve(
+            episode_maxima(ff_tr.excess(sc)),
+            faulty_maxima_after_onset(f_tr, sc),
+            ROC_FACTORS[:, None] * base,
+        )
+        roc[label] = {
+            "base_thresholds": base.tolist(),
+            "scale": sc,
+            "threshold_factors": ROC_FACTORS.tolist(),
+            "false_alarm_rate": fa_rate.tolist(),
+            "detection_rate": det_rate.tolist(),
+        }
+    return CalibrationStudy(thresholds, constant, scale, results, roc, papers, paper_tr)

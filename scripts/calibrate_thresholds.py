@@ -7,15 +7,16 @@ constant ones, or with ``--uncertainty`` the base of the state-dependent thresho
 ``base + scale * sigma(t)``. Then it measures the false-alarm rate on a fresh fault-free set,
 and detection, delay and isolation on the paper's four cases (every event of each) and a
 seeded random suite. Writes ``calibration.json``, ``roc.png`` and ``residual_vs_fault.png`` to
-``--out``.
+``--out``. The study is :func:`flexarm_gym.agents.calibration.calibration_study`; this script
+turns the flags into its arguments, prints its tables and writes the files.
 
 Examples::
 
     # constant thresholds, full state, 5 % model error
-    .venv/bin/python scripts/calibrate_thresholds.py --episodes 100 --model-error 0.05
+    .venv/bin/flexarm-calibrate --episodes 100 --model-error 0.05
     # the measured-output study: 1e-3 rad sensor noise, observer, 5 % model error,
     # state-dependent thresholds (about 15 minutes on 2 cores)
-    .venv/bin/python scripts/calibrate_thresholds.py --preset noisy-observer
+    .venv/bin/flexarm-calibrate --preset noisy-observer
 """
 
 from __future__ import annotations
@@ -29,20 +30,7 @@ from typing import Any
 import numpy as np
 
 from flexarm_gym.agents import cli as _cli
-from flexarm_gym.agents.calibration import residual_traces
-from flexarm_gym.calibration import (
-    calibrate_thresholds,
-    episode_maxima,
-    evaluate_traces,
-    event_detections,
-    event_table,
-    faulty_maxima_after_onset,
-    roc_curve,
-)
-from flexarm_gym.scenario import ScenarioDistribution, paper_case
-
-PAPER_DURATION = 30.0
-ROC_SCALES = np.logspace(-2.0, 2.0, 121)
+from flexarm_gym.agents.calibration import ROC_FACTORS, calibration_study
 
 #: The measured-output study of the README: what each preset sets (other flags still apply).
 PRESETS: dict[str, dict[str, Any]] = {
@@ -140,53 +128,21 @@ def main(argv: list[str] | None = None) -> int:
     scale = a.scale if a.uncertainty is not None else 0.0
     _cli.out_dir(a.out)
     t_start = time.time()
-    me, dur, w = a.model_error, a.duration, a.jobs
     env_kwargs, monitor_kwargs = study_kwargs(a)
-    dist = ScenarioDistribution(duration=dur)
-    randoms = [s for s in dist.sample_many(a.random, a.seed) if s.onset_time() is not None]
-    # Each paper case with a.paper_draws plants (episode i gets its own draw): cases 1-4, then
-    # again, so that episode 2 is case 3 on the first draw (the figure's).
-    papers = [paper_case(k) for _ in range(a.paper_draws) for k in (1, 2, 3, 4)]
-
-    def traces(n: int | None, seed: int, duration: float, err: float, scenario: Any = None):
-        return residual_traces(
-            n, seed, duration, err, scenario=scenario, gain=a.gain, workers=w,
-            env_kwargs=env_kwargs, monitor_kwargs=monitor_kwargs,
-        )  # fmt: skip
-
-    # Seeds: calibration a.seed, fresh fault-free a.seed + 1, random suite a.seed + 2,
-    # paper cases a.seed + 3 (each derived per episode, see residual_traces).
-    calib = traces(a.episodes, a.seed, dur, me)
-    thresholds = calibrate_thresholds(calib, a.false_alarm_rate, margin=a.margin, scale=scale)
-    constant = calibrate_thresholds(calib, a.false_alarm_rate, margin=a.margin)
-    fresh = traces(a.episodes, a.seed + 1, dur, me)
-    rand_tr = traces(None, a.seed + 2, dur, me, randoms)
-    paper_tr = traces(None, a.seed + 3, PAPER_DURATION, me, papers)
-
-    results: dict[str, Any] = {}
-    for name, tr in (
-        ("calibration", calib),
-        ("fresh_fault_free", fresh),
-        ("random", rand_tr),
-        ("paper", paper_tr),
-    ):
-        rows, summary = evaluate_traces(thresholds, tr, scale)
-        results[name] = {"summary": summary, "episodes": rows}
-    paper_events = event_detections(thresholds, paper_tr, scale)
-    results["paper_events"] = paper_events
-    # The same study with constant thresholds, for comparison.
-    results["constant_thresholds"] = {
-        "thresholds": constant.tolist(),
-        "fresh_fault_free": evaluate_traces(constant, fresh)[1],
-        "random": evaluate_traces(constant, rand_tr)[1],
-        "paper_events": event_detections(constant, paper_tr),
-    }
+    study = calibration_study(
+        episodes=a.episodes, model_error=a.model_error, duration=a.duration, seed=a.seed,
+        false_alarm_rate=a.false_alarm_rate, margin=a.margin, n_random=a.random,
+        paper_draws=a.paper_draws, gain=a.gain, scale=scale, env_kwargs=env_kwargs,
+        monitor_kwargs=monitor_kwargs, workers=a.jobs,
+        roc_model_errors=[float(x) for x in a.roc_model_errors.split(",") if x.strip()],
+    )  # fmt: skip
+    thresholds, constant, results = study.thresholds, study.constant, study.results
 
     kind = f"base + {scale:g} sigma(t)" if scale else "constant"
     print(
-        f"model error {me:.0%}, noise {a.noise:g} rad, state from {a.state_source}, "
+        f"model error {a.model_error:.0%}, noise {a.noise:g} rad, state from {a.state_source}, "
         f"Kr {a.gain:g} 1/s, blanking {a.blanking:g} s, {a.episodes} calibration episodes of "
-        f"{dur:g} s, target false-alarm rate {a.false_alarm_rate:g}, margin {a.margin:g}"
+        f"{a.duration:g} s, target false-alarm rate {a.false_alarm_rate:g}, margin {a.margin:g}"
     )
     print(f"thresholds ({kind}): r1 {thresholds[0]:.4g} N m, r2 {thresholds[1]:.4g} N m")
     print(f"{'set':<18}{'n':>5}{'FA rate':>9}{'missed':>8}{'med delay':>11}{'isol acc':>10}")
@@ -197,59 +153,31 @@ def main(argv: list[str] | None = None) -> int:
             f"{name:<18}{s['n_episodes']:>5}{s['false_alarm_rate']:>9.3f}{missed:>8}"
             f"{_fmt(s['median_delay']):>11}{_fmt(s['isolation_accuracy'], '.2f'):>10}"
         )
-    table = event_table(papers, paper_events, results["paper"]["episodes"])
-    results["paper_event_table"] = table
     print(
         f"paper cases, {a.paper_draws} plant draw(s) each, every event (delay after its onset, "
         "on the joints it acts on):"
     )
-    for row in table:
+    for row in results["paper_event_table"]:
         print(
             f"  {row['case']} {row['event']}: detected {row['detected']}/{row['n']}, delay "
             f"median {_fmt(row['median_delay'])} s, max {_fmt(row['max_delay'])} s"
             + (f"; first event isolated {row['isolated']}/{row['n']}" if "isolated" in row else "")
         )
-    cfa = results["constant_thresholds"]["fresh_fault_free"]["false_alarm_rate"]
-    ctable = event_table(papers, results["constant_thresholds"]["paper_events"])
-    results["constant_thresholds"]["paper_event_table"] = ctable
-    cmiss = [f"{r['case']} {r['event']} {r['n'] - r['detected']}/{r['n']}" for r in ctable
-             if r["detected"] < r["n"]]  # fmt: skip
-    crand = results["constant_thresholds"]["random"]
+    const = results["constant_thresholds"]
+    cmiss = [f"{r['case']} {r['event']} {r['n'] - r['detected']}/{r['n']}"
+             for r in const["paper_event_table"] if r["detected"] < r["n"]]  # fmt: skip
     print(
-        f"constant thresholds {constant.round(4).tolist()}: fresh FA {cfa:.3f}, random suite "
-        f"missed {crand['missed']}/{crand['n_faulty']}, paper events missed: "
+        f"constant thresholds {constant.round(4).tolist()}: fresh FA "
+        f"{const['fresh_fault_free']['false_alarm_rate']:.3f}, random suite missed "
+        f"{const['random']['missed']}/{const['random']['n_faulty']}, paper events missed: "
         f"{', '.join(cmiss) or 'none'}"
     )
-
-    # ROC: the thresholds (constant, and state-dependent if calibrated) scaled together.
-    roc: dict[str, Any] = {}
-    curves = [("constant", 0.0, constant, fresh, rand_tr)]
-    if scale:
-        curves.append((f"base + {scale:g} sigma", scale, thresholds, fresh, rand_tr))
-    for err in [float(x) for x in a.roc_model_errors.split(",") if x.strip()]:
-        ff_err = traces(a.episodes, a.seed + 1, dur, err)
-        f_err = traces(None, a.seed + 2, dur, err, randoms)
-        base = calibrate_thresholds(
-            traces(a.episodes, a.seed, dur, err), a.false_alarm_rate, scale=scale
-        )
-        curves.append((f"model error {err:.0%}", scale, base, ff_err, f_err))
-    for label, sc, base, ff_tr, f_tr in curves:
-        fa_rate, det_rate = roc_curve(
-            episode_maxima(ff_tr.excess(sc)),
-            faulty_maxima_after_onset(f_tr, sc),
-            ROC_SCALES[:, None] * base,
-        )
-        roc[label] = {
-            "base_thresholds": base.tolist(),
-            "scale": sc,
-            "threshold_factors": ROC_SCALES.tolist(),
-            "false_alarm_rate": fa_rate.tolist(),
-            "detection_rate": det_rate.tolist(),
-        }
-        at1 = int(np.argmin(np.abs(ROC_SCALES - 1.0)))
+    at1 = int(np.argmin(np.abs(ROC_FACTORS - 1.0)))
+    for label, curve in study.roc.items():
         print(
-            f"ROC {label}: thresholds {base.round(5).tolist()}, at factor 1 "
-            f"FA {fa_rate[at1]:.3f} detection {det_rate[at1]:.3f}"
+            f"ROC {label}: thresholds {np.round(curve['base_thresholds'], 5).tolist()}, at "
+            f"factor 1 FA {curve['false_alarm_rate'][at1]:.3f} detection "
+            f"{curve['detection_rate'][at1]:.3f}"
         )
 
     out = {
@@ -259,11 +187,11 @@ def main(argv: list[str] | None = None) -> int:
         "thresholds": thresholds.tolist(),
         "scale": scale,
         "results": results,
-        "roc": roc,
+        "roc": study.roc,
         "runtime_s": time.time() - t_start,
     }
     (a.out / "calibration.json").write_text(json.dumps(out, indent=1))
-    _plots(a.out, roc, paper_tr, thresholds, constant, scale, me, a)
+    _plots(a.out, study.roc, study.paper_traces, thresholds, constant, scale, a.model_error, a)
     print(
         f"wrote {a.out}/calibration.json, roc.png, residual_vs_fault.png "
         f"in {time.time() - t_start:.0f} s"

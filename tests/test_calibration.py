@@ -245,3 +245,12 @@ def test_traces_do_not_depend_on_the_worker_count():
     np.testing.assert_array_equal(one.time, two.time)
     # ... and each episode's plant differs (its own draw)
     assert not np.array_equal(one.residual[0], one.residual[1])
+
+
+def test_calibration_study_refuses_bad_counts_before_running():
+    from flexarm_gym.agents.calibration import calibration_study
+
+    with pytest.raises(ValueError, match="paper_draws"):
+        calibration_study(paper_draws=0)
+    with pytest.raises(ValueError, match="n_random"):
+        calibration_study(n_random=-1)
