@@ -10,24 +10,27 @@ extra. Also ``python -m flexarm_gym.scripts.record_dataset``.
 
 from __future__ import annotations
 
-import argparse
 import os
 import time
 
 import numpy as np
 
+from flexarm_gym.agents import cli as _cli
+
 
 def main(argv: list[str] | None = None) -> dict:
     """Record the dataset, load it back and return a summary."""
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = _cli.parser(__doc__)
     parser.add_argument("--dataset-id", default="flexarm/paper-cases-pd-v0")
     parser.add_argument(
         "--scenarios", default="paper", choices=("paper", "random"), help="the paper's cases"
     )
-    parser.add_argument("--episodes", type=int, default=None, help="with --scenarios random")
+    parser.add_argument(
+        "--episodes", type=_cli.positive_int, default=None, help="with --scenarios random"
+    )
     parser.add_argument("--policy", default="pd", help="pd, or a shipped policy's name")
-    parser.add_argument("--duration", type=float, default=30.0, help="simulated s per episode")
-    parser.add_argument("--seed", type=int, default=0)
+    _cli.add_duration(parser)
+    _cli.add_seed(parser)
     parser.add_argument("--path", default=None, help="Minari datasets folder")
     parser.add_argument("--overwrite", action="store_true", help="delete the id first")
     args = parser.parse_args(argv)
