@@ -286,7 +286,9 @@ class FlexarmEnv(gym.Env):
     * v0: initial version. Within v0 (package 0.1.0): ``render_fps`` became 1 / control
       period (it was a fixed 50 for a 2 ms step), the spec carries ``max_episode_steps``
       (the env's own truncation step; it was None), and every scenario spec, including a
-      ScenarioDistribution, round-trips through ``spec.to_json()``. Episodes are unchanged.
+      ScenarioDistribution, round-trips through ``spec.to_json()`` (so do reference
+      objects; a ``model`` argument does not: Gymnasium's ``to_json`` cannot write the
+      mode-shape arrays a FlexarmModel holds). Episodes are unchanged.
     """
 
     #: ``render_fps`` of the default timing; each instance sets its own, 1 / control period.

@@ -22,6 +22,7 @@ assert listed == ["flexarm_gym"], f"top_level.txt lists {listed}, expected only 
 roots = {n.split("/")[0] for n in names if not n.split("/")[0].endswith(".dist-info")}
 assert roots == {"flexarm_gym"}, f"the wheel installs {sorted(roots)}"
 for member in ("flexarm_gym/py.typed", "flexarm_gym/agents/hyperparams/ppo.yml",
+               "flexarm_gym/agents/hyperparams/zoo/ppo.yml",
                "flexarm_gym/agents/policies/ppo_fault_aware/model.zip",
                "flexarm_gym/agents/policies/ppo_fault_aware/config.json"):
     assert member in names, f"{member} is missing from the wheel"

@@ -174,3 +174,22 @@ def test_dataset_script_end_to_end(datasets_path, capsys):
     out = capsys.readouterr().out
     assert "flexarm/script-v0" in out and "2 episodes" in out
     assert load_fault_dataset("flexarm/script-v0").total_episodes == 2
+
+
+def test_record_with_a_shipped_policy_at_the_policy_rate(datasets_path):
+    pytest.importorskip("stable_baselines3")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        dataset = record_fault_dataset(
+            "flexarm/ppo-v0", scenarios=["paper_case_1"], policy="ppo_fault_aware", duration=0.1
+        )
+    (episode,) = dataset.iterate_episodes()
+    assert episode.actions.shape == (5, 2)  # 0.1 s of 20 ms policy steps
+    assert episode.observations.shape == (6, 14)  # the residual appended (fault-aware)
+    wrappers = [w.name for w in dataset.spec.env_spec.additional_wrappers]
+    assert wrappers == ["ResidualMonitor", "PDResidualAction"]
+    assert dataset.storage.metadata["flexarm_policy"] == "ppo_fault_aware"
+    with pytest.raises(ValueError, match="monitor"):
+        record_fault_dataset(
+            "flexarm/ppo2-v0", scenarios=["paper_case_1"], policy="ppo_blind", monitor={"gain": 5}
+        )
