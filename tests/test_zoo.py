@@ -32,22 +32,8 @@ def _entry():
 def test_zoo_file_is_keyed_by_the_env_id_with_the_wrappers():
     table = yaml.safe_load(zoo_conf_file("ppo").read_text())
     assert list(table) == ["Flexarm-v0"]
-    # The Zoo's get_wrapper_class, in a subprocess: the classes it builds, in order.
-    script = (
-        "import yaml, sys; from rl_zoo3.utils import get_wrapper_class; "
-        "entry = yaml.safe_load(open(sys.argv[1]))['Flexarm-v0']; "
-        "import gymnasium as gym, flexarm_gym; "
-        "env = get_wrapper_class(entry)(gym.make('Flexarm-v0', duration=0.1)); "
-        "print(type(env).__name__, type(env.env).__name__, env.env.observation, "
-        "env.observation_space.shape)"
-    )
-    result = subprocess.run(
-        [sys.executable, "-c", script, str(zoo_conf_file("ppo"))],
-        capture_output=True, text=True, timeout=300, check=False,
-    )  # fmt: skip
-    assert result.returncode == 0, result.stderr[-3000:]
-    assert result.stdout.split("\n")[-2] == "PDResidualAction ResidualMonitor residual (14,)"
-    # The same stack, built here from the names and arguments the file gives.
+    # The stack the Zoo's get_wrapper_class builds from the names and arguments the file gives
+    # (the Zoo itself runs in the train test below, whose model sees the same 14 entries).
     env = gym.make("Flexarm-v0", duration=0.1)
     for item in _entry()["env_wrapper"]:
         ((name, kwargs),) = item.items()
