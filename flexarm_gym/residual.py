@@ -123,6 +123,9 @@ def joint_thresholds(value: Any) -> np.ndarray:
 #: finer than the location is observable, and keeps the grid's arrays at a few MB.
 MAX_CONTACT_GRID_POINTS = 100_000
 
+#: Smallest min_contact_position (m): nearer the joint the contact signature underflows.
+MIN_CONTACT_POSITION = 1e-6
+
 
 class FaultIsolator:
     """Isolation (the paper's rule) and diagnosis (complete residual) from a residual.
@@ -152,9 +155,10 @@ class FaultIsolator:
         step = positive_number("contact_grid_step", contact_grid_step)
         s_min = real_number("min_contact_position", min_contact_position)
         # Not 0: at the joint a contact's signature (s, phi(s)) vanishes and fits nothing.
-        if not (0.0 < s_min < model.l2):
+        if not (MIN_CONTACT_POSITION <= s_min < model.l2):
             raise ValueError(
-                f"min_contact_position must lie in (0, {model.l2}) m, got {min_contact_position!r}"
+                f"min_contact_position must lie in [{MIN_CONTACT_POSITION}, {model.l2}) m, "
+                f"got {min_contact_position!r}"
             )
         points = (model.l2 - s_min) / step + 1
         if points > MAX_CONTACT_GRID_POINTS:
