@@ -1,11 +1,11 @@
 """The compiled simulation engine shared by the single and the vector Flexarm env.
 
 One implementation of the physics step (fault model, contact forces, RK4 substeps, state
-bounds) and of the momentum residual, for N envs at once (the single env is N = 1). The
-pure-Python reference of each part stays where it was written first, and the tests cross-check
-the two: :class:`flexarm_gym.scenario.FaultRuntime` and :meth:`Scenario.contact_loads` for the
-disturbances, :func:`flexarm_gym.integrators.rk4_step` for the integrator, and
-:func:`flexarm_gym.residual.residual_update_reference` for the monitor.
+bounds) for N envs at once (the single env is N = 1); the monitor's compiled loop is in
+:mod:`flexarm_gym.monitor`. The pure-Python reference of each part stays where it was written
+first, and the tests cross-check the two: :class:`flexarm_gym.scenario.FaultRuntime` and
+:meth:`Scenario.contact_loads` for the disturbances, :func:`flexarm_gym.integrators.rk4_step`
+for the integrator.
 
 Scenarios are compiled into padded slot arrays (:class:`ScenarioSlots`): F fault slots and C
 contact slots per env, in list order (list order is the composition order of the faults of a
@@ -22,7 +22,7 @@ from typing import Any
 import numba as nb
 import numpy as np
 
-from flexarm_gym.kernels import KernelModel, _integrate, _momentum_rows, pack_model
+from flexarm_gym.kernels import KernelModel, _integrate, pack_model
 from flexarm_gym.measurement import sensor_map
 from flexarm_gym.model import FlexarmModel
 from flexarm_gym.scenario import CONTACT_PROFILES, FAULT_KINDS, Scenario
@@ -524,66 +524,3 @@ def advance(
             normal = -sa * fx + ca * fy
             for i in range(n):
                 tau_ext[e, 2 + i] += contact_phi[e, c, i] * normal
-
-
-@nb.njit(cache=True)
-def residual_update(
-    scalars, h, stiffness, damping, phi0p, N, samples_q, samples_qd, n_substeps, substep0,
-    dt, u_commanded, gain, threshold, R, joint_detection, first_detection, p_work, beta_work,
-    step_peak,
-):  # fmt: skip
-    """Advance the momentum residual of N envs over the samples of one step, in place on R.
-
-    ``samples_q`` (N, K+1, nq): sample 0 is the state before the step; env e has
-    ``n_substeps[e]`` new samples, taken ``dt`` apart from time ``substep0[e] * dt``. The
-    commanded torque ``u_commanded`` (N, 2) was held over all of them. Per sample interval:
-    the momentum mismatch ``(p1 - p0) - G u dt - int beta``, with S^T qd by the trapezoid, the
-    damping term exactly and the stiffness term by Hermite's cubic rule, then
-    ``r = a r + (1 - a) m / dt``, ``a = exp(-gain dt)``. Detection times (first sample with
-    |r_i| >= ``threshold[e, i]`` on a joint row; ``threshold`` is (N, 2), held over the step)
-    go into ``joint_detection`` (N, 2) and ``first_detection`` (N,), which hold NaN until then.
-    ``step_peak`` (N, 2) receives the largest |r_i| over the step's new samples (0 for an env
-    with no new sample), so a recorder at the control rate still sees every sensor sample.
-    """
-    n_env, n_samples, nq = samples_q.shape
-    n = nq - 2
-    flat_q = samples_q.reshape(n_env * n_samples, nq)
-    flat_qd = samples_qd.reshape(n_env * n_samples, nq)
-    _momentum_rows(scalars, h, N, flat_q, flat_qd, beta_work, p_work)
-    a = math.exp(-gain * dt)
-    b = (1.0 - a) / dt
-    jd1 = scalars[5]
-    jd2 = scalars[6]
-    for e in range(n_env):
-        u0 = u_commanded[e, 0]
-        u1 = u_commanded[e, 1]
-        step_peak[e, 0] = 0.0
-        step_peak[e, 1] = 0.0
-        for j in range(n_substeps[e]):
-            r0 = e * n_samples + j
-            r1 = r0 + 1
-            m0 = (p_work[r1, 0] - p_work[r0, 0]) - u0 * dt
-            m0 -= 0.5 * dt * (beta_work[r1, 0] + beta_work[r0, 0])
-            m0 += jd1 * (flat_q[r1, 0] - flat_q[r0, 0])
-            R[e, 0] = a * R[e, 0] + b * m0
-            m1 = (p_work[r1, 1] - p_work[r0, 1]) - u1 * dt
-            m1 -= 0.5 * dt * (beta_work[r1, 1] + beta_work[r0, 1])
-            m1 += jd2 * (flat_q[r1, 1] - flat_q[r0, 1])
-            R[e, 1] = a * R[e, 1] + b * m1
-            for k in range(n):
-                i = 2 + k
-                q_integral = 0.5 * dt * (flat_q[r0, i] + flat_q[r1, i])
-                q_integral += dt * dt / 12.0 * (flat_qd[r0, i] - flat_qd[r1, i])
-                m = (p_work[r1, i] - p_work[r0, i]) - phi0p[k] * u1 * dt
-                m -= 0.5 * dt * (beta_work[r1, i] + beta_work[r0, i])
-                m += stiffness[k] * q_integral + damping[k] * (flat_q[r1, i] - flat_q[r0, i])
-                R[e, i] = a * R[e, i] + b * m
-            t = (substep0[e] + j + 1) * dt
-            for i in range(2):
-                magnitude = abs(R[e, i])
-                if magnitude > step_peak[e, i]:
-                    step_peak[e, i] = magnitude
-                if magnitude >= threshold[e, i] and math.isnan(joint_detection[e, i]):
-                    joint_detection[e, i] = t
-                    if math.isnan(first_detection[e]):
-                        first_detection[e] = t

@@ -16,6 +16,10 @@ with ``f`` one classical RK4 step of the nominal model with ``u`` held (the comp
 :func:`flexarm_gym.task.output_matrix` (the output map is linear, so the update needs no
 linearization) and ``v`` white with the standard deviations of the sensors.
 
+This numpy filter is the reference of the compiled one that the monitors run
+(:mod:`flexarm_gym.monitor`, the same update for N envs in one loop over the samples; the
+tests hold each compiled update to :meth:`FlexarmEKF.step`).
+
 **Jacobian.** ``F = df/dx`` is taken by central differences of the RK4 step itself, all
 ``2 * 2(2+n)`` perturbed states and the nominal one advanced in a single batched kernel call
 (about 30 us for n = 2). This is the exact derivative of the map the filter propagates (up to

@@ -5,9 +5,10 @@ Registered as the ``vector_entry_point`` of Flexarm-v0::
     envs = gym.make_vec("Flexarm-v0", num_envs=1024, scenario="random", monitor=True)
 
 It computes exactly what N :class:`~flexarm_gym.env.FlexarmEnv` (each wrapped in a
-:class:`flexarm_gym.wrappers.ResidualMonitor` when ``monitor`` is on) would, with the same compiled
-engine (:mod:`flexarm_gym.engine`) and the same task code (:mod:`flexarm_gym.task`); the
-tests compare the two side by side to 1e-9.
+:class:`flexarm_gym.wrappers.ResidualMonitor` when ``monitor`` is on) would, with the same
+compiled engine (:mod:`flexarm_gym.engine`), the same task code (:mod:`flexarm_gym.task`) and
+the same monitor core (:mod:`flexarm_gym.monitor`); the tests compare the two side by side to
+1e-9.
 """
 
 from __future__ import annotations
@@ -21,16 +22,12 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from flexarm_gym.control import TwoRateLoop
-from flexarm_gym.engine import EngineData, residual_update
+from flexarm_gym.engine import EngineData
 from flexarm_gym.engine import step as engine_step
 from flexarm_gym.env import FlexarmSettings, _resolve_scenario, parse_reset_options, start_episode
-from flexarm_gym.kernels import pack_model
 from flexarm_gym.measurement import sensor_outputs
-from flexarm_gym.residual import ISOLATION_BY_CODE, FaultIsolator, joint_thresholds
+from flexarm_gym.monitor import MonitorCore, MonitorSettings
 from flexarm_gym.scenario import Scenario
-from flexarm_gym.validation import positive_number
-
-_MONITOR_KEYS = {"gain", "threshold", "model", "observation"}
 
 
 class FlexarmVectorEnv(VectorEnv):
@@ -42,13 +39,17 @@ class FlexarmVectorEnv(VectorEnv):
     * ``num_envs``: N.
     * ``scenario``: one scenario spec for every env (a ScenarioDistribution or ``"random"``
       draws one per env and episode, from that env's generator), or a list of N specs.
-    * ``monitor``: False, True, or a dict of :class:`flexarm_gym.wrappers.ResidualMonitor` arguments
-      (``gain``, ``threshold`` (one or one per joint), ``model``, ``observation``). When
-      on, infos carry the monitor's keys batched: ``residual`` (N, 2), ``residual_full``,
-      ``detected``, ``residual_exceeds``, ``isolation`` and ``diagnosis`` (string arrays),
-      ``first_detection_time`` (N,; NaN before a detection, where the single wrapper says
-      None), ``joint_detection_times``.
-      ``contact_estimate`` is an object array (None or the single wrapper's dict).
+    * ``monitor``: False, True, or a dict of :class:`flexarm_gym.wrappers.ResidualMonitor`
+      arguments, all of them (``gain``, ``threshold`` (one or one per joint), ``model``,
+      ``observation``, ``state_source``, ``observer``, ``blanking``, ``uncertainty``, ...),
+      validated by the same :class:`flexarm_gym.monitor.MonitorSettings` (the same
+      ValueErrors) and computed by the same :class:`flexarm_gym.monitor.MonitorCore`, for the N
+      envs at once (the observer on :attr:`last_readings`). Infos then carry the wrapper's
+      keys batched: ``residual`` (N, 2), ``residual_full``, ``detected``,
+      ``residual_exceeds``, ``isolation`` and ``diagnosis`` (string arrays),
+      ``first_detection_time`` (N,) and ``joint_detection_times`` (N, 2) (floats, +inf until
+      a detection), ``threshold``, ``residual_uncertainty``, ``residual_peak``;
+      ``contact_estimate`` is an object array (None or the wrapper's dict).
     * ``autoreset_mode``: NEXT_STEP (default, as gymnasium's vector envs) or SAME_STEP (what
       SB3 needs; see :class:`flexarm_gym.sb3_adapter.SB3VecEnvAdapter`).
     * ``max_episode_steps``: optional step limit per episode (``make_vec`` passes the spec's);
@@ -150,7 +151,7 @@ class FlexarmVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
 
-        n, nq = self.num_envs, self.model.nq
+        n = self.num_envs
         # One plant for all envs, or one per env when each episode draws its own.
         self.measurement = settings.measurement
         n_plants = n if self.measurement.model_error is not None else 1
@@ -167,9 +168,6 @@ class FlexarmVectorEnv(VectorEnv):
         )
         self._readings: np.ndarray | None = np.full((n, settings.action_repeat + 1, 3), np.nan)
         self.last_reading_counts = np.zeros(n, dtype=np.int64)
-        self._p_work = np.zeros((n * (settings.action_repeat + 1), nq))
-        self._beta_work = np.zeros((n * (settings.action_repeat + 1), nq))
-        self._step_peak = np.zeros((n, 2))
         self._steps = np.zeros(n, dtype=np.int64)
         self._needs_reset = np.zeros(n, dtype=np.bool_)
         # Each env's generator and the seed it came from, as a single env keeps them.
@@ -187,50 +185,35 @@ class FlexarmVectorEnv(VectorEnv):
         self._ref = np.zeros((n, 2))
         self._obs = np.zeros((n, self.single_observation_space.shape[0]), dtype=np.float32)
         self._inner_done = np.zeros(n, dtype=np.int64)
-        self._R = np.zeros((n, nq))
-        self._joint_detection = np.full((n, 2), np.nan)
-        self._first_detection = np.full(n, np.nan)
+        if self._monitor:
+            #: The monitor core of the N envs (:class:`flexarm_gym.monitor.MonitorCore`).
+            self.monitor_core = MonitorCore(self.monitor_settings, n)
 
     # ------------------------------------------------------------------ monitor
 
     def _setup_monitor(self, monitor: bool | dict[str, Any]) -> None:
+        """Validate the monitor options: the same settings, checks and messages as the wrapper."""
         if monitor is False or monitor is None:
             self._monitor = False
             self._monitor_observation = None
             return
-        options = {} if monitor is True else dict(monitor)
         if not isinstance(monitor, bool | dict):
             raise ValueError(f"monitor must be a bool or a dict, got {monitor!r}")
-        unknown = set(options) - _MONITOR_KEYS
-        if unknown:
-            raise ValueError(
-                f"unknown monitor options {sorted(unknown)}; known: {sorted(_MONITOR_KEYS)}"
-            )
+        options = {} if monitor is True else monitor
+        #: The monitor's validated options (:class:`flexarm_gym.monitor.MonitorSettings`).
+        self.monitor_settings = settings = MonitorSettings.create(
+            self.model, self.settings.sim_dt, options
+        )
         self._monitor = True
-        self.monitor_model = options.get("model") or self.model
-        if self.monitor_model.nq != self.model.nq:
-            raise ValueError(
-                f"the monitor's model has {self.monitor_model.n_modes} modes, the env's "
-                f"{self.model.n_modes}"
-            )
-        self.gain = positive_number("gain", options.get("gain", 100.0))
-        self.threshold = options.get("threshold", 0.01)
-        # Per joint, and per env in the kernel's (N, 2) layout.
-        self._thresholds = np.tile(joint_thresholds(self.threshold), (self.num_envs, 1))
-        observation = options.get("observation")
-        if observation not in (None, "residual", "residual_full"):
-            raise ValueError(
-                "monitor observation must be None, 'residual' or 'residual_full', "
-                f"got {observation!r}"
-            )
-        self._monitor_observation = observation
-        self._monitor_km = pack_model(self.monitor_model)
-        self.isolator = FaultIsolator(self.monitor_model, self.threshold)
+        self._monitor_observation = settings.observation
+        self.monitor_model = settings.model
+        self.gain = settings.gain
+        self.threshold = settings.threshold
+        self.isolator = settings.isolator
 
     def _reset_monitor(self, mask: np.ndarray) -> None:
-        self._R[mask] = 0.0
-        self._joint_detection[mask] = np.nan
-        self._first_detection[mask] = np.nan
+        # The filter starts from each env's first reading, as the wrapper's from outputs[-1].
+        self.monitor_core.reset(mask, self._data.Q, self.last_readings[:, 0])
 
     # ------------------------------------------------------------------ API
 
@@ -469,11 +452,9 @@ class FlexarmVectorEnv(VectorEnv):
             rows_stepped = rows  # the observed envs are the stepped ones
         self._take_readings(rows_stepped, reset=False)
         if self._monitor:
-            residual_update(
-                *self._monitor_km.args, data.samples_q, data.samples_qd, data.n_done, first,
-                settings.sim_dt, data.u_commanded, self.gain, self._thresholds, self._R,
-                self._joint_detection, self._first_detection, self._p_work, self._beta_work,
-                self._step_peak,
+            self.monitor_core.update(
+                data.samples_q, data.samples_qd, self.last_readings, data.n_done, first,
+                data.u_commanded,
             )  # fmt: skip
         if rows is None:
             obs, terms = self._observe(a)
@@ -546,9 +527,8 @@ class FlexarmVectorEnv(VectorEnv):
         else:
             self._outputs[rows], self._ref[rows] = outputs, ref
         if self._monitor_observation is not None:
-            R = self._R if rows is None else self._R[rows]
-            extra = R[:, :2] if self._monitor_observation == "residual" else R
-            obs = np.concatenate([obs, np.clip(extra, -1e3, 1e3)], axis=1).astype(np.float32)
+            extra = self.monitor_core.observation(rows)
+            obs = np.concatenate([obs, extra], axis=1).astype(np.float32)
         return obs, rewards
 
     def _infos(self, tracking: np.ndarray, effort: np.ndarray) -> dict[str, Any]:
@@ -570,29 +550,7 @@ class FlexarmVectorEnv(VectorEnv):
             "scenario": self._scenario_names.copy(),
         }
         if self._monitor:
-            exceeds = np.abs(self._R[:, :2]) >= self._thresholds
-            detected = exceeds[:, 0] | exceeds[:, 1]
-            isolation = ISOLATION_BY_CODE[exceeds[:, 0] + 2 * exceeds[:, 1]]
-            diagnosis = ISOLATION_BY_CODE[np.zeros(n, dtype=np.intp)]  # all "none"
-            estimates = np.empty(n, dtype=object)  # None
-            for i in np.flatnonzero(detected):
-                diagnosis[i], estimates[i] = self.isolator.diagnose(self._R[i], data.Q[i])
-            info.update(
-                residual=self._R[:, :2].copy(),
-                residual_full=self._R.copy(),
-                detected=detected,
-                residual_exceeds=exceeds,
-                isolation=isolation,
-                # +inf until a detection, as the single wrapper (the kernel marks NaN).
-                first_detection_time=np.where(
-                    np.isnan(self._first_detection), np.inf, self._first_detection
-                ),
-                joint_detection_times=np.where(
-                    np.isnan(self._joint_detection), np.inf, self._joint_detection
-                ),
-                diagnosis=diagnosis,
-                contact_estimate=estimates,
-            )
+            info.update(self.monitor_core.infos())
         mask = np.ones(n, dtype=bool)
         for key in list(info):
             info["_" + key] = mask

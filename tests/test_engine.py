@@ -11,10 +11,8 @@ from flexarm_gym import (
     Scenario,
     ScenarioDistribution,
 )
-from flexarm_gym.engine import EngineData, EngineModel, residual_update, step
+from flexarm_gym.engine import EngineData, EngineModel, step
 from flexarm_gym.integrators import contact_generalized_force, rk4_step
-from flexarm_gym.kernels import pack_model
-from flexarm_gym.residual import residual_update_reference
 
 MODEL = FlexarmModel()
 LIMIT = np.array([15.0, 10.0])
@@ -135,83 +133,7 @@ def test_inactive_envs_do_not_move_and_bounds_terminate():
     np.testing.assert_array_equal(BOUNDS, engine.bounds)
 
 
-def test_residual_kernel_matches_the_numpy_reference():
-    rng = np.random.default_rng(4)
-    for model in (
-        MODEL,
-        FlexarmModel.from_beam(n_modes=3, exact_kinetic_energy=True, joint_damping=(0.01, 0.02)),
-    ):
-        km = pack_model(model)
-        n_env, k = 4, 5
-        q = rng.normal(0, 0.5, (n_env, k + 1, model.nq))
-        qd = rng.normal(0, 1.0, (n_env, k + 1, model.nq))
-        u = rng.normal(0, 1.0, (n_env, 2))
-        R0 = rng.normal(0, 0.1, (n_env, model.nq))
-        R = R0.copy()
-        det = np.full((n_env, 2), np.nan)
-        first = np.full(n_env, np.nan)
-        n_sub = np.array([5, 3, 0, 5], dtype=np.int64)
-        residual_update(
-            *km.args,
-            q,
-            qd,
-            n_sub,
-            np.array([0, 10, 20, 30], dtype=np.int64),
-            DT,
-            u,
-            50.0,
-            np.full((n_env, 2), 1e9),
-            R,
-            det,
-            first,
-            np.empty((n_env * (k + 1), model.nq)),
-            np.empty((n_env * (k + 1), model.nq)),
-            np.empty((n_env, 2)),
-        )
-        for e in range(n_env):
-            m = n_sub[e]
-            if m == 0:
-                np.testing.assert_array_equal(R[e], R0[e])
-                continue
-            ref = residual_update_reference(
-                model, q[e, : m + 1], qd[e, : m + 1], np.repeat(u[e][None], m, 0), DT, 50.0, R0[e]
-            )
-            np.testing.assert_allclose(R[e], ref[-1], rtol=1e-10, atol=1e-10)
-        assert np.isnan(det).all() and np.isnan(first).all()
-
-
-def test_residual_kernel_detection_times():
-    km = pack_model(MODEL)
-    q = np.zeros((1, 4, 4))
-    qd = np.zeros((1, 4, 4))
-    # A constant unexplained torque of 1 N m on joint 1: the commanded torque is 1 N m but the
-    # momentum does not change (as if the motor were dead).
-    R = np.zeros((1, 4))
-    det = np.full((1, 2), np.nan)
-    first = np.full(1, np.nan)
-    peak = np.full((1, 2), np.nan)
-    residual_update(
-        *km.args,
-        q,
-        qd,
-        np.array([3]),
-        np.array([7]),
-        DT,
-        np.array([[1.0, 0.0]]),
-        100.0,
-        np.array([[0.15, 0.15]]),
-        R,
-        det,
-        first,
-        np.empty((4, 4)),
-        np.empty((4, 4)),
-        peak,
-    )
-    # r1 = -(1 - e^{-0.1 j}): below 0.15 at j = 1 (0.095), above at j = 2 (0.181).
-    assert R[0, 0] == pytest.approx(-(1 - np.exp(-0.3)))
-    assert det[0, 0] == pytest.approx(9 * DT) and np.isnan(det[0, 1]) and first[0] == det[0, 0]
-    # The step's peak |r| is its last sample's (|r1| grows monotonically), and 0 on joint 2.
-    np.testing.assert_allclose(peak[0], [1 - np.exp(-0.3), 0.0], rtol=1e-12, atol=1e-15)
+# The residual kernel is the monitor's: tests/test_monitor_core.py holds it to the reference.
 
 
 @pytest.mark.parametrize("mode", ["full_state", "outputs"])

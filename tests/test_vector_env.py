@@ -28,6 +28,9 @@ KEYS = [
     "joint_detection_times",
     "isolation",
     "diagnosis",
+    "threshold",
+    "residual_uncertainty",
+    "residual_peak",
 ]
 
 
@@ -46,13 +49,9 @@ def scenarios(n):
     return (base * n)[:n]
 
 
-def single_envs(n, threshold=0.01, **kwargs):
-    return [
-        ResidualMonitor(
-            FlexarmEnv(scenario=s, **kwargs), threshold=threshold, observation="residual"
-        )
-        for s in scenarios(n)
-    ]
+def single_envs(n, threshold=0.01, monitor=None, **kwargs):
+    options = {"threshold": threshold, "observation": "residual", **(monitor or {})}
+    return [ResidualMonitor(FlexarmEnv(scenario=s, **kwargs), **options) for s in scenarios(n)]
 
 
 def compare_info(vec_info, single_info, i):
@@ -64,6 +63,7 @@ def compare_info(vec_info, single_info, i):
             np.testing.assert_allclose(
                 np.asarray(v, float), np.asarray(s, float), rtol=1e-9, atol=1e-12, err_msg=key
             )
+            assert np.asarray(v).dtype == np.asarray(s).dtype, key
     s_first = single_info["first_detection_time"]
     v_first = vec_info["first_detection_time"][i]
     assert isinstance(s_first, float) and v_first.dtype == float
@@ -243,6 +243,82 @@ def test_monitor_under_measurement_options_matches_single_envs(mode):
         check_final=compare_info, readings=True,
     )  # fmt: skip
     assert ends >= n
+
+
+#: Monitor options beyond the paper's, each run side by side with N wrapped single envs.
+MONITOR_OPTION_SETS = {
+    "observer": {"state_source": "observer", "observation": "residual_full"},
+    "sigma-blanking-per-joint": {
+        "uncertainty": 0.05,
+        "blanking": 0.02,
+        "threshold": (0.02, 0.005),
+    },
+    "observer-sigma-blanking": {
+        "state_source": "observer",
+        "observer": {"disturbance_std": 30.0, "measurement_noise": (1e-3, 1e-3)},
+        "gain": 20.0,
+        "blanking": 0.01,
+        "uncertainty": {"J1t": 0.05, "h": 0.1},
+        "uncertainty_scale": 2.0,
+    },
+}
+
+#: The measurement options under which the monitors run side by side (none, and the
+#: measured-output study's: noise, quantization, a plant per env).
+MONITOR_MEASUREMENTS = {
+    "ideal": {},
+    "noisy-quantized-model-error": {
+        "observation_mode": "outputs",
+        "sensor_noise": {"theta_c": 1e-3, "theta_c_rate": 1e-2, "y_tip": 1e-3},
+        "quantization": {"theta_c": 1e-4},
+        "model_error": 0.05,
+    },
+}
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+@pytest.mark.parametrize("measurement", list(MONITOR_MEASUREMENTS))
+@pytest.mark.parametrize("name", list(MONITOR_OPTION_SETS))
+def test_every_monitor_option_matches_single_envs_step_by_step(name, measurement, mode):
+    # The same monitor core behind both: every info key equal over faulted scenarios and
+    # episode boundaries (fast-starting events and 0.1 s episodes); the observer reads the
+    # same noisy, quantized samples of the same per-env plants.
+    options = {"observation": "residual", **MONITOR_OPTION_SETS[name]}
+    n = 5
+    kwargs = {"duration": 0.1, "initial_state_noise": 0.01, **MONITOR_MEASUREMENTS[measurement]}
+    vec = FlexarmVectorEnv(
+        num_envs=n, scenario=scenarios(n), monitor=options, autoreset_mode=mode, **kwargs
+    )
+    singles = single_envs(n, monitor=options, **kwargs)
+    ends = step_side_by_side(
+        vec, singles, mode, seed=7, steps=70, action_scale=0.5, rng_seed=2,
+        check_final=compare_info, readings=True,
+    )  # fmt: skip
+    assert ends >= n
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"gain": -1.0},
+        {"threshold": (0.01, -1.0)},
+        {"observation": "state"},
+        {"state_source": "telepathy"},
+        {"observer": {"process_noise": 1.0}},
+        {"state_source": "observer", "observer": {"disturbance_std": 0.0}},
+        {"blanking": float("nan")},
+        {"uncertainty": {"mass": 0.1}},
+        {"uncertainty_scale": -3.0},
+        {"min_contact_position": 0.9},
+        {"model": "published"},
+    ],
+)
+def test_bad_monitor_options_give_the_same_error_from_both_envs(options):
+    with pytest.raises(ValueError) as single:
+        ResidualMonitor(FlexarmEnv(), **options)
+    with pytest.raises(ValueError) as vector:
+        FlexarmVectorEnv(num_envs=2, monitor=options)
+    assert str(vector.value) == str(single.value)
 
 
 @pytest.mark.parametrize(
