@@ -110,6 +110,7 @@ class FlexarmVectorEnv(VectorEnv):
         # The single env's validation: the same bad argument, the same ValueError.
         self.settings = settings = FlexarmSettings.from_args(**env_kwargs)
         self.model = settings.model
+        _check_batch_size(self.num_envs, settings.action_repeat, self.model.nq)
         specs = list(scenario) if isinstance(scenario, list | tuple) else [scenario] * self.num_envs
         if len(specs) != self.num_envs:
             raise ValueError(f"scenario list has {len(specs)} entries for {self.num_envs} envs")
@@ -588,3 +589,21 @@ def _inner_pd_settings(spec: dict[str, Any] | None) -> TwoRateLoop | None:
             f"unknown inner_pd keys {sorted(unknown)}; known: correction_limit, inner_steps, kd, kp"
         )
     return TwoRateLoop.from_args(**spec, prefix="inner_pd ")
+
+
+#: Largest memory (bytes) the per-env arrays of one vector env may take: a clear error
+#: instead of an allocation that exhausts the machine (``num_envs=10**9``).
+MAX_BATCH_BYTES = 8 * 2**30
+
+
+def _check_batch_size(num_envs: int, action_repeat: int, nq: int) -> None:
+    """Refuse a batch whose per-env arrays would exceed :data:`MAX_BATCH_BYTES`."""
+    # Per env and sample: q, qd, their momentum scratch, 3 readings; per env, a monitor
+    # state of the order of the observer's covariance and the sigma(t) residuals.
+    per_env = 8 * ((action_repeat + 1) * (4 * nq + 3) + 64 * nq * nq)
+    if num_envs * per_env > MAX_BATCH_BYTES:
+        raise ValueError(
+            f"num_envs={num_envs} with action_repeat={action_repeat} needs about "
+            f"{num_envs * per_env / 2**30:.3g} GiB of per-env arrays; at most "
+            f"{MAX_BATCH_BYTES / 2**30:.0f} GiB (fewer envs, or a shorter action_repeat)"
+        )

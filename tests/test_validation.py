@@ -203,3 +203,10 @@ def test_scenario_distribution_longer_than_the_arm_is_refused_up_front():
     env.reset(seed=0)
     with pytest.raises(ValueError, match="link_lengths"):
         env.reset(seed=1, options={"scenario": longer})
+
+
+def test_vector_env_refuses_batches_that_exhaust_memory():
+    with pytest.raises(ValueError, match="num_envs=1000000000"):
+        gym.make_vec("Flexarm-v0", num_envs=10**9)
+    with pytest.raises(ValueError, match="action_repeat"):
+        gym.make_vec("Flexarm-v0", num_envs=4096, action_repeat=100_000)
