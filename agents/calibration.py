@@ -333,7 +333,7 @@ def calibration_study(
     Seeds: calibration ``seed``, a fresh fault-free set ``seed + 1``, the random suite
     ``seed + 2``, the paper cases ``seed + 3`` (each derived per episode, see
     :func:`residual_traces`). The random suite is the scenarios with events among
-    ``ScenarioDistribution(duration=duration).sample_many(n_random, seed)``; the paper cases
+    ``ScenarioDistribution.for_duration(duration).sample_many(n_random, seed)``; the paper cases
     run for :data:`PAPER_DURATION` on ``paper_draws`` plants each (cases 1-4, then again).
 
     Args:
@@ -364,7 +364,7 @@ def calibration_study(
     n_random = _nonnegative_int("n_random", n_random)
     randoms = [
         s
-        for s in ScenarioDistribution(duration=duration).sample_many(n_random, seed)
+        for s in ScenarioDistribution.for_duration(duration).sample_many(n_random, seed)
         if s.onset_time() is not None
     ]
     # Episode 2 is case 3 on the first draw (the script's figure).

@@ -13,7 +13,11 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
+import sys
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 __all__ = [
     "add_duration",
@@ -27,6 +31,8 @@ __all__ = [
     "parser",
     "positive_float",
     "positive_int",
+    "run",
+    "writable_path",
 ]
 
 
@@ -63,6 +69,37 @@ def positive_float(text: str) -> float:
     return value
 
 
+def writable_path(text: str) -> Path:
+    """A path the program can create or write into (an argparse ``type``, for ``--out``).
+
+    Checked when the arguments are parsed, so that an unwritable ``--out`` is refused before
+    any work, not after a long run.
+    """
+    path = Path(text)
+    probe = path
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    target = probe if probe.is_dir() else probe.parent
+    if not (target.is_dir() and os.access(target, os.W_OK | os.X_OK)):
+        raise argparse.ArgumentTypeError(f"{text!r} is not writable (nearest folder: {target})")
+    return path
+
+
+def run(main: Callable[[Sequence[str] | None], Any], argv: Sequence[str] | None = None) -> int:
+    """Run a program's ``main``; bad input ends in one line on stderr and exit status 2.
+
+    ``main`` validates its arguments (argparse and the library's checks) before any work; a
+    ValueError or OSError it raises is the user's input (a bad value, an unwritable
+    folder), so it is reported as ``<program>: error: <message>`` without a traceback.
+    """
+    try:
+        result = main(argv)
+    except (ValueError, OSError) as err:
+        print(f"{Path(sys.argv[0]).name}: error: {err}", file=sys.stderr)
+        return 2
+    return result if isinstance(result, int) else 0
+
+
 def parser(doc: str | None, full: bool = False) -> argparse.ArgumentParser:
     """A parser described by a program's docstring: its first line, or all of it if ``full``.
 
@@ -84,7 +121,7 @@ def parser(doc: str | None, full: bool = False) -> argparse.ArgumentParser:
 def add_out(p: argparse.ArgumentParser, default: str | None, what: str = "output folder") -> None:
     """``--out``: where the program writes (a Path; None if no default and not given)."""
     p.add_argument(
-        "--out", type=Path, default=None if default is None else Path(default),
+        "--out", type=writable_path, default=default,
         help=what if default is None else f"{what} (default: {default})",
     )  # fmt: skip
 

@@ -15,7 +15,7 @@ Policies:
 
 Suite (:func:`build_suite`): ``paper_case_1`` .. ``paper_case_4``, ``fault_free`` (the paper's
 trajectory with no event) and ``n_random`` scenarios of
-``ScenarioDistribution(duration=duration).sample_many(n_random, seed)``, renamed
+``ScenarioDistribution.for_duration(duration).sample_many(n_random, seed)``, renamed
 ``random_000``, ... Every episode starts from ``reset(seed=0)`` and runs until truncated
 (the duration) or terminated, through :func:`flexarm_gym.agents.rollout.run_episode`.
 
@@ -145,7 +145,7 @@ def build_suite(n_random: int, seed: int, duration: float) -> list[Scenario]:
     """
     suite = [paper_case(k) for k in (1, 2, 3, 4)]
     suite.append(Scenario(name="fault_free"))
-    randoms = ScenarioDistribution(duration=duration).sample_many(n_random, seed)
+    randoms = ScenarioDistribution.for_duration(duration).sample_many(n_random, seed)
     width = max(3, len(str(max(n_random - 1, 0))))
     suite += [dataclasses.replace(s, name=f"random_{i:0{width}d}") for i, s in enumerate(randoms)]
     return suite

@@ -95,7 +95,7 @@ def load_hyperparams(algo: str, flavour: str, path: str | Path | None = None) ->
 
 def training_distribution(duration: float) -> ScenarioDistribution:
     """Random fault/contact scenarios for episodes of ``duration`` s (onsets from 1 s on)."""
-    return ScenarioDistribution(duration=duration, earliest_onset=min(1.0, 0.1 * duration))
+    return ScenarioDistribution.for_duration(duration)
 
 
 def make_vec_env(
@@ -611,12 +611,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
 def cli() -> int:
     """Console-script entry point: exit status 0, or one error line and 2 for bad input."""
-    try:
-        main()
-    except ValueError as err:
-        print(f"flexarm-train: error: {err}", file=sys.stderr)
-        return 2
-    return 0
+    return _cli.run(main)
 
 
 if __name__ == "__main__":

@@ -1059,6 +1059,18 @@ class ScenarioDistribution:
         """
         return bool(d) and set(d) <= {f.name for f in fields(cls)}
 
+    @classmethod
+    def for_duration(cls, duration: float, **kwargs: Any) -> ScenarioDistribution:
+        """The default distribution for episodes of ``duration`` s, at any length.
+
+        Onsets from 1 s on (the default), or from a tenth of the episode when it is shorter
+        than 10 s, so that a short run (a smoke test, ``--duration 1``) is valid too; for
+        episodes of 10 s and more it is ``ScenarioDistribution(duration=duration)``.
+        """
+        duration = _real("ScenarioDistribution", "duration", duration)
+        kwargs.setdefault("earliest_onset", min(1.0, 0.1 * duration))
+        return cls(duration=duration, **kwargs)
+
     def validate_for_arm(self, link_lengths: tuple[float, float]) -> None:
         """Check that every contact this distribution can draw lies on the arm.
 

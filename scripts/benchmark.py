@@ -250,9 +250,8 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 def cli() -> int:
-    """Console-script entry point: run :func:`main` on the command line, exit status 0."""
-    main()
-    return 0
+    """Console-script entry point: exit status 0, or one error line and 2 for bad input."""
+    return _cli.run(main)
 
 
 if __name__ == "__main__":

@@ -254,5 +254,10 @@ def _plots(
     plt.close(fig)
 
 
+def cli() -> int:
+    """Console-script entry point: exit status 0, or one error line and 2 for bad input."""
+    return _cli.run(main)
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(cli())

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -372,5 +371,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+def cli() -> int:
+    """Console-script entry point: exit status 0, or one error line and 2 for bad input."""
+    return _cli.run(main)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(cli())

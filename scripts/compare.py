@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -88,7 +87,7 @@ def summary_markdown(
         "# Policy comparison",
         "",
         f"Duration {meta['duration']:g} s per episode; random suite: {meta['n_random']} "
-        f"scenarios of ScenarioDistribution(duration={meta['duration']:g}).sample_many("
+        f"scenarios of ScenarioDistribution.for_duration({meta['duration']:g}).sample_many("
         f"{meta['n_random']}, seed={meta['seed']}); {len(rows)} episodes in "
         f"{meta['wall_time']:.1f} s wall time with {meta['jobs']} job(s).",
         "",
@@ -317,5 +316,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+def cli() -> int:
+    """Console-script entry point: exit status 0, or one error line and 2 for bad input."""
+    return _cli.run(main)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(cli())
