@@ -886,6 +886,9 @@ class MonitorCore:
         self._report_slice = slice(o_reported, o_armed)
         self._work: tuple[np.ndarray, ...] = ()
         self._rows = -1
+        # Scratch of update_from_samples (a one-env step), allocated once: it runs every step.
+        self._one_count = np.zeros(1, dtype=np.int64)
+        self._one_first = np.zeros(1, dtype=np.int64)
         self._at_reset = np.array(
             [math.inf, math.inf, 0.0, 0.0] if s.blanking > 0.0 else [*s.thresholds, 0.0, 0.0]
         )
@@ -929,6 +932,24 @@ class MonitorCore:
             self.q_last[mask] = self.Z[mask, : self.nq]
         else:
             self.q_last[mask] = q[mask]
+
+    def update_from_samples(self, samples: Any) -> None:
+        """Run a one-env core over a single env's step (its ``last_samples``).
+
+        What the gymnasium wrappers do after every step: the env's
+        :class:`~flexarm_gym.env.StepSamples` as a batch of one for :meth:`update`; a step
+        with no new sample (none after the episode's end) changes nothing.
+        """
+        k = len(samples.time) - 1
+        if k == 0:
+            return
+        self._one_count[0] = k
+        self._one_first[0] = samples.first_substep
+        self.update(
+            samples.q[None], samples.qd[None], samples.outputs[None], self._one_count,
+            self._one_first,
+            np.ascontiguousarray(samples.u_commanded[:1]),
+        )  # fmt: skip
 
     def update(
         self,

@@ -192,8 +192,6 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             high = np.concatenate([env.observation_space.high, np.full(extra, 1e3, np.float32)])
             self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self._dt = float(base.sim_dt)
-        self._n_substeps = np.zeros(1, dtype=np.int64)
-        self._first_substep = np.zeros(1, dtype=np.int64)
         self._all = np.ones(1, dtype=bool)
         self._started = False
 
@@ -221,15 +219,7 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if not self._started:
             raise gym.error.ResetNeeded("call reset() before step()")
         obs, reward, terminated, truncated, info = self.env.step(action)
-        samples = self.env.unwrapped.last_samples
-        k = len(samples.time) - 1
-        if k > 0:
-            self._n_substeps[0] = k
-            self._first_substep[0] = samples.first_substep
-            self.core.update(
-                samples.q[None], samples.qd[None], samples.outputs[None], self._n_substeps,
-                self._first_substep, np.ascontiguousarray(samples.u_commanded[:1]),
-            )  # fmt: skip
+        self.core.update_from_samples(self.env.unwrapped.last_samples)
         return self._observe(obs), reward, terminated, truncated, self._annotate(info)
 
     # ------------------------------------------------------------------ outputs
