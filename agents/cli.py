@@ -36,26 +36,25 @@ __all__ = [
 ]
 
 
-def positive_int(text: str) -> int:
-    """An int >= 1 (an argparse ``type``)."""
+def _int_at_least(text: str, lowest: int) -> int:
+    """``text`` as an int >= ``lowest``, else argparse's error naming the value."""
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an int >= 1, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be an int >= 1, got {text!r}")
+        value = None
+    if value is None or value < lowest:
+        raise argparse.ArgumentTypeError(f"must be an int >= {lowest}, got {text!r}")
     return value
+
+
+def positive_int(text: str) -> int:
+    """An int >= 1 (an argparse ``type``)."""
+    return _int_at_least(text, 1)
 
 
 def nonnegative_int(text: str) -> int:
     """An int >= 0 (an argparse ``type``)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an int >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be an int >= 0, got {text!r}")
-    return value
+    return _int_at_least(text, 0)
 
 
 def positive_float(text: str) -> float:
