@@ -19,6 +19,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from flexarm_gym.agents import outputs as _outputs
+
 __all__ = [
     "add_duration",
     "add_jobs",
@@ -90,12 +92,18 @@ def run(main: Callable[[Sequence[str] | None], Any], argv: Sequence[str] | None 
     ``main`` validates its arguments (argparse and the library's checks) before any work; a
     ValueError or OSError it raises is the user's input (a bad value, an unwritable
     folder), so it is reported as ``<program>: error: <message>`` without a traceback.
+    Either way, a run that started writing (:class:`flexarm_gym.agents.outputs.OutputRun`)
+    gets the error in its manifest, which stays unfinished.
     """
     try:
         result = main(argv)
     except (ValueError, OSError) as err:
+        _outputs.fail_open_runs(err)
         print(f"{Path(sys.argv[0]).name}: error: {err}", file=sys.stderr)
         return 2
+    except BaseException as err:  # a bug or an interrupt: the traceback follows
+        _outputs.fail_open_runs(err)
+        raise
     return result if isinstance(result, int) else 0
 
 

@@ -28,7 +28,12 @@ Nothing is lost when a run is killed (:class:`ResumableCheckpoint`, :class:`Resu
   and the best model (``best_model.zip``, with its reward in ``best_model.json``) are carried
   across resumes: appended to, never reset; each run segment writes its own Monitor files
   (``monitor/seg<k>_...monitor.csv``, all read by SB3's ``load_results``), so no episode row
-  is overwritten; the wall time in ``training.json`` adds up every segment's.
+  is overwritten; the wall time in ``training.json`` adds up every segment's;
+* the run folder's ``manifest.json`` (:class:`flexarm_gym.agents.outputs.OutputRun`) says
+  ``"finished": false`` while a segment runs and ``true`` once it ended, with the command,
+  arguments, seeds, git commit, times and the training record; a resume keeps the earlier
+  segments' manifests under ``"history"``, and a fresh run into a used folder first moves
+  the earlier run's files into ``previous/``.
 
 Torch runs on one thread: small MLPs train fastest so on this 2-core machine.
 """
@@ -37,13 +42,11 @@ from __future__ import annotations
 
 import io
 import json
-import os
 import re
 import sys
 import time
 import warnings
 import zipfile
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -62,6 +65,7 @@ from flexarm_gym.agents.learned import (
     POLICY_DIR,
     make_policy_env,
 )
+from flexarm_gym.agents.outputs import OutputRun, atomic_write
 
 HYPERPARAM_DIR = Path(__file__).resolve().parent / "hyperparams"
 #: Keys of a hyperparameter entry that configure the run rather than the algorithm.
@@ -77,6 +81,11 @@ RUN_KEYS = (
 )
 #: Final-info keys the SB3 Monitor writes per episode.
 MONITOR_INFO_KEYS = ("scenario", "first_detection_time")
+#: What a run folder holds (the manifest lists those present at the end of a run).
+TRAINING_FILES = (
+    "training.json", "final_model.zip", "best_model.zip", "best_model.json", "eval",
+    "checkpoints", "monitor",
+)  # fmt: skip
 
 
 def load_hyperparams(algo: str, flavour: str, path: str | Path | None = None) -> dict[str, Any]:
@@ -170,23 +179,6 @@ def make_vector_training_env(
 
 
 # ---------------------------------------------------------------------------- durable files
-
-
-def atomic_write(path: Path, write: Callable[[BinaryIO], None]) -> None:
-    """Write a file so that a reader (or a resume) never sees it half-written.
-
-    ``write`` fills a temporary file beside ``path`` (``.<name>.tmp``, which no glob of this
-    module matches); it is flushed to disk and renamed onto ``path`` (atomic on POSIX), so a
-    kill at any moment leaves either the old file or the new one.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as f:
-        write(f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def _write_json(path: Path, data: Any) -> None:
@@ -471,7 +463,16 @@ def train(
             raise ValueError(
                 f"--resume: {run_dir / 'checkpoints'} holds no valid checkpoint to resume from"
             )
-    run_dir.mkdir(parents=True, exist_ok=True)
+    # The manifest says "unfinished" from here on; a fresh run moves an earlier run's files
+    # into previous/ first (its history and best model must not mix with this one's).
+    outputs = OutputRun(
+        run_dir, "flexarm-train", resume=resume, results=TRAINING_FILES,
+        arguments={
+            "algo": algo, "flavour": flavour, "seed": seed, "timesteps": total,
+            "resume": resume, "ship": ship, "hyperparams": hyperparams, "vector": vector,
+        },
+        seeds={"algorithm": seed, "training_envs": seed, "evaluation_env": seed + 10_000},
+    ).start()  # fmt: skip
     monitor_dir = run_dir / "monitor"
     monitor_dir.mkdir(exist_ok=True)
     # Each segment (the first run, every resume) logs to Monitor files of its own.
@@ -541,6 +542,8 @@ def train(
     _write_json(run_dir / "training.json", record)
     if ship is not None:
         ship_policy(run_dir, ship)
+    outputs.add_files(name for name in TRAINING_FILES if (run_dir / name).exists())
+    outputs.finish(record=record)
     return record
 
 

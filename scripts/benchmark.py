@@ -34,6 +34,7 @@ import numpy as np  # noqa: E402
 import flexarm_gym  # noqa: E402,F401  (registers Flexarm-v0)
 from flexarm_gym.agents import PDController  # noqa: E402
 from flexarm_gym.agents import cli as _cli  # noqa: E402
+from flexarm_gym.agents.outputs import OutputRun  # noqa: E402
 from flexarm_gym.agents.rollout import TraceRecorder, run_episode  # noqa: E402
 from flexarm_gym.wrappers import ResidualMonitor  # noqa: E402
 
@@ -176,6 +177,11 @@ def main(argv: list[str] | None = None) -> dict:
         help="numba threads (the vector env's observer-fed monitor)",
     )
     args = parser.parse_args(argv)
+    # The manifest (benchmark.manifest.json beside the JSON) says "unfinished" until the end.
+    outputs = OutputRun(
+        args.out.parent, "flexarm-benchmark", args, results=[args.out.name],
+        manifest=f"{args.out.stem}.manifest.json",
+    ).start()  # fmt: skip
     numba.set_num_threads(max(1, min(args.threads, numba.config.NUMBA_NUM_THREADS)))
 
     results: dict = {
@@ -243,9 +249,9 @@ def main(argv: list[str] | None = None) -> dict:
         f"| fault-free residual floor (30 s, PD) | {floor:.1e} N m |",
     ]
     print("\n".join(lines))
-    out = _cli.out_file(args.out)
-    out.write_text(json.dumps(results, indent=2))
-    print(f"\nwrote {out}")
+    (outputs.stage / args.out.name).write_text(json.dumps(results, indent=2))
+    outputs.finish()
+    print(f"\nwrote {args.out}")
     return results
 
 

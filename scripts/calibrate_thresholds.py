@@ -1,14 +1,16 @@
 """Calibrate the residual monitor's thresholds under noise and model error, and evaluate them.
 
 Runs fault-free PD + ResidualMonitor episodes with a perturbed plant (and, with ``--noise``,
-noisy encoders and tip sensor read by the monitor's observer), picks per-joint thresholds for a
-target episode false-alarm rate (:func:`flexarm_gym.calibration.calibrate_thresholds`):
-constant ones, or with ``--uncertainty`` the base of the state-dependent thresholds
-``base + scale * sigma(t)``. Then it measures the false-alarm rate on a fresh fault-free set,
-and detection, delay and isolation on the paper's four cases (every event of each) and a
-seeded random suite. Writes ``calibration.json``, ``roc.png`` and ``residual_vs_fault.png`` to
-``--out``. The study is :func:`flexarm_gym.agents.calibration.calibration_study`; this script
-turns the flags into its arguments, prints its tables and writes the files.
+noisy encoders and tip sensor read by the monitor's observer), picks per-joint thresholds
+for a target episode false-alarm rate
+(:func:`flexarm_gym.calibration.calibrate_thresholds`): constant ones, or with
+``--uncertainty`` the base of the state-dependent thresholds ``base + scale * sigma(t)``.
+Then it measures the false-alarm rate on a fresh fault-free set, and detection, delay and
+isolation on the paper's four cases (every event of each) and a seeded random suite. Writes
+``calibration.json``, ``roc.png`` and ``residual_vs_fault.png`` to ``--out``, with
+``manifest.json`` (:mod:`flexarm_gym.agents.outputs`: ``"finished": true`` only once every
+file is in place). The study is :func:`flexarm_gym.agents.calibration.calibration_study`;
+this script turns the flags into its arguments, prints its tables and writes the files.
 
 Examples::
 
@@ -31,6 +33,10 @@ import numpy as np
 
 from flexarm_gym.agents import cli as _cli
 from flexarm_gym.agents.calibration import ROC_FACTORS, calibration_study
+from flexarm_gym.agents.outputs import OutputRun
+
+#: The files a run writes into ``--out`` (an earlier run's are moved into ``previous/``).
+RESULT_FILES = ("calibration.json", "roc.png", "residual_vs_fault.png")
 
 #: The measured-output study of the README: what each preset sets (other flags still apply).
 PRESETS: dict[str, dict[str, Any]] = {
@@ -126,7 +132,10 @@ def main(argv: list[str] | None = None) -> int:
     """Run the calibration and the evaluation; print a table, write the outputs."""
     a = parse_args(argv)
     scale = a.scale if a.uncertainty is not None else 0.0
-    _cli.out_dir(a.out)
+    # From here the manifest says "unfinished"; the files are staged, renamed in at the end.
+    outputs = OutputRun(
+        a.out, "flexarm-calibrate", a, seeds={"seed": a.seed}, results=RESULT_FILES
+    ).start()
     t_start = time.time()
     env_kwargs, monitor_kwargs = study_kwargs(a)
     study = calibration_study(
@@ -190,8 +199,11 @@ def main(argv: list[str] | None = None) -> int:
         "roc": study.roc,
         "runtime_s": time.time() - t_start,
     }
-    (a.out / "calibration.json").write_text(json.dumps(out, indent=1))
-    _plots(a.out, study.roc, study.paper_traces, thresholds, constant, scale, a.model_error, a)
+    (outputs.stage / "calibration.json").write_text(json.dumps(out, indent=1))
+    _plots(
+        outputs.stage, study.roc, study.paper_traces, thresholds, constant, scale, a.model_error, a
+    )
+    outputs.finish(record={"thresholds": thresholds.tolist(), "runtime_s": out["runtime_s"]})
     print(
         f"wrote {a.out}/calibration.json, roc.png, residual_vs_fault.png "
         f"in {time.time() - t_start:.0f} s"

@@ -10,7 +10,9 @@ For every case it writes, in ``--out``, ``caseN_outputs.png`` (theta_c and y_tip
 ``caseN_torques.png`` (commanded vs delivered torque) and ``caseN_residuals.png`` (r against
 the threshold and the true extra joint torque), and for all cases together
 ``case_studies.md`` and ``case_studies.json`` (detection times, isolation and diagnosis
-labels, how closely the residual tracks the true extra torque, contact estimates).
+labels, how closely the residual tracks the true extra torque, contact estimates), with
+``manifest.json`` (:mod:`flexarm_gym.agents.outputs`: ``"finished": true`` only once every
+file is in place).
 
 Usage::
 
@@ -38,9 +40,16 @@ from flexarm_gym.agents.case_studies import (
     run_case_studies,
     true_extra_torque,
 )
+from flexarm_gym.agents.outputs import OutputRun
 
 #: Sampling period of the series drawn in the figures (s).
 PLOT_PERIOD = 0.01
+
+#: The files a run writes into ``--out`` (an earlier run's are moved into ``previous/``).
+RESULT_FILES = (
+    "case_studies.json", "case_studies.md", "case[1-4]_outputs.png", "case[1-4]_torques.png",
+    "case[1-4]_residuals.png",
+)  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------------
@@ -336,7 +345,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         Exit status, 0.
     """
     args = _parse(argv)
-    out = _cli.out_dir(args.out)
+    # From here the manifest says "unfinished"; the files are staged, renamed in at the end.
+    outputs = OutputRun(
+        args.out, "flexarm-case-studies", args, seeds={"scenario": SEED}, results=RESULT_FILES
+    ).start()
+    out = outputs.stage
     start = time.perf_counter()
     jobs = min(args.jobs, len(args.cases))
     cases = run_case_studies(args.cases, args.duration, args.gain, args.threshold, workers=jobs)
@@ -365,9 +378,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     (out / "case_studies.json").write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
     table = markdown_table(summaries, args.gain, args.threshold)
     (out / "case_studies.md").write_text(table)
+    outputs.finish(record={"cases": args.cases, "wall_time_s": round(wall, 2)})
     print(table)
     per_case = ", ".join(f"case {case.number} {case.wall_time:.1f} s" for case in cases)
-    print(f"wall time {wall:.1f} s ({per_case}; {jobs} job(s)); files in {out}")
+    print(f"wall time {wall:.1f} s ({per_case}; {jobs} job(s)); files in {outputs.out}")
     return 0
 
 

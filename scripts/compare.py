@@ -8,10 +8,13 @@ the isolation rule are described there): :func:`~flexarm_gym.agents.evaluation.b
 :func:`~flexarm_gym.agents.evaluation.policy_summary`. This script parses the arguments and
 writes the files.
 
-Outputs in ``--out``: ``results.json`` (the rows), ``summary.md``, ``boxplot_post_fault_rmse.png``
-(post-onset RMSE per policy over the random suite) and ``case1_<policy>.png`` (paper-style time
-plots on paper case 1: theta_c vs reference, commanded vs delivered torque, residuals vs the
-threshold; the time series are kept for case 1 only).
+Outputs in ``--out``: ``manifest.json`` (:mod:`flexarm_gym.agents.outputs`: the command,
+seeds, git commit, times; ``"finished": true`` only once every file is in place),
+``results.json`` (the rows, each with the suite's seed), ``summary.md``,
+``boxplot_post_fault_rmse.png`` (post-onset RMSE per policy over the random suite) and
+``case1_<policy>.png`` (paper-style time plots on paper case 1: theta_c vs reference,
+commanded vs delivered torque, residuals vs the threshold; the time series are kept for case
+1 only).
 
 Usage::
 
@@ -35,6 +38,7 @@ from matplotlib.figure import Figure
 
 from flexarm_gym.agents import cli as _cli
 from flexarm_gym.agents.evaluation import (
+    RESET_SEED,
     ROW_KEYS,
     available_policies,
     build_suite,
@@ -42,12 +46,16 @@ from flexarm_gym.agents.evaluation import (
     policy_summary,
     run_comparison,
 )
+from flexarm_gym.agents.outputs import OutputRun
 
 #: The scenario whose time series are kept and plotted.
 PLOT_SCENARIO = "paper_case_1"
 
 #: Sampling period of the plotted series (s).
 PLOT_PERIOD = 0.01
+
+#: The files a run writes into ``--out`` (an earlier run's are moved into ``previous/``).
+RESULT_FILES = ("results.json", "summary.md", "boxplot_post_fault_rmse.png", "case1_*.png")
 
 
 # --------------------------------------------------------------------------------------------
@@ -275,18 +283,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     policies = list(available) if args.policies is None else list(dict.fromkeys(args.policies))
     unknown = [p for p in policies if p not in available]
     if unknown:
-        raise SystemExit(f"unknown policies {unknown}; available: {list(available)}")
+        raise ValueError(f"unknown policies {unknown}; available: {list(available)}")
     suite = build_suite(args.random, args.seed, args.duration)
     if args.scenarios is not None:
         names = {s.name for s in suite}
         missing = [n for n in args.scenarios if n not in names]
         if missing:
-            raise SystemExit(f"unknown scenarios {missing}; the suite has {sorted(names)}")
+            raise ValueError(f"unknown scenarios {missing}; the suite has {sorted(names)}")
         suite = [s for s in suite if s.name in set(args.scenarios)]
     jobs = comparison_jobs(
         suite, {p: available[p] for p in policies}, args.duration, series_for=[PLOT_SCENARIO]
     )
-    out = _cli.out_dir(args.out)
+    # From here the manifest says "unfinished"; the files are staged, renamed in at the end.
+    outputs = OutputRun(
+        args.out, "flexarm-compare", args, results=RESULT_FILES,
+        seeds={"suite": args.seed, "reset": RESET_SEED},
+    ).start()  # fmt: skip
+    out = outputs.stage
     start = time.perf_counter()
     n_jobs = min(args.jobs, max(1, len(jobs)))
     rows = run_comparison(jobs, n_jobs, progress=not args.no_progress)
@@ -295,7 +308,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     for row in rows:
         if "series" in row:
             plot_case1(row, out / f"case1_{row['policy']}.png")
-    table_rows = [{k: row[k] for k in ROW_KEYS} for row in rows]
+    # Each row records the seeds it was run with (the suite's draws, the episode's reset).
+    seeds = {"suite_seed": args.seed, "reset_seed": RESET_SEED}
+    table_rows = [{**{k: row[k] for k in ROW_KEYS}, **seeds} for row in rows]
     (out / "results.json").write_text(json.dumps(table_rows, indent=1, allow_nan=False) + "\n")
     meta = {
         "duration": args.duration,
@@ -307,11 +322,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     summary = summary_markdown(table_rows, policies, meta)
     (out / "summary.md").write_text(summary)
     plot_boxplot(table_rows, policies, out / "boxplot_post_fault_rmse.png")
+    outputs.finish(record={"episodes": len(rows), "wall_time_s": wall, "jobs": n_jobs})
     print(summary)
     episode = np.mean([r["wall_time"] for r in rows]) if rows else math.nan
     print(
         f"{len(rows)} episodes in {wall:.1f} s wall time ({n_jobs} job(s), "
-        f"{episode:.2f} s per episode in a worker); files in {out}"
+        f"{episode:.2f} s per episode in a worker); files in {outputs.out}"
     )
     return 0
 

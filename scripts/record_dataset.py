@@ -4,18 +4,23 @@
 (30 s each) with the paper's PD; ``--scenarios random --episodes 50`` records seeded random
 fault and contact scenarios; ``--policy ppo_fault_aware`` uses a shipped policy. The dataset
 goes to Minari's folder (``MINARI_DATASETS_PATH``, else ``~/.minari/datasets``; ``--path``
-sets it). What the dataset holds: :mod:`flexarm_gym.agents.datasets`. Needs the ``minari``
-extra. Also ``python -m flexarm_gym.scripts.record_dataset``.
+sets it); beside its folder, ``<name>.manifest.json`` (:mod:`flexarm_gym.agents.outputs`)
+says ``"finished": true`` once it is recorded. What the dataset holds:
+:mod:`flexarm_gym.agents.datasets`. Needs the ``minari`` extra. Also ``python -m
+flexarm_gym.scripts.record_dataset``.
 """
 
 from __future__ import annotations
 
 import os
 import time
+from pathlib import Path
 
 import numpy as np
 
 from flexarm_gym.agents import cli as _cli
+from flexarm_gym.agents.learned import shipped_policies
+from flexarm_gym.agents.outputs import OutputRun
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -36,10 +41,18 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser.parse_args(argv)
     if args.scenarios == "random" and args.episodes is None:
         parser.error("--scenarios random needs --episodes")
+    shipped = [p.name for p in shipped_policies()]
+    if args.policy != "pd" and args.policy not in shipped:
+        parser.error(f"--policy must be pd or a shipped policy {shipped}, got {args.policy!r}")
     if args.path is not None:
+        if not args.path.strip():
+            parser.error("--path must name a folder, got ''")
+        _cli.writable_path(args.path)  # before anything is deleted or recorded
         os.environ["MINARI_DATASETS_PATH"] = os.path.abspath(args.path)
 
     import minari
+    from minari.dataset.minari_dataset import parse_dataset_id
+    from minari.storage.datasets_root_dir import get_dataset_path
 
     from flexarm_gym.agents.datasets import (
         ISOLATION_CODES,
@@ -47,8 +60,22 @@ def main(argv: list[str] | None = None) -> dict:
         record_fault_dataset,
     )
 
-    if args.overwrite and args.dataset_id in minari.list_local_datasets():
+    try:
+        parse_dataset_id(args.dataset_id)
+    except ValueError as err:
+        parser.error(f"--dataset-id: {err}")
+    # The dataset folder is Minari's (it must not exist before recording), so the manifest
+    # sits beside it: <datasets>/<namespace>/<name>.manifest.json.
+    folder = Path(get_dataset_path(args.dataset_id))
+    outputs = OutputRun(
+        folder.parent, "flexarm-dataset", args, seeds={"reset": args.seed},
+        manifest=f"{folder.name}.manifest.json", keep_previous=False,
+    )  # fmt: skip
+    if args.dataset_id in minari.list_local_datasets():
+        if not args.overwrite:  # refused before its manifest could say "unfinished"
+            parser.error(f"Minari dataset {args.dataset_id!r} exists already (--overwrite)")
         minari.delete_dataset(args.dataset_id)
+    outputs.start()
     start = time.perf_counter()
     record_fault_dataset(
         args.dataset_id,
@@ -75,6 +102,8 @@ def main(argv: list[str] | None = None) -> dict:
         "episodes_per_isolation_label": labels,
         "wall_time_s": round(wall, 1),
     }
+    outputs.add_files([folder.name])
+    outputs.finish(record=summary)
     print(
         f"{args.dataset_id}: {summary['episodes']} episodes, {summary['steps']} steps, "
         f"{detected} with a detection; isolation labels seen (episodes): {labels}; "

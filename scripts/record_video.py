@@ -1,15 +1,16 @@
 """Video of one of the paper's cases, written through ``gymnasium.wrappers.RecordVideo``.
 
-``flexarm-video --case 4`` runs the paper's PD on case 4 with the residual monitor and writes
-``results/case_studies/case4.mp4`` next to the case-study figures: the arm with its
+``flexarm-video --case 4`` runs the paper's PD on case 4 with the residual monitor and
+writes ``results/case_studies/case4.mp4`` next to the case-study figures: the arm with its
 deflected forearm (magnified 3x), the reference as a grey ghost, faulty motors in red and
 contacts as green arrows, one frame per 20 ms in simulated time (50 fps). The PD runs every
 2 ms inside :class:`flexarm_gym.agents.PDResidualAction` with a zero correction, which is
 the PD alone; the video takes one frame per policy step, so ``render_fps`` is 50 and a 30 s
-case gives 1,500 frames plus the reset's. ``--every-step`` records the base env instead
-(500 fps, 10x the frames and the memory: RecordVideo keeps every frame until the episode
-ends, 0.5 MB each). Needs the ``video`` extra. Also
-``python -m flexarm_gym.scripts.record_video``.
+case gives 1,500 frames plus the reset's. Beside it, ``case4.manifest.json``
+(:mod:`flexarm_gym.agents.outputs`) says ``"finished": true`` once the video is in place.
+``--every-step`` records the base env instead (500 fps, 10x the frames and the memory:
+RecordVideo keeps every frame until the episode ends, 0.5 MB each). Needs the ``video``
+extra. Also ``python -m flexarm_gym.scripts.record_video``.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import numpy as np
 import flexarm_gym  # noqa: F401  (registers Flexarm-v0)
 from flexarm_gym.agents import PDController, PDResidualAction, run_episode
 from flexarm_gym.agents import cli as _cli
+from flexarm_gym.agents.outputs import OutputRun
 from flexarm_gym.wrappers import ResidualMonitor
 
 
@@ -46,8 +48,14 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser.parse_args(argv)
     from gymnasium.wrappers import RecordVideo
 
-    out = args.out  # RecordVideo creates the folder (and warns when it exists already)
     name = f"case{args.case}"
+    # The folder is shared with the case studies: this video has a manifest of its own.
+    outputs = OutputRun(
+        args.out, "flexarm-video", args, seeds={"reset": 0}, results=[f"{name}.mp4"],
+        manifest=f"{name}.manifest.json",
+    ).start()  # fmt: skip
+    # RecordVideo creates its folder (and warns when it exists already).
+    out = outputs.stage / "video"
     env = gym.make(
         "Flexarm-v0",
         scenario=f"paper_case_{args.case}",
@@ -71,9 +79,9 @@ def main(argv: list[str] | None = None) -> dict:
     episode = run_episode(env, policy, seed=0)
     env.close()  # writes the video
     steps, info = episode.steps, episode.info
-    written = out / f"{name}-episode-0.mp4"
-    path = out / f"{name}.mp4"
-    written.replace(path)
+    (out / f"{name}-episode-0.mp4").replace(outputs.stage / f"{name}.mp4")
+    out.rmdir()
+    path = outputs.out / f"{name}.mp4"
     summary = {
         "path": str(path),
         "fps": fps,
@@ -82,6 +90,7 @@ def main(argv: list[str] | None = None) -> dict:
         "first_detection_time": info["first_detection_time"],
         "wall_time_s": round(time.perf_counter() - start, 1),
     }
+    outputs.finish(record=summary)
     print(
         f"paper case {args.case}: {path} ({steps + 1} frames at {fps:g} fps, "
         f"{args.duration:g} s simulated; first detection at {info['first_detection_time']} s), "

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from helpers import tiny_hyperparams
 
+from flexarm_gym.agents.outputs import read_manifest
 from flexarm_gym.agents.train import cli, latest_checkpoint, train
 
 TOTAL = 160
@@ -99,6 +100,8 @@ def test_killed_run_resumes_to_the_uninterrupted_counts(tmp_path, algo, vector, 
     with np.load(run_dir / "eval" / "evaluations.npz") as ev:
         evals_before = ev["timesteps"].copy()
     best_before = json.loads((run_dir / "best_model.json").read_text())["mean_reward"]
+    killed = read_manifest(run_dir)
+    assert killed["finished"] is False and not (run_dir / "training.json").exists()
 
     resumed = train(algo, "fault_aware", seed=1, timesteps=TOTAL, out=run_dir,
                     hyperparams=params, resume=True, progress_bar=False, vector=vector)  # fmt: skip
@@ -107,6 +110,11 @@ def test_killed_run_resumes_to_the_uninterrupted_counts(tmp_path, algo, vector, 
     assert resumed["timesteps"] == whole["timesteps"]
     assert resumed["n_updates"] == whole["n_updates"] > 0
     assert resumed["segments"] == 2
+    manifest = read_manifest(run_dir)
+    assert manifest["finished"] is True and manifest["record"]["timesteps"] == TOTAL
+    assert manifest["seeds"]["algorithm"] == 1 and len(manifest["git"]["commit"]) == 40
+    assert [m["started_utc"] for m in manifest["history"]] == [killed["started_utc"]]
+    assert {"training.json", "final_model.zip", "checkpoints"} <= set(manifest["files"])
     # Nothing logged before the kill is lost: Monitor rows and evaluations are appended.
     rows_after = monitor_rows(run_dir / "monitor")
     assert rows_before and set(rows_before) < set(rows_after)
@@ -153,3 +161,20 @@ def test_resume_with_nothing_to_resume_is_an_error(tmp_path, capsys, monkeypatch
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no valid checkpoint" in err[0]
     assert os.path.basename(argv[0]) == "flexarm-train"
+
+
+def test_a_fresh_run_in_a_used_folder_moves_the_earlier_run_aside(tmp_path):
+    """Its evaluations and best model must not mix with the earlier run's."""
+    params = hyperparams(tmp_path, "ppo")
+    run_dir = tmp_path / "run"
+    train("ppo", "blind", seed=0, timesteps=64, out=run_dir, hyperparams=params,
+          progress_bar=False, vector=False)  # fmt: skip
+    earlier = read_manifest(run_dir)
+    record = train("ppo", "blind", seed=1, timesteps=32, out=run_dir, hyperparams=params,
+                   progress_bar=False, vector=False)  # fmt: skip
+    assert record["segments"] == 1 and record["resumed_from"] == 0
+    assert read_manifest(run_dir / "previous") == earlier
+    assert json.loads((run_dir / "previous" / "training.json").read_text())["seed"] == 0
+    assert latest_checkpoint(run_dir)[1] == record["timesteps"]  # only this run's
+    manifest = read_manifest(run_dir)
+    assert manifest["finished"] is True and "history" not in manifest
