@@ -367,6 +367,11 @@ def calibration_study(
         for s in ScenarioDistribution.for_duration(duration).sample_many(n_random, seed)
         if s.onset_time() is not None
     ]
+    if not randoms:  # refused now, not after the calibration episodes
+        raise ValueError(
+            f"n_random={n_random} with seed {seed} draws no scenario with events: the random "
+            "suite (ROC, detection rates) needs at least one"
+        )
     # Episode 2 is case 3 on the first draw (the script's figure).
     papers = [paper_case(k) for _ in range(paper_draws) for k in (1, 2, 3, 4)]
 

@@ -5,7 +5,7 @@ The scripts (:mod:`flexarm_gym.scripts`) and the training program
 parsers with :func:`parser` and add the arguments they have in common through
 :func:`add_out`, :func:`add_jobs`, :func:`add_seed`, :func:`add_duration` and
 :func:`add_no_progress`, so that a flag means the same everywhere
-and is checked the same way (at parse time, with argparse's usage message); :func:`out_dir`
+and is checked the same way (at parse time, in one error line); :func:`out_dir`
 creates the output folder (:func:`out_file` the folder of an output file).
 """
 
@@ -17,7 +17,7 @@ import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from flexarm_gym.agents import outputs as _outputs
 
@@ -27,7 +27,12 @@ __all__ = [
     "add_no_progress",
     "add_out",
     "add_seed",
+    "episode_duration",
+    "float_list",
+    "model_error",
+    "nonnegative_float",
     "nonnegative_int",
+    "open_fraction",
     "out_dir",
     "out_file",
     "parser",
@@ -59,15 +64,78 @@ def nonnegative_int(text: str) -> int:
     return _int_at_least(text, 0)
 
 
-def positive_float(text: str) -> float:
-    """A finite number > 0 (an argparse ``type``)."""
+def _finite(text: str, what: str, accept: Callable[[float], bool]) -> float:
+    """``text`` as a finite float that ``accept`` takes, else argparse's error naming it."""
     try:
         value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0.0):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+        value = math.nan
+    if not (math.isfinite(value) and accept(value)):
+        raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}")
     return value
+
+
+def positive_float(text: str) -> float:
+    """A finite number > 0 (an argparse ``type``)."""
+    return _finite(text, "a finite number > 0", lambda x: x > 0.0)
+
+
+def nonnegative_float(text: str) -> float:
+    """A finite number >= 0 (an argparse ``type``)."""
+    return _finite(text, "a finite number >= 0", lambda x: x >= 0.0)
+
+
+def open_fraction(text: str) -> float:
+    """A number in (0, 1), e.g. a rate (an argparse ``type``)."""
+    return _finite(text, "a number in (0, 1)", lambda x: 0.0 < x < 1.0)
+
+
+def _library_check(text: str, value: Any, check: Callable[[Any], Any]) -> Any:
+    """Run one of the library's checks on a parsed value; its ValueError as argparse's."""
+    try:
+        check(value)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"{err} (from {text!r})") from None
+    return value
+
+
+def model_error(text: str) -> float:
+    """A relative std of the plant's constants, as the env takes it (an argparse ``type``)."""
+    from flexarm_gym.measurement import model_error_spec
+
+    return _library_check(text, nonnegative_float(text), model_error_spec)
+
+
+def episode_duration(text: str) -> float:
+    """An episode length (s) the env takes at its default periods (an argparse ``type``).
+
+    At least one control period, and not more substeps than the step counters hold: the
+    env's own check (:meth:`flexarm_gym.env.FlexarmSettings.from_args`), run when the
+    arguments are parsed rather than when the first episode starts.
+    """
+    from flexarm_gym.env import FlexarmSettings
+
+    value = positive_float(text)
+    return _library_check(text, value, lambda d: FlexarmSettings.from_args(duration=d))
+
+
+def float_list(item: Callable[[str], float]) -> Callable[[str], list[float]]:
+    """An argparse ``type``: comma-separated numbers, each checked by ``item`` (``""``: none)."""
+
+    def parse(text: str) -> list[float]:
+        if not text.strip():
+            return []
+        values = []
+        for entry in text.split(","):
+            try:
+                values.append(item(entry.strip()))
+            except argparse.ArgumentTypeError as err:
+                raise argparse.ArgumentTypeError(
+                    f"entry {entry.strip()!r} of {text!r}: {err}"
+                ) from None
+        return values
+
+    return parse
 
 
 def writable_path(text: str) -> Path:
@@ -76,6 +144,8 @@ def writable_path(text: str) -> Path:
     Checked when the arguments are parsed, so that an unwritable ``--out`` is refused before
     any work, not after a long run.
     """
+    if not text.strip():
+        raise argparse.ArgumentTypeError("must name a path, got ''")
     path = Path(text)
     probe = path
     while not probe.exists() and probe != probe.parent:
@@ -118,11 +188,17 @@ def parser(doc: str | None, full: bool = False) -> argparse.ArgumentParser:
         The parser.
     """
     if full:
-        return argparse.ArgumentParser(
-            description=doc, formatter_class=argparse.RawDescriptionHelpFormatter
-        )
+        return _OneLineErrors(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     description = doc.strip().splitlines()[0] if doc and doc.strip() else None
-    return argparse.ArgumentParser(description=description)
+    return _OneLineErrors(description=description)
+
+
+class _OneLineErrors(argparse.ArgumentParser):
+    """argparse, but a refused argument is one line (no usage block), as :func:`run`'s."""
+
+    def error(self, message: str) -> NoReturn:
+        """Print ``<program>: error: <message>`` and exit with status 2."""
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
 def add_out(p: argparse.ArgumentParser, default: str | None, what: str = "output folder") -> None:
@@ -148,9 +224,9 @@ def add_seed(p: argparse.ArgumentParser, default: int = 0, what: str = "base see
 
 
 def add_duration(p: argparse.ArgumentParser, default: float | None = 30.0) -> None:
-    """``--duration``: the episode length (s), > 0."""
+    """``--duration``: the episode length (s), as the env takes it (:func:`episode_duration`)."""
     shown = "" if default is None else f" (default: {default:g})"
-    p.add_argument("--duration", type=positive_float, default=default,
+    p.add_argument("--duration", type=episode_duration, default=default,
                    help=f"episode length, s{shown}")  # fmt: skip
 
 

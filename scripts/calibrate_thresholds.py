@@ -31,9 +31,11 @@ from typing import Any
 
 import numpy as np
 
+from flexarm_gym import FlexarmEnv
 from flexarm_gym.agents import cli as _cli
 from flexarm_gym.agents.calibration import ROC_FACTORS, calibration_study
 from flexarm_gym.agents.outputs import OutputRun
+from flexarm_gym.wrappers import ResidualMonitor
 
 #: The files a run writes into ``--out`` (an earlier run's are moved into ``previous/``).
 RESULT_FILES = ("calibration.json", "roc.png", "residual_vs_fault.png")
@@ -63,30 +65,35 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument(
         "--episodes", type=_cli.positive_int, default=100, help="fault-free calibration episodes"
     )
-    p.add_argument("--model-error", type=float, default=0.05, help="relative std of the plant")
+    p.add_argument(
+        "--model-error", type=_cli.model_error, default=0.05, help="relative std of the plant"
+    )
     _cli.add_duration(p, default=None)  # 10 s, or the preset's
     _cli.add_seed(p)
-    p.add_argument("--false-alarm-rate", type=float, default=0.01)
-    p.add_argument("--margin", type=float, default=None, help="factor on the thresholds (1)")
+    p.add_argument("--false-alarm-rate", type=_cli.open_fraction, default=0.01)
     p.add_argument(
-        "--random", type=_cli.nonnegative_int, default=40, help="random faulty scenarios"
+        "--margin", type=_cli.positive_float, default=None, help="factor on the thresholds (1)"
     )
+    # At least one: the ROC and the detection figures are measured on the random suite.
+    p.add_argument("--random", type=_cli.positive_int, default=40, help="random faulty scenarios")
     p.add_argument(
         "--paper-draws", type=_cli.positive_int, default=None,
         help="plants drawn per paper case (1)",
     )  # fmt: skip
     _cli.add_jobs(p, 2, "--workers")
-    p.add_argument("--noise", type=float, default=None, help="theta_c and y_tip noise std (rad)")
-    p.add_argument("--rate-noise", type=float, default=None, help="theta_c rate noise (rad/s)")
+    number, positive = _cli.nonnegative_float, _cli.positive_float
+    p.add_argument("--noise", type=number, default=None, help="theta_c and y_tip noise std (rad)")
+    p.add_argument("--rate-noise", type=number, default=None, help="theta_c rate noise (rad/s)")
     p.add_argument("--state-source", choices=("measured", "observer"), default=None)
-    p.add_argument("--disturbance-std", type=float, default=None, help="observer d (N m/s^0.5)")
-    p.add_argument("--gain", type=float, default=None, help="monitor Kr (1/s), default 100")
-    p.add_argument("--blanking", type=float, default=None, help="start-up window (s), 0")
-    p.add_argument("--uncertainty", type=float, default=None, help="model std for sigma(t)")
-    p.add_argument("--scale", type=float, default=None, help="factor on sigma (3)")
+    p.add_argument("--disturbance-std", type=positive, default=None, help="observer d (N m/s^0.5)")
+    p.add_argument("--gain", type=positive, default=None, help="monitor Kr (1/s), default 100")
+    p.add_argument("--blanking", type=number, default=None, help="start-up window (s), 0")
+    p.add_argument("--uncertainty", type=number, default=None, help="model std for sigma(t)")
+    p.add_argument("--scale", type=number, default=None, help="factor on sigma (3)")
     p.add_argument(
-        "--roc-model-errors", type=str, default="", help="ROC at more model errors: 0,0.01"
-    )
+        "--roc-model-errors", type=_cli.float_list(_cli.model_error), default=[],
+        help="ROC at more model errors: 0,0.01",
+    )  # fmt: skip
     _cli.add_out(p, "results/calibration")
     a = p.parse_args(argv)
     defaults = {
@@ -98,6 +105,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     for key, value in defaults.items():
         if getattr(a, key) is None:
             setattr(a, key, preset.get(key, value))
+    if a.blanking >= a.duration:
+        p.error(f"--blanking {a.blanking:g} s leaves nothing of the {a.duration:g} s episodes")
+    # The env's and the monitor's own checks (ranges, their combination), before any work.
+    env_kwargs, monitor_kwargs = study_kwargs(a)
+    try:
+        env = FlexarmEnv(duration=a.duration, model_error=a.model_error, **env_kwargs)
+        ResidualMonitor(env, gain=a.gain, **monitor_kwargs).close()
+    except ValueError as err:
+        p.error(str(err))
     return a
 
 
@@ -143,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
         false_alarm_rate=a.false_alarm_rate, margin=a.margin, n_random=a.random,
         paper_draws=a.paper_draws, gain=a.gain, scale=scale, env_kwargs=env_kwargs,
         monitor_kwargs=monitor_kwargs, workers=a.jobs,
-        roc_model_errors=[float(x) for x in a.roc_model_errors.split(",") if x.strip()],
+        roc_model_errors=a.roc_model_errors,
     )  # fmt: skip
     thresholds, constant, results = study.thresholds, study.constant, study.results
 

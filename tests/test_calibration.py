@@ -195,6 +195,10 @@ def test_calibration_script_writes_its_outputs(tmp_path):
     assert set(out["roc"]) == {"constant", "base + 3 sigma"}
     assert (tmp_path / "roc.png").stat().st_size > 0
     assert (tmp_path / "residual_vs_fault.png").stat().st_size > 0
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    assert manifest["finished"] is True and manifest["seeds"] == {"seed": 0}
+    assert sorted(manifest["files"]) == ["calibration.json", "residual_vs_fault.png", "roc.png"]
+    assert manifest["record"]["thresholds"] == out["thresholds"]
     # A preset fills only the flags not given.
     a = script.parse_args(["--preset", "noisy-observer", "--gain", "7"])
     assert a.gain == 7.0 and a.noise == 1e-3 and a.state_source == "observer"

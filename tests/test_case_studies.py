@@ -89,6 +89,12 @@ def test_main_writes_outputs(tmp_path, capsys):
     assert 5.0 < case["detection"]["joint_1"]["time"] <= 5.02
     assert case["detection"]["joint_2"]["time"] is None
     assert "Case studies" in capsys.readouterr().out
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["finished"] is True and manifest["program"] == "flexarm-case-studies"
+    assert sorted(manifest["files"]) == sorted(
+        ["case1_outputs.png", "case1_torques.png", "case1_residuals.png", "case_studies.json",
+         "case_studies.md"]
+    )  # fmt: skip
 
 
 def test_cli_rejects_bad_arguments(tmp_path):

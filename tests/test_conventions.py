@@ -107,6 +107,9 @@ def test_video_script_writes_a_case_video(tmp_path, capsys):
     assert frames in (15, 16)  # 16 captured; moviepy may drop the last (see above)
     assert not (out / "case4-episode-0.mp4").exists()
     assert "case4.mp4" in capsys.readouterr().out
+    manifest = json.loads((out / "case4.manifest.json").read_text())
+    assert manifest["finished"] is True and manifest["files"] == ["case4.mp4"]
+    assert sorted(p.name for p in out.iterdir()) == ["case4.manifest.json", "case4.mp4"]
 
 
 # ------------------------------------------------------------------ spec round trip

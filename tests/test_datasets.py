@@ -174,6 +174,20 @@ def test_dataset_script_end_to_end(datasets_path, capsys):
     out = capsys.readouterr().out
     assert "flexarm/script-v0" in out and "2 episodes" in out
     assert load_fault_dataset("flexarm/script-v0").total_episodes == 2
+    manifest = json.loads((datasets_path / "flexarm" / "script-v0.manifest.json").read_text())
+    assert manifest["finished"] is True and manifest["files"] == ["script-v0"]
+    assert manifest["record"]["episodes"] == 2 and manifest["seeds"] == {"reset": 1}
+    # An existing id is refused before anything, its manifest untouched; --overwrite records.
+    argv = ["--dataset-id", "flexarm/script-v0", "--scenarios", "paper", "--duration", "0.02"]
+    with pytest.raises(SystemExit):
+        script.main(argv)
+    assert json.loads((datasets_path / "flexarm" / "script-v0.manifest.json").read_text()) == (
+        manifest
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        script.main([*argv, "--overwrite"])
+    assert load_fault_dataset("flexarm/script-v0").total_episodes == 4
 
 
 def test_record_with_a_shipped_policy_at_the_policy_rate(datasets_path):

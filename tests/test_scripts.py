@@ -36,6 +36,8 @@ def test_benchmark_writes_its_figures(tmp_path, capsys):
     assert 0.0 < written["fault_free_residual_floor_Nm"] < 1e-5
     assert results["case_studies"] == written["case_studies"]
     assert "real-time factor" in capsys.readouterr().out
+    manifest = json.loads((out.parent / "bench.manifest.json").read_text())
+    assert manifest["finished"] is True and manifest["files"] == ["bench.json"]
 
 
 def test_shared_cli_arguments(tmp_path):
