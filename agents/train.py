@@ -40,6 +40,7 @@ Torch runs on one thread: small MLPs train fastest so on this 2-core machine.
 
 from __future__ import annotations
 
+import argparse
 import io
 import json
 import re
@@ -95,11 +96,35 @@ def load_hyperparams(algo: str, flavour: str, path: str | Path | None = None) ->
     if flavour not in FLAVOURS:
         raise ValueError(f"flavour must be one of {FLAVOURS}, got {flavour!r}")
     path = Path(path) if path is not None else HYPERPARAM_DIR / f"{algo}.yml"
-    table = yaml.safe_load(path.read_text())
+    try:
+        table = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:  # its message spans lines: one line for the CLI
+        raise ValueError(f"{path} is not valid YAML: {' '.join(str(err).split())}") from None
     key = f"Flexarm-v0-{flavour}"
-    if key not in table:
-        raise ValueError(f"{path} has no entry {key!r} (has {sorted(table)})")
+    if not isinstance(table, dict) or key not in table:
+        found = sorted(map(str, table)) if isinstance(table, dict) else type(table).__name__
+        raise ValueError(f"{path} has no entry {key!r} (has {found})")
+    if not isinstance(table[key], dict):
+        raise ValueError(f"{path}: entry {key!r} must be a mapping, got {table[key]!r}")
     return dict(table[key])
+
+
+#: What a shipped policy's name may be: a folder name of agents/policies, no path.
+_POLICY_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
+
+
+def policy_name(name: str) -> str:
+    """``name`` if it can name a shipped policy's folder, else ValueError naming it.
+
+    Letters, digits, ``_``, ``.`` and ``-``, not starting with ``.`` or ``-``: a folder
+    directly in ``agents/policies`` (``""``, ``"../x"`` or ``"a/b"`` would write elsewhere).
+    """
+    if not isinstance(name, str) or not _POLICY_NAME.fullmatch(name):
+        raise ValueError(
+            f"a policy name is letters, digits, '_', '.' and '-' (a folder of "
+            f"agents/policies), got {name!r}"
+        )
+    return name
 
 
 def training_distribution(duration: float) -> ScenarioDistribution:
@@ -448,6 +473,8 @@ def train(
     from stable_baselines3 import PPO, SAC
 
     torch.set_num_threads(1)
+    if ship is not None:
+        policy_name(ship)  # refused now, not after the training
     params = load_hyperparams(algo, flavour, hyperparams)
     run = {key: params.pop(key) for key in RUN_KEYS if key in params}
     total = int(timesteps if timesteps is not None else run.get("n_timesteps", 100_000))
@@ -555,6 +582,7 @@ def ship_policy(run_dir: str | Path, name: str) -> Path:
     Returns:
         The policy folder.
     """
+    name = policy_name(name)
     run_dir = Path(run_dir)
     record_path = run_dir / "training.json"
     if not record_path.is_file():
@@ -577,6 +605,14 @@ def ship_policy(run_dir: str | Path, name: str) -> Path:
     return target
 
 
+def _policy_name_arg(text: str) -> str:
+    """:func:`policy_name` as an argparse ``type``."""
+    try:
+        return policy_name(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     """Command-line entry point."""
     parser = _cli.parser(__doc__, full=True)
@@ -586,7 +622,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--timesteps", type=_cli.positive_int, default=None)
     _cli.add_out(parser, None, what="run folder (default: runs/<algo>_<flavour>_<seed>)")
     parser.add_argument("--resume", action="store_true")
-    parser.add_argument("--ship", default=None, help="copy the best model to agents/policies/NAME")
+    parser.add_argument(
+        "--ship", type=_policy_name_arg, default=None,
+        help="copy the best model to agents/policies/NAME",
+    )  # fmt: skip
     parser.add_argument("--hyperparams", default=None)
     _cli.add_no_progress(parser)
     parser.add_argument(
