@@ -165,14 +165,15 @@ def run(main: Callable[[Sequence[str] | None], Any], argv: Sequence[str] | None 
     Either way, a run that started writing (:class:`flexarm_gym.agents.outputs.OutputRun`)
     gets the error in its manifest, which stays unfinished.
     """
+    opened = _outputs.open_run_count()
     try:
         result = main(argv)
     except (ValueError, OSError) as err:
-        _outputs.fail_open_runs(err)
+        _outputs.fail_open_runs(err, since=opened)
         print(f"{Path(sys.argv[0]).name}: error: {err}", file=sys.stderr)
         return 2
     except BaseException as err:  # a bug or an interrupt: the traceback follows
-        _outputs.fail_open_runs(err)
+        _outputs.fail_open_runs(err, since=opened)
         raise
     return result if isinstance(result, int) else 0
 

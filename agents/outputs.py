@@ -55,6 +55,7 @@ __all__ = [
     "fail_open_runs",
     "git_state",
     "jsonable",
+    "open_run_count",
     "read_manifest",
     "run_is_finished",
 ]
@@ -214,13 +215,19 @@ def run_is_finished(folder: Path | str, name: str = MANIFEST) -> bool:
 _OPEN_RUNS: list[OutputRun] = []
 
 
-def fail_open_runs(err: BaseException) -> None:
-    """Record ``err`` in the manifest of every run of this process still open.
+def open_run_count() -> int:
+    """How many runs of this process have started and not finished (or failed)."""
+    return len(_OPEN_RUNS)
 
-    :func:`flexarm_gym.agents.cli.run` calls it when a program stops on an exception, so the
-    manifest says why the run did not finish (it stays ``"finished": false``).
+
+def fail_open_runs(err: BaseException, since: int = 0) -> None:
+    """Record ``err`` in the manifest of the runs still open, those opened after ``since``.
+
+    :func:`flexarm_gym.agents.cli.run` calls it when a program stops on an exception, with
+    the :func:`open_run_count` from before the program started, so the manifests of the runs
+    the program opened say why they did not finish (they stay ``"finished": false``).
     """
-    while _OPEN_RUNS:
+    while len(_OPEN_RUNS) > since:
         _OPEN_RUNS.pop().fail(err)
 
 
