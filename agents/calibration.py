@@ -1,13 +1,23 @@
-"""The calibration's episodes: PD + ResidualMonitor runs whose residual traces it scores.
+"""The calibration's episodes: PD + monitor runs on the vector env whose residual traces it scores.
 
-:func:`residual_traces` runs the paper's PD on
-:class:`flexarm_gym.wrappers.ResidualMonitor` over a batch of (fault-free or given) scenarios
-and records, per control step, the peak |r_theta| over the step's sensor samples
-(``info["residual_peak"]``, so no 1 ms sample is missed) and sigma, the residual the monitor's
-parameter uncertainty explains (``info["residual_uncertainty"]``, with
-``monitor_kwargs={"uncertainty": ...}``). :func:`evaluate` runs scenarios and scores
+:func:`residual_traces` runs the paper's PD (:class:`flexarm_gym.agents.PDController`, on the
+env's observations: the noisy readings with ``observation_mode="outputs"``) on
+:class:`flexarm_gym.vector_env.FlexarmVectorEnv` with its batched monitor (the options of
+:class:`flexarm_gym.wrappers.ResidualMonitor`, the same :mod:`flexarm_gym.monitor` core), all
+episodes of a batch side by side, and records per control step the peak |r_theta| over the
+step's sensor samples (``info["residual_peak"]``, so no 1 ms sample is missed) and sigma,
+the residual the monitor's parameter uncertainty explains (``info["residual_uncertainty"]``,
+with ``monitor_kwargs={"uncertainty": ...}``). The monitor holds sigma over a step (it is
+computed at the step's end and applied to all its samples), so the step's peak |r| minus
+``scale * sigma`` is the largest excess over its 1 ms samples: the traces are what the
+statistics need, without a per-sample record. :func:`evaluate` runs scenarios and scores
 thresholds on them. The statistics themselves (thresholds, evaluation tables, ROC) are the
 core's, :mod:`flexarm_gym.calibration`, which takes the traces in.
+
+Each episode draws what a single ``ResidualMonitor(FlexarmEnv(...))`` episode reset with the
+same seed draws (its plant under ``model_error``, its sensor noise, its initial state; the
+vector env seeds env i with the i-th seed of the list): ``tests/test_calibration.py`` holds
+the two paths together episode by episode.
 
 Steps inside the monitor's ``blanking`` window are recorded as NaN (the statistics ignore
 them), and so are the steps after an episode that terminated early.
@@ -22,14 +32,9 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from flexarm_gym.agents.pd import PDController
-from flexarm_gym.agents.rollout import TraceRecorder, run_episode, run_jobs
+from flexarm_gym.agents.rollout import run_jobs
 from flexarm_gym.calibration import (
     ResidualTraces,
-    _model_error,
-    _nonnegative_int,
-    _positive_float,
-    _positive_int,
-    _thresholds,
     calibrate_thresholds,
     episode_maxima,
     evaluate_traces,
@@ -38,9 +43,16 @@ from flexarm_gym.calibration import (
     faulty_maxima_after_onset,
     roc_curve,
 )
-from flexarm_gym.env import FlexarmEnv
+from flexarm_gym.measurement import MAX_MODEL_ERROR
 from flexarm_gym.scenario import Scenario, ScenarioDistribution, paper_case
-from flexarm_gym.wrappers.residual_monitor import ResidualMonitor
+from flexarm_gym.validation import (
+    nonnegative_int,
+    optional_fraction,
+    positive_int,
+    positive_number,
+    positive_pair,
+)
+from flexarm_gym.vector_env import FlexarmVectorEnv
 
 __all__ = [
     "PAPER_DURATION",
@@ -48,8 +60,10 @@ __all__ = [
     "CalibrationStudy",
     "TraceChunk",
     "calibration_study",
+    "episode_seed",
     "evaluate",
     "residual_traces",
+    "run_trace_chunk",
 ]
 
 #: Length of the paper-case episodes of :func:`calibration_study` (s): the paper's.
@@ -58,9 +72,9 @@ PAPER_DURATION = 30.0
 #: The common factors on the thresholds along a ROC curve of :func:`calibration_study`.
 ROC_FACTORS = np.logspace(-2.0, 2.0, 121)
 
-#: The info entries a calibration episode records per control step.
-TRACE_KEYS = ("residual_peak", "residual_uncertainty", "threshold", "u_delivered", "u_commanded",
-              "time")  # fmt: skip
+#: The monitor's threshold during the calibration's episodes: unreachable, so the monitor only
+#: records (no isolation search runs); the statistics apply the thresholds afterwards.
+RECORDING_THRESHOLD = 1e12
 
 
 def _scenario_list(scenario: Any, n_episodes: int | None) -> list[Scenario]:
@@ -93,20 +107,20 @@ def episode_seed(seed: int, i: int) -> int:
 
 @dataclass(frozen=True)
 class TraceChunk:
-    """A job of :func:`residual_traces`: episodes that one worker runs in one env.
+    """A job of the calibration: episodes that one worker runs side by side in one vector env.
 
     Attributes:
-        episodes: (index in the batch, scenario) pairs.
-        seed: The batch's base seed (episode i resets with ``episode_seed(seed, i)``).
+        seeds: Each episode's reset seed (env i of the vector env is reset with seeds[i]).
+        scenarios: Each episode's scenario.
         duration: Episode length (s).
         model_error: Relative std of the plant's lumped constants (None: exact).
         gain: The monitor's Kr (1/s).
-        env_kwargs: More FlexarmEnv arguments.
-        monitor_kwargs: More ResidualMonitor arguments.
+        env_kwargs: More env arguments (those of FlexarmEnv).
+        monitor_kwargs: More monitor arguments (those of ResidualMonitor).
     """
 
-    episodes: tuple[tuple[int, Scenario], ...]
-    seed: int
+    seeds: tuple[int, ...]
+    scenarios: tuple[Scenario, ...]
     duration: float
     model_error: float | None
     gain: float
@@ -114,44 +128,150 @@ class TraceChunk:
     monitor_kwargs: dict[str, Any] = field(default_factory=dict)
 
 
-def run_trace_chunk(
-    chunk: TraceChunk,
-) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
-    """Run the episodes of a chunk; per episode (index, |r| peak, u_F, time, sigma) arrays."""
-    # An unreachable threshold: the monitor only records; no isolation search runs.
-    monitor = ResidualMonitor(
-        FlexarmEnv(duration=chunk.duration, model_error=chunk.model_error, **chunk.env_kwargs),
-        gain=chunk.gain,
-        threshold=1e12,
-        **chunk.monitor_kwargs,
+def run_trace_chunk(chunk: TraceChunk) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Run the episodes of a chunk side by side; their (|r| peak, u_F, time, sigma) arrays.
+
+    Returns:
+        ``residual`` (n, T, 2), ``fault_torque`` (n, T, 2), ``time`` (n, T) and
+        ``uncertainty`` (n, T, 2), with n the chunk's episodes and T the control steps of
+        ``duration``; NaN where :class:`~flexarm_gym.calibration.ResidualTraces` has NaN.
+    """
+    n = len(chunk.seeds)
+    envs = FlexarmVectorEnv(
+        num_envs=n,
+        scenario=list(chunk.scenarios),
+        monitor={"gain": chunk.gain, "threshold": RECORDING_THRESHOLD, **chunk.monitor_kwargs},
+        duration=chunk.duration,
+        model_error=chunk.model_error,
+        **chunk.env_kwargs,
     )
-    env = TraceRecorder(monitor, TRACE_KEYS, include_reset=False)
-    pd = PDController(env)
-    base = env.unwrapped
-    n_steps = int(round(chunk.duration / (base.sim_dt * base.action_repeat)))
-    out = []
+    pd = PDController(envs)
+    settings = envs.settings
+    n_steps = int(round(chunk.duration / (settings.sim_dt * settings.action_repeat)))
+    residual = np.full((n, n_steps, 2), np.nan)
+    sigma = np.full((n, n_steps, 2), np.nan)
+    fault_torque = np.full((n, n_steps, 2), np.nan)
+    time = np.full((n, n_steps), np.nan)
+    running = np.ones(n, dtype=bool)
     try:
-        for index, scenario in chunk.episodes:
-            episode = run_episode(
-                env, pd, [env], seed=episode_seed(chunk.seed, index),
-                options={"scenario": scenario}, max_steps=n_steps,
-            )  # fmt: skip
-            trace = episode.records[0]
-            k = episode.steps
-            r = np.full((n_steps, 2), np.nan)
-            sigma = np.full((n_steps, 2), np.nan)
-            uf = np.full((n_steps, 2), np.nan)
-            t = np.full(n_steps, np.nan)
+        obs, _ = envs.reset(seed=list(chunk.seeds))
+        for k in range(n_steps):
+            action, _ = pd.predict(obs)
+            obs, _, terminated, truncated, info = envs.step(action)
             # inf thresholds: inside the blanking window
-            live = np.all(np.isfinite(trace["threshold"].reshape(k, -1)), axis=1)
-            r[:k][live] = trace["residual_peak"][live]
-            sigma[:k][live] = trace["residual_uncertainty"][live]
-            uf[:k] = trace["u_delivered"] - trace["u_commanded"]
-            t[:k] = trace["time"]
-            out.append((index, r, uf, t, sigma))
+            live = running & np.all(np.isfinite(info["threshold"]), axis=1)
+            residual[live, k] = info["residual_peak"][live]
+            sigma[live, k] = info["residual_uncertainty"][live]
+            fault_torque[running, k] = (info["u_delivered"] - info["u_commanded"])[running]
+            time[running, k] = info["time"][running]
+            # An env that ended starts over at its next step (autoreset): not recorded.
+            running &= ~(terminated | truncated)
+            if not running.any():
+                break
     finally:
-        env.close()
+        envs.close()
+    return residual, fault_torque, time, sigma
+
+
+class _Batch(NamedTuple):
+    """Checked arguments shared by the sets of episodes of one run."""
+
+    duration: float
+    model_error: float | None
+    gain: float
+    workers: int
+    env_kwargs: dict[str, Any]
+    monitor_kwargs: dict[str, Any]
+
+
+def _batch(
+    duration: Any,
+    model_error: Any,
+    gain: Any,
+    workers: Any,
+    env_kwargs: dict[str, Any] | None,
+    monitor_kwargs: dict[str, Any] | None,
+) -> _Batch:
+    env_kwargs = dict(env_kwargs or {})
+    clash = {"duration", "model_error", "num_envs", "scenario", "monitor"} & set(env_kwargs)
+    if clash:
+        raise ValueError(f"env_kwargs must not set {sorted(clash)}; use the arguments")
+    monitor_kwargs = dict(monitor_kwargs or {})
+    clash = {"gain", "threshold", "env"} & set(monitor_kwargs)
+    if clash:
+        raise ValueError(f"monitor_kwargs must not set {sorted(clash)}; use the arguments")
+    return _Batch(
+        positive_number("duration", duration),
+        optional_fraction("model_error", model_error, MAX_MODEL_ERROR),
+        positive_number("gain", gain),
+        positive_int("workers", workers),
+        env_kwargs,
+        monitor_kwargs,
+    )
+
+
+def _set_traces(batch: _Batch, sets: Sequence[tuple[int, list[Scenario]]]) -> list[ResidualTraces]:
+    """The traces of several sets of episodes (base seed, scenarios), run as one batch.
+
+    All episodes of all sets run side by side (so a study's sets share the per-step cost of
+    one vector env), dealt to ``batch.workers`` chunks (episode j of the joined list to chunk
+    j mod workers), each one vector env in one process of
+    :func:`flexarm_gym.agents.rollout.run_jobs`. Episode i of a set seeded s resets with
+    ``episode_seed(s, i)`` whichever chunk runs it.
+    """
+    episodes = [
+        (k, i, episode_seed(seed, i), scenario)
+        for k, (seed, scenarios) in enumerate(sets)
+        for i, scenario in enumerate(scenarios)
+    ]
+    if any(not scenarios for _, scenarios in sets):
+        raise ValueError("residual_traces needs at least one scenario")
+    n_chunks = min(batch.workers, len(episodes))
+    dealt = [episodes[w::n_chunks] for w in range(n_chunks)]
+    chunks = [
+        TraceChunk(
+            tuple(e[2] for e in part),
+            tuple(e[3] for e in part),
+            batch.duration,
+            batch.model_error,
+            batch.gain,
+            batch.env_kwargs,
+            batch.monitor_kwargs,
+        )  # fmt: skip
+        for part in dealt
+    ]
+    # One numba thread per worker process: the processes share the cores (the episodes are
+    # independent, and the Python of each step runs in parallel too); in this process the
+    # monitor's filter uses all of numba's threads.
+    parallel = n_chunks > 1
+    parts = run_jobs(
+        run_trace_chunk, chunks, workers=n_chunks,
+        initializer=_one_numba_thread if parallel else None,
+    )  # fmt: skip
+    n_steps = parts[0][0].shape[1]
+    out = []
+    for k, (_, scenarios) in enumerate(sets):
+        arrays = [np.empty((len(scenarios), n_steps, 2)) for _ in range(3)]
+        times = np.empty((len(scenarios), n_steps))
+        for part, (residual, fault_torque, time, sigma) in zip(dealt, parts, strict=True):
+            for row, (set_index, i, _, _) in enumerate(part):
+                if set_index == k:
+                    arrays[0][i], arrays[1][i], arrays[2][i] = (
+                        residual[row],
+                        fault_torque[row],
+                        sigma[row],
+                    )
+                    times[i] = time[row]
+        complete = np.all(np.any(np.isfinite(times), axis=0))
+        time = np.nanmax(times, axis=0) if complete else times[0]
+        out.append(ResidualTraces(arrays[0], time, arrays[1], list(scenarios), arrays[2]))
     return out
+
+
+def _one_numba_thread() -> None:
+    import numba
+
+    numba.set_num_threads(1)
 
 
 def residual_traces(
@@ -165,12 +285,13 @@ def residual_traces(
     env_kwargs: dict[str, Any] | None = None,
     monitor_kwargs: dict[str, Any] | None = None,
 ) -> ResidualTraces:
-    """Record |r_theta| of the PD + ResidualMonitor closed loop over a batch of episodes.
+    """Record |r_theta| of the PD + monitor closed loop over a batch of episodes.
 
     Each episode resets with its own seed derived from ``(seed, i)``, so with ``model_error``
     each draws its own perturbed plant (the monitor keeps the nominal model). The episodes
-    are dealt to ``workers`` chunks (episode i to chunk i mod workers), each run in one env
-    by :func:`flexarm_gym.agents.rollout.run_jobs`.
+    run side by side on the vector env, dealt to ``workers`` chunks (episode i to chunk
+    i mod workers), each one vector env in a process of
+    :func:`flexarm_gym.agents.rollout.run_jobs`; the result does not depend on ``workers``.
 
     Args:
         n_episodes: Number of episodes (None: one per scenario of a sequence ``scenario``).
@@ -194,46 +315,11 @@ def residual_traces(
         ValueError: If an argument is invalid; the message names it and its value.
     """
     if n_episodes is not None:
-        n_episodes = _positive_int("n_episodes", n_episodes)
-    seed = _nonnegative_int("seed", seed)
-    duration = _positive_float("duration", duration)
-    model_error = _model_error(model_error)
-    gain = _positive_float("gain", gain)
-    workers = _positive_int("workers", workers)
-    env_kwargs = dict(env_kwargs or {})
-    clash = {"duration", "model_error"} & set(env_kwargs)
-    if clash:
-        raise ValueError(f"env_kwargs must not set {sorted(clash)}; use the arguments")
-    monitor_kwargs = dict(monitor_kwargs or {})
-    clash = {"gain", "threshold", "env"} & set(monitor_kwargs)
-    if clash:
-        raise ValueError(f"monitor_kwargs must not set {sorted(clash)}; use the arguments")
+        n_episodes = positive_int("n_episodes", n_episodes)
+    seed = nonnegative_int("seed", seed)
+    batch = _batch(duration, model_error, gain, workers, env_kwargs, monitor_kwargs)
     scenarios = _scenario_list(scenario, n_episodes)
-    if not scenarios:
-        raise ValueError("residual_traces needs at least one scenario")
-    episodes = list(enumerate(scenarios))
-    n_chunks = 1 if len(episodes) == 1 else workers
-    chunks = [
-        TraceChunk(
-            tuple(episodes[w::n_chunks]),
-            seed,
-            duration,
-            model_error,
-            gain,
-            env_kwargs,
-            monitor_kwargs,
-        )  # fmt: skip
-        for w in range(n_chunks)
-        if episodes[w::n_chunks]
-    ]
-    parts = run_jobs(run_trace_chunk, chunks, workers=len(chunks))
-    results = sorted((item for part in parts for item in part), key=lambda item: item[0])
-    residual = np.stack([item[1] for item in results])
-    fault_torque = np.stack([item[2] for item in results])
-    times = np.stack([item[3] for item in results])
-    uncertainty = np.stack([item[4] for item in results])
-    time = np.nanmax(times, axis=0) if np.all(np.any(np.isfinite(times), axis=0)) else times[0]
-    return ResidualTraces(residual, time, fault_torque, scenarios, uncertainty)
+    return _set_traces(batch, [(seed, scenarios)])[0]
 
 
 def evaluate(
@@ -271,7 +357,7 @@ def evaluate(
     Raises:
         ValueError: If an argument is invalid; the message names it and its value.
     """
-    th = _thresholds(thresholds)
+    th = positive_pair("thresholds", thresholds)
     if isinstance(scenarios, Scenario):
         scenarios = [scenarios]
     traces = residual_traces(
@@ -360,28 +446,56 @@ def calibration_study(
     Raises:
         ValueError: If an argument is invalid; the message names it and its value.
     """
-    paper_draws = _positive_int("paper_draws", paper_draws)
-    n_random = _nonnegative_int("n_random", n_random)
+    episodes = positive_int("episodes", episodes)
+    seed = nonnegative_int("seed", seed)
+    paper_draws = positive_int("paper_draws", paper_draws)
+    n_random = nonnegative_int("n_random", n_random)
+    positive_number("margin", margin)
+    batch = _batch(duration, model_error, gain, workers, env_kwargs, monitor_kwargs)
+    roc_errors = [
+        optional_fraction("roc_model_errors entry", err, MAX_MODEL_ERROR)
+        for err in roc_model_errors
+    ]
     randoms = [
         s
-        for s in ScenarioDistribution.for_duration(duration).sample_many(n_random, seed)
+        for s in ScenarioDistribution.for_duration(batch.duration).sample_many(n_random, seed)
         if s.onset_time() is not None
     ]
+    if not randoms:
+        raise ValueError(
+            f"n_random={n_random} drew no scenario with events; the random suite needs one"
+        )
     # Episode 2 is case 3 on the first draw (the script's figure).
     papers = [paper_case(k) for _ in range(paper_draws) for k in (1, 2, 3, 4)]
+    fault_free = [Scenario(name="fault_free")] * episodes
 
-    def traces(n: int | None, seed: int, duration: float, err: Any, scenario: Any = None):
-        return residual_traces(
-            n, seed, duration, err, scenario=scenario, gain=gain, workers=workers,
-            env_kwargs=env_kwargs, monitor_kwargs=monitor_kwargs,
-        )  # fmt: skip
-
-    calib = traces(episodes, seed, duration, model_error)
+    # Every set of the study, (name, duration, model error, base seed, scenarios). The sets of
+    # one duration and model error run as one batch, side by side on the vector env.
+    sets = [
+        ("calibration", batch.duration, batch.model_error, seed, fault_free),
+        ("fresh", batch.duration, batch.model_error, seed + 1, fault_free),
+        ("random", batch.duration, batch.model_error, seed + 2, randoms),
+        ("paper", PAPER_DURATION, batch.model_error, seed + 3, papers),
+    ]
+    for j, err in enumerate(roc_errors):
+        sets += [
+            (f"roc {j} calibration", batch.duration, err, seed, fault_free),
+            (f"roc {j} fresh", batch.duration, err, seed + 1, fault_free),
+            (f"roc {j} random", batch.duration, err, seed + 2, randoms),
+        ]
+    traces: dict[str, ResidualTraces] = {}
+    for key in dict.fromkeys((d, err) for _, d, err, _, _ in sets):
+        group = [(name, s, scenarios) for name, d, err, s, scenarios in sets if (d, err) == key]
+        run = batch._replace(duration=key[0], model_error=key[1])
+        for (name, _, _), tr in zip(
+            group, _set_traces(run, [(s, scenarios) for _, s, scenarios in group]), strict=True
+        ):
+            traces[name] = tr
+    calib, fresh, rand_tr, paper_tr = (
+        traces[k] for k in ("calibration", "fresh", "random", "paper")
+    )
     thresholds = calibrate_thresholds(calib, false_alarm_rate, margin=margin, scale=scale)
     constant = calibrate_thresholds(calib, false_alarm_rate, margin=margin)
-    fresh = traces(episodes, seed + 1, duration, model_error)
-    rand_tr = traces(None, seed + 2, duration, model_error, randoms)
-    paper_tr = traces(None, seed + 3, PAPER_DURATION, model_error, papers)
 
     results: dict[str, Any] = {}
     for name, tr in (
@@ -410,14 +524,12 @@ def calibration_study(
     curves = [("constant", 0.0, constant, fresh, rand_tr)]
     if scale:
         curves.append((f"base + {scale:g} sigma", scale, thresholds, fresh, rand_tr))
-    for err in roc_model_errors:
-        err = float(err)
-        ff_err = traces(episodes, seed + 1, duration, err)
-        f_err = traces(None, seed + 2, duration, err, randoms)
-        base = calibrate_thresholds(
-            traces(episodes, seed, duration, err), false_alarm_rate, scale=scale
-        )
-        curves.append((f"model error {err:.0%}", scale, base, ff_err, f_err))
+    for j, err in enumerate(roc_errors):
+        base = calibrate_thresholds(traces[f"roc {j} calibration"], false_alarm_rate, scale=scale)
+        curves.append(
+            (f"model error {err or 0.0:.0%}", scale, base, traces[f"roc {j} fresh"],
+             traces[f"roc {j} random"])
+        )  # fmt: skip
     roc: dict[str, Any] = {}
     for label, sc, base, ff_tr, f_tr in curves:
         fa_rate, det_rate = roc_curve(

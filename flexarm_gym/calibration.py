@@ -35,6 +35,7 @@ import numpy as np
 
 from flexarm_gym.residual import joints_raised
 from flexarm_gym.scenario import Scenario
+from flexarm_gym.validation import nonnegative_number, positive_number, positive_pair
 
 __all__ = [
     "ResidualTraces",
@@ -75,59 +76,6 @@ class ResidualTraces(NamedTuple):
         if scale == 0.0 or self.uncertainty is None:
             return self.residual
         return self.residual - scale * self.uncertainty
-
-
-# ---------------------------------------------------------------------------------- checks
-
-
-def _positive_int(name: str, value: Any) -> int:
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral) or value < 1:
-        raise ValueError(f"{name} must be a positive int, got {value!r}")
-    return int(value)
-
-
-def _nonnegative_int(name: str, value: Any) -> int:
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral) or value < 0:
-        raise ValueError(f"{name} must be an int >= 0, got {value!r}")
-    return int(value)
-
-
-def _nonnegative_float(name: str, value: Any) -> float:
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
-        raise ValueError(f"{name} must be a number >= 0, got {value!r}")
-    out = float(value)
-    if not math.isfinite(out) or out < 0.0:
-        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
-    return out
-
-
-def _positive_float(name: str, value: Any) -> float:
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
-        raise ValueError(f"{name} must be a positive number, got {value!r}")
-    out = float(value)
-    if not math.isfinite(out) or out <= 0.0:
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-    return out
-
-
-def _model_error(value: Any) -> float | None:
-    if value is None:
-        return None
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
-        raise ValueError(f"model_error must be None or a number in [0, 1/3), got {value!r}")
-    out = float(value)
-    if not math.isfinite(out) or out < 0.0 or out >= 1.0 / 3.0:
-        raise ValueError(f"model_error must be None or a number in [0, 1/3), got {value!r}")
-    return None if out == 0.0 else out
-
-
-def _thresholds(value: Any) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
-    if arr.shape == ():
-        arr = np.full(2, float(arr))
-    if arr.shape != (2,) or not np.all(np.isfinite(arr)) or np.any(arr <= 0.0):
-        raise ValueError(f"thresholds must be two positive finite numbers, got {value!r}")
-    return arr
 
 
 # ---------------------------------------------------------------------------------- calibration
@@ -190,7 +138,7 @@ def calibrate_thresholds(
     Raises:
         ValueError: If an argument is invalid; the message names it and its value.
     """
-    scale = _nonnegative_float("scale", scale)
+    scale = nonnegative_number("scale", scale)
     if isinstance(fault_free_traces, ResidualTraces):
         fault_free_traces = fault_free_traces.excess(scale)
     elif scale != 0.0:
@@ -198,7 +146,7 @@ def calibrate_thresholds(
     alpha = float(false_alarm_rate) if isinstance(false_alarm_rate, numbers.Real) else math.nan
     if isinstance(false_alarm_rate, (bool, np.bool_)) or not 0.0 < alpha < 1.0:
         raise ValueError(f"false_alarm_rate must be in (0, 1), got {false_alarm_rate!r}")
-    margin = _positive_float("margin", margin)
+    margin = positive_number("margin", margin)
     maxima = episode_maxima(fault_free_traces)
     if not np.all(np.isfinite(maxima)):
         raise ValueError("fault-free traces must be finite (a diverged episode?)")
@@ -271,8 +219,8 @@ def evaluate_traces(
     Raises:
         ValueError: If the thresholds are invalid.
     """
-    th = _thresholds(thresholds)
-    scale = _nonnegative_float("scale", scale)
+    th = positive_pair("thresholds", thresholds)
+    scale = nonnegative_number("scale", scale)
     excess = traces.excess(scale)
     time = np.asarray(traces.time, dtype=float)
     rows: list[dict[str, Any]] = []
@@ -333,8 +281,8 @@ def event_detections(
         Per episode, per event in onset order: ``{"kind", "index", "onset", "detected",
         "delay"}`` (``index`` the joint or link; ``delay`` in s, None if not detected).
     """
-    th = _thresholds(thresholds)
-    excess = traces.excess(_nonnegative_float("scale", scale))
+    th = positive_pair("thresholds", thresholds)
+    excess = traces.excess(nonnegative_number("scale", scale))
     time = np.asarray(traces.time, dtype=float)
     out = []
     for i, scenario in enumerate(traces.scenarios):
@@ -387,7 +335,7 @@ def faulty_maxima_after_onset(traces: ResidualTraces, scale: float = 0.0) -> np.
     Returns:
         (n_faulty, 2) maxima.
     """
-    excess = traces.excess(_nonnegative_float("scale", scale))
+    excess = traces.excess(nonnegative_number("scale", scale))
     out = []
     for i, scenario in enumerate(traces.scenarios):
         t0 = scenario.onset_time()

@@ -72,6 +72,59 @@ def nonnegative_number(name: str, value: Any) -> float:
     return x
 
 
+def positive_int(name: str, value: Any) -> int:
+    """``value`` as an int >= 1 (numpy's too, not a bool), else ValueError naming ``name``."""
+    if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer) or value < 1:
+        raise ValueError(f"{name} must be a positive int, got {value!r}")
+    return int(value)
+
+
+def nonnegative_int(name: str, value: Any) -> int:
+    """``value`` as an int >= 0 (numpy's too, not a bool), else ValueError naming ``name``."""
+    if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer) or value < 0:
+        raise ValueError(f"{name} must be an int >= 0, got {value!r}")
+    return int(value)
+
+
+def optional_fraction(name: str, value: Any, upper: float) -> float | None:
+    """None, or a number in [0, ``upper``) as a float; None for 0 too (nothing to apply).
+
+    What a relative standard deviation such as ``model_error`` takes when it is one number
+    for every constant.
+
+    Raises:
+        ValueError: If ``value`` is neither None nor a number in [0, upper); the message
+            names ``name`` and the value.
+    """
+    if value is None:
+        return None
+    if not is_real_number(value):
+        raise ValueError(f"{name} must be None or a number in [0, {upper:.4g}), got {value!r}")
+    x = float(value)
+    if not (np.isfinite(x) and 0.0 <= x < upper):
+        raise ValueError(f"{name} must be None or a number in [0, {upper:.4g}), got {value!r}")
+    return None if x == 0.0 else x
+
+
+def positive_pair(name: str, value: Any) -> np.ndarray:
+    """One positive finite number for both joints, or two, as a (2,) float array.
+
+    Raises:
+        ValueError: If ``value`` is not one or two positive finite numbers; the message
+            names ``name`` and the value.
+    """
+    if is_real_number(value):
+        arr = np.full(2, float(value))
+    else:
+        try:
+            arr = real_array(name, value, (2,))
+        except ValueError:
+            arr = None
+    if arr is None or not (np.all(np.isfinite(arr)) and np.all(arr > 0.0)):
+        raise ValueError(f"{name} must be one or two positive finite numbers, got {value!r}")
+    return arr
+
+
 def relative_std_spec(
     option: str, spec: Any, names: tuple[str, ...], upper: float, why: str
 ) -> dict[str, float] | None:

@@ -251,6 +251,16 @@ class FlexarmVectorEnv(VectorEnv):
         return obs, info
 
     @property
+    def torque_limit(self) -> np.ndarray:
+        """(2,) N m: the torque at action 1 of every env, as ``FlexarmEnv.torque_limit``.
+
+        So a controller built on ``env.unwrapped.torque_limit`` (``agents.PDController``)
+        drives the vector env as it drives a single env: a batch of observations in, a batch
+        of actions out.
+        """
+        return self.settings.torque_limit.copy()
+
+    @property
     def np_random_seed(self) -> tuple[int | None, ...]:
         """The seed of each env's generator, as gymnasium's SyncVectorEnv reports them."""
         return tuple(self._seeds)

@@ -254,3 +254,99 @@ def test_calibration_study_refuses_bad_counts_before_running():
         calibration_study(paper_draws=0)
     with pytest.raises(ValueError, match="n_random"):
         calibration_study(n_random=-1)
+
+
+# ----------------------------------------------------------- the vector env against single envs
+
+#: The measured-output study's settings (the script's ``--preset noisy-observer``), shortened.
+NOISY_ENV = {
+    "sensor_noise": {"theta_c": 1e-3, "y_tip": 1e-3, "theta_c_rate": 1e-2},
+    "observation_mode": "outputs",
+}
+NOISY_MONITOR = {
+    "blanking": 0.3,
+    "uncertainty": 0.05,
+    "uncertainty_scale": 3.0,
+    "state_source": "observer",
+    "observer": {"disturbance": True, "disturbance_std": 0.3, "measurement_noise": (1e-3, 1e-3)},
+}
+
+
+def _single_env_traces(seed, scenarios, duration, model_error, gain, env_kwargs, monitor_kwargs):
+    """The reference: each episode on its own ResidualMonitor(FlexarmEnv) through run_episode.
+
+    What the calibration ran before it moved to the vector env (the PD on the single env's
+    observation, the info keys recorded by TraceRecorder step by step).
+    """
+    from flexarm_gym.agents import PDController
+    from flexarm_gym.agents.calibration import RECORDING_THRESHOLD, episode_seed
+    from flexarm_gym.agents.rollout import TraceRecorder, run_episode
+    from flexarm_gym.env import FlexarmEnv
+    from flexarm_gym.wrappers import ResidualMonitor
+
+    keys = ("residual_peak", "residual_uncertainty", "threshold", "u_delivered", "u_commanded",
+            "time")  # fmt: skip
+    monitor = ResidualMonitor(
+        FlexarmEnv(duration=duration, model_error=model_error, **env_kwargs),
+        gain=gain, threshold=RECORDING_THRESHOLD, **monitor_kwargs,
+    )  # fmt: skip
+    env = TraceRecorder(monitor, keys, include_reset=False)
+    pd = PDController(env)
+    n_steps = int(round(duration / (env.unwrapped.sim_dt * env.unwrapped.action_repeat)))
+    out = {k: np.full((len(scenarios), n_steps, 2), np.nan) for k in ("r", "sigma", "uf")}
+    out["t"] = np.full((len(scenarios), n_steps), np.nan)
+    for i, scenario in enumerate(scenarios):
+        episode = run_episode(
+            env, pd, [env], seed=episode_seed(seed, i), options={"scenario": scenario},
+            max_steps=n_steps,
+        )  # fmt: skip
+        trace, k = episode.records[0], episode.steps
+        live = np.all(np.isfinite(trace["threshold"]), axis=1)
+        out["r"][i, :k][live] = trace["residual_peak"][live]
+        out["sigma"][i, :k][live] = trace["residual_uncertainty"][live]
+        out["uf"][i, :k] = trace["u_delivered"] - trace["u_commanded"]
+        out["t"][i, :k] = trace["time"]
+    env.close()
+    return out
+
+
+def _assert_traces_equal(tr, ref):
+    for got, want in ((tr.residual, ref["r"]), (tr.uncertainty, ref["sigma"]),
+                      (tr.fault_torque, ref["uf"])):  # fmt: skip
+        # Exactly: the same engine, measurement model, monitor core and PD, batched.
+        np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(tr.time, ref["t"][0])
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_vector_traces_equal_single_env_episodes_under_noise_and_observer(workers):
+    # The measured-output study on the vector env: per episode its own plant draw, noise and
+    # scenario, as the single env reset with the same seed draws them; faults inside.
+    scenarios = [
+        Scenario(name="fault_free"),
+        Scenario(name="motor1", faults=(ActuatorFault(joint=1, start=0.5, effectiveness=0.2),)),
+        Scenario(
+            name="tip",
+            contacts=(Contact(link=2, position=0.7, start=0.6, end=0.8, force=(0.5, 0.5)),),
+        ),
+    ]
+    args = (5, scenarios, 1.0, 0.05, 5.0, NOISY_ENV, NOISY_MONITOR)
+    tr = residual_traces(
+        None, 5, 1.0, 0.05, scenario=scenarios, gain=5.0, workers=workers,
+        env_kwargs=NOISY_ENV, monitor_kwargs=NOISY_MONITOR,
+    )  # fmt: skip
+    ref = _single_env_traces(*args)
+    _assert_traces_equal(tr, ref)
+    # Blanked, then recorded; the faults show in the true fault torque.
+    assert np.all(np.isnan(tr.residual[:, tr.time <= 0.3 - 1e-9]))
+    assert np.all(np.isfinite(tr.residual[:, tr.time > 0.3 + 1e-9]))
+    assert np.all(tr.uncertainty[:, tr.time > 0.3 + 1e-9] > 0)
+    assert np.abs(tr.fault_torque[1]).max() > 0.01 and np.all(tr.fault_torque[0] == 0)
+
+
+def test_vector_traces_equal_single_env_episodes_full_state():
+    # The default monitor (measured full state, no blanking), paper case 1 on plant draws.
+    scenarios = [paper_case(1)] * 2
+    tr = residual_traces(None, 3, 5.2, 0.05, scenario=scenarios)
+    _assert_traces_equal(tr, _single_env_traces(3, scenarios, 5.2, 0.05, 100.0, {}, {}))
+    assert not np.array_equal(tr.residual[0], tr.residual[1])  # two plants
