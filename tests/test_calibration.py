@@ -350,3 +350,21 @@ def test_vector_traces_equal_single_env_episodes_full_state():
     tr = residual_traces(None, 3, 5.2, 0.05, scenario=scenarios)
     _assert_traces_equal(tr, _single_env_traces(3, scenarios, 5.2, 0.05, 100.0, {}, {}))
     assert not np.array_equal(tr.residual[0], tr.residual[1])  # two plants
+
+
+@pytest.mark.slow
+def test_short_study_on_the_vector_env_equals_the_single_env_study():
+    # The whole study (its sets joined into batches, dealt to two workers): its thresholds
+    # and paper-case traces are the single-env episodes', so every count is the same.
+    from flexarm_gym.agents.calibration import PAPER_DURATION, calibration_study
+
+    kwargs = {"uncertainty": 0.05, "blanking": 1.0}
+    study = calibration_study(
+        episodes=3, duration=2.0, seed=7, n_random=4, gain=5.0, scale=3.0, workers=2,
+        monitor_kwargs=kwargs,
+    )  # fmt: skip
+    calib = _single_env_traces(7, [Scenario(name="fault_free")] * 3, 2.0, 0.05, 5.0, {}, kwargs)
+    ref = ResidualTraces(calib["r"], calib["t"][0], calib["uf"], [Scenario()] * 3, calib["sigma"])
+    np.testing.assert_array_equal(study.thresholds, calibrate_thresholds(ref, 0.01, scale=3.0))
+    paper = _single_env_traces(10, study.paper_scenarios, PAPER_DURATION, 0.05, 5.0, {}, kwargs)
+    _assert_traces_equal(study.paper_traces, paper)

@@ -5,7 +5,15 @@ import numpy as np
 import pytest
 
 import flexarm_gym  # noqa: F401
-from flexarm_gym.validation import nonnegative_number, positive_number, real_number
+from flexarm_gym.validation import (
+    nonnegative_int,
+    nonnegative_number,
+    optional_fraction,
+    positive_int,
+    positive_number,
+    positive_pair,
+    real_number,
+)
 from flexarm_gym.wrappers import ResidualMonitor
 
 
@@ -19,6 +27,42 @@ def test_number_checks_refuse_what_float_would_accept(bad):
 @pytest.mark.parametrize("good", [2, 0.5, np.float32(0.5), np.int64(3), np.array(0.25)])
 def test_number_checks_take_numbers(good):
     assert positive_number("x", good) == pytest.approx(float(good))
+
+
+@pytest.mark.parametrize("bad", ["3", True, np.bool_(True), 2.0, 1.5, None, [1], -1])
+def test_int_checks_take_ints_only(bad):
+    for check in (positive_int, nonnegative_int):
+        with pytest.raises(ValueError, match="my_count"):
+            check("my_count", bad)
+
+
+def test_int_checks_bounds_and_types():
+    assert positive_int("n", np.int64(3)) == 3 and type(positive_int("n", np.int64(3))) is int
+    assert nonnegative_int("n", 0) == 0
+    with pytest.raises(ValueError, match="n must be a positive int, got 0"):
+        positive_int("n", 0)
+    with pytest.raises(ValueError, match="n must be an int >= 0, got -1"):
+        nonnegative_int("n", -1)
+
+
+def test_optional_fraction():
+    assert optional_fraction("model_error", None, 1 / 3) is None
+    assert optional_fraction("model_error", 0, 1 / 3) is None  # nothing to apply
+    assert optional_fraction("model_error", np.float32(0.25), 1 / 3) == pytest.approx(0.25)
+    for bad in (-0.01, 1 / 3, 0.5, np.nan, np.inf, "0.05", True, [0.05]):
+        with pytest.raises(
+            ValueError, match=r"model_error must be None or a number in \[0, 0.3333\)"
+        ):
+            optional_fraction("model_error", bad, 1 / 3)
+
+
+def test_positive_pair():
+    np.testing.assert_array_equal(positive_pair("thresholds", 0.1), [0.1, 0.1])
+    np.testing.assert_array_equal(positive_pair("thresholds", (0.1, np.float32(0.5))), [0.1, 0.5])
+    for bad in (0.0, -1.0, [0.1, -1.0], [0.1, 0.0], [0.1], [0.1, 0.2, 0.3], [0.1, np.inf],
+                np.nan, "0.1", ["0.1", "0.2"], True, [True, 0.1], None):  # fmt: skip
+        with pytest.raises(ValueError, match="thresholds must be one or two positive finite"):
+            positive_pair("thresholds", bad)
 
 
 @pytest.mark.parametrize(
