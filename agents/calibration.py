@@ -32,7 +32,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from flexarm_gym.agents.pd import PDController
-from flexarm_gym.agents.rollout import run_jobs
+from flexarm_gym.agents.rollout import run_jobs, run_vector_episodes
 from flexarm_gym.calibration import (
     ResidualTraces,
     calibrate_thresholds,
@@ -71,6 +71,10 @@ PAPER_DURATION = 30.0
 
 #: The common factors on the thresholds along a ROC curve of :func:`calibration_study`.
 ROC_FACTORS = np.logspace(-2.0, 2.0, 121)
+
+#: The info entries a calibration episode records per control step.
+TRACE_KEYS = ("residual_peak", "residual_uncertainty", "threshold", "u_delivered", "u_commanded",
+              "time")  # fmt: skip
 
 #: The monitor's threshold during the calibration's episodes: unreachable, so the monitor only
 #: records (no isolation search runs); the statistics apply the thresholds afterwards.
@@ -145,32 +149,25 @@ def run_trace_chunk(chunk: TraceChunk) -> tuple[np.ndarray, np.ndarray, np.ndarr
         model_error=chunk.model_error,
         **chunk.env_kwargs,
     )
-    pd = PDController(envs)
     settings = envs.settings
     n_steps = int(round(chunk.duration / (settings.sim_dt * settings.action_repeat)))
-    residual = np.full((n, n_steps, 2), np.nan)
-    sigma = np.full((n, n_steps, 2), np.nan)
-    fault_torque = np.full((n, n_steps, 2), np.nan)
-    time = np.full((n, n_steps), np.nan)
-    running = np.ones(n, dtype=bool)
     try:
-        obs, _ = envs.reset(seed=list(chunk.seeds))
-        for k in range(n_steps):
-            action, _ = pd.predict(obs)
-            obs, _, terminated, truncated, info = envs.step(action)
-            # inf thresholds: inside the blanking window
-            live = running & np.all(np.isfinite(info["threshold"]), axis=1)
-            residual[live, k] = info["residual_peak"][live]
-            sigma[live, k] = info["residual_uncertainty"][live]
-            fault_torque[running, k] = (info["u_delivered"] - info["u_commanded"])[running]
-            time[running, k] = info["time"][running]
-            # An env that ended starts over at its next step (autoreset): not recorded.
-            running &= ~(terminated | truncated)
-            if not running.any():
-                break
+        episodes = run_vector_episodes(
+            envs, PDController(envs), TRACE_KEYS, seed=list(chunk.seeds), max_steps=n_steps
+        )
     finally:
         envs.close()
-    return residual, fault_torque, time, sigma
+    # NaN after each episode's end (and for steps no episode reached).
+    rec = {
+        key: np.pad(value, [(0, 0), (0, n_steps - value.shape[1])] + [(0, 0)] * (value.ndim - 2),
+                    constant_values=np.nan)
+        for key, value in episodes.records.items()
+    }  # fmt: skip
+    # inf thresholds: inside the blanking window
+    live = np.all(np.isfinite(rec["threshold"]), axis=2)[..., None]
+    residual = np.where(live, rec["residual_peak"], np.nan)
+    sigma = np.where(live, rec["residual_uncertainty"], np.nan)
+    return residual, rec["u_delivered"] - rec["u_commanded"], rec["time"], sigma
 
 
 class _Batch(NamedTuple):

@@ -6,7 +6,9 @@ gymnasium wrappers in the env's chain, so each sits where it must see the steps:
 above the monitor it records every control period even below a two-rate
 :class:`flexarm_gym.agents.PDResidualAction`. :class:`TraceRecorder` keeps info entries step by
 step; the comparison's metrics (:class:`flexarm_gym.agents.evaluation.ComparisonMetrics`) are
-another.
+another. :func:`run_vector_episodes` is the same for the N envs of a vector env side by side
+(one episode each, the policy on the batched observations), recording info entries into
+(N, steps, ...) arrays.
 
 :func:`run_jobs` runs one function over a list of jobs, in this process or in a pool of
 worker processes, and returns the results in job order. A job is a picklable description
@@ -28,7 +30,17 @@ from typing import Any, NamedTuple, Protocol
 import gymnasium as gym
 import numpy as np
 
-__all__ = ["BACKENDS", "Episode", "Policy", "Recorder", "TraceRecorder", "run_episode", "run_jobs"]
+__all__ = [
+    "BACKENDS",
+    "Episode",
+    "Policy",
+    "Recorder",
+    "TraceRecorder",
+    "VectorEpisodes",
+    "run_episode",
+    "run_jobs",
+    "run_vector_episodes",
+]
 
 #: The job runner's backends.
 BACKENDS = ("process",)
@@ -126,6 +138,91 @@ def run_episode(
         steps += 1
     records = tuple(recorder.result() for recorder in recorders)
     return Episode(steps, bool(terminated), bool(truncated), info, records)
+
+
+class VectorEpisodes(NamedTuple):
+    """What :func:`run_vector_episodes` returns.
+
+    Attributes:
+        steps: (N,) steps of each env's episode (up to ``max_steps``).
+        terminated: (N,) whether each episode terminated.
+        truncated: (N,) whether it was truncated (by the env, not by ``max_steps``).
+        records: Per recorded info key, a float array (N, T, ...) with T the steps run (the
+            longest episode's): row i, column k is env i's entry after its step k, NaN once
+            its episode has ended.
+    """
+
+    steps: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    records: dict[str, np.ndarray]
+
+
+def run_vector_episodes(
+    envs: gym.vector.VectorEnv,
+    policy: Policy,
+    keys: Sequence[str] = (),
+    seed: int | list[int | None] | None = None,
+    options: dict[str, Any] | None = None,
+    max_steps: int | None = None,
+    deterministic: bool = True,
+) -> VectorEpisodes:
+    """Run one episode in each env of a vector env, side by side, recording info entries.
+
+    The batched counterpart of :func:`run_episode` with a :class:`TraceRecorder`: reset (a
+    seed list seeds each env), then ``policy.predict`` on the batched observations and step
+    until every env's episode has ended (or ``max_steps``). An env whose episode ended is
+    reset by the vector env's autoreset and stepped on with the others, but nothing of it is
+    recorded from then on. The env is not closed.
+
+    Args:
+        envs: The vector env (gymnasium's API, dict-of-arrays infos).
+        policy: Anything with ``predict(obs, deterministic=...) -> (actions, state)`` that
+            takes a batch of observations.
+        keys: Info keys to record, numeric entries with the env axis first.
+        seed: Seed of the reset (an int, or one per env).
+        options: Options of the reset.
+        max_steps: Stop after this many steps (None: when every episode has ended).
+        deterministic: Passed to ``predict``.
+
+    Returns:
+        The episodes (steps, terminations, the recorded entries).
+
+    Raises:
+        TypeError: If ``policy`` has no ``predict``.
+        ValueError: If ``max_steps`` is not None or a positive int, or a key is missing.
+    """
+    if not callable(getattr(policy, "predict", None)):
+        raise TypeError(f"policy must have a predict method, got {type(policy).__name__}")
+    if max_steps is not None and (
+        isinstance(max_steps, bool) or not isinstance(max_steps, numbers.Integral) or max_steps < 1
+    ):
+        raise ValueError(f"max_steps must be None or a positive int, got {max_steps!r}")
+    n = envs.num_envs
+    obs, info = envs.reset(seed=seed, options=options)
+    running = np.ones(n, dtype=bool)
+    steps = np.zeros(n, dtype=np.int64)
+    terminated = np.zeros(n, dtype=bool)
+    truncated = np.zeros(n, dtype=bool)
+    rows: dict[str, list[np.ndarray]] = {key: [] for key in keys}
+    k = 0
+    while running.any() and (max_steps is None or k < max_steps):
+        actions, _ = policy.predict(obs, deterministic=deterministic)
+        obs, _, term, trunc, info = envs.step(actions)
+        k += 1
+        missing = [key for key in keys if key not in info]
+        if missing:
+            raise ValueError(f"run_vector_episodes: the info has no {missing}")
+        for key in keys:
+            value = np.asarray(info[key], dtype=float)
+            mask = running.reshape((n,) + (1,) * (value.ndim - 1))
+            rows[key].append(np.where(mask, value, np.nan))
+        steps[running] += 1
+        terminated |= running & term
+        truncated |= running & trunc & ~term
+        running &= ~(term | trunc)
+    records = {key: np.stack(values, axis=1) for key, values in rows.items() if values}
+    return VectorEpisodes(steps, terminated, truncated, records)
 
 
 def _snapshot(value: Any) -> Any:

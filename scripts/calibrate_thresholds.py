@@ -15,7 +15,7 @@ Examples::
     # constant thresholds, full state, 5 % model error
     .venv/bin/flexarm-calibrate --episodes 100 --model-error 0.05
     # the measured-output study: 1e-3 rad sensor noise, observer, 5 % model error,
-    # state-dependent thresholds (about 15 minutes on 2 cores)
+    # state-dependent thresholds (1-3 minutes on 2 cores, on the vector env)
     .venv/bin/flexarm-calibrate --preset noisy-observer
 """
 
