@@ -15,9 +15,10 @@ worker processes, and returns the results in job order. A job is a picklable des
 (a dataclass or a tuple of plain values and scenarios), never a live env, so any backend that
 ships jobs to workers can run it; ``backend`` names the one used (``"process"`` today).
 
-The comparison (:mod:`flexarm_gym.agents.evaluation`), the case studies
-(:mod:`flexarm_gym.agents.case_studies`) and the calibration's episodes
-(:mod:`flexarm_gym.agents.calibration`) all run through these two functions.
+The comparison (:mod:`flexarm_gym.agents.evaluation`) and the case studies
+(:mod:`flexarm_gym.agents.case_studies`) run through :func:`run_episode` and :func:`run_jobs`,
+the calibration's episodes (:mod:`flexarm_gym.agents.calibration`) through
+:func:`run_vector_episodes` and :func:`run_jobs`.
 """
 
 from __future__ import annotations

@@ -14,8 +14,10 @@ from flexarm_gym.agents.rollout import TraceRecorder, run_episode, run_jobs
 from flexarm_gym.wrappers import ResidualMonitor
 
 
-def _loop(duration=1.0, scenario="paper_case_1", keys=("time", "residual", "isolation")):
-    monitor = ResidualMonitor(gym.make("Flexarm-v0", scenario=scenario, duration=duration))
+def _loop(duration=1.0, scenario="paper_case_1", keys=("time", "residual", "isolation"), **kwargs):
+    monitor = ResidualMonitor(
+        gym.make("Flexarm-v0", scenario=scenario, duration=duration, **kwargs)
+    )
     env = TraceRecorder(monitor, keys)
     return env, PDController(env)
 
@@ -109,3 +111,36 @@ def test_run_jobs_rejects_bad_arguments():
         run_jobs(abs, [1], backend="ray")
     with pytest.raises(TypeError, match="callable"):
         run_jobs(3, [1])
+
+
+def test_run_vector_episodes_equals_run_episode_per_env_and_stops_recording_at_each_end():
+    from flexarm_gym.agents.rollout import run_vector_episodes
+    from flexarm_gym.scenario import ActuatorFault, Scenario
+
+    # Env 1 loses motor 1 at 0.1 s and leaves the tracking band: it terminates early, is
+    # reset by the autoreset and stepped on, but recorded no further.
+    lost = Scenario(name="lost", faults=(ActuatorFault(joint=1, start=0.1, kind="total_loss"),))
+    scenarios = [Scenario(), lost, "paper_case_1"]
+    kwargs = {"duration": 0.6, "max_tracking_error": 0.45}
+    keys = ("time", "residual", "u_delivered")
+    envs = gym.make_vec("Flexarm-v0", num_envs=3, scenario=scenarios, monitor=True, **kwargs)
+    out = run_vector_episodes(envs, PDController(envs), keys, seed=[4, 5, 6])
+    assert out.terminated.tolist() == [False, True, False]
+    assert out.truncated.tolist() == [True, False, True]
+    assert out.steps[0] == out.steps[2] == 300 and out.steps[1] < 300
+    assert out.records["residual"].shape == (3, 300, 2) and out.records["time"].shape == (3, 300)
+    for i, scenario in enumerate(scenarios):
+        env, pd = _loop(scenario=scenario, keys=keys, **kwargs)
+        episode = run_episode(env, pd, [env], seed=4 + i)
+        (trace,) = episode.records
+        k = episode.steps
+        assert k == out.steps[i] and episode.terminated == out.terminated[i]
+        for key in keys:
+            np.testing.assert_array_equal(out.records[key][i, :k], trace[key][1:])
+            assert np.all(np.isnan(out.records[key][i, k:]))
+    with pytest.raises(ValueError, match="no \\['nope'\\]"):
+        run_vector_episodes(envs, PDController(envs), ("nope",), seed=0)
+    with pytest.raises(ValueError, match="max_steps"):
+        run_vector_episodes(envs, PDController(envs), keys, max_steps=0)
+    with pytest.raises(TypeError, match="predict"):
+        run_vector_episodes(envs, object(), keys)
