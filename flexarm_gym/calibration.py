@@ -6,8 +6,9 @@ floor (about 1e-7 N m), so the paper's threshold of 0.01 N m never fires falsely
 unexplained torque of the mismatch; with sensor noise (and the monitor on an observer's
 estimates) it carries the noise too. The thresholds have to be chosen from data:
 
-1. the calibration's episodes (PD + ResidualMonitor closed loops, run in the agents layer by
-   :func:`flexarm_gym.agents.calibration.residual_traces`) record per control step the peak
+1. the calibration's episodes (PD + monitor closed loops, run side by side on the vector env
+   in the agents layer by :func:`flexarm_gym.agents.calibration.residual_traces`) record per
+   control step the peak
    |r_theta| over the step's sensor samples and sigma, the residual the monitor's parameter
    uncertainty explains, into :class:`ResidualTraces`; this module only takes them in;
 2. :func:`calibrate_thresholds` picks per-joint thresholds from the per-episode maxima of

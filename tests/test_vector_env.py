@@ -629,3 +629,24 @@ def test_seeds_are_reported_as_gymnasium_vector_envs_report_them():
     native.reset(seed=[1, None, 3])
     assert native.np_random_seed == (1, 6, 3)  # an unseeded env keeps its generator
     assert len(native.np_random) == 3
+
+
+def test_the_pd_controller_drives_the_vector_env_as_n_single_envs():
+    # torque_limit as the single env's (a copy), so agents.PDController takes a batch.
+    from flexarm_gym.agents import PDController
+
+    envs = gym.make_vec("Flexarm-v0", num_envs=2, torque_limit=(4.0, 2.0), scenario="paper_case_2")
+    np.testing.assert_array_equal(envs.unwrapped.torque_limit, [4.0, 2.0])
+    envs.unwrapped.torque_limit[0] = 0.0
+    np.testing.assert_array_equal(envs.unwrapped.torque_limit, [4.0, 2.0])
+    pd = PDController(envs)
+    singles = [gym.make("Flexarm-v0", torque_limit=(4.0, 2.0), scenario="paper_case_2")
+               for _ in range(2)]  # fmt: skip
+    obs, _ = envs.reset(seed=3)
+    single_obs = [env.reset(seed=3 + i)[0] for i, env in enumerate(singles)]
+    for _ in range(50):
+        obs = envs.step(pd.predict(obs)[0])[0]
+        single_obs = [
+            env.step(pd.predict(o)[0])[0] for env, o in zip(singles, single_obs, strict=True)
+        ]
+    np.testing.assert_array_equal(obs, np.stack(single_obs))
