@@ -8,9 +8,9 @@ estimates) it carries the noise too. The thresholds have to be chosen from data:
 
 1. the calibration's episodes (PD + monitor closed loops, run side by side on the vector env
    in the agents layer by :func:`flexarm_gym.agents.calibration.residual_traces`) record per
-   control step the peak
-   |r_theta| over the step's sensor samples and sigma, the residual the monitor's parameter
-   uncertainty explains, into :class:`ResidualTraces`; this module only takes them in;
+   control step the peak |r_theta| over the step's sensor samples and sigma, the residual the
+   monitor's parameter uncertainty explains, into :class:`ResidualTraces`; this module only
+   takes them in;
 2. :func:`calibrate_thresholds` picks per-joint thresholds from the per-episode maxima of
    fault-free traces so that at most a target fraction of episodes raise a false alarm: the
    constant threshold ``base_i``, or with ``scale`` the base of the state-dependent threshold
