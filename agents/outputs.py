@@ -256,8 +256,9 @@ class OutputRun:
         argv: The command line (default: ``sys.argv``).
         resume: The run continues the one in ``out`` (a resumed training): nothing is moved
             aside and the earlier manifest goes under ``"history"``.
-        keep_previous: Move an earlier run's files into ``previous/`` (else delete them:
-            for a folder that is not the program's own, e.g. Minari's datasets folder).
+        move_earlier: Move an earlier run's files into ``previous/`` (False: leave them, and
+            only replace the manifest: for a folder that is not the program's own, e.g.
+            Minari's datasets folder, where the program deals with an earlier dataset).
     """
 
     def __init__(
@@ -270,14 +271,14 @@ class OutputRun:
         manifest: str = MANIFEST,
         argv: Iterable[str] | None = None,
         resume: bool = False,
-        keep_previous: bool = True,
+        move_earlier: bool = True,
     ) -> None:
         self.out = Path(out)
         self.manifest_path = self.out / manifest
         self.stage = self.out / f".{Path(manifest).stem}.staging"
         self.results = tuple(results)
         self.resume = bool(resume)
-        self.keep_previous = bool(keep_previous)
+        self.move_earlier = bool(move_earlier)
         argv = list(sys.argv if argv is None else argv)
         self.manifest: dict[str, Any] = {
             "program": program,
@@ -311,7 +312,7 @@ class OutputRun:
         self.manifest["started_utc"] = _utc_now()
         self._clock = time.perf_counter()
         self._write_manifest()  # first: from now on the folder says "unfinished"
-        if not self.resume:
+        if self.move_earlier and not self.resume:
             self._move_aside(earlier)
         shutil.rmtree(self.stage, ignore_errors=True)  # a killed run's leftovers
         self.stage.mkdir()
@@ -394,16 +395,10 @@ class OutputRun:
                 continue
             if source.resolve() == root or not source.resolve().is_relative_to(root):
                 continue  # a manifest naming files outside the folder: not this run's
-            if not self.keep_previous:
-                if source.is_dir() and not source.is_symlink():
-                    shutil.rmtree(source)
-                else:
-                    source.unlink()
-                continue
             target = previous / name
             target.parent.mkdir(parents=True, exist_ok=True)
             if target.is_dir() and not target.is_symlink():
                 shutil.rmtree(target)
             os.replace(source, target)
-        if earlier is not None and self.keep_previous:
+        if earlier is not None:
             atomic_write_json(previous / self.manifest_path.name, earlier)

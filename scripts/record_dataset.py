@@ -69,7 +69,7 @@ def main(argv: list[str] | None = None) -> dict:
     folder = Path(get_dataset_path(args.dataset_id))
     outputs = OutputRun(
         folder.parent, "flexarm-dataset", args, seeds={"reset": args.seed},
-        manifest=f"{folder.name}.manifest.json", keep_previous=False,
+        manifest=f"{folder.name}.manifest.json", move_earlier=False,
     )  # fmt: skip
     if args.dataset_id in minari.list_local_datasets():
         if not args.overwrite:  # refused before its manifest could say "unfinished"
