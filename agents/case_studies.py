@@ -18,6 +18,12 @@ times, isolation and diagnosis labels, how closely the residual tracks the true 
 torque, contact estimates); :func:`run_case_studies` runs several cases (in worker processes
 with ``workers`` > 1) and returns both for each.
 
+With ``identification``, the monitor also estimates each detected joint's fault online
+(:mod:`flexarm_gym.identification`), and :func:`summarize_identification` says how soon the
+effectiveness estimate came within :data:`EFFECTIVENESS_TOLERANCE` of the truth and the kind
+was right, for good. ``sensing="noisy-observer"`` runs a case with the README's measured-output
+study's sensing instead of the paper's (:data:`SENSING`).
+
 The true extra joint torque (:func:`true_extra_torque`) is ``u_F = u_delivered - u_commanded``
 plus the joint rows of the contacts' generalized force ``J^T F``: what the residual converges
 to, rdot = Kr (u_F - r). (The paper writes its u_F with the opposite sign, commanded minus
@@ -45,7 +51,10 @@ from flexarm_gym.wrappers.residual_monitor import ResidualMonitor
 __all__ = [
     "CASE_EVENTS",
     "CASE_TITLES",
+    "EFFECTIVENESS_TOLERANCE",
+    "ESTIMATE_KEYS",
     "SEED",
+    "SENSING",
     "SETTLING_TIME",
     "CaseStudy",
     "case_events",
@@ -53,6 +62,7 @@ __all__ = [
     "run_case",
     "run_case_studies",
     "summarize_case",
+    "summarize_identification",
     "true_extra_torque",
 ]
 
@@ -77,6 +87,42 @@ SETTLING_TIME = 0.2
 
 #: Seed of every case's reset.
 SEED = 0
+
+#: A case's sensing and the monitor that goes with it. ``"full"``: the paper's (full state,
+#: noise-free, the exact model; gain 100, threshold 0.01). ``"noisy-observer"``: the README's
+#: measured-output study (``flexarm-calibrate --preset noisy-observer``): 1e-3 rad noise on the
+#: encoders and the tip sensor (1e-2 rad/s on the rate the PD reads), a plant drawn with 5 %
+#: model error at each reset, the PD on the noisy outputs, the monitor on the slow-disturbance
+#: EKF with Kr = 5, 1 s blanking and that study's calibrated thresholds base + 3 sigma(t).
+SENSING: dict[str, dict[str, Any]] = {
+    "full": {"env": {}, "monitor": {}, "gain": 100.0, "threshold": 0.01},
+    "noisy-observer": {
+        "env": {
+            "sensor_noise": {"theta_c": 1e-3, "y_tip": 1e-3, "theta_c_rate": 1e-2},
+            "observation_mode": "outputs",
+            "model_error": 0.05,
+        },
+        "monitor": {
+            "state_source": "observer",
+            "observer": {
+                "disturbance": True,
+                "disturbance_std": 0.3,
+                "measurement_noise": (1e-3, 1e-3),
+            },
+            "blanking": 1.0,
+            "uncertainty": 0.05,
+            "uncertainty_scale": 3.0,
+        },
+        "gain": 5.0,
+        "threshold": (0.064, 0.018),
+    },
+}
+
+#: What "the effectiveness estimate is right" means (the issue's 0.02).
+EFFECTIVENESS_TOLERANCE = 0.02
+
+#: The fault-estimate entries a case records with ``identification`` (each (T, 2)).
+ESTIMATE_KEYS = ("kind", "effectiveness", "bias", "drift_rate", "confidence")
 
 #: The info entries a case records at the reset and every step.
 CASE_KEYS = (
@@ -103,15 +149,24 @@ CASE_KEYS = (
 
 
 def run_case(
-    number: int, duration: float = 30.0, gain: float = 100.0, threshold: float = 0.01
+    number: int,
+    duration: float = 30.0,
+    gain: float | None = None,
+    threshold: Any = None,
+    identification: bool | dict[str, Any] | None = None,
+    sensing: str = "full",
+    seed: int = SEED,
 ) -> dict[str, np.ndarray]:
     """Run one case study with the paper's PD and the residual monitor, recording every step.
 
     Args:
         number: Case study, 1 to 4.
         duration: Episode length (s).
-        gain: Residual gain Kr (1/s).
-        threshold: Detection threshold r_th (N m).
+        gain: Residual gain Kr (1/s); None: the sensing's (100 for ``"full"``).
+        threshold: Detection threshold r_th (N m), one or per joint; None: the sensing's.
+        identification: The monitor's ``identification`` option (None: off).
+        sensing: A key of :data:`SENSING`.
+        seed: The reset's seed (with model error: the plant drawn).
 
     Returns:
         Time series, one row per env step, the reset included (row 0, t = 0): ``time`` (T,),
@@ -120,23 +175,38 @@ def run_case(
         ``tau_ext`` (T, 2+n), ``fault_active`` and ``contact_active`` (T, 2) bool,
         ``isolation`` and ``diagnosis`` (T,) str, ``contact_position`` (T,) m (NaN when the
         monitor has no contact estimate) and ``joint_detection_times`` (T, 2) s (the
-        monitor's, at the sensor rate; not finite until detected).
+        monitor's, at the sensor rate; not finite until detected); with ``identification``
+        also ``estimate_<key>`` (T, 2) for each of :data:`ESTIMATE_KEYS`.
 
     Raises:
         ValueError: If ``number`` is not 1..4 or a parameter is invalid.
     """
     paper_case(number)  # validates the number
+    if sensing not in SENSING:
+        raise ValueError(f"sensing must be one of {sorted(SENSING)}, got {sensing!r}")
+    setup = SENSING[sensing]
     monitor = ResidualMonitor(
-        gym.make("Flexarm-v0", scenario=f"paper_case_{number}", duration=duration),
-        gain=gain,
-        threshold=threshold,
+        gym.make(
+            "Flexarm-v0", scenario=f"paper_case_{number}", duration=duration, **setup["env"]
+        ),
+        gain=setup["gain"] if gain is None else gain,
+        threshold=setup["threshold"] if threshold is None else threshold,
+        identification=identification,
+        **setup["monitor"],
     )
-    env = TraceRecorder(monitor, (*CASE_KEYS, "contact_estimate"))
+    keys = (*CASE_KEYS, "contact_estimate")
+    if monitor.settings.identification is not None:
+        keys = (*keys, "fault_estimate")
+    env = TraceRecorder(monitor, keys)
     try:
-        episode = run_episode(env, PDController(env), [env], seed=SEED)
+        episode = run_episode(env, PDController(env), [env], seed=seed)
     finally:
         env.close()
     series = episode.records[0]
+    if "fault_estimate" in series:
+        rows = series.pop("fault_estimate")
+        for key in ESTIMATE_KEYS:
+            series[f"estimate_{key}"] = np.stack([row[key] for row in rows])
     estimates = series.pop("contact_estimate")
     series["time"] = series["time"].astype(float)
     series["contact_position"] = np.array(
@@ -362,6 +432,87 @@ def summarize_case(number: int, series: dict[str, np.ndarray], threshold: float)
         "tracking": tracking,
         "contacts": contacts,
     }
+
+
+def _settled_from(t: np.ndarray, good: np.ndarray, since: float) -> float | None:
+    """The first time from ``since`` on after which ``good`` holds on every row, or None."""
+    rows = t >= since
+    if not rows.any():
+        return None
+    tt, ok = t[rows], good[rows]
+    if ok[-1] == 0:
+        return None
+    bad = np.flatnonzero(~ok)
+    return float(tt[0]) if bad.size == 0 else float(tt[bad[-1] + 1])
+
+
+def summarize_identification(
+    number: int, series: dict[str, np.ndarray], settle_limit: float = 0.5
+) -> list[dict[str, Any]]:
+    """How the fault estimate of each actuator fault of a case converged.
+
+    Args:
+        number: Case study, 1 to 4.
+        series: Output of :func:`run_case` with ``identification``.
+        settle_limit: The time after detection the estimate has to be right by (s).
+
+    Returns:
+        One JSON-serializable dict per actuator fault that started: ``joint``, ``start``,
+        ``kind_true``, ``effectiveness_true``, ``detection`` (the monitor's joint detection
+        time, s, None if never), ``effectiveness_time`` (the first time from the detection on
+        after which |e - e_true| <= :data:`EFFECTIVENESS_TOLERANCE` held on every step while
+        the fault lasted, None if never), ``kind_time`` (the same for the kind),
+        ``effectiveness_delay`` and ``kind_delay`` (from the detection, s),
+        ``max_error_after`` (max |e - e_true| from ``settle_limit`` after the detection on),
+        ``final_effectiveness``, ``final_kind`` and ``met`` (both delays <= ``settle_limit``).
+    """
+    t = series["time"]
+    end_time = float(t[-1])
+    out: list[dict[str, Any]] = []
+    for fault in paper_case(number).faults:
+        if fault.start >= end_time or fault.kind != "effectiveness":
+            continue
+        i = fault.joint - 1
+        end = end_time if fault.end is None else min(fault.end, end_time)
+        during = t <= end
+        det = float(series["joint_detection_times"][-1, i])
+        e = series["estimate_effectiveness"][during, i]
+        kind = series["estimate_kind"][during, i]
+        td = t[during]
+        row: dict[str, Any] = {
+            "joint": fault.joint,
+            "start": fault.start,
+            "kind_true": fault.kind,
+            "effectiveness_true": fault.effectiveness,
+            "detection": _round(det),
+        }
+        e_time = k_time = max_after = None
+        if math.isfinite(det):
+            error = np.abs(e - fault.effectiveness)
+            e_time = _settled_from(td, error <= EFFECTIVENESS_TOLERANCE, det)
+            k_time = _settled_from(td, kind == fault.kind, det)
+            after = td >= det + settle_limit
+            if after.any():
+                max_after = float(np.max(error[after]))
+        row.update(
+            {
+                "effectiveness_time": _round(e_time),
+                "kind_time": _round(k_time),
+                "effectiveness_delay": _round(e_time - det) if e_time is not None else None,
+                "kind_delay": _round(k_time - det) if k_time is not None else None,
+                "max_error_after": _round(max_after),
+                "final_effectiveness": _round(float(e[-1])),
+                "final_kind": str(kind[-1]),
+            }
+        )
+        row["met"] = bool(
+            row["effectiveness_delay"] is not None
+            and row["kind_delay"] is not None
+            and row["effectiveness_delay"] <= settle_limit
+            and row["kind_delay"] <= settle_limit
+        )
+        out.append(row)
+    return out
 
 
 # --------------------------------------------------------------------------------------------

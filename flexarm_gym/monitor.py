@@ -43,6 +43,7 @@ from typing import Any
 import numba as nb
 import numpy as np
 
+from flexarm_gym.identification import FaultIdentifier, IdentificationSettings
 from flexarm_gym.kernels import _integrate, _momentum_rows, pack_model
 from flexarm_gym.model import FlexarmModel
 from flexarm_gym.observer import FlexarmEKF
@@ -83,6 +84,7 @@ MONITOR_OPTIONS: dict[str, Any] = {
     "blanking": 0.0,
     "uncertainty": None,
     "uncertainty_scale": 3.0,
+    "identification": None,
 }
 
 # Codes of MonitorCore.status.
@@ -114,6 +116,8 @@ class MonitorSettings:
         isolator: The isolation and diagnosis rules on the monitor's model.
         ekf: The FlexarmEKF holding the filter's constants (never stepped), or None.
         sensitivity_labels: The perturbed constants behind sigma, e.g. ``"J1t"``, ``"h[0]"``.
+        identification: The fault identification's options
+            (:class:`flexarm_gym.identification.IdentificationSettings`), or None (off).
     """
 
     gain: float
@@ -130,6 +134,7 @@ class MonitorSettings:
     isolator: FaultIsolator
     ekf: FlexarmEKF | None
     sensitivity_labels: tuple[str, ...]
+    identification: IdentificationSettings | None
     _models: tuple[FlexarmModel, ...] = field(repr=False)
 
     @classmethod
@@ -204,6 +209,7 @@ class MonitorSettings:
             ekf = FlexarmEKF(model, dt=dt, **observer)
         elif observer is not None:
             raise ValueError("observer settings need state_source='observer'")
+        identification = IdentificationSettings.create(o["identification"], thresholds)
         moved = perturbed_models(model, stds) if stds is not None else []
         return cls(
             gain=gain,
@@ -220,6 +226,7 @@ class MonitorSettings:
             isolator=isolator,
             ekf=ekf,
             sensitivity_labels=tuple(label for label, _ in moved),
+            identification=identification,
             _models=(model, *(m for _, m in moved)),
         )
 
@@ -885,6 +892,12 @@ class MonitorCore:
         # What info() copies in one go: thresholds, sigma, peak, detections, first detection.
         self._report_slice = slice(o_reported, o_armed)
         self._work: tuple[np.ndarray, ...] = ()
+        #: The fault estimators (:class:`flexarm_gym.identification.FaultIdentifier`), or None.
+        self.identifier = (
+            None
+            if s.identification is None
+            else FaultIdentifier(s.identification, n, s.dt, s.gain)
+        )
         self._rows = -1
         # Scratch of update_from_samples (a one-env step), allocated once: it runs every step.
         self._one_count = np.zeros(1, dtype=np.int64)
@@ -924,6 +937,8 @@ class MonitorCore:
         self._armed[mask] = 1.0 if self.settings.blanking == 0.0 else 0.0
         self.reported[mask] = self._at_reset
         self._status[mask] = _OK
+        if self.identifier is not None:
+            self.identifier.reset(mask)
         if self.nz:
             self.Z[mask] = 0.0
             self.Z[mask, :2] = outputs[mask, :2]
@@ -996,6 +1011,10 @@ class MonitorCore:
                 f"FlexarmEKF diverged (non-finite estimate) in env(s) {bad}; "
                 "the state left the model's range"
             )
+        if self.identifier is not None:
+            self.identifier.update(
+                self.R, u_commanded, n_substeps, first_substep, self.joint_detection
+            )
 
     # ------------------------------------------------------------------ outputs
 
@@ -1027,7 +1046,7 @@ class MonitorCore:
             )
         else:
             diagnosis, estimate = "none", None
-        return {
+        info = {
             "residual": np.array([r0, r1]),
             "residual_full": r.copy(),
             "detected": e0 or e1,
@@ -1041,6 +1060,9 @@ class MonitorCore:
             "residual_uncertainty": report[2:4],
             "residual_peak": report[4:6],
         }
+        if self.identifier is not None:
+            info["fault_estimate"] = self.identifier.estimates(index)
+        return info
 
     def infos(self) -> dict[str, Any]:
         """The monitor's info keys for all envs, batched (arrays with the env axis first)."""
@@ -1055,7 +1077,7 @@ class MonitorCore:
             diagnosis[i], estimates[i] = self.settings.isolator.diagnose(
                 R[i], self.q_last[i], thresholds[i]
             )
-        return {
+        infos = {
             "residual": R[:, :2].copy(),
             "residual_full": R.copy(),
             "detected": detected,
@@ -1069,3 +1091,6 @@ class MonitorCore:
             "residual_uncertainty": self.reported[:, 2:].copy(),
             "residual_peak": self.step_peak.copy(),
         }
+        if self.identifier is not None:
+            infos["fault_estimate"] = self.identifier.estimates()
+        return infos

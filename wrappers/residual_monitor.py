@@ -63,6 +63,8 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
     * ``diagnosis``: from the complete residual, one of
       :data:`flexarm_gym.residual.DIAGNOSIS_LABELS`; tells a motor-2 fault from a contact on
       the forearm, which the joint residual cannot.
+    * ``fault_estimate`` (with ``identification``): per joint, the fault's kind and size
+      (see the argument).
     * ``contact_estimate``: for ``diagnosis == "forearm_contact"``, a dict with ``link`` (2),
       ``position`` (estimated arc length, m) and ``force`` (least-squares world force, N);
       None otherwise.
@@ -118,6 +120,16 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             sigma_i(t)``, with sigma the residual that errors of that size explain now. Costs
             one more residual per uncertain constant (11 for the 2-mode model).
         uncertainty_scale: The factor on sigma (default 3).
+        identification: None or False (default: off, no cost), True, or a dict of
+            :data:`flexarm_gym.identification.IDENTIFICATION_OPTIONS` (``memory``,
+            ``effectiveness_tolerance``, ``bias_tolerance``, ``min_confidence``,
+            ``initial_covariance``): once a joint's residual crosses its threshold, estimate
+            its actuator's fault online (:mod:`flexarm_gym.identification`) and add
+            ``fault_estimate`` to info: a dict of (2,) arrays, one entry per joint,
+            ``kind`` (str, one of :data:`flexarm_gym.identification.FAULT_ESTIMATE_KINDS`),
+            ``effectiveness``, ``bias`` (N m), ``drift_rate`` (N m/s) and ``confidence``
+            (in [0, 1]); the healthy actuator (``"none"``, 1, 0, 0, 0) until the joint is
+            detected. Works with either ``state_source``.
     """
 
     def __init__(
@@ -135,6 +147,7 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
         blanking: float = 0.0,
         uncertainty: float | dict[str, float] | None = None,
         uncertainty_scale: float = 3.0,
+        identification: bool | dict[str, Any] | None = None,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
             self,
@@ -150,6 +163,7 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             blanking=blanking,
             uncertainty=uncertainty,
             uncertainty_scale=uncertainty_scale,
+            identification=identification,
         )
         gym.Wrapper.__init__(self, env)
         base = flexarm_base(env, "ResidualMonitor")
@@ -166,6 +180,7 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             "blanking": blanking,
             "uncertainty": uncertainty,
             "uncertainty_scale": uncertainty_scale,
+            "identification": identification,
         }
         #: The validated options (:class:`flexarm_gym.monitor.MonitorSettings`).
         self.settings = settings = MonitorSettings.create(base.model, base.sim_dt, options)
