@@ -186,9 +186,7 @@ def run_case(
         raise ValueError(f"sensing must be one of {sorted(SENSING)}, got {sensing!r}")
     setup = SENSING[sensing]
     monitor = ResidualMonitor(
-        gym.make(
-            "Flexarm-v0", scenario=f"paper_case_{number}", duration=duration, **setup["env"]
-        ),
+        gym.make("Flexarm-v0", scenario=f"paper_case_{number}", duration=duration, **setup["env"]),
         gain=setup["gain"] if gain is None else gain,
         threshold=setup["threshold"] if threshold is None else threshold,
         identification=identification,

@@ -894,9 +894,7 @@ class MonitorCore:
         self._work: tuple[np.ndarray, ...] = ()
         #: The fault estimators (:class:`flexarm_gym.identification.FaultIdentifier`), or None.
         self.identifier = (
-            None
-            if s.identification is None
-            else FaultIdentifier(s.identification, n, s.dt, s.gain)
+            None if s.identification is None else FaultIdentifier(s.identification, n, s.dt, s.gain)
         )
         self._rows = -1
         # Scratch of update_from_samples (a one-env step), allocated once: it runs every step.
