@@ -524,14 +524,17 @@ class CaseStudy(NamedTuple):
     Attributes:
         number: The case, 1 to 4.
         series: :func:`run_case`'s time series.
-        summary: :func:`summarize_case`'s numbers.
+        summary: :func:`summarize_case`'s numbers; with identification also
+            ``"identification"``, :func:`summarize_identification`'s rows.
         wall_time: Seconds to run and summarize it (in its worker).
+        seed: The reset's seed.
     """
 
     number: int
     series: dict[str, np.ndarray]
     summary: dict[str, Any]
     wall_time: float
+    seed: int = SEED
 
 
 @dataclass(frozen=True)
@@ -540,41 +543,71 @@ class CaseJob:
 
     number: int
     duration: float
-    gain: float
-    threshold: float
+    gain: float | None
+    threshold: Any
+    identification: bool | dict[str, Any] | None = None
+    sensing: str = "full"
+    seed: int = SEED
 
 
 def run_case_job(job: CaseJob) -> CaseStudy:
     """Worker entry: run one case and summarize it."""
     start = time.perf_counter()
-    series = run_case(job.number, duration=job.duration, gain=job.gain, threshold=job.threshold)
-    summary = summarize_case(job.number, series, job.threshold)
-    return CaseStudy(job.number, series, summary, time.perf_counter() - start)
+    series = run_case(
+        job.number, duration=job.duration, gain=job.gain, threshold=job.threshold,
+        identification=job.identification, sensing=job.sensing, seed=job.seed,
+    )  # fmt: skip
+    threshold = SENSING[job.sensing]["threshold"] if job.threshold is None else job.threshold
+    summary = summarize_case(job.number, series, threshold)
+    if job.identification:
+        summary["identification"] = summarize_identification(job.number, series)
+    return CaseStudy(job.number, series, summary, time.perf_counter() - start, job.seed)
 
 
 def run_case_studies(
     numbers: Sequence[int] = (1, 2, 3, 4),
     duration: float = 30.0,
-    gain: float = 100.0,
-    threshold: float = 0.01,
+    gain: float | None = None,
+    threshold: Any = None,
     workers: int = 1,
+    identification: bool | dict[str, Any] | None = None,
+    sensing: str = "full",
+    seeds: Sequence[int] = (SEED,),
 ) -> list[CaseStudy]:
     """Run and summarize several case studies.
 
     Args:
         numbers: The cases, each 1 to 4.
         duration: Episode length (s).
-        gain: Residual gain Kr (1/s).
-        threshold: Detection threshold r_th (N m).
+        gain: Residual gain Kr (1/s); None: the sensing's.
+        threshold: Detection threshold r_th (N m), one or per joint; None: the sensing's.
         workers: Worker processes (1: in this process).
+        identification: The monitor's ``identification`` option (None: off).
+        sensing: A key of :data:`SENSING`.
+        seeds: The resets' seeds: each case runs once per seed (with model error, a plant
+            drawn per seed).
 
     Returns:
-        One :class:`CaseStudy` per number, in the order given.
+        One :class:`CaseStudy` per number and seed, in the order given (seeds inner).
 
     Raises:
         ValueError: If a number is not 1..4 or a parameter is invalid.
     """
     for number in numbers:
         paper_case(number)  # validates each number before anything runs
-    jobs = [CaseJob(int(n), float(duration), float(gain), float(threshold)) for n in numbers]
+    if sensing not in SENSING:
+        raise ValueError(f"sensing must be one of {sorted(SENSING)}, got {sensing!r}")
+    jobs = [
+        CaseJob(
+            int(n),
+            float(duration),
+            None if gain is None else float(gain),
+            threshold,
+            identification,
+            sensing,
+            int(seed),
+        )  # fmt: skip
+        for n in numbers
+        for seed in seeds
+    ]
     return run_jobs(run_case_job, jobs, workers)

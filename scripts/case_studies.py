@@ -12,10 +12,18 @@ the threshold and the true extra joint torque), and for all cases together
 ``case_studies.md`` and ``case_studies.json`` (detection times, isolation and diagnosis
 labels, how closely the residual tracks the true extra torque, contact estimates).
 
+With ``--identification`` the monitor also estimates each detected joint's fault online, and
+the script writes ``caseN_identification.png`` (the effectiveness estimate against the truth,
+the kind) for the cases with actuator faults and a "Fault identification" table.
+``--sensing noisy-observer`` runs the README's measured-output study's sensing and monitor
+instead of the paper's, on ``--draws`` plants (seeds 0, 1, ...); the other figures and tables
+are then those of the first draw.
+
 Usage::
 
     flexarm-case-studies [--out results/case_studies] [--cases 1 2 3 4]
         [--duration 30] [--gain 100] [--threshold 0.01] [--jobs 2]
+        [--identification] [--sensing full|noisy-observer] [--draws 1]
 """
 
 from __future__ import annotations
@@ -33,11 +41,15 @@ from matplotlib.figure import Figure
 from flexarm_gym.agents import cli as _cli
 from flexarm_gym.agents.case_studies import (
     CASE_TITLES,
+    EFFECTIVENESS_TOLERANCE,
     SEED,
+    SENSING,
     SETTLING_TIME,
+    CaseStudy,
     run_case_studies,
     true_extra_torque,
 )
+from flexarm_gym.identification import FAULT_ESTIMATE_KINDS
 
 #: Sampling period of the series drawn in the figures (s).
 PLOT_PERIOD = 0.01
@@ -67,15 +79,14 @@ def _save(fig: Figure, path: Path) -> None:
     fig.savefig(path, dpi=100)
 
 
-def plot_case(
-    number: int, series: dict[str, np.ndarray], threshold: float, out: Path
-) -> list[Path]:
+def plot_case(number: int, series: dict[str, np.ndarray], threshold: Any, out: Path) -> list[Path]:
     """Draw the three figures of a case (outputs, torques, residuals) into ``out``.
 
     Args:
         number: Case study, 1 to 4.
         series: Output of :func:`flexarm_gym.agents.case_studies.run_case`.
-        threshold: Detection threshold r_th (N m), drawn dotted on the residuals.
+        threshold: Detection threshold r_th (N m), one or per joint, drawn dotted on the
+            residuals.
         out: Output directory (created if needed).
 
     Returns:
@@ -146,6 +157,7 @@ def plot_case(
     full_t = series["time"]
     u_f = true_extra_torque(series)
     contact_windows = _windows(full_t, series["contact_active"].any(axis=1))
+    thresholds = np.broadcast_to(np.asarray(threshold, dtype=float), (2,))
     fig = Figure(figsize=(7.0, 5.0))
     axes = fig.subplots(2, 1, sharex=True)
     for i, ax in enumerate(axes):
@@ -171,8 +183,8 @@ def plot_case(
             ls="--",
             label=rf"true extra torque $u_{{F,{i + 1}}}$",
         )
-        ax.axhline(threshold, color="gray", ls=":", lw=1.0, label=r"$\pm r_{th}$")
-        ax.axhline(-threshold, color="gray", ls=":", lw=1.0)
+        ax.axhline(thresholds[i], color="gray", ls=":", lw=1.0, label=r"$\pm r_{th}$")
+        ax.axhline(-thresholds[i], color="gray", ls=":", lw=1.0)
         ax.set_ylabel(f"residual {i + 1} (N m)")
         ax.legend(loc="best", fontsize=8, framealpha=0.8, ncol=2)
         ax.grid(alpha=0.3)
@@ -182,6 +194,79 @@ def plot_case(
     paths.append(out / f"case{number}_residuals.png")
     _save(fig, paths[-1])
     return paths
+
+
+def plot_identification(number: int, studies: Sequence[CaseStudy], out: Path) -> Path | None:
+    """Draw a case's fault estimates converging (one line per draw) into ``out``.
+
+    Per joint with an actuator fault, over the whole run (left) and from the onset to 2 s
+    after the last detection (right, every step): the effectiveness estimate against the truth
+    (with the +-0.02 band and the joint's detection), and below it the estimated kind.
+
+    Args:
+        number: Case study, 1 to 4.
+        studies: The runs of that case (one per seed), with identification.
+        out: Output directory.
+
+    Returns:
+        The path written, or None for a case without actuator faults.
+    """
+    rows = studies[0].summary["identification"]
+    if not rows:
+        return None
+    kinds = list(FAULT_ESTIMATE_KINDS)
+    fig = Figure(figsize=(10.0, 2.8 * len(rows) + 1.0))
+    axes = fig.subplots(
+        2 * len(rows), 2, squeeze=False,
+        gridspec_kw={"height_ratios": [3, 1] * len(rows), "width_ratios": [3, 2]},
+    )  # fmt: skip
+    alpha = 1.0 if len(studies) == 1 else 0.6
+    for n, row in enumerate(rows):
+        i = row["joint"] - 1
+        detections = [st.summary["identification"][n]["detection"] for st in studies]
+        found = [d for d in detections if d is not None]
+        zoom = (row["start"] - 0.2, (max(found) if found else row["start"]) + 2.0)
+        for col in range(2):
+            ax, kax = axes[2 * n, col], axes[2 * n + 1, col]
+            for m, study in enumerate(studies):
+                series = study.series
+                k = _stride(series["time"]) if col == 0 else 1
+                t = series["time"][::k]
+                label = "estimate" if len(studies) == 1 else "estimates (one per draw)"
+                ax.plot(t, series["estimate_effectiveness"][::k, i], color="tab:blue", lw=1.0,
+                        alpha=alpha, label=label if m == 0 else None)  # fmt: skip
+                codes = [kinds.index(str(x)) for x in series["estimate_kind"][::k, i]]
+                kax.step(t, codes, where="post", color="tab:blue", lw=0.8, alpha=alpha)
+                if detections[m] is not None:
+                    ax.axvline(detections[m], color="gray", ls=":", lw=1.0,
+                               label="detection" if m == 0 else None)  # fmt: skip
+            t_all = studies[0].series["time"]
+            truth = np.where(t_all >= row["start"], row["effectiveness_true"], 1.0)
+            ax.plot(t_all, truth, color="black", ls="--", lw=1.0, label="true effectiveness")
+            ax.fill_between(t_all, truth - EFFECTIVENESS_TOLERANCE,
+                            truth + EFFECTIVENESS_TOLERANCE, color="black", alpha=0.12, lw=0,
+                            label=r"$\pm 0.02$")  # fmt: skip
+            ax.set_ylim(-0.2, 1.4)
+            ax.grid(alpha=0.3)
+            kax.set_yticks(range(len(kinds)), kinds if col == 0 else [], fontsize=6)
+            kax.set_ylim(-0.5, len(kinds) - 0.5)
+            kax.grid(alpha=0.3)
+            ax.tick_params(labelbottom=False)
+            kax.sharex(ax)
+            if col == 1:
+                ax.set_xlim(*zoom)
+                ax.set_title(f"zoom: {zoom[0]:.1f}-{zoom[1]:.1f} s", fontsize=8)
+            else:
+                ax.set_ylabel(f"motor {row['joint']} effectiveness")
+                kax.set_ylabel("kind", fontsize=8)
+        axes[2 * n, 0].legend(loc="lower left", fontsize=7, framealpha=0.8)
+    for col in range(2):
+        axes[-1, col].set_xlabel("time (s)")
+    fig.suptitle(f"Case study {number}: fault identification with {CASE_TITLES[number]}")
+    fig.tight_layout()
+    path = out / f"case{number}_identification.png"
+    _save(fig, path)
+    return path
 
 
 # --------------------------------------------------------------------------------------------
@@ -201,14 +286,22 @@ def _fmt_labels(labels: list[dict[str, Any]]) -> str:
     )
 
 
-def markdown_table(summaries: Sequence[dict[str, Any]], gain: float, threshold: float) -> str:
+def _fmt_threshold(threshold: Any) -> str:
+    values = np.atleast_1d(np.asarray(threshold, dtype=float))
+    return " / ".join(f"{v:g}" for v in values)
+
+
+def markdown_table(
+    summaries: Sequence[dict[str, Any]], gain: float, threshold: Any, sensing: str = "full"
+) -> str:
     """Render the summaries of the cases as markdown tables.
 
     Args:
         summaries: Outputs of :func:`flexarm_gym.agents.case_studies.summarize_case`,
             one per case.
         gain: Residual gain Kr (1/s), for the caption.
-        threshold: Detection threshold (N m), for the caption.
+        threshold: Detection threshold (N m), one or per joint, for the caption.
+        sensing: The sensing (a key of :data:`flexarm_gym.agents.case_studies.SENSING`).
 
     Returns:
         The markdown text.
@@ -217,7 +310,7 @@ def markdown_table(summaries: Sequence[dict[str, Any]], gain: float, threshold: 
         "# Case studies (Gaz, Cristofaro, De Luca)",
         "",
         f"PD baseline Kp = diag(3, 1), Kd = diag(1.5, 1); residual gain Kr = {gain:g} 1/s, "
-        f"threshold r_th = {threshold:g} N m; seed {SEED}.",
+        f"threshold r_th = {_fmt_threshold(threshold)} N m; seed {SEED}; sensing {sensing}.",
         "",
         "## Detection and isolation",
         "",
@@ -295,6 +388,42 @@ def markdown_table(summaries: Sequence[dict[str, Any]], gain: float, threshold: 
     return "\n".join(lines) + "\n"
 
 
+def identification_table(studies: Sequence[CaseStudy], sensing: str) -> str:
+    """Render the fault identification of every run (case, draw, fault) as markdown.
+
+    Args:
+        studies: The runs, with identification.
+        sensing: The sensing, for the caption.
+
+    Returns:
+        The markdown text.
+    """
+    lines = [
+        "## Fault identification",
+        "",
+        f"Sensing {sensing}. Per actuator fault: the joint's detection, the first time after "
+        f"which the effectiveness estimate stayed within {EFFECTIVENESS_TOLERANCE:g} of the "
+        "truth (and the kind right) to the end of the run, as delays after the detection; the "
+        "largest error from 0.5 s after the detection on; the final estimate.",
+        "",
+        "| Case | Seed | Motor | True e | Detected (s) | e within 0.02 after (s) "
+        "| kind right after (s) | max error after 0.5 s | final e | final kind | met |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    rows = [(st, row) for st in studies for row in st.summary.get("identification", [])]
+    for st, row in rows:
+        lines.append(
+            f"| {st.number} | {st.seed} | {row['joint']} | {row['effectiveness_true']:g} "
+            f"| {_fmt(row['detection'])} | {_fmt(row['effectiveness_delay'])} "
+            f"| {_fmt(row['kind_delay'])} | {_fmt(row['max_error_after'])} "
+            f"| {_fmt(row['final_effectiveness'])} | {row['final_kind']} "
+            f"| {'yes' if row['met'] else 'no'} |"
+        )
+    met = sum(row["met"] for _, row in rows)
+    lines += ["", f"Met (both within 0.5 s of the detection): {met} of {len(rows)}."]
+    return "\n".join(lines) + "\n"
+
+
 # --------------------------------------------------------------------------------------------
 # CLI
 # --------------------------------------------------------------------------------------------
@@ -313,12 +442,24 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     )
     _cli.add_duration(parser)
     parser.add_argument(
-        "--gain", type=_cli.positive_float, default=100.0,
-        help="residual gain Kr, 1/s (default: 100)",
+        "--gain", type=_cli.positive_float, default=None,
+        help="residual gain Kr, 1/s (default: the sensing's, 100 for full)",
     )  # fmt: skip
     parser.add_argument(
-        "--threshold", type=_cli.positive_float, default=0.01,
-        help="detection threshold, N m (default: 0.01)",
+        "--threshold", type=_cli.positive_float, default=None,
+        help="detection threshold, N m (default: the sensing's, 0.01 for full)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--identification", action="store_true",
+        help="estimate each detected fault online (fault kind and effectiveness)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--sensing", choices=sorted(SENSING), default="full",
+        help="full: the paper's; noisy-observer: the README's measured-output study",
+    )  # fmt: skip
+    parser.add_argument(
+        "--draws", type=_cli.positive_int, default=1,
+        help="runs per case, seeds 0, 1, ... (with noisy-observer: a plant each)",
     )  # fmt: skip
     _cli.add_jobs(parser)
     args = parser.parse_args(argv)
@@ -338,19 +479,32 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parse(argv)
     out = _cli.out_dir(args.out)
     start = time.perf_counter()
-    jobs = min(args.jobs, len(args.cases))
-    cases = run_case_studies(args.cases, args.duration, args.gain, args.threshold, workers=jobs)
+    setup = SENSING[args.sensing]
+    gain = setup["gain"] if args.gain is None else args.gain
+    threshold = setup["threshold"] if args.threshold is None else args.threshold
+    seeds = [SEED + i for i in range(args.draws)]
+    jobs = min(args.jobs, len(args.cases) * len(seeds))
+    runs = run_case_studies(
+        args.cases, args.duration, gain, threshold, workers=jobs,
+        identification=True if args.identification else None, sensing=args.sensing, seeds=seeds,
+    )  # fmt: skip
+    cases = [run for run in runs if run.seed == SEED]
     for case in cases:
-        plot_case(case.number, case.series, args.threshold, out)
+        plot_case(case.number, case.series, threshold, out)
+        if args.identification:
+            plot_identification(case.number, [r for r in runs if r.number == case.number], out)
     wall = time.perf_counter() - start
 
     summaries = [case.summary for case in cases]
     report = {
         "parameters": {
             "duration": args.duration,
-            "gain": args.gain,
-            "threshold": args.threshold,
+            "gain": gain,
+            "threshold": threshold,
+            "sensing": args.sensing,
+            "identification": args.identification,
             "seed": SEED,
+            "seeds": seeds,
             "kp": [3.0, 1.0],
             "kd": [1.5, 1.0],
             "settling_time": SETTLING_TIME,
@@ -362,8 +516,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             "jobs": jobs,
         },
     }
+    if args.identification:
+        report["identification"] = [
+            {"case": run.number, "seed": run.seed, "faults": run.summary["identification"]}
+            for run in runs
+        ]
     (out / "case_studies.json").write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
-    table = markdown_table(summaries, args.gain, args.threshold)
+    table = markdown_table(summaries, gain, threshold, args.sensing)
+    if args.identification:
+        table += "\n" + identification_table(runs, args.sensing)
     (out / "case_studies.md").write_text(table)
     print(table)
     per_case = ", ".join(f"case {case.number} {case.wall_time:.1f} s" for case in cases)
