@@ -461,7 +461,9 @@ def summarize_identification(
         after which |e - e_true| <= :data:`EFFECTIVENESS_TOLERANCE` held on every step while
         the fault lasted, None if never), ``kind_time`` (the same for the kind),
         ``effectiveness_delay`` and ``kind_delay`` (from the detection, s),
-        ``max_error_after`` (max |e - e_true| from ``settle_limit`` after the detection on),
+        ``max_error_after`` and ``median_error_after`` (of |e - e_true| from ``settle_limit``
+        after the detection on), ``fraction_within`` and ``kind_fraction`` (of those steps,
+        the fraction with |e - e_true| <= the tolerance, with the right kind),
         ``final_effectiveness``, ``final_kind`` and ``met`` (both delays <= ``settle_limit``).
     """
     t = series["time"]
@@ -484,7 +486,7 @@ def summarize_identification(
             "effectiveness_true": fault.effectiveness,
             "detection": _round(det),
         }
-        e_time = k_time = max_after = None
+        e_time = k_time = max_after = median_after = within = kind_fraction = None
         if math.isfinite(det):
             error = np.abs(e - fault.effectiveness)
             e_time = _settled_from(td, error <= EFFECTIVENESS_TOLERANCE, det)
@@ -492,6 +494,9 @@ def summarize_identification(
             after = td >= det + settle_limit
             if after.any():
                 max_after = float(np.max(error[after]))
+                median_after = float(np.median(error[after]))
+                within = float(np.mean(error[after] <= EFFECTIVENESS_TOLERANCE))
+                kind_fraction = float(np.mean(kind[after] == fault.kind))
         row.update(
             {
                 "effectiveness_time": _round(e_time),
@@ -499,6 +504,9 @@ def summarize_identification(
                 "effectiveness_delay": _round(e_time - det) if e_time is not None else None,
                 "kind_delay": _round(k_time - det) if k_time is not None else None,
                 "max_error_after": _round(max_after),
+                "median_error_after": _round(median_after),
+                "fraction_within": _round(within, 4),
+                "kind_fraction": _round(kind_fraction, 4),
                 "final_effectiveness": _round(float(e[-1])),
                 "final_kind": str(kind[-1]),
             }
@@ -559,7 +567,7 @@ def run_case_job(job: CaseJob) -> CaseStudy:
     )  # fmt: skip
     threshold = SENSING[job.sensing]["threshold"] if job.threshold is None else job.threshold
     summary = summarize_case(job.number, series, threshold)
-    if job.identification:
+    if "estimate_effectiveness" in series:
         summary["identification"] = summarize_identification(job.number, series)
     return CaseStudy(job.number, series, summary, time.perf_counter() - start, job.seed)
 

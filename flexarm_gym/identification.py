@@ -96,8 +96,11 @@ _ACTIVE, _T0, _Z = 0, 1, 2
 _PHI = 3  # 3: F[u], F[1], F[tau]
 _THETA = 6  # 3: e - 1, b, c
 _P = 9  # 3 x 3
-_V, _E, _COUNT, _KIND, _CONFIDENCE, _TAU = 18, 19, 20, 21, 22, 23
-_SIZE = 24
+_V, _E, _COUNT, _KIND, _TAU = 18, 19, 20, 21, 22
+# What info reports, side by side so that one copy takes it: effectiveness, bias now, drift
+# rate, confidence.
+_OUT = 23
+_SIZE = 27
 _NP = 3  # parameters
 
 
@@ -291,7 +294,6 @@ def identify_step(params, state, R, u_commanded, n_substeps, substep0, detection
                 st[_E] = 0.0
                 st[_COUNT] = 0.0
                 st[_KIND] = _UNKNOWN
-                st[_CONFIDENCE] = 0.0
                 continue
             u = u_commanded[e, i]
             t0 = st[_T0]
@@ -319,11 +321,14 @@ def identify_step(params, state, R, u_commanded, n_substeps, substep0, detection
                 unexplained = max(st[_V], 0.0) / st[_E]
                 confidence = 1.0 - unexplained * (count - 1.0) / (count - n_fit - 1.0)
                 confidence = min(max(confidence, 0.0), 1.0)
-            st[_CONFIDENCE] = confidence
             eff = 1.0 + theta[0]
             tau_now = t_end - t0
             st[_TAU] = tau_now
             bias = theta[1] + theta[2] * tau_now
+            st[_OUT] = eff
+            st[_OUT + 1] = bias
+            st[_OUT + 2] = theta[2]
+            st[_OUT + 3] = confidence
             b_tol = params[5 + i]
             if confidence < min_conf:
                 kind = _UNKNOWN
@@ -371,10 +376,12 @@ class FaultIdentifier:
         )
         #: (N, 2, S) per env and joint: the estimator's state.
         self.state = np.zeros((self.n_envs, 2, _SIZE))
+        self.reset(np.ones(self.n_envs, dtype=bool))
 
     def reset(self, mask: np.ndarray) -> None:
         """Forget the estimates of the envs of ``mask`` (an episode starts)."""
         self.state[mask] = 0.0
+        self.state[mask, :, _OUT] = 1.0  # the healthy actuator
 
     def update(
         self,
@@ -396,12 +403,12 @@ class FaultIdentifier:
         actuator: ``"none"``, 1, 0, 0, 0.
         """
         st = self.state[rows]
-        theta = st[..., _THETA : _THETA + _NP]
-        tau = st[..., _TAU]
+        # One copy holds the four numbers; the keys view it (this runs every step).
+        out = st[..., _OUT : _OUT + 4].copy()
         return {
             "kind": _KIND_BY_CODE[st[..., _KIND].astype(np.intp)],
-            "effectiveness": 1.0 + theta[..., 0],
-            "bias": theta[..., 1] + theta[..., 2] * tau,
-            "drift_rate": theta[..., 2].copy(),
-            "confidence": st[..., _CONFIDENCE].copy(),
+            "effectiveness": out[..., 0],
+            "bias": out[..., 1],
+            "drift_rate": out[..., 2],
+            "confidence": out[..., 3],
         }

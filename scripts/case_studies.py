@@ -286,6 +286,10 @@ def _fmt_labels(labels: list[dict[str, Any]]) -> str:
     )
 
 
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.0f} %"
+
+
 def _fmt_threshold(threshold: Any) -> str:
     values = np.atleast_1d(np.asarray(threshold, dtype=float))
     return " / ".join(f"{v:g}" for v in values)
@@ -403,24 +407,38 @@ def identification_table(studies: Sequence[CaseStudy], sensing: str) -> str:
         "",
         f"Sensing {sensing}. Per actuator fault: the joint's detection, the first time after "
         f"which the effectiveness estimate stayed within {EFFECTIVENESS_TOLERANCE:g} of the "
-        "truth (and the kind right) to the end of the run, as delays after the detection; the "
-        "largest error from 0.5 s after the detection on; the final estimate.",
+        "truth (and the kind right) to the end of the run, as delays after the detection; from "
+        "0.5 s after the detection on, the largest and the median error and the fraction of "
+        "steps within 0.02 and with the right kind; the final estimate.",
         "",
         "| Case | Seed | Motor | True e | Detected (s) | e within 0.02 after (s) "
-        "| kind right after (s) | max error after 0.5 s | final e | final kind | met |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| kind right after (s) | max / median error | within 0.02 | kind right "
+        "| final e | final kind | met |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     rows = [(st, row) for st in studies for row in st.summary.get("identification", [])]
     for st, row in rows:
         lines.append(
             f"| {st.number} | {st.seed} | {row['joint']} | {row['effectiveness_true']:g} "
             f"| {_fmt(row['detection'])} | {_fmt(row['effectiveness_delay'])} "
-            f"| {_fmt(row['kind_delay'])} | {_fmt(row['max_error_after'])} "
+            f"| {_fmt(row['kind_delay'])} | {_fmt(row['max_error_after'])} / "
+            f"{_fmt(row['median_error_after'])} | {_pct(row['fraction_within'])} "
+            f"| {_pct(row['kind_fraction'])} "
             f"| {_fmt(row['final_effectiveness'])} | {row['final_kind']} "
             f"| {'yes' if row['met'] else 'no'} |"
         )
     met = sum(row["met"] for _, row in rows)
     lines += ["", f"Met (both within 0.5 s of the detection): {met} of {len(rows)}."]
+    if rows:
+        medians = [row["median_error_after"] for _, row in rows if row["median_error_after"]]
+        within = [row["fraction_within"] for _, row in rows if row["fraction_within"] is not None]
+        kinds = [row["kind_fraction"] for _, row in rows if row["kind_fraction"] is not None]
+        if medians:
+            lines.append(
+                f"Over all faults, from 0.5 s after the detection: median error "
+                f"{np.median(medians):.3f}, {_pct(float(np.mean(within)))} of the steps within "
+                f"0.02, {_pct(float(np.mean(kinds)))} with the right kind."
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -454,6 +472,10 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
         help="estimate each detected fault online (fault kind and effectiveness)",
     )  # fmt: skip
     parser.add_argument(
+        "--memory", type=_cli.positive_float, default=None,
+        help="with --identification: the estimator's forgetting time, s (default: 0.5)",
+    )  # fmt: skip
+    parser.add_argument(
         "--sensing", choices=sorted(SENSING), default="full",
         help="full: the paper's; noisy-observer: the README's measured-output study",
     )  # fmt: skip
@@ -483,10 +505,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     gain = setup["gain"] if args.gain is None else args.gain
     threshold = setup["threshold"] if args.threshold is None else args.threshold
     seeds = [SEED + i for i in range(args.draws)]
+    identification = None
+    if args.identification:
+        identification = {} if args.memory is None else {"memory": args.memory}
     jobs = min(args.jobs, len(args.cases) * len(seeds))
     runs = run_case_studies(
         args.cases, args.duration, gain, threshold, workers=jobs,
-        identification=True if args.identification else None, sensing=args.sensing, seeds=seeds,
+        identification=identification, sensing=args.sensing, seeds=seeds,
     )  # fmt: skip
     cases = [run for run in runs if run.seed == SEED]
     for case in cases:
@@ -502,7 +527,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "gain": gain,
             "threshold": threshold,
             "sensing": args.sensing,
-            "identification": args.identification,
+            "identification": identification,
             "seed": SEED,
             "seeds": seeds,
             "kp": [3.0, 1.0],
