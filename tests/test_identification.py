@@ -1,5 +1,6 @@
 """Online fault identification (flexarm_gym.identification) through the monitor, both envs."""
 
+import json
 import math
 import warnings
 
@@ -7,6 +8,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
+from helpers import load_script
 
 import flexarm_gym  # noqa: F401  (registers Flexarm-v0)
 from flexarm_gym import ActuatorFault, FlexarmEnv, FlexarmVectorEnv, Scenario
@@ -297,3 +299,33 @@ def test_bad_identification_options_give_the_same_error_from_both_envs(identific
     with pytest.raises(ValueError) as vector:
         FlexarmVectorEnv(num_envs=2, monitor={"identification": identification})
     assert str(vector.value) == str(single.value)
+
+
+# ---------------------------------------------------------------------------- the script
+
+
+def test_case_studies_script_draws_the_identification(tmp_path):
+    script = load_script("case_studies")
+    out = tmp_path / "cs"
+    argv = ["--cases", "2", "--duration", "5.6", "--identification", "--out", str(out)]
+    assert script.main([*argv, "--jobs", "1"]) == 0
+    path = out / "case2_identification.png"
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    table = (out / "case_studies.md").read_text()
+    assert "## Fault identification" in table and "Met (both within 0.5 s" in table
+    report = json.loads((out / "case_studies.json").read_text())
+    (run,) = report["identification"]
+    assert run["case"] == 2 and run["faults"][0]["met"]
+    for bad in (["--sensing", "telepathy"], ["--draws", "0"], ["--memory", "0"]):
+        with pytest.raises(SystemExit):
+            script.main([*bad, "--out", str(tmp_path)])
+
+
+@pytest.mark.slow
+def test_noisy_observer_sensing_runs_and_estimates():
+    # The README's measured-output sensing (noise, 5 % model error, the slow EKF, Kr = 5):
+    # case 2's estimate ends near the truth (the README's table has the numbers).
+    series = run_case(2, duration=10.0, identification={"memory": 2.0}, sensing="noisy-observer")
+    (row,) = summarize_identification(2, series)
+    assert row["detection"] is not None and row["final_kind"] == "effectiveness"
+    assert abs(row["final_effectiveness"] - 0.1) < 0.05
