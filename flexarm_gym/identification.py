@@ -26,15 +26,21 @@ effectiveness 1, bias 0, confidence 0). Every estimate is finite and has one dty
 The kind is read from the estimate (``tol`` the effectiveness tolerance, ``b_tol`` the bias
 tolerance, by default the joint's detection threshold: the smallest torque the monitor sees):
 
-* ``"unknown"``: the confidence is below ``min_confidence`` (too little data yet, or a
-  disturbance the model does not explain, e.g. a contact);
 * ``"stuck"`` / ``"total_loss"``: |e| < tol (the delivered torque does not follow the
   command), with |b| >= b_tol / below it;
 * ``"effectiveness"``: |e - 1| >= tol;
 * ``"drift"``: e ~ 1 and |c| * memory >= b_tol (the added torque moves by the threshold
   within one memory);
 * ``"bias"``: e ~ 1, no drift, |b| >= b_tol;
-* ``"none"``: e ~ 1 and b ~ 0 (not detected, or the fault has gone).
+* ``"none"``: e ~ 1 and b ~ 0 (not detected, or the fault has gone);
+* ``"unknown"``: one of the fault kinds above, but the confidence is below
+  ``min_confidence`` (too little data yet, or a disturbance the model does not explain).
+
+A contact on link 1 acts on the joint-1 residual exactly as a motor-1 fault does (the paper's
+isolation cannot tell them apart either), and over one memory its torque is close to affine
+in the slowly varying command, so it reads as a fault of motor 1 (on case 4: effectiveness
+about 0.85 during the contact); the monitor's ``diagnosis`` stays the place that tells
+forearm contacts.
 
 ``confidence`` is the forgetting-weighted adjusted R^2 of the fit: the fraction of the
 residual's recent energy (after the free response) that the fault model explains, corrected
@@ -330,9 +336,7 @@ def identify_step(params, state, R, u_commanded, n_substeps, substep0, detection
             st[_OUT + 2] = theta[2]
             st[_OUT + 3] = confidence
             b_tol = params[5 + i]
-            if confidence < min_conf:
-                kind = _UNKNOWN
-            elif abs(eff) < tol:
+            if abs(eff) < tol:
                 kind = _STUCK if abs(bias) >= b_tol else _TOTAL_LOSS
             elif abs(eff - 1.0) >= tol:
                 kind = _EFFECTIVENESS
@@ -342,6 +346,10 @@ def identify_step(params, state, R, u_commanded, n_substeps, substep0, detection
                 kind = _BIAS
             else:
                 kind = _NONE
+            # A fault kind needs a fit that explains the residual; the healthy actuator does
+            # not (after a fault or a contact ends there is nothing left to explain).
+            if kind != _NONE and confidence < min_conf:
+                kind = _UNKNOWN
             st[_KIND] = kind
 
 
