@@ -49,7 +49,8 @@ class FlexarmVectorEnv(VectorEnv):
       ``residual_exceeds``, ``isolation`` and ``diagnosis`` (string arrays),
       ``first_detection_time`` (N,) and ``joint_detection_times`` (N, 2) (floats, +inf until
       a detection), ``threshold``, ``residual_uncertainty``, ``residual_peak``;
-      ``contact_estimate`` is an object array (None or the wrapper's dict).
+      ``contact_estimate`` is an object array (None or the wrapper's dict); with
+      ``identification``, ``fault_estimate`` is a dict of (N, 2) arrays.
     * ``autoreset_mode``: NEXT_STEP (default, as gymnasium's vector envs) or SAME_STEP (what
       SB3 needs; see :class:`flexarm_gym.sb3_adapter.SB3VecEnvAdapter`).
     * ``max_episode_steps``: optional step limit per episode (``make_vec`` passes the spec's);
