@@ -55,9 +55,12 @@ from flexarm_gym.validation import (
 from flexarm_gym.vector_env import FlexarmVectorEnv
 
 __all__ = [
+    "NOISY_OBSERVER",
+    "NOISY_OBSERVER_THRESHOLDS",
     "PAPER_DURATION",
     "ROC_FACTORS",
     "CalibrationStudy",
+    "StudySensing",
     "TraceChunk",
     "calibration_study",
     "episode_seed",
@@ -65,6 +68,71 @@ __all__ = [
     "residual_traces",
     "run_trace_chunk",
 ]
+
+
+@dataclass(frozen=True)
+class StudySensing:
+    """What a study senses and how its monitor reads it: the one source of its env and monitor.
+
+    Attributes:
+        noise: Std of the noise on the encoders (theta_c) and the tip sensor (y_tip) (rad);
+            with noise (or ``rate_noise``) the env observes its outputs, so the PD acts on
+            the noisy readings, as on the real arm.
+        rate_noise: Std of the noise on the motor-rate reading the PD uses (rad/s).
+        state_source: ``"measured"`` (the monitor reads the measured state) or
+            ``"observer"`` (the disturbance-augmented EKF's estimate).
+        disturbance_std: The observer's disturbance random-walk std (N m/s^0.5); None for
+            its default.
+        gain: The monitor's gain Kr (1/s).
+        blanking: The monitor's start-up window (s).
+        uncertainty: Relative model std behind sigma(t); None for a constant threshold.
+        scale: The factor on sigma(t) in the threshold base + scale * sigma(t).
+    """
+
+    noise: float = 0.0
+    rate_noise: float = 0.0
+    state_source: str = "measured"
+    disturbance_std: float | None = None
+    gain: float = 100.0
+    blanking: float = 0.0
+    uncertainty: float | None = None
+    scale: float = 3.0
+
+    def env_kwargs(self) -> dict[str, Any]:
+        """The env's sensing arguments (``gym.make`` / ``FlexarmEnv``; model error apart)."""
+        if self.noise <= 0 and self.rate_noise <= 0:
+            return {}
+        noise = {"theta_c": self.noise, "y_tip": self.noise, "theta_c_rate": self.rate_noise}
+        return {"sensor_noise": noise, "observation_mode": "outputs"}
+
+    def monitor_kwargs(self) -> dict[str, Any]:
+        """The monitor's arguments (``ResidualMonitor`` or the vector env's), gain apart."""
+        kwargs: dict[str, Any] = {"blanking": self.blanking}
+        if self.uncertainty is not None:
+            kwargs.update(uncertainty=self.uncertainty, uncertainty_scale=self.scale)
+        if self.state_source == "observer":
+            observer: dict[str, Any] = {"disturbance": True}
+            if self.disturbance_std is not None:
+                observer["disturbance_std"] = self.disturbance_std
+            if self.noise > 0:
+                observer["measurement_noise"] = (self.noise, self.noise)
+            kwargs.update(state_source="observer", observer=observer)
+        return kwargs
+
+
+#: The README's measured-output study (``flexarm-calibrate --preset noisy-observer``): 1e-3 rad
+#: noise on the encoders and the tip sensor, 1e-2 rad/s on the rate the PD reads, the monitor
+#: on the slow-disturbance EKF with Kr = 5, 1 s blanking and thresholds base + 3 sigma(t).
+NOISY_OBSERVER = StudySensing(
+    noise=1e-3, rate_noise=1e-2, state_source="observer", disturbance_std=0.3, gain=5.0,
+    blanking=1.0, uncertainty=0.05, scale=3.0,
+)  # fmt: skip
+
+#: The bases (N m) that study calibrates with 5 % model error on 30 s episodes, margin 1.25:
+#: its printed thresholds, kept here for runs that use the study's monitor without
+#: re-running it (``tests/test_calibration.py`` holds them to a fresh study, slow-marked).
+NOISY_OBSERVER_THRESHOLDS = (0.064, 0.018)
+
 
 #: Length of the paper-case episodes of :func:`calibration_study` (s): the paper's.
 PAPER_DURATION = 30.0

@@ -42,6 +42,7 @@ import gymnasium as gym
 import numpy as np
 
 import flexarm_gym  # noqa: F401  (registers Flexarm-v0)
+from flexarm_gym.agents.calibration import NOISY_OBSERVER, NOISY_OBSERVER_THRESHOLDS
 from flexarm_gym.agents.pd import PDController
 from flexarm_gym.agents.rollout import TraceRecorder, run_episode, run_jobs
 from flexarm_gym.residual import joints_raised
@@ -97,24 +98,10 @@ SEED = 0
 SENSING: dict[str, dict[str, Any]] = {
     "full": {"env": {}, "monitor": {}, "gain": 100.0, "threshold": 0.01},
     "noisy-observer": {
-        "env": {
-            "sensor_noise": {"theta_c": 1e-3, "y_tip": 1e-3, "theta_c_rate": 1e-2},
-            "observation_mode": "outputs",
-            "model_error": 0.05,
-        },
-        "monitor": {
-            "state_source": "observer",
-            "observer": {
-                "disturbance": True,
-                "disturbance_std": 0.3,
-                "measurement_noise": (1e-3, 1e-3),
-            },
-            "blanking": 1.0,
-            "uncertainty": 0.05,
-            "uncertainty_scale": 3.0,
-        },
-        "gain": 5.0,
-        "threshold": (0.064, 0.018),
+        "env": {**NOISY_OBSERVER.env_kwargs(), "model_error": 0.05},
+        "monitor": NOISY_OBSERVER.monitor_kwargs(),
+        "gain": NOISY_OBSERVER.gain,
+        "threshold": NOISY_OBSERVER_THRESHOLDS,
     },
 }
 

@@ -24,6 +24,7 @@ Examples::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -33,7 +34,12 @@ import numpy as np
 
 from flexarm_gym import FlexarmEnv
 from flexarm_gym.agents import cli as _cli
-from flexarm_gym.agents.calibration import ROC_FACTORS, calibration_study
+from flexarm_gym.agents.calibration import (
+    NOISY_OBSERVER,
+    ROC_FACTORS,
+    StudySensing,
+    calibration_study,
+)
 from flexarm_gym.agents.outputs import OutputRun
 from flexarm_gym.wrappers import ResidualMonitor
 
@@ -43,14 +49,7 @@ RESULT_FILES = ("calibration.json", "roc.png", "residual_vs_fault.png")
 #: The measured-output study of the README: what each preset sets (other flags still apply).
 PRESETS: dict[str, dict[str, Any]] = {
     "noisy-observer": {
-        "noise": 1e-3,
-        "rate_noise": 1e-2,
-        "state_source": "observer",
-        "disturbance_std": 0.3,
-        "gain": 5.0,
-        "blanking": 1.0,
-        "uncertainty": 0.05,
-        "scale": 3.0,
+        **dataclasses.asdict(NOISY_OBSERVER),
         "duration": 30.0,
         "margin": 1.25,
         "paper_draws": 10,
@@ -97,9 +96,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     _cli.add_out(p, "results/calibration")
     a = p.parse_args(argv)
     defaults = {
-        "duration": 10.0, "margin": 1.0, "noise": 0.0, "rate_noise": 0.0,
-        "state_source": "measured", "disturbance_std": None, "gain": 100.0, "blanking": 0.0,
-        "uncertainty": None, "scale": 3.0, "paper_draws": 1,
+        "duration": 10.0, "margin": 1.0, "paper_draws": 1, **dataclasses.asdict(StudySensing())
     }  # fmt: skip
     preset = PRESETS.get(a.preset, {})
     for key, value in defaults.items():
@@ -108,10 +105,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     if a.blanking >= a.duration:
         p.error(f"--blanking {a.blanking:g} s leaves nothing of the {a.duration:g} s episodes")
     # The env's and the monitor's own checks (ranges, their combination), before any work.
-    env_kwargs, monitor_kwargs = study_kwargs(a)
+    sensing = study_sensing(a)
     try:
-        env = FlexarmEnv(duration=a.duration, model_error=a.model_error, **env_kwargs)
-        ResidualMonitor(env, gain=a.gain, **monitor_kwargs).close()
+        env = FlexarmEnv(duration=a.duration, model_error=a.model_error, **sensing.env_kwargs())
+        ResidualMonitor(env, gain=a.gain, **sensing.monitor_kwargs()).close()
     except ValueError as err:
         p.error(str(err))
     return a
@@ -121,27 +118,10 @@ def _fmt(x: Any, spec: str = ".3f") -> str:
     return "-" if x is None else format(x, spec)
 
 
-def study_kwargs(a: argparse.Namespace) -> tuple[dict[str, Any], dict[str, Any]]:
-    """The env and monitor arguments of the study the flags describe."""
-    env_kwargs: dict[str, Any] = {}
-    if a.noise > 0 or a.rate_noise > 0:
-        # The PD then acts on the noisy readings, as on the real arm.
-        env_kwargs["sensor_noise"] = {
-            "theta_c": a.noise, "y_tip": a.noise, "theta_c_rate": a.rate_noise,
-        }  # fmt: skip
-        env_kwargs["observation_mode"] = "outputs"
-    monitor_kwargs: dict[str, Any] = {"blanking": a.blanking}
-    if a.uncertainty is not None:
-        monitor_kwargs["uncertainty"] = a.uncertainty
-        monitor_kwargs["uncertainty_scale"] = a.scale
-    if a.state_source == "observer":
-        observer: dict[str, Any] = {"disturbance": True}
-        if a.disturbance_std is not None:
-            observer["disturbance_std"] = a.disturbance_std
-        if a.noise > 0:
-            observer["measurement_noise"] = (a.noise, a.noise)
-        monitor_kwargs.update(state_source="observer", observer=observer)
-    return env_kwargs, monitor_kwargs
+def study_sensing(a: argparse.Namespace) -> StudySensing:
+    """The sensing and monitor the flags describe."""
+    fields = (f.name for f in dataclasses.fields(StudySensing))
+    return StudySensing(**{name: getattr(a, name) for name in fields})
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -153,12 +133,12 @@ def main(argv: list[str] | None = None) -> int:
         a.out, "flexarm-calibrate", a, seeds={"seed": a.seed}, results=RESULT_FILES
     ).start()
     t_start = time.time()
-    env_kwargs, monitor_kwargs = study_kwargs(a)
+    sensing = study_sensing(a)
     study = calibration_study(
         episodes=a.episodes, model_error=a.model_error, duration=a.duration, seed=a.seed,
         false_alarm_rate=a.false_alarm_rate, margin=a.margin, n_random=a.random,
-        paper_draws=a.paper_draws, gain=a.gain, scale=scale, env_kwargs=env_kwargs,
-        monitor_kwargs=monitor_kwargs, workers=a.jobs,
+        paper_draws=a.paper_draws, gain=a.gain, scale=scale, env_kwargs=sensing.env_kwargs(),
+        monitor_kwargs=sensing.monitor_kwargs(), workers=a.jobs,
         roc_model_errors=a.roc_model_errors,
     )  # fmt: skip
     thresholds, constant, results = study.thresholds, study.constant, study.results
@@ -207,8 +187,8 @@ def main(argv: list[str] | None = None) -> int:
 
     out = {
         "args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(a).items()},
-        "env_kwargs": env_kwargs,
-        "monitor_kwargs": monitor_kwargs,
+        "env_kwargs": sensing.env_kwargs(),
+        "monitor_kwargs": sensing.monitor_kwargs(),
         "thresholds": thresholds.tolist(),
         "scale": scale,
         "results": results,

@@ -3,10 +3,19 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
-from flexarm_gym.agents.calibration import evaluate, residual_traces
+from flexarm_gym.agents.calibration import (
+    NOISY_OBSERVER,
+    NOISY_OBSERVER_THRESHOLDS,
+    StudySensing,
+    calibration_study,
+    evaluate,
+    residual_traces,
+)
 from flexarm_gym.calibration import (
     ResidualTraces,
     calibrate_thresholds,
@@ -263,17 +272,54 @@ def test_calibration_study_refuses_bad_counts_before_running():
 # ----------------------------------------------------------- the vector env against single envs
 
 #: The measured-output study's settings (the script's ``--preset noisy-observer``), shortened.
-NOISY_ENV = {
-    "sensor_noise": {"theta_c": 1e-3, "y_tip": 1e-3, "theta_c_rate": 1e-2},
-    "observation_mode": "outputs",
-}
-NOISY_MONITOR = {
-    "blanking": 0.3,
-    "uncertainty": 0.05,
-    "uncertainty_scale": 3.0,
-    "state_source": "observer",
-    "observer": {"disturbance": True, "disturbance_std": 0.3, "measurement_noise": (1e-3, 1e-3)},
-}
+_NOISY = dataclasses.replace(NOISY_OBSERVER, blanking=0.3)
+NOISY_ENV = _NOISY.env_kwargs()
+NOISY_MONITOR = _NOISY.monitor_kwargs()
+
+
+def test_study_sensing_builds_the_env_and_monitor_arguments():
+    """The one source of the study's settings gives the env and monitor what they take."""
+    assert StudySensing().env_kwargs() == {}
+    assert StudySensing().monitor_kwargs() == {"blanking": 0.0}
+    assert NOISY_OBSERVER.env_kwargs() == {
+        "sensor_noise": {"theta_c": 1e-3, "y_tip": 1e-3, "theta_c_rate": 1e-2},
+        "observation_mode": "outputs",
+    }
+    assert NOISY_OBSERVER.monitor_kwargs() == {
+        "blanking": 1.0,
+        "uncertainty": 0.05,
+        "uncertainty_scale": 3.0,
+        "state_source": "observer",
+        "observer": {
+            "disturbance": True,
+            "disturbance_std": 0.3,
+            "measurement_noise": (1e-3, 1e-3),
+        },
+    }
+    # The script's preset and the case studies' noisy sensing are this one setting.
+    from flexarm_gym.agents.case_studies import SENSING
+    from flexarm_gym.scripts import calibrate_thresholds as script
+
+    a = script.parse_args(["--preset", "noisy-observer"])
+    assert script.study_sensing(a) == NOISY_OBSERVER
+    noisy = SENSING["noisy-observer"]
+    assert noisy["monitor"] == NOISY_OBSERVER.monitor_kwargs()
+    assert noisy["env"] == {**NOISY_OBSERVER.env_kwargs(), "model_error": 0.05}
+    assert noisy["gain"] == NOISY_OBSERVER.gain and noisy["threshold"] == NOISY_OBSERVER_THRESHOLDS
+    # Flags change one field each.
+    a = script.parse_args(["--noise", "2e-3", "--state-source", "observer"])
+    assert script.study_sensing(a) == StudySensing(noise=2e-3, state_source="observer")
+
+
+@pytest.mark.slow
+def test_noisy_observer_thresholds_are_what_the_study_calibrates():
+    """The stored thresholds (used by the case studies) are the preset's calibration (~1 min)."""
+    study = calibration_study(
+        episodes=100, model_error=0.05, duration=30.0, seed=0, margin=1.25, n_random=1,
+        paper_draws=1, gain=NOISY_OBSERVER.gain, scale=NOISY_OBSERVER.scale,
+        env_kwargs=NOISY_OBSERVER.env_kwargs(), monitor_kwargs=NOISY_OBSERVER.monitor_kwargs(),
+    )  # fmt: skip
+    np.testing.assert_allclose(study.thresholds, NOISY_OBSERVER_THRESHOLDS, atol=5e-4)
 
 
 def _single_env_traces(seed, scenarios, duration, model_error, gain, env_kwargs, monitor_kwargs):
