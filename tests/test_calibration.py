@@ -313,7 +313,7 @@ def test_study_sensing_builds_the_env_and_monitor_arguments():
 
 @pytest.mark.slow
 def test_noisy_observer_thresholds_are_what_the_study_calibrates():
-    """The stored thresholds (used by the case studies) are the preset's calibration (~1 min)."""
+    """The stored thresholds (used by the case studies) are the preset's calibration (~3 min of CPU)."""
     study = calibration_study(
         episodes=100, model_error=0.05, duration=30.0, seed=0, margin=1.25, n_random=1,
         paper_draws=1, gain=NOISY_OBSERVER.gain, scale=NOISY_OBSERVER.scale,
