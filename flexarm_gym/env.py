@@ -25,14 +25,17 @@ from flexarm_gym.engine import step as engine_step
 from flexarm_gym.measurement import (
     MAX_MODEL_ERROR,
     MODEL_ERROR_PARAMETERS,
+    FaultyReadings,
     MeasurementModel,
+    SensorFaultRuntime,
+    apply_sensor_faults,
     sensor_outputs,
     spawn,
 )
 from flexarm_gym.model import FlexarmModel
 from flexarm_gym.reference import make_reference
 from flexarm_gym.scenario import Scenario, ScenarioDistribution, paper_case
-from flexarm_gym.task import OBSERVATION_BOUND, Task
+from flexarm_gym.task import OBSERVATION_BOUND, Task, measure
 from flexarm_gym.validation import nonnegative_number, positive_number, real_array
 
 __all__ = [
@@ -208,14 +211,17 @@ class StepSamples:
         first_substep: Index of the physics substep at sample 0 (its time is
             ``first_substep * sim_dt``).
         time: Sample times (s), (k+1,).
-        q: Measured generalized coordinates, (k+1, 2+n).
-        qd: Measured generalized velocities, (k+1, 2+n).
+        q: Measured generalized coordinates, (k+1, 2+n): the true ones, moved by the
+            scenario's sensor faults when one acts (see ``sensor_faults`` in
+            :class:`FlexarmEnv`); a monitor fed with the full state reads these.
+        qd: Measured generalized velocities, (k+1, 2+n), likewise.
         u_commanded: Commanded motor torque held over each substep (N m), (k, 2).
         outputs: What the Flexarm's sensors read at each sample: theta_c1, theta_c2 (motor
             encoders, rad) and y_tip (tip sensor, rad), (k+1, 3), for observers. With the
             env's ``sensor_noise`` and ``quantization`` these are the noisy, quantized
             readings (one reading per sample time: sample 0 repeats the previous step's last
-            reading); ``q`` and ``qd`` stay the true state of the plant.
+            reading), and with the scenario's sensor faults, the faulty readings; the noise
+            stays out of ``q`` and ``qd``.
     """
 
     first_substep: int
@@ -344,9 +350,20 @@ class FlexarmEnv(gym.Env):
     (``last_samples.outputs[-1]``, noisy and quantized as set by ``sensor_noise`` and
     ``quantization``); the rate gets its own white noise of std ``sensor_noise["theta_c_rate"]``
     (no quantization: it stands for a separately filtered rate). In ``"full_state"`` mode the
-    observation is the true state, free of noise and quantization, whatever those options say.
+    observation is the true state, free of noise and quantization, whatever those options say
+    (but not of sensor faults, see below).
 
     A PD on the clamped angles acts from entries 0-3 alone: ``u = Kp e + Kd e_dot``.
+
+    Sensor faults (the scenario's ``sensor_faults``, :class:`flexarm_gym.SensorFault`) act in
+    both modes, on what the sensors deliver (after noise and quantization): the readings of
+    ``last_samples.outputs`` and the observation's measured entries are the faulty ones. In
+    ``"full_state"`` mode the state is measured through the same sensors: a fault's change of
+    the encoder and tip readings moves the measured state (``last_samples.q``, the
+    observation's theta_c entries and modal coordinates, see
+    :func:`flexarm_gym.measurement.measured_state_map`), and one of a velocity reading moves
+    the measured motor rate; ``info["q"]`` and ``info["qd"]`` stay the true state. The reward
+    is computed from the observation's error, as with noise.
 
     ## Reward
 
@@ -383,7 +400,12 @@ class FlexarmEnv(gym.Env):
     terms, and ``scenario`` (its name). ``theta_c`` and ``y_tip`` are the true (noise-free)
     outputs of the plant. The sensor samples of the last step are in :attr:`last_samples`
     (for monitors and observers that run at the sensor rate), with the readings of the
-    measurement model in ``last_samples.outputs``.
+    measurement model in ``last_samples.outputs``. For evaluation (never in the
+    observation): ``sensor_readings`` (5,), what the sensors read at the step's end
+    (theta_c1, theta_c2, rate1, rate2, y_tip: noise and sensor faults included),
+    ``sensor_readings_true`` (5,), the true values of the same, and ``sensor_fault_active``
+    (5,) bool, the sensors (:data:`flexarm_gym.scenario.SENSORS` order) with a sensor fault
+    acting at the step's end.
 
     With ``model_error`` set, the reset info also has ``plant_model_error``: the relative
     errors drawn for this episode, ``{name: eps}`` for every name in
@@ -525,6 +547,11 @@ class FlexarmEnv(gym.Env):
         self._last_reading = np.zeros((1, 3))
         self._active = np.ones(1, dtype=np.bool_)
         self._sample_offsets = np.arange(self.action_repeat + 1)
+        # The episode's sensor faults (None without any) and the last step's faulty readings.
+        self._sensor_runtime: SensorFaultRuntime | None = None
+        self._faulty: FaultyReadings | None = None
+        self._noise: np.ndarray | None = None
+        self._measured_outputs = np.zeros((1, 5))
 
         # Episode state, set by reset().
         self.scenario: Scenario = Scenario()
@@ -599,6 +626,9 @@ class FlexarmEnv(gym.Env):
             self._engine.set_plant(0, episode.plant)
             self.task = self.settings.task(episode.plant)
         self._sample_rngs[0] = episode.sample_rng
+        sensor_faults = episode.scenario.sensor_faults
+        self._sensor_runtime = SensorFaultRuntime(sensor_faults) if sensor_faults else None
+        self._faulty = None
         data = self._data
         # The contacts act on the true plant's mode shapes.
         data.write_scenario(0, episode.scenario, self.plant_model)
@@ -685,8 +715,17 @@ class FlexarmEnv(gym.Env):
                 outputs, np.array([count]), [self.np_random], self._sample_rngs,
                 None if u_commanded is None else self._last_reading,
             )  # fmt: skip
-            self._last_reading = readings[:, -1].copy()
             outputs = readings
+        if self._sensor_runtime is not None:
+            self._faulty = apply_sensor_faults(
+                self._sensor_runtime, self.task.C[0], first, self.sim_dt, q, qd, outputs[0],
+                None if noise is None else noise[0],
+                None if u_commanded is None else self._faulty,
+            )  # fmt: skip
+            outputs = self._faulty.readings[None]
+            q, qd = self._faulty.q, self._faulty.qd
+        if self._measuring:
+            self._last_reading = outputs[:, -1].copy()
         u_held = np.empty((count - 1, 2))
         if u_commanded is not None:
             u_held[:] = u_commanded
@@ -708,8 +747,17 @@ class FlexarmEnv(gym.Env):
         ``noise`` (1, 5), from the measurement model, replaces the task's own noise draw.
         """
         data = self._data
-        obs, self._outputs, self._ref, rewards = self.task.evaluate(
-            data.Q, data.V, data.substeps * self.sim_dt, action, [self.np_random], noise
+        Q, V = data.Q, data.V
+        if self._faulty is not None:
+            # Measured through the faulty sensors; the info keeps the true outputs.
+            Q, V = self._faulty.q[-1:], self._faulty.qd[-1:]
+        obs, outputs, self._ref, rewards = self.task.evaluate(
+            Q, V, data.substeps * self.sim_dt, action, [self.np_random], noise
+        )
+        self._measured_outputs = outputs
+        self._noise = noise
+        self._outputs = (
+            outputs if self._faulty is None else measure(self.task.C[0], data.Q, data.V, None, [])
         )
         return obs[0], rewards[0]
 
@@ -730,6 +778,21 @@ class FlexarmEnv(gym.Env):
             "reward_tracking": reward_tracking,
             "reward_effort": reward_effort,
             "scenario": self.scenario.name,
+            **self._sensor_info(),
+        }
+
+    def _sensor_info(self) -> dict[str, Any]:
+        """The info's sensor readings (faulty and true) and active sensor faults."""
+        readings = self._measured_outputs[0].copy()
+        if self._noise is not None:
+            readings += self._noise[0]
+        faulty = self._faulty
+        return {
+            "sensor_readings": readings,
+            "sensor_readings_true": self._outputs[0].copy(),
+            "sensor_fault_active": (
+                np.zeros(5, dtype=bool) if faulty is None else faulty.active.copy()
+            ),
         }
 
 

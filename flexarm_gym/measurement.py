@@ -8,7 +8,11 @@ vector env draw and read the same numbers:
   ``model_error``) and the observation mode they act in;
 * :meth:`MeasurementModel.read`: the readings (theta_c1, theta_c2, y_tip) of every sensor
   sample of a step, noisy and quantized, and the observation's noise;
-* :meth:`MeasurementModel.draw_plant`: a plant drawn around the nominal model.
+* :meth:`MeasurementModel.draw_plant`: a plant drawn around the nominal model;
+* :class:`SensorFaultRuntime` and :func:`apply_sensor_faults`: a scenario's sensor faults
+  (:class:`flexarm_gym.scenario.SensorFault`) on the readings of every sample, and the
+  measured state they make (what the full-state observation and a monitor fed with the full
+  state see).
 
 Every draw comes from the env's own generator or from a child generator spawned from it at
 reset (see the env docstring), so env i of the vector env reset with seed s + i draws what a
@@ -18,6 +22,7 @@ single env reset with that seed draws.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -25,6 +30,7 @@ import numba as nb
 import numpy as np
 
 from flexarm_gym.model import FlexarmModel
+from flexarm_gym.scenario import SENSORS, SensorFault
 from flexarm_gym.task import OBSERVATION_MODES, output_matrix
 from flexarm_gym.validation import nonnegative_number, relative_std_spec
 
@@ -306,3 +312,215 @@ class MeasurementModel:
             if len(fix):
                 draw[np.ix_(fix, READING_ROWS)] = readings[fix, last[fix]] - outputs[fix, last[fix]]
         return readings, draw
+
+
+# ---------------------------------------------------------------------- sensor faults
+
+
+def _splitmix(x: int) -> int:
+    """splitmix64 of a 64-bit integer: a counter-based random number (one per sample)."""
+    x = (x + 0x9E3779B97F4A7C15) & 0xFFFFFFFFFFFFFFFF
+    x = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) & 0xFFFFFFFFFFFFFFFF
+    x = ((x ^ (x >> 27)) * 0x94D049BB133111EB) & 0xFFFFFFFFFFFFFFFF
+    return x ^ (x >> 31)
+
+
+def sample_uniform(seed: int, substep: int, stream: int = 0) -> float:
+    """A uniform draw in (0, 1) that depends only on (seed, sample index, stream).
+
+    Counter-based, so a sensor fault's random samples do not depend on how the steps group
+    the samples, nor on any env generator: the single and the vector env, and a replay of
+    the episode, read the same ones.
+    """
+    x = _splitmix((seed * 0x632BE59BD9B4E019 + 4 * substep + stream) & 0xFFFFFFFFFFFFFFFF)
+    return ((x >> 11) + 0.5) / 2.0**53
+
+
+def sample_normal(seed: int, substep: int) -> float:
+    """A standard normal draw from (seed, sample index) (Box-Muller on two uniforms)."""
+    u1 = sample_uniform(seed, substep, 1)
+    u2 = sample_uniform(seed, substep, 2)
+    return math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2)
+
+
+#: Columns of the 5 measurements (theta_c1, theta_c2, rate1, rate2, y_tip) that the
+#: per-sample readings (theta_c1, theta_c2, y_tip) hold, and those of the two rates.
+RATE_ROWS = [2, 3]
+
+
+def measured_state_map(C: np.ndarray) -> np.ndarray:
+    """How a change of the readings (theta_c1, theta_c2, y_tip) moves the measured q: (nq, 3).
+
+    The full state is what the encoders and the tip sensor (with the strain gauges) give:
+    a change b of theta_c1 moves theta_1 by b, one of theta_c2 moves theta_2 by b, and one of
+    y_tip moves the modal coordinates by ``b c / |c|^2`` (c the y_tip row of the output map,
+    the least change that reads b more) and theta_2 by ``-phi'(0) . that`` (theta_c2 reads
+    the same). The columns are a right inverse of the sensor rows: ``C_pos @ map = I``.
+
+    Args:
+        C: The output map (5, 2 nq) of :func:`flexarm_gym.task.output_matrix`.
+    """
+    nq = C.shape[1] // 2
+    out = np.zeros((nq, 3))
+    out[0, 0] = 1.0
+    out[1, 1] = 1.0
+    c = C[4, 2:nq]
+    d = c / float(c @ c)
+    out[2:, 2] = d
+    out[1, 2] = -float(C[1, 2:nq] @ d)
+    return out
+
+
+class SensorFaultRuntime:
+    """The sensor faults of one env's episode, with the memory freeze and dropout need.
+
+    Call :meth:`apply` with the samples in time order (each once) and :meth:`reset` when the
+    episode restarts (a new runtime per scenario).
+
+    Args:
+        faults: The scenario's sensor faults (composed in list order on a sensor).
+    """
+
+    def __init__(self, faults: tuple[SensorFault, ...]) -> None:
+        self.faults = tuple(faults)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the held readings (start of an episode)."""
+        n = len(self.faults)
+        # Per fault: the reading it received at the previous sample (what a freeze holds
+        # from its onset), the latched frozen value, and the previous output (a dropout's).
+        self._previous_in: list[float | None] = [None] * n
+        self._latched: list[float | None] = [None] * n
+        self._previous_out: list[float | None] = [None] * n
+        self.active = np.zeros(len(SENSORS), dtype=bool)
+
+    def apply(self, substeps: np.ndarray, dt: float, readings: np.ndarray) -> np.ndarray:
+        """The faulty readings (K, 5) of readings (K, 5) at the samples ``substeps`` (K,).
+
+        Sets :attr:`active` (5,) bool: the sensors with a fault acting at the last sample.
+        """
+        out = np.array(readings, dtype=float, copy=True)
+        active = np.zeros(len(SENSORS), dtype=bool)
+        for j, substep in enumerate(substeps):
+            t = int(substep) * dt
+            active[:] = False
+            for i, f in enumerate(self.faults):
+                k = f.index
+                y = float(out[j, k])
+                received = y
+                if f.in_window(t):
+                    active[k] = True
+                    y = self._faulty(i, f, t, int(substep), y)
+                self._previous_in[i] = received
+                self._previous_out[i] = y
+                out[j, k] = y
+        self.active = active
+        return out
+
+    def _faulty(self, i: int, f: SensorFault, t: float, substep: int, y: float) -> float:
+        kind = f.kind
+        if kind == "bias":
+            return y + f.bias
+        if kind == "drift":
+            extra = f.rate * (t - f.start)
+            if f.bias != 0.0:
+                cap = abs(f.bias)
+                extra = min(max(extra, -cap), cap)
+            return y + extra
+        if kind == "freeze":
+            if self._latched[i] is None:
+                before = self._previous_in[i]
+                self._latched[i] = y if before is None else before
+            return self._latched[i]
+        if kind == "dropout":
+            previous = self._previous_out[i]
+            if previous is None:
+                return y
+            if f.dropout_rate >= 1.0 or sample_uniform(f.seed, substep) < f.dropout_rate:
+                return previous
+            return y
+        if kind == "noise_burst":
+            return y + f.std * sample_normal(f.seed, substep)
+        raise AssertionError(kind)  # pragma: no cover - kinds are validated
+
+
+@dataclass
+class FaultyReadings:
+    """One env's step under sensor faults (see :func:`apply_sensor_faults`).
+
+    Attributes:
+        readings: Per-sample readings (theta_c1, theta_c2, y_tip) (K, 3), faulty.
+        q, qd: The measured state at the samples (K, nq): the true state moved by the
+            faults' change of the readings.
+        last: The 5 measurements of the last sample, faulty (5,).
+        delta: The faults' change of the 5 measurements at the last sample (5,).
+        active: Sensors with a fault acting at the last sample (5,) bool.
+    """
+
+    readings: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    last: np.ndarray
+    delta: np.ndarray
+    active: np.ndarray
+
+
+def apply_sensor_faults(
+    runtime: SensorFaultRuntime,
+    C: np.ndarray,
+    first_substep: int,
+    dt: float,
+    q: np.ndarray,
+    qd: np.ndarray,
+    readings: np.ndarray,
+    obs_noise: np.ndarray | None,
+    previous: FaultyReadings | None,
+) -> FaultyReadings:
+    """Apply an env's sensor faults to one step's samples: the one place both envs call.
+
+    The faults act on what the sensors deliver (after noise and quantization). The readings
+    of the rates are the true rates of the samples, plus the observation's rate noise at the
+    last one. The measured state is the true state moved by the faults' change of the
+    readings (:func:`measured_state_map` for the positions, the motor rates directly); the
+    sensor noise itself stays out of it, as without faults.
+
+    Args:
+        runtime: The env's sensor fault runtime.
+        C: The env's (plant's) output map (5, 2 nq).
+        first_substep: The substep index of sample 0.
+        dt: The sample period (s).
+        q: The true configurations at the samples (K, nq).
+        qd: The true velocities at the samples (K, nq).
+        readings: The readings (K, 3) without the faults (noisy, quantized); row 0 is
+            replaced by the previous step's faulty reading when ``previous`` is given.
+        obs_noise: The observation's noise (5,) in ``"outputs"`` mode, or None.
+        previous: The previous step's result (sample 0 repeats its last sample), or None at
+            a reset (sample 0 is new).
+    """
+    nq = q.shape[1]
+    count = q.shape[0]
+    start = 0 if previous is None else 1
+    pre = np.empty((count, 5))
+    pre[:, READING_ROWS] = readings
+    pre[:, RATE_ROWS] = qd @ C[RATE_ROWS, nq:].T
+    if obs_noise is not None:
+        pre[-1, RATE_ROWS] += obs_noise[RATE_ROWS]
+    faulty = pre.copy()
+    substeps = first_substep + np.arange(start, count)
+    faulty[start:] = runtime.apply(substeps, dt, pre[start:])
+    delta = faulty - pre
+    if previous is not None:
+        faulty[0] = previous.last
+        delta[0] = previous.delta
+    q_meas = q + delta[:, READING_ROWS] @ measured_state_map(C).T
+    qd_meas = qd.copy()
+    qd_meas[:, 0:2] += delta[:, RATE_ROWS]
+    return FaultyReadings(
+        readings=np.ascontiguousarray(faulty[:, READING_ROWS]),
+        q=q_meas,
+        qd=qd_meas,
+        last=faulty[-1].copy(),
+        delta=delta[-1].copy(),
+        active=runtime.active.copy(),
+    )

@@ -35,15 +35,20 @@ from typing import Any
 
 import numpy as np
 
+from flexarm_gym.validation import nonnegative_number, positive_number, real_number
+
 __all__ = [
     "CONTACT_PROFILES",
     "FAULT_KINDS",
     "PAPER_CASES",
+    "SENSORS",
+    "SENSOR_FAULT_KINDS",
     "ActuatorFault",
     "Contact",
     "FaultRuntime",
     "Scenario",
     "ScenarioDistribution",
+    "SensorFault",
     "paper_case",
 ]
 
@@ -483,6 +488,157 @@ class Contact:
 
 
 # --------------------------------------------------------------------------------------------
+# Sensor faults
+# --------------------------------------------------------------------------------------------
+
+SENSORS: tuple[str, ...] = ("theta_1", "theta_2", "theta_1_rate", "theta_2_rate", "y_tip")
+"""The Flexarm's sensors, in the order of the env's measurements (theta_c1, theta_c2, their
+rates, y_tip): the motor encoders, the motor velocity readings and the tip sensor."""
+
+SENSOR_FAULT_KINDS: tuple[str, ...] = ("bias", "drift", "freeze", "dropout", "noise_burst")
+"""Sensor fault kinds understood by :class:`SensorFault`."""
+
+# Which optional parameters each sensor fault kind reads (the others must keep their defaults).
+_SENSOR_PARAMS: dict[str, frozenset[str]] = {
+    "bias": frozenset({"bias"}),
+    "drift": frozenset({"rate", "bias"}),
+    "freeze": frozenset(),
+    "dropout": frozenset({"dropout_rate", "seed"}),
+    "noise_burst": frozenset({"std", "seed"}),
+}
+_SENSOR_DEFAULTS: dict[str, Any] = {
+    "bias": 0.0,
+    "rate": 0.0,
+    "std": 0.0,
+    "dropout_rate": 1.0,
+    "seed": 0,
+}
+
+
+@dataclass(frozen=True)
+class SensorFault:
+    """A fault of one sensor: what it reads differs from what it measures.
+
+    With ``y`` the reading the sensor would give (noisy and quantized as the env's measurement
+    model says, or the reading left by the faults listed before this one on the same sensor),
+    the reading while the fault acts, on ``[start, end)``, is
+
+    * ``"bias"``: ``y + bias``;
+    * ``"drift"``: ``y + rate * (t - start)``, the added term clipped to ``[-|bias|, |bias|]``
+      when ``bias != 0``;
+    * ``"freeze"``: the sensor's last reading before ``start`` (its reading at ``start`` when
+      the fault starts with the episode), held;
+    * ``"dropout"``: the reading is missing, and the sensor's interface *holds* its last
+      reading (the previous sample's), at every sample of the window (``dropout_rate=1``) or
+      at each sample with probability ``dropout_rate``, drawn from ``seed`` and the sample's
+      index (so an episode replays exactly, in the single and the vector env alike). Held, not
+      NaN: a sample-and-hold is what a sensor bus gives a controller when a frame is lost, and
+      a NaN would poison the momentum residual's and the observer's recursions for the rest of
+      the episode;
+    * ``"noise_burst"``: ``y + std * w`` with ``w`` standard normal white noise, drawn from
+      ``seed`` and the sample's index.
+
+    Units are those of the sensor: rad for the encoders and the tip sensor, rad/s for the
+    velocity readings (``rate`` in units per s). ``end=None`` makes the fault permanent.
+
+    Attributes:
+        sensor: One of :data:`SENSORS`.
+        start: Onset time, s, >= 0.
+        kind: One of :data:`SENSOR_FAULT_KINDS`.
+        end: End time, s, > start, or None for a permanent fault.
+        bias: Added offset, nonzero ("bias"); magnitude cap of the drift, 0 for none ("drift").
+        rate: Drift rate, nonzero ("drift").
+        std: Standard deviation of the burst's noise, > 0 ("noise_burst").
+        dropout_rate: Probability that a sample is lost, in (0, 1] ("dropout").
+        seed: Seed of the random draws, an int >= 0 ("dropout", "noise_burst").
+
+    Raises:
+        ValueError: If a field has the wrong type, is not finite, is out of range, or is set
+            for a kind that does not use it; the message names the field and the value.
+    """
+
+    sensor: str
+    start: float
+    kind: str = "bias"
+    end: float | None = None
+    bias: float = 0.0
+    rate: float = 0.0
+    std: float = 0.0
+    dropout_rate: float = 1.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        owner = "SensorFault"
+        _choice(owner, "sensor", self.sensor, SENSORS)
+        kind = _choice(owner, "kind", self.kind, SENSOR_FAULT_KINDS)
+        start = nonnegative_number(f"{owner}.start", self.start)
+        end = None
+        if self.end is not None:
+            end = real_number(f"{owner}.end", self.end)
+            if end <= start:
+                raise ValueError(
+                    f"{owner}.end must be > start ({start!r}) or None, got {self.end!r}"
+                )
+        params: dict[str, Any] = {
+            "bias": real_number(f"{owner}.bias", self.bias),
+            "rate": real_number(f"{owner}.rate", self.rate),
+            "std": real_number(f"{owner}.std", self.std),
+            "dropout_rate": real_number(f"{owner}.dropout_rate", self.dropout_rate),
+        }
+        seed = self.seed
+        if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, numbers.Integral):
+            raise ValueError(f"{owner}.seed must be an int >= 0, got {seed!r}")
+        if not 0 <= int(seed) < 2**63:
+            raise ValueError(f"{owner}.seed must be an int in [0, 2**63), got {seed!r}")
+        params["seed"] = int(seed)
+        used = _SENSOR_PARAMS[kind]
+        for name, default in _SENSOR_DEFAULTS.items():
+            if name not in used and params[name] != default:
+                users = sorted(k for k, v in _SENSOR_PARAMS.items() if name in v)
+                raise ValueError(
+                    f"{owner}.{name} is not used by kind {kind!r} (only by {users}); "
+                    f"leave it at {default!r}, got {getattr(self, name)!r}"
+                )
+        if kind == "bias" and params["bias"] == 0.0:
+            raise ValueError(f"{owner}.bias must be nonzero for kind 'bias', got {self.bias!r}")
+        if kind == "drift" and params["rate"] == 0.0:
+            raise ValueError(f"{owner}.rate must be nonzero for kind 'drift', got {self.rate!r}")
+        if kind == "noise_burst":
+            positive_number(f"{owner}.std", params["std"])
+        if kind == "dropout" and not 0.0 < params["dropout_rate"] <= 1.0:
+            raise ValueError(f"{owner}.dropout_rate must be in (0, 1], got {self.dropout_rate!r}")
+        object.__setattr__(self, "start", start)
+        object.__setattr__(self, "end", end)
+        for name, val in params.items():
+            object.__setattr__(self, name, val)
+
+    @property
+    def index(self) -> int:
+        """The sensor's row in the measurements (theta_c1, theta_c2, rate1, rate2, y_tip)."""
+        return SENSORS.index(self.sensor)
+
+    def in_window(self, t: float) -> bool:
+        """Whether ``t`` lies in the fault's window ``[start, end)``."""
+        return self.start <= t and (self.end is None or t < self.end)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Return the fault as a JSON-compatible dict with every field."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> SensorFault:
+        """Build a sensor fault from a dict such as :meth:`to_dict` returns.
+
+        Raises:
+            ValueError: If ``d`` is not a mapping, lacks ``sensor`` or ``start``, has unknown
+                keys (named in the message), or holds invalid values.
+        """
+        names = {f.name for f in fields(cls)}
+        _check_keys("SensorFault", d, {"sensor", "start"}, names)
+        return cls(**d)
+
+
+# --------------------------------------------------------------------------------------------
 # Scenarios
 # --------------------------------------------------------------------------------------------
 
@@ -538,6 +694,9 @@ class Scenario:
         faults: Actuator faults, in composition order.
         contacts: External contacts.
         name: Free-form label, e.g. ``"paper_case_1"``.
+        sensor_faults: Sensor faults (:class:`SensorFault`), composed in list order on the
+            same sensor; applied by the env's measurement model
+            (:mod:`flexarm_gym.measurement`).
 
     Raises:
         ValueError: If an item is neither the right object nor a valid dict, or ``name`` is
@@ -547,6 +706,7 @@ class Scenario:
     faults: tuple[ActuatorFault, ...] = ()
     contacts: tuple[Contact, ...] = ()
     name: str = ""
+    sensor_faults: tuple[SensorFault, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(
@@ -554,6 +714,11 @@ class Scenario:
         )
         object.__setattr__(
             self, "contacts", _coerce_items("Scenario", "contacts", self.contacts, Contact)
+        )
+        object.__setattr__(
+            self,
+            "sensor_faults",
+            _coerce_items("Scenario", "sensor_faults", self.sensor_faults, SensorFault),
         )
         if not isinstance(self.name, str):
             raise ValueError(f"Scenario.name must be a str, got {self.name!r}")
@@ -578,6 +743,21 @@ class Scenario:
         for f in self.faults:
             if f.is_active(t):
                 out[f.joint - 1] = True
+        return out
+
+    def sensor_fault_active(self, t: float) -> np.ndarray:
+        """Which sensors (:data:`SENSORS` order) have a fault acting at ``t``: (5,) bool.
+
+        A dropout fault counts over its whole window, whether or not a sample is lost.
+
+        Raises:
+            ValueError: If ``t`` is not a finite real number.
+        """
+        t = _time("t", t)
+        out = np.zeros(len(SENSORS), dtype=bool)
+        for f in self.sensor_faults:
+            if f.in_window(t):
+                out[f.index] = True
         return out
 
     def contact_active(self, t: float) -> np.ndarray:
@@ -621,7 +801,7 @@ class Scenario:
         Returns:
             The first event time, s, or None.
         """
-        starts = [f.start for f in self.faults] + [c.start for c in self.contacts]
+        starts = [f.start for f in (*self.faults, *self.contacts, *self.sensor_faults)]
         return min(starts) if starts else None
 
     def validate_for_arm(self, link_lengths: tuple[float, float]) -> None:
@@ -649,13 +829,15 @@ class Scenario:
         """Return the scenario as a JSON-compatible dict.
 
         Returns:
-            ``{"name": ..., "faults": [...], "contacts": [...]}`` with every field of every
-            item, which :meth:`from_dict` turns back into an equal scenario.
+            ``{"name": ..., "faults": [...], "contacts": [...], "sensor_faults": [...]}`` with
+            every field of every item, which :meth:`from_dict` turns back into an equal
+            scenario.
         """
         return {
             "name": self.name,
             "faults": [f.to_dict() for f in self.faults],
             "contacts": [c.to_dict() for c in self.contacts],
+            "sensor_faults": [f.to_dict() for f in self.sensor_faults],
         }
 
     @classmethod
@@ -663,7 +845,8 @@ class Scenario:
         """Build a scenario from a dict such as :meth:`to_dict` returns.
 
         Args:
-            d: Mapping with optional keys ``name``, ``faults`` and ``contacts``.
+            d: Mapping with optional keys ``name``, ``faults``, ``contacts`` and
+                ``sensor_faults``.
 
         Returns:
             The validated scenario.
@@ -672,9 +855,12 @@ class Scenario:
             ValueError: If ``d`` is not a mapping, has unknown keys (named in the message), or
                 holds invalid items.
         """
-        _check_keys("Scenario", d, set(), {"name", "faults", "contacts"})
+        _check_keys("Scenario", d, set(), {"name", "faults", "contacts", "sensor_faults"})
         return cls(
-            faults=d.get("faults", ()), contacts=d.get("contacts", ()), name=d.get("name", "")
+            faults=d.get("faults", ()),
+            contacts=d.get("contacts", ()),
+            name=d.get("name", ""),
+            sensor_faults=d.get("sensor_faults", ()),
         )
 
     def to_json(self) -> str:
@@ -921,6 +1107,19 @@ class ScenarioDistribution:
         p_drift_capped: Probability that a drift has a magnitude cap.
         intermittent_period_range: Period of an intermittent fault, s, low > 0.
         intermittent_duty_range: Duty cycle of an intermittent fault, within (0, 1].
+        max_sensor_faults: Largest number of sensor faults in a sample; 0 (the default)
+            draws none, and then a seed gives the scenarios it gave without this option.
+        sensor_fault_sensors: Sensors drawn from, uniformly (:data:`SENSORS`).
+        sensor_fault_kinds: Sensor fault kinds drawn from, uniformly.
+        sensor_bias_range: Bias magnitude (and drift cap) of a sensor fault, in the sensor's
+            unit (rad or rad/s), low > 0; random sign.
+        sensor_drift_rate_range: Drift rate magnitude of a sensor fault, per s, low > 0.
+        sensor_noise_std_range: Std of a noise burst, in the sensor's unit, low > 0.
+        sensor_dropout_rate_range: Probability that a sample is lost, within (0, 1].
+
+    Each sensor fault draws a sensor, a kind, an onset and an end as the actuator faults do
+    (``p_permanent``, ``fault_duration_range``) and its kind's parameters (a dropout or a
+    noise burst also a seed).
 
     Raises:
         ValueError: If a field is invalid; the message names it and its value.
@@ -944,6 +1143,13 @@ class ScenarioDistribution:
     p_drift_capped: float = 0.5
     intermittent_period_range: tuple[float, float] = (0.2, 2.0)
     intermittent_duty_range: tuple[float, float] = (0.2, 0.8)
+    max_sensor_faults: int = 0
+    sensor_fault_sensors: tuple[str, ...] = SENSORS
+    sensor_fault_kinds: tuple[str, ...] = SENSOR_FAULT_KINDS
+    sensor_bias_range: tuple[float, float] = (0.005, 0.05)
+    sensor_drift_rate_range: tuple[float, float] = (0.001, 0.01)
+    sensor_noise_std_range: tuple[float, float] = (0.005, 0.05)
+    sensor_dropout_rate_range: tuple[float, float] = (0.1, 1.0)
 
     def __post_init__(self) -> None:
         owner = "ScenarioDistribution"
@@ -955,7 +1161,7 @@ class ScenarioDistribution:
         set_(self, "duration", duration)
         set_(self, "link_lengths", _link_lengths(owner, self.link_lengths))
 
-        for name in ("max_faults", "max_contacts"):
+        for name in ("max_faults", "max_contacts", "max_sensor_faults"):
             v = getattr(self, name)
             if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Integral) or v < 0:
                 raise ValueError(f"{owner}.{name} must be an int >= 0, got {v!r}")
@@ -964,6 +1170,8 @@ class ScenarioDistribution:
         for name, allowed, needed in (
             ("fault_kinds", FAULT_KINDS, self.max_faults > 0),
             ("contact_profiles", CONTACT_PROFILES, self.max_contacts > 0),
+            ("sensor_fault_sensors", SENSORS, self.max_sensor_faults > 0),
+            ("sensor_fault_kinds", SENSOR_FAULT_KINDS, self.max_sensor_faults > 0),
         ):
             v = getattr(self, name)
             if isinstance(v, (str, bytes)) or not isinstance(v, (list, tuple)):
@@ -1000,6 +1208,10 @@ class ScenarioDistribution:
             ("fault_duration_range", 0.0, False, math.inf),
             ("intermittent_period_range", 0.0, False, math.inf),
             ("intermittent_duty_range", 0.0, False, 1.0),
+            ("sensor_bias_range", 0.0, False, math.inf),
+            ("sensor_drift_rate_range", 0.0, False, math.inf),
+            ("sensor_noise_std_range", 0.0, False, math.inf),
+            ("sensor_dropout_rate_range", 0.0, False, 1.0),
         )
         for name, lo_bound, lo_closed, hi_bound in ranges:
             v = getattr(self, name)
@@ -1138,16 +1350,46 @@ class ScenarioDistribution:
 
     def _sample(self, rng: np.random.Generator, name: str) -> Scenario:
         """Draw one scenario from ``rng``."""
-        if rng.random() < self.p_fault_free or self.max_faults + self.max_contacts == 0:
+        maxima = self.max_faults + self.max_contacts + self.max_sensor_faults
+        if rng.random() < self.p_fault_free or maxima == 0:
             return Scenario(name=name)
         while True:  # terminates: at least one of the maxima is positive
             n_faults = int(rng.integers(0, self.max_faults + 1))
             n_contacts = int(rng.integers(0, self.max_contacts + 1))
-            if n_faults + n_contacts > 0:
+            # Drawn only when on: with max_sensor_faults = 0 a seed gives the scenarios it
+            # gave before sensor faults existed.
+            n_sensor = (
+                int(rng.integers(0, self.max_sensor_faults + 1)) if self.max_sensor_faults else 0
+            )
+            if n_faults + n_contacts + n_sensor > 0:
                 break
         faults = tuple(self._fault(rng) for _ in range(n_faults))
         contacts = tuple(self._contact(rng) for _ in range(n_contacts))
-        return Scenario(faults=faults, contacts=contacts, name=name)
+        sensor_faults = tuple(self._sensor_fault(rng) for _ in range(n_sensor))
+        return Scenario(faults=faults, contacts=contacts, name=name, sensor_faults=sensor_faults)
+
+    def _sensor_fault(self, rng: np.random.Generator) -> SensorFault:
+        sensor = self.sensor_fault_sensors[int(rng.integers(len(self.sensor_fault_sensors)))]
+        kind = self.sensor_fault_kinds[int(rng.integers(len(self.sensor_fault_kinds)))]
+        start = self._onset(rng)
+        end = None
+        if rng.random() >= self.p_permanent:
+            end = start + self._uniform(rng, self.fault_duration_range)
+        params: dict[str, Any] = {}
+        if kind == "bias":
+            params["bias"] = self._sign(rng) * self._uniform(rng, self.sensor_bias_range)
+        elif kind == "drift":
+            params["rate"] = self._sign(rng) * self._uniform(rng, self.sensor_drift_rate_range)
+            if rng.random() < self.p_drift_capped:
+                params["bias"] = self._uniform(rng, self.sensor_bias_range)
+        elif kind == "noise_burst":
+            params["std"] = self._uniform(rng, self.sensor_noise_std_range)
+            params["seed"] = int(rng.integers(2**31))
+        elif kind == "dropout":
+            params["dropout_rate"] = self._uniform(rng, self.sensor_dropout_rate_range)
+            params["seed"] = int(rng.integers(2**31))
+        # "freeze" has no parameters.
+        return SensorFault(sensor=sensor, start=start, kind=kind, end=end, **params)
 
     def _onset(self, rng: np.random.Generator) -> float:
         return float(rng.uniform(self.earliest_onset, 0.8 * self.duration))

@@ -25,9 +25,15 @@ from flexarm_gym.control import TwoRateLoop
 from flexarm_gym.engine import EngineData
 from flexarm_gym.engine import step as engine_step
 from flexarm_gym.env import FlexarmSettings, _resolve_scenario, parse_reset_options, start_episode
-from flexarm_gym.measurement import sensor_outputs
+from flexarm_gym.measurement import (
+    FaultyReadings,
+    SensorFaultRuntime,
+    apply_sensor_faults,
+    sensor_outputs,
+)
 from flexarm_gym.monitor import MonitorCore, MonitorSettings
-from flexarm_gym.scenario import Scenario
+from flexarm_gym.scenario import SENSORS, Scenario
+from flexarm_gym.task import measure
 
 
 class FlexarmVectorEnv(VectorEnv):
@@ -186,6 +192,13 @@ class FlexarmVectorEnv(VectorEnv):
         self._ref = np.zeros((n, 2))
         self._obs = np.zeros((n, self.single_observation_space.shape[0]), dtype=np.float32)
         self._inner_done = np.zeros(n, dtype=np.int64)
+        # Per env: its episode's sensor faults (None without any), its last step's faulty
+        # readings, and the measured state of the samples where some env has sensor faults.
+        self._sensor_runtimes: list[SensorFaultRuntime | None] = [None] * n
+        self._faulty: list[FaultyReadings | None] = [None] * n
+        self._measured_samples: tuple[np.ndarray, np.ndarray] | None = None
+        self._measured_outputs = np.zeros((n, 5))
+        self._sensor_active = np.zeros((n, len(SENSORS)), dtype=bool)
         if self._monitor:
             #: The monitor core of the N envs (:class:`flexarm_gym.monitor.MonitorCore`).
             self.monitor_core = MonitorCore(self.monitor_settings, n)
@@ -214,7 +227,10 @@ class FlexarmVectorEnv(VectorEnv):
 
     def _reset_monitor(self, mask: np.ndarray) -> None:
         # The filter starts from each env's first reading, as the wrapper's from outputs[-1].
-        self.monitor_core.reset(mask, self._data.Q, self.last_readings[:, 0])
+        Q = self._data.Q
+        if self._measured_samples is not None:
+            Q = self._measured_samples[0][:, 0]
+        self.monitor_core.reset(mask, Q, self.last_readings[:, 0])
 
     # ------------------------------------------------------------------ API
 
@@ -285,6 +301,9 @@ class FlexarmVectorEnv(VectorEnv):
                     (int(i), {"plant_model_error": episode.model_error_info()})
                 )
             self._sample_rngs[i] = episode.sample_rng
+            faults = episode.scenario.sensor_faults
+            self._sensor_runtimes[i] = SensorFaultRuntime(faults) if faults else None
+            self._faulty[i] = None
             # The contacts act on the true plant's mode shapes.
             data.write_scenario(i, episode.scenario, episode.plant)
             data.Q[i], data.V[i] = episode.q, episode.qd
@@ -325,8 +344,10 @@ class FlexarmVectorEnv(VectorEnv):
         else:
             all_counts = self.last_reading_counts.copy()
             all_counts[rows] = counts
-        if not self._measuring:
+        faulty_envs = any(r is not None for r in self._sensor_runtimes)
+        if not self._measuring and not faulty_envs:
             self.last_reading_counts, self._readings = all_counts, None
+            self._measured_samples = None
             return
         samples = data.samples_q if rows is None else data.samples_q[rows]
         maps = self._engine.sensor_maps
@@ -336,11 +357,19 @@ class FlexarmVectorEnv(VectorEnv):
         outputs = sensor_outputs(maps, samples, counts)
         take = slice(None) if rows is None else rows
         envs = range(self.num_envs) if rows is None else rows
-        outputs, noise = self.measurement.read(
-            outputs, counts, [self._rngs[i] for i in envs],
-            [self._sample_rngs[i] for i in envs], None if reset else self._last_reading[take],
-        )  # fmt: skip
-        self._last_reading[take] = outputs[np.arange(len(counts)), counts - 1]
+        noise = None
+        if self._measuring:
+            outputs, noise = self.measurement.read(
+                outputs, counts, [self._rngs[i] for i in envs],
+                [self._sample_rngs[i] for i in envs],
+                None if reset else self._last_reading[take],
+            )  # fmt: skip
+        if faulty_envs:
+            self._apply_sensor_faults(envs, outputs, counts, noise, reset)
+        else:
+            self._measured_samples = None
+        if self._measuring:
+            self._last_reading[take] = outputs[np.arange(len(counts)), counts - 1]
         if self._obs_noise is not None:
             self._obs_noise[take] = noise
         if rows is None:
@@ -349,6 +378,41 @@ class FlexarmVectorEnv(VectorEnv):
             readings = self.last_readings.copy()
             readings[rows] = outputs
         self.last_reading_counts, self._readings = all_counts, readings
+
+    def _apply_sensor_faults(
+        self,
+        envs: Any,
+        outputs: np.ndarray,
+        counts: np.ndarray,
+        noise: np.ndarray | None,
+        reset: bool,
+    ) -> None:
+        """The sensor faults of the envs ``envs`` on their readings ``outputs`` (in place).
+
+        The one implementation of both envs (:func:`flexarm_gym.measurement.apply_sensor_faults`),
+        env by env; the measured samples (what a monitor fed with the full state reads) are
+        the true ones where no sensor fault is set.
+        """
+        data = self._data
+        # Fresh arrays every time: the true samples, then the faulty envs' measured ones.
+        self._measured_samples = (data.samples_q.copy(), data.samples_qd.copy())
+        mq, mqd = self._measured_samples
+        C = self.task.C
+        for m, i in enumerate(envs):
+            runtime = self._sensor_runtimes[i]
+            if runtime is None:
+                self._faulty[i] = None
+                continue
+            c = int(counts[m])
+            result = apply_sensor_faults(
+                runtime, C[0 if C.shape[0] == 1 else i], int(data.substeps[i]) - (0 if reset
+                else int(data.n_done[i])), self.settings.sim_dt, data.samples_q[i, :c],
+                data.samples_qd[i, :c], outputs[m, :c], None if noise is None else noise[m],
+                None if reset else self._faulty[i],
+            )  # fmt: skip
+            self._faulty[i] = result
+            outputs[m, :c] = result.readings
+            mq[i, :c], mqd[i, :c] = result.q, result.qd
 
     def step(
         self, actions: np.ndarray
@@ -453,8 +517,11 @@ class FlexarmVectorEnv(VectorEnv):
             rows_stepped = rows  # the observed envs are the stepped ones
         self._take_readings(rows_stepped, reset=False)
         if self._monitor:
+            samples_q, samples_qd = data.samples_q, data.samples_qd
+            if self._measured_samples is not None:
+                samples_q, samples_qd = self._measured_samples
             self.monitor_core.update(
-                data.samples_q, data.samples_qd, self.last_readings, data.n_done, first,
+                samples_q, samples_qd, self.last_readings, data.n_done, first,
                 data.u_commanded,
             )  # fmt: skip
         if rows is None:
@@ -522,11 +589,33 @@ class FlexarmVectorEnv(VectorEnv):
             Q, V, t = data.Q[rows], data.V[rows], data.substeps[rows] * dt
             rngs = [self._rngs[i] for i in rows]
             noise = None if noise is None else noise[rows]
+        faulty = [
+            (k, i)
+            for k, i in enumerate(range(self.num_envs) if rows is None else rows)
+            if self._faulty[i] is not None
+        ]
+        if faulty:
+            # Measured through the faulty sensors; the info keeps the true outputs.
+            Q_true, V_true = Q, V
+            Q, V = Q.copy(), V.copy()
+            for k, i in faulty:
+                Q[k], V[k] = self._faulty[i].q[-1], self._faulty[i].qd[-1]
         obs, outputs, ref, rewards = self.task.evaluate(Q, V, t, action, rngs, noise, rows)
+        measured = outputs.copy() if noise is None else outputs + noise
+        active = np.zeros((len(outputs), len(SENSORS)), dtype=bool)
+        if faulty:
+            outputs = outputs.copy()
+            C = self.task.C
+            for k, i in faulty:
+                c = C[0 if C.shape[0] == 1 else i]
+                outputs[k] = measure(c, Q_true[k : k + 1], V_true[k : k + 1], None, [])[0]
+                active[k] = self._faulty[i].active
         if rows is None:
             self._outputs, self._ref = outputs, ref
+            self._measured_outputs, self._sensor_active = measured, active
         else:
             self._outputs[rows], self._ref[rows] = outputs, ref
+            self._measured_outputs[rows], self._sensor_active[rows] = measured, active
         if self._monitor_observation is not None:
             extra = self.monitor_core.observation(rows)
             obs = np.concatenate([obs, extra], axis=1).astype(np.float32)
@@ -549,6 +638,9 @@ class FlexarmVectorEnv(VectorEnv):
             "reward_tracking": np.array(tracking, dtype=float),
             "reward_effort": np.array(effort, dtype=float),
             "scenario": self._scenario_names.copy(),
+            "sensor_readings": np.array(self._measured_outputs, copy=True),
+            "sensor_readings_true": self._outputs.copy(),
+            "sensor_fault_active": self._sensor_active.copy(),
         }
         if self._monitor:
             info.update(self.monitor_core.infos())

@@ -432,7 +432,7 @@ def test_round_trip_random():
 def test_to_dict_is_plain_json():
     d = all_kinds_scenario().to_dict()
     assert json.loads(json.dumps(d)) == d
-    assert set(d) == {"name", "faults", "contacts"}
+    assert set(d) == {"name", "faults", "contacts", "sensor_faults"}
     assert set(d["faults"][0]) == {f.name for f in dataclasses.fields(ActuatorFault)}
     assert isinstance(d["contacts"][0]["force"], list)
 
