@@ -47,6 +47,7 @@ from flexarm_gym.kernels import _integrate, _momentum_rows, pack_model
 from flexarm_gym.model import FlexarmModel
 from flexarm_gym.observer import FlexarmEKF
 from flexarm_gym.residual import ISOLATION_BY_CODE, FaultIsolator, joint_thresholds
+from flexarm_gym.sensor_diagnosis import SensorCheck
 from flexarm_gym.uncertainty import perturbed_models, uncertainty_spec
 from flexarm_gym.validation import nonnegative_number, positive_number
 
@@ -83,6 +84,7 @@ MONITOR_OPTIONS: dict[str, Any] = {
     "blanking": 0.0,
     "uncertainty": None,
     "uncertainty_scale": 3.0,
+    "sensor_threshold": None,
 }
 
 # Codes of MonitorCore.status.
@@ -114,6 +116,8 @@ class MonitorSettings:
         isolator: The isolation and diagnosis rules on the monitor's model.
         ekf: The FlexarmEKF holding the filter's constants (never stepped), or None.
         sensitivity_labels: The perturbed constants behind sigma, e.g. ``"J1t"``, ``"h[0]"``.
+        sensor_threshold: The sensor check's threshold
+            (:class:`flexarm_gym.sensor_diagnosis.SensorCheck`), None for its default.
     """
 
     gain: float
@@ -130,6 +134,7 @@ class MonitorSettings:
     isolator: FaultIsolator
     ekf: FlexarmEKF | None
     sensitivity_labels: tuple[str, ...]
+    sensor_threshold: float | None
     _models: tuple[FlexarmModel, ...] = field(repr=False)
 
     @classmethod
@@ -204,6 +209,9 @@ class MonitorSettings:
             ekf = FlexarmEKF(model, dt=dt, **observer)
         elif observer is not None:
             raise ValueError("observer settings need state_source='observer'")
+        sensor_threshold = o["sensor_threshold"]
+        if sensor_threshold is not None:
+            sensor_threshold = positive_number("sensor_threshold", sensor_threshold)
         moved = perturbed_models(model, stds) if stds is not None else []
         return cls(
             gain=gain,
@@ -220,6 +228,7 @@ class MonitorSettings:
             isolator=isolator,
             ekf=ekf,
             sensitivity_labels=tuple(label for label, _ in moved),
+            sensor_threshold=sensor_threshold,
             _models=(model, *(m for _, m in moved)),
         )
 
@@ -892,6 +901,11 @@ class MonitorCore:
         self._at_reset = np.array(
             [math.inf, math.inf, 0.0, 0.0] if s.blanking > 0.0 else [*s.thresholds, 0.0, 0.0]
         )
+        #: The sensor check (which sensor is faulty), :mod:`flexarm_gym.sensor_diagnosis`.
+        self.sensor_check = SensorCheck(
+            s.model, s.dt, s.gain, s.state_source, s.sensor_threshold, n,
+            None if ekf is None else ekf.measurement_std,
+        )  # fmt: skip
         self.reset(np.ones(n, dtype=bool), np.zeros((n, nq)), np.zeros((n, 3)))
 
     @property
@@ -924,6 +938,7 @@ class MonitorCore:
         self._armed[mask] = 1.0 if self.settings.blanking == 0.0 else 0.0
         self.reported[mask] = self._at_reset
         self._status[mask] = _OK
+        self.sensor_check.reset(mask)
         if self.nz:
             self.Z[mask] = 0.0
             self.Z[mask, :2] = outputs[mask, :2]
@@ -990,6 +1005,10 @@ class MonitorCore:
             outputs, n_substeps, first_substep, u_commanded, self.state, self._work,
             self._parallel,
         )  # fmt: skip
+        self.sensor_check.update(
+            samples_q, samples_qd, outputs, self._work[1] if self.nz else None, n_substeps,
+            first_substep,
+        )  # fmt: skip
         if self.nz and self._status.any():
             bad = np.flatnonzero(self._status).tolist()
             raise ValueError(
@@ -1027,6 +1046,7 @@ class MonitorCore:
             )
         else:
             diagnosis, estimate = "none", None
+        diagnosis = _with_sensor_label(diagnosis, self.sensor_check.label(index))
         return {
             "residual": np.array([r0, r1]),
             "residual_full": r.copy(),
@@ -1040,6 +1060,8 @@ class MonitorCore:
             "threshold": report[0:2],
             "residual_uncertainty": report[2:4],
             "residual_peak": report[4:6],
+            "sensor_residual": self.sensor_check.residual[index],
+            "sensor_detection_time": float(self.sensor_check.state[index, 4]),
         }
 
     def infos(self) -> dict[str, Any]:
@@ -1055,6 +1077,9 @@ class MonitorCore:
             diagnosis[i], estimates[i] = self.settings.isolator.diagnose(
                 R[i], self.q_last[i], thresholds[i]
             )
+        sensor_labels = self.sensor_check.labels()
+        for i in np.flatnonzero(sensor_labels != None):  # noqa: E711 (object array)
+            diagnosis[i] = _with_sensor_label(diagnosis[i], sensor_labels[i])
         return {
             "residual": R[:, :2].copy(),
             "residual_full": R.copy(),
@@ -1068,4 +1093,15 @@ class MonitorCore:
             "threshold": thresholds.copy(),
             "residual_uncertainty": self.reported[:, 2:].copy(),
             "residual_peak": self.step_peak.copy(),
+            "sensor_residual": self.sensor_check.residual,
+            "sensor_detection_time": self.sensor_check.detection_time,
         }
+
+
+def _with_sensor_label(diagnosis: str, sensor_label: str | None) -> str:
+    """The diagnosis once the sensor check named a sensor: that sensor's label.
+
+    A sensor fault explains what the residual shows (the measured state is wrong), so the
+    sensor label replaces the residual's label; ``isolation`` keeps the paper's rule.
+    """
+    return diagnosis if sensor_label is None else sensor_label

@@ -63,6 +63,12 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
     * ``diagnosis``: from the complete residual, one of
       :data:`flexarm_gym.residual.DIAGNOSIS_LABELS`; tells a motor-2 fault from a contact on
       the forearm, which the joint residual cannot.
+    * ``diagnosis`` becomes a sensor label (``sensor_theta_1``, ``sensor_theta_2``,
+      ``sensor_y_tip``, ``sensor_theta_1_rate``, ``sensor_theta_2_rate``) once the sensor
+      check (:mod:`flexarm_gym.sensor_diagnosis`) names a faulty sensor, for the rest of the
+      episode; ``sensor_residual`` (3,) is that check's low-passed value per position sensor
+      and ``sensor_detection_time`` when it named one (+inf until then). ``isolation`` keeps
+      the paper's rule.
     * ``contact_estimate``: for ``diagnosis == "forearm_contact"``, a dict with ``link`` (2),
       ``position`` (estimated arc length, m) and ``force`` (least-squares world force, N);
       None otherwise.
@@ -118,6 +124,10 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             sigma_i(t)``, with sigma the residual that errors of that size explain now. Costs
             one more residual per uncertain constant (11 for the 2-mode model).
         uncertainty_scale: The factor on sigma (default 3).
+        sensor_threshold: Threshold of the sensor check
+            (:class:`flexarm_gym.sensor_diagnosis.SensorCheck`): on the low-passed kinematic
+            residual (rad/s, default 0.05) with the measured state, on the low-passed
+            innovation (in sensor stds, default 3) with the observer.
     """
 
     def __init__(
@@ -135,6 +145,7 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
         blanking: float = 0.0,
         uncertainty: float | dict[str, float] | None = None,
         uncertainty_scale: float = 3.0,
+        sensor_threshold: float | None = None,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
             self,
@@ -150,6 +161,7 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             blanking=blanking,
             uncertainty=uncertainty,
             uncertainty_scale=uncertainty_scale,
+            sensor_threshold=sensor_threshold,
         )
         gym.Wrapper.__init__(self, env)
         base = flexarm_base(env, "ResidualMonitor")
@@ -166,6 +178,7 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             "blanking": blanking,
             "uncertainty": uncertainty,
             "uncertainty_scale": uncertainty_scale,
+            "sensor_threshold": sensor_threshold,
         }
         #: The validated options (:class:`flexarm_gym.monitor.MonitorSettings`).
         self.settings = settings = MonitorSettings.create(base.model, base.sim_dt, options)

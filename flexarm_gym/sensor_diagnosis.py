@@ -1,0 +1,254 @@
+"""Which sensor is faulty: consistency residuals of the Flexarm's sensors, for N envs.
+
+A sensor fault fools the momentum residual: an encoder bias changes the measured state, the
+residual fires and the paper's rule blames a motor. What an actuator fault or a contact can
+never do is break the redundancy of the arm's sensors, and that is what this check watches,
+per sensor, next to the residual (:class:`flexarm_gym.monitor.MonitorCore` runs both):
+
+* with ``state_source="measured"`` (the full state), the **kinematic residual**: each
+  position reading's rate of change against the velocity readings. Over a sample interval
+  ``rho = (q1 - q0) / dt - (qd0 + qd1) / 2`` (the trapezoid rule: zero up to ``dt^2 q'''/12``
+  whatever the forces, faults or model), read through the sensor rows of the output map,
+  ``sigma = C_pos rho`` (theta_c1, theta_c2, y_tip): a fault of one sensor shows in its own
+  row only (:func:`flexarm_gym.measurement.measured_state_map`). It needs no model, so model
+  error and actuator faults leave it alone; a contact only through its force's jump.
+* with ``state_source="observer"``, the filter's **innovations** (reading minus prediction of
+  the disturbance-augmented EKF, which absorbs an actuator fault or a joint-side contact in
+  its torque estimate, not in one reading), per sensor in units of the sensor's std.
+
+Each is low-passed with the residual's gain Kr (``s <- a s + (1 - a) sigma``, ``a = exp(-Kr
+dt)``) and latched the first time ``|s|`` reaches its threshold: the sensor is then named in
+the monitor's ``diagnosis`` (``sensor_theta_1``, ...) until the episode ends, since a bias
+that stopped showing in a rate of change is still there.
+
+Encoder or velocity reading (full state): both break the same kinematic row. An encoder
+fault (bias, dropout, noise burst, freeze) makes the position reading jump, or stop exactly,
+within ``evidence_window`` of the detection; a velocity-reading fault moves the rate, not the
+position. So the label is the encoder with that evidence and the velocity reading without
+it. An encoder drift (no jump) is therefore named as the velocity reading: the two are
+indistinguishable from the kinematics alone.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from flexarm_gym.model import FlexarmModel
+from flexarm_gym.task import output_matrix
+
+#: Diagnosis labels of the sensor check, by code (the index in this tuple).
+SENSOR_DIAGNOSIS_LABELS: tuple[str, ...] = (
+    "sensor_theta_1",
+    "sensor_theta_2",
+    "sensor_y_tip",
+    "sensor_theta_1_rate",
+    "sensor_theta_2_rate",
+)
+
+#: What each sensor label says.
+SENSOR_LABEL_MEANINGS = {
+    "sensor_theta_1": "fault of the motor-1 encoder (theta_c1 reading)",
+    "sensor_theta_2": "fault of the motor-2 encoder (theta_c2 reading)",
+    "sensor_y_tip": "fault of the tip-deflection sensor (y_tip reading)",
+    "sensor_theta_1_rate": "fault of the motor-1 velocity reading (or a slow encoder-1 drift)",
+    "sensor_theta_2_rate": "fault of the motor-2 velocity reading (or a slow encoder-2 drift)",
+}
+
+#: Default threshold on the low-passed kinematic residual (rad/s): a 0.005 rad jump gives
+#: about 0.48 at Kr = 100 /s, fault-free motion (actuator faults and contacts included) stays
+#: below 1e-3 with the measured state, noise-free.
+DEFAULT_KINEMATIC_THRESHOLD = 0.01
+
+#: Smallest default threshold with the observer (rad/s): the readings against the filter's
+#: rate estimates, which lag the motion under an actuator fault or a contact (up to about
+#: 0.14 rad/s on the suite, noise-free); a 0.005 rad jump still gives about 0.48.
+DEFAULT_OBSERVER_THRESHOLD = 0.3
+
+#: With the observer the default threshold is also at least this many stds of what the
+#: sensor noise the filter assumes gives the low-passed check.
+OBSERVER_NOISE_MARGIN = 6.0
+
+#: A per-sample kinematic residual this large (rad/s: a 1 mrad step within 1 ms) is a jump
+#: of the position reading: evidence that the encoder, not the velocity reading, is faulty.
+JUMP_LEVEL = 1.0
+
+#: A reading that repeats exactly for this many samples while the rate says it should have
+#: moved by at least :data:`FREEZE_MOTION` (rad) is frozen. Readings do not repeat exactly
+#: while the arm moves, unless quantized coarser than that motion.
+FREEZE_SAMPLES = 10
+FREEZE_MOTION = 2e-4
+
+# Layout of a row of the per-env state: low-passed residuals (3), latched code (-1: none),
+# detection time, per position sensor the time of the last encoder evidence (3), the
+# length of its current run of repeated readings (3) and the motion its rate gave then (3).
+_S, _CODE, _TIME, _EVIDENCE, _REPEATS, _MOTION, _SIZE = 0, 3, 4, 5, 8, 11, 14
+
+
+@nb.njit(cache=True)
+def _kinematic_step(
+    C_q, Q, C_v, V, n_substeps, substep0, dt, a, threshold, jump, window, rate_labels, state
+):  # fmt: skip
+    """The kinematic check over one step's samples of every env (in place on ``state``).
+
+    Sensor r's position is ``C_q[r] . Q[e, j]`` and its rate ``C_v[r] . V[e, j]``.
+    """
+    n_env = Q.shape[0]
+    for e in range(n_env):
+        k = n_substeps[e]
+        for j in range(k):
+            t = (substep0[e] + j + 1) * dt
+            for r in range(3):
+                dpos = 0.0
+                for i in range(Q.shape[2]):
+                    dpos += C_q[r, i] * (Q[e, j + 1, i] - Q[e, j, i])
+                rate = 0.0
+                for i in range(V.shape[2]):
+                    if rate_labels:
+                        rate += C_v[r, i] * 0.5 * (V[e, j, i] + V[e, j + 1, i])
+                    else:
+                        # The filter's rate before this sample's update: the update spreads
+                        # a reading's jump over every rate estimate.
+                        rate += C_v[r, i] * V[e, j, i]
+                sigma = dpos / dt - rate
+                # A jump, or a position reading that stopped (to round-off) while its rate
+                # did not.
+                stopped = abs(rate) > 1e-4 and abs(dpos) <= 1e-6 * abs(rate) * dt
+                if abs(sigma) >= jump or stopped:
+                    state[e, _EVIDENCE + r] = t
+                if abs(dpos) <= 1e-12:
+                    state[e, _REPEATS + r] += 1.0
+                    state[e, _MOTION + r] += abs(rate) * dt
+                else:
+                    state[e, _REPEATS + r] = 0.0
+                    state[e, _MOTION + r] = 0.0
+                frozen = (
+                    state[e, _REPEATS + r] >= FREEZE_SAMPLES
+                    and state[e, _MOTION + r] >= FREEZE_MOTION
+                )
+                s = a * state[e, _S + r] + (1.0 - a) * sigma
+                state[e, _S + r] = s
+                if state[e, _CODE] < 0.0 and frozen:
+                    state[e, _CODE] = r  # the position reading itself stopped
+                    state[e, _TIME] = t
+                if state[e, _CODE] < 0.0 and abs(s) >= threshold:
+                    code = r
+                    if rate_labels and r < 2 and not t - state[e, _EVIDENCE + r] <= window:
+                        code = 3 + r  # no position jump: the velocity reading
+                    state[e, _CODE] = code
+                    state[e, _TIME] = t
+
+
+class SensorCheck:
+    """The sensor consistency check of N envs (see the module docstring).
+
+    Args:
+        model: The monitor's model (its output map; the kinematic check needs nothing else).
+        dt: The sample period (s).
+        gain: The low-pass gain Kr (1/s), the residual's.
+        state_source: ``"measured"`` (the measured state's kinematics) or ``"observer"``
+            (the readings against the filter's rates).
+        threshold: On the low-passed kinematic residual (rad/s); None for the default:
+            :data:`DEFAULT_KINEMATIC_THRESHOLD` with the measured state; with the observer
+            :data:`DEFAULT_OBSERVER_THRESHOLD` or :data:`OBSERVER_NOISE_MARGIN` stds of the
+            check's noise under the filter's assumed sensor noise, whichever is larger.
+        measurement_std: The filter's sensor stds (3,) (rad), with the observer.
+        n_envs: N.
+        evidence_window: How long before a detection an encoder jump still names the
+            encoder (s); default 5 / gain.
+    """
+
+    def __init__(
+        self,
+        model: FlexarmModel,
+        dt: float,
+        gain: float,
+        state_source: str,
+        threshold: float | None,
+        n_envs: int,
+        measurement_std: np.ndarray | None = None,
+        evidence_window: float | None = None,
+    ) -> None:
+        self.observer = state_source == "observer"
+        self.dt = float(dt)
+        self.gain = float(gain)
+        self._a = a = math.exp(-self.gain * self.dt)
+        if threshold is None and self.observer:
+            # White reading noise of std m gives (y1 - y0) / dt a std sqrt(2) m / dt, and the
+            # low-pass multiplies a white sequence's std by sqrt((1 - a) / (1 + a)).
+            m = 0.0 if measurement_std is None else float(np.max(measurement_std))
+            floor = math.sqrt(2.0) * m / self.dt * math.sqrt((1.0 - a) / (1.0 + a))
+            threshold = max(DEFAULT_OBSERVER_THRESHOLD, OBSERVER_NOISE_MARGIN * floor)
+        elif threshold is None:
+            threshold = DEFAULT_KINEMATIC_THRESHOLD
+        self.threshold = float(threshold)
+        self.window = 5.0 / self.gain if evidence_window is None else float(evidence_window)
+        nq = model.nq
+        self._C_pos = np.ascontiguousarray(output_matrix(model)[[0, 1, 4], :nq])
+        self._identity = np.eye(3)
+        self.state = np.zeros((int(n_envs), _SIZE))
+        self.reset(np.ones(int(n_envs), dtype=bool))
+
+    def reset(self, mask: np.ndarray) -> None:
+        """Start over in the envs of ``mask`` (nothing latched)."""
+        self.state[mask] = 0.0
+        self.state[mask, _CODE] = -1.0
+        self.state[mask, _TIME] = math.inf
+        self.state[mask, _EVIDENCE:_REPEATS] = -math.inf
+
+    def update(
+        self,
+        samples_q: np.ndarray,
+        samples_qd: np.ndarray,
+        outputs: np.ndarray,
+        estimate_qd: np.ndarray | None,
+        n_substeps: np.ndarray,
+        first_substep: np.ndarray,
+    ) -> None:
+        """Run the check over one step (the arguments of :meth:`MonitorCore.update`).
+
+        Args:
+            samples_q: (N, K+1, nq) measured configurations (with the measured state).
+            samples_qd: (N, K+1, nq) measured velocities (with the measured state).
+            outputs: (N, K+1, 3) the readings (with the observer).
+            estimate_qd: (N, K+1, nq) the filter's velocity estimates at the samples (with
+                the observer), else None.
+            n_substeps: (N,) int64: the new samples of each env.
+            first_substep: (N,) int64: the substep index of each env's row 0.
+        """
+        if self.observer:
+            # The readings against the filter's rate estimates (no velocity readings).
+            _kinematic_step(
+                self._identity, outputs, self._C_pos, estimate_qd, n_substeps,
+                first_substep, self.dt, self._a, self.threshold, JUMP_LEVEL, self.window,
+                False, self.state,
+            )  # fmt: skip
+        else:
+            _kinematic_step(
+                self._C_pos, samples_q, self._C_pos, samples_qd, n_substeps, first_substep,
+                self.dt, self._a, self.threshold, JUMP_LEVEL, self.window, True, self.state,
+            )  # fmt: skip
+
+    @property
+    def residual(self) -> np.ndarray:
+        """(N, 3) the low-passed check of theta_c1, theta_c2, y_tip (a copy)."""
+        return self.state[:, _S:_CODE].copy()
+
+    @property
+    def detection_time(self) -> np.ndarray:
+        """(N,) when a sensor was first named (s), inf until then (a copy)."""
+        return self.state[:, _TIME].copy()
+
+    def label(self, index: int) -> str | None:
+        """The sensor label of env ``index``, or None while no sensor is named."""
+        code = int(self.state[index, _CODE])
+        return None if code < 0 else SENSOR_DIAGNOSIS_LABELS[code]
+
+    def labels(self) -> np.ndarray:
+        """(N,) object array: each env's sensor label, or None."""
+        out = np.full(self.state.shape[0], None, dtype=object)
+        for i in np.flatnonzero(self.state[:, _CODE] >= 0.0):
+            out[i] = SENSOR_DIAGNOSIS_LABELS[int(self.state[i, _CODE])]
+        return out
