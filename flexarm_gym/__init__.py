@@ -16,6 +16,7 @@ from flexarm_gym.scenario import (
     FaultRuntime,
     Scenario,
     ScenarioDistribution,
+    SensorFault,
     paper_case,
 )
 
@@ -31,6 +32,7 @@ __all__ = [
     "Scenario",
     "SB3VecEnvAdapter",
     "ScenarioDistribution",
+    "SensorFault",
     "SinusoidReference",
     "StepSamples",
     "FlexarmVectorEnv",

@@ -1,0 +1,264 @@
+"""Sensor faults: scenario data, the measurement model's readings, both envs, both modes."""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import flexarm_gym
+from flexarm_gym.control import PAPER_KD, PAPER_KP, pd_action
+from flexarm_gym.measurement import measured_state_map, sample_normal, sensor_map
+from flexarm_gym.scenario import SENSORS, Scenario, ScenarioDistribution, SensorFault
+from flexarm_gym.task import output_matrix
+from flexarm_gym.wrappers import ResidualMonitor
+
+gym.register_envs(flexarm_gym)
+
+START, END = 0.02, 0.06
+
+
+def _run(scenario, steps=40, seed=0, **kwargs):
+    """PD steps of a single env (1 sample per step); per step info and last_samples."""
+    env = gym.make("Flexarm-v0", scenario=scenario, action_repeat=1, **kwargs)
+    obs, info = env.reset(seed=seed)
+    infos, samples, observations = [info], [env.unwrapped.last_samples], [obs]
+    limit = env.unwrapped.torque_limit
+    for _ in range(steps):
+        obs, _, _, _, info = env.step(pd_action(obs, np.array(PAPER_KP), np.array(PAPER_KD), limit))
+        infos.append(info)
+        samples.append(env.unwrapped.last_samples)
+        observations.append(obs)
+    return env, infos, samples, observations
+
+
+def _fault(sensor, kind, **kw):
+    return Scenario(sensor_faults=[SensorFault(sensor, START, kind, end=END, **kw)])
+
+
+@pytest.mark.parametrize("sensor", SENSORS)
+def test_bias_and_drift_readings_exactly(sensor):
+    k = SENSORS.index(sensor)
+    _, infos, _, _ = _run(_fault(sensor, "bias", bias=0.01))
+    _, dinfos, _, _ = _run(_fault(sensor, "drift", rate=0.5, bias=0.01))
+    for info, dinfo in zip(infos, dinfos, strict=True):
+        t = info["time"]
+        inside = START <= t < END
+        delta = info["sensor_readings"] - info["sensor_readings_true"]
+        expect = np.zeros(5)
+        expect[k] = 0.01 if inside else 0.0
+        np.testing.assert_allclose(delta, expect, atol=1e-12)
+        assert info["sensor_fault_active"].tolist() == [inside and i == k for i in range(5)]
+        ddelta = dinfo["sensor_readings"] - dinfo["sensor_readings_true"]
+        expect[k] = min(0.5 * (t - START), 0.01) if inside else 0.0
+        np.testing.assert_allclose(ddelta, expect, atol=1e-12)
+
+
+@pytest.mark.parametrize("sensor", SENSORS)
+def test_freeze_holds_the_last_reading_before_onset(sensor):
+    k = SENSORS.index(sensor)
+    _, infos, _, _ = _run(_fault(sensor, "freeze"))
+    times = np.array([i["time"] for i in infos])
+    true = np.array([i["sensor_readings_true"][k] for i in infos])
+    read = np.array([i["sensor_readings"][k] for i in infos])
+    before = np.flatnonzero(times < START - 1e-12)[-1]
+    inside = (times >= START - 1e-12) & (times < END - 1e-12)
+    np.testing.assert_allclose(read[inside], true[before], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(read[~inside], true[~inside], rtol=0, atol=1e-12)
+    assert np.ptp(true[inside]) > 1e-6  # the arm moved meanwhile
+
+
+def test_dropout_holds_and_noise_burst_is_the_seeded_draw():
+    # Every sample lost: held at the previous reading.
+    _, infos, _, _ = _run(_fault("theta_2", "dropout"))
+    held = [i["sensor_readings"][1] for i in infos if START <= i["time"] < END]
+    assert np.ptp(held) < 1e-15  # the info's reading goes through the measured state
+    # Random loss: each reading either fresh (the true one) or the previous one.
+    _, infos, _, _ = _run(_fault("y_tip", "dropout", dropout_rate=0.5, seed=7), steps=80)
+    lost = 0
+    for prev, info in zip(infos, infos[1:], strict=False):
+        if START <= info["time"] < END:
+            r, true = info["sensor_readings"][4], info["sensor_readings_true"][4]
+            if r != pytest.approx(true, abs=1e-12):
+                lost += 1
+                assert r == pytest.approx(prev["sensor_readings"][4], abs=1e-15)
+    assert 0 < lost < 40
+    # Noise burst: the counter-based normal of (seed, sample index).
+    _, infos, _, _ = _run(_fault("theta_1_rate", "noise_burst", std=0.02, seed=3))
+    for info in infos:
+        step = round(info["time"] / 0.001)
+        delta = info["sensor_readings"][2] - info["sensor_readings_true"][2]
+        inside = START <= info["time"] < END
+        assert delta == pytest.approx(0.02 * sample_normal(3, step) if inside else 0.0, abs=1e-12)
+
+
+@pytest.mark.parametrize("mode", ["full_state", "outputs"])
+def test_measured_state_and_readings_see_the_faults(mode):
+    """The encoders and tip sensor's per-sample readings, the measured state, the obs."""
+    sc = Scenario(
+        sensor_faults=[
+            SensorFault("theta_1", START, "bias", bias=0.01),
+            SensorFault("y_tip", START, "bias", bias=-0.004),
+            SensorFault("theta_2_rate", START, "bias", bias=0.2),
+        ]
+    )
+    env, infos, samples, observations = _run(sc, observation_mode=mode)
+    plant = env.unwrapped.plant_model
+    m = sensor_map(plant)
+    info, last, obs = infos[-1], samples[-1], observations[-1]
+    np.testing.assert_allclose(last.outputs[-1] - m @ info["q"], [0.01, 0.0, -0.004], atol=1e-12)
+    # The measured state reads what the faulty sensors read, and moves the rate of joint 2.
+    np.testing.assert_allclose(m @ last.q[-1] - m @ info["q"], [0.01, 0.0, -0.004], atol=1e-12)
+    np.testing.assert_allclose(last.qd[-1] - info["qd"], [0, 0.2, 0, 0], atol=1e-12)
+    C = output_matrix(plant)
+    np.testing.assert_allclose(
+        C[[0, 1, 4], : plant.nq] @ measured_state_map(C), np.eye(3), atol=1e-15
+    )
+    # The observation's tracking error is that of the measured angles and rates.
+    measured = info["sensor_readings"]
+    np.testing.assert_allclose(obs[0:2], info["theta_c_ref"] - measured[0:2], atol=1e-5)
+    if mode == "outputs":
+        assert obs[8] == pytest.approx(measured[4], abs=1e-6)
+    else:
+        np.testing.assert_allclose(obs[8:10], last.q[-1][2:], atol=1e-5)
+    # The true state is untouched.
+    np.testing.assert_allclose(m @ info["q"], info["sensor_readings_true"][[0, 1, 4]])
+
+
+def test_faults_are_deterministic_and_leave_other_draws_alone():
+    noise = {"sensor_noise": {"theta_c": 1e-3, "theta_c_rate": 1e-3, "y_tip": 1e-3}}
+    sc = Scenario(
+        sensor_faults=[
+            SensorFault("theta_1", START, "noise_burst", std=0.01, seed=1),
+            SensorFault("y_tip", START, "dropout", dropout_rate=0.3, seed=2),
+        ]
+    )
+    _, a, _, _ = _run(sc, observation_mode="outputs", **noise)
+    _, b, _, _ = _run(sc, observation_mode="outputs", **noise)
+    _, c, _, _ = _run(Scenario(), observation_mode="outputs", **noise)
+    for x, y, z in zip(a, b, c, strict=True):
+        np.testing.assert_array_equal(x["sensor_readings"], y["sensor_readings"])
+        if x["time"] < START:  # same noise draws as without the faults
+            np.testing.assert_array_equal(x["sensor_readings"], z["sensor_readings"])
+
+
+@pytest.mark.parametrize("mode", ["full_state", "outputs"])
+def test_vector_env_matches_single_envs(mode):
+    scenarios = [
+        _fault("theta_1", "bias", bias=0.01),
+        _fault("theta_2", "freeze"),
+        _fault("y_tip", "dropout", dropout_rate=0.5, seed=2),
+        _fault("theta_1_rate", "noise_burst", std=0.02, seed=5),
+        Scenario(),
+    ]
+    extra = {"sensor_noise": {"theta_c": 1e-3, "y_tip": 1e-3}, "quantization": {"theta_c": 1e-4}}
+    monitor = {"state_source": "observer"} if mode == "outputs" else {}
+    venv = gym.make_vec(
+        "Flexarm-v0", num_envs=len(scenarios), vectorization_mode="vector_entry_point",
+        scenario=scenarios, observation_mode=mode, monitor=monitor or True, **extra,
+    )  # fmt: skip
+    envs = [
+        ResidualMonitor(
+            gym.make("Flexarm-v0", scenario=s, observation_mode=mode, **extra), **monitor
+        )
+        for s in scenarios
+    ]
+    vo, _ = venv.reset(seed=3)
+    for i, e in enumerate(envs):
+        o, _ = e.reset(seed=3 + i)
+        np.testing.assert_array_equal(o, vo[i])
+    keys = ["sensor_readings", "sensor_readings_true", "sensor_fault_active", "residual_full"]
+    for t in range(40):
+        a = np.tile([0.3, -0.2], (len(scenarios), 1)) * math.sin(t / 5)
+        vo, vr, _, _, vi = venv.step(a)
+        for i, e in enumerate(envs):
+            o, r, _, _, info = e.step(a[i])
+            np.testing.assert_array_equal(o, vo[i])
+            assert r == vr[i]
+            for key in keys:
+                np.testing.assert_array_equal(info[key], vi[key][i])
+            np.testing.assert_array_equal(
+                e.unwrapped.last_samples.outputs, venv.unwrapped.last_readings[i]
+            )
+
+
+def test_round_trips():
+    sc = Scenario(
+        sensor_faults=[
+            SensorFault("theta_1", 1.0, "bias", bias=0.01, end=2.0),
+            {"sensor": "y_tip", "start": 0.5, "kind": "dropout", "dropout_rate": 0.2, "seed": 4},
+        ],
+        name="mixed",
+    )
+    assert Scenario.from_json(sc.to_json()) == sc
+    assert Scenario.from_dict(json.loads(json.dumps(sc.to_dict()))) == sc
+    dist = ScenarioDistribution(max_sensor_faults=2, sensor_fault_kinds=("bias", "freeze"))
+    assert ScenarioDistribution.from_dict(json.loads(json.dumps(dist.to_dict()))) == dist
+    drawn = dist.sample_many(30, 1)
+    assert any(s.sensor_faults for s in drawn)
+    assert {f.kind for s in drawn for f in s.sensor_faults} <= {"bias", "freeze"}
+    # Off by default: the draws of a seed are those without the option.
+    assert all(not s.sensor_faults for s in ScenarioDistribution().sample_many(30, 1))
+    assert ScenarioDistribution().sample_many(5, 2) == ScenarioDistribution(
+        max_sensor_faults=0
+    ).sample_many(5, 2)
+    # Through the env spec.
+    env = gym.make("Flexarm-v0", scenario=sc)
+    again = gym.make(gym.envs.registration.EnvSpec.from_json(env.spec.to_json()))
+    assert again.unwrapped._scenario_source == sc
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"sensor": "theta_3", "start": 1.0}, "SensorFault.sensor must be one of"),
+        ({"sensor": "theta_1", "start": -1.0}, "SensorFault.start must be a number >= 0"),
+        ({"sensor": "theta_1", "start": 1.0, "bias": math.nan}, "SensorFault.bias"),
+        ({"sensor": "theta_1", "start": 1.0}, "bias must be nonzero"),
+        ({"sensor": "theta_1", "start": 1.0, "kind": "melt"}, "SensorFault.kind"),
+        ({"sensor": "theta_1", "start": 1.0, "bias": 0.1, "end": 0.5}, "end must be > start"),
+        ({"sensor": "y_tip", "start": 1.0, "kind": "freeze", "bias": 0.1}, "not used by kind"),
+        ({"sensor": "y_tip", "start": 1.0, "kind": "dropout", "dropout_rate": 0.0}, "(0, 1]"),
+        ({"sensor": "y_tip", "start": 1.0, "kind": "noise_burst"}, "SensorFault.std"),
+        ({"sensor": "y_tip", "start": 1.0, "kind": "noise_burst", "std": 0.1, "seed": -1},
+         "SensorFault.seed"),
+        ({"sensor": "y_tip", "start": 1.0, "kind": "noise_burst", "std": 0.1, "seed": True},
+         "SensorFault.seed"),
+        ({"sensor": "theta_1", "start": "1", "bias": 0.1}, "SensorFault.start"),
+    ],
+)  # fmt: skip
+def test_bad_specs_are_refused_naming_the_value(kwargs, message):
+    with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        SensorFault(**kwargs)
+
+
+def test_bad_specs_in_dicts_and_distributions():
+    with pytest.raises(ValueError, match=r"sensor_faults\[0\].*unknown keys \['gain'\]"):
+        Scenario.from_dict({"sensor_faults": [{"sensor": "y_tip", "start": 1.0, "gain": 2}]})
+    with pytest.raises(ValueError, match="sensor_fault_sensors"):
+        ScenarioDistribution(max_sensor_faults=1, sensor_fault_sensors=("elbow",))
+    with pytest.raises(ValueError, match="sensor_bias_range low must be > 0"):
+        ScenarioDistribution(sensor_bias_range=(0.0, 0.1))
+    with pytest.raises(ValueError, match="max_sensor_faults"):
+        ScenarioDistribution(max_sensor_faults=-1)
+
+
+@pytest.mark.parametrize("mode", ["full_state", "outputs"])
+def test_check_env_passes_with_sensor_faults(mode):
+    sc = Scenario(
+        sensor_faults=[
+            SensorFault("theta_1", 0.0, "noise_burst", std=0.01, seed=1),
+            SensorFault("y_tip", 0.0, "freeze"),
+        ]
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(gym.make("Flexarm-v0", scenario=sc, observation_mode=mode).unwrapped)
+        env = ResidualMonitor(gym.make("Flexarm-v0", scenario=sc, observation_mode=mode))
+        sb3_check_env(env, warn=True)
