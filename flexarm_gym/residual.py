@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from flexarm_gym.model import FlexarmModel
+from flexarm_gym.sensor_diagnosis import SENSOR_LABEL_MEANINGS
 from flexarm_gym.validation import positive_number, real_number
 
 #: Labels of the paper's isolation rule, from which joint residuals exceed the threshold.
@@ -41,6 +42,9 @@ DIAGNOSIS_LABELS = {
     "joint_1+motor_2": "actuator faults at both joints (or motor 2 and a link-1 collision)",
     "forearm_contact": "contact on the forearm (modal rows follow phi_i(s)); see contact_estimate",
 }
+# The sensor check's labels (flexarm_gym.sensor_diagnosis) join them, after these (codes of
+# recorded datasets index this order).
+DIAGNOSIS_LABELS.update(SENSOR_LABEL_MEANINGS)
 
 
 def residual_update_reference(
