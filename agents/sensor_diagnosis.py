@@ -18,7 +18,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from flexarm_gym.agents.rollout import run_vector_episodes
 from flexarm_gym.scenario import Scenario, ScenarioDistribution
+from flexarm_gym.sensor_diagnosis import SENSOR_DIAGNOSIS_LABELS
 
 #: The sensors and sensor fault kinds of the suite (those the diagnosis targets).
 SUITE_SENSORS = ("theta_1", "theta_2", "y_tip")
@@ -76,13 +78,11 @@ class SuiteResult:
         scenarios: The episodes' scenarios.
         labels: The sensor label at the episode's end (None: no sensor named).
         detection_times: When the sensor was named (s), inf for none.
-        diagnoses: The monitor's ``diagnosis`` at the episode's end.
     """
 
     scenarios: list[Scenario]
     labels: list[str | None]
     detection_times: np.ndarray
-    diagnoses: list[str]
 
 
 def run_suite(
@@ -93,6 +93,10 @@ def run_suite(
     **env_kwargs: Any,
 ) -> SuiteResult:
     """Run the paper's PD on every scenario at once (one vector env) with the monitor on.
+
+    The episodes run through the project's batched runner
+    (:func:`flexarm_gym.agents.rollout.run_vector_episodes`), recording the monitor's latched
+    ``sensor_label_code`` and ``sensor_detection_time``.
 
     Args:
         scenarios: The episodes.
@@ -108,25 +112,27 @@ def run_suite(
         inner_pd={"inner_steps": 10}, **env_kwargs,
     )  # fmt: skip
     try:
-        envs.reset(seed=seed)
-        zeros = np.zeros((n, 2))
-        done = np.zeros(n, dtype=bool)
-        labels: list[str | None] = [None] * n
-        times = np.full(n, np.inf)
-        diagnoses = ["none"] * n
-        while not done.all():
-            _, _, terminated, truncated, info = envs.step(zeros)
-            finishing = (terminated | truncated) & ~done
-            running = ~done
-            for i in np.flatnonzero(running):
-                diagnoses[i] = str(info["diagnosis"][i])
-                times[i] = info["sensor_detection_time"][i]
-                d = diagnoses[i]
-                labels[i] = d if d.startswith("sensor_") else labels[i]
-            done |= finishing
+        episodes = run_vector_episodes(
+            envs, _NoCorrection(n), ("sensor_label_code", "sensor_detection_time"), seed=seed
+        )
     finally:
         envs.close()
-    return SuiteResult(list(scenarios), labels, times, diagnoses)
+    last = episodes.steps - 1  # each env's last recorded step (the label is latched)
+    rows = np.arange(n)
+    codes = episodes.records["sensor_label_code"][rows, last].astype(int)
+    times = episodes.records["sensor_detection_time"][rows, last]
+    labels = [None if c < 0 else SENSOR_DIAGNOSIS_LABELS[c] for c in codes]
+    return SuiteResult(list(scenarios), labels, times)
+
+
+class _NoCorrection:
+    """The two-rate loop's policy that adds nothing: the paper's PD alone."""
+
+    def __init__(self, n: int) -> None:
+        self._zeros = np.zeros((n, 2))
+
+    def predict(self, obs: np.ndarray, deterministic: bool = True) -> tuple[np.ndarray, None]:
+        return self._zeros, None
 
 
 def true_sensor_label(scenario: Scenario) -> str | None:

@@ -903,7 +903,7 @@ class MonitorCore:
         )
         #: The sensor check (which sensor is faulty), :mod:`flexarm_gym.sensor_diagnosis`.
         self.sensor_check = SensorCheck(
-            s.model, s.dt, s.gain, s.state_source, s.sensor_threshold, n,
+            s.model, s.dt, s.state_source, s.sensor_threshold, n,
             None if ekf is None else ekf.measurement_std,
         )  # fmt: skip
         self.reset(np.ones(n, dtype=bool), np.zeros((n, nq)), np.zeros((n, 3)))
@@ -1062,6 +1062,7 @@ class MonitorCore:
             "residual_peak": report[4:6],
             "sensor_residual": self.sensor_check.residual[index],
             "sensor_detection_time": float(self.sensor_check.state[index, 4]),
+            "sensor_label_code": int(self.sensor_check.state[index, 3]),
         }
 
     def infos(self) -> dict[str, Any]:
@@ -1095,6 +1096,7 @@ class MonitorCore:
             "residual_peak": self.step_peak.copy(),
             "sensor_residual": self.sensor_check.residual,
             "sensor_detection_time": self.sensor_check.detection_time,
+            "sensor_label_code": self.sensor_check.codes,
         }
 
 

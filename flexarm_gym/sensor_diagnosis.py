@@ -12,14 +12,18 @@ per sensor, next to the residual (:class:`flexarm_gym.monitor.MonitorCore` runs 
   ``sigma = C_pos rho`` (theta_c1, theta_c2, y_tip): a fault of one sensor shows in its own
   row only (:func:`flexarm_gym.measurement.measured_state_map`). It needs no model, so model
   error and actuator faults leave it alone; a contact only through its force's jump.
-* with ``state_source="observer"``, the filter's **innovations** (reading minus prediction of
-  the disturbance-augmented EKF, which absorbs an actuator fault or a joint-side contact in
-  its torque estimate, not in one reading), per sensor in units of the sensor's std.
+* with ``state_source="observer"`` (no velocity readings), each reading's rate of change
+  against the filter's rate estimate *before* the sample's update (the update spreads a
+  reading's jump over every estimate);
+* in both, a reading that repeats exactly for :data:`FREEZE_SAMPLES` samples while its rate
+  says it moved by :data:`FREEZE_MOTION` is frozen (readings do not repeat exactly while the
+  arm moves, unless quantized coarser than that).
 
-Each is low-passed with the residual's gain Kr (``s <- a s + (1 - a) sigma``, ``a = exp(-Kr
-dt)``) and latched the first time ``|s|`` reaches its threshold: the sensor is then named in
-the monitor's ``diagnosis`` (``sensor_theta_1``, ...) until the episode ends, since a bias
-that stopped showing in a rate of change is still there.
+Each is low-passed (``s <- a s + (1 - a) sigma``, ``a = exp(-g dt)``, ``g`` =
+:data:`CHECK_GAIN`, whatever the residual's gain: a jump is an impulse, which a short window
+sees best against white reading noise) and latched the first time ``|s|`` reaches its
+threshold: the sensor is then named in the monitor's ``diagnosis`` (``sensor_theta_1``, ...)
+until the episode ends, since a bias that stopped showing in a rate of change is still there.
 
 Encoder or velocity reading (full state): both break the same kinematic row. An encoder
 fault (bias, dropout, noise burst, freeze) makes the position reading jump, or stop exactly,
@@ -61,6 +65,11 @@ SENSOR_LABEL_MEANINGS = {
 #: about 0.48 at Kr = 100 /s, fault-free motion (actuator faults and contacts included) stays
 #: below 1e-3 with the measured state, noise-free.
 DEFAULT_KINEMATIC_THRESHOLD = 0.01
+
+#: The low-pass gain of the check (1/s). The signal of a jump b is about g b, the low-passed
+#: noise of readings of std m about m sqrt(g / dt): the larger g the better a jump stands
+#: out, up to the sample rate; 100 /s is the paper's residual gain.
+CHECK_GAIN = 100.0
 
 #: Smallest default threshold with the observer (rad/s): the readings against the filter's
 #: rate estimates, which lag the motion under an actuator fault or a contact (up to about
@@ -147,7 +156,7 @@ class SensorCheck:
     Args:
         model: The monitor's model (its output map; the kinematic check needs nothing else).
         dt: The sample period (s).
-        gain: The low-pass gain Kr (1/s), the residual's.
+        gain: The low-pass gain (1/s), default :data:`CHECK_GAIN`.
         state_source: ``"measured"`` (the measured state's kinematics) or ``"observer"``
             (the readings against the filter's rates).
         threshold: On the low-passed kinematic residual (rad/s); None for the default:
@@ -164,11 +173,11 @@ class SensorCheck:
         self,
         model: FlexarmModel,
         dt: float,
-        gain: float,
         state_source: str,
         threshold: float | None,
         n_envs: int,
         measurement_std: np.ndarray | None = None,
+        gain: float = CHECK_GAIN,
         evidence_window: float | None = None,
     ) -> None:
         self.observer = state_source == "observer"
@@ -240,6 +249,14 @@ class SensorCheck:
     def detection_time(self) -> np.ndarray:
         """(N,) when a sensor was first named (s), inf until then (a copy)."""
         return self.state[:, _TIME].copy()
+
+    @property
+    def codes(self) -> np.ndarray:
+        """(N,) int64: each env's label's index in :data:`SENSOR_DIAGNOSIS_LABELS`, or -1.
+
+        -1 while no sensor is named (a copy).
+        """
+        return self.state[:, _CODE].astype(np.int64)
 
     def label(self, index: int) -> str | None:
         """The sensor label of env ``index``, or None while no sensor is named."""

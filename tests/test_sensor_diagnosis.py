@@ -99,8 +99,11 @@ def test_vector_env_gives_the_same_labels_and_the_suite_counts_them():
         result.scenarios, result.labels, result.detection_times, strict=True
     ):
         info, _ = _final_info(scenario, duration=2.0)
-        assert info["diagnosis"] == result.diagnoses[scenarios.index(scenario)]
         assert info["sensor_detection_time"] == t
+        assert info["sensor_label_code"] == (-1 if label is None else
+                                             SENSOR_DIAGNOSIS_LABELS.index(label))  # fmt: skip
+        if label is not None:
+            assert info["diagnosis"] == label
         assert label is None or label in SENSOR_DIAGNOSIS_LABELS
     summary = summarize(result)
     assert summary["sensor"]["n"] == summary["actuator"]["n"] == summary["contact"]["n"] == 2

@@ -67,8 +67,10 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
       ``sensor_y_tip``, ``sensor_theta_1_rate``, ``sensor_theta_2_rate``) once the sensor
       check (:mod:`flexarm_gym.sensor_diagnosis`) names a faulty sensor, for the rest of the
       episode; ``sensor_residual`` (3,) is that check's low-passed value per position sensor
-      and ``sensor_detection_time`` when it named one (+inf until then). ``isolation`` keeps
-      the paper's rule.
+      and ``sensor_detection_time`` when it named one (+inf until then); ``sensor_label_code``
+      is the label as an int (its index in
+      :data:`flexarm_gym.sensor_diagnosis.SENSOR_DIAGNOSIS_LABELS`, -1 for none).
+      ``isolation`` keeps the paper's rule.
     * ``contact_estimate``: for ``diagnosis == "forearm_contact"``, a dict with ``link`` (2),
       ``position`` (estimated arc length, m) and ``force`` (least-squares world force, N);
       None otherwise.
