@@ -1060,7 +1060,7 @@ class MonitorCore:
             "threshold": report[0:2],
             "residual_uncertainty": report[2:4],
             "residual_peak": report[4:6],
-            "sensor_residual": self.sensor_check.residual[index],
+            "sensor_residual": self.sensor_check.state[index, 0:3].copy(),
             "sensor_detection_time": float(self.sensor_check.state[index, 4]),
             "sensor_label_code": int(self.sensor_check.state[index, 3]),
         }

@@ -195,6 +195,7 @@ class FlexarmVectorEnv(VectorEnv):
         # Per env: its episode's sensor faults (None without any), its last step's faulty
         # readings, and the measured state of the samples where some env has sensor faults.
         self._sensor_runtimes: list[SensorFaultRuntime | None] = [None] * n
+        self._n_sensor_fault_envs = 0  # how many runtimes are set (a per-step test, not a scan)
         self._faulty: list[FaultyReadings | None] = [None] * n
         self._measured_samples: tuple[np.ndarray, np.ndarray] | None = None
         self._measured_outputs = np.zeros((n, 5))
@@ -312,6 +313,7 @@ class FlexarmVectorEnv(VectorEnv):
                 )
             self._sample_rngs[i] = episode.sample_rng
             faults = episode.scenario.sensor_faults
+            self._n_sensor_fault_envs += bool(faults) - (self._sensor_runtimes[i] is not None)
             self._sensor_runtimes[i] = SensorFaultRuntime(faults) if faults else None
             self._faulty[i] = None
             # The contacts act on the true plant's mode shapes.
@@ -322,6 +324,7 @@ class FlexarmVectorEnv(VectorEnv):
         data.start(mask)
         self._steps[mask] = 0
         data.samples_q[indices, 0] = data.Q[indices]
+        data.samples_qd[indices, 0] = data.V[indices]  # the measured state at t = 0 reads it
         self._take_readings(indices, reset=True)
         if self._monitor:
             self._reset_monitor(mask)
@@ -354,7 +357,7 @@ class FlexarmVectorEnv(VectorEnv):
         else:
             all_counts = self.last_reading_counts.copy()
             all_counts[rows] = counts
-        faulty_envs = any(r is not None for r in self._sensor_runtimes)
+        faulty_envs = self._n_sensor_fault_envs > 0
         if not self._measuring and not faulty_envs:
             self.last_reading_counts, self._readings = all_counts, None
             self._measured_samples = None
@@ -599,11 +602,13 @@ class FlexarmVectorEnv(VectorEnv):
             Q, V, t = data.Q[rows], data.V[rows], data.substeps[rows] * dt
             rngs = [self._rngs[i] for i in rows]
             noise = None if noise is None else noise[rows]
-        faulty = [
-            (k, i)
-            for k, i in enumerate(range(self.num_envs) if rows is None else rows)
-            if self._faulty[i] is not None
-        ]
+        faulty = []
+        if self._n_sensor_fault_envs:
+            faulty = [
+                (k, i)
+                for k, i in enumerate(range(self.num_envs) if rows is None else rows)
+                if self._faulty[i] is not None
+            ]
         if faulty:
             # Measured through the faulty sensors; the info keeps the true outputs.
             Q_true, V_true = Q, V

@@ -262,3 +262,35 @@ def test_check_env_passes_with_sensor_faults(mode):
         check_env(gym.make("Flexarm-v0", scenario=sc, observation_mode=mode).unwrapped)
         env = ResidualMonitor(gym.make("Flexarm-v0", scenario=sc, observation_mode=mode))
         sb3_check_env(env, warn=True)
+
+
+def test_vector_env_draws_sensor_faults_across_autoresets():
+    """Drawn sensor faults, episodes ending and restarting: the vector env as N single envs."""
+    dist = ScenarioDistribution.for_duration(
+        0.1, max_faults=0, max_contacts=0, max_sensor_faults=1, p_fault_free=0.3
+    )
+    n = 3
+    venv = gym.make_vec(
+        "Flexarm-v0", num_envs=n, vectorization_mode="vector_entry_point", scenario=dist,
+        duration=0.1, monitor=True,
+    )  # fmt: skip
+    envs = [ResidualMonitor(gym.make("Flexarm-v0", scenario=dist, duration=0.1)) for _ in range(n)]
+    vo, _ = venv.reset(seed=11)
+    for i, e in enumerate(envs):
+        e.reset(seed=11 + i)
+    done = np.zeros(n, dtype=bool)
+    drawn = set()
+    for t in range(160):
+        a = np.tile([0.2, -0.1], (n, 1)) * math.cos(t / 7)
+        vo, _, vte, vtr, vi = venv.step(a)
+        for i, e in enumerate(envs):
+            if done[i]:
+                o, info = e.reset()
+            else:
+                o, _, te, tr, info = e.step(a[i])
+            np.testing.assert_array_equal(o, vo[i])
+            for key in ("sensor_readings", "sensor_fault_active", "residual_full"):
+                np.testing.assert_array_equal(info[key], vi[key][i])
+            drawn.add(bool(e.unwrapped.scenario.sensor_faults))
+        done = vte | vtr
+    assert drawn == {True, False}
