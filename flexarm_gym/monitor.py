@@ -43,6 +43,7 @@ from typing import Any
 import numba as nb
 import numpy as np
 
+from flexarm_gym.identification import FaultIdentifier, IdentificationSettings
 from flexarm_gym.kernels import _integrate, _momentum_rows, pack_model
 from flexarm_gym.model import FlexarmModel
 from flexarm_gym.observer import FlexarmEKF
@@ -85,6 +86,7 @@ MONITOR_OPTIONS: dict[str, Any] = {
     "uncertainty": None,
     "uncertainty_scale": 3.0,
     "sensor_threshold": None,
+    "identification": None,
 }
 
 # Codes of MonitorCore.status.
@@ -118,6 +120,8 @@ class MonitorSettings:
         sensitivity_labels: The perturbed constants behind sigma, e.g. ``"J1t"``, ``"h[0]"``.
         sensor_threshold: The sensor check's threshold
             (:class:`flexarm_gym.sensor_diagnosis.SensorCheck`), None for its default.
+        identification: The fault identification's options
+            (:class:`flexarm_gym.identification.IdentificationSettings`), or None (off).
     """
 
     gain: float
@@ -135,6 +139,7 @@ class MonitorSettings:
     ekf: FlexarmEKF | None
     sensitivity_labels: tuple[str, ...]
     sensor_threshold: float | None
+    identification: IdentificationSettings | None
     _models: tuple[FlexarmModel, ...] = field(repr=False)
 
     @classmethod
@@ -212,6 +217,7 @@ class MonitorSettings:
         sensor_threshold = o["sensor_threshold"]
         if sensor_threshold is not None:
             sensor_threshold = positive_number("sensor_threshold", sensor_threshold)
+        identification = IdentificationSettings.create(o["identification"], thresholds)
         moved = perturbed_models(model, stds) if stds is not None else []
         return cls(
             gain=gain,
@@ -229,6 +235,7 @@ class MonitorSettings:
             ekf=ekf,
             sensitivity_labels=tuple(label for label, _ in moved),
             sensor_threshold=sensor_threshold,
+            identification=identification,
             _models=(model, *(m for _, m in moved)),
         )
 
@@ -894,6 +901,10 @@ class MonitorCore:
         # What info() copies in one go: thresholds, sigma, peak, detections, first detection.
         self._report_slice = slice(o_reported, o_armed)
         self._work: tuple[np.ndarray, ...] = ()
+        #: The fault estimators (:class:`flexarm_gym.identification.FaultIdentifier`), or None.
+        self.identifier = (
+            None if s.identification is None else FaultIdentifier(s.identification, n, s.dt, s.gain)
+        )
         self._rows = -1
         # Scratch of update_from_samples (a one-env step), allocated once: it runs every step.
         self._one_count = np.zeros(1, dtype=np.int64)
@@ -939,6 +950,8 @@ class MonitorCore:
         self.reported[mask] = self._at_reset
         self._status[mask] = _OK
         self.sensor_check.reset(mask)
+        if self.identifier is not None:
+            self.identifier.reset(mask)
         if self.nz:
             self.Z[mask] = 0.0
             self.Z[mask, :2] = outputs[mask, :2]
@@ -1015,6 +1028,10 @@ class MonitorCore:
                 f"FlexarmEKF diverged (non-finite estimate) in env(s) {bad}; "
                 "the state left the model's range"
             )
+        if self.identifier is not None:
+            self.identifier.update(
+                self.R, u_commanded, n_substeps, first_substep, self.joint_detection
+            )
 
     # ------------------------------------------------------------------ outputs
 
@@ -1047,7 +1064,7 @@ class MonitorCore:
         else:
             diagnosis, estimate = "none", None
         diagnosis = _with_sensor_label(diagnosis, self.sensor_check.label(index))
-        return {
+        info = {
             "residual": np.array([r0, r1]),
             "residual_full": r.copy(),
             "detected": e0 or e1,
@@ -1064,6 +1081,9 @@ class MonitorCore:
             "sensor_detection_time": float(self.sensor_check.state[index, 4]),
             "sensor_label_code": int(self.sensor_check.state[index, 3]),
         }
+        if self.identifier is not None:
+            info["fault_estimate"] = self.identifier.estimates(index)
+        return info
 
     def infos(self) -> dict[str, Any]:
         """The monitor's info keys for all envs, batched (arrays with the env axis first)."""
@@ -1081,7 +1101,7 @@ class MonitorCore:
         sensor_labels = self.sensor_check.labels()
         for i in np.flatnonzero(sensor_labels != None):  # noqa: E711 (object array)
             diagnosis[i] = _with_sensor_label(diagnosis[i], sensor_labels[i])
-        return {
+        infos = {
             "residual": R[:, :2].copy(),
             "residual_full": R.copy(),
             "detected": detected,
@@ -1098,6 +1118,9 @@ class MonitorCore:
             "sensor_detection_time": self.sensor_check.detection_time,
             "sensor_label_code": self.sensor_check.codes,
         }
+        if self.identifier is not None:
+            infos["fault_estimate"] = self.identifier.estimates()
+        return infos
 
 
 def _with_sensor_label(diagnosis: str, sensor_label: str | None) -> str:

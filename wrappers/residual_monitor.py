@@ -71,6 +71,8 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
       is the label as an int (its index in
       :data:`flexarm_gym.sensor_diagnosis.SENSOR_DIAGNOSIS_LABELS`, -1 for none).
       ``isolation`` keeps the paper's rule.
+    * ``fault_estimate`` (with ``identification``): per joint, the fault's kind and size
+      (see the argument).
     * ``contact_estimate``: for ``diagnosis == "forearm_contact"``, a dict with ``link`` (2),
       ``position`` (estimated arc length, m) and ``force`` (least-squares world force, N);
       None otherwise.
@@ -127,9 +129,19 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             one more residual per uncertain constant (11 for the 2-mode model).
         uncertainty_scale: The factor on sigma (default 3).
         sensor_threshold: Threshold of the sensor check
-            (:class:`flexarm_gym.sensor_diagnosis.SensorCheck`): on the low-passed kinematic
-            residual (rad/s, default 0.05) with the measured state, on the low-passed
-            innovation (in sensor stds, default 3) with the observer.
+            (:class:`flexarm_gym.sensor_diagnosis.SensorCheck`) on its low-passed kinematic
+            residual (rad/s): default 0.01 with the measured state; with the observer 0.3,
+            or 6 stds of what the filter's assumed sensor noise makes of the check if more.
+        identification: None or False (default: off, no cost), True, or a dict of
+            :data:`flexarm_gym.identification.IDENTIFICATION_OPTIONS` (``memory``,
+            ``effectiveness_tolerance``, ``bias_tolerance``, ``min_confidence``,
+            ``initial_covariance``): once a joint's residual crosses its threshold, estimate
+            its actuator's fault online (:mod:`flexarm_gym.identification`) and add
+            ``fault_estimate`` to info: a dict of (2,) arrays, one entry per joint,
+            ``kind`` (str, one of :data:`flexarm_gym.identification.FAULT_ESTIMATE_KINDS`),
+            ``effectiveness``, ``bias`` (N m), ``drift_rate`` (N m/s) and ``confidence``
+            (in [0, 1]); the healthy actuator (``"none"``, 1, 0, 0, 0) until the joint is
+            detected. Works with either ``state_source``.
     """
 
     def __init__(
@@ -148,6 +160,7 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
         uncertainty: float | dict[str, float] | None = None,
         uncertainty_scale: float = 3.0,
         sensor_threshold: float | None = None,
+        identification: bool | dict[str, Any] | None = None,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
             self,
@@ -164,6 +177,7 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             uncertainty=uncertainty,
             uncertainty_scale=uncertainty_scale,
             sensor_threshold=sensor_threshold,
+            identification=identification,
         )
         gym.Wrapper.__init__(self, env)
         base = flexarm_base(env, "ResidualMonitor")
@@ -181,6 +195,7 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             "uncertainty": uncertainty,
             "uncertainty_scale": uncertainty_scale,
             "sensor_threshold": sensor_threshold,
+            "identification": identification,
         }
         #: The validated options (:class:`flexarm_gym.monitor.MonitorSettings`).
         self.settings = settings = MonitorSettings.create(base.model, base.sim_dt, options)
