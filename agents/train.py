@@ -28,22 +28,26 @@ Nothing is lost when a run is killed (:class:`ResumableCheckpoint`, :class:`Resu
   and the best model (``best_model.zip``, with its reward in ``best_model.json``) are carried
   across resumes: appended to, never reset; each run segment writes its own Monitor files
   (``monitor/seg<k>_...monitor.csv``, all read by SB3's ``load_results``), so no episode row
-  is overwritten; the wall time in ``training.json`` adds up every segment's.
+  is overwritten; the wall time in ``training.json`` adds up every segment's;
+* the run folder's ``manifest.json`` (:class:`flexarm_gym.agents.outputs.OutputRun`) says
+  ``"finished": false`` while a segment runs and ``true`` once it ended, with the command,
+  arguments, seeds, git commit, times and the training record; a resume keeps the earlier
+  segments' manifests under ``"history"``, and a fresh run into a used folder first moves
+  the earlier run's files into ``previous/``.
 
 Torch runs on one thread: small MLPs train fastest so on this 2-core machine.
 """
 
 from __future__ import annotations
 
+import argparse
 import io
 import json
-import os
 import re
 import sys
 import time
 import warnings
 import zipfile
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -62,6 +66,7 @@ from flexarm_gym.agents.learned import (
     POLICY_DIR,
     make_policy_env,
 )
+from flexarm_gym.agents.outputs import OutputRun, atomic_write
 
 HYPERPARAM_DIR = Path(__file__).resolve().parent / "hyperparams"
 #: Keys of a hyperparameter entry that configure the run rather than the algorithm.
@@ -77,6 +82,11 @@ RUN_KEYS = (
 )
 #: Final-info keys the SB3 Monitor writes per episode.
 MONITOR_INFO_KEYS = ("scenario", "first_detection_time")
+#: What a run folder holds (the manifest lists those present at the end of a run).
+TRAINING_FILES = (
+    "training.json", "final_model.zip", "best_model.zip", "best_model.json", "eval",
+    "checkpoints", "monitor",
+)  # fmt: skip
 
 
 def load_hyperparams(algo: str, flavour: str, path: str | Path | None = None) -> dict[str, Any]:
@@ -86,11 +96,35 @@ def load_hyperparams(algo: str, flavour: str, path: str | Path | None = None) ->
     if flavour not in FLAVOURS:
         raise ValueError(f"flavour must be one of {FLAVOURS}, got {flavour!r}")
     path = Path(path) if path is not None else HYPERPARAM_DIR / f"{algo}.yml"
-    table = yaml.safe_load(path.read_text())
+    try:
+        table = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:  # its message spans lines: one line for the CLI
+        raise ValueError(f"{path} is not valid YAML: {' '.join(str(err).split())}") from None
     key = f"Flexarm-v0-{flavour}"
-    if key not in table:
-        raise ValueError(f"{path} has no entry {key!r} (has {sorted(table)})")
+    if not isinstance(table, dict) or key not in table:
+        found = sorted(map(str, table)) if isinstance(table, dict) else type(table).__name__
+        raise ValueError(f"{path} has no entry {key!r} (has {found})")
+    if not isinstance(table[key], dict):
+        raise ValueError(f"{path}: entry {key!r} must be a mapping, got {table[key]!r}")
     return dict(table[key])
+
+
+#: What a shipped policy's name may be: a folder name of agents/policies, no path.
+_POLICY_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
+
+
+def policy_name(name: str) -> str:
+    """``name`` if it can name a shipped policy's folder, else ValueError naming it.
+
+    Letters, digits, ``_``, ``.`` and ``-``, not starting with ``.`` or ``-``: a folder
+    directly in ``agents/policies`` (``""``, ``"../x"`` or ``"a/b"`` would write elsewhere).
+    """
+    if not isinstance(name, str) or not _POLICY_NAME.fullmatch(name):
+        raise ValueError(
+            f"a policy name is letters, digits, '_', '.' and '-' (a folder of "
+            f"agents/policies), got {name!r}"
+        )
+    return name
 
 
 def training_distribution(duration: float) -> ScenarioDistribution:
@@ -170,23 +204,6 @@ def make_vector_training_env(
 
 
 # ---------------------------------------------------------------------------- durable files
-
-
-def atomic_write(path: Path, write: Callable[[BinaryIO], None]) -> None:
-    """Write a file so that a reader (or a resume) never sees it half-written.
-
-    ``write`` fills a temporary file beside ``path`` (``.<name>.tmp``, which no glob of this
-    module matches); it is flushed to disk and renamed onto ``path`` (atomic on POSIX), so a
-    kill at any moment leaves either the old file or the new one.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as f:
-        write(f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def _write_json(path: Path, data: Any) -> None:
@@ -456,6 +473,8 @@ def train(
     from stable_baselines3 import PPO, SAC
 
     torch.set_num_threads(1)
+    if ship is not None:
+        policy_name(ship)  # refused now, not after the training
     params = load_hyperparams(algo, flavour, hyperparams)
     run = {key: params.pop(key) for key in RUN_KEYS if key in params}
     total = int(timesteps if timesteps is not None else run.get("n_timesteps", 100_000))
@@ -471,7 +490,16 @@ def train(
             raise ValueError(
                 f"--resume: {run_dir / 'checkpoints'} holds no valid checkpoint to resume from"
             )
-    run_dir.mkdir(parents=True, exist_ok=True)
+    # The manifest says "unfinished" from here on; a fresh run moves an earlier run's files
+    # into previous/ first (its history and best model must not mix with this one's).
+    outputs = OutputRun(
+        run_dir, "flexarm-train", resume=resume, results=TRAINING_FILES,
+        arguments={
+            "algo": algo, "flavour": flavour, "seed": seed, "timesteps": total,
+            "resume": resume, "ship": ship, "hyperparams": hyperparams, "vector": vector,
+        },
+        seeds={"algorithm": seed, "training_envs": seed, "evaluation_env": seed + 10_000},
+    ).start()  # fmt: skip
     monitor_dir = run_dir / "monitor"
     monitor_dir.mkdir(exist_ok=True)
     # Each segment (the first run, every resume) logs to Monitor files of its own.
@@ -541,6 +569,8 @@ def train(
     _write_json(run_dir / "training.json", record)
     if ship is not None:
         ship_policy(run_dir, ship)
+    outputs.add_files(name for name in TRAINING_FILES if (run_dir / name).exists())
+    outputs.finish(record=record)
     return record
 
 
@@ -552,6 +582,7 @@ def ship_policy(run_dir: str | Path, name: str) -> Path:
     Returns:
         The policy folder.
     """
+    name = policy_name(name)
     run_dir = Path(run_dir)
     record_path = run_dir / "training.json"
     if not record_path.is_file():
@@ -574,6 +605,14 @@ def ship_policy(run_dir: str | Path, name: str) -> Path:
     return target
 
 
+def _policy_name_arg(text: str) -> str:
+    """:func:`policy_name` as an argparse ``type``."""
+    try:
+        return policy_name(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     """Command-line entry point."""
     parser = _cli.parser(__doc__, full=True)
@@ -583,7 +622,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--timesteps", type=_cli.positive_int, default=None)
     _cli.add_out(parser, None, what="run folder (default: runs/<algo>_<flavour>_<seed>)")
     parser.add_argument("--resume", action="store_true")
-    parser.add_argument("--ship", default=None, help="copy the best model to agents/policies/NAME")
+    parser.add_argument(
+        "--ship", type=_policy_name_arg, default=None,
+        help="copy the best model to agents/policies/NAME",
+    )  # fmt: skip
     parser.add_argument("--hyperparams", default=None)
     _cli.add_no_progress(parser)
     parser.add_argument(

@@ -5,7 +5,8 @@ sensor fault (a bias of 0.005-0.05 rad or a freeze of theta_1, theta_2 or y_tip)
 contact (:func:`flexarm_gym.agents.sensor_diagnosis.single_fault_suite`), all in one vector
 env with the monitor on, and prints how often the faulty sensor is named right and how often
 an actuator fault or a contact is named a sensor fault. Writes ``sensor_diagnosis.json`` to
-``--out``.
+``--out``, with a ``manifest.json`` (:mod:`flexarm_gym.agents.outputs`: ``"finished": true``
+only once the file is in place).
 
 Examples::
 
@@ -18,10 +19,12 @@ Examples::
 from __future__ import annotations
 
 import json
+import math
 import time
 from typing import Any
 
 from flexarm_gym.agents import cli as _cli
+from flexarm_gym.agents.outputs import OutputRun
 from flexarm_gym.agents.sensor_diagnosis import run_suite, single_fault_suite, summarize
 
 
@@ -34,7 +37,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--state-source", choices=("measured", "observer"), default="measured")
     _cli.add_out(p, "results/sensor_diagnosis")
     a = p.parse_args(argv)
-    _cli.out_dir(a.out)
+    # From here the manifest says "unfinished"; the file is staged, renamed in at the end.
+    outputs = OutputRun(
+        a.out, "flexarm-sensor-diagnosis", a, seeds={"seed": a.seed},
+        results=["sensor_diagnosis.json"],
+    ).start()  # fmt: skip
     observer = a.state_source == "observer"
     monitor: dict[str, Any] = {"state_source": a.state_source}
     if observer:
@@ -63,13 +70,18 @@ def main(argv: list[str] | None = None) -> int:
         "monitor": monitor,
         "summary": summary,
         "episodes": [
-            {"scenario": sc.to_dict(), "label": label, "detection_time": float(t)}
+            {
+                "scenario": sc.to_dict(),
+                "label": label,
+                "detection_time": float(t) if math.isfinite(t) else None,  # None: not named
+            }
             for sc, label, t in zip(
                 result.scenarios, result.labels, result.detection_times, strict=True
             )
         ],
     }
-    (a.out / "sensor_diagnosis.json").write_text(json.dumps(out, indent=1, default=str))
+    (outputs.stage / "sensor_diagnosis.json").write_text(json.dumps(out, indent=1, allow_nan=False))
+    outputs.finish(record={"summary": summary})
     print(f"wrote {a.out}/sensor_diagnosis.json")
     return 0
 

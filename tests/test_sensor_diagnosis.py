@@ -126,4 +126,5 @@ def test_script_writes_the_summary(tmp_path, capsys):
                                   str(tmp_path)]) == 0  # fmt: skip
     data = json.loads((tmp_path / "sensor_diagnosis.json").read_text())
     assert data["summary"]["sensor"]["n"] == 1
+    assert json.loads((tmp_path / "manifest.json").read_text())["finished"] is True
     assert "sensor faults named right" in capsys.readouterr().out
