@@ -63,6 +63,14 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
     * ``diagnosis``: from the complete residual, one of
       :data:`flexarm_gym.residual.DIAGNOSIS_LABELS`; tells a motor-2 fault from a contact on
       the forearm, which the joint residual cannot.
+    * ``diagnosis`` becomes a sensor label (``sensor_theta_1``, ``sensor_theta_2``,
+      ``sensor_y_tip``, ``sensor_theta_1_rate``, ``sensor_theta_2_rate``) once the sensor
+      check (:mod:`flexarm_gym.sensor_diagnosis`) names a faulty sensor, for the rest of the
+      episode; ``sensor_residual`` (3,) is that check's low-passed value per position sensor
+      and ``sensor_detection_time`` when it named one (+inf until then); ``sensor_label_code``
+      is the label as an int (its index in
+      :data:`flexarm_gym.sensor_diagnosis.SENSOR_DIAGNOSIS_LABELS`, -1 for none).
+      ``isolation`` keeps the paper's rule.
     * ``fault_estimate`` (with ``identification``): per joint, the fault's kind and size
       (see the argument).
     * ``contact_estimate``: for ``diagnosis == "forearm_contact"``, a dict with ``link`` (2),
@@ -120,6 +128,10 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             sigma_i(t)``, with sigma the residual that errors of that size explain now. Costs
             one more residual per uncertain constant (11 for the 2-mode model).
         uncertainty_scale: The factor on sigma (default 3).
+        sensor_threshold: Threshold of the sensor check
+            (:class:`flexarm_gym.sensor_diagnosis.SensorCheck`) on its low-passed kinematic
+            residual (rad/s): default 0.01 with the measured state; with the observer 0.3,
+            or 6 stds of what the filter's assumed sensor noise makes of the check if more.
         identification: None or False (default: off, no cost), True, or a dict of
             :data:`flexarm_gym.identification.IDENTIFICATION_OPTIONS` (``memory``,
             ``effectiveness_tolerance``, ``bias_tolerance``, ``min_confidence``,
@@ -147,6 +159,7 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
         blanking: float = 0.0,
         uncertainty: float | dict[str, float] | None = None,
         uncertainty_scale: float = 3.0,
+        sensor_threshold: float | None = None,
         identification: bool | dict[str, Any] | None = None,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
@@ -163,6 +176,7 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             blanking=blanking,
             uncertainty=uncertainty,
             uncertainty_scale=uncertainty_scale,
+            sensor_threshold=sensor_threshold,
             identification=identification,
         )
         gym.Wrapper.__init__(self, env)
@@ -180,6 +194,7 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             "blanking": blanking,
             "uncertainty": uncertainty,
             "uncertainty_scale": uncertainty_scale,
+            "sensor_threshold": sensor_threshold,
             "identification": identification,
         }
         #: The validated options (:class:`flexarm_gym.monitor.MonitorSettings`).
