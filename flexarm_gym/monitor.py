@@ -925,6 +925,11 @@ class MonitorCore:
         return self._armed != 0.0
 
     @property
+    def diverged(self) -> np.ndarray:
+        """(N,) bool: where the filter diverged this episode (a copy; all False without it)."""
+        return self._status != _OK
+
+    @property
     def status(self) -> np.ndarray:
         """(N,) int: 0, or 1 where the filter diverged (a copy)."""
         return self._status.astype(np.int64)
@@ -998,8 +1003,10 @@ class MonitorCore:
             first_substep: (N,) int64: the substep index of each env's row 0.
             u_commanded: (N, 2): the torque commanded over the step (N m).
 
-        Raises:
-            ValueError: If the filter of some env diverged (non-finite estimate).
+        An env whose filter diverges (a non-finite estimate: the state left the model's
+        range, e.g. a motor running away behind a frozen encoder) is marked in
+        :attr:`diverged` and skipped until its reset; the others go on. The envs end its
+        episode (terminated, ``info["observer_diverged"]``), so one env cannot stop a batch.
         """
         rows = samples_q.shape[1]
         if rows != self._rows:
@@ -1022,12 +1029,6 @@ class MonitorCore:
             samples_q, samples_qd, outputs, self._work[1] if self.nz else None, n_substeps,
             first_substep,
         )  # fmt: skip
-        if self.nz and self._status.any():
-            bad = np.flatnonzero(self._status).tolist()
-            raise ValueError(
-                f"FlexarmEKF diverged (non-finite estimate) in env(s) {bad}; "
-                "the state left the model's range"
-            )
         if self.identifier is not None:
             self.identifier.update(
                 self.R, u_commanded, n_substeps, first_substep, self.joint_detection
@@ -1081,6 +1082,7 @@ class MonitorCore:
             "sensor_detection_time": float(self.sensor_check.state[index, 4]),
             "sensor_label_code": int(self.sensor_check.state[index, 3]),
         }
+        info["observer_diverged"] = bool(self._status[index] != _OK)
         if self.identifier is not None:
             info["fault_estimate"] = self.identifier.estimates(index)
         return info
@@ -1118,6 +1120,7 @@ class MonitorCore:
             "sensor_detection_time": self.sensor_check.detection_time,
             "sensor_label_code": self.sensor_check.codes,
         }
+        infos["observer_diverged"] = self._status != _OK
         if self.identifier is not None:
             infos["fault_estimate"] = self.identifier.estimates()
         return infos

@@ -538,6 +538,9 @@ class FlexarmVectorEnv(VectorEnv):
                 samples_q, samples_qd, self.last_readings, data.n_done, first,
                 data.u_commanded,
             )  # fmt: skip
+            if self.monitor_core.nz:
+                # A diverged filter ends its env's episode (ResidualMonitor does the same).
+                terminated |= stepping & self.monitor_core.diverged
         if rows is None:
             obs, terms = self._observe(a)
             self._obs = obs

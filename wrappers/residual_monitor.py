@@ -73,6 +73,11 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
       ``isolation`` keeps the paper's rule.
     * ``fault_estimate`` (with ``identification``): per joint, the fault's kind and size
       (see the argument).
+    * ``observer_diverged``: True once the observer's filter (``state_source="observer"``)
+      has diverged, a non-finite estimate (e.g. a motor running away behind a frozen
+      encoder); the step that sees it ends the episode (terminated, with the env's
+      ``termination_penalty``), as the vector env ends that env's episode. Always False with
+      the measured state.
     * ``contact_estimate``: for ``diagnosis == "forearm_contact"``, a dict with ``link`` (2),
       ``position`` (estimated arc length, m) and ``force`` (least-squares world force, N);
       None otherwise.
@@ -250,6 +255,10 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise gym.error.ResetNeeded("call reset() before step()")
         obs, reward, terminated, truncated, info = self.env.step(action)
         self.core.update_from_samples(self.env.unwrapped.last_samples)
+        if self.core.nz and not terminated and self.core.diverged[0]:
+            # The filter diverged: the episode ends here, as the vector env ends it.
+            terminated = True
+            reward -= self.env.unwrapped.termination_penalty
         return self._observe(obs), reward, terminated, truncated, self._annotate(info)
 
     # ------------------------------------------------------------------ outputs
