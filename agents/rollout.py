@@ -150,7 +150,8 @@ class VectorEpisodes(NamedTuple):
         truncated: (N,) whether it was truncated (by the env, not by ``max_steps``).
         records: Per recorded info key, a float array (N, T, ...) with T the steps run (the
             longest episode's): row i, column k is env i's entry after its step k, NaN once
-            its episode has ended.
+            its episode has ended (labels: an object array, None once ended; a dict entry
+            ``"key.entry"`` per entry).
     """
 
     steps: np.ndarray
@@ -180,7 +181,10 @@ def run_vector_episodes(
         envs: The vector env (gymnasium's API, dict-of-arrays infos).
         policy: Anything with ``predict(obs, deterministic=...) -> (actions, state)`` that
             takes a batch of observations.
-        keys: Info keys to record, numeric entries with the env axis first.
+        keys: Info keys to record, entries with the env axis first: numeric ones, label
+            arrays (object or str dtype: recorded as an object array, None once ended) or a
+            dict of such arrays (``fault_estimate``: each entry recorded as
+            ``"key.entry"``).
         seed: Seed of the reset (an int, or one per env).
         options: Options of the reset.
         max_steps: Stop after this many steps (None: when every episode has ended).
@@ -205,7 +209,7 @@ def run_vector_episodes(
     steps = np.zeros(n, dtype=np.int64)
     terminated = np.zeros(n, dtype=bool)
     truncated = np.zeros(n, dtype=bool)
-    rows: dict[str, list[np.ndarray]] = {key: [] for key in keys}
+    rows: dict[str, list[np.ndarray]] = {}
     k = 0
     while running.any() and (max_steps is None or k < max_steps):
         actions, _ = policy.predict(obs, deterministic=deterministic)
@@ -215,9 +219,16 @@ def run_vector_episodes(
         if missing:
             raise ValueError(f"run_vector_episodes: the info has no {missing}")
         for key in keys:
-            value = np.asarray(info[key], dtype=float)
-            mask = running.reshape((n,) + (1,) * (value.ndim - 1))
-            rows[key].append(np.where(mask, value, np.nan))
+            entry = info[key]
+            entries = entry.items() if isinstance(entry, dict) else ((None, entry),)
+            for sub, item in entries:
+                name = key if sub is None else f"{key}.{sub}"
+                value = np.asarray(item)
+                mask = running.reshape((n,) + (1,) * (value.ndim - 1))
+                if value.dtype.kind in "OUS":
+                    rows.setdefault(name, []).append(np.where(mask, value.astype(object), None))
+                else:
+                    rows.setdefault(name, []).append(np.where(mask, value.astype(float), np.nan))
         steps[running] += 1
         terminated |= running & term
         truncated |= running & trunc & ~term

@@ -1,88 +1,152 @@
-"""Measure the monitor's sensor diagnosis on a seeded suite of single-fault episodes.
+"""Evaluate the monitor's diagnosis on a seeded suite of single-fault episodes.
 
 Runs the paper's PD on ``--per-group`` episodes each of an actuator fault (every kind), a
 sensor fault (a bias of 0.005-0.05 rad or a freeze of theta_1, theta_2 or y_tip) and a
-contact (:func:`flexarm_gym.agents.sensor_diagnosis.single_fault_suite`), all in one vector
-env with the monitor on, and prints how often the faulty sensor is named right and how often
-an actuator fault or a contact is named a sensor fault. Writes ``sensor_diagnosis.json`` to
-``--out``, with a ``manifest.json`` (:mod:`flexarm_gym.agents.outputs`: ``"finished": true``
-only once the file is in place).
+contact, and ``--fault-free`` episodes without any event
+(:func:`flexarm_gym.agents.sensor_diagnosis.single_fault_suite`), all in one vector env with
+the monitor's sensor check and fault identification on, in each ``--setting``
+(:data:`flexarm_gym.agents.sensor_diagnosis.SETTINGS`: ``full``, the full state noise-free;
+``noisy-observer``, the measured-output study's 1e-3 rad noise, 5 % model error and
+observer-fed monitor). Prints and writes per setting the confusion matrices (sensor /
+actuator / contact; fault kind), the rates with Wilson 95 % intervals, detection delays and
+the estimate's error; ``diagnosis_<setting>.json`` (with every episode's row) and
+``diagnosis_<setting>.png`` (the class and kind confusion matrices, the effectiveness and
+bias estimate's error over time since the detection) go to ``--out``, with a
+``manifest.json`` (:mod:`flexarm_gym.agents.outputs`: ``"finished": true`` only once every
+file is in place).
 
 Examples::
 
-    # the full-state monitor, noise-free (about 40 s for 40 per group)
-    .venv/bin/python -m flexarm_gym.scripts.sensor_diagnosis --per-group 40
-    # the observer-fed monitor (sensor faults last 0.5-1 s: see the function's docstring)
-    .venv/bin/python -m flexarm_gym.scripts.sensor_diagnosis --state-source observer
+    # the README's tables (about 1 and 4 min of CPU)
+    .venv/bin/python -m flexarm_gym.scripts.sensor_diagnosis --per-group 50 --fault-free 20
+    .venv/bin/python -m flexarm_gym.scripts.sensor_diagnosis --setting full --per-group 5
 """
 
 from __future__ import annotations
 
 import json
-import math
 import time
+from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from flexarm_gym.agents import cli as _cli
 from flexarm_gym.agents.outputs import OutputRun
-from flexarm_gym.agents.sensor_diagnosis import run_suite, single_fault_suite, summarize
+from flexarm_gym.agents.sensor_diagnosis import (
+    CLASSES,
+    ERROR_TIMES,
+    SETTINGS,
+    episode_rows,
+    evaluate,
+    run_suite,
+    single_fault_suite,
+    summarize,
+)
+
+
+def _rate(r: dict[str, Any]) -> str:
+    if not r["n"]:
+        return "0/0"
+    return f"{r['k']}/{r['n']} ({r['rate']:.1%}, 95 % CI {r['low']:.1%}-{r['high']:.1%})"
+
+
+def _print(setting: str, table: dict[str, Any], seconds: float) -> None:
+    rates = table["rates"]
+    print(f"== {setting}: {seconds:.0f} s")
+    print("class confusion (rows true, columns label):", " ".join(CLASSES))
+    for name, row in zip(CLASSES, table["class_confusion"], strict=True):
+        print(f"  {name:>9}: {row}")
+    if "kind_confusion" in table:
+        print("kind confusion (columns):", " ".join(table["kinds"]["columns"]))
+        for name, row in zip(table["kinds"]["rows"], table["kind_confusion"], strict=True):
+            print(f"  {name:>13}: {row}")
+    for key in ("kind_right", "kind_right_all", "sensor_right", "actuator_as_sensor",
+                "contact_as_sensor", "false_alarm", "false_alarm_any"):  # fmt: skip
+        print(f"  {key}: {_rate(rates[key])}")
+    for c, d in table["delays"].items():
+        if d["n"]:
+            print(f"  delay {c}: median {d['median'] * 1e3:.1f} ms, max {d['max'] * 1e3:.0f} ms "
+                  f"({d['n']} detected)")  # fmt: skip
+    print(f"  per sensor/kind: {table['per_sensor_kind']}")
+    print(f"  estimate error (median at s after detection): {table['estimate_error']}")
+    print(f"  observer diverged: {table['diverged']} episodes")
+
+
+def _plot(path: Path, setting: str, table: dict[str, Any], rows: list[dict[str, Any]]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 4, figsize=(19, 4.2))
+    matrices = [("label class", CLASSES, CLASSES, table["class_confusion"])]
+    if "kind_confusion" in table:
+        k = table["kinds"]
+        matrices.append(("fault kind", k["rows"], k["columns"], table["kind_confusion"]))
+    for ax, (title, rlabels, clabels, m) in zip(axes, matrices, strict=False):
+        m = np.asarray(m)
+        ax.imshow(m, cmap="Blues")
+        for (i, j), v in np.ndenumerate(m):
+            if v:
+                ax.text(j, i, str(v), ha="center", va="center", fontsize=8)
+        ax.set_xticks(range(len(clabels)), clabels, rotation=45, ha="right", fontsize=8)
+        ax.set_yticks(range(len(rlabels)), rlabels, fontsize=8)
+        ax.set_xlabel("monitor's label")
+        ax.set_ylabel("truth")
+        ax.set_title(f"{setting}: {title}")
+    for ax, key, unit in zip(axes[2:], ("effectiveness", "bias"), ("", " (N m)"), strict=True):
+        for r in rows:
+            err = r["estimate_error"]
+            if err and err["key"] == key and err["time"]:
+                ax.semilogy(err["time"], np.maximum(err["error"], 1e-7), lw=0.7, alpha=0.6)
+        ax.axhline(0.02 if key == "effectiveness" else 0.01, color="k", ls="--", lw=0.8)
+        for s in ERROR_TIMES:
+            ax.axvline(s, color="0.8", lw=0.5)
+        ax.set_xlim(0, 5)
+        ax.set_xlabel("time since the joint's detection (s)")
+        ax.set_ylabel(f"|{key} estimate - truth|{unit}")
+        ax.set_title(f"{setting}: {key} faults, one line each")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the suite, print its rates, write the JSON."""
+    """Run the suite in each setting, print its tables, write the JSON and figures."""
     p = _cli.parser(__doc__)
     p.add_argument("--per-group", type=_cli.positive_int, default=40, help="episodes per group")
+    p.add_argument("--fault-free", type=_cli.nonnegative_int, default=20,
+                   help="episodes without an event (false alarms)")  # fmt: skip
+    p.add_argument("--setting", nargs="+", choices=tuple(SETTINGS), default=list(SETTINGS))
     _cli.add_duration(p, default=10.0)
     _cli.add_seed(p)
-    p.add_argument("--state-source", choices=("measured", "observer"), default="measured")
     _cli.add_out(p, "results/sensor_diagnosis")
     a = p.parse_args(argv)
-    # From here the manifest says "unfinished"; the file is staged, renamed in at the end.
+    files = [f"diagnosis_{s}.{ext}" for s in a.setting for ext in ("json", "png")]
+    # From here the manifest says "unfinished"; files are staged, renamed in at the end.
     outputs = OutputRun(
-        a.out, "flexarm-sensor-diagnosis", a, seeds={"seed": a.seed},
-        results=["sensor_diagnosis.json"],
-    ).start()  # fmt: skip
-    observer = a.state_source == "observer"
-    monitor: dict[str, Any] = {"state_source": a.state_source}
-    if observer:
-        # The filter's start-up transient is blanked; noise-free readings, a small R.
-        monitor.update(blanking=0.5, observer={"measurement_noise": (1e-4, 1e-4)})
-    scenarios = single_fault_suite(
-        a.per_group, a.seed, a.duration, (0.5, 1.0) if observer else None
-    )
-    t0 = time.time()
-    result = run_suite(scenarios, a.duration, seed=a.seed, monitor=monitor)
-    summary = summarize(result)
-    s, act, con = summary["sensor"], summary["actuator"], summary["contact"]
-    print(
-        f"{a.state_source} state, {a.per_group} episodes per group of {a.duration:g} s, "
-        f"seed {a.seed}, {time.time() - t0:.0f} s"
-    )
-    print(
-        f"sensor faults named right: {s['right']}/{s['n']} ({s['rate_right']:.1%}); wrong "
-        f"sensor {s['wrong_sensor']}, missed {s['missed']}, before the onset {s['early']}"
-    )
-    print(f"  per sensor/kind: {summary['per_kind']}")
-    print(f"actuator faults named a sensor: {act['as_sensor']}/{act['n']}")
-    print(f"contacts named a sensor: {con['as_sensor']}/{con['n']}")
-    out = {
-        "args": {k: str(v) for k, v in vars(a).items()},
-        "monitor": monitor,
-        "summary": summary,
-        "episodes": [
-            {
-                "scenario": sc.to_dict(),
-                "label": label,
-                "detection_time": float(t) if math.isfinite(t) else None,  # None: not named
-            }
-            for sc, label, t in zip(
-                result.scenarios, result.labels, result.detection_times, strict=True
-            )
-        ],
-    }
-    (outputs.stage / "sensor_diagnosis.json").write_text(json.dumps(out, indent=1, allow_nan=False))
-    outputs.finish(record={"summary": summary})
-    print(f"wrote {a.out}/sensor_diagnosis.json")
+        a.out, "flexarm-sensor-diagnosis", a, seeds={"seed": a.seed}, results=files
+    ).start()
+    scenarios = single_fault_suite(a.per_group, a.seed, a.duration, n_fault_free=a.fault_free)
+    record: dict[str, Any] = {}
+    for setting in a.setting:
+        spec = SETTINGS[setting]
+        t0 = time.time()
+        result = run_suite(scenarios, a.duration, seed=a.seed, monitor=spec["monitor"],
+                           **spec["env"])  # fmt: skip
+        rows = episode_rows(result)
+        table = evaluate(rows)
+        table["sensor_summary"] = summarize(result)
+        _print(setting, table, time.time() - t0)
+        out = {"setting": setting, "env": spec["env"], "monitor": spec["monitor"], **table,
+               "episodes": rows}  # fmt: skip
+        text = json.dumps(out, indent=1, allow_nan=False, default=float)
+        (outputs.stage / f"diagnosis_{setting}.json").write_text(text)
+        _plot(outputs.stage / f"diagnosis_{setting}.png", setting, table, rows)
+        record[setting] = table["rates"]
+    outputs.finish(record={"rates": record})
+    print(f"wrote {', '.join(files)} to {a.out}")
     return 0
 
 

@@ -117,14 +117,16 @@ def test_bad_sensor_threshold():
                      monitor={"sensor_threshold": float("nan")})  # fmt: skip
 
 
-def test_script_writes_the_summary(tmp_path, capsys):
+def test_script_writes_the_tables(tmp_path, capsys):
     import json
 
     from flexarm_gym.scripts import sensor_diagnosis
 
-    assert sensor_diagnosis.main(["--per-group", "1", "--duration", "1.5", "--out",
-                                  str(tmp_path)]) == 0  # fmt: skip
-    data = json.loads((tmp_path / "sensor_diagnosis.json").read_text())
-    assert data["summary"]["sensor"]["n"] == 1
+    assert sensor_diagnosis.main(["--per-group", "1", "--fault-free", "1", "--duration", "1.5",
+                                  "--setting", "full", "--out", str(tmp_path)]) == 0  # fmt: skip
+    data = json.loads((tmp_path / "diagnosis_full.json").read_text())
+    assert data["sensor_summary"]["sensor"]["n"] == 1
+    assert len(data["episodes"]) == 4 and np.sum(data["class_confusion"]) == 4
+    assert (tmp_path / "diagnosis_full.png").stat().st_size > 0
     assert json.loads((tmp_path / "manifest.json").read_text())["finished"] is True
-    assert "sensor faults named right" in capsys.readouterr().out
+    assert "class confusion" in capsys.readouterr().out
