@@ -398,6 +398,7 @@ def episode_rows(result: SuiteResult) -> list[dict[str, Any]]:
             "true_sensor": sc.sensor_faults[0].sensor if sc.sensor_faults else None,
             "true_sensor_kind": sc.sensor_faults[0].kind if sc.sensor_faults else None,
             "true_kind": sc.faults[0].kind if sc.faults else None,
+            "true_link": sc.contacts[0].link if sc.contacts else None,
             "onset": float(start) if np.isfinite(start) else None,
             "detection_time": first if detected else None,
             "delay": first - start if detected and np.isfinite(start) and first >= start else None,
@@ -449,7 +450,8 @@ def evaluate(rows: list[dict[str, Any]]) -> dict[str, Any]:
         ``contact_as_sensor``, ``false_alarm`` (fault-free episodes), ``false_alarm_any``
         (all episodes), ``detected`` per class; ``delays``: median and max detection delay
         (s) per class; ``estimate_error``: median absolute error at :data:`ERROR_TIMES`
-        after the detection per estimated key.
+        after the detection per estimated key; ``contact_by_link``: the contacts' label
+        classes per link; ``diverged``: episodes the observer's divergence ended.
     """
     truths = [r["true_class"] for r in rows]
     labels = [r["label_class"] for r in rows]
@@ -514,5 +516,14 @@ def evaluate(rows: list[dict[str, Any]]) -> dict[str, Any]:
             at[f"{s:g}"] = {"n": len(values),
                             "median": float(np.median(values)) if values else None}  # fmt: skip
         out["estimate_error"][key] = at
+    # A link-1 contact reads as a motor-1 fault in every residual row (the paper's limit):
+    # the contact row of the class matrix per link shows where the contact labels go.
+    out["contact_by_link"] = {
+        str(link): dict(zip(CLASSES, confusion(
+            ["contact"] * len(g), [r["label_class"] for r in g], ("contact",), CLASSES
+        )[0].tolist(), strict=True))
+        for link in (1, 2)
+        for g in [[r for r in group["contact"] if r.get("true_link") == link]]
+    }  # fmt: skip
     out["diverged"] = sum(r["diverged"] for r in rows)
     return out

@@ -69,6 +69,7 @@ def _print(setting: str, table: dict[str, Any], seconds: float) -> None:
             print(f"  delay {c}: median {d['median'] * 1e3:.1f} ms, max {d['max'] * 1e3:.0f} ms "
                   f"({d['n']} detected)")  # fmt: skip
     print(f"  per sensor/kind: {table['per_sensor_kind']}")
+    print(f"  contacts' label classes per link: {table['contact_by_link']}")
     print(f"  estimate error (median at s after detection): {table['estimate_error']}")
     print(f"  observer diverged: {table['diverged']} episodes")
 

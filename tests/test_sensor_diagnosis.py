@@ -8,7 +8,21 @@ import pytest
 
 import flexarm_gym
 from flexarm_gym import ActuatorFault, Contact, Scenario, SensorFault
-from flexarm_gym.agents.sensor_diagnosis import run_suite, single_fault_suite, summarize
+from flexarm_gym.agents.sensor_diagnosis import (
+    ESTIMATED_KINDS,
+    SETTINGS,
+    TRUE_KINDS,
+    accepted_kinds,
+    confusion,
+    episode_rows,
+    evaluate,
+    label_class,
+    rate,
+    run_suite,
+    single_fault_suite,
+    summarize,
+    wilson_interval,
+)
 from flexarm_gym.control import PAPER_KD, PAPER_KP, pd_action
 from flexarm_gym.sensor_diagnosis import SENSOR_DIAGNOSIS_LABELS
 from flexarm_gym.wrappers import ResidualMonitor
@@ -130,3 +144,164 @@ def test_script_writes_the_tables(tmp_path, capsys):
     assert (tmp_path / "diagnosis_full.png").stat().st_size > 0
     assert json.loads((tmp_path / "manifest.json").read_text())["finished"] is True
     assert "class confusion" in capsys.readouterr().out
+
+
+# ---------------------------------------------------------------------- the evaluation
+
+
+def test_wilson_interval_against_hand_computed_values():
+    # z^2 / (n + z^2) at 0 of 10; centre 0.5 +- z sqrt(p(1-p)/n + z^2/4n^2) / (1 + z^2/n).
+    assert wilson_interval(0, 10) == (0.0, pytest.approx(0.27753, abs=1e-5))
+    assert wilson_interval(10, 10) == (pytest.approx(0.72247, abs=1e-5), 1.0)
+    low, high = wilson_interval(5, 10)
+    assert (low, high) == (pytest.approx(0.23659, abs=1e-5), pytest.approx(0.76341, abs=1e-5))
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+    low, high = wilson_interval(1, 200)  # a small rate: the interval is asymmetric
+    assert low < 0.005 < high and high - 0.005 > 0.005 - low
+    low, high = wilson_interval(3, 4)
+    assert rate(3, 4) == {"k": 3, "n": 4, "rate": 0.75, "low": low, "high": high}
+    for bad in ((5, 4), (-1, 4), (1.0, 4), (True, 4)):
+        with pytest.raises(ValueError, match="successes"):
+            wilson_interval(*bad)
+
+
+def test_confusion_counts_hand_counted_cases():
+    truths = ["a", "a", "b", "c", "c", "c"]
+    predicted = ["a", "b", "b", "c", "a", "c"]
+    m = confusion(truths, predicted, ("a", "b", "c"), ("a", "b", "c", "x"))
+    assert m.tolist() == [[1, 1, 0, 0], [0, 1, 0, 0], [1, 0, 2, 0]]
+    with pytest.raises(ValueError, match="'z' is not one of"):
+        confusion(["z"], ["a"], ("a",), ("a",))
+    with pytest.raises(ValueError, match="prediction 'z'"):
+        confusion(["a"], ["z"], ("a",), ("a",))
+    with pytest.raises(ValueError, match="2 truths for 1"):
+        confusion(["a", "a"], ["a"], ("a",), ("a",))
+
+
+def test_label_classes_and_accepted_kinds():
+    assert [label_class(d) for d in ("none", None, "joint_1", "motor_2", "joint_1+motor_2",
+                                     "forearm_contact", "sensor_y_tip")] == [
+        "none", "none", "actuator", "actuator", "actuator", "contact", "sensor"]  # fmt: skip
+    # The identifier's own equivalences: e below its tolerance is a total loss, a capped
+    # drift past its cap a bias.
+    assert accepted_kinds(ActuatorFault(1, 1.0, "effectiveness", effectiveness=0.02), 2.0) == (
+        "effectiveness", "total_loss")  # fmt: skip
+    assert accepted_kinds(ActuatorFault(1, 1.0, "effectiveness", effectiveness=0.5), 2.0) == (
+        "effectiveness",)  # fmt: skip
+    capped = ActuatorFault(1, 1.0, "drift", rate=0.1, bias=0.2)
+    assert accepted_kinds(capped, 2.9) == ("drift",)
+    assert accepted_kinds(capped, 3.1) == ("drift", "bias")
+
+
+def _row(true_class, label_class="none", **kw):
+    row = {"true_class": true_class, "label_class": label_class, "true_kind": None,
+           "estimated_kind": None, "kind_right": None, "true_sensor": None,
+           "true_sensor_kind": None, "sensor_label": None, "false_alarm": False, "delay": None,
+           "diverged": False, "estimate_error": None}  # fmt: skip
+    row.update(kw)
+    return row
+
+
+def test_evaluate_bookkeeping_on_hand_made_rows():
+    rows = [
+        _row("none"),
+        _row("none", "actuator", false_alarm=True),
+        _row(
+            "actuator",
+            "actuator",
+            true_kind="bias",
+            estimated_kind="bias",
+            kind_right=True,
+            delay=0.01,
+        ),
+        _row(
+            "actuator",
+            "sensor",
+            true_kind="stuck",
+            estimated_kind="total_loss",
+            kind_right=False,
+            sensor_label="sensor_theta_1",
+            delay=0.03,
+        ),
+        _row(
+            "actuator",
+            "actuator",
+            true_kind="intermittent",
+            estimated_kind="effectiveness",
+            kind_right=False,
+            delay=0.02,
+        ),
+        _row(
+            "sensor",
+            "sensor",
+            true_sensor="theta_1",
+            true_sensor_kind="bias",
+            sensor_label="sensor_theta_1",
+            delay=0.001,
+        ),
+        # Named right, but before the onset: a false alarm, not a right sensor.
+        _row(
+            "sensor",
+            "sensor",
+            true_sensor="y_tip",
+            true_sensor_kind="freeze",
+            sensor_label="sensor_y_tip",
+            false_alarm=True,
+        ),
+        _row(
+            "sensor",
+            "sensor",
+            true_sensor="theta_2",
+            true_sensor_kind="bias",
+            sensor_label="sensor_theta_1",
+            delay=0.002,
+        ),
+        _row("contact", "actuator", delay=0.1),
+    ]
+    table = evaluate(rows)
+    assert table["class_confusion"] == [[1, 1, 0, 0], [0, 2, 0, 1], [0, 1, 0, 0], [0, 0, 0, 3]]
+    kinds = np.array(table["kind_confusion"])
+    assert kinds.sum() == 3
+    assert kinds[TRUE_KINDS.index("stuck"), ESTIMATED_KINDS.index("total_loss")] == 1
+    r = table["rates"]
+    assert (r["kind_right"]["k"], r["kind_right"]["n"]) == (1, 2)  # intermittent left out
+    assert (r["kind_right_all"]["k"], r["kind_right_all"]["n"]) == (1, 3)
+    assert (r["sensor_right"]["k"], r["sensor_right"]["n"]) == (1, 3)
+    assert (r["actuator_as_sensor"]["k"], r["actuator_as_sensor"]["n"]) == (1, 3)
+    assert (r["false_alarm"]["k"], r["false_alarm"]["n"]) == (1, 2)
+    assert (r["false_alarm_any"]["k"], r["false_alarm_any"]["n"]) == (2, 9)
+    assert (r["detected_sensor"]["k"], r["detected_sensor"]["n"]) == (2, 3)
+    assert table["delays"]["actuator"] == {"n": 3, "median": 0.02, "max": 0.03}
+    assert table["per_sensor_kind"] == {"theta_1/bias": "1/1", "theta_2/bias": "0/1",
+                                        "y_tip/freeze": "0/1"}  # fmt: skip
+
+
+def test_suite_rows_on_a_handful_of_episodes():
+    onset_ = 0.5
+    scenarios = [
+        Scenario([ActuatorFault(1, onset_, "effectiveness", effectiveness=0.3)], name="eff"),
+        Scenario([ActuatorFault(2, onset_, "bias", bias=0.5)], name="bias"),
+        Scenario(sensor_faults=[SensorFault("theta_2", onset_, "bias", bias=0.02)], name="s"),
+        Scenario(name="none"),
+    ]
+    result = run_suite(scenarios, 1.5, monitor=SETTINGS["full"]["monitor"])
+    assert result.episodes.records["fault_estimate.kind"].dtype == object
+    rows = episode_rows(result)
+    assert [r["true_class"] for r in rows] == ["actuator", "actuator", "sensor", "none"]
+    assert [r["label_class"] for r in rows] == ["actuator", "actuator", "sensor", "none"]
+    assert [r["estimated_kind"] for r in rows] == ["effectiveness", "bias", None, None]
+    assert rows[0]["kind_right"] and rows[1]["kind_right"]
+    assert rows[2]["sensor_label"] == "sensor_theta_2"
+    assert not any(r["false_alarm"] for r in rows)
+    for r in rows[:3]:
+        assert 0.0 <= r["delay"] < 0.05
+    # The estimate converges: the error after 0.5 s is far below the 0.02.
+    for r, tolerance in zip(rows[:2], (0.02, 0.01), strict=True):
+        err = r["estimate_error"]
+        assert err["time"][0] >= 0.0
+        late = np.array(err["error"])[np.array(err["time"]) >= 0.5]
+        assert late.size and late.max() < tolerance
+    table = evaluate(rows)
+    assert table["rates"]["kind_right"]["k"] == 2 and table["rates"]["false_alarm"]["k"] == 0
+    with pytest.raises(ValueError, match="no recorded steps"):
+        episode_rows(type(result)(result.scenarios, result.labels, result.detection_times))
