@@ -17,9 +17,13 @@ file is in place).
 
 Examples::
 
-    # the README's tables (about 1 and 4 min of CPU)
-    .venv/bin/python -m flexarm_gym.scripts.sensor_diagnosis --per-group 50 --fault-free 20
-    .venv/bin/python -m flexarm_gym.scripts.sensor_diagnosis --setting full --per-group 5
+    # the README's tables (about 80 s and 90 s on a loaded machine)
+    .venv/bin/python -m flexarm_gym.scripts.sensor_diagnosis --setting full \
+        --per-group 200 --fault-free 100
+    .venv/bin/python -m flexarm_gym.scripts.sensor_diagnosis --setting noisy-observer \
+        --per-group 60 --fault-free 30
+    # both settings, a quick look
+    .venv/bin/python -m flexarm_gym.scripts.sensor_diagnosis --per-group 5 --fault-free 5
 """
 
 from __future__ import annotations
