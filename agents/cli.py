@@ -3,8 +3,9 @@
 The scripts (:mod:`flexarm_gym.scripts`) and the training program
 (:mod:`flexarm_gym.agents.train`, which lives in this layer, below the scripts) build their
 parsers with :func:`parser` and add the arguments they have in common through
-:func:`add_out`, :func:`add_jobs`, :func:`add_seed`, :func:`add_duration` and
-:func:`add_no_progress`, so that a flag means the same everywhere
+:func:`add_out`, :func:`add_jobs`, :func:`add_seed`, :func:`add_duration`,
+:func:`add_no_progress` and :func:`add_backend` (with :func:`backend`, the job runner's
+backend they choose), so that a flag means the same everywhere
 and is checked the same way (at parse time, with argparse's usage message); :func:`out_dir`
 creates the output folder (:func:`out_file` the folder of an output file).
 """
@@ -20,11 +21,13 @@ from pathlib import Path
 from typing import Any
 
 __all__ = [
+    "add_backend",
     "add_duration",
     "add_jobs",
     "add_no_progress",
     "add_out",
     "add_seed",
+    "backend",
     "nonnegative_int",
     "out_dir",
     "out_file",
@@ -149,6 +152,36 @@ def add_duration(p: argparse.ArgumentParser, default: float | None = 30.0) -> No
 def add_no_progress(p: argparse.ArgumentParser) -> None:
     """``--no-progress``: hide the progress bar."""
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+
+def add_backend(p: argparse.ArgumentParser) -> None:
+    """``--ray`` (start a local Ray with ``--jobs`` CPUs) and ``--address HOST:PORT`` (join one).
+
+    Both run the program's jobs on Ray (the ``ray`` extra) instead of local processes.
+    """
+    p.add_argument(
+        "--ray", action="store_true",
+        help="run the jobs on a local Ray started with --jobs CPUs (needs the ray extra)",
+    )  # fmt: skip
+    p.add_argument(
+        "--address", default=None, metavar="HOST:PORT",
+        help="run the jobs on the Ray cluster whose head is at HOST:PORT (or 'auto')",
+    )  # fmt: skip
+
+
+def backend(args: argparse.Namespace) -> Any:
+    """The job backend that ``--ray`` / ``--address`` / ``--jobs`` choose, as a context.
+
+    Enter it around the program's work: every :func:`flexarm_gym.agents.rollout.run_jobs`
+    inside runs on that backend, and a Ray started for it is shut down on leaving.
+    """
+    from flexarm_gym.agents.rollout import job_backend
+
+    if getattr(args, "address", None) is not None:
+        return job_backend("ray", address=args.address)
+    if getattr(args, "ray", False):
+        return job_backend("ray", num_cpus=getattr(args, "jobs", None))
+    return job_backend("process")
 
 
 def out_dir(path: Path | str) -> Path:

@@ -13,11 +13,30 @@ Policies:
   :func:`flexarm_gym.agents.learned.make_policy_env` of its flavour, the PD below it every
   control period.
 
-Suite (:func:`build_suite`): ``paper_case_1`` .. ``paper_case_4``, ``fault_free`` (the paper's
-trajectory with no event) and ``n_random`` scenarios of
+Methods and runs (:func:`available_methods`): a *method* is what the comparison ranks (``pd``,
+``comp_pd``, ``ppo_fault_aware``, ...); each has one or more *runs*, its training seeds, each a
+policy folder whose ``config.json`` names the method under ``"method"`` (default: its
+``name``). The baselines are deterministic and have one run each. Rows name both the method
+(``policy``) and the run (``run``).
+
+Held-out suite (:func:`build_suite`): ``paper_case_1`` .. ``paper_case_4``, ``fault_free`` (the
+paper's trajectory with no event) and ``n_random`` scenarios of
 ``ScenarioDistribution.for_duration(duration).sample_many(n_random, seed)``, renamed
 ``random_000``, ... Every episode starts from ``reset(seed=0)`` and runs until truncated
 (the duration) or terminated, through :func:`flexarm_gym.agents.rollout.run_episode`.
+
+Why the random scenarios are held out from training, by construction: training
+(:mod:`flexarm_gym.agents.train`) draws every episode's scenario from the env's generator,
+seeded by gymnasium's ``reset(seed=s)`` with an int ``s`` (the run's seed + the env's rank,
+and seed + 10,000 for its evaluation env), that is from ``PCG64(SeedSequence(s))``: a root
+sequence, no spawn key, and ``s < 2**32`` (train refuses larger seeds, :data:`MAX_TRAINING_SEED`).
+The suite's scenario ``i`` is drawn from ``SeedSequence(seed).spawn(n)[i]``, a child
+sequence with spawn key ``(i,)``. numpy feeds a sequence's entropy words, padded to four,
+then its spawn key into its seeding hash; an int entropy below ``2**128`` with no spawn key
+gives at most four words, a child at least five, so no training generator is seeded from the
+input of a suite generator, whatever the seeds on either side (the streams could meet only
+through a collision of that 128-bit hash). ``tests/test_protocol.py`` checks the generators'
+states and the scenarios drawn through the training envs themselves.
 
 Metrics (one row per policy x scenario, :func:`compare_episode`) are computed by the
 :class:`ComparisonMetrics` wrapper from the monitor's info at *every control period* for
@@ -58,12 +77,15 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
+import json
 import math
+import re
 import time
 from collections import Counter
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -78,10 +100,13 @@ from flexarm_gym.wrappers.residual_monitor import ResidualMonitor
 
 __all__ = [
     "BASELINES",
+    "MAX_TRAINING_SEED",
     "ROW_KEYS",
     "SERIES_KEYS",
     "ComparisonJob",
     "ComparisonMetrics",
+    "PolicyRun",
+    "available_methods",
     "available_policies",
     "build_suite",
     "closed_loop",
@@ -101,12 +126,17 @@ SATURATION_RATIO = 0.999
 #: Seed of every episode's reset.
 RESET_SEED = 0
 
+#: Largest seed a training run takes (its envs' seeds stay below 2**32; see the module's
+#: docstring on why the held-out suite's draws are disjoint from training's).
+MAX_TRAINING_SEED = 2**31 - 1
+
 #: The info entries of the time series (one row per control period, the reset's first).
 SERIES_KEYS = ("time", "theta_c", "theta_c_ref", "u_commanded", "u_delivered", "residual")
 
 #: Keys of every row, in order.
 ROW_KEYS = (
     "policy",
+    "run",
     "scenario",
     "onset_time",
     "rmse",
@@ -172,6 +202,66 @@ def available_policies(policy_dirs: Sequence[str | Path] = ()) -> dict[str, str 
             raise ValueError(f"two policies are named {name!r}: {out[name]} and {folder}")
         out[name] = folder
     return out
+
+
+class PolicyRun(NamedTuple):
+    """One run (training seed) of a method.
+
+    Attributes:
+        name: The run's name (its ``config.json`` ``name``; the method's for a baseline).
+        folder: Its policy folder (None for a baseline).
+        seed: Its training seed (None for a baseline or an unrecorded one).
+    """
+
+    name: str
+    folder: str | None
+    seed: int | None = None
+
+
+def available_methods(policy_dirs: Sequence[str | Path] = ()) -> dict[str, list[PolicyRun]]:
+    """Every method the comparison can run, with its runs: method -> runs.
+
+    A learned policy folder belongs to the method its ``config.json`` names under
+    ``"method"`` (default: its ``name``); the runs of a method are sorted by name.
+
+    Args:
+        policy_dirs: Learned-policy folders beyond the shipped ones.
+
+    Returns:
+        ``pd`` and ``comp_pd`` (one run each, no folder), then the learned methods.
+
+    Raises:
+        ValueError: If a folder is not a valid policy folder, two runs share a name or a
+            run's name is that of another method.
+    """
+    methods: dict[str, list[PolicyRun]] = {name: [PolicyRun(name, None)] for name in BASELINES}
+    runs: dict[str, str] = {}
+    for name, folder in available_policies(policy_dirs).items():
+        if folder is None:
+            continue
+        config = load_config(folder)
+        method = str(config.get("method", name))
+        if method in BASELINES:
+            raise ValueError(f"{folder}: a learned run cannot belong to the baseline {method!r}")
+        seed = config.get("training", {}).get("seed")
+        runs[name] = method
+        methods.setdefault(method, []).append(
+            PolicyRun(name, folder, None if seed is None else int(seed))
+        )
+    clash = sorted(n for n, m in runs.items() if n in methods and m != n)
+    if clash:
+        raise ValueError(f"runs {clash} are named like a method they do not belong to")
+    return {m: sorted(r, key=lambda run: run.name) for m, r in methods.items()}
+
+
+def method_flavours(policy_dirs: Sequence[str | Path] = ()) -> dict[str, tuple[str, str]]:
+    """(algo, flavour) of every learned method (from its first run's config)."""
+    return {
+        method: (str(config["algo"]), str(config["flavour"]))
+        for method, runs in available_methods(policy_dirs).items()
+        if runs[0].folder is not None
+        for config in [load_config(runs[0].folder)]
+    }
 
 
 @functools.cache
@@ -379,16 +469,19 @@ def compare_episode(
     duration: float,
     policy_dir: str | Path | None = None,
     record_series: bool = False,
+    run: str | None = None,
 ) -> dict[str, Any]:
     """Run one policy on one scenario and compute the comparison metrics.
 
     Args:
-        policy_name: ``"pd"``, ``"comp_pd"`` or a learned policy's name.
+        policy_name: ``"pd"``, ``"comp_pd"`` or a learned policy's name (the method's name
+            in the rows).
         scenario: The scenario (or its dict form).
         duration: Episode length (s).
         policy_dir: Folder of the learned policy (default: the shipped one of that name).
         record_series: Also return the time series (one row per control period, the reset
             included) under ``"series"``.
+        run: The run's name in the row (default: ``policy_name``).
 
     Returns:
         The row (keys :data:`ROW_KEYS`, JSON-serializable), plus ``"series"`` (a dict of
@@ -415,7 +508,11 @@ def compare_episode(
     finally:
         env.close()
     metrics = episode.records[0]
-    row: dict[str, Any] = {"policy": policy_name, "scenario": scenario.name}
+    row: dict[str, Any] = {
+        "policy": policy_name,
+        "run": policy_name if run is None else run,
+        "scenario": scenario.name,
+    }
     row.update(metrics)
     row["terminated"] = episode.terminated
     row["wall_time"] = time.perf_counter() - start
@@ -439,11 +536,12 @@ class ComparisonJob:
     """One episode of a comparison run, as a picklable description.
 
     Attributes:
-        policy: The policy's name.
-        policy_dir: Its folder (None for the baselines).
+        policy: The method's name.
+        policy_dir: The run's folder (None for the baselines).
         scenario: The scenario.
         duration: Episode length (s).
         record_series: Keep the time series (:func:`compare_episode`).
+        run: The run's name (None: the method's).
     """
 
     policy: str
@@ -451,64 +549,128 @@ class ComparisonJob:
     scenario: Scenario
     duration: float
     record_series: bool = False
+    run: str | None = None
+
+    def key(self) -> str:
+        """A file-name key that changes with anything the episode depends on.
+
+        ``<run>.<scenario>.<hash>``, the hash covering the method, the run, the scenario's
+        full description, the duration, ``record_series`` and the bytes of the run's
+        ``model.zip`` and ``config.json``: a stored result is reused only for the same
+        episode of the same model.
+        """
+        description = {
+            "policy": self.policy,
+            "run": self.run,
+            "scenario": self.scenario.to_dict(),
+            "duration": self.duration,
+            "record_series": self.record_series,
+            "files": None if self.policy_dir is None else _folder_digest(self.policy_dir),
+        }
+        digest = hashlib.sha256(json.dumps(description, sort_keys=True).encode()).hexdigest()
+        name = re.sub(r"[^A-Za-z0-9_.=+-]", "_", f"{self.run or self.policy}.{self.scenario.name}")
+        return f"{name[:150]}.{digest[:20]}"
+
+
+@functools.cache
+def _folder_digest(folder: str) -> str:
+    """sha256 of a policy folder's model.zip and config.json."""
+    h = hashlib.sha256()
+    for name in ("model.zip", "config.json"):
+        path = Path(folder) / name
+        h.update(name.encode())
+        h.update(path.read_bytes() if path.is_file() else b"")
+    return h.hexdigest()
 
 
 def comparison_jobs(
     suite: Iterable[Scenario],
-    policies: Mapping[str, str | Path | None],
+    policies: Mapping[str, str | Path | None | Sequence[PolicyRun]],
     duration: float,
     series_for: Iterable[str] = (),
 ) -> list[ComparisonJob]:
-    """Every policy on every scenario of the suite, scenario by scenario.
+    """Every run of every method on every scenario of the suite, scenario by scenario.
 
     Args:
         suite: The scenarios (e.g. :func:`build_suite`).
-        policies: Policy name -> folder (None for the baselines), as from
-            :func:`available_policies`.
+        policies: Method name -> its runs (as from :func:`available_methods`), or -> one
+            folder (None for the baselines, as from :func:`available_policies`): a method
+            with one run of its own name.
         duration: Episode length (s).
-        series_for: Names of the scenarios whose time series are kept.
+        series_for: Names of the scenarios whose time series are kept (for every run).
 
     Returns:
-        The jobs, in (scenario, policy) order.
+        The jobs, in (scenario, method, run) order.
     """
     keep = set(series_for)
+    runs = {name: _runs_of(name, spec) for name, spec in policies.items()}
     return [
         ComparisonJob(
             policy=name,
-            policy_dir=None if folder is None else str(folder),
+            policy_dir=run.folder,
             scenario=scenario,
             duration=float(duration),
             record_series=scenario.name in keep,
+            run=run.name,
         )
         for scenario in suite
-        for name, folder in policies.items()
+        for name, method_runs in runs.items()
+        for run in method_runs
     ]
+
+
+def _runs_of(method: str, spec: str | Path | None | Sequence[PolicyRun]) -> list[PolicyRun]:
+    if spec is None or isinstance(spec, str | Path):
+        return [PolicyRun(method, None if spec is None else str(spec))]
+    runs = list(spec)
+    if not runs or not all(isinstance(r, PolicyRun) for r in runs):
+        raise ValueError(f"method {method!r} needs a folder or a non-empty list of PolicyRun")
+    return [r._replace(folder=None if r.folder is None else str(r.folder)) for r in runs]
 
 
 def run_comparison_job(job: ComparisonJob) -> dict[str, Any]:
     """Worker entry: :func:`compare_episode` of one job."""
     return compare_episode(
-        job.policy, job.scenario, job.duration, job.policy_dir, record_series=job.record_series
-    )
+        job.policy, job.scenario, job.duration, job.policy_dir,
+        record_series=job.record_series, run=job.run,
+    )  # fmt: skip
 
 
 def _init_worker(use_torch: bool) -> None:
-    """Worker initializer: one thread per process (the machine has few cores)."""
+    """Worker initializer: torch on one thread and seeded, so every worker computes alike.
+
+    On one thread torch's reductions run in one fixed order, whatever the machine's core
+    count (one thread is also the fastest for these small nets); the seed is fixed though a
+    deterministic ``predict`` draws nothing. The monitor's numba kernels give the same
+    numbers on any thread count, so their threads are left as they are.
+    """
     if use_torch:
         import torch
 
         torch.set_num_threads(1)
+        torch.manual_seed(0)
 
 
 def run_comparison(
-    jobs: Sequence[ComparisonJob], workers: int = 1, progress: bool = False
+    jobs: Sequence[ComparisonJob],
+    workers: int = 1,
+    progress: bool = False,
+    backend: str | None = None,
+    store: str | Path | None = None,
 ) -> list[dict[str, Any]]:
-    """Run the episodes of a comparison, in this process or in ``workers`` processes.
+    """Run the episodes of a comparison, in this process, in ``workers`` processes or on Ray.
+
+    The rows are the same whatever the backend and the number of workers (every worker is
+    pinned to one thread, :func:`_init_worker`), but for ``wall_time``.
 
     Args:
         jobs: From :func:`comparison_jobs`.
-        workers: Worker processes (1: in this process); torch runs on one thread in each.
+        workers: Worker processes (1: in this process) or Ray tasks in flight.
         progress: Show a progress bar (tqdm).
+        backend: ``"process"``, ``"ray"`` or None (that of the enclosing
+            :func:`flexarm_gym.agents.rollout.job_backend`).
+        store: Folder keeping each finished episode's row (:meth:`ComparisonJob.key`), so a
+            killed comparison run again skips them (None: keep nothing).
 
     Returns:
         The rows of :func:`compare_episode`, in the order of ``jobs``.
@@ -516,7 +678,8 @@ def run_comparison(
     use_torch = any(job.policy_dir is not None for job in jobs)
     return run_jobs(
         run_comparison_job, jobs, workers, initializer=_init_worker, initargs=(use_torch,),
-        progress=progress, desc="episodes",
+        progress=progress, desc="episodes", backend=backend, store=store,
+        keys=None if store is None else [job.key() for job in jobs],
     )  # fmt: skip
 
 
@@ -537,11 +700,12 @@ def policy_summary(rows: list[dict[str, Any]], policy: str) -> dict[str, Any]:
         policy: The policy's name.
 
     Returns:
-        ``post_rmse_median``, ``post_rmse_q25``, ``post_rmse_q75``, ``fault_free_rmse`` (the
-        ``fault_free`` scenario), ``rms_torque`` and ``saturation`` (means), ``detected`` and
-        ``with_events`` (counts of random scenarios with events detected without false alarm /
-        in all), ``delay_median`` (s, those detected), ``isolation_correct`` and
-        ``isolation_judged`` (counts), ``false_alarms`` and ``terminated`` (counts), ``n``.
+        ``post_rmse_median``, ``post_rmse_q25``, ``post_rmse_q75`` (over the rows of every
+        run), ``fault_free_rmse`` (the ``fault_free`` scenario, mean over the runs),
+        ``rms_torque`` and ``saturation`` (means), ``detected`` and ``with_events`` (counts
+        of random scenarios with events detected without false alarm / in all),
+        ``delay_median`` (s, those detected), ``isolation_correct`` and ``isolation_judged``
+        (counts), ``false_alarms`` and ``terminated`` (counts), ``n``.
     """
     mine = [r for r in rows if r["policy"] == policy]
     rnd = [r for r in mine if r["scenario"].startswith("random_")]
@@ -557,7 +721,7 @@ def policy_summary(rows: list[dict[str, Any]], policy: str) -> dict[str, Any]:
         "post_rmse_median": med,
         "post_rmse_q25": q25,
         "post_rmse_q75": q75,
-        "fault_free_rmse": free[0]["rmse"] if free else None,
+        "fault_free_rmse": float(np.mean([r["rmse"] for r in free])) if free else None,
         "rms_torque": float(np.mean(_values(rnd, "rms_torque"))) if rnd else None,
         "saturation": float(np.mean(_values(rnd, "saturation_fraction"))) if rnd else None,
         "detected": len(detected),

@@ -11,7 +11,12 @@ another.
 :func:`run_jobs` runs one function over a list of jobs, in this process or in a pool of
 worker processes, and returns the results in job order. A job is a picklable description
 (a dataclass or a tuple of plain values and scenarios), never a live env, so any backend that
-ships jobs to workers can run it; ``backend`` names the one used (``"process"`` today).
+ships jobs to workers can run it. Two backends (:data:`BACKENDS`): ``"process"``, a local
+process pool (the default), and ``"ray"``, tasks of a Ray cluster (the ``ray`` extra), local or
+joined by address. :func:`job_backend` chooses the backend of every :func:`run_jobs` call made
+inside it (so a script sets it once from ``--ray`` / ``--address``, and Ray starts once); a
+``store`` folder keeps each finished job's result in its own file, written atomically, so a
+killed sweep run again skips the jobs that finished.
 
 The comparison (:mod:`flexarm_gym.agents.evaluation`), the case studies
 (:mod:`flexarm_gym.agents.case_studies`) and the calibration's episodes
@@ -20,18 +25,32 @@ The comparison (:mod:`flexarm_gym.agents.evaluation`), the case studies
 
 from __future__ import annotations
 
+import contextlib
 import numbers
-from collections.abc import Callable, Iterable, Sequence
+import os
+import pickle
+import re
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
 from typing import Any, NamedTuple, Protocol
 
 import gymnasium as gym
 import numpy as np
 
-__all__ = ["BACKENDS", "Episode", "Policy", "Recorder", "TraceRecorder", "run_episode", "run_jobs"]
+__all__ = [
+    "BACKENDS",
+    "Episode",
+    "Policy",
+    "Recorder",
+    "TraceRecorder",
+    "job_backend",
+    "run_episode",
+    "run_jobs",
+]
 
 #: The job runner's backends.
-BACKENDS = ("process",)
+BACKENDS = ("process", "ray")
 
 
 class Policy(Protocol):
@@ -194,6 +213,127 @@ def _stack(values: list[Any]) -> np.ndarray:
     return np.asarray(values)
 
 
+#: The backend run_jobs uses when none is given: set by :func:`job_backend`.
+_current_backend: dict[str, Any] = {"backend": "process", "address": None}
+
+#: A job key: also a file name in a store folder.
+_KEY = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.=+-]{0,199}")
+
+
+def _check_backend(backend: Any) -> str:
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    return str(backend)
+
+
+def _import_ray() -> Any:
+    try:
+        import ray
+    except ImportError as err:  # pragma: no cover - depends on the installed extras
+        raise ImportError("the ray backend needs Ray: pip install 'flexarm-gym[ray]'") from err
+    return ray
+
+
+def _start_ray(address: str | None, num_cpus: int | None) -> bool:
+    """Connect to Ray (a cluster at ``address``, else a new local one); True if started here."""
+    ray = _import_ray()
+    if ray.is_initialized():
+        return False
+    if address is not None:
+        ray.init(address=address, log_to_driver=False)
+    else:
+        ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
+    return True
+
+
+@contextlib.contextmanager
+def job_backend(
+    backend: str = "process", address: str | None = None, num_cpus: int | None = None
+) -> Iterator[None]:
+    """Run every :func:`run_jobs` call inside the block on ``backend``.
+
+    For ``"ray"``, Ray is started once on entering (unless this process is already connected):
+    a local Ray with ``num_cpus`` CPUs (None: all of the machine's), or the running cluster
+    whose head is at ``address`` (``"HOST:PORT"``, as ``ray start --head`` prints it, or
+    ``"auto"``); it is shut down on leaving if it was started here, so no Ray process stays
+    behind.
+
+    Args:
+        backend: ``"process"`` or ``"ray"``.
+        address: The Ray cluster to join (``"ray"`` only; None: start a local Ray).
+        num_cpus: CPUs of a local Ray.
+
+    Raises:
+        ValueError: If the backend is unknown, an address is given for ``"process"``, or
+            ``num_cpus`` is not None or a positive int.
+    """
+    backend = _check_backend(backend)
+    if address is not None and backend != "ray":
+        raise ValueError(f"an address ({address!r}) needs the ray backend, got {backend!r}")
+    if num_cpus is not None and (
+        isinstance(num_cpus, bool) or not isinstance(num_cpus, numbers.Integral) or num_cpus < 1
+    ):
+        raise ValueError(f"num_cpus must be None or a positive int, got {num_cpus!r}")
+    started = _start_ray(address, num_cpus) if backend == "ray" else False
+    previous = dict(_current_backend)
+    _current_backend.update(backend=backend, address=address)
+    try:
+        yield
+    finally:
+        _current_backend.clear()
+        _current_backend.update(previous)
+        if started:
+            _import_ray().shutdown()
+
+
+class _JobStore:
+    """One file per finished job, ``<folder>/<key>.pkl``, written atomically."""
+
+    def __init__(self, folder: str | Path) -> None:
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+
+    def path(self, key: str) -> Path:
+        return self.folder / f"{key}.pkl"
+
+    def load(self, key: str) -> tuple[bool, Any]:
+        path = self.path(key)
+        if not path.is_file():
+            return False, None
+        with open(path, "rb") as f:
+            return True, pickle.load(f)
+
+    def save(self, key: str, result: Any) -> None:
+        # A temporary name no key can have, renamed onto the result: a kill leaves no file
+        # that looks finished.
+        path = self.path(key)
+        tmp = path.with_name(f".{path.name}.tmp")
+        with open(tmp, "wb") as f:
+            pickle.dump(result, f, protocol=pickle.HIGHEST_PROTOCOL)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+
+
+#: Initializers already run in this process (a Ray worker runs many tasks).
+_initialized: set[str] = set()
+
+
+def _run_initialized(
+    function: Callable[[Any], Any],
+    initializer: Callable[..., None] | None,
+    initargs: tuple[Any, ...],
+    job: Any,
+) -> Any:
+    """A Ray task: the initializer once per worker process, then ``function(job)``."""
+    if initializer is not None:
+        tag = f"{initializer.__module__}.{initializer.__qualname__}{initargs!r}"
+        if tag not in _initialized:
+            initializer(*initargs)
+            _initialized.add(tag)
+    return function(job)
+
+
 def run_jobs(
     function: Callable[[Any], Any],
     jobs: Iterable[Any],
@@ -203,65 +343,148 @@ def run_jobs(
     initargs: tuple[Any, ...] = (),
     progress: bool = False,
     desc: str = "jobs",
-    backend: str = "process",
+    backend: str | None = None,
+    store: str | Path | None = None,
+    keys: Sequence[str] | None = None,
 ) -> list[Any]:
     """Run ``function(job)`` for every job and return the results in job order.
 
-    With ``workers == 1`` (or a single job) everything runs in this process, the
-    ``initializer`` included; otherwise in a pool of ``min(workers, len(jobs))`` worker
-    processes, each run through ``initializer(*initargs)`` first. ``function`` must then be
-    a module-level function and the jobs and results picklable.
+    On the ``"process"`` backend, with ``workers == 1`` (or a single job) everything runs in
+    this process, the ``initializer`` included; otherwise in a pool of
+    ``min(workers, len(jobs))`` worker processes, each run through ``initializer(*initargs)``
+    first. On ``"ray"``, every job is a Ray task of one CPU, at most ``workers`` in flight,
+    and each Ray worker process runs the initializer before its first job. ``function`` must
+    then be a module-level function and the jobs and results picklable. The results do not
+    depend on the backend or the number of workers as long as ``function`` depends only on
+    its job (the initializer is where a worker pins its thread count).
+
+    With ``store``, each job's result is kept in ``<store>/<key>.pkl`` as soon as it finishes
+    (written to a temporary name and renamed, so a file there is a finished result); a job
+    whose file exists is not run again, its stored result is returned.
 
     Args:
         function: Runs one job.
         jobs: The job descriptions.
-        workers: Worker processes (1: in this process).
+        workers: Worker processes (1: in this process, on the process backend), or Ray tasks
+            in flight.
         initializer: Called once per worker (e.g. to set torch's thread count).
         initargs: Its arguments.
         progress: Show a tqdm progress bar (needs tqdm, of the ``rl`` extra).
         desc: The bar's label.
-        backend: ``"process"`` (a local process pool); see :data:`BACKENDS`.
+        backend: ``"process"`` or ``"ray"`` (see :data:`BACKENDS`); None: that of the
+            enclosing :func:`job_backend` (``"process"`` outside one). Ray is started for the
+            call, and shut down after it, if this process is not connected to it yet.
+        store: Folder of the per-job results (None: keep nothing).
+        keys: One unique key per job (letters, digits, ``_.=+-``), its file name in the
+            store; required with ``store``. A key must change when the job does.
 
     Returns:
         ``[function(job) for job in jobs]``, however they were run.
 
     Raises:
-        ValueError: If ``workers`` is not a positive int or ``backend`` is unknown.
+        ValueError: If ``workers`` is not a positive int, ``backend`` is unknown, or the keys
+            are missing, not unique, of the wrong count or not file-name safe.
         TypeError: If ``function`` is not callable.
     """
     if isinstance(workers, bool) or not isinstance(workers, numbers.Integral) or workers < 1:
         raise ValueError(f"workers must be a positive int, got {workers!r}")
-    if backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    backend = _current_backend["backend"] if backend is None else _check_backend(backend)
     if not callable(function):
         raise TypeError(f"function must be callable, got {type(function).__name__}")
     jobs = list(jobs)
-    bar = _progress_bar(len(jobs), desc) if progress else None
     results: list[Any] = [None] * len(jobs)
+    todo = list(range(len(jobs)))
+    saved: _JobStore | None = None
+    if store is not None or keys is not None:
+        keys = _check_keys(keys, len(jobs))
+        if store is None:
+            raise ValueError("keys are given but no store folder")
+        saved = _JobStore(store)
+        todo = []
+        for i, key in enumerate(keys):
+            found, result = saved.load(key)
+            if found:
+                results[i] = result
+            else:
+                todo.append(i)
+
+    def finish(i: int, result: Any) -> None:
+        results[i] = result
+        if saved is not None:
+            saved.save(keys[i], result)
+        if bar is not None:
+            bar.update()
+
+    bar = _progress_bar(len(jobs), desc, len(jobs) - len(todo)) if progress else None
     try:
-        if workers == 1 or len(jobs) <= 1:
+        if backend == "ray":
+            _run_on_ray(function, jobs, todo, workers, initializer, initargs, finish)
+        elif workers == 1 or len(todo) <= 1:
             if initializer is not None:
                 initializer(*initargs)
-            for i, job in enumerate(jobs):
-                results[i] = function(job)
-                if bar is not None:
-                    bar.update()
+            for i in todo:
+                finish(i, function(jobs[i]))
         else:
             with ProcessPoolExecutor(
-                max_workers=min(int(workers), len(jobs)), initializer=initializer, initargs=initargs
+                max_workers=min(int(workers), len(todo)), initializer=initializer, initargs=initargs
             ) as pool:
-                futures = {pool.submit(function, job): i for i, job in enumerate(jobs)}
+                futures = {pool.submit(function, jobs[i]): i for i in todo}
                 for future in as_completed(futures):
-                    results[futures[future]] = future.result()
-                    if bar is not None:
-                        bar.update()
+                    finish(futures[future], future.result())
     finally:
         if bar is not None:
             bar.close()
     return results
 
 
-def _progress_bar(total: int, desc: str) -> Any:
+def _check_keys(keys: Sequence[str] | None, n: int) -> list[str]:
+    if keys is None:
+        raise ValueError("a store needs keys, one per job")
+    keys = list(keys)
+    if len(keys) != n:
+        raise ValueError(f"keys must be one per job: {len(keys)} keys for {n} jobs")
+    bad = [k for k in keys if not isinstance(k, str) or not _KEY.fullmatch(k)]
+    if bad:
+        raise ValueError(f"keys must be file-name safe (letters, digits, _.=+-), got {bad[:3]}")
+    if len(set(keys)) != n:
+        twice = sorted({k for k in keys if keys.count(k) > 1})
+        raise ValueError(f"keys must be unique, got {twice[:3]} more than once")
+    return keys
+
+
+def _run_on_ray(
+    function: Callable[[Any], Any],
+    jobs: list[Any],
+    todo: list[int],
+    workers: int,
+    initializer: Callable[..., None] | None,
+    initargs: tuple[Any, ...],
+    finish: Callable[[int, Any], None],
+) -> None:
+    """Run the jobs ``todo`` as Ray tasks, at most ``workers`` in flight."""
+    if not todo:
+        return
+    started = _start_ray(None, workers)
+    ray = _import_ray()
+    running: dict[Any, int] = {}
+    try:
+        task = ray.remote(num_cpus=1)(_run_initialized)
+        waiting = list(todo)
+        while waiting or running:
+            while waiting and len(running) < workers:
+                i = waiting.pop(0)
+                running[task.remote(function, initializer, initargs, jobs[i])] = i
+            done, _ = ray.wait(list(running), num_returns=1)
+            for ref in done:
+                finish(running.pop(ref), ray.get(ref))
+    finally:
+        for ref in running:  # a job failed (or the driver was interrupted): stop the others
+            ray.cancel(ref, force=True)
+        if started:
+            ray.shutdown()
+
+
+def _progress_bar(total: int, desc: str, initial: int = 0) -> Any:
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=desc, unit="job")
+    return tqdm(total=total, desc=desc, unit="job", initial=initial)

@@ -8,16 +8,31 @@ the isolation rule are described there): :func:`~flexarm_gym.agents.evaluation.b
 :func:`~flexarm_gym.agents.evaluation.policy_summary`. This script parses the arguments and
 writes the files.
 
-Outputs in ``--out``: ``results.json`` (the rows), ``summary.md``, ``boxplot_post_fault_rmse.png``
-(post-onset RMSE per policy over the random suite) and ``case1_<policy>.png`` (paper-style time
-plots on paper case 1: theta_c vs reference, commanded vs delivered torque, residuals vs the
-threshold; the time series are kept for case 1 only).
+Every run (training seed) of every method is scored on the held-out suite; the evaluation
+protocol (:mod:`flexarm_gym.agents.protocol`, rliable) aggregates the runs: IQM and mean with
+95 % stratified-bootstrap intervals, probabilities of improvement, performance profiles,
+paired per-scenario differences, by group of scenarios.
+
+Outputs in ``--out``: ``results.json`` (the rows), ``protocol.json`` (the protocol's numbers),
+``summary.md`` (the tables), ``boxplot_post_fault_rmse.png`` (post-onset RMSE per method over
+the random suite), ``case1_<run>.png`` (paper-style time plots on paper case 1: theta_c vs
+reference, commanded vs delivered torque, residuals vs the threshold; the time series are
+kept for case 1 only), and the protocol's figures: ``protocol_intervals.png`` (IQM and mean
+with their intervals), ``protocol_breakdown.png`` (IQM by group), ``protocol_improvement.png``,
+``protocol_profiles.png`` and ``protocol_paired.png``. ``jobs/`` keeps every finished
+episode's row: ``--resume`` reuses them (a killed run resumes where it was), otherwise they
+are cleared first.
+
+``--ray`` runs the episodes on a local Ray with ``--jobs`` CPUs, ``--address HOST:PORT`` on a
+running Ray cluster (the README says how to start one); the numbers are the same as with
+local processes.
 
 Usage::
 
     flexarm-compare [--out results/compare] [--random 50] [--seed 0]
-        [--duration 30] [--jobs 2] [--policies pd comp_pd <learned names>...]
-        [--policy-dirs DIR...] [--scenarios NAME...] [--no-progress]
+        [--duration 30] [--jobs 2] [--policies METHOD...]
+        [--policy-dirs DIR...] [--scenarios NAME...] [--reps 2000] [--bootstrap-seed 0]
+        [--ray | --address HOST:PORT] [--resume] [--no-progress]
 """
 
 from __future__ import annotations
@@ -36,11 +51,19 @@ from matplotlib.figure import Figure
 from flexarm_gym.agents import cli as _cli
 from flexarm_gym.agents.evaluation import (
     ROW_KEYS,
-    available_policies,
+    available_methods,
     build_suite,
     comparison_jobs,
+    method_flavours,
     policy_summary,
     run_comparison,
+)
+from flexarm_gym.agents.protocol import (
+    DEFAULT_REPS,
+    MAIN_GROUPS,
+    default_pairs,
+    evaluation_report,
+    report_markdown,
 )
 
 #: The scenario whose time series are kept and plotted.
@@ -88,8 +111,10 @@ def summary_markdown(
         "",
         f"Duration {meta['duration']:g} s per episode; random suite: {meta['n_random']} "
         f"scenarios of ScenarioDistribution.for_duration({meta['duration']:g}).sample_many("
-        f"{meta['n_random']}, seed={meta['seed']}); {len(rows)} episodes in "
-        f"{meta['wall_time']:.1f} s wall time with {meta['jobs']} job(s).",
+        f"{meta['n_random']}, seed={meta['seed']}), held out from training (see "
+        f"flexarm_gym.agents.evaluation); {len(rows)} episodes in "
+        f"{meta['wall_time']:.1f} s wall time with {meta['jobs']} job(s)"
+        f"{meta.get('backend_note', '')}.",
         "",
         "## Per policy (random suite)",
         "",
@@ -98,7 +123,7 @@ def summary_markdown(
         "torque and saturation averaged over the random suite; detection rate over the random "
         "scenarios with events (detected at or after the onset); isolation accuracy over those "
         "where the monitor raised a label while an event was active (paper rule, see "
-        "flexarm_gym.agents.evaluation).",
+        "flexarm_gym.agents.evaluation). A method with several runs pools them.",
         "",
         "| policy | post-onset RMSE median | IQR [q25, q75] | fault-free RMSE | mean RMS torque "
         "(N m) | saturation | detection rate | median delay (ms) | isolation accuracy "
@@ -123,17 +148,18 @@ def summary_markdown(
             f"| {s['terminated']}/{s['n']} |"
         )
 
-    by_key = {(r["policy"], r["scenario"]): r for r in rows}
+    by_key = {(r["run"], r["scenario"]): r for r in rows}
+    runs = list(dict.fromkeys(r["run"] for p in policies for r in rows if r["policy"] == p))
     cases = [f"paper_case_{k}" for k in (1, 2, 3, 4)]
     cases = [c for c in cases if any(r["scenario"] == c for r in rows)]
     if cases:
-        header = "| policy | " + " | ".join(cases) + " |"
+        header = "| run | " + " | ".join(cases) + " |"
         rule = "|---|" + "---|" * len(cases)
         lines += ["", "## Paper cases: post-onset RMSE (rad)", "", header, rule]
-        for policy in policies:
-            cells = [_fmt(by_key[(policy, c)]["rmse_post_onset"]) if (policy, c) in by_key
+        for run in runs:
+            cells = [_fmt(by_key[(run, c)]["rmse_post_onset"]) if (run, c) in by_key
                      else "n/a" for c in cases]  # fmt: skip
-            lines.append(f"| {policy} | " + " | ".join(cells) + " |")
+            lines.append(f"| {run} | " + " | ".join(cells) + " |")
         lines += [
             "",
             "## Paper cases: detection delay (ms) / isolation correct",
@@ -141,17 +167,17 @@ def summary_markdown(
             header,
             rule,
         ]
-        for policy in policies:
+        for run in runs:
             cells = []
             for c in cases:
-                r = by_key.get((policy, c))
+                r = by_key.get((run, c))
                 if r is None:
                     cells.append("n/a")
                     continue
                 delay = None if r["detection_delay"] is None else 1e3 * r["detection_delay"]
                 iso = {True: "yes", False: "no", None: "n/a"}[r["isolation_correct"]]
                 cells.append(f"{_fmt(delay, 3)} / {iso}")
-            lines.append(f"| {policy} | " + " | ".join(cells) + " |")
+            lines.append(f"| {run} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -234,6 +260,170 @@ def plot_case1(row: dict[str, Any], path: Path) -> None:
 
 
 # --------------------------------------------------------------------------------------------
+# Figures of the evaluation protocol
+# --------------------------------------------------------------------------------------------
+
+
+def _errorbars(ax: Any, entries: Sequence[dict[str, float]], y: Sequence[float], **kw: Any) -> None:
+    """Horizontal point estimates with their intervals."""
+    x = np.array([e["point"] for e in entries])
+    lo = x - np.array([e["low"] for e in entries])
+    hi = np.array([e["high"] for e in entries]) - x
+    ax.errorbar(x, y, xerr=[lo, hi], fmt="o", capsize=4, **kw)
+
+
+def plot_intervals(report: dict[str, Any], path: Path) -> None:
+    """IQM and mean per method, with both intervals, over all, fault-free and faulted scenarios.
+
+    Args:
+        report: From :func:`flexarm_gym.agents.protocol.evaluation_report`.
+        path: PNG file written.
+    """
+    methods = list(report["runs"])
+    groups = [g for g in MAIN_GROUPS if g in report["groups"]]
+    fig = Figure(figsize=(4.2 * len(groups), 1.2 + 0.9 * len(methods) * 2))
+    axes = np.atleast_2d(fig.subplots(2, len(groups), squeeze=False))
+    y = np.arange(len(methods), dtype=float)
+    for col, group in enumerate(groups):
+        for row, stat in enumerate(("iqm", "mean")):
+            ax = axes[row, col]
+            for key, dy, color, label in (
+                ("aggregates", -0.12, "tab:blue", "CI over runs"),
+                ("aggregates_scenario_bootstrap", 0.12, "tab:orange", "CI over runs + scenarios"),
+            ):
+                entries = [report[key][group][m][stat] for m in methods]
+                _errorbars(ax, entries, y + dy, color=color, label=label)
+            ax.set_yticks(y, methods)
+            ax.invert_yaxis()
+            ax.set_xscale("log")
+            n = len(report["groups"][group])
+            ax.set_title(f"{stat.upper()}, {group} ({n} scenarios)", fontsize=10)
+            ax.grid(True, axis="x", alpha=0.3)
+            if row == 1:
+                ax.set_xlabel("score (rad): post-onset RMSE, episode RMSE without events")
+    axes[0, 0].legend(fontsize=8, loc="best")
+    counts = ", ".join(f"{m}: {len(r)}" for m, r in report["runs"].items())
+    fig.suptitle(f"95 % stratified-bootstrap CIs; runs per method: {counts}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+
+
+def plot_breakdown(report: dict[str, Any], path: Path) -> None:
+    """IQM per method in every group of scenarios, with the run-bootstrap interval.
+
+    Args:
+        report: From :func:`flexarm_gym.agents.protocol.evaluation_report`.
+        path: PNG file written.
+    """
+    methods = list(report["runs"])
+    groups = list(report["groups"])
+    fig = Figure(figsize=(max(7.0, 0.9 * len(groups) + 2.0), 4.5))
+    ax = fig.subplots()
+    x = np.arange(len(groups), dtype=float)
+    width = 0.8 / max(1, len(methods))
+    for k, method in enumerate(methods):
+        entries = [report["aggregates"][g][method]["iqm"] for g in groups]
+        v = np.array([e["point"] for e in entries])
+        err = [v - [e["low"] for e in entries], [e["high"] for e in entries] - v]
+        ax.errorbar(x - 0.4 + width * (k + 0.5), v, yerr=err, fmt="o", capsize=3, label=method)
+    ax.set_xticks(x, [f"{g}\n({len(report['groups'][g])})" for g in groups], fontsize=7)
+    ax.set_yscale("log")
+    ax.set_ylabel("IQM score (rad)")
+    ax.set_title("IQM by group of scenarios (95 % CI over runs)", fontsize=10)
+    ax.grid(True, axis="y", alpha=0.3)
+    ax.legend(fontsize=7, ncol=min(3, len(methods)))
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+
+
+def plot_improvement(report: dict[str, Any], path: Path) -> None:
+    """Probabilities of improvement per pair, over all, fault-free and faulted scenarios.
+
+    Args:
+        report: From :func:`flexarm_gym.agents.protocol.evaluation_report`.
+        path: PNG file written.
+    """
+    fig = Figure(figsize=(7.0, 4.0))
+    ax = fig.subplots()
+    if not report["improvement"]:
+        ax.text(0.5, 0.5, "no pair of methods", ha="center", transform=ax.transAxes)
+    else:
+        groups = [g for g in MAIN_GROUPS if g in report["improvement"]]
+        names = list(report["improvement"][groups[0]])
+        y = np.arange(len(names), dtype=float)
+        for k, group in enumerate(groups):
+            entries = [report["improvement"][group][n] for n in names]
+            _errorbars(ax, entries, y + 0.15 * (k - 1), label=group)
+        ax.set_yticks(y, [n.replace(">", " better than ") for n in names], fontsize=8)
+        ax.invert_yaxis()
+        ax.axvline(0.5, color="0.5", lw=0.8)
+        ax.set_xlim(-0.02, 1.02)
+        ax.set_xlabel("P(X better than Y), 95 % CI over runs")
+        ax.legend(fontsize=8)
+        ax.grid(True, axis="x", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+
+
+def plot_profiles(report: dict[str, Any], path: Path) -> None:
+    """Performance profiles over all scenarios: fraction of scores at most tau, with CIs.
+
+    Args:
+        report: From :func:`flexarm_gym.agents.protocol.evaluation_report`.
+        path: PNG file written.
+    """
+    taus = np.array(report["profiles"]["taus"])
+    fig = Figure(figsize=(7.0, 4.5))
+    ax = fig.subplots()
+    for method, p in report["profiles"]["methods"].items():
+        (line,) = ax.plot(taus, p["profile"], lw=1.6, label=method)
+        ax.fill_between(taus, p["low"], p["high"], color=line.get_color(), alpha=0.15)
+    ax.set_xscale("log")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel(r"$\tau$ (rad)")
+    ax.set_ylabel(r"fraction of runs x scenarios with score $\leq \tau$")
+    ax.set_title("Performance profiles, all scenarios (95 % CI over runs)", fontsize=10)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+
+
+def plot_paired(report: dict[str, Any], path: Path) -> None:
+    """Per-scenario paired differences X - Y, sorted, one panel per pair.
+
+    Args:
+        report: From :func:`flexarm_gym.agents.protocol.evaluation_report`.
+        path: PNG file written.
+    """
+    pairs = list(report["paired"])
+    faulted = set(report["groups"].get("faulted", []))
+    fig = Figure(figsize=(7.0, 2.4 * max(1, len(pairs)) + 0.6))
+    axes = fig.subplots(max(1, len(pairs)), 1, squeeze=False)[:, 0]
+    if not pairs:
+        axes[0].text(0.5, 0.5, "no pair of methods", ha="center", transform=axes[0].transAxes)
+    for ax, name in zip(axes, pairs, strict=False):
+        p = report["paired"][name]
+        items = sorted(p["per_scenario"].items(), key=lambda kv: kv[1])
+        colors = ["tab:red" if s in faulted else "tab:green" for s, _ in items]
+        ax.bar(np.arange(len(items)), [d for _, d in items], color=colors, width=0.9)
+        ax.axhline(0.0, color="k", lw=0.8)
+        ax.set_yscale("symlog", linthresh=1e-2)
+        m = p["mean"]
+        ax.set_title(
+            f"{name.replace('-', ' - ', 1)}: mean {m['point']:.3g} [{m['low']:.3g}, "
+            f"{m['high']:.3g}] rad, X better on {100 * p['x_better']:.0f} % "
+            "(red: faulted, green: fault-free)",
+            fontsize=8,
+        )
+        ax.set_ylabel("difference (rad)", fontsize=8)
+        ax.set_xticks([])
+    axes[-1].set_xlabel("scenarios, sorted by the difference (< 0: X better)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+
+
+# --------------------------------------------------------------------------------------------
 # CLI
 # --------------------------------------------------------------------------------------------
 
@@ -248,21 +438,38 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     _cli.add_duration(parser)
     _cli.add_jobs(parser)
     parser.add_argument(
-        "--policies", nargs="+", default=None, help="policy names (default: all available)"
+        "--policies", nargs="+", default=None, help="method names (default: all available)"
     )
     parser.add_argument(
         "--policy-dirs", nargs="+", default=[], type=Path,
-        help="learned-policy folders (model.zip + config.json) beyond the shipped ones",
+        help="learned-policy folders (model.zip + config.json) beyond the shipped ones; a "
+        "folder whose config.json names a \"method\" is one more run of that method",
     )  # fmt: skip
     parser.add_argument(
         "--scenarios", nargs="+", default=None, help="run only these suite scenarios (by name)"
     )
+    parser.add_argument(
+        "--reps", type=_cli.positive_int, default=DEFAULT_REPS,
+        help=f"bootstrap replications of every interval (default: {DEFAULT_REPS})",
+    )  # fmt: skip
+    parser.add_argument(
+        "--bootstrap-seed", type=_cli.nonnegative_int, default=0,
+        help="seed of the bootstrap (default: 0)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--resume", action="store_true",
+        help="reuse the episodes finished in --out/jobs by an earlier (killed) run",
+    )  # fmt: skip
+    _cli.add_backend(parser)
     _cli.add_no_progress(parser)
-    return parser.parse_args(argv)
+    args = parser.parse_args(argv)
+    if args.reps < 10:
+        parser.error(f"argument --reps: must be >= 10, got {args.reps}")
+    return args
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the comparison and write results.json, summary.md and the figures.
+    """Run the comparison and write results.json, protocol.json, summary.md and the figures.
 
     Args:
         argv: Command-line arguments (default: ``sys.argv[1:]``).
@@ -271,7 +478,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         Exit status, 0.
     """
     args = _parse(argv)
-    available = available_policies(args.policy_dirs)
+    available = available_methods(args.policy_dirs)
     policies = list(available) if args.policies is None else list(dict.fromkeys(args.policies))
     unknown = [p for p in policies if p not in available]
     if unknown:
@@ -287,31 +494,53 @@ def main(argv: Sequence[str] | None = None) -> int:
         suite, {p: available[p] for p in policies}, args.duration, series_for=[PLOT_SCENARIO]
     )
     out = _cli.out_dir(args.out)
+    store = out / "jobs"
+    if not args.resume and store.is_dir():
+        for stale in store.glob("*.pkl"):
+            stale.unlink()
     start = time.perf_counter()
     n_jobs = min(args.jobs, max(1, len(jobs)))
-    rows = run_comparison(jobs, n_jobs, progress=not args.no_progress)
+    with _cli.backend(args):
+        rows = run_comparison(jobs, n_jobs, progress=not args.no_progress, store=store)
     wall = time.perf_counter() - start
 
     for row in rows:
         if "series" in row:
-            plot_case1(row, out / f"case1_{row['policy']}.png")
+            plot_case1(row, out / f"case1_{row['run']}.png")
     table_rows = [{k: row[k] for k in ROW_KEYS} for row in rows]
     (out / "results.json").write_text(json.dumps(table_rows, indent=1, allow_nan=False) + "\n")
+    backend = "" if not (args.ray or args.address) else f" on Ray ({args.address or 'local'})"
     meta = {
         "duration": args.duration,
         "seed": args.seed,
         "n_random": sum(s.name.startswith("random_") for s in suite),
         "wall_time": wall,
         "jobs": n_jobs,
+        "backend_note": backend,
     }
-    summary = summary_markdown(table_rows, policies, meta)
+    start = time.perf_counter()
+    flavours = method_flavours(args.policy_dirs)
+    report = evaluation_report(
+        table_rows, suite, policies, default_pairs({m: flavours[m] for m in policies
+                                                    if m in flavours}),
+        reps=args.reps, seed=args.bootstrap_seed,
+    )  # fmt: skip
+    (out / "protocol.json").write_text(json.dumps(report, indent=1, allow_nan=False) + "\n")
+    summary = summary_markdown(table_rows, policies, meta) + "\n" + report_markdown(report)
     (out / "summary.md").write_text(summary)
     plot_boxplot(table_rows, policies, out / "boxplot_post_fault_rmse.png")
+    plot_intervals(report, out / "protocol_intervals.png")
+    plot_breakdown(report, out / "protocol_breakdown.png")
+    plot_improvement(report, out / "protocol_improvement.png")
+    plot_profiles(report, out / "protocol_profiles.png")
+    plot_paired(report, out / "protocol_paired.png")
+    protocol_time = time.perf_counter() - start
     print(summary)
     episode = np.mean([r["wall_time"] for r in rows]) if rows else math.nan
     print(
-        f"{len(rows)} episodes in {wall:.1f} s wall time ({n_jobs} job(s), "
-        f"{episode:.2f} s per episode in a worker); files in {out}"
+        f"{len(rows)} episodes in {wall:.1f} s wall time ({n_jobs} job(s){backend}, "
+        f"{episode:.2f} s per episode in a worker); protocol and figures in "
+        f"{protocol_time:.1f} s; files in {out}"
     )
     return 0
 
