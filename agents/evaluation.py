@@ -29,7 +29,8 @@ Why the random scenarios are held out from training, by construction: training
 (:mod:`flexarm_gym.agents.train`) draws every episode's scenario from the env's generator,
 seeded by gymnasium's ``reset(seed=s)`` with an int ``s`` (the run's seed + the env's rank,
 and seed + 10,000 for its evaluation env), that is from ``PCG64(SeedSequence(s))``: a root
-sequence, no spawn key, and ``s < 2**32`` (train refuses larger seeds, :data:`MAX_TRAINING_SEED`).
+sequence, no spawn key, and ``s < 2**32`` (train refuses seeds above
+:data:`MAX_TRAINING_SEED`).
 The suite's scenario ``i`` is drawn from ``SeedSequence(seed).spawn(n)[i]``, a child
 sequence with spawn key ``(i,)``. numpy feeds a sequence's entropy words, padded to four,
 then its spawn key into its seeding hash; an int entropy below ``2**128`` with no spawn key

@@ -31,10 +31,21 @@ Nothing is lost when a run is killed (:class:`ResumableCheckpoint`, :class:`Resu
   is overwritten; the wall time in ``training.json`` adds up every segment's.
 
 Torch runs on one thread: small MLPs train fastest so on this 2-core machine.
+
+Seeds of a method: ``flexarm-train-sweep --algo ppo --flavour fault_aware --seeds 0 1 2 3 4``
+(:func:`train_sweep`) trains one run per seed through the project's job runner
+(:func:`flexarm_gym.agents.rollout.run_jobs`): in local processes (``--jobs``), on a local Ray
+(``--ray``) or on a Ray cluster (``--address HOST:PORT``). Run folders are
+``<out>/<algo>_<flavour>_<seed>``; a finished run's record is kept in ``<out>/jobs/`` and
+not trained again when the sweep is run again, and a killed run resumes from its newest
+checkpoint. ``--ship NAME`` ships seed ``s`` as ``agents/policies/NAME_s<s>``, a run of the
+method ``NAME`` for the comparison.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import io
 import json
 import os
@@ -43,7 +54,7 @@ import sys
 import time
 import warnings
 import zipfile
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -54,6 +65,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 
 from flexarm_gym import ScenarioDistribution
 from flexarm_gym.agents import cli as _cli
+from flexarm_gym.agents.evaluation import MAX_TRAINING_SEED as MAX_SEED
 from flexarm_gym.agents.learned import (
     ALGOS,
     DEFAULT_CORRECTION_LIMIT,
@@ -62,6 +74,7 @@ from flexarm_gym.agents.learned import (
     POLICY_DIR,
     make_policy_env,
 )
+from flexarm_gym.agents.rollout import run_jobs
 
 HYPERPARAM_DIR = Path(__file__).resolve().parent / "hyperparams"
 #: Keys of a hyperparameter entry that configure the run rather than the algorithm.
@@ -455,6 +468,8 @@ def train(
     import torch
     from stable_baselines3 import PPO, SAC
 
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
+        raise ValueError(f"seed must be an int in [0, {MAX_SEED}], got {seed!r}")
     torch.set_num_threads(1)
     params = load_hyperparams(algo, flavour, hyperparams)
     run = {key: params.pop(key) for key in RUN_KEYS if key in params}
@@ -544,10 +559,15 @@ def train(
     return record
 
 
-def ship_policy(run_dir: str | Path, name: str) -> Path:
+def ship_policy(run_dir: str | Path, name: str, method: str | None = None) -> Path:
     """Copy a finished run's best model (else final) to ``agents/policies/<name>``.
 
     The ``config.json`` written beside it carries the run's ``training.json`` record.
+
+    Args:
+        run_dir: The run folder.
+        name: The policy's (run's) name.
+        method: The method it is a run of (None: its own name).
 
     Returns:
         The policy folder.
@@ -564,6 +584,7 @@ def ship_policy(run_dir: str | Path, name: str) -> Path:
     atomic_write(target / "model.zip", lambda f: f.write(source.read_bytes()))
     config = {
         "name": name,
+        **({} if method is None else {"method": method}),
         "algo": record["algo"],
         "flavour": record["flavour"],
         "inner_steps": DEFAULT_INNER_STEPS,
@@ -572,6 +593,166 @@ def ship_policy(run_dir: str | Path, name: str) -> Path:
     }
     _write_json(target / "config.json", config)
     return target
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainingJob:
+    """One training run of a sweep, as a picklable description.
+
+    Attributes:
+        algo: ``"sac"`` or ``"ppo"``.
+        flavour: ``"blind"`` or ``"fault_aware"``.
+        seed: The run's seed.
+        out: Its run folder.
+        timesteps: Total policy steps (None: the YAML's).
+        hyperparams: Another YAML file (None: the shipped one).
+        vector: Train on the batched vector env (None: the YAML's choice).
+        command: The command line recorded in the run's record.
+    """
+
+    algo: str
+    flavour: str
+    seed: int
+    out: str
+    timesteps: int | None = None
+    hyperparams: str | None = None
+    vector: bool | None = None
+    command: str | None = None
+
+    def key(self) -> str:
+        """The job's store key: the run's name and a hash of what it trains."""
+        params = None if self.hyperparams is None else Path(self.hyperparams).read_bytes()
+        description = json.dumps(
+            [self.algo, self.flavour, self.seed, self.out, self.timesteps, self.vector,
+             None if params is None else hashlib.sha256(params).hexdigest()]
+        )  # fmt: skip
+        digest = hashlib.sha256(description.encode()).hexdigest()[:20]
+        return f"{self.algo}_{self.flavour}_{self.seed}.{digest}"
+
+
+def run_training_job(job: TrainingJob) -> dict[str, Any]:
+    """Worker entry: train one run of a sweep, resuming it if a killed sweep left checkpoints."""
+    resume = latest_checkpoint(Path(job.out), needs_buffer=job.algo == "sac") is not None
+    return train(
+        job.algo, job.flavour, seed=job.seed, timesteps=job.timesteps, out=job.out,
+        resume=resume, hyperparams=job.hyperparams, progress_bar=False, command=job.command,
+        vector=job.vector,
+    )  # fmt: skip
+
+
+def train_sweep(
+    algo: str,
+    flavour: str,
+    seeds: Sequence[int],
+    out: str | Path,
+    workers: int = 1,
+    timesteps: int | None = None,
+    hyperparams: str | Path | None = None,
+    vector: bool | None = None,
+    ship: str | None = None,
+    progress: bool = False,
+    command: str | None = None,
+) -> list[dict[str, Any]]:
+    """Train one run per seed, through the job runner.
+
+    The runs go to the backend of the enclosing :func:`flexarm_gym.agents.rollout.job_backend`
+    (local processes outside one). Run ``s`` trains in ``<out>/<algo>_<flavour>_<s>``; its
+    record is stored in ``<out>/jobs/`` when it finishes, so a sweep run again skips the
+    finished runs, and a run that was killed resumes from its newest checkpoint.
+
+    Args:
+        algo: ``"sac"`` or ``"ppo"``.
+        flavour: ``"blind"`` or ``"fault_aware"``.
+        seeds: The seeds, distinct ints in [0, :data:`MAX_SEED`].
+        out: The sweep's folder.
+        workers: Trainings at once (1: in this process).
+        timesteps: Total policy steps of each run (None: the YAML's).
+        hyperparams: Another YAML file.
+        vector: Train on the batched vector env (None: the YAML's choice).
+        ship: Ship seed ``s`` as ``agents/policies/<ship>_s<s>``, a run of the method
+            ``ship`` (None: ship nothing).
+        progress: Show a progress bar over the runs.
+        command: The command line recorded in every run's record.
+
+    Returns:
+        The runs' training records, in seed order.
+
+    Raises:
+        ValueError: If a seed is out of range or repeated, or algo / flavour is unknown.
+    """
+    seeds = list(seeds)
+    for seed in seeds:
+        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
+            raise ValueError(f"seeds must be ints in [0, {MAX_SEED}], got {seed!r}")
+    if len(set(seeds)) != len(seeds) or not seeds:
+        raise ValueError(f"seeds must be distinct and at least one, got {seeds}")
+    load_hyperparams(algo, flavour, hyperparams)  # refuse a bad algo / flavour / file now
+    out = Path(out)
+    jobs = [
+        TrainingJob(
+            algo,
+            flavour,
+            seed,
+            str(out / f"{algo}_{flavour}_{seed}"),
+            timesteps,
+            None if hyperparams is None else str(Path(hyperparams).resolve()),
+            vector,
+            command,
+        )  # fmt: skip
+        for seed in seeds
+    ]
+    records = run_jobs(
+        run_training_job, jobs, workers, store=out / "jobs", keys=[job.key() for job in jobs],
+        progress=progress, desc="trainings",
+    )  # fmt: skip
+    if ship is not None:
+        for job in jobs:
+            ship_policy(job.out, f"{ship}_s{job.seed}", method=ship)
+    return records
+
+
+def sweep_main(argv: list[str] | None = None) -> list[dict[str, Any]]:
+    """Command-line entry point of the seed sweep (``flexarm-train-sweep``)."""
+    parser = _cli.parser(__doc__, full=True)
+    parser.add_argument("--algo", choices=ALGOS, required=True)
+    parser.add_argument("--flavour", choices=FLAVOURS, required=True)
+    parser.add_argument(
+        "--seeds", nargs="+", type=_cli.nonnegative_int, required=True, help="one run per seed"
+    )
+    parser.add_argument("--timesteps", type=_cli.positive_int, default=None)
+    _cli.add_out(parser, "runs/sweep", what="sweep folder")
+    _cli.add_jobs(parser, 1)
+    _cli.add_backend(parser)
+    parser.add_argument("--hyperparams", default=None)
+    parser.add_argument(
+        "--vector", choices=("yes", "no"), default=None,
+        help="train on the batched vector env (default: the YAML's vector_env)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--ship", default=None,
+        help="ship seed s as agents/policies/NAME_s<s>, a run of the method NAME",
+    )  # fmt: skip
+    _cli.add_no_progress(parser)
+    args = parser.parse_args(argv)
+    command = " ".join(["flexarm-train-sweep", *(sys.argv[1:] if argv is None else argv)])
+    with _cli.backend(args):
+        records = train_sweep(
+            args.algo, args.flavour, args.seeds, args.out, workers=args.jobs,
+            timesteps=args.timesteps, hyperparams=args.hyperparams,
+            vector=None if args.vector is None else args.vector == "yes", ship=args.ship,
+            progress=not args.no_progress, command=command,
+        )  # fmt: skip
+    for seed, record in zip(args.seeds, records, strict=True):
+        print(
+            f"seed {seed}: {record['timesteps']} steps in {record['wall_time_s']} s, best eval "
+            f"reward {record['best_mean_eval_reward']}"
+        )
+    return records
+
+
+def sweep_cli() -> int:
+    """Console-script entry point of the sweep: exit status 0, or one error line and 2."""
+    return _cli.run(sweep_main)
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:

@@ -8,7 +8,8 @@ constant ones, or with ``--uncertainty`` the base of the state-dependent thresho
 and detection, delay and isolation on the paper's four cases (every event of each) and a
 seeded random suite. Writes ``calibration.json``, ``roc.png`` and ``residual_vs_fault.png`` to
 ``--out``. The study is :func:`flexarm_gym.agents.calibration.calibration_study`; this script
-turns the flags into its arguments, prints its tables and writes the files.
+turns the flags into its arguments, prints its tables and writes the files. ``--ray`` runs the
+episodes on a local Ray with ``--jobs`` CPUs, ``--address HOST:PORT`` on a Ray cluster.
 
 Examples::
 
@@ -70,6 +71,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="plants drawn per paper case (1)",
     )  # fmt: skip
     _cli.add_jobs(p, 2, "--workers")
+    _cli.add_backend(p)
     p.add_argument("--noise", type=float, default=None, help="theta_c and y_tip noise std (rad)")
     p.add_argument("--rate-noise", type=float, default=None, help="theta_c rate noise (rad/s)")
     p.add_argument("--state-source", choices=("measured", "observer"), default=None)
@@ -129,13 +131,14 @@ def main(argv: list[str] | None = None) -> int:
     _cli.out_dir(a.out)
     t_start = time.time()
     env_kwargs, monitor_kwargs = study_kwargs(a)
-    study = calibration_study(
-        episodes=a.episodes, model_error=a.model_error, duration=a.duration, seed=a.seed,
-        false_alarm_rate=a.false_alarm_rate, margin=a.margin, n_random=a.random,
-        paper_draws=a.paper_draws, gain=a.gain, scale=scale, env_kwargs=env_kwargs,
-        monitor_kwargs=monitor_kwargs, workers=a.jobs,
-        roc_model_errors=[float(x) for x in a.roc_model_errors.split(",") if x.strip()],
-    )  # fmt: skip
+    with _cli.backend(a):  # --ray / --address: the episodes run on Ray
+        study = calibration_study(
+            episodes=a.episodes, model_error=a.model_error, duration=a.duration, seed=a.seed,
+            false_alarm_rate=a.false_alarm_rate, margin=a.margin, n_random=a.random,
+            paper_draws=a.paper_draws, gain=a.gain, scale=scale, env_kwargs=env_kwargs,
+            monitor_kwargs=monitor_kwargs, workers=a.jobs,
+            roc_model_errors=[float(x) for x in a.roc_model_errors.split(",") if x.strip()],
+        )  # fmt: skip
     thresholds, constant, results = study.thresholds, study.constant, study.results
 
     kind = f"base + {scale:g} sigma(t)" if scale else "constant"

@@ -300,7 +300,7 @@ def plot_intervals(report: dict[str, Any], path: Path) -> None:
             ax.set_title(f"{stat.upper()}, {group} ({n} scenarios)", fontsize=10)
             ax.grid(True, axis="x", alpha=0.3)
             if row == 1:
-                ax.set_xlabel("score (rad): post-onset RMSE, episode RMSE without events")
+                ax.set_xlabel("score (rad)")
     axes[0, 0].legend(fontsize=8, loc="best")
     counts = ", ".join(f"{m}: {len(r)}" for m, r in report["runs"].items())
     fig.suptitle(f"95 % stratified-bootstrap CIs; runs per method: {counts}", fontsize=9)
@@ -412,13 +412,14 @@ def plot_paired(report: dict[str, Any], path: Path) -> None:
         m = p["mean"]
         ax.set_title(
             f"{name.replace('-', ' - ', 1)}: mean {m['point']:.3g} [{m['low']:.3g}, "
-            f"{m['high']:.3g}] rad, X better on {100 * p['x_better']:.0f} % "
-            "(red: faulted, green: fault-free)",
+            f"{m['high']:.3g}] rad, X better on {100 * p['x_better']:.0f} %",
             fontsize=8,
         )
         ax.set_ylabel("difference (rad)", fontsize=8)
         ax.set_xticks([])
-    axes[-1].set_xlabel("scenarios, sorted by the difference (< 0: X better)")
+    axes[-1].set_xlabel(
+        "scenarios, sorted by the difference (< 0: X better); red: faulted, green: fault-free"
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=100)
 

@@ -13,6 +13,7 @@ from flexarm_gym.scenario import Scenario
 
 _TYPES = {
     "policy": str,
+    "run": str,
     "scenario": str,
     "onset_time": (float, type(None)),
     "rmse": float,

@@ -1,0 +1,318 @@
+"""Tests of the evaluation protocol (flexarm_gym.agents.protocol) and of the held-out suite."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from rliable import metrics
+
+from flexarm_gym.agents import evaluation as ev
+from flexarm_gym.agents import protocol as pr
+from flexarm_gym.scenario import ActuatorFault, Contact, Scenario
+
+# --------------------------------------------------------------------------------------------
+# The statistics, against rliable and against direct computations
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (1, 7), (3, 5), (5, 55), (10, 4)])
+def test_fast_iqm_and_improvement_equal_rliables(shape):
+    rng = np.random.default_rng(shape[0] * 100 + shape[1])
+    x = rng.random(shape)
+    y = np.round(rng.random((shape[0] + 1, shape[1])), 1)  # ties with a rounded x below
+    assert pr.iqm(x) == pytest.approx(metrics.aggregate_iqm(x), rel=1e-14, abs=0)
+    for a, b in ((x, y), (np.round(x, 1), y), (x, x)):
+        expected = metrics.probability_of_improvement(a, b)
+        assert pr.improvement_probability(a, b) == pytest.approx(expected, abs=1e-14)
+
+
+def test_one_run_gives_zero_width_run_intervals_and_several_runs_do_not():
+    rng = np.random.default_rng(0)
+    single = {"one": rng.random((1, 20))}
+    several = {"five": rng.random((5, 20))}
+    a = pr.aggregate_intervals(single, reps=200)["one"]
+    for stat in ("iqm", "mean"):
+        assert a[stat]["low"] == a[stat]["point"] == a[stat]["high"]
+    assert a["iqm"]["point"] == pytest.approx(metrics.aggregate_iqm(single["one"]))
+    assert a["mean"]["point"] == pytest.approx(single["one"].mean())
+    b = pr.aggregate_intervals(several, reps=200)["five"]
+    for stat in ("iqm", "mean"):
+        assert b[stat]["low"] < b[stat]["point"] < b[stat]["high"]
+    # resampling the scenarios too widens the single run's interval
+    c = pr.aggregate_intervals(single, reps=200, task_bootstrap=True)["one"]
+    assert c["mean"]["low"] < c["mean"]["point"] < c["mean"]["high"]
+
+
+def test_the_bootstrap_is_seeded_independent_of_the_other_methods_and_restores_numpy():
+    rng = np.random.default_rng(1)
+    scores = {"a": rng.random((4, 10)), "b": rng.random((3, 10))}
+    np.random.seed(123)  # noqa: NPY002
+    before = np.random.get_state()[1].copy()  # noqa: NPY002
+    both = pr.aggregate_intervals(scores, reps=100, seed=5)
+    alone = pr.aggregate_intervals({"b": scores["b"]}, reps=100, seed=5)
+    assert both["b"] == alone["b"]
+    assert pr.aggregate_intervals(scores, reps=100, seed=5) == both
+    assert pr.aggregate_intervals(scores, reps=100, seed=6) != both
+    np.testing.assert_array_equal(np.random.get_state()[1], before)  # noqa: NPY002
+
+
+def test_improvement_probability_of_a_method_that_is_always_better():
+    low = np.full((2, 6), 0.1)
+    high = np.full((3, 6), 0.2)
+    out = pr.improvement_probabilities({"x": low, "y": high}, [("x", "y"), ("y", "x")], reps=50)
+    assert out["x>y"] == {"point": 1.0, "low": 1.0, "high": 1.0}  # lower scores are better
+    assert out["y>x"]["point"] == 0.0
+    same = pr.improvement_probabilities({"x": low, "z": low.copy()}, [("x", "z")], reps=50)
+    assert same["x>z"]["point"] == 0.5
+
+
+def test_performance_profiles_count_the_scores_at_most_tau():
+    rng = np.random.default_rng(2)
+    scores = {"a": rng.random((3, 8))}
+    taus = np.linspace(0.0, 1.0, 11)
+    p = pr.performance_profiles(scores, taus, reps=100)["a"]
+    direct = [np.mean(scores["a"] <= t) for t in taus]
+    np.testing.assert_allclose(p["profile"], direct)
+    assert np.all(np.diff(p["profile"]) >= 0.0)
+    assert all(lo <= v <= hi for lo, v, hi in zip(p["low"], p["profile"], p["high"], strict=True))
+
+
+def test_paired_differences_are_those_of_the_run_means():
+    x = np.array([[1.0, 2.0, 3.0], [3.0, 2.0, 1.0]])
+    y = np.array([[2.0, 1.0, 2.5]])
+    p = pr.paired_differences({"x": x, "y": y}, "x", "y", ["s0", "s1", "s2"], reps=100)
+    assert p["per_scenario"] == {"s0": 0.0, "s1": 1.0, "s2": -0.5}
+    assert p["mean"]["point"] == pytest.approx(0.5 / 3)
+    assert p["mean"]["low"] <= p["mean"]["point"] <= p["mean"]["high"]
+    assert p["median"] == 0.0 and p["x_better"] == pytest.approx(1 / 3) and p["n"] == 3
+
+
+def test_bad_reps_are_refused():
+    for bad in (0, 9, 2.5, True):
+        with pytest.raises(ValueError, match="reps"):
+            pr.aggregate_intervals({"a": np.ones((1, 2))}, reps=bad)
+
+
+# --------------------------------------------------------------------------------------------
+# Groups, score matrices and the report
+# --------------------------------------------------------------------------------------------
+
+
+def _suite():
+    return [
+        Scenario(
+            name="paper_case_1", faults=(ActuatorFault(1, 5.0, "effectiveness", effectiveness=0.1),)
+        ),
+        Scenario(name="fault_free"),
+        Scenario(
+            name="random_000",
+            faults=(ActuatorFault(2, 2.0, "bias", bias=0.5),),
+            contacts=(Contact(2, 0.5, 1.0, 2.0, (1.0, 0.0)),),
+        ),  # fmt: skip
+        Scenario(name="random_001", faults=(ActuatorFault(1, 2.0, "total_loss"),)),
+    ]
+
+
+def _rows(scores_by_run):
+    """Rows from {(method, run): [score per scenario of _suite()]}."""
+    rows = []
+    for (method, run), scores in scores_by_run.items():
+        for s, score in zip(_suite(), scores, strict=True):
+            onset = s.onset_time()
+            rows.append({
+                "policy": method, "run": run, "scenario": s.name, "onset_time": onset,
+                "rmse": 9.0 if onset is not None else score,
+                "rmse_post_onset": score if onset is not None else None,
+                "terminated": score > 1.0,
+            })  # fmt: skip
+    return rows
+
+
+def test_scenario_groups():
+    groups = pr.scenario_groups(_suite())
+    assert groups == {
+        "all": ["paper_case_1", "fault_free", "random_000", "random_001"],
+        "fault_free": ["fault_free"],
+        "faulted": ["paper_case_1", "random_000", "random_001"],
+        "kind:bias": ["random_000"],
+        "kind:effectiveness": ["paper_case_1"],
+        "kind:total_loss": ["random_001"],
+        "kind:contact": ["random_000"],
+        "paper_case_1": ["paper_case_1"],
+    }
+    suite = ev.build_suite(20, 0, 30.0)
+    groups = pr.scenario_groups(suite)
+    assert groups["all"] == [s.name for s in suite]
+    assert sorted(groups["fault_free"] + groups["faulted"]) == sorted(groups["all"])
+    assert [g for g in groups if g.startswith("paper_case_")] == [f"paper_case_{k}" for k in
+                                                                 (1, 2, 3, 4)]  # fmt: skip
+
+
+def test_score_matrices_use_post_onset_rmse_with_events_and_refuse_gaps():
+    rows = _rows({("m", "m_s1"): [0.1, 0.2, 0.3, 0.4], ("m", "m_s0"): [0.5, 0.6, 0.7, 0.8]})
+    names = [s.name for s in _suite()]
+    m = pr.score_matrices(rows, ["m"], names)["m"]
+    np.testing.assert_array_equal(m, [[0.5, 0.6, 0.7, 0.8], [0.1, 0.2, 0.3, 0.4]])  # by run
+    with pytest.raises(ValueError, match="no rows for"):
+        pr.score_matrices(rows[1:], ["m"], names)
+    with pytest.raises(ValueError, match="two rows"):
+        pr.score_matrices(rows + rows[:1], ["m"], names)
+    with pytest.raises(ValueError, match="no rows of method"):
+        pr.score_matrices(rows, ["other"], names)
+
+
+def test_the_report_says_how_many_runs_and_what_single_runs_mean():
+    rows = _rows({
+        ("comp_pd", "comp_pd"): [0.2, 0.1, 0.3, 0.4],
+        ("a_fault_aware", "a1"): [0.1, 0.05, 0.2, 2.0],
+        ("a_fault_aware", "a2"): [0.15, 0.06, 0.1, 0.3],
+        ("a_blind", "b1"): [0.3, 0.05, 0.3, 0.5],
+    })  # fmt: skip
+    pairs = pr.default_pairs({"a_fault_aware": ("a", "fault_aware"), "a_blind": ("a", "blind")})
+    assert pairs == [("a_fault_aware", "a_blind"), ("a_fault_aware", "comp_pd"),
+                     ("a_blind", "comp_pd")]  # fmt: skip
+    methods = ["comp_pd", "a_blind", "a_fault_aware"]
+    report = pr.evaluation_report(rows, _suite(), methods, pairs, reps=50, n_taus=11)
+    json.dumps(report, allow_nan=False)
+    assert report["runs"] == {"comp_pd": ["comp_pd"], "a_blind": ["b1"],
+                              "a_fault_aware": ["a1", "a2"]}  # fmt: skip
+    assert report["terminated"]["a_fault_aware"]["faulted"] == 1
+    assert report["terminated"]["a_fault_aware"]["kind:total_loss"] == 1
+    faulted = report["aggregates"]["faulted"]
+    assert faulted["a_fault_aware"]["mean"]["point"] == pytest.approx(
+        np.mean([0.1, 0.2, 2.0, 0.15, 0.1, 0.3])
+    )
+    assert report["paired"]["a_fault_aware-a_blind"]["per_scenario"]["random_001"] == (
+        pytest.approx(1.15 - 0.5)
+    )
+    assert len(report["profiles"]["taus"]) == 11
+    text = pr.report_markdown(report)
+    assert "Runs (training seeds) per method: comp_pd 1, a_blind 1, a_fault_aware 2" in text
+    assert "2 of 3 methods have a single run (comp_pd, a_blind)" in text
+    assert "a_fault_aware > a_blind" in text
+
+
+# --------------------------------------------------------------------------------------------
+# Several runs of one method through the comparison
+# --------------------------------------------------------------------------------------------
+
+
+def test_runs_of_a_method_are_grouped_and_each_is_scored(tmp_path):
+    from stable_baselines3 import PPO
+
+    from flexarm_gym.agents.learned import make_policy_env
+
+    env = make_policy_env("blind", "paper_case_1", duration=0.5)
+    for seed in (0, 1):
+        folder = tmp_path / f"tiny_s{seed}"
+        folder.mkdir()
+        PPO("MlpPolicy", env, policy_kwargs={"net_arch": [8]}, n_steps=8, batch_size=8,
+            seed=seed).save(folder / "model.zip")  # fmt: skip
+        config = {"name": f"tiny_s{seed}", "method": "tiny", "algo": "ppo", "flavour": "blind",
+                  "training": {"seed": seed}}  # fmt: skip
+        (folder / "config.json").write_text(json.dumps(config))
+    env.close()
+    methods = ev.available_methods([tmp_path / "tiny_s1", tmp_path / "tiny_s0"])
+    assert [(r.name, r.seed) for r in methods["tiny"]] == [("tiny_s0", 0), ("tiny_s1", 1)]
+    assert methods["pd"] == [ev.PolicyRun("pd", None)]
+    suite = [s for s in ev.build_suite(1, 0, 0.5) if s.name in ("fault_free", "random_000")]
+    jobs = ev.comparison_jobs(suite, {m: methods[m] for m in ("pd", "tiny")}, 0.5)
+    assert [(j.scenario.name, j.policy, j.run) for j in jobs] == [
+        (s, m, r) for s in ("fault_free", "random_000")
+        for m, r in (("pd", "pd"), ("tiny", "tiny_s0"), ("tiny", "tiny_s1"))
+    ]  # fmt: skip
+    assert len({j.key() for j in jobs}) == len(jobs)
+    rows = ev.run_comparison(jobs)
+    assert [(r["policy"], r["run"]) for r in rows[:3]] == [
+        ("pd", "pd"), ("tiny", "tiny_s0"), ("tiny", "tiny_s1")
+    ]  # fmt: skip
+    assert rows[1]["rmse"] != rows[2]["rmse"]  # two seeds, two policies
+    report = pr.evaluation_report(rows, suite, ["pd", "tiny"], reps=20, n_taus=5)
+    assert report["runs"]["tiny"] == ["tiny_s0", "tiny_s1"]
+    assert report["aggregates"]["all"]["tiny"]["mean"]["point"] == pytest.approx(
+        np.mean([pr.scenario_score(r) for r in rows if r["policy"] == "tiny"])
+    )
+
+
+def test_a_job_key_changes_with_the_model_file(tmp_path):
+    folder = tmp_path / "p"
+    folder.mkdir()
+    (folder / "model.zip").write_bytes(b"one")
+    (folder / "config.json").write_text("{}")
+    scenario = Scenario(name="fault_free")
+    job = ev.ComparisonJob("m", str(folder), scenario, 1.0, run="m_s0")
+    key = job.key()
+    assert key.startswith("m_s0.fault_free.")
+    assert ev.ComparisonJob("m", str(folder), scenario, 2.0, run="m_s0").key() != key
+    ev._folder_digest.cache_clear()
+    (folder / "model.zip").write_bytes(b"two")
+    assert job.key() != key
+
+
+# --------------------------------------------------------------------------------------------
+# The held-out suite: disjoint from training's draws by construction
+# --------------------------------------------------------------------------------------------
+
+
+def _state(seed_sequence):
+    return tuple(np.random.PCG64(seed_sequence).state["state"].values())
+
+
+def test_the_suites_generators_are_seeded_apart_from_every_training_generator():
+    """Training seeds its env generators as gymnasium does, PCG64(SeedSequence(int)); the
+    suite's come from spawned children. No state is shared, over a range of both."""
+    from gymnasium.utils import seeding
+
+    training = set()
+    for seed in range(0, 64):
+        for offset in (*range(8), 10_000):  # the ranks of n_envs <= 8 and the eval env
+            rng, _ = seeding.np_random(seed + offset)
+            assert rng.bit_generator.seed_seq.spawn_key == ()
+            training.add(tuple(rng.bit_generator.state["state"].values()))
+    held_out = set()
+    for seed in range(0, 64):
+        for child in np.random.SeedSequence(seed).spawn(50):
+            assert child.spawn_key != ()
+            held_out.add(_state(child))
+    assert len(held_out) == 64 * 50
+    assert not training & held_out
+    # the suite's draws are those children's
+    suite = ev.build_suite(3, 7, 30.0)[5:]
+    children = np.random.SeedSequence(7).spawn(3)
+    dist = ev.ScenarioDistribution.for_duration(30.0)
+    for s, child in zip(suite, children, strict=True):
+        assert s.faults == dist._sample(np.random.default_rng(child), "x").faults
+
+
+def test_no_held_out_scenario_is_drawn_by_the_training_envs():
+    """The training envs themselves (train.make_vec_env), over several resets each."""
+    from flexarm_gym.agents.train import make_vec_env
+
+    def events(scenario):
+        d = scenario.to_dict()
+        return json.dumps([d["faults"], d["contacts"]], sort_keys=True)
+
+    held_out = {events(s) for s in ev.build_suite(50, 0, 30.0)[5:] if s.faults or s.contacts}
+    assert len(held_out) > 30
+    drawn = set()
+    for seed in (0, 1):
+        vec = make_vec_env("blind", 2, 30.0, seed, None)
+        for env in vec.envs:
+            for _ in range(15):
+                scenario = env.unwrapped.scenario
+                if scenario.faults or scenario.contacts:
+                    drawn.add(events(scenario))
+                env.reset()
+        vec.close()
+    assert len(drawn) > 30
+    assert not drawn & held_out
+
+
+def test_training_refuses_seeds_beyond_the_held_out_guarantee(tmp_path):
+    from flexarm_gym.agents.train import train
+
+    with pytest.raises(ValueError, match="seed must be an int in"):
+        train("ppo", "blind", seed=ev.MAX_TRAINING_SEED + 1, out=tmp_path / "run")
+    assert not (tmp_path / "run").exists()
