@@ -360,7 +360,9 @@ def run_jobs(
 
     With ``store``, each job's result is kept in ``<store>/<key>.pkl`` as soon as it finishes
     (written to a temporary name and renamed, so a file there is a finished result); a job
-    whose file exists is not run again, its stored result is returned.
+    whose file exists is not run again, its stored result is returned. When a job raises,
+    the jobs not started yet are cancelled, those running finish (and are stored), and the
+    first error is raised.
 
     Args:
         function: Runs one job.
@@ -429,8 +431,19 @@ def run_jobs(
                 max_workers=min(int(workers), len(todo)), initializer=initializer, initargs=initargs
             ) as pool:
                 futures = {pool.submit(function, jobs[i]): i for i in todo}
+                failure: BaseException | None = None
                 for future in as_completed(futures):
-                    finish(futures[future], future.result())
+                    try:
+                        result = future.result()
+                    except BaseException as err:  # re-raised below
+                        if failure is None:  # cancel the jobs not started, keep the others'
+                            failure = err
+                            for other in futures:
+                                other.cancel()
+                        continue
+                    finish(futures[future], result)
+                if failure is not None:
+                    raise failure
     finally:
         if bar is not None:
             bar.close()
@@ -470,15 +483,25 @@ def _run_on_ray(
     try:
         task = ray.remote(num_cpus=1)(_run_initialized)
         waiting = list(todo)
+        failure: BaseException | None = None
         while waiting or running:
             while waiting and len(running) < workers:
                 i = waiting.pop(0)
                 running[task.remote(function, initializer, initargs, jobs[i])] = i
             done, _ = ray.wait(list(running), num_returns=1)
             for ref in done:
-                finish(running.pop(ref), ray.get(ref))
+                i = running.pop(ref)
+                try:
+                    result = ray.get(ref)
+                except BaseException as err:  # re-raised below
+                    if failure is None:  # start no other job, keep those running
+                        failure, waiting = err, []
+                    continue
+                finish(i, result)
+        if failure is not None:
+            raise failure
     finally:
-        for ref in running:  # a job failed (or the driver was interrupted): stop the others
+        for ref in running:  # the driver was interrupted: stop the tasks
             ray.cancel(ref, force=True)
         if started:
             ray.shutdown()

@@ -10,7 +10,7 @@ import pytest
 
 import flexarm_gym  # noqa: F401
 from flexarm_gym.agents import PDController
-from flexarm_gym.agents.rollout import TraceRecorder, run_episode, run_jobs
+from flexarm_gym.agents.rollout import TraceRecorder, job_backend, run_episode, run_jobs
 from flexarm_gym.wrappers import ResidualMonitor
 
 
@@ -106,6 +106,62 @@ def test_run_jobs_rejects_bad_arguments():
         with pytest.raises(ValueError, match="workers"):
             run_jobs(abs, [1], workers=bad)
     with pytest.raises(ValueError, match="backend"):
-        run_jobs(abs, [1], backend="ray")
+        run_jobs(abs, [1], backend="dask")
     with pytest.raises(TypeError, match="callable"):
         run_jobs(3, [1])
+
+
+def _logged_square(job):
+    """Square job[0], appending it to the log file job[1]; fail if job[2]."""
+    value, log, fail = job
+    if fail:
+        raise RuntimeError(f"job {value} killed")
+    with open(log, "a") as f:
+        f.write(f"{value}\n")
+    return value * value
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_killed_sweep_resumes_skipping_the_finished_jobs(tmp_path, workers):
+    log = tmp_path / "log.txt"
+    store = tmp_path / "jobs"
+    keys = [f"job{v}" for v in range(5)]
+    jobs = [(v, str(log), v == 3) for v in range(5)]
+    with pytest.raises(RuntimeError, match="job 3 killed"):
+        run_jobs(_logged_square, jobs, workers, store=store, keys=keys)
+    first = sorted(int(x) for x in log.read_text().split())
+    assert 3 not in first
+    stored = sorted(p.name for p in store.iterdir())
+    assert all(name.endswith(".pkl") and not name.startswith(".") for name in stored)
+    assert len(stored) == len(first)  # a result file for every job that ran, nothing else
+    log.write_text("")
+    jobs = [(v, str(log), False) for v in range(5)]
+    assert run_jobs(_logged_square, jobs, workers, store=store, keys=keys) == [0, 1, 4, 9, 16]
+    second = sorted(int(x) for x in log.read_text().split())
+    assert sorted(first + second) == [0, 1, 2, 3, 4]  # only the unfinished jobs ran again
+    log.write_text("")
+    assert run_jobs(_logged_square, jobs, workers, store=store, keys=keys) == [0, 1, 4, 9, 16]
+    assert log.read_text() == ""
+
+
+def test_the_store_and_the_backend_refuse_bad_arguments(tmp_path):
+    with pytest.raises(ValueError, match="needs keys"):
+        run_jobs(abs, [1], store=tmp_path)
+    with pytest.raises(ValueError, match="no store"):
+        run_jobs(abs, [1], keys=["a"])
+    with pytest.raises(ValueError, match="one per job"):
+        run_jobs(abs, [1, 2], store=tmp_path, keys=["a"])
+    with pytest.raises(ValueError, match="unique"):
+        run_jobs(abs, [1, 2], store=tmp_path, keys=["a", "a"])
+    for bad in ("../x", "", ".hidden", "a/b", 3):
+        with pytest.raises(ValueError, match="file-name safe"):
+            run_jobs(abs, [1], store=tmp_path, keys=[bad])
+    with pytest.raises(ValueError, match="backend"), job_backend("dask"):
+        pass
+    with (
+        pytest.raises(ValueError, match="needs the ray backend"),
+        job_backend("process", address="localhost:6379"),
+    ):
+        pass
+    with pytest.raises(ValueError, match="num_cpus"), job_backend("ray", num_cpus=0):
+        pass
