@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
-# Builds the wheel, installs it (not editable) with its rl and plots extras into a fresh venv,
+# Builds the wheel, installs it (not editable) with its rl, plots and eval extras into a fresh venv,
 # and from a directory outside the checkout runs the comparison console script on a short
 # suite (the shipped policies included) and imports the package: what a user's
-# `pip install flexarm-gym[rl,plots]` gets. Run by scripts/test.sh when CI is set.
+# `pip install flexarm-gym[rl,plots,eval]` gets. Run by scripts/test.sh when CI is set.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 py="${PYTHON:-python3.11}"
@@ -35,7 +35,7 @@ if [ -n "${FLEXARM_TORCH_INDEX_URL:-}" ]; then
 else
   "$work/venv/bin/python" -m pip install -q "torch==2.13.0"
 fi
-"$work/venv/bin/python" -m pip install -q "$wheel[rl,plots]"
+"$work/venv/bin/python" -m pip install -q "$wheel[rl,plots,eval]"
 cd "$work"
 "$work/venv/bin/python" -c "
 import gymnasium as gym

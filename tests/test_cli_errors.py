@@ -48,7 +48,7 @@ def test_bad_arguments_are_refused_by_the_parser(module, argv, monkeypatch, caps
 def test_a_short_comparison_runs(tmp_path, monkeypatch, capsys):
     """--duration 1 used to fail: random onsets were drawn from 1 s on whatever the length."""
     argv = ["--out", str(tmp_path), "--random", "2", "--policies", "pd", "--duration", "1",
-            "--jobs", "1", "--no-progress"]  # fmt: skip
+            "--jobs", "1", "--reps", "20", "--no-progress"]  # fmt: skip
     status, _ = run_cli(compare, argv, monkeypatch, capsys, "flexarm-compare")
     assert status == 0
     rows = json.loads((tmp_path / "results.json").read_text())

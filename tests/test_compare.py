@@ -17,7 +17,7 @@ def test_main_writes_its_files(tmp_path, capsys):
     out = tmp_path / "compare"
     argv = ["--out", str(out), "--random", "1", "--duration", "2", "--jobs", "1",
             "--policies", "pd", "comp_pd", "--scenarios", "paper_case_1", "random_000",
-            "--no-progress"]  # fmt: skip
+            "--reps", "50", "--no-progress"]  # fmt: skip
     assert cmp.main(argv) == 0
     rows = json.loads((out / "results.json").read_text())
     assert [(r["policy"], r["scenario"]) for r in rows] == [
@@ -29,6 +29,46 @@ def test_main_writes_its_files(tmp_path, capsys):
     for name in ("boxplot_post_fault_rmse.png", "case1_pd.png", "case1_comp_pd.png"):
         assert (out / name).read_bytes()[:4] == b"\x89PNG", name
     assert "4 episodes" in capsys.readouterr().out
+    protocol = json.loads((out / "protocol.json").read_text())
+    assert protocol["runs"] == {"pd": ["pd"], "comp_pd": ["comp_pd"]}
+    assert protocol["reps"] == 50 and protocol["groups"]["all"] == ["paper_case_1", "random_000"]
+    assert "Evaluation protocol" in summary and "have a single run" in summary
+    for name in ("intervals", "breakdown", "improvement", "profiles", "paired"):
+        assert (out / f"protocol_{name}.png").read_bytes()[:4] == b"\x89PNG", name
+    assert len(list((out / "jobs").glob("*.pkl"))) == 4
+
+
+def test_a_killed_comparison_resumes_from_its_stored_episodes(tmp_path, monkeypatch, capsys):
+    from flexarm_gym.agents import evaluation as ev
+
+    out = tmp_path / "compare"
+    argv = ["--out", str(out), "--random", "1", "--duration", "0.5", "--jobs", "1",
+            "--policies", "pd", "comp_pd", "--scenarios", "fault_free", "random_000",
+            "--reps", "20", "--no-progress"]  # fmt: skip
+    real = ev.compare_episode
+    ran = []
+
+    def killed_at_the_third(*args, **kwargs):
+        if len(ran) == 2:
+            raise KeyboardInterrupt
+        ran.append(args[:2])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(ev, "compare_episode", killed_at_the_third)
+    with pytest.raises(KeyboardInterrupt):
+        cmp.main(argv)
+    assert len(list((out / "jobs").glob("*.pkl"))) == 2
+    ran.clear()
+    monkeypatch.setattr(ev, "compare_episode", lambda *a, **k: ran.append(a[:2]) or real(*a, **k))
+    assert cmp.main([*argv, "--resume"]) == 0
+    assert [(p, s.name) for p, s in ran] == [("pd", "random_000"), ("comp_pd", "random_000")]
+    resumed = json.loads((out / "results.json").read_text())
+    ran.clear()
+    assert cmp.main(argv) == 0  # without --resume: everything again, the same numbers
+    assert len(ran) == 4
+    fresh = json.loads((out / "results.json").read_text())
+    strip = [{k: v for k, v in r.items() if k != "wall_time"} for r in fresh]
+    assert strip == [{k: v for k, v in r.items() if k != "wall_time"} for r in resumed]
 
 
 def test_cli_rejects_bad_arguments(tmp_path):
@@ -38,6 +78,7 @@ def test_cli_rejects_bad_arguments(tmp_path):
         ["--jobs", "0"],
         ["--random", "-1"],
         ["--duration", "0"],
+        ["--reps", "5"],
     ):
         with pytest.raises(SystemExit):
             cmp.main(["--out", str(tmp_path), *argv])
