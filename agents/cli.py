@@ -157,13 +157,14 @@ def add_no_progress(p: argparse.ArgumentParser) -> None:
 def add_backend(p: argparse.ArgumentParser) -> None:
     """``--ray`` (start a local Ray with ``--jobs`` CPUs) and ``--address HOST:PORT`` (join one).
 
-    Both run the program's jobs on Ray (the ``ray`` extra) instead of local processes.
+    Either runs the program's jobs on Ray (the ``ray`` extra) instead of local processes.
     """
-    p.add_argument(
+    group = p.add_mutually_exclusive_group()
+    group.add_argument(
         "--ray", action="store_true",
         help="run the jobs on a local Ray started with --jobs CPUs (needs the ray extra)",
     )  # fmt: skip
-    p.add_argument(
+    group.add_argument(
         "--address", default=None, metavar="HOST:PORT",
         help="run the jobs on the Ray cluster whose head is at HOST:PORT (or 'auto')",
     )  # fmt: skip

@@ -79,6 +79,7 @@ def test_cli_rejects_bad_arguments(tmp_path):
         ["--random", "-1"],
         ["--duration", "0"],
         ["--reps", "5"],
+        ["--ray", "--address", "head:6379"],
     ):
         with pytest.raises(SystemExit):
             cmp.main(["--out", str(tmp_path), *argv])
