@@ -266,10 +266,20 @@ def plot_case1(row: dict[str, Any], path: Path) -> None:
 
 def _errorbars(ax: Any, entries: Sequence[dict[str, float]], y: Sequence[float], **kw: Any) -> None:
     """Horizontal point estimates with their intervals."""
+    x, err = _bars(entries)
+    ax.errorbar(x, y, xerr=err, fmt="o", capsize=4, **kw)
+
+
+def _bars(entries: Sequence[dict[str, float]]) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Points and their (below, above) error-bar lengths.
+
+    A percentile interval need not contain its point estimate (and a zero-width one can sit
+    a rounding error beside it); matplotlib refuses negative lengths, so they are drawn as 0.
+    """
     x = np.array([e["point"] for e in entries])
-    lo = x - np.array([e["low"] for e in entries])
-    hi = np.array([e["high"] for e in entries]) - x
-    ax.errorbar(x, y, xerr=[lo, hi], fmt="o", capsize=4, **kw)
+    below = np.maximum(x - np.array([e["low"] for e in entries]), 0.0)
+    above = np.maximum(np.array([e["high"] for e in entries]) - x, 0.0)
+    return x, [below, above]
 
 
 def plot_intervals(report: dict[str, Any], path: Path) -> None:
@@ -322,9 +332,7 @@ def plot_breakdown(report: dict[str, Any], path: Path) -> None:
     x = np.arange(len(groups), dtype=float)
     width = 0.8 / max(1, len(methods))
     for k, method in enumerate(methods):
-        entries = [report["aggregates"][g][method]["iqm"] for g in groups]
-        v = np.array([e["point"] for e in entries])
-        err = [v - [e["low"] for e in entries], [e["high"] for e in entries] - v]
+        v, err = _bars([report["aggregates"][g][method]["iqm"] for g in groups])
         ax.errorbar(x - 0.4 + width * (k + 0.5), v, yerr=err, fmt="o", capsize=3, label=method)
     ax.set_xticks(x, [f"{g}\n({len(report['groups'][g])})" for g in groups], fontsize=7)
     ax.set_yscale("log")

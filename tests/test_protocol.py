@@ -278,6 +278,11 @@ def test_the_suites_generators_are_seeded_apart_from_every_training_generator():
             held_out.add(_state(child))
     assert len(held_out) == 64 * 50
     assert not training & held_out
+    # Why the training seeds are bounded: a root int seed of 2**128 or more can spell a
+    # child's input (entropy words padded to four, then the spawn key), and so its stream.
+    child = np.random.SeedSequence(5).spawn(2)[1]
+    assert _state(np.random.SeedSequence(5 + (1 << 128))) == _state(child)
+    assert ev.MAX_TRAINING_SEED + 10_000 + 8 < 2**32
     # the suite's draws are those children's
     suite = ev.build_suite(3, 7, 30.0)[5:]
     children = np.random.SeedSequence(7).spawn(3)
