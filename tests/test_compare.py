@@ -83,3 +83,13 @@ def test_cli_rejects_bad_arguments(tmp_path):
     ):
         with pytest.raises(SystemExit):
             cmp.main(["--out", str(tmp_path), *argv])
+
+
+def test_error_bars_never_have_negative_lengths():
+    """A percentile interval may miss its point; a zero-width one may sit a rounding off."""
+    points, (below, above) = cmp._bars([
+        {"point": 1.0, "low": 1.0 + 1e-16, "high": 1.0 - 1e-16},
+        {"point": 2.0, "low": 1.5, "high": 3.0},
+    ])  # fmt: skip
+    assert points.tolist() == [1.0, 2.0]
+    assert below.tolist() == [0.0, 0.5] and above.tolist() == [0.0, 1.0]
