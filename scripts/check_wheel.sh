@@ -51,6 +51,6 @@ obs, info = env.reset(seed=0)
 obs, *_ = env.step(PDController(env).predict(obs)[0])
 print('check_wheel: import ok, shipped policies', names)
 "
-"$work/venv/bin/flexarm-compare" --random 1 --duration 2 --jobs 1 --no-progress --out "$work/compare"
-test -s "$work/compare/results.json"
+"$work/venv/bin/flexarm-compare" --random 1 --duration 2 --jobs 1 --reps 200 --no-progress --out "$work/compare"
+test -s "$work/compare/results.json" && test -s "$work/compare/protocol.json"
 echo "check_wheel: wheel install and console script ok"
