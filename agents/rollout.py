@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import contextlib
 import numbers
-import os
 import pickle
 import re
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -40,6 +39,8 @@ from typing import Any, NamedTuple, Protocol
 
 import gymnasium as gym
 import numpy as np
+
+from flexarm_gym.agents.outputs import atomic_write
 
 __all__ = [
     "BACKENDS",
@@ -394,15 +395,9 @@ class _JobStore:
             return True, pickle.load(f)
 
     def save(self, key: str, result: Any) -> None:
-        # A temporary name no key can have, renamed onto the result: a kill leaves no file
-        # that looks finished.
-        path = self.path(key)
-        tmp = path.with_name(f".{path.name}.tmp")
-        with open(tmp, "wb") as f:
-            pickle.dump(result, f, protocol=pickle.HIGHEST_PROTOCOL)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
+        # Through a temporary name no key can have (keys start with a letter or a digit),
+        # renamed onto the result: a kill leaves no file that looks finished.
+        atomic_write(self.path(key), lambda f: pickle.dump(result, f, pickle.HIGHEST_PROTOCOL))
 
 
 #: Initializers already run in this process (a Ray worker runs many tasks).

@@ -13,15 +13,17 @@ protocol (:mod:`flexarm_gym.agents.protocol`, rliable) aggregates the runs: IQM 
 95 % stratified-bootstrap intervals, probabilities of improvement, performance profiles,
 paired per-scenario differences, by group of scenarios.
 
-Outputs in ``--out``: ``results.json`` (the rows), ``protocol.json`` (the protocol's numbers),
-``summary.md`` (the tables), ``boxplot_post_fault_rmse.png`` (post-onset RMSE per method over
-the random suite), ``case1_<run>.png`` (paper-style time plots on paper case 1: theta_c vs
-reference, commanded vs delivered torque, residuals vs the threshold; the time series are
-kept for case 1 only), and the protocol's figures: ``protocol_intervals.png`` (IQM and mean
-with their intervals), ``protocol_breakdown.png`` (IQM by group), ``protocol_improvement.png``,
-``protocol_profiles.png`` and ``protocol_paired.png``. ``jobs/`` keeps every finished
-episode's row: ``--resume`` reuses them (a killed run resumes where it was), otherwise they
-are cleared first.
+Outputs in ``--out``: ``manifest.json`` (:mod:`flexarm_gym.agents.outputs`: the command,
+seeds, git commit, times; ``"finished": true`` only once every file is in place),
+``results.json`` (the rows, each with the suite's seed), ``protocol.json`` (the protocol's
+numbers), ``summary.md`` (the tables), ``boxplot_post_fault_rmse.png`` (post-onset RMSE per
+method over the random suite), ``case1_<run>.png`` (paper-style time plots on paper case 1:
+theta_c vs reference, commanded vs delivered torque, residuals vs the threshold; the time
+series are kept for case 1 only), and the protocol's figures: ``protocol_intervals.png``
+(IQM and mean with their intervals), ``protocol_breakdown.png`` (IQM by group),
+``protocol_improvement.png``, ``protocol_profiles.png`` and ``protocol_paired.png``.
+``jobs/`` keeps every finished episode's row: ``--resume`` reuses them (a killed run resumes
+where it was), otherwise they are cleared first.
 
 ``--ray`` runs the episodes on a local Ray with ``--jobs`` CPUs, ``--address HOST:PORT`` on a
 running Ray cluster (the README says how to start one); the numbers are the same as with
@@ -50,6 +52,7 @@ from matplotlib.figure import Figure
 
 from flexarm_gym.agents import cli as _cli
 from flexarm_gym.agents.evaluation import (
+    RESET_SEED,
     ROW_KEYS,
     available_methods,
     build_suite,
@@ -58,6 +61,7 @@ from flexarm_gym.agents.evaluation import (
     policy_summary,
     run_comparison,
 )
+from flexarm_gym.agents.outputs import OutputRun
 from flexarm_gym.agents.protocol import (
     DEFAULT_REPS,
     MAIN_GROUPS,
@@ -71,6 +75,12 @@ PLOT_SCENARIO = "paper_case_1"
 
 #: Sampling period of the plotted series (s).
 PLOT_PERIOD = 0.01
+
+#: The files a run writes into ``--out`` (an earlier run's are moved into ``previous/``).
+RESULT_FILES = (
+    "results.json", "protocol.json", "summary.md", "boxplot_post_fault_rmse.png",
+    "case1_*.png", "protocol_*.png",
+)  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------------
@@ -491,19 +501,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     policies = list(available) if args.policies is None else list(dict.fromkeys(args.policies))
     unknown = [p for p in policies if p not in available]
     if unknown:
-        raise SystemExit(f"unknown policies {unknown}; available: {list(available)}")
+        raise ValueError(f"unknown policies {unknown}; available: {list(available)}")
     suite = build_suite(args.random, args.seed, args.duration)
     if args.scenarios is not None:
         names = {s.name for s in suite}
         missing = [n for n in args.scenarios if n not in names]
         if missing:
-            raise SystemExit(f"unknown scenarios {missing}; the suite has {sorted(names)}")
+            raise ValueError(f"unknown scenarios {missing}; the suite has {sorted(names)}")
         suite = [s for s in suite if s.name in set(args.scenarios)]
     jobs = comparison_jobs(
         suite, {p: available[p] for p in policies}, args.duration, series_for=[PLOT_SCENARIO]
     )
-    out = _cli.out_dir(args.out)
-    store = out / "jobs"
+    store = Path(args.out) / "jobs"  # beside the staged results, kept across runs
+    # From here the manifest says "unfinished"; the files are staged, renamed in at the end.
+    outputs = OutputRun(
+        args.out, "flexarm-compare", args, results=RESULT_FILES,
+        seeds={"suite": args.seed, "reset": RESET_SEED, "bootstrap": args.bootstrap_seed},
+    ).start()  # fmt: skip
+    out = outputs.stage
     if not args.resume and store.is_dir():
         for stale in store.glob("*.pkl"):
             stale.unlink()
@@ -516,7 +531,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     for row in rows:
         if "series" in row:
             plot_case1(row, out / f"case1_{row['run']}.png")
-    table_rows = [{k: row[k] for k in ROW_KEYS} for row in rows]
+    # Each row records the seeds it was run with (the suite's draws, the episode's reset).
+    seeds = {"suite_seed": args.seed, "reset_seed": RESET_SEED}
+    table_rows = [{**{k: row[k] for k in ROW_KEYS}, **seeds} for row in rows]
     (out / "results.json").write_text(json.dumps(table_rows, indent=1, allow_nan=False) + "\n")
     backend = "" if not (args.ray or args.address) else f" on Ray ({args.address or 'local'})"
     meta = {
@@ -544,12 +561,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     plot_profiles(report, out / "protocol_profiles.png")
     plot_paired(report, out / "protocol_paired.png")
     protocol_time = time.perf_counter() - start
+    outputs.finish(
+        record={"episodes": len(rows), "wall_time_s": wall, "jobs": n_jobs,
+                "runs": report["runs"], "protocol_time_s": protocol_time}
+    )  # fmt: skip
     print(summary)
     episode = np.mean([r["wall_time"] for r in rows]) if rows else math.nan
     print(
         f"{len(rows)} episodes in {wall:.1f} s wall time ({n_jobs} job(s){backend}, "
         f"{episode:.2f} s per episode in a worker); protocol and figures in "
-        f"{protocol_time:.1f} s; files in {out}"
+        f"{protocol_time:.1f} s; files in {outputs.out}"
     )
     return 0
 
