@@ -200,3 +200,23 @@ def test_run_vector_episodes_equals_run_episode_per_env_and_stops_recording_at_e
         run_vector_episodes(envs, PDController(envs), keys, max_steps=0)
     with pytest.raises(TypeError, match="predict"):
         run_vector_episodes(envs, object(), keys)
+
+
+def test_run_vector_episodes_records_labels_and_dict_entries():
+    from flexarm_gym.agents.rollout import run_vector_episodes
+    from flexarm_gym.scenario import ActuatorFault, Scenario
+
+    lost = Scenario(name="lost", faults=(ActuatorFault(joint=1, start=0.1, kind="total_loss"),))
+    envs = gym.make_vec("Flexarm-v0", num_envs=2, scenario=[Scenario(), lost], duration=0.6,
+                        max_tracking_error=0.45, monitor={"identification": True})  # fmt: skip
+    out = run_vector_episodes(envs, PDController(envs), ("isolation", "fault_estimate"), seed=0)
+    assert out.terminated.tolist() == [False, True]
+    k = int(out.steps[1])
+    isolation, kind = out.records["isolation"], out.records["fault_estimate.kind"]
+    assert isolation.dtype == object and kind.dtype == object and kind.shape == (2, 300, 2)
+    assert set(isolation[0]) == {"none"} and isolation[1, k - 1] == "joint_1"
+    assert kind[1, k - 1, 0] == "total_loss" and kind[1, k - 1, 1] == "none"
+    assert all(v is None for v in isolation[1, k:])  # nothing recorded after the end
+    effectiveness = out.records["fault_estimate.effectiveness"]
+    assert effectiveness.dtype == float and abs(effectiveness[1, k - 1, 0]) < 0.05
+    assert np.all(np.isnan(effectiveness[1, k:]))
