@@ -56,7 +56,9 @@ class FlexarmVectorEnv(VectorEnv):
       ``first_detection_time`` (N,) and ``joint_detection_times`` (N, 2) (floats, +inf until
       a detection), ``threshold``, ``residual_uncertainty``, ``residual_peak``;
       ``contact_estimate`` is an object array (None or the wrapper's dict); with
-      ``identification``, ``fault_estimate`` is a dict of (N, 2) arrays.
+      ``identification``, ``fault_estimate`` is a dict of (N, 2) arrays;
+      ``observer_diverged`` (N,) bool: an env whose observer-fed monitor's filter diverges
+      is terminated at that control period, the others run on (as the wrapper ends it).
     * ``autoreset_mode``: NEXT_STEP (default, as gymnasium's vector envs) or SAME_STEP (what
       SB3 needs; see :class:`flexarm_gym.sb3_adapter.SB3VecEnvAdapter`).
     * ``max_episode_steps``: optional step limit per episode (``make_vec`` passes the spec's);
