@@ -22,6 +22,7 @@ from typing import Any
 import numba as nb
 import numpy as np
 
+from flexarm_gym import kernels
 from flexarm_gym.kernels import KernelModel, _integrate, pack_model
 from flexarm_gym.measurement import sensor_map
 from flexarm_gym.model import FlexarmModel
@@ -315,10 +316,15 @@ class EngineData:
 def step(model: EngineModel, data: EngineData, active: np.ndarray, repeat: int) -> None:
     """Advance the envs of ``active`` by up to ``repeat`` substeps under ``data.u_commanded``.
 
-    The one call of the compiled :func:`advance`, for both envs. Writes ``data``'s state,
-    samples (rows 0 .. n_done of each active env) and ground truth.
+    The one call of the compiled :func:`advance`, for both envs (over numba's threads
+    from :data:`flexarm_gym.kernels.PARALLEL_MIN_ENVS` envs on: the same numbers, see
+    :func:`advance_parallel`). Writes ``data``'s state, samples (rows 0 .. n_done of each
+    active env) and ground truth.
     """
-    advance(*model.kernel_args, *data._args, repeat, active)
+    if data.n_envs >= kernels.PARALLEL_MIN_ENVS:
+        advance_parallel(*model.kernel_args, *data._args, repeat, active, kernels.CHUNK_ENVS)
+    else:
+        advance(*model.kernel_args, *data._args, repeat, active)
 
 
 @nb.njit(cache=True, inline="always")
@@ -524,3 +530,37 @@ def advance(
             normal = -sa * fx + ca * fy
             for i in range(n):
                 tau_ext[e, 2 + i] += contact_phi[e, c, i] * normal
+
+
+@nb.njit(cache=True, parallel=True)
+def advance_parallel(
+    scalars, h, stiffness, damping, phi0p, N, tip_output, limit, bounds, dt,
+    substep, Q, V, u_commanded,
+    fault_int, fault_float, latch, contact_int, contact_float, contact_phi,
+    samples_q, samples_qd, n_substeps, u_delivered, fault_active, contact_active, tau_ext,
+    terminated, U, force, saved, repeat, active, chunk,
+):  # fmt: skip
+    """:func:`advance` of chunks of ``chunk`` envs, the chunks over numba's threads.
+
+    The envs are independent and each chunk is :func:`advance` on the envs' own rows (of the
+    plant constants too, with one plant per env), so every env gets the same arithmetic in
+    the same order as in one serial call: the results are the same bit for bit whatever
+    the number of threads or the chunk size.
+    """
+    n_env = Q.shape[0]
+    per_env = scalars.shape[0] > 1  # one plant per env: its constants are rows of the chunk
+    for c in nb.prange((n_env + chunk - 1) // chunk):
+        a = c * chunk
+        b = min(n_env, a + chunk)
+        pa = a if per_env else 0
+        pb = b if per_env else 1
+        advance(
+            scalars[pa:pb], h[pa:pb], stiffness[pa:pb], damping[pa:pb], phi0p[pa:pb],
+            N[pa:pb], tip_output[pa:pb], limit, bounds, dt,
+            substep[a:b], Q[a:b], V[a:b], u_commanded[a:b],
+            fault_int[a:b], fault_float[a:b], latch[a:b], contact_int[a:b],
+            contact_float[a:b], contact_phi[a:b],
+            samples_q[a:b], samples_qd[a:b], n_substeps[a:b], u_delivered[a:b],
+            fault_active[a:b], contact_active[a:b], tau_ext[a:b],
+            terminated[a:b], U[a:b], force[a:b], saved[a:b], repeat, active[a:b],
+        )  # fmt: skip

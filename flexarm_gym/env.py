@@ -524,13 +524,21 @@ class FlexarmEnv(gym.Env):
         self._sample_rngs: list[np.random.Generator | None] = [None]
         self._last_reading = np.zeros((1, 3))
         self._active = np.ones(1, dtype=np.bool_)
+        self._limit = (float(self.torque_limit[0]), float(self.torque_limit[1]))
         self._sample_offsets = np.arange(self.action_repeat + 1)
 
         # Episode state, set by reset().
         self.scenario: Scenario = Scenario()
         self._outputs = np.zeros((1, 5))
         self._ref = np.zeros((1, 2))
-        self.last_samples: StepSamples | None = None
+        # The last step's (or reset's) samples: built from the engine's buffers when first
+        # read (most steps nobody reads them, or a monitor reads the buffers directly, see
+        # sample_batch); the readings are drawn at the step, when measuring.
+        self._samples: StepSamples | None = None
+        self._have_samples = False
+        self._sample_count = 1
+        self._first_substep = np.zeros(1, dtype=np.int64)
+        self._readings: np.ndarray | None = None
 
     # ------------------------------------------------------------------ properties
 
@@ -624,14 +632,17 @@ class FlexarmEnv(gym.Env):
         a0, a1 = float(a[0]), float(a[1])
         if not (math.isfinite(a0) and math.isfinite(a1)):
             raise ValueError(f"action must be finite, got {action!r}")
-        if self.last_samples is None:
+        if not self._have_samples:
             raise gym.error.ResetNeeded("call reset() before step()")
         # Scalar clipping: numpy's clip costs microseconds on a 2-vector (this is the hot path).
-        a = np.array([min(max(a0, -1.0), 1.0), min(max(a1, -1.0), 1.0)])
+        a0, a1 = min(max(a0, -1.0), 1.0), min(max(a1, -1.0), 1.0)
+        a = np.array([a0, a1])
         data = self._data
         first = int(data.substeps[0])
         steps = max(1, min(self.action_repeat, self._engine.max_substeps - first))
-        data.u_commanded[0] = a * self.torque_limit
+        u, limit = data.u_commanded, self._limit
+        u[0, 0] = a0 * limit[0]
+        u[0, 1] = a1 * limit[1]
         engine_step(self._engine, data, self._active, steps)
         terminated = bool(data.terminated[0])
         done = int(data.n_done[0])
@@ -668,37 +679,78 @@ class FlexarmEnv(gym.Env):
     # ------------------------------------------------------------------ internals
 
     def _read(self, first: int, u_commanded: np.ndarray | None) -> np.ndarray | None:
-        """Put the step's samples into :attr:`last_samples`; return the observation noise.
+        """Take the step's sensor samples (the reset's when ``u_commanded`` is None).
 
-        The samples of the step just run (of the reset when ``u_commanded`` is None), with the
-        measurement model's readings in ``outputs``.
+        Draws the measurement model's readings now (their draws are the step's), leaves
+        :attr:`last_samples` to be built when read, and returns the observation noise.
         """
         data = self._data
         count = 1 if u_commanded is None else int(data.n_done[0]) + 1
-        # Fresh arrays every step: last_samples must not change under its reader.
-        q = data.samples_q[0, :count].copy()
-        qd = data.samples_qd[0, :count].copy()
-        outputs = sensor_outputs(self._engine.sensor_maps, q[None])
-        noise = None
-        if self._measuring:
-            readings, noise = self.measurement.read(
-                outputs, np.array([count]), [self.np_random], self._sample_rngs,
-                None if u_commanded is None else self._last_reading,
-            )  # fmt: skip
-            self._last_reading = readings[:, -1].copy()
-            outputs = readings
-        u_held = np.empty((count - 1, 2))
-        if u_commanded is not None:
-            u_held[:] = u_commanded
-        self.last_samples = StepSamples(
-            first_substep=first,
-            time=(first + self._sample_offsets[:count]) * self.sim_dt,
-            q=q,
-            qd=qd,
-            u_commanded=u_held,
-            outputs=outputs[0],
-        )
+        self._sample_count = count
+        self._first_substep[0] = first
+        self._samples = None
+        self._have_samples = True
+        if not self._measuring:
+            self._readings = None
+            return None
+        outputs = sensor_outputs(self._engine.sensor_maps, data.samples_q[:, :count])
+        readings, noise = self.measurement.read(
+            outputs, np.array([count]), [self.np_random], self._sample_rngs,
+            None if u_commanded is None else self._last_reading,
+        )  # fmt: skip
+        self._last_reading = readings[:, -1].copy()
+        self._readings = readings
         return noise
+
+    @property
+    def last_samples(self) -> StepSamples | None:
+        """The sensor samples of the last step (or of the reset), None before any reset.
+
+        Fresh arrays every step (never changed afterwards): see :class:`StepSamples`.
+        """
+        if self._samples is None and self._have_samples:
+            data, count, first = self._data, self._sample_count, int(self._first_substep[0])
+            q = data.samples_q[0, :count].copy()
+            qd = data.samples_qd[0, :count].copy()
+            outputs = self._readings
+            if outputs is None:
+                outputs = sensor_outputs(self._engine.sensor_maps, q[None])
+            u_held = np.empty((count - 1, 2))
+            u_held[:] = data.u_commanded[0]
+            self._samples = StepSamples(
+                first_substep=first,
+                time=(first + self._sample_offsets[:count]) * self.sim_dt,
+                q=q,
+                qd=qd,
+                u_commanded=u_held,
+                outputs=outputs[0],
+            )
+        return self._samples
+
+    def sample_batch(
+        self, readings: bool = True
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray, np.ndarray, np.ndarray]:
+        """The last step's samples as a batch of one, what MonitorCore.update takes.
+
+        The engine's own buffers, not copies (valid until the next step or reset; read, do
+        not keep or write): samples q and qd (1, S, nq) (the first ``n[0] + 1`` rows are
+        the step's), the readings (1, S', 3) (None unless ``readings``), the substeps done
+        ``n`` (1,), the substep index of sample 0 (1,) and the torque commanded over the
+        step (1, 2). The same numbers as :attr:`last_samples` (after a reset, n is 0).
+        """
+        data = self._data
+        outputs = None
+        if readings:
+            outputs = self._readings
+            if outputs is None:
+                outputs = sensor_outputs(
+                    self._engine.sensor_maps, data.samples_q[:, : self._sample_count]
+                )
+        n_done = data.n_done if self._sample_count > 1 else np.zeros(1, dtype=np.int64)
+        return (
+            data.samples_q, data.samples_qd, outputs, n_done, self._first_substep,
+            data.u_commanded,
+        )  # fmt: skip
 
     def _observe(
         self, action: np.ndarray, noise: np.ndarray | None = None

@@ -60,6 +60,16 @@ __all__ = [
     "rk4_step_batch",
 ]
 
+#: From this many envs on, the batched steps (the engine's :func:`flexarm_gym.engine.advance`,
+#: the task's and the monitor's per-sample loops) run the envs on numba's threads, in chunks
+#: of :data:`CHUNK_ENVS` envs; each env's arithmetic is the same as in one serial call, so
+#: the numbers do not depend on the number of threads. Below, one serial call: a parallel
+#: region costs microseconds to start, more than a few envs' substeps.
+PARALLEL_MIN_ENVS = 64
+#: Envs per chunk of the parallel steps: large enough that slicing a chunk's arrays costs
+#: nothing next to its work, small enough that the chunks share out evenly over the threads.
+CHUNK_ENVS = 32
+
 # Indices into KernelModel.scalars.
 _L1, _L2, _J1T, _J2T, _H3, _JD1, _JD2 = range(7)
 

@@ -43,6 +43,7 @@ from typing import Any
 import numba as nb
 import numpy as np
 
+from flexarm_gym import kernels
 from flexarm_gym.kernels import _integrate, _momentum_rows, pack_model
 from flexarm_gym.model import FlexarmModel
 from flexarm_gym.observer import FlexarmEKF
@@ -678,10 +679,31 @@ def _residual_step(
                 state[e, o_r + i] = 0.0
 
 
-#: From this many envs on, the filter runs the envs on numba's threads. The residual loop
-#: stays serial: its cost is mostly memory traffic and numba's reference counting, which do
-#: not share out (measured no faster on 2 threads), where the filter's update (~1000 times
-#: more arithmetic per sample) does.
+@nb.njit(cache=True, parallel=True)
+def _residual_parallel(
+    models, params, flags, Q, V, n_substeps, substep0, u_commanded, state, absr, chunk,
+):  # fmt: skip
+    """:func:`_residual_step` in chunks of ``chunk`` envs over numba's threads.
+
+    Each chunk is :func:`_residual_step` on its envs' rows (with its own momentum scratch),
+    so each env's numbers are those of one serial call, whatever the number of threads.
+    """
+    n_env, n_rows, nq = Q.shape
+    n_models = models.shape[0]
+    for c in nb.prange((n_env + chunk - 1) // chunk):
+        a = c * chunk
+        b = min(n_env, a + chunk)
+        p_work = np.empty((n_models, (b - a) * n_rows, nq))
+        b_work = np.empty((n_models, (b - a) * n_rows, nq))
+        _residual_step(
+            models, params, flags, Q[a:b], V[a:b], n_substeps[a:b], substep0[a:b],
+            u_commanded[a:b], state[a:b], p_work, b_work, absr[a:b],
+        )  # fmt: skip
+
+
+#: From this many envs on, the filter runs the envs on numba's threads (the residual loop
+#: from :data:`flexarm_gym.kernels.PARALLEL_MIN_ENVS` on, in chunks: it has ~1000 times less
+#: arithmetic per sample than the filter's update).
 PARALLEL_MIN_ENVS = 32
 
 
@@ -692,7 +714,7 @@ def monitor_step(
     flags: np.ndarray,
     samples_q: np.ndarray,
     samples_qd: np.ndarray,
-    outputs: np.ndarray,
+    outputs: np.ndarray | None,
     n_substeps: np.ndarray,
     substep0: np.ndarray,
     u_commanded: np.ndarray,
@@ -718,7 +740,8 @@ def monitor_step(
         flags: int64 (observer on, disturbance state on, sigma on, nz).
         samples_q: (N, K+1, nq) configurations, row 0 the state before the step.
         samples_qd: (N, K+1, nq) velocities.
-        outputs: (N, K+1, 3) the sensor readings (theta_c1, theta_c2, y_tip) at the samples.
+        outputs: (N, K+1, 3) the sensor readings (theta_c1, theta_c2, y_tip) at the samples
+            (read by the observer only: None without it).
         n_substeps: int64 (N,): the new samples of each env.
         substep0: int64 (N,): the substep index of each env's row 0.
         u_commanded: (N, 2) the torque held over the step (N m).
@@ -734,8 +757,12 @@ def monitor_step(
         estimate(models, ekf_consts, params, flags, outputs, n_substeps, u_commanded, state,
                  scratch, est_q, est_qd)  # fmt: skip
         samples_q, samples_qd = est_q, est_qd
-    _residual_step(models, params, flags, samples_q, samples_qd, n_substeps, substep0,
-                   u_commanded, state, p_work, b_work, absr)  # fmt: skip
+    if samples_q.shape[0] >= kernels.PARALLEL_MIN_ENVS:
+        _residual_parallel(models, params, flags, samples_q, samples_qd, n_substeps, substep0,
+                           u_commanded, state, absr, kernels.CHUNK_ENVS)  # fmt: skip
+    else:
+        _residual_step(models, params, flags, samples_q, samples_qd, n_substeps, substep0,
+                       u_commanded, state, p_work, b_work, absr)  # fmt: skip
 
 
 # ---------------------------------------------------------------------------- state of N envs
@@ -882,8 +909,10 @@ class MonitorCore:
         self.innovation = st[:, o_innovation:o_z]
         self.Z = st[:, o_z:o_p]
         self.P = st[:, o_p:size].reshape(n, nz, nz)
-        # What info() copies in one go: thresholds, sigma, peak, detections, first detection.
-        self._report_slice = slice(o_reported, o_armed)
+        # What info() and infos() copy in one go, the record of a step: the complete
+        # residual, then thresholds, sigma, peak, detection times, first detection time.
+        self._record_columns = np.r_[o_r : o_r + nq, o_reported:o_armed]
+        self._none_labels = np.full(n, "none", dtype=object)
         self._work: tuple[np.ndarray, ...] = ()
         self._rows = -1
         # Scratch of update_from_samples (a one-env step), allocated once: it runs every step.
@@ -893,6 +922,11 @@ class MonitorCore:
             [math.inf, math.inf, 0.0, 0.0] if s.blanking > 0.0 else [*s.thresholds, 0.0, 0.0]
         )
         self.reset(np.ones(n, dtype=bool), np.zeros((n, nq)), np.zeros((n, 3)))
+
+    @property
+    def needs_readings(self) -> bool:
+        """Whether :meth:`update` reads the sensor readings (the observer does; else None)."""
+        return self.nz > 0
 
     @property
     def armed(self) -> np.ndarray:
@@ -951,11 +985,27 @@ class MonitorCore:
             np.ascontiguousarray(samples.u_commanded[:1]),
         )  # fmt: skip
 
+    def update_from_env(self, env: Any) -> None:
+        """Run a one-env core over the last step of the Flexarm env ``env`` (unwrapped).
+
+        What the gymnasium wrappers do after every step: the same as
+        :meth:`update_from_samples` on ``env.last_samples``, from the env's own buffers
+        (``env.sample_batch``) when it has them, without building the samples.
+        """
+        batch = getattr(env, "sample_batch", None)
+        if batch is None:
+            self.update_from_samples(env.last_samples)
+            return
+        samples_q, samples_qd, outputs, n_substeps, first, u_commanded = batch(self.nz > 0)
+        if n_substeps[0] == 0:
+            return
+        self.update(samples_q, samples_qd, outputs, n_substeps, first, u_commanded)
+
     def update(
         self,
         samples_q: np.ndarray,
         samples_qd: np.ndarray,
-        outputs: np.ndarray,
+        outputs: np.ndarray | None,
         n_substeps: np.ndarray,
         first_substep: np.ndarray,
         u_commanded: np.ndarray,
@@ -965,7 +1015,8 @@ class MonitorCore:
         Args:
             samples_q: (N, K+1, nq) measured configurations, row 0 the step's start.
             samples_qd: (N, K+1, nq) measured velocities.
-            outputs: (N, K+1, 3) the sensor readings at the same samples.
+            outputs: (N, K+1, 3) the sensor readings at the same samples (None will do
+                without the observer: see :attr:`needs_readings`).
             n_substeps: (N,) int64: the new samples of each env (0: not stepped).
             first_substep: (N,) int64: the substep index of each env's row 0.
             u_commanded: (N, 2): the torque commanded over the step (N m).
@@ -1014,58 +1065,61 @@ class MonitorCore:
 
     def info(self, index: int = 0) -> dict[str, Any]:
         """The monitor's info keys for env ``index`` (what :class:`ResidualMonitor` reports)."""
-        r = self.R[index, 0]
-        # One copy holds thresholds, sigma, peak and detection times; the keys view it.
-        report = self.state[index, self._report_slice].copy()
-        th0, th1 = float(report[0]), float(report[1])
-        # Python scalars: this runs every step, and numpy costs microseconds on 2-vectors.
-        r0, r1 = float(r[0]), float(r[1])
+        nq = self.nq
+        # One fresh copy of the step's record; the array keys view it (never changed
+        # afterwards), the scalar ones are Python numbers: this runs every step, and numpy
+        # costs microseconds on 2-vectors.
+        record = self.state[index, self._record_columns]
+        values = record.tolist()
+        r0, r1, th0, th1 = values[0], values[1], values[nq], values[nq + 1]
         e0, e1 = abs(r0) >= th0, abs(r1) >= th1
         if e0 or e1:
             diagnosis, estimate = self.settings.isolator.diagnose(
-                r, self.q_last[index], report[0:2]
+                record[:nq], self.q_last[index], record[nq : nq + 2]
             )
         else:
             diagnosis, estimate = "none", None
         return {
-            "residual": np.array([r0, r1]),
-            "residual_full": r.copy(),
+            "residual": record[:2],
+            "residual_full": record[:nq],
             "detected": e0 or e1,
             "residual_exceeds": np.array([e0, e1]),
             "isolation": ISOLATION_BY_CODE[int(e0) + 2 * int(e1)],
-            "first_detection_time": float(report[8]),
-            "joint_detection_times": report[6:8],
+            "first_detection_time": values[nq + 8],
+            "joint_detection_times": record[nq + 6 : nq + 8],
             "diagnosis": diagnosis,
             "contact_estimate": estimate,
-            "threshold": report[0:2],
-            "residual_uncertainty": report[2:4],
-            "residual_peak": report[4:6],
+            "threshold": record[nq : nq + 2],
+            "residual_uncertainty": record[nq + 2 : nq + 4],
+            "residual_peak": record[nq + 4 : nq + 6],
         }
 
     def infos(self) -> dict[str, Any]:
         """The monitor's info keys for all envs, batched (arrays with the env axis first)."""
-        n = self.n_envs
-        R = self.R[:, 0]
-        thresholds = self.reported[:, :2]
+        nq = self.nq
+        # One fresh copy of every env's record (see info); the array keys view it.
+        record = self.state[:, self._record_columns]
+        R = record[:, :nq]
+        thresholds = record[:, nq : nq + 2]
         exceeds = np.abs(R[:, :2]) >= thresholds
         detected = exceeds[:, 0] | exceeds[:, 1]
-        diagnosis = ISOLATION_BY_CODE[np.zeros(n, dtype=np.intp)]  # all "none"
-        estimates = np.empty(n, dtype=object)  # None
+        diagnosis = self._none_labels.copy()
+        estimates = np.empty(self.n_envs, dtype=object)  # None
         for i in np.flatnonzero(detected):
             diagnosis[i], estimates[i] = self.settings.isolator.diagnose(
                 R[i], self.q_last[i], thresholds[i]
             )
         return {
-            "residual": R[:, :2].copy(),
-            "residual_full": R.copy(),
+            "residual": R[:, :2],
+            "residual_full": R,
             "detected": detected,
             "residual_exceeds": exceeds,
             "isolation": ISOLATION_BY_CODE[exceeds[:, 0] + 2 * exceeds[:, 1]],
-            "first_detection_time": self.first_detection.copy(),
-            "joint_detection_times": self.joint_detection.copy(),
+            "first_detection_time": record[:, nq + 8],
+            "joint_detection_times": record[:, nq + 6 : nq + 8],
             "diagnosis": diagnosis,
             "contact_estimate": estimates,
-            "threshold": thresholds.copy(),
-            "residual_uncertainty": self.reported[:, 2:].copy(),
-            "residual_peak": self.step_peak.copy(),
+            "threshold": thresholds,
+            "residual_uncertainty": record[:, nq + 2 : nq + 4],
+            "residual_peak": record[:, nq + 4 : nq + 6],
         }

@@ -11,6 +11,7 @@ from typing import Any
 import numba as nb
 import numpy as np
 
+from flexarm_gym import kernels
 from flexarm_gym.model import FlexarmModel
 
 #: Observations are clipped to [-OBSERVATION_BOUND, OBSERVATION_BOUND] (finite bounds, as the
@@ -114,33 +115,30 @@ def reference_parameters(reference: Any) -> np.ndarray | None:
 
 
 @nb.njit(cache=True)
-def task_step(
-    C, Q, V, t, has_reference, reference, ref, ref_rate, noise, full_state, action,
-    tracking_weight, effort_weight, obs, outputs,
-    rewards,
+def _task_rows(
+    first, last, C, Q, V, t, has_reference, reference, ref, ref_rate, noise, full_state,
+    action, tracking_weight, effort_weight, obs, outputs, rewards,
 ):  # fmt: skip
-    """Measurements, observation and reward terms of N envs in one compiled pass.
-
-    The compiled twin of :func:`measure`, :func:`reference_batch`, :func:`observe` and
-    :func:`reward_terms` (the tests hold it to them). ``C`` (P, 5, 2 nq) holds the output
-    map of one plant for every env (P = 1) or of each env (P = N). With ``has_reference``
-    the reference (N, 2 each, written into ``ref`` and ``ref_rate``) comes from the parameters
-    ``reference`` (:func:`reference_parameters`); otherwise ``ref`` and ``ref_rate`` are
-    inputs. ``noise`` (N, 5) is added to the measurement (zeros for none); ``outputs`` (N, 5)
-    gets the noise-free outputs (theta_c, rate, y_tip). ``rewards`` (N, 2): tracking, effort.
-    """
-    n_env, nq = Q.shape
+    """:func:`task_step` of the envs ``first`` .. ``last - 1`` (each env on its own)."""
+    nq = Q.shape[1]
     n_obs = obs.shape[1]
     shared = C.shape[0] == 1
     m = np.empty(5)
     values = np.empty(n_obs)
-    for e in range(n_env):
+    for e in range(first, last):
         plant = 0 if shared else e
         if has_reference:
-            for j in range(2):
-                arg = reference[2, j] * t[e] + reference[3, j]
-                ref[e, j] = reference[0, j] + reference[1, j] * np.sin(arg)
-                ref_rate[e, j] = reference[1, j] * reference[2, j] * np.cos(arg)
+            if e > first and t[e] == t[e - 1]:
+                # The same time as the env before (envs mostly step in lockstep): the same
+                # values, without the sine and cosine that are most of this loop.
+                for j in range(2):
+                    ref[e, j] = ref[e - 1, j]
+                    ref_rate[e, j] = ref_rate[e - 1, j]
+            else:
+                for j in range(2):
+                    arg = reference[2, j] * t[e] + reference[3, j]
+                    ref[e, j] = reference[0, j] + reference[1, j] * np.sin(arg)
+                    ref_rate[e, j] = reference[1, j] * reference[2, j] * np.cos(arg)
         for k in range(5):
             acc = 0.0
             for i in range(nq):
@@ -171,6 +169,43 @@ def task_step(
         e1 = np.float64(obs[e, 1])
         rewards[e, 0] = -tracking_weight * (e0 * e0 + e1 * e1)
         rewards[e, 1] = -effort_weight * (action[e, 0] * action[e, 0] + action[e, 1] * action[e, 1])
+
+
+@nb.njit(cache=True)
+def task_step(
+    C, Q, V, t, has_reference, reference, ref, ref_rate, noise, full_state, action,
+    tracking_weight, effort_weight, obs, outputs,
+    rewards,
+):  # fmt: skip
+    """Measurements, observation and reward terms of N envs in one compiled pass.
+
+    The compiled twin of :func:`measure`, :func:`reference_batch`, :func:`observe` and
+    :func:`reward_terms` (the tests hold it to them). ``C`` (P, 5, 2 nq) holds the output
+    map of one plant for every env (P = 1) or of each env (P = N). With ``has_reference``
+    the reference (N, 2 each, written into ``ref`` and ``ref_rate``) comes from the parameters
+    ``reference`` (:func:`reference_parameters`); otherwise ``ref`` and ``ref_rate`` are
+    inputs. ``noise`` (N, 5) is added to the measurement (zeros for none); ``outputs`` (N, 5)
+    gets the noise-free outputs (theta_c, rate, y_tip). ``rewards`` (N, 2): tracking, effort.
+    """
+    _task_rows(
+        0, Q.shape[0], C, Q, V, t, has_reference, reference, ref, ref_rate, noise, full_state,
+        action, tracking_weight, effort_weight, obs, outputs, rewards,
+    )  # fmt: skip
+
+
+@nb.njit(cache=True, parallel=True)
+def task_step_parallel(
+    C, Q, V, t, has_reference, reference, ref, ref_rate, noise, full_state, action,
+    tracking_weight, effort_weight, obs, outputs, rewards, chunk,
+):  # fmt: skip
+    """:func:`task_step` in chunks of ``chunk`` envs over numba's threads (the same numbers)."""
+    n_env = Q.shape[0]
+    for c in nb.prange((n_env + chunk - 1) // chunk):
+        _task_rows(
+            c * chunk, min(n_env, (c + 1) * chunk), C, Q, V, t, has_reference, reference, ref,
+            ref_rate, noise, full_state, action, tracking_weight, effort_weight, obs, outputs,
+            rewards,
+        )  # fmt: skip
 
 
 class Task:
@@ -248,8 +283,12 @@ class Task:
         obs = np.empty((n, self.obs_size), dtype=np.float32)
         outputs = np.empty((n, 5))
         rewards = np.empty((n, 2))
-        task_step(
+        args = (
             C, Q, V, t, has_reference, params, ref, ref_rate, noise, self.full_state,
             action, self.tracking_weight, self.effort_weight, obs, outputs, rewards,
         )  # fmt: skip
+        if n >= kernels.PARALLEL_MIN_ENVS:
+            task_step_parallel(*args, kernels.CHUNK_ENVS)
+        else:
+            task_step(*args)
         return obs, outputs, ref, rewards

@@ -360,28 +360,32 @@ class FlexarmVectorEnv(VectorEnv):
         if not np.all(np.isfinite(a)):
             bad = np.flatnonzero(~np.all(np.isfinite(a), axis=1))
             raise ValueError(f"actions must be finite; env(s) {bad.tolist()} got {a[bad].tolist()}")
-        a = np.clip(a, -1.0, 1.0)
+        a = np.minimum(np.maximum(a, -1.0), 1.0)  # np.clip's values, without its overhead
         termination_penalty = self.settings.termination_penalty
         n = self.num_envs
         resetting = self._needs_reset.copy()  # NEXT_STEP: these envs reset instead of stepping
-        if resetting.any():
+        any_reset = bool(resetting.any())
+        if any_reset:
             self._reset_envs(resetting)
         stepping = ~resetting
         if self._inner is None:
             obs, tracking, effort, terminated, truncated = self._control_step(a, stepping, None)
             rewards = tracking + effort - termination_penalty * terminated
         else:
-            if resetting.any():
+            if any_reset:
                 rows = np.flatnonzero(resetting)
                 # A fresh array: the previous step returned self._obs, which must not change.
                 self._obs = self._obs.copy()
                 self._obs[rows] = self._observe(np.zeros((len(rows), 2)), rows)[0]
             obs, rewards, tracking, effort, terminated, truncated = self._inner_loop(a, stepping)
-        self._steps[stepping] += 1
+        if any_reset:
+            self._steps[stepping] += 1
+            for arr in (rewards, tracking, effort):
+                arr[resetting] = 0.0
+        else:
+            self._steps += 1
         if self.max_episode_steps is not None:
             truncated |= stepping & ~terminated & (self._steps >= self.max_episode_steps)
-        for arr in (rewards, tracking, effort):
-            arr[resetting] = 0.0
         infos = self._infos(tracking, effort)
         if self._inner is not None:
             infos["u_correction"] = a * self._inner.correction_limit
@@ -431,30 +435,41 @@ class FlexarmVectorEnv(VectorEnv):
         the reward terms, terminated and time-truncated flags (meaningful where stepping).
         """
         settings, data, n = self.settings, self._data, self.num_envs
-        data.u_commanded[stepping] = (a * settings.torque_limit)[stepping]
+        all_stepping = rows is None and bool(stepping.all())
+        if all_stepping:
+            np.multiply(a, settings.torque_limit, out=data.u_commanded)
+        else:
+            data.u_commanded[stepping] = (a * settings.torque_limit)[stepping]
         first = data.substeps.copy()
         # Every env steps action_repeat substeps unless its episode ends sooner (only when
         # duration is not a multiple of the control period): one engine call per length.
-        lengths = np.maximum(
-            1, np.minimum(settings.action_repeat, settings.max_substeps - data.substeps)
-        )
-        n_done = np.zeros(n, dtype=np.int64)
-        terminated = np.zeros(n, dtype=bool)
-        for length in np.unique(lengths[stepping]):
-            group = stepping & (lengths == length)
-            engine_step(self._engine, data, group, int(length))
-            n_done[group] = data.n_done[group]
-            terminated[group] = data.terminated[group]
-        data.n_done[:] = n_done
-        data.terminated[:] = terminated
-        if rows is None and not stepping.all():
+        repeat = settings.action_repeat
+        if settings.max_substeps - int(first.max()) >= repeat:
+            # The usual step: every env has a whole control period left, one engine call
+            # (which writes every env's n_done and terminated, 0 and False where masked).
+            engine_step(self._engine, data, stepping, repeat)
+            terminated = data.terminated.copy()
+        else:
+            lengths = np.maximum(1, np.minimum(repeat, settings.max_substeps - data.substeps))
+            n_done = np.zeros(n, dtype=np.int64)
+            terminated = np.zeros(n, dtype=bool)
+            for length in np.unique(lengths[stepping]):
+                group = stepping & (lengths == length)
+                engine_step(self._engine, data, group, int(length))
+                n_done[group] = data.n_done[group]
+                terminated[group] = data.terminated[group]
+            data.n_done[:] = n_done
+            data.terminated[:] = terminated
+        if rows is None and not all_stepping:
             rows_stepped = np.flatnonzero(stepping)
         else:
             rows_stepped = rows  # the observed envs are the stepped ones
         self._take_readings(rows_stepped, reset=False)
         if self._monitor:
-            self.monitor_core.update(
-                data.samples_q, data.samples_qd, self.last_readings, data.n_done, first,
+            core = self.monitor_core
+            core.update(
+                data.samples_q, data.samples_qd,
+                self.last_readings if core.needs_readings else None, data.n_done, first,
                 data.u_commanded,
             )  # fmt: skip
         if rows is None:

@@ -274,3 +274,29 @@ def test_bad_settings_name_the_bad_value(options, match):
     env = FlexarmEnv()
     with pytest.raises(ValueError, match=match):
         MonitorSettings.create(env.model, env.sim_dt, options)
+
+
+@pytest.mark.parametrize(
+    "options", [{}, {"state_source": "observer", "uncertainty": 0.05, "blanking": 0.02}]
+)
+@pytest.mark.parametrize("measuring", [False, True])
+def test_feeding_from_the_env_buffers_equals_feeding_its_last_samples(options, measuring):
+    # The wrappers feed the core from the env's own buffers (sample_batch), without building
+    # last_samples: the same numbers, bit for bit, as from last_samples, over episode ends.
+    kwargs = {"sensor_noise": NOISE, "quantization": {"theta_c": 1e-4}} if measuring else {}
+    env = FlexarmEnv(scenario=paper_case(4), duration=0.105, **kwargs)
+    settings = MonitorSettings.create(env.model, env.sim_dt, options)
+    direct, built = MonitorCore(settings, 1), MonitorCore(settings, 1)
+    one = np.ones(1, bool)
+    for episode in range(2):
+        env.reset(seed=episode)
+        for core in (direct, built):
+            core.reset(one, env.last_samples.q[-1:], env.last_samples.outputs[-1:])
+        done = False
+        while not done:
+            _, _, te, tr, _ = env.step(np.array([0.4, -0.3], np.float32))
+            done = te or tr
+            direct.update_from_env(env)
+            built.update_from_samples(env.last_samples)
+            np.testing.assert_array_equal(direct.state, built.state)
+            assert direct.info(0).keys() == built.info(0).keys()

@@ -1,6 +1,7 @@
 """FlexarmVectorEnv against N single envs (with the monitor), autoreset, SB3 adapter."""
 
 import gymnasium as gym
+import numba
 import numpy as np
 import pytest
 import torch
@@ -14,6 +15,7 @@ from flexarm_gym import (
     FlexarmVectorEnv,
     SB3VecEnvAdapter,
     ScenarioDistribution,
+    kernels,
     paper_case,
 )
 from flexarm_gym.wrappers import ResidualMonitor
@@ -629,3 +631,69 @@ def test_seeds_are_reported_as_gymnasium_vector_envs_report_them():
     native.reset(seed=[1, None, 3])
     assert native.np_random_seed == (1, 6, 3)  # an unseeded env keeps its generator
     assert len(native.np_random) == 3
+
+
+def _record_run(monkeypatch, threads, parallel, **kwargs):
+    """Every returned array of a faulted vector-env run, on ``threads`` numba threads.
+
+    With ``parallel`` every batched kernel (engine, task, monitor) runs in chunks of 4 envs
+    over the threads (11 envs: a partial last chunk), else in one serial call each.
+    """
+    monkeypatch.setattr(kernels, "PARALLEL_MIN_ENVS", 1 if parallel else 10**9)
+    monkeypatch.setattr(kernels, "CHUNK_ENVS", 4)
+    previous = numba.get_num_threads()
+    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    try:
+        vec = FlexarmVectorEnv(num_envs=11, scenario=scenarios(11), **kwargs)
+        arrays = []
+
+        def keep(tree):
+            if isinstance(tree, dict):
+                for key in sorted(tree):
+                    keep(tree[key])
+            elif isinstance(tree, tuple | list):
+                for item in tree:
+                    keep(item)
+            else:
+                arrays.append(np.array(tree, copy=True))
+
+        keep(vec.reset(seed=4))
+        rng = np.random.default_rng(5)
+        for _ in range(70):
+            keep(vec.step(rng.uniform(-0.6, 0.6, (11, 2)).astype(np.float32)))
+            keep((vec.last_readings, vec._data.samples_q, vec._data.tau_ext))
+        return arrays
+    finally:
+        numba.set_num_threads(previous)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        # One plant for all envs; an episode end inside a control period (0.105 s / 2 ms).
+        {"duration": 0.105, "monitor": {"uncertainty": 0.05, "blanking": 0.01}},
+        # One plant per env, measured outputs, SAME_STEP autoreset.
+        {
+            "duration": 0.06,
+            "monitor": True,
+            "model_error": 0.05,
+            "observation_mode": "outputs",
+            "sensor_noise": {"theta_c": 1e-3},
+            "autoreset_mode": AutoresetMode.SAME_STEP,
+        },
+    ],  # fmt: skip
+)
+def test_threads_and_chunks_give_the_same_numbers_bit_for_bit(monkeypatch, kwargs):
+    # The engine's advance, the task step and the monitor's residual loop over numba's
+    # threads: each env's arithmetic in the same order as in one serial call, so the
+    # results are equal to the last bit with 1 or 2 threads, chunked or not.
+    serial = _record_run(monkeypatch, 1, False, **kwargs)
+    one = _record_run(monkeypatch, 1, True, **kwargs)
+    two = _record_run(monkeypatch, 2, True, **kwargs)
+    assert len(serial) == len(one) == len(two)
+    for a, b, c in zip(serial, one, two, strict=True):
+        assert a.dtype == b.dtype == c.dtype
+        if a.dtype == object:
+            assert repr(a.tolist()) == repr(b.tolist()) == repr(c.tolist())
+        else:
+            assert a.tobytes() == b.tobytes() == c.tobytes()

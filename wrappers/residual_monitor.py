@@ -193,6 +193,7 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self._dt = float(base.sim_dt)
         self._all = np.ones(1, dtype=bool)
+        self._base = base
         self._started = False
 
     @property
@@ -219,7 +220,7 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if not self._started:
             raise gym.error.ResetNeeded("call reset() before step()")
         obs, reward, terminated, truncated, info = self.env.step(action)
-        self.core.update_from_samples(self.env.unwrapped.last_samples)
+        self.core.update_from_env(self._base)
         return self._observe(obs), reward, terminated, truncated, self._annotate(info)
 
     # ------------------------------------------------------------------ outputs

@@ -90,6 +90,7 @@ class StateObserver(gym.Wrapper, gym.utils.RecordConstructorArgs):
             high = np.concatenate([env.observation_space.high, np.full(extra, 1e3, np.float32)])
             self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self._all = np.ones(1, dtype=bool)
+        self._base = base
         self._started = False
 
     def reset(
@@ -107,7 +108,7 @@ class StateObserver(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if not self._started:
             raise gym.error.ResetNeeded("call reset() before step()")
         obs, reward, terminated, truncated, info = self.env.step(action)
-        self.core.update_from_samples(self.env.unwrapped.last_samples)
+        self.core.update_from_env(self._base)
         return self._observe(obs), reward, terminated, truncated, self._annotate(info)
 
     def _observe(self, obs: np.ndarray) -> np.ndarray:
