@@ -39,6 +39,7 @@ the way.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -69,6 +70,14 @@ PARALLEL_MIN_ENVS = 64
 #: Envs per chunk of the parallel steps: large enough that slicing a chunk's arrays costs
 #: nothing next to its work, small enough that the chunks share out evenly over the threads.
 CHUNK_ENVS = 32
+
+# numba's OpenMP threads wait for the next parallel region passively (asleep) unless the
+# user says otherwise. OpenMP's default spins for a while first: on a machine whose cores
+# are shared with other jobs, the spinning thread takes the core the main thread needs and
+# the batched step ran 5 times slower on 2 threads than on 1 (measured at load average 7 on
+# 2 cores: N = 1024, 81k env-steps/s spinning, 505k passive, 389k on one thread). Read when
+# numba starts its thread pool, at the first parallel call: setting it here is in time.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 # Indices into KernelModel.scalars.
 _L1, _L2, _J1T, _J2T, _H3, _JD1, _JD2 = range(7)

@@ -86,6 +86,10 @@ MONITOR_OPTIONS: dict[str, Any] = {
     "uncertainty_scale": 3.0,
 }
 
+#: residual_exceeds of each isolation code (bit 0: joint 1, bit 1: joint 2), copied per step.
+_EXCEEDS_BY_CODE = np.array([[False, False], [True, False], [False, True], [True, True]])
+_EXCEEDS_BY_CODE.setflags(write=False)
+
 # Codes of MonitorCore.status.
 _OK, _DIVERGED = 0, 1
 # Arming tolerance of the blanking window (a step ending at the window's end arms).
@@ -1063,13 +1067,18 @@ class MonitorCore:
         extra = R[..., :2] if kind == "residual" else R
         return np.clip(extra, -1e3, 1e3)
 
-    def info(self, index: int = 0) -> dict[str, Any]:
-        """The monitor's info keys for env ``index`` (what :class:`ResidualMonitor` reports)."""
+    def info(self, index: int = 0, out: dict[str, Any] | None = None) -> dict[str, Any]:
+        """The monitor's info keys for env ``index`` (what :class:`ResidualMonitor` reports).
+
+        Args:
+            index: The env.
+            out: A dict to add the keys to (the env's info), returned; default a new one.
+        """
         nq = self.nq
         # One fresh copy of the step's record; the array keys view it (never changed
         # afterwards), the scalar ones are Python numbers: this runs every step, and numpy
         # costs microseconds on 2-vectors.
-        record = self.state[index, self._record_columns]
+        record = self.state[index][self._record_columns]  # (the 2-D index is 4x slower)
         values = record.tolist()
         r0, r1, th0, th1 = values[0], values[1], values[nq], values[nq + 1]
         e0, e1 = abs(r0) >= th0, abs(r1) >= th1
@@ -1079,20 +1088,21 @@ class MonitorCore:
             )
         else:
             diagnosis, estimate = "none", None
-        return {
-            "residual": record[:2],
-            "residual_full": record[:nq],
-            "detected": e0 or e1,
-            "residual_exceeds": np.array([e0, e1]),
-            "isolation": ISOLATION_BY_CODE[int(e0) + 2 * int(e1)],
-            "first_detection_time": values[nq + 8],
-            "joint_detection_times": record[nq + 6 : nq + 8],
-            "diagnosis": diagnosis,
-            "contact_estimate": estimate,
-            "threshold": record[nq : nq + 2],
-            "residual_uncertainty": record[nq + 2 : nq + 4],
-            "residual_peak": record[nq + 4 : nq + 6],
-        }
+        info = {} if out is None else out
+        info["residual"] = record[:2]
+        info["residual_full"] = record[:nq]
+        info["detected"] = e0 or e1
+        code = int(e0) + 2 * int(e1)
+        info["residual_exceeds"] = _EXCEEDS_BY_CODE[code].copy()
+        info["isolation"] = ISOLATION_BY_CODE[code]
+        info["first_detection_time"] = values[nq + 8]
+        info["joint_detection_times"] = record[nq + 6 : nq + 8]
+        info["diagnosis"] = diagnosis
+        info["contact_estimate"] = estimate
+        info["threshold"] = record[nq : nq + 2]
+        info["residual_uncertainty"] = record[nq + 2 : nq + 4]
+        info["residual_peak"] = record[nq + 4 : nq + 6]
+        return info
 
     def infos(self) -> dict[str, Any]:
         """The monitor's info keys for all envs, batched (arrays with the env axis first)."""

@@ -220,8 +220,11 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if not self._started:
             raise gym.error.ResetNeeded("call reset() before step()")
         obs, reward, terminated, truncated, info = self.env.step(action)
-        self.core.update_from_env(self._base)
-        return self._observe(obs), reward, terminated, truncated, self._annotate(info)
+        core = self.core
+        core.update_from_env(self._base)
+        if self.observation is not None:
+            obs = self._observe(obs)
+        return obs, reward, terminated, truncated, core.info(0, info)
 
     # ------------------------------------------------------------------ outputs
 
@@ -232,5 +235,4 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return np.concatenate([obs, extra]).astype(np.float32)
 
     def _annotate(self, info: dict[str, Any]) -> dict[str, Any]:
-        info.update(self.core.info(0))
-        return info
+        return self.core.info(0, info)
