@@ -2,7 +2,8 @@
 
 Prints a table and writes JSON (``--out``, default results/benchmark.json). Every figure is
 a median over ``--repeats`` timed runs (numba compiles before timing), on ``--threads``
-numba threads (default 1; only the vector env's monitor uses more than one):
+numba threads (default 1; the vector env from 64 envs on uses more than one: its engine,
+task and monitor loops run in chunks of envs over the threads, with the same numbers):
 
 * steps/s of Acrobot-v1 and of Flexarm-v0 without and with the ResidualMonitor (plain,
   sigma(t) and observer-fed; all made by ``gym.make``, default periods: 1 ms physics, 2 ms
@@ -173,7 +174,7 @@ def main(argv: list[str] | None = None) -> dict:
         "--threads",
         type=_cli.positive_int,
         default=1,
-        help="numba threads (the vector env's observer-fed monitor)",
+        help="numba threads (the vector env from 64 envs on)",
     )
     args = parser.parse_args(argv)
     numba.set_num_threads(max(1, min(args.threads, numba.config.NUMBA_NUM_THREADS)))
