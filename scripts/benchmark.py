@@ -2,7 +2,7 @@
 
 Prints a table and writes JSON (``--out``, default results/benchmark.json). Every figure is
 a median over ``--repeats`` timed runs (numba compiles before timing), on ``--threads``
-numba threads (default 1; the vector env from 64 envs on uses more than one: its engine,
+numba threads (default 1; the vector env from 256 envs on uses more than one: its engine,
 task and monitor loops run in chunks of envs over the threads, with the same numbers):
 
 * steps/s of Acrobot-v1 and of Flexarm-v0 without and with the ResidualMonitor (plain,
@@ -174,7 +174,7 @@ def main(argv: list[str] | None = None) -> dict:
         "--threads",
         type=_cli.positive_int,
         default=1,
-        help="numba threads (the vector env from 64 envs on)",
+        help="numba threads (the vector env from 256 envs on)",
     )
     args = parser.parse_args(argv)
     numba.set_num_threads(max(1, min(args.threads, numba.config.NUMBA_NUM_THREADS)))
