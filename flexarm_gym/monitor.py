@@ -44,6 +44,7 @@ import numba as nb
 import numpy as np
 
 from flexarm_gym import kernels
+from flexarm_gym.identification import FaultIdentifier, IdentificationSettings
 from flexarm_gym.kernels import _integrate, _momentum_rows, pack_model
 from flexarm_gym.model import FlexarmModel
 from flexarm_gym.observer import FlexarmEKF
@@ -84,6 +85,7 @@ MONITOR_OPTIONS: dict[str, Any] = {
     "blanking": 0.0,
     "uncertainty": None,
     "uncertainty_scale": 3.0,
+    "identification": None,
 }
 
 #: residual_exceeds of each isolation code (bit 0: joint 1, bit 1: joint 2), copied per step.
@@ -119,6 +121,8 @@ class MonitorSettings:
         isolator: The isolation and diagnosis rules on the monitor's model.
         ekf: The FlexarmEKF holding the filter's constants (never stepped), or None.
         sensitivity_labels: The perturbed constants behind sigma, e.g. ``"J1t"``, ``"h[0]"``.
+        identification: The fault identification's options
+            (:class:`flexarm_gym.identification.IdentificationSettings`), or None (off).
     """
 
     gain: float
@@ -135,6 +139,7 @@ class MonitorSettings:
     isolator: FaultIsolator
     ekf: FlexarmEKF | None
     sensitivity_labels: tuple[str, ...]
+    identification: IdentificationSettings | None
     _models: tuple[FlexarmModel, ...] = field(repr=False)
 
     @classmethod
@@ -209,6 +214,7 @@ class MonitorSettings:
             ekf = FlexarmEKF(model, dt=dt, **observer)
         elif observer is not None:
             raise ValueError("observer settings need state_source='observer'")
+        identification = IdentificationSettings.create(o["identification"], thresholds)
         moved = perturbed_models(model, stds) if stds is not None else []
         return cls(
             gain=gain,
@@ -225,6 +231,7 @@ class MonitorSettings:
             isolator=isolator,
             ekf=ekf,
             sensitivity_labels=tuple(label for label, _ in moved),
+            identification=identification,
             _models=(model, *(m for _, m in moved)),
         )
 
@@ -918,6 +925,10 @@ class MonitorCore:
         self._record_columns = np.r_[o_r : o_r + nq, o_reported:o_armed]
         self._none_labels = np.full(n, "none", dtype=object)
         self._work: tuple[np.ndarray, ...] = ()
+        #: The fault estimators (:class:`flexarm_gym.identification.FaultIdentifier`), or None.
+        self.identifier = (
+            None if s.identification is None else FaultIdentifier(s.identification, n, s.dt, s.gain)
+        )
         self._rows = -1
         # Scratch of update_from_samples (a one-env step), allocated once: it runs every step.
         self._one_count = np.zeros(1, dtype=np.int64)
@@ -962,6 +973,8 @@ class MonitorCore:
         self._armed[mask] = 1.0 if self.settings.blanking == 0.0 else 0.0
         self.reported[mask] = self._at_reset
         self._status[mask] = _OK
+        if self.identifier is not None:
+            self.identifier.reset(mask)
         if self.nz:
             self.Z[mask] = 0.0
             self.Z[mask, :2] = outputs[mask, :2]
@@ -1051,6 +1064,10 @@ class MonitorCore:
                 f"FlexarmEKF diverged (non-finite estimate) in env(s) {bad}; "
                 "the state left the model's range"
             )
+        if self.identifier is not None:
+            self.identifier.update(
+                self.R, u_commanded, n_substeps, first_substep, self.joint_detection
+            )
 
     # ------------------------------------------------------------------ outputs
 
@@ -1102,6 +1119,8 @@ class MonitorCore:
         info["threshold"] = record[nq : nq + 2]
         info["residual_uncertainty"] = record[nq + 2 : nq + 4]
         info["residual_peak"] = record[nq + 4 : nq + 6]
+        if self.identifier is not None:
+            info["fault_estimate"] = self.identifier.estimates(index)
         return info
 
     def infos(self) -> dict[str, Any]:
@@ -1119,7 +1138,7 @@ class MonitorCore:
             diagnosis[i], estimates[i] = self.settings.isolator.diagnose(
                 R[i], self.q_last[i], thresholds[i]
             )
-        return {
+        infos = {
             "residual": R[:, :2],
             "residual_full": R,
             "detected": detected,
@@ -1133,3 +1152,6 @@ class MonitorCore:
             "residual_uncertainty": record[:, nq + 2 : nq + 4],
             "residual_peak": record[:, nq + 4 : nq + 6],
         }
+        if self.identifier is not None:
+            infos["fault_estimate"] = self.identifier.estimates()
+        return infos
