@@ -1013,7 +1013,7 @@ class MonitorCore:
         if batch is None:
             self.update_from_samples(env.last_samples)
             return
-        samples_q, samples_qd, outputs, n_substeps, first, u_commanded = batch(self.nz > 0)
+        samples_q, samples_qd, outputs, n_substeps, first, u_commanded = batch(self.needs_readings)
         if n_substeps[0] == 0:
             return
         self.update(samples_q, samples_qd, outputs, n_substeps, first, u_commanded)
