@@ -66,8 +66,9 @@ __all__ = [
 #: of :data:`CHUNK_ENVS` envs; each env's arithmetic is the same as in one serial call, so
 #: the numbers do not depend on the number of threads. Below, one serial call: a parallel
 #: region costs microseconds to start on a quiet machine, and up to a scheduler time slice
-#: on a loaded one, while waiting for the other thread (N = 64 fell from 180k to 37k
-#: env-steps/s on 2 threads at load average 6), more than what sharing out 64 envs gains.
+#: on a loaded one, while waiting for the other thread (at load average 6 on 2 cores,
+#: N = 64 ran at 37k env-steps/s in chunks on 2 threads and at about 100k in one serial
+#: call), more than what sharing out 64 envs gains.
 PARALLEL_MIN_ENVS = 256
 #: Envs per chunk of the parallel steps: large enough that slicing a chunk's arrays costs
 #: nothing next to its work, small enough that the chunks share out evenly over the threads.
