@@ -1,14 +1,16 @@
 """Calibrate the residual monitor's thresholds under noise and model error, and evaluate them.
 
 Runs fault-free PD + ResidualMonitor episodes with a perturbed plant (and, with ``--noise``,
-noisy encoders and tip sensor read by the monitor's observer), picks per-joint thresholds for a
-target episode false-alarm rate (:func:`flexarm_gym.calibration.calibrate_thresholds`):
-constant ones, or with ``--uncertainty`` the base of the state-dependent thresholds
-``base + scale * sigma(t)``. Then it measures the false-alarm rate on a fresh fault-free set,
-and detection, delay and isolation on the paper's four cases (every event of each) and a
-seeded random suite. Writes ``calibration.json``, ``roc.png`` and ``residual_vs_fault.png`` to
-``--out``. The study is :func:`flexarm_gym.agents.calibration.calibration_study`; this script
-turns the flags into its arguments, prints its tables and writes the files.
+noisy encoders and tip sensor read by the monitor's observer), picks per-joint thresholds
+for a target episode false-alarm rate
+(:func:`flexarm_gym.calibration.calibrate_thresholds`): constant ones, or with
+``--uncertainty`` the base of the state-dependent thresholds ``base + scale * sigma(t)``.
+Then it measures the false-alarm rate on a fresh fault-free set, and detection, delay and
+isolation on the paper's four cases (every event of each) and a seeded random suite. Writes
+``calibration.json``, ``roc.png`` and ``residual_vs_fault.png`` to ``--out``, with
+``manifest.json`` (:mod:`flexarm_gym.agents.outputs`: ``"finished": true`` only once every
+file is in place). The study is :func:`flexarm_gym.agents.calibration.calibration_study`;
+this script turns the flags into its arguments, prints its tables and writes the files.
 
 Examples::
 
@@ -22,6 +24,7 @@ Examples::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -29,20 +32,24 @@ from typing import Any
 
 import numpy as np
 
+from flexarm_gym import FlexarmEnv
 from flexarm_gym.agents import cli as _cli
-from flexarm_gym.agents.calibration import ROC_FACTORS, calibration_study
+from flexarm_gym.agents.calibration import (
+    NOISY_OBSERVER,
+    ROC_FACTORS,
+    StudySensing,
+    calibration_study,
+)
+from flexarm_gym.agents.outputs import OutputRun
+from flexarm_gym.wrappers import ResidualMonitor
+
+#: The files a run writes into ``--out`` (an earlier run's are moved into ``previous/``).
+RESULT_FILES = ("calibration.json", "roc.png", "residual_vs_fault.png")
 
 #: The measured-output study of the README: what each preset sets (other flags still apply).
 PRESETS: dict[str, dict[str, Any]] = {
     "noisy-observer": {
-        "noise": 1e-3,
-        "rate_noise": 1e-2,
-        "state_source": "observer",
-        "disturbance_std": 0.3,
-        "gain": 5.0,
-        "blanking": 1.0,
-        "uncertainty": 0.05,
-        "scale": 3.0,
+        **dataclasses.asdict(NOISY_OBSERVER),
         "duration": 30.0,
         "margin": 1.25,
         "paper_draws": 10,
@@ -57,41 +64,53 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument(
         "--episodes", type=_cli.positive_int, default=100, help="fault-free calibration episodes"
     )
-    p.add_argument("--model-error", type=float, default=0.05, help="relative std of the plant")
+    p.add_argument(
+        "--model-error", type=_cli.model_error, default=0.05, help="relative std of the plant"
+    )
     _cli.add_duration(p, default=None)  # 10 s, or the preset's
     _cli.add_seed(p)
-    p.add_argument("--false-alarm-rate", type=float, default=0.01)
-    p.add_argument("--margin", type=float, default=None, help="factor on the thresholds (1)")
+    p.add_argument("--false-alarm-rate", type=_cli.open_fraction, default=0.01)
     p.add_argument(
-        "--random", type=_cli.nonnegative_int, default=40, help="random faulty scenarios"
+        "--margin", type=_cli.positive_float, default=None, help="factor on the thresholds (1)"
     )
+    # At least one: the ROC and the detection figures are measured on the random suite.
+    p.add_argument("--random", type=_cli.positive_int, default=40, help="random faulty scenarios")
     p.add_argument(
         "--paper-draws", type=_cli.positive_int, default=None,
         help="plants drawn per paper case (1)",
     )  # fmt: skip
     _cli.add_jobs(p, 2, "--workers")
-    p.add_argument("--noise", type=float, default=None, help="theta_c and y_tip noise std (rad)")
-    p.add_argument("--rate-noise", type=float, default=None, help="theta_c rate noise (rad/s)")
+    number, positive = _cli.nonnegative_float, _cli.positive_float
+    p.add_argument("--noise", type=number, default=None, help="theta_c and y_tip noise std (rad)")
+    p.add_argument("--rate-noise", type=number, default=None, help="theta_c rate noise (rad/s)")
     p.add_argument("--state-source", choices=("measured", "observer"), default=None)
-    p.add_argument("--disturbance-std", type=float, default=None, help="observer d (N m/s^0.5)")
-    p.add_argument("--gain", type=float, default=None, help="monitor Kr (1/s), default 100")
-    p.add_argument("--blanking", type=float, default=None, help="start-up window (s), 0")
-    p.add_argument("--uncertainty", type=float, default=None, help="model std for sigma(t)")
-    p.add_argument("--scale", type=float, default=None, help="factor on sigma (3)")
+    p.add_argument("--disturbance-std", type=positive, default=None, help="observer d (N m/s^0.5)")
+    p.add_argument("--gain", type=positive, default=None, help="monitor Kr (1/s), default 100")
+    p.add_argument("--blanking", type=number, default=None, help="start-up window (s), 0")
+    p.add_argument("--uncertainty", type=number, default=None, help="model std for sigma(t)")
+    p.add_argument("--scale", type=number, default=None, help="factor on sigma (3)")
     p.add_argument(
-        "--roc-model-errors", type=str, default="", help="ROC at more model errors: 0,0.01"
-    )
+        "--roc-model-errors", type=_cli.float_list(_cli.model_error), default=[],
+        help="ROC at more model errors: 0,0.01",
+    )  # fmt: skip
     _cli.add_out(p, "results/calibration")
     a = p.parse_args(argv)
     defaults = {
-        "duration": 10.0, "margin": 1.0, "noise": 0.0, "rate_noise": 0.0,
-        "state_source": "measured", "disturbance_std": None, "gain": 100.0, "blanking": 0.0,
-        "uncertainty": None, "scale": 3.0, "paper_draws": 1,
+        "duration": 10.0, "margin": 1.0, "paper_draws": 1, **dataclasses.asdict(StudySensing())
     }  # fmt: skip
     preset = PRESETS.get(a.preset, {})
     for key, value in defaults.items():
         if getattr(a, key) is None:
             setattr(a, key, preset.get(key, value))
+    if a.blanking >= a.duration:
+        p.error(f"--blanking {a.blanking:g} s leaves nothing of the {a.duration:g} s episodes")
+    # The env's and the monitor's own checks (ranges, their combination), before any work.
+    sensing = study_sensing(a)
+    try:
+        env = FlexarmEnv(duration=a.duration, model_error=a.model_error, **sensing.env_kwargs())
+        ResidualMonitor(env, gain=a.gain, **sensing.monitor_kwargs()).close()
+    except ValueError as err:
+        p.error(str(err))
     return a
 
 
@@ -99,42 +118,28 @@ def _fmt(x: Any, spec: str = ".3f") -> str:
     return "-" if x is None else format(x, spec)
 
 
-def study_kwargs(a: argparse.Namespace) -> tuple[dict[str, Any], dict[str, Any]]:
-    """The env and monitor arguments of the study the flags describe."""
-    env_kwargs: dict[str, Any] = {}
-    if a.noise > 0 or a.rate_noise > 0:
-        # The PD then acts on the noisy readings, as on the real arm.
-        env_kwargs["sensor_noise"] = {
-            "theta_c": a.noise, "y_tip": a.noise, "theta_c_rate": a.rate_noise,
-        }  # fmt: skip
-        env_kwargs["observation_mode"] = "outputs"
-    monitor_kwargs: dict[str, Any] = {"blanking": a.blanking}
-    if a.uncertainty is not None:
-        monitor_kwargs["uncertainty"] = a.uncertainty
-        monitor_kwargs["uncertainty_scale"] = a.scale
-    if a.state_source == "observer":
-        observer: dict[str, Any] = {"disturbance": True}
-        if a.disturbance_std is not None:
-            observer["disturbance_std"] = a.disturbance_std
-        if a.noise > 0:
-            observer["measurement_noise"] = (a.noise, a.noise)
-        monitor_kwargs.update(state_source="observer", observer=observer)
-    return env_kwargs, monitor_kwargs
+def study_sensing(a: argparse.Namespace) -> StudySensing:
+    """The sensing and monitor the flags describe."""
+    fields = (f.name for f in dataclasses.fields(StudySensing))
+    return StudySensing(**{name: getattr(a, name) for name in fields})
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the calibration and the evaluation; print a table, write the outputs."""
     a = parse_args(argv)
     scale = a.scale if a.uncertainty is not None else 0.0
-    _cli.out_dir(a.out)
+    # From here the manifest says "unfinished"; the files are staged, renamed in at the end.
+    outputs = OutputRun(
+        a.out, "flexarm-calibrate", a, seeds={"seed": a.seed}, results=RESULT_FILES
+    ).start()
     t_start = time.time()
-    env_kwargs, monitor_kwargs = study_kwargs(a)
+    sensing = study_sensing(a)
     study = calibration_study(
         episodes=a.episodes, model_error=a.model_error, duration=a.duration, seed=a.seed,
         false_alarm_rate=a.false_alarm_rate, margin=a.margin, n_random=a.random,
-        paper_draws=a.paper_draws, gain=a.gain, scale=scale, env_kwargs=env_kwargs,
-        monitor_kwargs=monitor_kwargs, workers=a.jobs,
-        roc_model_errors=[float(x) for x in a.roc_model_errors.split(",") if x.strip()],
+        paper_draws=a.paper_draws, gain=a.gain, scale=scale, env_kwargs=sensing.env_kwargs(),
+        monitor_kwargs=sensing.monitor_kwargs(), workers=a.jobs,
+        roc_model_errors=a.roc_model_errors,
     )  # fmt: skip
     thresholds, constant, results = study.thresholds, study.constant, study.results
 
@@ -182,16 +187,19 @@ def main(argv: list[str] | None = None) -> int:
 
     out = {
         "args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(a).items()},
-        "env_kwargs": env_kwargs,
-        "monitor_kwargs": monitor_kwargs,
+        "env_kwargs": sensing.env_kwargs(),
+        "monitor_kwargs": sensing.monitor_kwargs(),
         "thresholds": thresholds.tolist(),
         "scale": scale,
         "results": results,
         "roc": study.roc,
         "runtime_s": time.time() - t_start,
     }
-    (a.out / "calibration.json").write_text(json.dumps(out, indent=1))
-    _plots(a.out, study.roc, study.paper_traces, thresholds, constant, scale, a.model_error, a)
+    (outputs.stage / "calibration.json").write_text(json.dumps(out, indent=1))
+    _plots(
+        outputs.stage, study.roc, study.paper_traces, thresholds, constant, scale, a.model_error, a
+    )
+    outputs.finish(record={"thresholds": thresholds.tolist(), "runtime_s": out["runtime_s"]})
     print(
         f"wrote {a.out}/calibration.json, roc.png, residual_vs_fault.png "
         f"in {time.time() - t_start:.0f} s"
