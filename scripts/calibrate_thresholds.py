@@ -11,6 +11,8 @@ isolation on the paper's four cases (every event of each) and a seeded random su
 ``manifest.json`` (:mod:`flexarm_gym.agents.outputs`: ``"finished": true`` only once every
 file is in place). The study is :func:`flexarm_gym.agents.calibration.calibration_study`;
 this script turns the flags into its arguments, prints its tables and writes the files.
+``--ray`` runs the episodes on a local Ray with ``--jobs`` CPUs, ``--address HOST:PORT`` on
+a Ray cluster.
 
 Examples::
 
@@ -80,6 +82,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="plants drawn per paper case (1)",
     )  # fmt: skip
     _cli.add_jobs(p, 2, "--workers")
+    _cli.add_backend(p)
     number, positive = _cli.nonnegative_float, _cli.positive_float
     p.add_argument("--noise", type=number, default=None, help="theta_c and y_tip noise std (rad)")
     p.add_argument("--rate-noise", type=number, default=None, help="theta_c rate noise (rad/s)")
@@ -134,13 +137,14 @@ def main(argv: list[str] | None = None) -> int:
     ).start()
     t_start = time.time()
     sensing = study_sensing(a)
-    study = calibration_study(
-        episodes=a.episodes, model_error=a.model_error, duration=a.duration, seed=a.seed,
-        false_alarm_rate=a.false_alarm_rate, margin=a.margin, n_random=a.random,
-        paper_draws=a.paper_draws, gain=a.gain, scale=scale, env_kwargs=sensing.env_kwargs(),
-        monitor_kwargs=sensing.monitor_kwargs(), workers=a.jobs,
-        roc_model_errors=a.roc_model_errors,
-    )  # fmt: skip
+    with _cli.backend(a):  # --ray / --address: the episodes run on Ray
+        study = calibration_study(
+            episodes=a.episodes, model_error=a.model_error, duration=a.duration, seed=a.seed,
+            false_alarm_rate=a.false_alarm_rate, margin=a.margin, n_random=a.random,
+            paper_draws=a.paper_draws, gain=a.gain, scale=scale,
+            env_kwargs=sensing.env_kwargs(), monitor_kwargs=sensing.monitor_kwargs(),
+            workers=a.jobs, roc_model_errors=a.roc_model_errors,
+        )  # fmt: skip
     thresholds, constant, results = study.thresholds, study.constant, study.results
 
     kind = f"base + {scale:g} sigma(t)" if scale else "constant"
