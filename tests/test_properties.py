@@ -119,6 +119,22 @@ MONITOR_ARGUMENTS = {
     "contact_grid_step": st.one_of(st.floats(1e-3, 0.05), ANYTHING),
     "min_contact_position": st.one_of(st.floats(0, 0.3), ANYTHING),
     "contact_misfit_ratio": st.one_of(st.floats(0.01, 1), ANYTHING),
+    "sensor_threshold": st.one_of(st.floats(1e-4, 1.0), ANYTHING),
+    "identification": st.one_of(
+        st.booleans(),
+        st.fixed_dictionaries(
+            {},
+            optional={
+                "memory": st.one_of(st.floats(0.01, 5), ANYTHING),
+                "effectiveness_tolerance": st.one_of(st.floats(0.001, 0.6), ANYTHING),
+                "bias_tolerance": st.one_of(st.none(), st.floats(1e-4, 1), ANYTHING),
+                "min_confidence": st.one_of(st.floats(0, 1), ANYTHING),
+                "initial_covariance": st.one_of(st.floats(1, 1e8), ANYTHING),
+                "drift": st.one_of(st.booleans(), ANYTHING),
+            },
+        ),
+        ANYTHING,
+    ),
 }
 
 
@@ -165,9 +181,30 @@ CONTACT = st.fixed_dictionaries(
     },
     optional={"profile": st.one_of(st.sampled_from(["constant", "ramp", "half_sine"]), ANYTHING)},
 )
+SENSOR_FAULT = st.fixed_dictionaries(
+    {
+        "sensor": st.one_of(
+            st.sampled_from(["theta_1", "theta_2", "theta_1_rate", "theta_2_rate", "y_tip"]),
+            ANYTHING,
+        ),
+        "start": st.one_of(st.floats(0, 0.05), ANYTHING),
+    },
+    optional={
+        "kind": st.one_of(
+            st.sampled_from(["bias", "drift", "freeze", "dropout", "noise_burst"]), ANYTHING
+        ),
+        "end": st.one_of(st.floats(0, 0.1), ANYTHING),
+        "bias": st.one_of(st.floats(-0.1, 0.1), ANYTHING),
+        "rate": st.one_of(st.floats(-1, 1), ANYTHING),
+        "std": st.one_of(st.floats(0, 0.1), ANYTHING),
+        "dropout_rate": st.one_of(st.floats(0, 1), ANYTHING),
+        "seed": st.one_of(st.integers(0, 2**40), ANYTHING),
+    },
+)
 SCENARIO = st.fixed_dictionaries(
     {},
     optional={
+        "sensor_faults": st.one_of(st.lists(SENSOR_FAULT, max_size=2), ANYTHING),
         "faults": st.one_of(st.lists(FAULT, max_size=3), ANYTHING),
         "contacts": st.one_of(st.lists(CONTACT, max_size=2), ANYTHING),
         "name": st.one_of(st.text(max_size=8), ANYTHING),
@@ -185,6 +222,17 @@ def test_scenario_dicts_run_finitely_or_are_refused(d):
         return
     assert Scenario.from_dict(scenario.to_dict()) == scenario
     run_briefly(gym.make("Flexarm-v0", scenario=scenario, duration=0.06), steps=30)
+    # The same scenario, monitored (sensor check, identification) in the single and vector env.
+    monitor = {"identification": True}
+    run_briefly(
+        ResidualMonitor(gym.make("Flexarm-v0", scenario=scenario, duration=0.06), **monitor),
+        steps=30,
+    )
+    envs = gym.make_vec("Flexarm-v0", num_envs=2, scenario=scenario, duration=0.06, monitor=monitor)
+    envs.reset(seed=0)
+    for _ in range(30):
+        obs, reward, *_ = envs.step(envs.action_space.sample())
+        assert np.all(np.isfinite(obs)) and np.all(np.isfinite(reward))
 
 
 # ---------------------------------------------------------------------------- actions, options
