@@ -769,6 +769,12 @@ def sweep_main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     _cli.add_no_progress(parser)
     args = parser.parse_args(argv)
     command = " ".join(["flexarm-train-sweep", *(sys.argv[1:] if argv is None else argv)])
+    # The sweep folder's own manifest (each run folder has its run's): "finished" only once
+    # every seed's run is. A sweep run again continues it, so nothing is moved aside.
+    outputs = OutputRun(
+        args.out, "flexarm-train-sweep", args, seeds={"training": list(args.seeds)},
+        argv=["flexarm-train-sweep", *(sys.argv[1:] if argv is None else argv)], resume=True,
+    ).start()  # fmt: skip
     with _cli.backend(args):
         records = train_sweep(
             args.algo, args.flavour, args.seeds, args.out, workers=args.jobs,
@@ -776,6 +782,13 @@ def sweep_main(argv: list[str] | None = None) -> list[dict[str, Any]]:
             vector=None if args.vector is None else args.vector == "yes", ship=args.ship,
             progress=not args.no_progress, command=command,
         )  # fmt: skip
+    runs = [
+        {"seed": seed, "folder": f"{args.algo}_{args.flavour}_{seed}", **{
+            key: record.get(key) for key in ("timesteps", "wall_time_s", "best_mean_eval_reward")
+        }}
+        for seed, record in zip(args.seeds, records, strict=True)
+    ]  # fmt: skip
+    outputs.finish(record={"algo": args.algo, "flavour": args.flavour, "runs": runs})
     for seed, record in zip(args.seeds, records, strict=True):
         print(
             f"seed {seed}: {record['timesteps']} steps in {record['wall_time_s']} s, best eval "

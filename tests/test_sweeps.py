@@ -123,3 +123,27 @@ def test_the_training_sweep_skips_finished_runs(tmp_path, monkeypatch):
         t.train_sweep("ppo", "blind", [1, 1], tmp_path / "x", hyperparams=params)
     with pytest.raises(ValueError, match="seeds must be ints"):
         t.train_sweep("ppo", "blind", [2**31], tmp_path / "x", hyperparams=params)
+
+
+def test_the_training_sweep_writes_its_own_manifest(tmp_path):
+    """flexarm-train-sweep's folder says finished only when every seed's run is."""
+    from flexarm_gym.agents import train as t
+    from flexarm_gym.agents.outputs import read_manifest
+
+    params = tiny_hyperparams(tmp_path, "ppo")
+    out = tmp_path / "sweep"
+    argv = ["--algo", "ppo", "--flavour", "blind", "--seeds", "0", "1", "--out", str(out),
+            "--hyperparams", str(params), "--no-progress"]  # fmt: skip
+    t.sweep_main(argv)
+    manifest = read_manifest(out)
+    assert manifest["finished"] is True and manifest["program"] == "flexarm-train-sweep"
+    assert manifest["seeds"] == {"training": [0, 1]}
+    runs = manifest["record"]["runs"]
+    assert [r["seed"] for r in runs] == [0, 1]
+    assert [r["folder"] for r in runs] == ["ppo_blind_0", "ppo_blind_1"]
+    assert all(r["timesteps"] > 0 for r in runs)
+    # Run again with one more seed: the sweep continues, and keeps the earlier manifest.
+    t.sweep_main([*argv[:7], "2", *argv[7:]])
+    again = read_manifest(out)
+    assert again["finished"] is True and [r["seed"] for r in again["record"]["runs"]] == [0, 1, 2]
+    assert again["history"][0]["record"]["runs"] == runs
