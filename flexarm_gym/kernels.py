@@ -39,7 +39,6 @@ the way.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -74,13 +73,12 @@ PARALLEL_MIN_ENVS = 256
 #: nothing next to its work, small enough that the chunks share out evenly over the threads.
 CHUNK_ENVS = 32
 
-# numba's OpenMP threads wait for the next parallel region passively (asleep) unless the
-# user says otherwise. OpenMP's default spins for a while first: on a machine whose cores
-# are shared with other jobs, the spinning thread takes the core the main thread needs and
-# the batched step ran 5 times slower on 2 threads than on 1 (measured at load average 7 on
-# 2 cores: N = 1024, 81k env-steps/s spinning, 505k passive, 389k on one thread). Read when
-# numba starts its thread pool, at the first parallel call: setting it here is in time.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+# How numba's OpenMP threads wait between parallel regions is the user's choice
+# (OMP_WAIT_POLICY, read when the thread pool starts). OpenMP's default spins a while, which
+# is what a step's short regions want on a quiet machine: at load average 1.2 on 2 cores,
+# N = 1024 on 2 threads ran at 1.50M env-steps/s spinning and 0.88M with PASSIVE (asleep
+# between regions). On a loaded machine the spinning thread takes the core the main thread
+# needs: at load average 7, 81k spinning, 505k PASSIVE, 389k on one thread.
 
 # Indices into KernelModel.scalars.
 _L1, _L2, _J1T, _J2T, _H3, _JD1, _JD2 = range(7)
