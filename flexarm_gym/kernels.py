@@ -60,6 +60,26 @@ __all__ = [
     "rk4_step_batch",
 ]
 
+#: From this many envs on, the batched steps (the engine's :func:`flexarm_gym.engine.advance`,
+#: the task's and the monitor's per-sample loops) run the envs on numba's threads, in chunks
+#: of :data:`CHUNK_ENVS` envs; each env's arithmetic is the same as in one serial call, so
+#: the numbers do not depend on the number of threads. Below, one serial call: a parallel
+#: region costs microseconds to start on a quiet machine, and up to a scheduler time slice
+#: on a loaded one, while waiting for the other thread (at load average 6 on 2 cores,
+#: N = 64 ran at 37k env-steps/s in chunks on 2 threads and at about 100k in one serial
+#: call), more than what sharing out 64 envs gains.
+PARALLEL_MIN_ENVS = 256
+#: Envs per chunk of the parallel steps: large enough that slicing a chunk's arrays costs
+#: nothing next to its work, small enough that the chunks share out evenly over the threads.
+CHUNK_ENVS = 32
+
+# How numba's OpenMP threads wait between parallel regions is the user's choice
+# (OMP_WAIT_POLICY, read when the thread pool starts). OpenMP's default spins a while, which
+# is what a step's short regions want on a quiet machine: at load average 1.2 on 2 cores,
+# N = 1024 on 2 threads ran at 1.50M env-steps/s spinning and 0.88M with PASSIVE (asleep
+# between regions). On a loaded machine the spinning thread takes the core the main thread
+# needs: at load average 7, 81k spinning, 505k PASSIVE, 389k on one thread.
+
 # Indices into KernelModel.scalars.
 _L1, _L2, _J1T, _J2T, _H3, _JD1, _JD2 = range(7)
 

@@ -228,6 +228,7 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self._dt = float(base.sim_dt)
         self._all = np.ones(1, dtype=bool)
+        self._base = base
         self._started = False
 
     @property
@@ -254,12 +255,15 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if not self._started:
             raise gym.error.ResetNeeded("call reset() before step()")
         obs, reward, terminated, truncated, info = self.env.step(action)
-        self.core.update_from_samples(self.env.unwrapped.last_samples)
-        if self.core.nz and not terminated and self.core.diverged[0]:
+        core = self.core
+        core.update_from_env(self._base)
+        if core.nz and not terminated and core.diverged[0]:
             # The filter diverged: the episode ends here, as the vector env ends it.
             terminated = True
-            reward -= self.env.unwrapped.termination_penalty
-        return self._observe(obs), reward, terminated, truncated, self._annotate(info)
+            reward -= self._base.termination_penalty
+        if self.observation is not None:
+            obs = self._observe(obs)
+        return obs, reward, terminated, truncated, core.info(0, info)
 
     # ------------------------------------------------------------------ outputs
 
@@ -270,5 +274,4 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return np.concatenate([obs, extra]).astype(np.float32)
 
     def _annotate(self, info: dict[str, Any]) -> dict[str, Any]:
-        info.update(self.core.info(0))
-        return info
+        return self.core.info(0, info)
