@@ -117,7 +117,7 @@ class FlexarmVectorEnv(VectorEnv):
         # The single env's validation: the same bad argument, the same ValueError.
         self.settings = settings = FlexarmSettings.from_args(**env_kwargs)
         self.model = settings.model
-        _check_batch_size(self.num_envs, settings.action_repeat, self.model.nq)
+        check_batch_size(self.num_envs, settings.action_repeat, self.model.nq)
         specs = list(scenario) if isinstance(scenario, list | tuple) else [scenario] * self.num_envs
         if len(specs) != self.num_envs:
             raise ValueError(f"scenario list has {len(specs)} entries for {self.num_envs} envs")
@@ -719,8 +719,20 @@ def _inner_pd_settings(spec: dict[str, Any] | None) -> TwoRateLoop | None:
 MAX_BATCH_BYTES = 8 * 2**30
 
 
-def _check_batch_size(num_envs: int, action_repeat: int, nq: int) -> None:
-    """Refuse a batch whose per-env arrays would exceed :data:`MAX_BATCH_BYTES`."""
+def check_batch_size(num_envs: int, action_repeat: int, nq: int) -> None:
+    """Refuse a batch whose per-env arrays would exceed :data:`MAX_BATCH_BYTES`.
+
+    The vector env checks itself; a program that will build vector envs later (a benchmark
+    over sizes) calls this first, so a size too large is refused before any work.
+
+    Args:
+        num_envs: The number of envs.
+        action_repeat: Sensor samples per control step.
+        nq: Generalized coordinates of the model.
+
+    Raises:
+        ValueError: If the arrays would exceed the limit; the message names ``num_envs``.
+    """
     # Per env and sample: q, qd, their momentum scratch, 3 readings; per env, a monitor
     # state of the order of the observer's covariance and the sigma(t) residuals.
     per_env = 8 * ((action_repeat + 1) * (4 * nq + 3) + 64 * nq * nq)

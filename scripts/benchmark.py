@@ -37,6 +37,8 @@ from flexarm_gym.agents import PDController  # noqa: E402
 from flexarm_gym.agents import cli as _cli  # noqa: E402
 from flexarm_gym.agents.outputs import OutputRun  # noqa: E402
 from flexarm_gym.agents.rollout import TraceRecorder, run_episode  # noqa: E402
+from flexarm_gym.env import FlexarmSettings  # noqa: E402
+from flexarm_gym.vector_env import check_batch_size  # noqa: E402
 from flexarm_gym.wrappers import ResidualMonitor  # noqa: E402
 
 
@@ -178,6 +180,12 @@ def main(argv: list[str] | None = None) -> dict:
         help="numba threads (the vector env from 256 envs on)",
     )
     args = parser.parse_args(argv)
+    settings = FlexarmSettings.from_args()  # the benchmarked envs' (the defaults)
+    for n in args.sizes:
+        try:  # refused here, not after the single-env timings
+            check_batch_size(n, settings.action_repeat, settings.model.nq)
+        except ValueError as err:
+            parser.error(f"--sizes {n}: {err}")
     # The manifest (benchmark.manifest.json beside the JSON) says "unfinished" until the end.
     outputs = OutputRun(
         args.out.parent, "flexarm-benchmark", args, results=[args.out.name],

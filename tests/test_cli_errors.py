@@ -112,6 +112,7 @@ OTHERS = [
     ("benchmark", "flexarm-benchmark", ["--steps", "0"]),
     ("benchmark", "flexarm-benchmark", ["--threads", "0"]),
     ("benchmark", "flexarm-benchmark", ["--sizes", "0"]),
+    ("benchmark", "flexarm-benchmark", ["--sizes", "64", "1000000000"]),
     ("benchmark", "flexarm-benchmark", ["--out", ""]),
     ("demo", "flexarm-demo", ["--case", "0"]),
     ("demo", "flexarm-demo", ["--duration", "nan"]),
