@@ -82,3 +82,25 @@ def test_measured_state_monitor_reports_no_divergence():
     _, info = env.reset(seed=0)
     _, _, _, _, info = env.step(np.zeros(2))
     assert info["observer_diverged"] is False
+
+
+def test_state_observer_ends_the_diverged_episode_with_a_finite_observation():
+    """The same divergence behind StateObserver: terminated, flagged, estimate zeroed."""
+    from flexarm_gym.wrappers import StateObserver
+
+    env = PDResidualAction(
+        StateObserver(
+            FlexarmEnv(scenario=FREEZE, duration=DURATION), observation="estimate",
+            disturbance=True, measurement_noise=(1e-4, 1e-4),
+        ),
+        inner_steps=10,
+    )  # fmt: skip
+    _, info = env.reset(seed=SEED)
+    assert info["observer_diverged"] is False
+    terminated = truncated = False
+    while not (terminated or truncated):
+        obs, reward, terminated, truncated, info = env.step(np.zeros(2))
+        assert np.all(np.isfinite(obs))
+    assert terminated and info["observer_diverged"] is True
+    assert 4.0 <= info["time"] < 4.05 and reward < -1.0
+    assert np.all(obs[-8:] == 0.0)  # the appended estimate, zeroed

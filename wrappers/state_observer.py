@@ -40,6 +40,10 @@ class StateObserver(gym.Wrapper, gym.utils.RecordConstructorArgs):
       ``disturbance=True``; None otherwise. With a correct model it converges to the
       delivered minus the commanded torque of a faulty actuator.
     * ``innovation`` (3,): reading minus prediction at the last sample (rad).
+    * ``observer_diverged``: True once the filter has diverged (a non-finite estimate, e.g.
+      a motor running away behind a frozen encoder). The episode then ends there
+      (``terminated``, with the env's ``termination_penalty``), as with
+      :class:`ResidualMonitor`'s observer, and the appended estimate is zeroed.
 
     The filter starts at every reset where the env starts: at rest, forearm straight, the
     joint angles read from the encoders.
@@ -109,12 +113,18 @@ class StateObserver(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise gym.error.ResetNeeded("call reset() before step()")
         obs, reward, terminated, truncated, info = self.env.step(action)
         self.core.update_from_env(self._base)
+        if not terminated and self.core.diverged[0]:
+            # The filter diverged: the episode ends here, as ResidualMonitor's ends it.
+            terminated = True
+            reward -= self._base.termination_penalty
         return self._observe(obs), reward, terminated, truncated, self._annotate(info)
 
     def _observe(self, obs: np.ndarray) -> np.ndarray:
         if self.observation is None:
             return obs
-        x = np.clip(self.core.Z[0, : 2 * self.model.nq], -1e3, 1e3)
+        x = self.core.Z[0, : 2 * self.model.nq]
+        # A diverged filter's estimate is not finite: the last observation stays finite.
+        x = np.zeros_like(x) if self.core.diverged[0] else np.clip(x, -1e3, 1e3)
         return np.concatenate([obs, x]).astype(np.float32)
 
     def _annotate(self, info: dict[str, Any]) -> dict[str, Any]:
@@ -124,5 +134,6 @@ class StateObserver(gym.Wrapper, gym.utils.RecordConstructorArgs):
             qd_estimate=z[nq : 2 * nq].copy(),
             disturbance_estimate=z[2 * nq :].copy() if self.observer.disturbance else None,
             innovation=self.core.innovation[0].copy(),
+            observer_diverged=bool(self.core.diverged[0]),
         )
         return info
