@@ -824,14 +824,21 @@ class FlexarmEnv(gym.Env):
         return obs[0], rewards[0]
 
     def _info(self, reward_tracking: float, reward_effort: float) -> dict[str, Any]:
+        # Every step: each row read once, and few numpy calls (each costs ~0.2 us on these
+        # tiny arrays). Fresh arrays in every key.
         data = self._data
+        outputs = self._outputs[0]
+        measured = self._measured_outputs[0]
+        # What the sensors read: the (faulty) measured outputs plus the step's noise.
+        readings = measured.copy() if self._noise is None else measured + self._noise[0]
+        faulty = self._faulty
         return {
             "time": self.time,
             "q": data.Q[0].copy(),
             "qd": data.V[0].copy(),
-            "theta_c": self._outputs[0, 0:2].copy(),
+            "theta_c": outputs[0:2].copy(),
             "theta_c_ref": self._ref[0].copy(),
-            "y_tip": float(self._outputs[0, 4]),
+            "y_tip": float(outputs[4]),
             "u_commanded": data.u_commanded[0].copy(),
             "u_delivered": data.u_delivered[0].copy(),
             "tau_ext": data.tau_ext[0].copy(),
@@ -840,18 +847,9 @@ class FlexarmEnv(gym.Env):
             "reward_tracking": reward_tracking,
             "reward_effort": reward_effort,
             "scenario": self.scenario.name,
-            **self._sensor_info(),
-        }
-
-    def _sensor_info(self) -> dict[str, Any]:
-        """The info's sensor readings (faulty and true) and active sensor faults."""
-        readings = self._measured_outputs[0].copy()
-        if self._noise is not None:
-            readings += self._noise[0]
-        faulty = self._faulty
-        return {
+            # The info's sensor readings (faulty and true) and active sensor faults.
             "sensor_readings": readings,
-            "sensor_readings_true": self._outputs[0].copy(),
+            "sensor_readings_true": outputs.copy(),
             "sensor_fault_active": (
                 np.zeros(5, dtype=bool) if faulty is None else faulty.active.copy()
             ),

@@ -97,13 +97,16 @@ _S, _CODE, _TIME, _EVIDENCE, _REPEATS, _MOTION, _SIZE = 0, 3, 4, 5, 8, 11, 14
 
 
 @nb.njit(cache=True)
-def _kinematic_step(
-    C_q, Q, C_v, V, n_substeps, substep0, dt, a, threshold, jump, window, rate_labels, state
-):  # fmt: skip
+def _kinematic_step(C, Q, V, n_substeps, substep0, params, state):
     """The kinematic check over one step's samples of every env (in place on ``state``).
 
-    Sensor r's position is ``C_q[r] . Q[e, j]`` and its rate ``C_v[r] . V[e, j]``.
+    Sensor r's position is ``C[0, r] . Q[e, j]`` and its rate ``C[1, r] . V[e, j]`` (the
+    first ``Q.shape[2]`` columns of ``C[0]`` are read); ``params`` is (dt, a, threshold,
+    jump, window, rate_labels 1.0 or 0.0). Few arguments: numba's dispatch costs about
+    0.08 us per argument, and this runs every step.
     """
+    dt, a, threshold, jump, window = params[0], params[1], params[2], params[3], params[4]
+    rate_labels = params[5] != 0.0
     n_env = Q.shape[0]
     for e in range(n_env):
         k = n_substeps[e]
@@ -112,15 +115,15 @@ def _kinematic_step(
             for r in range(3):
                 dpos = 0.0
                 for i in range(Q.shape[2]):
-                    dpos += C_q[r, i] * (Q[e, j + 1, i] - Q[e, j, i])
+                    dpos += C[0, r, i] * (Q[e, j + 1, i] - Q[e, j, i])
                 rate = 0.0
                 for i in range(V.shape[2]):
                     if rate_labels:
-                        rate += C_v[r, i] * 0.5 * (V[e, j, i] + V[e, j + 1, i])
+                        rate += C[1, r, i] * 0.5 * (V[e, j, i] + V[e, j + 1, i])
                     else:
                         # The filter's rate before this sample's update: the update spreads
                         # a reading's jump over every rate estimate.
-                        rate += C_v[r, i] * V[e, j, i]
+                        rate += C[1, r, i] * V[e, j, i]
                 sigma = dpos / dt - rate
                 # A jump, or a position reading that stopped (to round-off) while its rate
                 # did not.
@@ -195,8 +198,18 @@ class SensorCheck:
         self.threshold = float(threshold)
         self.window = 5.0 / self.gain if evidence_window is None else float(evidence_window)
         nq = model.nq
-        self._C_pos = np.ascontiguousarray(output_matrix(model)[[0, 1, 4], :nq])
-        self._identity = np.eye(3)
+        C_pos = output_matrix(model)[[0, 1, 4], :nq]
+        # The kernel's maps of positions and rates to the sensors: with the observer the
+        # readings themselves (identity, zero-padded to nq columns) against the rates.
+        self._maps = np.zeros((2, 3, nq))
+        self._maps[0] = C_pos
+        if self.observer:
+            self._maps[0] = 0.0
+            self._maps[0, :, :3] = np.eye(3)
+        self._maps[1] = C_pos
+        self._params = np.array(
+            [self.dt, a, self.threshold, JUMP_LEVEL, self.window, 0.0 if self.observer else 1.0]
+        )
         self.state = np.zeros((int(n_envs), _SIZE))
         self.reset(np.ones(int(n_envs), dtype=bool))
 
@@ -227,18 +240,23 @@ class SensorCheck:
             n_substeps: (N,) int64: the new samples of each env.
             first_substep: (N,) int64: the substep index of each env's row 0.
         """
-        if self.observer:
-            # The readings against the filter's rate estimates (no velocity readings).
-            _kinematic_step(
-                self._identity, outputs, self._C_pos, estimate_qd, n_substeps,
-                first_substep, self.dt, self._a, self.threshold, JUMP_LEVEL, self.window,
-                False, self.state,
-            )  # fmt: skip
-        else:
-            _kinematic_step(
-                self._C_pos, samples_q, self._C_pos, samples_qd, n_substeps, first_substep,
-                self.dt, self._a, self.threshold, JUMP_LEVEL, self.window, True, self.state,
-            )  # fmt: skip
+        V = estimate_qd if self.observer else samples_qd
+        C, Q, params, state = self.kernel_arguments(samples_q, outputs)
+        _kinematic_step(C, Q, V, n_substeps, first_substep, params, state)
+
+    def kernel_arguments(
+        self, samples_q: np.ndarray, outputs: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray]:
+        """The compiled check's arguments but the rates and the counts (see :meth:`update`).
+
+        ``(C, Q, params, state)``: what :func:`flexarm_gym.monitor.monitor_step` takes to
+        run the check in the residual's compiled call (one dispatch per step instead of
+        two), with the residual's velocities as the rates (the measured ones, or the
+        filter's estimates with the observer).
+        """
+        # The readings with the observer, else the measured positions.
+        Q = outputs if self.observer else samples_q
+        return self._maps, Q, self._params, self.state
 
     @property
     def residual(self) -> np.ndarray:
