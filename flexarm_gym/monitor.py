@@ -49,7 +49,7 @@ from flexarm_gym.kernels import _integrate, _momentum_rows, pack_model
 from flexarm_gym.model import FlexarmModel
 from flexarm_gym.observer import FlexarmEKF
 from flexarm_gym.residual import ISOLATION_BY_CODE, FaultIsolator, joint_thresholds
-from flexarm_gym.sensor_diagnosis import SENSOR_DIAGNOSIS_LABELS, SensorCheck, _kinematic_step
+from flexarm_gym.sensor_diagnosis import SENSOR_DIAGNOSIS_LABELS, SensorCheck
 from flexarm_gym.uncertainty import perturbed_models, uncertainty_spec
 from flexarm_gym.validation import nonnegative_number, positive_number
 
@@ -721,26 +721,6 @@ def _residual_parallel(
         )  # fmt: skip
 
 
-@nb.njit(cache=True)
-def _residual_and_sensor_step(
-    models, params, flags, Q, V, n_substeps, substep0, u_commanded, state, p_work, b_work,
-    absr, sensor_maps, sensor_positions, sensor_params, sensor_state,
-):  # fmt: skip
-    """:func:`_residual_step`, then the sensor check's kernel on the same rates ``V``.
-
-    The two are independent (separate states, read-only samples): one compiled call with
-    few arguments instead of two saves about 0.5 us of numba's dispatch on every step of a
-    single env. The ``sensor_*`` arguments are :meth:`SensorCheck.kernel_arguments`.
-    """
-    _residual_step(
-        models, params, flags, Q, V, n_substeps, substep0, u_commanded, state, p_work, b_work,
-        absr,
-    )  # fmt: skip
-    _kinematic_step(
-        sensor_maps, sensor_positions, V, n_substeps, substep0, sensor_params, sensor_state
-    )
-
-
 #: From this many envs on, the filter runs the envs on numba's threads (the residual loop
 #: from :data:`flexarm_gym.kernels.PARALLEL_MIN_ENVS` on, in chunks: it has ~1000 times less
 #: arithmetic per sample than the filter's update).
@@ -761,7 +741,6 @@ def monitor_step(
     state: np.ndarray,
     work: tuple[np.ndarray, ...],
     parallel: bool = False,
-    sensor: tuple[np.ndarray, ...] | None = None,
 ) -> None:
     """Advance the monitor of N envs over the sensor samples of one step, in place.
 
@@ -791,11 +770,6 @@ def monitor_step(
             (N, :func:`_scratch_size`), the momenta and momentum terms (M, N (K+1), nq) and
             the |r| of each sample (N, K+1, 2).
         parallel: Run the filter over the envs on numba's threads.
-        sensor: The sensor check's kernel arguments
-            (:meth:`flexarm_gym.sensor_diagnosis.SensorCheck.kernel_arguments`) to run it
-            too, on the residual's velocities (measured, or the filter's), or None. On fewer than
-            :data:`flexarm_gym.kernels.PARALLEL_MIN_ENVS` envs it runs in the residual's
-            compiled call (one dispatch: this is every step of a single env).
     """
     est_q, est_qd, scratch, p_work, b_work, absr = work
     if flags[0]:
@@ -806,14 +780,6 @@ def monitor_step(
     if samples_q.shape[0] >= kernels.PARALLEL_MIN_ENVS:
         _residual_parallel(models, params, flags, samples_q, samples_qd, n_substeps, substep0,
                            u_commanded, state, absr, kernels.CHUNK_ENVS)  # fmt: skip
-        if sensor is not None:
-            maps, positions, sensor_params, sensor_state = sensor
-            _kinematic_step(maps, positions, samples_qd, n_substeps, substep0, sensor_params,
-                            sensor_state)  # fmt: skip
-    elif sensor is not None:
-        _residual_and_sensor_step(models, params, flags, samples_q, samples_qd, n_substeps,
-                                  substep0, u_commanded, state, p_work, b_work, absr,
-                                  *sensor)  # fmt: skip
     else:
         _residual_step(models, params, flags, samples_q, samples_qd, n_substeps, substep0,
                        u_commanded, state, p_work, b_work, absr)  # fmt: skip
@@ -1106,7 +1072,10 @@ class MonitorCore:
             self._models, self._ekf_consts, self._params, self._flags, samples_q, samples_qd,
             outputs, n_substeps, first_substep, u_commanded, self.state, self._work,
             self._parallel,
-            self.sensor_check.kernel_arguments(samples_q, outputs),
+        )  # fmt: skip
+        self.sensor_check.update(
+            samples_q, samples_qd, outputs, self._work[1] if self.nz else None, n_substeps,
+            first_substep,
         )  # fmt: skip
         if self.nz and self._status.any():
             bad = np.flatnonzero(self._status).tolist()
@@ -1157,7 +1126,7 @@ class MonitorCore:
             diagnosis, estimate = "none", None
         # The sensor check's row, read once: residuals (3), label code, detection time.
         sensor = self.sensor_check.state[index]
-        sensor_values = sensor[:5].tolist()
+        sensor_values = sensor.tolist()
         sensor_code = int(sensor_values[3])
         diagnosis = _with_sensor_label(
             diagnosis, SENSOR_DIAGNOSIS_LABELS[sensor_code] if sensor_code >= 0 else None

@@ -240,23 +240,14 @@ class SensorCheck:
             n_substeps: (N,) int64: the new samples of each env.
             first_substep: (N,) int64: the substep index of each env's row 0.
         """
-        V = estimate_qd if self.observer else samples_qd
-        C, Q, params, state = self.kernel_arguments(samples_q, outputs)
-        _kinematic_step(C, Q, V, n_substeps, first_substep, params, state)
-
-    def kernel_arguments(
-        self, samples_q: np.ndarray, outputs: np.ndarray | None
-    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray]:
-        """The compiled check's arguments but the rates and the counts (see :meth:`update`).
-
-        ``(C, Q, params, state)``: what :func:`flexarm_gym.monitor.monitor_step` takes to
-        run the check in the residual's compiled call (one dispatch per step instead of
-        two), with the residual's velocities as the rates (the measured ones, or the
-        filter's estimates with the observer).
-        """
-        # The readings with the observer, else the measured positions.
-        Q = outputs if self.observer else samples_q
-        return self._maps, Q, self._params, self.state
+        # One compiled call with few arguments: this runs every step.
+        if self.observer:
+            # The readings against the filter's rate estimates (no velocity readings).
+            _kinematic_step(self._maps, outputs, estimate_qd, n_substeps, first_substep,
+                            self._params, self.state)  # fmt: skip
+        else:
+            _kinematic_step(self._maps, samples_q, samples_qd, n_substeps, first_substep,
+                            self._params, self.state)  # fmt: skip
 
     @property
     def residual(self) -> np.ndarray:

@@ -2,17 +2,14 @@
 
 from __future__ import annotations
 
-import copy
-
 import gymnasium as gym
 import numpy as np
 import pytest
 
 import flexarm_gym
-from flexarm_gym import ActuatorFault, Contact, FlexarmEnv, Scenario, SensorFault, kernels
+from flexarm_gym import ActuatorFault, Contact, Scenario, SensorFault
 from flexarm_gym.agents.sensor_diagnosis import run_suite, single_fault_suite, summarize
 from flexarm_gym.control import PAPER_KD, PAPER_KP, pd_action
-from flexarm_gym.monitor import MonitorCore, MonitorSettings
 from flexarm_gym.sensor_diagnosis import SENSOR_DIAGNOSIS_LABELS
 from flexarm_gym.wrappers import ResidualMonitor
 
@@ -110,45 +107,6 @@ def test_vector_env_gives_the_same_labels_and_the_suite_counts_them():
         assert label is None or label in SENSOR_DIAGNOSIS_LABELS
     summary = summarize(result)
     assert summary["sensor"]["n"] == summary["actuator"]["n"] == summary["contact"]["n"] == 2
-
-
-@pytest.mark.parametrize("state_source", ["measured", "observer"])
-def test_the_check_in_the_residuals_compiled_call_equals_the_check_alone(state_source):
-    # Below kernels.PARALLEL_MIN_ENVS envs monitor_step runs the sensor check in the
-    # residual's compiled call, from there on after it: both are the check on its own
-    # (SensorCheck.update), bit for bit, and so is the residual.
-    faults = [SensorFault("theta_1", 0.1, "bias", bias=0.005),
-              SensorFault("theta_2_rate", 0.05, "freeze")]  # fmt: skip
-    env = FlexarmEnv(scenario=Scenario(sensor_faults=faults), duration=0.3)
-    options = {"state_source": state_source}
-    if state_source == "observer":
-        options["observer"] = {"measurement_noise": (1e-4, 1e-4)}
-    settings = MonitorSettings.create(env.model, env.sim_dt, options)
-    n = kernels.PARALLEL_MIN_ENVS
-    fused, batched = MonitorCore(settings, 1), MonitorCore(settings, n)
-    obs, _ = env.reset(seed=0)
-    s = env.last_samples
-    fused.reset(np.ones(1, bool), s.q[-1:], s.outputs[-1:])
-    batched.reset(np.ones(n, bool), np.repeat(s.q[-1:], n, 0), np.repeat(s.outputs[-1:], n, 0))
-    alone = copy.deepcopy(fused.sensor_check)
-    limit = env.torque_limit
-    while True:
-        obs, _, terminated, truncated, _ = env.step(
-            pd_action(obs, np.array(PAPER_KP), np.array(PAPER_KD), limit)
-        )
-        s = env.last_samples
-        k = len(s.time) - 1
-        args = (s.q[None], s.qd[None], s.outputs[None], np.array([k]),
-                np.array([s.first_substep]), np.ascontiguousarray(s.u_commanded[:1]))  # fmt: skip
-        fused.update(*args)
-        batched.update(*(np.ascontiguousarray(np.repeat(a, n, 0)) for a in args))
-        alone.update(args[0], args[1], args[2], fused._work[1], args[3], args[4])
-        np.testing.assert_array_equal(fused.sensor_check.state[0], alone.state[0])
-        np.testing.assert_array_equal(batched.sensor_check.state, np.repeat(alone.state, n, 0))
-        np.testing.assert_array_equal(batched.state, np.repeat(fused.state, n, 0))
-        if terminated or truncated:
-            break
-    assert fused.info(0)["diagnosis"].startswith("sensor_")
 
 
 def test_bad_sensor_threshold():
