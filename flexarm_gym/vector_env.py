@@ -56,7 +56,9 @@ class FlexarmVectorEnv(VectorEnv):
       ``first_detection_time`` (N,) and ``joint_detection_times`` (N, 2) (floats, +inf until
       a detection), ``threshold``, ``residual_uncertainty``, ``residual_peak``;
       ``contact_estimate`` is an object array (None or the wrapper's dict); with
-      ``identification``, ``fault_estimate`` is a dict of (N, 2) arrays.
+      ``identification``, ``fault_estimate`` is a dict of (N, 2) arrays;
+      ``observer_diverged`` (N,) bool: an env whose observer-fed monitor's filter diverges
+      is terminated at that control period, the others run on (as the wrapper ends it).
     * ``autoreset_mode``: NEXT_STEP (default, as gymnasium's vector envs) or SAME_STEP (what
       SB3 needs; see :class:`flexarm_gym.sb3_adapter.SB3VecEnvAdapter`).
     * ``max_episode_steps``: optional step limit per episode (``make_vec`` passes the spec's);
@@ -117,7 +119,7 @@ class FlexarmVectorEnv(VectorEnv):
         # The single env's validation: the same bad argument, the same ValueError.
         self.settings = settings = FlexarmSettings.from_args(**env_kwargs)
         self.model = settings.model
-        _check_batch_size(self.num_envs, settings.action_repeat, self.model.nq)
+        check_batch_size(self.num_envs, settings.action_repeat, self.model.nq)
         specs = list(scenario) if isinstance(scenario, list | tuple) else [scenario] * self.num_envs
         if len(specs) != self.num_envs:
             raise ValueError(f"scenario list has {len(specs)} entries for {self.num_envs} envs")
@@ -553,6 +555,9 @@ class FlexarmVectorEnv(VectorEnv):
                 data.n_done, first,
                 data.u_commanded,
             )  # fmt: skip
+            if core.nz:
+                # A diverged filter ends its env's episode (ResidualMonitor does the same).
+                terminated |= stepping & core.diverged
         if rows is None:
             obs, terms = self._observe(a)
             self._obs = obs
@@ -719,8 +724,20 @@ def _inner_pd_settings(spec: dict[str, Any] | None) -> TwoRateLoop | None:
 MAX_BATCH_BYTES = 8 * 2**30
 
 
-def _check_batch_size(num_envs: int, action_repeat: int, nq: int) -> None:
-    """Refuse a batch whose per-env arrays would exceed :data:`MAX_BATCH_BYTES`."""
+def check_batch_size(num_envs: int, action_repeat: int, nq: int) -> None:
+    """Refuse a batch whose per-env arrays would exceed :data:`MAX_BATCH_BYTES`.
+
+    The vector env checks itself; a program that will build vector envs later (a benchmark
+    over sizes) calls this first, so a size too large is refused before any work.
+
+    Args:
+        num_envs: The number of envs.
+        action_repeat: Sensor samples per control step.
+        nq: Generalized coordinates of the model.
+
+    Raises:
+        ValueError: If the arrays would exceed the limit; the message names ``num_envs``.
+    """
     # Per env and sample: q, qd, their momentum scratch, 3 readings; per env, a monitor
     # state of the order of the observer's covariance and the sigma(t) residuals.
     per_env = 8 * ((action_repeat + 1) * (4 * nq + 3) + 64 * nq * nq)
