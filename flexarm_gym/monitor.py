@@ -49,7 +49,7 @@ from flexarm_gym.kernels import _integrate, _momentum_rows, pack_model
 from flexarm_gym.model import FlexarmModel
 from flexarm_gym.observer import FlexarmEKF
 from flexarm_gym.residual import ISOLATION_BY_CODE, FaultIsolator, joint_thresholds
-from flexarm_gym.sensor_diagnosis import SensorCheck
+from flexarm_gym.sensor_diagnosis import SENSOR_DIAGNOSIS_LABELS, SensorCheck
 from flexarm_gym.uncertainty import perturbed_models, uncertainty_spec
 from flexarm_gym.validation import nonnegative_number, positive_number
 
@@ -1125,7 +1125,13 @@ class MonitorCore:
             )
         else:
             diagnosis, estimate = "none", None
-        diagnosis = _with_sensor_label(diagnosis, self.sensor_check.label(index))
+        # The sensor check's row, read once: residuals (3), label code, detection time.
+        sensor = self.sensor_check.state[index]
+        sensor_values = sensor.tolist()
+        sensor_code = int(sensor_values[3])
+        diagnosis = _with_sensor_label(
+            diagnosis, SENSOR_DIAGNOSIS_LABELS[sensor_code] if sensor_code >= 0 else None
+        )
         info = {} if out is None else out
         info["residual"] = record[:2]
         info["residual_full"] = record[:nq]
@@ -1140,10 +1146,9 @@ class MonitorCore:
         info["threshold"] = record[nq : nq + 2]
         info["residual_uncertainty"] = record[nq + 2 : nq + 4]
         info["residual_peak"] = record[nq + 4 : nq + 6]
-        sensor = self.sensor_check.state[index]
         info["sensor_residual"] = sensor[0:3].copy()
-        info["sensor_detection_time"] = float(sensor[4])
-        info["sensor_label_code"] = int(sensor[3])
+        info["sensor_detection_time"] = sensor_values[4]
+        info["sensor_label_code"] = sensor_code
         info["observer_diverged"] = bool(self._status[index] != _OK)
         if self.identifier is not None:
             info["fault_estimate"] = self.identifier.estimates(index)
