@@ -1,18 +1,27 @@
 """Learned policies: the env stack they train and run in, and the shipped-policy format.
 
 A learned policy acts every ``inner_steps`` control periods (20 ms by default) and adds a
-correction torque to the paper's PD, which runs at the env's 2 ms control period
-(:class:`flexarm_gym.agents.PDResidualAction`). Two flavours:
+correction torque to a PD law that runs at the env's 2 ms control period
+(:class:`flexarm_gym.agents.PDResidualAction`). The flavour (:data:`FLAVOUR_SPECS`) says what
+the policy sees and what the inner law is:
 
-* ``blind``: the observation is Flexarm-v0's (tracking error, reference, modal state);
-* ``fault_aware``: the observation is extended by the monitor's joint residual r_theta.
+* ``blind``: the paper's PD; the observation is Flexarm-v0's (tracking error, reference,
+  modal state);
+* ``fault_aware``: the paper's PD; the observation is extended by the monitor's joint
+  residual r_theta;
+* ``compensated``: the residual-compensating PD, u = u_PD - r + correction, with r fed back
+  at every control period (residual RL on top of ``comp_pd``); the observation is
+  Flexarm-v0's;
+* ``compensated_fault_aware``: the residual-compensating PD, and r_theta in the observation.
 
-Both run with the :class:`flexarm_gym.wrappers.ResidualMonitor` attached (at the sensor rate),
-so the comparison reads detections from every closed loop alike.
+The last three use the residual; the ablation of the comparison tells which of the two
+(the inner compensation, the observation) makes the difference. Every flavour runs with the
+:class:`flexarm_gym.wrappers.ResidualMonitor` attached (at the sensor rate), so the
+comparison reads detections from every closed loop alike.
 
 A shipped policy is a folder with ``model.zip`` (the SB3 model) and ``config.json``::
 
-    {"name": ..., "algo": "sac" | "ppo", "flavour": "blind" | "fault_aware",
+    {"name": ..., "algo": "sac" | "ppo", "flavour": "blind" | "fault_aware" | ...,
      "inner_steps": 10, "correction_limit": [15.0, 10.0], "training": {...}}
 
 where ``training`` records how it was trained (command, timesteps, seed, wall time).
@@ -22,6 +31,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -29,16 +39,40 @@ import gymnasium as gym
 
 import flexarm_gym  # noqa: F401  (registers Flexarm-v0)
 from flexarm_gym.agents.residual_policy import PDResidualAction
+from flexarm_gym.control import DEFAULT_CORRECTION_LIMIT, DEFAULT_INNER_STEPS
 from flexarm_gym.wrappers import ResidualMonitor
 
-FLAVOURS = ("blind", "fault_aware")
+
+@dataclass(frozen=True)
+class FlavourSpec:
+    """What a flavour's policy observes and which inner law it corrects.
+
+    Attributes:
+        observation: The monitor's ``observation`` option (None: the env's observation).
+        compensation: The two-rate loop's residual feedback (0: the paper's PD, 1: the
+            residual-compensating PD).
+    """
+
+    observation: str | None
+    compensation: float
+
+    @property
+    def uses_residual(self) -> bool:
+        """Whether the closed loop reads the monitor's residual at all."""
+        return self.observation is not None or self.compensation > 0
+
+
+#: The flavours of learned policy (see the module docstring).
+FLAVOUR_SPECS: dict[str, FlavourSpec] = {
+    "blind": FlavourSpec(None, 0.0),
+    "fault_aware": FlavourSpec("residual", 0.0),
+    "compensated": FlavourSpec(None, 1.0),
+    "compensated_fault_aware": FlavourSpec("residual", 1.0),
+}
+FLAVOURS = tuple(FLAVOUR_SPECS)
 ALGOS = ("sac", "ppo")
 #: Folder of the shipped policies.
 POLICY_DIR = Path(__file__).resolve().parent / "policies"
-
-DEFAULT_INNER_STEPS = 10
-#: Corrections up to the torque limits: a 90 % loss of effectiveness needs 10x the PD torque.
-DEFAULT_CORRECTION_LIMIT = (15.0, 10.0)
 
 
 def make_policy_env(
@@ -52,7 +86,7 @@ def make_policy_env(
     """Flexarm-v0 -> ResidualMonitor -> PDResidualAction, for one flavour.
 
     Args:
-        flavour: ``"blind"`` or ``"fault_aware"`` (residual appended to the observation).
+        flavour: One of :data:`FLAVOURS`.
         scenario: Any scenario spec Flexarm-v0 takes (``"random"`` for training).
         inner_steps: Control periods per policy step.
         correction_limit: Largest correction per joint (N m).
@@ -66,11 +100,17 @@ def make_policy_env(
     """
     if flavour not in FLAVOURS:
         raise ValueError(f"flavour must be one of {FLAVOURS}, got {flavour!r}")
+    spec = FLAVOUR_SPECS[flavour]
     env = gym.make("Flexarm-v0", scenario=scenario, **env_kwargs)
-    env = ResidualMonitor(env, observation="residual" if flavour == "fault_aware" else None)
+    env = ResidualMonitor(env, observation=spec.observation)
     if wrap_monitor is not None:
         env = wrap_monitor(env)
-    return PDResidualAction(env, inner_steps=inner_steps, correction_limit=correction_limit)
+    return PDResidualAction(
+        env,
+        inner_steps=inner_steps,
+        correction_limit=correction_limit,
+        compensation=spec.compensation,
+    )
 
 
 def load_config(policy_dir: str | Path) -> dict[str, Any]:

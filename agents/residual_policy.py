@@ -4,6 +4,10 @@ The PD runs at the env's control period (2 ms by default), which the flexible fo
 (held for 10 ms it chatters into saturation); the policy acts every ``inner_steps`` control
 periods (20 ms by default) and adds a correction torque held in between. A policy acting at
 the PD's rate would make 15000-step episodes for SB3; at 20 ms they are 1500.
+
+With ``compensation`` the inner law is the residual-compensating PD's, u = u_PD - c r, read
+from the monitor at every control period: the policy's correction is then residual RL on top
+of :class:`flexarm_gym.agents.ResidualCompensatingPD`.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ from flexarm_gym.control import (
     TwoRateLoop,
 )
 from flexarm_gym.validation import real_array
+from flexarm_gym.wrappers import ResidualMonitor
 
 
 class PDResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
@@ -42,6 +47,10 @@ class PDResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
         correction_limit: Largest correction per joint (N m).
         kp: PD proportional gains (N m/rad).
         kd: PD derivative gains (N m s/rad).
+        compensation: Fraction of the monitor's joint residual r_theta subtracted from the
+            torque at every control period, in [0, 1] (0: the plain PD). Needs a
+            :class:`flexarm_gym.wrappers.ResidualMonitor` in ``env``; its residual is fed
+            back whatever it appends to the observation.
     """
 
     def __init__(
@@ -51,15 +60,31 @@ class PDResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
         correction_limit: tuple[float, float] = DEFAULT_CORRECTION_LIMIT,
         kp: tuple[float, float] = PAPER_KP,
         kd: tuple[float, float] = PAPER_KD,
+        compensation: float = 0.0,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
-            self, inner_steps=inner_steps, correction_limit=correction_limit, kp=kp, kd=kd
+            self,
+            inner_steps=inner_steps,
+            correction_limit=correction_limit,
+            kp=kp,
+            kd=kd,
+            compensation=compensation,
         )
         gym.Wrapper.__init__(self, env)
         # The loop's law and checks are the core's, shared with the vector env's inner_pd.
-        self.loop = TwoRateLoop.from_args(inner_steps, correction_limit, kp, kd)
+        self.loop = TwoRateLoop.from_args(inner_steps, correction_limit, kp, kd, compensation)
         self.inner_steps = self.loop.inner_steps
         self.correction_limit = self.loop.correction_limit
+        self.compensation = self.loop.compensation
+        self._core = None
+        if self.compensation:
+            monitor = _find_monitor(env)
+            if monitor is None:
+                raise ValueError(
+                    "PDResidualAction with compensation needs a ResidualMonitor in the env "
+                    f"(compensation={compensation!r}); wrap the env in ResidualMonitor first"
+                )
+            self._core = monitor.core
         self.torque_limit = np.asarray(env.unwrapped.torque_limit, dtype=float)
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         # One frame per policy step: RecordVideo over this wrapper plays in simulated time.
@@ -88,8 +113,10 @@ class PDResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
         total = 0.0
         obs, terminated, truncated, info = self._obs, False, False, {}
         done = 0
+        core = self._core
         for _ in range(self.inner_steps):
-            action = self.loop.action(obs, correction, self.torque_limit)
+            residual = None if core is None else core.joint_residual()[0]
+            action = self.loop.action(obs, correction, self.torque_limit, residual)
             obs, reward, terminated, truncated, info = self.env.step(action)
             total += float(reward)
             done += 1
@@ -99,3 +126,12 @@ class PDResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
         info["u_correction"] = correction
         info["inner_steps"] = done
         return obs, total / done, terminated, truncated, info
+
+
+def _find_monitor(env: gym.Env) -> ResidualMonitor | None:
+    """The ResidualMonitor in the wrapper chain of ``env``, or None."""
+    while isinstance(env, gym.Wrapper):
+        if isinstance(env, ResidualMonitor):
+            return env
+        env = env.env
+    return None

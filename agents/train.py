@@ -75,6 +75,7 @@ from flexarm_gym.agents.learned import (
     ALGOS,
     DEFAULT_CORRECTION_LIMIT,
     DEFAULT_INNER_STEPS,
+    FLAVOUR_SPECS,
     FLAVOURS,
     POLICY_DIR,
     make_policy_env,
@@ -202,11 +203,12 @@ def make_vector_training_env(
     vec = FlexarmVectorEnv(
         num_envs=n_envs,
         scenario=distribution,
-        monitor={"observation": "residual" if flavour == "fault_aware" else None},
+        monitor={"observation": FLAVOUR_SPECS[flavour].observation},
         autoreset_mode=AutoresetMode.SAME_STEP,
         inner_pd={
             "inner_steps": DEFAULT_INNER_STEPS,
             "correction_limit": DEFAULT_CORRECTION_LIMIT,
+            "compensation": FLAVOUR_SPECS[flavour].compensation,
         },
         duration=duration,
         **(env_kwargs or {}),

@@ -58,17 +58,25 @@ def pd_action(
 class TwoRateLoop:
     """Validated settings of the two-rate loop: a held correction on top of the PD.
 
+    With ``compensation`` c > 0 the inner law is the residual-compensating PD's,
+    u = u_PD - c r + correction, with r the monitor's joint residual after the previous
+    control period (read at every control period, not held): residual RL on top of
+    :class:`flexarm_gym.agents.ResidualCompensatingPD`.
+
     Attributes:
         inner_steps: Control periods per policy step (the PD runs at every one).
         correction_limit: Largest correction per joint (N m): the policy's action times it.
         kp: PD proportional gains (N m/rad).
         kd: PD derivative gains (N m s/rad).
+        compensation: Fraction of the joint residual fed back at every control period, in
+            [0, 1] (0: the plain PD).
     """
 
     inner_steps: int
     correction_limit: np.ndarray
     kp: np.ndarray
     kd: np.ndarray
+    compensation: float = 0.0
 
     @classmethod
     def from_args(
@@ -77,6 +85,7 @@ class TwoRateLoop:
         correction_limit: Any = DEFAULT_CORRECTION_LIMIT,
         kp: Any = PAPER_KP,
         kd: Any = PAPER_KD,
+        compensation: Any = 0.0,
         prefix: str = "",
     ) -> TwoRateLoop:
         """Check the settings; ValueError naming the bad value (after ``prefix``)."""
@@ -89,12 +98,44 @@ class TwoRateLoop:
             raise ValueError(
                 f"{prefix}correction_limit must be two positive numbers, got {correction_limit!r}"
             )
+        bad_compensation = (
+            isinstance(compensation, bool)
+            or not isinstance(compensation, int | float | np.number)
+            or not 0.0 <= float(compensation) <= 1.0
+        )
+        if bad_compensation:
+            raise ValueError(
+                f"{prefix}compensation must be a number in [0, 1], got {compensation!r}"
+            )
         return cls(
-            int(inner_steps), limit, pd_gains(prefix + "kp", kp), pd_gains(prefix + "kd", kd)
+            int(inner_steps),
+            limit,
+            pd_gains(prefix + "kp", kp),
+            pd_gains(prefix + "kd", kd),
+            float(compensation),
         )
 
     def action(
-        self, obs: np.ndarray, correction: np.ndarray, torque_limit: np.ndarray
+        self,
+        obs: np.ndarray,
+        correction: np.ndarray,
+        torque_limit: np.ndarray,
+        residual: np.ndarray | None = None,
     ) -> np.ndarray:
-        """The env action of one inner step: the PD on ``obs`` plus the held correction (N m)."""
+        """The env action of one inner step: the PD on ``obs`` plus the held correction (N m).
+
+        Args:
+            obs: The observation(s), (..., >= 4): the clamped-angle error and its rate first.
+            correction: The held correction (N m), (..., 2).
+            torque_limit: The env's torque limits (N m), (2,).
+            residual: The monitor's joint residual r_theta now (N m), (..., 2); needed when
+                :attr:`compensation` > 0, ignored otherwise.
+
+        Raises:
+            ValueError: If the loop compensates and ``residual`` is None.
+        """
+        if self.compensation:
+            if residual is None:
+                raise ValueError("a compensating two-rate loop needs the monitor's residual")
+            correction = correction - self.compensation * residual
         return pd_action(obs, self.kp, self.kd, torque_limit, correction)

@@ -68,6 +68,9 @@ __all__ = [
 #: or a FlexarmEKF fed with the encoder and tip-sensor readings of every sample.
 STATE_SOURCES = ("measured", "observer")
 
+#: Bound of the residual entries the monitor appends to the observation (N m): the
+#: observation space's, so that a diverging residual stays inside it.
+OBSERVATION_LIMIT = 1e3
 #: What the monitor may append to the env's observation.
 OBSERVATION_OPTIONS = (None, "residual", "residual_full")
 
@@ -1102,7 +1105,19 @@ class MonitorCore:
             return None
         R = self.R[:, 0] if rows is None else self.R[rows, 0]
         extra = R[..., :2] if kind == "residual" else R
-        return np.clip(extra, -1e3, 1e3)
+        return np.clip(extra, -OBSERVATION_LIMIT, OBSERVATION_LIMIT)
+
+    def joint_residual(self, rows: np.ndarray | slice | None = None) -> np.ndarray:
+        """The joint residual r_theta (N m) of the envs ``rows`` now, clipped as observed.
+
+        What a compensating two-rate loop feeds back (:class:`flexarm_gym.control.TwoRateLoop`),
+        whatever the monitor appends to the observation: a fresh (n, 2) array.
+
+        Args:
+            rows: The envs (default: all).
+        """
+        R = self.R[:, 0, :2] if rows is None else self.R[rows, 0, :2]
+        return np.clip(R, -OBSERVATION_LIMIT, OBSERVATION_LIMIT)
 
     def info(self, index: int = 0, out: dict[str, Any] | None = None) -> dict[str, Any]:
         """The monitor's info keys for env ``index`` (what :class:`ResidualMonitor` reports).

@@ -67,6 +67,8 @@ class FlexarmVectorEnv(VectorEnv):
       ``kp``, ``kd`` = the paper's gains) for the two-rate loop of
       :class:`flexarm_gym.agents.PDResidualAction`, batched: each step runs the PD every control
       period for ``inner_steps`` periods, and the action is the normalized correction added to it.
+      ``compensation`` (default 0, in [0, 1], needs ``monitor``) also subtracts that fraction
+      of each env's joint residual at every control period, as ``PDResidualAction`` does.
 
     Measurement model: ``sensor_noise``, ``quantization`` and ``model_error`` take the single
     env's specs and act as there (one implementation, :mod:`flexarm_gym.measurement`), with
@@ -149,6 +151,11 @@ class FlexarmVectorEnv(VectorEnv):
         self.max_episode_steps = max_episode_steps
         self._setup_monitor(monitor)
         self._inner = _inner_pd_settings(inner_pd)
+        if self._inner is not None and self._inner.compensation and not self._monitor:
+            raise ValueError(
+                f"inner_pd compensation={self._inner.compensation!r} needs the monitor's "
+                "residual: pass monitor=True or a dict of monitor options"
+            )
 
         self.single_action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         obs_space = settings.observation_space()
@@ -591,8 +598,10 @@ class FlexarmVectorEnv(VectorEnv):
         tracking = np.zeros(n)
         effort = np.zeros(n)
         obs = self._obs
+        core = self.monitor_core if inner.compensation else None
         for _ in range(inner.inner_steps):
-            a_env = inner.action(obs, correction, limit)
+            residual = None if core is None else core.joint_residual()
+            a_env = inner.action(obs, correction, limit, residual)
             rows = None if running.all() else np.flatnonzero(running)
             obs, tr, ef, te, tc = self._control_step(a_env, running, rows)
             reward = tr + ef - self.settings.termination_penalty * te
@@ -711,10 +720,11 @@ def _inner_pd_settings(spec: dict[str, Any] | None) -> TwoRateLoop | None:
         return None
     if not isinstance(spec, dict):
         raise ValueError(f"inner_pd must be None or a dict, got {spec!r}")
-    unknown = set(spec) - {"inner_steps", "correction_limit", "kp", "kd"}
+    known = {"inner_steps", "correction_limit", "kp", "kd", "compensation"}
+    unknown = set(spec) - known
     if unknown:
         raise ValueError(
-            f"unknown inner_pd keys {sorted(unknown)}; known: correction_limit, inner_steps, kd, kp"
+            f"unknown inner_pd keys {sorted(unknown)}; known: {', '.join(sorted(known))}"
         )
     return TwoRateLoop.from_args(**spec, prefix="inner_pd ")
 

@@ -26,3 +26,9 @@ Flexarm-v0-blind: &ppo_defaults
 
 Flexarm-v0-fault_aware:
   <<: *ppo_defaults
+
+Flexarm-v0-compensated:
+  <<: *ppo_defaults
+
+Flexarm-v0-compensated_fault_aware:
+  <<: *ppo_defaults

@@ -27,3 +27,9 @@ Flexarm-v0-blind: &sac_defaults
 
 Flexarm-v0-fault_aware:
   <<: *sac_defaults
+
+Flexarm-v0-compensated:
+  <<: *sac_defaults
+
+Flexarm-v0-compensated_fault_aware:
+  <<: *sac_defaults
