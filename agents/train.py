@@ -595,7 +595,8 @@ def train(
 def ship_policy(run_dir: str | Path, name: str, method: str | None = None) -> Path:
     """Copy a finished run's best model (else final) to ``agents/policies/<name>``.
 
-    The ``config.json`` written beside it carries the run's ``training.json`` record.
+    The ``config.json`` written beside it carries the run's ``training.json`` record, with
+    the git state of the code it was trained with (from the run's ``manifest.json``).
 
     Args:
         run_dir: The run folder.
@@ -616,6 +617,12 @@ def ship_policy(run_dir: str | Path, name: str, method: str | None = None) -> Pa
     target.mkdir(parents=True, exist_ok=True)
     source = best if best.is_file() else run_dir / "final_model.zip"
     atomic_write(target / "model.zip", lambda f: f.write(source.read_bytes()))
+    # The code the run was trained with: the run manifest's git state (commit, dirty flag).
+    git = None
+    try:
+        git = json.loads((run_dir / "manifest.json").read_text()).get("git")
+    except (OSError, ValueError):
+        pass
     config = {
         "name": name,
         **({} if method is None else {"method": method}),
@@ -623,7 +630,7 @@ def ship_policy(run_dir: str | Path, name: str, method: str | None = None) -> Pa
         "flavour": record["flavour"],
         "inner_steps": DEFAULT_INNER_STEPS,
         "correction_limit": list(DEFAULT_CORRECTION_LIMIT),
-        "training": record,
+        "training": {**record, "git": git},
     }
     _write_json(target / "config.json", config)
     return target
