@@ -44,6 +44,7 @@ from typing import Any
 
 import numpy as np
 
+from flexarm_gym.agents.learned import FLAVOUR_SPECS
 from flexarm_gym.scenario import Scenario
 
 __all__ = [
@@ -386,8 +387,11 @@ def paired_differences(
 def default_pairs(flavours: Mapping[str, tuple[str, str]]) -> list[tuple[str, str]]:
     """The pairs the comparison exists for.
 
-    Each fault-aware method against its own algorithm's blind method and against
-    ``comp_pd``; each blind one against ``comp_pd``.
+    Each method whose flavour uses the residual (:data:`flexarm_gym.agents.learned.FLAVOUR_SPECS`)
+    against its own algorithm's blind method and against ``comp_pd``; each blind one against
+    ``comp_pd``; and the ablation of residual RL, ``compensated_fault_aware`` against
+    ``compensated`` (what observing r adds on top of the compensation) and against
+    ``fault_aware`` (what the compensation adds to observing r), within one algorithm.
 
     Args:
         flavours: learned method -> (algo, flavour).
@@ -398,11 +402,16 @@ def default_pairs(flavours: Mapping[str, tuple[str, str]]) -> list[tuple[str, st
     by = {v: m for m, v in flavours.items()}
     pairs: list[tuple[str, str]] = []
     for method, (algo, flavour) in flavours.items():
-        if flavour == "fault_aware":
+        spec = FLAVOUR_SPECS.get(flavour)
+        if spec is not None and spec.uses_residual:
             if (algo, "blind") in by:
                 pairs.append((method, by[(algo, "blind")]))
             pairs.append((method, "comp_pd"))
     pairs += [(m, "comp_pd") for m, (_, flavour) in flavours.items() if flavour == "blind"]
+    for method, (algo, flavour) in flavours.items():
+        if flavour == "compensated_fault_aware":
+            pairs += [(method, by[(algo, other)]) for other in ("compensated", "fault_aware")
+                      if (algo, other) in by]  # fmt: skip
     return pairs
 
 

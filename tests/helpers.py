@@ -31,7 +31,9 @@ def load_script(name: str) -> ModuleType:
 
 
 def tiny_hyperparams(tmp_path, algo):
-    """A hyperparameter file for a training run of seconds (both flavours), in tmp_path."""
+    """A hyperparameter file for a training run of seconds (every flavour), in tmp_path."""
+    from flexarm_gym.agents.learned import FLAVOURS
+
     common = {
         "n_timesteps": 64,
         "episode_duration": 0.4,
@@ -51,5 +53,5 @@ def tiny_hyperparams(tmp_path, algo):
     else:
         entry = {**common, "n_envs": 2, "n_steps": 16, "batch_size": 16, "n_epochs": 1}
     path = tmp_path / f"{algo}.yml"
-    path.write_text(yaml.safe_dump({"Flexarm-v0-blind": entry, "Flexarm-v0-fault_aware": entry}))
+    path.write_text(yaml.safe_dump({f"Flexarm-v0-{flavour}": entry for flavour in FLAVOURS}))
     return path

@@ -8,6 +8,7 @@ import pytest
 from helpers import tiny_hyperparams
 
 import flexarm_gym  # noqa: F401
+from flexarm_gym import paper_case
 from flexarm_gym.agents import PDController, PDResidualAction, ResidualCompensatingPD
 from flexarm_gym.agents.learned import load_config, load_policy, make_policy_env
 from flexarm_gym.agents.train import latest_checkpoint, train
@@ -99,8 +100,86 @@ def test_policy_env_flavours():
     blind = make_policy_env("blind", duration=1.0)
     aware = make_policy_env("fault_aware", duration=1.0)
     assert blind.observation_space.shape == (12,) and aware.observation_space.shape == (14,)
+    compensated = make_policy_env("compensated", duration=1.0)
+    both = make_policy_env("compensated_fault_aware", duration=1.0)
+    assert compensated.observation_space.shape == (12,) and both.observation_space.shape == (14,)
+    assert (blind.compensation, aware.compensation) == (0.0, 0.0)
+    assert (compensated.compensation, both.compensation) == (1.0, 1.0)
     with pytest.raises(ValueError, match="flavour"):
         make_policy_env("clairvoyant")
+
+
+def test_compensating_loop_is_the_residual_compensating_pd_plus_the_correction():
+    """u = u_PD - r + correction at every control period, r the residual of the period before.
+
+    Checked step by step against what the monitored env below the loop observed and reported,
+    with a correction that changes every policy step; and with no correction the loop tracks
+    as ResidualCompensatingPD does (which reads r from the float32 observation: equal up to
+    that rounding).
+    """
+
+    class Record(gym.Wrapper):
+        def __init__(self, env):
+            super().__init__(env)
+            self.rows = []
+
+        def _keep(self, obs, info):
+            self.rows.append((np.asarray(obs, float), info["u_commanded"].copy(),
+                              np.asarray(info["residual"], float)[:2].copy()))  # fmt: skip
+
+        def reset(self, **kwargs):
+            obs, info = self.env.reset(**kwargs)
+            self._keep(obs, info)
+            return obs, info
+
+        def step(self, action):
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            self._keep(obs, info)
+            return obs, reward, terminated, truncated, info
+
+    records = []
+
+    def wrap(monitor):
+        records.append(Record(monitor))
+        return records[-1]
+
+    env = make_policy_env("compensated", paper_case(1), wrap_monitor=wrap, duration=7.0)
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    corrections = []
+    for _ in range(350):
+        a = rng.uniform(-0.2, 0.2, 2)
+        env.step(a)
+        corrections.append(a * env.correction_limit)
+    obs, u, r = (np.array(column) for column in zip(*records[0].rows, strict=True))
+    correction = np.repeat(corrections, env.inner_steps, axis=0)
+    loop, limit = env.loop, env.torque_limit
+    assert loop.compensation == 1.0
+    expected = np.clip(loop.kp * obs[:-1, 0:2] + loop.kd * obs[:-1, 2:4] + correction - r[:-1],
+                       -limit, limit)  # fmt: skip
+    np.testing.assert_allclose(u[1:], expected, rtol=1e-12, atol=1e-12)
+    assert np.abs(r).max() > 0.1  # the 90 % loss from 5 s on: the compensation acts
+
+    def rmse(loop_env, act):
+        o, _ = loop_env.reset(seed=0)
+        errors = []
+        while True:
+            o, _, terminated, truncated, info = loop_env.step(act(o))
+            if info["time"] >= 5.0:  # after the onset
+                errors.append(info["theta_c_ref"] - info["theta_c"])
+            if terminated or truncated:
+                return float(np.sqrt(np.mean(np.sum(np.square(errors), axis=1))))
+
+    loop = make_policy_env("compensated", paper_case(1), duration=12.0)
+    monitored = ResidualMonitor(
+        gym.make("Flexarm-v0", scenario=paper_case(1), duration=12.0), observation="residual"
+    )
+    comp_pd = ResidualCompensatingPD(monitored)
+    with_loop = rmse(loop, lambda o: np.zeros(2))
+    plain = rmse(make_policy_env("blind", paper_case(1), duration=12.0), lambda o: np.zeros(2))
+    reference = rmse(monitored, lambda o: comp_pd.predict(o)[0])
+    assert with_loop == pytest.approx(reference, rel=1e-3)
+    assert with_loop < 0.5 * plain  # the 90 % loss of case 1 is compensated
 
 
 @pytest.mark.parametrize(("algo", "vector"), [("sac", False), ("ppo", False), ("ppo", True)])

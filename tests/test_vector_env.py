@@ -438,8 +438,9 @@ def test_sb3_trains_on_the_vector_env_through_the_adapter():
     SAC("MlpPolicy", adapter, learning_starts=20, batch_size=32, seed=0, device="cpu").learn(60)
 
 
+@pytest.mark.parametrize("compensation", [0.0, 1.0])
 @pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
-def test_batched_two_rate_loop_matches_the_single_wrapper(mode):
+def test_batched_two_rate_loop_matches_the_single_wrapper(mode, compensation):
     from flexarm_gym.agents import PDResidualAction
 
     n, kwargs = 4, {"duration": 0.2, "max_tracking_error": 0.3}
@@ -448,10 +449,13 @@ def test_batched_two_rate_loop_matches_the_single_wrapper(mode):
         scenario=scenarios(n),
         monitor={"observation": "residual"},
         autoreset_mode=mode,
-        inner_pd={"inner_steps": 5},
+        inner_pd={"inner_steps": 5, "compensation": compensation},
         **kwargs,
     )
-    singles = [PDResidualAction(env, inner_steps=5) for env in single_envs(n, **kwargs)]
+    singles = [
+        PDResidualAction(env, inner_steps=5, compensation=compensation)
+        for env in single_envs(n, **kwargs)
+    ]
 
     def check_final(final_info, inf, i):
         assert final_info["inner_steps"][i] == inf["inner_steps"]
@@ -469,12 +473,28 @@ def test_batched_two_rate_loop_matches_the_single_wrapper(mode):
     )
     assert ends >= n
     # One validation of the loop's settings (the core's TwoRateLoop) for both.
-    for bad in ({"inner_steps": 0}, {"kp": (1.0, -1.0)}, {"correction_limit": (0.0, 1.0)}):
+    bads = (
+        {"inner_steps": 0},
+        {"kp": (1.0, -1.0)},
+        {"correction_limit": (0.0, 1.0)},
+        {"compensation": -0.5},
+        {"compensation": 1.5},
+        {"compensation": "full"},
+        {"compensation": True},
+        {"compensation": float("nan")},
+    )
+    for bad in bads:
         with pytest.raises(ValueError) as single:
             PDResidualAction(singles[0].env, **bad)
         with pytest.raises(ValueError) as vector:
             FlexarmVectorEnv(num_envs=2, inner_pd=bad)
         assert str(vector.value) == "inner_pd " + str(single.value)
+        assert repr(next(iter(bad.values()))) in str(single.value)
+    # Compensation feeds back the monitor's residual: refused without a monitor, in both.
+    with pytest.raises(ValueError, match="compensation=1.0 needs the monitor"):
+        FlexarmVectorEnv(num_envs=2, inner_pd={"compensation": 1.0})
+    with pytest.raises(ValueError, match="needs a ResidualMonitor"):
+        PDResidualAction(FlexarmEnv(duration=0.2), compensation=1.0)
 
 
 # ---------------------------------------------------------------- gymnasium's vector contracts
