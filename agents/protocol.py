@@ -50,7 +50,10 @@ from flexarm_gym.scenario import Scenario
 __all__ = [
     "DEFAULT_REPS",
     "aggregate_intervals",
+    "checks_markdown",
     "default_pairs",
+    "headline_checks",
+    "headline_method",
     "evaluation_report",
     "improvement_probabilities",
     "improvement_probability",
@@ -501,6 +504,123 @@ def evaluation_report(
         for x, y in pairs
     }
     return report
+
+
+#: Smallest probability of improvement over the blind policy the headline claim needs.
+HEADLINE_IMPROVEMENT = 0.75
+
+
+def headline_checks(
+    report: Mapping[str, Any], method: str, blind: str, baseline: str = "comp_pd"
+) -> list[dict[str, Any]]:
+    """Whether ``method`` earns the headline claim "the residual helps the learner".
+
+    The criteria, each checked on ``report`` (:func:`evaluation_report`):
+
+    1. faulted IQM below ``baseline``'s and ``blind``'s, with 95 % intervals over runs that do
+       not overlap (and, reported beside it, over runs + scenarios);
+    2. probability of improvement over ``blind`` on the faulted scenarios at least
+       :data:`HEADLINE_IMPROVEMENT`;
+    3. on each paper case, a mean score over the runs at most ``baseline``'s;
+    4. no terminated episode of the learned methods in the suite;
+    5. fault-free IQM no worse than ``blind``'s.
+
+    Args:
+        report: The report (with ``method``, ``blind`` and ``baseline`` in it, and the pair
+            (``method``, ``blind``) among its pairs).
+        method: The fault-aware method.
+        blind: Its algorithm's blind method.
+        baseline: The non-learned method to beat.
+
+    Returns:
+        One dict per criterion: ``criterion`` (text), ``value`` (what was measured, text) and
+        ``passed`` (bool).
+    """
+    runs_ci, both_ci = report["aggregates"], report["aggregates_scenario_bootstrap"]
+    checks: list[dict[str, Any]] = []
+
+    def add(criterion: str, value: str, passed: bool) -> None:
+        checks.append({"criterion": criterion, "value": value, "passed": bool(passed)})
+
+    if "faulted" in runs_ci:
+        m, b, c = (runs_ci["faulted"][x]["iqm"] for x in (method, blind, baseline))
+        mb, bb, cb = (both_ci["faulted"][x]["iqm"] for x in (method, blind, baseline))
+        add(
+            f"faulted IQM below {baseline}'s and {blind}'s, 95 % CIs over runs not overlapping",
+            f"{method} {_ci(m)}, {blind} {_ci(b)}, {baseline} {_ci(c)} (over runs + scenarios: "
+            f"{_ci(mb)}, {_ci(bb)}, {_ci(cb)})",
+            m["high"] < b["low"] and m["high"] < c["low"],
+        )
+        improvement = report["improvement"].get("faulted", {}).get(f"{method}>{blind}")
+        if improvement is not None:
+            add(
+                f"P({method} better than {blind}) on the faulted scenarios >= "
+                f"{HEADLINE_IMPROVEMENT}",
+                _ci(improvement, 2),
+                improvement["point"] >= HEADLINE_IMPROVEMENT,
+            )
+    cases = sorted(g for g in runs_ci if g.startswith("paper_case_"))
+    if cases:
+        values = [(g, runs_ci[g][method]["mean"]["point"], runs_ci[g][baseline]["mean"]["point"])
+                  for g in cases]  # fmt: skip
+        add(
+            f"on each paper case at most {baseline}'s score (mean over runs)",
+            ", ".join(f"{g.removeprefix('paper_case_')}: {x:.3g} vs {y:.3g}" for g, x, y in values),
+            all(x <= y for _, x, y in values),
+        )
+    learned = [x for x in report["runs"] if x not in ("pd", "comp_pd")]
+    terminated = {x: report["terminated"][x]["all"] for x in learned}
+    add(
+        "no learned method terminates an episode of the suite",
+        ", ".join(f"{x} {n}" for x, n in terminated.items()),
+        not any(terminated.values()),
+    )
+    if "fault_free" in runs_ci:
+        m, b = (runs_ci["fault_free"][x]["iqm"] for x in (method, blind))
+        add(
+            f"fault-free IQM no worse than {blind}'s",
+            f"{method} {_ci(m)}, {blind} {_ci(b)}",
+            m["point"] <= b["point"],
+        )
+    return checks
+
+
+def headline_method(
+    report: Mapping[str, Any], flavours: Mapping[str, tuple[str, str]]
+) -> tuple[str, str] | None:
+    """The best method that uses the residual and its algorithm's blind method, or None.
+
+    Best: the lowest faulted IQM (point estimate over runs) among the report's learned
+    methods whose flavour uses the residual and whose algorithm has a blind method.
+
+    Args:
+        report: From :func:`evaluation_report`.
+        flavours: learned method -> (algo, flavour).
+    """
+    faulted = report["aggregates"].get("faulted")
+    if faulted is None:
+        return None
+    blind = {algo: m for m, (algo, flavour) in flavours.items() if flavour == "blind"}
+    candidates = [
+        (faulted[m]["iqm"]["point"], m, blind[algo])
+        for m, (algo, flavour) in flavours.items()
+        if m in faulted and algo in blind and blind[algo] in faulted
+        and flavour in FLAVOUR_SPECS and FLAVOUR_SPECS[flavour].uses_residual
+    ]  # fmt: skip
+    return None if not candidates else min(candidates)[1:]
+
+
+def checks_markdown(method: str, checks: Sequence[Mapping[str, Any]]) -> str:
+    """The headline criteria of :func:`headline_checks` as a markdown table."""
+    lines = [
+        f"### The headline claim for {method}",
+        "",
+        "| criterion | measured | met |",
+        "|---|---|---|",
+    ]
+    for c in checks:
+        lines.append(f"| {c['criterion']} | {c['value']} | {'yes' if c['passed'] else '**no**'} |")
+    return "\n".join(lines) + "\n"
 
 
 def _ci(entry: Mapping[str, float], digits: int = 3) -> str:

@@ -65,8 +65,11 @@ from flexarm_gym.agents.outputs import OutputRun
 from flexarm_gym.agents.protocol import (
     DEFAULT_REPS,
     MAIN_GROUPS,
+    checks_markdown,
     default_pairs,
     evaluation_report,
+    headline_checks,
+    headline_method,
     report_markdown,
 )
 
@@ -551,8 +554,16 @@ def main(argv: Sequence[str] | None = None) -> int:
                                                     if m in flavours}),
         reps=args.reps, seed=args.bootstrap_seed,
     )  # fmt: skip
+    headline = headline_method(report, flavours)
+    checks_md = ""
+    if headline is not None:
+        report["headline"] = {"method": headline[0], "blind": headline[1],
+                              "checks": headline_checks(report, *headline)}  # fmt: skip
+        checks_md = "\n" + checks_markdown(headline[0], report["headline"]["checks"])
     (out / "protocol.json").write_text(json.dumps(report, indent=1, allow_nan=False) + "\n")
-    summary = summary_markdown(table_rows, policies, meta) + "\n" + report_markdown(report)
+    summary = (
+        summary_markdown(table_rows, policies, meta) + "\n" + report_markdown(report) + checks_md
+    )
     (out / "summary.md").write_text(summary)
     plot_boxplot(table_rows, policies, out / "boxplot_post_fault_rmse.png")
     plot_intervals(report, out / "protocol_intervals.png")

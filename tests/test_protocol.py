@@ -194,6 +194,36 @@ def test_the_report_says_how_many_runs_and_what_single_runs_mean():
     assert "a_fault_aware > a_blind" in text
 
 
+def test_headline_checks_judge_each_criterion_and_pick_the_best_residual_method():
+    flavours = {"a_blind": ("a", "blind"), "a_comp": ("a", "compensated_fault_aware"),
+                "a_obs": ("a", "fault_aware")}  # fmt: skip
+    pairs = pr.default_pairs(flavours)
+    assert ("a_comp", "a_obs") in pairs and ("a_comp", "a_blind") in pairs
+    # Scenarios: paper_case_1, fault_free, random_000, random_001 (see _suite).
+    good = {
+        ("comp_pd", "comp_pd"): [0.2, 0.3, 0.3, 0.4],
+        ("a_blind", "b1"): [0.5, 0.08, 0.6, 0.9], ("a_blind", "b2"): [0.6, 0.09, 0.7, 0.8],
+        ("a_comp", "c1"): [0.1, 0.05, 0.1, 0.2], ("a_comp", "c2"): [0.12, 0.06, 0.12, 0.15],
+        ("a_obs", "o1"): [0.4, 0.07, 0.5, 0.6], ("a_obs", "o2"): [0.45, 0.07, 0.5, 0.6],
+    }  # fmt: skip
+    methods = ["comp_pd", "a_blind", "a_obs", "a_comp"]
+    report = pr.evaluation_report(_rows(good), _suite(), methods, pairs, reps=200, n_taus=5)
+    assert pr.headline_method(report, flavours) == ("a_comp", "a_blind")
+    checks = pr.headline_checks(report, "a_comp", "a_blind")
+    assert len(checks) == 5 and all(c["passed"] for c in checks), checks
+    # Worse than comp_pd on the paper case, a termination, worse fault-free tracking: each
+    # criterion fails on its own.
+    bad = dict(good)
+    bad[("a_comp", "c1")] = [0.35, 0.2, 0.1, 1.5]  # case 1 above comp_pd, terminated (> 1)
+    report = pr.evaluation_report(_rows(bad), _suite(), methods, pairs, reps=200, n_taus=5)
+    passed = [c["passed"] for c in pr.headline_checks(report, "a_comp", "a_blind")]
+    assert passed[2:] == [False, False, False]
+    text = pr.checks_markdown("a_comp", pr.headline_checks(report, "a_comp", "a_blind"))
+    assert "| **no** |" in text and "The headline claim for a_comp" in text
+    # No blind method of that algorithm: no headline.
+    assert pr.headline_method(report, {"a_comp": ("a", "compensated_fault_aware")}) is None
+
+
 # --------------------------------------------------------------------------------------------
 # Several runs of one method through the comparison
 # --------------------------------------------------------------------------------------------
