@@ -12,11 +12,14 @@ the policy sees and what the inner law is:
 * ``compensated``: the residual-compensating PD, u = u_PD - r + correction, with r fed back
   at every control period (residual RL on top of ``comp_pd``); the observation is
   Flexarm-v0's;
-* ``compensated_fault_aware``: the residual-compensating PD, and r_theta in the observation.
+* ``compensated_fault_aware``: the residual-compensating PD, and r_theta in the observation;
+* ``compensated_identified``: the residual-compensating PD, and in the observation r_theta
+  and the fault identification's estimates per joint (effectiveness, added torque): what the
+  fault does, not only how large the residual is.
 
-The last three use the residual; the ablation of the comparison tells which of the two
-(the inner compensation, the observation) makes the difference. Every flavour runs with the
-:class:`flexarm_gym.wrappers.ResidualMonitor` attached (at the sensor rate), so the
+All but ``blind`` use the residual; the ablation of the comparison tells which use (the inner
+compensation, the observation, the identified fault) makes the difference. Every flavour runs
+with the :class:`flexarm_gym.wrappers.ResidualMonitor` attached (at the sensor rate), so the
 comparison reads detections from every closed loop alike.
 
 A shipped policy is a folder with ``model.zip`` (the SB3 model) and ``config.json``::
@@ -51,10 +54,13 @@ class FlavourSpec:
         observation: The monitor's ``observation`` option (None: the env's observation).
         compensation: The two-rate loop's residual feedback (0: the paper's PD, 1: the
             residual-compensating PD).
+        identification: Run the monitor's fault identification (its estimates are then
+            in the observation).
     """
 
     observation: str | None
     compensation: float
+    identification: bool = False
 
     @property
     def uses_residual(self) -> bool:
@@ -68,6 +74,7 @@ FLAVOUR_SPECS: dict[str, FlavourSpec] = {
     "fault_aware": FlavourSpec("residual", 0.0),
     "compensated": FlavourSpec(None, 1.0),
     "compensated_fault_aware": FlavourSpec("residual", 1.0),
+    "compensated_identified": FlavourSpec("residual_identification", 1.0, identification=True),
 }
 FLAVOURS = tuple(FLAVOUR_SPECS)
 ALGOS = ("sac", "ppo")
@@ -102,7 +109,9 @@ def make_policy_env(
         raise ValueError(f"flavour must be one of {FLAVOURS}, got {flavour!r}")
     spec = FLAVOUR_SPECS[flavour]
     env = gym.make("Flexarm-v0", scenario=scenario, **env_kwargs)
-    env = ResidualMonitor(env, observation=spec.observation)
+    env = ResidualMonitor(
+        env, observation=spec.observation, identification=True if spec.identification else None
+    )
     if wrap_monitor is not None:
         env = wrap_monitor(env)
     return PDResidualAction(

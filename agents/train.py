@@ -203,7 +203,10 @@ def make_vector_training_env(
     vec = FlexarmVectorEnv(
         num_envs=n_envs,
         scenario=distribution,
-        monitor={"observation": FLAVOUR_SPECS[flavour].observation},
+        monitor={
+            "observation": FLAVOUR_SPECS[flavour].observation,
+            "identification": True if FLAVOUR_SPECS[flavour].identification else None,
+        },
         autoreset_mode=AutoresetMode.SAME_STEP,
         inner_pd={
             "inner_steps": DEFAULT_INNER_STEPS,

@@ -72,7 +72,7 @@ STATE_SOURCES = ("measured", "observer")
 #: observation space's, so that a diverging residual stays inside it.
 OBSERVATION_LIMIT = 1e3
 #: What the monitor may append to the env's observation.
-OBSERVATION_OPTIONS = (None, "residual", "residual_full")
+OBSERVATION_OPTIONS = (None, "residual", "residual_full", "residual_identification")
 
 #: The monitor's options and their defaults (the arguments of
 #: ``flexarm_gym.wrappers.ResidualMonitor``).
@@ -226,6 +226,12 @@ class MonitorSettings:
         if sensor_threshold is not None:
             sensor_threshold = positive_number("sensor_threshold", sensor_threshold)
         identification = IdentificationSettings.create(o["identification"], thresholds)
+        if observation == "residual_identification" and identification is None:
+            raise ValueError(
+                "observation='residual_identification' appends the fault identification's "
+                "estimates: it needs identification=True (or a dict of its options), got "
+                f"identification={o['identification']!r}"
+            )
         moved = perturbed_models(model, stds) if stds is not None else []
         return cls(
             gain=gain,
@@ -252,7 +258,7 @@ class MonitorSettings:
         """How many entries the monitor appends to the env's observation."""
         if self.observation is None:
             return 0
-        return 2 if self.observation == "residual" else self.model.nq
+        return {"residual": 2, "residual_identification": 6}.get(self.observation, self.model.nq)
 
 
 # ---------------------------------------------------------------------------- compiled loop
@@ -1104,7 +1110,15 @@ class MonitorCore:
         if kind is None:
             return None
         R = self.R[:, 0] if rows is None else self.R[rows, 0]
-        extra = R[..., :2] if kind == "residual" else R
+        if kind == "residual_identification":
+            # r_theta, then the identified effectiveness and added torque per joint (1 and 0
+            # until a joint's detection): what the fault does, not only how large it is.
+            estimates = self.identifier.estimates(slice(None) if rows is None else rows)
+            extra = np.concatenate(
+                [R[..., :2], estimates["effectiveness"], estimates["bias"]], axis=-1
+            )
+        else:
+            extra = R[..., :2] if kind == "residual" else R
         return np.clip(extra, -OBSERVATION_LIMIT, OBSERVATION_LIMIT)
 
     def joint_residual(self, rows: np.ndarray | slice | None = None) -> np.ndarray:

@@ -160,7 +160,7 @@ class FlexarmVectorEnv(VectorEnv):
         self.single_action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         obs_space = settings.observation_space()
         if self._monitor_observation is not None:
-            extra = 2 if self._monitor_observation == "residual" else self.model.nq
+            extra = self.monitor_settings.observation_size
             low = np.concatenate([obs_space.low, np.full(extra, -1e3, np.float32)])
             high = np.concatenate([obs_space.high, np.full(extra, 1e3, np.float32)])
             obs_space = spaces.Box(low, high, dtype=np.float32)

@@ -32,3 +32,6 @@ Flexarm-v0-compensated:
 
 Flexarm-v0-compensated_fault_aware:
   <<: *ppo_defaults
+
+Flexarm-v0-compensated_identified:
+  <<: *ppo_defaults

@@ -33,3 +33,6 @@ Flexarm-v0-compensated:
 
 Flexarm-v0-compensated_fault_aware:
   <<: *sac_defaults
+
+Flexarm-v0-compensated_identified:
+  <<: *sac_defaults
