@@ -249,25 +249,38 @@ def early_faults():
 def test_vector_env_gives_the_single_envs_estimates(state_source):
     # Over an episode boundary (0.1 s episodes, autoreset) the batched estimates equal N
     # single wrapped envs' to 1e-9, kinds and dtypes too.
-    options = {"identification": {"memory": 0.2}, "state_source": state_source}
+    options = {
+        "identification": {"memory": 0.2},
+        "state_source": state_source,
+        "observation": "residual_identification",
+    }
     scenarios = early_faults()
     n = len(scenarios)
     vec = FlexarmVectorEnv(num_envs=n, scenario=scenarios, duration=0.1, monitor=options)
     singles = [ResidualMonitor(FlexarmEnv(scenario=s, duration=0.1), **options) for s in scenarios]
-    _, vinfo = vec.reset(seed=4)
+    vobs, vinfo = vec.reset(seed=4)
     sinfos = [env.reset(seed=4 + i)[1] for i, env in enumerate(singles)]
     rng = np.random.default_rng(1)
     pending = [False] * n
     for _ in range(70):
         actions = rng.uniform(-0.3, 0.3, (n, 2)).astype(np.float32)
-        _, _, _, _, vinfo = vec.step(actions)
+        vobs, _, _, _, vinfo = vec.step(actions)
         for i, env in enumerate(singles):
             if pending[i]:
-                sinfos[i] = env.reset()[1]
+                sobs, sinfos[i] = env.reset()
                 pending[i] = False
             else:
-                *_, term, trunc, sinfos[i] = env.step(actions[i])
+                sobs, _, term, trunc, sinfos[i] = env.step(actions[i])
                 pending[i] = term or trunc
+            # The observation ends with r_theta, the identified effectiveness and added torque.
+            np.testing.assert_array_equal(vobs[i], sobs)
+            estimate = sinfos[i]["fault_estimate"]
+            np.testing.assert_allclose(
+                sobs[-6:],
+                np.concatenate([sinfos[i]["residual"][:2], estimate["effectiveness"],
+                                estimate["bias"]]).astype(np.float32),
+                rtol=1e-6, atol=1e-7,
+            )  # fmt: skip
             for key in ESTIMATE_KEYS:
                 v, s = vinfo["fault_estimate"][key][i], sinfos[i]["fault_estimate"][key]
                 assert v.dtype == s.dtype, key
@@ -277,6 +290,19 @@ def test_vector_env_gives_the_single_envs_estimates(state_source):
                     np.testing.assert_allclose(v, s, rtol=1e-9, atol=1e-12, err_msg=key)
     kinds = vinfo["fault_estimate"]["kind"]
     assert kinds.shape == (n, 2)
+
+
+def test_the_identification_observation_needs_the_identification():
+    for make in (
+        lambda: ResidualMonitor(FlexarmEnv(), observation="residual_identification"),
+        lambda: FlexarmVectorEnv(num_envs=2, monitor={"observation": "residual_identification"}),
+    ):
+        with pytest.raises(ValueError, match="needs identification=True"):
+            make()
+    env = ResidualMonitor(FlexarmEnv(), observation="residual_identification", identification=True)
+    obs, _ = env.reset(seed=0)
+    assert env.observation_space.shape == (18,) and env.observation_space.contains(obs)
+    np.testing.assert_array_equal(obs[-4:], [1.0, 1.0, 0.0, 0.0])  # healthy until detected
 
 
 @pytest.mark.parametrize(
