@@ -157,3 +157,30 @@ def shipped_policies() -> list[Path]:
     if not POLICY_DIR.is_dir():
         return []
     return sorted(p for p in POLICY_DIR.iterdir() if (p / "config.json").is_file())
+
+
+def policy_record(policy_dir: str | Path) -> dict[str, Any]:
+    """How a shipped policy was trained, from its ``config.json``.
+
+    Returns:
+        ``name``, ``method``, ``algo``, ``flavour``, ``seed``, ``timesteps``, ``wall_time_s``,
+        ``command`` and ``commit`` (the git commit it was trained with, with ``+dirty`` when
+        the checkout had local changes; None when not recorded).
+    """
+    config = load_config(policy_dir)
+    training = config.get("training", {})
+    git = training.get("git") or {}
+    commit = git.get("commit")
+    if commit is not None and git.get("dirty"):
+        commit += "+dirty"
+    return {
+        "name": config["name"],
+        "method": config.get("method", config["name"]),
+        "algo": config["algo"],
+        "flavour": config["flavour"],
+        "seed": training.get("seed"),
+        "timesteps": training.get("timesteps"),
+        "wall_time_s": training.get("wall_time_s"),
+        "command": training.get("command"),
+        "commit": commit,
+    }

@@ -63,3 +63,14 @@ def test_shared_cli_arguments(tmp_path):
     for bad in (["--jobs", "0"], ["--seed", "-1"], ["--duration", "nan"], ["--duration", "x"]):
         with pytest.raises(SystemExit):
             p.parse_args(bad)
+
+
+def test_list_policies_prints_every_shipped_run_with_its_record():
+    from flexarm_gym.agents.learned import policy_record, shipped_policies
+
+    text = load_script("list_policies").main([])
+    for folder in shipped_policies():
+        record = policy_record(folder)
+        assert f"| `{record['name']}` | {record['method']} | {record['flavour']} |" in text
+        if record["commit"] is not None:
+            assert f"`{record['commit'][:10]}`" in text
