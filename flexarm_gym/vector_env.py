@@ -506,7 +506,12 @@ class FlexarmVectorEnv(VectorEnv):
             self._obs = obs.copy()
             fresh = self._infos(np.zeros(n), np.zeros(n))
             for key, value in list(infos.items()):
-                if not key.startswith("_"):
+                if key.startswith("_"):
+                    continue
+                if isinstance(value, dict):  # fault_estimate: a dict of arrays
+                    for entry, array in value.items():
+                        array[rows] = fresh[key][entry][rows]
+                else:
                     # Keys of the two-rate loop have no reset value: a new episode starts at 0.
                     value[rows] = fresh[key][rows] if key in fresh else 0
             infos.update(final)
@@ -702,7 +707,8 @@ def _env_info(infos: dict[str, Any], i: int) -> dict[str, Any]:
     """
     out = {}
     for key, value in infos.items():
-        if key.startswith("_") or not infos.get("_" + key, np.ones(1, bool))[i]:
+        mask = infos.get("_" + key)  # a nested dict's entries (fault_estimate) have none
+        if key.startswith("_") or (mask is not None and not mask[i]):
             continue
         if isinstance(value, np.ndarray) and value.dtype == object:
             continue  # added whole by the caller
