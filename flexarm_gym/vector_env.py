@@ -500,6 +500,14 @@ class FlexarmVectorEnv(VectorEnv):
                     entries[rows] = value[rows]
                     final["final_info"][key] = entries
                     final["final_info"]["_" + key] = done.copy()
+                elif isinstance(value, dict):  # the label entries of a nested info, likewise
+                    for entry, array in value.items():
+                        if isinstance(array, np.ndarray) and array.dtype == object:
+                            # gymnasium's _add_info zero-fills an array entry's other envs.
+                            entries = np.zeros(array.shape, dtype=object)
+                            entries[rows] = array[rows]
+                            final["final_info"][key][entry] = entries
+                            final["final_info"][key]["_" + entry] = done.copy()
             self._reset_envs(done)
             obs = obs.copy()
             obs[rows] = self._observe(np.zeros((len(rows), 2)), rows)[0]
@@ -510,7 +518,8 @@ class FlexarmVectorEnv(VectorEnv):
                     continue
                 if isinstance(value, dict):  # fault_estimate: a dict of arrays
                     for entry, array in value.items():
-                        array[rows] = fresh[key][entry][rows]
+                        if not entry.startswith("_"):
+                            array[rows] = fresh[key][entry][rows]
                 else:
                     # Keys of the two-rate loop have no reset value: a new episode starts at 0.
                     value[rows] = fresh[key][rows] if key in fresh else 0
@@ -697,6 +706,9 @@ class FlexarmVectorEnv(VectorEnv):
         mask = np.ones(n, dtype=bool)
         for key in list(info):
             info["_" + key] = mask
+            if isinstance(info[key], dict):  # a nested info (fault_estimate): masks inside too
+                for entry in list(info[key]):
+                    info[key]["_" + entry] = mask
         return info
 
 

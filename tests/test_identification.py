@@ -355,3 +355,34 @@ def test_noisy_observer_sensing_runs_and_estimates():
     (row,) = summarize_identification(2, series)
     assert row["detection"] is not None and row["final_kind"] == "effectiveness"
     assert abs(row["final_effectiveness"] - 0.1) < 0.05
+
+
+def test_same_step_autoreset_carries_the_estimates_into_final_info():
+    from gymnasium.vector import AutoresetMode
+
+    n = 8
+    scenarios = early_faults() + [Scenario()] * (n - 3)
+    vec = FlexarmVectorEnv(
+        num_envs=n, scenario=scenarios, duration=0.1,
+        monitor={"identification": True}, autoreset_mode=AutoresetMode.SAME_STEP,
+    )  # fmt: skip
+    singles = [ResidualMonitor(FlexarmEnv(scenario=s, duration=0.1), identification=True)
+               for s in scenarios]  # fmt: skip
+    vec.reset(seed=1)
+    for i, env in enumerate(singles):
+        env.reset(seed=1 + i)
+    for _ in range(50):
+        _, _, term, trunc, info = vec.step(np.zeros((n, 2)))
+        ended = [env.step(np.zeros(2)) for env in singles]
+        if (term | trunc).any():
+            final = info["final_info"]["fault_estimate"]
+            assert final["kind"][1].tolist() == ["none", "bias"]
+            for i, (*_, s_info) in enumerate(ended):
+                assert final["_effectiveness"][i]
+                assert final["kind"][i].tolist() == s_info["fault_estimate"]["kind"].tolist()
+                np.testing.assert_allclose(final["effectiveness"][i],
+                                           s_info["fault_estimate"]["effectiveness"])  # fmt: skip
+            # and the first step of the new episodes: the healthy estimate
+            assert info["fault_estimate"]["kind"].tolist() == [["none", "none"]] * n
+            return
+    raise AssertionError("no episode ended")

@@ -552,16 +552,30 @@ class ReturnedArrays:
     def assert_unchanged(self):
         for array, copy, where in self.kept:
             if array.dtype == object:
-                assert all(a is b for a, b in zip(array, copy, strict=True)), where
+                pairs = zip(array.ravel(), copy.ravel(), strict=True)
+                assert all(a is b for a, b in pairs), where
             else:
                 np.testing.assert_array_equal(array, copy, err_msg=f"{where} changed")
 
 
-def step_against_sync(native, sync, steps, seed, action_scale=0.5, rng_seed=0):
-    """Step the native and the sync vector env alike; compare and keep all they return."""
+def _without(tree, skip):
+    """``tree`` with the info keys ``skip`` (and their masks) left out, at every depth."""
+    if isinstance(tree, dict):
+        drop = set(skip) | {"_" + key for key in skip}
+        return {k: _without(v, skip) for k, v in tree.items() if k not in drop}
+    if isinstance(tree, tuple | list):
+        return type(tree)(_without(v, skip) for v in tree)
+    return tree
+
+
+def step_against_sync(native, sync, steps, seed, action_scale=0.5, rng_seed=0, skip=()):
+    """Step the native and the sync vector env alike; compare and keep all they return.
+
+    ``skip``: info keys not compared (documented differences of form).
+    """
     kept = ReturnedArrays()
     result_native, result_sync = native.reset(seed=seed), sync.reset(seed=seed)
-    for a, b in zip(result_native, result_sync, strict=True):
+    for a, b in zip(_without(result_native, skip), _without(result_sync, skip), strict=True):
         assert_same_tree(a, b, "reset")
     kept.keep(result_native, "reset")
     rng = np.random.default_rng(rng_seed)
@@ -570,7 +584,8 @@ def step_against_sync(native, sync, steps, seed, action_scale=0.5, rng_seed=0):
         actions = rng.uniform(-action_scale, action_scale, (native.num_envs, 2))
         actions = actions.astype(np.float32)
         result_native, result_sync = native.step(actions), sync.step(actions)
-        for a, b in zip(result_native, result_sync, strict=True):
+        pairs = zip(_without(result_native, skip), _without(result_sync, skip), strict=True)
+        for a, b in pairs:
             assert_same_tree(a, b, f"step {k}")
         kept.keep(result_native, f"step {k}")
         ends += int(np.sum(result_native[2] | result_native[3]))
@@ -738,3 +753,22 @@ def test_the_pd_controller_drives_the_vector_env_as_n_single_envs():
             env.step(pd.predict(o)[0])[0] for env, o in zip(singles, single_obs, strict=True)
         ]
     np.testing.assert_array_equal(obs, np.stack(single_obs))
+
+
+def test_monitored_vector_env_with_identification_matches_the_sync_vector_env():
+    # The identification's info is a dict of arrays (fault_estimate), with masks inside as
+    # SyncVectorEnv over wrapped envs gives it. (In SAME_STEP mode gymnasium 1.x's own
+    # SyncVectorEnv fails on that nested info in final_info; the native env's SAME_STEP
+    # final_info is checked against the single envs by the identification tests.)
+    mode = AutoresetMode.NEXT_STEP
+    options = {"identification": True, "observation": "residual_identification"}
+    kwargs = {"scenario": SHORT, "duration": 0.1, "max_tracking_error": 0.02}
+    native = FlexarmVectorEnv(num_envs=4, autoreset_mode=mode, monitor=options, **kwargs)
+    sync = gym.vector.SyncVectorEnv(
+        [lambda: ResidualMonitor(FlexarmEnv(**kwargs), **options) for _ in range(4)],
+        autoreset_mode=mode,
+    )
+    # contact_estimate is an object array of None-or-dict in the native env (documented),
+    # where SyncVectorEnv splits the dicts into a nested info.
+    ends = step_against_sync(native, sync, steps=70, seed=7, skip=("contact_estimate",))
+    assert ends >= 4
