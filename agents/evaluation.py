@@ -83,7 +83,6 @@ import json
 import math
 import re
 import time
-from collections import Counter
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -92,18 +91,39 @@ import gymnasium as gym
 import numpy as np
 
 import flexarm_gym  # noqa: F401  (registers Flexarm-v0)
-from flexarm_gym.agents.learned import load_config, load_policy, make_policy_env, shipped_policies
+from flexarm_gym.agents.learned import (
+    RowPolicy,
+    load_config,
+    load_policy,
+    make_policy_env,
+    make_policy_vector_env,
+    shipped_policies,
+)
 from flexarm_gym.agents.pd import PDController, ResidualCompensatingPD
-from flexarm_gym.agents.rollout import Policy, TraceRecorder, run_episode, run_jobs
-from flexarm_gym.residual import ISOLATION_BY_CODE, joints_raised
+from flexarm_gym.agents.rollout import (
+    Policy,
+    TraceRecorder,
+    run_episode,
+    run_jobs,
+    run_vector_episodes,
+)
+from flexarm_gym.episode_metrics import (
+    ISOLATION_CODES,
+    EpisodeMetrics,
+    detection_time,
+    expected_isolation_label,
+)
 from flexarm_gym.scenario import Scenario, ScenarioDistribution, paper_case
+from flexarm_gym.vector_env import FlexarmVectorEnv
 from flexarm_gym.wrappers.residual_monitor import ResidualMonitor
 
 __all__ = [
     "BASELINES",
+    "CHUNK_SIZE",
     "MAX_TRAINING_SEED",
     "ROW_KEYS",
     "SERIES_KEYS",
+    "ComparisonChunk",
     "ComparisonJob",
     "ComparisonMetrics",
     "PolicyRun",
@@ -111,7 +131,10 @@ __all__ = [
     "available_policies",
     "build_suite",
     "closed_loop",
+    "closed_loop_batch",
+    "compare_chunk",
     "compare_episode",
+    "detection_time",
     "comparison_jobs",
     "expected_isolation_label",
     "policy_summary",
@@ -121,11 +144,12 @@ __all__ = [
 #: The two baselines, which need no policy folder.
 BASELINES = ("pd", "comp_pd")
 
-#: A torque is saturated at this fraction of its limit or more.
-SATURATION_RATIO = 0.999
-
 #: Seed of every episode's reset.
 RESET_SEED = 0
+
+#: Scenarios of one run per batched job (:class:`ComparisonChunk`): a fixed number, so the
+#: jobs, and every number, do not depend on the workers or the backend.
+CHUNK_SIZE = 32
 
 #: Largest seed a training run takes (its envs' seeds stay below 2**32; see the module's
 #: docstring on why the held-out suite's draws are disjoint from training's).
@@ -271,34 +295,6 @@ def _learned(policy_dir: str) -> tuple[Any, dict[str, Any]]:
     return load_policy(policy_dir)
 
 
-def expected_isolation_label(fault_active: Sequence[bool], contact_active: Sequence[bool]) -> str:
-    """The paper-rule isolation label for the events active now.
-
-    Args:
-        fault_active: (2,) whether motor 1 / motor 2 is faulty.
-        contact_active: (2,) whether link 1 / link 2 is in contact.
-
-    Returns:
-        ``"none"``, ``"joint_1"``, ``"joint_2"`` or ``"joints_1_2"``: a motor-j fault raises
-        r_j, a link-1 contact r_1, a link-2 contact r_1 and r_2.
-    """
-    raised: set[int] = set()  # called every control step: plain Python, no arrays
-    for index in (1, 2):
-        if fault_active[index - 1]:
-            raised.update(joints_raised("fault", index))
-        if contact_active[index - 1]:
-            raised.update(joints_raised("contact", index))
-    return str(ISOLATION_BY_CODE[int(1 in raised) + 2 * int(2 in raised)])
-
-
-def detection_time(value: Any) -> float | None:
-    """A detection time as a float, or None for "no detection" (None, NaN or +-inf)."""
-    if value is None:
-        return None
-    value = float(value)
-    return value if math.isfinite(value) else None
-
-
 # --------------------------------------------------------------------------------------------
 # Episodes
 # --------------------------------------------------------------------------------------------
@@ -308,8 +304,10 @@ class ComparisonMetrics(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Accumulate the comparison's metrics from the monitor's info at every step.
 
     Wrap the :class:`flexarm_gym.wrappers.ResidualMonitor` directly (below any two-rate
-    wrapper), so that it sees every control period. The onset is the first event of the
-    scenario the env runs after each reset; the sums start afresh there.
+    wrapper), so that it sees every control period. The statistics are the core's
+    :class:`flexarm_gym.episode_metrics.EpisodeMetrics` for one env (the vector env keeps the
+    same for N envs with ``metrics=True``); the onset is the first event of the scenario the
+    env runs after each reset, where the sums start afresh.
 
     Args:
         env: The monitored env.
@@ -318,67 +316,37 @@ class ComparisonMetrics(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def __init__(self, env: gym.Env) -> None:
         gym.utils.RecordConstructorArgs.__init__(self)
         gym.Wrapper.__init__(self, env)
-        self.limit = [float(x) * SATURATION_RATIO for x in env.unwrapped.torque_limit]
-        self._clear(None, {})
-
-    def _clear(self, onset: float | None, info: dict[str, Any]) -> None:
-        self.onset = onset
-        self.n = 0
-        self.sum_e2 = 0.0
-        self.n_post = 0
-        self.sum_e2_post = 0.0
-        self.max_err = 0.0
-        self.sum_u2 = 0.0
-        self.n_sat = 0
-        self.labels: dict[str, Counter[str]] = {}
-        self.last_info = info
+        self.metrics = EpisodeMetrics(1, env.unwrapped.torque_limit)
+        self._all = np.ones(1, dtype=bool)
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[Any, dict[str, Any]]:
         """Reset the env and the sums; the onset is that of the env's new scenario."""
         obs, info = self.env.reset(seed=seed, options=options)
-        self._clear(self.env.unwrapped.scenario.onset_time(), info)
+        detection = info.get("first_detection_time")
+        self.metrics.reset(
+            self._all, [self.env.unwrapped.scenario.onset_time()],
+            float(info.get("time", 0.0)), math.inf if detection is None else float(detection),
+        )  # fmt: skip
         return obs, info
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         """Step the env and add the step to the sums."""
         obs, reward, terminated, truncated, info = self.env.step(action)
-        self.last_info = info
-        self._accumulate(info)
+        detection = info["first_detection_time"]
+        self.metrics.update(
+            None, np.array([info["time"]], dtype=float), np.asarray(info["theta_c"])[None],
+            np.asarray(info["theta_c_ref"])[None], np.asarray(info["u_commanded"])[None],
+            np.asarray(info["fault_active"])[None], np.asarray(info["contact_active"])[None],
+            np.array([ISOLATION_CODES[str(info["isolation"])]]),
+            np.array([math.inf if detection is None else detection], dtype=float),
+        )  # fmt: skip
         return obs, reward, terminated, truncated, info
-
-    def _accumulate(self, info: dict[str, Any]) -> None:
-        th, ref, u = info["theta_c"], info["theta_c_ref"], info["u_commanded"]
-        e0, e1 = float(ref[0]) - float(th[0]), float(ref[1]) - float(th[1])
-        u0, u1 = float(u[0]), float(u[1])
-        e2 = e0 * e0 + e1 * e1
-        if not (math.isfinite(e2) and math.isfinite(u0) and math.isfinite(u1)):
-            return  # a diverged last step (the episode terminates): leave it out
-        self.n += 1
-        self.sum_e2 += e2
-        self.max_err = max(self.max_err, abs(e0), abs(e1))
-        self.sum_u2 += u0 * u0 + u1 * u1
-        if abs(u0) >= self.limit[0] or abs(u1) >= self.limit[1]:
-            self.n_sat += 1
-        if self.onset is not None and float(info["time"]) >= self.onset:
-            self.n_post += 1
-            self.sum_e2_post += e2
-        expected = expected_isolation_label(info["fault_active"], info["contact_active"])
-        if expected != "none":
-            self.labels.setdefault(expected, Counter())[str(info["isolation"])] += 1
 
     def isolation(self) -> tuple[bool | None, dict[str, str | None]]:
         """Whether the isolation is correct (module rule), and the observed label per group."""
-        detail: dict[str, str | None] = {}
-        for expected, counts in sorted(self.labels.items()):
-            flagged = [(n, label) for label, n in counts.items() if label != "none"]
-            # most frequent; ties broken by label for reproducibility
-            detail[expected] = max(flagged)[1] if flagged else None
-        judged = [(exp, obs) for exp, obs in detail.items() if obs is not None]
-        if self.onset is None or not judged:
-            return None, detail
-        return all(exp == obs for exp, obs in judged), detail
+        return self.metrics.isolation(0)
 
     def result(self) -> dict[str, Any]:
         """The metrics since the last reset, JSON-serializable.
@@ -387,29 +355,7 @@ class ComparisonMetrics(gym.Wrapper, gym.utils.RecordConstructorArgs):
             The row entries of :data:`ROW_KEYS` from ``onset_time`` to ``end_time``, but
             ``terminated`` (the episode runner's).
         """
-        onset = self.onset
-        n = max(self.n, 1)
-        detection = detection_time(self.last_info.get("first_detection_time"))
-        correct, detail = self.isolation()
-        return {
-            "onset_time": onset,
-            "rmse": math.sqrt(self.sum_e2 / n),
-            "rmse_post_onset": math.sqrt(self.sum_e2_post / self.n_post)
-            if onset is not None and self.n_post
-            else None,
-            "max_error": self.max_err,
-            "rms_torque": math.sqrt(self.sum_u2 / n),
-            "saturation_fraction": self.n_sat / n,
-            "detection_time": detection,
-            "detection_delay": detection - onset
-            if detection is not None and onset is not None
-            else None,
-            "false_alarm": detection is not None and (onset is None or detection < onset),
-            "isolation_correct": correct,
-            "isolation_detail": detail,
-            "n_steps": self.n,
-            "end_time": float(self.last_info.get("time", 0.0)),
-        }
+        return self.metrics.result(0)
 
 
 def closed_loop(
@@ -444,14 +390,7 @@ def closed_loop(
         env = wrap(monitor)
         cls = ResidualCompensatingPD if policy_name == "comp_pd" else PDController
         return env, cls(env)
-    if policy_dir is None:
-        policies = available_policies()
-        if policy_name not in policies:
-            raise ValueError(
-                f"unknown policy {policy_name!r}; available: {sorted(policies)} "
-                "(pass policy_dir for a policy that is not shipped)"
-            )
-        policy_dir = policies[policy_name]
+    policy_dir = _policy_folder(policy_name, policy_dir)
     model, config = _learned(str(Path(policy_dir).resolve()))
     env = make_policy_env(
         config["flavour"],
@@ -527,6 +466,128 @@ def compare_episode(
     return row
 
 
+@functools.cache
+def _row_policy(policy_dir: str) -> RowPolicy:
+    """The row-by-row policy of a policy folder's model, built once per process."""
+    return RowPolicy(_learned(policy_dir)[0])
+
+
+def closed_loop_batch(
+    policy_name: str,
+    scenarios: Sequence[Scenario],
+    duration: float,
+    policy_dir: str | Path | None = None,
+) -> tuple[FlexarmVectorEnv, Policy]:
+    """The vector env and the policy of one comparison policy on several scenarios at once.
+
+    Env i runs what :func:`closed_loop` builds for ``scenarios[i]``: the same monitor options,
+    the learned policies' two-rate loop as the vector env's ``inner_pd`` (with the flavour's
+    compensation), the baselines' PD laws (:class:`PDController`,
+    :class:`ResidualCompensatingPD`) on the batch of observations every control period, a
+    learned model through :class:`flexarm_gym.agents.learned.RowPolicy` (each row as its own
+    ``predict``); the vector env keeps the metrics (``metrics=True``).
+
+    Args:
+        policy_name: ``"pd"``, ``"comp_pd"`` or a learned policy's name.
+        scenarios: The scenarios, one env each.
+        duration: Episode length (s).
+        policy_dir: Folder of the learned policy (default: the shipped one of that name).
+
+    Returns:
+        (the vector env, the object whose ``predict`` acts on its batch of observations).
+
+    Raises:
+        ValueError: If the policy is unknown or its folder invalid, or ``scenarios`` is empty.
+    """
+    scenarios = list(scenarios)
+    if not scenarios:
+        raise ValueError("closed_loop_batch needs at least one scenario")
+    if policy_name in BASELINES:
+        observation = "residual" if policy_name == "comp_pd" else None
+        envs = FlexarmVectorEnv(
+            num_envs=len(scenarios), scenario=scenarios, duration=duration,
+            monitor={"observation": observation}, metrics=True, monitor_info=False,
+        )  # fmt: skip
+        cls = ResidualCompensatingPD if policy_name == "comp_pd" else PDController
+        return envs, cls(envs)
+    folder = str(Path(_policy_folder(policy_name, policy_dir)).resolve())
+    _, config = _learned(folder)
+    envs = make_policy_vector_env(
+        config["flavour"], scenarios, inner_steps=int(config["inner_steps"]),
+        correction_limit=tuple(config["correction_limit"]), duration=duration, metrics=True,
+        monitor_info=False,
+    )  # fmt: skip
+    return envs, _row_policy(folder)
+
+
+def compare_chunk(
+    policy_name: str,
+    scenarios: Sequence[Scenario | dict[str, Any]],
+    duration: float,
+    policy_dir: str | Path | None = None,
+    run: str | None = None,
+) -> list[dict[str, Any]]:
+    """Run one policy on several scenarios side by side in one vector env: their rows.
+
+    The batched :func:`compare_episode` (without the time series): each row is the one
+    :func:`compare_episode` gives for that scenario (the tests compare them), but for
+    ``wall_time``, here the batch's wall time over its scenarios. Each env's row is read
+    when its episode ends (an episode that terminates early stops there, as on one env).
+
+    Args:
+        policy_name: ``"pd"``, ``"comp_pd"`` or a learned policy's name.
+        scenarios: The scenarios (or their dict forms).
+        duration: Episode length (s).
+        policy_dir: Folder of the learned policy (default: the shipped one of that name).
+        run: The run's name in the rows (default: ``policy_name``).
+
+    Returns:
+        One row per scenario (keys :data:`ROW_KEYS`), in order.
+
+    Raises:
+        ValueError: If the policy is unknown or its folder invalid.
+    """
+    scenarios = [Scenario.from_dict(s) if isinstance(s, dict) else s for s in scenarios]
+    start = time.perf_counter()
+    envs, policy = closed_loop_batch(policy_name, scenarios, duration, policy_dir)
+    n = len(scenarios)
+    metrics: list[dict[str, Any] | None] = [None] * n
+
+    def read(i: int) -> None:
+        metrics[i] = envs.metrics.result(i)
+
+    try:
+        episodes = run_vector_episodes(envs, policy, seed=[RESET_SEED] * n, on_end=read)
+    finally:
+        envs.close()
+    wall = (time.perf_counter() - start) / n
+    rows = []
+    for i, scenario in enumerate(scenarios):
+        row: dict[str, Any] = {
+            "policy": policy_name,
+            "run": policy_name if run is None else run,
+            "scenario": scenario.name,
+            **metrics[i],
+            "terminated": bool(episodes.terminated[i]),
+            "wall_time": wall,
+        }
+        rows.append({key: row[key] for key in ROW_KEYS})
+    return rows
+
+
+def _policy_folder(policy_name: str, policy_dir: str | Path | None) -> str | Path:
+    """The folder of a learned policy: ``policy_dir``, else the shipped one of that name."""
+    if policy_dir is not None:
+        return policy_dir
+    policies = available_policies()
+    if policy_name not in policies or policies[policy_name] is None:
+        raise ValueError(
+            f"unknown policy {policy_name!r}; available: {sorted(policies)} "
+            "(pass policy_dir for a policy that is not shipped)"
+        )
+    return policies[policy_name]
+
+
 # --------------------------------------------------------------------------------------------
 # Jobs
 # --------------------------------------------------------------------------------------------
@@ -571,6 +632,86 @@ class ComparisonJob:
         digest = hashlib.sha256(json.dumps(description, sort_keys=True).encode()).hexdigest()
         name = re.sub(r"[^A-Za-z0-9_.=+-]", "_", f"{self.run or self.policy}.{self.scenario.name}")
         return f"{name[:150]}.{digest[:20]}"
+
+
+@dataclasses.dataclass(frozen=True)
+class ComparisonChunk:
+    """Episodes of one run on a fixed chunk of scenarios, run side by side (one job).
+
+    Attributes:
+        policy: The method's name.
+        policy_dir: The run's folder (None for the baselines).
+        scenarios: The scenarios.
+        duration: Episode length (s).
+        run: The run's name (None: the method's).
+    """
+
+    policy: str
+    policy_dir: str | None
+    scenarios: tuple[Scenario, ...]
+    duration: float
+    run: str | None = None
+
+    def key(self) -> str:
+        """A file-name key that changes with anything the episodes depend on.
+
+        ``<run>.<first scenario>+<count>.<hash>``, the hash covering the method, the run,
+        every scenario's full description (in order), the duration and the bytes of the
+        run's ``model.zip`` and ``config.json``.
+        """
+        description = {
+            "policy": self.policy,
+            "run": self.run,
+            "scenarios": [s.to_dict() for s in self.scenarios],
+            "duration": self.duration,
+            "files": None if self.policy_dir is None else _folder_digest(self.policy_dir),
+        }
+        digest = hashlib.sha256(json.dumps(description, sort_keys=True).encode()).hexdigest()
+        first = self.scenarios[0].name if self.scenarios else "none"
+        name = f"{self.run or self.policy}.{first}+{len(self.scenarios)}"
+        name = re.sub(r"[^A-Za-z0-9_.=+-]", "_", name)
+        return f"{name[:150]}.{digest[:20]}"
+
+
+def comparison_units(
+    jobs: Sequence[ComparisonJob], chunk_size: int = CHUNK_SIZE
+) -> list[tuple[ComparisonJob | ComparisonChunk, list[int]]]:
+    """The jobs as the units that run: chunks of one run's episodes, and the series episodes.
+
+    The episodes of one (method, run, folder, duration) without a time series go in chunks
+    of ``chunk_size`` scenarios in job order (the last one shorter); an episode whose time
+    series is kept stays a :class:`ComparisonJob` (:func:`compare_episode`). The units
+    depend on the jobs alone, not on the workers or the backend.
+
+    Args:
+        jobs: From :func:`comparison_jobs`.
+        chunk_size: Scenarios per chunk, >= 1.
+
+    Returns:
+        (unit, the indices in ``jobs`` of its episodes), chunks first in the order of their
+        first job, then the series episodes.
+
+    Raises:
+        ValueError: If ``chunk_size`` is not a positive int.
+    """
+    if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
+        raise ValueError(f"chunk_size must be a positive int, got {chunk_size!r}")
+    groups: dict[tuple[Any, ...], list[int]] = {}
+    singles: list[tuple[ComparisonJob | ComparisonChunk, list[int]]] = []
+    for index, job in enumerate(jobs):
+        if job.record_series:
+            singles.append((job, [index]))
+        else:
+            groups.setdefault((job.policy, job.run, job.policy_dir, job.duration), []).append(index)
+    units: list[tuple[ComparisonJob | ComparisonChunk, list[int]]] = []
+    for (policy, run, folder, duration), indices in groups.items():
+        for k in range(0, len(indices), chunk_size):
+            part = indices[k : k + chunk_size]
+            chunk = ComparisonChunk(
+                policy, folder, tuple(jobs[i].scenario for i in part), duration, run
+            )
+            units.append((chunk, part))
+    return units + singles
 
 
 @functools.cache
@@ -637,6 +778,13 @@ def run_comparison_job(job: ComparisonJob) -> dict[str, Any]:
     )  # fmt: skip
 
 
+def run_comparison_unit(unit: ComparisonJob | ComparisonChunk) -> list[dict[str, Any]]:
+    """Worker entry: the rows of one unit (:func:`comparison_units`)."""
+    if isinstance(unit, ComparisonJob):
+        return [run_comparison_job(unit)]
+    return compare_chunk(unit.policy, unit.scenarios, unit.duration, unit.policy_dir, unit.run)
+
+
 def _init_worker(use_torch: bool) -> None:
     """Worker initializer: torch on one thread and seeded, so every worker computes alike.
 
@@ -661,8 +809,12 @@ def run_comparison(
 ) -> list[dict[str, Any]]:
     """Run the episodes of a comparison, in this process, in ``workers`` processes or on Ray.
 
-    The rows are the same whatever the backend and the number of workers (every worker is
-    pinned to one thread, :func:`_init_worker`), but for ``wall_time``.
+    The episodes run batched (:func:`comparison_units`): each job is one run on a chunk of
+    :data:`CHUNK_SIZE` scenarios side by side in one vector env (:func:`compare_chunk`);
+    only the episodes whose time series are kept run on their own (:func:`compare_episode`).
+    The rows are the same whatever the backend and the number of workers (the chunks depend
+    on ``jobs`` alone, and every worker is pinned to one thread, :func:`_init_worker`), but
+    for ``wall_time`` (a chunk's rows share its wall time over its scenarios).
 
     Args:
         jobs: From :func:`comparison_jobs`.
@@ -670,18 +822,25 @@ def run_comparison(
         progress: Show a progress bar (tqdm).
         backend: ``"process"``, ``"ray"`` or None (that of the enclosing
             :func:`flexarm_gym.agents.rollout.job_backend`).
-        store: Folder keeping each finished episode's row (:meth:`ComparisonJob.key`), so a
-            killed comparison run again skips them (None: keep nothing).
+        store: Folder keeping each finished job's rows (:meth:`ComparisonChunk.key`,
+            :meth:`ComparisonJob.key`), so a killed comparison run again skips them (None:
+            keep nothing).
 
     Returns:
         The rows of :func:`compare_episode`, in the order of ``jobs``.
     """
     use_torch = any(job.policy_dir is not None for job in jobs)
-    return run_jobs(
-        run_comparison_job, jobs, workers, initializer=_init_worker, initargs=(use_torch,),
-        progress=progress, desc="episodes", backend=backend, store=store,
-        keys=None if store is None else [job.key() for job in jobs],
+    units = comparison_units(jobs)
+    results = run_jobs(
+        run_comparison_unit, [unit for unit, _ in units], workers, initializer=_init_worker,
+        initargs=(use_torch,), progress=progress, desc="jobs", backend=backend, store=store,
+        keys=None if store is None else [unit.key() for unit, _ in units],
     )  # fmt: skip
+    rows: list[dict[str, Any] | None] = [None] * len(jobs)
+    for (_, indices), unit_rows in zip(units, results, strict=True):
+        for index, row in zip(indices, unit_rows, strict=True):
+            rows[index] = row
+    return rows  # type: ignore[return-value]
 
 
 # --------------------------------------------------------------------------------------------

@@ -29,17 +29,20 @@ where ``training`` records how it was trained (command, timesteps, seed, wall ti
 
 from __future__ import annotations
 
+import functools
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 
 import flexarm_gym  # noqa: F401  (registers Flexarm-v0)
 from flexarm_gym.agents.residual_policy import PDResidualAction
 from flexarm_gym.control import DEFAULT_CORRECTION_LIMIT, DEFAULT_INNER_STEPS
+from flexarm_gym.vector_env import FlexarmVectorEnv
 from flexarm_gym.wrappers import ResidualMonitor
 
 
@@ -111,6 +114,153 @@ def make_policy_env(
         correction_limit=correction_limit,
         compensation=spec.compensation,
     )
+
+
+def make_policy_vector_env(
+    flavour: str,
+    scenarios: Sequence[Any],
+    inner_steps: int = DEFAULT_INNER_STEPS,
+    correction_limit: tuple[float, float] = DEFAULT_CORRECTION_LIMIT,
+    **env_kwargs: Any,
+) -> FlexarmVectorEnv:
+    """The batched :func:`make_policy_env`: one env per scenario, the same closed loop.
+
+    The vector env's monitor has the flavour's observation and its two-rate ``inner_pd``
+    loop the flavour's compensation (:data:`FLAVOUR_SPECS`), so env i computes what
+    ``make_policy_env(flavour, scenarios[i], ...)`` does.
+
+    Args:
+        flavour: One of :data:`FLAVOURS`.
+        scenarios: One scenario spec per env.
+        inner_steps: Control periods per policy step.
+        correction_limit: Largest correction per joint (N m).
+        **env_kwargs: Further :class:`flexarm_gym.vector_env.FlexarmVectorEnv` arguments
+            (duration, ``metrics``, ...).
+
+    Returns:
+        The vector env.
+    """
+    if flavour not in FLAVOURS:
+        raise ValueError(f"flavour must be one of {FLAVOURS}, got {flavour!r}")
+    spec = FLAVOUR_SPECS[flavour]
+    scenarios = list(scenarios)
+    inner = {
+        "inner_steps": inner_steps,
+        "correction_limit": tuple(correction_limit),
+        "compensation": spec.compensation,
+    }
+    return FlexarmVectorEnv(
+        num_envs=len(scenarios), scenario=scenarios, monitor={"observation": spec.observation},
+        inner_pd=inner, **env_kwargs,
+    )  # fmt: skip
+
+
+class RowPolicy:
+    """A loaded SB3 model acting on a batch of observations row by row, as ``predict`` would.
+
+    A forward pass over a batch of rows rounds differently from the same rows one at a time
+    (the matrix products block differently), so ``model.predict(batch)`` is not
+    ``model.predict(row)`` for each row to the last bit. This runs the policy's own modules on
+    each row as a batch of one, with what ``predict`` does around them (eval mode, no
+    gradients, the same float32 tensor, clipping or the squashed policy's rescaling), and
+    skips ``predict``'s per-call checks: each row's action is bit for bit
+    ``model.predict(row, deterministic=True)[0]`` (the tests check it).
+
+    Args:
+        model: A loaded SB3 model (PPO, SAC) with a Box action space.
+    """
+
+    def __init__(self, model: Any) -> None:
+        import torch
+        from gymnasium import spaces
+
+        policy = model.policy
+        if not isinstance(policy.action_space, spaces.Box):
+            raise ValueError(f"RowPolicy needs a Box action space, got {policy.action_space}")
+        policy.set_training_mode(False)
+        self.policy = policy
+        self._torch = torch
+        self._low = policy.action_space.low
+        self._high = policy.action_space.high
+        self._forward = _deterministic_forward(policy)
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]:
+        """SB3-style: the deterministic actions (n, action_dim) of observations (n, obs_dim)."""
+        if not deterministic:
+            raise ValueError("RowPolicy acts deterministically only (deterministic=True)")
+        torch = self._torch
+        obs = np.asarray(observation)
+        if obs.ndim != 2:
+            raise ValueError(f"RowPolicy acts on a batch (n, obs_dim), got shape {obs.shape}")
+        x = torch.as_tensor(obs).float()
+        forward = self._forward
+        with torch.no_grad():
+            actions = torch.cat([forward(x[i : i + 1]) for i in range(len(obs))]).numpy()
+        if self.policy.squash_output:
+            return self.policy.unscale_action(actions), state
+        return np.clip(actions, self._low, self._high), state
+
+
+def _deterministic_forward(policy: Any) -> Callable[[Any], Any]:
+    """The policy's deterministic action before clipping, as its ``_predict`` computes it.
+
+    The plain MLP policies (a flatten extractor, no state-dependent noise) as a chain of
+    their own layers (the module calls are most of the cost of a batch of one); any other
+    policy through its ``_predict``.
+    """
+    import torch
+    from stable_baselines3.common.distributions import DiagGaussianDistribution
+    from stable_baselines3.common.torch_layers import FlattenExtractor
+
+    if getattr(policy, "use_sde", False):
+        return lambda x: policy._predict(x, deterministic=True)
+    actor = getattr(policy, "actor", None)
+    if actor is not None and hasattr(actor, "latent_pi") and hasattr(actor, "mu"):
+        # SAC: tanh(mu(latent_pi(features))), the squashed Gaussian's mode.
+        extractor, modules, squash = actor.features_extractor, [actor.latent_pi, actor.mu], True
+    elif hasattr(policy, "mlp_extractor") and isinstance(
+        getattr(policy, "action_dist", None), DiagGaussianDistribution
+    ):
+        # PPO: action_net(policy_net(features)), the Gaussian's mode.
+        extractor = policy.pi_features_extractor
+        modules, squash = [policy.mlp_extractor.policy_net, policy.action_net], False
+    else:
+        return lambda x: policy._predict(x, deterministic=True)
+    if not isinstance(extractor, FlattenExtractor):
+        return lambda x: policy._predict(x, deterministic=True)
+
+    def leaves(module: Any) -> list[Any]:
+        if isinstance(module, torch.nn.Sequential):
+            return [leaf for child in module for leaf in leaves(child)]
+        return [module]
+
+    layers: list[Callable[[Any], Any]] = []
+    for module in modules:
+        for layer in leaves(module):
+            if isinstance(layer, torch.nn.Linear):
+                layers.append(functools.partial(torch.nn.functional.linear, weight=layer.weight,
+                                                bias=layer.bias))  # fmt: skip
+            elif isinstance(layer, torch.nn.Tanh):
+                layers.append(torch.tanh)
+            elif isinstance(layer, torch.nn.ReLU):
+                layers.append(torch.relu)
+            else:
+                layers.append(layer)
+    if squash:
+        layers.append(torch.tanh)
+
+    def forward(x: Any) -> Any:
+        for layer in layers:
+            x = layer(x)
+        return x
+
+    return forward
 
 
 def load_config(policy_dir: str | Path) -> dict[str, Any]:

@@ -58,8 +58,9 @@ class ResidualCompensatingPD(PDController):
     minus commanded, or the joint rows of J^T F), so subtracting it makes the delivered torque
     approach the PD's. A loss of effectiveness e then needs u = u_PD / e, reached through the
     filter of the residual (gain 1 - e < 1 per round, so it converges). It needs the residual in
-    the observation: wrap the env in ``ResidualMonitor(env, observation="residual")``; r is
-    then the last two entries.
+    the observation: wrap the env in ``ResidualMonitor(env, observation="residual")`` (or build
+    a ``FlexarmVectorEnv`` with ``monitor={"observation": "residual"}``, whose batch of
+    observations it acts on alike); r is then the last two entries.
 
     Args:
         env: The monitored env (its observation ends with r_theta).
@@ -76,12 +77,19 @@ class ResidualCompensatingPD(PDController):
         compensation: float = 1.0,
     ) -> None:
         super().__init__(env, kp, kd)
-        base_size = env.unwrapped.observation_space.shape[0]
-        if env.observation_space.shape[0] != base_size + 2:
+        if isinstance(env, gym.vector.VectorEnv):
+            # A FlexarmVectorEnv: its per-env observation against the env's own.
+            size = env.single_observation_space.shape[0]
+            base_size = env.settings.observation_space().shape[0]
+        else:
+            size = env.observation_space.shape[0]
+            base_size = env.unwrapped.observation_space.shape[0]
+        if size != base_size + 2:
             raise ValueError(
                 "ResidualCompensatingPD needs the residual in the observation: wrap the env in "
-                f"ResidualMonitor(env, observation='residual'); got an observation of size "
-                f"{env.observation_space.shape[0]} for an env of {base_size}"
+                "ResidualMonitor(env, observation='residual') (a vector env: "
+                "monitor={'observation': 'residual'}); got an observation of size "
+                f"{size} for an env of {base_size}"
             )
         c = float(compensation)
         if not (0.0 <= c <= 1.0):

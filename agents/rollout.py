@@ -180,6 +180,7 @@ def run_vector_episodes(
     options: dict[str, Any] | None = None,
     max_steps: int | None = None,
     deterministic: bool = True,
+    on_end: Callable[[int], None] | None = None,
 ) -> VectorEpisodes:
     """Run one episode in each env of a vector env, side by side, recording info entries.
 
@@ -201,6 +202,9 @@ def run_vector_episodes(
         options: Options of the reset.
         max_steps: Stop after this many steps (None: when every episode has ended).
         deterministic: Passed to ``predict``.
+        on_end: Called with env i right after the step that ended its episode, before any
+            other step (so a NEXT_STEP vector env has not reset it yet: what it kept of the
+            episode, e.g. ``envs.metrics.result(i)``, can be read there).
 
     Returns:
         The episodes (steps, terminations, the recorded entries).
@@ -244,7 +248,11 @@ def run_vector_episodes(
         steps[running] += 1
         terminated |= running & term
         truncated |= running & trunc & ~term
-        running &= ~(term | trunc)
+        ended = running & (term | trunc)
+        running &= ~ended
+        if on_end is not None:
+            for i in np.flatnonzero(ended):
+                on_end(int(i))
     records = {key: np.stack(values, axis=1) for key, values in rows.items() if values}
     return VectorEpisodes(steps, terminated, truncated, records)
 

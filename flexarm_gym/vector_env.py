@@ -25,6 +25,7 @@ from flexarm_gym.control import TwoRateLoop
 from flexarm_gym.engine import EngineData
 from flexarm_gym.engine import step as engine_step
 from flexarm_gym.env import FlexarmSettings, _resolve_scenario, parse_reset_options, start_episode
+from flexarm_gym.episode_metrics import EpisodeMetrics
 from flexarm_gym.measurement import (
     FaultyReadings,
     SensorFaultRuntime,
@@ -69,6 +70,15 @@ class FlexarmVectorEnv(VectorEnv):
       period for ``inner_steps`` periods, and the action is the normalized correction added to it.
       ``compensation`` (default 0, in [0, 1], needs ``monitor``) also subtracts that fraction
       of each env's joint residual at every control period, as ``PDResidualAction`` does.
+    * ``metrics``: False, or True (needs ``monitor``) to keep each env's tracking statistics of
+      its episode in :attr:`metrics` (:class:`flexarm_gym.episode_metrics.EpisodeMetrics`),
+      updated at every control period (inside the ``inner_pd`` loop too) and started afresh
+      at each env's reset: read env i's with ``metrics.result(i)`` after the step that ended
+      its episode (NEXT_STEP autoreset resets it at the next step).
+    * ``monitor_info``: True (default), or False to leave the monitor's keys out of the infos
+      (the monitor still runs, its observation and ``metrics`` too): its diagnosis locates a
+      contact for every env above threshold at every step, which costs more than the step
+      when only the metrics are read.
 
     Measurement model: ``sensor_noise``, ``quantization`` and ``model_error`` take the single
     env's specs and act as there (one implementation, :mod:`flexarm_gym.measurement`), with
@@ -109,6 +119,8 @@ class FlexarmVectorEnv(VectorEnv):
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         max_episode_steps: int | None = None,
         inner_pd: dict[str, Any] | None = None,
+        metrics: bool = False,
+        monitor_info: bool = True,
         **env_kwargs: Any,
     ) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or num_envs < 1:
@@ -156,6 +168,18 @@ class FlexarmVectorEnv(VectorEnv):
                 f"inner_pd compensation={self._inner.compensation!r} needs the monitor's "
                 "residual: pass monitor=True or a dict of monitor options"
             )
+        if not isinstance(metrics, bool | np.bool_):
+            raise ValueError(f"metrics must be True or False, got {metrics!r}")
+        if metrics and not self._monitor:
+            raise ValueError(
+                "metrics=True needs the monitor (its detection and isolation are tracked): "
+                "pass monitor=True or a dict of monitor options"
+            )
+        if not isinstance(monitor_info, bool | np.bool_):
+            raise ValueError(f"monitor_info must be True or False, got {monitor_info!r}")
+        self._monitor_info = bool(monitor_info)
+        #: The episodes' tracking statistics (``metrics=True``), else None.
+        self.metrics = EpisodeMetrics(self.num_envs, settings.torque_limit) if metrics else None
 
         self.single_action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         obs_space = settings.observation_space()
@@ -338,6 +362,11 @@ class FlexarmVectorEnv(VectorEnv):
         self._take_readings(indices, reset=True)
         if self._monitor:
             self._reset_monitor(mask)
+        if self.metrics is not None:
+            self.metrics.reset(
+                mask, [self.scenarios[i].onset_time() for i in indices],
+                data.substeps * self.settings.sim_dt, self.monitor_core.first_detection,
+            )  # fmt: skip
 
     @property
     def last_readings(self) -> np.ndarray:
@@ -578,7 +607,20 @@ class FlexarmVectorEnv(VectorEnv):
             lost = np.abs(obs[:, :2]).max(axis=1) > settings.max_tracking_error
             terminated |= stepping & lost
         truncated = stepping & ~terminated & (data.substeps >= settings.max_substeps)
+        if self.metrics is not None:
+            self._update_metrics(stepping)
         return obs, terms[:, 0].copy(), terms[:, 1].copy(), terminated, truncated
+
+    def _update_metrics(self, stepping: np.ndarray) -> None:
+        """Add the control period just run to the tracking statistics of the envs stepped."""
+        data, core = self._data, self.monitor_core
+        # The monitor's isolation label (as ResidualMonitor's info), as a code.
+        exceeds = np.abs(core.R[:, 0, :2]) >= core.reported[:, :2]
+        self.metrics.update(
+            None if stepping.all() else stepping, data.substeps * self.settings.sim_dt,
+            self._outputs[:, 0:2], self._ref, data.u_commanded, data.fault_active,
+            data.contact_active, exceeds[:, 0] + 2 * exceeds[:, 1], core.first_detection,
+        )  # fmt: skip
 
     def _inner_loop(self, a: np.ndarray, stepping: np.ndarray) -> tuple[np.ndarray, ...]:
         """The two-rate loop: the PD every control period plus the held correction ``a``.
@@ -687,7 +729,7 @@ class FlexarmVectorEnv(VectorEnv):
             "sensor_readings_true": self._outputs.copy(),
             "sensor_fault_active": self._sensor_active.copy(),
         }
-        if self._monitor:
+        if self._monitor and self._monitor_info:
             info.update(self.monitor_core.infos())
         mask = np.ones(n, dtype=bool)
         for key in list(info):
