@@ -806,6 +806,7 @@ def run_comparison(
     progress: bool = False,
     backend: str | None = None,
     store: str | Path | None = None,
+    chunk_size: int = CHUNK_SIZE,
 ) -> list[dict[str, Any]]:
     """Run the episodes of a comparison, in this process, in ``workers`` processes or on Ray.
 
@@ -825,12 +826,13 @@ def run_comparison(
         store: Folder keeping each finished job's rows (:meth:`ComparisonChunk.key`,
             :meth:`ComparisonJob.key`), so a killed comparison run again skips them (None:
             keep nothing).
+        chunk_size: Scenarios per batched job (the rows do not depend on it).
 
     Returns:
         The rows of :func:`compare_episode`, in the order of ``jobs``.
     """
     use_torch = any(job.policy_dir is not None for job in jobs)
-    units = comparison_units(jobs)
+    units = comparison_units(jobs, chunk_size)
     results = run_jobs(
         run_comparison_unit, [unit for unit, _ in units], workers, initializer=_init_worker,
         initargs=(use_torch,), progress=progress, desc="jobs", backend=backend, store=store,

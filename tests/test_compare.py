@@ -60,27 +60,31 @@ def test_a_killed_comparison_resumes_from_its_stored_episodes(tmp_path, monkeypa
     argv = ["--out", str(out), "--random", "1", "--duration", "0.5", "--jobs", "1",
             "--policies", "pd", "comp_pd", "--scenarios", "fault_free", "random_000",
             "--reps", "20", "--no-progress"]  # fmt: skip
-    real = ev.compare_episode
+    real = ev.run_comparison_unit
     ran = []
 
-    def killed_at_the_third(*args, **kwargs):
-        if len(ran) == 2:
+    def killed_at_the_second(unit):
+        if len(ran) == 1:
             raise KeyboardInterrupt
-        ran.append(args[:2])
-        return real(*args, **kwargs)
+        ran.append(unit.policy)
+        return real(unit)
 
-    monkeypatch.setattr(ev, "compare_episode", killed_at_the_third)
+    # One job per run: its two scenarios side by side (a chunk).
+    monkeypatch.setattr(ev, "run_comparison_unit", killed_at_the_second)
     with pytest.raises(KeyboardInterrupt):
         cmp.main(argv)
-    assert len(list((out / "jobs").glob("*.pkl"))) == 2
+    assert len(list((out / "jobs").glob("*.pkl"))) == 1
     ran.clear()
-    monkeypatch.setattr(ev, "compare_episode", lambda *a, **k: ran.append(a[:2]) or real(*a, **k))
+    monkeypatch.setattr(ev, "run_comparison_unit", lambda u: ran.append(u.policy) or real(u))
     assert cmp.main([*argv, "--resume"]) == 0
-    assert [(p, s.name) for p, s in ran] == [("pd", "random_000"), ("comp_pd", "random_000")]
+    assert ran == ["comp_pd"]
     resumed = json.loads((out / "results.json").read_text())
+    assert [(r["policy"], r["scenario"]) for r in resumed] == [
+        (p, s) for s in ("fault_free", "random_000") for p in ("pd", "comp_pd")
+    ]
     ran.clear()
     assert cmp.main(argv) == 0  # without --resume: everything again, the same numbers
-    assert len(ran) == 4
+    assert len(ran) == 2
     fresh = json.loads((out / "results.json").read_text())
     strip = [{k: v for k, v in r.items() if k != "wall_time"} for r in fresh]
     assert strip == [{k: v for k, v in r.items() if k != "wall_time"} for r in resumed]
