@@ -338,7 +338,8 @@ class ComparisonMetrics(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.metrics.update(
             None, np.array([info["time"]], dtype=float), np.asarray(info["theta_c"])[None],
             np.asarray(info["theta_c_ref"])[None], np.asarray(info["u_commanded"])[None],
-            np.asarray(info["fault_active"])[None], np.asarray(info["contact_active"])[None],
+            np.asarray(info["fault_active"], dtype=bool)[None],
+            np.asarray(info["contact_active"], dtype=bool)[None],
             np.array([ISOLATION_CODES[str(info["isolation"])]]),
             np.array([math.inf if detection is None else detection], dtype=float),
         )  # fmt: skip

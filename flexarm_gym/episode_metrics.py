@@ -26,6 +26,7 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+import numba as nb
 import numpy as np
 
 from flexarm_gym.residual import ISOLATION_BY_CODE, joints_raised
@@ -90,8 +91,7 @@ def expected_isolation_codes(fault_active: np.ndarray, contact_active: np.ndarra
     """
     f = np.asarray(fault_active, dtype=bool)
     c = np.asarray(contact_active, dtype=bool)
-    index = f[:, 0] + 2 * f[:, 1].astype(np.int64) + 4 * c[:, 0] + 8 * c[:, 1].astype(np.int64)
-    return _EXPECTED_BY_EVENTS[index]
+    return _EXPECTED_BY_EVENTS[f[:, 0] + 2 * f[:, 1] + 4 * c[:, 0] + 8 * c[:, 1]]
 
 
 def detection_time(value: Any) -> float | None:
@@ -131,18 +131,16 @@ class EpisodeMetrics:
         # The same products as float(limit_i) * ratio, so a row's saturation is decided alike.
         self.saturation_limit = np.array([float(x) * ratio for x in limit])
         self.onset = np.full(n, np.inf)  # +inf: no onset (the post-onset sums stay empty)
-        self.n = np.zeros(n, dtype=np.int64)
-        self.sum_e2 = np.zeros(n)
-        self.n_post = np.zeros(n, dtype=np.int64)
-        self.sum_e2_post = np.zeros(n)
-        self.max_error = np.zeros(n)
-        self.sum_u2 = np.zeros(n)
-        self.n_saturated = np.zeros(n, dtype=np.int64)
+        #: (N, 9): the running sums of each env, in the compiled update's layout; the
+        #: attributes below view its columns (counts as floats, exact below 2**53).
+        self.state = st = np.zeros((n, _STATE_SIZE))
+        self.n, self.sum_e2, self.n_post, self.sum_e2_post = st[:, 0], st[:, 1], st[:, 2], st[:, 3]
+        self.max_error, self.sum_u2, self.n_saturated = st[:, 4], st[:, 5], st[:, 6]
+        self.last_time, self.last_detection = st[:, 7], st[:, 8]
         #: (N, 4, 4): control periods per (expected, observed) isolation code.
         self.label_counts = np.zeros((n, 4, 4), dtype=np.int64)
-        self.last_time = np.zeros(n)
-        self.last_detection = np.full(n, np.inf)
         self._has_onset = np.zeros(n, dtype=bool)
+        self._all = np.ones(n, dtype=bool)
 
     def reset(
         self,
@@ -167,10 +165,7 @@ class EpisodeMetrics:
         onset = np.array([math.inf if o is None else float(o) for o in onsets])
         self.onset[rows] = onset
         self._has_onset[rows] = [o is not None for o in onsets]
-        for arr in (self.n, self.sum_e2, self.n_post, self.sum_e2_post, self.max_error):
-            arr[rows] = 0
-        self.sum_u2[rows] = 0.0
-        self.n_saturated[rows] = 0
+        self.state[rows] = 0.0
         self.label_counts[rows] = 0
         self.last_time[rows] = np.broadcast_to(time, (self.n_envs,))[rows]
         self.last_detection[rows] = np.broadcast_to(first_detection_time, (self.n_envs,))[rows]
@@ -201,36 +196,15 @@ class EpisodeMetrics:
                 ``ISOLATION_BY_CODE``.
             first_detection_time: (N,) the monitor's first detection time (s), inf before.
         """
-        rows = slice(None) if mask is None else np.flatnonzero(mask)
-        e = theta_c_ref[rows] - theta_c[rows]
-        u = u_commanded[rows]
-        # The same float64 operations, in the same order, as one env's scalar arithmetic.
-        e2 = e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1]
-        t = np.asarray(time, dtype=float)[rows]
-        self.last_time[rows] = t
-        self.last_detection[rows] = np.asarray(first_detection_time, dtype=float)[rows]
-        ok = np.isfinite(e2) & np.isfinite(u[:, 0]) & np.isfinite(u[:, 1])
-        if not ok.all():  # a diverged last step (the episode terminates): left out
-            rows = np.arange(self.n_envs)[rows][ok]
-            e, u, e2, t = e[ok], u[ok], e2[ok], t[ok]
-        self.n[rows] += 1
-        self.sum_e2[rows] += e2
-        self.max_error[rows] = np.maximum(
-            self.max_error[rows], np.maximum(np.abs(e[:, 0]), np.abs(e[:, 1]))
-        )
-        self.sum_u2[rows] += u[:, 0] * u[:, 0] + u[:, 1] * u[:, 1]
-        au = np.abs(u)
-        limit = self.saturation_limit
-        self.n_saturated[rows] += (au[:, 0] >= limit[0]) | (au[:, 1] >= limit[1])
-        post = t >= self.onset[rows]
-        self.n_post[rows] += post
-        self.sum_e2_post[rows] += np.where(post, e2, 0.0)
-        expected = expected_isolation_codes(fault_active[rows], contact_active[rows])
-        observed = np.asarray(isolation_codes, dtype=np.int64)[rows]
-        events = expected != 0
-        if events.any():
-            index = np.arange(self.n_envs)[rows][events]
-            np.add.at(self.label_counts, (index, expected[events], observed[events]), 1)
+        c = np.ascontiguousarray
+        _accumulate(
+            self._all if mask is None else c(mask, dtype=np.bool_), c(time, dtype=float),
+            c(theta_c, dtype=float), c(theta_c_ref, dtype=float), c(u_commanded, dtype=float),
+            c(fault_active, dtype=np.bool_), c(contact_active, dtype=np.bool_),
+            c(isolation_codes, dtype=np.int64), c(first_detection_time, dtype=float),
+            self.onset, self.saturation_limit, _EXPECTED_BY_EVENTS, self.state,
+            self.label_counts,
+        )  # fmt: skip
 
     def isolation(self, index: int) -> tuple[bool | None, dict[str, str | None]]:
         """Whether env ``index``'s isolation is correct, and the observed label per group.
@@ -287,3 +261,47 @@ class EpisodeMetrics:
             "n_steps": n_steps,
             "end_time": float(self.last_time[i]),
         }
+
+
+#: Columns of :attr:`EpisodeMetrics.state`: n, sum_e2, n_post, sum_e2_post, max_error, sum_u2,
+#: n_saturated, last_time, last_detection.
+_STATE_SIZE = 9
+
+
+@nb.njit(cache=True)
+def _accumulate(
+    mask, time, theta_c, theta_c_ref, u, fault, contact, observed, detection, onset, limit,
+    expected_by_events, state, counts,
+):  # fmt: skip
+    """One control period of the envs of ``mask`` into ``state`` and ``counts`` (in place).
+
+    Per env the float64 operations of the scalar definition, in its order (no fast-math: no
+    reassociation, no fused multiply-add).
+    """
+    for i in range(mask.shape[0]):
+        if not mask[i]:
+            continue
+        state[i, 7] = time[i]
+        state[i, 8] = detection[i]
+        e0 = theta_c_ref[i, 0] - theta_c[i, 0]
+        e1 = theta_c_ref[i, 1] - theta_c[i, 1]
+        u0 = u[i, 0]
+        u1 = u[i, 1]
+        e2 = e0 * e0 + e1 * e1
+        if not (np.isfinite(e2) and np.isfinite(u0) and np.isfinite(u1)):
+            continue  # a diverged last step (the episode terminates): left out
+        state[i, 0] += 1.0
+        state[i, 1] += e2
+        largest = max(abs(e0), abs(e1))
+        if largest > state[i, 4]:
+            state[i, 4] = largest
+        state[i, 5] += u0 * u0 + u1 * u1
+        if abs(u0) >= limit[0] or abs(u1) >= limit[1]:
+            state[i, 6] += 1.0
+        if time[i] >= onset[i]:
+            state[i, 2] += 1.0
+            state[i, 3] += e2
+        events = int(fault[i, 0]) + 2 * int(fault[i, 1]) + 4 * int(contact[i, 0])
+        expected = expected_by_events[events + 8 * int(contact[i, 1])]
+        if expected != 0:
+            counts[i, expected, observed[i]] += 1
