@@ -39,10 +39,13 @@ input of a suite generator, whatever the seeds on either side (the streams could
 through a collision of that 128-bit hash). ``tests/test_protocol.py`` checks the generators'
 states and the scenarios drawn through the training envs themselves.
 
-Metrics (one row per policy x scenario, :func:`compare_episode`) are computed by the
-:class:`ComparisonMetrics` wrapper from the monitor's info at *every control period* for
-every policy (for a learned policy it sits between its
-:class:`flexarm_gym.agents.PDResidualAction` and the monitor), so all rows are sampled alike.
+Metrics (one row per policy x scenario) are accumulated at *every control period* for every
+policy by the core's :class:`flexarm_gym.episode_metrics.EpisodeMetrics`, so all rows are
+sampled alike: on one env (:func:`compare_episode`) through the :class:`ComparisonMetrics`
+wrapper, fed from the monitor's info (for a learned policy it sits between its
+:class:`flexarm_gym.agents.PDResidualAction` and the monitor); batched
+(:func:`compare_chunk`, what :func:`run_comparison` runs) by the vector env itself
+(``metrics=True``), inside its two-rate ``inner_pd`` loop too. The two give the same rows.
 With e = theta_c,ref - theta_c (rad) and u the commanded torque (N m):
 
 * ``rmse``: sqrt(mean_t(e1^2 + e2^2)) over the episode; ``rmse_post_onset``: the same over
@@ -70,8 +73,9 @@ expected one; it is None for a fault-free scenario and when the monitor never ra
 while an event was active (a missed detection, which the detection rate counts).
 
 :func:`comparison_jobs` describes the episodes of a run (picklable :class:`ComparisonJob`),
-:func:`run_comparison` runs them (in a process pool with ``workers`` > 1) and
-:func:`policy_summary` aggregates the rows of one policy.
+:func:`run_comparison` runs them in fixed chunks of one run's scenarios
+(:class:`ComparisonChunk`, :func:`comparison_units`; in a process pool with ``workers`` > 1,
+or on Ray) and :func:`policy_summary` aggregates the rows of one policy.
 """
 
 from __future__ import annotations

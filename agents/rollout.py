@@ -8,7 +8,8 @@ above the monitor it records every control period even below a two-rate
 step; the comparison's metrics (:class:`flexarm_gym.agents.evaluation.ComparisonMetrics`) are
 another. :func:`run_vector_episodes` is the same for the N envs of a vector env side by side
 (one episode each, the policy on the batched observations), recording info entries into
-(N, steps, ...) arrays.
+(N, steps, ...) arrays; its ``on_end`` reads what the vector env kept of an episode when it
+ends (the comparison's metrics, batched).
 
 :func:`run_jobs` runs one function over a list of jobs, in this process or in a pool of
 worker processes, and returns the results in job order. A job is a picklable description
@@ -20,8 +21,9 @@ inside it (so a script sets it once from ``--ray`` / ``--address``, and Ray star
 ``store`` folder keeps each finished job's result in its own file, written atomically, so a
 killed sweep run again skips the jobs that finished.
 
-The comparison (:mod:`flexarm_gym.agents.evaluation`) and the case studies
-(:mod:`flexarm_gym.agents.case_studies`) run through :func:`run_episode` and :func:`run_jobs`,
+The comparison (:mod:`flexarm_gym.agents.evaluation`: its chunks through
+:func:`run_vector_episodes`, its time-series episodes through :func:`run_episode`) and the
+case studies (:mod:`flexarm_gym.agents.case_studies`) run through :func:`run_jobs`,
 the calibration's episodes (:mod:`flexarm_gym.agents.calibration`) through
 :func:`run_vector_episodes` and :func:`run_jobs`.
 """
