@@ -486,6 +486,8 @@ class FlexarmVectorEnv(VectorEnv):
         stepping = ~resetting
         if self._inner is None:
             obs, tracking, effort, terminated, truncated = self._control_step(a, stepping, None)
+            if self.metrics is not None:
+                self._update_metrics(stepping)
             rewards = tracking + effort - termination_penalty * terminated
         else:
             if any_reset:
@@ -607,12 +609,13 @@ class FlexarmVectorEnv(VectorEnv):
             lost = np.abs(obs[:, :2]).max(axis=1) > settings.max_tracking_error
             terminated |= stepping & lost
         truncated = stepping & ~terminated & (data.substeps >= settings.max_substeps)
-        if self.metrics is not None:
-            self._update_metrics(stepping)
         return obs, terms[:, 0].copy(), terms[:, 1].copy(), terminated, truncated
 
     def _update_metrics(self, stepping: np.ndarray) -> None:
-        """Add the control period just run to the tracking statistics of the envs stepped."""
+        """Add the control period just run to the tracking statistics of the envs stepped.
+
+        Called after every :meth:`_control_step` (by :meth:`step` and :meth:`_inner_loop`).
+        """
         data, core = self._data, self.monitor_core
         # The monitor's isolation label (as ResidualMonitor's info), as a code.
         exceeds = np.abs(core.R[:, 0, :2]) >= core.reported[:, :2]
@@ -646,6 +649,8 @@ class FlexarmVectorEnv(VectorEnv):
             a_env = inner.action(obs, correction, limit, residual)
             rows = None if running.all() else np.flatnonzero(running)
             obs, tr, ef, te, tc = self._control_step(a_env, running, rows)
+            if self.metrics is not None:
+                self._update_metrics(running)
             reward = tr + ef - self.settings.termination_penalty * te
             total[running] += reward[running]
             count[running] += 1
