@@ -12,11 +12,14 @@ the policy sees and what the inner law is:
 * ``compensated``: the residual-compensating PD, u = u_PD - r + correction, with r fed back
   at every control period (residual RL on top of ``comp_pd``); the observation is
   Flexarm-v0's;
-* ``compensated_fault_aware``: the residual-compensating PD, and r_theta in the observation.
+* ``compensated_fault_aware``: the residual-compensating PD, and r_theta in the observation;
+* ``compensated_identified``: the residual-compensating PD, and in the observation r_theta
+  and the fault identification's estimates per joint (effectiveness, added torque): what the
+  fault does, not only how large the residual is.
 
-The last three use the residual; the ablation of the comparison tells which of the two
-(the inner compensation, the observation) makes the difference. Every flavour runs with the
-:class:`flexarm_gym.wrappers.ResidualMonitor` attached (at the sensor rate), so the
+All but ``blind`` use the residual; the ablation of the comparison tells which use (the inner
+compensation, the observation, the identified fault) makes the difference. Every flavour runs
+with the :class:`flexarm_gym.wrappers.ResidualMonitor` attached (at the sensor rate), so the
 comparison reads detections from every closed loop alike.
 
 A shipped policy is a folder with ``model.zip`` (the SB3 model) and ``config.json``::
@@ -54,10 +57,13 @@ class FlavourSpec:
         observation: The monitor's ``observation`` option (None: the env's observation).
         compensation: The two-rate loop's residual feedback (0: the paper's PD, 1: the
             residual-compensating PD).
+        identification: Run the monitor's fault identification (its estimates are then
+            in the observation).
     """
 
     observation: str | None
     compensation: float
+    identification: bool = False
 
     @property
     def uses_residual(self) -> bool:
@@ -71,6 +77,7 @@ FLAVOUR_SPECS: dict[str, FlavourSpec] = {
     "fault_aware": FlavourSpec("residual", 0.0),
     "compensated": FlavourSpec(None, 1.0),
     "compensated_fault_aware": FlavourSpec("residual", 1.0),
+    "compensated_identified": FlavourSpec("residual_identification", 1.0, identification=True),
 }
 FLAVOURS = tuple(FLAVOUR_SPECS)
 ALGOS = ("sac", "ppo")
@@ -105,7 +112,9 @@ def make_policy_env(
         raise ValueError(f"flavour must be one of {FLAVOURS}, got {flavour!r}")
     spec = FLAVOUR_SPECS[flavour]
     env = gym.make("Flexarm-v0", scenario=scenario, **env_kwargs)
-    env = ResidualMonitor(env, observation=spec.observation)
+    env = ResidualMonitor(
+        env, observation=spec.observation, identification=True if spec.identification else None
+    )
     if wrap_monitor is not None:
         env = wrap_monitor(env)
     return PDResidualAction(
@@ -298,3 +307,30 @@ def shipped_policies() -> list[Path]:
     if not POLICY_DIR.is_dir():
         return []
     return sorted(p for p in POLICY_DIR.iterdir() if (p / "config.json").is_file())
+
+
+def policy_record(policy_dir: str | Path) -> dict[str, Any]:
+    """How a shipped policy was trained, from its ``config.json``.
+
+    Returns:
+        ``name``, ``method``, ``algo``, ``flavour``, ``seed``, ``timesteps``, ``wall_time_s``,
+        ``command`` and ``commit`` (the git commit it was trained with, with ``+dirty`` when
+        the checkout had local changes; None when not recorded).
+    """
+    config = load_config(policy_dir)
+    training = config.get("training", {})
+    git = training.get("git") or {}
+    commit = git.get("commit")
+    if commit is not None and git.get("dirty"):
+        commit += "+dirty"
+    return {
+        "name": config["name"],
+        "method": config.get("method", config["name"]),
+        "algo": config["algo"],
+        "flavour": config["flavour"],
+        "seed": training.get("seed"),
+        "timesteps": training.get("timesteps"),
+        "wall_time_s": training.get("wall_time_s"),
+        "command": training.get("command"),
+        "commit": commit,
+    }
