@@ -66,6 +66,14 @@ class FlavourSpec:
     identification: bool = False
 
     @property
+    def monitor_options(self) -> dict[str, Any]:
+        """The monitor's options of the flavour, for ResidualMonitor and the vector env alike."""
+        return {
+            "observation": self.observation,
+            "identification": True if self.identification else None,
+        }
+
+    @property
     def uses_residual(self) -> bool:
         """Whether the closed loop reads the monitor's residual at all."""
         return self.observation is not None or self.compensation > 0
@@ -112,9 +120,7 @@ def make_policy_env(
         raise ValueError(f"flavour must be one of {FLAVOURS}, got {flavour!r}")
     spec = FLAVOUR_SPECS[flavour]
     env = gym.make("Flexarm-v0", scenario=scenario, **env_kwargs)
-    env = ResidualMonitor(
-        env, observation=spec.observation, identification=True if spec.identification else None
-    )
+    env = ResidualMonitor(env, **spec.monitor_options)
     if wrap_monitor is not None:
         env = wrap_monitor(env)
     return PDResidualAction(
@@ -134,8 +140,8 @@ def make_policy_vector_env(
 ) -> FlexarmVectorEnv:
     """The batched :func:`make_policy_env`: one env per scenario, the same closed loop.
 
-    The vector env's monitor has the flavour's observation and its two-rate ``inner_pd``
-    loop the flavour's compensation (:data:`FLAVOUR_SPECS`), so env i computes what
+    The vector env's monitor has the flavour's options (:attr:`FlavourSpec.monitor_options`)
+    and its two-rate ``inner_pd`` loop the flavour's compensation, so env i computes what
     ``make_policy_env(flavour, scenarios[i], ...)`` does.
 
     Args:
@@ -159,7 +165,7 @@ def make_policy_vector_env(
         "compensation": spec.compensation,
     }
     return FlexarmVectorEnv(
-        num_envs=len(scenarios), scenario=scenarios, monitor={"observation": spec.observation},
+        num_envs=len(scenarios), scenario=scenarios, monitor=spec.monitor_options,
         inner_pd=inner, **env_kwargs,
     )  # fmt: skip
 

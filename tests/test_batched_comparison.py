@@ -77,11 +77,14 @@ def _tiny_policy(tmp_path, name: str, algo: str, flavour: str) -> str:
 
 @pytest.fixture(scope="module")
 def tiny_policies(tmp_path_factory):
-    """A PPO on the compensated, fault-aware flavour and a SAC on the compensated one."""
+    """PPOs on the compensated fault-aware and identified flavours, a SAC on the compensated."""
     tmp = tmp_path_factory.mktemp("policies")
     return {
         "tiny_ppo": _tiny_policy(tmp, "tiny_ppo", "ppo", "compensated_fault_aware"),
         "tiny_sac": _tiny_policy(tmp, "tiny_sac", "sac", "compensated"),
+        "tiny_ppo_identified": _tiny_policy(
+            tmp, "tiny_ppo_identified", "ppo", "compensated_identified"
+        ),
     }
 
 
@@ -271,7 +274,7 @@ def test_batched_baseline_rows_equal_the_single_env_rows(policy):
     assert any(r["isolation_correct"] is not None for r in batch)
 
 
-@pytest.mark.parametrize("name", ["tiny_ppo", "tiny_sac"])
+@pytest.mark.parametrize("name", ["tiny_ppo", "tiny_sac", "tiny_ppo_identified"])
 def test_batched_learned_rows_equal_the_single_env_rows(tiny_policies, name):
     """Compensating two-rate loops: on the vector env's inner_pd, the policy row by row."""
     suite = [s for s in _suite() if s.name in ("paper_case_1", "paper_case_4", "random_000",
