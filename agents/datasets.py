@@ -232,7 +232,7 @@ def record_fault_dataset(
         scenarios: See :func:`dataset_scenarios`.
         episodes: See :func:`dataset_scenarios`.
         policy: ``"pd"`` (the paper's PD at the 2 ms control period) or the name of a shipped
-            policy (``"ppo_fault_aware"``, ...: the two-rate loop at 20 ms; needs ``rl``).
+            policy (``"ppo_compensated_s0"``, ...: the two-rate loop at 20 ms; needs ``rl``).
         seed: Seed of the random draws and of episode i's reset (``seed + i``).
         duration: Episode length (s).
         monitor: ResidualMonitor arguments (PD only; default the paper's Kr = 100, 0.01 N m).

@@ -1,7 +1,7 @@
 """Train SAC or PPO on Flexarm-v0 with randomized fault and contact scenarios.
 
     python -m flexarm_gym.agents.train --algo sac --flavour fault_aware --seed 0 \
-        --ship sac_fault_aware
+        --ship sac_compensated
 
 The policy adds a correction to the paper's PD every 20 ms (:mod:`flexarm_gym.agents.learned`); the
 ``fault_aware`` flavour also observes the monitor's residual. Hyperparameters come from

@@ -23,8 +23,8 @@ roots = {n.split("/")[0] for n in names if not n.split("/")[0].endswith(".dist-i
 assert roots == {"flexarm_gym"}, f"the wheel installs {sorted(roots)}"
 for member in ("flexarm_gym/py.typed", "flexarm_gym/agents/hyperparams/ppo.yml",
                "flexarm_gym/agents/hyperparams/zoo/ppo.yml",
-               "flexarm_gym/agents/policies/ppo_fault_aware/model.zip",
-               "flexarm_gym/agents/policies/ppo_fault_aware/config.json"):
+               "flexarm_gym/agents/policies/ppo_compensated_s0/model.zip",
+               "flexarm_gym/agents/policies/ppo_compensated_s0/config.json"):
     assert member in names, f"{member} is missing from the wheel"
 print(f"check_wheel: {len(names)} files, top level {listed}")
 PY

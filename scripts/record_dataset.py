@@ -2,7 +2,7 @@
 
 ``flexarm-dataset --dataset-id flexarm/paper-cases-pd-v0`` records the paper's four cases
 (30 s each) with the paper's PD; ``--scenarios random --episodes 50`` records seeded random
-fault and contact scenarios; ``--policy ppo_fault_aware`` uses a shipped policy. The dataset
+fault and contact scenarios; ``--policy ppo_compensated_s0`` uses a shipped policy. The dataset
 goes to Minari's folder (``MINARI_DATASETS_PATH``, else ``~/.minari/datasets``; ``--path``
 sets it); beside its folder, ``<name>.manifest.json`` (:mod:`flexarm_gym.agents.outputs`)
 says ``"finished": true`` once it is recorded. What the dataset holds:

@@ -28,8 +28,8 @@ _CHILD = textwrap.dedent(
     out, modes = sys.argv[1], sys.argv[2:]
     methods = ev.available_methods()
     suite = [s for s in ev.build_suite(1, 0, 1.0) if s.name in ("paper_case_3", "random_000")]
-    chosen = ("pd", "comp_pd", "ppo_fault_aware", "sac_fault_aware")
-    jobs = ev.comparison_jobs(suite, {m: methods[m] for m in chosen}, 1.0)
+    chosen = ("pd", "comp_pd", "ppo_fault_aware", "ppo_compensated")
+    jobs = ev.comparison_jobs(suite, {m: methods[m][:1] for m in chosen}, 1.0)
     result = {}
     for mode in modes:
         backend, workers = {"1": ("process", 1), "2": ("process", 2), "ray": ("ray", 2)}[mode]
@@ -79,7 +79,7 @@ def test_the_comparison_gives_the_same_numbers_with_1_and_2_workers_and_on_ray(t
     assert len(rows["1"]) == 8
     assert [(r["policy"], r["scenario"]) for r in rows["1"]][:4] == [
         ("pd", "paper_case_3"), ("comp_pd", "paper_case_3"),
-        ("ppo_fault_aware", "paper_case_3"), ("sac_fault_aware", "paper_case_3"),
+        ("ppo_fault_aware", "paper_case_3"), ("ppo_compensated", "paper_case_3"),
     ]  # fmt: skip
     assert rows["2"] == rows["1"]  # exactly: every float, every detection, every label
     assert rows["ray"] == rows["1"]
