@@ -522,7 +522,8 @@ def headline_checks(
     2. probability of improvement over ``blind`` on the faulted scenarios at least
        :data:`HEADLINE_IMPROVEMENT`;
     3. on each paper case, a mean score over the runs at most ``baseline``'s;
-    4. no terminated episode of the learned methods in the suite;
+    4. no terminated episode of ``method``'s runs in the suite (the value lists every
+       learned method's count);
     5. fault-free IQM no worse than ``blind``'s.
 
     Args:
@@ -571,9 +572,11 @@ def headline_checks(
     learned = [x for x in report["runs"] if x not in ("pd", "comp_pd")]
     terminated = {x: report["terminated"][x]["all"] for x in learned}
     add(
-        "no learned method terminates an episode of the suite",
-        ", ".join(f"{x} {n}" for x, n in terminated.items()),
-        not any(terminated.values()),
+        f"no episode of the suite terminated by {method}'s runs",
+        f"{terminated.get(method, 0)} (all learned methods: "
+        + ", ".join(f"{x} {n}" for x, n in terminated.items())
+        + ")",
+        not terminated.get(method, 0),
     )
     if "fault_free" in runs_ci:
         m, b = (runs_ci["fault_free"][x]["iqm"] for x in (method, blind))
@@ -613,7 +616,7 @@ def headline_method(
 def checks_markdown(method: str, checks: Sequence[Mapping[str, Any]]) -> str:
     """The headline criteria of :func:`headline_checks` as a markdown table."""
     lines = [
-        f"### The headline claim for {method}",
+        f"### The headline claim's criteria for {method}",
         "",
         "| criterion | measured | met |",
         "|---|---|---|",

@@ -61,6 +61,7 @@ from flexarm_gym.agents.evaluation import (
     policy_summary,
     run_comparison,
 )
+from flexarm_gym.agents.learned import FLAVOUR_SPECS
 from flexarm_gym.agents.outputs import OutputRun
 from flexarm_gym.agents.protocol import (
     DEFAULT_REPS,
@@ -554,12 +555,23 @@ def main(argv: Sequence[str] | None = None) -> int:
                                                     if m in flavours}),
         reps=args.reps, seed=args.bootstrap_seed,
     )  # fmt: skip
+    # The headline claim's criteria for every residual-using method with a blind partner,
+    # the best (lowest faulted IQM) first.
     headline = headline_method(report, flavours)
     checks_md = ""
     if headline is not None:
-        report["headline"] = {"method": headline[0], "blind": headline[1],
-                              "checks": headline_checks(report, *headline)}  # fmt: skip
-        checks_md = "\n" + checks_markdown(headline[0], report["headline"]["checks"])
+        report["headline"] = {"method": headline[0], "blind": headline[1]}
+        blind_of = {algo: m for m, (algo, f) in flavours.items() if f == "blind" and m in policies}
+        contenders = [headline[0]] + [
+            m for m, (algo, f) in flavours.items()
+            if m in policies and m != headline[0] and algo in blind_of
+            and FLAVOUR_SPECS[f].uses_residual
+        ]  # fmt: skip
+        report["headline_checks"] = {}
+        for method in contenders:
+            checks = headline_checks(report, method, blind_of[flavours[method][0]])
+            report["headline_checks"][method] = checks
+            checks_md += "\n" + checks_markdown(method, checks)
     (out / "protocol.json").write_text(json.dumps(report, indent=1, allow_nan=False) + "\n")
     summary = (
         summary_markdown(table_rows, policies, meta) + "\n" + report_markdown(report) + checks_md

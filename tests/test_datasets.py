@@ -205,5 +205,8 @@ def test_record_with_a_shipped_policy_at_the_policy_rate(datasets_path):
     assert dataset.storage.metadata["flexarm_policy"] == "ppo_compensated_s0"
     with pytest.raises(ValueError, match="monitor"):
         record_fault_dataset(
-            "flexarm/ppo2-v0", scenarios=["paper_case_1"], policy="ppo_blind_s0", monitor={"gain": 5}
+            "flexarm/ppo2-v0",
+            scenarios=["paper_case_1"],
+            policy="ppo_blind_s0",
+            monitor={"gain": 5},
         )

@@ -219,7 +219,7 @@ def test_headline_checks_judge_each_criterion_and_pick_the_best_residual_method(
     passed = [c["passed"] for c in pr.headline_checks(report, "a_comp", "a_blind")]
     assert passed[2:] == [False, False, False]
     text = pr.checks_markdown("a_comp", pr.headline_checks(report, "a_comp", "a_blind"))
-    assert "| **no** |" in text and "The headline claim for a_comp" in text
+    assert "| **no** |" in text and "The headline claim's criteria for a_comp" in text
     # No blind method of that algorithm: no headline.
     assert pr.headline_method(report, {"a_comp": ("a", "compensated_fault_aware")}) is None
 
