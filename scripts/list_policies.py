@@ -4,7 +4,7 @@
 
 One row per policy folder of ``agents/policies`` (and of ``--policy-dirs``): its method,
 flavour, training seed, steps, wall time and the git commit of the code it was trained with,
-read from its ``config.json``; then the commands, one per method.
+read from its ``config.json``; then the commands that trained each method's runs.
 """
 
 from __future__ import annotations
@@ -33,11 +33,14 @@ def table(policy_dirs: list[str]) -> str:
             f"| `{r['name']}` | {r['method']} | {r['flavour']} | {r['seed']} | "
             f"{r['timesteps']} | {wall} | {commit} |"
         )
-    commands = {}
+    commands: dict[str, list[str]] = {}
     for r in records:
-        commands.setdefault(r["method"], r["command"])
+        known = commands.setdefault(r["method"], [])
+        if r["command"] is not None and r["command"] not in known:
+            known.append(r["command"])
     lines += ["", "Commands:", ""]
-    lines += [f"* {method}: `{command}`" for method, command in commands.items()]
+    lines += [f"* {method}: " + "; ".join(f"`{c}`" for c in cmds)
+              for method, cmds in commands.items()]  # fmt: skip
     return "\n".join(lines) + "\n"
 
 
