@@ -195,14 +195,17 @@ def test_record_with_a_shipped_policy_at_the_policy_rate(datasets_path):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         dataset = record_fault_dataset(
-            "flexarm/ppo-v0", scenarios=["paper_case_1"], policy="ppo_compensated_s0", duration=0.1
+            "flexarm/ppo-v0",
+            scenarios=["paper_case_1"],
+            policy="ppo_compensated_fault_aware_s0",
+            duration=0.1,
         )
     (episode,) = dataset.iterate_episodes()
     assert episode.actions.shape == (5, 2)  # 0.1 s of 20 ms policy steps
     assert episode.observations.shape == (6, 14)  # the residual appended (fault-aware)
     wrappers = [w.name for w in dataset.spec.env_spec.additional_wrappers]
     assert wrappers == ["ResidualMonitor", "PDResidualAction"]
-    assert dataset.storage.metadata["flexarm_policy"] == "ppo_compensated_s0"
+    assert dataset.storage.metadata["flexarm_policy"] == "ppo_compensated_fault_aware_s0"
     with pytest.raises(ValueError, match="monitor"):
         record_fault_dataset(
             "flexarm/ppo2-v0",
