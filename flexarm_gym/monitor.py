@@ -49,7 +49,7 @@ from flexarm_gym.kernels import _integrate, _momentum_rows, pack_model
 from flexarm_gym.model import FlexarmModel
 from flexarm_gym.observer import FlexarmEKF
 from flexarm_gym.residual import ISOLATION_BY_CODE, FaultIsolator, joint_thresholds
-from flexarm_gym.sensor_diagnosis import SENSOR_DIAGNOSIS_LABELS, SensorCheck
+from flexarm_gym.sensor_diagnosis import SENSOR_DIAGNOSIS_LABELS, SensorCheck, _kinematic_step
 from flexarm_gym.uncertainty import perturbed_models, uncertainty_spec
 from flexarm_gym.validation import nonnegative_number, positive_number
 
@@ -721,6 +721,32 @@ def _residual_parallel(
         )  # fmt: skip
 
 
+@nb.njit(cache=True, inline="always")
+def monitor_rows(
+    models, params, flags, Q, V, n_substeps, substep0, u_commanded, state, absr,
+    sensor_maps, sensor_params, sensor_state,
+):  # fmt: skip
+    """The measured-state monitor (no observer) of a slice of envs: residual, then sensor check.
+
+    What :meth:`MonitorCore.update` computes for these envs' rows (the same kernels in the
+    same order: :func:`_residual_step`, then the sensor check's kinematic step), for a caller
+    that runs a step's compiled work in one call per chunk of envs
+    (:mod:`flexarm_gym.fused_step`). The arguments are those of :func:`_residual_step`
+    (without its scratch, allocated here) and of the sensor check's kernel, sliced to the
+    chunk's envs; see :meth:`MonitorCore.fused_arrays`.
+    """
+    n_rows = Q.shape[1]
+    nq = Q.shape[2]
+    n_models = models.shape[0]
+    p_work = np.empty((n_models, Q.shape[0] * n_rows, nq))
+    b_work = np.empty((n_models, Q.shape[0] * n_rows, nq))
+    _residual_step(
+        models, params, flags, Q, V, n_substeps, substep0, u_commanded, state, p_work, b_work,
+        absr,
+    )  # fmt: skip
+    _kinematic_step(sensor_maps, Q, V, n_substeps, substep0, sensor_params, sensor_state)
+
+
 #: From this many envs on, the filter runs the envs on numba's threads (the residual loop
 #: from :data:`flexarm_gym.kernels.PARALLEL_MIN_ENVS` on, in chunks: it has ~1000 times less
 #: arithmetic per sample than the filter's update).
@@ -1063,7 +1089,23 @@ class MonitorCore:
         :attr:`diverged` and skipped until its reset; the others go on. The envs end its
         episode (terminated, ``info["observer_diverged"]``), so one env cannot stop a batch.
         """
-        rows = samples_q.shape[1]
+        self._ensure_work(samples_q.shape[1])
+        monitor_step(
+            self._models, self._ekf_consts, self._params, self._flags, samples_q, samples_qd,
+            outputs, n_substeps, first_substep, u_commanded, self.state, self._work,
+            self._parallel,
+        )  # fmt: skip
+        self.sensor_check.update(
+            samples_q, samples_qd, outputs, self._work[1] if self.nz else None, n_substeps,
+            first_substep,
+        )  # fmt: skip
+        if self.identifier is not None:
+            self.identifier.update(
+                self.R, u_commanded, n_substeps, first_substep, self.joint_detection
+            )
+
+    def _ensure_work(self, rows: int) -> None:
+        """Size the work arrays of :func:`monitor_step` for steps of ``rows`` samples."""
         if rows != self._rows:
             n, nq, m = self.n_envs, self.nq, self._models.shape[0]
             self._work = (
@@ -1075,15 +1117,35 @@ class MonitorCore:
                 np.zeros((n, rows, 2)),
             )
             self._rows = rows
-        monitor_step(
-            self._models, self._ekf_consts, self._params, self._flags, samples_q, samples_qd,
-            outputs, n_substeps, first_substep, u_commanded, self.state, self._work,
-            self._parallel,
+
+    @property
+    def fusable(self) -> bool:
+        """Whether :func:`monitor_rows` computes this monitor's update (no observer).
+
+        Then a caller may run the update inside its own compiled call, chunk by chunk
+        (:mod:`flexarm_gym.fused_step`), with :meth:`fused_arrays`, and
+        :meth:`after_fused_update` after it.
+        """
+        return self.nz == 0
+
+    def fused_arrays(self, rows: int) -> tuple[np.ndarray, ...]:
+        """The arrays :func:`monitor_rows` takes besides the samples, for ``rows`` samples.
+
+        In its order: models, params, flags, then (after the samples' arguments) state,
+        the |r| scratch, the sensor check's maps, params and state. The arrays themselves,
+        not copies: the call updates the core's state in place.
+        """
+        self._ensure_work(rows)
+        check = self.sensor_check
+        return (
+            self._models, self._params, self._flags, self.state, self._work[5],
+            check._maps, check._params, check.state,
         )  # fmt: skip
-        self.sensor_check.update(
-            samples_q, samples_qd, outputs, self._work[1] if self.nz else None, n_substeps,
-            first_substep,
-        )  # fmt: skip
+
+    def after_fused_update(
+        self, u_commanded: np.ndarray, n_substeps: np.ndarray, first_substep: np.ndarray
+    ) -> None:
+        """What :meth:`update` does after its compiled loops (the fault identification)."""
         if self.identifier is not None:
             self.identifier.update(
                 self.R, u_commanded, n_substeps, first_substep, self.joint_detection

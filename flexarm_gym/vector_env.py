@@ -21,10 +21,12 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from flexarm_gym import kernels
 from flexarm_gym.control import TwoRateLoop
 from flexarm_gym.engine import EngineData
 from flexarm_gym.engine import step as engine_step
 from flexarm_gym.env import FlexarmSettings, _resolve_scenario, parse_reset_options, start_episode
+from flexarm_gym.fused_step import fused_step
 from flexarm_gym.measurement import (
     FaultyReadings,
     SensorFaultRuntime,
@@ -34,6 +36,11 @@ from flexarm_gym.measurement import (
 from flexarm_gym.monitor import MonitorCore, MonitorSettings
 from flexarm_gym.scenario import SENSORS, Scenario
 from flexarm_gym.task import measure
+
+#: Whether a control period that needs only the compiled kernels runs them in one call per
+#: chunk of envs (:mod:`flexarm_gym.fused_step`: one parallel region per period, the same
+#: numbers). False makes every period take the separate calls (the tests compare the two).
+FUSED_STEP = True
 
 
 class FlexarmVectorEnv(VectorEnv):
@@ -193,6 +200,7 @@ class FlexarmVectorEnv(VectorEnv):
         self._scenario_names = np.array([""] * n, dtype=object)
         self._outputs = np.zeros((n, 5))
         self._ref = np.zeros((n, 2))
+        self._ref_rate = np.zeros((n, 2))
         self._obs = np.zeros((n, self.single_observation_space.shape[0]), dtype=np.float32)
         self._inner_done = np.zeros(n, dtype=np.int64)
         # Per env: its episode's sensor faults (None without any), its last step's faulty
@@ -206,6 +214,21 @@ class FlexarmVectorEnv(VectorEnv):
         if self._monitor:
             #: The monitor core of the N envs (:class:`flexarm_gym.monitor.MonitorCore`).
             self.monitor_core = MonitorCore(self.monitor_settings, n)
+        # The fused step (one compiled call per control period) needs the measured state,
+        # noise-free readings without sensor faults (checked per period), a built-in
+        # reference and a monitor without the observer.
+        self._fusable = (
+            not self._measuring
+            and self.task.reference_params is not None
+            and self.task.noise_std is None
+            and (not self._monitor or self.monitor_core.fusable)
+        )
+        self._fused_scratch = (
+            np.zeros(n, dtype=np.int64),  # each env's substep before the period
+            np.zeros(n),  # its time after it
+            np.zeros((n, 2)),  # its reward terms
+            np.zeros((n, 5)),  # no measurement noise
+        )
 
     # ------------------------------------------------------------------ monitor
 
@@ -520,11 +543,17 @@ class FlexarmVectorEnv(VectorEnv):
             np.multiply(a, settings.torque_limit, out=data.u_commanded)
         else:
             data.u_commanded[stepping] = (a * settings.torque_limit)[stepping]
+        repeat = settings.action_repeat
+        whole = settings.max_substeps - int(data.substeps.max()) >= repeat
+        if (
+            whole and rows is None and self._fusable and FUSED_STEP
+            and not self._n_sensor_fault_envs
+        ):  # fmt: skip
+            return self._fused_control_step(a, stepping, all_stepping)
         first = data.substeps.copy()
         # Every env steps action_repeat substeps unless its episode ends sooner (only when
         # duration is not a multiple of the control period): one engine call per length.
-        repeat = settings.action_repeat
-        if settings.max_substeps - int(first.max()) >= repeat:
+        if whole:
             # The usual step: every env has a whole control period left, one engine call
             # (which writes every env's n_done and terminated, 0 and False where masked).
             engine_step(self._engine, data, stepping, repeat)
@@ -572,6 +601,48 @@ class FlexarmVectorEnv(VectorEnv):
             terminated |= stepping & lost
         truncated = stepping & ~terminated & (data.substeps >= settings.max_substeps)
         return obs, terms[:, 0].copy(), terms[:, 1].copy(), terminated, truncated
+
+    def _fused_control_step(
+        self, a: np.ndarray, stepping: np.ndarray, all_stepping: bool
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`_control_step` of every env in one compiled call (:mod:`flexarm_gym.fused_step`).
+
+        Only when the env is :attr:`_fusable`, no env has sensor faults, every env has a
+        whole control period left and all envs are observed; the same numbers as the
+        separate calls.
+        """
+        settings, data, n, task = self.settings, self._data, self.num_envs, self.task
+        first, t, rewards, noise = self._fused_scratch
+        obs = np.empty((n, task.obs_size), dtype=np.float32)  # returned: a fresh array
+        if self._monitor:
+            core = self.monitor_core
+            monitor = (True, *core.fused_arrays(data.samples_q.shape[1]))
+        else:
+            monitor = (False, *_NO_MONITOR)
+        fused_step(
+            n >= kernels.PARALLEL_MIN_ENVS,
+            *self._engine.kernel_args, *data._args, settings.action_repeat, stepping, first,
+            *monitor,
+            task.C, True, task.reference_params, self._ref, self._ref_rate, noise,
+            task.full_state, a, task.tracking_weight, task.effort_weight, obs, self._outputs,
+            rewards, t, kernels.CHUNK_ENVS,
+        )  # fmt: skip
+        terminated = data.terminated.copy()
+        self._take_readings(None if all_stepping else np.flatnonzero(stepping), reset=False)
+        if self._monitor:
+            core.after_fused_update(data.u_commanded, data.n_done, first)
+        # What _observe keeps of the envs' outputs (no noise, no sensor fault); the
+        # buffers are never handed out (the infos copy them).
+        np.copyto(self._measured_outputs, self._outputs)
+        self._sensor_active.fill(False)
+        if self._monitor_observation is not None:
+            obs = np.concatenate([obs, self.monitor_core.observation()], axis=1).astype(np.float32)
+        self._obs = obs
+        if settings.max_tracking_error is not None:
+            lost = np.abs(obs[:, :2]).max(axis=1) > settings.max_tracking_error
+            terminated |= stepping & lost
+        truncated = stepping & ~terminated & (data.substeps >= settings.max_substeps)
+        return obs, rewards[:, 0].copy(), rewards[:, 1].copy(), terminated, truncated
 
     def _inner_loop(self, a: np.ndarray, stepping: np.ndarray) -> tuple[np.ndarray, ...]:
         """The two-rate loop: the PD every control period plus the held correction ``a``.
@@ -684,6 +755,13 @@ class FlexarmVectorEnv(VectorEnv):
         for key in list(info):
             info["_" + key] = mask
         return info
+
+
+#: The monitor's arguments of the fused step without a monitor (typed, never read).
+_NO_MONITOR = (
+    np.zeros((1, 1)), np.zeros(1), np.zeros(4, dtype=np.int64), np.zeros((0, 1)),
+    np.zeros((0, 1, 2)), np.zeros((2, 3, 1)), np.zeros(6), np.zeros((0, 1)),
+)  # fmt: skip
 
 
 def _env_info(infos: dict[str, Any], i: int) -> dict[str, Any]:

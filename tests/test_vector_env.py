@@ -17,6 +17,7 @@ from flexarm_gym import (
     ScenarioDistribution,
     kernels,
     paper_case,
+    vector_env,
 )
 from flexarm_gym.wrappers import ResidualMonitor
 
@@ -633,14 +634,17 @@ def test_seeds_are_reported_as_gymnasium_vector_envs_report_them():
     assert len(native.np_random) == 3
 
 
-def _record_run(monkeypatch, threads, parallel, **kwargs):
+def _record_run(monkeypatch, threads, parallel, fused=True, **kwargs):
     """Every returned array of a faulted vector-env run, on ``threads`` numba threads.
 
     With ``parallel`` every batched kernel (engine, task, monitor) runs in chunks of 4 envs
-    over the threads (11 envs: a partial last chunk), else in one serial call each.
+    over the threads (11 envs: a partial last chunk), else in one serial call each. With
+    ``fused`` the control periods that can run as one compiled call per chunk do
+    (``flexarm_gym.fused_step``), else every period takes the separate calls.
     """
     monkeypatch.setattr(kernels, "PARALLEL_MIN_ENVS", 1 if parallel else 10**9)
     monkeypatch.setattr(kernels, "CHUNK_ENVS", 4)
+    monkeypatch.setattr(vector_env, "FUSED_STEP", fused)
     previous = numba.get_num_threads()
     numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
     try:
@@ -672,6 +676,12 @@ def _record_run(monkeypatch, threads, parallel, **kwargs):
     [
         # One plant for all envs; an episode end inside a control period (0.105 s / 2 ms).
         {"duration": 0.105, "monitor": {"uncertainty": 0.05, "blanking": 0.01}},
+        # The fused step's case (the plain monitor, noise-free), with episode ends and
+        # NEXT_STEP autoresets (some envs reset while the others step), and the two-rate
+        # loop (some envs finish inside it: the separate calls for the rest).
+        {"duration": 0.06, "monitor": {}, "max_tracking_error": 0.05},
+        {"duration": 0.05, "monitor": {"observation": "residual"}, "inner_pd": {"inner_steps": 3}},
+        {"duration": 0.06, "monitor": False, "model_error": 0.05},
         # One plant per env, measured outputs, SAME_STEP autoreset.
         {
             "duration": 0.06,
@@ -687,16 +697,21 @@ def test_threads_and_chunks_give_the_same_numbers_bit_for_bit(monkeypatch, kwarg
     # The engine's advance, the task step and the monitor's residual loop over numba's
     # threads: each env's arithmetic in the same order as in one serial call, so the
     # results are equal to the last bit with 1 or 2 threads, chunked or not.
-    serial = _record_run(monkeypatch, 1, False, **kwargs)
-    one = _record_run(monkeypatch, 1, True, **kwargs)
-    two = _record_run(monkeypatch, 2, True, **kwargs)
-    assert len(serial) == len(one) == len(two)
-    for a, b, c in zip(serial, one, two, strict=True):
-        assert a.dtype == b.dtype == c.dtype
-        if a.dtype == object:
-            assert repr(a.tolist()) == repr(b.tolist()) == repr(c.tolist())
+    # The fused step (one compiled call per chunk) against the separate calls, too.
+    runs = [
+        _record_run(monkeypatch, 1, False, fused=False, **kwargs),
+        _record_run(monkeypatch, 1, False, **kwargs),
+        _record_run(monkeypatch, 1, True, **kwargs),
+        _record_run(monkeypatch, 2, True, **kwargs),
+        _record_run(monkeypatch, 2, True, fused=False, **kwargs),
+    ]
+    assert len({len(run) for run in runs}) == 1
+    for arrays in zip(*runs, strict=True):
+        assert len({a.dtype for a in arrays}) == 1
+        if arrays[0].dtype == object:
+            assert len({repr(a.tolist()) for a in arrays}) == 1
         else:
-            assert a.tobytes() == b.tobytes() == c.tobytes()
+            assert len({a.tobytes() for a in arrays}) == 1
 
 
 def test_the_pd_controller_drives_the_vector_env_as_n_single_envs():
