@@ -459,7 +459,7 @@ def advance(
             _integrate(
                 scalars[0], h[0], stiffness[0], damping[0], phi0p[0], N[0], Q, V, U,
                 contact_int[:, :, 0], contact_float[:, :, _C_S], contact_phi, force, dt,
-                work, True,
+                work, True, True,
             )  # fmt: skip
         else:
             # One plant per env: each env is a batch of one with its own constants.
@@ -470,7 +470,7 @@ def advance(
                     scalars[e], h[e], stiffness[e], damping[e], phi0p[e], N[e], Q[e : e + 1],
                     V[e : e + 1], U[e : e + 1], contact_int[e : e + 1, :, 0],
                     contact_float[e : e + 1, :, _C_S], contact_phi[e : e + 1],
-                    force[e : e + 1], dt, work, True,
+                    force[e : e + 1], dt, work, True, True,
                 )  # fmt: skip
 
         for e in range(n_env):

@@ -80,6 +80,14 @@ CHUNK_ENVS = 32
 # between regions). On a loaded machine the spinning thread takes the core the main thread
 # needs: at load average 7, 81k spinning, 505k PASSIVE, 389k on one thread.
 
+# Below this |offset| (rad) _integrate takes a stage's cos and sin of theta2 from the step's by
+# the angle sum (series of the offset to its 9th/10th power: the next term is under 1e-19 of
+# it); a stage's offset is dt/2 or dt times a joint rate, far below for the env's rates.
+_SMALL_ANGLE = 0.1
+_I6, _I12, _I20, _I30, _I42, _I56, _I72, _I90 = (
+    1.0 / 6.0, 1.0 / 12.0, 1.0 / 20.0, 1.0 / 30.0, 1.0 / 42.0, 1.0 / 56.0, 1.0 / 72.0, 1.0 / 90.0,
+)  # fmt: skip
+
 # Indices into KernelModel.scalars.
 _L1, _L2, _J1T, _J2T, _H3, _JD1, _JD2 = range(7)
 
@@ -202,9 +210,16 @@ def pack_loads(
 
 @nb.njit(cache=True, inline="always")
 def _integrate(
-    scalars, h, stiffness, damping, phi0p, N, Q, V, U, link, s, phi, force, dt, work, rk4
-):
+    scalars, h, stiffness, damping, phi0p, N, Q, V, U, link, s, phi, force, dt, work, rk4,
+    series_trig,
+):  # fmt: skip
     """One RK4 step of every row of Q, V in place; with ``rk4`` False, qdd into work[4].
+
+    With ``series_trig`` the later stages' cos and sin of theta2 come from the step's by the
+    angle sum and a series, and the 2x2 solve takes one division (the engine's step, almost
+    twice as fast, the same to about 1e-16); without, from libm at every stage (the filter's
+    prediction, whose central-difference Jacobian divides each rounding by its 1e-6 step:
+    the numpy filter it is held to, to 1e-12, evaluates libm's values).
 
     ``work`` (5, nq) is scratch, by row: 0 the stage configuration, 1 the stage velocity (the
     stage's dq/dt), 2 and 3 the sums k1 + 2 k2 + 2 k3 (+ k4) of dq/dt and qdd, accumulated in
@@ -231,12 +246,31 @@ def _integrate(
         for i in range(nq):
             work[0, i] = Q[e, i]
             work[1, i] = V[e, i]
+        offset = 0.0  # the stage's theta2 minus the step's: 0, then half V, half k2, dt k3
         for stage in range(n_stages):
             # ---- qdd of (work[0], work[1]) into work[4]
             th1 = work[0, 0]
             th2 = work[0, 1]
-            c2 = np.cos(th2)
-            s2 = np.sin(th2)
+            if stage == 0:
+                c2_step = np.cos(th2)
+                s2_step = np.sin(th2)
+                c2 = c2_step
+                s2 = s2_step
+            elif series_trig and abs(offset) <= _SMALL_ANGLE:
+                # The later stages' theta2 is the step's plus a small offset: its cosine and
+                # sine by the angle sum, those of the offset by their series (exact to
+                # rounding below _SMALL_ANGLE), without the libm calls that were a third of
+                # the step. The same to 1e-15 of the libm values (tests/test_kernels.py).
+                d2 = offset * offset
+                sin_d = offset * (1.0 - d2 * _I6 * (1.0 - d2 * _I20 * (1.0 - d2 * _I42 * (
+                    1.0 - d2 * _I72))))  # fmt: skip
+                cos_d = 1.0 - d2 * 0.5 * (1.0 - d2 * _I12 * (1.0 - d2 * _I30 * (1.0 - d2 * _I56 * (
+                    1.0 - d2 * _I90))))  # fmt: skip
+                c2 = c2_step * cos_d - s2_step * sin_d
+                s2 = s2_step * cos_d + c2_step * sin_d
+            else:
+                c2 = np.cos(th2)
+                s2 = np.sin(th2)
             w1 = work[1, 0]
             w2 = work[1, 1]
             W = w1 + w2  # absolute rotation rate of the forearm root
@@ -311,8 +345,13 @@ def _integrate(
             s00 = m00 - c2 * c2 * hh
             r0 = rhs0 - c2 * h_rhs
             det = s00 * m11 - m01 * m01
-            a0 = (m11 * r0 - m01 * rhs1) / det
-            a1 = (s00 * rhs1 - m01 * r0) / det
+            if series_trig:
+                inv_det = 1.0 / det  # one division for both
+                a0 = (m11 * r0 - m01 * rhs1) * inv_det
+                a1 = (s00 * rhs1 - m01 * r0) * inv_det
+            else:
+                a0 = (m11 * r0 - m01 * rhs1) / det
+                a1 = (s00 * rhs1 - m01 * r0) / det
             work[4, 0] = a0
             work[4, 1] = a1
             for k in range(n):
@@ -322,6 +361,7 @@ def _integrate(
 
             # ---- RK4 bookkeeping: stages 2 and 3 have weight 2, stage 3 feeds a full step
             if stage == 0:
+                offset = half * V[e, 1]
                 for i in range(nq):
                     work[2, i] = V[e, i]
                     work[3, i] = work[4, i]
@@ -329,6 +369,7 @@ def _integrate(
                     work[1, i] = V[e, i] + half * work[4, i]
             elif stage < 3:
                 step = half if stage == 1 else dt
+                offset = step * work[1, 1]
                 for i in range(nq):
                     work[2, i] += 2.0 * work[1, i]
                     work[3, i] += 2.0 * work[4, i]
@@ -419,7 +460,7 @@ def accelerations(
     work = np.empty((5, q.shape[0]))
     _integrate(
         scalars, h, stiffness, damping, phi0p, N, q[None], qd[None], u[None], link[None],
-        s[None], phi[None], force[None], 0.0, work, False,
+        s[None], phi[None], force[None], 0.0, work, False, False,
     )  # fmt: skip
     out_qdd[:] = work[4]
 
@@ -464,7 +505,7 @@ def rk4_step(
     """
     _integrate(
         scalars, h, stiffness, damping, phi0p, N, q[None], qd[None], u[None], link[None],
-        s[None], phi[None], force[None], dt, np.empty((5, q.shape[0])), True,
+        s[None], phi[None], force[None], dt, np.empty((5, q.shape[0])), True, False,
     )  # fmt: skip
 
 
@@ -507,7 +548,7 @@ def rk4_step_batch(
     """
     _integrate(
         scalars, h, stiffness, damping, phi0p, N, q, qd, u, link, s, phi, force, dt,
-        np.empty((5, q.shape[1])), True,
+        np.empty((5, q.shape[1])), True, False,
     )  # fmt: skip
 
 

@@ -385,7 +385,7 @@ def _ekf_sample(
             Xu[r, 1] = u1
     _integrate(
         scalars, h, stiffness, damping, phi0p, Nm, Xq, Xv, Xu, e_link, e_s, e_phi, e_force, dt,
-        work, True,
+        work, True, False,
     )  # fmt: skip
     for i in range(nz):
         two_eps = 2.0 * eps[i]
@@ -1216,42 +1216,63 @@ class MonitorCore:
             info["fault_estimate"] = self.identifier.estimates(index)
         return info
 
-    def infos(self) -> dict[str, Any]:
-        """The monitor's info keys for all envs, batched (arrays with the env axis first)."""
+    def info_record_arrays(self) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
+        """What the vector env's info record is written from (the arrays, not copies).
+
+        The per-env state, its record columns (the complete residual, thresholds, sigma,
+        peak, detection times, first detection: the float keys of :meth:`infos` in order),
+        its status column, and the sensor check's state (residuals (3), code, detection time).
+        """
+        status_column = _state_layout(self._models.shape[0], self.nq, self.nz)[6]
+        return self.state, self._record_columns, int(status_column), self.sensor_check.state
+
+    def infos(self, record: np.ndarray, flags: np.ndarray) -> dict[str, Any]:
+        """The monitor's info keys for all envs, batched (arrays with the env axis first).
+
+        Args:
+            record: (N, nq + 13) this step's fresh float record: the columns of
+                :meth:`info_record_arrays` (complete residual, thresholds, sigma, peak,
+                detection times, first detection), then the sensor check's residuals (3)
+                and detection time; the float keys are views of it.
+            flags: (N, 4) bool, fresh: |r| reaches the threshold (2), either does (the
+                detection), the filter diverged.
+        """
         nq = self.nq
-        # One fresh copy of every env's record (see info); the array keys view it.
-        record = self.state[:, self._record_columns]
         R = record[:, :nq]
-        thresholds = record[:, nq : nq + 2]
-        exceeds = np.abs(R[:, :2]) >= thresholds
-        detected = exceeds[:, 0] | exceeds[:, 1]
+        exceeds = flags[:, 0:2]
+        detected = flags[:, 2]
+        isolation = self._none_labels.copy()
         diagnosis = self._none_labels.copy()
         estimates = np.empty(self.n_envs, dtype=object)  # None
-        for i in np.flatnonzero(detected):
-            diagnosis[i], estimates[i] = self.settings.isolator.diagnose(
-                R[i], self.q_last[i], thresholds[i]
-            )
-        sensor_labels = self.sensor_check.labels()
-        for i in np.flatnonzero(sensor_labels != None):  # noqa: E711 (object array)
-            diagnosis[i] = _with_sensor_label(diagnosis[i], sensor_labels[i])
+        rows = np.flatnonzero(detected)
+        if len(rows):
+            isolation[rows] = ISOLATION_BY_CODE[exceeds[rows, 0] + 2 * exceeds[rows, 1]]
+            thresholds = record[:, nq : nq + 2]
+            for i in rows:
+                diagnosis[i], estimates[i] = self.settings.isolator.diagnose(
+                    R[i], self.q_last[i], thresholds[i]
+                )
+        codes = self.sensor_check.codes
+        for i in np.flatnonzero(codes >= 0):
+            diagnosis[i] = _with_sensor_label(diagnosis[i], SENSOR_DIAGNOSIS_LABELS[codes[i]])
         infos = {
             "residual": R[:, :2],
             "residual_full": R,
             "detected": detected,
             "residual_exceeds": exceeds,
-            "isolation": ISOLATION_BY_CODE[exceeds[:, 0] + 2 * exceeds[:, 1]],
+            "isolation": isolation,
             "first_detection_time": record[:, nq + 8],
             "joint_detection_times": record[:, nq + 6 : nq + 8],
             "diagnosis": diagnosis,
             "contact_estimate": estimates,
-            "threshold": thresholds,
+            "threshold": record[:, nq : nq + 2],
             "residual_uncertainty": record[:, nq + 2 : nq + 4],
             "residual_peak": record[:, nq + 4 : nq + 6],
-            "sensor_residual": self.sensor_check.residual,
-            "sensor_detection_time": self.sensor_check.detection_time,
-            "sensor_label_code": self.sensor_check.codes,
+            "sensor_residual": record[:, nq + 9 : nq + 12],
+            "sensor_detection_time": record[:, nq + 12],
+            "sensor_label_code": codes,
+            "observer_diverged": flags[:, 3],
         }
-        infos["observer_diverged"] = self._status != _OK
         if self.identifier is not None:
             infos["fault_estimate"] = self.identifier.estimates()
         return infos

@@ -26,7 +26,7 @@ from flexarm_gym.control import TwoRateLoop
 from flexarm_gym.engine import EngineData
 from flexarm_gym.engine import step as engine_step
 from flexarm_gym.env import FlexarmSettings, _resolve_scenario, parse_reset_options, start_episode
-from flexarm_gym.fused_step import fused_step
+from flexarm_gym.fused_step import INFO_BOOL_KEYS, fused_step, info_float_keys, write_info
 from flexarm_gym.measurement import (
     FaultyReadings,
     SensorFaultRuntime,
@@ -223,6 +223,17 @@ class FlexarmVectorEnv(VectorEnv):
             and self.task.noise_std is None
             and (not self._monitor or self.monitor_core.fusable)
         )
+        # The step info's record layout (flexarm_gym.fused_step): (key, first column, last
+        # column or None for a 1-D key) of the float record and of the bool flags.
+        self._info_float = _columns(info_float_keys(self.model.nq, self._monitor))
+        n_bool = len(INFO_BOOL_KEYS) if self._monitor else 3
+        self._info_bool = _columns(INFO_BOOL_KEYS[:n_bool])
+        self._info_widths = (self._info_float[-1][2] or self._info_float[-1][1] + 1,
+                             self._info_bool[-1][2] or self._info_bool[-1][1] + 1)  # fmt: skip
+        # The record and flags the last fused period wrote, until something else changes
+        # what they hold (None: _infos writes them).
+        self._pending_info: tuple[np.ndarray, np.ndarray] | None = None
+        self._no_sensor_fault = np.zeros((n, len(SENSORS)), dtype=bool)  # never written
         self._fused_scratch = (
             np.zeros(n, dtype=np.int64),  # each env's substep before the period
             np.zeros(n),  # its time after it
@@ -325,6 +336,7 @@ class FlexarmVectorEnv(VectorEnv):
         """Start a new episode in the envs of ``mask``, drawing from each env's generator."""
         sources = self._sources if sources is None else sources
         data = self._data
+        self._pending_info = None
         indices = np.flatnonzero(mask)
         for i in indices:
             episode = start_episode(self.settings, sources[i], initial, self._rngs[i])
@@ -550,6 +562,7 @@ class FlexarmVectorEnv(VectorEnv):
             and not self._n_sensor_fault_envs
         ):  # fmt: skip
             return self._fused_control_step(a, stepping, all_stepping)
+        self._pending_info = None
         first = data.substeps.copy()
         # Every env steps action_repeat substeps unless its episode ends sooner (only when
         # duration is not a multiple of the control period): one engine call per length.
@@ -614,18 +627,24 @@ class FlexarmVectorEnv(VectorEnv):
         settings, data, n, task = self.settings, self._data, self.num_envs, self.task
         first, t, rewards, noise = self._fused_scratch
         obs = np.empty((n, task.obs_size), dtype=np.float32)  # returned: a fresh array
+        # The step's info record: fresh, its info arrays are views of it.
+        record = np.empty((n, self._info_widths[0]))
+        flags = np.empty((n, self._info_widths[1]), dtype=bool)
         if self._monitor:
             core = self.monitor_core
             monitor = (True, *core.fused_arrays(data.samples_q.shape[1]))
+            _, m_cols, m_status, _ = core.info_record_arrays()
         else:
             monitor = (False, *_NO_MONITOR)
+            m_cols, m_status = _NO_MONITOR_COLUMNS, 0
         fused_step(
             n >= kernels.PARALLEL_MIN_ENVS,
             *self._engine.kernel_args, *data._args, settings.action_repeat, stepping, first,
             *monitor,
             task.C, True, task.reference_params, self._ref, self._ref_rate, noise,
             task.full_state, a, task.tracking_weight, task.effort_weight, obs, self._outputs,
-            rewards, t, kernels.CHUNK_ENVS,
+            rewards, t, self._no_sensor_fault, m_cols, m_status, record, flags,
+            kernels.CHUNK_ENVS,
         )  # fmt: skip
         terminated = data.terminated.copy()
         self._take_readings(None if all_stepping else np.flatnonzero(stepping), reset=False)
@@ -638,6 +657,7 @@ class FlexarmVectorEnv(VectorEnv):
         if self._monitor_observation is not None:
             obs = np.concatenate([obs, self.monitor_core.observation()], axis=1).astype(np.float32)
         self._obs = obs
+        self._pending_info = (record, flags)
         if settings.max_tracking_error is not None:
             lost = np.abs(obs[:, :2]).max(axis=1) > settings.max_tracking_error
             terminated |= stepping & lost
@@ -687,6 +707,7 @@ class FlexarmVectorEnv(VectorEnv):
     ) -> tuple[np.ndarray, np.ndarray]:
         """Observations and reward terms of all envs, or of the envs ``rows`` only."""
         data, dt = self._data, self.settings.sim_dt
+        self._pending_info = None
         noise = self._obs_noise
         if rows is None:
             Q, V, t, rngs = data.Q, data.V, data.substeps * dt, self._rngs
@@ -729,32 +750,55 @@ class FlexarmVectorEnv(VectorEnv):
         return obs, rewards
 
     def _infos(self, tracking: np.ndarray, effort: np.ndarray) -> dict[str, Any]:
+        """The step's infos, all envs: views of one fresh record (never changed afterwards).
+
+        The record is the one the fused period wrote, else written here by the same kernel.
+        """
         n, data = self.num_envs, self._data
-        info: dict[str, Any] = {
-            "time": data.substeps * self.settings.sim_dt,
-            "q": data.Q.copy(),
-            "qd": data.V.copy(),
-            "theta_c": self._outputs[:, 0:2].copy(),
-            "theta_c_ref": np.array(self._ref, copy=True),
-            "y_tip": self._outputs[:, 4].copy(),
-            "u_commanded": data.u_commanded.copy(),
-            "u_delivered": data.u_delivered.copy(),
-            "tau_ext": data.tau_ext.copy(),
-            "fault_active": data.fault_active.copy(),
-            "contact_active": data.contact_active.copy(),
-            "reward_tracking": np.array(tracking, dtype=float),
-            "reward_effort": np.array(effort, dtype=float),
-            "scenario": self._scenario_names.copy(),
-            "sensor_readings": np.array(self._measured_outputs, copy=True),
-            "sensor_readings_true": self._outputs.copy(),
-            "sensor_fault_active": self._sensor_active.copy(),
-        }
+        pending, self._pending_info = self._pending_info, None
+        if pending is None:
+            record = np.empty((n, self._info_widths[0]))
+            flags = np.empty((n, self._info_widths[1]), dtype=bool)
+            if self._monitor:
+                m_state, m_cols, m_status, s_state = self.monitor_core.info_record_arrays()
+            else:
+                m_state, m_cols, m_status, s_state = (
+                    _NO_MONITOR[3], _NO_MONITOR_COLUMNS, 0, _NO_MONITOR[7],
+                )  # fmt: skip
+            write_info(
+                self.settings.sim_dt, data.substeps, data.Q, data.V, self._outputs,
+                self._measured_outputs, self._ref, data.u_commanded, data.u_delivered,
+                data.tau_ext, data.fault_active, data.contact_active, self._sensor_active,
+                self._monitor, m_state, m_cols, m_status, s_state, record, flags,
+            )  # fmt: skip
+        else:
+            record, flags = pending
+        info: dict[str, Any] = {}
+        for key, a, b in self._info_float[:_N_ENV_FLOAT_KEYS]:
+            info[key] = record[:, a] if b is None else record[:, a:b]
+        info["reward_tracking"][:] = tracking
+        info["reward_effort"][:] = effort
+        info["scenario"] = self._scenario_names.copy()
+        for key, a, b in self._info_bool[:_N_ENV_BOOL_KEYS]:
+            info[key] = flags[:, a] if b is None else flags[:, a:b]
         if self._monitor:
-            info.update(self.monitor_core.infos())
+            # The monitor's keys, from its part of the record (views too).
+            m_float = self._info_float[_N_ENV_FLOAT_KEYS][1]
+            m_bool = self._info_bool[_N_ENV_BOOL_KEYS][1]
+            info.update(self.monitor_core.infos(record[:, m_float:], flags[:, m_bool:]))
         mask = np.ones(n, dtype=bool)
         for key in list(info):
             info["_" + key] = mask
         return info
+
+
+def _columns(keys: Any) -> list[tuple[str, int, int | None]]:
+    """(key, first column, end column or None for a 1-D key) of keys and their widths."""
+    out, column = [], 0
+    for key, width in keys:
+        out.append((key, column, None if width == 0 else column + width))
+        column += max(width, 1)
+    return out
 
 
 #: The monitor's arguments of the fused step without a monitor (typed, never read).
@@ -762,6 +806,10 @@ _NO_MONITOR = (
     np.zeros((1, 1)), np.zeros(1), np.zeros(4, dtype=np.int64), np.zeros((0, 1)),
     np.zeros((0, 1, 2)), np.zeros((2, 3, 1)), np.zeros(6), np.zeros((0, 1)),
 )  # fmt: skip
+_NO_MONITOR_COLUMNS = np.zeros(0, dtype=np.int64)
+# How many of the info record's keys are the env's own (the monitor's follow).
+_N_ENV_FLOAT_KEYS = len(info_float_keys(2, False))
+_N_ENV_BOOL_KEYS = 3
 
 
 def _env_info(infos: dict[str, Any], i: int) -> dict[str, Any]:

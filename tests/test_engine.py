@@ -93,6 +93,28 @@ def test_advance_matches_the_reference_step_for_many_scenarios(model):
     assert (data.substeps == steps * repeat).all()
 
 
+@pytest.mark.parametrize("dt", [1e-3, 1e-2])
+def test_the_engines_stage_trigonometry_matches_the_reference_at_any_rate(dt):
+    # The engine's RK4 takes its later stages' cos and sin of theta2 from the step's by the
+    # angle sum and a series while the stage's offset (dt/2 or dt times a rate) is small,
+    # from libm above: both branches against the numpy RK4, rates up to 45 rad/s (offsets
+    # from 1e-5 to 0.45 rad), one substep each.
+    rng = np.random.default_rng(1)
+    n_env = 64
+    engine = EngineModel.build(MODEL, 1, LIMIT, dt, 10**6)
+    data = EngineData(n_env, MODEL.n_modes, 1)
+    data.Q[:] = rng.uniform(-3.0, 3.0, data.Q.shape) * [1, 1, 0.01, 0.01]
+    data.V[:] = rng.uniform(-1.0, 1.0, data.V.shape) * np.geomspace(0.01, 45.0, n_env)[:, None]
+    data.V[:, 2:] *= 0.01
+    data.u_commanded[:] = rng.uniform(-4, 4, (n_env, 2))
+    q0, qd0 = data.Q.copy(), data.V.copy()
+    step(engine, data, np.ones(n_env, dtype=bool), 1)
+    for i in range(n_env):
+        q, qd = rk4_step(MODEL, q0[i], qd0[i], data.u_commanded[i], dt, [])
+        np.testing.assert_allclose(data.Q[i], q, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(data.V[i], qd, rtol=1e-12, atol=1e-12)
+
+
 def test_one_plant_per_env_steps_each_env_as_its_own_plant():
     # Envs with different plants in one batch: each as a batch of one with its plant, bitwise.
     scenarios = [every_kind_scenario(), Scenario(), every_kind_scenario()]
