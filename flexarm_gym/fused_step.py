@@ -7,7 +7,7 @@ residual and sensor check (:func:`flexarm_gym.monitor.monitor_rows`) and the tas
 measurements, observation and reward (what :func:`flexarm_gym.task.task_step` runs). Run
 one after the other over numba's threads, each is a parallel region of its own, with the threads
 started and joined three times per step and the Python calls in between. Here each chunk of
-envs runs the three in turn, then writes its rows of the step's info record
+envs runs the three in turn, then writes its entries of the step's info record
 (:func:`write_info_rows`: the info's arrays are views of one fresh record, not a copy each),
 and the chunks run over the threads in one parallel region.
 
@@ -32,9 +32,11 @@ __all__ = ["INFO_BOOL_KEYS", "fused_step", "info_float_keys", "write_info"]
 def info_float_keys(nq: int, monitor: bool) -> list[tuple[str, int]]:
     """The float keys of the vector env's step info and their widths, in record order.
 
-    :func:`write_info_rows` writes each env's row of one (N, K) record in this order (the
-    reward terms are left to the caller), and the info's arrays are views of its columns:
-    one fresh record per step, so nothing returned is changed afterwards.
+    The step's info arrays are views of one fresh flat record, a block per key in this
+    order, each block an (N, width) C-contiguous array (width 0: an (N,) one; the block of
+    the key at column c, counting the widths before it, starts at N c).
+    :func:`write_info_rows` writes each env's entries (the reward terms are left to the
+    caller). One fresh record per step, so nothing returned is changed afterwards.
     """
     keys = [
         ("time", 0), ("q", nq), ("qd", nq), ("theta_c", 2), ("theta_c_ref", 2), ("y_tip", 0),
@@ -51,12 +53,20 @@ def info_float_keys(nq: int, monitor: bool) -> list[tuple[str, int]]:
     return keys
 
 
-#: The bool keys of the step info and their widths (0: one column, a 1-D entry), in order;
-#: the last three only with the monitor.
+#: The bool keys of the step info and their widths (0: an (N,) entry), in record order
+#: (a flat bool record, as the float one); the last three only with the monitor.
 INFO_BOOL_KEYS = (
     ("fault_active", 2), ("contact_active", 2), ("sensor_fault_active", 5),
     ("residual_exceeds", 2), ("detected", 0), ("observer_diverged", 0),
 )  # fmt: skip
+
+
+@nb.njit(cache=True, inline="always")
+def _copy_rows(src, a, b, record, base):
+    """Rows a .. b - 1 of the C-contiguous (N, w) ``src`` into its block at ``base``."""
+    flat = src.reshape(-1)
+    w = flat.shape[0] // src.shape[0]
+    record[base + a * w : base + b * w] = flat[a * w : b * w]
 
 
 @nb.njit(cache=True)
@@ -65,58 +75,78 @@ def write_info_rows(
     fault_active, contact_active, sensor_active, monitor_on, m_state, m_cols, m_status,
     s_state, record, flags,
 ):  # fmt: skip
-    """Rows ``a`` .. ``b - 1`` of the step info's float ``record`` and bool ``flags``.
+    """Envs ``a`` .. ``b - 1``'s entries of the step info's flat ``record`` and ``flags``.
 
-    In the order of :func:`info_float_keys` and :data:`INFO_BOOL_KEYS` (the reward columns
+    In the blocks of :func:`info_float_keys` and :data:`INFO_BOOL_KEYS` (the reward blocks
     are not written). ``m_cols`` are the monitor state's record columns (the complete
     residual, thresholds, sigma, peak, detection times, first detection), ``m_status`` its
     status column; the sensor check's state row is residuals (3), code, detection time.
+    Source arrays are C-contiguous (the blocks of whole rows are copied flat).
     """
+    n = Q.shape[0]
     nq = Q.shape[1]
     for e in range(a, b):
-        record[e, 0] = substep[e] * dt
-        o = 1
+        record[e] = substep[e] * dt
+    col = 1
+    _copy_rows(Q, a, b, record, n * col)
+    col += nq
+    _copy_rows(V, a, b, record, n * col)
+    col += nq
+    base_c, base_r, base_y = n * col, n * (col + 2), n * (col + 4)
+    for e in range(a, b):
+        record[base_c + 2 * e] = outputs[e, 0]
+        record[base_c + 2 * e + 1] = outputs[e, 1]
+        record[base_r + 2 * e] = ref[e, 0]
+        record[base_r + 2 * e + 1] = ref[e, 1]
+        record[base_y + e] = outputs[e, 4]
+    col += 5
+    _copy_rows(u_commanded, a, b, record, n * col)
+    col += 2
+    _copy_rows(u_delivered, a, b, record, n * col)
+    col += 2
+    _copy_rows(tau_ext, a, b, record, n * col)
+    col += nq + 2  # the reward terms: the caller's
+    _copy_rows(measured, a, b, record, n * col)
+    col += 5
+    _copy_rows(outputs, a, b, record, n * col)
+    col += 5
+    _copy_rows(fault_active, a, b, flags, 0)
+    _copy_rows(contact_active, a, b, flags, n * 2)
+    _copy_rows(sensor_active, a, b, flags, n * 4)
+    if not monitor_on:
+        return
+    # The monitor core's record: blocks of nq, 2, 2, 2, 2 and 1 of its columns m_cols, two
+    # runs in its state rows (the complete residual; thresholds, sigma, peak, detections).
+    r0 = m_cols[0]
+    t0 = m_cols[nq]
+    base_r = n * col
+    base_th = n * (col + nq)
+    base_sg = base_th + 2 * n
+    base_pk = base_sg + 2 * n
+    base_dt = base_pk + 2 * n
+    base_fd = base_dt + 2 * n
+    base_s = base_fd + n
+    base_t = base_s + 3 * n
+    fb = n * (4 + sensor_active.shape[1])
+    for e in range(a, b):
         for i in range(nq):
-            record[e, o + i] = Q[e, i]
-            record[e, o + nq + i] = V[e, i]
-        o += 2 * nq
-        record[e, o] = outputs[e, 0]
-        record[e, o + 1] = outputs[e, 1]
-        record[e, o + 2] = ref[e, 0]
-        record[e, o + 3] = ref[e, 1]
-        record[e, o + 4] = outputs[e, 4]
-        record[e, o + 5] = u_commanded[e, 0]
-        record[e, o + 6] = u_commanded[e, 1]
-        record[e, o + 7] = u_delivered[e, 0]
-        record[e, o + 8] = u_delivered[e, 1]
-        o += 9
-        for i in range(nq):
-            record[e, o + i] = tau_ext[e, i]
-        o += nq + 2  # the reward terms: the caller's
-        for i in range(5):
-            record[e, o + i] = measured[e, i]
-            record[e, o + 5 + i] = outputs[e, i]
-        o += 10
+            record[base_r + nq * e + i] = m_state[e, r0 + i]
         for i in range(2):
-            flags[e, i] = fault_active[e, i]
-            flags[e, 2 + i] = contact_active[e, i]
-        for i in range(sensor_active.shape[1]):
-            flags[e, 4 + i] = sensor_active[e, i]
-        if monitor_on:
-            for j in range(m_cols.shape[0]):
-                record[e, o + j] = m_state[e, m_cols[j]]
-            # |r| against the thresholds (the record's residual, then its thresholds).
-            e0 = abs(record[e, o]) >= record[e, o + nq]
-            e1 = abs(record[e, o + 1]) >= record[e, o + nq + 1]
-            o += m_cols.shape[0]
-            for i in range(3):
-                record[e, o + i] = s_state[e, i]
-            record[e, o + 3] = s_state[e, 4]
-            f = 4 + sensor_active.shape[1]
-            flags[e, f] = e0
-            flags[e, f + 1] = e1
-            flags[e, f + 2] = e0 or e1
-            flags[e, f + 3] = m_state[e, m_status] != 0.0
+            record[base_th + 2 * e + i] = m_state[e, t0 + i]
+            record[base_sg + 2 * e + i] = m_state[e, t0 + 2 + i]
+            record[base_pk + 2 * e + i] = m_state[e, t0 + 4 + i]
+            record[base_dt + 2 * e + i] = m_state[e, t0 + 6 + i]
+        record[base_fd + e] = m_state[e, t0 + 8]
+        for i in range(3):
+            record[base_s + 3 * e + i] = s_state[e, i]
+        record[base_t + e] = s_state[e, 4]
+        # |r| against the thresholds.
+        e0 = abs(m_state[e, r0]) >= m_state[e, t0]
+        e1 = abs(m_state[e, r0 + 1]) >= m_state[e, t0 + 1]
+        flags[fb + 2 * e] = e0
+        flags[fb + 2 * e + 1] = e1
+        flags[fb + 2 * n + e] = e0 or e1
+        flags[fb + 3 * n + e] = m_state[e, m_status] != 0.0
 
 
 @nb.njit(cache=True)

@@ -1226,28 +1226,30 @@ class MonitorCore:
         status_column = _state_layout(self._models.shape[0], self.nq, self.nz)[6]
         return self.state, self._record_columns, int(status_column), self.sensor_check.state
 
-    def infos(self, record: np.ndarray, flags: np.ndarray) -> dict[str, Any]:
+    def infos(self, info: dict[str, Any]) -> dict[str, Any]:
         """The monitor's info keys for all envs, batched (arrays with the env axis first).
 
         Args:
-            record: (N, nq + 13) this step's fresh float record: the columns of
-                :meth:`info_record_arrays` (complete residual, thresholds, sigma, peak,
-                detection times, first detection), then the sensor check's residuals (3)
-                and detection time; the float keys are views of it.
-            flags: (N, 4) bool, fresh: |r| reaches the threshold (2), either does (the
-                detection), the filter diverged.
+            info: The step's info holding this step's fresh views of the monitor's record
+                (the vector env's info record, :func:`flexarm_gym.fused_step.info_float_keys`:
+                ``residual_full``, ``threshold``, ``residual_uncertainty``, ``residual_peak``,
+                ``joint_detection_times``, ``first_detection_time``, ``sensor_residual``,
+                ``sensor_detection_time``; and ``residual_exceeds``, ``detected``,
+                ``observer_diverged``); the keys computed from them are added to it.
+
+        Returns:
+            ``info``.
         """
-        nq = self.nq
-        R = record[:, :nq]
-        exceeds = flags[:, 0:2]
-        detected = flags[:, 2]
+        R = info["residual_full"]
+        exceeds = info["residual_exceeds"]
+        detected = info["detected"]
         isolation = self._none_labels.copy()
         diagnosis = self._none_labels.copy()
         estimates = np.empty(self.n_envs, dtype=object)  # None
         rows = np.flatnonzero(detected)
         if len(rows):
             isolation[rows] = ISOLATION_BY_CODE[exceeds[rows, 0] + 2 * exceeds[rows, 1]]
-            thresholds = record[:, nq : nq + 2]
+            thresholds = info["threshold"]
             for i in rows:
                 diagnosis[i], estimates[i] = self.settings.isolator.diagnose(
                     R[i], self.q_last[i], thresholds[i]
@@ -1255,27 +1257,14 @@ class MonitorCore:
         codes = self.sensor_check.codes
         for i in np.flatnonzero(codes >= 0):
             diagnosis[i] = _with_sensor_label(diagnosis[i], SENSOR_DIAGNOSIS_LABELS[codes[i]])
-        infos = {
-            "residual": R[:, :2],
-            "residual_full": R,
-            "detected": detected,
-            "residual_exceeds": exceeds,
-            "isolation": isolation,
-            "first_detection_time": record[:, nq + 8],
-            "joint_detection_times": record[:, nq + 6 : nq + 8],
-            "diagnosis": diagnosis,
-            "contact_estimate": estimates,
-            "threshold": record[:, nq : nq + 2],
-            "residual_uncertainty": record[:, nq + 2 : nq + 4],
-            "residual_peak": record[:, nq + 4 : nq + 6],
-            "sensor_residual": record[:, nq + 9 : nq + 12],
-            "sensor_detection_time": record[:, nq + 12],
-            "sensor_label_code": codes,
-            "observer_diverged": flags[:, 3],
-        }
+        info["residual"] = R[:, :2]
+        info["isolation"] = isolation
+        info["diagnosis"] = diagnosis
+        info["contact_estimate"] = estimates
+        info["sensor_label_code"] = codes
         if self.identifier is not None:
-            infos["fault_estimate"] = self.identifier.estimates()
-        return infos
+            info["fault_estimate"] = self.identifier.estimates()
+        return info
 
 
 def _with_sensor_label(diagnosis: str, sensor_label: str | None) -> str:

@@ -223,13 +223,12 @@ class FlexarmVectorEnv(VectorEnv):
             and self.task.noise_std is None
             and (not self._monitor or self.monitor_core.fusable)
         )
-        # The step info's record layout (flexarm_gym.fused_step): (key, first column, last
-        # column or None for a 1-D key) of the float record and of the bool flags.
-        self._info_float = _columns(info_float_keys(self.model.nq, self._monitor))
+        # The step info's record layout (flexarm_gym.fused_step): (key, start, end, width)
+        # of each key's block in the flat float record and in the flat bool flags.
+        self._info_float = _blocks(info_float_keys(self.model.nq, self._monitor), n)
         n_bool = len(INFO_BOOL_KEYS) if self._monitor else 3
-        self._info_bool = _columns(INFO_BOOL_KEYS[:n_bool])
-        self._info_widths = (self._info_float[-1][2] or self._info_float[-1][1] + 1,
-                             self._info_bool[-1][2] or self._info_bool[-1][1] + 1)  # fmt: skip
+        self._info_bool = _blocks(INFO_BOOL_KEYS[:n_bool], n)
+        self._info_sizes = (self._info_float[-1][2], self._info_bool[-1][2])
         # The record and flags the last fused period wrote, until something else changes
         # what they hold (None: _infos writes them).
         self._pending_info: tuple[np.ndarray, np.ndarray] | None = None
@@ -628,8 +627,8 @@ class FlexarmVectorEnv(VectorEnv):
         first, t, rewards, noise = self._fused_scratch
         obs = np.empty((n, task.obs_size), dtype=np.float32)  # returned: a fresh array
         # The step's info record: fresh, its info arrays are views of it.
-        record = np.empty((n, self._info_widths[0]))
-        flags = np.empty((n, self._info_widths[1]), dtype=bool)
+        record = np.empty(self._info_sizes[0])
+        flags = np.empty(self._info_sizes[1], dtype=bool)
         if self._monitor:
             core = self.monitor_core
             monitor = (True, *core.fused_arrays(data.samples_q.shape[1]))
@@ -757,8 +756,8 @@ class FlexarmVectorEnv(VectorEnv):
         n, data = self.num_envs, self._data
         pending, self._pending_info = self._pending_info, None
         if pending is None:
-            record = np.empty((n, self._info_widths[0]))
-            flags = np.empty((n, self._info_widths[1]), dtype=bool)
+            record = np.empty(self._info_sizes[0])
+            flags = np.empty(self._info_sizes[1], dtype=bool)
             if self._monitor:
                 m_state, m_cols, m_status, s_state = self.monitor_core.info_record_arrays()
             else:
@@ -774,30 +773,33 @@ class FlexarmVectorEnv(VectorEnv):
         else:
             record, flags = pending
         info: dict[str, Any] = {}
-        for key, a, b in self._info_float[:_N_ENV_FLOAT_KEYS]:
-            info[key] = record[:, a] if b is None else record[:, a:b]
+        for key, a, b, width in self._info_float[:_N_ENV_FLOAT_KEYS]:
+            info[key] = record[a:b] if width == 0 else record[a:b].reshape(n, width)
         info["reward_tracking"][:] = tracking
         info["reward_effort"][:] = effort
         info["scenario"] = self._scenario_names.copy()
-        for key, a, b in self._info_bool[:_N_ENV_BOOL_KEYS]:
-            info[key] = flags[:, a] if b is None else flags[:, a:b]
+        for key, a, b, width in self._info_bool[:_N_ENV_BOOL_KEYS]:
+            info[key] = flags[a:b] if width == 0 else flags[a:b].reshape(n, width)
         if self._monitor:
-            # The monitor's keys, from its part of the record (views too).
-            m_float = self._info_float[_N_ENV_FLOAT_KEYS][1]
-            m_bool = self._info_bool[_N_ENV_BOOL_KEYS][1]
-            info.update(self.monitor_core.infos(record[:, m_float:], flags[:, m_bool:]))
+            # The monitor's keys: its record's views, and those it computes from them.
+            for key, a, b, width in self._info_float[_N_ENV_FLOAT_KEYS:]:
+                info[key] = record[a:b] if width == 0 else record[a:b].reshape(n, width)
+            for key, a, b, width in self._info_bool[_N_ENV_BOOL_KEYS:]:
+                info[key] = flags[a:b] if width == 0 else flags[a:b].reshape(n, width)
+            self.monitor_core.infos(info)
         mask = np.ones(n, dtype=bool)
         for key in list(info):
             info["_" + key] = mask
         return info
 
 
-def _columns(keys: Any) -> list[tuple[str, int, int | None]]:
-    """(key, first column, end column or None for a 1-D key) of keys and their widths."""
-    out, column = [], 0
+def _blocks(keys: Any, n: int) -> list[tuple[str, int, int, int]]:
+    """(key, start, end, width) of each key's block in a flat info record of ``n`` envs."""
+    out, start = [], 0
     for key, width in keys:
-        out.append((key, column, None if width == 0 else column + width))
-        column += max(width, 1)
+        end = start + n * max(width, 1)
+        out.append((key, start, end, width))
+        start = end
     return out
 
 
