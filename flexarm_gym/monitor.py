@@ -958,6 +958,7 @@ class MonitorCore:
         # What info() and infos() copy in one go, the record of a step: the complete
         # residual, then thresholds, sigma, peak, detection times, first detection time.
         self._record_columns = np.r_[o_r : o_r + nq, o_reported:o_armed]
+        self._status_column = int(o_status)
         self._none_labels = np.full(n, "none", dtype=object)
         self._work: tuple[np.ndarray, ...] = ()
         #: The fault estimators (:class:`flexarm_gym.identification.FaultIdentifier`), or None.
@@ -1223,8 +1224,7 @@ class MonitorCore:
         peak, detection times, first detection: the float keys of :meth:`infos` in order),
         its status column, and the sensor check's state (residuals (3), code, detection time).
         """
-        status_column = _state_layout(self._models.shape[0], self.nq, self.nz)[6]
-        return self.state, self._record_columns, int(status_column), self.sensor_check.state
+        return self.state, self._record_columns, self._status_column, self.sensor_check.state
 
     def infos(self, info: dict[str, Any]) -> dict[str, Any]:
         """The monitor's info keys for all envs, batched (arrays with the env axis first).
