@@ -13,7 +13,6 @@ the same monitor core (:mod:`flexarm_gym.monitor`); the tests compare the two si
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -472,9 +471,7 @@ class FlexarmVectorEnv(VectorEnv):
         a = np.asarray(actions, dtype=float)
         if a.shape != (self.num_envs, 2):
             raise ValueError(f"actions must have shape ({self.num_envs}, 2), got {a.shape}")
-        # One sum says all are finite (a NaN or an inf makes it non-finite; a finite sum
-        # that overflowed only sends it to the exact check).
-        if not math.isfinite(a.sum()) and not np.all(np.isfinite(a)):
+        if not np.isfinite(a).all():
             bad = np.flatnonzero(~np.all(np.isfinite(a), axis=1))
             raise ValueError(f"actions must be finite; env(s) {bad.tolist()} got {a[bad].tolist()}")
         a = np.minimum(np.maximum(a, -1.0), 1.0)  # np.clip's values, without its overhead

@@ -733,3 +733,17 @@ def test_the_pd_controller_drives_the_vector_env_as_n_single_envs():
             env.step(pd.predict(o)[0])[0] for env, o in zip(singles, single_obs, strict=True)
         ]
     np.testing.assert_array_equal(obs, np.stack(single_obs))
+
+
+def test_non_finite_actions_are_refused_naming_the_envs():
+    vec = FlexarmVectorEnv(num_envs=3, scenario="none")
+    vec.reset(seed=0)
+    for bad in (np.nan, np.inf, -np.inf):
+        a = np.zeros((3, 2))
+        a[1, 0] = bad
+        with pytest.raises(ValueError, match=r"actions must be finite; env\(s\) \[1\]"):
+            vec.step(a)
+    # Huge finite actions are clipped to [-1, 1] as any action.
+    huge = np.full((3, 2), 1e308)
+    _, _, _, _, info = vec.step(huge)
+    np.testing.assert_array_equal(info["u_commanded"], np.tile(vec.torque_limit, (3, 1)))
