@@ -966,6 +966,7 @@ class MonitorCore:
             None if s.identification is None else FaultIdentifier(s.identification, n, s.dt, s.gain)
         )
         self._rows = -1
+        self._fused_absr = np.zeros((n, 0, 2))  # |r| scratch of the fused step (fused_arrays)
         # Scratch of update_from_samples (a one-env step), allocated once: it runs every step.
         self._one_count = np.zeros(1, dtype=np.int64)
         self._one_first = np.zeros(1, dtype=np.int64)
@@ -1090,7 +1091,18 @@ class MonitorCore:
         :attr:`diverged` and skipped until its reset; the others go on. The envs end its
         episode (terminated, ``info["observer_diverged"]``), so one env cannot stop a batch.
         """
-        self._ensure_work(samples_q.shape[1])
+        rows = samples_q.shape[1]
+        if rows != self._rows:
+            n, nq, m = self.n_envs, self.nq, self._models.shape[0]
+            self._work = (
+                np.zeros((n, rows, nq)),
+                np.zeros((n, rows, nq)),
+                np.zeros((n, _scratch_size(nq, self.nz))),
+                np.zeros((m, n * rows, nq)),
+                np.zeros((m, n * rows, nq)),
+                np.zeros((n, rows, 2)),
+            )
+            self._rows = rows
         monitor_step(
             self._models, self._ekf_consts, self._params, self._flags, samples_q, samples_qd,
             outputs, n_substeps, first_substep, u_commanded, self.state, self._work,
@@ -1104,20 +1116,6 @@ class MonitorCore:
             self.identifier.update(
                 self.R, u_commanded, n_substeps, first_substep, self.joint_detection
             )
-
-    def _ensure_work(self, rows: int) -> None:
-        """Size the work arrays of :func:`monitor_step` for steps of ``rows`` samples."""
-        if rows != self._rows:
-            n, nq, m = self.n_envs, self.nq, self._models.shape[0]
-            self._work = (
-                np.zeros((n, rows, nq)),
-                np.zeros((n, rows, nq)),
-                np.zeros((n, _scratch_size(nq, self.nz))),
-                np.zeros((m, n * rows, nq)),
-                np.zeros((m, n * rows, nq)),
-                np.zeros((n, rows, 2)),
-            )
-            self._rows = rows
 
     @property
     def fusable(self) -> bool:
@@ -1136,10 +1134,11 @@ class MonitorCore:
         the |r| scratch, the sensor check's maps, params and state. The arrays themselves,
         not copies: the call updates the core's state in place.
         """
-        self._ensure_work(rows)
+        if self._fused_absr.shape[1] != rows:
+            self._fused_absr = np.zeros((self.n_envs, rows, 2))
         check = self.sensor_check
         return (
-            self._models, self._params, self._flags, self.state, self._work[5],
+            self._models, self._params, self._flags, self.state, self._fused_absr,
             check._maps, check._params, check.state,
         )  # fmt: skip
 
