@@ -14,6 +14,11 @@ task and monitor loops run in chunks of envs over the threads, with the same num
   and with the observer-fed monitor at N = 1024;
 * wall time of the paper's four 30 s case studies (PD + monitor) and the real-time factor;
 * the fault-free residual floor at these settings (the paper's scenario, 30 s, PD).
+
+The table's figures are what numba's threads give with the process's own OpenMP settings
+(the default waiting policy unless ``OMP_WAIT_POLICY`` is set). ``--wait-policy ACTIVE`` (or
+``PASSIVE``) adds the vector env's figures measured again in a fresh process with that
+``OMP_WAIT_POLICY`` (read once, when the thread pool starts), as extra rows.
 """
 
 from __future__ import annotations
@@ -22,6 +27,8 @@ import json
 import os
 import platform
 import statistics
+import subprocess
+import sys
 import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -149,6 +156,39 @@ def vector_env_rate(num_envs: int, steps: int, repeats: int, monitor: bool | dic
     return _median_rate(run, repeats)
 
 
+#: OpenMP waiting policies ``--wait-policy`` measures the vector env under.
+WAIT_POLICIES = ("ACTIVE", "PASSIVE")
+
+
+def vector_rates_with_wait_policy(
+    policy: str, sizes: list[int], repeats: int, threads: int
+) -> dict[str, float]:
+    """The vector env's env-steps/s at ``sizes`` in a fresh process with ``OMP_WAIT_POLICY``.
+
+    The policy is read when numba's OpenMP pool starts, so it needs a process of its own.
+    """
+    code = (
+        "import json, sys, numba\n"
+        "from flexarm_gym.scripts.benchmark import vector_env_rate, vector_steps\n"
+        "sizes, repeats, threads = json.loads(sys.argv[1])\n"
+        "numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))\n"
+        "print(json.dumps({str(n): vector_env_rate(n, vector_steps(n), repeats) for n in sizes}))\n"
+    )
+    env = {**os.environ, "OMP_WAIT_POLICY": policy}
+    env.setdefault("OMP_NUM_THREADS", "1")
+    env.setdefault("NUMBA_NUM_THREADS", str(os.cpu_count() or 1))
+    done = subprocess.run(
+        [sys.executable, "-c", code, json.dumps([sizes, repeats, threads])],
+        env=env, capture_output=True, text=True, check=True,
+    )  # fmt: skip
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def vector_steps(num_envs: int) -> int:
+    """Steps of one timed vector-env run of ``num_envs`` envs (about 400k env-steps)."""
+    return max(20, min(2000, 400_000 // num_envs))
+
+
 def run_case(scenario: str, record: bool = False) -> tuple[float, float]:
     """Run one 30 s case with the PD and the monitor (the project's episode runner).
 
@@ -179,6 +219,12 @@ def main(argv: list[str] | None = None) -> dict:
         default=1,
         help="numba threads (the vector env from 256 envs on)",
     )
+    parser.add_argument(
+        "--wait-policy",
+        choices=WAIT_POLICIES,
+        default=None,
+        help="also measure the vector env with this OMP_WAIT_POLICY (in a fresh process)",
+    )
     args = parser.parse_args(argv)
     settings = FlexarmSettings.from_args()  # the benchmarked envs' (the defaults)
     for n in args.sizes:
@@ -203,8 +249,14 @@ def main(argv: list[str] | None = None) -> dict:
     )
     results["vector"] = {}
     for n in args.sizes:
-        steps = max(20, min(2000, 400_000 // n))
-        results["vector"][str(n)] = vector_env_rate(n, steps, args.repeats)
+        results["vector"][str(n)] = vector_env_rate(n, vector_steps(n), args.repeats)
+    if args.wait_policy is not None:
+        results["vector_wait_policy"] = {
+            "policy": args.wait_policy,
+            "rates": vector_rates_with_wait_policy(
+                args.wait_policy, args.sizes, args.repeats, results["threads"]
+            ),
+        }
     results["vector_observer_1024"] = vector_env_rate(
         1024, 100, args.repeats, {"state_source": "observer"}
     )
@@ -247,6 +299,12 @@ def main(argv: list[str] | None = None) -> dict:
         lines.append(f"| Flexarm-v0 + ResidualMonitor({label}) | {rate:,.0f} steps/s |")
     for n, rate in results["vector"].items():
         lines.append(f"| vector env + monitor, N = {n} | {rate:,.0f} env-steps/s |")
+    if args.wait_policy is not None:
+        for n, rate in results["vector_wait_policy"]["rates"].items():
+            lines.append(
+                f"| vector env + monitor, N = {n}, OMP_WAIT_POLICY={args.wait_policy} | "
+                f"{rate:,.0f} env-steps/s |"
+            )
     lines.append(
         f"| vector env + observer-fed monitor, N = 1024 | "
         f"{results['vector_observer_1024']:,.0f} env-steps/s |"

@@ -28,14 +28,20 @@ def test_benchmark_writes_its_figures(tmp_path, capsys):
     out = tmp_path / "nested" / "bench.json"
     results = load_script("benchmark").main(
         ["--steps", "50", "--repeats", "1", "--sizes", "2", "--out", str(out)]
+        + ["--wait-policy", "PASSIVE"]
     )
     written = json.loads(out.read_text())
     assert written["vector"].keys() == {"2"} and written["single"]["flexarm_v0_steps_per_s"] > 0
+    # The vector env again in a process of its own, under the asked OpenMP waiting policy.
+    assert written["vector_wait_policy"]["policy"] == "PASSIVE"
+    assert written["vector_wait_policy"]["rates"].keys() == {"2"}
+    assert written["vector_wait_policy"]["rates"]["2"] > 0
     assert written["case_studies"]["simulated_s"] == pytest.approx(120.0)
     # the paper's fault-free run: the residual stays at the integration floor
     assert 0.0 < written["fault_free_residual_floor_Nm"] < 1e-5
     assert results["case_studies"] == written["case_studies"]
-    assert "real-time factor" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "real-time factor" in printed and "OMP_WAIT_POLICY=PASSIVE" in printed
     manifest = json.loads((out.parent / "bench.manifest.json").read_text())
     assert manifest["finished"] is True and manifest["files"] == ["bench.json"]
 
