@@ -508,15 +508,20 @@ def advance(
         if not active[e]:
             continue
         l1 = scalars[0 if n_plant == 1 else e, 0]
-        th1 = Q[e, 0]
-        a = Q[e, 0] + Q[e, 1]
-        s1, c1, sa, ca = math.sin(th1), math.cos(th1), math.sin(a), math.cos(a)
+        have_trig = False
+        s1 = c1 = sa = ca = 0.0
         for c in range(n_contact):
             fx = force[e, c, 0]
             fy = force[e, c, 1]
             link = contact_int[e, c, 0]
             if (fx == 0.0 and fy == 0.0) or link == 0:
                 continue
+            if not have_trig:
+                # Only with an acting contact (most envs have none at most times).
+                th1 = Q[e, 0]
+                a = Q[e, 0] + Q[e, 1]
+                s1, c1, sa, ca = math.sin(th1), math.cos(th1), math.sin(a), math.cos(a)
+                have_trig = True
             s = contact_float[e, c, _C_S]
             if link == 1:
                 tau_ext[e, 0] += s * (-s1 * fx + c1 * fy)
