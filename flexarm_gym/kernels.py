@@ -34,7 +34,9 @@ Speed (published model, one core of the 2-core dev machine): ``rk4_step_batch`` 
 env-steps/s from N = 64 up (one libm sincos per stage is a third of it); a single
 ``rk4_step`` call from Python about 1.3 us, of which about 1 us is numba's dispatch of the 14
 arguments, so the single env should call it with preallocated arrays and nothing else in
-the way.
+the way. The engine's step (``flexarm_gym.engine.advance``) integrates with ``series_trig``
+(one libm sincos per step, not per stage) and skips the contact slots when none acts: about
+135 ns per env and substep against 230 ns with two empty slots before.
 """
 
 from __future__ import annotations
