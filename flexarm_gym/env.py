@@ -35,7 +35,7 @@ from flexarm_gym.measurement import (
 from flexarm_gym.model import FlexarmModel
 from flexarm_gym.reference import make_reference
 from flexarm_gym.scenario import Scenario, ScenarioDistribution, paper_case
-from flexarm_gym.task import OBSERVATION_BOUND, Task, measure
+from flexarm_gym.task import OBSERVATION_BOUND, Task, TaskBuffers, measure
 from flexarm_gym.validation import nonnegative_number, positive_number, real_array
 
 __all__ = [
@@ -553,6 +553,13 @@ class FlexarmEnv(gym.Env):
         self._faulty: FaultyReadings | None = None
         self._noise: np.ndarray | None = None
         self._measured_outputs = np.zeros((1, 5))
+        # Scratch of the hot path, allocated once: the task's outputs (copied into the info),
+        # the clipped action and the time as the task reads them, and no sensor fault.
+        self._task_out = TaskBuffers(1)
+        self._action = np.zeros((1, 2))
+        self._t = np.zeros(1)
+        self._no_sensor_fault = np.zeros(5, dtype=bool)
+        self._rows: tuple[np.ndarray, ...] = ()
 
         # Episode state, set by reset().
         self.scenario: Scenario = Scenario()
@@ -645,9 +652,15 @@ class FlexarmEnv(gym.Env):
         data.fault_active[0] = self.scenario.fault_active(0.0)
         data.contact_active[0] = self.scenario.contact_active(0.0)
         data.samples_q[0, 0], data.samples_qd[0, 0] = data.Q[0], data.V[0]
+        # Views of the rows the info copies every step (re-taken at each reset: cheap).
+        self._rows = (
+            data.Q[0], data.V[0], data.u_commanded[0], data.u_delivered[0], data.tau_ext[0],
+            data.fault_active[0], data.contact_active[0],
+        )  # fmt: skip
         noise = self._read(0, None)
-        obs, _ = self._observe(np.zeros((1, 2)), noise)
-        info = self._info(0.0, 0.0)
+        self._action[:] = 0.0
+        obs, _ = self._observe(self._action, noise, 0.0)
+        info = self._info(0.0, 0.0, 0.0)
         if episode.model_error is not None:
             info["plant_model_error"] = episode.model_error_info()
         return obs, info
@@ -666,27 +679,31 @@ class FlexarmEnv(gym.Env):
             raise gym.error.ResetNeeded("call reset() before step()")
         # Scalar clipping: numpy's clip costs microseconds on a 2-vector (this is the hot path).
         a0, a1 = min(max(a0, -1.0), 1.0), min(max(a1, -1.0), 1.0)
-        a = np.array([a0, a1])
+        action = self._action
+        action[0, 0] = a0
+        action[0, 1] = a1
         data = self._data
         first = int(data.substeps[0])
-        steps = max(1, min(self.action_repeat, self._engine.max_substeps - first))
+        max_substeps = self._engine.max_substeps
+        steps = max(1, min(self.action_repeat, max_substeps - first))
         u, limit = data.u_commanded, self._limit
         u[0, 0] = a0 * limit[0]
         u[0, 1] = a1 * limit[1]
         engine_step(self._engine, data, self._active, steps)
         terminated = bool(data.terminated[0])
         done = int(data.n_done[0])
-        noise = self._read(first, data.u_commanded[0])
-        obs, terms = self._observe(a[None], noise)
+        noise = self._read(first, u[0])
+        # The time as numpy's int64 * float64 gives it, in Python (the same double).
+        time = (first + done) * self.sim_dt
+        obs, terms = self._observe(action, noise, time)
         if self.max_tracking_error is not None and not terminated:
             terminated = max(abs(float(obs[0])), abs(float(obs[1]))) > self.max_tracking_error
-        tracking, effort = float(terms[0]), float(terms[1])
+        tracking, effort = terms.tolist()
         reward = tracking + effort
         if terminated:
             reward -= self.termination_penalty
-        truncated = (not terminated) and first + done >= self._engine.max_substeps
-        info = self._info(tracking, effort)
-        return obs, reward, terminated, bool(truncated), info
+        truncated = (not terminated) and first + done >= max_substeps
+        return obs, reward, terminated, truncated, self._info(tracking, effort, time)
 
     def render(self) -> np.ndarray | None:
         """An RGB frame of the arm (``render_mode="rgb_array"``), else None."""
@@ -802,19 +819,21 @@ class FlexarmEnv(gym.Env):
         return samples_q, samples_qd, outputs, n_done, self._first_substep, data.u_commanded
 
     def _observe(
-        self, action: np.ndarray, noise: np.ndarray | None = None
+        self, action: np.ndarray, noise: np.ndarray | None, time: float
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Observation and reward terms now (the shared, compiled task code).
+        """Observation (fresh) and reward terms (a view of scratch) at ``time``, the env's.
 
-        ``noise`` (1, 5), from the measurement model, replaces the task's own noise draw.
+        The shared, compiled task code on the action (1, 2). ``noise`` (1, 5), from the
+        measurement model, replaces the task's own noise draw.
         """
         data = self._data
         Q, V = data.Q, data.V
         if self._faulty is not None:
             # Measured through the faulty sensors; the info keeps the true outputs.
             Q, V = self._faulty.q[-1:], self._faulty.qd[-1:]
+        self._t[0] = time
         obs, outputs, self._ref, rewards = self.task.evaluate(
-            Q, V, data.substeps * self.sim_dt, action, [self.np_random], noise
+            Q, V, self._t, action, [self.np_random], noise, out=self._task_out
         )
         self._measured_outputs = outputs
         self._noise = noise
@@ -823,27 +842,27 @@ class FlexarmEnv(gym.Env):
         )
         return obs[0], rewards[0]
 
-    def _info(self, reward_tracking: float, reward_effort: float) -> dict[str, Any]:
-        # Every step: each row read once, and few numpy calls (each costs ~0.2 us on these
-        # tiny arrays). Fresh arrays in every key.
-        data = self._data
+    def _info(self, reward_tracking: float, reward_effort: float, time: float) -> dict[str, Any]:
+        # Every step: fresh arrays in every key, copied from views of the rows taken at the
+        # reset, and few other numpy calls (each costs ~0.1-0.3 us on these tiny arrays).
+        q, qd, u_commanded, u_delivered, tau_ext, fault_active, contact_active = self._rows
         outputs = self._outputs[0]
         measured = self._measured_outputs[0]
         # What the sensors read: the (faulty) measured outputs plus the step's noise.
         readings = measured.copy() if self._noise is None else measured + self._noise[0]
         faulty = self._faulty
         return {
-            "time": self.time,
-            "q": data.Q[0].copy(),
-            "qd": data.V[0].copy(),
+            "time": time,
+            "q": q.copy(),
+            "qd": qd.copy(),
             "theta_c": outputs[0:2].copy(),
             "theta_c_ref": self._ref[0].copy(),
-            "y_tip": float(outputs[4]),
-            "u_commanded": data.u_commanded[0].copy(),
-            "u_delivered": data.u_delivered[0].copy(),
-            "tau_ext": data.tau_ext[0].copy(),
-            "fault_active": data.fault_active[0].copy(),
-            "contact_active": data.contact_active[0].copy(),
+            "y_tip": outputs.item(4),
+            "u_commanded": u_commanded.copy(),
+            "u_delivered": u_delivered.copy(),
+            "tau_ext": tau_ext.copy(),
+            "fault_active": fault_active.copy(),
+            "contact_active": contact_active.copy(),
             "reward_tracking": reward_tracking,
             "reward_effort": reward_effort,
             "scenario": self.scenario.name,
@@ -851,7 +870,7 @@ class FlexarmEnv(gym.Env):
             "sensor_readings": readings,
             "sensor_readings_true": outputs.copy(),
             "sensor_fault_active": (
-                np.zeros(5, dtype=bool) if faulty is None else faulty.active.copy()
+                self._no_sensor_fault.copy() if faulty is None else faulty.active.copy()
             ),
         }
 

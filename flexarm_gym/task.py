@@ -208,6 +208,24 @@ def task_step_parallel(
         )  # fmt: skip
 
 
+class TaskBuffers:
+    """Arrays :meth:`Task.evaluate` writes into for N envs instead of allocating them.
+
+    Attributes:
+        outputs: (N, 5) the noise-free outputs.
+        ref, ref_rate: (N, 2) the reference and its rate.
+        rewards: (N, 2) the tracking and effort terms.
+    """
+
+    __slots__ = ("outputs", "ref", "ref_rate", "rewards")
+
+    def __init__(self, n_envs: int) -> None:
+        self.outputs = np.zeros((n_envs, 5))
+        self.ref = np.zeros((n_envs, 2))
+        self.ref_rate = np.zeros((n_envs, 2))
+        self.rewards = np.zeros((n_envs, 2))
+
+
 class Task:
     """The tracking task of both envs: what :func:`task_step` needs, and the call to it.
 
@@ -255,6 +273,7 @@ class Task:
         rngs: list[np.random.Generator],
         noise: np.ndarray | None = None,
         rows: np.ndarray | None = None,
+        out: TaskBuffers | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Observation (N, d) float32, noise-free outputs (N, 5), reference (N, 2), rewards.
 
@@ -262,6 +281,11 @@ class Task:
         single envs would draw); ``noise`` (N, 5), when given, is the measurement noise
         instead (no draw). ``rewards`` (N, 2) holds the tracking and effort terms. With one
         plant per env, ``rows`` says which envs Q, V are (None: all).
+
+        The observation is a fresh array. With ``out`` (:meth:`buffers` of this N) the
+        outputs, reference and rewards are written into its arrays, which the next call
+        overwrites (the single env's hot path: no allocation but the observation's);
+        without, they are fresh arrays too.
         """
         n = Q.shape[0]
         C = self.C if rows is None or self.C.shape[0] == 1 else self.C[rows]
@@ -275,14 +299,19 @@ class Task:
             noise = np.stack([rng.normal(0.0, 1.0, 5) for rng in rngs]) * self.noise_std
         has_reference = self.reference_params is not None
         if has_reference:
-            ref, ref_rate = np.empty((n, 2)), np.empty((n, 2))
+            if out is None:
+                ref, ref_rate = np.empty((n, 2)), np.empty((n, 2))
+            else:
+                ref, ref_rate = out.ref, out.ref_rate
             params = self.reference_params
         else:
             ref, ref_rate = (np.ascontiguousarray(x) for x in reference_batch(self.reference, t))
             params = np.zeros((4, 2))
         obs = np.empty((n, self.obs_size), dtype=np.float32)
-        outputs = np.empty((n, 5))
-        rewards = np.empty((n, 2))
+        if out is None:
+            outputs, rewards = np.empty((n, 5)), np.empty((n, 2))
+        else:
+            outputs, rewards = out.outputs, out.rewards
         args = (
             C, Q, V, t, has_reference, params, ref, ref_rate, noise, self.full_state,
             action, self.tracking_weight, self.effort_weight, obs, outputs, rewards,
