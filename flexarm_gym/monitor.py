@@ -49,7 +49,12 @@ from flexarm_gym.kernels import _integrate, _momentum_rows, pack_model
 from flexarm_gym.model import FlexarmModel
 from flexarm_gym.observer import FlexarmEKF
 from flexarm_gym.residual import ISOLATION_BY_CODE, FaultIsolator, joint_thresholds
-from flexarm_gym.sensor_diagnosis import SENSOR_DIAGNOSIS_LABELS, SensorCheck
+from flexarm_gym.sensor_diagnosis import (
+    CHECK_STATE_SIZE,
+    SENSOR_DIAGNOSIS_LABELS,
+    SensorCheck,
+    check_env,
+)
 from flexarm_gym.uncertainty import perturbed_models, uncertainty_spec
 from flexarm_gym.validation import nonnegative_number, positive_number
 
@@ -93,6 +98,10 @@ MONITOR_OPTIONS: dict[str, Any] = {
 #: residual_exceeds of each isolation code (bit 0: joint 1, bit 1: joint 2), copied per step.
 _EXCEEDS_BY_CODE = np.array([[False, False], [True, False], [False, True], [True, True]])
 _EXCEEDS_BY_CODE.setflags(write=False)
+# The same rows as arrays of their own (copying one costs half of indexing and copying),
+# and the isolation labels as a tuple (the same str objects), for MonitorCore.info.
+_EXCEEDS_ROWS = tuple(row.copy() for row in _EXCEEDS_BY_CODE)
+_ISOLATION_LABELS = tuple(ISOLATION_BY_CODE)
 
 # Codes of MonitorCore.status.
 _OK, _DIVERGED = 0, 1
@@ -266,7 +275,8 @@ def _state_layout(n_models, nq, nz):
     """Offsets of the fields in a row of the per-env state array, and the row's size.
 
     In order: R (M, nq), reported (4: thresholds, sigma), peak (2), detections (2), first
-    detection, armed, status, q_last (nq), innovation (3), Z (nz), P (nz, nz).
+    detection, armed, status, q_last (nq), innovation (3), Z (nz), P (nz, nz), the sensor
+    check's state (:data:`flexarm_gym.sensor_diagnosis.CHECK_STATE_SIZE`).
     """
     o_r = 0
     o_reported = n_models * nq
@@ -279,9 +289,15 @@ def _state_layout(n_models, nq, nz):
     o_innovation = o_q + nq
     o_z = o_innovation + 3
     o_p = o_z + nz
-    size = o_p + nz * nz
+    o_sensor = o_p + nz * nz
+    size = o_sensor + CHECK_STATE_SIZE
     return (o_r, o_reported, o_peak, o_detection, o_first, o_armed, o_status, o_q,
-            o_innovation, o_z, o_p, size)  # fmt: skip
+            o_innovation, o_z, o_p, o_sensor, size)  # fmt: skip
+
+
+#: Where the sensor check's constants start in the monitor's params (after the monitor's
+#: own: see :func:`monitor_step`).
+_CHECK_PARAMS = 7
 
 
 def _scratch_size(nq: int, nz: int) -> int:
@@ -499,6 +515,26 @@ def _ekf_sample(
 
 @nb.njit(cache=True, inline="always")
 def _estimate_env(
+    e, models, ekf_consts, params, flags, outputs, n_substeps, substep0, u_commanded, state,
+    scratch, est_q, est_qd, e_link, e_s, e_phi, e_force,
+):  # fmt: skip
+    """The filter over env ``e``'s samples, then the sensor check on its rate estimates.
+
+    The estimates go into est_q[e], est_qd[e]; the check (the readings against the rates
+    before each sample's update, :func:`flexarm_gym.sensor_diagnosis.check_env`) runs on
+    every env, as it would after the filter of all envs.
+    """
+    _filter_env(
+        e, models, ekf_consts, params, flags, outputs, n_substeps, u_commanded, state, scratch,
+        est_q, est_qd, e_link, e_s, e_phi, e_force,
+    )  # fmt: skip
+    o_sensor = _state_layout(models.shape[0], est_q.shape[2], flags[3])[11]
+    check_env(params, _CHECK_PARAMS, outputs, est_qd, e, n_substeps[e], substep0[e],
+              state[e, o_sensor : o_sensor + CHECK_STATE_SIZE])  # fmt: skip
+
+
+@nb.njit(cache=True, inline="always")
+def _filter_env(
     e, models, ekf_consts, params, flags, outputs, n_substeps, u_commanded, state, scratch,
     est_q, est_qd, e_link, e_s, e_phi, e_force,
 ):  # fmt: skip
@@ -555,27 +591,27 @@ def _empty_loads(rows, n):
 
 @nb.njit(cache=True)
 def _estimate_serial(
-    models, ekf_consts, params, flags, outputs, n_substeps, u_commanded, state, scratch, est_q,
-    est_qd,
+    models, ekf_consts, params, flags, outputs, n_substeps, substep0, u_commanded, state,
+    scratch, est_q, est_qd,
 ):  # fmt: skip
     e_link, e_s, e_phi, e_force = _empty_loads(1 + 2 * flags[3], est_q.shape[2] - 2)
     for e in range(est_q.shape[0]):
         _estimate_env(
-            e, models, ekf_consts, params, flags, outputs, n_substeps, u_commanded, state,
-            scratch, est_q, est_qd, e_link, e_s, e_phi, e_force,
+            e, models, ekf_consts, params, flags, outputs, n_substeps, substep0, u_commanded,
+            state, scratch, est_q, est_qd, e_link, e_s, e_phi, e_force,
         )  # fmt: skip
 
 
 @nb.njit(cache=True, parallel=True)
 def _estimate_parallel(
-    models, ekf_consts, params, flags, outputs, n_substeps, u_commanded, state, scratch, est_q,
-    est_qd,
+    models, ekf_consts, params, flags, outputs, n_substeps, substep0, u_commanded, state,
+    scratch, est_q, est_qd,
 ):  # fmt: skip
     e_link, e_s, e_phi, e_force = _empty_loads(1 + 2 * flags[3], est_q.shape[2] - 2)
     for e in nb.prange(est_q.shape[0]):
         _estimate_env(
-            e, models, ekf_consts, params, flags, outputs, n_substeps, u_commanded, state,
-            scratch, est_q, est_qd, e_link, e_s, e_phi, e_force,
+            e, models, ekf_consts, params, flags, outputs, n_substeps, substep0, u_commanded,
+            state, scratch, est_q, est_qd, e_link, e_s, e_phi, e_force,
         )  # fmt: skip
 
 
@@ -587,7 +623,9 @@ def _residual_step(
     """The residuals, thresholds, peak, detections and arming of every env (serial).
 
     The momenta of every model are computed first for all envs' samples in one pass each (one
-    set of array views per model, not per env), then each env's update indexes them.
+    set of array views per model, not per env), then each env's update indexes them. With
+    the measured state (no filter) the sensor check runs here too, on the same samples
+    (:func:`flexarm_gym.sensor_diagnosis.check_env`; with the observer, after the filter).
     """
     dt = params[0]
     gain = params[1]
@@ -601,7 +639,8 @@ def _residual_step(
     n = nq - 2
     n_models = models.shape[0]
     (o_r, o_reported, o_peak, o_detection, o_first, o_armed, o_status, o_q, _, _, _,
-     _) = _state_layout(n_models, nq, nz)  # fmt: skip
+     o_sensor, _) = _state_layout(n_models, nq, nz)  # fmt: skip
+    measured = flags[0] == 0
     flat_q = Q.reshape(n_env * n_rows, nq)
     flat_qd = V.reshape(n_env * n_rows, nq)
     any_armed = False
@@ -616,6 +655,9 @@ def _residual_step(
     b = (1.0 - a) / dt
     for e in range(n_env):
         k = n_substeps[e]
+        if measured:
+            check_env(params, _CHECK_PARAMS, Q, V, e, k, substep0[e],
+                      state[e, o_sensor : o_sensor + CHECK_STATE_SIZE])  # fmt: skip
         state[e, o_peak] = 0.0
         state[e, o_peak + 1] = 0.0
         if k == 0 or state[e, o_status] != _OK:
@@ -747,7 +789,9 @@ def monitor_step(
     Per env (independent of the others) and sample: the filter's update (with the observer;
     over numba's threads with ``parallel``), then the residual of every model, the step's
     thresholds, peak, detections and the arming, in that fixed order, so the numbers do not
-    depend on the number of threads. An env with no new sample keeps its state and gets a
+    depend on the number of threads. The sensor check
+    (:func:`flexarm_gym.sensor_diagnosis.check_env`) runs in the same call, on the measured
+    samples or after the filter on its rates. An env with no new sample keeps its state and gets a
     zero peak; an env whose filter diverged (status 1) is skipped from then on. Arrays are
     float64 (int64 where said) and C-contiguous.
 
@@ -756,7 +800,8 @@ def monitor_step(
             0 the nominal one, rows 1.. the perturbed ones of sigma(t).
         ekf_consts: The filter's H (3, nz), R (3, 3) and Q (nz, nz), raveled and joined.
         params: (dt, gain, uncertainty_scale, blanking, jacobian_step, base threshold 1,
-            base threshold 2).
+            base threshold 2), then the sensor check's constants
+            (:attr:`flexarm_gym.sensor_diagnosis.SensorCheck.params`).
         flags: int64 (observer on, disturbance state on, sigma on, nz).
         samples_q: (N, K+1, nq) configurations, row 0 the state before the step.
         samples_qd: (N, K+1, nq) velocities.
@@ -765,7 +810,8 @@ def monitor_step(
         n_substeps: int64 (N,): the new samples of each env.
         substep0: int64 (N,): the substep index of each env's row 0.
         u_commanded: (N, 2) the torque held over the step (N m).
-        state: (N, S) the per-env state, updated (layout: :func:`_state_layout`).
+        state: (N, S) the per-env state, updated (layout: :func:`_state_layout`), the sensor
+            check's included.
         work: Work arrays: the estimates (N, K+1, nq) twice, the filter's scratch
             (N, :func:`_scratch_size`), the momenta and momentum terms (M, N (K+1), nq) and
             the |r| of each sample (N, K+1, 2).
@@ -774,8 +820,8 @@ def monitor_step(
     est_q, est_qd, scratch, p_work, b_work, absr = work
     if flags[0]:
         estimate = _estimate_parallel if parallel else _estimate_serial
-        estimate(models, ekf_consts, params, flags, outputs, n_substeps, u_commanded, state,
-                 scratch, est_q, est_qd)  # fmt: skip
+        estimate(models, ekf_consts, params, flags, outputs, n_substeps, substep0, u_commanded,
+                 state, scratch, est_q, est_qd)  # fmt: skip
         samples_q, samples_qd = est_q, est_qd
     if samples_q.shape[0] >= kernels.PARALLEL_MIN_ENVS:
         _residual_parallel(models, params, flags, samples_q, samples_qd, n_substeps, substep0,
@@ -906,16 +952,13 @@ class MonitorCore:
             consts = [np.zeros(9)]
             jacobian_step, disturbance = 1e-6, False
         self._ekf_consts = np.ascontiguousarray(np.concatenate([np.ravel(c) for c in consts]))
-        self._params = np.array(
-            [s.dt, s.gain, s.uncertainty_scale, s.blanking, jacobian_step, *s.thresholds]
-        )
         self._flags = np.array(
             [ekf is not None, disturbance, s.uncertainty is not None, nz], dtype=np.int64
         )
         self._parallel = n >= PARALLEL_MIN_ENVS and nz > 0
         m = self._models.shape[0]
         (o_r, o_reported, o_peak, o_detection, o_first, o_armed, o_status, o_q, o_innovation,
-         o_z, o_p, size) = _state_layout(m, nq, nz)  # fmt: skip
+         o_z, o_p, o_sensor, size) = _state_layout(m, nq, nz)  # fmt: skip
         #: The per-env state, (N, S), in the kernel's layout; the attributes below view it.
         self.state = st = np.zeros((n, size))
         self.R = st[:, o_r:o_reported].reshape(n, m, nq)
@@ -928,10 +971,22 @@ class MonitorCore:
         self.q_last = st[:, o_q:o_innovation]
         self.innovation = st[:, o_innovation:o_z]
         self.Z = st[:, o_z:o_p]
-        self.P = st[:, o_p:size].reshape(n, nz, nz)
+        self.P = st[:, o_p:o_sensor].reshape(n, nz, nz)
+        #: The sensor check (which sensor is faulty), :mod:`flexarm_gym.sensor_diagnosis`:
+        #: its state is columns of :attr:`state`, and :func:`monitor_step` runs it.
+        self.sensor_check = SensorCheck(
+            s.model, s.dt, s.state_source, s.sensor_threshold, n,
+            None if ekf is None else ekf.measurement_std, state=st[:, o_sensor:size],
+        )  # fmt: skip
+        # The kernel's constants: the monitor's (see monitor_step), then the sensor check's.
+        monitor_params = [s.dt, s.gain, s.uncertainty_scale, s.blanking, jacobian_step]
+        self._params = np.concatenate(
+            [monitor_params, s.thresholds, self.sensor_check.params]
+        )
         # What info() and infos() copy in one go, the record of a step: the complete
-        # residual, then thresholds, sigma, peak, detection times, first detection time.
-        self._record_columns = np.r_[o_r : o_r + nq, o_reported:o_armed]
+        # residual, then thresholds, sigma, peak, detection times, first detection time,
+        # armed, status, then the sensor check's residuals (3), label code and time.
+        self._record_columns = np.r_[o_r : o_r + nq, o_reported:o_q, o_sensor : o_sensor + 5]
         self._none_labels = np.full(n, "none", dtype=object)
         self._work: tuple[np.ndarray, ...] = ()
         #: The fault estimators (:class:`flexarm_gym.identification.FaultIdentifier`), or None.
@@ -945,11 +1000,6 @@ class MonitorCore:
         self._at_reset = np.array(
             [math.inf, math.inf, 0.0, 0.0] if s.blanking > 0.0 else [*s.thresholds, 0.0, 0.0]
         )
-        #: The sensor check (which sensor is faulty), :mod:`flexarm_gym.sensor_diagnosis`.
-        self.sensor_check = SensorCheck(
-            s.model, s.dt, s.state_source, s.sensor_threshold, n,
-            None if ekf is None else ekf.measurement_std,
-        )  # fmt: skip
         self.reset(np.ones(n, dtype=bool), np.zeros((n, nq)), np.zeros((n, 3)))
 
     @property
@@ -1080,10 +1130,6 @@ class MonitorCore:
             outputs, n_substeps, first_substep, u_commanded, self.state, self._work,
             self._parallel,
         )  # fmt: skip
-        self.sensor_check.update(
-            samples_q, samples_qd, outputs, self._work[1] if self.nz else None, n_substeps,
-            first_substep,
-        )  # fmt: skip
         if self.identifier is not None:
             self.identifier.update(
                 self.R, u_commanded, n_substeps, first_substep, self.joint_detection
@@ -1112,9 +1158,9 @@ class MonitorCore:
             out: A dict to add the keys to (the env's info), returned; default a new one.
         """
         nq = self.nq
-        # One fresh copy of the step's record; the array keys view it (never changed
-        # afterwards), the scalar ones are Python numbers: this runs every step, and numpy
-        # costs microseconds on 2-vectors.
+        # One fresh copy of the step's record (_record_columns); the array keys view it
+        # (never changed afterwards), the scalar ones are Python numbers: this runs every
+        # step, and numpy costs ~0.1-0.3 us a call on 2-vectors.
         record = self.state[index][self._record_columns]  # (the 2-D index is 4x slower)
         values = record.tolist()
         r0, r1, th0, th1 = values[0], values[1], values[nq], values[nq + 1]
@@ -1125,20 +1171,16 @@ class MonitorCore:
             )
         else:
             diagnosis, estimate = "none", None
-        # The sensor check's row, read once: residuals (3), label code, detection time.
-        sensor = self.sensor_check.state[index]
-        sensor_values = sensor.tolist()
-        sensor_code = int(sensor_values[3])
-        diagnosis = _with_sensor_label(
-            diagnosis, SENSOR_DIAGNOSIS_LABELS[sensor_code] if sensor_code >= 0 else None
-        )
+        sensor_code = int(values[nq + 14])
+        if sensor_code >= 0:
+            diagnosis = _with_sensor_label(diagnosis, SENSOR_DIAGNOSIS_LABELS[sensor_code])
+        code = e0 + 2 * e1
         info = {} if out is None else out
         info["residual"] = record[:2]
         info["residual_full"] = record[:nq]
         info["detected"] = e0 or e1
-        code = int(e0) + 2 * int(e1)
-        info["residual_exceeds"] = _EXCEEDS_BY_CODE[code].copy()
-        info["isolation"] = ISOLATION_BY_CODE[code]
+        info["residual_exceeds"] = _EXCEEDS_ROWS[code].copy()
+        info["isolation"] = _ISOLATION_LABELS[code]
         info["first_detection_time"] = values[nq + 8]
         info["joint_detection_times"] = record[nq + 6 : nq + 8]
         info["diagnosis"] = diagnosis
@@ -1146,10 +1188,10 @@ class MonitorCore:
         info["threshold"] = record[nq : nq + 2]
         info["residual_uncertainty"] = record[nq + 2 : nq + 4]
         info["residual_peak"] = record[nq + 4 : nq + 6]
-        info["sensor_residual"] = sensor[0:3].copy()
-        info["sensor_detection_time"] = sensor_values[4]
+        info["sensor_residual"] = record[nq + 11 : nq + 14]
+        info["sensor_detection_time"] = values[nq + 15]
         info["sensor_label_code"] = sensor_code
-        info["observer_diverged"] = bool(self._status[index] != _OK)
+        info["observer_diverged"] = values[nq + 10] != _OK
         if self.identifier is not None:
             info["fault_estimate"] = self.identifier.estimates(index)
         return info

@@ -95,62 +95,76 @@ FREEZE_MOTION = 2e-4
 # length of its current run of repeated readings (3) and the motion its rate gave then (3).
 _S, _CODE, _TIME, _EVIDENCE, _REPEATS, _MOTION, _SIZE = 0, 3, 4, 5, 8, 11, 14
 
+#: Floats of the check's per-env state (a row of :attr:`SensorCheck.state`).
+CHECK_STATE_SIZE = _SIZE
+
+# Layout of the check's constants (SensorCheck.params): dt, a, threshold, jump, window,
+# rate_labels (1.0 or 0.0), then the maps of positions and rates to the sensors (2, 3, nq).
+_P_MAPS = 6
+
+
+@nb.njit(cache=True, inline="always")
+def check_env(params, p0, Q, V, e, k, substep0, row):
+    """The kinematic check over the ``k`` new samples of env ``e`` (in place on ``row``).
+
+    The one implementation, run by :func:`_kinematic_step` (a standalone check) and inside
+    the monitor's compiled step (:mod:`flexarm_gym.monitor`, the check's constants in its
+    parameters from ``p0`` on, its state in columns of the monitor's state: no extra array
+    arguments, whose unboxing is most of a single env's cost). Sensor r's position is
+    ``C[0, r] . Q[e, j]`` and its rate ``C[1, r] . V[e, j]`` (the first ``Q.shape[2]``
+    columns of ``C[0]`` are read), with ``C`` the maps in ``params`` (layout:
+    :attr:`SensorCheck.params`); ``row`` is the env's state (:data:`CHECK_STATE_SIZE`).
+    """
+    dt, a, threshold = params[p0], params[p0 + 1], params[p0 + 2]
+    jump, window = params[p0 + 3], params[p0 + 4]
+    rate_labels = params[p0 + 5] != 0.0
+    nq = V.shape[2]
+    C = params[p0 + _P_MAPS : p0 + _P_MAPS + 6 * nq].reshape((2, 3, nq))
+    for j in range(k):
+        t = (substep0 + j + 1) * dt
+        for r in range(3):
+            dpos = 0.0
+            for i in range(Q.shape[2]):
+                dpos += C[0, r, i] * (Q[e, j + 1, i] - Q[e, j, i])
+            rate = 0.0
+            for i in range(nq):
+                if rate_labels:
+                    rate += C[1, r, i] * 0.5 * (V[e, j, i] + V[e, j + 1, i])
+                else:
+                    # The filter's rate before this sample's update: the update spreads
+                    # a reading's jump over every rate estimate.
+                    rate += C[1, r, i] * V[e, j, i]
+            sigma = dpos / dt - rate
+            # A jump, or a position reading that stopped (to round-off) while its rate
+            # did not.
+            stopped = abs(rate) > 1e-4 and abs(dpos) <= 1e-6 * abs(rate) * dt
+            if abs(sigma) >= jump or stopped:
+                row[_EVIDENCE + r] = t
+            if abs(dpos) <= 1e-12:
+                row[_REPEATS + r] += 1.0
+                row[_MOTION + r] += abs(rate) * dt
+            else:
+                row[_REPEATS + r] = 0.0
+                row[_MOTION + r] = 0.0
+            frozen = row[_REPEATS + r] >= FREEZE_SAMPLES and row[_MOTION + r] >= FREEZE_MOTION
+            s = a * row[_S + r] + (1.0 - a) * sigma
+            row[_S + r] = s
+            if row[_CODE] < 0.0 and frozen:
+                row[_CODE] = r  # the position reading itself stopped
+                row[_TIME] = t
+            if row[_CODE] < 0.0 and abs(s) >= threshold:
+                code = r
+                if rate_labels and r < 2 and not t - row[_EVIDENCE + r] <= window:
+                    code = 3 + r  # no position jump: the velocity reading
+                row[_CODE] = code
+                row[_TIME] = t
+
 
 @nb.njit(cache=True)
-def _kinematic_step(C, Q, V, n_substeps, substep0, params, state):
-    """The kinematic check over one step's samples of every env (in place on ``state``).
-
-    Sensor r's position is ``C[0, r] . Q[e, j]`` and its rate ``C[1, r] . V[e, j]`` (the
-    first ``Q.shape[2]`` columns of ``C[0]`` are read); ``params`` is (dt, a, threshold,
-    jump, window, rate_labels 1.0 or 0.0). Few arguments: numba's dispatch costs about
-    0.08 us per argument, and this runs every step.
-    """
-    dt, a, threshold, jump, window = params[0], params[1], params[2], params[3], params[4]
-    rate_labels = params[5] != 0.0
-    n_env = Q.shape[0]
-    for e in range(n_env):
-        k = n_substeps[e]
-        for j in range(k):
-            t = (substep0[e] + j + 1) * dt
-            for r in range(3):
-                dpos = 0.0
-                for i in range(Q.shape[2]):
-                    dpos += C[0, r, i] * (Q[e, j + 1, i] - Q[e, j, i])
-                rate = 0.0
-                for i in range(V.shape[2]):
-                    if rate_labels:
-                        rate += C[1, r, i] * 0.5 * (V[e, j, i] + V[e, j + 1, i])
-                    else:
-                        # The filter's rate before this sample's update: the update spreads
-                        # a reading's jump over every rate estimate.
-                        rate += C[1, r, i] * V[e, j, i]
-                sigma = dpos / dt - rate
-                # A jump, or a position reading that stopped (to round-off) while its rate
-                # did not.
-                stopped = abs(rate) > 1e-4 and abs(dpos) <= 1e-6 * abs(rate) * dt
-                if abs(sigma) >= jump or stopped:
-                    state[e, _EVIDENCE + r] = t
-                if abs(dpos) <= 1e-12:
-                    state[e, _REPEATS + r] += 1.0
-                    state[e, _MOTION + r] += abs(rate) * dt
-                else:
-                    state[e, _REPEATS + r] = 0.0
-                    state[e, _MOTION + r] = 0.0
-                frozen = (
-                    state[e, _REPEATS + r] >= FREEZE_SAMPLES
-                    and state[e, _MOTION + r] >= FREEZE_MOTION
-                )
-                s = a * state[e, _S + r] + (1.0 - a) * sigma
-                state[e, _S + r] = s
-                if state[e, _CODE] < 0.0 and frozen:
-                    state[e, _CODE] = r  # the position reading itself stopped
-                    state[e, _TIME] = t
-                if state[e, _CODE] < 0.0 and abs(s) >= threshold:
-                    code = r
-                    if rate_labels and r < 2 and not t - state[e, _EVIDENCE + r] <= window:
-                        code = 3 + r  # no position jump: the velocity reading
-                    state[e, _CODE] = code
-                    state[e, _TIME] = t
+def _kinematic_step(Q, V, n_substeps, substep0, params, state):
+    """The kinematic check over one step's samples of every env (in place on ``state``)."""
+    for e in range(Q.shape[0]):
+        check_env(params, 0, Q, V, e, n_substeps[e], substep0[e], state[e])
 
 
 class SensorCheck:
@@ -170,6 +184,16 @@ class SensorCheck:
         n_envs: N.
         evidence_window: How long before a detection an encoder jump still names the
             encoder (s); default 5 / gain.
+        state: Where to keep the per-env state, an (N, :data:`CHECK_STATE_SIZE`) float
+            array (e.g. columns of the monitor's state, which runs the check inside its own
+            compiled step); default a new one.
+
+    Attributes:
+        params: The check's constants, what :func:`check_env` reads: dt, a, threshold,
+            jump level, evidence window, 1.0 with velocity readings (0.0 with the
+            observer), then the maps of positions and rates to the sensors (2, 3, nq)
+            raveled.
+        state: (N, :data:`CHECK_STATE_SIZE`) the per-env state.
     """
 
     def __init__(
@@ -182,6 +206,7 @@ class SensorCheck:
         measurement_std: np.ndarray | None = None,
         gain: float = CHECK_GAIN,
         evidence_window: float | None = None,
+        state: np.ndarray | None = None,
     ) -> None:
         self.observer = state_source == "observer"
         self.dt = float(dt)
@@ -201,17 +226,22 @@ class SensorCheck:
         C_pos = output_matrix(model)[[0, 1, 4], :nq]
         # The kernel's maps of positions and rates to the sensors: with the observer the
         # readings themselves (identity, zero-padded to nq columns) against the rates.
-        self._maps = np.zeros((2, 3, nq))
-        self._maps[0] = C_pos
+        maps = np.zeros((2, 3, nq))
+        maps[0] = C_pos
         if self.observer:
-            self._maps[0] = 0.0
-            self._maps[0, :, :3] = np.eye(3)
-        self._maps[1] = C_pos
-        self._params = np.array(
-            [self.dt, a, self.threshold, JUMP_LEVEL, self.window, 0.0 if self.observer else 1.0]
-        )
-        self.state = np.zeros((int(n_envs), _SIZE))
-        self.reset(np.ones(int(n_envs), dtype=bool))
+            maps[0] = 0.0
+            maps[0, :, :3] = np.eye(3)
+        maps[1] = C_pos
+        head = [self.dt, a, self.threshold, JUMP_LEVEL, self.window, 0.0 if self.observer else 1.0]
+        self.params = np.concatenate([head, maps.ravel()])
+        self.params.setflags(write=False)
+        n = int(n_envs)
+        if state is None:
+            state = np.zeros((n, _SIZE))
+        elif state.shape != (n, _SIZE) or state.dtype != np.float64:
+            raise ValueError(f"state must be a float array of shape {(n, _SIZE)}, got {state.shape}")
+        self.state = state
+        self.reset(np.ones(n, dtype=bool))
 
     def reset(self, mask: np.ndarray) -> None:
         """Start over in the envs of ``mask`` (nothing latched)."""
@@ -240,14 +270,13 @@ class SensorCheck:
             n_substeps: (N,) int64: the new samples of each env.
             first_substep: (N,) int64: the substep index of each env's row 0.
         """
-        # One compiled call with few arguments: this runs every step.
         if self.observer:
             # The readings against the filter's rate estimates (no velocity readings).
-            _kinematic_step(self._maps, outputs, estimate_qd, n_substeps, first_substep,
-                            self._params, self.state)  # fmt: skip
+            _kinematic_step(outputs, estimate_qd, n_substeps, first_substep, self.params,
+                            self.state)  # fmt: skip
         else:
-            _kinematic_step(self._maps, samples_q, samples_qd, n_substeps, first_substep,
-                            self._params, self.state)  # fmt: skip
+            _kinematic_step(samples_q, samples_qd, n_substeps, first_substep, self.params,
+                            self.state)  # fmt: skip
 
     @property
     def residual(self) -> np.ndarray:
