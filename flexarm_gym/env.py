@@ -672,7 +672,8 @@ class FlexarmEnv(gym.Env):
         a = action if isinstance(action, np.ndarray) else real_array("action", action, (2,))
         if a.dtype.kind not in "iuf" or a.shape != (2,):
             raise ValueError(f"action must be two real numbers (shape (2,)), got {action!r}")
-        a0, a1 = float(a[0]), float(a[1])
+        a0, a1 = a.tolist()  # Python numbers (one call, not two numpy scalars)
+        a0, a1 = float(a0), float(a1)
         if not (math.isfinite(a0) and math.isfinite(a1)):
             raise ValueError(f"action must be finite, got {action!r}")
         if not self._have_samples:
@@ -683,15 +684,15 @@ class FlexarmEnv(gym.Env):
         action[0, 0] = a0
         action[0, 1] = a1
         data = self._data
-        first = int(data.substeps[0])
+        first = data.substeps.item(0)
         max_substeps = self._engine.max_substeps
         steps = max(1, min(self.action_repeat, max_substeps - first))
         u, limit = data.u_commanded, self._limit
         u[0, 0] = a0 * limit[0]
         u[0, 1] = a1 * limit[1]
         engine_step(self._engine, data, self._active, steps)
-        terminated = bool(data.terminated[0])
-        done = int(data.n_done[0])
+        terminated = data.terminated.item(0)
+        done = data.n_done.item(0)
         noise = self._read(first, u[0])
         # The time as numpy's int64 * float64 gives it, in Python (the same double).
         time = (first + done) * self.sim_dt
@@ -732,7 +733,7 @@ class FlexarmEnv(gym.Env):
         :attr:`last_samples` to be built when read, and returns the observation noise.
         """
         data = self._data
-        count = 1 if u_commanded is None else int(data.n_done[0]) + 1
+        count = 1 if u_commanded is None else data.n_done.item(0) + 1
         self._sample_count = count
         self._first_substep[0] = first
         self._samples = None
