@@ -980,9 +980,7 @@ class MonitorCore:
         )  # fmt: skip
         # The kernel's constants: the monitor's (see monitor_step), then the sensor check's.
         monitor_params = [s.dt, s.gain, s.uncertainty_scale, s.blanking, jacobian_step]
-        self._params = np.concatenate(
-            [monitor_params, s.thresholds, self.sensor_check.params]
-        )
+        self._params = np.concatenate([monitor_params, s.thresholds, self.sensor_check.params])
         # What info() and infos() copy in one go, the record of a step: the complete
         # residual, then thresholds, sigma, peak, detection times, first detection time,
         # armed, status, then the sensor check's residuals (3), label code and time.

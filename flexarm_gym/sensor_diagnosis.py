@@ -239,7 +239,10 @@ class SensorCheck:
         if state is None:
             state = np.zeros((n, _SIZE))
         elif state.shape != (n, _SIZE) or state.dtype != np.float64:
-            raise ValueError(f"state must be a float array of shape {(n, _SIZE)}, got {state.shape}")
+            raise ValueError(
+                f"state must be a float64 array of shape {(n, _SIZE)}, got {state.shape} "
+                f"{state.dtype}"
+            )
         self.state = state
         self.reset(np.ones(n, dtype=bool))
 
