@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 import flexarm_gym
-from flexarm_gym import ActuatorFault, Contact, Scenario, SensorFault
+from flexarm_gym import ActuatorFault, Contact, Scenario, SensorFault, kernels
+from flexarm_gym import monitor as monitor_module
 from flexarm_gym.agents.sensor_diagnosis import (
     ESTIMATED_KINDS,
     SETTINGS,
@@ -24,7 +25,9 @@ from flexarm_gym.agents.sensor_diagnosis import (
     wilson_interval,
 )
 from flexarm_gym.control import PAPER_KD, PAPER_KP, pd_action
-from flexarm_gym.sensor_diagnosis import SENSOR_DIAGNOSIS_LABELS
+from flexarm_gym.monitor import MonitorCore
+from flexarm_gym.sensor_diagnosis import SENSOR_DIAGNOSIS_LABELS, SensorCheck
+from flexarm_gym.vector_env import FlexarmVectorEnv
 from flexarm_gym.wrappers import ResidualMonitor
 
 gym.register_envs(flexarm_gym)
@@ -305,3 +308,117 @@ def test_suite_rows_on_a_handful_of_episodes():
     assert table["rates"]["kind_right"]["k"] == 2 and table["rates"]["false_alarm"]["k"] == 0
     with pytest.raises(ValueError, match="no recorded steps"):
         episode_rows(type(result)(result.scenarios, result.labels, result.detection_times))
+
+
+# ---------------------------------------------------------------- the check inside the monitor
+
+#: Sensor faults of every kind on every sensor, short windows so that one episode sees them.
+FUSED_SCENARIOS = [
+    Scenario(
+        sensor_faults=[
+            SensorFault("theta_1", 0.05, "bias", end=0.12, bias=0.004),
+            SensorFault("y_tip", 0.15, "freeze", end=0.3),
+        ],
+        faults=[ActuatorFault(2, 0.1, effectiveness=0.3)],
+    ),
+    Scenario(sensor_faults=[SensorFault("theta_2", 0.04, "noise_burst", end=0.2, std=2e-3)]),
+    Scenario(sensor_faults=[SensorFault("theta_1_rate", 0.06, "drift", rate=0.5, bias=0.05)]),
+    Scenario(sensor_faults=[SensorFault("theta_2", 0.03, "dropout", dropout_rate=0.5, seed=3)]),
+    Scenario(
+        sensor_faults=[SensorFault("theta_2_rate", 0.05, "freeze", end=0.25)],
+        contacts=[Contact(2, 0.6, 0.1, 0.2, (1.0, -1.0), "half_sine")],
+    ),
+]
+
+OBSERVER = {"state_source": "observer", "observer": {"measurement_noise": (1e-4, 1e-4)}}
+
+
+class _ReferenceCheck:
+    """Runs a standalone SensorCheck next to every MonitorCore.update, on the same samples.
+
+    The reference of the check the core runs inside its compiled step: a SensorCheck with
+    its own state, fed the arrays the core was given (and, with the observer, the filter's
+    rate estimates the core's step left in its work arrays).
+    """
+
+    def __init__(self, monkeypatch):
+        self.checks = {}
+        self.largest = 0.0
+        self.compared = 0
+        self.labelled = 0
+        original = MonitorCore.update
+
+        def update(core, samples_q, samples_qd, outputs, n_substeps, first_substep, u):
+            # The reference starts each step where the core's check is (so it follows the
+            # core's resets too), and runs the step on the arrays the core was given.
+            before = core.sensor_check.state.copy()
+            original(core, samples_q, samples_qd, outputs, n_substeps, first_substep, u)
+            check = self.checks.get(id(core))
+            if check is None:
+                s = core.settings
+                check = self.checks[id(core)] = SensorCheck(
+                    s.model, s.dt, s.state_source, s.sensor_threshold, core.n_envs,
+                    None if s.ekf is None else s.ekf.measurement_std,
+                )  # fmt: skip
+            check.state[:] = before
+            check.update(
+                samples_q, samples_qd, outputs, core._work[1] if core.nz else None, n_substeps,
+                first_substep,
+            )  # fmt: skip
+            fused = core.sensor_check.state
+            assert np.array_equal(np.isinf(fused), np.isinf(check.state))
+            finite = np.isfinite(fused)
+            gap = np.abs(fused[finite] - check.state[finite])
+            self.largest = max(self.largest, float(np.max(gap)))
+            self.compared += 1
+            self.labelled = max(self.labelled, int(np.sum(check.codes >= 0)))
+
+        monkeypatch.setattr(MonitorCore, "update", update)
+
+
+@pytest.mark.parametrize("monitor", [{}, OBSERVER], ids=["measured", "observer"])
+def test_the_fused_check_equals_the_standalone_check_in_the_single_env(monkeypatch, monitor):
+    reference = _ReferenceCheck(monkeypatch)
+    for scenario in FUSED_SCENARIOS:
+        env = ResidualMonitor(gym.make("Flexarm-v0", scenario=scenario, duration=0.35), **monitor)
+        obs, info = env.reset(seed=1)
+        limit = env.unwrapped.torque_limit
+        done = False
+        while not done:
+            obs, _, terminated, truncated, info = env.step(
+                pd_action(obs, np.array(PAPER_KP), np.array(PAPER_KD), limit)
+            )
+            done = terminated or truncated
+            row = env.core.sensor_check.state[0]
+            np.testing.assert_array_equal(info["sensor_residual"], row[0:3])
+            assert info["sensor_label_code"] == int(row[3])
+            assert info["sensor_detection_time"] == row[4]
+    assert reference.compared > 5 * 100
+    assert reference.largest <= 1e-12
+    assert reference.labelled >= 1  # the scenarios exercise the latching, not only the filter
+
+
+@pytest.mark.parametrize("monitor", [{}, OBSERVER], ids=["measured", "observer"])
+def test_the_fused_check_equals_the_standalone_check_in_threaded_chunks(monkeypatch, monitor):
+    # The vector env's monitor with its residual loop (measured) or its filter (observer)
+    # over numba's threads in chunks of 2 envs: the check runs inside each chunk.
+    monkeypatch.setattr(kernels, "PARALLEL_MIN_ENVS", 1)
+    monkeypatch.setattr(kernels, "CHUNK_ENVS", 2)
+    monkeypatch.setattr(monitor_module, "PARALLEL_MIN_ENVS", 1)
+    reference = _ReferenceCheck(monkeypatch)
+    vec = FlexarmVectorEnv(
+        num_envs=len(FUSED_SCENARIOS), scenario=FUSED_SCENARIOS, duration=0.2, monitor=monitor
+    )
+    vec.reset(seed=2)
+    rng = np.random.default_rng(4)
+    for _ in range(150):  # past the episodes' end: autoresets
+        vec.step(rng.uniform(-0.3, 0.3, (len(FUSED_SCENARIOS), 2)))
+    assert reference.compared == 150
+    assert reference.largest <= 1e-12
+    assert reference.labelled >= 1
+
+
+def test_the_check_state_must_fit():
+    model = gym.make("Flexarm-v0").unwrapped.model
+    with pytest.raises(ValueError, match="state must be a float64 array of shape"):
+        SensorCheck(model, 1e-3, "measured", None, 2, state=np.zeros((2, 5)))
