@@ -295,9 +295,16 @@ def _state_layout(n_models, nq, nz):
             o_innovation, o_z, o_p, o_sensor, size)  # fmt: skip
 
 
-#: Where the sensor check's constants start in the monitor's params (after the monitor's
-#: own: see :func:`monitor_step`).
-_CHECK_PARAMS = 7
+# Where the switches are in the monitor's params (see monitor_step), and where the sensor
+# check's constants start (after the monitor's own).
+_P_OBSERVER, _P_DISTURBANCE, _P_SIGMA, _P_NZ = 7, 8, 9, 10
+_CHECK_PARAMS = 11
+
+
+@nb.njit(cache=True, inline="always")
+def _residual_work_size(n_models, n_env, n_rows, nq):
+    """Floats of the residual loop's scratch: momenta and their terms, then |r| per sample."""
+    return 2 * n_models * n_env * n_rows * nq + n_env * n_rows * 2
 
 
 def _scratch_size(nq: int, nz: int) -> int:
@@ -515,8 +522,8 @@ def _ekf_sample(
 
 @nb.njit(cache=True, inline="always")
 def _estimate_env(
-    e, models, ekf_consts, params, flags, outputs, n_substeps, substep0, u_commanded, state,
-    scratch, est_q, est_qd, e_link, e_s, e_phi, e_force,
+    e, models, ekf_consts, params, outputs, n_substeps, substep0, u_commanded, state, scratch,
+    est_q, est_qd, e_link, e_s, e_phi, e_force,
 ):  # fmt: skip
     """The filter over env ``e``'s samples, then the sensor check on its rate estimates.
 
@@ -525,24 +532,24 @@ def _estimate_env(
     every env, as it would after the filter of all envs.
     """
     _filter_env(
-        e, models, ekf_consts, params, flags, outputs, n_substeps, u_commanded, state, scratch,
-        est_q, est_qd, e_link, e_s, e_phi, e_force,
+        e, models, ekf_consts, params, outputs, n_substeps, u_commanded, state, scratch, est_q,
+        est_qd, e_link, e_s, e_phi, e_force,
     )  # fmt: skip
-    o_sensor = _state_layout(models.shape[0], est_q.shape[2], flags[3])[11]
+    o_sensor = _state_layout(models.shape[0], est_q.shape[2], int(params[_P_NZ]))[11]
     check_env(params, _CHECK_PARAMS, outputs, est_qd, e, n_substeps[e], substep0[e],
               state[e, o_sensor : o_sensor + CHECK_STATE_SIZE])  # fmt: skip
 
 
 @nb.njit(cache=True, inline="always")
 def _filter_env(
-    e, models, ekf_consts, params, flags, outputs, n_substeps, u_commanded, state, scratch,
-    est_q, est_qd, e_link, e_s, e_phi, e_force,
+    e, models, ekf_consts, params, outputs, n_substeps, u_commanded, state, scratch, est_q,
+    est_qd, e_link, e_s, e_phi, e_force,
 ):  # fmt: skip
     """The filter over env ``e``'s samples: its estimates into est_q[e], est_qd[e]."""
     dt = params[0]
     jac_step = params[4]
-    disturbance = flags[1] != 0
-    nz = flags[3]
+    disturbance = params[_P_DISTURBANCE] != 0.0
+    nz = int(params[_P_NZ])
     nq = est_q.shape[2]
     n = nq - 2
     o_innovation, o_z, o_p, o_status = _EKF_OFFSETS(models.shape[0], nq, nz)
@@ -591,41 +598,39 @@ def _empty_loads(rows, n):
 
 @nb.njit(cache=True)
 def _estimate_serial(
-    models, ekf_consts, params, flags, outputs, n_substeps, substep0, u_commanded, state,
-    scratch, est_q, est_qd,
+    models, ekf_consts, params, outputs, n_substeps, substep0, u_commanded, state, scratch,
+    est_q, est_qd,
 ):  # fmt: skip
-    e_link, e_s, e_phi, e_force = _empty_loads(1 + 2 * flags[3], est_q.shape[2] - 2)
+    e_link, e_s, e_phi, e_force = _empty_loads(1 + 2 * int(params[_P_NZ]), est_q.shape[2] - 2)
     for e in range(est_q.shape[0]):
         _estimate_env(
-            e, models, ekf_consts, params, flags, outputs, n_substeps, substep0, u_commanded,
-            state, scratch, est_q, est_qd, e_link, e_s, e_phi, e_force,
+            e, models, ekf_consts, params, outputs, n_substeps, substep0, u_commanded, state,
+            scratch, est_q, est_qd, e_link, e_s, e_phi, e_force,
         )  # fmt: skip
 
 
 @nb.njit(cache=True, parallel=True)
 def _estimate_parallel(
-    models, ekf_consts, params, flags, outputs, n_substeps, substep0, u_commanded, state,
-    scratch, est_q, est_qd,
+    models, ekf_consts, params, outputs, n_substeps, substep0, u_commanded, state, scratch,
+    est_q, est_qd,
 ):  # fmt: skip
-    e_link, e_s, e_phi, e_force = _empty_loads(1 + 2 * flags[3], est_q.shape[2] - 2)
+    e_link, e_s, e_phi, e_force = _empty_loads(1 + 2 * int(params[_P_NZ]), est_q.shape[2] - 2)
     for e in nb.prange(est_q.shape[0]):
         _estimate_env(
-            e, models, ekf_consts, params, flags, outputs, n_substeps, substep0, u_commanded,
-            state, scratch, est_q, est_qd, e_link, e_s, e_phi, e_force,
+            e, models, ekf_consts, params, outputs, n_substeps, substep0, u_commanded, state,
+            scratch, est_q, est_qd, e_link, e_s, e_phi, e_force,
         )  # fmt: skip
 
 
 @nb.njit(cache=True)
-def _residual_step(
-    models, params, flags, Q, V, n_substeps, substep0, u_commanded, state, p_work, b_work,
-    absr,
-):  # fmt: skip
+def _residual_step(models, params, Q, V, n_substeps, substep0, u_commanded, state, work):
     """The residuals, thresholds, peak, detections and arming of every env (serial).
 
     The momenta of every model are computed first for all envs' samples in one pass each (one
     set of array views per model, not per env), then each env's update indexes them. With
     the measured state (no filter) the sensor check runs here too, on the same samples
     (:func:`flexarm_gym.sensor_diagnosis.check_env`; with the observer, after the filter).
+    ``work`` is scratch of :func:`_residual_work_size` floats.
     """
     dt = params[0]
     gain = params[1]
@@ -633,14 +638,18 @@ def _residual_step(
     blanking = params[3]
     base0 = params[5]
     base1 = params[6]
-    use_sigma = flags[2] != 0
-    nz = flags[3]
+    use_sigma = params[_P_SIGMA] != 0.0
+    nz = int(params[_P_NZ])
+    measured = params[_P_OBSERVER] == 0.0
     n_env, n_rows, nq = Q.shape
     n = nq - 2
     n_models = models.shape[0]
     (o_r, o_reported, o_peak, o_detection, o_first, o_armed, o_status, o_q, _, _, _,
      o_sensor, _) = _state_layout(n_models, nq, nz)  # fmt: skip
-    measured = flags[0] == 0
+    block = n_models * n_env * n_rows * nq
+    p_work = work[0:block].reshape((n_models, n_env * n_rows, nq))
+    b_work = work[block : 2 * block].reshape((n_models, n_env * n_rows, nq))
+    absr = work[2 * block : 2 * block + n_env * n_rows * 2].reshape((n_env, n_rows, 2))
     flat_q = Q.reshape(n_env * n_rows, nq)
     flat_qd = V.reshape(n_env * n_rows, nq)
     any_armed = False
@@ -742,24 +751,21 @@ def _residual_step(
 
 
 @nb.njit(cache=True, parallel=True)
-def _residual_parallel(
-    models, params, flags, Q, V, n_substeps, substep0, u_commanded, state, absr, chunk,
-):  # fmt: skip
+def _residual_parallel(models, params, Q, V, n_substeps, substep0, u_commanded, state, chunk):
     """:func:`_residual_step` in chunks of ``chunk`` envs over numba's threads.
 
-    Each chunk is :func:`_residual_step` on its envs' rows (with its own momentum scratch),
-    so each env's numbers are those of one serial call, whatever the number of threads.
+    Each chunk is :func:`_residual_step` on its envs' rows (with its own scratch), so each
+    env's numbers are those of one serial call, whatever the number of threads.
     """
     n_env, n_rows, nq = Q.shape
     n_models = models.shape[0]
     for c in nb.prange((n_env + chunk - 1) // chunk):
         a = c * chunk
         b = min(n_env, a + chunk)
-        p_work = np.empty((n_models, (b - a) * n_rows, nq))
-        b_work = np.empty((n_models, (b - a) * n_rows, nq))
+        work = np.empty(_residual_work_size(n_models, b - a, n_rows, nq))
         _residual_step(
-            models, params, flags, Q[a:b], V[a:b], n_substeps[a:b], substep0[a:b],
-            u_commanded[a:b], state[a:b], p_work, b_work, absr[a:b],
+            models, params, Q[a:b], V[a:b], n_substeps[a:b], substep0[a:b], u_commanded[a:b],
+            state[a:b], work,
         )  # fmt: skip
 
 
@@ -773,7 +779,6 @@ def monitor_step(
     models: np.ndarray,
     ekf_consts: np.ndarray,
     params: np.ndarray,
-    flags: np.ndarray,
     samples_q: np.ndarray,
     samples_qd: np.ndarray,
     outputs: np.ndarray | None,
@@ -790,19 +795,20 @@ def monitor_step(
     over numba's threads with ``parallel``), then the residual of every model, the step's
     thresholds, peak, detections and the arming, in that fixed order, so the numbers do not
     depend on the number of threads. The sensor check
-    (:func:`flexarm_gym.sensor_diagnosis.check_env`) runs in the same call, on the measured
-    samples or after the filter on its rates. An env with no new sample keeps its state and gets a
-    zero peak; an env whose filter diverged (status 1) is skipped from then on. Arrays are
-    float64 (int64 where said) and C-contiguous.
+    (:func:`flexarm_gym.sensor_diagnosis.check_env`) runs in the same compiled call, on the
+    measured samples or after the filter on its rates. An env with no new sample keeps its
+    state and gets a zero peak; an env whose filter diverged (status 1) is skipped from then
+    on. Arrays are float64 (int64 where said) and C-contiguous. Few arrays on purpose: numba
+    unboxes each array argument of every call (~0.07 us each), most of a single env's cost.
 
     Args:
         models: (M, 7 + 4 n + n^2) the monitor's models stacked (:func:`_pack_models`), row
             0 the nominal one, rows 1.. the perturbed ones of sigma(t).
         ekf_consts: The filter's H (3, nz), R (3, 3) and Q (nz, nz), raveled and joined.
         params: (dt, gain, uncertainty_scale, blanking, jacobian_step, base threshold 1,
-            base threshold 2), then the sensor check's constants
+            base threshold 2, observer on, disturbance state on, sigma on (1.0 or 0.0 each),
+            nz), then the sensor check's constants
             (:attr:`flexarm_gym.sensor_diagnosis.SensorCheck.params`).
-        flags: int64 (observer on, disturbance state on, sigma on, nz).
         samples_q: (N, K+1, nq) configurations, row 0 the state before the step.
         samples_qd: (N, K+1, nq) velocities.
         outputs: (N, K+1, 3) the sensor readings (theta_c1, theta_c2, y_tip) at the samples
@@ -813,22 +819,23 @@ def monitor_step(
         state: (N, S) the per-env state, updated (layout: :func:`_state_layout`), the sensor
             check's included.
         work: Work arrays: the estimates (N, K+1, nq) twice, the filter's scratch
-            (N, :func:`_scratch_size`), the momenta and momentum terms (M, N (K+1), nq) and
-            the |r| of each sample (N, K+1, 2).
+            (N, :func:`_scratch_size`), and the residual loop's scratch (the momenta and
+            momentum terms (M, N (K+1), nq) and the |r| of each sample (N, K+1, 2), raveled
+            and joined: :func:`_residual_work_size` floats).
         parallel: Run the filter over the envs on numba's threads.
     """
-    est_q, est_qd, scratch, p_work, b_work, absr = work
-    if flags[0]:
+    est_q, est_qd, scratch, residual_work = work
+    if params[_P_OBSERVER] != 0.0:
         estimate = _estimate_parallel if parallel else _estimate_serial
-        estimate(models, ekf_consts, params, flags, outputs, n_substeps, substep0, u_commanded,
-                 state, scratch, est_q, est_qd)  # fmt: skip
+        estimate(models, ekf_consts, params, outputs, n_substeps, substep0, u_commanded, state,
+                 scratch, est_q, est_qd)  # fmt: skip
         samples_q, samples_qd = est_q, est_qd
     if samples_q.shape[0] >= kernels.PARALLEL_MIN_ENVS:
-        _residual_parallel(models, params, flags, samples_q, samples_qd, n_substeps, substep0,
-                           u_commanded, state, absr, kernels.CHUNK_ENVS)  # fmt: skip
+        _residual_parallel(models, params, samples_q, samples_qd, n_substeps, substep0,
+                           u_commanded, state, kernels.CHUNK_ENVS)  # fmt: skip
     else:
-        _residual_step(models, params, flags, samples_q, samples_qd, n_substeps, substep0,
-                       u_commanded, state, p_work, b_work, absr)  # fmt: skip
+        _residual_step(models, params, samples_q, samples_qd, n_substeps, substep0, u_commanded,
+                       state, residual_work)  # fmt: skip
 
 
 # ---------------------------------------------------------------------------- state of N envs
@@ -952,9 +959,6 @@ class MonitorCore:
             consts = [np.zeros(9)]
             jacobian_step, disturbance = 1e-6, False
         self._ekf_consts = np.ascontiguousarray(np.concatenate([np.ravel(c) for c in consts]))
-        self._flags = np.array(
-            [ekf is not None, disturbance, s.uncertainty is not None, nz], dtype=np.int64
-        )
         self._parallel = n >= PARALLEL_MIN_ENVS and nz > 0
         m = self._models.shape[0]
         (o_r, o_reported, o_peak, o_detection, o_first, o_armed, o_status, o_q, o_innovation,
@@ -979,8 +983,16 @@ class MonitorCore:
             None if ekf is None else ekf.measurement_std, state=st[:, o_sensor:size],
         )  # fmt: skip
         # The kernel's constants: the monitor's (see monitor_step), then the sensor check's.
+        switches = [ekf is not None, disturbance, s.uncertainty is not None, nz]
         monitor_params = [s.dt, s.gain, s.uncertainty_scale, s.blanking, jacobian_step]
-        self._params = np.concatenate([monitor_params, s.thresholds, self.sensor_check.params])
+        self._params = np.concatenate(
+            [
+                monitor_params,
+                s.thresholds,
+                np.array(switches, dtype=float),
+                self.sensor_check.params,
+            ]
+        )
         # What info() and infos() copy in one go, the record of a step: the complete
         # residual, then thresholds, sigma, peak, detection times, first detection time,
         # armed, status, then the sensor check's residuals (3), label code and time.
@@ -1118,15 +1130,12 @@ class MonitorCore:
                 np.zeros((n, rows, nq)),
                 np.zeros((n, rows, nq)),
                 np.zeros((n, _scratch_size(nq, self.nz))),
-                np.zeros((m, n * rows, nq)),
-                np.zeros((m, n * rows, nq)),
-                np.zeros((n, rows, 2)),
+                np.zeros(_residual_work_size(m, n, rows, nq)),
             )
             self._rows = rows
         monitor_step(
-            self._models, self._ekf_consts, self._params, self._flags, samples_q, samples_qd,
-            outputs, n_substeps, first_substep, u_commanded, self.state, self._work,
-            self._parallel,
+            self._models, self._ekf_consts, self._params, samples_q, samples_qd, outputs,
+            n_substeps, first_substep, u_commanded, self.state, self._work, self._parallel,
         )  # fmt: skip
         if self.identifier is not None:
             self.identifier.update(
