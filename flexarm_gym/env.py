@@ -833,8 +833,11 @@ class FlexarmEnv(gym.Env):
             # Measured through the faulty sensors; the info keeps the true outputs.
             Q, V = self._faulty.q[-1:], self._faulty.qd[-1:]
         self._t[0] = time
-        obs, outputs, self._ref, rewards = self.task.evaluate(
-            Q, V, self._t, action, [self.np_random], noise, out=self._task_out
+        task = self.task
+        # The generator only where the task draws its own noise (the property costs).
+        rngs = [self.np_random] if task.noise_std is not None and noise is None else []
+        obs, outputs, self._ref, rewards = task.evaluate(
+            Q, V, self._t, action, rngs, noise, out=self._task_out
         )
         self._measured_outputs = outputs
         self._noise = noise

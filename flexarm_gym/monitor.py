@@ -993,10 +993,11 @@ class MonitorCore:
                 self.sensor_check.params,
             ]
         )
-        # What info() and infos() copy in one go, the record of a step: the complete
-        # residual, then thresholds, sigma, peak, detection times, first detection time,
-        # armed, status, then the sensor check's residuals (3), label code and time.
-        self._record_columns = np.r_[o_r : o_r + nq, o_reported:o_q, o_sensor : o_sensor + 5]
+        # What infos() copies in one go, the record of a step: the complete residual, then
+        # thresholds, sigma, peak, detection times, first detection time; info() (one env)
+        # copies those, then armed, status, the sensor check's residuals (3), code and time.
+        self._record_columns = np.r_[o_r : o_r + nq, o_reported:o_armed]
+        self._info_columns = np.r_[o_r : o_r + nq, o_reported:o_q, o_sensor : o_sensor + 5]
         self._none_labels = np.full(n, "none", dtype=object)
         self._work: tuple[np.ndarray, ...] = ()
         #: The fault estimators (:class:`flexarm_gym.identification.FaultIdentifier`), or None.
@@ -1093,8 +1094,8 @@ class MonitorCore:
         if batch is None:
             self.update_from_samples(env.last_samples)
             return
-        samples_q, samples_qd, outputs, n_substeps, first, u_commanded = batch(self.needs_readings)
-        if n_substeps[0] == 0:
+        samples_q, samples_qd, outputs, n_substeps, first, u_commanded = batch(self.nz > 0)
+        if n_substeps.item(0) == 0:
             return
         self.update(samples_q, samples_qd, outputs, n_substeps, first, u_commanded)
 
@@ -1165,10 +1166,10 @@ class MonitorCore:
             out: A dict to add the keys to (the env's info), returned; default a new one.
         """
         nq = self.nq
-        # One fresh copy of the step's record (_record_columns); the array keys view it
+        # One fresh copy of the step's record (_info_columns); the array keys view it
         # (never changed afterwards), the scalar ones are Python numbers: this runs every
         # step, and numpy costs ~0.1-0.3 us a call on 2-vectors.
-        record = self.state[index][self._record_columns]  # (the 2-D index is 4x slower)
+        record = self.state[index][self._info_columns]  # (the 2-D index is 4x slower)
         values = record.tolist()
         r0, r1, th0, th1 = values[0], values[1], values[nq], values[nq + 1]
         e0, e1 = abs(r0) >= th0, abs(r1) >= th1
