@@ -557,6 +557,7 @@ class FlexarmEnv(gym.Env):
         # the clipped action and the time as the task reads them, and no sensor fault.
         self._task_out = TaskBuffers(1)
         self._action = np.zeros((1, 2))
+        self._action_row = self._action[0]
         self._t = np.zeros(1)
         self._no_sensor_fault = np.zeros(5, dtype=bool)
         self._rows: tuple[np.ndarray, ...] = ()
@@ -680,23 +681,24 @@ class FlexarmEnv(gym.Env):
             raise gym.error.ResetNeeded("call reset() before step()")
         # Scalar clipping: numpy's clip costs microseconds on a 2-vector (this is the hot path).
         a0, a1 = min(max(a0, -1.0), 1.0), min(max(a1, -1.0), 1.0)
-        action = self._action
-        action[0, 0] = a0
-        action[0, 1] = a1
+        # Written through 1-D views of the rows (half the cost of a 2-D index).
+        action = self._action_row
+        action[0] = a0
+        action[1] = a1
         data = self._data
         first = data.substeps.item(0)
         max_substeps = self._engine.max_substeps
         steps = max(1, min(self.action_repeat, max_substeps - first))
-        u, limit = data.u_commanded, self._limit
-        u[0, 0] = a0 * limit[0]
-        u[0, 1] = a1 * limit[1]
+        u, limit = self._rows[2], self._limit
+        u[0] = a0 * limit[0]
+        u[1] = a1 * limit[1]
         engine_step(self._engine, data, self._active, steps)
         terminated = data.terminated.item(0)
         done = data.n_done.item(0)
-        noise = self._read(first, u[0])
+        noise = self._read(first, u)
         # The time as numpy's int64 * float64 gives it, in Python (the same double).
         time = (first + done) * self.sim_dt
-        obs, terms = self._observe(action, noise, time)
+        obs, terms = self._observe(self._action, noise, time)
         if self.max_tracking_error is not None and not terminated:
             terminated = max(abs(float(obs[0])), abs(float(obs[1]))) > self.max_tracking_error
         tracking, effort = terms.tolist()
