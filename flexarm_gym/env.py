@@ -653,11 +653,7 @@ class FlexarmEnv(gym.Env):
         data.fault_active[0] = self.scenario.fault_active(0.0)
         data.contact_active[0] = self.scenario.contact_active(0.0)
         data.samples_q[0, 0], data.samples_qd[0, 0] = data.Q[0], data.V[0]
-        # Views of the rows the info copies every step (re-taken at each reset: cheap).
-        self._rows = (
-            data.Q[0], data.V[0], data.u_commanded[0], data.u_delivered[0], data.tau_ext[0],
-            data.fault_active[0], data.contact_active[0],
-        )  # fmt: skip
+        self._rows = self._row_views()
         noise = self._read(0, None)
         self._action[:] = 0.0
         obs, _ = self._observe(self._action, noise, 0.0)
@@ -727,6 +723,21 @@ class FlexarmEnv(gym.Env):
         )
 
     # ------------------------------------------------------------------ internals
+
+    def _row_views(self) -> tuple[np.ndarray, ...]:
+        """Views of the rows step() writes and the info copies (1-D: cheaper to index)."""
+        data = self._data
+        return (
+            data.Q[0], data.V[0], data.u_commanded[0], data.u_delivered[0], data.tau_ext[0],
+            data.fault_active[0], data.contact_active[0],
+        )  # fmt: skip
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        # Pickling and deep copies bring views back as arrays of their own: view again.
+        self.__dict__.update(state)
+        self._action_row = self._action[0]
+        if self._rows:
+            self._rows = self._row_views()
 
     def _read(self, first: int, u_commanded: np.ndarray | None) -> np.ndarray | None:
         """Take the step's sensor samples (the reset's when ``u_commanded`` is None).

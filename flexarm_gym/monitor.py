@@ -964,24 +964,14 @@ class MonitorCore:
         (o_r, o_reported, o_peak, o_detection, o_first, o_armed, o_status, o_q, o_innovation,
          o_z, o_p, o_sensor, size) = _state_layout(m, nq, nz)  # fmt: skip
         #: The per-env state, (N, S), in the kernel's layout; the attributes below view it.
-        self.state = st = np.zeros((n, size))
-        self.R = st[:, o_r:o_reported].reshape(n, m, nq)
-        self.reported = st[:, o_reported:o_peak]
-        self.step_peak = st[:, o_peak:o_detection]
-        self.joint_detection = st[:, o_detection:o_first]
-        self.first_detection = st[:, o_first]
-        self._armed = st[:, o_armed]
-        self._status = st[:, o_status]
-        self.q_last = st[:, o_q:o_innovation]
-        self.innovation = st[:, o_innovation:o_z]
-        self.Z = st[:, o_z:o_p]
-        self.P = st[:, o_p:o_sensor].reshape(n, nz, nz)
+        self.state = np.zeros((n, size))
         #: The sensor check (which sensor is faulty), :mod:`flexarm_gym.sensor_diagnosis`:
         #: its state is columns of :attr:`state`, and :func:`monitor_step` runs it.
         self.sensor_check = SensorCheck(
             s.model, s.dt, s.state_source, s.sensor_threshold, n,
-            None if ekf is None else ekf.measurement_std, state=st[:, o_sensor:size],
+            None if ekf is None else ekf.measurement_std, state=self.state[:, o_sensor:size],
         )  # fmt: skip
+        self._bind_views()
         # The kernel's constants: the monitor's (see monitor_step), then the sensor check's.
         switches = [ekf is not None, disturbance, s.uncertainty is not None, nz]
         monitor_params = [s.dt, s.gain, s.uncertainty_scale, s.blanking, jacobian_step]
@@ -1012,6 +1002,30 @@ class MonitorCore:
             [math.inf, math.inf, 0.0, 0.0] if s.blanking > 0.0 else [*s.thresholds, 0.0, 0.0]
         )
         self.reset(np.ones(n, dtype=bool), np.zeros((n, nq)), np.zeros((n, 3)))
+
+    def _bind_views(self) -> None:
+        """Make the field attributes (R, Z, ..., the sensor check's state) views of state."""
+        n, nq, nz, st = self.n_envs, self.nq, self.nz, self.state
+        m = self._models.shape[0]
+        (o_r, o_reported, o_peak, o_detection, o_first, o_armed, o_status, o_q, o_innovation,
+         o_z, o_p, o_sensor, size) = _state_layout(m, nq, nz)  # fmt: skip
+        self.R = st[:, o_r:o_reported].reshape(n, m, nq)
+        self.reported = st[:, o_reported:o_peak]
+        self.step_peak = st[:, o_peak:o_detection]
+        self.joint_detection = st[:, o_detection:o_first]
+        self.first_detection = st[:, o_first]
+        self._armed = st[:, o_armed]
+        self._status = st[:, o_status]
+        self.q_last = st[:, o_q:o_innovation]
+        self.innovation = st[:, o_innovation:o_z]
+        self.Z = st[:, o_z:o_p]
+        self.P = st[:, o_p:o_sensor].reshape(n, nz, nz)
+        self.sensor_check.state = st[:, o_sensor:size]
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        # Pickling and deep copies bring views back as arrays of their own: view again.
+        self.__dict__.update(state)
+        self._bind_views()
 
     @property
     def needs_readings(self) -> bool:

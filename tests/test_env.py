@@ -97,10 +97,14 @@ def test_pickle_round_trip_mid_episode():
     clone = pickle.loads(pickle.dumps(env))
     for _ in range(20):
         a = pd_action(env, obs)
-        obs, r, *_ = env.step(a)
-        obs2, r2, *_ = clone.step(a)
+        obs, r, _, _, info = env.step(a)
+        obs2, r2, _, _, info2 = clone.step(a)
         np.testing.assert_array_equal(obs, obs2)
         assert r == r2
+        # The info too: the clone's rows are its own state's (views made again on loading).
+        for key in ("q", "qd", "u_commanded", "u_delivered", "tau_ext", "theta_c"):
+            np.testing.assert_array_equal(info[key], info2[key])
+    np.testing.assert_array_equal(clone.step(np.zeros(2))[4]["q"], clone.q)
 
 
 def test_info_contents_and_fresh_arrays():

@@ -1,6 +1,8 @@
 """ResidualMonitor: residual floor, the paper's four cases, contact location, filter response."""
 
+import copy
 import functools
+import pickle
 import warnings
 
 import gymnasium as gym
@@ -10,7 +12,7 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import flexarm_gym  # noqa: F401  (registers Flexarm-v0)
-from flexarm_gym import ActuatorFault, Contact, FlexarmModel, Scenario
+from flexarm_gym import ActuatorFault, Contact, FlexarmEnv, FlexarmModel, Scenario, SensorFault
 from flexarm_gym.agents import PDController
 from flexarm_gym.wrappers import ResidualMonitor
 
@@ -300,3 +302,31 @@ def test_detection_keys_keep_one_dtype_before_and_after_a_detection():
         assert type(info["first_detection_time"]) is float
         times = info["joint_detection_times"]
         assert times.dtype == np.float64 and times.shape == (2,) and not np.isnan(times).any()
+
+
+@pytest.mark.parametrize("state_source", ["measured", "observer"])
+def test_a_pickled_or_copied_monitor_steps_as_the_original(state_source):
+    # The core's fields (and the sensor check's state) are views of one state array; a copy
+    # must view its own, or the copy's kernel and its info would disagree.
+    scenario = Scenario(
+        faults=[ActuatorFault(1, 0.05, effectiveness=0.2)],
+        sensor_faults=[SensorFault("theta_2", 0.1, "bias", bias=0.005)],
+    )
+    env = ResidualMonitor(FlexarmEnv(scenario=scenario, duration=0.3), state_source=state_source)
+    env.reset(seed=0)
+    for _ in range(30):
+        env.step(np.array([0.1, -0.1]))
+    clones = [pickle.loads(pickle.dumps(env)), copy.deepcopy(env)]
+    for k in range(100):
+        a = np.array([0.2, 0.1 * (-1) ** k])
+        infos = [env.step(a)[4]] + [clone.step(a)[4] for clone in clones]
+        for clone, info in zip(clones, infos[1:], strict=True):
+            for key in ("residual_full", "threshold", "sensor_residual", "joint_detection_times"):
+                np.testing.assert_array_equal(info[key], infos[0][key])
+            for key in ("diagnosis", "sensor_label_code", "first_detection_time"):
+                assert info[key] == infos[0][key]
+            np.testing.assert_array_equal(clone.core.sensor_check.state, clone.core.state[:, -14:])
+            assert np.shares_memory(clone.core.R, clone.core.state)
+    assert infos[0]["first_detection_time"] < np.inf  # the copies saw detections
+    if state_source == "measured":
+        assert infos[0]["diagnosis"] == "sensor_theta_2"  # and the sensor check's latch
