@@ -675,8 +675,10 @@ class FlexarmEnv(gym.Env):
             raise ValueError(f"action must be finite, got {action!r}")
         if not self._have_samples:
             raise gym.error.ResetNeeded("call reset() before step()")
-        # Scalar clipping: numpy's clip costs microseconds on a 2-vector (this is the hot path).
-        a0, a1 = min(max(a0, -1.0), 1.0), min(max(a1, -1.0), 1.0)
+        # Scalar clipping (finite numbers): numpy's clip costs microseconds on a 2-vector, and
+        # min(max(...)) two builtin calls each; this is the hot path.
+        a0 = -1.0 if a0 < -1.0 else (1.0 if a0 > 1.0 else a0)
+        a1 = -1.0 if a1 < -1.0 else (1.0 if a1 > 1.0 else a1)
         # Written through 1-D views of the rows (half the cost of a 2-D index).
         action = self._action_row
         action[0] = a0
