@@ -202,8 +202,14 @@ def test_env_arguments_out_of_physical_range(kwargs, argument):
 
 
 @pytest.mark.parametrize(
-    "action", [["0.5", "0.5"], [True, False], {}, "ab", [[0.1], [0.2, 0.3]], None, [0.1, np.nan]]
-)
+    "action",
+    [
+        ["0.5", "0.5"], [True, False], {}, "ab", [[0.1], [0.2, 0.3]], None, [0.1, np.nan],
+        # Arrays (what agents pass) take the step's short check: it still refuses these.
+        np.array([0.1, np.nan]), np.array([np.inf, 0.0], dtype=np.float32),
+        np.array([0.1, 0.2, 0.3]), np.array([True, False]), np.array(["0.5", "0.5"]),
+    ],
+)  # fmt: skip
 def test_bad_actions_are_refused_and_change_nothing(action):
     from flexarm_gym.agents import PDResidualAction
 
