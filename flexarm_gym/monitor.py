@@ -18,7 +18,10 @@ the vector env (``FlexarmVectorEnv(monitor={...})``) report, so the two cannot d
   3. with ``uncertainty``, the residuals of the perturbed models (their constants stacked
      after the nominal ones) whose differences from the nominal one give sigma(t)
      (:mod:`flexarm_gym.uncertainty`) and the step's thresholds;
-  4. blanking, the step's peak |r| and the detection times.
+  4. blanking, the step's peak |r| and the detection times;
+  5. the sensor check (:func:`flexarm_gym.sensor_diagnosis.check_env`: which sensor is
+     faulty) on the measured samples, or with the observer on the readings against the
+     filter's rates.
 
   Isolation, diagnosis and contact localization (:class:`flexarm_gym.residual.FaultIsolator`)
   are applied on top, in :meth:`MonitorCore.infos` (batched) and :meth:`MonitorCore.info`
@@ -263,11 +266,12 @@ class MonitorSettings:
 
 # ---------------------------------------------------------------------------- compiled loop
 #
-# Few arguments on purpose: numba's dispatch costs about 0.5 us per array argument, which is
-# most of a single env's monitor step. So the kernel takes the models as one stacked array,
-# the filter's constants as one, and the per-env state as one (N, S) array whose fields the
-# Python side views (MonitorCore.R, .Z, ...); _state_layout is the one definition of where
-# each field lives.
+# Few arguments on purpose: numba unboxes every array argument of every call (about 0.07 us
+# each), which is most of a single env's monitor step. So the kernel takes the models as one
+# stacked array, the filter's constants as one, the switches and the sensor check's constants
+# in the parameters, its scratch as one array, and the per-env state (the sensor check's
+# included) as one (N, S) array whose fields the Python side views (MonitorCore.R, .Z, ...);
+# _state_layout is the one definition of where each field lives.
 
 
 @nb.njit(cache=True)
