@@ -282,7 +282,7 @@ class Task:
         instead (no draw). ``rewards`` (N, 2) holds the tracking and effort terms. With one
         plant per env, ``rows`` says which envs Q, V are (None: all).
 
-        The observation is a fresh array. With ``out`` (:meth:`buffers` of this N) the
+        The observation is a fresh array. With ``out`` (:class:`TaskBuffers` of this N) the
         outputs, reference and rewards are written into its arrays, which the next call
         overwrites (the single env's hot path: no allocation but the observation's);
         without, they are fresh arrays too.
