@@ -35,7 +35,7 @@ from flexarm_gym.measurement import (
 from flexarm_gym.model import FlexarmModel
 from flexarm_gym.reference import make_reference
 from flexarm_gym.scenario import Scenario, ScenarioDistribution, paper_case
-from flexarm_gym.task import OBSERVATION_BOUND, Task, measure
+from flexarm_gym.task import OBSERVATION_BOUND, Task, TaskBuffers, measure
 from flexarm_gym.validation import nonnegative_number, positive_number, real_array
 
 __all__ = [
@@ -553,6 +553,14 @@ class FlexarmEnv(gym.Env):
         self._faulty: FaultyReadings | None = None
         self._noise: np.ndarray | None = None
         self._measured_outputs = np.zeros((1, 5))
+        # Scratch of the hot path, allocated once: the task's outputs (copied into the info),
+        # the clipped action and the time as the task reads them, and no sensor fault.
+        self._task_out = TaskBuffers(1)
+        self._action = np.zeros((1, 2))
+        self._action_row = self._action[0]
+        self._t = np.zeros(1)
+        self._no_sensor_fault = np.zeros(5, dtype=bool)
+        self._rows: tuple[np.ndarray, ...] = ()
 
         # Episode state, set by reset().
         self.scenario: Scenario = Scenario()
@@ -645,9 +653,11 @@ class FlexarmEnv(gym.Env):
         data.fault_active[0] = self.scenario.fault_active(0.0)
         data.contact_active[0] = self.scenario.contact_active(0.0)
         data.samples_q[0, 0], data.samples_qd[0, 0] = data.Q[0], data.V[0]
+        self._rows = self._row_views()
         noise = self._read(0, None)
-        obs, _ = self._observe(np.zeros((1, 2)), noise)
-        info = self._info(0.0, 0.0)
+        self._action[:] = 0.0
+        obs, _ = self._observe(self._action, noise, 0.0)
+        info = self._info(0.0, 0.0, 0.0)
         if episode.model_error is not None:
             info["plant_model_error"] = episode.model_error_info()
         return obs, info
@@ -659,34 +669,42 @@ class FlexarmEnv(gym.Env):
         a = action if isinstance(action, np.ndarray) else real_array("action", action, (2,))
         if a.dtype.kind not in "iuf" or a.shape != (2,):
             raise ValueError(f"action must be two real numbers (shape (2,)), got {action!r}")
-        a0, a1 = float(a[0]), float(a[1])
+        a0, a1 = a.tolist()  # Python numbers (one call, not two numpy scalars)
+        a0, a1 = float(a0), float(a1)
         if not (math.isfinite(a0) and math.isfinite(a1)):
             raise ValueError(f"action must be finite, got {action!r}")
         if not self._have_samples:
             raise gym.error.ResetNeeded("call reset() before step()")
-        # Scalar clipping: numpy's clip costs microseconds on a 2-vector (this is the hot path).
-        a0, a1 = min(max(a0, -1.0), 1.0), min(max(a1, -1.0), 1.0)
-        a = np.array([a0, a1])
+        # Scalar clipping (finite numbers): numpy's clip costs microseconds on a 2-vector, and
+        # min(max(...)) two builtin calls each; this is the hot path.
+        a0 = -1.0 if a0 < -1.0 else (1.0 if a0 > 1.0 else a0)
+        a1 = -1.0 if a1 < -1.0 else (1.0 if a1 > 1.0 else a1)
+        # Written through 1-D views of the rows (half the cost of a 2-D index).
+        action = self._action_row
+        action[0] = a0
+        action[1] = a1
         data = self._data
-        first = int(data.substeps[0])
-        steps = max(1, min(self.action_repeat, self._engine.max_substeps - first))
-        u, limit = data.u_commanded, self._limit
-        u[0, 0] = a0 * limit[0]
-        u[0, 1] = a1 * limit[1]
+        first = data.substeps.item(0)
+        max_substeps = self._engine.max_substeps
+        steps = max(1, min(self.action_repeat, max_substeps - first))
+        u, limit = self._rows[2], self._limit
+        u[0] = a0 * limit[0]
+        u[1] = a1 * limit[1]
         engine_step(self._engine, data, self._active, steps)
-        terminated = bool(data.terminated[0])
-        done = int(data.n_done[0])
-        noise = self._read(first, data.u_commanded[0])
-        obs, terms = self._observe(a[None], noise)
+        terminated = data.terminated.item(0)
+        done = data.n_done.item(0)
+        noise = self._read(first, u)
+        # The time as numpy's int64 * float64 gives it, in Python (the same double).
+        time = (first + done) * self.sim_dt
+        obs, terms = self._observe(self._action, noise, time)
         if self.max_tracking_error is not None and not terminated:
             terminated = max(abs(float(obs[0])), abs(float(obs[1]))) > self.max_tracking_error
-        tracking, effort = float(terms[0]), float(terms[1])
+        tracking, effort = terms.tolist()
         reward = tracking + effort
         if terminated:
             reward -= self.termination_penalty
-        truncated = (not terminated) and first + done >= self._engine.max_substeps
-        info = self._info(tracking, effort)
-        return obs, reward, terminated, bool(truncated), info
+        truncated = (not terminated) and first + done >= max_substeps
+        return obs, reward, terminated, truncated, self._info(tracking, effort, time)
 
     def render(self) -> np.ndarray | None:
         """An RGB frame of the arm (``render_mode="rgb_array"``), else None."""
@@ -708,6 +726,21 @@ class FlexarmEnv(gym.Env):
 
     # ------------------------------------------------------------------ internals
 
+    def _row_views(self) -> tuple[np.ndarray, ...]:
+        """Views of the rows step() writes and the info copies (1-D: cheaper to index)."""
+        data = self._data
+        return (
+            data.Q[0], data.V[0], data.u_commanded[0], data.u_delivered[0], data.tau_ext[0],
+            data.fault_active[0], data.contact_active[0],
+        )  # fmt: skip
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        # Pickling and deep copies bring views back as arrays of their own: view again.
+        self.__dict__.update(state)
+        self._action_row = self._action[0]
+        if self._rows:
+            self._rows = self._row_views()
+
     def _read(self, first: int, u_commanded: np.ndarray | None) -> np.ndarray | None:
         """Take the step's sensor samples (the reset's when ``u_commanded`` is None).
 
@@ -715,7 +748,7 @@ class FlexarmEnv(gym.Env):
         :attr:`last_samples` to be built when read, and returns the observation noise.
         """
         data = self._data
-        count = 1 if u_commanded is None else int(data.n_done[0]) + 1
+        count = 1 if u_commanded is None else data.n_done.item(0) + 1
         self._sample_count = count
         self._first_substep[0] = first
         self._samples = None
@@ -802,19 +835,24 @@ class FlexarmEnv(gym.Env):
         return samples_q, samples_qd, outputs, n_done, self._first_substep, data.u_commanded
 
     def _observe(
-        self, action: np.ndarray, noise: np.ndarray | None = None
+        self, action: np.ndarray, noise: np.ndarray | None, time: float
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Observation and reward terms now (the shared, compiled task code).
+        """Observation (fresh) and reward terms (a view of scratch) at ``time``, the env's.
 
-        ``noise`` (1, 5), from the measurement model, replaces the task's own noise draw.
+        The shared, compiled task code on the action (1, 2). ``noise`` (1, 5), from the
+        measurement model, replaces the task's own noise draw.
         """
         data = self._data
         Q, V = data.Q, data.V
         if self._faulty is not None:
             # Measured through the faulty sensors; the info keeps the true outputs.
             Q, V = self._faulty.q[-1:], self._faulty.qd[-1:]
-        obs, outputs, self._ref, rewards = self.task.evaluate(
-            Q, V, data.substeps * self.sim_dt, action, [self.np_random], noise
+        self._t[0] = time
+        task = self.task
+        # The generator only where the task draws its own noise (the property costs).
+        rngs = [self.np_random] if task.noise_std is not None and noise is None else []
+        obs, outputs, self._ref, rewards = task.evaluate(
+            Q, V, self._t, action, rngs, noise, out=self._task_out
         )
         self._measured_outputs = outputs
         self._noise = noise
@@ -823,27 +861,27 @@ class FlexarmEnv(gym.Env):
         )
         return obs[0], rewards[0]
 
-    def _info(self, reward_tracking: float, reward_effort: float) -> dict[str, Any]:
-        # Every step: each row read once, and few numpy calls (each costs ~0.2 us on these
-        # tiny arrays). Fresh arrays in every key.
-        data = self._data
+    def _info(self, reward_tracking: float, reward_effort: float, time: float) -> dict[str, Any]:
+        # Every step: fresh arrays in every key, copied from views of the rows taken at the
+        # reset, and few other numpy calls (each costs ~0.1-0.3 us on these tiny arrays).
+        q, qd, u_commanded, u_delivered, tau_ext, fault_active, contact_active = self._rows
         outputs = self._outputs[0]
         measured = self._measured_outputs[0]
         # What the sensors read: the (faulty) measured outputs plus the step's noise.
         readings = measured.copy() if self._noise is None else measured + self._noise[0]
         faulty = self._faulty
         return {
-            "time": self.time,
-            "q": data.Q[0].copy(),
-            "qd": data.V[0].copy(),
+            "time": time,
+            "q": q.copy(),
+            "qd": qd.copy(),
             "theta_c": outputs[0:2].copy(),
             "theta_c_ref": self._ref[0].copy(),
-            "y_tip": float(outputs[4]),
-            "u_commanded": data.u_commanded[0].copy(),
-            "u_delivered": data.u_delivered[0].copy(),
-            "tau_ext": data.tau_ext[0].copy(),
-            "fault_active": data.fault_active[0].copy(),
-            "contact_active": data.contact_active[0].copy(),
+            "y_tip": outputs.item(4),
+            "u_commanded": u_commanded.copy(),
+            "u_delivered": u_delivered.copy(),
+            "tau_ext": tau_ext.copy(),
+            "fault_active": fault_active.copy(),
+            "contact_active": contact_active.copy(),
             "reward_tracking": reward_tracking,
             "reward_effort": reward_effort,
             "scenario": self.scenario.name,
@@ -851,7 +889,7 @@ class FlexarmEnv(gym.Env):
             "sensor_readings": readings,
             "sensor_readings_true": outputs.copy(),
             "sensor_fault_active": (
-                np.zeros(5, dtype=bool) if faulty is None else faulty.active.copy()
+                self._no_sensor_fault.copy() if faulty is None else faulty.active.copy()
             ),
         }
 

@@ -80,8 +80,9 @@ def write_info_rows(
     In the blocks of :func:`info_float_keys` and :data:`INFO_BOOL_KEYS` (the reward blocks
     are not written). ``m_cols`` are the monitor state's record columns (the complete
     residual, thresholds, sigma, peak, detection times, first detection), ``m_status`` its
-    status column; the sensor check's state row is residuals (3), code, detection time.
-    Source arrays are C-contiguous (the blocks of whole rows are copied flat).
+    status column; ``s_state`` is the sensor check's state (columns of the monitor's state,
+    read entry by entry), a row residuals (3), code, detection time. The other source arrays
+    are C-contiguous (the blocks of whole rows are copied flat).
     """
     n = Q.shape[0]
     nq = Q.shape[1]
@@ -171,7 +172,7 @@ def _chunk(
     fault_int, fault_float, latch, contact_int, contact_float, contact_phi,
     samples_q, samples_qd, n_substeps, u_delivered, fault_active, contact_active, tau_ext,
     terminated, U, force, saved, repeat, active, first,
-    monitor_on, models, m_params, m_flags, m_state, absr, s_maps, s_params, s_state,
+    monitor_on, models, m_params, m_state, s_state,
     C, has_reference, reference, ref, ref_rate, noise, full_state, action,
     tracking_weight, effort_weight, obs, outputs, rewards, t,
     sensor_active, m_cols, m_status, record, flags,
@@ -194,9 +195,8 @@ def _chunk(
     )  # fmt: skip
     if monitor_on:
         monitor_rows(
-            models, m_params, m_flags, samples_q[a:b], samples_qd[a:b], n_substeps[a:b],
-            first[a:b], u_commanded[a:b], m_state[a:b], absr[a:b], s_maps, s_params,
-            s_state[a:b],
+            models, m_params, samples_q[a:b], samples_qd[a:b], n_substeps[a:b], first[a:b],
+            u_commanded[a:b], m_state[a:b],
         )  # fmt: skip
     for e in range(a, b):
         t[e] = substep[e] * dt
@@ -218,7 +218,7 @@ def _fused_serial(
     fault_int, fault_float, latch, contact_int, contact_float, contact_phi,
     samples_q, samples_qd, n_substeps, u_delivered, fault_active, contact_active, tau_ext,
     terminated, U, force, saved, repeat, active, first,
-    monitor_on, models, m_params, m_flags, m_state, absr, s_maps, s_params, s_state,
+    monitor_on, models, m_params, m_state, s_state,
     C, has_reference, reference, ref, ref_rate, noise, full_state, action,
     tracking_weight, effort_weight, obs, outputs, rewards, t,
     sensor_active, m_cols, m_status, record, flags, chunk,
@@ -231,7 +231,7 @@ def _fused_serial(
         fault_int, fault_float, latch, contact_int, contact_float, contact_phi,
         samples_q, samples_qd, n_substeps, u_delivered, fault_active, contact_active, tau_ext,
         terminated, U, force, saved, repeat, active, first,
-        monitor_on, models, m_params, m_flags, m_state, absr, s_maps, s_params, s_state,
+        monitor_on, models, m_params, m_state, s_state,
         C, has_reference, reference, ref, ref_rate, noise, full_state, action,
         tracking_weight, effort_weight, obs, outputs, rewards, t,
         sensor_active, m_cols, m_status, record, flags,
@@ -245,7 +245,7 @@ def _fused_parallel(
     fault_int, fault_float, latch, contact_int, contact_float, contact_phi,
     samples_q, samples_qd, n_substeps, u_delivered, fault_active, contact_active, tau_ext,
     terminated, U, force, saved, repeat, active, first,
-    monitor_on, models, m_params, m_flags, m_state, absr, s_maps, s_params, s_state,
+    monitor_on, models, m_params, m_state, s_state,
     C, has_reference, reference, ref, ref_rate, noise, full_state, action,
     tracking_weight, effort_weight, obs, outputs, rewards, t,
     sensor_active, m_cols, m_status, record, flags, chunk,
@@ -260,7 +260,7 @@ def _fused_parallel(
             fault_int, fault_float, latch, contact_int, contact_float, contact_phi,
             samples_q, samples_qd, n_substeps, u_delivered, fault_active, contact_active,
             tau_ext, terminated, U, force, saved, repeat, active, first,
-            monitor_on, models, m_params, m_flags, m_state, absr, s_maps, s_params, s_state,
+            monitor_on, models, m_params, m_state, s_state,
             C, has_reference, reference, ref, ref_rate, noise, full_state, action,
             tracking_weight, effort_weight, obs, outputs, rewards, t,
             sensor_active, m_cols, m_status, record, flags,

@@ -762,7 +762,7 @@ class FlexarmVectorEnv(VectorEnv):
                 m_state, m_cols, m_status, s_state = self.monitor_core.info_record_arrays()
             else:
                 m_state, m_cols, m_status, s_state = (
-                    _NO_MONITOR[3], _NO_MONITOR_COLUMNS, 0, _NO_MONITOR[7],
+                    _NO_MONITOR[2], _NO_MONITOR_COLUMNS, 0, _NO_MONITOR[3],
                 )  # fmt: skip
             write_info(
                 self.settings.sim_dt, data.substeps, data.Q, data.V, self._outputs,
@@ -804,10 +804,7 @@ def _blocks(keys: Any, n: int) -> list[tuple[str, int, int, int]]:
 
 
 #: The monitor's arguments of the fused step without a monitor (typed, never read).
-_NO_MONITOR = (
-    np.zeros((1, 1)), np.zeros(1), np.zeros(4, dtype=np.int64), np.zeros((0, 1)),
-    np.zeros((0, 1, 2)), np.zeros((2, 3, 1)), np.zeros(6), np.zeros((0, 1)),
-)  # fmt: skip
+_NO_MONITOR = (np.zeros((1, 1)), np.zeros(1), np.zeros((0, 1)), np.zeros((0, 1)))
 _NO_MONITOR_COLUMNS = np.zeros(0, dtype=np.int64)
 # How many of the info record's keys are the env's own (the monitor's follow).
 _N_ENV_FLOAT_KEYS = len(info_float_keys(2, False))
