@@ -18,7 +18,10 @@ the vector env (``FlexarmVectorEnv(monitor={...})``) report, so the two cannot d
   3. with ``uncertainty``, the residuals of the perturbed models (their constants stacked
      after the nominal ones) whose differences from the nominal one give sigma(t)
      (:mod:`flexarm_gym.uncertainty`) and the step's thresholds;
-  4. blanking, the step's peak |r| and the detection times.
+  4. blanking, the step's peak |r| and the detection times;
+  5. the sensor check (:func:`flexarm_gym.sensor_diagnosis.check_env`: which sensor is
+     faulty) on the measured samples, or with the observer on the readings against the
+     filter's rates.
 
   Isolation, diagnosis and contact localization (:class:`flexarm_gym.residual.FaultIsolator`)
   are applied on top, in :meth:`MonitorCore.infos` (batched) and :meth:`MonitorCore.info`
@@ -49,7 +52,12 @@ from flexarm_gym.kernels import _integrate, _momentum_rows, pack_model
 from flexarm_gym.model import FlexarmModel
 from flexarm_gym.observer import FlexarmEKF
 from flexarm_gym.residual import ISOLATION_BY_CODE, FaultIsolator, joint_thresholds
-from flexarm_gym.sensor_diagnosis import SENSOR_DIAGNOSIS_LABELS, SensorCheck
+from flexarm_gym.sensor_diagnosis import (
+    CHECK_STATE_SIZE,
+    SENSOR_DIAGNOSIS_LABELS,
+    SensorCheck,
+    check_env,
+)
 from flexarm_gym.uncertainty import perturbed_models, uncertainty_spec
 from flexarm_gym.validation import nonnegative_number, positive_number
 
@@ -96,6 +104,10 @@ MONITOR_OPTIONS: dict[str, Any] = {
 #: residual_exceeds of each isolation code (bit 0: joint 1, bit 1: joint 2), copied per step.
 _EXCEEDS_BY_CODE = np.array([[False, False], [True, False], [False, True], [True, True]])
 _EXCEEDS_BY_CODE.setflags(write=False)
+# The same rows as arrays of their own (copying one costs half of indexing and copying),
+# and the isolation labels as a tuple (the same str objects), for MonitorCore.info.
+_EXCEEDS_ROWS = tuple(row.copy() for row in _EXCEEDS_BY_CODE)
+_ISOLATION_LABELS = tuple(ISOLATION_BY_CODE)
 
 # Codes of MonitorCore.status.
 _OK, _DIVERGED = 0, 1
@@ -263,11 +275,12 @@ class MonitorSettings:
 
 # ---------------------------------------------------------------------------- compiled loop
 #
-# Few arguments on purpose: numba's dispatch costs about 0.5 us per array argument, which is
-# most of a single env's monitor step. So the kernel takes the models as one stacked array,
-# the filter's constants as one, and the per-env state as one (N, S) array whose fields the
-# Python side views (MonitorCore.R, .Z, ...); _state_layout is the one definition of where
-# each field lives.
+# Few arguments on purpose: numba unboxes every array argument of every call (about 0.07 us
+# each), which is most of a single env's monitor step. So the kernel takes the models as one
+# stacked array, the filter's constants as one, the switches and the sensor check's constants
+# in the parameters, its scratch as one array, and the per-env state (the sensor check's
+# included) as one (N, S) array whose fields the Python side views (MonitorCore.R, .Z, ...);
+# _state_layout is the one definition of where each field lives.
 
 
 @nb.njit(cache=True)
@@ -275,7 +288,8 @@ def _state_layout(n_models, nq, nz):
     """Offsets of the fields in a row of the per-env state array, and the row's size.
 
     In order: R (M, nq), reported (4: thresholds, sigma), peak (2), detections (2), first
-    detection, armed, status, q_last (nq), innovation (3), Z (nz), P (nz, nz).
+    detection, armed, status, q_last (nq), innovation (3), Z (nz), P (nz, nz), the sensor
+    check's state (:data:`flexarm_gym.sensor_diagnosis.CHECK_STATE_SIZE`).
     """
     o_r = 0
     o_reported = n_models * nq
@@ -288,9 +302,22 @@ def _state_layout(n_models, nq, nz):
     o_innovation = o_q + nq
     o_z = o_innovation + 3
     o_p = o_z + nz
-    size = o_p + nz * nz
+    o_sensor = o_p + nz * nz
+    size = o_sensor + CHECK_STATE_SIZE
     return (o_r, o_reported, o_peak, o_detection, o_first, o_armed, o_status, o_q,
-            o_innovation, o_z, o_p, size)  # fmt: skip
+            o_innovation, o_z, o_p, o_sensor, size)  # fmt: skip
+
+
+# Where the switches are in the monitor's params (see monitor_step), and where the sensor
+# check's constants start (after the monitor's own).
+_P_OBSERVER, _P_DISTURBANCE, _P_SIGMA, _P_NZ = 7, 8, 9, 10
+_CHECK_PARAMS = 11
+
+
+@nb.njit(cache=True, inline="always")
+def _residual_work_size(n_models, n_env, n_rows, nq):
+    """Floats of the residual loop's scratch: momenta and their terms, then |r| per sample."""
+    return 2 * n_models * n_env * n_rows * nq + n_env * n_rows * 2
 
 
 def _scratch_size(nq: int, nz: int) -> int:
@@ -394,7 +421,7 @@ def _ekf_sample(
             Xu[r, 1] = u1
     _integrate(
         scalars, h, stiffness, damping, phi0p, Nm, Xq, Xv, Xu, e_link, e_s, e_phi, e_force, dt,
-        work, True,
+        work, True, False,
     )  # fmt: skip
     for i in range(nz):
         two_eps = 2.0 * eps[i]
@@ -508,14 +535,34 @@ def _ekf_sample(
 
 @nb.njit(cache=True, inline="always")
 def _estimate_env(
-    e, models, ekf_consts, params, flags, outputs, n_substeps, u_commanded, state, scratch,
+    e, models, ekf_consts, params, outputs, n_substeps, substep0, u_commanded, state, scratch,
     est_q, est_qd, e_link, e_s, e_phi, e_force,
+):  # fmt: skip
+    """The filter over env ``e``'s samples, then the sensor check on its rate estimates.
+
+    The estimates go into est_q[e], est_qd[e]; the check (the readings against the rates
+    before each sample's update, :func:`flexarm_gym.sensor_diagnosis.check_env`) runs on
+    every env, as it would after the filter of all envs.
+    """
+    _filter_env(
+        e, models, ekf_consts, params, outputs, n_substeps, u_commanded, state, scratch, est_q,
+        est_qd, e_link, e_s, e_phi, e_force,
+    )  # fmt: skip
+    o_sensor = _state_layout(models.shape[0], est_q.shape[2], int(params[_P_NZ]))[11]
+    check_env(params, _CHECK_PARAMS, outputs, est_qd, e, n_substeps[e], substep0[e],
+              state[e, o_sensor : o_sensor + CHECK_STATE_SIZE])  # fmt: skip
+
+
+@nb.njit(cache=True, inline="always")
+def _filter_env(
+    e, models, ekf_consts, params, outputs, n_substeps, u_commanded, state, scratch, est_q,
+    est_qd, e_link, e_s, e_phi, e_force,
 ):  # fmt: skip
     """The filter over env ``e``'s samples: its estimates into est_q[e], est_qd[e]."""
     dt = params[0]
     jac_step = params[4]
-    disturbance = flags[1] != 0
-    nz = flags[3]
+    disturbance = params[_P_DISTURBANCE] != 0.0
+    nz = int(params[_P_NZ])
     nq = est_q.shape[2]
     n = nq - 2
     o_innovation, o_z, o_p, o_status = _EKF_OFFSETS(models.shape[0], nq, nz)
@@ -564,39 +611,39 @@ def _empty_loads(rows, n):
 
 @nb.njit(cache=True)
 def _estimate_serial(
-    models, ekf_consts, params, flags, outputs, n_substeps, u_commanded, state, scratch, est_q,
-    est_qd,
+    models, ekf_consts, params, outputs, n_substeps, substep0, u_commanded, state, scratch,
+    est_q, est_qd,
 ):  # fmt: skip
-    e_link, e_s, e_phi, e_force = _empty_loads(1 + 2 * flags[3], est_q.shape[2] - 2)
+    e_link, e_s, e_phi, e_force = _empty_loads(1 + 2 * int(params[_P_NZ]), est_q.shape[2] - 2)
     for e in range(est_q.shape[0]):
         _estimate_env(
-            e, models, ekf_consts, params, flags, outputs, n_substeps, u_commanded, state,
+            e, models, ekf_consts, params, outputs, n_substeps, substep0, u_commanded, state,
             scratch, est_q, est_qd, e_link, e_s, e_phi, e_force,
         )  # fmt: skip
 
 
 @nb.njit(cache=True, parallel=True)
 def _estimate_parallel(
-    models, ekf_consts, params, flags, outputs, n_substeps, u_commanded, state, scratch, est_q,
-    est_qd,
+    models, ekf_consts, params, outputs, n_substeps, substep0, u_commanded, state, scratch,
+    est_q, est_qd,
 ):  # fmt: skip
-    e_link, e_s, e_phi, e_force = _empty_loads(1 + 2 * flags[3], est_q.shape[2] - 2)
+    e_link, e_s, e_phi, e_force = _empty_loads(1 + 2 * int(params[_P_NZ]), est_q.shape[2] - 2)
     for e in nb.prange(est_q.shape[0]):
         _estimate_env(
-            e, models, ekf_consts, params, flags, outputs, n_substeps, u_commanded, state,
+            e, models, ekf_consts, params, outputs, n_substeps, substep0, u_commanded, state,
             scratch, est_q, est_qd, e_link, e_s, e_phi, e_force,
         )  # fmt: skip
 
 
 @nb.njit(cache=True)
-def _residual_step(
-    models, params, flags, Q, V, n_substeps, substep0, u_commanded, state, p_work, b_work,
-    absr,
-):  # fmt: skip
+def _residual_step(models, params, Q, V, n_substeps, substep0, u_commanded, state, work):
     """The residuals, thresholds, peak, detections and arming of every env (serial).
 
     The momenta of every model are computed first for all envs' samples in one pass each (one
-    set of array views per model, not per env), then each env's update indexes them.
+    set of array views per model, not per env), then each env's update indexes them. With
+    the measured state (no filter) the sensor check runs here too, on the same samples
+    (:func:`flexarm_gym.sensor_diagnosis.check_env`; with the observer, after the filter).
+    ``work`` is scratch of :func:`_residual_work_size` floats.
     """
     dt = params[0]
     gain = params[1]
@@ -604,13 +651,18 @@ def _residual_step(
     blanking = params[3]
     base0 = params[5]
     base1 = params[6]
-    use_sigma = flags[2] != 0
-    nz = flags[3]
+    use_sigma = params[_P_SIGMA] != 0.0
+    nz = int(params[_P_NZ])
+    measured = params[_P_OBSERVER] == 0.0
     n_env, n_rows, nq = Q.shape
     n = nq - 2
     n_models = models.shape[0]
     (o_r, o_reported, o_peak, o_detection, o_first, o_armed, o_status, o_q, _, _, _,
-     _) = _state_layout(n_models, nq, nz)  # fmt: skip
+     o_sensor, _) = _state_layout(n_models, nq, nz)  # fmt: skip
+    block = n_models * n_env * n_rows * nq
+    p_work = work[0:block].reshape((n_models, n_env * n_rows, nq))
+    b_work = work[block : 2 * block].reshape((n_models, n_env * n_rows, nq))
+    absr = work[2 * block : 2 * block + n_env * n_rows * 2].reshape((n_env, n_rows, 2))
     flat_q = Q.reshape(n_env * n_rows, nq)
     flat_qd = V.reshape(n_env * n_rows, nq)
     any_armed = False
@@ -625,6 +677,9 @@ def _residual_step(
     b = (1.0 - a) / dt
     for e in range(n_env):
         k = n_substeps[e]
+        if measured:
+            check_env(params, _CHECK_PARAMS, Q, V, e, k, substep0[e],
+                      state[e, o_sensor : o_sensor + CHECK_STATE_SIZE])  # fmt: skip
         state[e, o_peak] = 0.0
         state[e, o_peak + 1] = 0.0
         if k == 0 or state[e, o_status] != _OK:
@@ -709,25 +764,36 @@ def _residual_step(
 
 
 @nb.njit(cache=True, parallel=True)
-def _residual_parallel(
-    models, params, flags, Q, V, n_substeps, substep0, u_commanded, state, absr, chunk,
-):  # fmt: skip
+def _residual_parallel(models, params, Q, V, n_substeps, substep0, u_commanded, state, chunk):
     """:func:`_residual_step` in chunks of ``chunk`` envs over numba's threads.
 
-    Each chunk is :func:`_residual_step` on its envs' rows (with its own momentum scratch),
-    so each env's numbers are those of one serial call, whatever the number of threads.
+    Each chunk is :func:`_residual_step` on its envs' rows (with its own scratch), so each
+    env's numbers are those of one serial call, whatever the number of threads.
     """
     n_env, n_rows, nq = Q.shape
     n_models = models.shape[0]
     for c in nb.prange((n_env + chunk - 1) // chunk):
         a = c * chunk
         b = min(n_env, a + chunk)
-        p_work = np.empty((n_models, (b - a) * n_rows, nq))
-        b_work = np.empty((n_models, (b - a) * n_rows, nq))
+        work = np.empty(_residual_work_size(n_models, b - a, n_rows, nq))
         _residual_step(
-            models, params, flags, Q[a:b], V[a:b], n_substeps[a:b], substep0[a:b],
-            u_commanded[a:b], state[a:b], p_work, b_work, absr[a:b],
+            models, params, Q[a:b], V[a:b], n_substeps[a:b], substep0[a:b], u_commanded[a:b],
+            state[a:b], work,
         )  # fmt: skip
+
+
+@nb.njit(cache=True, inline="always")
+def monitor_rows(models, params, Q, V, n_substeps, substep0, u_commanded, state):
+    """The measured-state monitor (no observer) of a slice of envs: residual and sensor check.
+
+    What :meth:`MonitorCore.update` computes for these envs' rows (the same kernel:
+    :func:`_residual_step`, which runs the sensor check too), for a caller that runs a
+    step's compiled work in one call per chunk of envs (:mod:`flexarm_gym.fused_step`). The
+    arguments are those of :func:`_residual_step` (without its scratch, allocated here),
+    sliced to the chunk's envs; see :meth:`MonitorCore.fused_arrays`.
+    """
+    work = np.empty(_residual_work_size(models.shape[0], Q.shape[0], Q.shape[1], Q.shape[2]))
+    _residual_step(models, params, Q, V, n_substeps, substep0, u_commanded, state, work)
 
 
 #: From this many envs on, the filter runs the envs on numba's threads (the residual loop
@@ -740,7 +806,6 @@ def monitor_step(
     models: np.ndarray,
     ekf_consts: np.ndarray,
     params: np.ndarray,
-    flags: np.ndarray,
     samples_q: np.ndarray,
     samples_qd: np.ndarray,
     outputs: np.ndarray | None,
@@ -756,17 +821,21 @@ def monitor_step(
     Per env (independent of the others) and sample: the filter's update (with the observer;
     over numba's threads with ``parallel``), then the residual of every model, the step's
     thresholds, peak, detections and the arming, in that fixed order, so the numbers do not
-    depend on the number of threads. An env with no new sample keeps its state and gets a
-    zero peak; an env whose filter diverged (status 1) is skipped from then on. Arrays are
-    float64 (int64 where said) and C-contiguous.
+    depend on the number of threads. The sensor check
+    (:func:`flexarm_gym.sensor_diagnosis.check_env`) runs in the same compiled call, on the
+    measured samples or after the filter on its rates. An env with no new sample keeps its
+    state and gets a zero peak; an env whose filter diverged (status 1) is skipped from then
+    on. Arrays are float64 (int64 where said) and C-contiguous. Few arrays on purpose: numba
+    unboxes each array argument of every call (~0.07 us each), most of a single env's cost.
 
     Args:
         models: (M, 7 + 4 n + n^2) the monitor's models stacked (:func:`_pack_models`), row
             0 the nominal one, rows 1.. the perturbed ones of sigma(t).
         ekf_consts: The filter's H (3, nz), R (3, 3) and Q (nz, nz), raveled and joined.
         params: (dt, gain, uncertainty_scale, blanking, jacobian_step, base threshold 1,
-            base threshold 2).
-        flags: int64 (observer on, disturbance state on, sigma on, nz).
+            base threshold 2, observer on, disturbance state on, sigma on (1.0 or 0.0 each),
+            nz), then the sensor check's constants
+            (:attr:`flexarm_gym.sensor_diagnosis.SensorCheck.params`).
         samples_q: (N, K+1, nq) configurations, row 0 the state before the step.
         samples_qd: (N, K+1, nq) velocities.
         outputs: (N, K+1, 3) the sensor readings (theta_c1, theta_c2, y_tip) at the samples
@@ -774,24 +843,26 @@ def monitor_step(
         n_substeps: int64 (N,): the new samples of each env.
         substep0: int64 (N,): the substep index of each env's row 0.
         u_commanded: (N, 2) the torque held over the step (N m).
-        state: (N, S) the per-env state, updated (layout: :func:`_state_layout`).
+        state: (N, S) the per-env state, updated (layout: :func:`_state_layout`), the sensor
+            check's included.
         work: Work arrays: the estimates (N, K+1, nq) twice, the filter's scratch
-            (N, :func:`_scratch_size`), the momenta and momentum terms (M, N (K+1), nq) and
-            the |r| of each sample (N, K+1, 2).
+            (N, :func:`_scratch_size`), and the residual loop's scratch (the momenta and
+            momentum terms (M, N (K+1), nq) and the |r| of each sample (N, K+1, 2), raveled
+            and joined: :func:`_residual_work_size` floats).
         parallel: Run the filter over the envs on numba's threads.
     """
-    est_q, est_qd, scratch, p_work, b_work, absr = work
-    if flags[0]:
+    est_q, est_qd, scratch, residual_work = work
+    if params[_P_OBSERVER] != 0.0:
         estimate = _estimate_parallel if parallel else _estimate_serial
-        estimate(models, ekf_consts, params, flags, outputs, n_substeps, u_commanded, state,
+        estimate(models, ekf_consts, params, outputs, n_substeps, substep0, u_commanded, state,
                  scratch, est_q, est_qd)  # fmt: skip
         samples_q, samples_qd = est_q, est_qd
     if samples_q.shape[0] >= kernels.PARALLEL_MIN_ENVS:
-        _residual_parallel(models, params, flags, samples_q, samples_qd, n_substeps, substep0,
-                           u_commanded, state, absr, kernels.CHUNK_ENVS)  # fmt: skip
+        _residual_parallel(models, params, samples_q, samples_qd, n_substeps, substep0,
+                           u_commanded, state, kernels.CHUNK_ENVS)  # fmt: skip
     else:
-        _residual_step(models, params, flags, samples_q, samples_qd, n_substeps, substep0,
-                       u_commanded, state, p_work, b_work, absr)  # fmt: skip
+        _residual_step(models, params, samples_q, samples_qd, n_substeps, substep0, u_commanded,
+                       state, residual_work)  # fmt: skip
 
 
 # ---------------------------------------------------------------------------- state of N envs
@@ -915,32 +986,36 @@ class MonitorCore:
             consts = [np.zeros(9)]
             jacobian_step, disturbance = 1e-6, False
         self._ekf_consts = np.ascontiguousarray(np.concatenate([np.ravel(c) for c in consts]))
-        self._params = np.array(
-            [s.dt, s.gain, s.uncertainty_scale, s.blanking, jacobian_step, *s.thresholds]
-        )
-        self._flags = np.array(
-            [ekf is not None, disturbance, s.uncertainty is not None, nz], dtype=np.int64
-        )
         self._parallel = n >= PARALLEL_MIN_ENVS and nz > 0
         m = self._models.shape[0]
         (o_r, o_reported, o_peak, o_detection, o_first, o_armed, o_status, o_q, o_innovation,
-         o_z, o_p, size) = _state_layout(m, nq, nz)  # fmt: skip
+         o_z, o_p, o_sensor, size) = _state_layout(m, nq, nz)  # fmt: skip
         #: The per-env state, (N, S), in the kernel's layout; the attributes below view it.
-        self.state = st = np.zeros((n, size))
-        self.R = st[:, o_r:o_reported].reshape(n, m, nq)
-        self.reported = st[:, o_reported:o_peak]
-        self.step_peak = st[:, o_peak:o_detection]
-        self.joint_detection = st[:, o_detection:o_first]
-        self.first_detection = st[:, o_first]
-        self._armed = st[:, o_armed]
-        self._status = st[:, o_status]
-        self.q_last = st[:, o_q:o_innovation]
-        self.innovation = st[:, o_innovation:o_z]
-        self.Z = st[:, o_z:o_p]
-        self.P = st[:, o_p:size].reshape(n, nz, nz)
-        # What info() and infos() copy in one go, the record of a step: the complete
-        # residual, then thresholds, sigma, peak, detection times, first detection time.
+        self.state = np.zeros((n, size))
+        #: The sensor check (which sensor is faulty), :mod:`flexarm_gym.sensor_diagnosis`:
+        #: its state is columns of :attr:`state`, and :func:`monitor_step` runs it.
+        self.sensor_check = SensorCheck(
+            s.model, s.dt, s.state_source, s.sensor_threshold, n,
+            None if ekf is None else ekf.measurement_std, state=self.state[:, o_sensor:size],
+        )  # fmt: skip
+        self._bind_views()
+        # The kernel's constants: the monitor's (see monitor_step), then the sensor check's.
+        switches = [ekf is not None, disturbance, s.uncertainty is not None, nz]
+        monitor_params = [s.dt, s.gain, s.uncertainty_scale, s.blanking, jacobian_step]
+        self._params = np.concatenate(
+            [
+                monitor_params,
+                s.thresholds,
+                np.array(switches, dtype=float),
+                self.sensor_check.params,
+            ]
+        )
+        # What infos() copies in one go, the record of a step: the complete residual, then
+        # thresholds, sigma, peak, detection times, first detection time; info() (one env)
+        # copies those, then armed, status, the sensor check's residuals (3), code and time.
         self._record_columns = np.r_[o_r : o_r + nq, o_reported:o_armed]
+        self._info_columns = np.r_[o_r : o_r + nq, o_reported:o_q, o_sensor : o_sensor + 5]
+        self._status_column = int(o_status)
         self._none_labels = np.full(n, "none", dtype=object)
         self._work: tuple[np.ndarray, ...] = ()
         #: The fault estimators (:class:`flexarm_gym.identification.FaultIdentifier`), or None.
@@ -954,12 +1029,31 @@ class MonitorCore:
         self._at_reset = np.array(
             [math.inf, math.inf, 0.0, 0.0] if s.blanking > 0.0 else [*s.thresholds, 0.0, 0.0]
         )
-        #: The sensor check (which sensor is faulty), :mod:`flexarm_gym.sensor_diagnosis`.
-        self.sensor_check = SensorCheck(
-            s.model, s.dt, s.state_source, s.sensor_threshold, n,
-            None if ekf is None else ekf.measurement_std,
-        )  # fmt: skip
         self.reset(np.ones(n, dtype=bool), np.zeros((n, nq)), np.zeros((n, 3)))
+
+    def _bind_views(self) -> None:
+        """Make the field attributes (R, Z, ..., the sensor check's state) views of state."""
+        n, nq, nz, st = self.n_envs, self.nq, self.nz, self.state
+        m = self._models.shape[0]
+        (o_r, o_reported, o_peak, o_detection, o_first, o_armed, o_status, o_q, o_innovation,
+         o_z, o_p, o_sensor, size) = _state_layout(m, nq, nz)  # fmt: skip
+        self.R = st[:, o_r:o_reported].reshape(n, m, nq)
+        self.reported = st[:, o_reported:o_peak]
+        self.step_peak = st[:, o_peak:o_detection]
+        self.joint_detection = st[:, o_detection:o_first]
+        self.first_detection = st[:, o_first]
+        self._armed = st[:, o_armed]
+        self._status = st[:, o_status]
+        self.q_last = st[:, o_q:o_innovation]
+        self.innovation = st[:, o_innovation:o_z]
+        self.Z = st[:, o_z:o_p]
+        self.P = st[:, o_p:o_sensor].reshape(n, nz, nz)
+        self.sensor_check.state = st[:, o_sensor:size]
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        # Pickling and deep copies bring views back as arrays of their own: view again.
+        self.__dict__.update(state)
+        self._bind_views()
 
     @property
     def needs_readings(self) -> bool:
@@ -1042,8 +1136,8 @@ class MonitorCore:
         if batch is None:
             self.update_from_samples(env.last_samples)
             return
-        samples_q, samples_qd, outputs, n_substeps, first, u_commanded = batch(self.needs_readings)
-        if n_substeps[0] == 0:
+        samples_q, samples_qd, outputs, n_substeps, first, u_commanded = batch(self.nz > 0)
+        if n_substeps.item(0) == 0:
             return
         self.update(samples_q, samples_qd, outputs, n_substeps, first, u_commanded)
 
@@ -1079,20 +1173,42 @@ class MonitorCore:
                 np.zeros((n, rows, nq)),
                 np.zeros((n, rows, nq)),
                 np.zeros((n, _scratch_size(nq, self.nz))),
-                np.zeros((m, n * rows, nq)),
-                np.zeros((m, n * rows, nq)),
-                np.zeros((n, rows, 2)),
+                np.zeros(_residual_work_size(m, n, rows, nq)),
             )
             self._rows = rows
         monitor_step(
-            self._models, self._ekf_consts, self._params, self._flags, samples_q, samples_qd,
-            outputs, n_substeps, first_substep, u_commanded, self.state, self._work,
-            self._parallel,
+            self._models, self._ekf_consts, self._params, samples_q, samples_qd, outputs,
+            n_substeps, first_substep, u_commanded, self.state, self._work, self._parallel,
         )  # fmt: skip
-        self.sensor_check.update(
-            samples_q, samples_qd, outputs, self._work[1] if self.nz else None, n_substeps,
-            first_substep,
-        )  # fmt: skip
+        if self.identifier is not None:
+            self.identifier.update(
+                self.R, u_commanded, n_substeps, first_substep, self.joint_detection
+            )
+
+    @property
+    def fusable(self) -> bool:
+        """Whether :func:`monitor_rows` computes this monitor's update (no observer).
+
+        Then a caller may run the update inside its own compiled call, chunk by chunk
+        (:mod:`flexarm_gym.fused_step`), with :meth:`fused_arrays`, and
+        :meth:`after_fused_update` after it.
+        """
+        return self.nz == 0
+
+    def fused_arrays(self, rows: int) -> tuple[np.ndarray, ...]:
+        """The arrays :func:`monitor_rows` takes besides the samples, for ``rows`` samples.
+
+        In its order: models, params, then (after the samples' arguments) state (the
+        sensor check's included), and the sensor check's state (a view of state's columns,
+        for the info record). The arrays themselves, not copies: the call updates the core's
+        state in place.
+        """
+        return self._models, self._params, self.state, self.sensor_check.state
+
+    def after_fused_update(
+        self, u_commanded: np.ndarray, n_substeps: np.ndarray, first_substep: np.ndarray
+    ) -> None:
+        """What :meth:`update` does after its compiled loops (the fault identification)."""
         if self.identifier is not None:
             self.identifier.update(
                 self.R, u_commanded, n_substeps, first_substep, self.joint_detection
@@ -1141,10 +1257,10 @@ class MonitorCore:
             out: A dict to add the keys to (the env's info), returned; default a new one.
         """
         nq = self.nq
-        # One fresh copy of the step's record; the array keys view it (never changed
-        # afterwards), the scalar ones are Python numbers: this runs every step, and numpy
-        # costs microseconds on 2-vectors.
-        record = self.state[index][self._record_columns]  # (the 2-D index is 4x slower)
+        # One fresh copy of the step's record (_info_columns); the array keys view it
+        # (never changed afterwards), the scalar ones are Python numbers: this runs every
+        # step, and numpy costs ~0.1-0.3 us a call on 2-vectors.
+        record = self.state[index][self._info_columns]  # (the 2-D index is 4x slower)
         values = record.tolist()
         r0, r1, th0, th1 = values[0], values[1], values[nq], values[nq + 1]
         e0, e1 = abs(r0) >= th0, abs(r1) >= th1
@@ -1154,20 +1270,16 @@ class MonitorCore:
             )
         else:
             diagnosis, estimate = "none", None
-        # The sensor check's row, read once: residuals (3), label code, detection time.
-        sensor = self.sensor_check.state[index]
-        sensor_values = sensor.tolist()
-        sensor_code = int(sensor_values[3])
-        diagnosis = _with_sensor_label(
-            diagnosis, SENSOR_DIAGNOSIS_LABELS[sensor_code] if sensor_code >= 0 else None
-        )
+        sensor_code = int(values[nq + 14])
+        if sensor_code >= 0:
+            diagnosis = _with_sensor_label(diagnosis, SENSOR_DIAGNOSIS_LABELS[sensor_code])
+        code = e0 + 2 * e1
         info = {} if out is None else out
         info["residual"] = record[:2]
         info["residual_full"] = record[:nq]
         info["detected"] = e0 or e1
-        code = int(e0) + 2 * int(e1)
-        info["residual_exceeds"] = _EXCEEDS_BY_CODE[code].copy()
-        info["isolation"] = ISOLATION_BY_CODE[code]
+        info["residual_exceeds"] = _EXCEEDS_ROWS[code].copy()
+        info["isolation"] = _ISOLATION_LABELS[code]
         info["first_detection_time"] = values[nq + 8]
         info["joint_detection_times"] = record[nq + 6 : nq + 8]
         info["diagnosis"] = diagnosis
@@ -1175,53 +1287,62 @@ class MonitorCore:
         info["threshold"] = record[nq : nq + 2]
         info["residual_uncertainty"] = record[nq + 2 : nq + 4]
         info["residual_peak"] = record[nq + 4 : nq + 6]
-        info["sensor_residual"] = sensor[0:3].copy()
-        info["sensor_detection_time"] = sensor_values[4]
+        info["sensor_residual"] = record[nq + 11 : nq + 14]
+        info["sensor_detection_time"] = values[nq + 15]
         info["sensor_label_code"] = sensor_code
-        info["observer_diverged"] = bool(self._status[index] != _OK)
+        info["observer_diverged"] = values[nq + 10] != _OK
         if self.identifier is not None:
             info["fault_estimate"] = self.identifier.estimates(index)
         return info
 
-    def infos(self) -> dict[str, Any]:
-        """The monitor's info keys for all envs, batched (arrays with the env axis first)."""
-        nq = self.nq
-        # One fresh copy of every env's record (see info); the array keys view it.
-        record = self.state[:, self._record_columns]
-        R = record[:, :nq]
-        thresholds = record[:, nq : nq + 2]
-        exceeds = np.abs(R[:, :2]) >= thresholds
-        detected = exceeds[:, 0] | exceeds[:, 1]
+    def info_record_arrays(self) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
+        """What the vector env's info record is written from (the arrays, not copies).
+
+        The per-env state, its record columns (the complete residual, thresholds, sigma,
+        peak, detection times, first detection: the float keys of :meth:`infos` in order),
+        its status column, and the sensor check's state (residuals (3), code, detection time).
+        """
+        return self.state, self._record_columns, self._status_column, self.sensor_check.state
+
+    def infos(self, info: dict[str, Any]) -> dict[str, Any]:
+        """The monitor's info keys for all envs, batched (arrays with the env axis first).
+
+        Args:
+            info: The step's info holding this step's fresh views of the monitor's record
+                (the vector env's info record, :func:`flexarm_gym.fused_step.info_float_keys`:
+                ``residual_full``, ``threshold``, ``residual_uncertainty``, ``residual_peak``,
+                ``joint_detection_times``, ``first_detection_time``, ``sensor_residual``,
+                ``sensor_detection_time``; and ``residual_exceeds``, ``detected``,
+                ``observer_diverged``); the keys computed from them are added to it.
+
+        Returns:
+            ``info``.
+        """
+        R = info["residual_full"]
+        exceeds = info["residual_exceeds"]
+        detected = info["detected"]
+        isolation = self._none_labels.copy()
         diagnosis = self._none_labels.copy()
         estimates = np.empty(self.n_envs, dtype=object)  # None
-        for i in np.flatnonzero(detected):
-            diagnosis[i], estimates[i] = self.settings.isolator.diagnose(
-                R[i], self.q_last[i], thresholds[i]
-            )
-        sensor_labels = self.sensor_check.labels()
-        for i in np.flatnonzero(sensor_labels != None):  # noqa: E711 (object array)
-            diagnosis[i] = _with_sensor_label(diagnosis[i], sensor_labels[i])
-        infos = {
-            "residual": R[:, :2],
-            "residual_full": R,
-            "detected": detected,
-            "residual_exceeds": exceeds,
-            "isolation": ISOLATION_BY_CODE[exceeds[:, 0] + 2 * exceeds[:, 1]],
-            "first_detection_time": record[:, nq + 8],
-            "joint_detection_times": record[:, nq + 6 : nq + 8],
-            "diagnosis": diagnosis,
-            "contact_estimate": estimates,
-            "threshold": thresholds,
-            "residual_uncertainty": record[:, nq + 2 : nq + 4],
-            "residual_peak": record[:, nq + 4 : nq + 6],
-            "sensor_residual": self.sensor_check.residual,
-            "sensor_detection_time": self.sensor_check.detection_time,
-            "sensor_label_code": self.sensor_check.codes,
-        }
-        infos["observer_diverged"] = self._status != _OK
+        rows = np.flatnonzero(detected)
+        if len(rows):
+            isolation[rows] = ISOLATION_BY_CODE[exceeds[rows, 0] + 2 * exceeds[rows, 1]]
+            thresholds = info["threshold"]
+            for i in rows:
+                diagnosis[i], estimates[i] = self.settings.isolator.diagnose(
+                    R[i], self.q_last[i], thresholds[i]
+                )
+        codes = self.sensor_check.codes
+        for i in np.flatnonzero(codes >= 0):
+            diagnosis[i] = _with_sensor_label(diagnosis[i], SENSOR_DIAGNOSIS_LABELS[codes[i]])
+        info["residual"] = R[:, :2]
+        info["isolation"] = isolation
+        info["diagnosis"] = diagnosis
+        info["contact_estimate"] = estimates
+        info["sensor_label_code"] = codes
         if self.identifier is not None:
-            infos["fault_estimate"] = self.identifier.estimates()
-        return infos
+            info["fault_estimate"] = self.identifier.estimates()
+        return info
 
 
 def _with_sensor_label(diagnosis: str, sensor_label: str | None) -> str:

@@ -21,11 +21,13 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from flexarm_gym import kernels
 from flexarm_gym.control import TwoRateLoop
 from flexarm_gym.engine import EngineData
 from flexarm_gym.engine import step as engine_step
 from flexarm_gym.env import FlexarmSettings, _resolve_scenario, parse_reset_options, start_episode
 from flexarm_gym.episode_metrics import EpisodeMetrics
+from flexarm_gym.fused_step import INFO_BOOL_KEYS, fused_step, info_float_keys, write_info
 from flexarm_gym.measurement import (
     FaultyReadings,
     SensorFaultRuntime,
@@ -35,6 +37,11 @@ from flexarm_gym.measurement import (
 from flexarm_gym.monitor import MonitorCore, MonitorSettings
 from flexarm_gym.scenario import SENSORS, Scenario
 from flexarm_gym.task import measure
+
+#: Whether a control period that needs only the compiled kernels runs them in one call per
+#: chunk of envs (:mod:`flexarm_gym.fused_step`: one parallel region per period, the same
+#: numbers). False makes every period take the separate calls (the tests compare the two).
+FUSED_STEP = True
 
 
 class FlexarmVectorEnv(VectorEnv):
@@ -224,6 +231,7 @@ class FlexarmVectorEnv(VectorEnv):
         self._scenario_names = np.array([""] * n, dtype=object)
         self._outputs = np.zeros((n, 5))
         self._ref = np.zeros((n, 2))
+        self._ref_rate = np.zeros((n, 2))
         self._obs = np.zeros((n, self.single_observation_space.shape[0]), dtype=np.float32)
         self._inner_done = np.zeros(n, dtype=np.int64)
         # Per env: its episode's sensor faults (None without any), its last step's faulty
@@ -237,6 +245,31 @@ class FlexarmVectorEnv(VectorEnv):
         if self._monitor:
             #: The monitor core of the N envs (:class:`flexarm_gym.monitor.MonitorCore`).
             self.monitor_core = MonitorCore(self.monitor_settings, n)
+        # The fused step (one compiled call per control period) needs the measured state,
+        # noise-free readings without sensor faults (checked per period), a built-in
+        # reference and a monitor without the observer.
+        self._fusable = (
+            not self._measuring
+            and self.task.reference_params is not None
+            and self.task.noise_std is None
+            and (not self._monitor or self.monitor_core.fusable)
+        )
+        # The step info's record layout (flexarm_gym.fused_step): (key, start, end, width)
+        # of each key's block in the flat float record and in the flat bool flags.
+        self._info_float = _blocks(info_float_keys(self.model.nq, self._monitor), n)
+        n_bool = len(INFO_BOOL_KEYS) if self._monitor else 3
+        self._info_bool = _blocks(INFO_BOOL_KEYS[:n_bool], n)
+        self._info_sizes = (self._info_float[-1][2], self._info_bool[-1][2])
+        # The record and flags the last fused period wrote, until something else changes
+        # what they hold (None: _infos writes them).
+        self._pending_info: tuple[np.ndarray, np.ndarray] | None = None
+        self._no_sensor_fault = np.zeros((n, len(SENSORS)), dtype=bool)  # never written
+        self._fused_scratch = (
+            np.zeros(n, dtype=np.int64),  # each env's substep before the period
+            np.zeros(n),  # its time after it
+            np.zeros((n, 2)),  # its reward terms
+            np.zeros((n, 5)),  # no measurement noise
+        )
 
     # ------------------------------------------------------------------ monitor
 
@@ -333,6 +366,7 @@ class FlexarmVectorEnv(VectorEnv):
         """Start a new episode in the envs of ``mask``, drawing from each env's generator."""
         sources = self._sources if sources is None else sources
         data = self._data
+        self._pending_info = None
         indices = np.flatnonzero(mask)
         for i in indices:
             episode = start_episode(self.settings, sources[i], initial, self._rngs[i])
@@ -473,7 +507,7 @@ class FlexarmVectorEnv(VectorEnv):
         a = np.asarray(actions, dtype=float)
         if a.shape != (self.num_envs, 2):
             raise ValueError(f"actions must have shape ({self.num_envs}, 2), got {a.shape}")
-        if not np.all(np.isfinite(a)):
+        if not np.isfinite(a).all():
             bad = np.flatnonzero(~np.all(np.isfinite(a), axis=1))
             raise ValueError(f"actions must be finite; env(s) {bad.tolist()} got {a[bad].tolist()}")
         a = np.minimum(np.maximum(a, -1.0), 1.0)  # np.clip's values, without its overhead
@@ -572,11 +606,18 @@ class FlexarmVectorEnv(VectorEnv):
             np.multiply(a, settings.torque_limit, out=data.u_commanded)
         else:
             data.u_commanded[stepping] = (a * settings.torque_limit)[stepping]
+        repeat = settings.action_repeat
+        whole = settings.max_substeps - int(data.substeps.max()) >= repeat
+        if (
+            whole and rows is None and self._fusable and FUSED_STEP
+            and not self._n_sensor_fault_envs
+        ):  # fmt: skip
+            return self._fused_control_step(a, stepping, all_stepping)
+        self._pending_info = None
         first = data.substeps.copy()
         # Every env steps action_repeat substeps unless its episode ends sooner (only when
         # duration is not a multiple of the control period): one engine call per length.
-        repeat = settings.action_repeat
-        if settings.max_substeps - int(first.max()) >= repeat:
+        if whole:
             # The usual step: every env has a whole control period left, one engine call
             # (which writes every env's n_done and terminated, 0 and False where masked).
             engine_step(self._engine, data, stepping, repeat)
@@ -639,6 +680,55 @@ class FlexarmVectorEnv(VectorEnv):
             data.contact_active, exceeds[:, 0] + 2 * exceeds[:, 1], core.first_detection,
         )  # fmt: skip
 
+    def _fused_control_step(
+        self, a: np.ndarray, stepping: np.ndarray, all_stepping: bool
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`_control_step` of every env in one compiled call (:mod:`flexarm_gym.fused_step`).
+
+        Only when the env is :attr:`_fusable`, no env has sensor faults, every env has a
+        whole control period left and all envs are observed; the same numbers as the
+        separate calls.
+        """
+        settings, data, n, task = self.settings, self._data, self.num_envs, self.task
+        first, t, rewards, noise = self._fused_scratch
+        obs = np.empty((n, task.obs_size), dtype=np.float32)  # returned: a fresh array
+        # The step's info record: fresh, its info arrays are views of it.
+        record = np.empty(self._info_sizes[0])
+        flags = np.empty(self._info_sizes[1], dtype=bool)
+        if self._monitor:
+            core = self.monitor_core
+            monitor = (True, *core.fused_arrays(data.samples_q.shape[1]))
+            _, m_cols, m_status, _ = core.info_record_arrays()
+        else:
+            monitor = (False, *_NO_MONITOR)
+            m_cols, m_status = _NO_MONITOR_COLUMNS, 0
+        fused_step(
+            n >= kernels.PARALLEL_MIN_ENVS,
+            *self._engine.kernel_args, *data._args, settings.action_repeat, stepping, first,
+            *monitor,
+            task.C, True, task.reference_params, self._ref, self._ref_rate, noise,
+            task.full_state, a, task.tracking_weight, task.effort_weight, obs, self._outputs,
+            rewards, t, self._no_sensor_fault, m_cols, m_status, record, flags,
+            kernels.CHUNK_ENVS,
+        )  # fmt: skip
+        terminated = data.terminated.copy()
+        self._take_readings(None if all_stepping else np.flatnonzero(stepping), reset=False)
+        if self._monitor:
+            core.after_fused_update(data.u_commanded, data.n_done, first)
+        # What _observe keeps of the envs' outputs (no noise, no sensor fault); the
+        # buffers are never handed out (the infos copy them).
+        np.copyto(self._measured_outputs, self._outputs)
+        self._sensor_active.fill(False)
+        if self._monitor_observation is not None:
+            obs = np.concatenate([obs, self.monitor_core.observation()], axis=1).astype(np.float32)
+        self._obs = obs
+        self._pending_info = (record, flags)
+        if settings.max_tracking_error is not None:
+            lost = np.abs(obs[:, :2]).max(axis=1) > settings.max_tracking_error
+            terminated |= stepping & lost
+        truncated = stepping & ~terminated & (data.substeps >= settings.max_substeps)
+        return obs, rewards[:, 0].copy(), rewards[:, 1].copy(), terminated, truncated
+
     def _inner_loop(self, a: np.ndarray, stepping: np.ndarray) -> tuple[np.ndarray, ...]:
         """The two-rate loop: the PD every control period plus the held correction ``a``.
 
@@ -686,6 +776,7 @@ class FlexarmVectorEnv(VectorEnv):
     ) -> tuple[np.ndarray, np.ndarray]:
         """Observations and reward terms of all envs, or of the envs ``rows`` only."""
         data, dt = self._data, self.settings.sim_dt
+        self._pending_info = None
         noise = self._obs_noise
         if rows is None:
             Q, V, t, rngs = data.Q, data.V, data.substeps * dt, self._rngs
@@ -728,28 +819,45 @@ class FlexarmVectorEnv(VectorEnv):
         return obs, rewards
 
     def _infos(self, tracking: np.ndarray, effort: np.ndarray) -> dict[str, Any]:
+        """The step's infos, all envs: views of one fresh record (never changed afterwards).
+
+        The record is the one the fused period wrote, else written here by the same kernel.
+        """
         n, data = self.num_envs, self._data
-        info: dict[str, Any] = {
-            "time": data.substeps * self.settings.sim_dt,
-            "q": data.Q.copy(),
-            "qd": data.V.copy(),
-            "theta_c": self._outputs[:, 0:2].copy(),
-            "theta_c_ref": np.array(self._ref, copy=True),
-            "y_tip": self._outputs[:, 4].copy(),
-            "u_commanded": data.u_commanded.copy(),
-            "u_delivered": data.u_delivered.copy(),
-            "tau_ext": data.tau_ext.copy(),
-            "fault_active": data.fault_active.copy(),
-            "contact_active": data.contact_active.copy(),
-            "reward_tracking": np.array(tracking, dtype=float),
-            "reward_effort": np.array(effort, dtype=float),
-            "scenario": self._scenario_names.copy(),
-            "sensor_readings": np.array(self._measured_outputs, copy=True),
-            "sensor_readings_true": self._outputs.copy(),
-            "sensor_fault_active": self._sensor_active.copy(),
-        }
+        pending, self._pending_info = self._pending_info, None
+        if pending is None:
+            record = np.empty(self._info_sizes[0])
+            flags = np.empty(self._info_sizes[1], dtype=bool)
+            if self._monitor:
+                m_state, m_cols, m_status, s_state = self.monitor_core.info_record_arrays()
+            else:
+                m_state, m_cols, m_status, s_state = (
+                    _NO_MONITOR[2], _NO_MONITOR_COLUMNS, 0, _NO_MONITOR[3],
+                )  # fmt: skip
+            write_info(
+                self.settings.sim_dt, data.substeps, data.Q, data.V, self._outputs,
+                self._measured_outputs, self._ref, data.u_commanded, data.u_delivered,
+                data.tau_ext, data.fault_active, data.contact_active, self._sensor_active,
+                self._monitor, m_state, m_cols, m_status, s_state, record, flags,
+            )  # fmt: skip
+        else:
+            record, flags = pending
+        info: dict[str, Any] = {}
+        for key, a, b, width in self._info_float[:_N_ENV_FLOAT_KEYS]:
+            info[key] = record[a:b] if width == 0 else record[a:b].reshape(n, width)
+        info["reward_tracking"][:] = tracking
+        info["reward_effort"][:] = effort
+        info["scenario"] = self._scenario_names.copy()
+        for key, a, b, width in self._info_bool[:_N_ENV_BOOL_KEYS]:
+            info[key] = flags[a:b] if width == 0 else flags[a:b].reshape(n, width)
         if self._monitor and self._monitor_info:
-            info.update(self.monitor_core.infos())
+            # The monitor's keys: its record's views, and those it computes from them
+            # (monitor_info=False leaves them out: the diagnosis they run costs).
+            for key, a, b, width in self._info_float[_N_ENV_FLOAT_KEYS:]:
+                info[key] = record[a:b] if width == 0 else record[a:b].reshape(n, width)
+            for key, a, b, width in self._info_bool[_N_ENV_BOOL_KEYS:]:
+                info[key] = flags[a:b] if width == 0 else flags[a:b].reshape(n, width)
+            self.monitor_core.infos(info)
         mask = np.ones(n, dtype=bool)
         for key in list(info):
             info["_" + key] = mask
@@ -757,6 +865,24 @@ class FlexarmVectorEnv(VectorEnv):
                 for entry in list(info[key]):
                     info[key]["_" + entry] = mask
         return info
+
+
+def _blocks(keys: Any, n: int) -> list[tuple[str, int, int, int]]:
+    """(key, start, end, width) of each key's block in a flat info record of ``n`` envs."""
+    out, start = [], 0
+    for key, width in keys:
+        end = start + n * max(width, 1)
+        out.append((key, start, end, width))
+        start = end
+    return out
+
+
+#: The monitor's arguments of the fused step without a monitor (typed, never read).
+_NO_MONITOR = (np.zeros((1, 1)), np.zeros(1), np.zeros((0, 1)), np.zeros((0, 1)))
+_NO_MONITOR_COLUMNS = np.zeros(0, dtype=np.int64)
+# How many of the info record's keys are the env's own (the monitor's follow).
+_N_ENV_FLOAT_KEYS = len(info_float_keys(2, False))
+_N_ENV_BOOL_KEYS = 3
 
 
 def _env_info(infos: dict[str, Any], i: int) -> dict[str, Any]:
