@@ -203,10 +203,7 @@ def make_vector_training_env(
     vec = FlexarmVectorEnv(
         num_envs=n_envs,
         scenario=distribution,
-        monitor={
-            "observation": FLAVOUR_SPECS[flavour].observation,
-            "identification": True if FLAVOUR_SPECS[flavour].identification else None,
-        },
+        monitor=FLAVOUR_SPECS[flavour].monitor_options,
         autoreset_mode=AutoresetMode.SAME_STEP,
         inner_pd={
             "inner_steps": DEFAULT_INNER_STEPS,
