@@ -54,6 +54,7 @@ __all__ = [
     "default_pairs",
     "headline_checks",
     "headline_method",
+    "residual_methods",
     "evaluation_report",
     "improvement_probabilities",
     "improvement_probability",
@@ -588,13 +589,13 @@ def headline_checks(
     return checks
 
 
-def headline_method(
+def residual_methods(
     report: Mapping[str, Any], flavours: Mapping[str, tuple[str, str]]
-) -> tuple[str, str] | None:
-    """The best method that uses the residual and its algorithm's blind method, or None.
+) -> list[tuple[str, str]]:
+    """The report's learned methods that use the residual, each with its algorithm's blind one.
 
-    Best: the lowest faulted IQM (point estimate over runs) among the report's learned
-    methods whose flavour uses the residual and whose algorithm has a blind method.
+    Those whose flavour uses the residual (:data:`FLAVOUR_SPECS`) and whose algorithm has a
+    blind method in the report, in the order of ``flavours``; none without a faulted group.
 
     Args:
         report: From :func:`evaluation_report`.
@@ -602,15 +603,33 @@ def headline_method(
     """
     faulted = report["aggregates"].get("faulted")
     if faulted is None:
-        return None
-    blind = {algo: m for m, (algo, flavour) in flavours.items() if flavour == "blind"}
-    candidates = [
-        (faulted[m]["iqm"]["point"], m, blind[algo])
+        return []
+    blind = {algo: m for m, (algo, flavour) in flavours.items()
+             if flavour == "blind" and m in faulted}  # fmt: skip
+    return [
+        (m, blind[algo])
         for m, (algo, flavour) in flavours.items()
-        if m in faulted and algo in blind and blind[algo] in faulted
+        if m in faulted and algo in blind
         and flavour in FLAVOUR_SPECS and FLAVOUR_SPECS[flavour].uses_residual
     ]  # fmt: skip
-    return None if not candidates else min(candidates)[1:]
+
+
+def headline_method(
+    report: Mapping[str, Any], flavours: Mapping[str, tuple[str, str]]
+) -> tuple[str, str] | None:
+    """The best of :func:`residual_methods` and its blind method, or None.
+
+    Best: the lowest faulted IQM (point estimate over runs).
+
+    Args:
+        report: From :func:`evaluation_report`.
+        flavours: learned method -> (algo, flavour).
+    """
+    faulted = report["aggregates"].get("faulted")
+    candidates = residual_methods(report, flavours)
+    if not candidates:
+        return None
+    return min(candidates, key=lambda pair: (faulted[pair[0]]["iqm"]["point"], pair))
 
 
 def checks_markdown(method: str, checks: Sequence[Mapping[str, Any]]) -> str:

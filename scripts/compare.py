@@ -61,7 +61,6 @@ from flexarm_gym.agents.evaluation import (
     policy_summary,
     run_comparison,
 )
-from flexarm_gym.agents.learned import FLAVOUR_SPECS
 from flexarm_gym.agents.outputs import OutputRun
 from flexarm_gym.agents.protocol import (
     DEFAULT_REPS,
@@ -72,6 +71,7 @@ from flexarm_gym.agents.protocol import (
     headline_checks,
     headline_method,
     report_markdown,
+    residual_methods,
 )
 
 #: The scenario whose time series are kept and plotted.
@@ -561,15 +561,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     checks_md = ""
     if headline is not None:
         report["headline"] = {"method": headline[0], "blind": headline[1]}
-        blind_of = {algo: m for m, (algo, f) in flavours.items() if f == "blind" and m in policies}
-        contenders = [headline[0]] + [
-            m for m, (algo, f) in flavours.items()
-            if m in policies and m != headline[0] and algo in blind_of
-            and FLAVOUR_SPECS[f].uses_residual
-        ]  # fmt: skip
+        others = [pair for pair in residual_methods(report, flavours) if pair != headline]
         report["headline_checks"] = {}
-        for method in contenders:
-            checks = headline_checks(report, method, blind_of[flavours[method][0]])
+        for method, blind in [headline, *others]:
+            checks = headline_checks(report, method, blind)
             report["headline_checks"][method] = checks
             checks_md += "\n" + checks_markdown(method, checks)
     (out / "protocol.json").write_text(json.dumps(report, indent=1, allow_nan=False) + "\n")
