@@ -1237,6 +1237,15 @@ class MonitorCore:
             extra = R[..., :2] if kind == "residual" else R
         return np.clip(extra, -OBSERVATION_LIMIT, OBSERVATION_LIMIT)
 
+    def isolation_codes(self) -> np.ndarray:
+        """Each env's isolation code now, (N,) int: bit 0 |r_1| above its threshold, bit 1 |r_2|.
+
+        The code of ``info["isolation"]`` (:data:`flexarm_gym.residual.ISOLATION_BY_CODE`),
+        from the residual and the thresholds in force, without building the infos.
+        """
+        exceeds = np.abs(self.R[:, 0, :2]) >= self.reported[:, :2]
+        return exceeds[:, 0] + 2 * exceeds[:, 1]
+
     def joint_residual(self, rows: np.ndarray | slice | None = None) -> np.ndarray:
         """The joint residual r_theta (N m) of the envs ``rows`` now, clipped as observed.
 

@@ -672,12 +672,10 @@ class FlexarmVectorEnv(VectorEnv):
         Called after every :meth:`_control_step` (by :meth:`step` and :meth:`_inner_loop`).
         """
         data, core = self._data, self.monitor_core
-        # The monitor's isolation label (as ResidualMonitor's info), as a code.
-        exceeds = np.abs(core.R[:, 0, :2]) >= core.reported[:, :2]
         self.metrics.update(
             None if stepping.all() else stepping, data.substeps * self.settings.sim_dt,
             self._outputs[:, 0:2], self._ref, data.u_commanded, data.fault_active,
-            data.contact_active, exceeds[:, 0] + 2 * exceeds[:, 1], core.first_detection,
+            data.contact_active, core.isolation_codes(), core.first_detection,
         )  # fmt: skip
 
     def _fused_control_step(
