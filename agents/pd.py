@@ -8,6 +8,7 @@ import gymnasium as gym
 import numpy as np
 
 from flexarm_gym.control import PAPER_KD, PAPER_KP, pd_gains, pd_torque
+from flexarm_gym.validation import fraction
 
 
 class PDController:
@@ -91,10 +92,7 @@ class ResidualCompensatingPD(PDController):
                 "monitor={'observation': 'residual'}); got an observation of size "
                 f"{size} for an env of {base_size}"
             )
-        c = float(compensation)
-        if not (0.0 <= c <= 1.0):
-            raise ValueError(f"compensation must lie in [0, 1], got {compensation!r}")
-        self.compensation = c
+        self.compensation = fraction("compensation", compensation)
 
     def torque(self, obs: np.ndarray) -> np.ndarray:
         """Commanded torque (N m): the PD's minus the residual."""

@@ -13,6 +13,8 @@ from typing import Any
 
 import numpy as np
 
+from flexarm_gym.validation import fraction
+
 #: The paper's PD gains on the clamped angles: Kp (N m/rad) and Kd (N m s/rad), eq. (19).
 PAPER_KP = (3.0, 1.0)
 PAPER_KD = (1.5, 1.0)
@@ -98,21 +100,12 @@ class TwoRateLoop:
             raise ValueError(
                 f"{prefix}correction_limit must be two positive numbers, got {correction_limit!r}"
             )
-        bad_compensation = (
-            isinstance(compensation, bool)
-            or not isinstance(compensation, int | float | np.number)
-            or not 0.0 <= float(compensation) <= 1.0
-        )
-        if bad_compensation:
-            raise ValueError(
-                f"{prefix}compensation must be a number in [0, 1], got {compensation!r}"
-            )
         return cls(
             int(inner_steps),
             limit,
             pd_gains(prefix + "kp", kp),
             pd_gains(prefix + "kd", kd),
-            float(compensation),
+            fraction(prefix + "compensation", compensation),
         )
 
     def action(

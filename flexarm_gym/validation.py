@@ -86,6 +86,17 @@ def nonnegative_int(name: str, value: Any) -> int:
     return int(value)
 
 
+def fraction(name: str, value: Any) -> float:
+    """A real number in [0, 1] as a float (bools, strings and NaN refused).
+
+    Raises:
+        ValueError: Naming ``name`` and the value.
+    """
+    if not is_real_number(value) or not 0.0 <= float(value) <= 1.0:
+        raise ValueError(f"{name} must be a number in [0, 1], got {value!r}")
+    return float(value)
+
+
 def optional_fraction(name: str, value: Any, upper: float) -> float | None:
     """None, or a number in [0, ``upper``) as a float; None for 0 too (nothing to apply).
 

@@ -248,3 +248,10 @@ def test_shipped_policies_load_and_act():
         obs, _ = env.reset(seed=0)
         action, _ = model.predict(obs, deterministic=True)
         assert env.action_space.contains(action.astype(np.float32))
+
+
+@pytest.mark.parametrize("bad", ["0.5", float("nan"), -0.1, 2.0, True])
+def test_residual_compensating_pd_refuses_a_bad_compensation(bad):
+    env = ResidualMonitor(gym.make("Flexarm-v0"), observation="residual")
+    with pytest.raises(ValueError, match=r"compensation must be a number in \[0, 1\]"):
+        ResidualCompensatingPD(env, compensation=bad)
