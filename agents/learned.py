@@ -16,6 +16,13 @@ the policy sees and what the inner law is:
 * ``compensated_identified``: the residual-compensating PD, and in the observation r_theta
   and the fault identification's estimates per joint (effectiveness, added torque): what the
   fault does, not only how large the residual is.
+* ``gated_identified``: as ``compensated_identified``, but the compensation is gated by the
+  identification: no residual of a joint identified as stuck or lost is fed back (feeding it
+  back only winds the command up, and the wound-up command jolts the joint when the motor
+  recovers);
+* ``gated_estimate``: the gated compensation, and in the observation only the
+  identification's estimates (effectiveness and added torque per joint, bounded and the same
+  whatever the compensation does to r), not r_theta.
 
 All but ``blind`` use the residual; the ablation of the comparison tells which use (the inner
 compensation, the observation, the identified fault) makes the difference. Every flavour runs
@@ -57,20 +64,22 @@ class FlavourSpec:
         observation: The monitor's ``observation`` option (None: the env's observation).
         compensation: The two-rate loop's residual feedback (0: the paper's PD, 1: the
             residual-compensating PD).
-        identification: Run the monitor's fault identification (its estimates are then
-            in the observation).
+        identification: Run the monitor's fault identification.
+        gated: Gate the compensation by the identification (see
+            :class:`flexarm_gym.control.TwoRateLoop`); the identification then runs too.
     """
 
     observation: str | None
     compensation: float
     identification: bool = False
+    gated: bool = False
 
     @property
     def monitor_options(self) -> dict[str, Any]:
         """The monitor's options of the flavour, for ResidualMonitor and the vector env alike."""
         return {
             "observation": self.observation,
-            "identification": True if self.identification else None,
+            "identification": True if self.identification or self.gated else None,
         }
 
     @property
@@ -86,6 +95,10 @@ FLAVOUR_SPECS: dict[str, FlavourSpec] = {
     "compensated": FlavourSpec(None, 1.0),
     "compensated_fault_aware": FlavourSpec("residual", 1.0),
     "compensated_identified": FlavourSpec("residual_identification", 1.0, identification=True),
+    "gated_identified": FlavourSpec(
+        "residual_identification", 1.0, identification=True, gated=True
+    ),
+    "gated_estimate": FlavourSpec("fault_estimate", 1.0, identification=True, gated=True),
 }
 FLAVOURS = tuple(FLAVOUR_SPECS)
 ALGOS = ("sac", "ppo")
@@ -128,6 +141,7 @@ def make_policy_env(
         inner_steps=inner_steps,
         correction_limit=correction_limit,
         compensation=spec.compensation,
+        gated=spec.gated,
     )
 
 
@@ -163,6 +177,7 @@ def make_policy_vector_env(
         "inner_steps": inner_steps,
         "correction_limit": tuple(correction_limit),
         "compensation": spec.compensation,
+        "gated": spec.gated,
     }
     return FlexarmVectorEnv(
         num_envs=len(scenarios), scenario=scenarios, monitor=spec.monitor_options,

@@ -51,6 +51,9 @@ class PDResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
             torque at every control period, in [0, 1] (0: the plain PD). Needs a
             :class:`flexarm_gym.wrappers.ResidualMonitor` in ``env``; its residual is fed
             back whatever it appends to the observation.
+        gated: Feed back no residual of a joint that the monitor's fault identification
+            reads as stuck or lost (:class:`flexarm_gym.control.TwoRateLoop`); needs
+            ``compensation`` > 0 and the monitor's ``identification``.
     """
 
     def __init__(
@@ -61,6 +64,7 @@ class PDResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
         kp: tuple[float, float] = PAPER_KP,
         kd: tuple[float, float] = PAPER_KD,
         compensation: float = 0.0,
+        gated: bool = False,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
             self,
@@ -69,10 +73,13 @@ class PDResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
             kp=kp,
             kd=kd,
             compensation=compensation,
+            gated=gated,
         )
         gym.Wrapper.__init__(self, env)
         # The loop's law and checks are the core's, shared with the vector env's inner_pd.
-        self.loop = TwoRateLoop.from_args(inner_steps, correction_limit, kp, kd, compensation)
+        self.loop = TwoRateLoop.from_args(
+            inner_steps, correction_limit, kp, kd, compensation, gated
+        )
         self.inner_steps = self.loop.inner_steps
         self.correction_limit = self.loop.correction_limit
         self.compensation = self.loop.compensation
@@ -85,6 +92,11 @@ class PDResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
                     f"(compensation={compensation!r}); wrap the env in ResidualMonitor first"
                 )
             self._core = monitor.core
+            if self.loop.gated and self._core.identifier is None:
+                raise ValueError(
+                    "PDResidualAction with gated=True needs the ResidualMonitor's fault "
+                    "identification (ResidualMonitor(..., identification=True))"
+                )
         self.torque_limit = np.asarray(env.unwrapped.torque_limit, dtype=float)
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         # One frame per policy step: RecordVideo over this wrapper plays in simulated time.
@@ -115,7 +127,7 @@ class PDResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
         done = 0
         core = self._core
         for _ in range(self.inner_steps):
-            residual = None if core is None else core.joint_residual()[0]
+            residual = None if core is None else core.joint_residual(gated=self.loop.gated)[0]
             action = self.loop.action(obs, correction, self.torque_limit, residual)
             obs, reward, terminated, truncated, info = self.env.step(action)
             total += float(reward)

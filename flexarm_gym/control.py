@@ -65,6 +65,11 @@ class TwoRateLoop:
     control period (read at every control period, not held): residual RL on top of
     :class:`flexarm_gym.agents.ResidualCompensatingPD`.
 
+    With ``gated`` the residual of a joint whose actuator the monitor's fault identification
+    reads as stuck or lost is not fed back (``MonitorCore.joint_residual(gated=True)``):
+    compensating a motor that does not respond only winds its command up to the torque limit,
+    and that wound-up command reaches the joint at full torque the moment the motor recovers.
+
     Attributes:
         inner_steps: Control periods per policy step (the PD runs at every one).
         correction_limit: Largest correction per joint (N m): the policy's action times it.
@@ -72,6 +77,8 @@ class TwoRateLoop:
         kd: PD derivative gains (N m s/rad).
         compensation: Fraction of the joint residual fed back at every control period, in
             [0, 1] (0: the plain PD).
+        gated: Feed back no residual of a joint identified as stuck or lost (needs
+            ``compensation`` > 0 and the monitor's ``identification``).
     """
 
     inner_steps: int
@@ -79,6 +86,7 @@ class TwoRateLoop:
     kp: np.ndarray
     kd: np.ndarray
     compensation: float = 0.0
+    gated: bool = False
 
     @classmethod
     def from_args(
@@ -88,6 +96,7 @@ class TwoRateLoop:
         kp: Any = PAPER_KP,
         kd: Any = PAPER_KD,
         compensation: Any = 0.0,
+        gated: Any = False,
         prefix: str = "",
     ) -> TwoRateLoop:
         """Check the settings; ValueError naming the bad value (after ``prefix``)."""
@@ -100,12 +109,21 @@ class TwoRateLoop:
             raise ValueError(
                 f"{prefix}correction_limit must be two positive numbers, got {correction_limit!r}"
             )
+        compensation = fraction(prefix + "compensation", compensation)
+        if not isinstance(gated, bool | np.bool_):
+            raise ValueError(f"{prefix}gated must be True or False, got {gated!r}")
+        if gated and not compensation:
+            raise ValueError(
+                f"{prefix}gated=True gates the residual compensation: it needs compensation > 0, "
+                f"got compensation={compensation!r}"
+            )
         return cls(
             int(inner_steps),
             limit,
             pd_gains(prefix + "kp", kp),
             pd_gains(prefix + "kd", kd),
-            fraction(prefix + "compensation", compensation),
+            compensation,
+            bool(gated),
         )
 
     def action(
@@ -121,7 +139,8 @@ class TwoRateLoop:
             obs: The observation(s), (..., >= 4): the clamped-angle error and its rate first.
             correction: The held correction (N m), (..., 2).
             torque_limit: The env's torque limits (N m), (2,).
-            residual: The monitor's joint residual r_theta now (N m), (..., 2); needed when
+            residual: The monitor's joint residual r_theta now (N m), (..., 2), gated when
+                :attr:`gated` (``MonitorCore.joint_residual(gated=loop.gated)``); needed when
                 :attr:`compensation` > 0, ignored otherwise.
 
         Raises:

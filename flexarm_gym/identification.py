@@ -403,6 +403,24 @@ class FaultIdentifier:
         identify_step(self._params, self.state, R, u_commanded, n_substeps, first_substep,
                       detection)  # fmt: skip
 
+    def effectiveness_bias(self, rows: Any = slice(None)) -> np.ndarray:
+        """The identified effectiveness and added torque now (N m) of the envs ``rows``.
+
+        (..., 4): both joints' effectiveness, then both joints' added torque (1 and 0 before a
+        joint's detection), what :meth:`estimates` reports, without building the dict.
+        """
+        out = self.state[rows][..., _OUT : _OUT + 2]
+        return np.concatenate([out[..., 0], out[..., 1]], axis=-1)
+
+    def unactuated(self, rows: Any = slice(None)) -> np.ndarray:
+        """Whether each joint's actuator reads as stuck or lost now, (..., 2) bool.
+
+        The kinds ``"stuck"`` and ``"total_loss"`` of :meth:`estimates`: the delivered
+        torque does not follow the command.
+        """
+        kind = self.state[rows][..., _KIND]
+        return (kind == _STUCK) | (kind == _TOTAL_LOSS)
+
     def estimates(self, rows: Any = slice(None)) -> dict[str, np.ndarray]:
         """The estimates of the envs ``rows`` (an index: (2,) each; a slice: (n, 2) each).
 

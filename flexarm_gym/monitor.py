@@ -80,7 +80,15 @@ STATE_SOURCES = ("measured", "observer")
 #: observation space's, so that a diverging residual stays inside it.
 OBSERVATION_LIMIT = 1e3
 #: What the monitor may append to the env's observation.
-OBSERVATION_OPTIONS = (None, "residual", "residual_full", "residual_identification")
+OBSERVATION_OPTIONS = (
+    None,
+    "residual",
+    "residual_full",
+    "residual_identification",
+    "fault_estimate",
+)
+#: The observation options that append the fault identification's estimates.
+_IDENTIFICATION_OBSERVATIONS = ("residual_identification", "fault_estimate")
 
 #: The monitor's options and their defaults (the arguments of
 #: ``flexarm_gym.wrappers.ResidualMonitor``).
@@ -238,9 +246,9 @@ class MonitorSettings:
         if sensor_threshold is not None:
             sensor_threshold = positive_number("sensor_threshold", sensor_threshold)
         identification = IdentificationSettings.create(o["identification"], thresholds)
-        if observation == "residual_identification" and identification is None:
+        if observation in _IDENTIFICATION_OBSERVATIONS and identification is None:
             raise ValueError(
-                "observation='residual_identification' appends the fault identification's "
+                f"observation={observation!r} appends the fault identification's "
                 "estimates: it needs identification=True (or a dict of its options), got "
                 f"identification={o['identification']!r}"
             )
@@ -270,7 +278,8 @@ class MonitorSettings:
         """How many entries the monitor appends to the env's observation."""
         if self.observation is None:
             return 0
-        return {"residual": 2, "residual_identification": 6}.get(self.observation, self.model.nq)
+        sizes = {"residual": 2, "residual_identification": 6, "fault_estimate": 4}
+        return sizes.get(self.observation, self.model.nq)
 
 
 # ---------------------------------------------------------------------------- compiled loop
@@ -1226,12 +1235,15 @@ class MonitorCore:
         if kind is None:
             return None
         R = self.R[:, 0] if rows is None else self.R[rows, 0]
-        if kind == "residual_identification":
-            # r_theta, then the identified effectiveness and added torque per joint (1 and 0
-            # until a joint's detection): what the fault does, not only how large it is.
-            estimates = self.identifier.estimates(slice(None) if rows is None else rows)
-            extra = np.concatenate(
-                [R[..., :2], estimates["effectiveness"], estimates["bias"]], axis=-1
+        if kind in _IDENTIFICATION_OBSERVATIONS:
+            # The identified effectiveness and added torque per joint (1 and 0 until a
+            # joint's detection): what the fault does, not only how large it is; after
+            # r_theta for "residual_identification".
+            estimate = self.identifier.effectiveness_bias(slice(None) if rows is None else rows)
+            extra = (
+                estimate
+                if kind == "fault_estimate"
+                else np.concatenate([R[..., :2], estimate], axis=-1)
             )
         else:
             extra = R[..., :2] if kind == "residual" else R
@@ -1246,7 +1258,9 @@ class MonitorCore:
         exceeds = np.abs(self.R[:, 0, :2]) >= self.reported[:, :2]
         return exceeds[:, 0] + 2 * exceeds[:, 1]
 
-    def joint_residual(self, rows: np.ndarray | slice | None = None) -> np.ndarray:
+    def joint_residual(
+        self, rows: np.ndarray | slice | None = None, gated: bool = False
+    ) -> np.ndarray:
         """The joint residual r_theta (N m) of the envs ``rows`` now, clipped as observed.
 
         What a compensating two-rate loop feeds back (:class:`flexarm_gym.control.TwoRateLoop`),
@@ -1254,9 +1268,24 @@ class MonitorCore:
 
         Args:
             rows: The envs (default: all).
+            gated: Zero the joints whose actuator the fault identification reads as stuck or
+                lost (:meth:`flexarm_gym.identification.FaultIdentifier.unactuated`): feeding
+                their residual back cannot move them, and only winds the command up, which
+                jolts the joint when the motor recovers.
+
+        Raises:
+            ValueError: If ``gated`` and the monitor runs no fault identification.
         """
         R = self.R[:, 0, :2] if rows is None else self.R[rows, 0, :2]
-        return np.clip(R, -OBSERVATION_LIMIT, OBSERVATION_LIMIT)
+        r = np.clip(R, -OBSERVATION_LIMIT, OBSERVATION_LIMIT)
+        if gated:
+            if self.identifier is None:
+                raise ValueError(
+                    "a gated joint residual needs the monitor's fault identification "
+                    "(identification=True)"
+                )
+            r[self.identifier.unactuated(slice(None) if rows is None else rows)] = 0.0
+        return r
 
     def info(self, index: int = 0, out: dict[str, Any] | None = None) -> dict[str, Any]:
         """The monitor's info keys for env ``index`` (what :class:`ResidualMonitor` reports).

@@ -77,6 +77,8 @@ class FlexarmVectorEnv(VectorEnv):
       period for ``inner_steps`` periods, and the action is the normalized correction added to it.
       ``compensation`` (default 0, in [0, 1], needs ``monitor``) also subtracts that fraction
       of each env's joint residual at every control period, as ``PDResidualAction`` does.
+      ``gated`` (default False; needs ``compensation`` and the monitor's ``identification``)
+      feeds back no residual of a joint identified as stuck or lost, as there.
     * ``metrics``: False, or True (needs ``monitor``) to keep each env's tracking statistics of
       its episode in :attr:`metrics` (:class:`flexarm_gym.episode_metrics.EpisodeMetrics`),
       updated at every control period (inside the ``inner_pd`` loop too) and started afresh
@@ -174,6 +176,15 @@ class FlexarmVectorEnv(VectorEnv):
             raise ValueError(
                 f"inner_pd compensation={self._inner.compensation!r} needs the monitor's "
                 "residual: pass monitor=True or a dict of monitor options"
+            )
+        if (
+            self._inner is not None
+            and self._inner.gated
+            and self.monitor_settings.identification is None
+        ):
+            raise ValueError(
+                "inner_pd gated=True needs the monitor's fault identification: pass "
+                "monitor={'identification': True, ...}"
             )
         if not isinstance(metrics, bool | np.bool_):
             raise ValueError(f"metrics must be True or False, got {metrics!r}")
@@ -747,7 +758,7 @@ class FlexarmVectorEnv(VectorEnv):
         obs = self._obs
         core = self.monitor_core if inner.compensation else None
         for _ in range(inner.inner_steps):
-            residual = None if core is None else core.joint_residual()
+            residual = None if core is None else core.joint_residual(gated=inner.gated)
             a_env = inner.action(obs, correction, limit, residual)
             rows = None if running.all() else np.flatnonzero(running)
             obs, tr, ef, te, tc = self._control_step(a_env, running, rows)
@@ -909,7 +920,7 @@ def _inner_pd_settings(spec: dict[str, Any] | None) -> TwoRateLoop | None:
         return None
     if not isinstance(spec, dict):
         raise ValueError(f"inner_pd must be None or a dict, got {spec!r}")
-    known = {"inner_steps", "correction_limit", "kp", "kd", "compensation"}
+    known = {"inner_steps", "correction_limit", "kp", "kd", "compensation", "gated"}
     unknown = set(spec) - known
     if unknown:
         raise ValueError(

@@ -35,3 +35,9 @@ Flexarm-v0-compensated_fault_aware:
 
 Flexarm-v0-compensated_identified:
   <<: *ppo_defaults
+
+Flexarm-v0-gated_identified:
+  <<: *ppo_defaults
+
+Flexarm-v0-gated_estimate:
+  <<: *ppo_defaults

@@ -36,3 +36,9 @@ Flexarm-v0-compensated_fault_aware:
 
 Flexarm-v0-compensated_identified:
   <<: *sac_defaults
+
+Flexarm-v0-gated_identified:
+  <<: *sac_defaults
+
+Flexarm-v0-gated_estimate:
+  <<: *sac_defaults
