@@ -689,9 +689,14 @@ def _residual_step(models, params, Q, V, n_substeps, substep0, u_commanded, stat
         if measured:
             check_env(params, _CHECK_PARAMS, Q, V, e, k, substep0[e],
                       state[e, o_sensor : o_sensor + CHECK_STATE_SIZE])  # fmt: skip
+        if k == 0:
+            # No new sample (an env that ended inside a two-rate loop's policy step while the
+            # others run on): it keeps its state, its peak too, so its info stays its last
+            # step's, as a single env's.
+            continue
         state[e, o_peak] = 0.0
         state[e, o_peak + 1] = 0.0
-        if k == 0 or state[e, o_status] != _OK:
+        if state[e, o_status] != _OK:
             continue
         armed = state[e, o_armed] != 0.0
         u0 = u_commanded[e, 0]
@@ -833,7 +838,7 @@ def monitor_step(
     depend on the number of threads. The sensor check
     (:func:`flexarm_gym.sensor_diagnosis.check_env`) runs in the same compiled call, on the
     measured samples or after the filter on its rates. An env with no new sample keeps its
-    state and gets a zero peak; an env whose filter diverged (status 1) is skipped from then
+    state, its peak included; an env whose filter diverged (status 1) is skipped from then
     on. Arrays are float64 (int64 where said) and C-contiguous. Few arrays on purpose: numba
     unboxes each array argument of every call (~0.07 us each), most of a single env's cost.
 

@@ -8,7 +8,7 @@ import pytest
 from helpers import tiny_hyperparams
 
 import flexarm_gym  # noqa: F401
-from flexarm_gym import paper_case
+from flexarm_gym import ActuatorFault, Scenario, paper_case
 from flexarm_gym.agents import PDController, PDResidualAction, ResidualCompensatingPD
 from flexarm_gym.agents.learned import load_config, load_policy, make_policy_env
 from flexarm_gym.agents.train import latest_checkpoint, train
@@ -105,6 +105,13 @@ def test_policy_env_flavours():
     assert compensated.observation_space.shape == (12,) and both.observation_space.shape == (14,)
     assert (blind.compensation, aware.compensation) == (0.0, 0.0)
     assert (compensated.compensation, both.compensation) == (1.0, 1.0)
+    gated = make_policy_env("gated_identified", duration=1.0)
+    estimate = make_policy_env("gated_estimate", duration=1.0)
+    # r_theta, effectiveness, added torque; only the last two for gated_estimate.
+    assert gated.observation_space.shape == (18,) and estimate.observation_space.shape == (16,)
+    assert gated.loop.gated and estimate.loop.gated and not compensated.loop.gated
+    obs, _ = estimate.reset(seed=0)
+    np.testing.assert_array_equal(obs[-4:], [1.0, 1.0, 0.0, 0.0])  # healthy until detected
     with pytest.raises(ValueError, match="flavour"):
         make_policy_env("clairvoyant")
 
@@ -248,6 +255,73 @@ def test_shipped_policies_load_and_act():
         obs, _ = env.reset(seed=0)
         action, _ = model.predict(obs, deterministic=True)
         assert env.action_space.contains(action.astype(np.float32))
+
+
+def _motor_2_torques(gated, scenario, duration):
+    """(time, commanded, delivered, identified kind) of motor 2 under the compensating loop."""
+    env = PDResidualAction(
+        ResidualMonitor(flexarm_gym.FlexarmEnv(scenario=scenario, duration=duration),
+                        identification=True),
+        compensation=1.0,
+        gated=gated,
+    )  # fmt: skip
+    env.reset(seed=0)
+    rows = []
+    terminated = truncated = False
+    while not (terminated or truncated):
+        _, _, terminated, truncated, info = env.step(np.zeros(2))
+        rows.append((info["time"], info["u_commanded"][1], info["u_delivered"][1],
+                     info["fault_estimate"]["kind"][1]))  # fmt: skip
+    t, commanded, delivered, kind = zip(*rows, strict=True)
+    return np.array(t), np.array(commanded), np.array(delivered), np.array(kind)
+
+
+def test_gated_compensation_does_not_wind_up_a_stuck_motor():
+    """With gated=True no residual of a joint identified as stuck is fed back.
+
+    Motor 2 is stuck (its torque at onset locked) from 1 s to 2 s. Ungated, u = u_PD - r winds
+    motor 2's command up to its torque limit within the fault; gated, the command stays the
+    PD's (about 1 N m), and the torque that reaches the joint when the motor recovers is half
+    the ungated one's.
+    """
+    scenario = Scenario(faults=[ActuatorFault(joint=2, start=1.0, end=2.0, kind="stuck")])
+    limit = flexarm_gym.FlexarmEnv().torque_limit[1]
+    ungated = _motor_2_torques(False, scenario, 2.5)
+    gated = _motor_2_torques(True, scenario, 2.5)
+    np.testing.assert_array_equal(ungated[0], gated[0])
+    t, _, _, kind = gated
+    stuck = (t > 1.1) & (t <= 2.0)
+    assert set(kind[stuck]) == {"stuck"}  # identified within 0.1 s, for the whole fault
+    assert np.abs(ungated[1][stuck]).max() == pytest.approx(limit)
+    assert np.abs(gated[1][stuck]).max() < 0.2 * limit
+    # Before the identification reads the fault, both loops are the same law.
+    early = t <= 1.0
+    np.testing.assert_allclose(gated[1][early], ungated[1][early], rtol=0, atol=1e-12)
+    recovery = (t > 2.0) & (t <= 2.1)
+    assert np.abs(gated[2][recovery]).max() < 0.6 * np.abs(ungated[2][recovery]).max()
+
+
+def test_gated_compensation_needs_the_compensation_and_the_identification():
+    from flexarm_gym.vector_env import FlexarmVectorEnv
+
+    monitored = ResidualMonitor(flexarm_gym.FlexarmEnv(duration=0.2), identification=True)
+    for bad, match in (
+        ({"gated": True}, r"gated=True gates the residual compensation.*compensation=0.0"),
+        ({"gated": "yes", "compensation": 1.0}, "gated must be True or False, got 'yes'"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            PDResidualAction(monitored, **bad)
+        with pytest.raises(ValueError, match="inner_pd " + match):
+            FlexarmVectorEnv(num_envs=2, monitor={"identification": True}, inner_pd=bad)
+    # The gate reads the identified kinds: refused without the identification, in both.
+    with pytest.raises(ValueError, match="gated=True needs the ResidualMonitor's fault"):
+        PDResidualAction(ResidualMonitor(flexarm_gym.FlexarmEnv(duration=0.2)),
+                         compensation=1.0, gated=True)  # fmt: skip
+    with pytest.raises(ValueError, match="inner_pd gated=True needs the monitor's fault"):
+        FlexarmVectorEnv(num_envs=2, monitor=True, inner_pd={"compensation": 1.0, "gated": True})
+    core = ResidualMonitor(flexarm_gym.FlexarmEnv(duration=0.2)).core
+    with pytest.raises(ValueError, match="gated joint residual needs the monitor's fault"):
+        core.joint_residual(gated=True)
 
 
 @pytest.mark.parametrize("bad", ["0.5", float("nan"), -0.1, 2.0, True])

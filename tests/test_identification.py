@@ -245,14 +245,21 @@ def early_faults():
     ]
 
 
-@pytest.mark.parametrize("state_source", ["measured", "observer"])
-def test_vector_env_gives_the_single_envs_estimates(state_source):
+@pytest.mark.parametrize(
+    ("state_source", "observation"),
+    [
+        ("measured", "residual_identification"),
+        ("observer", "residual_identification"),
+        ("measured", "fault_estimate"),
+    ],
+)
+def test_vector_env_gives_the_single_envs_estimates(state_source, observation):
     # Over an episode boundary (0.1 s episodes, autoreset) the batched estimates equal N
     # single wrapped envs' to 1e-9, kinds and dtypes too.
     options = {
         "identification": {"memory": 0.2},
         "state_source": state_source,
-        "observation": "residual_identification",
+        "observation": observation,
     }
     scenarios = early_faults()
     n = len(scenarios)
@@ -272,13 +279,17 @@ def test_vector_env_gives_the_single_envs_estimates(state_source):
             else:
                 sobs, _, term, trunc, sinfos[i] = env.step(actions[i])
                 pending[i] = term or trunc
-            # The observation ends with r_theta, the identified effectiveness and added torque.
+            # The observation ends with r_theta (not with fault_estimate), the identified
+            # effectiveness and added torque.
             np.testing.assert_array_equal(vobs[i], sobs)
             estimate = sinfos[i]["fault_estimate"]
+            appended = [estimate["effectiveness"], estimate["bias"]]
+            if observation == "residual_identification":
+                appended.insert(0, sinfos[i]["residual"][:2])
+            else:
+                assert sobs.shape == (16,)
             np.testing.assert_allclose(
-                sobs[-6:],
-                np.concatenate([sinfos[i]["residual"][:2], estimate["effectiveness"],
-                                estimate["bias"]]).astype(np.float32),
+                sobs[-2 * len(appended):], np.concatenate(appended).astype(np.float32),
                 rtol=1e-6, atol=1e-7,
             )  # fmt: skip
             for key in ESTIMATE_KEYS:
@@ -292,16 +303,20 @@ def test_vector_env_gives_the_single_envs_estimates(state_source):
     assert kinds.shape == (n, 2)
 
 
-def test_the_identification_observation_needs_the_identification():
+@pytest.mark.parametrize(("observation", "size"), [("residual_identification", 18),
+                                                  ("fault_estimate", 16)])  # fmt: skip
+def test_the_identification_observation_needs_the_identification(observation, size):
     for make in (
-        lambda: ResidualMonitor(FlexarmEnv(), observation="residual_identification"),
-        lambda: FlexarmVectorEnv(num_envs=2, monitor={"observation": "residual_identification"}),
+        lambda: ResidualMonitor(FlexarmEnv(), observation=observation),
+        lambda: FlexarmVectorEnv(num_envs=2, monitor={"observation": observation}),
     ):
-        with pytest.raises(ValueError, match="needs identification=True"):
+        with pytest.raises(
+            ValueError, match=f"observation='{observation}'.*needs identification=True"
+        ):
             make()
-    env = ResidualMonitor(FlexarmEnv(), observation="residual_identification", identification=True)
+    env = ResidualMonitor(FlexarmEnv(), observation=observation, identification=True)
     obs, _ = env.reset(seed=0)
-    assert env.observation_space.shape == (18,) and env.observation_space.contains(obs)
+    assert env.observation_space.shape == (size,) and env.observation_space.contains(obs)
     np.testing.assert_array_equal(obs[-4:], [1.0, 1.0, 0.0, 0.0])  # healthy until detected
 
 

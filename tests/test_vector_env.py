@@ -11,9 +11,11 @@ from stable_baselines3 import PPO, SAC
 
 import flexarm_gym
 from flexarm_gym import (
+    ActuatorFault,
     FlexarmEnv,
     FlexarmVectorEnv,
     SB3VecEnvAdapter,
+    Scenario,
     ScenarioDistribution,
     kernels,
     paper_case,
@@ -439,23 +441,37 @@ def test_sb3_trains_on_the_vector_env_through_the_adapter():
     SAC("MlpPolicy", adapter, learning_starts=20, batch_size=32, seed=0, device="cpu").learn(60)
 
 
-@pytest.mark.parametrize("compensation", [0.0, 1.0])
+@pytest.mark.parametrize(("compensation", "gated"), [(0.0, False), (1.0, False), (1.0, True)])
 @pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
-def test_batched_two_rate_loop_matches_the_single_wrapper(mode, compensation):
+def test_batched_two_rate_loop_matches_the_single_wrapper(mode, compensation, gated):
     from flexarm_gym.agents import PDResidualAction
 
     n, kwargs = 4, {"duration": 0.2, "max_tracking_error": 0.3}
+    monitor = {"observation": "residual"}
+    envs = scenarios(n)
+    if compensation:
+        # A motor stuck from 0.02 s on, which the identification reads within the episode;
+        # the compensated loop then ends that env inside a policy step while the others run
+        # on (its info must stay its last control period's).
+        envs[1] = Scenario(faults=[ActuatorFault(joint=2, start=0.02, kind="stuck")])
+    if gated:
+        monitor["identification"] = True
     vec = FlexarmVectorEnv(
         num_envs=n,
-        scenario=scenarios(n),
-        monitor={"observation": "residual"},
+        scenario=envs,
+        monitor=monitor,
         autoreset_mode=mode,
-        inner_pd={"inner_steps": 5, "compensation": compensation},
+        inner_pd={"inner_steps": 5, "compensation": compensation, "gated": gated},
         **kwargs,
     )
     singles = [
-        PDResidualAction(env, inner_steps=5, compensation=compensation)
-        for env in single_envs(n, **kwargs)
+        PDResidualAction(
+            ResidualMonitor(FlexarmEnv(scenario=s, **kwargs), threshold=0.01, **monitor),
+            inner_steps=5,
+            compensation=compensation,
+            gated=gated,
+        )
+        for s in envs
     ]
 
     def check_final(final_info, inf, i):

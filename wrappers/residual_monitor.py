@@ -45,8 +45,6 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     * ``residual`` (2,): the joint residual r_theta of eq. (16) (N m).
     * ``residual_full`` (2+n,): the complete residual over all coordinates.
-    * ``residual_identification`` (6,): r_theta, the identified effectiveness (2) and added
-      torque (2, N m) of ``fault_estimate``.
     * ``detected``: some |r_i| >= threshold_i now (eq. (22)); ``residual_exceeds`` per joint.
     * ``threshold`` (2,): the thresholds applied to the step's samples (N m): ``threshold``
       plus, with ``uncertainty``, ``uncertainty_scale * residual_uncertainty``; inf during
@@ -97,7 +95,8 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
         observation: None, ``"residual"`` (append r_theta to the observation, for fault-aware
             policies), ``"residual_full"`` (append the complete residual) or
             ``"residual_identification"`` (append r_theta, then the identified effectiveness
-            and added torque per joint, 1 and 0 until a detection; needs ``identification``).
+            and added torque per joint, 1 and 0 until a detection; needs ``identification``)
+            or ``"fault_estimate"`` (the identified effectiveness and added torque only).
         contact_grid_step: Arc-length step of the forearm contact search (m).
         min_contact_position: Contacts closer than this to joint 2 (m) are not told from a
             motor-2 fault: there the contact's signature tends to the fault's.
