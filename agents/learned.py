@@ -82,6 +82,23 @@ class FlavourSpec:
             "identification": True if self.identification or self.gated else None,
         }
 
+    def inner_pd(
+        self,
+        inner_steps: int = DEFAULT_INNER_STEPS,
+        correction_limit: Sequence[float] = DEFAULT_CORRECTION_LIMIT,
+    ) -> dict[str, Any]:
+        """The vector env's ``inner_pd`` loop of the flavour (training and evaluation alike).
+
+        The batched :class:`flexarm_gym.agents.PDResidualAction` that :func:`make_policy_env`
+        builds: the flavour's compensation and gate.
+        """
+        return {
+            "inner_steps": inner_steps,
+            "correction_limit": tuple(correction_limit),
+            "compensation": self.compensation,
+            "gated": self.gated,
+        }
+
     @property
     def uses_residual(self) -> bool:
         """Whether the closed loop reads the monitor's residual at all."""
@@ -173,15 +190,9 @@ def make_policy_vector_env(
         raise ValueError(f"flavour must be one of {FLAVOURS}, got {flavour!r}")
     spec = FLAVOUR_SPECS[flavour]
     scenarios = list(scenarios)
-    inner = {
-        "inner_steps": inner_steps,
-        "correction_limit": tuple(correction_limit),
-        "compensation": spec.compensation,
-        "gated": spec.gated,
-    }
     return FlexarmVectorEnv(
         num_envs=len(scenarios), scenario=scenarios, monitor=spec.monitor_options,
-        inner_pd=inner, **env_kwargs,
+        inner_pd=spec.inner_pd(inner_steps, correction_limit), **env_kwargs,
     )  # fmt: skip
 
 

@@ -388,14 +388,24 @@ def paired_differences(
 # --------------------------------------------------------------------------------------------
 
 
+#: The ablation pairs of flavours (X, Y), compared within one algorithm: what X adds to Y.
+ABLATIONS: tuple[tuple[str, str], ...] = (
+    ("compensated_fault_aware", "compensated"),  # observing r, on top of the compensation
+    ("compensated_fault_aware", "fault_aware"),  # the compensation, on top of observing r
+    ("gated_identified", "compensated_identified"),  # the gate
+    ("gated_estimate", "gated_identified"),  # leaving r out of the observation
+    ("gated_estimate", "compensated"),  # the gate and the observed estimates together
+)
+
+
 def default_pairs(flavours: Mapping[str, tuple[str, str]]) -> list[tuple[str, str]]:
     """The pairs the comparison exists for.
 
     Each method whose flavour uses the residual (:data:`flexarm_gym.agents.learned.FLAVOUR_SPECS`)
     against its own algorithm's blind method and against ``comp_pd``; each blind one against
-    ``comp_pd``; and the ablation of residual RL, ``compensated_fault_aware`` against
-    ``compensated`` (what observing r adds on top of the compensation) and against
-    ``fault_aware`` (what the compensation adds to observing r), within one algorithm.
+    ``comp_pd``; and the ablations of :data:`ABLATIONS` within one algorithm (e.g.
+    ``compensated_fault_aware`` against ``compensated``: what observing r adds on top of the
+    compensation).
 
     Args:
         flavours: learned method -> (algo, flavour).
@@ -413,9 +423,8 @@ def default_pairs(flavours: Mapping[str, tuple[str, str]]) -> list[tuple[str, st
             pairs.append((method, "comp_pd"))
     pairs += [(m, "comp_pd") for m, (_, flavour) in flavours.items() if flavour == "blind"]
     for method, (algo, flavour) in flavours.items():
-        if flavour == "compensated_fault_aware":
-            pairs += [(method, by[(algo, other)]) for other in ("compensated", "fault_aware")
-                      if (algo, other) in by]  # fmt: skip
+        pairs += [(method, by[(algo, other)]) for x, other in ABLATIONS
+                  if x == flavour and (algo, other) in by]  # fmt: skip
     return pairs
 
 

@@ -205,11 +205,8 @@ def make_vector_training_env(
         scenario=distribution,
         monitor=FLAVOUR_SPECS[flavour].monitor_options,
         autoreset_mode=AutoresetMode.SAME_STEP,
-        inner_pd={
-            "inner_steps": DEFAULT_INNER_STEPS,
-            "correction_limit": DEFAULT_CORRECTION_LIMIT,
-            "compensation": FLAVOUR_SPECS[flavour].compensation,
-        },
+        # The flavour's loop, compensation and gate, as the evaluation's vector env has it.
+        inner_pd=FLAVOUR_SPECS[flavour].inner_pd(DEFAULT_INNER_STEPS, DEFAULT_CORRECTION_LIMIT),
         duration=duration,
         **(env_kwargs or {}),
     )

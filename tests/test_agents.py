@@ -10,7 +10,7 @@ from helpers import tiny_hyperparams
 import flexarm_gym  # noqa: F401
 from flexarm_gym import ActuatorFault, Scenario, paper_case
 from flexarm_gym.agents import PDController, PDResidualAction, ResidualCompensatingPD
-from flexarm_gym.agents.learned import load_config, load_policy, make_policy_env
+from flexarm_gym.agents.learned import FLAVOUR_SPECS, load_config, load_policy, make_policy_env
 from flexarm_gym.agents.train import latest_checkpoint, train
 from flexarm_gym.wrappers import ResidualMonitor
 
@@ -329,3 +329,29 @@ def test_residual_compensating_pd_refuses_a_bad_compensation(bad):
     env = ResidualMonitor(gym.make("Flexarm-v0"), observation="residual")
     with pytest.raises(ValueError, match=r"compensation must be a number in \[0, 1\]"):
         ResidualCompensatingPD(env, compensation=bad)
+
+
+@pytest.mark.parametrize("flavour", sorted(FLAVOUR_SPECS))
+def test_training_and_evaluation_run_the_same_closed_loop(flavour):
+    """The vector training env, the evaluation's vector env and the single env of a flavour
+    have the same two-rate loop (compensation and gate included) and monitor options."""
+    from flexarm_gym.agents.learned import make_policy_vector_env
+    from flexarm_gym.agents.train import make_vector_training_env
+
+    training = make_vector_training_env(flavour, 2, 1.0, 0, None).venv.vector_env
+    evaluation = make_policy_vector_env(flavour, ["none", "none"], duration=1.0)
+    single = make_policy_env(flavour, duration=1.0)
+    loops = [training._inner, evaluation._inner, single.loop]
+    for loop in loops[1:]:
+        assert (loop.inner_steps, loop.compensation, loop.gated) == (
+            loops[0].inner_steps, loops[0].compensation, loops[0].gated,
+        )  # fmt: skip
+        for name in ("correction_limit", "kp", "kd"):
+            np.testing.assert_array_equal(getattr(loop, name), getattr(loops[0], name))
+    spec = FLAVOUR_SPECS[flavour]
+    assert loops[0].gated == spec.gated and loops[0].compensation == spec.compensation
+    for vec in (training, evaluation):
+        settings = vec.monitor_settings
+        assert settings.observation == spec.observation
+        assert (settings.identification is not None) == (spec.identification or spec.gated)
+    assert training.observation_space.shape[1:] == single.observation_space.shape

@@ -199,6 +199,13 @@ def test_headline_checks_judge_each_criterion_and_pick_the_best_residual_method(
                 "a_obs": ("a", "fault_aware")}  # fmt: skip
     pairs = pr.default_pairs(flavours)
     assert ("a_comp", "a_obs") in pairs and ("a_comp", "a_blind") in pairs
+    gated = {"p_blind": ("p", "blind"), "p_ci": ("p", "compensated_identified"),
+             "p_gi": ("p", "gated_identified"), "p_ge": ("p", "gated_estimate"),
+             "p_c": ("p", "compensated"), "q_gi": ("q", "gated_identified")}  # fmt: skip
+    ablations = [pair for pair in pr.default_pairs(gated) if "comp_pd" not in pair
+                 and "p_blind" not in pair]  # fmt: skip
+    # Within one algorithm only: q_gi has no q_ci to be compared with.
+    assert ablations == [("p_gi", "p_ci"), ("p_ge", "p_gi"), ("p_ge", "p_c")]
     # Scenarios: paper_case_1, fault_free, random_000, random_001 (see _suite).
     good = {
         ("comp_pd", "comp_pd"): [0.2, 0.3, 0.3, 0.4],
