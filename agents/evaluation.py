@@ -283,10 +283,23 @@ def available_methods(policy_dirs: Sequence[str | Path] = ()) -> dict[str, list[
     return {m: sorted(r, key=lambda run: run.name) for m, r in methods.items()}
 
 
+def training_group(config: Mapping[str, Any]) -> str:
+    """The algorithm and training budget of a policy's config, e.g. ``"ppo, 300000 steps"``.
+
+    Methods are compared with the blind method of their own group (and ablated within it):
+    a method trained for more steps is not judged against a blind one trained for fewer.
+    """
+    steps = (config.get("training") or {}).get("timesteps")
+    return str(config["algo"]) if steps is None else f"{config['algo']}, {int(steps)} steps"
+
+
 def method_flavours(policy_dirs: Sequence[str | Path] = ()) -> dict[str, tuple[str, str]]:
-    """(algo, flavour) of every learned method (from its first run's config)."""
+    """(training group, flavour) of every learned method (from its first run's config).
+
+    The group is :func:`training_group`: the protocol pairs methods within one group.
+    """
     return {
-        method: (str(config["algo"]), str(config["flavour"]))
+        method: (training_group(config), str(config["flavour"]))
         for method, runs in available_methods(policy_dirs).items()
         if runs[0].folder is not None
         for config in [load_config(runs[0].folder)]

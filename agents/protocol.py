@@ -388,7 +388,8 @@ def paired_differences(
 # --------------------------------------------------------------------------------------------
 
 
-#: The ablation pairs of flavours (X, Y), compared within one algorithm: what X adds to Y.
+#: The ablation pairs of flavours (X, Y), compared within one training group (algorithm and
+#: budget, :func:`flexarm_gym.agents.evaluation.training_group`): what X adds to Y.
 ABLATIONS: tuple[tuple[str, str], ...] = (
     ("compensated_fault_aware", "compensated"),  # observing r, on top of the compensation
     ("compensated_fault_aware", "fault_aware"),  # the compensation, on top of observing r
@@ -402,13 +403,15 @@ def default_pairs(flavours: Mapping[str, tuple[str, str]]) -> list[tuple[str, st
     """The pairs the comparison exists for.
 
     Each method whose flavour uses the residual (:data:`flexarm_gym.agents.learned.FLAVOUR_SPECS`)
-    against its own algorithm's blind method and against ``comp_pd``; each blind one against
-    ``comp_pd``; and the ablations of :data:`ABLATIONS` within one algorithm (e.g.
+    against the blind method of its own training group (algorithm and budget) and against
+    ``comp_pd``; each blind one against ``comp_pd``; and the ablations of :data:`ABLATIONS`
+    within one group (e.g.
     ``compensated_fault_aware`` against ``compensated``: what observing r adds on top of the
     compensation).
 
     Args:
-        flavours: learned method -> (algo, flavour).
+        flavours: learned method -> (training group, flavour): the algorithm and budget
+            (:func:`flexarm_gym.agents.evaluation.training_group`), and the flavour.
 
     Returns:
         (X, Y) pairs.
@@ -601,14 +604,16 @@ def headline_checks(
 def residual_methods(
     report: Mapping[str, Any], flavours: Mapping[str, tuple[str, str]]
 ) -> list[tuple[str, str]]:
-    """The report's learned methods that use the residual, each with its algorithm's blind one.
+    """The report's learned methods that use the residual, each with its group's blind one.
 
-    Those whose flavour uses the residual (:data:`FLAVOUR_SPECS`) and whose algorithm has a
-    blind method in the report, in the order of ``flavours``; none without a faulted group.
+    Those whose flavour uses the residual (:data:`FLAVOUR_SPECS`) and whose training group
+    (algorithm and budget) has a blind method in the report, in the order of ``flavours``;
+    none without a faulted group.
 
     Args:
         report: From :func:`evaluation_report`.
-        flavours: learned method -> (algo, flavour).
+        flavours: learned method -> (training group, flavour): the algorithm and budget
+            (:func:`flexarm_gym.agents.evaluation.training_group`), and the flavour.
     """
     faulted = report["aggregates"].get("faulted")
     if faulted is None:
@@ -632,7 +637,8 @@ def headline_method(
 
     Args:
         report: From :func:`evaluation_report`.
-        flavours: learned method -> (algo, flavour).
+        flavours: learned method -> (training group, flavour): the algorithm and budget
+            (:func:`flexarm_gym.agents.evaluation.training_group`), and the flavour.
     """
     faulted = report["aggregates"].get("faulted")
     candidates = residual_methods(report, flavours)

@@ -206,6 +206,17 @@ def test_headline_checks_judge_each_criterion_and_pick_the_best_residual_method(
                  and "p_blind" not in pair]  # fmt: skip
     # Within one algorithm only: q_gi has no q_ci to be compared with.
     assert ablations == [("p_gi", "p_ci"), ("p_ge", "p_gi"), ("p_ge", "p_c")]
+    # A longer-trained method is paired with the blind method of its own budget.
+    from flexarm_gym.agents.evaluation import training_group
+
+    short, long = ({"algo": "ppo", "training": {"timesteps": n}} for n in (300_000, 10**6))
+    assert training_group(short) == "ppo, 300000 steps"
+    assert training_group({"algo": "sac"}) == "sac"
+    budgets = {"b": (training_group(short), "blind"), "g": (training_group(short), "gated_estimate"),
+               "b1m": (training_group(long), "blind"), "g1m": (training_group(long), "gated_estimate")}  # fmt: skip
+    by_budget = pr.default_pairs(budgets)
+    assert ("g1m", "b1m") in by_budget and ("g", "b") in by_budget
+    assert ("g1m", "b") not in by_budget and ("g", "b1m") not in by_budget
     # Scenarios: paper_case_1, fault_free, random_000, random_001 (see _suite).
     good = {
         ("comp_pd", "comp_pd"): [0.2, 0.3, 0.3, 0.4],
