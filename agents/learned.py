@@ -20,6 +20,8 @@ the policy sees and what the inner law is:
   identification: no residual of a joint identified as stuck or lost is fed back (feeding it
   back only winds the command up, and the wound-up command jolts the joint when the motor
   recovers);
+* ``compensated_estimate``: the (ungated) residual-compensating PD, and in the observation
+  only the identification's estimates (effectiveness and added torque per joint);
 * ``gated_estimate``: the gated compensation, and in the observation only the
   identification's estimates (effectiveness and added torque per joint, bounded and the same
   whatever the compensation does to r), not r_theta.
@@ -115,6 +117,7 @@ FLAVOUR_SPECS: dict[str, FlavourSpec] = {
     "gated_identified": FlavourSpec(
         "residual_identification", 1.0, identification=True, gated=True
     ),
+    "compensated_estimate": FlavourSpec("fault_estimate", 1.0, identification=True),
     "gated_estimate": FlavourSpec("fault_estimate", 1.0, identification=True, gated=True),
 }
 FLAVOURS = tuple(FLAVOUR_SPECS)

@@ -395,6 +395,7 @@ ABLATIONS: tuple[tuple[str, str], ...] = (
     ("compensated_fault_aware", "fault_aware"),  # the compensation, on top of observing r
     ("gated_identified", "compensated_identified"),  # the gate
     ("gated_estimate", "gated_identified"),  # leaving r out of the observation
+    ("gated_estimate", "compensated_estimate"),  # the gate, with the estimates observed
     ("gated_estimate", "compensated"),  # the gate and the observed estimates together
 )
 

@@ -41,3 +41,6 @@ Flexarm-v0-gated_identified:
 
 Flexarm-v0-gated_estimate:
   <<: *ppo_defaults
+
+Flexarm-v0-compensated_estimate:
+  <<: *ppo_defaults

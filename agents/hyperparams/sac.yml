@@ -42,3 +42,6 @@ Flexarm-v0-gated_identified:
 
 Flexarm-v0-gated_estimate:
   <<: *sac_defaults
+
+Flexarm-v0-compensated_estimate:
+  <<: *sac_defaults
