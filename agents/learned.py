@@ -89,10 +89,11 @@ class FlavourSpec:
         inner_steps: int = DEFAULT_INNER_STEPS,
         correction_limit: Sequence[float] = DEFAULT_CORRECTION_LIMIT,
     ) -> dict[str, Any]:
-        """The vector env's ``inner_pd`` loop of the flavour (training and evaluation alike).
+        """The flavour's two-rate loop as the vector env's ``inner_pd`` dict.
 
-        The batched :class:`flexarm_gym.agents.PDResidualAction` that :func:`make_policy_env`
-        builds: the flavour's compensation and gate.
+        The dict is also the keyword arguments of :class:`flexarm_gym.agents.PDResidualAction`.
+        One home for the loop of the training vector env, the evaluation's vector env and
+        :func:`make_policy_env`: the flavour's compensation and gate.
         """
         return {
             "inner_steps": inner_steps,
@@ -156,13 +157,8 @@ def make_policy_env(
     env = ResidualMonitor(env, **spec.monitor_options)
     if wrap_monitor is not None:
         env = wrap_monitor(env)
-    return PDResidualAction(
-        env,
-        inner_steps=inner_steps,
-        correction_limit=correction_limit,
-        compensation=spec.compensation,
-        gated=spec.gated,
-    )
+    # The same settings as the vector env's inner_pd loop (FlavourSpec.inner_pd).
+    return PDResidualAction(env, **spec.inner_pd(inner_steps, correction_limit))
 
 
 def make_policy_vector_env(
