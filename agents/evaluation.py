@@ -141,6 +141,7 @@ __all__ = [
     "detection_time",
     "comparison_jobs",
     "expected_isolation_label",
+    "init_worker",
     "policy_summary",
     "run_comparison",
 ]
@@ -803,7 +804,7 @@ def run_comparison_unit(unit: ComparisonJob | ComparisonChunk) -> list[dict[str,
     return compare_chunk(unit.policy, unit.scenarios, unit.duration, unit.policy_dir, unit.run)
 
 
-def _init_worker(use_torch: bool) -> None:
+def init_worker(use_torch: bool) -> None:
     """Worker initializer: torch on one thread and seeded, so every worker computes alike.
 
     On one thread torch's reductions run in one fixed order, whatever the machine's core
@@ -832,7 +833,7 @@ def run_comparison(
     :data:`CHUNK_SIZE` scenarios side by side in one vector env (:func:`compare_chunk`);
     only the episodes whose time series are kept run on their own (:func:`compare_episode`).
     The rows are the same whatever the backend and the number of workers (the chunks depend
-    on ``jobs`` alone, and every worker is pinned to one thread, :func:`_init_worker`), but
+    on ``jobs`` alone, and every worker is pinned to one thread, :func:`init_worker`), but
     for ``wall_time`` (a chunk's rows share its wall time over its scenarios).
 
     Args:
@@ -852,7 +853,7 @@ def run_comparison(
     use_torch = any(job.policy_dir is not None for job in jobs)
     units = comparison_units(jobs, chunk_size)
     results = run_jobs(
-        run_comparison_unit, [unit for unit, _ in units], workers, initializer=_init_worker,
+        run_comparison_unit, [unit for unit, _ in units], workers, initializer=init_worker,
         initargs=(use_torch,), progress=progress, desc="jobs", backend=backend, store=store,
         keys=None if store is None else [unit.key() for unit, _ in units],
     )  # fmt: skip

@@ -123,6 +123,10 @@ OTHERS = [
     ("record_dataset", "flexarm-dataset", ["--episodes", "0"]),
     ("record_dataset", "flexarm-dataset", ["--scenarios", "random"]),
     ("record_dataset", "flexarm-dataset", ["--path", ""]),
+    ("terminations", "flexarm-terminations", ["--torques", "nan"]),
+    ("terminations", "flexarm-terminations", ["--torques", "abc"]),
+    ("terminations", "flexarm-terminations", ["--jobs", "0"]),
+    ("terminations", "flexarm-terminations", ["--compare", "/nonexistent"]),
 ]
 if importlib.util.find_spec("minari") is not None:
     OTHERS.append(("record_dataset", "flexarm-dataset", ["--dataset-id", "no version"]))
@@ -189,7 +193,9 @@ def test_bad_arguments_of_the_other_programs_are_one_line(
 ):
     module = load_script(script)
     full = list(argv)
-    if script in ("case_studies", "benchmark", "record_video") and "--out" not in argv:
+    if script in ("case_studies", "benchmark", "record_video", "terminations") and (
+        "--out" not in argv
+    ):
         full = ["--out", str(tmp_path / "o"), *argv]
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
     status, err = run_cli(module, full, monkeypatch, capsys, name)

@@ -1,0 +1,110 @@
+"""Why the comparison's terminated episodes terminated, from a finished comparison folder.
+
+    python -m flexarm_gym.scripts.terminations            # after bash scripts/main.sh
+    flexarm-terminations --compare results/compare --out results/terminations --jobs 2
+
+Reads ``results.json`` and ``manifest.json`` of a finished ``flexarm-compare`` run (the
+suite, the duration and the policy folders are the manifest's), runs every run of every
+method again on each scenario where some episode terminated, traced at every control period
+(:mod:`flexarm_gym.agents.terminations`), and, for each of those scenarios with one stuck
+fault, the paper's PD with the locked torque set to each of ``--torques``. Writes
+``terminations.json`` and ``summary.md`` (the README's termination figures).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from flexarm_gym.agents import cli as _cli
+from flexarm_gym.agents.evaluation import available_methods, build_suite
+from flexarm_gym.agents.outputs import OutputRun, read_manifest, run_is_finished
+from flexarm_gym.agents.terminations import (
+    locked_torque_sweep,
+    run_traces,
+    termination_jobs,
+    termination_markdown,
+    termination_report,
+)
+
+#: The locked torques of the sweep (N m): both signs, from barely above the detection
+#: threshold to a tenth of motor 2's torque limit.
+DEFAULT_TORQUES = (-1.0, -0.5, -0.3, -0.1, -0.05, 0.05, 0.1, 0.3, 0.5, 1.0)
+
+RESULT_FILES = ("terminations.json", "summary.md")
+
+
+def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
+    parser = _cli.parser(__doc__)
+    parser.add_argument(
+        "--compare", type=Path, default=Path("results/compare"),
+        help="folder of a finished flexarm-compare run (default: results/compare)",
+    )  # fmt: skip
+    _cli.add_out(parser, "results/terminations")
+    _cli.add_jobs(parser)
+    parser.add_argument(
+        "--torques", type=_cli.float_list(float), default=list(DEFAULT_TORQUES),
+        help="locked torques of the sweep, N m, comma-separated (write --torques=-0.5,0.5 "
+        "when the first is negative)",
+    )  # fmt: skip
+    _cli.add_no_progress(parser)
+    return parser.parse_args(argv)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Trace the terminated scenarios and write terminations.json and summary.md.
+
+    Raises:
+        ValueError: If the comparison folder holds no finished run, or a torque is not
+            finite.
+    """
+    args = _parse(argv)
+    bad = [v for v in args.torques if not math.isfinite(v)]
+    if bad or not args.torques:
+        raise ValueError(f"--torques must be finite numbers, got {args.torques!r}")
+    if not run_is_finished(args.compare):
+        raise ValueError(f"{args.compare} holds no finished flexarm-compare run")
+    manifest = read_manifest(args.compare)
+    compared = manifest["arguments"]
+    rows = json.loads((Path(args.compare) / "results.json").read_text())
+    duration = float(compared["duration"])
+    suite = build_suite(int(compared["random"]), int(compared["seed"]), duration)
+    folders = {run.name: run.folder
+               for runs in available_methods(compared["policy_dirs"]).values()
+               for run in runs}  # fmt: skip
+    jobs = termination_jobs(rows, suite, folders, duration)
+    outputs = OutputRun(args.out, "flexarm-terminations", args, results=RESULT_FILES).start()
+    start = time.perf_counter()
+    traces = run_traces(jobs, min(args.jobs, max(1, len(jobs))), progress=not args.no_progress)
+    report = termination_report(rows, traces)
+    by_name = {s.name: s for s in suite}
+    sweeps = {
+        name: locked_torque_sweep(by_name[name], args.torques, duration, workers=args.jobs)
+        for name in report["scenarios"]
+        if sum(f.kind == "stuck" for f in by_name[name].faults) == 1
+    }
+    wall = time.perf_counter() - start
+    data = {"report": report, "traces": traces, "sweeps": sweeps,
+            "compare": str(args.compare), "compare_commit": manifest.get("git", {})}  # fmt: skip
+    out = outputs.stage
+    (out / "terminations.json").write_text(json.dumps(data, indent=1, allow_nan=False) + "\n")
+    summary = termination_markdown(report, sweeps)
+    (out / "summary.md").write_text(summary)
+    outputs.finish(record={"episodes": len(traces), "wall_time_s": wall})
+    print(summary)
+    print(f"{len(traces)} traced episodes and {sum(map(len, sweeps.values()))} sweep episodes "
+          f"in {wall:.1f} s; files in {outputs.out}")  # fmt: skip
+    return 0
+
+
+def cli() -> int:
+    """Console-script entry point: exit status 0, or one error line and 2 for bad input."""
+    return _cli.run(main)
+
+
+if __name__ == "__main__":
+    raise SystemExit(cli())
