@@ -38,6 +38,7 @@ method at a time; the numbers do not depend on which other methods are in the re
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 from collections.abc import Iterator, Mapping, Sequence
 from typing import Any
@@ -52,6 +53,7 @@ __all__ = [
     "aggregate_intervals",
     "checks_markdown",
     "default_pairs",
+    "duplicate_scenarios",
     "headline_checks",
     "headline_method",
     "residual_methods",
@@ -151,8 +153,35 @@ def scenario_score(row: Mapping[str, Any]) -> float:
     return float(value)
 
 
+def duplicate_scenarios(suite: Sequence[Scenario]) -> dict[str, str]:
+    """The scenarios whose events repeat an earlier scenario's: name -> that one's name.
+
+    Every episode of the comparison starts from the same reset, so two scenarios that differ
+    only in name (the same faults, contacts and sensor faults) are the same episode with the
+    same rows. The random draws that come out event-free repeat ``fault_free`` this way.
+    Counting such a copy as a scenario of its own would weigh that episode twice and narrow
+    the scenario bootstrap's intervals, so :func:`scenario_groups` leaves it out.
+
+    Args:
+        suite: The scenarios.
+    """
+    first: dict[str, str] = {}
+    copies: dict[str, str] = {}
+    for s in suite:
+        events = {k: v for k, v in s.to_dict().items() if k != "name"}
+        key = json.dumps(events, sort_keys=True)
+        if key in first:
+            copies[s.name] = first[key]
+        else:
+            first[key] = s.name
+    return copies
+
+
 def scenario_groups(suite: Sequence[Scenario]) -> dict[str, list[str]]:
     """The groups of scenarios the protocol reports on, by name.
+
+    A scenario that repeats an earlier one's events (:func:`duplicate_scenarios`) is the
+    same episode, and is in no group.
 
     Args:
         suite: The scenarios.
@@ -166,6 +195,9 @@ def scenario_groups(suite: Sequence[Scenario]) -> dict[str, list[str]]:
     names = [s.name for s in suite]
     if len(set(names)) != len(names):
         raise ValueError(f"the suite's scenario names must be unique, got {names}")
+    copies = duplicate_scenarios(suite)
+    suite = [s for s in suite if s.name not in copies]
+    names = [s.name for s in suite]
     groups: dict[str, list[str]] = {"all": names}
     groups["fault_free"] = [s.name for s in suite if not s.faults and not s.contacts]
     groups["faulted"] = [s.name for s in suite if s.faults or s.contacts]
@@ -456,6 +488,7 @@ def evaluation_report(
 
     Returns:
         ``runs`` (method -> run names), ``groups`` (group -> scenario names),
+        ``duplicates`` (:func:`duplicate_scenarios`: the scenarios left out of every group),
         ``terminated`` (method -> group -> count of terminated episodes), ``aggregates`` and
         ``aggregates_scenario_bootstrap`` (group -> :func:`aggregate_intervals`),
         ``improvement`` (group -> :func:`improvement_probabilities`), ``profiles``
@@ -479,6 +512,7 @@ def evaluation_report(
         "score": "post-onset RMSE of theta_c (rad) with events, episode RMSE without",
         "runs": runs,
         "groups": groups,
+        "duplicates": duplicate_scenarios(suite),
         "reps": reps,
         "seed": seed,
         "confidence": CONFIDENCE,
@@ -686,6 +720,14 @@ def report_markdown(report: Mapping[str, Any]) -> str:
         "finite sample of scenarios. Neither covers another scenario distribution, other "
         "training budgets or hyperparameters, or other machines.",
     ]
+    copies = report.get("duplicates", {})
+    if copies:
+        lines += [
+            "",
+            "Scored once: "
+            + ", ".join(f"{name} repeats {first}'s events" for name, first in copies.items())
+            + " (the same episode, so it is in no group).",
+        ]
     if single:
         lines += [
             "",

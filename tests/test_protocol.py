@@ -144,7 +144,10 @@ def test_scenario_groups():
     }
     suite = ev.build_suite(20, 0, 30.0)
     groups = pr.scenario_groups(suite)
-    assert groups["all"] == [s.name for s in suite]
+    # random_018 is an event-free draw: fault_free's episode again, scored once.
+    assert pr.duplicate_scenarios(suite) == {"random_018": "fault_free"}
+    assert groups["all"] == [s.name for s in suite if s.name != "random_018"]
+    assert groups["fault_free"] == ["fault_free"]
     assert sorted(groups["fault_free"] + groups["faulted"]) == sorted(groups["all"])
     assert [g for g in groups if g.startswith("paper_case_")] == [f"paper_case_{k}" for k in
                                                                  (1, 2, 3, 4)]  # fmt: skip
@@ -369,3 +372,34 @@ def test_training_refuses_seeds_beyond_the_held_out_guarantee(tmp_path):
     with pytest.raises(ValueError, match="seed must be an int in"):
         train("ppo", "blind", seed=ev.MAX_TRAINING_SEED + 1, out=tmp_path / "run")
     assert not (tmp_path / "run").exists()
+
+
+def test_a_scenario_repeating_another_ones_events_is_scored_once():
+    base = _suite()
+    copy = Scenario(name="random_002", faults=base[2].faults, contacts=base[2].contacts)
+    other = Scenario(name="random_003", faults=(ActuatorFault(2, 2.0, "bias", bias=0.6),))
+    suite = [*base, copy, Scenario(name="random_004"), other]
+    assert pr.duplicate_scenarios(suite) == {"random_002": "random_000", "random_004": "fault_free"}
+    groups = pr.scenario_groups(suite)
+    assert groups["all"] == [s.name for s in base] + ["random_003"]
+    assert "random_002" not in groups["kind:contact"] and groups["fault_free"] == ["fault_free"]
+    # The report on the suite with the copies equals the one without them.
+    scores = {("m", "m_s0"): [0.1, 0.2, 0.3, 0.4, 0.3, 0.2, 0.5],
+              ("m", "m_s1"): [0.2, 0.1, 0.5, 0.6, 0.5, 0.1, 0.4]}  # fmt: skip
+    rows = []
+    for (method, run), values in scores.items():
+        for sc, score in zip(suite, values, strict=True):
+            onset = sc.onset_time()
+            rows.append({
+                "policy": method, "run": run, "scenario": sc.name, "onset_time": onset,
+                "rmse": score, "rmse_post_onset": score if onset is not None else None,
+                "terminated": False,
+            })  # fmt: skip
+    with_copies = pr.evaluation_report(rows, suite, ["m"], [], reps=50)
+    kept = [sc for sc in suite if sc.name not in ("random_002", "random_004")]
+    names = {sc.name for sc in kept}
+    without = pr.evaluation_report([r for r in rows if r["scenario"] in names], kept, ["m"], [],
+                                   reps=50)  # fmt: skip
+    assert with_copies["aggregates"] == without["aggregates"]
+    assert with_copies["duplicates"] == {"random_002": "random_000", "random_004": "fault_free"}
+    assert "random_002 repeats random_000's events" in pr.report_markdown(with_copies)
