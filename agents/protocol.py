@@ -429,6 +429,8 @@ ABLATIONS: tuple[tuple[str, str], ...] = (
     ("gated_estimate", "gated_identified"),  # leaving r out of the observation
     ("gated_estimate", "compensated_estimate"),  # the gate, with the estimates observed
     ("gated_estimate", "compensated"),  # the gate and the observed estimates together
+    ("compensated_estimate", "compensated"),  # observing the estimates, on the compensation
+    ("compensated_identified", "compensated_estimate"),  # observing r beside the estimates
 )
 
 

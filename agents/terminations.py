@@ -254,7 +254,8 @@ def termination_report(
         first stuck fault, or None), ``bounds`` (bound -> count over the
         terminated episodes), ``faults_at_end`` (over the terminated episodes),
         ``min_rmse_post_onset`` (the lowest over all runs, rad: how well the best run
-        tracked), ``max_abs_theta`` ([min, max] over runs of the larger joint's, rad) and
+        tracked; None for a scenario without events), ``max_abs_theta`` ([min, max] over
+        runs of the larger joint's, rad) and
         ``locked_torque`` ({"terminated": [min |torque|, max], "survived": [...]}, N m, of
         the first stuck fault; None without one). ``total``: terminated and episodes over
         the whole suite.
@@ -304,7 +305,7 @@ def termination_report(
             "methods": per_method,
             "bounds": bounds,
             "faults_at_end": at_end,
-            "min_rmse_post_onset": min(x for x in rmse if x is not None),
+            "min_rmse_post_onset": min((x for x in rmse if x is not None), default=None),
             "max_abs_theta": [min(spin), max(spin)],
             "locked_torque": locked,
         }
@@ -324,6 +325,10 @@ def termination_markdown(
         "",
         f"{total['terminated']} of {total['episodes']} episodes of the comparison terminated.",
         "",
+    ]
+    if not report["scenarios"]:
+        return "\n".join(lines)
+    lines += [
         "| scenario | terminated / runs | bounds crossed | faults acting at the end "
         "| lowest post-onset RMSE of any run (rad) | largest \\|theta\\| over runs (rad) "
         "| \\|locked torque\\| terminated / survived (N m) |",
@@ -340,11 +345,12 @@ def termination_markdown(
             if locked is None
             else f"{fmt_span(locked['terminated'])} / {fmt_span(locked['survived'])}"
         )
+        rmse = s["min_rmse_post_onset"]
         lines.append(
             f"| {name} | {s['terminated']} / {s['runs']} "
             f"| {', '.join(f'{k} {v}' for k, v in s['bounds'].items()) or '-'} "
             f"| {'; '.join(f'{k} ({v})' for k, v in s['faults_at_end'].items()) or '-'} "
-            f"| {s['min_rmse_post_onset']:.3g} | {fmt_span(s['max_abs_theta'])} "
+            f"| {'-' if rmse is None else f'{rmse:.3g}'} | {fmt_span(s['max_abs_theta'])} "
             f"| {locked_text} |"
         )
     names = list(report["scenarios"])

@@ -176,3 +176,25 @@ def test_the_script_explains_a_finished_comparison(tmp_path, monkeypatch, capsys
     assert "| random_019 | 2 / 2 | joint_angle 2 |" in (tmp_path / "t" / "summary.md").read_text()
     manifest = json.loads((tmp_path / "t" / "manifest.json").read_text())
     assert manifest["finished"] and manifest["record"]["episodes"] == 2
+
+
+def test_report_of_a_comparison_without_terminations_says_so():
+    rows = [{"scenario": "x", "run": "pd", "policy": "pd", "terminated": False,
+             "rmse_post_onset": None}]  # fmt: skip
+    assert termination_jobs(rows, [_stuck(None, name="x")], {"pd": None}, 2.0) == []
+    report = termination_report(rows, [])
+    assert report == {"scenarios": {}, "total": {"terminated": 0, "episodes": 1}}
+    text = termination_markdown(report)
+    assert "0 of 1 episodes of the comparison terminated." in text and "|" not in text
+
+
+def test_a_terminated_scenario_without_events_has_no_post_onset_rmse():
+    rows = [{"scenario": "x", "run": "pd", "policy": "pd", "terminated": True,
+             "rmse_post_onset": None}]  # fmt: skip
+    traces = [{"scenario": "x", "policy": "pd", "terminated": True, "bounds": ["non_finite"],
+               "faults_at_end": [], "max_abs_theta": [1.0, 2.0], "locked_torque": []}]  # fmt: skip
+    report = termination_report(rows, traces)
+    assert report["scenarios"]["x"]["min_rmse_post_onset"] is None
+    assert "| x | 1 / 1 | non_finite 1 | none (1) | - | 2-2 | no stuck fault |" in (
+        termination_markdown(report)
+    )
