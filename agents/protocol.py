@@ -442,7 +442,7 @@ def default_pairs(flavours: Mapping[str, tuple[str, str]]) -> list[tuple[str, st
     ``comp_pd``; each blind one against ``comp_pd``; and the ablations of :data:`ABLATIONS`
     within one group (e.g.
     ``compensated_fault_aware`` against ``compensated``: what observing r adds on top of the
-    compensation).
+    compensation). A group with several methods of one flavour pairs each of them.
 
     Args:
         flavours: learned method -> (training group, flavour): the algorithm and budget
@@ -451,18 +451,21 @@ def default_pairs(flavours: Mapping[str, tuple[str, str]]) -> list[tuple[str, st
     Returns:
         (X, Y) pairs.
     """
-    by = {v: m for m, v in flavours.items()}
+    # Several methods can share a group and a flavour (other hyperparameters, say): each
+    # is paired, none silently dropped.
+    by: dict[tuple[str, str], list[str]] = {}
+    for m, v in flavours.items():
+        by.setdefault(v, []).append(m)
     pairs: list[tuple[str, str]] = []
     for method, (algo, flavour) in flavours.items():
         spec = FLAVOUR_SPECS.get(flavour)
         if spec is not None and spec.uses_residual:
-            if (algo, "blind") in by:
-                pairs.append((method, by[(algo, "blind")]))
+            pairs += [(method, blind) for blind in by.get((algo, "blind"), [])]
             pairs.append((method, "comp_pd"))
     pairs += [(m, "comp_pd") for m, (_, flavour) in flavours.items() if flavour == "blind"]
     for method, (algo, flavour) in flavours.items():
-        pairs += [(method, by[(algo, other)]) for x, other in ABLATIONS
-                  if x == flavour and (algo, other) in by]  # fmt: skip
+        pairs += [(method, y) for x, other in ABLATIONS if x == flavour
+                  for y in by.get((algo, other), [])]  # fmt: skip
     return pairs
 
 
@@ -644,8 +647,9 @@ def residual_methods(
     """The report's learned methods that use the residual, each with its group's blind one.
 
     Those whose flavour uses the residual (:data:`FLAVOUR_SPECS`) and whose training group
-    (algorithm and budget) has a blind method in the report, in the order of ``flavours``;
-    none without a faulted group.
+    (algorithm and budget) has a blind method in the report, in the order of ``flavours``
+    (one pair per blind method of the group, if it has several); none without a faulted
+    group.
 
     Args:
         report: From :func:`evaluation_report`.
@@ -655,13 +659,15 @@ def residual_methods(
     faulted = report["aggregates"].get("faulted")
     if faulted is None:
         return []
-    blind = {algo: m for m, (algo, flavour) in flavours.items()
-             if flavour == "blind" and m in faulted}  # fmt: skip
+    blind: dict[str, list[str]] = {}
+    for m, (algo, flavour) in flavours.items():
+        if flavour == "blind" and m in faulted:
+            blind.setdefault(algo, []).append(m)
     return [
-        (m, blind[algo])
+        (m, b)
         for m, (algo, flavour) in flavours.items()
-        if m in faulted and algo in blind
-        and flavour in FLAVOUR_SPECS and FLAVOUR_SPECS[flavour].uses_residual
+        if m in faulted and flavour in FLAVOUR_SPECS and FLAVOUR_SPECS[flavour].uses_residual
+        for b in blind.get(algo, [])
     ]  # fmt: skip
 
 

@@ -220,6 +220,13 @@ def test_headline_checks_judge_each_criterion_and_pick_the_best_residual_method(
     by_budget = pr.default_pairs(budgets)
     assert ("g1m", "b1m") in by_budget and ("g", "b") in by_budget
     assert ("g1m", "b") not in by_budget and ("g", "b1m") not in by_budget
+    # Two methods of one flavour in one group (other hyperparameters): both are paired.
+    twins = {"b": ("p", "blind"), "b_long": ("p", "blind"), "c": ("p", "compensated"),
+             "ge": ("p", "gated_estimate")}  # fmt: skip
+    twin_pairs = pr.default_pairs(twins)
+    for pair in [("ge", "b"), ("ge", "b_long"), ("b", "comp_pd"), ("b_long", "comp_pd"),
+                 ("ge", "c")]:  # fmt: skip
+        assert pair in twin_pairs
     # Scenarios: paper_case_1, fault_free, random_000, random_001 (see _suite).
     good = {
         ("comp_pd", "comp_pd"): [0.2, 0.3, 0.3, 0.4],
@@ -403,3 +410,10 @@ def test_a_scenario_repeating_another_ones_events_is_scored_once():
     assert with_copies["aggregates"] == without["aggregates"]
     assert with_copies["duplicates"] == {"random_002": "random_000", "random_004": "fault_free"}
     assert "random_002 repeats random_000's events" in pr.report_markdown(with_copies)
+
+
+def test_residual_methods_pair_with_every_blind_method_of_their_group():
+    report = {"aggregates": {"faulted": {"b": {}, "b2": {}, "e": {}, "x": {}}}}
+    flavours = {"b": ("p", "blind"), "b2": ("p", "blind"), "e": ("p", "compensated_estimate"),
+                "x": ("q", "compensated_estimate")}  # fmt: skip
+    assert pr.residual_methods(report, flavours) == [("e", "b"), ("e", "b2")]
