@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections import Counter
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -39,11 +40,13 @@ from flexarm_gym.agents.evaluation import (
 from flexarm_gym.agents.rollout import TraceRecorder, run_episode, run_jobs
 from flexarm_gym.env import MAX_JOINT_ANGLE, MAX_JOINT_RATE, MAX_TIP_DEFLECTION
 from flexarm_gym.scenario import Scenario
+from flexarm_gym.validation import real_array
 
 __all__ = [
     "BOUNDS",
     "crossed_bounds",
     "locked_torque_sweep",
+    "locked_torques",
     "run_traces",
     "termination_jobs",
     "termination_markdown",
@@ -192,6 +195,18 @@ def termination_jobs(
     ]
 
 
+def locked_torques(name: str, torques: Any) -> list[float]:
+    """The sweep's locked torques (N m) as floats: finite numbers, at least one.
+
+    Raises:
+        ValueError: Naming ``name`` and the bad value.
+    """
+    values = real_array(name, list(torques) if not isinstance(torques, str) else torques)
+    if values.ndim != 1 or not values.size:
+        raise ValueError(f"{name} must be one or more numbers, got {torques!r}")
+    return [float(v) for v in values]
+
+
 def locked_torque_sweep(
     scenario: Scenario,
     torques: Sequence[float],
@@ -220,10 +235,7 @@ def locked_torque_sweep(
     stuck = [i for i, f in enumerate(scenario.faults) if f.kind == "stuck"]
     if len(stuck) != 1:
         raise ValueError(f"{scenario.name!r} has {len(stuck)} stuck faults; one is needed")
-    values = [float(v) for v in torques]
-    bad = [v for v in torques if not math.isfinite(float(v))]
-    if bad or not values:
-        raise ValueError(f"torques must be finite numbers, got {list(torques)!r}")
+    values = locked_torques("torques", torques)
     variants = []
     for k, value in enumerate(values):
         faults = list(scenario.faults)
@@ -236,6 +248,10 @@ def locked_torque_sweep(
          "max_error": r["max_error"]}
         for v, r in zip(values, rows, strict=True)
     ]  # fmt: skip
+
+
+def _span(values: list[float]) -> list[float] | None:
+    return [min(values), max(values)] if values else None
 
 
 def termination_report(
@@ -264,38 +280,27 @@ def termination_report(
     for name in sorted({t["scenario"] for t in traces}):
         ts = [t for t in traces if t["scenario"] == name]
         ended = [t for t in ts if t["terminated"]]
-        by_method: dict[str, int] = {}
-        for t in ended:
-            by_method[t["policy"]] = by_method.get(t["policy"], 0) + 1
-        bounds: dict[str, int] = {}
-        for t in ended:
-            for b in t["bounds"]:
-                bounds[b] = bounds.get(b, 0) + 1
-        at_end: dict[str, int] = {}
-        for t in ended:
-            key = ", ".join(t["faults_at_end"]) or "none"
-            at_end[key] = at_end.get(key, 0) + 1
+        bounds = Counter(b for t in ended for b in t["bounds"])
+        at_end = Counter(", ".join(t["faults_at_end"]) or "none" for t in ended)
+        # |locked torque| of the first stuck fault, per trace (None without one).
+        lock = [abs(t["locked_torque"][0]["torque"]) if t["locked_torque"] else None
+                for t in ts]  # fmt: skip
+        pairs = list(zip(lock, ts, strict=True))
         locked = None
-        if all(t["locked_torque"] for t in ts):
-
-            def span(group: list[Mapping[str, Any]]) -> list[float] | None:
-                values = [abs(t["locked_torque"][0]["torque"]) for t in group]
-                return [min(values), max(values)] if values else None
-
-            locked = {"terminated": span(ended),
-                      "survived": span([t for t in ts if not t["terminated"]])}  # fmt: skip
-        methods: dict[str, Any] = {}
-        for t in ts:
-            m = methods.setdefault(t["policy"], {"runs": 0, "terminated": 0, "locked": []})
-            m["runs"] += 1
-            m["terminated"] += bool(t["terminated"])
-            if t["locked_torque"]:
-                m["locked"].append(abs(t["locked_torque"][0]["torque"]))
-        per_method = {
-            k: {"runs": m["runs"], "terminated": m["terminated"],
-                "locked_torque": [min(m["locked"]), max(m["locked"])] if m["locked"] else None}
-            for k, m in methods.items()
-        }  # fmt: skip
+        if all(x is not None for x in lock):
+            locked = {
+                "terminated": _span([x for x, t in pairs if t["terminated"]]),
+                "survived": _span([x for x, t in pairs if not t["terminated"]]),
+            }
+        per_method: dict[str, Any] = {}
+        for method in dict.fromkeys(t["policy"] for t in ts):
+            mine = [(x, t) for x, t in pairs if t["policy"] == method]
+            per_method[method] = {
+                "runs": len(mine),
+                "terminated": sum(bool(t["terminated"]) for _, t in mine),
+                "locked_torque": _span([x for x, _ in mine if x is not None]),
+            }
+        by_method = {m: v["terminated"] for m, v in per_method.items() if v["terminated"]}
         rmse = [r["rmse_post_onset"] for r in rows if r["scenario"] == name]
         spin = [max(t["max_abs_theta"]) for t in ts]
         scenarios[name] = {
@@ -303,8 +308,8 @@ def termination_report(
             "terminated": len(ended),
             "terminated_by_method": by_method,
             "methods": per_method,
-            "bounds": bounds,
-            "faults_at_end": at_end,
+            "bounds": dict(bounds),
+            "faults_at_end": dict(at_end),
             "min_rmse_post_onset": min((x for x in rmse if x is not None), default=None),
             "max_abs_theta": [min(spin), max(spin)],
             "locked_torque": locked,

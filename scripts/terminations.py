@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -25,6 +24,7 @@ from flexarm_gym.agents.evaluation import available_methods, build_suite
 from flexarm_gym.agents.outputs import OutputRun, read_manifest, run_is_finished
 from flexarm_gym.agents.terminations import (
     locked_torque_sweep,
+    locked_torques,
     run_traces,
     termination_jobs,
     termination_markdown,
@@ -63,9 +63,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             finite.
     """
     args = _parse(argv)
-    bad = [v for v in args.torques if not math.isfinite(v)]
-    if bad or not args.torques:
-        raise ValueError(f"--torques must be finite numbers, got {args.torques!r}")
+    torques = locked_torques("--torques", args.torques)  # before anything runs
     if not run_is_finished(args.compare):
         raise ValueError(f"{args.compare} holds no finished flexarm-compare run")
     manifest = read_manifest(args.compare)
@@ -83,7 +81,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     report = termination_report(rows, traces)
     by_name = {s.name: s for s in suite}
     sweeps = {
-        name: locked_torque_sweep(by_name[name], args.torques, duration, workers=args.jobs)
+        name: locked_torque_sweep(by_name[name], torques, duration, workers=args.jobs)
         for name in report["scenarios"]
         if sum(f.kind == "stuck" for f in by_name[name].faults) == 1
     }
