@@ -67,6 +67,7 @@ import numpy as np
 import yaml
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.logger import Logger
 
 from flexarm_gym import ScenarioDistribution
 from flexarm_gym.agents import cli as _cli
@@ -539,6 +540,9 @@ def train(
         model = cls(
             run.get("policy", "MlpPolicy"), env, seed=seed, device="cpu", verbose=0, **params
         )
+    # SB3's default logger makes an empty SB3-<date> folder in the system's temp directory on
+    # every learn(); this run records what it logs (evaluations, checkpoints) in run_dir.
+    model.set_logger(Logger(folder=None, output_formats=[]))
     checkpoints = ResumableCheckpoint(
         run_dir / "checkpoints",
         save_freq=max(1, int(run.get("checkpoint_freq", 10_000))),

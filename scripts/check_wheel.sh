@@ -10,7 +10,7 @@ command -v "$py" >/dev/null 2>&1 || py=python3
 work="$(mktemp -d)"
 trap 'rm -rf "$work"' EXIT
 echo "check_wheel: building the wheel in $work"
-"$root/.venv/bin/python" -m pip wheel -q --no-deps -w "$work/dist" "$root"
+python -m pip wheel -q --no-deps -w "$work/dist" "$root"
 wheel="$(ls "$work"/dist/flexarm_gym-*.whl)"
 # Only one top-level import package, and the package data a user needs.
 "$py" - "$wheel" <<'PY'
@@ -29,13 +29,17 @@ for member in ("flexarm_gym/py.typed", "flexarm_gym/agents/hyperparams/ppo.yml",
 print(f"check_wheel: {len(names)} files, top level {listed}")
 PY
 "$py" -m venv "$work/venv"
-"$work/venv/bin/python" -m pip install -q --upgrade pip
+"$work/venv/bin/python" -m pip install -q "$(grep -E '^pip==' "$root/requirements-lock.txt")"
 if [ -n "${FLEXARM_TORCH_INDEX_URL:-}" ]; then
   "$work/venv/bin/python" -m pip install -q "torch==2.13.0" --index-url "$FLEXARM_TORCH_INDEX_URL"
 else
   "$work/venv/bin/python" -m pip install -q "torch==2.13.0"
 fi
-"$work/venv/bin/python" -m pip install -q "$wheel[rl,plots,eval]"
+# The wheel keeps open ranges; the check installs it at the locked versions (the newest ones
+# with FLEXARM_LATEST set, as `scripts/test.sh --latest` does).
+constraints=(-c "$root/requirements-lock.txt")
+[ -n "${FLEXARM_LATEST:-}" ] && constraints=()
+"$work/venv/bin/python" -m pip install -q "${constraints[@]}" "$wheel[rl,plots,eval]"
 cd "$work"
 "$work/venv/bin/python" -c "
 import gymnasium as gym

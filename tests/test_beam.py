@@ -31,8 +31,14 @@ def flexarm():
     return solve_beam_modes(RHO, EI, L2, hub_inertia=JH, n_modes=2)
 
 
-def fe_omega(rho, ei, length, jh, mp, jp, n_el=60):
-    """Independent check: Hermite cubic finite elements of the same pinned beam."""
+def fe_modes(rho, ei, length, jh, mp, jp, n_el=60):
+    """Independent check: Hermite cubic finite elements of the same pinned beam.
+
+    Returns the FE frequencies of the flexible modes and, per mode, a bound on the relative
+    round-off of each computed frequency: the eigen-solve is backward stable, so to first
+    order a computed eigenvalue lam of (K, M) with M-normalized eigenvector x is off by at
+    most n * eps * (|K| + lam |M|) * |x|^2 (2-norms), and omega = sqrt(lam) halves it.
+    """
     h = length / n_el
     k = ei / h**3 * np.array(
         [[12, 6 * h, -12, 6 * h], [6 * h, 4 * h * h, -6 * h, 2 * h * h],
@@ -51,8 +57,13 @@ def fe_omega(rho, ei, length, jh, mp, jp, n_el=60):
     mm[1, 1] += jh
     mm[-2, -2] += mp
     mm[-1, -1] += jp
-    w2 = scipy.linalg.eigh(kk[1:, 1:], mm[1:, 1:], eigvals_only=True)  # w(0) = 0 removed
-    return np.sqrt(np.abs(w2[1:]))  # drop the rigid rotation
+    stiffness, mass = kk[1:, 1:], mm[1:, 1:]  # w(0) = 0 removed
+    w2, x = scipy.linalg.eigh(stiffness, mass)
+    eps = np.finfo(float).eps
+    norm_k, norm_m = np.linalg.norm(stiffness, 2), np.linalg.norm(mass, 2)
+    bound = stiffness.shape[0] * eps * (norm_k + np.abs(w2) * norm_m) * (x**2).sum(axis=0)
+    rel_roundoff = bound / np.abs(w2) / 2
+    return np.sqrt(np.abs(w2[1:])), rel_roundoff[1:]  # drop the rigid rotation
 
 
 # --- the published fit ---------------------------------------------------------------
@@ -177,10 +188,17 @@ def test_agrees_with_finite_elements(case):
     """No root is missed or duplicated: compare with an independent FE model."""
     kw = CASES[case]
     m = modes_for(case, 6)
-    fe = fe_omega(RHO, EI, L2, kw.get("hub_inertia", 0.0), kw.get("payload_mass", 0.0),
-                  kw.get("payload_inertia", 0.0))[:6]  # fmt: skip
+    fe, fe_roundoff = fe_modes(RHO, EI, L2, kw.get("hub_inertia", 0.0), kw.get("payload_mass", 0.0),
+                               kw.get("payload_inertia", 0.0))  # fmt: skip
+    fe, fe_roundoff = fe[:6], fe_roundoff[:6]
+    # 60 cubic elements: the discretisation error of the first six modes is below 2e-5.
     np.testing.assert_allclose(m.omega, fe, rtol=2e-5)
-    assert np.all(m.omega <= fe * (1 + 1e-10))  # FE frequencies are upper bounds
+    # Consistent-mass FE frequencies are upper bounds (Rayleigh-Ritz). The bound is checked to
+    # the FE solve's round-off (fe_modes) plus the analytic root's (brentq, rtol 1e-15): for
+    # the low modes the discretisation gap (~1e-9) is below that round-off, and only the
+    # higher modes, whose gap is ~1e-6, test the sign.
+    analytic_roundoff = 1e-15 + 4 * np.finfo(float).eps
+    assert np.all(m.omega <= fe * (1 + fe_roundoff + analytic_roundoff))
 
 
 def test_slope_sign_convention():

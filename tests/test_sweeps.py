@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -61,29 +62,32 @@ def test_the_comparison_gives_the_same_numbers_with_1_and_2_workers_and_on_ray(t
     # A short Ray temp dir of its own (Unix socket paths are limited to ~107 characters),
     # so that the processes Ray started can be found afterwards.
     ray_tmp = tempfile.mkdtemp(prefix="fxr", dir="/tmp")
-    env = {**os.environ, "RAY_TMPDIR": ray_tmp}
-    # Two fresh interpreters side by side: one runs the episodes in itself, then on a local
-    # Ray (whose workers are new processes Ray starts); the other in a pool of 2 processes.
-    children = {}
-    for modes in (("1", "ray"), ("2",)):
-        out = tmp_path / f"rows_{'_'.join(modes)}.json"
-        children[out] = subprocess.Popen(
-            [sys.executable, "-c", _CHILD, str(out), *modes], env=env,
-            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-        )  # fmt: skip
-    rows = {}
-    for out, child in children.items():
-        _, stderr = child.communicate(timeout=300)
-        assert child.returncode == 0, stderr[-3000:]
-        rows.update(json.loads(out.read_text()))
-    assert len(rows["1"]) == 8
-    assert [(r["policy"], r["scenario"]) for r in rows["1"]][:4] == [
-        ("pd", "paper_case_3"), ("comp_pd", "paper_case_3"),
-        ("ppo_fault_aware", "paper_case_3"), ("ppo_compensated", "paper_case_3"),
-    ]  # fmt: skip
-    assert rows["2"] == rows["1"]  # exactly: every float, every detection, every label
-    assert rows["ray"] == rows["1"]
-    assert _processes_mentioning(ray_tmp) == []
+    try:
+        env = {**os.environ, "RAY_TMPDIR": ray_tmp}
+        # Two fresh interpreters side by side: one runs the episodes in itself, then on a local
+        # Ray (whose workers are new processes Ray starts); the other in a pool of 2 processes.
+        children = {}
+        for modes in (("1", "ray"), ("2",)):
+            out = tmp_path / f"rows_{'_'.join(modes)}.json"
+            children[out] = subprocess.Popen(
+                [sys.executable, "-c", _CHILD, str(out), *modes], env=env,
+                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+            )  # fmt: skip
+        rows = {}
+        for out, child in children.items():
+            _, stderr = child.communicate(timeout=300)
+            assert child.returncode == 0, stderr[-3000:]
+            rows.update(json.loads(out.read_text()))
+        assert len(rows["1"]) == 8
+        assert [(r["policy"], r["scenario"]) for r in rows["1"]][:4] == [
+            ("pd", "paper_case_3"), ("comp_pd", "paper_case_3"),
+            ("ppo_fault_aware", "paper_case_3"), ("ppo_compensated", "paper_case_3"),
+        ]  # fmt: skip
+        assert rows["2"] == rows["1"]  # exactly: every float, every detection, every label
+        assert rows["ray"] == rows["1"]
+        assert _processes_mentioning(ray_tmp) == []
+    finally:
+        shutil.rmtree(ray_tmp, ignore_errors=True)  # Ray's sessions: logs, sockets
 
 
 def test_the_cli_flags_choose_the_backend(monkeypatch):
