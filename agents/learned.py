@@ -53,8 +53,8 @@ import numpy as np
 
 import flexarm_gym  # noqa: F401  (registers Flexarm-v0)
 from flexarm_gym.agents.residual_policy import PDResidualAction
-from flexarm_gym.control import DEFAULT_CORRECTION_LIMIT, DEFAULT_INNER_STEPS
-from flexarm_gym.vector_env import FlexarmVectorEnv
+from flexarm_gym.envs.vector_env import FlexarmVectorEnv
+from flexarm_gym.sim.control import DEFAULT_CORRECTION_LIMIT, DEFAULT_INNER_STEPS
 from flexarm_gym.wrappers import ResidualMonitor
 
 
@@ -68,7 +68,7 @@ class FlavourSpec:
             residual-compensating PD).
         identification: Run the monitor's fault identification.
         gated: Gate the compensation by the identification (see
-            :class:`flexarm_gym.control.TwoRateLoop`); the identification then runs too.
+            :class:`flexarm_gym.sim.control.TwoRateLoop`); the identification then runs too.
     """
 
     observation: str | None
@@ -179,7 +179,7 @@ def make_policy_vector_env(
         scenarios: One scenario spec per env.
         inner_steps: Control periods per policy step.
         correction_limit: Largest correction per joint (N m).
-        **env_kwargs: Further :class:`flexarm_gym.vector_env.FlexarmVectorEnv` arguments
+        **env_kwargs: Further :class:`flexarm_gym.envs.vector_env.FlexarmVectorEnv` arguments
             (duration, ``metrics``, ...).
 
     Returns:

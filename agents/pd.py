@@ -7,7 +7,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from flexarm_gym.control import PAPER_KD, PAPER_KP, pd_gains, pd_torque
+from flexarm_gym.sim.control import PAPER_KD, PAPER_KP, pd_gains, pd_torque
 from flexarm_gym.validation import fraction
 
 
@@ -17,7 +17,7 @@ class PDController:
     Acts from the observation alone (its first four entries are the clamped-angle error and
     its rate) and returns the normalized action of Flexarm-v0. ``predict`` has the signature
     of a stable-baselines3 policy, so the PD runs wherever a learned policy does. The law and
-    the gains are :mod:`flexarm_gym.control`'s (the vector env's ``inner_pd`` loop uses them
+    the gains are :mod:`flexarm_gym.sim.control`'s (the vector env's ``inner_pd`` loop uses them
     too).
 
     Args:

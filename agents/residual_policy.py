@@ -18,7 +18,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from flexarm_gym.control import (
+from flexarm_gym.sim.control import (
     DEFAULT_CORRECTION_LIMIT,
     DEFAULT_INNER_STEPS,
     PAPER_KD,
@@ -52,7 +52,7 @@ class PDResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
             :class:`flexarm_gym.wrappers.ResidualMonitor` in ``env``; its residual is fed
             back whatever it appends to the observation.
         gated: Feed back no residual of a joint that the monitor's fault identification
-            reads as stuck or lost (:class:`flexarm_gym.control.TwoRateLoop`); needs
+            reads as stuck or lost (:class:`flexarm_gym.sim.control.TwoRateLoop`); needs
             ``compensation`` > 0 and the monitor's ``identification``.
     """
 

@@ -5,11 +5,10 @@ Importing the package registers ``Flexarm-v0`` (Gymnasium 1.x has no plugin entr
 
 from gymnasium.envs.registration import register, registry
 
-from flexarm_gym.beam import BeamModes, solve_beam_modes
-from flexarm_gym.env import FlexarmEnv, StepSamples
-from flexarm_gym.model import FlexarmModel
-from flexarm_gym.reference import ConstantReference, SinusoidReference, paper_reference
-from flexarm_gym.scenario import (
+from flexarm_gym.dynamics.beam import BeamModes, solve_beam_modes
+from flexarm_gym.dynamics.model import FlexarmModel
+from flexarm_gym.envs.flexarm_env import FlexarmEnv
+from flexarm_gym.scenario.scenarios import (
     PAPER_CASES,
     ActuatorFault,
     Contact,
@@ -19,6 +18,8 @@ from flexarm_gym.scenario import (
     SensorFault,
     paper_case,
 )
+from flexarm_gym.sim.measurement import StepSamples
+from flexarm_gym.sim.trajectories import ConstantReference, SinusoidReference, paper_reference
 
 __all__ = [
     "PAPER_CASES",
@@ -41,7 +42,7 @@ __all__ = [
     "solve_beam_modes",
 ]
 
-from flexarm_gym.vector_env import FlexarmVectorEnv  # noqa: E402  (imports env)
+from flexarm_gym.envs.vector_env import FlexarmVectorEnv  # noqa: E402  (imports env)
 
 __version__ = "0.1.0"
 
@@ -49,7 +50,7 @@ __version__ = "0.1.0"
 def __getattr__(name: str):
     # The SB3 adapter imports stable-baselines3 and torch (about 1 s): only when asked for.
     if name == "SB3VecEnvAdapter":
-        from flexarm_gym.sb3_adapter import SB3VecEnvAdapter
+        from flexarm_gym.envs.sb3_adapter import SB3VecEnvAdapter
 
         return SB3VecEnvAdapter
     raise AttributeError(f"module 'flexarm_gym' has no attribute {name!r}")
@@ -58,6 +59,6 @@ def __getattr__(name: str):
 if "Flexarm-v0" not in registry:
     register(
         id="Flexarm-v0",
-        entry_point="flexarm_gym.env:FlexarmEnv",
-        vector_entry_point="flexarm_gym.vector_env:FlexarmVectorEnv",
+        entry_point="flexarm_gym.envs.flexarm_env:FlexarmEnv",
+        vector_entry_point="flexarm_gym.envs.vector_env:FlexarmVectorEnv",
     )

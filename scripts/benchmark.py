@@ -41,11 +41,11 @@ import numpy as np  # noqa: E402
 
 import flexarm_gym  # noqa: E402,F401  (registers Flexarm-v0)
 from flexarm_gym.agents import PDController  # noqa: E402
-from flexarm_gym.agents import cli as _cli  # noqa: E402
-from flexarm_gym.agents.outputs import OutputRun  # noqa: E402
-from flexarm_gym.agents.rollout import TraceRecorder, run_episode  # noqa: E402
-from flexarm_gym.env import FlexarmSettings  # noqa: E402
-from flexarm_gym.vector_env import check_batch_size  # noqa: E402
+from flexarm_gym.agents.experiments import cli as _cli  # noqa: E402
+from flexarm_gym.agents.experiments.outputs import OutputRun  # noqa: E402
+from flexarm_gym.agents.experiments.rollout import TraceRecorder, run_episode  # noqa: E402
+from flexarm_gym.envs.flexarm_env import FlexarmSettings  # noqa: E402
+from flexarm_gym.envs.vector_env import check_batch_size  # noqa: E402
 from flexarm_gym.wrappers import ResidualMonitor  # noqa: E402
 
 

@@ -3,16 +3,16 @@
 Runs fault-free PD + ResidualMonitor episodes with a perturbed plant (and, with ``--noise``,
 noisy encoders and tip sensor read by the monitor's observer), picks per-joint thresholds
 for a target episode false-alarm rate
-(:func:`flexarm_gym.calibration.calibrate_thresholds`): constant ones, or with
+(:func:`flexarm_gym.monitor.calibration.calibrate_thresholds`): constant ones, or with
 ``--uncertainty`` the base of the state-dependent thresholds ``base + scale * sigma(t)``.
 Then it measures the false-alarm rate on a fresh fault-free set, and detection, delay and
 isolation on the paper's four cases (every event of each) and a seeded random suite. Writes
 ``calibration.json``, ``roc.png`` and ``residual_vs_fault.png`` to ``--out``, with
-``manifest.json`` (:mod:`flexarm_gym.agents.outputs`: ``"finished": true`` only once every
-file is in place). The study is :func:`flexarm_gym.agents.calibration.calibration_study`;
-this script turns the flags into its arguments, prints its tables and writes the files.
-``--ray`` runs the episodes on a local Ray with ``--jobs`` CPUs, ``--address HOST:PORT`` on
-a Ray cluster.
+``manifest.json`` (:mod:`flexarm_gym.agents.experiments.outputs`: ``"finished": true`` only once
+every file is in place). The study is
+:func:`flexarm_gym.agents.experiments.calibration_study.calibration_study`; this script turns the
+flags into its arguments, prints its tables and writes the files. ``--ray`` runs the episodes on a
+local Ray with ``--jobs`` CPUs, ``--address HOST:PORT`` on a Ray cluster.
 
 Examples::
 
@@ -35,14 +35,14 @@ from typing import Any
 import numpy as np
 
 from flexarm_gym import FlexarmEnv
-from flexarm_gym.agents import cli as _cli
-from flexarm_gym.agents.calibration import (
+from flexarm_gym.agents.experiments import cli as _cli
+from flexarm_gym.agents.experiments.calibration_study import (
     NOISY_OBSERVER,
     ROC_FACTORS,
     StudySensing,
     calibration_study,
 )
-from flexarm_gym.agents.outputs import OutputRun
+from flexarm_gym.agents.experiments.outputs import OutputRun
 from flexarm_gym.wrappers import ResidualMonitor
 
 #: The files a run writes into ``--out`` (an earlier run's are moved into ``previous/``).

@@ -1,18 +1,18 @@
 """Reproduce the four case studies of Gaz, Cristofaro, De Luca (Figs. 3-14 and their numbers).
 
-The runs and their numbers are :mod:`flexarm_gym.agents.case_studies`
-(:func:`~flexarm_gym.agents.case_studies.run_case_studies`,
-:func:`~flexarm_gym.agents.case_studies.run_case`,
-:func:`~flexarm_gym.agents.case_studies.summarize_case`); this script parses the arguments,
-draws the figures and writes the tables.
+The runs and their numbers are :mod:`flexarm_gym.agents.experiments.case_studies`
+(:func:`~flexarm_gym.agents.experiments.case_studies.run_case_studies`,
+:func:`~flexarm_gym.agents.experiments.case_studies.run_case`,
+:func:`~flexarm_gym.agents.experiments.case_studies.summarize_case`); this script parses the
+arguments, draws the figures and writes the tables.
 
 For every case it writes, in ``--out``, ``caseN_outputs.png`` (theta_c and y_tip),
 ``caseN_torques.png`` (commanded vs delivered torque) and ``caseN_residuals.png`` (r against
 the threshold and the true extra joint torque), and for all cases together
 ``case_studies.md`` and ``case_studies.json`` (detection times, isolation and diagnosis
 labels, how closely the residual tracks the true extra torque, contact estimates), with
-``manifest.json`` (:mod:`flexarm_gym.agents.outputs`: ``"finished": true`` only once every
-file is in place).
+``manifest.json`` (:mod:`flexarm_gym.agents.experiments.outputs`: ``"finished": true`` only once
+every file is in place).
 
 With ``--identification`` the monitor also estimates each detected joint's fault online, and
 the script writes ``caseN_identification.png`` (the effectiveness estimate against the truth,
@@ -40,8 +40,8 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
-from flexarm_gym.agents import cli as _cli
-from flexarm_gym.agents.case_studies import (
+from flexarm_gym.agents.experiments import cli as _cli
+from flexarm_gym.agents.experiments.case_studies import (
     CASE_TITLES,
     EFFECTIVENESS_TOLERANCE,
     SEED,
@@ -51,8 +51,8 @@ from flexarm_gym.agents.case_studies import (
     run_case_studies,
     true_extra_torque,
 )
-from flexarm_gym.agents.outputs import OutputRun
-from flexarm_gym.identification import FAULT_ESTIMATE_KINDS
+from flexarm_gym.agents.experiments.outputs import OutputRun
+from flexarm_gym.monitor.identification import FAULT_ESTIMATE_KINDS
 
 #: Sampling period of the series drawn in the figures (s).
 PLOT_PERIOD = 0.01
@@ -93,7 +93,7 @@ def plot_case(number: int, series: dict[str, np.ndarray], threshold: Any, out: P
 
     Args:
         number: Case study, 1 to 4.
-        series: Output of :func:`flexarm_gym.agents.case_studies.run_case`.
+        series: Output of :func:`flexarm_gym.agents.experiments.case_studies.run_case`.
         threshold: Detection threshold r_th (N m), one or per joint, drawn dotted on the
             residuals.
         out: Output directory (created if needed).
@@ -310,11 +310,11 @@ def markdown_table(
     """Render the summaries of the cases as markdown tables.
 
     Args:
-        summaries: Outputs of :func:`flexarm_gym.agents.case_studies.summarize_case`,
+        summaries: Outputs of :func:`flexarm_gym.agents.experiments.case_studies.summarize_case`,
             one per case.
         gain: Residual gain Kr (1/s), for the caption.
         threshold: Detection threshold (N m), one or per joint, for the caption.
-        sensing: The sensing (a key of :data:`flexarm_gym.agents.case_studies.SENSING`).
+        sensing: The sensing (a key of :data:`flexarm_gym.agents.experiments.case_studies.SENSING`).
 
     Returns:
         The markdown text.

@@ -1,19 +1,20 @@
 """Fault-aware comparison of every policy over a suite of fault and contact scenarios.
 
-The library is :mod:`flexarm_gym.agents.evaluation` (the policies, the suite, the metrics and
-the isolation rule are described there): :func:`~flexarm_gym.agents.evaluation.build_suite`,
-:func:`~flexarm_gym.agents.evaluation.comparison_jobs`,
-:func:`~flexarm_gym.agents.evaluation.run_comparison` (or
-:func:`~flexarm_gym.agents.evaluation.compare_episode` for one episode) and
-:func:`~flexarm_gym.agents.evaluation.policy_summary`. This script parses the arguments and
-writes the files.
+The library is :mod:`flexarm_gym.agents.experiments.evaluation` (the policies, the suite, the
+metrics and the isolation rule are described there):
+:func:`~flexarm_gym.agents.experiments.evaluation.build_suite`,
+:func:`~flexarm_gym.agents.experiments.evaluation.comparison_jobs`,
+:func:`~flexarm_gym.agents.experiments.evaluation.run_comparison` (or
+:func:`~flexarm_gym.agents.experiments.evaluation.compare_episode` for one episode) and
+:func:`~flexarm_gym.agents.experiments.evaluation.policy_summary`. This script parses the arguments
+and writes the files.
 
 Every run (training seed) of every method is scored on the held-out suite; the evaluation
-protocol (:mod:`flexarm_gym.agents.protocol`, rliable) aggregates the runs: IQM and mean with
-95 % stratified-bootstrap intervals, probabilities of improvement, performance profiles,
+protocol (:mod:`flexarm_gym.agents.experiments.protocol`, rliable) aggregates the runs: IQM and mean
+with 95 % stratified-bootstrap intervals, probabilities of improvement, performance profiles,
 paired per-scenario differences, by group of scenarios.
 
-Outputs in ``--out``: ``manifest.json`` (:mod:`flexarm_gym.agents.outputs`: the command,
+Outputs in ``--out``: ``manifest.json`` (:mod:`flexarm_gym.agents.experiments.outputs`: the command,
 seeds, git commit, times; ``"finished": true`` only once every file is in place),
 ``results.json`` (the rows, each with the suite's seed), ``protocol.json`` (the protocol's
 numbers), ``summary.md`` (the tables), ``boxplot_post_fault_rmse.png`` (post-onset RMSE per
@@ -50,8 +51,8 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
-from flexarm_gym.agents import cli as _cli
-from flexarm_gym.agents.evaluation import (
+from flexarm_gym.agents.experiments import cli as _cli
+from flexarm_gym.agents.experiments.evaluation import (
     RESET_SEED,
     ROW_KEYS,
     available_methods,
@@ -61,8 +62,8 @@ from flexarm_gym.agents.evaluation import (
     policy_summary,
     run_comparison,
 )
-from flexarm_gym.agents.outputs import OutputRun
-from flexarm_gym.agents.protocol import (
+from flexarm_gym.agents.experiments.outputs import OutputRun
+from flexarm_gym.agents.experiments.protocol import (
     DEFAULT_REPS,
     MAIN_GROUPS,
     checks_markdown,
@@ -126,7 +127,7 @@ def summary_markdown(
         f"Duration {meta['duration']:g} s per episode; random suite: {meta['n_random']} "
         f"scenarios of ScenarioDistribution.for_duration({meta['duration']:g}).sample_many("
         f"{meta['n_random']}, seed={meta['seed']}), held out from training (see "
-        f"flexarm_gym.agents.evaluation); {len(rows)} episodes in "
+        f"flexarm_gym.agents.experiments.evaluation); {len(rows)} episodes in "
         f"{meta['wall_time']:.1f} s wall time with {meta['jobs']} job(s)"
         f"{meta.get('backend_note', '')}.",
         "",
@@ -137,7 +138,7 @@ def summary_markdown(
         "torque and saturation averaged over the random suite; detection rate over the random "
         "scenarios with events (detected at or after the onset); isolation accuracy over those "
         "where the monitor raised a label while an event was active (paper rule, see "
-        "flexarm_gym.agents.evaluation). A method with several runs pools them.",
+        "flexarm_gym.agents.experiments.evaluation). A method with several runs pools them.",
         "",
         "| policy | post-onset RMSE median | IQR [q25, q75] | fault-free RMSE | mean RMS torque "
         "(N m) | saturation | detection rate | median delay (ms) | isolation accuracy "
@@ -232,7 +233,8 @@ def plot_case1(row: dict[str, Any], path: Path) -> None:
     """Paper-style time plots of one policy on case 1.
 
     Args:
-        row: A row of :func:`flexarm_gym.agents.evaluation.compare_episode` with ``"series"``.
+        row: A row of :func:`flexarm_gym.agents.experiments.evaluation.compare_episode` with
+            ``"series"``.
         path: PNG file written.
     """
     s = row["series"]
@@ -300,7 +302,7 @@ def plot_intervals(report: dict[str, Any], path: Path) -> None:
     """IQM and mean per method, with both intervals, over all, fault-free and faulted scenarios.
 
     Args:
-        report: From :func:`flexarm_gym.agents.protocol.evaluation_report`.
+        report: From :func:`flexarm_gym.agents.experiments.protocol.evaluation_report`.
         path: PNG file written.
     """
     methods = list(report["runs"])
@@ -336,7 +338,7 @@ def plot_breakdown(report: dict[str, Any], path: Path) -> None:
     """IQM per method in every group of scenarios, with the run-bootstrap interval.
 
     Args:
-        report: From :func:`flexarm_gym.agents.protocol.evaluation_report`.
+        report: From :func:`flexarm_gym.agents.experiments.protocol.evaluation_report`.
         path: PNG file written.
     """
     methods = list(report["runs"])
@@ -362,7 +364,7 @@ def plot_improvement(report: dict[str, Any], path: Path) -> None:
     """Probabilities of improvement per pair, over all, fault-free and faulted scenarios.
 
     Args:
-        report: From :func:`flexarm_gym.agents.protocol.evaluation_report`.
+        report: From :func:`flexarm_gym.agents.experiments.protocol.evaluation_report`.
         path: PNG file written.
     """
     fig = Figure(figsize=(7.0, 4.0))
@@ -391,7 +393,7 @@ def plot_profiles(report: dict[str, Any], path: Path) -> None:
     """Performance profiles over all scenarios: fraction of scores at most tau, with CIs.
 
     Args:
-        report: From :func:`flexarm_gym.agents.protocol.evaluation_report`.
+        report: From :func:`flexarm_gym.agents.experiments.protocol.evaluation_report`.
         path: PNG file written.
     """
     taus = np.array(report["profiles"]["taus"])
@@ -415,7 +417,7 @@ def plot_paired(report: dict[str, Any], path: Path) -> None:
     """Per-scenario paired differences X - Y, sorted, one panel per pair.
 
     Args:
-        report: From :func:`flexarm_gym.agents.protocol.evaluation_report`.
+        report: From :func:`flexarm_gym.agents.experiments.protocol.evaluation_report`.
         path: PNG file written.
     """
     pairs = list(report["paired"])

@@ -13,8 +13,8 @@ import numpy as np
 
 import flexarm_gym  # noqa: F401  (registers Flexarm-v0)
 from flexarm_gym.agents import PDController
-from flexarm_gym.agents import cli as _cli
-from flexarm_gym.agents.rollout import TraceRecorder, run_episode
+from flexarm_gym.agents.experiments import cli as _cli
+from flexarm_gym.agents.experiments.rollout import TraceRecorder, run_episode
 from flexarm_gym.wrappers import ResidualMonitor
 
 #: What the timeline shows, recorded at every control period.

@@ -9,8 +9,8 @@ read from its ``config.json``; then the commands that trained each method's runs
 
 from __future__ import annotations
 
-from flexarm_gym.agents import cli as _cli
-from flexarm_gym.agents.evaluation import available_methods
+from flexarm_gym.agents.experiments import cli as _cli
+from flexarm_gym.agents.experiments.evaluation import available_methods
 from flexarm_gym.agents.learned import policy_record
 
 

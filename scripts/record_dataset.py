@@ -4,10 +4,10 @@
 (30 s each) with the paper's PD; ``--scenarios random --episodes 50`` records seeded random
 fault and contact scenarios; ``--policy ppo_compensated_s0`` uses a shipped policy. The dataset
 goes to Minari's folder (``MINARI_DATASETS_PATH``, else ``~/.minari/datasets``; ``--path``
-sets it); beside its folder, ``<name>.manifest.json`` (:mod:`flexarm_gym.agents.outputs`)
-says ``"finished": true`` once it is recorded. What the dataset holds:
-:mod:`flexarm_gym.agents.datasets`. Needs the ``minari`` extra. Also ``python -m
-flexarm_gym.scripts.record_dataset``.
+sets it); beside its folder, ``<name>.manifest.json``
+(:mod:`flexarm_gym.agents.experiments.outputs`) says ``"finished": true`` once it is recorded. What
+the dataset holds: :mod:`flexarm_gym.agents.experiments.datasets`. Needs the ``minari`` extra. Also
+``python -m flexarm_gym.scripts.record_dataset``.
 """
 
 from __future__ import annotations
@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from flexarm_gym.agents import cli as _cli
+from flexarm_gym.agents.experiments import cli as _cli
+from flexarm_gym.agents.experiments.outputs import OutputRun
 from flexarm_gym.agents.learned import shipped_policies
-from flexarm_gym.agents.outputs import OutputRun
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -54,7 +54,7 @@ def main(argv: list[str] | None = None) -> dict:
     from minari.dataset.minari_dataset import parse_dataset_id
     from minari.storage.datasets_root_dir import get_dataset_path
 
-    from flexarm_gym.agents.datasets import (
+    from flexarm_gym.agents.experiments.datasets import (
         ISOLATION_CODES,
         load_fault_dataset,
         record_fault_dataset,

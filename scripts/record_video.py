@@ -7,8 +7,8 @@ contacts as green arrows, one frame per 20 ms in simulated time (50 fps). The PD
 2 ms inside :class:`flexarm_gym.agents.PDResidualAction` with a zero correction, which is
 the PD alone; the video takes one frame per policy step, so ``render_fps`` is 50 and a 30 s
 case gives 1,500 frames plus the reset's. Beside it, ``case4.manifest.json``
-(:mod:`flexarm_gym.agents.outputs`) says ``"finished": true`` once the video is in place.
-``--every-step`` records the base env instead (500 fps, 10x the frames and the memory:
+(:mod:`flexarm_gym.agents.experiments.outputs`) says ``"finished": true`` once the video is in
+place. ``--every-step`` records the base env instead (500 fps, 10x the frames and the memory:
 RecordVideo keeps every frame until the episode ends, 0.5 MB each). Needs the ``video``
 extra. Also ``python -m flexarm_gym.scripts.record_video``.
 """
@@ -23,8 +23,8 @@ import numpy as np
 
 import flexarm_gym  # noqa: F401  (registers Flexarm-v0)
 from flexarm_gym.agents import PDController, PDResidualAction, run_episode
-from flexarm_gym.agents import cli as _cli
-from flexarm_gym.agents.outputs import OutputRun
+from flexarm_gym.agents.experiments import cli as _cli
+from flexarm_gym.agents.experiments.outputs import OutputRun
 from flexarm_gym.wrappers import ResidualMonitor
 
 

@@ -3,17 +3,17 @@
 Runs the paper's PD on ``--per-group`` episodes each of an actuator fault (every kind), a
 sensor fault (a bias of 0.005-0.05 rad or a freeze of theta_1, theta_2 or y_tip) and a
 contact, and ``--fault-free`` episodes without any event
-(:func:`flexarm_gym.agents.sensor_diagnosis.single_fault_suite`), all in one vector env with
-the monitor's sensor check and fault identification on, in each ``--setting``
-(:data:`flexarm_gym.agents.sensor_diagnosis.SETTINGS`: ``full``, the full state noise-free;
-``noisy-observer``, the measured-output study's 1e-3 rad noise, 5 % model error and
+(:func:`flexarm_gym.agents.experiments.diagnosis_study.single_fault_suite`), all in one vector env
+with the monitor's sensor check and fault identification on, in each ``--setting``
+(:data:`flexarm_gym.agents.experiments.diagnosis_study.SETTINGS`: ``full``, the full state
+noise-free; ``noisy-observer``, the measured-output study's 1e-3 rad noise, 5 % model error and
 observer-fed monitor). Prints and writes per setting the confusion matrices (sensor /
 actuator / contact; fault kind), the rates with Wilson 95 % intervals, detection delays and
 the estimate's error; ``diagnosis_<setting>.json`` (with every episode's row) and
 ``diagnosis_<setting>.png`` (the class and kind confusion matrices, the effectiveness and
 bias estimate's error over time since the detection) go to ``--out``, with a
-``manifest.json`` (:mod:`flexarm_gym.agents.outputs`: ``"finished": true`` only once every
-file is in place).
+``manifest.json`` (:mod:`flexarm_gym.agents.experiments.outputs`: ``"finished": true`` only once
+every file is in place).
 
 Examples::
 
@@ -35,9 +35,8 @@ from typing import Any
 
 import numpy as np
 
-from flexarm_gym.agents import cli as _cli
-from flexarm_gym.agents.outputs import OutputRun
-from flexarm_gym.agents.sensor_diagnosis import (
+from flexarm_gym.agents.experiments import cli as _cli
+from flexarm_gym.agents.experiments.diagnosis_study import (
     CLASSES,
     ERROR_TIMES,
     SETTINGS,
@@ -47,6 +46,7 @@ from flexarm_gym.agents.sensor_diagnosis import (
     single_fault_suite,
     summarize,
 )
+from flexarm_gym.agents.experiments.outputs import OutputRun
 
 
 def _rate(r: dict[str, Any]) -> str:

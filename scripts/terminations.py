@@ -6,8 +6,8 @@
 Reads ``results.json`` and ``manifest.json`` of a finished ``flexarm-compare`` run (the
 suite, the duration and the policy folders are the manifest's), runs every run of every
 method again on each scenario where some episode terminated, traced at every control period
-(:mod:`flexarm_gym.agents.terminations`), and, for each of those scenarios with one stuck
-fault, the paper's PD with the locked torque set to each of ``--torques``. Writes
+(:mod:`flexarm_gym.agents.experiments.terminations`), and, for each of those scenarios with one
+stuck fault, the paper's PD with the locked torque set to each of ``--torques``. Writes
 ``terminations.json`` and ``summary.md`` (the README's termination figures).
 """
 
@@ -19,10 +19,10 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from flexarm_gym.agents import cli as _cli
-from flexarm_gym.agents.evaluation import available_methods, build_suite
-from flexarm_gym.agents.outputs import OutputRun, read_manifest, run_is_finished
-from flexarm_gym.agents.terminations import (
+from flexarm_gym.agents.experiments import cli as _cli
+from flexarm_gym.agents.experiments.evaluation import available_methods, build_suite
+from flexarm_gym.agents.experiments.outputs import OutputRun, read_manifest, run_is_finished
+from flexarm_gym.agents.experiments.terminations import (
     locked_torque_sweep,
     locked_torques,
     run_traces,

@@ -10,8 +10,8 @@ from helpers import tiny_hyperparams
 import flexarm_gym  # noqa: F401
 from flexarm_gym import ActuatorFault, Scenario, paper_case
 from flexarm_gym.agents import PDController, PDResidualAction, ResidualCompensatingPD
+from flexarm_gym.agents.experiments.train import latest_checkpoint, train
 from flexarm_gym.agents.learned import FLAVOUR_SPECS, load_config, load_policy, make_policy_env
-from flexarm_gym.agents.train import latest_checkpoint, train
 from flexarm_gym.wrappers import ResidualMonitor
 
 
@@ -191,10 +191,10 @@ def test_compensating_loop_is_the_residual_compensating_pd_plus_the_correction()
 
 @pytest.mark.parametrize(("algo", "vector"), [("sac", False), ("ppo", False), ("ppo", True)])
 def test_smoke_training_checkpoints_resume_and_ship(algo, vector, tmp_path, monkeypatch):
+    import flexarm_gym.agents.experiments.train
     import flexarm_gym.agents.learned
-    import flexarm_gym.agents.train
 
-    monkeypatch.setattr(flexarm_gym.agents.train, "POLICY_DIR", tmp_path / "policies")
+    monkeypatch.setattr(flexarm_gym.agents.experiments.train, "POLICY_DIR", tmp_path / "policies")
     params = tiny_hyperparams(tmp_path, algo)
     run_dir = tmp_path / "run"
     record = train(
@@ -302,7 +302,7 @@ def test_gated_compensation_does_not_wind_up_a_stuck_motor():
 
 
 def test_gated_compensation_needs_the_compensation_and_the_identification():
-    from flexarm_gym.vector_env import FlexarmVectorEnv
+    from flexarm_gym.envs.vector_env import FlexarmVectorEnv
 
     monitored = ResidualMonitor(flexarm_gym.FlexarmEnv(duration=0.2), identification=True)
     for bad, match in (
@@ -335,8 +335,8 @@ def test_residual_compensating_pd_refuses_a_bad_compensation(bad):
 def test_training_and_evaluation_run_the_same_closed_loop(flavour):
     """The vector training env, the evaluation's vector env and the single env of a flavour
     have the same two-rate loop (compensation and gate included) and monitor options."""
+    from flexarm_gym.agents.experiments.train import make_vector_training_env
     from flexarm_gym.agents.learned import make_policy_vector_env
-    from flexarm_gym.agents.train import make_vector_training_env
 
     training = make_vector_training_env(flavour, 2, 1.0, 0, None).venv.vector_env
     evaluation = make_policy_vector_env(flavour, ["none", "none"], duration=1.0)

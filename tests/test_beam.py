@@ -1,4 +1,4 @@
-"""Tests of the pinned-hub Euler-Bernoulli beam eigenproblem (flexarm_gym.beam)."""
+"""Tests of the pinned-hub Euler-Bernoulli beam eigenproblem (flexarm_gym.dynamics.beam)."""
 
 import math
 
@@ -7,7 +7,7 @@ import pytest
 import scipy.linalg
 from scipy.integrate import quad_vec
 
-from flexarm_gym.beam import MAX_MODES, BeamModes, solve_beam_modes
+from flexarm_gym.dynamics.beam import MAX_MODES, BeamModes, solve_beam_modes
 
 # The fit of the published Flexarm (docs/design.md, section 1).
 RHO, EI, L2, JH = 2.637, 2.443, 0.7, 1.28e-3

@@ -1,5 +1,5 @@
-"""Tests of the threshold calibration: its statistics (flexarm_gym.calibration) and its episodes
-(flexarm_gym.agents.calibration)."""
+"""Tests of the threshold calibration: its statistics (flexarm_gym.monitor.calibration) and its episodes
+(flexarm_gym.agents.experiments.calibration_study)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from flexarm_gym.agents.calibration import (
+from flexarm_gym.agents.experiments.calibration_study import (
     NOISY_OBSERVER,
     NOISY_OBSERVER_THRESHOLDS,
     StudySensing,
@@ -16,7 +16,7 @@ from flexarm_gym.agents.calibration import (
     evaluate,
     residual_traces,
 )
-from flexarm_gym.calibration import (
+from flexarm_gym.monitor.calibration import (
     ResidualTraces,
     calibrate_thresholds,
     episode_maxima,
@@ -26,7 +26,7 @@ from flexarm_gym.calibration import (
     expected_isolation,
     roc_curve,
 )
-from flexarm_gym.scenario import ActuatorFault, Contact, Scenario, paper_case
+from flexarm_gym.scenario.scenarios import ActuatorFault, Contact, Scenario, paper_case
 
 TARGET = 0.1
 
@@ -216,7 +216,7 @@ def test_calibration_script_writes_its_outputs(tmp_path):
 
 
 def test_joints_raised_is_the_papers_rule():
-    from flexarm_gym.residual import joints_raised
+    from flexarm_gym.monitor.residual import joints_raised
 
     assert joints_raised("fault", 1) == (1,) and joints_raised("fault", 2) == (2,)
     assert joints_raised("contact", 1) == (1,) and joints_raised("contact", 2) == (1, 2)
@@ -261,7 +261,7 @@ def test_traces_do_not_depend_on_the_worker_count():
 
 
 def test_calibration_study_refuses_bad_counts_before_running():
-    from flexarm_gym.agents.calibration import calibration_study
+    from flexarm_gym.agents.experiments.calibration_study import calibration_study
 
     with pytest.raises(ValueError, match="paper_draws"):
         calibration_study(paper_draws=0)
@@ -297,7 +297,7 @@ def test_study_sensing_builds_the_env_and_monitor_arguments():
         },
     }
     # The script's preset and the case studies' noisy sensing are this one setting.
-    from flexarm_gym.agents.case_studies import SENSING
+    from flexarm_gym.agents.experiments.case_studies import SENSING
     from flexarm_gym.scripts import calibrate_thresholds as script
 
     a = script.parse_args(["--preset", "noisy-observer"])
@@ -329,9 +329,9 @@ def _single_env_traces(seed, scenarios, duration, model_error, gain, env_kwargs,
     observation, the info keys recorded by TraceRecorder step by step).
     """
     from flexarm_gym.agents import PDController
-    from flexarm_gym.agents.calibration import RECORDING_THRESHOLD, episode_seed
-    from flexarm_gym.agents.rollout import TraceRecorder, run_episode
-    from flexarm_gym.env import FlexarmEnv
+    from flexarm_gym.agents.experiments.calibration_study import RECORDING_THRESHOLD, episode_seed
+    from flexarm_gym.agents.experiments.rollout import TraceRecorder, run_episode
+    from flexarm_gym.envs.flexarm_env import FlexarmEnv
     from flexarm_gym.wrappers import ResidualMonitor
 
     keys = ("residual_peak", "residual_uncertainty", "threshold", "u_delivered", "u_commanded",
@@ -406,7 +406,7 @@ def test_vector_traces_equal_single_env_episodes_full_state():
 def test_short_study_on_the_vector_env_equals_the_single_env_study():
     # The whole study (its sets joined into batches, dealt to two workers): its thresholds
     # and paper-case traces are the single-env episodes', so every count is the same.
-    from flexarm_gym.agents.calibration import PAPER_DURATION, calibration_study
+    from flexarm_gym.agents.experiments.calibration_study import PAPER_DURATION, calibration_study
 
     kwargs = {"uncertainty": 0.05, "blanking": 1.0}
     study = calibration_study(

@@ -1,4 +1,4 @@
-"""Tests of the paper's case studies: the library (flexarm_gym.agents.case_studies) and, end to
+"""Tests of the paper's case studies: the library (flexarm_gym.agents.experiments.case_studies) and, end to
 end, the script (flexarm-case-studies)."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from helpers import load_script
 
-from flexarm_gym.agents import case_studies as cs
+from flexarm_gym.agents.experiments import case_studies as cs
 
 
 @pytest.fixture(scope="module")

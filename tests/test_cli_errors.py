@@ -7,7 +7,7 @@ import sys
 import pytest
 from helpers import load_script
 
-from flexarm_gym.agents import train
+from flexarm_gym.agents.experiments import train
 from flexarm_gym.scripts import calibrate_thresholds, compare
 
 

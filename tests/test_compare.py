@@ -8,7 +8,7 @@ import json
 import pytest
 from helpers import load_script
 
-from flexarm_gym.agents.evaluation import ROW_KEYS
+from flexarm_gym.agents.experiments.evaluation import ROW_KEYS
 
 cmp = load_script("compare")
 
@@ -54,7 +54,7 @@ def test_main_writes_its_files(tmp_path, capsys):
 
 
 def test_a_killed_comparison_resumes_from_its_stored_episodes(tmp_path, monkeypatch, capsys):
-    from flexarm_gym.agents import evaluation as ev
+    from flexarm_gym.agents.experiments import evaluation as ev
 
     out = tmp_path / "compare"
     argv = ["--out", str(out), "--random", "1", "--duration", "0.5", "--jobs", "1",

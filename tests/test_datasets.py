@@ -17,7 +17,7 @@ from helpers import load_script  # noqa: E402
 
 from flexarm_gym import ScenarioDistribution, paper_case  # noqa: E402
 from flexarm_gym.agents import PDController  # noqa: E402
-from flexarm_gym.agents.datasets import (  # noqa: E402
+from flexarm_gym.agents.experiments.datasets import (  # noqa: E402
     DIAGNOSIS_CODES,
     ISOLATION_CODES,
     dataset_scenarios,

@@ -11,8 +11,8 @@ from flexarm_gym import (
     Scenario,
     ScenarioDistribution,
 )
-from flexarm_gym.engine import EngineData, EngineModel, step
-from flexarm_gym.integrators import contact_generalized_force, rk4_step
+from flexarm_gym.numpy_reference.integrators import contact_generalized_force, rk4_step
+from flexarm_gym.sim.engine import EngineData, EngineModel, step
 
 MODEL = FlexarmModel()
 LIMIT = np.array([15.0, 10.0])
@@ -160,8 +160,8 @@ def test_inactive_envs_do_not_move_and_bounds_terminate():
 
 @pytest.mark.parametrize("mode", ["full_state", "outputs"])
 def test_task_kernel_matches_the_numpy_task_functions(mode):
-    from flexarm_gym.reference import ConstantReference, SinusoidReference
-    from flexarm_gym.task import Task, measure, observe, reference_batch, reward_terms
+    from flexarm_gym.sim.task import Task, measure, observe, reference_batch, reward_terms
+    from flexarm_gym.sim.trajectories import ConstantReference, SinusoidReference
 
     rng = np.random.default_rng(5)
     n = 6

@@ -1,4 +1,4 @@
-"""Tests of the comparison's library (flexarm_gym.agents.evaluation)."""
+"""Tests of the comparison's library (flexarm_gym.agents.experiments.evaluation)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from flexarm_gym.agents import evaluation as ev
-from flexarm_gym.scenario import Scenario
+from flexarm_gym.agents.experiments import evaluation as ev
+from flexarm_gym.scenario.scenarios import Scenario
 
 _TYPES = {
     "policy": str,

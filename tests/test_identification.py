@@ -1,4 +1,4 @@
-"""Online fault identification (flexarm_gym.identification) through the monitor, both envs."""
+"""Online fault identification (flexarm_gym.monitor.identification) through the monitor, both envs."""
 
 import json
 import math
@@ -12,14 +12,14 @@ from helpers import load_script
 
 import flexarm_gym  # noqa: F401  (registers Flexarm-v0)
 from flexarm_gym import ActuatorFault, FlexarmEnv, FlexarmVectorEnv, Scenario
-from flexarm_gym.agents.case_studies import (
+from flexarm_gym.agents.experiments.case_studies import (
     EFFECTIVENESS_TOLERANCE,
     run_case,
     summarize_identification,
 )
+from flexarm_gym.agents.experiments.rollout import TraceRecorder, run_episode
 from flexarm_gym.agents.pd import PDController
-from flexarm_gym.agents.rollout import TraceRecorder, run_episode
-from flexarm_gym.identification import (
+from flexarm_gym.monitor.identification import (
     FAULT_ESTIMATE_KINDS,
     FaultIdentifier,
     IdentificationSettings,

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from flexarm_gym import FlexarmModel
-from flexarm_gym import kernels as K
-from flexarm_gym.integrators import generalized_force, rk4_step
+from flexarm_gym.dynamics import kernels as K
+from flexarm_gym.numpy_reference.integrators import generalized_force, rk4_step
 
 MODELS = {
     "published": FlexarmModel(),

@@ -7,8 +7,8 @@ import pytest
 
 from flexarm_gym import FlexarmEnv
 from flexarm_gym.agents import PDController
-from flexarm_gym.measurement import MODEL_ERROR_PARAMETERS
-from flexarm_gym.task import output_matrix
+from flexarm_gym.sim.measurement import MODEL_ERROR_PARAMETERS
+from flexarm_gym.sim.task import output_matrix
 from flexarm_gym.wrappers import ResidualMonitor
 
 NOISE = {"theta_c": 1e-3, "theta_c_rate": 1e-2, "y_tip": 2e-3}

@@ -8,7 +8,7 @@ import sympy as sp
 from scipy.integrate import solve_ivp
 
 from flexarm_gym import FlexarmModel
-from flexarm_gym.integrators import rk4_step, state_derivative
+from flexarm_gym.numpy_reference.integrators import rk4_step, state_derivative
 
 PUBLISHED = FlexarmModel()
 PHYSICAL = FlexarmModel.from_beam(n_modes=4, payload_mass=0.1, payload_inertia=2e-4)

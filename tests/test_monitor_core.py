@@ -1,4 +1,4 @@
-"""The monitor core (flexarm_gym.monitor): compiled EKF and residual against the numpy references,
+"""The monitor core (flexarm_gym.monitor.core): compiled EKF and residual against the numpy references,
 settings validation, per-env reset, and the same numbers on 1 or 2 numba threads."""
 
 import dataclasses
@@ -9,9 +9,9 @@ import pytest
 
 from flexarm_gym import FlexarmEnv, paper_case
 from flexarm_gym.agents import PDController
-from flexarm_gym.monitor import MonitorCore, MonitorSettings
-from flexarm_gym.observer import FlexarmEKF, estimate_step, start_at_rest
-from flexarm_gym.residual import residual_update_reference
+from flexarm_gym.monitor.core import MonitorCore, MonitorSettings
+from flexarm_gym.monitor.observer import FlexarmEKF, estimate_step, start_at_rest
+from flexarm_gym.monitor.residual import residual_update_reference
 
 NOISE = {"theta_c": 1e-3, "y_tip": 1e-3, "theta_c_rate": 1e-2}
 
@@ -304,7 +304,7 @@ def test_feeding_from_the_env_buffers_equals_feeding_its_last_samples(options, m
 
 def test_isolation_codes_are_the_codes_of_the_isolation_labels():
     from flexarm_gym import FlexarmVectorEnv, paper_case
-    from flexarm_gym.residual import ISOLATION_BY_CODE
+    from flexarm_gym.monitor.residual import ISOLATION_BY_CODE
 
     vec = FlexarmVectorEnv(num_envs=4, scenario=[paper_case(k) for k in (1, 2, 3, 4)],
                            duration=12.0, monitor=True)  # fmt: skip

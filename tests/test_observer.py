@@ -1,4 +1,4 @@
-"""Tests of the EKF of flexarm_gym.observer against the reference numpy simulation."""
+"""Tests of the EKF of flexarm_gym.monitor.observer against the reference numpy simulation."""
 
 from __future__ import annotations
 
@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from flexarm_gym import FlexarmModel
-from flexarm_gym.integrators import rk4_step
-from flexarm_gym.observer import FlexarmEKF
-from flexarm_gym.residual import residual_update_reference
-from flexarm_gym.task import output_matrix
+from flexarm_gym.monitor.observer import FlexarmEKF
+from flexarm_gym.monitor.residual import residual_update_reference
+from flexarm_gym.numpy_reference.integrators import rk4_step
+from flexarm_gym.sim.task import output_matrix
 
 DT = 1e-3
 T_END = 2.5

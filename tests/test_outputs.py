@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 from helpers import load_script
 
-from flexarm_gym.agents import cli
-from flexarm_gym.agents import outputs as o
+from flexarm_gym.agents.experiments import cli
+from flexarm_gym.agents.experiments import outputs as o
 
 compare = load_script("compare")
 
@@ -47,7 +47,7 @@ def test_json_outputs_refuse_nan(tmp_path):
 
 def test_git_state_in_the_checkout_and_outside_one(tmp_path):
     state = o.git_state()
-    root = Path(o.__file__).resolve().parent.parent
+    root = Path(o.__file__).resolve().parents[2]
     head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
                           text=True, check=True).stdout.strip()  # fmt: skip
     assert state["commit"] == head and isinstance(state["dirty"], bool)

@@ -78,3 +78,82 @@ def test_installed_layers_are_subpackages():
     assert Path(flexarm_gym.wrappers.__file__).parent == ROOT / "wrappers"
     assert Path(flexarm_gym.agents.__file__).parent == ROOT / "agents"
     assert Path(flexarm_gym.scripts.__file__).parent == ROOT / "scripts"
+
+
+#: What each sub-package of flexarm_gym (and each module at its top) may import from the
+#: package: the data flow scenario -> engine -> measurement -> monitor -> envs, one way.
+#: ``env`` and ``vector_env`` are the old entry points that saved env specs name.
+CORE = {
+    "validation": set(),
+    "dynamics": {"validation"},
+    "scenario": {"validation", "dynamics"},
+    "numpy_reference": {"validation", "dynamics", "scenario"},
+    "sim": {"validation", "dynamics", "scenario"},
+    "monitor": {"validation", "dynamics", "scenario", "sim", "numpy_reference"},
+    "envs": {"validation", "dynamics", "scenario", "sim", "monitor", "numpy_reference"},
+    "env": {"envs"},
+    "vector_env": {"envs"},
+}
+
+
+def _core_unit(path: Path) -> str:
+    parts = path.relative_to(ROOT / "flexarm_gym").parts
+    return parts[0] if len(parts) > 1 else path.stem
+
+
+def test_every_core_module_belongs_to_a_known_unit():
+    units = {_core_unit(p) for p in (ROOT / "flexarm_gym").rglob("*.py")} - {"__init__"}
+    assert units == set(CORE), "a sub-package or module without layering rules"
+
+
+@pytest.mark.parametrize("unit", sorted(CORE))
+def test_core_sub_packages_point_one_way(unit):
+    bad = []
+    for path in sorted((ROOT / "flexarm_gym").rglob("*.py")):
+        if _core_unit(path) != unit:
+            continue
+        for line, module in imported_modules(path):
+            parts = module.split(".")
+            if parts[0] != "flexarm_gym" or len(parts) < 2:
+                continue
+            target = parts[1]
+            if target in CORE and target != unit and target not in CORE[unit]:
+                bad.append(f"{path.relative_to(ROOT)}:{line} imports {module}")
+    assert not bad, "a sub-package imports one it may not:\n" + "\n".join(bad)
+
+
+def test_agents_controllers_never_import_the_experiments():
+    """Inside agents/: the experiment code builds on the controllers, never the reverse."""
+    bad = []
+    for path in sorted((ROOT / "agents").glob("*.py")):
+        if path.name == "__init__.py":  # re-exports the episode runner
+            continue
+        for line, module in imported_modules(path):
+            if module.startswith("flexarm_gym.agents.experiments"):
+                bad.append(f"{path.relative_to(ROOT)}:{line} imports {module}")
+    assert not bad, "\n".join(bad)
+
+
+def test_saved_specs_with_the_old_entry_points_still_load():
+    import gymnasium as gym
+    from gymnasium.envs.registration import EnvSpec
+
+    import flexarm_gym  # noqa: F401  (registers Flexarm-v0)
+
+    spec = gym.make("Flexarm-v0", scenario="paper_case_2", duration=0.1).spec
+    old = spec.to_json().replace(spec.entry_point, "flexarm_gym.env:FlexarmEnv")
+    first, again = gym.make(spec), gym.make(EnvSpec.from_json(old))
+    assert type(again.unwrapped) is type(first.unwrapped)
+    obs_a, _ = first.reset(seed=3)
+    obs_b, _ = again.reset(seed=3)
+    assert (obs_a == obs_b).all()  # the same class and code: bit for bit
+    vec = gym.make_vec(
+        EnvSpec.from_json(
+            old.replace(
+                '"vector_entry_point": "flexarm_gym.envs.vector_env:FlexarmVectorEnv"',
+                '"vector_entry_point": "flexarm_gym.vector_env:FlexarmVectorEnv"',
+            )
+        ),
+        num_envs=2,
+    )
+    assert type(vec).__name__ == "FlexarmVectorEnv"

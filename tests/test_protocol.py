@@ -1,4 +1,4 @@
-"""Tests of the evaluation protocol (flexarm_gym.agents.protocol) and of the held-out suite."""
+"""Tests of the evaluation protocol (flexarm_gym.agents.experiments.protocol) and of the held-out suite."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from rliable import metrics
 
-from flexarm_gym.agents import evaluation as ev
-from flexarm_gym.agents import protocol as pr
-from flexarm_gym.scenario import ActuatorFault, Contact, Scenario
+from flexarm_gym.agents.experiments import evaluation as ev
+from flexarm_gym.agents.experiments import protocol as pr
+from flexarm_gym.scenario.scenarios import ActuatorFault, Contact, Scenario
 
 # --------------------------------------------------------------------------------------------
 # The statistics, against rliable and against direct computations
@@ -210,7 +210,7 @@ def test_headline_checks_judge_each_criterion_and_pick_the_best_residual_method(
     # Within one algorithm only: q_gi has no q_ci to be compared with.
     assert ablations == [("p_gi", "p_ci"), ("p_ge", "p_gi"), ("p_ge", "p_c")]
     # A longer-trained method is paired with the blind method of its own budget.
-    from flexarm_gym.agents.evaluation import training_group
+    from flexarm_gym.agents.experiments.evaluation import training_group
 
     short, long = ({"algo": "ppo", "training": {"timesteps": n}} for n in (300_000, 10**6))
     assert training_group(short) == "ppo, 300000 steps"
@@ -351,7 +351,7 @@ def test_the_suites_generators_are_seeded_apart_from_every_training_generator():
 
 def test_no_held_out_scenario_is_drawn_by_the_training_envs():
     """The training envs themselves (train.make_vec_env), over several resets each."""
-    from flexarm_gym.agents.train import make_vec_env
+    from flexarm_gym.agents.experiments.train import make_vec_env
 
     def events(scenario):
         d = scenario.to_dict()
@@ -374,7 +374,7 @@ def test_no_held_out_scenario_is_drawn_by_the_training_envs():
 
 
 def test_training_refuses_seeds_beyond_the_held_out_guarantee(tmp_path):
-    from flexarm_gym.agents.train import train
+    from flexarm_gym.agents.experiments.train import train
 
     with pytest.raises(ValueError, match="seed must be an int in"):
         train("ppo", "blind", seed=ev.MAX_TRAINING_SEED + 1, out=tmp_path / "run")

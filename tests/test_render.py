@@ -1,11 +1,11 @@
-"""Tests of the numpy arm renderer (flexarm_gym.render)."""
+"""Tests of the numpy arm renderer (flexarm_gym.envs.render)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from flexarm_gym.render import COLORS, SCENE_MARGIN, render_arm
+from flexarm_gym.envs.render import COLORS, SCENE_MARGIN, render_arm
 
 SIZE = 400
 
@@ -42,7 +42,7 @@ def model(request):
     if request.param == "stand-in":
         return StandInModel()
     try:
-        from flexarm_gym.model import FlexarmModel
+        from flexarm_gym.dynamics.model import FlexarmModel
     except ImportError as exc:  # pragma: no cover - only while beam.py is being written
         pytest.skip(f"FlexarmModel not importable: {exc}")
     return FlexarmModel()

@@ -1,4 +1,4 @@
-"""Tests of the episode runner, the trace recorder and the job runner (flexarm_gym.agents.rollout)."""
+"""Tests of the episode runner, the trace recorder and the job runner (flexarm_gym.agents.experiments.rollout)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 
 import flexarm_gym  # noqa: F401
 from flexarm_gym.agents import PDController
-from flexarm_gym.agents.rollout import TraceRecorder, job_backend, run_episode, run_jobs
+from flexarm_gym.agents.experiments.rollout import TraceRecorder, job_backend, run_episode, run_jobs
 from flexarm_gym.wrappers import ResidualMonitor
 
 
@@ -170,8 +170,8 @@ def test_the_store_and_the_backend_refuse_bad_arguments(tmp_path):
 
 
 def test_run_vector_episodes_equals_run_episode_per_env_and_stops_recording_at_each_end():
-    from flexarm_gym.agents.rollout import run_vector_episodes
-    from flexarm_gym.scenario import ActuatorFault, Scenario
+    from flexarm_gym.agents.experiments.rollout import run_vector_episodes
+    from flexarm_gym.scenario.scenarios import ActuatorFault, Scenario
 
     # Env 1 loses motor 1 at 0.1 s and leaves the tracking band: it terminates early, is
     # reset by the autoreset and stepped on, but recorded no further.
@@ -203,8 +203,8 @@ def test_run_vector_episodes_equals_run_episode_per_env_and_stops_recording_at_e
 
 
 def test_run_vector_episodes_records_labels_and_dict_entries():
-    from flexarm_gym.agents.rollout import run_vector_episodes
-    from flexarm_gym.scenario import ActuatorFault, Scenario
+    from flexarm_gym.agents.experiments.rollout import run_vector_episodes
+    from flexarm_gym.scenario.scenarios import ActuatorFault, Scenario
 
     lost = Scenario(name="lost", faults=(ActuatorFault(joint=1, start=0.1, kind="total_loss"),))
     envs = gym.make_vec("Flexarm-v0", num_envs=2, scenario=[Scenario(), lost], duration=0.6,

@@ -12,7 +12,7 @@ from gymnasium.vector.utils import batch_space
 from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecMonitor, VecNormalize
 
-from flexarm_gym.sb3_adapter import SB3VecEnvAdapter
+from flexarm_gym.envs.sb3_adapter import SB3VecEnvAdapter
 
 torch.set_num_threads(1)
 

@@ -11,7 +11,7 @@ import json
 import pytest
 from helpers import load_script
 
-from flexarm_gym.agents import cli
+from flexarm_gym.agents.experiments import cli
 
 
 def test_demo_prints_the_timeline_and_detects_the_fault(capsys):

@@ -7,9 +7,8 @@ import numpy as np
 import pytest
 
 import flexarm_gym
-from flexarm_gym import ActuatorFault, Contact, Scenario, SensorFault, kernels
-from flexarm_gym import monitor as monitor_module
-from flexarm_gym.agents.sensor_diagnosis import (
+from flexarm_gym import ActuatorFault, Contact, Scenario, SensorFault
+from flexarm_gym.agents.experiments.diagnosis_study import (
     ESTIMATED_KINDS,
     SETTINGS,
     TRUE_KINDS,
@@ -24,10 +23,12 @@ from flexarm_gym.agents.sensor_diagnosis import (
     summarize,
     wilson_interval,
 )
-from flexarm_gym.control import PAPER_KD, PAPER_KP, pd_action
-from flexarm_gym.monitor import MonitorCore
-from flexarm_gym.sensor_diagnosis import SENSOR_DIAGNOSIS_LABELS, SensorCheck
-from flexarm_gym.vector_env import FlexarmVectorEnv
+from flexarm_gym.dynamics import kernels
+from flexarm_gym.envs.vector_env import FlexarmVectorEnv
+from flexarm_gym.monitor import core as monitor_module
+from flexarm_gym.monitor.core import MonitorCore
+from flexarm_gym.monitor.sensor_check import SENSOR_DIAGNOSIS_LABELS, SensorCheck
+from flexarm_gym.sim.control import PAPER_KD, PAPER_KP, pd_action
 from flexarm_gym.wrappers import ResidualMonitor
 
 gym.register_envs(flexarm_gym)

@@ -23,8 +23,8 @@ pytest.importorskip("ray")
 _CHILD = textwrap.dedent(
     """
     import json, sys
-    from flexarm_gym.agents import evaluation as ev
-    from flexarm_gym.agents.rollout import job_backend
+    from flexarm_gym.agents.experiments import evaluation as ev
+    from flexarm_gym.agents.experiments.rollout import job_backend
 
     out, modes = sys.argv[1], sys.argv[2:]
     methods = ev.available_methods()
@@ -93,7 +93,7 @@ def test_the_comparison_gives_the_same_numbers_with_1_and_2_workers_and_on_ray(t
 def test_the_cli_flags_choose_the_backend(monkeypatch):
     import argparse
 
-    from flexarm_gym.agents import cli, rollout
+    from flexarm_gym.agents.experiments import cli, rollout
 
     calls = []
     monkeypatch.setattr(rollout, "job_backend", lambda *a, **k: calls.append((a, k)))
@@ -111,7 +111,7 @@ def test_the_cli_flags_choose_the_backend(monkeypatch):
 
 
 def test_the_training_sweep_skips_finished_runs(tmp_path, monkeypatch):
-    from flexarm_gym.agents import train as t
+    from flexarm_gym.agents.experiments import train as t
 
     params = tiny_hyperparams(tmp_path, "ppo")
     records = t.train_sweep("ppo", "blind", [0, 1], tmp_path / "sweep", hyperparams=params)
@@ -131,8 +131,8 @@ def test_the_training_sweep_skips_finished_runs(tmp_path, monkeypatch):
 
 def test_the_training_sweep_writes_its_own_manifest(tmp_path):
     """flexarm-train-sweep's folder says finished only when every seed's run is."""
-    from flexarm_gym.agents import train as t
-    from flexarm_gym.agents.outputs import read_manifest
+    from flexarm_gym.agents.experiments import train as t
+    from flexarm_gym.agents.experiments.outputs import read_manifest
 
     params = tiny_hyperparams(tmp_path, "ppo")
     out = tmp_path / "sweep"

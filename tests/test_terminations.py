@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from flexarm_gym.agents.evaluation import ComparisonJob, compare_episode
-from flexarm_gym.agents.terminations import (
+from flexarm_gym.agents.experiments.evaluation import ComparisonJob, compare_episode
+from flexarm_gym.agents.experiments.terminations import (
     crossed_bounds,
     locked_torque_sweep,
     termination_jobs,
@@ -17,8 +17,8 @@ from flexarm_gym.agents.terminations import (
     termination_report,
     trace_episode,
 )
-from flexarm_gym.env import MAX_JOINT_ANGLE, MAX_JOINT_RATE, MAX_TIP_DEFLECTION
-from flexarm_gym.scenario import ActuatorFault, Scenario
+from flexarm_gym.envs.flexarm_env import MAX_JOINT_ANGLE, MAX_JOINT_RATE, MAX_TIP_DEFLECTION
+from flexarm_gym.scenario.scenarios import ActuatorFault, Scenario
 
 
 def _stuck(value: float | None, end: float | None = None, name: str = "stuck") -> Scenario:

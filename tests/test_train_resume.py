@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from helpers import tiny_hyperparams
 
-from flexarm_gym.agents.outputs import read_manifest
-from flexarm_gym.agents.train import cli, latest_checkpoint, train
+from flexarm_gym.agents.experiments.outputs import read_manifest
+from flexarm_gym.agents.experiments.train import cli, latest_checkpoint, train
 
 TOTAL = 160
 CHECKPOINT_FREQ = 32
@@ -40,7 +40,7 @@ def run_until_killed(run_dir, params, algo, vector, kill):
     child = textwrap.dedent(
         f"""
         import io, os, re, signal
-        import flexarm_gym.agents.train as t
+        import flexarm_gym.agents.experiments.train as t
 
         kill = {kill!r}
         saves = {{"n": 0}}

@@ -17,10 +17,10 @@ from flexarm_gym import (
     SB3VecEnvAdapter,
     Scenario,
     ScenarioDistribution,
-    kernels,
     paper_case,
-    vector_env,
 )
+from flexarm_gym.dynamics import kernels
+from flexarm_gym.envs import vector_env
 from flexarm_gym.wrappers import ResidualMonitor
 
 SHORT = ScenarioDistribution(duration=0.12, earliest_onset=0.0, contact_duration_range=(0.02, 0.08))
@@ -691,7 +691,7 @@ def _record_run(monkeypatch, threads, parallel, fused=True, **kwargs):
     With ``parallel`` every batched kernel (engine, task, monitor) runs in chunks of 4 envs
     over the threads (11 envs: a partial last chunk), else in one serial call each. With
     ``fused`` the control periods that can run as one compiled call per chunk do
-    (``flexarm_gym.fused_step``), else every period takes the separate calls.
+    (``flexarm_gym.envs.fused_step``), else every period takes the separate calls.
     """
     monkeypatch.setattr(kernels, "PARALLEL_MIN_ENVS", 1 if parallel else 10**9)
     monkeypatch.setattr(kernels, "CHUNK_ENVS", 4)

@@ -14,8 +14,8 @@ import yaml
 
 import flexarm_gym  # noqa: F401  (registers Flexarm-v0)
 from flexarm_gym.agents import PDResidualAction
-from flexarm_gym.agents.train import RUN_KEYS, load_hyperparams
-from flexarm_gym.agents.zoo import ZOO_HYPERPARAM_DIR, main, zoo_conf_file
+from flexarm_gym.agents.experiments.train import RUN_KEYS, load_hyperparams
+from flexarm_gym.agents.experiments.zoo import ZOO_HYPERPARAM_DIR, main, zoo_conf_file
 from flexarm_gym.wrappers import ResidualMonitor
 
 # Importing rl_zoo3 replaces gymnasium's TimeLimit by its own for the whole process (its

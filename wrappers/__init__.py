@@ -1,6 +1,6 @@
 """Monitoring wrappers for Flexarm environments: the residual monitor and the state observer."""
 
-from flexarm_gym.observer import FlexarmEKF
+from flexarm_gym.monitor.observer import FlexarmEKF
 from flexarm_gym.wrappers.residual_monitor import (
     DIAGNOSIS_LABELS,
     ISOLATION_LABELS,

@@ -10,9 +10,9 @@ minus the commanded torque; for a contact, to the joint rows of J^T F. The monit
 its nominal model, the measured state and the commanded torque, never the simulator's truth.
 
 It runs at the sensor rate (every physics substep of the env, 1 ms by default) whatever the
-policy's rate, in the sampled form of :mod:`flexarm_gym.residual` (exact for a torque held
+policy's rate, in the sampled form of :mod:`flexarm_gym.monitor.residual` (exact for a torque held
 over each sample interval). Everything is computed by the monitor core
-:class:`flexarm_gym.monitor.MonitorCore` (one env here), which the vector env's monitor is
+:class:`flexarm_gym.monitor.core.MonitorCore` (one env here), which the vector env's monitor is
 too; this wrapper only feeds it the env's samples and writes its info keys.
 """
 
@@ -24,15 +24,15 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from flexarm_gym.model import FlexarmModel
-from flexarm_gym.monitor import (
+from flexarm_gym.dynamics.model import FlexarmModel
+from flexarm_gym.monitor.core import (
     STATE_SOURCES,
     EstimateView,
     MonitorCore,
     MonitorSettings,
     SensitivityView,
 )
-from flexarm_gym.residual import DIAGNOSIS_LABELS, ISOLATION_LABELS
+from flexarm_gym.monitor.residual import DIAGNOSIS_LABELS, ISOLATION_LABELS
 from flexarm_gym.wrappers._common import flexarm_base
 
 __all__ = ["DIAGNOSIS_LABELS", "ISOLATION_LABELS", "STATE_SOURCES", "ResidualMonitor"]
@@ -50,26 +50,26 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
       plus, with ``uncertainty``, ``uncertainty_scale * residual_uncertainty``; inf during
       the ``blanking`` window.
     * ``residual_uncertainty`` (2,): sigma_i, the residual's standard deviation that the
-      model's parameter uncertainty explains (:mod:`flexarm_gym.uncertainty`), at the end of
+      model's parameter uncertainty explains (:mod:`flexarm_gym.monitor.uncertainty`), at the end of
       the step, from its samples, and applied to all of them (zeros without ``uncertainty``
       and during the ``blanking`` window).
     * ``residual_peak`` (2,): the largest |r_i| over the step's sensor samples (N m), what a
       recorder at the control rate needs to see every sample's residual.
-    * ``isolation``: the paper's rule, one of :data:`flexarm_gym.residual.ISOLATION_LABELS`.
+    * ``isolation``: the paper's rule, one of :data:`flexarm_gym.monitor.residual.ISOLATION_LABELS`.
     * ``first_detection_time``: time (s) of the first sample above threshold, a float, +inf
       until a detection; ``joint_detection_times`` (2,): the same per joint (+inf until
       detected). One dtype per key, equal to itself (NaN is not), as dataset recorders and
       gymnasium's determinism check need.
     * ``diagnosis``: from the complete residual, one of
-      :data:`flexarm_gym.residual.DIAGNOSIS_LABELS`; tells a motor-2 fault from a contact on
+      :data:`flexarm_gym.monitor.residual.DIAGNOSIS_LABELS`; tells a motor-2 fault from a contact on
       the forearm, which the joint residual cannot.
     * ``diagnosis`` becomes a sensor label (``sensor_theta_1``, ``sensor_theta_2``,
       ``sensor_y_tip``, ``sensor_theta_1_rate``, ``sensor_theta_2_rate``) once the sensor
-      check (:mod:`flexarm_gym.sensor_diagnosis`) names a faulty sensor, for the rest of the
+      check (:mod:`flexarm_gym.monitor.sensor_check`) names a faulty sensor, for the rest of the
       episode; ``sensor_residual`` (3,) is that check's low-passed value per position sensor
       and ``sensor_detection_time`` when it named one (+inf until then); ``sensor_label_code``
       is the label as an int (its index in
-      :data:`flexarm_gym.sensor_diagnosis.SENSOR_DIAGNOSIS_LABELS`, -1 for none).
+      :data:`flexarm_gym.monitor.sensor_check.SENSOR_DIAGNOSIS_LABELS`, -1 for none).
       ``isolation`` keeps the paper's rule.
     * ``fault_estimate`` (with ``identification``): per joint, the fault's kind and size
       (see the argument).
@@ -88,7 +88,7 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
         env: A Flexarm env (possibly wrapped) whose ``unwrapped`` exposes ``last_samples``.
         gain: Kr (1/s), the same for all rows; the residual's time constant is 1/Kr.
         threshold: r_th of eq. (22) (N m; the paper: 0.01), one for both joints or one per
-            joint (2,), e.g. calibrated by :mod:`flexarm_gym.calibration`. With
+            joint (2,), e.g. calibrated by :mod:`flexarm_gym.monitor.calibration`. With
             ``uncertainty`` it is the constant part of the threshold.
         model: The monitor's nominal model (default: the env's); another model makes a
             model-mismatch study. It must have the env's number of modes.
@@ -104,7 +104,7 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             below this fraction of the motor-2 fault's.
         state_source: ``"measured"`` (default): the full state the env measures, the paper's
             assumption. ``"observer"``: an extended Kalman filter
-            (:class:`flexarm_gym.observer.FlexarmEKF`, on the monitor's model) estimates
+            (:class:`flexarm_gym.monitor.observer.FlexarmEKF`, on the monitor's model) estimates
             (q, qd) at every sample from the encoders and the tip sensor (theta_c, y_tip,
             ``StepSamples.outputs``) and the commanded torque, and the residual runs on the
             estimates. The filter starts from the encoder readings with the forearm straight
@@ -131,22 +131,22 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             hides the start-up transient of the observer (tens of N m for the first 0.3 s
             while its estimate converges) and of the controller.
         uncertainty: None, or the relative std of the monitor's model constants (one number
-            for all of :data:`flexarm_gym.uncertainty.UNCERTAIN_PARAMETERS`, or a dict per
+            for all of :data:`flexarm_gym.monitor.uncertainty.UNCERTAIN_PARAMETERS`, or a dict per
             name): the threshold becomes state-dependent, ``threshold_i + uncertainty_scale *
             sigma_i(t)``, with sigma the residual that errors of that size explain now. Costs
             one more residual per uncertain constant (11 for the 2-mode model).
         uncertainty_scale: The factor on sigma (default 3).
         sensor_threshold: Threshold of the sensor check
-            (:class:`flexarm_gym.sensor_diagnosis.SensorCheck`) on its low-passed kinematic
+            (:class:`flexarm_gym.monitor.sensor_check.SensorCheck`) on its low-passed kinematic
             residual (rad/s): default 0.01 with the measured state; with the observer 0.3,
             or 6 stds of what the filter's assumed sensor noise makes of the check if more.
         identification: None or False (default: off, no cost), True, or a dict of
-            :data:`flexarm_gym.identification.IDENTIFICATION_OPTIONS` (``memory``,
+            :data:`flexarm_gym.monitor.identification.IDENTIFICATION_OPTIONS` (``memory``,
             ``effectiveness_tolerance``, ``bias_tolerance``, ``min_confidence``,
             ``initial_covariance``): once a joint's residual crosses its threshold, estimate
-            its actuator's fault online (:mod:`flexarm_gym.identification`) and add
+            its actuator's fault online (:mod:`flexarm_gym.monitor.identification`) and add
             ``fault_estimate`` to info: a dict of (2,) arrays, one entry per joint,
-            ``kind`` (str, one of :data:`flexarm_gym.identification.FAULT_ESTIMATE_KINDS`),
+            ``kind`` (str, one of :data:`flexarm_gym.monitor.identification.FAULT_ESTIMATE_KINDS`),
             ``effectiveness``, ``bias`` (N m), ``drift_rate`` (N m/s) and ``confidence``
             (in [0, 1]); the healthy actuator (``"none"``, 1, 0, 0, 0) until the joint is
             detected. Works with either ``state_source``.
@@ -205,7 +205,7 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             "sensor_threshold": sensor_threshold,
             "identification": identification,
         }
-        #: The validated options (:class:`flexarm_gym.monitor.MonitorSettings`).
+        #: The validated options (:class:`flexarm_gym.monitor.core.MonitorSettings`).
         self.settings = settings = MonitorSettings.create(base.model, base.sim_dt, options)
         #: The monitor core, one env.
         self.core = MonitorCore(settings, 1)

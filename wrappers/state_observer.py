@@ -2,14 +2,14 @@
 
 A real Flexarm measures the two motor angles and the tip deflection (theta_c1, theta_c2,
 y_tip), not the modal coordinates or any rate. :class:`StateObserver` runs the extended Kalman
-filter :class:`flexarm_gym.observer.FlexarmEKF` (the module docstring there has the model, the
-tuning and why an EKF) at every sensor sample of every step, on those readings
+filter :class:`flexarm_gym.monitor.observer.FlexarmEKF` (the module docstring there has the model,
+the tuning and why an EKF) at every sensor sample of every step, on those readings
 (``last_samples.outputs``, noisy and quantized as the env's measurement model says) and the
 commanded torque, and reports the estimate. It is what
 ``ResidualMonitor(state_source="observer")`` runs internally; this wrapper is for everything
 else that needs the state: a policy acting on estimates, plots, a monitor of one's own. The
 filter runs in the compiled sample loop of the monitor core
-(:class:`flexarm_gym.monitor.MonitorCore`, one env), with FlexarmEKF's constants.
+(:class:`flexarm_gym.monitor.core.MonitorCore`, one env), with FlexarmEKF's constants.
 """
 
 from __future__ import annotations
@@ -20,8 +20,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from flexarm_gym.model import FlexarmModel
-from flexarm_gym.monitor import EstimateView, MonitorCore, MonitorSettings
+from flexarm_gym.dynamics.model import FlexarmModel
+from flexarm_gym.monitor.core import EstimateView, MonitorCore, MonitorSettings
 from flexarm_gym.wrappers._common import flexarm_base
 
 __all__ = ["StateObserver"]

@@ -1,4 +1,4 @@
-# SAC hyperparameters of flexarm_gym.agents.train, keyed by flavour (Flexarm-v0-<flavour>),
+# SAC hyperparameters of flexarm_gym.agents.experiments.train, keyed by flavour (Flexarm-v0-<flavour>),
 # with run keys of that script (episode_duration, vector_env, ...): not a file the RL Zoo
 # loads. A policy step is
 # 20 ms (10 control periods of the PD inner loop), so gamma = 0.98 looks about 1 s ahead.

@@ -2,14 +2,14 @@
 # them; shipped as package data. Train with (README, "Integrations"):
 #
 #   python -m rl_zoo3.train --algo ppo --env Flexarm-v0 --gym-packages flexarm_gym \
-#       --conf-file "$(python -m flexarm_gym.agents.zoo ppo)"
+#       --conf-file "$(python -m flexarm_gym.agents.experiments.zoo ppo)"
 #
-# The env stack is that of flexarm_gym.agents.train's fault_aware flavour: Flexarm-v0, the
+# The env stack is that of flexarm_gym.agents.experiments.train's fault_aware flavour: Flexarm-v0, the
 # residual monitor (its joint residual appended to the observation) and the two-rate PD
 # wrapper (the policy adds a correction every 20 ms to the PD running every 2 ms), so
 # gamma = 0.98 looks about 1 s ahead. Every other key reaches PPO as it is: the algorithm's
 # values are those of Flexarm-v0-fault_aware in ../ppo.yml (a test holds the two equal). The
-# Zoo steps 8 single envs (DummyVecEnv); flexarm_gym.agents.train runs the same PPO on the
+# Zoo steps 8 single envs (DummyVecEnv); flexarm_gym.agents.experiments.train runs the same PPO on the
 # batched vector env instead.
 Flexarm-v0:
   n_timesteps: 300000

@@ -1,0 +1,794 @@
+"""The evaluation protocol: aggregate the comparison's rows over runs and scenarios with rliable.
+
+The comparison (:mod:`flexarm_gym.agents.experiments.evaluation`) scores every run (training seed)
+of every method on every scenario of the held-out suite. This module turns those rows into what
+a reader can judge, following Agarwal et al. (2021), "Deep RL at the edge of the statistical
+precipice", through their ``rliable`` package (the ``eval`` extra):
+
+* the score of a run on a scenario (:func:`scenario_score`) is its post-onset RMSE of theta_c
+  (rad) on a scenario with events, its whole-episode RMSE on one without: lower is better
+  (rliable's functions rank higher scores first, so they are given the negated scores where
+  the direction matters);
+* scores are (runs x scenarios) matrices per method (:func:`score_matrices`), over a group of
+  scenarios (:func:`scenario_groups`: all, fault-free, faulted, each fault kind and contacts,
+  each paper case);
+* the interquartile mean (IQM) and the mean, with 95 % stratified-bootstrap confidence
+  intervals (:func:`aggregate_intervals`): rliable resamples the runs of each scenario
+  (``task_bootstrap=False``, the paper's recommendation), and, as a second interval,
+  the runs and the scenarios (``task_bootstrap=True``);
+* the probability of improvement P(X better than Y) of one method over another, averaged
+  over scenarios, with its interval (:func:`improvement_probabilities`);
+* performance profiles: the fraction of (run, scenario) scores at or below a threshold tau,
+  with intervals (:func:`performance_profiles`);
+* paired per-scenario differences of the run-mean scores (:func:`paired_differences`).
+
+What the intervals show and what they do not. The run-bootstrap interval is the uncertainty
+from the finite number of training seeds on this fixed suite: with one run per method it has
+zero width, which says nothing about seed-to-seed variation, only that none was measured. The
+scenario-bootstrap interval adds the uncertainty from the finite sample of scenarios. Neither
+covers a different scenario distribution, other training budgets or hyperparameters, or the
+variation between machines. :func:`evaluation_report` records the runs per method so every
+table can say so.
+
+Every bootstrap is seeded: rliable draws its resamples from numpy's global generator, so each
+interval is computed with that generator seeded from ``seed`` (and restored afterwards), one
+method at a time; the numbers do not depend on which other methods are in the report.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+from collections.abc import Iterator, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from flexarm_gym.agents.learned import FLAVOUR_SPECS
+from flexarm_gym.scenario.scenarios import Scenario
+
+__all__ = [
+    "DEFAULT_REPS",
+    "aggregate_intervals",
+    "checks_markdown",
+    "default_pairs",
+    "duplicate_scenarios",
+    "headline_checks",
+    "headline_method",
+    "residual_methods",
+    "evaluation_report",
+    "improvement_probabilities",
+    "improvement_probability",
+    "iqm",
+    "paired_differences",
+    "performance_profiles",
+    "report_markdown",
+    "scenario_groups",
+    "scenario_score",
+    "score_matrices",
+]
+
+#: Bootstrap replications of every interval.
+DEFAULT_REPS = 2000
+
+#: Coverage of the intervals.
+CONFIDENCE = 0.95
+
+#: The groups of the report's summary tables and figures, in order.
+MAIN_GROUPS = ("all", "fault_free", "faulted")
+
+
+def _rliable() -> tuple[Any, Any]:
+    try:
+        from rliable import library, metrics
+    except ImportError as err:  # pragma: no cover - depends on the installed extras
+        raise ImportError(
+            "the evaluation protocol needs rliable: pip install 'flexarm-gym[eval]'"
+        ) from err
+    return library, metrics
+
+
+@contextlib.contextmanager
+def _global_seed(seed: int) -> Iterator[None]:
+    """Seed numpy's global generator (rliable's resampling draws from it), then restore it."""
+    state = np.random.get_state()  # noqa: NPY002  (rliable uses the legacy global generator)
+    np.random.seed(seed)  # noqa: NPY002
+    try:
+        yield
+    finally:
+        np.random.set_state(state)  # noqa: NPY002
+
+
+def iqm(scores: np.ndarray) -> float:
+    """The IQM of rliable's ``metrics.aggregate_iqm``: scipy's 25 % trim_mean of all scores.
+
+    The same arithmetic without scipy's per-call argument handling, which costs about a
+    millisecond, a thousand times the sum itself: the bootstrap calls it thousands of times.
+    """
+    flat = np.sort(np.asarray(scores, dtype=float), axis=None)
+    cut = int(0.25 * flat.size)
+    return float(np.mean(flat[cut : flat.size - cut]))
+
+
+def improvement_probability(scores_x: np.ndarray, scores_y: np.ndarray) -> float:
+    """The ``metrics.probability_of_improvement`` of rliable, of X over Y, vectorized.
+
+    Per scenario the Mann-Whitney U of X's runs against Y's divided by the number of pairs
+    (P(x > y) + P(x = y) / 2), averaged over scenarios: what rliable computes with one scipy
+    call per scenario.
+    """
+    x = np.asarray(scores_x, dtype=float)[:, None, :]
+    y = np.asarray(scores_y, dtype=float)[None, :, :]
+    return float(np.mean(np.mean((x > y) + 0.5 * (x == y), axis=(0, 1))))
+
+
+def _check_reps(reps: Any) -> int:
+    if isinstance(reps, bool) or not isinstance(reps, int) or reps < 10:
+        raise ValueError(f"reps must be an int >= 10, got {reps!r}")
+    return reps
+
+
+# --------------------------------------------------------------------------------------------
+# Scores
+# --------------------------------------------------------------------------------------------
+
+
+def scenario_score(row: Mapping[str, Any]) -> float:
+    """The protocol's score of one row (rad, lower is better).
+
+    The post-onset RMSE on a scenario with events, the whole-episode RMSE on one without
+    (and on an episode that ended before the first onset, as a short test run can). A
+    terminated episode keeps the RMSE of the steps it ran (its termination is counted apart).
+
+    Raises:
+        ValueError: If the row has no finite score.
+    """
+    post = row["rmse_post_onset"]
+    value = post if post is not None else row["rmse"]
+    if value is None or not math.isfinite(float(value)):
+        raise ValueError(
+            f"row of {row['run']!r} on {row['scenario']!r} has no finite score ({value!r})"
+        )
+    return float(value)
+
+
+def duplicate_scenarios(suite: Sequence[Scenario]) -> dict[str, str]:
+    """The scenarios whose events repeat an earlier scenario's: name -> that one's name.
+
+    Every episode of the comparison starts from the same reset, so two scenarios that differ
+    only in name (the same faults, contacts and sensor faults) are the same episode with the
+    same rows. The random draws that come out event-free repeat ``fault_free`` this way.
+    Counting such a copy as a scenario of its own would weigh that episode twice and narrow
+    the scenario bootstrap's intervals, so :func:`scenario_groups` leaves it out.
+
+    Args:
+        suite: The scenarios.
+    """
+    first: dict[str, str] = {}
+    copies: dict[str, str] = {}
+    for s in suite:
+        events = {k: v for k, v in s.to_dict().items() if k != "name"}
+        key = json.dumps(events, sort_keys=True)
+        if key in first:
+            copies[s.name] = first[key]
+        else:
+            first[key] = s.name
+    return copies
+
+
+def scenario_groups(suite: Sequence[Scenario]) -> dict[str, list[str]]:
+    """The groups of scenarios the protocol reports on, by name.
+
+    A scenario that repeats an earlier one's events (:func:`duplicate_scenarios`) is the
+    same episode, and is in no group.
+
+    Args:
+        suite: The scenarios.
+
+    Returns:
+        ``all``; ``fault_free`` (no fault, no contact) and ``faulted`` (at least one); one
+        ``kind:<kind>`` per fault kind present and ``kind:contact``, each holding the
+        scenarios with at least one such event (a scenario with two kinds is in both); one
+        group per paper case present (``paper_case_<k>``). Empty groups are left out.
+    """
+    names = [s.name for s in suite]
+    if len(set(names)) != len(names):
+        raise ValueError(f"the suite's scenario names must be unique, got {names}")
+    copies = duplicate_scenarios(suite)
+    suite = [s for s in suite if s.name not in copies]
+    names = [s.name for s in suite]
+    groups: dict[str, list[str]] = {"all": names}
+    groups["fault_free"] = [s.name for s in suite if not s.faults and not s.contacts]
+    groups["faulted"] = [s.name for s in suite if s.faults or s.contacts]
+    kinds = sorted({f.kind for s in suite for f in s.faults})
+    for kind in kinds:
+        groups[f"kind:{kind}"] = [s.name for s in suite if any(f.kind == kind for f in s.faults)]
+    groups["kind:contact"] = [s.name for s in suite if s.contacts]
+    for s in suite:
+        if s.name.startswith("paper_case_"):
+            groups[s.name] = [s.name]
+    return {name: members for name, members in groups.items() if members}
+
+
+def score_matrices(
+    rows: Sequence[Mapping[str, Any]], methods: Sequence[str], scenarios: Sequence[str]
+) -> dict[str, np.ndarray]:
+    """Scores per method as (runs x scenarios) matrices, runs sorted by name.
+
+    Args:
+        rows: The comparison's rows.
+        methods: The methods (the rows' ``policy``).
+        scenarios: The scenarios, in column order.
+
+    Returns:
+        method -> float array (n_runs, n_scenarios).
+
+    Raises:
+        ValueError: If a method has no rows, a run misses a scenario or has it twice.
+    """
+    out: dict[str, np.ndarray] = {}
+    for method in methods:
+        mine = [r for r in rows if r["policy"] == method]
+        runs = sorted({str(r["run"]) for r in mine})
+        if not runs:
+            raise ValueError(f"no rows of method {method!r}")
+        cell: dict[tuple[str, str], float] = {}
+        for r in mine:
+            key = (str(r["run"]), str(r["scenario"]))
+            if key in cell:
+                raise ValueError(f"two rows of run {key[0]!r} on scenario {key[1]!r}")
+            cell[key] = scenario_score(r) if key[1] in scenarios else math.nan
+        missing = [(run, s) for run in runs for s in scenarios if (run, s) not in cell]
+        if missing:
+            raise ValueError(f"method {method!r} has no rows for {missing[:3]}")
+        out[method] = np.array([[cell[(run, s)] for s in scenarios] for run in runs])
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Aggregates
+# --------------------------------------------------------------------------------------------
+
+
+def _interval(point: float, bounds: Any) -> dict[str, float]:
+    return {"point": float(point), "low": float(bounds[0]), "high": float(bounds[1])}
+
+
+def aggregate_intervals(
+    scores: Mapping[str, np.ndarray],
+    reps: int = DEFAULT_REPS,
+    seed: int = 0,
+    task_bootstrap: bool = False,
+) -> dict[str, dict[str, dict[str, float]]]:
+    """IQM and mean of each method's scores with 95 % stratified-bootstrap intervals.
+
+    Args:
+        scores: method -> (runs x scenarios) scores.
+        reps: Bootstrap replications.
+        seed: Seed of the resampling.
+        task_bootstrap: Resample the scenarios too (rliable's ``task_bootstrap``).
+
+    Returns:
+        method -> {"iqm": {"point", "low", "high"}, "mean": {...}}.
+    """
+    library, metrics = _rliable()
+    reps = _check_reps(reps)
+
+    def both(x: np.ndarray) -> np.ndarray:
+        return np.array([iqm(x), metrics.aggregate_mean(x)])
+
+    out = {}
+    for method, matrix in scores.items():
+        matrix = np.asarray(matrix, dtype=float)
+        with _global_seed(seed):
+            _, ci = library.get_interval_estimates(
+                {method: matrix}, both, reps=reps,
+                task_bootstrap=task_bootstrap, confidence_interval_size=CONFIDENCE,
+            )  # fmt: skip
+        c = ci[method]
+        out[method] = {
+            "iqm": _interval(metrics.aggregate_iqm(matrix), c[:, 0]),
+            "mean": _interval(metrics.aggregate_mean(matrix), c[:, 1]),
+        }
+    return out
+
+
+def improvement_probabilities(
+    scores: Mapping[str, np.ndarray],
+    pairs: Sequence[tuple[str, str]],
+    reps: int = DEFAULT_REPS,
+    seed: int = 0,
+) -> dict[str, dict[str, float]]:
+    """P(X scores better, i.e. lower, than Y) per pair, averaged over scenarios, with intervals.
+
+    rliable's probability of improvement (the Mann-Whitney statistic of the runs of X and Y
+    on each scenario, averaged over scenarios; a tie counts one half) on the negated scores,
+    the interval by its stratified independent bootstrap of each method's runs (resampled
+    through :func:`improvement_probability`, the same statistic vectorized).
+
+    Args:
+        scores: method -> (runs x scenarios) scores.
+        pairs: (X, Y) method pairs.
+        reps: Bootstrap replications.
+        seed: Seed of the resampling.
+
+    Returns:
+        ``"X>Y"`` -> {"point", "low", "high"}.
+    """
+    library, metrics = _rliable()
+    reps = _check_reps(reps)
+    out = {}
+    for x, y in pairs:
+        name = f"{x}>{y}"
+        data = [-np.asarray(scores[x], dtype=float), -np.asarray(scores[y], dtype=float)]
+        with _global_seed(seed):
+            _, ci = library.get_interval_estimates(
+                {name: data}, improvement_probability, reps=reps,
+                confidence_interval_size=CONFIDENCE,
+            )  # fmt: skip
+        point = metrics.probability_of_improvement(*data)
+        out[name] = _interval(point, np.ravel(ci[name]))
+    return out
+
+
+def performance_profiles(
+    scores: Mapping[str, np.ndarray],
+    taus: Sequence[float],
+    reps: int = DEFAULT_REPS,
+    seed: int = 0,
+) -> dict[str, dict[str, list[float]]]:
+    """Fraction of (run, scenario) scores at or below each tau, with 95 % intervals.
+
+    rliable's ``create_performance_profile`` with the profile "score <= tau" (a score is an
+    error, lower is better), resampling the runs of each scenario.
+
+    Args:
+        scores: method -> (runs x scenarios) scores.
+        taus: Thresholds (rad).
+        reps: Bootstrap replications.
+        seed: Seed of the resampling.
+
+    Returns:
+        method -> {"profile": [...], "low": [...], "high": [...]}, one entry per tau.
+    """
+    library, _ = _rliable()
+    reps = _check_reps(reps)
+    taus = np.asarray(taus, dtype=float)
+
+    def at_most(x: np.ndarray, tau_list: np.ndarray) -> np.ndarray:
+        return np.mean(x[..., None] <= np.asarray(tau_list)[None, None, :], axis=(0, 1))
+
+    out = {}
+    for method, matrix in scores.items():
+        with _global_seed(seed):
+            profile, ci = library.create_performance_profile(
+                {method: np.asarray(matrix, dtype=float)}, taus, custom_profile_func=at_most,
+                reps=reps, confidence_interval_size=CONFIDENCE,
+            )  # fmt: skip
+        out[method] = {
+            "profile": [float(v) for v in profile[method]],
+            "low": [float(v) for v in ci[method][0]],
+            "high": [float(v) for v in ci[method][1]],
+        }
+    return out
+
+
+def paired_differences(
+    scores: Mapping[str, np.ndarray],
+    x: str,
+    y: str,
+    scenarios: Sequence[str],
+    reps: int = DEFAULT_REPS,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """Per-scenario differences of X's and Y's run-mean scores (X - Y; < 0: X better).
+
+    Args:
+        scores: method -> (runs x scenarios) scores.
+        x: Method X.
+        y: Method Y.
+        scenarios: The scenario names of the columns.
+        reps: Bootstrap replications of the mean difference's interval.
+        seed: Seed of the resampling.
+
+    Returns:
+        ``per_scenario`` (name -> difference, rad), ``mean`` with a 95 % percentile-bootstrap
+        interval over the scenarios (paired: both methods resampled on the same scenarios),
+        ``median``, ``x_better`` (fraction of scenarios with a negative difference) and
+        ``n`` (scenarios).
+    """
+    reps = _check_reps(reps)
+    d = np.mean(scores[x], axis=0) - np.mean(scores[y], axis=0)
+    if d.shape != (len(scenarios),):
+        raise ValueError(f"{len(scenarios)} scenario names for {d.shape[0]} columns")
+    rng = np.random.default_rng(seed)
+    means = d[rng.integers(0, d.size, size=(reps, d.size))].mean(axis=1)
+    tail = 100.0 * (1.0 - CONFIDENCE) / 2.0
+    low, high = np.percentile(means, [tail, 100.0 - tail])
+    return {
+        "per_scenario": {name: float(v) for name, v in zip(scenarios, d, strict=True)},
+        "mean": _interval(d.mean(), (low, high)),
+        "median": float(np.median(d)),
+        "x_better": float(np.mean(d < 0.0)),
+        "n": int(d.size),
+    }
+
+
+# --------------------------------------------------------------------------------------------
+# The report
+# --------------------------------------------------------------------------------------------
+
+
+#: The ablation pairs of flavours (X, Y), compared within one training group (algorithm and
+#: budget, :func:`flexarm_gym.agents.experiments.evaluation.training_group`): what X adds to Y.
+ABLATIONS: tuple[tuple[str, str], ...] = (
+    ("compensated_fault_aware", "compensated"),  # observing r, on top of the compensation
+    ("compensated_fault_aware", "fault_aware"),  # the compensation, on top of observing r
+    ("gated_identified", "compensated_identified"),  # the gate
+    ("gated_estimate", "gated_identified"),  # leaving r out of the observation
+    ("gated_estimate", "compensated_estimate"),  # the gate, with the estimates observed
+    ("gated_estimate", "compensated"),  # the gate and the observed estimates together
+    ("compensated_estimate", "compensated"),  # observing the estimates, on the compensation
+    ("compensated_identified", "compensated_estimate"),  # observing r beside the estimates
+)
+
+
+def default_pairs(flavours: Mapping[str, tuple[str, str]]) -> list[tuple[str, str]]:
+    """The pairs the comparison exists for.
+
+    Each method whose flavour uses the residual (:data:`flexarm_gym.agents.learned.FLAVOUR_SPECS`)
+    against the blind method of its own training group (algorithm and budget) and against
+    ``comp_pd``; each blind one against ``comp_pd``; and the ablations of :data:`ABLATIONS`
+    within one group (e.g.
+    ``compensated_fault_aware`` against ``compensated``: what observing r adds on top of the
+    compensation). A group with several methods of one flavour pairs each of them.
+
+    Args:
+        flavours: learned method -> (training group, flavour): the algorithm and budget
+            (:func:`flexarm_gym.agents.experiments.evaluation.training_group`), and the flavour.
+
+    Returns:
+        (X, Y) pairs.
+    """
+    # Several methods can share a group and a flavour (other hyperparameters, say): each
+    # is paired, none silently dropped.
+    by: dict[tuple[str, str], list[str]] = {}
+    for m, v in flavours.items():
+        by.setdefault(v, []).append(m)
+    pairs: list[tuple[str, str]] = []
+    for method, (algo, flavour) in flavours.items():
+        spec = FLAVOUR_SPECS.get(flavour)
+        if spec is not None and spec.uses_residual:
+            pairs += [(method, blind) for blind in by.get((algo, "blind"), [])]
+            pairs.append((method, "comp_pd"))
+    pairs += [(m, "comp_pd") for m, (_, flavour) in flavours.items() if flavour == "blind"]
+    for method, (algo, flavour) in flavours.items():
+        pairs += [(method, y) for x, other in ABLATIONS if x == flavour
+                  for y in by.get((algo, other), [])]  # fmt: skip
+    return pairs
+
+
+def evaluation_report(
+    rows: Sequence[Mapping[str, Any]],
+    suite: Sequence[Scenario],
+    methods: Sequence[str],
+    pairs: Sequence[tuple[str, str]] = (),
+    reps: int = DEFAULT_REPS,
+    seed: int = 0,
+    n_taus: int = 101,
+) -> dict[str, Any]:
+    """Everything the protocol reports, JSON-serializable.
+
+    Args:
+        rows: The comparison's rows (every run of every method on every scenario of
+            ``suite``).
+        suite: The scenarios.
+        methods: The methods, in report order.
+        pairs: (X, Y) method pairs for the probabilities of improvement and the paired
+            differences (pairs naming a method not in ``methods`` are left out).
+        reps: Bootstrap replications of every interval.
+        seed: Seed of every bootstrap.
+        n_taus: Thresholds of the performance profiles (log-spaced over the scores' range).
+
+    Returns:
+        ``runs`` (method -> run names), ``groups`` (group -> scenario names),
+        ``duplicates`` (:func:`duplicate_scenarios`: the scenarios left out of every group),
+        ``terminated`` (method -> group -> count of terminated episodes), ``aggregates`` and
+        ``aggregates_scenario_bootstrap`` (group -> :func:`aggregate_intervals`),
+        ``improvement`` (group -> :func:`improvement_probabilities`), ``profiles``
+        (``taus`` and :func:`performance_profiles` over all scenarios), ``paired``
+        (``"X-Y"`` -> :func:`paired_differences` over all scenarios), ``reps``, ``seed``,
+        ``confidence``.
+    """
+    reps = _check_reps(reps)
+    methods = list(methods)
+    pairs = [(x, y) for x, y in pairs if x in methods and y in methods]
+    groups = scenario_groups(suite)
+    all_scores = score_matrices(rows, methods, groups["all"])
+    runs = {m: sorted({str(r["run"]) for r in rows if r["policy"] == m}) for m in methods}
+    column = {name: i for i, name in enumerate(groups["all"])}
+
+    def subset(members: list[str]) -> dict[str, np.ndarray]:
+        idx = [column[n] for n in members]
+        return {m: all_scores[m][:, idx] for m in methods}
+
+    report: dict[str, Any] = {
+        "score": "post-onset RMSE of theta_c (rad) with events, episode RMSE without",
+        "runs": runs,
+        "groups": groups,
+        "duplicates": duplicate_scenarios(suite),
+        "reps": reps,
+        "seed": seed,
+        "confidence": CONFIDENCE,
+        "terminated": {
+            m: {
+                g: sum(
+                    bool(r["terminated"])
+                    for r in rows
+                    if r["policy"] == m and r["scenario"] in set(members)
+                )
+                for g, members in groups.items()
+            }  # fmt: skip
+            for m in methods
+        },
+        "aggregates": {},
+        "aggregates_scenario_bootstrap": {},
+        "improvement": {},
+    }
+    for group, members in groups.items():
+        scores = subset(members)
+        report["aggregates"][group] = aggregate_intervals(scores, reps, seed)
+        report["aggregates_scenario_bootstrap"][group] = aggregate_intervals(
+            scores, reps, seed, task_bootstrap=True
+        )
+        if pairs:
+            report["improvement"][group] = improvement_probabilities(scores, pairs, reps, seed)
+    values = np.concatenate([m.ravel() for m in all_scores.values()])
+    positive = values[values > 0]
+    low, high = (positive.min(), positive.max()) if positive.size else (1e-3, 1.0)
+    taus = np.geomspace(low * 0.9, high * 1.1, n_taus)
+    report["profiles"] = {
+        "taus": [float(t) for t in taus],
+        "methods": performance_profiles(all_scores, taus, reps, seed),
+    }
+    report["paired"] = {
+        f"{x}-{y}": paired_differences(all_scores, x, y, groups["all"], reps, seed)
+        for x, y in pairs
+    }
+    return report
+
+
+#: Smallest probability of improvement over the blind policy the headline claim needs.
+HEADLINE_IMPROVEMENT = 0.75
+
+
+def headline_checks(
+    report: Mapping[str, Any], method: str, blind: str, baseline: str = "comp_pd"
+) -> list[dict[str, Any]]:
+    """Whether ``method`` earns the headline claim "the residual helps the learner".
+
+    The criteria, each checked on ``report`` (:func:`evaluation_report`):
+
+    1. faulted IQM below ``baseline``'s and ``blind``'s, with 95 % intervals over runs that do
+       not overlap (and, reported beside it, over runs + scenarios);
+    2. probability of improvement over ``blind`` on the faulted scenarios at least
+       :data:`HEADLINE_IMPROVEMENT`;
+    3. on each paper case, a mean score over the runs at most ``baseline``'s;
+    4. no terminated episode of ``method``'s runs in the suite (the value lists every
+       learned method's count);
+    5. fault-free IQM no worse than ``blind``'s.
+
+    Args:
+        report: The report (with ``method``, ``blind`` and ``baseline`` in it, and the pair
+            (``method``, ``blind``) among its pairs).
+        method: The fault-aware method.
+        blind: Its algorithm's blind method.
+        baseline: The non-learned method to beat.
+
+    Returns:
+        One dict per criterion: ``criterion`` (text), ``value`` (what was measured, text) and
+        ``passed`` (bool).
+    """
+    runs_ci, both_ci = report["aggregates"], report["aggregates_scenario_bootstrap"]
+    checks: list[dict[str, Any]] = []
+
+    def add(criterion: str, value: str, passed: bool) -> None:
+        checks.append({"criterion": criterion, "value": value, "passed": bool(passed)})
+
+    if "faulted" in runs_ci:
+        m, b, c = (runs_ci["faulted"][x]["iqm"] for x in (method, blind, baseline))
+        mb, bb, cb = (both_ci["faulted"][x]["iqm"] for x in (method, blind, baseline))
+        add(
+            f"faulted IQM below {baseline}'s and {blind}'s, 95 % CIs over runs not overlapping",
+            f"{method} {_ci(m)}, {blind} {_ci(b)}, {baseline} {_ci(c)} (over runs + scenarios: "
+            f"{_ci(mb)}, {_ci(bb)}, {_ci(cb)})",
+            m["high"] < b["low"] and m["high"] < c["low"],
+        )
+        improvement = report["improvement"].get("faulted", {}).get(f"{method}>{blind}")
+        if improvement is not None:
+            add(
+                f"P({method} better than {blind}) on the faulted scenarios >= "
+                f"{HEADLINE_IMPROVEMENT}",
+                _ci(improvement, 2),
+                improvement["point"] >= HEADLINE_IMPROVEMENT,
+            )
+    cases = sorted(g for g in runs_ci if g.startswith("paper_case_"))
+    if cases:
+        values = [(g, runs_ci[g][method]["mean"]["point"], runs_ci[g][baseline]["mean"]["point"])
+                  for g in cases]  # fmt: skip
+        add(
+            f"on each paper case at most {baseline}'s score (mean over runs)",
+            ", ".join(f"{g.removeprefix('paper_case_')}: {x:.3g} vs {y:.3g}" for g, x, y in values),
+            all(x <= y for _, x, y in values),
+        )
+    learned = [x for x in report["runs"] if x not in ("pd", "comp_pd")]
+    terminated = {x: report["terminated"][x]["all"] for x in learned}
+    add(
+        f"no episode of the suite terminated by {method}'s runs",
+        f"{terminated.get(method, 0)} (all learned methods: "
+        + ", ".join(f"{x} {n}" for x, n in terminated.items())
+        + ")",
+        not terminated.get(method, 0),
+    )
+    if "fault_free" in runs_ci:
+        m, b = (runs_ci["fault_free"][x]["iqm"] for x in (method, blind))
+        add(
+            f"fault-free IQM no worse than {blind}'s",
+            f"{method} {_ci(m)}, {blind} {_ci(b)}",
+            m["point"] <= b["point"],
+        )
+    return checks
+
+
+def residual_methods(
+    report: Mapping[str, Any], flavours: Mapping[str, tuple[str, str]]
+) -> list[tuple[str, str]]:
+    """The report's learned methods that use the residual, each with its group's blind one.
+
+    Those whose flavour uses the residual (:data:`FLAVOUR_SPECS`) and whose training group
+    (algorithm and budget) has a blind method in the report, in the order of ``flavours``
+    (one pair per blind method of the group, if it has several); none without a faulted
+    group.
+
+    Args:
+        report: From :func:`evaluation_report`.
+        flavours: learned method -> (training group, flavour): the algorithm and budget
+            (:func:`flexarm_gym.agents.experiments.evaluation.training_group`), and the flavour.
+    """
+    faulted = report["aggregates"].get("faulted")
+    if faulted is None:
+        return []
+    blind: dict[str, list[str]] = {}
+    for m, (algo, flavour) in flavours.items():
+        if flavour == "blind" and m in faulted:
+            blind.setdefault(algo, []).append(m)
+    return [
+        (m, b)
+        for m, (algo, flavour) in flavours.items()
+        if m in faulted and flavour in FLAVOUR_SPECS and FLAVOUR_SPECS[flavour].uses_residual
+        for b in blind.get(algo, [])
+    ]  # fmt: skip
+
+
+def headline_method(
+    report: Mapping[str, Any], flavours: Mapping[str, tuple[str, str]]
+) -> tuple[str, str] | None:
+    """The best of :func:`residual_methods` and its blind method, or None.
+
+    Best: the lowest faulted IQM (point estimate over runs).
+
+    Args:
+        report: From :func:`evaluation_report`.
+        flavours: learned method -> (training group, flavour): the algorithm and budget
+            (:func:`flexarm_gym.agents.experiments.evaluation.training_group`), and the flavour.
+    """
+    faulted = report["aggregates"].get("faulted")
+    candidates = residual_methods(report, flavours)
+    if not candidates:
+        return None
+    return min(candidates, key=lambda pair: (faulted[pair[0]]["iqm"]["point"], pair))
+
+
+def checks_markdown(method: str, checks: Sequence[Mapping[str, Any]]) -> str:
+    """The headline criteria of :func:`headline_checks` as a markdown table."""
+    lines = [
+        f"### The headline claim's criteria for {method}",
+        "",
+        "| criterion | measured | met |",
+        "|---|---|---|",
+    ]
+    for c in checks:
+        lines.append(f"| {c['criterion']} | {c['value']} | {'yes' if c['passed'] else '**no**'} |")
+    return "\n".join(lines) + "\n"
+
+
+def _ci(entry: Mapping[str, float], digits: int = 3) -> str:
+    return f"{entry['point']:.{digits}g} [{entry['low']:.{digits}g}, {entry['high']:.{digits}g}]"
+
+
+def report_markdown(report: Mapping[str, Any]) -> str:
+    """The protocol's tables as markdown, with what the intervals do and do not show."""
+    runs = report["runs"]
+    methods = list(runs)
+    groups = report["groups"]
+    counts = ", ".join(f"{m} {len(r)}" for m, r in runs.items())
+    single = [m for m, r in runs.items() if len(r) < 2]
+    pct = round(100 * report["confidence"])
+    lines = [
+        "## Evaluation protocol (rliable)",
+        "",
+        f"Score: {report['score']}; lower is better. Runs (training seeds) per method: {counts}."
+        f" Intervals: {pct} % stratified bootstrap, {report['reps']} replications, seed "
+        f"{report['seed']}.",
+        "",
+        "What the intervals show: *runs* resamples the runs of each scenario (rliable's "
+        "default): the uncertainty from the finite number of training seeds on this fixed "
+        "suite. *runs + scenarios* also resamples the scenarios: the uncertainty from the "
+        "finite sample of scenarios. Neither covers another scenario distribution, other "
+        "training budgets or hyperparameters, or other machines.",
+    ]
+    copies = report.get("duplicates", {})
+    if copies:
+        lines += [
+            "",
+            "Scored once: "
+            + ", ".join(f"{name} repeats {first}'s events" for name, first in copies.items())
+            + " (the same episode, so it is in no group).",
+        ]
+    if single:
+        lines += [
+            "",
+            f"**{len(single)} of {len(methods)} methods have a single run ({', '.join(single)})"
+            ":** their *runs* intervals have zero width. That is not a precise estimate: "
+            "seed-to-seed variation was not measured, and the probability of improvement "
+            "between single runs is the fraction of scenarios one beats the other on.",
+        ]
+    kinds = (("runs", "aggregates"), ("runs + scenarios", "aggregates_scenario_bootstrap"))
+    for title, key in kinds:
+        for stat in ("iqm", "mean"):
+            lines += [
+                "",
+                f"### {stat.upper()} score (rad) by group, {pct} % CI over {title}",
+                "",
+                "| group (scenarios) | " + " | ".join(methods) + " |",
+                "|---|" + "---|" * len(methods),
+            ]
+            for group, members in groups.items():
+                cells = [_ci(report[key][group][m][stat]) for m in methods]
+                lines.append(f"| {group} ({len(members)}) | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "### Terminated episodes by group",
+        "",
+        "| group | " + " | ".join(methods) + " |",
+        "|---|" + "---|" * len(methods),
+    ]
+    for group in groups:
+        cells = [str(report["terminated"][m][group]) for m in methods]
+        lines.append(f"| {group} | " + " | ".join(cells) + " |")
+    if report["improvement"]:
+        names = list(next(iter(report["improvement"].values())))
+        lines += [
+            "",
+            f"### Probability of improvement P(X better than Y), {pct} % CI over runs",
+            "",
+            "| group | " + " | ".join(n.replace(">", " > ") for n in names) + " |",
+            "|---|" + "---|" * len(names),
+        ]
+        for group, entries in report["improvement"].items():
+            lines.append(f"| {group} | " + " | ".join(_ci(entries[n], 2) for n in names) + " |")
+    if report["paired"]:
+        lines += [
+            "",
+            "### Paired per-scenario differences X - Y of the run-mean scores (rad, all scenarios)",
+            "",
+            f"| X - Y | mean [{pct} % CI over scenarios] | median | X better on | scenarios |",
+            "|---|---|---|---|---|",
+        ]
+        for name, p in report["paired"].items():
+            lines.append(
+                f"| {name.replace('-', ' - ', 1)} | {_ci(p['mean'])} | {p['median']:.3g} "
+                f"| {100 * p['x_better']:.0f} % | {p['n']} |"
+            )
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,677 @@
+"""Compiled (numba) kernels of the Flexarm dynamics, for the single and the vector env.
+
+Same physics as :class:`flexarm_gym.dynamics.model.FlexarmModel` and
+:func:`flexarm_gym.numpy_reference.integrators.rk4_step`, which stay the reference
+(``tests/test_kernels.py`` cross-checks the two to 1e-12). The kernels exploit the structure of the
+mass matrix (11),
+
+    M = [[A(q), B(q)], [B(q)^T, I]],   B = [[h^T cos th2], [0]],
+
+so the forward dynamics is a closed-form 2x2 Schur-complement solve, and the Coriolis vector
+c(q, qd) and the momentum term S^T qd are written out in closed form from the only nonzero
+partial derivatives dM/dtheta2 and dM/ddelta_k. Nothing is allocated per derivative
+evaluation; an RK4 call allocates one small scratch array (once per call, shared by all envs
+of a batch).
+
+Every kernel takes the model's constants as plain arrays, in the order of
+:attr:`KernelModel.args` (numba cannot take the dataclass itself), followed by the state::
+
+    km = pack_model(model)
+    rk4_step(*km.args, q, qd, u, link, s, phi, force, dt)
+
+Contacts are padded slots (C of them, C may be 0): ``link`` (C,) int64, 1 for the upper link
+and 2 for the forearm (any other value, e.g. 0, marks an unused slot); ``s`` (C,) arc length
+(m) on that link; ``phi`` (C, n) the forearm mode shapes phi_i(s) (``model.mode_shapes(s)``,
+precomputed by the caller since s does not move; ignored for link 1); ``force`` (C, 2) the
+world-frame force (N), held over the step. A zero force is an inactive slot and costs
+nothing. The batched kernels take the same arrays with a leading env axis N.
+
+Arrays must be float64 (int64 for ``link``) and C-contiguous: other dtypes or layouts make
+numba compile another specialization (slow, once per process without cache) rather than fail.
+Shapes are not checked inside the kernels (there is no bounds checking in compiled code);
+:func:`pack_loads` builds consistent contact arrays.
+
+Speed (published model, one core of the 2-core dev machine): ``rk4_step_batch`` about 4M
+env-steps/s from N = 64 up (one libm sincos per stage is a third of it); a single
+``rk4_step`` call from Python about 1.3 us, of which about 1 us is numba's dispatch of the 14
+arguments, so the single env should call it with preallocated arrays and nothing else in
+the way. The engine's step (``flexarm_gym.sim.engine.advance``) integrates with ``series_trig``
+(one libm sincos per step, not per stage) and skips the contact slots when none acts: about
+135 ns per env and substep against 230 ns with two empty slots before.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+
+from flexarm_gym.dynamics.model import FlexarmModel
+
+__all__ = [
+    "KernelModel",
+    "accelerations",
+    "generalized_momentum",
+    "generalized_momentum_batch",
+    "momentum_coriolis_term",
+    "momentum_coriolis_term_batch",
+    "pack_loads",
+    "pack_model",
+    "rk4_step",
+    "rk4_step_batch",
+]
+
+#: From this many envs on, the batched steps (the engine's :func:`flexarm_gym.sim.engine.advance`,
+#: the task's and the monitor's per-sample loops) run the envs on numba's threads, in chunks
+#: of :data:`CHUNK_ENVS` envs; each env's arithmetic is the same as in one serial call, so
+#: the numbers do not depend on the number of threads. Below, one serial call: a parallel
+#: region costs microseconds to start on a quiet machine, and up to a scheduler time slice
+#: on a loaded one, while waiting for the other thread (at load average 6 on 2 cores,
+#: N = 64 ran at 37k env-steps/s in chunks on 2 threads and at about 100k in one serial
+#: call), more than what sharing out 64 envs gains.
+PARALLEL_MIN_ENVS = 256
+#: Envs per chunk of the parallel steps: large enough that slicing a chunk's arrays costs
+#: nothing next to its work, small enough that the chunks share out evenly over the threads.
+CHUNK_ENVS = 32
+
+# How numba's OpenMP threads wait between parallel regions is the user's choice
+# (OMP_WAIT_POLICY, read when the thread pool starts). OpenMP's default spins a while, which
+# is what a step's short regions want on a quiet machine: at load average 1.2 on 2 cores,
+# N = 1024 on 2 threads ran at 1.50M env-steps/s spinning and 0.88M with PASSIVE (asleep
+# between regions). On a loaded machine the spinning thread takes the core the main thread
+# needs: at load average 7, 81k spinning, 505k PASSIVE, 389k on one thread.
+
+# Below this |offset| (rad) _integrate takes a stage's cos and sin of theta2 from the step's by
+# the angle sum (series of the offset to its 9th/10th power: the next term is under 1e-19 of
+# it); a stage's offset is dt/2 or dt times a joint rate, far below for the env's rates.
+_SMALL_ANGLE = 0.1
+_I6, _I12, _I20, _I30, _I42, _I56, _I72, _I90 = (
+    1.0 / 6.0, 1.0 / 12.0, 1.0 / 20.0, 1.0 / 30.0, 1.0 / 42.0, 1.0 / 56.0, 1.0 / 72.0, 1.0 / 90.0,
+)  # fmt: skip
+
+# Indices into KernelModel.scalars.
+_L1, _L2, _J1T, _J2T, _H3, _JD1, _JD2 = range(7)
+
+
+@dataclass(frozen=True)
+class KernelModel:
+    """The constants of a :class:`FlexarmModel` as plain arrays, for the compiled kernels.
+
+    The arrays are read-only: they are shared by every call and must not drift from the
+    model they were packed from.
+
+    Attributes:
+        scalars: ``[l1, l2, J1t, J2t, h3, joint_damping1, joint_damping2]``, float64 (7,).
+        h: Couplings h_i of theta1 with the modes, (n,).
+        stiffness: Modal stiffnesses omega_i^2, (n,).
+        damping: Modal damping 2 zeta_i omega_i, (n,).
+        phi0p: Mode slopes at the hub phi_i'(0), (n,) (input matrix G of the motor 2 torque).
+        N: Deflection mass matrix of the exact-kinematics term, (n, n); zeros unless the model
+            has ``exact_kinetic_energy``.
+    """
+
+    scalars: np.ndarray
+    h: np.ndarray
+    stiffness: np.ndarray
+    damping: np.ndarray
+    phi0p: np.ndarray
+    N: np.ndarray
+
+    @property
+    def n_modes(self) -> int:
+        """Number of assumed modes n."""
+        return self.h.shape[0]
+
+    @property
+    def nq(self) -> int:
+        """Number of generalized coordinates, 2 + n."""
+        return 2 + self.h.shape[0]
+
+    @property
+    def args(self) -> tuple[np.ndarray, ...]:
+        """The leading arguments of every kernel: (scalars, h, stiffness, damping, phi0p, N)."""
+        return (self.scalars, self.h, self.stiffness, self.damping, self.phi0p, self.N)
+
+
+def pack_model(model: FlexarmModel) -> KernelModel:
+    """Copy the constants of ``model`` into the arrays the kernels take.
+
+    Args:
+        model: The model; its K, D, G and deflection_mass define the kernel physics.
+
+    Returns:
+        The packed constants (read-only, C-contiguous float64 arrays).
+    """
+    n = model.n_modes
+
+    def frozen(values: object, shape: tuple[int, ...]) -> np.ndarray:
+        arr = np.array(values, dtype=np.float64).reshape(shape)
+        arr = np.ascontiguousarray(arr)
+        arr.setflags(write=False)
+        return arr
+
+    scalars = [model.l1, model.l2, model.J1t, model.J2t, model.h3, *model.joint_damping]
+    return KernelModel(
+        scalars=frozen(scalars, (7,)),
+        h=frozen(model.h, (n,)),
+        # Taken from the model's matrices, not recomputed, so the two cannot disagree.
+        stiffness=frozen(np.diag(model.K)[2:], (n,)),
+        damping=frozen(np.diag(model.D)[2:], (n,)),
+        phi0p=frozen(model.G[2:, 1], (n,)),
+        N=frozen(model.deflection_mass, (n, n)),
+    )
+
+
+def pack_loads(
+    model: FlexarmModel,
+    loads: Sequence[tuple[int, float, np.ndarray]],
+    slots: int | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Build the padded contact arrays (link, s, phi, force) of ``loads`` for the kernels.
+
+    Args:
+        model: The model (for its mode shapes).
+        loads: ``(link, s, force)`` triples, as
+            :data:`flexarm_gym.numpy_reference.integrators.Load`.
+        slots: Number of slots C (default ``len(loads)``); unused slots get link 0 and a zero
+            force.
+
+    Returns:
+        ``link`` (C,) int64, ``s`` (C,), ``phi`` (C, n) and ``force`` (C, 2) float64.
+
+    Raises:
+        ValueError: If there are more loads than slots, or a link or arc length is invalid.
+    """
+    slots = len(loads) if slots is None else slots
+    if len(loads) > slots:
+        raise ValueError(f"pack_loads: {len(loads)} loads do not fit in {slots} slots")
+    link = np.zeros(slots, dtype=np.int64)
+    s = np.zeros(slots)
+    phi = np.zeros((slots, model.n_modes))
+    force = np.zeros((slots, 2))
+    for i, (link_i, s_i, force_i) in enumerate(loads):
+        model.jacobian(np.zeros(model.nq), link_i, s_i)  # validates link and arc length
+        link[i] = link_i
+        s[i] = s_i
+        if link_i == 2:
+            phi[i] = model.mode_shapes(s_i)
+        force[i] = np.asarray(force_i, dtype=float).reshape(2)
+    return link, s, phi, force
+
+
+# ---------------------------------------------------------------------------- compiled core
+#
+# Why one flat loop per kernel rather than small composable functions: numba reference-counts
+# every array view it creates (q[e], work[0]) and every array handed to another function,
+# even an inlined one, with an atomic increment and decrement each. At ~15 arrays per
+# derivative evaluation that cost a third of the run time, so the private kernels below
+# loop over all rows of whole arrays with no calls and no views inside; they are inlined
+# into the public kernels, and the single-env ones view their 1-D arguments as a batch of
+# one (``q[None]``, cheaper than reshape), so the reference counting happens once per call.
+
+
+@nb.njit(cache=True, inline="always")
+def _integrate(
+    scalars, h, stiffness, damping, phi0p, N, Q, V, U, link, s, phi, force, dt, work, rk4,
+    series_trig,
+):  # fmt: skip
+    """One RK4 step of every row of Q, V in place; with ``rk4`` False, qdd into work[4].
+
+    With ``series_trig`` the later stages' cos and sin of theta2 come from the step's by the
+    angle sum and a series, and the 2x2 solve takes one division (the engine's step, almost
+    twice as fast, the same to about 1e-16); without, from libm at every stage (the filter's
+    prediction, whose central-difference Jacobian divides each rounding by its 1e-6 step:
+    the numpy filter it is held to, to 1e-12, evaluates libm's values).
+
+    ``work`` (5, nq) is scratch, by row: 0 the stage configuration, 1 the stage velocity (the
+    stage's dq/dt), 2 and 3 the sums k1 + 2 k2 + 2 k3 (+ k4) of dq/dt and qdd, accumulated in
+    the reference's order, and 4 the stage acceleration. Without ``rk4`` Q must have one row.
+    """
+    n_env = Q.shape[0]
+    nq = Q.shape[1]
+    n = nq - 2
+    half = 0.5 * dt
+    sixth = dt / 6.0
+    l1 = scalars[_L1]
+    J1t = scalars[_J1T]
+    J2t = scalars[_J2T]
+    h3 = scalars[_H3]
+    jd1 = scalars[_JD1]
+    jd2 = scalars[_JD2]
+    hh = 0.0
+    for k in range(n):
+        hh += h[k] * h[k]
+    n_stages = 4 if rk4 else 1
+    for e in range(n_env):
+        u0 = U[e, 0]
+        u1 = U[e, 1]
+        for i in range(nq):
+            work[0, i] = Q[e, i]
+            work[1, i] = V[e, i]
+        # Whether a contact slot acts (the forces are held over the step): most envs have
+        # none, and skipping the slots' loop in every stage then made the step 1.5x faster.
+        loaded = False
+        for c in range(link.shape[1]):
+            lk = link[e, c]
+            if (force[e, c, 0] != 0.0 or force[e, c, 1] != 0.0) and (lk == 1 or lk == 2):
+                loaded = True
+        offset = 0.0  # the stage's theta2 minus the step's: 0, then half V, half k2, dt k3
+        for stage in range(n_stages):
+            # ---- qdd of (work[0], work[1]) into work[4]
+            th1 = work[0, 0]
+            th2 = work[0, 1]
+            if stage == 0:
+                c2_step = np.cos(th2)
+                s2_step = np.sin(th2)
+                c2 = c2_step
+                s2 = s2_step
+            elif series_trig and abs(offset) <= _SMALL_ANGLE:
+                # The later stages' theta2 is the step's plus a small offset: its cosine and
+                # sine by the angle sum, those of the offset by their series (exact to
+                # rounding below _SMALL_ANGLE), without the libm calls that were a third of
+                # the step. The same to 1e-15 of the libm values (tests/test_kernels.py).
+                d2 = offset * offset
+                sin_d = offset * (1.0 - d2 * _I6 * (1.0 - d2 * _I20 * (1.0 - d2 * _I42 * (
+                    1.0 - d2 * _I72))))  # fmt: skip
+                cos_d = 1.0 - d2 * 0.5 * (1.0 - d2 * _I12 * (1.0 - d2 * _I30 * (1.0 - d2 * _I56 * (
+                    1.0 - d2 * _I90))))  # fmt: skip
+                c2 = c2_step * cos_d - s2_step * sin_d
+                s2 = s2_step * cos_d + c2_step * sin_d
+            else:
+                c2 = np.cos(th2)
+                s2 = np.sin(th2)
+            w1 = work[1, 0]
+            w2 = work[1, 1]
+            W = w1 + w2  # absolute rotation rate of the forearm root
+
+            # Generalized force G u + sum J^T F; its modal part accumulates in work[4, 2:].
+            tau0 = u0
+            tau1 = u1
+            for i in range(n):
+                work[4, 2 + i] = phi0p[i] * u1
+            have_trig = False
+            s1 = c1 = sa = ca = 0.0
+            for c in range(link.shape[1] if loaded else 0):
+                fx = force[e, c, 0]
+                fy = force[e, c, 1]
+                lk = link[e, c]
+                if (fx == 0.0 and fy == 0.0) or (lk != 1 and lk != 2):
+                    continue
+                if not have_trig:
+                    # Only with an active contact: most steps of most envs have none.
+                    s1 = np.sin(th1)
+                    c1 = np.cos(th1)
+                    sa = np.sin(th1 + th2)
+                    ca = np.cos(th1 + th2)
+                    have_trig = True
+                if lk == 1:
+                    tau0 += s[e, c] * (-s1 * fx + c1 * fy)
+                    continue
+                w = 0.0  # forearm deflection at the contact
+                for i in range(n):
+                    w += phi[e, c, i] * work[0, 2 + i]
+                sc = s[e, c]
+                g1 = (-sc * sa - w * ca) * fx + (sc * ca - w * sa) * fy
+                tau1 += g1
+                tau0 += g1 + l1 * (-s1 * fx + c1 * fy)
+                normal = -sa * fx + ca * fy  # force across the forearm
+                for i in range(n):
+                    work[4, 2 + i] += phi[e, c, i] * normal
+
+            # One pass over the modes: H = h.delta, Hd = h.deltad, E = delta^T N delta,
+            # Ed = 2 deltad^T N delta, and the modal right-hand side, which (M_deltadelta = I)
+            # needs nothing from the other modes but (N delta)_k:
+            #   c_k = h_k s2 th1d^2 - (N delta)_k (th1d + th2d)^2.
+            H = Hd = E = Ed = h_rhs = 0.0
+            for k in range(n):
+                dk = work[0, 2 + k]
+                ddk = work[1, 2 + k]
+                Nd_k = 0.0
+                for j in range(n):
+                    Nd_k += N[k, j] * work[0, 2 + j]
+                H += h[k] * dk
+                Hd += h[k] * ddk
+                E += dk * Nd_k
+                Ed += 2.0 * ddk * Nd_k
+                c_k = h[k] * s2 * w1 * w1 - Nd_k * W * W
+                rhs_k = work[4, 2 + k] - c_k - stiffness[k] * dk - damping[k] * ddk
+                work[4, 2 + k] = rhs_k
+                h_rhs += h[k] * rhs_k
+
+            # Joint Coriolis terms, from Mdot qd - (1/2)[qd^T dM/dq_k qd]_k with
+            # P = h3 s2 + H c2:  c0 = -P th2d (2 th1d + th2d) + W (Ed - 2 s2 Hd),
+            # c1 = P th1d^2 + Ed W.
+            P = h3 * s2 + H * c2
+            cor0 = -P * w2 * (2.0 * w1 + w2) + W * (Ed - 2.0 * s2 * Hd)
+            cor1 = P * w1 * w1 + Ed * W
+            rhs0 = tau0 - cor0 - jd1 * w1
+            rhs1 = tau1 - cor1 - jd2 * w2
+            m01 = J2t + h3 * c2 - H * s2 + E
+            m11 = J2t + E
+            m00 = J1t + J2t + 2.0 * h3 * c2 - 2.0 * H * s2 + E
+            # Schur complement A - B B^T of M_deltadelta = I: only its (0, 0) entry differs
+            # from A, then a 2x2 solve and back-substitution for the modes.
+            s00 = m00 - c2 * c2 * hh
+            r0 = rhs0 - c2 * h_rhs
+            det = s00 * m11 - m01 * m01
+            if series_trig:
+                inv_det = 1.0 / det  # one division for both
+                a0 = (m11 * r0 - m01 * rhs1) * inv_det
+                a1 = (s00 * rhs1 - m01 * r0) * inv_det
+            else:
+                a0 = (m11 * r0 - m01 * rhs1) / det
+                a1 = (s00 * rhs1 - m01 * r0) / det
+            work[4, 0] = a0
+            work[4, 1] = a1
+            for k in range(n):
+                work[4, 2 + k] -= h[k] * c2 * a0
+            if not rk4:
+                break
+
+            # ---- RK4 bookkeeping: stages 2 and 3 have weight 2, stage 3 feeds a full step
+            if stage == 0:
+                offset = half * V[e, 1]
+                for i in range(nq):
+                    work[2, i] = V[e, i]
+                    work[3, i] = work[4, i]
+                    work[0, i] = Q[e, i] + half * V[e, i]
+                    work[1, i] = V[e, i] + half * work[4, i]
+            elif stage < 3:
+                step = half if stage == 1 else dt
+                offset = step * work[1, 1]
+                for i in range(nq):
+                    work[2, i] += 2.0 * work[1, i]
+                    work[3, i] += 2.0 * work[4, i]
+                    work[0, i] = Q[e, i] + step * work[1, i]  # this stage's velocity...
+                    work[1, i] = V[e, i] + step * work[4, i]  # ...before it is overwritten
+            else:
+                for i in range(nq):
+                    Q[e, i] += sixth * (work[2, i] + work[1, i])
+                    V[e, i] += sixth * (work[3, i] + work[4, i])
+
+
+@nb.njit(cache=True, inline="always")
+def _momentum_rows(scalars, h, N, Q, V, beta, p):
+    """S^T qd into beta and M qd into p, row by row; either may have no rows (then skipped)."""
+    n = Q.shape[1] - 2
+    J1t = scalars[_J1T]
+    J2t = scalars[_J2T]
+    h3 = scalars[_H3]
+    want_beta = beta.shape[0] > 0
+    want_p = p.shape[0] > 0
+    for e in range(Q.shape[0]):
+        c2 = np.cos(Q[e, 1])
+        s2 = np.sin(Q[e, 1])
+        w1 = V[e, 0]
+        w2 = V[e, 1]
+        W = w1 + w2
+        H = Hd = E = 0.0
+        for k in range(n):
+            Nd_k = 0.0
+            for j in range(n):
+                Nd_k += N[k, j] * Q[e, 2 + j]
+            H += h[k] * Q[e, 2 + k]
+            Hd += h[k] * V[e, 2 + k]
+            E += Q[e, 2 + k] * Nd_k
+            if want_beta:
+                # (1/2) qd^T dM/ddelta_k qd
+                beta[e, 2 + k] = -h[k] * s2 * w1 * W + Nd_k * W * W
+            if want_p:
+                p[e, 2 + k] = h[k] * c2 * w1 + V[e, 2 + k]
+        if want_beta:
+            beta[e, 0] = 0.0  # M does not depend on theta1
+            beta[e, 1] = -w1 * ((h3 * s2 + H * c2) * W + s2 * Hd)
+        if want_p:
+            m01 = J2t + h3 * c2 - H * s2 + E
+            m00 = J1t + J2t + 2.0 * h3 * c2 - 2.0 * H * s2 + E
+            p[e, 0] = m00 * w1 + m01 * w2 + c2 * Hd
+            p[e, 1] = m01 * w1 + (J2t + E) * w2
+
+
+# ---------------------------------------------------------------------------- public kernels
+
+
+@nb.njit(cache=True)
+def accelerations(
+    scalars: np.ndarray,
+    h: np.ndarray,
+    stiffness: np.ndarray,
+    damping: np.ndarray,
+    phi0p: np.ndarray,
+    N: np.ndarray,
+    q: np.ndarray,
+    qd: np.ndarray,
+    u: np.ndarray,
+    link: np.ndarray,
+    s: np.ndarray,
+    phi: np.ndarray,
+    force: np.ndarray,
+    out_qdd: np.ndarray,
+) -> None:
+    """Write qdd = M^-1 (G u + sum J^T F - c - K q - D qd) into ``out_qdd``.
+
+    Args:
+        scalars: ``KernelModel.scalars``, (7,).
+        h: ``KernelModel.h``, (n,).
+        stiffness: ``KernelModel.stiffness``, (n,).
+        damping: ``KernelModel.damping``, (n,).
+        phi0p: ``KernelModel.phi0p``, (n,).
+        N: ``KernelModel.N``, (n, n).
+        q: Configuration, (nq,).
+        qd: Velocity, (nq,).
+        u: Motor torques (2,) (N m).
+        link: Contact links, (C,) int64: 1, 2, or anything else for an unused slot.
+        s: Contact arc lengths on their links (m), (C,).
+        phi: Forearm mode shapes at the contacts, phi_i(s), (C, n).
+        force: World-frame contact forces (N), (C, 2), held over the step; zero = inactive.
+        out_qdd: Output (nq,).
+    """
+    work = np.empty((5, q.shape[0]))
+    _integrate(
+        scalars, h, stiffness, damping, phi0p, N, q[None], qd[None], u[None], link[None],
+        s[None], phi[None], force[None], 0.0, work, False, False,
+    )  # fmt: skip
+    out_qdd[:] = work[4]
+
+
+@nb.njit(cache=True)
+def rk4_step(
+    scalars: np.ndarray,
+    h: np.ndarray,
+    stiffness: np.ndarray,
+    damping: np.ndarray,
+    phi0p: np.ndarray,
+    N: np.ndarray,
+    q: np.ndarray,
+    qd: np.ndarray,
+    u: np.ndarray,
+    link: np.ndarray,
+    s: np.ndarray,
+    phi: np.ndarray,
+    force: np.ndarray,
+    dt: float,
+) -> None:
+    """Advance one classical RK4 step of length ``dt``, **in place** on ``q`` and ``qd``.
+
+    Same scheme as :func:`flexarm_gym.numpy_reference.integrators.rk4_step`: ``u`` and the contact
+    forces are held over the step; their generalized force J(q)^T F is re-evaluated at every stage.
+
+    Args:
+        scalars: ``KernelModel.scalars``, (7,).
+        h: ``KernelModel.h``, (n,).
+        stiffness: ``KernelModel.stiffness``, (n,).
+        damping: ``KernelModel.damping``, (n,).
+        phi0p: ``KernelModel.phi0p``, (n,).
+        N: ``KernelModel.N``, (n, n).
+        q: Configuration (nq,), overwritten with the one at t + dt.
+        qd: Velocity (nq,), overwritten with the one at t + dt.
+        u: Motor torques (2,) (N m).
+        link: Contact links, (C,) int64: 1, 2, or anything else for an unused slot.
+        s: Contact arc lengths on their links (m), (C,).
+        phi: Forearm mode shapes at the contacts, phi_i(s), (C, n).
+        force: World-frame contact forces (N), (C, 2), held over the step; zero = inactive.
+        dt: Step length (s).
+    """
+    _integrate(
+        scalars, h, stiffness, damping, phi0p, N, q[None], qd[None], u[None], link[None],
+        s[None], phi[None], force[None], dt, np.empty((5, q.shape[0])), True, False,
+    )  # fmt: skip
+
+
+@nb.njit(cache=True)
+def rk4_step_batch(
+    scalars: np.ndarray,
+    h: np.ndarray,
+    stiffness: np.ndarray,
+    damping: np.ndarray,
+    phi0p: np.ndarray,
+    N: np.ndarray,
+    q: np.ndarray,
+    qd: np.ndarray,
+    u: np.ndarray,
+    link: np.ndarray,
+    s: np.ndarray,
+    phi: np.ndarray,
+    force: np.ndarray,
+    dt: float,
+) -> None:
+    """Advance N envs by one RK4 step of length ``dt``, **in place** on ``q`` and ``qd``.
+
+    A serial loop over the envs (one core); each env gets exactly :func:`rk4_step`.
+
+    Args:
+        scalars: ``KernelModel.scalars``, (7,).
+        h: ``KernelModel.h``, (n,).
+        stiffness: ``KernelModel.stiffness``, (n,).
+        damping: ``KernelModel.damping``, (n,).
+        phi0p: ``KernelModel.phi0p``, (n,).
+        N: ``KernelModel.N``, (n, n).
+        q: Configurations (N, nq), overwritten with those at t + dt.
+        qd: Velocities (N, nq), overwritten with those at t + dt.
+        u: Motor torques (N, 2) (N m).
+        link: Contact links, (N, C) int64: 1, 2, or anything else for an unused slot.
+        s: Contact arc lengths on their links (m), (N, C).
+        phi: Forearm mode shapes at the contacts, phi_i(s), (N, C, n).
+        force: World-frame contact forces (N), (N, C, 2), held over the step; zero = inactive.
+        dt: Step length (s), the same for all envs.
+    """
+    _integrate(
+        scalars, h, stiffness, damping, phi0p, N, q, qd, u, link, s, phi, force, dt,
+        np.empty((5, q.shape[1])), True, False,
+    )  # fmt: skip
+
+
+@nb.njit(cache=True)
+def momentum_coriolis_term(
+    scalars: np.ndarray,
+    h: np.ndarray,
+    stiffness: np.ndarray,
+    damping: np.ndarray,
+    phi0p: np.ndarray,
+    N: np.ndarray,
+    q: np.ndarray,
+    qd: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """Write beta = S^T qd = (1/2) [qd^T dM/dq_k qd]_k, the term of the residual (16).
+
+    Args:
+        scalars: ``KernelModel.scalars``, (7,).
+        h: ``KernelModel.h``, (n,).
+        stiffness: ``KernelModel.stiffness``, (n,).
+        damping: ``KernelModel.damping``, (n,).
+        phi0p: ``KernelModel.phi0p``, (n,).
+        N: ``KernelModel.N``, (n, n).
+        q: Configuration, (nq,).
+        qd: Velocity, (nq,).
+        out: Output (nq,).
+    """
+    out2 = out[None]
+    _momentum_rows(scalars, h, N, q[None], qd[None], out2, out2[:0])
+
+
+@nb.njit(cache=True)
+def generalized_momentum(
+    scalars: np.ndarray,
+    h: np.ndarray,
+    stiffness: np.ndarray,
+    damping: np.ndarray,
+    phi0p: np.ndarray,
+    N: np.ndarray,
+    q: np.ndarray,
+    qd: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """Write the generalized momentum p = M(q) qd, eq. (13).
+
+    Args:
+        scalars: ``KernelModel.scalars``, (7,).
+        h: ``KernelModel.h``, (n,).
+        stiffness: ``KernelModel.stiffness``, (n,).
+        damping: ``KernelModel.damping``, (n,).
+        phi0p: ``KernelModel.phi0p``, (n,).
+        N: ``KernelModel.N``, (n, n).
+        q: Configuration, (nq,).
+        qd: Velocity, (nq,).
+        out: Output (nq,).
+    """
+    out2 = out[None]
+    _momentum_rows(scalars, h, N, q[None], qd[None], out2[:0], out2)
+
+
+@nb.njit(cache=True)
+def momentum_coriolis_term_batch(
+    scalars: np.ndarray,
+    h: np.ndarray,
+    stiffness: np.ndarray,
+    damping: np.ndarray,
+    phi0p: np.ndarray,
+    N: np.ndarray,
+    q: np.ndarray,
+    qd: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """Batched :func:`momentum_coriolis_term`.
+
+    Args:
+        scalars: ``KernelModel.scalars``, (7,).
+        h: ``KernelModel.h``, (n,).
+        stiffness: ``KernelModel.stiffness``, (n,).
+        damping: ``KernelModel.damping``, (n,).
+        phi0p: ``KernelModel.phi0p``, (n,).
+        N: ``KernelModel.N``, (n, n).
+        q: Configurations, (N, nq).
+        qd: Velocities, (N, nq).
+        out: Output (N, nq).
+    """
+    _momentum_rows(scalars, h, N, q, qd, out, out[:0])
+
+
+@nb.njit(cache=True)
+def generalized_momentum_batch(
+    scalars: np.ndarray,
+    h: np.ndarray,
+    stiffness: np.ndarray,
+    damping: np.ndarray,
+    phi0p: np.ndarray,
+    N: np.ndarray,
+    q: np.ndarray,
+    qd: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """Batched :func:`generalized_momentum`.
+
+    Args:
+        scalars: ``KernelModel.scalars``, (7,).
+        h: ``KernelModel.h``, (n,).
+        stiffness: ``KernelModel.stiffness``, (n,).
+        damping: ``KernelModel.damping``, (n,).
+        phi0p: ``KernelModel.phi0p``, (n,).
+        N: ``KernelModel.N``, (n, n).
+        q: Configurations, (N, nq).
+        qd: Velocities, (N, nq).
+        out: Output (N, nq).
+    """
+    _momentum_rows(scalars, h, N, q, qd, out[:0], out)

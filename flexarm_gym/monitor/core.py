@@ -1,0 +1,1399 @@
+"""The fault monitor of N Flexarm envs: settings, per-env state and one compiled sample loop.
+
+One implementation of everything :class:`flexarm_gym.wrappers.ResidualMonitor` (N = 1) and
+the vector env (``FlexarmVectorEnv(monitor={...})``) report, so the two cannot disagree:
+
+* :class:`MonitorSettings`: every option, validated once (frozen).
+* :class:`MonitorCore`: the state of N envs (arrays with a leading env axis, reset per env by
+  mask) and :meth:`MonitorCore.update`, one call of the compiled :func:`monitor_step` per env
+  step, which runs for each 1 ms sensor sample of the step and each env:
+
+  1. with ``state_source="observer"``, the disturbance-augmented extended Kalman filter of
+     :class:`flexarm_gym.monitor.observer.FlexarmEKF` (prediction by the compiled RK4 of the
+     monitor's model with ``u + d`` held, the Jacobian by central differences of that map,
+     the covariance prediction, the 3x3 update in Joseph form, symmetrization and the
+     non-finite check), on the sensor readings (theta_c1, theta_c2, y_tip);
+  2. the momentum residual of :mod:`flexarm_gym.monitor.residual` (sampled form) from the measured
+     or estimated state;
+  3. with ``uncertainty``, the residuals of the perturbed models (their constants stacked
+     after the nominal ones) whose differences from the nominal one give sigma(t)
+     (:mod:`flexarm_gym.monitor.uncertainty`) and the step's thresholds;
+  4. blanking, the step's peak |r| and the detection times;
+  5. the sensor check (:func:`flexarm_gym.monitor.sensor_check.check_env`: which sensor is
+     faulty) on the measured samples, or with the observer on the readings against the
+     filter's rates.
+
+  Isolation, diagnosis and contact localization
+  (:class:`flexarm_gym.monitor.residual.FaultIsolator`) are applied on top, in
+  :meth:`MonitorCore.infos` (batched) and :meth:`MonitorCore.info` (one env, what the single wrapper
+  reports).
+
+:class:`flexarm_gym.monitor.observer.FlexarmEKF` stays the numpy reference of the compiled filter
+(``tests/test_monitor_core.py`` holds the two together to 1e-9), and
+:func:`flexarm_gym.monitor.residual.residual_update_reference` that of the residual.
+
+The envs are independent: over many envs the sample loop runs on numba's threads
+(``numba.prange``), with each env's arithmetic in a fixed order, so the results are the same
+bit for bit whatever ``numba.set_num_threads`` says.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numba as nb
+import numpy as np
+
+from flexarm_gym.dynamics import kernels
+from flexarm_gym.dynamics.kernels import _integrate, _momentum_rows, pack_model
+from flexarm_gym.dynamics.model import FlexarmModel
+from flexarm_gym.monitor.identification import FaultIdentifier, IdentificationSettings
+from flexarm_gym.monitor.observer import FlexarmEKF
+from flexarm_gym.monitor.residual import ISOLATION_BY_CODE, FaultIsolator, joint_thresholds
+from flexarm_gym.monitor.sensor_check import (
+    CHECK_STATE_SIZE,
+    SENSOR_DIAGNOSIS_LABELS,
+    SensorCheck,
+    check_env,
+)
+from flexarm_gym.monitor.uncertainty import perturbed_models, uncertainty_spec
+from flexarm_gym.validation import nonnegative_number, positive_number
+
+__all__ = [
+    "MONITOR_OPTIONS",
+    "OBSERVATION_OPTIONS",
+    "STATE_SOURCES",
+    "EstimateView",
+    "MonitorCore",
+    "MonitorSettings",
+    "SensitivityView",
+    "monitor_step",
+]
+
+#: Where the monitor takes (q, qd) from: the measured full state (the paper's assumption),
+#: or a FlexarmEKF fed with the encoder and tip-sensor readings of every sample.
+STATE_SOURCES = ("measured", "observer")
+
+#: Bound of the residual entries the monitor appends to the observation (N m): the
+#: observation space's, so that a diverging residual stays inside it.
+OBSERVATION_LIMIT = 1e3
+#: What the monitor may append to the env's observation.
+OBSERVATION_OPTIONS = (
+    None,
+    "residual",
+    "residual_full",
+    "residual_identification",
+    "fault_estimate",
+)
+#: The observation options that append the fault identification's estimates.
+_IDENTIFICATION_OBSERVATIONS = ("residual_identification", "fault_estimate")
+
+#: The monitor's options and their defaults (the arguments of
+#: ``flexarm_gym.wrappers.ResidualMonitor``).
+MONITOR_OPTIONS: dict[str, Any] = {
+    "gain": 100.0,
+    "threshold": 0.01,
+    "model": None,
+    "observation": None,
+    "contact_grid_step": 0.002,
+    "min_contact_position": 0.05,
+    "contact_misfit_ratio": 0.5,
+    "state_source": "measured",
+    "observer": None,
+    "blanking": 0.0,
+    "uncertainty": None,
+    "uncertainty_scale": 3.0,
+    "sensor_threshold": None,
+    "identification": None,
+}
+
+#: residual_exceeds of each isolation code (bit 0: joint 1, bit 1: joint 2), copied per step.
+_EXCEEDS_BY_CODE = np.array([[False, False], [True, False], [False, True], [True, True]])
+_EXCEEDS_BY_CODE.setflags(write=False)
+# The same rows as arrays of their own (copying one costs half of indexing and copying),
+# and the isolation labels as a tuple (the same str objects), for MonitorCore.info.
+_EXCEEDS_ROWS = tuple(row.copy() for row in _EXCEEDS_BY_CODE)
+_ISOLATION_LABELS = tuple(ISOLATION_BY_CODE)
+
+# Codes of MonitorCore.status.
+_OK, _DIVERGED = 0, 1
+# Arming tolerance of the blanking window (a step ending at the window's end arms).
+_ARM_TOL = 1e-12
+
+
+@dataclass(frozen=True, eq=False)
+class MonitorSettings:
+    """The validated options of a monitor (see :class:`flexarm_gym.wrappers.ResidualMonitor`).
+
+    Build it with :meth:`create`, which checks every option and raises a ValueError naming
+    the bad one; the fields are then consistent and final.
+
+    Attributes:
+        gain: Kr (1/s).
+        threshold: The threshold as given (one number or two).
+        thresholds: Per joint (2,) (N m), the constant part of the threshold.
+        model: The monitor's nominal model.
+        observation: None, ``"residual"`` or ``"residual_full"``.
+        state_source: ``"measured"`` or ``"observer"``.
+        observer: The FlexarmEKF arguments with ``state_source="observer"`` (the defaults
+            merged in), else None.
+        blanking: Start-up window (s).
+        uncertainty: Relative std per uncertain constant, or None.
+        uncertainty_scale: The factor on sigma.
+        dt: The sensor sample period (s), the env's ``sim_dt``.
+        isolator: The isolation and diagnosis rules on the monitor's model.
+        ekf: The FlexarmEKF holding the filter's constants (never stepped), or None.
+        sensitivity_labels: The perturbed constants behind sigma, e.g. ``"J1t"``, ``"h[0]"``.
+        sensor_threshold: The sensor check's threshold
+            (:class:`flexarm_gym.monitor.sensor_check.SensorCheck`), None for its default.
+        identification: The fault identification's options
+            (:class:`flexarm_gym.monitor.identification.IdentificationSettings`), or None (off).
+    """
+
+    gain: float
+    threshold: Any
+    thresholds: np.ndarray
+    model: FlexarmModel
+    observation: str | None
+    state_source: str
+    observer: dict[str, Any] | None
+    blanking: float
+    uncertainty: dict[str, float] | None
+    uncertainty_scale: float
+    dt: float
+    isolator: FaultIsolator
+    ekf: FlexarmEKF | None
+    sensitivity_labels: tuple[str, ...]
+    sensor_threshold: float | None
+    identification: IdentificationSettings | None
+    _models: tuple[FlexarmModel, ...] = field(repr=False)
+
+    @classmethod
+    def create(
+        cls,
+        env_model: FlexarmModel,
+        dt: float,
+        options: Mapping[str, Any] | None = None,
+        observer_defaults: Mapping[str, Any] | None = None,
+    ) -> MonitorSettings:
+        """Validate the monitor ``options`` for an env with ``env_model`` sampled every ``dt``.
+
+        Args:
+            env_model: The env's (nominal) model: the default monitor model, and the number
+                of modes the monitor's model must have.
+            dt: The env's sensor sample period ``sim_dt`` (s).
+            options: Any of :data:`MONITOR_OPTIONS` (the others keep their defaults).
+            observer_defaults: FlexarmEKF arguments under the given ``observer`` ones
+                (default ``{"disturbance": True}``, the monitor's filter).
+
+        Raises:
+            ValueError: For an unknown option or a bad value; the message names it.
+        """
+        if options is not None and not isinstance(options, Mapping):
+            raise ValueError(f"monitor must be a bool or a dict, got {options!r}")
+        given = dict(options or {})
+        unknown = set(given) - set(MONITOR_OPTIONS)
+        if unknown:
+            raise ValueError(
+                f"unknown monitor options {sorted(unknown)}; known: {sorted(MONITOR_OPTIONS)}"
+            )
+        o = {**MONITOR_OPTIONS, **given}
+        model = env_model if o["model"] is None else o["model"]
+        if not isinstance(model, FlexarmModel):
+            raise ValueError(f"model must be a FlexarmModel, got {type(model).__name__}")
+        if model.nq != env_model.nq:
+            raise ValueError(
+                f"the monitor's model has {model.n_modes} modes, the env's {env_model.n_modes}"
+            )
+        gain = positive_number("gain", o["gain"])
+        thresholds = joint_thresholds(o["threshold"])
+        thresholds.setflags(write=False)
+        blanking = nonnegative_number("blanking", o["blanking"])
+        scale = nonnegative_number("uncertainty_scale", o["uncertainty_scale"])
+        stds = uncertainty_spec(o["uncertainty"])
+        observation = o["observation"]
+        if observation not in OBSERVATION_OPTIONS:
+            raise ValueError(
+                f"observation must be one of {OBSERVATION_OPTIONS}, got {observation!r}"
+            )
+        isolator = FaultIsolator(
+            model,
+            thresholds,
+            contact_grid_step=o["contact_grid_step"],
+            min_contact_position=o["min_contact_position"],
+            contact_misfit_ratio=o["contact_misfit_ratio"],
+        )
+        dt = positive_number("dt", dt)
+        source = o["state_source"]
+        if source not in STATE_SOURCES:
+            raise ValueError(f"state_source must be one of {STATE_SOURCES}, got {source!r}")
+        observer = o["observer"]
+        ekf = None
+        if source == "observer":
+            if not isinstance(observer, dict | None):
+                raise ValueError(
+                    f"observer must be None or a dict of FlexarmEKF arguments, got {observer!r}"
+                )
+            defaults = {"disturbance": True} if observer_defaults is None else observer_defaults
+            observer = {**defaults, **(observer or {})}
+            # The observer knows what the monitor knows: its nominal model.
+            ekf = FlexarmEKF(model, dt=dt, **observer)
+        elif observer is not None:
+            raise ValueError("observer settings need state_source='observer'")
+        sensor_threshold = o["sensor_threshold"]
+        if sensor_threshold is not None:
+            sensor_threshold = positive_number("sensor_threshold", sensor_threshold)
+        identification = IdentificationSettings.create(o["identification"], thresholds)
+        if observation in _IDENTIFICATION_OBSERVATIONS and identification is None:
+            raise ValueError(
+                f"observation={observation!r} appends the fault identification's "
+                "estimates: it needs identification=True (or a dict of its options), got "
+                f"identification={o['identification']!r}"
+            )
+        moved = perturbed_models(model, stds) if stds is not None else []
+        return cls(
+            gain=gain,
+            threshold=o["threshold"],
+            thresholds=thresholds,
+            model=model,
+            observation=observation,
+            state_source=source,
+            observer=observer,
+            blanking=blanking,
+            uncertainty=stds,
+            uncertainty_scale=scale,
+            dt=dt,
+            isolator=isolator,
+            ekf=ekf,
+            sensitivity_labels=tuple(label for label, _ in moved),
+            sensor_threshold=sensor_threshold,
+            identification=identification,
+            _models=(model, *(m for _, m in moved)),
+        )
+
+    @property
+    def observation_size(self) -> int:
+        """How many entries the monitor appends to the env's observation."""
+        if self.observation is None:
+            return 0
+        sizes = {"residual": 2, "residual_identification": 6, "fault_estimate": 4}
+        return sizes.get(self.observation, self.model.nq)
+
+
+# ---------------------------------------------------------------------------- compiled loop
+#
+# Few arguments on purpose: numba unboxes every array argument of every call (about 0.07 us
+# each), which is most of a single env's monitor step. So the kernel takes the models as one
+# stacked array, the filter's constants as one, the switches and the sensor check's constants
+# in the parameters, its scratch as one array, and the per-env state (the sensor check's
+# included) as one (N, S) array whose fields the Python side views (MonitorCore.R, .Z, ...);
+# _state_layout is the one definition of where each field lives.
+
+
+@nb.njit(cache=True)
+def _state_layout(n_models, nq, nz):
+    """Offsets of the fields in a row of the per-env state array, and the row's size.
+
+    In order: R (M, nq), reported (4: thresholds, sigma), peak (2), detections (2), first
+    detection, armed, status, q_last (nq), innovation (3), Z (nz), P (nz, nz), the sensor
+    check's state (:data:`flexarm_gym.monitor.sensor_check.CHECK_STATE_SIZE`).
+    """
+    o_r = 0
+    o_reported = n_models * nq
+    o_peak = o_reported + 4
+    o_detection = o_peak + 2
+    o_first = o_detection + 2
+    o_armed = o_first + 1
+    o_status = o_armed + 1
+    o_q = o_status + 1
+    o_innovation = o_q + nq
+    o_z = o_innovation + 3
+    o_p = o_z + nz
+    o_sensor = o_p + nz * nz
+    size = o_sensor + CHECK_STATE_SIZE
+    return (o_r, o_reported, o_peak, o_detection, o_first, o_armed, o_status, o_q,
+            o_innovation, o_z, o_p, o_sensor, size)  # fmt: skip
+
+
+# Where the switches are in the monitor's params (see monitor_step), and where the sensor
+# check's constants start (after the monitor's own).
+_P_OBSERVER, _P_DISTURBANCE, _P_SIGMA, _P_NZ = 7, 8, 9, 10
+_CHECK_PARAMS = 11
+
+
+@nb.njit(cache=True, inline="always")
+def _residual_work_size(n_models, n_env, n_rows, nq):
+    """Floats of the residual loop's scratch: momenta and their terms, then |r| per sample."""
+    return 2 * n_models * n_env * n_rows * nq + n_env * n_rows * 2
+
+
+def _scratch_size(nq: int, nz: int) -> int:
+    """Floats of per-env scratch of the filter's update (the layout is _ekf_sample's)."""
+    rows = 1 + 2 * nz
+    return rows * (2 * nq + 2) + 5 * nq + 4 * nz * nz + 6 * nz + 9 + 2 * nz + 3
+
+
+def _pack_models(models: list[FlexarmModel]) -> np.ndarray:
+    """The kernel constants of ``models`` as rows (M, 7 + 4 n + n^2).
+
+    Each row: scalars, h, stiffness, damping, phi0p, N, in the order of
+    :attr:`flexarm_gym.dynamics.kernels.KernelModel.args`.
+    """
+    rows = [np.concatenate([np.ravel(a) for a in pack_model(m).args]) for m in models]
+    return np.ascontiguousarray(np.stack(rows))
+
+
+@nb.njit(cache=True, inline="always")
+def _model_views(models, m, n):
+    row = models[m]
+    scalars = row[0:7]
+    h = row[7 : 7 + n]
+    stiffness = row[7 + n : 7 + 2 * n]
+    damping = row[7 + 2 * n : 7 + 3 * n]
+    phi0p = row[7 + 3 * n : 7 + 4 * n]
+    N = row[7 + 4 * n : 7 + 4 * n + n * n].reshape((n, n))
+    return scalars, h, stiffness, damping, phi0p, N
+
+
+@nb.njit(cache=True)
+def _ekf_sample(
+    scalars, h, stiffness, damping, phi0p, Nm, H, Rm, Qm, jac_step, dt, disturbance,
+    z, P, u0, u1, y, innovation, w, off, e_link, e_s, e_phi, e_force,
+):  # fmt: skip
+    """One step of FlexarmEKF.step on (z, P) in place; False (nothing changed) if non-finite."""
+    nz = z.shape[0]
+    nq = Nm.shape[1] + 2
+    nx = 2 * nq
+    rows = 1 + 2 * nz
+    Xq = w[off : off + rows * nq].reshape((rows, nq))
+    off += rows * nq
+    Xv = w[off : off + rows * nq].reshape((rows, nq))
+    off += rows * nq
+    Xu = w[off : off + rows * 2].reshape((rows, 2))
+    off += rows * 2
+    work = w[off : off + 5 * nq].reshape((5, nq))
+    off += 5 * nq
+    F = w[off : off + nz * nz].reshape((nz, nz))
+    off += nz * nz
+    T = w[off : off + nz * nz].reshape((nz, nz))
+    off += nz * nz
+    Pp = w[off : off + nz * nz].reshape((nz, nz))
+    off += nz * nz
+    A = w[off : off + nz * nz].reshape((nz, nz))
+    off += nz * nz
+    K = w[off : off + nz * 3].reshape((nz, 3))
+    off += nz * 3
+    HP = w[off : off + 3 * nz].reshape((3, nz))
+    off += 3 * nz
+    S = w[off : off + 9].reshape((3, 3))
+    off += 9
+    eps = w[off : off + nz]
+    off += nz
+    zn = w[off : off + nz]
+    off += nz
+    inn = w[off : off + 3]
+
+    # ---- prediction and its Jacobian (FlexarmEKF.predict_with_jacobian): the nominal state
+    # and the 2 nz perturbed ones through one batched RK4 of the monitor's model, u + d held.
+    for i in range(nz):
+        eps[i] = jac_step * (1.0 + abs(z[i]))
+    for r in range(rows):
+        for i in range(nq):
+            Xq[r, i] = z[i]
+            Xv[r, i] = z[nq + i]
+        if disturbance:
+            Xu[r, 0] = z[nx]
+            Xu[r, 1] = z[nx + 1]
+        else:
+            Xu[r, 0] = 0.0
+            Xu[r, 1] = 0.0
+    for i in range(nz):
+        up = z[i] + eps[i]
+        down = z[i] - eps[i]
+        if i < nq:
+            Xq[1 + i, i] = up
+            Xq[1 + nz + i, i] = down
+        elif i < nx:
+            Xv[1 + i, i - nq] = up
+            Xv[1 + nz + i, i - nq] = down
+        else:
+            Xu[1 + i, i - nx] = up
+            Xu[1 + nz + i, i - nx] = down
+    for r in range(rows):
+        if disturbance:
+            Xu[r, 0] = u0 + Xu[r, 0]
+            Xu[r, 1] = u1 + Xu[r, 1]
+        else:
+            Xu[r, 0] = u0
+            Xu[r, 1] = u1
+    _integrate(
+        scalars, h, stiffness, damping, phi0p, Nm, Xq, Xv, Xu, e_link, e_s, e_phi, e_force, dt,
+        work, True, False,
+    )  # fmt: skip
+    for i in range(nz):
+        two_eps = 2.0 * eps[i]
+        for a in range(nq):
+            F[a, i] = (Xq[1 + i, a] - Xq[1 + nz + i, a]) / two_eps
+            F[nq + a, i] = (Xv[1 + i, a] - Xv[1 + nz + i, a]) / two_eps
+    for a in range(nx, nz):
+        # d's rows: the random walk's identity, exactly (not rounded differences).
+        for i in range(nz):
+            F[a, i] = 0.0
+        F[a, a] = 1.0
+    # z_pred into zn (d is kept).
+    for i in range(nq):
+        zn[i] = Xq[0, i]
+        zn[nq + i] = Xv[0, i]
+    for i in range(nx, nz):
+        zn[i] = z[i]
+
+    # ---- covariance prediction P_pred = F P F^T + Q
+    for a in range(nz):
+        for b in range(nz):
+            acc = 0.0
+            for c in range(nz):
+                acc += F[a, c] * P[c, b]
+            T[a, b] = acc
+    for a in range(nz):
+        for b in range(nz):
+            acc = 0.0
+            for c in range(nz):
+                acc += T[a, c] * F[b, c]
+            Pp[a, b] = acc + Qm[a, b]
+
+    # ---- update: S = H P H^T + R, K = P H^T S^-1 (Cholesky solve of the SPD 3x3 S)
+    for r in range(3):
+        for b in range(nz):
+            acc = 0.0
+            for c in range(nz):
+                acc += H[r, c] * Pp[c, b]
+            HP[r, b] = acc
+    for r in range(3):
+        for s in range(3):
+            acc = 0.0
+            for b in range(nz):
+                acc += HP[r, b] * H[s, b]
+            S[r, s] = acc + Rm[r, s]
+    l00 = math.sqrt(S[0, 0])
+    l10 = S[1, 0] / l00
+    l20 = S[2, 0] / l00
+    l11 = math.sqrt(S[1, 1] - l10 * l10)
+    l21 = (S[2, 1] - l20 * l10) / l11
+    l22 = math.sqrt(S[2, 2] - l20 * l20 - l21 * l21)
+    for b in range(nz):
+        y0 = HP[0, b] / l00
+        y1 = (HP[1, b] - l10 * y0) / l11
+        y2 = (HP[2, b] - l20 * y0 - l21 * y1) / l22
+        x2 = y2 / l22
+        x1 = (y1 - l21 * x2) / l11
+        x0 = (y0 - l10 * x1 - l20 * x2) / l00
+        K[b, 0] = x0
+        K[b, 1] = x1
+        K[b, 2] = x2
+    for r in range(3):
+        acc = 0.0
+        for c in range(nz):
+            acc += H[r, c] * zn[c]
+        inn[r] = y[r] - acc
+    for b in range(nz):
+        zn[b] = zn[b] + (K[b, 0] * inn[0] + K[b, 1] * inn[1] + K[b, 2] * inn[2])
+    # Joseph form: P = (I - K H) P_pred (I - K H)^T + K R K^T, then symmetrized.
+    for a in range(nz):
+        for b in range(nz):
+            acc = 0.0
+            for r in range(3):
+                acc += K[a, r] * H[r, b]
+            A[a, b] = (1.0 if a == b else 0.0) - acc
+    for a in range(nz):
+        for b in range(nz):
+            acc = 0.0
+            for c in range(nz):
+                acc += A[a, c] * Pp[c, b]
+            T[a, b] = acc
+    for a in range(nz):
+        for b in range(nz):
+            acc = 0.0
+            for c in range(nz):
+                acc += T[a, c] * A[b, c]
+            kr = 0.0
+            for r in range(3):
+                kk = 0.0
+                for s in range(3):
+                    kk += K[a, s] * Rm[s, r]
+                kr += kk * K[b, r]
+            F[a, b] = acc + kr  # F is free now: the unsymmetrized P
+    finite = True
+    for a in range(nz):
+        if not math.isfinite(zn[a]):
+            finite = False
+        for b in range(nz):
+            if not math.isfinite(F[a, b]):
+                finite = False
+    if not finite:
+        return False
+    for a in range(nz):
+        z[a] = zn[a]
+        for b in range(nz):
+            P[a, b] = 0.5 * (F[a, b] + F[b, a])
+    for r in range(3):
+        innovation[r] = inn[r]
+    return True
+
+
+@nb.njit(cache=True, inline="always")
+def _estimate_env(
+    e, models, ekf_consts, params, outputs, n_substeps, substep0, u_commanded, state, scratch,
+    est_q, est_qd, e_link, e_s, e_phi, e_force,
+):  # fmt: skip
+    """The filter over env ``e``'s samples, then the sensor check on its rate estimates.
+
+    The estimates go into est_q[e], est_qd[e]; the check (the readings against the rates
+    before each sample's update, :func:`flexarm_gym.monitor.sensor_check.check_env`) runs on
+    every env, as it would after the filter of all envs.
+    """
+    _filter_env(
+        e, models, ekf_consts, params, outputs, n_substeps, u_commanded, state, scratch, est_q,
+        est_qd, e_link, e_s, e_phi, e_force,
+    )  # fmt: skip
+    o_sensor = _state_layout(models.shape[0], est_q.shape[2], int(params[_P_NZ]))[11]
+    check_env(params, _CHECK_PARAMS, outputs, est_qd, e, n_substeps[e], substep0[e],
+              state[e, o_sensor : o_sensor + CHECK_STATE_SIZE])  # fmt: skip
+
+
+@nb.njit(cache=True, inline="always")
+def _filter_env(
+    e, models, ekf_consts, params, outputs, n_substeps, u_commanded, state, scratch, est_q,
+    est_qd, e_link, e_s, e_phi, e_force,
+):  # fmt: skip
+    """The filter over env ``e``'s samples: its estimates into est_q[e], est_qd[e]."""
+    dt = params[0]
+    jac_step = params[4]
+    disturbance = params[_P_DISTURBANCE] != 0.0
+    nz = int(params[_P_NZ])
+    nq = est_q.shape[2]
+    n = nq - 2
+    o_innovation, o_z, o_p, o_status = _EKF_OFFSETS(models.shape[0], nq, nz)
+    st = state[e]
+    k = n_substeps[e]
+    if k == 0 or st[o_status] != _OK:
+        return
+    z = st[o_z : o_z + nz]
+    P = st[o_p : o_p + nz * nz].reshape((nz, nz))
+    H = ekf_consts[0 : 3 * nz].reshape((3, nz))
+    Rm = ekf_consts[3 * nz : 3 * nz + 9].reshape((3, 3))
+    Qm = ekf_consts[3 * nz + 9 : 3 * nz + 9 + nz * nz].reshape((nz, nz))
+    sc, h, stiffness, damping, phi0p, Nm = _model_views(models, 0, n)
+    w = scratch[e]
+    u0 = u_commanded[e, 0]
+    u1 = u_commanded[e, 1]
+    for i in range(nq):
+        est_q[e, 0, i] = z[i]
+        est_qd[e, 0, i] = z[nq + i]
+    for j in range(k):
+        ok = _ekf_sample(
+            sc, h, stiffness, damping, phi0p, Nm, H, Rm, Qm, jac_step, dt, disturbance, z, P,
+            u0, u1, outputs[e, j + 1], st[o_innovation : o_innovation + 3], w, 0, e_link, e_s,
+            e_phi, e_force,
+        )  # fmt: skip
+        if not ok:
+            st[o_status] = _DIVERGED
+            return
+        for i in range(nq):
+            est_q[e, j + 1, i] = z[i]
+            est_qd[e, j + 1, i] = z[nq + i]
+
+
+@nb.njit(cache=True, inline="always")
+def _EKF_OFFSETS(n_models, nq, nz):
+    layout = _state_layout(n_models, nq, nz)
+    return layout[8], layout[9], layout[10], layout[6]
+
+
+@nb.njit(cache=True)
+def _empty_loads(rows, n):
+    """Contact slot arrays with no slot, for the filter's RK4 calls."""
+    return (np.zeros((rows, 0), dtype=np.int64), np.zeros((rows, 0)), np.zeros((rows, 0, n)),
+            np.zeros((rows, 0, 2)))  # fmt: skip
+
+
+@nb.njit(cache=True)
+def _estimate_serial(
+    models, ekf_consts, params, outputs, n_substeps, substep0, u_commanded, state, scratch,
+    est_q, est_qd,
+):  # fmt: skip
+    e_link, e_s, e_phi, e_force = _empty_loads(1 + 2 * int(params[_P_NZ]), est_q.shape[2] - 2)
+    for e in range(est_q.shape[0]):
+        _estimate_env(
+            e, models, ekf_consts, params, outputs, n_substeps, substep0, u_commanded, state,
+            scratch, est_q, est_qd, e_link, e_s, e_phi, e_force,
+        )  # fmt: skip
+
+
+@nb.njit(cache=True, parallel=True)
+def _estimate_parallel(
+    models, ekf_consts, params, outputs, n_substeps, substep0, u_commanded, state, scratch,
+    est_q, est_qd,
+):  # fmt: skip
+    e_link, e_s, e_phi, e_force = _empty_loads(1 + 2 * int(params[_P_NZ]), est_q.shape[2] - 2)
+    for e in nb.prange(est_q.shape[0]):
+        _estimate_env(
+            e, models, ekf_consts, params, outputs, n_substeps, substep0, u_commanded, state,
+            scratch, est_q, est_qd, e_link, e_s, e_phi, e_force,
+        )  # fmt: skip
+
+
+@nb.njit(cache=True)
+def _residual_step(models, params, Q, V, n_substeps, substep0, u_commanded, state, work):
+    """The residuals, thresholds, peak, detections and arming of every env (serial).
+
+    The momenta of every model are computed first for all envs' samples in one pass each (one
+    set of array views per model, not per env), then each env's update indexes them. With
+    the measured state (no filter) the sensor check runs here too, on the same samples
+    (:func:`flexarm_gym.monitor.sensor_check.check_env`; with the observer, after the filter).
+    ``work`` is scratch of :func:`_residual_work_size` floats.
+    """
+    dt = params[0]
+    gain = params[1]
+    scale = params[2]
+    blanking = params[3]
+    base0 = params[5]
+    base1 = params[6]
+    use_sigma = params[_P_SIGMA] != 0.0
+    nz = int(params[_P_NZ])
+    measured = params[_P_OBSERVER] == 0.0
+    n_env, n_rows, nq = Q.shape
+    n = nq - 2
+    n_models = models.shape[0]
+    (o_r, o_reported, o_peak, o_detection, o_first, o_armed, o_status, o_q, _, _, _,
+     o_sensor, _) = _state_layout(n_models, nq, nz)  # fmt: skip
+    block = n_models * n_env * n_rows * nq
+    p_work = work[0:block].reshape((n_models, n_env * n_rows, nq))
+    b_work = work[block : 2 * block].reshape((n_models, n_env * n_rows, nq))
+    absr = work[2 * block : 2 * block + n_env * n_rows * 2].reshape((n_env, n_rows, 2))
+    flat_q = Q.reshape(n_env * n_rows, nq)
+    flat_qd = V.reshape(n_env * n_rows, nq)
+    any_armed = False
+    for e in range(n_env):
+        if state[e, o_armed] != 0.0:
+            any_armed = True
+    models_needed = n_models if (use_sigma and any_armed) else 1
+    for m in range(models_needed):
+        sc, h, stiffness, damping, phi0p, Nm = _model_views(models, m, n)
+        _momentum_rows(sc, h, Nm, flat_q, flat_qd, b_work[m], p_work[m])
+    a = math.exp(-gain * dt)
+    b = (1.0 - a) / dt
+    for e in range(n_env):
+        k = n_substeps[e]
+        if measured:
+            check_env(params, _CHECK_PARAMS, Q, V, e, k, substep0[e],
+                      state[e, o_sensor : o_sensor + CHECK_STATE_SIZE])  # fmt: skip
+        if k == 0:
+            # No new sample (an env that ended inside a two-rate loop's policy step while the
+            # others run on): it keeps its state, its peak too, so its info stays its last
+            # step's, as a single env's.
+            continue
+        state[e, o_peak] = 0.0
+        state[e, o_peak + 1] = 0.0
+        if state[e, o_status] != _OK:
+            continue
+        armed = state[e, o_armed] != 0.0
+        u0 = u_commanded[e, 0]
+        u1 = u_commanded[e, 1]
+        for i in range(nq):
+            state[e, o_q + i] = Q[e, k, i]
+        models_run = n_models if (use_sigma and armed) else 1
+        for m in range(models_run):
+            jd1 = models[m, 5]
+            jd2 = models[m, 6]
+            o = o_r + m * nq
+            for j in range(k):
+                r0 = e * n_rows + j
+                r1 = r0 + 1
+                m0 = (p_work[m, r1, 0] - p_work[m, r0, 0]) - u0 * dt
+                m0 -= 0.5 * dt * (b_work[m, r1, 0] + b_work[m, r0, 0])
+                m0 += jd1 * (flat_q[r1, 0] - flat_q[r0, 0])
+                state[e, o] = a * state[e, o] + b * m0
+                m1 = (p_work[m, r1, 1] - p_work[m, r0, 1]) - u1 * dt
+                m1 -= 0.5 * dt * (b_work[m, r1, 1] + b_work[m, r0, 1])
+                m1 += jd2 * (flat_q[r1, 1] - flat_q[r0, 1])
+                state[e, o + 1] = a * state[e, o + 1] + b * m1
+                for kk in range(n):
+                    i = 2 + kk
+                    q_integral = 0.5 * dt * (flat_q[r0, i] + flat_q[r1, i])
+                    q_integral += dt * dt / 12.0 * (flat_qd[r0, i] - flat_qd[r1, i])
+                    mi = (p_work[m, r1, i] - p_work[m, r0, i]) - models[m, 7 + 3 * n + kk] * u1 * dt
+                    mi -= 0.5 * dt * (b_work[m, r1, i] + b_work[m, r0, i])
+                    mi += models[m, 7 + n + kk] * q_integral + models[m, 7 + 2 * n + kk] * (
+                        flat_q[r1, i] - flat_q[r0, i]
+                    )
+                    state[e, o + i] = a * state[e, o + i] + b * mi
+                if m == 0:
+                    absr[e, j, 0] = abs(state[e, o])
+                    absr[e, j, 1] = abs(state[e, o + 1])
+
+        # The step's thresholds: inf while blanked, base + scale sigma after (sigma at the
+        # step's end, from its samples, applied to all of them: the decision is taken then).
+        sigma0 = 0.0
+        sigma1 = 0.0
+        if armed:
+            if models_run > 1:
+                s0 = 0.0
+                s1 = 0.0
+                for m in range(1, models_run):
+                    d0 = state[e, o_r + m * nq] - state[e, o_r]
+                    d1 = state[e, o_r + m * nq + 1] - state[e, o_r + 1]
+                    s0 += d0 * d0
+                    s1 += d1 * d1
+                sigma0 = math.sqrt(s0)
+                sigma1 = math.sqrt(s1)
+            th0 = base0 + scale * sigma0
+            th1 = base1 + scale * sigma1
+        else:
+            th0 = math.inf
+            th1 = math.inf
+        state[e, o_reported] = th0
+        state[e, o_reported + 1] = th1
+        state[e, o_reported + 2] = sigma0
+        state[e, o_reported + 3] = sigma1
+
+        # The step's peak |r| and the detection times (sensor resolution).
+        for j in range(k):
+            t = (substep0[e] + j + 1) * dt
+            for i in range(2):
+                magnitude = absr[e, j, i]
+                if magnitude > state[e, o_peak + i]:
+                    state[e, o_peak + i] = magnitude
+                if magnitude >= (th0 if i == 0 else th1) and state[e, o_detection + i] == math.inf:
+                    state[e, o_detection + i] = t
+                    if state[e, o_first] == math.inf:
+                        state[e, o_first] = t
+
+        # Arming at the end of the blanking window: the residuals restart from zero here.
+        if not armed and (substep0[e] + k) * dt >= blanking - _ARM_TOL:
+            state[e, o_armed] = 1.0
+            for i in range(n_models * nq):
+                state[e, o_r + i] = 0.0
+
+
+@nb.njit(cache=True, parallel=True)
+def _residual_parallel(models, params, Q, V, n_substeps, substep0, u_commanded, state, chunk):
+    """:func:`_residual_step` in chunks of ``chunk`` envs over numba's threads.
+
+    Each chunk is :func:`_residual_step` on its envs' rows (with its own scratch), so each
+    env's numbers are those of one serial call, whatever the number of threads.
+    """
+    n_env, n_rows, nq = Q.shape
+    n_models = models.shape[0]
+    for c in nb.prange((n_env + chunk - 1) // chunk):
+        a = c * chunk
+        b = min(n_env, a + chunk)
+        work = np.empty(_residual_work_size(n_models, b - a, n_rows, nq))
+        _residual_step(
+            models, params, Q[a:b], V[a:b], n_substeps[a:b], substep0[a:b], u_commanded[a:b],
+            state[a:b], work,
+        )  # fmt: skip
+
+
+@nb.njit(cache=True, inline="always")
+def monitor_rows(models, params, Q, V, n_substeps, substep0, u_commanded, state):
+    """The measured-state monitor (no observer) of a slice of envs: residual and sensor check.
+
+    What :meth:`MonitorCore.update` computes for these envs' rows (the same kernel:
+    :func:`_residual_step`, which runs the sensor check too), for a caller that runs a
+    step's compiled work in one call per chunk of envs (:mod:`flexarm_gym.envs.fused_step`). The
+    arguments are those of :func:`_residual_step` (without its scratch, allocated here),
+    sliced to the chunk's envs; see :meth:`MonitorCore.fused_arrays`.
+    """
+    work = np.empty(_residual_work_size(models.shape[0], Q.shape[0], Q.shape[1], Q.shape[2]))
+    _residual_step(models, params, Q, V, n_substeps, substep0, u_commanded, state, work)
+
+
+#: From this many envs on, the filter runs the envs on numba's threads (the residual loop
+#: from :data:`flexarm_gym.dynamics.kernels.PARALLEL_MIN_ENVS` on, in chunks: it has ~1000 times
+#: less arithmetic per sample than the filter's update).
+PARALLEL_MIN_ENVS = 32
+
+
+def monitor_step(
+    models: np.ndarray,
+    ekf_consts: np.ndarray,
+    params: np.ndarray,
+    samples_q: np.ndarray,
+    samples_qd: np.ndarray,
+    outputs: np.ndarray | None,
+    n_substeps: np.ndarray,
+    substep0: np.ndarray,
+    u_commanded: np.ndarray,
+    state: np.ndarray,
+    work: tuple[np.ndarray, ...],
+    parallel: bool = False,
+) -> None:
+    """Advance the monitor of N envs over the sensor samples of one step, in place.
+
+    Per env (independent of the others) and sample: the filter's update (with the observer;
+    over numba's threads with ``parallel``), then the residual of every model, the step's
+    thresholds, peak, detections and the arming, in that fixed order, so the numbers do not
+    depend on the number of threads. The sensor check
+    (:func:`flexarm_gym.monitor.sensor_check.check_env`) runs in the same compiled call, on the
+    measured samples or after the filter on its rates. An env with no new sample keeps its
+    state, its peak included; an env whose filter diverged (status 1) is skipped from then
+    on. Arrays are float64 (int64 where said) and C-contiguous. Few arrays on purpose: numba
+    unboxes each array argument of every call (~0.07 us each), most of a single env's cost.
+
+    Args:
+        models: (M, 7 + 4 n + n^2) the monitor's models stacked (:func:`_pack_models`), row
+            0 the nominal one, rows 1.. the perturbed ones of sigma(t).
+        ekf_consts: The filter's H (3, nz), R (3, 3) and Q (nz, nz), raveled and joined.
+        params: (dt, gain, uncertainty_scale, blanking, jacobian_step, base threshold 1,
+            base threshold 2, observer on, disturbance state on, sigma on (1.0 or 0.0 each),
+            nz), then the sensor check's constants
+            (:attr:`flexarm_gym.monitor.sensor_check.SensorCheck.params`).
+        samples_q: (N, K+1, nq) configurations, row 0 the state before the step.
+        samples_qd: (N, K+1, nq) velocities.
+        outputs: (N, K+1, 3) the sensor readings (theta_c1, theta_c2, y_tip) at the samples
+            (read by the observer only: None without it).
+        n_substeps: int64 (N,): the new samples of each env.
+        substep0: int64 (N,): the substep index of each env's row 0.
+        u_commanded: (N, 2) the torque held over the step (N m).
+        state: (N, S) the per-env state, updated (layout: :func:`_state_layout`), the sensor
+            check's included.
+        work: Work arrays: the estimates (N, K+1, nq) twice, the filter's scratch
+            (N, :func:`_scratch_size`), and the residual loop's scratch (the momenta and
+            momentum terms (M, N (K+1), nq) and the |r| of each sample (N, K+1, 2), raveled
+            and joined: :func:`_residual_work_size` floats).
+        parallel: Run the filter over the envs on numba's threads.
+    """
+    est_q, est_qd, scratch, residual_work = work
+    if params[_P_OBSERVER] != 0.0:
+        estimate = _estimate_parallel if parallel else _estimate_serial
+        estimate(models, ekf_consts, params, outputs, n_substeps, substep0, u_commanded, state,
+                 scratch, est_q, est_qd)  # fmt: skip
+        samples_q, samples_qd = est_q, est_qd
+    if samples_q.shape[0] >= kernels.PARALLEL_MIN_ENVS:
+        _residual_parallel(models, params, samples_q, samples_qd, n_substeps, substep0,
+                           u_commanded, state, kernels.CHUNK_ENVS)  # fmt: skip
+    else:
+        _residual_step(models, params, samples_q, samples_qd, n_substeps, substep0, u_commanded,
+                       state, residual_work)  # fmt: skip
+
+
+# ---------------------------------------------------------------------------- state of N envs
+
+
+class SensitivityView:
+    """sigma(t)'s parts for one env of a :class:`MonitorCore`, read live (copies).
+
+    What :class:`flexarm_gym.wrappers.ResidualMonitor` calls its ``envelope``.
+
+    Args:
+        core: The monitor core (with ``uncertainty``).
+        index: The env.
+
+    Attributes:
+        labels: The perturbed constants, e.g. ``"J1t"``, ``"h[0]"``.
+    """
+
+    def __init__(self, core: MonitorCore, index: int) -> None:
+        self._core = core
+        self._index = index
+        self.labels = list(core.settings.sensitivity_labels)
+
+    @property
+    def sensitivity(self) -> np.ndarray:
+        """Per constant, the joint rows of its sensitivity s_k (len(labels), 2) (N m) now.
+
+        The perturbed model's residual minus the nominal one.
+        """
+        R = self._core.R[self._index]
+        return R[1:, :2] - R[0, :2]
+
+    @property
+    def sigma(self) -> np.ndarray:
+        """sqrt(sum_k s_k^2) (2,) (N m) now."""
+        return np.sqrt(np.sum(self.sensitivity**2, axis=0))
+
+
+class EstimateView:
+    """The filter of one env of a :class:`MonitorCore`, read as a FlexarmEKF is (copies).
+
+    Args:
+        core: The monitor core (with ``state_source="observer"``).
+        index: The env.
+    """
+
+    def __init__(self, core: MonitorCore, index: int) -> None:
+        self._core = core
+        self._index = index
+        ekf = core.settings.ekf
+        self.nq, self.nx, self.nz = ekf.nq, ekf.nx, ekf.nz
+        self.disturbance = ekf.disturbance
+
+    @property
+    def state(self) -> np.ndarray:
+        """The filter state (q, qd) or (q, qd, d) (nz,)."""
+        return self._core.Z[self._index].copy()
+
+    @property
+    def x(self) -> np.ndarray:
+        """The motion estimate (q, qd) (2(2+n),)."""
+        return self._core.Z[self._index, : self.nx].copy()
+
+    @property
+    def q(self) -> np.ndarray:
+        """The estimated configuration (2+n,)."""
+        return self._core.Z[self._index, : self.nq].copy()
+
+    @property
+    def qd(self) -> np.ndarray:
+        """The estimated velocity (2+n,)."""
+        return self._core.Z[self._index, self.nq : self.nx].copy()
+
+    @property
+    def d(self) -> np.ndarray:
+        """The joint-torque disturbance estimate (N m) (2,); zeros without ``disturbance``."""
+        return self._core.Z[self._index, self.nx :].copy() if self.disturbance else np.zeros(2)
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """The covariance of the estimation error (nz, nz)."""
+        return self._core.P[self._index].copy()
+
+    @property
+    def last_innovation(self) -> np.ndarray:
+        """Reading minus prediction at the last sample (3,) (rad)."""
+        return self._core.innovation[self._index].copy()
+
+
+class MonitorCore:
+    """The monitor of N envs: its state (leading env axis) and its per-step update.
+
+    Args:
+        settings: The validated options.
+        n_envs: N.
+
+    Attributes:
+        R: (N, M, nq): the complete residual of each env (row 0) and, with ``uncertainty``,
+            those of the perturbed models (rows 1..).
+        Z, P, innovation: The filter's state, covariance and last innovation per env (nz = 0
+            without the observer).
+        armed: (N,) bool: past the blanking window.
+        reported: (N, 4): the thresholds applied to the last step's samples and their sigma.
+        joint_detection, first_detection: (N, 2) and (N,): detection times, inf until then.
+        step_peak: (N, 2): the largest |r_i| over the last step's samples.
+        q_last: (N, nq): the (measured or estimated) configuration of the last sample.
+    """
+
+    def __init__(self, settings: MonitorSettings, n_envs: int) -> None:
+        self.settings = s = settings
+        self.n_envs = n = int(n_envs)
+        self._models = _pack_models(list(s._models))
+        nq = s.model.nq
+        self.nq = nq
+        ekf = s.ekf
+        self.nz = nz = 0 if ekf is None else ekf.nz
+        if ekf is not None:
+            consts = [ekf.H, ekf.R, ekf.Q]
+            jacobian_step, disturbance = ekf.jacobian_step, ekf.disturbance
+        else:
+            consts = [np.zeros(9)]
+            jacobian_step, disturbance = 1e-6, False
+        self._ekf_consts = np.ascontiguousarray(np.concatenate([np.ravel(c) for c in consts]))
+        self._parallel = n >= PARALLEL_MIN_ENVS and nz > 0
+        m = self._models.shape[0]
+        (o_r, o_reported, o_peak, o_detection, o_first, o_armed, o_status, o_q, o_innovation,
+         o_z, o_p, o_sensor, size) = _state_layout(m, nq, nz)  # fmt: skip
+        #: The per-env state, (N, S), in the kernel's layout; the attributes below view it.
+        self.state = np.zeros((n, size))
+        #: The sensor check (which sensor is faulty), :mod:`flexarm_gym.monitor.sensor_check`:
+        #: its state is columns of :attr:`state`, and :func:`monitor_step` runs it.
+        self.sensor_check = SensorCheck(
+            s.model, s.dt, s.state_source, s.sensor_threshold, n,
+            None if ekf is None else ekf.measurement_std, state=self.state[:, o_sensor:size],
+        )  # fmt: skip
+        self._bind_views()
+        # The kernel's constants: the monitor's (see monitor_step), then the sensor check's.
+        switches = [ekf is not None, disturbance, s.uncertainty is not None, nz]
+        monitor_params = [s.dt, s.gain, s.uncertainty_scale, s.blanking, jacobian_step]
+        self._params = np.concatenate(
+            [
+                monitor_params,
+                s.thresholds,
+                np.array(switches, dtype=float),
+                self.sensor_check.params,
+            ]
+        )
+        # What infos() copies in one go, the record of a step: the complete residual, then
+        # thresholds, sigma, peak, detection times, first detection time; info() (one env)
+        # copies those, then armed, status, the sensor check's residuals (3), code and time.
+        self._record_columns = np.r_[o_r : o_r + nq, o_reported:o_armed]
+        self._info_columns = np.r_[o_r : o_r + nq, o_reported:o_q, o_sensor : o_sensor + 5]
+        self._status_column = int(o_status)
+        self._none_labels = np.full(n, "none", dtype=object)
+        self._work: tuple[np.ndarray, ...] = ()
+        #: The fault estimators (:class:`flexarm_gym.monitor.identification.FaultIdentifier`), or
+        #: None.
+        self.identifier = (
+            None if s.identification is None else FaultIdentifier(s.identification, n, s.dt, s.gain)
+        )
+        self._rows = -1
+        # Scratch of update_from_samples (a one-env step), allocated once: it runs every step.
+        self._one_count = np.zeros(1, dtype=np.int64)
+        self._one_first = np.zeros(1, dtype=np.int64)
+        self._at_reset = np.array(
+            [math.inf, math.inf, 0.0, 0.0] if s.blanking > 0.0 else [*s.thresholds, 0.0, 0.0]
+        )
+        self.reset(np.ones(n, dtype=bool), np.zeros((n, nq)), np.zeros((n, 3)))
+
+    def _bind_views(self) -> None:
+        """Make the field attributes (R, Z, ..., the sensor check's state) views of state."""
+        n, nq, nz, st = self.n_envs, self.nq, self.nz, self.state
+        m = self._models.shape[0]
+        (o_r, o_reported, o_peak, o_detection, o_first, o_armed, o_status, o_q, o_innovation,
+         o_z, o_p, o_sensor, size) = _state_layout(m, nq, nz)  # fmt: skip
+        self.R = st[:, o_r:o_reported].reshape(n, m, nq)
+        self.reported = st[:, o_reported:o_peak]
+        self.step_peak = st[:, o_peak:o_detection]
+        self.joint_detection = st[:, o_detection:o_first]
+        self.first_detection = st[:, o_first]
+        self._armed = st[:, o_armed]
+        self._status = st[:, o_status]
+        self.q_last = st[:, o_q:o_innovation]
+        self.innovation = st[:, o_innovation:o_z]
+        self.Z = st[:, o_z:o_p]
+        self.P = st[:, o_p:o_sensor].reshape(n, nz, nz)
+        self.sensor_check.state = st[:, o_sensor:size]
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        # Pickling and deep copies bring views back as arrays of their own: view again.
+        self.__dict__.update(state)
+        self._bind_views()
+
+    @property
+    def needs_readings(self) -> bool:
+        """Whether :meth:`update` reads the sensor readings (the observer does; else None)."""
+        return self.nz > 0
+
+    @property
+    def armed(self) -> np.ndarray:
+        """(N,) bool: past the blanking window (a copy)."""
+        return self._armed != 0.0
+
+    @property
+    def diverged(self) -> np.ndarray:
+        """(N,) bool: where the filter diverged this episode (a copy; all False without it)."""
+        return self._status != _OK
+
+    @property
+    def status(self) -> np.ndarray:
+        """(N,) int: 0, or 1 where the filter diverged (a copy)."""
+        return self._status.astype(np.int64)
+
+    # ------------------------------------------------------------------ state
+
+    def reset(self, mask: np.ndarray, q: np.ndarray, outputs: np.ndarray) -> None:
+        """Start a new episode in the envs of ``mask``.
+
+        Args:
+            mask: (N,) bool, the envs that start over.
+            q: (N, nq) their measured configuration now (the rows of ``mask`` are read).
+            outputs: (N, 3) their first sensor reading (theta_c1, theta_c2, y_tip): the
+                filter starts where a Flexarm episode starts, at rest with the forearm
+                straight, the joint angles read from the encoders
+                (:func:`flexarm_gym.monitor.observer.start_at_rest`).
+        """
+        self.R[mask] = 0.0
+        self.joint_detection[mask] = np.inf
+        self.first_detection[mask] = np.inf
+        self.step_peak[mask] = 0.0
+        self._armed[mask] = 1.0 if self.settings.blanking == 0.0 else 0.0
+        self.reported[mask] = self._at_reset
+        self._status[mask] = _OK
+        self.sensor_check.reset(mask)
+        if self.identifier is not None:
+            self.identifier.reset(mask)
+        if self.nz:
+            self.Z[mask] = 0.0
+            self.Z[mask, :2] = outputs[mask, :2]
+            self.P[mask] = self.settings.ekf.initial_covariance
+            self.innovation[mask] = 0.0
+            self.q_last[mask] = self.Z[mask, : self.nq]
+        else:
+            self.q_last[mask] = q[mask]
+
+    def update_from_samples(self, samples: Any) -> None:
+        """Run a one-env core over a single env's step (its ``last_samples``).
+
+        What the gymnasium wrappers do after every step: the env's
+        :class:`~flexarm_gym.sim.measurement.StepSamples` as a batch of one for :meth:`update`; a
+        step with no new sample (none after the episode's end) changes nothing.
+        """
+        k = len(samples.time) - 1
+        if k == 0:
+            return
+        self._one_count[0] = k
+        self._one_first[0] = samples.first_substep
+        self.update(
+            samples.q[None], samples.qd[None], samples.outputs[None], self._one_count,
+            self._one_first,
+            np.ascontiguousarray(samples.u_commanded[:1]),
+        )  # fmt: skip
+
+    def update_from_env(self, env: Any) -> None:
+        """Run a one-env core over the last step of the Flexarm env ``env`` (unwrapped).
+
+        What the gymnasium wrappers do after every step: the same as
+        :meth:`update_from_samples` on ``env.last_samples``, from the env's own buffers
+        (``env.sample_batch``) when it has them, without building the samples.
+        """
+        batch = getattr(env, "sample_batch", None)
+        if batch is None:
+            self.update_from_samples(env.last_samples)
+            return
+        samples_q, samples_qd, outputs, n_substeps, first, u_commanded = batch(self.nz > 0)
+        if n_substeps.item(0) == 0:
+            return
+        self.update(samples_q, samples_qd, outputs, n_substeps, first, u_commanded)
+
+    def update(
+        self,
+        samples_q: np.ndarray,
+        samples_qd: np.ndarray,
+        outputs: np.ndarray | None,
+        n_substeps: np.ndarray,
+        first_substep: np.ndarray,
+        u_commanded: np.ndarray,
+    ) -> None:
+        """Run the monitor over one step's sensor samples (see :func:`monitor_step`).
+
+        Args:
+            samples_q: (N, K+1, nq) measured configurations, row 0 the step's start.
+            samples_qd: (N, K+1, nq) measured velocities.
+            outputs: (N, K+1, 3) the sensor readings at the same samples (None will do
+                without the observer: see :attr:`needs_readings`).
+            n_substeps: (N,) int64: the new samples of each env (0: not stepped).
+            first_substep: (N,) int64: the substep index of each env's row 0.
+            u_commanded: (N, 2): the torque commanded over the step (N m).
+
+        An env whose filter diverges (a non-finite estimate: the state left the model's
+        range, e.g. a motor running away behind a frozen encoder) is marked in
+        :attr:`diverged` and skipped until its reset; the others go on. The envs end its
+        episode (terminated, ``info["observer_diverged"]``), so one env cannot stop a batch.
+        """
+        rows = samples_q.shape[1]
+        if rows != self._rows:
+            n, nq, m = self.n_envs, self.nq, self._models.shape[0]
+            self._work = (
+                np.zeros((n, rows, nq)),
+                np.zeros((n, rows, nq)),
+                np.zeros((n, _scratch_size(nq, self.nz))),
+                np.zeros(_residual_work_size(m, n, rows, nq)),
+            )
+            self._rows = rows
+        monitor_step(
+            self._models, self._ekf_consts, self._params, samples_q, samples_qd, outputs,
+            n_substeps, first_substep, u_commanded, self.state, self._work, self._parallel,
+        )  # fmt: skip
+        if self.identifier is not None:
+            self.identifier.update(
+                self.R, u_commanded, n_substeps, first_substep, self.joint_detection
+            )
+
+    @property
+    def fusable(self) -> bool:
+        """Whether :func:`monitor_rows` computes this monitor's update (no observer).
+
+        Then a caller may run the update inside its own compiled call, chunk by chunk
+        (:mod:`flexarm_gym.envs.fused_step`), with :meth:`fused_arrays`, and
+        :meth:`after_fused_update` after it.
+        """
+        return self.nz == 0
+
+    def fused_arrays(self, rows: int) -> tuple[np.ndarray, ...]:
+        """The arrays :func:`monitor_rows` takes besides the samples, for ``rows`` samples.
+
+        In its order: models, params, then (after the samples' arguments) state (the
+        sensor check's included), and the sensor check's state (a view of state's columns,
+        for the info record). The arrays themselves, not copies: the call updates the core's
+        state in place.
+        """
+        return self._models, self._params, self.state, self.sensor_check.state
+
+    def after_fused_update(
+        self, u_commanded: np.ndarray, n_substeps: np.ndarray, first_substep: np.ndarray
+    ) -> None:
+        """What :meth:`update` does after its compiled loops (the fault identification)."""
+        if self.identifier is not None:
+            self.identifier.update(
+                self.R, u_commanded, n_substeps, first_substep, self.joint_detection
+            )
+
+    # ------------------------------------------------------------------ outputs
+
+    def observation(self, rows: np.ndarray | slice | None = None) -> np.ndarray | None:
+        """What the monitor appends to the observation of the envs ``rows`` (clipped), or None.
+
+        Args:
+            rows: The envs (default: all).
+        """
+        kind = self.settings.observation
+        if kind is None:
+            return None
+        R = self.R[:, 0] if rows is None else self.R[rows, 0]
+        if kind in _IDENTIFICATION_OBSERVATIONS:
+            # The identified effectiveness and added torque per joint (1 and 0 until a
+            # joint's detection): what the fault does, not only how large it is; after
+            # r_theta for "residual_identification".
+            estimate = self.identifier.effectiveness_bias(slice(None) if rows is None else rows)
+            extra = (
+                estimate
+                if kind == "fault_estimate"
+                else np.concatenate([R[..., :2], estimate], axis=-1)
+            )
+        else:
+            extra = R[..., :2] if kind == "residual" else R
+        return np.clip(extra, -OBSERVATION_LIMIT, OBSERVATION_LIMIT)
+
+    def isolation_codes(self) -> np.ndarray:
+        """Each env's isolation code now, (N,) int: bit 0 |r_1| above its threshold, bit 1 |r_2|.
+
+        The code of ``info["isolation"]`` (:data:`flexarm_gym.monitor.residual.ISOLATION_BY_CODE`),
+        from the residual and the thresholds in force, without building the infos.
+        """
+        exceeds = np.abs(self.R[:, 0, :2]) >= self.reported[:, :2]
+        return exceeds[:, 0] + 2 * exceeds[:, 1]
+
+    def joint_residual(
+        self, rows: np.ndarray | slice | None = None, gated: bool = False
+    ) -> np.ndarray:
+        """The joint residual r_theta (N m) of the envs ``rows`` now, clipped as observed.
+
+        What a compensating two-rate loop feeds back (:class:`flexarm_gym.sim.control.TwoRateLoop`),
+        whatever the monitor appends to the observation: a fresh (n, 2) array.
+
+        Args:
+            rows: The envs (default: all).
+            gated: Zero the joints whose actuator the fault identification reads as stuck or
+                lost (:meth:`flexarm_gym.monitor.identification.FaultIdentifier.unactuated`):
+                feeding their residual back cannot move them, and only winds the command up, which
+                jolts the joint when the motor recovers.
+
+        Raises:
+            ValueError: If ``gated`` and the monitor runs no fault identification.
+        """
+        R = self.R[:, 0, :2] if rows is None else self.R[rows, 0, :2]
+        r = np.clip(R, -OBSERVATION_LIMIT, OBSERVATION_LIMIT)
+        if gated:
+            if self.identifier is None:
+                raise ValueError(
+                    "a gated joint residual needs the monitor's fault identification "
+                    "(identification=True)"
+                )
+            r[self.identifier.unactuated(slice(None) if rows is None else rows)] = 0.0
+        return r
+
+    def info(self, index: int = 0, out: dict[str, Any] | None = None) -> dict[str, Any]:
+        """The monitor's info keys for env ``index`` (what :class:`ResidualMonitor` reports).
+
+        Args:
+            index: The env.
+            out: A dict to add the keys to (the env's info), returned; default a new one.
+        """
+        nq = self.nq
+        # One fresh copy of the step's record (_info_columns); the array keys view it
+        # (never changed afterwards), the scalar ones are Python numbers: this runs every
+        # step, and numpy costs ~0.1-0.3 us a call on 2-vectors.
+        record = self.state[index][self._info_columns]  # (the 2-D index is 4x slower)
+        values = record.tolist()
+        r0, r1, th0, th1 = values[0], values[1], values[nq], values[nq + 1]
+        e0, e1 = abs(r0) >= th0, abs(r1) >= th1
+        if e0 or e1:
+            diagnosis, estimate = self.settings.isolator.diagnose(
+                record[:nq], self.q_last[index], record[nq : nq + 2]
+            )
+        else:
+            diagnosis, estimate = "none", None
+        sensor_code = int(values[nq + 14])
+        if sensor_code >= 0:
+            diagnosis = _with_sensor_label(diagnosis, SENSOR_DIAGNOSIS_LABELS[sensor_code])
+        code = e0 + 2 * e1
+        info = {} if out is None else out
+        info["residual"] = record[:2]
+        info["residual_full"] = record[:nq]
+        info["detected"] = e0 or e1
+        info["residual_exceeds"] = _EXCEEDS_ROWS[code].copy()
+        info["isolation"] = _ISOLATION_LABELS[code]
+        info["first_detection_time"] = values[nq + 8]
+        info["joint_detection_times"] = record[nq + 6 : nq + 8]
+        info["diagnosis"] = diagnosis
+        info["contact_estimate"] = estimate
+        info["threshold"] = record[nq : nq + 2]
+        info["residual_uncertainty"] = record[nq + 2 : nq + 4]
+        info["residual_peak"] = record[nq + 4 : nq + 6]
+        info["sensor_residual"] = record[nq + 11 : nq + 14]
+        info["sensor_detection_time"] = values[nq + 15]
+        info["sensor_label_code"] = sensor_code
+        info["observer_diverged"] = values[nq + 10] != _OK
+        if self.identifier is not None:
+            info["fault_estimate"] = self.identifier.estimates(index)
+        return info
+
+    def info_record_arrays(self) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
+        """What the vector env's info record is written from (the arrays, not copies).
+
+        The per-env state, its record columns (the complete residual, thresholds, sigma,
+        peak, detection times, first detection: the float keys of :meth:`infos` in order),
+        its status column, and the sensor check's state (residuals (3), code, detection time).
+        """
+        return self.state, self._record_columns, self._status_column, self.sensor_check.state
+
+    def infos(self, info: dict[str, Any]) -> dict[str, Any]:
+        """The monitor's info keys for all envs, batched (arrays with the env axis first).
+
+        Args:
+            info: The step's info holding this step's fresh views of the monitor's record
+                (the vector env's info record, :func:`flexarm_gym.envs.fused_step.info_float_keys`:
+                ``residual_full``, ``threshold``, ``residual_uncertainty``, ``residual_peak``,
+                ``joint_detection_times``, ``first_detection_time``, ``sensor_residual``,
+                ``sensor_detection_time``; and ``residual_exceeds``, ``detected``,
+                ``observer_diverged``); the keys computed from them are added to it.
+
+        Returns:
+            ``info``.
+        """
+        R = info["residual_full"]
+        exceeds = info["residual_exceeds"]
+        detected = info["detected"]
+        isolation = self._none_labels.copy()
+        diagnosis = self._none_labels.copy()
+        estimates = np.empty(self.n_envs, dtype=object)  # None
+        rows = np.flatnonzero(detected)
+        if len(rows):
+            isolation[rows] = ISOLATION_BY_CODE[exceeds[rows, 0] + 2 * exceeds[rows, 1]]
+            thresholds = info["threshold"]
+            for i in rows:
+                diagnosis[i], estimates[i] = self.settings.isolator.diagnose(
+                    R[i], self.q_last[i], thresholds[i]
+                )
+        codes = self.sensor_check.codes
+        for i in np.flatnonzero(codes >= 0):
+            diagnosis[i] = _with_sensor_label(diagnosis[i], SENSOR_DIAGNOSIS_LABELS[codes[i]])
+        info["residual"] = R[:, :2]
+        info["isolation"] = isolation
+        info["diagnosis"] = diagnosis
+        info["contact_estimate"] = estimates
+        info["sensor_label_code"] = codes
+        if self.identifier is not None:
+            info["fault_estimate"] = self.identifier.estimates()
+        return info
+
+
+def _with_sensor_label(diagnosis: str, sensor_label: str | None) -> str:
+    """The diagnosis once the sensor check named a sensor: that sensor's label.
+
+    A sensor fault explains what the residual shows (the measured state is wrong), so the
+    sensor label replaces the residual's label; ``isolation`` keeps the paper's rule.
+    """
+    return diagnosis if sensor_label is None else sensor_label

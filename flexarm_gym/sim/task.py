@@ -1,0 +1,323 @@
+"""The tracking task, batched over N envs: measurements, observation, reward.
+
+Shared by :class:`flexarm_gym.envs.flexarm_env.FlexarmEnv` (as a batch of one) and
+:class:`flexarm_gym.envs.vector_env.FlexarmVectorEnv`, so the two compute the same numbers.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numba as nb
+import numpy as np
+
+from flexarm_gym.dynamics import kernels
+from flexarm_gym.dynamics.model import FlexarmModel
+
+#: Observations are clipped to [-OBSERVATION_BOUND, OBSERVATION_BOUND] (finite bounds, as the
+#: checkers ask); inside the state bounds of the env no entry comes near it.
+OBSERVATION_BOUND = 1.0e3
+
+OBSERVATION_MODES = ("full_state", "outputs")
+
+
+def output_matrix(model: FlexarmModel) -> np.ndarray:
+    """C (5, 2(2+n)) with [theta_c, theta_c_rate, y_tip] = C [q, qd] (eqs. (7), (8))."""
+    nq = model.nq
+    C = np.zeros((5, 2 * nq))
+    phi0p = np.array(model.phi0p)
+    for block in (0, 1):  # angles from q, rates from qd: the map (7) is linear
+        C[2 * block, nq * block] = 1.0
+        C[2 * block + 1, nq * block + 1] = 1.0
+        C[2 * block + 1, nq * block + 2 : nq * block + nq] = phi0p
+    C[4, 2:nq] = np.array(model.phil) / model.l2 - phi0p
+    return C
+
+
+def measure(
+    C: np.ndarray,
+    Q: np.ndarray,
+    V: np.ndarray,
+    noise_std: np.ndarray | None,
+    rngs: list[np.random.Generator],
+) -> np.ndarray:
+    """Sensor readings (N, 5): theta_c, its rate, y_tip; white noise from each env's rng."""
+    nq = Q.shape[1]
+    with np.errstate(all="ignore"):
+        m = Q @ C[:, :nq].T + V @ C[:, nq:].T
+    if noise_std is not None:
+        # One draw of 5 per env from its own generator, as N single envs would draw.
+        m += np.stack([rng.normal(0.0, 1.0, 5) for rng in rngs]) * noise_std
+    return m
+
+
+def reference_batch(reference: Any, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Reference angles and rates (N, 2) at times ``t`` (N,)."""
+    try:
+        ref, rate = reference(t[:, None])
+        ref = np.broadcast_to(np.asarray(ref, dtype=float), (len(t), 2))
+        rate = np.broadcast_to(np.asarray(rate, dtype=float), (len(t), 2))
+    except (TypeError, ValueError):
+        # A user reference that takes scalar times only.
+        pairs = [reference(float(ti)) for ti in t]
+        ref = np.array([p[0] for p in pairs], dtype=float)
+        rate = np.array([p[1] for p in pairs], dtype=float)
+    return ref, rate
+
+
+def observe(
+    mode: str,
+    measurement: np.ndarray,
+    ref: np.ndarray,
+    ref_rate: np.ndarray,
+    Q: np.ndarray,
+    V: np.ndarray,
+) -> np.ndarray:
+    """The observation (N, d) float32 of the env docstring."""
+    parts = [ref - measurement[:, 0:2], ref_rate - measurement[:, 2:4], ref, ref_rate]
+    if mode == "full_state":
+        parts += [Q[:, 2:], V[:, 2:]]
+    else:
+        parts.append(measurement[:, 4:5])
+    obs = np.concatenate(parts, axis=1)
+    with np.errstate(invalid="ignore"):
+        obs = np.clip(np.nan_to_num(obs, nan=0.0), -OBSERVATION_BOUND, OBSERVATION_BOUND)
+    return obs.astype(np.float32)
+
+
+def reward_terms(
+    obs: np.ndarray, action: np.ndarray, tracking_weight: float, effort_weight: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Reward terms (N,) each: -w_e |e|^2 with e from the observation, -w_u |a|^2."""
+    error = obs[:, 0:2].astype(float)
+    return (
+        -tracking_weight * np.einsum("ij,ij->i", error, error),
+        -effort_weight * np.einsum("ij,ij->i", action, action),
+    )
+
+
+def reference_parameters(reference: Any) -> np.ndarray | None:
+    """(4, 2) rows offset, amplitude, angular frequency, phase of a built-in reference.
+
+    None for any other callable: its values are then computed in Python and passed in.
+    """
+    from flexarm_gym.sim.trajectories import ConstantReference, SinusoidReference
+
+    if isinstance(reference, SinusoidReference):
+        return np.array(
+            [reference.offset, reference.amplitude, 2 * np.pi * np.array(reference.frequency),
+             reference.phase],
+            dtype=float,
+        )  # fmt: skip
+    if isinstance(reference, ConstantReference):
+        return np.array([reference.angles, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0)], dtype=float)
+    return None
+
+
+@nb.njit(cache=True)
+def _task_rows(
+    first, last, C, Q, V, t, has_reference, reference, ref, ref_rate, noise, full_state,
+    action, tracking_weight, effort_weight, obs, outputs, rewards,
+):  # fmt: skip
+    """:func:`task_step` of the envs ``first`` .. ``last - 1`` (each env on its own)."""
+    nq = Q.shape[1]
+    n_obs = obs.shape[1]
+    shared = C.shape[0] == 1
+    m = np.empty(5)
+    values = np.empty(n_obs)
+    for e in range(first, last):
+        plant = 0 if shared else e
+        if has_reference:
+            if e > first and t[e] == t[e - 1]:
+                # The same time as the env before (envs mostly step in lockstep): the same
+                # values, without the sine and cosine that are most of this loop.
+                for j in range(2):
+                    ref[e, j] = ref[e - 1, j]
+                    ref_rate[e, j] = ref_rate[e - 1, j]
+            else:
+                for j in range(2):
+                    arg = reference[2, j] * t[e] + reference[3, j]
+                    ref[e, j] = reference[0, j] + reference[1, j] * np.sin(arg)
+                    ref_rate[e, j] = reference[1, j] * reference[2, j] * np.cos(arg)
+        for k in range(5):
+            acc = 0.0
+            for i in range(nq):
+                acc += C[plant, k, i] * Q[e, i] + C[plant, k, nq + i] * V[e, i]
+            outputs[e, k] = acc
+            m[k] = acc + noise[e, k]
+        values[0] = ref[e, 0] - m[0]
+        values[1] = ref[e, 1] - m[1]
+        values[2] = ref_rate[e, 0] - m[2]
+        values[3] = ref_rate[e, 1] - m[3]
+        values[4] = ref[e, 0]
+        values[5] = ref[e, 1]
+        values[6] = ref_rate[e, 0]
+        values[7] = ref_rate[e, 1]
+        if full_state:
+            for i in range(nq - 2):
+                values[8 + i] = Q[e, 2 + i]
+                values[8 + nq - 2 + i] = V[e, 2 + i]
+        else:
+            values[8] = m[4]
+        for k in range(n_obs):
+            x = values[k]
+            if np.isnan(x):
+                x = 0.0
+            x = min(max(x, -OBSERVATION_BOUND), OBSERVATION_BOUND)
+            obs[e, k] = np.float32(x)
+        e0 = np.float64(obs[e, 0])
+        e1 = np.float64(obs[e, 1])
+        rewards[e, 0] = -tracking_weight * (e0 * e0 + e1 * e1)
+        rewards[e, 1] = -effort_weight * (action[e, 0] * action[e, 0] + action[e, 1] * action[e, 1])
+
+
+@nb.njit(cache=True)
+def task_step(
+    C, Q, V, t, has_reference, reference, ref, ref_rate, noise, full_state, action,
+    tracking_weight, effort_weight, obs, outputs,
+    rewards,
+):  # fmt: skip
+    """Measurements, observation and reward terms of N envs in one compiled pass.
+
+    The compiled twin of :func:`measure`, :func:`reference_batch`, :func:`observe` and
+    :func:`reward_terms` (the tests hold it to them). ``C`` (P, 5, 2 nq) holds the output
+    map of one plant for every env (P = 1) or of each env (P = N). With ``has_reference``
+    the reference (N, 2 each, written into ``ref`` and ``ref_rate``) comes from the parameters
+    ``reference`` (:func:`reference_parameters`); otherwise ``ref`` and ``ref_rate`` are
+    inputs. ``noise`` (N, 5) is added to the measurement (zeros for none); ``outputs`` (N, 5)
+    gets the noise-free outputs (theta_c, rate, y_tip). ``rewards`` (N, 2): tracking, effort.
+    """
+    _task_rows(
+        0, Q.shape[0], C, Q, V, t, has_reference, reference, ref, ref_rate, noise, full_state,
+        action, tracking_weight, effort_weight, obs, outputs, rewards,
+    )  # fmt: skip
+
+
+@nb.njit(cache=True, parallel=True)
+def task_step_parallel(
+    C, Q, V, t, has_reference, reference, ref, ref_rate, noise, full_state, action,
+    tracking_weight, effort_weight, obs, outputs, rewards, chunk,
+):  # fmt: skip
+    """:func:`task_step` in chunks of ``chunk`` envs over numba's threads (the same numbers)."""
+    n_env = Q.shape[0]
+    for c in nb.prange((n_env + chunk - 1) // chunk):
+        _task_rows(
+            c * chunk, min(n_env, (c + 1) * chunk), C, Q, V, t, has_reference, reference, ref,
+            ref_rate, noise, full_state, action, tracking_weight, effort_weight, obs, outputs,
+            rewards,
+        )  # fmt: skip
+
+
+class TaskBuffers:
+    """Arrays :meth:`Task.evaluate` writes into for N envs instead of allocating them.
+
+    Attributes:
+        outputs: (N, 5) the noise-free outputs.
+        ref, ref_rate: (N, 2) the reference and its rate.
+        rewards: (N, 2) the tracking and effort terms.
+    """
+
+    __slots__ = ("outputs", "ref", "ref_rate", "rewards")
+
+    def __init__(self, n_envs: int) -> None:
+        self.outputs = np.zeros((n_envs, 5))
+        self.ref = np.zeros((n_envs, 2))
+        self.ref_rate = np.zeros((n_envs, 2))
+        self.rewards = np.zeros((n_envs, 2))
+
+
+class Task:
+    """The tracking task of both envs: what :func:`task_step` needs, and the call to it.
+
+    Args:
+        model: The plant model (its output map (7)-(8)).
+        reference: The reference trajectory (built-in ones are evaluated compiled).
+        observation_mode: ``"full_state"`` or ``"outputs"``.
+        sensor_noise: Noise std (5,) of (theta_c, rate, y_tip) in ``outputs`` mode, or None.
+        tracking_weight: Weight of |e|^2 in the reward.
+        effort_weight: Weight of |a|^2 in the reward.
+        n_plants: 1 (one output map for every env) or N (one per env, see
+            :meth:`set_plant`).
+    """
+
+    def __init__(
+        self,
+        model: FlexarmModel,
+        reference: Any,
+        observation_mode: str,
+        sensor_noise: np.ndarray | None,
+        tracking_weight: float,
+        effort_weight: float,
+        n_plants: int = 1,
+    ) -> None:
+        self.C = np.ascontiguousarray(np.repeat(output_matrix(model)[None], n_plants, axis=0))
+        self.reference = reference
+        self.reference_params = reference_parameters(reference)
+        self.full_state = observation_mode == "full_state"
+        self.obs_size = 8 + 2 * model.n_modes if self.full_state else 9
+        self.noise_std = sensor_noise if observation_mode == "outputs" else None
+        self.tracking_weight = float(tracking_weight)
+        self.effort_weight = float(effort_weight)
+        self._zeros: dict[int, np.ndarray] = {}
+
+    def set_plant(self, index: int, model: FlexarmModel) -> None:
+        """Make ``model``'s output map that of plant row ``index`` (an env, or 0 if shared)."""
+        self.C[index] = output_matrix(model)
+
+    def evaluate(
+        self,
+        Q: np.ndarray,
+        V: np.ndarray,
+        t: np.ndarray,
+        action: np.ndarray,
+        rngs: list[np.random.Generator],
+        noise: np.ndarray | None = None,
+        rows: np.ndarray | None = None,
+        out: TaskBuffers | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Observation (N, d) float32, noise-free outputs (N, 5), reference (N, 2), rewards.
+
+        ``rngs`` are the envs' generators, for the sensor noise (one draw of 5 per env, as N
+        single envs would draw); ``noise`` (N, 5), when given, is the measurement noise
+        instead (no draw). ``rewards`` (N, 2) holds the tracking and effort terms. With one
+        plant per env, ``rows`` says which envs Q, V are (None: all).
+
+        The observation is a fresh array. With ``out`` (:class:`TaskBuffers` of this N) the
+        outputs, reference and rewards are written into its arrays, which the next call
+        overwrites (the single env's hot path: no allocation but the observation's);
+        without, they are fresh arrays too.
+        """
+        n = Q.shape[0]
+        C = self.C if rows is None or self.C.shape[0] == 1 else self.C[rows]
+        if noise is not None:
+            noise = np.ascontiguousarray(noise, dtype=float)
+        elif self.noise_std is None:
+            noise = self._zeros.get(n)
+            if noise is None:
+                noise = self._zeros[n] = np.zeros((n, 5))
+        else:
+            noise = np.stack([rng.normal(0.0, 1.0, 5) for rng in rngs]) * self.noise_std
+        has_reference = self.reference_params is not None
+        if has_reference:
+            if out is None:
+                ref, ref_rate = np.empty((n, 2)), np.empty((n, 2))
+            else:
+                ref, ref_rate = out.ref, out.ref_rate
+            params = self.reference_params
+        else:
+            ref, ref_rate = (np.ascontiguousarray(x) for x in reference_batch(self.reference, t))
+            params = np.zeros((4, 2))
+        obs = np.empty((n, self.obs_size), dtype=np.float32)
+        if out is None:
+            outputs, rewards = np.empty((n, 5)), np.empty((n, 2))
+        else:
+            outputs, rewards = out.outputs, out.rewards
+        args = (
+            C, Q, V, t, has_reference, params, ref, ref_rate, noise, self.full_state,
+            action, self.tracking_weight, self.effort_weight, obs, outputs, rewards,
+        )  # fmt: skip
+        if n >= kernels.PARALLEL_MIN_ENVS:
+            task_step_parallel(*args, kernels.CHUNK_ENVS)
+        else:
+            task_step(*args)
+        return obs, outputs, ref, rewards
