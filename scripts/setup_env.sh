@@ -33,7 +33,10 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   pip=("$venv/bin/python" -m pip install -q)
   if [ -n "${FLEXARM_LATEST:-}" ]; then
     "${pip[@]}" --upgrade pip
-    resolve=(--upgrade --upgrade-strategy eager)
+    # Everything at its newest but torch, which stays the pinned build (a newer torch is a
+    # CUDA build of several GB on the public index).
+    echo "torch==2.13.0" > "$venv/torch-pin.txt"
+    resolve=(--upgrade --upgrade-strategy eager -c "$venv/torch-pin.txt")
   else
     "${pip[@]}" "$(grep -E '^pip==' "$lock")"
     resolve=(-c "$lock")
