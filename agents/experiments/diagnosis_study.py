@@ -167,9 +167,10 @@ def summarize(result: SuiteResult) -> dict[str, Any]:
     """The suite's rates: right sensor named, and actuator faults or contacts named sensor.
 
     Returns:
-        ``{"sensor": {"n", "right", "wrong_sensor", "missed", "early", "rate_right"},
-        "actuator": {"n", "as_sensor", "rate_as_sensor"}, "contact": {...}}``, plus
-        ``"per_kind"``: for the sensor group, right / n per (sensor, kind).
+        ``{"sensor": {...}, "actuator": {...}, "contact": {...}}``: ``"sensor"`` holds
+        ``"n", "right", "wrong_sensor", "missed", "early", "rate_right"``, ``"actuator"`` and
+        ``"contact"`` hold ``"n", "as_sensor", "rate_as_sensor"``; plus ``"per_kind"``: for
+        the sensor group, right / n per (sensor, kind).
     """
     out: dict[str, Any] = {}
     per_kind: dict[str, list[int]] = {}

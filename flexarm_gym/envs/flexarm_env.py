@@ -422,11 +422,11 @@ class FlexarmEnv(gym.Env):
     * ``tracking_weight``, ``effort_weight``, ``termination_penalty``: reward.
     * ``initial_state_noise``: std of a random initial offset of the joint angles (rad).
     * ``max_tracking_error``: None, or a clamped-angle error (rad) that ends the episode.
+    * ``render_mode``: ``"rgb_array"`` draws the arm with its deflected forearm, active
+      contacts and faulty joints; ``render_deflection_gain`` magnifies the deflection drawn.
 
     Bad arguments raise ValueError naming the value (unknown keys, negative or non-finite
     numbers) before the env is built.
-    * ``render_mode``: ``"rgb_array"`` draws the arm with its deflected forearm, active
-      contacts and faulty joints; ``render_deflection_gain`` magnifies the deflection drawn.
 
     ## Rendering
 
