@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Writes requirements-lock.txt: the versions a fresh resolve of the project (every extra, with
+# Writes requirements-lock.txt: the versions a fresh resolve of the project (every extra, dev
+# and docs included, the same extras scripts/setup_env.sh installs, with
 # torch==2.13.0) gives today, in a throw-away venv. The set-up installs them by default; run
 # this, then the tests, to move the project to newer releases (`bash scripts/test.sh --latest`
 # tests the newest without changing the lock).
@@ -12,7 +13,7 @@ trap 'rm -rf "$work"' EXIT
 "$py" -m venv "$work/venv"
 "$work/venv/bin/python" -m pip install -q --upgrade pip
 "$work/venv/bin/python" -m pip install -q "torch==2.13.0"
-"$work/venv/bin/python" -m pip install -q "$root[all,dev]"
+"$work/venv/bin/python" -m pip install -q "$root[all,dev,docs]"
 {
   echo "# The tested stack: pip constraints for scripts/setup_env.sh (made by scripts/lock.sh"
   echo "# on $(date -u +%Y-%m-%d), $("$work/venv/bin/python" --version), $(uname -m))."

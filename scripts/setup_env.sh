@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Creates .venv (if missing) and installs the project (editable, every extra) with its torch,
+# Creates .venv (if missing) and installs the project (editable, every extra, the dev and docs
+# ones included) with its torch,
 # at the versions of requirements-lock.txt: the stack the tests were last run on. Sourced by
 # scripts/main.sh, scripts/test.sh and scripts/docs.sh, so each command does its own set-up.
 #
@@ -43,7 +44,7 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   else
     "${pip[@]}" "torch==2.13.0"
   fi
-  "${pip[@]}" "${resolve[@]}" -e "$root[all,dev]"
+  "${pip[@]}" "${resolve[@]}" -e "$root[all,dev,docs]"
   echo "$want" > "$stamp"
 fi
 export PATH="$venv/bin:$PATH"
