@@ -180,3 +180,22 @@ def test_refresh_docs_refuses_an_unfinished_comparison_and_writes_nothing(tmp_pa
     assert "holds no finished flexarm-compare run" in capsys.readouterr().err
     assert readme.read_text() == README.read_text()
     assert not (tmp_path / "docs").exists()
+
+
+def test_readme_env_card_says_what_the_env_docstring_says():
+    from flexarm_gym import FlexarmEnv
+
+    doc = " ".join(FlexarmEnv.__doc__.split())
+    card = README.read_text().split("## The env", 1)[1].split("\n## ", 1)[0]
+    for fact in ("Box(-1, 1, (2,), float32)", "Box(-1000, 1000, float32)", "50 rad/s", "100 rad"):
+        assert fact in card and fact in doc, fact
+    env = FlexarmEnv()
+    assert env.action_space.shape == (2,) and env.observation_space.shape == (12,)
+    assert tuple(env.torque_limit) == (15.0, 10.0)
+    assert round(env.duration / env.control_period) == 15_000
+
+
+def test_readme_commands_exist():
+    commands = re.findall(r"^bash (scripts/\S+\.sh)", README.read_text(), re.M)
+    assert set(commands) == {"scripts/main.sh", "scripts/test.sh", "scripts/docs.sh"}
+    assert all((ROOT / c).exists() for c in commands)
