@@ -417,3 +417,126 @@ def test_residual_methods_pair_with_every_blind_method_of_their_group():
     flavours = {"b": ("p", "blind"), "b2": ("p", "blind"), "e": ("p", "compensated_estimate"),
                 "x": ("q", "compensated_estimate")}  # fmt: skip
     assert pr.residual_methods(report, flavours) == [("e", "b"), ("e", "b2")]
+
+
+# --------------------------------------------------------------------------------------------
+# The one-pass bootstrap gives rliable's intervals, bit for bit
+# --------------------------------------------------------------------------------------------
+
+
+def _rliable_interval(data, func, reps, seed, task_bootstrap=False):
+    """rliable's own interval (its loop over the replications), seeded as the protocol seeds."""
+    from rliable import library
+
+    np.random.seed(seed)  # noqa: NPY002  (rliable draws from the global generator)
+    _, ci = library.get_interval_estimates(
+        {"m": data}, func, reps=reps, task_bootstrap=task_bootstrap, confidence_interval_size=0.95
+    )
+    return ci["m"]
+
+
+@pytest.mark.parametrize("task_bootstrap", [False, True])
+@pytest.mark.parametrize("shape", [(1, 1), (1, 9), (3, 1), (5, 53), (10, 12)])
+def test_aggregate_intervals_equal_rliables_exactly(shape, task_bootstrap):
+    rng = np.random.default_rng(shape[0] * 31 + shape[1])
+    matrix = rng.lognormal(-2.0, 1.0, size=shape)
+    matrix[0, 0] = matrix[-1, -1]  # a tie
+
+    def both(x):
+        return np.array([pr.iqm(x), metrics.aggregate_mean(x)])
+
+    ci = _rliable_interval(matrix, both, 300, 7, task_bootstrap)
+    got = pr.aggregate_intervals({"m": matrix}, reps=300, seed=7, task_bootstrap=task_bootstrap)
+    assert (got["m"]["iqm"]["low"], got["m"]["iqm"]["high"]) == tuple(ci[:, 0])
+    assert (got["m"]["mean"]["low"], got["m"]["mean"]["high"]) == tuple(ci[:, 1])
+    assert got["m"]["iqm"]["point"] == metrics.aggregate_iqm(matrix)
+    assert got["m"]["mean"]["point"] == metrics.aggregate_mean(matrix)
+
+
+@pytest.mark.parametrize("shapes", [((1, 4), (1, 4)), ((5, 53), (5, 53)), ((3, 7), (5, 7)),
+                                    ((10, 3), (1, 3))])  # fmt: skip
+def test_improvement_intervals_equal_rliables_exactly(shapes):
+    rng = np.random.default_rng(sum(shapes[0]) + 7 * sum(shapes[1]))
+    x = np.round(rng.random(shapes[0]), 1)  # ties
+    y = np.round(rng.random(shapes[1]), 1)
+    ci = _rliable_interval([-x, -y], pr.improvement_probability, 300, 3)
+    got = pr.improvement_probabilities({"x": x, "y": y}, [("x", "y")], reps=300, seed=3)["x>y"]
+    assert (got["low"], got["high"]) == tuple(np.ravel(ci))
+    assert got["point"] == metrics.probability_of_improvement(-x, -y)  # the same float
+
+
+@pytest.mark.parametrize("shape", [(1, 6), (5, 53), (3, 2)])
+def test_performance_profile_intervals_equal_rliables_exactly(shape):
+    from rliable import library
+
+    rng = np.random.default_rng(shape[0] + shape[1])
+    matrix = np.round(rng.lognormal(-2.0, 1.0, size=shape), 2)
+    taus = np.geomspace(0.01, 2.0, 17)
+    taus[3] = matrix[0, 0]  # a score exactly at a threshold counts
+
+    def at_most(x, tau_list):
+        return np.mean(x[..., None] <= np.asarray(tau_list)[None, None, :], axis=(0, 1))
+
+    np.random.seed(11)  # noqa: NPY002
+    profile, ci = library.create_performance_profile(
+        {"m": matrix}, taus, custom_profile_func=at_most, reps=300, confidence_interval_size=0.95
+    )
+    got = pr.performance_profiles({"m": matrix}, taus, reps=300, seed=11)["m"]
+    assert got["profile"] == profile["m"].tolist()
+    assert got["low"] == ci["m"][0].tolist() and got["high"] == ci["m"][1].tolist()
+
+
+def test_the_report_is_the_one_rliables_loops_give(monkeypatch):
+    """The whole report, with every interval computed by rliable itself: the same JSON."""
+    from rliable import library
+
+    def slow_aggregates(scores, reps=pr.DEFAULT_REPS, seed=0, task_bootstrap=False):
+        def both(x):
+            return np.array([pr.iqm(x), metrics.aggregate_mean(x)])
+
+        out = {}
+        for method, matrix in scores.items():
+            ci = _rliable_interval(matrix, both, reps, seed, task_bootstrap)
+            out[method] = {
+                "iqm": pr._interval(metrics.aggregate_iqm(matrix), ci[:, 0]),
+                "mean": pr._interval(metrics.aggregate_mean(matrix), ci[:, 1]),
+            }
+        return out
+
+    def slow_improvement(scores, pairs, reps=pr.DEFAULT_REPS, seed=0):
+        out = {}
+        for x, y in pairs:
+            data = [-scores[x], -scores[y]]
+            ci = _rliable_interval(data, pr.improvement_probability, reps, seed)
+            out[f"{x}>{y}"] = pr._interval(metrics.probability_of_improvement(*data), ci.ravel())
+        return out
+
+    def slow_profiles(scores, taus, reps=pr.DEFAULT_REPS, seed=0):
+        def at_most(x, tau_list):
+            return np.mean(x[..., None] <= np.asarray(tau_list)[None, None, :], axis=(0, 1))
+
+        out = {}
+        for method, matrix in scores.items():
+            np.random.seed(seed)  # noqa: NPY002
+            profile, ci = library.create_performance_profile(
+                {method: matrix}, taus, custom_profile_func=at_most, reps=reps
+            )
+            out[method] = {"profile": profile[method].tolist(), "low": ci[method][0].tolist(),
+                           "high": ci[method][1].tolist()}  # fmt: skip
+        return out
+
+    rng = np.random.default_rng(5)
+    scores = {("comp_pd", "comp_pd"): rng.random(4)}
+    for run in range(3):
+        scores[("a_blind", f"b{run}")] = rng.random(4)
+        scores[("a_comp", f"c{run}")] = np.round(rng.random(4), 1)
+    scores[("a_obs", "o0")] = rng.random(4)
+    flavours = {"a_blind": ("a", "blind"), "a_comp": ("a", "compensated_fault_aware"),
+                "a_obs": ("a", "fault_aware")}  # fmt: skip
+    args = (_rows(scores), _suite(), ["comp_pd", "a_blind", "a_obs", "a_comp"],
+            pr.default_pairs(flavours))  # fmt: skip
+    fast = json.dumps(pr.evaluation_report(*args, reps=120, seed=4, n_taus=9))
+    monkeypatch.setattr(pr, "aggregate_intervals", slow_aggregates)
+    monkeypatch.setattr(pr, "improvement_probabilities", slow_improvement)
+    monkeypatch.setattr(pr, "performance_profiles", slow_profiles)
+    assert json.dumps(pr.evaluation_report(*args, reps=120, seed=4, n_taus=9)) == fast

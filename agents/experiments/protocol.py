@@ -38,6 +38,7 @@ method at a time; the numbers do not depend on which other methods are in the re
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import math
 from collections.abc import Iterator, Mapping, Sequence
@@ -49,7 +50,12 @@ from flexarm_gym.agents.learned import FLAVOUR_SPECS
 from flexarm_gym.scenario.scenarios import Scenario
 
 __all__ = [
+    "CRITERIA",
     "DEFAULT_REPS",
+    "criteria_markdown",
+    "leaderboard",
+    "leaderboard_markdown",
+    "median_runs",
     "aggregate_intervals",
     "checks_markdown",
     "default_pairs",
@@ -123,6 +129,76 @@ def improvement_probability(scores_x: np.ndarray, scores_y: np.ndarray) -> float
     return float(np.mean(np.mean((x > y) + 0.5 * (x == y), axis=(0, 1))))
 
 
+def _percentile_bounds(values: np.ndarray) -> tuple[float, float]:
+    """The percentile interval of ``arch``'s ``conf_int`` (rliable's method), of one column.
+
+    The percentiles are computed as ``arch`` computes them (100 times alpha and 1 - alpha,
+    numpy's linear interpolation), so the bounds are the same floats.
+    """
+    alpha = (1.0 - CONFIDENCE) / 2.0
+    low, high = np.percentile(values, [100 * alpha, 100 * (1.0 - alpha)])
+    return float(low), float(high)
+
+
+@functools.lru_cache(maxsize=32)
+def _stratified_indices(
+    shape: tuple[int, int], reps: int, seed: int, task_bootstrap: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """The resamples of rliable's ``StratifiedBootstrap`` of a (runs x scenarios) matrix.
+
+    The same draws in the same order as rliable's ``update_indices`` (one
+    ``np.random.choice`` of the runs per replication, then, with ``task_bootstrap``, one of
+    the scenarios) from numpy's global generator seeded with ``seed``: replication k picks
+    ``matrix[runs[k], scenarios[k]]``. Without ``task_bootstrap`` every draw has the same
+    bound, and one ``randint`` of all of them gives the same numbers as rliable's sequence
+    of ``choice`` (the tests compare them). They depend on the shape alone, so every method
+    of a group shares them (cached, read-only).
+
+    Returns:
+        (runs (reps, n_runs, n_scenarios), scenarios (reps, 1, n_scenarios)) index arrays.
+    """
+    n_runs, n_scenarios = shape
+    scenarios = np.broadcast_to(np.arange(n_scenarios), (reps, 1, n_scenarios)).copy()
+    with _global_seed(seed):
+        if not task_bootstrap:
+            runs = np.random.randint(0, n_runs, size=(reps, n_runs, n_scenarios))  # noqa: NPY002
+        else:
+            runs = np.empty((reps, n_runs, n_scenarios), dtype=np.intp)
+            for k in range(reps):
+                runs[k] = np.random.choice(n_runs, shape, replace=True)  # noqa: NPY002
+                scenarios[k] = np.random.choice(n_scenarios, (1, n_scenarios))  # noqa: NPY002
+    runs.flags.writeable = scenarios.flags.writeable = False
+    return runs, scenarios
+
+
+@functools.lru_cache(maxsize=32)
+def _independent_indices(
+    shapes: tuple[tuple[int, int], tuple[int, int]], reps: int, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The run resamples of rliable's ``StratifiedIndependentBootstrap`` of two matrices.
+
+    Per replication one ``np.random.choice`` of X's runs, then one of Y's, as rliable draws
+    them from numpy's global generator seeded with ``seed`` (with as many runs of X as of Y,
+    one ``randint`` of them all: the same numbers). Cached, read-only.
+
+    Returns:
+        (X's run indices (reps, n_runs_x, n_scenarios), Y's (reps, n_runs_y, n_scenarios)).
+    """
+    (nx, s), (ny, _) = shapes
+    with _global_seed(seed):
+        if nx == ny:
+            both = np.random.randint(0, nx, size=(reps, 2, nx, s))  # noqa: NPY002
+            x, y = both[:, 0], both[:, 1]
+        else:
+            x = np.empty((reps, nx, s), dtype=np.intp)
+            y = np.empty((reps, ny, s), dtype=np.intp)
+            for k in range(reps):
+                x[k] = np.random.choice(nx, (nx, s), replace=True)  # noqa: NPY002
+                y[k] = np.random.choice(ny, (ny, s), replace=True)  # noqa: NPY002
+    x.flags.writeable = y.flags.writeable = False
+    return x, y
+
+
 def _check_reps(reps: Any) -> int:
     if isinstance(reps, bool) or not isinstance(reps, int) or reps < 10:
         raise ValueError(f"reps must be an int >= 10, got {reps!r}")
@@ -151,6 +227,24 @@ def scenario_score(row: Mapping[str, Any]) -> float:
             f"row of {row['run']!r} on {row['scenario']!r} has no finite score ({value!r})"
         )
     return float(value)
+
+
+def median_runs(rows: Sequence[Mapping[str, Any]], scenario: str) -> dict[str, str]:
+    """Each method's median run by its score on one scenario: method -> run name.
+
+    The run ranked ``(n - 1) // 2`` by :func:`scenario_score` (the lower median with an even
+    number of runs; ties by run name), so a figure of one run per method shows a typical
+    run, neither the best nor the worst seed.
+
+    Args:
+        rows: The comparison's rows.
+        scenario: The scenario's name (methods without a row on it are left out).
+    """
+    scored: dict[str, list[tuple[float, str]]] = {}
+    for r in rows:
+        if r["scenario"] == scenario:
+            scored.setdefault(str(r["policy"]), []).append((scenario_score(r), str(r["run"])))
+    return {m: sorted(runs)[(len(runs) - 1) // 2][1] for m, runs in scored.items()}
 
 
 def duplicate_scenarios(suite: Sequence[Scenario]) -> dict[str, str]:
@@ -263,6 +357,11 @@ def aggregate_intervals(
 ) -> dict[str, dict[str, dict[str, float]]]:
     """IQM and mean of each method's scores with 95 % stratified-bootstrap intervals.
 
+    rliable's ``get_interval_estimates`` (percentile method) computed in one pass: the same
+    resamples (:func:`_stratified_indices`) and the same statistics on each, so the same
+    intervals to the last bit (the tests compare them with rliable's), without rliable's
+    Python loop over the replications.
+
     Args:
         scores: method -> (runs x scenarios) scores.
         reps: Bootstrap replications.
@@ -272,26 +371,39 @@ def aggregate_intervals(
     Returns:
         method -> {"iqm": {"point", "low", "high"}, "mean": {...}}.
     """
-    library, metrics = _rliable()
+    _, metrics = _rliable()
     reps = _check_reps(reps)
-
-    def both(x: np.ndarray) -> np.ndarray:
-        return np.array([iqm(x), metrics.aggregate_mean(x)])
-
     out = {}
     for method, matrix in scores.items():
         matrix = np.asarray(matrix, dtype=float)
-        with _global_seed(seed):
-            _, ci = library.get_interval_estimates(
-                {method: matrix}, both, reps=reps,
-                task_bootstrap=task_bootstrap, confidence_interval_size=CONFIDENCE,
-            )  # fmt: skip
-        c = ci[method]
+        runs, columns = _stratified_indices(matrix.shape, reps, seed, task_bootstrap)
+        resampled = np.ascontiguousarray(matrix[runs, columns])  # (reps, runs, scenarios)
         out[method] = {
-            "iqm": _interval(metrics.aggregate_iqm(matrix), c[:, 0]),
-            "mean": _interval(metrics.aggregate_mean(matrix), c[:, 1]),
+            "iqm": _interval(
+                metrics.aggregate_iqm(matrix), _percentile_bounds(_batched_iqm(resampled))
+            ),
+            "mean": _interval(
+                metrics.aggregate_mean(matrix), _percentile_bounds(_batched_mean(resampled))
+            ),
         }
     return out
+
+
+def _batched_iqm(resampled: np.ndarray) -> np.ndarray:
+    """:func:`iqm` of each replication of a (reps, runs, scenarios) array (the same floats)."""
+    flat = np.sort(resampled.reshape(resampled.shape[0], -1), axis=1)
+    cut = int(0.25 * flat.shape[1])
+    return flat[:, cut : flat.shape[1] - cut].mean(axis=1)
+
+
+def _batched_mean(resampled: np.ndarray) -> np.ndarray:
+    """The ``aggregate_mean`` of rliable (mean over runs, then over scenarios) per replication.
+
+    Summed in rliable's order (the runs of each scenario, then the scenarios' means), which
+    is what makes the floats equal to rliable's: the mean of all the numbers at once rounds
+    differently.
+    """
+    return resampled.mean(axis=1).mean(axis=1)
 
 
 def improvement_probabilities(
@@ -304,8 +416,10 @@ def improvement_probabilities(
 
     rliable's probability of improvement (the Mann-Whitney statistic of the runs of X and Y
     on each scenario, averaged over scenarios; a tie counts one half) on the negated scores,
-    the interval by its stratified independent bootstrap of each method's runs (resampled
-    through :func:`improvement_probability`, the same statistic vectorized).
+    the interval by its stratified independent bootstrap of each method's runs: the same
+    resamples (:func:`_independent_indices`) and the same statistic
+    (:func:`improvement_probability`) on all of them at once, so rliable's interval to the
+    last bit.
 
     Args:
         scores: method -> (runs x scenarios) scores.
@@ -316,20 +430,28 @@ def improvement_probabilities(
     Returns:
         ``"X>Y"`` -> {"point", "low", "high"}.
     """
-    library, metrics = _rliable()
     reps = _check_reps(reps)
     out = {}
     for x, y in pairs:
-        name = f"{x}>{y}"
         data = [-np.asarray(scores[x], dtype=float), -np.asarray(scores[y], dtype=float)]
-        with _global_seed(seed):
-            _, ci = library.get_interval_estimates(
-                {name: data}, improvement_probability, reps=reps,
-                confidence_interval_size=CONFIDENCE,
-            )  # fmt: skip
-        point = metrics.probability_of_improvement(*data)
-        out[name] = _interval(point, np.ravel(ci[name]))
+        rx, ry = _independent_indices((data[0].shape, data[1].shape), reps, seed)
+        columns = np.arange(data[0].shape[1])
+        values = _batched_improvement(data[0][rx, columns], data[1][ry, columns])
+        # rliable's point estimate, vectorized (the same float: the tests compare them).
+        point = improvement_probability(*data)
+        out[f"{x}>{y}"] = _interval(point, _percentile_bounds(values))
     return out
+
+
+def _batched_improvement(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """:func:`improvement_probability` of each replication of (reps, runs, scenarios) arrays.
+
+    The per-scenario sums count halves, exact in any order; the divisions and the mean over
+    scenarios are those of :func:`improvement_probability`, so the floats are the same.
+    """
+    a, b = x[:, :, None, :], y[:, None, :, :]
+    per_scenario = np.mean((a > b) + 0.5 * (a == b), axis=(1, 2))
+    return per_scenario.mean(axis=1)
 
 
 def performance_profiles(
@@ -341,7 +463,8 @@ def performance_profiles(
     """Fraction of (run, scenario) scores at or below each tau, with 95 % intervals.
 
     rliable's ``create_performance_profile`` with the profile "score <= tau" (a score is an
-    error, lower is better), resampling the runs of each scenario.
+    error, lower is better), resampling the runs of each scenario: the same resamples
+    (:func:`_stratified_indices`) counted all at once, so rliable's intervals to the last bit.
 
     Args:
         scores: method -> (runs x scenarios) scores.
@@ -352,24 +475,23 @@ def performance_profiles(
     Returns:
         method -> {"profile": [...], "low": [...], "high": [...]}, one entry per tau.
     """
-    library, _ = _rliable()
     reps = _check_reps(reps)
     taus = np.asarray(taus, dtype=float)
-
-    def at_most(x: np.ndarray, tau_list: np.ndarray) -> np.ndarray:
-        return np.mean(x[..., None] <= np.asarray(tau_list)[None, None, :], axis=(0, 1))
-
     out = {}
     for method, matrix in scores.items():
-        with _global_seed(seed):
-            profile, ci = library.create_performance_profile(
-                {method: np.asarray(matrix, dtype=float)}, taus, custom_profile_func=at_most,
-                reps=reps, confidence_interval_size=CONFIDENCE,
-            )  # fmt: skip
+        matrix = np.asarray(matrix, dtype=float)
+        runs, columns = _stratified_indices(matrix.shape, reps, seed, False)
+        flat = np.sort(matrix[runs, columns].reshape(reps, -1), axis=1)
+        # The fraction at most tau: a count of booleans over runs x scenarios, exact in any
+        # order, divided by their number as numpy's mean divides.
+        counts = np.stack([np.searchsorted(row, taus, side="right") for row in flat])
+        values = counts / flat.shape[1]
+        bounds = [_percentile_bounds(values[:, i]) for i in range(taus.size)]
+        profile = np.mean(matrix[..., None] <= taus[None, None, :], axis=(0, 1))
         out[method] = {
-            "profile": [float(v) for v in profile[method]],
-            "low": [float(v) for v in ci[method][0]],
-            "high": [float(v) for v in ci[method][1]],
+            "profile": [float(v) for v in profile],
+            "low": [b[0] for b in bounds],
+            "high": [b[1] for b in bounds],
         }
     return out
 
@@ -562,6 +684,15 @@ def evaluation_report(
 #: Smallest probability of improvement over the blind policy the headline claim needs.
 HEADLINE_IMPROVEMENT = 0.75
 
+#: The criteria of :func:`headline_checks` by name, with their short column titles.
+CRITERIA = {
+    "faulted_iqm": "faulted IQM CI below blind's and comp_pd's",
+    "improvement": f"P(better than blind) >= {HEADLINE_IMPROVEMENT}",
+    "paper_cases": "each paper case <= comp_pd",
+    "terminations": "no termination",
+    "fault_free": "fault-free IQM <= blind's",
+}
+
 
 def headline_checks(
     report: Mapping[str, Any], method: str, blind: str, baseline: str = "comp_pd"
@@ -587,19 +718,22 @@ def headline_checks(
         baseline: The non-learned method to beat.
 
     Returns:
-        One dict per criterion: ``criterion`` (text), ``value`` (what was measured, text) and
-        ``passed`` (bool).
+        One dict per criterion: ``name`` (its key in :data:`CRITERIA`), ``criterion``
+        (text), ``value`` (what was measured, text) and ``passed`` (bool).
     """
     runs_ci, both_ci = report["aggregates"], report["aggregates_scenario_bootstrap"]
     checks: list[dict[str, Any]] = []
 
-    def add(criterion: str, value: str, passed: bool) -> None:
-        checks.append({"criterion": criterion, "value": value, "passed": bool(passed)})
+    def add(name: str, criterion: str, value: str, passed: bool) -> None:
+        checks.append(
+            {"name": name, "criterion": criterion, "value": value, "passed": bool(passed)}
+        )
 
     if "faulted" in runs_ci:
         m, b, c = (runs_ci["faulted"][x]["iqm"] for x in (method, blind, baseline))
         mb, bb, cb = (both_ci["faulted"][x]["iqm"] for x in (method, blind, baseline))
         add(
+            "faulted_iqm",
             f"faulted IQM below {baseline}'s and {blind}'s, 95 % CIs over runs not overlapping",
             f"{method} {_ci(m)}, {blind} {_ci(b)}, {baseline} {_ci(c)} (over runs + scenarios: "
             f"{_ci(mb)}, {_ci(bb)}, {_ci(cb)})",
@@ -608,6 +742,7 @@ def headline_checks(
         improvement = report["improvement"].get("faulted", {}).get(f"{method}>{blind}")
         if improvement is not None:
             add(
+                "improvement",
                 f"P({method} better than {blind}) on the faulted scenarios >= "
                 f"{HEADLINE_IMPROVEMENT}",
                 _ci(improvement, 2),
@@ -618,6 +753,7 @@ def headline_checks(
         values = [(g, runs_ci[g][method]["mean"]["point"], runs_ci[g][baseline]["mean"]["point"])
                   for g in cases]  # fmt: skip
         add(
+            "paper_cases",
             f"on each paper case at most {baseline}'s score (mean over runs)",
             ", ".join(f"{g.removeprefix('paper_case_')}: {x:.3g} vs {y:.3g}" for g, x, y in values),
             all(x <= y for _, x, y in values),
@@ -625,6 +761,7 @@ def headline_checks(
     learned = [x for x in report["runs"] if x not in ("pd", "comp_pd")]
     terminated = {x: report["terminated"][x]["all"] for x in learned}
     add(
+        "terminations",
         f"no episode of the suite terminated by {method}'s runs",
         f"{terminated.get(method, 0)} (all learned methods: "
         + ", ".join(f"{x} {n}" for x, n in terminated.items())
@@ -634,6 +771,7 @@ def headline_checks(
     if "fault_free" in runs_ci:
         m, b = (runs_ci["fault_free"][x]["iqm"] for x in (method, blind))
         add(
+            "fault_free",
             f"fault-free IQM no worse than {blind}'s",
             f"{method} {_ci(m)}, {blind} {_ci(b)}",
             m["point"] <= b["point"],
@@ -791,4 +929,112 @@ def report_markdown(report: Mapping[str, Any]) -> str:
                 f"| {name.replace('-', ' - ', 1)} | {_ci(p['mean'])} | {p['median']:.3g} "
                 f"| {100 * p['x_better']:.0f} % | {p['n']} |"
             )
+    return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------------------------
+# The leaderboard
+# --------------------------------------------------------------------------------------------
+
+
+def leaderboard(
+    report: Mapping[str, Any], flavours: Mapping[str, tuple[str, str]]
+) -> list[dict[str, Any]]:
+    """One row per method of the report, the lowest faulted IQM first: the main result.
+
+    Every number is the report's own (the tests check it): the faulted IQM with its interval
+    over runs, the probability of improvement over the method's blind partner (the first
+    blind method of its training group, :func:`residual_methods`) on the faulted scenarios,
+    the fault-free IQM, each paper case's mean score over the runs (what the headline
+    criteria compare) and the terminated episodes per run over the whole suite.
+
+    Args:
+        report: From :func:`evaluation_report`, with a ``faulted`` and a ``fault_free`` group.
+        flavours: learned method -> (training group, flavour), as for :func:`default_pairs`.
+
+    Returns:
+        Dicts with ``method``, ``runs`` (count), ``faulted_iqm`` ({"point", "low", "high"}),
+        ``blind`` (the partner or None), ``improvement`` ({"point", "low", "high"} or None),
+        ``fault_free_iqm`` (float), ``paper_cases`` ({k: mean score}, the cases present),
+        ``terminated`` (count) and ``terminated_per_run`` (float).
+
+    Raises:
+        ValueError: If the report has no faulted or no fault-free group.
+    """
+    aggregates = report["aggregates"]
+    missing = [g for g in ("faulted", "fault_free") if g not in aggregates]
+    if missing:
+        raise ValueError(f"the leaderboard needs the groups {missing}; the report has "
+                         f"{sorted(aggregates)}")  # fmt: skip
+    partner: dict[str, str] = {}
+    for method, blind in residual_methods(report, flavours):
+        partner.setdefault(method, blind)
+    cases = sorted(
+        (g for g in aggregates if g.startswith("paper_case_")),
+        key=lambda g: int(g.removeprefix("paper_case_")),
+    )
+    rows = []
+    for method, runs in report["runs"].items():
+        blind = partner.get(method)
+        improvement = None
+        if blind is not None:
+            improvement = report["improvement"].get("faulted", {}).get(f"{method}>{blind}")
+        terminated = int(report["terminated"][method]["all"])
+        rows.append({
+            "method": method,
+            "runs": len(runs),
+            "faulted_iqm": dict(aggregates["faulted"][method]["iqm"]),
+            "blind": blind,
+            "improvement": None if improvement is None else dict(improvement),
+            "fault_free_iqm": aggregates["fault_free"][method]["iqm"]["point"],
+            "paper_cases": {int(g.removeprefix("paper_case_")):
+                            aggregates[g][method]["mean"]["point"] for g in cases},
+            "terminated": terminated,
+            "terminated_per_run": terminated / len(runs),
+        })  # fmt: skip
+    return sorted(rows, key=lambda r: (r["faulted_iqm"]["point"], r["method"]))
+
+
+def leaderboard_markdown(rows: Sequence[Mapping[str, Any]], caption: str) -> str:
+    """The :func:`leaderboard` as a markdown table under a one-line caption.
+
+    Args:
+        rows: From :func:`leaderboard`.
+        caption: The line above the table (what suite, seeds and runs it is of).
+    """
+    cases = sorted({k for r in rows for k in r["paper_cases"]})
+    header = (
+        "| method | runs | faulted IQM [95 % CI] | P(better than blind) [95 % CI] "
+        "| fault-free IQM | " + "".join(f"case {k} | " for k in cases) + "terminations per run |"
+    )
+    lines = [caption, "", header, "|---|---:|---|---|---:|" + "---:|" * len(cases) + "---:|"]
+    for r in rows:
+        p = r["improvement"]
+        vs = "—" if p is None else f"{_ci(p, 2)} vs {r['blind']}"
+        cells = [
+            r["method"], str(r["runs"]), _ci(r["faulted_iqm"]), vs, f"{r['fault_free_iqm']:.3g}",
+            *(f"{r['paper_cases'][k]:.3g}" if k in r["paper_cases"] else "n/a" for k in cases),
+            f"{r['terminated_per_run']:.2g}",
+        ]  # fmt: skip
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def criteria_markdown(headline_checks_by_method: Mapping[str, Sequence[Mapping[str, Any]]]) -> str:
+    """The headline criteria of every method as one method x criterion table (met or not).
+
+    Args:
+        headline_checks_by_method: method -> its :func:`headline_checks`, in row order.
+    """
+    present = {c["name"] for checks in headline_checks_by_method.values() for c in checks}
+    names = [n for n in CRITERIA if n in present]
+    lines = [
+        "| method | " + " | ".join(CRITERIA[n] for n in names) + " | all met |",
+        "|---|" + ":---:|" * (len(names) + 1),
+    ]
+    for method, checks in headline_checks_by_method.items():
+        by_name = {c["name"]: c["passed"] for c in checks}
+        cells = ["n/a" if n not in by_name else ("yes" if by_name[n] else "no") for n in names]
+        verdict = "**yes**" if checks and all(c["passed"] for c in checks) else "no"
+        lines.append(f"| {method} | " + " | ".join(cells) + f" | {verdict} |")
     return "\n".join(lines) + "\n"
