@@ -50,11 +50,14 @@ from typing import Any
 
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
 from flexarm_gym.agents.experiments import cli as _cli
 from flexarm_gym.agents.experiments.evaluation import (
     RESET_SEED,
     ROW_KEYS,
+    ComparisonJob,
     available_methods,
     build_suite,
     comparison_jobs,
@@ -64,13 +67,18 @@ from flexarm_gym.agents.experiments.evaluation import (
 )
 from flexarm_gym.agents.experiments.outputs import OutputRun
 from flexarm_gym.agents.experiments.protocol import (
+    CRITERIA,
     DEFAULT_REPS,
     MAIN_GROUPS,
     checks_markdown,
+    criteria_markdown,
     default_pairs,
     evaluation_report,
     headline_checks,
     headline_method,
+    leaderboard,
+    leaderboard_markdown,
+    median_runs,
     report_markdown,
     residual_methods,
 )
@@ -83,8 +91,8 @@ PLOT_PERIOD = 0.01
 
 #: The files a run writes into ``--out`` (an earlier run's are moved into ``previous/``).
 RESULT_FILES = (
-    "results.json", "protocol.json", "summary.md", "boxplot_post_fault_rmse.png",
-    "case1_*.png", "protocol_*.png",
+    "results.json", "protocol.json", "summary.md", "leaderboard.md", "details.md",
+    "boxplot_post_fault_rmse.png", "case1_*.png", "protocol_*.png",
 )  # fmt: skip
 
 
@@ -107,10 +115,10 @@ def _pct(num: int, den: int) -> str:
     return f"{100.0 * num / den:.0f} % ({num}/{den})" if den else "n/a"
 
 
-def summary_markdown(
+def details_markdown(
     rows: list[dict[str, Any]], policies: Sequence[str], meta: dict[str, Any]
 ) -> str:
-    """The markdown summary: per-policy aggregates and per-paper-case tables.
+    """The detailed tables: per-policy aggregates and per-run paper-case tables.
 
     Args:
         rows: All result rows.
@@ -122,7 +130,7 @@ def summary_markdown(
         The markdown text.
     """
     lines = [
-        "# Policy comparison",
+        "# Policy comparison: details",
         "",
         f"Duration {meta['duration']:g} s per episode; random suite: {meta['n_random']} "
         f"scenarios of ScenarioDistribution.for_duration({meta['duration']:g}).sample_many("
@@ -197,45 +205,45 @@ def summary_markdown(
 
 
 def plot_boxplot(rows: list[dict[str, Any]], policies: Sequence[str], path: Path) -> None:
-    """Box plots of the post-onset RMSE per policy over the random suite.
+    """Box plots of the post-onset RMSE per policy over the random suite, one row each.
 
     Args:
         rows: All result rows.
-        policies: Policy names, in plot order.
+        policies: Policy names, in plot order (top to bottom).
         path: PNG file written.
     """
-    data = [
-        _values(
-            [r for r in rows if r["policy"] == p and r["scenario"].startswith("random_")],
-            "rmse_post_onset",
-        )
-        for p in policies
-    ]
-    fig = Figure(figsize=(max(5.0, 1.3 * len(policies) + 2.0), 4.0))
+    random_rows = [r for r in rows if r["scenario"].startswith("random_")]
+    data = [_values([r for r in random_rows if r["policy"] == p], "rmse_post_onset")
+            for p in policies]  # fmt: skip
+    fig = Figure(figsize=(8.0, _height(len(policies), 0.32, 1.4)))
     ax = fig.subplots()
     if any(data):
-        ax.boxplot([d if d else [math.nan] for d in data], showfliers=True)
-        ax.set_xticks(range(1, len(policies) + 1), list(policies))
+        ax.boxplot([d if d else [math.nan] for d in data], orientation="horizontal",
+                   showfliers=True, flierprops={"markersize": 3})  # fmt: skip
+        ax.set_yticks(range(1, len(policies) + 1), list(policies), fontsize=8)
+        ax.invert_yaxis()
         positive = [x for d in data for x in d if x > 0]
         if positive and max(positive) / min(positive) > 100:
-            ax.set_yscale("log")
+            _log_x(ax)
     else:
         ax.text(0.5, 0.5, "no random scenario with events", ha="center", transform=ax.transAxes)
-    n = max((len(d) for d in data), default=0)
-    ax.set_ylabel(r"post-onset RMSE of $\theta_c$ (rad)")
-    ax.set_title(f"Post-onset RMSE, random suite ({n} scenarios with events)", fontsize=10)
-    ax.grid(True, axis="y", alpha=0.3)
+    scenarios = len({r["scenario"] for r in random_rows if r["rmse_post_onset"] is not None})
+    ax.set_xlabel(r"post-onset RMSE of $\theta_c$ (rad)")
+    ax.set_title(f"Post-onset RMSE, random suite: {scenarios} scenarios with events\n(all "
+                 "runs of a method pooled)", fontsize=10)  # fmt: skip
+    ax.grid(True, axis="x", alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    fig.savefig(path, dpi=DPI)
 
 
-def plot_case1(row: dict[str, Any], path: Path) -> None:
-    """Paper-style time plots of one policy on case 1.
+def plot_case1(row: dict[str, Any], path: Path, n_runs: int = 1) -> None:
+    """Paper-style time plots of one run on case 1 (a method's median run).
 
     Args:
         row: A row of :func:`flexarm_gym.agents.experiments.evaluation.compare_episode` with
             ``"series"``.
         path: PNG file written.
+        n_runs: The method's number of runs (the title says which of them this is).
     """
     s = row["series"]
     t = s["time"]
@@ -267,23 +275,29 @@ def plot_case1(row: dict[str, Any], path: Path) -> None:
                 ax.axvline(row["onset_time"], color="0.5", lw=0.8)
             ax.grid(True, alpha=0.3)
             ax.legend(loc="upper right", fontsize=8)
+    which = f"run {row['run']}, the median of {n_runs} by this RMSE; " if n_runs > 1 else ""
     fig.suptitle(
         f"{row['policy']} on {row['scenario']}: post-onset RMSE {_fmt(row['rmse_post_onset'])}"
-        f" rad, detection {_fmt(row['detection_time'])} s"
+        f" rad\n({which}detection at {_fmt(row['detection_time'])} s)",
+        fontsize=11,
     )
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    fig.savefig(path, dpi=DPI)
 
 
 # --------------------------------------------------------------------------------------------
 # Figures of the evaluation protocol
 # --------------------------------------------------------------------------------------------
 
+#: Saved resolution of every figure (dots per inch); the figure sizes keep them under about
+#: 1000 px tall at this resolution.
+DPI = 100
+
 
 def _errorbars(ax: Any, entries: Sequence[dict[str, float]], y: Sequence[float], **kw: Any) -> None:
     """Horizontal point estimates with their intervals."""
     x, err = _bars(entries)
-    ax.errorbar(x, y, xerr=err, fmt="o", capsize=4, **kw)
+    ax.errorbar(x, y, xerr=err, fmt="o", capsize=3, ms=4, **kw)
 
 
 def _bars(entries: Sequence[dict[str, float]]) -> tuple[np.ndarray, list[np.ndarray]]:
@@ -298,8 +312,36 @@ def _bars(entries: Sequence[dict[str, float]]) -> tuple[np.ndarray, list[np.ndar
     return x, [below, above]
 
 
+def _log_x(ax: Any) -> None:
+    """Log scale with ticks at 1, 2 and 5 per decade, plainly labelled, no minor labels.
+
+    matplotlib labels the minor ticks of an axis spanning less than a decade, and those
+    labels overlap; these ticks are few enough to read.
+    """
+    ax.set_xscale("log")
+    axis = ax.xaxis
+    axis.set_major_locator(LogLocator(base=10.0, subs=(1.0, 2.0, 5.0)))
+    axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    axis.set_minor_formatter(NullFormatter())
+
+
+def _run_counts(runs: dict[str, list[str]]) -> str:
+    """'5 runs each, but pd 1, comp_pd 1, ...': the run counts in one short phrase."""
+    counts = {m: len(r) for m, r in runs.items()}
+    common = max(set(counts.values()), key=list(counts.values()).count)
+    others = ", ".join(f"{m} {n}" for m, n in counts.items() if n != common)
+    return f"{common} runs per method" + (f" ({others})" if others else "")
+
+
+def _height(n_rows: int, per_row: float = 0.26, extra: float = 1.6) -> float:
+    """A figure height (in) for ``n_rows`` labelled rows, at most 9.8 in (980 px at DPI)."""
+    return min(9.8, extra + per_row * max(1, n_rows))
+
+
 def plot_intervals(report: dict[str, Any], path: Path) -> None:
     """IQM and mean per method, with both intervals, over all, fault-free and faulted scenarios.
+
+    One row per method (shared by the panels), one panel per statistic and group.
 
     Args:
         report: From :func:`flexarm_gym.agents.experiments.protocol.evaluation_report`.
@@ -307,35 +349,39 @@ def plot_intervals(report: dict[str, Any], path: Path) -> None:
     """
     methods = list(report["runs"])
     groups = [g for g in MAIN_GROUPS if g in report["groups"]]
-    fig = Figure(figsize=(4.2 * len(groups), 1.2 + 0.9 * len(methods) * 2))
-    axes = np.atleast_2d(fig.subplots(2, len(groups), squeeze=False))
+    panels = [(stat, g) for stat in ("iqm", "mean") for g in groups]
+    fig = Figure(figsize=(3.0 + 2.3 * len(panels), _height(len(methods), 0.4, 1.8)))
+    axes = fig.subplots(1, len(panels), sharey=True, squeeze=False)[0]
     y = np.arange(len(methods), dtype=float)
-    for col, group in enumerate(groups):
-        for row, stat in enumerate(("iqm", "mean")):
-            ax = axes[row, col]
-            for key, dy, color, label in (
-                ("aggregates", -0.12, "tab:blue", "CI over runs"),
-                ("aggregates_scenario_bootstrap", 0.12, "tab:orange", "CI over runs + scenarios"),
-            ):
-                entries = [report[key][group][m][stat] for m in methods]
-                _errorbars(ax, entries, y + dy, color=color, label=label)
-            ax.set_yticks(y, methods)
-            ax.invert_yaxis()
-            ax.set_xscale("log")
-            n = len(report["groups"][group])
-            ax.set_title(f"{stat.upper()}, {group} ({n} scenarios)", fontsize=10)
-            ax.grid(True, axis="x", alpha=0.3)
-            if row == 1:
-                ax.set_xlabel("score (rad)")
-    axes[0, 0].legend(fontsize=8, loc="best")
-    counts = ", ".join(f"{m}: {len(r)}" for m, r in report["runs"].items())
-    fig.suptitle(f"95 % stratified-bootstrap CIs; runs per method: {counts}", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    for ax, (stat, group) in zip(axes, panels, strict=True):
+        for key, dy, color, label in (
+            ("aggregates", -0.15, "tab:blue", "95 % CI over runs"),
+            ("aggregates_scenario_bootstrap", 0.15, "tab:orange", "over runs + scenarios"),
+        ):
+            entries = [report[key][group][m][stat] for m in methods]
+            _errorbars(ax, entries, y + dy, color=color, label=label)
+        _log_x(ax)
+        ax.tick_params(axis="x", labelsize=8, labelrotation=45)
+        n = len(report["groups"][group])
+        ax.set_title(f"{stat.upper()}, {group.replace('_', '-')}\n({n} scenarios)", fontsize=9)
+        ax.grid(True, axis="x", alpha=0.3)
+        ax.set_xlabel("score (rad)", fontsize=8)
+    axes[0].set_yticks(y, methods, fontsize=8)
+    axes[0].invert_yaxis()
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=8, frameon=False)
+    fig.suptitle(f"IQM and mean score, lower is better; {_run_counts(report['runs'])}",
+                 fontsize=10)  # fmt: skip
+    fig.tight_layout(rect=(0, 0.04, 1, 1))
+    fig.savefig(path, dpi=DPI)
 
 
 def plot_breakdown(report: dict[str, Any], path: Path) -> None:
-    """IQM per method in every group of scenarios, with the run-bootstrap interval.
+    """IQM per method (rows) in every group of scenarios (columns), as a coloured table.
+
+    The colour is the IQM relative to comp_pd's in the same group (log scale: green lower,
+    red higher), so each column ranks the methods whatever its scale; the text is the IQM
+    (rad).
 
     Args:
         report: From :func:`flexarm_gym.agents.experiments.protocol.evaluation_report`.
@@ -343,78 +389,111 @@ def plot_breakdown(report: dict[str, Any], path: Path) -> None:
     """
     methods = list(report["runs"])
     groups = list(report["groups"])
-    fig = Figure(figsize=(max(7.0, 0.9 * len(groups) + 2.0), 4.5))
+    iqm = np.array([[report["aggregates"][g][m]["iqm"]["point"] for g in groups]
+                    for m in methods])  # fmt: skip
+    reference = "comp_pd" if "comp_pd" in methods else methods[0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.log2(iqm / iqm[methods.index(reference)])
+    fig = Figure(figsize=(3.0 + 0.72 * len(groups), _height(len(methods), 0.36, 2.2)))
     ax = fig.subplots()
-    x = np.arange(len(groups), dtype=float)
-    width = 0.8 / max(1, len(methods))
-    for k, method in enumerate(methods):
-        v, err = _bars([report["aggregates"][g][method]["iqm"] for g in groups])
-        ax.errorbar(x - 0.4 + width * (k + 0.5), v, yerr=err, fmt="o", capsize=3, label=method)
-    ax.set_xticks(x, [f"{g}\n({len(report['groups'][g])})" for g in groups], fontsize=7)
-    ax.set_yscale("log")
-    ax.set_ylabel("IQM score (rad)")
-    ax.set_title("IQM by group of scenarios (95 % CI over runs)", fontsize=10)
-    ax.grid(True, axis="y", alpha=0.3)
-    ax.legend(fontsize=7, ncol=min(3, len(methods)))
+    image = ax.imshow(np.nan_to_num(ratio), cmap="RdYlGn_r", vmin=-2.0, vmax=2.0, aspect="auto")
+    for i in range(len(methods)):
+        for j in range(len(groups)):
+            ax.text(j, i, f"{iqm[i, j]:.2g}", ha="center", va="center", fontsize=7)
+    labels = [f"{g.removeprefix('kind:')} ({len(report['groups'][g])})" for g in groups]
+    ax.set_xticks(range(len(groups)), labels, fontsize=7, rotation=45, ha="right")
+    ax.set_yticks(range(len(methods)), methods, fontsize=8)
+    bar = fig.colorbar(image, ax=ax, fraction=0.03, pad=0.02)
+    bar.set_label(f"log2(IQM / {reference}'s IQM)", fontsize=8)
+    bar.ax.tick_params(labelsize=7)
+    ax.set_title("IQM score (rad) by group of scenarios (scenario count); colour: relative to "
+                 f"{reference}", fontsize=9)  # fmt: skip
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    fig.savefig(path, dpi=DPI)
+
+
+def _pair_label(name: str, sep: str) -> str:
+    return name.replace(sep, " vs ", 1)
 
 
 def plot_improvement(report: dict[str, Any], path: Path) -> None:
-    """Probabilities of improvement per pair, over all, fault-free and faulted scenarios.
+    """Probabilities of improvement per pair, on the faulted and on all scenarios.
 
     Args:
         report: From :func:`flexarm_gym.agents.experiments.protocol.evaluation_report`.
         path: PNG file written.
     """
-    fig = Figure(figsize=(7.0, 4.0))
+    names = list(next(iter(report["improvement"].values()))) if report["improvement"] else []
+    fig = Figure(figsize=(8.5, _height(len(names), 0.22, 1.4)))
     ax = fig.subplots()
-    if not report["improvement"]:
+    if not names:
         ax.text(0.5, 0.5, "no pair of methods", ha="center", transform=ax.transAxes)
     else:
-        groups = [g for g in MAIN_GROUPS if g in report["improvement"]]
-        names = list(report["improvement"][groups[0]])
+        groups = [g for g in ("faulted", "all") if g in report["improvement"]]
         y = np.arange(len(names), dtype=float)
-        for k, group in enumerate(groups):
+        for k, (group, color) in enumerate(zip(groups, ("tab:red", "tab:gray"), strict=False)):
             entries = [report["improvement"][group][n] for n in names]
-            _errorbars(ax, entries, y + 0.15 * (k - 1), label=group)
-        ax.set_yticks(y, [n.replace(">", " better than ") for n in names], fontsize=8)
-        ax.invert_yaxis()
-        ax.axvline(0.5, color="0.5", lw=0.8)
+            _errorbars(ax, entries, y + 0.18 * (k - 0.5), color=color, label=f"{group} scenarios")
+        ax.set_yticks(y, [_pair_label(n, ">") for n in names], fontsize=7)
+        ax.set_ylim(len(names) - 0.5, -0.5)
+        ax.axvline(0.5, color="0.4", lw=0.8)
         ax.set_xlim(-0.02, 1.02)
-        ax.set_xlabel("P(X better than Y), 95 % CI over runs")
-        ax.legend(fontsize=8)
+        ax.set_xlabel("P(X better than Y), 95 % CI over runs", fontsize=9)
+        fig.legend(fontsize=8, loc="lower center", ncol=2, frameon=False)
         ax.grid(True, axis="x", alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    ax.set_title("Probability of improvement of X over Y\n(> 0.5: X better)", fontsize=10,
+                 loc="left")  # fmt: skip
+    fig.tight_layout(rect=(0, 0.03, 1, 1))
+    fig.savefig(path, dpi=DPI)
+
+
+def _highlighted(report: dict[str, Any]) -> list[str]:
+    """The methods a figure draws in colour: the baselines and the headline pair."""
+    head = report.get("headline", {})
+    keep = ["pd", "comp_pd", head.get("blind"), head.get("method")]
+    return [m for m in dict.fromkeys(keep) if m in report["runs"]]
 
 
 def plot_profiles(report: dict[str, Any], path: Path) -> None:
     """Performance profiles over all scenarios: fraction of scores at most tau, with CIs.
+
+    The baselines and the headline method and its blind partner in colour with their
+    intervals, every other method as a thin grey line.
 
     Args:
         report: From :func:`flexarm_gym.agents.experiments.protocol.evaluation_report`.
         path: PNG file written.
     """
     taus = np.array(report["profiles"]["taus"])
-    fig = Figure(figsize=(7.0, 4.5))
+    profiles = report["profiles"]["methods"]
+    shown = _highlighted(report)
+    fig = Figure(figsize=(8.0, 4.8))
     ax = fig.subplots()
-    for method, p in report["profiles"]["methods"].items():
-        (line,) = ax.plot(taus, p["profile"], lw=1.6, label=method)
-        ax.fill_between(taus, p["low"], p["high"], color=line.get_color(), alpha=0.15)
-    ax.set_xscale("log")
+    others = [m for m in profiles if m not in shown]
+    for k, method in enumerate(others):
+        ax.plot(taus, profiles[method]["profile"], color="0.7", lw=0.8,
+                label="other methods" if k == 0 else None)  # fmt: skip
+    for method, color in zip(shown, ("k", "tab:orange", "tab:blue", "tab:green"), strict=False):
+        p = profiles[method]
+        ax.plot(taus, p["profile"], lw=1.8, color=color, label=method)
+        ax.fill_between(taus, p["low"], p["high"], color=color, alpha=0.2)
+    _log_x(ax)
     ax.set_ylim(-0.02, 1.02)
     ax.set_xlabel(r"$\tau$ (rad)")
-    ax.set_ylabel(r"fraction of runs x scenarios with score $\leq \tau$")
-    ax.set_title("Performance profiles, all scenarios (95 % CI over runs)", fontsize=10)
+    ax.set_ylabel(r"fraction of runs x scenarios, score $\leq \tau$")
+    ax.set_title("Performance profiles, all scenarios (95 % CI over runs); higher is better",
+                 fontsize=10)  # fmt: skip
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="lower right")
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    fig.savefig(path, dpi=DPI)
 
 
 def plot_paired(report: dict[str, Any], path: Path) -> None:
-    """Per-scenario paired differences X - Y, sorted, one panel per pair.
+    """Per-scenario paired differences X - Y, one row per pair, with the mean's interval.
+
+    Each dot is one scenario's difference of the run-mean scores (red: faulted, green:
+    fault-free); the black bar is the mean difference with its 95 % interval.
 
     Args:
         report: From :func:`flexarm_gym.agents.experiments.protocol.evaluation_report`.
@@ -422,30 +501,163 @@ def plot_paired(report: dict[str, Any], path: Path) -> None:
     """
     pairs = list(report["paired"])
     faulted = set(report["groups"].get("faulted", []))
-    fig = Figure(figsize=(7.0, 2.4 * max(1, len(pairs)) + 0.6))
-    axes = fig.subplots(max(1, len(pairs)), 1, squeeze=False)[:, 0]
+    fig = Figure(figsize=(8.5, _height(len(pairs), 0.22, 1.6)))
+    ax = fig.subplots()
     if not pairs:
-        axes[0].text(0.5, 0.5, "no pair of methods", ha="center", transform=axes[0].transAxes)
-    for ax, name in zip(axes, pairs, strict=False):
+        ax.text(0.5, 0.5, "no pair of methods", ha="center", transform=ax.transAxes)
+    for i, name in enumerate(pairs):
         p = report["paired"][name]
-        items = sorted(p["per_scenario"].items(), key=lambda kv: kv[1])
-        colors = ["tab:red" if s in faulted else "tab:green" for s, _ in items]
-        ax.bar(np.arange(len(items)), [d for _, d in items], color=colors, width=0.9)
-        ax.axhline(0.0, color="k", lw=0.8)
-        ax.set_yscale("symlog", linthresh=1e-2)
-        m = p["mean"]
-        ax.set_title(
-            f"{name.replace('-', ' - ', 1)}: mean {m['point']:.3g} [{m['low']:.3g}, "
-            f"{m['high']:.3g}] rad, X better on {100 * p['x_better']:.0f} %",
-            fontsize=8,
-        )
-        ax.set_ylabel("difference (rad)", fontsize=8)
-        ax.set_xticks([])
-    axes[-1].set_xlabel(
-        "scenarios, sorted by the difference (< 0: X better); red: faulted, green: fault-free"
+        items = list(p["per_scenario"].items())
+        ax.scatter([d for _, d in items], np.full(len(items), float(i)), s=6, alpha=0.6,
+                   c=["tab:red" if s in faulted else "tab:green" for s, _ in items],
+                   linewidths=0)  # fmt: skip
+        _errorbars(ax, [p["mean"]], [float(i)], color="k")
+    ax.axvline(0.0, color="0.4", lw=0.8)
+    ax.set_xscale("symlog", linthresh=1e-2)
+    ax.xaxis.set_minor_formatter(NullFormatter())
+    ax.set_yticks(range(len(pairs)), [_pair_label(n, "-") for n in pairs], fontsize=7)
+    ax.set_ylim(max(1, len(pairs)) - 0.5, -0.5)
+    ax.set_xlabel("X - Y per scenario (rad, symlog; < 0: X better)", fontsize=9)
+    marks = [Line2D([], [], ls="", marker="o", ms=4, color=c, label=t) for c, t in
+             (("tab:red", "a faulted scenario"), ("tab:green", "fault-free"),
+              ("k", "mean, 95 % CI"))]  # fmt: skip
+    fig.legend(handles=marks, fontsize=8, loc="lower center", ncol=3, frameon=False)
+    ax.set_title("Paired differences of the\nrun-mean scores, all scenarios", fontsize=10,
+                 loc="left")  # fmt: skip
+    ax.grid(True, axis="x", alpha=0.3)
+    fig.tight_layout(rect=(0, 0.03, 1, 1))
+    fig.savefig(path, dpi=DPI)
+
+
+# --------------------------------------------------------------------------------------------
+# The protocol, the tables and the figures of a finished set of episodes
+# --------------------------------------------------------------------------------------------
+
+
+def leaderboard_caption(report: dict[str, Any], meta: dict[str, Any]) -> str:
+    """The leaderboard's one-line caption: the suite, its seeds, the runs and the intervals."""
+    n_runs = sum(len(r) for r in report["runs"].values())
+    return (
+        f"**Leaderboard** ({len(report['groups']['all'])} scenarios: the paper's cases, "
+        f"fault_free and {meta['n_random']} random draws, suite seed {meta['seed']}, reset seed "
+        f"{RESET_SEED}, {meta['duration']:g} s episodes; {n_runs} runs of "
+        f"{len(report['runs'])} methods). Score: RMSE of theta_c (rad) after the first onset, "
+        f"lower is better; IQM over runs x scenarios with {round(100 * report['confidence'])} % "
+        f"stratified-bootstrap CIs over runs ({report['reps']} replications, seed "
+        f"{report['seed']}); P on the faulted scenarios; cases: mean over runs; terminations "
+        "over the whole suite."
     )
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
+
+
+def summary_text(
+    meta: dict[str, Any], board_md: str, criteria_md: str, report: dict[str, Any]
+) -> str:
+    """summary.md: the leaderboard, then the headline criteria, met or not."""
+    single = [m for m, r in report["runs"].items() if len(r) < 2]
+    lines = [
+        "# Policy comparison",
+        "",
+        f"{meta['episodes']} episodes in {meta['wall_time']:.1f} s wall time with "
+        f"{meta['jobs']} job(s){meta.get('backend_note', '')}.",
+        "",
+        board_md.rstrip("\n"),
+    ]
+    if single:
+        lines += [
+            "",
+            f"{', '.join(single)}: one run each, so their intervals over runs have zero width "
+            "(seed-to-seed variation is not measured; see details.md).",
+        ]
+    if criteria_md:
+        head = report["headline"]
+        lines += [
+            "",
+            '## The headline claim "the residual helps the learner", criterion by criterion',
+            "",
+            f"Best residual-using method (lowest faulted IQM): {head['method']}, against "
+            f"{head['blind']}. Each criterion with what was measured: details.md.",
+            "",
+            criteria_md.rstrip("\n"),
+        ]
+    lines += [
+        "",
+        "details.md: per-policy metrics (detection, isolation, torque), the per-run paper-case "
+        "tables, every table of the evaluation protocol and each method's criteria with the "
+        "measured values. protocol.json: every number.",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def write_results(
+    out: Path,
+    rows: list[dict[str, Any]],
+    series_rows: Sequence[dict[str, Any]],
+    suite: Sequence[Any],
+    policies: Sequence[str],
+    flavours: dict[str, tuple[str, str]],
+    meta: dict[str, Any],
+    reps: int = DEFAULT_REPS,
+    seed: int = 0,
+) -> tuple[dict[str, Any], str]:
+    """Run the protocol on the rows and write every file but the manifest into ``out``.
+
+    Args:
+        out: The folder written (the run's stage).
+        rows: Every episode's row (keys :data:`ROW_KEYS` and the seeds).
+        series_rows: Rows with ``"series"``, one per method (:func:`plot_case1`).
+        suite: The scenarios.
+        policies: The methods, in table order.
+        flavours: learned method -> (training group, flavour).
+        meta: ``duration``, ``seed``, ``n_random``, ``wall_time``, ``jobs``, ``episodes``,
+            optionally ``backend_note``.
+        reps: Bootstrap replications of every interval.
+        seed: Seed of every bootstrap.
+
+    Returns:
+        (the protocol's report, the console's text: the leaderboard and the verdict).
+    """
+    mine = {m: flavours[m] for m in policies if m in flavours}
+    report = evaluation_report(rows, suite, policies, default_pairs(mine), reps=reps, seed=seed)
+    # The headline claim's criteria for every residual-using method with a blind partner,
+    # the best (lowest faulted IQM) first.
+    headline = headline_method(report, mine)
+    checks_md = ""
+    if headline is not None:
+        report["headline"] = {"method": headline[0], "blind": headline[1]}
+        others = [pair for pair in residual_methods(report, mine) if pair != headline]
+        report["headline_checks"] = {}
+        for method, blind in [headline, *others]:
+            checks = headline_checks(report, method, blind)
+            report["headline_checks"][method] = checks
+            checks_md += "\n" + checks_markdown(method, checks)
+    (out / "protocol.json").write_text(json.dumps(report, indent=1, allow_nan=False) + "\n")
+    board_md = ""
+    if "faulted" in report["groups"] and "fault_free" in report["groups"]:
+        board = leaderboard(report, mine)
+        board_md = leaderboard_markdown(board, leaderboard_caption(report, meta))
+        (out / "leaderboard.md").write_text(board_md)
+    criteria_md = criteria_markdown(report.get("headline_checks", {})) if checks_md else ""
+    (out / "summary.md").write_text(summary_text(meta, board_md, criteria_md, report))
+    details = details_markdown(rows, policies, meta) + "\n" + report_markdown(report) + checks_md
+    (out / "details.md").write_text(details)
+
+    plot_boxplot(rows, policies, out / "boxplot_post_fault_rmse.png")
+    for row in series_rows:
+        plot_case1(row, out / f"case1_{row['policy']}.png", len(report["runs"][row["policy"]]))
+    plot_intervals(report, out / "protocol_intervals.png")
+    plot_breakdown(report, out / "protocol_breakdown.png")
+    plot_improvement(report, out / "protocol_improvement.png")
+    plot_profiles(report, out / "protocol_profiles.png")
+    plot_paired(report, out / "protocol_paired.png")
+
+    console = [board_md.rstrip("\n") or "(no leaderboard: the suite lacks a faulted or a "
+               "fault-free scenario)"]  # fmt: skip
+    for method, checks in report.get("headline_checks", {}).items():
+        failed = [CRITERIA[c["name"]] for c in checks if not c["passed"]]
+        verdict = "all criteria met" if not failed else "not met: " + "; ".join(failed)
+        console.append(f"Headline claim for {method} vs {report['headline']['blind']}: {verdict}.")
+        break  # the best one; every method's criteria are in summary.md
+    return report, "\n".join(console)
 
 
 # --------------------------------------------------------------------------------------------
@@ -515,9 +727,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if missing:
             raise ValueError(f"unknown scenarios {missing}; the suite has {sorted(names)}")
         suite = [s for s in suite if s.name in set(args.scenarios)]
-    jobs = comparison_jobs(
-        suite, {p: available[p] for p in policies}, args.duration, series_for=[PLOT_SCENARIO]
-    )
+    jobs = comparison_jobs(suite, {p: available[p] for p in policies}, args.duration)
     store = Path(args.out) / "jobs"  # beside the staged results, kept across runs
     # From here the manifest says "unfinished"; the files are staged, renamed in at the end.
     outputs = OutputRun(
@@ -532,11 +742,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     n_jobs = min(args.jobs, max(1, len(jobs)))
     with _cli.backend(args):
         rows = run_comparison(jobs, n_jobs, progress=not args.no_progress, store=store)
+        # The case-1 time series of each method's median run only: an episode that keeps its
+        # series runs alone, not batched (about 20 times the time of a batched one), so one
+        # per method rather than one per run. Its row is the batched one's (the same episode).
+        picks = median_runs(rows, PLOT_SCENARIO)
+        plot_jobs = [
+            ComparisonJob(p, run.folder, case_1, float(args.duration), True, run.name)
+            for case_1 in suite if case_1.name == PLOT_SCENARIO
+            for p in policies if p in picks
+            for run in available[p] if run.name == picks[p]
+        ]  # fmt: skip
+        series_rows = (
+            run_comparison(plot_jobs, min(n_jobs, len(plot_jobs)), store=store)
+            if plot_jobs else []
+        )  # fmt: skip
     wall = time.perf_counter() - start
 
-    for row in rows:
-        if "series" in row:
-            plot_case1(row, out / f"case1_{row['run']}.png")
     # Each row records the seeds it was run with (the suite's draws, the episode's reset).
     seeds = {"suite_seed": args.seed, "reset_seed": RESET_SEED}
     table_rows = [{**{k: row[k] for k in ROW_KEYS}, **seeds} for row in rows]
@@ -548,49 +769,29 @@ def main(argv: Sequence[str] | None = None) -> int:
         "n_random": sum(s.name.startswith("random_") for s in suite),
         "wall_time": wall,
         "jobs": n_jobs,
+        "episodes": len(rows) + len(series_rows),
         "backend_note": backend,
     }
     start = time.perf_counter()
-    flavours = method_flavours(args.policy_dirs)
-    report = evaluation_report(
-        table_rows, suite, policies, default_pairs({m: flavours[m] for m in policies
-                                                    if m in flavours}),
+    report, console = write_results(
+        out, table_rows, series_rows, suite, policies, method_flavours(args.policy_dirs), meta,
         reps=args.reps, seed=args.bootstrap_seed,
     )  # fmt: skip
-    # The headline claim's criteria for every residual-using method with a blind partner,
-    # the best (lowest faulted IQM) first.
-    headline = headline_method(report, flavours)
-    checks_md = ""
-    if headline is not None:
-        report["headline"] = {"method": headline[0], "blind": headline[1]}
-        others = [pair for pair in residual_methods(report, flavours) if pair != headline]
-        report["headline_checks"] = {}
-        for method, blind in [headline, *others]:
-            checks = headline_checks(report, method, blind)
-            report["headline_checks"][method] = checks
-            checks_md += "\n" + checks_markdown(method, checks)
-    (out / "protocol.json").write_text(json.dumps(report, indent=1, allow_nan=False) + "\n")
-    summary = (
-        summary_markdown(table_rows, policies, meta) + "\n" + report_markdown(report) + checks_md
-    )
-    (out / "summary.md").write_text(summary)
-    plot_boxplot(table_rows, policies, out / "boxplot_post_fault_rmse.png")
-    plot_intervals(report, out / "protocol_intervals.png")
-    plot_breakdown(report, out / "protocol_breakdown.png")
-    plot_improvement(report, out / "protocol_improvement.png")
-    plot_profiles(report, out / "protocol_profiles.png")
-    plot_paired(report, out / "protocol_paired.png")
     protocol_time = time.perf_counter() - start
     outputs.finish(
-        record={"episodes": len(rows), "wall_time_s": wall, "jobs": n_jobs,
+        record={"episodes": meta["episodes"], "wall_time_s": wall, "jobs": n_jobs,
                 "runs": report["runs"], "protocol_time_s": protocol_time}
     )  # fmt: skip
-    print(summary)
     episode = np.mean([r["wall_time"] for r in rows]) if rows else math.nan
+    print(console)
     print(
-        f"{len(rows)} episodes in {wall:.1f} s wall time ({n_jobs} job(s){backend}, "
-        f"{episode:.2f} s per episode in a worker); protocol and figures in "
-        f"{protocol_time:.1f} s; files in {outputs.out}"
+        f"{meta['episodes']} episodes in {wall:.1f} s wall time ({n_jobs} job(s){backend}, "
+        f"{episode:.2f} s per batched episode in a worker, {len(series_rows)} with the case-1 "
+        f"series); protocol and figures in {protocol_time:.1f} s"
+    )
+    print(
+        f"Files in {outputs.out}: summary.md (leaderboard, criteria), leaderboard.md, "
+        "details.md, protocol.json, results.json, case1_<method>.png, protocol_*.png"
     )
     return 0
 
