@@ -17,12 +17,17 @@ paired per-scenario differences, by group of scenarios.
 Outputs in ``--out``: ``manifest.json`` (:mod:`flexarm_gym.agents.experiments.outputs`: the command,
 seeds, git commit, times; ``"finished": true`` only once every file is in place),
 ``results.json`` (the rows, each with the suite's seed), ``protocol.json`` (the protocol's
-numbers), ``summary.md`` (the tables), ``boxplot_post_fault_rmse.png`` (post-onset RMSE per
-method over the random suite), ``case1_<run>.png`` (paper-style time plots on paper case 1:
-theta_c vs reference, commanded vs delivered torque, residuals vs the threshold; the time
-series are kept for case 1 only), and the protocol's figures: ``protocol_intervals.png``
-(IQM and mean with their intervals), ``protocol_breakdown.png`` (IQM by group),
-``protocol_improvement.png``, ``protocol_profiles.png`` and ``protocol_paired.png``.
+numbers), ``summary.md`` (the leaderboard, then the headline criteria met or not),
+``leaderboard.md`` (the leaderboard alone, a table under a one-line caption), ``details.md``
+(per-policy metrics, per-run paper-case tables, every protocol table, each method's
+criteria with the measured values), ``boxplot_post_fault_rmse.png`` (post-onset RMSE per
+method over the random suite), ``case1_<method>.png`` (paper-style time plots of each
+method's median run on paper case 1: theta_c vs reference, commanded vs delivered torque,
+residuals vs the threshold; only those episodes keep their series, run after the batched
+ones), and the protocol's figures: ``protocol_intervals.png`` (IQM and mean with their
+intervals), ``protocol_breakdown.png`` (IQM by group), ``protocol_improvement.png``,
+``protocol_profiles.png`` and ``protocol_paired.png``. The console prints the leaderboard,
+the verdict on the headline claim and where the files are.
 ``jobs/`` keeps every finished episode's row: ``--resume`` reuses them (a killed run resumes
 where it was), otherwise they are cleared first.
 
