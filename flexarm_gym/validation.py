@@ -2,9 +2,103 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
+
+# -- Gymnasium API arguments (seeds, reset options, batched actions) ---------------------------
+
+
+def seed_value(name: str, value: Any) -> int | None:
+    """A reset seed: None, or an int >= 0 (numpy's integers too) as a Python int.
+
+    Gymnasium's ``np_random`` takes Python ints only; a numpy integer (what ``rng.integers``
+    returns) is as valid a seed, so both envs convert it before seeding.
+
+    Raises:
+        ValueError: If ``value`` is not None nor an int >= 0 (bools and floats refused);
+            the message names ``name`` and the value.
+    """
+    if value is None:
+        return None
+    if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer) or value < 0:
+        raise ValueError(
+            f"{name} must be None or an int >= 0, got {value!r} ({type(value).__name__})"
+        )
+    return int(value)
+
+
+def seed_list(value: Any, n: int) -> list[int | None]:
+    """The per-env seeds of a vector reset: ``s`` gives ``s + i``, a list one per env.
+
+    Every entry is checked before the caller reseeds anything (a refused list changes
+    nothing).
+
+    Raises:
+        ValueError: If ``value`` is neither None, a seed nor a list (tuple) of ``n`` seeds;
+            the message names the bad entry.
+    """
+    if value is None:
+        return [None] * n
+    if isinstance(value, list | tuple):
+        if len(value) != n:
+            raise ValueError(f"reset seed list has {len(value)} entries for {n} envs: {value!r}")
+        return [seed_value(f"reset seed[{i}]", s) for i, s in enumerate(value)]
+    first = seed_value("reset seed", value)
+    return [first + i for i in range(n)]
+
+
+def options_dict(name: str, value: Any) -> dict[str, Any]:
+    """Reset options: None (no options) or a mapping, as a new dict.
+
+    Raises:
+        ValueError: For anything else (``dict([])`` would take an empty list as no options).
+    """
+    if value is None:
+        return {}
+    if not isinstance(value, Mapping):
+        raise ValueError(f"{name} must be None or a dict, got {value!r} ({type(value).__name__})")
+    return dict(value)
+
+
+def env_mask(name: str, value: Any, n: int) -> np.ndarray:
+    """A (n,) bool mask with at least one True (Gymnasium's ``reset_mask`` rules).
+
+    Raises:
+        ValueError: If ``value`` is not a bool numpy array of shape (n,) with a True entry.
+    """
+    if not isinstance(value, np.ndarray) or value.dtype != np.bool_ or value.shape != (n,):
+        raise ValueError(f"{name} must be a numpy bool array of shape ({n},), got {value!r}")
+    if not value.any():
+        raise ValueError(f"{name} must select at least one env, got {value!r}")
+    return value.copy()
+
+
+def action_batch(name: str, value: Any, shape: tuple[int, int]) -> np.ndarray:
+    """A batch of actions as a finite float array of ``shape``; numbers only.
+
+    An array (what agents pass) needs one dtype test; anything else the full
+    :func:`real_array` check (``np.asarray(["0.5"], dtype=float)`` reads strings, and bools and
+    complex numbers would convert too).
+
+    Raises:
+        ValueError: For a non-numeric dtype, a wrong shape, or non-finite entries (naming the
+            envs).
+    """
+    if isinstance(value, np.ndarray):
+        if value.dtype.kind not in "iuf":
+            raise ValueError(f"{name} must be real numbers, got dtype {value.dtype}: {value!r}")
+        a = value.astype(float, copy=False)
+    else:
+        a = real_array(name, value)
+    if a.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {a.shape}")
+    finite = np.isfinite(a).all(axis=1)
+    if not finite.all():
+        bad = np.flatnonzero(~finite)
+        raise ValueError(f"{name} must be finite; env(s) {bad.tolist()} got {a[bad].tolist()}")
+    return a
 
 
 def is_real_number(value: Any) -> bool:

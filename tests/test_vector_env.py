@@ -387,10 +387,10 @@ def test_make_vec_registration_truncation_and_seeding():
         ({"num_envs": 0}, "num_envs"),
         ({"num_envs": 2, "scenario": ["none"] * 3}, "3 entries"),
         ({"num_envs": 2, "monitor": {"gane": 1.0}}, "gane"),
-        ({"num_envs": 2, "autoreset_mode": "Disabled"}, "autoreset_mode"),
+        ({"num_envs": 2, "autoreset_mode": "Whenever"}, "autoreset_mode"),
         ({"num_envs": 2, "sim_dt": -1.0}, "sim_dt"),
         ({"num_envs": 2, "max_episode_steps": 0}, "max_episode_steps"),
-        ({"num_envs": 2, "render_mode": "rgb_array"}, "render"),
+        ({"num_envs": 2, "render_mode": "human"}, "render"),
     ],
 )
 def test_bad_arguments_raise(kwargs, match):

@@ -29,7 +29,9 @@ Two ways to get a model:
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from typing import Any
 
 import numpy as np
 
@@ -253,6 +255,61 @@ class FlexarmModel:
             exact_kinetic_energy=exact_kinetic_energy,
             beam=beam,
         )
+
+    # ------------------------------------------------------------------ serialization
+
+    def to_dict(self) -> dict[str, Any]:
+        """The model as JSON-compatible constructor arguments (what an env spec stores).
+
+        Returns:
+            The fields as floats and lists, and ``beam`` as the arguments of
+            :func:`~flexarm_gym.dynamics.beam.solve_beam_modes` (or None): :meth:`from_dict`
+            solves the same eigenproblem again, so the rebuilt model is equal, mode shapes
+            included.
+        """
+        beam = self.beam
+        return {
+            "l1": self.l1, "l2": self.l2, "J1t": self.J1t, "J2t": self.J2t, "h3": self.h3,
+            "h": list(self.h), "omega": list(self.omega), "zeta": list(self.zeta),
+            "phi0p": list(self.phi0p), "phil": list(self.phil),
+            "joint_damping": list(self.joint_damping),
+            "exact_kinetic_energy": self.exact_kinetic_energy,
+            "beam": None if beam is None else {
+                "rho": float(beam.rho), "EI": float(beam.EI), "length": float(beam.length),
+                "hub_inertia": float(beam.hub_inertia),
+                "payload_mass": float(beam.payload_mass),
+                "payload_inertia": float(beam.payload_inertia), "n_modes": beam.n_modes,
+            },
+        }  # fmt: skip
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> FlexarmModel:
+        """The model :meth:`to_dict` wrote.
+
+        Args:
+            d: A dict of :meth:`to_dict`'s form.
+
+        Returns:
+            The model (validated as any FlexarmModel).
+
+        Raises:
+            ValueError: For unknown keys or a bad value.
+        """
+        if not isinstance(d, Mapping):
+            raise ValueError(f"FlexarmModel.from_dict takes a dict, got {d!r}")
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown FlexarmModel keys {sorted(unknown)}; known: {sorted(known)}")
+        args = dict(d)
+        beam = args.pop("beam", None)
+        if isinstance(beam, Mapping):
+            beam = solve_beam_modes(**beam)
+        elif beam is not None and not isinstance(beam, BeamModes):
+            raise ValueError(f"FlexarmModel beam must be None or a dict, got {beam!r}")
+        elif "beam" not in d:
+            beam = _published_beam()
+        return cls(**args, beam=beam)
 
     # ------------------------------------------------------------------ constants
 

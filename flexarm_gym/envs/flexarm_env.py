@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -37,7 +38,7 @@ from flexarm_gym.sim.measurement import (
 )
 from flexarm_gym.sim.task import OBSERVATION_BOUND, Task, TaskBuffers, measure
 from flexarm_gym.sim.trajectories import make_reference
-from flexarm_gym.validation import nonnegative_number, positive_number, real_array
+from flexarm_gym.validation import nonnegative_number, positive_number, real_array, seed_value
 
 __all__ = [
     "DEFAULT_TORQUE_LIMIT",
@@ -117,8 +118,12 @@ class FlexarmSettings:
     ) -> FlexarmSettings:
         """Check every argument; ValueError naming the bad value, before anything is built."""
         model = FlexarmModel() if model is None else model
+        if isinstance(model, Mapping):  # FlexarmModel.to_dict's form, what a spec stores
+            model = FlexarmModel.from_dict(model)
         if not isinstance(model, FlexarmModel):
-            raise ValueError(f"model must be a FlexarmModel, got {type(model).__name__}")
+            raise ValueError(
+                f"model must be a FlexarmModel or its to_dict form, got {type(model).__name__}"
+            )
         sim_dt = positive_number("sim_dt", sim_dt)
         fastest = float(max(model.omega))
         if sim_dt * fastest > MAX_STEP_TIMES_OMEGA:
@@ -199,6 +204,54 @@ class FlexarmSettings:
         return EngineModel.build(
             self.model, n_plants, self.torque_limit, self.sim_dt, self.max_substeps
         )
+
+
+def scenario_code(name: str) -> int:
+    """The numeric code ``info["scenario"]`` gives for a scenario named ``name``.
+
+    Infos hold numbers only (gymnasium's vector wrappers, ``NumpyToTorch`` among them, batch
+    no strings): the CRC-32 of the name, the same in the single and the vector env and from
+    run to run. Compare with ``info["scenario"] == scenario_code("paper_case_1")``; the name
+    itself is ``env.unwrapped.scenario.name`` (``envs.get_attr("scenario")`` for a vector env).
+
+    Args:
+        name: A scenario name.
+
+    Returns:
+        An int in [0, 2**32).
+    """
+    return zlib.crc32(str(name).encode("utf-8"))
+
+
+def spec_kwargs(kwargs: Mapping[str, Any]) -> dict[str, Any]:
+    """Env kwargs as JSON-compatible values, so ``EnvSpec.to_json()`` writes any spec.
+
+    numpy arrays become lists and numpy scalars Python numbers; a FlexarmModel becomes its
+    :meth:`~flexarm_gym.dynamics.model.FlexarmModel.to_dict` (which the env takes back);
+    scenario and reference objects keep the forms ``to_json`` already writes. Other values
+    are left as they are (``to_json`` names the one it cannot write).
+
+    Args:
+        kwargs: The spec's kwargs.
+
+    Returns:
+        A new dict.
+    """
+    return {key: _json_value(value) for key, value in kwargs.items()}
+
+
+def _json_value(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, FlexarmModel):
+        return value.to_dict()
+    if isinstance(value, dict):
+        return {k: _json_value(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return type(value)(_json_value(v) for v in value)
+    return value
 
 
 def parse_reset_options(
@@ -366,7 +419,9 @@ class FlexarmEnv(gym.Env):
     ``theta_c_ref``, ``y_tip``, ``u_commanded`` and ``u_delivered`` (N m, during the last
     substep), ``tau_ext`` (generalized force of the contacts, J^T F, during the last substep),
     ``fault_active`` (per joint) and ``contact_active`` (per link) as ground truth, the reward
-    terms, and ``scenario`` (its name). ``theta_c`` and ``y_tip`` are the true (noise-free)
+    terms, and ``scenario``: a number, :func:`scenario_code` of the scenario's name (infos
+    hold numbers only, so that gymnasium's vector wrappers batch them; the name is
+    ``env.unwrapped.scenario.name``). ``theta_c`` and ``y_tip`` are the true (noise-free)
     outputs of the plant. The sensor samples of the last step are in :attr:`last_samples`
     (for monitors and observers that run at the sensor rate), with the readings of the
     measurement model in ``last_samples.outputs``. For evaluation (never in the
@@ -389,7 +444,8 @@ class FlexarmEnv(gym.Env):
       (or JSON object) is a Scenario's ``to_dict`` form, or a ScenarioDistribution's fields
       (its ``to_dict`` form, which ``spec.to_json()`` writes).
       ``reset(options={"scenario": ...})`` sets the scenario of that episode only.
-    * ``model``: a FlexarmModel (default: the published Flexarm, 2 modes): the nominal
+    * ``model``: a FlexarmModel, or its ``to_dict()`` form (what a spec stores) (default: the
+      published Flexarm, 2 modes): the nominal
       model, :attr:`model`, which a :class:`flexarm_gym.wrappers.ResidualMonitor` uses by default.
     * ``model_error``: None (the plant is ``model``), a float (the relative std of every
       lumped constant of :data:`MODEL_ERROR_PARAMETERS`) or a dict ``{name: relative std}``
@@ -441,8 +497,11 @@ class FlexarmEnv(gym.Env):
       period (it was a fixed 50 for a 2 ms step), the spec carries ``max_episode_steps``
       (the env's own truncation step; it was None), and every scenario spec, including a
       ScenarioDistribution, round-trips through ``spec.to_json()`` (so do reference
-      objects; a ``model`` argument does not: Gymnasium's ``to_json`` cannot write the
-      mode-shape arrays a FlexarmModel holds). Episodes are unchanged.
+      objects, and since then every argument: the spec stores numpy arrays and scalars as
+      lists and numbers and a ``model`` as ``FlexarmModel.to_dict()``, which the env takes
+      back, so ``gym.make(EnvSpec.from_json(spec.to_json()))`` makes the same env).
+      ``info["scenario"]`` became a number (:func:`scenario_code`, it was the name) and
+      ``reset`` takes numpy integer seeds. Episodes are unchanged.
     """
 
     #: ``render_fps`` of the default timing; each instance sets its own, 1 / control period.
@@ -533,6 +592,7 @@ class FlexarmEnv(gym.Env):
 
         # Episode state, set by reset().
         self.scenario: Scenario = Scenario()
+        self._scenario_code = scenario_code(self.scenario.name)
         self._outputs = np.zeros((1, 5))
         self._ref = np.zeros((1, 2))
         # The last step's (or reset's) samples: built from the engine's buffers when first
@@ -574,6 +634,10 @@ class FlexarmEnv(gym.Env):
     def spec(self, value: EnvSpec | None) -> None:
         if value is not None and value.max_episode_steps is None:
             value = dataclasses.replace(value, max_episode_steps=self.max_episode_steps)
+        if value is not None:
+            # What the user passed, as JSON: to_json() writes it, and gym.make of the spec
+            # read back makes the same env.
+            value = dataclasses.replace(value, kwargs=spec_kwargs(value.kwargs))
         self._spec = value
 
     @property
@@ -596,16 +660,30 @@ class FlexarmEnv(gym.Env):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        """Start an episode at rest on the reference (see the class docstring)."""
+        """Start an episode at rest on the reference (see the class docstring).
+
+        Args:
+            seed: None, or an int >= 0 (a numpy integer too) that seeds the env's generator.
+            options: None or a dict: ``scenario`` (this episode's), ``state`` (q then qd).
+
+        Returns:
+            The first observation and the info.
+
+        Raises:
+            ValueError: For a bad seed or option, before anything changes.
+        """
         # Validate everything before changing any state, so a bad option changes nothing.
         source, initial = parse_reset_options(options, self.model.nq)
         if source is None:
             source = self._scenario_source
         else:
             source.validate_for_arm((self.model.l1, self.model.l2))
+        # A numpy integer is a valid seed; gymnasium's np_random takes Python ints only.
+        seed = seed_value("reset seed", seed)
         super().reset(seed=seed)
         episode = start_episode(self.settings, source, initial, self.np_random)
         self.scenario = episode.scenario
+        self._scenario_code = scenario_code(episode.scenario.name)
         if episode.model_error is not None:
             self.plant_model = episode.plant
             self._engine.set_plant(0, episode.plant)
@@ -853,7 +931,7 @@ class FlexarmEnv(gym.Env):
             "contact_active": contact_active.copy(),
             "reward_tracking": reward_tracking,
             "reward_effort": reward_effort,
-            "scenario": self.scenario.name,
+            "scenario": self._scenario_code,
             # The info's sensor readings (faulty and true) and active sensor faults.
             "sensor_readings": readings,
             "sensor_readings_true": outputs.copy(),

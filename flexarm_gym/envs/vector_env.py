@@ -16,7 +16,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from gymnasium import spaces
+from gymnasium import error, spaces
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
@@ -27,6 +27,7 @@ from flexarm_gym.envs.flexarm_env import (
     FlexarmSettings,
     _resolve_scenario,
     parse_reset_options,
+    scenario_code,
     start_episode,
 )
 from flexarm_gym.envs.fused_step import INFO_BOOL_KEYS, fused_step, info_float_keys, write_info
@@ -42,6 +43,7 @@ from flexarm_gym.sim.measurement import (
     sensor_outputs,
 )
 from flexarm_gym.sim.task import measure
+from flexarm_gym.validation import action_batch, env_mask, options_dict, seed_list
 
 #: Whether a control period that needs only the compiled kernels runs them in one call per
 #: chunk of envs (:mod:`flexarm_gym.envs.fused_step`: one parallel region per period, the same
@@ -72,8 +74,11 @@ class FlexarmVectorEnv(VectorEnv):
       ``identification``, ``fault_estimate`` is a dict of (N, 2) arrays;
       ``observer_diverged`` (N,) bool: an env whose observer-fed monitor's filter diverges
       is terminated at that control period, the others run on (as the wrapper ends it).
-    * ``autoreset_mode``: NEXT_STEP (default, as gymnasium's vector envs) or SAME_STEP (what
-      SB3 needs; see :class:`flexarm_gym.envs.sb3_adapter.SB3VecEnvAdapter`).
+    * ``autoreset_mode``: NEXT_STEP (default, as gymnasium's vector envs), SAME_STEP (what
+      SB3 needs; see :class:`flexarm_gym.envs.sb3_adapter.SB3VecEnvAdapter`) or DISABLED (no
+      autoreset, as gymnasium's SyncVectorEnv: the user resets the finished envs with
+      ``reset(options={"reset_mask": terminations | truncations})``; stepping while an env
+      still has to be reset raises ``gymnasium.error.ResetNeeded`` and changes nothing).
     * ``max_episode_steps``: optional step limit per episode (``make_vec`` passes the spec's);
       the env also truncates at ``duration`` by itself.
     * ``inner_pd``: None, or a dict (``inner_steps`` = 10, ``correction_limit`` = (15, 10) N m,
@@ -112,18 +117,47 @@ class FlexarmVectorEnv(VectorEnv):
     array every control period (never changed afterwards).
 
     Seeding: ``reset(seed=s)`` seeds env i with ``s + i`` (a list seeds each env), exactly as
-    N single envs reset with those seeds; autoresets continue each env's generator.
+    N single envs reset with those seeds; autoresets continue each env's generator. Seeds are
+    None or ints >= 0, numpy's integers too (as the single env takes them).
     :attr:`np_random_seed` and :attr:`np_random` are the per-env tuples SyncVectorEnv gives.
 
+    Partial reset (Gymnasium's ``reset_mask``): ``reset(seed=..., options={"reset_mask":
+    mask})`` with a (N,) bool array resets the envs of ``mask`` only (env i with seed
+    ``s + i`` or the list's entry, the other envs' seeds ignored, as SyncVectorEnv); the other
+    envs keep their state, generator and observation row; the infos hold the reset envs'
+    entries (zeros elsewhere, ``_key`` masks True for them only).
+
+    Strict arguments, as the single env: actions must be real numbers (strings, bools and
+    complex numbers raise ValueError, as non-finite ones do), ``options`` None or a dict,
+    seeds as above, a ScenarioDistribution whose links are longer than the arm's is refused at
+    construction; every check runs before anything changes (a refused ``reset`` has reseeded
+    no env).
+
+    Sub-env access, as SyncVectorEnv: :meth:`get_attr` (a tuple of N values: per env for
+    :attr:`PER_ENV_ATTRIBUTES`, such as ``"scenario"``, else the shared value), :meth:`set_attr`
+    and :meth:`call` (``call("render")``).
+
+    Rendering: ``render_mode="rgb_array"`` makes :meth:`render` return a tuple of N frames,
+    one per env (the single env's drawing), at ``metadata["render_fps"]`` = 1 / control
+    period, so ``gymnasium.wrappers.vector.RecordVideo`` records it.
+
     Infos are what gymnasium's ``SyncVectorEnv`` over N single envs gives (the tests compare
-    the two step for step): dicts of arrays with ``_key`` masks, all True for the keys every
+    the two step for step), of numeric dtypes only without the monitor (``scenario`` is
+    each env's :func:`~flexarm_gym.envs.flexarm_env.scenario_code`; the names are
+    ``get_attr("scenario")``), so gymnasium's vector wrappers (``NumpyToTorch`` too) take
+    them; the monitor's ``isolation``, ``diagnosis`` and ``contact_estimate`` are still
+    string and object arrays. Dicts of arrays with ``_key`` masks, all True for the keys every
     env reports; in SAME_STEP mode ``final_obs`` and ``final_info`` hold the finished envs'
     entries only (``final_info`` built by gymnasium's own ``_add_info``: zeros or None where
     an env did not finish, masks True for the finished ones). No array is changed after it
     was returned.
     """
 
-    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+    metadata = {
+        "autoreset_mode": AutoresetMode.NEXT_STEP,
+        "render_modes": ["rgb_array"],
+        "render_fps": 500.0,
+    }
 
     def __init__(
         self,
@@ -139,10 +173,6 @@ class FlexarmVectorEnv(VectorEnv):
     ) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
-        if env_kwargs.get("render_mode") is not None:
-            raise ValueError(
-                f"FlexarmVectorEnv does not render, got render_mode={env_kwargs['render_mode']!r}"
-            )
         self.num_envs = int(num_envs)
         # The single env's validation: the same bad argument, the same ValueError.
         self.settings = settings = FlexarmSettings.from_args(**env_kwargs)
@@ -152,20 +182,23 @@ class FlexarmVectorEnv(VectorEnv):
         if len(specs) != self.num_envs:
             raise ValueError(f"scenario list has {len(specs)} entries for {self.num_envs} envs")
         self._sources = [_resolve_scenario(s, "FlexarmVectorEnv") for s in specs]
+        # A distribution's draws too, as the single env refuses them: a contact drawn beyond
+        # a link would otherwise stop the batch at some later autoreset.
         for src in self._sources:
-            if isinstance(src, Scenario):
-                src.validate_for_arm((self.model.l1, self.model.l2))
+            src.validate_for_arm((self.model.l1, self.model.l2))
         try:
             self.autoreset_mode = AutoresetMode(autoreset_mode)
         except ValueError:
             raise ValueError(
-                f"autoreset_mode must be NEXT_STEP or SAME_STEP, got {autoreset_mode!r}"
+                f"autoreset_mode must be NEXT_STEP, SAME_STEP or DISABLED, got {autoreset_mode!r}"
             ) from None
-        if self.autoreset_mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
-            raise ValueError(
-                f"autoreset_mode must be NEXT_STEP or SAME_STEP, got {autoreset_mode!r}"
-            )
-        self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode}
+        self.render_mode = settings.render_mode
+        # One frame per step, as the single env (RecordVideo plays in simulated time).
+        self.metadata = {
+            **self.metadata,
+            "autoreset_mode": self.autoreset_mode,
+            "render_fps": 1.0 / (settings.action_repeat * settings.sim_dt),
+        }
         if max_episode_steps is not None and (
             isinstance(max_episode_steps, bool)
             or not isinstance(max_episode_steps, int | np.integer)
@@ -244,7 +277,7 @@ class FlexarmVectorEnv(VectorEnv):
         # Reset-only info entries of envs reset since the last returned info, (env, dict).
         self._reset_extras: list[tuple[int, dict[str, Any]]] = []
         self.scenarios: list[Scenario] = [Scenario() for _ in range(n)]
-        self._scenario_names = np.array([""] * n, dtype=object)
+        self._scenario_codes = np.zeros(n, dtype=np.int64)
         self._outputs = np.zeros((n, 5))
         self._ref = np.zeros((n, 2))
         self._ref_rate = np.zeros((n, 2))
@@ -321,32 +354,57 @@ class FlexarmVectorEnv(VectorEnv):
     def reset(
         self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        """Reset every env; ``options`` as :meth:`FlexarmEnv.reset` (applied to all envs)."""
+        """Reset every env, or the envs of ``options["reset_mask"]`` only.
+
+        Args:
+            seed: None, a seed ``s`` (env i gets ``s + i``) or a list of one seed per env
+                (None or an int >= 0, numpy's integers too).
+            options: As :meth:`FlexarmEnv.reset` (applied to every env reset), plus
+                ``reset_mask``: a (N,) bool array; only those envs reset (their seeds taken
+                from ``seed``, the others' ignored), the others keep their state.
+
+        Returns:
+            The observations of all envs and the infos of the envs reset (masked to them).
+
+        Raises:
+            ValueError: For a bad seed or option; checked before anything changes.
+        """
         n = self.num_envs
-        if seed is None:
-            seeds: list[int | None] = [None] * n
-        elif isinstance(seed, int | np.integer) and not isinstance(seed, bool):
-            seeds = [int(seed) + i for i in range(n)]
-        else:
-            seeds = list(seed)
-            if len(seeds) != n:
-                raise ValueError(f"reset seed list has {len(seeds)} entries for {n} envs")
-        options = {} if options is None else dict(options)
+        # Everything is checked before any generator or env changes (a refused call changes
+        # nothing).
+        seeds = seed_list(seed, n)
+        options = options_dict("reset options", options)
+        mask = np.ones(n, dtype=bool)
+        partial = "reset_mask" in options
+        if partial:
+            mask = env_mask("reset option 'reset_mask'", options.pop("reset_mask"), n)
         source, initial = parse_reset_options(options, self.model.nq)
+        if source is not None:
+            source.validate_for_arm((self.model.l1, self.model.l2))
         sources = self._sources if source is None else [source] * n
         for i, s in enumerate(seeds):
-            if s is not None:
+            if s is not None and mask[i]:
                 self._rngs[i], self._seeds[i] = seeding.np_random(s)
-        self._reset_envs(np.ones(n, dtype=bool), sources, initial)
-        self._needs_reset[:] = False
-        obs, _ = self._observe(np.zeros((n, 2)))
+        self._reset_envs(mask, sources, initial)
+        self._needs_reset[mask] = False
+        if partial:
+            rows = np.flatnonzero(mask)
+            # A fresh array: the previous call returned self._obs, which must not change.
+            obs = self._obs.copy()
+            obs[rows] = self._observe(np.zeros((len(rows), 2)), rows)[0]
+            self._inner_done = self._inner_done.copy()
+            self._inner_done[rows] = 0
+        else:
+            obs, _ = self._observe(np.zeros((n, 2)))
+            self._inner_done = np.zeros(n, dtype=np.int64)
         self._obs = obs
-        self._inner_done = np.zeros(n, dtype=np.int64)
         info = self._infos(np.zeros(n), np.zeros(n))
         if self._inner is not None:
             info["u_correction"] = np.zeros((n, 2))
             info["inner_steps"] = np.zeros(n, dtype=np.int64)
             info["_u_correction"] = info["_inner_steps"] = np.ones(n, dtype=bool)
+        if partial:
+            info = _masked_info(info, mask)
         self._add_reset_infos(info)
         return obs, info
 
@@ -370,6 +428,154 @@ class FlexarmVectorEnv(VectorEnv):
         """Each env's generator (scenario draws, initial states, noise), as SyncVectorEnv."""
         return tuple(self._rngs)
 
+    # ------------------------------------------------------------------ sub-env access
+
+    #: The attributes with one value per env (the others are shared by the N envs).
+    PER_ENV_ATTRIBUTES = ("np_random", "np_random_seed", "plant_model", "q", "qd", "scenario",
+                          "time")  # fmt: skip
+
+    def _per_env(self, name: str) -> tuple[Any, ...]:
+        data, dt = self._data, self.settings.sim_dt
+        values = {
+            "np_random": lambda: self.np_random,
+            "np_random_seed": lambda: self.np_random_seed,
+            "plant_model": lambda: self.plant_models,
+            "q": lambda: data.Q.copy(),
+            "qd": lambda: data.V.copy(),
+            "scenario": lambda: self.scenarios,
+            "time": lambda: (data.substeps * dt).tolist(),
+        }[name]()
+        return tuple(values)
+
+    def get_attr(self, name: str) -> tuple[Any, ...]:
+        """Each env's value of the single env's attribute ``name``, as SyncVectorEnv gives it.
+
+        Per env for :attr:`PER_ENV_ATTRIBUTES` (``get_attr("scenario")`` gives each env's
+        episode scenario, whose name ``info["scenario"]`` codes); the N envs share every other
+        attribute (``sim_dt``, ``torque_limit``, ...: the vector env's or its settings'), which
+        is repeated N times.
+
+        Args:
+            name: An attribute of the single env.
+
+        Returns:
+            A tuple of N values.
+
+        Raises:
+            ValueError: If neither env has an attribute ``name``.
+        """
+        if name in self.PER_ENV_ATTRIBUTES:
+            return self._per_env(name)
+        if not isinstance(name, str) or name.startswith("_"):
+            raise ValueError(f"get_attr takes a public attribute name, got {name!r}")
+        if hasattr(self, name):
+            value = getattr(self, name)
+        elif hasattr(self.settings, name):
+            value = getattr(self.settings, name)
+        else:
+            raise ValueError(f"FlexarmVectorEnv's envs have no attribute {name!r}")
+        return (value,) * self.num_envs
+
+    def set_attr(self, name: str, values: Any) -> None:
+        """Set an attribute of the envs, as SyncVectorEnv (a list or tuple: one value per env).
+
+        ``np_random`` takes one generator per env. Every other attribute is shared by the N
+        envs (one compiled batch): it takes one value (or N equal ones) and must exist already.
+
+        Args:
+            name: The attribute.
+            values: One value for all envs, or a list or tuple of N values.
+
+        Raises:
+            ValueError: For a list of the wrong length, different values of a shared attribute,
+                a per-env attribute other than ``np_random``, or an unknown or private name;
+                nothing is set then.
+        """
+        n = self.num_envs
+        if not isinstance(values, list | tuple):
+            values = [values] * n
+        if len(values) != n:
+            raise ValueError(
+                f"set_attr({name!r}) takes one value or a list of {n} values, got {len(values)}"
+            )
+        if name == "np_random":
+            for i, rng in enumerate(values):
+                if not isinstance(rng, np.random.Generator):
+                    raise ValueError(f"set_attr('np_random') value {i} is not a Generator: {rng!r}")
+            self._rngs = list(values)
+            self._seeds = [None] * n  # as gymnasium's Env.np_random setter: seed unknown
+            return
+        if name in self.PER_ENV_ATTRIBUTES:
+            raise ValueError(f"set_attr cannot set the per-env attribute {name!r}")
+        if not isinstance(name, str) or name.startswith("_") or not hasattr(self, name):
+            raise ValueError(f"set_attr takes an existing public attribute, got {name!r}")
+        first = values[0]
+        if any(v is not first and not _same_value(v, first) for v in values[1:]):
+            raise ValueError(
+                f"the envs of FlexarmVectorEnv share {name!r} (one compiled batch): set_attr takes "
+                f"one value for all, got {values!r}"
+            )
+        setattr(self, name, first)
+
+    def call(self, name: str, *args: Any, **kwargs: Any) -> tuple[Any, ...]:
+        """Call the single env's method ``name`` in every env, as SyncVectorEnv.
+
+        The per-env methods are ``render`` (each env's frame); a non-callable attribute gives
+        :meth:`get_attr`'s values, as SyncVectorEnv does.
+
+        Args:
+            name: ``"render"`` or an attribute name.
+            *args: Arguments of the method.
+            **kwargs: Keyword arguments of the method.
+
+        Returns:
+            A tuple of N results.
+
+        Raises:
+            ValueError: For a method the native batch has no per-env form of (``reset``,
+                ``step``: call the vector env's own).
+        """
+        if name == "render":
+            frames = self.render(*args, **kwargs)
+            return (None,) * self.num_envs if frames is None else frames
+        values = self.get_attr(name)
+        if callable(values[0]):
+            raise ValueError(
+                f"FlexarmVectorEnv has no per-env method {name!r}; call('render') is the one "
+                "(reset and step are the vector env's own)"
+            )
+        return values
+
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        """Each env's RGB frame (``render_mode="rgb_array"``), else None.
+
+        The single env's frame (:func:`flexarm_gym.envs.render.render_arm`) of each env's true
+        plant, state, reference, contacts and faults: a tuple of N (H, W, 3) uint8 arrays, as
+        gymnasium's vector envs render (so ``gymnasium.wrappers.vector.RecordVideo`` takes it).
+        """
+        if self.render_mode != "rgb_array":
+            return None
+        from flexarm_gym.envs.render import render_arm
+
+        data, dt, settings = self._data, self.settings.sim_dt, self.settings
+        frames = []
+        for i in range(self.num_envs):
+            time = int(data.substeps[i]) * dt
+            ref, _ = settings.reference(time)
+            frames.append(
+                render_arm(
+                    self.plant_models[i],
+                    data.Q[i],
+                    reference_angles=ref,
+                    contacts=self.scenarios[i].contact_loads(max(time - dt, 0.0)),
+                    faulty_joints=data.fault_active[i],
+                    deflection_gain=settings.render_deflection_gain,
+                    time=time,
+                    duration=settings.duration,
+                )
+            )
+        return tuple(frames)
+
     def _add_reset_infos(self, info: dict[str, Any]) -> None:
         """Add the reset-only entries of the envs reset since the last info, masked to them."""
         for i, extra in self._reset_extras:
@@ -387,7 +593,7 @@ class FlexarmVectorEnv(VectorEnv):
         for i in indices:
             episode = start_episode(self.settings, sources[i], initial, self._rngs[i])
             self.scenarios[i] = episode.scenario
-            self._scenario_names[i] = episode.scenario.name
+            self._scenario_codes[i] = scenario_code(episode.scenario.name)
             if episode.model_error is not None:
                 self.plant_models[i] = episode.plant
                 self._engine.set_plant(i, episode.plant)
@@ -521,16 +727,19 @@ class FlexarmVectorEnv(VectorEnv):
         self, actions: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """Step every env; see the class docstring for autoreset."""
-        a = np.asarray(actions, dtype=float)
-        if a.shape != (self.num_envs, 2):
-            raise ValueError(f"actions must have shape ({self.num_envs}, 2), got {a.shape}")
-        if not np.isfinite(a).all():
-            bad = np.flatnonzero(~np.all(np.isfinite(a), axis=1))
-            raise ValueError(f"actions must be finite; env(s) {bad.tolist()} got {a[bad].tolist()}")
+        # Numbers only, as the single env: strings, bools and complex numbers are refused.
+        a = action_batch("actions", actions, (self.num_envs, 2))
+        if self.autoreset_mode == AutoresetMode.DISABLED and self._needs_reset.any():
+            raise error.ResetNeeded(
+                f"env(s) {np.flatnonzero(self._needs_reset).tolist()} ended their episode and "
+                "autoreset_mode is DISABLED: reset them first, e.g. "
+                "reset(options={'reset_mask': terminations | truncations})"
+            )
         a = np.minimum(np.maximum(a, -1.0), 1.0)  # np.clip's values, without its overhead
         termination_penalty = self.settings.termination_penalty
         n = self.num_envs
-        resetting = self._needs_reset.copy()  # NEXT_STEP: these envs reset instead of stepping
+        # NEXT_STEP: these envs reset instead of stepping (none in DISABLED: refused above).
+        resetting = self._needs_reset.copy()
         any_reset = bool(resetting.any())
         if any_reset:
             self._reset_envs(resetting)
@@ -561,7 +770,7 @@ class FlexarmVectorEnv(VectorEnv):
             infos["inner_steps"] = self._inner_done.copy()
             infos["_u_correction"] = infos["_inner_steps"] = np.ones(n, dtype=bool)
         done = terminated | truncated
-        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+        if self.autoreset_mode != AutoresetMode.SAME_STEP:
             self._needs_reset = done
         elif done.any():
             # SAME_STEP: the finished envs start over now; what they ended with goes into
@@ -862,7 +1071,7 @@ class FlexarmVectorEnv(VectorEnv):
             info[key] = record[a:b] if width == 0 else record[a:b].reshape(n, width)
         info["reward_tracking"][:] = tracking
         info["reward_effort"][:] = effort
-        info["scenario"] = self._scenario_names.copy()
+        info["scenario"] = self._scenario_codes.copy()
         for key, a, b, width in self._info_bool[:_N_ENV_BOOL_KEYS]:
             info[key] = flags[a:b] if width == 0 else flags[a:b].reshape(n, width)
         if self._monitor and self._monitor_info:
@@ -898,6 +1107,34 @@ _NO_MONITOR_COLUMNS = np.zeros(0, dtype=np.int64)
 # How many of the info record's keys are the env's own (the monitor's follow).
 _N_ENV_FLOAT_KEYS = len(info_float_keys(2, False))
 _N_ENV_BOOL_KEYS = 3
+
+
+def _same_value(a: Any, b: Any) -> bool:
+    """Whether two attribute values are equal (arrays element-wise)."""
+    try:
+        return bool(np.array_equal(a, b)) if isinstance(a, np.ndarray) else bool(a == b)
+    except (TypeError, ValueError):
+        return False
+
+
+def _masked_info(info: dict[str, Any], mask: np.ndarray) -> dict[str, Any]:
+    """The entries of the envs of ``mask`` only, as gymnasium's ``_add_info`` batches them.
+
+    Zeros (None in object arrays) where an env is not in ``mask``, ``_key`` masks True for
+    the envs in it: what SyncVectorEnv gives for a partial reset.
+    """
+    out: dict[str, Any] = {}
+    for key, value in info.items():
+        if key.startswith("_"):
+            continue
+        if isinstance(value, dict):
+            out[key] = _masked_info(value, mask)
+        else:
+            entries = np.asarray(value).copy()
+            entries[~mask] = None if entries.dtype == object else 0
+            out[key] = entries
+        out["_" + key] = mask.copy()
+    return out
 
 
 def _env_info(infos: dict[str, Any], i: int) -> dict[str, Any]:
