@@ -50,8 +50,18 @@ __version__ = "0.1.0"
 def __getattr__(name: str):
     # The SB3 adapter imports stable-baselines3 and torch (about 1 s): only when asked for.
     if name == "SB3VecEnvAdapter":
-        from flexarm_gym.envs.sb3_adapter import SB3VecEnvAdapter
-
+        try:
+            from flexarm_gym.envs.sb3_adapter import SB3VecEnvAdapter
+        except ModuleNotFoundError as err:
+            top = (err.name or "").split(".")[0]
+            if top not in ("stable_baselines3", "torch"):
+                raise
+            # One line naming the extra, not SB3's import chain.
+            raise ModuleNotFoundError(
+                f"flexarm_gym.SB3VecEnvAdapter needs the extra rl (module {top!r} is "
+                "missing): pip install 'flexarm-gym[rl]'",
+                name=top,
+            ) from None
         return SB3VecEnvAdapter
     raise AttributeError(f"module 'flexarm_gym' has no attribute {name!r}")
 

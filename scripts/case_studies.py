@@ -38,19 +38,24 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from matplotlib.figure import Figure
 
 from flexarm_gym.agents.experiments import cli as _cli
-from flexarm_gym.agents.experiments.case_studies import (
-    CASE_TITLES,
-    EFFECTIVENESS_TOLERANCE,
-    SEED,
-    SENSING,
-    SETTLING_TIME,
-    CaseStudy,
-    run_case_studies,
-    true_extra_torque,
-)
+
+try:  # the optional dependencies: one line naming the extras when one is missing
+    from matplotlib.figure import Figure
+
+    from flexarm_gym.agents.experiments.case_studies import (
+        CASE_TITLES,
+        EFFECTIVENESS_TOLERANCE,
+        SEED,
+        SENSING,
+        SETTLING_TIME,
+        CaseStudy,
+        run_case_studies,
+        true_extra_torque,
+    )
+except ModuleNotFoundError as _err:
+    _cli.exit_missing_extras("flexarm-case-studies", ("rl", "plots"), _err)
 from flexarm_gym.agents.experiments.outputs import OutputRun
 from flexarm_gym.monitor.identification import FAULT_ESTIMATE_KINDS
 

@@ -49,31 +49,36 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from matplotlib.figure import Figure
 
 from flexarm_gym.agents.experiments import cli as _cli
-from flexarm_gym.agents.experiments.evaluation import (
-    RESET_SEED,
-    ROW_KEYS,
-    available_methods,
-    build_suite,
-    comparison_jobs,
-    method_flavours,
-    policy_summary,
-    run_comparison,
-)
-from flexarm_gym.agents.experiments.outputs import OutputRun
-from flexarm_gym.agents.experiments.protocol import (
-    DEFAULT_REPS,
-    MAIN_GROUPS,
-    checks_markdown,
-    default_pairs,
-    evaluation_report,
-    headline_checks,
-    headline_method,
-    report_markdown,
-    residual_methods,
-)
+
+try:  # the optional dependencies: one line naming the extras when one is missing
+    from matplotlib.figure import Figure
+
+    from flexarm_gym.agents.experiments.evaluation import (
+        RESET_SEED,
+        ROW_KEYS,
+        available_methods,
+        build_suite,
+        comparison_jobs,
+        method_flavours,
+        policy_summary,
+        run_comparison,
+    )
+    from flexarm_gym.agents.experiments.outputs import OutputRun
+    from flexarm_gym.agents.experiments.protocol import (
+        DEFAULT_REPS,
+        MAIN_GROUPS,
+        checks_markdown,
+        default_pairs,
+        evaluation_report,
+        headline_checks,
+        headline_method,
+        report_markdown,
+        residual_methods,
+    )
+except ModuleNotFoundError as _err:
+    _cli.exit_missing_extras("flexarm-compare", ("rl", "plots", "eval"), _err)
 
 #: The scenario whose time series are kept and plotted.
 PLOT_SCENARIO = "paper_case_1"

@@ -50,15 +50,19 @@ def main(argv: list[str] | None = None) -> dict:
         _cli.writable_path(args.path)  # before anything is deleted or recorded
         os.environ["MINARI_DATASETS_PATH"] = os.path.abspath(args.path)
 
-    import minari
-    from minari.dataset.minari_dataset import parse_dataset_id
-    from minari.storage.datasets_root_dir import get_dataset_path
+    try:  # the optional dependency: one line naming the extra when it is missing
+        import minari
+        from minari.dataset.minari_dataset import parse_dataset_id
+        from minari.storage.datasets_root_dir import get_dataset_path
 
-    from flexarm_gym.agents.experiments.datasets import (
-        ISOLATION_CODES,
-        load_fault_dataset,
-        record_fault_dataset,
-    )
+        from flexarm_gym.agents.experiments.datasets import (
+            ISOLATION_CODES,
+            load_fault_dataset,
+            record_fault_dataset,
+        )
+    except ModuleNotFoundError as err:
+        extras = ("minari",) if args.policy == "pd" else ("minari", "rl")
+        _cli.exit_missing_extras("flexarm-dataset", extras, err)
 
     try:
         parse_dataset_id(args.dataset_id)

@@ -31,6 +31,7 @@ __all__ = [
     "add_seed",
     "backend",
     "episode_duration",
+    "exit_missing_extras",
     "float_list",
     "model_error",
     "nonnegative_float",
@@ -157,6 +158,44 @@ def writable_path(text: str) -> Path:
     if not (target.is_dir() and os.access(target, os.W_OK | os.X_OK)):
         raise argparse.ArgumentTypeError(f"{text!r} is not writable (nearest folder: {target})")
     return path
+
+
+#: The top-level modules of the optional dependencies (pyproject's extras): a missing one is
+#: the installation's, reported in one line; any other missing module is a bug (traceback).
+OPTIONAL_MODULES = frozenset({
+    "h5py", "imageio_ffmpeg", "jax", "matplotlib", "minari", "moviepy", "pandas", "ray",
+    "rich", "rl_zoo3", "rliable", "stable_baselines3", "torch", "tqdm", "yaml",
+})  # fmt: skip
+
+
+def exit_missing_extras(program: str, extras: Sequence[str], err: ModuleNotFoundError) -> NoReturn:
+    """End a program whose optional dependency is missing: one line, exit status 2.
+
+    ``<program> needs the extras rl and plots: pip install 'flexarm-gym[rl,plots]'`` on stderr
+    instead of a traceback. A missing module that is no optional dependency is re-raised.
+
+    Args:
+        program: The command's name (``flexarm-compare``).
+        extras: The extras the command needs (pyproject's ``optional-dependencies``).
+        err: The import's error.
+
+    Raises:
+        SystemExit: With status 2, after the line.
+        ModuleNotFoundError: ``err`` itself, when its module is not an optional dependency.
+    """
+    top = (err.name or "").split(".")[0]
+    if top not in OPTIONAL_MODULES:
+        raise err
+    names = list(extras)
+    label = f"extra {names[0]}" if len(names) == 1 else (
+        "extras " + ", ".join(names[:-1]) + " and " + names[-1]
+    )  # fmt: skip
+    print(
+        f"{program} needs the {label} (module {top!r} is missing): "
+        f"pip install 'flexarm-gym[{','.join(names)}]'",
+        file=sys.stderr,
+    )
+    raise SystemExit(2)
 
 
 def run(main: Callable[[Sequence[str] | None], Any], argv: Sequence[str] | None = None) -> int:

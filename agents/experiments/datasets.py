@@ -30,8 +30,9 @@ entry more than ``actions``, ``rewards``, ``terminations`` and ``truncations``, 
 * episode metadata: ``seed`` and ``options/scenario``, the scenario's JSON (each episode is
   reset with ``options={"scenario": scenario.to_json()}``), so ``env.reset(seed=...,
   options=...)`` on the recovered env replays it.
-* dataset metadata: ``flexarm_isolation_codes`` and ``flexarm_diagnosis_codes`` (the label
-  tables), ``flexarm_policy``; the env spec is the recorded stack (Flexarm-v0 with the
+* dataset metadata: Minari's ``author``, ``code_permalink`` (the recording checkout's git
+  commit) and ``eval_env_spec``; ``flexarm_isolation_codes`` and ``flexarm_diagnosis_codes``
+  (the label tables), ``flexarm_policy``; the env spec is the recorded stack (Flexarm-v0 with the
   monitor, and PDResidualAction for a learned policy), so ``dataset.recover_environment()``
   makes it again.
 """
@@ -55,6 +56,7 @@ except ImportError as exc:  # pragma: no cover - depends on the installed extras
     ) from exc
 
 import flexarm_gym  # noqa: F401  (registers Flexarm-v0)
+from flexarm_gym.agents.experiments.outputs import git_state
 from flexarm_gym.agents.experiments.rollout import run_episode
 from flexarm_gym.agents.pd import PDController
 from flexarm_gym.envs.flexarm_env import _resolve_scenario
@@ -63,9 +65,11 @@ from flexarm_gym.scenario.scenarios import PAPER_CASES, Scenario, ScenarioDistri
 from flexarm_gym.wrappers import ResidualMonitor
 
 __all__ = [
+    "DEFAULT_AUTHOR",
     "DIAGNOSIS_CODES",
     "ISOLATION_CODES",
     "FaultLabelStepData",
+    "code_permalink",
     "dataset_scenarios",
     "load_fault_dataset",
     "native_info",
@@ -212,6 +216,29 @@ def _policy_env(policy: str, env_kwargs: dict[str, Any], monitor: dict[str, Any]
     return env, model
 
 
+#: The ``author`` of a dataset :func:`record_fault_dataset` writes, unless told otherwise.
+DEFAULT_AUTHOR = "flexarm-gym contributors"
+
+
+def code_permalink() -> str:
+    """What identifies the code that records a dataset (Minari's ``code_permalink``).
+
+    ``flexarm-gym <version> @ <git commit>`` in a git checkout (``+ local changes`` when its
+    tracked files differ from the commit, :func:`flexarm_gym.agents.experiments.outputs.git_state`),
+    else ``flexarm-gym <version>`` (an installed release).
+
+    Returns:
+        The string.
+    """
+    from flexarm_gym import __version__
+
+    state = git_state()
+    if state["commit"] is None:
+        return f"flexarm-gym {__version__}"
+    dirty = " + local changes" if state["dirty"] else ""
+    return f"flexarm-gym {__version__} @ {state['commit']}{dirty}"
+
+
 def record_fault_dataset(
     dataset_id: str,
     scenarios: str | Sequence[Any] | ScenarioDistribution = "paper",
@@ -222,6 +249,8 @@ def record_fault_dataset(
     monitor: dict[str, Any] | None = None,
     env_kwargs: dict[str, Any] | None = None,
     description: str | None = None,
+    author: str = DEFAULT_AUTHOR,
+    author_email: str | None = None,
 ):
     """Record labelled fault episodes (monitor on) as a Minari dataset.
 
@@ -239,6 +268,12 @@ def record_fault_dataset(
         monitor: ResidualMonitor arguments (PD only; default the paper's Kr = 100, 0.01 N m).
         env_kwargs: Further Flexarm-v0 arguments (``sim_dt``, ``sensor_noise``, ...).
         description: Dataset description (default: says what was recorded).
+        author: The dataset's author (Minari's ``author`` metadata).
+        author_email: The author's email, if any.
+
+    The dataset's metadata also holds ``code_permalink`` (:func:`code_permalink`: the git
+    commit of the checkout that recorded it) and ``eval_env_spec``, the spec of the recorded
+    stack (``dataset.recover_environment(eval_env=True)`` makes it).
 
     Returns:
         The written ``minari.MinariDataset``.
@@ -264,8 +299,11 @@ def record_fault_dataset(
         names = sorted({s.name for s in episode_scenarios})
         dataset = collector.create_dataset(
             dataset_id=dataset_id,
+            eval_env=env.spec,
             algorithm_name=f"flexarm_gym {policy}",
-            author="flexarm-gym",
+            author=author,
+            author_email=author_email,
+            code_permalink=code_permalink(),
             description=description
             or (
                 f"Flexarm-v0 with the residual monitor, policy {policy}, {len(episode_scenarios)} "

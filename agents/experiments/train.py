@@ -64,13 +64,18 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 import numpy as np
-import yaml
-from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.evaluation import evaluate_policy
-from stable_baselines3.common.logger import Logger
+
+from flexarm_gym.agents.experiments import cli as _cli
+
+try:  # the optional dependencies: one line naming the extra when one is missing
+    import yaml
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.logger import Logger
+except ModuleNotFoundError as _err:
+    _cli.exit_missing_extras("flexarm-train", ("rl",), _err)
 
 from flexarm_gym import ScenarioDistribution
-from flexarm_gym.agents.experiments import cli as _cli
 from flexarm_gym.agents.experiments.evaluation import MAX_TRAINING_SEED as MAX_SEED
 from flexarm_gym.agents.experiments.outputs import OutputRun, atomic_write
 from flexarm_gym.agents.experiments.rollout import run_jobs

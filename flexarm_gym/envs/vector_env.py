@@ -199,15 +199,7 @@ class FlexarmVectorEnv(VectorEnv):
             "autoreset_mode": self.autoreset_mode,
             "render_fps": 1.0 / (settings.action_repeat * settings.sim_dt),
         }
-        if max_episode_steps is not None and (
-            isinstance(max_episode_steps, bool)
-            or not isinstance(max_episode_steps, int | np.integer)
-            or max_episode_steps < 1
-        ):
-            raise ValueError(
-                f"max_episode_steps must be None or a positive integer, got {max_episode_steps!r}"
-            )
-        self.max_episode_steps = max_episode_steps
+        self.max_episode_steps = _max_episode_steps(max_episode_steps)
         self._setup_monitor(monitor)
         self._inner = _inner_pd_settings(inner_pd)
         if self._inner is not None and self._inner.compensation and not self._monitor:
@@ -479,8 +471,10 @@ class FlexarmVectorEnv(VectorEnv):
     def set_attr(self, name: str, values: Any) -> None:
         """Set an attribute of the envs, as SyncVectorEnv (a list or tuple: one value per env).
 
-        ``np_random`` takes one generator per env. Every other attribute is shared by the N
-        envs (one compiled batch): it takes one value (or N equal ones) and must exist already.
+        ``np_random`` takes one generator per env; ``max_episode_steps``, shared by the N envs
+        (one compiled batch), one value (or N equal ones), checked as at construction. The
+        settings the batch is built from (``sim_dt``, ``max_tracking_error``, ...) are fixed
+        at construction.
 
         Args:
             name: The attribute.
@@ -507,15 +501,20 @@ class FlexarmVectorEnv(VectorEnv):
             return
         if name in self.PER_ENV_ATTRIBUTES:
             raise ValueError(f"set_attr cannot set the per-env attribute {name!r}")
-        if not isinstance(name, str) or name.startswith("_") or not hasattr(self, name):
-            raise ValueError(f"set_attr takes an existing public attribute, got {name!r}")
+        if name != "max_episode_steps":
+            # The settings (sim_dt, max_tracking_error, ...) are fixed at construction: the
+            # compiled batch is built from them, so setting one could change nothing.
+            raise ValueError(
+                f"set_attr takes np_random or max_episode_steps, got {name!r}: the env's "
+                "settings are fixed at construction"
+            )
         first = values[0]
         if any(v is not first and not _same_value(v, first) for v in values[1:]):
             raise ValueError(
                 f"the envs of FlexarmVectorEnv share {name!r} (one compiled batch): set_attr takes "
                 f"one value for all, got {values!r}"
             )
-        setattr(self, name, first)
+        self.max_episode_steps = _max_episode_steps(first)
 
     def call(self, name: str, *args: Any, **kwargs: Any) -> tuple[Any, ...]:
         """Call the single env's method ``name`` in every env, as SyncVectorEnv.
@@ -1107,6 +1106,15 @@ _NO_MONITOR_COLUMNS = np.zeros(0, dtype=np.int64)
 # How many of the info record's keys are the env's own (the monitor's follow).
 _N_ENV_FLOAT_KEYS = len(info_float_keys(2, False))
 _N_ENV_BOOL_KEYS = 3
+
+
+def _max_episode_steps(value: Any) -> int | None:
+    """None or a positive int (the step limit), else ValueError naming the value."""
+    if value is not None and (
+        isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1
+    ):
+        raise ValueError(f"max_episode_steps must be None or a positive integer, got {value!r}")
+    return None if value is None else int(value)
 
 
 def _same_value(a: Any, b: Any) -> bool:
