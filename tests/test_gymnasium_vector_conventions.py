@@ -238,6 +238,21 @@ def test_specs_with_a_model_and_numpy_values_round_trip_to_the_same_env():
     assert remade.spec.to_json() == text
 
 
+def test_vector_specs_with_a_model_and_numpy_values_round_trip():
+    model = FlexarmModel.from_beam(payload_mass=0.05)
+    vec = gym.make_vec(
+        "Flexarm-v0", num_envs=2, model=model, torque_limit=np.array([12.0, 8.0]), duration=0.1
+    )
+    remade = gym.make_vec(EnvSpec.from_json(vec.spec.to_json()))
+    assert isinstance(remade, FlexarmVectorEnv) and remade.unwrapped.model == model
+    for a, b in zip(vec.reset(seed=4), remade.reset(seed=4), strict=True):
+        assert_same_tree(a, b, "reset")
+    actions = np.full((2, 2), 0.4)
+    for k in range(20):
+        for a, b in zip(vec.step(actions), remade.step(actions), strict=True):
+            assert_same_tree(a, b, f"step {k}")
+
+
 def test_model_to_dict_rebuilds_the_mode_shapes():
     model = FlexarmModel.from_beam(payload_mass=0.1, exact_kinetic_energy=True)
     again = FlexarmModel.from_dict(json.loads(json.dumps(model.to_dict())))

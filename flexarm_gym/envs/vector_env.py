@@ -13,10 +13,12 @@ to 1e-9.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
 from gymnasium import error, spaces
+from gymnasium.envs.registration import EnvSpec
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
@@ -28,6 +30,7 @@ from flexarm_gym.envs.flexarm_env import (
     _resolve_scenario,
     parse_reset_options,
     scenario_code,
+    spec_kwargs,
     start_episode,
 )
 from flexarm_gym.envs.fused_step import INFO_BOOL_KEYS, fused_step, info_float_keys, write_info
@@ -158,6 +161,8 @@ class FlexarmVectorEnv(VectorEnv):
         "render_modes": ["rgb_array"],
         "render_fps": 500.0,
     }
+
+    _spec: EnvSpec | None = None
 
     def __init__(
         self,
@@ -399,6 +404,22 @@ class FlexarmVectorEnv(VectorEnv):
             info = _masked_info(info, mask)
         self._add_reset_infos(info)
         return obs, info
+
+    @property
+    def spec(self) -> EnvSpec | None:
+        """The vector env's spec (``gym.make_vec`` sets it), kwargs written as JSON values.
+
+        numpy arrays and scalars as lists and numbers and a ``model`` as its ``to_dict()``, as
+        the single env's spec, so ``spec.to_json()`` writes whatever the user passed and
+        ``gym.make_vec(EnvSpec.from_json(...))`` makes the same vector env.
+        """
+        return self._spec
+
+    @spec.setter
+    def spec(self, value: EnvSpec | None) -> None:
+        if value is not None:
+            value = dataclasses.replace(value, kwargs=spec_kwargs(value.kwargs))
+        self._spec = value
 
     @property
     def torque_limit(self) -> np.ndarray:
