@@ -98,6 +98,36 @@ def test_partial_reset_mid_episode_keeps_the_other_envs_as_the_sync_vector_env(m
             assert_same_tree(a, b, f"step {k} after the partial reset")
 
 
+def test_partial_reset_of_monitored_envs_matches_the_sync_vector_env():
+    from flexarm_gym.envs.flexarm_env import FlexarmEnv
+    from flexarm_gym.wrappers import ResidualMonitor
+
+    options = {"identification": True}
+    native = FlexarmVectorEnv(num_envs=3, monitor=options, **KWARGS)
+    sync = gym.vector.SyncVectorEnv(
+        [lambda: ResidualMonitor(FlexarmEnv(**KWARGS), **options) for _ in range(3)]
+    )
+    native.reset(seed=9), sync.reset(seed=9)
+    actions = np.full((3, 2), 0.2, dtype=np.float32)
+    for _ in range(20):
+        native.step(actions), sync.step(actions)
+    mask = np.array([True, False, True])
+    # contact_estimate: an object array in the native env, a nested info in the sync one.
+    skip = {"contact_estimate", "_contact_estimate"}
+    result = native.reset(seed=30, options={"reset_mask": mask})
+    expected = sync.reset(seed=30, options={"reset_mask": mask.copy()})
+    assert_same_tree(result[0], expected[0], "obs")
+    info = {k: v for k, v in result[1].items() if k not in skip}
+    assert_same_tree(info, {k: v for k, v in expected[1].items() if k not in skip}, "info")
+    assert info["isolation"][1] is None and info["_isolation"].tolist() == mask.tolist()
+    for k in range(30):
+        for a, b in zip(native.step(actions), sync.step(actions), strict=True):
+            if isinstance(a, dict):
+                a = {key: v for key, v in a.items() if key not in skip}
+                b = {key: v for key, v in b.items() if key not in skip}
+            assert_same_tree(a, b, f"step {k}")
+
+
 @pytest.mark.parametrize(
     "mask",
     [[True, False], np.array([1, 0]), np.array([True]), np.array([False, False])],

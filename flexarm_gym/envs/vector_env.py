@@ -1159,8 +1159,16 @@ def _masked_info(info: dict[str, Any], mask: np.ndarray) -> dict[str, Any]:
         if isinstance(value, dict):
             out[key] = _masked_info(value, mask)
         else:
-            entries = np.asarray(value).copy()
-            entries[~mask] = None if entries.dtype == object else 0
+            entries = np.asarray(value)
+            if entries.dtype.kind in "OUS":
+                # Strings and objects as _add_info batches them: an object array, None where
+                # an env did not reset for a per-env string or object, 0 in an entry that is
+                # an array per env (the labels of fault_estimate); not the "0" of a str array.
+                entries = entries.astype(object)
+                entries[~mask] = None if entries.ndim == 1 else 0
+            else:
+                entries = entries.copy()
+                entries[~mask] = 0
             out[key] = entries
         out["_" + key] = mask.copy()
     return out
