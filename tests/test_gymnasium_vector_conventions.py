@@ -173,6 +173,24 @@ def test_infos_are_numeric_and_numpy_to_torch_takes_them(vectorization_mode):
     assert envs.get_attr("scenario")[0].name == "paper_case_1"
 
 
+def test_a_monitored_vector_env_without_monitor_info_goes_through_numpy_to_torch():
+    torch = pytest.importorskip("torch")
+    pytest.importorskip("array_api_compat")
+    from gymnasium.wrappers.vector import NumpyToTorch
+
+    kwargs = {"num_envs": 2, "scenario": "paper_case_1", "monitor": {"observation": "residual"}}
+    plain = gym.make_vec("Flexarm-v0", **kwargs)
+    wrapped = NumpyToTorch(gym.make_vec("Flexarm-v0", monitor_info=False, **kwargs))
+    obs, _ = wrapped.reset(seed=0)
+    expected, _ = plain.reset(seed=0)
+    for _ in range(5):
+        obs, *_, info = wrapped.step(torch.full((2, 2), 0.1))
+        expected, *_ = plain.step(np.full((2, 2), 0.1, dtype=np.float32))  # torch's 0.1
+    # The monitor's residual in the observation, as with its infos.
+    np.testing.assert_array_equal(obs.numpy(), expected)
+    assert "isolation" not in info
+
+
 def test_scenario_code_is_the_same_in_the_single_env_and_the_vector_env():
     env = gym.make("Flexarm-v0", scenario="random")
     vec = FlexarmVectorEnv(num_envs=3, scenario="random")

@@ -144,16 +144,17 @@ class FlexarmVectorEnv(VectorEnv):
     one per env (the single env's drawing), at ``metadata["render_fps"]`` = 1 / control
     period, so ``gymnasium.wrappers.vector.RecordVideo`` records it.
 
-    Infos are what gymnasium's ``SyncVectorEnv`` over N single envs gives (the tests compare
-    the two step for step), of numeric dtypes only without the monitor (``scenario`` is
-    each env's :func:`~flexarm_gym.envs.flexarm_env.scenario_code`; the names are
-    ``get_attr("scenario")``), so gymnasium's vector wrappers (``NumpyToTorch`` too) take
-    them; the monitor's ``isolation``, ``diagnosis`` and ``contact_estimate`` are still
-    string and object arrays. Dicts of arrays with ``_key`` masks, all True for the keys every
+    Infos are what gymnasium's ``SyncVectorEnv`` over N single envs gives (the tests compare the
+    two step for step), of numeric dtypes only without the monitor (``scenario`` is each env's
+    :func:`~flexarm_gym.envs.flexarm_env.scenario_code`; the names are
+    ``get_attr("scenario")``), so gymnasium's vector wrappers (``NumpyToTorch`` too) take them;
+    the monitor's ``isolation``, ``diagnosis`` and ``contact_estimate`` are still string and
+    object arrays (``monitor_info=False`` leaves them out, for those wrappers: the monitor still
+    runs, its observation too). Dicts of arrays with ``_key`` masks, all True for the keys every
     env reports; in SAME_STEP mode ``final_obs`` and ``final_info`` hold the finished envs'
-    entries only (``final_info`` built by gymnasium's own ``_add_info``: zeros or None where
-    an env did not finish, masks True for the finished ones). No array is changed after it
-    was returned.
+    entries only (``final_info`` built by gymnasium's own ``_add_info``: zeros or None where an
+    env did not finish, masks True for the finished ones). No array is changed after it was
+    returned.
     """
 
     metadata = {
