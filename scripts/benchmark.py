@@ -226,6 +226,8 @@ def main(argv: list[str] | None = None) -> dict:
         help="also measure the vector env with this OMP_WAIT_POLICY (in a fresh process)",
     )
     args = parser.parse_args(argv)
+    if args.out.is_dir():  # --out names the JSON file: a folder there is never replaced
+        parser.error(f"--out {str(args.out)!r} is a folder; name the JSON file to write")
     settings = FlexarmSettings.from_args()  # the benchmarked envs' (the defaults)
     for n in args.sizes:
         try:  # refused here, not after the single-env timings

@@ -99,7 +99,9 @@ def test_a_new_run_moves_the_earlier_one_aside(tmp_path):
 
 
 def test_a_resumed_run_keeps_the_earlier_manifests(tmp_path):
-    o.OutputRun(tmp_path, "prog", argv=["prog", "one"]).start()  # killed: never finished
+    killed = o.OutputRun(tmp_path, "prog", argv=["prog", "one"]).start()  # never finished
+    killed._lock.release()  # as its death would: the kernel drops the lock
+    o._OPEN_RUNS.remove(killed)
     resumed = o.OutputRun(tmp_path, "prog", argv=["prog", "two"], resume=True).start()
     resumed.finish()
     manifest = o.read_manifest(tmp_path)
@@ -183,13 +185,22 @@ def test_a_killed_comparison_never_leaves_files_that_look_finished(tmp_path):
     assert compare.main(["--out", str(out), *TINY, "--scenarios", "fault_free"]) == 0
     earlier = o.read_manifest(out)
     # The killed runs are of another scenario, so their rows and the earlier ones differ.
-    # A full run renames 9 times: its manifest, 3 earlier files and the earlier manifest into
-    # previous/, its 3 staged files, its finished manifest; it is killed before each.
+    # A full run renames 11 times: the earlier manifest into a hidden folder, its own manifest,
+    # 3 earlier files into that folder, the folder onto previous/, its manifest listing the
+    # staged files, its 3 staged files, its finished manifest; the runs are killed one after
+    # another, each before the next rename point (a later run has less to move aside).
     argv = [*TINY, "--scenarios", "paper_case_2"]
     kills = [("run", 0), ("write", 1), ("write", 2), *(("replace", k) for k in range(1, 10))]
     for kill in kills:
         assert _killed_comparison(out, argv, kill) == -signal.SIGKILL, kill
         manifest = o.read_manifest(out)
+        # The finished run's manifest is never lost, and previous/ lists exactly its files.
+        homes = [out, out / o.PREVIOUS, out / ".manifest.previous.new"]
+        assert earlier in [o.read_manifest(home) for home in homes], kill
+        if (out / o.PREVIOUS).exists():
+            described = o.read_manifest(out / o.PREVIOUS)
+            beside = {p.name for p in (out / o.PREVIOUS).iterdir()} - {o.MANIFEST}
+            assert described["finished"] is True and set(described["files"]) == beside, kill
         if manifest == earlier:  # killed before the new run wrote anything
             assert o.run_is_finished(out), kill
             rows = json.loads((out / "results.json").read_text())
@@ -208,4 +219,5 @@ def test_a_killed_comparison_never_leaves_files_that_look_finished(tmp_path):
     # An uninterrupted run afterwards finishes cleanly in the same folder.
     assert compare.main(["--out", str(out), *argv]) == 0
     assert o.run_is_finished(out)
+    assert o.read_manifest(out / o.PREVIOUS) == earlier  # the last finished run before it
     assert not any(p.name.startswith(".") for p in out.iterdir())

@@ -41,6 +41,7 @@ __all__ = [
     "parser",
     "positive_float",
     "positive_int",
+    "Terminated",
     "run",
     "writable_path",
 ]
@@ -165,21 +166,56 @@ def run(main: Callable[[Sequence[str] | None], Any], argv: Sequence[str] | None 
     ``main`` validates its arguments (argparse and the library's checks) before any work; a
     ValueError or OSError it raises is the user's input (a bad value, an unwritable
     folder), so it is reported as ``<program>: error: <message>`` without a traceback.
+    Ctrl-C (SIGINT) and SIGTERM end the program with one line and exit status 130 and 143;
+    the job pool's workers are stopped on the way out.
     Either way, a run that started writing
     (:class:`flexarm_gym.agents.experiments.outputs.OutputRun`) gets the error in its manifest,
     which stays unfinished.
     """
     opened = _outputs.open_run_count()
+    name = Path(sys.argv[0]).name
+    restore = _stop_on_sigterm()
     try:
         result = main(argv)
     except (ValueError, OSError) as err:
         _outputs.fail_open_runs(err, since=opened)
-        print(f"{Path(sys.argv[0]).name}: error: {err}", file=sys.stderr)
+        print(f"{name}: error: {err}", file=sys.stderr)
         return 2
-    except BaseException as err:  # a bug or an interrupt: the traceback follows
+    except (KeyboardInterrupt, Terminated) as err:
+        signame, status = ("SIGTERM", 143) if isinstance(err, Terminated) else ("SIGINT", 130)
+        _outputs.fail_open_runs(err, since=opened, reason=f"interrupted by {signame}")
+        print(f"{name}: interrupted by {signame}; the run is recorded as unfinished",
+              file=sys.stderr)  # fmt: skip
+        return status
+    except BaseException as err:  # a bug: the traceback follows
         _outputs.fail_open_runs(err, since=opened)
         raise
+    finally:
+        restore()
     return result if isinstance(result, int) else 0
+
+
+class Terminated(BaseException):
+    """Raised in the main thread by SIGTERM while :func:`run` runs a program.
+
+    A BaseException like KeyboardInterrupt, so that the program's ``except Exception``
+    clauses do not swallow it and its ``finally`` clauses (the job pool's) run.
+    """
+
+
+def _stop_on_sigterm() -> Callable[[], None]:
+    """Make SIGTERM raise :class:`Terminated`; return the function restoring the old handler."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+
+    def terminate(signum: int, frame: Any) -> None:
+        raise Terminated(f"signal {signum}")
+
+    previous = signal.signal(signal.SIGTERM, terminate)
+    return lambda: signal.signal(signal.SIGTERM, previous)
 
 
 def parser(doc: str | None, full: bool = False) -> argparse.ArgumentParser:

@@ -32,9 +32,13 @@ the calibration's episodes (:mod:`flexarm_gym.agents.experiments.calibration_stu
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import numbers
+import os
 import pickle
 import re
+import signal
+import sys
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
@@ -44,6 +48,9 @@ import gymnasium as gym
 import numpy as np
 
 from flexarm_gym.agents.experiments.outputs import atomic_write
+
+#: prctl option: the signal the kernel sends this process when its parent dies (Linux).
+_PR_SET_PDEATHSIG = 1
 
 __all__ = [
     "BACKENDS",
@@ -534,9 +541,11 @@ def run_jobs(
             for i in todo:
                 finish(i, function(jobs[i]))
         else:
-            with ProcessPoolExecutor(
-                max_workers=min(int(workers), len(todo)), initializer=initializer, initargs=initargs
-            ) as pool:
+            pool = ProcessPoolExecutor(
+                max_workers=min(int(workers), len(todo)),
+                initializer=_worker_start, initargs=(os.getpid(), initializer, initargs),
+            )  # fmt: skip
+            try:
                 futures = {pool.submit(function, jobs[i]): i for i in todo}
                 failure: BaseException | None = None
                 for future in as_completed(futures):
@@ -551,10 +560,53 @@ def run_jobs(
                     finish(futures[future], result)
                 if failure is not None:
                     raise failure
+            except BaseException:  # an error, Ctrl-C or SIGTERM: no worker outlives the call
+                _stop_pool(pool)
+                raise
+            pool.shutdown()
     finally:
         if bar is not None:
             bar.close()
     return results
+
+
+def _worker_start(
+    parent: int, initializer: Callable[..., None] | None, initargs: tuple[Any, ...]
+) -> None:
+    """A pool worker's start: die with the parent, leave Ctrl-C to it, then ``initializer``.
+
+    On Linux the kernel sends the worker SIGKILL when its parent dies, however it dies (a
+    ``kill -9`` included), so no worker is left running a killed program's jobs. Ctrl-C at a
+    terminal reaches the whole process group; the parent handles it (and stops the pool),
+    so the workers ignore SIGINT rather than each printing a traceback.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent:  # the parent died before the death signal was armed
+        os._exit(1)
+    if initializer is not None:
+        initializer(*initargs)
+
+
+def _stop_pool(pool: ProcessPoolExecutor) -> None:
+    """Kill a pool's workers now (the jobs running are abandoned) and release the pool."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    for process in processes:
+        try:
+            process.kill()
+        except (OSError, ValueError):
+            pass
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        try:
+            process.join(timeout=5)
+        except (OSError, ValueError, AssertionError):
+            pass
 
 
 def _check_keys(keys: Sequence[str] | None, n: int) -> list[str]:

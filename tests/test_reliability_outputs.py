@@ -1,0 +1,328 @@
+"""Output folders: nothing foreign moved or replaced, previous/ exact after any kill, one run
+at a time, and the console scripts end in one line (bad flags, Ctrl-C, SIGTERM)."""
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from helpers import load_script
+
+from flexarm_gym.agents.experiments import cli
+from flexarm_gym.agents.experiments import outputs as o
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _finished_run(out: Path, files: dict[str, str], **kwargs) -> dict:
+    run = o.OutputRun(out, "prog", results=["*.txt", "sub"], **kwargs).start()
+    for name, text in files.items():
+        (run.stage / name).parent.mkdir(parents=True, exist_ok=True)
+        (run.stage / name).write_text(text)
+    return run.finish()
+
+
+def _previous_is_exact(previous: Path) -> None:
+    """previous/ holds a finished manifest and exactly the files it lists (as written)."""
+    manifest = o.read_manifest(previous)
+    assert manifest is not None and manifest["finished"] is True
+    owned, changed = o._owned_names(manifest, previous)
+    assert not changed
+    on_disk = {p.relative_to(previous).as_posix() for p in previous.rglob("*") if p.is_file()}
+    assert on_disk - {o.MANIFEST} == set(manifest["files"]) == owned
+
+
+# --------------------------------------------------------------------------- foreign files
+
+
+def test_a_foreign_file_of_a_result_name_refuses_the_run_and_stays(tmp_path):
+    (tmp_path / "a.txt").write_text("mine")
+    (tmp_path / "notes.md").write_text("also mine")
+    with pytest.raises(ValueError, match=r"a\.txt.*not written by an earlier run"):
+        o.OutputRun(tmp_path, "prog", results=["*.txt"]).start()
+    assert (tmp_path / "a.txt").read_text() == "mine"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt", "notes.md"]  # no lock left
+
+
+def test_files_of_other_names_are_left_beside_the_run(tmp_path):
+    _finished_run(tmp_path, {"a.txt": "1"})
+    (tmp_path / "keep.dat").write_text("not a result")
+    _finished_run(tmp_path, {"a.txt": "2"})
+    assert (tmp_path / "keep.dat").read_text() == "not a result"
+    assert (tmp_path / "previous" / "a.txt").read_text() == "1"
+
+
+def test_a_result_a_person_changed_or_replaced_is_not_taken_for_the_runs(tmp_path):
+    _finished_run(tmp_path, {"a.txt": "1", "b.txt": "1"})
+    (tmp_path / "a.txt").write_text("edited by hand")
+    (tmp_path / "b.txt").unlink()
+    (tmp_path / "b.txt").mkdir()  # the benchmark repro: a folder where a result was
+    (tmp_path / "b.txt" / "keep").write_text("keep")
+    with pytest.raises(ValueError, match=r"a\.txt.*b\.txt"):
+        o.OutputRun(tmp_path, "prog", results=["*.txt"]).start()
+    assert (tmp_path / "a.txt").read_text() == "edited by hand"
+    assert (tmp_path / "b.txt" / "keep").read_text() == "keep"
+    assert not (tmp_path / "previous").exists()
+
+
+def test_a_foreign_file_in_previous_refuses_the_run(tmp_path):
+    _finished_run(tmp_path, {"a.txt": "1"})
+    _finished_run(tmp_path, {"a.txt": "2"})
+    (tmp_path / "previous" / "mine.txt").write_text("mine")
+    with pytest.raises(ValueError, match=r"previous.*mine\.txt"):
+        _finished_run(tmp_path, {"a.txt": "3"})
+    assert (tmp_path / "previous" / "mine.txt").read_text() == "mine"
+    assert (tmp_path / "previous" / "a.txt").read_text() == "1"
+    assert (tmp_path / "a.txt").read_text() == "2" and o.run_is_finished(tmp_path)
+
+
+def test_previous_holds_the_last_finished_run_and_replaces_only_its_own(tmp_path):
+    first = _finished_run(tmp_path, {"a.txt": "1", "sub/s.txt": "1", "only_first.txt": "1"})
+    second = _finished_run(tmp_path, {"a.txt": "2"})
+    assert o.read_manifest(tmp_path / "previous") == first
+    _previous_is_exact(tmp_path / "previous")
+    _finished_run(tmp_path, {"a.txt": "3"})
+    assert o.read_manifest(tmp_path / "previous") == second  # the first run's own files go
+    _previous_is_exact(tmp_path / "previous")
+    assert not (tmp_path / "previous" / "only_first.txt").exists()
+    assert (tmp_path / "a.txt").read_text() == "3"
+
+
+def test_a_killed_run_does_not_replace_the_finished_one_in_previous(tmp_path):
+    _finished_run(tmp_path, {"a.txt": "1"})
+    second = _finished_run(tmp_path, {"a.txt": "2"})
+    for _ in range(2):  # two killed runs in a row
+        killed = o.OutputRun(tmp_path, "prog", results=["*.txt"]).start()
+        (killed.stage / "a.txt").write_text("never finished")
+        killed._lock.release()  # as a SIGKILL would: the kernel drops the lock
+        o._OPEN_RUNS.remove(killed)
+        assert o.read_manifest(tmp_path / "previous") == second
+    _finished_run(tmp_path, {"a.txt": "4"})
+    # previous/ still holds the last finished run before this one, the second, exactly.
+    assert o.read_manifest(tmp_path / "previous") == second
+    _previous_is_exact(tmp_path / "previous")
+    assert (tmp_path / "a.txt").read_text() == "4"
+
+
+def test_a_file_put_in_place_during_the_run_is_not_replaced(tmp_path):
+    run = o.OutputRun(tmp_path, "prog", results=["*.txt"]).start()
+    (run.stage / "a.txt").write_text("result")
+    (tmp_path / "a.txt").write_text("a person's, meanwhile")
+    with pytest.raises(ValueError, match=r"a\.txt appeared"):
+        run.finish()
+    run.fail(ValueError("refused"))
+    assert (tmp_path / "a.txt").read_text() == "a person's, meanwhile"
+
+
+# ---------------------------------------------------------------------------------- locks
+
+
+def test_a_second_run_into_the_same_folder_is_refused_while_the_first_lives(tmp_path):
+    holder = subprocess.Popen(
+        [sys.executable, "-c", (
+            "import sys, time; from flexarm_gym.agents.experiments.outputs import OutputRun; "
+            "OutputRun(sys.argv[1], 'holder').start(); print('ready', flush=True); "
+            "time.sleep(60)"
+        ), str(tmp_path)],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert holder.stdout.readline().strip() == "ready"
+        with pytest.raises(ValueError, match=rf"another run \(pid {holder.pid}, holder\)"):
+            o.OutputRun(tmp_path, "prog").start()
+    finally:
+        holder.kill()
+        holder.wait()
+    # The killed holder's lock file is still there, but stale: the next run takes it over.
+    assert (tmp_path / ".manifest.lock").exists()
+    o.OutputRun(tmp_path, "prog").start().finish()
+    assert o.run_is_finished(tmp_path) and not (tmp_path / ".manifest.lock").exists()
+
+
+def test_a_run_in_this_process_holds_its_folder_until_it_ends(tmp_path):
+    run = o.OutputRun(tmp_path, "prog").start()
+    with pytest.raises(ValueError, match="being written by another run"):
+        o.OutputRun(tmp_path, "prog").start()
+    run.finish()
+    o.OutputRun(tmp_path, "prog").start().fail(RuntimeError("x"))
+    o.OutputRun(tmp_path, "prog").start().finish()
+
+
+# ------------------------------------------------------------- kill at every rename point
+
+
+def _killed_run(out: Path, files: dict[str, str], k: int) -> int:
+    """A run writing ``files`` in a forked child that SIGKILLs itself before rename k."""
+    pid = os.fork()
+    if pid == 0:
+        try:
+            replace = os.replace
+            count = [0]
+
+            def killing_replace(src, dst, *args, **kwargs):
+                count[0] += 1
+                if count[0] == k:
+                    os.kill(os.getpid(), signal.SIGKILL)
+                return replace(src, dst, *args, **kwargs)
+
+            os.replace = killing_replace
+            _finished_run(out, files)
+        finally:
+            os._exit(0)
+    _, status = os.waitpid(pid, 0)
+    return -os.WTERMSIG(status) if os.WIFSIGNALED(status) else os.WEXITSTATUS(status)
+
+
+def _check_after_kill(out: Path, earlier: dict, kill: int) -> None:
+    """The finished run's manifest is somewhere of ours, previous/ is exact, nothing looks
+    finished that is not."""
+    homes = [out, out / "previous", out / ".manifest.previous.new"]
+    assert earlier in [o.read_manifest(h) for h in homes], kill  # never lost
+    if (out / "previous").exists():
+        _previous_is_exact(out / "previous")
+    assert not o.run_is_finished(out) or o.read_manifest(out) == earlier, kill
+
+
+@pytest.mark.parametrize("older_previous", [False, True])
+def test_after_a_kill_at_any_rename_previous_is_exact_and_the_finished_run_survives(
+    tmp_path, older_previous
+):
+    template = tmp_path / "template"
+    if older_previous:
+        _finished_run(template, {"a.txt": "oldest", "c.txt": "oldest"})
+    earlier = _finished_run(template, {"a.txt": "earlier", "sub/s.txt": "earlier"})
+    files = {"a.txt": "new", "b.txt": "new", "sub/s.txt": "new"}
+    k = 1
+    while True:  # from the same start, killed before the 1st, 2nd, ... rename
+        out = tmp_path / f"kill{k}"
+        shutil.copytree(template, out)  # copy2 keeps the mtimes the fingerprints hold
+        if _killed_run(out, files, k) != -signal.SIGKILL:
+            break  # a full run has fewer renames: all were kill points
+        _check_after_kill(out, earlier, k)
+        _finished_run(out, files)  # the rerun recovers and finishes
+        assert o.run_is_finished(out) and (out / "b.txt").read_text() == "new", k
+        assert o.read_manifest(out / "previous") == earlier, k
+        _previous_is_exact(out / "previous")
+        assert [p.name for p in out.iterdir() if p.name.startswith(".")] == [], k
+        k += 1
+    assert k > 10, k  # the manifests, 2-3 moves aside, the swap, 3 files in place
+
+
+def test_runs_killed_one_after_another_never_lose_the_finished_run(tmp_path):
+    earlier = _finished_run(tmp_path, {"a.txt": "earlier", "sub/s.txt": "earlier"})
+    files = {"a.txt": "new", "b.txt": "new", "sub/s.txt": "new"}
+    for k in range(1, 12):  # each run starts from what the kill before it left
+        if _killed_run(tmp_path, files, k) != -signal.SIGKILL:
+            break  # this run reached its end: the first of them to finish
+        _check_after_kill(tmp_path, earlier, k)
+    else:
+        _finished_run(tmp_path, files)
+    assert o.run_is_finished(tmp_path) and o.read_manifest(tmp_path / "previous") == earlier
+    _previous_is_exact(tmp_path / "previous")
+
+
+# ---------------------------------------------------------------------- the programs
+
+
+def _program_argv(name: str, out: Path) -> list[str]:
+    return {
+        "compare": ["--out", str(out), "--random", "0", "--policies", "pd", "--duration",
+                    "0.2", "--jobs", "1", "--no-progress"],
+        "calibrate_thresholds": ["--out", str(out)],
+        "case_studies": ["--out", str(out)],
+        "sensor_diagnosis": ["--out", str(out)],
+        "terminations": ["--out", str(out), "--compare", str(out)],
+    }[name]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "name, result",
+    [("compare", "summary.md"), ("calibrate_thresholds", "calibration.json"),
+     ("case_studies", "case_studies.md"), ("sensor_diagnosis", "diagnosis_full.json"),
+     ("terminations", "terminations.json")],
+)  # fmt: skip
+def test_every_program_refuses_an_out_with_foreign_results(tmp_path, capsys, name, result):
+    script = load_script(name)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / result).write_text("mine")
+    (out / "previous").mkdir()
+    (out / "previous" / "mine.txt").write_text("mine too")
+    status = cli.run(script.main, _program_argv(name, out))
+    err = capsys.readouterr().err
+    assert status == 2 and err.count("\n") == 1 and "Traceback" not in err, err
+    assert (out / result).read_text() == "mine"
+    assert (out / "previous" / "mine.txt").read_text() == "mine too"
+    assert sorted(p.name for p in out.iterdir()) == sorted(["previous", result])
+
+
+def test_the_benchmark_never_replaces_a_folder_named_by_out(tmp_path, capsys):
+    data = tmp_path / "x" / "data"
+    data.mkdir(parents=True)
+    (data / "a.txt").write_text("keep")
+    benchmark = load_script("benchmark")
+    with pytest.raises(SystemExit) as stop:
+        benchmark.main(["--out", str(data), "--steps", "200", "--repeats", "1", "--sizes", "1"])
+    assert stop.value.code == 2 and "is a folder" in capsys.readouterr().err
+    assert (data / "a.txt").read_text() == "keep"
+    assert sorted(p.name for p in (tmp_path / "x").iterdir()) == ["data"]
+
+
+def _children(pid: int) -> list[int]:
+    found = []
+    for task in Path(f"/proc/{pid}/task").glob("*/children"):
+        found += [int(c) for c in task.read_text().split()]
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def _start_compare(out: Path) -> subprocess.Popen:
+    """flexarm-compare on two workers, long enough to be interrupted with its pool running."""
+    argv = [sys.executable, "-m", "flexarm_gym.scripts.compare", "--out", str(out),
+            "--random", "4", "--policies", "pd", "--duration", "20", "--jobs", "2",
+            "--no-progress"]  # fmt: skip
+    proc = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)  # fmt: skip
+    deadline = time.monotonic() + 120
+    while len(_children(proc.pid)) < 2:  # both workers up: the episodes are running
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.2)
+    return proc
+
+
+@pytest.mark.parametrize("sig, status", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_an_interrupted_program_ends_in_one_line_and_leaves_no_worker(tmp_path, sig, status):
+    proc = _start_compare(tmp_path / "out")
+    workers = _children(proc.pid)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == status, err
+    assert "Traceback" not in err and err.strip().count("\n") == 0, err
+    assert f"interrupted by {signal.Signals(sig).name}" in err
+    manifest = o.read_manifest(tmp_path / "out")
+    assert manifest["finished"] is False
+    assert manifest["error"] == f"interrupted by {signal.Signals(sig).name}"
+    time.sleep(0.5)
+    assert not [w for w in workers if _alive(w)]
+
+
+def test_the_workers_die_with_a_killed_program(tmp_path):
+    proc = _start_compare(tmp_path / "out")
+    workers = _children(proc.pid)
+    proc.kill()
+    proc.communicate(timeout=30)
+    deadline = time.monotonic() + 10
+    while [w for w in workers if _alive(w)] and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not [w for w in workers if _alive(w)]
