@@ -176,3 +176,80 @@ def relative_std_spec(
             raise ValueError(f"{where} must be below {upper:.4g} ({why}), got {value!r}")
         out[name] = std
     return out
+
+
+# ------------------------------------------------------------------ bounded numbers and sizes
+
+
+def int_in_range(name: str, value: Any, low: int, high: int) -> int:
+    """``value`` as an int in [``low``, ``high``] (numpy's too, not a bool or str).
+
+    Raises:
+        ValueError: Naming ``name``, the range and the value.
+    """
+    if (
+        isinstance(value, bool | np.bool_)
+        or not isinstance(value, int | np.integer)
+        or not low <= value <= high
+    ):
+        raise ValueError(f"{name} must be an int in [{low}, {high}], got {value!r}")
+    return int(value)
+
+
+def number_in_range(
+    name: str, value: Any, low: float, high: float, open_low: bool = False
+) -> float:
+    """``value`` as a finite float in [``low``, ``high``] (``(low, high]`` if ``open_low``).
+
+    Raises:
+        ValueError: Naming ``name``, the range and the value (bools and strings refused).
+    """
+    shown = f"{'(' if open_low else '['}{low:g}, {high:g}]"
+    if not is_real_number(value):
+        raise ValueError(f"{name} must be a number in {shown}, got {value!r}")
+    x = float(value)
+    if not (np.isfinite(x) and (low < x if open_low else low <= x) and x <= high):
+        raise ValueError(f"{name} must be a number in {shown}, got {value!r}")
+    return x
+
+
+def boolean(name: str, value: Any) -> bool:
+    """``value`` if it is a bool (numpy's too), else ValueError naming ``name``: no truthiness."""
+    if not isinstance(value, bool | np.bool_):
+        raise ValueError(f"{name} must be true or false, got {value!r}")
+    return bool(value)
+
+
+def number_entries(
+    name: str, value: Any, length: int, positive: bool = True, what: str | None = None
+) -> np.ndarray:
+    """One number for every entry, or ``length`` of them, as a (length,) float array.
+
+    Numbers only (:func:`real_array`): ``"1"``, ``b"1"``, ``True`` or ``[True, 0.5]`` are
+    refused, not converted.
+
+    Args:
+        name: The argument's name, for the message.
+        value: A number or a sequence of ``length`` numbers.
+        length: How many entries.
+        positive: Every entry > 0 (else >= 0).
+        what: What the message says the argument must be (default from the above).
+
+    Raises:
+        ValueError: Naming ``name`` and the value.
+    """
+    sign = "> 0" if positive else ">= 0"
+    what = what or f"one or {length} finite numbers {sign}"
+    if is_real_number(value):
+        arr = np.full(length, float(value))
+    else:
+        try:
+            arr = real_array(name, value, (length,))
+        except ValueError:
+            arr = None
+    ok = arr is not None and np.all(np.isfinite(arr))
+    if ok:
+        ok = bool(np.all(arr > 0.0) if positive else np.all(arr >= 0.0))
+    if not ok:
+        raise ValueError(f"{name} must be {what}, got {value!r}")
+    return arr

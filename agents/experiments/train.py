@@ -54,12 +54,13 @@ import dataclasses
 import hashlib
 import io
 import json
+import math
 import re
 import sys
 import time
 import warnings
 import zipfile
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -70,6 +71,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import Logger
 
 from flexarm_gym import ScenarioDistribution
+from flexarm_gym import validation as V
 from flexarm_gym.agents.experiments import cli as _cli
 from flexarm_gym.agents.experiments.evaluation import MAX_TRAINING_SEED as MAX_SEED
 from flexarm_gym.agents.experiments.outputs import OutputRun, atomic_write
@@ -122,7 +124,160 @@ def load_hyperparams(algo: str, flavour: str, path: str | Path | None = None) ->
         raise ValueError(f"{path} has no entry {key!r} (has {found})")
     if not isinstance(table[key], dict):
         raise ValueError(f"{path}: entry {key!r} must be a mapping, got {table[key]!r}")
-    return dict(table[key])
+    entry = dict(table[key])
+    check_hyperparams(algo, entry, f"{path}: {key}")
+    return entry
+
+
+#: The largest sizes a hyperparameter file may ask for: far beyond any run of this project,
+#: small enough that a typo (an extra zero or three) is refused before SB3 allocates.
+_MAX_STEPS = 10**10
+_MAX_ENVS = 4096
+_MAX_BUFFER = 10**8
+_MAX_WIDTH = 4096
+
+
+def _ent_coef(name: str, value: Any) -> Any:
+    """SAC's ``ent_coef``: a number > 0, ``"auto"`` or ``"auto_<initial value>"``."""
+    if isinstance(value, str):
+        if value == "auto":
+            return value
+        if value.startswith("auto_"):
+            try:
+                initial = float(value[5:])
+            except ValueError:
+                initial = math.nan
+            if math.isfinite(initial) and initial > 0:
+                return value
+        raise ValueError(f"{name} must be a number > 0, 'auto' or 'auto_<number>', got {value!r}")
+    return V.number_in_range(name, value, 0.0, 1e6, open_low=True)
+
+
+def _net_arch(name: str, value: Any) -> Any:
+    """``net_arch``: a list of layer widths, or ``{"pi": [...], "vf"/"qf": [...]}``."""
+    if isinstance(value, dict):
+        unknown = set(value) - {"pi", "vf", "qf"}
+        if unknown:
+            raise ValueError(f"{name} keys must be pi, vf, qf, got {sorted(unknown)}")
+        return {k: _net_arch(f"{name}[{k!r}]", v) for k, v in value.items()}
+    if not isinstance(value, list) or len(value) > 16:
+        raise ValueError(f"{name} must be a list of up to 16 layer widths, got {value!r}")
+    return [V.int_in_range(f"{name}[{i}]", w, 1, _MAX_WIDTH) for i, w in enumerate(value)]
+
+
+def _policy_kwargs(name: str, value: Any) -> Any:
+    checks = {
+        "net_arch": _net_arch,
+        "log_std_init": lambda n, v: V.number_in_range(n, v, -20.0, 5.0),
+        "ortho_init": V.boolean,
+        "squash_output": V.boolean,
+        "share_features_extractor": V.boolean,
+        "n_critics": lambda n, v: V.int_in_range(n, v, 1, 16),
+    }
+    return _checked_mapping(name, value, checks)
+
+
+def _env_kwargs(name: str, value: Any) -> Any:
+    if not isinstance(value, dict) or not all(isinstance(k, str) for k in value):
+        raise ValueError(f"{name} must be a mapping of the env's keyword arguments, got {value!r}")
+    return value  # the env checks its own arguments (through the validation layer)
+
+
+def _checked_mapping(name: str, value: Any, checks: Mapping[str, Callable[[str, Any], Any]]) -> Any:
+    if not isinstance(value, dict):
+        raise ValueError(f"{name} must be a mapping, got {value!r}")
+    unknown = sorted(map(str, set(value) - set(checks)))
+    if unknown:
+        raise ValueError(f"{name}: unknown keys {unknown}; known: {', '.join(sorted(checks))}")
+    for key, item in value.items():
+        checks[key](f"{name}[{key!r}]", item)
+    return value
+
+
+def _steps(name: str, value: Any) -> int:
+    return V.int_in_range(name, value, 1, _MAX_STEPS)
+
+
+#: What each key of a hyperparameter entry may be, by algorithm (the run keys for both).
+HYPERPARAM_CHECKS: dict[str, dict[str, Callable[[str, Any], Any]]] = {
+    "run": {
+        "n_timesteps": _steps,
+        "n_envs": lambda n, v: V.int_in_range(n, v, 1, _MAX_ENVS),
+        "episode_duration": lambda n, v: V.number_in_range(n, v, 0.0, 3600.0, open_low=True),
+        "env_kwargs": _env_kwargs,
+        "vector_env": V.boolean,
+        "policy": lambda n, v: _one_of(n, v, ("MlpPolicy",)),
+        "eval_freq": _steps,
+        "checkpoint_freq": _steps,
+    },
+    "common": {
+        "learning_rate": lambda n, v: V.number_in_range(n, v, 0.0, 1.0, open_low=True),
+        "batch_size": lambda n, v: V.int_in_range(n, v, 2, _MAX_BUFFER),
+        "gamma": lambda n, v: V.number_in_range(n, v, 0.0, 1.0, open_low=True),
+        "policy_kwargs": _policy_kwargs,
+        "use_sde": V.boolean,
+        "sde_sample_freq": lambda n, v: V.int_in_range(n, v, -1, _MAX_STEPS),
+    },
+    "ppo": {
+        "n_steps": lambda n, v: V.int_in_range(n, v, 1, _MAX_BUFFER),
+        "n_epochs": lambda n, v: V.int_in_range(n, v, 1, 10_000),
+        "gae_lambda": V.fraction,
+        "clip_range": lambda n, v: V.number_in_range(n, v, 0.0, 10.0, open_low=True),
+        "ent_coef": lambda n, v: V.number_in_range(n, v, 0.0, 1e3),
+        "vf_coef": lambda n, v: V.number_in_range(n, v, 0.0, 1e3),
+        "max_grad_norm": lambda n, v: V.number_in_range(n, v, 0.0, 1e6, open_low=True),
+        "normalize_advantage": V.boolean,
+        "target_kl": lambda n, v: V.number_in_range(n, v, 0.0, 1e3, open_low=True),
+    },
+    "sac": {
+        "buffer_size": lambda n, v: V.int_in_range(n, v, 1, _MAX_BUFFER),
+        "tau": lambda n, v: V.number_in_range(n, v, 0.0, 1.0, open_low=True),
+        "train_freq": lambda n, v: V.int_in_range(n, v, 1, _MAX_BUFFER),
+        "gradient_steps": lambda n, v: V.int_in_range(n, v, -1, 10_000),
+        "learning_starts": lambda n, v: V.int_in_range(n, v, 0, _MAX_STEPS),
+        "ent_coef": _ent_coef,
+        "target_update_interval": lambda n, v: V.int_in_range(n, v, 1, _MAX_STEPS),
+        "target_entropy": lambda n, v: v if v == "auto" else V.real_number(n, v),
+    },
+}
+
+
+def _one_of(name: str, value: Any, allowed: tuple[str, ...]) -> str:
+    if value not in allowed:
+        raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
+    return value
+
+
+def check_hyperparams(algo: str, entry: Mapping[str, Any], where: str = "hyperparams") -> None:
+    """Refuse a hyperparameter entry SB3 would fail on deep inside (or train nonsense with).
+
+    Every key must be known (a run key or the algorithm's), of its type and in its range;
+    PPO's rollout (``n_steps * n_envs``) must hold at least one ``batch_size`` and more than
+    one step (SB3 normalises advantages over it).
+
+    Args:
+        algo: ``"ppo"`` or ``"sac"``.
+        entry: The entry, as loaded from the YAML.
+        where: Where it comes from, for the messages.
+
+    Raises:
+        ValueError: Naming the key and its value (one line).
+    """
+    checks = {**HYPERPARAM_CHECKS["run"], **HYPERPARAM_CHECKS["common"], **HYPERPARAM_CHECKS[algo]}
+    unknown = sorted(map(str, set(entry) - set(checks)))
+    if unknown:
+        raise ValueError(f"{where}: unknown keys {unknown}; known for {algo}: "
+                         f"{', '.join(sorted(checks))}")  # fmt: skip
+    for key, value in entry.items():
+        checks[key](f"{where}: {key}", value)
+    if algo == "ppo":
+        rollout = int(entry.get("n_steps", 2048)) * int(entry.get("n_envs", 1))
+        batch = int(entry.get("batch_size", 64))
+        if rollout < 2 or batch > rollout:
+            raise ValueError(
+                f"{where}: n_steps * n_envs = {rollout} must be at least 2 and at least "
+                f"batch_size ({batch})"
+            )
 
 
 #: What a shipped policy's name may be: a folder name of agents/policies, no path.
@@ -516,6 +671,8 @@ def train(
         },
         seeds={"algorithm": seed, "training_envs": seed, "evaluation_env": seed + 10_000},
     ).start()  # fmt: skip
+    # Written in place, not staged: listed now, so a killed run's files are known as its own.
+    outputs.add_files(TRAINING_FILES)
     monitor_dir = run_dir / "monitor"
     monitor_dir.mkdir(exist_ok=True)
     # Each segment (the first run, every resume) logs to Monitor files of its own.

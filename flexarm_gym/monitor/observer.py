@@ -103,7 +103,7 @@ from flexarm_gym.dynamics.kernels import pack_model, rk4_step_batch
 from flexarm_gym.dynamics.model import FlexarmModel
 from flexarm_gym.numpy_reference.integrators import rk4_step as rk4_step_reference
 from flexarm_gym.sim.task import output_matrix
-from flexarm_gym.validation import positive_number
+from flexarm_gym.validation import is_real_number, number_entries, positive_number, real_array
 
 if TYPE_CHECKING:  # the env imports nothing from here; keep it that way at run time
     from flexarm_gym.sim.measurement import StepSamples
@@ -148,30 +148,12 @@ _MEASURED_ROWS = (0, 1, 4)
 
 def _finite_array(name: str, value: object, shape: tuple[int, ...]) -> np.ndarray:
     """``value`` as a float array of ``shape``, else ValueError naming ``name`` and the value."""
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a float array of shape {shape}, got {value!r}") from None
-    if arr.shape != shape:
-        raise ValueError(f"{name} must have shape {shape}, got shape {arr.shape}: {value!r}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return arr
+    return real_array(name, value, shape)
 
 
 def _per_coordinate(name: str, value: object, length: int) -> np.ndarray:
     """A scalar or (length,) array of positive finite values, broadcast to (length,)."""
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be positive numbers, got {value!r}") from None
-    if arr.ndim == 0:
-        arr = np.full(length, float(arr))
-    if arr.shape != (length,):
-        raise ValueError(f"{name} must be a scalar or have {length} entries, got {value!r}")
-    if not (np.all(np.isfinite(arr)) and np.all(arr > 0)):
-        raise ValueError(f"{name} must be positive and finite, got {value!r}")
-    return arr
+    return number_entries(name, value, length, what=f"one or {length} positive finite numbers")
 
 
 def _check_covariance(name: str, value: object, size: int) -> np.ndarray:
@@ -267,7 +249,10 @@ class FlexarmEKF:
 
         if measurement_noise is None:
             measurement_noise = DEFAULT_MEASUREMENT_STD
-        meas = np.atleast_1d(np.array(measurement_noise, dtype=float))
+        meas = measurement_noise
+        if not is_real_number(meas):
+            meas = real_array("measurement_noise", meas)
+        meas = np.atleast_1d(np.asarray(meas, dtype=float))
         if meas.shape == (2,):
             meas = np.array([meas[0], meas[0], meas[1]])
         self.measurement_std = _per_coordinate("measurement_noise", meas, 3)
@@ -309,7 +294,7 @@ class FlexarmEKF:
         self.last_innovation = np.zeros(3)
 
     def _covariance_argument(self, name: str, value: object) -> np.ndarray:
-        arr = np.asarray(value, dtype=float) if not isinstance(value, np.ndarray) else value
+        arr = real_array(name, value)
         if np.ndim(arr) == 1:
             std = _per_coordinate(name, arr, self.nz)
             return np.diag(std**2)

@@ -20,7 +20,7 @@ import numpy as np
 
 from flexarm_gym.dynamics.model import FlexarmModel
 from flexarm_gym.monitor.sensor_check import SENSOR_LABEL_MEANINGS
-from flexarm_gym.validation import positive_number, real_number
+from flexarm_gym.validation import number_entries, positive_number, real_number
 
 #: Labels of the paper's isolation rule, from which joint residuals exceed the threshold.
 ISOLATION_LABELS = {
@@ -109,18 +109,10 @@ def joint_thresholds(value: Any) -> np.ndarray:
     """Per-joint thresholds (2,) from one number for both joints or two (N m), all > 0.
 
     Raises:
-        ValueError: If ``value`` is not one or two positive finite numbers; the message names it.
+        ValueError: If ``value`` is not one or two positive finite numbers (strings and bools
+            refused, not converted); the message names it.
     """
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"threshold must be one or two positive numbers, got {value!r}") from None
-    if isinstance(value, (bool, np.bool_)) or arr.shape not in ((), (2,)):
-        raise ValueError(f"threshold must be one or two positive numbers, got {value!r}")
-    arr = np.broadcast_to(arr, (2,)).copy()
-    if not (np.all(np.isfinite(arr)) and np.all(arr > 0.0)):
-        raise ValueError(f"threshold must be positive and finite, got {value!r}")
-    return arr
+    return number_entries("threshold", value, 2, what="one or two positive finite numbers")
 
 
 #: Largest forearm contact search grid: 1e5 points (a 7 um step on the 0.7 m forearm) is far

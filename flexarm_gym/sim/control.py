@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from flexarm_gym.validation import fraction
+from flexarm_gym.validation import fraction, is_real_number, number_entries
 
 #: The paper's PD gains on the clamped angles: Kp (N m/rad) and Kd (N m s/rad), eq. (19).
 PAPER_KP = (3.0, 1.0)
@@ -25,11 +25,13 @@ DEFAULT_CORRECTION_LIMIT = (15.0, 10.0)
 
 
 def pd_gains(name: str, value: Any) -> np.ndarray:
-    """Two finite gains >= 0 as a float array, else ValueError naming ``name``."""
-    arr = np.asarray(value, dtype=float)
-    if arr.shape != (2,) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
+    """Two finite gains >= 0 as a float array, else ValueError naming ``name``.
+
+    Strings and bools are refused, not converted (``["3", "1"]`` is not two gains).
+    """
+    if is_real_number(value):  # two gains, not one for both: as documented
         raise ValueError(f"{name} must be two finite gains >= 0, got {value!r}")
-    return arr
+    return number_entries(name, value, 2, positive=False, what="two finite gains >= 0")
 
 
 def pd_torque(obs: np.ndarray, kp: np.ndarray, kd: np.ndarray) -> np.ndarray:
@@ -104,11 +106,13 @@ class TwoRateLoop:
             raise ValueError(f"{prefix}inner_steps must be a positive integer, got {inner_steps!r}")
         if inner_steps < 1:
             raise ValueError(f"{prefix}inner_steps must be a positive integer, got {inner_steps!r}")
-        limit = np.asarray(correction_limit, dtype=float)
-        if limit.shape != (2,) or not np.all(np.isfinite(limit)) or np.any(limit <= 0):
+        if is_real_number(correction_limit):
             raise ValueError(
                 f"{prefix}correction_limit must be two positive numbers, got {correction_limit!r}"
             )
+        limit = number_entries(
+            prefix + "correction_limit", correction_limit, 2, what="two positive numbers"
+        )
         compensation = fraction(prefix + "compensation", compensation)
         if not isinstance(gated, bool | np.bool_):
             raise ValueError(f"{prefix}gated must be True or False, got {gated!r}")

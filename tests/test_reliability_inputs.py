@@ -1,0 +1,127 @@
+"""A person's mistakes (hyperparameter files, flags, arguments) end in one line naming the value."""
+
+import sys
+
+import pytest
+import yaml
+
+from flexarm_gym.agents.experiments import train
+from flexarm_gym.agents.experiments.train import check_hyperparams, load_hyperparams
+
+
+def _train_cli(argv, monkeypatch, capsys):
+    monkeypatch.setattr(sys, "argv", ["flexarm-train", *argv])
+    try:
+        status = train.cli()
+    except SystemExit as stop:
+        status = stop.code
+    return status, capsys.readouterr().err.strip().splitlines()
+
+
+BAD_ENTRIES = [
+    ({"n_envs": -1}, "n_envs must be an int in"),
+    ({"learning_rate": "abc"}, "learning_rate must be a number in"),
+    ({"learnin_rate": 0.001}, "unknown keys ['learnin_rate']"),
+    ({"n_steps": 0}, "n_steps must be an int in"),
+    ({"n_steps": 1, "n_envs": 1, "batch_size": 2}, "n_steps * n_envs = 1"),
+    ({"batch_size": 10**6}, "at least batch_size"),
+    ({"gamma": True}, "gamma must be a number in"),
+    ({"vector_env": "yes"}, "vector_env must be true or false"),
+    ({"policy_kwargs": {"net_arch": [64, "64"]}}, "net_arch'][1] must be an int"),
+    ({"policy_kwargs": {"activation": "relu"}}, "unknown keys ['activation']"),
+    ({"n_timesteps": 1e5}, "n_timesteps must be an int"),
+]
+
+
+@pytest.mark.parametrize("change, message", BAD_ENTRIES, ids=lambda x: str(x)[:40])
+def test_a_bad_hyperparameter_is_refused_in_one_line_before_sb3(
+    tmp_path, monkeypatch, capsys, change, message
+):
+    entry = {**load_hyperparams("ppo", "blind"), **change}
+    path = tmp_path / "h.yml"
+    path.write_text(yaml.safe_dump({"Flexarm-v0-blind": entry}))
+    argv = ["--algo", "ppo", "--flavour", "blind", "--out", str(tmp_path / "o"),
+            "--hyperparams", str(path), "--no-progress"]  # fmt: skip
+    status, err = _train_cli(argv, monkeypatch, capsys)
+    assert status == 2 and len(err) == 1 and message in err[0], err
+    assert "Traceback" not in err[0] and not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_the_shipped_hyperparameters_pass_their_checks(algo):
+    from flexarm_gym.agents.learned import FLAVOURS
+
+    for flavour in FLAVOURS:
+        check_hyperparams(algo, load_hyperparams(algo, flavour))
+
+
+def test_sac_entropy_coefficients(tmp_path):
+    for good in ("auto", "auto_0.1", 0.2):
+        check_hyperparams("sac", {"ent_coef": good})
+    for bad in ("auto_x", "0.1", -1.0, True):
+        with pytest.raises(ValueError, match="ent_coef"):
+            check_hyperparams("sac", {"ent_coef": bad})
+    with pytest.raises(ValueError, match=r"unknown keys \['n_epochs'\]"):
+        check_hyperparams("sac", {"n_epochs": 3})  # PPO's, not SAC's
+
+
+# --------------------------------------------- numbers only, through the validation layer
+
+NOT_NUMBERS = ["0.01", b"1", True, [True, 0.5], ["3", "1"], [True, True], None, [1.0, float("nan")]]
+
+
+@pytest.fixture(scope="module")
+def env():
+    import gymnasium as gym
+
+    import flexarm_gym  # noqa: F401  (registers Flexarm-v0)
+
+    made = gym.make("Flexarm-v0")
+    yield made
+    made.close()
+
+
+@pytest.mark.parametrize("value", NOT_NUMBERS, ids=repr)
+def test_a_threshold_that_is_not_numbers_is_refused(env, value):
+    from flexarm_gym.wrappers import ResidualMonitor
+
+    with pytest.raises(ValueError, match="threshold must be one or two positive finite numbers"):
+        ResidualMonitor(env, threshold=value)
+
+
+@pytest.mark.parametrize("key", ["process_noise", "disturbance_std"])
+@pytest.mark.parametrize("value", ["1", True, [True, 1.0], b"1"], ids=repr)
+def test_observer_noise_settings_that_are_not_numbers_are_refused(env, key, value):
+    from flexarm_gym.wrappers import ResidualMonitor
+
+    with pytest.raises(ValueError, match=f"{key} must be one or"):
+        ResidualMonitor(env, state_source="observer", observer={key: value})
+
+
+@pytest.mark.parametrize("value", [["3", "1"], [True, 1.0], "31", 3.0], ids=repr)
+def test_pd_gains_that_are_not_two_numbers_are_refused(env, value):
+    from flexarm_gym.agents.pd import PDController
+
+    with pytest.raises(ValueError, match="kp must be two finite gains"):
+        PDController(env, kp=value)
+
+
+@pytest.mark.parametrize(
+    "spec, message",
+    [({"kp": ["3", "1"]}, "kp must be two finite gains"),
+     ({"correction_limit": [True, True]}, "correction_limit must be two positive numbers")],
+)  # fmt: skip
+def test_the_inner_pd_loop_refuses_what_is_not_numbers(spec, message):
+    from flexarm_gym.sim.control import TwoRateLoop
+
+    with pytest.raises(ValueError, match=message):
+        TwoRateLoop.from_args(**spec)
+
+
+def test_numbers_still_pass(env):
+    from flexarm_gym.agents.pd import PDController
+    from flexarm_gym.monitor.residual import joint_thresholds
+
+    assert list(joint_thresholds(0.5)) == [0.5, 0.5]
+    assert list(joint_thresholds([0.1, 0.2])) == [0.1, 0.2]
+    assert list(PDController(env, kp=(3, 1)).kp) == [3.0, 1.0]
