@@ -1200,6 +1200,24 @@ class MonitorCore:
             self.identifier.update(
                 self.R, u_commanded, n_substeps, first_substep, self.joint_detection
             )
+        if self.nz:
+            self._mark_non_finite_diverged()
+
+    def _mark_non_finite_diverged(self) -> None:
+        """Mark diverged every env whose estimate, residual or fault estimate is not finite.
+
+        The filter's own check catches a non-finite filter state; an estimate that is finite
+        but huge (a noise burst of hundreds of rad on a joint sensor) can still overflow the
+        momenta, so the residual turns inf and the identification's estimates inf or NaN
+        while the filter reads as healthy. Such an env's numbers mean nothing from then on:
+        it ends its episode as a diverged filter does (``observer_diverged``), in the single
+        wrapper and the vector env alike (both read :attr:`diverged`).
+        """
+        finite = np.isfinite(self.R).all(axis=(1, 2)) & np.isfinite(self.Z).all(axis=1)
+        if self.identifier is not None:
+            finite &= np.isfinite(self.identifier.state).all(axis=(1, 2))
+        if not finite.all():
+            self._status[~finite] = _DIVERGED
 
     @property
     def fusable(self) -> bool:
