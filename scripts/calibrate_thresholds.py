@@ -64,7 +64,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = _cli.parser(__doc__)
     p.add_argument("--preset", choices=sorted(PRESETS), default=None)
     p.add_argument(
-        "--episodes", type=_cli.positive_int, default=100, help="fault-free calibration episodes"
+        "--episodes",
+        type=_cli.count(_cli.MAX_EPISODES, "episodes a run may ask for"),
+        default=100,
+        help="fault-free calibration episodes",
     )
     p.add_argument(
         "--model-error", type=_cli.model_error, default=0.05, help="relative std of the plant"
@@ -76,7 +79,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--margin", type=_cli.positive_float, default=None, help="factor on the thresholds (1)"
     )
     # At least one: the ROC and the detection figures are measured on the random suite.
-    p.add_argument("--random", type=_cli.positive_int, default=40, help="random faulty scenarios")
+    p.add_argument("--random", type=_cli.count(_cli.MAX_EPISODES, "episodes a run may ask for"),
+                   default=40, help="random faulty scenarios")  # fmt: skip
     p.add_argument(
         "--paper-draws", type=_cli.positive_int, default=None,
         help="plants drawn per paper case (1)",

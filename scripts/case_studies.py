@@ -489,11 +489,14 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
         help="full: the paper's; noisy-observer: the README's measured-output study",
     )  # fmt: skip
     parser.add_argument(
-        "--draws", type=_cli.positive_int, default=1,
+        "--draws", type=_cli.count(_cli.MAX_EPISODES // 4, "episodes a run may ask for"),
+        default=1,
         help="runs per case, seeds 0, 1, ... (with noisy-observer: a plant each)",
     )  # fmt: skip
     _cli.add_jobs(parser)
     args = parser.parse_args(argv)
+    if args.memory is not None and not args.identification:
+        parser.error("--memory sets the fault identification's memory: it needs --identification")
     args.cases = list(dict.fromkeys(args.cases))  # unique, in the order given
     return args
 

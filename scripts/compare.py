@@ -457,7 +457,10 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     parser = _cli.parser(__doc__)
     _cli.add_out(parser, "results/compare")
     parser.add_argument(
-        "--random", type=_cli.nonnegative_int, default=50, help="number of random scenarios"
+        "--random",
+        type=_cli.count(_cli.MAX_EPISODES // 10, "scenarios, each run by every method", 0),
+        default=50,
+        help="number of random scenarios",
     )
     _cli.add_seed(parser, what="seed of the random scenarios")
     _cli.add_duration(parser)
@@ -474,7 +477,8 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
         "--scenarios", nargs="+", default=None, help="run only these suite scenarios (by name)"
     )
     parser.add_argument(
-        "--reps", type=_cli.positive_int, default=DEFAULT_REPS,
+        "--reps", type=_cli.count(_cli.MAX_BOOTSTRAP_REPS, "bootstrap replications held in memory"),
+        default=DEFAULT_REPS,
         help=f"bootstrap replications of every interval (default: {DEFAULT_REPS})",
     )  # fmt: skip
     parser.add_argument(

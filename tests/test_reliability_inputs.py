@@ -125,3 +125,51 @@ def test_numbers_still_pass(env):
     assert list(joint_thresholds(0.5)) == [0.5, 0.5]
     assert list(joint_thresholds([0.1, 0.2])) == [0.1, 0.2]
     assert list(PDController(env, kp=(3, 1)).kp) == [3.0, 1.0]
+
+
+# ------------------------------------------------------------------ sizes and flag checks
+
+SIZES = [
+    ("compare", "flexarm-compare", ["--reps", "10000000000"], "--reps: must be at most"),
+    ("compare", "flexarm-compare", ["--random", "10000000000000"], "--random: must be at most"),
+    ("compare", "flexarm-compare", ["--jobs", "100000"], "--jobs: must be at most 256"),
+    ("compare", "flexarm-compare", ["--jobs", "100", "--oversubscribe", "--jobs", "300"],
+     "--jobs: must be at most 256"),
+    ("calibrate_thresholds", "flexarm-calibrate", ["--episodes", "1e10"], "--episodes"),
+    ("calibrate_thresholds", "flexarm-calibrate", ["--episodes", "10000000"], "at most"),
+    ("calibrate_thresholds", "flexarm-calibrate", ["--random", "10000000000000"], "at most"),
+    ("case_studies", "flexarm-case-studies", ["--draws", "100000000000"], "--draws"),
+    ("case_studies", "flexarm-case-studies", ["--memory", "0.5"], "needs --identification"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("script, name, argv, message", SIZES, ids=lambda x: str(x)[:30])
+def test_sizes_beyond_the_machine_are_refused_when_parsed(
+    tmp_path, monkeypatch, capsys, script, name, argv, message
+):
+    from helpers import load_script
+
+    module = load_script(script)
+    out = tmp_path / "out"
+    monkeypatch.setattr(sys, "argv", [name, "--out", str(out), *argv])
+    with pytest.raises(SystemExit) as stop:
+        module.cli()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert stop.value.code == 2 and len(err) == 1 and message in err[0], err
+    assert not out.exists()  # refused before anything was written
+
+
+def test_more_workers_than_cores_need_oversubscribe(monkeypatch, capsys):
+    import os
+
+    from flexarm_gym.agents.experiments import cli
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    parser = cli.parser("p")
+    cli.add_jobs(parser, default=4)
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--jobs", "3"])
+    assert "3 workers on 2 cores" in capsys.readouterr().err
+    assert parser.parse_args(["--jobs", "3", "--oversubscribe"]).jobs == 3
+    assert parser.parse_args(["--jobs", "2"]).jobs == 2
+    assert parser.parse_args([]).jobs == 2  # a default beyond the cores: all of them

@@ -30,6 +30,8 @@ __all__ = [
     "add_out",
     "add_seed",
     "backend",
+    "check_jobs",
+    "count",
     "episode_duration",
     "float_list",
     "model_error",
@@ -61,6 +63,33 @@ def _int_at_least(text: str, lowest: int) -> int:
 def positive_int(text: str) -> int:
     """An int >= 1 (an argparse ``type``)."""
     return _int_at_least(text, 1)
+
+
+#: The most episodes one program run may ask for: each keeps a row of results in memory
+#: until the end, and a million 30 s episodes are weeks of the 2 cores; a count beyond it
+#: is a typo, refused before any episode runs.
+MAX_EPISODES = 1_000_000
+#: The most bootstrap replications: each is held in memory (8 bytes per statistic and group)
+#: and 1e6 resamples are far past what a 95 % interval's second digit needs.
+MAX_BOOTSTRAP_REPS = 1_000_000
+
+
+def count(highest: int, what: str, lowest: int = 1) -> Callable[[str], int]:
+    """An argparse ``type``: an int in [``lowest``, ``highest``]; the error says why the bound.
+
+    Args:
+        highest: The largest count accepted.
+        what: Why (shown in the error), e.g. ``"episodes a run can hold"``.
+        lowest: The smallest count accepted.
+    """
+
+    def parse(text: str) -> int:
+        value = _int_at_least(text, lowest)
+        if value > highest:
+            raise argparse.ArgumentTypeError(f"must be at most {highest:,} ({what}), got {text!r}")
+        return value
+
+    return parse
 
 
 def nonnegative_int(text: str) -> int:
@@ -241,6 +270,18 @@ class _OneLineErrors(argparse.ArgumentParser):
         """Print ``<program>: error: <message>`` and exit with status 2."""
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
+    def parse_known_args(self, args: Any = None, namespace: Any = None) -> Any:
+        """argparse's, then the checks across arguments (``--jobs`` against the cores)."""
+        parsed, extras = super().parse_known_args(args, namespace)
+        refused = check_jobs(parsed)
+        if refused is not None:
+            given = sys.argv[1:] if args is None else list(args)
+            flags = [a for a in self._actions if a.dest == "jobs"][0].option_strings
+            if any(a in flags or a.split("=")[0] in flags for a in given):
+                self.error(refused)
+            parsed.jobs = _cores()  # the default, on a machine of fewer cores: all of them
+        return parsed, extras
+
 
 def add_out(p: argparse.ArgumentParser, default: str | None, what: str = "output folder") -> None:
     """``--out``: where the program writes (a Path; None if no default and not given)."""
@@ -251,11 +292,48 @@ def add_out(p: argparse.ArgumentParser, default: str | None, what: str = "output
 
 
 def add_jobs(p: argparse.ArgumentParser, default: int = 2, *aliases: str) -> None:
-    """``--jobs``: worker processes, >= 1 (1: in this process); ``aliases`` name it too."""
+    """``--jobs``: worker processes, >= 1 (1: in this process); ``aliases`` name it too.
+
+    At most the machine's cores (checked when the arguments are parsed), unless
+    ``--oversubscribe`` asks for more; a Ray cluster (``--address``) has its own count.
+    """
     p.add_argument(
-        "--jobs", *aliases, dest="jobs", type=positive_int, default=default,
-        help=f"worker processes, 1 runs in this process (default: {default})",
+        "--jobs", *aliases, dest="jobs", type=count(MAX_WORKERS, "worker processes"),
+        default=default,
+        help=f"worker processes, 1 runs in this process, at most the cores (default: {default})",
     )  # fmt: skip
+    p.add_argument(
+        "--oversubscribe", action="store_true",
+        help="allow --jobs beyond this machine's cores",
+    )  # fmt: skip
+
+
+#: The most worker processes even with ``--oversubscribe``: each holds its own interpreter,
+#: numba's compiled code and torch (a few hundred MB).
+MAX_WORKERS = 256
+
+
+def _cores() -> int:
+    """The cores this process may run on."""
+    if hasattr(os, "sched_getaffinity"):
+        return max(1, len(os.sched_getaffinity(0)))
+    return max(1, os.cpu_count() or 1)
+
+
+def check_jobs(args: argparse.Namespace) -> str | None:
+    """Why ``args.jobs`` is refused (more workers than cores, unasked), or None."""
+    jobs = getattr(args, "jobs", None)
+    if jobs is None or getattr(args, "oversubscribe", False):
+        return None
+    if getattr(args, "address", None) is not None:
+        return None  # a Ray cluster's CPUs, not this machine's
+    cores = _cores()
+    if jobs > cores:
+        return (
+            f"argument --jobs: {jobs} workers on {cores} cores would only compete for them; "
+            f"use at most {cores}, or add --oversubscribe"
+        )
+    return None
 
 
 def add_seed(p: argparse.ArgumentParser, default: int = 0, what: str = "base seed") -> None:
