@@ -145,21 +145,22 @@ def test_batch_matches_single_and_reference(name):
 
 
 def test_momentum_terms_match_model(name):
+    """The monitor's momentum rows (beta = S^T qd and p = M qd) against the numpy model."""
     model, km = MODELS[name], PACKED[name]
     rng = np.random.default_rng(14)
     q, qd, *_ = batch_inputs(model, rng)
     beta = np.empty_like(q)
     p = np.empty_like(q)
-    K.momentum_coriolis_term_batch(*km.args, q, qd, beta)
-    K.generalized_momentum_batch(*km.args, q, qd, p)
+    K._momentum_rows(km.scalars, km.h, km.N, q, qd, beta, p)
     assert_close(beta, model.momentum_coriolis_term(q, qd))
     assert_close(p, model.generalized_momentum(q, qd))
-    out = np.empty(model.nq)
-    for e in range(q.shape[0]):
-        K.momentum_coriolis_term(*km.args, q[e], qd[e], out)
-        np.testing.assert_allclose(out, beta[e], rtol=1e-15, atol=0)
-        K.generalized_momentum(*km.args, q[e], qd[e], out)
-        np.testing.assert_allclose(out, p[e], rtol=1e-15, atol=0)
+    # Either output may be skipped (no rows): the other is the same bit for bit.
+    beta_only = np.empty_like(q)
+    K._momentum_rows(km.scalars, km.h, km.N, q, qd, beta_only, beta_only[:0])
+    np.testing.assert_array_equal(beta_only, beta)
+    p_only = np.empty_like(q)
+    K._momentum_rows(km.scalars, km.h, km.N, q, qd, p_only[:0], p_only)
+    np.testing.assert_array_equal(p_only, p)
 
 
 def test_pack_loads_validates():

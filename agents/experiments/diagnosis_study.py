@@ -28,7 +28,7 @@ from flexarm_gym.agents.experiments.case_studies import SENSING
 from flexarm_gym.agents.experiments.rollout import VectorEpisodes, run_vector_episodes
 from flexarm_gym.monitor.identification import FAULT_ESTIMATE_KINDS, IDENTIFICATION_OPTIONS
 from flexarm_gym.monitor.sensor_check import SENSOR_DIAGNOSIS_LABELS
-from flexarm_gym.scenario.scenarios import FAULT_KINDS, Scenario, ScenarioDistribution
+from flexarm_gym.scenario import FAULT_KINDS, Scenario, ScenarioDistribution
 
 #: The info entries :func:`run_suite` records at every step.
 RECORD_KEYS = (
@@ -346,11 +346,6 @@ def accepted_kinds(fault: Any, at: float) -> tuple[str, ...]:
     ):
         return ("drift", "bias")
     return (kind,)
-
-
-def _first(mask: np.ndarray) -> int | None:
-    hits = np.flatnonzero(mask)
-    return int(hits[0]) if hits.size else None
 
 
 def episode_rows(result: SuiteResult) -> list[dict[str, Any]]:

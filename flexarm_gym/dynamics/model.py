@@ -327,10 +327,6 @@ class FlexarmModel:
         dM[..., k, 1, 1] = n_delta
         return dM
 
-    def mass_matrix_rate(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
-        """Time derivative of the inertia matrix, Mdot = sum_k dM/dq_k qd_k."""
-        return np.einsum("...kij,...k->...ij", self.mass_matrix_derivatives(q), qd)
-
     def coriolis_matrix(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """Factorization S(q, qd) of eq. (12) from the Christoffel symbols; Mdot = S + S^T.
 
@@ -360,12 +356,6 @@ class FlexarmModel:
     def generalized_momentum(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """P = M(q) qd, eq. (13), (..., 2+n)."""
         return np.einsum("...ij,...j->...i", self.mass_matrix(q), qd)
-
-    def passive_momentum_rate(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
-        """dp/dt with no generalized force applied: S^T qd - K q - D qd, eq. (14)."""
-        q = np.asarray(q, dtype=float)
-        qd = np.asarray(qd, dtype=float)
-        return self.momentum_coriolis_term(q, qd) - q @ self._K.T - qd @ self._D.T
 
     def forward_dynamics(self, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """Accelerations qdd for a generalized force ``tau`` (..., 2+n) (e.g. G u + J^T F).
