@@ -8,7 +8,7 @@ from gymnasium.envs.registration import register, registry
 from flexarm_gym.dynamics.beam import BeamModes, solve_beam_modes
 from flexarm_gym.dynamics.model import FlexarmModel
 from flexarm_gym.envs.flexarm_env import FlexarmEnv
-from flexarm_gym.scenario.scenarios import (
+from flexarm_gym.scenario import (
     PAPER_CASES,
     ActuatorFault,
     Contact,

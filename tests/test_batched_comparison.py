@@ -16,7 +16,7 @@ from flexarm_gym.agents.learned import RowPolicy, load_policy, make_policy_env, 
 from flexarm_gym.agents.pd import PDController
 from flexarm_gym.envs.episode_metrics import EpisodeMetrics, expected_isolation_codes
 from flexarm_gym.envs.vector_env import FlexarmVectorEnv
-from flexarm_gym.scenario.scenarios import ActuatorFault, Scenario, paper_case
+from flexarm_gym.scenario import ActuatorFault, Scenario, paper_case
 from flexarm_gym.wrappers import ResidualMonitor
 
 #: Short episodes (s): the paper's cases are compressed in time to fit.

@@ -26,7 +26,7 @@ from flexarm_gym.monitor.calibration import (
     expected_isolation,
     roc_curve,
 )
-from flexarm_gym.scenario.scenarios import ActuatorFault, Contact, Scenario, paper_case
+from flexarm_gym.scenario import ActuatorFault, Contact, Scenario, paper_case
 
 TARGET = 0.1
 

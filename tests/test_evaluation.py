@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from flexarm_gym.agents.experiments import evaluation as ev
-from flexarm_gym.scenario.scenarios import Scenario
+from flexarm_gym.scenario import Scenario
 
 _TYPES = {
     "policy": str,

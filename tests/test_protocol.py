@@ -10,7 +10,7 @@ from rliable import metrics
 
 from flexarm_gym.agents.experiments import evaluation as ev
 from flexarm_gym.agents.experiments import protocol as pr
-from flexarm_gym.scenario.scenarios import ActuatorFault, Contact, Scenario
+from flexarm_gym.scenario import ActuatorFault, Contact, Scenario
 
 # --------------------------------------------------------------------------------------------
 # The statistics, against rliable and against direct computations

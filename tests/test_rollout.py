@@ -171,7 +171,7 @@ def test_the_store_and_the_backend_refuse_bad_arguments(tmp_path):
 
 def test_run_vector_episodes_equals_run_episode_per_env_and_stops_recording_at_each_end():
     from flexarm_gym.agents.experiments.rollout import run_vector_episodes
-    from flexarm_gym.scenario.scenarios import ActuatorFault, Scenario
+    from flexarm_gym.scenario import ActuatorFault, Scenario
 
     # Env 1 loses motor 1 at 0.1 s and leaves the tracking band: it terminates early, is
     # reset by the autoreset and stepped on, but recorded no further.
@@ -204,7 +204,7 @@ def test_run_vector_episodes_equals_run_episode_per_env_and_stops_recording_at_e
 
 def test_run_vector_episodes_records_labels_and_dict_entries():
     from flexarm_gym.agents.experiments.rollout import run_vector_episodes
-    from flexarm_gym.scenario.scenarios import ActuatorFault, Scenario
+    from flexarm_gym.scenario import ActuatorFault, Scenario
 
     lost = Scenario(name="lost", faults=(ActuatorFault(joint=1, start=0.1, kind="total_loss"),))
     envs = gym.make_vec("Flexarm-v0", num_envs=2, scenario=[Scenario(), lost], duration=0.6,

@@ -1,4 +1,4 @@
-"""Tests of flexarm_gym.scenario.scenarios: faults, contacts, scenarios, runtime and random generation."""
+"""Tests of flexarm_gym.scenario: faults, contacts, scenarios, runtime and random generation."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from flexarm_gym.scenario.scenarios import (
+from flexarm_gym.scenario import (
     CONTACT_PROFILES,
     FAULT_KINDS,
     PAPER_CASES,

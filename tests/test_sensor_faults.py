@@ -13,7 +13,7 @@ from gymnasium.utils.env_checker import check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import flexarm_gym
-from flexarm_gym.scenario.scenarios import SENSORS, Scenario, ScenarioDistribution, SensorFault
+from flexarm_gym.scenario import SENSORS, Scenario, ScenarioDistribution, SensorFault
 from flexarm_gym.sim.control import PAPER_KD, PAPER_KP, pd_action
 from flexarm_gym.sim.measurement import measured_state_map, sample_normal, sensor_map
 from flexarm_gym.sim.task import output_matrix

@@ -9,7 +9,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from flexarm_gym.agents import PDController
 from flexarm_gym.envs.flexarm_env import FlexarmEnv
-from flexarm_gym.scenario.scenarios import paper_case
+from flexarm_gym.scenario import paper_case
 from flexarm_gym.wrappers import ResidualMonitor, StateObserver
 
 

@@ -18,7 +18,7 @@ from flexarm_gym.agents.experiments.terminations import (
     trace_episode,
 )
 from flexarm_gym.envs.flexarm_env import MAX_JOINT_ANGLE, MAX_JOINT_RATE, MAX_TIP_DEFLECTION
-from flexarm_gym.scenario.scenarios import ActuatorFault, Scenario
+from flexarm_gym.scenario import ActuatorFault, Scenario
 
 
 def _stuck(value: float | None, end: float | None = None, name: str = "stuck") -> Scenario:

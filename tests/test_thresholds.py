@@ -10,7 +10,7 @@ from flexarm_gym.agents import PDController
 from flexarm_gym.envs.flexarm_env import FlexarmEnv
 from flexarm_gym.monitor.residual import residual_update_reference
 from flexarm_gym.monitor.uncertainty import UNCERTAIN_PARAMETERS, uncertainty_spec
-from flexarm_gym.scenario.scenarios import paper_case
+from flexarm_gym.scenario import paper_case
 from flexarm_gym.wrappers import ResidualMonitor
 
 NOMINAL = FlexarmModel()

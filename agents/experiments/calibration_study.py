@@ -44,7 +44,7 @@ from flexarm_gym.monitor.calibration import (
     faulty_maxima_after_onset,
     roc_curve,
 )
-from flexarm_gym.scenario.scenarios import Scenario, ScenarioDistribution, paper_case
+from flexarm_gym.scenario import Scenario, ScenarioDistribution, paper_case
 from flexarm_gym.sim.measurement import MAX_MODEL_ERROR
 from flexarm_gym.validation import (
     nonnegative_int,

@@ -49,7 +49,7 @@ from flexarm_gym.agents.experiments.calibration_study import (
 from flexarm_gym.agents.experiments.rollout import TraceRecorder, run_episode, run_jobs
 from flexarm_gym.agents.pd import PDController
 from flexarm_gym.monitor.residual import joints_raised
-from flexarm_gym.scenario.scenarios import paper_case
+from flexarm_gym.scenario import paper_case
 from flexarm_gym.wrappers.residual_monitor import ResidualMonitor
 
 __all__ = [

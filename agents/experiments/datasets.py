@@ -59,7 +59,7 @@ from flexarm_gym.agents.experiments.rollout import run_episode
 from flexarm_gym.agents.pd import PDController
 from flexarm_gym.envs.flexarm_env import _resolve_scenario
 from flexarm_gym.monitor.residual import DIAGNOSIS_LABELS, ISOLATION_BY_CODE
-from flexarm_gym.scenario.scenarios import PAPER_CASES, Scenario, ScenarioDistribution
+from flexarm_gym.scenario import PAPER_CASES, Scenario, ScenarioDistribution
 from flexarm_gym.wrappers import ResidualMonitor
 
 __all__ = [

@@ -118,7 +118,7 @@ from flexarm_gym.envs.episode_metrics import (
     expected_isolation_label,
 )
 from flexarm_gym.envs.vector_env import FlexarmVectorEnv
-from flexarm_gym.scenario.scenarios import Scenario, ScenarioDistribution, paper_case
+from flexarm_gym.scenario import Scenario, ScenarioDistribution, paper_case
 from flexarm_gym.wrappers.residual_monitor import ResidualMonitor
 
 __all__ = [

@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from flexarm_gym.agents.learned import FLAVOUR_SPECS
-from flexarm_gym.scenario.scenarios import Scenario
+from flexarm_gym.scenario import Scenario
 
 __all__ = [
     "DEFAULT_REPS",

@@ -41,7 +41,7 @@ from flexarm_gym.agents.experiments.evaluation import (
 )
 from flexarm_gym.agents.experiments.rollout import TraceRecorder, run_episode, run_jobs
 from flexarm_gym.envs.flexarm_env import MAX_JOINT_ANGLE, MAX_JOINT_RATE, MAX_TIP_DEFLECTION
-from flexarm_gym.scenario.scenarios import Scenario
+from flexarm_gym.scenario import Scenario
 from flexarm_gym.validation import real_array
 
 __all__ = [

@@ -35,7 +35,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from flexarm_gym.monitor.residual import joints_raised
-from flexarm_gym.scenario.scenarios import Scenario
+from flexarm_gym.scenario import Scenario
 from flexarm_gym.validation import nonnegative_number, positive_number, positive_pair
 
 __all__ = [

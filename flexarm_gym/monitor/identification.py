@@ -7,7 +7,7 @@ the momentum residual obey, sample by sample (:mod:`flexarm_gym.monitor.residual
 
 so r is a known linear filter of the torque the motor fails to deliver. With the actuator
 model ``u_delivered = e u + b + c tau`` (``tau`` the time since the estimate started), which
-covers the kinds of :class:`flexarm_gym.scenario.scenarios.ActuatorFault` (loss of effectiveness e,
+covers the kinds of :class:`flexarm_gym.scenario.ActuatorFault` (loss of effectiveness e,
 bias b, stuck: e = 0 and b the locked torque, total loss: e = b = 0, drift: c the rate), the
 residual from the start time ``t0`` on is *exactly* linear in (e - 1, b, c):
 

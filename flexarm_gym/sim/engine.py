@@ -3,7 +3,7 @@
 One implementation of the physics step (fault model, contact forces, RK4 substeps, state
 bounds) for N envs at once (the single env is N = 1); the monitor's compiled loop is in
 :mod:`flexarm_gym.monitor.core`. The pure-Python reference of each part stays where it was written
-first, and the tests cross-check the two: :class:`flexarm_gym.scenario.scenarios.FaultRuntime` and
+first, and the tests cross-check the two: :class:`flexarm_gym.scenario.FaultRuntime` and
 :meth:`Scenario.contact_loads` for the disturbances,
 :func:`flexarm_gym.numpy_reference.integrators.rk4_step` for the integrator.
 
@@ -25,7 +25,7 @@ import numpy as np
 from flexarm_gym.dynamics import kernels
 from flexarm_gym.dynamics.kernels import KernelModel, _integrate, pack_model
 from flexarm_gym.dynamics.model import FlexarmModel
-from flexarm_gym.scenario.scenarios import CONTACT_PROFILES, FAULT_KINDS, Scenario
+from flexarm_gym.scenario import CONTACT_PROFILES, FAULT_KINDS, Scenario
 from flexarm_gym.sim.measurement import sensor_map
 
 #: Codes of the fault kinds in the slot arrays (0: empty slot).

@@ -10,7 +10,7 @@ the vector env draw and read the same numbers:
   sample of a step, noisy and quantized, and the observation's noise;
 * :meth:`MeasurementModel.draw_plant`: a plant drawn around the nominal model;
 * :class:`SensorFaultRuntime` and :func:`apply_sensor_faults`: a scenario's sensor faults
-  (:class:`flexarm_gym.scenario.scenarios.SensorFault`) on the readings of every sample, and the
+  (:class:`flexarm_gym.scenario.SensorFault`) on the readings of every sample, and the
   measured state they make (what the full-state observation and a monitor fed with the full
   state see).
 
@@ -30,7 +30,7 @@ import numba as nb
 import numpy as np
 
 from flexarm_gym.dynamics.model import FlexarmModel
-from flexarm_gym.scenario.scenarios import SENSORS, SensorFault
+from flexarm_gym.scenario import SENSORS, SensorFault
 from flexarm_gym.sim.task import OBSERVATION_MODES, output_matrix
 from flexarm_gym.validation import nonnegative_number, relative_std_spec
 
