@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numba as nb
 
-from flexarm_gym.monitor.core import monitor_rows
+from flexarm_gym.monitor.core import monitor_rows, state_layout
 from flexarm_gym.sim.engine import advance
 from flexarm_gym.sim.task import _task_rows
 
@@ -44,7 +44,8 @@ def info_float_keys(nq: int, monitor: bool) -> list[tuple[str, int]]:
         ("reward_effort", 0), ("sensor_readings", 5), ("sensor_readings_true", 5),
     ]  # fmt: skip
     if monitor:
-        # The monitor core's record (MonitorCore._record_columns), then the sensor check's.
+        # The monitor core's state fields (StateLayout: residual .. first_detection), then
+        # the sensor check's.
         keys += [
             ("residual_full", nq), ("threshold", 2), ("residual_uncertainty", 2),
             ("residual_peak", 2), ("joint_detection_times", 2), ("first_detection_time", 0),
@@ -72,17 +73,17 @@ def _copy_rows(src, a, b, record, base):
 @nb.njit(cache=True)
 def write_info_rows(
     a, b, dt, substep, Q, V, outputs, measured, ref, u_commanded, u_delivered, tau_ext,
-    fault_active, contact_active, sensor_active, monitor_on, m_state, m_cols, m_status,
+    fault_active, contact_active, sensor_active, monitor_on, m_state, m_models, m_nz,
     s_state, record, flags,
 ):  # fmt: skip
     """Envs ``a`` .. ``b - 1``'s entries of the step info's flat ``record`` and ``flags``.
 
     In the blocks of :func:`info_float_keys` and :data:`INFO_BOOL_KEYS` (the reward blocks
-    are not written). ``m_cols`` are the monitor state's record columns (the complete
-    residual, thresholds, sigma, peak, detection times, first detection), ``m_status`` its
-    status column; ``s_state`` is the sensor check's state (columns of the monitor's state,
-    read entry by entry), a row residuals (3), code, detection time. The other source arrays
-    are C-contiguous (the blocks of whole rows are copied flat).
+    are not written). ``m_state`` is the monitor's per-env state, its fields placed by
+    :func:`flexarm_gym.monitor.core.state_layout` of ``m_models`` models and an ``m_nz``-state
+    filter; ``s_state`` is the sensor check's state (columns of the monitor's state, read
+    entry by entry), a row residuals (3), code, detection time. The other source arrays are
+    C-contiguous (the blocks of whole rows are copied flat).
     """
     n = Q.shape[0]
     nq = Q.shape[1]
@@ -116,10 +117,10 @@ def write_info_rows(
     _copy_rows(sensor_active, a, b, flags, n * 4)
     if not monitor_on:
         return
-    # The monitor core's record: blocks of nq, 2, 2, 2, 2 and 1 of its columns m_cols, two
-    # runs in its state rows (the complete residual; thresholds, sigma, peak, detections).
-    r0 = m_cols[0]
-    t0 = m_cols[nq]
+    # The monitor's fields: blocks of nq, 2, 2, 2, 2 and 1 (the complete residual, thresholds,
+    # sigma, peak, detection times, first detection).
+    layout = state_layout(m_models, nq, m_nz)
+    r0 = layout.residual
     base_r = n * col
     base_th = n * (col + nq)
     base_sg = base_th + 2 * n
@@ -133,34 +134,34 @@ def write_info_rows(
         for i in range(nq):
             record[base_r + nq * e + i] = m_state[e, r0 + i]
         for i in range(2):
-            record[base_th + 2 * e + i] = m_state[e, t0 + i]
-            record[base_sg + 2 * e + i] = m_state[e, t0 + 2 + i]
-            record[base_pk + 2 * e + i] = m_state[e, t0 + 4 + i]
-            record[base_dt + 2 * e + i] = m_state[e, t0 + 6 + i]
-        record[base_fd + e] = m_state[e, t0 + 8]
+            record[base_th + 2 * e + i] = m_state[e, layout.threshold + i]
+            record[base_sg + 2 * e + i] = m_state[e, layout.sigma + i]
+            record[base_pk + 2 * e + i] = m_state[e, layout.peak + i]
+            record[base_dt + 2 * e + i] = m_state[e, layout.detection + i]
+        record[base_fd + e] = m_state[e, layout.first_detection]
         for i in range(3):
             record[base_s + 3 * e + i] = s_state[e, i]
         record[base_t + e] = s_state[e, 4]
         # |r| against the thresholds.
-        e0 = abs(m_state[e, r0]) >= m_state[e, t0]
-        e1 = abs(m_state[e, r0 + 1]) >= m_state[e, t0 + 1]
+        e0 = abs(m_state[e, r0]) >= m_state[e, layout.threshold]
+        e1 = abs(m_state[e, r0 + 1]) >= m_state[e, layout.threshold + 1]
         flags[fb + 2 * e] = e0
         flags[fb + 2 * e + 1] = e1
         flags[fb + 2 * n + e] = e0 or e1
-        flags[fb + 3 * n + e] = m_state[e, m_status] != 0.0
+        flags[fb + 3 * n + e] = m_state[e, layout.status] != 0.0
 
 
 @nb.njit(cache=True)
 def write_info(
     dt, substep, Q, V, outputs, measured, ref, u_commanded, u_delivered, tau_ext,
-    fault_active, contact_active, sensor_active, monitor_on, m_state, m_cols, m_status,
+    fault_active, contact_active, sensor_active, monitor_on, m_state, m_models, m_nz,
     s_state, record, flags,
 ):  # fmt: skip
     """:func:`write_info_rows` of every env (the info of a step not taken fused)."""
     write_info_rows(
         0, Q.shape[0], dt, substep, Q, V, outputs, measured, ref, u_commanded, u_delivered,
-        tau_ext, fault_active, contact_active, sensor_active, monitor_on, m_state, m_cols,
-        m_status, s_state, record, flags,
+        tau_ext, fault_active, contact_active, sensor_active, monitor_on, m_state, m_models,
+        m_nz, s_state, record, flags,
     )  # fmt: skip
 
 
@@ -172,10 +173,10 @@ def _chunk(
     fault_int, fault_float, latch, contact_int, contact_float, contact_phi,
     samples_q, samples_qd, n_substeps, u_delivered, fault_active, contact_active, tau_ext,
     terminated, U, force, saved, repeat, active, first,
-    monitor_on, models, m_params, m_state, s_state,
+    monitor_on, models, m_params, m_switches, m_state, s_state,
     C, has_reference, reference, ref, ref_rate, noise, full_state, action,
     tracking_weight, effort_weight, obs, outputs, rewards, t,
-    sensor_active, m_cols, m_status, record, flags,
+    sensor_active, m_models, m_nz, record, flags,
 ):  # fmt: skip
     """The step of the envs ``a`` .. ``b - 1``: engine, monitor, task (see the module)."""
     per_env = scalars.shape[0] > 1  # one plant per env: its constants are rows of the chunk
@@ -195,8 +196,8 @@ def _chunk(
     )  # fmt: skip
     if monitor_on:
         monitor_rows(
-            models, m_params, samples_q[a:b], samples_qd[a:b], n_substeps[a:b], first[a:b],
-            u_commanded[a:b], m_state[a:b],
+            models, m_params, m_switches, samples_q[a:b], samples_qd[a:b], n_substeps[a:b],
+            first[a:b], u_commanded[a:b], m_state[a:b],
         )  # fmt: skip
     for e in range(a, b):
         t[e] = substep[e] * dt
@@ -206,7 +207,7 @@ def _chunk(
     )  # fmt: skip
     write_info_rows(
         a, b, dt, substep, Q, V, outputs, outputs, ref, u_commanded, u_delivered, tau_ext,
-        fault_active, contact_active, sensor_active, monitor_on, m_state, m_cols, m_status,
+        fault_active, contact_active, sensor_active, monitor_on, m_state, m_models, m_nz,
         s_state, record, flags,
     )  # fmt: skip
 
@@ -218,10 +219,10 @@ def _fused_serial(
     fault_int, fault_float, latch, contact_int, contact_float, contact_phi,
     samples_q, samples_qd, n_substeps, u_delivered, fault_active, contact_active, tau_ext,
     terminated, U, force, saved, repeat, active, first,
-    monitor_on, models, m_params, m_state, s_state,
+    monitor_on, models, m_params, m_switches, m_state, s_state,
     C, has_reference, reference, ref, ref_rate, noise, full_state, action,
     tracking_weight, effort_weight, obs, outputs, rewards, t,
-    sensor_active, m_cols, m_status, record, flags, chunk,
+    sensor_active, m_models, m_nz, record, flags, chunk,
 ):  # fmt: skip
     """:func:`_chunk` of all envs at once (``chunk`` is ignored: one serial call)."""
     _chunk(
@@ -231,10 +232,10 @@ def _fused_serial(
         fault_int, fault_float, latch, contact_int, contact_float, contact_phi,
         samples_q, samples_qd, n_substeps, u_delivered, fault_active, contact_active, tau_ext,
         terminated, U, force, saved, repeat, active, first,
-        monitor_on, models, m_params, m_state, s_state,
+        monitor_on, models, m_params, m_switches, m_state, s_state,
         C, has_reference, reference, ref, ref_rate, noise, full_state, action,
         tracking_weight, effort_weight, obs, outputs, rewards, t,
-        sensor_active, m_cols, m_status, record, flags,
+        sensor_active, m_models, m_nz, record, flags,
     )  # fmt: skip
 
 
@@ -245,10 +246,10 @@ def _fused_parallel(
     fault_int, fault_float, latch, contact_int, contact_float, contact_phi,
     samples_q, samples_qd, n_substeps, u_delivered, fault_active, contact_active, tau_ext,
     terminated, U, force, saved, repeat, active, first,
-    monitor_on, models, m_params, m_state, s_state,
+    monitor_on, models, m_params, m_switches, m_state, s_state,
     C, has_reference, reference, ref, ref_rate, noise, full_state, action,
     tracking_weight, effort_weight, obs, outputs, rewards, t,
-    sensor_active, m_cols, m_status, record, flags, chunk,
+    sensor_active, m_models, m_nz, record, flags, chunk,
 ):  # fmt: skip
     """:func:`_chunk` of chunks of ``chunk`` envs, the chunks over numba's threads."""
     n_env = Q.shape[0]
@@ -260,10 +261,10 @@ def _fused_parallel(
             fault_int, fault_float, latch, contact_int, contact_float, contact_phi,
             samples_q, samples_qd, n_substeps, u_delivered, fault_active, contact_active,
             tau_ext, terminated, U, force, saved, repeat, active, first,
-            monitor_on, models, m_params, m_state, s_state,
+            monitor_on, models, m_params, m_switches, m_state, s_state,
             C, has_reference, reference, ref, ref_rate, noise, full_state, action,
             tracking_weight, effort_weight, obs, outputs, rewards, t,
-            sensor_active, m_cols, m_status, record, flags,
+            sensor_active, m_models, m_nz, record, flags,
         )  # fmt: skip
 
 

@@ -713,17 +713,17 @@ class FlexarmVectorEnv(VectorEnv):
         if self._monitor:
             core = self.monitor_core
             monitor = (True, *core.fused_arrays(data.samples_q.shape[1]))
-            _, m_cols, m_status, _ = core.info_record_arrays()
+            _, m_models, m_nz, _ = core.info_record_arrays()
         else:
             monitor = (False, *_NO_MONITOR)
-            m_cols, m_status = _NO_MONITOR_COLUMNS, 0
+            m_models, m_nz = 1, 0
         fused_step(
             n >= kernels.PARALLEL_MIN_ENVS,
             *self._engine.kernel_args, *data._args, settings.action_repeat, stepping, first,
             *monitor,
             task.C, True, task.reference_params, self._ref, self._ref_rate, noise,
             task.full_state, a, task.tracking_weight, task.effort_weight, obs, self._outputs,
-            rewards, t, self._no_sensor_fault, m_cols, m_status, record, flags,
+            rewards, t, self._no_sensor_fault, m_models, m_nz, record, flags,
             kernels.CHUNK_ENVS,
         )  # fmt: skip
         terminated = data.terminated.copy()
@@ -844,16 +844,14 @@ class FlexarmVectorEnv(VectorEnv):
             record = np.empty(self._info_sizes[0])
             flags = np.empty(self._info_sizes[1], dtype=bool)
             if self._monitor:
-                m_state, m_cols, m_status, s_state = self.monitor_core.info_record_arrays()
+                m_state, m_models, m_nz, s_state = self.monitor_core.info_record_arrays()
             else:
-                m_state, m_cols, m_status, s_state = (
-                    _NO_MONITOR[2], _NO_MONITOR_COLUMNS, 0, _NO_MONITOR[3],
-                )  # fmt: skip
+                m_state, m_models, m_nz, s_state = _NO_MONITOR[3], 1, 0, _NO_MONITOR[4]
             write_info(
                 self.settings.sim_dt, data.substeps, data.Q, data.V, self._outputs,
                 self._measured_outputs, self._ref, data.u_commanded, data.u_delivered,
                 data.tau_ext, data.fault_active, data.contact_active, self._sensor_active,
-                self._monitor, m_state, m_cols, m_status, s_state, record, flags,
+                self._monitor, m_state, m_models, m_nz, s_state, record, flags,
             )  # fmt: skip
         else:
             record, flags = pending
@@ -893,8 +891,13 @@ def _blocks(keys: Any, n: int) -> list[tuple[str, int, int, int]]:
 
 
 #: The monitor's arguments of the fused step without a monitor (typed, never read).
-_NO_MONITOR = (np.zeros((1, 1)), np.zeros(1), np.zeros((0, 1)), np.zeros((0, 1)))
-_NO_MONITOR_COLUMNS = np.zeros(0, dtype=np.int64)
+_NO_MONITOR = (
+    np.zeros((1, 1)),
+    np.zeros(1),
+    np.zeros(4, dtype=np.int64),
+    np.zeros((0, 1)),
+    np.zeros((0, 1)),
+)
 # How many of the info record's keys are the env's own (the monitor's follow).
 _N_ENV_FLOAT_KEYS = len(info_float_keys(2, False))
 _N_ENV_BOOL_KEYS = 3

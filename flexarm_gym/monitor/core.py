@@ -42,7 +42,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numba as nb
 import numpy as np
@@ -286,42 +286,80 @@ class MonitorSettings:
 # ---------------------------------------------------------------------------- compiled loop
 #
 # Few arguments on purpose: numba unboxes every array argument of every call (about 0.07 us
-# each), which is most of a single env's monitor step. So the kernel takes the models as one
-# stacked array, the filter's constants as one, the switches and the sensor check's constants
-# in the parameters, its scratch as one array, and the per-env state (the sensor check's
-# included) as one (N, S) array whose fields the Python side views (MonitorCore.R, .Z, ...);
-# _state_layout is the one definition of where each field lives.
+# each), which is most of a single env's monitor step (scripts/kernel_args_benchmark.py: one
+# flat array is the cheapest container, a NamedTuple of arrays the dearest). So the kernel
+# takes the models as one stacked array, the filter's constants as one, the float constants
+# (the sensor check's included) in the parameters, the on/off switches and sizes as one int
+# array, its scratch as one array, and the per-env state (the sensor check's included) as one
+# (N, S) array: a row's fields are named by StateLayout (the one definition of where each
+# lives), which the kernels, the Python side's views (MonitorCore.R, .Z, ...) and the vector
+# env's info record (flexarm_gym.envs.fused_step.write_info_rows) all read.
+
+
+class StateLayout(NamedTuple):
+    """The fields of a row of the monitor's per-env state: the column each starts at.
+
+    Attributes:
+        residual: R, the complete residual of each model (M, nq), row 0 the nominal one.
+        threshold: The thresholds applied to the last step's samples (2).
+        sigma: Their sigma(t) parts (2); threshold to sigma are ``reported`` (4).
+        peak: The largest |r_i| over the last step's samples (2).
+        detection: The joints' detection times (2), inf until then.
+        first_detection: The first detection time (1).
+        armed: 1.0 past the blanking window, else 0.0 (1).
+        status: _OK, or _DIVERGED once the filter diverged (1).
+        q_last: The (measured or estimated) configuration of the last sample (nq).
+        innovation: The filter's last innovation (3).
+        z: The filter's state (nz).
+        p: The filter's covariance (nz, nz).
+        sensor: The sensor check's state
+            (:data:`flexarm_gym.monitor.sensor_check.CHECK_STATE_SIZE`).
+        size: The row's length.
+    """
+
+    residual: int
+    threshold: int
+    sigma: int
+    peak: int
+    detection: int
+    first_detection: int
+    armed: int
+    status: int
+    q_last: int
+    innovation: int
+    z: int
+    p: int
+    sensor: int
+    size: int
 
 
 @nb.njit(cache=True)
-def _state_layout(n_models, nq, nz):
-    """Offsets of the fields in a row of the per-env state array, and the row's size.
-
-    In order: R (M, nq), reported (4: thresholds, sigma), peak (2), detections (2), first
-    detection, armed, status, q_last (nq), innovation (3), Z (nz), P (nz, nz), the sensor
-    check's state (:data:`flexarm_gym.monitor.sensor_check.CHECK_STATE_SIZE`).
-    """
-    o_r = 0
-    o_reported = n_models * nq
-    o_peak = o_reported + 4
-    o_detection = o_peak + 2
-    o_first = o_detection + 2
-    o_armed = o_first + 1
-    o_status = o_armed + 1
-    o_q = o_status + 1
-    o_innovation = o_q + nq
-    o_z = o_innovation + 3
-    o_p = o_z + nz
-    o_sensor = o_p + nz * nz
-    size = o_sensor + CHECK_STATE_SIZE
-    return (o_r, o_reported, o_peak, o_detection, o_first, o_armed, o_status, o_q,
-            o_innovation, o_z, o_p, o_sensor, size)  # fmt: skip
+def state_layout(n_models: int, nq: int, nz: int) -> StateLayout:
+    """The :class:`StateLayout` of M models, nq coordinates and an nz-state filter (0: none)."""
+    residual = 0
+    threshold = n_models * nq
+    sigma = threshold + 2
+    peak = sigma + 2
+    detection = peak + 2
+    first_detection = detection + 2
+    armed = first_detection + 1
+    status = armed + 1
+    q_last = status + 1
+    innovation = q_last + nq
+    z = innovation + 3
+    p = z + nz
+    sensor = p + nz * nz
+    size = sensor + CHECK_STATE_SIZE
+    return StateLayout(
+        residual, threshold, sigma, peak, detection, first_detection, armed, status, q_last,
+        innovation, z, p, sensor, size,
+    )  # fmt: skip
 
 
-# Where the switches are in the monitor's params (see monitor_step), and where the sensor
-# check's constants start (after the monitor's own).
-_P_OBSERVER, _P_DISTURBANCE, _P_SIGMA, _P_NZ = 7, 8, 9, 10
-_CHECK_PARAMS = 11
+# The monitor's switches and sizes (int64: see monitor_step), and where the sensor check's
+# constants start in its float params (after the monitor's own).
+_S_OBSERVER, _S_DISTURBANCE, _S_SIGMA, _S_NZ = range(4)
+_CHECK_PARAMS = 7
 
 
 @nb.njit(cache=True, inline="always")
@@ -545,8 +583,8 @@ def _ekf_sample(
 
 @nb.njit(cache=True, inline="always")
 def _estimate_env(
-    e, models, ekf_consts, params, outputs, n_substeps, substep0, u_commanded, state, scratch,
-    est_q, est_qd, e_link, e_s, e_phi, e_force,
+    e, models, ekf_consts, params, switches, outputs, n_substeps, substep0, u_commanded, state,
+    scratch, est_q, est_qd, e_link, e_s, e_phi, e_force,
 ):  # fmt: skip
     """The filter over env ``e``'s samples, then the sensor check on its rate estimates.
 
@@ -555,33 +593,33 @@ def _estimate_env(
     every env, as it would after the filter of all envs.
     """
     _filter_env(
-        e, models, ekf_consts, params, outputs, n_substeps, u_commanded, state, scratch, est_q,
-        est_qd, e_link, e_s, e_phi, e_force,
+        e, models, ekf_consts, params, switches, outputs, n_substeps, u_commanded, state,
+        scratch, est_q, est_qd, e_link, e_s, e_phi, e_force,
     )  # fmt: skip
-    o_sensor = _state_layout(models.shape[0], est_q.shape[2], int(params[_P_NZ]))[11]
-    check_env(params, _CHECK_PARAMS, outputs, est_qd, e, n_substeps[e], substep0[e],
-              state[e, o_sensor : o_sensor + CHECK_STATE_SIZE])  # fmt: skip
+    layout = state_layout(models.shape[0], est_q.shape[2], switches[_S_NZ])
+    sensor_row = state[e, layout.sensor : layout.size]
+    check_env(params, _CHECK_PARAMS, outputs, est_qd, e, n_substeps[e], substep0[e], sensor_row)
 
 
 @nb.njit(cache=True, inline="always")
 def _filter_env(
-    e, models, ekf_consts, params, outputs, n_substeps, u_commanded, state, scratch, est_q,
-    est_qd, e_link, e_s, e_phi, e_force,
+    e, models, ekf_consts, params, switches, outputs, n_substeps, u_commanded, state, scratch,
+    est_q, est_qd, e_link, e_s, e_phi, e_force,
 ):  # fmt: skip
     """The filter over env ``e``'s samples: its estimates into est_q[e], est_qd[e]."""
     dt = params[0]
     jac_step = params[4]
-    disturbance = params[_P_DISTURBANCE] != 0.0
-    nz = int(params[_P_NZ])
+    disturbance = switches[_S_DISTURBANCE] != 0
+    nz = switches[_S_NZ]
     nq = est_q.shape[2]
     n = nq - 2
-    o_innovation, o_z, o_p, o_status = _EKF_OFFSETS(models.shape[0], nq, nz)
+    layout = state_layout(models.shape[0], nq, nz)
     st = state[e]
     k = n_substeps[e]
-    if k == 0 or st[o_status] != _OK:
+    if k == 0 or st[layout.status] != _OK:
         return
-    z = st[o_z : o_z + nz]
-    P = st[o_p : o_p + nz * nz].reshape((nz, nz))
+    z = st[layout.z : layout.z + nz]
+    P = st[layout.p : layout.p + nz * nz].reshape((nz, nz))
     H = ekf_consts[0 : 3 * nz].reshape((3, nz))
     Rm = ekf_consts[3 * nz : 3 * nz + 9].reshape((3, 3))
     Qm = ekf_consts[3 * nz + 9 : 3 * nz + 9 + nz * nz].reshape((nz, nz))
@@ -595,21 +633,15 @@ def _filter_env(
     for j in range(k):
         ok = _ekf_sample(
             sc, h, stiffness, damping, phi0p, Nm, H, Rm, Qm, jac_step, dt, disturbance, z, P,
-            u0, u1, outputs[e, j + 1], st[o_innovation : o_innovation + 3], w, 0, e_link, e_s,
-            e_phi, e_force,
+            u0, u1, outputs[e, j + 1], st[layout.innovation : layout.innovation + 3], w, 0, e_link,
+            e_s, e_phi, e_force,
         )  # fmt: skip
         if not ok:
-            st[o_status] = _DIVERGED
+            st[layout.status] = _DIVERGED
             return
         for i in range(nq):
             est_q[e, j + 1, i] = z[i]
             est_qd[e, j + 1, i] = z[nq + i]
-
-
-@nb.njit(cache=True, inline="always")
-def _EKF_OFFSETS(n_models, nq, nz):
-    layout = _state_layout(n_models, nq, nz)
-    return layout[8], layout[9], layout[10], layout[6]
 
 
 @nb.njit(cache=True)
@@ -621,32 +653,32 @@ def _empty_loads(rows, n):
 
 @nb.njit(cache=True)
 def _estimate_serial(
-    models, ekf_consts, params, outputs, n_substeps, substep0, u_commanded, state, scratch,
-    est_q, est_qd,
+    models, ekf_consts, params, switches, outputs, n_substeps, substep0, u_commanded, state,
+    scratch, est_q, est_qd,
 ):  # fmt: skip
-    e_link, e_s, e_phi, e_force = _empty_loads(1 + 2 * int(params[_P_NZ]), est_q.shape[2] - 2)
+    e_link, e_s, e_phi, e_force = _empty_loads(1 + 2 * switches[_S_NZ], est_q.shape[2] - 2)
     for e in range(est_q.shape[0]):
         _estimate_env(
-            e, models, ekf_consts, params, outputs, n_substeps, substep0, u_commanded, state,
-            scratch, est_q, est_qd, e_link, e_s, e_phi, e_force,
+            e, models, ekf_consts, params, switches, outputs, n_substeps, substep0, u_commanded,
+            state, scratch, est_q, est_qd, e_link, e_s, e_phi, e_force,
         )  # fmt: skip
 
 
 @nb.njit(cache=True, parallel=True)
 def _estimate_parallel(
-    models, ekf_consts, params, outputs, n_substeps, substep0, u_commanded, state, scratch,
-    est_q, est_qd,
+    models, ekf_consts, params, switches, outputs, n_substeps, substep0, u_commanded, state,
+    scratch, est_q, est_qd,
 ):  # fmt: skip
-    e_link, e_s, e_phi, e_force = _empty_loads(1 + 2 * int(params[_P_NZ]), est_q.shape[2] - 2)
+    e_link, e_s, e_phi, e_force = _empty_loads(1 + 2 * switches[_S_NZ], est_q.shape[2] - 2)
     for e in nb.prange(est_q.shape[0]):
         _estimate_env(
-            e, models, ekf_consts, params, outputs, n_substeps, substep0, u_commanded, state,
-            scratch, est_q, est_qd, e_link, e_s, e_phi, e_force,
+            e, models, ekf_consts, params, switches, outputs, n_substeps, substep0, u_commanded,
+            state, scratch, est_q, est_qd, e_link, e_s, e_phi, e_force,
         )  # fmt: skip
 
 
 @nb.njit(cache=True)
-def _residual_step(models, params, Q, V, n_substeps, substep0, u_commanded, state, work):
+def _residual_step(models, params, switches, Q, V, n_substeps, substep0, u_commanded, state, work):
     """The residuals, thresholds, peak, detections and arming of every env (serial).
 
     The momenta of every model are computed first for all envs' samples in one pass each (one
@@ -661,14 +693,15 @@ def _residual_step(models, params, Q, V, n_substeps, substep0, u_commanded, stat
     blanking = params[3]
     base0 = params[5]
     base1 = params[6]
-    use_sigma = params[_P_SIGMA] != 0.0
-    nz = int(params[_P_NZ])
-    measured = params[_P_OBSERVER] == 0.0
+    use_sigma = switches[_S_SIGMA] != 0
+    measured = switches[_S_OBSERVER] == 0
     n_env, n_rows, nq = Q.shape
     n = nq - 2
     n_models = models.shape[0]
-    (o_r, o_reported, o_peak, o_detection, o_first, o_armed, o_status, o_q, _, _, _,
-     o_sensor, _) = _state_layout(n_models, nq, nz)  # fmt: skip
+    layout = state_layout(n_models, nq, switches[_S_NZ])
+    o_r = layout.residual
+    o_peak = layout.peak
+    o_armed = layout.armed
     block = n_models * n_env * n_rows * nq
     p_work = work[0:block].reshape((n_models, n_env * n_rows, nq))
     b_work = work[block : 2 * block].reshape((n_models, n_env * n_rows, nq))
@@ -688,8 +721,8 @@ def _residual_step(models, params, Q, V, n_substeps, substep0, u_commanded, stat
     for e in range(n_env):
         k = n_substeps[e]
         if measured:
-            check_env(params, _CHECK_PARAMS, Q, V, e, k, substep0[e],
-                      state[e, o_sensor : o_sensor + CHECK_STATE_SIZE])  # fmt: skip
+            sensor_row = state[e, layout.sensor : layout.size]
+            check_env(params, _CHECK_PARAMS, Q, V, e, k, substep0[e], sensor_row)
         if k == 0:
             # No new sample (an env that ended inside a two-rate loop's policy step while the
             # others run on): it keeps its state, its peak too, so its info stays its last
@@ -697,13 +730,13 @@ def _residual_step(models, params, Q, V, n_substeps, substep0, u_commanded, stat
             continue
         state[e, o_peak] = 0.0
         state[e, o_peak + 1] = 0.0
-        if state[e, o_status] != _OK:
+        if state[e, layout.status] != _OK:
             continue
         armed = state[e, o_armed] != 0.0
         u0 = u_commanded[e, 0]
         u1 = u_commanded[e, 1]
         for i in range(nq):
-            state[e, o_q + i] = Q[e, k, i]
+            state[e, layout.q_last + i] = Q[e, k, i]
         models_run = n_models if (use_sigma and armed) else 1
         for m in range(models_run):
             jd1 = models[m, 5]
@@ -754,10 +787,10 @@ def _residual_step(models, params, Q, V, n_substeps, substep0, u_commanded, stat
         else:
             th0 = math.inf
             th1 = math.inf
-        state[e, o_reported] = th0
-        state[e, o_reported + 1] = th1
-        state[e, o_reported + 2] = sigma0
-        state[e, o_reported + 3] = sigma1
+        state[e, layout.threshold] = th0
+        state[e, layout.threshold + 1] = th1
+        state[e, layout.sigma] = sigma0
+        state[e, layout.sigma + 1] = sigma1
 
         # The step's peak |r| and the detection times (sensor resolution).
         for j in range(k):
@@ -766,10 +799,11 @@ def _residual_step(models, params, Q, V, n_substeps, substep0, u_commanded, stat
                 magnitude = absr[e, j, i]
                 if magnitude > state[e, o_peak + i]:
                     state[e, o_peak + i] = magnitude
-                if magnitude >= (th0 if i == 0 else th1) and state[e, o_detection + i] == math.inf:
-                    state[e, o_detection + i] = t
-                    if state[e, o_first] == math.inf:
-                        state[e, o_first] = t
+                detection = layout.detection + i
+                if magnitude >= (th0 if i == 0 else th1) and state[e, detection] == math.inf:
+                    state[e, detection] = t
+                    if state[e, layout.first_detection] == math.inf:
+                        state[e, layout.first_detection] = t
 
         # Arming at the end of the blanking window: the residuals restart from zero here.
         if not armed and (substep0[e] + k) * dt >= blanking - _ARM_TOL:
@@ -779,7 +813,9 @@ def _residual_step(models, params, Q, V, n_substeps, substep0, u_commanded, stat
 
 
 @nb.njit(cache=True, parallel=True)
-def _residual_parallel(models, params, Q, V, n_substeps, substep0, u_commanded, state, chunk):
+def _residual_parallel(
+    models, params, switches, Q, V, n_substeps, substep0, u_commanded, state, chunk
+):
     """:func:`_residual_step` in chunks of ``chunk`` envs over numba's threads.
 
     Each chunk is :func:`_residual_step` on its envs' rows (with its own scratch), so each
@@ -792,13 +828,13 @@ def _residual_parallel(models, params, Q, V, n_substeps, substep0, u_commanded, 
         b = min(n_env, a + chunk)
         work = np.empty(_residual_work_size(n_models, b - a, n_rows, nq))
         _residual_step(
-            models, params, Q[a:b], V[a:b], n_substeps[a:b], substep0[a:b], u_commanded[a:b],
-            state[a:b], work,
+            models, params, switches, Q[a:b], V[a:b], n_substeps[a:b], substep0[a:b],
+            u_commanded[a:b], state[a:b], work,
         )  # fmt: skip
 
 
 @nb.njit(cache=True, inline="always")
-def monitor_rows(models, params, Q, V, n_substeps, substep0, u_commanded, state):
+def monitor_rows(models, params, switches, Q, V, n_substeps, substep0, u_commanded, state):
     """The measured-state monitor (no observer) of a slice of envs: residual and sensor check.
 
     What :meth:`MonitorCore.update` computes for these envs' rows (the same kernel:
@@ -808,7 +844,7 @@ def monitor_rows(models, params, Q, V, n_substeps, substep0, u_commanded, state)
     sliced to the chunk's envs; see :meth:`MonitorCore.fused_arrays`.
     """
     work = np.empty(_residual_work_size(models.shape[0], Q.shape[0], Q.shape[1], Q.shape[2]))
-    _residual_step(models, params, Q, V, n_substeps, substep0, u_commanded, state, work)
+    _residual_step(models, params, switches, Q, V, n_substeps, substep0, u_commanded, state, work)
 
 
 #: From this many envs on, the filter runs the envs on numba's threads (the residual loop
@@ -821,6 +857,7 @@ def monitor_step(
     models: np.ndarray,
     ekf_consts: np.ndarray,
     params: np.ndarray,
+    switches: np.ndarray,
     samples_q: np.ndarray,
     samples_qd: np.ndarray,
     outputs: np.ndarray | None,
@@ -848,9 +885,9 @@ def monitor_step(
             0 the nominal one, rows 1.. the perturbed ones of sigma(t).
         ekf_consts: The filter's H (3, nz), R (3, 3) and Q (nz, nz), raveled and joined.
         params: (dt, gain, uncertainty_scale, blanking, jacobian_step, base threshold 1,
-            base threshold 2, observer on, disturbance state on, sigma on (1.0 or 0.0 each),
-            nz), then the sensor check's constants
+            base threshold 2), then the sensor check's constants
             (:attr:`flexarm_gym.monitor.sensor_check.SensorCheck.params`).
+        switches: int64 (observer on, disturbance state on, sigma on (1 or 0 each), nz).
         samples_q: (N, K+1, nq) configurations, row 0 the state before the step.
         samples_qd: (N, K+1, nq) velocities.
         outputs: (N, K+1, 3) the sensor readings (theta_c1, theta_c2, y_tip) at the samples
@@ -858,8 +895,8 @@ def monitor_step(
         n_substeps: int64 (N,): the new samples of each env.
         substep0: int64 (N,): the substep index of each env's row 0.
         u_commanded: (N, 2) the torque held over the step (N m).
-        state: (N, S) the per-env state, updated (layout: :func:`_state_layout`), the sensor
-            check's included.
+        state: (N, S) the per-env state, updated (its fields: :func:`state_layout`), the
+            sensor check's included.
         work: Work arrays: the estimates (N, K+1, nq) twice, the filter's scratch
             (N, :func:`_scratch_size`), and the residual loop's scratch (the momenta and
             momentum terms (M, N (K+1), nq) and the |r| of each sample (N, K+1, 2), raveled
@@ -867,17 +904,17 @@ def monitor_step(
         parallel: Run the filter over the envs on numba's threads.
     """
     est_q, est_qd, scratch, residual_work = work
-    if params[_P_OBSERVER] != 0.0:
+    if switches[_S_OBSERVER]:
         estimate = _estimate_parallel if parallel else _estimate_serial
-        estimate(models, ekf_consts, params, outputs, n_substeps, substep0, u_commanded, state,
-                 scratch, est_q, est_qd)  # fmt: skip
+        estimate(models, ekf_consts, params, switches, outputs, n_substeps, substep0,
+                 u_commanded, state, scratch, est_q, est_qd)  # fmt: skip
         samples_q, samples_qd = est_q, est_qd
     if samples_q.shape[0] >= kernels.PARALLEL_MIN_ENVS:
-        _residual_parallel(models, params, samples_q, samples_qd, n_substeps, substep0,
-                           u_commanded, state, kernels.CHUNK_ENVS)  # fmt: skip
+        _residual_parallel(models, params, switches, samples_q, samples_qd, n_substeps,
+                           substep0, u_commanded, state, kernels.CHUNK_ENVS)  # fmt: skip
     else:
-        _residual_step(models, params, samples_q, samples_qd, n_substeps, substep0, u_commanded,
-                       state, residual_work)  # fmt: skip
+        _residual_step(models, params, switches, samples_q, samples_qd, n_substeps, substep0,
+                       u_commanded, state, residual_work)  # fmt: skip
 
 
 # ---------------------------------------------------------------------------- state of N envs
@@ -1002,35 +1039,32 @@ class MonitorCore:
             jacobian_step, disturbance = 1e-6, False
         self._ekf_consts = np.ascontiguousarray(np.concatenate([np.ravel(c) for c in consts]))
         self._parallel = n >= PARALLEL_MIN_ENVS and nz > 0
-        m = self._models.shape[0]
-        (o_r, o_reported, o_peak, o_detection, o_first, o_armed, o_status, o_q, o_innovation,
-         o_z, o_p, o_sensor, size) = _state_layout(m, nq, nz)  # fmt: skip
+        #: Where each field of a row of :attr:`state` is (:class:`StateLayout`).
+        self.layout = layout = state_layout(self._models.shape[0], nq, nz)
         #: The per-env state, (N, S), in the kernel's layout; the attributes below view it.
-        self.state = np.zeros((n, size))
+        self.state = np.zeros((n, layout.size))
         #: The sensor check (which sensor is faulty), :mod:`flexarm_gym.monitor.sensor_check`:
         #: its state is columns of :attr:`state`, and :func:`monitor_step` runs it.
         self.sensor_check = SensorCheck(
             s.model, s.dt, s.state_source, s.sensor_threshold, n,
-            None if ekf is None else ekf.measurement_std, state=self.state[:, o_sensor:size],
+            None if ekf is None else ekf.measurement_std,
+            state=self.state[:, layout.sensor : layout.size],
         )  # fmt: skip
         self._bind_views()
-        # The kernel's constants: the monitor's (see monitor_step), then the sensor check's.
-        switches = [ekf is not None, disturbance, s.uncertainty is not None, nz]
+        # The kernel's constants: the monitor's (see monitor_step), then the sensor check's,
+        # and its switches.
         monitor_params = [s.dt, s.gain, s.uncertainty_scale, s.blanking, jacobian_step]
-        self._params = np.concatenate(
-            [
-                monitor_params,
-                s.thresholds,
-                np.array(switches, dtype=float),
-                self.sensor_check.params,
-            ]
-        )
-        # What infos() copies in one go, the record of a step: the complete residual, then
-        # thresholds, sigma, peak, detection times, first detection time; info() (one env)
-        # copies those, then armed, status, the sensor check's residuals (3), code and time.
-        self._record_columns = np.r_[o_r : o_r + nq, o_reported:o_armed]
-        self._info_columns = np.r_[o_r : o_r + nq, o_reported:o_q, o_sensor : o_sensor + 5]
-        self._status_column = int(o_status)
+        self._params = np.concatenate([monitor_params, s.thresholds, self.sensor_check.params])
+        switches = [ekf is not None, disturbance, s.uncertainty is not None, nz]
+        self._switches = np.array(switches, dtype=np.int64)
+        # What info() (one env) copies in one go, the record of a step: the complete residual,
+        # thresholds, sigma, peak, detection times, first detection time, armed, status, then
+        # the sensor check's residuals (3), code and time.
+        self._info_columns = np.r_[
+            layout.residual : layout.residual + nq,
+            layout.threshold : layout.q_last,
+            layout.sensor : layout.sensor + 5,
+        ]
         self._none_labels = np.full(n, "none", dtype=object)
         self._work: tuple[np.ndarray, ...] = ()
         #: The fault estimators (:class:`flexarm_gym.monitor.identification.FaultIdentifier`), or
@@ -1049,22 +1083,20 @@ class MonitorCore:
 
     def _bind_views(self) -> None:
         """Make the field attributes (R, Z, ..., the sensor check's state) views of state."""
-        n, nq, nz, st = self.n_envs, self.nq, self.nz, self.state
+        n, nq, nz, st, at = self.n_envs, self.nq, self.nz, self.state, self.layout
         m = self._models.shape[0]
-        (o_r, o_reported, o_peak, o_detection, o_first, o_armed, o_status, o_q, o_innovation,
-         o_z, o_p, o_sensor, size) = _state_layout(m, nq, nz)  # fmt: skip
-        self.R = st[:, o_r:o_reported].reshape(n, m, nq)
-        self.reported = st[:, o_reported:o_peak]
-        self.step_peak = st[:, o_peak:o_detection]
-        self.joint_detection = st[:, o_detection:o_first]
-        self.first_detection = st[:, o_first]
-        self._armed = st[:, o_armed]
-        self._status = st[:, o_status]
-        self.q_last = st[:, o_q:o_innovation]
-        self.innovation = st[:, o_innovation:o_z]
-        self.Z = st[:, o_z:o_p]
-        self.P = st[:, o_p:o_sensor].reshape(n, nz, nz)
-        self.sensor_check.state = st[:, o_sensor:size]
+        self.R = st[:, at.residual : at.threshold].reshape(n, m, nq)
+        self.reported = st[:, at.threshold : at.peak]
+        self.step_peak = st[:, at.peak : at.detection]
+        self.joint_detection = st[:, at.detection : at.first_detection]
+        self.first_detection = st[:, at.first_detection]
+        self._armed = st[:, at.armed]
+        self._status = st[:, at.status]
+        self.q_last = st[:, at.q_last : at.innovation]
+        self.innovation = st[:, at.innovation : at.z]
+        self.Z = st[:, at.z : at.p]
+        self.P = st[:, at.p : at.sensor].reshape(n, nz, nz)
+        self.sensor_check.state = st[:, at.sensor : at.size]
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         # Pickling and deep copies bring views back as arrays of their own: view again.
@@ -1193,8 +1225,9 @@ class MonitorCore:
             )
             self._rows = rows
         monitor_step(
-            self._models, self._ekf_consts, self._params, samples_q, samples_qd, outputs,
-            n_substeps, first_substep, u_commanded, self.state, self._work, self._parallel,
+            self._models, self._ekf_consts, self._params, self._switches, samples_q, samples_qd,
+            outputs, n_substeps, first_substep, u_commanded, self.state, self._work,
+            self._parallel,
         )  # fmt: skip
         if self.identifier is not None:
             self.identifier.update(
@@ -1214,12 +1247,12 @@ class MonitorCore:
     def fused_arrays(self, rows: int) -> tuple[np.ndarray, ...]:
         """The arrays :func:`monitor_rows` takes besides the samples, for ``rows`` samples.
 
-        In its order: models, params, then (after the samples' arguments) state (the
-        sensor check's included), and the sensor check's state (a view of state's columns,
-        for the info record). The arrays themselves, not copies: the call updates the core's
-        state in place.
+        In its order: models, params, switches, then (after the samples' arguments) state
+        (the sensor check's included), and the sensor check's state (a view of state's
+        columns, for the info record). The arrays themselves, not copies: the call updates
+        the core's state in place.
         """
-        return self._models, self._params, self.state, self.sensor_check.state
+        return self._models, self._params, self._switches, self.state, self.sensor_check.state
 
     def after_fused_update(
         self, u_commanded: np.ndarray, n_substeps: np.ndarray, first_substep: np.ndarray
@@ -1340,14 +1373,14 @@ class MonitorCore:
             info["fault_estimate"] = self.identifier.estimates(index)
         return info
 
-    def info_record_arrays(self) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
+    def info_record_arrays(self) -> tuple[np.ndarray, int, int, np.ndarray]:
         """What the vector env's info record is written from (the arrays, not copies).
 
-        The per-env state, its record columns (the complete residual, thresholds, sigma,
-        peak, detection times, first detection: the float keys of :meth:`infos` in order),
-        its status column, and the sensor check's state (residuals (3), code, detection time).
+        The per-env state, the number of models M and the filter's state size nz (which
+        place the state's fields: :func:`state_layout`), and the sensor check's state
+        (residuals (3), code, detection time).
         """
-        return self.state, self._record_columns, self._status_column, self.sensor_check.state
+        return self.state, self._models.shape[0], self.nz, self.sensor_check.state
 
     def infos(self, info: dict[str, Any]) -> dict[str, Any]:
         """The monitor's info keys for all envs, batched (arrays with the env axis first).
