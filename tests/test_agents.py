@@ -6,6 +6,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from helpers import tiny_hyperparams
+from roundoff import assert_within, gap
 
 import flexarm_gym  # noqa: F401
 from flexarm_gym import ActuatorFault, Scenario, paper_case
@@ -164,7 +165,11 @@ def test_compensating_loop_is_the_residual_compensating_pd_plus_the_correction()
     assert loop.compensation == 1.0
     expected = np.clip(loop.kp * obs[:-1, 0:2] + loop.kd * obs[:-1, 2:4] + correction - r[:-1],
                        -limit, limit)  # fmt: skip
-    np.testing.assert_allclose(u[1:], expected, rtol=1e-12, atol=1e-12)
+    # The same four terms summed in another order, and the action's / limit * limit: each
+    # within 7 roundings of their sizes (the clip only moves them closer).
+    size = (np.abs(loop.kp * obs[:-1, 0:2]) + np.abs(loop.kd * obs[:-1, 2:4]) + np.abs(correction)
+            + np.abs(r[:-1]))  # fmt: skip
+    assert_within(u[1:], expected, gap(7, size))
     assert np.abs(r).max() > 0.1  # the 90 % loss from 5 s on: the compensation acts
 
     def rmse(loop_env, act):
@@ -296,6 +301,8 @@ def test_gated_compensation_does_not_wind_up_a_stuck_motor():
     assert np.abs(gated[1][stuck]).max() < 0.2 * limit
     # Before the identification reads the fault, both loops are the same law.
     early = t <= 1.0
+    # Exact by construction: until a stuck motor is identified the gate passes the residual
+    # unchanged, so both loops compute u = u_PD - r + correction from the same numbers.
     np.testing.assert_allclose(gated[1][early], ungated[1][early], rtol=0, atol=1e-12)
     recovery = (t > 2.0) & (t <= 2.1)
     assert np.abs(gated[2][recovery]).max() < 0.6 * np.abs(ungated[2][recovery]).max()

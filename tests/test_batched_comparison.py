@@ -9,6 +9,7 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
+from roundoff import gap
 
 from flexarm_gym.agents.experiments import evaluation as ev
 from flexarm_gym.agents.experiments.rollout import TraceRecorder, run_episode
@@ -153,9 +154,12 @@ def traced():
 
 
 def _check(result: dict, expected: dict) -> None:
+    # Running sums against numpy's: the same n steps' squares (2 per step, all >= 0) summed in
+    # another order, then a division and a square root; counts, maxima and times are exact.
+    rel = gap(2 * expected["n_steps"] + 4, 1.0)
     for key, value in expected.items():
         if isinstance(value, float | np.floating):
-            assert result[key] == pytest.approx(value, rel=1e-12, abs=1e-15), key
+            assert result[key] == pytest.approx(value, rel=rel, abs=0), key
         else:
             assert result[key] == value, key
 

@@ -5,9 +5,10 @@ import math
 import numpy as np
 import pytest
 import scipy.linalg
+from roundoff import gap
 from scipy.integrate import quad_vec
 
-from flexarm_gym.dynamics.beam import MAX_MODES, BeamModes, solve_beam_modes
+from flexarm_gym.dynamics.beam import MAX_MODES, QUADRATURE_POINTS, BeamModes, solve_beam_modes
 
 # The fit of the published Flexarm (docs/design.md, section 1).
 RHO, EI, L2, JH = 2.637, 2.443, 0.7, 1.28e-3
@@ -121,6 +122,7 @@ def bc_residuals(m):
 def test_boundary_conditions(case):
     m = modes_for(case, 6)
     assert bc_residuals(m).max() < 1e-8
+    # Exact by construction: every basis function vanishes at s = 0 as a - a or 0 * a.
     np.testing.assert_allclose(m.shape(0.0), 0.0, atol=1e-12)
 
 
@@ -171,7 +173,15 @@ def test_rotation_moments_vanish(case):
     m = modes_for(case, 6)
     scale = math.sqrt(m.rho * m.length**3 / 3 + m.payload_mass * m.length**2
                       + m.payload_inertia + m.hub_inertia)  # fmt: skip
-    assert np.abs(m.rotation_moments()).max() < 1e-10 * scale
+    # A moment over scale is a mode's product with the normalized rigid rotation under the
+    # mass operator: as small as the modes' orthonormality (1e-9, test_orthonormality), plus
+    # the quadrature's round-off (sums of QUADRATURE_POINTS terms and three more).
+    t, w = np.polynomial.legendre.leggauss(QUADRATURE_POINTS)
+    s, w = 0.5 * m.length * (t + 1.0), 0.5 * m.length * w
+    terms = (m.rho * (w * s) @ np.abs(m.shape(s)) + m.payload_mass * m.length * np.abs(m.tip_shape)
+             + m.payload_inertia * np.abs(m.slope(m.length)) + m.hub_inertia * np.abs(m.slope_at_hub))  # fmt: skip
+    bound = 1e-9 * scale + gap(QUADRATURE_POINTS + 4, terms)
+    assert np.all(np.abs(m.rotation_moments()) < bound)
 
 
 @pytest.mark.parametrize("case", list(CASES))
@@ -179,6 +189,7 @@ def test_frequencies_increase_and_dispersion(case):
     m = modes_for(case, 8)
     assert np.all(np.diff(m.omega) > 0)
     assert np.all(m.omega > 0)
+    # Exact by construction: omega and frequency_hz are these same expressions.
     np.testing.assert_allclose(m.omega, np.sqrt(m.EI / m.rho) * m.wavenumber**2, rtol=1e-14)
     np.testing.assert_allclose(m.frequency_hz, m.omega / (2 * np.pi), rtol=1e-14)
 
@@ -258,7 +269,11 @@ def test_output_shapes(flexarm):
         assert mat.shape == (2, 2)
     assert flexarm.coefficients.shape == (2, 3)
     s = np.array([0.1, 0.5])
-    np.testing.assert_allclose(flexarm.shape(s)[1], flexarm.shape(0.5), rtol=1e-14)
+    # The same arguments; an array may take numpy's SIMD sin and exp (each within 1 ulp) and
+    # another order of the 3-term sum: ~10 roundings of basis functions bounded by 2 (both
+    # modes use the exp basis) times the basis coefficients.
+    bound = gap(10, 2 * np.abs(flexarm._basis_coefficients).sum(axis=1)).max()
+    np.testing.assert_allclose(flexarm.shape(s)[1], flexarm.shape(0.5), rtol=0, atol=bound)
 
 
 @pytest.mark.parametrize("case", ["flexarm", "heavy_payload"])

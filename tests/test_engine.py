@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from roundoff import ELEMENTARY, acceleration_gap, assert_within, force_magnitude, gap, rk4_gap
 
 from flexarm_gym import (
     ActuatorFault,
@@ -11,7 +12,11 @@ from flexarm_gym import (
     Scenario,
     ScenarioDistribution,
 )
-from flexarm_gym.numpy_reference.integrators import contact_generalized_force, rk4_step
+from flexarm_gym.numpy_reference.integrators import (
+    contact_generalized_force,
+    generalized_force,
+    rk4_step,
+)
 from flexarm_gym.sim.engine import EngineData, EngineModel, step
 
 MODEL = FlexarmModel()
@@ -44,22 +49,65 @@ def every_kind_scenario():
 
 
 def reference_episode(model, scenario, torques, repeat):
-    """The env's step as the pure-Python references compute it."""
+    """The env's step as the pure-Python references compute it.
+
+    Returns a row per step and the states, torques and loads of every substep (its start).
+    """
     faults = FaultRuntime(scenario)
     q, qd = np.zeros(model.nq), np.zeros(model.nq)
     substep = 0
-    rows = []
+    rows, substeps = [], []
     for u_cmd in torques:
         for _ in range(repeat):
             t = substep * DT
             u = np.clip(faults.delivered_torque(t, u_cmd), -LIMIT, LIMIT)
             loads = scenario.contact_loads(t)
+            substeps.append((q, qd, u, loads))
             q, qd = rk4_step(model, q, qd, u, DT, loads)
             substep += 1
             flags = (scenario.fault_active(t), scenario.contact_active(t))
         tau = contact_generalized_force(model, q, loads)
         rows.append((q.copy(), qd.copy(), u, flags[0], flags[1], tau))
-    return rows
+    return rows, substeps
+
+
+def run_gaps(model, substeps, dt=DT):
+    """rk4_gap (q_gap, v_gap) after each substep of a reference run, from the states visited.
+
+    The largest |q|, |qd|, |qdd| and acceleration_gap over the substeps' starts up to the next
+    one's (the end of the last substep is the next start; the run's last end is left out).
+    """
+    Q = np.array([q for q, _, _, _ in substeps])
+    V = np.array([qd for _, qd, _, _ in substeps])
+    tau = np.array([generalized_force(model, q, u, lo) for q, _, u, lo in substeps])
+    size = np.array([force_magnitude(model, q, u, lo) for q, _, u, lo in substeps])
+    largest = [
+        np.maximum.accumulate(x)
+        for x in (
+            np.abs(Q).max(axis=1),
+            np.abs(V).max(axis=1),
+            np.abs(model.forward_dynamics(Q, V, tau)).max(axis=1),
+            acceleration_gap(model, Q, V, tau, tau_magnitude=size),
+        )
+    ]
+    last = len(Q) - 1
+    omega = max(model.omega)
+    return [
+        rk4_gap(n + 1, dt, *(x[min(n + 1, last)] for x in largest), omega) for n in range(len(Q))
+    ]
+
+
+def contact_force_gap(model, q, loads, q_gap):
+    """Bound of the difference of two J(q)^T F (over the loads) at configurations q_gap apart.
+
+    Their round-off (the Jacobian's sums of nq terms, sin and cos) and J's change over q_gap
+    in every coordinate: |dJ/dq| |F| <= (l1 + l2 + max |phi|) |F|_1.
+    """
+    phi = np.abs(model.mode_shapes(np.linspace(0.0, model.l2, 50))).max()
+    spread = sum(np.abs(np.asarray(f)).sum() for _, _, f in loads)
+    return gap(model.nq + 8, force_magnitude(model, q, np.zeros(2), loads)) + (
+        model.nq * q_gap * spread * (model.l1 + model.l2 + phi)
+    )
 
 
 @pytest.mark.parametrize(
@@ -76,7 +124,10 @@ def test_advance_matches_the_reference_step_for_many_scenarios(model):
     data = EngineData(n_env, model.n_modes, repeat)
     for i, sc in enumerate(scenarios):
         data.write_scenario(i, sc, model)
-    refs = [reference_episode(model, sc, torques[:, i], repeat) for i, sc in enumerate(scenarios)]
+    runs = [reference_episode(model, sc, torques[:, i], repeat) for i, sc in enumerate(scenarios)]
+    refs = [rows for rows, _ in runs]
+    # The compiled step against the numpy RK4: round-off only (roundoff.rk4_gap).
+    gaps = [run_gaps(model, substeps) for _, substeps in runs]
     active = np.ones(n_env, dtype=bool)
     for k in range(steps):
         data.u_commanded[:] = torques[k]
@@ -84,12 +135,17 @@ def test_advance_matches_the_reference_step_for_many_scenarios(model):
         assert not data.terminated.any() and (data.n_done == repeat).all()
         for i in range(n_env):
             q, qd, u, fa, ca, tau = refs[i][k]
-            np.testing.assert_allclose(data.Q[i], q, rtol=1e-12, atol=1e-14)
-            np.testing.assert_allclose(data.V[i], qd, rtol=1e-12, atol=1e-12)
+            q_gap, v_gap = gaps[i][(k + 1) * repeat - 1]
+            np.testing.assert_allclose(data.Q[i], q, rtol=0, atol=q_gap)
+            np.testing.assert_allclose(data.V[i], qd, rtol=0, atol=v_gap)
+            # Exact by construction: the fault laws are one multiply or add, and the clip, in
+            # the same order in both (the 1e-14 is slack).
             np.testing.assert_allclose(data.u_delivered[i], u, rtol=1e-14, atol=1e-14)
             np.testing.assert_array_equal(data.fault_active[i], fa)
             np.testing.assert_array_equal(data.contact_active[i], ca)
-            np.testing.assert_allclose(data.tau_ext[i], tau, rtol=1e-12, atol=1e-14)
+            loads = runs[i][1][(k + 1) * repeat - 1][3]
+            tau_gap = contact_force_gap(model, q, loads, q_gap)
+            np.testing.assert_allclose(data.tau_ext[i], tau, rtol=0, atol=tau_gap)
     assert (data.substeps == steps * repeat).all()
 
 
@@ -110,9 +166,20 @@ def test_the_engines_stage_trigonometry_matches_the_reference_at_any_rate(dt):
     q0, qd0 = data.Q.copy(), data.V.copy()
     step(engine, data, np.ones(n_env, dtype=bool), 1)
     for i in range(n_env):
-        q, qd = rk4_step(MODEL, q0[i], qd0[i], data.u_commanded[i], dt, [])
-        np.testing.assert_allclose(data.Q[i], q, rtol=1e-12, atol=1e-14)
-        np.testing.assert_allclose(data.V[i], qd, rtol=1e-12, atol=1e-12)
+        u = data.u_commanded[i]
+        q, qd = rk4_step(MODEL, q0[i], qd0[i], u, dt, [])
+        # Round-off only; the series' cos and sin round ~14 times more than libm's, and its
+        # stage angle theta2 + offset is not rounded first (|theta2| U more): 20 roundings.
+        tau = generalized_force(MODEL, q0[i], u)
+        accel = acceleration_gap(MODEL, q0[i], qd0[i], tau, extra=20)
+        qdd = np.abs(MODEL.forward_dynamics(q0[i], qd0[i], tau)).max()
+        q_max, v_max = (
+            max(np.abs(q0[i]).max(), np.abs(q).max()),
+            max(np.abs(qd0[i]).max(), np.abs(qd).max()),
+        )
+        q_gap, v_gap = rk4_gap(1, dt, q_max, v_max, qdd, accel, max(MODEL.omega))
+        np.testing.assert_allclose(data.Q[i], q, rtol=0, atol=q_gap)
+        np.testing.assert_allclose(data.V[i], qd, rtol=0, atol=v_gap)
 
 
 def test_one_plant_per_env_steps_each_env_as_its_own_plant():
@@ -160,7 +227,14 @@ def test_inactive_envs_do_not_move_and_bounds_terminate():
 
 @pytest.mark.parametrize("mode", ["full_state", "outputs"])
 def test_task_kernel_matches_the_numpy_task_functions(mode):
-    from flexarm_gym.sim.task import Task, measure, observe, reference_batch, reward_terms
+    from flexarm_gym.sim.task import (
+        Task,
+        measure,
+        observe,
+        reference_batch,
+        reference_parameters,
+        reward_terms,
+    )
     from flexarm_gym.sim.trajectories import ConstantReference, SinusoidReference
 
     rng = np.random.default_rng(5)
@@ -189,10 +263,21 @@ def test_task_kernel_matches_the_numpy_task_functions(mode):
         m = measure(task.C[0], Q, V, task.noise_std, rngs_b)
         r_ref, r_rate = reference_batch(reference, t)
         expected = observe(mode, m, r_ref, r_rate, Q, V)
-        np.testing.assert_allclose(outputs[2:], m_true[2:], rtol=1e-12)
-        np.testing.assert_allclose(ref, r_ref, rtol=1e-12, atol=1e-12)
+        # Round-off only. The outputs C [q, qd] sum 2 nq terms in either order (the finite
+        # envs 2-5); the reference offset + amplitude sin(w t + phase) takes a multiply, two
+        # sums and a sin (2 roundings), the argument's rounding times the amplitude too.
+        x = np.concatenate([Q, V], axis=1)[2:]
+        assert_within(outputs[2:], m_true[2:], gap(2 * MODEL.nq, np.abs(x) @ np.abs(task.C[0]).T))
+        params = reference_parameters(reference)
+        if params is None:  # a user reference: its values are computed once and copied
+            ref_size = np.abs(r_ref)
+        else:
+            offset, amplitude, w, phase = np.abs(params)
+            ref_size = offset + amplitude * (1.0 + w * t[:, None] + phase)
+        assert_within(ref, r_ref, gap(4 + ELEMENTARY, ref_size))
         np.testing.assert_allclose(obs, expected, rtol=1e-6, atol=1e-6)
         tracking, effort = reward_terms(obs, action, 1.5, 0.02)
-        np.testing.assert_allclose(rewards[:, 0], tracking, rtol=1e-12)
-        np.testing.assert_allclose(rewards[:, 1], effort, rtol=1e-12)
+        # -w (e1^2 + e2^2): two squares, a sum and a product of terms of one sign.
+        np.testing.assert_allclose(rewards[:, 0], tracking, rtol=gap(4, 1.0))
+        np.testing.assert_allclose(rewards[:, 1], effort, rtol=gap(4, 1.0))
         assert np.all(np.abs(obs) <= 1e3)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from helpers import ENV_INFO_KEYS
+from roundoff import force_magnitude, gap
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import flexarm_gym
@@ -163,8 +164,11 @@ def test_contact_applies_jacobian_transpose_force():
     env = FlexarmEnv(scenario=scenario)
     env.reset(seed=0)
     _, _, _, _, info = env.step(np.zeros(2))
-    expected = env.model.jacobian(info["q"], 2, 0.4).T @ np.array([0.0, 2.0])
-    np.testing.assert_allclose(info["tau_ext"], expected, rtol=1e-12)
+    force = np.array([0.0, 2.0])
+    expected = env.model.jacobian(info["q"], 2, 0.4).T @ force
+    # The engine's J^T F at the same q: round-off only (sums of nq terms, sin and cos).
+    size = force_magnitude(env.model, info["q"], np.zeros(2), [(2, 0.4, force)])
+    np.testing.assert_allclose(info["tau_ext"], expected, rtol=0, atol=gap(env.model.nq + 8, size))
     assert np.all(np.abs(info["tau_ext"][2:]) > 0)  # the modes feel the contact too
     np.testing.assert_array_equal(info["contact_active"], [False, True])
 

@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from roundoff import gamma, gap
 
 from flexarm_gym.agents.experiments import evaluation as ev
 from flexarm_gym.scenario.scenarios import Scenario
@@ -102,7 +103,10 @@ def test_rows_well_formed(small_rows):
         assert not row["terminated"]
         assert row["end_time"] == pytest.approx(6.0)
         assert 0.0 <= row["saturation_fraction"] <= 1.0
-        assert row["max_error"] >= row["rmse"] / 2**0.5 - 1e-12
+        # rmse^2 <= 2 max^2 exactly; the running sum of 2 n squares, the division, the square
+        # root and / 2**0.5 round the left side by at most gamma(2 n + 4) (the max is exact).
+        slack = gamma(2 * row["n_steps"] + 4) * row["rmse"]
+        assert row["max_error"] >= row["rmse"] / 2**0.5 - slack
         json.dumps(row, allow_nan=False)
         if series is not None:
             row["series"] = series
@@ -127,7 +131,9 @@ def test_metrics_match_an_independent_computation_from_the_series(small_rows):
         np.testing.assert_allclose(row["rms_torque"], np.sqrt(np.mean(np.sum(u**2, axis=1))))
         first = t[np.flatnonzero(np.any(np.abs(s["residual"][1:]) >= s["threshold"], axis=1))[0]]
         # the monitor's detection (sensor resolution) lies within the step that crossed
-        assert first - 0.002 - 1e-12 <= row["detection_time"] <= first + 1e-12
+        # Both are sample indices times dt (one rounding each), the subtraction one more.
+        slack = gap(3, first)
+        assert first - 0.002 - slack <= row["detection_time"] <= first + slack
 
 
 def test_case1_compensation_and_isolation(small_rows):

@@ -280,7 +280,8 @@ def test_vector_env_gives_the_single_envs_estimates(state_source, observation):
                 sobs, _, term, trunc, sinfos[i] = env.step(actions[i])
                 pending[i] = term or trunc
             # The observation ends with r_theta (not with fault_estimate), the identified
-            # effectiveness and added torque.
+            # effectiveness and added torque. Equal to the last bit: the single env runs the
+            # same compiled monitor and identification as a batch of one.
             np.testing.assert_array_equal(vobs[i], sobs)
             estimate = sinfos[i]["fault_estimate"]
             appended = [estimate["effectiveness"], estimate["bias"]]

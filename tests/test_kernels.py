@@ -7,6 +7,16 @@ suite compiles once per kernel on a fresh checkout and not at all afterwards.
 
 import numpy as np
 import pytest
+from roundoff import (
+    acceleration_gap,
+    assert_within,
+    coriolis_magnitude,
+    force_magnitude,
+    gamma,
+    gap,
+    mass_magnitude,
+    rk4_gap,
+)
 
 from flexarm_gym import FlexarmModel
 from flexarm_gym.dynamics import kernels as K
@@ -45,9 +55,14 @@ def contact_sets(model, rng):
     return [[], [upper], [interior], [tip], [upper, tip], [interior, tip], [upper, interior]]
 
 
-def assert_close(actual, expected, rtol=1e-12):
-    """Relative to the largest entry: components can cancel to near zero."""
-    np.testing.assert_allclose(actual, expected, rtol=rtol, atol=rtol * np.abs(expected).max())
+def run_gap(model, Q, V, U, loads, n_steps):
+    """rk4_gap (q_gap, v_gap) of n_steps RK4 steps through the states Q, V (k, nq) visited."""
+    rows = list(zip(Q, U, loads, strict=True))
+    tau = np.stack([generalized_force(model, q, u, lo) for q, u, lo in rows])
+    size = np.array([force_magnitude(model, q, u, lo) for q, u, lo in rows])
+    accel = acceleration_gap(model, Q, V, tau, tau_magnitude=size).max()
+    qdd = np.abs(model.forward_dynamics(Q, V, tau)).max()
+    return rk4_gap(n_steps, DT, np.abs(Q).max(), np.abs(V).max(), qdd, accel, max(model.omega))
 
 
 def test_pack_model(name):
@@ -55,6 +70,8 @@ def test_pack_model(name):
     assert km.nq == model.nq and km.n_modes == model.n_modes
     s = km.scalars
     assert list(s) == [model.l1, model.l2, model.J1t, model.J2t, model.h3, *model.joint_damping]
+    # Exact by construction: pack_model copies the model's arrays, whose K and D diagonals are
+    # these same expressions.
     np.testing.assert_array_equal(km.h, model.h)
     np.testing.assert_array_equal(km.stiffness, np.square(model.omega))
     np.testing.assert_allclose(km.damping, 2 * np.array(model.zeta) * model.omega, rtol=1e-15)
@@ -76,7 +93,10 @@ def test_accelerations_match_forward_dynamics(name):
             u = rng.normal(0.0, 2.0, 2)
             K.accelerations(*km.args, q, qd, u, *contacts, out)
             tau = generalized_force(model, q, u, loads)
-            assert_close(out, model.forward_dynamics(q, qd, tau))
+            # Closed form against the model's einsums and solve: their round-off only.
+            size = force_magnitude(model, q, u, loads)
+            bound = acceleration_gap(model, q, qd, tau, tau_magnitude=size)
+            np.testing.assert_allclose(out, model.forward_dynamics(q, qd, tau), rtol=0, atol=bound)
 
 
 def test_padding_and_zero_forces_are_ignored():
@@ -102,11 +122,15 @@ def test_rk4_step_matches_reference_integrator(name):
         q, qd = random_state(model, rng)
         u = rng.normal(0.0, 2.0, 2)
         q_ref, qd_ref = q.copy(), qd.copy()
-        for _ in range(5):
+        visited = [(q_ref, qd_ref)]
+        for step in range(1, 6):
             q_ref, qd_ref = rk4_step(model, q_ref, qd_ref, u, DT, loads)
             K.rk4_step(*km.args, q, qd, u, *contacts, DT)  # in place
-            assert_close(q, q_ref)
-            assert_close(qd, qd_ref)
+            visited.append((q_ref, qd_ref))
+            Q, V = (np.array(x) for x in zip(*visited, strict=True))
+            q_gap, v_gap = run_gap(model, Q, V, [u] * len(Q), [loads] * len(Q), step)
+            np.testing.assert_allclose(q, q_ref, rtol=0, atol=q_gap)
+            np.testing.assert_allclose(qd, qd_ref, rtol=0, atol=v_gap)
 
 
 def batch_inputs(model, rng, n_envs=17, slots=2):
@@ -132,16 +156,22 @@ def test_batch_matches_single_and_reference(name):
     q, qd, u, contacts, loads = batch_inputs(model, rng)
     q_single, qd_single = q.copy(), qd.copy()
     q_ref, qd_ref = q.copy(), qd.copy()
+    visited = [(q.copy(), qd.copy())]
     for _ in range(3):
         K.rk4_step_batch(*km.args, q, qd, u, *contacts, DT)
         for e in range(q.shape[0]):
             K.rk4_step(*km.args, q_single[e], qd_single[e], u[e], *(c[e] for c in contacts), DT)
             q_ref[e], qd_ref[e] = rk4_step(model, q_ref[e], qd_ref[e], u[e], DT, loads[e])
+        visited.append((q_ref.copy(), qd_ref.copy()))
+    # Exact by construction: the batch runs the single step's compiled code (_integrate,
+    # inlined in both) on each env's row in turn, the same operations in the same order.
     np.testing.assert_allclose(q, q_single, rtol=1e-15, atol=0)
     np.testing.assert_allclose(qd, qd_single, rtol=1e-15, atol=0)
     for e in range(q.shape[0]):
-        assert_close(q[e], q_ref[e])
-        assert_close(qd[e], qd_ref[e])
+        Q, V = (np.array([x[e] for x in states]) for states in zip(*visited, strict=True))
+        q_gap, v_gap = run_gap(model, Q, V, [u[e]] * len(Q), [loads[e]] * len(Q), 3)
+        np.testing.assert_allclose(q[e], q_ref[e], rtol=0, atol=q_gap)
+        np.testing.assert_allclose(qd[e], qd_ref[e], rtol=0, atol=v_gap)
 
 
 def test_momentum_terms_match_model(name):
@@ -152,9 +182,16 @@ def test_momentum_terms_match_model(name):
     p = np.empty_like(q)
     K.momentum_coriolis_term_batch(*km.args, q, qd, beta)
     K.generalized_momentum_batch(*km.args, q, qd, p)
-    assert_close(beta, model.momentum_coriolis_term(q, qd))
-    assert_close(p, model.generalized_momentum(q, qd))
+    # Closed forms against the model's einsums: their round-off only (beta = qd^T dM qd / 2 is
+    # within c's bound, p = M qd sums nq entries of M times qd).
+    nq = model.nq
+    beta_gap = gap(nq * nq + 8, coriolis_magnitude(model, q, qd))
+    p_gap = gap(2 * nq + 8, mass_magnitude(model, q) * np.abs(qd).sum(axis=-1))
+    assert_within(beta, model.momentum_coriolis_term(q, qd), beta_gap[:, None])
+    assert_within(p, model.generalized_momentum(q, qd), p_gap[:, None])
     out = np.empty(model.nq)
+    # Exact by construction: the single-env kernels run the batch's compiled rows (the same
+    # inlined _momentum_rows) on a batch of one.
     for e in range(q.shape[0]):
         K.momentum_coriolis_term(*km.args, q[e], qd[e], out)
         np.testing.assert_allclose(out, beta[e], rtol=1e-15, atol=0)
@@ -166,7 +203,8 @@ def test_pack_loads_validates():
     model = MODELS["published"]
     link, s, phi, force = K.pack_loads(model, [(2, model.l2, [1.0, 2.0])], slots=3)
     np.testing.assert_array_equal(link, [2, 0, 0])
-    np.testing.assert_allclose(phi[0], model.phil, rtol=1e-12)
+    # mode_shapes(l2) = phi(l2) * (phil / phi(l2)), phi(l2) one evaluation: 2 roundings of phil.
+    np.testing.assert_allclose(phi[0], model.phil, rtol=gamma(2), atol=0)
     np.testing.assert_array_equal(force, [[1.0, 2.0], [0.0, 0.0], [0.0, 0.0]])
     assert link.dtype == np.int64 and phi.shape == (3, 2)
     with pytest.raises(ValueError, match="slots"):

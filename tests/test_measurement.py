@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+from roundoff import gamma
 
 from flexarm_gym import FlexarmEnv
 from flexarm_gym.agents import PDController
@@ -185,7 +186,8 @@ def test_model_error_draws_a_plant_within_3_std_and_reports_it():
     drawn = []
     for name, factor in factors(env).items():
         eps = np.asarray(errors[name])
-        np.testing.assert_allclose(factor, 1 + eps, rtol=1e-12)
+        # plant = nominal * (1 + eps), then divided by nominal: two roundings of 1 + eps.
+        np.testing.assert_allclose(factor, 1 + eps, rtol=gamma(2))
         assert np.all(np.abs(eps) <= 3 * std)
         drawn.append(eps.reshape(-1))
     drawn = np.concatenate(drawn)
@@ -203,7 +205,7 @@ def test_model_error_clips_at_3_std():
         _, info = env.reset(seed=seed)
         eps.append(np.concatenate([np.ravel(v) for v in info["plant_model_error"].values()]))
     eps = np.concatenate(eps)
-    assert np.abs(eps).max() <= 3 * std + 1e-15
+    assert np.abs(eps).max() <= 3 * std + 1e-15  # clipped to the same 3 * std: exact
     assert np.isclose(np.abs(eps).max(), 3 * std)  # some draws were clipped
 
 
@@ -213,7 +215,7 @@ def test_model_error_dict_perturbs_the_named_constants_only():
     for name, factor in factors(env).items():
         if name in ("omega", "J2t"):
             assert np.all(factor != 1.0)
-        else:
+        else:  # exact: nominal * (1 + 0) / nominal
             np.testing.assert_array_equal(factor, 1.0)
             assert np.all(np.asarray(info["plant_model_error"][name]) == 0.0)
 

@@ -5,6 +5,15 @@ import dataclasses
 import numpy as np
 import pytest
 import sympy as sp
+from roundoff import (
+    acceleration_gap,
+    assert_within,
+    christoffel_magnitude,
+    coriolis_magnitude,
+    gap,
+    mass_magnitude,
+    solve_gap,
+)
 from scipy.integrate import solve_ivp
 
 from flexarm_gym import FlexarmModel
@@ -60,9 +69,10 @@ def test_mass_matrix_symmetric_positive_definite(model):
     rng = np.random.default_rng(0)
     q, _ = random_state(model, rng, 500)
     M = model.mass_matrix(q)
+    # Exact by construction: each off-diagonal pair is assigned one computed value.
     np.testing.assert_allclose(M, np.swapaxes(M, -1, -2), atol=0)
     assert np.linalg.eigvalsh(M).min() > 0
-    # Structure (11): identity modal block, no theta2-delta coupling.
+    # Structure (11): identity modal block, no theta2-delta coupling (assigned, not computed).
     np.testing.assert_array_equal(
         M[:, 2:, 2:], np.broadcast_to(np.eye(model.n_modes), M[:, 2:, 2:].shape)
     )
@@ -70,6 +80,9 @@ def test_mass_matrix_symmetric_positive_definite(model):
 
 
 def test_batched_matches_scalar(model):
+    # The same numpy expressions; a stacked operand may take another reduction order (matmul,
+    # einsum) or another ufunc loop (SIMD or scalar, each within 1 ulp): each output differs
+    # by its own round-off at most, the accelerations by the solve's too.
     rng = np.random.default_rng(1)
     q, qd = random_state(model, rng, 7)
     tau = rng.normal(size=(7, model.nq))
@@ -80,6 +93,17 @@ def test_batched_matches_scalar(model):
         model.forward_dynamics(q, qd, tau),
         model.jacobian(q, 2, model.l2 / 3),
     ]
+    nq = model.nq
+    phi = np.abs(model.mode_shapes(model.l2 / 3))
+    jacobian_magnitude = model.l1 + model.l2 / 3 + np.abs(q[:, 2:]) @ phi + phi.max()
+    # Roundings: the sums over nq (nq^2) terms, plus 8 for sin or cos and a few products.
+    gaps = [
+        gap(nq + 8, mass_magnitude(model, q)),
+        gap(nq * nq + 8, coriolis_magnitude(model, q, qd)),
+        gap(nq + 8, christoffel_magnitude(model, q) * np.abs(qd).sum(-1)),
+        acceleration_gap(model, q, qd, tau),
+        gap(nq + 8, jacobian_magnitude),
+    ]
     for i in range(7):
         single = [
             model.mass_matrix(q[i]),
@@ -88,8 +112,8 @@ def test_batched_matches_scalar(model):
             model.forward_dynamics(q[i], qd[i], tau[i]),
             model.jacobian(q[i], 2, model.l2 / 3),
         ]
-        for b, s in zip(batched, single, strict=True):
-            np.testing.assert_allclose(b[i], s, rtol=1e-13, atol=1e-13)
+        for b, s, g in zip(batched, single, gaps, strict=True):
+            np.testing.assert_allclose(b[i], s, rtol=0, atol=g[i])
 
 
 def test_mass_matrix_derivatives_match_finite_differences(model):
@@ -114,7 +138,9 @@ def test_mdot_minus_2s_is_skew_and_mdot_from_finite_differences(model):
         N = Mdot_fd - 2 * S
         np.testing.assert_allclose(N, -N.T, atol=1e-7)
         np.testing.assert_allclose(S + S.T, Mdot_fd, atol=1e-7)
-        np.testing.assert_allclose(S @ qd, model.coriolis(q, qd), atol=1e-12)
+        # c = S qd two ways (S then a product, or one einsum): their round-off only.
+        c_gap = gap(model.nq**2 + 2 * model.nq + 8, coriolis_magnitude(model, q, qd))
+        np.testing.assert_allclose(S @ qd, model.coriolis(q, qd), atol=c_gap)
 
 
 def test_coriolis_from_lagrangian_by_finite_differences(model):
@@ -166,8 +192,11 @@ def test_christoffel_symbols_against_sympy():
     rng = np.random.default_rng(5)
     for _ in range(5):
         q, qd = random_state(m, rng)
+        # Round-off only: each S_ij sums at most 3 nq Christoffel terms times qd_k, each term
+        # a product of at most 4 factors (sin, cos: 2 roundings each), in either form.
+        S_gap = gap(3 * m.nq + 8, christoffel_magnitude(m, q) * np.abs(qd).sum())
         np.testing.assert_allclose(
-            m.coriolis_matrix(q, qd), np.array(S_fn(q, qd), float), atol=1e-12
+            m.coriolis_matrix(q, qd), np.array(S_fn(q, qd), float), atol=S_gap
         )
 
 
@@ -215,9 +244,12 @@ def test_forward_dynamics_matches_dense_solve(model):
     tau = rng.normal(size=(20, model.nq))
     qdd = model.forward_dynamics(q, qd, tau)
     rhs = tau - model.coriolis(q, qd) - q @ model.K.T - qd @ model.D.T
-    np.testing.assert_allclose(
-        qdd, np.linalg.solve(model.mass_matrix(q), rhs[..., None])[..., 0], rtol=1e-10, atol=1e-10
-    )
+    M = model.mass_matrix(q)
+    dense = np.linalg.solve(M, rhs[..., None])[..., 0]
+    # M and rhs are forward_dynamics' own (the same expressions): only the solves differ,
+    # the Schur complement's and LAPACK's, each backward stable (inf-norm, per state).
+    bound = solve_gap(model.nq, np.linalg.cond(M, np.inf)) * np.abs(dense).max(axis=-1)
+    assert_within(qdd, dense, bound[:, None])
 
 
 def test_jacobian_matches_finite_differences_of_point(model):
@@ -246,7 +278,11 @@ def test_outputs_eq_7_and_8():
         0.3 * np.cos(0.3) + 0.7 * np.cos(a) - w * np.sin(a),
         0.3 * np.sin(0.3) + 0.7 * np.sin(a) + w * np.cos(a),
     ]
-    np.testing.assert_allclose(m.point(q, 2, 0.7), p, atol=1e-14)
+    # Round-off only: three terms of at most l1, l2 and |w| (sin, cos: 2 roundings each, a
+    # product, two sums), w of two products and a sum with the shapes phil / phi(l2) * phi(l2)
+    # (2 roundings), and a = th1 + th2 (1 rounding of |th1| + |th2|, times l2 + |w|).
+    magnitude = m.l1 + m.l2 + abs(w) + (abs(q[0]) + abs(q[1])) * (m.l2 + abs(w))
+    np.testing.assert_allclose(m.point(q, 2, 0.7), p, atol=gap(10, magnitude))
     # y_tip is the tip deflection angle w(l2)/l2 seen from the clamped direction.
     assert m.tip_deflection(q) == pytest.approx(w / 0.7 + q[1] - m.clamped_angles(q)[1])
 

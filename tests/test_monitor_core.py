@@ -6,6 +6,7 @@ import dataclasses
 import numba
 import numpy as np
 import pytest
+from roundoff import assert_within, gap, residual_gaps, solve_gap
 
 from flexarm_gym import FlexarmEnv, paper_case
 from flexarm_gym.agents import PDController
@@ -41,16 +42,59 @@ def _observer_run(case, duration, noise):
     return env, settings, MonitorCore(settings, 1), reference
 
 
+def _update_gaps(ekf, u, y):
+    """Bounds of the compiled update's state, covariance and innovation against ``ekf.step``.
+
+    Both predict with the same compiled RK4 and the same central differences (z_pred and F
+    are equal to the last bit); they differ in the order of the matrix products' sums and in
+    the 3 x 3 solve (Cholesky against LAPACK's LU). Each product's round-off is bounded by
+    the product of the magnitudes (Higham's |A||B| bound, the sums' roundings added up),
+    errors carried forward to first order, the solve's through |S^-1| and its condition.
+    """
+    nz = ekf.nz
+    z, P = ekf.state, ekf.covariance
+    H, R, Q = ekf.H, ekf.R, ekf.Q
+    z_pred, F = ekf.predict_with_jacobian(z, u)
+    aF, aH, aR = np.abs(F), np.abs(H), np.abs(R)
+    Pp = F @ P @ F.T + Q
+    S = H @ Pp @ H.T + R
+    K = np.linalg.solve(S, H @ Pp).T
+    innovation = y - H @ z_pred
+    size_P = aF @ np.abs(P) @ aF.T + np.abs(Q)
+    gap_P = gap(2 * nz + 1, size_P)
+    gap_S = aH @ gap_P @ aH.T + gap(2 * nz + 1, aH @ size_P @ aH.T + aR)
+    gap_HP = aH @ gap_P + gap(nz, aH @ size_P)
+    aK, S_inv = np.abs(K), np.abs(np.linalg.inv(S))
+    gap_K = (S_inv @ (gap_HP + gap_S @ aK.T)).T + solve_gap(3, np.linalg.cond(S, np.inf)) * aK.max()
+    gap_innovation = gap(nz + 1, np.abs(y) + aH @ np.abs(z_pred))
+    a_inn = np.abs(innovation)
+    gap_z = gap_K @ a_inn + aK @ gap_innovation + gap(4, np.abs(z_pred) + aK @ a_inn)
+    A = np.eye(nz) - K @ H
+    aA = np.abs(A)
+    gap_A = gap_K @ aH + gap(4, np.eye(nz) + aK @ aH)
+    gap_new = (
+        gap_A @ size_P @ aA.T + aA @ size_P @ gap_A.T + aA @ gap_P @ aA.T
+        + gap(2 * nz + 1, aA @ size_P @ aA.T)
+        + gap_K @ aR @ aK.T + aK @ aR @ gap_K.T + gap(7, aK @ aR @ aK.T)
+    )  # fmt: skip
+    P_new = A @ Pp @ A.T + K @ R @ K.T
+    gap_new = np.maximum(gap_new, gap_new.T) + gap(2, np.abs(P_new))  # 0.5 (P + P^T)
+    return gap_z, gap_new, gap_innovation
+
+
 @pytest.mark.parametrize("case, duration", PAPER_RUNS)
 @pytest.mark.parametrize("noise", [None, NOISE], ids=["noise-free", "noisy"])
 def test_compiled_ekf_equals_the_numpy_filter_on_the_paper_cases(case, duration, noise):
-    # Sample by sample from the numpy filter's state: the compiled update is the same map to
-    # 1e-12 (measured: a few 1e-16; only the order of the matrix products' sums differs).
+    # Sample by sample from the numpy filter's state: the compiled update is the same map up
+    # to round-off (_update_gaps: only the order of the matrix products' sums and the 3 x 3
+    # solve differ).
     env, settings, core, reference = _observer_run(case, duration, noise)
     pd = PDController(env)
     obs, _ = env.reset(seed=case)
     core.reset(np.ones(1, bool), env.last_samples.q[-1:], env.last_samples.outputs[-1:])
     start_at_rest(reference, env.last_samples.outputs[-1])
+    # Exact by construction: both start from the encoders' angles (copied) and the same
+    # initial covariance.
     np.testing.assert_array_equal(core.Z[0], reference.state)
     np.testing.assert_array_equal(core.P[0], reference.covariance)
     worst = 0.0
@@ -63,13 +107,17 @@ def test_compiled_ekf_equals_the_numpy_filter_on_the_paper_cases(case, duration,
                 s.q[None, j : j + 2], s.qd[None, j : j + 2], s.outputs[None, j : j + 2],
                 np.array([1]), np.array([s.first_substep + j]), s.u_commanded[None, j],
             )  # fmt: skip
+            gap_z, gap_P, gap_innovation = _update_gaps(
+                reference, s.u_commanded[j], s.outputs[j + 1]
+            )
             reference.step(s.u_commanded[j], s.outputs[j + 1])
             error = np.abs(core.Z[0] - reference.state) / (np.abs(reference.state) + 1.0)
             worst = max(worst, float(error.max()))
-            assert error.max() < 1e-12
-            P_ref = reference.covariance
-            np.testing.assert_allclose(core.P[0], P_ref, rtol=0, atol=1e-12 * np.abs(P_ref).max())
-            np.testing.assert_allclose(core.innovation[0], reference.last_innovation, atol=1e-12)
+            assert_within(core.Z[0], reference.state, gap_z, "state")
+            assert_within(core.P[0], reference.covariance, gap_P, "covariance")
+            np.testing.assert_allclose(
+                core.innovation[0], reference.last_innovation, atol=gap_innovation.max()
+            )
         if terminated or truncated:
             break
     assert info["time"] == pytest.approx(duration)
@@ -136,7 +184,10 @@ def test_residual_kernel_matches_the_numpy_reference_and_skips_envs_without_samp
                 model, q[e, : m + 1], qd[e, : m + 1], np.repeat(u[e][None], m, 0), 1e-3, 50.0,
                 R0[e],
             )  # fmt: skip
-            np.testing.assert_allclose(core.R[e, 0], ref[-1], rtol=1e-10, atol=1e-10)
+            # Round-off only (roundoff.residual_gaps).
+            bound = residual_gaps(model, q[e, : m + 1], qd[e, : m + 1], np.repeat(u[e][None], m, 0),
+                                  1e-3, 50.0, R0[e], ref)[-1]  # fmt: skip
+            np.testing.assert_allclose(core.R[e, 0], ref[-1], rtol=0, atol=bound)
             np.testing.assert_allclose(core.step_peak[e], np.abs(ref[:, :2]).max(axis=0))
         assert np.isinf(core.joint_detection).all() and np.isinf(core.first_detection).all()
 
@@ -155,7 +206,12 @@ def test_detection_times_have_the_sensor_resolution():
     assert core.R[0, 0, 0] == pytest.approx(-(1 - np.exp(-0.3)))
     assert core.joint_detection[0, 0] == pytest.approx(9e-3)
     assert core.joint_detection[0, 1] == np.inf and core.first_detection[0] == pytest.approx(9e-3)
-    np.testing.assert_allclose(core.step_peak[0], [1 - np.exp(-0.3), 0.0], rtol=1e-12, atol=1e-15)
+    # r_3 = -(1 - a^3) by the recursion r <- a r - (1 - a) (2 roundings per sample, terms of
+    # at most 1; the mismatch -dt / dt is exact), a = exp(-0.1) off by 3 roundings (the
+    # product gain dt and exp), three times in a^3, and 1 - exp(-0.3) by 3: at most 15 in all.
+    np.testing.assert_allclose(
+        core.step_peak[0], [1 - np.exp(-0.3), 0.0], rtol=0, atol=gap(15, 1.0)
+    )
     info = core.info(0)
     assert isinstance(info["first_detection_time"], float)
     assert info["isolation"] == "joint_1" and info["detected"]

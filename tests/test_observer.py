@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from roundoff import acceleration_gap, assert_within, rk4_gap
 
 from flexarm_gym import FlexarmModel
 from flexarm_gym.monitor.observer import FlexarmEKF
 from flexarm_gym.monitor.residual import residual_update_reference
-from flexarm_gym.numpy_reference.integrators import rk4_step
+from flexarm_gym.numpy_reference.integrators import generalized_force, rk4_step
 from flexarm_gym.sim.task import output_matrix
 
 DT = 1e-3
@@ -45,6 +46,19 @@ def simulate(model: FlexarmModel, bias: float = 0.0) -> dict[str, np.ndarray]:
     H = output_matrix(model)[[0, 1, 4]]
     Y = np.concatenate([Q, V], axis=1) @ H.T
     return {"q": Q, "qd": V, "u": np.array(U), "y": Y, "t": np.arange(steps + 1) * DT}
+
+
+def prediction_gap(model: FlexarmModel, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Bound (per entry of x) of the compiled RK4 step against the numpy one: round-off only."""
+    nq = model.nq
+    start = (x[:nq], x[nq : 2 * nq])
+    states = np.array([start, rk4_step(model, *start, u, DT)])  # (2, 2, nq)
+    Q, V = states[:, 0], states[:, 1]
+    tau = generalized_force(model, Q, u)
+    accel = acceleration_gap(model, Q, V, tau).max()
+    qdd = np.abs(model.forward_dynamics(Q, V, tau)).max()
+    q_gap, v_gap = rk4_gap(1, DT, np.abs(Q).max(), np.abs(V).max(), qdd, accel, max(model.omega))
+    return np.repeat([q_gap, v_gap], nq)
 
 
 def run_ekf(ekf: FlexarmEKF, run: dict[str, np.ndarray], y: np.ndarray | None = None):
@@ -87,7 +101,7 @@ def test_prediction_matches_numpy_rk4(model):
         )
         u = rng.normal(0, 1, 2)
         x_kernel, _ = ekf.predict_with_jacobian(x, u)
-        np.testing.assert_allclose(x_kernel, ekf.predict_reference(x, u), rtol=0, atol=1e-12)
+        assert_within(x_kernel, ekf.predict_reference(x, u), prediction_gap(model, x, u))
 
 
 def test_jacobian_matches_central_differences_of_reference(model):
@@ -108,6 +122,7 @@ def test_jacobian_matches_central_differences_of_reference(model):
 
 
 def assert_spd(P: np.ndarray) -> None:
+    # Exact by construction: the filter keeps 0.5 (P + P^T), and a + b == b + a in floating point.
     np.testing.assert_array_equal(P, P.T)
     assert np.linalg.eigvalsh(P).min() > 0
 
@@ -261,9 +276,10 @@ def test_disturbance_filter_shapes_and_prediction(model):
     u = np.array([0.4, -0.2])
     z_next, F = ekf.predict_with_jacobian(z, u)
     plain = FlexarmEKF(model).predict_reference(z[:8], u + z[8:])
-    np.testing.assert_allclose(z_next[:8], plain, rtol=0, atol=1e-12)
-    np.testing.assert_array_equal(z_next[8:], z[8:])
-    np.testing.assert_allclose(z_next, ekf.predict_reference(z, u), rtol=0, atol=1e-12)
+    bound = prediction_gap(model, z[:8], u + z[8:])  # compiled against numpy RK4: round-off
+    assert_within(z_next[:8], plain, bound)
+    np.testing.assert_array_equal(z_next[8:], z[8:])  # d is copied
+    assert_within(z_next, ekf.predict_reference(z, u), np.concatenate([bound, np.zeros(2)]))
     # df/dd is df/du, and d's rows are the random walk's identity.
     _, Fu = FlexarmEKF(model).predict_with_jacobian(z[:8], u + z[8:])
     e = 1e-6

@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 from rliable import metrics
+from roundoff import gap
 
 from flexarm_gym.agents.experiments import evaluation as ev
 from flexarm_gym.agents.experiments import protocol as pr
@@ -22,10 +23,16 @@ def test_fast_iqm_and_improvement_equal_rliables(shape):
     rng = np.random.default_rng(shape[0] * 100 + shape[1])
     x = rng.random(shape)
     y = np.round(rng.random((shape[0] + 1, shape[1])), 1)  # ties with a rounded x below
-    assert pr.iqm(x) == pytest.approx(metrics.aggregate_iqm(x), rel=1e-14, abs=0)
+    # The same kept scores summed in another order, then one division: the scores are >= 0, so
+    # each mean is within gamma(kept + 1) of the exact one, relatively.
+    kept = x.size - 2 * int(0.25 * x.size)
+    assert pr.iqm(x) == pytest.approx(metrics.aggregate_iqm(x), rel=gap(kept + 1, 1.0), abs=0)
     for a, b in ((x, y), (np.round(x, 1), y), (x, x)):
         expected = metrics.probability_of_improvement(a, b)
-        assert pr.improvement_probability(a, b) == pytest.approx(expected, abs=1e-14)
+        # Per scenario an exact count of halves and one division; the mean over the scenarios
+        # of values in [0, 1] adds a sum and a division.
+        bound = gap(a.shape[1] + 2, 1.0)
+        assert pr.improvement_probability(a, b) == pytest.approx(expected, abs=bound)
 
 
 def test_one_run_gives_zero_width_run_intervals_and_several_runs_do_not():

@@ -171,7 +171,7 @@ def test_contact_arrow(model):
     # Arrows are clipped: a huge force draws the same arrow as a large one in its direction.
     big = render_arm(model, q, contacts=[(2, s, 1e3 * force)])
     huge = render_arm(model, q, contacts=[(2, s, 1e6 * force)])
-    np.testing.assert_array_equal(big, huge)
+    np.testing.assert_array_equal(big, huge)  # exact: F along an axis, so F / |F| is exact
     # Contacts on link 1 work too.
     on_link1 = render_arm(model, q, contacts=[(1, 0.5 * model.l1, np.array([1.0, 0.0]))])
     assert greenish(on_link1).sum() > 30
@@ -199,6 +199,7 @@ def test_deflection_moves_forearm_only(model):
 
 
 def test_deflection_gain_scales_modes(model):
+    # Exact by construction: 0.03125 * 2 = 0.0625 and 0 * x = 0 exactly (powers of two).
     np.testing.assert_array_equal(
         render_arm(model, q0(model, 0.03125), deflection_gain=2.0),
         render_arm(model, q0(model, 0.0625)),

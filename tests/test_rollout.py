@@ -191,7 +191,7 @@ def test_run_vector_episodes_equals_run_episode_per_env_and_stops_recording_at_e
         (trace,) = episode.records
         k = episode.steps
         assert k == out.steps[i] and episode.terminated == out.terminated[i]
-        for key in keys:
+        for key in keys:  # exact: the single env runs the vector env's compiled step alone
             np.testing.assert_array_equal(out.records[key][i, :k], trace[key][1:])
             assert np.all(np.isnan(out.records[key][i, k:]))
     with pytest.raises(ValueError, match="no \\['nope'\\]"):

@@ -91,6 +91,8 @@ def test_is_an_sb3_vec_env_with_single_spaces():
 
 @pytest.mark.parametrize("fns", ["pendulum", "tagged"])
 def test_matches_dummy_vec_env_step_by_step_across_episode_boundaries(fns):
+    # Exact by construction: the same envs, seeds and actions; the adapter only rearranges
+    # what they return.
     env_fns = tagged_fns() if fns == "tagged" else None
     adapter, dummy = make_pair(env_fns)
     adapter.seed(123)

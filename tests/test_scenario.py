@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+from roundoff import ELEMENTARY, gamma
 
 from flexarm_gym.scenario.scenarios import (
     CONTACT_PROFILES,
@@ -309,7 +310,9 @@ def test_contact_profiles():
     np.testing.assert_allclose(pulse.force_at(2.0), f)  # peak at midpoint
     ts = np.linspace(1.0, 2.999, 2000)
     mags = [np.linalg.norm(pulse.force_at(t)) for t in ts]
-    assert max(mags) <= np.linalg.norm(f) + 1e-12
+    # |F sin| <= |F|: sin within 1 ulp of a value <= 1, the product and both norms' squares, sum
+    # and square root (3 each) round it.
+    assert max(mags) <= np.linalg.norm(f) * (1 + gamma(ELEMENTARY + 7))
     assert int(np.argmax(mags)) == pytest.approx(1000, abs=1)
     np.testing.assert_allclose(pulse.force_at(1.5), np.array(f) * math.sin(math.pi / 4))
     np.testing.assert_allclose(pulse.force_at(3.5), [0.0, 0.0])

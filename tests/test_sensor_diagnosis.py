@@ -339,7 +339,9 @@ class _ReferenceCheck:
 
     The reference of the check the core runs inside its compiled step: a SensorCheck with
     its own state, fed the arrays the core was given (and, with the observer, the filter's
-    rate estimates the core's step left in its work arrays).
+    rate estimates the core's step left in its work arrays). Both run the same compiled
+    per-env check (``check_env``, inlined in each) on the same numbers, so they agree to the
+    last bit by construction; ``largest <= 1e-12`` is slack, not a round-off allowance.
     """
 
     def __init__(self, monkeypatch):

@@ -10,6 +10,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
+from roundoff import assert_within, gap
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import flexarm_gym
@@ -38,6 +39,19 @@ def _run(scenario, steps=40, seed=0, **kwargs):
     return env, infos, samples, observations
 
 
+def _reading_gap(env, info, sample):
+    """Round-off bound (5,) of the info's readings against their true values (and the change).
+
+    Both are the output map's sums of 2 nq terms, the readings on the measured state (the true
+    one moved by the faults' change of the readings, ``sample.q[-1]``, ``sample.qd[-1]``) and
+    in another order (compiled) than the true ones (numpy); 4 roundings more for the change.
+    """
+    C = output_matrix(env.unwrapped.plant_model)
+    x = np.abs(np.concatenate([info["q"], info["qd"]]))
+    measured = np.abs(np.concatenate([sample.q[-1], sample.qd[-1]]))
+    return gap(C.shape[1] + 4, np.abs(C) @ (x + measured))
+
+
 def _fault(sensor, kind, **kw):
     return Scenario(sensor_faults=[SensorFault(sensor, START, kind, end=END, **kw)])
 
@@ -45,57 +59,69 @@ def _fault(sensor, kind, **kw):
 @pytest.mark.parametrize("sensor", SENSORS)
 def test_bias_and_drift_readings_exactly(sensor):
     k = SENSORS.index(sensor)
-    _, infos, _, _ = _run(_fault(sensor, "bias", bias=0.01))
-    _, dinfos, _, _ = _run(_fault(sensor, "drift", rate=0.5, bias=0.01))
-    for info, dinfo in zip(infos, dinfos, strict=True):
+    env, infos, samples, _ = _run(_fault(sensor, "bias", bias=0.01))
+    denv, dinfos, dsamples, _ = _run(_fault(sensor, "drift", rate=0.5, bias=0.01))
+    runs = zip(infos, samples, dinfos, dsamples, strict=True)
+    for info, sample, dinfo, dsample in runs:
         t = info["time"]
         inside = START <= t < END
         delta = info["sensor_readings"] - info["sensor_readings_true"]
         expect = np.zeros(5)
         expect[k] = 0.01 if inside else 0.0
-        np.testing.assert_allclose(delta, expect, atol=1e-12)
+        np.testing.assert_allclose(delta, expect, atol=_reading_gap(env, info, sample).max())
         assert info["sensor_fault_active"].tolist() == [inside and i == k for i in range(5)]
         ddelta = dinfo["sensor_readings"] - dinfo["sensor_readings_true"]
         expect[k] = min(0.5 * (t - START), 0.01) if inside else 0.0
-        np.testing.assert_allclose(ddelta, expect, atol=1e-12)
+        # The drift's rate (t - start): 3 roundings of 0.5 t (t from the sample index).
+        bound = _reading_gap(denv, dinfo, dsample).max() + gap(3, 0.5 * t)
+        np.testing.assert_allclose(ddelta, expect, atol=bound)
 
 
 @pytest.mark.parametrize("sensor", SENSORS)
 def test_freeze_holds_the_last_reading_before_onset(sensor):
     k = SENSORS.index(sensor)
-    _, infos, _, _ = _run(_fault(sensor, "freeze"))
+    env, infos, samples, _ = _run(_fault(sensor, "freeze"))
     times = np.array([i["time"] for i in infos])
     true = np.array([i["sensor_readings_true"][k] for i in infos])
     read = np.array([i["sensor_readings"][k] for i in infos])
+    size = np.array([_reading_gap(env, i, s)[k] for i, s in zip(infos, samples, strict=True)])
     before = np.flatnonzero(times < START - 1e-12)[-1]
     inside = (times >= START - 1e-12) & (times < END - 1e-12)
-    np.testing.assert_allclose(read[inside], true[before], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(read[~inside], true[~inside], rtol=0, atol=1e-12)
+    # The held reading (the one before onset, summed in its own order) read again through the
+    # measured state: both round-offs.
+    assert_within(read[inside], true[before], size[inside] + size[before])
+    assert_within(read[~inside], true[~inside], size[~inside])
     assert np.ptp(true[inside]) > 1e-6  # the arm moved meanwhile
 
 
 def test_dropout_holds_and_noise_burst_is_the_seeded_draw():
     # Every sample lost: held at the previous reading.
-    _, infos, _, _ = _run(_fault("theta_2", "dropout"))
-    held = [i["sensor_readings"][1] for i in infos if START <= i["time"] < END]
-    assert np.ptp(held) < 1e-15  # the info's reading goes through the measured state
+    env, infos, samples, _ = _run(_fault("theta_2", "dropout"))
+    window = [(i, s) for i, s in zip(infos, samples, strict=True) if START <= i["time"] < END]
+    held = [i["sensor_readings"][1] for i, _ in window]
+    # The info's reading goes through the measured state: each within its round-off of the
+    # one held value.
+    assert np.ptp(held) <= max(_reading_gap(env, i, s)[1] for i, s in window)
     # Random loss: each reading either fresh (the true one) or the previous one.
-    _, infos, _, _ = _run(_fault("y_tip", "dropout", dropout_rate=0.5, seed=7), steps=80)
+    env, infos, samples, _ = _run(_fault("y_tip", "dropout", dropout_rate=0.5, seed=7), steps=80)
+    sizes = [_reading_gap(env, i, s)[4] for i, s in zip(infos, samples, strict=True)]
     lost = 0
-    for prev, info in zip(infos, infos[1:], strict=False):
+    for j in range(1, len(infos)):
+        prev, info = infos[j - 1], infos[j]
         if START <= info["time"] < END:
             r, true = info["sensor_readings"][4], info["sensor_readings_true"][4]
-            if r != pytest.approx(true, abs=1e-12):
+            if r != pytest.approx(true, abs=sizes[j]):
                 lost += 1
-                assert r == pytest.approx(prev["sensor_readings"][4], abs=1e-15)
+                assert r == pytest.approx(prev["sensor_readings"][4], abs=sizes[j] + sizes[j - 1])
     assert 0 < lost < 40
     # Noise burst: the counter-based normal of (seed, sample index).
-    _, infos, _, _ = _run(_fault("theta_1_rate", "noise_burst", std=0.02, seed=3))
-    for info in infos:
+    env, infos, samples, _ = _run(_fault("theta_1_rate", "noise_burst", std=0.02, seed=3))
+    for info, sample in zip(infos, samples, strict=True):
         step = round(info["time"] / 0.001)
         delta = info["sensor_readings"][2] - info["sensor_readings_true"][2]
         inside = START <= info["time"] < END
-        assert delta == pytest.approx(0.02 * sample_normal(3, step) if inside else 0.0, abs=1e-12)
+        expect = 0.02 * sample_normal(3, step) if inside else 0.0
+        assert delta == pytest.approx(expect, abs=_reading_gap(env, info, sample)[2])
 
 
 @pytest.mark.parametrize("mode", ["full_state", "outputs"])
@@ -112,14 +138,24 @@ def test_measured_state_and_readings_see_the_faults(mode):
     plant = env.unwrapped.plant_model
     m = sensor_map(plant)
     info, last, obs = infos[-1], samples[-1], observations[-1]
-    np.testing.assert_allclose(last.outputs[-1] - m @ info["q"], [0.01, 0.0, -0.004], atol=1e-12)
-    # The measured state reads what the faulty sensors read, and moves the rate of joint 2.
-    np.testing.assert_allclose(m @ last.q[-1] - m @ info["q"], [0.01, 0.0, -0.004], atol=1e-12)
-    np.testing.assert_allclose(last.qd[-1] - info["qd"], [0, 0.2, 0, 0], atol=1e-12)
     C = output_matrix(plant)
+    # Round-off only: the map's sums of nq terms in two orders, on the true and the measured
+    # state, and the bias added and taken off again (4 roundings).
+    size = np.abs(m) @ (np.abs(info["q"]) + np.abs(last.q[-1])) + 0.01
+    bias = [0.01, 0.0, -0.004]
+    bound = gap(plant.nq + 4, size).max()
+    np.testing.assert_allclose(last.outputs[-1] - m @ info["q"], bias, atol=bound)
+    # The measured state reads what the faulty sensors read, and moves the rate of joint 2.
+    np.testing.assert_allclose(m @ last.q[-1] - m @ info["q"], bias, atol=bound)
+    rate_size = np.abs(info["qd"]).max() + (np.abs(C[2:4, plant.nq :]) @ np.abs(info["qd"])).max()
     np.testing.assert_allclose(
-        C[[0, 1, 4], : plant.nq] @ measured_state_map(C), np.eye(3), atol=1e-15
+        last.qd[-1] - info["qd"], [0, 0.2, 0, 0], atol=gap(4, rate_size + 0.2)
     )
+    # A right inverse, to the round-off of its entries (c / |c|^2, phi'(0) . that) and the product.
+    right_inverse = measured_state_map(C)
+    positions = C[[0, 1, 4], : plant.nq]
+    bound = gap(2 * plant.nq + 2, np.abs(positions) @ np.abs(right_inverse)).max()
+    np.testing.assert_allclose(positions @ right_inverse, np.eye(3), atol=bound)
     # The observation's tracking error is that of the measured angles and rates.
     measured = info["sensor_readings"]
     np.testing.assert_allclose(obs[0:2], info["theta_c_ref"] - measured[0:2], atol=1e-5)
@@ -150,6 +186,8 @@ def test_faults_are_deterministic_and_leave_other_draws_alone():
 
 @pytest.mark.parametrize("mode", ["full_state", "outputs"])
 def test_vector_env_matches_single_envs(mode):
+    # Exact by construction: the single env runs the vector env's compiled engine, readings
+    # and monitor as a batch of one, each env's numbers in the same order.
     scenarios = [
         _fault("theta_1", "bias", bias=0.01),
         _fault("theta_2", "freeze"),
@@ -265,7 +303,10 @@ def test_check_env_passes_with_sensor_faults(mode):
 
 
 def test_vector_env_draws_sensor_faults_across_autoresets():
-    """Drawn sensor faults, episodes ending and restarting: the vector env as N single envs."""
+    """Drawn sensor faults, episodes ending and restarting: the vector env as N single envs.
+
+    Equal to the last bit: each single env runs the same compiled code as a batch of one.
+    """
     dist = ScenarioDistribution.for_duration(
         0.1, max_faults=0, max_contacts=0, max_sensor_faults=1, p_fault_free=0.3
     )

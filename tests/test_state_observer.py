@@ -33,7 +33,8 @@ def test_estimates_follow_the_true_state_and_the_fault_torque():
 
 
 def test_the_monitor_on_its_observer_sees_what_the_wrapper_sees():
-    # Same filter settings, same readings: the monitor's internal estimate is the wrapper's.
+    # Same filter settings, same readings: the monitor's internal estimate is the wrapper's
+    # (both run MonitorCore's compiled filter on one env: equal to the last bit).
     settings = {"disturbance": True, "disturbance_std": 10.0}
     noise = {"theta_c": 1e-3, "y_tip": 1e-3}
     obs_env = StateObserver(FlexarmEnv(duration=0.2, sensor_noise=noise), **settings)

@@ -51,6 +51,8 @@ def test_trace_of_a_spinning_forearm_matches_the_comparison_and_names_the_bound(
     trace = trace_episode(ComparisonJob("pd", None, scenario, duration))
     row = compare_episode("pd", scenario, duration)
     assert trace["terminated"] and row["terminated"]
+    # Exact by construction: the trace re-runs the comparison's episode (same env, policy and
+    # seed), so the same end time to the bit (the 1e-12 is slack).
     assert trace["end_time"] == pytest.approx(row["end_time"], abs=1e-12)
     assert trace["end_time"] < duration
     assert trace["bounds"] == [bound]
@@ -65,6 +67,7 @@ def test_locked_torque_is_read_while_the_fault_acts_not_after_it_clears():
     trace = trace_episode(ComparisonJob("comp_pd", None, _stuck(0.3, end=2.0), 3.0))
     assert not trace["terminated"] and trace["bounds"] == []
     assert trace["faults_at_end"] == []
+    # Exact by construction: a lock at a given value delivers that value (the 1e-12 is slack).
     assert trace["locked_torque"][0]["torque"] == pytest.approx(0.3, abs=1e-12)
 
 
@@ -72,6 +75,7 @@ def test_a_lock_in_place_latches_the_torque_delivered_at_the_onset():
     trace = trace_episode(ComparisonJob("pd", None, _stuck(None), 2.0))
     series = compare_episode("pd", _stuck(None), 2.0, record_series=True)["series"]
     k = int(np.searchsorted(series["time"], 0.5))  # first row after the onset's period
+    # Exact by construction: the latched torque is the delivered one, copied (1e-12: slack).
     assert trace["locked_torque"][0]["torque"] == pytest.approx(
         series["u_delivered"][k + 1, 1], abs=1e-12
     )

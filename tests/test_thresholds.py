@@ -4,6 +4,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from roundoff import residual_gaps
 
 from flexarm_gym import FlexarmModel, Scenario
 from flexarm_gym.agents import PDController
@@ -177,15 +178,18 @@ def test_residual_peak_is_the_largest_sample_of_the_step():
     pd = PDController(env)
     obs, _ = env.reset(seed=3)
     r = np.zeros(NOMINAL.nq)
+    bound = 0.0
     for _ in range(100):
         obs, *_, info = env.step(pd.predict(obs)[0])
         s = env.unwrapped.last_samples
-        samples = residual_update_reference(
-            NOMINAL, s.q, s.qd, s.u_commanded, env.unwrapped.sim_dt, env.gain, r
-        )
-        r = samples[-1]
+        dt = env.unwrapped.sim_dt
+        samples = residual_update_reference(NOMINAL, s.q, s.qd, s.u_commanded, dt, env.gain, r)
+        # The compiled and the numpy residual run side by side: their round-off, carried
+        # over the steps (roundoff.residual_gaps); the peak is exact given the samples.
+        gaps = residual_gaps(NOMINAL, s.q, s.qd, s.u_commanded, dt, env.gain, r, samples, bound)
+        r, bound = samples[-1], gaps[-1]
         np.testing.assert_allclose(info["residual_peak"], np.abs(samples[:, :2]).max(axis=0),
-                                   rtol=1e-9, atol=1e-12)  # fmt: skip
+                                   rtol=1e-9, atol=gaps.max())  # fmt: skip
 
 
 # ------------------------------------------------------------------ the noisy measured-output study

@@ -783,6 +783,7 @@ def test_the_pd_controller_drives_the_vector_env_as_n_single_envs():
         single_obs = [
             env.step(pd.predict(o)[0])[0] for env, o in zip(singles, single_obs, strict=True)
         ]
+    # Exact by construction: a single env runs the vector env's compiled step as a batch of one.
     np.testing.assert_array_equal(obs, np.stack(single_obs))
 
 
