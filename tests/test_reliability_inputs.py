@@ -1,7 +1,9 @@
 """A person's mistakes (hyperparameter files, flags, arguments) end in one line naming the value."""
 
+import re
 import sys
 
+import numpy as np
 import pytest
 import yaml
 
@@ -173,3 +175,61 @@ def test_more_workers_than_cores_need_oversubscribe(monkeypatch, capsys):
     assert parser.parse_args(["--jobs", "3", "--oversubscribe"]).jobs == 3
     assert parser.parse_args(["--jobs", "2"]).jobs == 2
     assert parser.parse_args([]).jobs == 2  # a default beyond the cores: all of them
+
+
+# ------------------------------------------------------------- physically meaningful models
+
+
+def _min_eigenvalue(model, theta2, delta):
+    q = np.zeros((theta2.size, model.nq))
+    q[:, 1] = theta2
+    q[:, 2:] = delta
+    return np.linalg.eigvalsh(model.mass_matrix(q)).min(axis=-1)
+
+
+def test_the_coupling_margin_is_a_sufficient_check_against_dense_sampling():
+    from flexarm_gym.dynamics.model import FlexarmModel
+
+    rng = np.random.default_rng(0)
+    theta2 = np.linspace(-np.pi, np.pi, 721)
+    checked = 0
+    for _ in range(200):  # random constants around the published ones
+        kw = {
+            "J1t": 0.447 * rng.uniform(0.3, 2.0), "J2t": 0.303 * rng.uniform(0.3, 2.0),
+            "h3": 0.195 * rng.uniform(-2.0, 2.0), "h": tuple(np.array([0.336, 0.126])
+                                                         * rng.uniform(0.2, 2.0, 2)),
+        }  # fmt: skip
+        try:
+            model = FlexarmModel(**kw)
+        except ValueError as err:
+            assert "not positive definite" in str(err)
+            # Refused: the undeflected arm's M is indeed not definite at some theta2 (exact).
+            indefinite = FlexarmModel(**kw, check_definite=False)
+            assert _min_eigenvalue(indefinite, theta2, np.zeros(2)).min() <= 1e-12
+            continue
+        checked += 1
+        margin = model.coupling_margin()
+        h = np.array(model.h)
+        # Modal coordinates with |h . delta| just under the margin, at every theta2: definite.
+        for _ in range(5):
+            direction = rng.normal(size=2)
+            delta = direction * (0.999 * margin / abs(h @ direction))
+            assert _min_eigenvalue(model, theta2, np.broadcast_to(delta, (721, 2))).min() > 0
+        assert _min_eigenvalue(model, theta2, np.zeros(2)).min() > 0
+    assert checked > 50
+
+
+@pytest.mark.parametrize(
+    "make, message",
+    [(lambda M: M(h=(1000, 1000), J1t=1e-9, h3=1000), "not positive definite"),
+     (lambda M: M(beam="x"), "beam must be BeamModes or None"),
+     (lambda M: M.from_beam(l1=1e308), "derived J1t is not finite"),
+     (lambda M: M.from_beam(l2=1e-300), "eigenproblem fails"),
+     (lambda M: M.from_beam(rho=1e308), "not finite"),
+     (lambda M: M(omega=(1e200, 1.0)), "omega^2 is not finite")],
+)  # fmt: skip
+def test_meaningless_models_are_refused_by_name(make, message):
+    from flexarm_gym.dynamics.model import FlexarmModel
+
+    with pytest.raises(ValueError, match=re.escape(message)):
+        make(FlexarmModel)

@@ -143,11 +143,10 @@ def test_a_second_run_into_the_same_folder_is_refused_while_the_first_lives(tmp_
     assert o.run_is_finished(tmp_path) and not (tmp_path / ".manifest.lock").exists()
 
 
-def test_a_run_in_this_process_holds_its_folder_until_it_ends(tmp_path):
-    run = o.OutputRun(tmp_path, "prog").start()
-    with pytest.raises(ValueError, match="being written by another run"):
-        o.OutputRun(tmp_path, "prog").start()
-    run.finish()
+def test_a_run_this_process_left_open_is_taken_over_as_abandoned(tmp_path):
+    left = o.OutputRun(tmp_path, "prog").start()  # e.g. main() called and interrupted
+    o.OutputRun(tmp_path, "prog").start().finish()
+    assert not left._lock.held and o.run_is_finished(tmp_path)
     o.OutputRun(tmp_path, "prog").start().fail(RuntimeError("x"))
     o.OutputRun(tmp_path, "prog").start().finish()
 

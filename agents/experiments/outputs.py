@@ -490,6 +490,9 @@ class OutputRun:
                 this run would write (nothing is changed then).
         """
         self.out.mkdir(parents=True, exist_ok=True)
+        for run in list(_OPEN_RUNS):  # one of this process's, left open by an exception
+            if run._lock_path.resolve() == self._lock_path.resolve():
+                run.fail(RuntimeError("abandoned: a new run started in its folder"))
         self._lock = OutputLock.acquire(self._lock_path, self.program)
         try:
             self._start_locked()

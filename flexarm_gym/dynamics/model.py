@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -108,6 +109,9 @@ class FlexarmModel:
     joint_damping: tuple[float, float] = (0.0, 0.0)
     exact_kinetic_energy: bool = False
     beam: BeamModes | None = field(default_factory=_published_beam, compare=False, repr=False)
+    #: Refuse constants whose M(q) is not positive definite (False only for a drawn plant:
+    #: a random model error may make it so, and its episode diverges and terminates).
+    check_definite: bool = field(default=True, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         for name in ("l1", "l2", "J1t", "J2t"):
@@ -129,6 +133,12 @@ class FlexarmModel:
                 f"FlexarmModel damping must be >= 0, got zeta={self.zeta}, "
                 f"joint_damping={self.joint_damping}"
             )
+        if self.beam is not None and not isinstance(self.beam, BeamModes):
+            raise ValueError(
+                f"FlexarmModel.beam must be BeamModes or None, got {type(self.beam).__name__}: "
+                f"{self.beam!r}"
+            )
+        self._check_constants_finite()
         if self.beam is not None and self.beam.n_modes < n:
             raise ValueError(f"FlexarmModel.beam has {self.beam.n_modes} modes, the model {n}")
         if not isinstance(self.exact_kinetic_energy, bool | np.bool_):
@@ -140,7 +150,52 @@ class FlexarmModel:
         if self.exact_kinetic_energy and self.beam is None:
             raise ValueError("FlexarmModel.exact_kinetic_energy needs beam mode shapes")
         object.__setattr__(self, "exact_kinetic_energy", bool(self.exact_kinetic_energy))
+        if self.check_definite:
+            self._check_positive_definite()
         self._cache_arrays()
+
+    def _check_constants_finite(self) -> None:
+        """Refuse constants whose products the dynamics form overflow (e.g. omega^2, h^2)."""
+        with np.errstate(over="ignore", invalid="ignore"):
+            derived = self._derived_constants()
+        for name, value in derived.items():
+            if not np.all(np.isfinite(value)):
+                raise ValueError(f"FlexarmModel: {name} is not finite ({value!r}): a constant "
+                                 "is out of range")  # fmt: skip
+
+    def _derived_constants(self) -> dict[str, Any]:
+        return {
+            "omega^2": np.square(self.omega),
+            "2 zeta omega": 2 * np.array(self.zeta) * np.array(self.omega),
+            "|h|^2": [float(np.dot(self.h, self.h))],
+            "J1t + J2t + 2 h3": [self.J1t + self.J2t + 2 * abs(self.h3)],
+            "h3^2": [self.h3**2] if abs(self.h3) < 1e150 else [np.inf],
+            "phi_l / l2": np.array(self.phil) / self.l2,
+        }
+
+    def coupling_margin(self) -> float:
+        """How large the modal coupling ``H = h . delta`` may be with M(q) positive definite.
+
+        With the Schur complement of M's identity block of the modes, M(q) is positive
+        definite exactly when ``a (J1t - |h|^2 cos^2 theta2) > (h3 cos theta2 - H sin
+        theta2)^2``, ``a = J2t + delta^T N delta >= J2t``. Over every theta2 the right side is
+        at most ``h3^2 + H^2`` and the bracket at least ``J1t - |h|^2``, so M(q) is positive
+        definite at every theta2 for every delta with ``|H| <`` this margin,
+        ``sqrt(J2t (J1t - |h|^2) - h3^2)``; at delta = 0 the condition is exact (the worst
+        theta2 is 0 or pi). NaN when even the undeflected arm's M(q) is not definite.
+        """
+        slack = self.J2t * (self.J1t - float(np.dot(self.h, self.h))) - self.h3**2
+        return float(np.sqrt(slack)) if self.J1t > np.dot(self.h, self.h) and slack > 0 else np.nan
+
+    def _check_positive_definite(self) -> None:
+        """Refuse constants whose mass matrix is not positive definite in the rigid pose."""
+        if not np.isfinite(self.coupling_margin()):
+            hh = float(np.dot(self.h, self.h))
+            raise ValueError(
+                "FlexarmModel: the mass matrix M(q) is not positive definite at theta2 = 0 "
+                f"(needs J1t > |h|^2 and J2t (J1t - |h|^2) > h3^2; J1t={self.J1t!r}, "
+                f"J2t={self.J2t!r}, h3={self.h3!r}, |h|^2={hh!r})"
+            )
 
     def _cache_arrays(self) -> None:
         # Derived arrays, set once: a frozen dataclass cannot hold them as fields because
@@ -226,25 +281,46 @@ class FlexarmModel:
             )
         l1 = positive_number("from_beam: l1", l1)
         link1_inertia = nonnegative_number("from_beam: link1_inertia", link1_inertia)
-        beam = solve_beam_modes(
-            rho=rho,
-            EI=EI,
-            length=l2,
-            hub_inertia=hub_inertia,
-            payload_mass=payload_mass,
-            payload_inertia=payload_inertia,
-            n_modes=n_modes,
-        )
+        try:
+            beam = solve_beam_modes(
+                rho=rho,
+                EI=EI,
+                length=l2,
+                hub_inertia=hub_inertia,
+                payload_mass=payload_mass,
+                payload_inertia=payload_inertia,
+                n_modes=n_modes,
+            )
+        except (ZeroDivisionError, OverflowError, FloatingPointError) as err:
+            raise ValueError(
+                f"from_beam: the beam eigenproblem fails ({err}) for rho={rho!r}, EI={EI!r}, "
+                f"l2={l2!r}: a constant is out of range"
+            ) from None
         if zeta is None:
             zeta = (0.07,) + (0.03,) * (n_modes - 1)
+        # numpy floats: an overflow gives inf (refused by name below), not an OverflowError.
+        rho, l1, l2 = np.float64(rho), np.float64(l1), np.float64(l2)
         forearm_mass = rho * l2 + payload_mass
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            derived = {
+                "J1t": link1_inertia + forearm_mass * l1**2,
+                "J2t": rho * l2**3 / 3 + payload_mass * l2**2 + payload_inertia + hub_inertia,
+                "h3": l1 * (rho * l2**2 / 2 + payload_mass * l2),
+                "h": l1 * beam.mass_moments(),
+            }
+        for name, value in derived.items():
+            if not np.all(np.isfinite(value)):
+                raise ValueError(
+                    f"from_beam: the derived {name} is not finite for rho={float(rho)!r}, "
+                    f"l1={float(l1)!r}, l2={float(l2)!r}: a constant is out of range"
+                )
         return cls(
-            l1=l1,
-            l2=l2,
-            J1t=link1_inertia + forearm_mass * l1**2,
-            J2t=rho * l2**3 / 3 + payload_mass * l2**2 + payload_inertia + hub_inertia,
-            h3=l1 * (rho * l2**2 / 2 + payload_mass * l2),
-            h=tuple(l1 * beam.mass_moments()),
+            l1=float(l1),
+            l2=float(l2),
+            J1t=float(derived["J1t"]),
+            J2t=float(derived["J2t"]),
+            h3=float(derived["h3"]),
+            h=tuple(derived["h"]),
             omega=tuple(beam.omega),
             zeta=zeta,
             phi0p=tuple(beam.slope_at_hub),

@@ -79,11 +79,25 @@ def perturbed_models(model: FlexarmModel, stds: dict[str, float]) -> list[tuple[
     for name, std in stds.items():
         value = np.array(getattr(model, name), dtype=float)
         if value.ndim == 0:
-            out.append((name, dataclasses.replace(model, **{name: float(value) * (1.0 + std)})))
+            out.append(
+                (
+                    name,
+                    dataclasses.replace(
+                        model, **{name: float(value) * (1.0 + std)}, check_definite=False
+                    ),
+                )
+            )
             continue
         for i in range(value.size):
             moved = value.copy()
             moved[i] *= 1.0 + std
             label = f"{name}[{i}]"
-            out.append((label, dataclasses.replace(model, **{name: tuple(moved.tolist())})))
+            out.append(
+                (
+                    label,
+                    dataclasses.replace(
+                        model, **{name: tuple(moved.tolist())}, check_definite=False
+                    ),
+                )
+            )
     return out

@@ -245,6 +245,7 @@ class MeasurementModel:
         return dataclasses.replace(
             nominal,
             **{name: scaled(getattr(nominal, name), eps) for name, eps in errors.items()},
+            check_definite=False,  # a drawn plant may be indefinite: its episode terminates
         )
 
     # ------------------------------------------------------------------ readings
