@@ -325,3 +325,54 @@ def test_the_workers_die_with_a_killed_program(tmp_path):
     while [w for w in workers if _alive(w)] and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not [w for w in workers if _alive(w)]
+
+
+@pytest.mark.parametrize(
+    "module, argv, manifest",
+    [("benchmark", ["--out", "{out}/b.json", "--steps", "200000", "--repeats", "3",
+                    "--sizes", "1"], "b.manifest.json"),
+     ("calibrate_thresholds", ["--out", "{out}", "--episodes", "200", "--jobs", "1"],
+      "manifest.json"),
+     ("case_studies", ["--out", "{out}", "--draws", "50", "--jobs", "1"], "manifest.json")],
+)  # fmt: skip
+def test_ctrl_c_ends_every_program_in_one_line(tmp_path, module, argv, manifest):
+    out = tmp_path / "out"
+    argv = [a.format(out=out) for a in argv]
+    proc = subprocess.Popen([sys.executable, "-m", f"flexarm_gym.scripts.{module}", *argv],
+                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    deadline = time.monotonic() + 120
+    while o.read_manifest(out, manifest) is None:  # the run has started its work
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.1)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and err.strip().count("\n") == 0, err
+    record = o.read_manifest(out, manifest)
+    assert record["finished"] is False and record["error"] == "interrupted by SIGINT"
+
+
+def test_ctrl_c_ends_a_training_in_one_line(tmp_path):
+    import yaml
+    from helpers import tiny_hyperparams
+
+    params = tiny_hyperparams(tmp_path, "ppo")
+    table = yaml.safe_load(params.read_text())
+    table["Flexarm-v0-blind"]["n_timesteps"] = 10**7  # runs until interrupted
+    params.write_text(yaml.safe_dump(table))
+    out = tmp_path / "run"
+    argv = [sys.executable, "-m", "flexarm_gym.agents.experiments.train", "--algo", "ppo",
+            "--flavour", "blind", "--out", str(out), "--hyperparams", str(params),
+            "--no-progress"]  # fmt: skip
+    proc = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)  # fmt: skip
+    deadline = time.monotonic() + 180
+    while not list((out / "checkpoints").glob("*.zip")):  # learning has started
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and err.strip().count("\n") == 0, err
+    assert o.read_manifest(out)["error"] == "interrupted by SIGINT"
