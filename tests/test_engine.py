@@ -118,7 +118,7 @@ def test_the_engines_stage_trigonometry_matches_the_reference_at_any_rate(dt):
 def test_one_plant_per_env_steps_each_env_as_its_own_plant():
     # Envs with different plants in one batch: each as a batch of one with its plant, bitwise.
     scenarios = [every_kind_scenario(), Scenario(), every_kind_scenario()]
-    plants = [MODEL, FlexarmModel(h=(2.0, 0.4)), FlexarmModel(J1t=1.1)]
+    plants = [MODEL, FlexarmModel(h=(0.4, 0.15)), FlexarmModel(J1t=1.1)]  # M(q) definite
     n_env, repeat = 3, 3
     rng = np.random.default_rng(1)
     torques = rng.uniform(-4, 4, (30, n_env, 2))
