@@ -259,6 +259,22 @@ def test_every_program_refuses_an_out_with_foreign_results(tmp_path, capsys, nam
     assert sorted(p.name for p in out.iterdir()) == sorted(["previous", result])
 
 
+def test_the_benchmark_refuses_a_json_file_no_run_wrote(tmp_path, capsys):
+    benchmark = load_script("benchmark")
+    (tmp_path / "b.json").write_text("mine")
+    (tmp_path / "previous-b").mkdir()
+    (tmp_path / "previous-b" / "mine.txt").write_text("mine too")
+    argv = ["--out", str(tmp_path / "b.json"), "--steps", "200", "--repeats", "1", "--sizes", "1"]
+    status = cli.run(benchmark.main, argv)
+    err = capsys.readouterr().err
+    assert status == 2 and err.count("\n") == 1 and "b.json" in err, err
+    assert (tmp_path / "b.json").read_text() == "mine"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["b.json", "previous-b"]
+    (tmp_path / "b.json").unlink()  # now only previous-b/ holds a foreign file
+    assert cli.run(benchmark.main, argv) == 2 and "previous-b" in capsys.readouterr().err
+    assert (tmp_path / "previous-b" / "mine.txt").read_text() == "mine too"
+
+
 def test_the_benchmark_never_replaces_a_folder_named_by_out(tmp_path, capsys):
     data = tmp_path / "x" / "data"
     data.mkdir(parents=True)
