@@ -143,11 +143,10 @@ def test_a_second_run_into_the_same_folder_is_refused_while_the_first_lives(tmp_
     assert o.run_is_finished(tmp_path) and not (tmp_path / ".manifest.lock").exists()
 
 
-def test_a_run_in_this_process_holds_its_folder_until_it_ends(tmp_path):
-    run = o.OutputRun(tmp_path, "prog").start()
-    with pytest.raises(ValueError, match="being written by another run"):
-        o.OutputRun(tmp_path, "prog").start()
-    run.finish()
+def test_a_run_this_process_left_open_is_taken_over_as_abandoned(tmp_path):
+    left = o.OutputRun(tmp_path, "prog").start()  # e.g. main() called and interrupted
+    o.OutputRun(tmp_path, "prog").start().finish()
+    assert not left._lock.held and o.run_is_finished(tmp_path)
     o.OutputRun(tmp_path, "prog").start().fail(RuntimeError("x"))
     o.OutputRun(tmp_path, "prog").start().finish()
 
@@ -260,6 +259,22 @@ def test_every_program_refuses_an_out_with_foreign_results(tmp_path, capsys, nam
     assert sorted(p.name for p in out.iterdir()) == sorted(["previous", result])
 
 
+def test_the_benchmark_refuses_a_json_file_no_run_wrote(tmp_path, capsys):
+    benchmark = load_script("benchmark")
+    (tmp_path / "b.json").write_text("mine")
+    (tmp_path / "previous-b").mkdir()
+    (tmp_path / "previous-b" / "mine.txt").write_text("mine too")
+    argv = ["--out", str(tmp_path / "b.json"), "--steps", "200", "--repeats", "1", "--sizes", "1"]
+    status = cli.run(benchmark.main, argv)
+    err = capsys.readouterr().err
+    assert status == 2 and err.count("\n") == 1 and "b.json" in err, err
+    assert (tmp_path / "b.json").read_text() == "mine"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["b.json", "previous-b"]
+    (tmp_path / "b.json").unlink()  # now only previous-b/ holds a foreign file
+    assert cli.run(benchmark.main, argv) == 2 and "previous-b" in capsys.readouterr().err
+    assert (tmp_path / "previous-b" / "mine.txt").read_text() == "mine too"
+
+
 def test_the_benchmark_never_replaces_a_folder_named_by_out(tmp_path, capsys):
     data = tmp_path / "x" / "data"
     data.mkdir(parents=True)
@@ -326,3 +341,54 @@ def test_the_workers_die_with_a_killed_program(tmp_path):
     while [w for w in workers if _alive(w)] and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not [w for w in workers if _alive(w)]
+
+
+@pytest.mark.parametrize(
+    "module, argv, manifest",
+    [("benchmark", ["--out", "{out}/b.json", "--steps", "200000", "--repeats", "3",
+                    "--sizes", "1"], "b.manifest.json"),
+     ("calibrate_thresholds", ["--out", "{out}", "--episodes", "200", "--jobs", "1"],
+      "manifest.json"),
+     ("case_studies", ["--out", "{out}", "--draws", "50", "--jobs", "1"], "manifest.json")],
+)  # fmt: skip
+def test_ctrl_c_ends_every_program_in_one_line(tmp_path, module, argv, manifest):
+    out = tmp_path / "out"
+    argv = [a.format(out=out) for a in argv]
+    proc = subprocess.Popen([sys.executable, "-m", f"flexarm_gym.scripts.{module}", *argv],
+                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    deadline = time.monotonic() + 120
+    while o.read_manifest(out, manifest) is None:  # the run has started its work
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.1)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and err.strip().count("\n") == 0, err
+    record = o.read_manifest(out, manifest)
+    assert record["finished"] is False and record["error"] == "interrupted by SIGINT"
+
+
+def test_ctrl_c_ends_a_training_in_one_line(tmp_path):
+    import yaml
+    from helpers import tiny_hyperparams
+
+    params = tiny_hyperparams(tmp_path, "ppo")
+    table = yaml.safe_load(params.read_text())
+    table["Flexarm-v0-blind"]["n_timesteps"] = 10**7  # runs until interrupted
+    params.write_text(yaml.safe_dump(table))
+    out = tmp_path / "run"
+    argv = [sys.executable, "-m", "flexarm_gym.agents.experiments.train", "--algo", "ppo",
+            "--flavour", "blind", "--out", str(out), "--hyperparams", str(params),
+            "--no-progress"]  # fmt: skip
+    proc = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)  # fmt: skip
+    deadline = time.monotonic() + 180
+    while not list((out / "checkpoints").glob("*.zip")):  # learning has started
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and err.strip().count("\n") == 0, err
+    assert o.read_manifest(out)["error"] == "interrupted by SIGINT"
