@@ -305,7 +305,7 @@ def _alive(pid: int) -> bool:
 def _start_compare(out: Path) -> subprocess.Popen:
     """flexarm-compare on two workers, long enough to be interrupted with its pool running."""
     argv = [sys.executable, "-m", "flexarm_gym.scripts.compare", "--out", str(out),
-            "--random", "4", "--policies", "pd", "--duration", "20", "--jobs", "2",
+            "--random", "60", "--policies", "pd", "comp_pd", "--duration", "30", "--jobs", "2",
             "--no-progress"]  # fmt: skip
     proc = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)  # fmt: skip

@@ -62,7 +62,9 @@ def test_shared_cli_arguments(tmp_path):
         5.0,
         False,
     )
-    a = p.parse_args(["--workers", "3", "--out", str(tmp_path / "a" / "b"), "--no-progress"])
+    a = p.parse_args(
+        ["--workers", "3", "--oversubscribe", "--out", str(tmp_path / "a" / "b"), "--no-progress"]
+    )
     assert a.jobs == 3 and a.no_progress
     assert cli.out_dir(a.out).is_dir()
     assert cli.out_file(tmp_path / "c" / "f.json").parent.is_dir()

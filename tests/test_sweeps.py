@@ -100,7 +100,7 @@ def test_the_cli_flags_choose_the_backend(monkeypatch):
     parser = cli.parser("test")
     cli.add_jobs(parser)
     cli.add_backend(parser)
-    for argv in ([], ["--ray", "--jobs", "3"], ["--address", "head:6379"]):
+    for argv in ([], ["--ray", "--jobs", "3", "--oversubscribe"], ["--address", "head:6379"]):
         cli.backend(parser.parse_args(argv))
     assert calls == [
         (("process",), {}),
