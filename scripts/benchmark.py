@@ -15,6 +15,12 @@ task and monitor loops run in chunks of envs over the threads, with the same num
 * wall time of the paper's four 30 s case studies (PD + monitor) and the real-time factor;
 * the fault-free residual floor at these settings (the paper's scenario, 30 s, PD).
 
+``--cold-start`` measures instead (and only) what a first run costs on an empty numba cache:
+in a fresh process each, with ``NUMBA_CACHE_DIR`` an empty temporary folder, the seconds of
+the imports, ``gym.make``, the reset, the first and the second step of
+``ResidualMonitor(gym.make("Flexarm-v0"))``, and the same of ``gym.make_vec("Flexarm-v0",
+num_envs=64, monitor=True)`` (the compilation lands on the first call of each kernel).
+
 The table's figures are what numba's threads give with the process's own OpenMP settings
 (the default waiting policy unless ``OMP_WAIT_POLICY`` is set). ``--wait-policy ACTIVE`` (or
 ``PASSIVE``) adds the vector env's figures measured again in a fresh process with that
@@ -29,6 +35,7 @@ import platform
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -179,9 +186,60 @@ def vector_rates_with_wait_policy(
     env.setdefault("NUMBA_NUM_THREADS", str(os.cpu_count() or 1))
     done = subprocess.run(
         [sys.executable, "-c", code, json.dumps([sizes, repeats, threads])],
-        env=env, capture_output=True, text=True, check=True,
-    )  # fmt: skip
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+#: What --cold-start times in a fresh process: the imports, the env's making, its reset and
+#: its first two steps (seconds each), printed as JSON.
+_COLD_START_CODE = """
+import json, sys, time
+start = time.perf_counter()
+import gymnasium as gym
+import numpy as np
+import flexarm_gym
+from flexarm_gym.wrappers import ResidualMonitor
+times = {"import": time.perf_counter() - start}
+start = time.perf_counter()
+if sys.argv[1] == "single":
+    env = ResidualMonitor(gym.make("Flexarm-v0"))
+    action = np.zeros(2, dtype=np.float32)
+else:
+    env = gym.make_vec("Flexarm-v0", num_envs=64, monitor=True)
+    action = np.zeros((64, 2), dtype=np.float32)
+times["make"] = time.perf_counter() - start
+for name, call in (("reset", lambda: env.reset(seed=0)), ("step 1", lambda: env.step(action)),
+                   ("step 2", lambda: env.step(action))):
+    start = time.perf_counter()
+    call()
+    times[name] = time.perf_counter() - start
+print(json.dumps(times))
+"""
+
+
+def cold_start_times() -> dict[str, dict[str, float]]:
+    """Seconds of each phase of a first single-env and vector-env run, on empty numba caches.
+
+    Each in a fresh process (the interpreter's environment otherwise: ``PYTHONPATH`` picks
+    the code measured), with ``NUMBA_CACHE_DIR`` a new empty folder.
+    """
+    out = {}
+    for kind in ("single", "vector"):
+        with tempfile.TemporaryDirectory(prefix="flexarm-cold-") as cache:
+            env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+            done = subprocess.run(
+                [sys.executable, "-c", _COLD_START_CODE, kind],
+                env=env,
+                capture_output=True,
+                text=True,
+                check=True,
+            )
+        out[kind] = json.loads(done.stdout.strip().splitlines()[-1])
+    return out
 
 
 def vector_steps(num_envs: int) -> int:
@@ -225,7 +283,20 @@ def main(argv: list[str] | None = None) -> dict:
         default=None,
         help="also measure the vector env with this OMP_WAIT_POLICY (in a fresh process)",
     )
+    parser.add_argument(
+        "--cold-start",
+        action="store_true",
+        help="only time a first run on an empty numba cache (fresh processes; nothing written)",
+    )
     args = parser.parse_args(argv)
+    if args.cold_start:
+        cold = cold_start_times()
+        print("| first run, empty numba cache (s) | " + " | ".join(cold["single"]) + " |")
+        print("|---" * (1 + len(cold["single"])) + "|")
+        labels = {"single": "ResidualMonitor(Flexarm-v0)", "vector": "vector env, N = 64"}
+        for kind, times in cold.items():
+            print(f"| {labels[kind]} | " + " | ".join(f"{v:.2f}" for v in times.values()) + " |")
+        return {"cold_start": cold}
     settings = FlexarmSettings.from_args()  # the benchmarked envs' (the defaults)
     for n in args.sizes:
         try:  # refused here, not after the single-env timings
@@ -234,9 +305,12 @@ def main(argv: list[str] | None = None) -> dict:
             parser.error(f"--sizes {n}: {err}")
     # The manifest (benchmark.manifest.json beside the JSON) says "unfinished" until the end.
     outputs = OutputRun(
-        args.out.parent, "flexarm-benchmark", args, results=[args.out.name],
+        args.out.parent,
+        "flexarm-benchmark",
+        args,
+        results=[args.out.name],
         manifest=f"{args.out.stem}.manifest.json",
-    ).start()  # fmt: skip
+    ).start()
     numba.set_num_threads(max(1, min(args.threads, numba.config.NUMBA_NUM_THREADS)))
 
     results: dict = {
