@@ -269,10 +269,12 @@ def _integrate(
                 # rounding below _SMALL_ANGLE), without the libm calls that were a third of
                 # the step. The same to 1e-15 of the libm values (tests/test_kernels.py).
                 d2 = offset * offset
-                sin_d = offset * (1.0 - d2 * _I6 * (1.0 - d2 * _I20 * (1.0 - d2 * _I42 * (
-                    1.0 - d2 * _I72))))  # fmt: skip
-                cos_d = 1.0 - d2 * 0.5 * (1.0 - d2 * _I12 * (1.0 - d2 * _I30 * (1.0 - d2 * _I56 * (
-                    1.0 - d2 * _I90))))  # fmt: skip
+                sin_d = offset * (
+                    1.0 - d2 * _I6 * (1.0 - d2 * _I20 * (1.0 - d2 * _I42 * (1.0 - d2 * _I72)))
+                )
+                cos_d = 1.0 - d2 * 0.5 * (
+                    1.0 - d2 * _I12 * (1.0 - d2 * _I30 * (1.0 - d2 * _I56 * (1.0 - d2 * _I90)))
+                )
                 c2 = c2_step * cos_d - s2_step * sin_d
                 s2 = s2_step * cos_d + c2_step * sin_d
             else:

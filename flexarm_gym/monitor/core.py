@@ -1168,10 +1168,13 @@ class MonitorCore:
         self._one_count[0] = k
         self._one_first[0] = samples.first_substep
         self.update(
-            samples.q[None], samples.qd[None], samples.outputs[None], self._one_count,
+            samples.q[None],
+            samples.qd[None],
+            samples.outputs[None],
+            self._one_count,
             self._one_first,
             np.ascontiguousarray(samples.u_commanded[:1]),
-        )  # fmt: skip
+        )
 
     def update_from_env(self, env: Any) -> None:
         """Run a one-env core over the last step of the Flexarm env ``env`` (unwrapped).
