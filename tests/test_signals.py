@@ -27,14 +27,14 @@ def residual_overflows(monkeypatch):
     original = monitor_core.monitor_step
     calls = [0]
 
-    def overflowing(models, ekf, params, samples_q, *args):
-        original(models, ekf, params, samples_q, *args)
+    def overflowing(models, ekf, params, switches, samples_q, *args, **kwargs):
+        original(models, ekf, params, switches, samples_q, *args, **kwargs)
         calls[0] += 1
         if calls[0] >= BREAK_AT:
-            state = args[-3]
-            nq, nz = samples_q.shape[2], int(params[monitor_core._P_NZ])
-            o_r = monitor_core._state_layout(models.shape[0], nq, nz)[0]
-            state[0, o_r] = np.inf  # what an overflowed momentum gives
+            state = args[5]  # samples_qd, outputs, n_substeps, substep0, u_commanded, state
+            nq, nz = samples_q.shape[2], int(switches[3])
+            layout = monitor_core.state_layout(models.shape[0], nq, nz)
+            state[0, layout.residual] = np.inf  # what an overflowed momentum gives
 
     monkeypatch.setattr(monitor_core, "monitor_step", overflowing)
     return calls
