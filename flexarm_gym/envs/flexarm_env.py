@@ -16,7 +16,7 @@ from gymnasium import spaces
 from gymnasium.envs.registration import EnvSpec
 
 from flexarm_gym.dynamics.model import FlexarmModel
-from flexarm_gym.scenario.scenarios import Scenario, ScenarioDistribution, paper_case
+from flexarm_gym.scenario import Scenario, ScenarioDistribution, paper_case
 from flexarm_gym.sim.engine import (
     MAX_JOINT_ANGLE,
     MAX_JOINT_RATE,
@@ -428,7 +428,7 @@ class FlexarmEnv(gym.Env):
     observation): ``sensor_readings`` (5,), what the sensors read at the step's end
     (theta_c1, theta_c2, rate1, rate2, y_tip: noise and sensor faults included),
     ``sensor_readings_true`` (5,), the true values of the same, and ``sensor_fault_active``
-    (5,) bool, the sensors (:data:`flexarm_gym.scenario.scenarios.SENSORS` order) with a sensor
+    (5,) bool, the sensors (:data:`flexarm_gym.scenario.SENSORS` order) with a sensor
     fault acting at the step's end.
 
     With ``model_error`` set, the reset info also has ``plant_model_error``: the relative

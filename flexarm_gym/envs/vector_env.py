@@ -35,7 +35,7 @@ from flexarm_gym.envs.flexarm_env import (
 )
 from flexarm_gym.envs.fused_step import INFO_BOOL_KEYS, fused_step, info_float_keys, write_info
 from flexarm_gym.monitor.core import MonitorCore, MonitorSettings
-from flexarm_gym.scenario.scenarios import SENSORS, Scenario
+from flexarm_gym.scenario import SENSORS, Scenario
 from flexarm_gym.sim.control import TwoRateLoop
 from flexarm_gym.sim.engine import EngineData
 from flexarm_gym.sim.engine import step as engine_step
