@@ -102,7 +102,12 @@ def comparison_tables(compare: Path) -> dict[str, str]:
         raise ValueError(f"--compare {str(compare)!r} holds no finished flexarm-compare run")
     manifest = read_manifest(compare) or {}
     git = manifest.get("git")
+    # summary.md opens with the leaderboard; the long tables are in details.md beside it.
     summary = sections((compare / "summary.md").read_text())
+    details = compare / "details.md"
+    if details.exists():
+        summary |= sections(details.read_text())
+    source = "summary.md and details.md" if details.exists() else "summary.md"
     tables: dict[str, str] = {}
 
     def header(source: str) -> str:
@@ -110,12 +115,12 @@ def comparison_tables(compare: Path) -> dict[str, str]:
 
     for name, heading in SUMMARY_SECTIONS.items():
         if heading not in summary:
-            raise ValueError(f"{compare / 'summary.md'} has no section {heading!r}")
-        tables[name] = f"{header('summary.md')}\n\n{summary[heading]}\n"
+            raise ValueError(f"{compare} ({source}) has no section {heading!r}")
+        tables[name] = f"{header(source)}\n\n{summary[heading]}\n"
     headlines = [h for h in summary if h.startswith(HEADLINE_PREFIX)]
     if not headlines:
-        raise ValueError(f"{compare / 'summary.md'} has no {HEADLINE_PREFIX.strip()!r} section")
-    tables["headline_criteria"] = f"{header('summary.md')}\n\n" + "\n\n".join(
+        raise ValueError(f"{compare} ({source}) has no {HEADLINE_PREFIX.strip()!r} section")
+    tables["headline_criteria"] = f"{header(source)}\n\n" + "\n\n".join(
         f"**{h.removeprefix(HEADLINE_PREFIX)}**\n\n{summary[h]}" for h in headlines
     ) + "\n"  # fmt: skip
     leaderboard = compare / "leaderboard.md"
