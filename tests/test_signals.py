@@ -66,3 +66,28 @@ def test_the_vector_env_ends_only_that_envs_episode(residual_overflows):
             break
     assert terminated.tolist() == [True, False, False] and not truncated.any()
     assert info["observer_diverged"].tolist() == [True, False, False]
+
+
+def test_an_interrupt_swallowed_by_a_finalizer_still_ends_the_program():
+    """Ctrl-C landing in a __del__ (numba frees LLVM objects so) is delivered again."""
+    import signal
+
+    from flexarm_gym.agents.experiments import cli
+
+    class InterruptedFinalizer:
+        def __del__(self):
+            raise KeyboardInterrupt  # what the SIGINT handler raises inside a finalizer
+
+    import time
+
+    def main(argv):
+        InterruptedFinalizer()  # collected at once: its exception is "ignored" by Python
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:  # the redelivered signal ends the program here
+            pass
+        return 0
+
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    start = time.monotonic()
+    assert cli.run(main, []) == 130
+    assert time.monotonic() - start < 10

@@ -243,6 +243,7 @@ def run(main: Callable[[Sequence[str] | None], Any], argv: Sequence[str] | None 
     opened = _outputs.open_run_count()
     name = Path(sys.argv[0]).name
     restore = _stop_on_sigterm()
+    restore_hook = _redeliver_swallowed_interrupts()
     try:
         result = main(argv)
     except (ValueError, OSError) as err:
@@ -259,8 +260,47 @@ def run(main: Callable[[Sequence[str] | None], Any], argv: Sequence[str] | None 
         _outputs.fail_open_runs(err, since=opened)
         raise
     finally:
+        restore_hook()
         restore()
     return result if isinstance(result, int) else 0
+
+
+def _kill_later(pid: int, sig: int) -> None:
+    import os
+    import time
+
+    time.sleep(0.01)
+    os.kill(pid, sig)
+
+
+def _redeliver_swallowed_interrupts() -> Callable[[], None]:
+    """Deliver again a Ctrl-C or SIGTERM that landed in a finalizer; return the undo.
+
+    A signal's exception raised while Python runs a ``__del__`` (numba's compiler frees
+    LLVM objects that way) is printed as "Exception ignored" and dropped, and the program
+    would go on as if never interrupted. Python hands such exceptions to
+    ``sys.unraisablehook``: this hook sends the signal again from another thread (raised in
+    the hook itself, it would be dropped the same way), so its handler runs in the program's
+    own code once the finalizer has returned; one landing in a finalizer again comes back here.
+    """
+    import _thread
+    import os
+    import signal
+
+    previous = sys.unraisablehook
+
+    def hook(unraisable: Any) -> None:
+        err = unraisable.exc_value
+        if isinstance(err, KeyboardInterrupt | Terminated):
+            sig = signal.SIGTERM if isinstance(err, Terminated) else signal.SIGINT
+            # start_new_thread does not wait for the thread (Thread.start would, and the
+            # signal would land in this hook); the short sleep lets the finalizer return.
+            _thread.start_new_thread(_kill_later, (os.getpid(), sig))
+        else:
+            previous(unraisable)
+
+    sys.unraisablehook = hook
+    return lambda: setattr(sys, "unraisablehook", previous)
 
 
 class Terminated(BaseException):
