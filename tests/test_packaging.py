@@ -91,6 +91,7 @@ CORE = {
     "sim": {"validation", "dynamics", "scenario"},
     "monitor": {"validation", "dynamics", "scenario", "sim", "numpy_reference"},
     "envs": {"validation", "dynamics", "scenario", "sim", "monitor", "numpy_reference"},
+    "fdi": {"validation", "dynamics", "scenario", "sim", "monitor", "envs"},
     "env": {"envs"},
     "vector_env": {"envs"},
 }

@@ -1,0 +1,227 @@
+"""Detectors made of the package's one fault monitor (:mod:`flexarm_gym.monitor.core`).
+
+Each adapter holds a :class:`flexarm_gym.monitor.core.MonitorCore` of N envs, the same one
+the vector env and :class:`flexarm_gym.wrappers.ResidualMonitor` run (no second copy of the
+residual, the observer, sigma(t), the sensor check or the identification), and feeds it the
+:class:`~flexarm_gym.fdi.interface.Readings` of every step. What it adds is the translation
+into the benchmark's :class:`~flexarm_gym.fdi.interface.Detection`:
+
+* ``alarm``: the monitor has detected (its first detection time is past, latched for the
+  episode), or the sensor check has named a sensor; ``alarm_time``: the 1 ms sample at
+  which that happened (the monitor's own detection time);
+* ``score``: the step's largest ``peak |r_i| / threshold_i`` over the two joints (the
+  thresholds in force, sigma(t) included; 0 during blanking), so ``score >= 1`` exactly
+  where a sample crossed;
+* ``label``: by the rule the adapter is built with (``labels``):
+
+  - ``"isolation"``: the paper's rule on r1, r2 (joint 1 -> ``actuator_1``, joint 2 ->
+    ``actuator_2``, both -> ``contact_link_2``; the paper reads both as "faults at both joints
+    or a collision on link 2", and one event at a time is the benchmark's case);
+  - ``"diagnosis"``: the complete residual's diagnosis and the sensor check (``joint_1`` ->
+    ``actuator_1``, ``motor_2`` -> ``actuator_2``, ``joint_1+motor_2`` -> ``actuator_1``,
+    ``forearm_contact`` -> ``contact_link_2``, a named sensor -> its ``sensor_*`` label);
+  - ``"identification"``: the diagnosis, with the fault identification choosing the motor
+    where the diagnosis names both (the joint whose identified fault has the higher
+    confidence); its estimates are in :attr:`MonitorDetector.fault_estimate`.
+
+  A link-1 contact acts on the joint-1 residual exactly as a motor-1 fault (the paper's
+  isolation cannot tell them apart), so these rules never say ``contact_link_1``.
+
+  The label is the rule's answer at the last step it named something, held while the
+  residual drops below its threshold (an instantaneous label drops to none when a fault's
+  torque crosses zero).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from flexarm_gym.dynamics.model import FlexarmModel
+from flexarm_gym.fdi import labels as L
+from flexarm_gym.fdi.interface import Detection, Detector, Readings, reset_mask
+from flexarm_gym.monitor.core import MonitorCore, MonitorSettings
+from flexarm_gym.monitor.sensor_check import SENSOR_DIAGNOSIS_LABELS
+from flexarm_gym.scenario import SENSORS
+
+if TYPE_CHECKING:
+    from flexarm_gym.fdi.data import LabelledData
+
+__all__ = ["LABEL_RULES", "MonitorDetector"]
+
+#: The isolation rules a :class:`MonitorDetector` can apply.
+LABEL_RULES = ("isolation", "diagnosis", "identification")
+
+# The paper's isolation codes (bit 0: joint 1, bit 1: joint 2) as benchmark labels.
+_ISOLATION_LABELS = np.array([L.NONE, L.ACTUATOR_1, L.ACTUATOR_2, L.CONTACT_LINK_2])
+# The complete residual's diagnosis as benchmark labels.
+_DIAGNOSIS_LABELS = {
+    "none": L.NONE,
+    "joint_1": L.ACTUATOR_1,
+    "motor_2": L.ACTUATOR_2,
+    "joint_1+motor_2": L.ACTUATOR_1,
+    "forearm_contact": L.CONTACT_LINK_2,
+}
+# The sensor check's codes (SENSOR_DIAGNOSIS_LABELS order) as benchmark labels.
+_SENSOR_LABELS = np.array(
+    [
+        L.SENSOR_CODES[SENSORS.index(name.removeprefix("sensor_"))]
+        for name in SENSOR_DIAGNOSIS_LABELS
+    ]
+)
+# The identified kinds that are no fault (or not yet one).
+_NO_FAULT_KINDS = ("none", "unknown")
+# A diverged filter's score: above any finite residual ratio, and finite for the rankings.
+_DIVERGED_SCORE = 1e12
+
+
+class MonitorDetector(Detector):
+    """The package's monitor as a benchmark detector (see the module docstring).
+
+    Args:
+        monitor: The monitor's options (those of :class:`flexarm_gym.wrappers.ResidualMonitor`:
+            ``gain``, ``threshold``, ``state_source``, ``observer``, ``blanking``,
+            ``uncertainty``, ``identification``, ...), validated by
+            :class:`flexarm_gym.monitor.core.MonitorSettings` when the detector is fitted.
+        labels: The isolation rule, one of :data:`LABEL_RULES`; ``"identification"`` turns
+            the monitor's ``identification`` on.
+        name: The leaderboard's name.
+
+    Raises:
+        ValueError: For an unknown rule, or (at :meth:`fit`) a bad monitor option.
+    """
+
+    def __init__(
+        self,
+        monitor: Mapping[str, Any] | None = None,
+        labels: str = "diagnosis",
+        name: str = "monitor",
+    ) -> None:
+        super().__init__()
+        if labels not in LABEL_RULES:
+            raise ValueError(f"labels must be one of {LABEL_RULES}, got {labels!r}")
+        if monitor is not None and not isinstance(monitor, Mapping):
+            raise ValueError(f"monitor must be a dict of monitor options, got {monitor!r}")
+        self.monitor = dict(monitor or {})
+        if labels == "identification" and not self.monitor.get("identification"):
+            self.monitor["identification"] = True
+        self.labels = labels
+        self.name = name
+        self.settings: MonitorSettings | None = None
+        self.core: MonitorCore | None = None
+        self.needs_state = self.monitor.get("state_source", "measured") == "measured"
+        self._label = np.zeros(0, dtype=np.int64)
+
+    def fit(self, data: LabelledData | None = None) -> MonitorDetector:
+        """Build the monitor for the data's env (its nominal model and sample period).
+
+        Nothing is learned: the thresholds are the options' (calibrate them with
+        :mod:`flexarm_gym.monitor.calibration`). Without data, the default Flexarm and 1 ms.
+        """
+        meta = {} if data is None else data.meta
+        model = meta.get("model")
+        model = FlexarmModel() if model is None else FlexarmModel.from_dict(model)
+        self.settings = MonitorSettings.create(model, meta.get("sim_dt", 1e-3), self.monitor)
+        self.core = None
+        return self
+
+    def reset(self, envs: int | np.ndarray, readings: Readings | None = None) -> None:
+        """Start the episodes of ``envs`` (N, or a mask) from their first ``readings``."""
+        if self.settings is None:
+            self.fit(None)
+        mask, n = reset_mask(envs, self.n_envs)
+        if self.core is None or self.core.n_envs != n or isinstance(envs, int | np.integer):
+            self.core = MonitorCore(self.settings, n)
+            self._label = np.zeros(n, dtype=np.int64)
+        self.n_envs = n
+        nq = self.settings.model.nq
+        q = np.zeros((n, nq))
+        outputs = np.zeros((n, 3))
+        if readings is not None:
+            outputs = np.asarray(readings.outputs, dtype=float)[:, 0]
+            if readings.q is not None:
+                q = np.asarray(readings.q, dtype=float)[:, 0]
+        if self.core.nz == 0 and readings is not None and readings.q is None:
+            raise ValueError(
+                f"detector {self.name!r} runs on the measured full state (state_source="
+                "'measured'), and these readings have none: use a setting that measures it"
+            )
+        self.core.reset(mask, q, outputs)
+        self._label[mask] = L.NONE
+
+    @property
+    def fault_estimate(self) -> dict[str, np.ndarray] | None:
+        """The fault identification's estimates of every env ((N, 2) each), or None."""
+        if self.core is None or self.core.identifier is None:
+            return None
+        return self.core.identifier.estimates()
+
+    def update(self, readings: Readings, commanded_torque: np.ndarray, t: np.ndarray) -> Detection:
+        """Run the monitor over the step's samples and report each env (module docstring)."""
+        core = self.core
+        if core is None:
+            raise ValueError(f"detector {self.name!r}: call reset() before update()")
+        outputs = np.ascontiguousarray(readings.outputs, dtype=float)
+        q, qd = readings.q, readings.qd
+        if q is None or qd is None:
+            if core.nz == 0:
+                raise ValueError(
+                    f"detector {self.name!r} runs on the measured full state, and these "
+                    "readings have none"
+                )
+            # The observer-fed monitor estimates the state from the outputs: the measured
+            # state arrays are its workspace's shape only.
+            q = qd = np.zeros((*outputs.shape[:2], core.nq))
+        core.update(
+            np.ascontiguousarray(q, dtype=float),
+            np.ascontiguousarray(qd, dtype=float),
+            outputs if core.needs_readings else None,
+            np.ascontiguousarray(readings.n_samples, dtype=np.int64),
+            np.ascontiguousarray(readings.first_sample, dtype=np.int64),
+            np.ascontiguousarray(commanded_torque, dtype=float),
+        )
+        t = np.asarray(t, dtype=float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = core.step_peak / core.reported[:, :2]
+        score = np.nan_to_num(ratio, nan=0.0, posinf=0.0).max(axis=1)
+        first = core.first_detection.copy()
+        sensor_codes = core.sensor_check.codes
+        sensor_time = core.sensor_check.detection_time
+        alarm_time = np.minimum(first, sensor_time)
+        diverged = core.diverged
+        alarm = np.isfinite(alarm_time) | diverged
+        score = np.where(diverged, _DIVERGED_SCORE, score)
+        alarm_time = np.where(np.isfinite(alarm_time), alarm_time, t)
+        now = self._labels_now(sensor_codes)
+        named = now != L.NONE
+        self._label[named] = now[named]
+        return Detection(alarm, self._label.copy(), score, alarm_time)
+
+    def _labels_now(self, sensor_codes: np.ndarray) -> np.ndarray:
+        """Each env's label from this step's residual (and sensor check), by the rule."""
+        core = self.core
+        codes = core.isolation_codes()
+        if self.labels == "isolation":
+            return _ISOLATION_LABELS[codes]
+        out = np.zeros(core.n_envs, dtype=np.int64)
+        isolator = self.settings.isolator
+        estimates = self.fault_estimate if self.labels == "identification" else None
+        for i in np.flatnonzero(codes):
+            diagnosis, _ = isolator.diagnose(core.R[i, 0], core.q_last[i], core.reported[i, :2])
+            if diagnosis == "joint_1+motor_2" and estimates is not None:
+                out[i] = _identified_motor(estimates, i)
+            else:
+                out[i] = _DIAGNOSIS_LABELS[diagnosis]
+        sensed = sensor_codes >= 0
+        out[sensed] = _SENSOR_LABELS[sensor_codes[sensed]]
+        return out
+
+
+def _identified_motor(estimates: Mapping[str, np.ndarray], i: int) -> int:
+    """The motor whose identified fault is the likelier (both joints' residuals crossed)."""
+    confidence = np.where(
+        np.isin(estimates["kind"][i], _NO_FAULT_KINDS), -1.0, estimates["confidence"][i]
+    )
+    return L.ACTUATOR_1 if confidence[0] >= confidence[1] else L.ACTUATOR_2
