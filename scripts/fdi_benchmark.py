@@ -1,0 +1,117 @@
+"""Fault-detection benchmark: every detector scored in every setting, one leaderboard.
+
+The library is :mod:`flexarm_gym.agents.experiments.fdi_benchmark` (settings, built-in
+detectors, :func:`~flexarm_gym.agents.experiments.fdi_benchmark.run_benchmark`) over the core
+:mod:`flexarm_gym.fdi` (interface, labelled data, protocol); this script parses the arguments
+and writes the files.
+
+Outputs in ``--out`` (through :mod:`flexarm_gym.agents.experiments.outputs`: a fingerprinted
+``manifest.json``, ``"finished": true`` once every file is in place, an earlier run moved to
+``previous/``, a lock against a second run): ``leaderboard.md`` and ``leaderboard.json``
+(detector x setting with 95 % intervals; the JSON holds every score, the confusion
+matrices and the delays), ``roc.png``, ``delays.png``, ``confusion.png``, and with
+``--save-data`` the labelled splits as ``data/<setting>_<split>.npz``.
+
+Usage::
+
+    flexarm-fdi-benchmark [--out results/fdi] [--quick] [--settings ideal realistic ood]
+        [--detectors NAME...] [--detector package.module:Class ...] [--seed 0]
+        [--save-data] [--no-progress]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Sequence
+
+from flexarm_gym.agents.experiments import cli as _cli
+
+try:  # the optional dependency: one line naming the extra when it is missing
+    import matplotlib  # noqa: F401
+
+    from flexarm_gym.agents.experiments.fdi_benchmark import (
+        DETECTORS,
+        QUICK,
+        SETTINGS,
+        SIZES,
+        leaderboard_markdown,
+        make_detector,
+        result_json,
+        run_benchmark,
+    )
+    from flexarm_gym.agents.experiments.outputs import OutputRun
+except ModuleNotFoundError as _err:
+    _cli.exit_missing_extras("flexarm-fdi-benchmark", ("plots",), _err)
+
+RESULT_FILES = ("leaderboard.md", "leaderboard.json", "roc.png", "delays.png", "confusion.png",
+                "data/*.npz")  # fmt: skip
+
+
+def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
+    parser = _cli.parser(__doc__)
+    _cli.add_out(parser, "results/fdi")
+    parser.add_argument(
+        "--quick", action="store_true",
+        help="small splits for CI (4 / 4 / 8 episodes, 100 bootstrap replications)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--settings", nargs="+", choices=list(SETTINGS), default=list(SETTINGS),
+        help="settings to score (default: all)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--detectors", nargs="+", choices=list(DETECTORS), default=None,
+        help="built-in detectors (default: all, or none when --detector is given)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--detector", action="append", default=[], metavar="MODULE:CLASS",
+        help="a detector of your own by import path (repeatable)",
+    )  # fmt: skip
+    _cli.add_seed(parser)
+    parser.add_argument(
+        "--save-data", action="store_true",
+        help="also write the labelled splits as data/<setting>_<split>.npz",
+    )  # fmt: skip
+    _cli.add_no_progress(parser)
+    return parser.parse_args(argv)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the benchmark and write the leaderboard and the figures.
+
+    Raises:
+        ValueError: For a bad detector path (before any episode runs).
+    """
+    args = _parse(argv)
+    builtin = args.detectors if args.detectors is not None else (
+        [] if args.detector else list(DETECTORS))  # fmt: skip
+    detectors = [*builtin, *args.detector]
+    sizes = QUICK if args.quick else SIZES
+    for spec in detectors:  # a bad import path is one error line, before the folder is touched
+        make_detector(spec)
+    outputs = OutputRun(args.out, "flexarm-fdi-benchmark", args, results=RESULT_FILES,
+                        seeds={"episodes": args.seed, "bootstrap": args.seed}).start()  # fmt: skip
+    start = time.perf_counter()
+    say = (lambda line: None) if args.no_progress else (lambda line: print(line, flush=True))
+    result = run_benchmark(detectors, args.settings, sizes, args.seed, out=outputs.stage,
+                           save_data=args.save_data, progress=say)  # fmt: skip
+    wall = time.perf_counter() - start
+    result["wall_time_s"] = wall
+    table = leaderboard_markdown(result)
+    stage = outputs.stage
+    (stage / "leaderboard.md").write_text(table)
+    (stage / "leaderboard.json").write_text(result_json(result))
+    outputs.finish(record={"wall_time_s": wall, "quick": args.quick, "detectors": detectors})
+    print(table)
+    print(f"{'quick ' if args.quick else ''}benchmark of {len(detectors)} detectors in "
+          f"{len(args.settings)} settings: {wall:.1f} s wall; files in {outputs.out}")  # fmt: skip
+    return 0
+
+
+def cli() -> int:
+    """Console-script entry point: exit status 0, or one error line and 2 for bad input."""
+    return _cli.run(main)
+
+
+if __name__ == "__main__":
+    raise SystemExit(cli())

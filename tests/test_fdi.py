@@ -1,0 +1,228 @@
+"""The detector interface, the monitor's adapters and the labelled data (flexarm_gym.fdi)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from flexarm_gym.agents.experiments.fdi_benchmark import DETECTORS, SETTINGS, builtin_detector
+from flexarm_gym.envs.vector_env import FlexarmVectorEnv
+from flexarm_gym.fdi import Detector, MonitorDetector, Readings, load_detector
+from flexarm_gym.fdi import labels as L
+from flexarm_gym.fdi.data import (
+    SPLITS,
+    LabelledData,
+    event_scenarios,
+    generate,
+    run_detector,
+    split_seeds,
+)
+from flexarm_gym.fdi.interface import reset_mask
+from flexarm_gym.fdi.protocol import episode_outcomes
+from flexarm_gym.scenario import Scenario, paper_case
+from flexarm_gym.sim.control import PAPER_KD, PAPER_KP, pd_action
+
+
+@pytest.fixture(scope="module")
+def small_ideal():
+    seeds = split_seeds("test", 8)
+    return generate(event_scenarios(seeds), seeds, {}, duration=8.0)
+
+
+@pytest.fixture(scope="module")
+def paper_cases():
+    cases = [paper_case(k) for k in (1, 2, 3, 4)]
+    return cases, generate(cases, [0, 0, 0, 0], {}, duration=30.0)
+
+
+def _env_monitor_detections(scenarios, seeds, env_kwargs, monitor, duration):
+    """The vector env's own monitor on the same episodes, driven by the same PD."""
+    env = FlexarmVectorEnv(
+        num_envs=len(scenarios), scenario=list(scenarios), duration=duration, monitor=monitor,
+        **env_kwargs,
+    )  # fmt: skip
+    obs, _ = env.reset(seed=list(seeds))
+    kp, kd = np.asarray(PAPER_KP), np.asarray(PAPER_KD)
+    for _ in range(env.settings.max_substeps // env.settings.action_repeat):
+        obs, *_, info = env.step(pd_action(obs[:, :4], kp, kd, env.torque_limit))
+    return info["first_detection_time"], info["joint_detection_times"]
+
+
+# ---------------------------------------------------------------------------- interface
+
+
+def test_reset_mask_takes_a_count_or_a_mask_and_names_bad_input():
+    mask, n = reset_mask(3, None)
+    assert mask.tolist() == [True] * 3 and n == 3
+    mask, n = reset_mask(np.array([True, False, True]), 3)
+    assert n == 3 and mask.tolist() == [True, False, True]
+    for bad in (0, True, "3", np.array([1, 0])):
+        with pytest.raises(ValueError, match="reset"):
+            reset_mask(bad, 2)
+    with pytest.raises(ValueError, match="2 entries, the batch 3"):
+        reset_mask(np.array([True, False]), 3)
+
+
+def test_load_detector_names_what_is_wrong():
+    with pytest.raises(ValueError, match="'nocolon'"):
+        load_detector("nocolon")
+    with pytest.raises(ValueError, match="cannot import"):
+        load_detector("no_such_module_xyz:Thing")
+    with pytest.raises(ValueError, match="no callable 'Nope'"):
+        load_detector("flexarm_gym.fdi:Nope")
+    with pytest.raises(ValueError, match="no update"):
+        load_detector("fractions:Fraction")
+    detector = load_detector("flexarm_gym.fdi:MonitorDetector", labels="isolation")
+    assert isinstance(detector, MonitorDetector) and detector.labels == "isolation"
+
+
+def test_monitor_detector_refuses_bad_options_and_missing_state():
+    with pytest.raises(ValueError, match="'guess'"):
+        MonitorDetector(labels="guess")
+    with pytest.raises(ValueError, match="gain"):
+        MonitorDetector({"gain": -1.0}).fit()
+    detector = MonitorDetector().fit()
+    readings = Readings(np.zeros((2, 1, 3)), None, None, np.zeros(2, int), np.zeros(2, int))
+    with pytest.raises(ValueError, match="full state"):
+        detector.reset(2, readings)
+
+
+def test_detections_never_see_the_ground_truth(small_ideal):
+    # What run_detector hands over: readings, torques, times only.
+    seen = []
+
+    class Spy(Detector):
+        def update(self, readings, commanded_torque, t):
+            seen.append((type(readings), readings._fields, commanded_torque.shape, t.shape))
+            n = len(t)
+            return np.zeros(n, bool), np.zeros(n, np.int64), np.zeros(n)
+
+    run_detector(Spy(), small_ideal)
+    assert seen[0] == (Readings, ("outputs", "q", "qd", "n_samples", "first_sample"), (8, 2),
+                       (8,))  # fmt: skip
+
+
+# ---------------------------------------------------------------------------- the data
+
+
+def test_splits_have_disjoint_seeds():
+    seeds = [set(split_seeds(split, 500, base=7)) for split in SPLITS]
+    for i in range(len(seeds)):
+        for j in range(i + 1, len(seeds)):
+            assert not seeds[i] & seeds[j]
+    with pytest.raises(ValueError, match="'training'"):
+        split_seeds("training", 3)
+
+
+def test_labels_from_the_infos_agree_with_the_scenarios(small_ideal):
+    d = small_ideal
+    for i in range(d.n_episodes):
+        s = Scenario.from_json(str(d.scenario[i]))
+        if s.faults:
+            expected = s.faults[0].joint  # actuator_1 / actuator_2
+        elif s.contacts:
+            expected = L.CONTACT_LINK_1 + s.contacts[0].link - 1
+        elif s.sensor_faults:
+            expected = L.label_code(f"sensor_{s.sensor_faults[0].sensor}")
+        else:
+            expected = L.NONE
+        assert d.event_label[i] == expected
+        # The info's label (acting during the step's last substep) first holds within two
+        # control periods of the onset.
+        held = np.flatnonzero(d.labels[i])
+        if expected:
+            assert d.onset[i] <= d.t[i, held[0]] < d.onset[i] + 0.004
+        else:
+            assert not len(held) and d.onset[i] == np.inf
+
+
+def test_data_round_trips_through_npz(small_ideal, tmp_path):
+    small_ideal.save(tmp_path / "d.npz")
+    back = LabelledData.load(tmp_path / "d.npz")
+    for name in ("outputs", "q", "qd", "u", "t", "active", "length", "event_label", "onset",
+                 "seed"):  # fmt: skip
+        np.testing.assert_array_equal(getattr(back, name), getattr(small_ideal, name))
+    assert back.scenario.tolist() == small_ideal.scenario.tolist()
+    assert back.meta == json.loads(json.dumps(small_ideal.meta))
+
+
+def test_a_step_reads_the_samples_of_its_control_period(small_ideal):
+    d = small_ideal
+    r = d.readings(3)
+    k = d.samples_per_step
+    np.testing.assert_array_equal(r.outputs, d.outputs[:, 3 * k : 4 * k + 1])
+    assert r.n_samples.tolist() == [k] * 8 and r.first_sample.tolist() == [3 * k] * 8
+    # Row 0 of a step is the last sample of the one before.
+    np.testing.assert_array_equal(r.q[:, 0], d.readings(2).q[:, -1])
+
+
+# ---------------------------------------------------------------------------- adapters
+
+
+@pytest.mark.parametrize("name", ["paper_monitor", "observer_monitor"])
+def test_adapters_detect_when_the_envs_own_monitor_does(name):
+    """The adapter runs the vector env's one monitor core: the same detection times, bit for
+    bit, on the same episodes (noisy outputs with 5 % model error for the observer)."""
+    setting = SETTINGS["ideal" if name == "paper_monitor" else "realistic"]
+    seeds = split_seeds("validation", 4, base=11)
+    scenarios = event_scenarios(seeds)
+    data = generate(scenarios, seeds, setting.env, duration=6.0)
+    detector = builtin_detector(name).fit(data)
+    trace = run_detector(detector, data)
+    first, joints = _env_monitor_detections(scenarios, seeds, setting.env, detector.monitor, 6.0)
+    np.testing.assert_array_equal(detector.core.joint_detection, joints)
+    sensor_time = detector.core.sensor_check.detection_time
+    expected = np.minimum(first, sensor_time)
+    got = np.where(trace.alarm, trace.alarm_time, np.inf).min(axis=1)
+    np.testing.assert_array_equal(got, expected)
+
+
+def test_the_paper_monitor_in_the_ideal_setting_scores_as_the_docs_say(paper_cases):
+    """Issue 24's check: through the interface, the paper's monitor detects every event of
+    the paper's four cases with no false alarm, at the times of docs/guides/paper.md (the
+    control step that ends after the crossing: 5.002, 5.002, 5.002 and 10.964, 10.002 and
+    25.002 s) and of the env's own monitor (the 1 ms sample: 5.001 s for case 1, as
+    docs/guides/monitor.md says)."""
+    cases, data = paper_cases
+    detector = builtin_detector("paper_monitor").fit(data)
+    trace = run_detector(detector, data)
+    out = episode_outcomes(data, trace)
+    assert not out.false_alarm.any() and out.detected.all()
+    first_step = np.argmax(trace.alarm, axis=1)
+    np.testing.assert_allclose(data.t[np.arange(4), first_step], [5.002, 5.002, 5.002, 10.002],
+                               atol=1e-9)  # fmt: skip
+    np.testing.assert_allclose(out.first_alarm[0], 5.001, atol=1e-9)
+    assert out.isolation.tolist() == [L.ACTUATOR_1, L.ACTUATOR_2, L.ACTUATOR_1, L.ACTUATOR_1]
+    # The second events: case 3's motor 2 when r2 crosses, case 4's tip contact when the
+    # residual crosses again after the first contact's residual died away.
+    np.testing.assert_allclose(detector.core.joint_detection[2, 1], 10.964, atol=1e-9)
+    above = trace.score[3] >= 1.0
+    tip = np.flatnonzero(above & (data.t[3] >= 25.0))[0]
+    assert not above[(data.t[3] >= 12.5) & (data.t[3] < 25.0)].any()
+    np.testing.assert_allclose(data.t[3, tip], 25.002, atol=1e-9)
+    assert trace.label[3, tip] == L.CONTACT_LINK_2  # both joints: the paper's link-2 rule
+    first, joints = _env_monitor_detections(cases, [0] * 4, {}, detector.monitor, 30.0)
+    np.testing.assert_array_equal(out.first_alarm, first)
+    np.testing.assert_array_equal(detector.core.joint_detection, joints)
+
+
+def test_every_builtin_detector_answers_in_the_table(small_ideal):
+    for name in DETECTORS:
+        trace = run_detector(builtin_detector(name).fit(small_ideal), small_ideal)
+        assert trace.label.min() >= 0 and trace.label.max() < len(L.LABELS)
+        assert np.isfinite(trace.score).all() and (trace.score >= 0).all()
+        assert not (trace.alarm & (trace.label < 0)).any()
+
+
+def test_a_partial_reset_restarts_only_its_envs(small_ideal):
+    d = small_ideal
+    a = builtin_detector("paper_monitor").fit(d)
+    a.reset(d.n_episodes, d.reset_readings())
+    for j in range(2600):
+        a.update(d.readings(j), d.u[:, j], d.t[:, j])
+    mask = np.zeros(d.n_episodes, dtype=bool)
+    mask[1] = True
+    kept = a.core.joint_detection.copy()
+    a.reset(mask, d.reset_readings())
+    assert np.isinf(a.core.joint_detection[1]).all()
+    np.testing.assert_array_equal(a.core.joint_detection[~mask], kept[~mask])

@@ -1,0 +1,77 @@
+"""flexarm-fdi-benchmark end to end: a third-party detector scored by the console script."""
+
+import json
+import sys
+
+import numpy as np
+import pytest
+
+from flexarm_gym.agents.experiments.fdi_benchmark import leaderboard_markdown
+from flexarm_gym.fdi import Detection, Detector
+from flexarm_gym.fdi import labels as L
+from flexarm_gym.scripts import fdi_benchmark
+
+
+class EncoderJump(Detector):
+    """A third party's detector in a few lines: a fixed threshold on an encoder's rate.
+
+    A reading that moves faster than the arm can (5 rad/s here, the PD's rates are below 1)
+    names that encoder.
+    """
+
+    name = "encoder_jump"
+
+    def update(self, readings, commanded_torque, t):
+        dt = 1e-3
+        rate = np.abs(np.diff(readings.outputs[:, :, :2], axis=1)).max(axis=1) / dt  # (N, 2)
+        score = rate.max(axis=1) / 5.0
+        alarm = score >= 1.0
+        label = np.where(alarm, np.where(rate[:, 0] >= rate[:, 1], L.SENSOR_CODES[0],
+                                         L.SENSOR_CODES[1]), L.NONE)  # fmt: skip
+        return Detection(alarm, label, score)
+
+
+def run_cli(argv, monkeypatch, capsys):
+    monkeypatch.setattr(sys, "argv", ["flexarm-fdi-benchmark", *argv])
+    try:
+        status = fdi_benchmark.cli()
+    except SystemExit as exit_:
+        status = exit_.code
+    return status, capsys.readouterr()
+
+
+def test_a_third_party_detector_is_scored_end_to_end(tmp_path, monkeypatch, capsys):
+    argv = ["--out", str(tmp_path), "--quick", "--detector", "test_fdi_benchmark:EncoderJump",
+            "--settings", "ideal", "ood", "--no-progress"]  # fmt: skip
+    status, captured = run_cli(argv, monkeypatch, capsys)
+    assert status == 0, captured.err
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    assert manifest["finished"] is True
+    assert {"leaderboard.md", "leaderboard.json", "roc.png", "delays.png",
+            "confusion.png"} <= set(manifest["files"])  # fmt: skip
+    result = json.loads((tmp_path / "leaderboard.json").read_text())
+    rows = {(r["detector"], r["setting"]): r for r in result["results"]}
+    assert set(rows) == {("encoder_jump", s) for s in ("ideal", "ood")}
+    ideal = rows[("encoder_jump", "ideal")]["summary"]
+    # The quick test split: 2 episodes of each group; the jump detector sees the two sensor
+    # biases that land on an encoder, never a fault-free episode (noise-free readings).
+    assert ideal["episodes"] == 8 and ideal["false_alarms"] == 0
+    sensor_row = L.CLASS_NAMES.index("sensor")
+    assert ideal["class_confusion"][0][0] == 2
+    assert sum(ideal["class_confusion"][sensor_row]) == 2
+    assert (tmp_path / "leaderboard.md").read_text() == leaderboard_markdown(result)
+    assert "encoder_jump | ideal" in captured.out
+
+
+def test_a_bad_detector_path_is_one_error_line_before_any_file(tmp_path, monkeypatch, capsys):
+    status, captured = run_cli(["--out", str(tmp_path / "o"), "--detector", "nope"],
+                               monkeypatch, capsys)  # fmt: skip
+    err = captured.err.strip().splitlines()
+    assert status == 2 and len(err) == 1 and "unknown detector 'nope'" in err[0]
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("argv", [["--settings", "paper"], ["--detectors", "magic"]])
+def test_bad_choices_are_refused_by_the_parser(argv, monkeypatch, capsys):
+    status, captured = run_cli(argv, monkeypatch, capsys)
+    assert status == 2 and "error" in captured.err
