@@ -172,7 +172,8 @@ def test_adapters_detect_when_the_envs_own_monitor_does(name):
     first, joints = _env_monitor_detections(scenarios, seeds, setting.env, detector.monitor, 6.0)
     np.testing.assert_array_equal(detector.core.joint_detection, joints)
     sensor_time = detector.core.sensor_check.detection_time
-    expected = np.minimum(first, sensor_time)
+    # The paper's monitor alarms on its residual alone; the others on the sensor check too.
+    expected = first if detector.labels == "isolation" else np.minimum(first, sensor_time)
     got = np.where(trace.alarm, trace.alarm_time, np.inf).min(axis=1)
     np.testing.assert_array_equal(got, expected)
 

@@ -388,6 +388,7 @@ def write_figures(rows: Sequence[Mapping[str, Any]], traces: Mapping, out: Path)
     names = []
     # ROC curves, one panel per setting.
     fig, axes = plt.subplots(1, len(settings), figsize=(4.2 * len(settings), 4), squeeze=False)
+    styles = ("-", "--", ":", "-.")
     for ax, setting in zip(axes[0], settings, strict=True):
         for r in scored:
             if r["setting"] != setting:
@@ -395,7 +396,10 @@ def write_figures(rows: Sequence[Mapping[str, Any]], traces: Mapping, out: Path)
             data, trace = traces[(r["detector"], setting)]
             scores, positive, _ = step_scores(data, trace, 5)
             fpr, tpr = roc_curve(scores, positive)
-            ax.plot(fpr, tpr, label=f"{r['detector']} ({_fmt(r['summary']['auroc'], 3)})")
+            # Detectors on the same residual share a curve: line styles keep both visible.
+            k = detectors.index(r["detector"])
+            ax.plot(fpr, tpr, ls=styles[k % len(styles)], color=f"C{k}", lw=1.4,
+                    label=f"{r['detector']} ({_fmt(r['summary']['auroc'], 3)})")  # fmt: skip
         ax.plot([0, 1], [0, 1], color="0.7", lw=0.8, ls="--")
         ax.set(title=f"{setting}: per-step ROC", xlabel="false-positive rate",
                ylabel="true-positive rate", xlim=(0, 1), ylim=(0, 1.01))  # fmt: skip

@@ -7,8 +7,9 @@ residual, the observer, sigma(t), the sensor check or the identification), and f
 into the benchmark's :class:`~flexarm_gym.fdi.interface.Detection`:
 
 * ``alarm``: the monitor has detected (its first detection time is past, latched for the
-  episode), or the sensor check has named a sensor; ``alarm_time``: the 1 ms sample at
-  which that happened (the monitor's own detection time);
+  episode), or, except with the paper's rule (``labels="isolation"``), the sensor check has
+  named a sensor; ``alarm_time``: the 1 ms sample at which that happened (the monitor's own
+  detection time);
 * ``score``: the step's largest ``peak |r_i| / threshold_i`` over the two joints (the
   thresholds in force, sigma(t) included; 0 during blanking), so ``score >= 1`` exactly
   where a sample crossed;
@@ -189,7 +190,8 @@ class MonitorDetector(Detector):
         first = core.first_detection.copy()
         sensor_codes = core.sensor_check.codes
         sensor_time = core.sensor_check.detection_time
-        alarm_time = np.minimum(first, sensor_time)
+        # The paper's monitor (its isolation rule) has no sensor check: its residual alone.
+        alarm_time = first if self.labels == "isolation" else np.minimum(first, sensor_time)
         diverged = core.diverged
         alarm = np.isfinite(alarm_time) | diverged
         score = np.where(diverged, _DIVERGED_SCORE, score)
