@@ -75,3 +75,18 @@ def test_a_bad_detector_path_is_one_error_line_before_any_file(tmp_path, monkeyp
 def test_bad_choices_are_refused_by_the_parser(argv, monkeypatch, capsys):
     status, captured = run_cli(argv, monkeypatch, capsys)
     assert status == 2 and "error" in captured.err
+
+
+@pytest.mark.slow
+def test_the_docs_quick_leaderboard_is_the_commands_output(tmp_path, monkeypatch, capsys):
+    """docs/guides/fdi_benchmark.md includes docs/results/fdi_quick_leaderboard.md: the
+    --quick run's leaderboard.md as written (the run is seeded: the same table, digit for
+    digit). About a minute on 2 cores."""
+    from pathlib import Path
+
+    status, captured = run_cli(["--out", str(tmp_path), "--quick", "--no-progress"],
+                               monkeypatch, capsys)  # fmt: skip
+    assert status == 0, captured.err
+    docs = Path(__file__).resolve().parent.parent / "docs" / "results"
+    expected = (tmp_path / "leaderboard.md").read_text()
+    assert (docs / "fdi_quick_leaderboard.md").read_text() == expected
