@@ -114,6 +114,7 @@ class MonitorDetector(Detector):
         self.core: MonitorCore | None = None
         self.needs_state = self.monitor.get("state_source", "measured") == "measured"
         self._label = np.zeros(0, dtype=np.int64)
+        self._codes = np.zeros(0, dtype=np.int64)
 
     def fit(self, data: LabelledData | None = None) -> MonitorDetector:
         """Build the monitor for the data's env (its nominal model and sample period).
@@ -136,6 +137,7 @@ class MonitorDetector(Detector):
         if self.core is None or self.core.n_envs != n or isinstance(envs, int | np.integer):
             self.core = MonitorCore(self.settings, n)
             self._label = np.zeros(n, dtype=np.int64)
+            self._codes = np.zeros(n, dtype=np.int64)  # the isolation codes of the last step
         self.n_envs = n
         nq = self.settings.model.nq
         q = np.zeros((n, nq))
@@ -151,6 +153,7 @@ class MonitorDetector(Detector):
             )
         self.core.reset(mask, q, outputs)
         self._label[mask] = L.NONE
+        self._codes[mask] = 0
 
     @property
     def fault_estimate(self) -> dict[str, np.ndarray] | None:
@@ -202,17 +205,25 @@ class MonitorDetector(Detector):
         return Detection(alarm, self._label.copy(), score, alarm_time)
 
     def _labels_now(self, sensor_codes: np.ndarray) -> np.ndarray:
-        """Each env's label from this step's residual (and sensor check), by the rule."""
+        """Each env's label from this step's residual (and sensor check), by the rule.
+
+        The diagnosis (a least-squares contact fit, the costly part of a step) runs where a
+        residual is above its threshold and either no label is held yet or the joints above
+        threshold changed; elsewhere the held label stands.
+        """
         core = self.core
         codes = core.isolation_codes()
         if self.labels == "isolation":
             return _ISOLATION_LABELS[codes]
-        out = np.zeros(core.n_envs, dtype=np.int64)
+        out = np.where(codes != 0, self._label, L.NONE)
+        fresh = (codes != 0) & ((self._label == L.NONE) | (codes != self._codes))
+        self._codes = codes
         isolator = self.settings.isolator
-        estimates = self.fault_estimate if self.labels == "identification" else None
-        for i in np.flatnonzero(codes):
+        estimates = None  # read only where the diagnosis names both motors
+        for i in np.flatnonzero(fresh):
             diagnosis, _ = isolator.diagnose(core.R[i, 0], core.q_last[i], core.reported[i, :2])
-            if diagnosis == "joint_1+motor_2" and estimates is not None:
+            if diagnosis == "joint_1+motor_2" and self.labels == "identification":
+                estimates = self.fault_estimate if estimates is None else estimates
                 out[i] = _identified_motor(estimates, i)
             else:
                 out[i] = _DIAGNOSIS_LABELS[diagnosis]
