@@ -227,3 +227,18 @@ def test_a_partial_reset_restarts_only_its_envs(small_ideal):
     a.reset(mask, d.reset_readings())
     assert np.isinf(a.core.joint_detection[1]).all()
     np.testing.assert_array_equal(a.core.joint_detection[~mask], kept[~mask])
+
+
+def test_a_diverging_episode_ends_its_record_and_the_others_go_on():
+    # 10 N m added to motor 2 from 0.5 s drives the forearm off its reference: with
+    # max_tracking_error the env terminates the episode (as a diverging one).
+    from flexarm_gym.scenario import ActuatorFault
+
+    runaway = Scenario(faults=(ActuatorFault(joint=2, start=0.5, kind="bias", bias=10.0),))
+    env = {"max_tracking_error": 0.5}
+    data = generate([Scenario(), runaway], [1, 2], env, duration=3.0)
+    assert data.length[0] == data.n_steps and data.length[1] < data.n_steps
+    trace = run_detector(builtin_detector("paper_monitor").fit(data), data)
+    past = np.arange(data.n_steps) >= data.length[1]
+    assert not trace.alarm[1, past].any() and (trace.score[1, past] == 0).all()
+    assert trace.alarm[1, ~past].any() and not trace.alarm[0].any()

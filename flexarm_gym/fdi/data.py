@@ -428,13 +428,13 @@ def _generate_batch(
         active[:, j] = L.active_labels(
             info["fault_active"], info["contact_active"], info["sensor_fault_active"]
         )
-        ended = running & terminated
-        if ended.any() and j + 1 < steps:
+        if terminated.any() and j + 1 < steps:
             # A diverged episode stops being recorded (its length says where); the env is
-            # reset only so that the others can go on (autoreset is disabled).
-            length[ended] = j + 1
-            running &= ~ended
-            obs, _ = env.reset(options={"reset_mask": ended})
+            # reset only so that the others can go on (autoreset is disabled), and again
+            # whenever that restart terminates too.
+            length[running & terminated] = j + 1
+            running &= ~terminated
+            obs, _ = env.reset(options={"reset_mask": terminated})
         elif j + 1 < steps and truncated[running].any():
             raise RuntimeError("an episode was truncated before its duration")  # a bug
     env.close()
@@ -498,8 +498,9 @@ def run_detector(detector: Any, data: LabelledData) -> DetectorTrace:
     """Replay ``data`` through a fitted ``detector``, all episodes side by side.
 
     The detector is reset with the episodes' first readings, then updated every control
-    step with the step's readings, commanded torque and time; steps after an episode's end
-    (a terminated one) are still fed (its last readings held) and scored as nothing.
+    step with the step's readings, commanded torque and time. Past a terminated episode's
+    end its row holds what the env did after the reset that let the others go on: the
+    detector is still fed it (the batch stays whole), and those steps are scored as nothing.
 
     Raises:
         ValueError: If the detector returns arrays of the wrong shape or non-finite scores.
