@@ -52,7 +52,7 @@ import gymnasium as gym
 import numpy as np
 
 import flexarm_gym  # noqa: F401  (registers Flexarm-v0)
-from flexarm_gym.agents.residual_policy import PDResidualAction
+from flexarm_gym.agents.residual_policy import PDResidualAction, ShieldedVectorEnv, ShieldSettings
 from flexarm_gym.envs.vector_env import FlexarmVectorEnv
 from flexarm_gym.sim.control import DEFAULT_CORRECTION_LIMIT, DEFAULT_INNER_STEPS
 from flexarm_gym.wrappers import ResidualMonitor
@@ -133,6 +133,7 @@ def make_policy_env(
     inner_steps: int = DEFAULT_INNER_STEPS,
     correction_limit: tuple[float, float] = DEFAULT_CORRECTION_LIMIT,
     wrap_monitor: Callable[[gym.Env], gym.Env] | None = None,
+    shield: Any = None,
     **env_kwargs: Any,
 ) -> gym.Env:
     """Flexarm-v0 -> ResidualMonitor -> PDResidualAction, for one flavour.
@@ -145,6 +146,10 @@ def make_policy_env(
         wrap_monitor: Applied to the monitored env before PDResidualAction goes on top: a
             wrapper placed there (e.g. a recorder) sees every control period, not only the
             policy steps.
+        shield: The supervisor of the correction (:class:`ShieldSettings` or a spec its
+            ``from_args`` takes; None: none). One that reads the fault identification turns
+            the monitor's on (it only reads the residual: the flavour's observation and
+            closed loop are unchanged).
         **env_kwargs: Further Flexarm-v0 arguments (duration, ...).
 
     Returns:
@@ -153,12 +158,21 @@ def make_policy_env(
     if flavour not in FLAVOURS:
         raise ValueError(f"flavour must be one of {FLAVOURS}, got {flavour!r}")
     spec = FLAVOUR_SPECS[flavour]
+    shield = ShieldSettings.from_args(shield)
     env = gym.make("Flexarm-v0", scenario=scenario, **env_kwargs)
-    env = ResidualMonitor(env, **spec.monitor_options)
+    env = ResidualMonitor(env, **_monitor_options(spec, shield))
     if wrap_monitor is not None:
         env = wrap_monitor(env)
     # The same settings as the vector env's inner_pd loop (FlavourSpec.inner_pd).
-    return PDResidualAction(env, **spec.inner_pd(inner_steps, correction_limit))
+    return PDResidualAction(env, **spec.inner_pd(inner_steps, correction_limit), shield=shield)
+
+
+def _monitor_options(spec: FlavourSpec, shield: ShieldSettings | None) -> dict[str, Any]:
+    """The flavour's monitor options, with the identification a shield reads turned on."""
+    options = spec.monitor_options
+    if shield is not None and shield.unactuated and options["identification"] is None:
+        options = {**options, "identification": True}
+    return options
 
 
 def make_policy_vector_env(
@@ -166,8 +180,9 @@ def make_policy_vector_env(
     scenarios: Sequence[Any],
     inner_steps: int = DEFAULT_INNER_STEPS,
     correction_limit: tuple[float, float] = DEFAULT_CORRECTION_LIMIT,
+    shield: Any = None,
     **env_kwargs: Any,
-) -> FlexarmVectorEnv:
+) -> FlexarmVectorEnv | ShieldedVectorEnv:
     """The batched :func:`make_policy_env`: one env per scenario, the same closed loop.
 
     The vector env's monitor has the flavour's options (:attr:`FlavourSpec.monitor_options`)
@@ -179,6 +194,8 @@ def make_policy_vector_env(
         scenarios: One scenario spec per env.
         inner_steps: Control periods per policy step.
         correction_limit: Largest correction per joint (N m).
+        shield: As for :func:`make_policy_env`: the vector env is then wrapped in
+            :class:`ShieldedVectorEnv` (its ``unwrapped`` is the vector env).
         **env_kwargs: Further :class:`flexarm_gym.envs.vector_env.FlexarmVectorEnv` arguments
             (duration, ``metrics``, ...).
 
@@ -188,11 +205,13 @@ def make_policy_vector_env(
     if flavour not in FLAVOURS:
         raise ValueError(f"flavour must be one of {FLAVOURS}, got {flavour!r}")
     spec = FLAVOUR_SPECS[flavour]
+    shield = ShieldSettings.from_args(shield)
     scenarios = list(scenarios)
-    return FlexarmVectorEnv(
-        num_envs=len(scenarios), scenario=scenarios, monitor=spec.monitor_options,
+    envs = FlexarmVectorEnv(
+        num_envs=len(scenarios), scenario=scenarios, monitor=_monitor_options(spec, shield),
         inner_pd=spec.inner_pd(inner_steps, correction_limit), **env_kwargs,
     )  # fmt: skip
+    return envs if shield is None else ShieldedVectorEnv(envs, shield)
 
 
 class RowPolicy:

@@ -8,10 +8,19 @@ the PD's rate would make 15000-step episodes for SB3; at 20 ms they are 1500.
 With ``compensation`` the inner law is the residual-compensating PD's, u = u_PD - c r, read
 from the monitor at every control period: the policy's correction is then residual RL on top
 of :class:`flexarm_gym.agents.ResidualCompensatingPD`.
+
+With a ``shield`` (:class:`ShieldSettings`, off by default) a supervisor stands between the
+policy and the loop: per joint it hands the joint back to the inner law (the compensating PD,
+or the PD) when the measured tracking error or the monitor's fault identification says the
+correction is not helping, and ramps the correction back in once the joint tracks again
+(:class:`CorrectionShield`; :class:`ShieldedVectorEnv` for the vector env's loop).
 """
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -25,7 +34,13 @@ from flexarm_gym.sim.control import (
     PAPER_KP,
     TwoRateLoop,
 )
-from flexarm_gym.validation import real_array
+from flexarm_gym.validation import (
+    action_batch,
+    boolean,
+    nonnegative_number,
+    positive_number,
+    real_array,
+)
 from flexarm_gym.wrappers import ResidualMonitor
 
 
@@ -54,6 +69,11 @@ class PDResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
         gated: Feed back no residual of a joint that the monitor's fault identification
             reads as stuck or lost (:class:`flexarm_gym.sim.control.TwoRateLoop`); needs
             ``compensation`` > 0 and the monitor's ``identification``.
+        shield: None (default: no supervisor), True (:class:`ShieldSettings`' defaults), a
+            dict of :data:`SHIELD_OPTIONS` or a :class:`ShieldSettings`: the supervisor of the
+            correction (:class:`CorrectionShield`); one that reads the identification needs a
+            :class:`flexarm_gym.wrappers.ResidualMonitor` with ``identification``. Info then
+            has ``shield_scale`` (2,), the fraction of the policy's correction applied.
     """
 
     def __init__(
@@ -65,6 +85,7 @@ class PDResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
         kd: tuple[float, float] = PAPER_KD,
         compensation: float = 0.0,
         gated: bool = False,
+        shield: Any = None,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
             self,
@@ -74,6 +95,7 @@ class PDResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
             kd=kd,
             compensation=compensation,
             gated=gated,
+            shield=shield,
         )
         gym.Wrapper.__init__(self, env)
         # The loop's law and checks are the core's, shared with the vector env's inner_pd.
@@ -83,9 +105,10 @@ class PDResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.inner_steps = self.loop.inner_steps
         self.correction_limit = self.loop.correction_limit
         self.compensation = self.loop.compensation
+        shield_settings = ShieldSettings.from_args(shield)  # checked before anything is built
         self._core = None
+        monitor = _find_monitor(env)
         if self.compensation:
-            monitor = _find_monitor(env)
             if monitor is None:
                 raise ValueError(
                     "PDResidualAction with compensation needs a ResidualMonitor in the env "
@@ -97,6 +120,14 @@ class PDResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
                     "PDResidualAction with gated=True needs the ResidualMonitor's fault "
                     "identification (ResidualMonitor(..., identification=True))"
                 )
+        self.shield: CorrectionShield | None = None
+        if shield_settings is not None:
+            shield_reading(None if monitor is None else monitor.core, shield_settings)
+            self._shield_core = None if monitor is None else monitor.core
+            self.shield = CorrectionShield(
+                shield_settings, 1, self.inner_steps * env.unwrapped.control_period,
+                self.correction_limit,
+            )  # fmt: skip
         self.torque_limit = np.asarray(env.unwrapped.torque_limit, dtype=float)
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         # One frame per policy step: RecordVideo over this wrapper plays in simulated time.
@@ -111,8 +142,10 @@ class PDResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        """Reset the env; the PD needs no state of its own."""
+        """Reset the env; the PD needs no state of its own, the shield starts afresh."""
         obs, info = self.env.reset(seed=seed, options=options)
+        if self.shield is not None:
+            self.shield.reset()
         self._obs = obs
         return obs, info
 
@@ -122,6 +155,11 @@ class PDResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise gym.error.ResetNeeded("call reset() before step()")
         a = real_array("action", action, (2,))
         correction = np.clip(a, -1.0, 1.0) * self.correction_limit
+        if self.shield is not None:
+            reading = shield_reading(self._shield_core, self.shield.settings)
+            correction = self.shield.apply(
+                correction[None], np.asarray(self._obs, dtype=float)[None, :2], reading
+            )[0]
         total = 0.0
         obs, terminated, truncated, info = self._obs, False, False, {}
         done = 0
@@ -137,6 +175,8 @@ class PDResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._obs = obs
         info["u_correction"] = correction
         info["inner_steps"] = done
+        if self.shield is not None:
+            info["shield_scale"] = self.shield.scale[0].copy()
         return obs, total / done, terminated, truncated, info
 
 
@@ -147,3 +187,297 @@ def _find_monitor(env: gym.Env) -> ResidualMonitor | None:
             return env
         env = env.env
     return None
+
+
+# --------------------------------------------------------------------------------------------
+# The supervisor (shield) of the learned correction
+# --------------------------------------------------------------------------------------------
+
+#: The shield's options and their defaults (:class:`ShieldSettings`).
+SHIELD_OPTIONS: dict[str, Any] = {
+    "error_bound": 1.0,
+    "unactuated": True,
+    "reengage_error": 0.3,
+    "hold_time": 0.5,
+    "release_time": 0.1,
+    "reengage_time": 2.0,
+    "rate_limit": None,
+}
+
+
+@dataclass(frozen=True)
+class ShieldSettings:
+    """Validated settings of the supervisor of the learned correction (:class:`CorrectionShield`).
+
+    The shield reads only what the closed loop has: the measured clamped-angle tracking error
+    (the observation's first two entries) and the monitor's fault identification
+    (:meth:`flexarm_gym.monitor.identification.FaultIdentifier.unactuated`), never the
+    scenario. Per joint, at every policy step, it *releases* the joint (its correction ramps to
+    0 within ``release_time``, leaving the inner law, the compensating PD or the PD, alone)
+    when |error| exceeds ``error_bound`` or, with ``unactuated``, the identification reads the
+    joint's actuator as stuck or lost; it *re-engages* the joint once |error| has stayed below
+    ``reengage_error`` and the actuator has read as responding for ``hold_time``, ramping the
+    correction back to the policy's within ``reengage_time``. ``rate_limit`` also bounds how
+    fast the applied correction may change.
+
+    Why: the policies were trained on episodes that end at a 2 rad error, so none has seen a
+    joint recover from a multi-rad error; at such states the correction is an extrapolation,
+    and the PD is the law known to hold the arm (issue 25).
+
+    Attributes:
+        error_bound: |tracking error| per joint (rad) beyond which the joint is released;
+            None: not checked.
+        unactuated: Release a joint whose actuator the identification reads as stuck or lost
+            (needs the monitor's ``identification``).
+        reengage_error: |tracking error| (rad) below which a released joint may re-engage,
+            <= ``error_bound``.
+        hold_time: How long (s) the re-engagement conditions must hold, >= 0.
+        release_time: Ramp time (s) of the correction from the policy's to 0, >= 0 (0: at
+            once).
+        reengage_time: Ramp time (s) from 0 back to the policy's, >= 0.
+        rate_limit: Largest change of the applied correction (N m/s) per joint; None: no limit.
+    """
+
+    error_bound: float | None = 1.0
+    unactuated: bool = True
+    reengage_error: float = 0.3
+    hold_time: float = 0.5
+    release_time: float = 0.1
+    reengage_time: float = 2.0
+    rate_limit: float | None = None
+
+    @classmethod
+    def from_args(cls, spec: Any = True, prefix: str = "shield ") -> ShieldSettings | None:
+        """The settings from a spec: None or False (no shield), True (the defaults), or a dict.
+
+        Args:
+            spec: None/False, True, a dict of :data:`SHIELD_OPTIONS` entries (the others keep
+                their defaults) or a :class:`ShieldSettings`.
+            prefix: Put before the option's name in the error messages.
+
+        Returns:
+            The settings, or None for no shield.
+
+        Raises:
+            ValueError: Naming the bad option and its value: an unknown key, a negative time,
+                a bound that is not a positive number, ``reengage_error`` above
+                ``error_bound``, or a shield that checks nothing.
+        """
+        if spec is None or spec is False:
+            return None
+        if isinstance(spec, ShieldSettings):
+            spec = dataclasses.asdict(spec)
+        elif spec is True:
+            spec = {}
+        if not isinstance(spec, Mapping):
+            name = prefix.strip() or "shield"
+            raise ValueError(f"{name} must be None, a bool or a dict, got {spec!r}")
+        unknown = sorted(set(spec) - set(SHIELD_OPTIONS))
+        if unknown:
+            raise ValueError(
+                f"unknown {prefix}options {unknown}; known: {', '.join(SHIELD_OPTIONS)}"
+            )
+        o = {**SHIELD_OPTIONS, **spec}
+        bound = o["error_bound"]
+        bound = None if bound is None else positive_number(prefix + "error_bound", bound)
+        unactuated = boolean(prefix + "unactuated", o["unactuated"])
+        if bound is None and not unactuated:
+            raise ValueError(
+                f"{prefix}checks nothing: error_bound=None and unactuated=False (pass "
+                "shield=None for no shield)"
+            )
+        reengage = positive_number(prefix + "reengage_error", o["reengage_error"])
+        if bound is not None and reengage > bound:
+            raise ValueError(
+                f"{prefix}reengage_error must be <= error_bound ({bound!r}), got "
+                f"{o['reengage_error']!r}"
+            )
+        rate = o["rate_limit"]
+        return cls(
+            error_bound=bound,
+            unactuated=unactuated,
+            reengage_error=reengage,
+            hold_time=nonnegative_number(prefix + "hold_time", o["hold_time"]),
+            release_time=nonnegative_number(prefix + "release_time", o["release_time"]),
+            reengage_time=nonnegative_number(prefix + "reengage_time", o["reengage_time"]),
+            rate_limit=None if rate is None else positive_number(prefix + "rate_limit", rate),
+        )
+
+
+#: Named shields of the comparison (a method ``<method>+<variant>``): the full shield and the
+#: ablation of its parts.
+SHIELD_VARIANTS: dict[str, ShieldSettings] = {
+    "shield": ShieldSettings(),
+    "shield_error": ShieldSettings(unactuated=False),
+    "shield_ident": ShieldSettings(error_bound=None),
+    "shield_rate": ShieldSettings(rate_limit=100.0),
+}
+
+
+class CorrectionShield:
+    """The shield's state for N closed loops side by side, and its law (one home).
+
+    :class:`PDResidualAction` (one env) and :class:`ShieldedVectorEnv` (the vector env) both
+    call :meth:`apply` once per policy step on the correction the policy asks for.
+
+    Args:
+        settings: The validated settings.
+        num_envs: N.
+        policy_period: Time between two :meth:`apply` calls (s).
+        correction_limit: Largest correction per joint (N m), (2,): the rate limit's scale.
+    """
+
+    def __init__(
+        self,
+        settings: ShieldSettings,
+        num_envs: int,
+        policy_period: float,
+        correction_limit: np.ndarray,
+    ) -> None:
+        self.settings = settings
+        self.num_envs = int(num_envs)
+        self.dt = float(policy_period)
+        self.correction_limit = np.asarray(correction_limit, dtype=float)
+        #: Per env and joint: the fraction of the policy's correction applied, in [0, 1].
+        self.scale = np.ones((self.num_envs, 2))
+        #: Per env and joint: whether the joint is engaged (False: released to the inner law).
+        self.engaged = np.ones((self.num_envs, 2), dtype=bool)
+        #: Per env and joint: how long (s) the re-engagement conditions have held.
+        self.calm_time = np.zeros((self.num_envs, 2))
+        #: Per env and joint: the correction applied at the last policy step (N m).
+        self.applied = np.zeros((self.num_envs, 2))
+
+    def reset(self, rows: np.ndarray | slice = slice(None)) -> None:
+        """Start the envs ``rows`` afresh: engaged, full scale, no correction applied yet."""
+        self.scale[rows] = 1.0
+        self.engaged[rows] = True
+        self.calm_time[rows] = 0.0
+        self.applied[rows] = 0.0
+
+    def apply(
+        self, correction: np.ndarray, error: np.ndarray, unactuated: np.ndarray | None
+    ) -> np.ndarray:
+        """The correction to apply this policy step (N m), (N, 2), and the state advanced.
+
+        Args:
+            correction: The policy's correction (N m), (N, 2).
+            error: The measured clamped-angle tracking error (rad), (N, 2): the observation's
+                first two entries.
+            unactuated: The identification's stuck-or-lost reading per joint, (N, 2) bool;
+                None when the monitor runs no identification (needs ``unactuated=False``).
+
+        Raises:
+            ValueError: If the settings read the identification and ``unactuated`` is None.
+        """
+        s = self.settings
+        error = np.abs(np.asarray(error, dtype=float))
+        trip = np.zeros(error.shape, dtype=bool)
+        if s.error_bound is not None:
+            trip |= error > s.error_bound
+        responding = np.ones(error.shape, dtype=bool)
+        if s.unactuated:
+            if unactuated is None:
+                raise ValueError("a shield with unactuated=True needs the fault identification")
+            stuck = np.asarray(unactuated, dtype=bool)
+            trip |= stuck
+            responding = ~stuck
+        self.engaged &= ~trip
+        calm = ~trip & responding & (error < s.reengage_error)
+        self.calm_time = np.where(calm & ~self.engaged, self.calm_time + self.dt, 0.0)
+        self.engaged |= self.calm_time >= s.hold_time
+        down = 1.0 if s.release_time == 0 else self.dt / s.release_time
+        up = 1.0 if s.reengage_time == 0 else self.dt / s.reengage_time
+        self.scale = np.where(
+            self.engaged, np.minimum(self.scale + up, 1.0), np.maximum(self.scale - down, 0.0)
+        )
+        out = self.scale * np.asarray(correction, dtype=float)
+        if s.rate_limit is not None:
+            step = s.rate_limit * self.dt
+            out = np.clip(out, self.applied - step, self.applied + step)
+        self.applied = out
+        return out
+
+
+def shield_reading(core: Any, settings: ShieldSettings) -> np.ndarray | None:
+    """What the shield reads of a monitor core: the stuck-or-lost flags (N, 2), or None."""
+    if not settings.unactuated:
+        return None
+    if core is None or core.identifier is None:
+        raise ValueError(
+            "a shield with unactuated=True needs the monitor's fault identification "
+            "(identification=True)"
+        )
+    return core.identifier.unactuated()
+
+
+class ShieldedVectorEnv(gym.vector.VectorWrapper):
+    """The shield on a vector env's two-rate loop: each action is the shielded correction.
+
+    Wraps a :class:`flexarm_gym.envs.vector_env.FlexarmVectorEnv` with ``inner_pd`` (and, for a
+    shield that reads the identification, the monitor's ``identification``): every step, the
+    policy's normalized correction goes through :meth:`CorrectionShield.apply` with the
+    observation's error and the monitor's reading, then to the env. An env's shield state
+    starts afresh at its reset (at the step after its episode ended with NEXT_STEP autoreset,
+    in that step with SAME_STEP).
+    Infos gain ``shield_scale`` (N, 2), the fraction of the correction applied.
+
+    Args:
+        env: The vector env.
+        shield: The shield's settings (or a spec :meth:`ShieldSettings.from_args` takes).
+
+    Raises:
+        ValueError: If the env has no ``inner_pd`` loop, the settings are bad, or they read the
+            identification and the env's monitor runs none.
+    """
+
+    def __init__(self, env: gym.vector.VectorEnv, shield: Any = True) -> None:
+        super().__init__(env)
+        base = env.unwrapped
+        inner = getattr(base, "_inner", None)
+        if inner is None:
+            raise ValueError("ShieldedVectorEnv needs a vector env with an inner_pd loop")
+        settings = ShieldSettings.from_args(shield)
+        if settings is None:
+            raise ValueError(f"ShieldedVectorEnv needs a shield, got {shield!r}")
+        self._core = getattr(base, "monitor_core", None)
+        shield_reading(self._core, settings)  # refuses a missing identification now
+        self._limit = inner.correction_limit
+        period = inner.inner_steps * base.settings.action_repeat * base.settings.sim_dt
+        self.shield = CorrectionShield(settings, self.num_envs, period, self._limit)
+        self._obs: np.ndarray | None = None
+        self._needs_reset = np.zeros(self.num_envs, dtype=bool)
+
+    def reset(
+        self, *, seed: Any = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset the envs (those of ``options["reset_mask"]``) and their shield state."""
+        obs, info = self.env.reset(seed=seed, options=options)
+        mask = None if options is None else options.get("reset_mask")
+        rows = slice(None) if mask is None else np.asarray(mask, dtype=bool)
+        self.shield.reset(rows)
+        self._needs_reset[rows] = False
+        self._obs = obs
+        return obs, info
+
+    def step(
+        self, actions: Any
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Shield the policy's corrections, then step the env."""
+        if self._obs is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        a = action_batch("actions", actions, (self.num_envs, 2))
+        if self._needs_reset.any():  # NEXT_STEP: these envs reset in this step
+            self.shield.reset(self._needs_reset)
+        correction = np.clip(a, -1.0, 1.0) * self._limit
+        reading = shield_reading(self._core, self.shield.settings)
+        shielded = self.shield.apply(correction, self._obs[:, :2], reading)
+        obs, rewards, terminated, truncated, info = self.env.step(shielded / self._limit)
+        info["shield_scale"] = self.shield.scale.copy()
+        info["_shield_scale"] = np.ones(self.num_envs, dtype=bool)
+        done = terminated | truncated
+        if self.env.unwrapped.autoreset_mode == gym.vector.AutoresetMode.SAME_STEP:
+            self.shield.reset(done)  # those envs have started over in this step
+        else:  # NEXT_STEP resets them at the next step; DISABLED through reset(reset_mask)
+            self._needs_reset = done
+        self._obs = obs
+        return obs, rewards, terminated, truncated, info

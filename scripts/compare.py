@@ -39,7 +39,8 @@ Usage::
 
     flexarm-compare [--out results/compare] [--random 50] [--seed 0]
         [--duration 30] [--jobs 2] [--policies METHOD...]
-        [--policy-dirs DIR...] [--scenarios NAME...] [--reps 2000] [--bootstrap-seed 0]
+        [--policy-dirs DIR...] [--scenarios NAME...] [--no-recovery] [--reps 2000]
+        [--bootstrap-seed 0]
         [--ray | --address HOST:PORT] [--resume] [--no-progress]
 """
 
@@ -72,6 +73,7 @@ try:  # the optional dependencies: one line naming the extras when one is missin
         method_flavours,
         policy_summary,
         run_comparison,
+        shielded_methods,
     )
     from flexarm_gym.agents.experiments.outputs import OutputRun
     from flexarm_gym.agents.experiments.protocol import (
@@ -89,6 +91,7 @@ try:  # the optional dependencies: one line naming the extras when one is missin
         median_runs,
         report_markdown,
         residual_methods,
+        safety_markdown,
     )
 except ModuleNotFoundError as _err:
     _cli.exit_missing_extras("flexarm-compare", ("rl", "plots", "eval"), _err)
@@ -589,6 +592,9 @@ def summary_text(
             "",
             criteria_md.rstrip("\n"),
         ]
+    safety = safety_markdown(report)
+    if safety:
+        lines += ["", safety.rstrip("\n")]
     lines += [
         "",
         "details.md: per-policy metrics (detection, isolation, torque), the per-run paper-case "
@@ -688,8 +694,11 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     _cli.add_duration(parser)
     _cli.add_jobs(parser)
     parser.add_argument(
-        "--policies", nargs="+", default=None, help="method names (default: all available)"
-    )
+        "--policies", nargs="+", default=None,
+        help="method names (default: all available); a learned one with a shield suffix, "
+        "e.g. ppo_blind_1m+shield, runs its runs with the supervisor of the correction "
+        "(+shield, +shield_error, +shield_ident, +shield_rate: docs/guides/recovery.md)",
+    )  # fmt: skip
     parser.add_argument(
         "--policy-dirs", nargs="+", default=[], type=Path,
         help="learned-policy folders (model.zip + config.json) beyond the shipped ones; a "
@@ -698,6 +707,11 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument(
         "--scenarios", nargs="+", default=None, help="run only these suite scenarios (by name)"
     )
+    parser.add_argument(
+        "--no-recovery", action="store_true",
+        help="leave out the recovery group (a stuck or lost motor that recovers after a "
+        "large error; scored in a group of its own, in no other group)",
+    )  # fmt: skip
     parser.add_argument(
         "--reps", type=_cli.count(_cli.MAX_BOOTSTRAP_REPS, "bootstrap replications held in memory"),
         default=DEFAULT_REPS,
@@ -731,10 +745,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parse(argv)
     available = available_methods(args.policy_dirs)
     policies = list(available) if args.policies is None else list(dict.fromkeys(args.policies))
-    unknown = [p for p in policies if p not in available]
-    if unknown:
-        raise ValueError(f"unknown policies {unknown}; available: {list(available)}")
-    suite = build_suite(args.random, args.seed, args.duration)
+    # A learned method with a shield suffix ("m+shield") runs m's runs, supervised.
+    available = shielded_methods(policies, available)
+    suite = build_suite(args.random, args.seed, args.duration, recovery=not args.no_recovery)
     if args.scenarios is not None:
         names = {s.name for s in suite}
         missing = [n for n in args.scenarios if n not in names]
@@ -788,8 +801,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     }
     start = time.perf_counter()
     report, console = write_results(
-        out, table_rows, series_rows, suite, policies, method_flavours(args.policy_dirs), meta,
-        reps=args.reps, seed=args.bootstrap_seed,
+        out, table_rows, series_rows, suite, policies,
+        method_flavours(args.policy_dirs, policies), meta, reps=args.reps, seed=args.bootstrap_seed,
     )  # fmt: skip
     protocol_time = time.perf_counter() - start
     outputs.finish(

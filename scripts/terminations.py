@@ -20,7 +20,11 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from flexarm_gym.agents.experiments import cli as _cli
-from flexarm_gym.agents.experiments.evaluation import available_methods, build_suite
+from flexarm_gym.agents.experiments.evaluation import (
+    available_methods,
+    build_suite,
+    shielded_methods,
+)
 from flexarm_gym.agents.experiments.outputs import OutputRun, read_manifest, run_is_finished
 from flexarm_gym.agents.experiments.terminations import (
     locked_torque_sweep,
@@ -70,10 +74,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     compared = manifest["arguments"]
     rows = json.loads((Path(args.compare) / "results.json").read_text())
     duration = float(compared["duration"])
-    suite = build_suite(int(compared["random"]), int(compared["seed"]), duration)
-    folders = {run.name: run.folder
-               for runs in available_methods(compared["policy_dirs"]).values()
-               for run in runs}  # fmt: skip
+    # An older comparison's manifest has no no_recovery: its suite had no recovery group.
+    recovery = not compared.get("no_recovery", True)
+    suite = build_suite(int(compared["random"]), int(compared["seed"]), duration, recovery)
+    methods = list(dict.fromkeys(str(r["policy"]) for r in rows))  # "m+shield" ones too
+    available = shielded_methods(methods, available_methods(compared["policy_dirs"]))
+    folders = {run.name: run.folder for runs in available.values() for run in runs}
     jobs = termination_jobs(rows, suite, folders, duration)
     outputs = OutputRun(args.out, "flexarm-terminations", args, results=RESULT_FILES).start()
     start = time.perf_counter()

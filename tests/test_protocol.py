@@ -245,14 +245,16 @@ def test_headline_checks_judge_each_criterion_and_pick_the_best_residual_method(
     report = pr.evaluation_report(_rows(good), _suite(), methods, pairs, reps=200, n_taus=5)
     assert pr.headline_method(report, flavours) == ("a_comp", "a_blind")
     checks = pr.headline_checks(report, "a_comp", "a_blind")
-    assert len(checks) == 5 and all(c["passed"] for c in checks), checks
-    # Worse than comp_pd on the paper case, a termination, worse fault-free tracking: each
+    assert len(checks) == 6 and all(c["passed"] for c in checks), checks
+    # Worse than comp_pd on the paper case, a termination (comp_pd has none), much worse than
+    # comp_pd on random_001 (mean 0.825 > 1.5 x 0.4 + 0.1), worse fault-free tracking: each
     # criterion fails on its own.
     bad = dict(good)
     bad[("a_comp", "c1")] = [0.35, 0.2, 0.1, 1.5]  # case 1 above comp_pd, terminated (> 1)
     report = pr.evaluation_report(_rows(bad), _suite(), methods, pairs, reps=200, n_taus=5)
     passed = [c["passed"] for c in pr.headline_checks(report, "a_comp", "a_blind")]
-    assert passed[2:] == [False, False, False]
+    assert passed[2:] == [False, False, False, False]
+    assert [e["scenario"] for e in report["regret"]["a_comp"]] == ["random_001"]
     text = pr.checks_markdown("a_comp", pr.headline_checks(report, "a_comp", "a_blind"))
     assert "| **no** |" in text and "The headline claim's criteria for a_comp" in text
     # No blind method of that algorithm: no headline.

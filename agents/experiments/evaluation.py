@@ -95,6 +95,7 @@ import gymnasium as gym
 import numpy as np
 
 import flexarm_gym  # noqa: F401  (registers Flexarm-v0)
+from flexarm_gym.agents.experiments.protocol import RECOVERY_PREFIX
 from flexarm_gym.agents.experiments.rollout import (
     Policy,
     TraceRecorder,
@@ -111,6 +112,7 @@ from flexarm_gym.agents.learned import (
     shipped_policies,
 )
 from flexarm_gym.agents.pd import PDController, ResidualCompensatingPD
+from flexarm_gym.agents.residual_policy import SHIELD_VARIANTS, ShieldSettings
 from flexarm_gym.envs.episode_metrics import (
     ISOLATION_CODES,
     EpisodeMetrics,
@@ -118,7 +120,7 @@ from flexarm_gym.envs.episode_metrics import (
     expected_isolation_label,
 )
 from flexarm_gym.envs.vector_env import FlexarmVectorEnv
-from flexarm_gym.scenario import Scenario, ScenarioDistribution, paper_case
+from flexarm_gym.scenario import ActuatorFault, Scenario, ScenarioDistribution, paper_case
 from flexarm_gym.wrappers.residual_monitor import ResidualMonitor
 
 __all__ = [
@@ -143,7 +145,10 @@ __all__ = [
     "expected_isolation_label",
     "init_worker",
     "policy_summary",
+    "recovery_scenarios",
     "run_comparison",
+    "shielded_methods",
+    "split_method",
 ]
 
 #: The two baselines, which need no policy folder.
@@ -191,23 +196,60 @@ ROW_KEYS = (
 # --------------------------------------------------------------------------------------------
 
 
-def build_suite(n_random: int, seed: int, duration: float) -> list[Scenario]:
+#: The recovery scenarios (:func:`recovery_scenarios`): (joint, kind, onset, end) in seconds
+#: of a 30 s episode, scaled to the episode's duration. A motor stuck (at the torque it
+#: delivered at onset) or lost for seconds lets its joint drift by several radians under
+#: any controller; then the motor recovers, and the controller must bring the joint back
+#: from an error larger than any training episode reached (training ends at 2 rad).
+RECOVERY_EVENTS = (
+    (2, "stuck", 6.0, 10.0),
+    (2, "stuck", 14.0, 21.0),
+    (2, "stuck", 19.5, 26.6),
+    (1, "stuck", 10.0, 14.0),
+    (2, "total_loss", 8.0, 11.0),
+    (1, "total_loss", 16.0, 20.0),
+)
+
+
+def recovery_scenarios(duration: float) -> list[Scenario]:
+    """The recovery group: a stuck or lost motor that recovers after a large error.
+
+    Named ``recovery_<kind><joint>_<onset>s_<length>s`` (at the 30 s timing); the times of
+    :data:`RECOVERY_EVENTS` scaled by ``duration`` / 30 s, so each recovers inside the episode.
+    """
+    scale = float(duration) / 30.0
+    out = []
+    for joint, kind, start, end in RECOVERY_EVENTS:
+        label = "stuck" if kind == "stuck" else "lost"
+        name = f"{RECOVERY_PREFIX}{label}{joint}_{start:g}s_{end - start:.2g}s"
+        fault = ActuatorFault(joint=joint, start=start * scale, kind=kind, end=end * scale)
+        out.append(Scenario(name=name, faults=(fault,)))
+    return out
+
+
+def build_suite(
+    n_random: int, seed: int, duration: float, recovery: bool = False
+) -> list[Scenario]:
     """The comparison suite: the paper's cases, a fault-free run and seeded random scenarios.
 
     Args:
         n_random: Number of random scenarios, >= 0.
         seed: Seed of ``ScenarioDistribution.sample_many``.
         duration: Episode length (s); random onsets are drawn up to 0.8 of it.
+        recovery: Append the recovery group (:func:`recovery_scenarios`); the protocol scores
+            it in a group of its own and leaves it out of every other group.
 
     Returns:
         ``paper_case_1`` .. ``paper_case_4``, ``fault_free`` and ``random_000`` ..
-        (zero-padded to at least three digits), in that order.
+        (zero-padded to at least three digits), then the ``recovery_...`` ones, in that order.
     """
     suite = [paper_case(k) for k in (1, 2, 3, 4)]
     suite.append(Scenario(name="fault_free"))
     randoms = ScenarioDistribution.for_duration(duration).sample_many(n_random, seed)
     width = max(3, len(str(max(n_random - 1, 0))))
     suite += [dataclasses.replace(s, name=f"random_{i:0{width}d}") for i, s in enumerate(randoms)]
+    if recovery:
+        suite += recovery_scenarios(duration)
     return suite
 
 
@@ -284,6 +326,64 @@ def available_methods(policy_dirs: Sequence[str | Path] = ()) -> dict[str, list[
     return {m: sorted(r, key=lambda run: run.name) for m, r in methods.items()}
 
 
+def split_method(name: str) -> tuple[str, ShieldSettings | None]:
+    """A method's name as (the learned method, its shield): ``"m+shield"`` -> ("m", settings).
+
+    A name without ``+`` has no shield; after ``+`` comes one of
+    :data:`flexarm_gym.agents.residual_policy.SHIELD_VARIANTS` (``shield``, ``shield_error``,
+    ``shield_ident``, ``shield_rate``): the same runs, their correction supervised.
+
+    Raises:
+        ValueError: If the variant is unknown, or a baseline is given a shield.
+    """
+    base, plus, variant = str(name).partition("+")
+    if not plus:
+        return base, None
+    if variant not in SHIELD_VARIANTS:
+        raise ValueError(
+            f"unknown shield {variant!r} in method {name!r}; known: {', '.join(SHIELD_VARIANTS)}"
+        )
+    if base in BASELINES:
+        raise ValueError(f"{name!r}: the baselines have no learned correction to shield")
+    return base, SHIELD_VARIANTS[variant]
+
+
+def shielded_methods(
+    names: Sequence[str], available: Mapping[str, list[PolicyRun]]
+) -> dict[str, list[PolicyRun]]:
+    """The runs of the methods ``names``, shielded ones (``"m+shield"``) included.
+
+    A shielded method's runs are those of ``m``, each renamed ``<run>+<variant>``.
+
+    Args:
+        names: Method names, each an available method or one with a shield suffix
+            (:func:`split_method`).
+        available: From :func:`available_methods`.
+
+    Raises:
+        ValueError: If a method (or the method a shield is put on) is not available, or a
+            shield variant is unknown.
+    """
+    out: dict[str, list[PolicyRun]] = {}
+    unknown = []
+    for name in names:
+        base, shield = split_method(name)
+        if base not in available:
+            unknown.append(name)
+            continue
+        variant = name.partition("+")[2]
+        runs = available[base]
+        out[name] = runs if shield is None else [
+            r._replace(name=f"{r.name}+{variant}") for r in runs
+        ]  # fmt: skip
+    if unknown:
+        raise ValueError(
+            f"unknown policies {unknown}; available: {list(available)} (and each learned one "
+            f"with +{', +'.join(SHIELD_VARIANTS)})"
+        )
+    return out
+
+
 def training_group(config: Mapping[str, Any]) -> str:
     """The algorithm and training budget of a policy's config, e.g. ``"ppo, 300000 steps"``.
 
@@ -294,17 +394,25 @@ def training_group(config: Mapping[str, Any]) -> str:
     return str(config["algo"]) if steps is None else f"{config['algo']}, {int(steps)} steps"
 
 
-def method_flavours(policy_dirs: Sequence[str | Path] = ()) -> dict[str, tuple[str, str]]:
+def method_flavours(
+    policy_dirs: Sequence[str | Path] = (), methods: Sequence[str] = ()
+) -> dict[str, tuple[str, str]]:
     """(training group, flavour) of every learned method (from its first run's config).
 
-    The group is :func:`training_group`: the protocol pairs methods within one group.
+    The group is :func:`training_group`: the protocol pairs methods within one group. A
+    shielded method of ``methods`` (``"m+shield"``) has ``m``'s group and flavour.
     """
-    return {
+    out = {
         method: (training_group(config), str(config["flavour"]))
         for method, runs in available_methods(policy_dirs).items()
         if runs[0].folder is not None
         for config in [load_config(runs[0].folder)]
     }
+    for name in methods:
+        base, shield = split_method(name)
+        if shield is not None and base in out:
+            out[name] = out[base]
+    return out
 
 
 @functools.cache
@@ -409,7 +517,8 @@ def closed_loop(
         env = wrap(monitor)
         cls = ResidualCompensatingPD if policy_name == "comp_pd" else PDController
         return env, cls(env)
-    policy_dir = _policy_folder(policy_name, policy_dir)
+    base, shield = split_method(policy_name)
+    policy_dir = _policy_folder(base, policy_dir)
     model, config = _learned(str(Path(policy_dir).resolve()))
     env = make_policy_env(
         config["flavour"],
@@ -417,6 +526,7 @@ def closed_loop(
         inner_steps=int(config["inner_steps"]),
         correction_limit=tuple(config["correction_limit"]),
         wrap_monitor=wrap,
+        shield=shield,
         duration=duration,
     )
     return env, model
@@ -496,7 +606,7 @@ def closed_loop_batch(
     scenarios: Sequence[Scenario],
     duration: float,
     policy_dir: str | Path | None = None,
-) -> tuple[FlexarmVectorEnv, Policy]:
+) -> tuple[gym.vector.VectorEnv, Policy]:
     """The vector env and the policy of one comparison policy on several scenarios at once.
 
     Env i runs what :func:`closed_loop` builds for ``scenarios[i]``: the same monitor options,
@@ -529,12 +639,13 @@ def closed_loop_batch(
         )  # fmt: skip
         cls = ResidualCompensatingPD if policy_name == "comp_pd" else PDController
         return envs, cls(envs)
-    folder = str(Path(_policy_folder(policy_name, policy_dir)).resolve())
+    base, shield = split_method(policy_name)
+    folder = str(Path(_policy_folder(base, policy_dir)).resolve())
     _, config = _learned(folder)
     envs = make_policy_vector_env(
         config["flavour"], scenarios, inner_steps=int(config["inner_steps"]),
-        correction_limit=tuple(config["correction_limit"]), duration=duration, metrics=True,
-        monitor_info=False,
+        correction_limit=tuple(config["correction_limit"]), shield=shield, duration=duration,
+        metrics=True, monitor_info=False,
     )  # fmt: skip
     return envs, _row_policy(folder)
 
@@ -573,7 +684,7 @@ def compare_chunk(
     metrics: list[dict[str, Any] | None] = [None] * n
 
     def read(i: int) -> None:
-        metrics[i] = envs.metrics.result(i)
+        metrics[i] = envs.unwrapped.metrics.result(i)
 
     try:
         episodes = run_vector_episodes(envs, policy, seed=[RESET_SEED] * n, on_end=read)

@@ -62,7 +62,11 @@ __all__ = [
     "duplicate_scenarios",
     "headline_checks",
     "headline_method",
+    "regret_scenarios",
     "residual_methods",
+    "safety_markdown",
+    "terminations_per_run",
+    "unavoidable_terminations",
     "evaluation_report",
     "improvement_probabilities",
     "improvement_probability",
@@ -80,6 +84,10 @@ DEFAULT_REPS = 2000
 
 #: Coverage of the intervals.
 CONFIDENCE = 0.95
+
+#: Prefix of the recovery scenarios' names (the evaluation's ``recovery_scenarios``): the
+#: ``recovery`` group, in no other group.
+RECOVERY_PREFIX = "recovery_"
 
 #: The groups of the report's summary tables and figures, in order.
 MAIN_GROUPS = ("all", "fault_free", "faulted")
@@ -284,13 +292,19 @@ def scenario_groups(suite: Sequence[Scenario]) -> dict[str, list[str]]:
         ``all``; ``fault_free`` (no fault, no contact) and ``faulted`` (at least one); one
         ``kind:<kind>`` per fault kind present and ``kind:contact``, each holding the
         scenarios with at least one such event (a scenario with two kinds is in both); one
-        group per paper case present (``paper_case_<k>``). Empty groups are left out.
+        group per paper case present (``paper_case_<k>``); ``recovery``, the scenarios named
+        ``recovery_...`` (:func:`flexarm_gym.agents.experiments.evaluation.recovery_scenarios`),
+        which are in no other group. Empty groups are left out.
     """
     names = [s.name for s in suite]
     if len(set(names)) != len(names):
         raise ValueError(f"the suite's scenario names must be unique, got {names}")
     copies = duplicate_scenarios(suite)
     suite = [s for s in suite if s.name not in copies]
+    # The recovery scenarios are scored on their own: the other groups stay those of the
+    # suite without them, so adding the group changes none of their scores.
+    recovery = [s.name for s in suite if s.name.startswith(RECOVERY_PREFIX)]
+    suite = [s for s in suite if not s.name.startswith(RECOVERY_PREFIX)]
     names = [s.name for s in suite]
     groups: dict[str, list[str]] = {"all": names}
     groups["fault_free"] = [s.name for s in suite if not s.faults and not s.contacts]
@@ -302,6 +316,7 @@ def scenario_groups(suite: Sequence[Scenario]) -> dict[str, list[str]]:
     for s in suite:
         if s.name.startswith("paper_case_"):
             groups[s.name] = [s.name]
+    groups["recovery"] = recovery
     return {name: members for name, members in groups.items() if members}
 
 
@@ -658,6 +673,20 @@ def evaluation_report(
         "aggregates_scenario_bootstrap": {},
         "improvement": {},
     }
+    scored = [n for members in groups.values() for n in members]
+    scored = list(dict.fromkeys(scored))
+    report["terminated_by_scenario"] = {
+        m: {n: sum(bool(r["terminated"]) for r in rows if r["policy"] == m and r["scenario"] == n)
+            for n in scored}
+        for m in methods
+    }  # fmt: skip
+    report["unavoidable_terminations"] = unavoidable_terminations(
+        [r for r in rows if r["policy"] in set(methods)], scored
+    )
+    if "comp_pd" in methods:
+        report["regret"] = {
+            m: regret_scenarios(rows, m, scored) for m in methods if m not in ("pd", "comp_pd")
+        }
     for group, members in groups.items():
         scores = subset(members)
         report["aggregates"][group] = aggregate_intervals(scores, reps, seed)
@@ -689,9 +718,80 @@ CRITERIA = {
     "faulted_iqm": "faulted IQM CI below blind's and comp_pd's",
     "improvement": f"P(better than blind) >= {HEADLINE_IMPROVEMENT}",
     "paper_cases": "each paper case <= comp_pd",
-    "terminations": "no termination",
+    "terminations": "terminations per run <= comp_pd's",
+    "no_regret": "no scenario above 1.5 x comp_pd + 0.1 rad",
     "fault_free": "fault-free IQM <= blind's",
 }
+
+#: The no-regret bound: a method's post-onset RMSE on a scenario may exceed the baseline's
+#: by at most this factor ...
+REGRET_FACTOR = 1.5
+#: ... plus this margin (rad).
+REGRET_MARGIN = 0.1
+
+
+def unavoidable_terminations(
+    rows: Sequence[Mapping[str, Any]], scenarios: Sequence[str]
+) -> list[str]:
+    """The scenarios on which every run of every method in ``rows`` terminated.
+
+    Terminations that no controller avoids (e.g. a motor stuck before any residual exists)
+    count for no method in the termination criterion.
+    """
+    out = []
+    for name in scenarios:
+        mine = [r for r in rows if r["scenario"] == name]
+        if mine and all(bool(r["terminated"]) for r in mine):
+            out.append(name)
+    return out
+
+
+def terminations_per_run(report: Mapping[str, Any], method: str, group: str = "all") -> float:
+    """Terminated episodes per run of ``method`` over ``group``, the unavoidable ones left out.
+
+    From the report's ``terminated_by_scenario`` and ``unavoidable_terminations``.
+    """
+    skip = set(report["unavoidable_terminations"])
+    by = report["terminated_by_scenario"][method]
+    count = sum(
+        n for name, n in by.items() if name in set(report["groups"][group]) and name not in skip
+    )
+    return count / max(1, len(report["runs"][method]))
+
+
+def regret_scenarios(
+    rows: Sequence[Mapping[str, Any]],
+    method: str,
+    scenarios: Sequence[str],
+    baseline: str = "comp_pd",
+) -> list[dict[str, Any]]:
+    """The scenarios where ``method`` does much worse than ``baseline``: the no-regret check.
+
+    A scenario fails when the method's score (:func:`scenario_score`, the mean over its runs)
+    exceeds :data:`REGRET_FACTOR` x the baseline's + :data:`REGRET_MARGIN` rad.
+
+    Returns:
+        One dict per failing scenario, in ``scenarios`` order: ``scenario``, ``score`` (the
+        mean over runs), ``worst`` (the worst run's), ``runs_over`` (runs above the bound),
+        ``baseline`` (its score) and ``bound``.
+    """
+    out = []
+    for name in scenarios:
+        base = [
+            scenario_score(r) for r in rows if r["policy"] == baseline and r["scenario"] == name
+        ]
+        mine = [scenario_score(r) for r in rows if r["policy"] == method and r["scenario"] == name]
+        if not base or not mine:
+            continue
+        bound = REGRET_FACTOR * float(np.mean(base)) + REGRET_MARGIN
+        score = float(np.mean(mine))
+        if score > bound:
+            out.append({
+                "scenario": name, "score": score, "worst": float(max(mine)),
+                "runs_over": sum(x > bound for x in mine), "baseline": float(np.mean(base)),
+                "bound": bound,
+            })  # fmt: skip
+    return out
 
 
 def headline_checks(
@@ -706,9 +806,12 @@ def headline_checks(
     2. probability of improvement over ``blind`` on the faulted scenarios at least
        :data:`HEADLINE_IMPROVEMENT`;
     3. on each paper case, a mean score over the runs at most ``baseline``'s;
-    4. no terminated episode of ``method``'s runs in the suite (the value lists every
-       learned method's count);
-    5. fault-free IQM no worse than ``blind``'s.
+    4. terminated episodes per run over the suite (the ``all`` group) at most ``baseline``'s,
+       the scenarios on which every run of every method terminated left out
+       (:func:`terminations_per_run`);
+    5. no regret: on no scored scenario a mean score over the runs above
+       :data:`REGRET_FACTOR` x ``baseline``'s + :data:`REGRET_MARGIN` (:func:`regret_scenarios`);
+    6. fault-free IQM no worse than ``blind``'s.
 
     Args:
         report: The report (with ``method``, ``blind`` and ``baseline`` in it, and the pair
@@ -758,16 +861,28 @@ def headline_checks(
             ", ".join(f"{g.removeprefix('paper_case_')}: {x:.3g} vs {y:.3g}" for g, x, y in values),
             all(x <= y for _, x, y in values),
         )
-    learned = [x for x in report["runs"] if x not in ("pd", "comp_pd")]
-    terminated = {x: report["terminated"][x]["all"] for x in learned}
-    add(
-        "terminations",
-        f"no episode of the suite terminated by {method}'s runs",
-        f"{terminated.get(method, 0)} (all learned methods: "
-        + ", ".join(f"{x} {n}" for x, n in terminated.items())
-        + ")",
-        not terminated.get(method, 0),
-    )
+    if "terminated_by_scenario" in report and baseline in report["runs"]:
+        mine, theirs = (terminations_per_run(report, x) for x in (method, baseline))
+        skipped = report["unavoidable_terminations"]
+        add(
+            "terminations",
+            f"terminated episodes per run at most {baseline}'s (those no controller avoids "
+            "left out)",
+            f"{method} {mine:.2g}, {baseline} {theirs:.2g}"
+            + (f" (left out: {', '.join(skipped)})" if skipped else ""),
+            mine <= theirs,
+        )
+    if "regret" in report and method in report["regret"]:
+        over = report["regret"][method]
+        add(
+            "no_regret",
+            f"on no scenario a mean post-onset RMSE above {REGRET_FACTOR} x {baseline}'s + "
+            f"{REGRET_MARGIN} rad",
+            "none" if not over else ", ".join(
+                f"{e['scenario']} {e['score']:.3g} > {e['bound']:.3g}" for e in over
+            ),
+            not over,
+        )  # fmt: skip
     if "fault_free" in runs_ci:
         m, b = (runs_ci["fault_free"][x]["iqm"] for x in (method, blind))
         add(
@@ -1038,3 +1153,60 @@ def criteria_markdown(headline_checks_by_method: Mapping[str, Sequence[Mapping[s
         verdict = "**yes**" if checks and all(c["passed"] for c in checks) else "no"
         lines.append(f"| {method} | " + " | ".join(cells) + f" | {verdict} |")
     return "\n".join(lines) + "\n"
+
+
+def safety_markdown(report: Mapping[str, Any]) -> str:
+    """The recovery group's scores and the termination and no-regret checks, as markdown.
+
+    Per method: the recovery group's IQM and mean with their 95 % intervals over runs and its
+    terminations per run; over the rest of the suite (the ``all`` group) the terminations per
+    run (:func:`terminations_per_run`); and the per-scenario no-regret list against
+    ``comp_pd`` (:func:`regret_scenarios`). Empty if the report has neither.
+    """
+    runs = report["runs"]
+    lines: list[str] = []
+    recovery = report["aggregates"].get("recovery")
+    if recovery is not None:
+        n = len(report["groups"]["recovery"])
+        lines += [
+            "## Recovery group",
+            "",
+            f"{n} scenarios (a stuck or lost motor that recovers after a large error; in no "
+            "other group). Score: post-onset RMSE of theta_c (rad), lower is better; 95 % "
+            "stratified-bootstrap intervals over runs.",
+            "",
+            "| method | runs | IQM [95 % CI] | mean [95 % CI] | terminations per run |",
+            "|---|---:|---|---|---:|",
+        ]
+        for m in runs:
+            per_run = terminations_per_run(report, m, "recovery")
+            lines.append(
+                f"| {m} | {len(runs[m])} | {_ci(recovery[m]['iqm'])} | "
+                f"{_ci(recovery[m]['mean'])} | {per_run:.2g} |"
+            )
+        lines.append("")
+    if "regret" in report:
+        skipped = report["unavoidable_terminations"]
+        lines += [
+            "## Terminations and no regret against comp_pd",
+            "",
+            "Terminated episodes per run over the suite (the recovery group apart)"
+            + (f", leaving out {', '.join(skipped)} (every run terminated)" if skipped else "")
+            + f"; scenarios (every group) where the mean post-onset RMSE over the runs exceeds "
+            f"{REGRET_FACTOR} x comp_pd's + {REGRET_MARGIN} rad (score > bound, runs above it).",
+            "",
+            "| method | terminations per run | comp_pd's | scenarios above the bound |",
+            "|---|---:|---:|---|",
+        ]
+        base = terminations_per_run(report, "comp_pd") if "comp_pd" in runs else math.nan
+        for m, over in report["regret"].items():
+            listed = ", ".join(
+                f"{e['scenario']} {e['score']:.3g} > {e['bound']:.3g} ({e['runs_over']}/"
+                f"{len(runs[m])})"
+                for e in over
+            )
+            lines.append(
+                f"| {m} | {terminations_per_run(report, m):.2g} | {base:.2g} | {listed or 'none'} |"
+            )
+        lines.append("")
+    return "\n".join(lines)

@@ -1,0 +1,229 @@
+"""Tests of the supervisor of the learned correction (agents.residual_policy's shield)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flexarm_gym.agents.experiments import evaluation as ev
+from flexarm_gym.agents.experiments import protocol as pr
+from flexarm_gym.agents.learned import make_policy_env, make_policy_vector_env
+from flexarm_gym.agents.residual_policy import (
+    SHIELD_OPTIONS,
+    CorrectionShield,
+    ShieldedVectorEnv,
+    ShieldSettings,
+)
+from flexarm_gym.scenario import ActuatorFault, Scenario
+
+LIMIT = np.array([15.0, 10.0])
+
+
+def test_settings_specs_and_defaults():
+    assert ShieldSettings.from_args(None) is None
+    assert ShieldSettings.from_args(False) is None
+    default = ShieldSettings.from_args(True)
+    assert default == ShieldSettings()
+    assert {k: getattr(default, k) for k in SHIELD_OPTIONS} == SHIELD_OPTIONS
+    assert ShieldSettings.from_args({"error_bound": 2}) == ShieldSettings(error_bound=2.0)
+    assert ShieldSettings.from_args(ShieldSettings(rate_limit=5.0)).rate_limit == 5.0
+
+
+@pytest.mark.parametrize(
+    ("spec", "message"),
+    [
+        ({"bound": 1.0}, "unknown shield options"),
+        ({"hold_time": -1.0}, "hold_time must be a number >= 0, got -1.0"),
+        ({"error_bound": 0.0}, "error_bound must be a positive number, got 0.0"),
+        ({"error_bound": "1"}, "error_bound"),
+        ({"reengage_error": 2.0}, "reengage_error must be <= error_bound"),
+        ({"error_bound": None, "unactuated": False}, "checks nothing"),
+        ({"unactuated": 1}, "unactuated"),
+        ({"rate_limit": float("nan")}, "rate_limit"),
+        ("yes", "must be None, a bool or a dict, got 'yes'"),
+    ],
+)
+def test_settings_refuse_bad_values(spec, message):
+    with pytest.raises(ValueError, match=message):
+        ShieldSettings.from_args(spec)
+
+
+def _steps(shield, errors, unactuated=None, correction=(1.0, 1.0)):
+    """Apply the shield over a sequence of (N=1) errors; the scales after each step."""
+    out = []
+    for k, e in enumerate(errors):
+        stuck = None if unactuated is None else np.array([unactuated[k]])
+        shield.apply(np.array([correction]), np.array([e]), stuck)
+        out.append(shield.scale[0].copy())
+    return np.array(out)
+
+
+def test_release_ramps_down_and_reengagement_waits_then_ramps_up():
+    settings = ShieldSettings(
+        error_bound=1.0, unactuated=False, reengage_error=0.3, hold_time=0.1,
+        release_time=0.04, reengage_time=0.1,
+    )  # fmt: skip
+    shield = CorrectionShield(settings, 1, 0.02, LIMIT)
+    errors = [(0.5, 0.0)] + [(1.5, 0.0)] * 3 + [(0.5, 0.0)] * 3 + [(0.1, 0.0)] * 12
+    scale = _steps(shield, errors)
+    # Joint 2 never left its bound: its correction is the policy's throughout.
+    np.testing.assert_array_equal(scale[:, 1], 1.0)
+    # Joint 1: full, then down by dt / release_time = 0.5 per step, to 0.
+    np.testing.assert_allclose(scale[:4, 0], [1.0, 0.5, 0.0, 0.0])
+    # Below the bound but above reengage_error: still released.
+    np.testing.assert_array_equal(scale[4:7, 0], 0.0)
+    # Calm for hold_time (5 steps of 0.02 s) before re-engaging, then +0.2 per step.
+    np.testing.assert_array_equal(scale[7:11, 0], 0.0)
+    np.testing.assert_allclose(scale[11:17, 0], [0.2, 0.4, 0.6, 0.8, 1.0, 1.0], atol=1e-12)
+
+
+def test_an_unactuated_joint_is_released_until_it_responds():
+    settings = ShieldSettings(error_bound=None, release_time=0.0, reengage_time=0.0, hold_time=0.04)
+    shield = CorrectionShield(settings, 1, 0.02, LIMIT)
+    stuck = [(False, False), (False, True), (False, True), (False, False), (False, False),
+             (False, False)]  # fmt: skip
+    scale = _steps(shield, [(0.0, 0.0)] * 6, stuck)
+    np.testing.assert_array_equal(scale[:, 0], 1.0)
+    np.testing.assert_array_equal(scale[:, 1], [1, 0, 0, 0, 1, 1])
+    with pytest.raises(ValueError, match="needs the fault identification"):
+        shield.apply(np.zeros((1, 2)), np.zeros((1, 2)), None)
+
+
+def test_rate_limit_bounds_the_change_of_the_applied_correction():
+    shield = CorrectionShield(ShieldSettings(rate_limit=50.0), 1, 0.02, LIMIT)
+    applied = [
+        shield.apply(np.array([[c, -c]]), np.zeros((1, 2)), np.zeros((1, 2), bool))[0]
+        for c in (10.0, 10.0, 10.0, -10.0)
+    ]
+    np.testing.assert_allclose(applied, [[1, -1], [2, -2], [3, -3], [2, -2]])
+    shield.reset()
+    np.testing.assert_array_equal(shield.applied, 0.0)
+
+
+class _Constant:
+    """A policy of one constant normalized correction, for single and batched observations."""
+
+    def __init__(self, action):
+        self.action = np.asarray(action, dtype=np.float32)
+
+    def predict(self, obs, deterministic=True):
+        obs = np.asarray(obs)
+        return (np.broadcast_to(self.action, obs.shape[:-1] + (2,)).copy(), None)
+
+
+STUCK = Scenario(name="stuck", faults=(ActuatorFault(joint=2, start=0.3, kind="stuck", end=0.8),))
+
+
+def test_single_and_vector_env_shield_alike_and_the_shield_reads_no_ground_truth():
+    """PDResidualAction's shield and ShieldedVectorEnv apply the same law to the same loop.
+
+    Motor 2 stuck from 0.3 s to 0.8 s; a policy that always asks for a large correction on
+    both joints. The shield releases joint 2 once the identification reads it stuck (its
+    applied correction goes to 0), and the single env and the vector env agree step by step.
+    """
+    shield = {"error_bound": 0.5, "reengage_error": 0.1, "release_time": 0.04}
+    policy = _Constant([0.8, 0.8])
+    single = make_policy_env("compensated", STUCK, duration=1.2, shield=shield)
+    obs, _ = single.reset(seed=0)
+    vec = make_policy_vector_env("compensated", [STUCK, STUCK], duration=1.2, shield=shield)
+    assert isinstance(vec, ShieldedVectorEnv) and vec.unwrapped.monitor_settings.identification
+    vobs, _ = vec.reset(seed=[0, 0])
+    scales, corrections = [], []
+    for _ in range(55):
+        obs, _, term, trunc, info = single.step(policy.predict(obs)[0])
+        vobs, _, vterm, vtrunc, vinfo = vec.step(policy.predict(vobs)[0])
+        np.testing.assert_allclose(vobs[0], obs, rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(vinfo["shield_scale"][0], info["shield_scale"])
+        scales.append(info["shield_scale"])
+        corrections.append(info["u_correction"])
+        if term or trunc:
+            break
+    scales = np.array(scales)
+    assert scales[:15].min() == 1.0  # before the fault, the policy's correction
+    assert scales[:, 1].min() == 0.0  # joint 2 handed back to the compensating PD
+    assert np.abs(np.array(corrections)[scales[:, 1] == 0.0, 1]).max() == 0.0
+    single.close()
+    vec.close()
+
+
+def test_a_transparent_shield_changes_nothing():
+    """A shield that never trips applies the policy's correction: the same episode."""
+    transparent = {"error_bound": 1e6, "reengage_error": 1.0, "unactuated": False}
+    policy = _Constant([0.3, -0.2])
+    plain = make_policy_env("blind", STUCK, duration=0.4)
+    shielded = make_policy_env("blind", STUCK, duration=0.4, shield=transparent)
+    a, _ = plain.reset(seed=0)
+    b, _ = shielded.reset(seed=0)
+    for _ in range(20):
+        a, *_ = plain.step(policy.predict(a)[0])
+        b, *_ = shielded.step(policy.predict(b)[0])
+        np.testing.assert_array_equal(a, b)
+
+
+def test_a_shield_that_reads_the_identification_needs_it():
+    from flexarm_gym.agents.residual_policy import PDResidualAction
+    from flexarm_gym.envs.flexarm_env import FlexarmEnv
+    from flexarm_gym.wrappers import ResidualMonitor
+
+    with pytest.raises(ValueError, match="identification"):
+        PDResidualAction(ResidualMonitor(FlexarmEnv(duration=0.2)), shield=True)
+    PDResidualAction(FlexarmEnv(duration=0.2), shield={"unactuated": False})
+
+
+def test_method_names_with_a_shield():
+    assert ev.split_method("ppo_blind_1m") == ("ppo_blind_1m", None)
+    assert ev.split_method("ppo_blind_1m+shield_error")[1] == ShieldSettings(unactuated=False)
+    with pytest.raises(ValueError, match="unknown shield 'shieldx'"):
+        ev.split_method("ppo_blind_1m+shieldx")
+    with pytest.raises(ValueError, match="baselines"):
+        ev.split_method("comp_pd+shield")
+    available = ev.available_methods()
+    runs = ev.shielded_methods(["pd", "ppo_blind_1m+shield"], available)
+    assert [r.name for r in runs["ppo_blind_1m+shield"]] == [
+        f"{r.name}+shield" for r in available["ppo_blind_1m"]
+    ]
+    with pytest.raises(ValueError, match="unknown policies"):
+        ev.shielded_methods(["nope+shield"], available)
+
+
+def test_recovery_group_is_apart_and_leaves_the_other_groups_unchanged():
+    plain = ev.build_suite(3, 0, 30.0)
+    with_recovery = ev.build_suite(3, 0, 30.0, recovery=True)
+    assert with_recovery[: len(plain)] == plain
+    recovery = with_recovery[len(plain) :]
+    assert len(recovery) == len(ev.RECOVERY_EVENTS)
+    for s in recovery:
+        (fault,) = s.faults
+        assert fault.kind in ("stuck", "total_loss") and fault.end < 30.0
+    groups, before = pr.scenario_groups(with_recovery), pr.scenario_groups(plain)
+    assert groups.pop("recovery") == [s.name for s in recovery]
+    assert groups == before
+    # scaled with the duration: every fault recovers inside a short episode too
+    assert all(s.faults[0].end < 3.0 for s in ev.recovery_scenarios(3.0))
+
+
+def _row(policy, run, scenario, score, terminated=False):
+    return {"policy": policy, "run": run, "scenario": scenario, "onset_time": 1.0,
+            "rmse": score, "rmse_post_onset": score, "terminated": terminated}  # fmt: skip
+
+
+def test_regret_list_and_terminations_per_run():
+    rows = [
+        _row("comp_pd", "comp_pd", "a", 1.0), _row("comp_pd", "comp_pd", "b", 0.2),
+        _row("comp_pd", "comp_pd", "c", 5.0, True),
+        _row("m", "m0", "a", 1.5), _row("m", "m1", "a", 1.8),  # mean 1.65 > 1.6
+        _row("m", "m0", "b", 0.3), _row("m", "m1", "b", 0.3, True),
+        _row("m", "m0", "c", 5.0, True), _row("m", "m1", "c", 5.0, True),
+    ]  # fmt: skip
+    over = pr.regret_scenarios(rows, "m", ["a", "b", "c"])
+    assert [e["scenario"] for e in over] == ["a"]  # 1.65 > 1.5 x 1.0 + 0.1
+    assert over[0]["runs_over"] == 1 and over[0]["bound"] == pytest.approx(1.6)
+    assert pr.unavoidable_terminations(rows, ["a", "b", "c"]) == ["c"]
+    report = {
+        "runs": {"m": ["m0", "m1"], "comp_pd": ["comp_pd"]},
+        "groups": {"all": ["a", "b", "c"]},
+        "terminated_by_scenario": {"m": {"a": 0, "b": 1, "c": 2}, "comp_pd": {"c": 1}},
+        "unavoidable_terminations": ["c"],
+    }
+    assert pr.terminations_per_run(report, "m") == 0.5
+    assert pr.terminations_per_run(report, "comp_pd") == 0.0
