@@ -202,6 +202,7 @@ SHIELD_OPTIONS: dict[str, Any] = {
     "release_time": 0.1,
     "reengage_time": 2.0,
     "rate_limit": None,
+    "whole_arm": False,
 }
 
 
@@ -236,6 +237,10 @@ class ShieldSettings:
             once).
         reengage_time: Ramp time (s) from 0 back to the policy's, >= 0.
         rate_limit: Largest change of the applied correction (N m/s) per joint; None: no limit.
+        whole_arm: Release both joints when either trips, and re-engage them together once
+            both are calm: the loop is then the inner law alone while the arm is far off (the
+            policy's correction of one joint is computed from the other joint's state too,
+            which it never saw that far off).
     """
 
     error_bound: float | None = 1.0
@@ -245,6 +250,7 @@ class ShieldSettings:
     release_time: float = 0.1
     reengage_time: float = 2.0
     rate_limit: float | None = None
+    whole_arm: bool = False
 
     @classmethod
     def from_args(cls, spec: Any = True, prefix: str = "shield ") -> ShieldSettings | None:
@@ -301,6 +307,7 @@ class ShieldSettings:
             release_time=nonnegative_number(prefix + "release_time", o["release_time"]),
             reengage_time=nonnegative_number(prefix + "reengage_time", o["reengage_time"]),
             rate_limit=None if rate is None else positive_number(prefix + "rate_limit", rate),
+            whole_arm=boolean(prefix + "whole_arm", o["whole_arm"]),
         )
 
 
@@ -311,6 +318,7 @@ SHIELD_VARIANTS: dict[str, ShieldSettings] = {
     "shield_error": ShieldSettings(unactuated=False),
     "shield_ident": ShieldSettings(error_bound=None),
     "shield_rate": ShieldSettings(rate_limit=100.0),
+    "shield_arm": ShieldSettings(unactuated=False, whole_arm=True),
 }
 
 
@@ -381,8 +389,11 @@ class CorrectionShield:
             stuck = np.asarray(unactuated, dtype=bool)
             trip |= stuck
             responding = ~stuck
-        self.engaged &= ~trip
         calm = ~trip & responding & (error < s.reengage_error)
+        if s.whole_arm:  # one decision for both joints
+            trip = np.broadcast_to(trip.any(axis=-1, keepdims=True), trip.shape)
+            calm = np.broadcast_to(calm.all(axis=-1, keepdims=True), calm.shape)
+        self.engaged &= ~trip
         self.calm_time = np.where(calm & ~self.engaged, self.calm_time + self.dt, 0.0)
         self.engaged |= self.calm_time >= s.hold_time
         down = 1.0 if s.release_time == 0 else self.dt / s.release_time

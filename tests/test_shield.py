@@ -227,3 +227,18 @@ def test_regret_list_and_terminations_per_run():
     }
     assert pr.terminations_per_run(report, "m") == 0.5
     assert pr.terminations_per_run(report, "comp_pd") == 0.0
+
+
+def test_whole_arm_releases_and_reengages_both_joints_together():
+    settings = ShieldSettings(
+        unactuated=False, whole_arm=True, hold_time=0.02, release_time=0.0, reengage_time=0.0
+    )
+    shield = CorrectionShield(settings, 2, 0.02, LIMIT)
+    errors = [[(1.5, 0.0), (0.0, 0.0)], [(0.1, 0.5), (0.0, 0.0)], [(0.1, 0.1), (0.0, 0.0)]]
+    scales = []
+    for e in errors:
+        shield.apply(np.ones((2, 2)), np.array(e), None)
+        scales.append(shield.scale.copy())
+    # env 0: joint 1 trips, both joints go; joint 2 above reengage_error keeps both out
+    np.testing.assert_array_equal([s[0] for s in scales], [[0, 0], [0, 0], [1, 1]])
+    np.testing.assert_array_equal([s[1] for s in scales], [[1, 1]] * 3)  # env 1 untouched
