@@ -331,7 +331,9 @@ def split_method(name: str) -> tuple[str, ShieldSettings | None]:
 
     A name without ``+`` has no shield; after ``+`` comes one of
     :data:`flexarm_gym.agents.residual_policy.SHIELD_VARIANTS` (``shield``, ``shield_error``,
-    ``shield_ident``, ``shield_rate``): the same runs, their correction supervised.
+    ``shield_ident``, ``shield_rate``, ``shield_arm``): the same runs, their correction
+    supervised. A variant's settings are fixed by its name, which the job keys hash: change
+    a variant's settings and a ``--resume`` would reuse results of the old ones.
 
     Raises:
         ValueError: If the variant is unknown, or a baseline is given a shield.
