@@ -242,3 +242,28 @@ def test_whole_arm_releases_and_reengages_both_joints_together():
     # env 0: joint 1 trips, both joints go; joint 2 above reengage_error keeps both out
     np.testing.assert_array_equal([s[0] for s in scales], [[0, 0], [0, 0], [1, 1]])
     np.testing.assert_array_equal([s[1] for s in scales], [[1, 1]] * 3)  # env 1 untouched
+
+
+def test_report_scores_the_recovery_group_apart_and_leaves_the_others_unchanged():
+    suite = ev.build_suite(2, 0, 30.0, recovery=True)
+    plain = [s for s in suite if not s.name.startswith("recovery_")]
+    rng = np.random.default_rng(0)
+    rows = [
+        _row(m, run, s.name, float(rng.uniform(0.1, 2.0)), terminated=s.name == "recovery_lost1_16s_4s")
+        for m, runs in (("comp_pd", ["comp_pd"]), ("m", ["m0", "m1"]))
+        for run in runs
+        for s in suite
+    ]  # fmt: skip
+    report = pr.evaluation_report(rows, suite, ["comp_pd", "m"], [("m", "comp_pd")], reps=50)
+    before = pr.evaluation_report(
+        [r for r in rows if not r["scenario"].startswith("recovery_")], plain, ["comp_pd", "m"],
+        [("m", "comp_pd")], reps=50,
+    )  # fmt: skip
+    assert "## Recovery group" in pr.safety_markdown(report)
+    for key in ("aggregates", "improvement"):
+        recovery = report[key].pop("recovery")
+        assert set(recovery) and report[key] == before[key]
+    assert report["profiles"] == before["profiles"] and report["paired"] == before["paired"]
+    # every run of every method terminated there: unavoidable, it counts for neither
+    assert report["unavoidable_terminations"] == ["recovery_lost1_16s_4s"]
+    assert pr.terminations_per_run(report, "m", "recovery") == 0.0

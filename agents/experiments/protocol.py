@@ -642,13 +642,18 @@ def evaluation_report(
     methods = list(methods)
     pairs = [(x, y) for x, y in pairs if x in methods and y in methods]
     groups = scenario_groups(suite)
-    all_scores = score_matrices(rows, methods, groups["all"])
+    # Every scored scenario: those of "all", then the recovery group's (in no other group).
+    scored = list(dict.fromkeys(n for members in groups.values() for n in members))
+    scored_scores = score_matrices(rows, methods, scored)
     runs = {m: sorted({str(r["run"]) for r in rows if r["policy"] == m}) for m in methods}
-    column = {name: i for i, name in enumerate(groups["all"])}
+    column = {name: i for i, name in enumerate(scored)}
 
     def subset(members: list[str]) -> dict[str, np.ndarray]:
         idx = [column[n] for n in members]
-        return {m: all_scores[m][:, idx] for m in methods}
+        return {m: scored_scores[m][:, idx] for m in methods}
+
+    # The profiles and the paired differences are over "all", the recovery group apart.
+    all_scores = subset(groups["all"])
 
     report: dict[str, Any] = {
         "score": "post-onset RMSE of theta_c (rad) with events, episode RMSE without",
@@ -673,8 +678,6 @@ def evaluation_report(
         "aggregates_scenario_bootstrap": {},
         "improvement": {},
     }
-    scored = [n for members in groups.values() for n in members]
-    scored = list(dict.fromkeys(scored))
     report["terminated_by_scenario"] = {
         m: {n: sum(bool(r["terminated"]) for r in rows if r["policy"] == m and r["scenario"] == n)
             for n in scored}
