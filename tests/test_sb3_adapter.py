@@ -145,6 +145,34 @@ def test_info_keys_select_what_is_unbatched():
             np.testing.assert_equal(fast_info, {k: exp[k] for k in fast_info})
 
 
+def test_info_keys_only_at_episode_end_give_the_finished_envs_what_dummy_vec_env_does():
+    # What a VecMonitor's info_keywords read: the finished envs' infos, the same as every-step
+    # unbatching gives them; the other envs carry SB3's keys alone.
+    keys = ("step", "nested")
+    (every, dummy), (at_end, _) = make_pair(tagged_fns(), keys), make_pair(tagged_fns(), keys)
+    at_end = SB3VecEnvAdapter(at_end.vector_env, info_keys=keys, only_at_episode_end=True)
+    for env in (every, dummy, at_end):
+        env.seed(5)
+        env.reset()
+    rng = np.random.default_rng(2)
+    finished = 0
+    for _ in range(110):
+        actions = random_actions(rng)
+        _, _, dones, infos = at_end.step(actions)
+        _, _, _, every_infos = every.step(actions)
+        dummy.step(actions)
+        for info, every_info, done in zip(infos, every_infos, dones, strict=True):
+            if done:
+                np.testing.assert_equal(info, every_info)
+                finished += 1
+            else:
+                assert info.keys() == {"TimeLimit.truncated"}
+        assert_infos_equal(at_end.reset_infos, every.reset_infos)
+    assert finished >= 6  # episodes of 20 and 50 steps ended, terminated and truncated
+    with pytest.raises(ValueError, match="only_at_episode_end must be true or false, got 1"):
+        SB3VecEnvAdapter(every.vector_env, only_at_episode_end=1)
+
+
 @pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.DISABLED, None])
 def test_other_autoreset_modes_are_refused(mode):
     vector_env = SyncVectorEnv([make_pendulum] * 2, autoreset_mode=mode or AutoresetMode.SAME_STEP)

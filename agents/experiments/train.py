@@ -35,7 +35,9 @@ Nothing is lost when a run is killed (:class:`ResumableCheckpoint`, :class:`Resu
   segments' manifests under ``"history"``, and a fresh run into a used folder first moves
   the earlier run's files into ``previous/``.
 
-Torch runs on one thread: small MLPs train fastest so on this 2-core machine.
+Torch runs on ``torch_threads`` threads (a run key, default 1): the small MLPs of the shipped
+settings train fastest on one on this 2-core machine; :mod:`flexarm_gym.agents.experiments.
+train_benchmark` measures what another count does to large-batch settings.
 
 Seeds of a method: ``flexarm-train-sweep --algo ppo --flavour fault_aware --seeds 0 1 2 3 4``
 (:func:`train_sweep`) trains one run per seed through the project's job runner
@@ -92,6 +94,8 @@ from flexarm_gym.agents.learned import (
 )
 
 HYPERPARAM_DIR = Path(__file__).resolve().parents[1] / "hyperparams"
+#: Deterministic episodes of each evaluation during training (:class:`ResumableEval`).
+EVAL_EPISODES = 3
 #: Keys of a hyperparameter entry that configure the run rather than the algorithm.
 RUN_KEYS = (
     "n_timesteps",
@@ -102,6 +106,8 @@ RUN_KEYS = (
     "policy",
     "eval_freq",
     "checkpoint_freq",
+    "torch_threads",
+    "eval_envs",
 )
 #: Final-info keys the SB3 Monitor writes per episode.
 MONITOR_INFO_KEYS = ("scenario", "first_detection_time")
@@ -132,6 +138,35 @@ def load_hyperparams(algo: str, flavour: str, path: str | Path | None = None) ->
     entry = dict(table[key])
     check_hyperparams(algo, entry, f"{path}: {key}")
     return entry
+
+
+def training_settings(
+    algo: str,
+    flavour: str,
+    path: str | Path | None = None,
+    overrides: Mapping[str, Any] | None = None,
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """A hyperparameter entry split into the run's settings and the algorithm's arguments.
+
+    Args:
+        algo: ``"ppo"`` or ``"sac"``.
+        flavour: The policy flavour (its entry ``Flexarm-v0-<flavour>``).
+        path: Another YAML file (None: ``agents/hyperparams/<algo>.yml``).
+        overrides: Keys replacing the entry's (checked as the file's are).
+
+    Returns:
+        ``(run, params)``: the :data:`RUN_KEYS` present, and the rest (SB3's keyword
+        arguments).
+
+    Raises:
+        ValueError: As :func:`load_hyperparams`, or for a bad override (naming it).
+    """
+    entry = load_hyperparams(algo, flavour, path)
+    if overrides:
+        entry.update(overrides)
+        check_hyperparams(algo, entry, f"{path or algo + '.yml'} with overrides {dict(overrides)}")
+    run = {key: entry.pop(key) for key in RUN_KEYS if key in entry}
+    return run, entry
 
 
 #: The largest sizes a hyperparameter file may ask for: far beyond any run of this project,
@@ -214,6 +249,8 @@ HYPERPARAM_CHECKS: dict[str, dict[str, Callable[[str, Any], Any]]] = {
         "policy": lambda n, v: _one_of(n, v, ("MlpPolicy",)),
         "eval_freq": _steps,
         "checkpoint_freq": _steps,
+        "torch_threads": lambda n, v: V.int_in_range(n, v, 1, 256),
+        "eval_envs": lambda n, v: V.int_in_range(n, v, 1, EVAL_EPISODES),
     },
     "common": {
         "learning_rate": lambda n, v: V.number_in_range(n, v, 0.0, 1.0, open_low=True),
@@ -371,7 +408,8 @@ def make_vector_training_env(
         duration=duration,
         **(env_kwargs or {}),
     )
-    adapter = SB3VecEnvAdapter(vec, info_keys=MONITOR_INFO_KEYS)
+    # The Monitor's keys are read at episode ends only: unbatched only then (less per step).
+    adapter = SB3VecEnvAdapter(vec, info_keys=MONITOR_INFO_KEYS, only_at_episode_end=True)
     adapter.seed(seed)
     filename = None if monitor_prefix is None else f"{monitor_prefix}vector"
     return VecMonitor(adapter, filename=filename, info_keywords=MONITOR_INFO_KEYS)
@@ -648,11 +686,10 @@ def train(
 
     if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
         raise ValueError(f"seed must be an int in [0, {MAX_SEED}], got {seed!r}")
-    torch.set_num_threads(1)
     if ship is not None:
         policy_name(ship)  # refused now, not after the training
-    params = load_hyperparams(algo, flavour, hyperparams)
-    run = {key: params.pop(key) for key in RUN_KEYS if key in params}
+    run, params = training_settings(algo, flavour, hyperparams)
+    torch.set_num_threads(int(run.get("torch_threads", 1)))
     total = int(timesteps if timesteps is not None else run.get("n_timesteps", 100_000))
     if total < 1:
         raise ValueError(f"timesteps must be positive, got {total}")
@@ -687,7 +724,10 @@ def train(
     vector = bool(run.get("vector_env", False)) if vector is None else vector
     make = make_vector_training_env if vector else make_vec_env
     env = make(flavour, n_envs, duration, seed, str(monitor_dir / f"seg{segment}_"), env_kwargs)
-    eval_env = make(flavour, 1, duration, seed + 10_000, None, env_kwargs)
+    # eval_envs > 1 runs the evaluation's episodes side by side (other scenario draws than
+    # one env's back to back, so the default stays 1, the shipped runs' evaluation).
+    eval_envs = int(run.get("eval_envs", 1))
+    eval_env = make(flavour, eval_envs, duration, seed + 10_000, None, env_kwargs)
     cls = {"sac": SAC, "ppo": PPO}[algo]
     start_steps = 0
     wall_offset = 0.0
@@ -715,7 +755,7 @@ def train(
     evaluation = ResumableEval(
         eval_env,
         eval_freq=max(1, int(run.get("eval_freq", 10_000))),
-        n_eval_episodes=3,
+        n_eval_episodes=EVAL_EPISODES,
         log_path=run_dir / "eval",
         best_model_save_path=run_dir,
         segment=segment,

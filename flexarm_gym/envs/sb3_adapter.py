@@ -44,7 +44,10 @@ in ``final_info``; so the adapter sends the former to ``reset_infos`` and the la
 per key and per env every step; ``info_keys=()`` skips it entirely, and then ``infos`` carry
 only the keys SB3 itself needs (``terminal_observation`` and ``TimeLimit.truncated``).
 ``VecMonitor`` computes episode returns from rewards and dones, so it works with ``()``;
-``EvalCallback``'s success rate needs ``info_keys=("is_success",)``.
+``EvalCallback``'s success rate needs ``info_keys=("is_success",)``. ``only_at_episode_end=True``
+unbatches the keys only on the steps where some env finished, into the finished envs' infos
+and reset infos (the others get SB3's keys alone): all that a ``VecMonitor``'s
+``info_keywords`` read, for a fraction of the per-step work (what training uses).
 
 The vector env has no sub-env objects SB3 could reach, so ``get_attr``, ``set_attr`` and
 ``env_method`` act on the vector env itself (see their docstrings), ``env_is_wrapped`` is
@@ -67,6 +70,8 @@ from stable_baselines3.common.vec_env.base_vec_env import (
     VecEnvObs,
     VecEnvStepReturn,
 )
+
+from flexarm_gym import validation as V
 
 __all__ = ["SB3VecEnvAdapter"]
 
@@ -164,10 +169,13 @@ class SB3VecEnvAdapter(VecEnv):
         info_keys: Top-level info keys to copy into the per-env ``infos`` and
             ``reset_infos`` (nested dicts under a kept key are kept whole); None for all
             keys; ``()`` for none, the fastest, leaving only SB3's own keys.
+        only_at_episode_end: Unbatch ``info_keys`` only for envs that finished on the step
+            (their final info and reset info); the other envs' infos hold SB3's keys only.
 
     Raises:
         TypeError: If ``vector_env`` is not a ``gymnasium.vector.VectorEnv``.
-        ValueError: If its autoreset mode is missing or not SAME_STEP.
+        ValueError: If its autoreset mode is missing or not SAME_STEP, or
+            ``only_at_episode_end`` is not a bool.
 
     Example:
         >>> import gymnasium as gym
@@ -180,7 +188,12 @@ class SB3VecEnvAdapter(VecEnv):
         (4, 3)
     """
 
-    def __init__(self, vector_env: VectorEnv, info_keys: Sequence[str] | None = None):
+    def __init__(
+        self,
+        vector_env: VectorEnv,
+        info_keys: Sequence[str] | None = None,
+        only_at_episode_end: bool = False,
+    ):
         if not isinstance(vector_env, VectorEnv):
             raise TypeError(
                 f"SB3VecEnvAdapter needs a gymnasium.vector.VectorEnv, got {type(vector_env)}; "
@@ -203,6 +216,7 @@ class SB3VecEnvAdapter(VecEnv):
         # Set before super().__init__, which queries render_mode through get_attr.
         self.vector_env = vector_env
         self.info_keys: tuple[str, ...] | None = None if info_keys is None else tuple(info_keys)
+        self.only_at_episode_end = V.boolean("only_at_episode_end", only_at_episode_end)
         self._actions: np.ndarray | None = None
         super().__init__(
             vector_env.num_envs,
@@ -301,7 +315,10 @@ class SB3VecEnvAdapter(VecEnv):
                 infos[i]["terminal_observation"] = _take(final_obs, i)
             if self.info_keys != ():
                 # A done env's top-level info is the autoreset's; its step info is final_info.
-                reset_targets: list[dict[str, Any] | None] = list(infos)
+                # Only the finished envs' infos take the keys when only_at_episode_end.
+                reset_targets: list[dict[str, Any] | None] = (
+                    [None] * self.num_envs if self.only_at_episode_end else list(infos)
+                )
                 for i in done_envs:
                     self.reset_infos[i] = {}
                     reset_targets[i] = self.reset_infos[i]
@@ -313,7 +330,7 @@ class SB3VecEnvAdapter(VecEnv):
             else:
                 for i in done_envs:
                     self.reset_infos[i] = {}
-        else:
+        elif not self.only_at_episode_end:
             self._unbatch(info, list(infos))
         return (
             _copy_obs(obs),

@@ -1,0 +1,97 @@
+"""The training benchmark runs on a tiny budget and reports every field (no timing is asserted)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from flexarm_gym.agents.experiments import train_benchmark as tb  # noqa: E402
+from flexarm_gym.agents.experiments.train import (  # noqa: E402
+    HYPERPARAM_DIR,
+    check_hyperparams,
+    load_hyperparams,
+    training_settings,
+)
+from flexarm_gym.agents.learned import FLAVOURS  # noqa: E402
+from flexarm_gym.scripts import train_benchmark as script  # noqa: E402
+
+# Tiny runs: 2 envs x 8 steps, 0.2 s episodes (10 policy steps), so episodes end and reset
+# inside the budget and one evaluation takes three short episodes.
+TINY = "n_envs=2,n_steps=8,batch_size=8,n_epochs=1,episode_duration=0.2,eval_freq=100"
+
+
+def _settings():
+    return [
+        f"small={HYPERPARAM_DIR / 'ppo.yml'},{TINY}",
+        f"large={HYPERPARAM_DIR / 'ppo_large_batch.yml'},{TINY.replace('n_envs=2', 'n_envs=4')}",
+    ]
+
+
+def test_the_large_batch_file_passes_its_checks_and_keeps_the_shipped_task():
+    shipped = load_hyperparams("ppo", "compensated_estimate")
+    for flavour in FLAVOURS:
+        entry = load_hyperparams("ppo", flavour, HYPERPARAM_DIR / "ppo_large_batch.yml")
+        check_hyperparams("ppo", entry)
+        # Only the learner's settings change: the task trained on is the shipped one.
+        for key in ("episode_duration", "env_kwargs", "gamma", "gae_lambda", "policy_kwargs"):
+            assert entry[key] == shipped[key], key
+
+
+def test_settings_parse_and_bad_ones_are_refused_naming_them():
+    setting = tb.parse_setting(f"x={HYPERPARAM_DIR / 'ppo.yml'},n_envs=16,learning_rate=1e-3")
+    assert setting.name == "x" and setting.overrides == {"n_envs": 16, "learning_rate": 1e-3}
+    run, params = training_settings("ppo", "blind", setting.path, setting.overrides)
+    assert run["n_envs"] == 16 and params["learning_rate"] == 1e-3 and "n_envs" not in params
+    for text, message in [
+        ("nofile", "NAME=FILE"),
+        ("x=/no/such.yml", "no hyperparameter file"),
+        (f"x={HYPERPARAM_DIR / 'ppo.yml'},n_envs", "'n_envs' is not key=value"),
+    ]:
+        with pytest.raises(ValueError, match=message):
+            tb.parse_setting(text)
+    with pytest.raises(ValueError, match="n_envs must be an int in"):
+        training_settings("ppo", "blind", None, {"n_envs": 0})
+    with pytest.raises(ValueError, match="distinct"):
+        tb.run_benchmark([setting, setting], timesteps=10)
+
+
+def test_the_benchmark_writes_and_prints_every_field(tmp_path, capsys):
+    out = tmp_path / "bench"
+    argv = ["--settings", *_settings(), "--timesteps", "48", "--rounds", "2", "--out", str(out)]
+    results = script.main(argv)
+    printed = capsys.readouterr().out
+    data = json.loads((out / "train_benchmark.json").read_text())
+    assert data["results"] == json.loads(json.dumps(results))
+    assert [r["setting"] for r in results] == ["small", "large"]
+    for r in results:
+        assert set(r) == set(tb.RESULT_FIELDS)
+        # Whole rollouts: the budget, rounded up to the rollout per round.
+        assert r["timesteps"] >= 48 and r["timesteps"] % r["rollout"] == 0
+        assert r["rollout"] == r["n_envs"] * r["n_steps"] and r["updates"] >= 1
+        for key in ("env_s", "rollout_overhead_s", "gradient_s", "eval_s"):
+            assert r[key] >= 0, key
+        assert r["policy_steps_per_s"] > 0 and r["extrapolated"]
+        assert r["evals_per_1m"] == 10_000 and math.isfinite(r["s_per_1m"])
+    assert results[0]["speedup"] == 1.0
+    assert (results[0]["n_envs"], results[1]["n_envs"]) == (2, 4)
+    table = (out / "train_benchmark.md").read_text()
+    assert table in printed and "extrapolated" in table and "loaded machine" in table
+    for r in results:
+        assert f"| {r['setting']} | {r['n_envs']} x {r['n_steps']} ({r['rollout']}) |" in table
+    assert json.loads((out / "manifest.json").read_text())["finished"]
+
+
+def test_the_benchmark_is_seeded():
+    setting = tb.parse_setting(f"s={HYPERPARAM_DIR / 'ppo.yml'},{TINY}")
+
+    def parameters():
+        trainee = tb._build(setting, "blind", seed=3)
+        trainee.model.learn(16)
+        return [p.detach().clone() for p in trainee.model.policy.parameters()]
+
+    first, second = parameters(), parameters()
+    assert all((a == b).all() for a, b in zip(first, second, strict=True))
