@@ -54,6 +54,10 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     parser.add_argument(
         "--no-eval", action="store_true", help="do not time an evaluation per setting"
     )
+    parser.add_argument(
+        "--table", type=_cli.writable_path, default=None,
+        help="also write the table there (docs/results/train_benchmark.md for the guide)",
+    )  # fmt: skip
     _cli.add_seed(parser)
     _cli.add_out(parser, "results/train_benchmark")
     args = parser.parse_args(argv)
@@ -83,6 +87,8 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     )
     (outputs.stage / "train_benchmark.md").write_text(table)
     outputs.finish(record={"results": results})
+    if args.table is not None:
+        args.table.write_text(table)
     print(table, end="")
     print(f"written: {args.out / 'train_benchmark.md'}, {args.out / 'train_benchmark.json'}")
     return results

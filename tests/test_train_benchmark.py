@@ -61,7 +61,8 @@ def test_settings_parse_and_bad_ones_are_refused_naming_them():
 
 def test_the_benchmark_writes_and_prints_every_field(tmp_path, capsys):
     out = tmp_path / "bench"
-    argv = ["--settings", *_settings(), "--timesteps", "48", "--rounds", "2", "--out", str(out)]
+    argv = ["--settings", *_settings(), "--timesteps", "48", "--rounds", "2", "--out", str(out),
+            "--table", str(tmp_path / "table.md")]  # fmt: skip
     results = script.main(argv)
     printed = capsys.readouterr().out
     data = json.loads((out / "train_benchmark.json").read_text())
@@ -80,6 +81,7 @@ def test_the_benchmark_writes_and_prints_every_field(tmp_path, capsys):
     assert (results[0]["n_envs"], results[1]["n_envs"]) == (2, 4)
     table = (out / "train_benchmark.md").read_text()
     assert table in printed and "extrapolated" in table and "loaded machine" in table
+    assert (tmp_path / "table.md").read_text() == table
     for r in results:
         assert f"| {r['setting']} | {r['n_envs']} x {r['n_steps']} ({r['rollout']}) |" in table
     assert json.loads((out / "manifest.json").read_text())["finished"]

@@ -797,7 +797,9 @@ def train(
     return record
 
 
-def ship_policy(run_dir: str | Path, name: str, method: str | None = None) -> Path:
+def ship_policy(
+    run_dir: str | Path, name: str, method: str | None = None, policy_dir: str | Path | None = None
+) -> Path:
     """Copy a finished run's best model (else final) to ``agents/policies/<name>``.
 
     The ``config.json`` written beside it carries the run's ``training.json`` record, with
@@ -807,6 +809,8 @@ def ship_policy(run_dir: str | Path, name: str, method: str | None = None) -> Pa
         run_dir: The run folder.
         name: The policy's (run's) name.
         method: The method it is a run of (None: its own name).
+        policy_dir: Where the policy folder goes (None: ``agents/policies``, the shipped
+            ones; another folder for runs to compare with ``flexarm-compare --policy-dirs``).
 
     Returns:
         The policy folder.
@@ -818,7 +822,7 @@ def ship_policy(run_dir: str | Path, name: str, method: str | None = None) -> Pa
         raise ValueError(f"{run_dir} has no training.json: the run has not finished")
     record = json.loads(record_path.read_text())
     best = run_dir / "best_model.zip"
-    target = POLICY_DIR / name
+    target = (POLICY_DIR if policy_dir is None else Path(policy_dir)) / name
     target.mkdir(parents=True, exist_ok=True)
     source = best if best.is_file() else run_dir / "final_model.zip"
     atomic_write(target / "model.zip", lambda f: f.write(source.read_bytes()))
