@@ -18,8 +18,9 @@ Measured per setting (wall clock, :func:`time.perf_counter`):
   action conversions, the rollout buffer, GAE);
 * **gradient updates**: SB3's ``train()`` on each rollout (the epochs of minibatch updates);
 * **evaluation**: one evaluation as a training run does it every ``eval_freq`` steps
-  (:class:`~flexarm_gym.agents.experiments.train.ResumableEval`'s 3 deterministic episodes),
-  timed once after training and multiplied by the evaluations of a 1M-step run.
+  (:class:`~flexarm_gym.agents.experiments.train.ResumableEval`'s 3 deterministic episodes on
+  ``eval_envs`` envs), timed after each round's training (the mean of the rounds) and
+  multiplied by the evaluations of a 1M-step run.
 
 Policy steps/s is the trained steps over the first three; seconds per 1M steps is 1M over
 that rate plus the evaluations, *extrapolated* from the measured budget when it is shorter
@@ -249,7 +250,7 @@ def run_benchmark(
             one rollout and possibly up to one more than this per round).
         rounds: Turns the settings take (>= 1).
         seed: Seed of the models and the training envs (the evaluation env's is +10000).
-        evaluate: Time one evaluation per setting (else ``eval_s`` is 0).
+        evaluate: Time one evaluation per setting and round (else ``eval_s`` is 0).
 
     Returns:
         One dict per setting with :data:`RESULT_FIELDS`.
@@ -269,6 +270,7 @@ def run_benchmark(
     import torch
 
     trainees = [_build(s, flavour, seed) for s in settings]
+    evaluations: dict[str, list[tuple[float, float]]] = {s.name: [] for s in settings}
     for _ in range(rounds):
         for t in trainees:
             rollout = t.model.n_steps * t.model.n_envs
@@ -283,18 +285,20 @@ def run_benchmark(
                 rollouts * rollout, callback=t.timer,
                 reset_num_timesteps=t.model.num_timesteps == 0,
             )  # fmt: skip
+            if evaluate:  # in the round too, so the evaluations share the load alike
+                start, cpu_start = time.perf_counter(), time.process_time()
+                evaluate_policy(
+                    t.model, t.eval_env, n_eval_episodes=EVAL_EPISODES, deterministic=True,
+                    warn=False,
+                )  # fmt: skip
+                evaluations[t.setting.name].append(
+                    (time.perf_counter() - start, time.process_time() - cpu_start)
+                )
     results = []
     for t in trainees:
-        eval_s = eval_cpu_s = 0.0
-        if evaluate:
-            torch.set_num_threads(t.threads)
-            start, cpu_start = time.perf_counter(), time.process_time()
-            evaluate_policy(
-                t.model, t.eval_env, n_eval_episodes=EVAL_EPISODES, deterministic=True,
-                warn=False,
-            )  # fmt: skip
-            eval_s = time.perf_counter() - start
-            eval_cpu_s = time.process_time() - cpu_start
+        timed = evaluations[t.setting.name]
+        eval_s = sum(w for w, _ in timed) / len(timed) if timed else 0.0
+        eval_cpu_s = sum(c for _, c in timed) / len(timed) if timed else 0.0
         results.append(_result(t, eval_s, eval_cpu_s))
         t.env.close()
         t.eval_env.close()
