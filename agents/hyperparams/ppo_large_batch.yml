@@ -1,25 +1,26 @@
 # Large-batch PPO for flexarm_gym.agents.experiments.train (same keys and run keys as ppo.yml):
 #   --hyperparams agents/hyperparams/ppo_large_batch.yml
-# What it trades: more envs stepped together (one policy forward per 32 env steps instead of
-# 8) and fewer, larger gradient steps per rollout (4 epochs of 1024-step minibatches instead
-# of 10 of 250: about 16 times fewer optimizer steps per 1M policy steps), for a 1M-step run
-# several times faster (python -m flexarm_gym.scripts.train_benchmark measures it). Fewer
-# optimizer steps learn less per sample; the larger learning rate makes up part of it. Whether
-# the policies are as good is measured by the comparison, not assumed (docs/guides/training.md).
+# What it trades: more envs stepped together (one vector-env step and one policy forward per
+# 128 env steps instead of 8) and fewer, larger gradient steps per rollout (4 epochs of
+# 2048-step minibatches instead of 10 of 250: about 20 times fewer optimizer steps per 1M
+# policy steps), for a 1M-step run about 7 times faster (python -m
+# flexarm_gym.scripts.train_benchmark measures it). Fewer optimizer steps learn less per
+# sample, which the larger learning rate makes up only in part: at 1M steps its policy is
+# worse than the shipped ones (docs/guides/training.md has the comparison).
 Flexarm-v0-blind: &ppo_large_batch
   n_timesteps: 1000000
-  n_envs: 32
+  n_envs: 128
   episode_duration: 30.0
   # As ppo.yml: an exploration episode past 2 rad of error ends (with the termination penalty).
   env_kwargs: {max_tracking_error: 2.0}
   vector_env: true
   policy: MlpPolicy
-  # One thread: the 64-64 MLP's minibatch of 1024 is too small for a second thread to pay on
-  # a shared 2-core machine (the benchmark measures it).
+  # One thread: a second one made training several times slower beside other work on this
+  # shared 2-core machine (measured with the benchmark, torch_threads=2).
   torch_threads: 1
   learning_rate: 0.001
-  n_steps: 128
-  batch_size: 1024
+  n_steps: 64
+  batch_size: 2048
   n_epochs: 4
   gamma: 0.98
   gae_lambda: 0.95
