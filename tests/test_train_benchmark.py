@@ -97,3 +97,15 @@ def test_the_benchmark_is_seeded():
 
     first, second = parameters(), parameters()
     assert all((a == b).all() for a, b in zip(first, second, strict=True))
+
+
+def test_a_bad_setting_on_the_command_line_is_one_line_and_writes_nothing(
+    tmp_path, monkeypatch, capsys
+):
+    monkeypatch.setattr("sys.argv", ["train_benchmark"])
+    status = script._cli.run(
+        script.main, ["--settings", "x=/no/such.yml", "--out", str(tmp_path / "o")]
+    )
+    err = capsys.readouterr().err.strip().splitlines()
+    assert status == 2 and len(err) == 1 and "no hyperparameter file" in err[0], err
+    assert not (tmp_path / "o").exists()
