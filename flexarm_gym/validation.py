@@ -2,10 +2,18 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import dataclasses
+import math
+import numbers
+import textwrap
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
+
+#: A check declared on a settings field: ``check(name, value)`` returns the checked value or
+#: raises ValueError naming ``name`` and the value.
+Check = Callable[[str, Any], Any]
 
 # -- Gymnasium API arguments (seeds, reset options, batched actions) ---------------------------
 
@@ -347,3 +355,306 @@ def number_entries(
     if not ok:
         raise ValueError(f"{name} must be {what}, got {value!r}")
     return arr
+
+
+def bounded_array(
+    name: str, value: Any, shape: tuple[int, ...], low: float, high: float, why: str
+) -> np.ndarray:
+    """``value`` as a finite float array of ``shape`` with entries in (``low``, ``high``].
+
+    Args:
+        name: The argument's name, for the message.
+        value: Real numbers (not strings or bools).
+        shape: The array's shape.
+        low: Every entry must exceed it.
+        high: Every entry must be at most it.
+        why: Why the upper bound (for the message).
+
+    Raises:
+        ValueError: Naming ``name``, the range and the value.
+    """
+    arr = real_array(name, value, shape)
+    if not (np.all(arr > low) and np.all(arr <= high)):
+        raise ValueError(f"{name} must be numbers in ({low:g}, {high:g}] ({why}), got {value!r}")
+    return arr
+
+
+def choice(name: str, value: Any, allowed: Iterable[Any]) -> Any:
+    """``value`` if it is one of ``allowed`` (compared by equality, strings kept strings).
+
+    Raises:
+        ValueError: Naming ``name``, the allowed values and the value.
+    """
+    allowed = tuple(allowed)
+    # A hashable test first: an unhashable or array value is never one of the choices.
+    if not any(value is a or (type(value) is type(a) and value == a) for a in allowed):
+        shown = ", ".join(map(repr, allowed))
+        raise ValueError(f"{name} must be one of {shown}, got {value!r}")
+    return value
+
+
+def value_object(name: str, value: Any, cls: type, default: Callable[[], Any]) -> Any:
+    """An instance of ``cls``, its ``to_dict`` form (read by ``cls.from_dict``), or the default.
+
+    What an env spec stores for a value object (a model, settings) is its dict; both are
+    taken back here.
+
+    Args:
+        name: The argument's name, for the message.
+        value: None (the default), an instance of ``cls`` or a mapping.
+        cls: The class; it has ``from_dict``.
+        default: Makes the default instance.
+
+    Raises:
+        ValueError: For anything else, naming ``name`` and the value's type.
+    """
+    if value is None:
+        return default()
+    if isinstance(value, Mapping):
+        return cls.from_dict(value)
+    if not isinstance(value, cls):
+        raise ValueError(
+            f"{name} must be a {cls.__name__} or its to_dict form, got {type(value).__name__}: "
+            f"{value!r}"
+        )
+    return value
+
+
+def optional(check: Check) -> Check:
+    """``check`` that also takes None (kept None)."""
+
+    def check_optional(name: str, value: Any) -> Any:
+        return None if value is None else check(name, value)
+
+    return check_optional
+
+
+def in_range(low: float, high: float, open_low: bool = False) -> Check:
+    """A :func:`number_in_range` check with these bounds, for a field declaration."""
+
+    def check_in_range(name: str, value: Any) -> float:
+        return number_in_range(name, value, low, high, open_low)
+
+    return check_in_range
+
+
+def int_range(low: int, high: int) -> Check:
+    """An :func:`int_in_range` check with these bounds, for a field declaration."""
+
+    def check_int_range(name: str, value: Any) -> int:
+        return int_in_range(name, value, low, high)
+
+    return check_int_range
+
+
+# ------------------------------------------------------ settings declared as dataclass fields
+
+
+def setting(default: Any, doc: str, check: Check | None = None) -> Any:
+    """A settings dataclass field declared with its documentation and its check.
+
+    The field is the one place an argument is declared: its default, its docstring entry
+    (:func:`settings_doc`) and its check (:func:`check_fields`).
+
+    Args:
+        default: The default value (immutable: a tuple, not a list).
+        doc: The argument's documentation (reStructuredText, one paragraph).
+        check: ``check(name, value)``, the checked value; None for an argument checked with
+            others (in the dataclass's ``__post_init__``).
+
+    Returns:
+        A :func:`dataclasses.field`.
+    """
+    return dataclasses.field(default=default, metadata={"doc": doc, "check": check})
+
+
+def check_fields(obj: Any) -> None:
+    """Run every declared check of a (frozen) settings dataclass, storing the checked values.
+
+    Raises:
+        ValueError: From the first field that fails, naming it and its value.
+    """
+    for f in dataclasses.fields(obj):
+        check = f.metadata.get("check")
+        if check is not None:
+            object.__setattr__(obj, f.name, check(f.name, getattr(obj, f.name)))
+
+
+def known_arguments(owner: str, given: Iterable[str], cls: type) -> None:
+    """Refuse argument names that are no init field of the settings dataclass ``cls``.
+
+    Raises:
+        ValueError: Naming the unknown arguments and the known ones.
+    """
+    known = [f.name for f in dataclasses.fields(cls) if f.init]
+    unknown = sorted(str(k) for k in given if k not in known)
+    if unknown:
+        raise ValueError(f"{owner} got unknown arguments {unknown}; known: {', '.join(known)}")
+
+
+def settings_doc(cls: type, indent: int = 0) -> str:
+    """The reStructuredText list of a settings dataclass's arguments, from their declarations.
+
+    Args:
+        cls: The settings dataclass (its fields declared with :func:`setting`).
+        indent: Spaces before every line (a docstring's indentation).
+
+    Returns:
+        One bullet per init field, ``name`` (default): its doc.
+    """
+    lines = []
+    for f in dataclasses.fields(cls):
+        if not f.init:
+            continue
+        default = f.default
+        shown = "" if default is dataclasses.MISSING else f" (default ``{default!r}``)"
+        lines.append(
+            textwrap.fill(
+                f"* ``{f.name}``{shown}: {f.metadata['doc']}",
+                width=96,
+                initial_indent=" " * indent,
+                subsequent_indent=" " * (indent + 2),
+                break_long_words=False,
+                break_on_hyphens=False,
+            )
+        )
+    return "\n".join(lines).lstrip()
+
+
+# ------------------------------------------------------------------- control timing of an env
+
+#: Largest sim_dt * omega of the arm's fastest mode: RK4 is stable up to 2.8 for an
+#: undamped mode, and 1 keeps its error per step small (the default 1 ms gives 0.09).
+MAX_STEP_TIMES_OMEGA = 1.0
+
+#: Largest action_repeat: a step keeps one sensor sample per substep (100 s at 1 ms).
+MAX_ACTION_REPEAT = 100_000
+
+#: Largest episode in substeps (31 years at 1 ms), so every step counter fits an int64.
+MAX_EPISODE_SUBSTEPS = 1e12
+
+
+def control_timing(sim_dt: float, action_repeat: int, duration: float, fastest: float) -> None:
+    """Check an env's timing against its physics (each value checked on its own before).
+
+    Args:
+        sim_dt: The substep (s).
+        action_repeat: Substeps per control period.
+        duration: The episode's length (s).
+        fastest: The arm's fastest mode, omega (rad/s).
+
+    Raises:
+        ValueError: If the substep is too long for RK4 on the fastest mode, the episode is
+            shorter than a control period, or longer than :data:`MAX_EPISODE_SUBSTEPS`.
+    """
+    if sim_dt * fastest > MAX_STEP_TIMES_OMEGA:
+        raise ValueError(
+            f"sim_dt={sim_dt!r} s is too long for the arm's fastest mode "
+            f"(omega = {fastest:.4g} rad/s): the RK4 physics needs sim_dt <= "
+            f"{MAX_STEP_TIMES_OMEGA} / omega = {MAX_STEP_TIMES_OMEGA / fastest:.4g} s"
+        )
+    if duration < action_repeat * sim_dt * (1.0 - 1e-9):
+        raise ValueError(
+            f"duration={duration!r} s is shorter than one control period "
+            f"(action_repeat * sim_dt = {action_repeat * sim_dt!r} s)"
+        )
+    if duration / sim_dt > MAX_EPISODE_SUBSTEPS:
+        raise ValueError(
+            f"duration={duration!r} s is {duration / sim_dt:.3g} substeps of sim_dt; "
+            f"at most {MAX_EPISODE_SUBSTEPS:.0e} (the step counters are 64-bit integers)"
+        )
+
+
+# ------------------------------------------- fields of value objects: messages name owner.field
+# They all raise ValueError (not TypeError), so that callers loading scenarios from files
+# handle one exception type.
+
+
+def field_real(owner: str, name: str, value: Any) -> float:
+    """``value`` as a finite float, refusing bools, non-numbers, NaN and infinities.
+
+    Raises:
+        ValueError: Naming ``owner.name`` and the value.
+    """
+    # bool is an int subclass and np.bool_ converts to float silently; True as a time or a
+    # torque is almost surely a bug, so refuse both.
+    if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{owner}.{name} must be a real number, got {value!r}")
+    out = float(value)
+    if not math.isfinite(out):
+        raise ValueError(f"{owner}.{name} must be finite, got {value!r}")
+    return out
+
+
+def field_index(owner: str, name: str, value: Any) -> int:
+    """``value`` as 1 or 2 (a joint or link number), refusing bools and non-integers.
+
+    Raises:
+        ValueError: Naming ``owner.name`` and the value.
+    """
+    if (
+        isinstance(value, bool | np.bool_)
+        or not isinstance(value, numbers.Integral)
+        or int(value) not in (1, 2)
+    ):
+        raise ValueError(f"{owner}.{name} must be 1 or 2, got {value!r}")
+    return int(value)
+
+
+def field_choice(owner: str, name: str, value: Any, allowed: tuple[str, ...]) -> str:
+    """``value`` if it is one of the strings in ``allowed``.
+
+    Raises:
+        ValueError: Naming ``owner.name``, the allowed strings and the value.
+    """
+    if not isinstance(value, str) or value not in allowed:
+        raise ValueError(f"{owner}.{name} must be one of {allowed}, got {value!r}")
+    return value
+
+
+def query_time(name: str, value: Any) -> float:
+    """A query time (s): a finite real number.
+
+    Raises:
+        ValueError: Naming ``time.name`` and the value.
+    """
+    return field_real("time", name, value)
+
+
+def dict_keys(owner: str, d: Any, required: set[str], allowed: set[str]) -> None:
+    """Check that ``d`` is a mapping with every ``required`` key and none outside ``allowed``.
+
+    Raises:
+        ValueError: For a non-mapping, unknown or missing keys, naming ``owner.from_dict``.
+    """
+    if not isinstance(d, Mapping):
+        raise ValueError(f"{owner}.from_dict expects a mapping, got {d!r}")
+    unknown = sorted(str(k) for k in d if k not in allowed)
+    if unknown:
+        raise ValueError(
+            f"{owner}.from_dict: unknown keys {unknown}; allowed keys: {sorted(allowed)}"
+        )
+    missing = sorted(required - set(d))
+    if missing:
+        raise ValueError(f"{owner}.from_dict: missing required keys {missing}")
+
+
+def link_lengths(owner: str, value: Any) -> tuple[float, float]:
+    """A pair of positive finite link lengths (m).
+
+    Raises:
+        ValueError: Naming ``owner.link_lengths`` and the value.
+    """
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    if isinstance(value, str | bytes | Mapping) or not isinstance(value, Sequence):
+        raise ValueError(f"{owner}.link_lengths must be a pair (l1, l2), got {value!r}")
+    if len(value) != 2:
+        raise ValueError(f"{owner}.link_lengths must be a pair (l1, l2), got {value!r}")
+    out = (
+        field_real(owner, "link_lengths[0]", value[0]),
+        field_real(owner, "link_lengths[1]", value[1]),
+    )
+    if out[0] <= 0.0 or out[1] <= 0.0:
+        raise ValueError(f"{owner}.link_lengths must be positive, got {value!r}")
+    return out

@@ -16,35 +16,49 @@ from gymnasium import spaces
 from gymnasium.envs.registration import EnvSpec
 
 from flexarm_gym.dynamics.model import FlexarmModel
+from flexarm_gym.envs.settings import (
+    DEFAULT_TORQUE_LIMIT,
+    RENDER_MODES,
+    FlexarmSettings,
+    SettingAttribute,
+    settings_signature,
+)
 from flexarm_gym.scenario import Scenario, ScenarioDistribution, paper_case
 from flexarm_gym.sim.engine import (
     MAX_JOINT_ANGLE,
     MAX_JOINT_RATE,
     MAX_TIP_DEFLECTION,
     EngineData,
-    EngineModel,
 )
 from flexarm_gym.sim.engine import step as engine_step
 from flexarm_gym.sim.measurement import (
     MAX_MODEL_ERROR,
     MODEL_ERROR_PARAMETERS,
     FaultyReadings,
-    MeasurementModel,
     SensorFaultRuntime,
     StepSamples,
     apply_sensor_faults,
     sensor_outputs,
     spawn,
 )
-from flexarm_gym.sim.task import OBSERVATION_BOUND, Task, TaskBuffers, measure
-from flexarm_gym.sim.trajectories import make_reference
-from flexarm_gym.validation import nonnegative_number, positive_number, real_array, seed_value
+from flexarm_gym.sim.task import TaskBuffers, measure
+from flexarm_gym.validation import (
+    MAX_ACTION_REPEAT,
+    MAX_EPISODE_SUBSTEPS,
+    MAX_STEP_TIMES_OMEGA,
+    real_array,
+    seed_value,
+    settings_doc,
+)
 
 __all__ = [
     "DEFAULT_TORQUE_LIMIT",
+    "MAX_ACTION_REPEAT",
+    "MAX_EPISODE_SUBSTEPS",
     "MAX_JOINT_ANGLE",
     "MAX_JOINT_RATE",
     "MAX_MODEL_ERROR",
+    "MAX_STEP_TIMES_OMEGA",
     "MAX_TIP_DEFLECTION",
     "MODEL_ERROR_PARAMETERS",
     "FlexarmEnv",
@@ -52,158 +66,6 @@ __all__ = [
     "StepSamples",
     "parse_reset_options",
 ]
-
-#: Torque limits of the motors (N m). Above what the paper's PD asks in the paper's four
-#: scenarios (about 11 N m on joint 1 after the 90 % fault of case 1, see the README).
-DEFAULT_TORQUE_LIMIT = (15.0, 10.0)
-
-
-#: Largest sim_dt * omega of the arm's fastest mode: RK4 is stable up to 2.8 for an
-#: undamped mode, and 1 keeps its error per step small (the default 1 ms gives 0.09).
-MAX_STEP_TIMES_OMEGA = 1.0
-
-#: Largest action_repeat: a step keeps one sensor sample per substep (100 s at 1 ms).
-MAX_ACTION_REPEAT = 100_000
-
-#: Largest episode in substeps (31 years at 1 ms), so every step counter fits an int64.
-MAX_EPISODE_SUBSTEPS = 1e12
-
-
-@dataclass(frozen=True)
-class FlexarmSettings:
-    """The validated arguments of a Flexarm env (all but the scenario), for both envs.
-
-    :meth:`from_args` is the one validation path of :class:`FlexarmEnv` and
-    :class:`~flexarm_gym.envs.vector_env.FlexarmVectorEnv`: the same bad argument gets the same
-    ValueError from ``gym.make`` and ``gym.make_vec``. The arguments are documented in
-    :class:`FlexarmEnv`.
-    """
-
-    model: FlexarmModel
-    reference: Any
-    sim_dt: float
-    action_repeat: int
-    duration: float
-    max_substeps: int
-    torque_limit: np.ndarray
-    measurement: MeasurementModel
-    tracking_weight: float
-    effort_weight: float
-    termination_penalty: float
-    initial_state_noise: float
-    max_tracking_error: float | None
-    render_mode: str | None
-    render_deflection_gain: float
-
-    @classmethod
-    def from_args(
-        cls,
-        model: FlexarmModel | None = None,
-        reference: Any = None,
-        sim_dt: float = 0.001,
-        action_repeat: int = 2,
-        duration: float = 30.0,
-        torque_limit: tuple[float, float] = DEFAULT_TORQUE_LIMIT,
-        observation_mode: str = "full_state",
-        sensor_noise: dict[str, float] | None = None,
-        quantization: dict[str, float] | None = None,
-        model_error: float | dict[str, float] | None = None,
-        tracking_weight: float = 1.0,
-        effort_weight: float = 0.01,
-        termination_penalty: float = 100.0,
-        initial_state_noise: float = 0.0,
-        max_tracking_error: float | None = None,
-        render_mode: str | None = None,
-        render_deflection_gain: float = 3.0,
-    ) -> FlexarmSettings:
-        """Check every argument; ValueError naming the bad value, before anything is built."""
-        model = FlexarmModel() if model is None else model
-        if isinstance(model, Mapping):  # FlexarmModel.to_dict's form, what a spec stores
-            model = FlexarmModel.from_dict(model)
-        if not isinstance(model, FlexarmModel):
-            raise ValueError(
-                f"model must be a FlexarmModel or its to_dict form, got {type(model).__name__}"
-            )
-        sim_dt = positive_number("sim_dt", sim_dt)
-        fastest = float(max(model.omega))
-        if sim_dt * fastest > MAX_STEP_TIMES_OMEGA:
-            raise ValueError(
-                f"sim_dt={sim_dt!r} s is too long for the arm's fastest mode "
-                f"(omega = {fastest:.4g} rad/s): the RK4 physics needs sim_dt <= "
-                f"{MAX_STEP_TIMES_OMEGA} / omega = {MAX_STEP_TIMES_OMEGA / fastest:.4g} s"
-            )
-        if isinstance(action_repeat, bool) or not isinstance(action_repeat, int | np.integer):
-            raise ValueError(f"action_repeat must be a positive integer, got {action_repeat!r}")
-        if not 1 <= action_repeat <= MAX_ACTION_REPEAT:
-            raise ValueError(
-                f"action_repeat must be an integer in [1, {MAX_ACTION_REPEAT}] (substeps per "
-                f"step: each step holds one sample per substep), got {action_repeat!r}"
-            )
-        duration = positive_number("duration", duration)
-        if duration < action_repeat * sim_dt * (1.0 - 1e-9):
-            raise ValueError(
-                f"duration={duration!r} s is shorter than one control period "
-                f"(action_repeat * sim_dt = {action_repeat * sim_dt!r} s)"
-            )
-        if duration / sim_dt > MAX_EPISODE_SUBSTEPS:
-            raise ValueError(
-                f"duration={duration!r} s is {duration / sim_dt:.3g} substeps of sim_dt; "
-                f"at most {MAX_EPISODE_SUBSTEPS:.0e} (the step counters are 64-bit integers)"
-            )
-        limit = real_array("torque_limit", torque_limit, (2,))
-        if np.any(limit <= 0):
-            raise ValueError(f"torque_limit must be two positive numbers, got {torque_limit!r}")
-        if render_mode is not None and render_mode not in FlexarmEnv.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        return cls(
-            model=model,
-            reference=make_reference(reference),
-            sim_dt=sim_dt,
-            action_repeat=int(action_repeat),
-            duration=duration,
-            # Episode length in substeps, rounded so that 30 s / 1 ms is exactly 30000.
-            max_substeps=int(round(duration / sim_dt)),
-            torque_limit=limit,
-            measurement=MeasurementModel.from_specs(
-                observation_mode, sensor_noise, quantization, model_error
-            ),
-            tracking_weight=nonnegative_number("tracking_weight", tracking_weight),
-            effort_weight=nonnegative_number("effort_weight", effort_weight),
-            termination_penalty=nonnegative_number("termination_penalty", termination_penalty),
-            initial_state_noise=nonnegative_number("initial_state_noise", initial_state_noise),
-            max_tracking_error=(
-                None
-                if max_tracking_error is None
-                else positive_number("max_tracking_error", max_tracking_error)
-            ),
-            render_mode=render_mode,
-            render_deflection_gain=positive_number(
-                "render_deflection_gain", render_deflection_gain
-            ),
-        )
-
-    @property
-    def observation_mode(self) -> str:
-        """``"full_state"`` or ``"outputs"``."""
-        return self.measurement.observation_mode
-
-    def observation_space(self) -> spaces.Box:
-        """The observation space of one env (see :class:`FlexarmEnv`)."""
-        size = 8 + 2 * self.model.n_modes if self.observation_mode == "full_state" else 9
-        return spaces.Box(-OBSERVATION_BOUND, OBSERVATION_BOUND, (size,), np.float32)
-
-    def task(self, plant: FlexarmModel, n_plants: int = 1) -> Task:
-        """The tracking task (observation, reward) on ``plant``'s output map."""
-        return Task(
-            plant, self.reference, self.observation_mode, self.measurement.sensor_noise,
-            self.tracking_weight, self.effort_weight, n_plants,
-        )  # fmt: skip
-
-    def engine_model(self, n_plants: int = 1) -> EngineModel:
-        """The engine's constants, ``n_plants`` copies of the nominal plant."""
-        return EngineModel.build(
-            self.model, n_plants, self.torque_limit, self.sim_dt, self.max_substeps
-        )
 
 
 def scenario_code(name: str) -> int:
@@ -241,6 +103,8 @@ def spec_kwargs(kwargs: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def _json_value(value: Any) -> Any:
+    if isinstance(value, FlexarmSettings):
+        return _json_value(value.to_dict())
     if isinstance(value, np.ndarray):
         return value.tolist()
     if isinstance(value, np.generic):
@@ -444,45 +308,16 @@ class FlexarmEnv(gym.Env):
       (or JSON object) is a Scenario's ``to_dict`` form, or a ScenarioDistribution's fields
       (its ``to_dict`` form, which ``spec.to_json()`` writes).
       ``reset(options={"scenario": ...})`` sets the scenario of that episode only.
-    * ``model``: a FlexarmModel, or its ``to_dict()`` form (what a spec stores) (default: the
-      published Flexarm, 2 modes): the nominal
-      model, :attr:`model`, which a :class:`flexarm_gym.wrappers.ResidualMonitor` uses by default.
-    * ``model_error``: None (the plant is ``model``), a float (the relative std of every
-      lumped constant of :data:`MODEL_ERROR_PARAMETERS`) or a dict ``{name: relative std}``
-      over those names, each std in [0, 1/3). At every reset each perturbed constant (each
-      entry of a per-mode vector independently) is multiplied by 1 + eps, eps ~ N(0, std)
-      clipped to +-3 std, drawn from the env's generator after the scenario and the initial
-      state (so a seed gives the same scenario and start with or without model error). The
-      result, :attr:`plant_model`, is the true plant: the physics, the contact mode shapes
-      and the sensor readings follow it, while :attr:`model` stays nominal, so the residual
-      of a nominal-model monitor sees the model error. Large errors on ``h`` can make the
-      plant's mass matrix indefinite (the episode then diverges and terminates).
-    * ``reference``: a reference object, a dict ``{"kind": "sinusoid", ...}``, or None for the
-      paper's trajectory (21).
-    * ``sim_dt``, ``action_repeat``, ``duration``: timing, see above.
-    * ``torque_limit``: (2,) N m.
-    * ``observation_mode``, ``sensor_noise``: ``sensor_noise`` is None or a dict with keys
-      ``theta_c`` (rad), ``theta_c_rate`` (rad/s), ``y_tip`` (rad): standard deviations of
-      white Gaussian noise. The ``theta_c`` and ``y_tip`` noise is on every sensor reading of
-      ``last_samples.outputs`` (in both observation modes), one independent draw per sample
-      time; ``theta_c_rate`` noise is on the observation's rate entries (``"outputs"`` mode).
-      All noise comes from the env's generator, so ``reset(seed=...)`` reproduces it: in
-      ``"outputs"`` mode the observation's draw of 5 normals per step is unchanged, and the
-      last reading of the step takes its theta_c and y_tip noise from it; the other readings
-      (all of them in ``"full_state"`` mode) come from a child generator spawned from the
-      env's at every reset, which draws nothing from it (the env's own sequence of draws,
-      hence its scenarios and initial states, is the same as without the option).
-    * ``quantization``: None or a dict with keys ``theta_c`` (encoder resolution, rad, e.g.
-      ``2 * pi / 2**16``) and ``y_tip`` (tip sensor resolution, rad): every reading is rounded
-      to the nearest multiple of its resolution, after the noise (0: no rounding).
-    * ``tracking_weight``, ``effort_weight``, ``termination_penalty``: reward.
-    * ``initial_state_noise``: std of a random initial offset of the joint angles (rad).
-    * ``max_tracking_error``: None, or a clamped-angle error (rad) that ends the episode.
-    * ``render_mode``: ``"rgb_array"`` draws the arm with its deflected forearm, active
-      contacts and faulty joints; ``render_deflection_gain`` magnifies the deflection drawn.
+    * ``settings``: a :class:`~flexarm_gym.envs.settings.FlexarmSettings` (or its
+      ``to_dict()`` form, what a saved spec holds), whose fields are the arguments below;
+      keyword arguments given too replace its fields. Each argument is also an attribute of
+      the env (read-only: ``env.sim_dt``; ``sensor_noise``, ``quantization`` and
+      ``model_error`` in their checked form).
 
-    Bad arguments raise ValueError naming the value (unknown keys, negative or non-finite
-    numbers) before the env is built.
+    {settings}
+
+    Bad arguments raise ValueError naming the value (unknown arguments or keys, negative,
+    non-finite or out-of-range numbers) before the env is built.
 
     ## Rendering
 
@@ -505,59 +340,52 @@ class FlexarmEnv(gym.Env):
     """
 
     #: ``render_fps`` of the default timing; each instance sets its own, 1 / control period.
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 500.0}
+    metadata = {"render_modes": RENDER_MODES, "render_fps": 500.0}
     _spec: EnvSpec | None = None
 
+    # The settings' fields, as attributes of the env (read from :attr:`settings`).
+    model = SettingAttribute()
+    reference = SettingAttribute()
+    sim_dt = SettingAttribute()
+    action_repeat = SettingAttribute()
+    duration = SettingAttribute()
+    torque_limit = SettingAttribute()
+    observation_mode = SettingAttribute()
+    measurement = SettingAttribute()
+    sensor_noise = SettingAttribute("measurement.sensor_noise")
+    quantization = SettingAttribute("measurement.quantization")
+    model_error = SettingAttribute("measurement.model_error")
+    tracking_weight = SettingAttribute()
+    effort_weight = SettingAttribute()
+    termination_penalty = SettingAttribute()
+    initial_state_noise = SettingAttribute()
+    max_tracking_error = SettingAttribute()
+    render_mode = SettingAttribute()
+    render_deflection_gain = SettingAttribute()
+
+    @settings_signature
     def __init__(
         self,
         scenario: Any = None,
-        model: FlexarmModel | None = None,
-        reference: Any = None,
-        sim_dt: float = 0.001,
-        action_repeat: int = 2,
-        duration: float = 30.0,
-        torque_limit: tuple[float, float] = DEFAULT_TORQUE_LIMIT,
-        observation_mode: str = "full_state",
-        sensor_noise: dict[str, float] | None = None,
-        quantization: dict[str, float] | None = None,
-        model_error: float | dict[str, float] | None = None,
-        tracking_weight: float = 1.0,
-        effort_weight: float = 0.01,
-        termination_penalty: float = 100.0,
-        initial_state_noise: float = 0.0,
-        max_tracking_error: float | None = None,
-        render_mode: str | None = None,
-        render_deflection_gain: float = 3.0,
+        settings: FlexarmSettings | Mapping[str, Any] | None = None,
+        **kwargs: Any,
     ) -> None:
-        settings = FlexarmSettings.from_args(
-            model, reference, sim_dt, action_repeat, duration, torque_limit, observation_mode,
-            sensor_noise, quantization, model_error, tracking_weight, effort_weight,
-            termination_penalty, initial_state_noise, max_tracking_error, render_mode,
-            render_deflection_gain,
-        )  # fmt: skip
-        self.settings = settings
-        self.model = settings.model
+        """Build the env; see the class docstring for the arguments.
+
+        Args:
+            scenario: The scenario spec (see "Arguments").
+            settings: The env's settings, or None for the defaults.
+            **kwargs: Fields of :class:`~flexarm_gym.envs.settings.FlexarmSettings`, which
+                replace those of ``settings``.
+
+        Raises:
+            ValueError: Naming an unknown argument or a bad value, before anything is built.
+        """
+        self.settings = settings = FlexarmSettings.create(settings, "FlexarmEnv", **kwargs)
         self._scenario_source = _resolve_scenario(scenario, "FlexarmEnv")
         self._scenario_source.validate_for_arm((self.model.l1, self.model.l2))
-        self.reference = settings.reference
-        self.sim_dt = settings.sim_dt
-        self.action_repeat = settings.action_repeat
-        self.duration = settings.duration
         # One frame per step: RecordVideo plays an episode in simulated time.
         self.metadata = {**type(self).metadata, "render_fps": 1.0 / self.control_period}
-        self.torque_limit = settings.torque_limit
-        self.observation_mode = settings.observation_mode
-        self.measurement = settings.measurement
-        self.sensor_noise = settings.measurement.sensor_noise
-        self.quantization = settings.measurement.quantization
-        self.model_error = settings.measurement.model_error
-        self.tracking_weight = settings.tracking_weight
-        self.effort_weight = settings.effort_weight
-        self.termination_penalty = settings.termination_penalty
-        self.initial_state_noise = settings.initial_state_noise
-        self.max_tracking_error = settings.max_tracking_error
-        self.render_mode = settings.render_mode
-        self.render_deflection_gain = settings.render_deflection_gain
 
         self.observation_space = settings.observation_space()
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
@@ -939,6 +767,10 @@ class FlexarmEnv(gym.Env):
                 self._no_sensor_fault.copy() if faulty is None else faulty.active.copy()
             ),
         }
+
+
+# The argument list of the docstring, from the settings' field declarations (one source).
+FlexarmEnv.__doc__ = FlexarmEnv.__doc__.replace("{settings}", settings_doc(FlexarmSettings, 4))
 
 
 @dataclass(frozen=True)

@@ -14,6 +14,7 @@ to 1e-9.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -34,6 +35,7 @@ from flexarm_gym.envs.flexarm_env import (
     start_episode,
 )
 from flexarm_gym.envs.fused_step import INFO_BOOL_KEYS, fused_step, info_float_keys, write_info
+from flexarm_gym.envs.settings import settings_signature
 from flexarm_gym.monitor.core import MonitorCore, MonitorSettings
 from flexarm_gym.scenario import SENSORS, Scenario
 from flexarm_gym.sim.control import TwoRateLoop
@@ -57,8 +59,9 @@ FUSED_STEP = True
 class FlexarmVectorEnv(VectorEnv):
     """N Flexarm-v0 envs in one batch, with per-env scenarios and an optional batched monitor.
 
-    Arguments are those of :class:`~flexarm_gym.envs.flexarm_env.FlexarmEnv` (validated as there, by
-    :meth:`~flexarm_gym.envs.flexarm_env.FlexarmSettings.from_args`), plus:
+    Arguments are those of :class:`~flexarm_gym.envs.flexarm_env.FlexarmEnv` (``settings``, a
+    :class:`~flexarm_gym.envs.settings.FlexarmSettings`, and its fields as keywords, checked
+    as there by the same settings dataclass), plus:
 
     * ``num_envs``: N.
     * ``scenario``: one scenario spec for every env (a ScenarioDistribution or ``"random"``
@@ -165,6 +168,7 @@ class FlexarmVectorEnv(VectorEnv):
 
     _spec: EnvSpec | None = None
 
+    @settings_signature
     def __init__(
         self,
         num_envs: int = 1,
@@ -175,13 +179,16 @@ class FlexarmVectorEnv(VectorEnv):
         inner_pd: dict[str, Any] | None = None,
         metrics: bool = False,
         monitor_info: bool = True,
+        settings: FlexarmSettings | Mapping[str, Any] | None = None,
         **env_kwargs: Any,
     ) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         self.num_envs = int(num_envs)
         # The single env's validation: the same bad argument, the same ValueError.
-        self.settings = settings = FlexarmSettings.from_args(**env_kwargs)
+        self.settings = settings = FlexarmSettings.create(
+            settings, "FlexarmVectorEnv", **env_kwargs
+        )
         self.model = settings.model
         check_batch_size(self.num_envs, settings.action_repeat, self.model.nq)
         specs = list(scenario) if isinstance(scenario, list | tuple) else [scenario] * self.num_envs

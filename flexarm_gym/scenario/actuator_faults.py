@@ -7,7 +7,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
-from flexarm_gym.scenario._fields import _check_keys, _choice, _index, _real, _time
+from flexarm_gym.validation import dict_keys, field_choice, field_index, field_real, query_time
 
 __all__ = ["FAULT_KINDS", "ActuatorFault"]
 
@@ -103,24 +103,24 @@ class ActuatorFault:
 
     def __post_init__(self) -> None:
         owner = "ActuatorFault"
-        kind = _choice(owner, "kind", self.kind, FAULT_KINDS)
-        joint = _index(owner, "joint", self.joint)
-        start = _real(owner, "start", self.start)
+        kind = field_choice(owner, "kind", self.kind, FAULT_KINDS)
+        joint = field_index(owner, "joint", self.joint)
+        start = field_real(owner, "start", self.start)
         if start < 0.0:
             raise ValueError(f"{owner}.start must be >= 0, got {self.start!r}")
         end = None
         if self.end is not None:
-            end = _real(owner, "end", self.end)
+            end = field_real(owner, "end", self.end)
             if end <= start:
                 raise ValueError(
                     f"{owner}.end must be > start ({start!r}) or None, got {self.end!r}"
                 )
-        effectiveness = _real(owner, "effectiveness", self.effectiveness)
-        bias = _real(owner, "bias", self.bias)
-        rate = _real(owner, "rate", self.rate)
-        value = None if self.value is None else _real(owner, "value", self.value)
-        period = _real(owner, "period", self.period)
-        duty = _real(owner, "duty", self.duty)
+        effectiveness = field_real(owner, "effectiveness", self.effectiveness)
+        bias = field_real(owner, "bias", self.bias)
+        rate = field_real(owner, "rate", self.rate)
+        value = None if self.value is None else field_real(owner, "value", self.value)
+        period = field_real(owner, "period", self.period)
+        duty = field_real(owner, "duty", self.duty)
 
         params = {
             "effectiveness": effectiveness,
@@ -183,7 +183,7 @@ class ActuatorFault:
         Raises:
             ValueError: If ``t`` is not a finite real number.
         """
-        t = _time("t", t)
+        t = query_time("t", t)
         if not self.in_window(t):
             return False
         if self.kind != "intermittent":
@@ -221,5 +221,5 @@ class ActuatorFault:
                 keys (named in the message), or holds invalid values.
         """
         names = {f.name for f in fields(cls)}
-        _check_keys("ActuatorFault", d, {"joint", "start"}, names)
+        dict_keys("ActuatorFault", d, {"joint", "start"}, names)
         return cls(**d)

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from flexarm_gym.scenario._fields import _check_keys, _choice, _index, _real, _time
+from flexarm_gym.validation import dict_keys, field_choice, field_index, field_real, query_time
 
 __all__ = ["CONTACT_PROFILES", "Contact"]
 
@@ -54,14 +54,14 @@ class Contact:
 
     def __post_init__(self) -> None:
         owner = "Contact"
-        link = _index(owner, "link", self.link)
-        position = _real(owner, "position", self.position)
+        link = field_index(owner, "link", self.link)
+        position = field_real(owner, "position", self.position)
         if position < 0.0:
             raise ValueError(f"{owner}.position must be >= 0, got {self.position!r}")
-        start = _real(owner, "start", self.start)
+        start = field_real(owner, "start", self.start)
         if start < 0.0:
             raise ValueError(f"{owner}.start must be >= 0, got {self.start!r}")
-        end = _real(owner, "end", self.end)
+        end = field_real(owner, "end", self.end)
         if end <= start:
             raise ValueError(f"{owner}.end must be > start ({start!r}), got {self.end!r}")
         force = self.force
@@ -72,12 +72,12 @@ class Contact:
             raise ValueError(f"{owner}.force must be a pair (Fx, Fy) of numbers, got {force!r}")
         if len(force) != 2:
             raise ValueError(f"{owner}.force must have 2 components, got {self.force!r}")
-        fx = _real(owner, "force[0]", force[0])
-        fy = _real(owner, "force[1]", force[1])
+        fx = field_real(owner, "force[0]", force[0])
+        fy = field_real(owner, "force[1]", force[1])
         if fx == 0.0 and fy == 0.0:
             # Like a zero bias: it would mark the link as in contact while nothing touches it.
             raise ValueError(f"{owner}.force must be nonzero, got {self.force!r}")
-        profile = _choice(owner, "profile", self.profile, CONTACT_PROFILES)
+        profile = field_choice(owner, "profile", self.profile, CONTACT_PROFILES)
 
         object.__setattr__(self, "link", link)
         object.__setattr__(self, "position", position)
@@ -101,7 +101,7 @@ class Contact:
         Raises:
             ValueError: If ``t`` is not a finite real number.
         """
-        t = _time("t", t)
+        t = query_time("t", t)
         return self.start <= t < self.end
 
     def profile_value(self, t: float) -> float:
@@ -116,7 +116,7 @@ class Contact:
         Raises:
             ValueError: If ``t`` is not a finite real number.
         """
-        t = _time("t", t)
+        t = query_time("t", t)
         if not self.start <= t < self.end:
             return 0.0
         if self.profile == "constant":
@@ -168,5 +168,5 @@ class Contact:
                 (named in the message), or holds invalid values.
         """
         names = {f.name for f in fields(cls)}
-        _check_keys("Contact", d, names - {"profile"}, names)
+        dict_keys("Contact", d, names - {"profile"}, names)
         return cls(**d)

@@ -10,11 +10,12 @@ from typing import Any
 
 import numpy as np
 
-from flexarm_gym.scenario._fields import _check_keys, _choice, _link_lengths, _real
+from flexarm_gym import validation
 from flexarm_gym.scenario.actuator_faults import FAULT_KINDS, ActuatorFault
 from flexarm_gym.scenario.contacts import CONTACT_PROFILES, Contact
 from flexarm_gym.scenario.scenario import Scenario
 from flexarm_gym.scenario.sensor_faults import SENSOR_FAULT_KINDS, SENSORS, SensorFault
+from flexarm_gym.validation import dict_keys, field_choice, field_real
 
 __all__ = ["ScenarioDistribution"]
 
@@ -104,11 +105,11 @@ class ScenarioDistribution:
         owner = "ScenarioDistribution"
         set_ = object.__setattr__  # frozen: normalized values are stored through object
 
-        duration = _real(owner, "duration", self.duration)
+        duration = field_real(owner, "duration", self.duration)
         if duration <= 0.0:
             raise ValueError(f"{owner}.duration must be > 0, got {self.duration!r}")
         set_(self, "duration", duration)
-        set_(self, "link_lengths", _link_lengths(owner, self.link_lengths))
+        set_(self, "link_lengths", validation.link_lengths(owner, self.link_lengths))
 
         for name in ("max_faults", "max_contacts", "max_sensor_faults"):
             v = getattr(self, name)
@@ -126,7 +127,7 @@ class ScenarioDistribution:
             if isinstance(v, (str, bytes)) or not isinstance(v, (list, tuple)):
                 raise ValueError(f"{owner}.{name} must be a list or tuple of str, got {v!r}")
             for item in v:
-                _choice(owner, name, item, allowed)
+                field_choice(owner, name, item, allowed)
             if len(set(v)) != len(v):
                 raise ValueError(f"{owner}.{name} has duplicates, got {v!r}")
             if needed and not v:
@@ -134,12 +135,12 @@ class ScenarioDistribution:
             set_(self, name, tuple(v))
 
         for name in ("p_fault_free", "p_permanent", "p_drift_capped"):
-            v = _real(owner, name, getattr(self, name))
+            v = field_real(owner, name, getattr(self, name))
             if not 0.0 <= v <= 1.0:
                 raise ValueError(f"{owner}.{name} must be in [0, 1], got {getattr(self, name)!r}")
             set_(self, name, v)
 
-        onset = _real(owner, "earliest_onset", self.earliest_onset)
+        onset = field_real(owner, "earliest_onset", self.earliest_onset)
         if not 0.0 <= onset <= 0.8 * duration:
             raise ValueError(
                 f"{owner}.earliest_onset must be in [0, 0.8 * duration] = [0, {0.8 * duration!r}],"
@@ -168,8 +169,8 @@ class ScenarioDistribution:
                 v = v.tolist()
             if isinstance(v, (str, bytes, Mapping)) or not isinstance(v, Sequence) or len(v) != 2:
                 raise ValueError(f"{owner}.{name} must be a pair (low, high), got {v!r}")
-            lo = _real(owner, f"{name}[0]", v[0])
-            hi = _real(owner, f"{name}[1]", v[1])
+            lo = field_real(owner, f"{name}[0]", v[0])
+            hi = field_real(owner, f"{name}[1]", v[1])
             if lo > hi:
                 raise ValueError(f"{owner}.{name} must have low <= high, got {v!r}")
             if (lo < lo_bound) if lo_closed else (lo <= lo_bound):
@@ -208,7 +209,7 @@ class ScenarioDistribution:
             ValueError: If ``d`` is not a mapping, has unknown keys (named in the message), or
                 holds invalid values.
         """
-        _check_keys("ScenarioDistribution", d, set(), {f.name for f in fields(cls)})
+        dict_keys("ScenarioDistribution", d, set(), {f.name for f in fields(cls)})
         return cls(**d)
 
     @classmethod
@@ -228,7 +229,7 @@ class ScenarioDistribution:
         than 10 s, so that a short run (a smoke test, ``--duration 1``) is valid too; for
         episodes of 10 s and more it is ``ScenarioDistribution(duration=duration)``.
         """
-        duration = _real("ScenarioDistribution", "duration", duration)
+        duration = field_real("ScenarioDistribution", "duration", duration)
         kwargs.setdefault("earliest_onset", min(1.0, 0.1 * duration))
         return cls(duration=duration, **kwargs)
 
@@ -244,7 +245,7 @@ class ScenarioDistribution:
         Raises:
             ValueError: If a link of the distribution is longer than the arm's.
         """
-        lengths = _link_lengths("validate_for_arm", link_lengths)
+        lengths = validation.link_lengths("validate_for_arm", link_lengths)
         for i, (mine, arm) in enumerate(zip(self.link_lengths, lengths, strict=True)):
             if mine > arm * (1.0 + 1e-12):
                 raise ValueError(

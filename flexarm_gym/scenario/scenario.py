@@ -14,10 +14,11 @@ from typing import Any
 
 import numpy as np
 
-from flexarm_gym.scenario._fields import _check_keys, _link_lengths, _time
+from flexarm_gym import validation
 from flexarm_gym.scenario.actuator_faults import ActuatorFault
 from flexarm_gym.scenario.contacts import Contact
 from flexarm_gym.scenario.sensor_faults import SENSORS, SensorFault
+from flexarm_gym.validation import dict_keys, query_time
 
 __all__ = ["FaultRuntime", "Scenario"]
 
@@ -101,7 +102,7 @@ class Scenario:
         Raises:
             ValueError: If ``t`` is not a finite real number.
         """
-        t = _time("t", t)
+        t = query_time("t", t)
         out = np.zeros(2, dtype=bool)
         for f in self.faults:
             if f.is_active(t):
@@ -116,7 +117,7 @@ class Scenario:
         Raises:
             ValueError: If ``t`` is not a finite real number.
         """
-        t = _time("t", t)
+        t = query_time("t", t)
         out = np.zeros(len(SENSORS), dtype=bool)
         for f in self.sensor_faults:
             if f.in_window(t):
@@ -135,7 +136,7 @@ class Scenario:
         Raises:
             ValueError: If ``t`` is not a finite real number.
         """
-        t = _time("t", t)
+        t = query_time("t", t)
         out = np.zeros(2, dtype=bool)
         for c in self.contacts:
             if c.is_active(t):
@@ -155,7 +156,7 @@ class Scenario:
         Raises:
             ValueError: If ``t`` is not a finite real number.
         """
-        t = _time("t", t)
+        t = query_time("t", t)
         return [(c.link, c.position, c.force_at(t)) for c in self.contacts if c.is_active(t)]
 
     def onset_time(self) -> float | None:
@@ -177,7 +178,7 @@ class Scenario:
             ValueError: If ``link_lengths`` is invalid or a contact's position exceeds its
                 link's length.
         """
-        lengths = _link_lengths("validate_for_arm", link_lengths)
+        lengths = validation.link_lengths("validate_for_arm", link_lengths)
         for i, c in enumerate(self.contacts):
             length = lengths[c.link - 1]
             if c.position > length:
@@ -218,7 +219,7 @@ class Scenario:
             ValueError: If ``d`` is not a mapping, has unknown keys (named in the message), or
                 holds invalid items.
         """
-        _check_keys("Scenario", d, set(), {"name", "faults", "contacts", "sensor_faults"})
+        dict_keys("Scenario", d, set(), {"name", "faults", "contacts", "sensor_faults"})
         return cls(
             faults=d.get("faults", ()),
             contacts=d.get("contacts", ()),
@@ -310,7 +311,7 @@ class FaultRuntime:
             ValueError: If ``t`` is not finite or decreases, or ``u_commanded`` is not a finite
                 array of shape (2,).
         """
-        t = _time("t", t)
+        t = query_time("t", t)
         if t < self._last_t:
             raise ValueError(
                 f"FaultRuntime.delivered_torque: t went back from {self._last_t!r} to {t!r}; "

@@ -9,8 +9,13 @@ from typing import Any
 
 import numpy as np
 
-from flexarm_gym.scenario._fields import _check_keys, _choice
-from flexarm_gym.validation import nonnegative_number, positive_number, real_number
+from flexarm_gym.validation import (
+    dict_keys,
+    field_choice,
+    nonnegative_number,
+    positive_number,
+    real_number,
+)
 
 __all__ = ["SENSORS", "SENSOR_FAULT_KINDS", "SensorFault"]
 
@@ -92,8 +97,8 @@ class SensorFault:
 
     def __post_init__(self) -> None:
         owner = "SensorFault"
-        _choice(owner, "sensor", self.sensor, SENSORS)
-        kind = _choice(owner, "kind", self.kind, SENSOR_FAULT_KINDS)
+        field_choice(owner, "sensor", self.sensor, SENSORS)
+        kind = field_choice(owner, "kind", self.kind, SENSOR_FAULT_KINDS)
         start = nonnegative_number(f"{owner}.start", self.start)
         end = None
         if self.end is not None:
@@ -157,5 +162,5 @@ class SensorFault:
                 keys (named in the message), or holds invalid values.
         """
         names = {f.name for f in fields(cls)}
-        _check_keys("SensorFault", d, {"sensor", "start"}, names)
+        dict_keys("SensorFault", d, {"sensor", "start"}, names)
         return cls(**d)
