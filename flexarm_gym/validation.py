@@ -447,6 +447,31 @@ def int_range(low: int, high: int) -> Check:
     return check_int_range
 
 
+def count_within_memory(name: str, value: Any, bytes_each: float, limit: float) -> int:
+    """An int >= 0 whose ``value * bytes_each`` bytes stay within ``limit`` bytes.
+
+    A size asked of a program (how many draws, episodes, envs) is refused with a clear error
+    before an allocation that would exhaust the machine or run for days.
+
+    Args:
+        name: The argument's name, for the message.
+        value: The count (an int, numpy's too; not a bool).
+        bytes_each: The memory one item takes (an estimate, bytes).
+        limit: The most memory the items may take (bytes).
+
+    Raises:
+        ValueError: Naming ``name``, the value and the estimate.
+    """
+    n = nonnegative_int(name, value)
+    if n * bytes_each > limit:
+        raise ValueError(
+            f"{name}={n} would take about {n * bytes_each / 2**30:.3g} GiB "
+            f"({bytes_each:.0f} bytes each); at most {limit / 2**30:.3g} GiB, "
+            f"{int(limit // bytes_each)} items"
+        )
+    return n
+
+
 # ------------------------------------------------------ settings declared as dataclass fields
 
 

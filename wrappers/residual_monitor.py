@@ -129,17 +129,20 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
         blanking: Start-up window (s, default 0): no detection until the first step that
             ends at or after it, and the residual (and sigma) restart from zero there. It
             hides the start-up transient of the observer (tens of N m for the first 0.3 s
-            while its estimate converges) and of the controller.
+            while its estimate converges) and of the controller. At most the longest
+            episode (``MAX_EPISODE_SUBSTEPS`` substeps), beyond which it would never arm.
         uncertainty: None, or the relative std of the monitor's model constants (one number
             for all of :data:`flexarm_gym.monitor.uncertainty.UNCERTAIN_PARAMETERS`, or a dict per
             name): the threshold becomes state-dependent, ``threshold_i + uncertainty_scale *
             sigma_i(t)``, with sigma the residual that errors of that size explain now. Costs
             one more residual per uncertain constant (11 for the 2-mode model).
-        uncertainty_scale: The factor on sigma (default 3).
+        uncertainty_scale: The factor on sigma (default 3), in [0, 100]
+            (:data:`flexarm_gym.monitor.core.MAX_UNCERTAINTY_SCALE`).
         sensor_threshold: Threshold of the sensor check
             (:class:`flexarm_gym.monitor.sensor_check.SensorCheck`) on its low-passed kinematic
             residual (rad/s): default 0.01 with the measured state; with the observer 0.3,
-            or 6 stds of what the filter's assumed sensor noise makes of the check if more.
+            or 6 stds of what the filter's assumed sensor noise makes of the check if more;
+            at most 1000 (:data:`flexarm_gym.monitor.core.MAX_SENSOR_THRESHOLD`).
         identification: None or False (default: off, no cost), True, or a dict of
             :data:`flexarm_gym.monitor.identification.IDENTIFICATION_OPTIONS` (``memory``,
             ``effectiveness_tolerance``, ``bias_tolerance``, ``min_confidence``,

@@ -60,7 +60,11 @@ from flexarm_gym.monitor.sensor_check import (
     check_env,
 )
 from flexarm_gym.monitor.uncertainty import perturbed_models, uncertainty_spec
-from flexarm_gym.validation import nonnegative_number, positive_number
+from flexarm_gym.validation import (
+    MAX_EPISODE_SUBSTEPS,
+    number_in_range,
+    positive_number,
+)
 
 __all__ = [
     "MONITOR_OPTIONS",
@@ -90,6 +94,15 @@ OBSERVATION_OPTIONS = (
 )
 #: The observation options that append the fault identification's estimates.
 _IDENTIFICATION_OBSERVATIONS = ("residual_identification", "fault_estimate")
+
+#: Largest ``uncertainty_scale``: a factor on sigma(t), a standard deviation (3 is the
+#: 99.7 % band); a band of 100 sigma would hide any fault, and a larger factor only
+#: brings the threshold closer to overflowing.
+MAX_UNCERTAINTY_SCALE = 100.0
+
+#: Largest ``sensor_threshold`` (rad/s, on the low-passed kinematic residual): twenty times
+#: the 50 rad/s joint rate that ends an episode, so a larger threshold can never be crossed.
+MAX_SENSOR_THRESHOLD = 1e3
 
 #: The monitor's options and their defaults (the arguments of
 #: ``flexarm_gym.wrappers.ResidualMonitor``).
@@ -211,8 +224,13 @@ class MonitorSettings:
         gain = positive_number("gain", o["gain"])
         thresholds = joint_thresholds(o["threshold"])
         thresholds.setflags(write=False)
-        blanking = nonnegative_number("blanking", o["blanking"])
-        scale = nonnegative_number("uncertainty_scale", o["uncertainty_scale"])
+        dt = positive_number("dt", dt)
+        # A window longer than the longest episode (MAX_EPISODE_SUBSTEPS substeps of dt)
+        # would never arm: the monitor would never detect.
+        blanking = number_in_range("blanking", o["blanking"], 0.0, MAX_EPISODE_SUBSTEPS * dt)
+        scale = number_in_range(
+            "uncertainty_scale", o["uncertainty_scale"], 0.0, MAX_UNCERTAINTY_SCALE
+        )
         stds = uncertainty_spec(o["uncertainty"])
         observation = o["observation"]
         if observation not in OBSERVATION_OPTIONS:
@@ -226,7 +244,6 @@ class MonitorSettings:
             min_contact_position=o["min_contact_position"],
             contact_misfit_ratio=o["contact_misfit_ratio"],
         )
-        dt = positive_number("dt", dt)
         source = o["state_source"]
         if source not in STATE_SOURCES:
             raise ValueError(f"state_source must be one of {STATE_SOURCES}, got {source!r}")
@@ -245,7 +262,9 @@ class MonitorSettings:
             raise ValueError("observer settings need state_source='observer'")
         sensor_threshold = o["sensor_threshold"]
         if sensor_threshold is not None:
-            sensor_threshold = positive_number("sensor_threshold", sensor_threshold)
+            sensor_threshold = number_in_range(
+                "sensor_threshold", sensor_threshold, 0.0, MAX_SENSOR_THRESHOLD, open_low=True
+            )
         identification = IdentificationSettings.create(o["identification"], thresholds)
         if observation in _IDENTIFICATION_OBSERVATIONS and identification is None:
             raise ValueError(

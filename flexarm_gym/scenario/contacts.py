@@ -11,7 +11,13 @@ import numpy as np
 
 from flexarm_gym.validation import dict_keys, field_choice, field_index, field_real, query_time
 
-__all__ = ["CONTACT_PROFILES", "Contact"]
+__all__ = ["CONTACT_PROFILES", "MAX_CONTACT_FORCE", "Contact"]
+
+#: Largest contact force magnitude (N): a 1e6 N push on the forearm's tip is already about
+#: 1e6 N m at the joints (the torque bound of the env's motors). Measured on the published
+#: arm, such a contact ends its episode (terminated) within a step with every returned number
+#: finite, where 1e308 N overflows the state to NaN within one substep.
+MAX_CONTACT_FORCE = 1e6
 
 CONTACT_PROFILES: tuple[str, ...] = ("constant", "ramp", "half_sine")
 """Time profiles of a contact force understood by :class:`Contact`."""
@@ -37,7 +43,8 @@ class Contact:
         position: Arc length of the contact point along the link from its joint, m, >= 0.
         start: Start time, s, >= 0.
         end: End time, s, > start, finite.
-        force: Peak force (Fx, Fy) on the robot in the world frame, N, not both zero.
+        force: Peak force (Fx, Fy) on the robot in the world frame, N, not both zero, of
+            magnitude at most :data:`MAX_CONTACT_FORCE`.
         profile: One of :data:`CONTACT_PROFILES`.
 
     Raises:
@@ -74,6 +81,11 @@ class Contact:
             raise ValueError(f"{owner}.force must have 2 components, got {self.force!r}")
         fx = field_real(owner, "force[0]", force[0])
         fy = field_real(owner, "force[1]", force[1])
+        if math.hypot(fx, fy) > MAX_CONTACT_FORCE:
+            raise ValueError(
+                f"{owner}.force must be at most {MAX_CONTACT_FORCE:g} N in magnitude "
+                f"(MAX_CONTACT_FORCE), got {self.force!r}"
+            )
         if fx == 0.0 and fy == 0.0:
             # Like a zero bias: it would mark the link as in contact while nothing touches it.
             raise ValueError(f"{owner}.force must be nonzero, got {self.force!r}")

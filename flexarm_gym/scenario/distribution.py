@@ -12,12 +12,31 @@ import numpy as np
 
 from flexarm_gym import validation
 from flexarm_gym.scenario.actuator_faults import FAULT_KINDS, ActuatorFault
-from flexarm_gym.scenario.contacts import CONTACT_PROFILES, Contact
+from flexarm_gym.scenario.contacts import CONTACT_PROFILES, MAX_CONTACT_FORCE, Contact
 from flexarm_gym.scenario.scenario import Scenario
 from flexarm_gym.scenario.sensor_faults import SENSOR_FAULT_KINDS, SENSORS, SensorFault
 from flexarm_gym.validation import dict_keys, field_choice, field_real
 
-__all__ = ["ScenarioDistribution"]
+__all__ = ["MAX_DRAW_BYTES", "MAX_DURATION", "MAX_EVENTS", "ScenarioDistribution"]
+
+#: Longest ``duration`` (s): the env's longest episode at the default 1 ms substep
+#: (``MAX_EPISODE_SUBSTEPS`` substeps). Beyond about 1e16 s an onset plus a fault's
+#: duration rounds back to the onset (float64 spacing), and every draw would be refused.
+MAX_DURATION = 1e9
+
+#: Largest ``max_faults``, ``max_contacts`` and ``max_sensor_faults``: each event of an
+#: episode is looked at every substep, and a sample's memory and time grow with the events
+#: (about 11 ms per draw at 100 of each kind, 0.25 ms at the defaults).
+MAX_EVENTS = 100
+
+#: Most memory one :meth:`ScenarioDistribution.sample_many` list may take (bytes): a clear
+#: error instead of a list that exhausts the machine (``sample_many(10**8, 0)``).
+MAX_DRAW_BYTES = 2 * 2**30
+
+#: Memory of a drawn scenario (bytes, measured with tracemalloc): about 0.8 kB at the
+#: defaults (up to 4 events, 10 % fault-free) and 39 kB at 100 events of each kind.
+_SCENARIO_BYTES = 1000.0
+_EVENT_BYTES = 130.0
 
 
 @dataclass(frozen=True)
@@ -39,10 +58,11 @@ class ScenarioDistribution:
     with ``low <= high``; lists are accepted and stored as tuples.
 
     Attributes:
-        duration: Episode length, s; onsets are drawn up to 0.8 * duration.
+        duration: Episode length, s, at most :data:`MAX_DURATION`; onsets are drawn up to
+            0.8 * duration.
         link_lengths: (l1, l2), m.
-        max_faults: Largest number of faults in a sample.
-        max_contacts: Largest number of contacts in a sample.
+        max_faults: Largest number of faults in a sample, at most :data:`MAX_EVENTS`.
+        max_contacts: Largest number of contacts in a sample, at most :data:`MAX_EVENTS`.
         fault_kinds: Kinds drawn from, uniformly.
         contact_profiles: Profiles drawn from, uniformly.
         p_fault_free: Probability of an empty scenario.
@@ -50,7 +70,8 @@ class ScenarioDistribution:
         effectiveness_range: Delivered fraction, within [0, 1].
         bias_range: Bias magnitude (and drift cap), N m, low > 0.
         drift_rate_range: Drift rate magnitude, N m/s, low > 0.
-        force_range: Peak contact force magnitude, N, low > 0.
+        force_range: Peak contact force magnitude, N, low > 0, high at most
+            :data:`~flexarm_gym.scenario.contacts.MAX_CONTACT_FORCE`.
         contact_duration_range: Contact duration, s, low > 0.
         p_permanent: Probability that a fault never ends.
         fault_duration_range: Duration of a non-permanent fault, s, low > 0.
@@ -106,16 +127,17 @@ class ScenarioDistribution:
         set_ = object.__setattr__  # frozen: normalized values are stored through object
 
         duration = field_real(owner, "duration", self.duration)
-        if duration <= 0.0:
-            raise ValueError(f"{owner}.duration must be > 0, got {self.duration!r}")
+        if not 0.0 < duration <= MAX_DURATION:
+            raise ValueError(
+                f"{owner}.duration must be in (0, {MAX_DURATION:g}] s (MAX_DURATION), "
+                f"got {self.duration!r}"
+            )
         set_(self, "duration", duration)
         set_(self, "link_lengths", validation.link_lengths(owner, self.link_lengths))
 
         for name in ("max_faults", "max_contacts", "max_sensor_faults"):
             v = getattr(self, name)
-            if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Integral) or v < 0:
-                raise ValueError(f"{owner}.{name} must be an int >= 0, got {v!r}")
-            set_(self, name, int(v))
+            set_(self, name, validation.int_in_range(f"{owner}.{name}", v, 0, MAX_EVENTS))
 
         for name, allowed, needed in (
             ("fault_kinds", FAULT_KINDS, self.max_faults > 0),
@@ -153,7 +175,7 @@ class ScenarioDistribution:
             ("effectiveness_range", 0.0, True, 1.0),
             ("bias_range", 0.0, False, math.inf),
             ("drift_rate_range", 0.0, False, math.inf),
-            ("force_range", 0.0, False, math.inf),
+            ("force_range", 0.0, False, MAX_CONTACT_FORCE),
             ("contact_duration_range", 0.0, False, math.inf),
             ("fault_duration_range", 0.0, False, math.inf),
             ("intermittent_period_range", 0.0, False, math.inf),
@@ -285,11 +307,14 @@ class ScenarioDistribution:
             The scenarios, named ``"random_<seed>_<i>"``.
 
         Raises:
-            ValueError: If ``n`` or ``seed`` is not a non-negative int.
+            ValueError: If ``n`` or ``seed`` is not a non-negative int, or the list would
+                take more than :data:`MAX_DRAW_BYTES` (about 800,000 draws at the defaults).
         """
-        for name, v in (("n", n), ("seed", seed)):
-            if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Integral) or v < 0:
-                raise ValueError(f"sample_many {name} must be an int >= 0, got {v!r}")
+        events = self.max_faults + self.max_contacts + self.max_sensor_faults
+        n = validation.count_within_memory(
+            "sample_many n", n, _SCENARIO_BYTES + _EVENT_BYTES * events, MAX_DRAW_BYTES
+        )
+        seed = validation.nonnegative_int("sample_many seed", seed)
         children = np.random.SeedSequence(int(seed)).spawn(int(n))
         return [
             self._sample(np.random.default_rng(child), f"random_{seed}_{i}")
