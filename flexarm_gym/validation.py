@@ -158,6 +158,28 @@ def real_array(name: str, value: Any, shape: tuple[int, ...] | None = None) -> n
     return arr
 
 
+def real_tuple(name: str, value: Any, length: int | None = None) -> tuple[float, ...]:
+    """Finite real numbers (a number or a sequence; of ``length`` entries) as floats.
+
+    Numbers only: ``float()`` would take ``"0.07"`` or ``True`` (an easy slip in a config file).
+
+    Raises:
+        ValueError: Naming ``name`` and the value.
+    """
+    try:
+        entries = np.asarray(value, dtype=object).reshape(-1)
+    except ValueError:  # ragged sequences
+        entries = None
+    if entries is None or not all(is_real_number(x) for x in entries):
+        raise ValueError(f"{name} must be real numbers, got {value!r}")
+    arr = entries.astype(float)
+    if length is not None and arr.size != length:
+        raise ValueError(f"{name} must have {length} entries, got {arr.size}: {value!r}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return tuple(float(x) for x in arr)
+
+
 def positive_number(name: str, value: Any) -> float:
     """``value`` as a positive finite float, else ValueError naming ``name`` and the value."""
     x = real_number(name, value, "a positive number")
@@ -323,7 +345,12 @@ def boolean(name: str, value: Any) -> bool:
 
 
 def number_entries(
-    name: str, value: Any, length: int, positive: bool = True, what: str | None = None
+    name: str,
+    value: Any,
+    length: int,
+    positive: bool = True,
+    what: str | None = None,
+    upper: float = math.inf,
 ) -> np.ndarray:
     """One number for every entry, or ``length`` of them, as a (length,) float array.
 
@@ -336,11 +363,14 @@ def number_entries(
         length: How many entries.
         positive: Every entry > 0 (else >= 0).
         what: What the message says the argument must be (default from the above).
+        upper: Every entry must be at most this.
 
     Raises:
         ValueError: Naming ``name`` and the value.
     """
     sign = "> 0" if positive else ">= 0"
+    if upper < math.inf:
+        sign += f" and <= {upper:g}"
     what = what or f"one or {length} finite numbers {sign}"
     if is_real_number(value):
         arr = np.full(length, float(value))
@@ -349,7 +379,7 @@ def number_entries(
             arr = real_array(name, value, (length,))
         except ValueError:
             arr = None
-    ok = arr is not None and np.all(np.isfinite(arr))
+    ok = arr is not None and np.all(np.isfinite(arr)) and np.all(arr <= upper)
     if ok:
         ok = bool(np.all(arr > 0.0) if positive else np.all(arr >= 0.0))
     if not ok:
@@ -386,10 +416,39 @@ def choice(name: str, value: Any, allowed: Iterable[Any]) -> Any:
         ValueError: Naming ``name``, the allowed values and the value.
     """
     allowed = tuple(allowed)
-    # A hashable test first: an unhashable or array value is never one of the choices.
-    if not any(value is a or (type(value) is type(a) and value == a) for a in allowed):
+    # Compared only with choices of its kind: an array or a number never equals a string
+    # choice (and ``np.array(...) == "x"`` would not be a bool).
+    if not any(value is a or (_same_kind(value, a) and value == a) for a in allowed):
         shown = ", ".join(map(repr, allowed))
         raise ValueError(f"{name} must be one of {shown}, got {value!r}")
+    return value
+
+
+def _same_kind(value: Any, choice: Any) -> bool:
+    if isinstance(choice, str):
+        return isinstance(value, str)  # numpy's str_ too
+    return type(value) is type(choice)
+
+
+def instance_of(name: str, value: Any, cls: type) -> Any:
+    """``value`` if it is an instance of ``cls``.
+
+    Raises:
+        ValueError: Naming ``name``, the class and the value's type.
+    """
+    if not isinstance(value, cls):
+        raise ValueError(f"{name} must be a {cls.__name__}, got {type(value).__name__}")
+    return value
+
+
+def has_attributes(name: str, value: Any, attributes: Iterable[str], what: str) -> Any:
+    """``value`` if it has every one of ``attributes`` (what a wrapper reads of its env).
+
+    Raises:
+        ValueError: Naming ``name``, ``what`` it must be and the value's type.
+    """
+    if not all(hasattr(value, a) for a in attributes):
+        raise ValueError(f"{name} needs {what}, got {type(value).__name__}")
     return value
 
 

@@ -183,3 +183,89 @@ def test_monitor_arguments_beyond_their_bound_are_refused(name):
         ResidualMonitor(gym.make("Flexarm-v0"), **{name: 1e308})
     with pytest.raises(ValueError, match=name):
         gym.make_vec("Flexarm-v0", num_envs=2, monitor={name: 1e308})
+
+
+# -------------------------------- a property test over the public constructors (not the env's)
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from flexarm_gym import ActuatorFault  # noqa: E402
+from flexarm_gym.agents import PDController, PDResidualAction  # noqa: E402
+from flexarm_gym.monitor.observer import FlexarmEKF  # noqa: E402
+from flexarm_gym.wrappers import StateObserver  # noqa: E402
+
+#: What a user might pass by mistake, extreme sizes included.
+MISTAKES = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(-(10**12), 10**12),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.sampled_from([1e308, -1e308, 1e-308, 0.0, 0.5, 2.0]),
+    st.text(max_size=4),
+    st.sampled_from(["0.01", b"1", [0.1, 0.2], (1.0, True), [], {}, {"x": 1}]),
+)
+
+
+def _env() -> gym.Env:
+    return FlexarmEnv(duration=0.02)
+
+
+#: (constructor, its required arguments, the arguments drawn).
+CONSTRUCTORS = {
+    "FlexarmModel": (FlexarmModel, {}, ["l1", "l2", "J1t", "J2t", "h3", "h", "omega", "zeta"]),
+    "from_beam": (
+        FlexarmModel.from_beam, {}, ["rho", "EI", "hub_inertia", "payload_mass", "l1", "l2"],
+    ),
+    "ScenarioDistribution": (
+        ScenarioDistribution, {},
+        ["duration", "max_faults", "force_range", "bias_range", "p_fault_free", "earliest_onset"],
+    ),
+    "ActuatorFault": (
+        ActuatorFault, {"joint": 1, "start": 0.0},
+        ["start", "end", "effectiveness", "bias", "period", "duty"],
+    ),
+    "SensorFault": (
+        SensorFault, {"sensor": "theta_1", "start": 0.0, "bias": 0.01}, ["start", "end", "bias"],
+    ),
+    "Contact": (
+        Contact, {"link": 2, "position": 0.5, "start": 0.0, "end": 1.0, "force": (0.0, 1.0)},
+        ["position", "start", "end", "force"],
+    ),
+    "FlexarmEKF": (
+        FlexarmEKF, {"model": FlexarmModel()},
+        ["dt", "process_noise", "measurement_noise", "jacobian_step"],
+    ),
+    "PDController": (lambda **kw: PDController(_env(), **kw), {}, ["kp", "kd"]),
+    "PDResidualAction": (
+        lambda **kw: PDResidualAction(_env(), **kw), {},
+        ["inner_steps", "correction_limit", "kp", "kd", "compensation"],
+    ),
+    "StateObserver": (
+        lambda **kw: StateObserver(_env(), **kw), {}, ["process_noise", "measurement_noise"],
+    ),
+}  # fmt: skip
+
+
+@given(data=st.data())
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+def test_public_constructors_take_their_arguments_or_refuse_them_by_name(data):
+    name = data.draw(st.sampled_from(sorted(CONSTRUCTORS)), label="constructor")
+    make, required, drawn = CONSTRUCTORS[name]
+    argument = data.draw(st.sampled_from(drawn), label="argument")
+    value = data.draw(MISTAKES, label="value")
+    try:
+        built = make(**{**required, argument: value})
+    except ValueError as error:
+        assert argument.split("_")[0].lower() in str(error).lower(), (name, argument, error)
+        return
+    # Accepted: what it makes is usable with finite numbers.
+    if isinstance(built, ScenarioDistribution):
+        for scenario in built.sample_many(3, 0):
+            assert isinstance(scenario, Scenario)
+    elif isinstance(built, FlexarmModel):
+        assert np.all(np.isfinite(built.mass_matrix(np.zeros(built.nq))))
+    elif isinstance(built, gym.Env):
+        obs, _ = built.reset(seed=0)
+        obs, reward, *_ = built.step(np.zeros(2))
+        assert np.all(np.isfinite(obs)) and np.isfinite(reward)

@@ -223,8 +223,8 @@ def test_the_coupling_margin_is_a_sufficient_check_against_dense_sampling():
     "make, message",
     [(lambda M: M(h=(1000, 1000), J1t=1e-9, h3=1000), "not positive definite"),
      (lambda M: M(beam="x"), "beam must be BeamModes or None"),
-     (lambda M: M.from_beam(l1=1e308), "derived J1t is not finite"),
-     (lambda M: M.from_beam(l2=1e-300), "eigenproblem fails"),
+     (lambda M: M.from_beam(l1=1e308), "from_beam: l1 must be a number in (0, 1000]"),
+     (lambda M: M.from_beam(l2=1e-300), "l2=1e-300"),
      (lambda M: M.from_beam(rho=1e308), "not finite"),
      (lambda M: M(omega=(1e200, 1.0)), "omega^2 is not finite")],
 )  # fmt: skip

@@ -6,6 +6,8 @@ from typing import Any
 
 import gymnasium as gym
 
+from flexarm_gym.validation import has_attributes
+
 
 def flexarm_base(env: gym.Env, wrapper: str) -> Any:
     """The Flexarm env under ``env`` (possibly wrapped), which exposes its sensor samples.
@@ -17,10 +19,7 @@ def flexarm_base(env: gym.Env, wrapper: str) -> Any:
     Raises:
         ValueError: If the env is not a Flexarm env (no ``last_samples`` and ``sim_dt``).
     """
-    base = env.unwrapped
-    if not hasattr(base, "last_samples") or not hasattr(base, "sim_dt"):
-        raise ValueError(
-            f"{wrapper} needs a Flexarm env exposing last_samples and sim_dt, "
-            f"got {type(base).__name__}"
-        )
-    return base
+    return has_attributes(
+        wrapper, env.unwrapped, ("last_samples", "sim_dt"),
+        "a Flexarm env exposing last_samples and sim_dt",
+    )  # fmt: skip

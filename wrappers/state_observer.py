@@ -22,6 +22,7 @@ from gymnasium import spaces
 
 from flexarm_gym.dynamics.model import FlexarmModel
 from flexarm_gym.monitor.core import EstimateView, MonitorCore, MonitorSettings
+from flexarm_gym.validation import choice
 from flexarm_gym.wrappers._common import flexarm_base
 
 __all__ = ["StateObserver"]
@@ -71,11 +72,7 @@ class StateObserver(gym.Wrapper, gym.utils.RecordConstructorArgs):
         )
         gym.Wrapper.__init__(self, env)
         base = flexarm_base(env, "StateObserver")
-        if observation not in OBSERVATION_OPTIONS:
-            raise ValueError(
-                f"observation must be one of {OBSERVATION_OPTIONS}, got {observation!r}"
-            )
-        self.observation = observation
+        self.observation = choice("observation", observation, OBSERVATION_OPTIONS)
         # The monitor core runs the filter (its residual is not reported here); FlexarmEKF's
         # own default is the plain filter, so disturbance=False unless asked for.
         settings = MonitorSettings.create(

@@ -37,10 +37,12 @@ import numpy as np
 
 from flexarm_gym.dynamics.beam import BeamModes, solve_beam_modes
 from flexarm_gym.validation import (
-    is_real_number,
+    boolean,
     nonnegative_number,
+    number_in_range,
     positive_number,
     real_number,
+    real_tuple,
 )
 
 #: Uniform beam that reproduces the published Flexarm constants (docs/design.md, section 1).
@@ -51,6 +53,17 @@ PUBLISHED_BEAM_FIT = {"rho": 2.637, "EI": 2.443, "length": 0.7, "hub_inertia": 1
 DEFAULT_LINK1_INERTIA = 0.447 - PUBLISHED_BEAM_FIT["rho"] * 0.7 * 0.3**2
 
 
+#: Longest link of a beam model (m): a planar arm a kilometre long is no lab arm, and its
+#: beam constants (rho l2^3) overflow long before 1e100 m.
+MAX_LINK_LENGTH = 1e3
+
+#: Largest tip payload or hub, relative to the forearm's own mass (rho l2) or inertia
+#: (rho l2^3): a million times the forearm is a massless spring under a load, the model's
+#: modes no longer change (measured: omega within 1e-6 from 1e6 to 1e8), and far beyond
+#: (1e307) the eigenproblem's series overflow.
+MAX_LOAD_RATIO = 1e6
+
+
 @functools.lru_cache(maxsize=8)
 def _beam_fit(n_modes: int) -> BeamModes:
     return solve_beam_modes(**PUBLISHED_BEAM_FIT, n_modes=n_modes)
@@ -58,21 +71,6 @@ def _beam_fit(n_modes: int) -> BeamModes:
 
 def _published_beam() -> BeamModes:
     return _beam_fit(2)
-
-
-def _as_float_tuple(name: str, value: object, length: int | None = None) -> tuple[float, ...]:
-    entries = np.asarray(value, dtype=object).reshape(-1)
-    # Numbers only: float() would take "0.07" or True (an easy slip in a config file).
-    if not all(is_real_number(x) for x in entries):
-        raise ValueError(f"FlexarmModel.{name} must be real numbers, got {value!r}")
-    arr = entries.astype(float)
-    if length is not None and arr.size != length:
-        raise ValueError(
-            f"FlexarmModel.{name} must have {length} entries, got {arr.size}: {value!r}"
-        )
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"FlexarmModel.{name} must be finite, got {value!r}")
-    return tuple(float(x) for x in arr)
 
 
 @dataclass(frozen=True)
@@ -119,13 +117,25 @@ class FlexarmModel:
             value = positive_number(f"FlexarmModel.{name}", getattr(self, name))
             object.__setattr__(self, name, value)
         object.__setattr__(self, "h3", real_number("FlexarmModel.h3", self.h3))
-        n = len(np.atleast_1d(self.omega))
+        per_mode = {
+            name: real_tuple(f"FlexarmModel.{name}", getattr(self, name))
+            for name in ("h", "omega", "zeta", "phi0p", "phil")
+        }
+        counts = {name: len(value) for name, value in per_mode.items()}
+        n = counts["omega"]
         if n < 1:
             raise ValueError("FlexarmModel needs at least one mode")
-        for name in ("h", "omega", "zeta", "phi0p", "phil"):
-            object.__setattr__(self, name, _as_float_tuple(name, getattr(self, name), n))
+        odd = [name for name, count in counts.items() if count != n]
+        if odd:
+            # Which one is off is the user's to say: every count is named.
+            raise ValueError(
+                f"FlexarmModel.{odd[0]} must have {n} entries (one per mode of omega), got "
+                f"{counts[odd[0]]}: {getattr(self, odd[0])!r} (entries: {counts})"
+            )
+        for name, value in per_mode.items():
+            object.__setattr__(self, name, value)
         object.__setattr__(
-            self, "joint_damping", _as_float_tuple("joint_damping", self.joint_damping, 2)
+            self, "joint_damping", real_tuple("FlexarmModel.joint_damping", self.joint_damping, 2)
         )
         if min(self.omega) <= 0:
             raise ValueError(f"FlexarmModel.omega must be positive, got {self.omega}")
@@ -142,12 +152,8 @@ class FlexarmModel:
         self._check_constants_finite()
         if self.beam is not None and self.beam.n_modes < n:
             raise ValueError(f"FlexarmModel.beam has {self.beam.n_modes} modes, the model {n}")
-        if not isinstance(self.exact_kinetic_energy, bool | np.bool_):
-            # bool("no") is True: a string must not switch the term on.
-            raise ValueError(
-                "FlexarmModel.exact_kinetic_energy must be True or False, "
-                f"got {self.exact_kinetic_energy!r}"
-            )
+        # bool("no") is True: a string must not switch the term on.
+        boolean("FlexarmModel.exact_kinetic_energy", self.exact_kinetic_energy)
         if self.exact_kinetic_energy and self.beam is None:
             raise ValueError("FlexarmModel.exact_kinetic_energy needs beam mode shapes")
         object.__setattr__(self, "exact_kinetic_energy", bool(self.exact_kinetic_energy))
@@ -275,12 +281,21 @@ class FlexarmModel:
         Returns:
             The model, with ``beam`` holding the mode shapes.
         """
-        if not isinstance(exact_kinetic_energy, bool | np.bool_):
-            raise ValueError(
-                "from_beam: exact_kinetic_energy must be True or False, "
-                f"got {exact_kinetic_energy!r}"
-            )
-        l1 = positive_number("from_beam: l1", l1)
+        boolean("from_beam: exact_kinetic_energy", exact_kinetic_energy)
+        l1 = number_in_range("from_beam: l1", l1, 0.0, MAX_LINK_LENGTH, open_low=True)
+        # Named as the caller wrote it (the beam solver calls the forearm's length "length").
+        l2 = number_in_range("from_beam: l2", l2, 0.0, MAX_LINK_LENGTH, open_low=True)
+        rho = positive_number("from_beam: rho", rho)
+        for name, load, own in (
+            ("payload_mass", payload_mass, rho * l2),
+            ("hub_inertia", hub_inertia, rho * l2**3),
+            ("payload_inertia", payload_inertia, rho * l2**3),
+        ):
+            if not load <= MAX_LOAD_RATIO * own:  # checked >= 0 by the beam solver
+                raise ValueError(
+                    f"from_beam: {name}={load!r} is more than {MAX_LOAD_RATIO:g} times the "
+                    f"forearm's own (from rho={rho!r}, l2={l2!r}): MAX_LOAD_RATIO"
+                )
         link1_inertia = nonnegative_number("from_beam: link1_inertia", link1_inertia)
         try:
             beam = solve_beam_modes(
@@ -315,21 +330,28 @@ class FlexarmModel:
                     f"from_beam: the derived {name} is not finite for rho={float(rho)!r}, "
                     f"l1={float(l1)!r}, l2={float(l2)!r}: a constant is out of range"
                 )
-        return cls(
-            l1=float(l1),
-            l2=float(l2),
-            J1t=float(derived["J1t"]),
-            J2t=float(derived["J2t"]),
-            h3=float(derived["h3"]),
-            h=tuple(derived["h"]),
-            omega=tuple(beam.omega),
-            zeta=zeta,
-            phi0p=tuple(beam.slope_at_hub),
-            phil=tuple(beam.tip_shape),
-            joint_damping=joint_damping,
-            exact_kinetic_energy=exact_kinetic_energy,
-            beam=beam,
-        )
+        try:
+            return cls(
+                l1=float(l1),
+                l2=float(l2),
+                J1t=float(derived["J1t"]),
+                J2t=float(derived["J2t"]),
+                h3=float(derived["h3"]),
+                h=tuple(derived["h"]),
+                omega=tuple(beam.omega),
+                zeta=zeta,
+                phi0p=tuple(beam.slope_at_hub),
+                phil=tuple(beam.tip_shape),
+                joint_damping=joint_damping,
+                exact_kinetic_energy=exact_kinetic_energy,
+                beam=beam,
+            )
+        except ValueError as err:
+            # The model's own check names its constants; say which beam inputs made them.
+            raise ValueError(
+                f"from_beam: {err} (from rho={float(rho)!r}, EI={EI!r}, l1={float(l1)!r}, "
+                f"l2={float(l2)!r}, payload_mass={payload_mass!r})"
+            ) from None
 
     # ------------------------------------------------------------------ serialization
 

@@ -62,6 +62,8 @@ from flexarm_gym.monitor.sensor_check import (
 from flexarm_gym.monitor.uncertainty import perturbed_models, uncertainty_spec
 from flexarm_gym.validation import (
     MAX_EPISODE_SUBSTEPS,
+    choice,
+    instance_of,
     number_in_range,
     positive_number,
 )
@@ -214,9 +216,7 @@ class MonitorSettings:
                 f"unknown monitor options {sorted(unknown)}; known: {sorted(MONITOR_OPTIONS)}"
             )
         o = {**MONITOR_OPTIONS, **given}
-        model = env_model if o["model"] is None else o["model"]
-        if not isinstance(model, FlexarmModel):
-            raise ValueError(f"model must be a FlexarmModel, got {type(model).__name__}")
+        model = instance_of("model", env_model if o["model"] is None else o["model"], FlexarmModel)
         if model.nq != env_model.nq:
             raise ValueError(
                 f"the monitor's model has {model.n_modes} modes, the env's {env_model.n_modes}"
@@ -232,11 +232,7 @@ class MonitorSettings:
             "uncertainty_scale", o["uncertainty_scale"], 0.0, MAX_UNCERTAINTY_SCALE
         )
         stds = uncertainty_spec(o["uncertainty"])
-        observation = o["observation"]
-        if observation not in OBSERVATION_OPTIONS:
-            raise ValueError(
-                f"observation must be one of {OBSERVATION_OPTIONS}, got {observation!r}"
-            )
+        observation = choice("observation", o["observation"], OBSERVATION_OPTIONS)
         isolator = FaultIsolator(
             model,
             thresholds,
@@ -244,9 +240,7 @@ class MonitorSettings:
             min_contact_position=o["min_contact_position"],
             contact_misfit_ratio=o["contact_misfit_ratio"],
         )
-        source = o["state_source"]
-        if source not in STATE_SOURCES:
-            raise ValueError(f"state_source must be one of {STATE_SOURCES}, got {source!r}")
+        source = choice("state_source", o["state_source"], STATE_SOURCES)
         observer = o["observer"]
         ekf = None
         if source == "observer":

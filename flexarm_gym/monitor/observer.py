@@ -103,7 +103,14 @@ from flexarm_gym.dynamics.kernels import pack_model, rk4_step_batch
 from flexarm_gym.dynamics.model import FlexarmModel
 from flexarm_gym.numpy_reference.integrators import rk4_step as rk4_step_reference
 from flexarm_gym.sim.task import output_matrix
-from flexarm_gym.validation import is_real_number, number_entries, positive_number, real_array
+from flexarm_gym.validation import (
+    MAX_STEP_TIMES_OMEGA,
+    is_real_number,
+    number_entries,
+    number_in_range,
+    positive_number,
+    real_array,
+)
 
 if TYPE_CHECKING:  # the env imports nothing from here; keep it that way at run time
     from flexarm_gym.sim.measurement import StepSamples
@@ -151,9 +158,17 @@ def _finite_array(name: str, value: object, shape: tuple[int, ...]) -> np.ndarra
     return real_array(name, value, shape)
 
 
+#: Largest noise std the filter takes (process, measurement, disturbance, in their units):
+#: 1e6 already says the filter trusts nothing; larger ones overflow the covariance's squares.
+MAX_NOISE_STD = 1e6
+
+
 def _per_coordinate(name: str, value: object, length: int) -> np.ndarray:
-    """A scalar or (length,) array of positive finite values, broadcast to (length,)."""
-    return number_entries(name, value, length, what=f"one or {length} positive finite numbers")
+    """A scalar or (length,) array of positive values <= MAX_NOISE_STD, broadcast to (length,)."""
+    return number_entries(
+        name, value, length, upper=MAX_NOISE_STD,
+        what=f"one or {length} positive numbers <= {MAX_NOISE_STD:g}",
+    )  # fmt: skip
 
 
 def _check_covariance(name: str, value: object, size: int) -> np.ndarray:
@@ -219,7 +234,14 @@ class FlexarmEKF:
             raise ValueError(f"disturbance must be a bool, got {disturbance!r}")
         self.model = model
         self.dt = positive_number("dt", dt)
-        self.jacobian_step = positive_number("jacobian_step", jacobian_step)
+        # The prediction is the env's RK4: the same bound on the step (MAX_STEP_TIMES_OMEGA).
+        if self.dt * max(model.omega) > MAX_STEP_TIMES_OMEGA:
+            raise ValueError(
+                f"dt={dt!r} s is too long for the model's fastest mode: the filter's RK4 "
+                f"prediction needs dt <= {MAX_STEP_TIMES_OMEGA / max(model.omega):.4g} s"
+            )
+        # A finite-difference step beyond 0.1 (rad, rad/s) no longer linearizes anything.
+        self.jacobian_step = number_in_range("jacobian_step", jacobian_step, 0.0, 0.1, True)
         nq = model.nq
         self.nq = nq
         #: Size of the estimated motion (q, qd).
