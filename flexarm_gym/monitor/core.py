@@ -256,9 +256,13 @@ class MonitorSettings:
             raise ValueError("observer settings need state_source='observer'")
         sensor_threshold = o["sensor_threshold"]
         if sensor_threshold is not None:
-            sensor_threshold = number_in_range(
-                "sensor_threshold", sensor_threshold, 0.0, MAX_SENSOR_THRESHOLD, open_low=True
-            )
+            sensor_threshold = positive_number("sensor_threshold", sensor_threshold)
+            if sensor_threshold > MAX_SENSOR_THRESHOLD:
+                raise ValueError(
+                    "sensor_threshold must be a positive number at most "
+                    f"{MAX_SENSOR_THRESHOLD:g} rad/s (MAX_SENSOR_THRESHOLD), "
+                    f"got {o['sensor_threshold']!r}"
+                )
         identification = IdentificationSettings.create(o["identification"], thresholds)
         if observation in _IDENTIFICATION_OBSERVATIONS and identification is None:
             raise ValueError(

@@ -308,7 +308,7 @@ class ScenarioDistribution:
 
         Raises:
             ValueError: If ``n`` or ``seed`` is not a non-negative int, or the list would
-                take more than :data:`MAX_DRAW_BYTES` (about 800,000 draws at the defaults).
+                take more than :data:`MAX_DRAW_BYTES` (about 1.4 million draws at the defaults).
         """
         events = self.max_faults + self.max_contacts + self.max_sensor_faults
         n = validation.count_within_memory(
