@@ -60,7 +60,13 @@ from flexarm_gym.monitor.sensor_check import (
     check_env,
 )
 from flexarm_gym.monitor.uncertainty import perturbed_models, uncertainty_spec
-from flexarm_gym.validation import nonnegative_number, positive_number
+from flexarm_gym.validation import (
+    MAX_EPISODE_SUBSTEPS,
+    choice,
+    instance_of,
+    number_in_range,
+    positive_number,
+)
 
 __all__ = [
     "MONITOR_OPTIONS",
@@ -90,6 +96,15 @@ OBSERVATION_OPTIONS = (
 )
 #: The observation options that append the fault identification's estimates.
 _IDENTIFICATION_OBSERVATIONS = ("residual_identification", "fault_estimate")
+
+#: Largest ``uncertainty_scale``: a factor on sigma(t), a standard deviation (3 is the
+#: 99.7 % band); a band of 100 sigma would hide any fault, and a larger factor only
+#: brings the threshold closer to overflowing.
+MAX_UNCERTAINTY_SCALE = 100.0
+
+#: Largest ``sensor_threshold`` (rad/s, on the low-passed kinematic residual): twenty times
+#: the 50 rad/s joint rate that ends an episode, so a larger threshold can never be crossed.
+MAX_SENSOR_THRESHOLD = 1e3
 
 #: The monitor's options and their defaults (the arguments of
 #: ``flexarm_gym.wrappers.ResidualMonitor``).
@@ -201,9 +216,7 @@ class MonitorSettings:
                 f"unknown monitor options {sorted(unknown)}; known: {sorted(MONITOR_OPTIONS)}"
             )
         o = {**MONITOR_OPTIONS, **given}
-        model = env_model if o["model"] is None else o["model"]
-        if not isinstance(model, FlexarmModel):
-            raise ValueError(f"model must be a FlexarmModel, got {type(model).__name__}")
+        model = instance_of("model", env_model if o["model"] is None else o["model"], FlexarmModel)
         if model.nq != env_model.nq:
             raise ValueError(
                 f"the monitor's model has {model.n_modes} modes, the env's {env_model.n_modes}"
@@ -211,14 +224,15 @@ class MonitorSettings:
         gain = positive_number("gain", o["gain"])
         thresholds = joint_thresholds(o["threshold"])
         thresholds.setflags(write=False)
-        blanking = nonnegative_number("blanking", o["blanking"])
-        scale = nonnegative_number("uncertainty_scale", o["uncertainty_scale"])
+        dt = positive_number("dt", dt)
+        # A window longer than the longest episode (MAX_EPISODE_SUBSTEPS substeps of dt)
+        # would never arm: the monitor would never detect.
+        blanking = number_in_range("blanking", o["blanking"], 0.0, MAX_EPISODE_SUBSTEPS * dt)
+        scale = number_in_range(
+            "uncertainty_scale", o["uncertainty_scale"], 0.0, MAX_UNCERTAINTY_SCALE
+        )
         stds = uncertainty_spec(o["uncertainty"])
-        observation = o["observation"]
-        if observation not in OBSERVATION_OPTIONS:
-            raise ValueError(
-                f"observation must be one of {OBSERVATION_OPTIONS}, got {observation!r}"
-            )
+        observation = choice("observation", o["observation"], OBSERVATION_OPTIONS)
         isolator = FaultIsolator(
             model,
             thresholds,
@@ -226,10 +240,7 @@ class MonitorSettings:
             min_contact_position=o["min_contact_position"],
             contact_misfit_ratio=o["contact_misfit_ratio"],
         )
-        dt = positive_number("dt", dt)
-        source = o["state_source"]
-        if source not in STATE_SOURCES:
-            raise ValueError(f"state_source must be one of {STATE_SOURCES}, got {source!r}")
+        source = choice("state_source", o["state_source"], STATE_SOURCES)
         observer = o["observer"]
         ekf = None
         if source == "observer":
@@ -246,6 +257,12 @@ class MonitorSettings:
         sensor_threshold = o["sensor_threshold"]
         if sensor_threshold is not None:
             sensor_threshold = positive_number("sensor_threshold", sensor_threshold)
+            if sensor_threshold > MAX_SENSOR_THRESHOLD:
+                raise ValueError(
+                    "sensor_threshold must be a positive number at most "
+                    f"{MAX_SENSOR_THRESHOLD:g} rad/s (MAX_SENSOR_THRESHOLD), "
+                    f"got {o['sensor_threshold']!r}"
+                )
         identification = IdentificationSettings.create(o["identification"], thresholds)
         if observation in _IDENTIFICATION_OBSERVATIONS and identification is None:
             raise ValueError(
