@@ -19,7 +19,13 @@ import numpy as np
 import pytest
 from gymnasium.envs.registration import EnvSpec
 from gymnasium.vector import AutoresetMode
-from test_vector_env import SHORT, ReturnedArrays, assert_same_tree, native_and_sync
+from test_vector_env import (
+    SHORT,
+    ReturnedArrays,
+    assert_same_tree,
+    labels_as_codes,
+    native_and_sync,
+)
 
 import flexarm_gym
 from flexarm_gym import FlexarmModel, FlexarmVectorEnv, ScenarioDistribution
@@ -28,13 +34,13 @@ from flexarm_gym.envs.flexarm_env import scenario_code
 KWARGS = {"scenario": SHORT, "duration": 0.1, "max_tracking_error": 0.02}
 
 
-def _leaves(tree, where="info"):
-    """(where, array) of every array of a (nested) info dict."""
+def _leaves(tree, where="info", as_array=True):
+    """(where, array) of every array of a (nested) info dict (as it is: ``as_array=False``)."""
     for key, value in tree.items():
         if isinstance(value, dict):
-            yield from _leaves(value, f"{where}[{key!r}]")
+            yield from _leaves(value, f"{where}[{key!r}]", as_array)
         else:
-            yield f"{where}[{key!r}]", np.asarray(value)
+            yield f"{where}[{key!r}]", np.asarray(value) if as_array else value
 
 
 # -- 1. DISABLED autoreset and partial resets (reset_mask) ---------------------------------------
@@ -112,16 +118,18 @@ def test_partial_reset_of_monitored_envs_matches_the_sync_vector_env():
     for _ in range(20):
         native.step(actions), sync.step(actions)
     mask = np.array([True, False, True])
-    # contact_estimate: an object array in the native env, a nested info in the sync one.
+    # contact_estimate: a dict of arrays in the native env, None-or-dict values batched by
+    # the sync one (test_vector_env compares it with the single envs').
     skip = {"contact_estimate", "_contact_estimate"}
     result = native.reset(seed=30, options={"reset_mask": mask})
-    expected = sync.reset(seed=30, options={"reset_mask": mask.copy()})
+    expected = labels_as_codes(sync.reset(seed=30, options={"reset_mask": mask.copy()}))
     assert_same_tree(result[0], expected[0], "obs")
     info = {k: v for k, v in result[1].items() if k not in skip}
     assert_same_tree(info, {k: v for k, v in expected[1].items() if k not in skip}, "info")
-    assert info["isolation"][1] is None and info["_isolation"].tolist() == mask.tolist()
+    assert info["isolation"][1] == 0 and info["_isolation"].tolist() == mask.tolist()
     for k in range(30):
-        for a, b in zip(native.step(actions), sync.step(actions), strict=True):
+        stepped = zip(native.step(actions), labels_as_codes(sync.step(actions)), strict=True)
+        for a, b in stepped:
             if isinstance(a, dict):
                 a = {key: v for key, v in a.items() if key not in skip}
                 b = {key: v for key, v in b.items() if key not in skip}
@@ -189,6 +197,71 @@ def test_a_monitored_vector_env_without_monitor_info_goes_through_numpy_to_torch
     # The monitor's residual in the observation, as with its infos.
     np.testing.assert_array_equal(obs.numpy(), expected)
     assert "isolation" not in info
+
+
+#: Two monitored envs whose labels differ within 0.6 s: a contact on the forearm (diagnosis
+#: forearm_contact, with a contact estimate) in env 0, a motor-1 bias in env 1.
+_MONITORED = {
+    "num_envs": 2,
+    "scenario": [
+        {"contacts": [{"link": 2, "position": 0.5, "start": 0.05, "end": 0.5, "force": [2, -3]}]},
+        {"faults": [{"joint": 1, "start": 0.05, "kind": "bias", "bias": 1.0}]},
+    ],
+    "duration": 0.6,
+    "monitor": {"observation": "residual"},
+}
+
+
+def _monitored_steps(envs, steps, action):
+    """Reset with seed 0, then ``steps`` steps of ``action``: the infos of every call."""
+    infos = [envs.reset(seed=0)[1]]
+    for _ in range(steps):
+        infos.append(envs.step(action)[-1])
+    return infos
+
+
+def test_a_monitored_vector_env_reports_numeric_infos_that_numpy_to_torch_takes():
+    # Gymnasium's tests/wrappers/vector/test_numpy_to_torch.py, over the monitored native env:
+    # every info leaf converts (the labels are codes, the contact estimate arrays).
+    torch = pytest.importorskip("torch")
+    pytest.importorskip("array_api_compat")
+    from gymnasium.wrappers.vector import NumpyToTorch
+
+    from flexarm_gym.monitor.residual import DIAGNOSIS_BY_CODE, ISOLATION_BY_CODE
+
+    plain = _monitored_steps(gym.make_vec("Flexarm-v0", **_MONITORED), 200, np.zeros((2, 2)))
+    for k, info in enumerate(plain):
+        for where, array in _leaves(info):
+            assert array.dtype.kind in "biuf", (k, where, array.dtype)
+    wrapped = NumpyToTorch(gym.make_vec("Flexarm-v0", **_MONITORED))
+    infos = _monitored_steps(wrapped, 200, torch.zeros((2, 2)))
+    for k, (info, expected) in enumerate(zip(infos, plain, strict=True)):
+        leaves = zip(_leaves(info, as_array=False), _leaves(expected), strict=True)
+        for (where, tensor), (_, array) in leaves:
+            assert isinstance(tensor, torch.Tensor), (k, where)
+            np.testing.assert_array_equal(tensor.numpy(), array, err_msg=f"{k} {where}")
+    last = plain[-1]
+    # Both envs' monitors raised the labels their events call for, named by their codes.
+    assert [ISOLATION_BY_CODE[c] for c in last["isolation"]] == ["joints_1_2", "joint_1"]
+    assert DIAGNOSIS_BY_CODE[last["diagnosis"][0]] == "forearm_contact"
+    estimate = last["contact_estimate"]
+    assert estimate["valid"].tolist() == [True, False] and estimate["link"].tolist() == [2, 0]
+    assert abs(estimate["position"][0] - 0.5) < 0.05 and np.isnan(estimate["position"][1])
+    assert np.isnan(estimate["force"][1]).all() and np.isfinite(estimate["force"][0]).all()
+
+
+def test_a_monitored_vector_env_goes_through_numpy_to_jax():
+    # Skipped where it cannot run: gymnasium 1.x's vector wrappers convert from jax
+    # (JaxToNumpy, JaxToTorch) but have no NumpyToJax, and jax comes only with the minari extra.
+    pytest.importorskip("jax")
+    from gymnasium.wrappers import vector as vector_wrappers
+
+    NumpyToJax = getattr(vector_wrappers, "NumpyToJax", None)
+    if NumpyToJax is None:
+        pytest.skip(f"gymnasium {gym.__version__} has no gymnasium.wrappers.vector.NumpyToJax")
+    wrapped = NumpyToJax(gym.make_vec("Flexarm-v0", **_MONITORED))
+    infos = _monitored_steps(wrapped, 5, np.zeros((2, 2)))
+    assert infos[-1]["isolation"].shape == (2,)
 
 
 def test_scenario_code_is_the_same_in_the_single_env_and_the_vector_env():

@@ -360,7 +360,6 @@ def test_feeding_from_the_env_buffers_equals_feeding_its_last_samples(options, m
 
 def test_isolation_codes_are_the_codes_of_the_isolation_labels():
     from flexarm_gym import FlexarmVectorEnv, paper_case
-    from flexarm_gym.monitor.residual import ISOLATION_BY_CODE
 
     vec = FlexarmVectorEnv(num_envs=4, scenario=[paper_case(k) for k in (1, 2, 3, 4)],
                            duration=12.0, monitor=True)  # fmt: skip
@@ -369,6 +368,6 @@ def test_isolation_codes_are_the_codes_of_the_isolation_labels():
     for _ in range(5990):  # to 12 s: case 4's contact at 10 s (a zero command hides a loss)
         _, _, _, _, info = vec.step(np.zeros((4, 2)))
         codes = vec.monitor_core.isolation_codes()
-        assert [ISOLATION_BY_CODE[c] for c in codes] == info["isolation"].tolist()
+        assert codes.tolist() == info["isolation"].tolist()
         seen |= set(codes.tolist())
     assert len(seen) >= 2  # detections happened

@@ -21,6 +21,7 @@ from flexarm_gym import (
 )
 from flexarm_gym.dynamics import kernels
 from flexarm_gym.envs import vector_env
+from flexarm_gym.monitor.residual import DIAGNOSIS_CODES, ISOLATION_CODES
 from flexarm_gym.wrappers import ResidualMonitor
 
 SHORT = ScenarioDistribution(duration=0.12, earliest_onset=0.0, contact_duration_range=(0.02, 0.08))
@@ -60,10 +61,11 @@ def single_envs(n, threshold=0.01, monitor=None, **kwargs):
 
 
 def compare_info(vec_info, single_info, i):
+    codes = {"isolation": ISOLATION_CODES, "diagnosis": DIAGNOSIS_CODES}
     for key in KEYS:
         v, s = vec_info[key][i], single_info[key]
-        if isinstance(s, str):
-            assert v == s, key
+        if isinstance(s, str):  # the vector env's infos hold the label's code
+            assert vec_info[key].dtype == np.int64 and v == codes[key][s], key
         else:
             np.testing.assert_allclose(
                 np.asarray(v, float), np.asarray(s, float), rtol=1e-9, atol=1e-12, err_msg=key
@@ -73,10 +75,15 @@ def compare_info(vec_info, single_info, i):
     v_first = vec_info["first_detection_time"][i]
     assert isinstance(s_first, float) and v_first.dtype == float
     assert v_first == s_first or v_first == pytest.approx(s_first, abs=1e-12)
-    s_est, v_est = single_info["contact_estimate"], vec_info["contact_estimate"][i]
-    assert (s_est is None) == (v_est is None)
-    if s_est is not None:
-        assert v_est["position"] == s_est["position"]
+    s_est, v_est = single_info["contact_estimate"], vec_info["contact_estimate"]
+    assert v_est["valid"][i] == (s_est is not None)
+    if s_est is None:
+        assert v_est["link"][i] == 0 and np.isnan(v_est["position"][i])
+        assert np.isnan(v_est["force"][i]).all()
+    else:
+        assert v_est["link"][i] == s_est["link"]
+        assert v_est["position"][i] == s_est["position"]
+        np.testing.assert_array_equal(v_est["force"][i], s_est["force"][:2])
 
 
 def compare_readings(vec, env, i):
@@ -575,6 +582,27 @@ class ReturnedArrays:
                 np.testing.assert_array_equal(array, copy, err_msg=f"{where} changed")
 
 
+def labels_as_codes(tree):
+    """``tree`` (a step or reset result, or an info) with the monitor's labels as their codes.
+
+    SyncVectorEnv over single monitored envs batches ``isolation`` and ``diagnosis`` as object
+    arrays of the labels (None where an env gave none); the native env reports the codes
+    (ISOLATION_CODES, DIAGNOSIS_CODES; 0 where an env gave none, as _add_info zero-fills).
+    """
+    if isinstance(tree, dict):
+        out = {}
+        for key, value in tree.items():
+            codes = {"isolation": ISOLATION_CODES, "diagnosis": DIAGNOSIS_CODES}.get(key)
+            if codes is not None and isinstance(value, np.ndarray) and value.dtype == object:
+                out[key] = np.array([0 if v is None else codes[v] for v in value], np.int64)
+            else:
+                out[key] = labels_as_codes(value)
+        return out
+    if isinstance(tree, tuple | list):
+        return type(tree)(labels_as_codes(v) for v in tree)
+    return tree
+
+
 def _without(tree, skip):
     """``tree`` with the info keys ``skip`` (and their masks) left out, at every depth."""
     if isinstance(tree, dict):
@@ -591,7 +619,7 @@ def step_against_sync(native, sync, steps, seed, action_scale=0.5, rng_seed=0, s
     ``skip``: info keys not compared (documented differences of form).
     """
     kept = ReturnedArrays()
-    result_native, result_sync = native.reset(seed=seed), sync.reset(seed=seed)
+    result_native, result_sync = native.reset(seed=seed), labels_as_codes(sync.reset(seed=seed))
     for a, b in zip(_without(result_native, skip), _without(result_sync, skip), strict=True):
         assert_same_tree(a, b, "reset")
     kept.keep(result_native, "reset")
@@ -600,7 +628,7 @@ def step_against_sync(native, sync, steps, seed, action_scale=0.5, rng_seed=0, s
     for k in range(steps):
         actions = rng.uniform(-action_scale, action_scale, (native.num_envs, 2))
         actions = actions.astype(np.float32)
-        result_native, result_sync = native.step(actions), sync.step(actions)
+        result_native, result_sync = native.step(actions), labels_as_codes(sync.step(actions))
         pairs = zip(_without(result_native, skip), _without(result_sync, skip), strict=True)
         for a, b in pairs:
             assert_same_tree(a, b, f"step {k}")
@@ -800,8 +828,8 @@ def test_monitored_vector_env_with_identification_matches_the_sync_vector_env():
         [lambda: ResidualMonitor(FlexarmEnv(**kwargs), **options) for _ in range(4)],
         autoreset_mode=mode,
     )
-    # contact_estimate is an object array of None-or-dict in the native env (documented),
-    # where SyncVectorEnv splits the dicts into a nested info.
+    # contact_estimate is a dict of arrays in the native env (documented), where
+    # SyncVectorEnv batches None-or-dict values; compare_info checks it against single envs.
     ends = step_against_sync(native, sync, steps=70, seed=7, skip=("contact_estimate",))
     assert ends >= 4
 

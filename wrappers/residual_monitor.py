@@ -82,6 +82,13 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
       ``position`` (estimated arc length, m) and ``force`` (least-squares world force, N);
       None otherwise.
 
+    The labels are readable strings here; the vector env (``gym.make_vec("Flexarm-v0",
+    monitor=...)``) reports the same keys of numeric dtypes only, ``isolation`` and
+    ``diagnosis`` as the labels' codes (:data:`flexarm_gym.monitor.residual.ISOLATION_CODES`,
+    :data:`flexarm_gym.monitor.residual.DIAGNOSIS_CODES`) and ``contact_estimate`` as arrays
+    (``valid``, ``link``, ``position``, ``force``, NaN where none), so that gymnasium's vector
+    wrappers such as ``NumpyToTorch`` take them.
+
     Detection times have the sensor resolution (``sim_dt``), not the policy's.
 
     Args:

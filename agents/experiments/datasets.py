@@ -60,7 +60,7 @@ from flexarm_gym.agents.experiments.outputs import git_state
 from flexarm_gym.agents.experiments.rollout import run_episode
 from flexarm_gym.agents.pd import PDController
 from flexarm_gym.envs.flexarm_env import _resolve_scenario
-from flexarm_gym.monitor.residual import DIAGNOSIS_LABELS, ISOLATION_BY_CODE
+from flexarm_gym.monitor import residual as _labels
 from flexarm_gym.scenario import PAPER_CASES, Scenario, ScenarioDistribution
 from flexarm_gym.wrappers import ResidualMonitor
 
@@ -76,13 +76,12 @@ __all__ = [
     "record_fault_dataset",
 ]
 
-#: Isolation labels by code: code = exceeds_1 + 2 exceeds_2 (the paper's rule).
-ISOLATION_CODES: tuple[str, ...] = tuple(str(label) for label in ISOLATION_BY_CODE)
-#: Diagnosis labels (complete residual) by code.
-DIAGNOSIS_CODES: tuple[str, ...] = tuple(DIAGNOSIS_LABELS)
-
-_ISOLATION_INDEX = {label: i for i, label in enumerate(ISOLATION_CODES)}
-_DIAGNOSIS_INDEX = {label: i for i, label in enumerate(DIAGNOSIS_CODES)}
+#: Isolation labels by code: code = exceeds_1 + 2 exceeds_2 (the paper's rule); the codes
+#: are :data:`flexarm_gym.monitor.residual.ISOLATION_CODES`, as in the vector env's infos.
+ISOLATION_CODES: tuple[str, ...] = tuple(_labels.ISOLATION_CODES)
+#: Diagnosis labels (complete residual) by code:
+#: :data:`flexarm_gym.monitor.residual.DIAGNOSIS_BY_CODE`.
+DIAGNOSIS_CODES: tuple[str, ...] = _labels.DIAGNOSIS_BY_CODE
 
 _FLOAT_KEYS = (
     "time", "q", "qd", "theta_c", "theta_c_ref", "y_tip", "u_commanded", "u_delivered",
@@ -122,8 +121,8 @@ def native_info(info: dict[str, Any]) -> dict[str, Any]:
         raise ValueError(f"info lacks {missing}: record a Flexarm env wrapped by a ResidualMonitor")
     out: dict[str, Any] = {key: np.asarray(info[key], dtype=np.float64) for key in _FLOAT_KEYS}
     out.update({key: np.asarray(info[key], dtype=np.bool_) for key in _BOOL_KEYS})
-    out["isolation"] = np.int64(_ISOLATION_INDEX[str(info["isolation"])])
-    out["diagnosis"] = np.int64(_DIAGNOSIS_INDEX[str(info["diagnosis"])])
+    out["isolation"] = np.int64(_labels.ISOLATION_CODES[str(info["isolation"])])
+    out["diagnosis"] = np.int64(_labels.DIAGNOSIS_CODES[str(info["diagnosis"])])
     out["first_detection_time"] = np.float64(_detection_time(info.get("first_detection_time")))
     out["joint_detection_times"] = np.array(
         [_detection_time(t) for t in info["joint_detection_times"]], dtype=np.float64

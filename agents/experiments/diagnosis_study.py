@@ -27,6 +27,7 @@ import numpy as np
 from flexarm_gym.agents.experiments.case_studies import SENSING
 from flexarm_gym.agents.experiments.rollout import VectorEpisodes, run_vector_episodes
 from flexarm_gym.monitor.identification import FAULT_ESTIMATE_KINDS, IDENTIFICATION_OPTIONS
+from flexarm_gym.monitor.residual import DIAGNOSIS_BY_CODE, DIAGNOSIS_CODES
 from flexarm_gym.monitor.sensor_check import SENSOR_DIAGNOSIS_LABELS
 from flexarm_gym.scenario import FAULT_KINDS, Scenario, ScenarioDistribution
 
@@ -382,14 +383,14 @@ def episode_rows(result: SuiteResult) -> list[dict[str, Any]]:
         false_alarm = bool(detected and (truth == "none" or first < start))
         # The label: the last one the monitor gave while the event acted (a contact or a
         # fault that ends leaves "none" behind it).
-        diagnosis = rec["diagnosis"][i, :last]
+        diagnosis = rec["diagnosis"][i, :last]  # the labels' codes (DIAGNOSIS_CODES)
         if truth == "none":
             end = t[-1] + 1.0
         else:
             event = (sc.sensor_faults or sc.faults or sc.contacts)[0]
             end = np.inf if event.end is None else event.end
-        said = np.flatnonzero((diagnosis != "none") & (t <= end + 0.02))
-        label = str(diagnosis[said[-1]]) if said.size else "none"
+        said = np.flatnonzero((diagnosis != DIAGNOSIS_CODES["none"]) & (t <= end + 0.02))
+        label = DIAGNOSIS_BY_CODE[int(diagnosis[said[-1]])] if said.size else "none"
         code = int(rec["sensor_label_code"][i, last - 1])
         row: dict[str, Any] = {
             "name": sc.name, "true_class": truth,

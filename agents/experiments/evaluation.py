@@ -112,12 +112,12 @@ from flexarm_gym.agents.learned import (
 )
 from flexarm_gym.agents.pd import PDController, ResidualCompensatingPD
 from flexarm_gym.envs.episode_metrics import (
-    ISOLATION_CODES,
     EpisodeMetrics,
     detection_time,
     expected_isolation_label,
 )
 from flexarm_gym.envs.vector_env import FlexarmVectorEnv
+from flexarm_gym.monitor.residual import ISOLATION_CODES
 from flexarm_gym.scenario import Scenario, ScenarioDistribution, paper_case
 from flexarm_gym.wrappers.residual_monitor import ResidualMonitor
 

@@ -43,9 +43,6 @@ __all__ = [
 #: A torque is saturated at this fraction of its limit or more.
 SATURATION_RATIO = 0.999
 
-#: Code of each isolation label (the index in ``ISOLATION_BY_CODE``).
-ISOLATION_CODES = {str(label): code for code, label in enumerate(ISOLATION_BY_CODE)}
-
 
 def _expected_code(fault_active: Sequence[bool], contact_active: Sequence[bool]) -> int:
     raised: set[int] = set()

@@ -502,6 +502,12 @@ class FlexarmEnv(gym.Env):
       back, so ``gym.make(EnvSpec.from_json(spec.to_json()))`` makes the same env).
       ``info["scenario"]`` became a number (:func:`scenario_code`, it was the name) and
       ``reset`` takes numpy integer seeds. Episodes are unchanged.
+      Breaking: the monitored vector env's ``info["isolation"]`` and ``info["diagnosis"]``
+      became int64 codes (``flexarm_gym.monitor.residual.ISOLATION_CODES`` and
+      ``DIAGNOSIS_CODES``; they were object arrays of the labels) and
+      ``info["contact_estimate"]`` a dict of arrays (``valid``, ``link``, ``position``,
+      ``force``; it was an object array of None or dicts), so ``NumpyToTorch`` takes a
+      monitored vector env; the single env's labels are unchanged.
     """
 
     #: ``render_fps`` of the default timing; each instance sets its own, 1 / control period.

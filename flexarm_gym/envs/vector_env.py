@@ -145,16 +145,22 @@ class FlexarmVectorEnv(VectorEnv):
     period, so ``gymnasium.wrappers.vector.RecordVideo`` records it.
 
     Infos are what gymnasium's ``SyncVectorEnv`` over N single envs gives (the tests compare the
-    two step for step), of numeric dtypes only without the monitor (``scenario`` is each env's
-    :func:`~flexarm_gym.envs.flexarm_env.scenario_code`; the names are
-    ``get_attr("scenario")``), so gymnasium's vector wrappers (``NumpyToTorch`` too) take them;
-    the monitor's ``isolation``, ``diagnosis`` and ``contact_estimate`` are still string and
-    object arrays (``monitor_info=False`` leaves them out, for those wrappers: the monitor still
-    runs, its observation too). Dicts of arrays with ``_key`` masks, all True for the keys every
-    env reports; in SAME_STEP mode ``final_obs`` and ``final_info`` hold the finished envs'
-    entries only (``final_info`` built by gymnasium's own ``_add_info``: zeros or None where an
-    env did not finish, masks True for the finished ones). No array is changed after it was
-    returned.
+    two step for step), but of numeric dtypes only, so gymnasium's vector wrappers
+    (``NumpyToTorch`` too) take them, with the monitor on as well: ``scenario`` is each env's
+    :func:`~flexarm_gym.envs.flexarm_env.scenario_code` (the names are
+    ``get_attr("scenario")``), the monitor's ``isolation`` and ``diagnosis`` are the codes of
+    the single env's labels (:data:`flexarm_gym.monitor.residual.ISOLATION_CODES` and
+    ``DIAGNOSIS_CODES``; ``ISOLATION_BY_CODE[code]`` and ``DIAGNOSIS_BY_CODE[code]`` name
+    them) and ``contact_estimate`` a dict of arrays, ``valid`` (N,) bool, ``link`` (N,) int
+    (0 where none), ``position`` (N,) and ``force`` (N, 2), NaN where none
+    (:meth:`flexarm_gym.monitor.core.MonitorCore.infos`); with the monitor's
+    ``identification``, ``fault_estimate["kind"]`` stays an object array of strings.
+    ``monitor_info=False`` leaves the monitor's keys out (the monitor still runs, its
+    observation too; the diagnosis costs). Dicts of arrays with ``_key`` masks, all True for
+    the keys every env reports; in SAME_STEP mode ``final_obs`` and ``final_info`` hold the
+    finished envs' entries only (``final_info`` built by gymnasium's own ``_add_info``: zeros
+    or None where an env did not finish, masks True for the finished ones). No array is
+    changed after it was returned.
     """
 
     metadata = {

@@ -52,7 +52,12 @@ from flexarm_gym.dynamics.kernels import _integrate, _momentum_rows, pack_model
 from flexarm_gym.dynamics.model import FlexarmModel
 from flexarm_gym.monitor.identification import FaultIdentifier, IdentificationSettings
 from flexarm_gym.monitor.observer import FlexarmEKF
-from flexarm_gym.monitor.residual import ISOLATION_BY_CODE, FaultIsolator, joint_thresholds
+from flexarm_gym.monitor.residual import (
+    DIAGNOSIS_CODES,
+    ISOLATION_BY_CODE,
+    FaultIsolator,
+    joint_thresholds,
+)
 from flexarm_gym.monitor.sensor_check import (
     CHECK_STATE_SIZE,
     SENSOR_DIAGNOSIS_LABELS,
@@ -1065,7 +1070,6 @@ class MonitorCore:
             layout.threshold : layout.q_last,
             layout.sensor : layout.sensor + 5,
         ]
-        self._none_labels = np.full(n, "none", dtype=object)
         self._work: tuple[np.ndarray, ...] = ()
         #: The fault estimators (:class:`flexarm_gym.monitor.identification.FaultIdentifier`), or
         #: None.
@@ -1404,7 +1408,20 @@ class MonitorCore:
         return self.state, self._models.shape[0], self.nz, self.sensor_check.state
 
     def infos(self, info: dict[str, Any]) -> dict[str, Any]:
-        """The monitor's info keys for all envs, batched (arrays with the env axis first).
+        """The monitor's info keys for all envs, batched, of numeric dtypes only.
+
+        The vector env's form of what :meth:`info` reports for one env, as arrays with the env
+        axis first, so that gymnasium's vector wrappers (``NumpyToTorch``) take them: the
+        labels as their codes and the contact estimate as arrays.
+
+        * ``isolation``: (N,) int64, the code of the paper's label
+          (:data:`flexarm_gym.monitor.residual.ISOLATION_CODES`: 0 ``none``, 1 ``joint_1``,
+          2 ``joint_2``, 3 ``joints_1_2``).
+        * ``diagnosis``: (N,) int64, the code of the diagnosis
+          (:data:`flexarm_gym.monitor.residual.DIAGNOSIS_CODES`; 0 ``none``).
+        * ``contact_estimate``: a dict of ``valid`` (N,) bool (a forearm contact located),
+          ``link`` (N,) int64 (0 where none), ``position`` (N,) (m) and ``force`` (N, 2) (N),
+          NaN where none.
 
         Args:
             info: The step's info holding this step's fresh views of the monitor's record
@@ -1417,27 +1434,37 @@ class MonitorCore:
         Returns:
             ``info``.
         """
+        n = self.n_envs
         R = info["residual_full"]
         exceeds = info["residual_exceeds"]
-        detected = info["detected"]
-        isolation = self._none_labels.copy()
-        diagnosis = self._none_labels.copy()
-        estimates = np.empty(self.n_envs, dtype=object)  # None
-        rows = np.flatnonzero(detected)
-        if len(rows):
-            isolation[rows] = ISOLATION_BY_CODE[exceeds[rows, 0] + 2 * exceeds[rows, 1]]
-            thresholds = info["threshold"]
-            for i in rows:
-                diagnosis[i], estimates[i] = self.settings.isolator.diagnose(
-                    R[i], self.q_last[i], thresholds[i]
-                )
+        isolation = exceeds[:, 0] + 2 * exceeds[:, 1].astype(np.int64)
+        diagnosis = np.zeros(n, dtype=np.int64)  # "none"
+        valid = np.zeros(n, dtype=bool)
+        link = np.zeros(n, dtype=np.int64)
+        position = np.full(n, np.nan)
+        force = np.full((n, 2), np.nan)
+        thresholds = info["threshold"]
+        for i in np.flatnonzero(info["detected"]):
+            label, estimate = self.settings.isolator.diagnose(R[i], self.q_last[i], thresholds[i])
+            diagnosis[i] = DIAGNOSIS_CODES[label]
+            if estimate is not None:
+                valid[i] = True
+                link[i] = estimate["link"]
+                position[i] = estimate["position"]
+                force[i] = estimate["force"][:2]
         codes = self.sensor_check.codes
         for i in np.flatnonzero(codes >= 0):
-            diagnosis[i] = _with_sensor_label(diagnosis[i], SENSOR_DIAGNOSIS_LABELS[codes[i]])
+            # The sensor label replaces the residual's, as in info() (_with_sensor_label).
+            diagnosis[i] = DIAGNOSIS_CODES[SENSOR_DIAGNOSIS_LABELS[codes[i]]]
         info["residual"] = R[:, :2]
         info["isolation"] = isolation
         info["diagnosis"] = diagnosis
-        info["contact_estimate"] = estimates
+        info["contact_estimate"] = {
+            "valid": valid,
+            "link": link,
+            "position": position,
+            "force": force,
+        }
         info["sensor_label_code"] = codes
         if self.identifier is not None:
             info["fault_estimate"] = self.identifier.estimates()

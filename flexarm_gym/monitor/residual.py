@@ -46,6 +46,14 @@ DIAGNOSIS_LABELS = {
 # recorded datasets index this order).
 DIAGNOSIS_LABELS.update(SENSOR_LABEL_MEANINGS)
 
+#: The numeric codes of the labels, the one mapping every numeric info and record uses (the
+#: vector env's infos, the comparison's episode metrics, the recorded datasets): a label's
+#: code is its index in ``ISOLATION_BY_CODE`` (``exceeds_1 + 2 exceeds_2``) or in
+#: ``DIAGNOSIS_BY_CODE`` (the order of :data:`DIAGNOSIS_LABELS`).
+ISOLATION_CODES: dict[str, int] = {str(label): code for code, label in enumerate(ISOLATION_BY_CODE)}
+DIAGNOSIS_BY_CODE: tuple[str, ...] = tuple(DIAGNOSIS_LABELS)
+DIAGNOSIS_CODES: dict[str, int] = {label: code for code, label in enumerate(DIAGNOSIS_BY_CODE)}
+
 
 def residual_update_reference(
     model: FlexarmModel,
