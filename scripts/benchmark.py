@@ -1,6 +1,7 @@
 """Speed of Flexarm-v0: single env, vector env, case studies, against gymnasium's Acrobot-v1.
 
-Prints a table and writes JSON (``--out``, default results/benchmark.json). Every figure is
+Prints a table and writes JSON (``--out``, default results/benchmark.json) and the table as
+markdown beside it (``benchmark.md``, which the docs include). Every figure is
 a median over ``--repeats`` timed runs (numba compiles before timing), on ``--threads``
 numba threads (default 1; the vector env from 256 envs on uses more than one: its engine,
 task and monitor loops run in chunks of envs over the threads, with the same numbers):
@@ -19,7 +20,8 @@ task and monitor loops run in chunks of envs over the threads, with the same num
 in a fresh process each, with ``NUMBA_CACHE_DIR`` an empty temporary folder, the seconds of
 the imports, ``gym.make``, the reset, the first and the second step of
 ``ResidualMonitor(gym.make("Flexarm-v0"))``, and the same of ``gym.make_vec("Flexarm-v0",
-num_envs=64, monitor=True)`` (the compilation lands on the first call of each kernel).
+num_envs=64, monitor=True)`` (the compilation lands on the first call of each kernel); its
+table goes to ``cold_start.md`` beside ``--out``.
 
 The table's figures are what numba's threads give with the process's own OpenMP settings
 (the default waiting policy unless ``OMP_WAIT_POLICY`` is set). ``--wait-policy ACTIVE`` (or
@@ -286,16 +288,31 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument(
         "--cold-start",
         action="store_true",
-        help="only time a first run on an empty numba cache (fresh processes; nothing written)",
+        help="only time a first run on an empty numba cache (fresh processes; writes "
+        "cold_start.md beside --out)",
     )
     args = parser.parse_args(argv)
     if args.cold_start:
+        # The table goes to cold_start.md beside --out's JSON (which it leaves alone), for
+        # the docs to include, with a manifest of its own.
+        outputs = OutputRun(
+            args.out.parent, "flexarm-benchmark", args, results=["cold_start.md"],
+            manifest="cold_start.manifest.json",
+        ).start()  # fmt: skip
         cold = cold_start_times()
-        print("| first run, empty numba cache (s) | " + " | ".join(cold["single"]) + " |")
-        print("|---" * (1 + len(cold["single"])) + "|")
+        lines = [
+            "| first run, empty numba cache (s) | " + " | ".join(cold["single"]) + " |",
+            "|---" * (1 + len(cold["single"])) + "|",
+        ]
         labels = {"single": "ResidualMonitor(Flexarm-v0)", "vector": "vector env, N = 64"}
         for kind, times in cold.items():
-            print(f"| {labels[kind]} | " + " | ".join(f"{v:.2f}" for v in times.values()) + " |")
+            lines.append(
+                f"| {labels[kind]} | " + " | ".join(f"{v:.2f}" for v in times.values()) + " |"
+            )
+        print("\n".join(lines))
+        (outputs.stage / "cold_start.md").write_text("\n".join(lines) + "\n")
+        outputs.finish()
+        print(f"\nwrote {args.out.parent / 'cold_start.md'}")
         return {"cold_start": cold}
     if args.out.is_dir():  # --out names the JSON file: a folder there is never replaced
         parser.error(f"--out {str(args.out)!r} is a folder; name the JSON file to write")
@@ -310,7 +327,7 @@ def main(argv: list[str] | None = None) -> dict:
         args.out.parent,
         "flexarm-benchmark",
         args,
-        results=[args.out.name],
+        results=[args.out.name, f"{args.out.stem}.md"],
         manifest=f"{args.out.stem}.manifest.json",
     ).start()
     numba.set_num_threads(max(1, min(args.threads, numba.config.NUMBA_NUM_THREADS)))
@@ -393,6 +410,8 @@ def main(argv: list[str] | None = None) -> dict:
     ]
     print("\n".join(lines))
     (outputs.stage / args.out.name).write_text(json.dumps(results, indent=2))
+    # The table as printed, beside the JSON (benchmark.md), for the docs to include.
+    (outputs.stage / f"{args.out.stem}.md").write_text("\n".join(lines) + "\n")
     outputs.finish()
     print(f"\nwrote {args.out}")
     return results

@@ -7,7 +7,8 @@ for a target episode false-alarm rate
 ``--uncertainty`` the base of the state-dependent thresholds ``base + scale * sigma(t)``.
 Then it measures the false-alarm rate on a fresh fault-free set, and detection, delay and
 isolation on the paper's four cases (every event of each) and a seeded random suite. Writes
-``calibration.json``, ``roc.png`` and ``residual_vs_fault.png`` to ``--out``, with
+``calibration.json``, ``calibration.md`` (the tables it prints, which the docs include),
+``roc.png`` and ``residual_vs_fault.png`` to ``--out``, with
 ``manifest.json`` (:mod:`flexarm_gym.agents.experiments.outputs`: ``"finished": true`` only once
 every file is in place). The study is
 :func:`flexarm_gym.agents.experiments.calibration_study.calibration_study`; this script turns the
@@ -46,7 +47,7 @@ from flexarm_gym.agents.experiments.outputs import OutputRun
 from flexarm_gym.wrappers import ResidualMonitor
 
 #: The files a run writes into ``--out`` (an earlier run's are moved into ``previous/``).
-RESULT_FILES = ("calibration.json", "roc.png", "residual_vs_fault.png")
+RESULT_FILES = ("calibration.json", "calibration.md", "roc.png", "residual_vs_fault.png")
 
 #: The measured-output study of the README: what each preset sets (other flags still apply).
 PRESETS: dict[str, dict[str, Any]] = {
@@ -204,15 +205,94 @@ def main(argv: list[str] | None = None) -> int:
         "runtime_s": time.time() - t_start,
     }
     (outputs.stage / "calibration.json").write_text(json.dumps(out, indent=1))
+    (outputs.stage / "calibration.md").write_text(markdown_report(a, out, constant))
     _plots(
         outputs.stage, study.roc, study.paper_traces, thresholds, constant, scale, a.model_error, a
     )
     outputs.finish(record={"thresholds": thresholds.tolist(), "runtime_s": out["runtime_s"]})
     print(
-        f"wrote {a.out}/calibration.json, roc.png, residual_vs_fault.png "
+        f"wrote {a.out}/calibration.json, calibration.md, roc.png, residual_vs_fault.png "
         f"in {time.time() - t_start:.0f} s"
     )
     return 0
+
+
+def markdown_report(a: argparse.Namespace, out: dict[str, Any], constant: np.ndarray) -> str:
+    """The study's tables in markdown (``calibration.md``): what the docs include.
+
+    Args:
+        a: The parsed flags (the study's settings, named in the first line).
+        out: What ``calibration.json`` holds (thresholds, scale, results).
+        constant: The constant thresholds calibrated beside (2,) (N m).
+
+    Returns:
+        The settings line, the thresholds, one row per set (false alarms, missed faulty
+        episodes, delay, isolation) under both kinds of thresholds, and the paper's events.
+    """
+    results, scale, th = out["results"], out["scale"], out["thresholds"]
+    const = results["constant_thresholds"]
+    kind = f"base + {scale:g} sigma(t)" if scale else "constant"
+    lines = [
+        f"{a.episodes} calibration episodes of {a.duration:g} s, model error "
+        f"{a.model_error:.0%}, sensor noise {a.noise:g} rad, state from {a.state_source}, "
+        f"Kr {a.gain:g} 1/s, blanking {a.blanking:g} s, target false-alarm rate "
+        f"{a.false_alarm_rate:g}, margin {a.margin:g}, {a.paper_draws} plant draw(s) per "
+        "paper case.",
+        "",
+        f"| | {kind} | constant |",
+        "|---|---|---|",
+        f"| thresholds r1 / r2 (N m) | {th[0]:.4g} / {th[1]:.4g}"
+        + (f" + {scale:g} sigma" if scale else "")
+        + f" | {constant[0]:.4g} / {constant[1]:.4g} |",
+    ]
+
+    def rate(summary: dict[str, Any]) -> str:
+        return f"{summary['false_alarms']}/{summary['n_episodes']}"
+
+    def missed(summary: dict[str, Any]) -> str:
+        return "-" if summary["n_faulty"] == 0 else f"{summary['missed']}/{summary['n_faulty']}"
+
+    fresh, c_fresh = results["fresh_fault_free"]["summary"], const["fresh_fault_free"]
+    lines.append(f"| false alarms, fresh fault-free episodes | {rate(fresh)} | {rate(c_fresh)} |")
+    events = results["paper_event_table"]
+    c_events = const["paper_event_table"]
+    lines.append(
+        f"| paper events detected | {sum(r['detected'] for r in events)}/"
+        f"{sum(r['n'] for r in events)} | {sum(r['detected'] for r in c_events)}/"
+        f"{sum(r['n'] for r in c_events)} |"
+    )
+    lines.append(
+        f"| random suite, faulty episodes missed | {missed(results['random']['summary'])} | "
+        f"{missed(const['random'])} |"
+    )
+    lines += [
+        "",
+        f"Each set with the {kind} thresholds:",
+        "",
+        "| set | episodes | false alarms | missed | median delay (s) | isolation accuracy |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name in ("calibration", "fresh_fault_free", "random", "paper"):
+        s = results[name]["summary"]
+        lines.append(
+            f"| {name.replace('_', ' ')} | {s['n_episodes']} | {rate(s)} | {missed(s)} | "
+            f"{_fmt(s['median_delay'])} | {_fmt(s['isolation_accuracy'], '.2f')} |"
+        )
+    lines += [
+        "",
+        f"The paper's events with the {kind} thresholds (delay after each event's onset, on "
+        "the joints it acts on; over the plant draws):",
+        "",
+        "| case | event | detected | delay median (s) | delay max (s) | first event isolated |",
+        "|---|---|---|---|---|---|",
+    ]
+    for row in events:
+        isolated = f"{row['isolated']}/{row['n']}" if "isolated" in row else ""
+        lines.append(
+            f"| {row['case']} | {row['event']} | {row['detected']}/{row['n']} | "
+            f"{_fmt(row['median_delay'])} | {_fmt(row['max_delay'])} | {isolated} |"
+        )
+    return "\n".join(lines) + "\n"
 
 
 def _plots(

@@ -9,7 +9,8 @@ with the monitor's sensor check and fault identification on, in each ``--setting
 noise-free; ``noisy-observer``, the measured-output study's 1e-3 rad noise, 5 % model error and
 observer-fed monitor). Prints and writes per setting the confusion matrices (sensor /
 actuator / contact; fault kind), the rates with Wilson 95 % intervals, detection delays and
-the estimate's error; ``diagnosis_<setting>.json`` (with every episode's row) and
+the estimate's error; ``diagnosis_<setting>.json`` (with every episode's row),
+``diagnosis_<setting>.md`` (the tables, which the docs include) and
 ``diagnosis_<setting>.png`` (the class and kind confusion matrices, the effectiveness and
 bias estimate's error over time since the detection) go to ``--out``, with a
 ``manifest.json`` (:mod:`flexarm_gym.agents.experiments.outputs`: ``"finished": true`` only once
@@ -78,6 +79,93 @@ def _print(setting: str, table: dict[str, Any], seconds: float) -> None:
     print(f"  observer diverged: {table['diverged']} episodes")
 
 
+#: The rows of the rates table in ``diagnosis_<setting>.md``: (rate key, what it counts).
+_RATE_ROWS = (
+    ("kind_right", "kind right, the five kinds the identifier models"),
+    ("kind_right_all", "kind right, intermittent included"),
+    ("sensor_right", "sensor faults named as the right sensor"),
+    ("actuator_as_sensor", "actuator faults named a sensor"),
+    ("contact_as_sensor", "contacts named a sensor"),
+    ("false_alarm", "false alarms, fault-free episodes"),
+    ("false_alarm_any", "false alarms, all episodes"),
+    ("detected_actuator", "actuator faults detected"),
+    ("detected_contact", "contacts detected"),
+    ("detected_sensor", "sensor faults detected"),
+)
+
+
+def _ci(r: dict[str, Any]) -> str:
+    """A rate as ``k/n, rate (95 % CI low-high)``, for a markdown cell."""
+    if not r["n"]:
+        return "0/0"
+    return f"{r['k']}/{r['n']}, {r['rate']:.1%} ({r['low']:.1%}-{r['high']:.1%})"
+
+
+def _ms(seconds: float | None) -> str:
+    return "-" if seconds is None else f"{seconds * 1e3:.3g} ms"
+
+
+def markdown_report(setting: str, a: Any, table: dict[str, Any]) -> str:
+    """One setting's tables in markdown (``diagnosis_<setting>.md``): what the docs include.
+
+    Args:
+        setting: The setting's name (:data:`SETTINGS`).
+        a: The parsed flags (the suite's size, named in the first line).
+        table: :func:`~flexarm_gym.agents.experiments.diagnosis_study.evaluate` of its rows.
+
+    Returns:
+        The rates with Wilson 95 % intervals, the detection delays, the estimates' errors,
+        and the label-class and fault-kind confusion matrices.
+    """
+    n = sum(sum(row) for row in table["class_confusion"])
+    lines = [
+        f"Setting `{setting}`: {n} episodes ({a.per_group} per group, {a.fault_free} "
+        f"fault-free) of {a.duration:g} s, seed {a.seed}; observer diverged in "
+        f"{table['diverged']}.",
+        "",
+        "| rate | episodes, rate (Wilson 95 % CI) |",
+        "|---|---|",
+    ]
+    lines += [f"| {label} | {_ci(table['rates'][key])} |" for key, label in _RATE_ROWS]
+    lines += ["", "| class | detected | delay median | delay max |", "|---|---|---|---|"]
+    for c, d in table["delays"].items():
+        lines.append(f"| {c} | {d['n']} | {_ms(d['median'])} | {_ms(d['max'])} |")
+    lines += ["", "| estimate error, median at (s after detection) | "
+              + " | ".join(f"{t:g}" for t in ERROR_TIMES) + " |",
+              "|---|" + "---|" * len(ERROR_TIMES)]  # fmt: skip
+    for key, unit in (("effectiveness", ""), ("bias", " (N m)")):
+        at = table["estimate_error"][key]
+        cells = [
+            "-" if v["median"] is None else f"{v['median']:.2g} ({v['n']})" for v in at.values()
+        ]
+        lines.append(f"| {key}{unit} (faults) | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "Label class (rows: truth; columns: the monitor's label):",
+        "",
+        "| truth | " + " | ".join(CLASSES) + " |",
+        "|---|" + "---|" * len(CLASSES),
+    ]
+    for name, row in zip(CLASSES, table["class_confusion"], strict=True):
+        lines.append(f"| {name} | " + " | ".join(str(v) for v in row) + " |")
+    for link, counts in table["contact_by_link"].items():
+        lines.append(
+            f"| contact, link {link} | " + " | ".join(str(counts[c]) for c in CLASSES) + " |"
+        )
+    if "kind_confusion" in table:
+        columns = table["kinds"]["columns"]
+        lines += [
+            "",
+            "Fault kind (rows: truth; columns: the estimate's kind at the fault's last step):",
+            "",
+            "| truth | " + " | ".join(columns) + " |",
+            "|---|" + "---|" * len(columns),
+        ]
+        for name, row in zip(table["kinds"]["rows"], table["kind_confusion"], strict=True):
+            lines.append(f"| {name} | " + " | ".join(str(v) for v in row) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def _plot(path: Path, setting: str, table: dict[str, Any], rows: list[dict[str, Any]]) -> None:
     import matplotlib
 
@@ -128,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
     _cli.add_seed(p)
     _cli.add_out(p, "results/sensor_diagnosis")
     a = p.parse_args(argv)
-    files = [f"diagnosis_{s}.{ext}" for s in a.setting for ext in ("json", "png")]
+    files = [f"diagnosis_{s}.{ext}" for s in a.setting for ext in ("json", "md", "png")]
     # From here the manifest says "unfinished"; files are staged, renamed in at the end.
     outputs = OutputRun(
         a.out, "flexarm-sensor-diagnosis", a, seeds={"seed": a.seed}, results=files
@@ -148,6 +236,7 @@ def main(argv: list[str] | None = None) -> int:
                "episodes": rows}  # fmt: skip
         text = json.dumps(out, indent=1, allow_nan=False, default=float)
         (outputs.stage / f"diagnosis_{setting}.json").write_text(text)
+        (outputs.stage / f"diagnosis_{setting}.md").write_text(markdown_report(setting, a, table))
         _plot(outputs.stage / f"diagnosis_{setting}.png", setting, table, rows)
         record[setting] = table["rates"]
     outputs.finish(record={"rates": record})

@@ -206,7 +206,16 @@ def test_calibration_script_writes_its_outputs(tmp_path):
     assert (tmp_path / "residual_vs_fault.png").stat().st_size > 0
     manifest = json.loads((tmp_path / "manifest.json").read_text())
     assert manifest["finished"] is True and manifest["seeds"] == {"seed": 0}
-    assert sorted(manifest["files"]) == ["calibration.json", "residual_vs_fault.png", "roc.png"]
+    assert sorted(manifest["files"]) == [
+        "calibration.json", "calibration.md", "residual_vs_fault.png", "roc.png"
+    ]  # fmt: skip
+    # calibration.md: the tables the docs include, from the same numbers.
+    table = (tmp_path / "calibration.md").read_text()
+    th = out["thresholds"]
+    assert f"| thresholds r1 / r2 (N m) | {th[0]:.4g} / {th[1]:.4g} + 3 sigma |" in table
+    fresh = out["results"]["fresh_fault_free"]["summary"]
+    assert f"| fresh fault free | 3 | {fresh['false_alarms']}/3 |" in table
+    assert table.count("| paper_case_3 |") == 2 and "3 calibration episodes of 1.5 s" in table
     assert manifest["record"]["thresholds"] == out["thresholds"]
     # A preset fills only the flags not given.
     a = script.parse_args(["--preset", "noisy-observer", "--gain", "7"])

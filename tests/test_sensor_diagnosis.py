@@ -148,6 +148,13 @@ def test_script_writes_the_tables(tmp_path, capsys):
     assert (tmp_path / "diagnosis_full.png").stat().st_size > 0
     assert json.loads((tmp_path / "manifest.json").read_text())["finished"] is True
     assert "class confusion" in capsys.readouterr().out
+    # diagnosis_full.md: the tables the docs include, from the same numbers.
+    table = (tmp_path / "diagnosis_full.md").read_text()
+    right = data["rates"]["sensor_right"]
+    assert f"| sensor faults named as the right sensor | {right['k']}/1, " in table
+    rows = [line for line in table.splitlines() if line.startswith("| none | ")]
+    assert rows[0] == "| none | " + " | ".join(map(str, data["class_confusion"][0])) + " |"
+    assert "Setting `full`: 4 episodes (1 per group, 1 fault-free) of 1.5 s" in table
 
 
 # ---------------------------------------------------------------------- the evaluation
