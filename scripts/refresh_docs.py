@@ -57,7 +57,8 @@ SUMMARY_SECTIONS = {
 #: docs/results/<name>.md <- (the output folder under --results, the markdown file the command
 #: wrote there, the run's manifest). The commands the guides show write these folders:
 #: ``flexarm-case-studies --out results/case_studies`` (and ``--identification`` into
-#: ``results/case_studies_identification``), ``flexarm-calibrate --preset noisy-observer --out
+#: ``results/case_studies_identification``, with ``--sensing noisy-observer --draws 5`` into
+#: ``results/case_studies_identification_noisy``), ``flexarm-calibrate --preset noisy-observer --out
 #: results/calibration_noisy_observer`` and the full-state study into
 #: ``results/calibration_full_state``, ``python -m flexarm_gym.scripts.sensor_diagnosis``
 #: (``--setting full`` into ``results/sensor_diagnosis_full``, ``--setting noisy-observer``
@@ -69,6 +70,9 @@ COMMAND_TABLES: dict[str, tuple[str, str, str]] = {
     "case_studies_identification": (
         "case_studies_identification", "case_studies.md", MANIFEST,
     ),
+    "case_studies_identification_noisy": (
+        "case_studies_identification_noisy", "case_studies.md", MANIFEST,
+    ),
     "calibration_noisy_observer": ("calibration_noisy_observer", "calibration.md", MANIFEST),
     "calibration_full_state": ("calibration_full_state", "calibration.md", MANIFEST),
     "diagnosis_full": ("sensor_diagnosis_full", "diagnosis_full.md", MANIFEST),
@@ -79,6 +83,12 @@ COMMAND_TABLES: dict[str, tuple[str, str, str]] = {
     "benchmark": (".", "benchmark.md", "benchmark.manifest.json"),
     "cold_start": (".", "cold_start.md", "cold_start.manifest.json"),
 }  # fmt: skip
+#: The tables of COMMAND_TABLES that are one section of their file: from this heading on (the
+#: identification runs' case_studies.md repeats the case studies' own tables before it).
+COMMAND_SECTIONS = {
+    "case_studies_identification": "## Fault identification",
+    "case_studies_identification_noisy": "## Fault identification",
+}
 #: The headline claim's criteria, one section per method; the first stands in for the
 #: leaderboard when the comparison wrote none.
 HEADLINE_PREFIX = "### The headline claim's criteria for "
@@ -143,7 +153,7 @@ def command_line(manifest: dict) -> str:
         program = f"python -m flexarm_gym.scripts.{Path(argv[0]).stem}"
     elif argv and Path(argv[0]).name.startswith("flexarm-"):
         program = Path(argv[0]).name
-    return shlex.join([program, *argv[1:]]) if argv else program
+    return " ".join([program, shlex.join(argv[1:])]).strip() if argv else program
 
 
 def command_tables(results: Path) -> tuple[dict[str, str], list[str]]:
@@ -166,8 +176,27 @@ def command_tables(results: Path) -> tuple[dict[str, str], list[str]]:
             continue
         day = str(manifest.get("ended_utc") or "")[:10] or None
         header = made_by(command_line(manifest), file, manifest.get("git"), day)
-        found[name] = f"{header}\n\n{(where / file).read_text().strip()}\n"
+        text = (where / file).read_text()
+        section = COMMAND_SECTIONS.get(name)
+        if section is not None and section in text:
+            text = text[text.index(section) :]
+        found[name] = f"{header}\n\n{without_headings(text)}\n"
     return found, missing
+
+
+def without_headings(markdown: str) -> str:
+    """A command's markdown as a part of a page: its title dropped, its headings bold lines.
+
+    The page that includes it has its own sections; a table's ``# Case studies`` or
+    ``## Fault identification`` would add sections of its own to that page.
+    """
+    lines = []
+    for line in markdown.strip().splitlines():
+        match = re.match(r"(#{1,6}) (.+)", line)
+        if match and len(match.group(1)) == 1:
+            continue
+        lines.append(f"**{match.group(2).strip()}**" if match else line)
+    return "\n".join(lines).strip()
 
 
 def comparison_tables(compare: Path) -> dict[str, str]:

@@ -70,11 +70,12 @@ class FlexarmVectorEnv(VectorEnv):
       ValueErrors) and computed by the same :class:`flexarm_gym.monitor.core.MonitorCore`, for the N
       envs at once (the observer on :attr:`last_readings`). Infos then carry the wrapper's
       keys batched: ``residual`` (N, 2), ``residual_full``, ``detected``,
-      ``residual_exceeds``, ``isolation`` and ``diagnosis`` (string arrays),
-      ``first_detection_time`` (N,) and ``joint_detection_times`` (N, 2) (floats, +inf until
-      a detection), ``threshold``, ``residual_uncertainty``, ``residual_peak``;
-      ``contact_estimate`` is an object array (None or the wrapper's dict); with
-      ``identification``, ``fault_estimate`` is a dict of (N, 2) arrays;
+      ``residual_exceeds``, ``isolation`` and ``diagnosis`` (the labels' int64 codes, see
+      "Infos" below), ``first_detection_time`` (N,) and ``joint_detection_times`` (N, 2)
+      (floats, +inf until a detection), ``threshold``, ``residual_uncertainty``,
+      ``residual_peak``; ``contact_estimate`` is a dict of arrays (``valid``, ``link``,
+      ``position``, ``force``); with ``identification``, ``fault_estimate`` is a dict of
+      (N, 2) arrays;
       ``observer_diverged`` (N,) bool: an env whose observer-fed monitor's filter diverges
       is terminated at that control period, the others run on (as the wrapper ends it).
     * ``autoreset_mode``: NEXT_STEP (default, as gymnasium's vector envs), SAME_STEP (what
