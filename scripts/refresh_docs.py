@@ -2,6 +2,7 @@
 
     python -m flexarm_gym.scripts.refresh_docs            # after bash scripts/main.sh
     python -m flexarm_gym.scripts.refresh_docs --compare /tmp/compare_results
+    python -m flexarm_gym.scripts.refresh_docs --no-compare   # the other commands' tables only
 
 No number in the documentation's result tables is typed by hand: each file of
 ``docs/results/`` is a table cut from a command's output, under a header line naming the
@@ -11,15 +12,28 @@ and replaces the README's block between ``<!-- leaderboard:start -->`` and
 ``<!-- leaderboard:end -->``; without a ``leaderboard.md`` (a comparison from before it was
 written) the headline claim's first criteria table of ``summary.md`` stands in. The shipped
 policies' table is :func:`flexarm_gym.scripts.list_policies.table` at the checkout's commit.
+
+The other commands' tables (:data:`COMMAND_TABLES`: the case studies, the calibration, the
+diagnosis evaluation, the terminations, the benchmark and its cold start) are the markdown
+files those commands write into their output folders under ``--results``; each is copied
+when its folder holds a finished run (its manifest), under a line naming the command as it
+was run (its arguments say when a run was smaller than the default), the commit and the
+day; a table whose run is not there is left as it is.
 """
 
 from __future__ import annotations
 
 import re
+import shlex
 from pathlib import Path
 
 from flexarm_gym.agents.experiments import cli as _cli
-from flexarm_gym.agents.experiments.outputs import git_state, read_manifest, run_is_finished
+from flexarm_gym.agents.experiments.outputs import (
+    MANIFEST,
+    git_state,
+    read_manifest,
+    run_is_finished,
+)
 from flexarm_gym.scripts import list_policies
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -39,6 +53,41 @@ SUMMARY_SECTIONS = {
     "paired": (
         "### Paired per-scenario differences X - Y of the run-mean scores (rad, all scenarios)"
     ),
+}
+#: docs/results/<name>.md <- (the output folder under --results, the markdown file the command
+#: wrote there, the run's manifest). The commands the guides show write these folders:
+#: ``flexarm-case-studies --out results/case_studies`` (and ``--identification`` into
+#: ``results/case_studies_identification``, with ``--sensing noisy-observer --draws 5`` into
+#: ``results/case_studies_identification_noisy``), ``flexarm-calibrate --preset noisy-observer --out
+#: results/calibration_noisy_observer`` and the full-state study into
+#: ``results/calibration_full_state``, ``python -m flexarm_gym.scripts.sensor_diagnosis``
+#: (``--setting full`` into ``results/sensor_diagnosis_full``, ``--setting noisy-observer``
+#: into ``results/sensor_diagnosis_noisy_observer``),
+#: ``flexarm-terminations --compare results/compare``, ``flexarm-benchmark`` and
+#: ``flexarm-benchmark --cold-start``.
+COMMAND_TABLES: dict[str, tuple[str, str, str]] = {
+    "case_studies": ("case_studies", "case_studies.md", MANIFEST),
+    "case_studies_identification": (
+        "case_studies_identification", "case_studies.md", MANIFEST,
+    ),
+    "case_studies_identification_noisy": (
+        "case_studies_identification_noisy", "case_studies.md", MANIFEST,
+    ),
+    "calibration_noisy_observer": ("calibration_noisy_observer", "calibration.md", MANIFEST),
+    "calibration_full_state": ("calibration_full_state", "calibration.md", MANIFEST),
+    "diagnosis_full": ("sensor_diagnosis_full", "diagnosis_full.md", MANIFEST),
+    "diagnosis_noisy_observer": (
+        "sensor_diagnosis_noisy_observer", "diagnosis_noisy-observer.md", MANIFEST,
+    ),
+    "terminations": ("terminations", "summary.md", MANIFEST),
+    "benchmark": (".", "benchmark.md", "benchmark.manifest.json"),
+    "cold_start": (".", "cold_start.md", "cold_start.manifest.json"),
+}  # fmt: skip
+#: The tables of COMMAND_TABLES that are one section of their file: from this heading on (the
+#: identification runs' case_studies.md repeats the case studies' own tables before it).
+COMMAND_SECTIONS = {
+    "case_studies_identification": "## Fault identification",
+    "case_studies_identification_noisy": "## Fault identification",
 }
 #: The headline claim's criteria, one section per method; the first stands in for the
 #: leaderboard when the comparison wrote none.
@@ -70,18 +119,84 @@ def sections(markdown: str) -> dict[str, str]:
     return found
 
 
-def made_by(command: str, source: str, git: dict | None) -> str:
-    """The header line of a generated table: the command, its output file and the commit."""
+def made_by(command: str, source: str, git: dict | None, day: str | None = None) -> str:
+    """The header line of a generated table: the command, its output file and the commit.
+
+    Args:
+        command: The command as run.
+        source: The output file(s) the table is cut from.
+        git: The run's git state (``commit``, ``dirty``), from its manifest.
+        day: The day the run ended (``YYYY-MM-DD``), if known.
+    """
     if not git or not git.get("commit"):
         commit = "an unknown commit"
     else:
         commit = f"commit `{git['commit'][:10]}`"
         if git.get("dirty"):
             commit += " (with local changes)"
+    when = f" on {day}" if day else ""
     return (
-        f"*Generated by `{command}` ({source}) at {commit}; copied here by "
+        f"*Generated by `{command}` ({source}) at {commit}{when}; copied here by "
         f"`python -m flexarm_gym.scripts.refresh_docs`.*"
     )
+
+
+def command_line(manifest: dict) -> str:
+    """The command a manifest's run was started with, as a user types it.
+
+    The console script's name (or ``python -m flexarm_gym.scripts.<module>`` for a script
+    run as a file or module) and the arguments as given, without the interpreter's path.
+    """
+    argv = [str(a) for a in manifest.get("argv") or []]
+    program = str(manifest.get("program") or "?")
+    if argv and argv[0].endswith(".py"):
+        program = f"python -m flexarm_gym.scripts.{Path(argv[0]).stem}"
+    elif argv and Path(argv[0]).name.startswith("flexarm-"):
+        program = Path(argv[0]).name
+    return " ".join([program, shlex.join(argv[1:])]).strip() if argv else program
+
+
+def command_tables(results: Path) -> tuple[dict[str, str], list[str]]:
+    """The tables of :data:`COMMAND_TABLES` whose runs are in ``results``, each under its header.
+
+    Args:
+        results: The folder the commands wrote their output folders into (``results/``).
+
+    Returns:
+        ``{name: markdown}`` of the tables found, and the names of those whose folder holds no
+        finished run (left as they are).
+    """
+    found: dict[str, str] = {}
+    missing: list[str] = []
+    for name, (folder, file, manifest_name) in COMMAND_TABLES.items():
+        where = results / folder
+        manifest = read_manifest(where, manifest_name)
+        if not run_is_finished(where, manifest_name) or not (where / file).exists():
+            missing.append(name)
+            continue
+        day = str(manifest.get("ended_utc") or "")[:10] or None
+        header = made_by(command_line(manifest), file, manifest.get("git"), day)
+        text = (where / file).read_text()
+        section = COMMAND_SECTIONS.get(name)
+        if section is not None and section in text:
+            text = text[text.index(section) :]
+        found[name] = f"{header}\n\n{without_headings(text)}\n"
+    return found, missing
+
+
+def without_headings(markdown: str) -> str:
+    """A command's markdown as a part of a page: its title dropped, its headings bold lines.
+
+    The page that includes it has its own sections; a table's ``# Case studies`` or
+    ``## Fault identification`` would add sections of its own to that page.
+    """
+    lines = []
+    for line in markdown.strip().splitlines():
+        match = re.match(r"(#{1,6}) (.+)", line)
+        if match and len(match.group(1)) == 1:
+            continue
+        lines.append(f"**{match.group(2).strip()}**" if match else line)
+    return "\n".join(lines).strip()
 
 
 def comparison_tables(compare: Path) -> dict[str, str]:
@@ -163,19 +278,35 @@ def main(argv: list[str] | None = None) -> dict[str, str]:
         "--compare", type=Path, default=ROOT / "results" / "compare",
         help="the comparison's output folder (default: results/compare)",
     )  # fmt: skip
+    parser.add_argument(
+        "--no-compare", action="store_true",
+        help="leave the comparison's tables and the README's leaderboard as they are",
+    )  # fmt: skip
+    parser.add_argument(
+        "--results", type=Path, default=ROOT / "results",
+        help="the folder of the other commands' output folders (default: results)",
+    )  # fmt: skip
     parser.add_argument("--docs", type=Path, default=ROOT / "docs", help="the documentation folder")
     parser.add_argument("--readme", type=Path, default=ROOT / "README.md", help="the README")
     args = parser.parse_args(argv)
-    tables = comparison_tables(args.compare)
+    tables = {} if args.no_compare else comparison_tables(args.compare)
+    found, missing = command_tables(args.results)
+    tables |= found
     tables["policies"] = policies_table()
     results = args.docs / "results"
     results.mkdir(parents=True, exist_ok=True)
-    readme = replace_block(args.readme.read_text(), tables["leaderboard"])
+    readme = None
+    if not args.no_compare:
+        readme = replace_block(args.readme.read_text(), tables["leaderboard"])
     for name, text in tables.items():
         (results / f"{name}.md").write_text(text)
         print(f"wrote {results / name}.md")
-    args.readme.write_text(readme)
-    print(f"wrote the leaderboard block of {args.readme}")
+    for name in missing:
+        folder, file, _ = COMMAND_TABLES[name]
+        print(f"kept {results / name}.md: no finished run in {args.results / folder} ({file})")
+    if readme is not None:
+        args.readme.write_text(readme)
+        print(f"wrote the leaderboard block of {args.readme}")
     return tables
 
 
