@@ -10,6 +10,7 @@ from roundoff import assert_within, gap, residual_gaps, solve_gap
 
 from flexarm_gym import FlexarmEnv, paper_case
 from flexarm_gym.agents import PDController
+from flexarm_gym.dynamics import kernels
 from flexarm_gym.monitor.core import MonitorCore, MonitorSettings
 from flexarm_gym.monitor.observer import FlexarmEKF, estimate_step, start_at_rest
 from flexarm_gym.monitor.residual import residual_update_reference
@@ -238,7 +239,18 @@ def _run_core(settings, batches, parallel=None):
     n = len(batches[0])
     core = MonitorCore(settings, n)
     if parallel is not None:
-        core._parallel = parallel
+        # Over numba's threads from one env on, or never (the one threshold of run_rows).
+        threshold = kernels.PARALLEL_MIN_ENVS
+        kernels.PARALLEL_MIN_ENVS = 1 if parallel else 10**9
+        try:
+            return _run_batches(core, batches)
+        finally:
+            kernels.PARALLEL_MIN_ENVS = threshold
+    return _run_batches(core, batches)
+
+
+def _run_batches(core, batches):
+    n = len(batches[0])
     first = batches[0]
     core.reset(
         np.ones(n, bool),

@@ -25,7 +25,6 @@ from flexarm_gym.agents.experiments.diagnosis_study import (
 )
 from flexarm_gym.dynamics import kernels
 from flexarm_gym.envs.vector_env import FlexarmVectorEnv
-from flexarm_gym.monitor import core as monitor_module
 from flexarm_gym.monitor.core import MonitorCore
 from flexarm_gym.monitor.sensor_check import SENSOR_DIAGNOSIS_LABELS, SensorCheck
 from flexarm_gym.sim.control import PAPER_KD, PAPER_KP, pd_action
@@ -407,7 +406,6 @@ def test_the_fused_check_equals_the_standalone_check_in_threaded_chunks(monkeypa
     # over numba's threads in chunks of 2 envs: the check runs inside each chunk.
     monkeypatch.setattr(kernels, "PARALLEL_MIN_ENVS", 1)
     monkeypatch.setattr(kernels, "CHUNK_ENVS", 2)
-    monkeypatch.setattr(monitor_module, "PARALLEL_MIN_ENVS", 1)
     reference = _ReferenceCheck(monkeypatch)
     vec = FlexarmVectorEnv(
         num_envs=len(FUSED_SCENARIOS), scenario=FUSED_SCENARIOS, duration=0.2, monitor=monitor

@@ -42,8 +42,7 @@ the way. The engine's step (``flexarm_gym.sim.engine.advance``) integrates with 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
 
 import numba as nb
 import numpy as np
@@ -53,24 +52,60 @@ from flexarm_gym.dynamics.model import FlexarmModel
 __all__ = [
     "KernelModel",
     "accelerations",
+    "run_rows",
     "pack_loads",
+    "model_views",
     "pack_model",
+    "pack_models",
+    "row_size",
     "rk4_step",
     "rk4_step_batch",
 ]
 
-#: From this many envs on, the batched steps (the engine's :func:`flexarm_gym.sim.engine.advance`,
-#: the task's and the monitor's per-sample loops) run the envs on numba's threads, in chunks
-#: of :data:`CHUNK_ENVS` envs; each env's arithmetic is the same as in one serial call, so
-#: the numbers do not depend on the number of threads. Below, one serial call: a parallel
-#: region costs microseconds to start on a quiet machine, and up to a scheduler time slice
-#: on a loaded one, while waiting for the other thread (at load average 6 on 2 cores,
-#: N = 64 ran at 37k env-steps/s in chunks on 2 threads and at about 100k in one serial
-#: call), more than what sharing out 64 envs gains.
+#: The one threshold of the batched kernels (the engine's, the task's, the monitor's and
+#: the fused step's, all called through :func:`run_rows`): from this much work on, counted
+#: in envs times the kernel's relative cost per env, they run the envs on numba's threads in
+#: chunks; each env's arithmetic is the same as in one serial call, so the numbers do not
+#: depend on the number of threads. Below, one serial call: a parallel region costs
+#: microseconds to start on a quiet machine, and up to a scheduler time slice on a loaded one,
+#: while waiting for the other thread (at load average 6 on 2 cores, N = 64 ran at 37k
+#: env-steps/s in chunks on 2 threads and at about 100k in one serial call), more than what
+#: sharing out 64 envs gains.
 PARALLEL_MIN_ENVS = 256
-#: Envs per chunk of the parallel steps: large enough that slicing a chunk's arrays costs
-#: nothing next to its work, small enough that the chunks share out evenly over the threads.
+#: Envs per chunk of a cost-1 kernel: large enough that a chunk's bookkeeping costs nothing
+#: next to its work, small enough that the chunks share out evenly over the threads.
 CHUNK_ENVS = 32
+
+
+def run_rows(
+    rows: Callable[..., None],
+    chunked: Callable[..., None],
+    n_envs: int,
+    *args: object,
+    cost: int = 1,
+) -> None:
+    """Run a batched kernel over envs 0 .. n_envs - 1: serially, or in chunks over threads.
+
+    The one driver of every batched kernel. ``rows(a, b, *args)`` computes the envs a .. b - 1
+    (called directly for the serial case: ``rows(0, n_envs, *args)``); ``chunked(n_envs,
+    chunk, *args)`` is its small ``numba.prange`` wrapper, which calls ``rows`` on consecutive
+    chunks of ``chunk`` envs. numba neither caches a kernel passed as an argument nor a closure
+    factory's, so each row kernel has its own wrapper, compiled only when a batch first
+    reaches the threshold.
+
+    Args:
+        rows: The row kernel.
+        chunked: Its prange wrapper.
+        n_envs: N.
+        *args: The kernels' arguments after the row range (or the chunk size).
+        cost: The kernel's work per env relative to the engine's step (the filter's is about
+            8 times more: it goes parallel from 32 envs on, in chunks of 4).
+    """
+    if n_envs * cost >= PARALLEL_MIN_ENVS:
+        chunked(n_envs, max(1, CHUNK_ENVS // cost), *args)
+    else:
+        rows(0, n_envs, *args)
+
 
 # How numba's OpenMP threads wait between parallel regions is the user's choice
 # (OMP_WAIT_POLICY, read when the thread pool starts). OpenMP's default spins a while, which
@@ -84,21 +119,63 @@ CHUNK_ENVS = 32
 # it); a stage's offset is dt/2 or dt times a joint rate, far below for the env's rates.
 _SMALL_ANGLE = 0.1
 _I6, _I12, _I20, _I30, _I42, _I56, _I72, _I90 = (
-    1.0 / 6.0, 1.0 / 12.0, 1.0 / 20.0, 1.0 / 30.0, 1.0 / 42.0, 1.0 / 56.0, 1.0 / 72.0, 1.0 / 90.0,
-)  # fmt: skip
+    1.0 / 6.0,
+    1.0 / 12.0,
+    1.0 / 20.0,
+    1.0 / 30.0,
+    1.0 / 42.0,
+    1.0 / 56.0,
+    1.0 / 72.0,
+    1.0 / 90.0,
+)
 
 # Indices into KernelModel.scalars.
 _L1, _L2, _J1T, _J2T, _H3, _JD1, _JD2 = range(7)
 
 
-@dataclass(frozen=True)
-class KernelModel:
-    """The constants of a :class:`FlexarmModel` as plain arrays, for the compiled kernels.
+# The one packing of a model's constants (the "model" of a model/data pair): a flat float64
+# row, [scalars (7), h (n), stiffness (n), damping (n), phi0p (n), N (n n), tip_output (n)].
+# The engine, the monitor and the filter all take a stack of these rows (P, row_size(n)) and
+# view the fields with model_views; KernelModel names them for the six-array public kernels.
+# A flat buffer because numba unboxes it cheapest (scripts/kernel_args_benchmark.py: 0.9 us
+# against 1.4 us for a record array and 19-23 us for a NamedTuple of arrays).
 
-    The arrays are read-only: they are shared by every call and must not drift from the
-    model they were packed from.
+
+def row_size(n_modes: int) -> int:
+    """Length of a packed model row of ``n_modes`` assumed modes: 7 + 5 n + n^2."""
+    return 7 + 5 * n_modes + n_modes * n_modes
+
+
+@nb.njit(cache=True)
+def model_views(models, plant, n):
+    """The fields of row ``plant`` of packed models (P, row_size(n)), as views.
+
+    Returns:
+        ``(scalars, h, stiffness, damping, phi0p, N, tip_output)``: (7,), (n,) x 4, (n, n),
+        (n,).
+    """
+    row = models[plant]
+    o = 7 + 4 * n
+    return (
+        row[0:7],
+        row[7 : 7 + n],
+        row[7 + n : 7 + 2 * n],
+        row[7 + 2 * n : 7 + 3 * n],
+        row[7 + 3 * n : o],
+        row[o : o + n * n].reshape((n, n)),
+        row[o + n * n : o + n * n + n],
+    )
+
+
+class KernelModel:
+    """The constants of a :class:`FlexarmModel` packed for the compiled kernels.
+
+    One flat row (:attr:`row`, the layout of :func:`row_size`) and read-only views of its
+    fields. The arrays are shared by every call and must not drift from the model they were
+    packed from.
 
     Attributes:
+        row: The packed row, float64 (row_size(n),), read-only.
         scalars: ``[l1, l2, J1t, J2t, h3, joint_damping1, joint_damping2]``, float64 (7,).
         h: Couplings h_i of theta1 with the modes, (n,).
         stiffness: Modal stiffnesses omega_i^2, (n,).
@@ -106,14 +183,20 @@ class KernelModel:
         phi0p: Mode slopes at the hub phi_i'(0), (n,) (input matrix G of the motor 2 torque).
         N: Deflection mass matrix of the exact-kinematics term, (n, n); zeros unless the model
             has ``exact_kinetic_energy``.
+        tip_output: y_tip = tip_output . delta, (n,).
     """
 
-    scalars: np.ndarray
-    h: np.ndarray
-    stiffness: np.ndarray
-    damping: np.ndarray
-    phi0p: np.ndarray
-    N: np.ndarray
+    def __init__(self, row: np.ndarray, n_modes: int) -> None:
+        self.row = row
+        n = n_modes
+        o = 7 + 4 * n
+        self.scalars = row[0:7]
+        self.h = row[7 : 7 + n]
+        self.stiffness = row[7 + n : 7 + 2 * n]
+        self.damping = row[7 + 2 * n : 7 + 3 * n]
+        self.phi0p = row[7 + 3 * n : o]
+        self.N = row[o : o + n * n].reshape(n, n)
+        self.tip_output = row[o + n * n :]
 
     @property
     def n_modes(self) -> int:
@@ -132,32 +215,39 @@ class KernelModel:
 
 
 def pack_model(model: FlexarmModel) -> KernelModel:
-    """Copy the constants of ``model`` into the arrays the kernels take.
+    """Copy the constants of ``model`` into the one packed row the kernels take.
 
     Args:
         model: The model; its K, D, G and deflection_mass define the kernel physics.
 
     Returns:
-        The packed constants (read-only, C-contiguous float64 arrays).
+        The packed constants (a read-only, C-contiguous float64 row and views of it).
     """
     n = model.n_modes
+    row = np.concatenate(
+        [
+            [model.l1, model.l2, model.J1t, model.J2t, model.h3, *model.joint_damping],
+            np.ravel(model.h),
+            # Taken from the model's matrices, not recomputed, so the two cannot disagree.
+            np.diag(model.K)[2:],
+            np.diag(model.D)[2:],
+            model.G[2:, 1],
+            np.ravel(model.deflection_mass),
+            np.array(model.phil) / model.l2 - np.array(model.phi0p),
+        ]
+    ).astype(np.float64)
+    assert row.shape == (row_size(n),)
+    row = np.ascontiguousarray(row)
+    row.setflags(write=False)
+    return KernelModel(row, n)
 
-    def frozen(values: object, shape: tuple[int, ...]) -> np.ndarray:
-        arr = np.array(values, dtype=np.float64).reshape(shape)
-        arr = np.ascontiguousarray(arr)
-        arr.setflags(write=False)
-        return arr
 
-    scalars = [model.l1, model.l2, model.J1t, model.J2t, model.h3, *model.joint_damping]
-    return KernelModel(
-        scalars=frozen(scalars, (7,)),
-        h=frozen(model.h, (n,)),
-        # Taken from the model's matrices, not recomputed, so the two cannot disagree.
-        stiffness=frozen(np.diag(model.K)[2:], (n,)),
-        damping=frozen(np.diag(model.D)[2:], (n,)),
-        phi0p=frozen(model.G[2:, 1], (n,)),
-        N=frozen(model.deflection_mass, (n, n)),
-    )
+def pack_models(models: Sequence[FlexarmModel]) -> np.ndarray:
+    """The packed rows of ``models`` stacked, (P, row_size(n)) float64.
+
+    Writable: a plant's row may be replaced at a reset.
+    """
+    return np.ascontiguousarray(np.stack([pack_model(m).row for m in models]))
 
 
 def pack_loads(
@@ -210,9 +300,24 @@ def pack_loads(
 
 @nb.njit(cache=True, inline="always")
 def _integrate(
-    scalars, h, stiffness, damping, phi0p, N, Q, V, U, link, s, phi, force, dt, work, rk4,
+    scalars,
+    h,
+    stiffness,
+    damping,
+    phi0p,
+    N,
+    Q,
+    V,
+    U,
+    link,
+    s,
+    phi,
+    force,
+    dt,
+    work,
+    rk4,
     series_trig,
-):  # fmt: skip
+):
     """One RK4 step of every row of Q, V in place; with ``rk4`` False, qdd into work[4].
 
     With ``series_trig`` the later stages' cos and sin of theta2 come from the step's by the
@@ -468,9 +573,24 @@ def accelerations(
     """
     work = np.empty((5, q.shape[0]))
     _integrate(
-        scalars, h, stiffness, damping, phi0p, N, q[None], qd[None], u[None], link[None],
-        s[None], phi[None], force[None], 0.0, work, False, False,
-    )  # fmt: skip
+        scalars,
+        h,
+        stiffness,
+        damping,
+        phi0p,
+        N,
+        q[None],
+        qd[None],
+        u[None],
+        link[None],
+        s[None],
+        phi[None],
+        force[None],
+        0.0,
+        work,
+        False,
+        False,
+    )
     out_qdd[:] = work[4]
 
 
@@ -513,9 +633,24 @@ def rk4_step(
         dt: Step length (s).
     """
     _integrate(
-        scalars, h, stiffness, damping, phi0p, N, q[None], qd[None], u[None], link[None],
-        s[None], phi[None], force[None], dt, np.empty((5, q.shape[0])), True, False,
-    )  # fmt: skip
+        scalars,
+        h,
+        stiffness,
+        damping,
+        phi0p,
+        N,
+        q[None],
+        qd[None],
+        u[None],
+        link[None],
+        s[None],
+        phi[None],
+        force[None],
+        dt,
+        np.empty((5, q.shape[0])),
+        True,
+        False,
+    )
 
 
 @nb.njit(cache=True)
@@ -556,6 +691,21 @@ def rk4_step_batch(
         dt: Step length (s), the same for all envs.
     """
     _integrate(
-        scalars, h, stiffness, damping, phi0p, N, q, qd, u, link, s, phi, force, dt,
-        np.empty((5, q.shape[1])), True, False,
-    )  # fmt: skip
+        scalars,
+        h,
+        stiffness,
+        damping,
+        phi0p,
+        N,
+        q,
+        qd,
+        u,
+        link,
+        s,
+        phi,
+        force,
+        dt,
+        np.empty((5, q.shape[1])),
+        True,
+        False,
+    )

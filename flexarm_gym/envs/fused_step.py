@@ -2,9 +2,9 @@
 
 The vector env's usual control period (every env a whole period left, the measured state
 fed to the monitor, no sensor noise or sensor faults, a built-in reference) needs three
-batched kernels in a row: the engine's :func:`flexarm_gym.sim.engine.advance`, the monitor's
-residual and sensor check (:func:`flexarm_gym.monitor.core.monitor_rows`) and the task's
-measurements, observation and reward (what :func:`flexarm_gym.sim.task.task_step` runs). Run
+batched kernels in a row: the engine's :func:`flexarm_gym.sim.engine.advance_rows`, the monitor's
+residual and sensor check (:func:`flexarm_gym.monitor.core.residual_rows`) and the task's
+measurements, observation and reward (:func:`flexarm_gym.sim.task.task_rows`). Run
 one after the other over numba's threads, each is a parallel region of its own, with the threads
 started and joined three times per step and the Python calls in between. Here each chunk of
 envs runs the three in turn, then writes its entries of the step's info record
@@ -22,9 +22,10 @@ from __future__ import annotations
 
 import numba as nb
 
-from flexarm_gym.monitor.core import monitor_rows, state_layout
-from flexarm_gym.sim.engine import advance
-from flexarm_gym.sim.task import _task_rows
+from flexarm_gym.dynamics import kernels
+from flexarm_gym.monitor.core import residual_rows, state_layout
+from flexarm_gym.sim.engine import advance_rows, data_views, flag_views
+from flexarm_gym.sim.task import task_rows
 
 __all__ = ["INFO_BOOL_KEYS", "fused_step", "info_float_keys", "write_info"]
 
@@ -39,27 +40,46 @@ def info_float_keys(nq: int, monitor: bool) -> list[tuple[str, int]]:
     caller). One fresh record per step, so nothing returned is changed afterwards.
     """
     keys = [
-        ("time", 0), ("q", nq), ("qd", nq), ("theta_c", 2), ("theta_c_ref", 2), ("y_tip", 0),
-        ("u_commanded", 2), ("u_delivered", 2), ("tau_ext", nq), ("reward_tracking", 0),
-        ("reward_effort", 0), ("sensor_readings", 5), ("sensor_readings_true", 5),
-    ]  # fmt: skip
+        ("time", 0),
+        ("q", nq),
+        ("qd", nq),
+        ("theta_c", 2),
+        ("theta_c_ref", 2),
+        ("y_tip", 0),
+        ("u_commanded", 2),
+        ("u_delivered", 2),
+        ("tau_ext", nq),
+        ("reward_tracking", 0),
+        ("reward_effort", 0),
+        ("sensor_readings", 5),
+        ("sensor_readings_true", 5),
+    ]
     if monitor:
         # The monitor core's state fields (StateLayout: residual .. first_detection), then
         # the sensor check's.
         keys += [
-            ("residual_full", nq), ("threshold", 2), ("residual_uncertainty", 2),
-            ("residual_peak", 2), ("joint_detection_times", 2), ("first_detection_time", 0),
-            ("sensor_residual", 3), ("sensor_detection_time", 0),
-        ]  # fmt: skip
+            ("residual_full", nq),
+            ("threshold", 2),
+            ("residual_uncertainty", 2),
+            ("residual_peak", 2),
+            ("joint_detection_times", 2),
+            ("first_detection_time", 0),
+            ("sensor_residual", 3),
+            ("sensor_detection_time", 0),
+        ]
     return keys
 
 
 #: The bool keys of the step info and their widths (0: an (N,) entry), in record order
 #: (a flat bool record, as the float one); the last three only with the monitor.
 INFO_BOOL_KEYS = (
-    ("fault_active", 2), ("contact_active", 2), ("sensor_fault_active", 5),
-    ("residual_exceeds", 2), ("detected", 0), ("observer_diverged", 0),
-)  # fmt: skip
+    ("fault_active", 2),
+    ("contact_active", 2),
+    ("sensor_fault_active", 5),
+    ("residual_exceeds", 2),
+    ("detected", 0),
+    ("observer_diverged", 0),
+)
 
 
 @nb.njit(cache=True, inline="always")
@@ -72,10 +92,29 @@ def _copy_rows(src, a, b, record, base):
 
 @nb.njit(cache=True)
 def write_info_rows(
-    a, b, dt, substep, Q, V, outputs, measured, ref, u_commanded, u_delivered, tau_ext,
-    fault_active, contact_active, sensor_active, monitor_on, m_state, m_models, m_nz,
-    s_state, record, flags,
-):  # fmt: skip
+    a,
+    b,
+    dt,
+    substep,
+    Q,
+    V,
+    outputs,
+    measured,
+    ref,
+    u_commanded,
+    u_delivered,
+    tau_ext,
+    fault_active,
+    contact_active,
+    sensor_active,
+    monitor_on,
+    m_state,
+    m_models,
+    m_nz,
+    s_state,
+    record,
+    flags,
+):
     """Envs ``a`` .. ``b - 1``'s entries of the step info's flat ``record`` and ``flags``.
 
     In the blocks of :func:`info_float_keys` and :data:`INFO_BOOL_KEYS` (the reward blocks
@@ -153,124 +192,197 @@ def write_info_rows(
 
 @nb.njit(cache=True)
 def write_info(
-    dt, substep, Q, V, outputs, measured, ref, u_commanded, u_delivered, tau_ext,
-    fault_active, contact_active, sensor_active, monitor_on, m_state, m_models, m_nz,
-    s_state, record, flags,
-):  # fmt: skip
+    dt,
+    substep,
+    Q,
+    V,
+    outputs,
+    measured,
+    ref,
+    u_commanded,
+    u_delivered,
+    tau_ext,
+    fault_active,
+    contact_active,
+    sensor_active,
+    monitor_on,
+    m_state,
+    m_models,
+    m_nz,
+    s_state,
+    record,
+    flags,
+):
     """:func:`write_info_rows` of every env (the info of a step not taken fused)."""
     write_info_rows(
-        0, Q.shape[0], dt, substep, Q, V, outputs, measured, ref, u_commanded, u_delivered,
-        tau_ext, fault_active, contact_active, sensor_active, monitor_on, m_state, m_models,
-        m_nz, s_state, record, flags,
-    )  # fmt: skip
+        0,
+        Q.shape[0],
+        dt,
+        substep,
+        Q,
+        V,
+        outputs,
+        measured,
+        ref,
+        u_commanded,
+        u_delivered,
+        tau_ext,
+        fault_active,
+        contact_active,
+        sensor_active,
+        monitor_on,
+        m_state,
+        m_models,
+        m_nz,
+        s_state,
+        record,
+        flags,
+    )
 
 
 @nb.njit(cache=True)
 def _chunk(
-    a, b,
-    scalars, h, stiffness, damping, phi0p, N, tip_output, limit, bounds, dt,
-    substep, Q, V, u_commanded,
-    fault_int, fault_float, latch, contact_int, contact_float, contact_phi,
-    samples_q, samples_qd, n_substeps, u_delivered, fault_active, contact_active, tau_ext,
-    terminated, U, force, saved, repeat, active, first,
-    monitor_on, models, m_params, m_switches, m_state, s_state,
-    C, has_reference, reference, ref, ref_rate, noise, full_state, action,
-    tracking_weight, effort_weight, obs, outputs, rewards, t,
-    sensor_active, m_models, m_nz, record, flags,
-):  # fmt: skip
-    """The step of the envs ``a`` .. ``b - 1``: engine, monitor, task (see the module)."""
-    per_env = scalars.shape[0] > 1  # one plant per env: its constants are rows of the chunk
-    pa = a if per_env else 0
-    pb = b if per_env else 1
+    a,
+    b,
+    e_models,
+    e_consts,
+    floats,
+    ints,
+    flags_e,
+    slot_floats,
+    slot_ints,
+    sizes,
+    repeat,
+    active,
+    first,
+    monitor_on,
+    models,
+    m_params,
+    m_switches,
+    m_state,
+    s_state,
+    C,
+    has_reference,
+    reference,
+    ref,
+    ref_rate,
+    noise,
+    full_state,
+    action,
+    tracking_weight,
+    effort_weight,
+    obs,
+    outputs,
+    rewards,
+    t,
+    sensor_active,
+    m_models,
+    m_nz,
+    record,
+    flags,
+):
+    """The step of the envs ``a`` .. ``b - 1``: engine, monitor, task (see the module).
+
+    The arguments, by group: the engine's model and data (:func:`advance_rows`' after its
+    row range), the monitor's (:meth:`flexarm_gym.monitor.core.MonitorCore.fused_arrays`,
+    after its on/off switch; ``first`` gets each env's first substep), the task's
+    (:func:`flexarm_gym.sim.task.task_rows`' after its row range and the engine's Q, V; ``t``
+    gets the times), and the info record's (:func:`write_info_rows`' own).
+    """
+    substep, Q, V, u_commanded, u_delivered, tau_ext, samples_q, samples_qd, n_substeps = (
+        data_views(floats, ints, sizes)
+    )
+    _, fault_active, contact_active = flag_views(flags_e, sizes)
     for e in range(a, b):
         first[e] = substep[e]
-    advance(
-        scalars[pa:pb], h[pa:pb], stiffness[pa:pb], damping[pa:pb], phi0p[pa:pb],
-        N[pa:pb], tip_output[pa:pb], limit, bounds, dt,
-        substep[a:b], Q[a:b], V[a:b], u_commanded[a:b],
-        fault_int[a:b], fault_float[a:b], latch[a:b], contact_int[a:b],
-        contact_float[a:b], contact_phi[a:b],
-        samples_q[a:b], samples_qd[a:b], n_substeps[a:b], u_delivered[a:b],
-        fault_active[a:b], contact_active[a:b], tau_ext[a:b],
-        terminated[a:b], U[a:b], force[a:b], saved[a:b], repeat, active[a:b],
-    )  # fmt: skip
+    advance_rows(
+        a,
+        b,
+        e_models,
+        e_consts,
+        floats,
+        ints,
+        flags_e,
+        slot_floats,
+        slot_ints,
+        sizes,
+        repeat,
+        active,
+    )
+    dt = e_consts[-1]
     if monitor_on:
-        monitor_rows(
-            models, m_params, m_switches, samples_q[a:b], samples_qd[a:b], n_substeps[a:b],
-            first[a:b], u_commanded[a:b], m_state[a:b],
-        )  # fmt: skip
+        residual_rows(
+            a,
+            b,
+            models,
+            m_params,
+            m_switches,
+            samples_q,
+            samples_qd,
+            n_substeps,
+            first,
+            u_commanded,
+            m_state,
+        )
     for e in range(a, b):
         t[e] = substep[e] * dt
-    _task_rows(
-        a, b, C, Q, V, t, has_reference, reference, ref, ref_rate, noise, full_state, action,
-        tracking_weight, effort_weight, obs, outputs, rewards,
-    )  # fmt: skip
+    task_rows(
+        a,
+        b,
+        C,
+        Q,
+        V,
+        t,
+        has_reference,
+        reference,
+        ref,
+        ref_rate,
+        noise,
+        full_state,
+        action,
+        tracking_weight,
+        effort_weight,
+        obs,
+        outputs,
+        rewards,
+    )
     write_info_rows(
-        a, b, dt, substep, Q, V, outputs, outputs, ref, u_commanded, u_delivered, tau_ext,
-        fault_active, contact_active, sensor_active, monitor_on, m_state, m_models, m_nz,
-        s_state, record, flags,
-    )  # fmt: skip
-
-
-@nb.njit(cache=True)
-def _fused_serial(
-    scalars, h, stiffness, damping, phi0p, N, tip_output, limit, bounds, dt,
-    substep, Q, V, u_commanded,
-    fault_int, fault_float, latch, contact_int, contact_float, contact_phi,
-    samples_q, samples_qd, n_substeps, u_delivered, fault_active, contact_active, tau_ext,
-    terminated, U, force, saved, repeat, active, first,
-    monitor_on, models, m_params, m_switches, m_state, s_state,
-    C, has_reference, reference, ref, ref_rate, noise, full_state, action,
-    tracking_weight, effort_weight, obs, outputs, rewards, t,
-    sensor_active, m_models, m_nz, record, flags, chunk,
-):  # fmt: skip
-    """:func:`_chunk` of all envs at once (``chunk`` is ignored: one serial call)."""
-    _chunk(
-        0, Q.shape[0],
-        scalars, h, stiffness, damping, phi0p, N, tip_output, limit, bounds, dt,
-        substep, Q, V, u_commanded,
-        fault_int, fault_float, latch, contact_int, contact_float, contact_phi,
-        samples_q, samples_qd, n_substeps, u_delivered, fault_active, contact_active, tau_ext,
-        terminated, U, force, saved, repeat, active, first,
-        monitor_on, models, m_params, m_switches, m_state, s_state,
-        C, has_reference, reference, ref, ref_rate, noise, full_state, action,
-        tracking_weight, effort_weight, obs, outputs, rewards, t,
-        sensor_active, m_models, m_nz, record, flags,
-    )  # fmt: skip
+        a,
+        b,
+        dt,
+        substep,
+        Q,
+        V,
+        outputs,
+        outputs,
+        ref,
+        u_commanded,
+        u_delivered,
+        tau_ext,
+        fault_active,
+        contact_active,
+        sensor_active,
+        monitor_on,
+        m_state,
+        m_models,
+        m_nz,
+        s_state,
+        record,
+        flags,
+    )
 
 
 @nb.njit(cache=True, parallel=True)
-def _fused_parallel(
-    scalars, h, stiffness, damping, phi0p, N, tip_output, limit, bounds, dt,
-    substep, Q, V, u_commanded,
-    fault_int, fault_float, latch, contact_int, contact_float, contact_phi,
-    samples_q, samples_qd, n_substeps, u_delivered, fault_active, contact_active, tau_ext,
-    terminated, U, force, saved, repeat, active, first,
-    monitor_on, models, m_params, m_switches, m_state, s_state,
-    C, has_reference, reference, ref, ref_rate, noise, full_state, action,
-    tracking_weight, effort_weight, obs, outputs, rewards, t,
-    sensor_active, m_models, m_nz, record, flags, chunk,
-):  # fmt: skip
+def _fused_chunks(n_envs, chunk, *args):
     """:func:`_chunk` of chunks of ``chunk`` envs, the chunks over numba's threads."""
-    n_env = Q.shape[0]
-    for c in nb.prange((n_env + chunk - 1) // chunk):
-        _chunk(
-            c * chunk, min(n_env, (c + 1) * chunk),
-            scalars, h, stiffness, damping, phi0p, N, tip_output, limit, bounds, dt,
-            substep, Q, V, u_commanded,
-            fault_int, fault_float, latch, contact_int, contact_float, contact_phi,
-            samples_q, samples_qd, n_substeps, u_delivered, fault_active, contact_active,
-            tau_ext, terminated, U, force, saved, repeat, active, first,
-            monitor_on, models, m_params, m_switches, m_state, s_state,
-            C, has_reference, reference, ref, ref_rate, noise, full_state, action,
-            tracking_weight, effort_weight, obs, outputs, rewards, t,
-            sensor_active, m_models, m_nz, record, flags,
-        )  # fmt: skip
+    for c in nb.prange((n_envs + chunk - 1) // chunk):
+        _chunk(c * chunk, min(n_envs, (c + 1) * chunk), *args)
 
 
-def fused_step(parallel: bool, *args) -> None:  # noqa: ANN002 (the kernel's arguments)
-    """Run the fused step: over numba's threads in chunks with ``parallel``, else serially.
+def fused_step(n_envs: int, *args: object) -> None:
+    """Run the fused step of ``n_envs`` envs, serially or in chunks over numba's threads.
 
-    ``args`` are :func:`_fused_parallel`'s, in its order (built by the vector env).
+    ``args`` are :func:`_chunk`'s after its row range, in its order (built by the vector
+    env); :func:`flexarm_gym.dynamics.kernels.run_rows` chooses.
     """
-    (_fused_parallel if parallel else _fused_serial)(*args)
+    kernels.run_rows(_chunk, _fused_chunks, n_envs, *args)

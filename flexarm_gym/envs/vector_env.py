@@ -23,7 +23,6 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from flexarm_gym.dynamics import kernels
 from flexarm_gym.envs.episode_metrics import EpisodeMetrics
 from flexarm_gym.envs.flexarm_env import (
     FlexarmSettings,
@@ -947,14 +946,13 @@ class FlexarmVectorEnv(VectorEnv):
         else:
             monitor = (False, *_NO_MONITOR)
             m_models, m_nz = 1, 0
+        engine = self._engine
         fused_step(
-            n >= kernels.PARALLEL_MIN_ENVS,
-            *self._engine.kernel_args, *data._args, settings.action_repeat, stepping, first,
-            *monitor,
+            n, engine.models, engine.consts, *data.buffers, settings.action_repeat, stepping,
+            first, *monitor,
             task.C, True, task.reference_params, self._ref, self._ref_rate, noise,
             task.full_state, a, task.tracking_weight, task.effort_weight, obs, self._outputs,
             rewards, t, self._no_sensor_fault, m_models, m_nz, record, flags,
-            kernels.CHUNK_ENVS,
         )  # fmt: skip
         terminated = data.terminated.copy()
         self._take_readings(None if all_stepping else np.flatnonzero(stepping), reset=False)

@@ -48,7 +48,7 @@ import numba as nb
 import numpy as np
 
 from flexarm_gym.dynamics import kernels
-from flexarm_gym.dynamics.kernels import _integrate, _momentum_rows, pack_model
+from flexarm_gym.dynamics.kernels import _integrate, _momentum_rows, model_views, pack_models
 from flexarm_gym.dynamics.model import FlexarmModel
 from flexarm_gym.monitor.identification import FaultIdentifier, IdentificationSettings
 from flexarm_gym.monitor.observer import FlexarmEKF
@@ -351,9 +351,21 @@ def state_layout(n_models: int, nq: int, nz: int) -> StateLayout:
     sensor = p + nz * nz
     size = sensor + CHECK_STATE_SIZE
     return StateLayout(
-        residual, threshold, sigma, peak, detection, first_detection, armed, status, q_last,
-        innovation, z, p, sensor, size,
-    )  # fmt: skip
+        residual,
+        threshold,
+        sigma,
+        peak,
+        detection,
+        first_detection,
+        armed,
+        status,
+        q_last,
+        innovation,
+        z,
+        p,
+        sensor,
+        size,
+    )
 
 
 # The monitor's switches and sizes (int64: see monitor_step), and where the sensor check's
@@ -374,33 +386,33 @@ def _scratch_size(nq: int, nz: int) -> int:
     return rows * (2 * nq + 2) + 5 * nq + 4 * nz * nz + 6 * nz + 9 + 2 * nz + 3
 
 
-def _pack_models(models: list[FlexarmModel]) -> np.ndarray:
-    """The kernel constants of ``models`` as rows (M, 7 + 4 n + n^2).
-
-    Each row: scalars, h, stiffness, damping, phi0p, N, in the order of
-    :attr:`flexarm_gym.dynamics.kernels.KernelModel.args`.
-    """
-    rows = [np.concatenate([np.ravel(a) for a in pack_model(m).args]) for m in models]
-    return np.ascontiguousarray(np.stack(rows))
-
-
-@nb.njit(cache=True, inline="always")
-def _model_views(models, m, n):
-    row = models[m]
-    scalars = row[0:7]
-    h = row[7 : 7 + n]
-    stiffness = row[7 + n : 7 + 2 * n]
-    damping = row[7 + 2 * n : 7 + 3 * n]
-    phi0p = row[7 + 3 * n : 7 + 4 * n]
-    N = row[7 + 4 * n : 7 + 4 * n + n * n].reshape((n, n))
-    return scalars, h, stiffness, damping, phi0p, N
-
-
 @nb.njit(cache=True)
 def _ekf_sample(
-    scalars, h, stiffness, damping, phi0p, Nm, H, Rm, Qm, jac_step, dt, disturbance,
-    z, P, u0, u1, y, innovation, w, off, e_link, e_s, e_phi, e_force,
-):  # fmt: skip
+    scalars,
+    h,
+    stiffness,
+    damping,
+    phi0p,
+    Nm,
+    H,
+    Rm,
+    Qm,
+    jac_step,
+    dt,
+    disturbance,
+    z,
+    P,
+    u0,
+    u1,
+    y,
+    innovation,
+    w,
+    off,
+    e_link,
+    e_s,
+    e_phi,
+    e_force,
+):
     """One step of FlexarmEKF.step on (z, P) in place; False (nothing changed) if non-finite."""
     nz = z.shape[0]
     nq = Nm.shape[1] + 2
@@ -468,9 +480,24 @@ def _ekf_sample(
             Xu[r, 0] = u0
             Xu[r, 1] = u1
     _integrate(
-        scalars, h, stiffness, damping, phi0p, Nm, Xq, Xv, Xu, e_link, e_s, e_phi, e_force, dt,
-        work, True, False,
-    )  # fmt: skip
+        scalars,
+        h,
+        stiffness,
+        damping,
+        phi0p,
+        Nm,
+        Xq,
+        Xv,
+        Xu,
+        e_link,
+        e_s,
+        e_phi,
+        e_force,
+        dt,
+        work,
+        True,
+        False,
+    )
     for i in range(nz):
         two_eps = 2.0 * eps[i]
         for a in range(nq):
@@ -583,9 +610,24 @@ def _ekf_sample(
 
 @nb.njit(cache=True, inline="always")
 def _estimate_env(
-    e, models, ekf_consts, params, switches, outputs, n_substeps, substep0, u_commanded, state,
-    scratch, est_q, est_qd, e_link, e_s, e_phi, e_force,
-):  # fmt: skip
+    e,
+    models,
+    ekf_consts,
+    params,
+    switches,
+    outputs,
+    n_substeps,
+    substep0,
+    u_commanded,
+    state,
+    scratch,
+    est_q,
+    est_qd,
+    e_link,
+    e_s,
+    e_phi,
+    e_force,
+):
     """The filter over env ``e``'s samples, then the sensor check on its rate estimates.
 
     The estimates go into est_q[e], est_qd[e]; the check (the readings against the rates
@@ -593,9 +635,23 @@ def _estimate_env(
     every env, as it would after the filter of all envs.
     """
     _filter_env(
-        e, models, ekf_consts, params, switches, outputs, n_substeps, u_commanded, state,
-        scratch, est_q, est_qd, e_link, e_s, e_phi, e_force,
-    )  # fmt: skip
+        e,
+        models,
+        ekf_consts,
+        params,
+        switches,
+        outputs,
+        n_substeps,
+        u_commanded,
+        state,
+        scratch,
+        est_q,
+        est_qd,
+        e_link,
+        e_s,
+        e_phi,
+        e_force,
+    )
     layout = state_layout(models.shape[0], est_q.shape[2], switches[_S_NZ])
     sensor_row = state[e, layout.sensor : layout.size]
     check_env(params, _CHECK_PARAMS, outputs, est_qd, e, n_substeps[e], substep0[e], sensor_row)
@@ -603,9 +659,23 @@ def _estimate_env(
 
 @nb.njit(cache=True, inline="always")
 def _filter_env(
-    e, models, ekf_consts, params, switches, outputs, n_substeps, u_commanded, state, scratch,
-    est_q, est_qd, e_link, e_s, e_phi, e_force,
-):  # fmt: skip
+    e,
+    models,
+    ekf_consts,
+    params,
+    switches,
+    outputs,
+    n_substeps,
+    u_commanded,
+    state,
+    scratch,
+    est_q,
+    est_qd,
+    e_link,
+    e_s,
+    e_phi,
+    e_force,
+):
     """The filter over env ``e``'s samples: its estimates into est_q[e], est_qd[e]."""
     dt = params[0]
     jac_step = params[4]
@@ -623,7 +693,7 @@ def _filter_env(
     H = ekf_consts[0 : 3 * nz].reshape((3, nz))
     Rm = ekf_consts[3 * nz : 3 * nz + 9].reshape((3, 3))
     Qm = ekf_consts[3 * nz + 9 : 3 * nz + 9 + nz * nz].reshape((nz, nz))
-    sc, h, stiffness, damping, phi0p, Nm = _model_views(models, 0, n)
+    sc, h, stiffness, damping, phi0p, Nm, _ = model_views(models, 0, n)
     w = scratch[e]
     u0 = u_commanded[e, 0]
     u1 = u_commanded[e, 1]
@@ -632,10 +702,31 @@ def _filter_env(
         est_qd[e, 0, i] = z[nq + i]
     for j in range(k):
         ok = _ekf_sample(
-            sc, h, stiffness, damping, phi0p, Nm, H, Rm, Qm, jac_step, dt, disturbance, z, P,
-            u0, u1, outputs[e, j + 1], st[layout.innovation : layout.innovation + 3], w, 0, e_link,
-            e_s, e_phi, e_force,
-        )  # fmt: skip
+            sc,
+            h,
+            stiffness,
+            damping,
+            phi0p,
+            Nm,
+            H,
+            Rm,
+            Qm,
+            jac_step,
+            dt,
+            disturbance,
+            z,
+            P,
+            u0,
+            u1,
+            outputs[e, j + 1],
+            st[layout.innovation : layout.innovation + 3],
+            w,
+            0,
+            e_link,
+            e_s,
+            e_phi,
+            e_force,
+        )
         if not ok:
             st[layout.status] = _DIVERGED
             return
@@ -647,34 +738,60 @@ def _filter_env(
 @nb.njit(cache=True)
 def _empty_loads(rows, n):
     """Contact slot arrays with no slot, for the filter's RK4 calls."""
-    return (np.zeros((rows, 0), dtype=np.int64), np.zeros((rows, 0)), np.zeros((rows, 0, n)),
-            np.zeros((rows, 0, 2)))  # fmt: skip
+    return (
+        np.zeros((rows, 0), dtype=np.int64),
+        np.zeros((rows, 0)),
+        np.zeros((rows, 0, n)),
+        np.zeros((rows, 0, 2)),
+    )
 
 
 @nb.njit(cache=True)
-def _estimate_serial(
-    models, ekf_consts, params, switches, outputs, n_substeps, substep0, u_commanded, state,
-    scratch, est_q, est_qd,
-):  # fmt: skip
+def _estimate_rows(
+    a,
+    b,
+    models,
+    ekf_consts,
+    params,
+    switches,
+    outputs,
+    n_substeps,
+    substep0,
+    u_commanded,
+    state,
+    scratch,
+    est_q,
+    est_qd,
+):
+    """The filter and the sensor check of the envs ``a`` .. ``b - 1`` (:func:`_estimate_env`)."""
     e_link, e_s, e_phi, e_force = _empty_loads(1 + 2 * switches[_S_NZ], est_q.shape[2] - 2)
-    for e in range(est_q.shape[0]):
+    for e in range(a, b):
         _estimate_env(
-            e, models, ekf_consts, params, switches, outputs, n_substeps, substep0, u_commanded,
-            state, scratch, est_q, est_qd, e_link, e_s, e_phi, e_force,
-        )  # fmt: skip
+            e,
+            models,
+            ekf_consts,
+            params,
+            switches,
+            outputs,
+            n_substeps,
+            substep0,
+            u_commanded,
+            state,
+            scratch,
+            est_q,
+            est_qd,
+            e_link,
+            e_s,
+            e_phi,
+            e_force,
+        )
 
 
 @nb.njit(cache=True, parallel=True)
-def _estimate_parallel(
-    models, ekf_consts, params, switches, outputs, n_substeps, substep0, u_commanded, state,
-    scratch, est_q, est_qd,
-):  # fmt: skip
-    e_link, e_s, e_phi, e_force = _empty_loads(1 + 2 * switches[_S_NZ], est_q.shape[2] - 2)
-    for e in nb.prange(est_q.shape[0]):
-        _estimate_env(
-            e, models, ekf_consts, params, switches, outputs, n_substeps, substep0, u_commanded,
-            state, scratch, est_q, est_qd, e_link, e_s, e_phi, e_force,
-        )  # fmt: skip
+def _estimate_chunks(n_envs, chunk, *args):
+    """:func:`_estimate_rows` in chunks of ``chunk`` envs over numba's threads."""
+    for c in nb.prange((n_envs + chunk - 1) // chunk):
+        _estimate_rows(c * chunk, min(n_envs, (c + 1) * chunk), *args)
 
 
 @nb.njit(cache=True)
@@ -714,7 +831,7 @@ def _residual_step(models, params, switches, Q, V, n_substeps, substep0, u_comma
             any_armed = True
     models_needed = n_models if (use_sigma and any_armed) else 1
     for m in range(models_needed):
-        sc, h, stiffness, damping, phi0p, Nm = _model_views(models, m, n)
+        sc, h, stiffness, damping, phi0p, Nm, _ = model_views(models, m, n)
         _momentum_rows(sc, h, Nm, flat_q, flat_qd, b_work[m], p_work[m])
     a = math.exp(-gain * dt)
     b = (1.0 - a) / dt
@@ -812,45 +929,42 @@ def _residual_step(models, params, switches, Q, V, n_substeps, substep0, u_comma
                 state[e, o_r + i] = 0.0
 
 
+@nb.njit(cache=True)
+def residual_rows(a, b, models, params, switches, Q, V, n_substeps, substep0, u_commanded, state):
+    """The measured-state monitor of the envs ``a`` .. ``b - 1``: residual and sensor check.
+
+    :func:`_residual_step` on these envs' rows, with scratch of their size: what
+    :func:`monitor_step` runs after the filter (if any), and what a caller that runs a
+    step's compiled work in one call per chunk of envs (:mod:`flexarm_gym.envs.fused_step`)
+    runs for the monitor without observer (see :meth:`MonitorCore.fused_arrays`). Each env's
+    numbers do not depend on the row range.
+    """
+    work = np.empty(_residual_work_size(models.shape[0], b - a, Q.shape[1], Q.shape[2]))
+    _residual_step(
+        models,
+        params,
+        switches,
+        Q[a:b],
+        V[a:b],
+        n_substeps[a:b],
+        substep0[a:b],
+        u_commanded[a:b],
+        state[a:b],
+        work,
+    )
+
+
 @nb.njit(cache=True, parallel=True)
-def _residual_parallel(
-    models, params, switches, Q, V, n_substeps, substep0, u_commanded, state, chunk
-):
-    """:func:`_residual_step` in chunks of ``chunk`` envs over numba's threads.
-
-    Each chunk is :func:`_residual_step` on its envs' rows (with its own scratch), so each
-    env's numbers are those of one serial call, whatever the number of threads.
-    """
-    n_env, n_rows, nq = Q.shape
-    n_models = models.shape[0]
-    for c in nb.prange((n_env + chunk - 1) // chunk):
-        a = c * chunk
-        b = min(n_env, a + chunk)
-        work = np.empty(_residual_work_size(n_models, b - a, n_rows, nq))
-        _residual_step(
-            models, params, switches, Q[a:b], V[a:b], n_substeps[a:b], substep0[a:b],
-            u_commanded[a:b], state[a:b], work,
-        )  # fmt: skip
+def _residual_chunks(n_envs, chunk, *args):
+    """:func:`residual_rows` in chunks of ``chunk`` envs over numba's threads."""
+    for c in nb.prange((n_envs + chunk - 1) // chunk):
+        residual_rows(c * chunk, min(n_envs, (c + 1) * chunk), *args)
 
 
-@nb.njit(cache=True, inline="always")
-def monitor_rows(models, params, switches, Q, V, n_substeps, substep0, u_commanded, state):
-    """The measured-state monitor (no observer) of a slice of envs: residual and sensor check.
-
-    What :meth:`MonitorCore.update` computes for these envs' rows (the same kernel:
-    :func:`_residual_step`, which runs the sensor check too), for a caller that runs a
-    step's compiled work in one call per chunk of envs (:mod:`flexarm_gym.envs.fused_step`). The
-    arguments are those of :func:`_residual_step` (without its scratch, allocated here),
-    sliced to the chunk's envs; see :meth:`MonitorCore.fused_arrays`.
-    """
-    work = np.empty(_residual_work_size(models.shape[0], Q.shape[0], Q.shape[1], Q.shape[2]))
-    _residual_step(models, params, switches, Q, V, n_substeps, substep0, u_commanded, state, work)
-
-
-#: From this many envs on, the filter runs the envs on numba's threads (the residual loop
-#: from :data:`flexarm_gym.dynamics.kernels.PARALLEL_MIN_ENVS` on, in chunks: it has ~1000 times
-#: less arithmetic per sample than the filter's update).
-PARALLEL_MIN_ENVS = 32
+#: The filter's work per env relative to the engine's step (for
+#: :func:`flexarm_gym.dynamics.kernels.run_rows`: it goes over the threads from 32 envs on;
+#: the residual loop, with ~1000 times less arithmetic per sample, from 256).
+_FILTER_COST = 8
 
 
 def monitor_step(
@@ -866,22 +980,24 @@ def monitor_step(
     u_commanded: np.ndarray,
     state: np.ndarray,
     work: tuple[np.ndarray, ...],
-    parallel: bool = False,
 ) -> None:
     """Advance the monitor of N envs over the sensor samples of one step, in place.
 
-    Per env (independent of the others) and sample: the filter's update (with the observer;
-    over numba's threads with ``parallel``), then the residual of every model, the step's
+    Per env (independent of the others) and sample: the filter's update (with the observer),
+    then the residual of every model, the step's
     thresholds, peak, detections and the arming, in that fixed order, so the numbers do not
     depend on the number of threads. The sensor check
     (:func:`flexarm_gym.monitor.sensor_check.check_env`) runs in the same compiled call, on the
     measured samples or after the filter on its rates. An env with no new sample keeps its
     state, its peak included; an env whose filter diverged (status 1) is skipped from then
-    on. Arrays are float64 (int64 where said) and C-contiguous. Few arrays on purpose: numba
+    on. Both loops run through :func:`flexarm_gym.dynamics.kernels.run_rows` (over numba's
+    threads in chunks from enough envs on). Arrays are float64 (int64 where said) and
+    C-contiguous. Few arrays on purpose: numba
     unboxes each array argument of every call (~0.07 us each), most of a single env's cost.
 
     Args:
-        models: (M, 7 + 4 n + n^2) the monitor's models stacked (:func:`_pack_models`), row
+        models: (M, row_size(n)) the monitor's models stacked
+            (:func:`flexarm_gym.dynamics.kernels.pack_models`), row
             0 the nominal one, rows 1.. the perturbed ones of sigma(t).
         ekf_consts: The filter's H (3, nz), R (3, 3) and Q (nz, nz), raveled and joined.
         params: (dt, gain, uncertainty_scale, blanking, jacobian_step, base threshold 1,
@@ -897,24 +1013,45 @@ def monitor_step(
         u_commanded: (N, 2) the torque held over the step (N m).
         state: (N, S) the per-env state, updated (its fields: :func:`state_layout`), the
             sensor check's included.
-        work: Work arrays: the estimates (N, K+1, nq) twice, the filter's scratch
-            (N, :func:`_scratch_size`), and the residual loop's scratch (the momenta and
-            momentum terms (M, N (K+1), nq) and the |r| of each sample (N, K+1, 2), raveled
-            and joined: :func:`_residual_work_size` floats).
-        parallel: Run the filter over the envs on numba's threads.
+        work: Work arrays of the filter: the estimates (N, K+1, nq) twice and its scratch
+            (N, :func:`_scratch_size`).
     """
-    est_q, est_qd, scratch, residual_work = work
+    est_q, est_qd, scratch = work
+    n_envs = samples_q.shape[0]
     if switches[_S_OBSERVER]:
-        estimate = _estimate_parallel if parallel else _estimate_serial
-        estimate(models, ekf_consts, params, switches, outputs, n_substeps, substep0,
-                 u_commanded, state, scratch, est_q, est_qd)  # fmt: skip
+        kernels.run_rows(
+            _estimate_rows,
+            _estimate_chunks,
+            n_envs,
+            models,
+            ekf_consts,
+            params,
+            switches,
+            outputs,
+            n_substeps,
+            substep0,
+            u_commanded,
+            state,
+            scratch,
+            est_q,
+            est_qd,
+            cost=_FILTER_COST,
+        )
         samples_q, samples_qd = est_q, est_qd
-    if samples_q.shape[0] >= kernels.PARALLEL_MIN_ENVS:
-        _residual_parallel(models, params, switches, samples_q, samples_qd, n_substeps,
-                           substep0, u_commanded, state, kernels.CHUNK_ENVS)  # fmt: skip
-    else:
-        _residual_step(models, params, switches, samples_q, samples_qd, n_substeps, substep0,
-                       u_commanded, state, residual_work)  # fmt: skip
+    kernels.run_rows(
+        residual_rows,
+        _residual_chunks,
+        n_envs,
+        models,
+        params,
+        switches,
+        samples_q,
+        samples_qd,
+        n_substeps,
+        substep0,
+        u_commanded,
+        state,
+    )
 
 
 # ---------------------------------------------------------------------------- state of N envs
@@ -1026,7 +1163,7 @@ class MonitorCore:
     def __init__(self, settings: MonitorSettings, n_envs: int) -> None:
         self.settings = s = settings
         self.n_envs = n = int(n_envs)
-        self._models = _pack_models(list(s._models))
+        self._models = pack_models(list(s._models))
         nq = s.model.nq
         self.nq = nq
         ekf = s.ekf
@@ -1038,7 +1175,6 @@ class MonitorCore:
             consts = [np.zeros(9)]
             jacobian_step, disturbance = 1e-6, False
         self._ekf_consts = np.ascontiguousarray(np.concatenate([np.ravel(c) for c in consts]))
-        self._parallel = n >= PARALLEL_MIN_ENVS and nz > 0
         #: Where each field of a row of :attr:`state` is (:class:`StateLayout`).
         self.layout = layout = state_layout(self._models.shape[0], nq, nz)
         #: The per-env state, (N, S), in the kernel's layout; the attributes below view it.
@@ -1219,18 +1355,16 @@ class MonitorCore:
         """
         rows = samples_q.shape[1]
         if rows != self._rows:
-            n, nq, m = self.n_envs, self.nq, self._models.shape[0]
+            n, nq = self.n_envs, self.nq
             self._work = (
                 np.zeros((n, rows, nq)),
                 np.zeros((n, rows, nq)),
                 np.zeros((n, _scratch_size(nq, self.nz))),
-                np.zeros(_residual_work_size(m, n, rows, nq)),
             )
             self._rows = rows
         monitor_step(
             self._models, self._ekf_consts, self._params, self._switches, samples_q, samples_qd,
             outputs, n_substeps, first_substep, u_commanded, self.state, self._work,
-            self._parallel,
         )  # fmt: skip
         if self.identifier is not None:
             self.identifier.update(
@@ -1257,7 +1391,7 @@ class MonitorCore:
 
     @property
     def fusable(self) -> bool:
-        """Whether :func:`monitor_rows` computes this monitor's update (no observer).
+        """Whether :func:`residual_rows` computes this monitor's update (no observer).
 
         Then a caller may run the update inside its own compiled call, chunk by chunk
         (:mod:`flexarm_gym.envs.fused_step`), with :meth:`fused_arrays`, and
@@ -1266,7 +1400,7 @@ class MonitorCore:
         return self.nz == 0
 
     def fused_arrays(self, rows: int) -> tuple[np.ndarray, ...]:
-        """The arrays :func:`monitor_rows` takes besides the samples, for ``rows`` samples.
+        """The arrays :func:`residual_rows` takes besides the samples, for ``rows`` samples.
 
         In its order: models, params, switches, then (after the samples' arguments) state
         (the sensor check's included), and the sensor check's state (a view of state's

@@ -14,16 +14,15 @@ joint). Kind 0 marks an empty slot.
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import NamedTuple
 
 import numba as nb
 import numpy as np
 
 from flexarm_gym.dynamics import kernels
-from flexarm_gym.dynamics.kernels import KernelModel, _integrate, pack_model
+from flexarm_gym.dynamics.kernels import _integrate, model_views, pack_model, pack_models
 from flexarm_gym.dynamics.model import FlexarmModel
 from flexarm_gym.scenario import CONTACT_PROFILES, FAULT_KINDS, Scenario
 from flexarm_gym.sim.measurement import sensor_map
@@ -46,9 +45,86 @@ _F_START, _F_END, _F_EFF, _F_BIAS, _F_RATE, _F_VALUE, _F_PERIOD, _F_DUTY = range
 _C_S, _C_FX, _C_FY, _C_START, _C_END = range(5)
 
 
-@dataclass
+class SlotLayout(NamedTuple):
+    """Where each slot array of N envs starts in :class:`ScenarioSlots`' two buffers.
+
+    Attributes:
+        fault_float, latch, contact_float, contact_phi, force: Starts in the float buffer of
+            the (N, F, 8), (N, F, 2), (N, C, 5), (N, C, n) and (N, C, 2) blocks.
+        float_size: The float buffer's length.
+        fault_int, contact_int: Starts in the int64 buffer of the (N, F, 2) and (N, C, 2)
+            blocks.
+        int_size: The int64 buffer's length.
+    """
+
+    fault_float: int
+    latch: int
+    contact_float: int
+    contact_phi: int
+    force: int
+    float_size: int
+    fault_int: int
+    contact_int: int
+    int_size: int
+
+
+@nb.njit(cache=True)
+def slot_layout(n_envs: int, n_modes: int, fault_slots: int, contact_slots: int) -> SlotLayout:
+    """The :class:`SlotLayout` of N envs with F fault and C contact slots each."""
+    nf = n_envs * fault_slots
+    nc = n_envs * contact_slots
+    fault_float = 0
+    latch = fault_float + 8 * nf
+    contact_float = latch + 2 * nf
+    contact_phi = contact_float + 5 * nc
+    force = contact_phi + n_modes * nc
+    float_size = force + 2 * nc
+    return SlotLayout(
+        fault_float,
+        latch,
+        contact_float,
+        contact_phi,
+        force,
+        float_size,
+        0,
+        2 * nf,
+        2 * nf + 2 * nc,
+    )
+
+
+@nb.njit(cache=True)
+def slot_views(floats, ints, n_envs, n_modes, fault_slots, contact_slots):
+    """The slot arrays of :class:`ScenarioSlots` as views of its two buffers.
+
+    Returns:
+        ``(fault_int, fault_float, latch, contact_int, contact_float, contact_phi, force)``,
+        placed by :func:`slot_layout`.
+    """
+    n, f, c = n_envs, fault_slots, contact_slots
+    at = slot_layout(n, n_modes, f, c)
+    return (
+        ints[at.fault_int : at.fault_int + 2 * n * f].reshape((n, f, 2)),
+        floats[at.fault_float : at.fault_float + 8 * n * f].reshape((n, f, 8)),
+        floats[at.latch : at.latch + 2 * n * f].reshape((n, f, 2)),
+        ints[at.contact_int : at.contact_int + 2 * n * c].reshape((n, c, 2)),
+        floats[at.contact_float : at.contact_float + 5 * n * c].reshape((n, c, 5)),
+        floats[at.contact_phi : at.contact_phi + n_modes * n * c].reshape((n, c, n_modes)),
+        floats[at.force : at.force + 2 * n * c].reshape((n, c, 2)),
+    )
+
+
 class ScenarioSlots:
-    """The scenarios of N envs as padded arrays for the compiled step.
+    """The scenarios of N envs as padded slot arrays for the compiled step.
+
+    Every array is a C-contiguous block of one of two flat buffers (:attr:`floats`,
+    :attr:`ints`, placed by :func:`slot_layout`), which is what the compiled step takes.
+    Growing the slots (:meth:`ensure_capacity`) replaces the buffers and the arrays.
+
+    Args:
+        n_envs: N.
+        n_modes: Assumed modes n of the plant.
+        fault_slots: F.
+        contact_slots: C.
 
     Attributes:
         fault_int: (N, F, 2) int64: kind code, joint index (0 or 1).
@@ -58,48 +134,45 @@ class ScenarioSlots:
         contact_int: (N, C, 2) int64: link (1 or 2), profile code.
         contact_float: (N, C, 5): arc length, peak force x and y, start, end.
         contact_phi: (N, C, n): forearm mode shapes at the contact point (zeros on link 1).
+        force: (N, C, 2): scratch of the step, the contact forces held over a substep.
     """
 
-    fault_int: np.ndarray
-    fault_float: np.ndarray
-    latch: np.ndarray
-    contact_int: np.ndarray
-    contact_float: np.ndarray
-    contact_phi: np.ndarray
+    def __init__(self, n_envs: int, n_modes: int, fault_slots: int, contact_slots: int) -> None:
+        self.n_envs, self.n_modes = n_envs, n_modes
+        self._allocate(fault_slots, contact_slots)
+
+    def _allocate(self, fault_slots: int, contact_slots: int) -> None:
+        n, nm, f, c = self.n_envs, self.n_modes, fault_slots, contact_slots
+        at = slot_layout(n, nm, f, c)
+        self.fault_slots, self.contact_slots = f, c
+        self.floats = np.zeros(at.float_size)
+        self.ints = np.zeros(at.int_size, dtype=np.int64)
+        (
+            self.fault_int,
+            self.fault_float,
+            self.latch,
+            self.contact_int,
+            self.contact_float,
+            self.contact_phi,
+            self.force,
+        ) = slot_views(self.floats, self.ints, n, nm, f, c)
 
     @classmethod
     def empty(
         cls, n_envs: int, n_modes: int, fault_slots: int, contact_slots: int
     ) -> ScenarioSlots:
         """Slots for ``n_envs`` envs with no faults and no contacts."""
-        return cls(
-            fault_int=np.zeros((n_envs, fault_slots, 2), dtype=np.int64),
-            fault_float=np.zeros((n_envs, fault_slots, 8)),
-            latch=np.zeros((n_envs, fault_slots, 2)),
-            contact_int=np.zeros((n_envs, contact_slots, 2), dtype=np.int64),
-            contact_float=np.zeros((n_envs, contact_slots, 5)),
-            contact_phi=np.zeros((n_envs, contact_slots, n_modes)),
-        )
-
-    @property
-    def n_envs(self) -> int:
-        """Number of envs N."""
-        return self.fault_int.shape[0]
+        return cls(n_envs, n_modes, fault_slots, contact_slots)
 
     def ensure_capacity(self, n_faults: int, n_contacts: int) -> None:
         """Grow the slot arrays (keeping their contents) to hold that many events per env."""
-        n, f, c = self.n_envs, self.fault_int.shape[1], self.contact_int.shape[1]
-        if n_faults > f:
-            pad = ((0, 0), (0, n_faults - f), (0, 0))
-            self.fault_int = np.pad(self.fault_int, pad)
-            self.fault_float = np.pad(self.fault_float, pad)
-            self.latch = np.pad(self.latch, pad)
-        if n_contacts > c:
-            pad = ((0, 0), (0, n_contacts - c), (0, 0))
-            self.contact_int = np.pad(self.contact_int, pad)
-            self.contact_float = np.pad(self.contact_float, pad)
-            self.contact_phi = np.pad(self.contact_phi, pad)
-        assert self.fault_int.shape[0] == n
+        f, c = self.fault_slots, self.contact_slots
+        if n_faults <= f and n_contacts <= c:
+            return
+        old = {name: getattr(self, name) for name in _SLOT_ARRAYS}
+        self._allocate(max(f, n_faults), max(c, n_contacts))
+        for name, values in old.items():
+            getattr(self, name)[:, : values.shape[1]] = values
 
     def write(self, index: int, scenario: Scenario, model: FlexarmModel) -> None:
         """Compile ``scenario`` into the slots of env ``index`` and clear its latches."""
@@ -128,16 +201,17 @@ class ScenarioSlots:
             if c.link == 2:
                 self.contact_phi[index, k] = model.mode_shapes(c.position)
 
-    def arrays(self) -> tuple[np.ndarray, ...]:
-        """The arrays in the order :func:`advance` takes them."""
-        return (
-            self.fault_int,
-            self.fault_float,
-            self.latch,
-            self.contact_int,
-            self.contact_float,
-            self.contact_phi,
-        )
+
+# The slot arrays (ScenarioSlots' attributes), each (N, slots, width).
+_SLOT_ARRAYS = (
+    "fault_float",
+    "latch",
+    "contact_float",
+    "contact_phi",
+    "force",
+    "fault_int",
+    "contact_int",
+)
 
 
 #: Bounds whose crossing ends an episode as terminated (the state has diverged).
@@ -146,39 +220,32 @@ MAX_TIP_DEFLECTION = 1.0  # |y_tip| (rad): far outside the small-deflection mode
 MAX_JOINT_ANGLE = 100.0  # rad, |theta_i|: the arm has spun away
 
 
+# The engine's constants besides the plants' (EngineModel.consts).
+_LIMIT0, _LIMIT1, _MAX_RATE, _MAX_ANGLE, _MAX_TIP, _DT = range(6)
+
+
 @dataclass(frozen=True)
 class EngineModel:
     """The constants of the simulation of N envs: the model half of a model/data pair.
 
-    Everything :func:`advance` needs that is not per-env state: the plant constants (as
-    :func:`~flexarm_gym.dynamics.kernels.pack_model` packs them, stacked along a leading plant axis
-    P), the tip and sensor maps of each plant, the torque limit, the state bounds and the
-    time step. P is 1 when every env simulates the same plant (the nominal model, or the
-    single env's plant of the episode) and N when each env has its own (the vector env with
-    ``model_error``); :meth:`set_plant` writes one plant's rows (at a reset), the arrays are
-    never replaced.
+    Everything :func:`advance_rows` needs that is not per-env state: the plants' constants
+    (the one packing of :func:`flexarm_gym.dynamics.kernels.pack_models`, P rows, the tip
+    output included), the torque limit, the state bounds and the time step (one float
+    array), and the sensor maps of the Python side. P is 1 when every env simulates the same
+    plant (the nominal model, or the single env's plant of the episode) and N when each env
+    has its own (the vector env with ``model_error``); :meth:`set_plant` writes one plant's
+    row (at a reset), the arrays are never replaced.
 
     Attributes:
-        scalars, h, stiffness, damping, phi0p, N: The kernel constants, (P, ...) each.
-        tip_output: y_tip = tip_output . delta, (P, n).
+        models: The packed plants, (P, :func:`~flexarm_gym.dynamics.kernels.row_size`).
+        consts: Torque limits (2,) (N m), max |theta_dot|, max |theta|, max |y_tip|, sim_dt.
         sensor_maps: Rows theta_c1, theta_c2, y_tip of the output map on q, (P, 3, nq).
-        torque_limit: Motor torque limits (2,) (N m).
-        bounds: max |theta_dot|, max |theta|, max |y_tip| (3,): beyond, the env terminates.
-        sim_dt: The substep (s).
         max_substeps: Substeps of an episode (duration / sim_dt).
     """
 
-    scalars: np.ndarray
-    h: np.ndarray
-    stiffness: np.ndarray
-    damping: np.ndarray
-    phi0p: np.ndarray
-    N: np.ndarray
-    tip_output: np.ndarray
+    models: np.ndarray
+    consts: np.ndarray
     sensor_maps: np.ndarray
-    torque_limit: np.ndarray
-    bounds: np.ndarray
-    sim_dt: float
     max_substeps: int
 
     @classmethod
@@ -191,58 +258,112 @@ class EngineModel:
         max_substeps: int,
     ) -> EngineModel:
         """``n_plants`` copies of ``plant`` (1: shared by every env, or one per env)."""
-        km = pack_model(plant)
-        n, nq = plant.n_modes, plant.nq
-
-        def stacked(shape: tuple[int, ...]) -> np.ndarray:
-            return np.zeros((n_plants, *shape))
-
-        model = cls(
-            scalars=stacked((7,)),
-            h=stacked((n,)),
-            stiffness=stacked((n,)),
-            damping=stacked((n,)),
-            phi0p=stacked((n,)),
-            N=stacked((n, n)),
-            tip_output=stacked((n,)),
-            sensor_maps=stacked((3, nq)),
-            torque_limit=np.array(torque_limit, dtype=float),
-            bounds=np.array([MAX_JOINT_RATE, MAX_JOINT_ANGLE, MAX_TIP_DEFLECTION]),
-            sim_dt=float(sim_dt),
+        limit = np.asarray(torque_limit, dtype=float).reshape(2)
+        bounds = [MAX_JOINT_RATE, MAX_JOINT_ANGLE, MAX_TIP_DEFLECTION]
+        return cls(
+            models=pack_models([plant] * n_plants),
+            consts=np.array([*limit, *bounds, sim_dt], dtype=float),
+            sensor_maps=np.ascontiguousarray(np.stack([sensor_map(plant)] * n_plants)),
             max_substeps=int(max_substeps),
         )
-        for index in range(n_plants):
-            model._write(index, km, plant)
-        return model
 
     @property
     def n_plants(self) -> int:
         """P: 1 (one plant for every env) or the number of envs."""
-        return self.scalars.shape[0]
+        return self.models.shape[0]
+
+    @property
+    def torque_limit(self) -> np.ndarray:
+        """Motor torque limits (2,) (N m) (a view)."""
+        return self.consts[_LIMIT0 : _LIMIT1 + 1]
+
+    @property
+    def bounds(self) -> np.ndarray:
+        """The bounds max |theta_dot|, max |theta|, max |y_tip| (3,): beyond, it terminates."""
+        return self.consts[_MAX_RATE : _MAX_TIP + 1]
+
+    @property
+    def sim_dt(self) -> float:
+        """The substep (s)."""
+        return float(self.consts[_DT])
 
     def set_plant(self, index: int, plant: FlexarmModel) -> None:
         """Make ``plant`` the plant of row ``index`` (an env, or 0 when shared)."""
-        self._write(index, pack_model(plant), plant)
-
-    def _write(self, index: int, km: KernelModel, plant: FlexarmModel) -> None:
-        for name, value in zip(
-            ("scalars", "h", "stiffness", "damping", "phi0p", "N"), km.args, strict=True
-        ):
-            getattr(self, name)[index] = value
-        self.tip_output[index] = np.array(plant.phil) / plant.l2 - np.array(plant.phi0p)
+        self.models[index] = pack_model(plant).row
         self.sensor_maps[index] = sensor_map(plant)
 
-    @functools.cached_property
-    def kernel_args(self) -> tuple[Any, ...]:
-        """The leading arguments of :func:`advance`, in its order (the arrays, not copies)."""
-        return (
-            self.scalars, self.h, self.stiffness, self.damping, self.phi0p, self.N,
-            self.tip_output, self.torque_limit, self.bounds, self.sim_dt,
-        )  # fmt: skip
+
+class DataLayout(NamedTuple):
+    """Where each per-env array of :class:`EngineData` starts in its three flat buffers.
+
+    Attributes:
+        Q, V, u_commanded, u_delivered, tau_ext, U, saved, samples_q, samples_qd: Starts in
+            the float buffer of the (N, nq), (N, nq), (N, 2), (N, 2), (N, nq), (N, 2),
+            (N, 2, nq), (N, K, nq) and (N, K, nq) blocks.
+        float_size: The float buffer's length.
+        substeps, n_done: Starts in the int64 buffer ((N,) each); its length is 2 N.
+        terminated, fault_active, contact_active: Starts in the bool buffer of the (N,),
+            (N, 2) and (N, 2) blocks; its length is 5 N.
+    """
+
+    Q: int
+    V: int
+    u_commanded: int
+    u_delivered: int
+    tau_ext: int
+    U: int
+    saved: int
+    samples_q: int
+    samples_qd: int
+    float_size: int
+    substeps: int
+    n_done: int
+    terminated: int
+    fault_active: int
+    contact_active: int
+
+
+@nb.njit(cache=True)
+def data_layout(n_envs: int, nq: int, n_samples: int) -> DataLayout:
+    """The :class:`DataLayout` of N envs, nq coordinates and K samples a step (K - 1 substeps)."""
+    Q = 0
+    V = Q + n_envs * nq
+    u_commanded = V + n_envs * nq
+    u_delivered = u_commanded + 2 * n_envs
+    tau_ext = u_delivered + 2 * n_envs
+    U = tau_ext + n_envs * nq
+    saved = U + 2 * n_envs
+    samples_q = saved + 2 * n_envs * nq
+    samples_qd = samples_q + n_envs * n_samples * nq
+    float_size = samples_qd + n_envs * n_samples * nq
+    return DataLayout(
+        Q,
+        V,
+        u_commanded,
+        u_delivered,
+        tau_ext,
+        U,
+        saved,
+        samples_q,
+        samples_qd,
+        float_size,
+        0,
+        n_envs,
+        0,
+        n_envs,
+        3 * n_envs,
+    )
 
 
 class EngineData:
     """The per-env state of N simulated envs: the data half of a model/data pair.
+
+    Every array below is a C-contiguous block of one of a few flat buffers, which are what
+    the compiled step takes (:attr:`buffers`): numba unboxes each array argument of every
+    call, and one flat buffer costs a tenth of 33 arrays and a twentieth of a NamedTuple of
+    arrays (``scripts/kernel_args_benchmark.py``). The buffers of the state
+    (:func:`data_layout`) are never replaced; the scenario slots' (:class:`ScenarioSlots`)
+    are when they grow.
 
     Args:
         n_envs: N.
@@ -265,24 +386,28 @@ class EngineData:
 
     def __init__(self, n_envs: int, n_modes: int, max_repeat: int) -> None:
         nq = 2 + n_modes
-        self.Q = np.zeros((n_envs, nq))
-        self.V = np.zeros((n_envs, nq))
-        self.substeps = np.zeros(n_envs, dtype=np.int64)
-        self.u_commanded = np.zeros((n_envs, 2))
+        k = max_repeat + 1
+        at = data_layout(n_envs, nq, k)
+        self.floats = np.zeros(at.float_size)
+        self.ints = np.zeros(2 * n_envs, dtype=np.int64)
+        self.flags = np.zeros(5 * n_envs, dtype=np.bool_)
+        #: int64 (N, nq, F, C, K): the sizes the compiled step places the blocks by.
+        self.sizes = np.array([n_envs, nq, 0, 0, k], dtype=np.int64)
+        # The arrays are the kernels' own views (data_views, flag_views): one placement.
+        (
+            self.substeps,
+            self.Q,
+            self.V,
+            self.u_commanded,
+            self.u_delivered,
+            self.tau_ext,
+            self.samples_q,
+            self.samples_qd,
+            self.n_done,
+        ) = data_views(self.floats, self.ints, self.sizes)
+        self.terminated, self.fault_active, self.contact_active = flag_views(self.flags, self.sizes)
         self.slots = ScenarioSlots.empty(n_envs, n_modes, 0, 0)
-        self.samples_q = np.zeros((n_envs, max_repeat + 1, nq))
-        self.samples_qd = np.zeros((n_envs, max_repeat + 1, nq))
-        self.n_done = np.zeros(n_envs, dtype=np.int64)
-        self.u_delivered = np.zeros((n_envs, 2))
-        self.fault_active = np.zeros((n_envs, 2), dtype=np.bool_)
-        self.contact_active = np.zeros((n_envs, 2), dtype=np.bool_)
-        self.tau_ext = np.zeros((n_envs, nq))
-        self.terminated = np.zeros(n_envs, dtype=np.bool_)
-        # Scratch of advance: held torques, contact forces, the state of masked envs.
-        self._U = np.zeros((n_envs, 2))
-        self._force = np.zeros((n_envs, 0, 2))
-        self._saved = np.zeros((n_envs, 2, nq))
-        self._args = self._kernel_args()
+        self.buffers = self._buffers()
 
     @property
     def n_envs(self) -> int:
@@ -292,9 +417,9 @@ class EngineData:
     def write_scenario(self, index: int, scenario: Scenario, plant: FlexarmModel) -> None:
         """Compile ``scenario`` into env ``index``'s slots (contacts on ``plant``'s modes)."""
         self.slots.write(index, scenario, plant)
-        if self._force.shape[1] != self.slots.contact_int.shape[1]:
-            self._force = np.zeros((self.n_envs, self.slots.contact_int.shape[1], 2))
-        self._args = self._kernel_args()
+        self.sizes[2] = self.slots.fault_slots
+        self.sizes[3] = self.slots.contact_slots
+        self.buffers = self._buffers()
 
     def start(self, mask: np.ndarray) -> None:
         """Zero the clock, the torques and the contact force of the envs of ``mask``."""
@@ -303,28 +428,29 @@ class EngineData:
         self.u_delivered[mask] = 0.0
         self.tau_ext[mask] = 0.0
 
-    def _kernel_args(self) -> tuple[np.ndarray, ...]:
-        """The per-env arguments of :func:`advance`, in its order (the arrays, not copies)."""
-        return (
-            self.substeps, self.Q, self.V, self.u_commanded, *self.slots.arrays(),
-            self.samples_q, self.samples_qd, self.n_done, self.u_delivered, self.fault_active,
-            self.contact_active, self.tau_ext, self.terminated, self._U, self._force,
-            self._saved,
-        )  # fmt: skip
+    def _buffers(self) -> tuple[np.ndarray, ...]:
+        """What :func:`advance_rows` takes of the data: the buffers and their sizes."""
+        return (self.floats, self.ints, self.flags, self.slots.floats, self.slots.ints, self.sizes)
 
 
 def step(model: EngineModel, data: EngineData, active: np.ndarray, repeat: int) -> None:
     """Advance the envs of ``active`` by up to ``repeat`` substeps under ``data.u_commanded``.
 
-    The one call of the compiled :func:`advance`, for both envs (over numba's threads
-    from :data:`flexarm_gym.dynamics.kernels.PARALLEL_MIN_ENVS` envs on: the same numbers, see
-    :func:`advance_parallel`). Writes ``data``'s state, samples (rows 0 .. n_done of each
+    The one call of the compiled :func:`advance_rows`, for both envs, through
+    :func:`flexarm_gym.dynamics.kernels.run_rows` (serially, or over numba's threads in
+    chunks: the same numbers). Writes ``data``'s state, samples (rows 0 .. n_done of each
     active env) and ground truth.
     """
-    if data.n_envs >= kernels.PARALLEL_MIN_ENVS:
-        advance_parallel(*model.kernel_args, *data._args, repeat, active, kernels.CHUNK_ENVS)
-    else:
-        advance(*model.kernel_args, *data._args, repeat, active)
+    kernels.run_rows(
+        advance_rows,
+        advance_chunks,
+        data.n_envs,
+        model.models,
+        model.consts,
+        *data.buffers,
+        repeat,
+        active,
+    )
 
 
 @nb.njit(cache=True, inline="always")
@@ -337,33 +463,78 @@ def _intermittent_on(t, start, period, duty):
 
 
 @nb.njit(cache=True)
-def advance(
-    scalars, h, stiffness, damping, phi0p, N, tip_output, limit, bounds, dt,
-    substep, Q, V, u_commanded,
-    fault_int, fault_float, latch, contact_int, contact_float, contact_phi,
-    samples_q, samples_qd, n_substeps, u_delivered, fault_active, contact_active, tau_ext,
-    terminated, U, force, saved, repeat, active,
-):  # fmt: skip
-    """Advance every active env by up to ``repeat`` substeps of ``dt`` with its action held.
+def data_views(floats, ints, sizes):
+    """The state arrays of :class:`EngineData` as views of its float and int buffers.
 
-    Called by :func:`step` only, with the arrays of an :class:`EngineModel` (the plant
-    constants stacked (P, ...): P = 1, one plant for every env, or P = N, one per env) and of
-    an :class:`EngineData`, in that order.
+    Returns:
+        ``(substeps, Q, V, u_commanded, u_delivered, tau_ext, samples_q, samples_qd,
+        n_done)``, placed by :func:`data_layout` of ``sizes``.
+    """
+    n_env, nq, n_samples = sizes[0], sizes[1], sizes[4]
+    at = data_layout(n_env, nq, n_samples)
+    size = n_env * n_samples * nq
+    return (
+        ints[at.substeps : at.substeps + n_env],
+        floats[at.Q : at.Q + n_env * nq].reshape((n_env, nq)),
+        floats[at.V : at.V + n_env * nq].reshape((n_env, nq)),
+        floats[at.u_commanded : at.u_commanded + 2 * n_env].reshape((n_env, 2)),
+        floats[at.u_delivered : at.u_delivered + 2 * n_env].reshape((n_env, 2)),
+        floats[at.tau_ext : at.tau_ext + n_env * nq].reshape((n_env, nq)),
+        floats[at.samples_q : at.samples_q + size].reshape((n_env, n_samples, nq)),
+        floats[at.samples_qd : at.samples_qd + size].reshape((n_env, n_samples, nq)),
+        ints[at.n_done : at.n_done + n_env],
+    )
+
+
+@nb.njit(cache=True)
+def flag_views(flags, sizes):
+    """``(terminated, fault_active, contact_active)`` of :class:`EngineData` as views."""
+    n_env = sizes[0]
+    at = data_layout(n_env, sizes[1], sizes[4])
+    return (
+        flags[at.terminated : at.terminated + n_env],
+        flags[at.fault_active : at.fault_active + 2 * n_env].reshape((n_env, 2)),
+        flags[at.contact_active : at.contact_active + 2 * n_env].reshape((n_env, 2)),
+    )
+
+
+@nb.njit(cache=True)
+def advance_rows(
+    a, b, models, consts, floats, ints, flags, slot_floats, slot_ints, sizes, repeat, active
+):
+    """Advance the active envs ``a`` .. ``b - 1`` by up to ``repeat`` substeps, action held.
+
+    Called through :func:`step` only, with an :class:`EngineModel`'s ``models`` (P = 1, one
+    plant for every env, or P = N, one per env) and ``consts``, and an
+    :class:`EngineData`'s buffers (:attr:`EngineData.buffers`), whose arrays are placed by
+    :func:`data_layout` and :func:`slot_layout` of ``sizes``.
 
     Per substep and env: the time is ``substep * dt``; the delivered torque is the env's
-    faults composed in slot order on the commanded torque, clipped to ``limit``; contact
-    forces follow their profiles at that time and are held over the substep; one RK4 step;
-    then the state bounds (``bounds`` = max |theta_dot|, max |theta|, max |y_tip|; non-finite
+    faults composed in slot order on the commanded torque, clipped to the torque limit;
+    contact forces follow their profiles at that time and are held over the substep; one RK4
+    step; then the state bounds (max |theta_dot|, max |theta|, max |y_tip|; non-finite
     always) end the env's step as terminated. Writes the sensor samples (index 0 the state
     before the step), the number of substeps done, and the ground truth of the last substep.
+    Each env's arithmetic does not depend on the row range it is advanced in.
     """
-    n_env, nq = Q.shape
+    n_env, nq, n_fault, n_contact, n_samples = sizes[0], sizes[1], sizes[2], sizes[3], sizes[4]
     n = nq - 2
-    n_fault = fault_int.shape[1]
-    n_contact = contact_int.shape[1]
-    n_plant = scalars.shape[0]
+    at = data_layout(n_env, nq, n_samples)
+    substep, Q, V, u_commanded, u_delivered, tau_ext, samples_q, samples_qd, n_substeps = (
+        data_views(floats, ints, sizes)
+    )
+    terminated, fault_active, contact_active = flag_views(flags, sizes)
+    U = floats[at.U : at.U + 2 * n_env].reshape((n_env, 2))
+    saved = floats[at.saved : at.saved + 2 * n_env * nq].reshape((n_env, 2, nq))
+    fault_int, fault_float, latch, contact_int, contact_float, contact_phi, force = slot_views(
+        slot_floats, slot_ints, n_env, n, n_fault, n_contact
+    )
+    limit0, limit1, dt = consts[_LIMIT0], consts[_LIMIT1], consts[_DT]
+    max_rate, max_angle, max_tip = consts[_MAX_RATE], consts[_MAX_ANGLE], consts[_MAX_TIP]
+    n_plant = models.shape[0]
+    tip = 7 + 4 * n + n * n  # the tip output's column in a packed model row (row_size)
     work = np.empty((5, nq))
-    for e in range(n_env):
+    for e in range(a, b):
         n_substeps[e] = 0
         terminated[e] = False
         if not active[e]:
@@ -372,7 +543,7 @@ def advance(
             samples_q[e, 0, i] = Q[e, i]
             samples_qd[e, 0, i] = V[e, i]
     for j in range(repeat):
-        for e in range(n_env):
+        for e in range(a, b):
             if not active[e] or terminated[e]:
                 # Integrated with the others, then put back: the batch kernel has no mask.
                 for i in range(nq):
@@ -431,8 +602,8 @@ def advance(
                 else:
                     u1 = u
                     active1 = active1 or on
-            U[e, 0] = min(max(u0, -limit[0]), limit[0])
-            U[e, 1] = min(max(u1, -limit[1]), limit[1])
+            U[e, 0] = min(max(u0, -limit0), limit0)
+            U[e, 1] = min(max(u1, -limit1), limit1)
             u_delivered[e, 0] = U[e, 0]
             u_delivered[e, 1] = U[e, 1]
             fault_active[e, 0] = active0
@@ -455,25 +626,37 @@ def advance(
                 force[e, c, 0] = g * contact_float[e, c, _C_FX]
                 force[e, c, 1] = g * contact_float[e, c, _C_FY]
 
-        if n_plant == 1:
-            _integrate(
-                scalars[0], h[0], stiffness[0], damping[0], phi0p[0], N[0], Q, V, U,
-                contact_int[:, :, 0], contact_float[:, :, _C_S], contact_phi, force, dt,
-                work, True, True,
-            )  # fmt: skip
-        else:
-            # One plant per env: each env is a batch of one with its own constants.
-            for e in range(n_env):
-                if not active[e] or terminated[e]:
+        # One RK4 step of the batch a .. b - 1 with the shared plant, or (one plant per env)
+        # of each active env as a batch of one with its own constants: one call site, so the
+        # inlined integrator is compiled once.
+        for g in range(1 if n_plant == 1 else b - a):
+            ga, gb, plant = a, b, 0
+            if n_plant > 1:
+                ga, gb, plant = a + g, a + g + 1, a + g
+                if not active[plant] or terminated[plant]:
                     continue
-                _integrate(
-                    scalars[e], h[e], stiffness[e], damping[e], phi0p[e], N[e], Q[e : e + 1],
-                    V[e : e + 1], U[e : e + 1], contact_int[e : e + 1, :, 0],
-                    contact_float[e : e + 1, :, _C_S], contact_phi[e : e + 1],
-                    force[e : e + 1], dt, work, True, True,
-                )  # fmt: skip
+            sc, h, stiffness, damping, phi0p, Nm, _ = model_views(models, plant, n)
+            _integrate(
+                sc,
+                h,
+                stiffness,
+                damping,
+                phi0p,
+                Nm,
+                Q[ga:gb],
+                V[ga:gb],
+                U[ga:gb],
+                contact_int[ga:gb, :, 0],
+                contact_float[ga:gb, :, _C_S],
+                contact_phi[ga:gb],
+                force[ga:gb],
+                dt,
+                work,
+                True,
+                True,
+            )
 
-        for e in range(n_env):
+        for e in range(a, b):
             if not active[e] or terminated[e]:
                 for i in range(nq):
                     Q[e, i] = saved[e, 0, i]
@@ -488,26 +671,26 @@ def advance(
             for i in range(nq):
                 if not (math.isfinite(Q[e, i]) and math.isfinite(V[e, i])):
                     ok = False
-            if abs(V[e, 0]) > bounds[0] or abs(V[e, 1]) > bounds[0]:
+            if abs(V[e, 0]) > max_rate or abs(V[e, 1]) > max_rate:
                 ok = False
-            if abs(Q[e, 0]) > bounds[1] or abs(Q[e, 1]) > bounds[1]:
+            if abs(Q[e, 0]) > max_angle or abs(Q[e, 1]) > max_angle:
                 ok = False
             y_tip = 0.0
             plant = 0 if n_plant == 1 else e
             for i in range(n):
-                y_tip += tip_output[plant, i] * Q[e, 2 + i]
-            if not abs(y_tip) <= bounds[2]:
+                y_tip += models[plant, tip + i] * Q[e, 2 + i]
+            if not abs(y_tip) <= max_tip:
                 ok = False
             if not ok:
                 terminated[e] = True
 
     # Generalized force of the contacts held over the last substep, at the final configuration.
-    for e in range(n_env):
+    for e in range(a, b):
         for i in range(nq):
             tau_ext[e, i] = 0.0
         if not active[e]:
             continue
-        l1 = scalars[0 if n_plant == 1 else e, 0]
+        l1 = models[0 if n_plant == 1 else e, 0]
         have_trig = False
         s1 = c1 = sa = ca = 0.0
         for c in range(n_contact):
@@ -538,34 +721,11 @@ def advance(
 
 
 @nb.njit(cache=True, parallel=True)
-def advance_parallel(
-    scalars, h, stiffness, damping, phi0p, N, tip_output, limit, bounds, dt,
-    substep, Q, V, u_commanded,
-    fault_int, fault_float, latch, contact_int, contact_float, contact_phi,
-    samples_q, samples_qd, n_substeps, u_delivered, fault_active, contact_active, tau_ext,
-    terminated, U, force, saved, repeat, active, chunk,
-):  # fmt: skip
-    """:func:`advance` of chunks of ``chunk`` envs, the chunks over numba's threads.
+def advance_chunks(n_envs, chunk, *args):
+    """:func:`advance_rows` in chunks of ``chunk`` envs over numba's threads.
 
-    The envs are independent and each chunk is :func:`advance` on the envs' own rows (of the
-    plant constants too, with one plant per env), so every env gets the same arithmetic in
-    the same order as in one serial call: the results are the same bit for bit whatever
-    the number of threads or the chunk size.
+    ``args`` are its arguments after the row range; each env gets the same numbers as in one
+    serial call.
     """
-    n_env = Q.shape[0]
-    per_env = scalars.shape[0] > 1  # one plant per env: its constants are rows of the chunk
-    for c in nb.prange((n_env + chunk - 1) // chunk):
-        a = c * chunk
-        b = min(n_env, a + chunk)
-        pa = a if per_env else 0
-        pb = b if per_env else 1
-        advance(
-            scalars[pa:pb], h[pa:pb], stiffness[pa:pb], damping[pa:pb], phi0p[pa:pb],
-            N[pa:pb], tip_output[pa:pb], limit, bounds, dt,
-            substep[a:b], Q[a:b], V[a:b], u_commanded[a:b],
-            fault_int[a:b], fault_float[a:b], latch[a:b], contact_int[a:b],
-            contact_float[a:b], contact_phi[a:b],
-            samples_q[a:b], samples_qd[a:b], n_substeps[a:b], u_delivered[a:b],
-            fault_active[a:b], contact_active[a:b], tau_ext[a:b],
-            terminated[a:b], U[a:b], force[a:b], saved[a:b], repeat, active[a:b],
-        )  # fmt: skip
+    for c in nb.prange((n_envs + chunk - 1) // chunk):
+        advance_rows(c * chunk, min(n_envs, (c + 1) * chunk), *args)

@@ -105,21 +105,51 @@ def reference_parameters(reference: Any) -> np.ndarray | None:
 
     if isinstance(reference, SinusoidReference):
         return np.array(
-            [reference.offset, reference.amplitude, 2 * np.pi * np.array(reference.frequency),
-             reference.phase],
+            [
+                reference.offset,
+                reference.amplitude,
+                2 * np.pi * np.array(reference.frequency),
+                reference.phase,
+            ],
             dtype=float,
-        )  # fmt: skip
+        )
     if isinstance(reference, ConstantReference):
         return np.array([reference.angles, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0)], dtype=float)
     return None
 
 
 @nb.njit(cache=True)
-def _task_rows(
-    first, last, C, Q, V, t, has_reference, reference, ref, ref_rate, noise, full_state,
-    action, tracking_weight, effort_weight, obs, outputs, rewards,
-):  # fmt: skip
-    """:func:`task_step` of the envs ``first`` .. ``last - 1`` (each env on its own)."""
+def task_rows(
+    first,
+    last,
+    C,
+    Q,
+    V,
+    t,
+    has_reference,
+    reference,
+    ref,
+    ref_rate,
+    noise,
+    full_state,
+    action,
+    tracking_weight,
+    effort_weight,
+    obs,
+    outputs,
+    rewards,
+):
+    """Measurements, observation and reward terms of the envs ``first`` .. ``last - 1``.
+
+    The compiled twin of :func:`measure`, :func:`reference_batch`, :func:`observe` and
+    :func:`reward_terms` (the tests hold it to them), each env on its own. ``C`` (P, 5, 2 nq)
+    holds the output map of one plant for every env (P = 1) or of each env (P = N). With
+    ``has_reference`` the reference (N, 2 each, written into ``ref`` and ``ref_rate``) comes
+    from the parameters ``reference`` (:func:`reference_parameters`); otherwise ``ref`` and
+    ``ref_rate`` are inputs. ``noise`` (N, 5) is added to the measurement (zeros for none);
+    ``outputs`` (N, 5) gets the noise-free outputs (theta_c, rate, y_tip). ``rewards`` (N, 2):
+    tracking, effort.
+    """
     nq = Q.shape[1]
     n_obs = obs.shape[1]
     shared = C.shape[0] == 1
@@ -171,41 +201,11 @@ def _task_rows(
         rewards[e, 1] = -effort_weight * (action[e, 0] * action[e, 0] + action[e, 1] * action[e, 1])
 
 
-@nb.njit(cache=True)
-def task_step(
-    C, Q, V, t, has_reference, reference, ref, ref_rate, noise, full_state, action,
-    tracking_weight, effort_weight, obs, outputs,
-    rewards,
-):  # fmt: skip
-    """Measurements, observation and reward terms of N envs in one compiled pass.
-
-    The compiled twin of :func:`measure`, :func:`reference_batch`, :func:`observe` and
-    :func:`reward_terms` (the tests hold it to them). ``C`` (P, 5, 2 nq) holds the output
-    map of one plant for every env (P = 1) or of each env (P = N). With ``has_reference``
-    the reference (N, 2 each, written into ``ref`` and ``ref_rate``) comes from the parameters
-    ``reference`` (:func:`reference_parameters`); otherwise ``ref`` and ``ref_rate`` are
-    inputs. ``noise`` (N, 5) is added to the measurement (zeros for none); ``outputs`` (N, 5)
-    gets the noise-free outputs (theta_c, rate, y_tip). ``rewards`` (N, 2): tracking, effort.
-    """
-    _task_rows(
-        0, Q.shape[0], C, Q, V, t, has_reference, reference, ref, ref_rate, noise, full_state,
-        action, tracking_weight, effort_weight, obs, outputs, rewards,
-    )  # fmt: skip
-
-
 @nb.njit(cache=True, parallel=True)
-def task_step_parallel(
-    C, Q, V, t, has_reference, reference, ref, ref_rate, noise, full_state, action,
-    tracking_weight, effort_weight, obs, outputs, rewards, chunk,
-):  # fmt: skip
-    """:func:`task_step` in chunks of ``chunk`` envs over numba's threads (the same numbers)."""
-    n_env = Q.shape[0]
-    for c in nb.prange((n_env + chunk - 1) // chunk):
-        _task_rows(
-            c * chunk, min(n_env, (c + 1) * chunk), C, Q, V, t, has_reference, reference, ref,
-            ref_rate, noise, full_state, action, tracking_weight, effort_weight, obs, outputs,
-            rewards,
-        )  # fmt: skip
+def _task_chunks(n_envs, chunk, *args):
+    """:func:`task_rows` in chunks of ``chunk`` envs over numba's threads (the same numbers)."""
+    for c in nb.prange((n_envs + chunk - 1) // chunk):
+        task_rows(c * chunk, min(n_envs, (c + 1) * chunk), *args)
 
 
 class TaskBuffers:
@@ -227,7 +227,7 @@ class TaskBuffers:
 
 
 class Task:
-    """The tracking task of both envs: what :func:`task_step` needs, and the call to it.
+    """The tracking task of both envs: what :func:`task_rows` needs, and the call to it.
 
     Args:
         model: The plant model (its output map (7)-(8)).
@@ -312,12 +312,25 @@ class Task:
             outputs, rewards = np.empty((n, 5)), np.empty((n, 2))
         else:
             outputs, rewards = out.outputs, out.rewards
-        args = (
-            C, Q, V, t, has_reference, params, ref, ref_rate, noise, self.full_state,
-            action, self.tracking_weight, self.effort_weight, obs, outputs, rewards,
-        )  # fmt: skip
-        if n >= kernels.PARALLEL_MIN_ENVS:
-            task_step_parallel(*args, kernels.CHUNK_ENVS)
-        else:
-            task_step(*args)
+        kernels.run_rows(
+            task_rows,
+            _task_chunks,
+            n,
+            C,
+            Q,
+            V,
+            t,
+            has_reference,
+            params,
+            ref,
+            ref_rate,
+            noise,
+            self.full_state,
+            action,
+            self.tracking_weight,
+            self.effort_weight,
+            obs,
+            outputs,
+            rewards,
+        )
         return obs, outputs, ref, rewards
