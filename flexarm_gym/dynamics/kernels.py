@@ -46,6 +46,7 @@ from collections.abc import Callable, Sequence
 
 import numba as nb
 import numpy as np
+from numba.extending import register_jitable
 
 from flexarm_gym.dynamics.model import FlexarmModel
 
@@ -146,7 +147,7 @@ def row_size(n_modes: int) -> int:
     return 7 + 5 * n_modes + n_modes * n_modes
 
 
-@nb.njit(cache=True)
+@register_jitable
 def model_views(models, plant, n):
     """The fields of row ``plant`` of packed models (P, row_size(n)), as views.
 

@@ -46,6 +46,7 @@ from typing import Any, NamedTuple
 
 import numba as nb
 import numpy as np
+from numba.extending import register_jitable
 
 from flexarm_gym.dynamics import kernels
 from flexarm_gym.dynamics.kernels import _integrate, _momentum_rows, model_views, pack_models
@@ -333,7 +334,7 @@ class StateLayout(NamedTuple):
     size: int
 
 
-@nb.njit(cache=True)
+@register_jitable
 def state_layout(n_models: int, nq: int, nz: int) -> StateLayout:
     """The :class:`StateLayout` of M models, nq coordinates and an nz-state filter (0: none)."""
     residual = 0

@@ -20,6 +20,7 @@ from typing import NamedTuple
 
 import numba as nb
 import numpy as np
+from numba.extending import register_jitable
 
 from flexarm_gym.dynamics import kernels
 from flexarm_gym.dynamics.kernels import _integrate, model_views, pack_model, pack_models
@@ -68,7 +69,7 @@ class SlotLayout(NamedTuple):
     int_size: int
 
 
-@nb.njit(cache=True)
+@register_jitable
 def slot_layout(n_envs: int, n_modes: int, fault_slots: int, contact_slots: int) -> SlotLayout:
     """The :class:`SlotLayout` of N envs with F fault and C contact slots each."""
     nf = n_envs * fault_slots
@@ -92,7 +93,7 @@ def slot_layout(n_envs: int, n_modes: int, fault_slots: int, contact_slots: int)
     )
 
 
-@nb.njit(cache=True)
+@register_jitable
 def slot_views(floats, ints, n_envs, n_modes, fault_slots, contact_slots):
     """The slot arrays of :class:`ScenarioSlots` as views of its two buffers.
 
@@ -323,7 +324,7 @@ class DataLayout(NamedTuple):
     contact_active: int
 
 
-@nb.njit(cache=True)
+@register_jitable
 def data_layout(n_envs: int, nq: int, n_samples: int) -> DataLayout:
     """The :class:`DataLayout` of N envs, nq coordinates and K samples a step (K - 1 substeps)."""
     Q = 0
@@ -393,7 +394,8 @@ class EngineData:
         self.flags = np.zeros(5 * n_envs, dtype=np.bool_)
         #: int64 (N, nq, F, C, K): the sizes the compiled step places the blocks by.
         self.sizes = np.array([n_envs, nq, 0, 0, k], dtype=np.int64)
-        # The arrays are the kernels' own views (data_views, flag_views): one placement.
+        # The arrays are the kernels' own views (data_views, flag_views: register_jitable, so
+        # plain Python here and compiled into the kernels), one placement for both sides.
         (
             self.substeps,
             self.Q,
@@ -462,7 +464,7 @@ def _intermittent_on(t, start, period, duty):
     return frac < duty - _PHASE_TOL
 
 
-@nb.njit(cache=True)
+@register_jitable
 def data_views(floats, ints, sizes):
     """The state arrays of :class:`EngineData` as views of its float and int buffers.
 
@@ -486,7 +488,7 @@ def data_views(floats, ints, sizes):
     )
 
 
-@nb.njit(cache=True)
+@register_jitable
 def flag_views(flags, sizes):
     """``(terminated, fault_active, contact_active)`` of :class:`EngineData` as views."""
     n_env = sizes[0]
