@@ -63,7 +63,8 @@ SUMMARY_SECTIONS = {
 #: ``results/calibration_full_state``, ``python -m flexarm_gym.scripts.sensor_diagnosis``
 #: (``--setting full`` into ``results/sensor_diagnosis_full``, ``--setting noisy-observer``
 #: into ``results/sensor_diagnosis_noisy_observer``),
-#: ``flexarm-terminations --compare results/compare``, ``flexarm-benchmark`` and
+#: ``flexarm-terminations --compare results/compare``, ``flexarm-fdi-benchmark --quick --out
+#: results/fdi-quick``, ``python -m flexarm_gym.scripts.train_benchmark``, ``flexarm-benchmark`` and
 #: ``flexarm-benchmark --cold-start``.
 COMMAND_TABLES: dict[str, tuple[str, str, str]] = {
     "case_studies": ("case_studies", "case_studies.md", MANIFEST),
@@ -82,6 +83,8 @@ COMMAND_TABLES: dict[str, tuple[str, str, str]] = {
     "terminations": ("terminations", "summary.md", MANIFEST),
     "benchmark": (".", "benchmark.md", "benchmark.manifest.json"),
     "cold_start": (".", "cold_start.md", "cold_start.manifest.json"),
+    "fdi_quick_leaderboard": ("fdi-quick", "leaderboard.md", MANIFEST),
+    "train_benchmark": ("train_benchmark", "train_benchmark.md", MANIFEST),
 }  # fmt: skip
 #: The tables of COMMAND_TABLES that are one section of their file: from this heading on (the
 #: identification runs' case_studies.md repeats the case studies' own tables before it).

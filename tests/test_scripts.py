@@ -43,7 +43,8 @@ def test_benchmark_writes_its_figures(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "real-time factor" in printed and "OMP_WAIT_POLICY=PASSIVE" in printed
     manifest = json.loads((out.parent / "bench.manifest.json").read_text())
-    assert manifest["finished"] is True and manifest["files"] == ["bench.json"]
+    # and the markdown table the speed guide includes (scripts/refresh_docs.py)
+    assert manifest["finished"] is True and manifest["files"] == ["bench.json", "bench.md"]
 
 
 def test_shared_cli_arguments(tmp_path):

@@ -291,7 +291,8 @@ class FlexarmModel:
             ("hub_inertia", hub_inertia, rho * l2**3),
             ("payload_inertia", payload_inertia, rho * l2**3),
         ):
-            if not load <= MAX_LOAD_RATIO * own:  # checked >= 0 by the beam solver
+            load = nonnegative_number(f"from_beam: {name}", load)
+            if not load <= MAX_LOAD_RATIO * own:
                 raise ValueError(
                     f"from_beam: {name}={load!r} is more than {MAX_LOAD_RATIO:g} times the "
                     f"forearm's own (from rho={rho!r}, l2={l2!r}): MAX_LOAD_RATIO"

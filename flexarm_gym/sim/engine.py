@@ -148,6 +148,10 @@ class ScenarioSlots:
         self.fault_slots, self.contact_slots = f, c
         self.floats = np.zeros(at.float_size)
         self.ints = np.zeros(at.int_size, dtype=np.int64)
+        self._bind_views()
+
+    def _bind_views(self) -> None:
+        n, nm, f, c = self.n_envs, self.n_modes, self.fault_slots, self.contact_slots
         (
             self.fault_int,
             self.fault_float,
@@ -157,6 +161,16 @@ class ScenarioSlots:
             self.contact_phi,
             self.force,
         ) = slot_views(self.floats, self.ints, n, nm, f, c)
+
+    # The arrays are views of the buffers, and the compiled step writes the buffers: a pickle
+    # or deep copy would make them independent copies, so only the buffers travel and the
+    # views are bound again.
+    def __getstate__(self) -> dict[str, object]:
+        return {k: v for k, v in self.__dict__.items() if k not in _SLOT_ARRAYS}
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        self.__dict__.update(state)
+        self._bind_views()
 
     @classmethod
     def empty(
@@ -356,6 +370,25 @@ def data_layout(n_envs: int, nq: int, n_samples: int) -> DataLayout:
     )
 
 
+#: The attributes of :class:`EngineData` that are views of its buffers (and the buffer
+#: tuple the step takes), rebuilt after a pickle or copy.
+_DATA_VIEWS = (
+    "substeps",
+    "Q",
+    "V",
+    "u_commanded",
+    "u_delivered",
+    "tau_ext",
+    "samples_q",
+    "samples_qd",
+    "n_done",
+    "terminated",
+    "fault_active",
+    "contact_active",
+    "buffers",
+)
+
+
 class EngineData:
     """The per-env state of N simulated envs: the data half of a model/data pair.
 
@@ -394,6 +427,10 @@ class EngineData:
         self.flags = np.zeros(5 * n_envs, dtype=np.bool_)
         #: int64 (N, nq, F, C, K): the sizes the compiled step places the blocks by.
         self.sizes = np.array([n_envs, nq, 0, 0, k], dtype=np.int64)
+        self.slots = ScenarioSlots.empty(n_envs, n_modes, 0, 0)
+        self._bind_views()
+
+    def _bind_views(self) -> None:
         # The arrays are the kernels' own views (data_views, flag_views: register_jitable, so
         # plain Python here and compiled into the kernels), one placement for both sides.
         (
@@ -408,8 +445,16 @@ class EngineData:
             self.n_done,
         ) = data_views(self.floats, self.ints, self.sizes)
         self.terminated, self.fault_active, self.contact_active = flag_views(self.flags, self.sizes)
-        self.slots = ScenarioSlots.empty(n_envs, n_modes, 0, 0)
         self.buffers = self._buffers()
+
+    # As ScenarioSlots: only the buffers travel in a pickle or deep copy, the views are bound
+    # again (else the compiled step would write buffers the arrays no longer view).
+    def __getstate__(self) -> dict[str, object]:
+        return {k: v for k, v in self.__dict__.items() if k not in _DATA_VIEWS}
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        self.__dict__.update(state)
+        self._bind_views()
 
     @property
     def n_envs(self) -> int:
