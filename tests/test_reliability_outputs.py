@@ -235,6 +235,9 @@ def _program_argv(name: str, out: Path) -> list[str]:
         "case_studies": ["--out", str(out)],
         "sensor_diagnosis": ["--out", str(out)],
         "terminations": ["--out", str(out), "--compare", str(out)],
+        "record_video": ["--out", str(out), "--duration", "0.2"],
+        "fdi_benchmark": ["--out", str(out), "--quick"],
+        "train_benchmark": ["--out", str(out)],
     }[name]  # fmt: skip
 
 
@@ -242,7 +245,8 @@ def _program_argv(name: str, out: Path) -> list[str]:
     "name, result",
     [("compare", "summary.md"), ("calibrate_thresholds", "calibration.json"),
      ("case_studies", "case_studies.md"), ("sensor_diagnosis", "diagnosis_full.json"),
-     ("terminations", "terminations.json")],
+     ("terminations", "terminations.json"), ("record_video", "case1.mp4"),
+     ("fdi_benchmark", "leaderboard.md"), ("train_benchmark", "train_benchmark.md")],
 )  # fmt: skip
 def test_every_program_refuses_an_out_with_foreign_results(tmp_path, capsys, name, result):
     script = load_script(name)
@@ -392,3 +396,104 @@ def test_ctrl_c_ends_a_training_in_one_line(tmp_path):
     assert proc.returncode == 130, err
     assert "Traceback" not in err and err.strip().count("\n") == 0, err
     assert o.read_manifest(out)["error"] == "interrupted by SIGINT"
+
+
+def test_a_training_refuses_a_run_folder_with_foreign_results(tmp_path, capsys):
+    from helpers import tiny_hyperparams
+
+    from flexarm_gym.agents.experiments import train
+
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "training.json").write_text("mine")
+    argv = ["--algo", "ppo", "--flavour", "blind", "--out", str(out), "--hyperparams",
+            str(tiny_hyperparams(tmp_path, "ppo")), "--no-progress"]  # fmt: skip
+    status = cli.run(train.main, argv)
+    err = capsys.readouterr().err
+    assert status == 2 and err.count("\n") == 1 and "Traceback" not in err, err
+    assert (out / "training.json").read_text() == "mine"
+    assert sorted(p.name for p in out.iterdir()) == ["training.json"]
+
+
+# A SIGKILL of the real program, while it works, after a finished run into the same --out:
+# the finished run's record is never lost and previous/ describes exactly its files (the
+# rename points one by one are tested on OutputRun above; this is the programs' own use).
+_KILLED_PROGRAMS = {
+    "benchmark": (["--out", "{out}/b.json", "--steps", "200", "--repeats", "1", "--sizes", "1"],
+                  ["--out", "{out}/b.json", "--steps", "200000", "--repeats", "3", "--sizes",
+                   "1"], "b.manifest.json", "previous-b"),
+    "case_studies": (["--out", "{out}", "--duration", "0.5"],
+                     ["--out", "{out}", "--draws", "50", "--jobs", "1"], "manifest.json",
+                     "previous"),
+    "record_video": (["--out", "{out}", "--duration", "0.2"],
+                     ["--out", "{out}", "--duration", "30", "--every-step"],
+                     "case1.manifest.json", "previous-case1"),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("module", sorted(_KILLED_PROGRAMS))
+def test_a_sigkilled_program_keeps_the_finished_run_before_it(tmp_path, module):
+    first, second, manifest, previous = _KILLED_PROGRAMS[module]
+    out = tmp_path / "out"
+    out.mkdir()
+
+    def run(argv: list[str]) -> subprocess.Popen:
+        argv = [a.format(out=out) for a in argv]
+        return subprocess.Popen([sys.executable, "-m", f"flexarm_gym.scripts.{module}", *argv],
+                                cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True)  # fmt: skip
+
+    done = run(first)
+    _, err = done.communicate(timeout=300)
+    assert done.returncode == 0, err
+    earlier = o.read_manifest(out, manifest)
+    assert earlier is not None and earlier["finished"] is True
+    killed = run(second)
+    deadline = time.monotonic() + 120
+    while (o.read_manifest(out, manifest) or {}).get("finished", True):  # the run has started
+        assert killed.poll() is None and time.monotonic() < deadline, killed.communicate()
+        time.sleep(0.05)
+    time.sleep(0.5)
+    killed.kill()
+    killed.communicate(timeout=60)
+    assert killed.returncode == -signal.SIGKILL
+    kept = o.read_manifest(out / previous, manifest)
+    assert kept == earlier  # moved aside whole, not lost
+    owned, changed = o._owned_names(kept, out / previous)
+    assert not changed and owned == set(kept["files"])
+    assert o.read_manifest(out, manifest)["finished"] is False  # nothing looks finished
+    again = run(first)  # and the folder takes the next run
+    _, err = again.communicate(timeout=300)
+    assert again.returncode == 0, err
+    assert o.read_manifest(out, manifest)["finished"] is True
+
+
+def test_a_sigkilled_dataset_recording_is_never_taken_as_finished(tmp_path):
+    # Minari owns the dataset folder and --overwrite deletes the earlier dataset by request,
+    # so there is no earlier run to keep: the manifest beside it must say unfinished, and
+    # the next run (with --overwrite) must take the place over.
+    pytest.importorskip("minari")
+    path = tmp_path / "datasets"
+    manifest_dir = path / "flexarm"
+    manifest = "paper-cases-pd-v0.manifest.json"
+
+    def run(*extra: str) -> subprocess.Popen:
+        argv = [sys.executable, "-m", "flexarm_gym.scripts.record_dataset", "--path", str(path),
+                *extra]  # fmt: skip
+        return subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True)  # fmt: skip
+
+    killed = run("--duration", "30")
+    deadline = time.monotonic() + 120
+    while o.read_manifest(manifest_dir, manifest) is None:  # the run has started
+        assert killed.poll() is None and time.monotonic() < deadline, killed.communicate()
+        time.sleep(0.05)
+    time.sleep(0.5)
+    killed.kill()
+    killed.communicate(timeout=60)
+    assert killed.returncode == -signal.SIGKILL
+    assert o.read_manifest(manifest_dir, manifest)["finished"] is False
+    again = run("--duration", "0.3", "--overwrite")
+    _, err = again.communicate(timeout=300)
+    assert again.returncode == 0, err
+    assert o.read_manifest(manifest_dir, manifest)["finished"] is True
