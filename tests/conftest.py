@@ -3,8 +3,17 @@
 from __future__ import annotations
 
 import os
+import signal
 
 import pytest
+
+# A shell without job control starts a background command (`.ci/run &` in a script) with
+# SIGINT ignored, and every process it starts inherits that: the Ctrl-C tests would then
+# interrupt nothing. Python's own handler is what a person's terminal gives the programs
+# (an ignored SIGINT after exec becomes SIG_DFL again only if the parent's handler is not
+# SIG_IGN), so the test processes put it back before any test starts a program.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture(autouse=True, scope="session")
