@@ -18,6 +18,26 @@ from flexarm_gym.agents.experiments import outputs as o
 REPO = Path(__file__).resolve().parents[1]
 
 
+@pytest.fixture(autouse=True)
+def _no_program_outlives_its_test(monkeypatch):
+    # A test that fails while its program still runs (a Ctrl-C that interrupted nothing, a
+    # timeout) must not leave the program running: it would load every later test and run.
+    started: list[subprocess.Popen] = []
+    popen = subprocess.Popen
+
+    class TrackedPopen(popen):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            started.append(self)
+
+    monkeypatch.setattr(subprocess, "Popen", TrackedPopen)
+    yield
+    for proc in started:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=30)
+
+
 def _finished_run(out: Path, files: dict[str, str], **kwargs) -> dict:
     run = o.OutputRun(out, "prog", results=["*.txt", "sub"], **kwargs).start()
     for name, text in files.items():
