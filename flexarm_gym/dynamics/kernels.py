@@ -42,6 +42,7 @@ the way. The engine's step (``flexarm_gym.sim.engine.advance``) integrates with 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 
 import numba as nb
@@ -58,6 +59,8 @@ __all__ = [
     "model_views",
     "pack_model",
     "pack_models",
+    "plant_tail",
+    "PLANT_TAIL",
     "row_size",
     "rk4_step",
     "rk4_step_batch",
@@ -251,6 +254,38 @@ def pack_models(models: Sequence[FlexarmModel]) -> np.ndarray:
     return np.ascontiguousarray(np.stack([pack_model(m).row for m in models]))
 
 
+# The plant's realism after its model row in the engine's rows (EngineModel.models): what
+# the plant has and no monitor's model knows of (flexarm_gym.dynamics.plant_realism). The
+# monitor's and the filter's rows stop at row_size(n).
+#: Offsets in the tail: friction (2, 5) joint-major (b, F_c, F_s, v_s, eps), its on flag, the
+#: lag's on flag, its coefficients a = exp(-omega_a dt) (2,), the delay in substeps.
+T_FRICTION, T_HAS_FRICTION, T_HAS_LAG, T_LAG, T_DELAY = 0, 10, 11, 12, 14
+#: Length of the tail.
+PLANT_TAIL = 15
+
+
+def plant_tail(friction: np.ndarray | None, lag: np.ndarray | None, delay: int) -> np.ndarray:
+    """The realism tail of a plant's engine row, (:data:`PLANT_TAIL`,) float64.
+
+    Args:
+        friction: :meth:`JointFriction.packed` (2, 5), or None (no friction).
+        lag: The lag coefficients a = exp(-omega_a dt) (2,), or None (no lag).
+        delay: The transport delay (substeps), >= 0.
+
+    Returns:
+        The tail; all zeros when every option is off.
+    """
+    tail = np.zeros(PLANT_TAIL)
+    if friction is not None:
+        tail[T_FRICTION:T_HAS_FRICTION] = np.asarray(friction, dtype=float).reshape(10)
+        tail[T_HAS_FRICTION] = 1.0
+    if lag is not None:
+        tail[T_HAS_LAG] = 1.0
+        tail[T_LAG : T_LAG + 2] = np.asarray(lag, dtype=float).reshape(2)
+    tail[T_DELAY] = float(delay)
+    return tail
+
+
 def pack_loads(
     model: FlexarmModel,
     loads: Sequence[tuple[int, float, np.ndarray]],
@@ -300,6 +335,18 @@ def pack_loads(
 
 
 @nb.njit(cache=True, inline="always")
+def _friction_torque(friction, o, rate):
+    """tau_f(rate) of the joint whose constants b, F_c, F_s, v_s, eps start at friction[o].
+
+    The compiled form of :meth:`flexarm_gym.dynamics.plant_realism.JointFriction.torque`, in
+    the same order of operations.
+    """
+    ratio = rate / friction[o + 3]
+    level = friction[o + 1] + friction[o + 2] * math.exp(-(ratio * ratio))
+    return friction[o] * rate + level * math.tanh(rate / friction[o + 4])
+
+
+@nb.njit(cache=True, inline="always")
 def _integrate(
     scalars,
     h,
@@ -319,7 +366,58 @@ def _integrate(
     rk4,
     series_trig,
 ):
+    """:func:`_integrate_plant` without joint friction (the models of the monitor and filter)."""
+    _integrate_plant(
+        scalars,
+        h,
+        stiffness,
+        damping,
+        phi0p,
+        N,
+        Q,
+        V,
+        U,
+        link,
+        s,
+        phi,
+        force,
+        dt,
+        work,
+        rk4,
+        series_trig,
+        scalars,
+        False,
+    )
+
+
+@nb.njit(cache=True, inline="always")
+def _integrate_plant(
+    scalars,
+    h,
+    stiffness,
+    damping,
+    phi0p,
+    N,
+    Q,
+    V,
+    U,
+    link,
+    s,
+    phi,
+    force,
+    dt,
+    work,
+    rk4,
+    series_trig,
+    friction,
+    with_friction,
+):
     """One RK4 step of every row of Q, V in place; with ``rk4`` False, qdd into work[4].
+
+    With ``with_friction`` the plant's joint friction (``friction``: the 10 constants of
+    :data:`PLANT_TAIL`'s friction block) is re-evaluated at every stage from the stage's joint
+    rates, ``theta1dot`` and ``G[:, 1] . qd``, and enters where the motor torques do;
+    without, ``friction`` is not read and the arithmetic is exactly the frictionless one.
 
     With ``series_trig`` the later stages' cos and sin of theta2 come from the step's by the
     angle sum and a series, and the 2x2 solve takes one division (the engine's step, almost
@@ -393,8 +491,16 @@ def _integrate(
             # Generalized force G u + sum J^T F; its modal part accumulates in work[4, 2:].
             tau0 = u0
             tau1 = u1
+            if with_friction:
+                # Friction acts where the motors do: on joint 1's rate and on the rate motor 2
+                # works at (the hub's relative rotation, G[:, 1] . qd).
+                rate2 = w2
+                for i in range(n):
+                    rate2 += phi0p[i] * work[1, 2 + i]
+                tau0 -= _friction_torque(friction, 0, w1)
+                tau1 -= _friction_torque(friction, 5, rate2)
             for i in range(n):
-                work[4, 2 + i] = phi0p[i] * u1
+                work[4, 2 + i] = phi0p[i] * tau1
             have_trig = False
             s1 = c1 = sa = ca = 0.0
             for c in range(link.shape[1] if loaded else 0):

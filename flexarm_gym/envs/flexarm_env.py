@@ -361,6 +361,9 @@ class FlexarmEnv(gym.Env):
     sensor_noise = SettingAttribute("measurement.sensor_noise")
     quantization = SettingAttribute("measurement.quantization")
     model_error = SettingAttribute("measurement.model_error")
+    joint_friction = SettingAttribute()
+    actuator_bandwidth = SettingAttribute()
+    actuator_delay = SettingAttribute()
     tracking_weight = SettingAttribute()
     effort_weight = SettingAttribute()
     termination_penalty = SettingAttribute()
@@ -400,7 +403,7 @@ class FlexarmEnv(gym.Env):
         # The true plant is the nominal model until a reset draws a model error.
         self.plant_model = self.model
         self._engine = settings.engine_model()
-        self._data = EngineData(1, self.model.n_modes, self.action_repeat)
+        self._data = EngineData(1, self.model.n_modes, self.action_repeat, settings.actuator_delay)
         self.task = settings.task(self.model)
         # Per-sample measurement model (noise, quantization of the readings): off by default,
         # and then step() takes the path it always took, at no cost.

@@ -19,7 +19,16 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from flexarm_gym.dynamics.kernels import plant_tail
 from flexarm_gym.dynamics.model import FlexarmModel
+from flexarm_gym.dynamics.plant_realism import (
+    DEFAULT_SMOOTHING_VELOCITY,
+    DEFAULT_STRIBECK_VELOCITY,
+    MAX_ACTUATOR_DELAY,
+    JointFriction,
+    actuator_delay,
+    lag_coefficient,
+)
 from flexarm_gym.sim.engine import MAX_JOINT_ANGLE, EngineModel
 from flexarm_gym.sim.measurement import MeasurementModel
 from flexarm_gym.sim.task import OBSERVATION_BOUND, Task
@@ -103,6 +112,16 @@ def _reference(name: str, value: Any) -> Any:
 
 def _torque_limit(name: str, value: Any) -> np.ndarray:
     return bounded_array(name, value, (2,), 0.0, MAX_TORQUE, "MAX_TORQUE, N m")
+
+
+def _joint_friction(name: str, value: Any) -> dict[str, tuple[float, float]] | None:
+    friction = JointFriction.from_spec(name, value)
+    return None if friction is None else friction.to_spec()
+
+
+def _bandwidth(name: str, value: Any) -> tuple[float, float]:
+    lag_coefficient(name, value, 1.0)  # checks one or two positive numbers
+    return tuple(float(x) for x in np.broadcast_to(np.asarray(value, dtype=float), (2,)))
 
 
 def _render_mode(name: str, value: Any) -> str | None:
@@ -201,6 +220,36 @@ class FlexarmSettings:
         "nominal-model monitor sees the model error. Large errors on ``h`` can make the "
         "plant's mass matrix indefinite (the episode then diverges and terminates).",
     )
+    joint_friction: Mapping[str, Any] | None = setting(
+        None,
+        "None or a dict of the plant's joint friction, each entry one number for both joints "
+        "or two: ``viscous`` b (N m s/rad), ``coulomb`` F_c (N m), ``stribeck`` F_s (N m, the "
+        "extra breakaway torque at rest), ``stribeck_velocity`` v_s (rad/s, default "
+        f"{DEFAULT_STRIBECK_VELOCITY:g}) and ``smoothing_velocity`` eps (rad/s, default "
+        f"{DEFAULT_SMOOTHING_VELOCITY:g}), e.g. "
+        '``{"viscous": (0.05, 0.05), "coulomb": (0.05, 0.05)}``. The torque '
+        "-(b w + (F_c + F_s exp(-(w/v_s)^2)) tanh(w/eps)) acts at each joint, w its rate "
+        "(for joint 2 the rate motor 2 works at), re-evaluated at every RK4 stage. On the "
+        "plant only: the nominal :attr:`model` (a monitor's) has none of it.",
+        _joint_friction,
+    )
+    actuator_bandwidth: Any = setting(
+        None,
+        "None (the motors give their torque at once) or the bandwidth omega_a (rad/s, one "
+        "number or one per motor, > 0) of a first-order lag between the commanded torque (what "
+        "a controller and a monitor see) and the motor's torque, which the actuator faults and "
+        "the torque limit then act on. Discretized exactly for a torque held over a substep: "
+        "the torque of substep k is x_k, x_{k+1} = a x_k + (1 - a) u_k, a = exp(-omega_a "
+        "sim_dt).",
+        optional(_bandwidth),
+    )
+    actuator_delay: int = setting(
+        0,
+        f"transport delay of the commanded torque, in whole sensor samples (substeps of "
+        f"``sim_dt``), an int in [0, {MAX_ACTUATOR_DELAY}]: the motor (its lag, if any) gets "
+        "at substep k the command of substep k - delay (0 before the episode's start).",
+        actuator_delay,
+    )
     tracking_weight: float = setting(
         1.0, f"reward weight of |e|^2, in [0, {MAX_REWARD_WEIGHT:g}].", _WEIGHT
     )
@@ -237,6 +286,9 @@ class FlexarmSettings:
     measurement: MeasurementModel = field(init=False, repr=False, compare=False)
     #: Episode length in substeps, rounded so that 30 s / 1 ms is exactly 30000.
     max_substeps: int = field(init=False, repr=False, compare=False)
+    #: The plant's realism (``joint_friction``, ``actuator_bandwidth``, ``actuator_delay``)
+    #: packed for the engine (:func:`flexarm_gym.dynamics.kernels.plant_tail`).
+    plant_realism: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -250,6 +302,14 @@ class FlexarmSettings:
             ),
         )
         set_(self, "max_substeps", int(round(self.duration / self.sim_dt)))
+        friction = JointFriction.from_spec("joint_friction", self.joint_friction)
+        lag = (
+            None
+            if self.actuator_bandwidth is None
+            else lag_coefficient("actuator_bandwidth", self.actuator_bandwidth, self.sim_dt)
+        )
+        packed = None if friction is None else friction.packed()
+        set_(self, "plant_realism", plant_tail(packed, lag, self.actuator_delay))
 
     @classmethod
     def create(
@@ -320,7 +380,12 @@ class FlexarmSettings:
     def engine_model(self, n_plants: int = 1) -> EngineModel:
         """The engine's constants, ``n_plants`` copies of the nominal plant."""
         return EngineModel.build(
-            self.model, n_plants, self.torque_limit, self.sim_dt, self.max_substeps
+            self.model,
+            n_plants,
+            self.torque_limit,
+            self.sim_dt,
+            self.max_substeps,
+            self.plant_realism,
         )
 
 

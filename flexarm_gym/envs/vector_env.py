@@ -264,7 +264,9 @@ class FlexarmVectorEnv(VectorEnv):
         self.measurement = settings.measurement
         n_plants = n if self.measurement.model_error is not None else 1
         self._engine = settings.engine_model(n_plants)
-        self._data = EngineData(n, self.model.n_modes, settings.action_repeat)
+        self._data = EngineData(
+            n, self.model.n_modes, settings.action_repeat, settings.actuator_delay
+        )
         self.task = settings.task(self.model, n_plants)
         self.plant_models = [self.model] * n
         self._measuring = self.measurement.measuring

@@ -23,7 +23,19 @@ import numpy as np
 from numba.extending import register_jitable
 
 from flexarm_gym.dynamics import kernels
-from flexarm_gym.dynamics.kernels import _integrate, model_views, pack_model, pack_models
+from flexarm_gym.dynamics.kernels import (
+    PLANT_TAIL,
+    T_DELAY,
+    T_FRICTION,
+    T_HAS_FRICTION,
+    T_HAS_LAG,
+    T_LAG,
+    _integrate_plant,
+    model_views,
+    pack_model,
+    pack_models,
+    row_size,
+)
 from flexarm_gym.dynamics.model import FlexarmModel
 from flexarm_gym.scenario import CONTACT_PROFILES, FAULT_KINDS, Scenario
 from flexarm_gym.sim.measurement import sensor_map
@@ -245,14 +257,16 @@ class EngineModel:
 
     Everything :func:`advance_rows` needs that is not per-env state: the plants' constants
     (the one packing of :func:`flexarm_gym.dynamics.kernels.pack_models`, P rows, the tip
-    output included), the torque limit, the state bounds and the time step (one float
+    output included, each followed by the plant's realism,
+    :func:`flexarm_gym.dynamics.kernels.plant_tail`: joint friction and actuator dynamics,
+    all zeros when off), the torque limit, the state bounds and the time step (one float
     array), and the sensor maps of the Python side. P is 1 when every env simulates the same
     plant (the nominal model, or the single env's plant of the episode) and N when each env
     has its own (the vector env with ``model_error``); :meth:`set_plant` writes one plant's
     row (at a reset), the arrays are never replaced.
 
     Attributes:
-        models: The packed plants, (P, :func:`~flexarm_gym.dynamics.kernels.row_size`).
+        models: The packed plants and their realism tails, (P, row_size(n) + PLANT_TAIL).
         consts: Torque limits (2,) (N m), max |theta_dot|, max |theta|, max |y_tip|, sim_dt.
         sensor_maps: Rows theta_c1, theta_c2, y_tip of the output map on q, (P, 3, nq).
         max_substeps: Substeps of an episode (duration / sim_dt).
@@ -271,12 +285,19 @@ class EngineModel:
         torque_limit: np.ndarray,
         sim_dt: float,
         max_substeps: int,
+        realism: np.ndarray | None = None,
     ) -> EngineModel:
-        """``n_plants`` copies of ``plant`` (1: shared by every env, or one per env)."""
+        """``n_plants`` copies of ``plant`` (1: shared by every env, or one per env).
+
+        ``realism`` is the plants' tail (:func:`~flexarm_gym.dynamics.kernels.plant_tail`,
+        the same for every plant; None: none).
+        """
         limit = np.asarray(torque_limit, dtype=float).reshape(2)
         bounds = [MAX_JOINT_RATE, MAX_JOINT_ANGLE, MAX_TIP_DEFLECTION]
+        tail = np.zeros(PLANT_TAIL) if realism is None else np.asarray(realism, dtype=float)
+        rows = pack_models([plant] * n_plants)
         return cls(
-            models=pack_models([plant] * n_plants),
+            models=np.ascontiguousarray(np.hstack([rows, np.tile(tail, (n_plants, 1))])),
             consts=np.array([*limit, *bounds, sim_dt], dtype=float),
             sensor_maps=np.ascontiguousarray(np.stack([sensor_map(plant)] * n_plants)),
             max_substeps=int(max_substeps),
@@ -303,8 +324,8 @@ class EngineModel:
         return float(self.consts[_DT])
 
     def set_plant(self, index: int, plant: FlexarmModel) -> None:
-        """Make ``plant`` the plant of row ``index`` (an env, or 0 when shared)."""
-        self.models[index] = pack_model(plant).row
+        """Make ``plant`` the plant of row ``index`` (an env, or 0 when shared), tail kept."""
+        self.models[index, : row_size(plant.n_modes)] = pack_model(plant).row
         self.sensor_maps[index] = sensor_map(plant)
 
 
@@ -385,6 +406,8 @@ _DATA_VIEWS = (
     "terminated",
     "fault_active",
     "contact_active",
+    "lag",
+    "delay_line",
     "buffers",
 )
 
@@ -403,6 +426,8 @@ class EngineData:
         n_envs: N.
         n_modes: Assumed modes n of the plant.
         max_repeat: Most substeps one call of :func:`step` advances (sizes the samples).
+        delay_slots: D, the longest transport delay of the plants (substeps): the commands
+            of the last D substeps are kept.
 
     Attributes:
         Q, V: Generalized coordinates and velocities (N, nq).
@@ -416,17 +441,20 @@ class EngineData:
             substep: delivered torque (N, 2), active faults (N, 2) and contacts (N, 2) bool,
             contact generalized force (N, nq).
         terminated: Whether the last step crossed a state bound (N,) bool.
+        lag: The actuator lag's state, the motor torque at the next substep's start (N, 2).
+        delay_line: The commands of the last D substeps (N, D, 2), at substep k % D.
     """
 
-    def __init__(self, n_envs: int, n_modes: int, max_repeat: int) -> None:
+    def __init__(self, n_envs: int, n_modes: int, max_repeat: int, delay_slots: int = 0) -> None:
         nq = 2 + n_modes
         k = max_repeat + 1
         at = data_layout(n_envs, nq, k)
-        self.floats = np.zeros(at.float_size)
+        # The actuator's state goes after the blocks of data_layout, which keep their places.
+        self.floats = np.zeros(at.float_size + 2 * n_envs * (1 + delay_slots))
         self.ints = np.zeros(2 * n_envs, dtype=np.int64)
         self.flags = np.zeros(5 * n_envs, dtype=np.bool_)
-        #: int64 (N, nq, F, C, K): the sizes the compiled step places the blocks by.
-        self.sizes = np.array([n_envs, nq, 0, 0, k], dtype=np.int64)
+        #: int64 (N, nq, F, C, K, D): the sizes the compiled step places the blocks by.
+        self.sizes = np.array([n_envs, nq, 0, 0, k, delay_slots], dtype=np.int64)
         self.slots = ScenarioSlots.empty(n_envs, n_modes, 0, 0)
         self._bind_views()
 
@@ -445,6 +473,7 @@ class EngineData:
             self.n_done,
         ) = data_views(self.floats, self.ints, self.sizes)
         self.terminated, self.fault_active, self.contact_active = flag_views(self.flags, self.sizes)
+        self.lag, self.delay_line = actuator_views(self.floats, self.sizes)
         self.buffers = self._buffers()
 
     # As ScenarioSlots: only the buffers travel in a pickle or deep copy, the views are bound
@@ -469,11 +498,13 @@ class EngineData:
         self.buffers = self._buffers()
 
     def start(self, mask: np.ndarray) -> None:
-        """Zero the clock, the torques and the contact force of the envs of ``mask``."""
+        """Zero the clock, the torques, the actuator and the contact force of ``mask``'s envs."""
         self.substeps[mask] = 0
         self.u_commanded[mask] = 0.0
         self.u_delivered[mask] = 0.0
         self.tau_ext[mask] = 0.0
+        self.lag[mask] = 0.0
+        self.delay_line[mask] = 0.0
 
     def _buffers(self) -> tuple[np.ndarray, ...]:
         """What :func:`advance_rows` takes of the data: the buffers and their sizes."""
@@ -534,6 +565,20 @@ def data_views(floats, ints, sizes):
 
 
 @register_jitable
+def actuator_views(floats, sizes):
+    """``(lag, delay_line)`` of :class:`EngineData`, (N, 2) and (N, D, 2), as views.
+
+    Placed after the blocks of :func:`data_layout` in the float buffer.
+    """
+    n_env, n_ring = sizes[0], sizes[5]
+    o = data_layout(n_env, sizes[1], sizes[4]).float_size
+    return (
+        floats[o : o + 2 * n_env].reshape((n_env, 2)),
+        floats[o + 2 * n_env : o + 2 * n_env * (1 + n_ring)].reshape((n_env, n_ring, 2)),
+    )
+
+
+@register_jitable
 def flag_views(flags, sizes):
     """``(terminated, fault_active, contact_active)`` of :class:`EngineData` as views."""
     n_env = sizes[0]
@@ -556,8 +601,10 @@ def advance_rows(
     :class:`EngineData`'s buffers (:attr:`EngineData.buffers`), whose arrays are placed by
     :func:`data_layout` and :func:`slot_layout` of ``sizes``.
 
-    Per substep and env: the time is ``substep * dt``; the delivered torque is the env's
-    faults composed in slot order on the commanded torque, clipped to the torque limit;
+    Per substep and env: the time is ``substep * dt``; the motor's torque is the commanded
+    torque through the plant's actuator (its transport delay, then its first-order lag, when
+    its realism tail has them); the delivered torque is the env's faults composed in slot
+    order on the motor's torque, clipped to the torque limit;
     contact forces follow their profiles at that time and are held over the substep; one RK4
     step; then the state bounds (max |theta_dot|, max |theta|, max |y_tip|; non-finite
     always) end the env's step as terminated. Writes the sensor samples (index 0 the state
@@ -576,10 +623,13 @@ def advance_rows(
     fault_int, fault_float, latch, contact_int, contact_float, contact_phi, force = slot_views(
         slot_floats, slot_ints, n_env, n, n_fault, n_contact
     )
+    lag, delay_line = actuator_views(floats, sizes)
+    n_ring = sizes[5]
     limit0, limit1, dt = consts[_LIMIT0], consts[_LIMIT1], consts[_DT]
     max_rate, max_angle, max_tip = consts[_MAX_RATE], consts[_MAX_ANGLE], consts[_MAX_TIP]
     n_plant = models.shape[0]
     tip = 7 + 4 * n + n * n  # the tip output's column in a packed model row (row_size)
+    tail = 7 + 5 * n + n * n  # the realism tail's first column (row_size)
     work = np.empty((5, nq))
     for e in range(a, b):
         n_substeps[e] = 0
@@ -605,6 +655,32 @@ def advance_rows(
             t = substep[e] * dt
             u0 = u_commanded[e, 0]
             u1 = u_commanded[e, 1]
+            row = 0 if n_plant == 1 else e
+            delay = int(models[row, tail + T_DELAY])
+            if delay > 0:
+                # The command of substep k - delay (0 before the episode's first), read from
+                # the delay line before this substep's command overwrites its slot.
+                k = substep[e]
+                slot = k % n_ring
+                late0 = late1 = 0.0
+                if k >= delay:
+                    late0 = delay_line[e, (k - delay) % n_ring, 0]
+                    late1 = delay_line[e, (k - delay) % n_ring, 1]
+                delay_line[e, slot, 0] = u0
+                delay_line[e, slot, 1] = u1
+                u0 = late0
+                u1 = late1
+            if models[row, tail + T_HAS_LAG] != 0.0:
+                # Exact for the input held over the substep; the motor gives the lag's output
+                # at the substep's start.
+                a0 = models[row, tail + T_LAG]
+                a1 = models[row, tail + T_LAG + 1]
+                x0 = lag[e, 0]
+                x1 = lag[e, 1]
+                lag[e, 0] = a0 * x0 + (1.0 - a0) * u0
+                lag[e, 1] = a1 * x1 + (1.0 - a1) * u1
+                u0 = x0
+                u1 = x1
             active0 = False
             active1 = False
             for k in range(n_fault):
@@ -683,7 +759,8 @@ def advance_rows(
                 if not active[plant] or terminated[plant]:
                     continue
             sc, h, stiffness, damping, phi0p, Nm, _ = model_views(models, plant, n)
-            _integrate(
+            friction = models[plant, tail + T_FRICTION : tail + T_HAS_FRICTION]
+            _integrate_plant(
                 sc,
                 h,
                 stiffness,
@@ -701,6 +778,8 @@ def advance_rows(
                 work,
                 True,
                 True,
+                friction,
+                models[plant, tail + T_HAS_FRICTION] != 0.0,
             )
 
         for e in range(a, b):
