@@ -338,3 +338,18 @@ def test_single_and_vector_env_agree_bit_for_bit(kwargs):
             assert np.array_equal(obs[i], o) and reward[i] == r
             for key in ("q", "qd", "u_delivered", "u_commanded", "residual"):
                 assert np.array_equal(info[key][i], inf[key]), key
+
+
+def test_the_paper_monitor_reads_the_unmodelled_friction():
+    # The momentum residual converges to the generalized force the nominal model misses:
+    # with Coulomb friction alone and the joints moving fast against eps, that is F_c at each
+    # joint, and nothing without it (the nominal plant is the monitor's model).
+    from flexarm_gym.agents.experiments.plant_realism import residual_peak_table, residual_peaks
+
+    cases = {"none": {}, "coulomb": {"joint_friction": {"coulomb": (0.05, 0.03)}}}
+    rows = residual_peaks(cases, duration=1.5)
+    # (Without it: the residual's own discretization error, 1.3e-7 N m measured.)
+    assert np.all(rows[0]["peak"] < 1e-6) and rows[0]["first_alarm"] == np.inf
+    np.testing.assert_allclose(rows[1]["peak"], [0.05, 0.03], rtol=0.02)
+    assert rows[1]["first_alarm"] < 0.1  # above the default 0.01 N m at once
+    assert "| coulomb |" in residual_peak_table(rows)
