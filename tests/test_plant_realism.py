@@ -353,3 +353,26 @@ def test_the_paper_monitor_reads_the_unmodelled_friction():
     np.testing.assert_allclose(rows[1]["peak"], [0.05, 0.03], rtol=0.02)
     assert rows[1]["first_alarm"] < 0.1  # above the default 0.01 N m at once
     assert "| coulomb |" in residual_peak_table(rows)
+
+
+def test_friction_too_stiff_for_the_substep_is_refused():
+    # Motor 2's hub has an effective inertia of 3.3e-3 kg m^2 (it turns with the modes), so
+    # the Coulomb slope F_c / eps over it limits eps: at F_c = 0.1 N m, eps = 0.01 rad/s the
+    # slope is 3.03 / dt, past RK4's 2.785, and the engine chatters at rest instead of
+    # settling (its joint-2 rate stays 20 times larger); settings refuse it, naming the eps
+    # that would do.
+    plant = FlexarmModel()
+    tails = {}
+    for coulomb in (0.05, 0.1):
+        friction = JointFriction.from_spec("f", {"coulomb": (0.0, coulomb)})
+        _, qd, _ = simulate(
+            plant, np.zeros(4), np.array([0, 0.02, 0, 0]), np.zeros((3000, 2)), 3000,
+            friction=friction,
+        )  # fmt: skip
+        tails[coulomb] = np.max(np.abs((qd @ plant.G)[-200:, 1]))
+    assert tails[0.1] > 10 * tails[0.05]
+    FlexarmSettings(joint_friction={"coulomb": 0.05})
+    with pytest.raises(ValueError, match=r"joint 2 is too stiff.*smoothing_velocity >= 0.015"):
+        FlexarmSettings(joint_friction={"coulomb": 0.1})
+    FlexarmSettings(joint_friction={"coulomb": 0.1, "smoothing_velocity": 0.016})
+    FlexarmSettings(joint_friction={"coulomb": 0.1}, sim_dt=5e-4)

@@ -37,21 +37,29 @@ __all__ = [
     "DEFAULT_SMOOTHING_VELOCITY",
     "DEFAULT_STRIBECK_VELOCITY",
     "MAX_ACTUATOR_DELAY",
+    "MAX_FRICTION_STEP",
     "MAX_FRICTION_TORQUE",
     "FRICTION_KEYS",
     "JointFriction",
     "actuator_delay",
+    "check_friction_step",
     "lag_coefficient",
 ]
 
 #: eps of the smooth sign tanh(omega / eps) (rad/s): the Coulomb torque is at 76 % of its
-#: value at 0.01 rad/s, and its slope F_c / eps (5 N m s/rad for F_c = 0.05 N m) keeps the
-#: RK4 substep of 1 ms far inside its stability bound on the published arm (J2t ~ 0.16 kg m^2).
+#: value at 0.01 rad/s. Its slope at rest, (F_c + F_s) / eps, acts as a stiff damper on the
+#: joint: motor 2's hub turns with the modes (G[:, 1] = (0, 1, phi'(0))) and has an effective
+#: inertia of only 1 / max(G^T M^-1 G)_22 = 3.3e-3 kg m^2 on the published arm, so F_c = 0.05
+#: N m gives slope dt / inertia = 1.5 at the 1 ms substep, inside RK4's stability bound of 2.78
+#: on the real axis (:func:`check_friction_step` refuses more than :data:`MAX_FRICTION_STEP`).
 DEFAULT_SMOOTHING_VELOCITY = 0.01
 #: v_s of the Stribeck term (rad/s) when not given.
 DEFAULT_STRIBECK_VELOCITY = 0.1
 #: Largest friction coefficient or torque accepted (N m or N m s/rad), far above the motors'.
 MAX_FRICTION_TORQUE = 1e3
+#: Largest friction slope times substep over effective inertia accepted: RK4 is stable on the
+#: real axis up to 2.785; the margin covers a plant with model error (inertias 15 % lower).
+MAX_FRICTION_STEP = 2.0
 #: Longest transport delay (sensor samples).
 MAX_ACTUATOR_DELAY = 1000
 
@@ -151,6 +159,49 @@ class JointFriction:
     def to_spec(self) -> dict[str, tuple[float, float]]:
         """The dict :meth:`from_spec` takes back."""
         return {k: tuple(float(x) for x in getattr(self, k)) for k in FRICTION_KEYS}
+
+
+def check_friction_step(friction: JointFriction | None, model: Any, sim_dt: float) -> None:
+    """Refuse friction too stiff for the RK4 substep on ``model``.
+
+    Near rest the friction is a damper of slope b + (F_c + F_s) / eps on the joint's rate;
+    with the joint's smallest effective inertia 1 / max over theta2 of (G^T M^-1 G)_jj
+    (at zero deflection), RK4 at ``sim_dt`` is stable while slope * sim_dt / inertia stays
+    below 2.785; :data:`MAX_FRICTION_STEP` is the limit with a margin.
+
+    Args:
+        friction: The friction, or None (nothing to check).
+        model: The nominal :class:`~flexarm_gym.dynamics.model.FlexarmModel`.
+        sim_dt: The substep (s).
+
+    Raises:
+        ValueError: Naming ``joint_friction``, the joint, its slope and the smallest
+            ``smoothing_velocity`` the substep allows.
+    """
+    if friction is None:
+        return
+    q = np.zeros((16, model.nq))
+    q[:, 1] = np.linspace(0.0, 2.0 * np.pi, 16, endpoint=False)
+    mobility = np.einsum(
+        "ij,...jk,kl->...il", model.G.T, np.linalg.inv(model.mass_matrix(q)), model.G
+    )
+    worst = np.max(np.diagonal(mobility, axis1=-2, axis2=-1), axis=0)
+    level = friction.coulomb + friction.stribeck
+    for j in range(2):
+        slope = friction.viscous[j] + level[j] / friction.smoothing_velocity[j]
+        if slope * sim_dt * worst[j] > MAX_FRICTION_STEP:
+            room = MAX_FRICTION_STEP / (sim_dt * worst[j]) - friction.viscous[j]
+            need = (
+                "a smaller sim_dt"
+                if room <= 0
+                else (f"smoothing_velocity >= {level[j] / room:.3g} rad/s or a smaller sim_dt")
+            )
+            raise ValueError(
+                f"joint_friction on joint {j + 1} is too stiff for sim_dt={sim_dt:g}: its slope "
+                f"at rest b + (F_c + F_s) / eps = {slope:.4g} N m s/rad on an effective inertia "
+                f"of {1.0 / worst[j]:.3g} kg m^2 makes RK4 unstable; use {need} (got "
+                f"joint_friction smoothing_velocity={float(friction.smoothing_velocity[j])!r})"
+            )
 
 
 def lag_coefficient(name: str, bandwidth: Any, sim_dt: float) -> np.ndarray:

@@ -27,6 +27,7 @@ from flexarm_gym.dynamics.plant_realism import (
     MAX_ACTUATOR_DELAY,
     JointFriction,
     actuator_delay,
+    check_friction_step,
     lag_coefficient,
 )
 from flexarm_gym.sim.engine import MAX_JOINT_ANGLE, EngineModel
@@ -229,8 +230,9 @@ class FlexarmSettings:
         f"{DEFAULT_SMOOTHING_VELOCITY:g}), e.g. "
         '``{"viscous": (0.05, 0.05), "coulomb": (0.05, 0.05)}``. The torque '
         "-(b w + (F_c + F_s exp(-(w/v_s)^2)) tanh(w/eps)) acts at each joint, w its rate "
-        "(for joint 2 the rate motor 2 works at), re-evaluated at every RK4 stage. On the "
-        "plant only: the nominal :attr:`model` (a monitor's) has none of it.",
+        "(for joint 2 the rate motor 2 works at), re-evaluated at every RK4 stage; friction "
+        "too stiff for ``sim_dt`` (a small eps) is refused. On the plant only: the nominal "
+        ":attr:`model` (a monitor's) has none of it.",
         _joint_friction,
     )
     actuator_bandwidth: Any = setting(
@@ -303,6 +305,7 @@ class FlexarmSettings:
         )
         set_(self, "max_substeps", int(round(self.duration / self.sim_dt)))
         friction = JointFriction.from_spec("joint_friction", self.joint_friction)
+        check_friction_step(friction, self.model, self.sim_dt)
         lag = (
             None
             if self.actuator_bandwidth is None
