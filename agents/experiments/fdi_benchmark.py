@@ -9,10 +9,9 @@ the test split through it (:func:`flexarm_gym.fdi.data.run_detector`) and scores
 (:func:`flexarm_gym.fdi.protocol.summarize`). A detector that needs the measured full state is
 scored only where the setting measures it (``ideal``).
 
-A setting is a named recipe of env arguments (and the ranges its events are drawn from), so
-the plant-realism options of issue 24 item 1 (friction, actuator lag, a 4-mode plant) join
-``realistic`` and ``ood`` as more arguments once the engine has them; today ``realistic`` is
-what exists: noise, quantization, 5 % parameter error.
+A setting is a named recipe of env arguments (and the ranges its events are drawn from):
+``realistic`` is noise, quantization, 5 % parameter error, joint friction and an actuator
+lag (the plant-realism options of issue 24 item 1; the envs do not build a 4-mode plant yet).
 """
 
 from __future__ import annotations
@@ -92,6 +91,9 @@ _REALISTIC_ENV = {
     **NOISY_OBSERVER.env_kwargs(),
     "model_error": 0.05,
     "quantization": REALISTIC_QUANTIZATION,
+    # The issue's example friction (N m s/rad, N m per joint) and a 50 Hz torque lag (rad/s).
+    "joint_friction": {"viscous": (0.05, 0.05), "coulomb": (0.05, 0.05)},
+    "actuator_bandwidth": 2 * math.pi * 50.0,
 }
 
 #: The benchmark's settings (issue 24): the paper's sensing, what exists of a realistic one,
@@ -103,13 +105,13 @@ SETTINGS: dict[str, BenchmarkSetting] = {
     ),
     "realistic": BenchmarkSetting(
         "realistic", _REALISTIC_ENV, TRAINING_RANGES, "test",
-        "encoders and tip sensor only, 1e-3 rad noise, 16-bit encoders, 5 % parameter error "
-        "(friction, actuator lag and a 4-mode plant are not built yet)",
+        "encoders and tip sensor only, 1e-3 rad noise, 16-bit encoders, 5 % parameter error, "
+        "joint friction 0.05 N m s/rad + 0.05 N m, 50 Hz actuator lag (no 4-mode plant yet)",
     ),
     "ood": BenchmarkSetting(
         "ood", _REALISTIC_ENV, OOD_RANGES, "ood",
-        "realistic sensing; test events smaller, later and on a faster, wider reference than "
-        "training's (a plant with friction waits for the plant-realism options)",
+        "the realistic plant and sensing; test events smaller, later and on a faster, wider "
+        "reference than training's (friction in training too: one env for every split)",
     ),
 }  # fmt: skip
 
