@@ -70,16 +70,22 @@ def main(argv: list[str] | None = None) -> dict:
         parser.error(f"--dataset-id: {err}")
     # The dataset folder is Minari's (it must not exist before recording), so the manifest
     # sits beside it: <datasets>/<namespace>/<name>.manifest.json.
+    # The manifest lists the dataset's folder and, once recorded, each of its files: the run
+    # refuses (before anything is deleted) a folder of that name no run of this program
+    # recorded, or one holding files a person added or changed since.
     folder = Path(get_dataset_path(args.dataset_id))
     outputs = OutputRun(
         folder.parent, "flexarm-dataset", args, seeds={"reset": args.seed},
-        manifest=f"{folder.name}.manifest.json", move_earlier=False,
+        results=[folder.name], manifest=f"{folder.name}.manifest.json", move_earlier=False,
     )  # fmt: skip
-    if args.dataset_id in minari.list_local_datasets():
-        if not args.overwrite:  # refused before its manifest could say "unfinished"
-            parser.error(f"Minari dataset {args.dataset_id!r} exists already (--overwrite)")
+    exists = args.dataset_id in minari.list_local_datasets()
+    if exists and not args.overwrite:  # refused before its manifest could say "unfinished"
+        parser.error(f"Minari dataset {args.dataset_id!r} exists already (--overwrite)")
+    outputs.start()  # the lock and the foreign-file check come before --overwrite deletes
+    if exists:
         minari.delete_dataset(args.dataset_id)
-    outputs.start()
+    # Listed before Minari writes it, so a killed recording's partial folder is known as ours.
+    outputs.add_files([folder.name])
     start = time.perf_counter()
     record_fault_dataset(
         args.dataset_id,
@@ -106,7 +112,10 @@ def main(argv: list[str] | None = None) -> dict:
         "episodes_per_isolation_label": labels,
         "wall_time_s": round(wall, 1),
     }
-    outputs.add_files([folder.name])
+    outputs.add_files(
+        sorted(f"{folder.name}/{p.relative_to(folder).as_posix()}" for p in folder.rglob("*")
+               if p.is_file())
+    )  # fmt: skip
     outputs.finish(record=summary)
     print(
         f"{args.dataset_id}: {summary['episodes']} episodes, {summary['steps']} steps, "
@@ -116,9 +125,7 @@ def main(argv: list[str] | None = None) -> dict:
     return summary
 
 
-def cli() -> int:
-    """Console-script entry point: exit status 0, or one error line and 2 for bad input."""
-    return _cli.run(main)
+cli = _cli.console_script(main)
 
 
 if __name__ == "__main__":

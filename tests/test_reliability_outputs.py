@@ -517,3 +517,108 @@ def test_a_sigkilled_dataset_recording_is_never_taken_as_finished(tmp_path):
     _, err = again.communicate(timeout=300)
     assert again.returncode == 0, err
     assert o.read_manifest(manifest_dir, manifest)["finished"] is True
+
+
+def _tree(folder: Path) -> dict[str, str]:
+    """Every file below ``folder`` with its text: what a test compares before and after."""
+    return {p.relative_to(folder).as_posix(): p.read_text(errors="replace")
+            for p in sorted(folder.rglob("*")) if p.is_file()}  # fmt: skip
+
+
+def test_a_training_sweep_writes_beside_foreign_files_or_refuses_them(tmp_path, capsys):
+    # The sweep's folder is resumed (OutputRun with resume=True, no result names of its own):
+    # files of other names stay beside it, untouched; a run folder holding a result no run
+    # wrote, a manifest a person wrote and a foreign file in previous/ refuse the sweep.
+    from helpers import tiny_hyperparams
+
+    from flexarm_gym.agents.experiments import train
+
+    params = str(tiny_hyperparams(tmp_path, "ppo"))
+    out = tmp_path / "sweep"
+    argv = ["--algo", "ppo", "--flavour", "blind", "--seeds", "0", "--out", str(out),
+            "--hyperparams", params, "--no-progress"]  # fmt: skip
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    (out / "jobs").mkdir()
+    (out / "jobs" / "mine.txt").write_text("mine too")
+    assert cli.run(train.sweep_main, argv) == 0, capsys.readouterr().err
+    assert (out / "notes.txt").read_text() == "mine"
+    assert (out / "jobs" / "mine.txt").read_text() == "mine too"
+    assert o.run_is_finished(out) and o.run_is_finished(out / "ppo_blind_0")
+    finished = _tree(out)
+
+    def refused(place: Path, text: str) -> str:
+        place.parent.mkdir(parents=True, exist_ok=True)
+        place.write_text(text)
+        before = _tree(out)
+        status = cli.run(train.sweep_main, [*argv[:5], "1", *argv[5:]])  # a new seed too
+        err = capsys.readouterr().err
+        assert status == 2 and err.count("\n") == 1 and "Traceback" not in err, err
+        assert place.name in err, err
+        assert place.read_text() == text
+        place.unlink()
+        return before
+
+    # Refused before the sweep starts: nothing moved, replaced or deleted (the lock is gone).
+    assert refused(out / "previous" / "mine.txt", "a person's") == _tree(out) | {
+        "previous/mine.txt": "a person's"
+    }
+    (out / "previous").rmdir()
+    (out / "manifest.json").rename(out / "theirs.json")
+    refused(out / "manifest.json", '{"a": "person\'s"}')
+    (out / "theirs.json").rename(out / "manifest.json")
+    assert _tree(out) == finished
+    # Refused by the run: the sweep's own manifest says why, the rest is as it was.
+    refused(out / "ppo_blind_1" / "training.json", "a person's")
+    manifest = o.read_manifest(out)
+    assert manifest["finished"] is False and "training.json" in manifest["error"]
+    assert {k: v for k, v in _tree(out).items() if k != "manifest.json"} == {
+        k: v for k, v in finished.items() if k != "manifest.json"
+    }
+    assert cli.run(train.sweep_main, [*argv[:5], "1", *argv[5:]]) == 0  # and it goes on
+    assert o.run_is_finished(out / "ppo_blind_1") and (out / "notes.txt").read_text() == "mine"
+
+
+def test_a_dataset_recording_refuses_or_writes_beside_foreign_files(tmp_path, capsys):
+    # Minari owns the dataset folder: beside it the manifest lists it and its files. A folder
+    # of the dataset's name that no recording wrote, a file a person added to a recorded one,
+    # a person's file of the manifest's name and a foreign previous-<name>/ refuse the run
+    # (--overwrite included) before anything is deleted; other files stay beside it.
+    pytest.importorskip("minari")
+    record_dataset = load_script("record_dataset")
+    path = tmp_path / "datasets"
+    space = path / "flexarm"
+    name = "paper-cases-pd-v0"
+    argv = ["--path", str(path), "--duration", "0.2", "--overwrite"]
+
+    def refused(place: Path, text: str, mentioned: str) -> None:
+        place.parent.mkdir(parents=True, exist_ok=True)
+        place.write_text(text)
+        before = _tree(path)
+        status = cli.run(record_dataset.main, argv)
+        err = capsys.readouterr().err
+        assert status == 2 and err.count("\n") == 1 and "Traceback" not in err, err
+        assert mentioned in err, err
+        assert _tree(path) == before
+        place.unlink()
+
+    refused(space / name / "mine.txt", "a person's", "mine.txt")  # never recorded here
+    (space / name).rmdir()
+    (path / "notes.txt").write_text("mine")
+    (space / "notes.txt").write_text("mine too")
+    assert cli.run(record_dataset.main, argv) == 0, capsys.readouterr().err
+    capsys.readouterr()
+    assert o.run_is_finished(space, f"{name}.manifest.json")
+    assert (path / "notes.txt").read_text() == "mine"
+    assert (space / "notes.txt").read_text() == "mine too"
+    recorded = _tree(path)
+    refused(space / name / "mine.txt", "a person's", "mine.txt")  # added to the recording
+    refused(space / f"previous-{name}" / "mine.txt", "a person's", f"previous-{name}")
+    (space / f"previous-{name}").rmdir()
+    (space / f"{name}.manifest.json").rename(space / "theirs.json")
+    refused(space / f"{name}.manifest.json", "[1, 2]", f"{name}.manifest.json")
+    (space / "theirs.json").rename(space / f"{name}.manifest.json")
+    assert _tree(path) == recorded
+    assert cli.run(record_dataset.main, argv) == 0  # --overwrite replaces its own recording
+    assert o.run_is_finished(space, f"{name}.manifest.json")
+    assert (space / "notes.txt").read_text() == "mine too"

@@ -265,6 +265,29 @@ def run(main: Callable[[Sequence[str] | None], Any], argv: Sequence[str] | None 
     return result if isinstance(result, int) else 0
 
 
+def console_script(main: Callable[[Sequence[str] | None], Any]) -> Callable[[], int]:
+    """A program's console-script entry point: :func:`run` of ``main`` on the command line.
+
+    Every program ends with ``cli = console_script(main)`` (its ``[project.scripts]`` entry)
+    and ``if __name__ == "__main__": raise SystemExit(cli())``.
+
+    Args:
+        main: The program's ``main(argv)``.
+
+    Returns:
+        A function of no arguments that returns the exit status (0, 2 after one error line,
+        130 / 143 when interrupted).
+    """
+
+    def cli() -> int:
+        """Console-script entry point: exit status 0, or one error line and 2 for bad input."""
+        return run(main)
+
+    # Found as the program's own ``cli`` (autodoc, pickle), not as a local of this module.
+    cli.__module__, cli.__qualname__ = main.__module__, "cli"
+    return cli
+
+
 def _kill_later(pid: int, sig: int) -> None:
     import os
     import time

@@ -299,6 +299,15 @@ def _owned_names(manifest: Mapping[str, Any] | None, folder: Path) -> tuple[set[
     return owned, changed
 
 
+def _is_manifest(data: Mapping[str, Any] | None, path: Path) -> bool:
+    """Whether ``data``, read from ``path``, is a manifest an :class:`OutputRun` wrote."""
+    return (
+        not path.is_symlink() and path.is_file() and isinstance(data, Mapping)
+        and isinstance(data.get("program"), str) and isinstance(data.get("finished"), bool)
+        and isinstance(data.get("files"), list)
+    )  # fmt: skip
+
+
 def _files_under(folder: Path) -> set[str]:
     """Every file below ``folder`` (relative POSIX names), skipping hidden ones."""
     if not folder.is_dir():
@@ -503,6 +512,7 @@ class OutputRun:
         return self
 
     def _start_locked(self) -> None:
+        self._refuse_foreign_manifests()
         self._finish_killed_start()
         earlier = read_manifest(self.out, self.manifest_path.name)
         if earlier is not None and earlier == read_manifest(self.previous, self.manifest_path.name):
@@ -640,6 +650,22 @@ class OutputRun:
     def _fingerprints(self, names: Iterable[str]) -> dict[str, Any]:
         return {n: p for n in names if (p := _fingerprint(self.out / n)) is not None}
 
+    def _refuse_foreign_manifests(self) -> None:
+        """Refuse the run if a file of the manifest's name is not a manifest of these programs.
+
+        The run replaces the manifest in the folder (and the one in ``previous/`` when it
+        moves an earlier run aside): a person's own ``manifest.json`` there must stay.
+        """
+        for folder in (self.out, self.previous):
+            path = folder / self.manifest_path.name
+            if (path.exists() or path.is_symlink()) and not _is_manifest(
+                read_manifest(folder, self.manifest_path.name), path
+            ):
+                raise ValueError(
+                    f"{path} is not a manifest written by these programs; refusing to "
+                    f"replace it: choose another --out or move it away"
+                )
+
     def _refuse_foreign(self, owned: set[str], changed: set[str]) -> None:
         """Refuse the run if it would move or replace a file no run of these programs wrote."""
         hidden = (self.previous.name, self.manifest_path.name)
@@ -652,6 +678,12 @@ class OutputRun:
                 ):
                     continue
                 if _covered(rel, owned):
+                    # A folder listed with its files (a Minari dataset) is vouched for file by
+                    # file: what else it holds now was put there by someone else.
+                    inner = {n for n in owned if n.startswith(f"{rel}/")}
+                    if inner and path.is_dir() and not path.is_symlink():
+                        foreign.update(f"{rel}/{n}" for n in _files_under(path)
+                                       if f"{rel}/{n}" not in inner)  # fmt: skip
                     continue
                 if path.is_dir() and not path.is_symlink():  # foreign only for what it holds
                     foreign.update(f"{rel}/{n}" for n in _files_under(path)
