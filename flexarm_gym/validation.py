@@ -143,8 +143,8 @@ def real_array(name: str, value: Any, shape: tuple[int, ...] | None = None) -> n
         raw = np.asarray(value)
     except (TypeError, ValueError):  # ragged sequences
         raw = None
-    if raw is not None and not isinstance(value, np.ndarray) and raw.dtype.kind == "f":
-        # A list mixing bools and floats converts to floats: check its entries.
+    if raw is not None and not isinstance(value, np.ndarray) and raw.dtype.kind in "iuf":
+        # A list mixing bools with numbers converts to ints or floats: check its entries.
         if not all(is_real_number(x) for x in np.asarray(value, dtype=object).reshape(-1)):
             raw = None
     if raw is None or raw.dtype.kind not in "iuf":
@@ -161,22 +161,15 @@ def real_array(name: str, value: Any, shape: tuple[int, ...] | None = None) -> n
 def real_tuple(name: str, value: Any, length: int | None = None) -> tuple[float, ...]:
     """Finite real numbers (a number or a sequence; of ``length`` entries) as floats.
 
-    Numbers only: ``float()`` would take ``"0.07"`` or ``True`` (an easy slip in a config file).
+    Numbers only (:func:`real_array`): ``float()`` would take ``"0.07"`` or ``True`` (an easy
+    slip in a config file).
 
     Raises:
         ValueError: Naming ``name`` and the value.
     """
-    try:
-        entries = np.asarray(value, dtype=object).reshape(-1)
-    except ValueError:  # ragged sequences
-        entries = None
-    if entries is None or not all(is_real_number(x) for x in entries):
-        raise ValueError(f"{name} must be real numbers, got {value!r}")
-    arr = entries.astype(float)
+    arr = real_array(name, value).reshape(-1)
     if length is not None and arr.size != length:
         raise ValueError(f"{name} must have {length} entries, got {arr.size}: {value!r}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {value!r}")
     return tuple(float(x) for x in arr)
 
 

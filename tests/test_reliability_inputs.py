@@ -3,12 +3,15 @@
 import re
 import sys
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import yaml
 
 from flexarm_gym.agents.experiments import train
 from flexarm_gym.agents.experiments.train import check_hyperparams, load_hyperparams
+from flexarm_gym.agents.pd import PDController
+from flexarm_gym.wrappers import ResidualMonitor
 
 
 def _train_cli(argv, monkeypatch, capsys):
@@ -118,6 +121,21 @@ def test_the_inner_pd_loop_refuses_what_is_not_numbers(spec, message):
 
     with pytest.raises(ValueError, match=message):
         TwoRateLoop.from_args(**spec)
+
+
+@pytest.mark.parametrize(
+    "call, name",
+    [(lambda env: env.step([True, 0]), "action"),
+     (lambda env: gym.make("Flexarm-v0", torque_limit=[True, 2]), "torque_limit"),
+     (lambda env: ResidualMonitor(env, threshold=[True, 1]), "threshold"),
+     (lambda env: PDController(env, kp=[True, 3]), "kp")],
+    ids=["action", "torque_limit", "threshold", "kp"],
+)  # fmt: skip
+def test_a_bool_among_ints_is_not_a_number(env, call, name):
+    # numpy converts [True, 2] to the ints [1, 2] (not floats): the entries are checked too.
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=name):
+        call(env)
 
 
 def test_numbers_still_pass(env):
