@@ -8,6 +8,7 @@ nothing. The fast profile (CI) draws 100-300 examples per property, 1,000 in all
 the slow one, ``HYPOTHESIS_PROFILE=slow pytest tests/test_properties.py``, 25,000 in all.
 """
 
+import dataclasses
 import math
 import os
 
@@ -18,6 +19,7 @@ from hypothesis import strategies as st
 
 import flexarm_gym  # noqa: F401
 from flexarm_gym import Scenario
+from flexarm_gym.envs.settings import FlexarmSettings
 from flexarm_gym.wrappers import ResidualMonitor
 
 settings.register_profile(
@@ -62,30 +64,45 @@ def run_briefly(env: gym.Env, steps: int = 3, seed: int = 0) -> None:
 
 # ---------------------------------------------------------------------------- env arguments
 
-ENV_ARGUMENTS = {
-    "sim_dt": st.one_of(st.floats(1e-5, 0.005), ANYTHING),
-    "action_repeat": st.one_of(st.integers(1, 20), ANYTHING),
-    "duration": st.one_of(st.floats(0.01, 60.0), ANYTHING),
-    "torque_limit": st.one_of(st.tuples(st.floats(0.1, 20), st.floats(0.1, 20)), ANYTHING),
-    "observation_mode": st.one_of(st.sampled_from(["full_state", "outputs"]), ANYTHING),
-    "sensor_noise": st.one_of(
-        st.fixed_dictionaries(
-            {"theta_c": st.floats(0, 0.01)}, optional={"y_tip": st.floats(0, 0.01)}
-        ),
-        ANYTHING,
+#: Valid values of the env's arguments that have a range; every other setting is drawn at its
+#: default. Each argument is drawn from these and from ANYTHING.
+VALID_ENV_VALUES = {
+    "sim_dt": st.floats(1e-5, 0.005),
+    "action_repeat": st.integers(1, 20),
+    "duration": st.floats(0.01, 60.0),
+    "torque_limit": st.tuples(st.floats(0.1, 20), st.floats(0.1, 20)),
+    "observation_mode": st.sampled_from(["full_state", "outputs"]),
+    "sensor_noise": st.fixed_dictionaries(
+        {"theta_c": st.floats(0, 0.01)}, optional={"y_tip": st.floats(0, 0.01)}
     ),
-    "quantization": st.one_of(st.fixed_dictionaries({"theta_c": st.floats(0, 1e-2)}), ANYTHING),
-    "model_error": st.one_of(st.floats(0, 0.3), ANYTHING),
-    "tracking_weight": st.one_of(st.floats(0, 10), ANYTHING),
-    "effort_weight": st.one_of(st.floats(0, 10), ANYTHING),
-    "termination_penalty": st.one_of(st.floats(0, 1000), ANYTHING),
-    "initial_state_noise": st.one_of(st.floats(0, 0.1), ANYTHING),
-    "max_tracking_error": st.one_of(st.floats(0.01, 10), ANYTHING),
-    "scenario": st.one_of(
-        st.sampled_from(["random", "none", "paper_case_1", "paper_case_4", "paper_case_01"]),
-        ANYTHING,
+    "quantization": st.fixed_dictionaries({"theta_c": st.floats(0, 1e-2)}),
+    "model_error": st.floats(0, 0.3),
+    "tracking_weight": st.floats(0, 10),
+    "effort_weight": st.floats(0, 10),
+    "termination_penalty": st.floats(0, 1000),
+    "initial_state_noise": st.floats(0, 0.1),
+    "max_tracking_error": st.floats(0.01, 10),
+    "render_mode": st.sampled_from([None, "rgb_array"]),
+    "render_deflection_gain": st.floats(0.1, 100),
+    "scenario": st.sampled_from(
+        ["random", "none", "paper_case_1", "paper_case_4", "paper_case_01"]
     ),
 }
+
+#: Every argument of the env: the scenario and the fields of its settings (one source, so an
+#: argument added there is drawn here too).
+ENV_ARGUMENTS = {
+    "scenario": st.one_of(VALID_ENV_VALUES["scenario"], ANYTHING),
+    **{
+        f.name: st.one_of(VALID_ENV_VALUES.get(f.name, st.just(f.default)), ANYTHING)
+        for f in dataclasses.fields(FlexarmSettings)
+        if f.init
+    },
+}
+
+
+def test_the_drawn_arguments_are_the_envs():
+    assert set(VALID_ENV_VALUES) <= set(ENV_ARGUMENTS), set(VALID_ENV_VALUES) - set(ENV_ARGUMENTS)
 
 
 @given(name=st.sampled_from(sorted(ENV_ARGUMENTS)), data=st.data())
