@@ -823,9 +823,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-def cli() -> int:
-    """Console-script entry point: exit status 0, or one error line and 2 for bad input."""
-    return _cli.run(main)
+cli = _cli.console_script(main)
 
 
 if __name__ == "__main__":

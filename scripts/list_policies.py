@@ -56,9 +56,7 @@ def main(argv: list[str] | None = None) -> str:
     return text
 
 
-def cli() -> int:
-    """Console-script entry point: exit status 0, or one error line and 2 for bad input."""
-    return _cli.run(main)
+cli = _cli.console_script(main)
 
 
 if __name__ == "__main__":

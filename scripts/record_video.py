@@ -99,9 +99,7 @@ def main(argv: list[str] | None = None) -> dict:
     return summary
 
 
-def cli() -> int:
-    """Console-script entry point: exit status 0, or one error line and 2 for bad input."""
-    return _cli.run(main)
+cli = _cli.console_script(main)
 
 
 if __name__ == "__main__":
