@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -105,6 +106,16 @@ def _ms(seconds: float | None) -> str:
     return "-" if seconds is None else f"{seconds * 1e3:.3g} ms"
 
 
+def _confusion_lines(
+    caption: str, columns: Sequence[str], rows: Iterable[tuple[str, Sequence[int]]]
+) -> list[str]:
+    """A confusion matrix as markdown lines: the caption, then a row per truth."""
+    lines = ["", caption, "", "| truth | " + " | ".join(columns) + " |"]
+    lines.append("|---|" + "---|" * len(columns))
+    lines += [f"| {name} | " + " | ".join(str(v) for v in row) + " |" for name, row in rows]
+    return lines
+
+
 def markdown_report(setting: str, a: Any, table: dict[str, Any]) -> str:
     """One setting's tables in markdown (``diagnosis_<setting>.md``): what the docs include.
 
@@ -139,30 +150,19 @@ def markdown_report(setting: str, a: Any, table: dict[str, Any]) -> str:
             "-" if v["median"] is None else f"{v['median']:.2g} ({v['n']})" for v in at.values()
         ]
         lines.append(f"| {key}{unit} (faults) | " + " | ".join(cells) + " |")
-    lines += [
-        "",
-        "Label class (rows: truth; columns: the monitor's label):",
-        "",
-        "| truth | " + " | ".join(CLASSES) + " |",
-        "|---|" + "---|" * len(CLASSES),
+    class_rows = list(zip(CLASSES, table["class_confusion"], strict=True)) + [
+        (f"contact, link {link}", [counts[c] for c in CLASSES])
+        for link, counts in table["contact_by_link"].items()
     ]
-    for name, row in zip(CLASSES, table["class_confusion"], strict=True):
-        lines.append(f"| {name} | " + " | ".join(str(v) for v in row) + " |")
-    for link, counts in table["contact_by_link"].items():
-        lines.append(
-            f"| contact, link {link} | " + " | ".join(str(counts[c]) for c in CLASSES) + " |"
-        )
+    lines += _confusion_lines(
+        "Label class (rows: truth; columns: the monitor's label):", CLASSES, class_rows
+    )
     if "kind_confusion" in table:
-        columns = table["kinds"]["columns"]
-        lines += [
-            "",
+        lines += _confusion_lines(
             "Fault kind (rows: truth; columns: the estimate's kind at the fault's last step):",
-            "",
-            "| truth | " + " | ".join(columns) + " |",
-            "|---|" + "---|" * len(columns),
-        ]
-        for name, row in zip(table["kinds"]["rows"], table["kind_confusion"], strict=True):
-            lines.append(f"| {name} | " + " | ".join(str(v) for v in row) + " |")
+            table["kinds"]["columns"],
+            zip(table["kinds"]["rows"], table["kind_confusion"], strict=True),
+        )
     return "\n".join(lines) + "\n"
 
 

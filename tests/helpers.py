@@ -1,8 +1,10 @@
-"""What several test modules share: the env's documented info keys, loading a script."""
+"""What several test modules share: the env's documented info keys, loading and running a
+script."""
 
 from __future__ import annotations
 
 import importlib
+import sys
 from types import ModuleType
 
 import yaml
@@ -28,6 +30,17 @@ ENV_INFO_KEYS = (
 def load_script(name: str) -> ModuleType:
     """The script ``scripts/<name>.py``, imported as installed: ``flexarm_gym.scripts.<name>``."""
     return importlib.import_module(f"flexarm_gym.scripts.{name}")
+
+
+def run_cli(module, argv, monkeypatch, capsys, name):
+    """``module.cli()`` as the console script ``name``: its exit status and its stderr lines."""
+    monkeypatch.setattr(sys, "argv", [name, *argv])
+    try:
+        status = module.cli()
+    except SystemExit as exit_:  # argparse's own refusals
+        status = exit_.code
+    err = capsys.readouterr().err.strip().splitlines()
+    return status, err
 
 
 def tiny_hyperparams(tmp_path, algo):

@@ -7,6 +7,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import yaml
+from helpers import run_cli
 
 from flexarm_gym.agents.experiments import train
 from flexarm_gym.agents.experiments.train import check_hyperparams, load_hyperparams
@@ -15,12 +16,7 @@ from flexarm_gym.wrappers import ResidualMonitor
 
 
 def _train_cli(argv, monkeypatch, capsys):
-    monkeypatch.setattr(sys, "argv", ["flexarm-train", *argv])
-    try:
-        status = train.cli()
-    except SystemExit as stop:
-        status = stop.code
-    return status, capsys.readouterr().err.strip().splitlines()
+    return run_cli(train, argv, monkeypatch, capsys, "flexarm-train")
 
 
 BAD_ENTRIES = [

@@ -326,6 +326,14 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
+def _wait_until(proc: subprocess.Popen, ready, timeout: float = 120.0) -> None:
+    """Wait until ``ready()`` holds while ``proc`` runs (its output is the failure otherwise)."""
+    deadline = time.monotonic() + timeout
+    while not ready():
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.05)
+
+
 def _start_compare(out: Path) -> subprocess.Popen:
     """flexarm-compare on two workers, long enough to be interrupted with its pool running."""
     argv = [sys.executable, "-m", "flexarm_gym.scripts.compare", "--out", str(out),
@@ -333,10 +341,7 @@ def _start_compare(out: Path) -> subprocess.Popen:
             "--no-progress"]  # fmt: skip
     proc = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)  # fmt: skip
-    deadline = time.monotonic() + 120
-    while len(_children(proc.pid)) < 2:  # both workers up: the episodes are running
-        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
-        time.sleep(0.2)
+    _wait_until(proc, lambda: len(_children(proc.pid)) >= 2)  # both workers: episodes run
     return proc
 
 
@@ -380,10 +385,7 @@ def test_ctrl_c_ends_every_program_in_one_line(tmp_path, module, argv, manifest)
     argv = [a.format(out=out) for a in argv]
     proc = subprocess.Popen([sys.executable, "-m", f"flexarm_gym.scripts.{module}", *argv],
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
-    deadline = time.monotonic() + 120
-    while o.read_manifest(out, manifest) is None:  # the run has started its work
-        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
-        time.sleep(0.1)
+    _wait_until(proc, lambda: o.read_manifest(out, manifest) is not None)  # the work started
     time.sleep(0.5)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
@@ -407,10 +409,7 @@ def test_ctrl_c_ends_a_training_in_one_line(tmp_path):
             "--no-progress"]  # fmt: skip
     proc = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)  # fmt: skip
-    deadline = time.monotonic() + 180
-    while not list((out / "checkpoints").glob("*.zip")):  # learning has started
-        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
-        time.sleep(0.2)
+    _wait_until(proc, lambda: list((out / "checkpoints").glob("*.zip")), 180)  # it learns
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
@@ -433,6 +432,22 @@ def test_a_training_refuses_a_run_folder_with_foreign_results(tmp_path, capsys):
     assert status == 2 and err.count("\n") == 1 and "Traceback" not in err, err
     assert (out / "training.json").read_text() == "mine"
     assert sorted(p.name for p in out.iterdir()) == ["training.json"]
+
+
+def test_a_training_refuses_a_foreign_file_in_previous(tmp_path, capsys):
+    from helpers import tiny_hyperparams
+
+    from flexarm_gym.agents.experiments import train
+
+    out = tmp_path / "run"
+    (out / "previous").mkdir(parents=True)
+    (out / "previous" / "mine.txt").write_text("mine")
+    argv = ["--algo", "ppo", "--flavour", "blind", "--out", str(out), "--hyperparams",
+            str(tiny_hyperparams(tmp_path, "ppo")), "--no-progress"]  # fmt: skip
+    status = cli.run(train.main, argv)
+    err = capsys.readouterr().err
+    assert status == 2 and err.count("\n") == 1 and "mine.txt" in err, err
+    assert _tree(out) == {"previous/mine.txt": "mine"}
 
 
 # A SIGKILL of the real program, while it works, after a finished run into the same --out:
@@ -469,10 +484,7 @@ def test_a_sigkilled_program_keeps_the_finished_run_before_it(tmp_path, module):
     earlier = o.read_manifest(out, manifest)
     assert earlier is not None and earlier["finished"] is True
     killed = run(second)
-    deadline = time.monotonic() + 120
-    while (o.read_manifest(out, manifest) or {}).get("finished", True):  # the run has started
-        assert killed.poll() is None and time.monotonic() < deadline, killed.communicate()
-        time.sleep(0.05)
+    _wait_until(killed, lambda: (o.read_manifest(out, manifest) or {}).get("finished") is False)
     time.sleep(0.5)
     killed.kill()
     killed.communicate(timeout=60)
@@ -504,10 +516,7 @@ def test_a_sigkilled_dataset_recording_is_never_taken_as_finished(tmp_path):
                                 text=True)  # fmt: skip
 
     killed = run("--duration", "30")
-    deadline = time.monotonic() + 120
-    while o.read_manifest(manifest_dir, manifest) is None:  # the run has started
-        assert killed.poll() is None and time.monotonic() < deadline, killed.communicate()
-        time.sleep(0.05)
+    _wait_until(killed, lambda: o.read_manifest(manifest_dir, manifest) is not None)  # started
     time.sleep(0.5)
     killed.kill()
     killed.communicate(timeout=60)
