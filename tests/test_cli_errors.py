@@ -2,23 +2,13 @@
 
 import importlib.util
 import json
-import sys
+import types
 
 import pytest
-from helpers import load_script
+from helpers import load_script, run_cli
 
 from flexarm_gym.agents.experiments import train
 from flexarm_gym.scripts import calibrate_thresholds, compare
-
-
-def run_cli(module, argv, monkeypatch, capsys, name):
-    monkeypatch.setattr(sys, "argv", [name, *argv])
-    try:
-        status = module.cli()
-    except SystemExit as exit_:  # argparse's own refusals
-        status = exit_.code
-    err = capsys.readouterr().err.strip().splitlines()
-    return status, err
 
 
 def test_an_output_folder_that_cannot_be_made_is_one_line(tmp_path, monkeypatch, capsys):
@@ -200,3 +190,33 @@ def test_bad_arguments_of_the_other_programs_are_one_line(
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
     status, err = run_cli(module, full, monkeypatch, capsys, name)
     assert_refused_in_one_line(status, err, name, argv, tmp_path)
+
+
+SWEEP = [["--seeds", "-1"], ["--seeds", "0", "0"], ["--timesteps", "0"], ["--jobs", "0"],
+         ["--vector", "maybe"], ["--ship", "../x"], ["--hyperparams", "/nonexistent.yml"]]  # fmt: skip
+
+
+@pytest.mark.parametrize("argv", SWEEP, ids=" ".join)
+def test_bad_training_sweep_arguments_are_one_line(argv, tmp_path, monkeypatch, capsys):
+    sweep = types.SimpleNamespace(cli=train.sweep_cli)
+    full = ["--algo", "ppo", "--flavour", "blind", "--seeds", "0", "--out", str(tmp_path / "o"),
+            "--no-progress", *argv]  # fmt: skip
+    status, err = run_cli(sweep, full, monkeypatch, capsys, "flexarm-train-sweep")
+    assert_refused_in_one_line(status, err, "flexarm-train-sweep", argv, tmp_path)
+
+
+REMAINING = [
+    ("sensor_diagnosis", ["--per-group", "0"]), ("sensor_diagnosis", ["--setting", "nope"]),
+    ("sensor_diagnosis", ["--duration", "nan"]), ("train_benchmark", ["--timesteps", "0"]),
+    ("train_benchmark", ["--rounds", "x"]), ("list_policies", ["--bogus"]),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("script", "argv"), REMAINING, ids=lambda x: " ".join(x)
+                         if isinstance(x, list) else x)  # fmt: skip
+def test_bad_arguments_of_the_remaining_programs_are_one_line(
+    script, argv, tmp_path, monkeypatch, capsys
+):
+    out = [] if script == "list_policies" else ["--out", str(tmp_path / "o")]
+    status, err = run_cli(load_script(script), [*out, *argv], monkeypatch, capsys, script)
+    assert_refused_in_one_line(status, err, script, argv, tmp_path)

@@ -890,6 +890,26 @@ def run_training_job(job: TrainingJob) -> dict[str, Any]:
     )  # fmt: skip
 
 
+def _check_sweep(
+    algo: str,
+    flavour: str,
+    seeds: Sequence[int],
+    hyperparams: str | Path | None,
+    ship: str | None,
+) -> list[int]:
+    """The sweep's seeds as a list, or ValueError for a bad seed, algo, flavour, file or name."""
+    seeds = list(seeds)
+    for seed in seeds:
+        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
+            raise ValueError(f"seeds must be ints in [0, {MAX_SEED}], got {seed!r}")
+    if len(set(seeds)) != len(seeds) or not seeds:
+        raise ValueError(f"seeds must be distinct and at least one, got {seeds}")
+    load_hyperparams(algo, flavour, hyperparams)  # refuse a bad algo / flavour / file now
+    if ship is not None:
+        policy_name(f"{ship}_s0")  # refused now, not after the trainings
+    return seeds
+
+
 def train_sweep(
     algo: str,
     flavour: str,
@@ -931,15 +951,7 @@ def train_sweep(
     Raises:
         ValueError: If a seed is out of range or repeated, or algo / flavour is unknown.
     """
-    seeds = list(seeds)
-    for seed in seeds:
-        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
-            raise ValueError(f"seeds must be ints in [0, {MAX_SEED}], got {seed!r}")
-    if len(set(seeds)) != len(seeds) or not seeds:
-        raise ValueError(f"seeds must be distinct and at least one, got {seeds}")
-    load_hyperparams(algo, flavour, hyperparams)  # refuse a bad algo / flavour / file now
-    if ship is not None:
-        policy_name(f"{ship}_s0")  # refused now, not after the trainings
+    seeds = _check_sweep(algo, flavour, seeds, hyperparams, ship)
     out = Path(out)
     jobs = [
         TrainingJob(
@@ -988,6 +1000,7 @@ def sweep_main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     _cli.add_no_progress(parser)
     args = parser.parse_args(argv)
     command = " ".join(["flexarm-train-sweep", *(sys.argv[1:] if argv is None else argv)])
+    _check_sweep(args.algo, args.flavour, args.seeds, args.hyperparams, args.ship)  # before --out
     # The sweep folder's own manifest (each run folder has its run's): "finished" only once
     # every seed's run is. A sweep run again continues it, so nothing is moved aside.
     outputs = OutputRun(
