@@ -175,7 +175,13 @@ def test_dataset_script_end_to_end(datasets_path, capsys):
     assert "flexarm/script-v0" in out and "2 episodes" in out
     assert load_fault_dataset("flexarm/script-v0").total_episodes == 2
     manifest = json.loads((datasets_path / "flexarm" / "script-v0.manifest.json").read_text())
-    assert manifest["finished"] is True and manifest["files"] == ["script-v0"]
+    # The dataset's folder and each file Minari wrote in it (an --overwrite deletes only them).
+    folder = datasets_path / "flexarm" / "script-v0"
+    inside = sorted(
+        p.relative_to(folder.parent).as_posix() for p in folder.rglob("*") if p.is_file()
+    )
+    assert manifest["finished"] is True and manifest["files"] == ["script-v0", *inside]
+    assert "script-v0/data/main_data.hdf5" in inside
     assert manifest["record"]["episodes"] == 2 and manifest["seeds"] == {"reset": 1}
     # An existing id is refused before anything, its manifest untouched; --overwrite records.
     argv = ["--dataset-id", "flexarm/script-v0", "--scenarios", "paper", "--duration", "0.02"]

@@ -300,11 +300,14 @@ def _owned_names(manifest: Mapping[str, Any] | None, folder: Path) -> tuple[set[
 
 
 def _is_manifest(data: Mapping[str, Any] | None, path: Path) -> bool:
-    """Whether ``data``, read from ``path``, is a manifest an :class:`OutputRun` wrote."""
+    """Whether ``data``, read from ``path``, is a manifest an :class:`OutputRun` wrote.
+
+    What every manifest has had from the first version on: ``"finished"`` (true or false) and
+    the list ``"files"``.
+    """
     return (
         not path.is_symlink() and path.is_file() and isinstance(data, Mapping)
-        and isinstance(data.get("program"), str) and isinstance(data.get("finished"), bool)
-        and isinstance(data.get("files"), list)
+        and isinstance(data.get("finished"), bool) and isinstance(data.get("files"), list)
     )  # fmt: skip
 
 
