@@ -345,6 +345,20 @@ def _start_compare(out: Path) -> subprocess.Popen:
     return proc
 
 
+def test_a_second_program_into_a_folder_being_written_is_refused_in_one_line(tmp_path, capsys):
+    # The repro: concurrent flexarm-compare runs into one --out were never detected.
+    out = tmp_path / "out"
+    first = _start_compare(out)
+    before = o.read_manifest(out)
+    status = cli.run(load_script("compare").main, _program_argv("compare", out))
+    err = capsys.readouterr().err
+    assert status == 2 and err.count("\n") == 1 and "Traceback" not in err, err
+    assert f"being written by another run (pid {first.pid}" in err, err
+    assert o.read_manifest(out) == before  # the first run's manifest, untouched
+    first.kill()
+    first.communicate(timeout=60)
+
+
 @pytest.mark.parametrize("sig, status", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_an_interrupted_program_ends_in_one_line_and_leaves_no_worker(tmp_path, sig, status):
     proc = _start_compare(tmp_path / "out")
