@@ -326,6 +326,14 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
+def _wait_until(proc: subprocess.Popen, ready, timeout: float = 120.0) -> None:
+    """Wait until ``ready()`` holds while ``proc`` runs (its output is the failure otherwise)."""
+    deadline = time.monotonic() + timeout
+    while not ready():
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.05)
+
+
 def _start_compare(out: Path) -> subprocess.Popen:
     """flexarm-compare on two workers, long enough to be interrupted with its pool running."""
     argv = [sys.executable, "-m", "flexarm_gym.scripts.compare", "--out", str(out),
@@ -333,11 +341,22 @@ def _start_compare(out: Path) -> subprocess.Popen:
             "--no-progress"]  # fmt: skip
     proc = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)  # fmt: skip
-    deadline = time.monotonic() + 120
-    while len(_children(proc.pid)) < 2:  # both workers up: the episodes are running
-        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
-        time.sleep(0.2)
+    _wait_until(proc, lambda: len(_children(proc.pid)) >= 2)  # both workers: episodes run
     return proc
+
+
+def test_a_second_program_into_a_folder_being_written_is_refused_in_one_line(tmp_path, capsys):
+    # The issue's repro: concurrent flexarm-compare runs into one --out were never detected.
+    out = tmp_path / "out"
+    first = _start_compare(out)
+    before = o.read_manifest(out)
+    status = cli.run(load_script("compare").main, _program_argv("compare", out))
+    err = capsys.readouterr().err
+    assert status == 2 and err.count("\n") == 1 and "Traceback" not in err, err
+    assert f"being written by another run (pid {first.pid}" in err, err
+    assert o.read_manifest(out) == before  # the first run's manifest, untouched
+    first.kill()
+    first.communicate(timeout=60)
 
 
 @pytest.mark.parametrize("sig, status", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
@@ -380,10 +399,7 @@ def test_ctrl_c_ends_every_program_in_one_line(tmp_path, module, argv, manifest)
     argv = [a.format(out=out) for a in argv]
     proc = subprocess.Popen([sys.executable, "-m", f"flexarm_gym.scripts.{module}", *argv],
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
-    deadline = time.monotonic() + 120
-    while o.read_manifest(out, manifest) is None:  # the run has started its work
-        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
-        time.sleep(0.1)
+    _wait_until(proc, lambda: o.read_manifest(out, manifest) is not None)  # the work started
     time.sleep(0.5)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
@@ -407,10 +423,7 @@ def test_ctrl_c_ends_a_training_in_one_line(tmp_path):
             "--no-progress"]  # fmt: skip
     proc = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)  # fmt: skip
-    deadline = time.monotonic() + 180
-    while not list((out / "checkpoints").glob("*.zip")):  # learning has started
-        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
-        time.sleep(0.2)
+    _wait_until(proc, lambda: list((out / "checkpoints").glob("*.zip")), 180)  # it learns
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
@@ -433,6 +446,22 @@ def test_a_training_refuses_a_run_folder_with_foreign_results(tmp_path, capsys):
     assert status == 2 and err.count("\n") == 1 and "Traceback" not in err, err
     assert (out / "training.json").read_text() == "mine"
     assert sorted(p.name for p in out.iterdir()) == ["training.json"]
+
+
+def test_a_training_refuses_a_foreign_file_in_previous(tmp_path, capsys):
+    from helpers import tiny_hyperparams
+
+    from flexarm_gym.agents.experiments import train
+
+    out = tmp_path / "run"
+    (out / "previous").mkdir(parents=True)
+    (out / "previous" / "mine.txt").write_text("mine")
+    argv = ["--algo", "ppo", "--flavour", "blind", "--out", str(out), "--hyperparams",
+            str(tiny_hyperparams(tmp_path, "ppo")), "--no-progress"]  # fmt: skip
+    status = cli.run(train.main, argv)
+    err = capsys.readouterr().err
+    assert status == 2 and err.count("\n") == 1 and "mine.txt" in err, err
+    assert _tree(out) == {"previous/mine.txt": "mine"}
 
 
 # A SIGKILL of the real program, while it works, after a finished run into the same --out:
@@ -469,10 +498,7 @@ def test_a_sigkilled_program_keeps_the_finished_run_before_it(tmp_path, module):
     earlier = o.read_manifest(out, manifest)
     assert earlier is not None and earlier["finished"] is True
     killed = run(second)
-    deadline = time.monotonic() + 120
-    while (o.read_manifest(out, manifest) or {}).get("finished", True):  # the run has started
-        assert killed.poll() is None and time.monotonic() < deadline, killed.communicate()
-        time.sleep(0.05)
+    _wait_until(killed, lambda: (o.read_manifest(out, manifest) or {}).get("finished") is False)
     time.sleep(0.5)
     killed.kill()
     killed.communicate(timeout=60)
@@ -504,10 +530,7 @@ def test_a_sigkilled_dataset_recording_is_never_taken_as_finished(tmp_path):
                                 text=True)  # fmt: skip
 
     killed = run("--duration", "30")
-    deadline = time.monotonic() + 120
-    while o.read_manifest(manifest_dir, manifest) is None:  # the run has started
-        assert killed.poll() is None and time.monotonic() < deadline, killed.communicate()
-        time.sleep(0.05)
+    _wait_until(killed, lambda: o.read_manifest(manifest_dir, manifest) is not None)  # started
     time.sleep(0.5)
     killed.kill()
     killed.communicate(timeout=60)
@@ -517,3 +540,108 @@ def test_a_sigkilled_dataset_recording_is_never_taken_as_finished(tmp_path):
     _, err = again.communicate(timeout=300)
     assert again.returncode == 0, err
     assert o.read_manifest(manifest_dir, manifest)["finished"] is True
+
+
+def _tree(folder: Path) -> dict[str, str]:
+    """Every file below ``folder`` with its text: what a test compares before and after."""
+    return {p.relative_to(folder).as_posix(): p.read_text(errors="replace")
+            for p in sorted(folder.rglob("*")) if p.is_file()}  # fmt: skip
+
+
+def test_a_training_sweep_writes_beside_foreign_files_or_refuses_them(tmp_path, capsys):
+    # The sweep's folder is resumed (OutputRun with resume=True, no result names of its own):
+    # files of other names stay beside it, untouched; a run folder holding a result no run
+    # wrote, a manifest a person wrote and a foreign file in previous/ refuse the sweep.
+    from helpers import tiny_hyperparams
+
+    from flexarm_gym.agents.experiments import train
+
+    params = str(tiny_hyperparams(tmp_path, "ppo"))
+    out = tmp_path / "sweep"
+    argv = ["--algo", "ppo", "--flavour", "blind", "--seeds", "0", "--out", str(out),
+            "--hyperparams", params, "--no-progress"]  # fmt: skip
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    (out / "jobs").mkdir()
+    (out / "jobs" / "mine.txt").write_text("mine too")
+    assert cli.run(train.sweep_main, argv) == 0, capsys.readouterr().err
+    assert (out / "notes.txt").read_text() == "mine"
+    assert (out / "jobs" / "mine.txt").read_text() == "mine too"
+    assert o.run_is_finished(out) and o.run_is_finished(out / "ppo_blind_0")
+    finished = _tree(out)
+
+    def refused(place: Path, text: str) -> str:
+        place.parent.mkdir(parents=True, exist_ok=True)
+        place.write_text(text)
+        before = _tree(out)
+        status = cli.run(train.sweep_main, [*argv[:5], "1", *argv[5:]])  # a new seed too
+        err = capsys.readouterr().err
+        assert status == 2 and err.count("\n") == 1 and "Traceback" not in err, err
+        assert place.name in err, err
+        assert place.read_text() == text
+        place.unlink()
+        return before
+
+    # Refused before the sweep starts: nothing moved, replaced or deleted (the lock is gone).
+    assert refused(out / "previous" / "mine.txt", "a person's") == _tree(out) | {
+        "previous/mine.txt": "a person's"
+    }
+    (out / "previous").rmdir()
+    (out / "manifest.json").rename(out / "theirs.json")
+    refused(out / "manifest.json", '{"a": "person\'s"}')
+    (out / "theirs.json").rename(out / "manifest.json")
+    assert _tree(out) == finished
+    # Refused by the run: the sweep's own manifest says why, the rest is as it was.
+    refused(out / "ppo_blind_1" / "training.json", "a person's")
+    manifest = o.read_manifest(out)
+    assert manifest["finished"] is False and "training.json" in manifest["error"]
+    assert {k: v for k, v in _tree(out).items() if k != "manifest.json"} == {
+        k: v for k, v in finished.items() if k != "manifest.json"
+    }
+    assert cli.run(train.sweep_main, [*argv[:5], "1", *argv[5:]]) == 0  # and it goes on
+    assert o.run_is_finished(out / "ppo_blind_1") and (out / "notes.txt").read_text() == "mine"
+
+
+def test_a_dataset_recording_refuses_or_writes_beside_foreign_files(tmp_path, capsys):
+    # Minari owns the dataset folder: beside it the manifest lists it and its files. A folder
+    # of the dataset's name that no recording wrote, a file a person added to a recorded one,
+    # a person's file of the manifest's name and a foreign previous-<name>/ refuse the run
+    # (--overwrite included) before anything is deleted; other files stay beside it.
+    pytest.importorskip("minari")
+    record_dataset = load_script("record_dataset")
+    path = tmp_path / "datasets"
+    space = path / "flexarm"
+    name = "paper-cases-pd-v0"
+    argv = ["--path", str(path), "--duration", "0.2", "--overwrite"]
+
+    def refused(place: Path, text: str, mentioned: str) -> None:
+        place.parent.mkdir(parents=True, exist_ok=True)
+        place.write_text(text)
+        before = _tree(path)
+        status = cli.run(record_dataset.main, argv)
+        err = capsys.readouterr().err
+        assert status == 2 and err.count("\n") == 1 and "Traceback" not in err, err
+        assert mentioned in err, err
+        assert _tree(path) == before
+        place.unlink()
+
+    refused(space / name / "mine.txt", "a person's", "mine.txt")  # never recorded here
+    (space / name).rmdir()
+    (path / "notes.txt").write_text("mine")
+    (space / "notes.txt").write_text("mine too")
+    assert cli.run(record_dataset.main, argv) == 0, capsys.readouterr().err
+    capsys.readouterr()
+    assert o.run_is_finished(space, f"{name}.manifest.json")
+    assert (path / "notes.txt").read_text() == "mine"
+    assert (space / "notes.txt").read_text() == "mine too"
+    recorded = _tree(path)
+    refused(space / name / "mine.txt", "a person's", "mine.txt")  # added to the recording
+    refused(space / f"previous-{name}" / "mine.txt", "a person's", f"previous-{name}")
+    (space / f"previous-{name}").rmdir()
+    (space / f"{name}.manifest.json").rename(space / "theirs.json")
+    refused(space / f"{name}.manifest.json", "[1, 2]", f"{name}.manifest.json")
+    (space / "theirs.json").rename(space / f"{name}.manifest.json")
+    assert _tree(path) == recorded
+    assert cli.run(record_dataset.main, argv) == 0  # --overwrite replaces its own recording
+    assert o.run_is_finished(space, f"{name}.manifest.json")
+    assert (space / "notes.txt").read_text() == "mine too"
