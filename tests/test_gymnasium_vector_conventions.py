@@ -250,6 +250,44 @@ def test_a_monitored_vector_env_reports_numeric_infos_that_numpy_to_torch_takes(
     assert np.isnan(estimate["force"][1]).all() and np.isfinite(estimate["force"][0]).all()
 
 
+def test_a_vector_env_with_identification_reports_kind_codes_that_numpy_to_torch_takes():
+    # The identification's kinds are int64 codes in the vector env, the single env's names
+    # in the same order (FAULT_ESTIMATE_KINDS), so NumpyToTorch converts fault_estimate too.
+    torch = pytest.importorskip("torch")
+    pytest.importorskip("array_api_compat")
+    from gymnasium.wrappers.vector import NumpyToTorch
+
+    from flexarm_gym.monitor.identification import FAULT_ESTIMATE_KINDS
+    from flexarm_gym.wrappers import ResidualMonitor
+
+    monitor = {"observation": "fault_estimate", "identification": True}
+    kwargs = {**_MONITORED, "monitor": monitor}
+    plain = _monitored_steps(gym.make_vec("Flexarm-v0", **kwargs), 200, np.zeros((2, 2)))
+    for k, info in enumerate(plain):
+        assert info["fault_estimate"]["kind"].dtype == np.int64, k
+        for where, array in _leaves(info):
+            assert array.dtype.kind in "biuf", (k, where, array.dtype)
+    wrapped = NumpyToTorch(gym.make_vec("Flexarm-v0", **kwargs))
+    infos = _monitored_steps(wrapped, 200, torch.zeros((2, 2)))
+    for k, (info, expected) in enumerate(zip(infos, plain, strict=True)):
+        kind = info["fault_estimate"]["kind"]
+        assert isinstance(kind, torch.Tensor), k
+        np.testing.assert_array_equal(kind.numpy(), expected["fault_estimate"]["kind"])
+    # Each env's codes name what a single monitored env with the same scenario reports.
+    for i, scenario in enumerate(_MONITORED["scenario"]):
+        single = ResidualMonitor(
+            gym.make("Flexarm-v0", scenario=scenario, duration=_MONITORED["duration"]), **monitor
+        )
+        names = [single.reset(seed=i)[1]["fault_estimate"]["kind"].tolist()]
+        for _ in range(200):
+            names.append(single.step(np.zeros(2, dtype=np.float32))[-1]["fault_estimate"]["kind"])
+        for k, info in enumerate(plain):
+            codes = info["fault_estimate"]["kind"][i]
+            assert [FAULT_ESTIMATE_KINDS[c] for c in codes] == list(names[k]), (i, k)
+    # The motor-1 bias of env 1 is identified as a bias by then.
+    assert FAULT_ESTIMATE_KINDS[plain[-1]["fault_estimate"]["kind"][1, 0]] == "bias"
+
+
 def test_a_monitored_vector_env_goes_through_numpy_to_jax():
     # Skipped where it cannot run: gymnasium 1.x's vector wrappers convert from jax
     # (JaxToNumpy, JaxToTorch) but have no NumpyToJax, and jax comes only with the minari extra.

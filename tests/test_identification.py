@@ -20,6 +20,7 @@ from flexarm_gym.agents.experiments.case_studies import (
 from flexarm_gym.agents.experiments.rollout import TraceRecorder, run_episode
 from flexarm_gym.agents.pd import PDController
 from flexarm_gym.monitor.identification import (
+    FAULT_ESTIMATE_CODES,
     FAULT_ESTIMATE_KINDS,
     FaultIdentifier,
     IdentificationSettings,
@@ -255,7 +256,8 @@ def early_faults():
 )
 def test_vector_env_gives_the_single_envs_estimates(state_source, observation):
     # Over an episode boundary (0.1 s episodes, autoreset) the batched estimates equal N
-    # single wrapped envs' to 1e-9, kinds and dtypes too.
+    # single wrapped envs' to 1e-9, dtypes too; the vector env's kinds are the codes of the
+    # single env's names.
     options = {
         "identification": {"memory": 0.2},
         "state_source": state_source,
@@ -295,10 +297,12 @@ def test_vector_env_gives_the_single_envs_estimates(state_source, observation):
             )  # fmt: skip
             for key in ESTIMATE_KEYS:
                 v, s = vinfo["fault_estimate"][key][i], sinfos[i]["fault_estimate"][key]
-                assert v.dtype == s.dtype, key
                 if key == "kind":
-                    assert v.tolist() == s.tolist()
+                    assert v.dtype == np.int64 and s.dtype == object
+                    assert [FAULT_ESTIMATE_KINDS[c] for c in v] == s.tolist()
+                    assert v.tolist() == [FAULT_ESTIMATE_CODES[name] for name in s]
                 else:
+                    assert v.dtype == s.dtype, key
                     np.testing.assert_allclose(v, s, rtol=1e-9, atol=1e-12, err_msg=key)
     kinds = vinfo["fault_estimate"]["kind"]
     assert kinds.shape == (n, 2)
@@ -392,13 +396,16 @@ def test_same_step_autoreset_carries_the_estimates_into_final_info():
         ended = [env.step(np.zeros(2)) for env in singles]
         if (term | trunc).any():
             final = info["final_info"]["fault_estimate"]
-            assert final["kind"][1].tolist() == ["none", "bias"]
+            assert [FAULT_ESTIMATE_KINDS[c] for c in final["kind"][1]] == ["none", "bias"]
             for i, (*_, s_info) in enumerate(ended):
                 assert final["_effectiveness"][i]
-                assert final["kind"][i].tolist() == s_info["fault_estimate"]["kind"].tolist()
+                names = [FAULT_ESTIMATE_KINDS[c] for c in final["kind"][i]]
+                assert names == s_info["fault_estimate"]["kind"].tolist()
                 np.testing.assert_allclose(final["effectiveness"][i],
                                            s_info["fault_estimate"]["effectiveness"])  # fmt: skip
             # and the first step of the new episodes: the healthy estimate
-            assert info["fault_estimate"]["kind"].tolist() == [["none", "none"]] * n
+            assert (
+                info["fault_estimate"]["kind"].tolist() == [[FAULT_ESTIMATE_CODES["none"]] * 2] * n
+            )
             return
     raise AssertionError("no episode ended")

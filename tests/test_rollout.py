@@ -204,6 +204,7 @@ def test_run_vector_episodes_equals_run_episode_per_env_and_stops_recording_at_e
 
 def test_run_vector_episodes_records_labels_and_dict_entries():
     from flexarm_gym.agents.experiments.rollout import run_vector_episodes
+    from flexarm_gym.monitor.identification import FAULT_ESTIMATE_CODES
     from flexarm_gym.monitor.residual import ISOLATION_CODES
     from flexarm_gym.scenario import ActuatorFault, Scenario
 
@@ -214,13 +215,14 @@ def test_run_vector_episodes_records_labels_and_dict_entries():
     assert out.terminated.tolist() == [False, True]
     k = int(out.steps[1])
     isolation, kind = out.records["isolation"], out.records["fault_estimate.kind"]
-    # The isolation's codes (numeric in the vector env's infos), the kinds' labels.
-    assert isolation.dtype == float and kind.dtype == object and kind.shape == (2, 300, 2)
+    # The isolation's and the kinds' codes (numeric in the vector env's infos), as floats.
+    assert isolation.dtype == float and kind.dtype == float and kind.shape == (2, 300, 2)
     assert set(isolation[0]) == {ISOLATION_CODES["none"]}
     assert isolation[1, k - 1] == ISOLATION_CODES["joint_1"]
-    assert kind[1, k - 1, 0] == "total_loss" and kind[1, k - 1, 1] == "none"
+    assert kind[1, k - 1, 0] == FAULT_ESTIMATE_CODES["total_loss"]
+    assert kind[1, k - 1, 1] == FAULT_ESTIMATE_CODES["none"]
     assert np.all(np.isnan(isolation[1, k:]))  # nothing recorded after the end
-    assert all(v is None for v in kind[1, k:].ravel())
+    assert np.all(np.isnan(kind[1, k:]))
     effectiveness = out.records["fault_estimate.effectiveness"]
     assert effectiveness.dtype == float and abs(effectiveness[1, k - 1, 0]) < 0.05
     assert np.all(np.isnan(effectiveness[1, k:]))

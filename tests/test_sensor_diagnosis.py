@@ -295,7 +295,7 @@ def test_suite_rows_on_a_handful_of_episodes():
         Scenario(name="none"),
     ]
     result = run_suite(scenarios, 1.5, monitor=SETTINGS["full"]["monitor"])
-    assert result.episodes.records["fault_estimate.kind"].dtype == object
+    assert result.episodes.records["fault_estimate.kind"].dtype == float  # the kinds' codes
     rows = episode_rows(result)
     assert [r["true_class"] for r in rows] == ["actuator", "actuator", "sensor", "none"]
     assert [r["label_class"] for r in rows] == ["actuator", "actuator", "sensor", "none"]

@@ -420,7 +420,8 @@ def _estimate_row(fault: Any, rec: dict[str, np.ndarray], i: int, last: int, t: 
     if not np.isfinite(detection) or active.size == 0:
         return {"estimated_kind": "missed", "kind_right": False}
     k = int(active[-1])  # the last step the fault acts
-    kind = str(rec["fault_estimate.kind"][i, k, j])
+    # The vector env reports the kind's code (recorded as a float); FAULT_ESTIMATE_KINDS names it.
+    kind = FAULT_ESTIMATE_KINDS[int(rec["fault_estimate.kind"][i, k, j])]
     out: dict[str, Any] = {
         "estimated_kind": kind,
         "kind_right": kind in accepted_kinds(fault, float(t[k])),

@@ -342,7 +342,10 @@ class FlexarmEnv(gym.Env):
       ``DIAGNOSIS_CODES``; they were object arrays of the labels) and
       ``info["contact_estimate"]`` a dict of arrays (``valid``, ``link``, ``position``,
       ``force``; it was an object array of None or dicts), so ``NumpyToTorch`` takes a
-      monitored vector env; the single env's labels are unchanged.
+      monitored vector env; the single env's labels are unchanged. Breaking, later: with
+      the monitor's ``identification``, the vector env's ``info["fault_estimate"]["kind"]``
+      became int64 codes too (``flexarm_gym.monitor.identification.FAULT_ESTIMATE_CODES``;
+      it was an object array of the names).
     """
 
     #: ``render_fps`` of the default timing; each instance sets its own, 1 / control period.

@@ -157,7 +157,9 @@ class FlexarmVectorEnv(VectorEnv):
     them) and ``contact_estimate`` a dict of arrays, ``valid`` (N,) bool, ``link`` (N,) int
     (0 where none), ``position`` (N,) and ``force`` (N, 2), NaN where none
     (:meth:`flexarm_gym.monitor.core.MonitorCore.infos`); with the monitor's
-    ``identification``, ``fault_estimate["kind"]`` stays an object array of strings.
+    ``identification``, ``fault_estimate["kind"]`` is the (N, 2) int64 code of each joint's
+    kind (:data:`flexarm_gym.monitor.identification.FAULT_ESTIMATE_CODES`;
+    ``FAULT_ESTIMATE_KINDS[code]`` names it).
     ``monitor_info=False`` leaves the monitor's keys out (the monitor still runs, its
     observation too; the diagnosis costs). Dicts of arrays with ``_key`` masks, all True for
     the keys every env reports; in SAME_STEP mode ``final_obs`` and ``final_info`` hold the

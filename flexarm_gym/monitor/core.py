@@ -1574,6 +1574,9 @@ class MonitorCore:
         * ``contact_estimate``: a dict of ``valid`` (N,) bool (a forearm contact located),
           ``link`` (N,) int64 (0 where none), ``position`` (N,) (m) and ``force`` (N, 2) (N),
           NaN where none.
+        * ``fault_estimate`` (with identification): a dict of (N, 2) arrays, ``kind`` the int64
+          code of the single env's name
+          (:data:`flexarm_gym.monitor.identification.FAULT_ESTIMATE_CODES`; 0 ``none``).
 
         Args:
             info: The step's info holding this step's fresh views of the monitor's record
@@ -1619,7 +1622,7 @@ class MonitorCore:
         }
         info["sensor_label_code"] = codes
         if self.identifier is not None:
-            info["fault_estimate"] = self.identifier.estimates()
+            info["fault_estimate"] = self.identifier.estimates(codes=True)
         return info
 
 

@@ -64,6 +64,7 @@ import numpy as np
 from flexarm_gym.validation import nonnegative_number, positive_number, real_array
 
 __all__ = [
+    "FAULT_ESTIMATE_CODES",
     "FAULT_ESTIMATE_KINDS",
     "IDENTIFICATION_OPTIONS",
     "FaultIdentifier",
@@ -82,6 +83,12 @@ FAULT_ESTIMATE_KINDS: tuple[str, ...] = (
     "drift",
     "unknown",
 )
+#: The code of each kind: the vector env's ``info["fault_estimate"]["kind"]`` is an int64
+#: array of these (numeric, so that gymnasium's vector wrappers take it); the single env's is
+#: the names. ``FAULT_ESTIMATE_KINDS[code]`` names a code.
+FAULT_ESTIMATE_CODES: dict[str, int] = {
+    kind: code for code, kind in enumerate(FAULT_ESTIMATE_KINDS)
+}
 # Python strs in an object array, as the isolation labels are: one dtype, equal to itself,
 # and what gymnasium's data_equivalence compares (it cannot take numpy str arrays).
 _KIND_BY_CODE = np.array(FAULT_ESTIMATE_KINDS, dtype=object)
@@ -421,18 +428,25 @@ class FaultIdentifier:
         kind = self.state[rows][..., _KIND]
         return (kind == _STUCK) | (kind == _TOTAL_LOSS)
 
-    def estimates(self, rows: Any = slice(None)) -> dict[str, np.ndarray]:
+    def estimates(self, rows: Any = slice(None), codes: bool = False) -> dict[str, np.ndarray]:
         """The estimates of the envs ``rows`` (an index: (2,) each; a slice: (n, 2) each).
 
-        ``kind`` (str), ``effectiveness``, ``bias`` (the added torque now, b + c tau, N m),
-        ``drift_rate`` (c, N m/s) and ``confidence``; before a joint's detection the healthy
-        actuator: ``"none"``, 1, 0, 0, 0.
+        Args:
+            rows: The envs.
+            codes: Report ``kind`` as int64 codes (:data:`FAULT_ESTIMATE_CODES`, what the
+                vector env's infos carry) instead of the names (what the single env's do).
+
+        Returns:
+            ``kind`` (a name, or its code), ``effectiveness``, ``bias`` (the added torque now,
+            b + c tau, N m), ``drift_rate`` (c, N m/s) and ``confidence``; before a joint's
+            detection the healthy actuator: ``"none"`` (code 0), 1, 0, 0, 0.
         """
         st = self.state[rows]
         # One copy holds the four numbers; the keys view it (this runs every step).
         out = st[..., _OUT : _OUT + 4].copy()
+        kind = st[..., _KIND].astype(np.int64 if codes else np.intp)
         return {
-            "kind": _KIND_BY_CODE[st[..., _KIND].astype(np.intp)],
+            "kind": kind if codes else _KIND_BY_CODE[kind],
             "effectiveness": out[..., 0],
             "bias": out[..., 1],
             "drift_rate": out[..., 2],
