@@ -14,7 +14,8 @@ written) the headline claim's first criteria table of ``summary.md`` stands in. 
 policies' table is :func:`flexarm_gym.scripts.list_policies.table` at the checkout's commit.
 
 The other commands' tables (:data:`COMMAND_TABLES`: the case studies, the calibration, the
-diagnosis evaluation, the terminations, the benchmark and its cold start) are the markdown
+diagnosis evaluation, the terminations, the benchmark and its cold start, the FDI quick
+leaderboard, the training benchmark and the recovery guide's comparisons) are the markdown
 files those commands write into their output folders under ``--results``; each is copied
 when its folder holds a finished run (its manifest), under a line naming the command as it
 was run (its arguments say when a run was smaller than the default), the commit and the
@@ -63,9 +64,12 @@ SUMMARY_SECTIONS = {
 #: ``results/calibration_full_state``, ``python -m flexarm_gym.scripts.sensor_diagnosis``
 #: (``--setting full`` into ``results/sensor_diagnosis_full``, ``--setting noisy-observer``
 #: into ``results/sensor_diagnosis_noisy_observer``),
-#: ``flexarm-terminations --compare results/compare``, ``flexarm-fdi-benchmark --quick --out
-#: results/fdi-quick``, ``python -m flexarm_gym.scripts.train_benchmark``, ``flexarm-benchmark`` and
-#: ``flexarm-benchmark --cold-start``.
+#: ``flexarm-terminations --compare results/compare`` (its scenarios, per-method and sweep
+#: tables), ``flexarm-fdi-benchmark --quick --out results/fdi-quick``,
+#: ``python -m flexarm_gym.scripts.train_benchmark``, ``flexarm-benchmark`` and
+#: ``flexarm-benchmark --cold-start``. The recovery guide's tables (``recovery/<name>``) are the
+#: summaries of the comparisons and the termination run its section names, each written with
+#: ``--out results/recovery/<name>``.
 COMMAND_TABLES: dict[str, tuple[str, str, str]] = {
     "case_studies": ("case_studies", "case_studies.md", MANIFEST),
     "case_studies_identification": (
@@ -80,12 +84,29 @@ COMMAND_TABLES: dict[str, tuple[str, str, str]] = {
     "diagnosis_noisy_observer": (
         "sensor_diagnosis_noisy_observer", "diagnosis_noisy-observer.md", MANIFEST,
     ),
-    "terminations": ("terminations", "summary.md", MANIFEST),
+    "terminations": ("terminations", "scenarios.md", MANIFEST),
+    "terminations_methods": ("terminations", "methods.md", MANIFEST),
+    "terminations_sweeps": ("terminations", "sweeps.md", MANIFEST),
     "benchmark": (".", "benchmark.md", "benchmark.manifest.json"),
     "cold_start": (".", "cold_start.md", "cold_start.manifest.json"),
     "fdi_quick_leaderboard": ("fdi-quick", "leaderboard.md", MANIFEST),
     "train_benchmark": ("train_benchmark", "train_benchmark.md", MANIFEST),
+    "recovery/heldout_4242": ("recovery/heldout_4242", "summary.md", MANIFEST),
+    "recovery/heldout_1201": ("recovery/heldout_1201", "summary.md", MANIFEST),
+    "recovery/project_suite": ("recovery/project_suite", "summary.md", MANIFEST),
+    "recovery/terminations_4242": ("recovery/terminations_4242", "summary.md", MANIFEST),
 }  # fmt: skip
+#: A bold line under the header of the tables whose command's own text does not say which
+#: run it is (the recovery guide shows several comparisons' summaries).
+COMMAND_TITLES = {
+    "recovery/heldout_4242": "Held-out suite, seed 4242 (16 random scenarios)",
+    "recovery/heldout_1201": "Held-out suite, seed 1201 (16 random scenarios)",
+    "recovery/project_suite": (
+        "The project's suite (bash scripts/main.sh's: 50 random scenarios, seed 0, and the "
+        "recovery group)"
+    ),
+    "recovery/terminations_4242": "Terminated episodes, held-out seed 4242",
+}
 #: The tables of COMMAND_TABLES that are one section of their file: from this heading on (the
 #: identification runs' case_studies.md repeats the case studies' own tables before it).
 COMMAND_SECTIONS = {
@@ -183,7 +204,8 @@ def command_tables(results: Path) -> tuple[dict[str, str], list[str]]:
         section = COMMAND_SECTIONS.get(name)
         if section is not None and section in text:
             text = text[text.index(section) :]
-        found[name] = f"{header}\n\n{without_headings(text)}\n"
+        title = f"**{COMMAND_TITLES[name]}**\n\n" if name in COMMAND_TITLES else ""
+        found[name] = f"{header}\n\n{title}{without_headings(text)}\n"
     return found, missing
 
 
@@ -302,6 +324,7 @@ def main(argv: list[str] | None = None) -> dict[str, str]:
     if not args.no_compare:
         readme = replace_block(args.readme.read_text(), tables["leaderboard"])
     for name, text in tables.items():
+        (results / f"{name}.md").parent.mkdir(parents=True, exist_ok=True)
         (results / f"{name}.md").write_text(text)
         print(f"wrote {results / name}.md")
     for name in missing:

@@ -8,7 +8,11 @@ suite, the duration and the policy folders are the manifest's), runs every run o
 method again on each scenario where some episode terminated, traced at every control period
 (:mod:`flexarm_gym.agents.experiments.terminations`), and, for each of those scenarios with one
 stuck fault, the paper's PD with the locked torque set to each of ``--torques``. Writes
-``terminations.json`` and ``summary.md`` (the README's termination figures).
+``terminations.json``, ``summary.md`` (every table) and the tables the evaluation guide
+includes, each in its own file (``python -m flexarm_gym.scripts.refresh_docs`` copies them):
+``scenarios.md`` (per scenario with a termination, its faults, the bounds crossed and the
+locked torques), ``methods.md`` (terminated / runs per method) and ``sweeps.md`` (the
+locked-torque sweeps).
 """
 
 from __future__ import annotations
@@ -33,13 +37,16 @@ from flexarm_gym.agents.experiments.terminations import (
     termination_jobs,
     termination_markdown,
     termination_report,
+    termination_tables,
 )
 
 #: The locked torques of the sweep (N m): both signs, from barely above the detection
 #: threshold to a tenth of motor 2's torque limit.
 DEFAULT_TORQUES = (-1.0, -0.5, -0.3, -0.1, -0.05, 0.05, 0.1, 0.3, 0.5, 1.0)
 
-RESULT_FILES = ("terminations.json", "summary.md")
+#: The tables written each in its own file (``<name>.md``), from :func:`termination_tables`.
+TABLE_FILES = ("scenarios", "methods", "sweeps")
+RESULT_FILES = ("terminations.json", "summary.md", *(f"{name}.md" for name in TABLE_FILES))
 
 
 def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -84,7 +91,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     outputs = OutputRun(args.out, "flexarm-terminations", args, results=RESULT_FILES).start()
     start = time.perf_counter()
     traces = run_traces(jobs, min(args.jobs, max(1, len(jobs))), progress=not args.no_progress)
-    report = termination_report(rows, traces)
+    report = termination_report(rows, traces, suite)
     by_name = {s.name: s for s in suite}
     sweeps = {
         name: locked_torque_sweep(by_name[name], torques, duration, workers=args.jobs)
@@ -98,6 +105,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     (out / "terminations.json").write_text(json.dumps(data, indent=1, allow_nan=False) + "\n")
     summary = termination_markdown(report, sweeps)
     (out / "summary.md").write_text(summary)
+    tables = termination_tables(report, sweeps)
+    for name in TABLE_FILES:
+        (out / f"{name}.md").write_text(tables[name])
     outputs.finish(record={"episodes": len(traces), "wall_time_s": wall})
     print(summary)
     print(f"{len(traces)} traced episodes and {sum(map(len, sweeps.values()))} sweep episodes "

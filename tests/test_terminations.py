@@ -11,10 +11,12 @@ import pytest
 from flexarm_gym.agents.experiments.evaluation import ComparisonJob, compare_episode
 from flexarm_gym.agents.experiments.terminations import (
     crossed_bounds,
+    fault_timeline,
     locked_torque_sweep,
     termination_jobs,
     termination_markdown,
     termination_report,
+    termination_tables,
     trace_episode,
 )
 from flexarm_gym.envs.flexarm_env import MAX_JOINT_ANGLE, MAX_JOINT_RATE, MAX_TIP_DEFLECTION
@@ -154,6 +156,23 @@ def test_report_counts_terminations_per_scenario_and_method():
     assert "| x | 1 / 2 | joint_angle 1 | stuck@2 (1) | 4 | 40-101 | 0.6-0.6 / 0.2-0.2 |" in text
     assert "| +0.5 | 101 | yes | 1.50 |" in text
     assert "| pd | 1 / 1, 0.6-0.6 |" in text and "| a | 0 / 1, 0.2-0.2 |" in text
+    # The same tables one by one, as the evaluation guide includes them; with the suite the
+    # scenario table also gives each scenario's actuator faults.
+    sweeps = {"x": [{"torque": 0.5, "terminated": True, "end_time": 1.5, "max_error": 101.0}]}
+    tables = termination_tables(report, sweeps)
+    assert sorted(tables) == ["methods", "scenarios", "sweeps"]
+    assert all(table in text for table in tables.values())
+    assert tables["scenarios"].startswith("1 of 3 episodes of the comparison terminated.")
+    assert "| pd | 1 / 1, 0.6-0.6 |" in tables["methods"] and "| x | 1 / 2" in tables["scenarios"]
+    assert "| x | 1 / 2" not in tables["methods"]
+    assert tables["sweeps"].startswith("**x with the stuck fault's locked torque set**")
+    with_suite = termination_report(rows, traces, [scenario, _stuck(None, end=3.0, name="y")])
+    assert with_suite["scenarios"]["x"]["faults"] == ["stuck@2 0.5-"]
+    assert (
+        "| x | stuck@2 0.5- | 1 / 2 | joint_angle 1 |"
+        in termination_tables(with_suite)["scenarios"]
+    )
+    assert fault_timeline(_stuck(None, end=3.0)) == ["stuck@2 0.5-3"]
 
 
 def test_the_script_explains_a_finished_comparison(tmp_path, monkeypatch, capsys):
@@ -177,7 +196,13 @@ def test_the_script_explains_a_finished_comparison(tmp_path, monkeypatch, capsys
         (-0.05, False),
         (0.5, True),
     ]
-    assert "| random_019 | 2 / 2 | joint_angle 2 |" in (tmp_path / "t" / "summary.md").read_text()
+    summary = (tmp_path / "t" / "summary.md").read_text()
+    assert "| random_019 | " in summary and " | 2 / 2 | joint_angle 2 |" in summary
+    # The guide's tables, each in its own file: the scenario's faults from the suite.
+    scenarios = (tmp_path / "t" / "scenarios.md").read_text()
+    assert scenarios in summary and "stuck@2 1.13-" in scenarios
+    assert "| pd | 1 / 1," in (tmp_path / "t" / "methods.md").read_text()
+    assert "**random_019 with the stuck fault's" in (tmp_path / "t" / "sweeps.md").read_text()
     manifest = json.loads((tmp_path / "t" / "manifest.json").read_text())
     assert manifest["finished"] and manifest["record"]["episodes"] == 2
 

@@ -16,7 +16,8 @@ period:
 * :func:`locked_torque_sweep`: the same scenario with the stuck fault's locked torque set to
   each of several values (``ActuatorFault.value``), run batched by the comparison itself: how
   far the arm spins, and whether it terminates, as a function of the locked torque alone;
-* :func:`termination_report` and :func:`termination_markdown`: the tables.
+* :func:`termination_report`, :func:`termination_tables` (each table on its own, as the
+  evaluation guide includes them) and :func:`termination_markdown` (the whole page).
 
 ``scripts/terminations.py`` (``flexarm-terminations``) runs it on the comparison's rows.
 """
@@ -47,12 +48,14 @@ from flexarm_gym.validation import real_array
 __all__ = [
     "BOUNDS",
     "crossed_bounds",
+    "fault_timeline",
     "locked_torque_sweep",
     "locked_torques",
     "run_traces",
     "termination_jobs",
     "termination_markdown",
     "termination_report",
+    "termination_tables",
     "trace_episode",
 ]
 
@@ -256,14 +259,30 @@ def _span(values: list[float]) -> list[float] | None:
     return [min(values), max(values)] if values else None
 
 
+def fault_timeline(scenario: Scenario) -> list[str]:
+    """The scenario's actuator faults as ``"kind@joint start-end"`` (s; ``"start-"``: to the end).
+
+    Args:
+        scenario: The scenario.
+    """
+    return [
+        f"{f.kind}@{f.joint} {f.start:.3g}-{'' if f.end is None else f'{f.end:.3g}'}"
+        for f in sorted(scenario.faults, key=lambda f: f.start)
+    ]
+
+
 def termination_report(
-    rows: Sequence[Mapping[str, Any]], traces: Sequence[Mapping[str, Any]]
+    rows: Sequence[Mapping[str, Any]],
+    traces: Sequence[Mapping[str, Any]],
+    suite: Sequence[Scenario] | None = None,
 ) -> dict[str, Any]:
     """Per scenario with a termination: what ended the episodes, and what the survivors did.
 
     Args:
         rows: The comparison's rows (all scenarios).
         traces: :func:`trace_episode` of every run on those scenarios.
+        suite: The suite the rows were scored on; with it each scenario's entry also has
+            ``faults``, its :func:`fault_timeline`.
 
     Returns:
         ``scenarios``: per scenario name, ``runs`` and ``terminated`` (counts),
@@ -278,6 +297,7 @@ def termination_report(
         the first stuck fault; None without one). ``total``: terminated and episodes over
         the whole suite.
     """
+    by_name = {sc.name: sc for sc in suite or ()}
     scenarios: dict[str, Any] = {}
     for name in sorted({t["scenario"] for t in traces}):
         ts = [t for t in traces if t["scenario"] == name]
@@ -316,54 +336,67 @@ def termination_report(
             "max_abs_theta": [min(spin), max(spin)],
             "locked_torque": locked,
         }
+        if name in by_name:
+            scenarios[name]["faults"] = fault_timeline(by_name[name])
     return {
         "scenarios": scenarios,
         "total": {"terminated": sum(bool(r["terminated"]) for r in rows), "episodes": len(rows)},
     }
 
 
-def termination_markdown(
+def _fmt_span(span: Sequence[float] | None) -> str:
+    return "-" if span is None else f"{span[0]:.3g}-{span[1]:.3g}"
+
+
+def termination_tables(
     report: Mapping[str, Any], sweeps: Mapping[str, Sequence[Mapping[str, Any]]] | None = None
-) -> str:
-    """The report (and the locked-torque sweeps, scenario -> rows) as markdown tables."""
+) -> dict[str, str]:
+    """The report's markdown tables, each on its own (the guide includes them one by one).
+
+    Args:
+        report: :func:`termination_report`.
+        sweeps: scenario -> :func:`locked_torque_sweep` rows.
+
+    Returns:
+        ``scenarios``: the count of terminated episodes, then one row per scenario with a
+        termination (empty of rows without one); ``methods``: terminated / runs per method
+        and scenario (empty without a termination); ``sweeps``: one table per swept
+        scenario, each under a bold line naming it (empty without sweeps).
+    """
     total = report["total"]
-    lines = [
-        "# Terminated episodes",
-        "",
-        f"{total['terminated']} of {total['episodes']} episodes of the comparison terminated.",
-        "",
-    ]
+    lead = f"{total['terminated']} of {total['episodes']} episodes of the comparison terminated."
     if not report["scenarios"]:
-        return "\n".join(lines)
-    lines += [
-        "| scenario | terminated / runs | bounds crossed | faults acting at the end "
+        return {"scenarios": lead + "\n", "methods": "", "sweeps": ""}
+    timeline = any("faults" in s for s in report["scenarios"].values())
+    lines = [
+        lead,
+        "",
+        "| scenario | "
+        + ("actuator faults (s) | " if timeline else "")
+        + "terminated / runs | bounds crossed | faults acting at the end "
         "| lowest post-onset RMSE of any run (rad) | largest \\|theta\\| over runs (rad) "
         "| \\|locked torque\\| terminated / survived (N m) |",
-        "|---|---|---|---|---|---|---|",
+        "|---|" + ("---|" if timeline else "") + "---|---|---|---|---|---|",
     ]
-
-    def fmt_span(span: Sequence[float] | None) -> str:
-        return "-" if span is None else f"{span[0]:.3g}-{span[1]:.3g}"
-
     for name, s in report["scenarios"].items():
         locked = s["locked_torque"]
         locked_text = (
             "no stuck fault"
             if locked is None
-            else f"{fmt_span(locked['terminated'])} / {fmt_span(locked['survived'])}"
+            else f"{_fmt_span(locked['terminated'])} / {_fmt_span(locked['survived'])}"
         )
         rmse = s["min_rmse_post_onset"]
+        faults = f"| {'; '.join(s.get('faults', [])) or '-'} " if timeline else ""
         lines.append(
-            f"| {name} | {s['terminated']} / {s['runs']} "
+            f"| {name} {faults}| {s['terminated']} / {s['runs']} "
             f"| {', '.join(f'{k} {v}' for k, v in s['bounds'].items()) or '-'} "
             f"| {'; '.join(f'{k} ({v})' for k, v in s['faults_at_end'].items()) or '-'} "
-            f"| {'-' if rmse is None else f'{rmse:.3g}'} | {fmt_span(s['max_abs_theta'])} "
+            f"| {'-' if rmse is None else f'{rmse:.3g}'} | {_fmt_span(s['max_abs_theta'])} "
             f"| {locked_text} |"
         )
     names = list(report["scenarios"])
     methods = list(dict.fromkeys(m for s in report["scenarios"].values() for m in s["methods"]))
-    lines += [
-        "",
+    rows = [
         "Per method: terminated / runs, and the |locked torque| of the stuck fault over its runs"
         " (N m):",
         "",
@@ -377,20 +410,42 @@ def termination_markdown(
             if m is None:
                 cells.append("-")
                 continue
-            lock = "" if m["locked_torque"] is None else f", {fmt_span(m['locked_torque'])}"
+            lock = "" if m["locked_torque"] is None else f", {_fmt_span(m['locked_torque'])}"
             cells.append(f"{m['terminated']} / {m['runs']}{lock}")
-        lines.append(f"| {method} | " + " | ".join(cells) + " |")
+        rows.append(f"| {method} | " + " | ".join(cells) + " |")
+    swept = []
     for name, sweep in (sweeps or {}).items():
-        lines += [
-            "",
-            f"## {name} with the stuck fault's locked torque set",
+        swept += [
+            f"**{name} with the stuck fault's locked torque set**",
             "",
             "| locked torque (N m) | largest tracking error (rad) | terminated | end (s) |",
             "|---|---|---|---|",
         ]
-        lines += [
+        swept += [
             f"| {r['torque']:+.3g} | {r['max_error']:.3g} | {'yes' if r['terminated'] else 'no'} "
             f"| {r['end_time']:.2f} |"
             for r in sweep
         ]
-    return "\n".join(lines) + "\n"
+        swept.append("")
+    return {
+        "scenarios": "\n".join(lines) + "\n",
+        "methods": "\n".join(rows) + "\n",
+        "sweeps": "\n".join(swept[:-1]) + "\n" if swept else "",
+    }
+
+
+def termination_markdown(
+    report: Mapping[str, Any], sweeps: Mapping[str, Sequence[Mapping[str, Any]]] | None = None
+) -> str:
+    """The report (and the locked-torque sweeps, scenario -> rows) as one markdown page.
+
+    The tables of :func:`termination_tables` under a title, the per-method one and the
+    sweeps after the scenarios'.
+    """
+    tables = termination_tables(report, sweeps)
+    parts = ["# Terminated episodes", "", tables["scenarios"].rstrip("\n")]
+    if tables["methods"]:
+        parts += ["", tables["methods"].rstrip("\n")]
+    if tables["sweeps"]:
+        parts += ["", tables["sweeps"].rstrip("\n")]
+    return "\n".join(parts) + "\n"
