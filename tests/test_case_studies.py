@@ -18,6 +18,31 @@ def case1_short():
     return cs.run_case(1, duration=6.0)
 
 
+def test_no_detection_is_reported_inside_the_monitors_blanking_window():
+    # Noisy-observer sensing: the observer's start-up transient drives |r| far above the base
+    # threshold in the first second, which the monitor blanks (threshold +inf there). The
+    # summary reads detections against the threshold in force, as the monitor does, so
+    # nothing is detected before case 1's fault at 5 s; read against the constant base
+    # threshold, the same series gave "0.002 (false alarm)" on both joints.
+    setup = cs.SENSING["noisy-observer"]
+    series = cs.run_case(1, duration=2.0, sensing="noisy-observer")
+    t, threshold = series["time"], series["threshold"]
+    assert threshold.shape == (t.size, 2)
+    blanked = t < setup["monitor"]["blanking"] - 1e-9
+    armed = t > setup["monitor"]["blanking"] + 1e-9  # (the step that ends the window arms)
+    assert np.isinf(threshold[blanked]).all() and np.isfinite(threshold[armed]).all()
+    assert (threshold[armed] >= np.asarray(setup["threshold"]) - 1e-12).all()  # + k sigma(t)
+    assert (np.abs(series["residual"][blanked]) > np.asarray(setup["threshold"])).any(axis=0).all()
+    summary = cs.summarize_case(1, series, setup["threshold"])
+    for joint in ("joint_1", "joint_2"):
+        assert summary["detection"][joint]["time"] is None, joint
+        assert not summary["detection"][joint]["false_alarm"], joint
+    assert summary["first_detection"]["time"] is None
+    without = {key: value for key, value in series.items() if key != "threshold"}
+    constant = cs.summarize_case(1, without, setup["threshold"])["detection"]
+    assert constant["joint_1"]["time"] == constant["joint_2"]["time"] == 0.002
+
+
 def test_run_case_series_shapes(case1_short):
     s = case1_short
     T = s["time"].shape[0]

@@ -130,6 +130,7 @@ CASE_KEYS = (
     "isolation",
     "diagnosis",
     "joint_detection_times",
+    "threshold",
 )
 
 
@@ -164,9 +165,11 @@ def run_case(
         ``u_delivered`` (T, 2) N m, ``residual`` (T, 2) and ``residual_full`` (T, 2+n),
         ``tau_ext`` (T, 2+n), ``fault_active`` and ``contact_active`` (T, 2) bool,
         ``isolation`` and ``diagnosis`` (T,) str, ``contact_position`` (T,) m (NaN when the
-        monitor has no contact estimate) and ``joint_detection_times`` (T, 2) s (the
-        monitor's, at the sensor rate; not finite until detected); with ``identification``
-        also ``estimate_<key>`` (T, 2) for each of :data:`ESTIMATE_KEYS`.
+        monitor has no contact estimate), ``joint_detection_times`` (T, 2) s (the
+        monitor's, at the sensor rate; not finite until detected) and ``threshold`` (T, 2)
+        N m (the monitor's threshold in force: +inf while blanking, base + k sigma(t) with
+        the uncertainty); with ``identification`` also ``estimate_<key>`` (T, 2) for each of
+        :data:`ESTIMATE_KEYS`.
 
     Raises:
         ValueError: If ``number`` is not 1..4 or a parameter is invalid.
@@ -306,14 +309,17 @@ def summarize_case(number: int, series: dict[str, np.ndarray], threshold: float)
     Args:
         number: Case study, 1 to 4.
         series: Output of :func:`run_case` for that case.
-        threshold: Detection threshold r_th (N m).
+        threshold: Detection threshold r_th (N m), used where the series has no
+            ``threshold`` (the monitor's in force at each step).
 
     Returns:
         A JSON-serializable dict (None where a number does not exist):
 
         * ``events``: see :func:`case_events` (only those that started).
         * ``detection``: per joint (``"joint_1"``, ``"joint_2"``): ``time``, the first time
-          |r_i| >= threshold (s, step resolution); ``monitor_time``, the monitor's own
+          |r_i| >= the threshold in force (s, step resolution: the series' ``threshold``
+          when recorded, so never inside the monitor's blanking window, else
+          ``threshold``); ``monitor_time``, the monitor's own
           (sensor resolution); ``onset``, the first onset of an event that should raise r_i;
           ``delay`` = time - onset; ``false_alarm``: detected before any such onset (or
           never expected).
@@ -333,7 +339,11 @@ def summarize_case(number: int, series: dict[str, np.ndarray], threshold: float)
     end_time = float(t[-1])
     events = case_events(number, end_time)
 
-    exceeds = np.abs(r) >= threshold
+    # The monitor's own rule: |r| against the threshold in force at each step (+inf while it
+    # is blanked, time-varying with the uncertainty), not a constant one: a constant threshold
+    # reads the observer's start-up transient inside the blanking window as a false alarm.
+    in_force = series.get("threshold", threshold)
+    exceeds = np.abs(r) >= in_force
     detection: dict[str, Any] = {}
     for i in range(2):
         det = _first_time(t, exceeds[:, i])
