@@ -197,8 +197,15 @@ def plot_case(number: int, series: dict[str, np.ndarray], threshold: Any, out: P
             ls="--",
             label=rf"true extra torque $u_{{F,{i + 1}}}$",
         )
-        ax.axhline(thresholds[i], color="gray", ls=":", lw=1.0, label=r"$\pm r_{th}$")
-        ax.axhline(-thresholds[i], color="gray", ls=":", lw=1.0)
+        if "threshold" in series:
+            # The threshold in force (base + k sigma(t) with the uncertainty; none drawn while
+            # the monitor is blanked, where it is +inf).
+            in_force = np.where(np.isfinite(series["threshold"]), series["threshold"], np.nan)
+            ax.plot(t, in_force[::k, i], color="gray", ls=":", lw=1.0, label=r"$\pm r_{th}$")
+            ax.plot(t, -in_force[::k, i], color="gray", ls=":", lw=1.0)
+        else:
+            ax.axhline(thresholds[i], color="gray", ls=":", lw=1.0, label=r"$\pm r_{th}$")
+            ax.axhline(-thresholds[i], color="gray", ls=":", lw=1.0)
         ax.set_ylabel(f"residual {i + 1} (N m)")
         ax.legend(loc="best", fontsize=8, framealpha=0.8, ncol=2)
         ax.grid(alpha=0.3)
@@ -228,15 +235,18 @@ def plot_identification(number: int, studies: Sequence[CaseStudy], out: Path) ->
     rows = studies[0].summary["identification"]
     if not rows:
         return None
-    kinds = list(FAULT_ESTIMATE_KINDS)
-    fig = Figure(figsize=(10.0, 2.8 * len(rows) + 1.0))
+    fig = Figure(figsize=(10.0, 3.4 * len(rows) + 0.8))
     axes = fig.subplots(
         2 * len(rows), 2, squeeze=False,
-        gridspec_kw={"height_ratios": [3, 1] * len(rows), "width_ratios": [3, 2]},
+        gridspec_kw={"height_ratios": [2.6, 1.4] * len(rows), "width_ratios": [3, 2]},
     )  # fmt: skip
     alpha = 1.0 if len(studies) == 1 else 0.6
     for n, row in enumerate(rows):
         i = row["joint"] - 1
+        # The kind axis names only the kinds this joint's estimates took (and "none"), in
+        # FAULT_ESTIMATE_KINDS order: all seven would not be legible in a strip this high.
+        seen = {"none", *(str(x) for st in studies for x in st.series["estimate_kind"][:, i])}
+        kinds = [kind for kind in FAULT_ESTIMATE_KINDS if kind in seen]
         detections = [st.summary["identification"][n]["detection"] for st in studies]
         found = [d for d in detections if d is not None]
         zoom = (row["start"] - 0.2, (max(found) if found else row["start"]) + 2.0)
@@ -262,7 +272,7 @@ def plot_identification(number: int, studies: Sequence[CaseStudy], out: Path) ->
                             label=r"$\pm 0.02$")  # fmt: skip
             ax.set_ylim(-0.2, 1.4)
             ax.grid(alpha=0.3)
-            kax.set_yticks(range(len(kinds)), kinds if col == 0 else [], fontsize=6)
+            kax.set_yticks(range(len(kinds)), kinds if col == 0 else [], fontsize=8)
             kax.set_ylim(-0.5, len(kinds) - 0.5)
             kax.grid(alpha=0.3)
             ax.tick_params(labelbottom=False)

@@ -172,22 +172,29 @@ def _plot(path: Path, setting: str, table: dict[str, Any], rows: list[dict[str, 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 4, figsize=(19, 4.2))
+    # Two by two: four panels in a row shrink each below legibility on a page.
+    fig, grid = plt.subplots(2, 2, figsize=(12, 9.5))
+    axes = grid.ravel()
     matrices = [("label class", CLASSES, CLASSES, table["class_confusion"])]
     if "kind_confusion" in table:
         k = table["kinds"]
         matrices.append(("fault kind", k["rows"], k["columns"], table["kind_confusion"]))
     for ax, (title, rlabels, clabels, m) in zip(axes, matrices, strict=False):
         m = np.asarray(m)
-        ax.imshow(m, cmap="Blues")
+        # Each row as fractions of its own total, so a small class's cells are not pale
+        # beside the largest one's; the counts are written on them, white on the dark cells.
+        shares = m / np.maximum(m.sum(axis=1, keepdims=True), 1)
+        ax.imshow(shares, cmap="Blues", vmin=0.0, vmax=1.0)
         for (i, j), v in np.ndenumerate(m):
             if v:
-                ax.text(j, i, str(v), ha="center", va="center", fontsize=8)
-        ax.set_xticks(range(len(clabels)), clabels, rotation=45, ha="right", fontsize=8)
-        ax.set_yticks(range(len(rlabels)), rlabels, fontsize=8)
+                color = "white" if shares[i, j] > 0.55 else "black"
+                ax.text(j, i, str(v), ha="center", va="center", fontsize=10,
+                        fontweight="bold", color=color)  # fmt: skip
+        ax.set_xticks(range(len(clabels)), clabels, rotation=35, ha="right", fontsize=9)
+        ax.set_yticks(range(len(rlabels)), rlabels, fontsize=9)
         ax.set_xlabel("monitor's label")
         ax.set_ylabel("truth")
-        ax.set_title(f"{setting}: {title}")
+        ax.set_title(f"{setting}: {title} (counts; colour: share of the row)", fontsize=10)
     for ax, key, unit in zip(axes[2:], ("effectiveness", "bias"), ("", " (N m)"), strict=True):
         for r in rows:
             err = r["estimate_error"]
