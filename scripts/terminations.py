@@ -30,6 +30,7 @@ from flexarm_gym.agents.experiments.evaluation import (
     shielded_methods,
 )
 from flexarm_gym.agents.experiments.outputs import OutputRun, read_manifest, run_is_finished
+from flexarm_gym.agents.experiments.protocol import RECOVERY_PREFIX
 from flexarm_gym.agents.experiments.terminations import (
     locked_torque_sweep,
     locked_torques,
@@ -62,6 +63,11 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
         help="locked torques of the sweep, N m, comma-separated (write --torques=-0.5,0.5 "
         "when the first is negative)",
     )  # fmt: skip
+    parser.add_argument(
+        "--no-recovery", action="store_true",
+        help="leave the comparison's recovery group out (scored apart: its terminations are "
+        "the recovery guide's)",
+    )  # fmt: skip
     _cli.add_no_progress(parser)
     return parser.parse_args(argv)
 
@@ -80,6 +86,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     manifest = read_manifest(args.compare)
     compared = manifest["arguments"]
     rows = json.loads((Path(args.compare) / "results.json").read_text())
+    scope = None
+    if args.no_recovery:
+        rows = [r for r in rows if not str(r["scenario"]).startswith(RECOVERY_PREFIX)]
+        scope = "outside the recovery group"
     duration = float(compared["duration"])
     # An older comparison's manifest has no no_recovery: its suite had no recovery group.
     recovery = not compared.get("no_recovery", True)
@@ -91,7 +101,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     outputs = OutputRun(args.out, "flexarm-terminations", args, results=RESULT_FILES).start()
     start = time.perf_counter()
     traces = run_traces(jobs, min(args.jobs, max(1, len(jobs))), progress=not args.no_progress)
-    report = termination_report(rows, traces, suite)
+    report = termination_report(rows, traces, suite, scope=scope)
     by_name = {s.name: s for s in suite}
     sweeps = {
         name: locked_torque_sweep(by_name[name], torques, duration, workers=args.jobs)

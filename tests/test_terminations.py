@@ -173,6 +173,10 @@ def test_report_counts_terminations_per_scenario_and_method():
         in termination_tables(with_suite)["scenarios"]
     )
     assert fault_timeline(_stuck(None, end=3.0)) == ["stuck@2 0.5-3"]
+    scoped = termination_report(rows, traces, scope="outside the recovery group")
+    assert termination_tables(scoped)["scenarios"].startswith(
+        "1 of 3 episodes of the comparison (outside the recovery group) terminated."
+    )
 
 
 def test_the_script_explains_a_finished_comparison(tmp_path, monkeypatch, capsys):
@@ -184,7 +188,7 @@ def test_the_script_explains_a_finished_comparison(tmp_path, monkeypatch, capsys
             "--policies", "pd", "comp_pd", "--jobs", "1", "--reps", "10", "--no-progress"]  # fmt: skip
     assert compare.main(argv) == 0
     argv = ["--compare", str(tmp_path / "c"), "--out", str(tmp_path / "t"), "--jobs", "1",
-            "--torques=-0.05,0.5", "--no-progress"]  # fmt: skip
+            "--torques=-0.05,0.5", "--no-recovery", "--no-progress"]  # fmt: skip
     assert terminations.main(argv) == 0
     capsys.readouterr()
     data = json.loads((tmp_path / "t" / "terminations.json").read_text())
@@ -201,6 +205,7 @@ def test_the_script_explains_a_finished_comparison(tmp_path, monkeypatch, capsys
     # The guide's tables, each in its own file: the scenario's faults from the suite.
     scenarios = (tmp_path / "t" / "scenarios.md").read_text()
     assert scenarios in summary and "stuck@2 1.13-" in scenarios
+    assert "of the comparison (outside the recovery group) terminated." in scenarios
     assert "| pd | 1 / 1," in (tmp_path / "t" / "methods.md").read_text()
     assert "**random_019 with the stuck fault's" in (tmp_path / "t" / "sweeps.md").read_text()
     manifest = json.loads((tmp_path / "t" / "manifest.json").read_text())

@@ -275,6 +275,7 @@ def termination_report(
     rows: Sequence[Mapping[str, Any]],
     traces: Sequence[Mapping[str, Any]],
     suite: Sequence[Scenario] | None = None,
+    scope: str | None = None,
 ) -> dict[str, Any]:
     """Per scenario with a termination: what ended the episodes, and what the survivors did.
 
@@ -283,6 +284,8 @@ def termination_report(
         traces: :func:`trace_episode` of every run on those scenarios.
         suite: The suite the rows were scored on; with it each scenario's entry also has
             ``faults``, its :func:`fault_timeline`.
+        scope: Which part of the comparison ``rows`` are, when not all of it (e.g. "outside
+            the recovery group"): said in the tables' first line.
 
     Returns:
         ``scenarios``: per scenario name, ``runs`` and ``terminated`` (counts),
@@ -340,7 +343,11 @@ def termination_report(
             scenarios[name]["faults"] = fault_timeline(by_name[name])
     return {
         "scenarios": scenarios,
-        "total": {"terminated": sum(bool(r["terminated"]) for r in rows), "episodes": len(rows)},
+        "total": {
+            "terminated": sum(bool(r["terminated"]) for r in rows),
+            "episodes": len(rows),
+            **({"scope": scope} if scope else {}),
+        },
     }
 
 
@@ -364,7 +371,11 @@ def termination_tables(
         scenario, each under a bold line naming it (empty without sweeps).
     """
     total = report["total"]
-    lead = f"{total['terminated']} of {total['episodes']} episodes of the comparison terminated."
+    scope = f" ({total['scope']})" if total.get("scope") else ""
+    lead = (
+        f"{total['terminated']} of {total['episodes']} episodes of the comparison{scope} "
+        "terminated."
+    )
     if not report["scenarios"]:
         return {"scenarios": lead + "\n", "methods": "", "sweeps": ""}
     timeline = any("faults" in s for s in report["scenarios"].values())
