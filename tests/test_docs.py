@@ -284,3 +284,39 @@ def test_a_commands_headings_become_bold_lines_inside_the_page():
 
     text = "# Case studies\n\nintro\n\n## Fault identification\n\n| a |\n|---|\n"
     assert without_headings(text) == "intro\n\n**Fault identification**\n\n| a |\n|---|"
+
+
+def _modules_with_doctests() -> list[str]:
+    """The package's modules whose docstrings hold a ``>>>`` example (the API pages show them)."""
+    # The repository's folders and the sub-packages they install as.
+    roots = {
+        "flexarm_gym": ROOT / "flexarm_gym",
+        "flexarm_gym.wrappers": ROOT / "wrappers",
+        "flexarm_gym.agents": ROOT / "agents",
+        "flexarm_gym.scripts": ROOT / "scripts",
+    }
+    names = []
+    for package, root in roots.items():
+        for path in sorted(root.rglob("*.py")):
+            if ">>> " in path.read_text() and path.name != "test_docs.py":
+                parts = path.relative_to(root).with_suffix("").parts
+                names.append(".".join((package, *parts)).removesuffix(".__init__"))
+    return names
+
+
+@pytest.mark.parametrize("module", _modules_with_doctests())
+def test_docstring_examples_run(module):
+    # The API reference renders the docstrings: their examples are documentation too.
+    import doctest
+    import importlib
+
+    tests = doctest.DocTestFinder().find(importlib.import_module(module))
+    runner = doctest.DocTestRunner(optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    for test in tests:
+        runner.run(test)
+    assert sum(len(t.examples) for t in tests) > 0
+    assert runner.failures == 0, f"{module}: {runner.failures} docstring example(s) failed"
+
+
+def test_the_docstring_examples_are_found():
+    assert "flexarm_gym.envs.sb3_adapter" in _modules_with_doctests()
