@@ -21,6 +21,7 @@ from flexarm_gym import (
 )
 from flexarm_gym.dynamics import kernels
 from flexarm_gym.envs import vector_env
+from flexarm_gym.monitor.identification import FAULT_ESTIMATE_CODES
 from flexarm_gym.monitor.residual import DIAGNOSIS_CODES, ISOLATION_CODES
 from flexarm_gym.wrappers import ResidualMonitor
 
@@ -587,7 +588,9 @@ def labels_as_codes(tree):
 
     SyncVectorEnv over single monitored envs batches ``isolation`` and ``diagnosis`` as object
     arrays of the labels (None where an env gave none); the native env reports the codes
-    (ISOLATION_CODES, DIAGNOSIS_CODES; 0 where an env gave none, as _add_info zero-fills).
+    (ISOLATION_CODES, DIAGNOSIS_CODES; 0 where an env gave none, as _add_info zero-fills),
+    and the identification's ``fault_estimate["kind"]`` (N, 2) the codes of the kinds
+    (FAULT_ESTIMATE_CODES).
     """
     if isinstance(tree, dict):
         out = {}
@@ -595,6 +598,11 @@ def labels_as_codes(tree):
             codes = {"isolation": ISOLATION_CODES, "diagnosis": DIAGNOSIS_CODES}.get(key)
             if codes is not None and isinstance(value, np.ndarray) and value.dtype == object:
                 out[key] = np.array([0 if v is None else codes[v] for v in value], np.int64)
+            elif key == "kind" and isinstance(value, np.ndarray) and value.dtype == object:
+                out[key] = np.vectorize(
+                    lambda v: FAULT_ESTIMATE_CODES[v] if isinstance(v, str) else 0,
+                    otypes=[np.int64],
+                )(value)
             else:
                 out[key] = labels_as_codes(value)
         return out
