@@ -13,5 +13,7 @@ if [ "${1:-}" = "--refresh" ]; then
   shift
   python -m flexarm_gym.scripts.refresh_docs
 fi
-python -m sphinx -b html -W --keep-going -q docs docs/_build/html "$@"
+# -E: a fresh environment every build. Sphinx does not note the pages' {include}d tables as
+# dependencies, so an incremental build after --refresh kept the old tables (seen).
+python -m sphinx -b html -E -W --keep-going -q docs docs/_build/html "$@"
 echo "docs: docs/_build/html/index.html"
