@@ -144,6 +144,7 @@ __all__ = [
     "comparison_jobs",
     "expected_isolation_label",
     "init_worker",
+    "method_definition",
     "policy_summary",
     "recovery_scenarios",
     "run_comparison",
@@ -332,8 +333,8 @@ def split_method(name: str) -> tuple[str, ShieldSettings | None]:
     A name without ``+`` has no shield; after ``+`` comes one of
     :data:`flexarm_gym.agents.residual_policy.SHIELD_VARIANTS` (``shield``, ``shield_error``,
     ``shield_ident``, ``shield_rate``, ``shield_arm``): the same runs, their correction
-    supervised. A variant's settings are fixed by its name, which the job keys hash: change
-    a variant's settings and a ``--resume`` would reuse results of the old ones.
+    supervised. The job keys hash the variant's settings, not only its name
+    (:func:`method_definition`): change what a variant means and ``--resume`` runs it again.
 
     Raises:
         ValueError: If the variant is unknown, or a baseline is given a shield.
@@ -748,18 +749,18 @@ class ComparisonJob:
     def key(self) -> str:
         """A file-name key that changes with anything the episode depends on.
 
-        ``<run>.<scenario>.<hash>``, the hash covering the method, the run, the scenario's
-        full description, the duration, ``record_series`` and the bytes of the run's
-        ``model.zip`` and ``config.json``: a stored result is reused only for the same
-        episode of the same model.
+        ``<run>.<scenario>.<hash>``, the hash covering what defines the method
+        (:func:`method_definition`: its name, the run's ``model.zip`` and ``config.json``,
+        its shield's settings, the package's code), the run, the scenario's full
+        description, the duration and ``record_series``: a stored result is reused only for
+        the same episode of the same method.
         """
         description = {
-            "policy": self.policy,
+            **method_definition(self.policy, self.policy_dir),
             "run": self.run,
             "scenario": self.scenario.to_dict(),
             "duration": self.duration,
             "record_series": self.record_series,
-            "files": None if self.policy_dir is None else _folder_digest(self.policy_dir),
         }
         digest = hashlib.sha256(json.dumps(description, sort_keys=True).encode()).hexdigest()
         name = re.sub(r"[^A-Za-z0-9_.=+-]", "_", f"{self.run or self.policy}.{self.scenario.name}")
@@ -787,16 +788,15 @@ class ComparisonChunk:
     def key(self) -> str:
         """A file-name key that changes with anything the episodes depend on.
 
-        ``<run>.<first scenario>+<count>.<hash>``, the hash covering the method, the run,
-        every scenario's full description (in order), the duration and the bytes of the
-        run's ``model.zip`` and ``config.json``.
+        ``<run>.<first scenario>+<count>.<hash>``, the hash covering what defines the method
+        (:func:`method_definition`), the run, every scenario's full description (in order)
+        and the duration.
         """
         description = {
-            "policy": self.policy,
+            **method_definition(self.policy, self.policy_dir),
             "run": self.run,
             "scenarios": [s.to_dict() for s in self.scenarios],
             "duration": self.duration,
-            "files": None if self.policy_dir is None else _folder_digest(self.policy_dir),
         }
         digest = hashlib.sha256(json.dumps(description, sort_keys=True).encode()).hexdigest()
         first = self.scenarios[0].name if self.scenarios else "none"
@@ -844,6 +844,62 @@ def comparison_units(
             )
             units.append((chunk, part))
     return units + singles
+
+
+def method_definition(policy: str, policy_dir: str | None) -> dict[str, Any]:
+    """Everything that defines what a method does in an episode, for the job keys.
+
+    A stored result may be reused (``flexarm-compare --resume``) only for the same method,
+    and a method is more than its name: a shield suffix names settings that can change
+    (:data:`flexarm_gym.agents.residual_policy.SHIELD_VARIANTS`), a run's folder can be
+    retrained in place, and the baselines' laws, the simulator and the monitor are the
+    package's code.
+
+    Args:
+        policy: The method's name, with its shield suffix if any (:func:`split_method`).
+        policy_dir: The run's folder (None for the baselines).
+
+    Returns:
+        A JSON-serialisable dict: the name, the sha256 of the run's ``model.zip`` and
+        ``config.json`` (None without a folder), the shield's settings (None without one)
+        and the sha256 of the package's Python sources.
+
+    Raises:
+        ValueError: If the name's shield variant is unknown (:func:`split_method`).
+    """
+    _, shield = split_method(policy)
+    return {
+        "policy": policy,
+        "files": None if policy_dir is None else _folder_digest(policy_dir),
+        "shield": None if shield is None else dataclasses.asdict(shield),
+        "code": _code_digest(),
+    }
+
+
+@functools.cache
+def _code_digest() -> str:
+    """sha256 of the Python sources of the core, the wrappers and the agents (as installed).
+
+    The scripts are left out: they parse arguments and write files, and an episode's result
+    does not depend on them.
+    """
+    import flexarm_gym.agents
+    import flexarm_gym.wrappers
+
+    # By module name: a wheel has the wrappers and agents inside flexarm_gym/, an editable
+    # install has them in folders of their own; either way each module is hashed once.
+    modules: dict[str, Path] = {}
+    for package in (flexarm_gym, flexarm_gym.wrappers, flexarm_gym.agents):
+        root = Path(package.__file__).parent
+        for path in root.rglob("*.py"):
+            module = ".".join((package.__name__, *path.relative_to(root).with_suffix("").parts))
+            if not module.startswith("flexarm_gym.scripts"):
+                modules[module] = path
+    h = hashlib.sha256()
+    for module in sorted(modules):
+        h.update(module.encode())
+        h.update(modules[module].read_bytes())
+    return h.hexdigest()
 
 
 @functools.cache
