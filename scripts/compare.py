@@ -9,6 +9,11 @@ metrics and the isolation rule are described there):
 :func:`~flexarm_gym.agents.experiments.evaluation.policy_summary`. This script parses the arguments
 and writes the files.
 
+Without ``--policies`` the methods are every available one and, once their episodes have run,
+the headline method (the residual-using one of lowest faulted IQM) with the shield of
+``--headline-shield`` (default ``shield_arm``, docs/guides/recovery.md), a method of its own
+(``<headline>+shield_arm``) in every table, its criteria beside the headline's.
+
 Every run (training seed) of every method is scored on the held-out suite; the evaluation
 protocol (:mod:`flexarm_gym.agents.experiments.protocol`, rliable) aggregates the runs: IQM and mean
 with 95 % stratified-bootstrap intervals, probabilities of improvement, performance profiles,
@@ -40,7 +45,7 @@ Usage::
     flexarm-compare [--out results/compare] [--random 50] [--seed 0]
         [--duration 30] [--jobs 2] [--policies METHOD...]
         [--policy-dirs DIR...] [--scenarios NAME...] [--no-recovery] [--reps 2000]
-        [--bootstrap-seed 0]
+        [--bootstrap-seed 0] [--headline-shield shield_arm]
         [--ray | --address HOST:PORT] [--resume] [--no-progress]
 """
 
@@ -89,12 +94,19 @@ try:  # the optional dependencies: one line naming the extras when one is missin
         leaderboard,
         leaderboard_markdown,
         median_runs,
+        provisional_headline,
         report_markdown,
         residual_methods,
         safety_markdown,
     )
+    from flexarm_gym.agents.residual_policy import SHIELD_VARIANTS
 except ModuleNotFoundError as _err:
     _cli.exit_missing_extras("flexarm-compare", ("rl", "plots", "eval"), _err)
+
+#: The shield of the headline's shielded run in the default comparison (``--headline-shield``):
+#: the whole-arm error shield, the variant that ended no episode comp_pd keeps on the project
+#: suite and held-out seed 4242 (docs/guides/recovery.md).
+HEADLINE_SHIELD = "shield_arm"
 
 #: The scenario whose time series are kept and plotted.
 PLOT_SCENARIO = "paper_case_1"
@@ -668,11 +680,16 @@ def write_results(
 
     console = [board_md.rstrip("\n") or "(no leaderboard: the suite lacks a faulted or a "
                "fault-free scenario)"]  # fmt: skip
-    for method, checks in report.get("headline_checks", {}).items():
+    # The best one, and the same method with (or without) a shield; every method's criteria
+    # are in summary.md.
+    checked = report.get("headline_checks", {})
+    best = report.get("headline", {}).get("method", "")
+    for method, checks in checked.items():
+        if method.partition("+")[0] != best.partition("+")[0]:
+            continue
         failed = [CRITERIA[c["name"]] for c in checks if not c["passed"]]
         verdict = "all criteria met" if not failed else "not met: " + "; ".join(failed)
         console.append(f"Headline claim for {method} vs {report['headline']['blind']}: {verdict}.")
-        break  # the best one; every method's criteria are in summary.md
     return report, "\n".join(console)
 
 
@@ -697,7 +714,8 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
         "--policies", nargs="+", default=None,
         help="method names (default: all available); a learned one with a shield suffix, "
         "e.g. ppo_blind_1m+shield, runs its runs with the supervisor of the correction "
-        "(+shield, +shield_error, +shield_ident, +shield_rate: docs/guides/recovery.md)",
+        "(+shield, +shield_error, +shield_ident, +shield_rate, +shield_arm: "
+        "docs/guides/recovery.md)",
     )  # fmt: skip
     parser.add_argument(
         "--policy-dirs", nargs="+", default=[], type=Path,
@@ -720,6 +738,12 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument(
         "--bootstrap-seed", type=_cli.nonnegative_int, default=0,
         help="seed of the bootstrap (default: 0)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--headline-shield", default=HEADLINE_SHIELD, choices=[*SHIELD_VARIANTS, "none"],
+        help="without --policies, also run the headline method (the residual-using one of "
+        "lowest faulted IQM, picked from the other methods' episodes) with this shield, "
+        f"scored as one more method (default: {HEADLINE_SHIELD}; none: not)",
     )  # fmt: skip
     parser.add_argument(
         "--resume", action="store_true",
@@ -769,6 +793,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     n_jobs = min(args.jobs, max(1, len(jobs)))
     with _cli.backend(args):
         rows = run_comparison(jobs, n_jobs, progress=not args.no_progress, store=store)
+        # The default comparison also scores the headline with its shield: which method is
+        # the headline is known only from the episodes, so its shielded runs come after them.
+        if args.policies is None and args.headline_shield != "none":
+            head = provisional_headline(rows, suite, method_flavours(args.policy_dirs, policies))
+            if head is not None:
+                name = f"{head[0]}+{args.headline_shield}"
+                available.update(shielded_methods([name], available))
+                policies.append(name)
+                extra = comparison_jobs(suite, {name: available[name]}, args.duration)
+                rows += run_comparison(
+                    extra, min(n_jobs, len(extra)), progress=not args.no_progress, store=store
+                )
         # The case-1 time series of each method's median run only: an episode that keeps its
         # series runs alone, not batched (about 20 times the time of a batched one), so one
         # per method rather than one per run. Its row is the batched one's (the same episode).

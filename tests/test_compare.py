@@ -200,3 +200,47 @@ def test_error_bars_never_have_negative_lengths():
     ])  # fmt: skip
     assert points.tolist() == [1.0, 2.0]
     assert below.tolist() == [0.0, 0.5] and above.tolist() == [0.0, 1.0]
+
+
+def test_the_default_comparison_adds_the_headline_with_its_shield(tmp_path, monkeypatch, capsys):
+    """Without --policies the headline (known from the episodes) also runs shielded."""
+    from stable_baselines3 import PPO
+
+    from flexarm_gym.agents.learned import make_policy_env
+
+    folders = []
+    for method, flavour in (("tinyb", "blind"), ("tinyc", "compensated")):
+        env = make_policy_env(flavour, "paper_case_1", duration=0.5)
+        folder = tmp_path / f"{method}_s0"
+        folder.mkdir()
+        PPO("MlpPolicy", env, policy_kwargs={"net_arch": [8]}, n_steps=8, batch_size=8,
+            seed=0).save(folder / "model.zip")  # fmt: skip
+        config = {"name": f"{method}_s0", "method": method, "algo": "ppo", "flavour": flavour,
+                  "training": {"seed": 0}}  # fmt: skip
+        (folder / "config.json").write_text(json.dumps(config))
+        folders.append(str(folder))
+        env.close()
+    real = cmp.available_methods
+    keep = ("pd", "comp_pd", "tinyb", "tinyc")
+    monkeypatch.setattr(
+        cmp, "available_methods", lambda dirs: {m: r for m, r in real(dirs).items() if m in keep}
+    )
+    out = tmp_path / "compare"
+    argv = ["--out", str(out), "--random", "1", "--duration", "0.5", "--jobs", "1",
+            "--policy-dirs", *folders, "--scenarios", "paper_case_1", "fault_free",
+            "random_000", "--reps", "20", "--no-progress"]  # fmt: skip
+    assert cmp.main(argv) == 0
+    rows = json.loads((out / "results.json").read_text())
+    shielded = [r for r in rows if r["policy"] == "tinyc+shield_arm"]
+    assert [(r["run"], r["scenario"]) for r in shielded] == [
+        ("tinyc_s0+shield_arm", s) for s in ("paper_case_1", "fault_free", "random_000")
+    ]
+    protocol = json.loads((out / "protocol.json").read_text())
+    assert protocol["headline"]["method"] in ("tinyc", "tinyc+shield_arm")
+    assert set(protocol["headline_checks"]) == {"tinyc", "tinyc+shield_arm"}
+    printed = capsys.readouterr().out
+    assert "Headline claim for tinyc vs tinyb" in printed
+    assert "Headline claim for tinyc+shield_arm vs tinyb" in printed
+    # --headline-shield none: the methods alone.
+    assert cmp.main([*argv, "--headline-shield", "none"]) == 0
+    assert {r["policy"] for r in json.loads((out / "results.json").read_text())} == set(keep)

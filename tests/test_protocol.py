@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -318,6 +319,36 @@ def test_a_job_key_changes_with_the_model_file(tmp_path):
     assert job.key() != key
 
 
+def test_a_job_key_changes_with_what_the_method_means(tmp_path, monkeypatch):
+    """The key hashes a shield's settings and the package's code, not only the names.
+
+    A variant (``m+shield``) whose settings change, or a baseline whose law's code changes,
+    is another method under the same name: ``--resume`` must not reuse its old results.
+    """
+    folder = tmp_path / "p"
+    folder.mkdir()
+    (folder / "model.zip").write_bytes(b"one")
+    (folder / "config.json").write_text("{}")
+    scenario = Scenario(name="fault_free")
+    job = ev.ComparisonJob("m+shield", str(folder), scenario, 1.0, run="m_s0+shield")
+    chunk = ev.ComparisonChunk("m+shield", str(folder), (scenario,), 1.0, run="m_s0+shield")
+    baseline = ev.ComparisonJob("comp_pd", None, scenario, 1.0)
+    keys = (job.key(), chunk.key(), baseline.key())
+    definition = ev.method_definition("m+shield", str(folder))
+    assert definition["shield"] == dataclasses.asdict(ev.SHIELD_VARIANTS["shield"])
+    assert ev.method_definition("m", str(folder))["shield"] is None
+    # The same name, other settings behind it.
+    settings = dataclasses.replace(ev.SHIELD_VARIANTS["shield"], error_bound=2.0)
+    monkeypatch.setitem(ev.SHIELD_VARIANTS, "shield", settings)
+    assert job.key() != keys[0] and chunk.key() != keys[1]
+    assert baseline.key() == keys[2]  # no shield: unchanged
+    monkeypatch.undo()
+    assert (job.key(), chunk.key(), baseline.key()) == keys
+    # The same files and settings, other code (the code digest is computed once per process).
+    monkeypatch.setattr(ev, "_code_digest", lambda: "0" * 64)
+    assert all(a != b for a, b in zip((job.key(), chunk.key(), baseline.key()), keys, strict=True))
+
+
 # --------------------------------------------------------------------------------------------
 # The held-out suite: disjoint from training's draws by construction
 # --------------------------------------------------------------------------------------------
@@ -549,3 +580,31 @@ def test_the_report_is_the_one_rliables_loops_give(monkeypatch):
     monkeypatch.setattr(pr, "improvement_probabilities", slow_improvement)
     monkeypatch.setattr(pr, "performance_profiles", slow_profiles)
     assert json.dumps(pr.evaluation_report(*args, reps=120, seed=4, n_taus=9)) == fast
+
+
+def test_the_provisional_headline_is_the_reports():
+    """provisional_headline (no bootstrap) picks what headline_method picks from the report."""
+    suite = ev.build_suite(6, 0, 30.0)
+    flavours = {
+        "b": ("ppo, 1000000 steps", "blind"),
+        "c": ("ppo, 1000000 steps", "compensated"),
+        "e": ("ppo, 1000000 steps", "compensated_estimate"),
+        "f": ("ppo", "compensated"),  # no blind method in its group: no candidate
+    }
+    rng = np.random.default_rng(3)
+    runs = {"comp_pd": ["comp_pd"], **{m: [f"{m}_s0", f"{m}_s1"] for m in flavours}}
+    for trial in range(5):
+        shift = {m: rng.uniform(0.0, 0.5) for m in runs}
+        rows = [
+            {"policy": m, "run": run, "scenario": s.name, "onset_time": 1.0,
+             "rmse": 0.1 + shift[m] + rng.uniform(0, 1), "rmse_post_onset": None,
+             "terminated": False}
+            for m, names in runs.items() for run in names for s in suite
+        ]  # fmt: skip
+        for r in rows:
+            r["rmse_post_onset"] = r["rmse"]
+        report = pr.evaluation_report(rows, suite, list(runs), reps=10)
+        assert pr.provisional_headline(rows, suite, flavours) == pr.headline_method(
+            report, flavours
+        ), trial
+    assert pr.provisional_headline(rows, suite, {"b": flavours["b"]}) is None

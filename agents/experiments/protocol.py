@@ -62,6 +62,7 @@ __all__ = [
     "duplicate_scenarios",
     "headline_checks",
     "headline_method",
+    "provisional_headline",
     "regret_scenarios",
     "residual_methods",
     "safety_markdown",
@@ -944,6 +945,37 @@ def headline_method(
     if not candidates:
         return None
     return min(candidates, key=lambda pair: (faulted[pair[0]]["iqm"]["point"], pair))
+
+
+def provisional_headline(
+    rows: Sequence[Mapping[str, Any]],
+    suite: Sequence[Scenario],
+    flavours: Mapping[str, tuple[str, str]],
+) -> tuple[str, str] | None:
+    """:func:`headline_method` from the rows alone: the faulted IQM point estimates, no bootstrap.
+
+    The same pair :func:`headline_method` picks from :func:`evaluation_report`'s report of
+    these rows (its point estimates are these IQMs), at no bootstrap's cost: the comparison
+    uses it to add the headline's shielded variant once the other episodes have run.
+
+    Args:
+        rows: The comparison's rows.
+        suite: The scenarios.
+        flavours: learned method -> (training group, flavour), as for :func:`headline_method`.
+
+    Returns:
+        (the headline method, its blind method), or None (no candidate, or no faulted group).
+    """
+    faulted = scenario_groups(suite).get("faulted")
+    present = {str(r["policy"]) for r in rows}
+    methods = [m for m in flavours if m in present]
+    if not faulted or not methods:
+        return None
+    matrices = score_matrices(rows, methods, faulted)
+    report = {
+        "aggregates": {"faulted": {m: {"iqm": {"point": iqm(x)}} for m, x in matrices.items()}}
+    }
+    return headline_method(report, flavours)
 
 
 def checks_markdown(method: str, checks: Sequence[Mapping[str, Any]]) -> str:
