@@ -75,6 +75,7 @@ try:  # the optional dependencies: one line naming the extras when one is missin
         available_methods,
         build_suite,
         comparison_jobs,
+        handback_rows,
         method_flavours,
         policy_summary,
         run_comparison,
@@ -89,6 +90,7 @@ try:  # the optional dependencies: one line naming the extras when one is missin
         criteria_markdown,
         default_pairs,
         evaluation_report,
+        handback_candidates,
         headline_checks,
         headline_method,
         leaderboard,
@@ -626,6 +628,7 @@ def write_results(
     meta: dict[str, Any],
     reps: int = DEFAULT_REPS,
     seed: int = 0,
+    handback: Sequence[dict[str, Any]] = (),
 ) -> tuple[dict[str, Any], str]:
     """Run the protocol on the rows and write every file but the manifest into ``out``.
 
@@ -640,12 +643,16 @@ def write_results(
             optionally ``backend_note``.
         reps: Bootstrap replications of every interval.
         seed: Seed of every bootstrap.
+        handback: The handed-back rows of the learned runs that terminated or broke the
+            no-regret bound (:func:`~flexarm_gym.agents.experiments.evaluation.handback_rows`).
 
     Returns:
         (the protocol's report, the console's text: the leaderboard and the verdict).
     """
     mine = {m: flavours[m] for m in policies if m in flavours}
-    report = evaluation_report(rows, suite, policies, default_pairs(mine), reps=reps, seed=seed)
+    report = evaluation_report(
+        rows, suite, policies, default_pairs(mine), reps=reps, seed=seed, handback=handback
+    )
     # The headline claim's criteria for every residual-using method with a blind partner,
     # the best (lowest faulted IQM) first.
     headline = headline_method(report, mine)
@@ -819,6 +826,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             run_comparison(plot_jobs, min(n_jobs, len(plot_jobs)), store=store)
             if plot_jobs else []
         )  # fmt: skip
+    # The learned runs that terminated or broke the no-regret bound, again with the loop handed
+    # back to its inner law at the first onset: what they repeat was set before any fault.
+    handback = [
+        row
+        for method, names in handback_candidates(rows, suite, policies).items()
+        for row in handback_rows(
+            method, available[method], [s for s in suite if s.name in set(names)], args.duration
+        )
+    ]
     wall = time.perf_counter() - start
 
     # Each row records the seeds it was run with (the suite's draws, the episode's reset).
@@ -832,13 +848,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         "n_random": sum(s.name.startswith("random_") for s in suite),
         "wall_time": wall,
         "jobs": n_jobs,
-        "episodes": len(rows) + len(series_rows),
+        "episodes": len(rows) + len(series_rows) + len(handback),
         "backend_note": backend,
     }
     start = time.perf_counter()
     report, console = write_results(
         out, table_rows, series_rows, suite, policies,
         method_flavours(args.policy_dirs, policies), meta, reps=args.reps, seed=args.bootstrap_seed,
+        handback=handback,
     )  # fmt: skip
     protocol_time = time.perf_counter() - start
     outputs.finish(
@@ -850,7 +867,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(
         f"{meta['episodes']} episodes in {wall:.1f} s wall time ({n_jobs} job(s){backend}, "
         f"{episode:.2f} s per batched episode in a worker, {len(series_rows)} with the case-1 "
-        f"series); protocol and figures in {protocol_time:.1f} s"
+        f"series, {len(handback)} handed back at the first onset); protocol and figures in "
+        f"{protocol_time:.1f} s"
     )
     print(
         f"Files in {outputs.out}: summary.md (leaderboard, criteria), leaderboard.md, "

@@ -267,3 +267,72 @@ def test_report_scores_the_recovery_group_apart_and_leaves_the_others_unchanged(
     # every run of every method terminated there: unavoidable, it counts for neither
     assert report["unavoidable_terminations"] == ["recovery_lost1_16s_4s"]
     assert pr.terminations_per_run(report, "m", "recovery") == 0.0
+
+
+def test_set_before_onset_leaves_out_what_the_handed_back_runs_repeat():
+    rows = [
+        _row("comp_pd", "comp_pd", "a", 1.0), _row("comp_pd", "comp_pd", "b", 1.0),
+        _row("comp_pd", "comp_pd", "c", 1.0),
+        _row("m", "m0", "a", 9.0, True), _row("m", "m1", "a", 9.0, True),  # set before
+        _row("m", "m0", "b", 9.0, True), _row("m", "m1", "b", 1.0),  # the response's
+        _row("m", "m0", "c", 4.0), _row("m", "m1", "c", 4.0),  # regret, set before
+    ]  # fmt: skip
+    handback = [
+        _row("m", "m0", "a", 8.0, True), _row("m", "m1", "a", 8.0, True),
+        _row("m", "m0", "b", 1.0), _row("m", "m1", "b", 1.0),
+        _row("m", "m0", "c", 3.0), _row("m", "m1", "c", 3.0),
+    ]  # fmt: skip
+    suite = [
+        Scenario(name=n, faults=(ActuatorFault(joint=1, start=t),))
+        for n, t in zip("abc", (0.5, 0.6, 0.7), strict=True)
+    ]
+    assert pr.handback_candidates(rows, suite, ["comp_pd", "m"]) == {"m": ["a", "b", "c"]}
+    early = pr.set_before_onset(rows, handback, ["a", "b", "c"])
+    assert early == {"m": {"terminations": {"a": 2}, "regret": ["a", "c"]}}
+    report = pr.evaluation_report(rows, suite, ["comp_pd", "m"], reps=10, handback=handback)
+    assert report["set_before_onset"] == early
+    # b's termination and b's regret are the response's: they stay.
+    assert pr.terminations_per_run(report, "m") == 0.5
+    assert [e["scenario"] for e in report["regret"]["m"]] == ["b"]
+    assert pr.evaluation_report(rows, suite, ["comp_pd", "m"], reps=10)["set_before_onset"] == {}
+
+
+def test_handback_policy_zeroes_the_correction_from_the_step_holding_the_onset():
+    policy = ev.HandbackPolicy(_Constant((0.5, -0.5)), [0.05, None], 0.02)
+    actions = [policy.predict(np.zeros((2, 8)))[0] for _ in range(5)]
+    # Steps start at 0, 0.02, 0.04 (holds 0.05), ...: env 0 handed back from the third on.
+    np.testing.assert_array_equal([a[0] for a in actions], [[0.5, -0.5]] * 2 + [[0, 0]] * 3)
+    np.testing.assert_array_equal([a[1] for a in actions], [[0.5, -0.5]] * 5)
+
+
+def test_a_compensated_run_handed_back_at_once_is_comp_pd(tmp_path):
+    """With the correction 0 from t = 0 the compensated loop is comp_pd's law: the same episode.
+
+    The two-rate loop's inner law and ResidualCompensatingPD are one law (one home), so the
+    handed-back row equals comp_pd's batched row up to the rounding of the two code paths
+    (the same arithmetic in another order: about 1e-8 relative after 0.6 s, so 1e-6).
+    """
+    import json
+
+    from stable_baselines3 import PPO
+
+    env = make_policy_env("compensated", "paper_case_1", duration=0.5)
+    folder = tmp_path / "tinyc_s0"
+    folder.mkdir()
+    PPO("MlpPolicy", env, policy_kwargs={"net_arch": [8]}, n_steps=8, batch_size=8,
+        seed=0).save(folder / "model.zip")  # fmt: skip
+    env.close()
+    config = {"name": "tinyc_s0", "method": "tinyc", "algo": "ppo", "flavour": "compensated"}
+    (folder / "config.json").write_text(json.dumps(config))
+    at_once = Scenario(
+        name="at_once", faults=(ActuatorFault(joint=2, start=0.0, kind="stuck", end=0.3),)
+    )
+    run = ev.PolicyRun("tinyc_s0", str(folder))
+    (handed,) = ev.handback_rows("tinyc", [run], [at_once], 0.6)
+    (comp,) = ev.compare_chunk("comp_pd", [at_once], 0.6)
+    (plain,) = ev.compare_chunk("tinyc", [at_once], 0.6, str(folder))
+    for key in ("rmse", "max_error", "rms_torque"):
+        assert handed[key] == pytest.approx(comp[key], rel=1e-6), key
+    assert plain["rmse"] != pytest.approx(comp["rmse"], rel=1e-4)  # the correction acts
+    with pytest.raises(ValueError, match="baseline"):
+        ev.handback_rows("comp_pd", [run], [at_once], 0.6)

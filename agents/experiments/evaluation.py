@@ -132,6 +132,7 @@ __all__ = [
     "ComparisonChunk",
     "ComparisonJob",
     "ComparisonMetrics",
+    "HandbackPolicy",
     "PolicyRun",
     "available_methods",
     "available_policies",
@@ -143,6 +144,7 @@ __all__ = [
     "detection_time",
     "comparison_jobs",
     "expected_isolation_label",
+    "handback_rows",
     "init_worker",
     "method_definition",
     "policy_summary",
@@ -704,6 +706,108 @@ def compare_chunk(
             "terminated": bool(episodes.terminated[i]),
             "wall_time": wall,
         }
+        rows.append({key: row[key] for key in ROW_KEYS})
+    return rows
+
+
+class HandbackPolicy:
+    """A learned policy whose correction is 0 from each env's first onset on.
+
+    The counterfactual of a supervisor that hands the loop to its inner law the moment the
+    first event begins. What the learned loop did before any fault or contact existed is the
+    policy's; from the policy step that holds the scenario's first onset on (the earliest any
+    supervisor could act, a little earlier than one could) the correction is 0, so the
+    loop is its inner law alone (the compensating PD, ``comp_pd``'s law, for a compensated
+    flavour; the PD for the others). An outcome this still gives was set before any residual
+    could exist (e.g. the torque a motor stuck at its onset locked): no supervisor, shield
+    or re-engagement law acting on the fault could have changed it.
+
+    Args:
+        policy: The policy, acting on a batch of observations (one row per env).
+        onsets: Each env's first onset (s), None for a scenario without events (never
+            handed back).
+        policy_period: Time between two ``predict`` calls (s).
+    """
+
+    def __init__(
+        self, policy: Policy, onsets: Sequence[float | None], policy_period: float
+    ) -> None:
+        self.policy = policy
+        self.onsets = np.array([math.inf if t is None else float(t) for t in onsets])
+        self.policy_period = float(policy_period)
+        self.steps = 0
+
+    def predict(self, observation: Any, deterministic: bool = True) -> tuple[np.ndarray, Any]:
+        """The policy's actions, 0 in the rows whose first onset has come."""
+        actions, state = self.policy.predict(observation, deterministic=deterministic)
+        actions = np.array(actions, dtype=np.float32)
+        # The policy step's start time: the step that holds the onset is already handed back.
+        t = self.steps * self.policy_period
+        self.steps += 1
+        actions[t + self.policy_period > self.onsets] = 0.0
+        return actions, state
+
+
+def handback_rows(
+    policy_name: str,
+    runs: Sequence[PolicyRun],
+    scenarios: Sequence[Scenario],
+    duration: float,
+) -> list[dict[str, Any]]:
+    """Every run of a learned method on ``scenarios``, handed back at the first onset.
+
+    Each (run, scenario) episode as the comparison runs it (:func:`closed_loop_batch`, the
+    same reset seed) with :class:`HandbackPolicy` around the policy: the rows
+    (:data:`ROW_KEYS`) of the counterfactual, which
+    :func:`flexarm_gym.agents.experiments.protocol.evaluation_report` uses to leave out what
+    was set before the first onset.
+
+    Args:
+        policy_name: A learned method's name (a shield suffix allowed).
+        runs: Its runs.
+        scenarios: The scenarios.
+        duration: Episode length (s).
+
+    Returns:
+        One row per (run, scenario), run by run.
+
+    Raises:
+        ValueError: If ``policy_name`` is a baseline (it has no correction to hand back).
+    """
+    if split_method(policy_name)[0] in BASELINES:
+        raise ValueError(f"{policy_name!r} is a baseline: it has no correction to hand back")
+    scenarios = list(scenarios)
+    rows: list[dict[str, Any]] = []
+    if not scenarios:
+        return rows
+    for run in runs:
+        rows += _handback_run(policy_name, run, scenarios, duration)
+    return rows
+
+
+def _handback_run(
+    policy_name: str, run: PolicyRun, scenarios: list[Scenario], duration: float
+) -> list[dict[str, Any]]:
+    """One run's rows of :func:`handback_rows`: its scenarios side by side."""
+    envs, policy = closed_loop_batch(policy_name, scenarios, duration, run.folder)
+    base = envs.unwrapped
+    period = base._inner.inner_steps * base.settings.action_repeat * base.settings.sim_dt
+    handback = HandbackPolicy(policy, [s.onset_time() for s in scenarios], period)
+    metrics: list[dict[str, Any]] = [{} for _ in scenarios]
+
+    def read(i: int) -> None:
+        metrics[i] = base.metrics.result(i)
+
+    try:
+        episodes = run_vector_episodes(
+            envs, handback, seed=[RESET_SEED] * len(scenarios), on_end=read
+        )
+    finally:
+        envs.close()
+    rows = []
+    for i, scenario in enumerate(scenarios):
+        row = {"policy": policy_name, "run": run.name, "scenario": scenario.name, **metrics[i],
+               "terminated": bool(episodes.terminated[i]), "wall_time": 0.0}  # fmt: skip
         rows.append({key: row[key] for key in ROW_KEYS})
     return rows
 

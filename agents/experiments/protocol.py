@@ -61,6 +61,7 @@ __all__ = [
     "default_pairs",
     "duplicate_scenarios",
     "headline_checks",
+    "handback_candidates",
     "headline_method",
     "provisional_headline",
     "regret_scenarios",
@@ -78,6 +79,7 @@ __all__ = [
     "scenario_groups",
     "scenario_score",
     "score_matrices",
+    "set_before_onset",
 ]
 
 #: Bootstrap replications of every interval.
@@ -615,6 +617,7 @@ def evaluation_report(
     reps: int = DEFAULT_REPS,
     seed: int = 0,
     n_taus: int = 101,
+    handback: Sequence[Mapping[str, Any]] = (),
 ) -> dict[str, Any]:
     """Everything the protocol reports, JSON-serializable.
 
@@ -628,6 +631,10 @@ def evaluation_report(
         reps: Bootstrap replications of every interval.
         seed: Seed of every bootstrap.
         n_taus: Thresholds of the performance profiles (log-spaced over the scores' range).
+        handback: Rows of the learned methods' runs handed back to their inner law at the
+            first onset (:func:`flexarm_gym.agents.experiments.evaluation.handback_rows`):
+            the terminations and regret they still show were set before any fault existed
+            (:func:`set_before_onset`) and count for no criterion.
 
     Returns:
         ``runs`` (method -> run names), ``groups`` (group -> scenario names),
@@ -637,7 +644,10 @@ def evaluation_report(
         ``improvement`` (group -> :func:`improvement_probabilities`), ``profiles``
         (``taus`` and :func:`performance_profiles` over all scenarios), ``paired``
         (``"X-Y"`` -> :func:`paired_differences` over all scenarios), ``reps``, ``seed``,
-        ``confidence``.
+        ``confidence``; ``terminated_by_scenario``, ``unavoidable_terminations``,
+        ``set_before_onset`` (:func:`set_before_onset`, empty without ``handback``) and,
+        with ``comp_pd``, ``regret`` (:func:`regret_scenarios`, those set before the onset
+        left out).
     """
     reps = _check_reps(reps)
     methods = list(methods)
@@ -687,10 +697,15 @@ def evaluation_report(
     report["unavoidable_terminations"] = unavoidable_terminations(
         [r for r in rows if r["policy"] in set(methods)], scored
     )
+    report["set_before_onset"] = set_before_onset(rows, handback, scored)
     if "comp_pd" in methods:
         report["regret"] = {
-            m: regret_scenarios(rows, m, scored) for m in methods if m not in ("pd", "comp_pd")
-        }
+            m: [
+                e for e in regret_scenarios(rows, m, scored)
+                if e["scenario"] not in report["set_before_onset"].get(m, {}).get("regret", [])
+            ]
+            for m in methods if m not in ("pd", "comp_pd")
+        }  # fmt: skip
     for group, members in groups.items():
         scores = subset(members)
         report["aggregates"][group] = aggregate_intervals(scores, reps, seed)
@@ -757,10 +772,93 @@ def terminations_per_run(report: Mapping[str, Any], method: str, group: str = "a
     """
     skip = set(report["unavoidable_terminations"])
     by = report["terminated_by_scenario"][method]
+    before = report.get("set_before_onset", {}).get(method, {}).get("terminations", {})
     count = sum(
-        n for name, n in by.items() if name in set(report["groups"][group]) and name not in skip
+        n - before.get(name, 0)
+        for name, n in by.items()
+        if name in set(report["groups"][group]) and name not in skip
     )
     return count / max(1, len(report["runs"][method]))
+
+
+def handback_candidates(
+    rows: Sequence[Mapping[str, Any]],
+    suite: Sequence[Scenario],
+    methods: Sequence[str],
+    baseline: str = "comp_pd",
+) -> dict[str, list[str]]:
+    """The scenarios to run handed back (:func:`set_before_onset`), per learned method.
+
+    Those where a run of the method terminated or the method is above the no-regret bound
+    (:func:`regret_scenarios`): the only ones the criteria could leave out.
+
+    Args:
+        rows: The comparison's rows.
+        suite: The scenarios.
+        methods: The methods (the baselines are skipped: they have no correction).
+        baseline: The method of the no-regret bound.
+
+    Returns:
+        method -> scenario names in suite order, for the methods with any.
+    """
+    groups = scenario_groups(suite)
+    scored = list(dict.fromkeys(n for members in groups.values() for n in members))
+    out: dict[str, list[str]] = {}
+    for method in methods:
+        if method in ("pd", "comp_pd"):
+            continue
+        ended = {r["scenario"] for r in rows if r["policy"] == method and r["terminated"]}
+        over = {e["scenario"] for e in regret_scenarios(rows, method, scored, baseline)}
+        picked = [n for n in scored if n in ended | over]
+        if picked:
+            out[method] = picked
+    return out
+
+
+def set_before_onset(
+    rows: Sequence[Mapping[str, Any]],
+    handback: Sequence[Mapping[str, Any]],
+    scenarios: Sequence[str],
+    baseline: str = "comp_pd",
+) -> dict[str, dict[str, Any]]:
+    """What each learned method's runs did before any fault existed: no supervisor's to fix.
+
+    ``handback`` holds the same episodes with the correction 0 from the first onset on
+    (:class:`flexarm_gym.agents.experiments.evaluation.HandbackPolicy`): the loop handed to
+    its inner law at the earliest moment any supervisor could act. A termination of a run
+    that its handed-back episode repeats, and a scenario whose handed-back runs are still
+    above the no-regret bound (:func:`regret_scenarios`) where the method's runs are, were set
+    before the first onset (e.g. by the torque a motor stuck at its onset locked, before any
+    residual existed): the issue's terminations "that no controller avoids", measured
+    rather than listed by hand.
+
+    Args:
+        rows: The comparison's rows.
+        handback: The handed-back rows (``policy``, ``run``, ``scenario`` as in ``rows``).
+        scenarios: The scored scenarios.
+        baseline: The method of the no-regret bound.
+
+    Returns:
+        method -> ``{"terminations": {scenario: runs}, "regret": [scenarios]}``, for the
+        methods in ``handback``.
+    """
+    plain = {(r["policy"], str(r["run"]), r["scenario"]): bool(r["terminated"]) for r in rows}
+    base = [r for r in rows if r["policy"] == baseline]
+    out: dict[str, dict[str, Any]] = {}
+    for method in dict.fromkeys(r["policy"] for r in handback):
+        mine = [r for r in handback if r["policy"] == method and r["scenario"] in set(scenarios)]
+        terminations: dict[str, int] = {}
+        for r in mine:
+            if r["terminated"] and plain.get((method, str(r["run"]), r["scenario"])):
+                terminations[r["scenario"]] = terminations.get(r["scenario"], 0) + 1
+        tried = list(dict.fromkeys(r["scenario"] for r in mine))
+        over = {e["scenario"] for e in regret_scenarios(rows, method, tried, baseline)}
+        still = regret_scenarios([*base, *mine], method, tried, baseline)
+        out[method] = {
+            "terminations": terminations,
+            "regret": [e["scenario"] for e in still if e["scenario"] in over],
+        }
+    return out
 
 
 def regret_scenarios(
@@ -868,23 +966,30 @@ def headline_checks(
     if "terminated_by_scenario" in report and baseline in report["runs"]:
         mine, theirs = (terminations_per_run(report, x) for x in (method, baseline))
         skipped = report["unavoidable_terminations"]
+        before = report.get("set_before_onset", {}).get(method, {}).get("terminations", {})
         add(
             "terminations",
             f"terminated episodes per run at most {baseline}'s (those no controller avoids "
             "left out)",
             f"{method} {mine:.2g}, {baseline} {theirs:.2g}"
-            + (f" (left out: {', '.join(skipped)})" if skipped else ""),
+            + (f" (left out: {', '.join(skipped)})" if skipped else "")
+            + (
+                " (set before the first onset, left out: "
+                + ", ".join(f"{n} x{k}" for n, k in before.items()) + ")"
+                if before else ""
+            ),
             mine <= theirs,
-        )
+        )  # fmt: skip
     if "regret" in report and method in report["regret"]:
         over = report["regret"][method]
+        early = report.get("set_before_onset", {}).get(method, {}).get("regret", [])
         add(
             "no_regret",
             f"on no scenario a mean post-onset RMSE above {REGRET_FACTOR} x {baseline}'s + "
             f"{REGRET_MARGIN} rad",
-            "none" if not over else ", ".join(
+            ("none" if not over else ", ".join(
                 f"{e['scenario']} {e['score']:.3g} > {e['bound']:.3g}" for e in over
-            ),
+            )) + (f" (set before the first onset, left out: {', '.join(early)})" if early else ""),
             not over,
         )  # fmt: skip
     if "fault_free" in runs_ci:
@@ -1228,10 +1333,15 @@ def safety_markdown(report: Mapping[str, Any]) -> str:
             "Terminated episodes per run over the suite (the recovery group apart)"
             + (f", leaving out {', '.join(skipped)} (every run terminated)" if skipped else "")
             + f"; scenarios (every group) where the mean post-onset RMSE over the runs exceeds "
-            f"{REGRET_FACTOR} x comp_pd's + {REGRET_MARGIN} rad (score > bound, runs above it).",
+            f"{REGRET_FACTOR} x comp_pd's + {REGRET_MARGIN} rad (score > bound, runs above it). "
+            "Set before the first onset: the terminations and scenarios above the bound that the "
+            "same runs repeat with their correction off from the scenario's first onset (the "
+            "loop handed to its inner law when the first event begins), left out of both "
+            "counts; '—': not run.",
             "",
-            "| method | terminations per run | comp_pd's | scenarios above the bound |",
-            "|---|---:|---:|---|",
+            "| method | terminations per run | comp_pd's | scenarios above the bound "
+            "| set before the first onset |",
+            "|---|---:|---:|---|---|",
         ]
         base = terminations_per_run(report, "comp_pd") if "comp_pd" in runs else math.nan
         for m, over in report["regret"].items():
@@ -1240,8 +1350,14 @@ def safety_markdown(report: Mapping[str, Any]) -> str:
                 f"{len(runs[m])})"
                 for e in over
             )
+            early = report.get("set_before_onset", {}).get(m)
+            early_text = "—" if early is None else ", ".join(
+                [f"{n} (terminated x{k})" for n, k in early["terminations"].items()]
+                + [f"{n} (above the bound)" for n in early["regret"]]
+            ) or "none"  # fmt: skip
             lines.append(
-                f"| {m} | {terminations_per_run(report, m):.2g} | {base:.2g} | {listed or 'none'} |"
+                f"| {m} | {terminations_per_run(report, m):.2g} | {base:.2g} | {listed or 'none'} "
+                f"| {early_text} |"
             )
         lines.append("")
     return "\n".join(lines)
