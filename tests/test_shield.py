@@ -297,11 +297,12 @@ def test_set_before_onset_leaves_out_what_the_handed_back_runs_repeat():
     assert pr.evaluation_report(rows, suite, ["comp_pd", "m"], reps=10)["set_before_onset"] == {}
 
 
-def test_handback_policy_zeroes_the_correction_from_the_step_holding_the_onset():
+def test_handback_policy_zeroes_the_correction_from_the_first_step_after_the_onset():
     policy = ev.HandbackPolicy(_Constant((0.5, -0.5)), [0.05, None], 0.02)
     actions = [policy.predict(np.zeros((2, 8)))[0] for _ in range(5)]
-    # Steps start at 0, 0.02, 0.04 (holds 0.05), ...: env 0 handed back from the third on.
-    np.testing.assert_array_equal([a[0] for a in actions], [[0.5, -0.5]] * 2 + [[0, 0]] * 3)
+    # Steps start at 0, 0.02, 0.04 (holds 0.05: the policy's), 0.06, ...: env 0 handed back
+    # from the fourth on.
+    np.testing.assert_array_equal([a[0] for a in actions], [[0.5, -0.5]] * 3 + [[0, 0]] * 2)
     np.testing.assert_array_equal([a[1] for a in actions], [[0.5, -0.5]] * 5)
 
 

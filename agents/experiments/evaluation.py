@@ -715,10 +715,11 @@ class HandbackPolicy:
 
     The counterfactual of a supervisor that hands the loop to its inner law the moment the
     first event begins. What the learned loop did before any fault or contact existed is the
-    policy's; from the policy step that holds the scenario's first onset on (the earliest any
-    supervisor could act, a little earlier than one could) the correction is 0, so the
-    loop is its inner law alone (the compensating PD, ``comp_pd``'s law, for a compensated
-    flavour; the PD for the others). An outcome this still gives was set before any residual
+    policy's, the correction held through the onset included; from the first policy step
+    that starts at or after the scenario's first onset (the earliest a supervisor acting at
+    the policy's rate could act) the correction is 0, so the loop is its inner law alone
+    (the compensating PD, ``comp_pd``'s law, for a compensated flavour; the PD for the
+    others). An outcome this still gives was set before any residual
     could exist (e.g. the torque a motor stuck at its onset locked): no supervisor, shield
     or re-engagement law acting on the fault could have changed it.
 
@@ -741,10 +742,12 @@ class HandbackPolicy:
         """The policy's actions, 0 in the rows whose first onset has come."""
         actions, state = self.policy.predict(observation, deterministic=deterministic)
         actions = np.array(actions, dtype=np.float32)
-        # The policy step's start time: the step that holds the onset is already handed back.
+        # The policy step's start time. The step that holds the onset keeps the policy's
+        # correction: no supervisor can see a fault before it begins, and the torque a motor
+        # stuck at its onset locks is the one commanded then.
         t = self.steps * self.policy_period
         self.steps += 1
-        actions[t + self.policy_period > self.onsets] = 0.0
+        actions[t >= self.onsets] = 0.0
         return actions, state
 
 
