@@ -75,7 +75,7 @@ try:  # the optional dependencies: one line naming the extras when one is missin
         available_methods,
         build_suite,
         comparison_jobs,
-        handback_rows,
+        handback_jobs,
         method_flavours,
         policy_summary,
         run_comparison,
@@ -826,15 +826,18 @@ def main(argv: Sequence[str] | None = None) -> int:
             run_comparison(plot_jobs, min(n_jobs, len(plot_jobs)), store=store)
             if plot_jobs else []
         )  # fmt: skip
-    # The learned runs that terminated or broke the no-regret bound, again with the loop handed
-    # back to its inner law at the first onset: what they repeat was set before any fault.
-    handback = [
-        row
-        for method, names in handback_candidates(rows, suite, policies).items()
-        for row in handback_rows(
-            method, available[method], [s for s in suite if s.name in set(names)], args.duration
-        )
-    ]
+        # The learned runs that terminated or broke the no-regret bound, again with the loop
+        # handed back to its inner law at the first onset: what they repeat was set before any
+        # fault existed.
+        back = [
+            job
+            for method, names in handback_candidates(rows, suite, policies).items()
+            for job in handback_jobs(
+                method, available[method], [s for s in suite if s.name in set(names)],
+                args.duration,
+            )
+        ]  # fmt: skip
+        handback = run_comparison(back, min(n_jobs, max(1, len(back))), store=store)
     wall = time.perf_counter() - start
 
     # Each row records the seeds it was run with (the suite's draws, the episode's reset).

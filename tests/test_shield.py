@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -337,3 +339,7 @@ def test_a_compensated_run_handed_back_at_once_is_comp_pd(tmp_path):
     assert plain["rmse"] != pytest.approx(comp["rmse"], rel=1e-4)  # the correction acts
     with pytest.raises(ValueError, match="baseline"):
         ev.handback_rows("comp_pd", [run], [at_once], 0.6)
+    with pytest.raises(ValueError, match="baseline"):
+        ev.compare_chunk("comp_pd", [at_once], 0.6, handback=True)
+    (job,) = ev.handback_jobs("tinyc", [run], [at_once], 0.6)
+    assert job.handback and job.key() != dataclasses.replace(job, handback=False).key()

@@ -144,6 +144,7 @@ __all__ = [
     "detection_time",
     "comparison_jobs",
     "expected_isolation_label",
+    "handback_jobs",
     "handback_rows",
     "init_worker",
     "method_definition",
@@ -661,6 +662,7 @@ def compare_chunk(
     duration: float,
     policy_dir: str | Path | None = None,
     run: str | None = None,
+    handback: bool = False,
 ) -> list[dict[str, Any]]:
     """Run one policy on several scenarios side by side in one vector env: their rows.
 
@@ -675,16 +677,25 @@ def compare_chunk(
         duration: Episode length (s).
         policy_dir: Folder of the learned policy (default: the shipped one of that name).
         run: The run's name in the rows (default: ``policy_name``).
+        handback: The learned correction 0 from each scenario's first onset on
+            (:class:`HandbackPolicy`).
 
     Returns:
         One row per scenario (keys :data:`ROW_KEYS`), in order.
 
     Raises:
-        ValueError: If the policy is unknown or its folder invalid.
+        ValueError: If the policy is unknown or its folder invalid, or ``handback`` is asked
+            of a baseline.
     """
     scenarios = [Scenario.from_dict(s) if isinstance(s, dict) else s for s in scenarios]
     start = time.perf_counter()
+    if handback and split_method(policy_name)[0] in BASELINES:
+        raise ValueError(f"{policy_name!r} is a baseline: it has no correction to hand back")
     envs, policy = closed_loop_batch(policy_name, scenarios, duration, policy_dir)
+    if handback:
+        base = envs.unwrapped
+        period = base._inner.inner_steps * base.settings.action_repeat * base.settings.sim_dt
+        policy = HandbackPolicy(policy, [s.onset_time() for s in scenarios], period)
     n = len(scenarios)
     metrics: list[dict[str, Any] | None] = [None] * n
 
@@ -751,17 +762,17 @@ class HandbackPolicy:
         return actions, state
 
 
-def handback_rows(
+def handback_jobs(
     policy_name: str,
     runs: Sequence[PolicyRun],
     scenarios: Sequence[Scenario],
     duration: float,
-) -> list[dict[str, Any]]:
+) -> list[ComparisonJob]:
     """Every run of a learned method on ``scenarios``, handed back at the first onset.
 
-    Each (run, scenario) episode as the comparison runs it (:func:`closed_loop_batch`, the
-    same reset seed) with :class:`HandbackPolicy` around the policy: the rows
-    (:data:`ROW_KEYS`) of the counterfactual, which
+    Each (run, scenario) episode as the comparison runs it (the same batched loop and reset
+    seed) with :class:`HandbackPolicy` around the policy (``ComparisonJob.handback``): their
+    rows (:func:`run_comparison`) are the counterfactual
     :func:`flexarm_gym.agents.experiments.protocol.evaluation_report` uses to leave out what
     was set before the first onset.
 
@@ -772,47 +783,31 @@ def handback_rows(
         duration: Episode length (s).
 
     Returns:
-        One row per (run, scenario), run by run.
+        The jobs, in (scenario, run) order.
 
     Raises:
         ValueError: If ``policy_name`` is a baseline (it has no correction to hand back).
     """
     if split_method(policy_name)[0] in BASELINES:
         raise ValueError(f"{policy_name!r} is a baseline: it has no correction to hand back")
-    scenarios = list(scenarios)
-    rows: list[dict[str, Any]] = []
-    if not scenarios:
-        return rows
-    for run in runs:
-        rows += _handback_run(policy_name, run, scenarios, duration)
-    return rows
+    return [
+        dataclasses.replace(job, handback=True)
+        for job in comparison_jobs(scenarios, {policy_name: list(runs)}, duration)
+    ]
 
 
-def _handback_run(
-    policy_name: str, run: PolicyRun, scenarios: list[Scenario], duration: float
+def handback_rows(
+    policy_name: str,
+    runs: Sequence[PolicyRun],
+    scenarios: Sequence[Scenario],
+    duration: float,
 ) -> list[dict[str, Any]]:
-    """One run's rows of :func:`handback_rows`: its scenarios side by side."""
-    envs, policy = closed_loop_batch(policy_name, scenarios, duration, run.folder)
-    base = envs.unwrapped
-    period = base._inner.inner_steps * base.settings.action_repeat * base.settings.sim_dt
-    handback = HandbackPolicy(policy, [s.onset_time() for s in scenarios], period)
-    metrics: list[dict[str, Any]] = [{} for _ in scenarios]
+    """The rows of :func:`handback_jobs`, run in this process.
 
-    def read(i: int) -> None:
-        metrics[i] = base.metrics.result(i)
-
-    try:
-        episodes = run_vector_episodes(
-            envs, handback, seed=[RESET_SEED] * len(scenarios), on_end=read
-        )
-    finally:
-        envs.close()
-    rows = []
-    for i, scenario in enumerate(scenarios):
-        row = {"policy": policy_name, "run": run.name, "scenario": scenario.name, **metrics[i],
-               "terminated": bool(episodes.terminated[i]), "wall_time": 0.0}  # fmt: skip
-        rows.append({key: row[key] for key in ROW_KEYS})
-    return rows
+    Raises:
+        ValueError: If ``policy_name`` is a baseline.
+    """
+    return run_comparison(handback_jobs(policy_name, runs, scenarios, duration))
 
 
 def _policy_folder(policy_name: str, policy_dir: str | Path | None) -> str | Path:
@@ -844,6 +839,8 @@ class ComparisonJob:
         duration: Episode length (s).
         record_series: Keep the time series (:func:`compare_episode`).
         run: The run's name (None: the method's).
+        handback: The correction 0 from the first onset on (:class:`HandbackPolicy`; a
+            learned method only, batched, never with the series).
     """
 
     policy: str
@@ -852,6 +849,7 @@ class ComparisonJob:
     duration: float
     record_series: bool = False
     run: str | None = None
+    handback: bool = False
 
     def key(self) -> str:
         """A file-name key that changes with anything the episode depends on.
@@ -868,6 +866,7 @@ class ComparisonJob:
             "scenario": self.scenario.to_dict(),
             "duration": self.duration,
             "record_series": self.record_series,
+            "handback": self.handback,
         }
         digest = hashlib.sha256(json.dumps(description, sort_keys=True).encode()).hexdigest()
         name = re.sub(r"[^A-Za-z0-9_.=+-]", "_", f"{self.run or self.policy}.{self.scenario.name}")
@@ -884,6 +883,7 @@ class ComparisonChunk:
         scenarios: The scenarios.
         duration: Episode length (s).
         run: The run's name (None: the method's).
+        handback: The correction 0 from each scenario's first onset on (:class:`HandbackPolicy`).
     """
 
     policy: str
@@ -891,6 +891,7 @@ class ComparisonChunk:
     scenarios: tuple[Scenario, ...]
     duration: float
     run: str | None = None
+    handback: bool = False
 
     def key(self) -> str:
         """A file-name key that changes with anything the episodes depend on.
@@ -904,10 +905,12 @@ class ComparisonChunk:
             "run": self.run,
             "scenarios": [s.to_dict() for s in self.scenarios],
             "duration": self.duration,
+            "handback": self.handback,
         }
         digest = hashlib.sha256(json.dumps(description, sort_keys=True).encode()).hexdigest()
         first = self.scenarios[0].name if self.scenarios else "none"
         name = f"{self.run or self.policy}.{first}+{len(self.scenarios)}"
+        name += ".handback" if self.handback else ""
         name = re.sub(r"[^A-Za-z0-9_.=+-]", "_", name)
         return f"{name[:150]}.{digest[:20]}"
 
@@ -938,16 +941,17 @@ def comparison_units(
     groups: dict[tuple[Any, ...], list[int]] = {}
     singles: list[tuple[ComparisonJob | ComparisonChunk, list[int]]] = []
     for index, job in enumerate(jobs):
-        if job.record_series:
+        if job.record_series and not job.handback:
             singles.append((job, [index]))
         else:
-            groups.setdefault((job.policy, job.run, job.policy_dir, job.duration), []).append(index)
+            key = (job.policy, job.run, job.policy_dir, job.duration, job.handback)
+            groups.setdefault(key, []).append(index)
     units: list[tuple[ComparisonJob | ComparisonChunk, list[int]]] = []
-    for (policy, run, folder, duration), indices in groups.items():
+    for (policy, run, folder, duration, handback), indices in groups.items():
         for k in range(0, len(indices), chunk_size):
             part = indices[k : k + chunk_size]
             chunk = ComparisonChunk(
-                policy, folder, tuple(jobs[i].scenario for i in part), duration, run
+                policy, folder, tuple(jobs[i].scenario for i in part), duration, run, handback
             )
             units.append((chunk, part))
     return units + singles
@@ -1077,7 +1081,9 @@ def run_comparison_unit(unit: ComparisonJob | ComparisonChunk) -> list[dict[str,
     """Worker entry: the rows of one unit (:func:`comparison_units`)."""
     if isinstance(unit, ComparisonJob):
         return [run_comparison_job(unit)]
-    return compare_chunk(unit.policy, unit.scenarios, unit.duration, unit.policy_dir, unit.run)
+    return compare_chunk(
+        unit.policy, unit.scenarios, unit.duration, unit.policy_dir, unit.run, unit.handback
+    )
 
 
 def init_worker(use_torch: bool) -> None:
