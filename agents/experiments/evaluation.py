@@ -132,6 +132,7 @@ __all__ = [
     "ComparisonChunk",
     "ComparisonJob",
     "ComparisonMetrics",
+    "HandbackPolicy",
     "PolicyRun",
     "available_methods",
     "available_policies",
@@ -143,7 +144,10 @@ __all__ = [
     "detection_time",
     "comparison_jobs",
     "expected_isolation_label",
+    "handback_jobs",
+    "handback_rows",
     "init_worker",
+    "method_definition",
     "policy_summary",
     "recovery_scenarios",
     "run_comparison",
@@ -332,8 +336,8 @@ def split_method(name: str) -> tuple[str, ShieldSettings | None]:
     A name without ``+`` has no shield; after ``+`` comes one of
     :data:`flexarm_gym.agents.residual_policy.SHIELD_VARIANTS` (``shield``, ``shield_error``,
     ``shield_ident``, ``shield_rate``, ``shield_arm``): the same runs, their correction
-    supervised. A variant's settings are fixed by its name, which the job keys hash: change
-    a variant's settings and a ``--resume`` would reuse results of the old ones.
+    supervised. The job keys hash the variant's settings, not only its name
+    (:func:`method_definition`): change what a variant means and ``--resume`` runs it again.
 
     Raises:
         ValueError: If the variant is unknown, or a baseline is given a shield.
@@ -658,6 +662,7 @@ def compare_chunk(
     duration: float,
     policy_dir: str | Path | None = None,
     run: str | None = None,
+    handback: bool = False,
 ) -> list[dict[str, Any]]:
     """Run one policy on several scenarios side by side in one vector env: their rows.
 
@@ -672,16 +677,25 @@ def compare_chunk(
         duration: Episode length (s).
         policy_dir: Folder of the learned policy (default: the shipped one of that name).
         run: The run's name in the rows (default: ``policy_name``).
+        handback: The learned correction 0 from each scenario's first onset on
+            (:class:`HandbackPolicy`).
 
     Returns:
         One row per scenario (keys :data:`ROW_KEYS`), in order.
 
     Raises:
-        ValueError: If the policy is unknown or its folder invalid.
+        ValueError: If the policy is unknown or its folder invalid, or ``handback`` is asked
+            of a baseline.
     """
     scenarios = [Scenario.from_dict(s) if isinstance(s, dict) else s for s in scenarios]
     start = time.perf_counter()
+    if handback and split_method(policy_name)[0] in BASELINES:
+        raise ValueError(f"{policy_name!r} is a baseline: it has no correction to hand back")
     envs, policy = closed_loop_batch(policy_name, scenarios, duration, policy_dir)
+    if handback:
+        base = envs.unwrapped
+        period = base._inner.inner_steps * base.settings.action_repeat * base.settings.sim_dt
+        policy = HandbackPolicy(policy, [s.onset_time() for s in scenarios], period)
     n = len(scenarios)
     metrics: list[dict[str, Any] | None] = [None] * n
 
@@ -705,6 +719,95 @@ def compare_chunk(
         }
         rows.append({key: row[key] for key in ROW_KEYS})
     return rows
+
+
+class HandbackPolicy:
+    """A learned policy whose correction is 0 from each env's first onset on.
+
+    The counterfactual of a supervisor that hands the loop to its inner law the moment the
+    first event begins. What the learned loop did before any fault or contact existed is the
+    policy's, the correction held through the onset included; from the first policy step
+    that starts at or after the scenario's first onset (the earliest a supervisor acting at
+    the policy's rate could act) the correction is 0, so the loop is its inner law alone
+    (the compensating PD, ``comp_pd``'s law, for a compensated flavour; the PD for the
+    others). An outcome this still gives was set before any residual
+    could exist (e.g. the torque a motor stuck at its onset locked): no supervisor, shield
+    or re-engagement law acting on the fault could have changed it.
+
+    Args:
+        policy: The policy, acting on a batch of observations (one row per env).
+        onsets: Each env's first onset (s), None for a scenario without events (never
+            handed back).
+        policy_period: Time between two ``predict`` calls (s).
+    """
+
+    def __init__(
+        self, policy: Policy, onsets: Sequence[float | None], policy_period: float
+    ) -> None:
+        self.policy = policy
+        self.onsets = np.array([math.inf if t is None else float(t) for t in onsets])
+        self.policy_period = float(policy_period)
+        self.steps = 0
+
+    def predict(self, observation: Any, deterministic: bool = True) -> tuple[np.ndarray, Any]:
+        """The policy's actions, 0 in the rows whose first onset has come."""
+        actions, state = self.policy.predict(observation, deterministic=deterministic)
+        actions = np.array(actions, dtype=np.float32)
+        # The policy step's start time. The step that holds the onset keeps the policy's
+        # correction: no supervisor can see a fault before it begins, and the torque a motor
+        # stuck at its onset locks is the one commanded then.
+        t = self.steps * self.policy_period
+        self.steps += 1
+        actions[t >= self.onsets] = 0.0
+        return actions, state
+
+
+def handback_jobs(
+    policy_name: str,
+    runs: Sequence[PolicyRun],
+    scenarios: Sequence[Scenario],
+    duration: float,
+) -> list[ComparisonJob]:
+    """Every run of a learned method on ``scenarios``, handed back at the first onset.
+
+    Each (run, scenario) episode as the comparison runs it (the same batched loop and reset
+    seed) with :class:`HandbackPolicy` around the policy (``ComparisonJob.handback``): their
+    rows (:func:`run_comparison`) are the counterfactual
+    :func:`flexarm_gym.agents.experiments.protocol.evaluation_report` uses to leave out what
+    was set before the first onset.
+
+    Args:
+        policy_name: A learned method's name (a shield suffix allowed).
+        runs: Its runs.
+        scenarios: The scenarios.
+        duration: Episode length (s).
+
+    Returns:
+        The jobs, in (scenario, run) order.
+
+    Raises:
+        ValueError: If ``policy_name`` is a baseline (it has no correction to hand back).
+    """
+    if split_method(policy_name)[0] in BASELINES:
+        raise ValueError(f"{policy_name!r} is a baseline: it has no correction to hand back")
+    return [
+        dataclasses.replace(job, handback=True)
+        for job in comparison_jobs(scenarios, {policy_name: list(runs)}, duration)
+    ]
+
+
+def handback_rows(
+    policy_name: str,
+    runs: Sequence[PolicyRun],
+    scenarios: Sequence[Scenario],
+    duration: float,
+) -> list[dict[str, Any]]:
+    """The rows of :func:`handback_jobs`, run in this process.
+
+    Raises:
+        ValueError: If ``policy_name`` is a baseline.
+    """
+    return run_comparison(handback_jobs(policy_name, runs, scenarios, duration))
 
 
 def _policy_folder(policy_name: str, policy_dir: str | Path | None) -> str | Path:
@@ -736,6 +839,8 @@ class ComparisonJob:
         duration: Episode length (s).
         record_series: Keep the time series (:func:`compare_episode`).
         run: The run's name (None: the method's).
+        handback: The correction 0 from the first onset on (:class:`HandbackPolicy`; a
+            learned method only, batched, never with the series).
     """
 
     policy: str
@@ -744,22 +849,24 @@ class ComparisonJob:
     duration: float
     record_series: bool = False
     run: str | None = None
+    handback: bool = False
 
     def key(self) -> str:
         """A file-name key that changes with anything the episode depends on.
 
-        ``<run>.<scenario>.<hash>``, the hash covering the method, the run, the scenario's
-        full description, the duration, ``record_series`` and the bytes of the run's
-        ``model.zip`` and ``config.json``: a stored result is reused only for the same
-        episode of the same model.
+        ``<run>.<scenario>.<hash>``, the hash covering what defines the method
+        (:func:`method_definition`: its name, the run's ``model.zip`` and ``config.json``,
+        its shield's settings, the package's code), the run, the scenario's full
+        description, the duration and ``record_series``: a stored result is reused only for
+        the same episode of the same method.
         """
         description = {
-            "policy": self.policy,
+            **method_definition(self.policy, self.policy_dir),
             "run": self.run,
             "scenario": self.scenario.to_dict(),
             "duration": self.duration,
             "record_series": self.record_series,
-            "files": None if self.policy_dir is None else _folder_digest(self.policy_dir),
+            "handback": self.handback,
         }
         digest = hashlib.sha256(json.dumps(description, sort_keys=True).encode()).hexdigest()
         name = re.sub(r"[^A-Za-z0-9_.=+-]", "_", f"{self.run or self.policy}.{self.scenario.name}")
@@ -776,6 +883,7 @@ class ComparisonChunk:
         scenarios: The scenarios.
         duration: Episode length (s).
         run: The run's name (None: the method's).
+        handback: The correction 0 from each scenario's first onset on (:class:`HandbackPolicy`).
     """
 
     policy: str
@@ -783,24 +891,26 @@ class ComparisonChunk:
     scenarios: tuple[Scenario, ...]
     duration: float
     run: str | None = None
+    handback: bool = False
 
     def key(self) -> str:
         """A file-name key that changes with anything the episodes depend on.
 
-        ``<run>.<first scenario>+<count>.<hash>``, the hash covering the method, the run,
-        every scenario's full description (in order), the duration and the bytes of the
-        run's ``model.zip`` and ``config.json``.
+        ``<run>.<first scenario>+<count>.<hash>``, the hash covering what defines the method
+        (:func:`method_definition`), the run, every scenario's full description (in order)
+        and the duration.
         """
         description = {
-            "policy": self.policy,
+            **method_definition(self.policy, self.policy_dir),
             "run": self.run,
             "scenarios": [s.to_dict() for s in self.scenarios],
             "duration": self.duration,
-            "files": None if self.policy_dir is None else _folder_digest(self.policy_dir),
+            "handback": self.handback,
         }
         digest = hashlib.sha256(json.dumps(description, sort_keys=True).encode()).hexdigest()
         first = self.scenarios[0].name if self.scenarios else "none"
         name = f"{self.run or self.policy}.{first}+{len(self.scenarios)}"
+        name += ".handback" if self.handback else ""
         name = re.sub(r"[^A-Za-z0-9_.=+-]", "_", name)
         return f"{name[:150]}.{digest[:20]}"
 
@@ -831,19 +941,76 @@ def comparison_units(
     groups: dict[tuple[Any, ...], list[int]] = {}
     singles: list[tuple[ComparisonJob | ComparisonChunk, list[int]]] = []
     for index, job in enumerate(jobs):
-        if job.record_series:
+        if job.record_series and not job.handback:
             singles.append((job, [index]))
         else:
-            groups.setdefault((job.policy, job.run, job.policy_dir, job.duration), []).append(index)
+            key = (job.policy, job.run, job.policy_dir, job.duration, job.handback)
+            groups.setdefault(key, []).append(index)
     units: list[tuple[ComparisonJob | ComparisonChunk, list[int]]] = []
-    for (policy, run, folder, duration), indices in groups.items():
+    for (policy, run, folder, duration, handback), indices in groups.items():
         for k in range(0, len(indices), chunk_size):
             part = indices[k : k + chunk_size]
             chunk = ComparisonChunk(
-                policy, folder, tuple(jobs[i].scenario for i in part), duration, run
+                policy, folder, tuple(jobs[i].scenario for i in part), duration, run, handback
             )
             units.append((chunk, part))
     return units + singles
+
+
+def method_definition(policy: str, policy_dir: str | None) -> dict[str, Any]:
+    """Everything that defines what a method does in an episode, for the job keys.
+
+    A stored result may be reused (``flexarm-compare --resume``) only for the same method,
+    and a method is more than its name: a shield suffix names settings that can change
+    (:data:`flexarm_gym.agents.residual_policy.SHIELD_VARIANTS`), a run's folder can be
+    retrained in place, and the baselines' laws, the simulator and the monitor are the
+    package's code.
+
+    Args:
+        policy: The method's name, with its shield suffix if any (:func:`split_method`).
+        policy_dir: The run's folder (None for the baselines).
+
+    Returns:
+        A JSON-serialisable dict: the name, the sha256 of the run's ``model.zip`` and
+        ``config.json`` (None without a folder), the shield's settings (None without one)
+        and the sha256 of the package's Python sources.
+
+    Raises:
+        ValueError: If the name's shield variant is unknown (:func:`split_method`).
+    """
+    _, shield = split_method(policy)
+    return {
+        "policy": policy,
+        "files": None if policy_dir is None else _folder_digest(policy_dir),
+        "shield": None if shield is None else dataclasses.asdict(shield),
+        "code": _code_digest(),
+    }
+
+
+@functools.cache
+def _code_digest() -> str:
+    """sha256 of the Python sources of the core, the wrappers and the agents (as installed).
+
+    The scripts are left out: they parse arguments and write files, and an episode's result
+    does not depend on them.
+    """
+    import flexarm_gym.agents
+    import flexarm_gym.wrappers
+
+    # By module name: a wheel has the wrappers and agents inside flexarm_gym/, an editable
+    # install has them in folders of their own; either way each module is hashed once.
+    modules: dict[str, Path] = {}
+    for package in (flexarm_gym, flexarm_gym.wrappers, flexarm_gym.agents):
+        root = Path(package.__file__).parent
+        for path in root.rglob("*.py"):
+            module = ".".join((package.__name__, *path.relative_to(root).with_suffix("").parts))
+            if not module.startswith("flexarm_gym.scripts"):
+                modules[module] = path
+    h = hashlib.sha256()
+    for module in sorted(modules):
+        h.update(module.encode())
+        h.update(modules[module].read_bytes())
+    return h.hexdigest()
 
 
 @functools.cache
@@ -914,7 +1081,9 @@ def run_comparison_unit(unit: ComparisonJob | ComparisonChunk) -> list[dict[str,
     """Worker entry: the rows of one unit (:func:`comparison_units`)."""
     if isinstance(unit, ComparisonJob):
         return [run_comparison_job(unit)]
-    return compare_chunk(unit.policy, unit.scenarios, unit.duration, unit.policy_dir, unit.run)
+    return compare_chunk(
+        unit.policy, unit.scenarios, unit.duration, unit.policy_dir, unit.run, unit.handback
+    )
 
 
 def init_worker(use_torch: bool) -> None:
