@@ -10,13 +10,16 @@ Outputs in ``--out`` (through :mod:`flexarm_gym.agents.experiments.outputs`: a f
 ``previous/``, a lock against a second run): ``leaderboard.md`` and ``leaderboard.json``
 (detector x setting with 95 % intervals; the JSON holds every score, the confusion
 matrices and the delays), ``roc.png``, ``delays.png``, ``confusion.png``, and with
-``--save-data`` the labelled splits as ``data/<setting>_<split>.npz``.
+``--save-data`` the labelled splits as ``data/<setting>_<split>.npz``. ``jobs/`` keeps every
+finished (setting, detector) row and its ROC points: ``--resume`` reuses those of the same
+sizes and seed (a killed run resumes where it was; a setting whose rows are all there
+generates no data), otherwise they are cleared first.
 
 Usage::
 
     flexarm-fdi-benchmark [--out results/fdi] [--quick] [--settings ideal realistic ood]
         [--detectors NAME...] [--detector package.module:Class ...] [--seed 0]
-        [--save-data] [--no-progress]
+        [--save-data] [--resume] [--no-progress]
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from __future__ import annotations
 import argparse
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
 from flexarm_gym.agents.experiments import cli as _cli
 
@@ -72,6 +76,11 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
         "--save-data", action="store_true",
         help="also write the labelled splits as data/<setting>_<split>.npz",
     )  # fmt: skip
+    parser.add_argument(
+        "--resume", action="store_true",
+        help="reuse the rows finished in --out/jobs by an earlier (killed) run of the same "
+        "sizes and seed",
+    )  # fmt: skip
     _cli.add_no_progress(parser)
     return parser.parse_args(argv)
 
@@ -88,13 +97,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     detectors = [*builtin, *args.detector]
     sizes = QUICK if args.quick else SIZES
     for spec in detectors:  # a bad import path is one error line, before the folder is touched
-        make_detector(spec)
+        try:
+            make_detector(spec)
+        except ModuleNotFoundError as err:  # a learned detector without the fdi extra
+            _cli.exit_missing_extras("flexarm-fdi-benchmark", ("fdi",), err)
     outputs = OutputRun(args.out, "flexarm-fdi-benchmark", args, results=RESULT_FILES,
                         seeds={"episodes": args.seed, "bootstrap": args.seed}).start()  # fmt: skip
+    store = Path(args.out) / "jobs"  # beside the staged results, kept across runs
+    if not args.resume and store.is_dir():
+        for stale in (*store.glob("*.json"), *store.glob("*.npz")):
+            stale.unlink()
     start = time.perf_counter()
     say = (lambda line: None) if args.no_progress else (lambda line: print(line, flush=True))
     result = run_benchmark(detectors, args.settings, sizes, args.seed, out=outputs.stage,
-                           save_data=args.save_data, progress=say)  # fmt: skip
+                           save_data=args.save_data, progress=say, store=store,
+                           resume=args.resume)  # fmt: skip
     wall = time.perf_counter() - start
     result["wall_time_s"] = wall
     table = leaderboard_markdown(result)

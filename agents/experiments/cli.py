@@ -193,8 +193,9 @@ def writable_path(text: str) -> Path:
 #: The top-level modules of the optional dependencies (pyproject's extras): a missing one is
 #: the installation's, reported in one line; any other missing module is a bug (traceback).
 OPTIONAL_MODULES = frozenset({
-    "h5py", "imageio_ffmpeg", "jax", "matplotlib", "minari", "moviepy", "pandas", "ray",
-    "rich", "rl_zoo3", "rliable", "stable_baselines3", "torch", "tqdm", "yaml",
+    "h5py", "imageio_ffmpeg", "jax", "matplotlib", "minari", "moviepy", "pandas", "pyod",
+    "ray", "rich", "rl_zoo3", "rliable", "sklearn", "stable_baselines3", "torch", "tqdm",
+    "yaml",
 })  # fmt: skip
 
 

@@ -6,8 +6,12 @@ the labelled splits on the vector env (:mod:`flexarm_gym.fdi.data`: train, valid
 test on disjoint seeds; the ``ood`` setting's test split from
 :data:`flexarm_gym.fdi.data.OOD_RANGES`), fits every detector on the training split, replays
 the test split through it (:func:`flexarm_gym.fdi.data.run_detector`) and scores it
-(:func:`flexarm_gym.fdi.protocol.summarize`). A detector that needs the measured full state is
-scored only where the setting measures it (``ideal``).
+(:func:`flexarm_gym.fdi.protocol.summarize`). A detector whose ``fit`` takes a
+``validation`` split gets it (the learned ones set their alarm threshold on it). A learned
+detector (:data:`LEARNED_DETECTORS`, the ``fdi`` extra) is trained and scored once per
+training seed, and its row pools the seeds: the bootstrap resamples (scenario, seed) pairs.
+A detector that needs the measured full state is scored only where the setting measures it
+(``ideal``). With a ``store``, every finished row is kept there for a resumed run.
 
 A setting is a named recipe of env arguments (and the ranges its events are drawn from), so
 the plant-realism options of issue 24 item 1 (friction, actuator lag, a 4-mode plant) join
@@ -17,6 +21,7 @@ what exists: noise, quantization, 5 % parameter error.
 
 from __future__ import annotations
 
+import inspect
 import json
 import math
 import time
@@ -36,6 +41,7 @@ from flexarm_gym.fdi.adapters import MonitorDetector
 from flexarm_gym.fdi.data import (
     OOD_RANGES,
     TRAINING_RANGES,
+    DetectorTrace,
     EventRanges,
     LabelledData,
     event_scenarios,
@@ -48,6 +54,7 @@ from flexarm_gym.fdi.protocol import roc_curve, step_scores, summarize
 
 __all__ = [
     "DETECTORS",
+    "LEARNED_DETECTORS",
     "QUICK",
     "SETTINGS",
     "SIZES",
@@ -140,6 +147,37 @@ DETECTORS: dict[str, Callable[[], Any]] = {
 }
 
 
+def _learned(kind: str) -> Callable[[int], Any]:
+    """A factory of the learned detector ``kind`` for a training seed (the ``fdi`` extra)."""
+
+    def build(seed: int = 0) -> Any:
+        # Imported here: the learned detectors need the fdi extra, the rest of the benchmark
+        # does not (a missing module is the one-line message of the console script).
+        from flexarm_gym.agents.detectors import learned
+
+        if kind == "pyod_iforest":
+            return learned.PyODDetector("iforest", seed=seed, name=kind)
+        if kind == "cnn_classifier":
+            return learned.WindowClassifier(seed=seed, name=kind)
+        return learned.HybridClassifier(_OBSERVER_MONITOR, seed=seed, name=kind)
+
+    return build
+
+
+#: The learned baselines (:mod:`flexarm_gym.agents.detectors.learned`, the ``fdi`` extra):
+#: factories of a training seed; each is trained and scored once per seed of
+#: :attr:`Sizes.training_seeds`.
+LEARNED_DETECTORS: dict[str, Callable[[int], Any]] = {
+    # Isolation Forest on window summaries of the readings and commands, fault-free only.
+    "pyod_iforest": _learned("pyod_iforest"),
+    # A 1-D CNN on windows of readings and commands, trained on the labels.
+    "cnn_classifier": _learned("cnn_classifier"),
+    # The same CNN on the observer monitor's residual, sigma(t) and innovation.
+    "hybrid_classifier": _learned("hybrid_classifier"),
+}
+DETECTORS.update(LEARNED_DETECTORS)
+
+
 @dataclass(frozen=True)
 class Sizes:
     """How many episodes each split holds (multiples of the 4 event groups) and how long.
@@ -150,6 +188,7 @@ class Sizes:
         test: Test episodes.
         duration: Episode length (s).
         replications: Bootstrap replications of the intervals.
+        training_seeds: Training seeds of each learned detector (its scores pool them).
     """
 
     train: int
@@ -157,31 +196,74 @@ class Sizes:
     test: int
     duration: float
     replications: int
+    training_seeds: int = 3
 
 
 #: The default run's sizes, and ``--quick``'s (for CI).
 SIZES = Sizes(train=32, validation=16, test=64, duration=10.0, replications=1000)
-QUICK = Sizes(train=4, validation=4, test=8, duration=10.0, replications=100)
+QUICK = Sizes(train=4, validation=4, test=8, duration=10.0, replications=100, training_seeds=1)
 
 
-def builtin_detector(name: str) -> Any:
-    """A fresh built-in detector (:data:`DETECTORS`).
+def builtin_detector(name: str, seed: int = 0) -> Any:
+    """A fresh built-in detector (:data:`DETECTORS`); ``seed`` trains a learned one.
 
     Raises:
         ValueError: If ``name`` is not one of them.
+        ModuleNotFoundError: For a learned one without the ``fdi`` extra.
     """
     if name not in DETECTORS:
         raise ValueError(f"unknown detector {name!r}; built in: {sorted(DETECTORS)}")
-    return DETECTORS[name]()
+    return LEARNED_DETECTORS[name](seed) if name in LEARNED_DETECTORS else DETECTORS[name]()
 
 
-def make_detector(spec: str) -> Any:
+def make_detector(spec: str, seed: int = 0) -> Any:
     """A built-in detector by name, or a user's by import path ``module:Class``.
 
     Raises:
         ValueError: For an unknown name or a bad import path.
     """
-    return load_detector(spec) if ":" in spec else builtin_detector(spec)
+    return load_detector(spec) if ":" in spec else builtin_detector(spec, seed)
+
+
+def _fit(detector: Any, train: LabelledData, validation: LabelledData) -> Any:
+    """Fit ``detector`` on ``train`` (and ``validation`` where its ``fit`` takes one)."""
+    fit = getattr(detector, "fit", None)
+    if fit is None:
+        return detector
+    try:
+        takes_validation = "validation" in inspect.signature(fit).parameters
+    except (TypeError, ValueError):  # a builtin or C-implemented fit
+        takes_validation = False
+    fitted = fit(train, validation=validation) if takes_validation else fit(train)
+    return fitted or detector
+
+
+def _stack(parts: Sequence[tuple[LabelledData, DetectorTrace]]) -> tuple[LabelledData, Any]:
+    """One data set and trace of the (data, trace) pairs of several training seeds.
+
+    The same test episodes once per seed: the protocol's bootstrap, which resamples episodes
+    within their event class, then resamples (scenario, training seed) pairs.
+    """
+    if len(parts) == 1:
+        return parts[0]
+    datas = [d for d, _ in parts]
+
+    def cat(name: str) -> np.ndarray | None:
+        values = [getattr(d, name) for d in datas]
+        return None if values[0] is None else np.concatenate(values)
+
+    data = LabelledData(
+        cat("outputs"), cat("q"), cat("qd"), cat("u"), cat("t"), cat("active"), cat("length"),
+        cat("event_label"), cat("onset"), cat("scenario"), cat("seed"), dict(datas[0].meta),
+    )  # fmt: skip
+    trace = DetectorTrace(*(np.concatenate([getattr(t, f) for _, t in parts])
+                            for f in DetectorTrace._fields))  # fmt: skip
+    return data, trace
+
+
+#: The per-seed figures a row of a learned detector keeps (its spread over training seeds).
+_PER_SEED_KEYS = ("false_alarm_rate", "detection_rate", "median_time_to_detect", "f1_actuator",
+                  "f1_sensor", "f1_contact", "auroc")  # fmt: skip
 
 
 def _split_data(
@@ -202,6 +284,90 @@ def _split_data(
     return cache[key]
 
 
+def _slug(text: str) -> str:
+    """``text`` as a file name's stem (letters, digits, ``_``, ``-`` and ``.`` kept)."""
+    return "".join(c if c.isalnum() or c in "_-." else "_" for c in text)
+
+
+def _job_fingerprint(setting: BenchmarkSetting, spec: str, sizes: Sizes, seed: int) -> str:
+    """What a stored score depends on: a resumed run reuses it only where this is the same."""
+    return json.dumps(
+        {"spec": spec, "setting": setting.name, "env": _plain(dict(setting.env)),
+         "ranges": _plain(setting.test_ranges.__dict__), "sizes": sizes.__dict__,
+         "seed": seed},
+        sort_keys=True, default=str,
+    )  # fmt: skip
+
+
+def _load_job(store: Path, stem: str, fingerprint: str) -> tuple[dict, Any] | None:
+    """A stored (row, ROC points) of this fingerprint, or None."""
+    path = store / f"{stem}.json"
+    try:
+        job = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    if job.get("fingerprint") != fingerprint:
+        return None
+    if "skipped" in job["row"]:
+        return job["row"], None
+    try:
+        with np.load(store / f"{stem}.npz", allow_pickle=False) as z:
+            return job["row"], (z["scores"], z["positive"])
+    except (OSError, ValueError, KeyError):
+        return None
+
+
+def _save_job(store: Path, stem: str, fingerprint: str, row: dict, roc: Any) -> None:
+    """Keep a finished (row, ROC points) for ``--resume``; the JSON last, so it marks done."""
+    store.mkdir(parents=True, exist_ok=True)
+    if roc is not None:
+        with open(store / f"{stem}.npz.tmp", "wb") as f:
+            np.savez_compressed(f, scores=roc[0], positive=roc[1])
+        (store / f"{stem}.npz.tmp").replace(store / f"{stem}.npz")
+    text = json.dumps(_plain({"fingerprint": fingerprint, "row": row}), allow_nan=False)
+    (store / f"{stem}.json.tmp").write_text(text)
+    (store / f"{stem}.json.tmp").replace(store / f"{stem}.json")
+
+
+#: Every how many steps the ROC curves and the per-step rankings read a score.
+SCORE_STRIDE = 5
+
+
+def _score_detector(
+    spec: str,
+    built: Any,
+    setting: str,
+    data: Mapping[str, LabelledData],
+    sizes: Sizes,
+    seed: int,
+) -> tuple[dict[str, Any], Any]:
+    """One leaderboard row (and its ROC points): fit, replay and score ``spec``.
+
+    A learned detector is trained and scored once per training seed; its summary pools the
+    seeds (:func:`_stack`), and ``training_seeds`` keeps each seed's headline figures.
+    """
+    seeds = range(sizes.training_seeds) if spec in LEARNED_DETECTORS else (None,)
+    parts, per_seed, row = [], [], {}
+    for training_seed in seeds:
+        detector = built if training_seed is None else make_detector(spec, training_seed)
+        row = {"detector": getattr(detector, "name", spec), "setting": setting, "spec": spec}
+        if getattr(detector, "needs_state", False) and data["test"].q is None:
+            row["skipped"] = "needs the measured full state, which this setting lacks"
+            return row, None
+        detector = _fit(detector, data["train"], data["validation"])
+        trace = run_detector(detector, data["test"])
+        parts.append((data["test"], trace))
+        if training_seed is not None:
+            one = summarize(data["test"], trace, 0, seed)
+            per_seed.append({"seed": training_seed, **{k: one[k] for k in _PER_SEED_KEYS}})
+    test, trace = _stack(parts)
+    row["summary"] = summarize(test, trace, sizes.replications, seed, SCORE_STRIDE)
+    if per_seed:
+        row["training_seeds"] = per_seed
+    scores, positive, _ = step_scores(test, trace, SCORE_STRIDE)
+    return row, (scores, positive)
+
+
 def run_benchmark(
     detectors: Sequence[str] = tuple(DETECTORS),
     settings: Sequence[str] = tuple(SETTINGS),
@@ -210,6 +376,8 @@ def run_benchmark(
     out: Path | None = None,
     save_data: bool = False,
     progress: Callable[[str], None] | None = None,
+    store: Path | None = None,
+    resume: bool = False,
 ) -> dict[str, Any]:
     """Generate the data, fit and score every detector in every setting.
 
@@ -221,6 +389,9 @@ def run_benchmark(
         out: Where to write figures and data (a stage folder), or None.
         save_data: Also write each setting's splits as ``data/<setting>_<split>.npz``.
         progress: Called with a line of progress, or None.
+        store: A folder where each finished (setting, detector) row is kept, or None.
+        resume: Reuse the rows in ``store`` of the same detector, setting, sizes and seed
+            (a setting whose rows are all there generates no data).
 
     Returns:
         ``{"results": [row per detector x setting], "settings": ..., "sizes": ...,
@@ -238,42 +409,50 @@ def run_benchmark(
     built = {spec: make_detector(spec) for spec in detectors}  # checks every path first
     say = progress or (lambda line: None)
     cache: dict = {}
-    rows, traces, timings = [], {}, {}
+    rows, rocs, timings = [], {}, {}
     for name in settings:
         setting = SETTINGS[name]
-        start = time.perf_counter()
-        data = {
-            split: _split_data(setting, split, n, sizes, seed, cache)
-            for split, n in (
-                ("train", sizes.train),
-                ("validation", sizes.validation),
-                ("test", sizes.test),
-            )  # fmt: skip
-        }
-        timings[f"data_{name}"] = time.perf_counter() - start
-        say(f"{name}: {sum(d.n_episodes for d in data.values())} episodes in "
-            f"{timings[f'data_{name}']:.1f} s")  # fmt: skip
+        jobs = {}
+        for spec in detectors:
+            stem = f"{_slug(name)}__{_slug(spec)}"
+            fingerprint = _job_fingerprint(setting, spec, sizes, seed)
+            done = _load_job(store, stem, fingerprint) if resume and store is not None else None
+            jobs[spec] = (stem, fingerprint, done)
+        data: dict[str, LabelledData] = {}
+        if any(done is None for *_, done in jobs.values()) or save_data:
+            start = time.perf_counter()
+            data = {
+                split: _split_data(setting, split, n, sizes, seed, cache)
+                for split, n in (
+                    ("train", sizes.train),
+                    ("validation", sizes.validation),
+                    ("test", sizes.test),
+                )  # fmt: skip
+            }
+            timings[f"data_{name}"] = time.perf_counter() - start
+            say(f"{name}: {sum(d.n_episodes for d in data.values())} episodes in "
+                f"{timings[f'data_{name}']:.1f} s")  # fmt: skip
         if save_data and out is not None:
             (out / "data").mkdir(exist_ok=True)
             for split, d in data.items():
                 d.save(out / "data" / f"{name}_{split}.npz")
         for spec in detectors:
-            detector = built[spec] if len(settings) == 1 else make_detector(spec)
-            label = getattr(detector, "name", spec)
-            row: dict[str, Any] = {"detector": label, "setting": name, "spec": spec}
-            if getattr(detector, "needs_state", False) and data["test"].q is None:
-                row["skipped"] = "needs the measured full state, which this setting lacks"
-                rows.append(row)
-                continue
-            start = time.perf_counter()
-            fit = getattr(detector, "fit", None)
-            if fit is not None:
-                detector = fit(data["train"]) or detector
-            trace = run_detector(detector, data["test"])
-            row["summary"] = summarize(data["test"], trace, sizes.replications, seed)
-            timings[f"{label}_{name}"] = time.perf_counter() - start
-            say(f"{name}: {label} scored in {timings[f'{label}_{name}']:.1f} s")
-            traces[(label, name)] = (data["test"], trace)
+            stem, fingerprint, done = jobs[spec]
+            if done is not None:
+                row, roc = done
+                say(f"{name}: {row['detector']} reused from {store}")
+            else:
+                start = time.perf_counter()
+                detector = built[spec] if len(settings) == 1 else make_detector(spec)
+                row, roc = _score_detector(spec, detector, name, data, sizes, seed)
+                if "skipped" not in row:
+                    elapsed = time.perf_counter() - start
+                    timings[f"{row['detector']}_{name}"] = elapsed
+                    say(f"{name}: {row['detector']} scored in {elapsed:.1f} s")
+                if store is not None:
+                    _save_job(store, stem, fingerprint, row, roc)
+            if roc is not None:
+                rocs[(row["detector"], name)] = roc
             rows.append(row)
     result = {
         "results": rows,
@@ -292,7 +471,7 @@ def run_benchmark(
         "timings": timings,
     }
     if out is not None:
-        write_figures(rows, traces, out)
+        write_figures(rows, rocs, out)
     return result
 
 
@@ -372,8 +551,13 @@ def leaderboard_markdown(result: Mapping[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_figures(rows: Sequence[Mapping[str, Any]], traces: Mapping, out: Path) -> list[str]:
+def write_figures(rows: Sequence[Mapping[str, Any]], rocs: Mapping, out: Path) -> list[str]:
     """``roc.png``, ``delays.png`` and ``confusion.png`` into ``out``; their names.
+
+    Args:
+        rows: The leaderboard's rows.
+        rocs: ``(detector, setting)`` -> the ranked steps' (scores, positive flags).
+        out: The folder.
 
     Needs matplotlib (the ``plots`` extra).
     """
@@ -393,8 +577,7 @@ def write_figures(rows: Sequence[Mapping[str, Any]], traces: Mapping, out: Path)
         for r in scored:
             if r["setting"] != setting:
                 continue
-            data, trace = traces[(r["detector"], setting)]
-            scores, positive, _ = step_scores(data, trace, 5)
+            scores, positive = rocs[(r["detector"], setting)]
             fpr, tpr = roc_curve(scores, positive)
             # Detectors on the same residual share a curve: line styles keep both visible.
             k = detectors.index(r["detector"])

@@ -669,6 +669,27 @@ class FlexarmVectorEnv(VectorEnv):
             )
         return self._readings
 
+    @property
+    def last_measured_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """The measured state of every sample of each env's last step or reset.
+
+        What the env's own monitor reads when fed the full state: the true samples where no
+        sensor fault acts, the faulty sensors' values where one does. Rows as
+        :attr:`last_readings` (sample 0 the step's start, then its new samples); only the
+        first :attr:`last_reading_counts` rows of an env are valid.
+
+        Returns:
+            ``(q, qd)``, each (N, action_repeat + 1, nq). Read-only views, valid until the
+            next step or reset: copy them to keep them.
+        """
+        if self._measured_samples is not None:
+            q, qd = self._measured_samples
+        else:
+            q, qd = self._data.samples_q, self._data.samples_qd
+        q, qd = q.view(), qd.view()
+        q.flags.writeable = qd.flags.writeable = False
+        return q, qd
+
     def _take_readings(self, rows: np.ndarray | None, reset: bool) -> None:
         """The sensor readings of the envs ``rows`` (None: all) after a step or a reset.
 

@@ -314,18 +314,6 @@ class LabelledData:
             )  # fmt: skip
 
 
-def _measured_samples(env: FlexarmVectorEnv) -> tuple[np.ndarray, np.ndarray]:
-    """The measured state of every sample of the last step, as the env's own monitor reads it.
-
-    The true state where no sensor fault acts, the faulty sensors' state otherwise (the
-    vector env keeps both; it has no public accessor for them yet).
-    """
-    measured = env._measured_samples
-    if measured is not None:
-        return measured
-    return env._data.samples_q, env._data.samples_qd
-
-
 def generate(
     scenarios: Sequence[Scenario],
     seeds: Sequence[int],
@@ -410,7 +398,7 @@ def _generate_batch(
     obs, _ = env.reset(seed=seeds)
     outputs[:, 0] = env.last_readings[:, 0]
     if full_state:
-        mq, mqd = _measured_samples(env)
+        mq, mqd = env.last_measured_state
         q[:, 0], qd[:, 0] = mq[:, 0], mqd[:, 0]
     limit = env.torque_limit
     kp, kd = np.asarray(PAPER_KP), np.asarray(PAPER_KD)
@@ -421,7 +409,7 @@ def _generate_batch(
         window = slice(j * k + 1, (j + 1) * k + 1)
         outputs[:, window] = env.last_readings[:, 1 : k + 1]
         if full_state:
-            mq, mqd = _measured_samples(env)
+            mq, mqd = env.last_measured_state
             q[:, window], qd[:, window] = mq[:, 1 : k + 1], mqd[:, 1 : k + 1]
         u[:, j] = info["u_commanded"]
         t[:, j] = info["time"]
