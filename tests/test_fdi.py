@@ -242,3 +242,26 @@ def test_a_diverging_episode_ends_its_record_and_the_others_go_on():
     past = np.arange(data.n_steps) >= data.length[1]
     assert not trace.alarm[1, past].any() and (trace.score[1, past] == 0).all()
     assert trace.alarm[1, ~past].any() and not trace.alarm[0].any()
+
+
+def test_the_vector_envs_measured_state_is_the_truth_plus_a_sensor_bias():
+    """FlexarmVectorEnv.last_measured_state (what fdi.data reads): the true samples where no
+    sensor fault acts; with a theta_1 bias from t = 0, q[0] of every sample is the healthy
+    twin's plus the bias and the rest is equal (the same seed: the same plant). Read-only."""
+    from flexarm_gym.scenario import SensorFault
+
+    biased = Scenario(sensor_faults=(SensorFault("theta_1", 0.0, "bias", bias=0.02),), name="b")
+    env = FlexarmVectorEnv(num_envs=2, scenario=[Scenario(name="healthy"), biased], duration=1.0)
+    obs, _ = env.reset(seed=[3, 3])
+    kp, kd = np.asarray(PAPER_KP), np.asarray(PAPER_KD)
+    for _ in range(5):
+        # The healthy twin's action for both: the same plant trajectory.
+        action = pd_action(obs[:1, :4], kp, kd, env.torque_limit).repeat(2, axis=0)
+        obs, *_ = env.step(action)
+    q, qd = env.last_measured_state
+    assert q.shape == (2, env.settings.action_repeat + 1, env.model.nq) == qd.shape
+    np.testing.assert_allclose(q[1, :, 0] - q[0, :, 0], 0.02, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(q[1, :, 1:], q[0, :, 1:])
+    np.testing.assert_array_equal(qd[1], qd[0])
+    assert not q.flags.writeable and not qd.flags.writeable
+    env.close()

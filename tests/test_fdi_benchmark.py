@@ -90,3 +90,34 @@ def test_the_docs_quick_leaderboard_is_the_commands_output(tmp_path, monkeypatch
     docs = Path(__file__).resolve().parent.parent / "docs" / "results"
     expected = (tmp_path / "leaderboard.md").read_text()
     assert (docs / "fdi_quick_leaderboard.md").read_text() == expected
+
+
+def test_the_learned_detectors_are_scored_and_a_resumed_run_reuses_them(
+    tmp_path, monkeypatch, capsys
+):
+    """--quick with the learned baselines (the fdi extra) and the third party's detector in
+    the realistic setting; then --resume takes every row from jobs/ (no episode is generated
+    again) and writes the same leaderboard."""
+    pytest.importorskip("torch")
+    pytest.importorskip("pyod")
+    argv = ["--out", str(tmp_path), "--quick", "--settings", "realistic", "--detectors",
+            "pyod_iforest", "cnn_classifier", "hybrid_classifier", "--detector",
+            "test_fdi_benchmark:EncoderJump"]  # fmt: skip
+    status, captured = run_cli(argv, monkeypatch, capsys)
+    assert status == 0, captured.err
+    result = json.loads((tmp_path / "leaderboard.json").read_text())
+    rows = {r["detector"]: r for r in result["results"]}
+    assert set(rows) == {"pyod_iforest", "cnn_classifier", "hybrid_classifier", "encoder_jump"}
+    for name in ("pyod_iforest", "cnn_classifier", "hybrid_classifier"):
+        summary = rows[name]["summary"]
+        assert summary["episodes"] == 8  # the quick run: one training seed
+        assert [s["seed"] for s in rows[name]["training_seeds"]] == [0]
+        assert 0.0 <= summary["auroc"] <= 1.0
+    # The forest alarms without isolating: every detected event is isolated as none.
+    forest = np.asarray(rows["pyod_iforest"]["summary"]["class_confusion"])
+    assert forest[1:, 1:].sum() == 0
+    table = (tmp_path / "leaderboard.md").read_text()
+    status, captured = run_cli([*argv, "--resume"], monkeypatch, capsys)
+    assert status == 0, captured.err
+    assert "episodes in" not in captured.out and captured.out.count("reused from") == 4
+    assert (tmp_path / "leaderboard.md").read_text() == table
