@@ -64,8 +64,9 @@ SUMMARY_SECTIONS = {
 #: (``--setting full`` into ``results/sensor_diagnosis_full``, ``--setting noisy-observer``
 #: into ``results/sensor_diagnosis_noisy_observer``),
 #: ``flexarm-terminations --compare results/compare``, ``flexarm-fdi-benchmark --quick --out
-#: results/fdi-quick``, ``python -m flexarm_gym.scripts.train_benchmark``, ``flexarm-benchmark`` and
-#: ``flexarm-benchmark --cold-start``.
+#: results/fdi-quick`` and ``--out results/fdi``, ``python -m
+#: flexarm_gym.scripts.train_benchmark``, ``flexarm-benchmark`` and ``flexarm-benchmark
+#: --cold-start``.
 COMMAND_TABLES: dict[str, tuple[str, str, str]] = {
     "case_studies": ("case_studies", "case_studies.md", MANIFEST),
     "case_studies_identification": (
@@ -84,6 +85,7 @@ COMMAND_TABLES: dict[str, tuple[str, str, str]] = {
     "benchmark": (".", "benchmark.md", "benchmark.manifest.json"),
     "cold_start": (".", "cold_start.md", "cold_start.manifest.json"),
     "fdi_quick_leaderboard": ("fdi-quick", "leaderboard.md", MANIFEST),
+    "fdi_leaderboard": ("fdi", "leaderboard.md", MANIFEST),
     "train_benchmark": ("train_benchmark", "train_benchmark.md", MANIFEST),
 }  # fmt: skip
 #: The tables of COMMAND_TABLES that are one section of their file: from this heading on (the
