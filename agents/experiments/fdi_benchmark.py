@@ -58,6 +58,7 @@ __all__ = [
     "QUICK",
     "SETTINGS",
     "SIZES",
+    "TARGETS",
     "BenchmarkSetting",
     "Sizes",
     "builtin_detector",
@@ -65,6 +66,8 @@ __all__ = [
     "make_detector",
     "result_json",
     "run_benchmark",
+    "target_figures",
+    "targets_markdown",
 ]
 
 #: Encoder and tip-sensor resolutions of the realistic setting (rad): a 16-bit encoder and a
@@ -548,6 +551,74 @@ def leaderboard_markdown(result: Mapping[str, Any]) -> str:
     lines.append("")
     for name, setting in result["settings"].items():
         lines.append(f"* `{name}`: {setting['description']}.")
+    targets = targets_markdown(result)
+    return "\n".join(lines) + "\n" + ("\n" + targets if targets else "")
+
+
+#: Issue 24's targets for the best detector of the realistic setting: false alarms per 100
+#: episodes at most, actuator and contact events detected at least (fractions), median time
+#: to detect actuator faults at most (s), and every class's F1 at least.
+TARGETS = {"false_alarms_per_100": 1.0, "actuator_detected": 0.95, "contact_detected": 0.90,
+           "actuator_time_to_detect": 0.050, "f1": 0.9}  # fmt: skip
+
+
+def target_figures(summary: Mapping[str, Any]) -> dict[str, float]:
+    """What :data:`TARGETS` are about, from a row's summary.
+
+    The false alarms are those of every episode (each runs fault-free before its onset) per
+    100 episodes; a class's detected fraction is its detected events over its events (the
+    class confusion's row); the time to detect is the median over the actuator faults.
+    """
+    labels = np.asarray(summary["delay_labels"], dtype=np.int64)
+    delays = np.asarray(summary["delays"], dtype=float)
+    classes = L.label_class(labels) if len(labels) else labels
+    events = np.asarray(summary["class_confusion"]).sum(axis=1)
+
+    def detected(name: str) -> float:
+        c = L.CLASS_NAMES.index(name)
+        return float((classes == c).sum() / events[c]) if events[c] else math.nan
+
+    actuator = delays[classes == L.CLASS_NAMES.index("actuator")]
+    f1 = [_number(summary[f"f1_{name}"]) for name in ("actuator", "sensor", "contact")]
+    return {
+        "false_alarms_per_100": 100.0 * summary["false_alarms"] / max(summary["episodes"], 1),
+        "actuator_detected": detected("actuator"),
+        "contact_detected": detected("contact"),
+        "actuator_time_to_detect": float(np.median(actuator)) if len(actuator) else math.nan,
+        "f1": min(f1) if not any(math.isnan(x) for x in f1) else math.nan,
+    }
+
+
+def targets_markdown(result: Mapping[str, Any], setting: str = "realistic") -> str:
+    """The realistic setting's detectors against :data:`TARGETS`, as Markdown ("" if unscored)."""
+    rows = [r for r in result["results"] if r["setting"] == setting and "summary" in r]
+    if not rows:
+        return ""
+    lines = [
+        f"**Issue 24's targets in `{setting}`** (met: yes / no): at most "
+        f"{TARGETS['false_alarms_per_100']:g} false alarm per 100 episodes, at least "
+        f"{TARGETS['actuator_detected'] * 100:g} % of actuator faults and "
+        f"{TARGETS['contact_detected'] * 100:g} % of contacts detected, a median time to detect "
+        f"actuator faults of at most {TARGETS['actuator_time_to_detect'] * 1e3:g} ms, every "
+        f"class's F1 at least {TARGETS['f1']:g}. Point estimates of the test split (see the "
+        "intervals above).",
+        "",
+        "| detector | FA per 100 episodes | actuator detected | contact detected "
+        "| actuator time to detect (ms) | lowest class F1 |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    # (key, digits, scale, at most) of each column after the detector's name.
+    columns = (("false_alarms_per_100", 3, 1.0, True), ("actuator_detected", 2, 1.0, False),
+               ("contact_detected", 2, 1.0, False), ("actuator_time_to_detect", 3, 1e3, True),
+               ("f1", 2, 1.0, False))  # fmt: skip
+    for row in rows:
+        got = target_figures(row["summary"])
+        cells = []
+        for key, digits, scale, at_most in columns:
+            value, goal = got[key], TARGETS[key]
+            met = not math.isnan(value) and (value <= goal if at_most else value >= goal)
+            cells.append(f"{_fmt(value, digits, scale)} ({'yes' if met else 'no'})")
+        lines.append(f"| {row['detector']} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
