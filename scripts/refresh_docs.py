@@ -65,7 +65,7 @@ SUMMARY_SECTIONS = {
 #: (``--setting full`` into ``results/sensor_diagnosis_full``, ``--setting noisy-observer``
 #: into ``results/sensor_diagnosis_noisy_observer``),
 #: ``flexarm-terminations --compare results/compare`` (its scenarios, per-method and sweep
-#: tables), ``flexarm-fdi-benchmark --quick --out results/fdi-quick``,
+#: tables), ``flexarm-fdi-benchmark --quick --out results/fdi-quick`` and ``--out results/fdi``,
 #: ``python -m flexarm_gym.scripts.train_benchmark``, ``flexarm-benchmark`` and
 #: ``flexarm-benchmark --cold-start``. The recovery guide's tables (``recovery/<name>``) are the
 #: summaries of the comparisons and the termination run its section names, each written with
@@ -90,6 +90,7 @@ COMMAND_TABLES: dict[str, tuple[str, str, str]] = {
     "benchmark": (".", "benchmark.md", "benchmark.manifest.json"),
     "cold_start": (".", "cold_start.md", "cold_start.manifest.json"),
     "fdi_quick_leaderboard": ("fdi-quick", "leaderboard.md", MANIFEST),
+    "fdi_leaderboard": ("fdi", "leaderboard.md", MANIFEST),
     "train_benchmark": ("train_benchmark", "train_benchmark.md", MANIFEST),
     "recovery/heldout_4242": ("recovery/heldout_4242", "summary.md", MANIFEST),
     "recovery/heldout_1201": ("recovery/heldout_1201", "summary.md", MANIFEST),
