@@ -3,6 +3,12 @@
 Importing the package registers ``Flexarm-v0`` (Gymnasium 1.x has no plugin entry points).
 """
 
+# ruff: noqa: E402  (the imports below come after the kernel-cache check, on purpose)
+from flexarm_gym.kernel_cache import clear_stale_kernel_caches
+
+# Before any compiled kernel is loaded: numba's cache does not see edits to another module.
+clear_stale_kernel_caches()
+
 from gymnasium.envs.registration import register, registry
 
 from flexarm_gym.dynamics.beam import BeamModes, solve_beam_modes
