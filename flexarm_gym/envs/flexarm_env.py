@@ -41,7 +41,7 @@ from flexarm_gym.sim.measurement import (
     sensor_outputs,
     spawn,
 )
-from flexarm_gym.sim.task import TaskBuffers, measure
+from flexarm_gym.sim.task import TaskData, measure
 from flexarm_gym.validation import (
     MAX_ACTION_REPEAT,
     MAX_EPISODE_SUBSTEPS,
@@ -417,10 +417,10 @@ class FlexarmEnv(gym.Env):
         self._measured_outputs = np.zeros((1, 5))
         # Scratch of the hot path, allocated once: the task's outputs (copied into the info),
         # the clipped action and the time as the task reads them, and no sensor fault.
-        self._task_out = TaskBuffers(1)
+        self._task_out = TaskData(1)
         self._action = np.zeros((1, 2))
         self._action_row = self._action[0]
-        self._t = np.zeros(1)
+        self._t = self._task_out.t  # (after a copy, evaluate copies it in)
         self._no_sensor_fault = np.zeros(5, dtype=bool)
         self._rows: tuple[np.ndarray, ...] = ()
 

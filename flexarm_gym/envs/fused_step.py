@@ -20,301 +20,300 @@ through the separate calls, which compute it.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numba as nb
+import numpy as np
+from numba.extending import register_jitable
 
 from flexarm_gym.dynamics import kernels
-from flexarm_gym.monitor.core import residual_rows, state_layout
+from flexarm_gym.monitor.core import monitor_layout, residual_rows
 from flexarm_gym.sim.engine import advance_rows, data_views, flag_views
-from flexarm_gym.sim.task import task_rows
+from flexarm_gym.sim.task import task_rows, task_views
 
-__all__ = ["INFO_BOOL_KEYS", "fused_step", "info_float_keys", "write_info"]
+__all__ = [
+    "INFO_BOOL_KEYS",
+    "NO_MONITOR",
+    "InfoLayout",
+    "fused_step",
+    "info_float_keys",
+    "info_layout",
+    "write_info_rows",
+]
+
+
+class InfoLayout(NamedTuple):
+    """Where each key's block of the vector env's step info starts in its two flat records.
+
+    The step's info arrays are views of one fresh float record and one fresh bool record,
+    a block per key in this order: a key of width w >= 2 is an (N, w) C-contiguous block, a
+    key of width 1 an (N,) one. The float keys (``time`` .. ``sensor_detection_time``, the
+    monitor's from ``residual_full`` on) end at ``float_size``, the bool keys at
+    ``bool_size`` (without the monitor the records end at ``residual_full`` and
+    ``residual_exceeds``). Placed by :func:`info_layout`, which both the kernels and the
+    vector env read.
+    """
+
+    time: int
+    q: int
+    qd: int
+    theta_c: int
+    theta_c_ref: int
+    y_tip: int
+    u_commanded: int
+    u_delivered: int
+    tau_ext: int
+    reward_tracking: int
+    reward_effort: int
+    sensor_readings: int
+    sensor_readings_true: int
+    residual_full: int
+    threshold: int
+    residual_uncertainty: int
+    residual_peak: int
+    joint_detection_times: int
+    first_detection_time: int
+    sensor_residual: int
+    sensor_detection_time: int
+    float_size: int
+    fault_active: int
+    contact_active: int
+    sensor_fault_active: int
+    residual_exceeds: int
+    detected: int
+    observer_diverged: int
+    bool_size: int
+
+
+#: The float keys of the info record and the bool keys (the fields of :class:`InfoLayout`
+#: before ``float_size`` and between it and ``bool_size``), and where the monitor's begin.
+_FLOAT_KEYS = InfoLayout._fields[: InfoLayout._fields.index("float_size")]
+_BOOL_KEYS = InfoLayout._fields[len(_FLOAT_KEYS) + 1 : -1]
+_MONITOR_FLOAT, _MONITOR_BOOL = (
+    _FLOAT_KEYS.index("residual_full"),
+    _BOOL_KEYS.index("residual_exceeds"),
+)
+
+
+@register_jitable
+def info_layout(n_envs: int, nq: int) -> InfoLayout:
+    """The :class:`InfoLayout` of N envs with nq coordinates (the monitor's keys included)."""
+    n = n_envs
+    time = 0
+    q = time + n
+    qd = q + n * nq
+    theta_c = qd + n * nq
+    theta_c_ref = theta_c + 2 * n
+    y_tip = theta_c_ref + 2 * n
+    u_commanded = y_tip + n
+    u_delivered = u_commanded + 2 * n
+    tau_ext = u_delivered + 2 * n
+    reward_tracking = tau_ext + n * nq
+    reward_effort = reward_tracking + n
+    sensor_readings = reward_effort + n
+    sensor_readings_true = sensor_readings + 5 * n
+    # The monitor core's fields (its StateLayout: residual .. first_detection), then the
+    # sensor check's.
+    residual_full = sensor_readings_true + 5 * n
+    threshold = residual_full + n * nq
+    residual_uncertainty = threshold + 2 * n
+    residual_peak = residual_uncertainty + 2 * n
+    joint_detection_times = residual_peak + 2 * n
+    first_detection_time = joint_detection_times + 2 * n
+    sensor_residual = first_detection_time + n
+    sensor_detection_time = sensor_residual + 3 * n
+    float_size = sensor_detection_time + n
+    fault_active = 0
+    contact_active = fault_active + 2 * n
+    sensor_fault_active = contact_active + 2 * n
+    residual_exceeds = sensor_fault_active + 5 * n
+    detected = residual_exceeds + 2 * n
+    observer_diverged = detected + n
+    bool_size = observer_diverged + n
+    return InfoLayout(
+        time,
+        q,
+        qd,
+        theta_c,
+        theta_c_ref,
+        y_tip,
+        u_commanded,
+        u_delivered,
+        tau_ext,
+        reward_tracking,
+        reward_effort,
+        sensor_readings,
+        sensor_readings_true,
+        residual_full,
+        threshold,
+        residual_uncertainty,
+        residual_peak,
+        joint_detection_times,
+        first_detection_time,
+        sensor_residual,
+        sensor_detection_time,
+        float_size,
+        fault_active,
+        contact_active,
+        sensor_fault_active,
+        residual_exceeds,
+        detected,
+        observer_diverged,
+        bool_size,
+    )
+
+
+def _blocks(keys: tuple[str, ...], n_envs: int, nq: int, end: int) -> list[tuple[str, int, int]]:
+    """(key, start, end) of each of ``keys`` (consecutive fields of the layout), then ``end``."""
+    at = info_layout(n_envs, nq)
+    starts = [getattr(at, key) for key in keys] + [end]
+    return [(key, starts[i], starts[i + 1]) for i, key in enumerate(keys)]
+
+
+def info_blocks(
+    n_envs: int, nq: int, monitor: bool
+) -> tuple[list[tuple[str, int, int, int]], list[tuple[str, int, int, int]]]:
+    """(key, start, end, width) of each float and each bool key's block, in record order.
+
+    Width 0 marks an (N,) entry. Without the monitor the records hold the env's keys only.
+    """
+    at = info_layout(n_envs, nq)
+    floats = _FLOAT_KEYS if monitor else _FLOAT_KEYS[:_MONITOR_FLOAT]
+    bools = _BOOL_KEYS if monitor else _BOOL_KEYS[:_MONITOR_BOOL]
+    float_end = at.float_size if monitor else at.residual_full
+    bool_end = at.bool_size if monitor else at.residual_exceeds
+    out = []
+    for keys, end in ((floats, float_end), (bools, bool_end)):
+        blocks = _blocks(keys, n_envs, nq, end)
+        out.append([(k, a, b, 0 if b - a == n_envs else (b - a) // n_envs) for k, a, b in blocks])
+    return out[0], out[1]
 
 
 def info_float_keys(nq: int, monitor: bool) -> list[tuple[str, int]]:
-    """The float keys of the vector env's step info and their widths, in record order.
+    """The float keys of the vector env's step info and their widths (0: (N,)), in order.
 
-    The step's info arrays are views of one fresh flat record, a block per key in this
-    order, each block an (N, width) C-contiguous array (width 0: an (N,) one; the block of
-    the key at column c, counting the widths before it, starts at N c).
-    :func:`write_info_rows` writes each env's entries (the reward terms are left to the
-    caller). One fresh record per step, so nothing returned is changed afterwards.
+    From :func:`info_layout` (:func:`write_info_rows` writes each env's entries; the reward
+    terms are left to the caller). One fresh record per step, so nothing returned is
+    changed afterwards.
     """
-    keys = [
-        ("time", 0),
-        ("q", nq),
-        ("qd", nq),
-        ("theta_c", 2),
-        ("theta_c_ref", 2),
-        ("y_tip", 0),
-        ("u_commanded", 2),
-        ("u_delivered", 2),
-        ("tau_ext", nq),
-        ("reward_tracking", 0),
-        ("reward_effort", 0),
-        ("sensor_readings", 5),
-        ("sensor_readings_true", 5),
-    ]
-    if monitor:
-        # The monitor core's state fields (StateLayout: residual .. first_detection), then
-        # the sensor check's.
-        keys += [
-            ("residual_full", nq),
-            ("threshold", 2),
-            ("residual_uncertainty", 2),
-            ("residual_peak", 2),
-            ("joint_detection_times", 2),
-            ("first_detection_time", 0),
-            ("sensor_residual", 3),
-            ("sensor_detection_time", 0),
-        ]
-    return keys
+    return [(key, width) for key, _, _, width in info_blocks(1, nq, monitor)[0]]
 
 
 #: The bool keys of the step info and their widths (0: an (N,) entry), in record order
 #: (a flat bool record, as the float one); the last three only with the monitor.
-INFO_BOOL_KEYS = (
-    ("fault_active", 2),
-    ("contact_active", 2),
-    ("sensor_fault_active", 5),
-    ("residual_exceeds", 2),
-    ("detected", 0),
-    ("observer_diverged", 0),
-)
+INFO_BOOL_KEYS = tuple((key, width) for key, _, _, width in info_blocks(1, 3, True)[1])
+
+#: The monitor arguments (:meth:`flexarm_gym.monitor.core.MonitorCore.kernel_arrays`) of a
+#: vector env without a monitor: typed as a monitor's, never read (its state has no column).
+NO_MONITOR = (np.zeros((1, 1)), np.zeros(1), np.zeros(5, dtype=np.int64), np.zeros((1, 0)))
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _copy_rows(src, a, b, record, base):
-    """Rows a .. b - 1 of the C-contiguous (N, w) ``src`` into its block at ``base``."""
+    """Rows a .. b - 1 of the C-contiguous (N, w) ``src`` into its block at ``base``.
+
+    An element loop, not a slice assignment: that one would compile numba's shape-mismatch
+    error message (its string formatting), seconds of a cold start for nothing.
+    """
     flat = src.reshape(-1)
     w = flat.shape[0] // src.shape[0]
-    record[base + a * w : base + b * w] = flat[a * w : b * w]
+    for i in range(a * w, b * w):
+        record[base + i] = flat[i]
 
 
 @nb.njit(cache=True)
-def write_info_rows(
-    a,
-    b,
-    dt,
-    substep,
-    Q,
-    V,
-    outputs,
-    measured,
-    ref,
-    u_commanded,
-    u_delivered,
-    tau_ext,
-    fault_active,
-    contact_active,
-    sensor_active,
-    monitor_on,
-    m_state,
-    m_models,
-    m_nz,
-    s_state,
-    record,
-    flags,
-):
-    """Envs ``a`` .. ``b - 1``'s entries of the step info's flat ``record`` and ``flags``.
+def write_info_rows(a, b, e_consts, e_data, task, measured, sensor_active, monitor, record, flags):
+    """Envs ``a`` .. ``b - 1``'s entries of the step info's ``record`` and ``flags``.
 
-    In the blocks of :func:`info_float_keys` and :data:`INFO_BOOL_KEYS` (the reward blocks
-    are not written). ``m_state`` is the monitor's per-env state, its fields placed by
-    :func:`flexarm_gym.monitor.core.state_layout` of ``m_models`` models and an ``m_nz``-state
-    filter; ``s_state`` is the sensor check's state (columns of the monitor's state, read
-    entry by entry), a row residuals (3), code, detection time. The other source arrays are
-    C-contiguous (the blocks of whole rows are copied flat).
+    In the blocks of :func:`info_layout` (the reward blocks are not written). ``e_consts``
+    and ``e_data`` are the engine's constants and buffers
+    (:attr:`flexarm_gym.sim.engine.EngineData.buffers`), ``task`` a
+    :class:`flexarm_gym.sim.task.TaskData` buffer (the outputs and reference), ``measured``
+    (N, 5) the sensor readings and ``sensor_active`` (N, 5) the sensor faults acting;
+    ``monitor`` is :meth:`flexarm_gym.monitor.core.MonitorCore.kernel_arrays` (or
+    :data:`NO_MONITOR`: then the monitor's keys are not written). A step not taken fused
+    calls it from Python on (0, N): the row range as plain ints (a literal 0 in a compiled
+    caller would compile it once more).
     """
+    floats, ints, e_flags, _, _, sizes = e_data
+    substep, Q, V, u_commanded, u_delivered, tau_ext, _, _, _ = data_views(floats, ints, sizes)
+    _, fault_active, contact_active = flag_views(e_flags, sizes)
     n = Q.shape[0]
     nq = Q.shape[1]
+    _, ref, _, _, outputs, _ = task_views(task, n)
+    at = info_layout(n, nq)
+    dt = e_consts[-1]
     for e in range(a, b):
-        record[e] = substep[e] * dt
-    col = 1
-    _copy_rows(Q, a, b, record, n * col)
-    col += nq
-    _copy_rows(V, a, b, record, n * col)
-    col += nq
-    base_c, base_r, base_y = n * col, n * (col + 2), n * (col + 4)
-    for e in range(a, b):
-        record[base_c + 2 * e] = outputs[e, 0]
-        record[base_c + 2 * e + 1] = outputs[e, 1]
-        record[base_r + 2 * e] = ref[e, 0]
-        record[base_r + 2 * e + 1] = ref[e, 1]
-        record[base_y + e] = outputs[e, 4]
-    col += 5
-    _copy_rows(u_commanded, a, b, record, n * col)
-    col += 2
-    _copy_rows(u_delivered, a, b, record, n * col)
-    col += 2
-    _copy_rows(tau_ext, a, b, record, n * col)
-    col += nq + 2  # the reward terms: the caller's
-    _copy_rows(measured, a, b, record, n * col)
-    col += 5
-    _copy_rows(outputs, a, b, record, n * col)
-    col += 5
-    _copy_rows(fault_active, a, b, flags, 0)
-    _copy_rows(contact_active, a, b, flags, n * 2)
-    _copy_rows(sensor_active, a, b, flags, n * 4)
-    if not monitor_on:
+        record[at.time + e] = substep[e] * dt
+        record[at.theta_c + 2 * e] = outputs[e, 0]
+        record[at.theta_c + 2 * e + 1] = outputs[e, 1]
+        record[at.theta_c_ref + 2 * e] = ref[e, 0]
+        record[at.theta_c_ref + 2 * e + 1] = ref[e, 1]
+        record[at.y_tip + e] = outputs[e, 4]
+    _copy_rows(Q, a, b, record, at.q)
+    _copy_rows(V, a, b, record, at.qd)
+    _copy_rows(u_commanded, a, b, record, at.u_commanded)
+    _copy_rows(u_delivered, a, b, record, at.u_delivered)
+    _copy_rows(tau_ext, a, b, record, at.tau_ext)
+    _copy_rows(measured, a, b, record, at.sensor_readings)
+    _copy_rows(outputs, a, b, record, at.sensor_readings_true)
+    _copy_rows(fault_active, a, b, flags, at.fault_active)
+    _copy_rows(contact_active, a, b, flags, at.contact_active)
+    _copy_rows(sensor_active, a, b, flags, at.sensor_fault_active)
+    m_models, _, m_switches, m_state = monitor
+    if m_state.shape[1] == 0:
         return
-    # The monitor's fields: blocks of nq, 2, 2, 2, 2 and 1 (the complete residual, thresholds,
-    # sigma, peak, detection times, first detection).
-    layout = state_layout(m_models, nq, m_nz)
-    r0 = layout.residual
-    base_r = n * col
-    base_th = n * (col + nq)
-    base_sg = base_th + 2 * n
-    base_pk = base_sg + 2 * n
-    base_dt = base_pk + 2 * n
-    base_fd = base_dt + 2 * n
-    base_s = base_fd + n
-    base_t = base_s + 3 * n
-    fb = n * (4 + sensor_active.shape[1])
+    # The monitor's fields, from its state (their columns: state_layout).
+    m = monitor_layout(m_models, m_switches, nq)
     for e in range(a, b):
+        st = m_state[e]
         for i in range(nq):
-            record[base_r + nq * e + i] = m_state[e, r0 + i]
+            record[at.residual_full + nq * e + i] = st[m.residual + i]
         for i in range(2):
-            record[base_th + 2 * e + i] = m_state[e, layout.threshold + i]
-            record[base_sg + 2 * e + i] = m_state[e, layout.sigma + i]
-            record[base_pk + 2 * e + i] = m_state[e, layout.peak + i]
-            record[base_dt + 2 * e + i] = m_state[e, layout.detection + i]
-        record[base_fd + e] = m_state[e, layout.first_detection]
+            record[at.threshold + 2 * e + i] = st[m.threshold + i]
+            record[at.residual_uncertainty + 2 * e + i] = st[m.sigma + i]
+            record[at.residual_peak + 2 * e + i] = st[m.peak + i]
+            record[at.joint_detection_times + 2 * e + i] = st[m.detection + i]
+        record[at.first_detection_time + e] = st[m.first_detection]
         for i in range(3):
-            record[base_s + 3 * e + i] = s_state[e, i]
-        record[base_t + e] = s_state[e, 4]
+            record[at.sensor_residual + 3 * e + i] = st[m.sensor_residual + i]
+        record[at.sensor_detection_time + e] = st[m.sensor_time]
         # |r| against the thresholds.
-        e0 = abs(m_state[e, r0]) >= m_state[e, layout.threshold]
-        e1 = abs(m_state[e, r0 + 1]) >= m_state[e, layout.threshold + 1]
-        flags[fb + 2 * e] = e0
-        flags[fb + 2 * e + 1] = e1
-        flags[fb + 2 * n + e] = e0 or e1
-        flags[fb + 3 * n + e] = m_state[e, layout.status] != 0.0
+        e0 = abs(st[m.residual]) >= st[m.threshold]
+        e1 = abs(st[m.residual + 1]) >= st[m.threshold + 1]
+        flags[at.residual_exceeds + 2 * e] = e0
+        flags[at.residual_exceeds + 2 * e + 1] = e1
+        flags[at.detected + e] = e0 or e1
+        flags[at.observer_diverged + e] = st[m.status] != 0.0
 
 
 @nb.njit(cache=True)
-def write_info(
-    dt,
-    substep,
-    Q,
-    V,
-    outputs,
-    measured,
-    ref,
-    u_commanded,
-    u_delivered,
-    tau_ext,
-    fault_active,
-    contact_active,
-    sensor_active,
-    monitor_on,
-    m_state,
-    m_models,
-    m_nz,
-    s_state,
-    record,
-    flags,
-):
-    """:func:`write_info_rows` of every env (the info of a step not taken fused)."""
-    write_info_rows(
-        0,
-        Q.shape[0],
-        dt,
-        substep,
-        Q,
-        V,
-        outputs,
-        measured,
-        ref,
-        u_commanded,
-        u_delivered,
-        tau_ext,
-        fault_active,
-        contact_active,
-        sensor_active,
-        monitor_on,
-        m_state,
-        m_models,
-        m_nz,
-        s_state,
-        record,
-        flags,
-    )
-
-
-@nb.njit(cache=True)
-def _chunk(
-    a,
-    b,
-    e_models,
-    e_consts,
-    floats,
-    ints,
-    flags_e,
-    slot_floats,
-    slot_ints,
-    sizes,
-    repeat,
-    active,
-    first,
-    monitor_on,
-    models,
-    m_params,
-    m_switches,
-    m_state,
-    s_state,
-    C,
-    has_reference,
-    reference,
-    ref,
-    ref_rate,
-    noise,
-    full_state,
-    action,
-    tracking_weight,
-    effort_weight,
-    obs,
-    outputs,
-    rewards,
-    t,
-    sensor_active,
-    m_models,
-    m_nz,
-    record,
-    flags,
-):
+def _chunk(a, b, engine, first, monitor, task, sensor_active, record, flags):
     """The step of the envs ``a`` .. ``b - 1``: engine, monitor, task (see the module).
 
-    The arguments, by group: the engine's model and data (:func:`advance_rows`' after its
-    row range), the monitor's (:meth:`flexarm_gym.monitor.core.MonitorCore.fused_arrays`,
-    after its on/off switch; ``first`` gets each env's first substep), the task's
-    (:func:`flexarm_gym.sim.task.task_rows`' after its row range and the engine's Q, V; ``t``
-    gets the times), and the info record's (:func:`write_info_rows`' own).
+    The arguments, by group: ``engine`` is :func:`advance_rows`' after its row range
+    (its model's constants, its data's buffers, the repeat and the active envs); ``first``
+    gets each env's first substep; ``monitor`` is
+    :meth:`flexarm_gym.monitor.core.MonitorCore.kernel_arrays` (or :data:`NO_MONITOR`);
+    ``task`` is the task's (its output maps, constants, the reference and observation
+    switches, the action, a :class:`flexarm_gym.sim.task.TaskData` buffer whose ``t``
+    gets the times, and the observation); then the info record's.
     """
-    substep, Q, V, u_commanded, u_delivered, tau_ext, samples_q, samples_qd, n_substeps = (
-        data_views(floats, ints, sizes)
+    e_models, e_consts, floats, ints, flags_e, slot_floats, slot_ints, sizes, repeat, active = (
+        engine
     )
-    _, fault_active, contact_active = flag_views(flags_e, sizes)
+    substep, Q, V, u_commanded, _, _, samples_q, samples_qd, n_substeps = data_views(
+        floats, ints, sizes
+    )
     for e in range(a, b):
         first[e] = substep[e]
-    advance_rows(
-        a,
-        b,
-        e_models,
-        e_consts,
-        floats,
-        ints,
-        flags_e,
-        slot_floats,
-        slot_ints,
-        sizes,
-        repeat,
-        active,
-    )
-    dt = e_consts[-1]
-    if monitor_on:
+    advance_rows(a, b, *engine)
+    m_models, m_params, m_switches, m_state = monitor
+    if m_state.shape[1] != 0:
         residual_rows(
             a,
             b,
-            models,
+            m_models,
             m_params,
             m_switches,
             samples_q,
@@ -324,65 +323,45 @@ def _chunk(
             u_commanded,
             m_state,
         )
+    C, t_consts, has_reference, full_state, action, t_floats, obs = task
+    t, _, _, _, outputs, _ = task_views(t_floats, Q.shape[0])
+    dt = e_consts[-1]
     for e in range(a, b):
         t[e] = substep[e] * dt
-    task_rows(
-        a,
-        b,
-        C,
-        Q,
-        V,
-        t,
-        has_reference,
-        reference,
-        ref,
-        ref_rate,
-        noise,
-        full_state,
-        action,
-        tracking_weight,
-        effort_weight,
-        obs,
-        outputs,
-        rewards,
-    )
+    task_rows(a, b, C, t_consts, has_reference, full_state, Q, V, action, t_floats, obs)
+    e_data = (floats, ints, flags_e, slot_floats, slot_ints, sizes)
     write_info_rows(
-        a,
-        b,
-        dt,
-        substep,
-        Q,
-        V,
-        outputs,
-        outputs,
-        ref,
-        u_commanded,
-        u_delivered,
-        tau_ext,
-        fault_active,
-        contact_active,
-        sensor_active,
-        monitor_on,
-        m_state,
-        m_models,
-        m_nz,
-        s_state,
-        record,
-        flags,
+        a, b, e_consts, e_data, t_floats, outputs, sensor_active, monitor, record, flags
     )
 
 
 @nb.njit(cache=True, parallel=True)
-def _fused_chunks(n_envs, chunk, *args):
-    """:func:`_chunk` of chunks of ``chunk`` envs, the chunks over numba's threads."""
+def _fused_chunks(n_envs, chunk, engine, first, monitor, task, sensor_active, record, flags):
+    """:func:`_chunk` of chunks of ``chunk`` envs, the chunks over numba's threads.
+
+    Its arguments by name, not ``*args``: a parallel loop takes tuples of arrays as
+    arguments of its own, but not nested in a star-args tuple.
+    """
     for c in nb.prange((n_envs + chunk - 1) // chunk):
-        _chunk(c * chunk, min(n_envs, (c + 1) * chunk), *args)
+        a, b = c * chunk, min(n_envs, (c + 1) * chunk)
+        _chunk(a, b, engine, first, monitor, task, sensor_active, record, flags)
 
 
-def fused_step(n_envs: int, *args: object) -> None:
+def fused_step(
+    n_envs: int,
+    engine: tuple[object, ...],
+    first: np.ndarray,
+    monitor: tuple[np.ndarray, ...],
+    task: tuple[object, ...],
+    sensor_active: np.ndarray,
+    record: np.ndarray,
+    flags: np.ndarray,
+) -> None:
     """Run the fused step of ``n_envs`` envs, serially or in chunks over numba's threads.
 
-    ``args`` are :func:`_chunk`'s after its row range, in its order (built by the vector
-    env); :func:`flexarm_gym.dynamics.kernels.run_rows` chooses.
+    The arguments are :func:`_chunk`'s after its row range (built by the vector env);
+    :func:`flexarm_gym.dynamics.kernels.run_rows` chooses.
     """
-    kernels.run_rows(_chunk, _fused_chunks, n_envs, *args)
+    kernels.run_rows(
+        _chunk, _fused_chunks, n_envs, engine, first, monitor, task, sensor_active, record, flags
+    )

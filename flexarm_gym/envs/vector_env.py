@@ -33,7 +33,7 @@ from flexarm_gym.envs.flexarm_env import (
     spec_kwargs,
     start_episode,
 )
-from flexarm_gym.envs.fused_step import INFO_BOOL_KEYS, fused_step, info_float_keys, write_info
+from flexarm_gym.envs.fused_step import NO_MONITOR, fused_step, info_blocks, write_info_rows
 from flexarm_gym.envs.settings import settings_signature
 from flexarm_gym.monitor.core import MonitorCore, MonitorSettings
 from flexarm_gym.scenario import SENSORS, Scenario
@@ -46,7 +46,7 @@ from flexarm_gym.sim.measurement import (
     apply_sensor_faults,
     sensor_outputs,
 )
-from flexarm_gym.sim.task import measure
+from flexarm_gym.sim.task import TaskData, measure
 from flexarm_gym.validation import action_batch, env_mask, options_dict, seed_list
 
 #: Whether a control period that needs only the compiled kernels runs them in one call per
@@ -289,9 +289,9 @@ class FlexarmVectorEnv(VectorEnv):
         self._reset_extras: list[tuple[int, dict[str, Any]]] = []
         self.scenarios: list[Scenario] = [Scenario() for _ in range(n)]
         self._scenario_codes = np.zeros(n, dtype=np.int64)
-        self._outputs = np.zeros((n, 5))
-        self._ref = np.zeros((n, 2))
-        self._ref_rate = np.zeros((n, 2))
+        # The task's per-env data (times, noise, reference, outputs, reward terms) of every
+        # step: _observe and the fused step write it, the step's info record reads it.
+        self._task_data = TaskData(n)
         self._obs = np.zeros((n, self.single_observation_space.shape[0]), dtype=np.float32)
         self._inner_done = np.zeros(n, dtype=np.int64)
         # Per env: its episode's sensor faults (None without any), its last step's faulty
@@ -316,20 +316,23 @@ class FlexarmVectorEnv(VectorEnv):
         )
         # The step info's record layout (flexarm_gym.envs.fused_step): (key, start, end, width)
         # of each key's block in the flat float record and in the flat bool flags.
-        self._info_float = _blocks(info_float_keys(self.model.nq, self._monitor), n)
-        n_bool = len(INFO_BOOL_KEYS) if self._monitor else 3
-        self._info_bool = _blocks(INFO_BOOL_KEYS[:n_bool], n)
+        self._info_float, self._info_bool = info_blocks(n, self.model.nq, self._monitor)
         self._info_sizes = (self._info_float[-1][2], self._info_bool[-1][2])
         # The record and flags the last fused period wrote, until something else changes
         # what they hold (None: _infos writes them).
         self._pending_info: tuple[np.ndarray, np.ndarray] | None = None
         self._no_sensor_fault = np.zeros((n, len(SENSORS)), dtype=bool)  # never written
-        self._fused_scratch = (
-            np.zeros(n, dtype=np.int64),  # each env's substep before the period
-            np.zeros(n),  # its time after it
-            np.zeros((n, 2)),  # its reward terms
-            np.zeros((n, 5)),  # no measurement noise
-        )
+        self._first_substep = np.zeros(n, dtype=np.int64)  # each env's before a fused period
+
+    @property
+    def _outputs(self) -> np.ndarray:
+        """The envs' noise-free outputs (N, 5) of the last observation (the task data's)."""
+        return self._task_data.outputs
+
+    @property
+    def _ref(self) -> np.ndarray:
+        """The envs' reference (N, 2) of the last observation (the task data's)."""
+        return self._task_data.ref
 
     # ------------------------------------------------------------------ monitor
 
@@ -948,30 +951,30 @@ class FlexarmVectorEnv(VectorEnv):
         separate calls.
         """
         settings, data, n, task = self.settings, self._data, self.num_envs, self.task
-        first, t, rewards, noise = self._fused_scratch
+        first, task_data = self._first_substep, self._task_data
         obs = np.empty((n, task.obs_size), dtype=np.float32)  # returned: a fresh array
         # The step's info record: fresh, its info arrays are views of it.
         record = np.empty(self._info_sizes[0])
         flags = np.empty(self._info_sizes[1], dtype=bool)
-        if self._monitor:
-            core = self.monitor_core
-            monitor = (True, *core.fused_arrays(data.samples_q.shape[1]))
-            _, m_models, m_nz, _ = core.info_record_arrays()
-        else:
-            monitor = (False, *_NO_MONITOR)
-            m_models, m_nz = 1, 0
+        if not task_data.noise_is_zero:  # no measurement noise in a fused period
+            task_data.noise.fill(0.0)
+            task_data.noise_is_zero = True
         engine = self._engine
         fused_step(
-            n, engine.models, engine.consts, *data.buffers, settings.action_repeat, stepping,
-            first, *monitor,
-            task.C, True, task.reference_params, self._ref, self._ref_rate, noise,
-            task.full_state, a, task.tracking_weight, task.effort_weight, obs, self._outputs,
-            rewards, t, self._no_sensor_fault, m_models, m_nz, record, flags,
-        )  # fmt: skip
+            n,
+            (engine.models, engine.consts, *data.buffers, settings.action_repeat, stepping),
+            first,
+            self.monitor_core.kernel_arrays if self._monitor else NO_MONITOR,
+            (task.C, task.consts, True, task.full_state, a, task_data.floats, obs),
+            self._no_sensor_fault,
+            record,
+            flags,
+        )
+        rewards = task_data.rewards
         terminated = data.terminated.copy()
         self._take_readings(None if all_stepping else np.flatnonzero(stepping), reset=False)
         if self._monitor:
-            core.after_fused_update(data.u_commanded, data.n_done, first)
+            self.monitor_core.after_fused_update(data.u_commanded, data.n_done, first)
         # What _observe keeps of the envs' outputs (no noise, no sensor fault); the
         # buffers are never handed out (the infos copy them).
         np.copyto(self._measured_outputs, self._outputs)
@@ -1054,18 +1057,18 @@ class FlexarmVectorEnv(VectorEnv):
             Q, V = Q.copy(), V.copy()
             for k, i in faulty:
                 Q[k], V[k] = self._faulty[i].q[-1], self._faulty[i].qd[-1]
-        obs, outputs, ref, rewards = self.task.evaluate(Q, V, t, action, rngs, noise, rows)
+        # All envs: straight into the env's task data (_outputs and _ref view it).
+        out = self._task_data if rows is None else None
+        obs, outputs, ref, rewards = self.task.evaluate(Q, V, t, action, rngs, noise, rows, out)
         measured = outputs.copy() if noise is None else outputs + noise
         active = np.zeros((len(outputs), len(SENSORS)), dtype=bool)
         if faulty:
-            outputs = outputs.copy()
             C = self.task.C
             for k, i in faulty:
                 c = C[0 if C.shape[0] == 1 else i]
                 outputs[k] = measure(c, Q_true[k : k + 1], V_true[k : k + 1], None, [])[0]
                 active[k] = self._faulty[i].active
         if rows is None:
-            self._outputs, self._ref = outputs, ref
             self._measured_outputs, self._sensor_active = measured, active
         else:
             self._outputs[rows], self._ref[rows] = outputs, ref
@@ -1085,16 +1088,18 @@ class FlexarmVectorEnv(VectorEnv):
         if pending is None:
             record = np.empty(self._info_sizes[0])
             flags = np.empty(self._info_sizes[1], dtype=bool)
-            if self._monitor:
-                m_state, m_models, m_nz, s_state = self.monitor_core.info_record_arrays()
-            else:
-                m_state, m_models, m_nz, s_state = _NO_MONITOR[3], 1, 0, _NO_MONITOR[4]
-            write_info(
-                self.settings.sim_dt, data.substeps, data.Q, data.V, self._outputs,
-                self._measured_outputs, self._ref, data.u_commanded, data.u_delivered,
-                data.tau_ext, data.fault_active, data.contact_active, self._sensor_active,
-                self._monitor, m_state, m_models, m_nz, s_state, record, flags,
-            )  # fmt: skip
+            write_info_rows(
+                0,
+                n,
+                self._engine.consts,
+                data.buffers,
+                self._task_data.floats,
+                self._measured_outputs,
+                self._sensor_active,
+                self.monitor_core.kernel_arrays if self._monitor else NO_MONITOR,
+                record,
+                flags,
+            )
         else:
             record, flags = pending
         info: dict[str, Any] = {}
@@ -1122,27 +1127,9 @@ class FlexarmVectorEnv(VectorEnv):
         return info
 
 
-def _blocks(keys: Any, n: int) -> list[tuple[str, int, int, int]]:
-    """(key, start, end, width) of each key's block in a flat info record of ``n`` envs."""
-    out, start = [], 0
-    for key, width in keys:
-        end = start + n * max(width, 1)
-        out.append((key, start, end, width))
-        start = end
-    return out
-
-
-#: The monitor's arguments of the fused step without a monitor (typed, never read).
-_NO_MONITOR = (
-    np.zeros((1, 1)),
-    np.zeros(1),
-    np.zeros(4, dtype=np.int64),
-    np.zeros((0, 1)),
-    np.zeros((0, 1)),
-)
 # How many of the info record's keys are the env's own (the monitor's follow).
-_N_ENV_FLOAT_KEYS = len(info_float_keys(2, False))
-_N_ENV_BOOL_KEYS = 3
+_N_ENV_FLOAT_KEYS = len(info_blocks(1, 3, False)[0])
+_N_ENV_BOOL_KEYS = len(info_blocks(1, 3, False)[1])
 
 
 def _max_episode_steps(value: Any) -> int | None:

@@ -49,7 +49,14 @@ import numpy as np
 from numba.extending import register_jitable
 
 from flexarm_gym.dynamics import kernels
-from flexarm_gym.dynamics.kernels import _integrate, _momentum_rows, model_views, pack_models
+from flexarm_gym.dynamics.kernels import (
+    _JD1,
+    _JD2,
+    _integrate,
+    _momentum_rows,
+    model_views,
+    pack_models,
+)
 from flexarm_gym.dynamics.model import FlexarmModel
 from flexarm_gym.monitor.identification import FaultIdentifier, IdentificationSettings
 from flexarm_gym.monitor.observer import FlexarmEKF
@@ -60,6 +67,9 @@ from flexarm_gym.monitor.residual import (
     joint_thresholds,
 )
 from flexarm_gym.monitor.sensor_check import (
+    _CODE,
+    _S,
+    _TIME,
     CHECK_STATE_SIZE,
     SENSOR_DIAGNOSIS_LABELS,
     SensorCheck,
@@ -337,6 +347,8 @@ class StateLayout(NamedTuple):
         p: The filter's covariance (nz, nz).
         sensor: The sensor check's state
             (:data:`flexarm_gym.monitor.sensor_check.CHECK_STATE_SIZE`).
+        sensor_residual, sensor_code, sensor_time: Its low-passed residuals (3), the code of
+            the sensor it named (-1: none) and its detection time (1 each), inside ``sensor``.
         size: The row's length.
     """
 
@@ -353,6 +365,9 @@ class StateLayout(NamedTuple):
     z: int
     p: int
     sensor: int
+    sensor_residual: int
+    sensor_code: int
+    sensor_time: int
     size: int
 
 
@@ -387,87 +402,186 @@ def state_layout(n_models: int, nq: int, nz: int) -> StateLayout:
         z,
         p,
         sensor,
+        sensor + _S,
+        sensor + _CODE,
+        sensor + _TIME,
         size,
     )
 
 
-# The monitor's switches and sizes (int64: see monitor_step), and where the sensor check's
-# constants start in its float params (after the monitor's own).
-_S_OBSERVER, _S_DISTURBANCE, _S_SIGMA, _S_NZ = range(4)
-_CHECK_PARAMS = 7
+# The monitor's switches and sizes (int64: see monitor_step), its float params (the base
+# thresholds of the two joints from _P_BASE on), and where the sensor check's constants
+# start in them (after the monitor's own).
+_S_OBSERVER, _S_DISTURBANCE, _S_SIGMA, _S_NZ, _S_NQ = range(5)
+_P_DT, _P_GAIN, _P_SCALE, _P_BLANKING, _P_JACOBIAN_STEP, _P_BASE = range(6)
+_CHECK_PARAMS = _P_BASE + 2
 
 
-@nb.njit(cache=True, inline="always")
-def _residual_work_size(n_models, n_env, n_rows, nq):
-    """Floats of the residual loop's scratch: momenta and their terms, then |r| per sample."""
-    return 2 * n_models * n_env * n_rows * nq + n_env * n_rows * 2
+@register_jitable
+def monitor_layout(models, switches, nq):
+    """The :class:`StateLayout` of a monitor's kernel arrays (its models and switches)."""
+    return state_layout(models.shape[0], nq, switches[_S_NZ])
 
 
-def _scratch_size(nq: int, nz: int) -> int:
-    """Floats of per-env scratch of the filter's update (the layout is _ekf_sample's)."""
+class ResidualWork(NamedTuple):
+    """Where the residual loop's scratch of N envs and K+1 samples starts (flat, floats).
+
+    Attributes:
+        p, beta: The momenta M qd and the terms S^T qd of every model's samples
+            (M, N (K+1), nq) each.
+        abs_r: |r| of the nominal joint residuals at each new sample (N, K+1, 2).
+        size: The scratch's length.
+    """
+
+    p: int
+    beta: int
+    abs_r: int
+    size: int
+
+
+@register_jitable
+def residual_work_layout(n_models, n_env, n_rows, nq):
+    """The :class:`ResidualWork` of M models, N envs, K+1 samples and nq coordinates."""
+    block = n_models * n_env * n_rows * nq
+    return ResidualWork(0, block, 2 * block, 2 * block + n_env * n_rows * 2)
+
+
+class FilterScratch(NamedTuple):
+    """Where each array of one env's scratch of the filter's update starts (flat, floats).
+
+    Attributes:
+        Xq, Xv, Xu: The nominal and the 2 nz perturbed states and inputs of the prediction
+            (1 + 2 nz rows of nq, nq and 2).
+        work: The RK4's scratch (5, nq).
+        F, T, Pp, A: The Jacobian, a product, the predicted covariance, I - K H (nz, nz).
+        K, HP, S: The gain (nz, 3), H P (3, nz), the innovation covariance (3, 3).
+        eps, zn, inn: The difference steps (nz), the new state (nz), the innovation (3).
+        size: The scratch's length.
+    """
+
+    Xq: int
+    Xv: int
+    Xu: int
+    work: int
+    F: int
+    T: int
+    Pp: int
+    A: int
+    K: int
+    HP: int
+    S: int
+    eps: int
+    zn: int
+    inn: int
+    size: int
+
+
+@register_jitable
+def filter_scratch_layout(nq, nz):
+    """The :class:`FilterScratch` of nq coordinates and an nz-state filter."""
     rows = 1 + 2 * nz
-    return rows * (2 * nq + 2) + 5 * nq + 4 * nz * nz + 6 * nz + 9 + 2 * nz + 3
+    Xq = 0
+    Xv = Xq + rows * nq
+    Xu = Xv + rows * nq
+    work = Xu + rows * 2
+    F = work + 5 * nq
+    T = F + nz * nz
+    Pp = T + nz * nz
+    A = Pp + nz * nz
+    K = A + nz * nz
+    HP = K + nz * 3
+    S = HP + 3 * nz
+    eps = S + 9
+    zn = eps + nz
+    inn = zn + nz
+    return FilterScratch(Xq, Xv, Xu, work, F, T, Pp, A, K, HP, S, eps, zn, inn, inn + 3)
+
+
+@register_jitable
+def filter_scratch_views(w, nq, nz):
+    """One env's filter scratch ``w`` as its arrays (:class:`FilterScratch`'s order)."""
+    rows = 1 + 2 * nz
+    at = filter_scratch_layout(nq, nz)
+    return (
+        w[at.Xq : at.Xq + rows * nq].reshape((rows, nq)),
+        w[at.Xv : at.Xv + rows * nq].reshape((rows, nq)),
+        w[at.Xu : at.Xu + rows * 2].reshape((rows, 2)),
+        w[at.work : at.work + 5 * nq].reshape((5, nq)),
+        w[at.F : at.F + nz * nz].reshape((nz, nz)),
+        w[at.T : at.T + nz * nz].reshape((nz, nz)),
+        w[at.Pp : at.Pp + nz * nz].reshape((nz, nz)),
+        w[at.A : at.A + nz * nz].reshape((nz, nz)),
+        w[at.K : at.K + nz * 3].reshape((nz, 3)),
+        w[at.HP : at.HP + 3 * nz].reshape((3, nz)),
+        w[at.S : at.S + 9].reshape((3, 3)),
+        w[at.eps : at.eps + nz],
+        w[at.zn : at.zn + nz],
+        w[at.inn : at.inn + 3],
+    )
+
+
+class FilterWork(NamedTuple):
+    """Where the filter's work arrays of N envs start in its flat work buffer (floats).
+
+    Attributes:
+        est_q, est_qd: The estimated configurations and velocities at the samples
+            (N, K+1, nq) each, what the residual loop then reads.
+        scratch: Each env's scratch of the update (N, :class:`FilterScratch` size).
+        size: The buffer's length.
+    """
+
+    est_q: int
+    est_qd: int
+    scratch: int
+    size: int
+
+
+@register_jitable
+def filter_work_layout(n_envs, n_rows, nq, nz):
+    """The :class:`FilterWork` of N envs, K+1 samples, nq coordinates and nz states."""
+    block = n_envs * n_rows * nq
+    scratch = 2 * block
+    return FilterWork(0, block, scratch, scratch + n_envs * filter_scratch_layout(nq, nz).size)
+
+
+@register_jitable
+def filter_work_views(work, n_envs, n_rows, nq, nz):
+    """``(est_q, est_qd, scratch)``: the filter's work buffer as its arrays."""
+    at = filter_work_layout(n_envs, n_rows, nq, nz)
+    block = n_envs * n_rows * nq
+    return (
+        work[at.est_q : at.est_q + block].reshape((n_envs, n_rows, nq)),
+        work[at.est_qd : at.est_qd + block].reshape((n_envs, n_rows, nq)),
+        work[at.scratch : at.size].reshape((n_envs, filter_scratch_layout(nq, nz).size)),
+    )
+
+
+@register_jitable
+def ekf_views(ekf_consts, nz):
+    """The filter's ``(H, R, Q)``, (3, nz), (3, 3) and (nz, nz), as views of its constants."""
+    return (
+        ekf_consts[0 : 3 * nz].reshape((3, nz)),
+        ekf_consts[3 * nz : 3 * nz + 9].reshape((3, 3)),
+        ekf_consts[3 * nz + 9 : 3 * nz + 9 + nz * nz].reshape((nz, nz)),
+    )
 
 
 @nb.njit(cache=True)
-def _ekf_sample(
-    scalars,
-    h,
-    stiffness,
-    damping,
-    phi0p,
-    Nm,
-    H,
-    Rm,
-    Qm,
-    jac_step,
-    dt,
-    disturbance,
-    z,
-    P,
-    u0,
-    u1,
-    y,
-    innovation,
-    w,
-    off,
-    e_link,
-    e_s,
-    e_phi,
-    e_force,
-):
-    """One step of FlexarmEKF.step on (z, P) in place; False (nothing changed) if non-finite."""
+def _ekf_sample(model, ekf, z, P, u0, u1, y, innovation, w, loads):
+    """One step of FlexarmEKF.step on (z, P) in place; False (nothing changed) if non-finite.
+
+    ``model`` is the monitor's nominal model (:func:`flexarm_gym.dynamics.kernels.model_views`),
+    ``ekf`` the filter's ``(H, R, Q, jacobian_step, dt, disturbance)``, ``w`` one env's
+    scratch (:func:`filter_scratch_views`), ``loads`` the RK4's (empty) contact slots.
+    """
+    scalars, h, stiffness, damping, phi0p, Nm, _ = model
+    H, Rm, Qm, jac_step, dt, disturbance = ekf
+    e_link, e_s, e_phi, e_force = loads
+    Xq, Xv, Xu, work, F, T, Pp, A, K, HP, S, eps, zn, inn = w
     nz = z.shape[0]
     nq = Nm.shape[1] + 2
     nx = 2 * nq
     rows = 1 + 2 * nz
-    Xq = w[off : off + rows * nq].reshape((rows, nq))
-    off += rows * nq
-    Xv = w[off : off + rows * nq].reshape((rows, nq))
-    off += rows * nq
-    Xu = w[off : off + rows * 2].reshape((rows, 2))
-    off += rows * 2
-    work = w[off : off + 5 * nq].reshape((5, nq))
-    off += 5 * nq
-    F = w[off : off + nz * nz].reshape((nz, nz))
-    off += nz * nz
-    T = w[off : off + nz * nz].reshape((nz, nz))
-    off += nz * nz
-    Pp = w[off : off + nz * nz].reshape((nz, nz))
-    off += nz * nz
-    A = w[off : off + nz * nz].reshape((nz, nz))
-    off += nz * nz
-    K = w[off : off + nz * 3].reshape((nz, 3))
-    off += nz * 3
-    HP = w[off : off + 3 * nz].reshape((3, nz))
-    off += 3 * nz
-    S = w[off : off + 9].reshape((3, 3))
-    off += 9
-    eps = w[off : off + nz]
-    off += nz
-    zn = w[off : off + nz]
-    off += nz
-    inn = w[off : off + 3]
 
     # ---- prediction and its Jacobian (FlexarmEKF.predict_with_jacobian): the nominal state
     # and the 2 nz perturbed ones through one batched RK4 of the monitor's model, u + d held.
@@ -632,124 +746,39 @@ def _ekf_sample(
 
 
 @nb.njit(cache=True, inline="always")
-def _estimate_env(
-    e,
-    models,
-    ekf_consts,
-    params,
-    switches,
-    outputs,
-    n_substeps,
-    substep0,
-    u_commanded,
-    state,
-    scratch,
-    est_q,
-    est_qd,
-    e_link,
-    e_s,
-    e_phi,
-    e_force,
-):
-    """The filter over env ``e``'s samples, then the sensor check on its rate estimates.
+def _filter_env(e, monitor, inputs, state, est_q, est_qd, scratch, loads):
+    """The filter over env ``e``'s samples: its estimates into est_q[e], est_qd[e].
 
-    The estimates go into est_q[e], est_qd[e]; the check (the readings against the rates
-    before each sample's update, :func:`flexarm_gym.monitor.sensor_check.check_env`) runs on
-    every env, as it would after the filter of all envs.
+    ``monitor`` is ``(models, ekf_consts, params, switches)``, ``inputs`` ``(outputs,
+    n_substeps, substep0, u_commanded)`` (see :func:`monitor_step`).
     """
-    _filter_env(
-        e,
-        models,
-        ekf_consts,
-        params,
-        switches,
-        outputs,
-        n_substeps,
-        u_commanded,
-        state,
-        scratch,
-        est_q,
-        est_qd,
-        e_link,
-        e_s,
-        e_phi,
-        e_force,
-    )
-    layout = state_layout(models.shape[0], est_q.shape[2], switches[_S_NZ])
-    sensor_row = state[e, layout.sensor : layout.size]
-    check_env(params, _CHECK_PARAMS, outputs, est_qd, e, n_substeps[e], substep0[e], sensor_row)
-
-
-@nb.njit(cache=True, inline="always")
-def _filter_env(
-    e,
-    models,
-    ekf_consts,
-    params,
-    switches,
-    outputs,
-    n_substeps,
-    u_commanded,
-    state,
-    scratch,
-    est_q,
-    est_qd,
-    e_link,
-    e_s,
-    e_phi,
-    e_force,
-):
-    """The filter over env ``e``'s samples: its estimates into est_q[e], est_qd[e]."""
-    dt = params[0]
-    jac_step = params[4]
+    models, ekf_consts, params, switches = monitor
+    outputs, n_substeps, _, u_commanded = inputs
+    dt = params[_P_DT]
+    jac_step = params[_P_JACOBIAN_STEP]
     disturbance = switches[_S_DISTURBANCE] != 0
     nz = switches[_S_NZ]
     nq = est_q.shape[2]
     n = nq - 2
-    layout = state_layout(models.shape[0], nq, nz)
+    layout = monitor_layout(models, switches, nq)
     st = state[e]
     k = n_substeps[e]
     if k == 0 or st[layout.status] != _OK:
         return
     z = st[layout.z : layout.z + nz]
     P = st[layout.p : layout.p + nz * nz].reshape((nz, nz))
-    H = ekf_consts[0 : 3 * nz].reshape((3, nz))
-    Rm = ekf_consts[3 * nz : 3 * nz + 9].reshape((3, 3))
-    Qm = ekf_consts[3 * nz + 9 : 3 * nz + 9 + nz * nz].reshape((nz, nz))
-    sc, h, stiffness, damping, phi0p, Nm, _ = model_views(models, 0, n)
-    w = scratch[e]
+    H, Rm, Qm = ekf_views(ekf_consts, nz)
+    ekf = (H, Rm, Qm, jac_step, dt, disturbance)
+    model = model_views(models, 0, n)
+    w = filter_scratch_views(scratch[e], nq, nz)
     u0 = u_commanded[e, 0]
     u1 = u_commanded[e, 1]
     for i in range(nq):
         est_q[e, 0, i] = z[i]
         est_qd[e, 0, i] = z[nq + i]
     for j in range(k):
-        ok = _ekf_sample(
-            sc,
-            h,
-            stiffness,
-            damping,
-            phi0p,
-            Nm,
-            H,
-            Rm,
-            Qm,
-            jac_step,
-            dt,
-            disturbance,
-            z,
-            P,
-            u0,
-            u1,
-            outputs[e, j + 1],
-            st[layout.innovation : layout.innovation + 3],
-            w,
-            0,
-            e_link,
-            e_s,
-            e_phi,
-            e_force,
-        )
+        innovation = st[layout.innovation : layout.innovation + 3]
+        ok = _ekf_sample(model, ekf, z, P, u0, u1, outputs[e, j + 1], innovation, w, loads)
         if not ok:
             st[layout.status] = _DIVERGED
             return
@@ -770,69 +799,75 @@ def _empty_loads(rows, n):
 
 
 @nb.njit(cache=True)
-def _estimate_rows(
-    a,
-    b,
-    models,
-    ekf_consts,
-    params,
-    switches,
-    outputs,
-    n_substeps,
-    substep0,
-    u_commanded,
-    state,
-    scratch,
-    est_q,
-    est_qd,
-):
-    """The filter and the sensor check of the envs ``a`` .. ``b - 1`` (:func:`_estimate_env`)."""
-    e_link, e_s, e_phi, e_force = _empty_loads(1 + 2 * switches[_S_NZ], est_q.shape[2] - 2)
+def _estimate_rows(a, b, monitor, inputs, state, work):
+    """The filter and the sensor check of the envs ``a`` .. ``b - 1``.
+
+    ``monitor`` is ``(models, ekf_consts, params, switches)``, ``inputs`` ``(outputs,
+    n_substeps, substep0, u_commanded)`` (see :func:`monitor_step`). Per env, the filter
+    over its samples (estimates into the work buffer's est_q, est_qd:
+    :func:`filter_work_views`), then the sensor check on its rate estimates (the readings
+    against the rates before each sample's update,
+    :func:`flexarm_gym.monitor.sensor_check.check_env`), as it would after the filter of
+    all envs.
+    """
+    models, _, params, switches = monitor
+    outputs, n_substeps, substep0, _ = inputs
+    n_envs, n_rows = outputs.shape[0], outputs.shape[1]
+    nq = switches[_S_NQ]
+    nz = switches[_S_NZ]
+    est_q, est_qd, scratch = filter_work_views(work, n_envs, n_rows, nq, nz)
+    loads = _empty_loads(1 + 2 * nz, nq - 2)
+    layout = monitor_layout(models, switches, nq)
     for e in range(a, b):
-        _estimate_env(
-            e,
-            models,
-            ekf_consts,
-            params,
-            switches,
-            outputs,
-            n_substeps,
-            substep0,
-            u_commanded,
-            state,
-            scratch,
-            est_q,
-            est_qd,
-            e_link,
-            e_s,
-            e_phi,
-            e_force,
-        )
+        _filter_env(e, monitor, inputs, state, est_q, est_qd, scratch, loads)
+        sensor_row = state[e, layout.sensor : layout.size]
+        check_env(params, _CHECK_PARAMS, outputs, est_qd, e, n_substeps[e], substep0[e], sensor_row)
 
 
 @nb.njit(cache=True, parallel=True)
-def _estimate_chunks(n_envs, chunk, *args):
-    """:func:`_estimate_rows` in chunks of ``chunk`` envs over numba's threads."""
-    for c in nb.prange((n_envs + chunk - 1) // chunk):
-        _estimate_rows(c * chunk, min(n_envs, (c + 1) * chunk), *args)
+def _estimate_chunks(n_envs, chunk, monitor, inputs, state, work):
+    """:func:`_estimate_rows` in chunks of ``chunk`` envs over numba's threads.
 
-
-@nb.njit(cache=True)
-def _residual_step(models, params, switches, Q, V, n_substeps, substep0, u_commanded, state, work):
-    """The residuals, thresholds, peak, detections and arming of every env (serial).
-
-    The momenta of every model are computed first for all envs' samples in one pass each (one
-    set of array views per model, not per env), then each env's update indexes them. With
-    the measured state (no filter) the sensor check runs here too, on the same samples
-    (:func:`flexarm_gym.monitor.sensor_check.check_env`; with the observer, after the filter).
-    ``work`` is scratch of :func:`_residual_work_size` floats.
+    Its arguments by name, not ``*args``: a parallel loop takes tuples of arrays as
+    arguments of its own, but not nested in a star-args tuple.
     """
-    dt = params[0]
-    gain = params[1]
-    scale = params[2]
-    blanking = params[3]
-    base0 = params[5]
-    base1 = params[6]
+    for c in nb.prange((n_envs + chunk - 1) // chunk):
+        _estimate_rows(c * chunk, min(n_envs, (c + 1) * chunk), monitor, inputs, state, work)
+
+
+# One function, not a row wrapper around a separate body: numba compiled the body on its
+# own and again, linked in, in the wrapper (and inlining it at numba's level cost more).
+@nb.njit(cache=True)
+def residual_rows(
+    a, b, models, params, switches, Q_all, V_all, n_all, substep0_all, u_all, state_all
+):
+    """The measured-state monitor of the envs ``a`` .. ``b - 1``: residual and sensor check.
+
+    What :func:`monitor_step` runs after the filter (if any), and what a caller that runs a
+    step's compiled work in one call per chunk of envs (:mod:`flexarm_gym.envs.fused_step`)
+    runs for the monitor without observer (see :attr:`MonitorCore.kernel_arrays`). Each env's
+    numbers do not depend on the row range.
+
+    The residuals, thresholds, peak, detections and arming of these envs. The momenta of
+    every model are computed first for all their samples in one pass each (one set of array
+    views per model, not per env), then each env's update indexes them. With the measured
+    state (no filter) the sensor check runs here too, on the same samples
+    (:func:`flexarm_gym.monitor.sensor_check.check_env`; with the observer, after the
+    filter). The scratch is placed by :func:`residual_work_layout`.
+    """
+    Q = Q_all[a:b]
+    V = V_all[a:b]
+    n_substeps = n_all[a:b]
+    substep0 = substep0_all[a:b]
+    u_commanded = u_all[a:b]
+    state = state_all[a:b]
+    work = np.empty(residual_work_layout(models.shape[0], b - a, Q.shape[1], Q.shape[2]).size)
+    dt = params[_P_DT]
+    gain = params[_P_GAIN]
+    scale = params[_P_SCALE]
+    blanking = params[_P_BLANKING]
+    base0 = params[_P_BASE]
+    base1 = params[_P_BASE + 1]
     use_sigma = switches[_S_SIGMA] != 0
     measured = switches[_S_OBSERVER] == 0
     n_env, n_rows, nq = Q.shape
@@ -842,10 +877,10 @@ def _residual_step(models, params, switches, Q, V, n_substeps, substep0, u_comma
     o_r = layout.residual
     o_peak = layout.peak
     o_armed = layout.armed
-    block = n_models * n_env * n_rows * nq
-    p_work = work[0:block].reshape((n_models, n_env * n_rows, nq))
-    b_work = work[block : 2 * block].reshape((n_models, n_env * n_rows, nq))
-    absr = work[2 * block : 2 * block + n_env * n_rows * 2].reshape((n_env, n_rows, 2))
+    at = residual_work_layout(n_models, n_env, n_rows, nq)
+    p_work = work[at.p : at.beta].reshape((n_models, n_env * n_rows, nq))
+    b_work = work[at.beta : at.abs_r].reshape((n_models, n_env * n_rows, nq))
+    absr = work[at.abs_r : at.size].reshape((n_env, n_rows, 2))
     flat_q = Q.reshape(n_env * n_rows, nq)
     flat_qd = V.reshape(n_env * n_rows, nq)
     any_armed = False
@@ -853,11 +888,21 @@ def _residual_step(models, params, switches, Q, V, n_substeps, substep0, u_comma
         if state[e, o_armed] != 0.0:
             any_armed = True
     models_needed = n_models if (use_sigma and any_armed) else 1
+    # Each model's joint damping, then its modes' stiffness, damping and input slopes
+    # (copied once per call, not viewed per env).
+    coef = np.empty((models_needed, 2 + 3 * n))
     for m in range(models_needed):
         sc, h, stiffness, damping, phi0p, Nm, _ = model_views(models, m, n)
         _momentum_rows(sc, h, Nm, flat_q, flat_qd, b_work[m], p_work[m])
-    a = math.exp(-gain * dt)
-    b = (1.0 - a) / dt
+        coef[m, 0] = sc[_JD1]
+        coef[m, 1] = sc[_JD2]
+        for kk in range(n):
+            coef[m, 2 + kk] = stiffness[kk]
+            coef[m, 2 + n + kk] = damping[kk]
+            coef[m, 2 + 2 * n + kk] = phi0p[kk]
+    # The sampled filter of the residual (monitor.residual): r <- decay r + rate m.
+    decay = math.exp(-gain * dt)
+    rate = (1.0 - decay) / dt
     for e in range(n_env):
         k = n_substeps[e]
         if measured:
@@ -879,8 +924,8 @@ def _residual_step(models, params, switches, Q, V, n_substeps, substep0, u_comma
             state[e, layout.q_last + i] = Q[e, k, i]
         models_run = n_models if (use_sigma and armed) else 1
         for m in range(models_run):
-            jd1 = models[m, 5]
-            jd2 = models[m, 6]
+            jd1 = coef[m, 0]
+            jd2 = coef[m, 1]
             o = o_r + m * nq
             for j in range(k):
                 r0 = e * n_rows + j
@@ -888,21 +933,21 @@ def _residual_step(models, params, switches, Q, V, n_substeps, substep0, u_comma
                 m0 = (p_work[m, r1, 0] - p_work[m, r0, 0]) - u0 * dt
                 m0 -= 0.5 * dt * (b_work[m, r1, 0] + b_work[m, r0, 0])
                 m0 += jd1 * (flat_q[r1, 0] - flat_q[r0, 0])
-                state[e, o] = a * state[e, o] + b * m0
+                state[e, o] = decay * state[e, o] + rate * m0
                 m1 = (p_work[m, r1, 1] - p_work[m, r0, 1]) - u1 * dt
                 m1 -= 0.5 * dt * (b_work[m, r1, 1] + b_work[m, r0, 1])
                 m1 += jd2 * (flat_q[r1, 1] - flat_q[r0, 1])
-                state[e, o + 1] = a * state[e, o + 1] + b * m1
+                state[e, o + 1] = decay * state[e, o + 1] + rate * m1
                 for kk in range(n):
                     i = 2 + kk
                     q_integral = 0.5 * dt * (flat_q[r0, i] + flat_q[r1, i])
                     q_integral += dt * dt / 12.0 * (flat_qd[r0, i] - flat_qd[r1, i])
-                    mi = (p_work[m, r1, i] - p_work[m, r0, i]) - models[m, 7 + 3 * n + kk] * u1 * dt
+                    mi = (p_work[m, r1, i] - p_work[m, r0, i]) - coef[m, 2 + 2 * n + kk] * u1 * dt
                     mi -= 0.5 * dt * (b_work[m, r1, i] + b_work[m, r0, i])
-                    mi += models[m, 7 + n + kk] * q_integral + models[m, 7 + 2 * n + kk] * (
+                    mi += coef[m, 2 + kk] * q_integral + coef[m, 2 + n + kk] * (
                         flat_q[r1, i] - flat_q[r0, i]
                     )
-                    state[e, o + i] = a * state[e, o + i] + b * mi
+                    state[e, o + i] = decay * state[e, o + i] + rate * mi
                 if m == 0:
                     absr[e, j, 0] = abs(state[e, o])
                     absr[e, j, 1] = abs(state[e, o + 1])
@@ -952,31 +997,6 @@ def _residual_step(models, params, switches, Q, V, n_substeps, substep0, u_comma
                 state[e, o_r + i] = 0.0
 
 
-@nb.njit(cache=True)
-def residual_rows(a, b, models, params, switches, Q, V, n_substeps, substep0, u_commanded, state):
-    """The measured-state monitor of the envs ``a`` .. ``b - 1``: residual and sensor check.
-
-    :func:`_residual_step` on these envs' rows, with scratch of their size: what
-    :func:`monitor_step` runs after the filter (if any), and what a caller that runs a
-    step's compiled work in one call per chunk of envs (:mod:`flexarm_gym.envs.fused_step`)
-    runs for the monitor without observer (see :meth:`MonitorCore.fused_arrays`). Each env's
-    numbers do not depend on the row range.
-    """
-    work = np.empty(_residual_work_size(models.shape[0], b - a, Q.shape[1], Q.shape[2]))
-    _residual_step(
-        models,
-        params,
-        switches,
-        Q[a:b],
-        V[a:b],
-        n_substeps[a:b],
-        substep0[a:b],
-        u_commanded[a:b],
-        state[a:b],
-        work,
-    )
-
-
 @nb.njit(cache=True, parallel=True)
 def _residual_chunks(n_envs, chunk, *args):
     """:func:`residual_rows` in chunks of ``chunk`` envs over numba's threads."""
@@ -1002,7 +1022,7 @@ def monitor_step(
     substep0: np.ndarray,
     u_commanded: np.ndarray,
     state: np.ndarray,
-    work: tuple[np.ndarray, ...],
+    work: np.ndarray,
 ) -> None:
     """Advance the monitor of N envs over the sensor samples of one step, in place.
 
@@ -1036,31 +1056,25 @@ def monitor_step(
         u_commanded: (N, 2) the torque held over the step (N m).
         state: (N, S) the per-env state, updated (its fields: :func:`state_layout`), the
             sensor check's included.
-        work: Work arrays of the filter: the estimates (N, K+1, nq) twice and its scratch
-            (N, :func:`_scratch_size`).
+        work: The filter's work buffer (placed by :func:`filter_work_layout` of the readings'
+            rows: the estimates (N, K'+1, nq) twice and each env's scratch); unused without
+            the filter.
     """
-    est_q, est_qd, scratch = work
     n_envs = samples_q.shape[0]
     if switches[_S_OBSERVER]:
         kernels.run_rows(
             _estimate_rows,
             _estimate_chunks,
             n_envs,
-            models,
-            ekf_consts,
-            params,
-            switches,
-            outputs,
-            n_substeps,
-            substep0,
-            u_commanded,
+            (models, ekf_consts, params, switches),
+            (outputs, n_substeps, substep0, u_commanded),
             state,
-            scratch,
-            est_q,
-            est_qd,
+            work,
             cost=_FILTER_COST,
         )
-        samples_q, samples_qd = est_q, est_qd
+        nq, nz = switches[_S_NQ], switches[_S_NZ]
+        # The estimates at the readings' samples (what _estimate_rows placed them by).
+        samples_q, samples_qd, _ = filter_work_views(work, n_envs, outputs.shape[1], nq, nz)
     kernels.run_rows(
         residual_rows,
         _residual_chunks,
@@ -1214,7 +1228,7 @@ class MonitorCore:
         # and its switches.
         monitor_params = [s.dt, s.gain, s.uncertainty_scale, s.blanking, jacobian_step]
         self._params = np.concatenate([monitor_params, s.thresholds, self.sensor_check.params])
-        switches = [ekf is not None, disturbance, s.uncertainty is not None, nz]
+        switches = [ekf is not None, disturbance, s.uncertainty is not None, nz, nq]
         self._switches = np.array(switches, dtype=np.int64)
         # What info() (one env) copies in one go, the record of a step: the complete residual,
         # thresholds, sigma, peak, detection times, first detection time, armed, status, then
@@ -1222,9 +1236,27 @@ class MonitorCore:
         self._info_columns = np.r_[
             layout.residual : layout.residual + nq,
             layout.threshold : layout.q_last,
-            layout.sensor : layout.sensor + 5,
+            layout.sensor_residual : layout.sensor_residual + 3,
+            layout.sensor_code,
+            layout.sensor_time,
         ]
-        self._work: tuple[np.ndarray, ...] = ()
+        # Where each field is in that record (the residual first).
+        at = {int(column): i for i, column in enumerate(self._info_columns)}
+        self._info_at = tuple(
+            at[getattr(layout, field)]
+            for field in (
+                "threshold",
+                "sigma",
+                "peak",
+                "detection",
+                "first_detection",
+                "status",
+                "sensor_residual",
+                "sensor_code",
+                "sensor_time",
+            )
+        )
+        self._work = np.zeros(0)
         #: The fault estimators (:class:`flexarm_gym.monitor.identification.FaultIdentifier`), or
         #: None.
         self.identifier = (
@@ -1375,19 +1407,27 @@ class MonitorCore:
         :attr:`diverged` and skipped until its reset; the others go on. The envs end its
         episode (terminated, ``info["observer_diverged"]``), so one env cannot stop a batch.
         """
-        rows = samples_q.shape[1]
+        # The filter's estimates have a row per reading (as many as the samples', or fewer
+        # when the env hands its buffers over: sample_batch), the work buffer is placed so.
+        rows = samples_q.shape[1] if outputs is None else outputs.shape[1]
         if rows != self._rows:
             n, nq = self.n_envs, self.nq
-            self._work = (
-                np.zeros((n, rows, nq)),
-                np.zeros((n, rows, nq)),
-                np.zeros((n, _scratch_size(nq, self.nz))),
-            )
+            self._work = np.zeros(filter_work_layout(n, rows, nq, self.nz).size)
             self._rows = rows
         monitor_step(
-            self._models, self._ekf_consts, self._params, self._switches, samples_q, samples_qd,
-            outputs, n_substeps, first_substep, u_commanded, self.state, self._work,
-        )  # fmt: skip
+            self._models,
+            self._ekf_consts,
+            self._params,
+            self._switches,
+            samples_q,
+            samples_qd,
+            outputs,
+            n_substeps,
+            first_substep,
+            u_commanded,
+            self.state,
+            self._work,
+        )
         if self.identifier is not None:
             self.identifier.update(
                 self.R, u_commanded, n_substeps, first_substep, self.joint_detection
@@ -1416,20 +1456,23 @@ class MonitorCore:
         """Whether :func:`residual_rows` computes this monitor's update (no observer).
 
         Then a caller may run the update inside its own compiled call, chunk by chunk
-        (:mod:`flexarm_gym.envs.fused_step`), with :meth:`fused_arrays`, and
+        (:mod:`flexarm_gym.envs.fused_step`), with :attr:`kernel_arrays`, and
         :meth:`after_fused_update` after it.
         """
         return self.nz == 0
 
-    def fused_arrays(self, rows: int) -> tuple[np.ndarray, ...]:
-        """The arrays :func:`residual_rows` takes besides the samples, for ``rows`` samples.
+    @property
+    def kernel_arrays(self) -> tuple[np.ndarray, ...]:
+        """The monitor's arrays a caller's compiled step takes: models, params, switches, state.
 
-        In its order: models, params, switches, then (after the samples' arguments) state
-        (the sensor check's included), and the sensor check's state (a view of state's
-        columns, for the info record). The arrays themselves, not copies: the call updates
-        the core's state in place.
+        What :func:`residual_rows` takes besides the samples (in its order: the models, the
+        params and the switches before them, the per-env state, the sensor check's
+        included, after them), and what the vector env's info record is written from
+        (:func:`flexarm_gym.envs.fused_step.write_info_rows`: the state's fields are placed
+        by :func:`state_layout` of the models' count and the switches' nz). The arrays
+        themselves, not copies: a call updates the core's state in place.
         """
-        return self._models, self._params, self._switches, self.state, self.sensor_check.state
+        return self._models, self._params, self._switches, self.state
 
     def after_fused_update(
         self, u_commanded: np.ndarray, n_substeps: np.ndarray, first_substep: np.ndarray
@@ -1512,20 +1555,21 @@ class MonitorCore:
             out: A dict to add the keys to (the env's info), returned; default a new one.
         """
         nq = self.nq
+        th, sg, pk, det, first, status, s_res, s_code, s_time = self._info_at
         # One fresh copy of the step's record (_info_columns); the array keys view it
         # (never changed afterwards), the scalar ones are Python numbers: this runs every
         # step, and numpy costs ~0.1-0.3 us a call on 2-vectors.
         record = self.state[index][self._info_columns]  # (the 2-D index is 4x slower)
         values = record.tolist()
-        r0, r1, th0, th1 = values[0], values[1], values[nq], values[nq + 1]
+        r0, r1, th0, th1 = values[0], values[1], values[th], values[th + 1]
         e0, e1 = abs(r0) >= th0, abs(r1) >= th1
         if e0 or e1:
             diagnosis, estimate = self.settings.isolator.diagnose(
-                record[:nq], self.q_last[index], record[nq : nq + 2]
+                record[:nq], self.q_last[index], record[th : th + 2]
             )
         else:
             diagnosis, estimate = "none", None
-        sensor_code = int(values[nq + 14])
+        sensor_code = int(values[s_code])
         if sensor_code >= 0:
             diagnosis = _with_sensor_label(diagnosis, SENSOR_DIAGNOSIS_LABELS[sensor_code])
         code = e0 + 2 * e1
@@ -1535,29 +1579,20 @@ class MonitorCore:
         info["detected"] = e0 or e1
         info["residual_exceeds"] = _EXCEEDS_ROWS[code].copy()
         info["isolation"] = _ISOLATION_LABELS[code]
-        info["first_detection_time"] = values[nq + 8]
-        info["joint_detection_times"] = record[nq + 6 : nq + 8]
+        info["first_detection_time"] = values[first]
+        info["joint_detection_times"] = record[det : det + 2]
         info["diagnosis"] = diagnosis
         info["contact_estimate"] = estimate
-        info["threshold"] = record[nq : nq + 2]
-        info["residual_uncertainty"] = record[nq + 2 : nq + 4]
-        info["residual_peak"] = record[nq + 4 : nq + 6]
-        info["sensor_residual"] = record[nq + 11 : nq + 14]
-        info["sensor_detection_time"] = values[nq + 15]
+        info["threshold"] = record[th : th + 2]
+        info["residual_uncertainty"] = record[sg : sg + 2]
+        info["residual_peak"] = record[pk : pk + 2]
+        info["sensor_residual"] = record[s_res : s_res + 3]
+        info["sensor_detection_time"] = values[s_time]
         info["sensor_label_code"] = sensor_code
-        info["observer_diverged"] = values[nq + 10] != _OK
+        info["observer_diverged"] = values[status] != _OK
         if self.identifier is not None:
             info["fault_estimate"] = self.identifier.estimates(index)
         return info
-
-    def info_record_arrays(self) -> tuple[np.ndarray, int, int, np.ndarray]:
-        """What the vector env's info record is written from (the arrays, not copies).
-
-        The per-env state, the number of models M and the filter's state size nz (which
-        place the state's fields: :func:`state_layout`), and the sensor check's state
-        (residuals (3), code, detection time).
-        """
-        return self.state, self._models.shape[0], self.nz, self.sensor_check.state
 
     def infos(self, info: dict[str, Any]) -> dict[str, Any]:
         """The monitor's info keys for all envs, batched, of numeric dtypes only.

@@ -6,10 +6,11 @@ Shared by :class:`flexarm_gym.envs.flexarm_env.FlexarmEnv` (as a batch of one) a
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import numba as nb
 import numpy as np
+from numba.extending import register_jitable
 
 from flexarm_gym.dynamics import kernels
 from flexarm_gym.dynamics.model import FlexarmModel
@@ -118,40 +119,119 @@ def reference_parameters(reference: Any) -> np.ndarray | None:
     return None
 
 
+class TaskLayout(NamedTuple):
+    """Where each per-env array of :class:`TaskData` starts in its flat float buffer.
+
+    Attributes:
+        t, ref, ref_rate, noise, outputs, rewards: Starts of the (N,), (N, 2), (N, 2),
+            (N, 5), (N, 5) and (N, 2) blocks.
+        size: The buffer's length.
+    """
+
+    t: int
+    ref: int
+    ref_rate: int
+    noise: int
+    outputs: int
+    rewards: int
+    size: int
+
+
+@register_jitable
+def task_layout(n_envs: int) -> TaskLayout:
+    """The :class:`TaskLayout` of N envs."""
+    t = 0
+    ref = t + n_envs
+    ref_rate = ref + 2 * n_envs
+    noise = ref_rate + 2 * n_envs
+    outputs = noise + 5 * n_envs
+    rewards = outputs + 5 * n_envs
+    return TaskLayout(t, ref, ref_rate, noise, outputs, rewards, rewards + 2 * n_envs)
+
+
+@register_jitable
+def task_views(floats, n_envs):
+    """The arrays of :class:`TaskData` as views of its buffer (placed by :func:`task_layout`).
+
+    Returns:
+        ``(t, ref, ref_rate, noise, outputs, rewards)``.
+    """
+    n = n_envs
+    at = task_layout(n)
+    return (
+        floats[at.t : at.t + n],
+        floats[at.ref : at.ref + 2 * n].reshape((n, 2)),
+        floats[at.ref_rate : at.ref_rate + 2 * n].reshape((n, 2)),
+        floats[at.noise : at.noise + 5 * n].reshape((n, 5)),
+        floats[at.outputs : at.outputs + 5 * n].reshape((n, 5)),
+        floats[at.rewards : at.rewards + 2 * n].reshape((n, 2)),
+    )
+
+
+class TaskData:
+    """The per-env inputs and outputs of :func:`task_rows` for N envs, one flat buffer.
+
+    Every array is a C-contiguous block of :attr:`floats` (placed by :func:`task_layout`,
+    the kernel's own placement), which is what the compiled task takes.
+
+    Args:
+        n_envs: N.
+
+    Attributes:
+        floats: The buffer.
+        t: (N,) the envs' times (input).
+        ref, ref_rate: (N, 2) the reference and its rate (outputs with a built-in reference,
+            else inputs).
+        noise: (N, 5) the measurement noise added to the outputs (input; zeros for none).
+        outputs: (N, 5) the noise-free outputs.
+        rewards: (N, 2) the tracking and effort terms.
+    """
+
+    def __init__(self, n_envs: int) -> None:
+        self.n_envs = n_envs
+        self.floats = np.zeros(task_layout(n_envs).size)
+        self._bind_views()
+
+    def _bind_views(self) -> None:
+        self.t, self.ref, self.ref_rate, self.noise, self.outputs, self.rewards = task_views(
+            self.floats, self.n_envs
+        )
+        self.noise_is_zero = not self.noise.any()
+
+    # As the engine's data: only the buffer travels in a pickle or copy, the views are bound
+    # again (else the kernel would write a buffer the arrays no longer view).
+    def __getstate__(self) -> dict[str, object]:
+        return {"n_envs": self.n_envs, "floats": self.floats}
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        self.__dict__.update(state)
+        self._bind_views()
+
+
+# Columns of the task's float constants (Task.consts): the two reward weights, then the
+# built-in reference's (4, 2) parameters (reference_parameters; zeros for another callable).
+_TRACKING_WEIGHT, _EFFORT_WEIGHT, _REFERENCE = 0, 1, 2
+
+
 @nb.njit(cache=True)
-def task_rows(
-    first,
-    last,
-    C,
-    Q,
-    V,
-    t,
-    has_reference,
-    reference,
-    ref,
-    ref_rate,
-    noise,
-    full_state,
-    action,
-    tracking_weight,
-    effort_weight,
-    obs,
-    outputs,
-    rewards,
-):
+def task_rows(first, last, C, consts, has_reference, full_state, Q, V, action, floats, obs):
     """Measurements, observation and reward terms of the envs ``first`` .. ``last - 1``.
 
     The compiled twin of :func:`measure`, :func:`reference_batch`, :func:`observe` and
     :func:`reward_terms` (the tests hold it to them), each env on its own. ``C`` (P, 5, 2 nq)
-    holds the output map of one plant for every env (P = 1) or of each env (P = N). With
-    ``has_reference`` the reference (N, 2 each, written into ``ref`` and ``ref_rate``) comes
-    from the parameters ``reference`` (:func:`reference_parameters`); otherwise ``ref`` and
-    ``ref_rate`` are inputs. ``noise`` (N, 5) is added to the measurement (zeros for none);
-    ``outputs`` (N, 5) gets the noise-free outputs (theta_c, rate, y_tip). ``rewards`` (N, 2):
-    tracking, effort.
+    holds the output map of one plant for every env (P = 1) or of each env (P = N);
+    ``consts`` are :attr:`Task.consts`. ``floats`` is a :class:`TaskData` buffer of the N
+    envs of Q: with ``has_reference`` the reference (written into its ``ref`` and
+    ``ref_rate``) comes from the parameters in ``consts``; otherwise ``ref`` and
+    ``ref_rate`` are inputs; its ``noise`` is added to the measurement; ``outputs`` gets the
+    noise-free outputs (theta_c, rate, y_tip), ``rewards`` the tracking and effort terms.
     """
     nq = Q.shape[1]
     n_obs = obs.shape[1]
+    t, ref, ref_rate, noise, outputs, rewards = task_views(floats, Q.shape[0])
+    reference = consts[_REFERENCE : _REFERENCE + 8].reshape((4, 2))
+    tracking_weight = consts[_TRACKING_WEIGHT]
+    effort_weight = consts[_EFFORT_WEIGHT]
     shared = C.shape[0] == 1
     m = np.empty(5)
     values = np.empty(n_obs)
@@ -208,24 +288,6 @@ def _task_chunks(n_envs, chunk, *args):
         task_rows(c * chunk, min(n_envs, (c + 1) * chunk), *args)
 
 
-class TaskBuffers:
-    """Arrays :meth:`Task.evaluate` writes into for N envs instead of allocating them.
-
-    Attributes:
-        outputs: (N, 5) the noise-free outputs.
-        ref, ref_rate: (N, 2) the reference and its rate.
-        rewards: (N, 2) the tracking and effort terms.
-    """
-
-    __slots__ = ("outputs", "ref", "ref_rate", "rewards")
-
-    def __init__(self, n_envs: int) -> None:
-        self.outputs = np.zeros((n_envs, 5))
-        self.ref = np.zeros((n_envs, 2))
-        self.ref_rate = np.zeros((n_envs, 2))
-        self.rewards = np.zeros((n_envs, 2))
-
-
 class Task:
     """The tracking task of both envs: what :func:`task_rows` needs, and the call to it.
 
@@ -258,7 +320,10 @@ class Task:
         self.noise_std = sensor_noise if observation_mode == "outputs" else None
         self.tracking_weight = float(tracking_weight)
         self.effort_weight = float(effort_weight)
-        self._zeros: dict[int, np.ndarray] = {}
+        params = np.zeros((4, 2)) if self.reference_params is None else self.reference_params
+        #: The kernel's float constants: the reward weights, the built-in reference's
+        #: parameters (:func:`task_rows`).
+        self.consts = np.concatenate([[self.tracking_weight, self.effort_weight], params.ravel()])
 
     def set_plant(self, index: int, model: FlexarmModel) -> None:
         """Make ``model``'s output map that of plant row ``index`` (an env, or 0 if shared)."""
@@ -273,7 +338,7 @@ class Task:
         rngs: list[np.random.Generator],
         noise: np.ndarray | None = None,
         rows: np.ndarray | None = None,
-        out: TaskBuffers | None = None,
+        out: TaskData | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Observation (N, d) float32, noise-free outputs (N, 5), reference (N, 2), rewards.
 
@@ -282,55 +347,42 @@ class Task:
         instead (no draw). ``rewards`` (N, 2) holds the tracking and effort terms. With one
         plant per env, ``rows`` says which envs Q, V are (None: all).
 
-        The observation is a fresh array. With ``out`` (:class:`TaskBuffers` of this N) the
+        The observation is a fresh array. With ``out`` (:class:`TaskData` of this N) the
         outputs, reference and rewards are written into its arrays, which the next call
-        overwrites (the single env's hot path: no allocation but the observation's);
-        without, they are fresh arrays too.
+        overwrites (the single env's hot path: no allocation but the observation's; ``t``
+        may be ``out.t`` itself); without, they are views of a fresh :class:`TaskData`.
         """
         n = Q.shape[0]
         C = self.C if rows is None or self.C.shape[0] == 1 else self.C[rows]
+        data = TaskData(n) if out is None else out
+        if t is not data.t:
+            data.t[:] = t
         if noise is not None:
-            noise = np.ascontiguousarray(noise, dtype=float)
+            data.noise[:] = noise
+            data.noise_is_zero = False
         elif self.noise_std is None:
-            noise = self._zeros.get(n)
-            if noise is None:
-                noise = self._zeros[n] = np.zeros((n, 5))
+            if not data.noise_is_zero:
+                data.noise.fill(0.0)
+                data.noise_is_zero = True
         else:
-            noise = np.stack([rng.normal(0.0, 1.0, 5) for rng in rngs]) * self.noise_std
+            data.noise[:] = np.stack([rng.normal(0.0, 1.0, 5) for rng in rngs]) * self.noise_std
+            data.noise_is_zero = False
         has_reference = self.reference_params is not None
-        if has_reference:
-            if out is None:
-                ref, ref_rate = np.empty((n, 2)), np.empty((n, 2))
-            else:
-                ref, ref_rate = out.ref, out.ref_rate
-            params = self.reference_params
-        else:
-            ref, ref_rate = (np.ascontiguousarray(x) for x in reference_batch(self.reference, t))
-            params = np.zeros((4, 2))
+        if not has_reference:
+            data.ref[:], data.ref_rate[:] = reference_batch(self.reference, t)
         obs = np.empty((n, self.obs_size), dtype=np.float32)
-        if out is None:
-            outputs, rewards = np.empty((n, 5)), np.empty((n, 2))
-        else:
-            outputs, rewards = out.outputs, out.rewards
         kernels.run_rows(
             task_rows,
             _task_chunks,
             n,
             C,
+            self.consts,
+            has_reference,
+            self.full_state,
             Q,
             V,
-            t,
-            has_reference,
-            params,
-            ref,
-            ref_rate,
-            noise,
-            self.full_state,
             action,
-            self.tracking_weight,
-            self.effort_weight,
+            data.floats,
             obs,
-            outputs,
-            rewards,
         )
-        return obs, outputs, ref, rewards
+        return obs, data.outputs, data.ref, data.rewards
