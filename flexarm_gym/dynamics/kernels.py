@@ -294,17 +294,12 @@ def pack_loads(
 # every array view it creates (q[e], work[0]) and every array handed to another function,
 # even an inlined one, with an atomic increment and decrement each. At ~15 arrays per
 # derivative evaluation that cost a third of the run time, so the private kernels below
-# loop over all rows of whole arrays with no calls and no views inside; they are called
-# once per batch by the public kernels, and the single-env ones view their 1-D arguments as a
-# batch of one (``q[None]``, cheaper than reshape), so the reference counting happens once per call.
+# loop over all rows of whole arrays with no calls and no views inside; they are inlined
+# into the public kernels, and the single-env ones view their 1-D arguments as a batch of
+# one (``q[None]``, cheaper than reshape), so the reference counting happens once per call.
 
 
-# Not inlined at numba's level (inline="always"), unlike the small private kernels: its body is
-# most of the engine's and the filter's, and numba types and lowers an inlined body again in
-# every caller, where a call compiles it once per signature (the cold start's largest item:
-# about a fifth of the engine's compile time); a call per batch and substep costs nothing
-# next to the batch's arithmetic.
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _integrate(
     scalars,
     h,
