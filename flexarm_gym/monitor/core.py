@@ -1023,6 +1023,7 @@ def monitor_step(
     u_commanded: np.ndarray,
     state: np.ndarray,
     work: np.ndarray,
+    estimates: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> None:
     """Advance the monitor of N envs over the sensor samples of one step, in place.
 
@@ -1059,6 +1060,8 @@ def monitor_step(
         work: The filter's work buffer (placed by :func:`filter_work_layout` of the readings'
             rows: the estimates (N, K'+1, nq) twice and each env's scratch); unused without
             the filter.
+        estimates: Its ``(est_q, est_qd)`` views (:func:`filter_work_views`), when the
+            caller keeps them (placing them in Python costs microseconds a step).
     """
     n_envs = samples_q.shape[0]
     if switches[_S_OBSERVER]:
@@ -1072,9 +1075,11 @@ def monitor_step(
             work,
             cost=_FILTER_COST,
         )
-        nq, nz = switches[_S_NQ], switches[_S_NZ]
-        # The estimates at the readings' samples (what _estimate_rows placed them by).
-        samples_q, samples_qd, _ = filter_work_views(work, n_envs, outputs.shape[1], nq, nz)
+        if estimates is None:
+            # The estimates at the readings' samples (what _estimate_rows placed them by).
+            nq, nz = switches[_S_NQ], switches[_S_NZ]
+            estimates = filter_work_views(work, n_envs, outputs.shape[1], nq, nz)[:2]
+        samples_q, samples_qd = estimates
     kernels.run_rows(
         residual_rows,
         _residual_chunks,
@@ -1257,6 +1262,7 @@ class MonitorCore:
             )
         )
         self._work = np.zeros(0)
+        self._estimates: tuple[np.ndarray, np.ndarray] | None = None
         #: The fault estimators (:class:`flexarm_gym.monitor.identification.FaultIdentifier`), or
         #: None.
         self.identifier = (
@@ -1289,9 +1295,12 @@ class MonitorCore:
         self.sensor_check.state = st[:, at.sensor : at.size]
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        # Pickling and deep copies bring views back as arrays of their own: view again.
+        # Pickling and deep copies bring views back as arrays of their own: view again (the
+        # filter's work buffer and its estimate views are scratch: placed anew at the next
+        # update).
         self.__dict__.update(state)
         self._bind_views()
+        self._rows = -1
 
     @property
     def needs_readings(self) -> bool:
@@ -1413,6 +1422,7 @@ class MonitorCore:
         if rows != self._rows:
             n, nq = self.n_envs, self.nq
             self._work = np.zeros(filter_work_layout(n, rows, nq, self.nz).size)
+            self._estimates = filter_work_views(self._work, n, rows, nq, self.nz)[:2]
             self._rows = rows
         monitor_step(
             self._models,
@@ -1427,6 +1437,7 @@ class MonitorCore:
             u_commanded,
             self.state,
             self._work,
+            self._estimates,
         )
         if self.identifier is not None:
             self.identifier.update(
