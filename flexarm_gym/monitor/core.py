@@ -1263,6 +1263,7 @@ class MonitorCore:
         )
         self._work = np.zeros(0)
         self._estimates: tuple[np.ndarray, np.ndarray] | None = None
+        self._views_by_rows: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         #: The fault estimators (:class:`flexarm_gym.monitor.identification.FaultIdentifier`), or
         #: None.
         self.identifier = (
@@ -1301,6 +1302,7 @@ class MonitorCore:
         self.__dict__.update(state)
         self._bind_views()
         self._rows = -1
+        self._work = np.zeros(0)
 
     @property
     def needs_readings(self) -> bool:
@@ -1418,11 +1420,19 @@ class MonitorCore:
         """
         # The filter's estimates have a row per reading (as many as the samples', or fewer
         # when the env hands its buffers over: sample_batch), the work buffer is placed so.
+        # The buffer is sized for the most rows seen (a layout of fewer rows is its prefix),
+        # and the views of each row count are kept: the count may change from step to step.
         rows = samples_q.shape[1] if outputs is None else outputs.shape[1]
         if rows != self._rows:
             n, nq = self.n_envs, self.nq
-            self._work = np.zeros(filter_work_layout(n, rows, nq, self.nz).size)
-            self._estimates = filter_work_views(self._work, n, rows, nq, self.nz)[:2]
+            if filter_work_layout(n, rows, nq, self.nz).size > self._work.size:
+                self._work = np.zeros(filter_work_layout(n, rows, nq, self.nz).size)
+                self._views_by_rows = {}
+            views = self._views_by_rows.get(rows)
+            if views is None:
+                views = filter_work_views(self._work, n, rows, nq, self.nz)[:2]
+                self._views_by_rows[rows] = views
+            self._estimates = views
             self._rows = rows
         monitor_step(
             self._models,
