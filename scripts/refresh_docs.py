@@ -96,6 +96,12 @@ COMMAND_TABLES: dict[str, tuple[str, str, str]] = {
     "recovery/heldout_1201": ("recovery/heldout_1201", "summary.md", MANIFEST),
     "recovery/project_suite": ("recovery/project_suite", "summary.md", MANIFEST),
     "recovery/terminations_4242": ("recovery/terminations_4242", "summary.md", MANIFEST),
+    "recovery/heldout_1201_handback": ("recovery/heldout_1201_handback", "summary.md", MANIFEST),
+    "recovery/project_suite_handback": ("recovery/project_suite_handback", "summary.md", MANIFEST),
+    # Three one-seed large-batch trainings scored by flexarm-compare (training guide).
+    "large_batch/run_a": ("large_batch/run_a", "leaderboard.md", MANIFEST),
+    "large_batch/run_b": ("large_batch/run_b", "leaderboard.md", MANIFEST),
+    "large_batch/run_c": ("large_batch/run_c", "leaderboard.md", MANIFEST),
 }  # fmt: skip
 #: A bold line under the header of the tables whose command's own text does not say which
 #: run it is (the recovery guide shows several comparisons' summaries).
@@ -107,6 +113,13 @@ COMMAND_TITLES = {
         "recovery group)"
     ),
     "recovery/terminations_4242": "Terminated episodes, held-out seed 4242",
+    "recovery/heldout_1201_handback": (
+        "Held-out suite, seed 1201 (16 random scenarios), with the hand-back at the first onset"
+    ),
+    "recovery/project_suite_handback": (
+        "The project's suite (50 random scenarios, seed 0, and the recovery group), with the "
+        "hand-back at the first onset"
+    ),
 }
 #: The tables of COMMAND_TABLES that are one section of their file: from this heading on (the
 #: identification runs' case_studies.md repeats the case studies' own tables before it).

@@ -211,7 +211,11 @@ def test_every_builtin_detector_answers_in_the_table(small_ideal):
     for name in DETECTORS:
         trace = run_detector(builtin_detector(name).fit(small_ideal), small_ideal)
         assert trace.label.min() >= 0 and trace.label.max() < len(L.LABELS)
-        assert np.isfinite(trace.score).all() and (trace.score >= 0).all()
+        assert np.isfinite(trace.score).all()
+        if not name.startswith("pyod"):
+            # Residual norms and class probabilities; PyOD's scores, as its own, have no sign
+            # (the interface asks only: higher = more anomalous).
+            assert (trace.score >= 0).all()
         assert not (trace.alarm & (trace.label < 0)).any()
 
 

@@ -85,6 +85,7 @@ def test_installed_layers_are_subpackages():
 #: ``env`` and ``vector_env`` are the old entry points that saved env specs name.
 CORE = {
     "validation": set(),
+    "kernel_cache": set(),  # imports nothing of the package: it runs before the rest loads
     "dynamics": {"validation"},
     "scenario": {"validation", "dynamics"},
     "numpy_reference": {"validation", "dynamics", "scenario"},

@@ -371,7 +371,7 @@ class _ReferenceCheck:
                 )  # fmt: skip
             check.state[:] = before
             check.update(
-                samples_q, samples_qd, outputs, core._work[1] if core.nz else None, n_substeps,
+                samples_q, samples_qd, outputs, core._estimates[1] if core.nz else None, n_substeps,
                 first_substep,
             )  # fmt: skip
             fused = core.sensor_check.state
