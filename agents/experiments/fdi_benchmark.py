@@ -557,7 +557,7 @@ def leaderboard_markdown(result: Mapping[str, Any]) -> str:
     return "\n".join(lines) + "\n" + ("\n" + targets if targets else "")
 
 
-#: Issue 24's targets for the best detector of the realistic setting: false alarms per 100
+#: The benchmark's targets for the best detector of the realistic setting: false alarms per 100
 #: episodes at most, actuator and contact events detected at least (fractions), median time
 #: to detect actuator faults at most (s), and every class's F1 at least.
 TARGETS = {"false_alarms_per_100": 1.0, "actuator_detected": 0.95, "contact_detected": 0.90,
@@ -597,7 +597,7 @@ def targets_markdown(result: Mapping[str, Any], setting: str = "realistic") -> s
     if not rows:
         return ""
     lines = [
-        f"**Issue 24's targets in `{setting}`** (met: yes / no): at most "
+        f"**The benchmark's targets in `{setting}`** (met: yes / no): at most "
         f"{TARGETS['false_alarms_per_100']:g} false alarm per 100 episodes, at least "
         f"{TARGETS['actuator_detected'] * 100:g} % of actuator faults and "
         f"{TARGETS['contact_detected'] * 100:g} % of contacts detected, a median time to detect "

@@ -24,7 +24,7 @@ from flexarm_gym.wrappers import ResidualMonitor
 
 __all__ = ["REALISM_CASES", "SETTLED_AFTER", "residual_peak_table", "residual_peaks"]
 
-#: The friction of the issue's example (N m s/rad, N m per joint).
+#: The friction of the settings' documented example (N m s/rad, N m per joint).
 EXAMPLE_FRICTION = {"viscous": (0.05, 0.05), "coulomb": (0.05, 0.05)}
 
 #: The options compared by default: each alone, then together (env keyword arguments).
@@ -32,7 +32,7 @@ REALISM_CASES: dict[str, dict[str, Any]] = {
     "none (the paper's plant)": {},
     "viscous 0.05 N m s/rad": {"joint_friction": {"viscous": (0.05, 0.05)}},
     "Coulomb 0.05 N m": {"joint_friction": {"coulomb": (0.05, 0.05)}},
-    "viscous + Coulomb (issue's example)": {"joint_friction": EXAMPLE_FRICTION},
+    "viscous + Coulomb (the settings' example)": {"joint_friction": EXAMPLE_FRICTION},
     "+ Stribeck 0.03 N m": {"joint_friction": {**EXAMPLE_FRICTION, "stribeck": (0.03, 0.03)}},
     "lag 50 Hz (314 rad/s)": {"actuator_bandwidth": 2 * math.pi * 50.0},
     "lag 10 Hz (63 rad/s)": {"actuator_bandwidth": 2 * math.pi * 10.0},
