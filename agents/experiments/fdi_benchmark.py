@@ -667,7 +667,11 @@ def write_figures(rows: Sequence[Mapping[str, Any]], rocs: Mapping, out: Path) -
     # Time-to-detect distributions by event class, one panel per setting.
     fig, axes = plt.subplots(1, len(settings), figsize=(4.2 * len(settings), 4), squeeze=False)
     markers = {1: "o", 2: "s", 3: "^"}
+    # One delay axis for every panel (so panels compare), from the floor to the longest delay.
+    longest = max((max(r["summary"]["delays"], default=0.0) for r in scored), default=0.0)
+    delay_range = (DELAY_FLOOR_MS / 2, max(2e3 * longest, 10 * DELAY_FLOOR_MS))
     for ax, setting in zip(axes[0], settings, strict=True):
+        labelled = set()
         for k, detector in enumerate(detectors):
             row = next((r for r in scored if r["setting"] == setting
                         and r["detector"] == detector), None)  # fmt: skip
@@ -679,11 +683,16 @@ def write_figures(rows: Sequence[Mapping[str, Any]], rocs: Mapping, out: Path) -
             jitter = np.linspace(-0.25, 0.25, max(len(delays), 1))[: len(delays)]
             for c, marker in markers.items():
                 sel = classes == c
-                name = L.CLASS_NAMES[c] if k == 0 else None
+                name = L.CLASS_NAMES[c] if c not in labelled and sel.any() else None
+                if name is not None:
+                    labelled.add(c)
                 ax.scatter(delays[sel], k + jitter[sel], marker=marker, s=14, alpha=0.7,
                            color=f"C{c - 1}", label=name)  # fmt: skip
         ax.set_xscale("log")
-        ax.set_xlim(left=DELAY_FLOOR_MS / 2)
+        ax.set_xlim(*delay_range)
+        if not labelled:
+            ax.text(0.5, 0.5, "no event detected", transform=ax.transAxes, ha="center",
+                    va="center", fontsize=9, color="0.4")  # fmt: skip
         ax.set_yticks(range(len(detectors)), detectors, fontsize=7)
         ax.set(title=f"{setting}: time to detect", xlabel="delay after onset (ms)")
         if ax.get_legend_handles_labels()[0]:
