@@ -15,11 +15,11 @@ policies' table is :func:`flexarm_gym.scripts.list_policies.table` at the checko
 
 The other commands' tables (:data:`COMMAND_TABLES`: the case studies, the calibration, the
 diagnosis evaluation, the terminations, the benchmark and its cold start, the FDI quick
-leaderboard, the training benchmark and the recovery guide's comparisons) are the markdown
-files those commands write into their output folders under ``--results``; each is copied
-when its folder holds a finished run (its manifest), under a line naming the command as it
-was run (its arguments say when a run was smaller than the default), the commit and the
-day; a table whose run is not there is left as it is.
+leaderboard, the training benchmark, the plant realism's residual table and the recovery
+guide's comparisons) are the markdown files those commands write into their output folders
+under ``--results``; each is copied when its folder holds a finished run (its manifest),
+under a line naming the command as it was run (its arguments say when a run was smaller
+than the default), the commit and the day; a table whose run is not there is left as it is.
 """
 
 from __future__ import annotations
@@ -67,7 +67,8 @@ SUMMARY_SECTIONS = {
 #: ``flexarm-terminations --compare results/compare`` (its scenarios, per-method and sweep
 #: tables), ``flexarm-fdi-benchmark --quick --out results/fdi-quick`` and ``--out results/fdi``,
 #: ``python -m flexarm_gym.scripts.train_benchmark``, ``flexarm-benchmark`` and
-#: ``flexarm-benchmark --cold-start``. The recovery guide's tables (``recovery/<name>``) are the
+#: ``flexarm-benchmark --cold-start``, ``flexarm-plant-realism --duration 30 --out
+#: results/plant_realism``. The recovery guide's tables (``recovery/<name>``) are the
 #: summaries of the comparisons and the termination run its section names, each written with
 #: ``--out results/recovery/<name>``.
 COMMAND_TABLES: dict[str, tuple[str, str, str]] = {
@@ -92,6 +93,7 @@ COMMAND_TABLES: dict[str, tuple[str, str, str]] = {
     "fdi_quick_leaderboard": ("fdi-quick", "leaderboard.md", MANIFEST),
     "fdi_leaderboard": ("fdi", "leaderboard.md", MANIFEST),
     "train_benchmark": ("train_benchmark", "train_benchmark.md", MANIFEST),
+    "plant_realism": ("plant_realism", "plant_realism.md", MANIFEST),
     "recovery/heldout_4242": ("recovery/heldout_4242", "summary.md", MANIFEST),
     "recovery/heldout_1201": ("recovery/heldout_1201", "summary.md", MANIFEST),
     "recovery/project_suite": ("recovery/project_suite", "summary.md", MANIFEST),

@@ -33,7 +33,15 @@ REALISM_CASES: dict[str, dict[str, Any]] = {
     "viscous 0.05 N m s/rad": {"joint_friction": {"viscous": (0.05, 0.05)}},
     "Coulomb 0.05 N m": {"joint_friction": {"coulomb": (0.05, 0.05)}},
     "viscous + Coulomb (the settings' example)": {"joint_friction": EXAMPLE_FRICTION},
-    "+ Stribeck 0.03 N m": {"joint_friction": {**EXAMPLE_FRICTION, "stribeck": (0.03, 0.03)}},
+    # The Stribeck hump steepens the smooth sign's slope at rest past what RK4 takes at 1 ms
+    # with the default smoothing velocity (the settings refuse it): a wider one.
+    "+ Stribeck 0.03 N m (eps 0.02 rad/s)": {
+        "joint_friction": {
+            **EXAMPLE_FRICTION,
+            "stribeck": (0.03, 0.03),
+            "smoothing_velocity": 0.02,
+        },
+    },
     "lag 50 Hz (314 rad/s)": {"actuator_bandwidth": 2 * math.pi * 50.0},
     "lag 10 Hz (63 rad/s)": {"actuator_bandwidth": 2 * math.pi * 10.0},
     "delay 2 samples (2 ms)": {"actuator_delay": 2},
