@@ -58,6 +58,14 @@ from flexarm_gym.envs.vector_env import check_batch_size  # noqa: E402
 from flexarm_gym.wrappers import ResidualMonitor  # noqa: E402
 
 
+def _load_average() -> str:
+    """The 1, 5 and 15 min load averages as ``"a / b / c"`` (``"unknown"`` off Unix)."""
+    try:
+        return " / ".join(f"{x:.1f}" for x in os.getloadavg())
+    except (AttributeError, OSError):
+        return "unknown"
+
+
 def _median_rate(run, repeats: int) -> float:
     rates = []
     for _ in range(repeats):
@@ -335,6 +343,8 @@ def main(argv: list[str] | None = None) -> dict:
     results: dict = {
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.python_version()}",
         "threads": numba.get_num_threads(),
+        # On a shared machine the figures are only read with the load they ran under.
+        "load_average_at_start": _load_average(),
     }
     results["single"] = single_env_rates(args.steps, args.repeats)
     results["monitor_variants"] = monitor_variant_rates(
@@ -375,7 +385,8 @@ def main(argv: list[str] | None = None) -> dict:
         "monitor_observer": 'ResidualMonitor(state_source="observer") (EKF at 1 kHz)',
     }
     lines = [
-        f"machine: {results['machine']}, {results['threads']} numba thread(s)",
+        f"machine: {results['machine']}, {results['threads']} numba thread(s), load average "
+        f"{results['load_average_at_start']} at the start",
         "",
         "| what | figure |",
         "|---|---|",
