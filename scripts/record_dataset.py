@@ -2,7 +2,9 @@
 
 ``flexarm-dataset --dataset-id flexarm/paper-cases-pd-v0`` records the paper's four cases
 (30 s each) with the paper's PD; ``--scenarios random --episodes 50`` records seeded random
-fault and contact scenarios; ``--policy ppo_compensated_s0`` uses a shipped policy. The dataset
+fault and contact scenarios; ``--policy ppo_compensated_s0`` uses a shipped policy;
+``--author`` and ``--author-email`` fill Minari's metadata of who made it (the code's commit
+and the evaluation env's spec are filled in always). The dataset
 goes to Minari's folder (``MINARI_DATASETS_PATH``, else ``~/.minari/datasets``; ``--path``
 sets it); beside its folder, ``<name>.manifest.json``
 (:mod:`flexarm_gym.agents.experiments.outputs`) says ``"finished": true`` once it is recorded. What
@@ -38,6 +40,13 @@ def main(argv: list[str] | None = None) -> dict:
     _cli.add_seed(parser)
     parser.add_argument("--path", default=None, help="Minari datasets folder")
     parser.add_argument("--overwrite", action="store_true", help="delete the id first")
+    parser.add_argument(
+        "--author", default=None,
+        help="the dataset's author (Minari's metadata; default: flexarm-gym contributors)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--author-email", default=None, help="the author's contact (Minari's author_email)"
+    )
     args = parser.parse_args(argv)
     if args.scenarios == "random" and args.episodes is None:
         parser.error("--scenarios random needs --episodes")
@@ -94,6 +103,9 @@ def main(argv: list[str] | None = None) -> dict:
         policy=args.policy,
         seed=args.seed,
         duration=args.duration,
+        author_email=args.author_email,
+        # Minari's metadata: without --author the library's default author.
+        **({} if args.author is None else {"author": args.author}),
     )
     wall = time.perf_counter() - start
     dataset = load_fault_dataset(args.dataset_id)

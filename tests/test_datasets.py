@@ -169,9 +169,15 @@ def test_dataset_script_end_to_end(datasets_path, capsys):
         warnings.simplefilter("ignore", UserWarning)
         script.main(
             ["--dataset-id", "flexarm/script-v0", "--scenarios", "random", "--episodes", "2",
-             "--duration", "0.02", "--seed", "1"]
+             "--duration", "0.02", "--seed", "1", "--author", "A. Tester",
+             "--author-email", "tester@example.org"]
         )  # fmt: skip
     out = capsys.readouterr().out
+    # Minari's metadata: who made it (from the command line), the code and the eval env.
+    metadata = load_fault_dataset("flexarm/script-v0").storage.metadata
+    assert metadata["author"] in ({"A. Tester"}, "A. Tester")
+    assert metadata["author_email"] in ({"tester@example.org"}, "tester@example.org")
+    assert metadata["code_permalink"].startswith("flexarm-gym ") and metadata["eval_env_spec"]
     assert "flexarm/script-v0" in out and "2 episodes" in out
     assert load_fault_dataset("flexarm/script-v0").total_episodes == 2
     manifest = json.loads((datasets_path / "flexarm" / "script-v0.manifest.json").read_text())
