@@ -320,3 +320,88 @@ def test_docstring_examples_run(module):
 
 def test_the_docstring_examples_are_found():
     assert "flexarm_gym.envs.sb3_adapter" in _modules_with_doctests()
+
+
+BASH_FENCE = re.compile(r"^```bash\n(.*?)^```", re.S | re.M)
+# A command of the project as the docs write it: a console script or `python -m <module>`.
+PROGRAM = re.compile(
+    r"^(?:\.venv/bin/)?(?:(flexarm-[a-z-]+)|(?:python -m )(flexarm_gym\.[\w.]+))\b"
+)
+
+
+def _documented_commands() -> list[tuple[str, str, list[str]]]:
+    """Every command line of the project in a ```bash block: (where, program, arguments).
+
+    Continuation lines are joined, comments dropped and the block's shell variables
+    (``H=...``) substituted; a line with a placeholder (``<...>``) is left out.
+    """
+    import shlex
+
+    found = []
+    for path in MARKDOWN:
+        text = path.read_text()
+        for block in BASH_FENCE.finditer(text):
+            line_no = text[: block.start()].count("\n") + 2
+            variables: dict[str, str] = {}
+            for line in block.group(1).replace("\\\n", " ").splitlines():
+                words = shlex.split(line, comments=True)
+                if len(words) == 1 and re.fullmatch(r"[A-Z_]+=\S+", words[0]):
+                    name, _, value = words[0].partition("=")
+                    variables[name] = value
+                    continue
+                match = PROGRAM.match(line.strip())
+                if not match or "<" in line:
+                    continue
+                words = [re.sub(r"\$(\w+)", lambda m, v=variables: v[m.group(1)], w) for w in words]
+                start = 1 if match.group(1) else 3  # after the program or `python -m module`
+                where = f"{path.relative_to(ROOT)}:{line_no}"
+                found.append((where, match.group(1) or match.group(2), words[start:]))
+    return found
+
+
+def _main_of(program: str):
+    """The ``main(argv)`` a console script (pyproject's entry point) or a module runs."""
+    import importlib
+    import tomllib
+
+    if program.startswith("flexarm-"):
+        scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
+        module, _, entry = scripts[program].partition(":")
+        return getattr(importlib.import_module(module), entry.replace("cli", "main"))
+    return importlib.import_module(program).main
+
+
+DOCUMENTED_COMMANDS = _documented_commands()
+
+
+def test_the_documented_commands_are_found():
+    programs = {program for _, program, _ in DOCUMENTED_COMMANDS}
+    assert {"flexarm-compare", "flexarm-fdi-benchmark", "flexarm-benchmark"} <= programs
+    assert "flexarm_gym.scripts.sensor_diagnosis" in programs
+
+
+@pytest.mark.parametrize(
+    "where,program,argv", DOCUMENTED_COMMANDS, ids=[w for w, _, _ in DOCUMENTED_COMMANDS]
+)
+def test_a_documented_command_line_is_accepted(where, program, argv, tmp_path, monkeypatch):
+    # Every command the docs show runs its program's own argument parsing (the options exist,
+    # their values are taken), stopped right after it: the runs themselves take minutes.
+    import argparse
+
+    class Parsed(Exception):
+        pass
+
+    parse_args = argparse.ArgumentParser.parse_args
+
+    def parse_then_stop(self, args=None, namespace=None):
+        raise Parsed(parse_args(self, args, namespace))
+
+    monkeypatch.chdir(tmp_path)  # an --out is checked for writability, never created
+    monkeypatch.setattr(argparse.ArgumentParser, "parse_args", parse_then_stop)
+    try:
+        _main_of(program)(argv)
+    except Parsed:
+        return
+    except SystemExit as refused:
+        pytest.fail(f"{where}: `{program} {' '.join(argv)}` is refused (exit {refused.code})")
+    pytest.fail(f"{where}: `{program}` ran without parsing its arguments")
