@@ -83,6 +83,36 @@ def test_relative_links_point_to_existing_files(path):
     assert not missing, f"{path.relative_to(ROOT)} links to missing files: {missing}"
 
 
+def _heading_anchors(path: Path) -> set[str]:
+    """The anchors of a page's headings, as MyST (``myst_heading_anchors``) and GitHub make them.
+
+    Lower case, punctuation but ``-`` and ``_`` dropped, spaces as ``-``.
+    """
+    text = re.sub(r"^```.*?^```", "", path.read_text(), flags=re.S | re.M)
+    anchors = set()
+    for heading in re.findall(r"^#{1,6} (.+)$", text, re.M):
+        plain = re.sub(r"[`*]", "", heading).strip().lower()
+        anchors.add(re.sub(r"[^\w\- ]", "", plain).replace(" ", "-"))
+    return anchors
+
+
+@pytest.mark.parametrize("path", MARKDOWN, ids=[str(p.relative_to(ROOT)) for p in MARKDOWN])
+def test_links_to_a_section_name_one_of_its_headings(path):
+    # Sphinx checks the site's anchors; this checks them as GitHub shows the pages (the README
+    # is not part of the site).
+    text = re.sub(r"```.*?```", "", path.read_text(), flags=re.S)
+    text = re.sub(r"`[^`\n]*`", "", text)
+    broken = []
+    for target in LINK.findall(text):
+        page, _, anchor = target.partition("#")
+        if not anchor or re.match(r"[a-z][a-z0-9+.-]*:", target):
+            continue
+        linked = path if not page else path.parent / page
+        if linked.suffix == ".md" and anchor not in _heading_anchors(linked):
+            broken.append(target)
+    assert not broken, f"{path.relative_to(ROOT)} links to missing sections: {broken}"
+
+
 def test_readme_is_short():
     assert len(README.read_text().splitlines()) < 150
 
