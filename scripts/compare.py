@@ -424,9 +424,12 @@ def plot_breakdown(report: dict[str, Any], path: Path) -> None:
     fig = Figure(figsize=(3.0 + 0.72 * len(groups), _height(len(methods), 0.36, 2.2)))
     ax = fig.subplots()
     image = ax.imshow(np.nan_to_num(ratio), cmap="RdYlGn_r", vmin=-2.0, vmax=2.0, aspect="auto")
+    # The colour map's ends are dark: their figures in white, to stay readable.
+    dark = np.abs(np.clip(np.nan_to_num(ratio), -2.0, 2.0)) > 1.2
     for i in range(len(methods)):
         for j in range(len(groups)):
-            ax.text(j, i, f"{iqm[i, j]:.2g}", ha="center", va="center", fontsize=7)
+            ax.text(j, i, f"{iqm[i, j]:.2g}", ha="center", va="center", fontsize=7,
+                    color="white" if dark[i, j] else "black")  # fmt: skip
     labels = [f"{g.removeprefix('kind:')} ({len(report['groups'][g])})" for g in groups]
     ax.set_xticks(range(len(groups)), labels, fontsize=7, rotation=45, ha="right")
     ax.set_yticks(range(len(methods)), methods, fontsize=8)
