@@ -258,6 +258,7 @@ def _program_argv(name: str, out: Path) -> list[str]:
         "record_video": ["--out", str(out), "--duration", "0.2"],
         "fdi_benchmark": ["--out", str(out), "--quick"],
         "train_benchmark": ["--out", str(out)],
+        "plant_realism": ["--out", str(out), "--duration", "0.2"],
     }[name]  # fmt: skip
 
 
@@ -266,7 +267,8 @@ def _program_argv(name: str, out: Path) -> list[str]:
     [("compare", "summary.md"), ("calibrate_thresholds", "calibration.json"),
      ("case_studies", "case_studies.md"), ("sensor_diagnosis", "diagnosis_full.json"),
      ("terminations", "terminations.json"), ("record_video", "case1.mp4"),
-     ("fdi_benchmark", "leaderboard.md"), ("train_benchmark", "train_benchmark.md")],
+     ("fdi_benchmark", "leaderboard.md"), ("train_benchmark", "train_benchmark.md"),
+     ("plant_realism", "plant_realism.md")],
 )  # fmt: skip
 def test_every_program_refuses_an_out_with_foreign_results(tmp_path, capsys, name, result):
     script = load_script(name)
