@@ -38,6 +38,9 @@ html_static_path = ["_static"]
 # Anchors for the guides' headings, so "guide.md#a-section" links resolve (and are checked).
 myst_heading_anchors = 3
 myst_enable_extensions = ["dollarmath"]
+# No typographic dashes and quotes: the pages name command-line options (--out) outside code
+# spans too, and an en dash there cannot be pasted into a shell.
+smartquotes = False
 
 napoleon_google_docstring = True
 napoleon_numpy_docstring = False
