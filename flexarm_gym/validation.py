@@ -647,6 +647,34 @@ def control_timing(sim_dt: float, action_repeat: int, duration: float, fastest: 
 # handle one exception type.
 
 
+def plant_with_modes(model: Any, plant_modes: int | None, sim_dt: float) -> Any:
+    """The true plant of an env: ``model`` with ``plant_modes`` modes (None: ``model``).
+
+    ``plant_modes`` was checked a positive int (its field's check); here it is checked
+    against the model (at least its modes, a beam to take more from:
+    :meth:`~flexarm_gym.dynamics.model.FlexarmModel.with_modes`) and the plant's fastest
+    mode against ``sim_dt`` (RK4, as :func:`control_timing` checks the model's).
+
+    Raises:
+        ValueError: Naming ``plant_modes`` and its value.
+    """
+    if plant_modes is None:
+        return model
+    try:
+        plant = model.with_modes(plant_modes)
+    except ValueError as err:
+        raise ValueError(f"plant_modes={plant_modes!r}: {err}") from None
+    fastest = max(plant.omega)
+    if sim_dt * fastest > MAX_STEP_TIMES_OMEGA:
+        raise ValueError(
+            f"plant_modes={plant_modes!r}: the plant's fastest mode (omega = {fastest:.4g} "
+            f"rad/s) is too fast for sim_dt={sim_dt!r} s: the RK4 physics needs sim_dt <= "
+            f"{MAX_STEP_TIMES_OMEGA} / omega = {MAX_STEP_TIMES_OMEGA / fastest:.4g} s (fewer "
+            "modes, or a shorter sim_dt)"
+        )
+    return plant
+
+
 def field_real(owner: str, name: str, value: Any) -> float:
     """``value`` as a finite float, refusing bools, non-numbers, NaN and infinities.
 

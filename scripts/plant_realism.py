@@ -5,9 +5,9 @@
 
 Runs the paper's PD on the paper's trajectory without faults, with the paper's full-state
 monitor and its default threshold, on the plant with each realism option (joint friction,
-actuator lag, transport delay; :data:`flexarm_gym.agents.experiments.plant_realism.REALISM_CASES`)
-and prints the markdown table of the residual's peak against the threshold
-(docs/guides/model.md).
+actuator lag, transport delay, a 4-mode plant;
+:data:`flexarm_gym.agents.experiments.plant_realism.REALISM_CASES`) and prints the markdown
+table of the residual's peak against the threshold (docs/guides/model.md).
 """
 
 from __future__ import annotations

@@ -84,6 +84,7 @@ VALID_ENV_VALUES = {
     "max_tracking_error": st.floats(0.01, 10),
     "render_mode": st.sampled_from([None, "rgb_array"]),
     "render_deflection_gain": st.floats(0.1, 100),
+    "plant_modes": st.integers(2, 6),
     "scenario": st.sampled_from(
         ["random", "none", "paper_case_1", "paper_case_4", "paper_case_01"]
     ),

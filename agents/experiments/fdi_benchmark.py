@@ -14,8 +14,9 @@ A detector that needs the measured full state is scored only where the setting m
 (``ideal``). With a ``store``, every finished row is kept there for a resumed run.
 
 A setting is a named recipe of env arguments (and the ranges its events are drawn from):
-``realistic`` is noise, quantization, 5 % parameter error, joint friction and an actuator
-lag (the plant-realism options of issue 24 item 1; the envs do not build a 4-mode plant yet).
+``realistic`` is noise, quantization, 5 % parameter error, joint friction, an actuator lag
+and a 4-mode plant under the 2-mode nominal model (the plant-realism options of issue 24
+item 1).
 """
 
 from __future__ import annotations
@@ -102,8 +103,16 @@ _REALISTIC_ENV = {
     "model_error": 0.05,
     "quantization": REALISTIC_QUANTIZATION,
     # The issue's example friction (N m s/rad, N m per joint) and a 50 Hz torque lag (rad/s).
-    "joint_friction": {"viscous": (0.05, 0.05), "coulomb": (0.05, 0.05)},
+    # Its smooth sign is 0.02 rad/s wide, not the default 0.01: the 4-mode plant's motor-2
+    # hub is lighter (1.4e-3 kg m^2), and the settings refuse the narrower one for RK4 at 1 ms.
+    "joint_friction": {
+        "viscous": (0.05, 0.05),
+        "coulomb": (0.05, 0.05),
+        "smoothing_velocity": 0.02,
+    },
     "actuator_bandwidth": 2 * math.pi * 50.0,
+    # The true forearm has 4 modes, the detectors' nominal model the published 2.
+    "plant_modes": 4,
 }
 
 #: The benchmark's settings (issue 24): the paper's sensing, what exists of a realistic one,
@@ -116,7 +125,7 @@ SETTINGS: dict[str, BenchmarkSetting] = {
     "realistic": BenchmarkSetting(
         "realistic", _REALISTIC_ENV, TRAINING_RANGES, "test",
         "encoders and tip sensor only, 1e-3 rad noise, 16-bit encoders, 5 % parameter error, "
-        "joint friction 0.05 N m s/rad + 0.05 N m, 50 Hz actuator lag (no 4-mode plant yet)",
+        "joint friction 0.05 N m s/rad + 0.05 N m, 50 Hz actuator lag, a 4-mode plant",
     ),
     "ood": BenchmarkSetting(
         "ood", _REALISTIC_ENV, OOD_RANGES, "ood",

@@ -1,8 +1,9 @@
 """What the plant's realism options do to the paper monitor's residual in fault-free motion.
 
 The momentum residual of the paper's monitor is computed with the nominal model, which has
-no joint friction and no actuator dynamics: on a plant that has them, the residual is no
-longer zero without a fault, and a fixed threshold has to stay above what it then reads.
+no joint friction, no actuator dynamics and 2 modes: on a plant that has them (or more
+modes, ``plant_modes``), the residual is no longer zero without a fault, and a fixed
+threshold has to stay above what it then reads.
 :func:`residual_peaks` runs the paper's PD on the paper's trajectory, fault-free, under each
 option (the paper's full-state measurements, so that nothing else moves the residual) and
 returns the largest |r_i| of the episode against the default threshold;
@@ -41,6 +42,14 @@ REALISM_CASES: dict[str, dict[str, Any]] = {
         "joint_friction": EXAMPLE_FRICTION,
         "actuator_bandwidth": 2 * math.pi * 50.0,
         "actuator_delay": 2,
+    },
+    "4-mode plant (modes 3, 4 unmodelled)": {"plant_modes": 4},
+    # The 4-mode plant's hub is lighter (1.4e-3 kg m^2 against 3.3e-3 for motor 2): the
+    # settings refuse the example's Coulomb term at the default eps, 0.02 rad/s will do.
+    "friction (eps 0.02 rad/s) + lag 50 Hz + 4-mode plant": {
+        "joint_friction": {**EXAMPLE_FRICTION, "smoothing_velocity": 0.02},
+        "actuator_bandwidth": 2 * math.pi * 50.0,
+        "plant_modes": 4,
     },
 }
 

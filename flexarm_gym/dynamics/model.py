@@ -30,12 +30,12 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
 
-from flexarm_gym.dynamics.beam import BeamModes, solve_beam_modes
+from flexarm_gym.dynamics.beam import MAX_MODES, BeamModes, solve_beam_modes
 from flexarm_gym.validation import (
     boolean,
     nonnegative_number,
@@ -62,6 +62,10 @@ MAX_LINK_LENGTH = 1e3
 #: modes no longer change (measured: omega within 1e-6 from 1e6 to 1e8), and far beyond
 #: (1e307) the eigenproblem's series overflow.
 MAX_LOAD_RATIO = 1e6
+
+#: Damping ratio of the modes :meth:`FlexarmModel.with_modes` adds: the published value of
+#: every mode but the first (as :meth:`FlexarmModel.from_beam` gives them).
+HIGHER_MODE_DAMPING = 0.03
 
 
 @functools.lru_cache(maxsize=8)
@@ -314,7 +318,7 @@ class FlexarmModel:
                 f"l2={l2!r}: a constant is out of range"
             ) from None
         if zeta is None:
-            zeta = (0.07,) + (0.03,) * (n_modes - 1)
+            zeta = (0.07,) + (HIGHER_MODE_DAMPING,) * (n_modes - 1)
         # numpy floats: an overflow gives inf (refused by name below), not an OverflowError.
         rho, l1, l2 = np.float64(rho), np.float64(l1), np.float64(l2)
         forearm_mass = rho * l2 + payload_mass
@@ -353,6 +357,75 @@ class FlexarmModel:
                 f"from_beam: {err} (from rho={float(rho)!r}, EI={EI!r}, l1={float(l1)!r}, "
                 f"l2={float(l2)!r}, payload_mass={payload_mass!r})"
             ) from None
+
+    def with_modes(self, n_modes: int) -> FlexarmModel:
+        """The same forearm with ``n_modes`` assumed modes: this model's, then its beam's next.
+
+        What a true plant with more modes than a controller's model is: the model's own
+        constants are kept as they are (its modes 1..n included, so the model is exactly the
+        truncation of the result to its first n modes), and modes n+1 .. ``n_modes`` come
+        from the same beam eigenproblem as the model's mode shapes (:attr:`beam`): their
+        frequencies, slopes phi_i'(0), tip values phi_i(l2), couplings ``h_i = l1 int rho
+        phi_i`` (as :meth:`from_beam` derives them) and the damping ratio 0.03 that
+        :meth:`from_beam` gives every mode but the first. The eigenfunctions of the beam do
+        not depend on how many are kept (each is an exact solution, not a Ritz
+        approximation), so the model's n modes are the first n of the result, the same shapes:
+        its first 2 + n coordinates mean what the model's mean, and an observer or monitor
+        with the model reads them. The published preset keeps its published constants for
+        its two modes (the fitted beam's shapes scaled to its phi_i(l2), as
+        :meth:`mode_shapes`), and gets the fitted beam's higher modes as the beam gives them:
+        its published h_1, h_2 are l2 / l1 times the fitted beam's (a discrepancy of the
+        source, see the model guide), which says nothing of modes the source does not have,
+        so their couplings are the physics' own.
+
+        Args:
+            n_modes: The modes of the result, at least this model's.
+
+        Returns:
+            The model with ``n_modes`` modes (this model itself when ``n_modes`` is its own).
+
+        Raises:
+            ValueError: If ``n_modes`` is not an integer in [n, MAX_MODES], the model has no
+                beam to take the higher modes from, or the result's mass matrix is not
+                positive definite; the message names ``n_modes``.
+        """
+        n = self.n_modes
+        if isinstance(n_modes, bool) or not isinstance(n_modes, int | np.integer):
+            raise ValueError(
+                f"n_modes must be an integer in [{n}, {MAX_MODES}] (at least the model's {n} "
+                f"modes), got {n_modes!r}"
+            )
+        if not n <= int(n_modes) <= MAX_MODES:
+            raise ValueError(
+                f"n_modes must be an integer in [{n}, {MAX_MODES}] (at least the model's {n} "
+                f"modes), got {n_modes!r}"
+            )
+        n_modes = int(n_modes)
+        if n_modes == n:
+            return self
+        if self.beam is None:
+            raise ValueError(
+                f"n_modes={n_modes}: the model has no beam (beam=None) to take modes beyond its "
+                f"{n} from; build it with FlexarmModel.from_beam"
+            )
+        b = self.beam
+        beam = solve_beam_modes(
+            rho=b.rho, EI=b.EI, length=b.length, hub_inertia=b.hub_inertia,
+            payload_mass=b.payload_mass, payload_inertia=b.payload_inertia, n_modes=n_modes,
+        )  # fmt: skip
+        extra = slice(n, n_modes)
+        try:
+            return replace(
+                self,
+                h=self.h + tuple(float(x) for x in self.l1 * beam.mass_moments()[extra]),
+                omega=self.omega + tuple(float(x) for x in beam.omega[extra]),
+                zeta=self.zeta + (HIGHER_MODE_DAMPING,) * (n_modes - n),
+                phi0p=self.phi0p + tuple(float(x) for x in beam.slope_at_hub[extra]),
+                phil=self.phil + tuple(float(x) for x in beam.tip_shape[extra]),
+                beam=beam,
+            )
+        except ValueError as err:
+            raise ValueError(f"n_modes={n_modes}: {err}") from None
 
     # ------------------------------------------------------------------ serialization
 

@@ -119,11 +119,12 @@ def _json_value(value: Any) -> Any:
 
 
 def parse_reset_options(
-    options: dict[str, Any], nq: int
+    options: dict[str, Any], nq: int, plant_nq: int | None = None
 ) -> tuple[Scenario | ScenarioDistribution | None, np.ndarray | None]:
     """The validated reset options: a scenario source (or None) and an initial state (or None).
 
-    Known options: ``scenario`` (any scenario spec) and ``state`` (q then qd, 2 nq numbers).
+    Known options: ``scenario`` (any scenario spec) and ``state`` (q then qd, 2 nq numbers of
+    the nominal model; with a plant of ``plant_nq`` coordinates, 2 plant_nq numbers too).
     """
     if options is None:
         return None, None
@@ -137,8 +138,13 @@ def parse_reset_options(
     source = _resolve_scenario(options["scenario"], "reset") if "scenario" in options else None
     initial = None
     if "state" in options:
+        sizes = sorted({2 * nq, 2 * (nq if plant_nq is None else plant_nq)})
+        size = 2 * nq
+        if len(sizes) > 1 and np.size(options["state"]) == sizes[1]:
+            size = sizes[1]  # the plant's own state (its higher modes too)
+        counts = " or ".join(str(k) for k in sizes)
         initial = real_array(
-            f"reset option 'state' ({2 * nq} numbers, q then qd)", options["state"], (2 * nq,)
+            f"reset option 'state' ({counts} numbers, q then qd)", options["state"], (size,)
         )
     return source, initial
 
@@ -404,10 +410,18 @@ class FlexarmEnv(gym.Env):
 
         # The compiled engine, run as a batch of one env: the same code as the vector env.
         # The true plant is the nominal model until a reset draws a model error.
-        self.plant_model = self.model
+        # The true plant is settings.plant (the nominal model, or it with plant_modes modes)
+        # until a reset draws a model error; the engine runs the plant's state, what the env
+        # gives a controller or a monitor of it is the nominal model's first nq coordinates.
+        self.plant_model = settings.plant
         self._engine = settings.engine_model()
-        self._data = EngineData(1, self.model.n_modes, self.action_repeat, settings.actuator_delay)
-        self.task = settings.task(self.model)
+        self._data = EngineData(
+            1, settings.plant.n_modes, self.action_repeat, settings.actuator_delay,
+            self.model.n_modes,
+        )  # fmt: skip
+        self._measured_nq = self.model.nq
+        self._projected = settings.plant.nq != self.model.nq
+        self.task = settings.task(settings.plant)
         # Per-sample measurement model (noise, quantization of the readings): off by default,
         # and then step() takes the path it always took, at no cost.
         self._measuring = self.measurement.measuring
@@ -487,12 +501,12 @@ class FlexarmEnv(gym.Env):
 
     @property
     def q(self) -> np.ndarray:
-        """True generalized coordinates (a copy)."""
+        """True generalized coordinates of the plant, 2 + its modes (a copy)."""
         return self._data.Q[0].copy()
 
     @property
     def qd(self) -> np.ndarray:
-        """True generalized velocities (a copy)."""
+        """True generalized velocities of the plant, 2 + its modes (a copy)."""
         return self._data.V[0].copy()
 
     # ------------------------------------------------------------------ gymnasium API
@@ -513,7 +527,7 @@ class FlexarmEnv(gym.Env):
             ValueError: For a bad seed or option, before anything changes.
         """
         # Validate everything before changing any state, so a bad option changes nothing.
-        source, initial = parse_reset_options(options, self.model.nq)
+        source, initial = parse_reset_options(options, self.model.nq, self.plant_model.nq)
         if source is None:
             source = self._scenario_source
         else:
@@ -615,10 +629,11 @@ class FlexarmEnv(gym.Env):
 
     def _row_views(self) -> tuple[np.ndarray, ...]:
         """Views of the rows step() writes and the info copies (1-D: cheaper to index)."""
-        data = self._data
+        data, nq = self._data, self._measured_nq
+        # The state as the nominal model's coordinates (the plant's first).
         return (
-            data.Q[0], data.V[0], data.u_commanded[0], data.u_delivered[0], data.tau_ext[0],
-            data.fault_active[0], data.contact_active[0],
+            data.Q[0, :nq], data.V[0, :nq], data.u_commanded[0], data.u_delivered[0],
+            data.tau_ext[0, :nq], data.fault_active[0], data.contact_active[0],
         )  # fmt: skip
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -658,7 +673,7 @@ class FlexarmEnv(gym.Env):
             self._faulty = apply_sensor_faults(
                 self._sensor_runtime, self.task.C[0], first, self.sim_dt, q, qd, outputs[0],
                 None if noise is None else noise[0],
-                None if u_commanded is None else self._faulty,
+                None if u_commanded is None else self._faulty, self.model.n_modes,
             )  # fmt: skip
             outputs = self._faulty.readings[None]
         if self._measuring:
@@ -674,15 +689,19 @@ class FlexarmEnv(gym.Env):
         """
         if self._samples is None and self._have_samples:
             data, count, first = self._data, self._sample_count, int(self._first_substep[0])
+            nq = self._measured_nq
             if self._faulty is not None:
                 # The measured state through the faulty sensors (fresh arrays of the step).
-                q, qd = self._faulty.q, self._faulty.qd
+                q, qd = self._faulty.q[:, :nq].copy(), self._faulty.qd[:, :nq].copy()
             else:
-                q = data.samples_q[0, :count].copy()
-                qd = data.samples_qd[0, :count].copy()
+                q = data.samples_q[0, :count, :nq].copy()
+                qd = data.samples_qd[0, :count, :nq].copy()
             outputs = self._readings
             if outputs is None:
-                outputs = sensor_outputs(self._engine.sensor_maps, q[None])
+                # The true outputs (no noise, no sensor fault), of the plant's whole state.
+                outputs = sensor_outputs(
+                    self._engine.sensor_maps, data.samples_q[0, :count].copy()[None]
+                )
             u_held = np.empty((count - 1, 2))
             u_held[:] = data.u_commanded[0]
             self._samples = StepSamples(
@@ -701,7 +720,8 @@ class FlexarmEnv(gym.Env):
         """The last step's samples as a batch of one, what MonitorCore.update takes.
 
         The engine's own buffers, not copies (valid until the next step or reset; read, do
-        not keep or write): samples q and qd (1, S, nq) (the first ``n[0] + 1`` rows are
+        not keep or write; copies of their first nq columns for a plant with more modes than
+        the nominal model): samples q and qd (1, S, nq) (the first ``n[0] + 1`` rows are
         the step's; under a sensor fault the measured state, as in :attr:`last_samples`),
         the readings (1, S', 3) (None unless ``readings``), the substeps done
         ``n`` (1,), the substep index of sample 0 (1,) and the torque commanded over the
@@ -719,6 +739,9 @@ class FlexarmEnv(gym.Env):
         samples_q, samples_qd = data.samples_q, data.samples_qd
         if self._faulty is not None:
             samples_q, samples_qd = self._faulty.q[None], self._faulty.qd[None]
+        if self._projected:
+            # A plant with more modes: the nominal model's coordinates, as fresh copies.
+            samples_q, samples_qd = project_state(samples_q, samples_qd, self._measured_nq)
         return samples_q, samples_qd, outputs, n_done, self._first_substep, data.u_commanded
 
     def _observe(
@@ -801,6 +824,18 @@ class EpisodeStart:
         return {name: eps.tolist() for name, eps in self.model_error.items()}
 
 
+def project_state(q: np.ndarray, qd: np.ndarray, nq: int) -> tuple[np.ndarray, np.ndarray]:
+    """The nominal model's coordinates of plant states (..., plant nq): the first ``nq``.
+
+    The projection of both envs for a plant with more modes than the nominal model
+    (``plant_modes``): its first modes are the model's (the same mode shapes,
+    :meth:`~flexarm_gym.dynamics.model.FlexarmModel.with_modes`), so the first 2 + n
+    coordinates are the model's own; the higher modes are left out. Fresh C-contiguous
+    arrays (what the monitor's kernels take).
+    """
+    return np.ascontiguousarray(q[..., :nq]), np.ascontiguousarray(qd[..., :nq])
+
+
 def start_episode(
     settings: FlexarmSettings,
     source: Scenario | ScenarioDistribution,
@@ -815,12 +850,15 @@ def start_episode(
     from ``rng``, so its sequence (observation noise, scenarios, initial states) is that of
     an env without per-sample noise.
     """
-    model = settings.model
+    model = settings.plant  # the true plant, before any model error
     scenario = source.sample(rng) if isinstance(source, ScenarioDistribution) else source
     scenario.validate_for_arm((model.l1, model.l2))
     nq = model.nq
     if initial is not None:
-        q, qd = initial[:nq].copy(), initial[nq:].copy()
+        # The plant's state, or the nominal model's (the plant's higher modes at rest).
+        given = len(initial) // 2
+        q, qd = np.zeros(nq), np.zeros(nq)
+        q[:given], qd[:given] = initial[:given], initial[given:]
     else:
         # At rest and undeflected on the reference: theta = theta_c when delta = 0.
         ref, _ = settings.reference(0.0)

@@ -222,6 +222,14 @@ def _copy_rows(src, a, b, record, base):
 
 
 @nb.njit(cache=True)
+def _copy_columns(src, a, b, width, record, base):
+    """The first ``width`` columns of rows a .. b - 1 of ``src`` (N, w) into an (N, width) block."""
+    for e in range(a, b):
+        for i in range(width):
+            record[base + e * width + i] = src[e, i]
+
+
+@nb.njit(cache=True)
 def write_info_rows(a, b, e_consts, e_data, task, measured, sensor_active, monitor, record, flags):
     """Envs ``a`` .. ``b - 1``'s entries of the step info's ``record`` and ``flags``.
 
@@ -239,7 +247,9 @@ def write_info_rows(a, b, e_consts, e_data, task, measured, sensor_active, monit
     substep, Q, V, u_commanded, u_delivered, tau_ext, _, _, _ = data_views(floats, ints, sizes)
     _, fault_active, contact_active = flag_views(e_flags, sizes)
     n = Q.shape[0]
-    nq = Q.shape[1]
+    # The nominal model's coordinates, the plant's first (all of them unless the plant has
+    # more modes than the model): the state the info and the monitor's fields hold.
+    nq = sizes[6]
     _, ref, _, _, outputs, _ = task_views(task, n)
     at = info_layout(n, nq)
     dt = e_consts[-1]
@@ -250,11 +260,11 @@ def write_info_rows(a, b, e_consts, e_data, task, measured, sensor_active, monit
         record[at.theta_c_ref + 2 * e] = ref[e, 0]
         record[at.theta_c_ref + 2 * e + 1] = ref[e, 1]
         record[at.y_tip + e] = outputs[e, 4]
-    _copy_rows(Q, a, b, record, at.q)
-    _copy_rows(V, a, b, record, at.qd)
+    _copy_columns(Q, a, b, nq, record, at.q)
+    _copy_columns(V, a, b, nq, record, at.qd)
     _copy_rows(u_commanded, a, b, record, at.u_commanded)
     _copy_rows(u_delivered, a, b, record, at.u_delivered)
-    _copy_rows(tau_ext, a, b, record, at.tau_ext)
+    _copy_columns(tau_ext, a, b, nq, record, at.tau_ext)
     _copy_rows(measured, a, b, record, at.sensor_readings)
     _copy_rows(outputs, a, b, record, at.sensor_readings_true)
     _copy_rows(fault_active, a, b, flags, at.fault_active)

@@ -44,6 +44,8 @@ from flexarm_gym.validation import (
     int_range,
     known_arguments,
     optional,
+    plant_with_modes,
+    positive_int,
     positive_number,
     setting,
     value_object,
@@ -252,6 +254,24 @@ class FlexarmSettings:
         "at substep k the command of substep k - delay (0 before the episode's start).",
         actuator_delay,
     )
+    plant_modes: int | None = setting(
+        None,
+        "None (the plant has the modes of ``model``) or the number of assumed modes of the "
+        "true plant, at least the model's (e.g. 4 for a 2-mode ``model``): the plant is "
+        "``model.with_modes(plant_modes)`` (:meth:`flexarm_gym.FlexarmModel.with_modes`), the "
+        "same forearm whose first modes are the model's own and whose higher ones come from "
+        "the model's beam, so the model is the truncation of the plant (what a control "
+        "engineer's design model is). The physics and every sensor follow the plant: the "
+        "encoders read the joints, the tip sensor the tip deflection of all its modes, the "
+        "contacts act through its mode shapes; ``model_error`` perturbs it. What a controller "
+        "or a monitor is given of the state has the model's size: the full-state observation, "
+        "``last_samples.q``/``qd``, the monitor's input and ``info`` (``q``, ``qd``, "
+        "``tau_ext``) hold the plant's first 2 + n coordinates (the model's modes: the same "
+        "shapes, so these are what the model's coordinates mean), the spaces are unchanged; "
+        "the plant's whole state is ``env.q``/``env.qd``. Its fastest mode must suit "
+        "``sim_dt`` (RK4), as the model's.",
+        optional(positive_int),
+    )
     tracking_weight: float = setting(
         1.0, f"reward weight of |e|^2, in [0, {MAX_REWARD_WEIGHT:g}].", _WEIGHT
     )
@@ -288,6 +308,9 @@ class FlexarmSettings:
     measurement: MeasurementModel = field(init=False, repr=False, compare=False)
     #: Episode length in substeps, rounded so that 30 s / 1 ms is exactly 30000.
     max_substeps: int = field(init=False, repr=False, compare=False)
+    #: The true plant before any ``model_error``: ``model``, or ``model`` with
+    #: ``plant_modes`` modes (:meth:`FlexarmModel.with_modes`).
+    plant: FlexarmModel = field(init=False, repr=False, compare=False)
     #: The plant's realism (``joint_friction``, ``actuator_bandwidth``, ``actuator_delay``)
     #: packed for the engine (:func:`flexarm_gym.dynamics.kernels.plant_tail`).
     plant_realism: np.ndarray = field(init=False, repr=False, compare=False)
@@ -296,6 +319,8 @@ class FlexarmSettings:
         check_fields(self)
         control_timing(self.sim_dt, self.action_repeat, self.duration, max(self.model.omega))
         set_ = object.__setattr__  # frozen: the checked and derived values go in through object
+        plant = plant_with_modes(self.model, self.plant_modes, self.sim_dt)
+        set_(self, "plant", plant)
         set_(
             self,
             "measurement",
@@ -305,7 +330,7 @@ class FlexarmSettings:
         )
         set_(self, "max_substeps", int(round(self.duration / self.sim_dt)))
         friction = JointFriction.from_spec("joint_friction", self.joint_friction)
-        check_friction_step(friction, self.model, self.sim_dt)
+        check_friction_step(friction, plant, self.sim_dt)
         lag = (
             None
             if self.actuator_bandwidth is None
@@ -374,16 +399,19 @@ class FlexarmSettings:
         return spaces.Box(-OBSERVATION_BOUND, OBSERVATION_BOUND, (size,), np.float32)
 
     def task(self, plant: FlexarmModel, n_plants: int = 1) -> Task:
-        """The tracking task (observation, reward) on ``plant``'s output map."""
+        """The tracking task (observation, reward) on ``plant``'s output map.
+
+        The full-state observation holds the plant's first :attr:`model` modes.
+        """
         return Task(
             plant, self.reference, self.observation_mode, self.measurement.sensor_noise,
-            self.tracking_weight, self.effort_weight, n_plants,
+            self.tracking_weight, self.effort_weight, n_plants, self.model.n_modes,
         )  # fmt: skip
 
     def engine_model(self, n_plants: int = 1) -> EngineModel:
-        """The engine's constants, ``n_plants`` copies of the nominal plant."""
+        """The engine's constants, ``n_plants`` copies of the true plant :attr:`plant`."""
         return EngineModel.build(
-            self.model,
+            self.plant,
             n_plants,
             self.torque_limit,
             self.sim_dt,

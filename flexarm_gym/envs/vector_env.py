@@ -29,6 +29,7 @@ from flexarm_gym.envs.flexarm_env import (
     FlexarmSettings,
     _resolve_scenario,
     parse_reset_options,
+    project_state,
     scenario_code,
     spec_kwargs,
     start_episode,
@@ -198,7 +199,7 @@ class FlexarmVectorEnv(VectorEnv):
             settings, "FlexarmVectorEnv", **env_kwargs
         )
         self.model = settings.model
-        check_batch_size(self.num_envs, settings.action_repeat, self.model.nq)
+        check_batch_size(self.num_envs, settings.action_repeat, settings.plant.nq)
         specs = list(scenario) if isinstance(scenario, list | tuple) else [scenario] * self.num_envs
         if len(specs) != self.num_envs:
             raise ValueError(f"scenario list has {len(specs)} entries for {self.num_envs} envs")
@@ -266,11 +267,16 @@ class FlexarmVectorEnv(VectorEnv):
         self.measurement = settings.measurement
         n_plants = n if self.measurement.model_error is not None else 1
         self._engine = settings.engine_model(n_plants)
+        # The engine runs the true plant's state (settings.plant: more modes than the model
+        # with plant_modes); a controller and the monitor get the model's first nq of it.
+        plant = settings.plant
         self._data = EngineData(
-            n, self.model.n_modes, settings.action_repeat, settings.actuator_delay
-        )
-        self.task = settings.task(self.model, n_plants)
-        self.plant_models = [self.model] * n
+            n, plant.n_modes, settings.action_repeat, settings.actuator_delay,
+            self.model.n_modes,
+        )  # fmt: skip
+        self._projected = plant.nq != self.model.nq
+        self.task = settings.task(plant, n_plants)
+        self.plant_models = [plant] * n
         self._measuring = self.measurement.measuring
         self._sample_rngs: list[np.random.Generator | None] = [None] * n
         self._last_reading = np.zeros((n, 3))
@@ -311,12 +317,13 @@ class FlexarmVectorEnv(VectorEnv):
             self.monitor_core = MonitorCore(self.monitor_settings, n)
         # The fused step (one compiled call per control period) needs the measured state,
         # noise-free readings without sensor faults (checked per period), a built-in
-        # reference and a monitor without the observer.
+        # reference and a monitor without the observer that reads the plant's state as it is
+        # (not a projection of a plant with more modes).
         self._fusable = (
             not self._measuring
             and self.task.reference_params is not None
             and self.task.noise_std is None
-            and (not self._monitor or self.monitor_core.fusable)
+            and (not self._monitor or (self.monitor_core.fusable and not self._projected))
         )
         # The step info's record layout (flexarm_gym.envs.fused_step): (key, start, end, width)
         # of each key's block in the flat float record and in the flat bool flags.
@@ -365,6 +372,8 @@ class FlexarmVectorEnv(VectorEnv):
         Q = self._data.Q
         if self._measured_samples is not None:
             Q = self._measured_samples[0][:, 0]
+        if self._projected:
+            Q = np.ascontiguousarray(Q[:, : self.model.nq])
         self.monitor_core.reset(mask, Q, self.last_readings[:, 0])
 
     # ------------------------------------------------------------------ API
@@ -396,7 +405,7 @@ class FlexarmVectorEnv(VectorEnv):
         partial = "reset_mask" in options
         if partial:
             mask = env_mask("reset option 'reset_mask'", options.pop("reset_mask"), n)
-        source, initial = parse_reset_options(options, self.model.nq)
+        source, initial = parse_reset_options(options, self.model.nq, self.settings.plant.nq)
         if source is not None:
             source.validate_for_arm((self.model.l1, self.model.l2))
         sources = self._sources if source is None else [source] * n
@@ -686,15 +695,23 @@ class FlexarmVectorEnv(VectorEnv):
         first :attr:`last_reading_counts` rows of an env are valid.
 
         Returns:
-            ``(q, qd)``, each (N, action_repeat + 1, nq). Read-only views, valid until the
-            next step or reset: copy them to keep them.
+            ``(q, qd)``, each (N, action_repeat + 1, nq), nq the nominal model's (the plant's
+            first, with ``plant_modes``). Read-only views, valid until the next step or
+            reset: copy them to keep them.
         """
+        q, qd = self._measured()
+        q, qd = q.view(), qd.view()
+        q.flags.writeable = qd.flags.writeable = False
+        return q, qd
+
+    def _measured(self) -> tuple[np.ndarray, np.ndarray]:
+        """The measured samples (N, K, nq) of the nominal model's coordinates (see above)."""
         if self._measured_samples is not None:
             q, qd = self._measured_samples
         else:
             q, qd = self._data.samples_q, self._data.samples_qd
-        q, qd = q.view(), qd.view()
-        q.flags.writeable = qd.flags.writeable = False
+        if self._projected:
+            q, qd = project_state(q, qd, self.model.nq)
         return q, qd
 
     def _take_readings(self, rows: np.ndarray | None, reset: bool) -> None:
@@ -779,7 +796,7 @@ class FlexarmVectorEnv(VectorEnv):
                 runtime, C[0 if C.shape[0] == 1 else i], int(data.substeps[i]) - (0 if reset
                 else int(data.n_done[i])), self.settings.sim_dt, data.samples_q[i, :c],
                 data.samples_qd[i, :c], outputs[m, :c], None if noise is None else noise[m],
-                None if reset else self._faulty[i],
+                None if reset else self._faulty[i], self.model.n_modes,
             )  # fmt: skip
             self._faulty[i] = result
             outputs[m, :c] = result.readings
@@ -927,9 +944,7 @@ class FlexarmVectorEnv(VectorEnv):
             rows_stepped = rows  # the observed envs are the stepped ones
         self._take_readings(rows_stepped, reset=False)
         if self._monitor:
-            samples_q, samples_qd = data.samples_q, data.samples_qd
-            if self._measured_samples is not None:
-                samples_q, samples_qd = self._measured_samples
+            samples_q, samples_qd = self._measured()
             core = self.monitor_core
             core.update(
                 samples_q, samples_qd, self.last_readings if core.needs_readings else None,

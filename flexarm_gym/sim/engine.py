@@ -428,6 +428,8 @@ class EngineData:
         max_repeat: Most substeps one call of :func:`step` advances (sizes the samples).
         delay_slots: D, the longest transport delay of the plants (substeps): the commands
             of the last D substeps are kept.
+        measured_modes: The modes of the nominal model, what the info record holds of the
+            state (the plant's first; None: all n).
 
     Attributes:
         Q, V: Generalized coordinates and velocities (N, nq).
@@ -445,16 +447,26 @@ class EngineData:
         delay_line: The commands of the last D substeps (N, D, 2), at substep k % D.
     """
 
-    def __init__(self, n_envs: int, n_modes: int, max_repeat: int, delay_slots: int = 0) -> None:
+    def __init__(
+        self,
+        n_envs: int,
+        n_modes: int,
+        max_repeat: int,
+        delay_slots: int = 0,
+        measured_modes: int | None = None,
+    ) -> None:
         nq = 2 + n_modes
+        measured_nq = nq if measured_modes is None else 2 + measured_modes
         k = max_repeat + 1
         at = data_layout(n_envs, nq, k)
         # The actuator's state goes after the blocks of data_layout, which keep their places.
         self.floats = np.zeros(at.float_size + 2 * n_envs * (1 + delay_slots))
         self.ints = np.zeros(2 * n_envs, dtype=np.int64)
         self.flags = np.zeros(5 * n_envs, dtype=np.bool_)
-        #: int64 (N, nq, F, C, K, D): the sizes the compiled step places the blocks by.
-        self.sizes = np.array([n_envs, nq, 0, 0, k, delay_slots], dtype=np.int64)
+        #: int64 (N, nq, F, C, K, D, nq measured): the sizes the compiled step places the
+        #: blocks by, and the coordinates of the state the info record holds (the nominal
+        #: model's, the plant's first).
+        self.sizes = np.array([n_envs, nq, 0, 0, k, delay_slots, measured_nq], dtype=np.int64)
         self.slots = ScenarioSlots.empty(n_envs, n_modes, 0, 0)
         self._bind_views()
 

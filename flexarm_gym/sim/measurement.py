@@ -349,7 +349,7 @@ def sample_normal(seed: int, substep: int) -> float:
 RATE_ROWS = [2, 3]
 
 
-def measured_state_map(C: np.ndarray) -> np.ndarray:
+def measured_state_map(C: np.ndarray, measured_modes: int | None = None) -> np.ndarray:
     """How a change of the readings (theta_c1, theta_c2, y_tip) moves the measured q: (nq, 3).
 
     The full state is what the encoders and the tip sensor (with the strain gauges) give:
@@ -360,15 +360,20 @@ def measured_state_map(C: np.ndarray) -> np.ndarray:
 
     Args:
         C: The output map (5, 2 nq) of :func:`flexarm_gym.sim.task.output_matrix`.
+        measured_modes: The modes the measured state has (None: all of the map's): for a
+            plant with more modes than the nominal model, the y_tip change moves only the
+            first ``measured_modes`` (the least change of the nominal model's coordinates,
+            what a pipeline that estimates those reads), the others keep their true values.
     """
     nq = C.shape[1] // 2
+    end = nq if measured_modes is None else 2 + measured_modes
     out = np.zeros((nq, 3))
     out[0, 0] = 1.0
     out[1, 1] = 1.0
-    c = C[4, 2:nq]
+    c = C[4, 2:end]
     d = c / float(c @ c)
-    out[2:, 2] = d
-    out[1, 2] = -float(C[1, 2:nq] @ d)
+    out[2:end, 2] = d
+    out[1, 2] = -float(C[1, 2:end] @ d)
     return out
 
 
@@ -477,6 +482,7 @@ def apply_sensor_faults(
     readings: np.ndarray,
     obs_noise: np.ndarray | None,
     previous: FaultyReadings | None,
+    measured_modes: int | None = None,
 ) -> FaultyReadings:
     """Apply an env's sensor faults to one step's samples: the one place both envs call.
 
@@ -498,6 +504,8 @@ def apply_sensor_faults(
         obs_noise: The observation's noise (5,) in ``"outputs"`` mode, or None.
         previous: The previous step's result (sample 0 repeats its last sample), or None at
             a reset (sample 0 is new).
+        measured_modes: The nominal model's modes, when the plant has more
+            (:func:`measured_state_map`); None: all of the plant's.
     """
     nq = q.shape[1]
     count = q.shape[0]
@@ -514,7 +522,7 @@ def apply_sensor_faults(
     if previous is not None:
         faulty[0] = previous.last
         delta[0] = previous.delta
-    q_meas = q + delta[:, READING_ROWS] @ measured_state_map(C).T
+    q_meas = q + delta[:, READING_ROWS] @ measured_state_map(C, measured_modes).T
     qd_meas = qd.copy()
     qd_meas[:, 0:2] += delta[:, RATE_ROWS]
     return FaultyReadings(

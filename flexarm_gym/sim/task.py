@@ -225,6 +225,7 @@ def task_rows(first, last, C, consts, has_reference, full_state, Q, V, action, f
     ``ref_rate``) comes from the parameters in ``consts``; otherwise ``ref`` and
     ``ref_rate`` are inputs; its ``noise`` is added to the measurement; ``outputs`` gets the
     noise-free outputs (theta_c, rate, y_tip), ``rewards`` the tracking and effort terms.
+    The full-state observation ``obs`` (N, 8 + 2 m) holds the first m modes of Q and V.
     """
     nq = Q.shape[1]
     n_obs = obs.shape[1]
@@ -264,9 +265,12 @@ def task_rows(first, last, C, consts, has_reference, full_state, Q, V, action, f
         values[6] = ref_rate[e, 0]
         values[7] = ref_rate[e, 1]
         if full_state:
-            for i in range(nq - 2):
+            # The observed modes, the first of the plant's (all of them unless the plant has
+            # more than the nominal model, see Task).
+            n_observed = (n_obs - 8) // 2
+            for i in range(n_observed):
                 values[8 + i] = Q[e, 2 + i]
-                values[8 + nq - 2 + i] = V[e, 2 + i]
+                values[8 + n_observed + i] = V[e, 2 + i]
         else:
             values[8] = m[4]
         for k in range(n_obs):
@@ -300,6 +304,8 @@ class Task:
         effort_weight: Weight of |a|^2 in the reward.
         n_plants: 1 (one output map for every env) or N (one per env, see
             :meth:`set_plant`).
+        observed_modes: The modes the full-state observation holds, the plant's first
+            (None: all; fewer for a plant with more modes than the nominal model).
     """
 
     def __init__(
@@ -311,12 +317,14 @@ class Task:
         tracking_weight: float,
         effort_weight: float,
         n_plants: int = 1,
+        observed_modes: int | None = None,
     ) -> None:
         self.C = np.ascontiguousarray(np.repeat(output_matrix(model)[None], n_plants, axis=0))
         self.reference = reference
         self.reference_params = reference_parameters(reference)
         self.full_state = observation_mode == "full_state"
-        self.obs_size = 8 + 2 * model.n_modes if self.full_state else 9
+        observed = model.n_modes if observed_modes is None else min(observed_modes, model.n_modes)
+        self.obs_size = 8 + 2 * observed if self.full_state else 9
         self.noise_std = sensor_noise if observation_mode == "outputs" else None
         self.tracking_weight = float(tracking_weight)
         self.effort_weight = float(effort_weight)
