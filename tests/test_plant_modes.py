@@ -251,3 +251,28 @@ def test_model_error_perturbs_the_four_mode_plant():
         rtol=1e-15,
     )  # fmt: skip
     assert env.model == FlexarmModel()  # the monitor's model stays the nominal 2-mode one
+
+
+def test_the_reset_state_is_the_plants_or_the_models():
+    env = FlexarmEnv(plant_modes=4, duration=0.1)
+    q = np.array([0.1, -0.2, 1e-3, 2e-3, 3e-4, 4e-4])
+    env.reset(options={"state": np.concatenate([q, 0.5 * q])})
+    np.testing.assert_array_equal(env.q, q)
+    np.testing.assert_array_equal(env.qd, 0.5 * q)
+    # The nominal model's state: the plant's higher modes start at rest.
+    env.reset(options={"state": np.concatenate([q[:4], q[:4]])})
+    np.testing.assert_array_equal(env.q, np.r_[q[:4], 0.0, 0.0])
+    np.testing.assert_array_equal(env.qd, np.r_[q[:4], 0.0, 0.0])
+    for bad in (np.zeros(10), "state", [[0.0] * 6] * 2):
+        with pytest.raises(ValueError, match=r"reset option 'state' \(8 or 12 numbers"):
+            env.reset(options={"state": bad})
+
+
+def test_every_case_of_the_plant_realism_table_is_a_valid_env():
+    # flexarm-plant-realism runs them all: a case the settings refuse (friction too stiff for
+    # RK4 on the plant, the 4-mode one's lighter hub) stops the whole table.
+    from flexarm_gym.agents.experiments.plant_realism import REALISM_CASES
+
+    assert any(kwargs.get("plant_modes") == 4 for kwargs in REALISM_CASES.values())
+    for kwargs in REALISM_CASES.values():
+        FlexarmSettings(**kwargs)

@@ -34,7 +34,15 @@ REALISM_CASES: dict[str, dict[str, Any]] = {
     "viscous 0.05 N m s/rad": {"joint_friction": {"viscous": (0.05, 0.05)}},
     "Coulomb 0.05 N m": {"joint_friction": {"coulomb": (0.05, 0.05)}},
     "viscous + Coulomb (the settings' example)": {"joint_friction": EXAMPLE_FRICTION},
-    "+ Stribeck 0.03 N m": {"joint_friction": {**EXAMPLE_FRICTION, "stribeck": (0.03, 0.03)}},
+    # F_c + F_s = 0.08 N m over the default eps of 0.01 rad/s is too stiff for RK4 at 1 ms on
+    # motor 2's hub (the settings refuse it): a smooth sign twice as wide.
+    "+ Stribeck 0.03 N m (eps 0.02 rad/s)": {
+        "joint_friction": {
+            **EXAMPLE_FRICTION,
+            "stribeck": (0.03, 0.03),
+            "smoothing_velocity": 0.02,
+        },
+    },
     "lag 50 Hz (314 rad/s)": {"actuator_bandwidth": 2 * math.pi * 50.0},
     "lag 10 Hz (63 rad/s)": {"actuator_bandwidth": 2 * math.pi * 10.0},
     "delay 2 samples (2 ms)": {"actuator_delay": 2},

@@ -138,14 +138,13 @@ def parse_reset_options(
     source = _resolve_scenario(options["scenario"], "reset") if "scenario" in options else None
     initial = None
     if "state" in options:
+        state = options["state"]
         sizes = sorted({2 * nq, 2 * (nq if plant_nq is None else plant_nq)})
         size = 2 * nq
-        if len(sizes) > 1 and np.size(options["state"]) == sizes[1]:
+        if len(sizes) > 1 and hasattr(state, "__len__") and len(state) == sizes[1]:
             size = sizes[1]  # the plant's own state (its higher modes too)
         counts = " or ".join(str(k) for k in sizes)
-        initial = real_array(
-            f"reset option 'state' ({counts} numbers, q then qd)", options["state"], (size,)
-        )
+        initial = real_array(f"reset option 'state' ({counts} numbers, q then qd)", state, (size,))
     return source, initial
 
 
