@@ -276,3 +276,21 @@ def test_every_case_of_the_plant_realism_table_is_a_valid_env():
     assert any(kwargs.get("plant_modes") == 4 for kwargs in REALISM_CASES.values())
     for kwargs in REALISM_CASES.values():
         FlexarmSettings(**kwargs)
+
+
+def test_a_tip_sensor_fault_moves_only_the_nominal_modes_of_the_measured_state():
+    from flexarm_gym.sim.measurement import READING_ROWS, measured_state_map
+    from flexarm_gym.sim.task import output_matrix
+
+    plant = FlexarmModel().with_modes(4)
+    C = output_matrix(plant)
+    moved = measured_state_map(C, measured_modes=2)
+    # Still a right inverse of the plant's sensor rows (theta_c1, theta_c2, y_tip): the
+    # measured state reads exactly the faulty readings through the plant's output map...
+    np.testing.assert_allclose(C[READING_ROWS, : plant.nq] @ moved, np.eye(3), atol=1e-12)
+    # ... by the least change of the nominal model's two modes; modes 3 and 4 keep their
+    # true values.
+    assert np.all(moved[4:] == 0.0)
+    c = C[4, 2:4]
+    np.testing.assert_allclose(moved[2:4, 2], c / (c @ c), rtol=1e-15)
+    np.testing.assert_array_equal(measured_state_map(C), measured_state_map(C, 4))
