@@ -5,10 +5,11 @@
 
 Runs the paper's PD on the paper's trajectory without faults, with the paper's full-state
 monitor and its default threshold, on the plant with each realism option (joint friction,
-actuator lag, transport delay; :data:`flexarm_gym.agents.experiments.plant_realism.REALISM_CASES`)
-and prints the markdown table of the residual's peak against the threshold. The table goes to
-``plant_realism.md`` in ``--out`` (and every row's figures to ``plant_realism.json``) through
-the package's atomic outputs, with a ``manifest.json``; the model guide includes the table
+actuator lag, transport delay, a 4-mode plant;
+:data:`flexarm_gym.agents.experiments.plant_realism.REALISM_CASES`) and prints the markdown
+table of the residual's peak against the threshold. The table goes to ``plant_realism.md``
+in ``--out`` (and every row's figures to ``plant_realism.json``) through the package's
+atomic outputs, with a ``manifest.json``; the model guide includes the table
 (``python -m flexarm_gym.scripts.refresh_docs`` copies it into docs/results/).
 """
 
