@@ -408,7 +408,6 @@ class FlexarmEnv(gym.Env):
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
 
         # The compiled engine, run as a batch of one env: the same code as the vector env.
-        # The true plant is the nominal model until a reset draws a model error.
         # The true plant is settings.plant (the nominal model, or it with plant_modes modes)
         # until a reset draws a model error; the engine runs the plant's state, what the env
         # gives a controller or a monitor of it is the nominal model's first nq coordinates.
