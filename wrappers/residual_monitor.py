@@ -160,6 +160,14 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             ``effectiveness``, ``bias`` (N m), ``drift_rate`` (N m/s) and ``confidence``
             (in [0, 1]); the healthy actuator (``"none"``, 1, 0, 0, 0) until the joint is
             detected. Works with either ``state_source``.
+        friction: None (default), or the nominal joint friction the residual's momentum
+            balance subtracts: a dict as the env's ``joint_friction`` (the same law,
+            :class:`flexarm_gym.dynamics.plant_realism.JointFriction`), evaluated at the
+            measured or estimated joint rates; e.g. identified from fault-free data by
+            :class:`flexarm_gym.monitor.friction_fit.FrictionFit`.
+        actuator_bandwidth: None (default), or the nominal actuator's first-order lag
+            omega_a (rad/s, one or two numbers): the commanded torque goes through it (the
+            env's discrete lag) before the filter and the residual use it.
     """
 
     def __init__(
@@ -179,6 +187,8 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
         uncertainty_scale: float = 3.0,
         sensor_threshold: float | None = None,
         identification: bool | dict[str, Any] | None = None,
+        friction: dict[str, Any] | None = None,
+        actuator_bandwidth: float | tuple[float, float] | None = None,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
             self,
@@ -196,6 +206,8 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             uncertainty_scale=uncertainty_scale,
             sensor_threshold=sensor_threshold,
             identification=identification,
+            friction=friction,
+            actuator_bandwidth=actuator_bandwidth,
         )
         gym.Wrapper.__init__(self, env)
         base = flexarm_base(env, "ResidualMonitor")
@@ -214,6 +226,8 @@ class ResidualMonitor(gym.Wrapper, gym.utils.RecordConstructorArgs):
             "uncertainty_scale": uncertainty_scale,
             "sensor_threshold": sensor_threshold,
             "identification": identification,
+            "friction": friction,
+            "actuator_bandwidth": actuator_bandwidth,
         }
         #: The validated options (:class:`flexarm_gym.monitor.core.MonitorSettings`).
         self.settings = settings = MonitorSettings.create(base.model, base.sim_dt, options)

@@ -52,12 +52,14 @@ from flexarm_gym.dynamics import kernels
 from flexarm_gym.dynamics.kernels import (
     _JD1,
     _JD2,
+    _friction_torque,
     _integrate,
     _momentum_rows,
     model_views,
     pack_models,
 )
 from flexarm_gym.dynamics.model import FlexarmModel
+from flexarm_gym.dynamics.plant_realism import JointFriction, lag_coefficient
 from flexarm_gym.monitor.identification import FaultIdentifier, IdentificationSettings
 from flexarm_gym.monitor.observer import FlexarmEKF
 from flexarm_gym.monitor.residual import (
@@ -139,6 +141,8 @@ MONITOR_OPTIONS: dict[str, Any] = {
     "uncertainty_scale": 3.0,
     "sensor_threshold": None,
     "identification": None,
+    "friction": None,
+    "actuator_bandwidth": None,
 }
 
 #: residual_exceeds of each isolation code (bit 0: joint 1, bit 1: joint 2), copied per step.
@@ -182,6 +186,13 @@ class MonitorSettings:
             (:class:`flexarm_gym.monitor.sensor_check.SensorCheck`), None for its default.
         identification: The fault identification's options
             (:class:`flexarm_gym.monitor.identification.IdentificationSettings`), or None (off).
+        friction: The nominal joint friction the residual's momentum balance subtracts
+            (:class:`flexarm_gym.dynamics.plant_realism.JointFriction`, the plant's law,
+            evaluated at the monitor's measured or estimated joint rates), or None (off).
+        actuator_bandwidth: The nominal actuator's first-order lag omega_a per joint (2,)
+            (rad/s) the commanded torque goes through before the filter and the residual use
+            it (the plant's exact discrete lag), or None (the commanded torque is applied).
+        lag: Its coefficients a = exp(-omega_a dt) (2,), or None.
     """
 
     gain: float
@@ -200,6 +211,9 @@ class MonitorSettings:
     sensitivity_labels: tuple[str, ...]
     sensor_threshold: float | None
     identification: IdentificationSettings | None
+    friction: JointFriction | None
+    actuator_bandwidth: np.ndarray | None
+    lag: np.ndarray | None
     _models: tuple[FlexarmModel, ...] = field(repr=False)
 
     @classmethod
@@ -286,6 +300,15 @@ class MonitorSettings:
                 "estimates: it needs identification=True (or a dict of its options), got "
                 f"identification={o['identification']!r}"
             )
+        # What the monitor knows of the plant's realism (flexarm_gym.dynamics.plant_realism):
+        # the same law and the same discrete lag as the plant's, with nominal constants.
+        friction = JointFriction.from_spec("friction", o["friction"])
+        bandwidth = lag = None
+        if o["actuator_bandwidth"] is not None:
+            lag = lag_coefficient("actuator_bandwidth", o["actuator_bandwidth"], dt)
+            bandwidth = -np.log(lag) / dt
+            lag.setflags(write=False)
+            bandwidth.setflags(write=False)
         moved = perturbed_models(model, stds) if stds is not None else []
         return cls(
             gain=gain,
@@ -304,6 +327,9 @@ class MonitorSettings:
             sensitivity_labels=tuple(label for label, _ in moved),
             sensor_threshold=sensor_threshold,
             identification=identification,
+            friction=friction,
+            actuator_bandwidth=bandwidth,
+            lag=lag,
             _models=(model, *(m for _, m in moved)),
         )
 
@@ -345,6 +371,8 @@ class StateLayout(NamedTuple):
         innovation: The filter's last innovation (3).
         z: The filter's state (nz).
         p: The filter's covariance (nz, nz).
+        lag: The nominal actuator lag's state, the torque applied at the next sample's start
+            (2; zeros without ``actuator_bandwidth``).
         sensor: The sensor check's state
             (:data:`flexarm_gym.monitor.sensor_check.CHECK_STATE_SIZE`).
         sensor_residual, sensor_code, sensor_time: Its low-passed residuals (3), the code of
@@ -364,6 +392,7 @@ class StateLayout(NamedTuple):
     innovation: int
     z: int
     p: int
+    lag: int
     sensor: int
     sensor_residual: int
     sensor_code: int
@@ -386,7 +415,8 @@ def state_layout(n_models: int, nq: int, nz: int) -> StateLayout:
     innovation = q_last + nq
     z = innovation + 3
     p = z + nz
-    sensor = p + nz * nz
+    lag = p + nz * nz
+    sensor = lag + 2
     size = sensor + CHECK_STATE_SIZE
     return StateLayout(
         residual,
@@ -401,6 +431,7 @@ def state_layout(n_models: int, nq: int, nz: int) -> StateLayout:
         innovation,
         z,
         p,
+        lag,
         sensor,
         sensor + _S,
         sensor + _CODE,
@@ -411,8 +442,11 @@ def state_layout(n_models: int, nq: int, nz: int) -> StateLayout:
 
 # The monitor's switches and sizes (int64: see monitor_step), its float params (the base
 # thresholds of the two joints from _P_BASE on), and where the sensor check's constants
-# start in them (after the monitor's own).
-_S_OBSERVER, _S_DISTURBANCE, _S_SIGMA, _S_NZ, _S_NQ = range(5)
+# start in them (after the monitor's own). The nominal friction (10: b, F_c, F_s, v_s, eps
+# of each joint, JointFriction.packed) and lag coefficients (2) follow the sensor check's
+# constants, from params[switches[_S_REALISM]] on.
+_S_OBSERVER, _S_DISTURBANCE, _S_SIGMA, _S_NZ, _S_NQ, _S_FRICTION, _S_LAG, _S_REALISM = range(8)
+_R_LAG = 10
 _P_DT, _P_GAIN, _P_SCALE, _P_BLANKING, _P_JACOBIAN_STEP, _P_BASE = range(6)
 _CHECK_PARAMS = _P_BASE + 2
 
@@ -773,12 +807,28 @@ def _filter_env(e, monitor, inputs, state, est_q, est_qd, scratch, loads):
     w = filter_scratch_views(scratch[e], nq, nz)
     u0 = u_commanded[e, 0]
     u1 = u_commanded[e, 1]
+    # With the nominal lag, the torque applied over sample j is the lag's state at its start
+    # (the plant's discrete lag); the residual loop after the filter advances the stored one.
+    has_lag = switches[_S_LAG] != 0
+    lag_at = switches[_S_REALISM] + _R_LAG
+    a0 = params[lag_at]
+    a1 = params[lag_at + 1]
+    x0 = st[layout.lag]
+    x1 = st[layout.lag + 1]
     for i in range(nq):
         est_q[e, 0, i] = z[i]
         est_qd[e, 0, i] = z[nq + i]
     for j in range(k):
         innovation = st[layout.innovation : layout.innovation + 3]
-        ok = _ekf_sample(model, ekf, z, P, u0, u1, outputs[e, j + 1], innovation, w, loads)
+        if has_lag:
+            v0 = x0
+            v1 = x1
+            x0 = a0 * x0 + (1.0 - a0) * u0
+            x1 = a1 * x1 + (1.0 - a1) * u1
+        else:
+            v0 = u0
+            v1 = u1
+        ok = _ekf_sample(model, ekf, z, P, v0, v1, outputs[e, j + 1], innovation, w, loads)
         if not ok:
             st[layout.status] = _DIVERGED
             return
@@ -870,6 +920,11 @@ def residual_rows(
     base1 = params[_P_BASE + 1]
     use_sigma = switches[_S_SIGMA] != 0
     measured = switches[_S_OBSERVER] == 0
+    has_friction = switches[_S_FRICTION] != 0
+    has_lag = switches[_S_LAG] != 0
+    friction_at = switches[_S_REALISM]
+    a_lag0 = params[friction_at + _R_LAG]
+    a_lag1 = params[friction_at + _R_LAG + 1]
     n_env, n_rows, nq = Q.shape
     n = nq - 2
     n_models = models.shape[0]
@@ -920,6 +975,10 @@ def residual_rows(
         armed = state[e, o_armed] != 0.0
         u0 = u_commanded[e, 0]
         u1 = u_commanded[e, 1]
+        lag_start0 = state[e, layout.lag]
+        lag_start1 = state[e, layout.lag + 1]
+        x0 = lag_start0
+        x1 = lag_start1
         for i in range(nq):
             state[e, layout.q_last + i] = Q[e, k, i]
         models_run = n_models if (use_sigma and armed) else 1
@@ -927,14 +986,42 @@ def residual_rows(
             jd1 = coef[m, 0]
             jd2 = coef[m, 1]
             o = o_r + m * nq
+            x0 = lag_start0
+            x1 = lag_start1
             for j in range(k):
                 r0 = e * n_rows + j
                 r1 = r0 + 1
-                m0 = (p_work[m, r1, 0] - p_work[m, r0, 0]) - u0 * dt
+                if has_lag:
+                    # The torque applied over the sample: the nominal lag's state at its start.
+                    v0 = x0
+                    v1 = x1
+                    x0 = a_lag0 * x0 + (1.0 - a_lag0) * u0
+                    x1 = a_lag1 * x1 + (1.0 - a_lag1) * u1
+                else:
+                    v0 = u0
+                    v1 = u1
+                if has_friction:
+                    # The plant's law at the joint rates (joint 2: the rate motor 2 works
+                    # at, G[:, 1] . qd), subtracted from the torque by the trapezoid: what
+                    # the residual then sees is the torque neither input nor friction explains.
+                    rate_a = flat_qd[r0, 1]
+                    rate_b = flat_qd[r1, 1]
+                    for kk in range(n):
+                        rate_a += coef[m, 2 + 2 * n + kk] * flat_qd[r0, 2 + kk]
+                        rate_b += coef[m, 2 + 2 * n + kk] * flat_qd[r1, 2 + kk]
+                    v0 -= 0.5 * (
+                        _friction_torque(params, friction_at, flat_qd[r0, 0])
+                        + _friction_torque(params, friction_at, flat_qd[r1, 0])
+                    )
+                    v1 -= 0.5 * (
+                        _friction_torque(params, friction_at + 5, rate_a)
+                        + _friction_torque(params, friction_at + 5, rate_b)
+                    )
+                m0 = (p_work[m, r1, 0] - p_work[m, r0, 0]) - v0 * dt
                 m0 -= 0.5 * dt * (b_work[m, r1, 0] + b_work[m, r0, 0])
                 m0 += jd1 * (flat_q[r1, 0] - flat_q[r0, 0])
                 state[e, o] = decay * state[e, o] + rate * m0
-                m1 = (p_work[m, r1, 1] - p_work[m, r0, 1]) - u1 * dt
+                m1 = (p_work[m, r1, 1] - p_work[m, r0, 1]) - v1 * dt
                 m1 -= 0.5 * dt * (b_work[m, r1, 1] + b_work[m, r0, 1])
                 m1 += jd2 * (flat_q[r1, 1] - flat_q[r0, 1])
                 state[e, o + 1] = decay * state[e, o + 1] + rate * m1
@@ -942,7 +1029,7 @@ def residual_rows(
                     i = 2 + kk
                     q_integral = 0.5 * dt * (flat_q[r0, i] + flat_q[r1, i])
                     q_integral += dt * dt / 12.0 * (flat_qd[r0, i] - flat_qd[r1, i])
-                    mi = (p_work[m, r1, i] - p_work[m, r0, i]) - coef[m, 2 + 2 * n + kk] * u1 * dt
+                    mi = (p_work[m, r1, i] - p_work[m, r0, i]) - coef[m, 2 + 2 * n + kk] * v1 * dt
                     mi -= 0.5 * dt * (b_work[m, r1, i] + b_work[m, r0, i])
                     mi += coef[m, 2 + kk] * q_integral + coef[m, 2 + n + kk] * (
                         flat_q[r1, i] - flat_q[r0, i]
@@ -951,6 +1038,9 @@ def residual_rows(
                 if m == 0:
                     absr[e, j, 0] = abs(state[e, o])
                     absr[e, j, 1] = abs(state[e, o + 1])
+        if has_lag:
+            state[e, layout.lag] = x0
+            state[e, layout.lag + 1] = x1
 
         # The step's thresholds: inf while blanked, base + scale sigma after (sigma at the
         # step's end, from its samples, applied to all of them: the decision is taken then).
@@ -1046,8 +1136,11 @@ def monitor_step(
         ekf_consts: The filter's H (3, nz), R (3, 3) and Q (nz, nz), raveled and joined.
         params: (dt, gain, uncertainty_scale, blanking, jacobian_step, base threshold 1,
             base threshold 2), then the sensor check's constants
-            (:attr:`flexarm_gym.monitor.sensor_check.SensorCheck.params`).
-        switches: int64 (observer on, disturbance state on, sigma on (1 or 0 each), nz).
+            (:attr:`flexarm_gym.monitor.sensor_check.SensorCheck.params`), then the nominal
+            friction (10, :meth:`~flexarm_gym.dynamics.plant_realism.JointFriction.packed`)
+            and lag coefficients (2).
+        switches: int64 (observer on, disturbance state on, sigma on (1 or 0 each), nz, nq,
+            friction on, lag on, where the friction starts in ``params``).
         samples_q: (N, K+1, nq) configurations, row 0 the state before the step.
         samples_qd: (N, K+1, nq) velocities.
         outputs: (N, K+1, 3) the sensor readings (theta_c1, theta_c2, y_tip) at the samples
@@ -1200,6 +1293,7 @@ class MonitorCore:
         joint_detection, first_detection: (N, 2) and (N,): detection times, inf until then.
         step_peak: (N, 2): the largest |r_i| over the last step's samples.
         q_last: (N, nq): the (measured or estimated) configuration of the last sample.
+        lag_state: (N, 2): the nominal actuator lag's state (with ``actuator_bandwidth``).
     """
 
     def __init__(self, settings: MonitorSettings, n_envs: int) -> None:
@@ -1232,8 +1326,17 @@ class MonitorCore:
         # The kernel's constants: the monitor's (see monitor_step), then the sensor check's,
         # and its switches.
         monitor_params = [s.dt, s.gain, s.uncertainty_scale, s.blanking, jacobian_step]
-        self._params = np.concatenate([monitor_params, s.thresholds, self.sensor_check.params])
-        switches = [ekf is not None, disturbance, s.uncertainty is not None, nz, nq]
+        # The nominal plant realism after them (zeros where off: the switches say so).
+        realism = np.zeros(_R_LAG + 2)
+        if s.friction is not None:
+            realism[:_R_LAG] = s.friction.packed().reshape(_R_LAG)
+        if s.lag is not None:
+            realism[_R_LAG:] = s.lag
+        params = [monitor_params, s.thresholds, self.sensor_check.params]
+        realism_at = sum(len(p) for p in params)
+        self._params = np.concatenate([*params, realism])
+        switches = [ekf is not None, disturbance, s.uncertainty is not None, nz, nq,
+                    s.friction is not None, s.lag is not None, realism_at]  # fmt: skip
         self._switches = np.array(switches, dtype=np.int64)
         # What info() (one env) copies in one go, the record of a step: the complete residual,
         # thresholds, sigma, peak, detection times, first detection time, armed, status, then
@@ -1292,7 +1395,8 @@ class MonitorCore:
         self.q_last = st[:, at.q_last : at.innovation]
         self.innovation = st[:, at.innovation : at.z]
         self.Z = st[:, at.z : at.p]
-        self.P = st[:, at.p : at.sensor].reshape(n, nz, nz)
+        self.P = st[:, at.p : at.lag].reshape(n, nz, nz)
+        self.lag_state = st[:, at.lag : at.sensor]
         self.sensor_check.state = st[:, at.sensor : at.size]
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -1308,6 +1412,15 @@ class MonitorCore:
     def needs_readings(self) -> bool:
         """Whether :meth:`update` reads the sensor readings (the observer does; else None)."""
         return self.nz > 0
+
+    @property
+    def estimates(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The filter's ``(q, qd)`` at the last step's samples, (N, K+1, nq) each, or None.
+
+        Views of the filter's work buffer (valid until the next :meth:`update`): what the
+        residual read in place of the measured samples. None without the observer.
+        """
+        return self._estimates if self.nz else None
 
     @property
     def armed(self) -> np.ndarray:
@@ -1344,6 +1457,8 @@ class MonitorCore:
         self._armed[mask] = 1.0 if self.settings.blanking == 0.0 else 0.0
         self.reported[mask] = self._at_reset
         self._status[mask] = _OK
+        # The nominal lag starts where the plant's does (flexarm_gym.sim.engine): at rest.
+        self.lag_state[mask] = 0.0
         self.sensor_check.reset(mask)
         if self.identifier is not None:
             self.identifier.reset(mask)

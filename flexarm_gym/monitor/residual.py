@@ -8,7 +8,10 @@ the momentum mismatch ``m = (p1 - p0) - G u dt - int (S^T qd - K q - D qd)`` and
 integral, S^T qd goes by the trapezoid; since q and qd are both measured, the damping term
 is exact, ``int D qd = D (q1 - q0)``, and the stiffness term goes by Hermite's cubic rule
 ``int q = dt (q0 + q1)/2 + dt^2 (qd0 - qd1)/12`` (fourth order), which the 90 rad/s mode
-needs at a 1 ms sensor period. :func:`flexarm_gym.monitor.core.monitor_step` is the compiled
+needs at a 1 ms sensor period. With a nominal joint friction (the monitor's ``friction``) its
+generalized force ``-G tau_f(G^T qd)`` joins the torque, by the trapezoid; with a nominal
+actuator lag the held torque is the lag's output (:func:`lagged_torque`), not the command.
+:func:`flexarm_gym.monitor.core.monitor_step` is the compiled
 implementation the monitors use; the tests hold it to this one.
 """
 
@@ -19,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from flexarm_gym.dynamics.model import FlexarmModel
+from flexarm_gym.dynamics.plant_realism import JointFriction
 from flexarm_gym.monitor.sensor_check import SENSOR_LABEL_MEANINGS
 from flexarm_gym.validation import number_entries, positive_number, real_number
 
@@ -63,6 +67,7 @@ def residual_update_reference(
     dt: float,
     gain: float,
     residual: np.ndarray,
+    friction: JointFriction | None = None,
 ) -> np.ndarray:
     """Residual after the samples ``q``, ``qd`` (k+1, 2+n), sample 0 the previous one.
 
@@ -70,10 +75,12 @@ def residual_update_reference(
         model: The monitor's nominal model.
         q: Measured configurations, (k+1, 2+n).
         qd: Measured velocities, (k+1, 2+n).
-        u_commanded: Commanded torque held over each interval (N m), (k, 2).
+        u_commanded: Torque held over each interval (N m), (k, 2): the command, or with a
+            nominal lag its output (:func:`lagged_torque`).
         dt: Sample period (s).
         gain: Kr (1/s).
         residual: The complete residual at sample 0, (2+n,).
+        friction: The nominal joint friction, or None.
 
     Returns:
         The complete residual at each new sample, (k, 2+n).
@@ -82,15 +89,46 @@ def residual_update_reference(
     beta = model.momentum_coriolis_term(q, qd)
     a = np.exp(-gain * dt)
     generalized_u = np.asarray(u_commanded, dtype=float) @ model.G.T
+    if friction is None:
+        friction_force = np.zeros_like(p)
+    else:
+        friction_force = friction.generalized_force(model.G, qd)
     r = np.asarray(residual, dtype=float).copy()
     out = np.empty((len(q) - 1, model.nq))
     for j in range(len(q) - 1):
         q_integral = 0.5 * dt * (q[j] + q[j + 1]) + dt * dt / 12.0 * (qd[j] - qd[j + 1])
         linear = q_integral @ model.K.T + (q[j + 1] - q[j]) @ model.D.T
         mismatch = (p[j + 1] - p[j]) - generalized_u[j] * dt - 0.5 * dt * (beta[j] + beta[j + 1])
+        mismatch -= 0.5 * dt * (friction_force[j] + friction_force[j + 1])
         r = a * r + (1.0 - a) * (mismatch + linear) / dt
         out[j] = r
     return out
+
+
+def lagged_torque(
+    u_commanded: np.ndarray, lag: np.ndarray, start: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The torque a first-order lag applies over each interval, and its state after them.
+
+    The plant's discrete lag (:mod:`flexarm_gym.dynamics.plant_realism`): over interval j the
+    motor gives the state x_j at its start, then ``x_{j+1} = a x_j + (1 - a) u_j``.
+
+    Args:
+        u_commanded: The command held over each interval (k, 2) (N m).
+        lag: The coefficients a = exp(-omega_a dt) (2,).
+        start: x_0 (2,).
+
+    Returns:
+        ``(applied, end)``: the torques (k, 2) and x_k (2,).
+    """
+    u = np.asarray(u_commanded, dtype=float)
+    a = np.asarray(lag, dtype=float)
+    x = np.asarray(start, dtype=float).copy()
+    applied = np.empty_like(u)
+    for j in range(len(u)):
+        applied[j] = x
+        x = a * x + (1.0 - a) * u[j]
+    return applied, x
 
 
 def joints_raised(kind: str, index: int) -> tuple[int, ...]:
