@@ -159,10 +159,11 @@ def test_a_step_reads_the_samples_of_its_control_period(small_ideal):
 # ---------------------------------------------------------------------------- adapters
 
 
-@pytest.mark.parametrize("name", ["paper_monitor", "observer_monitor"])
+@pytest.mark.parametrize("name", ["paper_monitor", "observer_monitor", "observer_compensated"])
 def test_adapters_detect_when_the_envs_own_monitor_does(name):
     """The adapter runs the vector env's one monitor core: the same detection times, bit for
-    bit, on the same episodes (noisy outputs with 5 % model error for the observer)."""
+    bit, on the same episodes (noisy outputs with 5 % model error for the observer; for the
+    compensated one, the env's monitor given the friction, lag and thresholds it fitted)."""
     setting = SETTINGS["ideal" if name == "paper_monitor" else "realistic"]
     seeds = split_seeds("validation", 4, base=11)
     scenarios = event_scenarios(seeds)
@@ -269,3 +270,26 @@ def test_the_vector_envs_measured_state_is_the_truth_plus_a_sensor_bias():
     np.testing.assert_array_equal(qd[1], qd[0])
     assert not q.flags.writeable and not qd.flags.writeable
     env.close()
+
+
+def test_the_compensated_monitor_fits_the_plants_friction_and_refuses_to_be_given_it():
+    """On the full state of an exact model (the ideal sensing) with the realistic plant's
+    friction and lag, the fitted friction is the plant's within a few percent (the noise-free
+    fit's error is the residual's integration error, tests/test_monitor_friction.py), and
+    the calibrated bases stay below the friction's size (0.05 N m) it would otherwise read."""
+    from flexarm_gym.fdi.adapters import CompensatedMonitorDetector
+
+    realistic = SETTINGS["realistic"].env
+    plant = {k: realistic[k] for k in ("joint_friction", "actuator_bandwidth")}
+    seeds = split_seeds("train", 4, base=3)
+    data = generate([Scenario()] * 4, seeds, plant, duration=4.0)
+    detector = CompensatedMonitorDetector({"gain": 5.0, "blanking": 0.5}).fit(data)
+    truth = plant["joint_friction"]
+    for key in ("viscous", "coulomb"):
+        np.testing.assert_allclose(detector.fitted_friction[key], truth[key], rtol=0.05)
+    assert np.all(detector.fitted_thresholds < 0.05)
+    assert detector.settings.lag is not None and detector.settings.friction is not None
+    with pytest.raises(ValueError, match="friction"):
+        CompensatedMonitorDetector({"friction": plant["joint_friction"]})
+    with pytest.raises(ValueError, match="false_alarm_rate"):
+        CompensatedMonitorDetector(false_alarm_rate=2.0)

@@ -121,3 +121,30 @@ def test_the_learned_detectors_are_scored_and_a_resumed_run_reuses_them(
     assert status == 0, captured.err
     assert "episodes in" not in captured.out and captured.out.count("reused from") == 4
     assert (tmp_path / "leaderboard.md").read_text() == table
+
+
+def test_a_resumed_run_reuses_a_row_only_of_the_same_code_and_ood_trains_without_friction(
+    tmp_path, monkeypatch, capsys
+):
+    """--resume reruns a stored row once the package's code differs (its digest is part of
+    the job's fingerprint); ood's train and validation splits run on the realistic plant
+    without its joint friction, its test split with it."""
+    from flexarm_gym.agents.experiments import fdi_benchmark as benchmark
+    from flexarm_gym.fdi.data import LabelledData
+
+    argv = ["--out", str(tmp_path), "--quick", "--settings", "ood", "--detector",
+            "test_fdi_benchmark:EncoderJump", "--save-data"]  # fmt: skip
+    status, captured = run_cli(argv, monkeypatch, capsys)
+    assert status == 0, captured.err
+    result = json.loads((tmp_path / "leaderboard.json").read_text())
+    ood = result["settings"]["ood"]
+    assert "joint_friction" in ood["env"] and "joint_friction" not in ood["train_env"]
+    assert {k: v for k, v in ood["env"].items() if k != "joint_friction"} == ood["train_env"]
+    for split, friction in (("train", False), ("validation", False), ("test", True)):
+        meta = LabelledData.load(tmp_path / "data" / f"ood_{split}.npz").meta
+        assert ("joint_friction" in meta["env_kwargs"]) is friction, split
+    status, captured = run_cli([*argv[:-1], "--resume"], monkeypatch, capsys)
+    assert status == 0 and captured.out.count("reused from") == 1, captured.out
+    monkeypatch.setattr(benchmark, "_code_digest", lambda: "another revision")
+    status, captured = run_cli([*argv[:-1], "--resume"], monkeypatch, capsys)
+    assert status == 0 and "reused from" not in captured.out, captured.out

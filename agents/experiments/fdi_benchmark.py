@@ -15,7 +15,10 @@ A detector that needs the measured full state is scored only where the setting m
 
 A setting is a named recipe of env arguments (and the ranges its events are drawn from):
 ``realistic`` is noise, quantization, 5 % parameter error, joint friction and an actuator
-lag (the plant-realism options of issue 24 item 1; the envs do not build a 4-mode plant yet).
+lag (the plant-realism options of issue 24 item 1; the envs do not build a 4-mode plant yet);
+``ood`` trains on that plant without its friction and tests on it with
+(:attr:`BenchmarkSetting.train_env`). A stored row is reused only for the same package code
+(:func:`_job_fingerprint`).
 """
 
 from __future__ import annotations
@@ -35,8 +38,9 @@ from flexarm_gym.agents.experiments.calibration_study import (
     NOISY_OBSERVER,
     NOISY_OBSERVER_THRESHOLDS,
 )
+from flexarm_gym.agents.experiments.evaluation import _code_digest
 from flexarm_gym.fdi import labels as L
-from flexarm_gym.fdi.adapters import MonitorDetector
+from flexarm_gym.fdi.adapters import CompensatedMonitorDetector, MonitorDetector
 from flexarm_gym.fdi.data import (
     OOD_RANGES,
     TRAINING_RANGES,
@@ -88,6 +92,9 @@ class BenchmarkSetting:
             out of distribution); train and validation always use the training ranges.
         test_split: The seed block of the test split (``"test"`` or ``"ood"``).
         description: One line for the leaderboard.
+        train_env: The env arguments of the train and validation splits where they differ
+            from the test split's (``env``), e.g. a plant without the test's friction; None:
+            ``env`` for every split.
     """
 
     name: str
@@ -95,6 +102,13 @@ class BenchmarkSetting:
     test_ranges: EventRanges
     test_split: str
     description: str
+    train_env: Mapping[str, Any] | None = None
+
+    def split_env(self, split: str) -> Mapping[str, Any]:
+        """The env arguments of ``split`` (``"train"``, ``"validation"`` or ``"test"``)."""
+        if split == "test" or self.train_env is None:
+            return self.env
+        return self.train_env
 
 
 _REALISTIC_ENV = {
@@ -105,6 +119,8 @@ _REALISTIC_ENV = {
     "joint_friction": {"viscous": (0.05, 0.05), "coulomb": (0.05, 0.05)},
     "actuator_bandwidth": 2 * math.pi * 50.0,
 }
+# The realistic plant without its joint friction: what ood's training splits run on.
+_REALISTIC_WITHOUT_FRICTION = {k: v for k, v in _REALISTIC_ENV.items() if k != "joint_friction"}
 
 #: The benchmark's settings (issue 24): the paper's sensing, what exists of a realistic one,
 #: and the out-of-distribution test on it.
@@ -120,8 +136,10 @@ SETTINGS: dict[str, BenchmarkSetting] = {
     ),
     "ood": BenchmarkSetting(
         "ood", _REALISTIC_ENV, OOD_RANGES, "ood",
-        "the realistic plant and sensing; test events smaller, later and on a faster, wider "
-        "reference than training's (friction in training too: one env for every split)",
+        "the realistic sensing; training and validation on the realistic plant without its "
+        "joint friction, the test on the realistic plant (friction on), its events smaller, "
+        "later and on a faster, wider reference than training's",
+        train_env=_REALISTIC_WITHOUT_FRICTION,
     ),
 }  # fmt: skip
 
@@ -130,6 +148,8 @@ _OBSERVER_MONITOR = {
     "gain": NOISY_OBSERVER.gain,
     "threshold": NOISY_OBSERVER_THRESHOLDS,
 }
+# Its options without the thresholds, which the compensated monitor calibrates itself.
+_COMPENSATED_MONITOR = {k: v for k, v in _OBSERVER_MONITOR.items() if k != "threshold"}
 
 #: The built-in detectors: the monitor's adapters (:class:`flexarm_gym.fdi.MonitorDetector`).
 DETECTORS: dict[str, Callable[[], Any]] = {
@@ -148,6 +168,11 @@ DETECTORS: dict[str, Callable[[], Any]] = {
     # The same with the fault identification choosing the motor.
     "observer_identification": lambda: MonitorDetector(
         _OBSERVER_MONITOR, labels="identification", name="observer_identification"
+    ),
+    # The observer monitor with the nominal actuator lag and the joint friction identified
+    # on the training split in its model, its bases calibrated on the validation split.
+    "observer_compensated": lambda: CompensatedMonitorDetector(
+        _COMPENSATED_MONITOR, labels="diagnosis", name="observer_compensated"
     ),
 }
 
@@ -277,7 +302,7 @@ def _split_data(
     """The labelled episodes of one split of a setting (generated once per env and seeds)."""
     ranges = setting.test_ranges if split == "test" else TRAINING_RANGES
     seed_block = setting.test_split if split == "test" else split
-    env = dict(setting.env)
+    env = dict(setting.split_env(split))
     if ranges.reference is not None:
         env["reference"] = ranges.reference
     key = (json.dumps(env, sort_keys=True, default=str), seed_block, n, sizes.duration)
@@ -295,11 +320,17 @@ def _slug(text: str) -> str:
 
 
 def _job_fingerprint(setting: BenchmarkSetting, spec: str, sizes: Sizes, seed: int) -> str:
-    """What a stored score depends on: a resumed run reuses it only where this is the same."""
+    """What a stored score depends on: a resumed run reuses it only where this is the same.
+
+    The package's code is part of it (the digest of the core's, the wrappers' and the
+    agents' sources the comparison's job keys use): any edit of it reruns every job.
+    """
+    train_env = None if setting.train_env is None else _plain(dict(setting.train_env))
     return json.dumps(
         {"spec": spec, "setting": setting.name, "env": _plain(dict(setting.env)),
+         "train_env": train_env,
          "ranges": _plain(setting.test_ranges.__dict__), "sizes": sizes.__dict__,
-         "seed": seed},
+         "seed": seed, "code": _code_digest()},
         sort_keys=True, default=str,
     )  # fmt: skip
 
@@ -464,6 +495,7 @@ def run_benchmark(
         "settings": {
             n: {
                 "env": dict(SETTINGS[n].env),
+                "train_env": None if SETTINGS[n].train_env is None else dict(SETTINGS[n].train_env),
                 "description": SETTINGS[n].description,
                 "test_ranges": SETTINGS[n].test_ranges.__dict__,
             }
@@ -701,32 +733,39 @@ def write_figures(rows: Sequence[Mapping[str, Any]], rocs: Mapping, out: Path) -
     fig.savefig(out / "delays.png", dpi=110)
     plt.close(fig)
     names.append("delays.png")
-    # Class confusion matrices, detector x setting.
-    fig, axes = plt.subplots(len(detectors), len(settings),
-                             figsize=(3.2 * len(settings), 3.0 * len(detectors)),
-                             squeeze=False)  # fmt: skip
-    for i, detector in enumerate(detectors):
-        for j, setting in enumerate(settings):
+    # Class confusion matrices: a row of panels per setting, a column per detector (so the
+    # figure stays one screen tall however many detectors), the class names on the outer
+    # panels only.
+    panel = 1.75
+    fig, axes = plt.subplots(len(settings), len(detectors),
+                             figsize=(panel * len(detectors) + 0.9, panel * len(settings) + 0.9),
+                             squeeze=False, sharex=True, sharey=True)  # fmt: skip
+    ticks = range(len(L.CLASS_NAMES))
+    for i, setting in enumerate(settings):
+        for j, detector in enumerate(detectors):
             ax = axes[i][j]
             row = next((r for r in scored if r["setting"] == setting
                         and r["detector"] == detector), None)  # fmt: skip
+            if i == 0:
+                ax.set_title(detector.replace("_", " "), fontsize=8)
+            if j == 0:
+                ax.set_ylabel(f"{setting}\ntrue event", fontsize=8)
+            ax.set_xticks(ticks, L.CLASS_NAMES, fontsize=7, rotation=45)
+            ax.set_yticks(ticks, L.CLASS_NAMES, fontsize=7)
             if row is None:
-                ax.axis("off")
-                ax.set_title(f"{detector}\n{setting}: not scored", fontsize=8)
+                ax.imshow(np.zeros((len(ticks), len(ticks))), cmap="Greys", vmin=0, vmax=1)
+                ax.text(1.5, 1.5, "not scored\n(needs the\nfull state)", ha="center",
+                        va="center", fontsize=7, color="0.4")  # fmt: skip
                 continue
             m = np.asarray(row["summary"]["class_confusion"])
             ax.imshow(m, cmap="Blues")
             for (a, b), v in np.ndenumerate(m):
-                ax.text(b, a, str(v), ha="center", va="center", fontsize=8,
+                ax.text(b, a, str(v), ha="center", va="center", fontsize=7,
                         color="white" if v > m.max() / 2 else "black")  # fmt: skip
-            ticks = range(len(L.CLASS_NAMES))
-            ax.set_xticks(ticks, L.CLASS_NAMES, fontsize=7, rotation=30)
-            ax.set_yticks(ticks, L.CLASS_NAMES, fontsize=7)
-            ax.set_title(f"{detector}\n{setting}", fontsize=8)
-            ax.set_xlabel("isolated as", fontsize=7)
-            ax.set_ylabel("true event", fontsize=7)
-    fig.tight_layout()
-    fig.savefig(out / "confusion.png", dpi=110)
+    for ax in axes[-1]:
+        ax.set_xlabel("isolated as", fontsize=8)
+    fig.tight_layout(pad=0.4, w_pad=0.2, h_pad=0.4)
+    fig.savefig(out / "confusion.png", dpi=100)
     plt.close(fig)
     names.append("confusion.png")
     return names

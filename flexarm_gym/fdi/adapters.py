@@ -43,14 +43,16 @@ import numpy as np
 from flexarm_gym.dynamics.model import FlexarmModel
 from flexarm_gym.fdi import labels as L
 from flexarm_gym.fdi.interface import Detection, Detector, Readings, reset_mask
+from flexarm_gym.monitor.calibration import calibrate_thresholds
 from flexarm_gym.monitor.core import MonitorCore, MonitorSettings
+from flexarm_gym.monitor.friction_fit import FrictionFit
 from flexarm_gym.monitor.sensor_check import SENSOR_DIAGNOSIS_LABELS
 from flexarm_gym.scenario import SENSORS
 
 if TYPE_CHECKING:
     from flexarm_gym.fdi.data import LabelledData
 
-__all__ = ["LABEL_RULES", "MonitorDetector"]
+__all__ = ["LABEL_RULES", "CompensatedMonitorDetector", "MonitorDetector"]
 
 #: The isolation rules a :class:`MonitorDetector` can apply.
 LABEL_RULES = ("isolation", "diagnosis", "identification")
@@ -164,6 +166,28 @@ class MonitorDetector(Detector):
 
     def update(self, readings: Readings, commanded_torque: np.ndarray, t: np.ndarray) -> Detection:
         """Run the monitor over the step's samples and report each env (module docstring)."""
+        self._advance(readings, commanded_torque)
+        core = self.core
+        t = np.asarray(t, dtype=float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = core.step_peak / core.reported[:, :2]
+        score = np.nan_to_num(ratio, nan=0.0, posinf=0.0).max(axis=1)
+        first = core.first_detection.copy()
+        sensor_codes = core.sensor_check.codes
+        sensor_time = core.sensor_check.detection_time
+        # The paper's monitor (its isolation rule) has no sensor check: its residual alone.
+        alarm_time = first if self.labels == "isolation" else np.minimum(first, sensor_time)
+        diverged = core.diverged
+        alarm = np.isfinite(alarm_time) | diverged
+        score = np.where(diverged, _DIVERGED_SCORE, score)
+        alarm_time = np.where(np.isfinite(alarm_time), alarm_time, t)
+        now = self._labels_now(sensor_codes)
+        named = now != L.NONE
+        self._label[named] = now[named]
+        return Detection(alarm, self._label.copy(), score, alarm_time)
+
+    def _advance(self, readings: Readings, commanded_torque: np.ndarray) -> None:
+        """Run the monitor core over the step's samples (no labels, no scores)."""
         core = self.core
         if core is None:
             raise ValueError(f"detector {self.name!r}: call reset() before update()")
@@ -186,23 +210,6 @@ class MonitorDetector(Detector):
             np.ascontiguousarray(readings.first_sample, dtype=np.int64),
             np.ascontiguousarray(commanded_torque, dtype=float),
         )
-        t = np.asarray(t, dtype=float)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ratio = core.step_peak / core.reported[:, :2]
-        score = np.nan_to_num(ratio, nan=0.0, posinf=0.0).max(axis=1)
-        first = core.first_detection.copy()
-        sensor_codes = core.sensor_check.codes
-        sensor_time = core.sensor_check.detection_time
-        # The paper's monitor (its isolation rule) has no sensor check: its residual alone.
-        alarm_time = first if self.labels == "isolation" else np.minimum(first, sensor_time)
-        diverged = core.diverged
-        alarm = np.isfinite(alarm_time) | diverged
-        score = np.where(diverged, _DIVERGED_SCORE, score)
-        alarm_time = np.where(np.isfinite(alarm_time), alarm_time, t)
-        now = self._labels_now(sensor_codes)
-        named = now != L.NONE
-        self._label[named] = now[named]
-        return Detection(alarm, self._label.copy(), score, alarm_time)
 
     def _labels_now(self, sensor_codes: np.ndarray) -> np.ndarray:
         """Each env's label from this step's residual (and sensor check), by the rule.
@@ -230,6 +237,125 @@ class MonitorDetector(Detector):
         sensed = sensor_codes >= 0
         out[sensed] = _SENSOR_LABELS[sensor_codes[sensed]]
         return out
+
+
+class CompensatedMonitorDetector(MonitorDetector):
+    """The monitor with the plant's friction and actuator lag in its nominal model, fitted.
+
+    What :meth:`fit` does on the training data (and the validation split, if given), in
+    this order, before the monitor is built as :class:`MonitorDetector`'s:
+
+    1. the actuator lag: the nominal actuator's bandwidth, the training env's
+       ``actuator_bandwidth`` (a datasheet figure, what the env was built with; none if it
+       has none), given to the monitor's ``actuator_bandwidth``;
+    2. the friction: identified by :class:`flexarm_gym.monitor.friction_fit.FrictionFit`
+       (least squares of the joint residual on the friction law's filtered features) on the
+       training split's fault-free steps (each episode's steps before its onset), with the
+       monitor lag-compensated and friction-free; given to the monitor's ``friction``;
+    3. the thresholds: the base of ``base + scale sigma(t)`` calibrated as the measured-output
+       study calibrates the observer monitor's
+       (:func:`flexarm_gym.monitor.calibration.calibrate_thresholds` on the per-episode
+       maxima of the excess ``peak |r| - scale sigma``, episode false-alarm rate
+       ``false_alarm_rate``, times ``margin``), on the validation split's fault-free steps
+       (the training split's without one), with the compensation on.
+
+    Args:
+        monitor: The monitor's options (as :class:`MonitorDetector`'s); ``friction``,
+            ``actuator_bandwidth`` and ``threshold`` are set by :meth:`fit`.
+        labels: The isolation rule (:data:`LABEL_RULES`).
+        name: The leaderboard's name.
+        false_alarm_rate: The calibration's target episode false-alarm rate, in (0, 1).
+        margin: The factor on the calibrated bases, > 0.
+
+    Attributes:
+        fitted_friction: The identified ``friction`` option (after :meth:`fit`), or None.
+        fitted_thresholds: The calibrated bases (2,) (N m), or None.
+    """
+
+    def __init__(
+        self,
+        monitor: Mapping[str, Any] | None = None,
+        labels: str = "diagnosis",
+        name: str = "observer_compensated",
+        false_alarm_rate: float = 0.01,
+        margin: float = 1.25,
+    ) -> None:
+        super().__init__(monitor, labels, name)
+        for key in ("friction", "actuator_bandwidth"):
+            if self.monitor.get(key) is not None:
+                raise ValueError(
+                    f"CompensatedMonitorDetector fits {key!r} itself; got {key}="
+                    f"{self.monitor[key]!r} (use MonitorDetector to give it)"
+                )
+        # Checked here, not only at fit: bad input fails before any episode runs.
+        calibrate_thresholds(np.zeros((1, 1, 2)), false_alarm_rate, margin)
+        self.false_alarm_rate = false_alarm_rate
+        self.margin = margin
+        self.fitted_friction: dict[str, Any] | None = None
+        self.fitted_thresholds: np.ndarray | None = None
+
+    def fit(
+        self, data: LabelledData | None = None, validation: LabelledData | None = None
+    ) -> CompensatedMonitorDetector:
+        """Fit the lag, the friction and the thresholds (the class docstring), then build."""
+        if data is None:
+            raise ValueError(f"detector {self.name!r} is fitted on labelled data, got None")
+        env = data.meta.get("env_kwargs") or {}
+        base = {**self.monitor, "actuator_bandwidth": env.get("actuator_bandwidth")}
+        # 2. The friction, from the residual of the lag-compensated, friction-free monitor.
+        fitting = MonitorDetector({**base, "friction": None}, self.labels, self.name).fit(data)
+        fit = None
+
+        def observe(core: MonitorCore, readings: Readings, step: int, was_armed, use) -> None:
+            nonlocal fit
+            if fit is None:
+                fit = FrictionFit(core)
+            estimates = core.estimates
+            qd = readings.qd if estimates is None else estimates[1]
+            fit.observe(qd, readings.n_samples, was_armed, use)
+
+        _replay_fault_free(fitting, data, observe)
+        self.fitted_friction = fit.solve()
+        # 3. The thresholds, on the compensated monitor's fault-free excess.
+        compensated = {**base, "friction": self.fitted_friction}
+        calibrating = MonitorDetector(compensated, self.labels, self.name).fit(data)
+        held_out = data if validation is None else validation
+        excess = np.full((held_out.n_episodes, held_out.n_steps, 2), np.nan)
+        scale = calibrating.settings.uncertainty_scale
+
+        def record(core: MonitorCore, readings: Readings, step: int, was_armed, use) -> None:
+            # A step's excess over sigma(t)'s part (NaN where blanked or not fault-free).
+            rows = use & core.armed & ~core.diverged
+            sigma = core.reported[:, 2:4]
+            excess[rows, step] = (core.step_peak - scale * sigma)[rows]
+
+        _replay_fault_free(calibrating, held_out, record)
+        seen = np.isfinite(excess).any(axis=(1, 2))
+        if not seen.any():
+            raise ValueError(f"detector {self.name!r}: no fault-free step to calibrate on")
+        self.fitted_thresholds = calibrate_thresholds(
+            excess[seen], self.false_alarm_rate, self.margin
+        )
+        self.monitor = {**compensated, "threshold": tuple(float(x) for x in self.fitted_thresholds)}
+        return super().fit(data)
+
+
+def _replay_fault_free(detector: MonitorDetector, data: LabelledData, observe: Any) -> None:
+    """Run ``detector``'s monitor over ``data`` as long as some episode is fault-free.
+
+    After every step, ``observe(core, readings, step, was_armed, use)``: ``was_armed`` the
+    monitor's arming before the step, ``use`` the episodes whose step ends before their
+    onset (and within their length).
+    """
+    detector.reset(data.n_episodes, data.reset_readings())
+    steps = np.arange(data.n_steps)
+    fault_free = (data.t < data.onset[:, None]) & (steps[None, :] < data.length[:, None])
+    last = int(np.flatnonzero(fault_free.any(axis=0)).max()) + 1 if fault_free.any() else 0
+    for j in range(last):
+        readings = data.readings(j)
+        was_armed = detector.core.armed
+        detector._advance(readings, data.u[:, j])
+        observe(detector.core, readings, j, was_armed, fault_free[:, j])
 
 
 def _identified_motor(estimates: Mapping[str, np.ndarray], i: int) -> int:
