@@ -10,16 +10,18 @@ Outputs in ``--out`` (through :mod:`flexarm_gym.agents.experiments.outputs`: a f
 ``previous/``, a lock against a second run): ``leaderboard.md`` and ``leaderboard.json``
 (detector x setting with 95 % intervals; the JSON holds every score, the confusion
 matrices and the delays), ``roc.png``, ``delays.png``, ``confusion.png``, and with
-``--save-data`` the labelled splits as ``data/<setting>_<split>.npz``. ``jobs/`` keeps every
+``--save-data`` the labelled splits as ``data/<setting>_<split>.npz``, with ``--minari`` as
+Minari datasets ``flexarm-fdi/<setting>-<split>-v0`` in ``data/minari`` (load them with
+``MINARI_DATASETS_PATH`` set to that folder; the ``minari`` extra). ``jobs/`` keeps every
 finished (setting, detector) row and its ROC points: ``--resume`` reuses those of the same
-sizes and seed (a killed run resumes where it was; a setting whose rows are all there
-generates no data), otherwise they are cleared first.
+sizes, seed and package code (a killed run resumes where it was; a setting whose rows are
+all there generates no data), otherwise they are cleared first.
 
 Usage::
 
     flexarm-fdi-benchmark [--out results/fdi] [--quick] [--settings ideal realistic ood]
         [--detectors NAME...] [--detector package.module:Class ...] [--seed 0]
-        [--save-data] [--resume] [--no-progress]
+        [--save-data] [--minari] [--resume] [--no-progress]
 """
 
 from __future__ import annotations
@@ -49,7 +51,7 @@ except ModuleNotFoundError as _err:
     _cli.exit_missing_extras("flexarm-fdi-benchmark", ("plots",), _err)
 
 RESULT_FILES = ("leaderboard.md", "leaderboard.json", "roc.png", "delays.png", "confusion.png",
-                "data/*.npz")  # fmt: skip
+                "data/*.npz", "data/minari")  # fmt: skip
 
 
 def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -77,9 +79,13 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
         help="also write the labelled splits as data/<setting>_<split>.npz",
     )  # fmt: skip
     parser.add_argument(
+        "--minari", action="store_true",
+        help="also write the labelled splits as Minari datasets in data/minari (minari extra)",
+    )  # fmt: skip
+    parser.add_argument(
         "--resume", action="store_true",
         help="reuse the rows finished in --out/jobs by an earlier (killed) run of the same "
-        "sizes and seed",
+        "sizes, seed and package code",
     )  # fmt: skip
     _cli.add_no_progress(parser)
     return parser.parse_args(argv)
@@ -101,6 +107,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             make_detector(spec)
         except ModuleNotFoundError as err:  # a learned detector without the fdi extra
             _cli.exit_missing_extras("flexarm-fdi-benchmark", ("fdi",), err)
+    if args.minari:
+        try:
+            import minari  # noqa: F401
+        except ModuleNotFoundError as err:
+            _cli.exit_missing_extras("flexarm-fdi-benchmark --minari", ("minari",), err)
     outputs = OutputRun(args.out, "flexarm-fdi-benchmark", args, results=RESULT_FILES,
                         seeds={"episodes": args.seed, "bootstrap": args.seed}).start()  # fmt: skip
     store = Path(args.out) / "jobs"  # beside the staged results, kept across runs
@@ -111,7 +122,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     say = (lambda line: None) if args.no_progress else (lambda line: print(line, flush=True))
     result = run_benchmark(detectors, args.settings, sizes, args.seed, out=outputs.stage,
                            save_data=args.save_data, progress=say, store=store,
-                           resume=args.resume)  # fmt: skip
+                           resume=args.resume, save_minari=args.minari)  # fmt: skip
     wall = time.perf_counter() - start
     result["wall_time_s"] = wall
     table = leaderboard_markdown(result)

@@ -9,6 +9,7 @@ import pytest
 from flexarm_gym.agents.experiments.fdi_benchmark import leaderboard_markdown
 from flexarm_gym.fdi import Detection, Detector
 from flexarm_gym.fdi import labels as L
+from flexarm_gym.fdi.data import LabelledData
 from flexarm_gym.scripts import fdi_benchmark
 
 
@@ -41,10 +42,26 @@ def run_cli(argv, monkeypatch, capsys):
 
 
 def test_a_third_party_detector_is_scored_end_to_end(tmp_path, monkeypatch, capsys):
+    minari = pytest.importorskip("minari")
     argv = ["--out", str(tmp_path), "--quick", "--detector", "test_fdi_benchmark:EncoderJump",
-            "--settings", "ideal", "ood", "--no-progress"]  # fmt: skip
+            "--settings", "ideal", "ood", "--no-progress", "--minari", "--save-data"]  # fmt: skip
     status, captured = run_cli(argv, monkeypatch, capsys)
     assert status == 0, captured.err
+    # The splits as Minari datasets, with the per-step labels the protocol scores.
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "data" / "minari"))
+    test = minari.load_dataset("flexarm-fdi/ideal-test-v0")
+    assert test.total_episodes == 8 and test.storage.metadata["flexarm_labels"] == list(L.LABELS)
+    episode = next(test.iterate_episodes())
+    data = LabelledData.load(tmp_path / "data" / "ideal_test.npz")
+    n, k = int(data.length[0]), data.samples_per_step
+    assert episode.infos["samples"].shape == (n + 1, k, 3)
+    np.testing.assert_array_equal(episode.observations, data.outputs[0, : n * k + 1 : k])
+    np.testing.assert_array_equal(episode.actions, data.u[0, :n])
+    np.testing.assert_array_equal(episode.infos["label"][1:], data.labels[0, :n])
+    assert set(minari.list_local_datasets()) == {
+        f"flexarm-fdi/{s}-{split}-v0" for s in ("ideal", "ood")
+        for split in ("train", "validation", "test")
+    }  # fmt: skip
     manifest = json.loads((tmp_path / "manifest.json").read_text())
     assert manifest["finished"] is True
     assert {"leaderboard.md", "leaderboard.json", "roc.png", "delays.png",
@@ -130,7 +147,6 @@ def test_a_resumed_run_reuses_a_row_only_of_the_same_code_and_ood_trains_without
     the job's fingerprint); ood's train and validation splits run on the realistic plant
     without its joint friction, its test split with it."""
     from flexarm_gym.agents.experiments import fdi_benchmark as benchmark
-    from flexarm_gym.fdi.data import LabelledData
 
     argv = ["--out", str(tmp_path), "--quick", "--settings", "ood", "--detector",
             "test_fdi_benchmark:EncoderJump", "--save-data"]  # fmt: skip

@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -64,6 +64,9 @@ from flexarm_gym.monitor import residual as _labels
 from flexarm_gym.scenario import PAPER_CASES, Scenario, ScenarioDistribution
 from flexarm_gym.wrappers import ResidualMonitor
 
+if TYPE_CHECKING:
+    from flexarm_gym.fdi.data import LabelledData
+
 __all__ = [
     "DEFAULT_AUTHOR",
     "DIAGNOSIS_CODES",
@@ -71,6 +74,7 @@ __all__ = [
     "FaultLabelStepData",
     "code_permalink",
     "dataset_scenarios",
+    "labelled_data_dataset",
     "load_fault_dataset",
     "native_info",
     "record_fault_dataset",
@@ -330,3 +334,106 @@ def load_fault_dataset(dataset_id: str):
     ``dataset.storage.get_episode_metadata`` give each episode's seed and scenario JSON.
     """
     return minari.load_dataset(dataset_id)
+
+
+def labelled_data_dataset(
+    data: LabelledData,
+    dataset_id: str,
+    description: str | None = None,
+    author: str = DEFAULT_AUTHOR,
+):
+    """A benchmark split (:class:`flexarm_gym.fdi.data.LabelledData`) as a Minari dataset.
+
+    The split's episodes as they are (no episode is run again), one Minari step per control
+    step: the observation is the reading at the step's end (theta_c1, theta_c2, y_tip; the
+    reset reading first), the action the commanded torque (N m), the reward 0. The infos
+    (one entry per observation) hold every sensor sample of the step (``samples``, (K, 3),
+    the reset reading repeated at the reset), the time (s), the ground truth of the
+    benchmark's labels (``labels_active``, (len(LABELS),) bool, the step's ``active`` row;
+    ``label``, the first event's code while it holds: what the protocol scores) and, where
+    the setting measures it, ``q`` and ``qd`` at the step's end. The labels are the sensor
+    faults' too, which the env's recorder (:func:`record_fault_dataset`) has not. An episode
+    that terminated ends terminated, the others truncated. The dataset's metadata holds
+    ``flexarm_labels`` (:data:`flexarm_gym.fdi.labels.LABELS`, the codes' names), each
+    episode's seed, onset and scenario JSON (``flexarm_seeds``, ``flexarm_onsets``,
+    ``flexarm_scenarios``), and the split's ``meta`` as JSON (``flexarm_split_meta``).
+
+    Args:
+        data: The split.
+        dataset_id: Minari id, ``(namespace/)name-v<version>``; it must not exist yet in
+            Minari's folder (``MINARI_DATASETS_PATH``, else ``~/.minari/datasets``).
+        description: The dataset's description (default: says what it is).
+        author: Minari's ``author`` metadata.
+
+    Returns:
+        The written ``minari.MinariDataset``.
+
+    Raises:
+        ValueError: If the id exists already (before anything is written).
+    """
+    import json
+
+    from minari.data_collector import EpisodeBuffer
+
+    from flexarm_gym.fdi import labels as L
+
+    if dataset_id in minari.list_local_datasets():
+        raise ValueError(f"Minari dataset {dataset_id!r} exists already (minari.delete_dataset)")
+    k = data.samples_per_step
+    labels = data.labels
+    buffers = []
+    for e in range(data.n_episodes):
+        n = int(data.length[e])
+        samples = data.outputs[e, : n * k + 1]
+        steps = samples[1:].reshape(n, k, 3)
+        infos = {
+            "samples": np.concatenate([np.repeat(samples[:1][None], k, axis=1), steps]),
+            "time": np.concatenate([[0.0], data.t[e, :n]]),
+            "labels_active": np.concatenate(
+                [np.zeros((1, len(L.LABELS)), dtype=bool), data.active[e, :n]]
+            ),
+            "label": np.concatenate([[0], labels[e, :n]]).astype(np.int64),
+        }
+        if data.q is not None:
+            infos["q"] = data.q[e, : n * k + 1 : k]
+            infos["qd"] = data.qd[e, : n * k + 1 : k]
+        ended = np.zeros(n, dtype=bool)
+        ended[-1] = True
+        terminated = n < data.n_steps
+        buffers.append(
+            EpisodeBuffer(
+                id=e,
+                seed=int(data.seed[e]),
+                observations=samples[::k].astype(np.float64),
+                actions=data.u[e, :n].astype(np.float64),
+                rewards=np.zeros(n),
+                terminations=ended if terminated else np.zeros(n, dtype=bool),
+                truncations=np.zeros(n, dtype=bool) if terminated else ended,
+                infos=infos,
+            )
+        )
+    dataset = minari.create_dataset_from_buffers(
+        dataset_id,
+        buffers,
+        observation_space=gym.spaces.Box(-np.inf, np.inf, (3,), np.float64),
+        action_space=gym.spaces.Box(-np.inf, np.inf, (2,), np.float64),
+        algorithm_name="flexarm_gym fdi benchmark split (the paper's PD)",
+        author=author,
+        code_permalink=code_permalink(),
+        description=description
+        or (
+            f"The FDI benchmark's {data.meta.get('split', '?')} split: {data.n_episodes} "
+            "episodes of Flexarm-v0 readings and commands with per-step ground-truth labels "
+            "(flexarm_gym.agents.experiments.datasets.labelled_data_dataset)."
+        ),
+    )
+    dataset.storage.update_metadata(
+        {
+            "flexarm_labels": list(L.LABELS),
+            "flexarm_seeds": [int(x) for x in data.seed],
+            "flexarm_onsets": [float(x) for x in data.onset],
+            "flexarm_scenarios": [str(x) for x in data.scenario],
+            "flexarm_split_meta": json.dumps(data.meta, default=str),
+        }
+    )
+    return dataset

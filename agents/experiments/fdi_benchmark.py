@@ -23,9 +23,11 @@ lag (the plant-realism options of issue 24 item 1; the envs do not build a 4-mod
 
 from __future__ import annotations
 
+import contextlib
 import inspect
 import json
 import math
+import os
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -314,6 +316,36 @@ def _split_data(
     return cache[key]
 
 
+@contextlib.contextmanager
+def _minari_folder(folder: Path):
+    """Minari's datasets folder (``MINARI_DATASETS_PATH``) set to ``folder`` for a while."""
+    before = os.environ.get("MINARI_DATASETS_PATH")
+    os.environ["MINARI_DATASETS_PATH"] = str(folder)
+    try:
+        yield
+    finally:
+        if before is None:
+            del os.environ["MINARI_DATASETS_PATH"]
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = before
+
+
+def _save_minari(data: Mapping[str, LabelledData], setting: str, folder: Path) -> None:
+    """Each split of ``data`` as the Minari dataset ``flexarm-fdi/<setting>-<split>-v0``."""
+    # Imported here: Minari is an extra the rest of the benchmark does not need.
+    import warnings
+
+    from flexarm_gym.agents.experiments.datasets import labelled_data_dataset
+
+    folder.mkdir(parents=True, exist_ok=True)
+    with _minari_folder(folder), warnings.catch_warnings():
+        # Minari warns that these datasets have no env spec and no author email: they are
+        # arrays of readings, not recordings of an env's observation space.
+        warnings.filterwarnings("ignore", category=UserWarning, module="minari")
+        for split, d in data.items():
+            labelled_data_dataset(d, f"flexarm-fdi/{_slug(setting)}-{split}-v0")
+
+
 def _slug(text: str) -> str:
     """``text`` as a file name's stem (letters, digits, ``_``, ``-`` and ``.`` kept)."""
     return "".join(c if c.isalnum() or c in "_-." else "_" for c in text)
@@ -414,6 +446,7 @@ def run_benchmark(
     progress: Callable[[str], None] | None = None,
     store: Path | None = None,
     resume: bool = False,
+    save_minari: bool = False,
 ) -> dict[str, Any]:
     """Generate the data, fit and score every detector in every setting.
 
@@ -426,8 +459,12 @@ def run_benchmark(
         save_data: Also write each setting's splits as ``data/<setting>_<split>.npz``.
         progress: Called with a line of progress, or None.
         store: A folder where each finished (setting, detector) row is kept, or None.
-        resume: Reuse the rows in ``store`` of the same detector, setting, sizes and seed
-            (a setting whose rows are all there generates no data).
+        resume: Reuse the rows in ``store`` of the same detector, setting, sizes, seed and
+            package code (a setting whose rows are all there generates no data).
+        save_minari: Also write each setting's splits as Minari datasets
+            ``flexarm-fdi/<setting>-<split>-v0`` in ``data/minari``
+            (:func:`flexarm_gym.agents.experiments.datasets.labelled_data_dataset`; the
+            ``minari`` extra).
 
     Returns:
         ``{"results": [row per detector x setting], "settings": ..., "sizes": ...,
@@ -455,7 +492,7 @@ def run_benchmark(
             done = _load_job(store, stem, fingerprint) if resume and store is not None else None
             jobs[spec] = (stem, fingerprint, done)
         data: dict[str, LabelledData] = {}
-        if any(done is None for *_, done in jobs.values()) or save_data:
+        if any(done is None for *_, done in jobs.values()) or save_data or save_minari:
             start = time.perf_counter()
             data = {
                 split: _split_data(setting, split, n, sizes, seed, cache)
@@ -472,6 +509,8 @@ def run_benchmark(
             (out / "data").mkdir(exist_ok=True)
             for split, d in data.items():
                 d.save(out / "data" / f"{name}_{split}.npz")
+        if save_minari and out is not None:
+            _save_minari(data, name, out / "data" / "minari")
         for spec in detectors:
             stem, fingerprint, done = jobs[spec]
             if done is not None:
