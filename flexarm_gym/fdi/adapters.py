@@ -41,6 +41,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from flexarm_gym.dynamics.model import FlexarmModel
+from flexarm_gym.dynamics.plant_realism import DEFAULT_SMOOTHING_VELOCITY
 from flexarm_gym.fdi import labels as L
 from flexarm_gym.fdi.interface import Detection, Detector, Readings, reset_mask
 from flexarm_gym.monitor.calibration import calibrate_thresholds
@@ -251,7 +252,9 @@ class CompensatedMonitorDetector(MonitorDetector):
     2. the friction: identified by :class:`flexarm_gym.monitor.friction_fit.FrictionFit`
        (least squares of the joint residual on the friction law's filtered features) on the
        training split's fault-free steps (each episode's steps before its onset), with the
-       monitor lag-compensated and friction-free; given to the monitor's ``friction``;
+       monitor lag-compensated and friction-free, the smooth sign's width that of the
+       training env's friction (the law's default without); given to the monitor's
+       ``friction``;
     3. the thresholds: the base of ``base + scale sigma(t)`` calibrated as the measured-output
        study calibrates the observer monitor's
        (:func:`flexarm_gym.monitor.calibration.calibrate_thresholds` on the per-episode
@@ -302,6 +305,11 @@ class CompensatedMonitorDetector(MonitorDetector):
             raise ValueError(f"detector {self.name!r} is fitted on labelled data, got None")
         env = data.meta.get("env_kwargs") or {}
         base = {**self.monitor, "actuator_bandwidth": env.get("actuator_bandwidth")}
+        # The smooth sign's width is the law's shape, not a coefficient: the training env's
+        # (its friction's ``smoothing_velocity``), else the law's default.
+        smoothing = (env.get("joint_friction") or {}).get(
+            "smoothing_velocity", DEFAULT_SMOOTHING_VELOCITY
+        )
         # 2. The friction, from the residual of the lag-compensated, friction-free monitor.
         fitting = MonitorDetector({**base, "friction": None}, self.labels, self.name).fit(data)
         fit = None
@@ -309,7 +317,7 @@ class CompensatedMonitorDetector(MonitorDetector):
         def observe(core: MonitorCore, readings: Readings, step: int, was_armed, use) -> None:
             nonlocal fit
             if fit is None:
-                fit = FrictionFit(core)
+                fit = FrictionFit(core, smoothing)
             estimates = core.estimates
             qd = readings.qd if estimates is None else estimates[1]
             fit.observe(qd, readings.n_samples, was_armed, use)
