@@ -75,6 +75,7 @@ try:  # the optional dependencies: one line naming the extra when one is missing
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.evaluation import evaluate_policy
     from stable_baselines3.common.logger import Logger
+    from stable_baselines3.common.utils import LinearSchedule
 except ModuleNotFoundError as _err:
     _cli.exit_missing_extras("flexarm-train", ("rl",), _err)
 
@@ -234,6 +235,43 @@ def _checked_mapping(name: str, value: Any, checks: Mapping[str, Callable[[str, 
     return value
 
 
+#: A learning rate that decays linearly to 0 over the run: ``"lin_<initial rate>"`` (the RL
+#: Zoo's spelling).
+LINEAR_SCHEDULE_PREFIX = "lin_"
+
+
+def _learning_rate(name: str, value: Any) -> Any:
+    """A learning rate in (0, 1], or ``"lin_<rate>"`` (linear from that rate to 0)."""
+    if isinstance(value, str):
+        rate = math.nan
+        if value.startswith(LINEAR_SCHEDULE_PREFIX):
+            try:
+                rate = float(value.removeprefix(LINEAR_SCHEDULE_PREFIX))
+            except ValueError:
+                pass
+        if not (0.0 < rate <= 1.0):
+            raise ValueError(
+                f"{name} must be a number in (0, 1] or 'lin_<number in (0, 1]>', got {value!r}"
+            )
+        return value
+    return V.number_in_range(name, value, 0.0, 1.0, open_low=True)
+
+
+def algorithm_arguments(params: Mapping[str, Any]) -> dict[str, Any]:
+    """The algorithm's keyword arguments from checked ``params``: a schedule made a callable.
+
+    ``learning_rate: "lin_<rate>"`` becomes SB3's schedule of the remaining progress (1 at
+    the start of the run, 0 at its end), ``rate * progress``; the training record keeps the
+    string.
+    """
+    out = dict(params)
+    rate = out.get("learning_rate")
+    if isinstance(rate, str):
+        initial = float(rate.removeprefix(LINEAR_SCHEDULE_PREFIX))
+        out["learning_rate"] = LinearSchedule(initial, 0.0, 1.0)
+    return out
+
+
 def _steps(name: str, value: Any) -> int:
     return V.int_in_range(name, value, 1, _MAX_STEPS)
 
@@ -253,7 +291,7 @@ HYPERPARAM_CHECKS: dict[str, dict[str, Callable[[str, Any], Any]]] = {
         "eval_envs": lambda n, v: V.int_in_range(n, v, 1, EVAL_EPISODES),
     },
     "common": {
-        "learning_rate": lambda n, v: V.number_in_range(n, v, 0.0, 1.0, open_low=True),
+        "learning_rate": lambda n, v: _learning_rate(n, v),
         "batch_size": lambda n, v: V.int_in_range(n, v, 2, _MAX_BUFFER),
         "gamma": lambda n, v: V.number_in_range(n, v, 0.0, 1.0, open_low=True),
         "policy_kwargs": _policy_kwargs,
@@ -739,9 +777,9 @@ def train(
         if algo == "sac":
             model.load_replay_buffer(buffer)
     else:
-        model = cls(
-            run.get("policy", "MlpPolicy"), env, seed=seed, device="cpu", verbose=0, **params
-        )
+        arguments = algorithm_arguments(params)
+        policy = run.get("policy", "MlpPolicy")
+        model = cls(policy, env, seed=seed, device="cpu", verbose=0, **arguments)
     # SB3's default logger makes an empty SB3-<date> folder in the system's temp directory on
     # every learn(); this run records what it logs (evaluations, checkpoints) in run_dir.
     model.set_logger(Logger(folder=None, output_formats=[]))

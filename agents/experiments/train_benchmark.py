@@ -54,6 +54,7 @@ except ModuleNotFoundError as _err:
 from flexarm_gym.agents.experiments.train import (
     EVAL_EPISODES,
     HYPERPARAM_DIR,
+    algorithm_arguments,
     make_vector_training_env,
     training_settings,
 )
@@ -228,7 +229,10 @@ def _build(setting: Setting, flavour: str, seed: int) -> _Trainee:
     eval_env = make_vector_training_env(
         flavour, eval_envs, duration, seed + 10_000, None, env_kwargs
     )
-    model = PPO(run.get("policy", "MlpPolicy"), env, seed=seed, device="cpu", verbose=0, **params)
+    arguments = algorithm_arguments(params)
+    model = PPO(
+        run.get("policy", "MlpPolicy"), env, seed=seed, device="cpu", verbose=0, **arguments
+    )
     model.set_logger(Logger(folder=None, output_formats=[]))
     return _Trainee(setting, run, params, model, env, eval_env, _PhaseTimer(env), threads)
 

@@ -1,0 +1,27 @@
+# Setting e: d on 256 envs x 16 steps (the same 4096 a rollout, half the vector-env steps).
+# Large-batch PPO tried for issue 25 (a setting of docs/guides/training.md's "Not as good
+# yet"): agents/hyperparams/ppo_large_batch.yml with the keys below changed. Not shipped
+# with the package; train with --hyperparams agents/hyperparams/large_batch/e.yml.
+Flexarm-v0-blind: &setting
+  n_timesteps: 1000000
+  episode_duration: 30.0
+  env_kwargs: {max_tracking_error: 2.0}
+  vector_env: true
+  policy: MlpPolicy
+  torch_threads: 1
+  gamma: 0.98
+  gae_lambda: 0.95
+  ent_coef: 0.0
+  policy_kwargs: {net_arch: [64, 64], log_std_init: -2.0}
+  eval_envs: 3
+  eval_freq: 100000
+  checkpoint_freq: 100000
+  n_envs: 256
+  n_steps: 16
+  batch_size: 1024
+  n_epochs: 6
+  learning_rate: lin_0.001
+  clip_range: 0.2
+
+Flexarm-v0-compensated_estimate:
+  <<: *setting
