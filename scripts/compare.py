@@ -571,8 +571,10 @@ def leaderboard_caption(report: dict[str, Any], meta: dict[str, Any]) -> str:
         f"{len(report['runs'])} methods). Score: RMSE of theta_c (rad) after the first onset, "
         f"lower is better; IQM over runs x scenarios with {round(100 * report['confidence'])} % "
         f"stratified-bootstrap CIs over runs ({report['reps']} replications, seed "
-        f"{report['seed']}); P on the faulted scenarios; cases: mean over runs; terminations "
-        "over the whole suite."
+        f"{report['seed']}); P on the faulted scenarios; cases: mean over runs; terminations: "
+        "the termination criterion's count per run (the recovery group apart, those on a "
+        "scenario every run terminated or that the run handed back at the first onset repeats "
+        "left out)."
     )
 
 

@@ -116,7 +116,7 @@ def test_the_leaderboard_is_the_protocols_and_the_console_is_short(tmp_path, cap
         assert cells[3] == "—"  # no residual-using method here: no blind partner
         assert cells[4] == f"{agg['fault_free'][method]['iqm']['point']:.3g}"
         assert cells[5] == f"{agg['paper_case_1'][method]['mean']['point']:.3g}"
-        per_run = protocol["terminated"][method]["all"] / len(protocol["runs"][method])
+        per_run = pr.terminations_per_run(protocol, method)  # the criterion's count
         assert cells[6].removesuffix(" |") == f"{per_run:.2g}"
     board_rows = pr.leaderboard(protocol, {"tiny": ("ppo", "blind")})
     assert [r["method"] for r in board_rows] == [c[0].removeprefix("| ") for c in table]

@@ -299,6 +299,37 @@ def test_set_before_onset_leaves_out_what_the_handed_back_runs_repeat():
     assert pr.evaluation_report(rows, suite, ["comp_pd", "m"], reps=10)["set_before_onset"] == {}
 
 
+def test_the_leaderboards_terminations_are_the_criterions_count():
+    # a: every run of every method terminates (unavoidable); b: m's two terminations, one of
+    # which its handed-back run repeats (set before the onset); c: the response's, counted.
+    rows = [
+        _row("comp_pd", "comp_pd", "ok", 0.1), _row("comp_pd", "comp_pd", "a", 1.0, True),
+        _row("comp_pd", "comp_pd", "b", 1.0), _row("comp_pd", "comp_pd", "c", 1.0),
+        _row("m", "m0", "ok", 0.1), _row("m", "m1", "ok", 0.1),
+        _row("m", "m0", "a", 1.0, True), _row("m", "m1", "a", 1.0, True),
+        _row("m", "m0", "b", 1.0, True), _row("m", "m1", "b", 1.0, True),
+        _row("m", "m0", "c", 1.0, True), _row("m", "m1", "c", 1.0),
+    ]  # fmt: skip
+    handback = [_row("m", "m0", "b", 1.0, True), _row("m", "m1", "b", 1.0)]
+    suite = [Scenario(name="ok")] + [
+        Scenario(name=n, faults=(ActuatorFault(joint=1, start=t),))
+        for n, t in zip("abc", (0.5, 0.6, 0.7), strict=True)
+    ]
+    report = pr.evaluation_report(rows, suite, ["comp_pd", "m"], reps=10, handback=handback)
+    assert report["terminated"]["m"]["all"] == 5  # every terminated episode
+    assert pr.counted_terminations(report, "m") == 2  # b's m1 and c's m0
+    assert pr.terminations_per_run(report, "m") == 1.0
+    assert pr.counted_terminations(report, "comp_pd") == 0
+    board = {r["method"]: r for r in pr.leaderboard(report, {})}
+    for method in ("m", "comp_pd"):
+        assert board[method]["terminated"] == pr.counted_terminations(report, method)
+        assert board[method]["terminated_per_run"] == pr.terminations_per_run(report, method)
+    table = pr.leaderboard_markdown(list(board.values()), "caption")
+    assert pr.LEADERBOARD_TERMINATIONS in table.splitlines()[2]
+    (m_row,) = [line for line in table.splitlines() if line.startswith("| m |")]
+    assert m_row.endswith("| 1 |")  # not 2.5, the count of every terminated episode
+
+
 def test_handback_policy_zeroes_the_correction_from_the_first_step_after_the_onset():
     policy = ev.HandbackPolicy(_Constant((0.5, -0.5)), [0.05, None], 0.02)
     actions = [policy.predict(np.zeros((2, 8)))[0] for _ in range(5)]

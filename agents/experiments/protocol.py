@@ -67,6 +67,7 @@ __all__ = [
     "regret_scenarios",
     "residual_methods",
     "safety_markdown",
+    "counted_terminations",
     "terminations_per_run",
     "unavoidable_terminations",
     "evaluation_report",
@@ -765,20 +766,26 @@ def unavoidable_terminations(
     return out
 
 
-def terminations_per_run(report: Mapping[str, Any], method: str, group: str = "all") -> float:
-    """Terminated episodes per run of ``method`` over ``group``, the unavoidable ones left out.
+def counted_terminations(report: Mapping[str, Any], method: str, group: str = "all") -> int:
+    """The terminated episodes of ``method`` over ``group`` that the termination criterion counts.
 
-    From the report's ``terminated_by_scenario`` and ``unavoidable_terminations``.
+    The one definition of that count (the criterion, the leaderboard's column and the safety
+    table all read it): every terminated episode of the group's scenarios but those no
+    controller avoids, i.e. on a scenario where every run of every method terminated
+    (``unavoidable_terminations``) or repeated by the run handed back at the first onset
+    (``set_before_onset``: set before any fault existed). From the report's
+    ``terminated_by_scenario``.
     """
     skip = set(report["unavoidable_terminations"])
     by = report["terminated_by_scenario"][method]
     before = report.get("set_before_onset", {}).get(method, {}).get("terminations", {})
-    count = sum(
-        n - before.get(name, 0)
-        for name, n in by.items()
-        if name in set(report["groups"][group]) and name not in skip
-    )
-    return count / max(1, len(report["runs"][method]))
+    members = set(report["groups"].get(group, ()))
+    return sum(n - before.get(name, 0) for name, n in by.items() if name in members - skip)
+
+
+def terminations_per_run(report: Mapping[str, Any], method: str, group: str = "all") -> float:
+    """The termination criterion's figure: :func:`counted_terminations` per run of ``method``."""
+    return counted_terminations(report, method, group) / max(1, len(report["runs"][method]))
 
 
 def handback_candidates(
@@ -1192,6 +1199,10 @@ def report_markdown(report: Mapping[str, Any]) -> str:
 # --------------------------------------------------------------------------------------------
 
 
+#: The leaderboard's terminations column title: it is the termination criterion's count.
+LEADERBOARD_TERMINATIONS = "terminations per run (as the criterion counts them)"
+
+
 def leaderboard(
     report: Mapping[str, Any], flavours: Mapping[str, tuple[str, str]]
 ) -> list[dict[str, Any]]:
@@ -1201,7 +1212,9 @@ def leaderboard(
     over runs, the probability of improvement over the method's blind partner (the first
     blind method of its training group, :func:`residual_methods`) on the faulted scenarios,
     the fault-free IQM, each paper case's mean score over the runs (what the headline
-    criteria compare) and the terminated episodes per run over the whole suite.
+    criteria compare) and the terminated episodes per run that the termination criterion
+    counts (:func:`counted_terminations`: the recovery group apart, those no controller
+    avoids left out).
 
     Args:
         report: From :func:`evaluation_report`, with a ``faulted`` and a ``fault_free`` group.
@@ -1211,7 +1224,8 @@ def leaderboard(
         Dicts with ``method``, ``runs`` (count), ``faulted_iqm`` ({"point", "low", "high"}),
         ``blind`` (the partner or None), ``improvement`` ({"point", "low", "high"} or None),
         ``fault_free_iqm`` (float), ``paper_cases`` ({k: mean score}, the cases present),
-        ``terminated`` (count) and ``terminated_per_run`` (float).
+        ``terminated`` (the criterion's count, :func:`counted_terminations`) and
+        ``terminated_per_run`` (float).
 
     Raises:
         ValueError: If the report has no faulted or no fault-free group.
@@ -1234,7 +1248,9 @@ def leaderboard(
         improvement = None
         if blind is not None:
             improvement = report["improvement"].get("faulted", {}).get(f"{method}>{blind}")
-        terminated = int(report["terminated"][method]["all"])
+        # The termination criterion's count, not every terminated episode: the column and
+        # the criterion must not disagree on what a termination is.
+        terminated = counted_terminations(report, method)
         rows.append({
             "method": method,
             "runs": len(runs),
@@ -1260,7 +1276,10 @@ def leaderboard_markdown(rows: Sequence[Mapping[str, Any]], caption: str) -> str
     cases = sorted({k for r in rows for k in r["paper_cases"]})
     header = (
         "| method | runs | faulted IQM [95 % CI] | P(better than blind) [95 % CI] "
-        "| fault-free IQM | " + "".join(f"case {k} | " for k in cases) + "terminations per run |"
+        "| fault-free IQM | "
+        + "".join(f"case {k} | " for k in cases)
+        + LEADERBOARD_TERMINATIONS
+        + " |"
     )
     lines = [caption, "", header, "|---|---:|---|---|---:|" + "---:|" * len(cases) + "---:|"]
     for r in rows:
