@@ -170,7 +170,7 @@ def make_policy_env(
 def _monitor_options(spec: FlavourSpec, shield: ShieldSettings | None) -> dict[str, Any]:
     """The flavour's monitor options, with the identification a shield reads turned on."""
     options = spec.monitor_options
-    if shield is not None and shield.unactuated and options["identification"] is None:
+    if shield is not None and shield.reads_identification and options["identification"] is None:
         options = {**options, "identification": True}
     return options
 

@@ -27,6 +27,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from flexarm_gym.monitor.identification import FAULT_ESTIMATE_CODES
 from flexarm_gym.sim.control import (
     DEFAULT_CORRECTION_LIMIT,
     DEFAULT_INNER_STEPS,
@@ -203,6 +204,7 @@ SHIELD_OPTIONS: dict[str, Any] = {
     "reengage_time": 2.0,
     "rate_limit": None,
     "whole_arm": False,
+    "drifting": False,
 }
 
 
@@ -219,7 +221,10 @@ class ShieldSettings:
     joint's actuator as stuck or lost; it *re-engages* the joint once |error| has stayed below
     ``reengage_error`` and the actuator has read as responding for ``hold_time``, ramping the
     correction back to the policy's within ``reengage_time``. ``rate_limit`` also bounds how
-    fast the applied correction may change.
+    fast the applied correction may change. With ``drifting`` a joint whose actuator the
+    identification reads as drifting is released too, and re-engages only once it no longer
+    reads so: the correction's torque during a drift is what a motor that then sticks locks
+    in, which no release after the lock undoes.
 
     Why: the policies were trained on episodes that end at a 2 rad error, so none has seen a
     joint recover from a multi-rad error; at such states the correction is an extrapolation,
@@ -241,6 +246,8 @@ class ShieldSettings:
             both are calm: the loop is then the inner law alone while the arm is far off (the
             policy's correction of one joint is computed from the other joint's state too,
             which it never saw that far off).
+        drifting: Release a joint whose actuator the identification reads as drifting (kind
+            ``"drift"``), until it no longer does (needs the monitor's ``identification``).
     """
 
     error_bound: float | None = 1.0
@@ -251,6 +258,12 @@ class ShieldSettings:
     reengage_time: float = 2.0
     rate_limit: float | None = None
     whole_arm: bool = False
+    drifting: bool = False
+
+    @property
+    def reads_identification(self) -> bool:
+        """Whether the shield reads the monitor's fault identification."""
+        return self.unactuated or self.drifting
 
     @classmethod
     def from_args(cls, spec: Any = True, prefix: str = "shield ") -> ShieldSettings | None:
@@ -287,10 +300,11 @@ class ShieldSettings:
         bound = o["error_bound"]
         bound = None if bound is None else positive_number(prefix + "error_bound", bound)
         unactuated = boolean(prefix + "unactuated", o["unactuated"])
-        if bound is None and not unactuated:
+        drifting = boolean(prefix + "drifting", o["drifting"])
+        if bound is None and not unactuated and not drifting:
             raise ValueError(
-                f"{prefix}checks nothing: error_bound=None and unactuated=False (pass "
-                "shield=None for no shield)"
+                f"{prefix}checks nothing: error_bound=None, unactuated=False and "
+                "drifting=False (pass shield=None for no shield)"
             )
         reengage = positive_number(prefix + "reengage_error", o["reengage_error"])
         if bound is not None and reengage > bound:
@@ -308,6 +322,7 @@ class ShieldSettings:
             reengage_time=nonnegative_number(prefix + "reengage_time", o["reengage_time"]),
             rate_limit=None if rate is None else positive_number(prefix + "rate_limit", rate),
             whole_arm=boolean(prefix + "whole_arm", o["whole_arm"]),
+            drifting=drifting,
         )
 
 
@@ -319,6 +334,8 @@ SHIELD_VARIANTS: dict[str, ShieldSettings] = {
     "shield_ident": ShieldSettings(error_bound=None),
     "shield_rate": ShieldSettings(rate_limit=100.0),
     "shield_arm": ShieldSettings(unactuated=False, whole_arm=True),
+    # shield_arm, and both joints also released while the identification reads a drift.
+    "shield_arm_drift": ShieldSettings(unactuated=False, whole_arm=True, drifting=True),
 }
 
 
@@ -371,8 +388,10 @@ class CorrectionShield:
             correction: The policy's correction (N m), (N, 2).
             error: The measured clamped-angle tracking error (rad), (N, 2): the observation's
                 first two entries.
-            unactuated: The identification's stuck-or-lost reading per joint, (N, 2) bool;
-                None when the monitor runs no identification (needs ``unactuated=False``).
+            unactuated: Per joint, (N, 2) bool, whether the identification reads the actuator
+                as not responding the way the settings ask (:func:`shield_reading`: stuck or
+                lost with ``unactuated``, drifting with ``drifting``); None when the monitor
+                runs no identification (needs both off).
 
         Raises:
             ValueError: If the settings read the identification and ``unactuated`` is None.
@@ -383,9 +402,11 @@ class CorrectionShield:
         if s.error_bound is not None:
             trip |= error > s.error_bound
         responding = np.ones(error.shape, dtype=bool)
-        if s.unactuated:
+        if s.reads_identification:
             if unactuated is None:
-                raise ValueError("a shield with unactuated=True needs the fault identification")
+                raise ValueError(
+                    "a shield with unactuated=True or drifting=True needs the fault identification"
+                )
             stuck = np.asarray(unactuated, dtype=bool)
             trip |= stuck
             responding = ~stuck
@@ -410,15 +431,25 @@ class CorrectionShield:
 
 
 def shield_reading(core: Any, settings: ShieldSettings) -> np.ndarray | None:
-    """What the shield reads of a monitor core: the stuck-or-lost flags (N, 2), or None."""
-    if not settings.unactuated:
+    """What the shield reads of a monitor core, (N, 2) bool, or None if it reads nothing.
+
+    Per joint: the actuator reads as stuck or lost (with ``unactuated``) or as drifting (with
+    ``drifting``), from the identification's current kind.
+    """
+    if not settings.reads_identification:
         return None
     if core is None or core.identifier is None:
         raise ValueError(
-            "a shield with unactuated=True needs the monitor's fault identification "
-            "(identification=True)"
+            "a shield with unactuated=True or drifting=True needs the monitor's fault "
+            "identification (identification=True)"
         )
-    return core.identifier.unactuated()
+    identifier = core.identifier
+    flags = np.zeros((identifier.n_envs, 2), dtype=bool)
+    if settings.unactuated:
+        flags |= identifier.unactuated()
+    if settings.drifting:
+        flags |= identifier.estimates(codes=True)["kind"] == FAULT_ESTIMATE_CODES["drift"]
+    return flags
 
 
 class ShieldedVectorEnv(gym.vector.VectorWrapper):

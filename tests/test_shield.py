@@ -148,6 +148,48 @@ def test_single_and_vector_env_shield_alike_and_the_shield_reads_no_ground_truth
     vec.close()
 
 
+DRIFT = Scenario(name="drift", faults=(ActuatorFault(joint=1, start=0.3, kind="drift", rate=8.0),))
+
+
+def test_a_drifting_joint_is_released_once_the_identification_reads_the_drift():
+    """With ``drifting``, the identification's drift reading (not the scenario) releases.
+
+    Motor 1 drifts from 0.3 s at 8 N m/s; the policy asks for a constant correction. The
+    shield reads only the drift (no error bound): joint 1 keeps the policy's correction until
+    the identification reads the drift, then it goes to 0, and the single and the vector env
+    agree step by step. Without ``drifting`` the same shield would check nothing.
+    """
+    shield = {"error_bound": None, "unactuated": False, "drifting": True, "release_time": 0.0}
+    assert ShieldSettings.from_args(shield).reads_identification
+    policy = _Constant([0.5, 0.5])
+    single = make_policy_env("compensated", DRIFT, duration=1.5, shield=shield)
+    vec = make_policy_vector_env("compensated", [DRIFT, DRIFT], duration=1.5, shield=shield)
+    obs, _ = single.reset(seed=0)
+    vobs, _ = vec.reset(seed=[0, 0])
+    scales, kinds = [], []
+    for _ in range(75):
+        obs, _, term, trunc, info = single.step(policy.predict(obs)[0])
+        vobs, _, vterm, vtrunc, vinfo = vec.step(policy.predict(vobs)[0])
+        np.testing.assert_allclose(vobs[0], obs, rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(vinfo["shield_scale"][0], info["shield_scale"])
+        scales.append(info["shield_scale"])
+        kinds.append(info["fault_estimate"]["kind"][0])
+        if term or trunc:
+            break
+    scales = np.array(scales)
+    read = [k == "drift" for k in kinds]
+    assert any(read), kinds  # the identification reads the drift within the episode
+    first = read.index(True)  # read at the end of that policy step ...
+    assert first >= 15  # (not before the onset: 0.3 s = 15 policy steps)
+    np.testing.assert_array_equal(scales[: first + 1, 0], 1.0)
+    assert scales[first + 1, 0] == 0.0  # ... so released from the next one on
+    np.testing.assert_array_equal(scales[:, 1], 1.0)  # joint 2 never drifted
+    with pytest.raises(ValueError, match="checks nothing"):
+        ShieldSettings.from_args({**shield, "drifting": False})
+    single.close()
+    vec.close()
+
+
 def test_a_transparent_shield_changes_nothing():
     """A shield that never trips applies the policy's correction: the same episode."""
     transparent = {"error_bound": 1e6, "reengage_error": 1.0, "unactuated": False}
