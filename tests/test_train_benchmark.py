@@ -109,3 +109,29 @@ def test_a_bad_setting_on_the_command_line_is_one_line_and_writes_nothing(
     err = capsys.readouterr().err.strip().splitlines()
     assert status == 2 and len(err) == 1 and "no hyperparameter file" in err[0], err
     assert not (tmp_path / "o").exists()
+
+
+def test_the_tuning_files_pass_their_checks_and_keep_the_shipped_task():
+    shipped = load_hyperparams("ppo", "compensated_estimate")
+    for path in sorted((HYPERPARAM_DIR / "large_batch").glob("*.yml")):
+        for flavour in ("blind", "compensated_estimate"):
+            entry = load_hyperparams("ppo", flavour, path)
+            for key in ("episode_duration", "env_kwargs", "gamma", "gae_lambda", "policy_kwargs"):
+                assert entry[key] == shipped[key], (path.name, key)
+
+
+def test_a_linear_learning_rate_schedule_decays_to_zero_and_is_reported_as_written():
+    from flexarm_gym.agents.experiments.train import algorithm_arguments
+
+    schedule = algorithm_arguments({"learning_rate": "lin_0.001", "n_epochs": 3})
+    assert schedule["n_epochs"] == 3
+    rate = schedule["learning_rate"]
+    assert [rate(p) for p in (1.0, 0.5, 0.0)] == pytest.approx([1e-3, 5e-4, 0.0])
+    for bad in ("lin_", "lin_2", "lin_-1e-3", "exp_0.001"):
+        with pytest.raises(ValueError, match=f"learning_rate must be .*got '{bad}'"):
+            check_hyperparams("ppo", {"learning_rate": bad})
+    setting = tb.parse_setting(f"s={HYPERPARAM_DIR / 'ppo.yml'},{TINY},learning_rate=lin_0.001")
+    (result,) = tb.run_benchmark([setting], "blind", timesteps=16, rounds=1, evaluate=False)
+    assert result["learning_rate"] == "lin_0.001"
+    meta = tb.machine_meta("c", None, "blind")
+    assert "| lin_0.001 |" in tb.results_markdown([result], meta)

@@ -237,6 +237,15 @@ def _build(setting: Setting, flavour: str, seed: int) -> _Trainee:
     return _Trainee(setting, run, params, model, env, eval_env, _PhaseTimer(env), threads)
 
 
+def _rate(value: Any) -> float | str:
+    """A learning rate as the results keep it: a float, or a schedule's string as written."""
+    return value if isinstance(value, str) else float(value)
+
+
+def _rate_text(value: float | str) -> str:
+    return value if isinstance(value, str) else f"{value:g}"
+
+
 def run_benchmark(
     settings: Sequence[Setting],
     flavour: str = "compensated_estimate",
@@ -327,7 +336,8 @@ def _result(t: _Trainee, eval_s: float, eval_cpu_s: float) -> dict[str, Any]:
         "rollout": int(t.model.n_steps * t.model.n_envs),
         "batch_size": int(t.model.batch_size),
         "n_epochs": int(t.model.n_epochs),
-        "learning_rate": float(t.params.get("learning_rate", 3e-4)),
+        # A number, or a schedule's spelling ("lin_<rate>", train.algorithm_arguments).
+        "learning_rate": _rate(t.params.get("learning_rate", 3e-4)),
         "clip_range": float(clip),
         "torch_threads": t.threads,
         "timesteps": steps,
@@ -385,7 +395,7 @@ def results_markdown(results: Sequence[Mapping[str, Any]], meta: Mapping[str, An
 
         lines.append(
             f"| {r['setting']} | {r['n_envs']} x {r['n_steps']} ({r['rollout']}) "
-            f"| {r['batch_size']} | {r['n_epochs']} | {r['learning_rate']:g} "
+            f"| {r['batch_size']} | {r['n_epochs']} | {_rate_text(r['learning_rate'])} "
             f"| {r['clip_range']:g} | {r['torch_threads']} | {r['timesteps']} "
             f"| {share(r['env_s'])} | {share(r['rollout_overhead_s'])} "
             f"| {share(r['gradient_s'])} | {r['policy_steps_per_s']:.0f} "
