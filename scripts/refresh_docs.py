@@ -98,10 +98,15 @@ COMMAND_TABLES: dict[str, tuple[str, str, str]] = {
     "recovery/terminations_4242": ("recovery/terminations_4242", "summary.md", MANIFEST),
     "recovery/heldout_1201_handback": ("recovery/heldout_1201_handback", "summary.md", MANIFEST),
     "recovery/project_suite_handback": ("recovery/project_suite_handback", "summary.md", MANIFEST),
-    # Three one-seed large-batch trainings scored by flexarm-compare (training guide).
+    # The release at an identified drift (+shield_arm_drift) on both suites.
+    "recovery/project_suite_drift": ("recovery/project_suite_drift", "summary.md", MANIFEST),
+    "recovery/heldout_2212_drift": ("recovery/heldout_2212_drift", "summary.md", MANIFEST),
+    # One-seed large-batch trainings scored by flexarm-compare (training guide).
     "large_batch/run_a": ("large_batch/run_a", "leaderboard.md", MANIFEST),
     "large_batch/run_b": ("large_batch/run_b", "leaderboard.md", MANIFEST),
     "large_batch/run_c": ("large_batch/run_c", "leaderboard.md", MANIFEST),
+    "large_batch/run_d": ("large_batch/run_d", "leaderboard.md", MANIFEST),
+    "large_batch/run_d_s1": ("large_batch/run_d_s1", "leaderboard.md", MANIFEST),
 }  # fmt: skip
 #: A bold line under the header of the tables whose command's own text does not say which
 #: run it is (the recovery guide shows several comparisons' summaries).
@@ -119,6 +124,14 @@ COMMAND_TITLES = {
     "recovery/project_suite_handback": (
         "The project's suite (50 random scenarios, seed 0, and the recovery group), with the "
         "hand-back at the first onset"
+    ),
+    "recovery/project_suite_drift": (
+        "The project's suite (50 random scenarios, seed 0, and the recovery group), with the "
+        "release at an identified drift (+shield_arm_drift)"
+    ),
+    "recovery/heldout_2212_drift": (
+        "Held-out suite, seed 2212 (16 random scenarios, drawn after training), with the "
+        "release at an identified drift (+shield_arm_drift)"
     ),
 }
 #: The tables of COMMAND_TABLES that are one section of their file: from this heading on (the
