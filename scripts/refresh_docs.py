@@ -101,6 +101,9 @@ COMMAND_TABLES: dict[str, tuple[str, str, str]] = {
     # The release at an identified drift (+shield_arm_drift) on both suites.
     "recovery/project_suite_drift": ("recovery/project_suite_drift", "summary.md", MANIFEST),
     "recovery/heldout_2212_drift": ("recovery/heldout_2212_drift", "summary.md", MANIFEST),
+    "recovery/terminations_project_drift": (
+        "recovery/terminations_project_drift", "methods.md", MANIFEST,
+    ),
     # One-seed large-batch trainings scored by flexarm-compare (training guide).
     "large_batch/run_a": ("large_batch/run_a", "leaderboard.md", MANIFEST),
     "large_batch/run_b": ("large_batch/run_b", "leaderboard.md", MANIFEST),
@@ -128,6 +131,9 @@ COMMAND_TITLES = {
     "recovery/project_suite_drift": (
         "The project's suite (50 random scenarios, seed 0, and the recovery group), with the "
         "release at an identified drift (+shield_arm_drift)"
+    ),
+    "recovery/terminations_project_drift": (
+        "Terminated episodes per method, the project's suite, with +shield_arm_drift"
     ),
     "recovery/heldout_2212_drift": (
         "Held-out suite, seed 2212 (16 random scenarios, drawn after training), with the "
