@@ -18,7 +18,8 @@ task and monitor loops run in chunks of envs over the threads, with the same num
 
 ``--cold-start`` measures instead (and only) what a first run costs on an empty numba cache:
 in a fresh process each, with ``NUMBA_CACHE_DIR`` an empty temporary folder, the seconds of
-the imports, ``gym.make``, the reset, the first and the second step of
+the imports, ``gym.make``, the reset, the first and the second step (and the CPU seconds of
+the reset and the first step) of
 ``ResidualMonitor(gym.make("Flexarm-v0"))``, and the same of ``gym.make_vec("Flexarm-v0",
 num_envs=64, monitor=True)`` (the compilation lands on the first call of each kernel); its
 table goes to ``cold_start.md`` beside ``--out``.
@@ -197,7 +198,9 @@ def vector_rates_with_wait_policy(
 
 
 #: What --cold-start times in a fresh process: the imports, the env's making, its reset and
-#: its first two steps (seconds each), printed as JSON.
+#: its first two steps (seconds each), then the CPU seconds of the reset and the first step
+#: (compiling is CPU work: on a loaded machine the wall time also counts the waiting),
+#: printed as JSON.
 _COLD_START_CODE = """
 import json, sys, time
 start = time.perf_counter()
@@ -214,33 +217,51 @@ else:
     env = gym.make_vec("Flexarm-v0", num_envs=64, monitor=True)
     action = np.zeros((64, 2), dtype=np.float32)
 times["make"] = time.perf_counter() - start
+cpu = {}
 for name, call in (("reset", lambda: env.reset(seed=0)), ("step 1", lambda: env.step(action)),
                    ("step 2", lambda: env.step(action))):
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     call()
     times[name] = time.perf_counter() - start
+    cpu[name + " (CPU)"] = time.process_time() - cpu_start
+times["reset (CPU)"], times["step 1 (CPU)"] = cpu["reset (CPU)"], cpu["step 1 (CPU)"]
+times["module"] = flexarm_gym.__file__
 print(json.dumps(times))
 """
 
 
-def cold_start_times() -> dict[str, dict[str, float]]:
+def cold_start_times(pythonpath: str | None = None) -> dict[str, dict[str, float]]:
     """Seconds of each phase of a first single-env and vector-env run, on empty numba caches.
 
-    Each in a fresh process (the interpreter's environment otherwise: ``PYTHONPATH`` picks
-    the code measured), with ``NUMBA_CACHE_DIR`` a new empty folder.
+    Each in a fresh process (the interpreter's environment otherwise), with
+    ``NUMBA_CACHE_DIR`` a new empty folder, which is also its working folder (``python -c``
+    puts that first on ``sys.path``: in a checkout it would import the checkout's code).
+
+    Args:
+        pythonpath: ``PYTHONPATH`` of the runs (the code measured), default the process's.
+
+    Raises:
+        RuntimeError: If a run imported ``flexarm_gym`` from outside ``pythonpath``.
     """
     out = {}
     for kind in ("single", "vector"):
         with tempfile.TemporaryDirectory(prefix="flexarm-cold-") as cache:
             env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+            if pythonpath is not None:
+                env["PYTHONPATH"] = pythonpath
             done = subprocess.run(
                 [sys.executable, "-c", _COLD_START_CODE, kind],
                 env=env,
+                cwd=cache,
                 capture_output=True,
                 text=True,
                 check=True,
             )
-        out[kind] = json.loads(done.stdout.strip().splitlines()[-1])
+        times = json.loads(done.stdout.strip().splitlines()[-1])
+        module = times.pop("module")
+        if pythonpath is not None and not module.startswith(pythonpath):
+            raise RuntimeError(f"the cold start imported {module}, not the code in {pythonpath}")
+        out[kind] = times
     return out
 
 

@@ -14,12 +14,12 @@ written) the headline claim's first criteria table of ``summary.md`` stands in. 
 policies' table is :func:`flexarm_gym.scripts.list_policies.table` at the checkout's commit.
 
 The other commands' tables (:data:`COMMAND_TABLES`: the case studies, the calibration, the
-diagnosis evaluation, the terminations, the benchmark and its cold start, the FDI quick
-leaderboard, the training benchmark and the recovery guide's comparisons) are the markdown
-files those commands write into their output folders under ``--results``; each is copied
-when its folder holds a finished run (its manifest), under a line naming the command as it
-was run (its arguments say when a run was smaller than the default), the commit and the
-day; a table whose run is not there is left as it is.
+diagnosis evaluation, the terminations, the benchmark, its cold start and its A/B against
+an earlier commit, the FDI quick leaderboard, the training benchmark and the recovery
+guide's comparisons) are the markdown files those commands write into their output folders
+under ``--results``; each is copied when its folder holds a finished run (its manifest),
+under a line naming the command as it was run (its arguments say when a run was smaller
+than the default), the commit and the day; a table whose run is not there is left as it is.
 """
 
 from __future__ import annotations
@@ -66,8 +66,9 @@ SUMMARY_SECTIONS = {
 #: into ``results/sensor_diagnosis_noisy_observer``),
 #: ``flexarm-terminations --compare results/compare`` (its scenarios, per-method and sweep
 #: tables), ``flexarm-fdi-benchmark --quick --out results/fdi-quick`` and ``--out results/fdi``,
-#: ``python -m flexarm_gym.scripts.train_benchmark``, ``flexarm-benchmark`` and
-#: ``flexarm-benchmark --cold-start``. The recovery guide's tables (``recovery/<name>``) are the
+#: ``python -m flexarm_gym.scripts.train_benchmark``, ``flexarm-benchmark``,
+#: ``flexarm-benchmark --cold-start`` and ``python -m flexarm_gym.scripts.speed_ab``.
+#: The recovery guide's tables (``recovery/<name>``) are the
 #: summaries of the comparisons and the termination run its section names, each written with
 #: ``--out results/recovery/<name>``.
 COMMAND_TABLES: dict[str, tuple[str, str, str]] = {
@@ -89,6 +90,8 @@ COMMAND_TABLES: dict[str, tuple[str, str, str]] = {
     "terminations_sweeps": ("terminations", "sweeps.md", MANIFEST),
     "benchmark": (".", "benchmark.md", "benchmark.manifest.json"),
     "cold_start": (".", "cold_start.md", "cold_start.manifest.json"),
+    "speed_ab": ("speed_ab", "speed_ab.md", MANIFEST),
+    "cold_start_ab": ("cold_ab", "speed_ab.md", MANIFEST),
     "fdi_quick_leaderboard": ("fdi-quick", "leaderboard.md", MANIFEST),
     "fdi_leaderboard": ("fdi", "leaderboard.md", MANIFEST),
     "train_benchmark": ("train_benchmark", "train_benchmark.md", MANIFEST),
