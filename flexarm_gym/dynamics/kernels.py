@@ -329,11 +329,20 @@ def pack_loads(
 # every array view it creates (q[e], work[0]) and every array handed to another function,
 # even an inlined one, with an atomic increment and decrement each. At ~15 arrays per
 # derivative evaluation that cost a third of the run time, so the private kernels below
-# loop over all rows of whole arrays with no calls and no views inside; they are inlined
-# into the public kernels, and the single-env ones view their 1-D arguments as a batch of
-# one (``q[None]``, cheaper than reshape), so the reference counting happens once per call.
+# loop over all rows of whole arrays with no calls and no views inside; the callers call
+# them once per batch of rows (a substep of the engine, a sample of the filter), and the
+# single-env ones view their 1-D arguments as a batch of one (``q[None]``, cheaper than
+# reshape), so the reference counting happens once per call.
+#
+# Why compiled functions of their own, not inlined at numba's level (``inline="always"``):
+# numba inlines by copying the callee's untyped IR into every caller and typing it there
+# again, which cost more compile time than the callee's own compilation (the integrator
+# inlined into the engine's step: 1.4 s of inlining on top of typing and lowering it again);
+# called, it is compiled once per signature, and LLVM may still inline a small callee.
 
 
+# Inlined at numba's level: its joint offset is a literal at each call site, which would
+# compile it once per joint as a function of its own.
 @nb.njit(cache=True, inline="always")
 def _friction_torque(friction, o, rate):
     """tau_f(rate) of the joint whose constants b, F_c, F_s, v_s, eps start at friction[o].
@@ -347,72 +356,21 @@ def _friction_torque(friction, o, rate):
 
 
 @nb.njit(cache=True, inline="always")
-def _integrate(
-    scalars,
-    h,
-    stiffness,
-    damping,
-    phi0p,
-    N,
-    Q,
-    V,
-    U,
-    link,
-    s,
-    phi,
-    force,
-    dt,
-    work,
-    rk4,
-    series_trig,
-):
+def _integrate(model, state, loads, dt, work, rk4, series_trig):
     """:func:`_integrate_plant` without joint friction (the models of the monitor and filter)."""
-    _integrate_plant(
-        scalars,
-        h,
-        stiffness,
-        damping,
-        phi0p,
-        N,
-        Q,
-        V,
-        U,
-        link,
-        s,
-        phi,
-        force,
-        dt,
-        work,
-        rk4,
-        series_trig,
-        scalars,
-        False,
-    )
+    _integrate_plant(model, state, loads, dt, work, rk4, series_trig, model[0], False)
 
 
-@nb.njit(cache=True, inline="always")
-def _integrate_plant(
-    scalars,
-    h,
-    stiffness,
-    damping,
-    phi0p,
-    N,
-    Q,
-    V,
-    U,
-    link,
-    s,
-    phi,
-    force,
-    dt,
-    work,
-    rk4,
-    series_trig,
-    friction,
-    with_friction,
-):
+@nb.njit(cache=True)
+def _integrate_plant(model, state, loads, dt, work, rk4, series_trig, friction, with_friction):
     """One RK4 step of every row of Q, V in place; with ``rk4`` False, qdd into work[4].
+
+    The arguments, by group: ``model`` is a packed model's arrays in the order of
+    :func:`model_views` (``scalars, h, stiffness, damping, phi0p, N``; a trailing tip output
+    is not read); ``state`` is ``(Q, V, U)``, the configurations and velocities (N, nq),
+    advanced in place, and the motor torques (N, 2) held over the step; ``loads`` is the
+    contact slots ``(link, s, phi, force)``, (N, C) int64, (N, C), (N, C, n) and (N, C, 2)
+    (:func:`pack_loads` of each env; a zero force is an inactive slot).
 
     With ``with_friction`` the plant's joint friction (``friction``: the 10 constants of
     :data:`PLANT_TAIL`'s friction block) is re-evaluated at every stage from the stage's joint
@@ -429,6 +387,9 @@ def _integrate_plant(
     stage's dq/dt), 2 and 3 the sums k1 + 2 k2 + 2 k3 (+ k4) of dq/dt and qdd, accumulated in
     the reference's order, and 4 the stage acceleration. Without ``rk4`` Q must have one row.
     """
+    scalars, h, stiffness, damping, phi0p, N = model[:6]
+    Q, V, U = state
+    link, s, phi, force = loads
     n_env = Q.shape[0]
     nq = Q.shape[1]
     n = nq - 2
@@ -463,8 +424,8 @@ def _integrate_plant(
             th1 = work[0, 0]
             th2 = work[0, 1]
             if stage == 0:
-                c2_step = np.cos(th2)
-                s2_step = np.sin(th2)
+                c2_step = math.cos(th2)
+                s2_step = math.sin(th2)
                 c2 = c2_step
                 s2 = s2_step
             elif series_trig and abs(offset) <= _SMALL_ANGLE:
@@ -482,8 +443,8 @@ def _integrate_plant(
                 c2 = c2_step * cos_d - s2_step * sin_d
                 s2 = s2_step * cos_d + c2_step * sin_d
             else:
-                c2 = np.cos(th2)
-                s2 = np.sin(th2)
+                c2 = math.cos(th2)
+                s2 = math.sin(th2)
             w1 = work[1, 0]
             w2 = work[1, 1]
             W = w1 + w2  # absolute rotation rate of the forearm root
@@ -511,10 +472,10 @@ def _integrate_plant(
                     continue
                 if not have_trig:
                     # Only with an active contact: most steps of most envs have none.
-                    s1 = np.sin(th1)
-                    c1 = np.cos(th1)
-                    sa = np.sin(th1 + th2)
-                    ca = np.cos(th1 + th2)
+                    s1 = math.sin(th1)
+                    c1 = math.cos(th1)
+                    sa = math.sin(th1 + th2)
+                    ca = math.cos(th1 + th2)
                     have_trig = True
                 if lk == 1:
                     tau0 += s[e, c] * (-s1 * fx + c1 * fy)
@@ -602,7 +563,7 @@ def _integrate_plant(
                     V[e, i] += sixth * (work[3, i] + work[4, i])
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _momentum_rows(scalars, h, N, Q, V, beta, p):
     """S^T qd into beta and M qd into p, row by row; either may have no rows (then skipped)."""
     n = Q.shape[1] - 2
@@ -612,8 +573,8 @@ def _momentum_rows(scalars, h, N, Q, V, beta, p):
     want_beta = beta.shape[0] > 0
     want_p = p.shape[0] > 0
     for e in range(Q.shape[0]):
-        c2 = np.cos(Q[e, 1])
-        s2 = np.sin(Q[e, 1])
+        c2 = math.cos(Q[e, 1])
+        s2 = math.sin(Q[e, 1])
         w1 = V[e, 0]
         w2 = V[e, 1]
         W = w1 + w2
@@ -679,25 +640,9 @@ def accelerations(
         out_qdd: Output (nq,).
     """
     work = np.empty((5, q.shape[0]))
-    _integrate(
-        scalars,
-        h,
-        stiffness,
-        damping,
-        phi0p,
-        N,
-        q[None],
-        qd[None],
-        u[None],
-        link[None],
-        s[None],
-        phi[None],
-        force[None],
-        0.0,
-        work,
-        False,
-        False,
-    )
+    model = (scalars, h, stiffness, damping, phi0p, N)
+    loads = (link[None], s[None], phi[None], force[None])
+    _integrate(model, (q[None], qd[None], u[None]), loads, 0.0, work, False, False)
     out_qdd[:] = work[4]
 
 
@@ -739,25 +684,10 @@ def rk4_step(
         force: World-frame contact forces (N), (C, 2), held over the step; zero = inactive.
         dt: Step length (s).
     """
-    _integrate(
-        scalars,
-        h,
-        stiffness,
-        damping,
-        phi0p,
-        N,
-        q[None],
-        qd[None],
-        u[None],
-        link[None],
-        s[None],
-        phi[None],
-        force[None],
-        dt,
-        np.empty((5, q.shape[0])),
-        True,
-        False,
-    )
+    model = (scalars, h, stiffness, damping, phi0p, N)
+    loads = (link[None], s[None], phi[None], force[None])
+    work = np.empty((5, q.shape[0]))
+    _integrate(model, (q[None], qd[None], u[None]), loads, dt, work, True, False)
 
 
 @nb.njit(cache=True)
@@ -797,22 +727,6 @@ def rk4_step_batch(
         force: World-frame contact forces (N), (N, C, 2), held over the step; zero = inactive.
         dt: Step length (s), the same for all envs.
     """
-    _integrate(
-        scalars,
-        h,
-        stiffness,
-        damping,
-        phi0p,
-        N,
-        q,
-        qd,
-        u,
-        link,
-        s,
-        phi,
-        force,
-        dt,
-        np.empty((5, q.shape[1])),
-        True,
-        False,
-    )
+    model = (scalars, h, stiffness, damping, phi0p, N)
+    work = np.empty((5, q.shape[1]))
+    _integrate(model, (q, qd, u), (link, s, phi, force), dt, work, True, False)

@@ -574,9 +574,8 @@ def _ekf_sample(model, ekf, z, P, u0, u1, y, innovation, w, loads):
     ``ekf`` the filter's ``(H, R, Q, jacobian_step, dt, disturbance)``, ``w`` one env's
     scratch (:func:`filter_scratch_views`), ``loads`` the RK4's (empty) contact slots.
     """
-    scalars, h, stiffness, damping, phi0p, Nm, _ = model
+    Nm = model[5]
     H, Rm, Qm, jac_step, dt, disturbance = ekf
-    e_link, e_s, e_phi, e_force = loads
     Xq, Xv, Xu, work, F, T, Pp, A, K, HP, S, eps, zn, inn = w
     nz = z.shape[0]
     nq = Nm.shape[1] + 2
@@ -616,25 +615,7 @@ def _ekf_sample(model, ekf, z, P, u0, u1, y, innovation, w, loads):
         else:
             Xu[r, 0] = u0
             Xu[r, 1] = u1
-    _integrate(
-        scalars,
-        h,
-        stiffness,
-        damping,
-        phi0p,
-        Nm,
-        Xq,
-        Xv,
-        Xu,
-        e_link,
-        e_s,
-        e_phi,
-        e_force,
-        dt,
-        work,
-        True,
-        False,
-    )
+    _integrate(model, (Xq, Xv, Xu), loads, dt, work, True, False)
     for i in range(nz):
         two_eps = 2.0 * eps[i]
         for a in range(nq):
@@ -745,7 +726,7 @@ def _ekf_sample(model, ekf, z, P, u0, u1, y, innovation, w, loads):
     return True
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _filter_env(e, monitor, inputs, state, est_q, est_qd, scratch, loads):
     """The filter over env ``e``'s samples: its estimates into est_q[e], est_qd[e].
 

@@ -116,6 +116,13 @@ _OUT = 23
 _SIZE = 27
 _NP = 3  # parameters
 
+# Layout of the estimators' constants (FaultIdentifier._params, identify_step's ``params``):
+# the sample period, the residual's pole a = exp(-Kr dt), the per-sample forgetting, the
+# initial covariance, the effectiveness tolerance, the two joints' bias tolerances, the
+# memory (s), the minimum confidence and the drift switch (1.0 or 0.0).
+_P_DT, _P_POLE, _P_FORGETTING, _P_COVARIANCE, _P_EFF_TOL, _P_BIAS_TOL = range(6)
+_P_MEMORY, _P_MIN_CONFIDENCE, _P_DRIFT, _P_SIZE = range(_P_BIAS_TOL + 2, _P_BIAS_TOL + 6)
+
 
 @dataclass(frozen=True)
 class IdentificationSettings:
@@ -261,9 +268,9 @@ def identify_step(params, state, R, u_commanded, n_substeps, substep0, detection
     """Advance the fault estimators of N envs and both joints over one env step, in place.
 
     Args:
-        params: (dt, residual pole a = exp(-Kr dt), per-sample forgetting, initial
-            covariance, effectiveness tolerance, bias tolerance 1, 2, memory, min confidence,
-            drift on).
+        params: The estimators' constants, placed by this module's ``_P_*`` names (dt,
+            residual pole a = exp(-Kr dt), per-sample forgetting, initial covariance,
+            effectiveness tolerance, bias tolerance 1, 2, memory, min confidence, drift on).
         state: (N, 2, S) the estimators' state (layout: this module's field constants).
         R: (N, M, nq) the monitor's residuals after the step (row 0 the nominal one).
         u_commanded: (N, 2) the torque held over the step (N m).
@@ -271,14 +278,14 @@ def identify_step(params, state, R, u_commanded, n_substeps, substep0, detection
         substep0: (N,) int64: the substep index of each env's first sample.
         detection: (N, 2) the joints' first detection times (inf until detected).
     """
-    dt = params[0]
-    a = params[1]
-    lam = params[2]
-    p0 = params[3]
-    tol = params[4]
-    memory = params[7]
-    min_conf = params[8]
-    drift = params[9] != 0.0
+    dt = params[_P_DT]
+    a = params[_P_POLE]
+    lam = params[_P_FORGETTING]
+    p0 = params[_P_COVARIANCE]
+    tol = params[_P_EFF_TOL]
+    memory = params[_P_MEMORY]
+    min_conf = params[_P_MIN_CONFIDENCE]
+    drift = params[_P_DRIFT] != 0.0
     n_fit = 3 if drift else 2
     work = np.empty(_NP)
     phi = np.empty(_NP)
@@ -342,7 +349,7 @@ def identify_step(params, state, R, u_commanded, n_substeps, substep0, detection
             st[_OUT + 1] = bias
             st[_OUT + 2] = theta[2]
             st[_OUT + 3] = confidence
-            b_tol = params[5 + i]
+            b_tol = params[_P_BIAS_TOL + i]
             if abs(eff) < tol:
                 kind = _STUCK if abs(bias) >= b_tol else _TOTAL_LOSS
             elif abs(eff - 1.0) >= tol:
@@ -376,19 +383,16 @@ class FaultIdentifier:
     def __init__(self, settings: IdentificationSettings, n_envs: int, dt: float, gain: float):
         self.settings = s = settings
         self.n_envs = int(n_envs)
-        self._params = np.array(
-            [
-                dt,
-                math.exp(-gain * dt),
-                math.exp(-dt / s.memory),
-                s.initial_covariance,
-                s.effectiveness_tolerance,
-                *s.bias_tolerance,
-                s.memory,
-                s.min_confidence,
-                float(s.drift),
-            ]
-        )
+        self._params = params = np.zeros(_P_SIZE)
+        params[_P_DT] = dt
+        params[_P_POLE] = math.exp(-gain * dt)
+        params[_P_FORGETTING] = math.exp(-dt / s.memory)
+        params[_P_COVARIANCE] = s.initial_covariance
+        params[_P_EFF_TOL] = s.effectiveness_tolerance
+        params[_P_BIAS_TOL : _P_BIAS_TOL + 2] = s.bias_tolerance
+        params[_P_MEMORY] = s.memory
+        params[_P_MIN_CONFIDENCE] = s.min_confidence
+        params[_P_DRIFT] = float(s.drift)
         #: (N, 2, S) per env and joint: the estimator's state.
         self.state = np.zeros((self.n_envs, 2, _SIZE))
         self.reset(np.ones(self.n_envs, dtype=bool))

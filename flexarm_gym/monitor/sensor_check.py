@@ -103,7 +103,7 @@ CHECK_STATE_SIZE = _SIZE
 _P_MAPS = 6
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def check_env(params, p0, Q, V, e, k, substep0, row):
     """The kinematic check over the ``k`` new samples of env ``e`` (in place on ``row``).
 

@@ -531,7 +531,7 @@ def step(model: EngineModel, data: EngineData, active: np.ndarray, repeat: int) 
     )
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _intermittent_on(t, start, period, duty):
     if duty >= 1.0:
         return True
@@ -750,30 +750,25 @@ def advance_rows(
                 force[e, c, 1] = g * contact_float[e, c, _C_FY]
 
         # One RK4 step of the batch a .. b - 1 with the shared plant, or (one plant per env)
-        # of each active env as a batch of one with its own constants: one call site, so the
-        # inlined integrator is compiled once.
+        # of each active env as a batch of one with its own constants: one call site, one
+        # signature of the integrator to compile.
         for g in range(1 if n_plant == 1 else b - a):
             ga, gb, plant = a, b, 0
             if n_plant > 1:
                 ga, gb, plant = a + g, a + g + 1, a + g
                 if not active[plant] or terminated[plant]:
                     continue
-            sc, h, stiffness, damping, phi0p, Nm, _ = model_views(models, plant, n)
             friction = models[plant, tail + T_FRICTION : tail + T_HAS_FRICTION]
-            _integrate_plant(
-                sc,
-                h,
-                stiffness,
-                damping,
-                phi0p,
-                Nm,
-                Q[ga:gb],
-                V[ga:gb],
-                U[ga:gb],
+            loads = (
                 contact_int[ga:gb, :, 0],
                 contact_float[ga:gb, :, _C_S],
                 contact_phi[ga:gb],
                 force[ga:gb],
+            )
+            _integrate_plant(
+                model_views(models, plant, n),
+                (Q[ga:gb], V[ga:gb], U[ga:gb]),
+                loads,
                 dt,
                 work,
                 True,
@@ -828,8 +823,8 @@ def advance_rows(
             if not have_trig:
                 # Only with an acting contact (most envs have none at most times).
                 th1 = Q[e, 0]
-                a = Q[e, 0] + Q[e, 1]
-                s1, c1, sa, ca = math.sin(th1), math.cos(th1), math.sin(a), math.cos(a)
+                th12 = Q[e, 0] + Q[e, 1]
+                s1, c1, sa, ca = math.sin(th1), math.cos(th1), math.sin(th12), math.cos(th12)
                 have_trig = True
             s = contact_float[e, c, _C_S]
             if link == 1:
