@@ -231,6 +231,9 @@ def main(argv: list[str] | None = None) -> dict:
         parser.error(f"--against {args.against!r} is not a commit of this repository")
     against = verified.stdout.strip()
     outputs = OutputRun(args.out, "speed_ab", args, results=["speed_ab.md"]).start()
+    # The code measured is the working tree as it is now (copied next): its commit now.
+    state = git_state(ROOT)
+    this_commit = f"{str(state['commit'])[:10]}{' with local changes' if state['dirty'] else ''}"
     load_before = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="flexarm-speed-ab-") as tmp:
         work = Path(tmp)
@@ -265,8 +268,6 @@ def main(argv: list[str] | None = None) -> dict:
                 }
                 counts = {name: job.result() for name, job in jobs.items()}
     load_after = os.getloadavg()
-    state = git_state(ROOT)
-    this_commit = f"{str(state['commit'])[:10]}{' with local changes' if state['dirty'] else ''}"
     lines = [
         f"This checkout (`{this_commit}`) against `{against[:10]}`; load average "
         f"{load_before[0]:.1f} before, {load_after[0]:.1f} after; wall time on {args.threads} "
