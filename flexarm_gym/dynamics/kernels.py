@@ -355,6 +355,17 @@ def _friction_torque(friction, o, rate):
     return friction[o] * rate + level * math.tanh(rate / friction[o + 4])
 
 
+@register_jitable
+def lag_update(a, x, u):
+    """The first-order actuator lag's next state over one sample of the input ``u`` held.
+
+    Exact for the held input, with ``a = exp(-bandwidth dt)``
+    (:func:`flexarm_gym.dynamics.plant_realism.lag_coefficient`): the one law of the plant's
+    actuator in the engine and of the monitor's nominal actuator.
+    """
+    return a * x + (1.0 - a) * u
+
+
 @nb.njit(cache=True, inline="always")
 def _integrate(model, state, loads, dt, work, rk4, series_trig):
     """:func:`_integrate_plant` without joint friction (the models of the monitor and filter)."""

@@ -55,6 +55,7 @@ from flexarm_gym.dynamics.kernels import (
     _friction_torque,
     _integrate,
     _momentum_rows,
+    lag_update,
     model_views,
     pack_models,
 )
@@ -804,8 +805,8 @@ def _filter_env(e, monitor, inputs, state, est_q, est_qd, scratch, loads):
         if has_lag:
             v0 = x0
             v1 = x1
-            x0 = a0 * x0 + (1.0 - a0) * u0
-            x1 = a1 * x1 + (1.0 - a1) * u1
+            x0 = lag_update(a0, x0, u0)
+            x1 = lag_update(a1, x1, u1)
         else:
             v0 = u0
             v1 = u1
@@ -976,8 +977,8 @@ def residual_rows(
                     # The torque applied over the sample: the nominal lag's state at its start.
                     v0 = x0
                     v1 = x1
-                    x0 = a_lag0 * x0 + (1.0 - a_lag0) * u0
-                    x1 = a_lag1 * x1 + (1.0 - a_lag1) * u1
+                    x0 = lag_update(a_lag0, x0, u0)
+                    x1 = lag_update(a_lag1, x1, u1)
                 else:
                     v0 = u0
                     v1 = u1

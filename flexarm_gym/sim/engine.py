@@ -689,8 +689,8 @@ def advance_rows(
                 a1 = models[row, tail + T_LAG + 1]
                 x0 = lag[e, 0]
                 x1 = lag[e, 1]
-                lag[e, 0] = a0 * x0 + (1.0 - a0) * u0
-                lag[e, 1] = a1 * x1 + (1.0 - a1) * u1
+                lag[e, 0] = kernels.lag_update(a0, x0, u0)
+                lag[e, 1] = kernels.lag_update(a1, x1, u1)
                 u0 = x0
                 u1 = x1
             active0 = False
