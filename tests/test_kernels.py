@@ -91,7 +91,7 @@ def test_accelerations_match_forward_dynamics(name):
         for _ in range(10):
             q, qd = random_state(model, rng)
             u = rng.normal(0.0, 2.0, 2)
-            K.accelerations(*km.args, q, qd, u, *contacts, out)
+            K.accelerations(km.args, (q, qd, u), contacts, out)
             tau = generalized_force(model, q, u, loads)
             # Closed form against the model's einsums and solve: their round-off only.
             size = force_magnitude(model, q, u, loads)
@@ -106,11 +106,11 @@ def test_padding_and_zero_forces_are_ignored():
     u = np.array([0.3, -0.2])
     loads = [(2, 0.5, np.array([2.0, -1.0]))]
     expected = np.empty(model.nq)
-    K.accelerations(*km.args, q, qd, u, *K.pack_loads(model, loads), expected)
+    K.accelerations(km.args, (q, qd, u), K.pack_loads(model, loads), expected)
     link, s, phi, force = K.pack_loads(model, loads + [(1, 0.1, np.zeros(2))], slots=4)
     force[3] = [7.0, 7.0]  # a force in an unused slot (link 0) does nothing
     out = np.empty(model.nq)
-    K.accelerations(*km.args, q, qd, u, link, s, phi, force, out)
+    K.accelerations(km.args, (q, qd, u), (link, s, phi, force), out)
     np.testing.assert_array_equal(out, expected)
 
 
@@ -125,7 +125,7 @@ def test_rk4_step_matches_reference_integrator(name):
         visited = [(q_ref, qd_ref)]
         for step in range(1, 6):
             q_ref, qd_ref = rk4_step(model, q_ref, qd_ref, u, DT, loads)
-            K.rk4_step(*km.args, q, qd, u, *contacts, DT)  # in place
+            K.rk4_step(km.args, (q, qd, u), contacts, DT)  # in place
             visited.append((q_ref, qd_ref))
             Q, V = (np.array(x) for x in zip(*visited, strict=True))
             q_gap, v_gap = run_gap(model, Q, V, [u] * len(Q), [loads] * len(Q), step)
@@ -158,9 +158,9 @@ def test_batch_matches_single_and_reference(name):
     q_ref, qd_ref = q.copy(), qd.copy()
     visited = [(q.copy(), qd.copy())]
     for _ in range(3):
-        K.rk4_step_batch(*km.args, q, qd, u, *contacts, DT)
+        K.rk4_step_batch(km.args, (q, qd, u), contacts, DT)
         for e in range(q.shape[0]):
-            K.rk4_step(*km.args, q_single[e], qd_single[e], u[e], *(c[e] for c in contacts), DT)
+            K.rk4_step(km.args, (q_single[e], qd_single[e], u[e]), tuple(c[e] for c in contacts), DT)
             q_ref[e], qd_ref[e] = rk4_step(model, q_ref[e], qd_ref[e], u[e], DT, loads[e])
         visited.append((q_ref.copy(), qd_ref.copy()))
     # Exact by construction: the batch runs the single step's compiled code (_integrate,

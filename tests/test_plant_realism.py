@@ -238,7 +238,7 @@ def linear_frequencies(plant):
     for j in range(nq):
         q = np.zeros(nq)
         q[j] = 1e-7
-        kernels.accelerations(*km.args, q, np.zeros(nq), np.zeros(2), *empty, out)
+        kernels.accelerations(km.args, (q, np.zeros(nq), np.zeros(2)), empty, out)
         stiffness[:, j] = -out / 1e-7
     eig = np.sort(np.linalg.eigvals(stiffness).real)
     return np.sqrt(eig[eig > 1e-6])

@@ -13,11 +13,12 @@ partial derivatives dM/dtheta2 and dM/ddelta_k. Nothing is allocated per derivat
 evaluation; an RK4 call allocates one small scratch array (once per call, shared by all envs
 of a batch).
 
-Every kernel takes the model's constants as plain arrays, in the order of
-:attr:`KernelModel.args` (numba cannot take the dataclass itself), followed by the state::
+Every kernel takes the model's constants as a tuple of plain arrays, in the order of
+:attr:`KernelModel.args` (numba cannot take the dataclass itself), then the state and the
+contact slots, each a tuple::
 
     km = pack_model(model)
-    rk4_step(*km.args, q, qd, u, link, s, phi, force, dt)
+    rk4_step(km.args, (q, qd, u), (link, s, phi, force), dt)
 
 Contacts are padded slots (C of them, C may be 0): ``link`` (C,) int64, 1 for the upper link
 and 2 for the forearm (any other value, e.g. 0, marks an unused slot); ``s`` (C,) arc length
@@ -33,10 +34,10 @@ Shapes are not checked inside the kernels (there is no bounds checking in compil
 
 Speed (published model, one core of the 2-core dev machine): ``rk4_step_batch`` about 4M
 env-steps/s from N = 64 up (one libm sincos per stage is a third of it); a single
-``rk4_step`` call from Python about 1.3 us, of which about 1 us is numba's dispatch of the 14
-arguments, so the single env should call it with preallocated arrays and nothing else in
-the way. The engine's step (``flexarm_gym.sim.engine.advance``) integrates with ``series_trig``
-(one libm sincos per step, not per stage) and skips the contact slots when none acts: about
+``rk4_step`` call from Python about 1.3 us, most of it numba's dispatch of the 13 arrays,
+so the single env should call it with preallocated arrays and nothing else in the way. The
+engine's step (``flexarm_gym.sim.engine.advance_rows``) integrates with ``series_trig`` (one
+libm sincos per step, not per stage) and skips the contact slots when none acts: about
 135 ns per env and substep against 230 ns with two empty slots before.
 """
 
@@ -369,11 +370,11 @@ def lag_update(a, x, u):
 @nb.njit(cache=True, inline="always")
 def _integrate(model, state, loads, dt, work, rk4, series_trig):
     """:func:`_integrate_plant` without joint friction (the models of the monitor and filter)."""
-    _integrate_plant(model, state, loads, dt, work, rk4, series_trig, model[0], False)
+    _integrate_plant(model, state, loads, dt, work, rk4, series_trig, None)
 
 
 @nb.njit(cache=True)
-def _integrate_plant(model, state, loads, dt, work, rk4, series_trig, friction, with_friction):
+def _integrate_plant(model, state, loads, dt, work, rk4, series_trig, friction):
     """One RK4 step of every row of Q, V in place; with ``rk4`` False, qdd into work[4].
 
     The arguments, by group: ``model`` is a packed model's arrays in the order of
@@ -383,10 +384,12 @@ def _integrate_plant(model, state, loads, dt, work, rk4, series_trig, friction, 
     contact slots ``(link, s, phi, force)``, (N, C) int64, (N, C), (N, C, n) and (N, C, 2)
     (:func:`pack_loads` of each env; a zero force is an inactive slot).
 
-    With ``with_friction`` the plant's joint friction (``friction``: the 10 constants of
-    :data:`PLANT_TAIL`'s friction block) is re-evaluated at every stage from the stage's joint
-    rates, ``theta1dot`` and ``G[:, 1] . qd``, and enters where the motor torques do;
-    without, ``friction`` is not read and the arithmetic is exactly the frictionless one.
+    With ``friction`` (the plant's joint friction: the 10 constants of :data:`PLANT_TAIL`'s
+    friction block) the friction torques are re-evaluated at every stage from the stage's joint
+    rates, ``theta1dot`` and ``G[:, 1] . qd``, and enter where the motor torques do. With
+    ``friction`` None the arithmetic is exactly the frictionless one, and numba prunes the
+    friction branch before typing it (``friction is not None`` on an argument of type none), so
+    a frictionless caller does not compile it.
 
     With ``series_trig`` the later stages' cos and sin of theta2 come from the step's by the
     angle sum and a series, and the 2x2 solve takes one division (the engine's step, almost
@@ -463,7 +466,7 @@ def _integrate_plant(model, state, loads, dt, work, rk4, series_trig, friction, 
             # Generalized force G u + sum J^T F; its modal part accumulates in work[4, 2:].
             tau0 = u0
             tau1 = u1
-            if with_friction:
+            if friction is not None:
                 # Friction acts where the motors do: on joint 1's rate and on the rate motor 2
                 # works at (the hub's relative rotation, G[:, 1] . qd).
                 rate2 = w2
@@ -613,131 +616,59 @@ def _momentum_rows(scalars, h, N, Q, V, beta, p):
 
 
 # ---------------------------------------------------------------------------- public kernels
+#
+# Each takes the three groups of the integrator (D1): the model's arrays (KernelModel.args),
+# the state (q, qd, u) and the contact slots (pack_loads), not their 13 arrays one by one.
+_Model = tuple[np.ndarray, ...]
+_State = tuple[np.ndarray, np.ndarray, np.ndarray]
+_Loads = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 
 @nb.njit(cache=True)
-def accelerations(
-    scalars: np.ndarray,
-    h: np.ndarray,
-    stiffness: np.ndarray,
-    damping: np.ndarray,
-    phi0p: np.ndarray,
-    N: np.ndarray,
-    q: np.ndarray,
-    qd: np.ndarray,
-    u: np.ndarray,
-    link: np.ndarray,
-    s: np.ndarray,
-    phi: np.ndarray,
-    force: np.ndarray,
-    out_qdd: np.ndarray,
-) -> None:
-    """Write qdd = M^-1 (G u + sum J^T F - c - K q - D qd) into ``out_qdd``.
+def accelerations(model: _Model, state: _State, loads: _Loads, out_qdd: np.ndarray) -> None:
+    """Write qdd = M^-1 (G u + sum J^T F - c - K q - D qd) into ``out_qdd`` (nq,).
 
-    Args:
-        scalars: ``KernelModel.scalars``, (7,).
-        h: ``KernelModel.h``, (n,).
-        stiffness: ``KernelModel.stiffness``, (n,).
-        damping: ``KernelModel.damping``, (n,).
-        phi0p: ``KernelModel.phi0p``, (n,).
-        N: ``KernelModel.N``, (n, n).
-        q: Configuration, (nq,).
-        qd: Velocity, (nq,).
-        u: Motor torques (2,) (N m).
-        link: Contact links, (C,) int64: 1, 2, or anything else for an unused slot.
-        s: Contact arc lengths on their links (m), (C,).
-        phi: Forearm mode shapes at the contacts, phi_i(s), (C, n).
-        force: World-frame contact forces (N), (C, 2), held over the step; zero = inactive.
-        out_qdd: Output (nq,).
+    The arguments are :func:`rk4_step`'s (``qd`` is not changed).
     """
+    q, qd, u = state
+    link, s, phi, force = loads
     work = np.empty((5, q.shape[0]))
-    model = (scalars, h, stiffness, damping, phi0p, N)
-    loads = (link[None], s[None], phi[None], force[None])
-    _integrate(model, (q[None], qd[None], u[None]), loads, 0.0, work, False, False)
+    one_env = (link[None], s[None], phi[None], force[None])
+    _integrate(model, (q[None], qd[None], u[None]), one_env, 0.0, work, False, False)
     out_qdd[:] = work[4]
 
 
 @nb.njit(cache=True)
-def rk4_step(
-    scalars: np.ndarray,
-    h: np.ndarray,
-    stiffness: np.ndarray,
-    damping: np.ndarray,
-    phi0p: np.ndarray,
-    N: np.ndarray,
-    q: np.ndarray,
-    qd: np.ndarray,
-    u: np.ndarray,
-    link: np.ndarray,
-    s: np.ndarray,
-    phi: np.ndarray,
-    force: np.ndarray,
-    dt: float,
-) -> None:
+def rk4_step(model: _Model, state: _State, loads: _Loads, dt: float) -> None:
     """Advance one classical RK4 step of length ``dt``, **in place** on ``q`` and ``qd``.
 
     Same scheme as :func:`flexarm_gym.numpy_reference.integrators.rk4_step`: ``u`` and the contact
     forces are held over the step; their generalized force J(q)^T F is re-evaluated at every stage.
 
     Args:
-        scalars: ``KernelModel.scalars``, (7,).
-        h: ``KernelModel.h``, (n,).
-        stiffness: ``KernelModel.stiffness``, (n,).
-        damping: ``KernelModel.damping``, (n,).
-        phi0p: ``KernelModel.phi0p``, (n,).
-        N: ``KernelModel.N``, (n, n).
-        q: Configuration (nq,), overwritten with the one at t + dt.
-        qd: Velocity (nq,), overwritten with the one at t + dt.
-        u: Motor torques (2,) (N m).
-        link: Contact links, (C,) int64: 1, 2, or anything else for an unused slot.
-        s: Contact arc lengths on their links (m), (C,).
-        phi: Forearm mode shapes at the contacts, phi_i(s), (C, n).
-        force: World-frame contact forces (N), (C, 2), held over the step; zero = inactive.
+        model: ``KernelModel.args``: ``(scalars, h, stiffness, damping, phi0p, N)``, (7,),
+            (n,) x 4 and (n, n).
+        state: ``(q, qd, u)``: the configuration and the velocity (nq,), overwritten with
+            those at t + dt, and the motor torques (2,) (N m).
+        loads: The contact slots ``(link, s, phi, force)`` of :func:`pack_loads`: links (C,)
+            int64 (1, 2, or anything else for an unused slot), arc lengths on their links (m)
+            (C,), forearm mode shapes phi_i(s) (C, n), world-frame forces (N) (C, 2), held
+            over the step (zero: inactive).
         dt: Step length (s).
     """
-    model = (scalars, h, stiffness, damping, phi0p, N)
-    loads = (link[None], s[None], phi[None], force[None])
+    q, qd, u = state
+    link, s, phi, force = loads
     work = np.empty((5, q.shape[0]))
-    _integrate(model, (q[None], qd[None], u[None]), loads, dt, work, True, False)
+    one_env = (link[None], s[None], phi[None], force[None])
+    _integrate(model, (q[None], qd[None], u[None]), one_env, dt, work, True, False)
 
 
 @nb.njit(cache=True)
-def rk4_step_batch(
-    scalars: np.ndarray,
-    h: np.ndarray,
-    stiffness: np.ndarray,
-    damping: np.ndarray,
-    phi0p: np.ndarray,
-    N: np.ndarray,
-    q: np.ndarray,
-    qd: np.ndarray,
-    u: np.ndarray,
-    link: np.ndarray,
-    s: np.ndarray,
-    phi: np.ndarray,
-    force: np.ndarray,
-    dt: float,
-) -> None:
-    """Advance N envs by one RK4 step of length ``dt``, **in place** on ``q`` and ``qd``.
+def rk4_step_batch(model: _Model, state: _State, loads: _Loads, dt: float) -> None:
+    """:func:`rk4_step` of N envs at once: ``state`` and ``loads`` with a leading env axis.
 
-    A serial loop over the envs (one core); each env gets exactly :func:`rk4_step`.
-
-    Args:
-        scalars: ``KernelModel.scalars``, (7,).
-        h: ``KernelModel.h``, (n,).
-        stiffness: ``KernelModel.stiffness``, (n,).
-        damping: ``KernelModel.damping``, (n,).
-        phi0p: ``KernelModel.phi0p``, (n,).
-        N: ``KernelModel.N``, (n, n).
-        q: Configurations (N, nq), overwritten with those at t + dt.
-        qd: Velocities (N, nq), overwritten with those at t + dt.
-        u: Motor torques (N, 2) (N m).
-        link: Contact links, (N, C) int64: 1, 2, or anything else for an unused slot.
-        s: Contact arc lengths on their links (m), (N, C).
-        phi: Forearm mode shapes at the contacts, phi_i(s), (N, C, n).
-        force: World-frame contact forces (N), (N, C, 2), held over the step; zero = inactive.
-        dt: Step length (s), the same for all envs.
+    A serial loop over the envs (one core); each env gets exactly :func:`rk4_step`, with the
+    same ``model`` and ``dt``.
     """
-    model = (scalars, h, stiffness, damping, phi0p, N)
-    work = np.empty((5, q.shape[1]))
-    _integrate(model, (q, qd, u), (link, s, phi, force), dt, work, True, False)
+    work = np.empty((5, state[0].shape[1]))
+    _integrate(model, state, loads, dt, work, True, False)

@@ -298,26 +298,27 @@ def write_info_rows(a, b, e_consts, e_data, task, measured, sensor_active, monit
 
 
 @nb.njit(cache=True)
-def _chunk(a, b, engine, first, monitor, task, sensor_active, record, flags):
+def _chunk(a, b, engine, e_data, first, monitor, task, sensor_active, record, flags):
     """The step of the envs ``a`` .. ``b - 1``: engine, monitor, task (see the module).
 
-    The arguments, by group: ``engine`` is :func:`advance_rows`' after its row range
-    (its model's constants, its data's buffers, the repeat and the active envs); ``first``
+    The arguments, by group: ``engine`` and ``e_data`` are :func:`advance_rows`' after its
+    row range (:func:`flexarm_gym.sim.engine.kernel_args`), its data's buffers ``e_data``
+    apart (a parallel loop does not take a tuple nested in a tuple): ``engine`` is its
+    model's constants, the repeat, the active envs and the plants' realism; ``first``
     gets each env's first substep; ``monitor`` is
     :meth:`flexarm_gym.monitor.core.MonitorCore.kernel_arrays` (or :data:`NO_MONITOR`);
     ``task`` is the task's (its output maps, constants, the reference and observation
     switches, the action, a :class:`flexarm_gym.sim.task.TaskData` buffer whose ``t``
     gets the times, and the observation); then the info record's.
     """
-    e_models, e_consts, floats, ints, flags_e, slot_floats, slot_ints, sizes, repeat, active = (
-        engine
-    )
+    e_models, e_consts, repeat, active, friction, lag, delay = engine
+    floats, ints, _, _, _, sizes = e_data
     substep, Q, V, u_commanded, _, _, samples_q, samples_qd, n_substeps = data_views(
         floats, ints, sizes
     )
     for e in range(a, b):
         first[e] = substep[e]
-    advance_rows(a, b, *engine)
+    advance_rows(a, b, e_models, e_consts, e_data, repeat, active, friction, lag, delay)
     m_models, m_params, m_switches, m_state = monitor
     if m_state.shape[1] != 0:
         residual_rows(
@@ -339,14 +340,15 @@ def _chunk(a, b, engine, first, monitor, task, sensor_active, record, flags):
     for e in range(a, b):
         t[e] = substep[e] * dt
     task_rows(a, b, C, t_consts, has_reference, full_state, Q, V, action, t_floats, obs)
-    e_data = (floats, ints, flags_e, slot_floats, slot_ints, sizes)
     write_info_rows(
         a, b, e_consts, e_data, t_floats, outputs, sensor_active, monitor, record, flags
     )
 
 
 @nb.njit(cache=True, parallel=True)
-def _fused_chunks(n_envs, chunk, engine, first, monitor, task, sensor_active, record, flags):
+def _fused_chunks(
+    n_envs, chunk, engine, e_data, first, monitor, task, sensor_active, record, flags
+):
     """:func:`_chunk` of chunks of ``chunk`` envs, the chunks over numba's threads.
 
     Its arguments by name, not ``*args``: a parallel loop takes tuples of arrays as
@@ -354,7 +356,7 @@ def _fused_chunks(n_envs, chunk, engine, first, monitor, task, sensor_active, re
     """
     for c in nb.prange((n_envs + chunk - 1) // chunk):
         a, b = c * chunk, min(n_envs, (c + 1) * chunk)
-        _chunk(a, b, engine, first, monitor, task, sensor_active, record, flags)
+        _chunk(a, b, engine, e_data, first, monitor, task, sensor_active, record, flags)
 
 
 def fused_step(
@@ -369,9 +371,22 @@ def fused_step(
 ) -> None:
     """Run the fused step of ``n_envs`` envs, serially or in chunks over numba's threads.
 
-    The arguments are :func:`_chunk`'s after its row range (built by the vector env);
-    :func:`flexarm_gym.dynamics.kernels.run_rows` chooses.
+    ``engine`` is :func:`flexarm_gym.sim.engine.kernel_args`' tuple, the other arguments are
+    :func:`_chunk`'s (built by the vector env); :func:`flexarm_gym.dynamics.kernels.run_rows`
+    chooses.
     """
+    # The engine's data buffers go apart (see _chunk).
+    rest = engine[:2] + engine[3:]
     kernels.run_rows(
-        _chunk, _fused_chunks, n_envs, engine, first, monitor, task, sensor_active, record, flags
+        _chunk,
+        _fused_chunks,
+        n_envs,
+        rest,
+        engine[2],
+        first,
+        monitor,
+        task,
+        sensor_active,
+        record,
+        flags,
     )

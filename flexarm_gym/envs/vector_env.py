@@ -40,6 +40,7 @@ from flexarm_gym.monitor.core import MonitorCore, MonitorSettings
 from flexarm_gym.scenario import SENSORS, Scenario
 from flexarm_gym.sim.control import TwoRateLoop
 from flexarm_gym.sim.engine import EngineData
+from flexarm_gym.sim.engine import kernel_args as engine_kernel_args
 from flexarm_gym.sim.engine import step as engine_step
 from flexarm_gym.sim.measurement import (
     FaultyReadings,
@@ -1002,7 +1003,7 @@ class FlexarmVectorEnv(VectorEnv):
         engine = self._engine
         fused_step(
             n,
-            (engine.models, engine.consts, *data.buffers, settings.action_repeat, stepping),
+            engine_kernel_args(engine, data, stepping, settings.action_repeat),
             first,
             self.monitor_core.kernel_arrays if self._monitor else NO_MONITOR,
             (task.C, task.consts, True, task.full_state, a, task_data.floats, obs),

@@ -413,9 +413,11 @@ class FlexarmEKF:
         if self.disturbance:
             self._Ub += X[:, nx:]
         rk4_step_batch(
-            *self._kernel_args, self._Qb, self._Vb, self._Ub, self._link, self._s, self._phi,
-            self._force, self.dt,
-        )  # fmt: skip
+            self._kernel_args,
+            (self._Qb, self._Vb, self._Ub),
+            (self._link, self._s, self._phi, self._force),
+            self.dt,
+        )
         Xn = np.concatenate([self._Qb, self._Vb, X[:, nx:]], axis=1)
         F = (Xn[1 : 1 + nz] - Xn[1 + nz :]).T / (2.0 * eps)
         if self.disturbance:

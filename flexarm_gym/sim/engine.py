@@ -15,7 +15,7 @@ joint). Kind 0 marks an empty slot.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numba as nb
@@ -270,12 +270,26 @@ class EngineModel:
         consts: Torque limits (2,) (N m), max |theta_dot|, max |theta|, max |y_tip|, sim_dt.
         sensor_maps: Rows theta_c1, theta_c2, y_tip of the output map on q, (P, 3, nq).
         max_substeps: Substeps of an episode (duration / sim_dt).
+        realism: What :func:`advance_rows` takes of the tail (the same in every row, fixed
+            at construction): ``(friction, lag, delay)``, the joint friction's constants
+            (10,), the lag's coefficients (2,) and the delay (substeps, an int), each None
+            when the plants do not have it.
     """
 
     models: np.ndarray
     consts: np.ndarray
     sensor_maps: np.ndarray
     max_substeps: int
+    realism: tuple[np.ndarray | None, np.ndarray | None, int | None] = field(
+        init=False, repr=False, compare=False
+    )
+
+    def __post_init__(self) -> None:
+        tail = self.models[0, self.models.shape[1] - PLANT_TAIL :]
+        friction = tail[T_FRICTION:T_HAS_FRICTION].copy() if tail[T_HAS_FRICTION] else None
+        lag = tail[T_LAG : T_LAG + 2].copy() if tail[T_HAS_LAG] else None
+        delay = int(tail[T_DELAY]) if tail[T_DELAY] > 0 else None
+        object.__setattr__(self, "realism", (friction, lag, delay))
 
     @classmethod
     def build(
@@ -523,6 +537,13 @@ class EngineData:
         return (self.floats, self.ints, self.flags, self.slots.floats, self.slots.ints, self.sizes)
 
 
+def kernel_args(
+    model: EngineModel, data: EngineData, active: np.ndarray, repeat: int
+) -> tuple[object, ...]:
+    """The arguments of :func:`advance_rows` after its row range (also the fused step's)."""
+    return (model.models, model.consts, data.buffers, repeat, active, *model.realism)
+
+
 def step(model: EngineModel, data: EngineData, active: np.ndarray, repeat: int) -> None:
     """Advance the envs of ``active`` by up to ``repeat`` substeps under ``data.u_commanded``.
 
@@ -532,14 +553,7 @@ def step(model: EngineModel, data: EngineData, active: np.ndarray, repeat: int) 
     active env) and ground truth.
     """
     kernels.run_rows(
-        advance_rows,
-        advance_chunks,
-        data.n_envs,
-        model.models,
-        model.consts,
-        *data.buffers,
-        repeat,
-        active,
+        advance_rows, advance_chunks, data.n_envs, *kernel_args(model, data, active, repeat)
     )
 
 
@@ -603,15 +617,19 @@ def flag_views(flags, sizes):
 
 
 @nb.njit(cache=True)
-def advance_rows(
-    a, b, models, consts, floats, ints, flags, slot_floats, slot_ints, sizes, repeat, active
-):
+def advance_rows(a, b, models, consts, data, repeat, active, friction, lag, delay):
     """Advance the active envs ``a`` .. ``b - 1`` by up to ``repeat`` substeps, action held.
 
-    Called through :func:`step` only, with an :class:`EngineModel`'s ``models`` (P = 1, one
-    plant for every env, or P = N, one per env) and ``consts``, and an
-    :class:`EngineData`'s buffers (:attr:`EngineData.buffers`), whose arrays are placed by
-    :func:`data_layout` and :func:`slot_layout` of ``sizes``.
+    Called through :func:`step` only (its arguments after the row range:
+    :func:`kernel_args`), with an :class:`EngineModel`'s ``models`` (P = 1, one plant for
+    every env, or P = N, one per env) and ``consts``, an :class:`EngineData`'s buffers
+    (:attr:`EngineData.buffers`: ``floats, ints, flags, slot_floats, slot_ints, sizes``),
+    whose arrays are placed by :func:`data_layout` and :func:`slot_layout` of ``sizes``, and
+    the plants' realism (:attr:`EngineModel.realism`): ``friction`` the joint friction's
+    constants, ``lag`` the actuator lag's coefficients, ``delay`` the transport delay
+    (substeps), each None when the plants do not have it. A None is pruned by numba before
+    typing (``x is not None`` on an argument of type none), so the default plant compiles
+    none of the three.
 
     Per substep and env: the time is ``substep * dt``; the motor's torque is the commanded
     torque through the plant's actuator (its transport delay, then its first-order lag, when
@@ -623,6 +641,7 @@ def advance_rows(
     before the step), the number of substeps done, and the ground truth of the last substep.
     Each env's arithmetic does not depend on the row range it is advanced in.
     """
+    floats, ints, flags, slot_floats, slot_ints, sizes = data
     n_env, nq, n_fault, n_contact, n_samples = sizes[0], sizes[1], sizes[2], sizes[3], sizes[4]
     n = nq - 2
     at = data_layout(n_env, nq, n_samples)
@@ -635,13 +654,12 @@ def advance_rows(
     fault_int, fault_float, latch, contact_int, contact_float, contact_phi, force = slot_views(
         slot_floats, slot_ints, n_env, n, n_fault, n_contact
     )
-    lag, delay_line = actuator_views(floats, sizes)
+    lag_state, delay_line = actuator_views(floats, sizes)
     n_ring = sizes[5]
     limit0, limit1, dt = consts[_LIMIT0], consts[_LIMIT1], consts[_DT]
     max_rate, max_angle, max_tip = consts[_MAX_RATE], consts[_MAX_ANGLE], consts[_MAX_TIP]
     n_plant = models.shape[0]
     tip = 7 + 4 * n + n * n  # the tip output's column in a packed model row (row_size)
-    tail = 7 + 5 * n + n * n  # the realism tail's first column (row_size)
     work = np.empty((5, nq))
     for e in range(a, b):
         n_substeps[e] = 0
@@ -667,9 +685,7 @@ def advance_rows(
             t = substep[e] * dt
             u0 = u_commanded[e, 0]
             u1 = u_commanded[e, 1]
-            row = 0 if n_plant == 1 else e
-            delay = int(models[row, tail + T_DELAY])
-            if delay > 0:
+            if delay is not None:
                 # The command of substep k - delay (0 before the episode's first), read from
                 # the delay line before this substep's command overwrites its slot.
                 k = substep[e]
@@ -682,15 +698,13 @@ def advance_rows(
                 delay_line[e, slot, 1] = u1
                 u0 = late0
                 u1 = late1
-            if models[row, tail + T_HAS_LAG] != 0.0:
+            if lag is not None:
                 # Exact for the input held over the substep; the motor gives the lag's output
                 # at the substep's start.
-                a0 = models[row, tail + T_LAG]
-                a1 = models[row, tail + T_LAG + 1]
-                x0 = lag[e, 0]
-                x1 = lag[e, 1]
-                lag[e, 0] = kernels.lag_update(a0, x0, u0)
-                lag[e, 1] = kernels.lag_update(a1, x1, u1)
+                x0 = lag_state[e, 0]
+                x1 = lag_state[e, 1]
+                lag_state[e, 0] = kernels.lag_update(lag[0], x0, u0)
+                lag_state[e, 1] = kernels.lag_update(lag[1], x1, u1)
                 u0 = x0
                 u1 = x1
             active0 = False
@@ -770,7 +784,6 @@ def advance_rows(
                 ga, gb, plant = a + g, a + g + 1, a + g
                 if not active[plant] or terminated[plant]:
                     continue
-            friction = models[plant, tail + T_FRICTION : tail + T_HAS_FRICTION]
             loads = (
                 contact_int[ga:gb, :, 0],
                 contact_float[ga:gb, :, _C_S],
@@ -786,7 +799,6 @@ def advance_rows(
                 True,
                 True,
                 friction,
-                models[plant, tail + T_HAS_FRICTION] != 0.0,
             )
 
         for e in range(a, b):
@@ -854,11 +866,13 @@ def advance_rows(
 
 
 @nb.njit(cache=True, parallel=True)
-def advance_chunks(n_envs, chunk, *args):
+def advance_chunks(n_envs, chunk, models, consts, data, repeat, active, friction, lag, delay):
     """:func:`advance_rows` in chunks of ``chunk`` envs over numba's threads.
 
-    ``args`` are its arguments after the row range; each env gets the same numbers as in one
-    serial call.
+    Its arguments after the row range, by name: a parallel loop takes a tuple of arrays
+    (``data``) as an argument of its own, not nested in a star-args tuple. Each env gets the
+    same numbers as in one serial call.
     """
     for c in nb.prange((n_envs + chunk - 1) // chunk):
-        advance_rows(c * chunk, min(n_envs, (c + 1) * chunk), *args)
+        a, b = c * chunk, min(n_envs, (c + 1) * chunk)
+        advance_rows(a, b, models, consts, data, repeat, active, friction, lag, delay)
