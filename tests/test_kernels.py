@@ -160,7 +160,9 @@ def test_batch_matches_single_and_reference(name):
     for _ in range(3):
         K.rk4_step_batch(km.args, (q, qd, u), contacts, DT)
         for e in range(q.shape[0]):
-            K.rk4_step(km.args, (q_single[e], qd_single[e], u[e]), tuple(c[e] for c in contacts), DT)
+            K.rk4_step(
+                km.args, (q_single[e], qd_single[e], u[e]), tuple(c[e] for c in contacts), DT
+            )
             q_ref[e], qd_ref[e] = rk4_step(model, q_ref[e], qd_ref[e], u[e], DT, loads[e])
         visited.append((q_ref.copy(), qd_ref.copy()))
     # Exact by construction: the batch runs the single step's compiled code (_integrate,
