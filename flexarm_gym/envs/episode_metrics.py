@@ -194,14 +194,23 @@ class EpisodeMetrics:
             first_detection_time: (N,) the monitor's first detection time (s), inf before.
         """
         c = np.ascontiguousarray
+        period = (
+            c(time, dtype=float),
+            c(theta_c, dtype=float),
+            c(theta_c_ref, dtype=float),
+            c(u_commanded, dtype=float),
+            c(fault_active, dtype=np.bool_),
+            c(contact_active, dtype=np.bool_),
+            c(isolation_codes, dtype=np.int64),
+            c(first_detection_time, dtype=float),
+        )
         _accumulate(
-            self._all if mask is None else c(mask, dtype=np.bool_), c(time, dtype=float),
-            c(theta_c, dtype=float), c(theta_c_ref, dtype=float), c(u_commanded, dtype=float),
-            c(fault_active, dtype=np.bool_), c(contact_active, dtype=np.bool_),
-            c(isolation_codes, dtype=np.int64), c(first_detection_time, dtype=float),
-            self.onset, self.saturation_limit, _EXPECTED_BY_EVENTS, self.state,
+            self._all if mask is None else c(mask, dtype=np.bool_),
+            period,
+            (self.onset, self.saturation_limit, _EXPECTED_BY_EVENTS),
+            self.state,
             self.label_counts,
-        )  # fmt: skip
+        )
 
     def isolation(self, index: int) -> tuple[bool | None, dict[str, str | None]]:
         """Whether env ``index``'s isolation is correct, and the observed label per group.
@@ -266,15 +275,16 @@ _STATE_SIZE = 9
 
 
 @nb.njit(cache=True)
-def _accumulate(
-    mask, time, theta_c, theta_c_ref, u, fault, contact, observed, detection, onset, limit,
-    expected_by_events, state, counts,
-):  # fmt: skip
+def _accumulate(mask, period, consts, state, counts):
     """One control period of the envs of ``mask`` into ``state`` and ``counts`` (in place).
 
-    Per env the float64 operations of the scalar definition, in its order (no fast-math: no
-    reassociation, no fused multiply-add).
+    ``period`` is the period's ``(time, theta_c, theta_c_ref, u, fault, contact, observed,
+    detection)`` and ``consts`` the metrics' ``(onset, limit, expected_by_events)`` (see
+    :meth:`EpisodeMetrics.update`). Per env the float64 operations of the scalar definition,
+    in its order (no fast-math: no reassociation, no fused multiply-add).
     """
+    time, theta_c, theta_c_ref, u, fault, contact, observed, detection = period
+    onset, limit, expected_by_events = consts
     for i in range(mask.shape[0]):
         if not mask[i]:
             continue
