@@ -12,16 +12,26 @@ Outputs in ``--out`` (through :mod:`flexarm_gym.agents.experiments.outputs`: a f
 matrices and the delays), ``roc.png``, ``delays.png``, ``confusion.png``, and with
 ``--save-data`` the labelled splits as ``data/<setting>_<split>.npz``, with ``--minari`` as
 Minari datasets ``flexarm-fdi/<setting>-<split>-v0`` in ``data/minari`` (load them with
-``MINARI_DATASETS_PATH`` set to that folder; the ``minari`` extra). ``jobs/`` keeps every
-finished (setting, detector) row and its ROC points: ``--resume`` reuses those of the same
-sizes, seed and package code (a killed run resumes where it was; a setting whose rows are
-all there generates no data), otherwise they are cleared first.
+``MINARI_DATASETS_PATH`` set to that folder; the ``minari`` extra). ``jobs/`` (the job
+runner's store) keeps every finished (setting, detector) row and its ROC points as soon as
+it is scored: ``--resume`` reuses those of the same sizes, seed and package code (a killed
+run resumes where it was; a setting whose rows are all there generates no data), otherwise
+they are cleared first.
+
+The episodes and the rows run through the job runner
+(:func:`flexarm_gym.agents.experiments.rollout.run_jobs`) on ``--jobs`` local processes;
+``--ray`` runs them on a local Ray with ``--jobs`` CPUs, ``--address HOST:PORT`` on a Ray
+cluster (the ``ray`` extra). The leaderboard does not depend on either. The wall and CPU
+seconds of each phase (data, training, scoring, figures) are printed at the end and kept in
+the manifest's record (``timings``), not in ``leaderboard.json``, which is the same file on
+every run of the same arguments and code.
 
 Usage::
 
     flexarm-fdi-benchmark [--out results/fdi] [--quick] [--settings ideal realistic ood]
         [--detectors NAME...] [--detector package.module:Class ...] [--seed 0]
-        [--save-data] [--minari] [--resume] [--no-progress]
+        [--save-data] [--minari] [--jobs 2] [--ray | --address HOST:PORT] [--resume]
+        [--no-progress]
 """
 
 from __future__ import annotations
@@ -45,6 +55,7 @@ try:  # the optional dependency: one line naming the extra when it is missing
         make_detector,
         result_json,
         run_benchmark,
+        timings_line,
     )
     from flexarm_gym.agents.experiments.outputs import OutputRun
 except ModuleNotFoundError as _err:
@@ -82,6 +93,8 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
         "--minari", action="store_true",
         help="also write the labelled splits as Minari datasets in data/minari (minari extra)",
     )  # fmt: skip
+    _cli.add_jobs(parser)
+    _cli.add_backend(parser)
     parser.add_argument(
         "--resume", action="store_true",
         help="reuse the rows finished in --out/jobs by an earlier (killed) run of the same "
@@ -116,23 +129,33 @@ def main(argv: Sequence[str] | None = None) -> int:
                         seeds={"episodes": args.seed, "bootstrap": args.seed}).start()  # fmt: skip
     store = Path(args.out) / "jobs"  # beside the staged results, kept across runs
     if not args.resume and store.is_dir():
-        for stale in (*store.glob("*.json"), *store.glob("*.npz")):
+        # The job runner's files, and those of the versions before it (a row as .json + .npz).
+        for stale in (*store.glob("*.pkl"), *store.glob("*.json"), *store.glob("*.npz")):
             stale.unlink()
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     say = (lambda line: None) if args.no_progress else (lambda line: print(line, flush=True))
-    result = run_benchmark(detectors, args.settings, sizes, args.seed, out=outputs.stage,
-                           save_data=args.save_data, progress=say, store=store,
-                           resume=args.resume, save_minari=args.minari)  # fmt: skip
+    with _cli.backend(args):  # --ray / --address: the jobs run on Ray
+        result = run_benchmark(detectors, args.settings, sizes, args.seed, out=outputs.stage,
+                               save_data=args.save_data, progress=say, store=store,
+                               resume=args.resume, save_minari=args.minari,
+                               workers=args.jobs)  # fmt: skip
+    # The times differ from run to run: the manifest keeps them, leaderboard.json does not.
+    timings = result.pop("timings")
     wall = time.perf_counter() - start
-    result["wall_time_s"] = wall
+    timings["wall_s"], timings["process_cpu_s"] = wall, time.process_time() - cpu
+    backend = f"Ray ({args.address or 'local'})" if args.ray or args.address else "processes"
     table = leaderboard_markdown(result)
     stage = outputs.stage
     (stage / "leaderboard.md").write_text(table)
     (stage / "leaderboard.json").write_text(result_json(result))
-    outputs.finish(record={"wall_time_s": wall, "quick": args.quick, "detectors": detectors})
+    outputs.finish(record={"wall_time_s": wall, "quick": args.quick, "detectors": detectors,
+                           "jobs": args.jobs, "backend": backend,
+                           "timings": timings})  # fmt: skip
     print(table)
+    print(timings_line(timings))
     print(f"{'quick ' if args.quick else ''}benchmark of {len(detectors)} detectors in "
-          f"{len(args.settings)} settings: {wall:.1f} s wall; files in {outputs.out}")  # fmt: skip
+          f"{len(args.settings)} settings: {wall:.1f} s wall on {args.jobs} job(s), "
+          f"{backend}; files in {outputs.out}")  # fmt: skip
     return 0
 
 

@@ -1,5 +1,6 @@
-"""Sweeps: the comparison gives the same numbers on any worker count and on Ray, in fresh
-processes; a Ray run leaves no process behind; the training sweep skips finished runs."""
+"""Sweeps: the comparison and the FDI benchmark give the same numbers on any worker count and
+on Ray, in fresh processes; a Ray run leaves no process behind; the training sweep skips
+finished runs."""
 
 from __future__ import annotations
 
@@ -88,6 +89,50 @@ def test_the_comparison_gives_the_same_numbers_with_1_and_2_workers_and_on_ray(t
         assert _processes_mentioning(ray_tmp) == []
     finally:
         shutil.rmtree(ray_tmp, ignore_errors=True)  # Ray's sessions: logs, sockets
+
+
+def test_the_fdi_benchmark_writes_the_same_leaderboard_on_ray_and_resumes_there(tmp_path):
+    """flexarm-fdi-benchmark --quick (the ideal setting, two monitors) in this process and on a
+    local Ray of 2 CPUs: the same leaderboard.json byte for byte. Then --resume on Ray takes
+    both rows from jobs/, generates no episode, moves the first run to previous/ and writes
+    the same file again; no Ray process is left."""
+    ray_tmp = tempfile.mkdtemp(prefix="fxr", dir="/tmp")
+    try:
+        env = {**os.environ, "RAY_TMPDIR": ray_tmp}
+        base = [sys.executable, "-m", "flexarm_gym.scripts.fdi_benchmark", "--quick",
+                "--settings", "ideal", "--detectors", "paper_monitor", "observer_monitor"]  # fmt: skip
+        runs = {"local": ["--jobs", "1"], "ray": ["--ray", "--jobs", "2"]}
+        children = []  # side by side, as the comparison's test runs them
+        for name, flags in runs.items():
+            command = [*base, *flags, "--out", str(tmp_path / name)]
+            children.append(subprocess.Popen(command, env=env, text=True,
+                                             stdout=subprocess.PIPE, stderr=subprocess.PIPE))  # fmt: skip
+        for child in children:
+            stdout, stderr = child.communicate(timeout=300)
+            assert child.returncode == 0, stderr[-3000:]
+            assert "ideal: 16 episodes in" in stdout, stdout
+        local = (tmp_path / "local" / "leaderboard.json").read_bytes()
+        assert (tmp_path / "ray" / "leaderboard.json").read_bytes() == local
+        assert len(json.loads(local)["results"]) == 2 and "timings" not in json.loads(local)
+        resumed = subprocess.run(
+            [*base, *runs["ray"], "--out", str(tmp_path / "ray"), "--resume"], env=env,
+            capture_output=True, text=True, timeout=300,
+        )  # fmt: skip
+        assert resumed.returncode == 0, resumed.stderr[-3000:]
+        assert "episodes in" not in resumed.stdout
+        assert resumed.stdout.count("reused from") == 2, resumed.stdout
+        out = tmp_path / "ray"
+        assert (out / "leaderboard.json").read_bytes() == local
+        assert (out / "previous" / "leaderboard.json").read_bytes() == local
+        manifest = json.loads((out / "manifest.json").read_text())
+        assert manifest["finished"] is True and manifest["record"]["backend"] == "Ray (local)"
+        # The times of the resumed run: only what it ran (the figures), none of the reused jobs.
+        assert set(manifest["record"]["timings"]["phases"]) == {"figures"}
+        first = json.loads((out / "previous" / "manifest.json").read_text())["record"]
+        assert {"data", "scoring"} <= set(first["timings"]["phases"])
+        assert _processes_mentioning(ray_tmp) == []
+    finally:
+        shutil.rmtree(ray_tmp, ignore_errors=True)
 
 
 def test_the_cli_flags_choose_the_backend(monkeypatch):

@@ -11,7 +11,10 @@ the test split through it (:func:`flexarm_gym.fdi.data.run_detector`) and scores
 detector (:data:`LEARNED_DETECTORS`, the ``fdi`` extra) is trained and scored once per
 training seed, and its row pools the seeds: the bootstrap resamples (scenario, seed) pairs.
 A detector that needs the measured full state is scored only where the setting measures it
-(``ideal``). With a ``store``, every finished row is kept there for a resumed run.
+(``ideal``). The episodes (a job per split) and the rows (a job per setting and detector)
+run through the project's job runner (:func:`flexarm_gym.agents.experiments.rollout.run_jobs`:
+local processes or Ray); with a ``store``, every finished row is kept there for a resumed
+run. Each job times its phases (data, training, scoring) where it runs.
 
 A setting is a named recipe of env arguments (and the ranges its events are drawn from):
 ``realistic`` is noise, quantization, 5 % parameter error, joint friction, an actuator lag
@@ -24,6 +27,7 @@ item 1); ``ood`` trains on that plant without its friction and tests on it with
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import inspect
 import json
 import math
@@ -41,6 +45,7 @@ from flexarm_gym.agents.experiments.calibration_study import (
     NOISY_OBSERVER_THRESHOLDS,
 )
 from flexarm_gym.agents.experiments.evaluation import _code_digest
+from flexarm_gym.agents.experiments.rollout import job_result_path, run_jobs
 from flexarm_gym.fdi import labels as L
 from flexarm_gym.fdi.adapters import CompensatedMonitorDetector, MonitorDetector
 from flexarm_gym.fdi.data import (
@@ -60,6 +65,7 @@ from flexarm_gym.fdi.protocol import roc_curve, step_scores, summarize
 __all__ = [
     "DETECTORS",
     "LEARNED_DETECTORS",
+    "PHASES",
     "QUICK",
     "SETTINGS",
     "SIZES",
@@ -73,6 +79,7 @@ __all__ = [
     "run_benchmark",
     "target_figures",
     "targets_markdown",
+    "timings_line",
 ]
 
 #: Encoder and tip-sensor resolutions of the realistic setting (rad): a 16-bit encoder and a
@@ -306,22 +313,71 @@ _PER_SEED_KEYS = ("false_alarm_rate", "detection_rate", "median_time_to_detect",
                   "f1_sensor", "f1_contact", "auroc")  # fmt: skip
 
 
-def _split_data(
-    setting: BenchmarkSetting, split: str, n: int, sizes: Sizes, seed: int, cache: dict
-) -> LabelledData:
-    """The labelled episodes of one split of a setting (generated once per env and seeds)."""
+class _Clock:
+    """Wall and CPU seconds spent per phase (``data``, ``training``, ``scoring``, ...), summed.
+
+    The CPU time is that of the process which runs the phase (every thread of it): a job
+    times itself in the worker that runs it and hands its times back with its result, so
+    the sums are the same on any backend and any number of workers.
+    """
+
+    def __init__(self) -> None:
+        self.times: dict[str, list[float]] = {}
+
+    @contextlib.contextmanager
+    def __call__(self, phase: str):
+        wall, cpu = time.perf_counter(), time.process_time()
+        try:
+            yield
+        finally:
+            self.add({phase: (time.perf_counter() - wall, time.process_time() - cpu)})
+
+    def add(self, times: Mapping[str, Sequence[float]]) -> None:
+        """Add a job's ``{phase: (wall, cpu)}``."""
+        for phase, (wall, cpu) in times.items():
+            spent = self.times.setdefault(phase, [0.0, 0.0])
+            spent[0] += wall
+            spent[1] += cpu
+
+
+@dataclass(frozen=True)
+class _SplitJob:
+    """A job of the data phase: the labelled episodes of one split of a setting."""
+
+    env: Mapping[str, Any]
+    ranges: EventRanges
+    seed_block: str
+    n: int
+    duration: float
+    seed: int
+
+    def key(self) -> str:
+        """Equal for the jobs that generate the same episodes (a split two settings share)."""
+        return json.dumps(
+            [_plain(dict(self.env)), _plain(self.ranges.__dict__), self.seed_block, self.n,
+             self.duration, self.seed],
+            sort_keys=True, default=str,
+        )  # fmt: skip
+
+
+def _split_job(setting: BenchmarkSetting, split: str, n: int, sizes: Sizes, seed: int) -> _SplitJob:
+    """The data job of ``split`` (``"train"``, ``"validation"`` or ``"test"``) of a setting."""
     ranges = setting.test_ranges if split == "test" else TRAINING_RANGES
     seed_block = setting.test_split if split == "test" else split
     env = dict(setting.split_env(split))
     if ranges.reference is not None:
         env["reference"] = ranges.reference
-    key = (json.dumps(env, sort_keys=True, default=str), seed_block, n, sizes.duration)
-    if key not in cache:
-        seeds = split_seeds(seed_block, n, seed)
-        cache[key] = generate(
-            event_scenarios(seeds, ranges), seeds, env, sizes.duration, split=seed_block
-        )
-    return cache[key]
+    return _SplitJob(env, ranges, seed_block, n, sizes.duration, seed)
+
+
+def _generate_split(job: _SplitJob) -> tuple[LabelledData, dict[str, list[float]]]:
+    """Worker entry of the data phase: the split's episodes, and the phase's times."""
+    clock = _Clock()
+    with clock("data"):
+        seeds = split_seeds(job.seed_block, job.n, job.seed)
+        data = generate(event_scenarios(seeds, job.ranges), seeds, dict(job.env), job.duration,
+                        split=job.seed_block)  # fmt: skip
+    return data, clock.times
 
 
 @contextlib.contextmanager
@@ -375,34 +431,15 @@ def _job_fingerprint(setting: BenchmarkSetting, spec: str, sizes: Sizes, seed: i
     )  # fmt: skip
 
 
-def _load_job(store: Path, stem: str, fingerprint: str) -> tuple[dict, Any] | None:
-    """A stored (row, ROC points) of this fingerprint, or None."""
-    path = store / f"{stem}.json"
-    try:
-        job = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    if job.get("fingerprint") != fingerprint:
-        return None
-    if "skipped" in job["row"]:
-        return job["row"], None
-    try:
-        with np.load(store / f"{stem}.npz", allow_pickle=False) as z:
-            return job["row"], (z["scores"], z["positive"])
-    except (OSError, ValueError, KeyError):
-        return None
+def _job_key(setting: BenchmarkSetting, spec: str, sizes: Sizes, seed: int) -> str:
+    """The row's key in the job runner's store: its setting, detector and fingerprint.
 
-
-def _save_job(store: Path, stem: str, fingerprint: str, row: dict, roc: Any) -> None:
-    """Keep a finished (row, ROC points) for ``--resume``; the JSON last, so it marks done."""
-    store.mkdir(parents=True, exist_ok=True)
-    if roc is not None:
-        with open(store / f"{stem}.npz.tmp", "wb") as f:
-            np.savez_compressed(f, scores=roc[0], positive=roc[1])
-        (store / f"{stem}.npz.tmp").replace(store / f"{stem}.npz")
-    text = json.dumps(_plain({"fingerprint": fingerprint, "row": row}), allow_nan=False)
-    (store / f"{stem}.json.tmp").write_text(text)
-    (store / f"{stem}.json.tmp").replace(store / f"{stem}.json")
+    The fingerprint (:func:`_job_fingerprint`) enters as a digest, so a row of other sizes,
+    seed or code has another key.
+    """
+    stem = f"{_slug(setting.name)}__{_slug(spec)}"[:150]
+    digest = hashlib.sha256(_job_fingerprint(setting, spec, sizes, seed).encode()).hexdigest()
+    return f"{stem}-{digest[:16]}"
 
 
 #: Every how many steps the ROC curves and the per-step rankings read a score.
@@ -416,12 +453,15 @@ def _score_detector(
     data: Mapping[str, LabelledData],
     sizes: Sizes,
     seed: int,
+    clock: _Clock | None = None,
 ) -> tuple[dict[str, Any], Any]:
     """One leaderboard row (and its ROC points): fit, replay and score ``spec``.
 
     A learned detector is trained and scored once per training seed; its summary pools the
-    seeds (:func:`_stack`), and ``training_seeds`` keeps each seed's headline figures.
+    seeds (:func:`_stack`), and ``training_seeds`` keeps each seed's headline figures. The
+    fits are timed as ``training``, the replays and scores as ``scoring`` (in ``clock``).
     """
+    clock = clock or _Clock()
     seeds = range(sizes.training_seeds) if spec in LEARNED_DETECTORS else (None,)
     parts, per_seed, row = [], [], {}
     for training_seed in seeds:
@@ -430,18 +470,41 @@ def _score_detector(
         if getattr(detector, "needs_state", False) and data["test"].q is None:
             row["skipped"] = "needs the measured full state, which this setting lacks"
             return row, None
-        detector = _fit(detector, data["train"], data["validation"])
-        trace = run_detector(detector, data["test"])
-        parts.append((data["test"], trace))
-        if training_seed is not None:
-            one = summarize(data["test"], trace, 0, seed)
-            per_seed.append({"seed": training_seed, **{k: one[k] for k in _PER_SEED_KEYS}})
-    test, trace = _stack(parts)
-    row["summary"] = summarize(test, trace, sizes.replications, seed, SCORE_STRIDE)
-    if per_seed:
-        row["training_seeds"] = per_seed
-    scores, positive, _ = step_scores(test, trace, SCORE_STRIDE)
+        with clock("training"):
+            detector = _fit(detector, data["train"], data["validation"])
+        with clock("scoring"):
+            trace = run_detector(detector, data["test"])
+            parts.append((data["test"], trace))
+            if training_seed is not None:
+                one = summarize(data["test"], trace, 0, seed)
+                per_seed.append({"seed": training_seed, **{k: one[k] for k in _PER_SEED_KEYS}})
+    with clock("scoring"):
+        test, trace = _stack(parts)
+        row["summary"] = summarize(test, trace, sizes.replications, seed, SCORE_STRIDE)
+        if per_seed:
+            row["training_seeds"] = per_seed
+        scores, positive, _ = step_scores(test, trace, SCORE_STRIDE)
     return row, (scores, positive)
+
+
+@dataclass(frozen=True)
+class _ScoreJob:
+    """A job of the detector phase: one leaderboard row, with its setting's labelled splits."""
+
+    spec: str
+    setting: str
+    data: Mapping[str, LabelledData]
+    sizes: Sizes
+    seed: int
+
+
+def _score_job(job: _ScoreJob) -> tuple[dict[str, Any], Any, dict[str, list[float]]]:
+    """Worker entry of the detector phase: the row, its ROC points and the phases' times."""
+    clock = _Clock()
+    detector = make_detector(job.spec)  # built in the worker: a detector need not pickle
+    row, roc = _score_detector(job.spec, detector, job.setting, job.data, job.sizes, job.seed,
+                               clock)  # fmt: skip
+    return row, roc, clock.times
 
 
 def run_benchmark(
@@ -455,8 +518,18 @@ def run_benchmark(
     store: Path | None = None,
     resume: bool = False,
     save_minari: bool = False,
+    workers: int = 1,
 ) -> dict[str, Any]:
     """Generate the data, fit and score every detector in every setting.
+
+    Both phases run through the job runner
+    (:func:`flexarm_gym.agents.experiments.rollout.run_jobs`): first a job per split of
+    every setting (the episodes), then a job per (setting, detector) row (the fits, the
+    replay of the test split and the scores), the learned detectors' first (they take
+    longest). They run on ``workers`` local processes, or on Ray inside a
+    :func:`~flexarm_gym.agents.experiments.rollout.job_backend` of ``"ray"``; the result
+    does not depend on either. On Ray a detector given by import path must be importable on
+    the workers.
 
     Args:
         detectors: Built-in names (:data:`DETECTORS`) or import paths ``module:Class``.
@@ -466,77 +539,100 @@ def run_benchmark(
         out: Where to write figures and data (a stage folder), or None.
         save_data: Also write each setting's splits as ``data/<setting>_<split>.npz``.
         progress: Called with a line of progress, or None.
-        store: A folder where each finished (setting, detector) row is kept, or None.
+        store: The job runner's store folder, where each finished (setting, detector) row
+            is kept as soon as it is scored, or None.
         resume: Reuse the rows in ``store`` of the same detector, setting, sizes, seed and
-            package code (a setting whose rows are all there generates no data).
+            package code (a setting whose rows are all there generates no data); without
+            it, this run's rows are deleted from ``store`` first.
         save_minari: Also write each setting's splits as Minari datasets
             ``flexarm-fdi/<setting>-<split>-v0`` in ``data/minari``
             (:func:`flexarm_gym.agents.experiments.datasets.labelled_data_dataset`; the
             ``minari`` extra).
+        workers: Jobs run side by side (1: in this process, on the process backend).
 
     Returns:
         ``{"results": [row per detector x setting], "settings": ..., "sizes": ...,
         "timings": ...}``; a row holds the protocol's summary, or ``"skipped"`` with why.
+        ``timings`` (the one part that differs from run to run) holds ``phases``, the wall
+        and CPU seconds of the jobs run (not reused) per phase (``data``, ``training``,
+        ``scoring``, and ``figures`` in this process), summed over the jobs;
+        ``elapsed_s``, the wall time of each stage in this process; ``rows``, each scored
+        row's job time.
 
     Raises:
         ValueError: For an unknown setting or detector, or a bad import path (before any
-            episode runs).
+            episode runs), or a bad ``workers``.
     """
     for name in settings:
         if name not in SETTINGS:
             raise ValueError(f"unknown setting {name!r}; known: {sorted(SETTINGS)}")
     if not detectors or not settings:
         raise ValueError("at least one detector and one setting are needed")
-    built = {spec: make_detector(spec) for spec in detectors}  # checks every path first
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be a positive int, got {workers!r}")
+    for spec in detectors:  # checks every path before any episode runs
+        make_detector(spec)
     say = progress or (lambda line: None)
-    cache: dict = {}
-    rows, rocs, timings = [], {}, {}
-    for name in settings:
-        setting = SETTINGS[name]
-        jobs = {}
-        for spec in detectors:
-            stem = f"{_slug(name)}__{_slug(spec)}"
-            fingerprint = _job_fingerprint(setting, spec, sizes, seed)
-            done = _load_job(store, stem, fingerprint) if resume and store is not None else None
-            jobs[spec] = (stem, fingerprint, done)
-        data: dict[str, LabelledData] = {}
-        if any(done is None for *_, done in jobs.values()) or save_data or save_minari:
-            start = time.perf_counter()
-            data = {
-                split: _split_data(setting, split, n, sizes, seed, cache)
-                for split, n in (
-                    ("train", sizes.train),
-                    ("validation", sizes.validation),
-                    ("test", sizes.test),
-                )  # fmt: skip
-            }
-            timings[f"data_{name}"] = time.perf_counter() - start
-            say(f"{name}: {sum(d.n_episodes for d in data.values())} episodes in "
-                f"{timings[f'data_{name}']:.1f} s")  # fmt: skip
+    clock, elapsed, row_times = _Clock(), {}, {}
+    pairs = [(name, spec) for name in settings for spec in detectors]
+    keys = [_job_key(SETTINGS[name], spec, sizes, seed) for name, spec in pairs]
+    if store is not None and not resume:
+        for key in keys:
+            job_result_path(store, key).unlink(missing_ok=True)
+    reused = {k for k in keys if store is not None and job_result_path(store, k).is_file()}
+    # The data phase: the splits of every setting with a row to score (or data to write).
+    splits = (("train", sizes.train), ("validation", sizes.validation), ("test", sizes.test))
+    wanted = {
+        (name, split): _split_job(SETTINGS[name], split, n, sizes, seed)
+        for name in settings
+        if save_data or save_minari
+        or any(k not in reused for (s, _), k in zip(pairs, keys, strict=True) if s == name)
+        for split, n in splits
+    }  # fmt: skip
+    unique = {job.key(): job for job in wanted.values()}
+    start = time.perf_counter()
+    generated = dict(zip(unique, run_jobs(_generate_split, list(unique.values()), workers),
+                         strict=True))  # fmt: skip
+    elapsed["data"] = time.perf_counter() - start
+    for _, times in generated.values():
+        clock.add(times)
+    data_of: dict[str, dict[str, LabelledData]] = {}
+    for (name, split), job in wanted.items():
+        data_of.setdefault(name, {})[split] = generated[job.key()][0]
+    for name, data in data_of.items():
+        wall = sum(generated[wanted[(name, s)].key()][1]["data"][0] for s, _ in splits)
+        row_times[f"data_{name}"] = wall
+        say(f"{name}: {sum(d.n_episodes for d in data.values())} episodes in {wall:.1f} s")
         if save_data and out is not None:
             (out / "data").mkdir(exist_ok=True)
             for split, d in data.items():
                 d.save(out / "data" / f"{name}_{split}.npz")
         if save_minari and out is not None:
             _save_minari(data, name, out / "data" / "minari")
-        for spec in detectors:
-            stem, fingerprint, done = jobs[spec]
-            if done is not None:
-                row, roc = done
-                say(f"{name}: {row['detector']} reused from {store}")
-            else:
-                start = time.perf_counter()
-                detector = built[spec] if len(settings) == 1 else make_detector(spec)
-                row, roc = _score_detector(spec, detector, name, data, sizes, seed)
-                if "skipped" not in row:
-                    elapsed = time.perf_counter() - start
-                    timings[f"{row['detector']}_{name}"] = elapsed
-                    say(f"{name}: {row['detector']} scored in {elapsed:.1f} s")
-                if store is not None:
-                    _save_job(store, stem, fingerprint, row, roc)
-            if roc is not None:
-                rocs[(row["detector"], name)] = roc
-            rows.append(row)
+    del generated, wanted  # the splits live on in data_of only
+    # The detector phase: a job per row, the learned detectors' first (the longest jobs).
+    for (name, spec), key in zip(pairs, keys, strict=True):
+        if key in reused:
+            say(f"{name}: {spec} reused from {store}")
+    jobs = [_ScoreJob(spec, name, data_of.get(name, {}), sizes, seed) for name, spec in pairs]
+    order = sorted(range(len(jobs)), key=lambda i: pairs[i][1] not in LEARNED_DETECTORS)
+    start = time.perf_counter()
+    results = run_jobs(_score_job, [jobs[i] for i in order], workers, store=store,
+                       keys=None if store is None else [keys[i] for i in order])  # fmt: skip
+    elapsed["detectors"] = time.perf_counter() - start
+    by_pair = dict(zip(order, results, strict=True))
+    rows, rocs = [], {}
+    for i in range(len(pairs)):
+        row, roc, times = by_pair[i]
+        if roc is not None:
+            rocs[(row["detector"], row["setting"])] = roc
+        if keys[i] not in reused:
+            clock.add(times)
+            if "skipped" not in row:
+                wall = sum(w for w, _ in times.values())
+                row_times[f"{row['detector']}_{row['setting']}"] = wall
+                say(f"{row['setting']}: {row['detector']} scored in {wall:.1f} s")
+        rows.append(row)
     result = {
         "results": rows,
         "settings": {
@@ -552,10 +648,17 @@ def run_benchmark(
         "seed": seed,
         "labels": list(L.LABELS),
         "classes": list(L.CLASS_NAMES),
-        "timings": timings,
     }
     if out is not None:
-        write_figures(rows, rocs, out)
+        start = time.perf_counter()
+        with clock("figures"):
+            write_figures(rows, rocs, out)
+        elapsed["figures"] = time.perf_counter() - start
+    result["timings"] = {
+        "phases": {p: {"wall_s": w, "cpu_s": c} for p, (w, c) in clock.times.items()},
+        "elapsed_s": elapsed,
+        "rows": row_times,
+    }
     return result
 
 
@@ -634,6 +737,23 @@ def leaderboard_markdown(result: Mapping[str, Any]) -> str:
         lines.append(f"* `{name}`: {setting['description']}.")
     targets = targets_markdown(result)
     return "\n".join(lines) + "\n" + ("\n" + targets if targets else "")
+
+
+#: The phases :func:`run_benchmark` times, in their order.
+PHASES = ("data", "training", "scoring", "figures")
+
+
+def timings_line(timings: Mapping[str, Any]) -> str:
+    """:func:`run_benchmark`'s ``timings`` in one line: wall and CPU seconds per phase.
+
+    A phase's seconds are summed over the jobs that ran it (on two workers, about twice
+    the stage's elapsed time); the stages' elapsed times are this process's.
+    """
+    phases = timings["phases"]
+    spent = "; ".join(f"{p} {phases[p]['wall_s']:.1f} s wall, {phases[p]['cpu_s']:.1f} s CPU"
+                      for p in PHASES if p in phases)  # fmt: skip
+    stages = ", ".join(f"{s} {t:.1f} s" for s, t in timings["elapsed_s"].items())
+    return f"time per phase, summed over the jobs: {spent or 'none run'}; elapsed: {stages}"
 
 
 #: The benchmark's targets for the best detector of the realistic setting: false alarms per 100

@@ -26,7 +26,8 @@ The comparison (:mod:`flexarm_gym.agents.experiments.evaluation`: its chunks thr
 :func:`run_vector_episodes`, its time-series episodes through :func:`run_episode`) and the
 case studies (:mod:`flexarm_gym.agents.experiments.case_studies`) run through :func:`run_jobs`,
 the calibration's episodes (:mod:`flexarm_gym.agents.experiments.calibration_study`) through
-:func:`run_vector_episodes` and :func:`run_jobs`.
+:func:`run_vector_episodes` and :func:`run_jobs`, and the FDI benchmark's episodes and rows
+(:mod:`flexarm_gym.agents.experiments.fdi_benchmark`) through :func:`run_jobs`.
 """
 
 from __future__ import annotations
@@ -60,6 +61,7 @@ __all__ = [
     "TraceRecorder",
     "VectorEpisodes",
     "job_backend",
+    "job_result_path",
     "run_episode",
     "run_jobs",
     "run_vector_episodes",
@@ -406,6 +408,18 @@ def job_backend(
             _import_ray().shutdown()
 
 
+def job_result_path(store: str | Path, key: str) -> Path:
+    """Where :func:`run_jobs` keeps the result of the job ``key`` in the folder ``store``.
+
+    A file there is a finished result (it is written to another name and renamed): a
+    program can see which jobs a resumed run will not run again, or delete one to rerun it.
+
+    Raises:
+        ValueError: If ``key`` is not file-name safe (letters, digits, ``_.=+-``).
+    """
+    return Path(store) / f"{_check_keys([key], 1)[0]}.pkl"
+
+
 class _JobStore:
     """One file per finished job, ``<folder>/<key>.pkl``, written atomically."""
 
@@ -414,7 +428,7 @@ class _JobStore:
         self.folder.mkdir(parents=True, exist_ok=True)
 
     def path(self, key: str) -> Path:
-        return self.folder / f"{key}.pkl"
+        return job_result_path(self.folder, key)
 
     def load(self, key: str) -> tuple[bool, Any]:
         path = self.path(key)
