@@ -16,13 +16,15 @@ bias estimate's error over time since the detection) go to ``--out``, with a
 ``manifest.json`` (:mod:`flexarm_gym.agents.experiments.outputs`: ``"finished": true`` only once
 every file is in place).
 
+Each setting's line prints its wall time (dated timings are in ``docs/changelog.md``).
+
 Examples::
 
-    # the README's tables (about 80 s and 90 s on a loaded machine)
+    # the sensor-faults guide's tables (docs/results/diagnosis_*.md)
     .venv/bin/python -m flexarm_gym.scripts.sensor_diagnosis --setting full \
-        --per-group 200 --fault-free 100
+        --per-group 200 --fault-free 100 --out results/sensor_diagnosis_full
     .venv/bin/python -m flexarm_gym.scripts.sensor_diagnosis --setting noisy-observer \
-        --per-group 60 --fault-free 30
+        --per-group 60 --fault-free 30 --out results/sensor_diagnosis_noisy_observer
     # both settings, a quick look
     .venv/bin/python -m flexarm_gym.scripts.sensor_diagnosis --per-group 5 --fault-free 5
 """

@@ -64,7 +64,7 @@ def _direct_rollout(scenario, seed):
 
 def test_record_and_load_two_labelled_episodes(datasets_path):
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)  # minari: no code_permalink, eval_env
+        warnings.simplefilter("ignore", UserWarning)  # minari: no author email given
         record_fault_dataset("flexarm/test-v0", scenarios=EARLY, duration=DURATION, seed=3)
     assert (datasets_path / "flexarm" / "test-v0").is_dir()
     dataset = load_fault_dataset("flexarm/test-v0")

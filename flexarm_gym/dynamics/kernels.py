@@ -14,10 +14,23 @@ evaluation; an RK4 call allocates one small scratch array (once per call, shared
 of a batch).
 
 Every kernel takes the model's constants as plain arrays, in the order of
-:attr:`KernelModel.args` (numba cannot take the dataclass itself), followed by the state::
+:attr:`KernelModel.args` (numba cannot take the dataclass itself), followed by the state.
+One step from rest with a push on the forearm, against the numpy reference:
 
-    km = pack_model(model)
-    rk4_step(*km.args, q, qd, u, link, s, phi, force, dt)
+>>> import numpy as np
+>>> from flexarm_gym.dynamics.kernels import pack_loads, pack_model, rk4_step
+>>> from flexarm_gym.dynamics.model import FlexarmModel
+>>> from flexarm_gym.numpy_reference.integrators import rk4_step as reference_step
+>>> model = FlexarmModel()
+>>> km = pack_model(model)
+>>> u, push = np.array([0.5, -0.2]), [(2, 0.3, np.array([1.0, 0.0]))]
+>>> link, s, phi, force = pack_loads(model, push)
+>>> q, qd = np.zeros(model.nq), np.zeros(model.nq)
+>>> rk4_step(*km.args, q, qd, u, link, s, phi, force, 1e-3)  # in place on q and qd
+>>> q_ref, qd_ref = reference_step(model, np.zeros(model.nq), np.zeros(model.nq), u, 1e-3, push)
+>>> scale = np.abs(qd_ref).max()  # the same scheme: equal to round-off (tests/test_kernels.py)
+>>> bool(scale > 0), bool(np.abs(qd - qd_ref).max() <= 1e-12 * scale)
+(True, True)
 
 Contacts are padded slots (C of them, C may be 0): ``link`` (C,) int64, 1 for the upper link
 and 2 for the forearm (any other value, e.g. 0, marks an unused slot); ``s`` (C,) arc length

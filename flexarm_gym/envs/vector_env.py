@@ -1,8 +1,17 @@
 """A natively batched Flexarm vector env: N arms stepped by one compiled call.
 
-Registered as the ``vector_entry_point`` of Flexarm-v0::
+Registered as the ``vector_entry_point`` of Flexarm-v0, so ``gym.make_vec`` builds it (with
+``num_envs=1024`` as well as 4):
 
-    envs = gym.make_vec("Flexarm-v0", num_envs=1024, scenario="random", monitor=True)
+>>> import gymnasium as gym
+>>> import flexarm_gym  # registers Flexarm-v0
+>>> envs = gym.make_vec("Flexarm-v0", num_envs=4, scenario="random", monitor=True)
+>>> type(envs).__name__
+'FlexarmVectorEnv'
+>>> obs, info = envs.reset(seed=0)
+>>> obs.shape, info["residual"].shape  # one row per env: observation, the monitor's residual
+((4, 12), (4, 2))
+>>> envs.close()
 
 It computes exactly what N :class:`~flexarm_gym.envs.flexarm_env.FlexarmEnv` (each wrapped in a
 :class:`flexarm_gym.wrappers.ResidualMonitor` when ``monitor`` is on) would, with the same
