@@ -234,7 +234,9 @@ def test_bad_vector_env_options_are_named():
         FlexarmVectorEnv(2, monitor=True, metrics="yes")
     with pytest.raises(ValueError, match="metrics=True needs the monitor"):
         FlexarmVectorEnv(2, metrics=True)
-    with pytest.raises(ValueError, match="monitor_info must be True or False, got 0"):
+    with pytest.raises(
+        ValueError, match="monitor_info must be one of True, False, 'record', got 0"
+    ):
         FlexarmVectorEnv(2, monitor=True, monitor_info=0)
     with pytest.raises(ValueError, match="chunk_size must be a positive int, got 0"):
         ev.comparison_units([], chunk_size=0)

@@ -95,8 +95,11 @@ from flexarm_gym.agents.learned import (
 )
 
 HYPERPARAM_DIR = Path(__file__).resolve().parents[1] / "hyperparams"
-#: Deterministic episodes of each evaluation during training (:class:`ResumableEval`).
+#: Deterministic episodes of each evaluation during training (:class:`ResumableEval`), unless
+#: a hyperparameter entry sets ``eval_episodes``.
 EVAL_EPISODES = 3
+#: The most episodes an evaluation may run (``eval_episodes``; side by side at most as many).
+MAX_EVAL_EPISODES = 64
 #: Keys of a hyperparameter entry that configure the run rather than the algorithm.
 RUN_KEYS = (
     "n_timesteps",
@@ -109,6 +112,8 @@ RUN_KEYS = (
     "checkpoint_freq",
     "torch_threads",
     "eval_envs",
+    "eval_episodes",
+    "eval_same_scenarios",
 )
 #: Final-info keys the SB3 Monitor writes per episode.
 MONITOR_INFO_KEYS = ("scenario", "first_detection_time")
@@ -288,7 +293,9 @@ HYPERPARAM_CHECKS: dict[str, dict[str, Callable[[str, Any], Any]]] = {
         "eval_freq": _steps,
         "checkpoint_freq": _steps,
         "torch_threads": lambda n, v: V.int_in_range(n, v, 1, 256),
-        "eval_envs": lambda n, v: V.int_in_range(n, v, 1, EVAL_EPISODES),
+        "eval_envs": lambda n, v: V.int_in_range(n, v, 1, MAX_EVAL_EPISODES),
+        "eval_episodes": lambda n, v: V.int_in_range(n, v, 1, MAX_EVAL_EPISODES),
+        "eval_same_scenarios": V.boolean,
     },
     "common": {
         "learning_rate": lambda n, v: _learning_rate(n, v),
@@ -350,6 +357,12 @@ def check_hyperparams(algo: str, entry: Mapping[str, Any], where: str = "hyperpa
                          f"{', '.join(sorted(checks))}")  # fmt: skip
     for key, value in entry.items():
         checks[key](f"{where}: {key}", value)
+    episodes = int(entry.get("eval_episodes", EVAL_EPISODES))
+    if int(entry.get("eval_envs", 1)) > episodes:
+        raise ValueError(
+            f"{where}: eval_envs ({entry['eval_envs']}) must be at most eval_episodes "
+            f"({episodes}): an env beyond the episodes would only idle"
+        )
     if algo == "ppo":
         rollout = int(entry.get("n_steps", 2048)) * int(entry.get("n_envs", 1))
         batch = int(entry.get("batch_size", 64))
@@ -444,6 +457,10 @@ def make_vector_training_env(
         # The flavour's loop, compensation and gate, as the evaluation's vector env has it.
         inner_pd=FLAVOUR_SPECS[flavour].inner_pd(DEFAULT_INNER_STEPS, DEFAULT_CORRECTION_LIMIT),
         duration=duration,
+        # The Monitor logs the record's first_detection_time; the diagnosis the full infos
+        # run at every step (contact location per detected env) was a fifth of the env's
+        # time in training and is read by nothing here.
+        monitor_info="record",
         **(env_kwargs or {}),
     )
     # The Monitor's keys are read at episode ends only: unbatched only then (less per step).
@@ -607,6 +624,9 @@ class ResumableEval(BaseCallback):
         log_path: Folder of ``evaluations.npz``.
         best_model_save_path: Folder of ``best_model.zip``.
         segment: Index of this run segment.
+        scenario_seed: Seed ``eval_env`` with it before every evaluation, so each one scores
+            the same scenarios (the best model is then picked on one fixed validation set,
+            not on whichever draws an evaluation got); None: every evaluation draws on.
     """
 
     def __init__(
@@ -617,6 +637,7 @@ class ResumableEval(BaseCallback):
         log_path: Path,
         best_model_save_path: Path,
         segment: int = 0,
+        scenario_seed: int | None = None,
     ) -> None:
         super().__init__()
         self.eval_env = eval_env
@@ -625,6 +646,7 @@ class ResumableEval(BaseCallback):
         self.log_file = Path(log_path) / "evaluations.npz"
         self.best_file = Path(best_model_save_path) / "best_model.zip"
         self.segment = int(segment)
+        self.scenario_seed = scenario_seed
         self.history: dict[str, list[Any]] = {
             "timesteps": [], "results": [], "ep_lengths": [], "segments": []
         }  # fmt: skip
@@ -648,6 +670,8 @@ class ResumableEval(BaseCallback):
 
     def evaluate(self) -> float:
         """Evaluate now, record it, save a new best model; returns the mean reward."""
+        if self.scenario_seed is not None:
+            self.eval_env.seed(self.scenario_seed)  # used by evaluate_policy's reset
         rewards, lengths = evaluate_policy(
             self.model, self.eval_env, n_eval_episodes=self.n_eval_episodes,
             deterministic=True, return_episode_rewards=True, warn=False,
@@ -765,7 +789,8 @@ def train(
     # eval_envs > 1 runs the evaluation's episodes side by side (other scenario draws than
     # one env's back to back, so the default stays 1, the shipped runs' evaluation).
     eval_envs = int(run.get("eval_envs", 1))
-    eval_env = make(flavour, eval_envs, duration, seed + 10_000, None, env_kwargs)
+    eval_seed = seed + 10_000
+    eval_env = make(flavour, eval_envs, duration, eval_seed, None, env_kwargs)
     cls = {"sac": SAC, "ppo": PPO}[algo]
     start_steps = 0
     wall_offset = 0.0
@@ -793,10 +818,11 @@ def train(
     evaluation = ResumableEval(
         eval_env,
         eval_freq=max(1, int(run.get("eval_freq", 10_000))),
-        n_eval_episodes=EVAL_EPISODES,
+        n_eval_episodes=int(run.get("eval_episodes", EVAL_EPISODES)),
         log_path=run_dir / "eval",
         best_model_save_path=run_dir,
         segment=segment,
+        scenario_seed=eval_seed if run.get("eval_same_scenarios", False) else None,
     )
     model.learn(
         total_timesteps=max(0, total - start_steps),

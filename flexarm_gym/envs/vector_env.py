@@ -48,7 +48,7 @@ from flexarm_gym.sim.measurement import (
     sensor_outputs,
 )
 from flexarm_gym.sim.task import TaskData, measure
-from flexarm_gym.validation import action_batch, env_mask, options_dict, seed_list
+from flexarm_gym.validation import action_batch, choice, env_mask, options_dict, seed_list
 
 #: Whether a control period that needs only the compiled kernels runs them in one call per
 #: chunk of envs (:mod:`flexarm_gym.envs.fused_step`: one parallel region per period, the same
@@ -104,7 +104,11 @@ class FlexarmVectorEnv(VectorEnv):
     * ``monitor_info``: True (default), or False to leave the monitor's keys out of the infos
       (the monitor still runs, its observation and ``metrics`` too): its diagnosis locates a
       contact for every env above threshold at every step, which costs more than the step
-      when only the metrics are read.
+      when only the metrics are read. ``"record"`` keeps the monitor's keys its record holds
+      (``first_detection_time``, ``residual_full``, ``detected``, ...) and leaves out those
+      the diagnosis computes from them (``isolation``, ``diagnosis``, ``contact_estimate``,
+      ``fault_estimate``, ``residual``): what a training run's Monitor logs, without the
+      diagnosis.
 
     Measurement model: ``sensor_noise``, ``quantization`` and ``model_error`` take the single
     env's specs and act as there (one implementation, :mod:`flexarm_gym.sim.measurement`), with
@@ -187,7 +191,7 @@ class FlexarmVectorEnv(VectorEnv):
         max_episode_steps: int | None = None,
         inner_pd: dict[str, Any] | None = None,
         metrics: bool = False,
-        monitor_info: bool = True,
+        monitor_info: bool | str = True,
         settings: FlexarmSettings | Mapping[str, Any] | None = None,
         **env_kwargs: Any,
     ) -> None:
@@ -245,9 +249,9 @@ class FlexarmVectorEnv(VectorEnv):
                 "metrics=True needs the monitor (its detection and isolation are tracked): "
                 "pass monitor=True or a dict of monitor options"
             )
-        if not isinstance(monitor_info, bool | np.bool_):
-            raise ValueError(f"monitor_info must be True or False, got {monitor_info!r}")
-        self._monitor_info = bool(monitor_info)
+        if isinstance(monitor_info, bool | np.bool_):
+            monitor_info = bool(monitor_info)
+        self._monitor_info = choice("monitor_info", monitor_info, (True, False, "record"))
         #: The episodes' tracking statistics (``metrics=True``), else None.
         self.metrics = EpisodeMetrics(self.num_envs, settings.torque_limit) if metrics else None
 
@@ -1157,7 +1161,8 @@ class FlexarmVectorEnv(VectorEnv):
                 info[key] = record[a:b] if width == 0 else record[a:b].reshape(n, width)
             for key, a, b, width in self._info_bool[_N_ENV_BOOL_KEYS:]:
                 info[key] = flags[a:b] if width == 0 else flags[a:b].reshape(n, width)
-            self.monitor_core.infos(info)
+            if self._monitor_info is True:  # "record": the record's keys only
+                self.monitor_core.infos(info)
         mask = np.ones(n, dtype=bool)
         for key in list(info):
             info["_" + key] = mask
