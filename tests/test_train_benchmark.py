@@ -77,6 +77,14 @@ def test_the_benchmark_writes_and_prints_every_field(tmp_path, capsys):
             assert r[key] >= 0, key
         assert r["policy_steps_per_s"] > 0 and r["extrapolated"]
         assert r["evals_per_1m"] == 10_000 and math.isfinite(r["s_per_1m"])
+        # The CPU column is its fields' sum: the training's CPU per 1M steps (from cpu_s over
+        # the steps trained) plus the evaluations' (eval_cpu_s each), as the wall column adds
+        # the evaluations' wall time.
+        assert r["cpu_s"] > 0 and r["eval_cpu_s"] > 0
+        assert r["train_cpu_s_per_1m"] == pytest.approx(1e6 * r["cpu_s"] / r["timesteps"])
+        assert r["cpu_s_per_1m"] == pytest.approx(
+            r["train_cpu_s_per_1m"] + r["evals_per_1m"] * r["eval_cpu_s"]
+        )
     assert results[0]["speedup"] == 1.0
     assert (results[0]["n_envs"], results[1]["n_envs"]) == (2, 4)
     table = (out / "train_benchmark.md").read_text()
@@ -84,6 +92,11 @@ def test_the_benchmark_writes_and_prints_every_field(tmp_path, capsys):
     assert (tmp_path / "table.md").read_text() == table
     for r in results:
         assert f"| {r['setting']} | {r['n_envs']} x {r['n_steps']} ({r['rollout']}) |" in table
+        cpu = (
+            f"| {r['train_cpu_s_per_1m']:.0f} + {r['evals_per_1m'] * r['eval_cpu_s']:.0f} = "
+            f"{r['cpu_s_per_1m']:.0f} |"
+        )
+        assert cpu in table
     assert json.loads((out / "manifest.json").read_text())["finished"]
 
 

@@ -24,11 +24,14 @@ Measured per setting (wall clock, :func:`time.perf_counter`):
 
 Policy steps/s is the trained steps over the first three; seconds per 1M steps is 1M over
 that rate plus the evaluations, *extrapolated* from the measured budget when it is shorter
-(the output says so). The process's CPU time over the same phases (:func:`time.process_time`)
-is given per 1M steps too: on a machine other work loads, it is what the run would take on a
-core of its own, the wall time what it took beside that work. Training is seeded (SB3 on CPU
-is deterministic for a seed); timings are not, so a benchmark is a measurement of one machine
-at one time, never a test.
+(the output says so). The process's CPU time (:func:`time.process_time`, every thread of the
+process) is measured over the same phases: ``cpu_s`` over the trained steps (rollouts and
+updates), ``eval_cpu_s`` per evaluation, and per 1M steps ``train_cpu_s_per_1m`` (the
+training alone) and ``cpu_s_per_1m`` (that plus the evaluations of a 1M-step run, as
+``s_per_1m`` adds their wall time). On a machine other work loads, CPU time is what the run
+would take on a core of its own, the wall time what it took beside that work. Training is
+seeded (SB3 on CPU is deterministic for a seed); timings are not, so a benchmark is a
+measurement of one machine at one time, never a test.
 """
 
 from __future__ import annotations
@@ -70,8 +73,8 @@ DEFAULT_SETTINGS = (
 RESULT_FIELDS = (
     "setting", "n_envs", "n_steps", "rollout", "batch_size", "n_epochs", "learning_rate",
     "clip_range", "torch_threads", "timesteps", "updates", "env_s", "rollout_overhead_s",
-    "gradient_s", "cpu_s", "cpu_s_per_1m", "policy_steps_per_s", "eval_s", "evals_per_1m",
-    "s_per_1m", "extrapolated", "speedup",
+    "gradient_s", "cpu_s", "train_cpu_s_per_1m", "policy_steps_per_s", "eval_s", "eval_cpu_s",
+    "evals_per_1m", "s_per_1m", "cpu_s_per_1m", "extrapolated", "speedup",
 )  # fmt: skip
 
 
@@ -301,8 +304,8 @@ def run_benchmark(
             if evaluate:  # in the round too, so the evaluations share the load alike
                 start, cpu_start = time.perf_counter(), time.process_time()
                 evaluate_policy(
-                    t.model, t.eval_env, n_eval_episodes=EVAL_EPISODES, deterministic=True,
-                    warn=False,
+                    t.model, t.eval_env, deterministic=True, warn=False,
+                    n_eval_episodes=int(t.run.get("eval_episodes", EVAL_EPISODES)),
                 )  # fmt: skip
                 evaluations[t.setting.name].append(
                     (time.perf_counter() - start, time.process_time() - cpu_start)
@@ -346,11 +349,13 @@ def _result(t: _Trainee, eval_s: float, eval_cpu_s: float) -> dict[str, Any]:
         "rollout_overhead_s": t.timer.rollout_s - env_s,
         "gradient_s": t.timer.gradient_s,
         "cpu_s": t.timer.cpu_s,
-        "cpu_s_per_1m": REFERENCE_STEPS * t.timer.cpu_s / steps + evals * eval_cpu_s,
+        "train_cpu_s_per_1m": REFERENCE_STEPS * t.timer.cpu_s / steps,
         "policy_steps_per_s": rate,
         "eval_s": eval_s,
+        "eval_cpu_s": eval_cpu_s,
         "evals_per_1m": evals,
         "s_per_1m": REFERENCE_STEPS / rate + evals * eval_s,
+        "cpu_s_per_1m": REFERENCE_STEPS * t.timer.cpu_s / steps + evals * eval_cpu_s,
         "extrapolated": steps < REFERENCE_STEPS,
         "speedup": math.nan,
     }
@@ -383,8 +388,8 @@ def results_markdown(results: Sequence[Mapping[str, Any]], meta: Mapping[str, An
         "",
         "| setting | envs x steps (rollout) | minibatch | epochs | lr | clip | torch threads "
         "| steps measured | env stepping | rollout overhead | gradient updates "
-        "| policy steps/s | evaluation (s per 1M) | s per 1M steps | CPU s per 1M steps "
-        "| speed-up |",
+        "| policy steps/s | evaluation (s per 1M) | s per 1M steps "
+        "| CPU s per 1M steps (training + evaluations) | speed-up |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
@@ -400,7 +405,9 @@ def results_markdown(results: Sequence[Mapping[str, Any]], meta: Mapping[str, An
             f"| {share(r['env_s'])} | {share(r['rollout_overhead_s'])} "
             f"| {share(r['gradient_s'])} | {r['policy_steps_per_s']:.0f} "
             f"| {r['evals_per_1m'] * r['eval_s']:.1f} ({r['evals_per_1m']} x {r['eval_s']:.2f}) "
-            f"| {r['s_per_1m']:.0f} | {r['cpu_s_per_1m']:.0f} | {r['speedup']:.1f}x |"
+            f"| {r['s_per_1m']:.0f} | {r['train_cpu_s_per_1m']:.0f} + "
+            f"{r['evals_per_1m'] * r['eval_cpu_s']:.0f} = {r['cpu_s_per_1m']:.0f} "
+            f"| {r['speedup']:.1f}x |"
         )
     return "\n".join(lines) + "\n"
 
