@@ -116,9 +116,12 @@ COMMAND_TABLES: dict[str, tuple[str, str, str]] = {
     "large_batch/run_c": ("large_batch/run_c", "leaderboard.md", MANIFEST),
     "large_batch/run_d": ("large_batch/run_d", "leaderboard.md", MANIFEST),
     "large_batch/run_d_s1": ("large_batch/run_d_s1", "leaderboard.md", MANIFEST),
-    # Two-seed large-batch trainings (f: d with a fixed validation set; g: 10 epochs).
+    # Two-seed large-batch trainings (f: d with a fixed validation set; g: 10 epochs; h: a
+    # three times larger learning rate; i: 3 epochs).
     "large_batch/run_f": ("large_batch/run_f", "leaderboard.md", MANIFEST),
     "large_batch/run_g": ("large_batch/run_g", "leaderboard.md", MANIFEST),
+    "large_batch/run_h": ("large_batch/run_h", "leaderboard.md", MANIFEST),
+    "large_batch/run_i": ("large_batch/run_i", "leaderboard.md", MANIFEST),
 }  # fmt: skip
 #: A bold line under the header of the tables whose command's own text does not say which
 #: run it is (the recovery guide shows several comparisons' summaries).
