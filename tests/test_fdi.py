@@ -293,3 +293,54 @@ def test_the_compensated_monitor_fits_the_plants_friction_and_refuses_to_be_give
         CompensatedMonitorDetector({"friction": plant["joint_friction"]})
     with pytest.raises(ValueError, match="false_alarm_rate"):
         CompensatedMonitorDetector(false_alarm_rate=2.0)
+
+
+def test_a_link_1_contact_and_a_motor_1_fault_push_the_residual_the_same_way():
+    """Why no detector of the residual tells a link-1 contact from a motor-1 fault: link 1 is
+    rigid, so a force F anywhere on it does the generalized force J^T F = (tau, 0, 0, 0) of
+    every configuration, the direction e1 in which motor 1's torque enters (the input
+    matrix's first column); a forearm contact's has a theta_2 row (and modal rows)."""
+    from flexarm_gym.dynamics.model import FlexarmModel
+
+    model = FlexarmModel()
+    rng = np.random.default_rng(24)
+    motor_1 = model.G[:, 0] / np.linalg.norm(model.G[:, 0])
+    np.testing.assert_allclose(motor_1, np.eye(model.nq)[0], atol=1e-15)
+    for _ in range(20):
+        q = rng.uniform(-1.0, 1.0, model.nq) * np.r_[np.pi, np.pi, np.full(model.nq - 2, 0.01)]
+        force = rng.uniform(-3.0, 3.0, 2)
+        link_1 = model.jacobian(q, 1, rng.uniform(0.0, model.l1)).T @ force
+        assert np.all(link_1[1:] == 0.0) and link_1[0] != 0.0
+        forearm = model.jacobian(q, 2, rng.uniform(0.3, 1.0) * model.l2).T @ force
+        assert np.abs(forearm[1:]).max() > 1e-3 * np.abs(forearm).max()
+
+
+def test_the_windowed_diagnosis_names_the_event_after_its_window(small_ideal):
+    """With a diagnosis window the alarms are the monitor's, unchanged bit for bit; the
+    label is none until the window after the first detection has passed, then the
+    diagnosis of the window's residual direction (here the full-state monitor's, which names
+    the motor-2 fault, the forearm contact and the motor-1 fault right), held."""
+    from flexarm_gym.scenario import ActuatorFault, Contact
+
+    scenarios = [
+        Scenario(faults=(ActuatorFault(joint=2, start=2.0, kind="bias", bias=0.5),)),
+        Scenario(contacts=(Contact(link=2, position=0.5, start=2.0, end=3.0, force=(2.0, 0.0)),)),
+        Scenario(faults=(ActuatorFault(joint=1, start=2.0, effectiveness=0.3),)),
+    ]
+    data = generate(scenarios, [1, 2, 3], {}, duration=3.0)
+    monitor = {"gain": 100.0, "threshold": 0.01}
+    plain = run_detector(MonitorDetector(monitor).fit(data), data)
+    window = 0.05
+    windowed = run_detector(MonitorDetector(monitor, diagnosis_window=window).fit(data), data)
+    np.testing.assert_array_equal(windowed.alarm, plain.alarm)
+    np.testing.assert_array_equal(windowed.alarm_time, plain.alarm_time)
+    first = np.where(plain.alarm, plain.alarm_time, np.inf).min(axis=1)
+    assert np.isfinite(first).all()
+    for i, expected in enumerate([L.ACTUATOR_2, L.CONTACT_LINK_2, L.ACTUATOR_1]):
+        before = data.t[i] < first[i] + window - 0.5e-3
+        assert (windowed.label[i, before] == L.NONE).all()
+        assert (windowed.label[i, ~before] == expected).all()
+    with pytest.raises(ValueError, match="diagnosis_window"):
+        MonitorDetector(monitor, diagnosis_window=-0.1)
+    with pytest.raises(ValueError, match="'isolation' rule"):
+        MonitorDetector(monitor, labels="isolation", diagnosis_window=0.05)

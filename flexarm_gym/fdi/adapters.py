@@ -35,7 +35,9 @@ into the benchmark's :class:`~flexarm_gym.fdi.interface.Detection`:
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
+from numbers import Real
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -92,9 +94,21 @@ class MonitorDetector(Detector):
         labels: The isolation rule, one of :data:`LABEL_RULES`; ``"identification"`` turns
             the monitor's ``identification`` on.
         name: The leaderboard's name.
+        diagnosis_window: With the ``"diagnosis"`` and ``"identification"`` rules, how long
+            (s) after the first detection the complete residual is gathered before the
+            diagnosis names the event (0: at each crossing, the label held). With a window,
+            the label is none until the window has passed, then the diagnosis of the
+            window's principal direction (the dominant eigenvector of the sum of r r^T over
+            the window's step-end residuals, at the window's largest residual norm),
+            held for the episode, the sensor check's label overriding it. Why: just after
+            the crossing the observer-fed residual is inside the event's transient (the
+            EKF's estimate of the faster mode lags it), off the event's direction; a
+            sign-free principal direction also keeps a fault whose torque changes sign
+            from averaging out.
 
     Raises:
-        ValueError: For an unknown rule, or (at :meth:`fit`) a bad monitor option.
+        ValueError: For an unknown rule, a negative or non-finite window, or (at
+            :meth:`fit`) a bad monitor option.
     """
 
     def __init__(
@@ -102,10 +116,23 @@ class MonitorDetector(Detector):
         monitor: Mapping[str, Any] | None = None,
         labels: str = "diagnosis",
         name: str = "monitor",
+        diagnosis_window: float = 0.0,
     ) -> None:
         super().__init__()
         if labels not in LABEL_RULES:
             raise ValueError(f"labels must be one of {LABEL_RULES}, got {labels!r}")
+        window = float(diagnosis_window) if isinstance(diagnosis_window, Real) else math.nan
+        if isinstance(diagnosis_window, bool) or not (math.isfinite(window) and window >= 0.0):
+            raise ValueError(
+                f"diagnosis_window must be a finite number of seconds >= 0, got "
+                f"{diagnosis_window!r}"
+            )
+        if window > 0.0 and labels == "isolation":
+            raise ValueError(
+                "diagnosis_window applies to the 'diagnosis' and 'identification' rules, "
+                "not to the paper's 'isolation' rule"
+            )
+        self.diagnosis_window = window
         if monitor is not None and not isinstance(monitor, Mapping):
             raise ValueError(f"monitor must be a dict of monitor options, got {monitor!r}")
         self.monitor = dict(monitor or {})
@@ -118,6 +145,12 @@ class MonitorDetector(Detector):
         self.needs_state = self.monitor.get("state_source", "measured") == "measured"
         self._label = np.zeros(0, dtype=np.int64)
         self._codes = np.zeros(0, dtype=np.int64)
+        # The window's gathered residual: the sum of r r^T (N, nq, nq), the steps gathered
+        # (-1: diagnosed), the window's end (s) and its largest |r|.
+        self._scatter = np.zeros((0, 0, 0))
+        self._gathered = np.zeros(0, dtype=np.int64)
+        self._window_end = np.zeros(0)
+        self._window_peak = np.zeros(0)
 
     def fit(self, data: LabelledData | None = None) -> MonitorDetector:
         """Build the monitor for the data's env (its nominal model and sample period).
@@ -141,6 +174,10 @@ class MonitorDetector(Detector):
             self.core = MonitorCore(self.settings, n)
             self._label = np.zeros(n, dtype=np.int64)
             self._codes = np.zeros(n, dtype=np.int64)  # the isolation codes of the last step
+            self._scatter = np.zeros((n, self.settings.model.nq, self.settings.model.nq))
+            self._gathered = np.zeros(n, dtype=np.int64)
+            self._window_end = np.full(n, np.inf)
+            self._window_peak = np.zeros(n)
         self.n_envs = n
         nq = self.settings.model.nq
         q = np.zeros((n, nq))
@@ -157,6 +194,10 @@ class MonitorDetector(Detector):
         self.core.reset(mask, q, outputs)
         self._label[mask] = L.NONE
         self._codes[mask] = 0
+        self._scatter[mask] = 0.0
+        self._gathered[mask] = 0
+        self._window_end[mask] = np.inf
+        self._window_peak[mask] = 0.0
 
     @property
     def fault_estimate(self) -> dict[str, np.ndarray] | None:
@@ -182,7 +223,10 @@ class MonitorDetector(Detector):
         alarm = np.isfinite(alarm_time) | diverged
         score = np.where(diverged, _DIVERGED_SCORE, score)
         alarm_time = np.where(np.isfinite(alarm_time), alarm_time, t)
-        now = self._labels_now(sensor_codes)
+        if self.diagnosis_window > 0.0:
+            now = self._windowed_labels(sensor_codes, first, t)
+        else:
+            now = self._labels_now(sensor_codes)
         named = now != L.NONE
         self._label[named] = now[named]
         return Detection(alarm, self._label.copy(), score, alarm_time)
@@ -235,6 +279,42 @@ class MonitorDetector(Detector):
                 out[i] = _identified_motor(estimates, i)
             else:
                 out[i] = _DIAGNOSIS_LABELS[diagnosis]
+        sensed = sensor_codes >= 0
+        out[sensed] = _SENSOR_LABELS[sensor_codes[sensed]]
+        return out
+
+    def _windowed_labels(
+        self, sensor_codes: np.ndarray, first: np.ndarray, t: np.ndarray
+    ) -> np.ndarray:
+        """Each env's label with a diagnosis window (the ``diagnosis_window`` argument)."""
+        core = self.core
+        out = np.full(self.n_envs, L.NONE, dtype=np.int64)
+        started = np.isfinite(first) & ~np.isfinite(self._window_end)
+        self._window_end[started] = first[started] + self.diagnosis_window
+        gathering = np.isfinite(self._window_end) & (self._gathered >= 0)
+        r = core.R[gathering, 0]
+        self._scatter[gathering] += r[:, :, None] * r[:, None, :]
+        self._window_peak[gathering] = np.maximum(
+            self._window_peak[gathering], np.linalg.norm(r, axis=1)
+        )
+        self._gathered[gathering] += 1
+        # Due: the window has passed (a step ends within half a sample of its end: t is
+        # a sum of steps).
+        due = np.flatnonzero(gathering & (t >= self._window_end - 0.5 * self.settings.dt))
+        isolator = self.settings.isolator
+        estimates = None  # read only where the diagnosis names both motors
+        for i in due:
+            _, vectors = np.linalg.eigh(self._scatter[i])
+            # At the window's largest residual size: the diagnosis compares the rows with
+            # the thresholds (which rows crossed), as it does the residual at a crossing.
+            direction = vectors[:, -1] * self._window_peak[i]
+            diagnosis, _ = isolator.diagnose(direction, core.q_last[i], core.reported[i, :2])
+            if diagnosis == "joint_1+motor_2" and self.labels == "identification":
+                estimates = self.fault_estimate if estimates is None else estimates
+                out[i] = _identified_motor(estimates, i)
+            else:
+                out[i] = _DIAGNOSIS_LABELS[diagnosis]
+            self._gathered[i] = -1  # diagnosed: the label is held
         sensed = sensor_codes >= 0
         out[sensed] = _SENSOR_LABELS[sensor_codes[sensed]]
         return out
