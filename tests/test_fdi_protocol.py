@@ -154,3 +154,26 @@ def test_label_table_is_one_table():
         L.label_class(10)
     active = L.active_labels([[True, False]], [[False, True]], [[False] * 5])
     assert active.tolist() == [[False, True, False, False, False, False, False, False, False, True]]
+
+
+def test_a_link_1_contact_read_as_motor_1_is_right_in_the_class_f1_only():
+    """The toy's link-1 contact (episode 2) detected at 3 s and isolated as actuator_1: the
+    label confusion matrix keeps it as read; the class F1 counts it as a right contact (the
+    pair no residual tells apart, labels.SHARED_LABELS), the strict F1 as an actuator.
+
+    Classes (true -> predicted): none -> actuator (the false alarm), actuator -> actuator,
+    contact -> contact. Contact: TP 1 -> F1 1; actuator: TP 1, FP 1 (the fault-free
+    episode's false alarm) -> 2/3. Strict: contact TP 0, FN 1 -> 0; actuator TP 1, FP 2 ->
+    1/2.
+    """
+    data, trace = _toy()
+    trace.alarm[2, 2:] = True
+    trace.label[2, 2:] = L.ACTUATOR_1
+    summary = summarize(data, trace, replications=0)
+    assert summary["confusion"][L.CONTACT_LINK_1][L.ACTUATOR_1] == 1
+    assert summary["class_confusion"][3] == [0, 0, 0, 1]
+    assert summary["f1"]["contact"] == 1.0 and summary["f1"]["actuator"] == pytest.approx(2 / 3)
+    assert summary["f1_strict"]["contact"] == 0.0
+    assert summary["f1_strict"]["actuator"] == pytest.approx(0.5)
+    # The other way round (a motor-1 fault read as a link-1 contact) is not shared.
+    assert (L.ACTUATOR_1, L.CONTACT_LINK_1) not in L.SHARED_LABELS

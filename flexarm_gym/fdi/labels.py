@@ -35,6 +35,7 @@ __all__ = [
     "LABEL_CLASSES",
     "NONE",
     "SENSOR_CODES",
+    "SHARED_LABELS",
     "active_labels",
     "label_class",
     "label_code",
@@ -64,6 +65,15 @@ CLASS_NAMES: tuple[str, ...] = ("none", "actuator", "sensor", "contact")
 #: Each label's class index in :data:`CLASS_NAMES`, indexed by label code.
 LABEL_CLASSES: np.ndarray = np.array([0, 1, 1, *([2] * len(SENSORS)), 3, 3], dtype=np.int64)
 LABEL_CLASSES.setflags(write=False)
+
+
+#: Labels no detector of the residual can tell apart, as (event label, the label it may
+#: share): a link-1 contact's generalized force J^T F is (tau, 0, ..., 0) (link 1 is rigid),
+#: the direction e1 in which motor 1's torque enters, so the residual of a link-1 contact is
+#: a motor-1 fault's (``tests/test_fdi.py::test_a_link_1_contact_and_a_motor_1_fault_push_
+#: the_residual_the_same_way``). The protocol's class F1 counts ``actuator_1`` for a link-1
+#: contact as a right isolation; its label confusion matrix and ``f1_strict`` do not.
+SHARED_LABELS: tuple[tuple[int, int], ...] = ((CONTACT_LINK_1, ACTUATOR_1),)
 
 
 def label_code(label: str) -> int:

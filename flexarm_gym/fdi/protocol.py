@@ -18,7 +18,9 @@ Summaries (:func:`summarize`): the false-alarm rate per episode (false-alarm epi
 all episodes) and per hour (false alarms per hour of fault-free operation: every episode's
 time before its onset), the detection and missed rates over the faulty episodes, the median
 times, the confusion matrix of labels (rows: truth, columns: isolation; none for a missed
-event) and of the classes ``none, actuator, sensor, contact``, each class's F1 from it, and
+event) and of the classes ``none, actuator, sensor, contact``, each class's F1 from it (a
+link-1 contact isolated as ``actuator_1`` counted as right, the one label pair no residual
+tells apart: :data:`flexarm_gym.fdi.labels.SHARED_LABELS`; ``f1_strict`` without it), and
 the AUROC and AUPRC (average precision) of the per-step scores: positives are the steps at
 whose end the first event's label holds, negatives the steps before every onset (and of the
 fault-free episodes); steps after an event ended are left out. 95 % intervals are
@@ -43,6 +45,7 @@ __all__ = [
     "f1_scores",
     "roc_auc",
     "roc_curve",
+    "shared_class",
     "step_scores",
     "summarize",
 ]
@@ -271,6 +274,25 @@ def step_scores(data: Any, trace: Any, stride: int) -> tuple[np.ndarray, ...]:
     return score[keep], positive[keep], episode[keep]
 
 
+def shared_class(
+    true: np.ndarray, predicted: np.ndarray, predicted_class: np.ndarray
+) -> np.ndarray:
+    """``predicted_class`` with the label pairs no residual tells apart read as right.
+
+    Where the true label is the event of a :data:`~flexarm_gym.fdi.labels.SHARED_LABELS`
+    pair and the prediction its shared label, the class is the true label's.
+
+    Args:
+        true: (E,) the events' labels.
+        predicted: (E,) the isolation labels scored.
+        predicted_class: (E,) their classes.
+    """
+    out = np.array(predicted_class, dtype=np.int64, copy=True)
+    for event, shared in L.SHARED_LABELS:
+        out[(true == event) & (predicted == shared)] = L.LABEL_CLASSES[event]
+    return out
+
+
 def _median(values: np.ndarray) -> float:
     values = values[np.isfinite(values)]
     return float(np.median(values)) if len(values) else float("nan")
@@ -307,10 +329,12 @@ def summarize(
     # The isolation of an event the detector did not detect is none (a false alarm's label
     # before a faulty episode's onset is not its isolation).
     predicted = np.where(faulty & ~out.detected, L.NONE, out.isolation)
-    predicted_class = np.where(faulty & ~out.detected, 0, predicted_class)
+    strict_class = np.where(faulty & ~out.detected, 0, predicted_class)
+    predicted_class = shared_class(out.true_label, predicted, strict_class)
     confusion = confusion_matrix(out.true_label, predicted, len(L.LABELS))
     class_confusion = confusion_matrix(true_class, predicted_class, len(L.CLASS_NAMES))
     f1 = f1_scores(class_confusion)
+    f1_strict = f1_scores(confusion_matrix(true_class, strict_class, len(L.CLASS_NAMES)))
     scores, positive, episode = step_scores(data, trace, score_stride)
 
     def rates(rows: np.ndarray) -> dict[str, float]:
@@ -343,6 +367,7 @@ def summarize(
         "auroc": roc_auc(scores, positive),
         "auprc": average_precision(scores, positive),
         "f1": {name: float(f1[L.CLASS_NAMES.index(name)]) for name in F1_CLASSES},
+        "f1_strict": {name: float(f1_strict[L.CLASS_NAMES.index(name)]) for name in F1_CLASSES},
         "confusion": confusion.tolist(),
         "class_confusion": class_confusion.tolist(),
         "delays": [float(d) for d in out.delay[np.isfinite(out.delay)]],
