@@ -340,6 +340,16 @@ def test_the_windowed_diagnosis_names_the_event_after_its_window(small_ideal):
         before = data.t[i] < first[i] + window - 0.5e-3
         assert (windowed.label[i, before] == L.NONE).all()
         assert (windowed.label[i, ~before] == expected).all()
+    # The joints rule (the paper's rule on the window's r1, r2): the same alarms, each
+    # motor named by its joint.
+    joints = run_detector(
+        MonitorDetector(monitor, labels="joints", diagnosis_window=window).fit(data), data
+    )
+    np.testing.assert_array_equal(joints.alarm_time, plain.alarm_time)
+    for i, expected in ((0, L.ACTUATOR_2), (2, L.ACTUATOR_1)):
+        before = data.t[i] < first[i] + window - 0.5e-3
+        assert (joints.label[i, before] == L.NONE).all()
+        assert (joints.label[i, ~before] == expected).all()
     with pytest.raises(ValueError, match="diagnosis_window"):
         MonitorDetector(monitor, diagnosis_window=-0.1)
     with pytest.raises(ValueError, match="'isolation' rule"):

@@ -180,10 +180,16 @@ DETECTORS: dict[str, Callable[[], Any]] = {
         _OBSERVER_MONITOR, labels="identification", name="observer_identification"
     ),
     # The observer monitor with the nominal actuator lag and the joint friction identified
-    # on the training split in its model, its bases calibrated on the validation split.
+    # on the training split in its model, its bases the Gumbel tail of the validation
+    # split's fault-free excess; the paper's rule on r1, r2 over the 50 ms after the
+    # detection, and the sensor check (the observer-fed modal rows carry the filter's
+    # errors: the diagnosis, which fits them, reads motor-2 faults as forearm contacts).
     "observer_compensated": lambda: CompensatedMonitorDetector(
-        _COMPENSATED_MONITOR, labels="diagnosis", name="observer_compensated"
-    ),
+        _COMPENSATED_MONITOR,
+        labels="joints",
+        name="observer_compensated",
+        diagnosis_window=0.05,
+    ),  # fmt: skip
 }
 
 

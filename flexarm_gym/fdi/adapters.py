@@ -23,7 +23,12 @@ into the benchmark's :class:`~flexarm_gym.fdi.interface.Detection`:
     ``forearm_contact`` -> ``contact_link_2``, a named sensor -> its ``sensor_*`` label);
   - ``"identification"``: the diagnosis, with the fault identification choosing the motor
     where the diagnosis names both (the joint whose identified fault has the higher
-    confidence); its estimates are in :attr:`MonitorDetector.fault_estimate`.
+    confidence); its estimates are in :attr:`MonitorDetector.fault_estimate`;
+  - ``"joints"``: the paper's rule on r1, r2 (as ``"isolation"``) and the sensor check
+    (as ``"diagnosis"``), without the modal rows: where the monitor runs on an observer's
+    estimates the modal rows of the residual carry the filter's errors (an event on joint
+    1 alone shows modal rows as large as r1), and the diagnosis, which fits them, reads
+    motor-2 faults as forearm contacts.
 
   A link-1 contact acts on the joint-1 residual exactly as a motor-1 fault (the paper's
   isolation cannot tell them apart), so these rules never say ``contact_link_1``.
@@ -46,7 +51,7 @@ from flexarm_gym.dynamics.model import FlexarmModel
 from flexarm_gym.dynamics.plant_realism import DEFAULT_SMOOTHING_VELOCITY
 from flexarm_gym.fdi import labels as L
 from flexarm_gym.fdi.interface import Detection, Detector, Readings, reset_mask
-from flexarm_gym.monitor.calibration import calibrate_thresholds
+from flexarm_gym.monitor.calibration import calibrate_thresholds, extreme_value_thresholds
 from flexarm_gym.monitor.core import MonitorCore, MonitorSettings
 from flexarm_gym.monitor.friction_fit import FrictionFit
 from flexarm_gym.monitor.sensor_check import SENSOR_DIAGNOSIS_LABELS
@@ -55,10 +60,10 @@ from flexarm_gym.scenario import SENSORS
 if TYPE_CHECKING:
     from flexarm_gym.fdi.data import LabelledData
 
-__all__ = ["LABEL_RULES", "CompensatedMonitorDetector", "MonitorDetector"]
+__all__ = ["CALIBRATION_TAILS", "LABEL_RULES", "CompensatedMonitorDetector", "MonitorDetector"]
 
 #: The isolation rules a :class:`MonitorDetector` can apply.
-LABEL_RULES = ("isolation", "diagnosis", "identification")
+LABEL_RULES = ("isolation", "diagnosis", "identification", "joints")
 
 # The paper's isolation codes (bit 0: joint 1, bit 1: joint 2) as benchmark labels.
 _ISOLATION_LABELS = np.array([L.NONE, L.ACTUATOR_1, L.ACTUATOR_2, L.CONTACT_LINK_2])
@@ -77,6 +82,11 @@ _SENSOR_LABELS = np.array(
         for name in SENSOR_DIAGNOSIS_LABELS
     ]
 )
+#: How :class:`CompensatedMonitorDetector` sets its bases from the fault-free excess.
+CALIBRATION_TAILS = ("gumbel", "empirical")
+# The Gumbel tail's block (s): long against the residual's 200 ms filter (Kr = 5), so the
+# blocks' maxima are nearly independent, short enough for many blocks per episode.
+_TAIL_BLOCK = 1.0
 # The identified kinds that are no fault (or not yet one).
 _NO_FAULT_KINDS = ("none", "unknown")
 # A diverged filter's score: above any finite residual ratio, and finite for the rankings.
@@ -94,17 +104,18 @@ class MonitorDetector(Detector):
         labels: The isolation rule, one of :data:`LABEL_RULES`; ``"identification"`` turns
             the monitor's ``identification`` on.
         name: The leaderboard's name.
-        diagnosis_window: With the ``"diagnosis"`` and ``"identification"`` rules, how long
-            (s) after the first detection the complete residual is gathered before the
-            diagnosis names the event (0: at each crossing, the label held). With a window,
-            the label is none until the window has passed, then the diagnosis of the
-            window's principal direction (the dominant eigenvector of the sum of r r^T over
-            the window's step-end residuals, at the window's largest residual norm),
-            held for the episode, the sensor check's label overriding it. Why: just after
-            the crossing the observer-fed residual is inside the event's transient (the
-            EKF's estimate of the faster mode lags it), off the event's direction; a
-            sign-free principal direction also keeps a fault whose torque changes sign
-            from averaging out.
+        diagnosis_window: With the ``"diagnosis"``, ``"identification"`` and ``"joints"``
+            rules, how long (s) after the first detection the complete residual is gathered
+            before the rule names the event (0: at each crossing, the label held). With a
+            window, the label is none until the window has passed, then the rule's answer
+            for the window's principal direction (the dominant eigenvector of the sum of
+            r r^T over the window's step-end residuals, at the window's largest residual
+            norm; with ``"joints"``, of the joint rows only), held for the episode, the
+            sensor check's label overriding it. Why: at the first crossing the residual is
+            inside the event's transient, and a forearm contact's second joint residual
+            often crosses tens of ms after its first (read at the crossing, the joints rule
+            names motor 1); a sign-free principal direction keeps a fault whose torque
+            changes sign from averaging out.
 
     Raises:
         ValueError: For an unknown rule, a negative or non-finite window, or (at
@@ -150,7 +161,7 @@ class MonitorDetector(Detector):
         self._scatter = np.zeros((0, 0, 0))
         self._gathered = np.zeros(0, dtype=np.int64)
         self._window_end = np.zeros(0)
-        self._window_peak = np.zeros(0)
+        self._window_peak = np.zeros((0, 2))
 
     def fit(self, data: LabelledData | None = None) -> MonitorDetector:
         """Build the monitor for the data's env (its nominal model and sample period).
@@ -177,7 +188,7 @@ class MonitorDetector(Detector):
             self._scatter = np.zeros((n, self.settings.model.nq, self.settings.model.nq))
             self._gathered = np.zeros(n, dtype=np.int64)
             self._window_end = np.full(n, np.inf)
-            self._window_peak = np.zeros(n)
+            self._window_peak = np.zeros((n, 2))
         self.n_envs = n
         nq = self.settings.model.nq
         q = np.zeros((n, nq))
@@ -267,6 +278,11 @@ class MonitorDetector(Detector):
         codes = core.isolation_codes()
         if self.labels == "isolation":
             return _ISOLATION_LABELS[codes]
+        if self.labels == "joints":
+            out = _ISOLATION_LABELS[codes]
+            sensed = sensor_codes >= 0
+            out[sensed] = _SENSOR_LABELS[sensor_codes[sensed]]
+            return out
         out = np.where(codes != 0, self._label, L.NONE)
         fresh = (codes != 0) & ((self._label == L.NONE) | (codes != self._codes))
         self._codes = codes
@@ -294,9 +310,9 @@ class MonitorDetector(Detector):
         gathering = np.isfinite(self._window_end) & (self._gathered >= 0)
         r = core.R[gathering, 0]
         self._scatter[gathering] += r[:, :, None] * r[:, None, :]
-        self._window_peak[gathering] = np.maximum(
-            self._window_peak[gathering], np.linalg.norm(r, axis=1)
-        )
+        # The largest |r| and |r_theta| of the window.
+        size = np.stack([np.linalg.norm(r, axis=1), np.linalg.norm(r[:, :2], axis=1)], axis=1)
+        self._window_peak[gathering] = np.maximum(self._window_peak[gathering], size)
         self._gathered[gathering] += 1
         # Due: the window has passed (a step ends within half a sample of its end: t is
         # a sum of steps).
@@ -304,10 +320,17 @@ class MonitorDetector(Detector):
         isolator = self.settings.isolator
         estimates = None  # read only where the diagnosis names both motors
         for i in due:
+            # At the window's largest residual size: the rules compare the rows with the
+            # thresholds (which rows crossed), as they do the residual at a crossing.
+            if self.labels == "joints":
+                _, vectors = np.linalg.eigh(self._scatter[i, :2, :2])
+                direction = np.abs(vectors[:, -1]) * self._window_peak[i, 1]
+                exceeds = direction >= core.reported[i, :2]
+                out[i] = _ISOLATION_LABELS[int(exceeds[0]) + 2 * int(exceeds[1])]
+                self._gathered[i] = -1
+                continue
             _, vectors = np.linalg.eigh(self._scatter[i])
-            # At the window's largest residual size: the diagnosis compares the rows with
-            # the thresholds (which rows crossed), as it does the residual at a crossing.
-            direction = vectors[:, -1] * self._window_peak[i]
+            direction = vectors[:, -1] * self._window_peak[i, 0]
             diagnosis, _ = isolator.diagnose(direction, core.q_last[i], core.reported[i, :2])
             if diagnosis == "joint_1+motor_2" and self.labels == "identification":
                 estimates = self.fault_estimate if estimates is None else estimates
@@ -340,7 +363,13 @@ class CompensatedMonitorDetector(MonitorDetector):
        (:func:`flexarm_gym.monitor.calibration.calibrate_thresholds` on the per-episode
        maxima of the excess ``peak |r| - scale sigma``, episode false-alarm rate
        ``false_alarm_rate``, times ``margin``), on the validation split's fault-free steps
-       (the training split's without one), with the compensation on.
+       (the training split's without one), with the compensation on; with
+       ``tail="gumbel"`` (the default) not at the largest excess seen but at the Gumbel
+       tail of its 1 s block maxima extrapolated to a whole episode after blanking
+       (:func:`flexarm_gym.monitor.calibration.extreme_value_thresholds`): the validation
+       split's few episodes, most observed only until their onset, cannot hold a 1 %
+       episode rate empirically, and the tail's width is the calibration's own statistics
+       (no factor tuned on the test).
 
     Args:
         monitor: The monitor's options (as :class:`MonitorDetector`'s); ``friction``,
@@ -349,6 +378,9 @@ class CompensatedMonitorDetector(MonitorDetector):
         name: The leaderboard's name.
         false_alarm_rate: The calibration's target episode false-alarm rate, in (0, 1).
         margin: The factor on the calibrated bases, > 0.
+        tail: ``"gumbel"`` (the block maxima's extreme-value tail) or ``"empirical"`` (the
+            largest per-episode excess, as the measured-output study calibrates; use it
+            with ``margin=1.25``).
 
     Attributes:
         fitted_friction: The identified ``friction`` option (after :meth:`fit`), or None.
@@ -361,9 +393,14 @@ class CompensatedMonitorDetector(MonitorDetector):
         labels: str = "diagnosis",
         name: str = "observer_compensated",
         false_alarm_rate: float = 0.01,
-        margin: float = 1.25,
+        margin: float = 1.0,
+        tail: str = "gumbel",
+        diagnosis_window: float = 0.0,
     ) -> None:
-        super().__init__(monitor, labels, name)
+        super().__init__(monitor, labels, name, diagnosis_window)
+        if tail not in CALIBRATION_TAILS:
+            raise ValueError(f"tail must be one of {CALIBRATION_TAILS}, got {tail!r}")
+        self.tail = tail
         for key in ("friction", "actuator_bandwidth"):
             if self.monitor.get(key) is not None:
                 raise ValueError(
@@ -421,9 +458,16 @@ class CompensatedMonitorDetector(MonitorDetector):
         seen = np.isfinite(excess).any(axis=(1, 2))
         if not seen.any():
             raise ValueError(f"detector {self.name!r}: no fault-free step to calibrate on")
-        self.fitted_thresholds = calibrate_thresholds(
-            excess[seen], self.false_alarm_rate, self.margin
-        )
+        if self.tail == "empirical":
+            bases = calibrate_thresholds(excess[seen], self.false_alarm_rate)
+        else:
+            step = float(np.median(np.diff(held_out.t[0])))
+            block = max(1, int(round(_TAIL_BLOCK / step)))
+            blanked = int(math.ceil(calibrating.settings.blanking / step - 1e-9))
+            bases = extreme_value_thresholds(
+                excess[seen], self.false_alarm_rate, block, max(block, held_out.n_steps - blanked)
+            )
+        self.fitted_thresholds = bases * self.margin
         self.monitor = {**compensated, "threshold": tuple(float(x) for x in self.fitted_thresholds)}
         return super().fit(data)
 

@@ -15,6 +15,9 @@ estimates) it carries the noise too. The thresholds have to be chosen from data:
    fault-free traces so that at most a target fraction of episodes raise a false alarm: the
    constant threshold ``base_i``, or with ``scale`` the base of the state-dependent threshold
    ``base_i + scale * sigma_i(t)``;
+   :func:`extreme_value_thresholds` instead extrapolates the maxima of fixed blocks of
+   steps (a Gumbel tail) to an episode's whole exposure, where the calibration's episodes
+   are too few, or observed too briefly, for the empirical quantile;
 3. :func:`evaluate_traces` scores detection, false alarms, delay and the paper's isolation
    rule on faulty scenarios' traces; :func:`event_detections` scores every event, and
    :func:`event_table` counts them per scenario and event over repeated draws;
@@ -42,6 +45,7 @@ __all__ = [
     "ResidualTraces",
     "calibrate_thresholds",
     "episode_maxima",
+    "extreme_value_thresholds",
     "evaluate_traces",
     "event_detections",
     "event_table",
@@ -160,6 +164,84 @@ def calibrate_thresholds(
     # threshold of zero or below.
     base = np.maximum(np.nextafter(level * (1.0 + 1e-12), np.inf), np.finfo(float).tiny)
     return base * margin
+
+
+#: Euler-Mascheroni constant: the mean of a standard Gumbel variable.
+_EULER_GAMMA = 0.5772156649015329
+
+
+def extreme_value_thresholds(
+    fault_free_traces: np.ndarray,
+    false_alarm_rate: float,
+    block_steps: int,
+    exposure_steps: int,
+) -> np.ndarray:
+    """Per-joint thresholds from a Gumbel tail of block maxima, for an episode's exposure.
+
+    :func:`calibrate_thresholds` sets a threshold at an empirical quantile of the episodes'
+    maxima: with fewer than ``2 / alpha`` episodes that is just above the largest one, and
+    its false-alarm rate on fresh episodes is only estimated (about ``1 / (n + 1)`` per
+    episode), and lower still where the calibration's episodes were observed for less time
+    than the episodes the monitor will run (faulty episodes observed until their onset).
+    Here instead the fault-free steps are cut into blocks of ``block_steps`` consecutive
+    observed steps, and each joint's block maxima are fitted by a Gumbel law (the limit law
+    of maxima of light-tailed noise) by the method of moments: scale
+    ``beta = s sqrt(6) / pi``, location ``mu = m - gamma beta`` (``m``, ``s`` their mean and
+    standard deviation, ``gamma`` Euler's constant). If the blocks' maxima are independent
+    and alike, the maximum over ``k = exposure_steps / block_steps`` blocks is Gumbel with
+    location ``mu + beta ln k``, and the threshold it exceeds with probability ``alpha / 2``
+    per joint (the Bonferroni split of :func:`calibrate_thresholds`) is
+    ``mu + beta (ln k - ln(-ln(1 - alpha / 2)))``. Blocks of one trajectory's phases are
+    not alike, which widens ``s`` and so errs on the safe side. The threshold is never
+    below :func:`calibrate_thresholds`' on the same traces (with fewer than ``2 / alpha``
+    episodes: just above the largest episode maximum, so no calibration episode alarms).
+
+    Args:
+        fault_free_traces: (n, T, 2) per-step excess (or |r|) of fault-free steps; NaN where
+            a step was not observed (blanked, after an onset, after the episode's end).
+        false_alarm_rate: Target episode false-alarm rate, in (0, 1).
+        block_steps: Steps per block, >= 1 (blocks straddling a NaN are dropped).
+        exposure_steps: Observed steps of the episode the rate is for (e.g. a whole episode
+            after blanking), >= ``block_steps``.
+
+    Returns:
+        (2,) thresholds.
+
+    Raises:
+        ValueError: For a bad argument (named, with its value), fewer than 2 blocks, or an
+            episode without an observed step.
+    """
+    arr = np.asarray(fault_free_traces, dtype=float)
+    if arr.ndim != 3 or arr.shape[2] != 2 or arr.shape[0] < 1 or arr.shape[1] < 1:
+        raise ValueError(f"residual traces must have shape (n, T, 2), got {arr.shape}")
+    alpha = float(false_alarm_rate) if isinstance(false_alarm_rate, numbers.Real) else math.nan
+    if isinstance(false_alarm_rate, (bool, np.bool_)) or not 0.0 < alpha < 1.0:
+        raise ValueError(f"false_alarm_rate must be in (0, 1), got {false_alarm_rate!r}")
+    for name, value in (("block_steps", block_steps), ("exposure_steps", exposure_steps)):
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+            raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    if block_steps < 1:
+        raise ValueError(f"block_steps must be a positive integer, got {block_steps!r}")
+    if exposure_steps < block_steps:
+        raise ValueError(
+            f"exposure_steps must be at least block_steps={block_steps}, got {exposure_steps!r}"
+        )
+    n_blocks = arr.shape[1] // block_steps
+    blocks = arr[:, : n_blocks * block_steps].reshape(arr.shape[0], n_blocks, block_steps, 2)
+    observed = np.isfinite(blocks).all(axis=2).all(axis=2)
+    maxima = blocks[observed].max(axis=1)  # (blocks, 2)
+    if maxima.shape[0] < 2:
+        raise ValueError(
+            f"the traces hold {maxima.shape[0]} fully observed block(s) of {block_steps} "
+            "steps; a Gumbel fit needs at least 2"
+        )
+    beta = maxima.std(axis=0, ddof=1) * math.sqrt(6.0) / math.pi
+    mu = maxima.mean(axis=0) - _EULER_GAMMA * beta
+    quantile = math.log(exposure_steps / block_steps) - math.log(-math.log1p(-alpha / 2.0))
+    tail = mu + beta * quantile
+    # Never below the empirical threshold (with few episodes: just above the largest
+    # episode maximum), so the calibration's own episodes keep its guarantee.
+    return np.maximum(tail, calibrate_thresholds(arr, alpha))
 
 
 # ---------------------------------------------------------------------------------- evaluation
