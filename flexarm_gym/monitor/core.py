@@ -601,6 +601,46 @@ def ekf_views(ekf_consts, nz):
     )
 
 
+@register_jitable
+def lag_sample(has_lag, a0, a1, x0, x1, u0, u1):
+    """The torques applied over one sample and the nominal lag's next state.
+
+    With ``has_lag``, the monitor's nominal actuator (the plant's discrete lag,
+    :func:`~flexarm_gym.dynamics.kernels.lag_update`, coefficients ``a0``, ``a1``) gives over
+    the sample its state at the sample's start, ``(x0, x1)``, and moves on under the
+    commanded ``(u0, u1)``; without, the commanded torque is applied and the state is kept.
+    What the filter and the residual loop both take.
+
+    Returns:
+        ``(v0, v1, x0, x1)``: the applied torques, then the lag's state after the sample.
+    """
+    if has_lag:
+        return x0, x1, lag_update(a0, x0, u0), lag_update(a1, x1, u1)
+    return u0, u1, x0, x1
+
+
+@register_jitable
+def _mat_mul(A, B, out):
+    """``out = A @ B`` (each entry summed over the inner index in order, from 0.0)."""
+    for a in range(A.shape[0]):
+        for b in range(B.shape[1]):
+            acc = 0.0
+            for c in range(A.shape[1]):
+                acc += A[a, c] * B[c, b]
+            out[a, b] = acc
+
+
+@register_jitable
+def _mat_mul_bt(A, B, out):
+    """``out = A @ B.T`` (each entry summed over the inner index in order, from 0.0)."""
+    for a in range(A.shape[0]):
+        for b in range(B.shape[0]):
+            acc = 0.0
+            for c in range(A.shape[1]):
+                acc += A[a, c] * B[b, c]
+            out[a, b] = acc
+
+
 @nb.njit(cache=True)
 def _ekf_sample(model, ekf, z, P, u0, u1, y, innovation, w, loads):
     """One step of FlexarmEKF.step on (z, P) in place; False (nothing changed) if non-finite.
@@ -669,32 +709,18 @@ def _ekf_sample(model, ekf, z, P, u0, u1, y, innovation, w, loads):
         zn[i] = z[i]
 
     # ---- covariance prediction P_pred = F P F^T + Q
+    _mat_mul(F, P, T)
+    _mat_mul_bt(T, F, Pp)
     for a in range(nz):
         for b in range(nz):
-            acc = 0.0
-            for c in range(nz):
-                acc += F[a, c] * P[c, b]
-            T[a, b] = acc
-    for a in range(nz):
-        for b in range(nz):
-            acc = 0.0
-            for c in range(nz):
-                acc += T[a, c] * F[b, c]
-            Pp[a, b] = acc + Qm[a, b]
+            Pp[a, b] += Qm[a, b]
 
     # ---- update: S = H P H^T + R, K = P H^T S^-1 (Cholesky solve of the SPD 3x3 S)
-    for r in range(3):
-        for b in range(nz):
-            acc = 0.0
-            for c in range(nz):
-                acc += H[r, c] * Pp[c, b]
-            HP[r, b] = acc
+    _mat_mul(H, Pp, HP)
+    _mat_mul_bt(HP, H, S)
     for r in range(3):
         for s in range(3):
-            acc = 0.0
-            for b in range(nz):
-                acc += HP[r, b] * H[s, b]
-            S[r, s] = acc + Rm[r, s]
+            S[r, s] += Rm[r, s]
     l00 = math.sqrt(S[0, 0])
     l10 = S[1, 0] / l00
     l20 = S[2, 0] / l00
@@ -718,31 +744,21 @@ def _ekf_sample(model, ekf, z, P, u0, u1, y, innovation, w, loads):
         inn[r] = y[r] - acc
     for b in range(nz):
         zn[b] = zn[b] + (K[b, 0] * inn[0] + K[b, 1] * inn[1] + K[b, 2] * inn[2])
-    # Joseph form: P = (I - K H) P_pred (I - K H)^T + K R K^T, then symmetrized.
+    # Joseph form: P = (I - K H) P_pred (I - K H)^T + K R K^T, then symmetrized. The
+    # scratch is reused once free: HP (after the gain) holds (K R)^T, Pp (after its last
+    # use) K R K^T, F the unsymmetrized P.
+    _mat_mul(K, H, A)
     for a in range(nz):
         for b in range(nz):
-            acc = 0.0
-            for r in range(3):
-                acc += K[a, r] * H[r, b]
-            A[a, b] = (1.0 if a == b else 0.0) - acc
+            A[a, b] = (1.0 if a == b else 0.0) - A[a, b]
+    _mat_mul(A, Pp, T)
+    KR = HP.T
+    _mat_mul(K, Rm, KR)
+    _mat_mul_bt(KR, K, Pp)
+    _mat_mul_bt(T, A, F)
     for a in range(nz):
         for b in range(nz):
-            acc = 0.0
-            for c in range(nz):
-                acc += A[a, c] * Pp[c, b]
-            T[a, b] = acc
-    for a in range(nz):
-        for b in range(nz):
-            acc = 0.0
-            for c in range(nz):
-                acc += T[a, c] * A[b, c]
-            kr = 0.0
-            for r in range(3):
-                kk = 0.0
-                for s in range(3):
-                    kk += K[a, s] * Rm[s, r]
-                kr += kk * K[b, r]
-            F[a, b] = acc + kr  # F is free now: the unsymmetrized P
+            F[a, b] += Pp[a, b]
     finite = True
     for a in range(nz):
         if not math.isfinite(zn[a]):
@@ -802,14 +818,7 @@ def _filter_env(e, monitor, inputs, state, est_q, est_qd, scratch, loads):
         est_qd[e, 0, i] = z[nq + i]
     for j in range(k):
         innovation = st[layout.innovation : layout.innovation + 3]
-        if has_lag:
-            v0 = x0
-            v1 = x1
-            x0 = lag_update(a0, x0, u0)
-            x1 = lag_update(a1, x1, u1)
-        else:
-            v0 = u0
-            v1 = u1
+        v0, v1, x0, x1 = lag_sample(has_lag, a0, a1, x0, x1, u0, u1)
         ok = _ekf_sample(model, ekf, z, P, v0, v1, outputs[e, j + 1], innovation, w, loads)
         if not ok:
             st[layout.status] = _DIVERGED
@@ -973,15 +982,7 @@ def residual_rows(
             for j in range(k):
                 r0 = e * n_rows + j
                 r1 = r0 + 1
-                if has_lag:
-                    # The torque applied over the sample: the nominal lag's state at its start.
-                    v0 = x0
-                    v1 = x1
-                    x0 = lag_update(a_lag0, x0, u0)
-                    x1 = lag_update(a_lag1, x1, u1)
-                else:
-                    v0 = u0
-                    v1 = u1
+                v0, v1, x0, x1 = lag_sample(has_lag, a_lag0, a_lag1, x0, x1, u0, u1)
                 if has_friction:
                     # The plant's law at the joint rates (joint 2: the rate motor 2 works
                     # at, G[:, 1] . qd), subtracted from the torque by the trapezoid: what
