@@ -717,6 +717,62 @@ def field_choice(owner: str, name: str, value: Any, allowed: tuple[str, ...]) ->
     return value
 
 
+def field_window(
+    owner: str, start: Any, end: Any, permanent: bool = True
+) -> tuple[float, float | None]:
+    """The window ``[start, end)`` of a scenario event: ``start >= 0``, ``end > start``.
+
+    The one check of the actuator faults', sensor faults' and contacts' windows. With
+    ``permanent``, ``end`` None is a window without end (returned as None); otherwise ``end``
+    must be a number.
+
+    Raises:
+        ValueError: Naming ``owner.start`` or ``owner.end`` and the value.
+    """
+    start_value = field_real(owner, "start", start)
+    if start_value < 0.0:
+        raise ValueError(f"{owner}.start must be a number >= 0, got {start!r}")
+    if permanent and end is None:
+        return start_value, None
+    end_value = field_real(owner, "end", end)
+    if end_value <= start_value:
+        alternative = " or None" if permanent else ""
+        raise ValueError(f"{owner}.end must be > start ({start_value!r}){alternative}, got {end!r}")
+    return start_value, end_value
+
+
+def kind_fields(
+    owner: str,
+    kind: str,
+    values: Mapping[str, Any],
+    used_by_kind: Mapping[str, frozenset[str]],
+    defaults: Mapping[str, Any],
+    given: Any,
+) -> None:
+    """Check a fault's kind-specific fields: unused ones at their defaults, and the shared ones.
+
+    ``values`` are the fields as converted, ``given`` the object whose attributes hold them
+    as given (for the messages). A field that ``kind`` does not use (``used_by_kind``) must
+    equal its default; kind ``"bias"`` needs a nonzero ``bias`` and ``"drift"`` a nonzero
+    ``rate`` (the actuator's and the sensors' faults share both meanings).
+
+    Raises:
+        ValueError: Naming ``owner.field``, the kinds that use it and the value.
+    """
+    used = used_by_kind[kind]
+    for name, default in defaults.items():
+        if name not in used and values[name] != default:
+            users = sorted(k for k, v in used_by_kind.items() if name in v)
+            raise ValueError(
+                f"{owner}.{name} is not used by kind {kind!r} (only by {users}); "
+                f"leave it at {default!r}, got {getattr(given, name)!r}"
+            )
+    if kind == "bias" and values["bias"] == 0.0:
+        raise ValueError(f"{owner}.bias must be nonzero for kind 'bias', got {given.bias!r}")
+    if kind == "drift" and values["rate"] == 0.0:
+        raise ValueError(f"{owner}.rate must be nonzero for kind 'drift', got {given.rate!r}")
+
+
 def query_time(name: str, value: Any) -> float:
     """A query time (s): a finite real number.
 

@@ -7,7 +7,15 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
-from flexarm_gym.validation import dict_keys, field_choice, field_index, field_real, query_time
+from flexarm_gym.validation import (
+    dict_keys,
+    field_choice,
+    field_index,
+    field_real,
+    field_window,
+    kind_fields,
+    query_time,
+)
 
 __all__ = ["FAULT_KINDS", "ActuatorFault"]
 
@@ -105,16 +113,7 @@ class ActuatorFault:
         owner = "ActuatorFault"
         kind = field_choice(owner, "kind", self.kind, FAULT_KINDS)
         joint = field_index(owner, "joint", self.joint)
-        start = field_real(owner, "start", self.start)
-        if start < 0.0:
-            raise ValueError(f"{owner}.start must be >= 0, got {self.start!r}")
-        end = None
-        if self.end is not None:
-            end = field_real(owner, "end", self.end)
-            if end <= start:
-                raise ValueError(
-                    f"{owner}.end must be > start ({start!r}) or None, got {self.end!r}"
-                )
+        start, end = field_window(owner, self.start, self.end)
         effectiveness = field_real(owner, "effectiveness", self.effectiveness)
         bias = field_real(owner, "bias", self.bias)
         rate = field_real(owner, "rate", self.rate)
@@ -130,20 +129,10 @@ class ActuatorFault:
             "period": period,
             "duty": duty,
         }
+        kind_fields(owner, kind, params, _FAULT_PARAMS, _FAULT_DEFAULTS, self)
         used = _FAULT_PARAMS[kind]
-        for name, default in _FAULT_DEFAULTS.items():
-            if name not in used and params[name] != default:
-                users = sorted(k for k, v in _FAULT_PARAMS.items() if name in v)
-                raise ValueError(
-                    f"{owner}.{name} is not used by kind {kind!r} (only by {users}); "
-                    f"leave it at {default!r}, got {getattr(self, name)!r}"
-                )
         if "effectiveness" in used and not 0.0 <= effectiveness <= 1.0:
             raise ValueError(f"{owner}.effectiveness must be in [0, 1], got {self.effectiveness!r}")
-        if kind == "bias" and bias == 0.0:
-            raise ValueError(f"{owner}.bias must be nonzero for kind 'bias', got {self.bias!r}")
-        if kind == "drift" and rate == 0.0:
-            raise ValueError(f"{owner}.rate must be nonzero for kind 'drift', got {self.rate!r}")
         if "period" in used and period <= 0.0:
             raise ValueError(f"{owner}.period must be > 0, got {self.period!r}")
         if "duty" in used and not 0.0 < duty <= 1.0:

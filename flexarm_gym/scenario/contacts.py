@@ -9,7 +9,14 @@ from typing import Any
 
 import numpy as np
 
-from flexarm_gym.validation import dict_keys, field_choice, field_index, field_real, query_time
+from flexarm_gym.validation import (
+    dict_keys,
+    field_choice,
+    field_index,
+    field_real,
+    field_window,
+    query_time,
+)
 
 __all__ = ["CONTACT_PROFILES", "MAX_CONTACT_FORCE", "Contact"]
 
@@ -65,12 +72,7 @@ class Contact:
         position = field_real(owner, "position", self.position)
         if position < 0.0:
             raise ValueError(f"{owner}.position must be >= 0, got {self.position!r}")
-        start = field_real(owner, "start", self.start)
-        if start < 0.0:
-            raise ValueError(f"{owner}.start must be >= 0, got {self.start!r}")
-        end = field_real(owner, "end", self.end)
-        if end <= start:
-            raise ValueError(f"{owner}.end must be > start ({start!r}), got {self.end!r}")
+        start, end = field_window(owner, self.start, self.end, permanent=False)
         force = self.force
         # A string or a mapping has a len() too; only a genuine 2-sequence of numbers is a force.
         if isinstance(force, np.ndarray):

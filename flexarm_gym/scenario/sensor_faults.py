@@ -12,7 +12,8 @@ import numpy as np
 from flexarm_gym.validation import (
     dict_keys,
     field_choice,
-    nonnegative_number,
+    field_window,
+    kind_fields,
     positive_number,
     real_number,
 )
@@ -99,14 +100,7 @@ class SensorFault:
         owner = "SensorFault"
         field_choice(owner, "sensor", self.sensor, SENSORS)
         kind = field_choice(owner, "kind", self.kind, SENSOR_FAULT_KINDS)
-        start = nonnegative_number(f"{owner}.start", self.start)
-        end = None
-        if self.end is not None:
-            end = real_number(f"{owner}.end", self.end)
-            if end <= start:
-                raise ValueError(
-                    f"{owner}.end must be > start ({start!r}) or None, got {self.end!r}"
-                )
+        start, end = field_window(owner, self.start, self.end)
         params: dict[str, Any] = {
             "bias": real_number(f"{owner}.bias", self.bias),
             "rate": real_number(f"{owner}.rate", self.rate),
@@ -119,18 +113,7 @@ class SensorFault:
         if not 0 <= int(seed) < 2**63:
             raise ValueError(f"{owner}.seed must be an int in [0, 2**63), got {seed!r}")
         params["seed"] = int(seed)
-        used = _SENSOR_PARAMS[kind]
-        for name, default in _SENSOR_DEFAULTS.items():
-            if name not in used and params[name] != default:
-                users = sorted(k for k, v in _SENSOR_PARAMS.items() if name in v)
-                raise ValueError(
-                    f"{owner}.{name} is not used by kind {kind!r} (only by {users}); "
-                    f"leave it at {default!r}, got {getattr(self, name)!r}"
-                )
-        if kind == "bias" and params["bias"] == 0.0:
-            raise ValueError(f"{owner}.bias must be nonzero for kind 'bias', got {self.bias!r}")
-        if kind == "drift" and params["rate"] == 0.0:
-            raise ValueError(f"{owner}.rate must be nonzero for kind 'drift', got {self.rate!r}")
+        kind_fields(owner, kind, params, _SENSOR_PARAMS, _SENSOR_DEFAULTS, self)
         if kind == "noise_burst":
             positive_number(f"{owner}.std", params["std"])
         if kind == "dropout" and not 0.0 < params["dropout_rate"] <= 1.0:
