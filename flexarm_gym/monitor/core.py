@@ -621,23 +621,16 @@ def lag_sample(has_lag, a0, a1, x0, x1, u0, u1):
 
 @register_jitable
 def _mat_mul(A, B, out):
-    """``out = A @ B`` (each entry summed over the inner index in order, from 0.0)."""
+    """``out = A @ B``, each entry summed over the inner index in order from 0.0.
+
+    The filter's products on its small matrices (a transpose is passed as a view, ``F.T``):
+    loops, not ``@``, so that every entry is the same sum in the same order on any build.
+    """
     for a in range(A.shape[0]):
         for b in range(B.shape[1]):
             acc = 0.0
             for c in range(A.shape[1]):
                 acc += A[a, c] * B[c, b]
-            out[a, b] = acc
-
-
-@register_jitable
-def _mat_mul_bt(A, B, out):
-    """``out = A @ B.T`` (each entry summed over the inner index in order, from 0.0)."""
-    for a in range(A.shape[0]):
-        for b in range(B.shape[0]):
-            acc = 0.0
-            for c in range(A.shape[1]):
-                acc += A[a, c] * B[b, c]
             out[a, b] = acc
 
 
@@ -710,14 +703,14 @@ def _ekf_sample(model, ekf, z, P, u0, u1, y, innovation, w, loads):
 
     # ---- covariance prediction P_pred = F P F^T + Q
     _mat_mul(F, P, T)
-    _mat_mul_bt(T, F, Pp)
+    _mat_mul(T, F.T, Pp)
     for a in range(nz):
         for b in range(nz):
             Pp[a, b] += Qm[a, b]
 
     # ---- update: S = H P H^T + R, K = P H^T S^-1 (Cholesky solve of the SPD 3x3 S)
     _mat_mul(H, Pp, HP)
-    _mat_mul_bt(HP, H, S)
+    _mat_mul(HP, H.T, S)
     for r in range(3):
         for s in range(3):
             S[r, s] += Rm[r, s]
@@ -754,8 +747,8 @@ def _ekf_sample(model, ekf, z, P, u0, u1, y, innovation, w, loads):
     _mat_mul(A, Pp, T)
     KR = HP.T
     _mat_mul(K, Rm, KR)
-    _mat_mul_bt(KR, K, Pp)
-    _mat_mul_bt(T, A, F)
+    _mat_mul(KR, K.T, Pp)
+    _mat_mul(T, A.T, F)
     for a in range(nz):
         for b in range(nz):
             F[a, b] += Pp[a, b]
