@@ -103,11 +103,7 @@ class Scenario:
             ValueError: If ``t`` is not a finite real number.
         """
         t = query_time("t", t)
-        out = np.zeros(2, dtype=bool)
-        for f in self.faults:
-            if f.is_active(t):
-                out[f.joint - 1] = True
-        return out
+        return _mask(2, [f.joint - 1 for f in self.faults if f.is_active(t)])
 
     def sensor_fault_active(self, t: float) -> np.ndarray:
         """Which sensors (:data:`SENSORS` order) have a fault acting at ``t``: (5,) bool.
@@ -118,11 +114,7 @@ class Scenario:
             ValueError: If ``t`` is not a finite real number.
         """
         t = query_time("t", t)
-        out = np.zeros(len(SENSORS), dtype=bool)
-        for f in self.sensor_faults:
-            if f.in_window(t):
-                out[f.index] = True
-        return out
+        return _mask(len(SENSORS), [f.index for f in self.sensor_faults if f.in_window(t)])
 
     def contact_active(self, t: float) -> np.ndarray:
         """Which links are in contact at ``t`` (some contact's window contains ``t``).
@@ -137,11 +129,7 @@ class Scenario:
             ValueError: If ``t`` is not a finite real number.
         """
         t = query_time("t", t)
-        out = np.zeros(2, dtype=bool)
-        for c in self.contacts:
-            if c.is_active(t):
-                out[c.link - 1] = True
-        return out
+        return _mask(2, [c.link - 1 for c in self.contacts if c.is_active(t)])
 
     def contact_loads(self, t: float) -> list[tuple[int, float, np.ndarray]]:
         """Return the loads of the contacts active at ``t``, for the dynamics.
@@ -366,3 +354,10 @@ class FaultRuntime:
             else:  # pragma: no cover - kinds are validated at construction
                 raise AssertionError(kind)
         return u
+
+
+def _mask(size: int, on: list[int]) -> np.ndarray:
+    """A (size,) bool array, True at the indices ``on`` (the joints, sensors or links acting)."""
+    out = np.zeros(size, dtype=bool)
+    out[on] = True
+    return out
