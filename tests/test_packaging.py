@@ -159,3 +159,40 @@ def test_saved_specs_with_the_old_entry_points_still_load():
         num_envs=2,
     )
     assert type(vec).__name__ == "FlexarmVectorEnv"
+
+
+#: Issue 22's bound on a compiled kernel's signature: state travels as a few packed groups
+#: (the model's arrays, the state, the contact slots...), not as lists of arrays.
+MAX_KERNEL_ARGUMENTS = 12
+
+
+def _compiled(node: ast.FunctionDef) -> bool:
+    """Whether a function is compiled by numba (``@nb.njit``, ``@njit(...)``, ``@register_jitable``)."""
+    for decorator in node.decorator_list:
+        target = decorator.func if isinstance(decorator, ast.Call) else decorator
+        name = target.attr if isinstance(target, ast.Attribute) else getattr(target, "id", "")
+        if name in ("njit", "jit", "register_jitable", "generated_jit"):
+            return True
+    return False
+
+
+def test_no_compiled_kernel_takes_more_than_a_dozen_arguments():
+    wide = []
+    for path in sorted((ROOT / "flexarm_gym").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            if isinstance(node, ast.FunctionDef) and _compiled(node):
+                args = node.args
+                count = len(args.posonlyargs) + len(args.args) + len(args.kwonlyargs)
+                if count > MAX_KERNEL_ARGUMENTS:
+                    wide.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name}: {count}")
+    assert not wide, "kernels with more than a dozen arguments:\n" + "\n".join(wide)
+
+
+def test_the_kernel_scan_sees_the_kernels():
+    """The scan above is not vacuous: it finds the engine's row kernel and the RK4 step."""
+    found = set()
+    for path in (ROOT / "flexarm_gym").rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            if isinstance(node, ast.FunctionDef) and _compiled(node):
+                found.add(node.name)
+    assert {"advance_rows", "rk4_step", "rk4_step_batch"} <= found
