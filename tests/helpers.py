@@ -7,6 +7,7 @@ import importlib
 import sys
 from types import ModuleType
 
+import numpy as np
 import yaml
 
 #: The info keys the env documents at reset and every step (its docstring's "Info").
@@ -68,3 +69,34 @@ def tiny_hyperparams(tmp_path, algo):
     path = tmp_path / f"{algo}.yml"
     path.write_text(yaml.safe_dump({f"Flexarm-v0-{flavour}": entry for flavour in FLAVOURS}))
     return path
+
+
+def step_in_lockstep(vec, singles, seed, steps, rng_seed, keys, rewards=True, check=None):
+    """Step the vector env and its N single envs with the same actions, asserting bit for bit.
+
+    Resets ``vec`` with ``seed`` and single env i with ``seed + i`` (the vector env's seeding),
+    then for ``steps`` steps draws actions uniform in [-0.5, 0.5) from ``rng_seed`` and
+    asserts, for each env whose episode has not ended, the same observation, reward (with
+    ``rewards``) and info ``keys``; ``check(i, env)``, if given, runs after env i's step. No
+    autoreset is emulated: an ended env is no longer compared. Returns the last vector info.
+    """
+    n = len(singles)
+    obs, info = vec.reset(seed=seed)
+    for i, env in enumerate(singles):
+        assert np.array_equal(obs[i], env.reset(seed=seed + i)[0])
+    rng = np.random.default_rng(rng_seed)
+    for _ in range(steps):
+        actions = rng.uniform(-0.5, 0.5, (n, 2)).astype(np.float32)
+        obs, reward, term, trunc, info = vec.step(actions)
+        for i, env in enumerate(singles):
+            if term[i] or trunc[i]:
+                continue
+            o, r, _, _, inf = env.step(actions[i])
+            assert np.array_equal(obs[i], o)
+            if rewards:
+                assert reward[i] == r
+            for key in keys:
+                assert np.array_equal(info[key][i], inf[key]), key
+            if check is not None:
+                check(i, env)
+    return info

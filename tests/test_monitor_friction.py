@@ -8,6 +8,7 @@ of the fit; the single and the vector env agree bit for bit; bad options are ref
 
 import numpy as np
 import pytest
+from helpers import step_in_lockstep
 from roundoff import residual_gaps
 
 from flexarm_gym.dynamics.plant_realism import JointFriction, lag_coefficient
@@ -166,20 +167,8 @@ def test_single_and_vector_env_agree_bit_for_bit_with_the_compensation(state_sou
     singles = [
         ResidualMonitor(FlexarmEnv(scenario="paper_case_1", **common), **monitor) for _ in range(n)
     ]
-    obs, _ = vec.reset(seed=5)
-    for i, env in enumerate(singles):
-        assert np.array_equal(obs[i], env.reset(seed=5 + i)[0])
-    rng = np.random.default_rng(3)
-    for _ in range(steps):
-        actions = rng.uniform(-0.5, 0.5, (n, 2)).astype(np.float32)
-        obs, _, term, trunc, info = vec.step(actions)
-        for i, env in enumerate(singles):
-            if term[i] or trunc[i]:
-                continue
-            o, _, _, _, inf = env.step(actions[i])
-            assert np.array_equal(obs[i], o)
-            for key in ("residual_full", "residual_peak", "threshold"):
-                assert np.array_equal(info[key][i], inf[key]), key
+    keys = ("residual_full", "residual_peak", "threshold")
+    step_in_lockstep(vec, singles, 5, steps, 3, keys, rewards=False)
 
 
 @pytest.mark.parametrize(

@@ -7,6 +7,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.envs.registration import EnvSpec
+from helpers import step_in_lockstep
 from scipy.integrate import solve_ivp
 
 import flexarm_gym  # noqa: F401
@@ -181,25 +182,14 @@ def test_single_and_vector_env_agree_bit_for_bit_with_a_four_mode_plant(name):
         return env if monitor is None else ResidualMonitor(env, **monitor)
 
     singles = [single() for _ in range(n)]
-    obs, _ = vec.reset(seed=7)
-    for i, env in enumerate(singles):
-        assert np.array_equal(obs[i], env.reset(seed=7 + i)[0])
-    rng = np.random.default_rng(2)
     keys = ["q", "qd", "y_tip", "tau_ext", "u_delivered", "sensor_readings"]
     keys += [] if monitor is None else ["residual", "residual_full"]
-    for _ in range(steps):
-        actions = rng.uniform(-0.5, 0.5, (n, 2)).astype(np.float32)
-        obs, reward, term, trunc, info = vec.step(actions)
-        measured_q = vec.last_measured_state[0]
-        for i, env in enumerate(singles):
-            if term[i] or trunc[i]:
-                continue
-            o, r, _, _, inf = env.step(actions[i])
-            assert np.array_equal(obs[i], o) and reward[i] == r
-            for key in keys:
-                assert np.array_equal(info[key][i], inf[key]), key
-            samples = env.unwrapped.last_samples
-            assert np.array_equal(measured_q[i, : len(samples.q)], samples.q)
+
+    def samples_are_the_measured_state(i, env):
+        samples = env.unwrapped.last_samples
+        assert np.array_equal(vec.last_measured_state[0][i, : len(samples.q)], samples.q)
+
+    info = step_in_lockstep(vec, singles, 7, steps, 2, keys, check=samples_are_the_measured_state)
     assert vec.get_attr("q")[0].shape == (6,) and info["q"].shape == (n, 4)
 
 

@@ -4,6 +4,7 @@ against an independent computation, and the same in the single and the vector en
 import gymnasium as gym
 import numpy as np
 import pytest
+from helpers import step_in_lockstep
 from scipy.integrate import simpson, solve_ivp
 
 import flexarm_gym  # noqa: F401
@@ -324,20 +325,8 @@ def test_single_and_vector_env_agree_bit_for_bit(kwargs):
     singles = [
         ResidualMonitor(FlexarmEnv(scenario="paper_case_1", **common), **monitor) for _ in range(n)
     ]
-    obs, _ = vec.reset(seed=5)
-    for i, env in enumerate(singles):
-        assert np.array_equal(obs[i], env.reset(seed=5 + i)[0])
-    rng = np.random.default_rng(3)
-    for _ in range(steps):
-        actions = rng.uniform(-0.5, 0.5, (n, 2)).astype(np.float32)
-        obs, reward, term, trunc, info = vec.step(actions)
-        for i, env in enumerate(singles):
-            if term[i] or trunc[i]:
-                continue
-            o, r, _, _, inf = env.step(actions[i])
-            assert np.array_equal(obs[i], o) and reward[i] == r
-            for key in ("q", "qd", "u_delivered", "u_commanded", "residual"):
-                assert np.array_equal(info[key][i], inf[key]), key
+    keys = ("q", "qd", "u_delivered", "u_commanded", "residual")
+    step_in_lockstep(vec, singles, 5, steps, 3, keys)
 
 
 def test_the_paper_monitor_reads_the_unmodelled_friction():
