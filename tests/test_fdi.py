@@ -98,8 +98,8 @@ def test_detections_never_see_the_ground_truth(small_ideal):
             return np.zeros(n, bool), np.zeros(n, np.int64), np.zeros(n)
 
     run_detector(Spy(), small_ideal)
-    assert seen[0] == (Readings, ("outputs", "q", "qd", "n_samples", "first_sample"), (8, 2),
-                       (8,))  # fmt: skip
+    fields = ("outputs", "q", "qd", "n_samples", "first_sample", "rates")
+    assert seen[0] == (Readings, fields, (8, 2), (8,))
 
 
 # ---------------------------------------------------------------------------- the data

@@ -348,7 +348,8 @@ def labelled_data_dataset(
     step: the observation is the reading at the step's end (theta_c1, theta_c2, y_tip; the
     reset reading first), the action the commanded torque (N m), the reward 0. The infos
     (one entry per observation) hold every sensor sample of the step (``samples``, (K, 3),
-    the reset reading repeated at the reset), the time (s), the ground truth of the
+    the reset reading repeated at the reset), the motor-rate readings likewise
+    (``rate_samples``, (K, 2), where the split has them), the time (s), the ground truth of the
     benchmark's labels (``labels_active``, (len(LABELS),) bool, the step's ``active`` row;
     ``label``, the first event's code while it holds: what the protocol scores) and, where
     the setting measures it, ``q`` and ``qd`` at the step's end. The labels are the sensor
@@ -394,6 +395,11 @@ def labelled_data_dataset(
             ),
             "label": np.concatenate([[0], labels[e, :n]]).astype(np.int64),
         }
+        if data.rates is not None:
+            rates = data.rates[e, : n * k + 1]
+            infos["rate_samples"] = np.concatenate(
+                [np.repeat(rates[:1][None], k, axis=1), rates[1:].reshape(n, k, 2)]
+            )
         if data.q is not None:
             infos["q"] = data.q[e, : n * k + 1 : k]
             infos["qd"] = data.qd[e, : n * k + 1 : k]

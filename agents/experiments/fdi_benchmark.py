@@ -308,6 +308,7 @@ def _stack(parts: Sequence[tuple[LabelledData, DetectorTrace]]) -> tuple[Labelle
     data = LabelledData(
         cat("outputs"), cat("q"), cat("qd"), cat("u"), cat("t"), cat("active"), cat("length"),
         cat("event_label"), cat("onset"), cat("scenario"), cat("seed"), dict(datas[0].meta),
+        cat("rates"),
     )  # fmt: skip
     trace = DetectorTrace(*(np.concatenate([getattr(t, f) for _, t in parts])
                             for f in DetectorTrace._fields))  # fmt: skip

@@ -38,6 +38,7 @@ from flexarm_gym.sim.measurement import (
     SensorFaultRuntime,
     StepSamples,
     apply_sensor_faults,
+    rate_outputs,
     sensor_outputs,
     spawn,
 )
@@ -424,7 +425,9 @@ class FlexarmEnv(gym.Env):
         # and then step() takes the path it always took, at no cost.
         self._measuring = self.measurement.measuring
         self._sample_rngs: list[np.random.Generator | None] = [None]
+        self._rate_rngs: list[np.random.Generator | None] = [None]
         self._last_reading = np.zeros((1, 3))
+        self._last_rate = np.zeros((1, 2))
         self._active = np.ones(1, dtype=np.bool_)
         self._limit = (float(self.torque_limit[0]), float(self.torque_limit[1]))
         self._sample_offsets = np.arange(self.action_repeat + 1)
@@ -455,6 +458,7 @@ class FlexarmEnv(gym.Env):
         self._sample_count = 1
         self._first_substep = np.zeros(1, dtype=np.int64)
         self._readings: np.ndarray | None = None
+        self._rates: np.ndarray | None = None
 
     # ------------------------------------------------------------------ properties
 
@@ -541,6 +545,7 @@ class FlexarmEnv(gym.Env):
             self._engine.set_plant(0, episode.plant)
             self.task = self.settings.task(episode.plant)
         self._sample_rngs[0] = episode.sample_rng
+        self._rate_rngs[0] = episode.rate_rng
         sensor_faults = episode.scenario.sensor_faults
         self._sensor_runtime = SensorFaultRuntime(sensor_faults) if sensor_faults else None
         self._faulty = None
@@ -654,29 +659,40 @@ class FlexarmEnv(gym.Env):
         self._samples = None
         self._have_samples = True
         self._readings = None
+        self._rates = None
         if not self._measuring and self._sensor_runtime is None:
             return None
         # The readings are drawn, and the sensor faults applied, now: the step's draws.
         q = data.samples_q[0, :count].copy()
         qd = data.samples_qd[0, :count].copy()
         outputs = sensor_outputs(self._engine.sensor_maps, q[None])
-        noise = None
+        rates = rate_outputs(self._engine.sensor_maps, qd[None])
+        noise = rate_noise = None
         if self._measuring:
+            counts = np.array([count])
+            previous = u_commanded is not None
             readings, noise = self.measurement.read(
-                outputs, np.array([count]), [self.np_random], self._sample_rngs,
-                None if u_commanded is None else self._last_reading,
+                outputs, counts, [self.np_random], self._sample_rngs,
+                self._last_reading if previous else None,
             )  # fmt: skip
             outputs = readings
+            rates, rate_noise = self.measurement.read_rates(
+                rates, counts, self._rate_rngs, noise, self._last_rate if previous else None
+            )
         if self._sensor_runtime is not None:
             self._faulty = apply_sensor_faults(
                 self._sensor_runtime, self.task.C[0], first, self.sim_dt, q, qd, outputs[0],
                 None if noise is None else noise[0],
                 None if u_commanded is None else self._faulty, self.model.n_modes,
+                None if rate_noise is None else rate_noise[0],
             )  # fmt: skip
             outputs = self._faulty.readings[None]
+            rates = self._faulty.rates[None]
         if self._measuring:
             self._last_reading = outputs[:, -1].copy()
+            self._last_rate = rates[:, -1].copy()
         self._readings = outputs
+        self._rates = rates
         return noise
 
     @property
@@ -700,6 +716,12 @@ class FlexarmEnv(gym.Env):
                 outputs = sensor_outputs(
                     self._engine.sensor_maps, data.samples_q[0, :count].copy()[None]
                 )
+            rates = self._rates
+            if rates is None:
+                # The true rates likewise.
+                rates = rate_outputs(
+                    self._engine.sensor_maps, data.samples_qd[0, :count].copy()[None]
+                )
             u_held = np.empty((count - 1, 2))
             u_held[:] = data.u_commanded[0]
             self._samples = StepSamples(
@@ -709,6 +731,7 @@ class FlexarmEnv(gym.Env):
                 qd=qd,
                 u_commanded=u_held,
                 outputs=outputs[0],
+                rates=rates[0],
             )
         return self._samples
 
@@ -816,6 +839,7 @@ class EpisodeStart:
     model_error: dict[str, np.ndarray] | None
     plant: FlexarmModel
     sample_rng: np.random.Generator | None
+    rate_rng: np.random.Generator | None = None
 
     def model_error_info(self) -> dict[str, Any]:
         """The reset info's ``plant_model_error``: plain floats and lists (for logs)."""
@@ -868,4 +892,7 @@ def start_episode(
     errors = measurement.draw_model_error(model, rng)
     plant = model if errors is None else measurement.plant(model, errors)
     sample_rng = spawn(rng) if measurement.measuring else None
-    return EpisodeStart(scenario, q, qd, errors, plant, sample_rng)
+    # The rate readings' noise: a child of the readings' child, so that neither the env's
+    # generator nor the readings' draws move.
+    rate_rng = spawn(sample_rng) if sample_rng is not None and measurement.rate_std.any() else None
+    return EpisodeStart(scenario, q, qd, errors, plant, sample_rng, rate_rng)

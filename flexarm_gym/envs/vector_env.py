@@ -55,6 +55,7 @@ from flexarm_gym.sim.measurement import (
     FaultyReadings,
     SensorFaultRuntime,
     apply_sensor_faults,
+    rate_outputs,
     sensor_outputs,
 )
 from flexarm_gym.sim.task import TaskData, measure
@@ -293,12 +294,15 @@ class FlexarmVectorEnv(VectorEnv):
         self.plant_models = [plant] * n
         self._measuring = self.measurement.measuring
         self._sample_rngs: list[np.random.Generator | None] = [None] * n
+        self._rate_rngs: list[np.random.Generator | None] = [None] * n
         self._last_reading = np.zeros((n, 3))
+        self._last_rate = np.zeros((n, 2))
         # The observation noise each env's last reading decided (outputs mode, measuring).
         self._obs_noise = (
             np.zeros((n, 5)) if self._measuring and settings.observation_mode == "outputs" else None
         )
         self._readings: np.ndarray | None = np.full((n, settings.action_repeat + 1, 3), np.nan)
+        self._rates: np.ndarray | None = np.full((n, settings.action_repeat + 1, 2), np.nan)
         self.last_reading_counts = np.zeros(n, dtype=np.int64)
         self._steps = np.zeros(n, dtype=np.int64)
         self._needs_reset = np.zeros(n, dtype=np.bool_)
@@ -666,6 +670,7 @@ class FlexarmVectorEnv(VectorEnv):
                     (int(i), {"plant_model_error": episode.model_error_info()})
                 )
             self._sample_rngs[i] = episode.sample_rng
+            self._rate_rngs[i] = episode.rate_rng
             faults = episode.scenario.sensor_faults
             self._n_sensor_fault_envs += bool(faults) - (self._sensor_runtimes[i] is not None)
             self._sensor_runtimes[i] = SensorFaultRuntime(faults) if faults else None
@@ -698,6 +703,21 @@ class FlexarmVectorEnv(VectorEnv):
                 self._engine.sensor_maps, self._data.samples_q, self.last_reading_counts
             )
         return self._readings
+
+    @property
+    def last_rate_readings(self) -> np.ndarray:
+        """Per-sample motor-rate readings (N, action_repeat + 1, 2) (theta_c1, theta_c2 rate).
+
+        Rows as :attr:`last_readings`: noisy (``sensor_noise``'s ``theta_c_rate``) and faulty
+        as the settings and the scenario say, the last valid row the rate the ``"outputs"``
+        observation reads (:meth:`flexarm_gym.sim.measurement.MeasurementModel.read_rates`).
+        """
+        if self._rates is None:
+            # Without noise or sensor faults: the true rates, computed when asked for.
+            self._rates = rate_outputs(
+                self._engine.sensor_maps, self._data.samples_qd, self.last_reading_counts
+            )
+        return self._rates
 
     @property
     def last_measured_state(self) -> tuple[np.ndarray, np.ndarray]:
@@ -747,38 +767,49 @@ class FlexarmVectorEnv(VectorEnv):
             all_counts[rows] = counts
         faulty_envs = self._n_sensor_fault_envs > 0
         if not self._measuring and not faulty_envs:
-            self.last_reading_counts, self._readings = all_counts, None
+            self.last_reading_counts, self._readings, self._rates = all_counts, None, None
             self._measured_samples = None
             return
         samples = data.samples_q if rows is None else data.samples_q[rows]
+        samples_qd = data.samples_qd if rows is None else data.samples_qd[rows]
         maps = self._engine.sensor_maps
         if rows is not None and maps.shape[0] > 1:
             maps = maps[rows]
         # NaN after each env's valid samples (sample 0 only, after a reset).
         outputs = sensor_outputs(maps, samples, counts)
+        rates = rate_outputs(maps, samples_qd, counts)
         take = slice(None) if rows is None else rows
         envs = range(self.num_envs) if rows is None else rows
-        noise = None
+        noise = rate_noise = None
         if self._measuring:
             outputs, noise = self.measurement.read(
                 outputs, counts, [self._rngs[i] for i in envs],
                 [self._sample_rngs[i] for i in envs],
                 None if reset else self._last_reading[take],
             )  # fmt: skip
+            rates, rate_noise = self.measurement.read_rates(
+                rates, counts, [self._rate_rngs[i] for i in envs], noise,
+                None if reset else self._last_rate[take],
+            )  # fmt: skip
         if faulty_envs:
-            self._apply_sensor_faults(envs, outputs, counts, noise, reset)
+            self._apply_sensor_faults(envs, outputs, counts, noise, reset, rates, rate_noise)
         else:
             self._measured_samples = None
         if self._measuring:
-            self._last_reading[take] = outputs[np.arange(len(counts)), counts - 1]
+            last = (np.arange(len(counts)), counts - 1)
+            self._last_reading[take] = outputs[last]
+            self._last_rate[take] = rates[last]
         if self._obs_noise is not None:
             self._obs_noise[take] = noise
         if rows is None:
-            readings = outputs
+            readings, rate_readings = outputs, rates
         else:
             readings = self.last_readings.copy()
             readings[rows] = outputs
+            rate_readings = self.last_rate_readings.copy()
+            rate_readings[rows] = rates
         self.last_reading_counts, self._readings = all_counts, readings
+        self._rates = rate_readings
 
     def _apply_sensor_faults(
         self,
@@ -787,8 +818,10 @@ class FlexarmVectorEnv(VectorEnv):
         counts: np.ndarray,
         noise: np.ndarray | None,
         reset: bool,
+        rates: np.ndarray,
+        rate_noise: np.ndarray | None,
     ) -> None:
-        """The sensor faults of the envs ``envs`` on their readings ``outputs`` (in place).
+        """The sensor faults of the envs ``envs`` on their readings ``outputs`` and ``rates``.
 
         The one implementation of both envs
         (:func:`flexarm_gym.sim.measurement.apply_sensor_faults`), env by env; the measured samples
@@ -811,9 +844,11 @@ class FlexarmVectorEnv(VectorEnv):
                 else int(data.n_done[i])), self.settings.sim_dt, data.samples_q[i, :c],
                 data.samples_qd[i, :c], outputs[m, :c], None if noise is None else noise[m],
                 None if reset else self._faulty[i], self.model.n_modes,
+                None if rate_noise is None else rate_noise[m, :c],
             )  # fmt: skip
             self._faulty[i] = result
             outputs[m, :c] = result.readings
+            rates[m, :c] = result.rates
             mq[i, :c], mqd[i, :c] = result.q, result.qd
 
     def step(

@@ -5,9 +5,9 @@
 control.pd_action` on the observation, as a real controller acts on its readings) and keeps,
 as plain arrays (:class:`LabelledData`, saved and loaded as ``.npz``):
 
-* what a detector may read: the sensor readings of every 1 ms sample (``outputs``, and the
-  measured full state ``q``, ``qd`` where the setting measures it), the commanded torque and
-  the time of every control step;
+* what a detector may read: the sensor readings of every 1 ms sample (``outputs``, the
+  motor-rate readings ``rates``, and the measured full state ``q``, ``qd`` where the setting
+  measures it), the commanded torque and the time of every control step;
 * the ground truth, never handed to a detector: per step, which labels hold
   (:data:`flexarm_gym.fdi.labels.LABELS`), from the env's infos only (``fault_active``,
   ``contact_active``, ``sensor_fault_active``); per episode, the first event's label (the
@@ -207,6 +207,8 @@ class LabelledData:
         seed: (E,) int, each episode's seed.
         meta: What was run: ``env_kwargs``, ``sim_dt``, ``action_repeat``, ``duration``,
             ``model`` (the nominal model's dict, or None for the default), ``split``.
+        rates: (E, 1 + S K, 2) motor-rate readings of every sample (rad/s), or None (a file
+            saved before they were recorded).
     """
 
     outputs: np.ndarray
@@ -221,6 +223,7 @@ class LabelledData:
     scenario: np.ndarray
     seed: np.ndarray
     meta: dict[str, Any] = field(default_factory=dict)
+    rates: np.ndarray | None = None
 
     @property
     def n_episodes(self) -> int:
@@ -254,6 +257,7 @@ class LabelledData:
             None if self.qd is None else self.qd[rows, window],
             np.full(n, k, dtype=np.int64),
             np.full(n, step * k, dtype=np.int64),
+            None if self.rates is None else self.rates[rows, window],
         )
 
     def reset_readings(self, rows: slice | np.ndarray = slice(None)) -> Readings:
@@ -265,6 +269,7 @@ class LabelledData:
             None if self.qd is None else self.qd[rows, :1],
             np.zeros(n, dtype=np.int64),
             np.zeros(n, dtype=np.int64),
+            None if self.rates is None else self.rates[rows, :1],
         )
 
     def subset(self, rows: np.ndarray) -> LabelledData:
@@ -276,7 +281,7 @@ class LabelledData:
         return LabelledData(
             take(self.outputs), take(self.q), take(self.qd), take(self.u), take(self.t),
             take(self.active), take(self.length), take(self.event_label), take(self.onset),
-            take(self.scenario), take(self.seed), dict(self.meta),
+            take(self.scenario), take(self.seed), dict(self.meta), take(self.rates),
         )  # fmt: skip
 
     def save(self, path: Path | str) -> None:
@@ -295,6 +300,7 @@ class LabelledData:
                 "onset",
                 "scenario",
                 "seed",
+                "rates",
             )  # fmt: skip
             if getattr(self, name) is not None
         }
@@ -310,7 +316,7 @@ class LabelledData:
             return cls(
                 get["outputs"], get.get("q"), get.get("qd"), get["u"], get["t"], get["active"],
                 get["length"], get["event_label"], get["onset"], get["scenario"], get["seed"],
-                json.loads(str(z["meta"])),
+                json.loads(str(z["meta"])), get.get("rates"),
             )  # fmt: skip
 
 
@@ -362,7 +368,7 @@ def generate(
     meta = {**first.meta, "split": split}
     return LabelledData(
         cat("outputs"), cat("q"), cat("qd"), cat("u"), cat("t"), cat("active"), cat("length"),
-        cat("event_label"), cat("onset"), cat("scenario"), cat("seed"), meta,
+        cat("event_label"), cat("onset"), cat("scenario"), cat("seed"), meta, cat("rates"),
     )  # fmt: skip
 
 
@@ -389,6 +395,7 @@ def _generate_batch(
     nq = env.model.nq
     samples = 1 + steps * k
     outputs = np.zeros((n, samples, 3))
+    rates = np.zeros((n, samples, 2))
     q = np.zeros((n, samples, nq)) if full_state else None
     qd = np.zeros((n, samples, nq)) if full_state else None
     u = np.zeros((n, steps, 2))
@@ -397,6 +404,7 @@ def _generate_batch(
     length = np.full(n, steps, dtype=np.int64)
     obs, _ = env.reset(seed=seeds)
     outputs[:, 0] = env.last_readings[:, 0]
+    rates[:, 0] = env.last_rate_readings[:, 0]
     if full_state:
         mq, mqd = env.last_measured_state
         q[:, 0], qd[:, 0] = mq[:, 0], mqd[:, 0]
@@ -408,6 +416,7 @@ def _generate_batch(
         obs, _, terminated, truncated, info = env.step(action)
         window = slice(j * k + 1, (j + 1) * k + 1)
         outputs[:, window] = env.last_readings[:, 1 : k + 1]
+        rates[:, window] = env.last_rate_readings[:, 1 : k + 1]
         if full_state:
             mq, mqd = env.last_measured_state
             q[:, window], qd[:, window] = mq[:, 1 : k + 1], mqd[:, 1 : k + 1]
@@ -445,6 +454,7 @@ def _generate_batch(
     return LabelledData(
         outputs, q, qd, u, t, active, length, event_label, onset,
         np.array([s.to_json() for s in scenarios]), np.array(seeds, dtype=np.int64), meta,
+        rates,
     )  # fmt: skip
 
 

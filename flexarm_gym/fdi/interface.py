@@ -4,7 +4,8 @@ Close to the conventions of scikit-learn, PyOD and aeon: hyperparameters go to t
 constructor; :meth:`Detector.fit` learns from training data and returns the detector;
 then, per episode, :meth:`Detector.reset` and, every control step, :meth:`Detector.update`
 with what a real controller has at that moment: the sensor readings of the step
-(:class:`Readings`), the torque it commanded and the time. Nothing of the ground truth
+(:class:`Readings`: the encoders, the tip sensor and the motor-rate sensors), the torque it
+commanded and the time. Nothing of the ground truth
 (the scenario, the true state under sensor faults, the labels) reaches a detector.
 
 ``update`` returns a :class:`Detection` per env:
@@ -51,6 +52,11 @@ class Readings(NamedTuple):
         qd: (N, K+1, nq) the measured velocities, or None likewise.
         n_samples: (N,) int64, the new samples of each env (K; 0 for an env not stepped).
         first_sample: (N,) int64, the index of row 0's sample since the episode's start.
+        rates: (N, K+1, 2) the motor-rate readings (theta_c1 and theta_c2 rate, rad/s: the
+            velocity readings the controller acts on; the last row is the observation's),
+            noisy and faulty as the setting says, or None (data recorded without them).
+            Last, with a default, so that a detector or a caller written before it (by
+            field name, or building ``Readings`` from the first five) works unchanged.
     """
 
     outputs: np.ndarray
@@ -58,6 +64,7 @@ class Readings(NamedTuple):
     qd: np.ndarray | None
     n_samples: np.ndarray
     first_sample: np.ndarray
+    rates: np.ndarray | None = None
 
 
 class Detection(NamedTuple):

@@ -8,6 +8,8 @@ the vector env draw and read the same numbers:
   ``model_error``) and the observation mode they act in;
 * :meth:`MeasurementModel.read`: the readings (theta_c1, theta_c2, y_tip) of every sensor
   sample of a step, noisy and quantized, and the observation's noise;
+* :meth:`MeasurementModel.read_rates`: the motor-rate readings (theta_c1 rate, theta_c2
+  rate) of every sample, noisy (:func:`rate_outputs` their true values);
 * :meth:`MeasurementModel.draw_plant`: a plant drawn around the nominal model;
 * :class:`SensorFaultRuntime` and :func:`apply_sensor_faults`: a scenario's sensor faults
   (:class:`flexarm_gym.scenario.SensorFault`) on the readings of every sample, and the
@@ -146,6 +148,17 @@ def sensor_outputs(
     return out
 
 
+def rate_outputs(
+    maps: np.ndarray, samples_qd: np.ndarray, counts: np.ndarray | None = None
+) -> np.ndarray:
+    """Noise-free motor-rate outputs (theta_c1 rate, theta_c2 rate) of samples: (N, S, 2).
+
+    The output map (7) is linear, so the rates are the encoder rows of the same
+    :func:`sensor_map` applied to the velocities (``maps`` as in :func:`sensor_outputs`).
+    """
+    return sensor_outputs(maps, samples_qd, counts)[..., :2]
+
+
 @nb.njit(cache=True)
 def _sensor_outputs(maps, samples_q, counts, out):
     n_env, n_samples, nq = samples_q.shape
@@ -210,6 +223,13 @@ class MeasurementModel:
         if self.sensor_noise is None:
             return np.zeros(3)
         return self.sensor_noise[READING_ROWS]
+
+    @property
+    def rate_std(self) -> np.ndarray:
+        """Noise std (2,) of the motor-rate readings."""
+        if self.sensor_noise is None:
+            return np.zeros(2)
+        return self.sensor_noise[RATE_ROWS]
 
     @property
     def resolution(self) -> np.ndarray | None:
@@ -313,6 +333,52 @@ class MeasurementModel:
             if len(fix):
                 draw[np.ix_(fix, READING_ROWS)] = readings[fix, last[fix]] - outputs[fix, last[fix]]
         return readings, draw
+
+    def read_rates(
+        self,
+        true_rates: np.ndarray,
+        counts: np.ndarray,
+        rate_rngs: list[np.random.Generator | None],
+        obs_noise: np.ndarray | None,
+        previous: np.ndarray | None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The motor-rate readings of M envs' samples, and the noise drawn for them.
+
+        The rate sensors are sampled with the encoders. The last sample's noise is the
+        observation's draw in ``"outputs"`` mode (``obs_noise``: the rate the controller
+        reads is the last reading); the other new samples, and every new sample in
+        ``"full_state"`` mode, draw from the env's rate generator (spawned at reset from the
+        readings' child, so no other draw moves). Rates are not quantized (the quantization
+        options are the encoders' and the tip sensor's).
+
+        Args:
+            true_rates: (M, S, 2) noise-free rates (:func:`rate_outputs`).
+            counts: Valid samples per env (M,), at least 1.
+            rate_rngs: The envs' rate generators (None where no rate noise is drawn).
+            obs_noise: The observation's noise (M, 5) in ``"outputs"`` mode, or None.
+            previous: The envs' last rate readings (M, 2) when sample 0 is the previous
+                step's last sample; None at a reset.
+
+        Returns:
+            ``readings`` (M, S, 2), and ``drawn`` (M, S, 2): the noise from the rate
+            generators alone (what :func:`apply_sensor_faults` adds where faults act).
+        """
+        drawn = np.zeros_like(true_rates)
+        start = 0 if previous is None else 1
+        fresh = counts - start
+        std = self.rate_std
+        if std.any():
+            from_child = fresh - 1 if obs_noise is not None else fresh
+            for e in np.flatnonzero(from_child > 0):
+                k = int(from_child[e])
+                drawn[e, start : start + k] = rate_rngs[e].normal(0.0, 1.0, (k, 2)) * std
+        readings = true_rates + drawn
+        if obs_noise is not None:
+            take = np.flatnonzero(fresh > 0)
+            readings[take, counts[take] - 1] += obs_noise[take][:, RATE_ROWS]
+        if previous is not None:
+            readings[:, 0] = previous
+        return readings, drawn
 
 
 # ---------------------------------------------------------------------- sensor faults
@@ -457,6 +523,7 @@ class FaultyReadings:
 
     Attributes:
         readings: Per-sample readings (theta_c1, theta_c2, y_tip) (K, 3), faulty.
+        rates: Per-sample motor-rate readings (theta_c1 rate, theta_c2 rate) (K, 2), faulty.
         q, qd: The measured state at the samples (K, nq): the true state moved by the
             faults' change of the readings.
         last: The 5 measurements of the last sample, faulty (5,).
@@ -465,6 +532,7 @@ class FaultyReadings:
     """
 
     readings: np.ndarray
+    rates: np.ndarray
     q: np.ndarray
     qd: np.ndarray
     last: np.ndarray
@@ -483,14 +551,16 @@ def apply_sensor_faults(
     obs_noise: np.ndarray | None,
     previous: FaultyReadings | None,
     measured_modes: int | None = None,
+    rate_noise: np.ndarray | None = None,
 ) -> FaultyReadings:
     """Apply an env's sensor faults to one step's samples: the one place both envs call.
 
     The faults act on what the sensors deliver (after noise and quantization). The readings
     of the rates are the true rates of the samples, plus the observation's rate noise at the
-    last one. The measured state is the true state moved by the faults' change of the
-    readings (:func:`measured_state_map` for the positions, the motor rates directly); the
-    sensor noise itself stays out of it, as without faults.
+    last one and ``rate_noise`` at the others (:meth:`MeasurementModel.read_rates`). The
+    measured state is the true state moved by the faults' change of the readings
+    (:func:`measured_state_map` for the positions, the motor rates directly); the sensor
+    noise itself stays out of it, as without faults.
 
     Args:
         runtime: The env's sensor fault runtime.
@@ -506,6 +576,8 @@ def apply_sensor_faults(
             a reset (sample 0 is new).
         measured_modes: The nominal model's modes, when the plant has more
             (:func:`measured_state_map`); None: all of the plant's.
+        rate_noise: The rate readings' noise (K, 2) besides the observation's
+            (:meth:`MeasurementModel.read_rates`' ``drawn``), or None (none).
     """
     nq = q.shape[1]
     count = q.shape[0]
@@ -515,6 +587,8 @@ def apply_sensor_faults(
     pre[:, RATE_ROWS] = qd @ C[RATE_ROWS, nq:].T
     if obs_noise is not None:
         pre[-1, RATE_ROWS] += obs_noise[RATE_ROWS]
+    if rate_noise is not None:
+        pre[:, RATE_ROWS] += rate_noise
     faulty = pre.copy()
     substeps = first_substep + np.arange(start, count)
     faulty[start:] = runtime.apply(substeps, dt, pre[start:])
@@ -527,6 +601,7 @@ def apply_sensor_faults(
     qd_meas[:, 0:2] += delta[:, RATE_ROWS]
     return FaultyReadings(
         readings=np.ascontiguousarray(faulty[:, READING_ROWS]),
+        rates=np.ascontiguousarray(faulty[:, RATE_ROWS]),
         q=q_meas,
         qd=qd_meas,
         last=faulty[-1].copy(),
@@ -557,6 +632,9 @@ class StepSamples:
             readings (one reading per sample time: sample 0 repeats the previous step's last
             reading), and with the scenario's sensor faults, the faulty readings; the noise
             stays out of ``q`` and ``qd``.
+        rates: What the motor-rate sensors read at each sample (theta_c1 rate, theta_c2
+            rate, rad/s), (k+1, 2): noisy (``sensor_noise``'s ``theta_c_rate``) and faulty
+            likewise; the last one is the rate in the ``"outputs"`` observation.
     """
 
     first_substep: int
@@ -565,3 +643,4 @@ class StepSamples:
     qd: np.ndarray
     u_commanded: np.ndarray
     outputs: np.ndarray
+    rates: np.ndarray
