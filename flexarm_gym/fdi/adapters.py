@@ -52,9 +52,16 @@ from flexarm_gym.dynamics.plant_realism import DEFAULT_SMOOTHING_VELOCITY
 from flexarm_gym.fdi import labels as L
 from flexarm_gym.fdi.interface import Detection, Detector, Readings, reset_mask
 from flexarm_gym.monitor.calibration import calibrate_thresholds, extreme_value_thresholds
-from flexarm_gym.monitor.core import MonitorCore, MonitorSettings
+from flexarm_gym.monitor.core import MAX_SENSOR_THRESHOLD, MonitorCore, MonitorSettings
 from flexarm_gym.monitor.friction_fit import FrictionFit
-from flexarm_gym.monitor.sensor_check import SENSOR_DIAGNOSIS_LABELS
+from flexarm_gym.monitor.sensor_check import (
+    JUMP_LEVEL_FLOOR,
+    RATE_EVIDENCE_WINDOW,
+    RATE_THRESHOLD_FLOOR,
+    SENSOR_DIAGNOSIS_LABELS,
+    RateCheck,
+    TipJumpCheck,
+)
 from flexarm_gym.scenario import SENSORS
 
 if TYPE_CHECKING:
@@ -226,8 +233,7 @@ class MonitorDetector(Detector):
             ratio = core.step_peak / core.reported[:, :2]
         score = np.nan_to_num(ratio, nan=0.0, posinf=0.0).max(axis=1)
         first = core.first_detection.copy()
-        sensor_codes = core.sensor_check.codes
-        sensor_time = core.sensor_check.detection_time
+        sensor_codes, sensor_time = self._sensor_findings(readings)
         # The paper's monitor (its isolation rule) has no sensor check: its residual alone.
         alarm_time = first if self.labels == "isolation" else np.minimum(first, sensor_time)
         diverged = core.diverged
@@ -241,6 +247,14 @@ class MonitorDetector(Detector):
         named = now != L.NONE
         self._label[named] = now[named]
         return Detection(alarm, self._label.copy(), score, alarm_time)
+
+    def _sensor_findings(self, readings: Readings) -> tuple[np.ndarray, np.ndarray]:
+        """The named sensor (codes of ``SENSOR_DIAGNOSIS_LABELS``, -1: none) and its time.
+
+        The monitor's sensor check; :class:`CompensatedMonitorDetector` adds its rate check.
+        """
+        check = self.core.sensor_check
+        return check.codes, check.detection_time
 
     def _advance(self, readings: Readings, commanded_torque: np.ndarray) -> None:
         """Run the monitor core over the step's samples (no labels, no scores)."""
@@ -369,7 +383,27 @@ class CompensatedMonitorDetector(MonitorDetector):
        (:func:`flexarm_gym.monitor.calibration.extreme_value_thresholds`): the validation
        split's few episodes, most observed only until their onset, cannot hold a 1 %
        episode rate empirically, and the tail's width is the calibration's own statistics
-       (no factor tuned on the test).
+       (no factor tuned on the test);
+    4. the sensor checks, on the same fault-free steps and by the same Gumbel tail, each at
+       ``sensor_false_alarm_rate``: the monitor's sensor check
+       (:mod:`flexarm_gym.monitor.sensor_check`; one ``sensor_threshold`` for its three
+       rows, from their step-end values) and, where the readings have the motor rates
+       (:attr:`~flexarm_gym.fdi.interface.Readings.rates`), the motor-rate check
+       (:class:`~flexarm_gym.monitor.sensor_check.RateCheck`: its thresholds per motor, and
+       its jump levels at the tail of the largest ``|rho|`` over an evidence window; never
+       below the check's floors,
+       :data:`~flexarm_gym.monitor.sensor_check.RATE_THRESHOLD_FLOOR` and
+       :data:`~flexarm_gym.monitor.sensor_check.JUMP_LEVEL_FLOOR`), and with the observer
+       the tip check (:class:`~flexarm_gym.monitor.sensor_check.TipJumpCheck`: the tip
+       reading's change against the filter's tip-rate estimate, sample by sample, its level
+       at the tail of its step maxima).
+
+    The rate and tip checks then run beside the monitor: the first to name a sensor (the
+    monitor's sensor check included) raises the alarm and gives the label, overriding the
+    residual's as the monitor's sensor check does. The rate check names a sensor no
+    residual sees (a rate bias only changes the command the monitor knows) and an encoder
+    bias at its jump, before the residual crosses; the tip check a tip-sensor bias at its
+    jump, which the low-passed check sees only when large.
 
     Args:
         monitor: The monitor's options (as :class:`MonitorDetector`'s); ``friction``,
@@ -381,10 +415,18 @@ class CompensatedMonitorDetector(MonitorDetector):
         tail: ``"gumbel"`` (the block maxima's extreme-value tail) or ``"empirical"`` (the
             largest per-episode excess, as the measured-output study calibrates; use it
             with ``margin=1.25``).
+        sensor_false_alarm_rate: Each sensor check's episode false-alarm rate, in (0, 1);
+            None: a tenth of ``false_alarm_rate``, so that the three alarms together stay
+            within 1.2 times it.
 
     Attributes:
         fitted_friction: The identified ``friction`` option (after :meth:`fit`), or None.
         fitted_thresholds: The calibrated bases (2,) (N m), or None.
+        fitted_sensor_threshold: The monitor's calibrated ``sensor_threshold`` (rad/s).
+        fitted_rate_thresholds: The rate check's thresholds (2,) (rad/s), or None (no
+            rates in the data).
+        fitted_jump_levels: The rate check's jump levels (2,) (rad), or None.
+        fitted_tip_level: The tip check's jump level (rad), or None (no observer).
     """
 
     def __init__(
@@ -396,6 +438,7 @@ class CompensatedMonitorDetector(MonitorDetector):
         margin: float = 1.0,
         tail: str = "gumbel",
         diagnosis_window: float = 0.0,
+        sensor_false_alarm_rate: float | None = None,
     ) -> None:
         super().__init__(monitor, labels, name, diagnosis_window)
         if tail not in CALIBRATION_TAILS:
@@ -409,10 +452,20 @@ class CompensatedMonitorDetector(MonitorDetector):
                 )
         # Checked here, not only at fit: bad input fails before any episode runs.
         calibrate_thresholds(np.zeros((1, 1, 2)), false_alarm_rate, margin)
+        if sensor_false_alarm_rate is None:
+            sensor_false_alarm_rate = false_alarm_rate / 10.0
+        calibrate_thresholds(np.zeros((1, 1, 2)), sensor_false_alarm_rate)
         self.false_alarm_rate = false_alarm_rate
+        self.sensor_false_alarm_rate = sensor_false_alarm_rate
         self.margin = margin
         self.fitted_friction: dict[str, Any] | None = None
         self.fitted_thresholds: np.ndarray | None = None
+        self.fitted_sensor_threshold: float | None = None
+        self.fitted_rate_thresholds: np.ndarray | None = None
+        self.fitted_jump_levels: np.ndarray | None = None
+        self.fitted_tip_level: float | None = None
+        self._rate: RateCheck | None = None
+        self._tip: TipJumpCheck | None = None
 
     def fit(
         self, data: LabelledData | None = None, validation: LabelledData | None = None
@@ -445,7 +498,16 @@ class CompensatedMonitorDetector(MonitorDetector):
         compensated = {**base, "friction": self.fitted_friction}
         calibrating = MonitorDetector(compensated, self.labels, self.name).fit(data)
         held_out = data if validation is None else validation
-        excess = np.full((held_out.n_episodes, held_out.n_steps, 2), np.nan)
+        shape = (held_out.n_episodes, held_out.n_steps)
+        excess = np.full((*shape, 2), np.nan)
+        # The sensor checks' fault-free traces: the monitor's check (its theta rows, y_tip)
+        # and the rate check's low-passed residual and jumps per motor.
+        sensor_trace = np.full((*shape, 2), np.nan)
+        rate_trace = np.full((*shape, 2), np.nan)
+        jump_trace = np.full((*shape, 2), np.nan)
+        tip_trace = np.full(shape, np.nan)
+        rate = RateCheck(calibrating.settings.dt, held_out.n_episodes)
+        tip = TipJumpCheck(calibrating.settings.model, calibrating.settings.dt, shape[0])
         scale = calibrating.settings.uncertainty_scale
 
         def record(core: MonitorCore, readings: Readings, step: int, was_armed, use) -> None:
@@ -453,6 +515,20 @@ class CompensatedMonitorDetector(MonitorDetector):
             rows = use & core.armed & ~core.diverged
             sigma = core.reported[:, 2:4]
             excess[rows, step] = (core.step_peak - scale * sigma)[rows]
+            # The sensor checks run from the first sample (no blanking).
+            live = use & ~core.diverged
+            check = np.abs(core.sensor_check.residual)
+            sensor_trace[live, step, 0] = check[live, :2].max(axis=1)
+            sensor_trace[live, step, 1] = check[live, 2]
+            if readings.rates is not None:
+                rate.update(readings.outputs, readings.rates, readings.n_samples,
+                            readings.first_sample)  # fmt: skip
+                rate_trace[use, step] = rate.step_peak[use]
+                jump_trace[use, step] = rate.step_jump[use]
+            if core.estimates is not None:
+                tip.update(readings.outputs, core.estimates[1], readings.n_samples,
+                           readings.first_sample)  # fmt: skip
+                tip_trace[live, step] = tip.step_jump[live]
 
         _replay_fault_free(calibrating, held_out, record)
         seen = np.isfinite(excess).any(axis=(1, 2))
@@ -468,8 +544,89 @@ class CompensatedMonitorDetector(MonitorDetector):
                 excess[seen], self.false_alarm_rate, block, max(block, held_out.n_steps - blanked)
             )
         self.fitted_thresholds = bases * self.margin
-        self.monitor = {**compensated, "threshold": tuple(float(x) for x in self.fitted_thresholds)}
+        self._fit_sensor_checks(held_out, sensor_trace, rate_trace, jump_trace, tip_trace)
+        self.monitor = {
+            **compensated,
+            "threshold": tuple(float(x) for x in self.fitted_thresholds),
+            "sensor_threshold": self.fitted_sensor_threshold,
+        }
+        self._rate = self._tip = None
         return super().fit(data)
+
+    def _fit_sensor_checks(
+        self,
+        held_out: LabelledData,
+        sensor_trace: np.ndarray,
+        rate_trace: np.ndarray,
+        jump_trace: np.ndarray,
+        tip_trace: np.ndarray,
+    ) -> None:
+        """Step 4 of :meth:`fit`: the sensor checks' thresholds from fault-free traces."""
+        step = float(np.median(np.diff(held_out.t[0])))
+        block = max(1, int(round(_TAIL_BLOCK / step)))
+        exposure = max(block, held_out.n_steps)
+        alpha = self.sensor_false_alarm_rate
+
+        def tail(trace: np.ndarray, block_steps: int, exposure_steps: int) -> np.ndarray:
+            seen = np.isfinite(trace).any(axis=(1, 2))
+            return extreme_value_thresholds(trace[seen], alpha, block_steps, exposure_steps)
+
+        # A trace of exact zeros (no noise, no motion) would give 0, which the check refuses.
+        self.fitted_sensor_threshold = float(
+            np.clip(tail(sensor_trace, block, exposure).max(), 1e-12, MAX_SENSOR_THRESHOLD)
+        )
+        if np.isfinite(rate_trace).any():
+            window = max(1, int(round(RATE_EVIDENCE_WINDOW / step)))
+            self.fitted_rate_thresholds = np.maximum(
+                tail(rate_trace, block, exposure), RATE_THRESHOLD_FLOOR
+            )
+            self.fitted_jump_levels = np.maximum(tail(jump_trace, window, window), JUMP_LEVEL_FLOOR)
+        else:
+            self.fitted_rate_thresholds = self.fitted_jump_levels = None
+        self.fitted_tip_level = None
+        if np.isfinite(tip_trace).any():
+            # One column: the tail's split of the rate over two columns halves it (safe side).
+            level = tail(np.repeat(tip_trace[..., None], 2, axis=2), block, exposure)[0]
+            self.fitted_tip_level = float(max(level, JUMP_LEVEL_FLOOR))
+
+    def reset(self, envs: int | np.ndarray, readings: Readings | None = None) -> None:
+        """Start the episodes of ``envs`` (the monitor's, the rate and tip checks')."""
+        super().reset(envs, readings)
+        mask, n = reset_mask(envs, self.n_envs)
+        fresh = isinstance(envs, int | np.integer)
+        if self.fitted_rate_thresholds is not None:
+            if self._rate is None or self._rate.n_envs != n or fresh:
+                self._rate = RateCheck(
+                    self.settings.dt, n, self.fitted_rate_thresholds, self.fitted_jump_levels
+                )
+            self._rate.reset(mask)
+        if self.fitted_tip_level is not None:
+            if self._tip is None or self._tip.n_envs != n or fresh:
+                self._tip = TipJumpCheck(self.settings.model, self.settings.dt, n,
+                                         self.fitted_tip_level)  # fmt: skip
+            self._tip.reset(mask)
+
+    def _advance(self, readings: Readings, commanded_torque: np.ndarray) -> None:
+        """The monitor's step, then the rate check and the tip check on the same samples."""
+        super()._advance(readings, commanded_torque)
+        if self._rate is not None and readings.rates is not None:
+            self._rate.update(readings.outputs, readings.rates, readings.n_samples,
+                              readings.first_sample)  # fmt: skip
+        estimates = self.core.estimates
+        if self._tip is not None and estimates is not None:
+            self._tip.update(readings.outputs, estimates[1], readings.n_samples,
+                             readings.first_sample)  # fmt: skip
+
+    def _sensor_findings(self, readings: Readings) -> tuple[np.ndarray, np.ndarray]:
+        """The monitor's sensor check, the rate and the tip check: the first to name one."""
+        codes, times = super()._sensor_findings(readings)
+        for check in (self._rate, self._tip):
+            if check is None:
+                continue
+            other_codes, other_times = check.codes, check.detection_time
+            first = (other_codes >= 0) & (other_times < times)
+            codes, times = np.where(first, other_codes, codes), np.minimum(times, other_times)
+        return codes, times
 
 
 def _replay_fault_free(detector: MonitorDetector, data: LabelledData, observe: Any) -> None:

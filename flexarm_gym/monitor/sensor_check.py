@@ -31,6 +31,19 @@ within ``evidence_window`` of the detection; a velocity-reading fault moves the 
 position. So the label is the encoder with that evidence and the velocity reading without
 it. An encoder drift (no jump) is therefore named as the velocity reading: the two are
 indistinguishable from the kinematics alone.
+
+**The motor-rate check** (:class:`RateCheck`), where the readings hold the motor-rate
+sensors (:attr:`flexarm_gym.fdi.interface.Readings.rates`) but not the full state: each
+encoder's change over a sample against its rate reading's trapezoid,
+``rho = (y1 - y0) - dt (w0 + w1) / 2`` (rad), the analytical redundancy of an encoder and a
+tachometer on the same motor. Like the kinematic residual it needs no model (no friction,
+lag, model error or contact moves it: both sensors read the same motion), but it compares
+two readings, not a reading and an estimate, so a slow low-pass (:data:`RATE_CHECK_GAIN`)
+averages the encoders' noise down far enough to see a rate bias. A rate bias b holds the
+low-passed ``rho / dt`` at -b; an encoder bias b is a jump, ``|rho| = b`` in one sample (the
+evidence that names the encoder), which the low-pass answers with ``g b``. Its thresholds
+and jump levels are calibrated on fault-free data (the benchmark's
+:class:`~flexarm_gym.fdi.adapters.CompensatedMonitorDetector` does it on its validation split).
 """
 
 from __future__ import annotations
@@ -310,3 +323,236 @@ class SensorCheck:
         for i in np.flatnonzero(self.state[:, _CODE] >= 0.0):
             out[i] = SENSOR_DIAGNOSIS_LABELS[int(self.state[i, _CODE])]
         return out
+
+
+#: The motor-rate check's low-pass gain (1/s). The low-passed ``rho / dt`` of white encoder
+#: noise of std m has a std of about ``g m`` (a difference of noise, low-passed, is mostly the
+#: last sample's), and a rate bias b shows at its full size after ``1 / g``: at 1 /s a
+#: 0.01 rad/s bias stands ten stds above 1e-3 rad encoder noise within about a second.
+RATE_CHECK_GAIN = 1.0
+
+#: How long (s) after an encoder jump a crossing of the rate check names the encoder: the
+#: jump's answer ``g b`` is immediate, so a short window, in which fault-free noise seldom
+#: reaches the calibrated jump level.
+RATE_EVIDENCE_WINDOW = 0.05
+
+
+#: The smallest threshold (rad/s) and jump level (rad) a calibration gives the rate check.
+#: Without noise (setting ``ideal``) the fault-free check holds only the trapezoid rule's
+#: error, which a force step (a contact, an actuator fault) raises by orders of magnitude
+#: without any sensor fault: floors far below every sensor bias the benchmark draws
+#: (3e-3 rad or rad/s and more) and near a 16-bit encoder's step keep it a sensor check.
+RATE_THRESHOLD_FLOOR = 1e-3
+JUMP_LEVEL_FLOOR = 1e-4
+
+
+class RateCheck:
+    """Each motor encoder against its rate reading, for N envs (the module docstring).
+
+    Latches the first crossing per env: the encoder (code 0 or 1 of
+    :data:`SENSOR_DIAGNOSIS_LABELS`) if its reading jumped by at least its jump level within
+    ``evidence_window`` before, else the rate reading (code 3 or 4).
+
+    Args:
+        dt: The sample period (s).
+        n_envs: N.
+        thresholds: On ``|low-passed rho / dt|`` per motor (2,) (rad/s); inf: never crosses
+            (as when calibrating).
+        jump_levels: On ``|rho|`` per motor (2,) (rad): an encoder jump.
+        gain: The low-pass gain (1/s), default :data:`RATE_CHECK_GAIN`.
+        evidence_window: See above (s), default :data:`RATE_EVIDENCE_WINDOW`.
+
+    Raises:
+        ValueError: For a threshold or jump level that is not positive (inf allowed), a
+            non-positive gain, dt or window, or n_envs < 1.
+    """
+
+    def __init__(
+        self,
+        dt: float,
+        n_envs: int,
+        thresholds: tuple[float, float] | np.ndarray = (math.inf, math.inf),
+        jump_levels: tuple[float, float] | np.ndarray = (math.inf, math.inf),
+        gain: float = RATE_CHECK_GAIN,
+        evidence_window: float = RATE_EVIDENCE_WINDOW,
+    ) -> None:
+        for name, value in (("dt", dt), ("gain", gain), ("evidence_window", evidence_window)):
+            if isinstance(value, bool) or not (math.isfinite(float(value)) and value > 0):
+                raise ValueError(f"RateCheck's {name} must be a positive number, got {value!r}")
+        for name, value in (("thresholds", thresholds), ("jump_levels", jump_levels)):
+            arr = np.asarray(value, dtype=float)
+            if arr.shape != (2,) or np.isnan(arr).any() or (arr <= 0).any():
+                raise ValueError(f"RateCheck's {name} must be 2 positive numbers, got {value!r}")
+        if isinstance(n_envs, bool) or int(n_envs) != n_envs or n_envs < 1:
+            raise ValueError(f"RateCheck's n_envs must be an int >= 1, got {n_envs!r}")
+        self.dt = float(dt)
+        self.gain = float(gain)
+        self._a = math.exp(-self.gain * self.dt)
+        self.thresholds = np.asarray(thresholds, dtype=float).copy()
+        self.jump_levels = np.asarray(jump_levels, dtype=float).copy()
+        self.window = float(evidence_window)
+        n = int(n_envs)
+        self.state = np.zeros((n, 2))
+        self._evidence = np.full((n, 2), -math.inf)
+        self._code = np.full(n, -1, dtype=np.int64)
+        self._time = np.full(n, math.inf)
+        #: (N, 2) the step's largest ``|low-passed rho / dt|`` and ``|rho|`` per motor.
+        self.step_peak = np.zeros((n, 2))
+        self.step_jump = np.zeros((n, 2))
+
+    @property
+    def n_envs(self) -> int:
+        """N."""
+        return self.state.shape[0]
+
+    def reset(self, mask: np.ndarray) -> None:
+        """Start over in the envs of ``mask`` (nothing latched)."""
+        self.state[mask] = 0.0
+        self._evidence[mask] = -math.inf
+        self._code[mask] = -1
+        self._time[mask] = math.inf
+        self.step_peak[mask] = 0.0
+        self.step_jump[mask] = 0.0
+
+    def update(
+        self,
+        outputs: np.ndarray,
+        rates: np.ndarray,
+        n_samples: np.ndarray,
+        first_sample: np.ndarray,
+    ) -> None:
+        """Run the check over one step's samples.
+
+        Args:
+            outputs: (N, K+1, 3) the readings (theta_c1, theta_c2, y_tip).
+            rates: (N, K+1, 2) the motor-rate readings.
+            n_samples: (N,) int: the new samples of each env (0: not stepped).
+            first_sample: (N,) int: the sample index of each env's row 0.
+        """
+        y = np.asarray(outputs, dtype=float)[:, :, :2]
+        w = np.asarray(rates, dtype=float)
+        n_new = np.asarray(n_samples)
+        first = np.asarray(first_sample)
+        self.step_peak[:] = 0.0
+        self.step_jump[:] = 0.0
+        a, dt = self._a, self.dt
+        for j in range(y.shape[1] - 1):
+            valid = j < n_new
+            if not valid.any():
+                break
+            rho = (y[:, j + 1] - y[:, j]) - 0.5 * dt * (w[:, j] + w[:, j + 1])
+            rho = np.where(valid[:, None], rho, 0.0)
+            t = (first + j + 1) * dt
+            s = np.where(valid[:, None], a * self.state + (1.0 - a) * rho / dt, self.state)
+            self.state = s
+            jump = np.abs(rho)
+            self.step_jump = np.maximum(self.step_jump, jump)
+            self.step_peak = np.maximum(self.step_peak, np.abs(s))
+            jumped = jump >= self.jump_levels
+            self._evidence = np.where(jumped, t[:, None], self._evidence)
+            crossed = (np.abs(s) >= self.thresholds) & (self._code < 0)[:, None] & valid[:, None]
+            for e in np.flatnonzero(crossed.any(axis=1)):
+                # The motor whose check is the further above its threshold.
+                r = int(np.argmax(np.abs(s[e]) / self.thresholds))
+                encoder = t[e] - self._evidence[e, r] <= self.window
+                self._code[e] = r if encoder else 3 + r
+                self._time[e] = t[e]
+
+    @property
+    def codes(self) -> np.ndarray:
+        """(N,) int64: each env's label's index in :data:`SENSOR_DIAGNOSIS_LABELS`, or -1."""
+        return self._code.copy()
+
+    @property
+    def detection_time(self) -> np.ndarray:
+        """(N,) when a sensor was first named (s), inf until then (a copy)."""
+        return self._time.copy()
+
+
+class TipJumpCheck:
+    """The tip sensor's reading against the filter's tip-rate estimate: a jump, for N envs.
+
+    The tip sensor has no second sensor to check it against; the observer's estimate is
+    the only redundancy. Over a sample, ``rho = (y1 - y0) - dt c . qd_est`` (rad; ``c`` the
+    y_tip row of the output map, ``qd_est`` the filter's rates before the sample's update,
+    as :func:`check_env` reads them): the reading's change that the estimated motion does
+    not explain. A bias b is a jump, ``|rho| = b`` in one sample, which the monitor's
+    low-passed check sees only as ``(1 - a) b / dt``, while fault-free noise of std m keeps
+    each sample's ``|rho|`` near ``sqrt(2) m``: the unfiltered sample is the better test of
+    a jump. The first sample at or above ``level`` names the tip sensor (code 2 of
+    :data:`SENSOR_DIAGNOSIS_LABELS`), latched.
+
+    Args:
+        model: The monitor's nominal model (its output map).
+        dt: The sample period (s).
+        n_envs: N.
+        level: On ``|rho|`` (rad); inf: never (as when calibrating).
+
+    Raises:
+        ValueError: For a level that is not positive, or n_envs < 1.
+    """
+
+    def __init__(self, model: FlexarmModel, dt: float, n_envs: int, level: float = math.inf):
+        if isinstance(level, bool) or not float(level) > 0:
+            raise ValueError(f"TipJumpCheck's level must be a positive number, got {level!r}")
+        if isinstance(n_envs, bool) or int(n_envs) != n_envs or n_envs < 1:
+            raise ValueError(f"TipJumpCheck's n_envs must be an int >= 1, got {n_envs!r}")
+        self.dt = float(dt)
+        self.level = float(level)
+        self._tip = output_matrix(model)[4, : model.nq].copy()
+        n = int(n_envs)
+        self._code = np.full(n, -1, dtype=np.int64)
+        self._time = np.full(n, math.inf)
+        #: (N,) the step's largest ``|rho|``.
+        self.step_jump = np.zeros(n)
+
+    @property
+    def n_envs(self) -> int:
+        """N."""
+        return self._code.shape[0]
+
+    def reset(self, mask: np.ndarray) -> None:
+        """Start over in the envs of ``mask`` (nothing latched)."""
+        self._code[mask] = -1
+        self._time[mask] = math.inf
+        self.step_jump[mask] = 0.0
+
+    def update(
+        self,
+        outputs: np.ndarray,
+        estimate_qd: np.ndarray,
+        n_samples: np.ndarray,
+        first_sample: np.ndarray,
+    ) -> None:
+        """Run the check over one step's samples.
+
+        Args:
+            outputs: (N, K+1, 3) the readings (theta_c1, theta_c2, y_tip).
+            estimate_qd: (N, K+1, nq) the filter's rate estimates at the samples.
+            n_samples: (N,) int: the new samples of each env (0: not stepped).
+            first_sample: (N,) int: the sample index of each env's row 0.
+        """
+        y = np.asarray(outputs, dtype=float)[:, :, 2]
+        tip_rate = np.asarray(estimate_qd, dtype=float) @ self._tip
+        n_new = np.asarray(n_samples)
+        first = np.asarray(first_sample)
+        self.step_jump[:] = 0.0
+        for j in range(y.shape[1] - 1):
+            valid = j < n_new
+            if not valid.any():
+                break
+            rho = np.where(valid, np.abs(y[:, j + 1] - y[:, j] - self.dt * tip_rate[:, j]), 0.0)
+            self.step_jump = np.maximum(self.step_jump, rho)
+            fired = (rho >= self.level) & (self._code < 0)
+            self._code[fired] = 2
+            self._time[fired] = ((first + j + 1) * self.dt)[fired]
+
+    @property
+    def codes(self) -> np.ndarray:
+        """(N,) int64: 2 (``sensor_y_tip``) where the tip sensor was named, else -1."""
+        return self._code.copy()
+
+    @property
+    def detection_time(self) -> np.ndarray:
+        """(N,) when the tip sensor was named (s), inf until then (a copy)."""
+        return self._time.copy()
