@@ -11,11 +11,15 @@ an episode's first step the window holds copies of the reset reading's features.
   their change across it) scored by a PyOD detector (Isolation Forest or ECOD) fitted on
   fault-free steps only. It alarms and scores; it does not isolate (label none).
 * :class:`WindowClassifier`: a 1-D CNN over the window of readings (the three outputs and
-  their rates over the step) and commands, trained on the per-step labels of the training
-  split; the score is ``1 - p(none)``, the label the likeliest event.
+  their rates over the step, the motor-rate readings and the encoder-against-rate residual
+  of :class:`flexarm_gym.monitor.sensor_check.RateCheck`) and commands, trained on the
+  per-step labels of the training split; the score is ``1 - p(none)``, the label the
+  likeliest event.
 * :class:`HybridClassifier`: the same classifier on the monitor's residual over its
   thresholds in force (sigma(t) included), the thresholds, the observer's innovation and the
-  commands, from the core's monitor run through :class:`flexarm_gym.fdi.MonitorDetector`.
+  commands, from the core's monitor run through :class:`flexarm_gym.fdi.MonitorDetector`,
+  and the motor-rate check's encoder-against-rate residual
+  (:class:`flexarm_gym.monitor.sensor_check.RateCheck`'s state).
 
 Alarm rule (all three): the score above the detector's threshold for ``persistence`` steps
 in a row, latched for the episode. The threshold is the largest persistence-filtered score
@@ -50,6 +54,7 @@ from flexarm_gym.fdi import labels as L
 from flexarm_gym.fdi.adapters import MonitorDetector
 from flexarm_gym.fdi.data import LabelledData
 from flexarm_gym.fdi.interface import Detection, Detector, Readings, reset_mask
+from flexarm_gym.monitor.sensor_check import RateCheck
 
 __all__ = [
     "HybridClassifier",
@@ -259,16 +264,48 @@ def _step_targets(data: LabelledData) -> tuple[np.ndarray, np.ndarray]:
     return np.where(valid, labels, L.NONE), negative
 
 
-class _ReadingFeatures:
-    """Step features from the readings: the 3 outputs at the step's end, their rates, u."""
+class _RateRedundancy:
+    """The motor-rate check's low-passed encoder-against-rate residual (N, 2) as features.
 
-    n_channels = 8
+    :class:`flexarm_gym.monitor.sensor_check.RateCheck` without thresholds (its state only):
+    the one computation of that redundancy, zeros where the readings have no rates.
+    """
+
+    def _reset_rate_check(self, envs: int | np.ndarray, mask: np.ndarray) -> None:
+        check = getattr(self, "_rate_check", None)
+        if check is None or check.n_envs != len(mask) or isinstance(envs, int | np.integer):
+            self._rate_check = RateCheck(float(self._meta.get("sim_dt", 1e-3)), len(mask))
+        self._rate_check.reset(mask)
+
+    def _rate_features(self, readings: Readings) -> np.ndarray:
+        n = np.asarray(readings.outputs).shape[0]
+        if readings.rates is None:
+            return np.zeros((n, 2))
+        self._rate_check.update(readings.outputs, readings.rates, readings.n_samples,
+                                readings.first_sample)  # fmt: skip
+        return self._rate_check.state.copy()
+
+
+class _ReadingFeatures(_RateRedundancy):
+    """Step features: the 3 outputs at the step's end, their rates, u, the rate readings.
+
+    And the motor-rate check's encoder-against-rate residual (:class:`_RateRedundancy`).
+    """
+
+    n_channels = 12
+
+    def _reset_extra(
+        self, envs: int | np.ndarray, mask: np.ndarray, readings: Readings | None
+    ) -> None:
+        self._reset_rate_check(envs, mask)
 
     def _start_features(self, mask: np.ndarray, readings: Readings | None) -> np.ndarray:
         n = int(mask.sum())
         out = np.zeros((n, self.n_channels))
         if readings is not None:
             out[:, :3] = np.asarray(readings.outputs, dtype=float)[mask, 0]
+            if readings.rates is not None:
+                out[:, 8:10] = np.asarray(readings.rates, dtype=float)[mask, 0]
         return out
 
     def _step_features(self, readings: Readings, u: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -277,7 +314,11 @@ class _ReadingFeatures:
         rows = np.arange(outputs.shape[0])
         last = outputs[rows, k]
         rate = (last - outputs[:, 0]) / (k[:, None] * float(self._meta.get("sim_dt", 1e-3)))
-        return np.concatenate([last, rate, u], axis=1)
+        if readings.rates is None:
+            measured = np.zeros((len(rows), 2))
+        else:
+            measured = np.asarray(readings.rates, dtype=float)[rows, k]
+        return np.concatenate([last, rate, u, measured, self._rate_features(readings)], axis=1)
 
 
 class PyODDetector(_ReadingFeatures, _WindowDetector):
@@ -484,12 +525,13 @@ class HybridClassifier(WindowClassifier):
     def _start_features(self, mask: np.ndarray, readings: Readings | None) -> np.ndarray:
         # Nothing is measured before the first step: the monitor's quantities start at 0.
         core = self._monitor.core
-        return np.zeros((int(mask.sum()), core.nq + 2 + core.innovation.shape[1] + 2))
+        return np.zeros((int(mask.sum()), core.nq + 2 + core.innovation.shape[1] + 2 + 2))
 
     def _reset_extra(
         self, envs: int | np.ndarray, mask: np.ndarray, readings: Readings | None
     ) -> None:
         self._monitor.reset(envs, readings)
+        self._reset_rate_check(envs, mask)
         # A whole batch starting over: a stream the feature memo can follow.
         self._stream = None
         self._history = []
@@ -515,7 +557,7 @@ class HybridClassifier(WindowClassifier):
         if stream is None:
             return self._monitor_features(readings, u, t)
         self._chain = hash((self._chain, _digest(readings.outputs), _digest(readings.q),
-                            _digest(u), _digest(t)))  # fmt: skip
+                            _digest(readings.rates), _digest(u), _digest(t)))  # fmt: skip
         j = len(self._history)
         self._history.append((readings, u, t))
         if j < len(stream) and stream[j][0] == self._chain:
@@ -523,6 +565,7 @@ class HybridClassifier(WindowClassifier):
             return stream[j][1]
         if self._behind:  # catch up: the monitor has not seen the memo's steps
             self._monitor.reset(*self._reset_args)
+            self._reset_rate_check(*self._reset_args[:1], np.ones(self.n_envs, dtype=bool))
             for past in self._history[:-1]:
                 self._monitor_features(*past)
             self._behind = 0
@@ -542,8 +585,12 @@ class HybridClassifier(WindowClassifier):
             ratio = np.nan_to_num(r[:, :2] / thresholds, nan=0.0, posinf=0.0, neginf=0.0)
         # The residual's joint components over their thresholds (1 = the monitor's alarm),
         # its modal ones as they are, sigma(t) through the thresholds in force, and the
-        # observer's output innovation (what the sensor check reads).
-        features = np.concatenate([ratio, r[:, 2:], thresholds, core.innovation, u], axis=1)
+        # observer's output innovation (what the sensor check reads), and the motor-rate
+        # check's encoder-against-rate residual (what no residual moves under a rate bias).
+        features = np.concatenate(
+            [ratio, r[:, 2:], thresholds, core.innovation, u, self._rate_features(readings)],
+            axis=1,
+        )
         return np.nan_to_num(features, nan=0.0, posinf=0.0, neginf=0.0)
 
 
