@@ -196,3 +196,7 @@ def test_the_compensated_monitor_calibrates_its_sensor_checks_and_names_the_sens
     # the 1 s low-pass has reached its threshold.
     assert onset <= first[1] < onset + 2e-3 and onset <= first[2] < onset + 2e-3, first
     assert onset < first[0] < onset + 3.0 / RATE_CHECK_GAIN, first
+    # The score reaches 1 where a check crossed (its statistic over its threshold).
+    for i, at in zip((1, 2, 3), first, strict=True):
+        step = int(np.flatnonzero(data.t[i] >= at)[0])
+        assert trace.score[i, step] >= 1.0

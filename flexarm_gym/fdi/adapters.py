@@ -403,7 +403,8 @@ class CompensatedMonitorDetector(MonitorDetector):
     residual's as the monitor's sensor check does. The rate check names a sensor no
     residual sees (a rate bias only changes the command the monitor knows) and an encoder
     bias at its jump, before the residual crosses; the tip check a tip-sensor bias at its
-    jump, which the low-passed check sees only when large.
+    jump, which the low-passed check sees only when large. The score is the largest of the
+    residual's (:class:`MonitorDetector`'s) and each check's statistic over its threshold.
 
     Args:
         monitor: The monitor's options (as :class:`MonitorDetector`'s); ``friction``,
@@ -605,6 +606,21 @@ class CompensatedMonitorDetector(MonitorDetector):
                 self._tip = TipJumpCheck(self.settings.model, self.settings.dt, n,
                                          self.fitted_tip_level)  # fmt: skip
             self._tip.reset(mask)
+
+    def update(self, readings: Readings, commanded_torque: np.ndarray, t: np.ndarray) -> Detection:
+        """The monitor's detection, its score the largest of the residual's and the checks'.
+
+        Each check's score is its statistic over its threshold (the rate check's step peak
+        of ``|low-passed rho / dt|``, the tip check's of ``|rho|``), so the score is still
+        at least 1 exactly where something crossed.
+        """
+        detection = super().update(readings, commanded_torque, t)
+        scores = [detection.score]
+        if self._rate is not None and readings.rates is not None:
+            scores.append((self._rate.step_peak / self._rate.thresholds).max(axis=1))
+        if self._tip is not None and self.core.estimates is not None:
+            scores.append(self._tip.step_jump / self._tip.level)
+        return detection._replace(score=np.max(scores, axis=0))
 
     def _advance(self, readings: Readings, commanded_torque: np.ndarray) -> None:
         """The monitor's step, then the rate check and the tip check on the same samples."""
