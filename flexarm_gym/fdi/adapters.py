@@ -55,6 +55,8 @@ from flexarm_gym.monitor.calibration import calibrate_thresholds, extreme_value_
 from flexarm_gym.monitor.core import MAX_SENSOR_THRESHOLD, MonitorCore, MonitorSettings
 from flexarm_gym.monitor.friction_fit import FrictionFit
 from flexarm_gym.monitor.sensor_check import (
+    DEFAULT_KINEMATIC_THRESHOLD,
+    DEFAULT_OBSERVER_THRESHOLD,
     JUMP_LEVEL_FLOOR,
     RATE_EVIDENCE_WINDOW,
     RATE_THRESHOLD_FLOOR,
@@ -390,13 +392,16 @@ class CompensatedMonitorDetector(MonitorDetector):
        rows, from their step-end values) and, where the readings have the motor rates
        (:attr:`~flexarm_gym.fdi.interface.Readings.rates`), the motor-rate check
        (:class:`~flexarm_gym.monitor.sensor_check.RateCheck`: its thresholds per motor, and
-       its jump levels at the tail of the largest ``|rho|`` over an evidence window; never
-       below the check's floors,
+       its jump levels at the tail of the largest ``|rho|`` over an evidence window), and
+       with the observer the tip check
+       (:class:`~flexarm_gym.monitor.sensor_check.TipJumpCheck`: the tip reading's change
+       against the filter's tip-rate estimate, sample by sample, its level at the tail of
+       its step maxima). Each is kept above a floor: the monitor's check
+       above its default threshold, which covers the filter's rate lag under an actuator
+       fault or a contact (fault-free data cannot show it), the tip check above that lag
+       over one sample, the rate check above
        :data:`~flexarm_gym.monitor.sensor_check.RATE_THRESHOLD_FLOOR` and
-       :data:`~flexarm_gym.monitor.sensor_check.JUMP_LEVEL_FLOOR`), and with the observer
-       the tip check (:class:`~flexarm_gym.monitor.sensor_check.TipJumpCheck`: the tip
-       reading's change against the filter's tip-rate estimate, sample by sample, its level
-       at the tail of its step maxima).
+       :data:`~flexarm_gym.monitor.sensor_check.JUMP_LEVEL_FLOOR`.
 
     The rate and tip checks then run beside the monitor: the first to name a sensor (the
     monitor's sensor check included) raises the alarm and gives the label, overriding the
@@ -572,9 +577,12 @@ class CompensatedMonitorDetector(MonitorDetector):
             seen = np.isfinite(trace).any(axis=(1, 2))
             return extreme_value_thresholds(trace[seen], alpha, block_steps, exposure_steps)
 
-        # A trace of exact zeros (no noise, no motion) would give 0, which the check refuses.
+        # Never below the check's default floor: fault-free data cannot show how far the
+        # filter's rates lag an actuator fault or a contact, which that floor covers
+        # (noise-free, the calibration alone would name every motor-2 fault an encoder's).
+        floor = DEFAULT_KINEMATIC_THRESHOLD if self.needs_state else DEFAULT_OBSERVER_THRESHOLD
         self.fitted_sensor_threshold = float(
-            np.clip(tail(sensor_trace, block, exposure).max(), 1e-12, MAX_SENSOR_THRESHOLD)
+            np.clip(tail(sensor_trace, block, exposure).max(), floor, MAX_SENSOR_THRESHOLD)
         )
         if np.isfinite(rate_trace).any():
             window = max(1, int(round(RATE_EVIDENCE_WINDOW / step)))
@@ -588,7 +596,9 @@ class CompensatedMonitorDetector(MonitorDetector):
         if np.isfinite(tip_trace).any():
             # One column: the tail's split of the rate over two columns halves it (safe side).
             level = tail(np.repeat(tip_trace[..., None], 2, axis=2), block, exposure)[0]
-            self.fitted_tip_level = float(max(level, JUMP_LEVEL_FLOOR))
+            # The same floor over one sample: the filter's rate lag under an event.
+            sample = float(held_out.meta.get("sim_dt", 1e-3))
+            self.fitted_tip_level = float(max(level, DEFAULT_OBSERVER_THRESHOLD * sample))
 
     def reset(self, envs: int | np.ndarray, readings: Readings | None = None) -> None:
         """Start the episodes of ``envs`` (the monitor's, the rate and tip checks')."""
