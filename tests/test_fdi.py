@@ -354,3 +354,74 @@ def test_the_windowed_diagnosis_names_the_event_after_its_window(small_ideal):
         MonitorDetector(monitor, diagnosis_window=-0.1)
     with pytest.raises(ValueError, match="'isolation' rule"):
         MonitorDetector(monitor, labels="isolation", diagnosis_window=0.05)
+
+
+def test_the_cross_talk_rule_reads_the_joints_from_the_ratio_of_the_windows_rows():
+    """With ``cross_talk`` the joints rule names the joints by the ratio of the window's
+    joint rows, not by their thresholds: the alarms are the same bit for bit; the motor
+    faults keep their motor; a forearm contact whose joint-2 row stays below its threshold
+    (5 N m here, above the contact's s F = 1 N m), which the threshold rule reads as motor
+    1, is a contact by the ratio (its rows are of the same size: r1 = r2 = s F for a force
+    normal to a straight arm)."""
+    from flexarm_gym.scenario import ActuatorFault, Contact
+
+    scenarios = [
+        Scenario(faults=(ActuatorFault(joint=2, start=2.0, kind="bias", bias=0.5),)),
+        Scenario(faults=(ActuatorFault(joint=1, start=2.0, effectiveness=0.3),)),
+        Scenario(contacts=(Contact(link=2, position=0.5, start=2.0, end=3.0, force=(2.0, 0.0)),)),
+    ]
+    data = generate(scenarios, [1, 2, 3], {}, duration=3.0)
+    window, ratios = 0.05, (0.2, 0.2)
+
+    def labels(threshold, cross_talk):
+        detector = MonitorDetector({"gain": 100.0, "threshold": threshold}, labels="joints",
+                                   diagnosis_window=window, cross_talk=cross_talk)  # fmt: skip
+        trace = run_detector(detector.fit(data), data)
+        return trace, trace.label[:, -1], detector.window_direction
+
+    plain, plain_labels, _ = labels((0.01, 0.01), None)
+    ratio, ratio_labels, direction = labels((0.01, 0.01), ratios)
+    np.testing.assert_array_equal(ratio.alarm_time, plain.alarm_time)
+    assert list(ratio_labels) == list(plain_labels) == [L.ACTUATOR_2, L.ACTUATOR_1,
+                                                        L.CONTACT_LINK_2]  # fmt: skip
+    # No cross-talk with the full state and the exact model: a motor fault's window
+    # direction lies on its own joint's row.
+    assert direction[0, 0] < 1e-3 * direction[0, 1] and direction[1, 1] < 1e-3 * direction[1, 0]
+    _, high_labels, _ = labels((0.01, 5.0), None)
+    _, high_ratio_labels, direction = labels((0.01, 5.0), ratios)
+    assert high_labels[2] == L.ACTUATOR_1 and high_ratio_labels[2] == L.CONTACT_LINK_2
+    assert direction[2, 1] > ratios[0] * direction[2, 0]
+    for bad in ((0.2,), (0.2, 1.0), (-0.1, 0.2), "ab", (0.2, float("nan"))):
+        with pytest.raises(ValueError, match="cross_talk"):
+            MonitorDetector(labels="joints", diagnosis_window=window, cross_talk=bad)
+    with pytest.raises(ValueError, match="cross_talk"):
+        MonitorDetector(labels="diagnosis", diagnosis_window=window, cross_talk=ratios)
+    with pytest.raises(ValueError, match="cross_talk"):
+        MonitorDetector(labels="joints", cross_talk=ratios)
+
+
+def test_the_fitted_cross_talk_is_the_training_faults_largest_ratio_with_its_margin(small_ideal):
+    """The compensated monitor's fitted cross-talk ratios are 1.5 times the largest ratio of
+    the other joint's row to the faulty joint's over the training split's detected motor
+    faults (here the full-state monitor of the exact model, where that ratio is the
+    residual's integration error: far below any forearm contact's)."""
+    from flexarm_gym.fdi.adapters import CompensatedMonitorDetector
+
+    detector = CompensatedMonitorDetector(
+        {"gain": 100.0}, labels="joints", diagnosis_window=0.05, fit_cross_talk=True, margin=100.0
+    ).fit(small_ideal)
+    assert detector.cross_talk == detector.fitted_cross_talk
+    probe = MonitorDetector(detector.monitor, labels="joints", diagnosis_window=0.05).fit(
+        small_ideal
+    )
+    run_detector(probe, small_ideal)
+    motor = np.isin(small_ideal.event_label, (L.ACTUATOR_1, L.ACTUATOR_2))
+    assert motor.any()
+    own = (small_ideal.event_label == L.ACTUATOR_2).astype(int)
+    rows = probe.window_direction
+    ratios = rows[np.arange(len(own)), 1 - own] / rows[np.arange(len(own)), own]
+    expected = [1.5 * ratios[motor & (own == j)].max() for j in (0, 1)]
+    np.testing.assert_allclose(detector.fitted_cross_talk, expected, rtol=1e-12)
+    assert max(detector.fitted_cross_talk) < 0.01
+    with pytest.raises(ValueError, match="fit_cross_talk"):
+        CompensatedMonitorDetector(labels="diagnosis", fit_cross_talk=True)

@@ -77,6 +77,11 @@ def test_a_third_party_detector_is_scored_end_to_end(tmp_path, monkeypatch, caps
     assert ideal["class_confusion"][0][0] == 2
     assert sum(ideal["class_confusion"][sensor_row]) == 2
     assert (tmp_path / "leaderboard.md").read_text() == leaderboard_markdown(result)
+    # The caption says which label the class F1 lets a link-1 contact share.
+    caption = leaderboard_markdown(result).split("\n\n")[0]
+    for event, shared in L.SHARED_LABELS:
+        assert f"`{L.LABELS[event]}` event isolated as `{L.LABELS[shared]}`" in caption
+    assert "f1_strict" in caption
     assert "encoder_jump | ideal" in captured.out
 
 

@@ -28,7 +28,10 @@ into the benchmark's :class:`~flexarm_gym.fdi.interface.Detection`:
     (as ``"diagnosis"``), without the modal rows: where the monitor runs on an observer's
     estimates the modal rows of the residual carry the filter's errors (an event on joint
     1 alone shows modal rows as large as r1), and the diagnosis, which fits them, reads
-    motor-2 faults as forearm contacts.
+    motor-2 faults as forearm contacts. With ``cross_talk`` (and a diagnosis window), which
+    joints the event is on is read from the ratio of the window's joint rows, not from
+    their thresholds: a joint whose row is at most ``cross_talk`` times the other's is the
+    filter's cross-talk from an event on the other joint (:class:`MonitorDetector`).
 
   A link-1 contact acts on the joint-1 residual exactly as a motor-1 fault (the paper's
   isolation cannot tell them apart), so these rules never say ``contact_link_1``.
@@ -91,6 +94,9 @@ _TAIL_BLOCK = 1.0
 _NO_FAULT_KINDS = ("none", "unknown")
 # A diverged filter's score: above any finite residual ratio, and finite for the rankings.
 _DIVERGED_SCORE = 1e12
+# The factor on the largest cross-talk ratio the training split's motor faults show: the
+# few faults of a split see less than the filter's whole spread of it.
+_CROSS_TALK_MARGIN = 1.5
 
 
 class MonitorDetector(Detector):
@@ -116,10 +122,22 @@ class MonitorDetector(Detector):
             often crosses tens of ms after its first (read at the crossing, the joints rule
             names motor 1); a sign-free principal direction keeps a fault whose torque
             changes sign from averaging out.
+        cross_talk: With the ``"joints"`` rule and a window, ``(c1, c2)``: the window's
+            direction (its joint rows ``|v1|, |v2|``) names joint 1 alone where
+            ``|v2| <= c1 |v1|``, else joint 2 alone where ``|v1| <= c2 |v2|``, else both
+            (a forearm contact), whatever the thresholds. Why: an event on one joint leaks
+            into the other joint's row of the observer-fed residual (the filter's cross-talk,
+            a fraction of the event's own row), while a forearm contact drives both rows,
+            often the second one below its threshold (its force goes partly into the modes
+            the filter estimates). None: a row counts where it reaches its threshold.
+
+    Attributes:
+        window_direction: (N, 2) the joint rows ``|v1|, |v2|`` of each env's diagnosed
+            window direction (N m, at the window's largest size), NaN until diagnosed.
 
     Raises:
-        ValueError: For an unknown rule, a negative or non-finite window, or (at
-            :meth:`fit`) a bad monitor option.
+        ValueError: For an unknown rule, a negative or non-finite window, bad cross-talk
+            ratios, or (at :meth:`fit`) a bad monitor option.
     """
 
     def __init__(
@@ -128,6 +146,7 @@ class MonitorDetector(Detector):
         labels: str = "diagnosis",
         name: str = "monitor",
         diagnosis_window: float = 0.0,
+        cross_talk: tuple[float, float] | None = None,
     ) -> None:
         super().__init__()
         if labels not in LABEL_RULES:
@@ -144,6 +163,12 @@ class MonitorDetector(Detector):
                 "not to the paper's 'isolation' rule"
             )
         self.diagnosis_window = window
+        self.cross_talk = None if cross_talk is None else _cross_talk(cross_talk)
+        if self.cross_talk is not None and (labels != "joints" or window == 0.0):
+            raise ValueError(
+                f"cross_talk={cross_talk!r} applies to the 'joints' rule with a "
+                f"diagnosis_window > 0, got labels={labels!r}, diagnosis_window={window!r}"
+            )
         if monitor is not None and not isinstance(monitor, Mapping):
             raise ValueError(f"monitor must be a dict of monitor options, got {monitor!r}")
         self.monitor = dict(monitor or {})
@@ -162,6 +187,7 @@ class MonitorDetector(Detector):
         self._gathered = np.zeros(0, dtype=np.int64)
         self._window_end = np.zeros(0)
         self._window_peak = np.zeros((0, 2))
+        self.window_direction = np.zeros((0, 2))
 
     def fit(self, data: LabelledData | None = None) -> MonitorDetector:
         """Build the monitor for the data's env (its nominal model and sample period).
@@ -189,6 +215,7 @@ class MonitorDetector(Detector):
             self._gathered = np.zeros(n, dtype=np.int64)
             self._window_end = np.full(n, np.inf)
             self._window_peak = np.zeros((n, 2))
+            self.window_direction = np.full((n, 2), np.nan)
         self.n_envs = n
         nq = self.settings.model.nq
         q = np.zeros((n, nq))
@@ -209,6 +236,7 @@ class MonitorDetector(Detector):
         self._gathered[mask] = 0
         self._window_end[mask] = np.inf
         self._window_peak[mask] = 0.0
+        self.window_direction[mask] = np.nan
 
     @property
     def fault_estimate(self) -> dict[str, np.ndarray] | None:
@@ -325,7 +353,11 @@ class MonitorDetector(Detector):
             if self.labels == "joints":
                 _, vectors = np.linalg.eigh(self._scatter[i, :2, :2])
                 direction = np.abs(vectors[:, -1]) * self._window_peak[i, 1]
-                exceeds = direction >= core.reported[i, :2]
+                self.window_direction[i] = direction
+                if self.cross_talk is None:
+                    exceeds = direction >= core.reported[i, :2]
+                else:
+                    exceeds = _joints_by_cross_talk(direction, self.cross_talk)
                 out[i] = _ISOLATION_LABELS[int(exceeds[0]) + 2 * int(exceeds[1])]
                 self._gathered[i] = -1
                 continue
@@ -369,7 +401,14 @@ class CompensatedMonitorDetector(MonitorDetector):
        (:func:`flexarm_gym.monitor.calibration.extreme_value_thresholds`): the validation
        split's few episodes, most observed only until their onset, cannot hold a 1 %
        episode rate empirically, and the tail's width is the calibration's own statistics
-       (no factor tuned on the test).
+       (no factor tuned on the test);
+    4. with ``fit_cross_talk`` (the ``"joints"`` rule with a window), the cross-talk ratios
+       of :class:`MonitorDetector`'s ``cross_talk``: the calibrated monitor is run over the
+       training split's actuator faults, and ``c_j`` is the largest ratio of the other
+       joint's row to the faulty joint's in the windows of motor ``j``'s detected faults,
+       times 1.5 (the few faults of a split see less than the filter's whole spread); the
+       other motor's where motor ``j`` has none, and no cross-talk rule (the thresholds)
+       where the split has no detected motor fault or a ratio reaches 1.
 
     Args:
         monitor: The monitor's options (as :class:`MonitorDetector`'s); ``friction``,
@@ -381,10 +420,13 @@ class CompensatedMonitorDetector(MonitorDetector):
         tail: ``"gumbel"`` (the block maxima's extreme-value tail) or ``"empirical"`` (the
             largest per-episode excess, as the measured-output study calibrates; use it
             with ``margin=1.25``).
+        diagnosis_window: As :class:`MonitorDetector`'s.
+        fit_cross_talk: Fit the joints rule's cross-talk ratios (step 4).
 
     Attributes:
         fitted_friction: The identified ``friction`` option (after :meth:`fit`), or None.
         fitted_thresholds: The calibrated bases (2,) (N m), or None.
+        fitted_cross_talk: The fitted ``cross_talk`` (c1, c2), or None.
     """
 
     def __init__(
@@ -396,8 +438,17 @@ class CompensatedMonitorDetector(MonitorDetector):
         margin: float = 1.0,
         tail: str = "gumbel",
         diagnosis_window: float = 0.0,
+        fit_cross_talk: bool = False,
     ) -> None:
         super().__init__(monitor, labels, name, diagnosis_window)
+        if not isinstance(fit_cross_talk, bool):
+            raise ValueError(f"fit_cross_talk must be a bool, got {fit_cross_talk!r}")
+        if fit_cross_talk and (labels != "joints" or self.diagnosis_window == 0.0):
+            raise ValueError(
+                "fit_cross_talk applies to the 'joints' rule with a diagnosis_window > 0, "
+                f"got labels={labels!r}, diagnosis_window={diagnosis_window!r}"
+            )
+        self.fit_cross_talk = fit_cross_talk
         if tail not in CALIBRATION_TAILS:
             raise ValueError(f"tail must be one of {CALIBRATION_TAILS}, got {tail!r}")
         self.tail = tail
@@ -413,6 +464,7 @@ class CompensatedMonitorDetector(MonitorDetector):
         self.margin = margin
         self.fitted_friction: dict[str, Any] | None = None
         self.fitted_thresholds: np.ndarray | None = None
+        self.fitted_cross_talk: tuple[float, float] | None = None
 
     def fit(
         self, data: LabelledData | None = None, validation: LabelledData | None = None
@@ -469,6 +521,11 @@ class CompensatedMonitorDetector(MonitorDetector):
             )
         self.fitted_thresholds = bases * self.margin
         self.monitor = {**compensated, "threshold": tuple(float(x) for x in self.fitted_thresholds)}
+        if self.fit_cross_talk:
+            # 4. The cross-talk ratios, from the calibrated monitor on the training faults.
+            probe = MonitorDetector(self.monitor, "joints", self.name, self.diagnosis_window)
+            self.fitted_cross_talk = _fit_cross_talk(probe.fit(data), data)
+            self.cross_talk = self.fitted_cross_talk
         return super().fit(data)
 
 
@@ -490,9 +547,60 @@ def _replay_fault_free(detector: MonitorDetector, data: LabelledData, observe: A
         observe(detector.core, readings, j, was_armed, fault_free[:, j])
 
 
+def _fit_cross_talk(probe: MonitorDetector, data: LabelledData) -> tuple[float, float] | None:
+    """Step 4 of :class:`CompensatedMonitorDetector` (its docstring), with ``probe`` fitted."""
+    motors = np.flatnonzero(np.isin(data.event_label, (L.ACTUATOR_1, L.ACTUATOR_2)))
+    if not len(motors):
+        return None
+    faults = data.subset(motors)
+    probe.reset(faults.n_episodes, faults.reset_readings())
+    for j in range(faults.n_steps):
+        probe.update(faults.readings(j), faults.u[:, j], faults.t[:, j])
+    # Detected faults only: a window opened by a false alarm before the onset is no fault's.
+    seen = np.isfinite(probe.window_direction).all(axis=1)
+    seen &= probe.core.first_detection >= faults.onset
+    if not seen.any():
+        return None
+    own = (faults.event_label[seen] == L.ACTUATOR_2).astype(np.int64)
+    rows = probe.window_direction[seen]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = rows[np.arange(len(own)), 1 - own] / rows[np.arange(len(own)), own]
+    ratio = np.nan_to_num(ratio, nan=np.inf)
+    pooled = float(ratio.max())
+    fitted = tuple(
+        _CROSS_TALK_MARGIN * (float(ratio[own == j].max()) if (own == j).any() else pooled)
+        for j in (0, 1)
+    )
+    return fitted if max(fitted) < 1.0 else None  # type: ignore[return-value]
+
+
 def _identified_motor(estimates: Mapping[str, np.ndarray], i: int) -> int:
     """The motor whose identified fault is the likelier (both joints' residuals crossed)."""
     confidence = np.where(
         np.isin(estimates["kind"][i], _NO_FAULT_KINDS), -1.0, estimates["confidence"][i]
     )
     return L.ACTUATOR_1 if confidence[0] >= confidence[1] else L.ACTUATOR_2
+
+
+def _cross_talk(value: Any) -> tuple[float, float]:
+    """Two cross-talk ratios in [0, 1), else ValueError naming the value."""
+    try:
+        ratios = tuple(float(x) for x in value)
+    except (TypeError, ValueError):
+        ratios = ()
+    if (
+        isinstance(value, str | bytes)
+        or len(ratios) != 2
+        or not all(math.isfinite(x) and 0.0 <= x < 1.0 for x in ratios)
+    ):
+        raise ValueError(f"cross_talk must be two ratios in [0, 1), got {value!r}")
+    return ratios  # type: ignore[return-value]
+
+
+def _joints_by_cross_talk(direction: np.ndarray, cross_talk: tuple[float, float]) -> np.ndarray:
+    """Which joints (2,) bool an event is on, from its direction's joint rows |v1|, |v2|."""
+    if direction[1] <= cross_talk[0] * direction[0]:
+        return np.array([True, False])
+    if direction[0] <= cross_talk[1] * direction[1]:
+        return np.array([False, True])
+    return np.array([True, True])
