@@ -63,8 +63,6 @@ from flexarm_gym.fdi.interface import load_detector
 from flexarm_gym.fdi.protocol import roc_curve, step_scores, summarize
 
 __all__ = [
-    "COMPENSATED_DISTURBANCE_STD",
-    "COMPENSATED_GAIN",
     "DETECTORS",
     "LEARNED_DETECTORS",
     "PHASES",
@@ -167,19 +165,8 @@ _OBSERVER_MONITOR = {
     "gain": NOISY_OBSERVER.gain,
     "threshold": NOISY_OBSERVER_THRESHOLDS,
 }
-#: The compensated monitor's residual gain Kr (1/s) and its filter's disturbance random walk
-#: (N m/s^0.5), against the observer monitor's 5 and 0.3: a residual three times faster
-#: (a 67 ms time constant, not 200 ms) on a filter whose joint-torque estimate moves three
-#: times slower, so that the bases calibrated for them stay low. Chosen on validation-split
-#: episodes (the guide says how).
-COMPENSATED_GAIN = 15.0
-COMPENSATED_DISTURBANCE_STD = 0.1
 # Its options without the thresholds, which the compensated monitor calibrates itself.
-_COMPENSATED_MONITOR = {
-    **{k: v for k, v in _OBSERVER_MONITOR.items() if k != "threshold"},
-    "gain": COMPENSATED_GAIN,
-    "observer": {**_OBSERVER_MONITOR["observer"], "disturbance_std": COMPENSATED_DISTURBANCE_STD},
-}
+_COMPENSATED_MONITOR = {k: v for k, v in _OBSERVER_MONITOR.items() if k != "threshold"}
 
 #: The built-in detectors: the monitor's adapters (:class:`flexarm_gym.fdi.MonitorDetector`).
 DETECTORS: dict[str, Callable[[], Any]] = {
@@ -200,18 +187,15 @@ DETECTORS: dict[str, Callable[[], Any]] = {
         _OBSERVER_MONITOR, labels="identification", name="observer_identification"
     ),
     # The observer monitor with the nominal actuator lag and the joint friction identified
-    # on the training split in its model, Kr = 15 and a slower disturbance estimate, its
-    # bases the Gumbel tail of the validation split's fault-free excess; the joints read
-    # from the ratio of r1, r2 over the 50 ms after the detection (the cross-talk fitted on
-    # the training split's motor faults), and the sensor check (the observer-fed modal rows
-    # carry the filter's errors: the diagnosis, which fits them, reads motor-2 faults as
-    # forearm contacts).
+    # on the training split in its model, its bases the Gumbel tail of the validation
+    # split's fault-free excess; the paper's rule on r1, r2 over the 50 ms after the
+    # detection, and the sensor check (the observer-fed modal rows carry the filter's
+    # errors: the diagnosis, which fits them, reads motor-2 faults as forearm contacts).
     "observer_compensated": lambda: CompensatedMonitorDetector(
         _COMPENSATED_MONITOR,
         labels="joints",
         name="observer_compensated",
         diagnosis_window=0.05,
-        fit_cross_talk=True,
     ),  # fmt: skip
 }
 
