@@ -129,7 +129,9 @@ class MonitorDetector(Detector):
             into the other joint's row of the observer-fed residual (the filter's cross-talk,
             a fraction of the event's own row), while a forearm contact drives both rows,
             often the second one below its threshold (its force goes partly into the modes
-            the filter estimates). None: a row counts where it reaches its threshold.
+            the filter estimates). None (the default, and the benchmark's: with ratios
+            fitted on a split's few motor faults the rule misnamed test events, the FDI
+            guide says how): a row counts where it reaches its threshold.
 
     Attributes:
         window_direction: (N, 2) the joint rows ``|v1|, |v2|`` of each env's diagnosed
