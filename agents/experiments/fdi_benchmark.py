@@ -711,6 +711,16 @@ def _with_interval(summary: Mapping[str, Any], key: str, scale: float = 1.0) -> 
     return f"{text} [{_fmt(interval[0], scale=scale)}, {_fmt(interval[1], scale=scale)}]"
 
 
+def _shared_labels_phrase() -> str:
+    """What the class F1 counts as right beyond the event's own label (labels.SHARED_LABELS)."""
+    pairs = ", ".join(f"a `{L.LABELS[event]}` event isolated as `{L.LABELS[shared]}`"
+                      for event, shared in L.SHARED_LABELS)  # fmt: skip
+    return (
+        f"{pairs} counts as right (`flexarm_gym.fdi.labels.SHARED_LABELS`: no residual "
+        "tells them apart); `leaderboard.json`'s `f1_strict` does not count it"
+    )
+
+
 def leaderboard_markdown(result: Mapping[str, Any]) -> str:
     """The leaderboard table (detector x setting) with its 95 % intervals, as Markdown."""
     sizes = result["sizes"]
@@ -720,7 +730,7 @@ def leaderboard_markdown(result: Mapping[str, Any]) -> str:
         f"seed {result['seed']}). 95 % intervals: percentile bootstrap over episodes "
         f"({sizes['replications']} replications, stratified by event class). FA: false "
         "alarms; time to detect and isolate: medians (ms); F1 per class (actuator, sensor, "
-        "contact); AUROC / AUPRC of the per-step scores.",
+        f"contact; {_shared_labels_phrase()}); AUROC / AUPRC of the per-step scores.",
         "",
         "| detector | setting | FA per episode | FA per hour | detected | time to detect (ms) "
         "| time to isolate (ms) | F1 act | F1 sens | F1 cont | AUROC | AUPRC |",
