@@ -124,7 +124,6 @@ class PDResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.shield: CorrectionShield | None = None
         if shield_settings is not None:
             shield_reading(None if monitor is None else monitor.core, shield_settings)
-            drift_reading(None if monitor is None else monitor.core, shield_settings)
             self._shield_core = None if monitor is None else monitor.core
             self.shield = CorrectionShield(
                 shield_settings, 1, self.inner_steps * env.unwrapped.control_period,
@@ -158,12 +157,9 @@ class PDResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
         a = real_array("action", action, (2,))
         correction = np.clip(a, -1.0, 1.0) * self.correction_limit
         if self.shield is not None:
-            settings = self.shield.settings
+            reading = shield_reading(self._shield_core, self.shield.settings)
             correction = self.shield.apply(
-                correction[None],
-                np.asarray(self._obs, dtype=float)[None, :2],
-                shield_reading(self._shield_core, settings),
-                drift_reading(self._shield_core, settings),
+                correction[None], np.asarray(self._obs, dtype=float)[None, :2], reading
             )[0]
         total = 0.0
         obs, terminated, truncated, info = self._obs, False, False, {}
@@ -209,7 +205,6 @@ SHIELD_OPTIONS: dict[str, Any] = {
     "rate_limit": None,
     "whole_arm": False,
     "drifting": False,
-    "drift_release_limit": None,
 }
 
 
@@ -253,10 +248,6 @@ class ShieldSettings:
             which it never saw that far off).
         drifting: Release a joint whose actuator the identification reads as drifting (kind
             ``"drift"``), until it no longer does (needs the monitor's ``identification``).
-        drift_release_limit: With ``drifting``, the longest (s) one continuous drift reading
-            keeps a joint released, > 0: after it the joint re-engages as from any release
-            (a new reading, after the kind has read otherwise, releases it again); None: as
-            long as the drift reads.
     """
 
     error_bound: float | None = 1.0
@@ -268,7 +259,6 @@ class ShieldSettings:
     rate_limit: float | None = None
     whole_arm: bool = False
     drifting: bool = False
-    drift_release_limit: float | None = None
 
     @property
     def reads_identification(self) -> bool:
@@ -316,13 +306,6 @@ class ShieldSettings:
                 f"{prefix}checks nothing: error_bound=None, unactuated=False and "
                 "drifting=False (pass shield=None for no shield)"
             )
-        drift_limit = o["drift_release_limit"]
-        if drift_limit is not None:
-            drift_limit = positive_number(prefix + "drift_release_limit", drift_limit)
-            if not drifting:
-                raise ValueError(
-                    f"{prefix}drift_release_limit ({drift_limit!r}) needs drifting=True"
-                )
         reengage = positive_number(prefix + "reengage_error", o["reengage_error"])
         if bound is not None and reengage > bound:
             raise ValueError(
@@ -340,7 +323,6 @@ class ShieldSettings:
             rate_limit=None if rate is None else positive_number(prefix + "rate_limit", rate),
             whole_arm=boolean(prefix + "whole_arm", o["whole_arm"]),
             drifting=drifting,
-            drift_release_limit=drift_limit,
         )
 
 
@@ -354,15 +336,6 @@ SHIELD_VARIANTS: dict[str, ShieldSettings] = {
     "shield_arm": ShieldSettings(unactuated=False, whole_arm=True),
     # shield_arm, and both joints also released while the identification reads a drift.
     "shield_arm_drift": ShieldSettings(unactuated=False, whole_arm=True, drifting=True),
-    # shield_arm_drift with each drift reading releasing for at most 3 s (2 s): the drift's
-    # harm is the torque a motor that then sticks locks in (random_005 sticks 2.1 s after its
-    # drift reads), and a drift that has not stuck costs the correction for its whole length.
-    "shield_arm_dr3": ShieldSettings(
-        unactuated=False, whole_arm=True, drifting=True, drift_release_limit=3.0
-    ),
-    "shield_arm_dr2": ShieldSettings(
-        unactuated=False, whole_arm=True, drifting=True, drift_release_limit=2.0
-    ),
 }
 
 
@@ -398,8 +371,6 @@ class CorrectionShield:
         self.calm_time = np.zeros((self.num_envs, 2))
         #: Per env and joint: the correction applied at the last policy step (N m).
         self.applied = np.zeros((self.num_envs, 2))
-        #: Per env and joint: how long (s) the current drift reading has lasted (0: none).
-        self.drift_time = np.zeros((self.num_envs, 2))
 
     def reset(self, rows: np.ndarray | slice = slice(None)) -> None:
         """Start the envs ``rows`` afresh: engaged, full scale, no correction applied yet."""
@@ -407,14 +378,9 @@ class CorrectionShield:
         self.engaged[rows] = True
         self.calm_time[rows] = 0.0
         self.applied[rows] = 0.0
-        self.drift_time[rows] = 0.0
 
     def apply(
-        self,
-        correction: np.ndarray,
-        error: np.ndarray,
-        unactuated: np.ndarray | None,
-        drifting: np.ndarray | None = None,
+        self, correction: np.ndarray, error: np.ndarray, unactuated: np.ndarray | None
     ) -> np.ndarray:
         """The correction to apply this policy step (N m), (N, 2), and the state advanced.
 
@@ -423,13 +389,12 @@ class CorrectionShield:
             error: The measured clamped-angle tracking error (rad), (N, 2): the observation's
                 first two entries.
             unactuated: Per joint, (N, 2) bool, whether the identification reads the actuator
-                as stuck or lost (:func:`shield_reading`); read only with ``unactuated``.
-            drifting: Per joint, (N, 2) bool, whether the identification reads the actuator
-                drifting (:func:`drift_reading`); read only with ``drifting``.
+                as not responding the way the settings ask (:func:`shield_reading`: stuck or
+                lost with ``unactuated``, drifting with ``drifting``); None when the monitor
+                runs no identification (needs both off).
 
         Raises:
-            ValueError: If the settings read the identification and ``unactuated`` (with
-                ``unactuated``) or ``drifting`` (with ``drifting``) is None.
+            ValueError: If the settings read the identification and ``unactuated`` is None.
         """
         s = self.settings
         error = np.abs(np.asarray(error, dtype=float))
@@ -437,20 +402,14 @@ class CorrectionShield:
         if s.error_bound is not None:
             trip |= error > s.error_bound
         responding = np.ones(error.shape, dtype=bool)
-        if (s.unactuated and unactuated is None) or (s.drifting and drifting is None):
-            raise ValueError("this shield needs the fault identification's reading")
-        if s.drifting:
-            drifting = np.asarray(drifting, dtype=bool)
-            self.drift_time = np.where(drifting, self.drift_time + self.dt, 0.0)
-            released = drifting
-            if s.drift_release_limit is not None:  # held released at most that long
-                released = drifting & (self.drift_time <= s.drift_release_limit + 1e-9)
-            trip |= released
-            responding &= ~released
-        if s.unactuated:
+        if s.reads_identification:
+            if unactuated is None:
+                raise ValueError(
+                    "a shield with unactuated=True or drifting=True needs the fault identification"
+                )
             stuck = np.asarray(unactuated, dtype=bool)
             trip |= stuck
-            responding &= ~stuck
+            responding = ~stuck
         calm = ~trip & responding & (error < s.reengage_error)
         if s.whole_arm:  # one decision for both joints
             trip = np.broadcast_to(trip.any(axis=-1, keepdims=True), trip.shape)
@@ -472,38 +431,25 @@ class CorrectionShield:
 
 
 def shield_reading(core: Any, settings: ShieldSettings) -> np.ndarray | None:
-    """What ``unactuated`` reads of a monitor core, (N, 2) bool, or None without it.
+    """What the shield reads of a monitor core, (N, 2) bool, or None if it reads nothing.
 
-    Per joint: the actuator reads as stuck or lost, from the identification's current kind.
+    Per joint: the actuator reads as stuck or lost (with ``unactuated``) or as drifting (with
+    ``drifting``), from the identification's current kind.
     """
-    if not settings.unactuated:
+    if not settings.reads_identification:
         return None
     if core is None or core.identifier is None:
         raise ValueError(
-            "a shield with unactuated=True needs the monitor's fault identification "
-            "(identification=True)"
+            "a shield with unactuated=True or drifting=True needs the monitor's fault "
+            "identification (identification=True)"
         )
-    return core.identifier.unactuated()
-
-
-def _reads_drift(identifier: Any) -> np.ndarray:
-    """Whether each joint's actuator reads as drifting now (kind ``"drift"``), (N, 2) bool."""
-    return identifier.estimates(codes=True)["kind"] == FAULT_ESTIMATE_CODES["drift"]
-
-
-def drift_reading(core: Any, settings: ShieldSettings) -> np.ndarray | None:
-    """What ``drifting`` reads of a monitor core, (N, 2) bool, or None without it.
-
-    Per joint: the actuator reads as drifting now (kind ``"drift"``).
-    """
-    if not settings.drifting:
-        return None
-    if core is None or core.identifier is None:
-        raise ValueError(
-            "a shield with drifting=True needs the monitor's fault identification "
-            "(identification=True)"
-        )
-    return _reads_drift(core.identifier)
+    identifier = core.identifier
+    flags = np.zeros((identifier.n_envs, 2), dtype=bool)
+    if settings.unactuated:
+        flags |= identifier.unactuated()
+    if settings.drifting:
+        flags |= identifier.estimates(codes=True)["kind"] == FAULT_ESTIMATE_CODES["drift"]
+    return flags
 
 
 class ShieldedVectorEnv(gym.vector.VectorWrapper):
@@ -536,8 +482,7 @@ class ShieldedVectorEnv(gym.vector.VectorWrapper):
         if settings is None:
             raise ValueError(f"ShieldedVectorEnv needs a shield, got {shield!r}")
         self._core = getattr(base, "monitor_core", None)
-        shield_reading(self._core, settings)  # refuse a missing identification now
-        drift_reading(self._core, settings)
+        shield_reading(self._core, settings)  # refuses a missing identification now
         self._limit = inner.correction_limit
         period = inner.inner_steps * base.settings.action_repeat * base.settings.sim_dt
         self.shield = CorrectionShield(settings, self.num_envs, period, self._limit)
@@ -566,13 +511,8 @@ class ShieldedVectorEnv(gym.vector.VectorWrapper):
         if self._needs_reset.any():  # NEXT_STEP: these envs reset in this step
             self.shield.reset(self._needs_reset)
         correction = np.clip(a, -1.0, 1.0) * self._limit
-        settings = self.shield.settings
-        shielded = self.shield.apply(
-            correction,
-            self._obs[:, :2],
-            shield_reading(self._core, settings),
-            drift_reading(self._core, settings),
-        )
+        reading = shield_reading(self._core, self.shield.settings)
+        shielded = self.shield.apply(correction, self._obs[:, :2], reading)
         obs, rewards, terminated, truncated, info = self.env.step(shielded / self._limit)
         info["shield_scale"] = self.shield.scale.copy()
         info["_shield_scale"] = np.ones(self.num_envs, dtype=bool)

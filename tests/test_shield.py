@@ -42,10 +42,6 @@ def test_settings_specs_and_defaults():
         ({"error_bound": None, "unactuated": False}, "checks nothing"),
         ({"unactuated": 1}, "unactuated"),
         ({"rate_limit": float("nan")}, "rate_limit"),
-        (
-            {"drifting": True, "drift_release_limit": 0.0},
-            "drift_release_limit must be a positive number, got 0.0",
-        ),
         ("yes", "must be None, a bool or a dict, got 'yes'"),
     ],
 )
@@ -104,35 +100,6 @@ def test_rate_limit_bounds_the_change_of_the_applied_correction():
     np.testing.assert_allclose(applied, [[1, -1], [2, -2], [3, -3], [2, -2]])
     shield.reset()
     np.testing.assert_array_equal(shield.applied, 0.0)
-
-
-def test_drift_release_limit_holds_a_drifting_joint_released_at_most_that_long():
-    """drifting releases while the drift reads; drift_release_limit caps each reading.
-
-    Policy period 0.02 s, no ramps, hold_time 0.02 s: a drift reading of 5 steps releases
-    joint 1 for 2 steps (limit 0.04 s), then it re-engages (calm, and no longer counted as
-    not responding); a new reading after the kind read otherwise releases it again. Without
-    the limit the joint stays released while the drift reads. Joint 2 never drifts.
-    """
-    base = {"error_bound": None, "unactuated": False, "drifting": True, "hold_time": 0.02,
-            "release_time": 0.0, "reengage_time": 0.0}  # fmt: skip
-    drifting = [False] + [True] * 5 + [False] + [True] * 3
-    scales = {}
-    for limit in (None, 0.04):
-        settings = ShieldSettings.from_args({**base, "drift_release_limit": limit})
-        shield = CorrectionShield(settings, 1, 0.02, LIMIT)
-        out = []
-        for d in drifting:
-            shield.apply(np.ones((1, 2)), np.zeros((1, 2)), None, np.array([[d, False]]))
-            out.append(shield.scale[0].copy())
-        scales[limit] = np.array(out)
-    np.testing.assert_array_equal(scales[None][:, 0], [1, 0, 0, 0, 0, 0, 1, 0, 0, 0])
-    np.testing.assert_array_equal(scales[0.04][:, 0], [1, 0, 0, 1, 1, 1, 1, 0, 0, 1])
-    np.testing.assert_array_equal(scales[0.04][:, 1], 1.0)
-    with pytest.raises(ValueError, match="needs the fault identification"):
-        shield.apply(np.zeros((1, 2)), np.zeros((1, 2)), None, None)
-    with pytest.raises(ValueError, match=r"drift_release_limit \(2.0\) needs drifting=True"):
-        ShieldSettings.from_args({"drift_release_limit": 2.0})
 
 
 class _Constant:
