@@ -122,6 +122,17 @@ COMMAND_TABLES: dict[str, tuple[str, str, str]] = {
     "large_batch/run_g": ("large_batch/run_g", "leaderboard.md", MANIFEST),
     "large_batch/run_h": ("large_batch/run_h", "leaderboard.md", MANIFEST),
     "large_batch/run_i": ("large_batch/run_i", "leaderboard.md", MANIFEST),
+    # Session 12: j (64 envs x 64 steps), k (10 epochs with target_kl 0.02), and their
+    # throughput beside f's.
+    "large_batch/run_j": ("large_batch/run_j", "leaderboard.md", MANIFEST),
+    "large_batch/run_k": ("large_batch/run_k", "leaderboard.md", MANIFEST),
+    "large_batch/train_benchmark_jk": (
+        "large_batch/train_benchmark_jk", "train_benchmark.md", MANIFEST,
+    ),
+    # The release at a drift reading held at most 3 s (2 s), +shield_arm_dr3/dr2 at b8b97ee.
+    "recovery/project_suite_drift_limit": (
+        "recovery/project_suite_drift_limit", "summary.md", MANIFEST,
+    ),
 }  # fmt: skip
 #: A bold line under the header of the tables whose command's own text does not say which
 #: run it is (the recovery guide shows several comparisons' summaries).
@@ -146,6 +157,11 @@ COMMAND_TITLES = {
     ),
     "recovery/terminations_project_drift": (
         "Terminated episodes per method, the project's suite, with +shield_arm_drift"
+    ),
+    "recovery/project_suite_drift_limit": (
+        "The project's suite (50 random scenarios, seed 0, and the recovery group), with the "
+        "release at a drift reading held at most 3 s or 2 s (+shield_arm_dr3, +shield_arm_dr2, "
+        "at b8b97ee)"
     ),
     "recovery/heldout_2212_drift": (
         "Held-out suite, seed 2212 (16 random scenarios, drawn after training), with the "
