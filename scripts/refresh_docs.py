@@ -122,10 +122,11 @@ COMMAND_TABLES: dict[str, tuple[str, str, str]] = {
     "large_batch/run_g": ("large_batch/run_g", "leaderboard.md", MANIFEST),
     "large_batch/run_h": ("large_batch/run_h", "leaderboard.md", MANIFEST),
     "large_batch/run_i": ("large_batch/run_i", "leaderboard.md", MANIFEST),
-    # Session 12: j (64 envs x 64 steps), k (10 epochs with target_kl 0.02), and their
-    # throughput beside f's.
+    # Session 12: j (64 envs x 64 steps), k (10 epochs with target_kl 0.02), l (32 envs x
+    # 128 steps), and j's and k's throughput beside f's.
     "large_batch/run_j": ("large_batch/run_j", "leaderboard.md", MANIFEST),
     "large_batch/run_k": ("large_batch/run_k", "leaderboard.md", MANIFEST),
+    "large_batch/run_l": ("large_batch/run_l", "leaderboard.md", MANIFEST),
     "large_batch/train_benchmark_jk": (
         "large_batch/train_benchmark_jk", "train_benchmark.md", MANIFEST,
     ),
