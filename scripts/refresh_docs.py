@@ -130,6 +130,9 @@ COMMAND_TABLES: dict[str, tuple[str, str, str]] = {
     "large_batch/train_benchmark_jk": (
         "large_batch/train_benchmark_jk", "train_benchmark.md", MANIFEST,
     ),
+    "large_batch/train_benchmark_l": (
+        "large_batch/train_benchmark_l", "train_benchmark.md", MANIFEST,
+    ),
     # The release at a drift reading held at most 3 s (2 s), +shield_arm_dr3/dr2 at b8b97ee.
     "recovery/project_suite_drift_limit": (
         "recovery/project_suite_drift_limit", "summary.md", MANIFEST,
