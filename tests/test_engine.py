@@ -210,6 +210,24 @@ def test_one_plant_per_env_steps_each_env_as_its_own_plant():
     assert not np.allclose(data.Q[0], data.Q[2])  # the plants differ
 
 
+def test_every_plant_row_must_carry_the_same_realism_tail():
+    # The engine reads one realism (friction, lag, delay) for all plants, from row 0's tail.
+    from flexarm_gym.dynamics.kernels import plant_tail
+
+    lag = np.array([0.9, 0.8])
+    engine = EngineModel.build(MODEL, 3, LIMIT, DT, 10**6, plant_tail(None, lag, 2))
+    assert engine.realism[0] is None and engine.realism[2] == 2
+    np.testing.assert_array_equal(engine.realism[1], lag)
+    for row in (1, 2):
+        models = engine.models.copy()
+        models[row, -1] = 3.0  # another delay in one row's tail
+        with pytest.raises(ValueError, match=f"plant row {row}'s realism tail"):
+            EngineModel(models, engine.consts, engine.sensor_maps, engine.max_substeps)
+    # set_plant writes the model part of a row only: the tails stay equal.
+    engine.set_plant(1, FlexarmModel(J1t=1.1))
+    EngineModel(engine.models, engine.consts, engine.sensor_maps, engine.max_substeps)
+
+
 def test_inactive_envs_do_not_move_and_bounds_terminate():
     engine = EngineModel.build(MODEL, 1, LIMIT, DT, 10**6)
     data = EngineData(3, MODEL.n_modes, 5)

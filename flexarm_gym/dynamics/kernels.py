@@ -45,13 +45,12 @@ numba compile another specialization (slow, once per process without cache) rath
 Shapes are not checked inside the kernels (there is no bounds checking in compiled code);
 :func:`pack_loads` builds consistent contact arrays.
 
-Speed (published model, one core of the 2-core dev machine): ``rk4_step_batch`` about 4M
-env-steps/s from N = 64 up (one libm sincos per stage is a third of it); a single
-``rk4_step`` call from Python about 1.3 us (measured when it took 13 separate arrays),
-so the single env should call it with preallocated arrays and nothing else in the way. The
-engine's step (``flexarm_gym.sim.engine.advance_rows``) integrates with ``series_trig`` (one
-libm sincos per step, not per stage) and skips the contact slots when none acts: about
-135 ns per env and substep against 230 ns with two empty slots before.
+Speed: measured figures are in the docs' speed guide (the tables ``flexarm-benchmark`` and
+``speed_ab`` write). A single ``rk4_step`` call from Python costs mostly the unboxing of its
+arguments, so the single env calls the engine with preallocated arrays and nothing else in
+the way. The engine's step (``flexarm_gym.sim.engine.advance_rows``) integrates with
+``series_trig`` (one libm sincos per step, not per stage) and skips the contact slots when
+none acts.
 """
 
 from __future__ import annotations

@@ -274,6 +274,9 @@ class EngineModel:
             at construction): ``(friction, lag, delay)``, the joint friction's constants
             (10,), the lag's coefficients (2,) and the delay (substeps, an int), each None
             when the plants do not have it.
+
+    Raises:
+        ValueError: If the plants' rows do not all carry the same realism tail.
     """
 
     models: np.ndarray
@@ -285,7 +288,17 @@ class EngineModel:
     )
 
     def __post_init__(self) -> None:
-        tail = self.models[0, self.models.shape[1] - PLANT_TAIL :]
+        tails = self.models[:, self.models.shape[1] - PLANT_TAIL :]
+        # advance_rows takes one realism for every plant (its None arguments are what a whole
+        # batch compiles for), read here from row 0: another row's tail would go unread.
+        differ = np.flatnonzero((tails != tails[0]).any(axis=1))
+        if differ.size:
+            index = int(differ[0])
+            raise ValueError(
+                f"EngineModel: plant row {index}'s realism tail {tails[index].tolist()} "
+                f"differs from row 0's {tails[0].tolist()}; every plant has the same one"
+            )
+        tail = tails[0]
         friction = tail[T_FRICTION:T_HAS_FRICTION].copy() if tail[T_HAS_FRICTION] else None
         lag = tail[T_LAG : T_LAG + 2].copy() if tail[T_HAS_LAG] else None
         delay = int(tail[T_DELAY]) if tail[T_DELAY] > 0 else None
