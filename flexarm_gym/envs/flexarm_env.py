@@ -30,6 +30,7 @@ from flexarm_gym.sim.engine import (
     MAX_TIP_DEFLECTION,
     EngineData,
 )
+from flexarm_gym.sim.engine import kernel_args as engine_kernel_args
 from flexarm_gym.sim.engine import step as engine_step
 from flexarm_gym.sim.measurement import (
     MAX_MODEL_ERROR,
@@ -441,6 +442,9 @@ class FlexarmEnv(gym.Env):
         self._t = self._task_out.t  # (after a copy, evaluate copies it in)
         self._no_sensor_fault = np.zeros(5, dtype=bool)
         self._rows: tuple[np.ndarray, ...] = ()
+        # The engine kernel's arguments (engine.kernel_args), built at the first step of an
+        # episode: a reset may replace the scenario slots' buffers.
+        self._engine_args: tuple[object, ...] | None = None
 
         # Episode state, set by reset().
         self.scenario: Scenario = Scenario()
@@ -547,6 +551,7 @@ class FlexarmEnv(gym.Env):
         data = self._data
         # The contacts act on the true plant's mode shapes.
         data.write_scenario(0, episode.scenario, self.plant_model)
+        self._engine_args = None
         data.start(self._active)
         data.Q[0], data.V[0] = episode.q, episode.qd
         data.fault_active[0] = self.scenario.fault_active(0.0)
@@ -589,7 +594,11 @@ class FlexarmEnv(gym.Env):
         u, limit = self._rows[2], self._limit
         u[0] = a0 * limit[0]
         u[1] = a1 * limit[1]
-        engine_step(self._engine, data, self._active, steps)
+        args = self._engine_args
+        if args is None or args[3] != steps:
+            # Kept per episode: only the repeat changes, at an episode's shorter last step.
+            args = self._engine_args = engine_kernel_args(self._engine, data, self._active, steps)
+        engine_step(self._engine, data, self._active, steps, args)
         terminated = data.terminated.item(0)
         done = data.n_done.item(0)
         noise = self._read(first, u)
@@ -638,6 +647,7 @@ class FlexarmEnv(gym.Env):
         # Pickling and deep copies bring views back as arrays of their own: view again.
         self.__dict__.update(state)
         self._action_row = self._action[0]
+        self._engine_args = None
         if self._rows:
             self._rows = self._row_views()
 

@@ -557,17 +557,28 @@ def kernel_args(
     return (model.models, model.consts, data.buffers, repeat, active, *model.realism)
 
 
-def step(model: EngineModel, data: EngineData, active: np.ndarray, repeat: int) -> None:
+def step(
+    model: EngineModel,
+    data: EngineData,
+    active: np.ndarray,
+    repeat: int,
+    args: tuple[object, ...] | None = None,
+) -> None:
     """Advance the envs of ``active`` by up to ``repeat`` substeps under ``data.u_commanded``.
 
     The one call of the compiled :func:`advance_rows`, for both envs, through
     :func:`flexarm_gym.dynamics.kernels.run_rows` (serially, or over numba's threads in
     chunks: the same numbers). Writes ``data``'s state, samples (rows 0 .. n_done of each
     active env) and ground truth.
+
+    ``args`` is :func:`kernel_args` of the same ``model``, ``data``, ``active`` and
+    ``repeat``, when the caller keeps it (the single env, whose only changing argument is
+    the repeat: building the tuple is a measurable part of its step); it is valid until
+    the data's scenario slots grow (:meth:`EngineData.write_scenario`).
     """
-    kernels.run_rows(
-        advance_rows, advance_chunks, data.n_envs, *kernel_args(model, data, active, repeat)
-    )
+    if args is None:
+        args = kernel_args(model, data, active, repeat)
+    kernels.run_rows(advance_rows, advance_chunks, data.n_envs, *args)
 
 
 @nb.njit(cache=True)
