@@ -205,7 +205,7 @@ INFO_BOOL_KEYS = tuple((key, width) for key, _, _, width in info_blocks(1, 3, Tr
 
 #: The monitor arguments (:meth:`flexarm_gym.monitor.core.MonitorCore.kernel_arrays`) of a
 #: vector env without a monitor: typed as a monitor's, never read (its state has no column).
-NO_MONITOR = (np.zeros((1, 1)), np.zeros(1), np.zeros(5, dtype=np.int64), np.zeros((1, 0)))
+NO_MONITOR = (np.zeros((1, 1)), np.zeros(1), np.zeros(5, dtype=np.int64), None, np.zeros((1, 0)))
 
 
 @nb.njit(cache=True)
@@ -270,7 +270,7 @@ def write_info_rows(a, b, e_consts, e_data, task, measured, sensor_active, monit
     _copy_rows(fault_active, a, b, flags, at.fault_active)
     _copy_rows(contact_active, a, b, flags, at.contact_active)
     _copy_rows(sensor_active, a, b, flags, at.sensor_fault_active)
-    m_models, _, m_switches, m_state = monitor
+    m_models, _, m_switches, _, m_state = monitor
     if m_state.shape[1] == 0:
         return
     # The monitor's fields, from its state (their columns: state_layout).
@@ -319,7 +319,7 @@ def _chunk(a, b, engine, e_data, first, monitor, task, sensor_active, record, fl
     for e in range(a, b):
         first[e] = substep[e]
     advance_rows(a, b, e_models, e_consts, e_data, repeat, active, friction, lag, delay)
-    m_models, m_params, m_switches, m_state = monitor
+    m_models, m_params, m_switches, m_realism, m_state = monitor
     if m_state.shape[1] != 0:
         residual_rows(
             a,
@@ -327,6 +327,7 @@ def _chunk(a, b, engine, e_data, first, monitor, task, sensor_active, record, fl
             m_models,
             m_params,
             m_switches,
+            m_realism,
             samples_q,
             samples_qd,
             n_substeps,

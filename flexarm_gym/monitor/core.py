@@ -873,7 +873,7 @@ def _estimate_chunks(n_envs, chunk, monitor, inputs, state, work):
 # own and again, linked in, in the wrapper (and inlining it at numba's level cost more).
 @nb.njit(cache=True)
 def residual_rows(
-    a, b, models, params, switches, Q_all, V_all, n_all, substep0_all, u_all, state_all
+    a, b, models, params, switches, realism, Q_all, V_all, n_all, substep0_all, u_all, state_all
 ):
     """The measured-state monitor of the envs ``a`` .. ``b - 1``: residual and sensor check.
 
@@ -888,6 +888,11 @@ def residual_rows(
     state (no filter) the sensor check runs here too, on the same samples
     (:func:`flexarm_gym.monitor.sensor_check.check_env`; with the observer, after the
     filter). The scratch is placed by :func:`residual_work_layout`.
+
+    ``realism`` is None when the monitor's model has neither a nominal joint friction nor a
+    nominal actuator lag (numba then prunes their code before typing it: ``realism is not
+    None`` on an argument of type none), else the array that holds their constants from
+    ``switches[_S_REALISM]`` on (:attr:`MonitorCore.kernel_arrays`: the params).
     """
     Q = Q_all[a:b]
     V = V_all[a:b]
@@ -975,24 +980,28 @@ def residual_rows(
             for j in range(k):
                 r0 = e * n_rows + j
                 r1 = r0 + 1
-                v0, v1, x0, x1 = lag_sample(has_lag, a_lag0, a_lag1, x0, x1, u0, u1)
-                if has_friction:
-                    # The plant's law at the joint rates (joint 2: the rate motor 2 works
-                    # at, G[:, 1] . qd), subtracted from the torque by the trapezoid: what
-                    # the residual then sees is the torque neither input nor friction explains.
-                    rate_a = flat_qd[r0, 1]
-                    rate_b = flat_qd[r1, 1]
-                    for kk in range(n):
-                        rate_a += coef[m, 2 + 2 * n + kk] * flat_qd[r0, 2 + kk]
-                        rate_b += coef[m, 2 + 2 * n + kk] * flat_qd[r1, 2 + kk]
-                    v0 -= 0.5 * (
-                        _friction_torque(params, friction_at, flat_qd[r0, 0])
-                        + _friction_torque(params, friction_at, flat_qd[r1, 0])
-                    )
-                    v1 -= 0.5 * (
-                        _friction_torque(params, friction_at + 5, rate_a)
-                        + _friction_torque(params, friction_at + 5, rate_b)
-                    )
+                v0 = u0
+                v1 = u1
+                if realism is not None:
+                    v0, v1, x0, x1 = lag_sample(has_lag, a_lag0, a_lag1, x0, x1, u0, u1)
+                    if has_friction:
+                        # The plant's law at the joint rates (joint 2: the rate motor 2
+                        # works at, G[:, 1] . qd), subtracted from the torque by the
+                        # trapezoid: what the residual then sees is the torque neither input
+                        # nor friction explains.
+                        rate_a = flat_qd[r0, 1]
+                        rate_b = flat_qd[r1, 1]
+                        for kk in range(n):
+                            rate_a += coef[m, 2 + 2 * n + kk] * flat_qd[r0, 2 + kk]
+                            rate_b += coef[m, 2 + 2 * n + kk] * flat_qd[r1, 2 + kk]
+                        v0 -= 0.5 * (
+                            _friction_torque(realism, friction_at, flat_qd[r0, 0])
+                            + _friction_torque(realism, friction_at, flat_qd[r1, 0])
+                        )
+                        v1 -= 0.5 * (
+                            _friction_torque(realism, friction_at + 5, rate_a)
+                            + _friction_torque(realism, friction_at + 5, rate_b)
+                        )
                 m0 = (p_work[m, r1, 0] - p_work[m, r0, 0]) - v0 * dt
                 m0 -= 0.5 * dt * (b_work[m, r1, 0] + b_work[m, r0, 0])
                 m0 += jd1 * (flat_q[r1, 0] - flat_q[r0, 0])
@@ -1090,6 +1099,8 @@ def monitor_step(
     state: np.ndarray,
     work: np.ndarray,
     estimates: tuple[np.ndarray, np.ndarray] | None = None,
+    *,
+    realism: np.ndarray | None,
 ) -> None:
     """Advance the monitor of N envs over the sensor samples of one step, in place.
 
@@ -1131,6 +1142,8 @@ def monitor_step(
             the filter.
         estimates: Its ``(est_q, est_qd)`` views (:func:`filter_work_views`), when the
             caller keeps them (placing them in Python costs microseconds a step).
+        realism: ``params`` when the friction or the lag is on, else None (what the
+            residual loop compiles for: without either, their code is left out).
     """
     n_envs = samples_q.shape[0]
     if switches[_S_OBSERVER]:
@@ -1156,6 +1169,7 @@ def monitor_step(
         models,
         params,
         switches,
+        realism,
         samples_q,
         samples_qd,
         n_substeps,
@@ -1314,6 +1328,8 @@ class MonitorCore:
         switches = [ekf is not None, disturbance, s.uncertainty is not None, nz, nq,
                     s.friction is not None, s.lag is not None, realism_at]  # fmt: skip
         self._switches = np.array(switches, dtype=np.int64)
+        # What residual_rows reads the nominal realism from: None without any (see there).
+        self._realism = self._params if s.friction is not None or s.lag is not None else None
         # What info() (one env) copies in one go, the record of a step: the complete residual,
         # thresholds, sigma, peak, detection times, first detection time, armed, status, then
         # the sensor check's residuals (3), code and time.
@@ -1539,6 +1555,7 @@ class MonitorCore:
             self.state,
             self._work,
             self._estimates,
+            realism=self._realism,
         )
         if self.identifier is not None:
             self.identifier.update(
@@ -1574,17 +1591,20 @@ class MonitorCore:
         return self.nz == 0
 
     @property
-    def kernel_arrays(self) -> tuple[np.ndarray, ...]:
-        """The monitor's arrays a caller's compiled step takes: models, params, switches, state.
+    def kernel_arrays(self) -> tuple[np.ndarray | None, ...]:
+        """What a caller's compiled step takes of the monitor (five arrays, or None).
+
+        The models, the params, the switches, the realism (None, or the params: see
+        :func:`residual_rows`) and the per-env state.
 
         What :func:`residual_rows` takes besides the samples (in its order: the models, the
-        params and the switches before them, the per-env state, the sensor check's
-        included, after them), and what the vector env's info record is written from
+        params, the switches and the realism before them, the per-env state, the sensor
+        check's included, after them), and what the vector env's info record is written from
         (:func:`flexarm_gym.envs.fused_step.write_info_rows`: the state's fields are placed
         by :func:`state_layout` of the models' count and the switches' nz). The arrays
         themselves, not copies: a call updates the core's state in place.
         """
-        return self._models, self._params, self._switches, self.state
+        return self._models, self._params, self._switches, self._realism, self.state
 
     def after_fused_update(
         self, u_commanded: np.ndarray, n_substeps: np.ndarray, first_substep: np.ndarray
