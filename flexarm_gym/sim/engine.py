@@ -274,6 +274,9 @@ class EngineModel:
             at construction): ``(friction, lag, delay)``, the joint friction's constants
             (10,), the lag's coefficients (2,) and the delay (substeps, an int), each None
             when the plants do not have it.
+
+    Raises:
+        ValueError: If the plants' rows do not all carry the same realism tail.
     """
 
     models: np.ndarray
@@ -285,7 +288,17 @@ class EngineModel:
     )
 
     def __post_init__(self) -> None:
-        tail = self.models[0, self.models.shape[1] - PLANT_TAIL :]
+        tails = self.models[:, self.models.shape[1] - PLANT_TAIL :]
+        # advance_rows takes one realism for every plant (its None arguments are what a whole
+        # batch compiles for), read here from row 0: another row's tail would go unread.
+        differ = np.flatnonzero((tails != tails[0]).any(axis=1))
+        if differ.size:
+            index = int(differ[0])
+            raise ValueError(
+                f"EngineModel: plant row {index}'s realism tail {tails[index].tolist()} "
+                f"differs from row 0's {tails[0].tolist()}; every plant has the same one"
+            )
+        tail = tails[0]
         friction = tail[T_FRICTION:T_HAS_FRICTION].copy() if tail[T_HAS_FRICTION] else None
         lag = tail[T_LAG : T_LAG + 2].copy() if tail[T_HAS_LAG] else None
         delay = int(tail[T_DELAY]) if tail[T_DELAY] > 0 else None
@@ -544,17 +557,28 @@ def kernel_args(
     return (model.models, model.consts, data.buffers, repeat, active, *model.realism)
 
 
-def step(model: EngineModel, data: EngineData, active: np.ndarray, repeat: int) -> None:
+def step(
+    model: EngineModel,
+    data: EngineData,
+    active: np.ndarray,
+    repeat: int,
+    args: tuple[object, ...] | None = None,
+) -> None:
     """Advance the envs of ``active`` by up to ``repeat`` substeps under ``data.u_commanded``.
 
     The one call of the compiled :func:`advance_rows`, for both envs, through
     :func:`flexarm_gym.dynamics.kernels.run_rows` (serially, or over numba's threads in
     chunks: the same numbers). Writes ``data``'s state, samples (rows 0 .. n_done of each
     active env) and ground truth.
+
+    ``args`` is :func:`kernel_args` of the same ``model``, ``data``, ``active`` and
+    ``repeat``, when the caller keeps it (the single env, whose only changing argument is
+    the repeat: building the tuple is a measurable part of its step); it is valid until
+    the data's scenario slots grow (:meth:`EngineData.write_scenario`).
     """
-    kernels.run_rows(
-        advance_rows, advance_chunks, data.n_envs, *kernel_args(model, data, active, repeat)
-    )
+    if args is None:
+        args = kernel_args(model, data, active, repeat)
+    kernels.run_rows(advance_rows, advance_chunks, data.n_envs, *args)
 
 
 @nb.njit(cache=True)
