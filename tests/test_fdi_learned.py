@@ -133,3 +133,30 @@ def test_a_missing_fdi_extra_is_one_line_naming_it(tmp_path, monkeypatch, capsys
     assert exit_.value.code == 2 and len(err) == 1
     assert "pip install 'flexarm-gym[fdi]'" in err[0]
     assert not (tmp_path / "o").exists()
+
+
+def test_the_feature_memo_catches_up_where_a_stream_leaves_it(splits):
+    """A hybrid whose data set shares another's reset and first steps follows that data
+    set's memo, then, where the steps differ, replays them through its own monitor: its
+    features are exactly those computed with no memo (this path runs in training, where
+    the detector has had no reset)."""
+    import dataclasses
+
+    from flexarm_gym.agents.detectors import learned
+
+    train, _ = splits
+    u = train.u.copy()
+    u[:, 3] += 0.01
+    other = dataclasses.replace(train, u=u)
+
+    def trace(data, memo):
+        detector = _small("hybrid")
+        detector._prepare(data)
+        if not memo:
+            learned._MONITOR_FEATURES.clear()
+        return learned.step_feature_trace(detector, data)
+
+    learned._MONITOR_FEATURES.clear()
+    trace(train, memo=True)  # the memo holds train's stream
+    followed = trace(other, memo=True)  # 3 steps from the memo, then caught up
+    np.testing.assert_array_equal(followed, trace(other, memo=False))

@@ -564,8 +564,10 @@ class HybridClassifier(WindowClassifier):
             self._behind += 1
             return stream[j][1]
         if self._behind:  # catch up: the monitor has not seen the memo's steps
+            envs, _ = self._reset_args  # an int: the memo follows whole batches only
             self._monitor.reset(*self._reset_args)
-            self._reset_rate_check(*self._reset_args[:1], np.ones(self.n_envs, dtype=bool))
+            # Not self.n_envs: step_feature_trace replays without a reset, where it is unset.
+            self._reset_rate_check(envs, np.ones(int(envs), dtype=bool))
             for past in self._history[:-1]:
                 self._monitor_features(*past)
             self._behind = 0
