@@ -55,6 +55,7 @@ import numpy as np
 
 from flexarm_gym.dynamics.model import FlexarmModel
 from flexarm_gym.sim.task import output_matrix
+from flexarm_gym.validation import positive_int
 
 #: Diagnosis labels of the sensor check, by code (the index in this tuple).
 SENSOR_DIAGNOSIS_LABELS: tuple[str, ...] = (
@@ -346,7 +347,39 @@ RATE_THRESHOLD_FLOOR = 1e-3
 JUMP_LEVEL_FLOOR = 1e-4
 
 
-class RateCheck:
+class _LatchedFinding:
+    """The first sensor a check names in each of N envs, and when: latched until a reset.
+
+    The part the rate and tip checks share: the codes of :data:`SENSOR_DIAGNOSIS_LABELS`
+    (-1: none yet) and the times (inf: none yet).
+    """
+
+    def __init__(self, owner: str, n_envs: int) -> None:
+        n = positive_int(f"{owner}'s n_envs", n_envs)
+        self._code = np.full(n, -1, dtype=np.int64)
+        self._time = np.full(n, math.inf)
+
+    @property
+    def n_envs(self) -> int:
+        """N."""
+        return self._code.shape[0]
+
+    def _unlatch(self, mask: np.ndarray) -> None:
+        self._code[mask] = -1
+        self._time[mask] = math.inf
+
+    @property
+    def codes(self) -> np.ndarray:
+        """(N,) int64: each env's named sensor (of :data:`SENSOR_DIAGNOSIS_LABELS`), or -1."""
+        return self._code.copy()
+
+    @property
+    def detection_time(self) -> np.ndarray:
+        """(N,) when a sensor was first named (s), inf until then (a copy)."""
+        return self._time.copy()
+
+
+class RateCheck(_LatchedFinding):
     """Each motor encoder against its rate reading, for N envs (the module docstring).
 
     Latches the first crossing per env: the encoder (code 0 or 1 of
@@ -383,34 +416,25 @@ class RateCheck:
             arr = np.asarray(value, dtype=float)
             if arr.shape != (2,) or np.isnan(arr).any() or (arr <= 0).any():
                 raise ValueError(f"RateCheck's {name} must be 2 positive numbers, got {value!r}")
-        if isinstance(n_envs, bool) or int(n_envs) != n_envs or n_envs < 1:
-            raise ValueError(f"RateCheck's n_envs must be an int >= 1, got {n_envs!r}")
+        super().__init__("RateCheck", n_envs)
         self.dt = float(dt)
         self.gain = float(gain)
         self._a = math.exp(-self.gain * self.dt)
         self.thresholds = np.asarray(thresholds, dtype=float).copy()
         self.jump_levels = np.asarray(jump_levels, dtype=float).copy()
         self.window = float(evidence_window)
-        n = int(n_envs)
+        n = self.n_envs
         self.state = np.zeros((n, 2))
         self._evidence = np.full((n, 2), -math.inf)
-        self._code = np.full(n, -1, dtype=np.int64)
-        self._time = np.full(n, math.inf)
         #: (N, 2) the step's largest ``|low-passed rho / dt|`` and ``|rho|`` per motor.
         self.step_peak = np.zeros((n, 2))
         self.step_jump = np.zeros((n, 2))
-
-    @property
-    def n_envs(self) -> int:
-        """N."""
-        return self.state.shape[0]
 
     def reset(self, mask: np.ndarray) -> None:
         """Start over in the envs of ``mask`` (nothing latched)."""
         self.state[mask] = 0.0
         self._evidence[mask] = -math.inf
-        self._code[mask] = -1
-        self._time[mask] = math.inf
+        self._unlatch(mask)
         self.step_peak[mask] = 0.0
         self.step_jump[mask] = 0.0
 
@@ -458,18 +482,8 @@ class RateCheck:
                 self._code[e] = r if encoder else 3 + r
                 self._time[e] = t[e]
 
-    @property
-    def codes(self) -> np.ndarray:
-        """(N,) int64: each env's label's index in :data:`SENSOR_DIAGNOSIS_LABELS`, or -1."""
-        return self._code.copy()
 
-    @property
-    def detection_time(self) -> np.ndarray:
-        """(N,) when a sensor was first named (s), inf until then (a copy)."""
-        return self._time.copy()
-
-
-class TipJumpCheck:
+class TipJumpCheck(_LatchedFinding):
     """The tip sensor's reading against the filter's tip-rate estimate: a jump, for N envs.
 
     The tip sensor has no second sensor to check it against; the observer's estimate is
@@ -495,26 +509,16 @@ class TipJumpCheck:
     def __init__(self, model: FlexarmModel, dt: float, n_envs: int, level: float = math.inf):
         if isinstance(level, bool) or not float(level) > 0:
             raise ValueError(f"TipJumpCheck's level must be a positive number, got {level!r}")
-        if isinstance(n_envs, bool) or int(n_envs) != n_envs or n_envs < 1:
-            raise ValueError(f"TipJumpCheck's n_envs must be an int >= 1, got {n_envs!r}")
+        super().__init__("TipJumpCheck", n_envs)
         self.dt = float(dt)
         self.level = float(level)
         self._tip = output_matrix(model)[4, : model.nq].copy()
-        n = int(n_envs)
-        self._code = np.full(n, -1, dtype=np.int64)
-        self._time = np.full(n, math.inf)
         #: (N,) the step's largest ``|rho|``.
-        self.step_jump = np.zeros(n)
-
-    @property
-    def n_envs(self) -> int:
-        """N."""
-        return self._code.shape[0]
+        self.step_jump = np.zeros(self.n_envs)
 
     def reset(self, mask: np.ndarray) -> None:
         """Start over in the envs of ``mask`` (nothing latched)."""
-        self._code[mask] = -1
-        self._time[mask] = math.inf
+        self._unlatch(mask)
         self.step_jump[mask] = 0.0
 
     def update(
@@ -546,13 +550,3 @@ class TipJumpCheck:
             fired = (rho >= self.level) & (self._code < 0)
             self._code[fired] = 2
             self._time[fired] = ((first + j + 1) * self.dt)[fired]
-
-    @property
-    def codes(self) -> np.ndarray:
-        """(N,) int64: 2 (``sensor_y_tip``) where the tip sensor was named, else -1."""
-        return self._code.copy()
-
-    @property
-    def detection_time(self) -> np.ndarray:
-        """(N,) when the tip sensor was named (s), inf until then (a copy)."""
-        return self._time.copy()
