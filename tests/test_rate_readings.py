@@ -122,8 +122,9 @@ def _synthetic(n, dt, encoder_std, rate_std, rate_bias=0.0, encoder_bias=0.0, at
 
 def _run(check, outputs, rates, k=2):
     for j in range(0, outputs.shape[1] - 1, k):
-        check.update(outputs[:, j : j + k + 1], rates[:, j : j + k + 1], np.array([k]),
-                     np.array([j]))  # fmt: skip
+        check.update(
+            outputs[:, j : j + k + 1], rates[:, j : j + k + 1], np.array([k]), np.array([j])
+        )
 
 
 def test_the_rate_check_names_a_rate_bias_and_an_encoder_jump_and_not_the_motion():

@@ -281,8 +281,9 @@ class _RateRedundancy:
         n = np.asarray(readings.outputs).shape[0]
         if readings.rates is None:
             return np.zeros((n, 2))
-        self._rate_check.update(readings.outputs, readings.rates, readings.n_samples,
-                                readings.first_sample)  # fmt: skip
+        self._rate_check.update(
+            readings.outputs, readings.rates, readings.n_samples, readings.first_sample
+        )
         return self._rate_check.state.copy()
 
 
@@ -556,8 +557,16 @@ class HybridClassifier(WindowClassifier):
         stream = self._stream
         if stream is None:
             return self._monitor_features(readings, u, t)
-        self._chain = hash((self._chain, _digest(readings.outputs), _digest(readings.q),
-                            _digest(readings.rates), _digest(u), _digest(t)))  # fmt: skip
+        self._chain = hash(
+            (
+                self._chain,
+                _digest(readings.outputs),
+                _digest(readings.q),
+                _digest(readings.rates),
+                _digest(u),
+                _digest(t),
+            )
+        )
         j = len(self._history)
         self._history.append((readings, u, t))
         if j < len(stream) and stream[j][0] == self._chain:

@@ -713,8 +713,10 @@ def _with_interval(summary: Mapping[str, Any], key: str, scale: float = 1.0) -> 
 
 def _shared_labels_phrase() -> str:
     """What the class F1 counts as right beyond the event's own label (labels.SHARED_LABELS)."""
-    pairs = ", ".join(f"a `{L.LABELS[event]}` event isolated as `{L.LABELS[shared]}`"
-                      for event, shared in L.SHARED_LABELS)  # fmt: skip
+    pairs = ", ".join(
+        f"a `{L.LABELS[event]}` event isolated as `{L.LABELS[shared]}`"
+        for event, shared in L.SHARED_LABELS
+    )
     return (
         f"{pairs} counts as right (`flexarm_gym.fdi.labels.SHARED_LABELS`: no residual "
         "tells them apart); `leaderboard.json`'s `f1_strict` does not count it"

@@ -527,13 +527,15 @@ class CompensatedMonitorDetector(MonitorDetector):
             sensor_trace[live, step, 0] = check[live, :2].max(axis=1)
             sensor_trace[live, step, 1] = check[live, 2]
             if readings.rates is not None:
-                rate.update(readings.outputs, readings.rates, readings.n_samples,
-                            readings.first_sample)  # fmt: skip
+                rate.update(
+                    readings.outputs, readings.rates, readings.n_samples, readings.first_sample
+                )
                 rate_trace[use, step] = rate.step_peak[use]
                 jump_trace[use, step] = rate.step_jump[use]
             if core.estimates is not None:
-                tip.update(readings.outputs, core.estimates[1], readings.n_samples,
-                           readings.first_sample)  # fmt: skip
+                tip.update(
+                    readings.outputs, core.estimates[1], readings.n_samples, readings.first_sample
+                )
                 tip_trace[live, step] = tip.step_jump[live]
 
         _replay_fault_free(calibrating, held_out, record)
@@ -613,8 +615,9 @@ class CompensatedMonitorDetector(MonitorDetector):
             self._rate.reset(mask)
         if self.fitted_tip_level is not None:
             if self._tip is None or self._tip.n_envs != n or fresh:
-                self._tip = TipJumpCheck(self.settings.model, self.settings.dt, n,
-                                         self.fitted_tip_level)  # fmt: skip
+                self._tip = TipJumpCheck(
+                    self.settings.model, self.settings.dt, n, self.fitted_tip_level
+                )
             self._tip.reset(mask)
 
     def update(self, readings: Readings, commanded_torque: np.ndarray, t: np.ndarray) -> Detection:
@@ -636,12 +639,14 @@ class CompensatedMonitorDetector(MonitorDetector):
         """The monitor's step, then the rate check and the tip check on the same samples."""
         super()._advance(readings, commanded_torque)
         if self._rate is not None and readings.rates is not None:
-            self._rate.update(readings.outputs, readings.rates, readings.n_samples,
-                              readings.first_sample)  # fmt: skip
+            self._rate.update(
+                readings.outputs, readings.rates, readings.n_samples, readings.first_sample
+            )
         estimates = self.core.estimates
         if self._tip is not None and estimates is not None:
-            self._tip.update(readings.outputs, estimates[1], readings.n_samples,
-                             readings.first_sample)  # fmt: skip
+            self._tip.update(
+                readings.outputs, estimates[1], readings.n_samples, readings.first_sample
+            )
 
     def _sensor_findings(self, readings: Readings) -> tuple[np.ndarray, np.ndarray]:
         """The monitor's sensor check, the rate and the tip check: the first to name one."""
